@@ -1,0 +1,127 @@
+"""Excitation patterns and first-order activation dynamics (De Groote 2016 / OpenSim form)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from fmu_src.checks import require_in_range, require_positive
+
+
+@dataclass(frozen=True)
+class ActivationParameters:
+    """Activation dynamics constants.
+
+    Attributes:
+        activation_time_constant: tau_a [s] (De Groote/OpenSim 0.015).
+        deactivation_time_constant: tau_d [s] (De Groote/OpenSim 0.060).
+        smoothing: b of the tanh switch between activation and deactivation [1]. 0.1 is De
+            Groote's and OpenSim 4.6's default (``activation_dynamics_smoothing``); it blends the
+            two time constants. It is the value the project's hopping calibration used
+            (unassisted steady peak 1885 N, ``../shared/notes/scenario-calibration.md``); larger
+            values (OpenSim suggests > 0.1) switch more sharply.
+    """
+
+    activation_time_constant: float = 0.015
+    deactivation_time_constant: float = 0.060
+    smoothing: float = 0.1
+
+    def __post_init__(self) -> None:
+        require_in_range("activation_time_constant", self.activation_time_constant, 0.0, 1.0, "s")
+        require_in_range("deactivation_time_constant", self.deactivation_time_constant, 0.0, 1.0,
+                         "s")
+        require_positive("smoothing", self.smoothing)
+
+
+def activation_derivative(excitation, activation, params: ActivationParameters = ActivationParameters()):
+    """da/dt [1/s] of De Groote 2016 eq. 1-2: smooth switch between tau_a and tau_d."""
+    f = 0.5 * ca.tanh(params.smoothing * (excitation - activation))
+    z = 0.5 + 1.5 * activation
+    rate = ((f + 0.5) / (params.activation_time_constant * z)
+            + (0.5 - f) * z / params.deactivation_time_constant)
+    return rate * (excitation - activation)
+
+
+@dataclass(frozen=True)
+class PulseTrain:
+    """Periodic square excitation: ``amplitude`` for ``duty_cycle`` of each period, else 0.
+
+    Attributes:
+        frequency: pulses per second [Hz].
+        duty_cycle: fraction of the period that the pulse is on, in (0, 1) [1].
+        amplitude: excitation while on, in [0, 1] [1].
+        onset: time of the first pulse [s]; 0.05 s leaves the first 50 ms at zero activation, as
+            in the paper's Fig. 7.
+    """
+
+    frequency: float = 2.5
+    duty_cycle: float = 0.10
+    amplitude: float = 1.0
+    onset: float = 0.05
+
+    def __post_init__(self) -> None:
+        require_in_range("hop_frequency", self.frequency, 0.0, 20.0, "Hz")
+        require_in_range("duty_cycle", self.duty_cycle, 0.0, 1.0, high_inclusive=False)
+        require_in_range("excitation_amplitude", self.amplitude, 0.0, 1.0, low_inclusive=True)
+        require_in_range("excitation_onset", self.onset, 0.0, 3600.0, "s", low_inclusive=True)
+
+    @property
+    def period(self) -> float:
+        """Pulse period [s]."""
+        return 1.0 / self.frequency
+
+    def __call__(self, time: float) -> float:
+        """Excitation at ``time`` [s]; the pulse covers [start, start + duty * period)."""
+        if time < self.onset:
+            return 0.0
+        phase = math.fmod(time - self.onset, self.period)
+        # snap phases a hair below a period boundary to it, so that k * period is always "on"
+        if self.period - phase < 1e-12:
+            phase = 0.0
+        return self.amplitude if phase < self.duty_cycle * self.period - 1e-12 else 0.0
+
+    def switch_times(self, duration: float) -> list[float]:
+        """Times in (0, duration) at which the excitation jumps (for piecewise integration)."""
+        times = []
+        k = 0
+        while True:
+            start = self.onset + k * self.period
+            if start >= duration:
+                break
+            for t in (start, start + self.duty_cycle * self.period):
+                if 0.0 < t < duration:
+                    times.append(t)
+            k += 1
+        return times
+
+
+@dataclass(frozen=True)
+class SampledExcitation:
+    """Excitation given as samples, linearly interpolated and held constant outside.
+
+    Attributes:
+        times: sample times [s], strictly increasing.
+        values: excitation samples in [0, 1] [1].
+    """
+
+    times: np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times, dtype=float)
+        v = np.asarray(self.values, dtype=float)
+        if t.ndim != 1 or t.shape != v.shape or t.size < 2:
+            raise ValueError(f"excitation samples: times and values must be 1-D of equal length "
+                             f">= 2 (got shapes {t.shape} and {v.shape})")
+        if not np.all(np.diff(t) > 0):
+            raise ValueError("excitation times must be strictly increasing")
+        if not np.all(np.isfinite(v)) or v.min() < 0.0 or v.max() > 1.0:
+            raise ValueError(f"excitation values must lie in [0, 1] (got {v.min():g}..{v.max():g})")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "values", v)
+
+    def __call__(self, time: float) -> float:
+        return float(np.interp(time, self.times, self.values))

@@ -1,0 +1,116 @@
+"""Simulating the hopping leg: fixed-step RK4 (the plant's integrator) and a tight solve_ivp
+reference that restarts at every excitation switch."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from fmu_src import leg
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
+
+#: RK4 sub-steps per 1 ms: the linearised model's fastest time constant at a = 0 is about
+#: 2.7 ms (damper against tendon stiffness), so 0.1 ms keeps RK4 accurate to well below 0.1 N.
+DEFAULT_SUBSTEPS_PER_MS = 10
+
+
+@dataclass
+class Trajectory:
+    """Sampled solution: time [s] and each state and output as arrays of equal length."""
+
+    time: np.ndarray
+    states: np.ndarray          # (n, 4) fibre-length state
+    tendon_force: np.ndarray    # [N]
+    excitation: np.ndarray      # [1]
+    actuator_force: np.ndarray  # [N]
+
+    @property
+    def fiber_length(self) -> np.ndarray:
+        return self.states[:, 0]
+
+    @property
+    def mtu_length(self) -> np.ndarray:
+        return self.states[:, 1]
+
+    @property
+    def mtu_velocity(self) -> np.ndarray:
+        return self.states[:, 2]
+
+    @property
+    def activation(self) -> np.ndarray:
+        return self.states[:, 3]
+
+
+def simulate_rk4(params: HoppingParameters, duration: float, step: float = 1e-3,
+                 substeps: int = DEFAULT_SUBSTEPS_PER_MS,
+                 excitation: Callable[[float], float] | None = None,
+                 actuator: Callable[[float, np.ndarray], float] | None = None,
+                 x0: np.ndarray | None = None) -> Trajectory:
+    """March the plant with fixed RK4 steps; excitation and actuator force are sampled at the start
+    of each step and held (zero-order hold), as a co-simulation master does."""
+    excitation = excitation or PulseTrain()
+    n = int(round(duration / step))
+    step_fn = leg.rk4_step_function(params, step, substeps)
+    force_fn = leg.outputs_function(params)
+    x = np.array(leg.standing_state(params) if x0 is None else x0, dtype=float)
+    states = np.empty((n + 1, 4))
+    forces = np.empty(n + 1)
+    exc = np.empty(n + 1)
+    act = np.zeros(n + 1)
+    for k in range(n + 1):
+        t = k * step
+        states[k] = x
+        forces[k] = float(force_fn(x)[0])
+        exc[k] = excitation(t)
+        act[k] = actuator(t, x) if actuator else 0.0
+        if k < n:
+            x = np.asarray(step_fn(x, act[k], exc[k])).ravel()
+    return Trajectory(np.arange(n + 1) * step, states, forces, exc, act)
+
+
+def simulate_reference(params: HoppingParameters, duration: float, sample_step: float = 1e-3,
+                       pulses: PulseTrain | None = None, rtol: float = 1e-10,
+                       atol: float = 1e-12, x0: np.ndarray | None = None) -> Trajectory:
+    """Integrate the unassisted leg with scipy ``solve_ivp`` (DOP853) at tight tolerances,
+    restarting at each excitation switch so the integrator never steps over a jump."""
+    from scipy.integrate import solve_ivp
+
+    pulses = pulses or PulseTrain()
+    rhs = leg.rhs_function(params)
+    force_fn = leg.outputs_function(params)
+    n = int(round(duration / sample_step))
+    t_eval = np.arange(n + 1) * sample_step
+    bounds = [0.0, *pulses.switch_times(duration), duration]
+    x = np.array(leg.standing_state(params) if x0 is None else x0, dtype=float)
+    states = np.empty((n + 1, 4))
+    exc = np.empty(n + 1)
+    for t0, t1 in zip(bounds[:-1], bounds[1:], strict=True):
+        e = pulses(0.5 * (t0 + t1))
+        last = np.isclose(t1, duration)
+        inside = (t_eval >= t0 - 1e-12) & ((t_eval < t1 - 1e-12) | last)
+        samples = np.clip(t_eval[inside], t0, t1)
+        # the segment end is always evaluated: it starts the next segment
+        wanted = samples if last else np.append(samples, t1)
+        sol = solve_ivp(lambda _t, y, e=e: np.asarray(rhs(y, 0.0, e)).ravel(), (t0, t1), x,
+                        method="DOP853", rtol=rtol, atol=atol, t_eval=wanted)
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed on [{t0}, {t1}]: {sol.message}")
+        states[inside] = sol.y[:, :samples.size].T
+        exc[inside] = e
+        x = sol.y[:, -1]
+    forces = np.array([float(force_fn(s)[0]) for s in states])
+    return Trajectory(t_eval, states, forces, exc, np.zeros(n + 1))
+
+
+def hop_peaks(time: np.ndarray, force: np.ndarray, period: float, onset: float = 0.0) -> np.ndarray:
+    """Peak of ``force`` in each full excitation period after ``onset`` [same unit as force]."""
+    peaks = []
+    start = onset
+    while start + period <= time[-1] + 1e-9:
+        mask = (time >= start - 1e-9) & (time < start + period - 1e-9)
+        peaks.append(float(np.max(force[mask])))
+        start += period
+    return np.array(peaks)

@@ -1,0 +1,178 @@
+"""Hopping leg with a parallel actuator (paper eq. 6/7) driven by the lumped triceps surae.
+
+The body weight W hangs on the MTU line (effective mass W/g):
+    d2L_MT/dt2 = -(g / W) (F_T + F_ac - W).
+The tendon is one-sided, so when it is slack and the actuator idle the body falls freely
+(d2L_MT/dt2 = +g). State (fibre-length form):
+    x = [fiber_length l_M [m], mtu_length L_MT [m], mtu_velocity dL_MT/dt [m/s], activation a [1]],
+inputs u = actuator force F_ac [N], e = excitation [1].
+The force form x_F = [F_T, L_MT, dL_MT/dt, a] (paper eq. 7 plus activation) is the NMPC's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from fmu_src import contraction, geometry, reference
+from fmu_src.activation import ActivationParameters, activation_derivative
+from fmu_src.checks import require_choice, require_in_range
+from fmu_src.contraction import ContractionParameters
+from fmu_src.muscles import MuscleParameters, triceps_surae
+
+CONTRACTION_MODELS = contraction.CLOSED_FORM_MODELS + reference.REFERENCE_MODELS
+STATE_NAMES = ("fiber_length", "mtu_length", "mtu_velocity", "activation")
+FORCE_STATE_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation")
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class HoppingParameters:
+    """Everything that defines the hopping MTU-leg model.
+
+    Attributes:
+        muscle: the lumped MTU (default: gait2392 triceps surae, about 5790 N).
+        contraction: contraction-model constants (damping 0.1, f_V slope 2.4511).
+        activation: activation time constants (De Groote 15 / 60 ms).
+        body_weight: W, the weight carried by the MTU during stance [N] (700 N default).
+        gravity: g [m/s^2].
+        contraction_model: one of :data:`CONTRACTION_MODELS`.
+    """
+
+    muscle: MuscleParameters = field(default_factory=triceps_surae)
+    contraction: ContractionParameters = field(default_factory=ContractionParameters)
+    activation: ActivationParameters = field(default_factory=ActivationParameters)
+    body_weight: float = 700.0
+    gravity: float = GRAVITY
+    contraction_model: str = "linearised"
+
+    def __post_init__(self) -> None:
+        require_in_range("body_weight", self.body_weight, 0.0, 1e5, "N")
+        require_in_range("gravity", self.gravity, 0.0, 100.0, "m/s2")
+        require_choice("contraction_model", self.contraction_model, CONTRACTION_MODELS)
+
+    @property
+    def needs_mx(self) -> bool:
+        """True if the model embeds a root finder (implicit reference models need MX graphs)."""
+        return self.contraction_model in reference.REFERENCE_MODELS
+
+
+def mtu_acceleration(tendon_force, actuator_force, params: HoppingParameters):
+    """d2L_MT/dt2 [m/s^2], eq. 6."""
+    return -(params.gravity / params.body_weight) * (tendon_force + actuator_force
+                                                     - params.body_weight)
+
+
+def fiber_velocity(activation, fiber_length, mtu_length, params: HoppingParameters):
+    """dl_M/dt [m/s] of the selected contraction model."""
+    if params.contraction_model in reference.REFERENCE_MODELS:
+        return reference.fiber_velocity(params.contraction_model, activation, fiber_length,
+                                        mtu_length, params.muscle, params.contraction)
+    return contraction.fiber_velocity(params.contraction_model, activation, fiber_length,
+                                      mtu_length, params.muscle, params.contraction)
+
+
+def tendon_force_of_state(x, params: HoppingParameters):
+    """F_T [N] from the fibre-length state."""
+    l_t = geometry.tendon_length(x[1], x[0], params.muscle)
+    return geometry.tendon_force(l_t, params.muscle, params.contraction.tendon_strain_at_one_norm_force,
+                                 params.contraction.tendon_sharpness)
+
+
+def state_derivative(x, actuator_force, excitation, params: HoppingParameters):
+    """dx/dt of the fibre-length state (a list of 4 expressions)."""
+    l_m, l_mt, v_mt, a = x[0], x[1], x[2], x[3]
+    f_t = tendon_force_of_state(x, params)
+    return [fiber_velocity(a, l_m, l_mt, params), v_mt,
+            mtu_acceleration(f_t, actuator_force, params),
+            activation_derivative(excitation, a, params.activation)]
+
+
+def force_state_derivative(x, actuator_force, excitation, params: HoppingParameters,
+                           activation_model: str = "dynamics"):
+    """dx_F/dt of the tendon-force state [F_T, L_MT, dL_MT/dt, a] (closed-form models only).
+
+    ``activation_model`` "dynamics" integrates the activation from the excitation; "held" keeps
+    it constant (the paper's disturbance treatment).
+    """
+    require_choice("activation_model", activation_model, ("dynamics", "held"))
+    f_t, l_mt, v_mt, a = x[0], x[1], x[2], x[3]
+    da = (activation_derivative(excitation, a, params.activation)
+          if activation_model == "dynamics" else 0.0 * a)
+    return [contraction.tendon_force_rate(params.contraction_model, a, f_t, l_mt, v_mt,
+                                          params.muscle, params.contraction),
+            v_mt, mtu_acceleration(f_t, actuator_force, params), da]
+
+
+def _symbols(params: HoppingParameters, n: int):
+    sym = ca.MX.sym if params.needs_mx else ca.SX.sym
+    return sym("x", n), sym("u"), sym("e")
+
+
+def rhs_function(params: HoppingParameters) -> ca.Function:
+    """CasADi Function (x[4], actuator_force, excitation) -> dx/dt[4]."""
+    x, u, e = _symbols(params, 4)
+    return ca.Function("hopping_rhs", [x, u, e], [ca.vertcat(*state_derivative(x, u, e, params))],
+                       ["x", "actuator_force", "excitation"], ["xdot"])
+
+
+def outputs_function(params: HoppingParameters) -> ca.Function:
+    """CasADi Function x[4] -> (tendon_force [N], fiber_velocity [m/s], tendon_length [m])."""
+    x, _, _ = _symbols(params, 4)
+    l_t = geometry.tendon_length(x[1], x[0], params.muscle)
+    return ca.Function("hopping_outputs", [x],
+                       [tendon_force_of_state(x, params), fiber_velocity(x[3], x[0], x[1], params),
+                        l_t], ["x"], ["tendon_force", "fiber_velocity", "tendon_length"])
+
+
+def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> ca.Function:
+    """CasADi Function (x, actuator_force, excitation) -> x after ``step`` seconds of
+    ``substeps`` classical RK4 steps, inputs held constant."""
+    require_in_range("step", step, 0.0, 10.0, "s")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps = {substeps!r} (allowed: integer >= 1)")
+    rhs = rhs_function(params)
+    x, u, e = _symbols(params, 4)
+    h = step / substeps
+    xk = x
+    for _ in range(int(substeps)):
+        k1 = rhs(xk, u, e)
+        k2 = rhs(xk + 0.5 * h * k1, u, e)
+        k3 = rhs(xk + 0.5 * h * k2, u, e)
+        k4 = rhs(xk + h * k3, u, e)
+        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("hopping_rk4_step", [x, u, e], [xk], ["x", "actuator_force", "excitation"],
+                       ["x_next"])
+
+
+def standing_state(params: HoppingParameters) -> np.ndarray:
+    """Passive standing equilibrium: a = 0, F_T = W, fibre at rest, body at rest.
+
+    The fibre length is the root of the linearised model's velocity at a = 0 (the passive
+    force along the fibre carries W), the same for every model so that all start alike.
+    """
+    from scipy.optimize import brentq
+
+    muscle = params.muscle
+    c = params.contraction
+    l_t = float(geometry.tendon_length_from_force(params.body_weight, muscle,
+                                                  c.tendon_strain_at_one_norm_force,
+                                                  c.tendon_sharpness))
+
+    def velocity(l_m: float) -> float:
+        cos_a = float(geometry.cos_pennation(l_m, muscle))
+        norm_force = params.body_weight / (muscle.max_isometric_force * cos_a)
+        return float(contraction.linearised_norm_fiber_velocity(0.0, l_m / muscle.optimal_fiber_length,
+                                                                norm_force, c))
+
+    low = max(muscle.fiber_width * 1.0001, 0.3 * muscle.optimal_fiber_length)
+    l_m = brentq(velocity, low, 2.0 * muscle.optimal_fiber_length, xtol=1e-15, rtol=1e-15)
+    l_mt = l_t + float(geometry.fiber_length_along_tendon(l_m, muscle))
+    return np.array([l_m, l_mt, 0.0, 0.0])
+
+
+def fiber_state_to_force_state(x: np.ndarray, params: HoppingParameters) -> np.ndarray:
+    """[l_M, L_MT, V, a] -> [F_T, L_MT, V, a]."""
+    return np.array([float(tendon_force_of_state(x, params)), x[1], x[2], x[3]])
