@@ -1,0 +1,206 @@
+"""Building the project's FMUs with PythonFMU, and rebuilding only when the sources changed.
+
+- :func:`build_fmu` builds any PythonFMU slave script. Project packages (e.g. ``fmu_src``) are
+  copied, filtered to sources, into the FMU's ``resources/``, which PythonFMU puts first on
+  ``sys.path``: the FMU then needs only numpy/scipy/casadi in the host Python, listed in
+  ``resources/requirements.txt``. ``resources/build_info.json`` records a digest of the script,
+  the bundled files, the options and the PythonFMU version (:func:`sources_digest`); an FMU is
+  rebuilt only if that digest changed (:func:`is_up_to_date`) or ``force`` is given.
+- :data:`FMU_BUILDERS` maps each FMU name to its builder; :func:`build_all` runs them all.
+  Register a new FMU with ``FMU_BUILDERS["Name"] = build_name_fmu`` (signature
+  ``(dest: Path, force: bool) -> Path``).
+
+Bundling and two FMUs in one process: each FMU carries its own copy of ``fmu_src``, but all
+PythonFMU FMUs in a process share one interpreter, so the first ``import fmu_src`` (by the host
+or by the first FMU instantiated) is used by all of them. FMUs built together by
+:func:`build_all` bundle identical copies, so that is harmless; an FMU that finds a different
+copy already imported logs a warning listing the differing files
+(:func:`fmu_src.fmi_support.shadowed_package_differences`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import shutil
+import sys
+import tempfile
+import zipfile
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import pythonfmu
+from pythonfmu.builder import FmuBuilder
+
+from fmu_src.fmi_support import BUILD_INFO_FILE, file_digests
+
+ROOT = Path(__file__).resolve().parents[1]
+FMU_SRC = ROOT / "fmu_src"
+DEFAULT_DEST = Path("build/fmus")
+
+#: What a bundled package may contain; everything else (caches, editor files) stays out.
+BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz")
+
+#: Host-Python packages a plant FMU imports (versions taken from this project's metadata).
+PLANT_REQUIREMENTS = ("numpy", "scipy", "casadi")
+
+#: FMU build options of the plant (PythonFMU ``build_FMU`` keywords).
+PLANT_OPTIONS: dict[str, bool] = {
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+    "needsExecutionTool": True,           # it needs an installed Python: honest
+    "canHandleVariableCommunicationStepSize": True,
+}
+
+
+def package_files(package_dir: Path) -> list[str]:
+    """Relative paths (posix) of the files of a package that are bundled, sorted."""
+    files = []
+    for path in sorted(package_dir.rglob("*")):
+        rel = path.relative_to(package_dir)
+        if (path.is_file() and path.suffix in BUNDLED_SUFFIXES
+                and not any(part == "__pycache__" or part.startswith(".") for part in rel.parts)):
+            files.append(rel.as_posix())
+    return files
+
+
+def requirements_for(names: Iterable[str]) -> list[str]:
+    """Requirement lines for ``names`` with this project's version specifiers."""
+    wanted = set(names)
+    try:
+        declared = importlib.metadata.requires("tendon-force-nmpc") or []
+    except importlib.metadata.PackageNotFoundError:
+        declared = []
+    lines = {}
+    for requirement in declared:
+        if ";" in requirement:     # extras such as test dependencies
+            continue
+        name = requirement.split("[")[0]
+        for sep in ("=", ">", "<", "!", "~", " "):
+            name = name.split(sep)[0]
+        if name in wanted:
+            lines[name] = requirement.strip()
+    return [lines.get(name, name) for name in sorted(wanted)]
+
+
+def sources_digest(slave_script: Path, packages: Iterable[Path], options: dict,
+                   requirements: Iterable[str]) -> tuple[str, dict[str, dict[str, str]]]:
+    """SHA-256 over everything that goes into an FMU, and the per-file digests of each package."""
+    slave_script = Path(slave_script)
+    bundled = {Path(p).name: file_digests(Path(p), package_files(Path(p))) for p in packages}
+    record = {
+        "script": [slave_script.name, hashlib.sha256(slave_script.read_bytes()).hexdigest()],
+        "bundled": bundled,
+        "options": {k: options[k] for k in sorted(options)},
+        "requirements": sorted(requirements),
+        "pythonfmu": pythonfmu.__version__,
+    }
+    text = json.dumps(record, sort_keys=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest(), bundled
+
+
+def read_fmu_build_info(fmu: Path) -> dict | None:
+    """The ``resources/build_info.json`` of a built FMU, or None if absent or unreadable."""
+    try:
+        with zipfile.ZipFile(fmu) as archive:
+            return json.loads(archive.read(f"resources/{BUILD_INFO_FILE}").decode("utf-8"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
+        return None
+
+
+def is_up_to_date(fmu: Path, digest: str) -> bool:
+    """True if ``fmu`` exists and was built from sources with this digest."""
+    info = read_fmu_build_info(fmu) if Path(fmu).is_file() else None
+    return info is not None and info.get("digest") == digest
+
+
+def build_fmu(slave_script: Path, dest_dir: Path, project_files: Iterable[Path] = (),
+              *, model_identifier: str | None = None, requirements: Iterable[str] = (),
+              force: bool = False, **options) -> Path:
+    """Build (or reuse) the FMU of a PythonFMU slave script.
+
+    Args:
+        slave_script: the script with the Fmi2Slave subclass; its file name is the module
+            name inside the FMU and must be unique among the FMUs of a process.
+        dest_dir: folder of the FMU, created if needed.
+        project_files: packages (folders) or single files to bundle into ``resources/``;
+            folders are filtered to :data:`BUNDLED_SUFFIXES` and without caches.
+        model_identifier: expected FMU name (the slave class name); the FMU is
+            ``dest_dir/<model_identifier>.fmu``. Needed for the up-to-date check.
+        requirements: lines of ``resources/requirements.txt`` (host-Python packages).
+        force: build even if the existing FMU is up to date.
+        **options: PythonFMU model options (``canGetAndSetFMUstate=True`` ...).
+
+    Returns:
+        The path of the FMU.
+    """
+    slave_script = Path(slave_script).resolve()
+    dest_dir = Path(dest_dir)
+    project_files = [Path(p).resolve() for p in project_files]
+    requirements = list(requirements)
+    packages = [p for p in project_files if p.is_dir()]
+    digest, bundled = sources_digest(slave_script, packages, options, requirements)
+    if model_identifier is not None:
+        target = dest_dir / f"{model_identifier}.fmu"
+        if not force and is_up_to_date(target, digest):
+            return target
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="fmu_stage_") as stage_text:
+        stage = Path(stage_text)
+        staged: list[Path] = []
+        for item in project_files:
+            if item.is_dir():
+                for rel in package_files(item):
+                    (stage / item.name / rel).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(item / rel, stage / item.name / rel)
+                staged.append(stage / item.name)
+            else:
+                staged.append(item)
+        info = {"digest": digest, "bundled": bundled, "script": slave_script.name,
+                "pythonfmu": pythonfmu.__version__, "options": options}
+        (stage / BUILD_INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True),
+                                             encoding="utf-8")
+        staged.append(stage / BUILD_INFO_FILE)
+        if requirements:
+            (stage / "requirements.txt").write_text("\n".join(requirements) + "\n",
+                                                    encoding="utf-8")
+            staged.append(stage / "requirements.txt")
+        # the builder imports the script as a top-level module and leaves the script's folder
+        # on sys.path: undo both, so this process can still load FMUs of that module name
+        saved_path = list(sys.path)
+        module_name = slave_script.stem
+        saved_module = sys.modules.get(module_name)
+        try:
+            fmu = FmuBuilder.build_FMU(slave_script, dest=dest_dir, project_files=staged,
+                                       **options)
+        finally:
+            sys.path[:] = saved_path
+            if saved_module is None:
+                sys.modules.pop(module_name, None)
+            else:
+                sys.modules[module_name] = saved_module
+    fmu = Path(fmu)
+    if model_identifier is not None and fmu.name != f"{model_identifier}.fmu":
+        raise RuntimeError(f"{slave_script.name} built {fmu.name}, expected "
+                           f"{model_identifier}.fmu (the slave class name is the identifier)")
+    return fmu
+
+
+def build_plant_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
+    """``dest/MtuLegPlant.fmu`` from ``fmu_src/mtu_leg_plant.py`` with ``fmu_src`` bundled."""
+    return build_fmu(FMU_SRC / "mtu_leg_plant.py", dest, [FMU_SRC],
+                     model_identifier="MtuLegPlant",
+                     requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
+                     **PLANT_OPTIONS)
+
+
+#: FMU name -> builder ``(dest, force) -> Path``; other FMUs register themselves here.
+FMU_BUILDERS: dict[str, Callable[[Path, bool], Path]] = {
+    "MtuLegPlant": build_plant_fmu,
+}
+
+
+def build_all(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
+    """Build every registered FMU into ``dest`` (only stale ones unless ``force``)."""
+    return [builder(Path(dest), force) for builder in FMU_BUILDERS.values()]

@@ -1,0 +1,65 @@
+"""Guard against PythonFMU's use-after-free at process exit (PythonFMU issue #229).
+
+Every PythonFMU native library (0.6.4 .. 0.7.0 at least) holds a global
+``std::shared_ptr<PyState>``. At ``exit()`` the C++ static destructors free it, and afterwards
+the library's ``__attribute__((destructor))`` calls ``finalizePythonInterpreter()``, which
+assigns to the freed object; depending on the heap layout this aborts with
+``free(): corrupted unsorted chunks`` (seen with stdout redirected to a file).
+
+:func:`install` registers an ``atexit`` hook that calls ``finalizePythonInterpreter()`` of
+every PythonFMU library still loaded while the object is alive, so the late destructor call is
+a no-op. That is safe in a Python host (fmpy, libcosimpy, ecospy): there PythonFMU did not
+initialise the interpreter, so the reset releases nothing that Python still needs. Install it
+in every process that loads PythonFMU FMUs (masters, dask/multiprocessing workers, tests).
+See ``../shared/notes/fmi-pythonfmu.md`` section 1.6.
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import os
+
+_installed = False
+
+
+def loaded_pythonfmu_libraries() -> list[str]:
+    """Paths of the FMU binaries (``.../binaries/linux64/*.so``) mapped into this process."""
+    paths: list[str] = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            for line in maps:
+                parts = line.rstrip("\n").split(maxsplit=5)
+                if len(parts) < 6:
+                    continue
+                # fmpy extracts FMUs to temporary folders that are often removed already
+                path = parts[5].removesuffix(" (deleted)")
+                if path.endswith(".so") and "/binaries/linux64/" in path and path not in paths:
+                    paths.append(path)
+    except OSError:  # not Linux: no /proc, and the crash is Linux-specific
+        pass
+    return paths
+
+
+def reset_pythonfmu_states() -> int:
+    """Call ``finalizePythonInterpreter()`` of each loaded PythonFMU library; returns how many."""
+    count = 0
+    for path in loaded_pythonfmu_libraries():
+        try:
+            # RTLD_NOLOAD: only a library that is still loaded (never load a removed one again)
+            library = ctypes.CDLL(path, mode=os.RTLD_NOLOAD)
+        except OSError:
+            continue
+        finalize = getattr(library, "finalizePythonInterpreter", None)
+        if finalize is not None:
+            finalize()
+            count += 1
+    return count
+
+
+def install() -> None:
+    """Register the exit hook once per process (idempotent)."""
+    global _installed
+    if not _installed:
+        atexit.register(reset_pythonfmu_states)
+        _installed = True

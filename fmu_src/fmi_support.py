@@ -1,0 +1,452 @@
+"""Shared FMI 2.0 support for the project's PythonFMU slaves (plant and NMPC controller).
+
+Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the hooks:
+
+``__init__``
+    ``super().__init__(**kwargs)``, set the attributes, then register each variable in one call
+    with :meth:`SafeSlave.parameter`, :meth:`SafeSlave.input`, :meth:`SafeSlave.output` (or
+    :meth:`SafeSlave.add`): name, description, unit. Keep it cheap and free of CasADi: the builder
+    instantiates it (``instance_name="dummyInstance"``) to write the XML, and it runs again per
+    ``fmi2Instantiate`` and ``fmi2Reset``.
+``validate_parameters()``
+    Called at ``fmi2ExitInitializationMode``; raise ``ValueError`` naming the variable, the value
+    and the allowed range (the library's :mod:`fmu_src.checks` messages do). The message is
+    logged and the call refused.
+``on_exit_initialization()``
+    Build the numerics (CasADi Functions) once parameters are known; compute the initial outputs.
+``step(current_time, step_size)``
+    Advance; raise on failure (the step is then refused with ``fmi2Discard``).
+``on_state_restored()``
+    Rebuild derived objects after ``fmi2SetFMUstate`` (attributes in ``fmu_state_exclude``).
+
+What the base class does for you:
+
+- every FMI callback is wrapped: a Python exception is caught and logged through the FMU logger
+  (``Fmi2Status.error``, with the traceback unless it is a parameter refusal). ``do_step`` then
+  returns False, which PythonFMU 0.7.0 reports as ``fmi2Discard`` with ``fmi2Terminated`` set.
+  Every other callback re-raises a short :class:`FmiCallbackError`; PythonFMU turns any Python
+  exception into ``fmi2Fatal`` (it cannot return ``fmi2Error`` from Python) after releasing its
+  references to the instance, the class and the log queue without clearing them, so a later
+  ``fmi2FreeInstance`` would release them twice. :func:`_balance_pythonfmu_release` adds exactly
+  those three references before raising, which keeps the instance alive until
+  ``fmi2FreeInstance`` and makes the refusal memory-safe;
+- ``to_xml`` adds ``UnitDefinitions`` (SI base-unit exponents), ``unit=`` on Real variables,
+  ``dependencies=""`` on Outputs (outputs change only inside ``do_step``) and
+  ``InitialUnknowns``, in schema order;
+- FMU state: all instance attributes except the PythonFMU plumbing and ``fmu_state_exclude`` are
+  deep-copied on get and on set and pickled for serialisation, so hidden state (integrator
+  state, warm starts, counters) is included without listing it.
+
+Logging: PythonFMU forwards messages only if the host instantiated with ``loggingOn`` (fmpy:
+``simulate_fmu(..., debug_logging=True)``) and without a category filter that omits them.
+
+This module needs only the standard library and pythonfmu: it must import even where numpy or
+casadi are missing, so that a slave can report that cleanly.
+"""
+
+from __future__ import annotations
+
+import copy
+import ctypes
+import hashlib
+import json
+import math
+import pickle
+import traceback
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any, ClassVar
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+from pythonfmu.enums import Fmi2Initial, Fmi2Status
+from pythonfmu.variables import ScalarVariable
+
+#: SI base-unit exponents of every unit the project's FMUs use (FMI 2.0 ``BaseUnit`` attributes).
+UNITS: dict[str, dict[str, int]] = {
+    "1": {},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N/s": {"kg": 1, "m": 1, "s": -3},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "s": {"s": 1},
+    "Hz": {"s": -1},
+    "1/s": {"s": -1},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+}
+
+#: File in the FMU's resources/ that records what was bundled (written by ``cosim.build``).
+BUILD_INFO_FILE = "build_info.json"
+
+#: Magic tag of serialised FMU states, so a foreign blob is refused with a clear message.
+_STATE_TAG = "tendon-force-nmpc/fmu-state/1"
+
+#: Attributes of Fmi2Slave and SafeSlave that are plumbing, never FMU state.
+_PLUMBING = frozenset({
+    "vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
+    "version", "copyright", "modelName", "description", "default_experiment", "_fmi_units",
+})
+
+_PARAMETER_CAUSALITIES = (Fmi2Causality.parameter, Fmi2Causality.calculatedParameter)
+
+
+class FmiCallbackError(RuntimeError):
+    """Raised out of a callback (after logging) so that PythonFMU reports a non-OK status."""
+
+
+class _InvalidState:
+    """What ``_fmu_state_from_bytes`` returns for bytes it cannot read (it must not raise: it is
+    a static method, so the failure is reported by ``_set_fmu_state``, which has a logger)."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+def _balance_pythonfmu_release(slave: Fmi2Slave) -> None:
+    """Add the references that PythonFMU 0.7.0 drops on a Python exception.
+
+    ``PySlaveInstance::handle_py_exception`` calls ``cleanPyObject()``, which ``Py_XDECREF``s
+    the class, the instance and the log queue but leaves the pointers set; ``fmi2FreeInstance``
+    calls ``cleanPyObject()`` again. One extra reference to each makes the pair balanced. If a
+    later PythonFMU stops the early release, this costs one leaked instance per failed call.
+    """
+    for obj in (type(slave), slave, slave.log_queue):
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+
+
+class SafeSlave(Fmi2Slave):
+    """Fmi2Slave with units, model structure, guarded callbacks, validation and full FMU state.
+
+    Class attributes a subclass may set:
+        fmu_state_exclude: attribute names that are derived (rebuilt by
+            :meth:`on_state_restored`) or not copyable (CasADi Functions, solvers, caches).
+    """
+
+    fmu_state_exclude: ClassVar[frozenset[str]] = frozenset()
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._fmi_units: dict[str, str] = {}
+        #: "instantiated", "initialization", "stepping" or "failed"
+        self.fmi_mode = "instantiated"
+        #: Reason why the instance cannot run (set by a refused initialisation).
+        self.fmi_failure: str | None = None
+
+    # ------------------------------------------------------------------------------------------
+    # Variables: one call each, with description and unit
+    # ------------------------------------------------------------------------------------------
+
+    def add(self, variable: ScalarVariable, unit: str | None = None) -> ScalarVariable:
+        """Register ``variable`` (name = attribute of ``self``) with an optional unit from
+        :data:`UNITS` (Real variables only)."""
+        if not variable.description:
+            raise ValueError(f"variable {variable.name!r} needs a description")
+        if unit is not None:
+            if not isinstance(variable, Real):
+                raise ValueError(f"unit {unit!r} on non-Real variable {variable.name!r}")
+            if unit not in UNITS:
+                raise ValueError(f"unit {unit!r} of {variable.name!r} is not in fmi_support.UNITS "
+                                 f"(allowed: {', '.join(UNITS)})")
+            self._fmi_units[variable.name] = unit
+        self.register_variable(variable, nested=False)
+        return variable
+
+    def parameter(self, name: str, description: str, unit: str | None = None,
+                  kind: type[ScalarVariable] = Real,
+                  variability: Fmi2Variability = Fmi2Variability.fixed) -> ScalarVariable:
+        """A parameter (fixed by default: settable until exitInitializationMode) whose start
+        value is the attribute's current value."""
+        return self.add(kind(name, causality=Fmi2Causality.parameter, variability=variability,
+                             description=description), unit)
+
+    def input(self, name: str, description: str, unit: str | None = None,
+              kind: type[ScalarVariable] = Real) -> ScalarVariable:
+        """An input, continuous if Real, else discrete; its start value is the attribute's."""
+        variability = Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete
+        return self.add(kind(name, causality=Fmi2Causality.input, variability=variability,
+                             description=description), unit)
+
+    def output(self, name: str, description: str, unit: str | None = None,
+               kind: type[ScalarVariable] = Real) -> ScalarVariable:
+        """An output (initial = calculated: available after exitInitializationMode)."""
+        variability = Fmi2Variability.continuous if kind is Real else Fmi2Variability.discrete
+        return self.add(kind(name, causality=Fmi2Causality.output, variability=variability,
+                             description=description), unit)
+
+    # ------------------------------------------------------------------------------------------
+    # Hooks for subclasses
+    # ------------------------------------------------------------------------------------------
+
+    def validate_parameters(self) -> None:
+        """Raise ValueError naming the variable, its value and the allowed range."""
+
+    def on_exit_initialization(self) -> None:
+        """Build the numerics and compute the initial outputs."""
+
+    def step(self, current_time: float, step_size: float) -> None:
+        """Advance from ``current_time`` by ``step_size`` [s]; raise on failure."""
+        raise NotImplementedError
+
+    def on_state_restored(self) -> None:
+        """Rebuild what ``fmu_state_exclude`` left out after a state was set."""
+
+    # ------------------------------------------------------------------------------------------
+    # Logging and failure handling
+    # ------------------------------------------------------------------------------------------
+
+    def log_error(self, message: str) -> None:
+        """Log ``message`` with status error, prefixed by the model and instance name."""
+        self.log(f"{self.modelName} '{self.instance_name}': {message}", Fmi2Status.error)
+
+    def log_warning(self, message: str) -> None:
+        self.log(f"{self.modelName} '{self.instance_name}': {message}", Fmi2Status.warning)
+
+    def _refuse(self, callback: str, message: str) -> FmiCallbackError:
+        """Log, balance PythonFMU's references and return the exception to raise."""
+        self.log_error(f"{callback} refused: {message}")
+        _balance_pythonfmu_release(self)
+        return FmiCallbackError(f"{callback}: {message}")
+
+    def _guarded(self, callback: str, function: Callable[..., Any], *args: Any) -> Any:
+        try:
+            return function(*args)
+        except FmiCallbackError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the host must get a status, not a crash
+            detail = "".join(traceback.format_exception(exc)).rstrip()
+            raise self._refuse(callback, f"{type(exc).__name__}: {exc}\n{detail}") from None
+
+    # ------------------------------------------------------------------------------------------
+    # FMI callbacks
+    # ------------------------------------------------------------------------------------------
+
+    def setup_experiment(self, start_time: float, stop_time: float | None,
+                         tolerance: float | None) -> None:
+        self._guarded("fmi2SetupExperiment", super().setup_experiment, start_time, stop_time,
+                      tolerance)
+
+    def enter_initialization_mode(self) -> None:
+        def enter() -> None:
+            self.fmi_mode = "initialization"
+        self._guarded("fmi2EnterInitializationMode", enter)
+
+    def exit_initialization_mode(self) -> None:
+        if self.fmi_failure is not None:
+            raise self._refuse("fmi2ExitInitializationMode", self.fmi_failure)
+        try:
+            self.validate_parameters()
+        except ValueError as exc:
+            # a user error: one readable line, no traceback
+            self.fmi_failure = f"invalid parameter: {exc}"
+            self.fmi_mode = "failed"
+            raise self._refuse("fmi2ExitInitializationMode", self.fmi_failure) from None
+        except Exception as exc:  # noqa: BLE001
+            self.fmi_failure = f"parameter check failed: {type(exc).__name__}: {exc}"
+            self.fmi_mode = "failed"
+            raise self._refuse("fmi2ExitInitializationMode",
+                               self.fmi_failure + "\n" + traceback.format_exc()) from None
+
+        def build() -> None:
+            try:
+                self.on_exit_initialization()
+            except BaseException:
+                self.fmi_mode = "failed"
+                self.fmi_failure = "initialisation failed (see the earlier error)"
+                raise
+            self.fmi_mode = "stepping"
+        self._guarded("fmi2ExitInitializationMode", build)
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.fmi_mode != "stepping":
+            self.log_error(f"fmi2DoStep at t = {current_time:g} s refused: "
+                           + (self.fmi_failure or f"the instance is in mode {self.fmi_mode!r}, "
+                                                  "not initialised"))
+            return False
+        try:
+            self.step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001 - refused step, the host decides what to do
+            detail = "".join(traceback.format_exception(exc)).rstrip()
+            self.log_error(f"fmi2DoStep from t = {current_time:.9g} s by {step_size:.9g} s refused: "
+                           f"{type(exc).__name__}: {exc}\n{detail}")
+            return False
+        return True
+
+    def terminate(self) -> None:
+        def stop() -> None:
+            if self.fmi_mode != "failed":
+                self.fmi_mode = "terminated"
+        self._guarded("fmi2Terminate", stop)
+
+    def _set_values(self, callback: str, setter: Callable[[list[int], list[Any]], None],
+                    vrs: list[int], values: list[Any]) -> None:
+        if self.fmi_mode not in ("instantiated", "initialization"):
+            for vr in vrs:
+                variable = self.vars[vr]
+                if (variable.causality in _PARAMETER_CAUSALITIES
+                        and variable.variability in (Fmi2Variability.fixed,
+                                                     Fmi2Variability.constant)):
+                    raise self._refuse(callback, f"{variable.name} is a fixed parameter and cannot "
+                                                 f"be set in mode {self.fmi_mode!r} (reset first)")
+        self._guarded(callback, setter, vrs, values)
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        self._set_values("fmi2SetReal", super().set_real, vrs, values)
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._set_values("fmi2SetInteger", super().set_integer, vrs, values)
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._set_values("fmi2SetBoolean", super().set_boolean, vrs, values)
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._set_values("fmi2SetString", super().set_string, vrs, values)
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        return self._guarded("fmi2GetReal", super().get_real, vrs)
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        return self._guarded("fmi2GetInteger", super().get_integer, vrs)
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        return self._guarded("fmi2GetBoolean", super().get_boolean, vrs)
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        return self._guarded("fmi2GetString", super().get_string, vrs)
+
+    # ------------------------------------------------------------------------------------------
+    # FMU state: everything but the plumbing, deep-copied both ways
+    # ------------------------------------------------------------------------------------------
+
+    def _state_names(self) -> list[str]:
+        excluded = _PLUMBING | self.fmu_state_exclude
+        return [name for name in vars(self) if name not in excluded]
+
+    def _get_fmu_state(self) -> dict[str, Any]:
+        def snapshot() -> dict[str, Any]:
+            return {"tag": _STATE_TAG, "model": self.modelName,
+                    "attributes": copy.deepcopy({n: getattr(self, n) for n in self._state_names()})}
+        return self._guarded("fmi2GetFMUstate", snapshot)
+
+    def _set_fmu_state(self, state: Any) -> None:
+        if isinstance(state, _InvalidState):
+            raise self._refuse("fmi2SetFMUstate", state.reason)
+        if not (isinstance(state, dict) and state.get("tag") == _STATE_TAG
+                and state.get("model") == self.modelName):
+            raise self._refuse("fmi2SetFMUstate", f"not a {self.modelName} FMU state")
+
+        def restore() -> None:
+            # copy again: the host may set the same state several times
+            for name, value in copy.deepcopy(state["attributes"]).items():
+                setattr(self, name, value)
+            if self.fmi_mode == "stepping":
+                self.on_state_restored()
+        self._guarded("fmi2SetFMUstate", restore)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes) -> Any:
+        try:
+            value = pickle.loads(state)
+        except Exception as exc:  # noqa: BLE001 - reported by _set_fmu_state
+            return _InvalidState(f"the serialised FMU state cannot be read ({type(exc).__name__}: "
+                                 f"{exc})")
+        if not (isinstance(value, dict) and value.get("tag") == _STATE_TAG):
+            return _InvalidState("the bytes are not a serialised FMU state of this project")
+        return value
+
+    # ------------------------------------------------------------------------------------------
+    # modelDescription.xml
+    # ------------------------------------------------------------------------------------------
+
+    def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
+        root = super().to_xml(model_options if model_options is not None else {})
+        used = sorted(set(self._fmi_units.values()))
+        if used:
+            definitions = Element("UnitDefinitions")
+            for name in used:
+                unit = SubElement(definitions, "Unit", name=name)
+                if UNITS[name]:
+                    SubElement(unit, "BaseUnit", {k: str(v) for k, v in UNITS[name].items()})
+            # schema order: ModelExchange?, CoSimulation?, UnitDefinitions?, TypeDefinitions?, ...
+            root.insert(list(root).index(root.find("CoSimulation")) + 1, definitions)
+        for element in root.find("ModelVariables"):
+            unit = self._fmi_units.get(element.get("name"))
+            if unit is not None:
+                element.find("Real").set("unit", unit)
+        structure = root.find("ModelStructure")
+        outputs = structure.find("Outputs")
+        if outputs is not None:
+            for unknown in outputs:
+                unknown.set("dependencies", "")   # outputs change only inside do_step
+        initial = [str(i + 1) for i, v in enumerate(self.vars.values())
+                   if (v.causality == Fmi2Causality.output
+                       and v.initial in (None, Fmi2Initial.approx, Fmi2Initial.calculated))
+                   or v.causality == Fmi2Causality.calculatedParameter]
+        if initial:
+            unknowns = SubElement(structure, "InitialUnknowns")
+            for index in initial:
+                SubElement(unknowns, "Unknown", index=index, dependencies="")
+        return root
+
+
+# ----------------------------------------------------------------------------------------------
+# Checks and bundled-source helpers
+# ----------------------------------------------------------------------------------------------
+
+def require_finite(name: str, value: float, unit: str = "") -> float:
+    """``value`` as float if finite, else ValueError naming the variable."""
+    number = float(value)
+    if not math.isfinite(number):
+        suffix = f" {unit}" if unit else ""
+        raise ValueError(f"{name} = {value!r} is not finite (allowed: any finite number{suffix})")
+    return number
+
+
+def file_digests(root: Path, relative_paths: Iterable[str]) -> dict[str, str]:
+    """SHA-256 of each file under ``root`` (missing files map to "missing")."""
+    digests = {}
+    for rel in relative_paths:
+        path = root / rel
+        digests[rel] = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+    return digests
+
+
+def read_build_info(resources: str | Path | None) -> dict[str, Any] | None:
+    """The build record in an FMU's resources/ folder, or None outside an FMU."""
+    if not resources:
+        return None
+    path = Path(resources) / BUILD_INFO_FILE
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def shadowed_package_differences(resources: str | Path | None, package: Any) -> list[str]:
+    """Files of ``package`` (an imported module) that differ from this FMU's bundled copy.
+
+    All PythonFMU FMUs in a process share one interpreter and one ``sys.modules``: the first
+    ``import fmu_src`` wins, from the host's installation or from the first FMU's resources/.
+    An FMU built from different sources then runs with the other copy; this lists the files that
+    differ (empty if identical, if the package is the bundled copy or outside an FMU).
+    """
+    info = read_build_info(resources)
+    name = package.__name__
+    if info is None or name not in info.get("bundled", {}):
+        return []
+    loaded = Path(package.__file__).resolve().parent
+    if loaded == (Path(resources) / name).resolve():
+        return []
+    bundled = info["bundled"][name]
+    current = file_digests(loaded, bundled)
+    return sorted(rel for rel, digest in bundled.items() if current[rel] != digest)
+
+
+__all__ = [
+    "BUILD_INFO_FILE", "UNITS", "Boolean", "FmiCallbackError", "Integer", "Real", "SafeSlave",
+    "String", "file_digests", "read_build_info", "require_finite", "shadowed_package_differences",
+]
