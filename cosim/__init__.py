@@ -1,0 +1,1 @@
+"""The co-simulation master and every command a user runs: ``python -m cosim ...``."""

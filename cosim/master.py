@@ -1,0 +1,407 @@
+"""An fmpy co-simulation master for a plant FMU and an optional controller FMU.
+
+Outputs are wired to inputs of the same name. Each macro step of length h at t_k = k h
+(time from an integer counter, never accumulated):
+
+- Gauss-Seidel (default): read plant outputs y(t_k) -> set controller inputs -> controller
+  doStep -> read u_k -> set plant input -> plant doStep. This is sampled-data control with no
+  artificial delay.
+- Jacobi (as libcosim, fmpy.ssp, ecos): both FMUs step from the values exchanged at t_k, so the
+  plant sees the controller output of the previous step (one step of loop delay).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from cosim import exit_guard
+
+exit_guard.install()
+
+ORDERS = ("gauss-seidel", "jacobi")
+_STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class MasterError(RuntimeError):
+    """A co-simulation problem the user can act on (one clear line)."""
+
+
+@dataclass
+class LogRecord:
+    """One message an FMU sent through the FMI logger callback."""
+
+    instance: str
+    status: str
+    category: str
+    message: str
+
+
+class FmuComponent:
+    """One instantiated FMI 2.0 co-simulation FMU with name-based access to its variables."""
+
+    def __init__(self, path: Path, instance_name: str, log: list[LogRecord],
+                 echo: Callable[[LogRecord], None] | None = None) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise MasterError(f"FMU not found: {path}")
+        try:
+            self.model_description = read_model_description(str(path))
+        except Exception as exc:  # fmpy raises many kinds for a broken archive
+            raise MasterError(f"cannot read {path}: {exc}") from None
+        if self.model_description.fmiVersion != "2.0" or self.model_description.coSimulation is None:
+            raise MasterError(f"{path} is not an FMI 2.0 co-simulation FMU")
+        self.path = path
+        self.name = instance_name
+        self.variables = {v.name: v for v in self.model_description.modelVariables}
+        self.unzipdir = extract(str(path))
+        self._log = log
+        self._echo = echo
+        self._callbacks = self._make_callbacks()
+        self.fmu = FMU2Slave(guid=self.model_description.guid, unzipDirectory=self.unzipdir,
+                             modelIdentifier=self.model_description.coSimulation.modelIdentifier,
+                             instanceName=instance_name)
+        self.instantiated = False
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self.instantiated = True
+
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        from fmpy import calloc, free
+
+        def logger(_env, instance, status, category, message):
+            record = LogRecord((instance or b"").decode(errors="replace"),
+                               _STATUS_LABELS[status] if 0 <= status < 6 else str(status),
+                               (category or b"").decode(errors="replace"),
+                               (message or b"").decode(errors="replace"))
+            self._log.append(record)
+            if self._echo:
+                self._echo(record)
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from ctypes import byref
+
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(callbacks))
+        except Exception:  # noqa: BLE001 - the proxy only formats printf-style messages
+            pass
+        return callbacks
+
+    # ---------------------------------------------------------------- variables
+    def names(self, causality: str) -> list[str]:
+        return [v.name for v in self.model_description.modelVariables if v.causality == causality]
+
+    def value_references(self, names: Iterable[str]) -> list[int]:
+        return [self.variables[n].valueReference for n in names]
+
+    def set_values(self, values: dict[str, object]) -> None:
+        """Set variables by name, each with the setter of its FMI type."""
+        for name, value in values.items():
+            variable = self.variables[name]
+            vr = [variable.valueReference]
+            kind = variable.type
+            try:
+                if kind == "Real":
+                    self.fmu.setReal(vr, [float(value)])
+                elif kind in ("Integer", "Enumeration"):
+                    self.fmu.setInteger(vr, [int(value)])
+                elif kind == "Boolean":
+                    self.fmu.setBoolean(vr, [_to_bool(value)])
+                elif kind == "String":
+                    self.fmu.setString(vr, [str(value)])
+                else:
+                    raise MasterError(f"{self.name}.{name}: unsupported type {kind}")
+            except FMICallException as exc:
+                raise MasterError(f"{self.name}: setting {name} = {value!r} failed "
+                                  f"({_status(exc)}){self.last_error()}") from None
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        return self.fmu.getReal(vrs)
+
+    def last_error(self) -> str:
+        for record in reversed(self._log):
+            if record.instance == self.name and record.status in ("error", "fatal", "warning",
+                                                                  "discard"):
+                return ": " + record.message.strip().splitlines()[-1][:400]
+        return ""
+
+    def call(self, what: str, function: Callable, *args):
+        try:
+            return function(*args)
+        except FMICallException as exc:
+            raise MasterError(f"{self.name}.{what} returned {_status(exc)}{self.last_error()}") from None
+
+    def free(self) -> None:
+        if self.instantiated:
+            self.instantiated = False
+            try:
+                self.fmu.terminate()
+            except Exception:  # noqa: BLE001 - terminate after an error may fail; free anyway
+                pass
+            self.fmu.freeInstance()
+
+
+def _status(exc: FMICallException) -> str:
+    """fmpy's text for a failed call, e.g. "fmi2DoStep failed with status 3 (error)."."""
+    return str(exc).rstrip(".")
+
+
+def _to_bool(value: object) -> bool:
+    if isinstance(value, str):
+        lowered = value.strip().lower()
+        if lowered in ("1", "true", "yes", "on"):
+            return True
+        if lowered in ("0", "false", "no", "off"):
+            return False
+        raise MasterError(f"not a Boolean: {value!r}")
+    return bool(value)
+
+
+@dataclass
+class RunResult:
+    """What a co-simulation produced: columns by name (time first) and the run's figures."""
+
+    columns: dict[str, np.ndarray]
+    simulated_time: float
+    wall_time: float
+    log: list[LogRecord] = field(default_factory=list)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.simulated_time / self.wall_time if self.wall_time > 0 else math.inf
+
+
+class CoSimulation:
+    """A plant FMU and an optional controller FMU stepped together at a fixed step.
+
+    Args:
+        plant: path of the plant FMU.
+        controller: path of the controller FMU, or None to run the plant alone.
+        parameters: start values by variable name; each is set on every FMU that has a
+            parameter of that name (inputs too: an unconnected input keeps what is set here).
+        step: communication step h [s].
+        order: "gauss-seidel" or "jacobi".
+        copy_shared: copy each plant parameter to the controller parameter of the same name
+            (the NMPC's inner model gets the plant's muscle and body), unless set explicitly.
+        ignore_missing: skip (and list in ``ignored_parameters``) start values that no FMU has,
+            instead of failing: a user's own FMU need not have every parameter of ours.
+    """
+
+    def __init__(self, plant: Path, controller: Path | None = None,
+                 parameters: dict[str, object] | None = None, step: float = 1e-3,
+                 order: str = "gauss-seidel", copy_shared: bool = True,
+                 ignore_missing: bool = False,
+                 echo_log: Callable[[LogRecord], None] | None = None) -> None:
+        if order not in ORDERS:
+            raise MasterError(f"order = {order!r} is unknown (allowed: {', '.join(ORDERS)})")
+        if not (math.isfinite(step) and step > 0):
+            raise MasterError(f"step = {step!r} is out of range (allowed: > 0 s)")
+        self.step = step
+        self.order = order
+        self.log: list[LogRecord] = []
+        self.components: list[FmuComponent] = []
+        try:
+            self.plant = self._add(plant, "plant", echo_log)
+            self.controller = self._add(controller, "controller", echo_log) if controller else None
+            self._wire()
+            self._initialise(dict(parameters or {}), copy_shared, ignore_missing)
+        except BaseException:
+            self.close()
+            raise
+
+    def _add(self, path: Path, name: str, echo) -> FmuComponent:
+        component = FmuComponent(Path(path), name, self.log, echo)
+        self.components.append(component)
+        return component
+
+    # ---------------------------------------------------------------- wiring
+    def _wire(self) -> None:
+        plant_outputs = self.plant.names("output")
+        self.plant_output_names = plant_outputs
+        self.plant_output_vrs = self.plant.value_references(plant_outputs)
+        if self.controller is None:
+            self.to_controller: list[tuple[int, int]] = []
+            self.to_plant: list[tuple[int, int]] = []
+            self.controller_output_names: list[str] = []
+            self.controller_output_vrs: list[int] = []
+            return
+        controller_inputs = self.controller.names("input")
+        missing = [n for n in controller_inputs if n not in self.plant.variables
+                   or self.plant.variables[n].causality != "output"]
+        if missing:
+            raise MasterError("cannot connect controller inputs " + ", ".join(missing)
+                              + f": the plant ({self.plant.path.name}) has no output of that name")
+        controller_outputs = self.controller.names("output")
+        plant_inputs = self.plant.names("input")
+        fed = [n for n in plant_inputs if n in controller_outputs]
+        if not fed:
+            raise MasterError(
+                f"cannot connect: no controller output matches a plant input (plant inputs: "
+                f"{', '.join(plant_inputs) or 'none'}; controller outputs: "
+                f"{', '.join(controller_outputs) or 'none'})")
+        for name in controller_inputs + fed:
+            a = self.plant.variables[name]
+            b = self.controller.variables[name]
+            if a.type != "Real" or b.type != "Real":
+                raise MasterError(f"cannot connect {name}: only Real connections are supported "
+                                  f"(plant {a.type}, controller {b.type})")
+        self.connected_inputs = controller_inputs
+        self.fed_plant_inputs = fed
+        self.to_controller_index = [plant_outputs.index(n) for n in controller_inputs]
+        self.to_controller_dst = self.controller.value_references(controller_inputs)
+        self.to_plant_src = self.controller.value_references(fed)
+        self.to_plant_dst = self.plant.value_references(fed)
+        self.controller_output_names = controller_outputs
+        self.controller_output_vrs = self.controller.value_references(controller_outputs)
+
+    # ---------------------------------------------------------------- start values
+    def _initialise(self, parameters: dict[str, object], copy_shared: bool,
+                    ignore_missing: bool) -> None:
+        unknown = [n for n in parameters if not any(n in c.variables for c in self.components)]
+        self.ignored_parameters = unknown if ignore_missing else []
+        if unknown and not ignore_missing:
+            raise MasterError("no FMU has a variable named " + ", ".join(unknown))
+        for name in unknown:
+            del parameters[name]
+        settable = ("parameter", "input")
+        for component in self.components:
+            component.call("setupExperiment", component.fmu.setupExperiment, None, 0.0)
+        for component in self.components:
+            own = {n: v for n, v in parameters.items()
+                   if n in component.variables and component.variables[n].causality in settable}
+            component.set_values(own)
+        if copy_shared and self.controller is not None:
+            shared = {}
+            for name, variable in self.controller.variables.items():
+                if variable.causality != "parameter" or name in parameters:
+                    continue
+                source = self.plant.variables.get(name)
+                if source is None or source.causality != "parameter" or source.type != variable.type:
+                    continue
+                shared[name] = self._read(self.plant, source)
+            self.controller.set_values(shared)
+            self.copied_parameters = sorted(shared)
+        else:
+            self.copied_parameters = []
+        for component in self.components:
+            component.call("enterInitializationMode", component.fmu.enterInitializationMode)
+        for component in self.components:
+            component.call("exitInitializationMode", component.fmu.exitInitializationMode)
+
+    @staticmethod
+    def _read(component: FmuComponent, variable) -> object:
+        vr = [variable.valueReference]
+        if variable.type == "Real":
+            return component.fmu.getReal(vr)[0]
+        if variable.type in ("Integer", "Enumeration"):
+            return component.fmu.getInteger(vr)[0]
+        if variable.type == "Boolean":
+            return bool(component.fmu.getBoolean(vr)[0])
+        value = component.fmu.getString(vr)[0]
+        return value.decode() if isinstance(value, bytes) else value
+
+    # ---------------------------------------------------------------- stepping
+    @property
+    def column_names(self) -> list[str]:
+        return ["time", *self.plant_output_names, *self.controller_output_names]
+
+    def run(self, duration: float, csv_path: Path | None = None,
+            progress: Callable[[int], None] | None = None,
+            extra_columns: dict[str, np.ndarray] | None = None) -> RunResult:
+        """Step until ``duration`` and return every output at every communication point.
+
+        Rows are written to ``csv_path`` as the run goes (flushed every 100 steps), so a run that
+        fails keeps what it computed. ``extra_columns`` (same length as the run + 1) are appended
+        to each row, e.g. the unassisted run beside the assisted one.
+        """
+        n = int(round(duration / self.step))
+        if n < 1 or not math.isclose(n * self.step, duration, rel_tol=1e-9, abs_tol=1e-12):
+            raise MasterError(f"duration = {duration!r} is not a positive multiple of the "
+                              f"step {self.step!r} s")
+        names = self.column_names
+        extra = extra_columns or {}
+        for key, column in extra.items():
+            if len(column) != n + 1:
+                raise MasterError(f"extra column {key} has {len(column)} rows, expected {n + 1}")
+        data = np.full((n + 1, len(names)), np.nan)
+        h = self.step
+        plant, controller = self.plant, self.controller
+        writer = None
+        handle = open(csv_path, "w", newline="") if csv_path else None  # noqa: SIM115
+        start = time.perf_counter()
+        try:
+            if handle:
+                writer = csv.writer(handle)
+                writer.writerow([*names, *extra])
+            u_prev = None
+            for k in range(n + 1):
+                t = k * h
+                y = plant.get_real(self.plant_output_vrs)
+                if controller is not None:
+                    if k < n:
+                        if self.order == "jacobi" and u_prev is None:
+                            u_prev = controller.get_real(self.to_plant_src)  # initial outputs
+                        controller.fmu.setReal(self.to_controller_dst,
+                                               [y[i] for i in self.to_controller_index])
+                        if self.order == "gauss-seidel":
+                            controller.call(f"doStep at t = {t:.6f} s", controller.fmu.doStep, t, h)
+                            u = controller.get_real(self.to_plant_src)
+                            plant.fmu.setReal(self.to_plant_dst, u)
+                        else:
+                            plant.fmu.setReal(self.to_plant_dst, u_prev)
+                            controller.call(f"doStep at t = {t:.6f} s", controller.fmu.doStep, t, h)
+                            u_prev = controller.get_real(self.to_plant_src)
+                    c = controller.get_real(self.controller_output_vrs)
+                else:
+                    c = []
+                data[k, 0] = t
+                data[k, 1:1 + len(y)] = y
+                data[k, 1 + len(y):] = c
+                if writer:
+                    writer.writerow([repr(float(v)) for v in data[k]]
+                                    + [repr(float(col[k])) for col in extra.values()])
+                    if k % 100 == 0:
+                        handle.flush()
+                if k < n:
+                    plant.call(f"doStep at t = {t:.6f} s", plant.fmu.doStep, t, h)
+                if progress:
+                    progress(k)
+        finally:
+            wall = time.perf_counter() - start
+            if handle:
+                handle.close()
+        columns = {name: data[:, i] for i, name in enumerate(names)}
+        return RunResult(columns, n * h, wall, list(self.log))
+
+    def close(self) -> None:
+        for component in reversed(self.components):
+            try:
+                component.free()
+            except Exception:  # noqa: BLE001 - freeing must not hide the original error
+                pass
+        self.components = []
+
+    def __enter__(self) -> CoSimulation:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
