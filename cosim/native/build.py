@@ -1,0 +1,229 @@
+"""Building the native (Python-free) FMUs: generate C with CasADi, compile, pack.
+
+``build_native_fmus(dest)`` writes ``dest/MtuLegPlantNative.fmu`` (and, where the controller
+package provides it, ``dest/TendonForceNmpcNative.fmu``). Each FMU:
+
+- ``modelDescription.xml`` from the pythonfmu twin's variable table (:mod:`cosim.native.variables`);
+- ``sources/``: the hand-written adapter and model (``cosim/native/c``), the CasADi-generated C,
+  the generated ``config.h`` and ``buildDescription.xml``;
+- ``binaries/linux64/<id>.so`` compiled from exactly those sources with the system compiler
+  (``gcc -O2 -fPIC -shared``, FMI headers from the installed fmpy package);
+- ``resources/build_info.json``: the digest of every input (sources, CasADi and fmpy versions,
+  compiler and flags). An FMU whose digest matches is not rebuilt; finished FMUs are cached
+  outside the repository (:func:`native_cache_dir`), the generated C is written under
+  ``<dest>/../native/<id>/`` (``build/native/...`` for the default ``build/fmus``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import uuid
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+C_DIR = PACKAGE_DIR / "c"
+ROOT = PACKAGE_DIR.parents[1]
+DEFAULT_DEST = Path("build/fmus")
+PLANT_ID = "MtuLegPlantNative"
+CONTROLLER_ID = "TendonForceNmpcNative"
+BUILD_INFO = "build_info.json"
+#: Bump when the build changes in a way the digest cannot see.
+BUILD_REVISION = "1"
+CC = os.environ.get("CC", "gcc")
+CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
+          "-Wno-unused-variable", "-Wno-unused-function", "-Wno-unused-parameter")
+PLATFORM = "linux64"
+
+
+class NativeBuildError(RuntimeError):
+    """Generating, compiling or packing a native FMU failed (the message says why)."""
+
+
+def fmi_headers_dir() -> Path:
+    """The FMI 2.0 headers shipped with the installed fmpy package."""
+    import fmpy
+
+    path = Path(fmpy.__file__).resolve().parent / "c-code"
+    if not (path / "fmi2Functions.h").is_file():
+        raise NativeBuildError(f"fmpy has no FMI 2.0 headers in {path}")
+    return path
+
+
+def native_cache_dir() -> Path:
+    """Finished native FMUs by digest: ``$TENDON_FORCE_NMPC_CACHE/native``, else
+    ``$XDG_CACHE_HOME/tendon-force-nmpc/native``, else ``~/.cache/tendon-force-nmpc/native``."""
+    base = os.environ.get("TENDON_FORCE_NMPC_CACHE")
+    if base:
+        return Path(base) / "native"
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return Path(xdg or Path.home() / ".cache") / "tendon-force-nmpc" / "native"
+
+
+def compiler_version() -> str:
+    try:
+        out = subprocess.run([CC, "--version"], capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise NativeBuildError(f"no C compiler: {CC} --version failed ({exc})") from None
+    return out.stdout.splitlines()[0].strip()
+
+
+def input_digest(extra_files: list[Path], extra: dict | None = None) -> str:
+    """SHA-256 over the native package, the model sources, versions and compiler flags."""
+    import fmpy
+
+    files = sorted(C_DIR.glob("*.[ch]")) + sorted(PACKAGE_DIR.glob("*.py"))
+    files += sorted(fmi_headers_dir().glob("fmi2*.h"))
+    files += [Path(p).resolve() for p in extra_files]
+    record = {"files": {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files},
+              "casadi": ca.__version__, "fmpy": fmpy.__version__, "cc": compiler_version(),
+              "flags": list(CFLAGS), "revision": BUILD_REVISION, "python": sys.version_info[:2],
+              "extra": extra or {}}
+    return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def python_sources(*packages: str) -> list[Path]:
+    """The .py files of project packages (their code generates the C)."""
+    files: list[Path] = []
+    for name in packages:
+        folder = ROOT / name
+        files += [p for p in sorted(folder.rglob("*.py")) if "__pycache__" not in p.parts]
+    return files
+
+
+@dataclass
+class NativeSources:
+    """Everything that goes into ``sources/`` of one FMU (name -> text), and the compile list."""
+
+    files: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def c_files(self) -> list[str]:
+        return [n for n in self.files if n.endswith(".c")]
+
+
+def compile_library(source_dir: Path, c_files: list[str], output: Path) -> None:
+    """``gcc -O2 -fPIC -shared`` the C files of ``source_dir`` into ``output`` (no libpython)."""
+    cmd = [CC, *CFLAGS, f"-I{source_dir}", f"-I{fmi_headers_dir()}",
+           *[str(source_dir / n) for n in c_files], "-o", str(output), "-lm"]
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        raise NativeBuildError(f"compiling {output.name} failed:\n{' '.join(cmd)}\n"
+                               f"{result.stderr[-4000:]}")
+
+
+def read_build_info(fmu: Path) -> dict | None:
+    try:
+        with zipfile.ZipFile(fmu) as archive:
+            return json.loads(archive.read(f"resources/{BUILD_INFO}").decode("utf-8"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
+        return None
+
+
+def _pack(fmu: Path, model_description: str, sources: dict[str, str], library: Path,
+          identifier: str, info: dict, documentation: str) -> None:
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("modelDescription.xml", model_description)
+        archive.write(library, f"binaries/{PLATFORM}/{identifier}.so")
+        for name, text in sources.items():
+            archive.writestr(f"sources/{name}", text)
+        archive.writestr(f"resources/{BUILD_INFO}", json.dumps(info, indent=1, sort_keys=True))
+        archive.writestr("documentation/index.html", documentation)
+
+
+@dataclass
+class NativeFmuSpec:
+    """How to make one native FMU.
+
+    ``generate(stage, guid) -> (model_description, sources, documentation)`` writes nothing
+    itself; it returns the texts (the CasADi C included).
+    """
+
+    identifier: str
+    generate: Callable[[Path, str], tuple[str, dict[str, str], str]]
+    digest_files: list[Path]
+    digest_extra: dict = field(default_factory=dict)
+
+
+def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Path:
+    """Build (or reuse from ``dest`` or the cache) the FMU of ``spec`` into ``dest``."""
+    dest = Path(dest)
+    target = dest / f"{spec.identifier}.fmu"
+    digest = input_digest(spec.digest_files, spec.digest_extra)
+    if not force:
+        info = read_build_info(target) if target.is_file() else None
+        if info is not None and info.get("digest") == digest:
+            return target
+        cached = native_cache_dir() / digest / target.name
+        if cached.is_file():
+            dest.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(cached, target)
+            return target
+    guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"tendon-force-nmpc/{spec.identifier}/{digest}")) + "}"
+    stage = dest.resolve().parent / "native" / spec.identifier
+    if stage.exists():
+        shutil.rmtree(stage)
+    (stage / "sources").mkdir(parents=True)
+    model_description, sources, documentation = spec.generate(stage / "sources", guid)
+    for name, text in sources.items():
+        (stage / "sources" / name).write_text(text, encoding="utf-8")
+    (stage / "modelDescription.xml").write_text(model_description, encoding="utf-8")
+    library = stage / f"{spec.identifier}.so"
+    compile_library(stage / "sources", [n for n in sources if n.endswith(".c")], library)
+    info = {"digest": digest, "guid": guid, "casadi": ca.__version__, "cc": compiler_version(),
+            "flags": list(CFLAGS), "identifier": spec.identifier}
+    cache = native_cache_dir() / digest
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=cache, suffix=".fmu.part", delete=False) as handle:
+        part = Path(handle.name)
+    try:
+        _pack(part, model_description, sources, library, spec.identifier, info, documentation)
+        os.replace(part, cache / target.name)
+    finally:
+        part.unlink(missing_ok=True)
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(cache / target.name, target)
+    return target
+
+
+def native_specs() -> dict[str, Callable[[], NativeFmuSpec]]:
+    """Native FMU name -> spec factory (the controller only if its modules exist)."""
+    from cosim.native import plant_fmu
+
+    specs: dict[str, Callable[[], NativeFmuSpec]] = {PLANT_ID: plant_fmu.spec}
+    try:
+        from cosim.native import nmpc_fmu
+    except ImportError:
+        return specs
+    if nmpc_fmu.available():
+        specs[CONTROLLER_ID] = nmpc_fmu.spec
+    return specs
+
+
+def build_native_fmus(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
+    """Build every native FMU into ``dest`` (only stale ones unless ``force``)."""
+    return [build_native_fmu(factory(), Path(dest), force) for factory in native_specs().values()]
+
+
+def build_native_plant_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
+    """``dest/MtuLegPlantNative.fmu`` (builder signature of ``cosim.build.FMU_BUILDERS``)."""
+    from cosim.native import plant_fmu
+
+    return build_native_fmu(plant_fmu.spec(), Path(dest), force)
+
+
+def build_native_controller_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
+    """``dest/TendonForceNmpcNative.fmu`` (builder signature of ``cosim.build.FMU_BUILDERS``)."""
+    from cosim.native import nmpc_fmu
+
+    return build_native_fmu(nmpc_fmu.spec(), Path(dest), force)

@@ -1,0 +1,163 @@
+/*
+ * mtu_leg_plant_model.c - the hopping MTU-leg plant behind fmi2_cs.c (native twin of
+ * fmu_src/mtu_leg_plant.py).
+ *
+ * The numerics are CasADi-generated from the library's expressions (mtu_leg_plant_casadi.c, see
+ * cosim/native/plant.py): one RK4 sub-step per contraction model, the tendon force of the state
+ * and the standing equilibrium, all with the muscle/body/activation parameters as inputs. This
+ * file adds what the pythonfmu plant does around them: the excitation pulse train (as
+ * fmu_src.activation.PulseTrain, sampled at the step start and held), ceil(h / 0.1 ms) RK4
+ * sub-steps per communication step, the step refusal on non-finite states, and the outputs.
+ */
+#include <math.h>
+#include <string.h>
+
+#include "model.h"
+#include "config.h"
+#include "mtu_leg_plant_casadi.h"
+
+typedef int (*StepFunction)(const casadi_real **arg, casadi_real **res, casadi_int *iw,
+                            casadi_real *w, int mem);
+
+static const char *const MODEL_NAMES[PLANT_N_MODELS] = PLANT_MODEL_NAMES;
+static const StepFunction MODEL_STEPS[PLANT_N_MODELS] = PLANT_MODEL_STEPS;
+static const int PARAMETER_VRS[PLANT_N_PARAMETERS] = PLANT_PARAMETER_VRS;
+
+typedef struct {
+    double x[4];                    /* [fiber_length, mtu_length, mtu_velocity, activation] */
+    double p[PLANT_N_PARAMETERS];   /* the generated Functions' parameter vector */
+    int model;                      /* index into MODEL_STEPS */
+} PlantData;
+
+const size_t MODEL_DATA_SIZE = sizeof(PlantData);
+
+/* fmu_src.activation.PulseTrain.__call__ */
+static double pulse_train(double time, double frequency, double duty_cycle, double amplitude,
+                          double onset) {
+    double period, phase;
+    if (time < onset) return 0.0;
+    period = 1.0 / frequency;
+    phase = fmod(time - onset, period);
+    if (period - phase < 1e-12) phase = 0.0; /* k * period is always "on" */
+    return phase < duty_cycle * period - 1e-12 ? amplitude : 0.0;
+}
+
+static double excitation_at(const ModelContext *ctx, double time) {
+    const double *v = ctx->values;
+    if (v[VR_USE_EXTERNAL_EXCITATION] != 0.0) return v[VR_EXCITATION_INPUT];
+    return pulse_train(time, v[VR_HOP_FREQUENCY], v[VR_DUTY_CYCLE], v[VR_EXCITATION_AMPLITUDE],
+                       v[VR_EXCITATION_ONSET]);
+}
+
+static int tendon_force(const PlantData *d, const double *x, double *force) {
+    const casadi_real *arg[2] = {x, d->p};
+    casadi_real *res[1] = {force};
+    casadi_int iw[PLANT_SZ_IW + 1];
+    casadi_real w[PLANT_SZ_W + 1];
+    return mtu_leg_tendon_force(arg, res, iw, w, 0);
+}
+
+static void update_outputs(ModelContext *ctx, double time) {
+    PlantData *d = (PlantData *)ctx->data;
+    double *v = ctx->values;
+    double force = NAN;
+    tendon_force(d, d->x, &force);
+    v[VR_FIBER_LENGTH] = d->x[0];
+    v[VR_MTU_LENGTH] = d->x[1];
+    v[VR_MTU_VELOCITY] = d->x[2];
+    v[VR_ACTIVATION] = d->x[3];
+    v[VR_TENDON_FORCE] = force;
+    v[VR_EXCITATION] = excitation_at(ctx, time);
+}
+
+int model_check_parameters(const ModelContext *ctx) {
+    const char *model = ctx->strings[VR_CONTRACTION_MODEL];
+    for (int i = 0; i < PLANT_N_MODELS; ++i)
+        if (strcmp(model, MODEL_NAMES[i]) == 0) return MODEL_OK;
+    model_log(ctx, 1, "contraction_model = '%s' is not supported by the native plant", model);
+    return MODEL_ERROR;
+}
+
+int model_initialize(ModelContext *ctx, double start_time) {
+    PlantData *d = (PlantData *)ctx->data;
+    const char *model = ctx->strings[VR_CONTRACTION_MODEL];
+    double x0[4], ok = 0.0;
+    const casadi_real *arg[1];
+    casadi_real *res[2];
+    casadi_int iw[PLANT_SZ_IW + 1];
+    casadi_real w[PLANT_SZ_W + 1];
+    memset(d, 0, sizeof *d);
+    for (int i = 0; i < PLANT_N_PARAMETERS; ++i) d->p[i] = ctx->values[PARAMETER_VRS[i]];
+    d->model = -1;
+    for (int i = 0; i < PLANT_N_MODELS; ++i)
+        if (strcmp(model, MODEL_NAMES[i]) == 0) d->model = i;
+    if (d->model < 0) return MODEL_ERROR;
+    arg[0] = d->p;
+    res[0] = x0;
+    res[1] = &ok;
+    if (mtu_leg_standing(arg, res, iw, w, 0) != 0 || ok == 0.0) {
+        model_log(ctx, 1, "no passive standing equilibrium for body_weight = %.17g N, "
+                  "max_isometric_force = %.17g N, optimal_fiber_length = %.17g m, "
+                  "pennation_angle = %.17g rad, damping = %.17g (the fibre-velocity root is not "
+                  "bracketed in (max(1.0001 w, 0.3 l_opt), 2 l_opt))", ctx->values[VR_BODY_WEIGHT],
+                  ctx->values[VR_MAX_ISOMETRIC_FORCE], ctx->values[VR_OPTIMAL_FIBER_LENGTH],
+                  ctx->values[VR_PENNATION_ANGLE], ctx->values[VR_DAMPING]);
+        return MODEL_ERROR;
+    }
+    memcpy(d->x, x0, sizeof x0);
+    update_outputs(ctx, start_time);
+    return MODEL_OK;
+}
+
+int model_do_step(ModelContext *ctx, double time, double step) {
+    PlantData *d = (PlantData *)ctx->data;
+    const double *v = ctx->values;
+    double actuator_force = v[VR_ACTUATOR_FORCE];
+    double excitation = excitation_at(ctx, time); /* zero-order hold from the step start */
+    double x[4], x_next[4], h;
+    int substeps;
+    const casadi_real *arg[5];
+    casadi_real *res[1];
+    casadi_int iw[PLANT_SZ_IW + 1];
+    casadi_real w[PLANT_SZ_W + 1];
+    if (!isfinite(actuator_force)) {
+        model_log(ctx, 1, "actuator_force = %.17g is not finite (allowed: any finite number N)",
+                  actuator_force);
+        return MODEL_DISCARD;
+    }
+    if (!(excitation >= 0.0 && excitation <= 1.0)) {
+        model_log(ctx, 1, "excitation_input = %.17g is out of range (allowed: [0, 1])", excitation);
+        return MODEL_DISCARD;
+    }
+    /* fmu_src.mtu_leg_plant.substeps_for */
+    substeps = (int)ceil(step / PLANT_MAX_SUBSTEP - 1e-9);
+    if (substeps < 1) substeps = 1;
+    h = step / substeps;
+    memcpy(x, d->x, sizeof x);
+    arg[0] = x;
+    arg[1] = &actuator_force;
+    arg[2] = &excitation;
+    arg[3] = d->p;
+    arg[4] = &h;
+    res[0] = x_next;
+    for (int k = 0; k < substeps; ++k) {
+        if (MODEL_STEPS[d->model](arg, res, iw, w, 0) != 0) return MODEL_ERROR;
+        memcpy(x, x_next, sizeof x);
+    }
+    for (int i = 0; i < 4; ++i) {
+        if (!isfinite(x[i])) {
+            model_log(ctx, 1, "the %s model's state became non-finite (%.6g, %.6g, %.6g, %.6g) at "
+                      "activation %.3g; the undamped model is singular near zero activation",
+                      MODEL_NAMES[d->model], x[0], x[1], x[2], x[3], d->x[3]);
+            return MODEL_DISCARD;
+        }
+    }
+    memcpy(d->x, x, sizeof x); /* commit only a good step */
+    update_outputs(ctx, time + step);
+    return MODEL_OK;
+}
+
+int model_parameters_changed(ModelContext *ctx) {
+    (void)ctx; /* every plant parameter is fixed: the adapter refuses changes after init */
+    return MODEL_OK;
+}
