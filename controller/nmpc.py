@@ -1,0 +1,292 @@
+"""The NMPC controller object used by the controller FMU and by Python closed loops.
+
+``NmpcController.step(measurement)`` maps one sample of the measured state
+[tendon_force N, mtu_length m, mtu_velocity m/s, activation 1, excitation 1] to the actuator force
+[N] for the next sample period, with the solve time, a status and the predicted peak tendon force.
+
+Safety: the returned force is always finite and within [0, u_max]. If the measurement is not
+finite, the solver fails, or a real-time solve overruns the deadline, the controller applies the
+previous plan shifted by one step (0 N once it is used up or if there is none) and counts the event.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
+
+import numpy as np
+
+from controller.formulation import (
+    Formulation,
+    FormulationSettings,
+    RuntimeParameters,
+    sanitize_measurement,
+)
+from controller.solvers import Backend, make_backend
+from fmu_src import hopping, leg
+from fmu_src.activation import PulseTrain
+from fmu_src.hopping import Trajectory
+from fmu_src.leg import HoppingParameters
+
+
+class StepStatus(IntEnum):
+    """Outcome of one controller step (the FMU's ``solver_status``)."""
+
+    OK = 0              #: a fresh solution was applied
+    SOLVER_FAILURE = 1  #: the solver failed or returned non-finite values: previous plan applied
+    DEADLINE_MISS = 2   #: the solve took longer than the deadline: previous plan applied
+    INVALID_INPUT = 3   #: the measurement was not finite: previous plan applied, no solve
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step produced.
+
+    Attributes:
+        actuator_force: force to apply over the next sample period [N], finite, in [0, u_max].
+        solve_time: wall time of parameter packing, solve and read-out [s] (0 without a solve).
+        status: see :class:`StepStatus`.
+        predicted_peak_tendon_force: max predicted F_T over the horizon of the plan in use [N].
+    """
+
+    actuator_force: float
+    solve_time: float
+    status: StepStatus
+    predicted_peak_tendon_force: float
+
+
+@dataclass
+class ControllerStats:
+    """Counters since construction or :meth:`NmpcController.reset`.
+
+    Attributes:
+        steps: calls of ``step``.
+        solves: solver calls.
+        failures: solver failures (non-success or non-finite result).
+        deadline_misses: solves slower than the deadline (real-time back-ends only).
+        invalid_inputs: steps with a non-finite measurement.
+        fallbacks: steps that applied the previous plan (failures + misses + invalid inputs).
+        solve_times: wall time of every solve [s].
+    """
+
+    steps: int = 0
+    solves: int = 0
+    failures: int = 0
+    deadline_misses: int = 0
+    invalid_inputs: int = 0
+    fallbacks: int = 0
+    solve_times: list[float] = field(default_factory=list)
+
+    def solve_time_summary_us(self) -> dict[str, float]:
+        """{"median", "p99", "max"} of the solve times [us] (NaN if there were none)."""
+        if not self.solve_times:
+            return {"median": math.nan, "p99": math.nan, "max": math.nan}
+        t = np.asarray(self.solve_times) * 1e6
+        return {"median": float(np.median(t)), "p99": float(np.percentile(t, 99)),
+                "max": float(t.max())}
+
+
+class NmpcController:
+    """Tendon-force NMPC: one formulation, one solver back-end, a plan and its fallback.
+
+    Args:
+        settings: structural settings of the NLP (horizon, sample time, inner model, activation
+            prediction); rebuilding is needed to change them.
+        runtime: threshold, actuator limit, weights and penalties (changeable with
+            :meth:`set_runtime`).
+        solver: back-end name, ``"rti"`` (default) or ``"ipopt"``.
+        solver_options: keyword options of the back-end (see :mod:`controller.solvers`).
+        deadline: solve-time budget [s] (default 1 ms); None disables it. It is enforced on
+            real-time back-ends only: the ``ipopt`` reference is never cut off, its times are
+            only reported.
+        record_solve_times: keep every solve time in :attr:`stats` (off for long FMU runs).
+        warm_up: run one throw-away solve at construction, so that the first real solve does
+            not pay for page faults and cold caches.
+    """
+
+    def __init__(self, settings: FormulationSettings | None = None,
+                 runtime: RuntimeParameters | None = None, solver: str = "rti",
+                 solver_options: dict | None = None, deadline: float | None = 1e-3,
+                 record_solve_times: bool = True, warm_up: bool = True) -> None:
+        self.formulation = Formulation(settings)
+        self.settings = self.formulation.settings
+        self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))
+        self.deadline = deadline
+        self.runtime = runtime or RuntimeParameters()
+        self.backend.set_actuator_force_max(self.runtime.actuator_force_max)
+        n = self.settings.horizon_steps
+        self._measurement = np.zeros(5)
+        self._plan = np.zeros(n)                 # accepted actuator plan u_0..u_{N-1} [N]
+        self._plan_force = np.zeros(n)           # its predicted F_T at nodes 1..N [N]
+        self._plan_age = n                       # steps since the plan was computed (n: none)
+        self._previous_force = 0.0
+        self.record_solve_times = record_solve_times
+        self.stats = ControllerStats()
+        if warm_up:
+            self._warm_up()
+
+    def _warm_up(self) -> None:
+        standing = leg.standing_state(self.settings.model)
+        force_state = leg.fiber_state_to_force_state(standing, self.settings.model)
+        self.step(np.append(force_state, 0.0))
+        self.reset()
+
+    # ---------------------------------------------------------------------------------------------
+    def set_runtime(self, runtime: RuntimeParameters) -> None:
+        """Change threshold, actuator limit, weights or penalties (no rebuild)."""
+        self.runtime = runtime
+        self.backend.set_actuator_force_max(runtime.actuator_force_max)
+
+    def update_runtime(self, **changes: float) -> None:
+        """:meth:`set_runtime` with some fields of the current values changed (validated)."""
+        self.set_runtime(replace(self.runtime, **changes))
+
+    def reset(self) -> None:
+        """Forget the plan, the warm start, the previous force and the statistics."""
+        self.backend.forget()
+        self._plan[:] = 0.0
+        self._plan_age = self.settings.horizon_steps
+        self._previous_force = 0.0
+        self.stats = ControllerStats()
+
+    def close(self) -> None:
+        """Release the solver."""
+        self.backend.close()
+
+    # ---------------------------------------------------------------------------------------------
+    def _fallback(self, status: StepStatus, solve_time: float, measured_force: float) -> StepResult:
+        """The previous plan shifted by one step, or 0 N once it is used up."""
+        self.stats.fallbacks += 1
+        self._plan_age += 1
+        n = self.settings.horizon_steps
+        if self._plan_age < n:
+            force = float(self._plan[self._plan_age])
+            peak = float(np.max(self._plan_force[self._plan_age:]))
+        else:
+            force = 0.0
+            peak = measured_force if math.isfinite(measured_force) else 0.0
+        return self._finish(force, solve_time, status, peak)
+
+    def _finish(self, force: float, solve_time: float, status: StepStatus, peak: float) -> StepResult:
+        u_max = self.runtime.actuator_force_max
+        if not math.isfinite(force):
+            force = 0.0
+        force = min(max(force, 0.0), u_max)
+        self._previous_force = force
+        return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)
+
+    def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
+        """One sample: measurement [F_T N, L_MT m, V_MT m/s, a 1, e 1] -> actuator force [N]."""
+        self.stats.steps += 1
+        m = self._measurement
+        try:
+            m[:] = measurement
+        except (TypeError, ValueError):
+            m[:] = np.nan
+        if not np.all(np.isfinite(m)):
+            self.stats.invalid_inputs += 1
+            self.backend.forget()   # the warm start no longer matches the state
+            return self._fallback(StepStatus.INVALID_INPUT, 0.0, float("nan"))
+        sanitize_measurement(m, self.settings.min_tendon_force, out=m)
+
+        backend = self.backend
+        gc_enabled = gc.isenabled()
+        gc.disable()   # no collector pause inside the timed region (cheap flag, restored below)
+        try:
+            start = time.perf_counter()
+            self.formulation.parameter_vector(m, self._previous_force, self.runtime, out=backend.p)
+            backend.warm_start()
+            backend.x0[self.formulation.layout.state[0]] = self.formulation.scale_state(backend.p[0:5])
+            ok = backend.solve()
+            u0 = float(backend.x[self.formulation.layout.control[0]]) * self.settings.actuator_force_scale
+            solve_time = time.perf_counter() - start
+        finally:
+            if gc_enabled:
+                gc.enable()
+        self.stats.solves += 1
+        if self.record_solve_times:
+            self.stats.solve_times.append(solve_time)
+        if not ok:
+            self.stats.failures += 1
+            backend.forget()
+            return self._fallback(StepStatus.SOLVER_FAILURE, solve_time, m[0])
+        # keep the new plan even when it is late: it is the freshest for later fallbacks
+        plan = self.formulation.controls(backend.x)
+        forces = self.formulation.predicted_states(backend.x)[1:, 0]
+        late = (self.deadline is not None and backend.real_time and solve_time > self.deadline)
+        if late:
+            self.stats.deadline_misses += 1
+            result = self._fallback(StepStatus.DEADLINE_MISS, solve_time, m[0])
+        self._plan[:] = plan
+        self._plan_force[:] = forces
+        self._plan_age = 0
+        if late:
+            return result
+        return self._finish(u0, solve_time, StepStatus.OK, float(np.max(forces)))
+
+    def snapshot(self) -> dict:
+        """Copies of everything that evolves from step to step (plan, warm start, counters),
+        for FMU get/set state; see :meth:`restore`."""
+        b = self.backend
+        return {"plan": self._plan.copy(), "plan_force": self._plan_force.copy(),
+                "plan_age": self._plan_age, "previous_force": self._previous_force,
+                "x": b.x.copy(), "lam_x": b.lam_x.copy(), "lam_g": b.lam_g.copy(),
+                "has_solution": b.has_solution, "runtime": self.runtime,
+                "stats": replace(self.stats, solve_times=list(self.stats.solve_times))}
+
+    def restore(self, state: dict) -> None:
+        """Return to a :meth:`snapshot` of a controller with the same settings."""
+        b = self.backend
+        self._plan[:] = state["plan"]
+        self._plan_force[:] = state["plan_force"]
+        self._plan_age = int(state["plan_age"])
+        self._previous_force = float(state["previous_force"])
+        b.x[:] = state["x"]      # in place: the compiled solver points at these buffers
+        b.lam_x[:] = state["lam_x"]
+        b.lam_g[:] = state["lam_g"]
+        b.has_solution = bool(state["has_solution"])
+        self.set_runtime(state["runtime"])
+        s = state["stats"]
+        self.stats = replace(s, solve_times=list(s.solve_times))
+
+    def plan(self) -> tuple[np.ndarray, np.ndarray]:
+        """(planned actuator forces [N], predicted tendon forces at nodes 1..N [N]) of the plan in
+        use, both shifted to the current step (copies)."""
+        age = min(self._plan_age, self.settings.horizon_steps)
+        return self._plan[age:].copy(), self._plan_force[age:].copy()
+
+
+def measurement_from_plant(force_state: Sequence[float], excitation: float) -> np.ndarray:
+    """[F_T, L_MT, V_MT, a] of :func:`fmu_src.leg.fiber_state_to_force_state` plus the excitation
+    -> the controller's measurement vector."""
+    return np.array([force_state[0], force_state[1], force_state[2], force_state[3], excitation],
+                    dtype=float)
+
+
+def simulate_closed_loop(controller: NmpcController | None, duration: float,
+                         params: HoppingParameters | None = None,
+                         excitation: PulseTrain | None = None) -> Trajectory:
+    """The plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`, 1 ms steps) with
+    ``controller`` commanding the actuator (None: unassisted), no FMUs.
+
+    At each step start the plant state is turned into the measurement (tendon force from the
+    fibre-length state, MTU length and velocity, activation, the excitation applied over the
+    step), the controller's force is applied over the step (Gauss-Seidel, as the master does).
+    """
+    params = params or (controller.settings.model if controller else HoppingParameters())
+    excitation = excitation or PulseTrain()
+    if controller is None:
+        return hopping.simulate_rk4(params, duration, excitation=excitation)
+    measurement = np.zeros(5)
+
+    def actuator(t: float, x: np.ndarray) -> float:
+        measurement[0:4] = leg.fiber_state_to_force_state(x, params)
+        measurement[4] = excitation(t)
+        return controller.step(measurement).actuator_force
+
+    return hopping.simulate_rk4(params, duration, step=controller.settings.sample_time,
+                                excitation=excitation, actuator=actuator)
