@@ -41,6 +41,11 @@ class ContractionParameters:
         tendon_strain_at_one_norm_force: tendon strain at F0 [1] (OpenSim 0.049).
         tendon_sharpness: softplus sharpness of the one-sided tendon [1].
         regression_coefficients: p1..p8 of eq. 4.
+        degroote_damping: fibre damping beta of the De Groote 2016 reference model [1]; 0.01 as
+            in De Groote's MuscleRedundancySolver and Falisse's code (the CEINMS reference uses
+            ``damping``).
+        ceinms_optimal_length_shift: gamma of the CEINMS activation-dependent optimal fibre length
+            l_opt(a) = l_opt (gamma (1 - a) + 1) [1]; 0.15 (CEINMS ``percentageChange``).
     """
 
     damping: float = 0.1
@@ -48,6 +53,8 @@ class ContractionParameters:
     tendon_strain_at_one_norm_force: float = curves.TENDON_STRAIN_AT_ONE_NORM_FORCE
     tendon_sharpness: float = curves.TENDON_SOFTPLUS_SHARPNESS
     regression_coefficients: tuple[float, ...] = ()
+    degroote_damping: float = 0.01
+    ceinms_optimal_length_shift: float = curves.CEINMS_OPTIMAL_LENGTH_ACTIVATION_SHIFT
 
     def __post_init__(self) -> None:
         require_in_range("damping", self.damping, 0.0, 10.0, low_inclusive=True)
@@ -55,6 +62,9 @@ class ContractionParameters:
         require_in_range("tendon_strain_at_one_norm_force", self.tendon_strain_at_one_norm_force,
                          0.0, 0.5)
         require_positive("tendon_sharpness", self.tendon_sharpness)
+        require_in_range("degroote_damping", self.degroote_damping, 0.0, 10.0)
+        require_in_range("ceinms_optimal_length_shift", self.ceinms_optimal_length_shift, 0.0, 1.0,
+                         low_inclusive=True)
         if self.regression_coefficients and len(self.regression_coefficients) != 8:
             raise ValueError(f"regression_coefficients has {len(self.regression_coefficients)} "
                              "values (allowed: exactly 8, p1..p8 of eq. 4)")

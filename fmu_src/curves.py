@@ -14,9 +14,12 @@ the ``opensim`` wheel in ``tests/test_curves.py``).
 
 from __future__ import annotations
 
+import functools
 import math
+from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 # --------------------------------------------------------------------------------------------
 # De Groote et al. 2016, OpenSim 4.6 constants
@@ -70,7 +73,9 @@ def passive_force_length(norm_fiber_length,
 def force_velocity(norm_fiber_velocity):
     """De Groote force-velocity multiplier f_V(v/(v_max l_opt)) [1]; domain [-1, 1]."""
     z = FV_D2 * norm_fiber_velocity + FV_D3
-    return FV_D1 * ca.log(z + ca.sqrt(z * z + 1.0)) + FV_D4
+    # asinh(z) = ln(z + sqrt(z^2 + 1)); asinh itself avoids the cancellation for z << 0 (fast
+    # lengthening), where the log form loses ~1e-10 and the implicit solve could not be exact
+    return FV_D1 * ca.asinh(z) + FV_D4
 
 
 def force_velocity_inverse(force_velocity_multiplier):
@@ -156,3 +161,173 @@ CEINMS_TENDON_FORCE_STRAIN_POINTS = (
 )
 #: CEINMS activation-dependent optimal fibre length (Huijing): l_opt(a) = l_opt (gamma (1 - a) + 1).
 CEINMS_OPTIMAL_LENGTH_ACTIVATION_SHIFT = 0.15
+
+
+# --------------------------------------------------------------------------------------------
+# CEINMS cubic splines, SX-compatible.
+#
+# CEINMS (lib/Curve/ceinms/Curve.cpp) computes its spline coefficients with the Forsythe, Malcolm
+# & Moler routine (FMM end conditions: the third derivative at each end equals that of the cubic
+# through the four end points) and evaluates y_k + dx (b_k + dx (c_k + dx d_k)) on the interval
+# holding x, holding the end values outside the points. The same algorithm is used here, so the
+# curves reproduce CEINMS to rounding, not an approximation of it (scipy's not-a-knot spline
+# differs from FMM in the end intervals only). The piecewise cubic is written with nested
+# ``if_else``, so it works on SX and MX symbols and goes into code generation and RK4 graphs.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CubicSplineCoefficients:
+    """Piecewise cubic s(x) = y_k + b_k dx + c_k dx^2 + d_k dx^3, dx = x - x_k on [x_k, x_k+1)."""
+
+    x: tuple[float, ...]
+    y: tuple[float, ...]
+    b: tuple[float, ...]
+    c: tuple[float, ...]
+    d: tuple[float, ...]
+
+
+def fmm_spline_coefficients(x, y) -> CubicSplineCoefficients:
+    """Cubic spline coefficients with Forsythe-Malcolm-Moler end conditions (as CEINMS).
+
+    ``x`` strictly increasing, at least 4 points.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = x.size
+    if n < 4 or y.shape != x.shape or not np.all(np.diff(x) > 0):
+        raise ValueError(f"spline points: need >= 4 strictly increasing x with matching y "
+                         f"(got {n} x and {y.size} y values)")
+    b = np.zeros(n)
+    c = np.zeros(n)
+    d = np.zeros(n)
+    nm1 = n - 1
+    # tridiagonal system: b = diagonal, d = off-diagonal, c = right-hand side
+    d[0] = x[1] - x[0]
+    c[1] = (y[1] - y[0]) / d[0]
+    for i in range(1, nm1):
+        d[i] = x[i + 1] - x[i]
+        b[i] = 2.0 * (d[i - 1] + d[i])
+        c[i + 1] = (y[i + 1] - y[i]) / d[i]
+        c[i] = c[i + 1] - c[i]
+    # end conditions: third derivatives at the ends from divided differences
+    b[0] = -d[0]
+    b[nm1] = -d[nm1 - 1]
+    c[0] = c[2] / (x[3] - x[1]) - c[1] / (x[2] - x[0])
+    c[nm1] = c[nm1 - 1] / (x[nm1] - x[n - 3]) - c[n - 3] / (x[nm1 - 1] - x[n - 4])
+    c[0] = c[0] * d[0] ** 2 / (x[3] - x[0])
+    c[nm1] = -c[nm1] * d[nm1 - 1] ** 2 / (x[nm1] - x[n - 4])
+    for i in range(1, n):  # forward elimination
+        t = d[i - 1] / b[i - 1]
+        b[i] -= t * d[i - 1]
+        c[i] -= t * c[i - 1]
+    c[nm1] /= b[nm1]  # back substitution
+    for i in range(nm1 - 1, -1, -1):
+        c[i] = (c[i] - d[i] * c[i + 1]) / b[i]
+    b[nm1] = (y[nm1] - y[nm1 - 1]) / d[nm1 - 1] + d[nm1 - 1] * (c[nm1 - 1] + 2.0 * c[nm1])
+    for i in range(nm1):
+        b[i] = (y[i + 1] - y[i]) / d[i] - d[i] * (c[i + 1] + 2.0 * c[i])
+        d[i] = (c[i + 1] - c[i]) / d[i]
+        c[i] *= 3.0
+    c[nm1] *= 3.0
+    d[nm1] = d[nm1 - 1]
+    return CubicSplineCoefficients(*(tuple(float(v) for v in arr) for arr in (x, y, b, c, d)))
+
+
+def spline_segment_polynomial(coefficients: CubicSplineCoefficients, k: int, x, derivative: int = 0):
+    """The cubic of interval k (or its first/second derivative) at x, Horner form."""
+    dx = x - coefficients.x[k]
+    y, b, c, d = (coefficients.y[k], coefficients.b[k], coefficients.c[k], coefficients.d[k])
+    if derivative == 0:
+        return y + dx * (b + dx * (c + dx * d))
+    if derivative == 1:
+        return b + dx * (2.0 * c + 3.0 * dx * d)
+    if derivative == 2:
+        return 2.0 * c + 6.0 * dx * d
+    raise ValueError(f"derivative = {derivative!r} (allowed: 0, 1, 2)")
+
+
+def spline_expression(coefficients: CubicSplineCoefficients, x, derivative: int = 0):
+    """Evaluate the piecewise cubic (or a derivative) at x: float or CasADi SX/MX.
+
+    Outside [x_0, x_n-1] the value is held at the end value (CEINMS ``Curve::getValue``); the
+    derivative there is 0, consistent with the held value.
+    """
+    n = len(coefficients.x)
+    outside = coefficients.y[-1] if derivative == 0 else 0.0
+    result = outside
+    for k in range(n - 2, -1, -1):  # nested so only one interval's cubic is selected
+        result = ca.if_else(x < coefficients.x[k + 1],
+                            spline_segment_polynomial(coefficients, k, x, derivative), result)
+    below = coefficients.y[0] if derivative == 0 else 0.0
+    result = ca.if_else(x < coefficients.x[0], below, result)
+    return result
+
+
+def spline_numpy(coefficients: CubicSplineCoefficients, x, derivative: int = 0) -> np.ndarray:
+    """Vectorised numpy evaluation of the same piecewise cubic (for fitting and plots)."""
+    x = np.asarray(x, dtype=float)
+    knots = np.asarray(coefficients.x)
+    k = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, len(knots) - 2)
+    dx = x - knots[k]
+    y, b, c, d = (np.asarray(getattr(coefficients, name))[k] for name in "ybcd")
+    if derivative == 0:
+        out = y + dx * (b + dx * (c + dx * d))
+        held = (coefficients.y[0], coefficients.y[-1])
+    elif derivative == 1:
+        out = b + dx * (2.0 * c + 3.0 * dx * d)
+        held = (0.0, 0.0)
+    else:
+        raise ValueError(f"derivative = {derivative!r} (allowed: 0, 1)")
+    out = np.where(x < knots[0], held[0], out)
+    return np.where(x >= knots[-1], held[1], out)
+
+
+@functools.cache
+def ceinms_spline(name: str) -> CubicSplineCoefficients:
+    """FMM coefficients of a CEINMS default curve: 'active_force_length', 'passive_force_length',
+    'force_velocity' or 'tendon_force_strain'."""
+    points = {
+        "active_force_length": CEINMS_ACTIVE_FL_POINTS,
+        "passive_force_length": CEINMS_PASSIVE_FL_POINTS,
+        "force_velocity": CEINMS_FV_POINTS,
+        "tendon_force_strain": CEINMS_TENDON_FORCE_STRAIN_POINTS,
+    }
+    if name not in points:
+        raise ValueError(f"ceinms curve = {name!r} is unknown (allowed: {', '.join(points)})")
+    return fmm_spline_coefficients(*points[name])
+
+
+def ceinms_active_force_length(norm_fiber_length):
+    """CEINMS default active force-length f_a(l_M / l_opt(a)) [1]."""
+    return spline_expression(ceinms_spline("active_force_length"), norm_fiber_length)
+
+
+def ceinms_passive_force_length(norm_fiber_length):
+    """CEINMS default passive force-length f_p(l_M / l_opt) [1]."""
+    return spline_expression(ceinms_spline("passive_force_length"), norm_fiber_length)
+
+
+def ceinms_force_velocity(norm_fiber_velocity):
+    """CEINMS default force-velocity f_v(v / (v_max l_opt)) [1], + = lengthening."""
+    return spline_expression(ceinms_spline("force_velocity"), norm_fiber_velocity)
+
+
+def ceinms_tendon_force_strain(tendon_strain):
+    """CEINMS default tendon force f_t(strain) [1] for strain (l_T - l_Ts) / l_Ts [1]."""
+    return spline_expression(ceinms_spline("tendon_force_strain"), tendon_strain)
+
+
+def ceinms_tendon_stiffness_strain(tendon_strain):
+    """d f_t / d strain of the CEINMS tendon curve [1 per unit strain] (exact spline derivative)."""
+    return spline_expression(ceinms_spline("tendon_force_strain"), tendon_strain, derivative=1)
+
+
+def ceinms_one_sided_tendon_force_strain(tendon_strain):
+    """CEINMS tendon curve made one-sided for the plant: exactly 0 at and below slack, >= 0 above.
+
+    The spline through the padded points dips slightly below zero on the long interval left of
+    -0.002 and could ring near 0; the tendon must never push, so it is clamped.
+    """
+    return ca.if_else(tendon_strain > 0.0, ca.fmax(ceinms_tendon_force_strain(tendon_strain), 0.0),
+                      0.0)

@@ -76,6 +76,9 @@ def fiber_velocity(activation, fiber_length, mtu_length, params: HoppingParamete
 
 def tendon_force_of_state(x, params: HoppingParameters):
     """F_T [N] from the fibre-length state."""
+    if params.contraction_model in reference.REFERENCE_MODELS:  # CEINMS has its own tendon curve
+        return reference.tendon_force(params.contraction_model, x[0], x[1], params.muscle,
+                                      params.contraction)
     l_t = geometry.tendon_length(x[1], x[0], params.muscle)
     return geometry.tendon_force(l_t, params.muscle, params.contraction.tendon_strain_at_one_norm_force,
                                  params.contraction.tendon_sharpness)
