@@ -195,9 +195,28 @@ def build_plant_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
                      **PLANT_OPTIONS)
 
 
+CONTROLLER_SRC = ROOT / "controller"
+
+#: FMU build options of the NMPC controller: it plans on a fixed sample grid.
+CONTROLLER_OPTIONS: dict[str, bool] = {
+    **PLANT_OPTIONS,
+    "canHandleVariableCommunicationStepSize": False,
+}
+
+
+def build_controller_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
+    """``dest/TendonForceNmpc.fmu`` from ``controller/tendon_force_nmpc.py`` with ``controller``
+    and ``fmu_src`` bundled (the NMPC's inner model is the plant library's)."""
+    return build_fmu(CONTROLLER_SRC / "tendon_force_nmpc.py", dest, [CONTROLLER_SRC, FMU_SRC],
+                     model_identifier="TendonForceNmpc",
+                     requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
+                     **CONTROLLER_OPTIONS)
+
+
 #: FMU name -> builder ``(dest, force) -> Path``; other FMUs register themselves here.
 FMU_BUILDERS: dict[str, Callable[[Path, bool], Path]] = {
     "MtuLegPlant": build_plant_fmu,
+    "TendonForceNmpc": build_controller_fmu,
 }
 
 

@@ -1,0 +1,247 @@
+"""The controller FMU TendonForceNmpc.fmu: model description, equality with the Python
+controller, step-size check, FMU state, and a property test that it never crashes.
+
+The FMU is built once per session into a temporary folder and driven in-process through fmpy's
+low-level ``FMU2Slave``.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.validation import validate_fmu
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+
+from controller.formulation import FormulationSettings
+from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
+from cosim.build import build_controller_fmu
+from fmu_src import leg
+
+INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
+OUTPUTS = {"actuator_force": "N", "solve_time": "s", "solver_status": None,
+           "predicted_peak_tendon_force": "N"}
+PARAMETERS = {"force_threshold": "N", "actuator_force_max": "N", "horizon_steps": None,
+              "sample_time": "s", "weight_u": "1", "weight_du": "1", "weight_force": "1",
+              "solver": None, "activation_prediction": None, "body_weight": "N",
+              "max_isometric_force": "N", "optimal_fiber_length": "m", "tendon_slack_length": "m",
+              "pennation_angle": "rad", "max_contraction_velocity": "1/s", "damping": "1",
+              "activation_time_constant": "s", "deactivation_time_constant": "s"}
+
+
+@pytest.fixture(scope="session")
+def controller_fmu(tmp_path_factory) -> Path:
+    return build_controller_fmu(tmp_path_factory.mktemp("fmus"), force=True)
+
+
+@pytest.fixture(scope="session")
+def controller_dir(controller_fmu):
+    return extract(str(controller_fmu)), read_model_description(str(controller_fmu))
+
+
+class Controller:
+    """One FMU2Slave instance of the controller, stepped by hand."""
+
+    def __init__(self, controller_dir, name: str = "nmpc", **parameters) -> None:
+        unzipdir, md = controller_dir
+        self.md = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.types = {v.name: v.type for v in md.modelVariables}
+        self.messages: list[str] = []
+
+        def logger(_env, _instance, _status, _category, message):
+            self.messages.append((message or b"").decode(errors="replace"))
+
+        # keep the callbacks alive as long as the instance: the FMU calls them
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for key, value in parameters.items():
+            self.set(key, value)
+
+    def set(self, name: str, value) -> None:
+        kind = self.types[name]
+        if kind == "String":
+            self.fmu.setString([self.vr[name]], [value])
+        elif kind == "Integer":
+            self.fmu.setInteger([self.vr[name]], [int(value)])
+        else:
+            self.fmu.setReal([self.vr[name]], [float(value)])
+
+    def init(self) -> Controller:
+        self.fmu.exitInitializationMode()
+        return self
+
+    def step(self, t: float, measurement, h: float = 1e-3) -> tuple[float, float, int, float]:
+        self.fmu.setReal([self.vr[n] for n in INPUTS], [float(v) for v in measurement])
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        return self.outputs()
+
+    def outputs(self) -> tuple[float, float, int, float]:
+        force, solve_time, peak = self.fmu.getReal(
+            [self.vr[n] for n in ("actuator_force", "solve_time", "predicted_peak_tendon_force")])
+        status = self.fmu.getInteger([self.vr["solver_status"]])[0]
+        return force, solve_time, status, peak
+
+    def free(self) -> None:
+        try:
+            self.fmu.terminate()
+        except FMICallException:
+            pass
+        self.fmu.freeInstance()
+
+
+def test_validate_and_model_description(controller_fmu):
+    assert validate_fmu(str(controller_fmu)) == []
+    md = read_model_description(str(controller_fmu))
+    assert md.coSimulation.modelIdentifier == "TendonForceNmpc"
+    assert md.coSimulation.canHandleVariableCommunicationStepSize is False
+    assert md.defaultExperiment.stepSize == "0.001" or float(md.defaultExperiment.stepSize) == 1e-3
+    variables = {v.name: v for v in md.modelVariables}
+    for name in INPUTS:
+        assert variables[name].causality == "input"
+    for name, unit in OUTPUTS.items():
+        assert variables[name].causality == "output"
+        assert variables[name].unit == unit
+    for name, unit in PARAMETERS.items():
+        assert variables[name].causality == "parameter", name
+        assert variables[name].unit == unit, name
+    assert all(v.description for v in md.modelVariables)
+    starts = {n: variables[n].start for n in ("force_threshold", "actuator_force_max",
+                                              "horizon_steps", "sample_time", "solver",
+                                              "activation_prediction")}
+    assert float(starts["force_threshold"]) == 1500.0
+    assert float(starts["actuator_force_max"]) == 1000.0
+    assert int(starts["horizon_steps"]) == 15 and float(starts["sample_time"]) == 1e-3
+    assert starts["solver"] == "rti" and starts["activation_prediction"] == "excitation"
+    with zipfile.ZipFile(controller_fmu) as archive:
+        names = archive.namelist()
+    assert "resources/tendon_force_nmpc.py" in names
+    assert "resources/controller/nmpc.py" in names and "resources/fmu_src/leg.py" in names
+    assert not any(n.endswith((".so", ".c")) and "resources/" in n for n in names)  # no solver
+    root = ET.fromstring(zipfile.ZipFile(controller_fmu).read("modelDescription.xml"))
+    assert root.find("ModelStructure/InitialUnknowns") is not None
+
+
+def test_fmu_equals_the_python_controller(controller_dir):
+    """Same measurements -> the same actuator forces as NmpcController in Python (to 1e-9 N).
+    No deadline on either side: a timing-dependent fallback would make them differ."""
+    model = FormulationSettings().model
+    reference = NmpcController()
+    trajectory = simulate_closed_loop(reference, 0.55)   # into the 2nd (limited) hop
+    fmu = Controller(controller_dir, solve_deadline=0.0).init()
+    python = NmpcController(deadline=None)
+    try:
+        worst = 0.0
+        for k in range(0, 550):
+            m = np.append(leg.fiber_state_to_force_state(trajectory.states[k], model),
+                          trajectory.excitation[k])
+            force, solve_time, status, peak = fmu.step(k * 1e-3, m)
+            expected = python.step(m)
+            assert status == 0 and expected.status == StepStatus.OK
+            worst = max(worst, abs(force - expected.actuator_force))
+            assert peak == pytest.approx(expected.predicted_peak_tendon_force, abs=1e-6)
+            assert 0.0 <= force <= 1000.0 and solve_time > 0.0
+        assert worst < 1e-9
+        assert max(trajectory.actuator_force) > 100.0
+    finally:
+        fmu.free()
+        python.close()
+        reference.close()
+
+
+def test_wrong_step_size_is_refused(controller_dir):
+    fmu = Controller(controller_dir).init()
+    try:
+        with pytest.raises(FMICallException):
+            fmu.step(0.0, [700.0, 0.374, 0.0, 0.0, 0.0], h=2e-3)
+        assert any("sample_time" in m for m in fmu.messages)
+    finally:
+        fmu.free()
+
+
+def test_bad_parameter_is_refused_with_its_name(controller_dir):
+    fmu = Controller(controller_dir, solver="simplex")
+    try:
+        with pytest.raises(FMICallException):
+            fmu.init()
+        assert any("solver" in m and "simplex" in m for m in fmu.messages)
+    finally:
+        fmu.free()
+
+
+def test_state_round_trip_replays_identically(controller_dir):
+    model = FormulationSettings().model
+    trajectory = simulate_closed_loop(None, 0.3)
+    measurements = [np.append(leg.fiber_state_to_force_state(trajectory.states[k], model),
+                              trajectory.excitation[k]) for k in range(300)]
+    fmu = Controller(controller_dir, solve_deadline=0.0).init()   # no timing-dependent fallback
+    try:
+        for k in range(200):
+            fmu.step(k * 1e-3, measurements[k])
+        state = fmu.fmu.getFMUstate()
+        first = [fmu.step(k * 1e-3, measurements[k])[0] for k in range(200, 260)]
+        fmu.fmu.setFMUstate(state)
+        second = [fmu.step(k * 1e-3, measurements[k])[0] for k in range(200, 260)]
+        fmu.fmu.freeFMUstate(state)
+        assert first == second
+    finally:
+        fmu.free()
+
+
+_VALUE = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-2.0, 2.0),
+                   st.floats(0.0, 3000.0))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(threshold=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(100.0, 3000.0)),
+       u_max=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(0.0, 2000.0)),
+       horizon=st.sampled_from([15, 15, 15, 0, -4]),
+       inputs=st.lists(st.lists(_VALUE, min_size=5, max_size=5), min_size=1, max_size=6))
+def test_property_fmu_never_crashes(controller_dir, threshold, u_max, horizon, inputs):
+    """Random parameters (refused at initialisation if invalid) and random finite or non-finite
+    inputs: every call returns, the instance can be freed, and the outputs are finite with the
+    actuator force in [0, actuator_force_max]."""
+    fmu = Controller(controller_dir, force_threshold=threshold, actuator_force_max=u_max,
+                     horizon_steps=horizon)
+    try:
+        valid = (math.isfinite(threshold) and 0.0 < threshold <= 1e6 and math.isfinite(u_max)
+                 and 0.0 <= u_max <= 1e5 and horizon >= 1)
+        try:
+            fmu.init()
+            initialised = True
+        except FMICallException:
+            initialised = False
+        assert initialised == valid, fmu.messages
+        event("initialised" if initialised else "refused")
+        if not initialised:
+            assert any("refused" in m for m in fmu.messages)
+            return
+        for k, measurement in enumerate(inputs):
+            force, solve_time, status, peak = fmu.step(k * 1e-3, measurement)
+            assert math.isfinite(force) and 0.0 <= force <= u_max
+            assert math.isfinite(solve_time) and math.isfinite(peak)
+            assert status in tuple(StepStatus)
+    finally:
+        fmu.free()
