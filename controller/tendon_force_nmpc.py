@@ -73,11 +73,11 @@ class TendonForceNmpc(SafeSlave):
         # outputs
         self.actuator_force = 0.0
         self.solve_time = 0.0
-        self.solver_status = 0
+        self.solver_status = 0.0
         self.predicted_peak_tendon_force = 0.0
-        self.deadline_misses = 0
-        self.solver_failures = 0
-        self.invalid_inputs = 0
+        self.deadline_misses = 0.0
+        self.solver_failures = 0.0
+        self.invalid_inputs = 0.0
         # parameters
         self.force_threshold = runtime.force_threshold
         self.actuator_force_max = runtime.actuator_force_max
@@ -111,13 +111,17 @@ class TendonForceNmpc(SafeSlave):
         self.output("actuator_force", "Commanded actuator force, held over the next sample, "
                     "always finite and within [0, actuator_force_max]", "N")
         self.output("solve_time", "Wall time of this sample's NMPC solve", "s")
+        # counters and status as integer-valued Reals: masters that wire outputs by name read
+        # Reals (the project's master reads every output with fmi2GetReal)
         self.output("solver_status", "0 ok; fallback to the previous plan: 1 solver failure, "
-                    "2 deadline miss, 3 non-finite input", kind=Integer)
+                    "2 deadline miss, 3 non-finite input (integer-valued)", "1")
         self.output("predicted_peak_tendon_force", "Largest tendon force predicted over the "
                     "horizon of the plan in use", "N")
-        self.output("deadline_misses", "Solves slower than solve_deadline so far", kind=Integer)
-        self.output("solver_failures", "Failed solves so far", kind=Integer)
-        self.output("invalid_inputs", "Samples with a non-finite input so far", kind=Integer)
+        self.output("deadline_misses", "Solves slower than solve_deadline so far (integer-valued)",
+                    "1")
+        self.output("solver_failures", "Failed solves so far (integer-valued)", "1")
+        self.output("invalid_inputs", "Samples with a non-finite input so far (integer-valued)",
+                    "1")
         self.parameter("force_threshold", "Tendon force bound (soft constraint)", "N")
         self.parameter("actuator_force_max", "Actuator force limit u_max (0 <= u <= u_max)", "N")
         self.parameter("horizon_steps", "Prediction and control horizon N in samples", kind=Integer)
@@ -240,11 +244,11 @@ class TendonForceNmpc(SafeSlave):
         stats = self._controller.stats
         self.actuator_force = result.actuator_force
         self.solve_time = result.solve_time
-        self.solver_status = int(result.status)
+        self.solver_status = float(result.status)
         self.predicted_peak_tendon_force = result.predicted_peak_tendon_force
-        self.deadline_misses = stats.deadline_misses
-        self.solver_failures = stats.failures
-        self.invalid_inputs = stats.invalid_inputs
+        self.deadline_misses = float(stats.deadline_misses)
+        self.solver_failures = float(stats.failures)
+        self.invalid_inputs = float(stats.invalid_inputs)
 
 
 def _as_float(value) -> float:

@@ -33,7 +33,7 @@ from cosim.build import build_controller_fmu
 from fmu_src import leg
 
 INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
-OUTPUTS = {"actuator_force": "N", "solve_time": "s", "solver_status": None,
+OUTPUTS = {"actuator_force": "N", "solve_time": "s", "solver_status": "1",
            "predicted_peak_tendon_force": "N"}
 PARAMETERS = {"force_threshold": "N", "actuator_force_max": "N", "horizon_steps": None,
               "sample_time": "s", "weight_u": "1", "weight_du": "1", "weight_force": "1",
@@ -98,10 +98,10 @@ class Controller:
         return self.outputs()
 
     def outputs(self) -> tuple[float, float, int, float]:
-        force, solve_time, peak = self.fmu.getReal(
-            [self.vr[n] for n in ("actuator_force", "solve_time", "predicted_peak_tendon_force")])
-        status = self.fmu.getInteger([self.vr["solver_status"]])[0]
-        return force, solve_time, status, peak
+        force, solve_time, status, peak = self.fmu.getReal(
+            [self.vr[n] for n in ("actuator_force", "solve_time", "solver_status",
+                                  "predicted_peak_tendon_force")])
+        return force, solve_time, int(status), peak
 
     def free(self) -> None:
         try:
