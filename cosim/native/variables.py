@@ -19,7 +19,7 @@ from datetime import datetime, timezone
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
 _RANGE = re.compile(r"^(?P<name>\w+) = .* \(allowed: (?P<left>[\[(])(?P<low>[^,]+), "
-                    r"(?P<high>[^\])]+)(?P<right>[\])])(?: (?P<unit>\S+))?\)$")
+                    r"(?P<high>[^\])]+)(?P<right>[\])])(?: (?P<unit>[^,)\s]+))?(?:, [^)]*)?\)$")
 _TYPES = ("Real", "Integer", "Boolean", "String")
 
 

@@ -67,6 +67,7 @@ typedef struct {
     double values[N_VARIABLES];
     char *strings[N_VARIABLES];
     unsigned char *data; /* MODEL_DATA_SIZE bytes */
+    unsigned char *scratch; /* MODEL_SCRATCH_SIZE bytes */
     ModelContext context;
 } Instance;
 
@@ -402,13 +403,16 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->logging_on = loggingOn;
     inst->name = duplicate(inst, instanceName);
     inst->data = (unsigned char *)allocate(inst, MODEL_DATA_SIZE > 0 ? MODEL_DATA_SIZE : 1, 1);
+    inst->scratch = (unsigned char *)allocate(inst, MODEL_SCRATCH_SIZE > 0 ? MODEL_SCRATCH_SIZE : 1, 1);
+    inst->context.scratch = inst->scratch;
     inst->context.values = inst->values;
     inst->context.strings = inst->strings;
     inst->context.data = inst->data;
     inst->context.host = inst;
-    if (!inst->name || !inst->data || set_start_values(inst) != 0) {
+    if (!inst->name || !inst->data || !inst->scratch || set_start_values(inst) != 0) {
         log_message(&probe, fmi2Error, "%s: fmi2Instantiate: out of memory", MODEL_IDENTIFIER_STRING);
         free_strings(inst, inst->strings);
+        release(inst, inst->scratch);
         release(inst, inst->data);
         release(inst, inst->name);
         release(&probe, inst);
@@ -425,6 +429,7 @@ void fmi2FreeInstance(fmi2Component c) {
     if (!inst) return;
     callbacks = inst->callbacks;
     free_strings(inst, inst->strings);
+    release(inst, inst->scratch);
     release(inst, inst->data);
     release(inst, inst->name);
     if (callbacks.freeMemory) callbacks.freeMemory(inst);

@@ -41,6 +41,7 @@ typedef struct {
     char **strings;
     void *data;    /* MODEL_DATA_SIZE bytes of model memory, zeroed at instantiation and reset;
                       it must hold no pointers (it is copied by fmi2GetFMUstate) */
+    void *scratch; /* MODEL_SCRATCH_SIZE bytes of work memory, not part of the FMU state */
     void *host;    /* the FMI instance, for model_log */
 } ModelContext;
 
@@ -57,6 +58,7 @@ void model_log(const ModelContext *ctx, int is_error, const char *format, ...)
 
 /* Provided by each model. */
 extern const size_t MODEL_DATA_SIZE;
+extern const size_t MODEL_SCRATCH_SIZE;
 
 /* Checks across variables beyond the per-variable ranges of the table (0: valid; else each
  * problem is logged, naming the variable, the value and what is allowed). */

@@ -30,6 +30,7 @@ typedef struct {
 } PlantData;
 
 const size_t MODEL_DATA_SIZE = sizeof(PlantData);
+const size_t MODEL_SCRATCH_SIZE = 0; /* the generated Functions' work fits on the stack */
 
 /* fmu_src.activation.PulseTrain.__call__ */
 static double pulse_train(double time, double frequency, double duty_cycle, double amplitude,
