@@ -1,0 +1,92 @@
+"""Hopping leg: free fall when slack, periodic cycle at the excitation frequency, momentum
+balance, reference models, eq. 2 force vs fibre state."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from fmu_src import hopping, leg
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
+
+PERIOD = PulseTrain().period
+ONSET = PulseTrain().onset
+
+
+@pytest.fixture(scope="module")
+def default_run():
+    return hopping.simulate_rk4(HoppingParameters(), 4.0)
+
+
+@pytest.mark.parametrize("model", ["linearised", "ceinms", "degroote"])
+def test_free_fall_when_tendon_slack(model):
+    params = HoppingParameters(contraction_model=model)
+    rhs = leg.rhs_function(params)
+    x = leg.standing_state(params)
+    slack = x.copy()
+    slack[1] -= 0.03  # MTU 3 cm shorter: the tendon is well below slack
+    slack[2] = -0.5
+    xdot = np.asarray(rhs(slack, 0.0, 0.0)).ravel()
+    assert xdot[2] == pytest.approx(params.gravity, abs=1e-3)
+    assert xdot[1] == -0.5
+    # the actuator alone still acts: d2L/dt2 = -(g/W)(F_ac - W)
+    xdot = np.asarray(rhs(slack, 350.0, 0.0)).ravel()
+    assert xdot[2] == pytest.approx(params.gravity / 2, abs=1e-3)
+
+
+def test_periodic_cycle_at_excitation_frequency(default_run):
+    tr = default_run
+    steps = int(round(PERIOD / 1e-3))
+    last, previous = tr.tendon_force[-steps:], tr.tendon_force[-2 * steps:-steps]
+    peak = last.max()
+    assert np.max(np.abs(last - previous)) < 1e-3 * peak   # period T ...
+    half = tr.tendon_force[-steps - steps // 2:-steps // 2]
+    assert np.max(np.abs(last - half)) > 0.3 * peak         # ... and not T/2
+    peaks = hopping.hop_peaks(tr.time, tr.tendon_force, PERIOD, ONSET)
+    assert 1700.0 < peaks[-1] < 2300.0
+    assert peaks[-1] == pytest.approx(1885.0, abs=5.0)      # scenario-calibration.md
+    assert np.all(tr.tendon_force >= 0.0)
+
+
+def test_cycle_average_tendon_force_is_body_weight(default_run):
+    tr = default_run
+    steps = int(round(PERIOD / 1e-3))
+    cycles = 5
+    window = tr.tendon_force[-cycles * steps - 1:-1]
+    assert np.mean(window) == pytest.approx(HoppingParameters().body_weight, rel=0.01)
+
+
+@pytest.mark.parametrize(("model", "low", "high"), [("ceinms", 1200.0, 1600.0),
+                                                     ("degroote", 2800.0, 4000.0)])
+def test_reference_models_hop_stably(model, low, high):
+    tr = hopping.simulate_rk4(HoppingParameters(contraction_model=model), 4.0)
+    assert np.all(np.isfinite(tr.states))
+    peaks = hopping.hop_peaks(tr.time, tr.tendon_force, PERIOD, ONSET)
+    assert np.all((peaks[2:] > low) & (peaks[2:] < high))
+    assert np.all(tr.tendon_force >= 0.0)
+    assert np.mean(tr.tendon_force[-5 * 400 - 1:-1]) == pytest.approx(700.0, rel=0.02)
+
+
+def test_force_state_matches_fibre_state_hopping(default_run):
+    params = HoppingParameters()
+    x, u, e = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("e")
+    rhs = ca.Function("f", [x, u, e], [ca.vertcat(*leg.force_state_derivative(x, u, e, params))])
+    h, sub = 1e-3, 10
+    xk = x
+    for _ in range(sub):
+        k1 = rhs(xk, u, e)
+        k2 = rhs(xk + 0.5 * h / sub * k1, u, e)
+        k3 = rhs(xk + 0.5 * h / sub * k2, u, e)
+        k4 = rhs(xk + h / sub * k3, u, e)
+        xk = xk + h / sub / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    step = ca.Function("step", [x, u, e], [xk])
+    pulses = PulseTrain()
+    n = 1500
+    state = leg.fiber_state_to_force_state(default_run.states[0], params)
+    forces = [state[0]]
+    for k in range(n):
+        state = np.asarray(step(state, 0.0, pulses(k * h))).ravel()
+        forces.append(state[0])
+    assert np.max(np.abs(np.array(forces) - default_run.tendon_force[:n + 1])) < 0.05  # [N]

@@ -1,0 +1,81 @@
+"""Bad parameters raise a ValueError naming the parameter, the value and the allowed range."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from fmu_src import contraction, muscles, prescribed, reference
+from fmu_src.activation import ActivationParameters, PulseTrain
+from fmu_src.contraction import ContractionParameters
+from fmu_src.leg import HoppingParameters
+
+SOL = muscles.muscle("SOL")
+
+
+def _check(excinfo, name: str, value: str, allowed: str) -> None:
+    message = str(excinfo.value)
+    assert name in message
+    assert value in message
+    assert "allowed" in message and allowed in message
+
+
+@pytest.mark.parametrize(("field", "value", "allowed"), [
+    ("max_isometric_force", -100.0, "(0, inf) N"),
+    ("optimal_fiber_length", -0.05, "(0, inf) m"),
+    ("tendon_slack_length", 0.0, "(0, inf) m"),
+    ("pennation_angle", -0.1, "[0, 1.2] rad"),
+])
+def test_negative_muscle_parameters(field, value, allowed):
+    with pytest.raises(ValueError) as excinfo:
+        SOL.with_(**{field: value})
+    _check(excinfo, field, repr(value), allowed)
+
+
+@pytest.mark.parametrize("duty", [0.0, 1.0, 1.5, -0.2])
+def test_duty_cycle_outside_unit_interval(duty):
+    with pytest.raises(ValueError) as excinfo:
+        PulseTrain(duty_cycle=duty)
+    _check(excinfo, "duty_cycle", repr(duty), "(0, 1)")
+
+
+@pytest.mark.parametrize(("build", "name", "value"), [
+    (lambda: HoppingParameters(body_weight=-700.0), "body_weight", "-700.0"),
+    (lambda: ActivationParameters(activation_time_constant=-0.01), "activation_time_constant",
+     "-0.01"),
+    (lambda: ContractionParameters(damping=-0.1), "damping", "-0.1"),
+    (lambda: ContractionParameters(degroote_damping=0.0), "degroote_damping", "0.0"),
+    (lambda: PulseTrain(amplitude=1.5), "excitation_amplitude", "1.5"),
+])
+def test_negative_or_out_of_range_values(build, name, value):
+    with pytest.raises(ValueError) as excinfo:
+        build()
+    message = str(excinfo.value)
+    assert re.search(rf"\b{name} = {re.escape(value)}\b", message), message
+    assert "allowed" in message
+
+
+@pytest.mark.parametrize(("call", "allowed"), [
+    (lambda: HoppingParameters(contraction_model="hill"), "linearised, regression, undamped, ceinms"),
+    (lambda: contraction.norm_fiber_velocity("hill", 0.5, 1.0, 0.5, ContractionParameters()),
+     "linearised, regression, undamped"),
+    (lambda: reference.fiber_velocity("hill", 0.5, 0.05, 0.3, SOL, ContractionParameters()),
+     "ceinms, degroote"),
+    (lambda: prescribed.simulate_prescribed("hill", SOL, [0.0, 1.0], [0.3, 0.3], [0.1, 0.1]),
+     "linearised, regression, undamped, ceinms, degroote"),
+])
+def test_unknown_model_name(call, allowed):
+    with pytest.raises(ValueError) as excinfo:
+        call()
+    _check(excinfo, "contraction_model", "'hill'", allowed)
+
+
+def test_force_form_rejects_ceinms_and_zero_damping():
+    with pytest.raises(ValueError) as excinfo:
+        prescribed.simulate_prescribed("ceinms", SOL, [0.0, 1.0], [0.3, 0.3], [0.1, 0.1],
+                                       form="force")
+    _check(excinfo, "contraction_model (force form)", "'ceinms'", "degroote")
+    with pytest.raises(ValueError) as excinfo:
+        reference.ceinms_norm_fiber_velocity(0.5, 1.0, 0.5, damping=0.0)
+    _check(excinfo, "damping", "0.0", "(0, 10]")
