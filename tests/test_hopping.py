@@ -90,3 +90,12 @@ def test_force_state_matches_fibre_state_hopping(default_run):
         state = np.asarray(step(state, 0.0, pulses(k * h))).ravel()
         forces.append(state[0])
     assert np.max(np.abs(np.array(forces) - default_run.tendon_force[:n + 1])) < 0.05  # [N]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["linearised", "ceinms", "degroote"])
+def test_plant_rk4_matches_tight_solve_ivp(model):
+    params = HoppingParameters(contraction_model=model)
+    rk4 = hopping.simulate_rk4(params, 4.0)
+    exact = hopping.simulate_reference(params, 4.0, rtol=1e-9, atol=1e-11)
+    assert np.max(np.abs(rk4.tendon_force - exact.tendon_force)) < 0.5  # [N], measured <= 0.05
