@@ -1,0 +1,462 @@
+"""The native (Python-free) FMUs MtuLegPlantNative.fmu and TendonForceNmpcNative.fmu.
+
+Built once per session (``cosim.native.build_native_fmus``; finished FMUs are cached by input
+digest outside the repository, so a rebuild only happens when a source changed). The pythonfmu
+twins are built too, for the comparisons and the mixed pairs.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.validation import validate_fmu
+
+from cosim.build import build_controller_fmu, build_plant_fmu
+from cosim.master import CoSimulation
+from cosim.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
+from cosim.native.build import read_build_info
+from fmu_src import hopping
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
+
+NO_DEADLINE = {"solve_deadline": 0.0}   # deterministic comparisons on a loaded machine
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("native_fmus")
+
+
+@pytest.fixture(scope="session")
+def native(fmu_dir) -> dict[str, Path]:
+    paths = build_native_fmus(fmu_dir)
+    return {p.stem: p for p in paths}
+
+
+@pytest.fixture(scope="session")
+def native_plant(native) -> Path:
+    return native[PLANT_ID]
+
+
+@pytest.fixture(scope="session")
+def native_nmpc(native) -> Path:
+    if CONTROLLER_ID not in native:
+        pytest.skip("the controller package does not provide the native NMPC's sources")
+    return native[CONTROLLER_ID]
+
+
+@pytest.fixture(scope="session")
+def python_plant(fmu_dir) -> Path:
+    return build_plant_fmu(fmu_dir)
+
+
+@pytest.fixture(scope="session")
+def python_nmpc(fmu_dir) -> Path:
+    return build_controller_fmu(fmu_dir)
+
+
+class Instance:
+    """One FMU2Slave instance with its log, stepped by hand."""
+
+    def __init__(self, fmu: Path, name: str = "native") -> None:
+        self.md = read_model_description(str(fmu))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.log: list[tuple[int, str]] = []
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(fmu)),
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=name)
+        self._callbacks = self._make_callbacks()
+
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        from fmpy import calloc, free
+
+        def logger(_env, _instance, status, _category, message):
+            self.log.append((status, (message or b"").decode()))
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        return callbacks
+
+    def instantiate(self) -> Instance:
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=False)
+        return self
+
+    def start(self, **values) -> Instance:
+        self.slave.setupExperiment(startTime=0.0)
+        self.set(**values)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+        return self
+
+    def set(self, **values) -> None:
+        for name, value in values.items():
+            kind = next(v.type for v in self.md.modelVariables if v.name == name)
+            vr = [self.vr[name]]
+            if kind == "Real":
+                self.slave.setReal(vr, [float(value)])
+            elif kind == "Integer":
+                self.slave.setInteger(vr, [int(value)])
+            elif kind == "Boolean":
+                self.slave.setBoolean(vr, [bool(value)])
+            else:
+                self.slave.setString(vr, [str(value)])
+
+    def get(self, *names: str) -> list[float]:
+        return self.slave.getReal([self.vr[n] for n in names])
+
+    def errors(self) -> list[str]:
+        return [m for s, m in self.log if s >= 3]
+
+    def free(self) -> None:
+        """fmi2FreeInstance and unload the library (fmpy's freeInstance)."""
+        self.slave.freeInstance()
+
+    def free_instance_only(self) -> None:
+        """fmi2FreeInstance, keeping the library loaded (as a C host cycling instances does)."""
+        self.slave.fmi2FreeInstance(self.slave.component)
+
+
+def _model_variables(fmu: Path) -> dict[str, dict]:
+    with zipfile.ZipFile(fmu) as archive:
+        root = ET.fromstring(archive.read("modelDescription.xml"))
+    out = {}
+    for element in root.find("ModelVariables"):
+        kind = next(child for child in element)
+        out[element.get("name")] = {**element.attrib, "type": kind.tag, **kind.attrib}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Model description, binary, build
+# ---------------------------------------------------------------------------------------------
+
+def test_fmpy_validate_finds_no_problems(native_plant, native_nmpc):
+    assert validate_fmu(str(native_plant)) == []
+    assert validate_fmu(str(native_nmpc)) == []
+
+
+@pytest.mark.parametrize("which", ["plant", "nmpc"])
+def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, python_plant,
+                                           python_nmpc):
+    native_fmu, twin = (native_plant, python_plant) if which == "plant" else (native_nmpc,
+                                                                             python_nmpc)
+    mine, theirs = _model_variables(native_fmu), _model_variables(twin)
+    assert list(mine) == list(theirs)
+    for name, attributes in theirs.items():
+        expected = dict(attributes)
+        got = dict(mine[name])
+        if name == "contraction_model":   # lists what this native FMU supports
+            assert got.pop("description").startswith(expected.pop("description"))
+        assert got == expected, name
+
+
+def test_sources_and_binary(native_plant, native_nmpc):
+    for fmu, identifier in ((native_plant, PLANT_ID), (native_nmpc, CONTROLLER_ID)):
+        with zipfile.ZipFile(fmu) as archive:
+            names = archive.namelist()
+        assert f"binaries/linux64/{identifier}.so" in names
+        assert {"sources/fmi2_cs.c", "sources/model.h", "sources/config.h",
+                "sources/buildDescription.xml"} <= set(names)
+        assert not any(n.startswith("sources/fmi2Function") for n in names)   # headers: the tool's
+
+
+def test_ldd_shows_no_libpython(native_plant, native_nmpc):
+    for fmu in (native_plant, native_nmpc):
+        md = read_model_description(str(fmu))
+        library = (Path(extract(str(fmu))) / "binaries" / "linux64"
+                   / f"{md.coSimulation.modelIdentifier}.so")
+        out = subprocess.run(["ldd", str(library)], capture_output=True, text=True, check=True)
+        assert "python" not in out.stdout.lower(), out.stdout
+        assert "casadi" not in out.stdout.lower(), out.stdout
+
+
+def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
+    before = read_build_info(native_plant)["digest"]
+    mtime = native_plant.stat().st_mtime_ns
+    again = build_native_fmus(fmu_dir)
+    assert native_plant in again
+    assert native_plant.stat().st_mtime_ns == mtime
+    assert read_build_info(native_plant)["digest"] == before
+
+
+# ---------------------------------------------------------------------------------------------
+# Plant numerics
+# ---------------------------------------------------------------------------------------------
+
+def _run_plant(fmu: Path, duration: float, **parameters) -> dict[str, np.ndarray]:
+    with CoSimulation(fmu, None, parameters=parameters) as sim:
+        return sim.run(duration).columns
+
+
+def _relative(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def test_native_plant_matches_the_library_over_4_s(native_plant):
+    native = _run_plant(native_plant, 4.0)
+    reference = hopping.simulate_rk4(HoppingParameters(), 4.0)
+    assert _relative(native["tendon_force"], reference.tendon_force) < 1e-6
+    assert np.array_equal(native["excitation"], reference.excitation)
+    assert _relative(native["mtu_length"], reference.mtu_length) < 1e-9
+
+
+def test_native_plant_matches_the_pythonfmu_plant_over_4_s(native_plant, python_plant):
+    native = _run_plant(native_plant, 4.0)
+    twin = _run_plant(python_plant, 4.0)
+    for name in ("tendon_force", "mtu_length", "mtu_velocity", "activation", "fiber_length"):
+        assert _relative(native[name], twin[name]) < 1e-6, name
+    assert np.array_equal(native["excitation"], twin["excitation"])
+
+
+def test_runtime_parameters_need_no_rebuild(native_plant):
+    changes = {"body_weight": 820.0, "damping": 0.15, "max_isometric_force": 5200.0,
+               "pennation_angle": 0.3, "activation_time_constant": 0.02, "hop_frequency": 2.0,
+               "duty_cycle": 0.15, "excitation_amplitude": 0.8}
+    native = _run_plant(native_plant, 1.5, **changes)
+    d = HoppingParameters()
+    params = HoppingParameters(
+        muscle=d.muscle.with_(max_isometric_force=5200.0, pennation_angle=0.3),
+        contraction=d.contraction.__class__(damping=0.15),
+        activation=d.activation.__class__(activation_time_constant=0.02),
+        body_weight=820.0)
+    pulses = PulseTrain(frequency=2.0, duty_cycle=0.15, amplitude=0.8)
+    reference = hopping.simulate_rk4(params, 1.5, excitation=pulses)
+    assert _relative(native["tendon_force"], reference.tendon_force) < 1e-6
+
+
+def test_regression_model_matches_the_pythonfmu_plant(native_plant, python_plant):
+    if "regression" not in plant.supported_models():
+        pytest.skip("no default regression coefficients in this library")
+    native = _run_plant(native_plant, 1.0, contraction_model="regression")
+    twin = _run_plant(python_plant, 1.0, contraction_model="regression")
+    assert _relative(native["tendon_force"], twin["tendon_force"]) < 1e-6
+
+
+def test_external_excitation_and_variable_steps(native_plant):
+    p = Instance(native_plant).instantiate().start(use_external_excitation=True)
+    x0 = p.get("tendon_force")[0]
+    t = 0.0
+    for h in (1e-3, 2.5e-4, 2e-3):
+        p.set(excitation_input=0.7)
+        p.slave.doStep(t, h)
+        t += h
+    assert p.get("excitation") == [0.7]
+    assert p.get("activation")[0] > 0.0 and p.get("tendon_force")[0] != x0
+    p.set(excitation_input=1.5)
+    with pytest.raises(FMICallException):
+        p.slave.doStep(t, 1e-3)
+    assert any("excitation_input = 1.5" in m and "allowed: [0, 1]" in m for m in p.errors())
+    p.free()
+
+
+def test_fmu_state_round_trip(native_plant):
+    p = Instance(native_plant).instantiate().start()
+    for k in range(100):
+        p.slave.doStep(k * 1e-3, 1e-3)
+    state = p.slave.getFMUstate()
+    blob = p.slave.serializeFMUstate(state)
+    first = []
+    for k in range(100, 200):
+        p.slave.doStep(k * 1e-3, 1e-3)
+        first.append(p.get("tendon_force")[0])
+    p.slave.setFMUstate(p.slave.deSerializeFMUstate(blob))
+    second = []
+    for k in range(100, 200):
+        p.slave.doStep(k * 1e-3, 1e-3)
+        second.append(p.get("tendon_force")[0])
+    assert first == second
+    p.slave.freeFMUstate(state)
+    p.free()
+
+
+# ---------------------------------------------------------------------------------------------
+# Errors: bad parameters, call sequence
+# ---------------------------------------------------------------------------------------------
+
+def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
+    p = Instance(native_plant).instantiate()
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        p.set(body_weight=-1.0)
+    assert any("body_weight = -1" in m and "allowed: (0, 100000] N" in m for m in p.errors())
+    with pytest.raises(FMICallException, match="fmi2SetString"):
+        p.set(contraction_model="ceinms")
+    assert any("contraction_model = 'ceinms'" in m and "linearised" in m for m in p.errors())
+    p.free()
+
+    c = Instance(native_nmpc).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    c.set(body_weight=800.0)       # in range, but not the value the solver was generated for
+    c.slave.enterInitializationMode()
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        c.slave.exitInitializationMode()
+    assert any("body_weight = 800" in m and "allowed: 700" in m for m in c.errors())
+    c.free()
+
+
+def test_out_of_sequence_calls_are_refused(native_plant):
+    p = Instance(native_plant).instantiate()
+    with pytest.raises(FMICallException, match="fmi2DoStep"):
+        p.slave.doStep(0.0, 1e-3)
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        p.slave.exitInitializationMode()
+    with pytest.raises(FMICallException, match="fmi2GetReal"):
+        p.get("tendon_force")            # outputs exist from initialisation on
+    assert p.slave.getReal([p.vr["body_weight"]]) == [700.0]   # parameters may be read
+    p.start()
+    with pytest.raises(FMICallException, match="fmi2SetupExperiment"):
+        p.slave.setupExperiment(startTime=0.0)
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        p.set(body_weight=710.0)         # fixed after initialisation
+    with pytest.raises(FMICallException, match="fmi2DoStep"):
+        p.slave.doStep(0.5, 1e-3)        # not contiguous
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        p.set(tendon_force=1.0)          # an output
+    assert any("must not be called in state 'instantiated'" in m for m in p.errors())
+    assert any("steps must be contiguous" in m for m in p.errors())
+    p.slave.doStep(0.0, 1e-3)            # still usable after refused calls
+    p.slave.terminate()
+    with pytest.raises(FMICallException, match="fmi2DoStep"):
+        p.slave.doStep(1e-3, 1e-3)
+    p.slave.reset()
+    p.start()
+    p.slave.doStep(0.0, 1e-3)
+    p.free()
+
+
+# ---------------------------------------------------------------------------------------------
+# NMPC
+# ---------------------------------------------------------------------------------------------
+
+def test_native_nmpc_matches_the_python_controller(native_plant, native_nmpc):
+    """Same solver, same warm start and fallback logic: the all-native loop reproduces the
+    library's closed loop (controller.nmpc.simulate_closed_loop) to solver rounding."""
+    from controller.nmpc import NmpcController, simulate_closed_loop
+
+    loop = _closed_loop(native_plant, native_nmpc, 1.0)
+    reference = simulate_closed_loop(NmpcController(deadline=None, warm_up=False), 1.0)
+    assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
+    assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
+
+
+def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc):
+    c = Instance(native_nmpc).instantiate().start(**NO_DEADLINE)
+    good = {"tendon_force": 1400.0, "mtu_length": 0.376, "mtu_velocity": 0.3, "activation": 0.6,
+            "excitation": 1.0}
+    c.set(**good)
+    c.slave.doStep(0.0, 1e-3)
+    assert c.get("solver_status") == [0.0]
+    plan_force = c.get("actuator_force")[0]
+    for k, bad in enumerate((float("nan"), float("inf"), -float("inf")), start=1):
+        c.set(**{**good, "mtu_velocity": bad})
+        c.slave.doStep(k * 1e-3, 1e-3)
+        force, status, invalid = c.get("actuator_force", "solver_status", "invalid_inputs")
+        assert np.isfinite(force) and 0.0 <= force <= 1000.0
+        assert status == 3.0 and invalid == k
+    c.set(**{**good, "tendon_force": -5.0})   # below the model's domain: clipped, still solves
+    c.slave.doStep(4e-3, 1e-3)
+    assert np.isfinite(c.get("actuator_force")[0])
+    with pytest.raises(FMICallException):   # the NMPC plans on its own sample grid
+        c.slave.doStep(5e-3, 2e-3)
+    assert any("sample_time" in m for m in c.errors())
+    assert np.isfinite(plan_force)
+    c.free()
+
+
+def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:
+    with CoSimulation(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
+        return sim.run(duration).columns
+
+
+def _peaks(columns: dict[str, np.ndarray]) -> np.ndarray:
+    pulses = PulseTrain()
+    return hopping.hop_peaks(columns["time"], columns["tendon_force"], pulses.period, pulses.onset)
+
+
+def test_closed_loop_native_vs_pythonfmu_short(native_plant, native_nmpc, python_plant,
+                                               python_nmpc):
+    native = _closed_loop(native_plant, native_nmpc, 0.5)
+    twin = _closed_loop(python_plant, python_nmpc, 0.5)
+    assert abs(native["tendon_force"].max() / twin["tendon_force"].max() - 1) < 0.005
+    assert np.max(np.abs(native["actuator_force"] - twin["actuator_force"])) < 1e-3
+
+
+@pytest.mark.slow
+def test_closed_loop_native_vs_pythonfmu_peaks_over_4_s(native_plant, native_nmpc, python_plant,
+                                                        python_nmpc):
+    native = _peaks(_closed_loop(native_plant, native_nmpc, 4.0))
+    twin = _peaks(_closed_loop(python_plant, python_nmpc, 4.0))
+    assert len(native) == len(twin) >= 9
+    assert np.max(np.abs(native / twin - 1)) < 0.005
+
+
+@pytest.mark.parametrize("pair", ["native plant + pythonfmu NMPC", "pythonfmu plant + native NMPC"])
+def test_mixed_pairs(pair, native_plant, native_nmpc, python_plant, python_nmpc):
+    plant_fmu, controller_fmu = ((native_plant, python_nmpc) if pair.startswith("native")
+                                 else (python_plant, native_nmpc))
+    mixed = _closed_loop(plant_fmu, controller_fmu, 0.5)
+    native = _closed_loop(native_plant, native_nmpc, 0.5)
+    assert np.all(np.isfinite(mixed["actuator_force"]))
+    assert abs(mixed["tendon_force"].max() / native["tendon_force"].max() - 1) < 0.005
+
+
+# ---------------------------------------------------------------------------------------------
+# Memory: instantiate / step / free cycles
+# ---------------------------------------------------------------------------------------------
+
+def _rss_kib() -> int:
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+
+
+def cycle_rss(fmu: Path, cycles: int, steps: int = 10) -> tuple[int, int]:
+    """RSS [KiB] after 20 warm-up cycles and after ``cycles`` more instantiate / initialise /
+    step / terminate / free cycles of one loaded library."""
+    instance = Instance(fmu)
+
+    def cycle() -> None:
+        instance.instantiate().start(**({"solve_deadline": 0.0} if "solve_deadline"
+                                         in instance.vr else {}))
+        for k in range(steps):
+            instance.slave.doStep(k * 1e-3, 1e-3)
+        instance.slave.terminate()
+        instance.free_instance_only()
+
+    for _ in range(20):
+        cycle()
+    before = _rss_kib()
+    for _ in range(cycles):
+        cycle()
+    after = _rss_kib()
+    instance.slave.freeLibrary()
+    return before, after
+
+
+@pytest.mark.parametrize("which", [PLANT_ID, CONTROLLER_ID])
+def test_instantiate_step_free_cycles_do_not_grow(which, native, native_nmpc):
+    before, after = cycle_rss(native[which], 200)
+    assert after - before < 1024, f"RSS {before} -> {after} KiB"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", [PLANT_ID, CONTROLLER_ID])
+def test_1000_instantiate_step_free_cycles_do_not_grow(which, native, native_nmpc):
+    before, after = cycle_rss(native[which], 1000)
+    print(f"{which}: RSS before {before} KiB, after 1000 cycles {after} KiB")
+    assert after - before < 1024, f"RSS {before} -> {after} KiB"
