@@ -21,15 +21,20 @@ Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the
 
 What the base class does for you:
 
-- every FMI callback is wrapped: a Python exception is caught and logged through the FMU logger
-  (``Fmi2Status.error``, with the traceback unless it is a parameter refusal). ``do_step`` then
-  returns False, which PythonFMU 0.7.0 reports as ``fmi2Discard`` with ``fmi2Terminated`` set.
-  Every other callback re-raises a short :class:`FmiCallbackError`; PythonFMU turns any Python
-  exception into ``fmi2Fatal`` (it cannot return ``fmi2Error`` from Python) after releasing its
-  references to the instance, the class and the log queue without clearing them, so a later
-  ``fmi2FreeInstance`` would release them twice. :func:`_balance_pythonfmu_release` adds exactly
-  those three references before raising, which keeps the instance alive until
-  ``fmi2FreeInstance`` and makes the refusal memory-safe;
+- every FMI callback is wrapped: a Python exception is caught and reported with the reason
+  (the traceback too, unless it is a parameter refusal). In ``do_step`` it is logged through the
+  FMU logger (``Fmi2Status.error``) and ``do_step`` returns False, which PythonFMU 0.7.0 reports
+  as ``fmi2Discard`` with ``fmi2Terminated`` set. Every other callback raises one
+  :class:`FmiCallbackError` carrying the message: PythonFMU turns any Python exception into
+  ``fmi2Fatal`` (it has no ``fmi2Error`` path for Python code) and logs
+  ``Fatal py exception encountered: [callback] ...`` followed by that message. Two PythonFMU
+  0.7.0 defects are worked around on that path (``PySlaveInstance::handle_py_exception``):
+  it flushes the log queue to the host logger *while the exception is still set* (a Python
+  host's logger then runs with a pending exception, and the exception text is lost), so the
+  queue is emptied into the exception message before raising; and it releases its references
+  to the instance, the class and the log queue without clearing them, so ``fmi2FreeInstance``
+  releases them a second time (a segfault, seen under ``PYTHONMALLOC=debug``), so
+  :func:`_balance_pythonfmu_release` adds those three references first;
 - ``to_xml`` adds ``UnitDefinitions`` (SI base-unit exponents), ``unit=`` on Real variables,
   ``dependencies=""`` on Outputs (outputs change only inside ``do_step``) and
   ``InitialUnknowns``, in schema order;
@@ -93,7 +98,14 @@ _PARAMETER_CAUSALITIES = (Fmi2Causality.parameter, Fmi2Causality.calculatedParam
 
 
 class FmiCallbackError(RuntimeError):
-    """Raised out of a callback (after logging) so that PythonFMU reports a non-OK status."""
+    """Raised out of a callback so that PythonFMU reports a non-OK status (fmi2Fatal).
+
+    PythonFMU logs ``repr()`` of the exception: it is the plain message, so that the host log
+    shows readable lines instead of an escaped string.
+    """
+
+    def __repr__(self) -> str:
+        return str(self)
 
 
 class _InvalidState:
@@ -102,6 +114,14 @@ class _InvalidState:
 
     def __init__(self, reason: str) -> None:
         self.reason = reason
+
+
+def _status_name(status: Any) -> str:
+    """Name of a queued message's status (``Fmi2Status`` or int)."""
+    try:
+        return Fmi2Status(int(status)).name
+    except ValueError:
+        return str(status)
 
 
 def _balance_pythonfmu_release(slave: Fmi2Slave) -> None:
@@ -204,10 +224,13 @@ class SafeSlave(Fmi2Slave):
         self.log(f"{self.modelName} '{self.instance_name}': {message}", Fmi2Status.warning)
 
     def _refuse(self, callback: str, message: str) -> FmiCallbackError:
-        """Log, balance PythonFMU's references and return the exception to raise."""
-        self.log_error(f"{callback} refused: {message}")
+        """The exception to raise out of a callback, carrying ``message`` and any messages
+        still queued (PythonFMU must find the queue empty on its exception path)."""
+        lines = [f"[{_status_name(m.status)}] {m.msg}" for m in self.log_queue]
+        self.log_queue.clear()   # in place: PythonFMU holds this very list
+        lines.append(f"{self.modelName} '{self.instance_name}': {callback} refused: {message}")
         _balance_pythonfmu_release(self)
-        return FmiCallbackError(f"{callback}: {message}")
+        return FmiCallbackError("\n".join(lines))
 
     def _guarded(self, callback: str, function: Callable[..., Any], *args: Any) -> Any:
         try:

@@ -1,0 +1,361 @@
+"""The plant FMU MtuLegPlant.fmu: model description, accuracy, FMU state, errors, determinism.
+
+The FMU is built once per session into a temporary folder; tests talk to it through fmpy
+(``simulate_fmu`` and the low-level ``FMU2Slave``) in this process, and through a subprocess
+for the exit status.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import subprocess
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Discard,
+    fmi2Fatal,
+)
+from fmpy.validation import validate_fmu
+
+from cosim.build import build_plant_fmu, is_up_to_date, read_fmu_build_info
+from fmu_src import hopping
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
+
+OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
+           "fiber_length")
+EXCITATION = OUTPUTS.index("excitation")
+PARAMETERS = ("contraction_model", "body_weight", "hop_frequency", "duty_cycle",
+              "excitation_amplitude", "max_isometric_force", "optimal_fiber_length",
+              "tendon_slack_length", "pennation_angle", "max_contraction_velocity", "damping",
+              "activation_time_constant", "deactivation_time_constant")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class LogCapture:
+    """Every FMU log message of this process, through one logger that lives as long as it.
+
+    fmpy's native logger proxy (``fmpy/logging``: ``static fmi2CallbackLogger s_logger``) keeps
+    ONE logger per process, the last one registered, for every instance. ``simulate_fmu(logger=f)``
+    registers a ctypes wrapper of ``f`` that is freed when the call returns, so the next message of
+    any instance jumps into freed memory (a segfault seen in this file). So never pass ``logger=``;
+    register this one once and read :attr:`messages`.
+    """
+
+    def __init__(self) -> None:
+        from fmpy import calloc, free
+        from fmpy.logging import addLoggerProxy
+
+        self.messages: list[str] = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(self.callbacks))
+
+    def _log(self, _env, _instance, _status, _category, message) -> None:
+        self.messages.append(message.decode("utf-8", errors="replace"))
+
+
+@pytest.fixture(scope="session")
+def log_capture() -> LogCapture:
+    return LOG_CAPTURE
+
+
+LOG_CAPTURE = LogCapture()   # module level: alive until the interpreter exits
+
+
+@pytest.fixture(scope="session")
+def plant_fmu(tmp_path_factory) -> Path:
+    return build_plant_fmu(tmp_path_factory.mktemp("fmus"), force=True)
+
+
+@pytest.fixture(scope="session")
+def plant_dir(plant_fmu) -> tuple[str, object]:
+    return extract(str(plant_fmu)), read_model_description(str(plant_fmu))
+
+
+class Plant:
+    """One FMU2Slave instance of the plant with its log messages, stepped by hand."""
+
+    def __init__(self, plant_dir, name: str = "plant", **parameters) -> None:
+        unzipdir, md = plant_dir
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu.instantiate(loggingOn=True)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for key, value in parameters.items():
+            if isinstance(value, str):
+                self.fmu.setString([self.vr[key]], [value])
+            elif isinstance(value, bool):
+                self.fmu.setBoolean([self.vr[key]], [value])
+            else:
+                self.fmu.setReal([self.vr[key]], [value])
+
+    def init(self) -> Plant:
+        self.fmu.exitInitializationMode()
+        return self
+
+    def outputs(self) -> np.ndarray:
+        return np.array(self.fmu.getReal([self.vr[n] for n in OUTPUTS]))
+
+    def run(self, t0: float, n: int, h: float = 1e-3) -> np.ndarray:
+        rows = []
+        for k in range(n):
+            self.fmu.doStep(currentCommunicationPoint=t0 + k * h, communicationStepSize=h)
+            rows.append(self.outputs())
+        return np.array(rows)
+
+    def free(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+def test_validate_and_model_description(plant_fmu):
+    assert validate_fmu(str(plant_fmu)) == []
+    md = read_model_description(str(plant_fmu))
+    assert md.coSimulation.modelIdentifier == "MtuLegPlant"
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    ex = md.defaultExperiment
+    assert (float(ex.startTime), float(ex.stopTime), float(ex.stepSize)) == (0.0, 4.0, 0.001)
+    by_name = {v.name: v for v in md.modelVariables}
+    assert by_name["actuator_force"].causality == "input"
+    assert by_name["actuator_force"].unit == "N"
+    assert all(by_name[n].causality == "output" for n in OUTPUTS)
+    assert all(by_name[n].causality == "parameter" for n in PARAMETERS)
+    assert all(v.description for v in md.modelVariables)
+    assert all(v.unit for v in md.modelVariables if v.type == "Real")
+    assert [u.variable.name for u in md.initialUnknowns] == list(OUTPUTS)
+    root = ET.fromstring(zipfile.ZipFile(plant_fmu).read("modelDescription.xml"))
+    assert all(u.get("dependencies") == "" for u in root.find("ModelStructure/Outputs"))
+    units = {u.get("name"): u.find("BaseUnit") for u in root.find("UnitDefinitions")}
+    assert units["N"].attrib == {"kg": "1", "m": "1", "s": "-2"}
+    assert units["m/s"].attrib == {"m": "1", "s": "-1"}
+    # defaults are the library's
+    defaults = HoppingParameters()
+    assert float(by_name["body_weight"].start) == defaults.body_weight
+    assert float(by_name["max_isometric_force"].start) == defaults.muscle.max_isometric_force
+    assert float(by_name["duty_cycle"].start) == PulseTrain().duty_cycle
+    assert by_name["contraction_model"].start == "linearised"
+
+
+def test_build_is_reused_until_sources_change(plant_fmu, tmp_path):
+    info = read_fmu_build_info(plant_fmu)
+    assert is_up_to_date(plant_fmu, info["digest"])
+    assert not is_up_to_date(plant_fmu, "0" * 64)
+    stamp = plant_fmu.stat().st_mtime_ns
+    assert build_plant_fmu(plant_fmu.parent) == plant_fmu
+    assert plant_fmu.stat().st_mtime_ns == stamp          # not rebuilt
+    assert "leg.py" in info["bundled"]["fmu_src"]
+    names = zipfile.ZipFile(plant_fmu).namelist()
+    assert "resources/fmu_src/leg.py" in names and "resources/requirements.txt" in names
+    assert not any("__pycache__" in n for n in names)
+
+
+def test_simulate_fmu_matches_solve_ivp_reference(plant_fmu):
+    result = fmpy.simulate_fmu(str(plant_fmu), stop_time=4.0, step_size=1e-3,
+                               output_interval=1e-3, output=list(OUTPUTS))
+    params = HoppingParameters()
+    reference = hopping.simulate_reference(params, 4.0)
+    np.testing.assert_allclose(result["time"], reference.time, atol=1e-12)
+    peak = reference.tendon_force.max()
+    error = np.abs(result["tendon_force"] - reference.tendon_force).max()
+    assert error < 0.005 * peak, f"max error {error:.3g} N of peak {peak:.1f} N"
+    # the same fixed-step solution as the library's RK4 driver
+    rk4 = hopping.simulate_rk4(params, 4.0)
+    np.testing.assert_allclose(result["tendon_force"], rk4.tendon_force, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(result["activation"], rk4.activation, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(result["excitation"], rk4.excitation)
+
+
+@pytest.mark.parametrize("step", [2e-3, 5e-4])
+def test_other_step_sizes(plant_fmu, step):
+    result = fmpy.simulate_fmu(str(plant_fmu), stop_time=1.0, step_size=step,
+                               output_interval=step, output=["tendon_force"])
+    reference = hopping.simulate_reference(HoppingParameters(), 1.0, sample_step=step)
+    assert result["time"].size == reference.time.size
+    peak = reference.tendon_force.max()
+    assert np.abs(result["tendon_force"] - reference.tendon_force).max() < 0.005 * peak
+
+
+def test_state_round_trip_is_bit_identical(plant_dir):
+    plant = Plant(plant_dir).init()
+    plant.fmu.setReal([plant.vr["actuator_force"]], [150.0])
+    plant.run(0.0, 60)                        # into the first pulse
+    state = plant.fmu.getFMUstate()
+    first = plant.run(0.06, 100)
+    plant.fmu.setFMUstate(state)
+    again = plant.run(0.06, 100)
+    np.testing.assert_array_equal(first, again)
+    blob = plant.fmu.serializeFMUstate(state)
+    plant.fmu.freeFMUstate(state)
+    plant.run(0.16, 10)                       # move away, then restore from bytes
+    restored = plant.fmu.deSerializeFMUstate(blob)
+    plant.fmu.setFMUstate(restored)
+    np.testing.assert_array_equal(first, plant.run(0.06, 100))
+    # the bytes also restore another instance, including the hidden state and the inputs
+    other = Plant(plant_dir, "other").init()
+    other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
+    np.testing.assert_array_equal(first, other.run(0.06, 100))
+    plant.free()
+    other.free()
+
+
+def test_two_instances_identical_and_deterministic(plant_dir):
+    a, b = Plant(plant_dir, "a").init(), Plant(plant_dir, "b").init()
+    rows_a, rows_b = [], []
+    for k in range(400):                      # interleaved: no shared mutable state
+        rows_a.append(a.run(k * 1e-3, 1)[0])
+        rows_b.append(b.run(k * 1e-3, 1)[0])
+    np.testing.assert_array_equal(np.array(rows_a), np.array(rows_b))
+    a.free()
+    b.free()
+    c = Plant(plant_dir, "c").init()
+    np.testing.assert_array_equal(np.array(rows_a), c.run(0.0, 400))
+    c.free()
+
+
+def test_external_excitation_replaces_the_pulse_train(plant_dir):
+    pulses = PulseTrain()
+    internal = Plant(plant_dir, "internal").init()
+    external = Plant(plant_dir, "external", use_external_excitation=True).init()
+    peak_activation = 0.0
+    for k in range(300):
+        t = k * 1e-3
+        external.fmu.setReal([external.vr["excitation_input"]], [pulses(t)])
+        got, want = external.run(t, 1)[0], internal.run(t, 1)[0]
+        # the excitation output is the last input (the plant cannot know the next one); the
+        # internal pulse train reports its value at the new time
+        assert got[EXCITATION] == pulses(t)
+        assert want[EXCITATION] == pulses(t + 1e-3)
+        np.testing.assert_array_equal(np.delete(got, EXCITATION), np.delete(want, EXCITATION))
+        peak_activation = max(peak_activation, got[OUTPUTS.index("activation")])
+    assert peak_activation > 0.5
+    internal.free()
+    external.free()
+
+
+def _expect_refusal(plant_fmu, start_values: dict, needle: str) -> None:
+    LOG_CAPTURE.messages.clear()
+    with pytest.raises(FMICallException) as failure:
+        fmpy.simulate_fmu(str(plant_fmu), stop_time=0.01, start_values=start_values,
+                          debug_logging=True)
+    # PythonFMU maps every Python exception to fmi2Fatal (it has no fmi2Error path)
+    assert failure.value.function == "fmi2ExitInitializationMode"
+    assert failure.value.status == fmi2Fatal
+    lines = [m for m in LOG_CAPTURE.messages if "refused" in m]
+    assert lines and needle in lines[0] and "allowed" in lines[0], LOG_CAPTURE.messages
+    assert "Traceback" not in lines[0]
+
+
+@pytest.mark.parametrize("start_values, needle", [
+    ({"body_weight": -1.0}, "body_weight = -1.0 is out of range (allowed: (0, 100000] N)"),
+    ({"body_weight": math.nan}, "body_weight = nan"),
+    ({"duty_cycle": 1.5}, "duty_cycle = 1.5 is out of range (allowed: (0, 1))"),
+    ({"contraction_model": "nope"}, "contraction_model = 'nope' is unknown"),
+    ({"max_isometric_force": 0.0}, "max_isometric_force = 0.0"),
+])
+def test_bad_parameter_is_refused_and_the_process_goes_on(plant_fmu, start_values, needle):
+    _expect_refusal(plant_fmu, start_values, needle)
+    ok = fmpy.simulate_fmu(str(plant_fmu), stop_time=0.01, output=["tendon_force"])
+    assert ok["tendon_force"][0] == pytest.approx(HoppingParameters().body_weight)
+
+
+def test_failed_instance_can_be_freed_and_bad_inputs_are_discarded(plant_dir):
+    # exception path + fmi2FreeInstance: PythonFMU releases its references twice without
+    # the balance in fmi_support; this would crash (segfault seen under PYTHONMALLOC=debug)
+    for k in range(3):
+        bad = Plant(plant_dir, f"bad{k}", body_weight=-5.0)
+        with pytest.raises(FMICallException):
+            bad.init()
+        bad.fmu.freeInstance()
+    plant = Plant(plant_dir).init()
+    before = plant.outputs()
+    plant.fmu.setReal([plant.vr["actuator_force"]], [math.inf])
+    with pytest.raises(FMICallException) as failure:
+        plant.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+    assert failure.value.status == fmi2Discard
+    np.testing.assert_array_equal(before, plant.outputs())   # the refused step left no trace
+    # the instance steps on after a refused step
+    plant.fmu.setReal([plant.vr["actuator_force"]], [0.0])
+    assert plant.run(0.0, 5)[-1, 0] == pytest.approx(before[0], rel=1e-6)
+    with pytest.raises(FMICallException) as failure:
+        plant.fmu.setFMUstate(plant.fmu.deSerializeFMUstate(b"not a state"))
+    assert failure.value.status == fmi2Fatal
+    assert plant.run(0.005, 5).shape == (5, len(OUTPUTS))        # still usable
+    plant.free()
+
+
+@pytest.mark.parametrize("model", CONTRACTION_MODELS)
+def test_contraction_models(plant_dir, model):
+    """Every model of the library runs in the FMU exactly as in the library's RK4 driver;
+    the undamped baseline is singular at zero activation, and its first step is refused."""
+    if model == "regression":
+        pytest.importorskip("fmu_src.regression")
+    plant = Plant(plant_dir, model, contraction_model=model).init()
+    if model == "undamped":
+        with pytest.raises(FMICallException) as failure:
+            plant.run(0.0, 1)
+        assert failure.value.status == fmi2Discard
+        plant.free()
+        return
+    n = 120
+    fmu_rows = plant.run(0.0, n)
+    plant.free()
+    reference = hopping.simulate_rk4(_library_parameters(model), n * 1e-3)
+    np.testing.assert_allclose(fmu_rows[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
+
+
+def _library_parameters(model: str) -> HoppingParameters:
+    if model != "regression":
+        return HoppingParameters(contraction_model=model)
+    from dataclasses import replace
+
+    from fmu_src.regression import default_regression_coefficients
+
+    defaults = HoppingParameters()
+    contraction = replace(defaults.contraction,
+                          regression_coefficients=tuple(default_regression_coefficients()))
+    return HoppingParameters(contraction=contraction, contraction_model=model)
+
+
+RUNNER = textwrap.dedent("""
+    import hashlib, sys
+    from cosim import exit_guard
+    exit_guard.install()
+    import fmpy
+    result = fmpy.simulate_fmu(sys.argv[1], stop_time=0.5, step_size=1e-3, output_interval=1e-3)
+    print("sha256", hashlib.sha256(result.tobytes()).hexdigest())
+""")
+
+
+def test_subprocess_runs_exit_cleanly_and_are_deterministic(plant_fmu, tmp_path):
+    digests = set()
+    for k in range(5):
+        out = tmp_path / f"run{k}.txt"
+        with out.open("w") as stdout:   # stdout to a file: the case that aborted without guard
+            rc = subprocess.run([sys.executable, "-c", RUNNER, str(plant_fmu)], stdout=stdout,
+                                stderr=subprocess.STDOUT, cwd=ROOT, timeout=120).returncode
+        text = out.read_text()
+        assert rc == 0, text
+        digests.add(next(line for line in text.splitlines() if line.startswith("sha256")))
+    assert len(digests) == 1
+    assert hashlib.sha256(b"").hexdigest() not in digests
