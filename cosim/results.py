@@ -52,11 +52,15 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
     # the last row repeats the last step's outputs: statistics are over the steps taken
     solve_time = cols.get("solve_time", np.array([np.nan]))[:-1]
     status = cols.get("solver_status", np.zeros(1))[:-1]
+    # solver_status of our NMPC: 0 ok, 1 solver failure, 2 deadline miss, 3 invalid input;
+    # every non-zero status applied the previous plan (a fallback)
     summary["controller"] = {
         "solver": solver,
         "solve_time_us": _finite_stats_us(solve_time),
         "deadline_misses": int(np.count_nonzero(solve_time > sample_time)),
-        "failures": int(np.count_nonzero(status != 0)),
+        "failures": int(np.count_nonzero(status == 1)),
+        "invalid_inputs": int(np.count_nonzero(status == 3)),
+        "fallbacks": int(np.count_nonzero(status != 0)),
     }
     return summary
 
@@ -81,7 +85,8 @@ def format_table(summary: dict) -> str:
             (f"solve time ({c['solver']})", f"median {c['solve_time_us']['median']:.0f} us, "
                                             f"p99 {c['solve_time_us']['p99']:.0f} us, "
                                             f"max {c['solve_time_us']['max']:.0f} us"),
-            ("deadline misses / failures", f"{c['deadline_misses']} / {c['failures']}"),
+            ("deadline misses / failures / fallbacks",
+             f"{c['deadline_misses']} / {c['failures']} / {c['fallbacks']}"),
         ]
     times = f"{summary['simulated_time_s']:.3f} s / {summary['wall_time_s']:.2f} s"
     rows += [("simulated / wall time", times),
