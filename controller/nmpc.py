@@ -131,9 +131,11 @@ class NmpcController:
 
     def _warm_up(self) -> None:
         standing = leg.standing_state(self.settings.model)
-        force_state = leg.fiber_state_to_force_state(standing, self.settings.model)
-        self.step(np.append(force_state, 0.0))
-        self.reset()
+        measurement = np.append(leg.fiber_state_to_force_state(standing, self.settings.model), 0.0)
+        for _ in range(3):
+            self.step(measurement)
+        # keep the converged standing iterate as the first warm start: hops start from standing
+        self.reset(keep_warm_start=True)
 
     # ---------------------------------------------------------------------------------------------
     def set_runtime(self, runtime: RuntimeParameters) -> None:
@@ -145,9 +147,11 @@ class NmpcController:
         """:meth:`set_runtime` with some fields of the current values changed (validated)."""
         self.set_runtime(replace(self.runtime, **changes))
 
-    def reset(self) -> None:
-        """Forget the plan, the warm start, the previous force and the statistics."""
-        self.backend.forget()
+    def reset(self, keep_warm_start: bool = False) -> None:
+        """Forget the plan, the previous force, the statistics and (unless ``keep_warm_start``)
+        the solver's last iterate."""
+        if not keep_warm_start:
+            self.backend.forget()
         self._plan[:] = 0.0
         self._plan_age = self.settings.horizon_steps
         self._previous_force = 0.0
