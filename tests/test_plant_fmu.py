@@ -10,6 +10,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import math
+import os
 import subprocess
 import sys
 import textwrap
@@ -87,8 +88,9 @@ def plant_fmu(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
-def plant_dir(plant_fmu) -> tuple[str, object]:
-    return extract(str(plant_fmu)), read_model_description(str(plant_fmu))
+def plant_dir(plant_fmu, tmp_path_factory) -> tuple[str, object]:
+    unzipdir = extract(str(plant_fmu), unzipdir=str(tmp_path_factory.mktemp("plant_unzipped")))
+    return unzipdir, read_model_description(str(plant_fmu))
 
 
 class Plant:
@@ -219,6 +221,18 @@ def test_state_round_trip_is_bit_identical(plant_dir):
     other.free()
 
 
+def test_reset_rebuilds_the_instance(plant_dir):
+    plant = Plant(plant_dir, "reset", body_weight=650.0).init()
+    first = plant.run(0.0, 120)
+    plant.fmu.reset()                         # PythonFMU runs __init__ again: defaults
+    plant.fmu.setupExperiment(startTime=0.0)
+    plant.fmu.enterInitializationMode()
+    plant.fmu.setReal([plant.vr["body_weight"]], [650.0])
+    plant.fmu.exitInitializationMode()
+    np.testing.assert_array_equal(first, plant.run(0.0, 120))
+    plant.free()
+
+
 def test_two_instances_identical_and_deterministic(plant_dir):
     a, b = Plant(plant_dir, "a").init(), Plant(plant_dir, "b").init()
     rows_a, rows_b = [], []
@@ -253,10 +267,11 @@ def test_external_excitation_replaces_the_pulse_train(plant_dir):
     external.free()
 
 
-def _expect_refusal(plant_fmu, start_values: dict, needle: str) -> None:
+def _expect_refusal(unzipdir: str, start_values: dict, needle: str) -> None:
     LOG_CAPTURE.messages.clear()
+    # from the extracted folder: a failed simulate_fmu leaves its own extraction behind
     with pytest.raises(FMICallException) as failure:
-        fmpy.simulate_fmu(str(plant_fmu), stop_time=0.01, start_values=start_values,
+        fmpy.simulate_fmu(unzipdir, stop_time=0.01, start_values=start_values,
                           debug_logging=True)
     # PythonFMU maps every Python exception to fmi2Fatal (it has no fmi2Error path)
     assert failure.value.function == "fmi2ExitInitializationMode"
@@ -273,9 +288,9 @@ def _expect_refusal(plant_fmu, start_values: dict, needle: str) -> None:
     ({"contraction_model": "nope"}, "contraction_model = 'nope' is unknown"),
     ({"max_isometric_force": 0.0}, "max_isometric_force = 0.0"),
 ])
-def test_bad_parameter_is_refused_and_the_process_goes_on(plant_fmu, start_values, needle):
-    _expect_refusal(plant_fmu, start_values, needle)
-    ok = fmpy.simulate_fmu(str(plant_fmu), stop_time=0.01, output=["tendon_force"])
+def test_bad_parameter_is_refused_and_the_process_goes_on(plant_dir, start_values, needle):
+    _expect_refusal(plant_dir[0], start_values, needle)
+    ok = fmpy.simulate_fmu(plant_dir[0], stop_time=0.01, output=["tendon_force"])
     assert ok["tendon_force"][0] == pytest.approx(HoppingParameters().body_weight)
 
 
@@ -342,7 +357,25 @@ RUNNER = textwrap.dedent("""
     from cosim import exit_guard
     exit_guard.install()
     import fmpy
-    result = fmpy.simulate_fmu(sys.argv[1], stop_time=0.5, step_size=1e-3, output_interval=1e-3)
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+    md = fmpy.read_model_description(sys.argv[1])
+    unzipdir = fmpy.extract(sys.argv[1], unzipdir=sys.argv[2])
+    # a refused initialisation, then fmi2FreeInstance (the double release without the balance)
+    bad = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="MtuLegPlant",
+                    instanceName="bad")
+    bad.instantiate()
+    bad.setupExperiment(startTime=0.0)
+    bad.enterInitializationMode()
+    bad.setReal([next(v.valueReference for v in md.modelVariables
+                      if v.name == "duty_cycle")], [1.5])
+    try:
+        bad.exitInitializationMode()
+        sys.exit("the bad parameter was accepted")
+    except FMICallException:
+        pass
+    bad.freeInstance()
+    result = fmpy.simulate_fmu(unzipdir, stop_time=0.5, step_size=1e-3, output_interval=1e-3)
     print("sha256", hashlib.sha256(result.tobytes()).hexdigest())
 """)
 
@@ -352,8 +385,11 @@ def test_subprocess_runs_exit_cleanly_and_are_deterministic(plant_fmu, tmp_path)
     for k in range(5):
         out = tmp_path / f"run{k}.txt"
         with out.open("w") as stdout:   # stdout to a file: the case that aborted without guard
-            rc = subprocess.run([sys.executable, "-c", RUNNER, str(plant_fmu)], stdout=stdout,
-                                stderr=subprocess.STDOUT, cwd=ROOT, timeout=120).returncode
+            # PYTHONMALLOC=debug: a use of freed Python memory crashes instead of passing
+            rc = subprocess.run([sys.executable, "-c", RUNNER, str(plant_fmu),
+                                 str(tmp_path / f"unzipped{k}")], stdout=stdout,
+                                stderr=subprocess.STDOUT, cwd=ROOT, timeout=120,
+                                env={**os.environ, "PYTHONMALLOC": "debug"}).returncode
         text = out.read_text()
         assert rc == 0, text
         digests.add(next(line for line in text.splitlines() if line.startswith("sha256")))
