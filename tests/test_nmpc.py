@@ -331,7 +331,7 @@ _CONTROLLER: list[NmpcController] = []
 
 def _shared_controller() -> NmpcController:
     if not _CONTROLLER:
-        _CONTROLLER.append(NmpcController())
+        _CONTROLLER.append(NmpcController(deadline=None))   # statuses must not depend on load
     return _CONTROLLER[0]
 
 
@@ -395,3 +395,18 @@ def test_two_processes_build_the_same_solver_at_once(tmp_path):
     env_check = subprocess.run([sys.executable, "-c", _BUILD_SCRIPT], env=env, cwd=ROOT,
                                capture_output=True, text=True, timeout=600)
     assert env_check.returncode == 0
+
+
+@pytest.mark.parametrize("tendon_force", [0.0, 1e-9, 0.5, -20.0])
+def test_near_zero_tendon_force_is_guarded(tendon_force):
+    """The inverse tendon curve is singular at 0 N: the measured force is clamped to
+    min_tendon_force, so the solve still succeeds (a slack tendon, e.g. in flight)."""
+    controller = _shared_controller()
+    controller.update_runtime(force_threshold=THRESHOLD, actuator_force_max=U_MAX)
+    measurement = np.array(_standing_measurement())
+    measurement[0] = tendon_force
+    measurement[2] = -0.2      # falling onto the slack tendon
+    result = controller.step(measurement)
+    assert result.status == StepStatus.OK
+    assert math.isfinite(result.predicted_peak_tendon_force)
+    assert 0.0 <= result.actuator_force <= U_MAX
