@@ -21,7 +21,7 @@ from pythonfmu import Boolean, DefaultExperiment, String
 from fmu_src.fmi_support import SafeSlave, require_finite, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
-    import numpy as np
+    import casadi as ca
 
     import fmu_src
     from fmu_src import leg
@@ -42,8 +42,16 @@ _STEP_KEY_RESOLUTION = 1e-12
 
 @functools.lru_cache(maxsize=32)
 def _step_function(params: HoppingParameters, step: float, substeps: int):
-    """RK4 step Function, shared by every instance with the same parameters and step."""
-    return leg.rk4_step_function(params, step, substeps)
+    """(x, actuator_force, excitation) -> [x_next (4), tendon_force(x_next)]: the library's RK4
+    step and the tendon force in one CasADi call (half the per-step call overhead). Shared by
+    every instance with the same parameters and step."""
+    rk4 = leg.rk4_step_function(params, step, substeps)
+    outputs = _outputs_function(params)
+    sym = ca.MX.sym if params.needs_mx else ca.SX.sym
+    x, u, e = sym("x", 4), sym("actuator_force"), sym("excitation")
+    x_next = rk4(x, u, e)
+    return ca.Function("mtu_leg_plant_step", [x, u, e], [ca.vertcat(x_next, outputs(x_next)[0])],
+                       ["x", "actuator_force", "excitation"], ["x_next_and_tendon_force"])
 
 
 @functools.lru_cache(maxsize=8)
@@ -68,7 +76,7 @@ class MtuLegPlant(SafeSlave):
     default_step = 0.001
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=default_step)
     # derived from the parameters, rebuilt in on_state_restored
-    fmu_state_exclude = frozenset({"_params", "_pulses", "_outputs"})
+    fmu_state_exclude = frozenset({"_params", "_pulses", "_outputs", "_steppers"})
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -115,6 +123,7 @@ class MtuLegPlant(SafeSlave):
         self._params = None
         self._pulses = None
         self._outputs = None
+        self._steppers: dict[int, object] = {}   # rounded step size -> step Function
 
         self.input("actuator_force", "Exoskeleton actuator force in parallel to the MTU", "N")
         self.input("excitation_input", "Muscle excitation used instead of the internal pulse "
@@ -179,6 +188,7 @@ class MtuLegPlant(SafeSlave):
                                   amplitude=float(self.excitation_amplitude),
                                   onset=float(self.excitation_onset))
         self._outputs = _outputs_function(self._params)
+        self._steppers = {}
 
     def validate_parameters(self) -> None:
         if self.contraction_model not in CONTRACTION_MODELS:
@@ -200,8 +210,9 @@ class MtuLegPlant(SafeSlave):
         self._state = [float(v) for v in leg.standing_state(self._params)]
         self._time = self._start_time
         step = self.default_step
-        _step_function(self._params, step, substeps_for(step))   # build the usual one now
-        self._update_outputs(self._time)
+        self._stepper(step)   # build the usual one now
+        x = self._state
+        self._set_outputs(x, float(self._outputs(x)[0]), self._time)
 
     def on_state_restored(self) -> None:
         self._configure()
@@ -211,11 +222,20 @@ class MtuLegPlant(SafeSlave):
             return float(self.excitation_input)
         return self._pulses(time)
 
-    def _update_outputs(self, time: float) -> None:
-        x = self._state
+    def _set_outputs(self, x: list[float], tendon_force: float, time: float) -> None:
         self.fiber_length, self.mtu_length, self.mtu_velocity, self.activation = x
-        self.tendon_force = float(self._outputs(x)[0])
+        self.tendon_force = tendon_force
         self.excitation = self._excitation_at(time)
+
+    def _stepper(self, step_size: float):
+        """Step Function for ``step_size`` [s], cached by a rounded key (masters compute h as a
+        float difference); built with the first h seen for that key in this process."""
+        key = round(step_size / _STEP_KEY_RESOLUTION)
+        stepper = self._steppers.get(key)
+        if stepper is None:
+            step = _STEP_SIZES.setdefault(key, step_size)
+            stepper = self._steppers[key] = _step_function(self._params, step, substeps_for(step))
+        return stepper
 
     def step(self, current_time: float, step_size: float) -> None:
         if not (step_size > 0.0 and math.isfinite(step_size)):
@@ -225,22 +245,15 @@ class MtuLegPlant(SafeSlave):
         if not 0.0 <= excitation <= 1.0:
             raise ValueError(f"excitation_input = {excitation!r} is out of range "
                              "(allowed: [0, 1])")
-        # cache by a rounded key (h comes from float differences); build with the first h seen
-        key = round(step_size / _STEP_KEY_RESOLUTION)
-        step_fn = self._step_cache_get(key, step_size)
-        x_next = np.asarray(step_fn(self._state, actuator_force, excitation)).ravel()
-        if not np.all(np.isfinite(x_next)):
+        result = self._stepper(step_size)(self._state, actuator_force, excitation).nonzeros()
+        if not all(math.isfinite(v) for v in result):
             raise FloatingPointError(
                 f"the {self.contraction_model} model's state became non-finite "
-                f"({', '.join(f'{v:.6g}' for v in x_next)}) at activation "
+                f"({', '.join(f'{v:.6g}' for v in result[:4])}) at activation "
                 f"{self._state[3]:.3g}; the undamped model is singular near zero activation")
-        self._state = [float(v) for v in x_next]   # commit only a good step
+        self._state = result[:4]   # commit only a good step
         self._time = current_time + step_size
-        self._update_outputs(self._time)
-
-    def _step_cache_get(self, key: int, step_size: float):
-        step = _STEP_SIZES.setdefault(key, step_size)
-        return _step_function(self._params, step, substeps_for(step))
+        self._set_outputs(self._state, result[4], self._time)
 
 
 #: First step size seen per rounded key (module level: shared like the Function cache).
