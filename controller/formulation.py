@@ -387,11 +387,6 @@ class Formulation:
         return w[self.layout.control] * self.settings.actuator_force_scale
 
 
-def measurement_is_finite(measurement: np.ndarray) -> bool:
-    """True if all five measured values are finite numbers."""
-    return bool(np.all(np.isfinite(measurement)))
-
-
 def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
                          out: np.ndarray | None = None) -> np.ndarray:
     """Clip a finite measurement to the model's domain: F_T >= min_tendon_force (the inverse
@@ -406,5 +401,4 @@ def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
 
 
 __all__ = ["ACTIVATION_PREDICTIONS", "MEASUREMENT_NAMES", "PARAMETER_NAMES", "Formulation",
-           "FormulationSettings", "Layout", "RuntimeParameters", "measurement_is_finite",
-           "sanitize_measurement"]
+           "FormulationSettings", "Layout", "RuntimeParameters", "sanitize_measurement"]

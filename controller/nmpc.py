@@ -264,13 +264,6 @@ class NmpcController:
         return self._plan[age:].copy(), self._plan_force[age:].copy()
 
 
-def measurement_from_plant(force_state: Sequence[float], excitation: float) -> np.ndarray:
-    """[F_T, L_MT, V_MT, a] of :func:`fmu_src.leg.fiber_state_to_force_state` plus the excitation
-    -> the controller's measurement vector."""
-    return np.array([force_state[0], force_state[1], force_state[2], force_state[3], excitation],
-                    dtype=float)
-
-
 def simulate_closed_loop(controller: NmpcController | None, duration: float,
                          params: HoppingParameters | None = None,
                          excitation: PulseTrain | None = None) -> Trajectory:
