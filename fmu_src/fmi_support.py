@@ -36,8 +36,9 @@ What the base class does for you:
   releases them a second time (a segfault, seen under ``PYTHONMALLOC=debug``), so
   :func:`_balance_pythonfmu_release` adds those three references first;
 - ``to_xml`` adds ``UnitDefinitions`` (SI base-unit exponents), ``unit=`` on Real variables,
-  ``dependencies=""`` on Outputs (outputs change only inside ``do_step``) and
-  ``InitialUnknowns``, in schema order;
+  ``dependencies=""`` on Outputs (outputs change only inside ``do_step``: no direct
+  feedthrough) and ``InitialUnknowns`` with the knowns from :meth:`SafeSlave.initial_dependencies`
+  (default: every parameter, no input), in schema order;
 - FMU state: all instance attributes except the PythonFMU plumbing and ``fmu_state_exclude`` are
   deep-copied on get and on set and pickled for serialisation, so hidden state (integrator
   state, warm starts, counters) is included without listing it.
@@ -211,6 +212,13 @@ class SafeSlave(Fmi2Slave):
 
     def on_state_restored(self) -> None:
         """Rebuild what ``fmu_state_exclude`` left out after a state was set."""
+
+    def initial_dependencies(self, name: str) -> list[str] | None:
+        """Knowns (parameters, inputs) on which the value of output ``name`` after
+        exitInitializationMode depends, for ``InitialUnknowns``; None omits the attribute
+        (= depends on every known). Default: every parameter and no input, true when the
+        initial outputs are computed from the parameters only; override otherwise."""
+        return [v.name for v in self.vars.values() if v.causality == Fmi2Causality.parameter]
 
     # ------------------------------------------------------------------------------------------
     # Logging and failure handling
@@ -406,14 +414,20 @@ class SafeSlave(Fmi2Slave):
         if outputs is not None:
             for unknown in outputs:
                 unknown.set("dependencies", "")   # outputs change only inside do_step
-        initial = [str(i + 1) for i, v in enumerate(self.vars.values())
+        index = {v.name: i + 1 for i, v in enumerate(self.vars.values())}
+        initial = [v for v in self.vars.values()
                    if (v.causality == Fmi2Causality.output
                        and v.initial in (None, Fmi2Initial.approx, Fmi2Initial.calculated))
                    or v.causality == Fmi2Causality.calculatedParameter]
         if initial:
             unknowns = SubElement(structure, "InitialUnknowns")
-            for index in initial:
-                SubElement(unknowns, "Unknown", index=index, dependencies="")
+            for variable in initial:    # ascending index, as the standard requires
+                attributes = {"index": str(index[variable.name])}
+                knowns = self.initial_dependencies(variable.name)
+                if knowns is not None:
+                    attributes["dependencies"] = " ".join(
+                        str(i) for i in sorted(index[name] for name in knowns))
+                SubElement(unknowns, "Unknown", attributes)
         return root
 
 

@@ -217,6 +217,11 @@ class MtuLegPlant(SafeSlave):
     def on_state_restored(self) -> None:
         self._configure()
 
+    def initial_dependencies(self, name: str) -> list[str]:
+        # initial outputs: the standing state of the parameters; the excitation may be the input
+        knowns = super().initial_dependencies(name)
+        return knowns + ["excitation_input"] if name == "excitation" else knowns
+
     def _excitation_at(self, time: float) -> float:
         if self.use_external_excitation:
             return float(self.excitation_input)

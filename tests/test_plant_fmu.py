@@ -148,6 +148,11 @@ def test_validate_and_model_description(plant_fmu):
     assert [u.variable.name for u in md.initialUnknowns] == list(OUTPUTS)
     root = ET.fromstring(zipfile.ZipFile(plant_fmu).read("modelDescription.xml"))
     assert all(u.get("dependencies") == "" for u in root.find("ModelStructure/Outputs"))
+    # initial outputs depend on the parameters (the standing state), not on actuator_force
+    names = [v.name for v in md.modelVariables]
+    for unknown in root.find("ModelStructure/InitialUnknowns"):
+        knowns = {names[int(i) - 1] for i in unknown.get("dependencies").split()}
+        assert set(PARAMETERS) <= knowns and "actuator_force" not in knowns
     units = {u.get("name"): u.find("BaseUnit") for u in root.find("UnitDefinitions")}
     assert units["N"].attrib == {"kg": "1", "m": "1", "s": "-2"}
     assert units["m/s"].attrib == {"m": "1", "s": "-1"}
