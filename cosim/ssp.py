@@ -1,0 +1,584 @@
+"""The plant + NMPC system as a description other co-simulation tools load.
+
+:func:`export_ssp` writes
+
+- an **SSP 1.0** package (``.ssp``, a zip): ``SystemStructure.ssd`` in the SSP 1.0 namespaces and
+  both FMUs under ``resources/``. libcosim (``CosimExecution.from_ssp_file``), ``fmpy.ssp`` and
+  ecos load it; it validates against the SSP 1.0 XSD that fmpy ships (:func:`validate_ssd`);
+- an **OspSystemStructure.xml** beside it for libcosim's ``from_osp_config_file``; its FMU
+  ``source`` attributes point (relatively) at the FMUs in the FMU folder.
+
+Both describe the system exactly as :class:`cosim.master.CoSimulation` builds it
+(:func:`describe_system`):
+
+- instances ``plant`` and ``controller``; every controller input is connected to the plant output
+  of the same name, and every plant input that has a controller output of the same name to it;
+- start values: each given parameter goes to every FMU that has a parameter (or input) of that
+  name; each controller parameter that the plant also has gets the plant's value (the NMPC's
+  inner model gets the plant's muscle and body); the controller's ``sample_time`` is the step;
+- the communication step (1 ms by default) in ``DefaultExperiment`` (the libcosim fixed-step
+  annotation) and in ``BaseStepSize`` of the OSP file.
+
+Every such master steps the FMUs in Jacobi order, so the plant sees the controller output one
+step late; ``CoSimulation(..., order="jacobi")`` is the like-for-like run of our own master.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+import zipfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from cosim.cli import CONTROLLER_FMU, DEFAULT_FMU_DIR, PLANT_FMU
+
+#: SSP 1.0 namespaces (prefixes matter: libcosim and ecos match element names with these prefixes).
+NAMESPACES = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
+SSD_FILE = "SystemStructure.ssd"
+OSP_FILE = "OspSystemStructure.xml"
+FMU_MIME_TYPE = "application/x-fmu-sharedlibrary"
+#: Name of the one parameter set of every component (ecos selects parameter sets by name).
+PARAMETER_SET = "initialValues"
+SYSTEM_NAME = "AssistedHopping"
+PLANT_INSTANCE = "plant"
+CONTROLLER_INSTANCE = "controller"
+DEFAULT_OUT = Path("build/ssp") / f"{SYSTEM_NAME}.ssp"
+DEFAULT_STEP = 1e-3
+#: Controller parameter that must equal the communication step (the NMPC's sample period).
+SAMPLE_TIME_PARAMETER = "sample_time"
+VALUE_TYPES = ("Real", "Integer", "Boolean", "String")
+_BASE_UNIT_FIELDS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+EXIT_FAILURE = 1
+EXIT_USAGE = 2
+
+for _prefix, _uri in NAMESPACES.items():
+    ET.register_namespace(_prefix, _uri)
+
+
+class SspError(ValueError):
+    """A problem with the FMUs, the parameters or the output path: reported as one line."""
+
+
+@dataclass(frozen=True)
+class Variable:
+    """What the system description needs of one FMU variable."""
+
+    name: str
+    type: str
+    causality: str
+    unit: str | None = None
+
+
+@dataclass
+class Component:
+    """One FMU instance: its variables, its connectors and its start values."""
+
+    name: str
+    fmu: Path
+    model_identifier: str
+    variables: dict[str, Variable]
+    connectors: list[tuple[str, str]] = field(default_factory=list)   # (variable name, kind)
+    start_values: dict[str, float | int | bool | str] = field(default_factory=dict)
+    defaults: dict[str, str | None] = field(default_factory=dict)   # start attributes of the FMU
+
+
+@dataclass(frozen=True)
+class Connection:
+    """An output of one component wired to an input of another."""
+
+    start_element: str
+    start_connector: str
+    end_element: str
+    end_connector: str
+
+
+@dataclass
+class SystemStructure:
+    """The plant + controller system as our master runs it."""
+
+    components: list[Component]
+    connections: list[Connection]
+    step: float
+    units: dict[str, dict[str, str]] = field(default_factory=dict)   # name -> BaseUnit attributes
+    name: str = SYSTEM_NAME
+
+    def component(self, name: str) -> Component:
+        for component in self.components:
+            if component.name == name:
+                return component
+        raise KeyError(name)
+
+
+# ------------------------------------------------------------------------------------ reading FMUs
+def _read_fmu(path: Path, instance_name: str) -> tuple[Component, dict[str, dict[str, str]]]:
+    from fmpy import read_model_description
+
+    path = Path(path)
+    if not path.is_file():
+        raise SspError(f"FMU not found: {path}")
+    try:
+        description = read_model_description(str(path))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken archive
+        raise SspError(f"cannot read {path}: {exc}") from None
+    if description.fmiVersion != "2.0" or description.coSimulation is None:
+        raise SspError(f"{path} is not an FMI 2.0 co-simulation FMU")
+    variables = {}
+    for v in description.modelVariables:
+        unit = v.unit or getattr(v.declaredType, "unit", None)
+        variables[v.name] = Variable(v.name, v.type, v.causality, unit)
+    units = {}
+    for unit in description.unitDefinitions or []:
+        base = unit.baseUnit
+        attributes: dict[str, str] = {}
+        if base is not None:
+            for name in _BASE_UNIT_FIELDS:
+                exponent = int(getattr(base, name, 0) or 0)
+                if exponent:
+                    attributes[name] = str(exponent)
+            factor = float(getattr(base, "factor", 1.0) or 1.0)
+            offset = float(getattr(base, "offset", 0.0) or 0.0)
+            if factor != 1.0:
+                attributes["factor"] = repr(factor)
+            if offset != 0.0:
+                attributes["offset"] = repr(offset)
+        units[unit.name] = attributes
+    component = Component(instance_name, path, description.coSimulation.modelIdentifier, variables,
+                          defaults={v.name: v.start for v in description.modelVariables})
+    return component, units
+
+
+def typed_value(variable: Variable, value: object) -> float | int | bool | str:
+    """``value`` converted to the FMI type of ``variable``; SspError if it does not fit."""
+    where = f"{variable.name} ({variable.type})"
+    if variable.type == "Real":
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise SspError(f"{where}: {value!r} is not a number") from None
+        if not math.isfinite(number):
+            raise SspError(f"{where}: {value!r} is not finite")
+        return number
+    if variable.type in ("Integer", "Enumeration"):
+        try:
+            number = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise SspError(f"{where}: {value!r} is not an integer") from None
+        if not (math.isfinite(number) and number == int(number)):
+            raise SspError(f"{where}: {value!r} is not an integer")
+        return int(number)
+    if variable.type == "Boolean":
+        if isinstance(value, bool):
+            return value
+        text = str(value).strip().lower()
+        if text in ("1", "true", "yes", "on"):
+            return True
+        if text in ("0", "false", "no", "off"):
+            return False
+        raise SspError(f"{where}: {value!r} is not a Boolean (true/false)")
+    if variable.type == "String":
+        return str(value)
+    raise SspError(f"{where}: type {variable.type} is not supported")
+
+
+def describe_system(plant_fmu: Path, controller_fmu: Path,
+                    parameters: Mapping[str, object] | None = None,
+                    step: float = DEFAULT_STEP) -> SystemStructure:
+    """The connections and start values of plant + controller, as :class:`cosim.master.CoSimulation`
+    makes them (see the module docstring)."""
+    if not (isinstance(step, (int, float)) and math.isfinite(step) and 0 < step <= 1):
+        raise SspError(f"step = {step!r} is out of range (allowed: (0, 1] s)")
+    plant, plant_units = _read_fmu(plant_fmu, PLANT_INSTANCE)
+    controller, controller_units = _read_fmu(controller_fmu, CONTROLLER_INSTANCE)
+    units = {**controller_units, **plant_units}
+
+    def names(component: Component, causality: str) -> list[str]:
+        return [v.name for v in component.variables.values() if v.causality == causality]
+
+    controller_inputs = names(controller, "input")
+    missing = [n for n in controller_inputs if n not in names(plant, "output")]
+    if missing:
+        raise SspError("cannot connect controller inputs " + ", ".join(missing)
+                       + f": the plant ({plant.fmu.name}) has no output of that name")
+    fed = [n for n in names(plant, "input") if n in names(controller, "output")]
+    if not fed:
+        raise SspError(f"cannot connect: no controller output matches a plant input "
+                       f"(plant inputs: {', '.join(names(plant, 'input')) or 'none'})")
+    for name in controller_inputs + fed:
+        kinds = (plant.variables[name].type, controller.variables[name].type)
+        if kinds != ("Real", "Real"):
+            raise SspError(f"cannot connect {name}: only Real connections are supported "
+                           f"(plant {kinds[0]}, controller {kinds[1]})")
+    connections = [Connection(PLANT_INSTANCE, n, CONTROLLER_INSTANCE, n) for n in controller_inputs]
+    connections += [Connection(CONTROLLER_INSTANCE, n, PLANT_INSTANCE, n) for n in fed]
+    # connectors: every connected input and every output (outputs are what masters can record)
+    for component, inputs in ((plant, fed), (controller, controller_inputs)):
+        component.connectors = [(n, "input") for n in inputs]
+        component.connectors += [(v.name, "output") for v in component.variables.values()
+                                 if v.causality == "output" and v.type in VALUE_TYPES]
+
+    given = dict(parameters or {})
+    settable = ("parameter", "input")
+    unknown = [n for n in given if not any(n in c.variables and c.variables[n].causality in settable
+                                           for c in (plant, controller))]
+    if unknown:
+        raise SspError("no FMU has a parameter or input named " + ", ".join(unknown))
+    for component in (plant, controller):
+        for name, value in given.items():
+            variable = component.variables.get(name)
+            if variable is not None and variable.causality in settable:
+                component.start_values[name] = typed_value(variable, value)
+    for name, variable in controller.variables.items():
+        source = plant.variables.get(name)
+        if (variable.causality != "parameter" or name in given or source is None
+                or source.causality != "parameter" or source.type != variable.type):
+            continue
+        if name in plant.start_values:
+            value = plant.start_values[name]
+        else:
+            default = plant.defaults.get(name)
+            if default is None:
+                continue
+            value = typed_value(source, default)
+        controller.start_values[name] = value
+    sample = controller.variables.get(SAMPLE_TIME_PARAMETER)
+    if sample is not None and sample.causality == "parameter" and SAMPLE_TIME_PARAMETER not in given:
+        controller.start_values[SAMPLE_TIME_PARAMETER] = typed_value(sample, step)
+    used_units = {c.variables[n].unit for c in (plant, controller) for n, _ in c.connectors}
+    return SystemStructure([plant, controller], connections, float(step),
+                           {u: units[u] for u in sorted(units) if u in used_units})
+
+
+# ------------------------------------------------------------------------------------ XML writing
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{NAMESPACES[prefix]}}}{tag}"
+
+
+def format_value(value: float | int | bool | str) -> str:
+    """XML text of a start value: shortest round-trip for reals, true/false for Booleans."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def _value_type(component: Component, name: str) -> str:
+    kind = component.variables[name].type
+    return "Integer" if kind == "Enumeration" else kind
+
+
+def ssd_tree(system: SystemStructure, sources: Mapping[str, str],
+             stop_time: float | None = None) -> ET.ElementTree:
+    """``SystemStructure.ssd``: ``sources`` maps each component name to its FMU's archive path."""
+    root = ET.Element(_q("ssd", "SystemStructureDescription"),
+                      {"version": "1.0", "name": system.name,
+                       "generationTool": "tendon-force-nmpc (cosim.ssp)"})
+    ssd_system = ET.SubElement(root, _q("ssd", "System"),
+                               {"name": system.name,
+                                "description": "Hopping ankle plant and tendon-force NMPC, wired by "
+                                               "variable name, fixed communication step"})
+    elements = ET.SubElement(ssd_system, _q("ssd", "Elements"))
+    for component in system.components:
+        node = ET.SubElement(elements, _q("ssd", "Component"),
+                             {"name": component.name, "type": FMU_MIME_TYPE,
+                              "source": sources[component.name]})
+        connectors = ET.SubElement(node, _q("ssd", "Connectors"))
+        for name, kind in component.connectors:
+            connector = ET.SubElement(connectors, _q("ssd", "Connector"), {"name": name, "kind": kind})
+            unit = component.variables[name].unit
+            attributes = {"unit": unit} if unit in system.units else {}
+            ET.SubElement(connector, _q("ssc", _value_type(component, name)), attributes)
+        if component.start_values:
+            bindings = ET.SubElement(node, _q("ssd", "ParameterBindings"))
+            binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
+            values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+            parameter_set = ET.SubElement(values, _q("ssv", "ParameterSet"),
+                                          {"version": "1.0", "name": PARAMETER_SET})
+            parameters = ET.SubElement(parameter_set, _q("ssv", "Parameters"))
+            for name, value in component.start_values.items():
+                parameter = ET.SubElement(parameters, _q("ssv", "Parameter"), {"name": name})
+                ET.SubElement(parameter, _q("ssv", _value_type(component, name)),
+                              {"value": format_value(value)})
+    connections = ET.SubElement(ssd_system, _q("ssd", "Connections"))
+    for c in system.connections:
+        ET.SubElement(connections, _q("ssd", "Connection"),
+                      {"startElement": c.start_element, "startConnector": c.start_connector,
+                       "endElement": c.end_element, "endConnector": c.end_connector})
+    if system.units:
+        units = ET.SubElement(root, _q("ssd", "Units"))
+        for name, base in system.units.items():
+            unit = ET.SubElement(units, _q("ssc", "Unit"), {"name": name})
+            ET.SubElement(unit, _q("ssc", "BaseUnit"), base)
+    experiment = {"startTime": "0.0"}
+    if stop_time is not None:
+        experiment["stopTime"] = repr(float(stop_time))
+    default = ET.SubElement(root, _q("ssd", "DefaultExperiment"), experiment)
+    annotations = ET.SubElement(default, _q("ssd", "Annotations"))
+    annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), {"type": OSP_ANNOTATION_TYPE})
+    algorithm = ET.SubElement(annotation, _q("osp", "Algorithm"))
+    ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), {"baseStepSize": repr(system.step)})
+    ET.indent(root)
+    return ET.ElementTree(root)
+
+
+def osp_tree(system: SystemStructure, sources: Mapping[str, str]) -> ET.ElementTree:
+    """``OspSystemStructure.xml`` (libcosim): ``sources`` maps component names to FMU paths
+    relative to the file's folder. Its elements are in the OSP namespace by the default ``xmlns``
+    declaration on the root (element names are unqualified in the tree)."""
+
+    def q(tag: str) -> str:
+        return tag
+
+    root = ET.Element(q("OspSystemStructure"), {"xmlns": OSP_NAMESPACE, "version": "0.1"})
+    ET.SubElement(root, q("StartTime")).text = "0.0"
+    ET.SubElement(root, q("BaseStepSize")).text = repr(system.step)
+    ET.SubElement(root, q("Algorithm")).text = "fixedStep"
+    simulators = ET.SubElement(root, q("Simulators"))
+    for component in system.components:
+        simulator = ET.SubElement(simulators, q("Simulator"),
+                                  {"name": component.name, "source": sources[component.name],
+                                   "stepSize": repr(system.step)})
+        if component.start_values:
+            initial = ET.SubElement(simulator, q("InitialValues"))
+            for name, value in component.start_values.items():
+                item = ET.SubElement(initial, q("InitialValue"), {"variable": name})
+                ET.SubElement(item, q(_value_type(component, name)), {"value": format_value(value)})
+    connections = ET.SubElement(root, q("Connections"))
+    for c in system.connections:
+        connection = ET.SubElement(connections, q("VariableConnection"))
+        ET.SubElement(connection, q("Variable"), {"simulator": c.start_element, "name": c.start_connector})
+        ET.SubElement(connection, q("Variable"), {"simulator": c.end_element, "name": c.end_connector})
+    ET.indent(root)
+    return ET.ElementTree(root)
+
+
+def _xml_bytes(tree: ET.ElementTree) -> bytes:
+    return ET.tostring(tree.getroot(), encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+def _write_atomically(path: Path, write) -> None:
+    """Write ``path`` through a temporary file in the same folder (no half-written package)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(handle)
+    try:
+        write(Path(temp))
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+
+
+@dataclass(frozen=True)
+class ExportedSystem:
+    """What :func:`export_ssp` wrote."""
+
+    ssp: Path
+    osp: Path
+    system: SystemStructure
+
+
+def export_ssp(out_file: Path | str, fmu_dir: Path | str, parameters: Mapping[str, object] | None = None,
+               step: float = DEFAULT_STEP, *, stop_time: float | None = None,
+               plant_fmu: Path | str | None = None,
+               controller_fmu: Path | str | None = None) -> ExportedSystem:
+    """Write the SSP 1.0 package ``out_file`` and ``OspSystemStructure.xml`` beside it.
+
+    Args:
+        out_file: the package, ending in ``.ssp`` (libcosim unpacks only files named so).
+        fmu_dir: folder with ``MtuLegPlant.fmu`` and ``TendonForceNmpc.fmu``.
+        parameters: start values by variable name, as for :class:`cosim.master.CoSimulation`.
+        step: communication step [s].
+        stop_time: optional ``DefaultExperiment`` stop time [s].
+        plant_fmu, controller_fmu: other FMUs than those in ``fmu_dir``.
+
+    Returns:
+        The paths written and the system they describe.
+    """
+    out_file = Path(out_file)
+    if out_file.suffix.lower() != ".ssp":
+        raise SspError(f"{out_file}: the package name must end in .ssp")
+    if out_file.exists() and out_file.is_dir():
+        raise SspError(f"{out_file} is a folder")
+    if stop_time is not None and not (math.isfinite(stop_time) and stop_time > 0):
+        raise SspError(f"stop time = {stop_time!r} is out of range (allowed: > 0 s)")
+    fmu_dir = Path(fmu_dir)
+    plant = Path(plant_fmu) if plant_fmu else fmu_dir / PLANT_FMU
+    controller = Path(controller_fmu) if controller_fmu else fmu_dir / CONTROLLER_FMU
+    system = describe_system(plant, controller, parameters, step)
+    archive_names = {c.name: f"resources/{c.fmu.name}" for c in system.components}
+    if len(set(archive_names.values())) != len(archive_names):
+        raise SspError("the plant and controller FMUs have the same file name")
+    ssd = _xml_bytes(ssd_tree(system, archive_names, stop_time))
+
+    def write_package(path: Path) -> None:
+        with zipfile.ZipFile(path, "w") as archive:
+            archive.writestr(SSD_FILE, ssd, compress_type=zipfile.ZIP_DEFLATED)
+            for component in system.components:
+                # an FMU is a zip already: store it
+                archive.write(component.fmu, archive_names[component.name],
+                              compress_type=zipfile.ZIP_STORED)
+
+    osp_file = out_file.parent / OSP_FILE
+    relative = {c.name: Path(os.path.relpath(c.fmu.resolve(), out_file.parent.resolve())).as_posix()
+                for c in system.components}
+    osp = _xml_bytes(osp_tree(system, relative))
+    try:
+        _write_atomically(out_file, write_package)
+        _write_atomically(osp_file, lambda path: path.write_bytes(osp))
+    except OSError as exc:
+        raise SspError(f"cannot write {out_file}: {exc.strerror or exc}") from None
+    return ExportedSystem(out_file, osp_file, system)
+
+
+# ------------------------------------------------------------------------------------ checking
+def ssd_schema_dir() -> Path:
+    """The SSP 1.0 XSD files that fmpy ships (``fmpy/ssp/schema``)."""
+    import fmpy.ssp
+
+    return Path(fmpy.ssp.__file__).parent / "schema"
+
+
+def validate_ssd(ssd: bytes) -> list[str]:
+    """Problems of ``SystemStructure.ssd`` against the SSP 1.0 XSD (empty list: valid)."""
+    from lxml import etree
+
+    schema = etree.XMLSchema(file=str(ssd_schema_dir() / "SystemStructureDescription.xsd"))
+    document = etree.fromstring(ssd)
+    if schema.validate(document):
+        return []
+    return [f"line {e.line}: {e.message}" for e in schema.error_log]
+
+
+def read_ssd(ssp_file: Path | str) -> bytes:
+    """The ``SystemStructure.ssd`` of a package."""
+    with zipfile.ZipFile(ssp_file) as archive:
+        return archive.read(SSD_FILE)
+
+
+def parse_value(kind: str, text: str) -> float | int | bool | str:
+    """A start value written by :func:`format_value`, read back as ``kind``."""
+    if kind == "Real":
+        return float(text)
+    if kind == "Integer":
+        return int(text)
+    if kind == "Boolean":
+        return text.strip().lower() in ("true", "1")
+    return text
+
+
+def ssd_start_values(ssd: bytes) -> dict[str, dict[str, float | int | bool | str]]:
+    """Component name -> parameter name -> value of the inline parameter bindings of an SSD."""
+    root = ET.fromstring(ssd)
+    values: dict[str, dict[str, float | int | bool | str]] = {}
+    for component in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NAMESPACES):
+        own = values.setdefault(component.get("name", ""), {})
+        path = "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/" \
+               "ssv:Parameters/ssv:Parameter"
+        for parameter in component.iterfind(path, NAMESPACES):
+            for kind in VALUE_TYPES:
+                node = parameter.find(f"ssv:{kind}", NAMESPACES)
+                if node is not None:
+                    own[parameter.get("name", "")] = parse_value(kind, node.get("value", ""))
+    return values
+
+
+def osp_start_values(osp: bytes) -> dict[str, dict[str, float | int | bool | str]]:
+    """Simulator name -> variable name -> value of the InitialValues of an OspSystemStructure.xml."""
+    ns = {"osp": OSP_NAMESPACE}
+    root = ET.fromstring(osp)
+    values: dict[str, dict[str, float | int | bool | str]] = {}
+    for simulator in root.iterfind("osp:Simulators/osp:Simulator", ns):
+        own = values.setdefault(simulator.get("name", ""), {})
+        for item in simulator.iterfind("osp:InitialValues/osp:InitialValue", ns):
+            for kind in VALUE_TYPES:
+                node = item.find(f"osp:{kind}", ns)
+                if node is not None:
+                    own[item.get("variable", "")] = parse_value(kind, node.get("value", ""))
+    return values
+
+
+# ------------------------------------------------------------------------------------ command line
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # noqa: D401 - argparse API
+        print(f"error: {self.prog}: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def _assignment(text: str) -> tuple[str, str]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    return name.strip(), value.strip()
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text} is out of range (allowed: > 0 s)")
+    return value
+
+
+def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentParser:
+    parser = _Parser(prog=prog, description=(
+        "Write the plant + NMPC system as an SSP 1.0 package (SystemStructure.ssd and both FMUs) "
+        f"and an {OSP_FILE} beside it, with the connections, parameter values and the step of "
+        "our master. Other masters (libcosim, fmpy.ssp, ecos) step in Jacobi order: one step of "
+        "extra loop delay."))
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                        help=f"the package, ending in .ssp (default {DEFAULT_OUT}); {OSP_FILE} is "
+                             "written to the same folder")
+    parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
+                        help=f"where the project's FMUs are built if missing or stale "
+                             f"(default {DEFAULT_FMU_DIR})")
+    parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=_assignment,
+                        action="append", default=[],
+                        help="a start value, set on every FMU that has a parameter of that name "
+                             "(repeatable), e.g. --set force_threshold=1400")
+    parser.add_argument("--step", type=_positive, default=DEFAULT_STEP,
+                        help="communication step [s] (default 0.001)")
+    parser.add_argument("--stop-time", type=_positive, help="DefaultExperiment stop time [s]")
+    return parser
+
+
+def main(argv: Iterable[str] | None = None) -> int:
+    """``python -m cosim export-ssp``; returns the exit code (one ``error:`` line on failure)."""
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        from cosim.build import build_all
+
+        try:
+            build_all(args.fmu_dir, force=False)
+        except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
+            raise SspError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
+        exported = export_ssp(args.out, args.fmu_dir, dict(args.assignments), args.step,
+                              stop_time=args.stop_time)
+    except SspError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return EXIT_FAILURE
+    print(exported.ssp)
+    print(exported.osp)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,306 @@
+"""The unchanged FMUs in other masters (libcosim, fmpy.ssp, ecos) and the SSP / OSP export.
+
+Each master runs in a child process (``python -m cosim.other_masters``), so a crash, also one
+at interpreter exit, shows as a non-zero exit code. They all step in Jacobi order; our own
+master in Jacobi order is the like-for-like reference, Gauss-Seidel the one users run.
+
+The rti NMPC back-end applies the previous plan when a solve overruns its 1 ms deadline, which
+depends on the machine's load; every run here sets ``solve_deadline = 0`` (no deadline) so that
+runs are deterministic and comparable.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from cosim import other_masters, ssp
+from cosim.build import build_all
+from cosim.cli import CONTROLLER_FMU, PLANT_FMU
+from cosim.master import CoSimulation
+
+DURATION = 2.0
+STEP = 1e-3
+DETERMINISTIC = {"solve_deadline": 0.0}
+JACOBI_TOLERANCE = 0.005
+GAUSS_SEIDEL_TOLERANCE = 0.03
+PEAKS = ("tendon_force", "actuator_force")
+#: Start values of every FMI type, none of which makes the NMPC compile a new solver.
+TYPED_START_VALUES = {"solve_deadline": 0.0, "force_threshold": 1400.0, "solver": "ipopt",
+                      "sqp_iterations": 3, "use_external_excitation": True, "excitation_input": 0.2}
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("fmus")
+    build_all(folder)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def exported(fmu_dir, tmp_path_factory) -> ssp.ExportedSystem:
+    return ssp.export_ssp(tmp_path_factory.mktemp("system") / "AssistedHopping.ssp", fmu_dir,
+                          DETERMINISTIC, STEP)
+
+
+@pytest.fixture(scope="session")
+def ours(fmu_dir) -> dict[str, dict[str, np.ndarray]]:
+    """Our master, both orders, on the same FMUs and start values."""
+    runs = {}
+    for order in ("jacobi", "gauss-seidel"):
+        with CoSimulation(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, DETERMINISTIC, step=STEP,
+                          order=order) as cosim:
+            runs[order] = cosim.run(DURATION).columns
+    return runs
+
+
+@pytest.fixture(scope="session")
+def master_run(fmu_dir, exported):
+    """Each master's 2 s run, once per session (a child process each)."""
+    cache: dict[str, other_masters.SubprocessRun] = {}
+
+    def get(master: str) -> other_masters.SubprocessRun:
+        if master not in cache:
+            cache[master] = other_masters.run_in_subprocess(
+                master, DURATION, fmu_dir=fmu_dir, parameters=DETERMINISTIC, step=STEP,
+                ssp_file=exported.ssp, osp_file=exported.osp)
+        result = cache[master]
+        if result.returncode == other_masters.EXIT_UNAVAILABLE:
+            pytest.skip(f"{master} is not usable here: {result.stderr.strip().splitlines()[-1]}")
+        return result
+
+    return get
+
+
+def _relative(a: float, b: float) -> float:
+    return abs(a - b) / abs(b)
+
+
+# ------------------------------------------------------------------------------------ runs
+@pytest.mark.parametrize("master", other_masters.MASTERS)
+def test_master_runs_two_seconds_of_assisted_hopping_and_exits_0(master_run, master):
+    result = master_run(master)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr.strip() == ""
+    columns = result.run.columns
+    assert len(columns["time"]) == round(DURATION / STEP)
+    assert columns["time"][-1] == pytest.approx(DURATION, abs=1e-9)
+    assert np.all(np.diff(columns["time"]) > 0)
+    for name in PEAKS:
+        assert np.all(np.isfinite(columns[name]))
+    assert master in result.stdout
+
+
+@pytest.mark.parametrize("master", other_masters.MASTERS)
+@pytest.mark.parametrize("name", PEAKS)
+def test_peak_agrees_with_our_jacobi_run(master_run, ours, master, name):
+    result = master_run(master)
+    assert result.returncode == 0, result.stderr
+    reference = float(np.max(ours["jacobi"][name]))
+    assert _relative(result.run.peak(name), reference) <= JACOBI_TOLERANCE
+
+
+@pytest.mark.parametrize("master", other_masters.MASTERS)
+def test_peak_tendon_force_agrees_with_our_gauss_seidel_run(master_run, ours, master):
+    result = master_run(master)
+    assert result.returncode == 0, result.stderr
+    reference = float(np.max(ours["gauss-seidel"]["tendon_force"]))
+    assert _relative(result.run.peak("tendon_force"), reference) <= GAUSS_SEIDEL_TOLERANCE
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Jacobi masters apply the controller output one step (1 ms) late and the NMPC does not model "
+    "that delay: the peak actuator force comes out well above (about 16 % here) the Gauss-Seidel "
+    "run's, in our own master's Jacobi run as in every other master (docs/other-tools.md)"))
+@pytest.mark.parametrize("master", other_masters.MASTERS)
+def test_peak_actuator_force_agrees_with_our_gauss_seidel_run(master_run, ours, master):
+    result = master_run(master)
+    assert result.returncode == 0, result.stderr
+    reference = float(np.max(ours["gauss-seidel"]["actuator_force"]))
+    assert _relative(result.run.peak("actuator_force"), reference) <= GAUSS_SEIDEL_TOLERANCE
+
+
+def test_our_jacobi_run_differs_from_gauss_seidel_by_the_loop_delay_only(ours):
+    """What the xfail above is about: one step of delay, the same tendon force peak."""
+    jacobi, gauss_seidel = ours["jacobi"], ours["gauss-seidel"]
+    assert _relative(np.max(jacobi["tendon_force"]), np.max(gauss_seidel["tendon_force"])) < 0.01
+    assert np.max(jacobi["actuator_force"]) > np.max(gauss_seidel["actuator_force"])
+
+
+@pytest.mark.parametrize("master", other_masters.MASTERS)
+def test_series_follow_our_jacobi_run(master_run, ours, master):
+    """Not only the peaks: the whole series, aligned as each master samples them.
+
+    A master samples after its k-th step: the plant's outputs at t_k and the controller output of
+    its step from t_(k-1); our master's row k holds the plant outputs at t_k and the controller
+    output of its step from t_k.
+    """
+    result = master_run(master)
+    assert result.returncode == 0, result.stderr
+    theirs, reference = result.run.columns, ours["jacobi"]
+    tendon = reference["tendon_force"][1:]
+    actuator = reference["actuator_force"][:-1]
+    assert np.max(np.abs(theirs["tendon_force"] - tendon)) <= JACOBI_TOLERANCE * np.max(tendon)
+    assert np.max(np.abs(theirs["actuator_force"] - actuator)) <= JACOBI_TOLERANCE * np.max(actuator)
+
+
+# ------------------------------------------------------------------------------------ start values
+@pytest.fixture(scope="session")
+def typed_system(fmu_dir, tmp_path_factory) -> ssp.ExportedSystem:
+    return ssp.export_ssp(tmp_path_factory.mktemp("typed") / "Typed.ssp", fmu_dir, TYPED_START_VALUES)
+
+
+@pytest.mark.parametrize("master", [m for m in other_masters.MASTERS if m != "fmpy-ssp"])
+def test_start_values_of_every_type_reach_the_master(fmu_dir, typed_system, master):
+    """Each runner reads every start value back and fails on a mismatch (libcosim only logs one
+    it could not apply); the external excitation shows that the plant got its values."""
+    result = other_masters.run_in_subprocess(master, 0.01, fmu_dir=fmu_dir,
+                                             parameters=TYPED_START_VALUES, ssp_file=typed_system.ssp,
+                                             osp_file=typed_system.osp)
+    if result.returncode == other_masters.EXIT_UNAVAILABLE:
+        pytest.skip(f"{master} is not usable here: {result.stderr.strip()}")
+    assert result.returncode == 0, result.stderr
+    checked = int(result.stdout.split(" start values checked")[0].rsplit(";", 1)[-1])
+    expected = sum(len(c.start_values) for c in typed_system.system.components)
+    assert checked == expected > len(TYPED_START_VALUES)
+    assert np.allclose(result.run.columns["excitation"], 0.2)
+
+
+def test_fmpy_ssp_applies_the_start_values(fmu_dir, tmp_path):
+    values = {k: v for k, v in TYPED_START_VALUES.items() if not isinstance(v, str)}
+    exported = ssp.export_ssp(tmp_path / "NoStrings.ssp", fmu_dir, values)
+    parameter_set = other_masters.fmpy_parameter_set(exported.ssp)
+    by_name = {p.name: p.value for p in parameter_set.parameters}
+    assert by_name["plant.use_external_excitation"] == 1.0     # fmpy.ssp tests value != 0.0
+    assert by_name["controller.sqp_iterations"] == 3
+    assert by_name["controller.body_weight"] == 700.0          # copied from the plant
+    result = other_masters.run_in_subprocess("fmpy-ssp", 0.01, ssp_file=exported.ssp)
+    assert result.returncode == 0, result.stderr
+    assert np.allclose(result.run.columns["excitation"], 0.2)
+
+
+def test_fmpy_ssp_refuses_string_parameters_in_one_line(typed_system):
+    result = other_masters.run_in_subprocess("fmpy-ssp", 0.01, ssp_file=typed_system.ssp)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        "error: fmpy-ssp cannot set the String parameter controller.solver"]
+
+
+# ------------------------------------------------------------------------------------ the package
+def test_ssd_validates_against_the_ssp_1_0_schema(exported):
+    ssd = ssp.read_ssd(exported.ssp)
+    assert ssp.validate_ssd(ssd) == []
+    root = ET.fromstring(ssd)
+    assert root.tag == f"{{{ssp.NAMESPACES['ssd']}}}SystemStructureDescription"
+    assert root.get("version") == "1.0"
+
+
+def test_schema_check_finds_a_broken_ssd(exported):
+    root = ET.fromstring(ssp.read_ssd(exported.ssp))
+    connection = root.find("ssd:System/ssd:Connections/ssd:Connection", ssp.NAMESPACES)
+    del connection.attrib["endConnector"]
+    problems = ssp.validate_ssd(ET.tostring(root))
+    assert problems and "endConnector" in problems[0]
+
+
+def test_package_holds_the_ssd_and_both_fmus_unchanged(exported, fmu_dir):
+    with zipfile.ZipFile(exported.ssp) as archive:
+        names = set(archive.namelist())
+        assert names == {"SystemStructure.ssd", f"resources/{PLANT_FMU}", f"resources/{CONTROLLER_FMU}"}
+        for fmu in (PLANT_FMU, CONTROLLER_FMU):
+            assert archive.read(f"resources/{fmu}") == (fmu_dir / fmu).read_bytes()
+    root = ET.fromstring(ssp.read_ssd(exported.ssp))
+    sources = {c.get("name"): c.get("source")
+               for c in root.iterfind("ssd:System/ssd:Elements/ssd:Component", ssp.NAMESPACES)}
+    assert sources == {"plant": f"resources/{PLANT_FMU}", "controller": f"resources/{CONTROLLER_FMU}"}
+
+
+def test_ssd_wires_and_parameterises_the_system_as_our_master(exported, fmu_dir):
+    root = ET.fromstring(ssp.read_ssd(exported.ssp))
+    keys = ("startElement", "startConnector", "endElement", "endConnector")
+    connections = {tuple(c.get(k) for k in keys)
+                   for c in root.iterfind("ssd:System/ssd:Connections/ssd:Connection", ssp.NAMESPACES)}
+    values = ssp.ssd_start_values(ssp.read_ssd(exported.ssp))
+    with CoSimulation(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, DETERMINISTIC, step=STEP) as cosim:
+        expected = {("plant", n, "controller", n) for n in cosim.connected_inputs}
+        expected |= {("controller", n, "plant", n) for n in cosim.fed_plant_inputs}
+        assert connections == expected
+        controller = cosim.controller
+        assert cosim.copied_parameters
+        for name in cosim.copied_parameters + ["solve_deadline", "sample_time"]:
+            held = controller.fmu.getReal([controller.variables[name].valueReference])[0]
+            assert values["controller"][name] == held, name
+    assert values["controller"]["sample_time"] == STEP
+    assert values["plant"] == {}
+    step = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
+                     "osp:FixedStepAlgorithm", ssp.NAMESPACES)
+    assert float(step.get("baseStepSize")) == STEP
+
+
+def test_osp_structure_matches_the_ssd(exported, fmu_dir):
+    osp = exported.osp.read_bytes()
+    assert exported.osp.parent == exported.ssp.parent
+    assert ssp.osp_start_values(osp) == ssp.ssd_start_values(ssp.read_ssd(exported.ssp))
+    ns = {"osp": ssp.OSP_NAMESPACE}
+    root = ET.fromstring(osp)
+    assert float(root.findtext("osp:BaseStepSize", namespaces=ns)) == STEP
+    assert root.findtext("osp:Algorithm", namespaces=ns) == "fixedStep"
+    fmus = {"plant": PLANT_FMU, "controller": CONTROLLER_FMU}
+    for simulator in root.iterfind("osp:Simulators/osp:Simulator", ns):
+        fmu = (exported.osp.parent / simulator.get("source")).resolve()
+        assert fmu == (fmu_dir / fmus[simulator.get("name")]).resolve()
+    pairs = {tuple((v.get("simulator"), v.get("name")) for v in c.iterfind("osp:Variable", ns))
+             for c in root.iterfind("osp:Connections/osp:VariableConnection", ns)}
+    ssd_pairs = {((c.start_element, c.start_connector), (c.end_element, c.end_connector))
+                 for c in exported.system.connections}
+    assert pairs == ssd_pairs
+
+
+# ------------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize(("parameters", "message"), [
+    ({"no_such_parameter": 1.0}, "no FMU has a parameter or input named no_such_parameter"),
+    ({"force_threshold": "high"}, "force_threshold (Real): 'high' is not a number"),
+    ({"sqp_iterations": 1.5}, "sqp_iterations (Integer): 1.5 is not an integer"),
+    ({"use_external_excitation": "maybe"}, "is not a Boolean"),
+])
+def test_export_refuses_bad_start_values(fmu_dir, tmp_path, parameters, message):
+    with pytest.raises(ssp.SspError) as caught:
+        ssp.export_ssp(tmp_path / "x.ssp", fmu_dir, parameters)
+    assert message in str(caught.value)
+    assert not (tmp_path / "x.ssp").exists()
+
+
+def test_export_refuses_a_name_that_libcosim_would_not_unpack(fmu_dir, tmp_path):
+    with pytest.raises(ssp.SspError, match="must end in .ssp"):
+        ssp.export_ssp(tmp_path / "x.zip", fmu_dir)
+
+
+def test_export_ssp_command(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "dist" / "Hopping.ssp"
+    code = ssp.main(["--fmu-dir", str(fmu_dir), "--out", str(out), "--set", "force_threshold=1450"])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert printed.out.split() == [str(out), str(out.parent / ssp.OSP_FILE)]
+    assert ssp.ssd_start_values(ssp.read_ssd(out))["controller"]["force_threshold"] == 1450.0
+    assert ssp.validate_ssd(ssp.read_ssd(out)) == []
+
+
+@pytest.mark.parametrize(("argv", "code", "message"), [
+    (["--set", "nope=1"], 1, "error: no FMU has a parameter or input named nope"),
+    (["--set", "force_threshold"], 2, "is not NAME=VALUE"),
+    (["--step", "-1"], 2, "out of range"),
+    (["--out", "package.zip"], 1, "must end in .ssp"),
+])
+def test_export_ssp_command_bad_input_is_one_line(fmu_dir, tmp_path, capsys, argv, code, message):
+    argv = ["--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "a.ssp"), *argv]
+    try:
+        result = ssp.main(argv)
+    except SystemExit as exc:      # argparse errors exit with the usage code
+        result = exc.code
+    assert result == code
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
