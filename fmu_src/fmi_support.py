@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import copy
 import ctypes
+import functools
 import hashlib
 import json
 import math
@@ -137,6 +138,26 @@ def _balance_pythonfmu_release(slave: Fmi2Slave) -> None:
         ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
 
+def _guarded_init(init: Callable[..., None]) -> Callable[..., None]:
+    """Wrap a subclass ``__init__``: PythonFMU runs it at fmi2Instantiate and fmi2Reset, where an
+    exception is a fatal error that also releases stale references. Once SafeSlave's part has
+    run, a failure is recorded instead; exitInitializationMode then refuses with the reason."""
+
+    @functools.wraps(init)
+    def guarded(self: SafeSlave, *args: Any, **kwargs: Any) -> None:
+        try:
+            init(self, *args, **kwargs)
+        except Exception as exc:
+            if "fmi_failure" not in vars(self):
+                raise   # before SafeSlave.__init__: no logger and no state to report through
+            if self.fmi_failure is None:
+                self.fmi_failure = (f"instantiation failed: {type(exc).__name__}: {exc}\n"
+                                    + "".join(traceback.format_exception(exc)).rstrip())
+            self.fmi_mode = "failed"
+
+    return guarded
+
+
 class SafeSlave(Fmi2Slave):
     """Fmi2Slave with units, model structure, guarded callbacks, validation and full FMU state.
 
@@ -146,6 +167,11 @@ class SafeSlave(Fmi2Slave):
     """
 
     fmu_state_exclude: ClassVar[frozenset[str]] = frozenset()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "__init__" in cls.__dict__:
+            cls.__init__ = _guarded_init(cls.__dict__["__init__"])
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -260,7 +286,8 @@ class SafeSlave(Fmi2Slave):
 
     def enter_initialization_mode(self) -> None:
         def enter() -> None:
-            self.fmi_mode = "initialization"
+            if self.fmi_mode != "failed":
+                self.fmi_mode = "initialization"
         self._guarded("fmi2EnterInitializationMode", enter)
 
     def exit_initialization_mode(self) -> None:
@@ -395,6 +422,8 @@ class SafeSlave(Fmi2Slave):
     # ------------------------------------------------------------------------------------------
 
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
+        if self.fmi_failure is not None:   # at build time: fail the build, not the FMU's users
+            raise RuntimeError(f"cannot describe {self.modelName}: {self.fmi_failure}")
         root = super().to_xml(model_options if model_options is not None else {})
         used = sorted(set(self._fmi_units.values()))
         if used:
