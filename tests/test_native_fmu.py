@@ -8,6 +8,7 @@ twins are built too, for the comparisons and the mixed pairs.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import xml.etree.ElementTree as ET
 import zipfile
@@ -185,6 +186,37 @@ def test_ldd_shows_no_libpython(native_plant, native_nmpc):
         out = subprocess.run(["ldd", str(library)], capture_output=True, text=True, check=True)
         assert "python" not in out.stdout.lower(), out.stdout
         assert "casadi" not in out.stdout.lower(), out.stdout
+
+
+def test_runs_in_a_c_host_without_python(native_plant, native_nmpc):
+    """c/c_host_loop.c: dlopen both binaries from a plain C program and close the loop."""
+    from cosim.native.measure import c_host_loop
+
+    result = c_host_loop(native_plant, native_nmpc, 0.3)
+    loop = _closed_loop(native_plant, native_nmpc, 0.3)
+    assert result["steps"] == 300
+    assert abs(result["peak_tendon_force_N"] / loop["tendon_force"].max() - 1) < 0.005
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
+def test_sources_rebuild_with_fmpys_cmake_project(native_plant, tmp_path):
+    """sources/ is complete: fmpy's own build (CMake, its FMI headers) makes a working binary."""
+    from fmpy.build import build_platform_binary
+
+    unzipdir = Path(extract(str(native_plant), unzipdir=str(tmp_path / "fmu")))
+    library = unzipdir / "binaries" / "linux64" / f"{PLANT_ID}.so"
+    library.unlink()
+    (tmp_path / "cmake").mkdir()
+    build_platform_binary(unzipdir, tmp_path / "cmake")
+    assert library.is_file()
+    rebuilt = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as archive:
+        for path in sorted(unzipdir.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(unzipdir).as_posix())
+    original = _run_plant(native_plant, 0.5)["tendon_force"]
+    again = _run_plant(rebuilt, 0.5)["tendon_force"]
+    assert _relative(again, original) < 1e-12
 
 
 def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
