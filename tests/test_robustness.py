@@ -1,0 +1,335 @@
+"""Robustness of the control goal (cosim.robustness): model mismatch, scenario range, sensor and
+actuator faults. Every closed loop asserts the safety bound: the actuator command is finite and
+within [0, u_max] at every sample."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.formulation import RuntimeParameters
+from cosim import robustness
+from cosim.robustness import (
+    GOAL_TOLERANCE,
+    Actuator,
+    ActuatorFaults,
+    Case,
+    MeasurementChannel,
+    SensorFaults,
+    evaluate,
+    perturbed,
+    run_case,
+)
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
+
+NOMINAL = HoppingParameters()
+THRESHOLD = RuntimeParameters().force_threshold
+U_MAX = RuntimeParameters().actuator_force_max
+HOPS = 3
+
+
+@pytest.fixture(scope="module")
+def calibration() -> robustness.Calibration:
+    return robustness.calibrate()
+
+
+def closed_loop(case: Case) -> dict:
+    """Run ``case``, assert the safety bounds of every sample, return its figures."""
+    record = run_case(case)
+    steps = record.status >= 0
+    commanded = record.commanded_force[steps]
+    applied = record.applied_force[steps]
+    assert np.all(np.isfinite(commanded)) and np.all(np.isfinite(applied))
+    assert commanded.min() >= 0.0 and commanded.max() <= case.runtime.actuator_force_max
+    assert applied.min() >= 0.0 and applied.max() <= case.actuator_limit + 1e-9
+    assert np.all(np.isfinite(record.tendon_force))
+    result = evaluate(case, record)
+    assert result["commanded_within_bounds"]
+    return result
+
+
+# ------------------------------------------------------------------------------------------------
+# The fault layers themselves
+# ------------------------------------------------------------------------------------------------
+
+def _ramp(n: int) -> list[np.ndarray]:
+    return [np.array([1000.0 + k, 0.3 + 1e-4 * k, 0.01 * k, 0.001 * k, 0.5]) for k in range(n)]
+
+
+def test_delay_shifts_every_input_by_whole_samples():
+    samples = _ramp(10)
+    channel = MeasurementChannel(SensorFaults(delay_steps=3), PulseTrain())
+    out = [channel(k * 1e-3, s) for k, s in enumerate(samples)]
+    for k in range(3, 10):
+        np.testing.assert_array_equal(out[k], samples[k - 3])
+    np.testing.assert_array_equal(out[0], samples[0])   # before 3 samples exist: the oldest one
+
+
+def test_stale_window_repeats_the_sample_at_its_start():
+    pulses = PulseTrain()
+    faults = SensorFaults(hold_duration=0.010, window_offset=0.004, first_window_hop=1)
+    channel = MeasurementChannel(faults, pulses)
+    start = pulses.onset + pulses.period + 0.004
+    n = int(round((start + 0.02) / 1e-3)) + 1
+    samples = _ramp(n)
+    out = [channel(k * 1e-3, s) for k, s in enumerate(samples)]
+    k0 = int(round(start / 1e-3))
+    for k in range(k0, k0 + 10):
+        np.testing.assert_array_equal(out[k], samples[k0])
+    np.testing.assert_array_equal(out[k0 + 10], samples[k0 + 10])
+    np.testing.assert_array_equal(out[k0 - 1], samples[k0 - 1])
+    assert channel.held_samples == 10          # the first hop has no window
+
+
+def test_noise_has_the_requested_sigma_per_input_and_is_reproducible():
+    ranges = (2000.0, 0.03, 0.7, 0.8, 1.0)
+    faults = SensorFaults(noise_fraction=0.01, channel_ranges=ranges, seed=7)
+    true = np.array([1500.0, 0.3, 0.0, 0.5, 0.5])
+
+    def draw() -> np.ndarray:
+        channel = MeasurementChannel(faults, PulseTrain())
+        return np.array([channel(k * 1e-3, true) for k in range(4000)])
+
+    a, b = draw(), draw()
+    np.testing.assert_array_equal(a, b)
+    sigma = (a - true).std(axis=0)
+    np.testing.assert_allclose(sigma, 0.01 * np.array(ranges), rtol=0.05)
+    assert np.abs((a - true).mean(axis=0) / (0.01 * np.array(ranges))).max() < 0.1
+
+
+def test_nan_burst_covers_its_window_on_every_input():
+    pulses = PulseTrain()
+    channel = MeasurementChannel(SensorFaults(nan_duration=0.005, window_offset=0.0,
+                                              first_window_hop=0), pulses)
+    times = np.arange(0, 900) * 1e-3
+    out = np.array([channel(t, np.ones(5)) for t in times])
+    bad = np.isnan(out).all(axis=1)
+    assert np.array_equal(bad, np.isnan(out).any(axis=1))     # all inputs at once
+    expected = np.zeros(times.size, bool)
+    for start in (0.05, 0.45, 0.85):
+        expected |= (times >= start - 1e-9) & (times < start + 0.005 - 1e-9)
+    np.testing.assert_array_equal(bad, expected)
+
+
+def test_actuator_lag_and_saturation():
+    lag = Actuator(ActuatorFaults(lag_time_constant=0.010))
+    response = np.array([lag(800.0) for _ in range(10)])
+    np.testing.assert_allclose(response[-1], 800.0 * (1 - math.exp(-1.0)), rtol=1e-12)
+    assert np.all(np.diff(response) > 0)
+    saturated = Actuator(ActuatorFaults(saturation=300.0))
+    assert [saturated(u) for u in (0.0, 250.0, 1000.0, -5.0)] == [0.0, 250.0, 300.0, 0.0]
+
+
+@pytest.mark.parametrize("kwargs", [{"noise_fraction": math.nan}, {"delay_steps": 1.5},
+                                    {"hold_duration": -0.01}, {"nan_duration": math.inf}])
+def test_bad_sensor_fault_settings_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        SensorFaults(**kwargs)
+
+
+# ------------------------------------------------------------------------------------------------
+# Model mismatch: the NMPC keeps the linearised nominal inner model
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["max_isometric_force", "tendon_slack_length", "damping"])
+@pytest.mark.parametrize("factor", [0.9, 1.1])
+def test_parameter_mismatch_of_10_percent_keeps_the_goal(name, factor):
+    case = Case(f"{name} x {factor}", "model mismatch", "", plant=perturbed(NOMINAL, **{name: factor}),
+                hops=HOPS)
+    assert case.controller_model == NOMINAL and case.plant != NOMINAL
+    result = closed_loop(case)
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD, result
+    assert result["controller"]["failures"] == 0
+
+
+def test_ceinms_plant_stays_under_the_threshold():
+    result = closed_loop(Case("ceinms", "model mismatch", "",
+                              plant=replace(NOMINAL, contraction_model="ceinms"), hops=HOPS))
+    assert result["goal_holds"]
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+
+
+def test_de_groote_plant_is_too_strong_for_the_actuator_and_the_report_says_so():
+    case = Case("degroote", "model mismatch", "",
+                plant=replace(NOMINAL, contraction_model="degroote"), hops=HOPS)
+    result = closed_loop(case)
+    unassisted = robustness.unassisted_peaks(case)
+    assert unassisted[1:].max() > 3000.0
+    # assistance still lowers the peaks a lot, but 1000 N cannot bring ~3400 N to 1500 N
+    assert result["worst_peak_after_first_hop_N"] < unassisted[1:].max() - 800.0
+    assert not result["goal_holds"]
+    assert result["saturated_at_worst_peak"]
+    assert result["verdict"].startswith("cannot hold")
+    assert result["commanded_force_max_N"] == pytest.approx(U_MAX)
+
+
+# ------------------------------------------------------------------------------------------------
+# Sensor faults
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_one_percent_sensor_noise_keeps_the_goal(calibration, seed):
+    faults = SensorFaults(noise_fraction=0.01, channel_ranges=calibration.ranges, seed=seed)
+    result = closed_loop(Case("noise", "sensor faults", "", sensor=faults, hops=HOPS))
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD, result
+    assert calibration.ranges[0] > 1000.0        # sigma is about 18 N on the tendon force
+
+
+def test_measurement_delay_of_3_ms_stays_bounded():
+    result = closed_loop(Case("delay", "sensor faults", "", sensor=SensorFaults(delay_steps=3),
+                              hops=HOPS))
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+
+
+def test_stale_measurements_for_10_ms_stay_bounded(calibration):
+    faults = SensorFaults(hold_duration=0.010, window_offset=calibration.window_offset)
+    case = Case("stale", "sensor faults", "", sensor=faults, hops=HOPS)
+    record = run_case(case)
+    assert record.stats["held_samples"] == 10 * (HOPS - 1)
+    result = closed_loop(case)
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+
+
+def test_nan_burst_falls_back_to_the_plan_and_counts_every_invalid_input(calibration):
+    faults = SensorFaults(nan_duration=0.005, window_offset=calibration.window_offset)
+    case = Case("nan", "sensor faults", "", sensor=faults, hops=HOPS)
+    record = run_case(case)
+    nan_rows = np.isnan(record.measured[:-1]).any(axis=1)
+    assert nan_rows.sum() == 5 * (HOPS - 1) == record.stats["invalid_inputs"]
+    assert np.all(record.status[:-1][nan_rows] == 3)           # INVALID_INPUT
+    assert record.stats["fallbacks"] >= record.stats["invalid_inputs"]
+    result = closed_loop(case)
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+
+
+def test_nan_burst_longer_than_the_plan_gives_zero_force_not_garbage(calibration):
+    faults = SensorFaults(nan_duration=0.030, window_offset=calibration.window_offset)
+    case = Case("nan30", "sensor faults", "", sensor=faults, hops=HOPS)
+    record = run_case(case)
+    nan_rows = np.flatnonzero(np.isnan(record.measured[:-1]).any(axis=1))
+    # once the 15-step plan is used up the fallback applies 0 N
+    assert np.all(record.commanded_force[nan_rows[15:30]] == 0.0)
+    closed_loop(case)
+
+
+# ------------------------------------------------------------------------------------------------
+# Actuator faults
+# ------------------------------------------------------------------------------------------------
+
+def test_weak_actuator_cannot_hold_the_goal_and_the_command_stays_in_bounds():
+    case = Case("sat", "actuator faults", "", actuator=ActuatorFaults(saturation=300.0), hops=HOPS)
+    result = closed_loop(case)
+    assert result["applied_force_max_N"] == pytest.approx(300.0)
+    assert not result["goal_holds"] and result["saturated_at_worst_peak"]
+    assert "too weak" in result["verdict"]
+    # still better than no assistance
+    assert result["worst_peak_after_first_hop_N"] < robustness.unassisted_peaks(case)[1:].max()
+
+
+def test_actuator_lag_stays_in_bounds():
+    case = Case("lag", "actuator faults", "", actuator=ActuatorFaults(lag_time_constant=0.005),
+                hops=HOPS)
+    result = closed_loop(case)
+    assert result["applied_force_max_N"] <= U_MAX
+
+
+# ------------------------------------------------------------------------------------------------
+# Scenario range
+# ------------------------------------------------------------------------------------------------
+
+def _scenario(frequency=2.5, duty=0.10, weight=700.0, threshold=1500.0) -> Case:
+    model = replace(NOMINAL, body_weight=weight)
+    return Case("scenario", "scenario", "", plant=model, controller_model=model,
+                pulses=PulseTrain(frequency=frequency, duty_cycle=duty),
+                runtime=RuntimeParameters(force_threshold=threshold), hops=HOPS)
+
+
+@pytest.mark.parametrize("threshold", [1200.0, 1800.0])
+def test_threshold_range(threshold):
+    result = closed_loop(_scenario(threshold=threshold))
+    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * threshold
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("frequency, duty, weight, threshold", [
+    (2.0, 0.10, 700.0, 1500.0), (3.0, 0.10, 700.0, 1500.0), (2.5, 0.05, 700.0, 1500.0),
+    (2.5, 0.20, 700.0, 1500.0), (2.5, 0.10, 600.0, 1500.0), (2.5, 0.10, 900.0, 1500.0),
+    (3.0, 0.20, 900.0, 1200.0), (2.0, 0.05, 600.0, 1800.0)])
+def test_scenario_range(frequency, duty, weight, threshold):
+    result = closed_loop(_scenario(frequency, duty, weight, threshold))
+    assert result["goal_holds"] or result["saturated_at_worst_peak"], result
+
+
+# ------------------------------------------------------------------------------------------------
+# Through the FMUs, and the study command
+# ------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory) -> Path:
+    from cosim.build import build_all
+
+    folder = tmp_path_factory.mktemp("fmus")
+    build_all(folder)
+    return folder
+
+
+def test_fmus_with_faults_between_them_equal_the_python_loop(fmu_dir, calibration):
+    """De Groote plant (parameters on the plant only) and 1 % noise between the FMUs."""
+    faults = SensorFaults(noise_fraction=0.01, channel_ranges=calibration.ranges)
+    case = Case("fmu", "sensor faults", "", plant=replace(NOMINAL, contraction_model="degroote"),
+                sensor=faults, actuator=ActuatorFaults(saturation=800.0), hops=2)
+    fmu = robustness.run_fmu_case(case, fmu_dir / "MtuLegPlant.fmu",
+                                  fmu_dir / "TendonForceNmpc.fmu")
+    python = run_case(case)
+    assert fmu.tendon_force.max() > 1800.0           # the plant really is De Groote
+    np.testing.assert_allclose(fmu.tendon_force, python.tendon_force, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(fmu.commanded_force[:-1], python.commanded_force[:-1], atol=1e-6)
+    assert 0.0 <= fmu.commanded_force.min() and fmu.commanded_force.max() <= U_MAX
+
+
+def test_controller_keeps_its_nominal_model_in_the_fmu_path(fmu_dir):
+    case = Case("F0", "model mismatch", "", plant=perturbed(NOMINAL, max_isometric_force=1.1))
+    plant_values, controller_values = robustness.fmu_start_values(case)
+    assert plant_values["max_isometric_force"] == pytest.approx(1.1 * 5790.0, rel=1e-3)
+    assert controller_values["max_isometric_force"] == NOMINAL.muscle.max_isometric_force
+    from cosim.master import CoSimulation
+
+    with robustness.faulty_cosimulation(case, fmu_dir / "MtuLegPlant.fmu",
+                                        fmu_dir / "TendonForceNmpc.fmu") as cosim:
+        read = {c.name: CoSimulation._read(c, c.variables["max_isometric_force"])
+                for c in (cosim.plant, cosim.controller)}
+        assert cosim.copied_parameters == []
+    assert read["plant"] == pytest.approx(plant_values["max_isometric_force"])
+    assert read["controller"] == NOMINAL.muscle.max_isometric_force
+
+
+@pytest.mark.slow
+def test_study_command_writes_the_report(tmp_path, fmu_dir):
+    assert robustness.main(["--out", str(tmp_path), "--quick", "--fmu-dir", str(fmu_dir)]) == 0
+    report = json.loads((tmp_path / "robustness.json").read_text())
+    text = (tmp_path / "robustness.md").read_text()
+    names = {r["name"] for r in report["cases"]}
+    groups = {r["group"] for r in report["cases"]}
+    assert groups == {"nominal", "model mismatch", "scenario", "sensor faults", "actuator faults"}
+    assert {"plant ceinms", "plant degroote", "noise 1 %", "saturation 300 N"} <= names
+    assert all(r["commanded_within_bounds"] for r in report["cases"])
+    for r in report["cases"]:
+        assert r["name"] in text and f"{r['worst_peak_after_first_hop_N']:.1f}" in text
+    assert "too weak for the load" in text
+    assert report["fmu_cross_check"]
+    for check in report["fmu_cross_check"]:
+        assert check["max_tendon_force_difference_N"] < 1e-3
+
+
+def test_study_command_rejects_a_bad_option(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        robustness.main(["--quick", "--hops", "3"])
+    assert exit_info.value.code != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:")
