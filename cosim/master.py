@@ -71,40 +71,18 @@ class FmuComponent:
         self.variables = {v.name: v for v in self.model_description.modelVariables}
         self.unzipdir = extract(str(path))
         self._log = log
-        self._echo = echo
-        self._callbacks = self._make_callbacks()
+        self.instance_name = _register_log_route(instance_name, log, echo)
         self.fmu = FMU2Slave(guid=self.model_description.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=self.model_description.coSimulation.modelIdentifier,
-                             instanceName=instance_name)
+                             instanceName=self.instance_name)
         self.instantiated = False
-        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
-        self.instantiated = True
-
-    def _make_callbacks(self) -> fmi2CallbackFunctions:
-        from fmpy import calloc, free
-
-        def logger(_env, instance, status, category, message):
-            record = LogRecord((instance or b"").decode(errors="replace"),
-                               _STATUS_LABELS[status] if 0 <= status < 6 else str(status),
-                               (category or b"").decode(errors="replace"),
-                               (message or b"").decode(errors="replace"))
-            self._log.append(record)
-            if self._echo:
-                self._echo(record)
-
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:
-            from ctypes import byref
-
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(byref(callbacks))
-        except Exception:  # noqa: BLE001 - the proxy only formats printf-style messages
-            pass
-        return callbacks
+            self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=True)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
+            _LOG_ROUTES.pop(self.instance_name, None)
+            raise MasterError(f"{path}: fmi2Instantiate failed ({exc})"
+                              f"{self.last_error()}") from None
+        self.instantiated = True
 
     # ---------------------------------------------------------------- variables
     def names(self, causality: str) -> list[str]:
@@ -139,7 +117,7 @@ class FmuComponent:
 
     def last_error(self) -> str:
         for record in reversed(self._log):
-            if record.instance == self.name and record.status in ("error", "fatal", "warning",
+            if record.instance == self.instance_name and record.status in ("error", "fatal", "warning",
                                                                   "discard"):
                 return ": " + record.message.strip().splitlines()[-1][:400]
         return ""
@@ -158,6 +136,59 @@ class FmuComponent:
             except Exception:  # noqa: BLE001 - terminate after an error may fail; free anyway
                 pass
             self.fmu.freeInstance()
+        _LOG_ROUTES.pop(self.instance_name, None)
+
+
+# fmpy's native logger proxy keeps ONE Python logger per process (the last addLoggerProxy call
+# wins for every instance, and a freed logger crashes the next message): so the master has one
+# logger for the whole process that routes each message by instance name.
+_LOG_ROUTES: dict[str, tuple[list[LogRecord], Callable[[LogRecord], None] | None]] = {}
+_CALLBACKS: list[fmi2CallbackFunctions] = []
+
+
+def _register_log_route(name: str, log: list[LogRecord], echo) -> str:
+    """A process-unique instance name (``name``, ``name#2``, ...) whose messages go to ``log``."""
+    unique, k = name, 1
+    while unique in _LOG_ROUTES:
+        k += 1
+        unique = f"{name}#{k}"
+    _LOG_ROUTES[unique] = (log, echo)
+    return unique
+
+
+def _route_message(_env, instance, status, category, message) -> None:
+    record = LogRecord((instance or b"").decode(errors="replace"),
+                       _STATUS_LABELS[status] if 0 <= status < 6 else str(status),
+                       (category or b"").decode(errors="replace"),
+                       (message or b"").decode(errors="replace"))
+    route = _LOG_ROUTES.get(record.instance)
+    if route is None:
+        return
+    log, echo = route
+    log.append(record)
+    if echo:
+        echo(record)
+
+
+def _process_callbacks() -> fmi2CallbackFunctions:
+    """The callbacks every instance of this process shares (created once, never freed)."""
+    if not _CALLBACKS:
+        from ctypes import byref
+
+        from fmpy import calloc, free
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(_route_message)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(callbacks))  # formats printf-style messages natively
+        except Exception:  # noqa: BLE001 - without the proxy messages arrive unformatted
+            pass
+        _CALLBACKS.append(callbacks)
+    return _CALLBACKS[0]
 
 
 def _status(exc: FMICallException) -> str:
