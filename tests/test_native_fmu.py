@@ -411,6 +411,32 @@ def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc):
     c.free()
 
 
+def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc):
+    c = Instance(native_nmpc).instantiate().start(**NO_DEADLINE)
+    rng = np.random.default_rng(3)
+
+    def inputs(k: int) -> dict[str, float]:
+        return {"tendon_force": 1300.0 + 300.0 * np.sin(0.05 * k), "mtu_length": 0.376,
+                "mtu_velocity": 0.2 * np.cos(0.05 * k), "activation": 0.5, "excitation": 1.0}
+
+    def run(start: int, count: int) -> list[float]:
+        out = []
+        for k in range(start, start + count):
+            c.set(**inputs(k))
+            c.slave.doStep(k * 1e-3, 1e-3)
+            out += c.get("actuator_force", "predicted_peak_tendon_force", "solver_status")
+        return out
+
+    run(0, int(rng.integers(20, 40)))
+    k0 = int(round(c.slave.getRealStatus(2) / 1e-3))   # fmi2LastSuccessfulTime
+    state = c.slave.getFMUstate()
+    first = run(k0, 30)
+    c.slave.setFMUstate(state)
+    assert run(k0, 30) == first
+    c.slave.freeFMUstate(state)
+    c.free()
+
+
 def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:
     with CoSimulation(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
         return sim.run(duration).columns

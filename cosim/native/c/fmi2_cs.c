@@ -53,6 +53,8 @@ typedef enum {
 #define MASK_FMU_STATE (STATE_INSTANTIATED | STATE_INITIALIZATION | STATE_STEP_COMPLETE \
                         | STATE_STEP_FAILED | STATE_TERMINATED | STATE_ERROR)
 
+#define MESSAGE_SIZE 1024
+
 typedef struct {
     char *name;
     fmi2CallbackFunctions callbacks;
@@ -69,6 +71,9 @@ typedef struct {
     unsigned char *data; /* MODEL_DATA_SIZE bytes */
     unsigned char *scratch; /* MODEL_SCRATCH_SIZE bytes */
     ModelContext context;
+    int collecting;               /* 1: remember error messages as the reason of a refusal */
+    int reasons;                  /* error messages remembered */
+    char reason[MESSAGE_SIZE]; /* the last one, without the identifier prefix */
 } Instance;
 
 /* A copy of everything that defines an instance's behaviour (fmi2GetFMUstate). */
@@ -85,7 +90,6 @@ typedef struct {
 
 #define SNAPSHOT_MAGIC 0x4e464d55u /* "NFMU" */
 #define MAX_STRING 256
-#define MESSAGE_SIZE 1024
 
 static const char *state_name(InstanceState state) {
     switch (state) {
@@ -118,11 +122,28 @@ static void emit(const Instance *inst, fmi2Status status, const char *category, 
                            escaped);
 }
 
-static void vlog_message(const Instance *inst, fmi2Status status, const char *format, va_list args) {
+/* Remember an error message as the reason of the refusal being prepared (see `collect`). */
+static void note_reason(Instance *inst, const char *text) {
+    size_t prefix = strlen(MODEL_IDENTIFIER_STRING);
+    if (!inst->collecting) return;
+    if (strncmp(text, MODEL_IDENTIFIER_STRING, prefix) == 0 && strncmp(text + prefix, ": ", 2) == 0)
+        text += prefix + 2;
+    snprintf(inst->reason, sizeof inst->reason, "%s", text);
+    inst->reasons++;
+}
+
+static void collect(Instance *inst) {
+    inst->collecting = 1;
+    inst->reasons = 0;
+    inst->reason[0] = '\0';
+}
+
+static void vlog_message(Instance *inst, fmi2Status status, const char *format, va_list args) {
     char text[MESSAGE_SIZE];
     const char *category = "logAll";
     if (status == fmi2OK && !inst->logging_on) return;
     vsnprintf(text, sizeof text, format, args);
+    if (status >= fmi2Discard) note_reason(inst, text);
     if (status == fmi2Warning) category = "logStatusWarning";
     else if (status == fmi2Discard) category = "logStatusDiscard";
     else if (status == fmi2Error) category = "logStatusError";
@@ -130,13 +151,13 @@ static void vlog_message(const Instance *inst, fmi2Status status, const char *fo
     emit(inst, status, category, text);
 }
 
-static void log_message(const Instance *inst, fmi2Status status, const char *format, ...)
+static void log_message(Instance *inst, fmi2Status status, const char *format, ...)
 #if defined __GNUC__
     __attribute__((format(printf, 3, 4)))
 #endif
     ;
 
-static void log_message(const Instance *inst, fmi2Status status, const char *format, ...) {
+static void log_message(Instance *inst, fmi2Status status, const char *format, ...) {
     va_list args;
     va_start(args, format);
     vlog_message(inst, status, format, args);
@@ -146,7 +167,7 @@ static void log_message(const Instance *inst, fmi2Status status, const char *for
 void model_log(const ModelContext *ctx, int is_error, const char *format, ...) {
     va_list args;
     va_start(args, format);
-    vlog_message((const Instance *)ctx->host, is_error ? fmi2Error : fmi2OK, format, args);
+    vlog_message((Instance *)ctx->host, is_error ? fmi2Error : fmi2OK, format, args);
     va_end(args);
 }
 
@@ -217,7 +238,7 @@ static void describe_range(const VariableInfo *v, char *out, size_t size) {
 }
 
 /* 1 if `value` is allowed for variable v, else log (naming variable, value, range) and 0. */
-static int value_allowed(const Instance *inst, const VariableInfo *v, double value) {
+static int value_allowed(Instance *inst, const VariableInfo *v, double value) {
     int ok;
     char range[160];
     if (!v->has_range) {
@@ -240,7 +261,7 @@ static int value_allowed(const Instance *inst, const VariableInfo *v, double val
     return ok;
 }
 
-static int string_allowed(const Instance *inst, const VariableInfo *v, const char *value) {
+static int string_allowed(Instance *inst, const VariableInfo *v, const char *value) {
     const char *p = v->choices;
     size_t n;
     if (!value) {
@@ -268,7 +289,7 @@ static int string_allowed(const Instance *inst, const VariableInfo *v, const cha
 }
 
 /* Every variable that has a value now is valid (run at exit of initialization mode). */
-static int all_values_allowed(const Instance *inst) {
+static int all_values_allowed(Instance *inst) {
     int ok = 1;
     for (int vr = 0; vr < N_VARIABLES; ++vr) {
         const VariableInfo *v = &VARIABLES[vr];
@@ -290,7 +311,7 @@ static const char *type_name(VariableType type) {
 }
 
 /* The variable of a value reference if it has the expected type, else NULL (logged). */
-static const VariableInfo *lookup(const Instance *inst, const char *function, fmi2ValueReference vr,
+static const VariableInfo *lookup(Instance *inst, const char *function, fmi2ValueReference vr,
                                   VariableType type) {
     if (vr >= (fmi2ValueReference)N_VARIABLES) {
         log_message(inst, fmi2Error, "%s: %s: unknown value reference %u (allowed: 0 .. %d)",
@@ -307,7 +328,7 @@ static const VariableInfo *lookup(const Instance *inst, const char *function, fm
 }
 
 /* May variable v be read now? */
-static int readable(const Instance *inst, const char *function, const VariableInfo *v) {
+static int readable(Instance *inst, const char *function, const VariableInfo *v) {
     if (inst->state & MASK_GET) return 1;
     if ((inst->state & MASK_GET_START) && v->causality != CAUSALITY_OUTPUT
         && v->causality != CAUSALITY_LOCAL)
@@ -318,7 +339,7 @@ static int readable(const Instance *inst, const char *function, const VariableIn
 }
 
 /* May variable v be set now? */
-static int settable(const Instance *inst, const char *function, const VariableInfo *v) {
+static int settable(Instance *inst, const char *function, const VariableInfo *v) {
     if (v->causality == CAUSALITY_OUTPUT || v->causality == CAUSALITY_LOCAL
         || v->variability == VARIABILITY_CONSTANT) {
         log_message(inst, fmi2Error, "%s: %s: %s is not settable (it is computed by the FMU)",
@@ -463,16 +484,21 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Instance *inst = INSTANCE(c);
+    int valid;
     if (!allowed(inst, "fmi2ExitInitializationMode", MASK_EXIT_INITIALIZATION)) return fmi2Error;
-    if (!all_values_allowed(inst) || model_check_parameters(&inst->context) != MODEL_OK) {
-        log_message(inst, fmi2Error, "%s: fmi2ExitInitializationMode refused: invalid parameters "
-                    "(see the previous messages)", MODEL_IDENTIFIER_STRING);
-        inst->state = STATE_ERROR;
-        return fmi2Error;
-    }
-    if (model_initialize(&inst->context, inst->start_time) != MODEL_OK) {
-        log_message(inst, fmi2Error, "%s: fmi2ExitInitializationMode: initialisation failed",
-                    MODEL_IDENTIFIER_STRING);
+    collect(inst);
+    valid = all_values_allowed(inst);
+    valid = valid && model_check_parameters(&inst->context) == MODEL_OK;
+    valid = valid && model_initialize(&inst->context, inst->start_time) == MODEL_OK;
+    inst->collecting = 0;
+    if (!valid) {
+        if (inst->reasons > 1)
+            log_message(inst, fmi2Error, "%s: fmi2ExitInitializationMode refused: %s (and %d more "
+                        "problems above)", MODEL_IDENTIFIER_STRING, inst->reason, inst->reasons - 1);
+        else
+            log_message(inst, fmi2Error, "%s: fmi2ExitInitializationMode refused: %s",
+                        MODEL_IDENTIFIER_STRING, inst->reasons ? inst->reason
+                                                               : "initialisation failed");
         inst->state = STATE_ERROR;
         return fmi2Error;
     }
@@ -831,7 +857,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                     currentCommunicationPoint, inst->time);
         return fmi2Error;
     }
+    collect(inst);
     status = model_do_step(&inst->context, currentCommunicationPoint, communicationStepSize);
+    inst->collecting = 0;
     if (status == MODEL_OK) {
         inst->time = currentCommunicationPoint + communicationStepSize;
         inst->last_step_status = fmi2OK;
@@ -839,8 +867,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     }
     inst->last_step_status = status == MODEL_DISCARD ? fmi2Discard : fmi2Error;
     inst->state = status == MODEL_DISCARD ? STATE_STEP_FAILED : STATE_ERROR;
-    log_message(inst, inst->last_step_status, "%s: fmi2DoStep from t = %.17g s by %.17g s failed",
-                MODEL_IDENTIFIER_STRING, currentCommunicationPoint, communicationStepSize);
+    log_message(inst, inst->last_step_status, "%s: fmi2DoStep from t = %.17g s by %.17g s refused: %s",
+                MODEL_IDENTIFIER_STRING, currentCommunicationPoint, communicationStepSize,
+                inst->reasons ? inst->reason : "the model reported a failure");
     return inst->last_step_status;
 }
 

@@ -147,9 +147,13 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     }
     for (int i = 0; i < 4; ++i) {
         if (!isfinite(x[i])) {
+            int undamped = strcmp(MODEL_NAMES[d->model], "undamped") == 0;
             model_log(ctx, 1, "the %s model's state became non-finite (%.6g, %.6g, %.6g, %.6g) at "
-                      "activation %.3g; the undamped model is singular near zero activation",
-                      MODEL_NAMES[d->model], x[0], x[1], x[2], x[3], d->x[3]);
+                      "activation %.3g%s", MODEL_NAMES[d->model], x[0], x[1], x[2], x[3], d->x[3],
+                      undamped ? "; the undamped model is singular near zero activation"
+                               : (ctx->values[VR_DAMPING] == 0.0
+                                  ? "; with damping = 0 the model is singular at zero activation"
+                                  : ""));
             return MODEL_DISCARD;
         }
     }
