@@ -1,0 +1,676 @@
+"""``python -m cosim sweep``: parameter sweeps of the closed loop on Dask, laptop to cluster.
+
+Every combination of the grid runs the unassisted loop (plant alone) and the assisted loop
+(plant + NMPC), each point one dask task. Rows go to ``OUT/sweep.csv`` as points finish, so an
+interrupted sweep keeps what it computed, and a second run of the same command skips the points
+already in the table (resumable). A point that fails is a row with ``status = failed`` and its
+error; the sweep goes on. ``OUT/sweep_summary.png`` plots the peak tendon force (unassisted and
+assisted) and the actuator work against each parameter that varies; ``OUT/sweep.json`` records
+the sweep's settings, counts and throughput.
+
+Where it runs: a ``LocalCluster`` of worker *processes* (``--workers N``, one thread each) by
+default, or any ``dask.distributed`` scheduler (``--scheduler tcp://HOST:PORT``). PythonFMU FMUs
+share one interpreter and one GIL per process, so threads would not run in parallel
+(``../shared/notes/fmi-pythonfmu.md`` 1.5). The FMU files travel to the workers inside a worker
+plugin (:class:`cosim.sweep_worker.SweepWorkerPlugin`); each worker instantiates them once and
+resets them between points (notes 1.4 e, 5.3). Workers need this project installed. Use a fresh
+cluster after rebuilding the FMUs: the interpreter of a worker keeps the packages the first FMUs
+imported (notes 1.4 a).
+
+Grid syntax (``--grid`` takes one or more): ``NAME=START:STOP:COUNT`` (COUNT >= 2 values from
+START to STOP, evenly spaced), ``NAME=V1,V2,...`` or ``NAME=V`` (a fixed start value, e.g.
+``solve_deadline=0``). NAME is ``threshold`` (the controller's ``force_threshold``),
+``actuator_limit`` (``actuator_force_max``) or any parameter of the plant or controller FMU
+(``hop_frequency``, ``duty_cycle``, ``body_weight``, ``max_isometric_force``,
+``tendon_slack_length``, ``contraction_model``, ...). Plant parameters that the controller also
+has are copied to it by the master, so the NMPC's inner model follows the plant.
+
+The table (one row per point): ``point_id``, the inputs (the standard ones always, from the
+FMUs' defaults where not swept), ``duration_s``, ``step_s``, ``order``, ``fmu_digest``,
+``status``, ``error`` and the figures of :data:`cosim.sweep_worker.FIGURE_COLUMNS`: overall peak
+tendon force and the per-hop peaks after the first (space-separated, complete hops only), the
+actuator's peak, impulse and positive/negative work, the NMPC solve-time median/p99/max [us],
+deadline misses and solver failures, then wall times, the worker and ``instance_run`` (the
+how-manyth point on the worker's current FMU instances, 1 = just instantiated).
+
+Solve times (and, with the controller's default ``solve_deadline``, the fallbacks on a missed
+deadline) depend on the machine's load. For figures that are reproducible on any cluster, sweep
+with ``solve_deadline=0``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import itertools
+import json
+import logging
+import math
+import os
+import re
+import sys
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from cosim.cli import (
+    CONTROLLER_FMU,
+    DEFAULT_FMU_DIR,
+    EXIT_FAILURE,
+    EXIT_USAGE,
+    PLANT_FMU,
+    UserError,
+    _number,
+    _Parser,
+)
+
+TABLE_FILE = "sweep.csv"
+PLOT_FILE = "sweep_summary.png"
+META_FILE = "sweep.json"
+
+#: Grid names that differ from the FMU variable they set.
+ALIASES = {"threshold": "force_threshold", "actuator_limit": "actuator_force_max"}
+
+#: Inputs every row has (swept or the FMUs' default), in table order.
+STANDARD_INPUTS = ("threshold", "actuator_limit", "hop_frequency", "duty_cycle", "body_weight",
+                   "max_isometric_force", "tendon_slack_length")
+
+#: Units of the standard inputs, for plot labels.
+UNITS = {"threshold": "N", "actuator_limit": "N", "hop_frequency": "Hz", "duty_cycle": "1",
+         "body_weight": "N", "max_isometric_force": "N", "tendon_slack_length": "m"}
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+CONNECT_TIMEOUT_S = 30.0
+WORKER_WAIT_S = 60.0
+
+
+class GridError(UserError):
+    """Bad ``--grid`` syntax or values (a usage error: exit code 2)."""
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept (or fixed) parameter: its table column, FMU variable and values as typed."""
+
+    column: str
+    variable: str
+    values: tuple[object, ...]
+    spec: str
+
+
+# ---------------------------------------------------------------- grid syntax
+def parse_axis(text: str) -> Axis:
+    """``NAME=START:STOP:COUNT``, ``NAME=V1,V2,...`` or ``NAME=V``; values stay text for lists
+    (their FMU type decides later) and become floats for ranges."""
+    name, sep, spec = text.partition("=")
+    name, spec = name.strip(), spec.strip()
+    if not sep or not name or not spec:
+        raise GridError(f"--grid {text!r}: expected NAME=START:STOP:COUNT, NAME=V1,V2,... or NAME=V")
+    if not _NAME.match(name):
+        raise GridError(f"--grid {text!r}: {name!r} is not a parameter name")
+    variable = ALIASES.get(name, name)
+    column = next((alias for alias, fmu in ALIASES.items() if fmu == name), name)
+    if ":" in spec:
+        parts = spec.split(":")
+        if len(parts) != 3:
+            raise GridError(f"--grid {text!r}: a range is START:STOP:COUNT")
+        try:
+            start, stop = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise GridError(f"--grid {text!r}: START and STOP must be numbers") from None
+        try:
+            count = int(parts[2])
+        except ValueError:
+            raise GridError(f"--grid {text!r}: COUNT must be a whole number") from None
+        if count < 2:
+            raise GridError(f"--grid {text!r}: COUNT must be at least 2 (use {name}=V for one value)")
+        if count > 100_000:
+            raise GridError(f"--grid {text!r}: COUNT {count} is too large (at most 100000)")
+        if not (math.isfinite(start) and math.isfinite(stop)) or start == stop:
+            raise GridError(f"--grid {text!r}: START and STOP must be finite and differ")
+        values: tuple[object, ...] = tuple(
+            float(f"{start + (stop - start) * i / (count - 1):.12g}") for i in range(count))
+        return Axis(column, variable, values, text)
+    items = [item.strip() for item in spec.split(",")]
+    if any(not item for item in items):
+        raise GridError(f"--grid {text!r}: empty value in the list")
+    if len(set(items)) != len(items):
+        raise GridError(f"--grid {text!r}: a value is listed twice")
+    return Axis(column, variable, tuple(items), text)
+
+
+def parse_grid(specs: Sequence[str]) -> list[Axis]:
+    axes = [parse_axis(spec) for spec in specs]
+    seen: dict[str, str] = {}
+    for axis in axes:
+        if axis.variable in seen:
+            raise GridError(f"--grid: {axis.column} is given twice ({seen[axis.variable]!r} and "
+                            f"{axis.spec!r})")
+        seen[axis.variable] = axis.spec
+    return axes
+
+
+# ---------------------------------------------------------------- FMU variables
+@dataclass(frozen=True)
+class Parameter:
+    """A settable start value of the plant or the controller."""
+
+    name: str
+    type: str
+    default: object
+
+
+def fmu_parameters(plant: Path, controller: Path | None) -> dict[str, Parameter]:
+    """Parameters of both FMUs by name (the plant's default wins where both have one)."""
+    from fmpy import read_model_description
+
+    found: dict[str, Parameter] = {}
+    for path in (plant, controller):
+        if path is None:
+            continue
+        try:
+            description = read_model_description(str(path))
+        except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken archive
+            raise UserError(f"cannot read {path}: {exc}") from None
+        for variable in description.modelVariables:
+            if variable.causality == "parameter" and variable.name not in found:
+                found[variable.name] = Parameter(variable.name, variable.type,
+                                                 _convert(variable.type, variable.start, variable.name))
+    return found
+
+
+def _convert(kind: str, value: object, what: str) -> object:
+    """A start value as the FMU type wants it (lists are text until here)."""
+    if value is None:
+        return ""
+    text = str(value).strip()
+    if kind == "Real":
+        try:
+            number = float(value)
+        except ValueError:
+            raise GridError(f"{what}: {text!r} is not a number") from None
+        if not math.isfinite(number):
+            raise GridError(f"{what}: {text!r} is not a finite number")
+        return number
+    if kind in ("Integer", "Enumeration"):
+        try:
+            number = float(value)
+        except ValueError:
+            raise GridError(f"{what}: {text!r} is not a whole number") from None
+        if not number.is_integer():
+            raise GridError(f"{what}: {text!r} is not a whole number")
+        return int(number)
+    if kind == "Boolean":
+        lowered = text.lower()
+        if lowered in ("1", "true", "yes", "on"):
+            return True
+        if lowered in ("0", "false", "no", "off"):
+            return False
+        raise GridError(f"{what}: {text!r} is not a Boolean (true/false)")
+    return text
+
+
+def typed_axes(axes: list[Axis], parameters: dict[str, Parameter]) -> list[Axis]:
+    """The axes with values of their FMU variable's type; unknown names are an error."""
+    typed = []
+    for axis in axes:
+        parameter = parameters.get(axis.variable)
+        if parameter is None:
+            known = sorted(set(STANDARD_INPUTS) | (set(parameters) - set(ALIASES.values())))
+            raise GridError(f"--grid {axis.spec!r}: no FMU has a parameter {axis.variable!r} "
+                            f"(known: {', '.join(known)})")
+        values = tuple(_convert(parameter.type, v, f"--grid {axis.spec!r}") for v in axis.values)
+        if len(set(values)) != len(values):
+            raise GridError(f"--grid {axis.spec!r}: two values are the same")
+        typed.append(Axis(axis.column, axis.variable, values, axis.spec))
+    return typed
+
+
+# ---------------------------------------------------------------- points and the table
+def fmu_digest(plant: Path, controller: Path | None) -> str:
+    """A short digest of the FMUs' sources (their build digest, else the files' bytes)."""
+    from cosim.build import read_fmu_build_info
+
+    parts = []
+    for path in (plant, controller):
+        if path is None:
+            parts.append("none")
+            continue
+        info = read_fmu_build_info(path) or {}
+        parts.append(str(info.get("digest") or hashlib.sha256(path.read_bytes()).hexdigest()))
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
+
+
+def input_columns(axes: list[Axis]) -> list[str]:
+    return [*STANDARD_INPUTS, *(a.column for a in axes if a.column not in STANDARD_INPUTS)]
+
+
+def table_columns(axes: list[Axis]) -> list[str]:
+    from cosim.sweep_worker import FIGURE_COLUMNS, RUN_COLUMNS
+
+    return ["point_id", *input_columns(axes), "duration_s", "step_s", "order", "fmu_digest",
+            "status", "error", *FIGURE_COLUMNS, *RUN_COLUMNS]
+
+
+def point_id(inputs: dict[str, object], duration: float, step: float, order: str,
+             digest: str) -> str:
+    record = {"inputs": inputs, "duration": duration, "step": step, "order": order,
+              "fmus": digest}
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class PlannedPoint:
+    """A grid point: its table inputs and the task that computes it."""
+
+    inputs: dict[str, object]
+    task: object  # cosim.sweep_worker.SweepPoint
+
+
+def plan_points(axes: list[Axis], parameters: dict[str, Parameter], duration: float,
+                step: float, order: str, digest: str) -> list[PlannedPoint]:
+    """Every combination of the axes (first axis slowest), with the standard inputs filled in."""
+    from cosim.sweep_worker import SweepPoint
+
+    defaults = {}
+    for column in input_columns(axes):
+        parameter = parameters.get(ALIASES.get(column, column))
+        defaults[column] = parameter.default if parameter is not None else ""
+    points = []
+    for values in itertools.product(*(a.values for a in axes)):
+        inputs = dict(defaults)
+        start_values = {}
+        for axis, value in zip(axes, values, strict=True):
+            inputs[axis.column] = value
+            start_values[axis.variable] = value
+        key = point_id(inputs, duration, step, order, digest)
+        points.append(PlannedPoint(inputs, SweepPoint(key, start_values, duration, step, order)))
+    return points
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return "" if value is None else str(value)
+
+
+class Table:
+    """``sweep.csv``: the header is fixed when the file is made; rows are appended and flushed."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path = path
+        self.columns = columns
+        self.rows: list[dict[str, str]] = []
+        if path.exists():
+            with open(path, newline="", encoding="utf-8") as handle:
+                reader = csv.DictReader(handle)
+                if reader.fieldnames != columns:
+                    raise UserError(f"{path} has other columns (a sweep over other parameters or "
+                                    f"by another version); choose another --out")
+                self.rows = list(reader)
+
+    def done(self, retry_failed: bool) -> set[str]:
+        return {row["point_id"] for row in self.rows
+                if row["status"] == "ok" or not retry_failed}
+
+    def drop_failed(self, ids: set[str]) -> None:
+        """Remove the failed rows of these points (they are run again)."""
+        kept = [row for row in self.rows if not (row["status"] != "ok" and row["point_id"] in ids)]
+        if len(kept) != len(self.rows):
+            self.rows = kept
+            temporary = self.path.with_suffix(".csv.tmp")
+            with open(temporary, "w", newline="", encoding="utf-8") as handle:
+                writer = csv.DictWriter(handle, self.columns)
+                writer.writeheader()
+                writer.writerows(kept)
+            os.replace(temporary, self.path)
+
+    def appender(self):
+        """A context manager yielding ``append(row)``."""
+        table = self
+
+        class _Appender:
+            def __enter__(self):
+                new = not table.path.exists()
+                self.handle = open(table.path, "a", newline="", encoding="utf-8")  # noqa: SIM115
+                self.writer = csv.DictWriter(self.handle, table.columns, extrasaction="ignore")
+                if new:
+                    self.writer.writeheader()
+                    self.handle.flush()
+                return self.append
+
+            def append(self, row: dict[str, object]) -> None:
+                cells = {name: _cell(row.get(name)) for name in table.columns}
+                self.writer.writerow(cells)
+                self.handle.flush()
+                table.rows.append(cells)
+
+            def __exit__(self, *exc):
+                self.handle.close()
+
+        return _Appender()
+
+
+def table_row(point: PlannedPoint, result: dict[str, object], digest: str) -> dict[str, object]:
+    task = point.task
+    return {**result, **point.inputs, "point_id": task.point_id, "duration_s": task.duration,
+            "step_s": task.step, "order": task.order, "fmu_digest": digest}
+
+
+# ---------------------------------------------------------------- running on dask
+class _Cluster:
+    """A client on a new LocalCluster of processes, or on the scheduler at ``address``."""
+
+    def __init__(self, address: str | None, workers: int) -> None:
+        self.address = address
+        self.workers = workers
+        self.cluster = None
+        self.client = None
+
+    def __enter__(self):
+        from distributed import Client, LocalCluster
+
+        if self.address is None:
+            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                        processes=True, host="127.0.0.1", dashboard_address=None,
+                                        silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+        else:
+            try:
+                self.client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise UserError(f"cannot connect to the dask scheduler at {self.address}: "
+                                f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+            try:
+                self.client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+            except TimeoutError:
+                self.client.close()
+                raise UserError(f"no dask worker joined the scheduler at {self.address} within "
+                                f"{WORKER_WAIT_S:.0f} s") from None
+        return self.client
+
+    def __exit__(self, *exc) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path | None,
+               digest: str) -> Iterator[tuple[PlannedPoint, dict[str, object]]]:
+    """Submit every point and yield (point, worker row) as they finish (any order)."""
+    from distributed import as_completed
+
+    from cosim.sweep_worker import SweepWorkerPlugin, error_line, run_point
+
+    name = f"cosim-sweep-{digest}"
+    plugin = SweepWorkerPlugin(name, (plant.name, plant.read_bytes()),
+                               (controller.name, controller.read_bytes()) if controller else None)
+    try:
+        client.register_plugin(plugin, name=name)
+    except Exception as exc:  # noqa: BLE001 - e.g. a worker without this project installed
+        raise UserError(f"the dask workers cannot run the sweep: {error_line(exc)}") from None
+    futures = {client.submit(run_point, name, p.task, pure=False): p for p in points}
+    try:
+        for future in as_completed(futures):
+            point = futures.pop(future)
+            try:
+                row = future.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the point failed
+                row = {"status": "failed", "error": f"the task failed on the cluster: {error_line(exc)}"}
+            yield point, row
+    finally:
+        for future in futures:
+            future.cancel()
+
+
+# ---------------------------------------------------------------- plots
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def plot_summary(rows: list[dict[str, str]], axes: list[Axis], path: Path) -> bool:
+    """Peak tendon force and actuator work against each parameter that varies; False if none
+    varies (or no point succeeded) and nothing was drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ok = [row for row in rows if row["status"] == "ok"]
+    varying = [a for a in axes if len(a.values) > 1
+               and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)]
+    if not ok or not varying:
+        return False
+    fig, grid = plt.subplots(2, len(varying), figsize=(4.2 * len(varying), 7), squeeze=False)
+    series = (("unassisted_peak_tendon_force_N", "unassisted", "r", 0),
+              ("assisted_peak_tendon_force_N", "assisted", "b", 0),
+              ("actuator_positive_work_J", "positive (delivered)", "g", 1),
+              ("actuator_negative_work_J", "negative (absorbed), magnitude", "m", 1))
+    thresholds = {row["threshold"] for row in ok}
+    for j, axis in enumerate(varying):
+        x_all = np.array([_float(row[axis.column]) for row in ok])
+        xs = np.array(sorted(set(x_all[np.isfinite(x_all)])))
+        for column, label, color, panel in series:
+            y_all = np.abs(np.array([_float(row[column]) for row in ok]))
+            if not np.any(np.isfinite(y_all)):
+                continue
+            ax = grid[panel][j]
+            stats = []
+            for x in xs:
+                y = y_all[(x_all == x) & np.isfinite(y_all)]
+                stats.append((np.mean(y), np.min(y), np.max(y)) if y.size else (np.nan,) * 3)
+            mean, low, high = (np.array(s) for s in zip(*stats, strict=True))
+            ax.plot(x_all, y_all, ".", color=color, alpha=0.25, ms=4)
+            ax.plot(xs, mean, "-o", color=color, lw=1.4, ms=3, label=label)
+            if np.any(high > low):
+                ax.fill_between(xs, low, high, color=color, alpha=0.12, lw=0)
+        unit = UNITS.get(axis.column, "")
+        for panel in (0, 1):
+            grid[panel][j].set_xlabel(f"{axis.column} [{unit}]" if unit else axis.column)
+            grid[panel][j].grid(alpha=0.3)
+        if axis.column == "threshold":
+            grid[0][j].plot(xs, xs, "k--", lw=0.9, label="threshold")
+        elif len(thresholds) == 1 and math.isfinite(_float(next(iter(thresholds)))):
+            grid[0][j].axhline(_float(next(iter(thresholds))), color="k", ls="--", lw=0.9,
+                               label="threshold")
+        grid[0][j].set_title(f"peak tendon force vs {axis.column}", fontsize=10)
+        grid[1][j].set_title(f"actuator work vs {axis.column}", fontsize=10)
+    grid[0][0].set_ylabel("peak tendon force [N]")
+    grid[1][0].set_ylabel("actuator work per run [J]")
+    for panel in (0, 1):
+        if grid[panel][0].get_legend_handles_labels()[0]:
+            grid[panel][0].legend(fontsize=8)
+        else:
+            grid[panel][0].text(0.5, 0.5, "no assisted runs", ha="center",
+                                transform=grid[panel][0].transAxes)
+    fig.suptitle(f"{len(ok)} points: mean over the other parameters (line), min..max (band), "
+                 "each point (dots)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+# ---------------------------------------------------------------- the command
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="python -m cosim sweep",
+                     description="Run every combination of a parameter grid unassisted and "
+                                 "assisted on Dask; write OUT/sweep.csv (one row per point), "
+                                 "OUT/sweep_summary.png and OUT/sweep.json. Points already in "
+                                 "the table are skipped, so the same command resumes a sweep.",
+                     epilog="GRID items: NAME=START:STOP:COUNT (evenly spaced), NAME=V1,V2,... "
+                            "or NAME=V (fixed). NAME: threshold, actuator_limit, hop_frequency, "
+                            "duty_cycle, body_weight, max_isometric_force, tendon_slack_length "
+                            "or any other parameter of the FMUs (e.g. solve_deadline=0 for "
+                            "load-independent figures).")
+    parser.add_argument("--grid", nargs="+", required=True, metavar="NAME=SPEC",
+                        help="the parameters and their values (see below)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786 (default: "
+                             "a local cluster of --workers processes)")
+    parser.add_argument("--workers", type=_whole(1, 1024), default=None,
+                        help=f"worker processes of the local cluster (default {os.cpu_count() or 1},"
+                             f" the cores)")
+    parser.add_argument("--out", type=Path, default=Path("results/sweep"),
+                        help="output folder (default results/sweep)")
+    parser.add_argument("--duration", type=_number(0, 3600, unit="s"), default=4.0,
+                        help="simulated time of each run [s] (default 4)")
+    parser.add_argument("--step", type=_number(0, 1, unit="s"), default=1e-3,
+                        help="communication step [s] (default 0.001)")
+    parser.add_argument("--order", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                        help="master step order (default gauss-seidel)")
+    parser.add_argument("--plant", type=Path, help=f"plant FMU (default: {DEFAULT_FMU_DIR / PLANT_FMU})")
+    parser.add_argument("--controller", help=f"controller FMU, or 'none' for unassisted runs only "
+                                             f"(default: {DEFAULT_FMU_DIR / CONTROLLER_FMU})")
+    parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
+                        help=f"where the project's FMUs are built (default {DEFAULT_FMU_DIR})")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="run the points that failed before again (default: skip them too)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
+    return parser
+
+
+def _whole(low: int, high: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} is out of range (allowed: {low}..{high})")
+        return value
+    return parse
+
+
+@dataclass
+class SweepReport:
+    """What one invocation did (also written to ``sweep.json``)."""
+
+    points: int
+    skipped: int
+    ok: int
+    failed: int
+    elapsed_s: float
+    workers: int
+    runs_per_point: int
+
+    @property
+    def runs_per_minute(self) -> float:
+        ran = (self.ok + self.failed) * self.runs_per_point
+        return 60.0 * ran / self.elapsed_s if self.elapsed_s > 0 else math.nan
+
+
+def sweep(args: argparse.Namespace) -> SweepReport:
+    """Run the sweep the parsed command line describes (raises UserError for user errors)."""
+    from cosim.run import resolve_fmus
+
+    axes = parse_grid(args.grid)
+    if args.scheduler and args.workers is not None:
+        raise UserError("--workers sets the size of the local cluster; with --scheduler the "
+                        "cluster's own workers run the sweep")
+    workers = args.workers or os.cpu_count() or 1
+    steps = round(args.duration / args.step)
+    if steps < 1 or not math.isclose(steps * args.step, args.duration, rel_tol=1e-9):
+        raise UserError(f"--duration {args.duration:g} is not a multiple of --step {args.step:g}")
+    plant, controller = resolve_fmus(args)
+    parameters = fmu_parameters(plant, controller)
+    axes = typed_axes(axes, parameters)
+    digest = fmu_digest(plant, controller)
+    points = plan_points(axes, parameters, args.duration, args.step, args.order, digest)
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
+    table = Table(out / TABLE_FILE, table_columns(axes))
+    ids = {p.task.point_id for p in points}
+    if args.retry_failed:
+        table.drop_failed(ids)
+    done = table.done(args.retry_failed)
+    pending = [p for p in points if p.task.point_id not in done]
+    report = SweepReport(len(points), len(points) - len(pending), 0, 0, 0.0, workers,
+                         2 if controller else 1)
+    started = time.perf_counter()
+    if pending:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(pending), desc="sweep", unit="point", file=sys.stderr,
+                   disable=True if args.quiet else None, mininterval=0.5)
+        try:
+            with _Cluster(args.scheduler, workers) as client, table.appender() as append:
+                if args.scheduler:
+                    report.workers = len(client.scheduler_info(n_workers=-1)["workers"])
+                started = time.perf_counter()
+                for point, row in run_points(client, pending, plant, controller, digest):
+                    append(table_row(point, row, digest))
+                    if row.get("status") == "ok":
+                        report.ok += 1
+                    else:
+                        report.failed += 1
+                    bar.update(1)
+                    bar.set_postfix(failed=report.failed, refresh=False)
+        finally:
+            bar.close()
+            report.elapsed_s = time.perf_counter() - started
+    rows = [row for row in table.rows if row["point_id"] in ids]
+    plotted = plot_summary(rows, axes, out / PLOT_FILE)
+    meta = {"grid": [a.spec for a in axes], "inputs": input_columns(axes),
+            "duration_s": args.duration, "step_s": args.step, "order": args.order,
+            "plant_fmu": str(plant), "controller_fmu": str(controller) if controller else None,
+            "fmu_digest": digest, "scheduler": args.scheduler or "local",
+            "workers": report.workers, "points": report.points, "skipped": report.skipped,
+            "ok": report.ok, "failed": report.failed, "elapsed_s": report.elapsed_s,
+            "runs_per_minute": report.runs_per_minute, "table": TABLE_FILE,
+            "plot": PLOT_FILE if plotted else None}
+    (out / META_FILE).write_text(json.dumps(meta, indent=2, allow_nan=True) + "\n")
+    if not args.quiet:
+        ran = report.ok + report.failed
+        speed = (f" in {report.elapsed_s:.1f} s on {report.workers} worker"
+                 f"{'s' if report.workers != 1 else ''}: {report.runs_per_minute:.1f} runs/min"
+                 if ran else "")
+        print(f"sweep: {report.points} points, {report.skipped} already in the table, "
+              f"{report.ok} ok, {report.failed} failed{speed}")
+        print(f"wrote {out / TABLE_FILE}" + (f", {out / PLOT_FILE}" if plotted else "")
+              + f", {out / META_FILE}")
+    failed_rows = [row for row in rows if row["status"] != "ok"]
+    if failed_rows and not args.quiet:
+        print(f"note: {len(failed_rows)} of {len(rows)} points failed; first: "
+              f"{failed_rows[0]['error']}", file=sys.stderr)
+    if rows and len(failed_rows) == len(rows):
+        raise UserError(f"every point failed; first error: {failed_rows[0]['error']}")
+    return report
+
+
+def main(argv: Iterable[str] | None = None) -> int:
+    """``python -m cosim sweep ARGS``: 0 when every point has a row, non-zero with one line."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a one-line usage error (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    try:
+        sweep(args)
+    except GridError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("error: interrupted; the points done so far are in the table: run the same "
+              "command again to resume", file=sys.stderr)
+        return EXIT_FAILURE
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,400 @@
+"""The worker side of ``python -m cosim sweep``: reused FMU instances and the figures of a point.
+
+A sweep runs hundreds of closed loops per worker process. PythonFMU leaks memory on every
+``fmi2Instantiate`` (``../shared/notes/fmi-pythonfmu.md`` section 1.4 e) and all PythonFMU
+FMUs of a process share one interpreter and one GIL (section 1.5), so each worker *process*
+(never a thread pool) extracts the FMUs once, instantiates them once and, for every point,
+calls ``fmi2Reset`` and initialises them again with the point's start values (section 5.3).
+
+- :class:`ReusableCoSimulation` is :class:`cosim.master.CoSimulation` plus
+  :meth:`~ReusableCoSimulation.reset_and_initialise`: the master's wiring, start-value
+  phases and stepping, with instances kept across runs.
+- :class:`PointRunner` holds the unassisted loop (plant alone) and the assisted loop (plant +
+  controller) of one process and turns a :class:`SweepPoint` into one table row. A point
+  that fails becomes a row with ``status = "failed"`` and the error; the instances are then
+  freed (after an FMI error only ``fmi2FreeInstance`` is safe) and made anew for the next one.
+- :class:`SweepWorkerPlugin` is the dask worker plugin: it carries the FMU files to every
+  worker (no shared file system needed), installs the PythonFMU exit guard (section 1.6) and
+  owns the worker's :class:`PointRunner`. :func:`run_point` is the dask task.
+
+Importing this module installs the exit guard too, so any process that runs points has it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import socket
+import tempfile
+import threading
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from distributed import WorkerPlugin, get_worker
+
+from cosim import exit_guard, results
+from cosim.master import CoSimulation, FmuComponent, MasterError, RunResult
+
+exit_guard.install()
+
+#: Figures of a point's runs, in table order (see :func:`run_figures`).
+FIGURE_COLUMNS = (
+    "unassisted_peak_tendon_force_N",
+    "unassisted_peak_after_first_hop_N",
+    "unassisted_hop_peaks_N",
+    "assisted_peak_tendon_force_N",
+    "assisted_peak_after_first_hop_N",
+    "assisted_hop_peaks_N",
+    "time_over_threshold_s",
+    "actuator_peak_N",
+    "actuator_min_N",
+    "actuator_impulse_Ns",
+    "actuator_positive_work_J",
+    "actuator_negative_work_J",
+    "solver",
+    "solve_time_median_us",
+    "solve_time_p99_us",
+    "solve_time_max_us",
+    "deadline_misses",
+    "solver_failures",
+    "hops",
+)
+
+#: Figures that depend on the machine's speed, not on the model: they differ between runs.
+TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "solve_time_max_us", "deadline_misses",
+                  "unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor")
+
+#: What the worker adds about the run itself.
+RUN_COLUMNS = ("unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor",
+               "worker", "instance_run")
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One combination of start values and how to run it.
+
+    Attributes:
+        point_id: the key of the point in the table (see ``cosim.sweep.point_id``).
+        parameters: FMU variable name -> start value (set on every FMU that has it; the master
+            copies the plant's muscle and body parameters to the controller).
+        duration: simulated time of each run [s].
+        step: communication step [s].
+        order: master step order ("gauss-seidel" or "jacobi").
+    """
+
+    point_id: str
+    parameters: dict[str, object]
+    duration: float
+    step: float = 1e-3
+    order: str = "gauss-seidel"
+
+
+class ReusableCoSimulation(CoSimulation):
+    """A :class:`CoSimulation` whose FMU instances are reset and initialised again per run."""
+
+    def reset_and_initialise(self, parameters: dict[str, object] | None = None,
+                             copy_shared: bool = True, ignore_missing: bool = False) -> None:
+        """``fmi2Reset`` every FMU, then the master's start-value phases with ``parameters``.
+
+        After ``fmi2Reset`` an FMU is as just instantiated (PythonFMU runs the slave's
+        ``__init__`` again), so the run that follows equals one on fresh instances.
+        """
+        self.log.clear()      # the components append to this very list
+        for component in self.components:
+            component.call("reset", component.fmu.reset)
+        self._initialise(dict(parameters or {}), copy_shared, ignore_missing)
+
+    @property
+    def unzip_directories(self) -> list[str]:
+        return [component.unzipdir for component in self.components]
+
+
+def read_variable(component: FmuComponent | None, name: str) -> object | None:
+    """The current value of a variable, or None if the FMU (or the variable) is absent."""
+    if component is None or name not in component.variables:
+        return None
+    return CoSimulation._read(component, component.variables[name])
+
+
+def hop_windows(time: np.ndarray, onset: float, period: float) -> list[np.ndarray]:
+    """Index masks of the complete hops ``[onset + k T, onset + (k+1) T)`` inside the run.
+
+    A hop starts with its excitation pulse, so each window holds that hop's stance peak; a last
+    hop that the run cuts short is left out (its peak may be missing).
+    """
+    if not (math.isfinite(onset) and math.isfinite(period) and period > 0) or time.size == 0:
+        return []
+    end = float(time[-1])
+    eps = 1e-9 * max(1.0, end)
+    windows = []
+    k = 0
+    while onset + (k + 1) * period <= end + eps:
+        start, stop = onset + k * period, onset + (k + 1) * period
+        windows.append((time >= start - eps) & (time < stop - eps))
+        k += 1
+    return windows
+
+
+def _hop_peaks(force: np.ndarray, windows: list[np.ndarray]) -> list[float]:
+    return [float(np.max(force[w])) for w in windows if np.any(w)]
+
+
+def _join(values: list[float]) -> str:
+    return " ".join(repr(v) for v in values)
+
+
+def actuator_work(actuator_force: np.ndarray, mtu_length: np.ndarray) -> tuple[float, float]:
+    """(positive, negative) mechanical work of the parallel actuator [J].
+
+    The actuator pulls along the MTU line like the tendon (``DESIGN``: eq. 6/7), and the
+    master holds its force u_k over each step, so over step k it does exactly
+    ``u_k (L_k - L_{k+1})``: positive while the MTU shortens (it lifts the body), negative
+    while the MTU lengthens (it absorbs energy).
+    """
+    per_step = actuator_force[:-1] * (mtu_length[:-1] - mtu_length[1:])
+    return float(np.sum(per_step[per_step > 0])), float(np.sum(per_step[per_step < 0]))
+
+
+def run_figures(unassisted: RunResult, assisted: RunResult | None, *, threshold: float,
+                actuator_limit: float, solver: str, step: float, hop_onset: float,
+                hop_period: float) -> dict[str, object]:
+    """The table's figures of one point from its two runs (``assisted`` None: plant only).
+
+    The overall figures are :func:`cosim.results.summarise`'s (the ``run`` command's
+    summary.json), so a sweep row and a single run agree by construction of the same code.
+    """
+    summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver, step)
+    nan = math.nan
+    time = unassisted.columns["time"]
+    windows = hop_windows(time, hop_onset, hop_period)
+    row: dict[str, object] = dict.fromkeys(FIGURE_COLUMNS, nan)
+    row["hops"] = len(windows)
+    peaks = _hop_peaks(unassisted.columns["tendon_force"], windows)[1:]
+    row["unassisted_peak_tendon_force_N"] = summary["unassisted"]["peak_tendon_force_N"]
+    row["unassisted_hop_peaks_N"] = _join(peaks)
+    row["unassisted_peak_after_first_hop_N"] = max(peaks) if peaks else nan
+    row["unassisted_wall_time_s"] = unassisted.wall_time
+    row["solver"] = solver
+    if assisted is None:
+        row["assisted_hop_peaks_N"] = ""
+        return row
+    a, c = summary["assisted"], summary["controller"]
+    cols = assisted.columns
+    peaks = _hop_peaks(cols["tendon_force"], hop_windows(cols["time"], hop_onset, hop_period))[1:]
+    row["assisted_peak_tendon_force_N"] = a["peak_tendon_force_N"]
+    row["assisted_hop_peaks_N"] = _join(peaks)
+    row["assisted_peak_after_first_hop_N"] = max(peaks) if peaks else nan
+    row["time_over_threshold_s"] = a["time_over_threshold_s"]
+    row["actuator_peak_N"] = a["max_actuator_force_N"]
+    row["actuator_min_N"] = a["min_actuator_force_N"]
+    row["actuator_impulse_Ns"] = a["actuator_impulse_Ns"]
+    if "actuator_force" in cols and "mtu_length" in cols:
+        positive, negative = actuator_work(cols["actuator_force"], cols["mtu_length"])
+        row["actuator_positive_work_J"] = positive
+        row["actuator_negative_work_J"] = negative
+    row["solve_time_median_us"] = c["solve_time_us"]["median"]
+    row["solve_time_p99_us"] = c["solve_time_us"]["p99"]
+    row["solve_time_max_us"] = c["solve_time_us"]["max"]
+    row["deadline_misses"] = c["deadline_misses"]
+    row["solver_failures"] = c["failures"]
+    row["assisted_wall_time_s"] = assisted.wall_time
+    row["assisted_real_time_factor"] = assisted.real_time_factor
+    return row
+
+
+def hop_timing(loop: CoSimulation) -> tuple[float, float]:
+    """(first pulse onset [s], hop period [s]) as the plant holds them after initialisation."""
+    frequency = read_variable(loop.plant, "hop_frequency")
+    onset = read_variable(loop.plant, "excitation_onset")
+    period = 1.0 / float(frequency) if frequency else math.nan
+    return (float(onset) if onset is not None else 0.0), period
+
+
+def loop_settings(loop: CoSimulation) -> tuple[float, float, str]:
+    """(threshold [N], actuator limit [N], solver) as the controller holds them (NaN/"none")."""
+    threshold = read_variable(loop.controller, "force_threshold")
+    limit = read_variable(loop.controller, "actuator_force_max")
+    solver = read_variable(loop.controller, "solver")
+    return (float(threshold) if threshold is not None else math.nan,
+            float(limit) if limit is not None else math.nan,
+            str(solver) if solver is not None else "none")
+
+
+@dataclass
+class PointRunner:
+    """The reused loops of one process: plant alone (unassisted) and plant + controller."""
+
+    plant: Path
+    controller: Path | None
+    step: float = 1e-3
+    order: str = "gauss-seidel"
+    instantiations: int = 0
+    _unassisted: ReusableCoSimulation | None = None
+    _assisted: ReusableCoSimulation | None = None
+    _runs_on_instances: int = 0
+    _unzip_directories: list[str] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def _loops(self) -> tuple[ReusableCoSimulation, ReusableCoSimulation | None]:
+        if self._unassisted is None:
+            unassisted = ReusableCoSimulation(self.plant, None, step=self.step, order=self.order)
+            self._unzip_directories += unassisted.unzip_directories
+            assisted = None
+            if self.controller is not None:
+                try:
+                    assisted = ReusableCoSimulation(self.plant, self.controller, step=self.step,
+                                                    order=self.order)
+                except BaseException:
+                    unassisted.close()
+                    raise
+                self._unzip_directories += assisted.unzip_directories
+            self._unassisted, self._assisted = unassisted, assisted
+            self.instantiations += 1
+            self._runs_on_instances = 0
+        return self._unassisted, self._assisted
+
+    def close(self) -> None:
+        """Free the FMU instances (the next point instantiates them again)."""
+        for loop in (self._assisted, self._unassisted):
+            if loop is not None:
+                loop.close()
+        self._unassisted = self._assisted = None
+
+    def remove_extracted(self) -> None:
+        """Delete the folders fmpy extracted the FMUs into (only when this process is done)."""
+        self.close()
+        for directory in self._unzip_directories:
+            shutil.rmtree(directory, ignore_errors=True)
+        self._unzip_directories = []
+
+    def run(self, point: SweepPoint) -> dict[str, object]:
+        """The point's table row: its figures, or ``status = "failed"`` and the error."""
+        with self._lock:  # a worker with several threads still runs one point at a time
+            if (point.step, point.order) != (self.step, self.order):
+                self.close()
+                self.step, self.order = point.step, point.order
+            row: dict[str, object] = {"worker": f"{socket.gethostname()}:{os.getpid()}"}
+            try:
+                row.update(self._run(point))
+                row["status"], row["error"] = "ok", ""
+            except Exception as exc:  # noqa: BLE001 - a failed point is a row, not a stop
+                said = self._fmu_error()
+                self.close()  # after an FMI error only fmi2FreeInstance is safe
+                text = error_line(exc)
+                if said and said not in text:
+                    text = one_line(f"{text}; the FMU said: {said}")
+                row["status"], row["error"] = "failed", text
+            return row
+
+    def _clear_logs(self) -> None:
+        for loop in (self._unassisted, self._assisted):
+            if loop is not None:
+                loop.log.clear()
+
+    def _fmu_error(self) -> str:
+        """The last error an FMU of this process logged for the current point.
+
+        fmpy's logger proxy is one per process and delivers every FMU's messages to the
+        callback registered last, i.e. to the log of whichever loop was made last; so both logs
+        are searched. PythonFMU's own lines ("Fatal py exception encountered: ...",
+        "unknown error") say nothing; the slave's message is the last other line.
+        """
+        records = [r for loop in (self._unassisted, self._assisted) if loop is not None
+                   for r in loop.log if r.status in ("error", "fatal", "discard")]
+        for record in reversed(records):
+            lines = [line.strip() for line in record.message.splitlines()]
+            meaningful = [line for line in lines if line and line != "unknown error"
+                          and not line.startswith("Fatal py exception")]
+            if meaningful:
+                return meaningful[-1]
+        return ""
+
+    def _run(self, point: SweepPoint) -> dict[str, object]:
+        unassisted_loop, assisted_loop = self._loops()
+        self._clear_logs()
+        self._runs_on_instances += 1
+        instance_run = self._runs_on_instances
+        plant_parameters = {k: v for k, v in point.parameters.items()
+                            if k in unassisted_loop.plant.variables}
+        unassisted_loop.reset_and_initialise(plant_parameters)
+        onset, period = hop_timing(unassisted_loop)
+        unassisted = unassisted_loop.run(point.duration)
+        assisted = None
+        threshold, limit, solver = math.nan, math.nan, "none"
+        if assisted_loop is not None:
+            assisted_loop.reset_and_initialise(point.parameters)
+            threshold, limit, solver = loop_settings(assisted_loop)
+            assisted = assisted_loop.run(point.duration)
+        row = run_figures(unassisted, assisted, threshold=threshold, actuator_limit=limit,
+                          solver=solver, step=point.step, hop_onset=onset, hop_period=period)
+        row["instance_run"] = instance_run
+        return row
+
+
+def error_line(exc: BaseException, limit: int = 500) -> str:
+    """One line for the table: the message of a known error, else where it happened too."""
+    if isinstance(exc, MasterError):
+        text = str(exc)
+    else:
+        where = traceback.extract_tb(exc.__traceback__)[-1:] if exc.__traceback__ else []
+        place = f" ({Path(where[0].filename).name}:{where[0].lineno})" if where else ""
+        text = f"{type(exc).__name__}: {exc}{place}"
+    return one_line(text, limit)
+
+
+def one_line(text: str, limit: int = 500) -> str:
+    """``text`` on one line, at most ``limit`` characters."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+class SweepWorkerPlugin(WorkerPlugin):
+    """Dask worker plugin: the FMU files, the exit guard and the process's :class:`PointRunner`.
+
+    The FMUs travel as bytes inside the plugin, so a worker on another machine needs only this
+    project installed, not the client's files. ``name`` keys the plugin on the worker (derived
+    from the FMUs' digests by the client), so sweeps with other FMUs can share a cluster.
+    """
+
+    def __init__(self, name: str, plant: tuple[str, bytes], controller: tuple[str, bytes] | None
+                 ) -> None:
+        self.name = name
+        self._plant = plant
+        self._controller = controller
+        self.runner: PointRunner | None = None
+        self._directory: str | None = None
+
+    def setup(self, worker=None) -> None:
+        exit_guard.install()
+        base = getattr(worker, "local_directory", None) or tempfile.gettempdir()
+        self._directory = tempfile.mkdtemp(prefix="cosim-sweep-", dir=base)
+        paths = []
+        for item in (self._plant, self._controller):
+            if item is None:
+                paths.append(None)
+                continue
+            file_name, content = item
+            path = Path(self._directory) / file_name
+            path.write_bytes(content)
+            paths.append(path)
+        self.runner = PointRunner(paths[0], paths[1])
+
+    def teardown(self, worker=None) -> None:
+        if self.runner is not None:
+            self.runner.remove_extracted()
+            self.runner = None
+        if self._directory:
+            shutil.rmtree(self._directory, ignore_errors=True)
+
+
+def run_point(plugin_name: str, point: SweepPoint) -> dict[str, object]:
+    """The dask task: run one point on this worker's reused instances."""
+    plugin = get_worker().plugins.get(plugin_name)
+    if plugin is None or plugin.runner is None:
+        raise RuntimeError(f"the sweep plugin {plugin_name} is not set up on this worker")
+    row = plugin.runner.run(point)
+    row["point_id"] = point.point_id
+    return row
