@@ -167,33 +167,46 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
         cached = native_cache_dir() / digest / target.name
         if cached.is_file():
             dest.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(cached, target)
+            _install(target, lambda part: shutil.copy2(cached, part))
             return target
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"tendon-force-nmpc/{spec.identifier}/{digest}")) + "}"
-    stage = dest.resolve().parent / "native" / spec.identifier
-    if stage.exists():
-        shutil.rmtree(stage)
-    (stage / "sources").mkdir(parents=True)
-    model_description, sources, documentation = spec.generate(stage / "sources", guid)
-    for name, text in sources.items():
-        (stage / "sources" / name).write_text(text, encoding="utf-8")
-    (stage / "modelDescription.xml").write_text(model_description, encoding="utf-8")
-    library = stage / f"{spec.identifier}.so"
-    compile_library(stage / "sources", [n for n in sources if n.endswith(".c")], library)
-    info = {"digest": digest, "guid": guid, "casadi": ca.__version__, "cc": compiler_version(),
-            "flags": list(CFLAGS), "identifier": spec.identifier}
-    cache = native_cache_dir() / digest
-    cache.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=cache, suffix=".fmu.part", delete=False) as handle:
+    # a private stage (concurrent builds do not collide), renamed to <dest>/../native/<id> after
+    generated = dest.resolve().parent / "native"
+    generated.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{spec.identifier}-", dir=generated))
+    try:
+        (stage / "sources").mkdir()
+        model_description, sources, documentation = spec.generate(stage / "sources", guid)
+        for name, text in sources.items():
+            (stage / "sources" / name).write_text(text, encoding="utf-8")
+        (stage / "modelDescription.xml").write_text(model_description, encoding="utf-8")
+        library = stage / f"{spec.identifier}.so"
+        compile_library(stage / "sources", [n for n in sources if n.endswith(".c")], library)
+        info = {"digest": digest, "guid": guid, "casadi": ca.__version__, "cc": compiler_version(),
+                "flags": list(CFLAGS), "identifier": spec.identifier}
+        cache = native_cache_dir() / digest
+        cache.mkdir(parents=True, exist_ok=True)
+        _install(cache / target.name, lambda part: _pack(part, model_description, sources, library,
+                                                         spec.identifier, info, documentation))
+        final = generated / spec.identifier
+        shutil.rmtree(final, ignore_errors=True)
+        os.replace(stage, final)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    dest.mkdir(parents=True, exist_ok=True)
+    _install(target, lambda part: shutil.copy2(cache / target.name, part))
+    return target
+
+
+def _install(path: Path, write: Callable[[Path], object]) -> None:
+    """Write ``path`` through a temporary file in its folder and an atomic rename."""
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".part", delete=False) as handle:
         part = Path(handle.name)
     try:
-        _pack(part, model_description, sources, library, spec.identifier, info, documentation)
-        os.replace(part, cache / target.name)
+        write(part)
+        os.replace(part, path)
     finally:
         part.unlink(missing_ok=True)
-    dest.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(cache / target.name, target)
-    return target
 
 
 def native_specs() -> dict[str, Callable[[], NativeFmuSpec]]:

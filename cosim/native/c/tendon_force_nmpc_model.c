@@ -53,11 +53,21 @@ typedef struct {
 const size_t MODEL_DATA_SIZE = sizeof(NmpcData);
 const size_t MODEL_SCRATCH_SIZE = sizeof(NmpcScratch);
 
+#if defined _WIN32
+#include <windows.h>
+static double now_seconds(void) {
+    LARGE_INTEGER count, frequency;
+    QueryPerformanceCounter(&count);
+    QueryPerformanceFrequency(&frequency);
+    return (double)count.QuadPart / (double)frequency.QuadPart;
+}
+#else
 static double now_seconds(void) {
     struct timespec t;
     clock_gettime(CLOCK_MONOTONIC, &t);
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
+#endif
 
 int model_check_parameters(const ModelContext *ctx) {
     int ok = 1;
