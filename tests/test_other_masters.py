@@ -11,6 +11,11 @@ runs are deterministic and comparable.
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -304,3 +309,85 @@ def test_export_ssp_command_bad_input_is_one_line(fmu_dir, tmp_path, capsys, arg
     assert result == code
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+
+
+# ------------------------------------------------------------------------------------ non-Python host
+C_HOST_SOURCE = Path(__file__).with_name("pythonfmu_c_host.c")
+
+
+def python_runtime_environment() -> dict[str, str]:
+    """The environment docs/other-tools.md gives a non-Python host (Linux): this interpreter's
+    libpython preloaded, its base prefix as PYTHONHOME, its site-packages on PYTHONPATH."""
+    library = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(sysconfig.get_config_var("INSTSONAME"))
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not library.is_file():
+        pytest.skip(f"this Python has no shared libpython ({library}): a C host cannot load it")
+    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONHOME", "PYTHONPATH", "LD_PRELOAD")}
+    env.update(LD_PRELOAD=str(library), PYTHONHOME=sys.base_prefix, PYTHONPATH=os.pathsep.join(paths))
+    return env
+
+
+@pytest.fixture(scope="session")
+def c_host(tmp_path_factory) -> Path:
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None:
+        pytest.skip("no C compiler for the non-Python host")
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    binary = tmp_path_factory.mktemp("c_host") / "pythonfmu_c_host"
+    done = subprocess.run([compiler, "-O2", "-Wall", "-Werror", "-std=c11", f"-I{headers}", "-o",
+                           str(binary), str(C_HOST_SOURCE), "-ldl"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return binary
+
+
+def c_host_command(c_host: Path, fmu_dir: Path, folder: Path, duration: float,
+                   controller_reals: dict[str, float]) -> list[str]:
+    from fmpy import read_model_description
+
+    system = ssp.describe_system(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, controller_reals, STEP)
+    args = [str(c_host), str(round(duration / STEP)), repr(STEP)]
+    vrs = {}
+    for component in system.components:
+        description = read_model_description(str(component.fmu))
+        target = folder / component.name
+        with zipfile.ZipFile(component.fmu) as archive:
+            archive.extractall(target)
+        args += [str(target), component.model_identifier, description.guid]
+        vrs[component.name] = {v.name: v.valueReference for v in description.modelVariables}
+    to_controller = [c for c in system.connections if c.end_element == "controller"]
+    to_plant = [c for c in system.connections if c.end_element == "plant"]
+    assert to_controller[0].start_connector == "tendon_force" and len(to_plant) == 1
+    args.append(str(len(to_controller)))
+    for c in to_controller:
+        args += [str(vrs["plant"][c.start_connector]), str(vrs["controller"][c.end_connector])]
+    feed = to_plant[0]
+    args += [str(vrs["controller"][feed.start_connector]), str(vrs["plant"][feed.end_connector]),
+             str(vrs["plant"]["tendon_force"]), str(len(controller_reals))]
+    for name, value in controller_reals.items():
+        args += [str(vrs["controller"][name]), repr(float(value))]
+    return args
+
+
+def test_fmus_run_in_a_non_python_host_with_the_documented_environment(c_host, fmu_dir, ours, tmp_path):
+    """A C host (Gauss-Seidel, as our master) with LD_PRELOAD, PYTHONHOME and PYTHONPATH:
+    the same peaks as our Gauss-Seidel run, and exit code 0."""
+    command = c_host_command(c_host, fmu_dir, tmp_path, DURATION, DETERMINISTIC)
+    done = subprocess.run(command, capture_output=True, text=True, env=python_runtime_environment(),
+                          timeout=600, stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stderr
+    fields = dict(item.split("=") for item in done.stdout.split())
+    assert int(fields["steps"]) == round(DURATION / STEP)
+    reference = ours["gauss-seidel"]
+    for name in PEAKS:
+        assert float(fields[f"peak_{name}"]) == pytest.approx(float(np.max(reference[name])), rel=1e-9)
+
+
+def test_non_python_host_without_libpython_fails_at_load(c_host, fmu_dir, tmp_path):
+    command = c_host_command(c_host, fmu_dir, tmp_path, 0.01, DETERMINISTIC)
+    env = {k: v for k, v in python_runtime_environment().items() if k != "LD_PRELOAD"}
+    done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120,
+                          stdin=subprocess.DEVNULL)
+    assert done.returncode == 1
+    assert "undefined symbol: _Py" in done.stderr
