@@ -98,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=4.0, help="simulated time [s]")
     parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_DEST, help="native FMU folder")
     parser.add_argument("--out", type=Path, help="write the results as JSON here")
+    parser.add_argument("--compare", action="store_true",
+                        help="also time the pythonfmu pair (MtuLegPlant + TendonForceNmpc)")
     args = parser.parse_args(argv)
     paths = {p.stem: p for p in build_native_fmus(args.fmu_dir)}
     if CONTROLLER_ID not in paths:
@@ -118,6 +120,17 @@ def main(argv: list[str] | None = None) -> int:
           f"us; peak F_T {h['peak_tendon_force_N']:.2f} N")
     print(f"plant alone : {a['loop_step_us_mean']:8.1f} us per 1 ms step through the fmpy master "
           f"(RTF {a['real_time_factor']:.1f})")
+    if args.compare:
+        from cosim.build import build_controller_fmu, build_plant_fmu
+
+        twin = master_loop(build_plant_fmu(args.fmu_dir), build_controller_fmu(args.fmu_dir),
+                           args.duration)
+        results["pythonfmu_master"] = twin
+        print(f"pythonfmu   : {twin['loop_step_us_mean']:8.1f} us per 1 ms step (RTF "
+              f"{twin['real_time_factor']:.1f}); NMPC solve median "
+              f"{twin['solve_time_us']['median']:.1f} p99 {twin['solve_time_us']['p99']:.1f} us; "
+              f"deadline misses {twin['deadline_misses']}; peak F_T "
+              f"{twin['peak_tendon_force_N']:.2f} N")
     if args.out:
         args.out.write_text(json.dumps(results, indent=1), encoding="utf-8")
     return 0
