@@ -67,47 +67,89 @@ def _paper_comparison(summary: dict) -> list[str]:
     return [*lines, ""]
 
 
+def _floats(tree: dict, model: str) -> dict[tuple[str, str], float | None]:
+    return {(t, m): v for t, row in tree.get(model, {}).items() for m, v in row.items()}
+
+
 def _differences(summary: dict) -> list[str]:
     """Plain statements, computed from the numbers, of where we differ from the paper and why."""
     ours = summary["nrmse"]
     paper = summary["paper_dynamometer"]
     out = []
+    lin_all = _floats(ours, "linearised")
+    reg_all = _floats(ours, "regression")
     if "dynamometer" in summary["tasks"]:
-        lin = {m: _get(ours, "linearised", "dynamometer", m) for m in PAPER_MUSCLES}
-        lin = {m: v for m, v in lin.items() if isinstance(v, float)}
+        lin = {m: v for (t, m), v in lin_all.items() if t == "dynamometer" and isinstance(v, float)
+               and m in PAPER_MUSCLES}
         lower = [m for m, v in lin.items() if v <= paper["linearised"][m]]
         higher = [m for m, v in lin.items() if v > paper["linearised"][m]]
-        if lower:
-            out.append(f"- Linearised model, dynamometer: at or below the paper's figure for "
-                       f"{', '.join(lower)}" + (f", above it for {', '.join(higher)}." if higher
-                                                else "."))
-        elif higher:
-            out.append(f"- Linearised model, dynamometer: above the paper's figure for "
-                       f"{', '.join(higher)}.")
-        reg = {m: _get(ours, "regression", "dynamometer", m) for m in PAPER_MUSCLES}
-        beats = [m for m in lin if isinstance(reg.get(m), float) and reg[m] < lin[m]]
-        if beats:
-            out.append(f"- Regression fitted on the same muscle and task beats the linearised "
-                       f"model on the dynamometer for {', '.join(beats)} (as in the paper for "
-                       "SOL and TA). The paper's regression was worse for MG and LG (0.15, "
-                       "0.14); ours is fitted with an exact (algorithmic) Jacobian on the very "
-                       "trajectory it is scored on, which is why it does not lose there.")
+        if lin:
+            out.append("- Linearised model, dynamometer: "
+                       + (f"at or below the paper's figure for {', '.join(lower)}" if lower else "")
+                       + ("; " if lower and higher else "")
+                       + (f"above it for {', '.join(higher)}" if higher else "") + ".")
+        by_degroote = summary["nrmse_by_reference"].get("degroote", {})
+        same_curves = [v for v in by_degroote.get("linearised", {}).get("dynamometer", {}).values()
+                       if isinstance(v, float)]
+        curves_gap = [v for v in by_degroote.get("ceinms", {}).get("dynamometer", {}).values()
+                      if isinstance(v, float)]
+        if same_curves and curves_gap:
+            out.append(f"- On the dynamometer the linearised model is within {max(same_curves):.3f} "
+                       f"(nRMSE) of the exact De Groote model, which has the same curves, while "
+                       f"the two references differ by up to {max(curves_gap):.3f}: most of the "
+                       "linearised model's error against CEINMS is the difference between the "
+                       "CEINMS spline curves and the De Groote curves (fig4_curves.png: the CEINMS "
+                       "tendon reaches F0 at about 3.3 % strain, De Groote's at 4.9 %; F-L and F-V "
+                       "differ too), not its linearisation. The paper re-fitted its closed-form "
+                       "curves to CEINMS (its Fig. 4); ours are the De Groote curves unchanged.")
+    wins = [k for k, v in reg_all.items() if isinstance(v, float) and isinstance(lin_all.get(k), float)
+            and v < lin_all[k]]
+    losses = [k for k, v in reg_all.items() if isinstance(v, float)
+              and isinstance(lin_all.get(k), float) and v >= lin_all[k]]
+    if wins or losses:
+        text = (f"- Regression fitted on a muscle and task, scored on that same pair: better than "
+                f"the linearised model in {len(wins)} of {len(wins) + len(losses)} pairs")
+        if losses:
+            text += ("; not better on " + ", ".join(
+                f"{t} {m} ({reg_all[(t, m)]:.3f} vs {lin_all[(t, m)]:.3f})" for t, m in losses)
+                + ". There eq. 4, fitted by eq. 5 to the same reference, does not follow it as well "
+                "as the linearised model does")
+        out.append(text + ".")
+        dyn_mg_lg = [m for m in ("MG", "LG") if isinstance(reg_all.get(("dynamometer", m)), float)
+                     and isinstance(lin_all.get(("dynamometer", m)), float)
+                     and reg_all[("dynamometer", m)] < lin_all[("dynamometer", m)]]
+        if dyn_mg_lg:
+            out.append(f"- The paper's regression did worse than its linearised model on the "
+                       f"dynamometer for MG and LG (0.15, 0.14); ours does better for "
+                       f"{', '.join(dyn_mg_lg)}. The paper does not say how its fit was run; ours "
+                       "minimises eq. 5 with an exact (algorithmic) Jacobian on the same synthetic "
+                       "trajectory it is then scored on, a smooth task that favours a fitted model.")
+    und = _floats(ours, "undamped")
+    gait = [k for k in und if k[0] != "dynamometer"]
+    if gait:
+        finite = [k for k in gait if isinstance(und[k], float)]
+        if finite:
+            better = [k for k in finite if isinstance(lin_all.get(k), float) and und[k] < lin_all[k]]
+            at = [d.get("activation_at_divergence") for t, row in
+                  summary["divergence"].get("undamped", {}).items() if t != "dynamometer"
+                  for d in row.values()]
+            at = [a for a in at if isinstance(a, float)]
+            where = (f" (activation at the moment of divergence {min(at):.3f}..{max(at):.3f})"
+                     if at else "")
+            out.append(f"- The undamped baseline diverged in {len(gait) - len(finite)} of "
+                       f"{len(gait)} walking/running pairs{where}. Where it stayed finite it "
+                       f"was closer to the De Groote reference than the linearised model in "
+                       f"{len(better)} of {len(finite)} pairs: its logistic F-V is a fit of "
+                       "De Groote's curve, while the linearised model uses the tangent; its "
+                       "flaw is the divergence, not its accuracy.")
     out.extend([
-        "- Why our dynamometer numbers are not the paper's: the paper's dynamometer recordings [22] "
-        "are not public, so the activations here are synthetic (phase-locked bursts plus the "
-        "near-zero and zero stretches of its Figs. 3 and 7), and the MTU lengths come from the "
-        "generic gait2392 geometry at a fixed extended knee, not from the paper's subject.",
-        "- Our CEINMS-style reference and the linearised model share the damping (0.1) and the "
-        "tendon is the only large curve difference left (CEINMS reaches F0 at about 3.3 % strain, "
-        "the De Groote tendon of the closed-form models at 4.9 %). The paper's closed-form curves "
-        "were re-fitted to CEINMS (its Fig. 4); ours are the De Groote curves unchanged, plotted "
-        "against CEINMS in fig4_curves.png.",
-        "- Walking and running use the CEINMS-RT recordings of one subject (3.6, 4.5 and 8.1 km/h), "
-        "not the paper's speeds (0.9 km/h and up): there is no 0.9 km/h trial to train on, so the "
-        "speed-generalisation test trains on every trial and tests on the others.",
-        "- Against the De Groote reference the closed-form models share its curves and tendon, so "
-        "their gait errors measure the contraction dynamics alone (damping 0.1 against 0.01, and "
-        "the linearised force-velocity curve).",
+        "- The paper's dynamometer recordings [22] are not public, so the activations here are "
+        "synthetic (phase-locked bursts plus the near-zero and zero stretches of its Figs. 3 and "
+        "7), and the MTU lengths come from the generic gait2392 geometry at a fixed extended knee, "
+        "not from the paper's subject; this alone makes our numbers differ from the paper's.",
+        "- Walking and running are the CEINMS-RT recordings of one subject at 3.6, 4.5 and 8.1 "
+        "km/h, not the paper's speeds (it trained at 0.9 km/h): there is no 0.9 km/h trial, so "
+        "every trial is used for training and tested on the others.",
     ])
     return out
 
@@ -148,11 +190,26 @@ def _generalisation(summary: dict) -> list[str]:
         rows.append(f"| {train} | {_cell(self_v) if self_v != 'absent' else '–'} | {med(same_task)} | "
                     f"{med(same_muscle)} | {loses}/{n} | {diverged}/{n} |")
     share = total_loses / total if total else math.nan
+    speeds = [t for t in ("walk36", "walk45", "run81") if t in summary["tasks"]]
+    speed_rows = []
+    for train, tested in gen.items():
+        t_task, t_muscle = train.split("/")
+        if t_task in speeds and len(speeds) > 1:
+            cells = [_cell(_get(tested, t, t_muscle)) if _get(tested, t, t_muscle) != "absent"
+                     else "–" for t in speeds]
+            lin_cells = [_cell(_get(lin, t, t_muscle)) for t in speeds]
+            speed_rows.append(f"| {train} | " + " | ".join(f"{c} (lin. {lc})" for c, lc
+                                                         in zip(cells, lin_cells, strict=True))
+                              + " |")
+    if speed_rows:
+        speed_rows = ["Across speeds (same muscle; the linearised model's nRMSE in brackets):", "",
+                      "| fitted on | " + " | ".join(speeds) + " |", "|---|" + "---|" * len(speeds),
+                      *speed_rows, ""]
     return ["Each regression fit (cost eq. 5 on one task and muscle) tested on every other task "
             "and muscle, against that task's reference:", "", *rows, "",
             f"Over all fits, a regression model used away from what it was fitted on loses to the "
             f"linearised model (which is never fitted) in {total_loses} of {total} cases "
-            f"({100 * share:.0f} %).", ""]
+            f"({100 * share:.0f} %).", "", *speed_rows]
 
 
 def write_report(summary: dict, path: Path) -> Path:

@@ -303,6 +303,8 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
             if c.diverged:
                 divergence[(model, pair.task, pair.muscle)] = {
                     "diverged_at_s": c.diverged_at, "finite_fraction": round(c.finite_fraction, 4),
+                    "activation_at_divergence": round(float(np.interp(c.diverged_at, pair.time,
+                                                                      pair.activation)), 5),
                     "nrmse_finite_part": _json_number(c.nrmse_finite),
                     **({"error": pair.failures[model]} if model in pair.failures else {})}
 
