@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import xml.etree.ElementTree as ET
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -74,11 +75,11 @@ def python_nmpc(fmu_dir) -> Path:
 class Instance:
     """One FMU2Slave instance with its log, stepped by hand."""
 
-    def __init__(self, fmu: Path, name: str = "native") -> None:
+    def __init__(self, fmu: Path, name: str = "native", unzipdir: str | None = None) -> None:
         self.md = read_model_description(str(fmu))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.log: list[tuple[int, str]] = []
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=extract(str(fmu)),
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipdir or extract(str(fmu)),
                                modelIdentifier=self.md.coSimulation.modelIdentifier,
                                instanceName=name)
         self._callbacks = self._make_callbacks()
@@ -435,6 +436,31 @@ def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc):
     assert run(k0, 30) == first
     c.slave.freeFMUstate(state)
     c.free()
+
+
+def test_nmpc_instances_step_in_parallel_threads(native_nmpc):
+    """Several instances of one loaded library, stepped from threads at once (ctypes releases
+    the GIL), give the results of a serial run."""
+    unzipdir = extract(str(native_nmpc))
+
+    def run(instance: Instance) -> list[float]:
+        out = []
+        for k in range(150):
+            instance.set(tendon_force=1300.0 + 300.0 * np.sin(0.05 * k), mtu_length=0.376,
+                         mtu_velocity=0.2 * np.cos(0.05 * k), activation=0.5, excitation=1.0)
+            instance.slave.doStep(k * 1e-3, 1e-3)
+            out += instance.get("actuator_force", "solver_status")
+        return out
+
+    instances = [Instance(native_nmpc, f"nmpc{i}", unzipdir).instantiate().start(**NO_DEADLINE)
+                 for i in range(5)]
+    serial = run(instances[0])
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        parallel = list(pool.map(run, instances[1:]))
+    assert all(result == serial for result in parallel)
+    for instance in instances:
+        instance.free_instance_only()
+    instances[0].slave.freeLibrary()
 
 
 def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:

@@ -21,6 +21,8 @@ from cosim.native import nmpc, variables
 from cosim.native.build import C_DIR, CONTROLLER_ID, NativeFmuSpec, python_sources
 
 MODEL_C = "tendon_force_nmpc_model.c"
+#: Solves that may run at the same time in one process (CasADi memory objects of the library).
+MAX_CONCURRENT_SOLVES = 64
 ADAPTER_FILES = ("fmi2_cs.c", "model.h")
 #: Parameters that the C model reads at run time (NLP parameters, bounds, deadline).
 RUNTIME = ("force_threshold", "actuator_force_max", "weight_u", "weight_du", "weight_force",
@@ -128,6 +130,9 @@ def generate(sources_dir: Path, guid: str,
     sources["config.h"] = variables.config_header(CONTROLLER_ID, guid, rows, defines)
     for name in (generated.source, generated.header, generated.constants):
         sources[name] = (sources_dir / name).read_text(encoding="utf-8")
+    # CasADi's memory pool size (its default is 1): concurrent solves of several instances
+    sources[generated.source] = (f"#define CASADI_MAX_NUM_THREADS {MAX_CONCURRENT_SOLVES}\n"
+                                 + sources[generated.source])
     c_files = [n for n in sources if n.endswith(".c")]
     sources["buildDescription.xml"] = variables.build_description(CONTROLLER_ID, c_files)
     twin = variables.slave_xml(functools.partial(_make_slave, parameters))

@@ -11,8 +11,10 @@
  * input, a failed solve or a deadline miss the previous plan shifted by one step is applied (0 N
  * once it is used up).
  *
- * The generated solver keeps a small static pool of pointer structs (CasADi's memory objects):
- * instances of one loaded library must not be stepped concurrently from several threads.
+ * The generated solver keeps a static pool of CasADi memory objects (CASADI_MAX_NUM_THREADS, set
+ * at the top of the generated source by cosim/native/nmpc_fmu.py): each solve checks one out
+ * under a spin lock, so instances may be stepped from several threads at once (up to that many
+ * solves in parallel; beyond, a solve counts as failed and the shifted plan is applied).
  */
 #define _POSIX_C_SOURCE 200809L
 #include <math.h>
@@ -180,6 +182,21 @@ static void cold_start(NmpcData *d, NmpcScratch *s) {
     memset(d->lam_g0, 0, sizeof d->lam_g0);
 }
 
+/* A spin lock around CasADi's memory pool (its checkout/release are not thread-safe). */
+#if defined _MSC_VER
+#include <intrin.h>
+static volatile long pool_lock = 0;
+static void lock_pool(void) { while (_InterlockedExchange(&pool_lock, 1)) {} }
+static void unlock_pool(void) { _InterlockedExchange(&pool_lock, 0); }
+#elif defined __GNUC__
+static char pool_lock = 0;
+static void lock_pool(void) { while (__atomic_test_and_set(&pool_lock, __ATOMIC_ACQUIRE)) {} }
+static void unlock_pool(void) { __atomic_clear(&pool_lock, __ATOMIC_RELEASE); }
+#else
+static void lock_pool(void) {}
+static void unlock_pool(void) {}
+#endif
+
 static int solve(NmpcData *d, NmpcScratch *s) {
     const casadi_real *arg[NMPC_SZ_ARG];
     casadi_real *res[NMPC_SZ_RES];
@@ -200,10 +217,14 @@ static int solve(NmpcData *d, NmpcScratch *s) {
     res[3] = d->lam_x;
     res[4] = d->lam_g;
     res[5] = NULL; /* lam_p is not computed */
+    lock_pool();
     mem = nmpc_solver_checkout();
+    unlock_pool();
     if (mem < 0) return -1;
     status = nmpc_solver(arg, res, s->iw, s->w, mem);
+    lock_pool();
     nmpc_solver_release(mem);
+    unlock_pool();
     if (status != 0) return status;
     for (int i = 0; i < NMPC_N_W; ++i)
         if (!isfinite(d->x[i])) return -2;
