@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -428,17 +429,29 @@ def run_ecos_api(system: SystemStructure, duration: float) -> MasterRun:
 
 
 def run_ecos_ssp(ssp_file: Path, duration: float, step: float | None = None) -> MasterRun:
-    """ecos from the package (parameter set selected by name)."""
+    """ecos from the package (parameter set selected by name).
+
+    ecos unpacks the package into ``$TMPDIR/ecos_ssp_*`` and never removes it (ecospy 0.7.2), so
+    it unpacks into a private temporary folder here that is removed after the run.
+    """
     EcosSimulation, _, _ = _ecos()
     ssp_file = Path(ssp_file)
     ssd = _read_ssd(ssp_file)
     step = _ssd_step(ssd) if step is None else step
-    try:
-        simulation = EcosSimulation(ssp_path=str(ssp_file.resolve()), step_size=step)
-    except Exception as exc:  # noqa: BLE001
-        raise OtherMasterError(f"ecos-ssp: cannot load {ssp_file}: {exc}") from None
-    with simulation:
-        return _ecos_run("ecos-ssp", simulation, duration, step, ssd_start_values(ssd))
+    with tempfile.TemporaryDirectory(prefix="ecos_ssp_") as private:
+        saved = os.environ.get("TMPDIR")
+        os.environ["TMPDIR"] = private          # read by the library when it unpacks
+        try:
+            simulation = EcosSimulation(ssp_path=str(ssp_file.resolve()), step_size=step)
+        except Exception as exc:  # noqa: BLE001
+            raise OtherMasterError(f"ecos-ssp: cannot load {ssp_file}: {exc}") from None
+        finally:
+            if saved is None:
+                os.environ.pop("TMPDIR", None)
+            else:
+                os.environ["TMPDIR"] = saved
+        with simulation:
+            return _ecos_run("ecos-ssp", simulation, duration, step, ssd_start_values(ssd))
 
 
 # ------------------------------------------------------------------------------------ dispatch

@@ -36,8 +36,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.cli import CONTROLLER_FMU, DEFAULT_FMU_DIR, PLANT_FMU
-
 #: SSP 1.0 namespaces (prefixes matter: libcosim and ecos match element names with these prefixes).
 NAMESPACES = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -415,6 +413,8 @@ def export_ssp(out_file: Path | str, fmu_dir: Path | str, parameters: Mapping[st
         raise SspError(f"{out_file} is a folder")
     if stop_time is not None and not (math.isfinite(stop_time) and stop_time > 0):
         raise SspError(f"stop time = {stop_time!r} is out of range (allowed: > 0 s)")
+    from cosim.cli import CONTROLLER_FMU, PLANT_FMU  # here: cosim.cli may import this module
+
     fmu_dir = Path(fmu_dir)
     plant = Path(plant_fmu) if plant_fmu else fmu_dir / PLANT_FMU
     controller = Path(controller_fmu) if controller_fmu else fmu_dir / CONTROLLER_FMU
@@ -536,6 +536,8 @@ def _positive(text: str) -> float:
 
 
 def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentParser:
+    from cosim.cli import DEFAULT_FMU_DIR
+
     parser = _Parser(prog=prog, description=(
         "Write the plant + NMPC system as an SSP 1.0 package (SystemStructure.ssd and both FMUs) "
         f"and an {OSP_FILE} beside it, with the connections, parameter values and the step of "

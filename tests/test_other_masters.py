@@ -159,13 +159,22 @@ def typed_system(fmu_dir, tmp_path_factory) -> ssp.ExportedSystem:
     return ssp.export_ssp(tmp_path_factory.mktemp("typed") / "Typed.ssp", fmu_dir, TYPED_START_VALUES)
 
 
+def private_tmpdir(tmp_path: Path) -> tuple[Path, dict[str, str]]:
+    """A fresh TMPDIR for a child process, to see what a master leaves behind."""
+    folder = tmp_path / "tmpdir"
+    folder.mkdir()
+    return folder, {**os.environ, "TMPDIR": str(folder)}
+
+
 @pytest.mark.parametrize("master", [m for m in other_masters.MASTERS if m != "fmpy-ssp"])
-def test_start_values_of_every_type_reach_the_master(fmu_dir, typed_system, master):
+def test_start_values_of_every_type_reach_the_master(fmu_dir, typed_system, master, tmp_path):
     """Each runner reads every start value back and fails on a mismatch (libcosim only logs one
-    it could not apply); the external excitation shows that the plant got its values."""
+    it could not apply); the external excitation shows that the plant got its values. No master
+    leaves unpacked FMUs or packages behind (ecos would, unless redirected)."""
+    temporary, env = private_tmpdir(tmp_path)
     result = other_masters.run_in_subprocess(master, 0.01, fmu_dir=fmu_dir,
                                              parameters=TYPED_START_VALUES, ssp_file=typed_system.ssp,
-                                             osp_file=typed_system.osp)
+                                             osp_file=typed_system.osp, env=env)
     if result.returncode == other_masters.EXIT_UNAVAILABLE:
         pytest.skip(f"{master} is not usable here: {result.stderr.strip()}")
     assert result.returncode == 0, result.stderr
@@ -173,6 +182,7 @@ def test_start_values_of_every_type_reach_the_master(fmu_dir, typed_system, mast
     expected = sum(len(c.start_values) for c in typed_system.system.components)
     assert checked == expected > len(TYPED_START_VALUES)
     assert np.allclose(result.run.columns["excitation"], 0.2)
+    assert list(temporary.iterdir()) == []
 
 
 def test_fmpy_ssp_applies_the_start_values(fmu_dir, tmp_path):
@@ -183,9 +193,11 @@ def test_fmpy_ssp_applies_the_start_values(fmu_dir, tmp_path):
     assert by_name["plant.use_external_excitation"] == 1.0     # fmpy.ssp tests value != 0.0
     assert by_name["controller.sqp_iterations"] == 3
     assert by_name["controller.body_weight"] == 700.0          # copied from the plant
-    result = other_masters.run_in_subprocess("fmpy-ssp", 0.01, ssp_file=exported.ssp)
+    temporary, env = private_tmpdir(tmp_path)
+    result = other_masters.run_in_subprocess("fmpy-ssp", 0.01, ssp_file=exported.ssp, env=env)
     assert result.returncode == 0, result.stderr
     assert np.allclose(result.run.columns["excitation"], 0.2)
+    assert list(temporary.iterdir()) == []
 
 
 def test_fmpy_ssp_refuses_string_parameters_in_one_line(typed_system):
@@ -286,12 +298,16 @@ def test_export_refuses_a_name_that_libcosim_would_not_unpack(fmu_dir, tmp_path)
 
 def test_export_ssp_command(fmu_dir, tmp_path, capsys):
     out = tmp_path / "dist" / "Hopping.ssp"
-    code = ssp.main(["--fmu-dir", str(fmu_dir), "--out", str(out), "--set", "force_threshold=1450"])
+    code = ssp.main(["--fmu-dir", str(fmu_dir), "--out", str(out), "--set", "force_threshold=1450",
+                     "--stop-time", "4"])
     printed = capsys.readouterr()
     assert code == 0, printed.err
     assert printed.out.split() == [str(out), str(out.parent / ssp.OSP_FILE)]
-    assert ssp.ssd_start_values(ssp.read_ssd(out))["controller"]["force_threshold"] == 1450.0
-    assert ssp.validate_ssd(ssp.read_ssd(out)) == []
+    ssd = ssp.read_ssd(out)
+    assert ssp.ssd_start_values(ssd)["controller"]["force_threshold"] == 1450.0
+    assert ssp.osp_start_values((out.parent / ssp.OSP_FILE).read_bytes()) == ssp.ssd_start_values(ssd)
+    assert ET.fromstring(ssd).find("ssd:DefaultExperiment", ssp.NAMESPACES).get("stopTime") == "4.0"
+    assert ssp.validate_ssd(ssd) == []
 
 
 @pytest.mark.parametrize(("argv", "code", "message"), [
