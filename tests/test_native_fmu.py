@@ -388,6 +388,25 @@ def test_native_nmpc_matches_the_python_controller(native_plant, native_nmpc):
     assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
 
+@pytest.mark.slow
+def test_nmpc_generated_for_other_inner_model_parameters(tmp_path, native_plant):
+    """nmpc_fmu.spec(parameters): start values and built constants change together."""
+    from controller.formulation import FormulationSettings
+    from controller.nmpc import NmpcController, simulate_closed_loop
+    from cosim.native import nmpc_fmu
+    from cosim.native.build import build_native_fmu
+
+    heavy = build_native_fmu(nmpc_fmu.spec({"body_weight": 800.0}), tmp_path)
+    assert float(_model_variables(heavy)["body_weight"]["start"]) == 800.0
+    with CoSimulation(native_plant, heavy, parameters={"body_weight": 800.0, **NO_DEADLINE}) as sim:
+        loop = sim.run(0.3).columns
+    d = HoppingParameters()
+    model = HoppingParameters(body_weight=800.0, muscle=d.muscle)
+    reference = simulate_closed_loop(NmpcController(FormulationSettings(model=model),
+                                                    deadline=None, warm_up=False), 0.3)
+    assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
+
+
 def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc):
     c = Instance(native_nmpc).instantiate().start(**NO_DEADLINE)
     good = {"tendon_force": 1400.0, "mtu_length": 0.376, "mtu_velocity": 0.3, "activation": 0.6,

@@ -24,9 +24,8 @@ MODEL_C = "tendon_force_nmpc_model.c"
 #: Solves that may run at the same time in one process (CasADi memory objects of the library).
 MAX_CONCURRENT_SOLVES = 64
 ADAPTER_FILES = ("fmi2_cs.c", "model.h")
-#: Parameters that the C model reads at run time (NLP parameters, bounds, deadline).
-RUNTIME = ("force_threshold", "actuator_force_max", "weight_u", "weight_du", "weight_force",
-           "slack_weight_linear", "slack_weight_quadratic", "solve_deadline")
+#: Parameters that the C model reads at run time besides the NLP parameters (bounds, deadline).
+RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline")
 
 
 def available() -> bool:
@@ -54,30 +53,24 @@ def _make_slave(parameters: Mapping[str, object], instance_name: str = "dummyIns
 
 
 def table(parameters: Mapping[str, object] | None = None) -> list[variables.Variable]:
-    """The native NMPC's variables: the pythonfmu controller's, with the built values as the only
-    allowed choices of its String parameters."""
+    """The native NMPC's variables: the pythonfmu controller's, with the built value as the only
+    allowed choice of each String parameter."""
     factory = functools.partial(_make_slave, dict(parameters or {}))
-    slave = factory()
-    choices = {v.name: (str(getattr(slave, v.name)),) for v in _strings(factory)}
+    root = variables.slave_xml(factory)
+    choices = {e.get("name"): (e.find("String").get("start", ""),)
+               for e in root.find("ModelVariables")
+               if e.find("String") is not None and e.get("causality") == "parameter"}
     return variables.table_from_slave(factory, choices=choices)
 
 
-def _strings(factory) -> list[variables.Variable]:
-    root = variables.slave_xml(factory)
-    return [variables.Variable(e.get("name"), int(e.get("valueReference")), "String",
-                               e.get("causality"), e.get("variability", ""), "")
-            for e in root.find("ModelVariables")
-            if e.find("String") is not None and e.get("causality") == "parameter"]
-
-
 def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]:
-    """Numeric parameters that are constants of the generated solver."""
+    """Numeric parameters that are constants of the generated solver: all but the NLP's
+    parameters (``controller.formulation.PARAMETER_NAMES``) and :data:`RUNTIME_EXTRA`."""
+    from controller.formulation import PARAMETER_NAMES
+
+    runtime = set(PARAMETER_NAMES) | set(RUNTIME_EXTRA)
     return [v for v in rows if v.causality == "parameter" and v.type in ("Real", "Integer")
-            and v.name not in RUNTIME]
-
-
-def _describe(variable: variables.Variable) -> str:
-    return variable.description
+            and v.name not in runtime]
 
 
 def _documentation(fixed: list[variables.Variable], options: nmpc.SolverOptions) -> str:
@@ -139,7 +132,7 @@ def generate(sources_dir: Path, guid: str,
     description = (twin.get("description", "") + " (native C build: CasADi-generated sqpmethod + "
                    "qrqp solver, no Python at run time)")
     xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
-                                      describe=_describe, can_handle_variable_step=False)
+                                      can_handle_variable_step=False)
     return xml, sources, _documentation(fixed, options)
 
 
