@@ -392,6 +392,8 @@ def evaluate(case: Case, record: LoopRecord, unassisted: np.ndarray | None = Non
     }
     if unassisted is not None and unassisted.size > 1:
         result["unassisted_worst_peak_after_first_hop_N"] = float(unassisted[1:].max())
+        # assistance that raises the peak above the unassisted one is worse than none
+        result["worse_than_unassisted"] = worst_peak > float(unassisted[1:].max())
     return result
 
 
@@ -735,18 +737,31 @@ def format_report(report: dict[str, Any]) -> str:
             f"| {r['applied_force_min_N']:.0f}..{r['applied_force_max_N']:.0f} "
             f"| {c['failures']} | {c['invalid_inputs']} | {c['fallbacks']} | {r['verdict']} |")
     bounds = all(r["commanded_within_bounds"] for r in report["cases"])
-    failed = [r["name"] for r in report["cases"] if not r["goal_holds"]]
-    lines += ["", f"Actuator command finite and within [0, u_max] in every case: "
-                  f"{'yes' if bounds else 'NO'}.",
-              "Cases where the goal does not hold: " + (", ".join(failed) if failed else "none")
-              + ".", ""]
+    failed = [r for r in report["cases"] if not r["goal_holds"]]
+    worse = [r["name"] for r in report["cases"] if r.get("worse_than_unassisted")]
+    fallbacks = [f"{r['name']} ({r['controller']['fallbacks']})" for r in report["cases"]
+                 if r["controller"]["fallbacks"]]
+    lines += ["", "## Findings", "",
+              f"- Actuator command finite and within [0, u_max] in every case: "
+              f"{'yes' if bounds else 'NO'}.",
+              f"- The goal holds in {len(report['cases']) - len(failed)} of "
+              f"{len(report['cases'])} cases."]
+    for r in failed:
+        lines.append(f"- {r['name']}: worst peak {r['worst_peak_after_first_hop_N']:.1f} N "
+                     f"({(r['worst_peak_ratio'] - 1) * 100:+.1f} %), {r['verdict']}.")
+    lines.append("- Assistance raised the worst peak above the unassisted one in: "
+                 + (", ".join(worse) if worse else "no case") + ".")
+    lines.append("- Controller fallbacks (previous plan shifted, 0 N once it is used up): "
+                 + (", ".join(fallbacks) if fallbacks else "none") + "; solver failures: "
+                 + str(sum(r["controller"]["failures"] for r in report["cases"])) + ".")
+    lines += ["", "## Cases", ""]
     for r in report["cases"]:
         lines.append(f"- **{r['name']}** ({r['group']}): {r['description']}.")
     checks = report.get("fmu_cross_check")
     if checks:
         lines += ["", "## Cross-check through the FMUs (fmpy master, copy_shared off, faults "
                       "between the FMUs)", "",
-                  "| case | Python worst peak N | FMU worst peak N | max |F_T difference| N "
+                  "| case | Python worst peak N | FMU worst peak N | max abs F_T difference N "
                   "| FMU command range N |", "|---|---|---|---|---|"]
         for c in checks:
             lo, hi = c["fmu_commanded_force_range_N"]
@@ -812,6 +827,10 @@ def main(argv: list[str] | None = None) -> int:
     print(format_report(report))
     print(f"wrote {md_path}, {json_path}")
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
 
 
 __all__ = ["Actuator", "ActuatorFaults", "Calibration", "Case", "LoopRecord",
