@@ -30,8 +30,9 @@ FMUs' defaults where not swept), ``duration_s``, ``step_s``, ``order``, ``fmu_di
 ``status``, ``error`` and the figures of :data:`cosim.sweep_worker.FIGURE_COLUMNS`: overall peak
 tendon force and the per-hop peaks after the first (space-separated, complete hops only), the
 actuator's peak, impulse and positive/negative work, the NMPC solve-time median/p99/max [us],
-deadline misses and solver failures, then wall times, the worker and ``instance_run`` (the
-how-manyth point on the worker's current FMU instances, 1 = just instantiated).
+deadline misses and solver failures, then wall times, ``cpu_time_s`` (the CPU time the point
+took: its cost, whatever else the machine runs), the worker and ``instance_run`` (the how-manyth
+point on the worker's current FMU instances, 1 = just instantiated).
 
 Solve times (and, with the controller's default ``solve_deadline``, the fallbacks on a missed
 deadline) depend on the machine's load. For figures that are reproducible on any cluster, sweep
@@ -562,6 +563,11 @@ class SweepReport:
     elapsed_s: float
     workers: int
     runs_per_point: int
+    cpu_s: float = 0.0
+
+    @property
+    def cpu_per_run_s(self) -> float:
+        return self.cpu_s / (self.ok * self.runs_per_point) if self.ok else math.nan
 
     @property
     def runs_per_minute(self) -> float:
@@ -614,6 +620,7 @@ def sweep(args: argparse.Namespace) -> SweepReport:
                     append(table_row(point, row, digest))
                     if row.get("status") == "ok":
                         report.ok += 1
+                        report.cpu_s += float(row.get("cpu_time_s") or 0.0)
                     else:
                         report.failed += 1
                     bar.update(1)
@@ -629,14 +636,15 @@ def sweep(args: argparse.Namespace) -> SweepReport:
             "fmu_digest": digest, "scheduler": args.scheduler or "local",
             "workers": report.workers, "points": report.points, "skipped": report.skipped,
             "ok": report.ok, "failed": report.failed, "elapsed_s": report.elapsed_s,
-            "runs_per_minute": report.runs_per_minute, "table": TABLE_FILE,
+            "runs_per_minute": report.runs_per_minute, "cpu_per_run_s": report.cpu_per_run_s,
+            "table": TABLE_FILE,
             "plot": PLOT_FILE if plotted else None}
     (out / META_FILE).write_text(json.dumps(meta, indent=2, allow_nan=True) + "\n")
     if not args.quiet:
         ran = report.ok + report.failed
         speed = (f" in {report.elapsed_s:.1f} s on {report.workers} worker"
-                 f"{'s' if report.workers != 1 else ''}: {report.runs_per_minute:.1f} runs/min"
-                 if ran else "")
+                 f"{'s' if report.workers != 1 else ''}: {report.runs_per_minute:.1f} runs/min, "
+                 f"{report.cpu_per_run_s:.2f} s CPU per run" if ran else "")
         print(f"sweep: {report.points} points, {report.skipped} already in the table, "
               f"{report.ok} ok, {report.failed} failed{speed}")
         print(f"wrote {out / TABLE_FILE}" + (f", {out / PLOT_FILE}" if plotted else "")

@@ -28,6 +28,7 @@ import shutil
 import socket
 import tempfile
 import threading
+import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,11 +66,12 @@ FIGURE_COLUMNS = (
 
 #: Figures that depend on the machine's speed, not on the model: they differ between runs.
 TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "solve_time_max_us", "deadline_misses",
-                  "unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor")
+                  "unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor",
+                  "cpu_time_s")
 
 #: What the worker adds about the run itself.
 RUN_COLUMNS = ("unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor",
-               "worker", "instance_run")
+               "cpu_time_s", "worker", "instance_run")
 
 
 @dataclass(frozen=True)
@@ -277,9 +279,13 @@ class PointRunner:
                 self.close()
                 self.step, self.order = point.step, point.order
             row: dict[str, object] = {"worker": f"{socket.gethostname()}:{os.getpid()}"}
+            # CPU time of this thread (the FMUs run in the caller's thread): the cost of the
+            # point, whatever else the machine runs; wall times also count the waiting
+            cpu = time.thread_time()
             try:
                 row.update(self._run(point))
                 row["status"], row["error"] = "ok", ""
+                row["cpu_time_s"] = time.thread_time() - cpu
             except Exception as exc:  # noqa: BLE001 - a failed point is a row, not a stop
                 said = self._fmu_error()
                 self.close()  # after an FMI error only fmi2FreeInstance is safe

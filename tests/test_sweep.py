@@ -148,6 +148,7 @@ def test_a_2x2_sweep_on_2_worker_processes_equals_single_runs(local_sweep, fmus)
     assert len({r["worker"] for r in rows}) == 2
     assert all(r["worker"].split(":")[1] != str(os.getpid()) for r in rows)
     assert max(int(r["instance_run"]) for r in rows) >= 2
+    assert all(0 < float(r["cpu_time_s"]) < 120 for r in rows)
     for row in rows:
         assert_row_equals_single_run(row, fmus, DURATION)
     # the unswept standard inputs are the FMUs' defaults, the sweep's settings are recorded
