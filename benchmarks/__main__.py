@@ -1,0 +1,178 @@
+"""``python -m benchmarks [--quick] [--out FILE] [--only SECTION ...]``: the performance figures.
+
+Sections (all by default, in this order):
+
+- ``model``: closed-form model evaluation per frame, scalar Python call vs batched (CasADi map,
+  compiled) over a 10 000-frame trajectory, against the paper's 6 us per frame;
+- ``nmpc``: NMPC solve time per back-end (ipopt reference, rti, converged sqp) over a 4 s closed
+  loop, solves over 1 ms, ipopt / rti ratio;
+- ``cosim``: the closed loop through the two FMUs with the fmpy master: us per 1 ms step, real-time
+  factor, split into plant doStep, controller doStep and master + get/set, with a trivial-FMU
+  baseline (and the all-native loop when the C FMUs build);
+- ``scaling``: rti solve time against horizon length, plant step cost against RK4 sub-steps.
+
+Each figure is median / p99 / max over many repetitions after warm-up, with its baseline measured
+in the same run. The process is pinned to one core and the garbage collector is off inside timed
+loops. ``--quick`` is a tiny configuration (seconds, for the tests); its numbers are not
+meaningful. Results go to ``benchmarks/results.json`` (``--out``) with the machine's description
+and its load average at the start and end: the machine may be shared.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")   # one core for everything: before numpy is imported
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import shlex  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import asdict, dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from benchmarks import report  # noqa: E402
+from benchmarks.timing import machine_info, pin_to_one_core  # noqa: E402
+
+SECTIONS = ("model", "nmpc", "cosim", "scaling")
+DEFAULT_OUT = Path(__file__).resolve().parent / "results.json"
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Configuration:
+    """Sizes of one benchmark run."""
+
+    frames: int
+    model_scalar_repetitions: int
+    model_batched_repetitions: int
+    models: tuple[str, ...]
+    nmpc_duration: float
+    cosim_duration: float
+    cosim_warm_up: float
+    exchange_repetitions: int
+    horizons: tuple[int, ...]
+    scaling_duration: float
+    substeps: tuple[int, ...]
+    plant_scalar_repetitions: int
+    plant_batched_repetitions: int
+
+
+def configuration(quick: bool) -> Configuration:
+    from benchmarks import model_eval, scaling
+
+    if quick:
+        return Configuration(frames=2000, model_scalar_repetitions=200, model_batched_repetitions=5,
+                             models=model_eval.MODELS, nmpc_duration=0.05, cosim_duration=0.1,
+                             cosim_warm_up=0.02, exchange_repetitions=200, horizons=(5, 15),
+                             scaling_duration=0.05, substeps=scaling.SUBSTEPS,
+                             plant_scalar_repetitions=200, plant_batched_repetitions=3)
+    return Configuration(frames=10_000, model_scalar_repetitions=10_000,
+                         model_batched_repetitions=200, models=model_eval.MODELS,
+                         nmpc_duration=4.0, cosim_duration=4.0, cosim_warm_up=0.2,
+                         exchange_repetitions=5000, horizons=scaling.HORIZONS,
+                         scaling_duration=4.0, substeps=scaling.SUBSTEPS,
+                         plant_scalar_repetitions=10_000, plant_batched_repetitions=50)
+
+
+def run_section(name: str, config: Configuration, args: argparse.Namespace) -> dict:
+    if name == "model":
+        from benchmarks import model_eval
+
+        return model_eval.run(config.frames, config.model_scalar_repetitions,
+                              config.model_batched_repetitions, config.models)
+    if name == "nmpc":
+        from benchmarks import nmpc
+
+        return nmpc.run(config.nmpc_duration, tuple(args.solvers), args.activation_prediction)
+    if name == "cosim":
+        from benchmarks import cosim_loop
+
+        return cosim_loop.run(config.cosim_duration, config.cosim_warm_up,
+                              config.exchange_repetitions, native=not args.no_native)
+    if name == "scaling":
+        from benchmarks import model_eval, scaling
+
+        frames = model_eval.trajectory_frames(config.frames)
+        return scaling.run(config.horizons, config.scaling_duration, config.substeps,
+                           frames["fibre_states"], frames["excitation"],
+                           config.plant_scalar_repetitions, config.plant_batched_repetitions)
+    raise ValueError(f"section {name!r} is unknown (allowed: {', '.join(SECTIONS)})")
+
+
+def _serialisable(section: dict) -> dict:
+    out = {}
+    for key, value in section.items():
+        if key in ("figures", "scalars", "goals"):
+            out[key] = [item.as_dict() for item in value]
+        else:
+            out[key] = value
+    return out
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    partial.write_text(json.dumps(data, indent=1, allow_nan=True) + "\n", encoding="utf-8")
+    partial.replace(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.nmpc import RUNS
+    from controller.formulation import ACTIVATION_PREDICTIONS
+
+    parser = argparse.ArgumentParser(prog="python -m benchmarks",
+                                     description=__doc__.splitlines()[0].split(": ", 1)[-1])
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny configuration (seconds; for tests, numbers not meaningful)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                        help="JSON results file (default: benchmarks/results.json)")
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
+                        help=f"run only these sections ({', '.join(SECTIONS)})")
+    parser.add_argument("--solvers", nargs="+", choices=tuple(RUNS), default=["ipopt", "rti", "sqp"],
+                        help="NMPC back-ends of section nmpc (default: ipopt rti sqp)")
+    parser.add_argument("--activation-prediction", choices=ACTIVATION_PREDICTIONS,
+                        default="excitation", help="NMPC activation prediction of section nmpc")
+    parser.add_argument("--no-native", action="store_true",
+                        help="skip the all-native FMU loop in section cosim")
+    args = parser.parse_args(argv)
+    sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
+    config = configuration(args.quick)
+    core = pin_to_one_core()
+    machine = machine_info()
+    machine["pinned_core"] = core
+    command = "python -m benchmarks " + " ".join(shlex.quote(a) for a in (argv if argv is not None
+                                                                          else sys.argv[1:]))
+    results: dict = {"schema_version": SCHEMA_VERSION, "command": command.strip(),
+                     "quick": args.quick, "configuration": asdict(config),
+                     "machine": machine, "sections": {}}
+    start = time.perf_counter()
+    for name in sections:
+        print(f"[benchmarks] {name} ... (load {os.getloadavg()[0]:.2f})", file=sys.stderr, flush=True)
+        load_start = list(os.getloadavg())
+        t0 = time.perf_counter()
+        section = run_section(name, config, args)
+        data = _serialisable(section)
+        data["elapsed_s"] = time.perf_counter() - t0
+        data["load_average_start"] = load_start
+        data["load_average_end"] = list(os.getloadavg())
+        results["sections"][name] = data
+    machine["load_average_end"] = list(os.getloadavg())
+    machine["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    results["elapsed_s"] = time.perf_counter() - start
+    results["goals"] = [g for s in results["sections"].values() for g in s["goals"]]
+    _write_json(args.out, results)
+    print(report.table(results))
+    print(f"\nwritten to {args.out}")
+    bad = [f["id"] for s in results["sections"].values() for f in s["figures"]
+           if not all(math.isfinite(f[k]) and f[k] > 0 for k in ("median", "p99", "max"))]
+    if bad:
+        print("warning: non-finite or non-positive figures: " + ", ".join(bad), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""Section ``cosim``: the closed loop through the two FMUs with the fmpy master.
+
+:class:`cosim.master.CoSimulation` (Gauss-Seidel, 1 ms steps) runs unchanged; thin timing wrappers
+are put on the instances it steps:
+
+- each FMU's ``FMU2Slave.doStep`` (plant step, controller step);
+- the plant component's ``get_real``, called once at the start of every macro step, so the time
+  between two calls is one whole loop step (master bookkeeping, get/set, both doSteps).
+
+The split per step: plant doStep, controller doStep (of which the NMPC solve is the FMU's own
+``solve_time`` output), and the rest (master + get/set exchange) = step - both doSteps. Baselines
+in the same run:
+
+- a loop of two trivial PythonFMU FMUs with the same variables and an empty ``do_step``, built
+  here: the FMU call overhead of PythonFMU + fmpy + the master with no model work;
+- getReal / setReal of the exchanged variables timed alone on the live FMUs.
+
+If :mod:`cosim.native` builds, the all-native loop (C FMUs) is measured the same way. The NMPC's
+deadline fallback is disabled (``solve_deadline = 0``), as in section ``nmpc``. A short warm-up
+co-simulation of the same FMUs runs (and is discarded) before each measured one.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector, time_calls
+
+STEP = 1e-3
+GOAL_RTF = 4.0
+PLANT_OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
+                 "fiber_length")
+CONTROLLER_INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
+CONTROLLER_OUTPUTS = ("actuator_force", "solve_time", "solver_status", "predicted_peak_tendon_force",
+                      "deadline_misses", "solver_failures", "invalid_inputs")
+
+_NULL_SLAVE = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {class_name}(Fmi2Slave):
+    """Benchmark baseline: the variables of the project's {what} FMU, an empty do_step."""
+
+    author = "benchmarks"
+    description = "trivial FMU for the FMU call overhead baseline"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        for name in {inputs!r}:
+            setattr(self, name, 0.0)
+            self.register_variable(Real(name, causality=Fmi2Causality.input))
+        for name in {outputs!r}:
+            setattr(self, name, 0.0)
+            self.register_variable(Real(name, causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def build_null_fmus(dest: Path) -> tuple[Path, Path]:
+    """Two trivial PythonFMU FMUs with the plant's and the controller's variables."""
+    from cosim.build import build_fmu
+
+    paths = []
+    for class_name, what, inputs, outputs in (
+            ("BenchNullPlant", "plant", ("actuator_force",), PLANT_OUTPUTS),
+            ("BenchNullController", "controller", CONTROLLER_INPUTS, CONTROLLER_OUTPUTS)):
+        script = dest / "scripts" / f"{class_name.lower()}_slave.py"
+        script.parent.mkdir(parents=True, exist_ok=True)
+        script.write_text(textwrap.dedent(_NULL_SLAVE.format(
+            class_name=class_name, what=what, inputs=inputs, outputs=outputs)), encoding="utf-8")
+        paths.append(build_fmu(script, dest, model_identifier=class_name))
+    return paths[0], paths[1]
+
+
+class _DoStepTimer:
+    """Replaces ``fmu.doStep`` on one FMU2Slave instance; records each call's ns."""
+
+    def __init__(self, fmu, capacity: int) -> None:
+        self.inner = fmu.doStep
+        self.samples = np.zeros(capacity, dtype=np.int64)
+        self.count = 0
+        self._clock = time.perf_counter_ns
+        fmu.doStep = self
+
+    def __call__(self, t: float, h: float, *rest) -> None:
+        start = self._clock()
+        self.inner(t, h, *rest)
+        self.samples[self.count] = self._clock() - start
+        self.count += 1
+
+    def values(self) -> np.ndarray:
+        return self.samples[:self.count]
+
+
+class _StepStartClock:
+    """Replaces the plant component's ``get_real``; records the ns at each call (one per step)."""
+
+    def __init__(self, component, capacity: int) -> None:
+        self.inner = component.get_real
+        self.stamps = np.zeros(capacity, dtype=np.int64)
+        self.count = 0
+        self._clock = time.perf_counter_ns
+        component.get_real = self
+
+    def __call__(self, vrs):
+        self.stamps[self.count] = self._clock()
+        self.count += 1
+        return self.inner(vrs)
+
+    def step_durations(self) -> np.ndarray:
+        return np.diff(self.stamps[:self.count])
+
+
+def measure_loop(plant: Path, controller: Path, parameters: dict, duration: float,
+                 warm_up_duration: float, exchange_repetitions: int) -> dict:
+    """One timed co-simulation (after a discarded warm-up one) with the wrappers above."""
+    from cosim.master import CoSimulation
+
+    with CoSimulation(plant, controller, dict(parameters), step=STEP) as sim:
+        sim.run(warm_up_duration)
+    n = int(round(duration / STEP))
+    with CoSimulation(plant, controller, dict(parameters), step=STEP) as sim:
+        plant_timer = _DoStepTimer(sim.plant.fmu, n + 1)
+        controller_timer = _DoStepTimer(sim.controller.fmu, n + 1)
+        steps = _StepStartClock(sim.plant, n + 2)
+        with quiet_collector():
+            result = sim.run(duration)
+        step_ns = steps.step_durations()          # n intervals: steps 0..n-1
+        plant_ns = plant_timer.values()
+        controller_ns = controller_timer.values()
+        # get/set of the exchanged variables alone, on the live FMUs (after the run)
+        y = sim.plant.get_real.inner(sim.plant_output_vrs)
+        to_controller = [y[i] for i in sim.to_controller_index]
+        u = sim.controller.get_real(sim.to_plant_src)
+        exchange = {
+            "plant_getReal": lambda _i: sim.plant.fmu.getReal(sim.plant_output_vrs),
+            "controller_setReal": lambda _i: sim.controller.fmu.setReal(sim.to_controller_dst,
+                                                                        to_controller),
+            "controller_getReal": lambda _i: sim.controller.fmu.getReal(sim.controller_output_vrs),
+            "plant_setReal": lambda _i: sim.plant.fmu.setReal(sim.to_plant_dst, u),
+        }
+        exchange_ns = {k: time_calls(call, exchange_repetitions, exchange_repetitions // 10)
+                       for k, call in exchange.items()}
+    columns = result.columns
+    return {"step_ns": step_ns, "plant_ns": plant_ns, "controller_ns": controller_ns,
+            "rest_ns": step_ns - plant_ns[:len(step_ns)] - controller_ns[:len(step_ns)],
+            "exchange_ns": exchange_ns, "wall_time_s": result.wall_time,
+            "real_time_factor": result.real_time_factor, "steps": n, "columns": columns}
+
+
+def _loop_figures(prefix: str, title: str, r: dict, warm_up: int,
+                  baseline: str | None) -> list[Figure]:
+    out = [figure(f"{prefix}.step", f"{title}: loop step (1 ms)", r["step_ns"], "us", warm_up,
+                  baseline=f"{baseline}.step" if baseline else None, scale=1e-3),
+           figure(f"{prefix}.plant_doStep", f"{title}: plant doStep", r["plant_ns"], "us", warm_up,
+                  baseline=f"{baseline}.plant_doStep" if baseline else None, scale=1e-3),
+           figure(f"{prefix}.controller_doStep", f"{title}: controller doStep", r["controller_ns"],
+                  "us", warm_up, baseline=f"{baseline}.controller_doStep" if baseline else None,
+                  scale=1e-3),
+           figure(f"{prefix}.master_and_exchange", f"{title}: master + get/set (step - doSteps)",
+                  r["rest_ns"], "us", warm_up,
+                  baseline=f"{baseline}.master_and_exchange" if baseline else None, scale=1e-3)]
+    if baseline is not None:   # a real NMPC (the trivial controller's solve_time stays 0)
+        # row k holds the controller outputs after its doStep at t_k (k < n)
+        solve = np.asarray(r["columns"]["solve_time"][:r["steps"]])
+        out.append(figure(f"{prefix}.nmpc_solve", f"{title}: NMPC solve inside controller doStep "
+                          "(FMU's solve_time)", solve, "us", warm_up, scale=1e6))
+    for name, samples in r["exchange_ns"].items():
+        out.append(figure(f"{prefix}.{name}", f"{title}: {name} alone", samples, "us",
+                          len(samples) // 10, scale=1e-3))
+    return out
+
+
+def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
+        native: bool = True) -> dict:
+    """The PythonFMU loop, the trivial-FMU baseline and (if it builds) the all-native loop."""
+    from cosim.build import build_all
+
+    figures: list[Figure] = []
+    scalars: list[Scalar] = []
+    goals: list[Goal] = []
+    loops: dict[str, dict] = {}
+    parameters = {"solve_deadline": 0.0}
+    warm = int(round(warm_up_duration / STEP))
+    with tempfile.TemporaryDirectory(prefix="bench_fmus_") as tmp:
+        dest = Path(tmp)
+        plant, controller = build_all(dest)[:2]
+        null_plant, null_controller = build_null_fmus(dest / "null")
+        configurations = [("trivial", "trivial FMUs", null_plant, null_controller, {}, None),
+                          ("python", "PythonFMU plant + NMPC", plant, controller, parameters,
+                           "cosim.trivial")]
+        if native:
+            try:
+                from cosim.native import build_native_fmus
+
+                native_plant, native_controller = build_native_fmus(dest / "native")[:2]
+                configurations.append(("native", "native C plant + NMPC", native_plant,
+                                       native_controller, parameters, "cosim.trivial"))
+            except Exception as exc:  # noqa: BLE001 - another engineer's part; report, go on
+                loops["native"] = {"skipped": f"native FMUs did not build: "
+                                              f"{type(exc).__name__}: {exc}"[:500]}
+        else:
+            loops["native"] = {"skipped": "disabled (--no-native)"}
+        for key, title, p, c, params, baseline in configurations:
+            r = measure_loop(p, c, params, duration, warm_up_duration, exchange_repetitions)
+            figures += _loop_figures(f"cosim.{key}", title, r, warm, baseline)
+            rtf = r["real_time_factor"]
+            scalars.append(Scalar(f"cosim.{key}.real_time_factor", f"{title}: real-time factor "
+                                  "(simulated / wall)", rtf, "x"))
+            info = {"fmus": [p.name, c.name], "steps": r["steps"], "wall_time_s": r["wall_time_s"],
+                    "real_time_factor": rtf, "parameters": params}
+            cols = r["columns"]
+            if "deadline_misses" in cols:
+                info["solves_over_1ms"] = int(np.sum(np.asarray(cols["solve_time"]) > 1e-3))
+                info["peak_tendon_force_N"] = float(np.max(cols["tendon_force"]))
+                info["solver_failures"] = int(cols["solver_failures"][-1])
+            loops[key] = info
+    rtf = next(s.value for s in scalars if s.id == "cosim.python.real_time_factor")
+    goals.append(Goal("cosim.python.rtf", f"closed loop through the PythonFMU FMUs: real-time "
+                      f"factor >= {GOAL_RTF:g}", "cosim.python.real_time_factor", rtf, GOAL_RTF, ">="))
+    return {"config": {"duration_s": duration, "warm_up_duration_s": warm_up_duration,
+                       "step_s": STEP, "order": "gauss-seidel",
+                       "exchange_repetitions": exchange_repetitions,
+                       "deadline_note": "solve_deadline = 0: fallback disabled for the measurement"},
+            "figures": figures, "scalars": scalars, "goals": goals, "loops": loops}

@@ -1,0 +1,140 @@
+"""Section ``model``: closed-form model evaluation per frame (the paper's "6 us per frame").
+
+A frame is one evaluation of the leg's right-hand side for one sample: the tendon-force state
+derivative of :func:`fmu_src.batch.frame_function` for the closed-form models (linearised,
+regression, undamped) and the fibre-length state derivative of :func:`fmu_src.leg.state_derivative`
+for the implicit reference models (De Groote, CEINMS; their Newton solves unrolled in SX).
+
+Inputs are the frames of an unassisted hopping trajectory (:func:`fmu_src.hopping.simulate_rk4`,
+one frame per 1 ms sample) with the activation kept >= ``MIN_ACTIVATION`` (the undamped model
+divides by the activation). Three ways, all timed here:
+
+- ``scalar``: the CasADi Function called from Python with floats, one frame per call (the
+  baseline of the other two, and what a plain Python loop pays);
+- ``map``: ``Function.map`` over the whole trajectory in one call (CasADi's SX virtual machine);
+- ``compiled``: the same map generated as C and compiled with gcc (:func:`fmu_src.batch.compile_function`).
+
+Batched figures are the wall time of one call (numpy in, numpy out) divided by the frame count.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from benchmarks.timing import Figure, Goal, Scalar, figure, time_calls
+from fmu_src import batch, contraction, hopping, leg, reference
+from fmu_src.activation import PulseTrain
+from fmu_src.contraction import ContractionParameters
+from fmu_src.leg import HoppingParameters
+
+PAPER_US_PER_FRAME = 6.0
+GOAL_US_PER_FRAME = 0.3
+MIN_ACTIVATION = 0.05
+MODELS = contraction.CLOSED_FORM_MODELS + reference.REFERENCE_MODELS
+
+
+def model_parameters(model: str) -> HoppingParameters:
+    """Default leg with ``model``; the regression model gets the plant's default fit (eq. 5)."""
+    if model == "regression":
+        from fmu_src.regression import default_regression_coefficients
+
+        coefficients = tuple(float(p) for p in default_regression_coefficients())
+        return HoppingParameters(contraction=ContractionParameters(
+            regression_coefficients=coefficients), contraction_model=model)
+    return HoppingParameters(contraction_model=model)
+
+
+def trajectory_frames(n_frames: int) -> dict[str, np.ndarray]:
+    """``n_frames`` samples of an unassisted hop: fibre-length states (n, 4), tendon-force states
+    (n, 4), actuator force (n,) and excitation (n,)."""
+    params = HoppingParameters()
+    pulses = PulseTrain()
+    trajectory = hopping.simulate_rk4(params, (n_frames - 1) * 1e-3, excitation=pulses)
+    fibre = np.array(trajectory.states[:n_frames], dtype=float)
+    fibre[:, 3] = np.maximum(fibre[:, 3], MIN_ACTIVATION)
+    force = fibre.copy()
+    force[:, 0] = trajectory.tendon_force[:n_frames]
+    return {"fibre_states": fibre, "force_states": force,
+            "actuator_force": np.zeros(n_frames), "excitation": trajectory.excitation[:n_frames]}
+
+
+def frame_function(model: str, params: HoppingParameters) -> ca.Function:
+    """SX Function (x[4], actuator_force, excitation) -> dx/dt[4] of one frame."""
+    if model in contraction.CLOSED_FORM_MODELS:
+        return batch.frame_function(params)
+    x, u, e = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("e")
+    return ca.Function(f"frame_{model}", [x, u, e], [ca.vertcat(*leg.state_derivative(x, u, e, params))],
+                       ["x", "actuator_force", "excitation"], ["xdot"])
+
+
+def batched(model: str, params: HoppingParameters, n_frames: int, compiled: bool) -> ca.Function:
+    """The frame mapped over ``n_frames`` columns (closed-form models: :func:`batch.batched_function`)."""
+    if model in contraction.CLOSED_FORM_MODELS:
+        return batch.batched_function(n_frames, params, compiled)
+    mapped = frame_function(model, params).map(f"frames_{model}_{n_frames}", "serial", n_frames,
+                                                [], [], {})
+    return batch.compile_function(mapped) if compiled else mapped
+
+
+def run(n_frames: int, scalar_repetitions: int, batched_repetitions: int,
+        models: tuple[str, ...] = MODELS) -> dict:
+    """Time every model three ways; figures in us per frame."""
+    frames = trajectory_frames(n_frames)
+    figures: list[Figure] = []
+    scalars: list[Scalar] = []
+    goals: list[Goal] = []
+    checks: dict[str, dict] = {}
+    u_row = frames["actuator_force"][None, :]
+    e_row = frames["excitation"][None, :]
+    for model in models:
+        params = model_parameters(model)
+        states = frames["force_states" if model in contraction.CLOSED_FORM_MODELS else "fibre_states"]
+        rows = [list(map(float, row)) for row in states]
+        us = [float(v) for v in frames["actuator_force"]]
+        es = [float(v) for v in frames["excitation"]]
+        single = frame_function(model, params)
+        reps = min(scalar_repetitions, n_frames)
+        samples = time_calls(lambda i, f=single, x=rows, u=us, e=es: f(x[i], u[i], e[i]), reps,
+                             warm_up=max(10, reps // 10))
+        base = f"model.{model}.scalar"
+        figures.append(figure(base, f"{model}: scalar call, floats", samples, "us/frame",
+                              max(10, reps // 10), scale=1e-3))
+        x_matrix = np.ascontiguousarray(states.T)
+        outputs = {}
+        for way, compiled in (("map", False), ("compiled", True)):
+            fn = batched(model, params, n_frames, compiled)
+            samples = time_calls(lambda _i, f=fn, x=x_matrix: f(x, u_row, e_row), batched_repetitions,
+                                 warm_up=max(2, batched_repetitions // 10))
+            fid = f"model.{model}.{way}"
+            label = (f"{model}: {'CasADi map' if way == 'map' else 'map compiled (gcc)'}, "
+                     f"{n_frames} frames/call")
+            figures.append(figure(fid, label, samples, "us/frame", max(2, batched_repetitions // 10),
+                                  baseline=base, scale=1e-3 / n_frames))
+            outputs[way] = np.asarray(fn(x_matrix, u_row, e_row))
+        scalar_out = np.asarray(single(rows[0], us[0], es[0])).ravel()
+        finite = np.isfinite(outputs["map"])
+        checks[model] = {
+            "nonfinite_frames": int(np.sum(~np.all(finite, axis=0))),
+            "compiled_vs_map_max_rel_diff": float(np.max(
+                np.abs(outputs["compiled"][finite] - outputs["map"][finite])
+                / (1.0 + np.abs(outputs["map"][finite])))) if finite.any() else float("nan"),
+            "scalar_vs_map_frame0_max_abs_diff": float(np.max(np.abs(scalar_out
+                                                                     - outputs["map"][:, 0]))),
+        }
+        med = {f.id: f.median for f in figures}
+        for way in ("map", "compiled"):
+            scalars.append(Scalar(f"model.{model}.speedup_{way}",
+                                  f"{model}: scalar / {way} (median)",
+                                  med[base] / med[f"model.{model}.{way}"], "x"))
+        scalars.append(Scalar(f"model.{model}.vs_paper", f"{model}: paper 6 us / compiled (median)",
+                              PAPER_US_PER_FRAME / med[f"model.{model}.compiled"], "x"))
+        if model in contraction.CLOSED_FORM_MODELS:
+            goals.append(Goal(f"model.{model}.batched", f"{model}: batched (compiled) <= "
+                              f"{GOAL_US_PER_FRAME} us/frame (median)", f"model.{model}.compiled",
+                              med[f"model.{model}.compiled"], GOAL_US_PER_FRAME, "<="))
+    return {"config": {"frames": n_frames, "scalar_repetitions": min(scalar_repetitions, n_frames),
+                       "batched_repetitions": batched_repetitions, "models": list(models),
+                       "min_activation": MIN_ACTIVATION,
+                       "paper_us_per_frame": PAPER_US_PER_FRAME},
+            "figures": figures, "scalars": scalars, "goals": goals, "checks": checks}

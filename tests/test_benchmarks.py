@@ -1,0 +1,88 @@
+"""``python -m benchmarks --quick`` runs and writes a well-formed results file.
+
+The benchmark is not a test: no timing is asserted, only that every section ran, that the JSON
+has the documented structure, and that every figure is finite and positive.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("model", "nmpc", "cosim", "scaling")
+FIGURE_KEYS = {"id", "label", "unit", "median", "p99", "max", "repetitions", "warm_up", "baseline",
+               "load_average"}
+
+
+@pytest.fixture(scope="module")
+def quick_results(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
+    out = tmp_path_factory.mktemp("bench") / "results.json"
+    proc = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(out.read_text(encoding="utf-8")), proc.stdout
+
+
+def _positive(value: object) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+
+
+def test_every_section_ran(quick_results: tuple[dict, str]) -> None:
+    results, stdout = quick_results
+    assert results["quick"] is True
+    assert results["schema_version"] == 1
+    assert set(results["sections"]) == set(SECTIONS)
+    for name, section in results["sections"].items():
+        assert section["figures"], name
+        assert {"config", "figures", "scalars", "goals", "elapsed_s", "load_average_start",
+                "load_average_end"} <= set(section), name
+    assert "### Goals (issue 7)" in stdout
+
+
+def test_figures_are_finite_and_positive(quick_results: tuple[dict, str]) -> None:
+    results, _ = quick_results
+    ids = set()
+    for section in results["sections"].values():
+        ids |= {f["id"] for f in section["figures"]} | {s["id"] for s in section["scalars"]}
+        for f in section["figures"]:
+            assert set(f) == FIGURE_KEYS, f["id"]
+            for key in ("median", "p99", "max"):
+                assert _positive(f[key]), (f["id"], key, f[key])
+            assert f["median"] <= f["p99"] <= f["max"], f["id"]
+            assert isinstance(f["repetitions"], int) and f["repetitions"] > 0, f["id"]
+        for s in section["scalars"]:
+            assert _positive(s["value"]), (s["id"], s["value"])
+    for section in results["sections"].values():
+        for f in section["figures"]:
+            assert f["baseline"] is None or f["baseline"] in ids, (f["id"], f["baseline"])
+
+
+def test_expected_figures_and_goals(quick_results: tuple[dict, str]) -> None:
+    results, _ = quick_results
+    ids = {f["id"] for s in results["sections"].values() for f in s["figures"]}
+    for model in ("linearised", "regression", "undamped"):
+        assert {f"model.{model}.{way}" for way in ("scalar", "map", "compiled")} <= ids
+    assert {"nmpc.ipopt.solve", "nmpc.rti.solve", "cosim.python.step", "cosim.python.plant_doStep",
+            "cosim.python.controller_doStep", "cosim.trivial.step"} <= ids
+    goals = {g["id"]: g for g in results["goals"]}
+    assert {"model.linearised.batched", "nmpc.rti.median", "nmpc.rti.p99", "nmpc.rti.max",
+            "nmpc.rti.speedup", "cosim.python.rtf"} <= set(goals)
+    for goal in goals.values():
+        assert isinstance(goal["met"], bool) and _positive(goal["value"]) and _positive(goal["limit"])
+    nmpc = results["sections"]["nmpc"]
+    assert nmpc["config"]["deadline"] is None
+    for run in nmpc["runs"].values():
+        assert run["fallbacks"] == 0 and run["deadline_misses_counted_by_controller"] == 0
+
+
+def test_machine_is_recorded(quick_results: tuple[dict, str]) -> None:
+    machine = quick_results[0]["machine"]
+    assert machine["nproc"] >= 1
+    assert len(machine["load_average_start"]) == 3 and len(machine["load_average_end"]) == 3
+    assert machine["versions"]["casadi"] and machine["python"]
