@@ -385,7 +385,6 @@ def test_controller_model_parameters(fmus):
     assert gaps == (KNOWN_UNNAMED - {("max_contraction_velocity", "huge")}) | KNOWN_ACCEPTED
 
 
-@pytest.mark.slow
 def test_controller_runtime_parameters(fmus):
     payload = run_group(fmus["TendonForceNmpc"], "runtime")
     results = payload["results"]
@@ -464,7 +463,8 @@ BAD_OPTIONS = [
     ["--contraction-model", ""],
     ["--order", ""],
     ["--plant", "/no/such/plant.fmu"], ["--controller", "/no/such/controller.fmu"],
-    ["--plant", str(ROOT / "pyproject.toml")],
+    ["--plant", str(ROOT / "pyproject.toml")], ["--controller", str(ROOT / "pyproject.toml")],
+    ["--quiet=yes"],
     ["--fmu-dir", "/proc/no-such-dir"],
     ["--out", "/proc/robustness-out"],
     ["--no-such-option"],
