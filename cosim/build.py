@@ -220,6 +220,14 @@ FMU_BUILDERS: dict[str, Callable[[Path, bool], Path]] = {
 }
 
 
+def build_native(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
+    """The native (Python-free, C) twins of the registered FMUs, for ``build --native``:
+    ``MtuLegPlantNative.fmu`` and ``TendonForceNmpcNative.fmu`` (see :mod:`cosim.native`)."""
+    from cosim.native import build_native_fmus
+
+    return build_native_fmus(Path(dest), force)
+
+
 def build_all(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
     """Build every registered FMU into ``dest`` (only stale ones unless ``force``)."""
     return [builder(Path(dest), force) for builder in FMU_BUILDERS.values()]

@@ -6,6 +6,7 @@ User errors print one line (``error: ...``) and exit non-zero, never a traceback
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import sys
 from pathlib import Path
@@ -15,6 +16,13 @@ PLANT_FMU = "MtuLegPlant.fmu"
 CONTROLLER_FMU = "TendonForceNmpc.fmu"
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
+
+
+#: subcommand -> (module whose ``main(argv)`` runs it, help text)
+DELEGATED = {
+    "validate": ("cosim.validation", "the model validation study (paper Section III.A)"),
+    "export-ssp": ("cosim.ssp", "write the SSP 1.0 package and OspSystemStructure.xml"),
+}
 
 
 class UserError(Exception):
@@ -88,17 +96,24 @@ def build_parser() -> argparse.ArgumentParser:
     build = sub.add_parser("build", help="build the FMUs into build/fmus")
     build.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, help="destination folder")
     build.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    build.add_argument("--native", action="store_true",
+                       help="also build the Python-free C FMUs MtuLegPlantNative and "
+                            "TendonForceNmpcNative")
     _add_run_parser(sub)
-    validate = sub.add_parser("validate", help="the model validation study (paper Section III.A)",
-                              add_help=False)
-    validate.add_argument("rest", nargs=argparse.REMAINDER)
+    for name, (_, text) in DELEGATED.items():
+        # these commands parse their own options (their --help included)
+        sub.add_parser(name, help=text, add_help=False).add_argument("rest", nargs=argparse.REMAINDER)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    if argv and argv[0] in DELEGATED:
+        # argparse's REMAINDER drops leading options: hand the rest over untouched
+        args = argparse.Namespace(command=argv[0], rest=argv[1:])
+    else:
+        args = parser.parse_args(argv)
     try:
         if args.command == "build":
             return _build(args)
@@ -106,10 +121,10 @@ def main(argv: list[str] | None = None) -> int:
             from cosim.run import run_command
 
             return run_command(args)
-        if args.command == "validate":
-            from cosim.validation import main as validate_main
-
-            return validate_main(args.rest)
+        if args.command in DELEGATED:
+            module_name = DELEGATED[args.command][0]
+            module = importlib.import_module(module_name)
+            return module.main(args.rest)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
@@ -123,6 +138,11 @@ def main(argv: list[str] | None = None) -> int:
 def _build(args) -> int:
     from cosim.build import build_all
 
-    for path in build_all(args.out, force=args.force):
+    paths = build_all(args.out, force=args.force)
+    if args.native:
+        from cosim.build import build_native
+
+        paths += build_native(args.out, force=args.force)
+    for path in paths:
         print(path)
     return 0
