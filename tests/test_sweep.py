@@ -22,7 +22,9 @@ from cosim.sweep import TABLE_FILE, _cell, main, parse_axis, parse_grid
 from cosim.sweep_worker import (
     FIGURE_COLUMNS,
     TIMING_COLUMNS,
+    actuator_work,
     hop_timing,
+    hop_windows,
     loop_settings,
     run_figures,
 )
@@ -80,6 +82,23 @@ def assert_row_equals_single_run(row: dict[str, str], fmus, duration: float) -> 
     assert float(row["unassisted_peak_tendon_force_N"]) == unassisted_peak
     assert float(row["assisted_peak_tendon_force_N"]) == assisted_peak
     assert float(row["actuator_peak_N"]) == actuator_peak
+
+
+# ---------------------------------------------------------------- figures
+def test_hops_are_the_complete_excitation_periods():
+    time = np.arange(1001) * 1e-3                     # 0 .. 1 s
+    windows = hop_windows(time, onset=0.05, period=0.4)
+    assert len(windows) == 2                          # [0.05, 0.45), [0.45, 0.85); 0.85.. is cut
+    assert [int(w.sum()) for w in windows] == [400, 400]
+    assert time[windows[1]][0] == pytest.approx(0.45) and time[windows[1]][-1] == pytest.approx(0.849)
+    assert hop_windows(time, onset=0.0, period=1.0)[0].sum() == 1000
+    assert hop_windows(time, onset=0.05, period=float("nan")) == []
+
+
+def test_actuator_work_is_force_times_shortening():
+    length = np.array([0.30, 0.29, 0.29, 0.31])      # shortens 1 cm, holds, lengthens 2 cm
+    force = np.array([100.0, 50.0, 200.0, 999.0])     # held over each step; the last is unused
+    assert actuator_work(force, length) == pytest.approx((1.0, -4.0))
 
 
 # ---------------------------------------------------------------- grid syntax
