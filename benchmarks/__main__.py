@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     from controller.formulation import ACTIVATION_PREDICTIONS
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks",
-                                     description=__doc__.splitlines()[0].split(": ", 1)[-1])
+                                     description="Performance benchmarks: writes a JSON results "
+                                     "file and prints a table of median / p99 / max figures.")
     parser.add_argument("--quick", action="store_true",
                         help="tiny configuration (seconds; for tests, numbers not meaningful)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,

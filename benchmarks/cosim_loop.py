@@ -118,6 +118,21 @@ class _StepStartClock:
         return np.diff(self.stamps[:self.count])
 
 
+class _NoOpSlave:
+    def doStep(self, t: float, h: float, *rest) -> None:  # noqa: N802 - fmpy's name
+        return None
+
+
+def wrapper_overhead(repetitions: int) -> Figure:
+    """The timing wrapper's own cost: :class:`_DoStepTimer` around a no-op (it is inside the
+    doStep figures, and twice per step inside the loop step)."""
+    slave = _NoOpSlave()
+    timer = _DoStepTimer(slave, repetitions + repetitions // 10)
+    samples = time_calls(lambda _i: timer(0.0, STEP), repetitions, repetitions // 10)
+    return figure("cosim.timing_wrapper", "doStep timing wrapper around a no-op (included in the "
+                  "figures below)", samples, "us", repetitions // 10, scale=1e-3)
+
+
 def measure_loop(plant: Path, controller: Path, parameters: dict, duration: float,
                  warm_up_duration: float, exchange_repetitions: int) -> dict:
     """One timed co-simulation (after a discarded warm-up one) with the wrappers above."""
@@ -208,6 +223,7 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
                                               f"{type(exc).__name__}: {exc}"[:500]}
         else:
             loops["native"] = {"skipped": "disabled (--no-native)"}
+        figures.append(wrapper_overhead(exchange_repetitions))
         for key, title, p, c, params, baseline in configurations:
             r = measure_loop(p, c, params, duration, warm_up_duration, exchange_repetitions)
             figures += _loop_figures(f"cosim.{key}", title, r, warm, baseline)
@@ -217,7 +233,7 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
             info = {"fmus": [p.name, c.name], "steps": r["steps"], "wall_time_s": r["wall_time_s"],
                     "real_time_factor": rtf, "parameters": params}
             cols = r["columns"]
-            if "deadline_misses" in cols:
+            if baseline is not None:   # the real NMPC
                 info["solves_over_1ms"] = int(np.sum(np.asarray(cols["solve_time"]) > 1e-3))
                 info["peak_tendon_force_N"] = float(np.max(cols["tendon_force"]))
                 info["solver_failures"] = int(cols["solver_failures"][-1])

@@ -14,7 +14,14 @@ divides by the activation). Three ways, all timed here:
 - ``map``: ``Function.map`` over the whole trajectory in one call (CasADi's SX virtual machine);
 - ``compiled``: the same map generated as C and compiled with gcc (:func:`fmu_src.batch.compile_function`).
 
-Batched figures are the wall time of one call (numpy in, numpy out) divided by the frame count.
+The undamped model leaves its force-velocity curve's range on part of a hop (its known
+instability, paper Fig. 3): those frames evaluate to NaN; they are timed like the others and
+counted in ``checks``.
+
+Batched figures are the wall time of one call divided by the frame count, twice: with the inputs
+already CasADi DMs (the evaluation itself), and with numpy arrays in and out (what a caller of
+:func:`fmu_src.batch.evaluate_batched` pays on top: CasADi's numpy <-> DM conversion, which costs
+about as much as the evaluation here). Only the DM figure excludes that conversion.
 """
 
 from __future__ import annotations
@@ -100,39 +107,48 @@ def run(n_frames: int, scalar_repetitions: int, batched_repetitions: int,
         base = f"model.{model}.scalar"
         figures.append(figure(base, f"{model}: scalar call, floats", samples, "us/frame",
                               max(10, reps // 10), scale=1e-3))
-        x_matrix = np.ascontiguousarray(states.T)
+        x_matrix = np.asfortranarray(states.T)   # column-major, as a DM stores it
+        dm_args = (ca.DM(x_matrix), ca.DM(u_row), ca.DM(e_row))
         outputs = {}
-        for way, compiled in (("map", False), ("compiled", True)):
+        warm = max(2, batched_repetitions // 10)
+        for kind, compiled in (("map", False), ("compiled", True)):
             fn = batched(model, params, n_frames, compiled)
-            samples = time_calls(lambda _i, f=fn, x=x_matrix: f(x, u_row, e_row), batched_repetitions,
-                                 warm_up=max(2, batched_repetitions // 10))
-            fid = f"model.{model}.{way}"
-            label = (f"{model}: {'CasADi map' if way == 'map' else 'map compiled (gcc)'}, "
-                     f"{n_frames} frames/call")
-            figures.append(figure(fid, label, samples, "us/frame", max(2, batched_repetitions // 10),
-                                  baseline=base, scale=1e-3 / n_frames))
-            outputs[way] = np.asarray(fn(x_matrix, u_row, e_row))
-        scalar_out = np.asarray(single(rows[0], us[0], es[0])).ravel()
+            title = "CasADi map" if kind == "map" else "map compiled (gcc)"
+            # DM in: the evaluation itself; numpy in/out: plus CasADi's numpy <-> DM conversion
+            for way, call, what in (
+                    (kind, lambda _i, f=fn, a=dm_args: f(*a), "DM in"),
+                    (f"{kind}_numpy", lambda _i, f=fn, x=x_matrix: np.asarray(f(x, u_row, e_row)),
+                     "numpy in/out")):
+                samples = time_calls(call, batched_repetitions, warm_up=warm)
+                figures.append(figure(f"model.{model}.{way}", f"{model}: {title}, {what}, "
+                                      f"{n_frames} frames/call", samples, "us/frame", warm,
+                                      baseline=base, scale=1e-3 / n_frames))
+            outputs[kind] = np.asarray(fn(*dm_args))
         finite = np.isfinite(outputs["map"])
+        good = np.flatnonzero(np.all(finite, axis=0))
+        k = int(good[0]) if good.size else 0   # first frame with a finite derivative
+        scalar_out = np.asarray(single(rows[k], us[k], es[k])).ravel()
         checks[model] = {
             "nonfinite_frames": int(np.sum(~np.all(finite, axis=0))),
             "compiled_vs_map_max_rel_diff": float(np.max(
                 np.abs(outputs["compiled"][finite] - outputs["map"][finite])
                 / (1.0 + np.abs(outputs["map"][finite])))) if finite.any() else float("nan"),
-            "scalar_vs_map_frame0_max_abs_diff": float(np.max(np.abs(scalar_out
-                                                                     - outputs["map"][:, 0]))),
+            "scalar_vs_map_max_abs_diff_first_finite_frame": float(np.max(np.abs(
+                scalar_out - outputs["map"][:, k]))),
         }
         med = {f.id: f.median for f in figures}
-        for way in ("map", "compiled"):
+        for way in ("map", "compiled", "compiled_numpy"):
             scalars.append(Scalar(f"model.{model}.speedup_{way}",
-                                  f"{model}: scalar / {way} (median)",
+                                  f"{model}: scalar / {way.replace('_', ' ')} (median)",
                                   med[base] / med[f"model.{model}.{way}"], "x"))
         scalars.append(Scalar(f"model.{model}.vs_paper", f"{model}: paper 6 us / compiled (median)",
                               PAPER_US_PER_FRAME / med[f"model.{model}.compiled"], "x"))
         if model in contraction.CLOSED_FORM_MODELS:
-            goals.append(Goal(f"model.{model}.batched", f"{model}: batched (compiled) <= "
-                              f"{GOAL_US_PER_FRAME} us/frame (median)", f"model.{model}.compiled",
-                              med[f"model.{model}.compiled"], GOAL_US_PER_FRAME, "<="))
+            for way, what in (("compiled", "DM in"), ("compiled_numpy", "numpy in/out")):
+                goals.append(Goal(f"model.{model}.batched" + ("" if way == "compiled" else "_numpy"),
+                                  f"{model}: batched compiled, {what} <= {GOAL_US_PER_FRAME} "
+                                  "us/frame (median)", f"model.{model}.{way}",
+                                  med[f"model.{model}.{way}"], GOAL_US_PER_FRAME, "<="))
     return {"config": {"frames": n_frames, "scalar_repetitions": min(scalar_repetitions, n_frames),
                        "batched_repetitions": batched_repetitions, "models": list(models),
                        "min_activation": MIN_ACTIVATION,
