@@ -52,9 +52,11 @@ import os
 import re
 import sys
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cosim.cli import (
     CONTROLLER_FMU,
@@ -66,6 +68,9 @@ from cosim.cli import (
     _number,
     _Parser,
 )
+
+if TYPE_CHECKING:  # the worker module imports dask and fmpy: not needed to check a grid
+    from cosim.sweep_worker import SweepPoint
 
 TABLE_FILE = "sweep.csv"
 PLOT_FILE = "sweep_summary.png"
@@ -267,7 +272,7 @@ class PlannedPoint:
     """A grid point: its table inputs and the task that computes it."""
 
     inputs: dict[str, object]
-    task: object  # cosim.sweep_worker.SweepPoint
+    task: SweepPoint
 
 
 def plan_points(axes: list[Axis], parameters: dict[str, Parameter], duration: float,
@@ -330,30 +335,23 @@ class Table:
                 writer.writerows(kept)
             os.replace(temporary, self.path)
 
-    def appender(self):
-        """A context manager yielding ``append(row)``."""
-        table = self
+    @contextmanager
+    def appender(self) -> Iterator[Callable[[dict[str, object]], None]]:
+        """Yields ``append(row)``, which writes and flushes one row (header first if new)."""
+        new = not self.path.exists()
+        with open(self.path, "a", newline="", encoding="utf-8") as handle:
+            writer = csv.DictWriter(handle, self.columns, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+                handle.flush()
 
-        class _Appender:
-            def __enter__(self):
-                new = not table.path.exists()
-                self.handle = open(table.path, "a", newline="", encoding="utf-8")  # noqa: SIM115
-                self.writer = csv.DictWriter(self.handle, table.columns, extrasaction="ignore")
-                if new:
-                    self.writer.writeheader()
-                    self.handle.flush()
-                return self.append
+            def append(row: dict[str, object]) -> None:
+                cells = {name: _cell(row.get(name)) for name in self.columns}
+                writer.writerow(cells)
+                handle.flush()
+                self.rows.append(cells)
 
-            def append(self, row: dict[str, object]) -> None:
-                cells = {name: _cell(row.get(name)) for name in table.columns}
-                self.writer.writerow(cells)
-                self.handle.flush()
-                table.rows.append(cells)
-
-            def __exit__(self, *exc):
-                self.handle.close()
-
-        return _Appender()
+            yield append
 
 
 def table_row(point: PlannedPoint, result: dict[str, object], digest: str) -> dict[str, object]:
