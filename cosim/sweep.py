@@ -317,7 +317,14 @@ class Table:
                 if reader.fieldnames != columns:
                     raise UserError(f"{path} has other columns (a sweep over other parameters or "
                                     f"by another version); choose another --out")
-                self.rows = list(reader)
+                rows = list(reader)
+            # a sweep killed while writing leaves a cut last line: drop it (the point runs again)
+            complete = [row for row in rows if None not in row and None not in row.values()]
+            if rows and not path.read_bytes().endswith(b"\n"):
+                complete = [row for row in complete if row is not rows[-1]]
+            self.rows = rows
+            if len(complete) != len(rows):
+                self._rewrite(complete)
 
     def done(self, retry_failed: bool) -> set[str]:
         return {row["point_id"] for row in self.rows
@@ -327,13 +334,16 @@ class Table:
         """Remove the failed rows of these points (they are run again)."""
         kept = [row for row in self.rows if not (row["status"] != "ok" and row["point_id"] in ids)]
         if len(kept) != len(self.rows):
-            self.rows = kept
-            temporary = self.path.with_suffix(".csv.tmp")
-            with open(temporary, "w", newline="", encoding="utf-8") as handle:
-                writer = csv.DictWriter(handle, self.columns)
-                writer.writeheader()
-                writer.writerows(kept)
-            os.replace(temporary, self.path)
+            self._rewrite(kept)
+
+    def _rewrite(self, rows: list[dict[str, str]]) -> None:
+        self.rows = rows
+        temporary = self.path.with_suffix(".csv.tmp")
+        with open(temporary, "w", newline="", encoding="utf-8") as handle:
+            writer = csv.DictWriter(handle, self.columns)
+            writer.writeheader()
+            writer.writerows(rows)
+        os.replace(temporary, self.path)
 
     @contextmanager
     def appender(self) -> Iterator[Callable[[dict[str, object]], None]]:

@@ -18,7 +18,7 @@ import pytest
 
 from cosim.build import build_all
 from cosim.master import CoSimulation
-from cosim.sweep import TABLE_FILE, _cell, main, parse_axis, parse_grid
+from cosim.sweep import TABLE_FILE, Table, _cell, main, parse_axis, parse_grid
 from cosim.sweep_worker import (
     FIGURE_COLUMNS,
     TIMING_COLUMNS,
@@ -206,6 +206,20 @@ def test_a_second_run_skips_the_points_in_the_table(local_sweep, fmus, capsys):
     rows = read_table(out)
     assert rows[:4] == before and len(rows) == 6
     assert {r["threshold"] for r in rows[4:]} == {"1800.0"}
+
+
+def test_a_line_cut_by_a_killed_sweep_is_dropped(tmp_path):
+    path = tmp_path / TABLE_FILE
+    columns = ["point_id", "status", "value"]
+    path.write_text("point_id,status,value\na1,ok,1.5\nb2,ok,2.")   # killed while writing b2
+    table = Table(path, columns)
+    assert table.done(retry_failed=False) == {"a1"}
+    with table.appender() as append:
+        append({"point_id": "b2", "status": "ok", "value": 2.25})
+    assert [r["point_id"] for r in csv.DictReader(path.open())] == ["a1", "b2"]
+    assert path.read_text().splitlines()[1:] == ["a1,ok,1.5", "b2,ok,2.25"]
+    with pytest.raises(Exception, match="other columns"):
+        Table(path, ["point_id", "status"])
 
 
 def test_a_failing_point_is_recorded_and_the_others_run(fmus, tmp_path, capsys):
