@@ -178,17 +178,29 @@ def model_figure(pairs, tasks: dict[str, Task], model: str, path: Path, params,
     return path
 
 
+def _column_order(column: tuple[str, str]) -> tuple[int, int, str]:
+    task_order = ("dynamometer", "walk36", "walk45", "run81")
+    muscle_order = ("SOL", "TA", "MG", "LG", "PB", "PL", "PT")
+    task, muscle = column
+    return (task_order.index(task) if task in task_order else 99,
+            muscle_order.index(muscle) if muscle in muscle_order else 99, task + muscle)
+
+
 def overview_figure(summary_nrmse: dict, path: Path) -> Path | None:
     """Bars of every model's nRMSE per task and muscle (diverged shown as a hatched bar)."""
     models = [m for m in ("undamped", "regression", "linearised", "ceinms", "degroote")
               if m in summary_nrmse]
     columns = sorted({(t, m) for model in models for t, ms in summary_nrmse[model].items()
-                      for m in ms}, key=lambda x: (x[0] != "dynamometer", x[0], x[1]))
+                      for m in ms}, key=_column_order)
     if not columns:
         return None
-    fig, ax = plt.subplots(figsize=(max(8, 0.7 * len(columns) * len(models) / 2), 4))
+    from matplotlib.patches import Patch
+
+    fig, ax = plt.subplots(figsize=(min(16.0, max(8.0, 0.8 * len(columns))), 4.2))
     width = 0.8 / len(models)
-    cap = 0.5
+    finite = [v for model in models for row in summary_nrmse[model].values() for v in row.values()
+              if isinstance(v, float)]
+    cap = max(0.1, 1.25 * max(finite, default=0.1))
     for i, model in enumerate(models):
         for j, (t, m) in enumerate(columns):
             v = summary_nrmse[model].get(t, {}).get(m, "absent")
@@ -198,12 +210,16 @@ def overview_figure(summary_nrmse: dict, path: Path) -> Path | None:
             if v is None:
                 ax.bar(x, cap, width, color="none", edgecolor=COLOURS[model], hatch="//")
             else:
-                ax.bar(x, min(v, cap), width, color=COLOURS[model],
-                       label=LABELS[model] if j == 0 else None)
-    ax.set_xticks(range(len(columns)), [f"{t}\n{m}" for t, m in columns], fontsize=7)
-    ax.set_ylabel(f"nRMSE [1] (capped at {cap}; hatched = diverged)")
+                ax.bar(x, min(v, cap), width, color=COLOURS[model])
+    ax.set_xticks(range(len(columns)), [f"{t.replace('dynamometer', 'dyn.')}\n{m}"
+                                         for t, m in columns], fontsize=7)
+    ax.set_ylabel(f"nRMSE [1] (axis ends at {cap:.2f})")
     ax.set_ylim(0, cap)
-    ax.legend(fontsize=7, loc="upper left")
+    handles = [Patch(color=COLOURS[m], label=LABELS[m]) for m in models]
+    handles.append(Patch(facecolor="none", edgecolor="0.3", hatch="//", label="diverged"))
+    ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=3)
+    ax.set_title("nRMSE against each task's reference (CEINMS on the dynamometer, De Groote on gait)",
+                 fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

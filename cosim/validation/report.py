@@ -146,7 +146,7 @@ def _differences(summary: dict) -> list[str]:
         "- The paper's dynamometer recordings [22] are not public, so the activations here are "
         "synthetic (phase-locked bursts plus the near-zero and zero stretches of its Figs. 3 and "
         "7), and the MTU lengths come from the generic gait2392 geometry at a fixed extended knee, "
-        "not from the paper's subject; this alone makes our numbers differ from the paper's.",
+        "not from the paper's subject, so our numbers cannot reproduce the paper's exactly.",
         "- Walking and running are the CEINMS-RT recordings of one subject at 3.6, 4.5 and 8.1 "
         "km/h, not the paper's speeds (it trained at 0.9 km/h): there is no 0.9 km/h trial, so "
         "every trial is used for training and tested on the others.",
@@ -220,7 +220,11 @@ def write_report(summary: dict, path: Path) -> Path:
              f" in {summary.get('runtime_s', math.nan):.0f} s. nRMSE = RMSE / peak reference "
              "tendon force. Muscle parameters: gait2392. Damping: "
              f"{summary['settings']['damping_linearised_and_ceinms']} (linearised, CEINMS), "
-             f"{summary['settings']['damping_degroote']} (De Groote).", "", "## Tasks", ""]
+             f"{summary['settings']['damping_degroote']} (De Groote).", ""]
+    if summary.get("timing_s"):
+        lines += ["Wall time by stage [s]: " + ", ".join(
+            f"{k.replace('_', ' ')} {v:.1f}" for k, v in summary["timing_s"].items()) + ".", ""]
+    lines += ["## Tasks", ""]
     for name, task in summary["tasks"].items():
         lines.append(f"- **{name}** ({task['duration_s']:.0f} s, reference `{task['reference']}`): "
                      f"{task['description']}")

@@ -152,6 +152,18 @@ def _integration_check(pair: PairResult, params: ContractionParameters) -> dict[
     return changes
 
 
+def _stage_timer():
+    """A callable returning the seconds since its previous call (or its creation)."""
+    last = [wallclock.perf_counter()]
+
+    def lap() -> float:
+        now = wallclock.perf_counter()
+        elapsed, last[0] = now - last[0], now
+        return elapsed
+
+    return lap
+
+
 def _nested(values: dict[tuple[str, str, str], float | None]) -> dict:
     out: dict = {}
     for (a, b, c), v in values.items():
@@ -170,11 +182,10 @@ def _per_pair(pairs: Sequence[PairResult], value) -> dict[str, dict]:
 
 def _json_number(value: float) -> float | None:
     """JSON has no NaN or infinity: those become null (the divergence entries say why)."""
-    return None if value is None or not math.isfinite(value) else round(float(value), 6)
+    return None if value is None or not math.isfinite(value) else float(f"{value:.6g}")
 
 
-def _comparisons(pairs: Sequence[PairResult], primary: dict[str, str]
-                 ) -> dict[str, dict[tuple[str, str, str], Comparison]]:
+def _comparisons(pairs: Sequence[PairResult]) -> dict[str, dict[tuple[str, str, str], Comparison]]:
     """reference -> (model, task, muscle) -> Comparison, for every model and the other reference."""
     out: dict[str, dict[tuple[str, str, str], Comparison]] = {r: {} for r in REFERENCES}
     for pair in pairs:
@@ -281,6 +292,7 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
         raise ValidationInputError(f"cannot create output directory {out}: {exc}") from None
 
     primary = {t.name: t.reference for t in built}
+    timing = {"tasks_and_geometry": wallclock.perf_counter() - started}
     pairs: list[PairResult] = []
     for task in built:
         for muscle in muscles:
@@ -288,7 +300,8 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
             _fit_regression(pair, task.reference, params)
             pairs.append(pair)
 
-    by_reference = _comparisons(pairs, primary)
+    by_reference = _comparisons(pairs)
+    stage = _stage_timer()
     nrmse: dict[tuple[str, str, str], float | None] = {}
     finite: dict[tuple[str, str, str], float | None] = {}
     divergence: dict[tuple[str, str, str], dict] = {}
@@ -336,12 +349,19 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
                      "substeps_per_sample": SUBSTEPS, "state_form": FORMS,
                      "regression_max_evaluations": REGRESSION_EVALUATIONS, "quick": quick},
     }
+    timing["reference_runs"] = sum(p.runtime.get(r, 0.0) for p in pairs for r in REFERENCES)
+    timing["closed_form_runs"] = sum(p.runtime.get(m, 0.0) for p in pairs
+                                     for m in ("undamped", "linearised"))
+    timing["regression_fits"] = sum(p.runtime.get("regression_fit", 0.0) for p in pairs)
+    timing["regression_generalisation"] = stage()
     if pairs:
         summary["integration_check"] = {"task": pairs[0].task, "muscle": pairs[0].muscle,
                                         "max_change_at_double_substeps":
                                             _integration_check(pairs[0], params)}
+    timing["integration_check"] = stage()
     if opensim:
         summary["opensim_degroote_check"] = _opensim_check(built, params)
+        timing["opensim_check"] = stage()
     for pair in pairs:
         _write_csv(pair, out / "csv")
     if figures:
@@ -353,7 +373,9 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
 
         written = write_figures(pairs, built, out, summary["nrmse"], params, on_pair)
         summary["figures"] = [str(p.relative_to(out)) for p in written]
+        timing["csv_and_figures"] = stage()
     summary["runtime_s"] = round(wallclock.perf_counter() - started, 2)
+    summary["timing_s"] = {k: round(v, 2) for k, v in timing.items()}
     from cosim.validation.report import write_report
 
     (out / "validation.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
