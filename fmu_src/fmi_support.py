@@ -279,12 +279,26 @@ class SafeSlave(Fmi2Slave):
     # FMI callbacks
     # ------------------------------------------------------------------------------------------
 
+    def _require_mode(self, callback: str, mode: str) -> None:
+        """Refuse ``callback`` outside ``mode`` (the FMI 2.0 co-simulation state machine);
+        a failed instance is let through, its calls report the failure later."""
+        if self.fmi_mode not in (mode, "failed"):
+            raise self._refuse(callback, f"called in mode {self.fmi_mode!r} (allowed only in "
+                                         f"mode {mode!r}: out of the FMI call sequence)")
+
     def setup_experiment(self, start_time: float, stop_time: float | None,
                          tolerance: float | None) -> None:
+        self._require_mode("fmi2SetupExperiment", "instantiated")
+        if not math.isfinite(start_time) or (stop_time is not None
+                                             and not math.isfinite(stop_time)):
+            raise self._refuse("fmi2SetupExperiment", f"startTime = {start_time!r} s, stopTime = "
+                                                      f"{stop_time!r} s (allowed: finite)")
         self._guarded("fmi2SetupExperiment", super().setup_experiment, start_time, stop_time,
                       tolerance)
 
     def enter_initialization_mode(self) -> None:
+        self._require_mode("fmi2EnterInitializationMode", "instantiated")
+
         def enter() -> None:
             if self.fmi_mode != "failed":
                 self.fmi_mode = "initialization"
@@ -293,6 +307,7 @@ class SafeSlave(Fmi2Slave):
     def exit_initialization_mode(self) -> None:
         if self.fmi_failure is not None:
             raise self._refuse("fmi2ExitInitializationMode", self.fmi_failure)
+        self._require_mode("fmi2ExitInitializationMode", "initialization")
         try:
             self.validate_parameters()
         except ValueError as exc:
@@ -321,6 +336,10 @@ class SafeSlave(Fmi2Slave):
             self.log_error(f"fmi2DoStep at t = {current_time:g} s refused: "
                            + (self.fmi_failure or f"the instance is in mode {self.fmi_mode!r}, "
                                                   "not initialised"))
+            return False
+        if not math.isfinite(current_time):
+            self.log_error(f"fmi2DoStep refused: currentCommunicationPoint = {current_time!r} s "
+                           "(allowed: finite)")
             return False
         try:
             self.step(current_time, step_size)
