@@ -253,6 +253,22 @@ def _sequence_probes(host: _Host, fixed_parameter: str, value: float) -> list[di
     probe("setReal of a fixed parameter after initialisation", initialised,
           lambda f: host.set(f, fixed_parameter, value))
     probe("doStep after terminate", terminated, step)
+    probe("exitInitializationMode without enterInitializationMode", setup,
+          lambda f: f.exitInitializationMode())
+    probe("enterInitializationMode twice",
+          lambda f: (f.setupExperiment(startTime=0.0), f.enterInitializationMode()),
+          lambda f: f.enterInitializationMode())
+    probe("setupExperiment after initialisation", initialised,
+          lambda f: f.setupExperiment(startTime=1.0))
+    probe("setupExperiment with a NaN start time", nothing,
+          lambda f: f.setupExperiment(startTime=math.nan))
+    probe("doStep at a NaN communication point", initialised,
+          lambda f: f.doStep(currentCommunicationPoint=math.nan, communicationStepSize=1e-3))
+    probe("getReal of an unknown value reference", initialised, lambda f: f.getReal([99999]))
+    probe("setReal of an unknown value reference", initialised,
+          lambda f: f.setReal([99999], [1.0]))
+    string_vr = next(v.valueReference for v in host.md.modelVariables if v.type == "String")
+    probe("setReal of a String variable", nothing, lambda f: f.setReal([string_vr], [1.0]))
     return results
 
 
@@ -439,7 +455,7 @@ def test_wrong_step_sizes_are_refused_with_a_log_line(fmus, fmu_name):
 @pytest.mark.parametrize("fmu_name", ["MtuLegPlant", "TendonForceNmpc"])
 def test_calls_out_of_sequence_are_refused_with_a_log_line(fmus, fmu_name):
     results = run_group(fmus[fmu_name], "sequence")["results"]
-    assert len(results) == 5
+    assert len(results) == 13
     for r in results:
         assert r["refused"], r
         assert r["log"], r
