@@ -106,12 +106,22 @@ class NmpcController:
         record_solve_times: keep every solve time in :attr:`stats` (off for long FMU runs).
         warm_up: run one throw-away solve at construction, so that the first real solve does
             not pay for page faults and cold caches.
+        input_delay_steps: samples between the measurement and the moment the command acts on
+            the plant. 0 for a Gauss-Seidel master (the command acts at once); 1 for Jacobi
+            masters (libcosim, ecos, fmpy.ssp), where the plant applies the previous command
+            for one more step. The measured state is then predicted over the delay with the
+            inner model and the commands already sent, and the NLP starts from there.
     """
 
     def __init__(self, settings: FormulationSettings | None = None,
                  runtime: RuntimeParameters | None = None, solver: str = "rti",
                  solver_options: dict | None = None, deadline: float | None = 1e-3,
-                 record_solve_times: bool = True, warm_up: bool = True) -> None:
+                 record_solve_times: bool = True, warm_up: bool = True,
+                 input_delay_steps: int = 0) -> None:
+        if int(input_delay_steps) != input_delay_steps or not 0 <= input_delay_steps <= 10:
+            raise ValueError(f"input_delay_steps = {input_delay_steps!r} is out of range "
+                             "(allowed: integer in [0, 10])")
+        self.input_delay_steps = int(input_delay_steps)
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))
@@ -124,6 +134,8 @@ class NmpcController:
         self._plan_force = np.zeros(n)           # its predicted F_T at nodes 1..N [N]
         self._plan_age = n                       # steps since the plan was computed (n: none)
         self._previous_force = 0.0
+        # commands sent but not yet acting on the plant, oldest first (input delay compensation)
+        self._pending = [0.0] * self.input_delay_steps
         self.record_solve_times = record_solve_times
         self.stats = ControllerStats()
         if warm_up:
@@ -155,6 +167,7 @@ class NmpcController:
         self._plan[:] = 0.0
         self._plan_age = self.settings.horizon_steps
         self._previous_force = 0.0
+        self._pending = [0.0] * self.input_delay_steps
         self.stats = ControllerStats()
 
     def close(self) -> None:
@@ -181,6 +194,8 @@ class NmpcController:
             force = 0.0
         force = min(max(force, 0.0), u_max)
         self._previous_force = force
+        if self._pending:
+            self._pending = [*self._pending[1:], force]
         return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)
 
     def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
@@ -202,6 +217,8 @@ class NmpcController:
         gc.disable()   # no collector pause inside the timed region (cheap flag, restored below)
         try:
             start = time.perf_counter()
+            if self._pending:
+                self._predict_over_delay(m)
             self.formulation.parameter_vector(m, self._previous_force, self.runtime, out=backend.p)
             backend.warm_start()
             backend.x0[self.formulation.layout.state[0]] = self.formulation.scale_state(backend.p[0:5])
@@ -232,12 +249,27 @@ class NmpcController:
             return result
         return self._finish(u0, solve_time, StepStatus.OK, float(np.max(forces)))
 
+    def _predict_over_delay(self, m: np.ndarray) -> None:
+        """Advance the measured state [F_T, L_MT, V_MT, a] (in place) over the input delay with
+        the inner model, applying the commands already sent and holding the excitation."""
+        f = self.formulation
+        z = np.empty(5)
+        for command in self._pending:
+            z[0:4] = m[0:4]
+            z[4] = command
+            z_next = np.asarray(f.step_function(f.scale_state(z),
+                                                command / self.settings.actuator_force_scale,
+                                                m[4])).ravel()
+            m[0:4] = f.unscale_state(z_next)[0:4]
+        sanitize_measurement(m, self.settings.min_tendon_force, out=m)
+
     def snapshot(self) -> dict:
         """Copies of everything that evolves from step to step (plan, warm start, counters),
         for FMU get/set state; see :meth:`restore`."""
         b = self.backend
         return {"plan": self._plan.copy(), "plan_force": self._plan_force.copy(),
                 "plan_age": self._plan_age, "previous_force": self._previous_force,
+                "pending": list(self._pending),
                 "x": b.x.copy(), "lam_x": b.lam_x.copy(), "lam_g": b.lam_g.copy(),
                 "has_solution": b.has_solution, "runtime": self.runtime,
                 "stats": replace(self.stats, solve_times=list(self.stats.solve_times))}
@@ -249,6 +281,7 @@ class NmpcController:
         self._plan_force[:] = state["plan_force"]
         self._plan_age = int(state["plan_age"])
         self._previous_force = float(state["previous_force"])
+        self._pending = list(state.get("pending", [0.0] * self.input_delay_steps))
         b.x[:] = state["x"]      # in place: the compiled solver points at these buffers
         b.lam_x[:] = state["lam_x"]
         b.lam_g[:] = state["lam_g"]

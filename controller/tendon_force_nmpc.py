@@ -91,6 +91,7 @@ class TendonForceNmpc(SafeSlave):
         self.solver = "rti"
         self.sqp_iterations = 1
         self.solve_deadline = 1e-3
+        self.input_delay_steps = 0
         self.activation_prediction = settings.activation_prediction
         self.body_weight = model.body_weight
         self.gravity = model.gravity
@@ -140,6 +141,9 @@ class TendonForceNmpc(SafeSlave):
                        "iteration)", kind=Integer)
         self.parameter("solve_deadline", "Solve-time budget of the rti solver; a slower solve "
                        "applies the previous plan (0: no deadline)", "s")
+        self.parameter("input_delay_steps", "Samples before a command acts on the plant: 0 for a "
+                       "Gauss-Seidel master, 1 for Jacobi masters (libcosim, ecos, fmpy.ssp); the "
+                       "state is predicted over the delay", kind=Integer)
         self.parameter("activation_prediction", "Activation over the horizon: excitation (activation "
                        "dynamics driven by the measured excitation) or held (measured activation "
                        "constant, the paper's)", kind=String)
@@ -197,6 +201,9 @@ class TendonForceNmpc(SafeSlave):
         if not 1 <= int(self.sqp_iterations) <= 100:
             raise ValueError(f"sqp_iterations = {self.sqp_iterations!r} is out of range "
                              "(allowed: [1, 100])")
+        if not 0 <= int(self.input_delay_steps) <= 10:
+            raise ValueError(f"input_delay_steps = {self.input_delay_steps!r} is out of range "
+                             "(allowed: [0, 10])")
         deadline = float(self.solve_deadline)
         if not (math.isfinite(deadline) and 0.0 <= deadline <= 10.0):
             raise ValueError(f"solve_deadline = {self.solve_deadline!r} s is out of range "
@@ -209,7 +216,8 @@ class TendonForceNmpc(SafeSlave):
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
         return NmpcController(settings, runtime, solver=str(self.solver), solver_options=options,
-                              deadline=deadline, record_solve_times=False)
+                              deadline=deadline, record_solve_times=False,
+                              input_delay_steps=int(self.input_delay_steps))
 
     def on_exit_initialization(self) -> None:
         for package in (fmu_src, controller):

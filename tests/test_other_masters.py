@@ -31,6 +31,8 @@ from cosim.master import CoSimulation
 DURATION = 2.0
 STEP = 1e-3
 DETERMINISTIC = {"solve_deadline": 0.0}
+#: Jacobi masters apply each command one step late: the NMPC compensates (input_delay_steps = 1)
+JACOBI = {**DETERMINISTIC, "input_delay_steps": 1}
 JACOBI_TOLERANCE = 0.005
 GAUSS_SEIDEL_TOLERANCE = 0.03
 PEAKS = ("tendon_force", "actuator_force")
@@ -49,17 +51,20 @@ def fmu_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def exported(fmu_dir, tmp_path_factory) -> ssp.ExportedSystem:
     return ssp.export_ssp(tmp_path_factory.mktemp("system") / "AssistedHopping.ssp", fmu_dir,
-                          DETERMINISTIC, STEP)
+                          JACOBI, STEP)
 
 
 @pytest.fixture(scope="session")
 def ours(fmu_dir) -> dict[str, dict[str, np.ndarray]]:
-    """Our master, both orders, on the same FMUs and start values."""
+    """Our master on the same FMUs: Jacobi with and without the NMPC's delay compensation, and
+    Gauss-Seidel (no delay to compensate)."""
     runs = {}
-    for order in ("jacobi", "gauss-seidel"):
-        with CoSimulation(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, DETERMINISTIC, step=STEP,
+    for key, order, start in (("jacobi", "jacobi", JACOBI),
+                              ("jacobi-uncompensated", "jacobi", DETERMINISTIC),
+                              ("gauss-seidel", "gauss-seidel", DETERMINISTIC)):
+        with CoSimulation(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, start, step=STEP,
                           order=order) as cosim:
-            runs[order] = cosim.run(DURATION).columns
+            runs[key] = cosim.run(DURATION).columns
     return runs
 
 
@@ -71,7 +76,7 @@ def master_run(fmu_dir, exported):
     def get(master: str) -> other_masters.SubprocessRun:
         if master not in cache:
             cache[master] = other_masters.run_in_subprocess(
-                master, DURATION, fmu_dir=fmu_dir, parameters=DETERMINISTIC, step=STEP,
+                master, DURATION, fmu_dir=fmu_dir, parameters=JACOBI, step=STEP,
                 ssp_file=exported.ssp, osp_file=exported.osp)
         result = cache[master]
         if result.returncode == other_masters.EXIT_UNAVAILABLE:
@@ -118,9 +123,11 @@ def test_peak_tendon_force_agrees_with_our_gauss_seidel_run(master_run, ours, ma
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "Jacobi masters apply the controller output one step (1 ms) late and the NMPC does not model "
-    "that delay: the peak actuator force comes out well above (about 16 % here) the Gauss-Seidel "
-    "run's, in our own master's Jacobi run as in every other master (docs/other-tools.md)"))
+    "Jacobi masters apply the controller output one step (1 ms) late. The NMPC predicts the state "
+    "over that delay (input_delay_steps = 1), which brings the tendon force peak to the Gauss-Seidel "
+    "run's, but the excitation still reaches it a step later, so the peak actuator force stays "
+    "about 5 % above the Gauss-Seidel run's (16 % without compensation), in our own master's Jacobi "
+    "run as in every other master (docs/other-tools.md)"))
 @pytest.mark.parametrize("master", other_masters.MASTERS)
 def test_peak_actuator_force_agrees_with_our_gauss_seidel_run(master_run, ours, master):
     result = master_run(master)
@@ -132,8 +139,21 @@ def test_peak_actuator_force_agrees_with_our_gauss_seidel_run(master_run, ours, 
 def test_our_jacobi_run_differs_from_gauss_seidel_by_the_loop_delay_only(ours):
     """What the xfail above is about: one step of delay, the same tendon force peak."""
     jacobi, gauss_seidel = ours["jacobi"], ours["gauss-seidel"]
-    assert _relative(np.max(jacobi["tendon_force"]), np.max(gauss_seidel["tendon_force"])) < 0.01
+    assert _relative(np.max(jacobi["tendon_force"]), np.max(gauss_seidel["tendon_force"])) < 0.001
     assert np.max(jacobi["actuator_force"]) > np.max(gauss_seidel["actuator_force"])
+
+
+def test_delay_compensation_brings_jacobi_closer_to_gauss_seidel(ours):
+    gauss_seidel = ours["gauss-seidel"]
+    for name in PEAKS:
+        reference = float(np.max(gauss_seidel[name]))
+        compensated = _relative(float(np.max(ours["jacobi"][name])), reference)
+        uncompensated = _relative(float(np.max(ours["jacobi-uncompensated"][name])), reference)
+        assert compensated < uncompensated, name
+    # uncompensated, the tendon force peak sits visibly below the threshold (the NMPC acts late
+    # and so earlier than needed); compensated, it reaches the Gauss-Seidel run's
+    assert _relative(float(np.max(ours["jacobi"]["tendon_force"])),
+                     float(np.max(gauss_seidel["tendon_force"]))) < 1e-4
 
 
 @pytest.mark.parametrize("master", other_masters.MASTERS)
