@@ -35,7 +35,7 @@ PLANT_LEGAL = {("excitation_amplitude", "zero"), ("excitation_onset", "zero"),
 CONTROLLER_LEGAL = {("weight_u", "zero"), ("weight_du", "zero"), ("weight_force", "zero"),
                     ("slack_weight_linear", "zero"), ("slack_weight_quadratic", "zero"),
                     ("actuator_force_max", "zero"), ("solve_deadline", "zero"),
-                    ("pennation_angle", "zero")}
+                    ("input_delay_steps", "zero"), ("pennation_angle", "zero")}
 #: Known validation gaps of the model library (fmu_src.muscles / contraction), found by these
 #: probes and listed here so that a fix shows up (the test then fails until the entry goes):
 #: - refused with an error status and a log line, but the line names no variable (the failure
