@@ -258,7 +258,8 @@ def gait_task(data_dir: str | Path, name: str, muscles: Sequence[str] = STUDY_MU
         a = np.interp(time, emg_window.time, a_lead)
         e = np.interp(time, emg_window.time, envelope)
         inputs[m] = MuscleInput(lengths[m], a, e)
-    return Task(name, kind, "degroote", time - time[0], inputs,
+    # rounded: the recording's times are decimal (0.01 s steps), the subtraction is not exact
+    return Task(name, kind, "degroote", np.round(time - time[0], 9), inputs,
                 f"{kind} {speed} km/h (CEINMS-RT subject 06), {start:g}..{stop:g} s of the recording",
                 speed)
 
