@@ -12,8 +12,10 @@ Outputs are wired to inputs of the same name. Each macro step of length h at t_k
 
 from __future__ import annotations
 
+import atexit
 import csv
 import math
+import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -137,6 +139,10 @@ class FmuComponent:
                 pass
             self.fmu.freeInstance()
         _LOG_ROUTES.pop(self.instance_name, None)
+        # fmpy extracted the archive to a temporary folder: removed at process exit, not now,
+        # because a PythonFMU FMU put its resources/ on sys.path and later imports (a second
+        # instance in this process, lazily imported submodules) still read from it
+        _remove_at_exit(self.unzipdir)
 
 
 # fmpy's native logger proxy keeps ONE Python logger per process (the last addLoggerProxy call
@@ -189,6 +195,42 @@ def _process_callbacks() -> fmi2CallbackFunctions:
             pass
         _CALLBACKS.append(callbacks)
     return _CALLBACKS[0]
+
+
+_EXTRACTED: list[str] = []
+
+
+def _remove_at_exit(folder: str) -> None:
+    if not _EXTRACTED:
+        atexit.register(lambda: [shutil.rmtree(f, ignore_errors=True) for f in _EXTRACTED])
+    if folder not in _EXTRACTED:
+        _EXTRACTED.append(folder)
+
+
+class _RealPort:
+    """Real values of one FMU in preallocated ctypes buffers, for the stepping loop."""
+
+    def __init__(self, component: FmuComponent, value_references: list[int]) -> None:
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        self.fmu = component.fmu
+        self.count = len(value_references)
+        self.vrs = (fmi2ValueReference * self.count)(*value_references)
+        self.values = (fmi2Real * self.count)()
+
+    def get(self):
+        """Read into :attr:`values` and return it (raises FMICallException on a bad status)."""
+        if self.count:
+            self.fmu.fmi2GetReal(self.fmu.component, self.vrs, self.count, self.values)
+        return self.values
+
+    def put(self) -> None:
+        """Write :attr:`values` to the FMU."""
+        if self.count:
+            self.fmu.fmi2SetReal(self.fmu.component, self.vrs, self.count, self.values)
+
+    def do_step(self, t: float, h: float) -> None:
+        self.fmu.fmi2DoStep(self.fmu.component, t, h, 1)
 
 
 def _status(exc: FMICallException) -> str:
@@ -376,50 +418,83 @@ class CoSimulation:
         data = np.full((n + 1, len(names)), np.nan)
         h = self.step
         plant, controller = self.plant, self.controller
-        writer = None
+        # preallocated ctypes buffers: fmpy's getReal/setReal build new arrays on every call
+        plant_out = _RealPort(plant, self.plant_output_vrs)
+        n_y = len(self.plant_output_vrs)
+        if controller is not None:
+            controller_in = _RealPort(controller, self.to_controller_dst)
+            controller_out = _RealPort(controller, self.controller_output_vrs)
+            command_out = _RealPort(controller, self.to_plant_src)
+            command_in = _RealPort(plant, self.to_plant_dst)
+            index = self.to_controller_index
+            jacobi = self.order == "jacobi"
+            if jacobi:
+                command_in.values[:] = command_out.get()[:]  # the controller's initial outputs
         handle = open(csv_path, "w", newline="") if csv_path else None  # noqa: SIM115
+        writer = csv.writer(handle) if handle else None
+        if writer:
+            writer.writerow([*names, *extra])
+        extra_values = list(extra.values())
+        written = 0
+
+        def write_rows(upto: int) -> None:
+            nonlocal written
+            if writer and upto > written:
+                writer.writerows([repr(float(v)) for v in data[k]]
+                                 + [repr(float(col[k])) for col in extra_values]
+                                 for k in range(written, upto))
+                handle.flush()
+                written = upto
+
+        current, what = plant, "getReal"
+        complete = 0          # rows [0, complete) hold every value
+        failure: MasterError | None = None
+        k = 0
         start = time.perf_counter()
         try:
-            if handle:
-                writer = csv.writer(handle)
-                writer.writerow([*names, *extra])
-            u_prev = None
             for k in range(n + 1):
                 t = k * h
-                y = plant.get_real(self.plant_output_vrs)
+                row = data[k]
+                current, what = plant, "getReal"
+                y = plant_out.get()
+                row[0] = t
+                row[1:1 + n_y] = y
                 if controller is not None:
                     if k < n:
-                        if self.order == "jacobi" and u_prev is None:
-                            u_prev = controller.get_real(self.to_plant_src)  # initial outputs
-                        controller.fmu.setReal(self.to_controller_dst,
-                                               [y[i] for i in self.to_controller_index])
-                        if self.order == "gauss-seidel":
-                            controller.call(f"doStep at t = {t:.6f} s", controller.fmu.doStep, t, h)
-                            u = controller.get_real(self.to_plant_src)
-                            plant.fmu.setReal(self.to_plant_dst, u)
-                        else:
-                            plant.fmu.setReal(self.to_plant_dst, u_prev)
-                            controller.call(f"doStep at t = {t:.6f} s", controller.fmu.doStep, t, h)
-                            u_prev = controller.get_real(self.to_plant_src)
-                    c = controller.get_real(self.controller_output_vrs)
-                else:
-                    c = []
-                data[k, 0] = t
-                data[k, 1:1 + len(y)] = y
-                data[k, 1 + len(y):] = c
-                if writer:
-                    writer.writerow([repr(float(v)) for v in data[k]]
-                                    + [repr(float(col[k])) for col in extra.values()])
-                    if k % 100 == 0:
-                        handle.flush()
+                        values = controller_in.values
+                        for j, i in enumerate(index):
+                            values[j] = y[i]
+                        current, what = controller, "setReal"
+                        controller_in.put()
+                        if jacobi:
+                            current, what = plant, "setReal"
+                            command_in.put()      # the command of the previous step
+                        current, what = controller, "doStep"
+                        controller_in.do_step(t, h)
+                        current, what = controller, "getReal"
+                        command_in.values[:] = command_out.get()[:]
+                        if not jacobi:
+                            current, what = plant, "setReal"
+                            command_in.put()
+                    row[1 + n_y:] = controller_out.get()
+                complete = k + 1
                 if k < n:
-                    plant.call(f"doStep at t = {t:.6f} s", plant.fmu.doStep, t, h)
+                    current, what = plant, "doStep"
+                    plant_out.do_step(t, h)
                 if progress:
                     progress(k)
+                if k % 100 == 99:
+                    write_rows(complete)
+        except FMICallException as exc:
+            failure = MasterError(f"{current.name}.{what} at t = {k * h:.6f} s returned "
+                                  f"{_status(exc)}{current.last_error()}")
         finally:
             wall = time.perf_counter() - start
             if handle:
+                write_rows(complete)   # what was computed stays on disk, also on errors
                 handle.close()
+        if failure is not None:
+            raise failure
         columns = {name: data[:, i] for i, name in enumerate(names)}
         return RunResult(columns, n * h, wall, list(self.log))
 
