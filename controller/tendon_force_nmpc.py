@@ -23,7 +23,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
     import controller
     import fmu_src
     from controller.formulation import ACTIVATION_PREDICTIONS, FormulationSettings, RuntimeParameters
-    from controller.nmpc import NmpcController
+    from controller.nmpc import NmpcController, StepStatus
     from controller.solvers import BACKENDS
     from fmu_src.activation import ActivationParameters
     from fmu_src.leg import HoppingParameters
@@ -55,6 +55,7 @@ class TendonForceNmpc(SafeSlave):
         super().__init__(**kwargs)
         self._controller = None
         self._controller_state = None
+        self._invalid_input_run = False   # the previous sample's input was invalid
         if _IMPORT_ERROR is not None:
             self.fmi_failure = _IMPORT_ERROR
             self.version = None
@@ -249,6 +250,15 @@ class TendonForceNmpc(SafeSlave):
                              "sample_time)")
         measurement = [_as_float(getattr(self, name)) for name in _INPUTS]
         result = self._controller.step(measurement)
+        invalid = result.status == StepStatus.INVALID_INPUT
+        if invalid and not self._invalid_input_run:
+            # once per run of invalid samples (a 1 kHz loop must not flood the log)
+            values = ", ".join(f"{n} = {v!r}" for n, v in zip(_INPUTS, measurement, strict=True)
+                               if not math.isfinite(v))
+            self.log_warning(f"non-finite input at t = {current_time:.6g} s ({values}): the "
+                             "previous plan is applied (solver_status 3); further invalid "
+                             "samples of this run are counted in invalid_inputs")
+        self._invalid_input_run = invalid
         stats = self._controller.stats
         self.actuator_force = result.actuator_force
         self.solve_time = result.solve_time
