@@ -439,6 +439,8 @@ def test_controller_inputs_give_a_bounded_force_and_count_invalid_samples(fmus):
         assert math.isfinite(force) and 0.0 <= force <= 1000.0, key
         if r["label"] in ("nan", "inf", "-inf"):
             assert status == 3.0, key                  # INVALID_INPUT
+            # a warning names the input (once per run of invalid samples)
+            assert any(f"{r['name']} = " in line for line in r["log"]), (key, r["log"])
         assert _finite(r["value"]), key
 
 
