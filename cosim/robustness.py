@@ -534,18 +534,33 @@ def study_cases(calibration: Calibration, quick: bool = False) -> list[Case]:
 # ------------------------------------------------------------------------------------------------
 
 class _FaultyFmu:
-    """Proxy of an fmpy FMU2Slave that routes one ``setReal`` (the master's wiring of the given
-    value references) through a fault function; everything else goes to the FMU unchanged."""
+    """Proxy of an fmpy FMU2Slave that routes the master's write of the given value references
+    through a fault function; everything else goes to the FMU unchanged.
+
+    Both of fmpy's paths are covered: ``setReal(vrs, values)`` and the raw
+    ``fmi2SetReal(component, vrs, n, values)`` with ctypes arrays (the master's stepping loop).
+    :attr:`calls` counts the faulted writes, so a master that bypasses both is detected.
+    """
 
     def __init__(self, fmu: Any, vrs: list[int], fault) -> None:
         self._fmu = fmu
         self._vrs = list(vrs)
         self._fault = fault
+        self.calls = 0
 
     def setReal(self, vr, value):  # noqa: N802 - fmpy's name
         if list(vr) == self._vrs:
+            self.calls += 1
             value = self._fault(list(value))
         return self._fmu.setReal(vr, value)
+
+    def fmi2SetReal(self, component, vr, nvr, value):  # noqa: N802 - FMI's name
+        if nvr == len(self._vrs) and [vr[i] for i in range(nvr)] == self._vrs:
+            from fmpy.fmi2 import fmi2Real
+
+            self.calls += 1
+            value = (fmi2Real * nvr)(*self._fault([value[i] for i in range(nvr)]))
+        return self._fmu.fmi2SetReal(component, vr, nvr, value)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._fmu, name)
@@ -633,6 +648,12 @@ def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> LoopRecor
     (the applied force is the plant's input: the command through the actuator layer)."""
     with faulty_cosimulation(case, plant_fmu, controller_fmu) as cosim:
         cols = cosim.run(case.duration).columns
+        steps = len(cols["time"]) - 1
+        proxies = [cosim.controller.fmu] + ([cosim.plant.fmu] if case.actuator.active else [])
+        for proxy in proxies:
+            if proxy.calls != steps:
+                raise RuntimeError(f"the master wrote the wired inputs {proxy.calls} times through "
+                                   f"the fault layer in {steps} steps: it bypasses the layer")
     commanded = cols["actuator_force"].copy()
     commanded[-1] = 0.0
     # the applied force is a deterministic function of the commands: replay the actuator layer
