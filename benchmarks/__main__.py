@@ -167,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     results["goals"] = [g for s in results["sections"].values() for g in s["goals"]]
     _write_json(args.out, results)
     print(report.table(results))
+    print("\n### Summary\n")
+    print(report.summary(results))
     print(f"\nwritten to {args.out}")
     bad = [f["id"] for s in results["sections"].values() for f in s["figures"]
            if not all(math.isfinite(f[k]) and f[k] > 0 for k in ("median", "p99", "max"))]

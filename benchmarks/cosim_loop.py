@@ -3,9 +3,9 @@
 :class:`cosim.master.CoSimulation` (Gauss-Seidel, 1 ms steps) runs unchanged; thin timing wrappers
 are put on the instances it steps:
 
-- each FMU's ``FMU2Slave.doStep`` (plant step, controller step);
-- the plant component's ``get_real``, called once at the start of every macro step, so the time
-  between two calls is one whole loop step (master bookkeeping, get/set, both doSteps).
+- each FMU's ``fmi2DoStep`` (plant step, controller step), on the fmpy ``FMU2Slave`` instance;
+- the plant's ``fmi2GetReal``, called once at the start of every macro step, so the time between
+  two calls is one whole loop step (master bookkeeping, get/set, both doSteps).
 
 The split per step: plant doStep, controller doStep (of which the NMPC solve is the FMU's own
 ``solve_time`` output), and the rest (master + get/set exchange) = step - both doSteps. Baselines
@@ -13,7 +13,8 @@ in the same run:
 
 - a loop of two trivial PythonFMU FMUs with the same variables and an empty ``do_step``, built
   here: the FMU call overhead of PythonFMU + fmpy + the master with no model work;
-- getReal / setReal of the exchanged variables timed alone on the live FMUs.
+- getReal / setReal of the exchanged variables timed alone on the live FMUs (preallocated ctypes
+  buffers, as the master's loop).
 
 If :mod:`cosim.native` builds, the all-native loop (C FMUs) is measured the same way. The NMPC's
 deadline fallback is disabled (``solve_deadline = 0``), as in section ``nmpc``. A short warm-up
@@ -80,47 +81,58 @@ def build_null_fmus(dest: Path) -> tuple[Path, Path]:
 
 
 class _DoStepTimer:
-    """Replaces ``fmu.doStep`` on one FMU2Slave instance; records each call's ns."""
+    """Replaces ``fmi2DoStep`` on one fmpy FMU2Slave instance (the master's doStep calls, direct
+    or through ``FMU2Slave.doStep``, all go through it); records each call's ns."""
 
     def __init__(self, fmu, capacity: int) -> None:
-        self.inner = fmu.doStep
+        self.fmu = fmu
+        self.inner = fmu.fmi2DoStep
         self.samples = np.zeros(capacity, dtype=np.int64)
         self.count = 0
         self._clock = time.perf_counter_ns
-        fmu.doStep = self
+        fmu.fmi2DoStep = self
 
-    def __call__(self, t: float, h: float, *rest) -> None:
+    def __call__(self, *args) -> int:
         start = self._clock()
-        self.inner(t, h, *rest)
+        status = self.inner(*args)
         self.samples[self.count] = self._clock() - start
         self.count += 1
+        return status
+
+    def remove(self) -> None:
+        self.fmu.__dict__.pop("fmi2DoStep", None)
 
     def values(self) -> np.ndarray:
         return self.samples[:self.count]
 
 
 class _StepStartClock:
-    """Replaces the plant component's ``get_real``; records the ns at each call (one per step)."""
+    """Replaces ``fmi2GetReal`` on the plant's FMU2Slave instance: the master reads the plant's
+    outputs once at the start of every macro step, so it records the ns at each step start."""
 
-    def __init__(self, component, capacity: int) -> None:
-        self.inner = component.get_real
+    def __init__(self, fmu, capacity: int) -> None:
+        self.fmu = fmu
+        self.inner = fmu.fmi2GetReal
         self.stamps = np.zeros(capacity, dtype=np.int64)
         self.count = 0
         self._clock = time.perf_counter_ns
-        component.get_real = self
+        fmu.fmi2GetReal = self
 
-    def __call__(self, vrs):
+    def __call__(self, *args) -> int:
         self.stamps[self.count] = self._clock()
         self.count += 1
-        return self.inner(vrs)
+        return self.inner(*args)
+
+    def remove(self) -> None:
+        self.fmu.__dict__.pop("fmi2GetReal", None)
 
     def step_durations(self) -> np.ndarray:
         return np.diff(self.stamps[:self.count])
 
 
 class _NoOpSlave:
-    def doStep(self, t: float, h: float, *rest) -> None:  # noqa: N802 - fmpy's name
-        return None
+    def fmi2DoStep(self, *args) -> int:  # noqa: N802 - the FMI name
+        return 0
 
 
 def wrapper_overhead(repetitions: int) -> Figure:
@@ -128,9 +140,36 @@ def wrapper_overhead(repetitions: int) -> Figure:
     doStep figures, and twice per step inside the loop step)."""
     slave = _NoOpSlave()
     timer = _DoStepTimer(slave, repetitions + repetitions // 10)
-    samples = time_calls(lambda _i: timer(0.0, STEP), repetitions, repetitions // 10)
+    samples = time_calls(lambda _i: timer(None, 0.0, STEP, 1), repetitions, repetitions // 10)
     return figure("cosim.timing_wrapper", "doStep timing wrapper around a no-op (included in the "
                   "figures below)", samples, "us", repetitions // 10, scale=1e-3)
+
+
+def _exchange_calls(sim) -> dict:
+    """getReal / setReal of the exchanged variables on the live FMUs, with preallocated ctypes
+    buffers (as the master's loop does)."""
+    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+    def port(fmu, vrs: list[int]):
+        return fmu, (fmi2ValueReference * len(vrs))(*vrs), len(vrs), (fmi2Real * len(vrs))()
+
+    plant, controller = sim.plant.fmu, sim.controller.fmu
+    ports = {"plant_getReal": (plant.fmi2GetReal, port(plant, sim.plant_output_vrs)),
+             "controller_setReal": (controller.fmi2SetReal, port(controller, sim.to_controller_dst)),
+             "controller_getReal": (controller.fmi2GetReal,
+                                    port(controller, sim.controller_output_vrs)),
+             "plant_setReal": (plant.fmi2SetReal, port(plant, sim.to_plant_dst))}
+    plant.fmi2GetReal(plant.component, *ports["plant_getReal"][1][1:])   # current values
+    controller.fmi2GetReal(controller.component, *ports["controller_getReal"][1][1:])
+    got = ports["plant_getReal"][1][3]
+    sent = ports["controller_setReal"][1][3]
+    for j, i in enumerate(sim.to_controller_index):
+        sent[j] = got[i]
+    command = port(controller, sim.to_plant_src)
+    controller.fmi2GetReal(controller.component, *command[1:])
+    ports["plant_setReal"][1][3][:] = command[3][:]
+    return {name: (lambda _i, f=function, c=p[0].component, a=p[1:]: f(c, *a))
+            for name, (function, p) in ports.items()}
 
 
 def measure_loop(plant: Path, controller: Path, parameters: dict, duration: float,
@@ -142,27 +181,19 @@ def measure_loop(plant: Path, controller: Path, parameters: dict, duration: floa
         sim.run(warm_up_duration)
     n = int(round(duration / STEP))
     with CoSimulation(plant, controller, dict(parameters), step=STEP) as sim:
-        plant_timer = _DoStepTimer(sim.plant.fmu, n + 1)
-        controller_timer = _DoStepTimer(sim.controller.fmu, n + 1)
-        steps = _StepStartClock(sim.plant, n + 2)
-        with quiet_collector():
-            result = sim.run(duration)
-        step_ns = steps.step_durations()          # n intervals: steps 0..n-1
-        plant_ns = plant_timer.values()
-        controller_ns = controller_timer.values()
-        # get/set of the exchanged variables alone, on the live FMUs (after the run)
-        y = sim.plant.get_real.inner(sim.plant_output_vrs)
-        to_controller = [y[i] for i in sim.to_controller_index]
-        u = sim.controller.get_real(sim.to_plant_src)
-        exchange = {
-            "plant_getReal": lambda _i: sim.plant.fmu.getReal(sim.plant_output_vrs),
-            "controller_setReal": lambda _i: sim.controller.fmu.setReal(sim.to_controller_dst,
-                                                                        to_controller),
-            "controller_getReal": lambda _i: sim.controller.fmu.getReal(sim.controller_output_vrs),
-            "plant_setReal": lambda _i: sim.plant.fmu.setReal(sim.to_plant_dst, u),
-        }
+        timers = [_DoStepTimer(sim.plant.fmu, n + 1), _DoStepTimer(sim.controller.fmu, n + 1),
+                  _StepStartClock(sim.plant.fmu, n + 2)]
+        try:
+            with quiet_collector():
+                result = sim.run(duration)
+        finally:
+            for timer in timers:
+                timer.remove()
+        step_ns = timers[2].step_durations()       # n intervals: steps 0..n-1
+        plant_ns = timers[0].values()
+        controller_ns = timers[1].values()
         exchange_ns = {k: time_calls(call, exchange_repetitions, exchange_repetitions // 10)
-                       for k, call in exchange.items()}
+                       for k, call in _exchange_calls(sim).items()}
     columns = result.columns
     return {"step_ns": step_ns, "plant_ns": plant_ns, "controller_ns": controller_ns,
             "rest_ns": step_ns - plant_ns[:len(step_ns)] - controller_ns[:len(step_ns)],

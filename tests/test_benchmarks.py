@@ -86,3 +86,14 @@ def test_machine_is_recorded(quick_results: tuple[dict, str]) -> None:
     assert machine["nproc"] >= 1
     assert len(machine["load_average_start"]) == 3 and len(machine["load_average_end"]) == 3
     assert machine["versions"]["casadi"] and machine["python"]
+
+
+def test_report_reprints_the_summary(quick_results: tuple[dict, str], tmp_path: Path,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
+    from benchmarks import report
+
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(quick_results[0]), encoding="utf-8")
+    assert report.main([str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "NMPC rti solve" in out and "### Goals (issue 7)" in out
