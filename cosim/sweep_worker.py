@@ -109,10 +109,6 @@ class ReusableCoSimulation(CoSimulation):
             component.call("reset", component.fmu.reset)
         self._initialise(dict(parameters or {}), copy_shared, ignore_missing)
 
-    @property
-    def unzip_directories(self) -> list[str]:
-        return [component.unzipdir for component in self.components]
-
 
 def read_variable(component: FmuComponent | None, name: str) -> object | None:
     """The current value of a variable, or None if the FMU (or the variable) is absent."""
@@ -237,13 +233,11 @@ class PointRunner:
     _unassisted: ReusableCoSimulation | None = None
     _assisted: ReusableCoSimulation | None = None
     _runs_on_instances: int = 0
-    _unzip_directories: list[str] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def _loops(self) -> tuple[ReusableCoSimulation, ReusableCoSimulation | None]:
         if self._unassisted is None:
             unassisted = ReusableCoSimulation(self.plant, None, step=self.step, order=self.order)
-            self._unzip_directories += unassisted.unzip_directories
             assisted = None
             if self.controller is not None:
                 try:
@@ -252,7 +246,6 @@ class PointRunner:
                 except BaseException:
                     unassisted.close()
                     raise
-                self._unzip_directories += assisted.unzip_directories
             self._unassisted, self._assisted = unassisted, assisted
             self.instantiations += 1
             self._runs_on_instances = 0
@@ -264,13 +257,6 @@ class PointRunner:
             if loop is not None:
                 loop.close()
         self._unassisted = self._assisted = None
-
-    def remove_extracted(self) -> None:
-        """Delete the folders fmpy extracted the FMUs into (only when this process is done)."""
-        self.close()
-        for directory in self._unzip_directories:
-            shutil.rmtree(directory, ignore_errors=True)
-        self._unzip_directories = []
 
     def run(self, point: SweepPoint) -> dict[str, object]:
         """The point's table row: its figures, or ``status = "failed"`` and the error."""
@@ -301,12 +287,10 @@ class PointRunner:
                 loop.log.clear()
 
     def _fmu_error(self) -> str:
-        """The last error an FMU of this process logged for the current point.
+        """The last error an FMU of either loop logged for the current point.
 
-        fmpy's logger proxy is one per process and delivers every FMU's messages to the
-        callback registered last, i.e. to the log of whichever loop was made last; so both logs
-        are searched. PythonFMU's own lines ("Fatal py exception encountered: ...",
-        "unknown error") say nothing; the slave's message is the last other line.
+        PythonFMU's own lines ("Fatal py exception encountered: ...", "unknown error") say
+        nothing; the slave's message is the last other line.
         """
         records = [r for loop in (self._unassisted, self._assisted) if loop is not None
                    for r in loop.log if r.status in ("error", "fatal", "discard")]
@@ -390,7 +374,9 @@ class SweepWorkerPlugin(WorkerPlugin):
 
     def teardown(self, worker=None) -> None:
         if self.runner is not None:
-            self.runner.remove_extracted()
+            # the extracted folders stay until the process exits (cosim.master removes them
+            # then): PythonFMU put them on sys.path and later instances still import from them
+            self.runner.close()
             self.runner = None
         if self._directory:
             shutil.rmtree(self._directory, ignore_errors=True)

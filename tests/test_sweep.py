@@ -296,9 +296,17 @@ def test_a_sweep_through_a_dask_scheduler_and_worker_on_loopback(fmus, tmp_path,
         for row in rows:
             assert_row_equals_single_run(row, fmus, 0.4)
         assert json.loads((out / "sweep.json").read_text())["scheduler"] == address
+        # the worker process has the PythonFMU exit guard
+        from distributed import Client
+
+        with Client(address, timeout=30) as client:
+            guarded = client.run(lambda: __import__("cosim.exit_guard", fromlist=["x"])._installed)
+        assert list(guarded.values()) == [True]
     finally:
         for process in reversed(started):
             _stop(process)
+    worker_log = (tmp_path / "worker.log").read_text()
+    assert "corrupted" not in worker_log and "Aborted" not in worker_log
 
 
 def test_an_unreachable_scheduler_is_one_line(fmus, tmp_path, capsys, monkeypatch):
