@@ -29,8 +29,8 @@ THRESHOLD = 1500.0
 #: ``findClass`` executes the slave module again and the new class object (with its functions)
 #: is never released: one class per instantiate stays alive, while the slave instances and the
 #: NMPC objects are freed (counted with gc after 30 cycles: 0 instances, 0 NmpcController, 31
-#: classes). Measured RSS growth on this machine: plant about 41 kB, controller about 84 kB per
-#: cycle; constructing and closing the NMPC 100 times in plain Python keeps < 1 kB per cycle, so
+#: classes). Measured RSS growth on this machine: plant about 41 kB, controller 38..84 kB per
+#: cycle (two runs); constructing and closing the NMPC 100 times in plain Python keeps < 1 kB per cycle, so
 #: the growth is PythonFMU's, not the controller's. The bounds allow about 2x the measurement
 #: (RSS is page-granular and allocator-dependent) and stay far below what leaking one instance
 #: would cost (a live NMPC holds about 960 kB): a leaked instance per cycle fails the test.
