@@ -22,6 +22,9 @@ EXIT_FAILURE = 1
 DELEGATED = {
     "validate": ("cosim.validation", "the model validation study (paper Section III.A)"),
     "export-ssp": ("cosim.ssp", "write the SSP 1.0 package and OspSystemStructure.xml"),
+    "robustness": ("cosim.robustness", "robustness study: model mismatch, scenario range, sensor "
+                                       "and actuator faults"),
+    "sweep": ("cosim.sweep", "parameter sweeps of the closed loop on Dask"),
 }
 
 

@@ -57,7 +57,8 @@ class ContractionParameters:
     ceinms_optimal_length_shift: float = curves.CEINMS_OPTIMAL_LENGTH_ACTIVATION_SHIFT
 
     def __post_init__(self) -> None:
-        require_in_range("damping", self.damping, 0.0, 10.0, low_inclusive=True)
+        # > 0: the linearised model divides by s a f_L + beta, which is beta at a = 0
+        require_in_range("damping", self.damping, 0.0, 10.0)
         require_in_range("force_velocity_slope", self.force_velocity_slope, 0.0, 100.0)
         require_in_range("tendon_strain_at_one_norm_force", self.tendon_strain_at_one_norm_force,
                          0.0, 0.5)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from fmu_src.checks import require_in_range, require_positive
+from fmu_src.checks import require_in_range
 
 
 @dataclass(frozen=True)
@@ -37,12 +37,15 @@ class MuscleParameters:
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        require_positive("max_isometric_force", self.max_isometric_force, "N")
-        require_positive("optimal_fiber_length", self.optimal_fiber_length, "m")
-        require_positive("tendon_slack_length", self.tendon_slack_length, "m")
+        # upper bounds far above any human muscle (a lumped triceps surae is about 6-11 kN,
+        # fibres 0.03-0.1 m, tendons 0.1-0.4 m), but low enough to refuse nonsense by name
+        require_in_range("max_isometric_force", self.max_isometric_force, 0.0, 1e5, "N")
+        require_in_range("optimal_fiber_length", self.optimal_fiber_length, 0.0, 1.0, "m")
+        require_in_range("tendon_slack_length", self.tendon_slack_length, 0.0, 2.0, "m")
         require_in_range("pennation_angle", self.pennation_angle, 0.0, 1.2, "rad",
                          low_inclusive=True)
-        require_positive("max_contraction_velocity", self.max_contraction_velocity, "1/s")
+        require_in_range("max_contraction_velocity", self.max_contraction_velocity, 0.0, 100.0,
+                         "1/s")
 
     @property
     def fiber_width(self) -> float:

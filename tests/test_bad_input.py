@@ -36,16 +36,12 @@ CONTROLLER_LEGAL = {("weight_u", "zero"), ("weight_du", "zero"), ("weight_force"
                     ("slack_weight_linear", "zero"), ("slack_weight_quadratic", "zero"),
                     ("actuator_force_max", "zero"), ("solve_deadline", "zero"),
                     ("input_delay_steps", "zero"), ("pennation_angle", "zero")}
-#: Known validation gaps of the model library (fmu_src.muscles / contraction), found by these
-#: probes and listed here so that a fix shows up (the test then fails until the entry goes):
-#: - refused with an error status and a log line, but the line names no variable (the failure
-#:   comes from deeper down: brentq of the standing state, an overflow, a division by zero at
-#:   damping = 0, which the range check [0, 10] lets through);
-KNOWN_UNNAMED = {("max_isometric_force", "huge"), ("optimal_fiber_length", "huge"),
-                 ("damping", "zero"), ("max_contraction_velocity", "huge")}
-#: - accepted (no upper bound on l_Ts and v_max): the plant then runs with finite but
-#:   meaningless outputs (or refuses its first step), the NMPC's solver fails and it applies 0 N.
-KNOWN_ACCEPTED = {("tendon_slack_length", "huge"), ("max_contraction_velocity", "huge")}
+#: Known validation gaps of the model library, found by these probes and listed here so that a
+#: fix shows up: refused, but the log line names no variable (KNOWN_UNNAMED), or accepted
+#: (KNOWN_ACCEPTED). Both are empty since the muscle parameters got upper bounds and the damping
+#: a strictly positive lower bound (damping = 0 divided by zero in the standing state).
+KNOWN_UNNAMED: set[tuple[str, str]] = set()
+KNOWN_ACCEPTED: set[tuple[str, str]] = set()
 #: Inputs whose bad finite values are physically meaningful (accepted, outputs finite).
 PLANT_INPUT_LEGAL = {("actuator_force", "negative"), ("actuator_force", "zero"),
                      ("excitation_input", "zero")}
@@ -391,14 +387,14 @@ def test_plant_parameters(fmus):
                      "excitation_amplitude", "excitation_onset", *_CONTROLLER_MODEL_PARAMETERS}
     assert len(results) == 6 * (len(names) - 1) + len(BAD_STRINGS)
     gaps = check_parameter_results(results, PLANT_LEGAL)
-    assert gaps == KNOWN_UNNAMED | {("tendon_slack_length", "huge")}
+    assert gaps == KNOWN_UNNAMED | KNOWN_ACCEPTED
 
 
 def test_controller_model_parameters(fmus):
     payload = run_group(fmus["TendonForceNmpc"], "parameters")
     assert len(payload["results"]) == len(_CONTROLLER_MODEL_PARAMETERS) * 6
     gaps = check_parameter_results(payload["results"], CONTROLLER_LEGAL, force_limit=1000.0)
-    assert gaps == (KNOWN_UNNAMED - {("max_contraction_velocity", "huge")}) | KNOWN_ACCEPTED
+    assert gaps == KNOWN_UNNAMED | KNOWN_ACCEPTED
 
 
 def test_controller_runtime_parameters(fmus):

@@ -22,10 +22,13 @@ def _check(excinfo, name: str, value: str, allowed: str) -> None:
 
 
 @pytest.mark.parametrize(("field", "value", "allowed"), [
-    ("max_isometric_force", -100.0, "(0, inf) N"),
-    ("optimal_fiber_length", -0.05, "(0, inf) m"),
-    ("tendon_slack_length", 0.0, "(0, inf) m"),
+    ("max_isometric_force", -100.0, "(0, 100000] N"),
+    ("optimal_fiber_length", -0.05, "(0, 1] m"),
+    ("tendon_slack_length", 0.0, "(0, 2] m"),
     ("pennation_angle", -0.1, "[0, 1.2] rad"),
+    ("max_isometric_force", 1e300, "(0, 100000] N"),
+    ("tendon_slack_length", 1e300, "(0, 2] m"),
+    ("max_contraction_velocity", 1e300, "(0, 100] 1/s"),
 ])
 def test_negative_muscle_parameters(field, value, allowed):
     with pytest.raises(ValueError) as excinfo:
@@ -45,6 +48,7 @@ def test_duty_cycle_outside_unit_interval(duty):
     (lambda: ActivationParameters(activation_time_constant=-0.01), "activation_time_constant",
      "-0.01"),
     (lambda: ContractionParameters(damping=-0.1), "damping", "-0.1"),
+    (lambda: ContractionParameters(damping=0.0), "damping", "0.0"),
     (lambda: ContractionParameters(degroote_damping=0.0), "degroote_damping", "0.0"),
     (lambda: PulseTrain(amplitude=1.5), "excitation_amplitude", "1.5"),
 ])
