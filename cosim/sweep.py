@@ -34,9 +34,11 @@ deadline misses and solver failures, then wall times, ``cpu_time_s`` (the CPU ti
 took: its cost, whatever else the machine runs), the worker and ``instance_run`` (the how-manyth
 point on the worker's current FMU instances, 1 = just instantiated).
 
-Solve times (and, with the controller's default ``solve_deadline``, the fallbacks on a missed
-deadline) depend on the machine's load. For figures that are reproducible on any cluster, sweep
-with ``solve_deadline=0``.
+The NMPC FMU's default ``solve_deadline`` (1 ms of wall clock; a late solve applies the previous
+plan) would make the figures depend on the load of whichever machine ran a point, so a sweep
+sets ``solve_deadline=0`` (no deadline) unless the grid names it (:data:`SWEEP_DEFAULTS`; it is
+then a column of the table). Solve times and deadline misses (solves over one sample) are
+measured either way and do depend on the machine.
 """
 
 from __future__ import annotations
@@ -86,6 +88,11 @@ STANDARD_INPUTS = ("threshold", "actuator_limit", "hop_frequency", "duty_cycle",
 #: Units of the standard inputs, for plot labels.
 UNITS = {"threshold": "N", "actuator_limit": "N", "hop_frequency": "Hz", "duty_cycle": "1",
          "body_weight": "N", "max_isometric_force": "N", "tendon_slack_length": "m"}
+
+#: Start values a sweep sets unless its grid names them: the NMPC's wall-clock deadline would
+#: make the figures depend on the load of whichever machine ran a point (a late solve applies
+#: the previous plan), so by default there is none. ``solve_deadline=0.001`` brings it back.
+SWEEP_DEFAULTS: dict[str, object] = {"solve_deadline": 0.0}
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 CONNECT_TIMEOUT_S = 30.0
@@ -232,6 +239,16 @@ def typed_axes(axes: list[Axis], parameters: dict[str, Parameter]) -> list[Axis]
             raise GridError(f"--grid {axis.spec!r}: two values are the same")
         typed.append(Axis(axis.column, axis.variable, values, axis.spec))
     return typed
+
+
+def with_sweep_defaults(axes: list[Axis], parameters: dict[str, Parameter]) -> list[Axis]:
+    """``axes`` plus a one-value axis for each :data:`SWEEP_DEFAULTS` entry the grid does not
+    name and an FMU has (so it is a column of the table and part of each point's key)."""
+    named = {a.variable for a in axes}
+    extra = [Axis(name, name, (_convert(parameters[name].type, value, name),),
+                  f"{name}={value} (sweep default)")
+             for name, value in SWEEP_DEFAULTS.items() if name in parameters and name not in named]
+    return [*axes, *extra]
 
 
 # ---------------------------------------------------------------- points and the table
@@ -519,8 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
                      epilog="GRID items: NAME=START:STOP:COUNT (evenly spaced), NAME=V1,V2,... "
                             "or NAME=V (fixed). NAME: threshold, actuator_limit, hop_frequency, "
                             "duty_cycle, body_weight, max_isometric_force, tendon_slack_length "
-                            "or any other parameter of the FMUs (e.g. solve_deadline=0 for "
-                            "load-independent figures).")
+                            "or any other parameter of the FMUs. The NMPC's wall-clock solve_deadline "
+                            "is 0 (none) unless given, so that figures do not depend on the "
+                            "machine's load.")
     parser.add_argument("--grid", nargs="+", required=True, metavar="NAME=SPEC",
                         help="the parameters and their values (see below)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
@@ -597,7 +615,7 @@ def sweep(args: argparse.Namespace) -> SweepReport:
         raise UserError(f"--duration {args.duration:g} is not a multiple of --step {args.step:g}")
     plant, controller = resolve_fmus(args)
     parameters = fmu_parameters(plant, controller)
-    axes = typed_axes(axes, parameters)
+    axes = with_sweep_defaults(typed_axes(axes, parameters), parameters)
     digest = fmu_digest(plant, controller)
     points = plan_points(axes, parameters, args.duration, args.step, args.order, digest)
     out: Path = args.out

@@ -18,7 +18,16 @@ import pytest
 
 from cosim.build import build_all
 from cosim.master import CoSimulation
-from cosim.sweep import TABLE_FILE, Table, _cell, main, parse_axis, parse_grid
+from cosim.sweep import (
+    TABLE_FILE,
+    Parameter,
+    Table,
+    _cell,
+    main,
+    parse_axis,
+    parse_grid,
+    with_sweep_defaults,
+)
 from cosim.sweep_worker import (
     FIGURE_COLUMNS,
     TIMING_COLUMNS,
@@ -30,7 +39,7 @@ from cosim.sweep_worker import (
 )
 
 DURATION = 0.8
-#: load-independent figures: no deadline fallbacks (the machine is shared)
+#: the sweep's default, given explicitly: no wall-clock deadline fallbacks, load-independent figures
 FIXED = "solve_deadline=0"
 
 
@@ -114,6 +123,17 @@ def test_ranges_lists_and_aliases():
     assert len(parse_grid(["threshold=1400", "body_weight=600,700"])) == 2
 
 
+def test_the_nmpc_deadline_is_off_unless_the_grid_names_it():
+    parameters = {"solve_deadline": Parameter("solve_deadline", "Real", 0.001),
+                  "body_weight": Parameter("body_weight", "Real", 700.0)}
+    added = with_sweep_defaults(parse_grid(["body_weight=600,700"]), parameters)
+    assert [(a.column, a.values) for a in added] == [("body_weight", ("600", "700")),
+                                                    ("solve_deadline", (0.0,))]
+    named = parse_grid(["solve_deadline=0.001"])
+    assert with_sweep_defaults(named, parameters) == named
+    assert with_sweep_defaults([], {}) == []          # a plant alone has no deadline
+
+
 @pytest.mark.parametrize("spec", ["threshold", "threshold=", "=1400", "threshold=1200:1800",
                                   "threshold=1200:1800:1", "threshold=a:1800:3",
                                   "threshold=1200:1800:x", "threshold=1200,,1400",
@@ -149,7 +169,8 @@ def test_a_bad_grid_from_the_command_line_prints_no_traceback(tmp_path):
 @pytest.fixture(scope="module")
 def local_sweep(fmus, tmp_path_factory) -> tuple[Path, list[str], str]:
     out = tmp_path_factory.mktemp("sweep")
-    args = ["--grid", "threshold=1400,1600", "hop_frequency=2.5,3", FIXED,
+    # no solve_deadline: the sweep's default (none) makes the figures load-independent
+    args = ["--grid", "threshold=1400,1600", "hop_frequency=2.5,3",
             "--duration", str(DURATION), "--workers", "2", "--out", str(out), *fmu_args(fmus)]
     started = time.perf_counter()
     code = main(args)
@@ -172,6 +193,7 @@ def test_a_2x2_sweep_on_2_worker_processes_equals_single_runs(local_sweep, fmus)
         assert_row_equals_single_run(row, fmus, DURATION)
     # the unswept standard inputs are the FMUs' defaults, the sweep's settings are recorded
     assert {r["body_weight"] for r in rows} == {"700.0"}
+    assert {r["solve_deadline"] for r in rows} == {"0.0"}
     assert {r["duration_s"] for r in rows} == {repr(DURATION)}
     # the figures behave: the NMPC holds the threshold, with more help for a lower threshold
     by_threshold = {}
