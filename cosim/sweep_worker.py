@@ -3,8 +3,10 @@
 A sweep runs hundreds of closed loops per worker process. PythonFMU leaks memory on every
 ``fmi2Instantiate`` (``../shared/notes/fmi-pythonfmu.md`` section 1.4 e) and all PythonFMU
 FMUs of a process share one interpreter and one GIL (section 1.5), so each worker *process*
-(never a thread pool) extracts the FMUs once, instantiates them once and, for every point,
-calls ``fmi2Reset`` and initialises them again with the point's start values (section 5.3).
+(never a thread pool) extracts and instantiates the FMUs once (the plant twice: alone and in
+the loop) and, for every point, calls ``fmi2Reset`` and initialises them again with the
+point's start values (section 5.3). A run after a reset equals one on fresh instances
+(tests/test_sweep.py checks the figures for identity).
 
 - :class:`ReusableCoSimulation` is :class:`cosim.master.CoSimulation` plus
   :meth:`~ReusableCoSimulation.reset_and_initialise`: the master's wiring, start-value
