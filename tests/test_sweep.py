@@ -265,6 +265,21 @@ def test_a_failing_point_is_recorded_and_the_others_run(fmus, tmp_path, capsys):
     assert sorted(r["body_weight"] for r in table) == ["-100.0", "700.0"]
 
 
+def test_a_plant_only_sweep_has_no_assisted_figures(fmus, tmp_path):
+    plant, _ = fmus
+    assert main(["--grid", "body_weight=600,700", "--duration", "0.3", "--workers", "1",
+                 "--plant", str(plant), "--controller", "none", "--out", str(tmp_path),
+                 "--quiet"]) == 0
+    rows = sorted(read_table(tmp_path), key=lambda r: float(r["body_weight"]))
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    assert {r["threshold"] for r in rows} == {""}           # no controller, no threshold
+    assert {r["assisted_peak_tendon_force_N"] for r in rows} == {"nan"}
+    # a heavier body stretches the tendon more
+    assert float(rows[0]["unassisted_peak_tendon_force_N"]) < float(
+        rows[1]["unassisted_peak_tendon_force_N"])
+    assert (tmp_path / "sweep_summary.png").is_file()
+
+
 def test_every_point_failing_is_an_error(fmus, tmp_path, capsys):
     code = main(["--grid", "body_weight=-100", "--duration", "0.1", "--workers", "1",
                  "--out", str(tmp_path), *fmu_args(fmus), "--quiet"])
