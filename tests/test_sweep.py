@@ -159,7 +159,7 @@ def test_bad_grid_values_are_one_line(spec, says, fmus, capsys, tmp_path):
 
 
 def test_a_bad_grid_from_the_command_line_prints_no_traceback(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "cosim.sweep", "--grid", "threshold=1:2",
+    done = subprocess.run([sys.executable, "-m", "cosim", "sweep", "--grid", "threshold=1:2",
                            "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr
