@@ -145,9 +145,11 @@ class FmuComponent:
         _remove_at_exit(self.unzipdir)
 
 
-# fmpy's native logger proxy keeps ONE Python logger per process (the last addLoggerProxy call
-# wins for every instance, and a freed logger crashes the next message): so the master has one
-# logger for the whole process that routes each message by instance name.
+# One logger callback for the whole process, routing each message by instance name. The master
+# does not use fmpy's native logger proxy (fmpy.logging.addLoggerProxy): that proxy keeps ONE
+# static Python logger per process, so the last caller would receive every FMU's messages and a
+# freed logger would crash the next message. Without it a message arrives as the FMU passed it:
+# FMUs that escape '%' as '%%' for printf (as FMI asks) are un-escaped here.
 _LOG_ROUTES: dict[str, tuple[list[LogRecord], Callable[[LogRecord], None] | None]] = {}
 _CALLBACKS: list[fmi2CallbackFunctions] = []
 
@@ -166,7 +168,7 @@ def _route_message(_env, instance, status, category, message) -> None:
     record = LogRecord((instance or b"").decode(errors="replace"),
                        _STATUS_LABELS[status] if 0 <= status < 6 else str(status),
                        (category or b"").decode(errors="replace"),
-                       (message or b"").decode(errors="replace"))
+                       (message or b"").decode(errors="replace").replace("%%", "%"))
     route = _LOG_ROUTES.get(record.instance)
     if route is None:
         return
@@ -179,20 +181,12 @@ def _route_message(_env, instance, status, category, message) -> None:
 def _process_callbacks() -> fmi2CallbackFunctions:
     """The callbacks every instance of this process shares (created once, never freed)."""
     if not _CALLBACKS:
-        from ctypes import byref
-
         from fmpy import calloc, free
 
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = fmi2CallbackLoggerTYPE(_route_message)
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy
-
-            addLoggerProxy(byref(callbacks))  # formats printf-style messages natively
-        except Exception:  # noqa: BLE001 - without the proxy messages arrive unformatted
-            pass
         _CALLBACKS.append(callbacks)
     return _CALLBACKS[0]
 

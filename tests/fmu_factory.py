@@ -40,6 +40,7 @@ class {class_name}(Fmi2Slave):
 
 FIRST_ORDER_PLANT = '''
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
 
 
 class {class_name}(Fmi2Slave):
@@ -63,7 +64,7 @@ class {class_name}(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         if self.tau <= 0:
-            self.log("tau must be > 0")
+            self.log(f"tau = {{self.tau}} s must be > 0 (100 % of steps refused)", Fmi2Status.error)
             return False
         rate = (self.target - self.actuator_force - self.tendon_force) / self.tau
         self.tendon_force += step_size * rate

@@ -98,8 +98,10 @@ def test_failed_step_keeps_the_rows_written_so_far(toy_fmus, tmp_path):
     plant, controller = toy_fmus
     csv_path = tmp_path / "result.csv"
     with CoSimulation(plant, controller, {"tau": 0.0}, step=STEP) as loop:
-        with pytest.raises(MasterError, match=r"plant\.doStep at t = 0\.000000 s"):
+        with pytest.raises(MasterError, match=r"plant\.doStep at t = 0\.000000 s") as failure:
             loop.run(0.1, csv_path=csv_path)
+    # the FMU's own log line reaches the error, routed by instance name, '%' intact
+    assert "tau = 0.0 s must be > 0 (100 % of steps refused)" in str(failure.value)
     rows = list(csv.reader(csv_path.open()))
     assert rows[0] == ["time", "tendon_force", "actuator_force"]
     assert len(rows) == 2 and float(rows[1][0]) == 0.0
