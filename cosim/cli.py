@@ -79,6 +79,10 @@ def _add_run_parser(sub) -> None:
     run.add_argument("--duty-cycle", type=_number(0, 0.999999), help="excitation duty cycle in (0, 1)")
     run.add_argument("--body-weight", type=_number(0, 1e5, unit="N"), help="body weight W [N]")
     run.add_argument("--solver", help="NMPC back-end: rti (real-time, default) or ipopt")
+    run.add_argument("--deadline", type=_number(0, 10, low_inclusive=True, unit="s"),
+                     help="NMPC solve-time budget [s]: a slower solve applies the previous plan "
+                          "(default: the controller's, 0.001; 0: none, so that results do not "
+                          "depend on the machine's load)")
     run.add_argument("--activation-prediction", help="NMPC activation over the horizon: "
                                                      "excitation (default) or held")
     run.add_argument("--contraction-model", help="plant contraction model: linearised, regression, "

@@ -14,7 +14,7 @@ PLANT_OPTIONS = {"hop_frequency": "hop_frequency", "duty_cycle": "duty_cycle",
                  "body_weight": "body_weight", "contraction_model": "contraction_model"}
 CONTROLLER_OPTIONS = {"threshold": "force_threshold", "actuator_limit": "actuator_force_max",
                       "solver": "solver", "activation_prediction": "activation_prediction",
-                      "step": "sample_time"}
+                      "step": "sample_time", "deadline": "solve_deadline"}
 
 
 def _progress(total_steps: int, label: str):
