@@ -418,12 +418,16 @@ class CoSimulation:
         if controller is not None:
             controller_in = _RealPort(controller, self.to_controller_dst)
             controller_out = _RealPort(controller, self.controller_output_vrs)
-            command_out = _RealPort(controller, self.to_plant_src)
             command_in = _RealPort(plant, self.to_plant_dst)
+            # the commands are among the controller's outputs: one read per step gets both
+            command_index = [self.controller_output_names.index(name)
+                             for name in self.fed_plant_inputs]
             index = self.to_controller_index
             jacobi = self.order == "jacobi"
             if jacobi:
-                command_in.values[:] = command_out.get()[:]  # the controller's initial outputs
+                outputs = controller_out.get()                # the controller's initial outputs
+                for j, i in enumerate(command_index):
+                    command_in.values[j] = outputs[i]
         handle = open(csv_path, "w", newline="") if csv_path else None  # noqa: SIM115
         writer = csv.writer(handle) if handle else None
         if writer:
@@ -466,11 +470,16 @@ class CoSimulation:
                         current, what = controller, "doStep"
                         controller_in.do_step(t, h)
                         current, what = controller, "getReal"
-                        command_in.values[:] = command_out.get()[:]
+                        outputs = controller_out.get()
+                        for j, i in enumerate(command_index):
+                            command_in.values[j] = outputs[i]
                         if not jacobi:
                             current, what = plant, "setReal"
                             command_in.put()
-                    row[1 + n_y:] = controller_out.get()
+                    else:
+                        current, what = controller, "getReal"
+                        outputs = controller_out.get()
+                    row[1 + n_y:] = outputs
                 complete = k + 1
                 if k < n:
                     current, what = plant, "doStep"
