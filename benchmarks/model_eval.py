@@ -32,6 +32,7 @@ import numpy as np
 from benchmarks.timing import Figure, Goal, Scalar, figure, time_calls
 from fmu_src import batch, contraction, hopping, leg, reference
 from fmu_src.activation import PulseTrain
+from fmu_src.compiled import CompiledFunction
 from fmu_src.contraction import ContractionParameters
 from fmu_src.leg import HoppingParameters
 
@@ -124,6 +125,15 @@ def run(n_frames: int, scalar_repetitions: int, batched_repetitions: int,
                                       f"{n_frames} frames/call", samples, "us/frame", warm,
                                       baseline=base, scale=1e-3 / n_frames))
             outputs[kind] = np.asarray(fn(*dm_args))
+        # the compiled map through ctypes on numpy buffers (fmu_src.compiled): no DM conversion
+        evaluator = CompiledFunction(batched(model, params, n_frames, False))
+        flat = np.ascontiguousarray(states).ravel()   # frame by frame = the 4 x N column-major
+        samples = time_calls(lambda _i, c=evaluator, x=flat: c(x, u_row, e_row)[0].copy(),
+                             batched_repetitions, warm_up=warm)
+        figures.append(figure(f"model.{model}.compiled_ctypes", f"{model}: map compiled (gcc), "
+                              f"ctypes, numpy in/out, {n_frames} frames/call", samples, "us/frame",
+                              warm, baseline=base, scale=1e-3 / n_frames))
+        outputs["compiled_ctypes"] = evaluator(flat, u_row, e_row)[0].reshape(n_frames, 4).T.copy()
         finite = np.isfinite(outputs["map"])
         good = np.flatnonzero(np.all(finite, axis=0))
         k = int(good[0]) if good.size else 0   # first frame with a finite derivative
@@ -133,18 +143,21 @@ def run(n_frames: int, scalar_repetitions: int, batched_repetitions: int,
             "compiled_vs_map_max_rel_diff": float(np.max(
                 np.abs(outputs["compiled"][finite] - outputs["map"][finite])
                 / (1.0 + np.abs(outputs["map"][finite])))) if finite.any() else float("nan"),
+            "ctypes_vs_map_max_rel_diff": float(np.max(
+                np.abs(outputs["compiled_ctypes"][finite] - outputs["map"][finite])
+                / (1.0 + np.abs(outputs["map"][finite])))) if finite.any() else float("nan"),
             "scalar_vs_map_max_abs_diff_first_finite_frame": float(np.max(np.abs(
                 scalar_out - outputs["map"][:, k]))),
         }
         med = {f.id: f.median for f in figures}
-        for way in ("map", "compiled", "compiled_numpy"):
+        for way in ("map", "compiled", "compiled_numpy", "compiled_ctypes"):
             scalars.append(Scalar(f"model.{model}.speedup_{way}",
                                   f"{model}: scalar / {way.replace('_', ' ')} (median)",
                                   med[base] / med[f"model.{model}.{way}"], "x"))
         scalars.append(Scalar(f"model.{model}.vs_paper", f"{model}: paper 6 us / compiled (median)",
                               PAPER_US_PER_FRAME / med[f"model.{model}.compiled"], "x"))
         if model in contraction.CLOSED_FORM_MODELS:
-            for way, what in (("compiled", "DM in"), ("compiled_numpy", "numpy in/out")):
+            for way, what in (("compiled", "DM in"), ("compiled_ctypes", "numpy in/out (ctypes)")):
                 goals.append(Goal(f"model.{model}.batched" + ("" if way == "compiled" else "_numpy"),
                                   f"{model}: batched compiled, {what} <= {GOAL_US_PER_FRAME} "
                                   "us/frame (median)", f"model.{model}.{way}",

@@ -5,17 +5,13 @@ force-state leg right-hand side dx/dt for x = [F_T, L_MT, dL_MT/dt, a], actuator
 excitation (the "time per frame" of the paper, 6 us). :func:`batched_function` maps the SX frame
 over N columns with CasADi ``Function.map`` so a whole trajectory is one call; with
 ``compiled=True`` the mapped function is turned into C by CasADi code generation, compiled once
-with the system ``gcc`` into the user cache (``$XDG_CACHE_HOME`` or ``~/.cache``, under
-``tendon-force-nmpc/codegen/<hash of the C source>``; never in the repository) and loaded back.
+with the system compiler into the user cache (:mod:`fmu_src.compiled`; never in the repository)
+and loaded back.
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
+import functools
 from pathlib import Path
 
 import casadi as ca
@@ -23,13 +19,8 @@ import numpy as np
 
 from fmu_src import contraction, leg
 from fmu_src.checks import require_choice
+from fmu_src.compiled import CompiledFunction, compile_library
 from fmu_src.leg import HoppingParameters
-
-
-def cache_directory() -> Path:
-    """Where compiled functions live: <user cache>/tendon-force-nmpc/codegen."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "tendon-force-nmpc" / "codegen"
 
 
 def frame_function(params: HoppingParameters) -> ca.Function:
@@ -42,28 +33,9 @@ def frame_function(params: HoppingParameters) -> ca.Function:
 
 
 def compile_function(function: ca.Function, directory: Path | None = None) -> ca.Function:
-    """C code generation + ``gcc -O2`` of a CasADi Function, cached by the hash of its source."""
-    compiler = shutil.which("gcc") or shutil.which("cc")
-    if compiler is None:
-        raise RuntimeError("compile_function needs gcc (or cc) on PATH")
-    directory = directory or cache_directory()
-    with tempfile.TemporaryDirectory() as tmp:
-        source = Path(tmp) / f"{function.name()}.c"
-        generator = ca.CodeGenerator(source.name, {"with_header": False})
-        generator.add(function)
-        generator.generate(tmp + os.sep)
-        text = source.read_text()
-    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    target = directory / digest
-    library = target / f"{function.name()}.so"
-    if not library.exists():
-        target.mkdir(parents=True, exist_ok=True)
-        (target / source.name).write_text(text)
-        partial = target / f".{function.name()}.{os.getpid()}.so"
-        subprocess.run([compiler, "-O2", "-fPIC", "-shared", str(target / source.name), "-o",
-                        str(partial), "-lm"], check=True, capture_output=True)
-        partial.replace(library)  # atomic: parallel builders never load half a library
-    return ca.external(function.name(), str(library))
+    """C code generation + ``gcc -O2`` of a CasADi Function, cached by the hash of its source,
+    loaded back as a CasADi Function (:func:`fmu_src.compiled.compile_library`)."""
+    return ca.external(function.name(), str(compile_library(function, directory)))
 
 
 def batched_function(n_frames: int, params: HoppingParameters | None = None,
@@ -77,13 +49,28 @@ def batched_function(n_frames: int, params: HoppingParameters | None = None,
     return compile_function(mapped) if compiled else mapped
 
 
+@functools.lru_cache(maxsize=16)
+def batched_evaluator(n_frames: int, params: HoppingParameters | None = None) -> CompiledFunction:
+    """The compiled map of :func:`batched_function` called through ctypes on numpy buffers:
+    ``evaluator(states.ravel(), actuator_force, excitation)[0].reshape(N, 4)`` (no DM conversion;
+    the output buffer is reused by the next call)."""
+    return CompiledFunction(batched_function(n_frames, params or HoppingParameters(), False))
+
+
 def evaluate_batched(states: np.ndarray, actuator_force: np.ndarray, excitation: np.ndarray,
                      params: HoppingParameters | None = None, compiled: bool = False) -> np.ndarray:
-    """dx/dt for N frames: states (N, 4) [F_T N, L_MT m, dL_MT/dt m/s, a], inputs (N,) -> (N, 4)."""
+    """dx/dt for N frames: states (N, 4) [F_T N, L_MT m, dL_MT/dt m/s, a], inputs (N,) -> (N, 4).
+
+    ``compiled`` evaluates generated C through ctypes (built once per N and parameters)."""
     states = np.asarray(states, dtype=float)
     if states.ndim != 2 or states.shape[1] != 4:
         raise ValueError(f"states has shape {states.shape} (allowed: (N, 4))")
     n = states.shape[0]
+    if compiled:
+        # (N, 4) row-major is frame by frame: the column-major layout of the 4 x N input
+        out = batched_evaluator(n, params)(states.ravel(), np.broadcast_to(actuator_force, (n,)),
+                                           np.broadcast_to(excitation, (n,)))[0]
+        return out.reshape(n, 4).copy()
     fn = batched_function(n, params, compiled)
     out = fn(states.T, np.broadcast_to(actuator_force, (n,))[None, :],
              np.broadcast_to(excitation, (n,))[None, :])
