@@ -32,12 +32,21 @@ class UserError(Exception):
     """A problem with the user's input: reported as one line."""
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports bad options in one line (its default prints the usage too)."""
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports bad options in one line (its default prints the usage too); every
+    command of the project uses it."""
 
     def error(self, message: str):  # noqa: D401 - argparse API
         print(f"error: {self.prog}: {message}", file=sys.stderr)
         raise SystemExit(EXIT_USAGE)
+
+
+def parse_assignment(text: str) -> tuple[str, str]:
+    """``NAME=VALUE`` -> (name, value), for options such as ``--set``."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    return name.strip(), value.strip()
 
 
 def _number(low: float, high: float, low_inclusive: bool = False, unit: str = ""):
@@ -96,10 +105,10 @@ def _add_run_parser(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m cosim",
+    parser = OneLineParser(prog="python -m cosim",
                      description="Tendon-force NMPC co-simulation: plant and controller FMUs with an "
                                  "fmpy master.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     build = sub.add_parser("build", help="build the FMUs into build/fmus")
     build.add_argument("--out", type=Path, default=DEFAULT_FMU_DIR, help="destination folder")
     build.add_argument("--force", action="store_true", help="rebuild even if up to date")

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim import exit_guard
+from cosim.cli import OneLineParser, parse_assignment
 from cosim.ssp import (
     CONTROLLER_INSTANCE,
     DEFAULT_STEP,
@@ -537,21 +538,10 @@ def run_in_subprocess(master: str, duration: float, *, fmu_dir: Path | None = No
         return SubprocessRun(master, completed.returncode, completed.stdout, completed.stderr, run)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # noqa: D401 - argparse API
-        print(f"error: {self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
-
-
-def _assignment(text: str) -> tuple[str, str]:
-    name, sep, value = text.partition("=")
-    if not sep or not name.strip():
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
-    return name.strip(), value.strip()
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m cosim.other_masters",
+    parser = OneLineParser(prog="python -m cosim.other_masters",
                      description="Run the plant + NMPC system in another co-simulation master and "
                                  "write time, tendon_force and actuator_force to a CSV.")
     parser.add_argument("master", choices=MASTERS)
@@ -561,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--fmu-dir", type=Path, help="folder with the two FMUs (API masters)")
     parser.add_argument("--ssp", type=Path, help="the .ssp package (SSP masters)")
     parser.add_argument("--osp", type=Path, help="the OspSystemStructure.xml (libcosim-osp)")
-    parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=_assignment,
+    parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=parse_assignment,
                         action="append", default=[], help="a start value (API masters; repeatable)")
     parser.add_argument("--out", type=Path, help="CSV of the time series")
     return parser

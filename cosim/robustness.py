@@ -803,9 +803,9 @@ def write_report(report: dict[str, Any], out: Path) -> tuple[Path, Path]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cosim.cli import DEFAULT_FMU_DIR, _Parser
+    from cosim.cli import DEFAULT_FMU_DIR, OneLineParser
 
-    parser = _Parser(prog="python -m cosim robustness",
+    parser = OneLineParser(prog="python -m cosim robustness",
                      description="Robustness study of the NMPC: model mismatch, scenario range, "
                                  "sensor and actuator faults; writes DIR/robustness.md and "
                                  "DIR/robustness.json.")

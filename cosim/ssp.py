@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from cosim.cli import OneLineParser, parse_assignment
+
 #: SSP 1.0 namespaces (prefixes matter: libcosim and ecos match element names with these prefixes).
 NAMESPACES = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -512,17 +514,6 @@ def osp_start_values(osp: bytes) -> dict[str, dict[str, float | int | bool | str
 
 
 # ------------------------------------------------------------------------------------ command line
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # noqa: D401 - argparse API
-        print(f"error: {self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
-
-
-def _assignment(text: str) -> tuple[str, str]:
-    name, sep, value = text.partition("=")
-    if not sep or not name.strip():
-        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
-    return name.strip(), value.strip()
 
 
 def _positive(text: str) -> float:
@@ -538,7 +529,7 @@ def _positive(text: str) -> float:
 def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentParser:
     from cosim.cli import DEFAULT_FMU_DIR
 
-    parser = _Parser(prog=prog, description=(
+    parser = OneLineParser(prog=prog, description=(
         "Write the plant + NMPC system as an SSP 1.0 package (SystemStructure.ssd and both FMUs) "
         f"and an {OSP_FILE} beside it, with the connections, parameter values and the step of "
         "our master. Other masters (libcosim, fmpy.ssp, ecos) step in Jacobi order: one step of "
@@ -549,7 +540,7 @@ def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentP
     parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
                         help=f"where the project's FMUs are built if missing or stale "
                              f"(default {DEFAULT_FMU_DIR})")
-    parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=_assignment,
+    parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=parse_assignment,
                         action="append", default=[],
                         help="a start value, set on every FMU that has a parameter of that name "
                              "(repeatable), e.g. --set force_threshold=1400")

@@ -66,9 +66,9 @@ from cosim.cli import (
     EXIT_FAILURE,
     EXIT_USAGE,
     PLANT_FMU,
+    OneLineParser,
     UserError,
     _number,
-    _Parser,
 )
 
 if TYPE_CHECKING:  # the worker module imports dask and fmpy: not needed to check a grid
@@ -528,7 +528,7 @@ def plot_summary(rows: list[dict[str, str]], axes: list[Axis], path: Path) -> bo
 
 # ---------------------------------------------------------------- the command
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m cosim sweep",
+    parser = OneLineParser(prog="python -m cosim sweep",
                      description="Run every combination of a parameter grid unassisted and "
                                  "assisted on Dask; write OUT/sweep.csv (one row per point), "
                                  "OUT/sweep_summary.png and OUT/sweep.json. Points already in "

@@ -11,18 +11,13 @@ import sys
 import time
 from pathlib import Path
 
+from cosim.cli import OneLineParser
 from cosim.validation.errors import ValidationInputError
 
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports bad options in one line."""
-
-    def error(self, message: str):  # noqa: D401 - argparse API
-        print(f"error: {self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
 
 
 def _names(text: str) -> list[str]:
@@ -32,7 +27,7 @@ def _names(text: str) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     from cosim.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
 
-    parser = _Parser(
+    parser = OneLineParser(
         prog="python -m cosim validate",
         description="Model validation study (paper Section III.A): the undamped, regression and "
                     "linearised closed-form contraction models against the CEINMS-style and De "
