@@ -230,6 +230,7 @@ def simulate_prescribed(model: str, muscle: MuscleParameters, time, mtu_length: 
     if method == "rk4":
         step = rk4_interval_function(rhs, substeps)
         states = np.asarray(rk4_trajectory(step, x0, *stage_inputs(inputs, time, substeps))).ravel()
+        _check_fixed_step(model, form, muscle, states, substeps)
     else:
         from scipy.integrate import solve_ivp
 
@@ -244,6 +245,30 @@ def simulate_prescribed(model: str, muscle: MuscleParameters, time, mtu_length: 
             raise RuntimeError(f"solve_ivp failed for {model}: {sol.message}")
         states = sol.y[0]
     return _result(model, form, muscle, params, time, states, l_mt, a)
+
+
+#: Models whose exact dynamics are stable for every activation: a non-physical fixed-step result
+#: is the integrator's fault, not the model's (the undamped and regression models may diverge).
+_STABLE_MODELS = ("linearised", "ceinms", "degroote")
+
+
+def _check_fixed_step(model: str, form: str, muscle: MuscleParameters, states: np.ndarray,
+                      substeps: int) -> None:
+    """Refuse a fixed-step result that left the physical range instead of returning it silently
+    (e.g. De Groote's damping 0.01 gives time constants of a fraction of a millisecond near zero
+    activation, which RK4 with too few sub-steps does not resolve)."""
+    if model not in _STABLE_MODELS:
+        return
+    if form == "fiber":
+        bad = ~np.isfinite(states) | (states <= muscle.fiber_width) | (
+            states > 3.0 * muscle.optimal_fiber_length)
+    else:
+        bad = ~np.isfinite(states) | (states < 0.0) | (states > 10.0 * muscle.max_isometric_force)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise RuntimeError(f"the {model} model's fixed-step RK4 solution left the physical range "
+                           f"at sample {k} ({form} state {states[k]:.6g}) with substeps = {substeps}: "
+                           "increase substeps or use method='ivp'")
 
 
 def _force_function(model: str, muscle: MuscleParameters, params: ContractionParameters):

@@ -162,3 +162,18 @@ def test_regression_fit_recovers_known_coefficients(default_fit):
     fit = regression.fit_regression_coefficients(task, target, start=start)
     assert fit.nrmse < 1e-6
     assert np.allclose(fit.coefficients, truth, rtol=1e-4, atol=1e-8)
+
+
+def test_a_fixed_step_solution_that_leaves_the_physical_range_is_refused():
+    """De Groote's damping 0.01 near zero activation needs short RK4 steps: with 1 sub-step per
+    10 ms sample the solution blows up, and the simulator says so instead of returning it."""
+    from fmu_src.muscles import muscle
+    from fmu_src.prescribed import simulate_prescribed
+
+    time = np.arange(0.0, 2.0, 0.01)
+    mtu_length = 0.30 + 0.01 * np.sin(2 * np.pi * 0.6 * time)
+    activation = np.where(time < 1.0, 0.3, 0.005)
+    with pytest.raises(RuntimeError, match="left the physical range"):
+        simulate_prescribed("degroote", muscle("SOL"), time, mtu_length, activation, substeps=1)
+    fine = simulate_prescribed("degroote", muscle("SOL"), time, mtu_length, activation, substeps=64)
+    assert np.all(np.isfinite(fine.tendon_force))
