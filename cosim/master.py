@@ -227,6 +227,23 @@ class _RealPort:
         self.fmu.fmi2DoStep(self.fmu.component, t, h, 1)
 
 
+_DISCRETE = ("Integer", "Enumeration", "Boolean")
+
+
+class _DiscretePort:
+    """One Integer, Enumeration or Boolean output, read as a number for the recorded columns."""
+
+    def __init__(self, component: FmuComponent, name: str) -> None:
+        variable = component.variables[name]
+        self.component = component
+        self.vr = [variable.valueReference]
+        fmu = component.fmu
+        self.getter = fmu.getBoolean if variable.type == "Boolean" else fmu.getInteger
+
+    def get(self) -> float:
+        return float(self.getter(self.vr)[0])
+
+
 def _status(exc: FMICallException) -> str:
     """fmpy's text for a failed call, e.g. "fmi2DoStep failed with status 3 (error)."."""
     return str(exc).rstrip(".")
@@ -302,9 +319,12 @@ class CoSimulation:
 
     # ---------------------------------------------------------------- wiring
     def _wire(self) -> None:
-        plant_outputs = self.plant.names("output")
+        # Real outputs go through the fast path; Integer/Boolean outputs are recorded too (read
+        # with their own getters); String outputs are not recorded
+        plant_outputs = self._outputs_of(self.plant, ("Real",))
         self.plant_output_names = plant_outputs
         self.plant_output_vrs = self.plant.value_references(plant_outputs)
+        self.other_outputs = [(self.plant, n) for n in self._outputs_of(self.plant, _DISCRETE)]
         if self.controller is None:
             self.to_controller: list[tuple[int, int]] = []
             self.to_plant: list[tuple[int, int]] = []
@@ -317,7 +337,9 @@ class CoSimulation:
         if missing:
             raise MasterError("cannot connect controller inputs " + ", ".join(missing)
                               + f": the plant ({self.plant.path.name}) has no output of that name")
-        controller_outputs = self.controller.names("output")
+        controller_outputs = self._outputs_of(self.controller, ("Real",))
+        self.other_outputs += [(self.controller, n)
+                               for n in self._outputs_of(self.controller, _DISCRETE)]
         plant_inputs = self.plant.names("input")
         fed = [n for n in plant_inputs if n in controller_outputs]
         if not fed:
@@ -339,6 +361,10 @@ class CoSimulation:
         self.to_plant_dst = self.plant.value_references(fed)
         self.controller_output_names = controller_outputs
         self.controller_output_vrs = self.controller.value_references(controller_outputs)
+
+    @staticmethod
+    def _outputs_of(component: FmuComponent, types: tuple[str, ...]) -> list[str]:
+        return [n for n in component.names("output") if component.variables[n].type in types]
 
     # ---------------------------------------------------------------- start values
     def _initialise(self, parameters: dict[str, object], copy_shared: bool,
@@ -389,7 +415,8 @@ class CoSimulation:
     # ---------------------------------------------------------------- stepping
     @property
     def column_names(self) -> list[str]:
-        return ["time", *self.plant_output_names, *self.controller_output_names]
+        return ["time", *self.plant_output_names, *self.controller_output_names,
+                *(name for _, name in self.other_outputs)]
 
     def run(self, duration: float, csv_path: Path | None = None,
             progress: Callable[[int], None] | None = None,
@@ -415,6 +442,8 @@ class CoSimulation:
         # preallocated ctypes buffers: fmpy's getReal/setReal build new arrays on every call
         plant_out = _RealPort(plant, self.plant_output_vrs)
         n_y = len(self.plant_output_vrs)
+        n_c = len(self.controller_output_vrs)
+        others = [_DiscretePort(component, name) for component, name in self.other_outputs]
         if controller is not None:
             controller_in = _RealPort(controller, self.to_controller_dst)
             controller_out = _RealPort(controller, self.controller_output_vrs)
@@ -479,7 +508,10 @@ class CoSimulation:
                     else:
                         current, what = controller, "getReal"
                         outputs = controller_out.get()
-                    row[1 + n_y:] = outputs
+                    row[1 + n_y:1 + n_y + n_c] = outputs
+                for j, port in enumerate(others, start=1 + n_y + n_c):
+                    current, what = port.component, "getInteger/getBoolean"
+                    row[j] = port.get()
                 complete = k + 1
                 if k < n:
                     current, what = plant, "doStep"

@@ -10,7 +10,7 @@ import textwrap
 from pathlib import Path
 
 PROPORTIONAL_CONTROLLER = '''
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 
 
 class {class_name}(Fmi2Slave):
@@ -26,8 +26,15 @@ class {class_name}(Fmi2Slave):
         self.gain = {gain!r}
         self.setpoint = {setpoint!r}
         self.limit = {limit!r}
+        self.saturated_steps = 0
+        self.saturated = False
         self.register_variable(Real("tendon_force", causality=Fmi2Causality.input))
         self.register_variable(Real("actuator_force", causality=Fmi2Causality.output))
+        # non-Real outputs, as a user's FMU may have: the master records them too
+        self.register_variable(Integer("saturated_steps", causality=Fmi2Causality.output,
+                                       variability=Fmi2Variability.discrete))
+        self.register_variable(Boolean("saturated", causality=Fmi2Causality.output,
+                                       variability=Fmi2Variability.discrete))
         for name in ("gain", "setpoint", "limit"):
             self.register_variable(Real(name, causality=Fmi2Causality.parameter,
                                         variability=Fmi2Variability.tunable))
@@ -35,6 +42,8 @@ class {class_name}(Fmi2Slave):
     def do_step(self, current_time, step_size):
         command = self.gain * (self.tendon_force - self.setpoint)
         self.actuator_force = min(max(command, 0.0), self.limit)
+        self.saturated = command >= self.limit
+        self.saturated_steps += int(self.saturated)
         return True
 '''
 

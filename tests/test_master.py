@@ -55,6 +55,17 @@ def test_step_order_reproduces_the_discrete_loop(toy_fmus, order):
     assert result.columns["actuator_force"].max() == pytest.approx(LIMIT)
 
 
+def test_integer_and_boolean_outputs_are_recorded(toy_fmus):
+    plant, controller = toy_fmus
+    with CoSimulation(plant, controller, step=STEP) as loop:
+        result = loop.run(0.5)
+    _, command = expected(500, delay=False)
+    saturated = command[:-1] >= LIMIT
+    np.testing.assert_array_equal(result.columns["saturated"][:-1], saturated)
+    np.testing.assert_array_equal(result.columns["saturated_steps"][:-1], np.cumsum(saturated))
+    assert loop.column_names[-2:] == ["saturated_steps", "saturated"]
+
+
 def test_time_comes_from_a_step_counter(toy_fmus):
     plant, controller = toy_fmus
     with CoSimulation(plant, controller, step=STEP) as loop:
@@ -103,7 +114,7 @@ def test_failed_step_keeps_the_rows_written_so_far(toy_fmus, tmp_path):
     # the FMU's own log line reaches the error, routed by instance name, '%' intact
     assert "tau = 0.0 s must be > 0 (100 % of steps refused)" in str(failure.value)
     rows = list(csv.reader(csv_path.open()))
-    assert rows[0] == ["time", "tendon_force", "actuator_force"]
+    assert rows[0] == ["time", "tendon_force", "actuator_force", "saturated_steps", "saturated"]
     assert len(rows) == 2 and float(rows[1][0]) == 0.0
 
 
