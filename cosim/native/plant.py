@@ -2,10 +2,9 @@
 
 The library's model functions (:func:`fmu_src.leg.state_derivative`,
 :func:`fmu_src.leg.tendon_force_of_state`, :mod:`fmu_src.geometry`, :mod:`fmu_src.contraction`)
-only read attributes of their parameter objects, so they accept stand-ins whose attributes are
-CasADi symbols (:func:`symbolic_parameters`). The validating dataclasses cannot hold symbols
-(their checks call ``float()``), and :func:`fmu_src.leg.rk4_step_function` creates a Function
-without the parameters as inputs; so the generated step is the same classical RK4 combination of
+are evaluated on the stand-in parameter objects of :mod:`fmu_src.symbolic`, whose model
+constants are CasADi symbols. :func:`fmu_src.leg.rk4_step_function` creates a Function without
+the parameters as inputs; so the generated step is the same classical RK4 combination of
 :func:`fmu_src.leg.state_derivative` as ``rk4_step_function`` (one sub-step per call, the C
 model loops over the sub-steps), with the parameters as inputs. One generated C file then serves
 every parameter value, and the tests check it against ``rk4_step_function`` and
@@ -29,20 +28,19 @@ the undamped model's logistic constants and regression coefficients (fitted numb
 from __future__ import annotations
 
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import casadi as ca
 
 from fmu_src import contraction, geometry, leg
-from fmu_src.leg import HoppingParameters
+from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
+
+__all__ = ["C_PARAMETERS", "RUNTIME_PARAMETERS", "GeneratedPlant", "generate", "parameter_vector",
+           "rk4_function", "standing_function", "supported_models", "symbolic_parameters",
+           "tendon_force_function"]
 
 #: Plant parameters (pythonfmu variable names) that are inputs of the generated Functions, in
-#: the order of the parameter vector ``p``.
-RUNTIME_PARAMETERS = (
-    "body_weight", "gravity", "max_isometric_force", "optimal_fiber_length", "tendon_slack_length",
-    "pennation_angle", "max_contraction_velocity", "damping", "activation_time_constant",
-    "deactivation_time_constant",
-)
+#: the order of the parameter vector ``p`` (:data:`fmu_src.symbolic.MODEL_PARAMETERS`).
+RUNTIME_PARAMETERS = MODEL_PARAMETERS
 #: Plant parameters handled by the hand-written C model (excitation and model choice).
 C_PARAMETERS = ("contraction_model", "hop_frequency", "duty_cycle", "excitation_amplitude",
                 "excitation_onset", "use_external_excitation")
@@ -62,55 +60,6 @@ def supported_models() -> tuple[str, ...]:
     else:
         models.insert(1, "regression")
     return tuple(m for m in contraction.CLOSED_FORM_MODELS if m in models)
-
-
-def _regression_coefficients() -> tuple[float, ...]:
-    from fmu_src.regression import default_regression_coefficients
-
-    return tuple(float(c) for c in default_regression_coefficients())
-
-
-def symbolic_parameters(p: ca.SX, model: str, defaults: HoppingParameters | None = None) -> SimpleNamespace:
-    """A stand-in for :class:`HoppingParameters` whose runtime parameters are entries of ``p``.
-
-    Every other attribute is the library default's. ``fiber_width`` (a property using
-    ``math.sin`` on the dataclass) is written with ``ca.sin``.
-    """
-    d = defaults or HoppingParameters()
-    v = {name: p[i] for i, name in enumerate(RUNTIME_PARAMETERS)}
-    muscle = SimpleNamespace(
-        name=d.muscle.name, max_isometric_force=v["max_isometric_force"],
-        optimal_fiber_length=v["optimal_fiber_length"],
-        tendon_slack_length=v["tendon_slack_length"], pennation_angle=v["pennation_angle"],
-        max_contraction_velocity=v["max_contraction_velocity"],
-        fiber_width=v["optimal_fiber_length"] * ca.sin(v["pennation_angle"]))
-    coefficients = (_regression_coefficients() if model == "regression"
-                    and not d.contraction.regression_coefficients
-                    else d.contraction.regression_coefficients)
-    contraction_ = SimpleNamespace(
-        damping=v["damping"], force_velocity_slope=d.contraction.force_velocity_slope,
-        tendon_strain_at_one_norm_force=d.contraction.tendon_strain_at_one_norm_force,
-        tendon_sharpness=d.contraction.tendon_sharpness, regression_coefficients=coefficients)
-    activation = SimpleNamespace(
-        activation_time_constant=v["activation_time_constant"],
-        deactivation_time_constant=v["deactivation_time_constant"],
-        smoothing=d.activation.smoothing)
-    return SimpleNamespace(muscle=muscle, contraction=contraction_, activation=activation,
-                           body_weight=v["body_weight"], gravity=v["gravity"],
-                           contraction_model=model, needs_mx=False)
-
-
-def parameter_vector(params: HoppingParameters) -> list[float]:
-    """The numeric ``p`` of a library parameter set (for tests and comparisons)."""
-    m, c, a = params.muscle, params.contraction, params.activation
-    values = {"body_weight": params.body_weight, "gravity": params.gravity,
-              "max_isometric_force": m.max_isometric_force,
-              "optimal_fiber_length": m.optimal_fiber_length,
-              "tendon_slack_length": m.tendon_slack_length, "pennation_angle": m.pennation_angle,
-              "max_contraction_velocity": m.max_contraction_velocity, "damping": c.damping,
-              "activation_time_constant": a.activation_time_constant,
-              "deactivation_time_constant": a.deactivation_time_constant}
-    return [float(values[name]) for name in RUNTIME_PARAMETERS]
 
 
 def rk4_function(model: str) -> ca.Function:
