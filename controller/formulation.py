@@ -18,10 +18,20 @@ well-conditioned. The cost is paper eq. 8 with normalised terms,
 with hard 0 <= u_k <= u_max and the tendon-force bound F_T,k <= threshold (k = 1..N) softened by a
 slack s_k >= 0 with an exact (L1) plus L2 penalty, so the problem is feasible for every state.
 
-Structural choices (horizon, sample time, model constants, activation prediction) are fixed when
+Structural choices (horizon, sample time, integrator steps, activation prediction) are fixed when
 the NLP is built; everything the master may change at run time (measured state, excitation,
-previous force, threshold, actuator limit, weights, penalties) enters as an NLP parameter or a
-bound, so one compiled solver serves all their values.
+previous force, threshold, actuator limit, weights, penalties, and the inner model's constants
+:data:`MODEL_PARAMETER_NAMES`: body weight, gravity, F0, l_opt, l_Ts, pennation, v_max, damping,
+activation and deactivation time constants) enters as an NLP parameter or a bound, so one compiled
+solver serves all their values. The model enters through the symbolic stand-in parameters of
+:mod:`fmu_src.symbolic` (the equations are the library's, :func:`fmu_src.leg.force_state_derivative`).
+
+The variable scaling is fixed at build time from the library's nominal model
+(:data:`SCALING_MODEL`, ``HoppingParameters()``): the length offset is its standing MTU length,
+whatever model constants are passed at run time. That is only scaling (the optimum does not
+depend on it; a few millimetres of offset against a 1 cm scale leave the QP well-conditioned).
+The constants outside :data:`MODEL_PARAMETER_NAMES` (tendon curve, force-velocity slope,
+activation smoothing) stay the library defaults': :class:`RuntimeParameters` refuses others.
 """
 
 from __future__ import annotations
@@ -32,7 +42,7 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from fmu_src import leg
+from fmu_src import leg, symbolic
 from fmu_src.checks import require_choice, require_in_range, require_positive
 from fmu_src.leg import HoppingParameters
 
@@ -45,10 +55,16 @@ _ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held"}
 #: Measured state, the controller's inputs (``../shared/DESIGN.md``), in this order.
 MEASUREMENT_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 
+#: The inner model's constants in p (:data:`fmu_src.symbolic.MODEL_PARAMETERS`, pythonfmu names).
+MODEL_PARAMETER_NAMES = symbolic.MODEL_PARAMETERS
 #: Layout of the NLP parameter vector p.
 PARAMETER_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "previous_actuator_force",
                    "excitation", "force_threshold", "weight_u", "weight_du", "weight_force",
-                   "slack_weight_linear", "slack_weight_quadratic")
+                   "slack_weight_linear", "slack_weight_quadratic", *MODEL_PARAMETER_NAMES)
+#: Slice of the model constants in p.
+MODEL_SLICE = slice(PARAMETER_NAMES.index(MODEL_PARAMETER_NAMES[0]), len(PARAMETER_NAMES))
+#: The nominal model that fixes the variable scaling (and the default run-time model).
+SCALING_MODEL = HoppingParameters()
 N_STATE = 5     # z = [F_T, L_MT, V_MT, a, u_prev]
 N_MODEL = 4     # the leg's force state [F_T, L_MT, V_MT, a]
 
@@ -56,9 +72,9 @@ N_MODEL = 4     # the leg's force state [F_T, L_MT, V_MT, a]
 @dataclass(frozen=True)
 class FormulationSettings:
     """Structural settings, fixed when the NLP is built (and part of the compiled solver's key).
+    The inner model's constants are not among them: see :attr:`RuntimeParameters.model`.
 
     Attributes:
-        model: the inner model's muscle, activation and body constants (linearised contraction).
         horizon_steps: N, shooting intervals [1].
         sample_time: T_s, interval length [s].
         integrator_steps: RK4 steps per interval [1].
@@ -72,7 +88,6 @@ class FormulationSettings:
             variables [N], [m], [m/s]; the MTU length is measured from the standing length.
     """
 
-    model: HoppingParameters = field(default_factory=HoppingParameters)
     horizon_steps: int = 15
     sample_time: float = 1e-3
     integrator_steps: int = 1
@@ -86,9 +101,6 @@ class FormulationSettings:
     variable_velocity_scale: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.model.contraction_model != "linearised":
-            raise ValueError(f"contraction_model = {self.model.contraction_model!r} for the NMPC "
-                             "(allowed: 'linearised', the closed-form inner model of the paper)")
         for name in ("horizon_steps", "integrator_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or not 1 <= value <= 200:
@@ -115,6 +127,8 @@ class RuntimeParameters:
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
         slack_weight_quadratic: rho_2 [1/N^2].
+        model: the inner model (linearised contraction; its :data:`MODEL_PARAMETER_NAMES` are NLP
+            parameters, its other constants must be the library defaults').
     """
 
     force_threshold: float = 1500.0
@@ -124,8 +138,19 @@ class RuntimeParameters:
     weight_force: float = 0.2
     slack_weight_linear: float = 10.0
     slack_weight_quadratic: float = 0.1
+    model: HoppingParameters = field(default_factory=HoppingParameters)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.model, HoppingParameters):
+            raise ValueError(f"model = {self.model!r} (allowed: a fmu_src.leg.HoppingParameters)")
+        if self.model.contraction_model != "linearised":
+            raise ValueError(f"contraction_model = {self.model.contraction_model!r} for the NMPC "
+                             "(allowed: 'linearised', the closed-form inner model of the paper)")
+        differences = symbolic.fixed_constant_differences(self.model, SCALING_MODEL)
+        if differences:
+            name, value, fixed = differences[0]
+            raise ValueError(f"{name} = {value!r} is not an NMPC run-time parameter (allowed: "
+                             f"{fixed!r}, the library default the NLP is built with)")
         require_in_range("force_threshold", self.force_threshold, 0.0, 1e6, "N")
         require_in_range("actuator_force_max", self.actuator_force_max, 0.0, 1e5, "N",
                          low_inclusive=True)
@@ -194,7 +219,8 @@ class Formulation:
         settings: the structural settings.
         layout: index maps of w and g.
         nlp: ``{"x", "p", "f", "g"}`` SX expressions for :func:`casadi.nlpsol`.
-        standing_mtu_length: L_MT of the passive standing state, the length scaling's origin [m].
+        standing_mtu_length: L_MT of the passive standing state of :data:`SCALING_MODEL`, the
+            length scaling's origin [m] (fixed: it does not follow the run-time model).
     """
 
     def __init__(self, settings: FormulationSettings | None = None) -> None:
@@ -202,7 +228,7 @@ class Formulation:
         s = self.settings
         n = s.horizon_steps
         self.layout = _stage_layout(n)
-        self.standing_mtu_length = float(leg.standing_state(s.model)[1])
+        self.standing_mtu_length = float(leg.standing_state(SCALING_MODEL)[1])
         self._state_scale = np.array([s.variable_force_scale, s.variable_length_scale,
                                       s.variable_velocity_scale, 1.0, s.actuator_force_scale])
         self._state_offset = np.array([0.0, self.standing_mtu_length, 0.0, 0.0, 0.0])
@@ -211,6 +237,7 @@ class Formulation:
         w = ca.SX.sym("w", self.layout.n_w)
         p = ca.SX.sym("p", len(PARAMETER_NAMES))
         par = dict(zip(PARAMETER_NAMES, ca.vertsplit(p), strict=True))
+        p_model = p[MODEL_SLICE]
         z = [w[self.layout.state[k]] for k in range(n + 1)]
         u = [w[self.layout.control[k]] for k in range(n)]
         slack = [w[self.layout.slack[k]] for k in range(n)]
@@ -227,7 +254,8 @@ class Formulation:
         fs = s.variable_force_scale
         cost = 0
         for k in range(n):
-            put(self.layout.gap[k], z[k + 1] - self.step_function(z[k], u[k], par["excitation"]))
+            put(self.layout.gap[k], z[k + 1] - self.step_function(z[k], u[k], par["excitation"],
+                                                                   p_model))
             # F_T,k+1 - s_k+1 <= threshold, all in scaled force units
             put(self.layout.soft[k], z[k + 1][0] - slack[k] - par["force_threshold"] / fs)
             u_n = u[k] * s.actuator_force_scale
@@ -244,6 +272,8 @@ class Formulation:
         self._ubg = np.zeros(self.layout.n_g)
         self._lbg[self.layout.soft] = -np.inf
         self._rollout = self._rollout_function()
+        self._packed_model: HoppingParameters | None = None
+        self._packed_model_vector = np.zeros(len(MODEL_PARAMETER_NAMES))
 
     # ---------------------------------------------------------------------------------------------
     def _scale_state_sym(self, x):
@@ -258,46 +288,53 @@ class Formulation:
         return np.asarray(z, float) * self._state_scale + self._state_offset
 
     def _discrete_dynamics(self) -> ca.Function:
-        """(z scaled, u scaled, excitation) -> z after one interval, RK4 on the physical state."""
+        """(z scaled, u scaled, excitation, model constants) -> z after one interval, RK4 on the
+        physical state; the constants are :data:`MODEL_PARAMETER_NAMES` (:meth:`model_vector`)."""
         s = self.settings
         z = ca.SX.sym("z", N_STATE)
         u = ca.SX.sym("u")
         e = ca.SX.sym("e")
+        m = ca.SX.sym("model", len(MODEL_PARAMETER_NAMES))
         xs = ca.SX.sym("x", N_MODEL)
         us = ca.SX.sym("F_ac")
+        model = symbolic.symbolic_parameters(m, "linearised", SCALING_MODEL)
         # clamp: the inverse tendon curve is singular at F_T = 0 (trial iterates may go there)
         guarded = ca.vertcat(ca.fmax(xs[0], s.min_tendon_force), xs[1], xs[2], xs[3])
-        rhs = ca.Function("rhs", [xs, us, e], [ca.vertcat(*leg.force_state_derivative(
-            guarded, us, e, s.model, _ACTIVATION_MODEL[s.activation_prediction]))])
+        rhs = ca.Function("rhs", [xs, us, e, m], [ca.vertcat(*leg.force_state_derivative(
+            guarded, us, e, model, _ACTIVATION_MODEL[s.activation_prediction]))])
         x = z[:N_MODEL] * ca.DM(self._state_scale[:N_MODEL]) + ca.DM(self._state_offset[:N_MODEL])
         force = u * s.actuator_force_scale
         h = s.sample_time / s.integrator_steps
         for _ in range(s.integrator_steps):
-            k1 = rhs(x, force, e)
-            k2 = rhs(x + 0.5 * h * k1, force, e)
-            k3 = rhs(x + 0.5 * h * k2, force, e)
-            k4 = rhs(x + h * k3, force, e)
+            k1 = rhs(x, force, e, m)
+            k2 = rhs(x + 0.5 * h * k1, force, e, m)
+            k3 = rhs(x + 0.5 * h * k2, force, e, m)
+            k4 = rhs(x + h * k3, force, e, m)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         z_next = ca.vertcat((x - ca.DM(self._state_offset[:N_MODEL])) / ca.DM(self._state_scale[:N_MODEL]),
                             u)
-        return ca.Function("nmpc_step", [z, u, e], [z_next], ["z", "u", "excitation"], ["z_next"])
+        return ca.Function("nmpc_step", [z, u, e, m], [z_next], ["z", "u", "excitation", "model"],
+                           ["z_next"])
 
     def _rollout_function(self) -> ca.Function:
-        """(z0 scaled, u scaled (N), excitation) -> scaled states z_1..z_N as a (5, N) matrix."""
+        """(z0 scaled, u scaled (N), excitation, model constants) -> scaled states z_1..z_N as a
+        (5, N) matrix."""
         n = self.settings.horizon_steps
         z0 = ca.SX.sym("z0", N_STATE)
         u = ca.SX.sym("u", n)
         e = ca.SX.sym("e")
+        m = ca.SX.sym("model", len(MODEL_PARAMETER_NAMES))
         zs, zk = [], z0
         for k in range(n):
-            zk = self.step_function(zk, u[k], e)
+            zk = self.step_function(zk, u[k], e, m)
             zs.append(zk)
-        return ca.Function("nmpc_rollout", [z0, u, e], [ca.horzcat(*zs)])
+        return ca.Function("nmpc_rollout", [z0, u, e, m], [ca.horzcat(*zs)])
 
     # ---------------------------------------------------------------------------------------------
     def parameter_vector(self, measurement: np.ndarray, previous_actuator_force: float,
                          runtime: RuntimeParameters, out: np.ndarray | None = None) -> np.ndarray:
-        """Pack p from a measurement [F_T, L_MT, V_MT, a, e] (see :data:`MEASUREMENT_NAMES`)."""
+        """Pack p from a measurement [F_T, L_MT, V_MT, a, e] (see :data:`MEASUREMENT_NAMES`) and
+        the run-time parameters (the model constants included)."""
         p = np.empty(len(PARAMETER_NAMES)) if out is None else out
         p[0:4] = measurement[0:4]
         p[4] = previous_actuator_force
@@ -308,7 +345,17 @@ class Formulation:
         p[9] = runtime.weight_force
         p[10] = runtime.slack_weight_linear
         p[11] = runtime.slack_weight_quadratic
+        if runtime.model is not self._packed_model:   # the model rarely changes: pack it once
+            self._packed_model_vector = self.model_vector(runtime.model)
+            self._packed_model = runtime.model
+        p[MODEL_SLICE] = self._packed_model_vector
         return p
+
+    @staticmethod
+    def model_vector(model: HoppingParameters) -> np.ndarray:
+        """The model constants of p (:data:`MODEL_PARAMETER_NAMES`) of a library parameter set,
+        the last input of :attr:`step_function`."""
+        return np.array(symbolic.parameter_vector(model))
 
     def bounds(self, actuator_force_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(lbx, ubx, lbg, ubg): 0 <= u <= u_max, s >= 0, states free, g as built."""
@@ -330,7 +377,7 @@ class Formulation:
         u = u / s.actuator_force_scale
         w = np.zeros(lay.n_w)
         w[lay.state[0]] = z0
-        zs = np.array(self._rollout(z0, u, p[5])).T
+        zs = np.array(self._rollout(z0, u, p[5], p[MODEL_SLICE])).T
         if not np.all(np.isfinite(zs)):
             zs = np.tile(z0, (n, 1))
         w[lay.state[1:]] = zs
@@ -400,5 +447,6 @@ def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
     return m
 
 
-__all__ = ["ACTIVATION_PREDICTIONS", "MEASUREMENT_NAMES", "PARAMETER_NAMES", "Formulation",
+__all__ = ["ACTIVATION_PREDICTIONS", "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE",
+           "PARAMETER_NAMES", "SCALING_MODEL", "Formulation",
            "FormulationSettings", "Layout", "RuntimeParameters", "sanitize_measurement"]

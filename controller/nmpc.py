@@ -94,10 +94,11 @@ class NmpcController:
     """Tendon-force NMPC: one formulation, one solver back-end, a plan and its fallback.
 
     Args:
-        settings: structural settings of the NLP (horizon, sample time, inner model, activation
-            prediction); rebuilding is needed to change them.
-        runtime: threshold, actuator limit, weights and penalties (changeable with
-            :meth:`set_runtime`).
+        settings: structural settings of the NLP (horizon, sample time, integrator steps,
+            activation prediction); rebuilding is needed to change them.
+        runtime: threshold, actuator limit, weights, penalties and the inner model's constants
+            (:attr:`RuntimeParameters.model`), all NLP parameters or bounds: changeable with
+            :meth:`set_runtime`, one compiled solver serves every value.
         solver: back-end name, ``"rti"`` (default) or ``"ipopt"``.
         solver_options: keyword options of the back-end (see :mod:`controller.solvers`).
         deadline: solve-time budget [s] (default 1 ms); None disables it. It is enforced on
@@ -126,8 +127,8 @@ class NmpcController:
         self.settings = self.formulation.settings
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))
         self.deadline = deadline
-        self.runtime = runtime or RuntimeParameters()
-        self.backend.set_actuator_force_max(self.runtime.actuator_force_max)
+        self.runtime = RuntimeParameters()
+        self.set_runtime(runtime or self.runtime)
         n = self.settings.horizon_steps
         self._measurement = np.zeros(5)
         self._plan = np.zeros(n)                 # accepted actuator plan u_0..u_{N-1} [N]
@@ -141,9 +142,15 @@ class NmpcController:
         if warm_up:
             self._warm_up()
 
+    @property
+    def model(self) -> HoppingParameters:
+        """The inner model in use (``runtime.model``)."""
+        return self.runtime.model
+
     def _warm_up(self) -> None:
-        standing = leg.standing_state(self.settings.model)
-        measurement = np.append(leg.fiber_state_to_force_state(standing, self.settings.model), 0.0)
+        """Solve at the run-time model's passive standing state (hops start from standing)."""
+        standing = leg.standing_state(self.model)
+        measurement = np.append(leg.fiber_state_to_force_state(standing, self.model), 0.0)
         for _ in range(3):
             self.step(measurement)
         # keep the converged standing iterate as the first warm start: hops start from standing
@@ -151,8 +158,14 @@ class NmpcController:
 
     # ---------------------------------------------------------------------------------------------
     def set_runtime(self, runtime: RuntimeParameters) -> None:
-        """Change threshold, actuator limit, weights or penalties (no rebuild)."""
+        """Change threshold, actuator limit, weights, penalties or the inner model (no rebuild).
+        A new model makes the next solve a cold start (the last iterate belongs to the old one)."""
+        if not isinstance(runtime, RuntimeParameters):
+            raise ValueError(f"runtime = {runtime!r} (allowed: a RuntimeParameters)")
+        if runtime.model != self.runtime.model:
+            self.backend.forget()
         self.runtime = runtime
+        self._model_vector = self.formulation.model_vector(runtime.model)
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
 
     def update_runtime(self, **changes: float) -> None:
@@ -259,7 +272,7 @@ class NmpcController:
             z[4] = command
             z_next = np.asarray(f.step_function(f.scale_state(z),
                                                 command / self.settings.actuator_force_scale,
-                                                m[4])).ravel()
+                                                m[4], self._model_vector)).ravel()
             m[0:4] = f.unscale_state(z_next)[0:4]
         sanitize_measurement(m, self.settings.min_tendon_force, out=m)
 
@@ -277,6 +290,7 @@ class NmpcController:
     def restore(self, state: dict) -> None:
         """Return to a :meth:`snapshot` of a controller with the same settings."""
         b = self.backend
+        self.set_runtime(state["runtime"])   # first: a model change would drop the warm start
         self._plan[:] = state["plan"]
         self._plan_force[:] = state["plan_force"]
         self._plan_age = int(state["plan_age"])
@@ -286,7 +300,6 @@ class NmpcController:
         b.lam_x[:] = state["lam_x"]
         b.lam_g[:] = state["lam_g"]
         b.has_solution = bool(state["has_solution"])
-        self.set_runtime(state["runtime"])
         s = state["stats"]
         self.stats = replace(s, solve_times=list(s.solve_times))
 
@@ -307,7 +320,7 @@ def simulate_closed_loop(controller: NmpcController | None, duration: float,
     fibre-length state, MTU length and velocity, activation, the excitation applied over the
     step), the controller's force is applied over the step (Gauss-Seidel, as the master does).
     """
-    params = params or (controller.settings.model if controller else HoppingParameters())
+    params = params or (controller.model if controller else HoppingParameters())
     excitation = excitation or PulseTrain()
     if controller is None:
         return hopping.simulate_rk4(params, duration, excitation=excitation)

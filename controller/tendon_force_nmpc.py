@@ -3,7 +3,10 @@
 The script is imported as the top-level module ``tendon_force_nmpc`` inside the FMU (a unique
 name: PythonFMU FMUs share one ``sys.modules``). Its module body holds only imports; the NLP and
 the solver are built at ``fmi2ExitInitializationMode`` (the compiled ``rti`` solver comes from
-the user cache, see :mod:`controller.solvers`; the first use compiles it, about 10 s).
+the user cache, see :mod:`controller.solvers`; the first use compiles it, about 10 s). The inner
+model's parameters (body weight, gravity, muscle, damping, activation time constants) are NLP
+parameters: every value uses the same compiled solver, only the structural parameters (horizon,
+sample time, activation prediction, solver options) select another.
 
 Each ``fmi2DoStep(t, h)`` is one controller sample: the inputs at t (the plant's outputs) give
 the actuator force held over [t, t + h). ``h`` must equal ``sample_time``: the NMPC plans on that
@@ -61,9 +64,9 @@ class TendonForceNmpc(SafeSlave):
             self.version = None
             return
         self.version = controller.__version__
-        model = HoppingParameters()
         runtime = RuntimeParameters()
         settings = FormulationSettings()
+        model = runtime.model
         muscle, activation = model.muscle, model.activation
         # inputs (the plant's outputs of the same names)
         self.tendon_force = 0.0
@@ -181,10 +184,12 @@ class TendonForceNmpc(SafeSlave):
                 deactivation_time_constant=float(self.deactivation_time_constant),
                 smoothing=defaults.activation.smoothing),
             body_weight=float(self.body_weight), gravity=float(self.gravity))
-        settings = FormulationSettings(model=model, horizon_steps=int(self.horizon_steps),
+        settings = FormulationSettings(horizon_steps=int(self.horizon_steps),
                                        sample_time=float(self.sample_time),
                                        activation_prediction=str(self.activation_prediction))
+        # the inner model's constants are NLP parameters: one compiled solver serves every value
         runtime = RuntimeParameters(
+            model=model,
             force_threshold=float(self.force_threshold),
             actuator_force_max=float(self.actuator_force_max),
             weight_u=float(self.weight_u), weight_du=float(self.weight_du),

@@ -260,8 +260,8 @@ class LoopRecord:
 
 def make_controller(case: Case, deadline: float | None = None) -> NmpcController:
     """The NMPC for ``case``: linearised nominal inner model, the case's runtime parameters."""
-    settings = FormulationSettings(model=case.controller_model)
-    return NmpcController(settings, case.runtime, solver="rti", deadline=deadline)
+    runtime = replace(case.runtime, model=case.controller_model)
+    return NmpcController(FormulationSettings(), runtime, solver="rti", deadline=deadline)
 
 
 def run_case(case: Case, deadline: float | None = None) -> LoopRecord:

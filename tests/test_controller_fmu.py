@@ -27,7 +27,7 @@ from fmpy.validation import validate_fmu
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from controller.formulation import FormulationSettings
+from controller.formulation import RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
 from cosim.build import build_controller_fmu
 from fmu_src import leg
@@ -146,7 +146,7 @@ def test_validate_and_model_description(controller_fmu):
 def test_fmu_equals_the_python_controller(controller_dir):
     """Same measurements -> the same actuator forces as NmpcController in Python (to 1e-9 N).
     No deadline on either side: a timing-dependent fallback would make them differ."""
-    model = FormulationSettings().model
+    model = RuntimeParameters().model
     reference = NmpcController()
     trajectory = simulate_closed_loop(reference, 0.55)   # into the 2nd (limited) hop
     fmu = Controller(controller_dir, solve_deadline=0.0).init()
@@ -191,7 +191,7 @@ def test_bad_parameter_is_refused_with_its_name(controller_dir):
 
 
 def test_state_round_trip_replays_identically(controller_dir):
-    model = FormulationSettings().model
+    model = RuntimeParameters().model
     trajectory = simulate_closed_loop(None, 0.3)
     measurements = [np.append(leg.fiber_state_to_force_state(trajectory.states[k], model),
                               trajectory.excitation[k]) for k in range(300)]

@@ -13,6 +13,7 @@ import subprocess
 import xml.etree.ElementTree as ET
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -334,12 +335,15 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
     p.free()
 
     c = Instance(native_nmpc).instantiate()
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        c.set(body_weight=-1.0)    # inner-model parameters are range-checked as in the library
+    assert any("body_weight = -1" in m and "allowed: (0, 100000] N" in m for m in c.errors())
     c.slave.setupExperiment(startTime=0.0)
-    c.set(body_weight=800.0)       # in range, but not the value the solver was generated for
+    c.set(horizon_steps=10)        # in range, but not the horizon the solver was generated for
     c.slave.enterInitializationMode()
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
         c.slave.exitInitializationMode()
-    assert any("body_weight = 800" in m and "allowed: 700" in m for m in c.errors())
+    assert any("horizon_steps = 10" in m and "allowed: 15" in m for m in c.errors())
     c.free()
 
 
@@ -388,23 +392,46 @@ def test_native_nmpc_matches_the_python_controller(native_plant, native_nmpc):
     assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
 
-@pytest.mark.slow
-def test_nmpc_generated_for_other_inner_model_parameters(tmp_path, native_plant):
-    """nmpc_fmu.spec(parameters): start values and built constants change together."""
-    from controller.formulation import FormulationSettings
+def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, native_nmpc):
+    """The inner model's constants are NLP parameters of the one generated solver: a body weight
+    or F0 other than the build's defaults is accepted and the all-native loop reproduces the
+    library's closed loop for them (the solver was generated for none of these values)."""
+    from controller.formulation import RuntimeParameters
     from controller.nmpc import NmpcController, simulate_closed_loop
-    from cosim.native import nmpc_fmu
-    from cosim.native.build import build_native_fmu
 
-    heavy = build_native_fmu(nmpc_fmu.spec({"body_weight": 800.0}), tmp_path)
-    assert float(_model_variables(heavy)["body_weight"]["start"]) == 800.0
-    with CoSimulation(native_plant, heavy, parameters={"body_weight": 800.0, **NO_DEADLINE}) as sim:
-        loop = sim.run(0.3).columns
     d = HoppingParameters()
-    model = HoppingParameters(body_weight=800.0, muscle=d.muscle)
-    reference = simulate_closed_loop(NmpcController(FormulationSettings(model=model),
-                                                    deadline=None, warm_up=False), 0.3)
-    assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
+    cases = ({"body_weight": 800.0},
+             {"max_isometric_force": 5200.0, "tendon_slack_length": 0.31, "damping": 0.15})
+    for values in cases:
+        with CoSimulation(native_plant, native_nmpc, parameters={**values, **NO_DEADLINE}) as sim:
+            loop = sim.run(0.5).columns
+        muscle = d.muscle.with_(**{k: v for k, v in values.items()
+                                   if k in ("max_isometric_force", "tendon_slack_length")})
+        contraction = replace(d.contraction, damping=values.get("damping", d.contraction.damping))
+        model = HoppingParameters(muscle=muscle, contraction=contraction,
+                                  body_weight=values.get("body_weight", d.body_weight))
+        controller = NmpcController(runtime=RuntimeParameters(model=model), deadline=None,
+                                    warm_up=False)
+        reference = simulate_closed_loop(controller, 0.5)
+        controller.close()
+        assert reference.actuator_force.max() > 100.0, values   # the actuator works
+        assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
+        assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
+
+
+def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant, native_nmpc,
+                                                                 python_plant, python_nmpc):
+    """body_weight = 800 N on plant and controller (the native NMPC was generated for 700 N):
+    the native pair and the pythonfmu pair give the same closed loop."""
+    values = {"body_weight": 800.0, **NO_DEADLINE}
+    with CoSimulation(native_plant, native_nmpc, parameters=values) as sim:
+        native = sim.run(0.5).columns
+    with CoSimulation(python_plant, python_nmpc, parameters=values) as sim:
+        twin = sim.run(0.5).columns
+    default = _closed_loop(native_plant, native_nmpc, 0.5)
+    assert np.max(np.abs(native["actuator_force"] - default["actuator_force"])) > 10.0
+    assert abs(native["tendon_force"].max() / twin["tendon_force"].max() - 1) < 0.005
+    assert np.max(np.abs(native["actuator_force"] - twin["actuator_force"])) < 1e-3
 
 
 def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc):

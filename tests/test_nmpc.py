@@ -12,6 +12,7 @@ import math
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from functools import cache, lru_cache
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
 from controller.solvers import IpoptBackend, make_backend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
 
 THRESHOLD = 1500.0
 U_MAX = 1000.0
@@ -72,7 +74,7 @@ def test_prediction_matches_fine_integration():
     """RK4 with one step per 1 ms interval predicts 15 ms of the force-state model within 1 N of
     50 RK4 steps per ms, from states along the unassisted hop (stable and accurate)."""
     formulation = Formulation()
-    model = formulation.settings.model
+    model = RuntimeParameters().model
     x, u, e = ca.SX.sym("x", 4), ca.SX.sym("u"), ca.SX.sym("e")
     rhs = ca.Function("rhs", [x, u, e], [ca.vertcat(*leg.force_state_derivative(x, u, e, model))])
     h = 1e-3 / 50
@@ -93,7 +95,8 @@ def test_prediction_matches_fine_integration():
         for j in range(15):
             actuator = 500.0 * (j % 2)   # exercise the actuator input too
             e_j = trajectory.excitation[k]
-            z = np.asarray(formulation.step_function(z, actuator / 1000.0, e_j)).ravel()
+            z = np.asarray(formulation.step_function(z, actuator / 1000.0, e_j,
+                                                              formulation.model_vector(model))).ravel()
             reference = np.asarray(fine(reference, actuator, e_j)).ravel()
             worst = max(worst, abs(formulation.unscale_state(z)[0] - reference[0]))
     assert worst < 1.0, f"15-step prediction error {worst:.3f} N"
@@ -207,7 +210,7 @@ def test_backends_agree_at_convergence_on_100_states():
     the same plan: max |du| < 1 N over 100 states sampled from an assisted loop."""
     trajectory, _ = closed_loop("rti", "excitation", 1.2)
     formulation = Formulation()
-    model = formulation.settings.model
+    model = RuntimeParameters().model
     ipopt = IpoptBackend(formulation, tolerance=1e-10)
     sqp = make_backend("rti", formulation, max_iterations=50, tolerance=1e-9)
     runtime = RuntimeParameters()
@@ -246,14 +249,14 @@ def test_backends_agree_at_convergence_on_100_states():
 
 @lru_cache(maxsize=1)
 def _standing_measurement() -> tuple[float, ...]:
-    model = FormulationSettings().model
+    model = RuntimeParameters().model
     return tuple(np.append(leg.fiber_state_to_force_state(leg.standing_state(model), model), 0.0))
 
 
 def _loaded_measurements(n: int) -> list[np.ndarray]:
     """Measurements of the assisted loop near its force peak (the plan is non-zero there)."""
     trajectory, _ = closed_loop("rti", "excitation", 1.2)
-    model = FormulationSettings().model
+    model = RuntimeParameters().model
     k0 = int(np.argmax(trajectory.actuator_force)) - 5
     return [np.append(leg.fiber_state_to_force_state(trajectory.states[k], model),
                       trajectory.excitation[k]) for k in range(k0, k0 + n)]
@@ -406,7 +409,7 @@ def test_near_zero_tendon_force_is_guarded(tendon_force):
 
 def _delayed_loop(controller: NmpcController, duration: float) -> np.ndarray:
     """The library plant with each command applied one sample late, as in a Jacobi master."""
-    params = controller.settings.model
+    params = controller.model
     excitation = PulseTrain()
     measurement = np.zeros(5)
     sent = [0.0]
@@ -440,3 +443,96 @@ def test_input_delay_compensation_holds_the_threshold_with_a_delayed_actuator():
 def test_input_delay_steps_is_checked(delay):
     with pytest.raises(ValueError, match="input_delay_steps"):
         NmpcController(input_delay_steps=delay, warm_up=False)
+
+
+# ------------------------------------------------------------------------------------------------
+# Inner-model constants are NLP parameters (one compiled solver for every value)
+# ------------------------------------------------------------------------------------------------
+
+#: Closed loops recorded before the model constants became NLP parameters (commit 667d2b5, when
+#: each model had its own compiled solver): simulate_closed_loop(NmpcController(deadline=None),
+#: 1 s) for the default model ("warm_*") and for body_weight = 800 N ("w800_*").
+RECORDED = ROOT / "tests" / "data" / "nmpc_closed_loop_recorded.npz"
+
+
+def _relative_error(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.max(np.abs(np.asarray(a) - b)) / np.max(np.abs(b)))
+
+
+def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch):
+    """Body weight and F0 are NLP parameters: controllers for other values load the solver file
+    of the first without compiling again, and the closed loops reproduce the ones recorded with
+    per-model solvers (to 1e-9 relative)."""
+    from controller import solvers
+
+    monkeypatch.setenv("TENDON_FORCE_NMPC_CACHE", str(tmp_path))
+    compiles = []
+    real_run = solvers.subprocess.run
+
+    def counting_run(cmd, *args, **kwargs):
+        compiles.append(cmd)
+        return real_run(cmd, *args, **kwargs)
+
+    monkeypatch.setattr(solvers.subprocess, "run", counting_run)
+    recorded = np.load(RECORDED)
+    d = HoppingParameters()
+    models = {"nominal": d, "w800": HoppingParameters(body_weight=800.0),
+              "f0": HoppingParameters(muscle=d.muscle.with_(max_isometric_force=5000.0))}
+    paths, loops = {}, {}
+    for name, model in models.items():
+        controller = NmpcController(runtime=RuntimeParameters(model=model), deadline=None)
+        try:
+            paths[name] = controller.backend.path
+            loops[name] = simulate_closed_loop(controller, 1.0)
+        finally:
+            controller.close()
+    assert len(compiles) == 1 and len(set(paths.values())) == 1
+    assert [p.name for p in tmp_path.glob("*.so")] == [paths["nominal"].name]
+    for name in ("nominal", "w800"):
+        prefix = "warm" if name == "nominal" else name
+        np.testing.assert_array_equal(loops[name].time, recorded["warm_time"])
+        assert _relative_error(loops[name].actuator_force, recorded[f"{prefix}_actuator_force"]) < 1e-9
+        assert _relative_error(loops[name].tendon_force, recorded[f"{prefix}_tendon_force"]) < 1e-9
+    # the constants do act: another F0 or body weight gives another closed loop
+    for name in ("w800", "f0"):
+        assert np.max(np.abs(loops[name].actuator_force - loops["nominal"].actuator_force)) > 10.0
+
+
+def test_set_runtime_changes_the_model_without_rebuild():
+    controller = _shared_controller()
+    backend, path = controller.backend, controller.backend.path
+    default = controller.runtime
+    heavy = HoppingParameters(body_weight=850.0)
+    try:
+        measurement = np.append(leg.fiber_state_to_force_state(leg.standing_state(heavy), heavy),
+                                0.0)
+        controller.update_runtime(model=heavy)
+        controller.reset()
+        assert controller.backend is backend and controller.backend.path == path
+        assert controller.model == heavy
+        fresh = NmpcController(runtime=RuntimeParameters(model=heavy), deadline=None,
+                               warm_up=False)
+        assert fresh.backend.path == path
+        for _ in range(5):
+            result, expected = controller.step(measurement), fresh.step(measurement)
+            assert result == replace(expected, solve_time=result.solve_time)
+        fresh.close()
+        assert result.status == StepStatus.OK
+        # standing in the heavy model's equilibrium: F_T stays at W = 850 N
+        assert result.predicted_peak_tendon_force == pytest.approx(850.0, abs=1.0)
+    finally:
+        controller.set_runtime(default)
+        controller.reset()
+
+
+@pytest.mark.parametrize(("model", "message"), [
+    (lambda d: HoppingParameters(body_weight=-5.0), "body_weight = -5.0"),
+    (lambda d: d.muscle.with_(max_isometric_force=0.0), "max_isometric_force = 0.0"),
+    (lambda d: HoppingParameters(contraction_model="regression"), "contraction_model = 'regression'"),
+    (lambda d: HoppingParameters(contraction=replace(d.contraction, tendon_sharpness=20.0)),
+     "tendon_sharpness = 20.0"),
+    (lambda d: "heavy", "model = 'heavy'"),
+])
+def test_runtime_model_is_validated_by_name(model, message):
+    with pytest.raises(ValueError, match=message):
+        RuntimeParameters(model=model(HoppingParameters()))

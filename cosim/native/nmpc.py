@@ -5,17 +5,19 @@ The NLP is :class:`controller.formulation.Formulation` and the solver the ``rti`
 ``controller.solvers._sqp_options`` (one full SQP step per sample by default). Generated:
 
 - ``nmpc_solver`` (the nlpsol: x0 p lbx ubx lbg ubg lam_x0 lam_g0 -> x f g lam_x lam_g lam_p);
-- ``nmpc_rollout`` (the formulation's model rollout, for the cold-start initial guess);
+- ``nmpc_rollout`` (the formulation's model rollout, for the cold-start initial guess; its last
+  input is the model-constant part of p);
 - ``tendon_force_nmpc_constants.h``: the layout (index maps of w and g, the shift maps of the
   warm start), the scaling, the bounds pattern and the parameter-vector layout, all read from the
   Formulation object, so the C warm start and safety logic (``c/tendon_force_nmpc_model.c``)
   follow :class:`controller.nmpc.NmpcController` index for index.
 
-The NLP's structure and inner model are fixed when it is generated (as for the pythonfmu
-controller, which compiles a solver per structure at run time - a native FMU cannot): horizon,
-sample time, activation prediction, SQP iterations and the inner model's muscle, activation and
-body parameters are constants of the build. The threshold, actuator limit, weights and
-penalties are NLP parameters and bounds, free at run time.
+The NLP's structure is fixed when it is generated (as for the pythonfmu controller, which
+compiles a solver per structure at run time - a native FMU cannot): horizon, sample time,
+activation prediction and SQP iterations are constants of the build. The threshold, actuator
+limit, weights, penalties and the inner model's constants (body weight, gravity, muscle,
+damping, activation time constants: ``controller.formulation.MODEL_PARAMETER_NAMES``) are NLP
+parameters and bounds, free at run time.
 """
 
 from __future__ import annotations
@@ -28,7 +30,13 @@ import casadi as ca
 import numpy as np
 
 from controller import solvers
-from controller.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES, Formulation, FormulationSettings
+from controller.formulation import (
+    MEASUREMENT_NAMES,
+    MODEL_SLICE,
+    PARAMETER_NAMES,
+    Formulation,
+    FormulationSettings,
+)
 
 SOLVER_NAME = "nmpc_solver"
 ROLLOUT_NAME = "nmpc_rollout"
@@ -82,8 +90,9 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
         f"#define NMPC_N_MEASUREMENT {len(MEASUREMENT_NAMES)}",
         f"#define NMPC_SZ_ARG {max(solver.sz_arg(), 1)}",
         f"#define NMPC_SZ_RES {max(solver.sz_res(), 1)}",
-        f"#define NMPC_SZ_IW {max(solver.sz_iw(), 1)}",
-        f"#define NMPC_SZ_W {max(solver.sz_w(), 1)}",
+        # the scratch serves the solver and the cold start's rollout
+        f"#define NMPC_SZ_IW {max(solver.sz_iw(), formulation._rollout.sz_iw(), 1)}",
+        f"#define NMPC_SZ_W {max(solver.sz_w(), formulation._rollout.sz_w(), 1)}",
         f"#define NMPC_ACTUATOR_FORCE_SCALE {_c_double(s.actuator_force_scale)}",
         f"#define NMPC_VARIABLE_FORCE_SCALE {_c_double(s.variable_force_scale)}",
         f"#define NMPC_MIN_TENDON_FORCE {_c_double(s.min_tendon_force)}",
@@ -92,6 +101,8 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
         f"#define NMPC_P_FORCE_THRESHOLD {PARAMETER_NAMES.index('force_threshold')}",
         f"#define NMPC_P_PREVIOUS_FORCE {PARAMETER_NAMES.index('previous_actuator_force')}",
         f"#define NMPC_P_EXCITATION {PARAMETER_NAMES.index('excitation')}",
+        f"#define NMPC_P_MODEL {MODEL_SLICE.start}",
+        f"#define NMPC_N_P_MODEL {MODEL_SLICE.stop - MODEL_SLICE.start}",
         "",
         "/* index maps of the decision vector w and the constraints g (Formulation.layout) */",
         _c_array("NMPC_STATE_INDEX", "int", lay.state.ravel()),

@@ -160,7 +160,7 @@ static void fallback(ModelContext *ctx, int status, double solve_time, double me
  * their least feasible value, zero multipliers. */
 static void cold_start(NmpcData *d, NmpcScratch *s) {
     double z0[NMPC_N_STATE], u[NMPC_N], zs[NMPC_N_STATE * NMPC_N];
-    const casadi_real *arg[3] = {z0, u, &d->p[NMPC_P_EXCITATION]};
+    const casadi_real *arg[4] = {z0, u, &d->p[NMPC_P_EXCITATION], &d->p[NMPC_P_MODEL]};
     casadi_real *res[1] = {zs};
     int finite = 1;
     for (int i = 0; i < NMPC_N_STATE; ++i) z0[i] = (d->p[i] - NMPC_STATE_OFFSET[i]) / NMPC_STATE_SCALE[i];
