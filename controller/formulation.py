@@ -280,8 +280,10 @@ class Formulation:
         return (x - ca.DM(self._state_offset)) / ca.DM(self._state_scale)
 
     def scale_state(self, x: np.ndarray) -> np.ndarray:
-        """Physical z [N, m, m/s, 1, N] -> scaled z."""
-        return (np.asarray(x, float) - self._state_offset) / self._state_scale
+        """Physical z [N, m, m/s, 1, N] -> scaled z (a huge finite measurement overflows to inf,
+        which the solver then reports as a failure: no warning on the real-time path)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return (np.asarray(x, float) - self._state_offset) / self._state_scale
 
     def unscale_state(self, z: np.ndarray) -> np.ndarray:
         """Scaled z -> physical z [N, m, m/s, 1, N] (works on (..., 5) arrays)."""
