@@ -112,6 +112,17 @@ class NativeSources:
         return [n for n in self.files if n.endswith(".c")]
 
 
+def generate_c(name: str, functions: list[ca.Function], directory: Path) -> tuple[str, str]:
+    """CasADi C code (with header, double, long long int) of ``functions`` into ``directory``;
+    returns the file names ``(name.c, name.h)``."""
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
+                                               "casadi_int": "long long int"})
+    for function in functions:
+        generator.add(function)
+    generator.generate(str(directory) + os.sep)
+    return f"{name}.c", f"{name}.h"
+
+
 def compile_library(source_dir: Path, c_files: list[str], output: Path) -> None:
     """``gcc -O2 -fPIC -shared`` the C files of ``source_dir`` into ``output`` (no libpython)."""
     cmd = [CC, *CFLAGS, f"-I{source_dir}", f"-I{fmi_headers_dir()}",

@@ -22,7 +22,6 @@ parameters and bounds, free at run time.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -147,21 +146,14 @@ def generate(directory: Path, settings: FormulationSettings | None = None,
     options = options or SolverOptions()
     formulation = Formulation(settings)
     solver = make_solver(formulation, options)
-    generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
-                                               "casadi_int": "long long int"})
-    generator.add(solver)
+    from cosim.native.build import generate_c
+
     rollout = formulation._rollout   # the cold start's model rollout (Formulation.initial_guess)
     if rollout.name() != ROLLOUT_NAME:
         raise RuntimeError(f"the formulation's rollout is named {rollout.name()!r}, expected "
                            f"{ROLLOUT_NAME!r} (update cosim/native/nmpc.py)")
-    generator.add(rollout)
-    cwd = os.getcwd()
-    try:
-        os.chdir(directory)
-        generator.generate()
-    finally:
-        os.chdir(cwd)
+    source, header = generate_c(name, [solver, rollout], Path(directory))
     constants = "tendon_force_nmpc_constants.h"
     (Path(directory) / constants).write_text(constants_header(formulation, options, solver),
                                              encoding="utf-8")
-    return GeneratedNmpc(f"{name}.c", f"{name}.h", constants), formulation
+    return GeneratedNmpc(source, header, constants), formulation

@@ -137,20 +137,13 @@ class GeneratedPlant:
 
 def generate(directory, name: str = "mtu_leg_plant_casadi") -> GeneratedPlant:
     """Write ``name.c`` and ``name.h`` (every plant Function) into ``directory``."""
-    import os
+    from pathlib import Path
+
+    from cosim.native.build import generate_c
 
     models = supported_models()
-    generator = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
-                                               "casadi_int": "long long int"})
-    for model in models:
-        generator.add(rk4_function(model))
-    generator.add(tendon_force_function())
-    generator.add(standing_function())
-    cwd = os.getcwd()
-    try:
-        os.chdir(directory)
-        generator.generate()
-    finally:
-        os.chdir(cwd)
-    return GeneratedPlant(f"{name}.c", f"{name}.h", models)
+    functions = [*(rk4_function(model) for model in models), tendon_force_function(),
+                 standing_function()]
+    source, header = generate_c(name, functions, Path(directory))
+    return GeneratedPlant(source, header, models)
 
