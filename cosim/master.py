@@ -114,9 +114,6 @@ class FmuComponent:
                 raise MasterError(f"{self.name}: setting {name} = {value!r} failed "
                                   f"({_status(exc)}){self.last_error()}") from None
 
-    def get_real(self, vrs: list[int]) -> list[float]:
-        return self.fmu.getReal(vrs)
-
     def last_error(self) -> str:
         for record in reversed(self._log):
             if record.instance == self.instance_name and record.status in ("error", "fatal", "warning",
@@ -326,8 +323,6 @@ class CoSimulation:
         self.plant_output_vrs = self.plant.value_references(plant_outputs)
         self.other_outputs = [(self.plant, n) for n in self._outputs_of(self.plant, _DISCRETE)]
         if self.controller is None:
-            self.to_controller: list[tuple[int, int]] = []
-            self.to_plant: list[tuple[int, int]] = []
             self.controller_output_names: list[str] = []
             self.controller_output_vrs: list[int] = []
             return
