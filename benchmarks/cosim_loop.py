@@ -16,7 +16,7 @@ in the same run:
 - getReal / setReal of the exchanged variables timed alone on the live FMUs (preallocated ctypes
   buffers, as the master's loop).
 
-If :mod:`cosim.native` builds, the all-native loop (C FMUs) is measured the same way. The NMPC's
+If :mod:`cosim.export.native` builds, the all-native loop (C FMUs) is measured the same way. The NMPC's
 deadline fallback is disabled (``solve_deadline = 0``), as in section ``nmpc``. A short warm-up
 co-simulation of the same FMUs runs (and is discarded) before each measured one.
 """
@@ -66,7 +66,7 @@ class {class_name}(Fmi2Slave):
 
 def build_null_fmus(dest: Path) -> tuple[Path, Path]:
     """Two trivial PythonFMU FMUs with the plant's and the controller's variables."""
-    from cosim.build import build_fmu
+    from cosim.export.pythonfmu import build_fmu
 
     paths = []
     for class_name, what, inputs, outputs in (
@@ -175,7 +175,7 @@ def _exchange_calls(sim) -> dict:
 def measure_loop(plant: Path, controller: Path, parameters: dict, duration: float,
                  warm_up_duration: float, exchange_repetitions: int) -> dict:
     """One timed co-simulation (after a discarded warm-up one) with the wrappers above."""
-    from cosim.master import CoSimulation
+    from cosim.master.cosimulation import CoSimulation
 
     with CoSimulation(plant, controller, dict(parameters), step=STEP) as sim:
         sim.run(warm_up_duration)
@@ -227,7 +227,7 @@ def _loop_figures(prefix: str, title: str, r: dict, warm_up: int,
 def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
         native: bool = True) -> dict:
     """The PythonFMU loop, the trivial-FMU baseline and (if it builds) the all-native loop."""
-    from cosim.build import build_all
+    from cosim.export.pythonfmu import build_all
 
     figures: list[Figure] = []
     scalars: list[Scalar] = []
@@ -244,7 +244,7 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
                            "cosim.trivial")]
         if native:
             try:
-                from cosim.native import build_native_fmus
+                from cosim.export.native import build_native_fmus
 
                 native_plant, native_controller = build_native_fmus(dest / "native")[:2]
                 configurations.append(("native", "native C plant + NMPC", native_plant,

@@ -20,7 +20,7 @@ from dataclasses import replace
 
 from pythonfmu import DefaultExperiment, Integer, String
 
-from fmu_src.fmi_support import SafeSlave, shadowed_package_differences
+from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller

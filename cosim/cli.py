@@ -20,11 +20,11 @@ EXIT_FAILURE = 1
 
 #: subcommand -> (module whose ``main(argv)`` runs it, help text)
 DELEGATED = {
-    "validate": ("cosim.validation", "the model validation study (paper Section III.A)"),
-    "export-ssp": ("cosim.ssp", "write the SSP 1.0 package and OspSystemStructure.xml"),
-    "robustness": ("cosim.robustness", "robustness study: model mismatch, scenario range, sensor "
+    "validate": ("cosim.studies.validation", "the model validation study (paper Section III.A)"),
+    "export-ssp": ("cosim.export.ssp", "write the SSP 1.0 package and OspSystemStructure.xml"),
+    "robustness": ("cosim.studies.robustness", "robustness study: model mismatch, scenario range, sensor "
                                        "and actuator faults"),
-    "sweep": ("cosim.sweep", "parameter sweeps of the closed loop on Dask"),
+    "sweep": ("cosim.studies.sweep.runner", "parameter sweeps of the closed loop on Dask"),
 }
 
 
@@ -152,11 +152,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _build(args) -> int:
-    from cosim.build import build_all
+    from cosim.export.pythonfmu import build_all
 
     paths = build_all(args.out, force=args.force)
     if args.native:
-        from cosim.build import build_native
+        from cosim.export.pythonfmu import build_native
 
         paths += build_native(args.out, force=args.force)
     for path in paths:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.master import RunResult
+from cosim.master.cosimulation import RunResult
 
 
 def _finite_stats_us(seconds: np.ndarray) -> dict[str, float]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from cosim import results
 from cosim.cli import CONTROLLER_FMU, PLANT_FMU, UserError
-from cosim.master import CoSimulation, MasterError, RunResult
+from cosim.master.cosimulation import CoSimulation, MasterError, RunResult
 
 #: CLI option -> FMU variable name; each is set on whichever FMU has it.
 PLANT_OPTIONS = {"hop_frequency": "hop_frequency", "duty_cycle": "duty_cycle",
@@ -45,7 +45,7 @@ def resolve_fmus(args) -> tuple[Path, Path | None]:
     controller = Path(controller_text) if (use_controller and controller_text) else None
     need_build = plant is None or (use_controller and controller is None)
     if need_build:
-        from cosim.build import build_all
+        from cosim.export.pythonfmu import build_all
 
         try:
             build_all(args.fmu_dir, force=False)

@@ -18,7 +18,7 @@ from dataclasses import fields
 
 from pythonfmu import Boolean, DefaultExperiment, String
 
-from fmu_src.fmi_support import SafeSlave, require_finite, shadowed_package_differences
+from fmu_src.fmi.slave import SafeSlave, require_finite, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import casadi as ca

@@ -5,7 +5,7 @@ The library's model functions (:mod:`fmu_src.leg`, :mod:`fmu_src.geometry`,
 objects, so they accept stand-ins whose attributes are CasADi symbols. The validating dataclasses
 cannot hold symbols (their checks call ``float()``), hence :func:`symbolic_parameters`. Generated
 code then takes the constants of :data:`MODEL_PARAMETERS` as inputs: one compiled function serves
-every value (the native plant FMU, ``cosim.native.plant``, and the NMPC's NLP,
+every value (the native plant FMU, ``cosim.export.native.plant``, and the NMPC's NLP,
 ``controller.formulation``).
 
 The other constants stay numbers, the library defaults' (or those of ``defaults``): the tendon

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cosim import exit_guard
+from cosim.master import exit_guard
 
 
 @pytest.fixture(scope="session", autouse=True)

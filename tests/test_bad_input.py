@@ -270,7 +270,7 @@ def _sequence_probes(host: _Host, fixed_parameter: str, value: float) -> list[di
 
 def child(group: str, fmu_path: str) -> None:
     """Entry point of the subprocess: run ``group`` on the FMU, print the JSON results."""
-    from cosim import exit_guard
+    from cosim.master import exit_guard
 
     exit_guard.install()
     host = _Host(fmu_path)
@@ -325,7 +325,7 @@ _CONTROLLER_MODEL_PARAMETERS = (
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, Path]:
-    from cosim.build import build_all
+    from cosim.export.pythonfmu import build_all
 
     folder = tmp_path_factory.mktemp("fmus")
     paths = build_all(folder)

@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 
 from controller.formulation import RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
-from cosim.build import build_controller_fmu
+from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import leg
 
 INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")

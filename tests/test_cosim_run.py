@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.build import build_all
+from cosim.export.pythonfmu import build_all
 from tests.fmu_factory import PROPORTIONAL_CONTROLLER, build_fmu
 
 THRESHOLD = 1500.0

@@ -1,4 +1,4 @@
-"""fmu_src.fmi_support on small in-process slaves (no FMU build): XML, guards, state."""
+"""fmu_src.fmi.slave on small in-process slaves (no FMU build): XML, guards, state."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pythonfmu import Integer, String
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src.checks import require_in_range
-from fmu_src.fmi_support import UNITS, FmiCallbackError, SafeSlave
+from fmu_src.fmi.slave import UNITS, FmiCallbackError, SafeSlave
 
 
 class Counter(SafeSlave):

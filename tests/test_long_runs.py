@@ -61,7 +61,7 @@ def last_json(stdout: str) -> dict:
 
 @pytest.fixture(scope="module")
 def fmu_dir(tmp_path_factory) -> Path:
-    from cosim.build import build_all
+    from cosim.export.pythonfmu import build_all
 
     folder = tmp_path_factory.mktemp("fmus")
     build_all(folder)
@@ -75,7 +75,7 @@ def fmu_dir(tmp_path_factory) -> Path:
 LONG_RUN = """
 import json, sys
 from pathlib import Path
-from cosim.master import CoSimulation
+from cosim.master.cosimulation import CoSimulation
 from tests.test_long_runs import rss_kb
 folder, duration = Path(sys.argv[1]), float(sys.argv[2])
 samples = []
@@ -151,7 +151,7 @@ def cycle_child(fmu_path: str, cycles: int) -> None:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from cosim import exit_guard
+    from cosim.master import exit_guard
     from fmu_src import leg
     from fmu_src.leg import HoppingParameters
 
@@ -213,7 +213,7 @@ def test_instantiate_free_cycles(fmu_dir, fmu_name):
 CSV_RUN = """
 import sys
 from pathlib import Path
-from cosim.master import CoSimulation
+from cosim.master.cosimulation import CoSimulation
 folder = Path(sys.argv[1])
 parameters = {"solve_deadline": 0.0}       # no deadline: results independent of machine load
 with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu", parameters) as loop:
@@ -249,8 +249,8 @@ def test_repeated_runs_give_identical_csvs(fmu_dir, tmp_path):
 VALGRIND_RUN = """
 import atexit, sys
 from pathlib import Path
-from cosim import exit_guard
-from cosim.master import CoSimulation
+from cosim.master import exit_guard
+from cosim.master.cosimulation import CoSimulation
 if sys.argv[2] == "without-guard":
     atexit.unregister(exit_guard.reset_pythonfmu_states)
 folder = Path(sys.argv[1])

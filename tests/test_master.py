@@ -12,7 +12,7 @@ import csv
 import numpy as np
 import pytest
 
-from cosim.master import CoSimulation, MasterError
+from cosim.master.cosimulation import CoSimulation, MasterError
 from tests.fmu_factory import FIRST_ORDER_PLANT, PROPORTIONAL_CONTROLLER, build_fmu
 
 GAIN, SETPOINT, LIMIT = 1.0, 500.0, 200.0

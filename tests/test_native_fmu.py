@@ -1,6 +1,6 @@
 """The native (Python-free) FMUs MtuLegPlantNative.fmu and TendonForceNmpcNative.fmu.
 
-Built once per session (``cosim.native.build_native_fmus``; finished FMUs are cached by input
+Built once per session (``cosim.export.native.build_native_fmus``; finished FMUs are cached by input
 digest outside the repository, so a rebuild only happens when a source changed). The pythonfmu
 twins are built too, for the comparisons and the mixed pairs.
 """
@@ -29,10 +29,10 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.build import build_controller_fmu, build_plant_fmu
-from cosim.master import CoSimulation
-from cosim.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
-from cosim.native.build import read_build_info
+from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
+from cosim.export.native.build import read_build_info
+from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
+from cosim.master.cosimulation import CoSimulation
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -192,7 +192,7 @@ def test_ldd_shows_no_libpython(native_plant, native_nmpc):
 
 def test_runs_in_a_c_host_without_python(native_plant, native_nmpc):
     """c/c_host_loop.c: dlopen both binaries from a plain C program and close the loop."""
-    from cosim.native.measure import c_host_loop
+    from cosim.export.native.measure import c_host_loop
 
     result = c_host_loop(native_plant, native_nmpc, 0.3)
     loop = _closed_loop(native_plant, native_nmpc, 0.3)

@@ -1,6 +1,6 @@
 """The unchanged FMUs in other masters (libcosim, fmpy.ssp, ecos) and the SSP / OSP export.
 
-Each master runs in a child process (``python -m cosim.other_masters``), so a crash, also one
+Each master runs in a child process (``python -m cosim.export.other_masters``), so a crash, also one
 at interpreter exit, shows as a non-zero exit code. They all step in Jacobi order; our own
 master in Jacobi order is the like-for-like reference, Gauss-Seidel the one users run.
 
@@ -23,10 +23,10 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from cosim import other_masters, ssp
-from cosim.build import build_all
 from cosim.cli import CONTROLLER_FMU, PLANT_FMU
-from cosim.master import CoSimulation
+from cosim.export import other_masters, ssp
+from cosim.export.pythonfmu import build_all
+from cosim.master.cosimulation import CoSimulation
 
 DURATION = 2.0
 STEP = 1e-3

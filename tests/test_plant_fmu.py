@@ -34,7 +34,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.build import build_plant_fmu, is_up_to_date, read_fmu_build_info
+from cosim.export.pythonfmu import build_plant_fmu, is_up_to_date, read_fmu_build_info
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
@@ -359,7 +359,7 @@ def _library_parameters(model: str) -> HoppingParameters:
 
 RUNNER = textwrap.dedent("""
     import hashlib, sys
-    from cosim import exit_guard
+    from cosim.master import exit_guard
     exit_guard.install()
     import fmpy
     from fmpy.fmi1 import FMICallException

@@ -1,4 +1,4 @@
-"""Robustness of the control goal (cosim.robustness): model mismatch, scenario range, sensor and
+"""Robustness of the control goal (cosim.studies.robustness): model mismatch, scenario range, sensor and
 actuator faults. Every closed loop asserts the safety bound: the actuator command is finite and
 within [0, u_max] at every sample."""
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from controller.formulation import RuntimeParameters
-from cosim import robustness
-from cosim.robustness import (
+from cosim.studies import robustness
+from cosim.studies.robustness import (
     GOAL_TOLERANCE,
     Actuator,
     ActuatorFaults,
@@ -272,7 +272,7 @@ def test_scenario_range(frequency, duty, weight, threshold):
 
 @pytest.fixture(scope="module")
 def fmu_dir(tmp_path_factory) -> Path:
-    from cosim.build import build_all
+    from cosim.export.pythonfmu import build_all
 
     folder = tmp_path_factory.mktemp("fmus")
     build_all(folder)
@@ -298,7 +298,7 @@ def test_controller_keeps_its_nominal_model_in_the_fmu_path(fmu_dir):
     plant_values, controller_values = robustness.fmu_start_values(case)
     assert plant_values["max_isometric_force"] == pytest.approx(1.1 * 5790.0, rel=1e-3)
     assert controller_values["max_isometric_force"] == NOMINAL.muscle.max_isometric_force
-    from cosim.master import CoSimulation
+    from cosim.master.cosimulation import CoSimulation
 
     with robustness.faulty_cosimulation(case, fmu_dir / "MtuLegPlant.fmu",
                                         fmu_dir / "TendonForceNmpc.fmu") as cosim:

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.build import build_all
-from cosim.master import CoSimulation
-from cosim.sweep import (
+from cosim.export.pythonfmu import build_all
+from cosim.master.cosimulation import CoSimulation
+from cosim.studies.sweep.runner import (
     TABLE_FILE,
     Parameter,
     Table,
@@ -28,7 +28,7 @@ from cosim.sweep import (
     parse_grid,
     with_sweep_defaults,
 )
-from cosim.sweep_worker import (
+from cosim.studies.sweep.worker import (
     FIGURE_COLUMNS,
     TIMING_COLUMNS,
     actuator_work,
@@ -61,7 +61,7 @@ def read_table(out: Path) -> list[dict[str, str]]:
 
 
 def single_run_figures(fmus, parameters: dict[str, object], duration: float) -> dict[str, object]:
-    """The point through cosim.master on fresh instances, as ``python -m cosim run`` does it."""
+    """The point through cosim.master.cosimulation on fresh instances, as ``python -m cosim run`` does it."""
     plant, controller = fmus
     with CoSimulation(plant, None, parameters, ignore_missing=True) as alone:
         onset, period = hop_timing(alone)
@@ -337,7 +337,7 @@ def test_a_sweep_through_a_dask_scheduler_and_worker_on_loopback(fmus, tmp_path,
         from distributed import Client
 
         with Client(address, timeout=30) as client:
-            guarded = client.run(lambda: __import__("cosim.exit_guard", fromlist=["x"])._installed)
+            guarded = client.run(lambda: __import__("cosim.master.exit_guard", fromlist=["x"])._installed)
         assert list(guarded.values()) == [True]
     finally:
         for process in reversed(started):
@@ -347,9 +347,9 @@ def test_a_sweep_through_a_dask_scheduler_and_worker_on_loopback(fmus, tmp_path,
 
 
 def test_an_unreachable_scheduler_is_one_line(fmus, tmp_path, capsys, monkeypatch):
-    import cosim.sweep
+    import cosim.studies.sweep.runner
 
-    monkeypatch.setattr(cosim.sweep, "CONNECT_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(cosim.studies.sweep.runner, "CONNECT_TIMEOUT_S", 2.0)
     code = main(["--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--grid", "threshold=1400",
                  "--out", str(tmp_path), *fmu_args(fmus)])
     err = capsys.readouterr().err

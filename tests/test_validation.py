@@ -11,10 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from cosim.validation import tasks as vtasks
-from cosim.validation.errors import ValidationInputError
-from cosim.validation.metrics import compare
-from cosim.validation.storage import StorageFormatError, parse_storage, read_storage
+from cosim.studies.validation import tasks as vtasks
+from cosim.studies.validation.errors import ValidationInputError
+from cosim.studies.validation.metrics import compare
+from cosim.studies.validation.storage import StorageFormatError, parse_storage, read_storage
 
 DATA = vtasks.default_data_dir()
 needs_data = pytest.mark.skipif(not (DATA / "gait2392.osim").is_file(),
@@ -177,7 +177,7 @@ def test_bad_data_dir_and_names_raise_one_line_errors(tmp_path):
 # --------------------------------------------------------------------------------------------
 
 def _forces(task, muscle: str, models, params=None):
-    from cosim.validation.study import muscle_parameters, simulate
+    from cosim.studies.validation.study import muscle_parameters, simulate
     from fmu_src.contraction import ContractionParameters
 
     params = params or ContractionParameters()
@@ -223,7 +223,7 @@ def test_undamped_diverges_near_zero_activation_while_linearised_stays_close(mus
 
 @needs_data
 def test_linearised_dynamometer_nrmse_within_the_papers_figures():
-    from cosim.validation.study import PAPER_DYNAMOMETER
+    from cosim.studies.validation.study import PAPER_DYNAMOMETER
 
     task = vtasks.dynamometer_task(DATA)
     for muscle, paper in PAPER_DYNAMOMETER["linearised"].items():
@@ -236,7 +236,7 @@ def test_linearised_dynamometer_nrmse_within_the_papers_figures():
 @needs_data
 @pytest.mark.parametrize("trial", ["walk36", "run81"])
 def test_linearised_gait_nrmse_within_bound(trial):
-    from cosim.validation.study import GAIT_BOUND
+    from cosim.studies.validation.study import GAIT_BOUND
 
     task = vtasks.gait_task(DATA, trial, duration=5.0)
     for muscle in vtasks.STUDY_MUSCLES:
@@ -249,7 +249,7 @@ def test_linearised_gait_nrmse_within_bound(trial):
 def test_regression_beats_linearised_where_fitted_and_not_elsewhere():
     from dataclasses import replace
 
-    from cosim.validation.study import muscle_parameters, simulate
+    from cosim.studies.validation.study import muscle_parameters, simulate
     from fmu_src import regression
     from fmu_src.contraction import ContractionParameters
 
@@ -279,8 +279,8 @@ def test_regression_beats_linearised_where_fitted_and_not_elsewhere():
 
 @needs_data
 def test_degroote_reference_agrees_with_opensim_degroote_muscle():
-    from cosim.validation.opensim_check import check_against_opensim
-    from cosim.validation.study import muscle_parameters
+    from cosim.studies.validation.opensim_check import check_against_opensim
+    from cosim.studies.validation.study import muscle_parameters
 
     task = vtasks.gait_task(DATA, "walk45", ("SOL",), duration=3.0)
     m = task.muscles["SOL"]
@@ -297,7 +297,7 @@ def test_degroote_reference_agrees_with_opensim_degroote_muscle():
 # --------------------------------------------------------------------------------------------
 
 def test_cli_bad_data_path_is_one_line_and_nonzero(tmp_path, capsys):
-    from cosim.validation import main
+    from cosim.studies.validation import main
 
     code = main(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()
@@ -321,7 +321,7 @@ def test_cli_writes_json_csv_figures_and_report(tmp_path):
     import csv
     import json
 
-    from cosim.validation import main
+    from cosim.studies.validation import main
 
     out = tmp_path / "val"
     assert main(["--data", str(DATA), "--out", str(out), "--quick", "--quiet",
@@ -353,7 +353,7 @@ def test_cli_writes_json_csv_figures_and_report(tmp_path):
 
 @pytest.fixture(scope="module")
 def full_study(tmp_path_factory):
-    from cosim.validation import run_validation
+    from cosim.studies.validation import run_validation
 
     out = tmp_path_factory.mktemp("validation")
     return run_validation(DATA, out), out
@@ -362,7 +362,7 @@ def full_study(tmp_path_factory):
 @pytest.mark.slow
 @needs_data
 def test_full_study_reproduces_the_papers_findings(full_study):
-    from cosim.validation.study import GAIT_BOUND, PAPER_DYNAMOMETER
+    from cosim.studies.validation.study import GAIT_BOUND, PAPER_DYNAMOMETER
 
     summary, out = full_study
     nrmse = summary["nrmse"]

@@ -139,7 +139,7 @@ def generate(directory, name: str = "mtu_leg_plant_casadi") -> GeneratedPlant:
     """Write ``name.c`` and ``name.h`` (every plant Function) into ``directory``."""
     from pathlib import Path
 
-    from cosim.native.build import generate_c
+    from cosim.export.native.build import generate_c
 
     models = supported_models()
     functions = [*(rk4_function(model) for model in models), tendon_force_function(),

@@ -2,7 +2,7 @@
 
 The model is loaded without its display geometry; per frame the joint coordinates are set, the
 state realised to position and ``Muscle.getLength`` read. This runs in a child process
-(:mod:`cosim.validation.opensim_worker`, see there why). 6000 frames of four muscles take about a
+(:mod:`cosim.studies.validation.opensim_worker`, see there why). 6000 frames of four muscles take about a
 second, so no surrogate polynomial is needed; results are cached in memory per (model file,
 coordinates), because every model of the study reuses the same lengths.
 """
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.validation.errors import ValidationInputError
-from cosim.validation.storage import Storage
+from cosim.studies.validation.errors import ValidationInputError
+from cosim.studies.validation.storage import Storage
 from fmu_src.muscles import OPENSIM_NAMES
 
 WORKER = Path(__file__).with_name("opensim_worker.py")
@@ -35,7 +35,7 @@ class OpenSimError(ValidationInputError):
 
 def run_opensim_job(job: str, inputs: Mapping[str, object], timeout: float = WORKER_TIMEOUT
                     ) -> dict[str, np.ndarray]:
-    """Run one job of :mod:`cosim.validation.opensim_worker` in a child Python and return its
+    """Run one job of :mod:`cosim.studies.validation.opensim_worker` in a child Python and return its
     arrays; failures raise :class:`OpenSimError` with the child's message."""
     with tempfile.TemporaryDirectory(prefix="tfnmpc-opensim-") as tmp:
         source, target = Path(tmp) / "in.npz", Path(tmp) / "out.npz"

@@ -573,7 +573,7 @@ def faulty_cosimulation(case: Case, plant_fmu: Path, controller_fmu: Path, deadl
     inner model), so nothing is copied from plant to controller (``copy_shared=False``).
     ``deadline``: the controller's ``solve_deadline`` (0: none, reproducible).
     """
-    from cosim.master import CoSimulation
+    from cosim.master.cosimulation import CoSimulation
 
     plant_values, controller_values = fmu_start_values(case, deadline)
 
@@ -829,7 +829,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     fmu_dir = None
     if not args.no_fmu:
-        from cosim.build import build_all
+        from cosim.export.pythonfmu import build_all
 
         try:
             build_all(args.fmu_dir, force=False)

@@ -38,8 +38,9 @@ from pathlib import Path
 import numpy as np
 from distributed import WorkerPlugin, get_worker
 
-from cosim import exit_guard, results
-from cosim.master import CoSimulation, FmuComponent, MasterError, RunResult
+from cosim import results
+from cosim.master import exit_guard
+from cosim.master.cosimulation import CoSimulation, FmuComponent, MasterError, RunResult
 
 exit_guard.install()
 
@@ -376,7 +377,7 @@ class SweepWorkerPlugin(WorkerPlugin):
 
     def teardown(self, worker=None) -> None:
         if self.runner is not None:
-            # the extracted folders stay until the process exits (cosim.master removes them
+            # the extracted folders stay until the process exits (cosim.master.cosimulation removes them
             # then): PythonFMU put them on sys.path and later instances still import from them
             self.runner.close()
             self.runner = None

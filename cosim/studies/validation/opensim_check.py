@@ -1,7 +1,7 @@
 """Our De Groote 2016 reference against OpenSim 4.6's ``DeGrooteFregly2016Muscle``.
 
 Both get the same MTU length and activation samples. OpenSim runs a one-muscle model in a child
-process (:func:`cosim.validation.opensim_worker.degroote_job`: prescribed path length through a
+process (:func:`cosim.studies.validation.opensim_worker.degroote_job`: prescribed path length through a
 natural cubic spline, activation as the control, explicit tendon-compliance mode, fibre damping
 0, integrator accuracy 1e-9). Our model runs through :func:`fmu_src.prescribed.simulate_prescribed`
 in De Groote's tendon-force form.
@@ -21,8 +21,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cosim.validation.metrics import compare
-from cosim.validation.mtu_geometry import run_opensim_job
+from cosim.studies.validation.metrics import compare
+from cosim.studies.validation.mtu_geometry import run_opensim_job
 from fmu_src import prescribed
 from fmu_src.contraction import ContractionParameters
 from fmu_src.muscles import MuscleParameters

@@ -1,4 +1,4 @@
-"""Timing of the native FMUs: ``python -m cosim.native.measure [--duration S] [--out FILE]``.
+"""Timing of the native FMUs: ``python -m cosim.export.native.measure [--duration S] [--out FILE]``.
 
 1. The all-native closed loop (MtuLegPlantNative + TendonForceNmpcNative) through
    :class:`cosim.master.CoSimulation` (the fmpy master): wall time per 1 ms step, real-time factor,
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract, read_model_description
 
-from cosim.native.build import (
+from cosim.export.native.build import (
     C_DIR,
     CC,
     CONTROLLER_ID,
@@ -44,7 +44,7 @@ def _summary_us(seconds: np.ndarray) -> dict[str, float]:
 
 def master_loop(plant: Path, controller: Path, duration: float) -> dict:
     """The all-native loop through the fmpy master."""
-    from cosim.master import CoSimulation
+    from cosim.master.cosimulation import CoSimulation
 
     with CoSimulation(plant, controller) as sim:
         result = sim.run(duration)
@@ -60,7 +60,7 @@ def master_loop(plant: Path, controller: Path, duration: float) -> dict:
 
 def plant_alone(plant: Path, duration: float) -> dict:
     """The native plant alone through the fmpy master (excitation pulse train, no actuator)."""
-    from cosim.master import CoSimulation
+    from cosim.master.cosimulation import CoSimulation
 
     with CoSimulation(plant, None) as sim:
         result = sim.run(duration)
@@ -93,7 +93,7 @@ def c_host_loop(plant: Path, controller: Path, duration: float, step: float = 1e
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m cosim.native.measure",
+    parser = argparse.ArgumentParser(prog="python -m cosim.export.native.measure",
                                      description="Time the native FMUs (master loop and C host).")
     parser.add_argument("--duration", type=float, default=4.0, help="simulated time [s]")
     parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_DEST, help="native FMU folder")
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"plant alone : {a['loop_step_us_mean']:8.1f} us per 1 ms step through the fmpy master "
           f"(RTF {a['real_time_factor']:.1f})")
     if args.compare:
-        from cosim.build import build_controller_fmu, build_plant_fmu
+        from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 
         twin = master_loop(build_plant_fmu(args.fmu_dir), build_controller_fmu(args.fmu_dir),
                            args.duration)

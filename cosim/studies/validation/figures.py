@@ -24,8 +24,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cosim.validation.metrics import compare  # noqa: E402
-from cosim.validation.tasks import Task  # noqa: E402
+from cosim.studies.validation.metrics import compare  # noqa: E402
+from cosim.studies.validation.tasks import Task  # noqa: E402
 from fmu_src import contraction, curves, tendon_polynomial  # noqa: E402
 
 COLOURS = {"ceinms": "black", "degroote": "0.45", "undamped": "tab:red", "regression": "tab:orange",

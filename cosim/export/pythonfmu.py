@@ -15,7 +15,7 @@ PythonFMU FMUs in a process share one interpreter, so the first ``import fmu_src
 or by the first FMU instantiated) is used by all of them. FMUs built together by
 :func:`build_all` bundle identical copies, so that is harmless; an FMU that finds a different
 copy already imported logs a warning listing the differing files
-(:func:`fmu_src.fmi_support.shadowed_package_differences`).
+(:func:`fmu_src.fmi.slave.shadowed_package_differences`).
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ from pathlib import Path
 import pythonfmu
 from pythonfmu.builder import FmuBuilder
 
-from fmu_src.fmi_support import BUILD_INFO_FILE, file_digests
+from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FMU_SRC = ROOT / "fmu_src"
 DEFAULT_DEST = Path("build/fmus")
 
@@ -222,8 +222,8 @@ FMU_BUILDERS: dict[str, Callable[[Path, bool], Path]] = {
 
 def build_native(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
     """The native (Python-free, C) twins of the registered FMUs, for ``build --native``:
-    ``MtuLegPlantNative.fmu`` and ``TendonForceNmpcNative.fmu`` (see :mod:`cosim.native`)."""
-    from cosim.native import build_native_fmus
+    ``MtuLegPlantNative.fmu`` and ``TendonForceNmpcNative.fmu`` (see :mod:`cosim.export.native`)."""
+    from cosim.export.native import build_native_fmus
 
     return build_native_fmus(Path(dest), force)
 

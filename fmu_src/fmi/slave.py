@@ -84,7 +84,7 @@ UNITS: dict[str, dict[str, int]] = {
     "rad/s": {"rad": 1, "s": -1},
 }
 
-#: File in the FMU's resources/ that records what was bundled (written by ``cosim.build``).
+#: File in the FMU's resources/ that records what was bundled (written by ``cosim.export.pythonfmu``).
 BUILD_INFO_FILE = "build_info.json"
 
 #: Magic tag of serialised FMU states, so a foreign blob is refused with a clear message.

@@ -5,7 +5,7 @@ hand-written FMI 2.0 adapter (``c/fmi2_cs.c``) and one model file per FMU (``c/*
 them. Entry point: :func:`build_native_fmus` (``python -m cosim build --native``).
 """
 
-from cosim.native.build import (
+from cosim.export.native.build import (
     CONTROLLER_ID,
     PLANT_ID,
     NativeBuildError,

@@ -285,7 +285,7 @@ def ssd_tree(system: SystemStructure, sources: Mapping[str, str],
     """``SystemStructure.ssd``: ``sources`` maps each component name to its FMU's archive path."""
     root = ET.Element(_q("ssd", "SystemStructureDescription"),
                       {"version": "1.0", "name": system.name,
-                       "generationTool": "tendon-force-nmpc (cosim.ssp)"})
+                       "generationTool": "tendon-force-nmpc (cosim.export.ssp)"})
     ssd_system = ET.SubElement(root, _q("ssd", "System"),
                                {"name": system.name,
                                 "description": "Hopping ankle plant and tendon-force NMPC, wired by "
@@ -554,7 +554,7 @@ def main(argv: Iterable[str] | None = None) -> int:
     """``python -m cosim export-ssp``; returns the exit code (one ``error:`` line on failure)."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
-        from cosim.build import build_all
+        from cosim.export.pythonfmu import build_all
 
         try:
             build_all(args.fmu_dir, force=False)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.validation.errors import ValidationInputError
+from cosim.studies.validation.errors import ValidationInputError
 
 
 class StorageFormatError(ValidationInputError, ValueError):

@@ -8,15 +8,15 @@ from __future__ import annotations
 
 
 def run_validation(*args, **kwargs):
-    """See :func:`cosim.validation.study.run_validation` (imported lazily: it pulls in CasADi)."""
-    from cosim.validation.study import run_validation as run
+    """See :func:`cosim.studies.validation.study.run_validation` (imported lazily: it pulls in CasADi)."""
+    from cosim.studies.validation.study import run_validation as run
 
     return run(*args, **kwargs)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m cosim validate [--data DIR] [--out DIR] [--quick] ...``; returns the exit code."""
-    from cosim.validation.cli import main as cli_main
+    from cosim.studies.validation.cli import main as cli_main
 
     return cli_main(argv)
 

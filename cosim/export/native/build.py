@@ -3,8 +3,8 @@
 ``build_native_fmus(dest)`` writes ``dest/MtuLegPlantNative.fmu`` (and, where the controller
 package provides it, ``dest/TendonForceNmpcNative.fmu``). Each FMU:
 
-- ``modelDescription.xml`` from the pythonfmu twin's variable table (:mod:`cosim.native.variables`);
-- ``sources/``: the hand-written adapter and model (``cosim/native/c``), the CasADi-generated C,
+- ``modelDescription.xml`` from the pythonfmu twin's variable table (:mod:`cosim.export.native.variables`);
+- ``sources/``: the hand-written adapter and model (``cosim/export/native/c``), the CasADi-generated C,
   the generated ``config.h`` and ``buildDescription.xml``;
 - ``binaries/linux64/<id>.so`` compiled from exactly those sources with the system compiler
   (``gcc -O2 -fPIC -shared``, FMI headers from the installed fmpy package);
@@ -33,7 +33,7 @@ import casadi as ca
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 C_DIR = PACKAGE_DIR / "c"
-ROOT = PACKAGE_DIR.parents[1]
+ROOT = PACKAGE_DIR.parents[2]
 DEFAULT_DEST = Path("build/fmus")
 PLANT_ID = "MtuLegPlantNative"
 CONTROLLER_ID = "TendonForceNmpcNative"
@@ -222,11 +222,11 @@ def _install(path: Path, write: Callable[[Path], object]) -> None:
 
 def native_specs() -> dict[str, Callable[[], NativeFmuSpec]]:
     """Native FMU name -> spec factory (the controller only if its modules exist)."""
-    from cosim.native import plant_fmu
+    from cosim.export.native import plant_fmu
 
     specs: dict[str, Callable[[], NativeFmuSpec]] = {PLANT_ID: plant_fmu.spec}
     try:
-        from cosim.native import nmpc_fmu
+        from cosim.export.native import nmpc_fmu
     except ImportError:
         return specs
     if nmpc_fmu.available():
@@ -240,14 +240,14 @@ def build_native_fmus(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Pa
 
 
 def build_native_plant_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
-    """``dest/MtuLegPlantNative.fmu`` (builder signature of ``cosim.build.FMU_BUILDERS``)."""
-    from cosim.native import plant_fmu
+    """``dest/MtuLegPlantNative.fmu`` (builder signature of ``cosim.export.pythonfmu.FMU_BUILDERS``)."""
+    from cosim.export.native import plant_fmu
 
     return build_native_fmu(plant_fmu.spec(), Path(dest), force)
 
 
 def build_native_controller_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
-    """``dest/TendonForceNmpcNative.fmu`` (builder signature of ``cosim.build.FMU_BUILDERS``)."""
-    from cosim.native import nmpc_fmu
+    """``dest/TendonForceNmpcNative.fmu`` (builder signature of ``cosim.export.pythonfmu.FMU_BUILDERS``)."""
+    from cosim.export.native import nmpc_fmu
 
     return build_native_fmu(nmpc_fmu.spec(), Path(dest), force)

@@ -12,7 +12,7 @@ Where it runs: a ``LocalCluster`` of worker *processes* (``--workers N``, one th
 default, or any ``dask.distributed`` scheduler (``--scheduler tcp://HOST:PORT``). PythonFMU FMUs
 share one interpreter and one GIL per process, so threads would not run in parallel
 (``../shared/notes/fmi-pythonfmu.md`` 1.5). The FMU files travel to the workers inside a worker
-plugin (:class:`cosim.sweep_worker.SweepWorkerPlugin`); each worker instantiates them once and
+plugin (:class:`cosim.studies.sweep.worker.SweepWorkerPlugin`); each worker instantiates them once and
 resets them between points (notes 1.4 e, 5.3). Workers need this project installed. Use a fresh
 cluster after rebuilding the FMUs: the interpreter of a worker keeps the packages the first FMUs
 imported (notes 1.4 a).
@@ -27,7 +27,7 @@ has are copied to it by the master, so the NMPC's inner model follows the plant.
 
 The table (one row per point): ``point_id``, the inputs (the standard ones always, from the
 FMUs' defaults where not swept), ``duration_s``, ``step_s``, ``order``, ``fmu_digest``,
-``status``, ``error`` and the figures of :data:`cosim.sweep_worker.FIGURE_COLUMNS`: overall peak
+``status``, ``error`` and the figures of :data:`cosim.studies.sweep.worker.FIGURE_COLUMNS`: overall peak
 tendon force and the per-hop peaks after the first (space-separated, complete hops only), the
 actuator's peak, impulse and positive/negative work, the NMPC solve-time median/p99/max [us],
 deadline misses and solver failures, then wall times, ``cpu_time_s`` (the CPU time the point
@@ -72,7 +72,7 @@ from cosim.cli import (
 )
 
 if TYPE_CHECKING:  # the worker module imports dask and fmpy: not needed to check a grid
-    from cosim.sweep_worker import SweepPoint
+    from cosim.studies.sweep.worker import SweepPoint
 
 TABLE_FILE = "sweep.csv"
 PLOT_FILE = "sweep_summary.png"
@@ -254,7 +254,7 @@ def with_sweep_defaults(axes: list[Axis], parameters: dict[str, Parameter]) -> l
 # ---------------------------------------------------------------- points and the table
 def fmu_digest(plant: Path, controller: Path | None) -> str:
     """A short digest of the FMUs' sources (their build digest, else the files' bytes)."""
-    from cosim.build import read_fmu_build_info
+    from cosim.export.pythonfmu import read_fmu_build_info
 
     parts = []
     for path in (plant, controller):
@@ -271,7 +271,7 @@ def input_columns(axes: list[Axis]) -> list[str]:
 
 
 def table_columns(axes: list[Axis]) -> list[str]:
-    from cosim.sweep_worker import FIGURE_COLUMNS, RUN_COLUMNS
+    from cosim.studies.sweep.worker import FIGURE_COLUMNS, RUN_COLUMNS
 
     return ["point_id", *input_columns(axes), "duration_s", "step_s", "order", "fmu_digest",
             "status", "error", *FIGURE_COLUMNS, *RUN_COLUMNS]
@@ -295,7 +295,7 @@ class PlannedPoint:
 def plan_points(axes: list[Axis], parameters: dict[str, Parameter], duration: float,
                 step: float, order: str, digest: str) -> list[PlannedPoint]:
     """Every combination of the axes (first axis slowest), with the standard inputs filled in."""
-    from cosim.sweep_worker import SweepPoint
+    from cosim.studies.sweep.worker import SweepPoint
 
     defaults = {}
     for column in input_columns(axes):
@@ -431,7 +431,7 @@ def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path
     """Submit every point and yield (point, worker row) as they finish (any order)."""
     from distributed import as_completed
 
-    from cosim.sweep_worker import SweepWorkerPlugin, error_line, run_point
+    from cosim.studies.sweep.worker import SweepWorkerPlugin, error_line, run_point
 
     name = f"cosim-sweep-{digest}"
     plugin = SweepWorkerPlugin(name, (plant.name, plant.read_bytes()),

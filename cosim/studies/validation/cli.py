@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from cosim.cli import OneLineParser
-from cosim.validation.errors import ValidationInputError
+from cosim.studies.validation.errors import ValidationInputError
 
 EXIT_FAILURE = 1
 EXIT_USAGE = 2
@@ -25,7 +25,7 @@ def _names(text: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cosim.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
+    from cosim.studies.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
 
     parser = OneLineParser(
         prog="python -m cosim validate",
@@ -53,8 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the study from command-line arguments; returns the process exit code."""
     parser = build_parser()
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    from cosim.validation.study import format_table, run_validation
-    from cosim.validation.tasks import default_data_dir
+    from cosim.studies.validation.study import format_table, run_validation
+    from cosim.studies.validation.tasks import default_data_dir
 
     data_dir = args.data if args.data is not None else default_data_dir()
     started = time.perf_counter()

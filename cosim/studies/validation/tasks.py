@@ -21,9 +21,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from cosim.validation import mtu_geometry
-from cosim.validation.errors import ValidationInputError
-from cosim.validation.storage import read_storage
+from cosim.studies.validation import mtu_geometry
+from cosim.studies.validation.errors import ValidationInputError
+from cosim.studies.validation.storage import read_storage
 from fmu_src.activation import ActivationParameters, activation_derivative
 from fmu_src.muscles import OPENSIM_NAMES
 
@@ -94,7 +94,7 @@ def default_data_dir() -> Path:
     """``$TFNMPC_DATA`` if set, else ``../shared/data/ceinms-rt-lowerlimb`` beside the checkout."""
     if os.environ.get(DATA_ENV):
         return Path(os.environ[DATA_ENV])
-    repo_root = Path(__file__).resolve().parents[2]
+    repo_root = Path(__file__).resolve().parents[3]
     return repo_root.parent / "shared" / "data" / "ceinms-rt-lowerlimb"
 
 

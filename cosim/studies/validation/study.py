@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.validation import tasks as task_module
-from cosim.validation.errors import ValidationInputError
-from cosim.validation.metrics import Comparison, compare
-from cosim.validation.tasks import Task
+from cosim.studies.validation import tasks as task_module
+from cosim.studies.validation.errors import ValidationInputError
+from cosim.studies.validation.metrics import Comparison, compare
+from cosim.studies.validation.tasks import Task
 from fmu_src import prescribed, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.muscles import GAIT2392, MuscleParameters
@@ -241,8 +241,8 @@ def _opensim_check(tasks: Sequence[Task], params: ContractionParameters) -> dict
     """OpenSim 4.6 DeGrooteFregly2016Muscle against our De Groote reference on the first gait task
     (its first 3 s), for the muscle whose activation stays highest (OpenSim's explicit mode divides
     by the activation)."""
-    from cosim.validation.mtu_geometry import OpenSimError
-    from cosim.validation.opensim_check import check_against_opensim
+    from cosim.studies.validation.mtu_geometry import OpenSimError
+    from cosim.studies.validation.opensim_check import check_against_opensim
 
     gait = [t for t in tasks if t.kind != "dynamometer"]
     if not gait:
@@ -365,7 +365,7 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
     for pair in pairs:
         _write_csv(pair, out / "csv")
     if figures:
-        from cosim.validation.figures import write_figures
+        from cosim.studies.validation.figures import write_figures
 
         def on_pair(model: str, pair: PairResult, p: ContractionParameters):
             return simulate(model, muscle_parameters(pair.muscle), pair.time, pair.mtu_length,
@@ -376,7 +376,7 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
         timing["csv_and_figures"] = stage()
     summary["runtime_s"] = round(wallclock.perf_counter() - started, 2)
     summary["timing_s"] = {k: round(v, 2) for k, v in timing.items()}
-    from cosim.validation.report import write_report
+    from cosim.studies.validation.report import write_report
 
     (out / "validation.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     write_report(summary, out / "report.md")

@@ -7,7 +7,7 @@ communication step
 
 =================  ==========================================================================
 ``libcosim-api``   libcosimpy (OSP libcosim): slaves, connections and initial values by API
-``libcosim-osp``   libcosimpy from the ``OspSystemStructure.xml`` of :func:`cosim.ssp.export_ssp`
+``libcosim-osp``   libcosimpy from the ``OspSystemStructure.xml`` of :func:`cosim.export.ssp.export_ssp`
 ``libcosim-ssp``   libcosimpy ``from_ssp_file`` on the ``.ssp``; step from its DefaultExperiment
 ``fmpy-ssp``       ``fmpy.ssp.simulation.simulate_ssp`` on the ``.ssp``
 ``ecos-api``       ecospy: simulation structure and parameter set by API
@@ -22,8 +22,8 @@ Every runner first checks that the master applied each start value of the system
 only logs a warning for a parameter it cannot set), where the master can read values back.
 
 Crashes of a native master kill the process, so :func:`run_in_subprocess` runs one master in a
-child process (``python -m cosim.other_masters MASTER ...``) and reports its exit code.
-:mod:`cosim.exit_guard` is installed here: PythonFMU's exit crash (issue #229) does not hit
+child process (``python -m cosim.export.other_masters MASTER ...``) and reports its exit code.
+:mod:`cosim.master.exit_guard` is installed here: PythonFMU's exit crash (issue #229) does not hit
 these processes.
 """
 
@@ -43,9 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import exit_guard
 from cosim.cli import OneLineParser, parse_assignment
-from cosim.ssp import (
+from cosim.export.ssp import (
     CONTROLLER_INSTANCE,
     DEFAULT_STEP,
     PARAMETER_SET,
@@ -57,6 +56,7 @@ from cosim.ssp import (
     read_ssd,
     ssd_start_values,
 )
+from cosim.master import exit_guard
 
 exit_guard.install()
 
@@ -252,7 +252,7 @@ def run_libcosim_osp(osp_file: Path, duration: float) -> MasterRun:
         raise OtherMasterError(f"libcosim-osp: cannot load {osp_file}: {exc}") from None
     from xml.etree import ElementTree as ET
 
-    from cosim.ssp import OSP_NAMESPACE
+    from cosim.export.ssp import OSP_NAMESPACE
 
     base = ET.fromstring(text).findtext(f"{{{OSP_NAMESPACE}}}BaseStepSize")
     step = float(base) if base else DEFAULT_STEP
@@ -276,7 +276,7 @@ def run_libcosim_ssp(ssp_file: Path, duration: float) -> MasterRun:
 def _ssd_step(ssd: bytes) -> float:
     from xml.etree import ElementTree as ET
 
-    from cosim.ssp import NAMESPACES
+    from cosim.export.ssp import NAMESPACES
 
     node = ET.fromstring(ssd).find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
                                    "osp:FixedStepAlgorithm", NAMESPACES)
@@ -519,10 +519,10 @@ def run_in_subprocess(master: str, duration: float, *, fmu_dir: Path | None = No
                       parameters: Mapping[str, object] | None = None, step: float = DEFAULT_STEP,
                       ssp_file: Path | None = None, osp_file: Path | None = None,
                       timeout: float = 600.0, env: Mapping[str, str] | None = None) -> SubprocessRun:
-    """Run ``master`` in ``python -m cosim.other_masters``; a crash shows as a non-zero exit code."""
+    """Run ``master`` in ``python -m cosim.export.other_masters``; a crash shows as a non-zero exit code."""
     with tempfile.TemporaryDirectory(prefix="other_master_") as folder:
         out = Path(folder) / "series.csv"
-        command = [sys.executable, "-m", "cosim.other_masters", master, "--duration", repr(duration),
+        command = [sys.executable, "-m", "cosim.export.other_masters", master, "--duration", repr(duration),
                    "--step", repr(step), "--out", str(out)]
         if fmu_dir is not None:
             command += ["--fmu-dir", str(fmu_dir)]
@@ -541,7 +541,7 @@ def run_in_subprocess(master: str, duration: float, *, fmu_dir: Path | None = No
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="python -m cosim.other_masters",
+    parser = OneLineParser(prog="python -m cosim.export.other_masters",
                      description="Run the plant + NMPC system in another co-simulation master and "
                                  "write time, tendon_force and actuator_force to a CSV.")
     parser.add_argument("master", choices=MASTERS)

@@ -32,7 +32,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from cosim import exit_guard
+from cosim.master import exit_guard
 
 exit_guard.install()
 
