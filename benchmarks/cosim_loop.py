@@ -1,11 +1,9 @@
 """Section ``cosim``: the closed loop through the two FMUs with the fmpy master.
 
-:class:`cosim.master.CoSimulation` (Gauss-Seidel, 1 ms steps) runs unchanged; thin timing wrappers
-are put on the instances it steps:
-
-- each FMU's ``fmi2DoStep`` (plant step, controller step), on the fmpy ``FMU2Slave`` instance;
-- the plant's ``fmi2GetReal``, called once at the start of every macro step, so the time between
-  two calls is one whole loop step (master bookkeeping, get/set, both doSteps).
+:class:`cosim.master.CoSimulation` (Gauss-Seidel, 1 ms steps) runs unchanged with a timing hook
+(:class:`LoopTimes`, the master's ``step_times`` hook): the master measures the start of every
+macro step and each FMU's ``fmi2DoStep``, so the time between two step starts is one whole loop
+step (master bookkeeping, get/set, both doSteps).
 
 The split per step: plant doStep, controller doStep (of which the NMPC solve is the FMU's own
 ``solve_time`` output), and the rest (master + get/set exchange) = step - both doSteps. Baselines
@@ -31,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector, time_calls
+from cosim.master import CoSimulation
 
 STEP = 1e-3
 GOAL_RTF = 4.0
@@ -80,118 +79,81 @@ def build_null_fmus(dest: Path) -> tuple[Path, Path]:
     return paths[0], paths[1]
 
 
-class _DoStepTimer:
-    """Replaces ``fmi2DoStep`` on one fmpy FMU2Slave instance (the master's doStep calls, direct
-    or through ``FMU2Slave.doStep``, all go through it); records each call's ns."""
+class LoopTimes:
+    """Master hook: the per-step times the master measures (``perf_counter_ns`` at each step's
+    start, each doStep's duration), kept in preallocated arrays."""
 
-    def __init__(self, fmu, capacity: int) -> None:
-        self.fmu = fmu
-        self.inner = fmu.fmi2DoStep
-        self.samples = np.zeros(capacity, dtype=np.int64)
+    def __init__(self, capacity: int) -> None:
+        self.start = np.zeros(capacity, dtype=np.int64)
+        self.controller = np.zeros(capacity, dtype=np.int64)
+        self.plant = np.zeros(capacity, dtype=np.int64)
         self.count = 0
-        self._clock = time.perf_counter_ns
-        fmu.fmi2DoStep = self
 
-    def __call__(self, *args) -> int:
-        start = self._clock()
-        status = self.inner(*args)
-        self.samples[self.count] = self._clock() - start
-        self.count += 1
-        return status
-
-    def remove(self) -> None:
-        self.fmu.__dict__.pop("fmi2DoStep", None)
-
-    def values(self) -> np.ndarray:
-        return self.samples[:self.count]
-
-
-class _StepStartClock:
-    """Replaces ``fmi2GetReal`` on the plant's FMU2Slave instance: the master reads the plant's
-    outputs once at the start of every macro step, so it records the ns at each step start."""
-
-    def __init__(self, fmu, capacity: int) -> None:
-        self.fmu = fmu
-        self.inner = fmu.fmi2GetReal
-        self.stamps = np.zeros(capacity, dtype=np.int64)
-        self.count = 0
-        self._clock = time.perf_counter_ns
-        fmu.fmi2GetReal = self
-
-    def __call__(self, *args) -> int:
-        self.stamps[self.count] = self._clock()
-        self.count += 1
-        return self.inner(*args)
-
-    def remove(self) -> None:
-        self.fmu.__dict__.pop("fmi2GetReal", None)
+    def step_times(self, _k: int, start_ns: int, controller_ns: int, plant_ns: int) -> None:
+        i = self.count
+        self.start[i] = start_ns
+        self.controller[i] = controller_ns
+        self.plant[i] = plant_ns
+        self.count = i + 1
 
     def step_durations(self) -> np.ndarray:
-        return np.diff(self.stamps[:self.count])
+        """Wall time of each whole step [ns] (between consecutive step starts)."""
+        return np.diff(self.start[:self.count])
 
 
-class _NoOpSlave:
-    def fmi2DoStep(self, *args) -> int:  # noqa: N802 - the FMI name
-        return 0
+def timing_overhead(repetitions: int) -> Figure:
+    """The timing hook's own cost per step: the master's clock reads around a no-op doStep and
+    the hook call (it is inside the loop-step figures below)."""
+    times = LoopTimes(repetitions + repetitions // 10 + 1)
+    clock = time.perf_counter_ns
 
+    def one(_i: int) -> None:
+        start = clock()
+        c0 = clock()
+        controller = clock() - c0
+        p0 = clock()
+        times.step_times(0, start, controller, clock() - p0)
 
-def wrapper_overhead(repetitions: int) -> Figure:
-    """The timing wrapper's own cost: :class:`_DoStepTimer` around a no-op (it is inside the
-    doStep figures, and twice per step inside the loop step)."""
-    slave = _NoOpSlave()
-    timer = _DoStepTimer(slave, repetitions + repetitions // 10)
-    samples = time_calls(lambda _i: timer(None, 0.0, STEP, 1), repetitions, repetitions // 10)
-    return figure("cosim.timing_wrapper", "doStep timing wrapper around a no-op (included in the "
+    samples = time_calls(one, repetitions, repetitions // 10)
+    return figure("cosim.timing_wrapper", "step timing hook around a no-op (included in the "
                   "figures below)", samples, "us", repetitions // 10, scale=1e-3)
 
 
 def _exchange_calls(sim) -> dict:
-    """getReal / setReal of the exchanged variables on the live FMUs, with preallocated ctypes
-    buffers (as the master's loop does)."""
-    from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+    """getReal / setReal of the exchanged variables on the live FMUs, with the master's
+    preallocated ports."""
+    from cosim.master.fmu import RealPort
 
-    def port(fmu, vrs: list[int]):
-        return fmu, (fmi2ValueReference * len(vrs))(*vrs), len(vrs), (fmi2Real * len(vrs))()
-
-    plant, controller = sim.plant.fmu, sim.controller.fmu
-    ports = {"plant_getReal": (plant.fmi2GetReal, port(plant, sim.plant_output_vrs)),
-             "controller_setReal": (controller.fmi2SetReal, port(controller, sim.to_controller_dst)),
-             "controller_getReal": (controller.fmi2GetReal,
-                                    port(controller, sim.controller_output_vrs)),
-             "plant_setReal": (plant.fmi2SetReal, port(plant, sim.to_plant_dst))}
-    plant.fmi2GetReal(plant.component, *ports["plant_getReal"][1][1:])   # current values
-    controller.fmi2GetReal(controller.component, *ports["controller_getReal"][1][1:])
-    got = ports["plant_getReal"][1][3]
-    sent = ports["controller_setReal"][1][3]
-    for j, i in enumerate(sim.to_controller_index):
-        sent[j] = got[i]
-    command = port(controller, sim.to_plant_src)
-    controller.fmi2GetReal(controller.component, *command[1:])
-    ports["plant_setReal"][1][3][:] = command[3][:]
-    return {name: (lambda _i, f=function, c=p[0].component, a=p[1:]: f(c, *a))
-            for name, (function, p) in ports.items()}
+    system = sim.system
+    plant_out = RealPort(sim.plant, sim.plant.component.names("output", ("Real",)))
+    controller_in = RealPort(sim.controller, system.to_controller)
+    controller_out = RealPort(sim.controller, sim.controller.component.names("output", ("Real",)))
+    command_in = RealPort(sim.plant, system.to_plant)
+    plant_out.get()                                     # current values
+    controller_out.get()
+    for j, name in enumerate(system.to_controller):
+        controller_in.values[j] = plant_out.values[plant_out.names.index(name)]
+    for j, name in enumerate(system.to_plant):
+        command_in.values[j] = controller_out.values[controller_out.names.index(name)]
+    return {"plant_getReal": lambda _i: plant_out.get(),
+            "controller_setReal": lambda _i: controller_in.put(),
+            "controller_getReal": lambda _i: controller_out.get(),
+            "plant_setReal": lambda _i: command_in.put()}
 
 
 def measure_loop(plant: Path, controller: Path, parameters: dict, duration: float,
                  warm_up_duration: float, exchange_repetitions: int) -> dict:
-    """One timed co-simulation (after a discarded warm-up one) with the wrappers above."""
-    from cosim.master.cosimulation import CoSimulation
-
-    with CoSimulation(plant, controller, dict(parameters), step=STEP) as sim:
+    """One timed co-simulation (after a discarded warm-up one) with the timing hook."""
+    with CoSimulation.from_fmus(plant, controller, dict(parameters), step=STEP) as sim:
         sim.run(warm_up_duration)
     n = int(round(duration / STEP))
-    with CoSimulation(plant, controller, dict(parameters), step=STEP) as sim:
-        timers = [_DoStepTimer(sim.plant.fmu, n + 1), _DoStepTimer(sim.controller.fmu, n + 1),
-                  _StepStartClock(sim.plant.fmu, n + 2)]
-        try:
-            with quiet_collector():
-                result = sim.run(duration)
-        finally:
-            for timer in timers:
-                timer.remove()
-        step_ns = timers[2].step_durations()       # n intervals: steps 0..n-1
-        plant_ns = timers[0].values()
-        controller_ns = timers[1].values()
+    with CoSimulation.from_fmus(plant, controller, dict(parameters), step=STEP) as sim:
+        times = LoopTimes(n + 1)
+        with quiet_collector():
+            result = sim.run(duration, hooks=[times])
+        step_ns = times.step_durations()           # n - 1 intervals: steps 0..n-2
+        plant_ns = times.plant[:times.count]
+        controller_ns = times.controller[:times.count]
         exchange_ns = {k: time_calls(call, exchange_repetitions, exchange_repetitions // 10)
                        for k, call in _exchange_calls(sim).items()}
     columns = result.columns
@@ -254,7 +216,7 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
                                               f"{type(exc).__name__}: {exc}"[:500]}
         else:
             loops["native"] = {"skipped": "disabled (--no-native)"}
-        figures.append(wrapper_overhead(exchange_repetitions))
+        figures.append(timing_overhead(exchange_repetitions))
         for key, title, p, c, params, baseline in configurations:
             r = measure_loop(p, c, params, duration, warm_up_duration, exchange_repetitions)
             figures += _loop_figures(f"cosim.{key}", title, r, warm, baseline)

@@ -31,6 +31,7 @@ from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
+from fmu_src.statistics import median_p99_max
 
 
 class StepStatus(IntEnum):
@@ -83,11 +84,7 @@ class ControllerStats:
 
     def solve_time_summary_us(self) -> dict[str, float]:
         """{"median", "p99", "max"} of the solve times [us] (NaN if there were none)."""
-        if not self.solve_times:
-            return {"median": math.nan, "p99": math.nan, "max": math.nan}
-        t = np.asarray(self.solve_times) * 1e6
-        return {"median": float(np.median(t)), "p99": float(np.percentile(t, 99)),
-                "max": float(t.max())}
+        return median_p99_max(self.solve_times, 1e6)
 
 
 class NmpcController:

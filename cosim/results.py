@@ -3,20 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from cosim.master.cosimulation import RunResult
-
-
-def _finite_stats_us(seconds: np.ndarray) -> dict[str, float]:
-    values = seconds[np.isfinite(seconds)] * 1e6
-    if values.size == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan}
-    return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)),
-            "max": float(np.max(values))}
+from cosim.master import RunResult
+from fmu_src.statistics import median_p99_max
 
 
 def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: float,
@@ -56,7 +48,7 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
     # every non-zero status applied the previous plan (a fallback)
     summary["controller"] = {
         "solver": solver,
-        "solve_time_us": _finite_stats_us(solve_time),
+        "solve_time_us": median_p99_max(solve_time, 1e6),
         "deadline_misses": int(np.count_nonzero(solve_time > sample_time)),
         "failures": int(np.count_nonzero(status == 1)),
         "invalid_inputs": int(np.count_nonzero(status == 3)),

@@ -2,28 +2,74 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
 from cosim import results
-from cosim.cli import CONTROLLER_FMU, PLANT_FMU, UserError
-from cosim.master.cosimulation import CoSimulation, MasterError, RunResult
+from cosim.arguments import DefaultsHelpFormatter, number
+from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, RESULTS_DIR, STEP
+from cosim.errors import UserError
+from cosim.export.pythonfmu import resolve_fmus
+from cosim.master import ORDERS, CoSimulation, RunResult, describe_system
 
 #: CLI option -> FMU variable name; each is set on whichever FMU has it.
 PLANT_OPTIONS = {"hop_frequency": "hop_frequency", "duty_cycle": "duty_cycle",
                  "body_weight": "body_weight", "contraction_model": "contraction_model"}
 CONTROLLER_OPTIONS = {"threshold": "force_threshold", "actuator_limit": "actuator_force_max",
                       "solver": "solver", "activation_prediction": "activation_prediction",
-                      "step": "sample_time", "deadline": "solve_deadline"}
+                      "deadline": "solve_deadline"}
+
+
+def add_parser(subparsers) -> None:
+    run = subparsers.add_parser(
+        "run", help="run the hopping scenario unassisted and assisted",
+        formatter_class=DefaultsHelpFormatter,
+        description="Build the FMUs if missing or stale, run the default hopping scenario "
+                    "unassisted and assisted, and write result.csv, summary.json and hopping.png.")
+    run.add_argument("--plant", type=Path, help=f"plant FMU (default: {FMU_DIR / PLANT_FMU})")
+    run.add_argument("--controller", help=f"controller FMU, or 'none' to run the plant alone "
+                                          f"(default: {FMU_DIR / CONTROLLER_FMU})")
+    run.add_argument("--duration", type=number(0, 3600, unit="s"), default=4.0,
+                     help="simulated time [s] (default 4)")
+    run.add_argument("--step", type=number(0, 1, unit="s"), default=STEP,
+                     help="communication step [s] (default 0.001)")
+    run.add_argument("--threshold", type=number(0, 1e5, unit="N"), default=1500.0,
+                     help="tendon force threshold [N] (default 1500)")
+    run.add_argument("--actuator-limit", type=number(0, 1e5, low_inclusive=True, unit="N"),
+                     default=1000.0, help="actuator force limit [N] (default 1000)")
+    run.add_argument("--hop-frequency", type=number(0, 20, unit="Hz"),
+                     help="excitation frequency [Hz] (default: the plant's, 2.5)")
+    run.add_argument("--duty-cycle", type=number(0, 0.999999),
+                     help="excitation duty cycle in (0, 1) (default: the plant's, 0.1)")
+    run.add_argument("--body-weight", type=number(0, 1e5, unit="N"),
+                     help="body weight W [N] (default: the plant's, 700)")
+    run.add_argument("--solver", help="NMPC back-end: rti (real-time, default) or ipopt")
+    run.add_argument("--deadline", type=number(0, 10, low_inclusive=True, unit="s"),
+                     help="NMPC solve-time budget [s]: a slower solve applies the previous plan "
+                          "(default: the controller's, 0.001; 0: none, so that results do not "
+                          "depend on the machine's load)")
+    run.add_argument("--activation-prediction", help="NMPC activation over the horizon: "
+                                                     "excitation (default) or held")
+    run.add_argument("--contraction-model",
+                     help="plant contraction model: linearised (default), regression, undamped, "
+                          "ceinms, degroote")
+    run.add_argument("--order", choices=ORDERS, default="gauss-seidel",
+                     help="master step order (default gauss-seidel)")
+    run.add_argument("--out", type=Path, default=RESULTS_DIR,
+                     help="output folder (default results/)")
+    run.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
+                     help=f"where the project's FMUs are built (default {FMU_DIR})")
+    run.add_argument("--quiet", action="store_true", help="print no table")
+    run.set_defaults(execute=execute)
 
 
 def _progress(total_steps: int, label: str):
     """A tqdm bar on stderr that appears only for runs longer than a second (and on a terminal)."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total_steps, desc=label, unit="step", delay=1.0, leave=False,
-               disable=None, mininterval=0.25, file=sys.stderr)
-    return bar
+    return tqdm(total=total_steps, desc=label, unit="step", delay=1.0, leave=False,
+                disable=None, mininterval=0.25, file=sys.stderr)
 
 
 def _run_one(cosim: CoSimulation, duration: float, label: str, csv_path: Path | None = None,
@@ -37,31 +83,8 @@ def _run_one(cosim: CoSimulation, duration: float, label: str, csv_path: Path | 
         bar.close()
 
 
-def resolve_fmus(args) -> tuple[Path, Path | None]:
-    """The plant and controller FMU paths; the project's own are built if missing or stale."""
-    controller_text = args.controller
-    use_controller = not (controller_text and controller_text.lower() == "none")
-    plant = args.plant
-    controller = Path(controller_text) if (use_controller and controller_text) else None
-    need_build = plant is None or (use_controller and controller is None)
-    if need_build:
-        from cosim.export.pythonfmu import build_all
-
-        try:
-            build_all(args.fmu_dir, force=False)
-        except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
-            raise UserError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
-    plant = plant or args.fmu_dir / PLANT_FMU
-    if use_controller:
-        controller = controller or args.fmu_dir / CONTROLLER_FMU
-    for path in (plant, controller):
-        if path is not None and not Path(path).is_file():
-            raise UserError(f"FMU not found: {path}")
-    return Path(plant), controller
-
-
-def run_command(args) -> int:
-    plant, controller = resolve_fmus(args)
+def execute(args: argparse.Namespace) -> int:
+    plant, controller = resolve_fmus(args.plant, args.controller, args.fmu_dir)
     out: Path = args.out
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -73,25 +96,24 @@ def run_command(args) -> int:
                          for option, fmu_name in CONTROLLER_OPTIONS.items()
                          if getattr(args, option) is not None}
     threshold, actuator_limit = args.threshold, args.actuator_limit
-    try:
-        with CoSimulation(plant, None, plant_params, step=args.step, ignore_missing=True) as alone:
-            unassisted = _run_one(alone, args.duration, "unassisted",
-                                  csv_path=out / "result.csv" if controller is None else None)
-        assisted = None
-        solver = "none"
-        if controller is not None:
-            params = {**plant_params, **controller_params}
-            with CoSimulation(plant, controller, params, step=args.step, order=args.order,
-                              ignore_missing=True) as loop:
-                for name in loop.ignored_parameters:
-                    print(f"note: no FMU has a parameter {name}; the FMU's own value is used",
-                          file=sys.stderr)
-                solver = _solver_name(loop, args.solver)
-                extra = {f"unassisted_{name}": unassisted.columns[name]
-                         for name in ("tendon_force", "activation") if name in unassisted.columns}
-                assisted = _run_one(loop, args.duration, "assisted", out / "result.csv", extra)
-    except MasterError as exc:
-        raise UserError(str(exc)) from None
+    alone = describe_system(plant, None, plant_params, step=args.step, ignore_missing=True)
+    with CoSimulation(alone) as loop:
+        unassisted = _run_one(loop, args.duration, "unassisted",
+                              csv_path=out / "result.csv" if controller is None else None)
+    assisted = None
+    solver = "none"
+    if controller is not None:
+        system = describe_system(plant, controller, {**plant_params, **controller_params},
+                                 step=args.step, ignore_missing=True)
+        for name in system.ignored_parameters:
+            print(f"note: no FMU has a parameter {name}; the FMU's own value is used",
+                  file=sys.stderr)
+        with CoSimulation(system, order=args.order) as loop:
+            solver = (str(loop.controller.get_value("solver"))
+                      if "solver" in loop.controller.variables else args.solver or "unknown")
+            extra = {f"unassisted_{name}": unassisted.columns[name]
+                     for name in ("tendon_force", "activation") if name in unassisted.columns}
+            assisted = _run_one(loop, args.duration, "assisted", out / "result.csv", extra)
     summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver, args.step)
     summary["plant_fmu"] = str(plant)
     summary["controller_fmu"] = str(controller) if controller else None
@@ -102,12 +124,3 @@ def run_command(args) -> int:
         print(results.format_table(summary))
         print(f"wrote {out / 'result.csv'}, {out / 'summary.json'}, {out / 'hopping.png'}")
     return 0
-
-
-def _solver_name(loop: CoSimulation, requested: str | None) -> str:
-    """The controller's solver parameter as the FMU holds it (or what was asked)."""
-    controller = loop.controller
-    variable = controller.variables.get("solver") if controller else None
-    if variable is None:
-        return requested or "unknown"
-    return str(CoSimulation._read(controller, variable))

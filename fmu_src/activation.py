@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from fmu_src.checks import require_in_range, require_positive
 
@@ -96,32 +95,3 @@ class PulseTrain:
                     times.append(t)
             k += 1
         return times
-
-
-@dataclass(frozen=True)
-class SampledExcitation:
-    """Excitation given as samples, linearly interpolated and held constant outside.
-
-    Attributes:
-        times: sample times [s], strictly increasing.
-        values: excitation samples in [0, 1] [1].
-    """
-
-    times: np.ndarray
-    values: np.ndarray
-
-    def __post_init__(self) -> None:
-        t = np.asarray(self.times, dtype=float)
-        v = np.asarray(self.values, dtype=float)
-        if t.ndim != 1 or t.shape != v.shape or t.size < 2:
-            raise ValueError(f"excitation samples: times and values must be 1-D of equal length "
-                             f">= 2 (got shapes {t.shape} and {v.shape})")
-        if not np.all(np.diff(t) > 0):
-            raise ValueError("excitation times must be strictly increasing")
-        if not np.all(np.isfinite(v)) or v.min() < 0.0 or v.max() > 1.0:
-            raise ValueError(f"excitation values must lie in [0, 1] (got {v.min():g}..{v.max():g})")
-        object.__setattr__(self, "times", t)
-        object.__setattr__(self, "values", v)
-
-    def __call__(self, time: float) -> float:
-        return float(np.interp(time, self.times, self.values))

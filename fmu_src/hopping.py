@@ -3,6 +3,7 @@ reference that restarts at every excitation switch."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -105,12 +106,35 @@ def simulate_reference(params: HoppingParameters, duration: float, sample_step: 
     return Trajectory(t_eval, states, forces, exc, np.zeros(n + 1))
 
 
+def hop_windows(time: np.ndarray, onset: float, period: float) -> list[np.ndarray]:
+    """Index masks of the complete hops ``[onset + k T, onset + (k+1) T)`` inside ``time`` [s].
+
+    A hop starts with its excitation pulse, so each window holds that hop's stance peak; a last
+    hop that the samples cut short is left out (its peak may be missing). Window bounds are
+    ``onset + k T`` (never accumulated), with a tolerance of 1e-9 relative to the run's end.
+    """
+    time = np.asarray(time, dtype=float)
+    if not (math.isfinite(onset) and math.isfinite(period) and period > 0) or time.size == 0:
+        return []
+    end = float(time[-1])
+    eps = 1e-9 * max(1.0, end)
+    windows = []
+    k = 0
+    while onset + (k + 1) * period <= end + eps:
+        start, stop = onset + k * period, onset + (k + 1) * period
+        windows.append((time >= start - eps) & (time < stop - eps))
+        k += 1
+    return windows
+
+
+def hop_peak_indices(time: np.ndarray, force: np.ndarray, period: float,
+                     onset: float = 0.0) -> np.ndarray:
+    """Index of the largest ``force`` sample in each complete hop (:func:`hop_windows`)."""
+    force = np.asarray(force, dtype=float)
+    indices = [np.flatnonzero(w) for w in hop_windows(time, onset, period)]
+    return np.array([i[np.argmax(force[i])] for i in indices if i.size], dtype=int)
+
+
 def hop_peaks(time: np.ndarray, force: np.ndarray, period: float, onset: float = 0.0) -> np.ndarray:
-    """Peak of ``force`` in each full excitation period after ``onset`` [same unit as force]."""
-    peaks = []
-    start = onset
-    while start + period <= time[-1] + 1e-9:
-        mask = (time >= start - 1e-9) & (time < start + period - 1e-9)
-        peaks.append(float(np.max(force[mask])))
-        start += period
-    return np.array(peaks)
+    """Peak of ``force`` in each complete excitation period after ``onset`` [same unit as force]."""
+    return np.asarray(force, dtype=float)[hop_peak_indices(time, force, period, onset)]

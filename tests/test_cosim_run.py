@@ -33,7 +33,10 @@ def cosim(*args: str, cwd: Path, stdout=None, timeout: float = 600) -> subproces
 @pytest.fixture(scope="session")
 def default_run(fmu_dir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("run")
-    done = cosim("run", "--duration", "2", "--fmu-dir", str(fmu_dir), "--out", str(out), cwd=out)
+    # no solve deadline: a late solve (a loaded machine) would apply the previous plan, and the
+    # run would then depend on the load; the comparison with the Python loop needs it fixed
+    done = cosim("run", "--duration", "2", "--deadline", "0", "--fmu-dir", str(fmu_dir), "--out",
+                 str(out), cwd=out)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -69,7 +72,7 @@ def test_master_equals_the_python_closed_loop(default_run):
     from controller.nmpc import NmpcController, simulate_closed_loop
 
     data = np.genfromtxt(default_run / "result.csv", delimiter=",", names=True)
-    controller = NmpcController()
+    controller = NmpcController(deadline=None)
     try:
         loop = simulate_closed_loop(controller, 2.0)
     finally:

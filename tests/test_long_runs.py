@@ -82,7 +82,7 @@ samples = []
 def progress(k):
     if k % 5000 == 0:
         samples.append((k * 1e-3, rss_kb()))
-with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
+with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
                   {"solve_deadline": 0.0}) as loop:
     result = loop.run(duration, progress=progress)
 cols = result.columns
@@ -216,7 +216,7 @@ from pathlib import Path
 from cosim.master.cosimulation import CoSimulation
 folder = Path(sys.argv[1])
 parameters = {"solve_deadline": 0.0}       # no deadline: results independent of machine load
-with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu", parameters) as loop:
+with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu", parameters) as loop:
     loop.run(float(sys.argv[3]), csv_path=Path(sys.argv[2]))
 """
 
@@ -254,7 +254,7 @@ from cosim.master.cosimulation import CoSimulation
 if sys.argv[2] == "without-guard":
     atexit.unregister(exit_guard.reset_pythonfmu_states)
 folder = Path(sys.argv[1])
-with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
+with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
                   {"solve_deadline": 0.0}) as loop:
     result = loop.run(0.02)
 print("peak", max(result.columns["tendon_force"]))

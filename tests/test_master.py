@@ -45,7 +45,7 @@ def expected(n: int, delay: bool) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("order", ["gauss-seidel", "jacobi"])
 def test_step_order_reproduces_the_discrete_loop(toy_fmus, order):
     plant, controller = toy_fmus
-    with CoSimulation(plant, controller, step=STEP, order=order) as loop:
+    with CoSimulation.from_fmus(plant, controller, step=STEP, order=order) as loop:
         result = loop.run(0.5)
     force, command = expected(500, delay=order == "jacobi")
     np.testing.assert_allclose(result.columns["tendon_force"], force, rtol=0, atol=1e-9)
@@ -57,7 +57,7 @@ def test_step_order_reproduces_the_discrete_loop(toy_fmus, order):
 
 def test_integer_and_boolean_outputs_are_recorded(toy_fmus):
     plant, controller = toy_fmus
-    with CoSimulation(plant, controller, step=STEP) as loop:
+    with CoSimulation.from_fmus(plant, controller, step=STEP) as loop:
         result = loop.run(0.5)
     _, command = expected(500, delay=False)
     saturated = command[:-1] >= LIMIT
@@ -68,7 +68,7 @@ def test_integer_and_boolean_outputs_are_recorded(toy_fmus):
 
 def test_time_comes_from_a_step_counter(toy_fmus):
     plant, controller = toy_fmus
-    with CoSimulation(plant, controller, step=STEP) as loop:
+    with CoSimulation.from_fmus(plant, controller, step=STEP) as loop:
         result = loop.run(1.0)
     time = result.columns["time"]
     assert len(time) == 1001
@@ -78,7 +78,7 @@ def test_time_comes_from_a_step_counter(toy_fmus):
 
 def test_parameters_reach_the_fmu_that_has_them(toy_fmus):
     plant, controller = toy_fmus
-    with CoSimulation(plant, controller, {"target": 2000.0, "gain": 0.0}, step=STEP) as loop:
+    with CoSimulation.from_fmus(plant, controller, {"target": 2000.0, "gain": 0.0}, step=STEP) as loop:
         result = loop.run(1.0)
     # no control: F relaxes to the target
     assert result.columns["tendon_force"][-1] == pytest.approx(2000.0, rel=1e-6)
@@ -87,28 +87,28 @@ def test_parameters_reach_the_fmu_that_has_them(toy_fmus):
 
 def test_unknown_parameter_is_named(toy_fmus):
     plant, controller = toy_fmus
-    with pytest.raises(MasterError, match="no FMU has a variable named stiffness"):
-        CoSimulation(plant, controller, {"stiffness": 1.0})
-    with CoSimulation(plant, controller, {"stiffness": 1.0}, ignore_missing=True) as loop:
-        assert loop.ignored_parameters == ["stiffness"]
+    with pytest.raises(MasterError, match="no FMU has a parameter or input named stiffness"):
+        CoSimulation.from_fmus(plant, controller, {"stiffness": 1.0})
+    with CoSimulation.from_fmus(plant, controller, {"stiffness": 1.0}, ignore_missing=True) as loop:
+        assert loop.system.ignored_parameters == ["stiffness"]
 
 
 def test_unconnectable_inputs_are_named(toy_fmus):
     plant, controller = toy_fmus
     # the plant as a "controller" of itself: its input actuator_force has no plant output
     with pytest.raises(MasterError, match="cannot connect controller inputs actuator_force"):
-        CoSimulation(plant, plant)
+        CoSimulation.from_fmus(plant, plant)
 
 
 def test_missing_fmu_is_one_line(tmp_path):
     with pytest.raises(MasterError, match="FMU not found"):
-        CoSimulation(tmp_path / "nope.fmu")
+        CoSimulation.from_fmus(tmp_path / "nope.fmu")
 
 
 def test_failed_step_keeps_the_rows_written_so_far(toy_fmus, tmp_path):
     plant, controller = toy_fmus
     csv_path = tmp_path / "result.csv"
-    with CoSimulation(plant, controller, {"tau": 0.0}, step=STEP) as loop:
+    with CoSimulation.from_fmus(plant, controller, {"tau": 0.0}, step=STEP) as loop:
         with pytest.raises(MasterError, match=r"plant\.doStep at t = 0\.000000 s") as failure:
             loop.run(0.1, csv_path=csv_path)
     # the FMU's own log line reaches the error, routed by instance name, '%' intact
@@ -120,14 +120,14 @@ def test_failed_step_keeps_the_rows_written_so_far(toy_fmus, tmp_path):
 
 def test_duration_must_be_a_multiple_of_the_step(toy_fmus):
     plant, _ = toy_fmus
-    with CoSimulation(plant, step=STEP) as alone:
+    with CoSimulation.from_fmus(plant, step=STEP) as alone:
         with pytest.raises(MasterError, match="not a positive multiple"):
             alone.run(0.0105)
 
 
 def test_plant_alone_runs_without_controller(toy_fmus):
     plant, _ = toy_fmus
-    with CoSimulation(plant, None, {"target": 300.0}, step=STEP) as alone:
+    with CoSimulation.from_fmus(plant, None, {"target": 300.0}, step=STEP) as alone:
         result = alone.run(0.5)
     assert list(result.columns) == ["time", "tendon_force"]
     tau_steps = TAU / STEP

@@ -235,7 +235,7 @@ def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
 # ---------------------------------------------------------------------------------------------
 
 def _run_plant(fmu: Path, duration: float, **parameters) -> dict[str, np.ndarray]:
-    with CoSimulation(fmu, None, parameters=parameters) as sim:
+    with CoSimulation.from_fmus(fmu, None, parameters=parameters) as sim:
         return sim.run(duration).columns
 
 
@@ -403,7 +403,7 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
     cases = ({"body_weight": 800.0},
              {"max_isometric_force": 5200.0, "tendon_slack_length": 0.31, "damping": 0.15})
     for values in cases:
-        with CoSimulation(native_plant, native_nmpc, parameters={**values, **NO_DEADLINE}) as sim:
+        with CoSimulation.from_fmus(native_plant, native_nmpc, parameters={**values, **NO_DEADLINE}) as sim:
             loop = sim.run(0.5).columns
         muscle = d.muscle.with_(**{k: v for k, v in values.items()
                                    if k in ("max_isometric_force", "tendon_slack_length")})
@@ -424,9 +424,9 @@ def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant, n
     """body_weight = 800 N on plant and controller (the native NMPC was generated for 700 N):
     the native pair and the pythonfmu pair give the same closed loop."""
     values = {"body_weight": 800.0, **NO_DEADLINE}
-    with CoSimulation(native_plant, native_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values) as sim:
         native = sim.run(0.5).columns
-    with CoSimulation(python_plant, python_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(python_plant, python_nmpc, parameters=values) as sim:
         twin = sim.run(0.5).columns
     default = _closed_loop(native_plant, native_nmpc, 0.5)
     assert np.max(np.abs(native["actuator_force"] - default["actuator_force"])) > 10.0
@@ -510,7 +510,7 @@ def test_nmpc_instances_step_in_parallel_threads(native_nmpc):
 
 
 def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:
-    with CoSimulation(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
+    with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
         return sim.run(duration).columns
 
 

@@ -23,10 +23,11 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from cosim.cli import CONTROLLER_FMU, PLANT_FMU
+from cosim.cli import main as cli_main
+from cosim.defaults import CONTROLLER_FMU, PLANT_FMU
 from cosim.export import other_masters, ssp
 from cosim.export.pythonfmu import build_all
-from cosim.master.cosimulation import CoSimulation
+from cosim.master import CoSimulation, MasterError, describe_system
 
 DURATION = 2.0
 STEP = 1e-3
@@ -62,7 +63,7 @@ def ours(fmu_dir) -> dict[str, dict[str, np.ndarray]]:
     for key, order, start in (("jacobi", "jacobi", JACOBI),
                               ("jacobi-uncompensated", "jacobi", DETERMINISTIC),
                               ("gauss-seidel", "gauss-seidel", DETERMINISTIC)):
-        with CoSimulation(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, start, step=STEP,
+        with CoSimulation.from_fmus(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, start, step=STEP,
                           order=order) as cosim:
             runs[key] = cosim.run(DURATION).columns
     return runs
@@ -262,14 +263,15 @@ def test_ssd_wires_and_parameterises_the_system_as_our_master(exported, fmu_dir)
     connections = {tuple(c.get(k) for k in keys)
                    for c in root.iterfind("ssd:System/ssd:Connections/ssd:Connection", ssp.NAMESPACES)}
     values = ssp.ssd_start_values(ssp.read_ssd(exported.ssp))
-    with CoSimulation(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, DETERMINISTIC, step=STEP) as cosim:
-        expected = {("plant", n, "controller", n) for n in cosim.connected_inputs}
-        expected |= {("controller", n, "plant", n) for n in cosim.fed_plant_inputs}
+    with CoSimulation.from_fmus(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, DETERMINISTIC,
+                                step=STEP) as cosim:
+        expected = {("plant", n, "controller", n) for n in cosim.system.to_controller}
+        expected |= {("controller", n, "plant", n) for n in cosim.system.to_plant}
         assert connections == expected
         controller = cosim.controller
-        assert cosim.copied_parameters
-        for name in cosim.copied_parameters + ["solve_deadline", "sample_time"]:
-            held = controller.fmu.getReal([controller.variables[name].valueReference])[0]
+        assert cosim.system.shared_parameters
+        for name in cosim.system.shared_parameters + ["solve_deadline", "sample_time"]:
+            held = controller.get_value(name)
             assert values["controller"][name] == held, name
     assert values["controller"]["sample_time"] == STEP
     assert values["plant"] == {}
@@ -300,12 +302,12 @@ def test_osp_structure_matches_the_ssd(exported, fmu_dir):
 # ------------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize(("parameters", "message"), [
     ({"no_such_parameter": 1.0}, "no FMU has a parameter or input named no_such_parameter"),
-    ({"force_threshold": "high"}, "force_threshold (Real): 'high' is not a number"),
-    ({"sqp_iterations": 1.5}, "sqp_iterations (Integer): 1.5 is not an integer"),
+    ({"force_threshold": "high"}, "controller.force_threshold: 'high' is not a number"),
+    ({"sqp_iterations": 1.5}, "controller.sqp_iterations: 1.5 is not a whole number"),
     ({"use_external_excitation": "maybe"}, "is not a Boolean"),
 ])
 def test_export_refuses_bad_start_values(fmu_dir, tmp_path, parameters, message):
-    with pytest.raises(ssp.SspError) as caught:
+    with pytest.raises(MasterError) as caught:
         ssp.export_ssp(tmp_path / "x.ssp", fmu_dir, parameters)
     assert message in str(caught.value)
     assert not (tmp_path / "x.ssp").exists()
@@ -318,8 +320,8 @@ def test_export_refuses_a_name_that_libcosim_would_not_unpack(fmu_dir, tmp_path)
 
 def test_export_ssp_command(fmu_dir, tmp_path, capsys):
     out = tmp_path / "dist" / "Hopping.ssp"
-    code = ssp.main(["--fmu-dir", str(fmu_dir), "--out", str(out), "--set", "force_threshold=1450",
-                     "--stop-time", "4"])
+    code = cli_main(["export-ssp", "--fmu-dir", str(fmu_dir), "--out", str(out), "--set",
+                     "force_threshold=1450", "--stop-time", "4"])
     printed = capsys.readouterr()
     assert code == 0, printed.err
     assert printed.out.split() == [str(out), str(out.parent / ssp.OSP_FILE)]
@@ -339,7 +341,7 @@ def test_export_ssp_command(fmu_dir, tmp_path, capsys):
 def test_export_ssp_command_bad_input_is_one_line(fmu_dir, tmp_path, capsys, argv, code, message):
     argv = ["--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "a.ssp"), *argv]
     try:
-        result = ssp.main(argv)
+        result = cli_main(["export-ssp", *argv])
     except SystemExit as exc:      # argparse errors exit with the usage code
         result = exc.code
     assert result == code
@@ -382,7 +384,8 @@ def c_host_command(c_host: Path, fmu_dir: Path, folder: Path, duration: float,
                    controller_reals: dict[str, float]) -> list[str]:
     from fmpy import read_model_description
 
-    system = ssp.describe_system(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, controller_reals, STEP)
+    system = describe_system(fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, controller_reals,
+                             step=STEP)
     args = [str(c_host), str(round(duration / STEP)), repr(STEP)]
     vrs = {}
     for component in system.components:

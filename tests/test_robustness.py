@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from controller.formulation import RuntimeParameters
+from cosim.cli import main as cli_main
 from cosim.studies import robustness
 from cosim.studies.robustness import (
     GOAL_TOLERANCE,
@@ -298,20 +299,18 @@ def test_controller_keeps_its_nominal_model_in_the_fmu_path(fmu_dir):
     plant_values, controller_values = robustness.fmu_start_values(case)
     assert plant_values["max_isometric_force"] == pytest.approx(1.1 * 5790.0, rel=1e-3)
     assert controller_values["max_isometric_force"] == NOMINAL.muscle.max_isometric_force
-    from cosim.master.cosimulation import CoSimulation
-
-    with robustness.faulty_cosimulation(case, fmu_dir / "MtuLegPlant.fmu",
-                                        fmu_dir / "TendonForceNmpc.fmu") as cosim:
-        read = {c.name: CoSimulation._read(c, c.variables["max_isometric_force"])
-                for c in (cosim.plant, cosim.controller)}
-        assert cosim.copied_parameters == []
+    cosim, _ = robustness.faulty_cosimulation(case, fmu_dir / "MtuLegPlant.fmu",
+                                              fmu_dir / "TendonForceNmpc.fmu")
+    with cosim:
+        read = {c.name: c.get_value("max_isometric_force") for c in (cosim.plant, cosim.controller)}
+        assert cosim.system.shared_parameters == []
     assert read["plant"] == pytest.approx(plant_values["max_isometric_force"])
     assert read["controller"] == NOMINAL.muscle.max_isometric_force
 
 
 @pytest.mark.slow
 def test_study_command_writes_the_report(tmp_path, fmu_dir):
-    assert robustness.main(["--out", str(tmp_path), "--quick", "--fmu-dir", str(fmu_dir)]) == 0
+    assert cli_main(["robustness", "--out", str(tmp_path), "--quick", "--fmu-dir", str(fmu_dir)]) == 0
     report = json.loads((tmp_path / "robustness.json").read_text())
     text = (tmp_path / "robustness.md").read_text()
     names = {r["name"] for r in report["cases"]}
@@ -329,7 +328,7 @@ def test_study_command_writes_the_report(tmp_path, fmu_dir):
 
 def test_study_command_rejects_a_bad_option(capsys):
     with pytest.raises(SystemExit) as exit_info:
-        robustness.main(["--quick", "--hops", "3"])
+        cli_main(["robustness", "--quick", "--hops", "3"])
     assert exit_info.value.code != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:")

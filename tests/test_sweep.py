@@ -16,14 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cosim.cli import main as cli_main
 from cosim.export.pythonfmu import build_all
-from cosim.master.cosimulation import CoSimulation
+from cosim.master import CoSimulation
 from cosim.studies.sweep.runner import (
     TABLE_FILE,
     Parameter,
     Table,
     _cell,
-    main,
     parse_axis,
     parse_grid,
     with_sweep_defaults,
@@ -33,12 +33,20 @@ from cosim.studies.sweep.worker import (
     TIMING_COLUMNS,
     actuator_work,
     hop_timing,
-    hop_windows,
     loop_settings,
     run_figures,
 )
+from fmu_src.hopping import hop_windows
 
 DURATION = 0.8
+
+
+def main(argv: list[str]) -> int:
+    """``python -m cosim sweep ARGV`` in this process; its exit code (also for usage errors)."""
+    try:
+        return cli_main(["sweep", *argv])
+    except SystemExit as exc:
+        return int(exc.code)
 #: the sweep's default, given explicitly: no wall-clock deadline fallbacks, load-independent figures
 FIXED = "solve_deadline=0"
 
@@ -63,10 +71,10 @@ def read_table(out: Path) -> list[dict[str, str]]:
 def single_run_figures(fmus, parameters: dict[str, object], duration: float) -> dict[str, object]:
     """The point through cosim.master.cosimulation on fresh instances, as ``python -m cosim run`` does it."""
     plant, controller = fmus
-    with CoSimulation(plant, None, parameters, ignore_missing=True) as alone:
+    with CoSimulation.from_fmus(plant, None, parameters, ignore_missing=True) as alone:
         onset, period = hop_timing(alone)
         unassisted = alone.run(duration)
-    with CoSimulation(plant, controller, parameters) as loop:
+    with CoSimulation.from_fmus(plant, controller, parameters) as loop:
         threshold, limit, solver = loop_settings(loop)
         assisted = loop.run(duration)
     figures = run_figures(unassisted, assisted, threshold=threshold, actuator_limit=limit,

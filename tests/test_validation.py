@@ -16,6 +16,13 @@ from cosim.studies.validation.errors import ValidationInputError
 from cosim.studies.validation.metrics import compare
 from cosim.studies.validation.storage import StorageFormatError, parse_storage, read_storage
 
+
+def main(argv: list[str]) -> int:
+    """``python -m cosim validate ARGV``, in this process."""
+    from cosim.cli import main as cli_main
+
+    return cli_main(["validate", *argv])
+
 DATA = vtasks.default_data_dir()
 needs_data = pytest.mark.skipif(not (DATA / "gait2392.osim").is_file(),
                                 reason=f"CEINMS-RT data set not found at {DATA} "
@@ -297,8 +304,6 @@ def test_degroote_reference_agrees_with_opensim_degroote_muscle():
 # --------------------------------------------------------------------------------------------
 
 def test_cli_bad_data_path_is_one_line_and_nonzero(tmp_path, capsys):
-    from cosim.studies.validation import main
-
     code = main(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and err[0].startswith("error: data directory not found")
@@ -320,8 +325,6 @@ def test_default_data_dir_honours_environment(monkeypatch, tmp_path):
 def test_cli_writes_json_csv_figures_and_report(tmp_path):
     import csv
     import json
-
-    from cosim.studies.validation import main
 
     out = tmp_path / "val"
     assert main(["--data", str(DATA), "--out", str(out), "--quick", "--quiet",
@@ -353,7 +356,7 @@ def test_cli_writes_json_csv_figures_and_report(tmp_path):
 
 @pytest.fixture(scope="module")
 def full_study(tmp_path_factory):
-    from cosim.studies.validation import run_validation
+    from cosim.studies.validation.study import run_validation
 
     out = tmp_path_factory.mktemp("validation")
     return run_validation(DATA, out), out

@@ -22,14 +22,13 @@ Every runner first checks that the master applied each start value of the system
 only logs a warning for a parameter it cannot set), where the master can read values back.
 
 Crashes of a native master kill the process, so :func:`run_in_subprocess` runs one master in a
-child process (``python -m cosim.export.other_masters MASTER ...``) and reports its exit code.
+child process (``python -m cosim other-master MASTER ...``) and reports its exit code.
 :mod:`cosim.master.exit_guard` is installed here: PythonFMU's exit crash (issue #229) does not hit
 these processes.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import os
@@ -43,20 +42,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.cli import OneLineParser, parse_assignment
-from cosim.export.ssp import (
-    CONTROLLER_INSTANCE,
-    DEFAULT_STEP,
-    PARAMETER_SET,
-    PLANT_INSTANCE,
-    SspError,
-    SystemStructure,
-    describe_system,
-    osp_start_values,
-    read_ssd,
-    ssd_start_values,
-)
+from cosim.arguments import DefaultsHelpFormatter, parse_assignment
+from cosim.defaults import CONTROLLER_FMU, EXIT_UNAVAILABLE, PLANT_FMU, STEP
+from cosim.errors import UserError
+from cosim.export.ssp import PARAMETER_SET, osp_start_values, read_ssd, ssd_start_values
 from cosim.master import exit_guard
+from cosim.master.system import CONTROLLER as CONTROLLER_INSTANCE
+from cosim.master.system import PLANT as PLANT_INSTANCE
+from cosim.master.system import System, describe_system
 
 exit_guard.install()
 
@@ -68,19 +61,18 @@ SSP_MASTERS = ("libcosim-ssp", "fmpy-ssp", "ecos-ssp")
 OSP_MASTERS = ("libcosim-osp",)
 MASTERS = ("libcosim-api", "libcosim-osp", "libcosim-ssp", "fmpy-ssp", "ecos-api", "ecos-ssp")
 NS_PER_S = 1_000_000_000           # libcosim's time unit is the nanosecond
-EXIT_FAILURE = 1
-EXIT_UNAVAILABLE = 3               # the master's package or a system library is missing
-EXIT_USAGE = 2
 
 StartValues = Mapping[str, Mapping[str, float | int | bool | str]]
 
 
-class OtherMasterError(RuntimeError):
+class OtherMasterError(UserError, RuntimeError):
     """A run that failed in another master (one line)."""
 
 
 class MasterUnavailable(OtherMasterError):
     """The master's Python package, or a system library it needs, is not installed."""
+
+    exit_code = EXIT_UNAVAILABLE
 
 
 @dataclass
@@ -206,7 +198,7 @@ def _libcosim_read(observer, index: int, reference: int, like: float | int | boo
     return observer.last_string_values(index, [reference])[0]
 
 
-def run_libcosim_api(system: SystemStructure, duration: float) -> MasterRun:
+def run_libcosim_api(system: System, duration: float) -> MasterRun:
     """libcosim through its API: one local slave per FMU, connections and start values set by call."""
     CosimExecution, _, CosimLocalSlave = _libcosim()
     step_ns = round(system.step * NS_PER_S)
@@ -255,7 +247,7 @@ def run_libcosim_osp(osp_file: Path, duration: float) -> MasterRun:
     from cosim.export.ssp import OSP_NAMESPACE
 
     base = ET.fromstring(text).findtext(f"{{{OSP_NAMESPACE}}}BaseStepSize")
-    step = float(base) if base else DEFAULT_STEP
+    step = float(base) if base else STEP
     return _libcosim_run("libcosim-osp", execution, duration, step, osp_start_values(text))
 
 
@@ -404,7 +396,7 @@ def _ecos_run(master: str, simulation, duration: float, step: float, expected: S
     return _run_result(master, times, values, wall, checked)
 
 
-def run_ecos_api(system: SystemStructure, duration: float) -> MasterRun:
+def run_ecos_api(system: System, duration: float) -> MasterRun:
     """ecos through its API: models, real connections and one named parameter set."""
     EcosSimulation, EcosSimulationStructure, EcosLib = _ecos()
     expected = {c.name: dict(c.start_values) for c in system.components}
@@ -457,23 +449,18 @@ def run_ecos_ssp(ssp_file: Path, duration: float, step: float | None = None) -> 
 
 # ------------------------------------------------------------------------------------ dispatch
 def run_master(master: str, duration: float, *, fmu_dir: Path | None = None,
-               parameters: Mapping[str, object] | None = None, step: float = DEFAULT_STEP,
+               parameters: Mapping[str, object] | None = None, step: float = STEP,
                ssp_file: Path | None = None, osp_file: Path | None = None) -> MasterRun:
     """Run ``master`` (one of :data:`MASTERS`) in this process.
 
     API masters need ``fmu_dir`` (and ``parameters``, ``step``); ``libcosim-osp`` needs
     ``osp_file``; the SSP masters need ``ssp_file``.
     """
-    from cosim.cli import CONTROLLER_FMU, PLANT_FMU
-
     if master in API_MASTERS:
         if fmu_dir is None:
             raise OtherMasterError(f"{master} needs the FMU folder")
-        try:
-            system = describe_system(Path(fmu_dir) / PLANT_FMU, Path(fmu_dir) / CONTROLLER_FMU,
-                                     parameters, step)
-        except SspError as exc:
-            raise OtherMasterError(str(exc)) from None
+        system = describe_system(Path(fmu_dir) / PLANT_FMU, Path(fmu_dir) / CONTROLLER_FMU,
+                                 parameters, step=step)
         return (run_libcosim_api if master == "libcosim-api" else run_ecos_api)(system, duration)
     if master in OSP_MASTERS:
         if osp_file is None:
@@ -516,13 +503,13 @@ class SubprocessRun:
 
 
 def run_in_subprocess(master: str, duration: float, *, fmu_dir: Path | None = None,
-                      parameters: Mapping[str, object] | None = None, step: float = DEFAULT_STEP,
+                      parameters: Mapping[str, object] | None = None, step: float = STEP,
                       ssp_file: Path | None = None, osp_file: Path | None = None,
                       timeout: float = 600.0, env: Mapping[str, str] | None = None) -> SubprocessRun:
     """Run ``master`` in ``python -m cosim.export.other_masters``; a crash shows as a non-zero exit code."""
     with tempfile.TemporaryDirectory(prefix="other_master_") as folder:
         out = Path(folder) / "series.csv"
-        command = [sys.executable, "-m", "cosim.export.other_masters", master, "--duration", repr(duration),
+        command = [sys.executable, "-m", "cosim", "other-master", master, "--duration", repr(duration),
                    "--step", repr(step), "--out", str(out)]
         if fmu_dir is not None:
             command += ["--fmu-dir", str(fmu_dir)]
@@ -540,13 +527,16 @@ def run_in_subprocess(master: str, duration: float, *, fmu_dir: Path | None = No
 
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="python -m cosim.export.other_masters",
-                     description="Run the plant + NMPC system in another co-simulation master and "
-                                 "write time, tendon_force and actuator_force to a CSV.")
+def add_parser(subparsers) -> None:
+    # not listed in --help: the child process of run_in_subprocess (a crash of a native master
+    # then ends that process, not the caller)
+    parser = subparsers.add_parser(
+        "other-master", formatter_class=DefaultsHelpFormatter,
+        description="Run the plant + NMPC system in another co-simulation master and write time, "
+                    "tendon_force and actuator_force to a CSV.")
     parser.add_argument("master", choices=MASTERS)
     parser.add_argument("--duration", type=float, default=2.0, help="simulated time [s] (default 2)")
-    parser.add_argument("--step", type=float, default=DEFAULT_STEP,
+    parser.add_argument("--step", type=float, default=STEP,
                         help="communication step [s] of the API masters (default 0.001)")
     parser.add_argument("--fmu-dir", type=Path, help="folder with the two FMUs (API masters)")
     parser.add_argument("--ssp", type=Path, help="the .ssp package (SSP masters)")
@@ -554,29 +544,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=parse_assignment,
                         action="append", default=[], help="a start value (API masters; repeatable)")
     parser.add_argument("--out", type=Path, help="CSV of the time series")
-    return parser
+    parser.set_defaults(execute=execute)
 
 
-def main(argv: Iterable[str] | None = None) -> int:
-    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+def execute(args) -> int:
     try:
         run = run_master(args.master, args.duration, fmu_dir=args.fmu_dir,
                          parameters=dict(args.assignments), step=args.step, ssp_file=args.ssp,
                          osp_file=args.osp)
         if args.out:
             write_csv(run, args.out)
-    except MasterUnavailable as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_UNAVAILABLE
-    except (OtherMasterError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
+    except OSError as exc:
+        raise OtherMasterError(str(exc)) from None
     print(f"{run.master}: {len(run.columns['time'])} steps to t = {run.columns['time'][-1]:.6g} s in "
           f"{run.wall_time:.2f} s; peak tendon force {run.peak('tendon_force'):.6g} N, peak actuator "
           f"force {run.peak('actuator_force'):.6g} N; {run.checked_start_values} start values checked")
-    sys.stdout.flush()
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -33,11 +33,14 @@ from pathlib import Path
 import pythonfmu
 from pythonfmu.builder import FmuBuilder
 
+from cosim.arguments import DefaultsHelpFormatter
+from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
+from cosim.errors import UserError
+from cosim.export.native import build_native_fmus
 from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests
 
 ROOT = Path(__file__).resolve().parents[2]
 FMU_SRC = ROOT / "fmu_src"
-DEFAULT_DEST = Path("build/fmus")
 
 #: What a bundled package may contain; everything else (caches, editor files) stays out.
 BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz")
@@ -187,7 +190,7 @@ def build_fmu(slave_script: Path, dest_dir: Path, project_files: Iterable[Path] 
     return fmu
 
 
-def build_plant_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
+def build_plant_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
     """``dest/MtuLegPlant.fmu`` from ``fmu_src/mtu_leg_plant.py`` with ``fmu_src`` bundled."""
     return build_fmu(FMU_SRC / "mtu_leg_plant.py", dest, [FMU_SRC],
                      model_identifier="MtuLegPlant",
@@ -204,7 +207,7 @@ CONTROLLER_OPTIONS: dict[str, bool] = {
 }
 
 
-def build_controller_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
+def build_controller_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
     """``dest/TendonForceNmpc.fmu`` from ``controller/tendon_force_nmpc.py`` with ``controller``
     and ``fmu_src`` bundled (the NMPC's inner model is the plant library's)."""
     return build_fmu(CONTROLLER_SRC / "tendon_force_nmpc.py", dest, [CONTROLLER_SRC, FMU_SRC],
@@ -220,14 +223,51 @@ FMU_BUILDERS: dict[str, Callable[[Path, bool], Path]] = {
 }
 
 
-def build_native(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
-    """The native (Python-free, C) twins of the registered FMUs, for ``build --native``:
-    ``MtuLegPlantNative.fmu`` and ``TendonForceNmpcNative.fmu`` (see :mod:`cosim.export.native`)."""
-    from cosim.export.native import build_native_fmus
-
-    return build_native_fmus(Path(dest), force)
-
-
-def build_all(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
+def build_all(dest: Path = FMU_DIR, force: bool = False) -> list[Path]:
     """Build every registered FMU into ``dest`` (only stale ones unless ``force``)."""
     return [builder(Path(dest), force) for builder in FMU_BUILDERS.values()]
+
+
+def resolve_fmus(plant: Path | None, controller: str | None,
+                 fmu_dir: Path = FMU_DIR) -> tuple[Path, Path | None]:
+    """The plant and controller FMU paths of a command's ``--plant``/``--controller`` options
+    (``controller`` "none": no controller); the project's own FMUs are built in ``fmu_dir`` if
+    needed and missing or stale."""
+    use_controller = not (controller and controller.lower() == "none")
+    controller_path = Path(controller) if (use_controller and controller) else None
+    if plant is None or (use_controller and controller_path is None):
+        try:
+            build_all(fmu_dir, force=False)
+        except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
+            raise UserError(f"building the FMUs in {fmu_dir} failed: {exc}") from None
+    plant = Path(plant) if plant is not None else Path(fmu_dir) / PLANT_FMU
+    if use_controller and controller_path is None:
+        controller_path = Path(fmu_dir) / CONTROLLER_FMU
+    for path in (plant, controller_path):
+        if path is not None and not path.is_file():
+            raise UserError(f"FMU not found: {path}")
+    return plant, controller_path
+
+
+# ------------------------------------------------------------------------------------ the command
+def add_parser(subparsers) -> None:
+    build = subparsers.add_parser("build", help="build the FMUs into build/fmus",
+                                  formatter_class=DefaultsHelpFormatter,
+                                  description="Build the PythonFMU FMUs (and with --native the "
+                                              "Python-free C twins); only stale ones unless "
+                                              "--force.")
+    build.add_argument("--out", type=Path, default=FMU_DIR, help="destination folder")
+    build.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    build.add_argument("--native", action="store_true",
+                       help="also build the Python-free C FMUs MtuLegPlantNative and "
+                            "TendonForceNmpcNative")
+    build.set_defaults(execute=execute)
+
+
+def execute(args) -> int:
+    paths = build_all(args.out, force=args.force)
+    if args.native:
+        paths += build_native_fmus(Path(args.out), args.force)
+    for path in paths:
+        print(path)
+    return 0

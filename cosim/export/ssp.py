@@ -25,18 +25,25 @@ step late; ``CoSimulation(..., order="jacobi")`` is the like-for-like run of our
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import sys
 import tempfile
 import zipfile
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from cosim.cli import OneLineParser, parse_assignment
+from cosim.arguments import DefaultsHelpFormatter, number, parse_assignment
+from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, STEP
+from cosim.errors import UserError
+from cosim.export.pythonfmu import build_all
+from cosim.master.system import (
+    SYSTEM_NAME,
+    Component,
+    System,
+    describe_system,
+)
 
 #: SSP 1.0 namespaces (prefixes matter: libcosim and ecos match element names with these prefixes).
 NAMESPACES = {
@@ -52,213 +59,16 @@ OSP_FILE = "OspSystemStructure.xml"
 FMU_MIME_TYPE = "application/x-fmu-sharedlibrary"
 #: Name of the one parameter set of every component (ecos selects parameter sets by name).
 PARAMETER_SET = "initialValues"
-SYSTEM_NAME = "AssistedHopping"
-PLANT_INSTANCE = "plant"
-CONTROLLER_INSTANCE = "controller"
 DEFAULT_OUT = Path("build/ssp") / f"{SYSTEM_NAME}.ssp"
-DEFAULT_STEP = 1e-3
 #: Controller parameter that must equal the communication step (the NMPC's sample period).
-SAMPLE_TIME_PARAMETER = "sample_time"
 VALUE_TYPES = ("Real", "Integer", "Boolean", "String")
-_BASE_UNIT_FIELDS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
-EXIT_FAILURE = 1
-EXIT_USAGE = 2
 
 for _prefix, _uri in NAMESPACES.items():
     ET.register_namespace(_prefix, _uri)
 
 
-class SspError(ValueError):
+class SspError(UserError):
     """A problem with the FMUs, the parameters or the output path: reported as one line."""
-
-
-@dataclass(frozen=True)
-class Variable:
-    """What the system description needs of one FMU variable."""
-
-    name: str
-    type: str
-    causality: str
-    unit: str | None = None
-
-
-@dataclass
-class Component:
-    """One FMU instance: its variables, its connectors and its start values."""
-
-    name: str
-    fmu: Path
-    model_identifier: str
-    variables: dict[str, Variable]
-    connectors: list[tuple[str, str]] = field(default_factory=list)   # (variable name, kind)
-    start_values: dict[str, float | int | bool | str] = field(default_factory=dict)
-    defaults: dict[str, str | None] = field(default_factory=dict)   # start attributes of the FMU
-
-
-@dataclass(frozen=True)
-class Connection:
-    """An output of one component wired to an input of another."""
-
-    start_element: str
-    start_connector: str
-    end_element: str
-    end_connector: str
-
-
-@dataclass
-class SystemStructure:
-    """The plant + controller system as our master runs it."""
-
-    components: list[Component]
-    connections: list[Connection]
-    step: float
-    units: dict[str, dict[str, str]] = field(default_factory=dict)   # name -> BaseUnit attributes
-    name: str = SYSTEM_NAME
-
-    def component(self, name: str) -> Component:
-        for component in self.components:
-            if component.name == name:
-                return component
-        raise KeyError(name)
-
-
-# ------------------------------------------------------------------------------------ reading FMUs
-def _read_fmu(path: Path, instance_name: str) -> tuple[Component, dict[str, dict[str, str]]]:
-    from fmpy import read_model_description
-
-    path = Path(path)
-    if not path.is_file():
-        raise SspError(f"FMU not found: {path}")
-    try:
-        description = read_model_description(str(path))
-    except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken archive
-        raise SspError(f"cannot read {path}: {exc}") from None
-    if description.fmiVersion != "2.0" or description.coSimulation is None:
-        raise SspError(f"{path} is not an FMI 2.0 co-simulation FMU")
-    variables = {}
-    for v in description.modelVariables:
-        unit = v.unit or getattr(v.declaredType, "unit", None)
-        variables[v.name] = Variable(v.name, v.type, v.causality, unit)
-    units = {}
-    for unit in description.unitDefinitions or []:
-        base = unit.baseUnit
-        attributes: dict[str, str] = {}
-        if base is not None:
-            for name in _BASE_UNIT_FIELDS:
-                exponent = int(getattr(base, name, 0) or 0)
-                if exponent:
-                    attributes[name] = str(exponent)
-            factor = float(getattr(base, "factor", 1.0) or 1.0)
-            offset = float(getattr(base, "offset", 0.0) or 0.0)
-            if factor != 1.0:
-                attributes["factor"] = repr(factor)
-            if offset != 0.0:
-                attributes["offset"] = repr(offset)
-        units[unit.name] = attributes
-    component = Component(instance_name, path, description.coSimulation.modelIdentifier, variables,
-                          defaults={v.name: v.start for v in description.modelVariables})
-    return component, units
-
-
-def typed_value(variable: Variable, value: object) -> float | int | bool | str:
-    """``value`` converted to the FMI type of ``variable``; SspError if it does not fit."""
-    where = f"{variable.name} ({variable.type})"
-    if variable.type == "Real":
-        try:
-            number = float(value)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            raise SspError(f"{where}: {value!r} is not a number") from None
-        if not math.isfinite(number):
-            raise SspError(f"{where}: {value!r} is not finite")
-        return number
-    if variable.type in ("Integer", "Enumeration"):
-        try:
-            number = float(value)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            raise SspError(f"{where}: {value!r} is not an integer") from None
-        if not (math.isfinite(number) and number == int(number)):
-            raise SspError(f"{where}: {value!r} is not an integer")
-        return int(number)
-    if variable.type == "Boolean":
-        if isinstance(value, bool):
-            return value
-        text = str(value).strip().lower()
-        if text in ("1", "true", "yes", "on"):
-            return True
-        if text in ("0", "false", "no", "off"):
-            return False
-        raise SspError(f"{where}: {value!r} is not a Boolean (true/false)")
-    if variable.type == "String":
-        return str(value)
-    raise SspError(f"{where}: type {variable.type} is not supported")
-
-
-def describe_system(plant_fmu: Path, controller_fmu: Path,
-                    parameters: Mapping[str, object] | None = None,
-                    step: float = DEFAULT_STEP) -> SystemStructure:
-    """The connections and start values of plant + controller, as :class:`cosim.master.CoSimulation`
-    makes them (see the module docstring)."""
-    if not (isinstance(step, (int, float)) and math.isfinite(step) and 0 < step <= 1):
-        raise SspError(f"step = {step!r} is out of range (allowed: (0, 1] s)")
-    plant, plant_units = _read_fmu(plant_fmu, PLANT_INSTANCE)
-    controller, controller_units = _read_fmu(controller_fmu, CONTROLLER_INSTANCE)
-    units = {**controller_units, **plant_units}
-
-    def names(component: Component, causality: str) -> list[str]:
-        return [v.name for v in component.variables.values() if v.causality == causality]
-
-    controller_inputs = names(controller, "input")
-    missing = [n for n in controller_inputs if n not in names(plant, "output")]
-    if missing:
-        raise SspError("cannot connect controller inputs " + ", ".join(missing)
-                       + f": the plant ({plant.fmu.name}) has no output of that name")
-    fed = [n for n in names(plant, "input") if n in names(controller, "output")]
-    if not fed:
-        raise SspError(f"cannot connect: no controller output matches a plant input "
-                       f"(plant inputs: {', '.join(names(plant, 'input')) or 'none'})")
-    for name in controller_inputs + fed:
-        kinds = (plant.variables[name].type, controller.variables[name].type)
-        if kinds != ("Real", "Real"):
-            raise SspError(f"cannot connect {name}: only Real connections are supported "
-                           f"(plant {kinds[0]}, controller {kinds[1]})")
-    connections = [Connection(PLANT_INSTANCE, n, CONTROLLER_INSTANCE, n) for n in controller_inputs]
-    connections += [Connection(CONTROLLER_INSTANCE, n, PLANT_INSTANCE, n) for n in fed]
-    # connectors: every connected input and every output (outputs are what masters can record)
-    for component, inputs in ((plant, fed), (controller, controller_inputs)):
-        component.connectors = [(n, "input") for n in inputs]
-        component.connectors += [(v.name, "output") for v in component.variables.values()
-                                 if v.causality == "output" and v.type in VALUE_TYPES]
-
-    given = dict(parameters or {})
-    settable = ("parameter", "input")
-    unknown = [n for n in given if not any(n in c.variables and c.variables[n].causality in settable
-                                           for c in (plant, controller))]
-    if unknown:
-        raise SspError("no FMU has a parameter or input named " + ", ".join(unknown))
-    for component in (plant, controller):
-        for name, value in given.items():
-            variable = component.variables.get(name)
-            if variable is not None and variable.causality in settable:
-                component.start_values[name] = typed_value(variable, value)
-    for name, variable in controller.variables.items():
-        source = plant.variables.get(name)
-        if (variable.causality != "parameter" or name in given or source is None
-                or source.causality != "parameter" or source.type != variable.type):
-            continue
-        if name in plant.start_values:
-            value = plant.start_values[name]
-        else:
-            default = plant.defaults.get(name)
-            if default is None:
-                continue
-            value = typed_value(source, default)
-        controller.start_values[name] = value
-    sample = controller.variables.get(SAMPLE_TIME_PARAMETER)
-    if sample is not None and sample.causality == "parameter" and SAMPLE_TIME_PARAMETER not in given:
-        controller.start_values[SAMPLE_TIME_PARAMETER] = typed_value(sample, step)
-    used_units = {c.variables[n].unit for c in (plant, controller) for n, _ in c.connectors}
-    return SystemStructure([plant, controller], connections, float(step),
-                           {u: units[u] for u in sorted(units) if u in used_units})
 
 
 # ------------------------------------------------------------------------------------ XML writing
@@ -280,7 +90,7 @@ def _value_type(component: Component, name: str) -> str:
     return "Integer" if kind == "Enumeration" else kind
 
 
-def ssd_tree(system: SystemStructure, sources: Mapping[str, str],
+def ssd_tree(system: System, sources: Mapping[str, str],
              stop_time: float | None = None) -> ET.ElementTree:
     """``SystemStructure.ssd``: ``sources`` maps each component name to its FMU's archive path."""
     root = ET.Element(_q("ssd", "SystemStructureDescription"),
@@ -334,7 +144,7 @@ def ssd_tree(system: SystemStructure, sources: Mapping[str, str],
     return ET.ElementTree(root)
 
 
-def osp_tree(system: SystemStructure, sources: Mapping[str, str]) -> ET.ElementTree:
+def osp_tree(system: System, sources: Mapping[str, str]) -> ET.ElementTree:
     """``OspSystemStructure.xml`` (libcosim): ``sources`` maps component names to FMU paths
     relative to the file's folder. Its elements are in the OSP namespace by the default ``xmlns``
     declaration on the root (element names are unqualified in the tree)."""
@@ -388,11 +198,11 @@ class ExportedSystem:
 
     ssp: Path
     osp: Path
-    system: SystemStructure
+    system: System
 
 
 def export_ssp(out_file: Path | str, fmu_dir: Path | str, parameters: Mapping[str, object] | None = None,
-               step: float = DEFAULT_STEP, *, stop_time: float | None = None,
+               step: float = STEP, *, stop_time: float | None = None,
                plant_fmu: Path | str | None = None,
                controller_fmu: Path | str | None = None) -> ExportedSystem:
     """Write the SSP 1.0 package ``out_file`` and ``OspSystemStructure.xml`` beside it.
@@ -415,12 +225,10 @@ def export_ssp(out_file: Path | str, fmu_dir: Path | str, parameters: Mapping[st
         raise SspError(f"{out_file} is a folder")
     if stop_time is not None and not (math.isfinite(stop_time) and stop_time > 0):
         raise SspError(f"stop time = {stop_time!r} is out of range (allowed: > 0 s)")
-    from cosim.cli import CONTROLLER_FMU, PLANT_FMU  # here: cosim.cli may import this module
-
     fmu_dir = Path(fmu_dir)
     plant = Path(plant_fmu) if plant_fmu else fmu_dir / PLANT_FMU
     controller = Path(controller_fmu) if controller_fmu else fmu_dir / CONTROLLER_FMU
-    system = describe_system(plant, controller, parameters, step)
+    system = describe_system(plant, controller, parameters, step=step)
     archive_names = {c.name: f"resources/{c.fmu.name}" for c in system.components}
     if len(set(archive_names.values())) != len(archive_names):
         raise SspError("the plant and controller FMUs have the same file name")
@@ -516,62 +324,39 @@ def osp_start_values(osp: bytes) -> dict[str, dict[str, float | int | bool | str
 # ------------------------------------------------------------------------------------ command line
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text} is out of range (allowed: > 0 s)")
-    return value
-
-
-def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentParser:
-    from cosim.cli import DEFAULT_FMU_DIR
-
-    parser = OneLineParser(prog=prog, description=(
-        "Write the plant + NMPC system as an SSP 1.0 package (SystemStructure.ssd and both FMUs) "
-        f"and an {OSP_FILE} beside it, with the connections, parameter values and the step of "
-        "our master. Other masters (libcosim, fmpy.ssp, ecos) step in Jacobi order: one step of "
-        "extra loop delay."))
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "export-ssp", help="write the SSP 1.0 package and OspSystemStructure.xml",
+        formatter_class=DefaultsHelpFormatter, description=(
+            "Write the plant + NMPC system as an SSP 1.0 package (SystemStructure.ssd and both "
+            f"FMUs) and an {OSP_FILE} beside it, with the connections, parameter values and the "
+            "step of our master. Other masters (libcosim, fmpy.ssp, ecos) step in Jacobi order: "
+            "one step of extra loop delay."))
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help=f"the package, ending in .ssp (default {DEFAULT_OUT}); {OSP_FILE} is "
                              "written to the same folder")
-    parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
+    parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
                         help=f"where the project's FMUs are built if missing or stale "
-                             f"(default {DEFAULT_FMU_DIR})")
+                             f"(default {FMU_DIR})")
     parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=parse_assignment,
                         action="append", default=[],
                         help="a start value, set on every FMU that has a parameter of that name "
                              "(repeatable), e.g. --set force_threshold=1400")
-    parser.add_argument("--step", type=_positive, default=DEFAULT_STEP,
+    parser.add_argument("--step", type=number(0, 1, unit="s"), default=STEP,
                         help="communication step [s] (default 0.001)")
-    parser.add_argument("--stop-time", type=_positive, help="DefaultExperiment stop time [s]")
-    return parser
+    parser.add_argument("--stop-time", type=number(0, 1e9, unit="s"),
+                        help="DefaultExperiment stop time [s]")
+    parser.set_defaults(execute=execute)
 
 
-def main(argv: Iterable[str] | None = None) -> int:
-    """``python -m cosim export-ssp``; returns the exit code (one ``error:`` line on failure)."""
-    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+def execute(args) -> int:
+    """``python -m cosim export-ssp``: writes the package and prints the two paths."""
     try:
-        from cosim.export.pythonfmu import build_all
-
-        try:
-            build_all(args.fmu_dir, force=False)
-        except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
-            raise SspError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
-        exported = export_ssp(args.out, args.fmu_dir, dict(args.assignments), args.step,
-                              stop_time=args.stop_time)
-    except SspError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return EXIT_FAILURE
+        build_all(args.fmu_dir, force=False)
+    except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
+        raise SspError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
+    exported = export_ssp(args.out, args.fmu_dir, dict(args.assignments), args.step,
+                          stop_time=args.stop_time)
     print(exported.ssp)
     print(exported.osp)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,260 +1,54 @@
-"""An fmpy co-simulation master for a plant FMU and an optional controller FMU.
+"""An fmpy co-simulation master for the plant FMU and an optional controller FMU.
 
-Outputs are wired to inputs of the same name. Each macro step of length h at t_k = k h
-(time from an integer counter, never accumulated):
+``CoSimulation(system)`` instantiates the FMUs of a :class:`cosim.master.system.System`, applies
+its start values and steps it at the system's fixed step h, t_k = k h (time from an integer
+counter, never accumulated):
 
 - Gauss-Seidel (default): read plant outputs y(t_k) -> set controller inputs -> controller
-  doStep -> read u_k -> set plant input -> plant doStep. This is sampled-data control with no
-  artificial delay.
-- Jacobi (as libcosim, fmpy.ssp, ecos): both FMUs step from the values exchanged at t_k, so the
-  plant sees the controller output of the previous step (one step of loop delay).
+  doStep -> read u_k -> set plant inputs -> plant doStep. Sampled-data control with no artificial
+  delay.
+- Jacobi (as libcosim, fmpy.ssp, ecos, OMSimulator): both FMUs step from the values exchanged at
+  t_k, so the plant sees the controller output of the previous step (one step of loop delay).
+
+Hooks: :meth:`CoSimulation.run` takes objects that may define any of
+
+- ``to_controller(k, t, values)``: change, in place, the values passed from the plant to the
+  controller at step k (``values[i]`` is ``system.to_controller[i]``): sensor faults, filters,
+  measurement channels;
+- ``to_plant(k, t, values)``: the same for the values passed from the controller to the plant
+  (``system.to_plant``): actuators in the loop, actuator faults;
+- ``step_times(k, start_ns, controller_ns, plant_ns)``: called after step k with the
+  ``perf_counter_ns`` at its start and the wall time of each doStep (measured only when a hook
+  asks for it): benchmark timers.
+
+In Gauss-Seidel order a hook sees exactly what the receiving FMU gets; in Jacobi order the plant
+receives the previous step's (hooked) command. The data flow of one step is drawn in
+``docs/architecture.md``.
 """
 
 from __future__ import annotations
 
-import atexit
 import csv
 import math
-import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 
-from cosim.master import exit_guard
+from cosim.defaults import STEP
+from cosim.master import exit_guard, interrupts
+from cosim.master.errors import Interrupted, MasterError
+from cosim.master.fmu import DISCRETE_TYPES, DiscretePort, FmuComponent, LogRecord, RealPort, status_text
+from cosim.master.system import System, describe_system
 
 exit_guard.install()
 
 ORDERS = ("gauss-seidel", "jacobi")
-_STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
-
-
-class MasterError(RuntimeError):
-    """A co-simulation problem the user can act on (one clear line)."""
-
-
-@dataclass
-class LogRecord:
-    """One message an FMU sent through the FMI logger callback."""
-
-    instance: str
-    status: str
-    category: str
-    message: str
-
-
-class FmuComponent:
-    """One instantiated FMI 2.0 co-simulation FMU with name-based access to its variables."""
-
-    def __init__(self, path: Path, instance_name: str, log: list[LogRecord],
-                 echo: Callable[[LogRecord], None] | None = None) -> None:
-        path = Path(path)
-        if not path.is_file():
-            raise MasterError(f"FMU not found: {path}")
-        try:
-            self.model_description = read_model_description(str(path))
-        except Exception as exc:  # fmpy raises many kinds for a broken archive
-            raise MasterError(f"cannot read {path}: {exc}") from None
-        if self.model_description.fmiVersion != "2.0" or self.model_description.coSimulation is None:
-            raise MasterError(f"{path} is not an FMI 2.0 co-simulation FMU")
-        self.path = path
-        self.name = instance_name
-        self.variables = {v.name: v for v in self.model_description.modelVariables}
-        self.unzipdir = extract(str(path))
-        self._log = log
-        self.instance_name = _register_log_route(instance_name, log, echo)
-        self.fmu = FMU2Slave(guid=self.model_description.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.model_description.coSimulation.modelIdentifier,
-                             instanceName=self.instance_name)
-        self.instantiated = False
-        try:
-            self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=True)
-        except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
-            _LOG_ROUTES.pop(self.instance_name, None)
-            raise MasterError(f"{path}: fmi2Instantiate failed ({exc})"
-                              f"{self.last_error()}") from None
-        self.instantiated = True
-
-    # ---------------------------------------------------------------- variables
-    def names(self, causality: str) -> list[str]:
-        return [v.name for v in self.model_description.modelVariables if v.causality == causality]
-
-    def value_references(self, names: Iterable[str]) -> list[int]:
-        return [self.variables[n].valueReference for n in names]
-
-    def set_values(self, values: dict[str, object]) -> None:
-        """Set variables by name, each with the setter of its FMI type."""
-        for name, value in values.items():
-            variable = self.variables[name]
-            vr = [variable.valueReference]
-            kind = variable.type
-            try:
-                if kind == "Real":
-                    self.fmu.setReal(vr, [float(value)])
-                elif kind in ("Integer", "Enumeration"):
-                    self.fmu.setInteger(vr, [int(value)])
-                elif kind == "Boolean":
-                    self.fmu.setBoolean(vr, [_to_bool(value)])
-                elif kind == "String":
-                    self.fmu.setString(vr, [str(value)])
-                else:
-                    raise MasterError(f"{self.name}.{name}: unsupported type {kind}")
-            except FMICallException as exc:
-                raise MasterError(f"{self.name}: setting {name} = {value!r} failed "
-                                  f"({_status(exc)}){self.last_error()}") from None
-
-    def last_error(self) -> str:
-        for record in reversed(self._log):
-            if record.instance == self.instance_name and record.status in ("error", "fatal", "warning",
-                                                                  "discard"):
-                return ": " + record.message.strip().splitlines()[-1][:400]
-        return ""
-
-    def call(self, what: str, function: Callable, *args):
-        try:
-            return function(*args)
-        except FMICallException as exc:
-            raise MasterError(f"{self.name}.{what} returned {_status(exc)}{self.last_error()}") from None
-
-    def free(self) -> None:
-        if self.instantiated:
-            self.instantiated = False
-            try:
-                self.fmu.terminate()
-            except Exception:  # noqa: BLE001 - terminate after an error may fail; free anyway
-                pass
-            self.fmu.freeInstance()
-        _LOG_ROUTES.pop(self.instance_name, None)
-        # fmpy extracted the archive to a temporary folder: removed at process exit, not now,
-        # because a PythonFMU FMU put its resources/ on sys.path and later imports (a second
-        # instance in this process, lazily imported submodules) still read from it
-        _remove_at_exit(self.unzipdir)
-
-
-# One logger callback for the whole process, routing each message by instance name. The master
-# does not use fmpy's native logger proxy (fmpy.logging.addLoggerProxy): that proxy keeps ONE
-# static Python logger per process, so the last caller would receive every FMU's messages and a
-# freed logger would crash the next message. Without it a message arrives as the FMU passed it:
-# FMUs that escape '%' as '%%' for printf (as FMI asks) are un-escaped here.
-_LOG_ROUTES: dict[str, tuple[list[LogRecord], Callable[[LogRecord], None] | None]] = {}
-_CALLBACKS: list[fmi2CallbackFunctions] = []
-
-
-def _register_log_route(name: str, log: list[LogRecord], echo) -> str:
-    """A process-unique instance name (``name``, ``name#2``, ...) whose messages go to ``log``."""
-    unique, k = name, 1
-    while unique in _LOG_ROUTES:
-        k += 1
-        unique = f"{name}#{k}"
-    _LOG_ROUTES[unique] = (log, echo)
-    return unique
-
-
-def _route_message(_env, instance, status, category, message) -> None:
-    record = LogRecord((instance or b"").decode(errors="replace"),
-                       _STATUS_LABELS[status] if 0 <= status < 6 else str(status),
-                       (category or b"").decode(errors="replace"),
-                       (message or b"").decode(errors="replace").replace("%%", "%"))
-    route = _LOG_ROUTES.get(record.instance)
-    if route is None:
-        return
-    log, echo = route
-    log.append(record)
-    if echo:
-        echo(record)
-
-
-def _process_callbacks() -> fmi2CallbackFunctions:
-    """The callbacks every instance of this process shares (created once, never freed)."""
-    if not _CALLBACKS:
-        from fmpy import calloc, free
-
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(_route_message)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        _CALLBACKS.append(callbacks)
-    return _CALLBACKS[0]
-
-
-_EXTRACTED: list[str] = []
-
-
-def _remove_at_exit(folder: str) -> None:
-    if not _EXTRACTED:
-        atexit.register(lambda: [shutil.rmtree(f, ignore_errors=True) for f in _EXTRACTED])
-    if folder not in _EXTRACTED:
-        _EXTRACTED.append(folder)
-
-
-class _RealPort:
-    """Real values of one FMU in preallocated ctypes buffers, for the stepping loop."""
-
-    def __init__(self, component: FmuComponent, value_references: list[int]) -> None:
-        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
-
-        self.fmu = component.fmu
-        self.count = len(value_references)
-        self.vrs = (fmi2ValueReference * self.count)(*value_references)
-        self.values = (fmi2Real * self.count)()
-
-    def get(self):
-        """Read into :attr:`values` and return it (raises FMICallException on a bad status)."""
-        if self.count:
-            self.fmu.fmi2GetReal(self.fmu.component, self.vrs, self.count, self.values)
-        return self.values
-
-    def put(self) -> None:
-        """Write :attr:`values` to the FMU."""
-        if self.count:
-            self.fmu.fmi2SetReal(self.fmu.component, self.vrs, self.count, self.values)
-
-    def do_step(self, t: float, h: float) -> None:
-        self.fmu.fmi2DoStep(self.fmu.component, t, h, 1)
-
-
-_DISCRETE = ("Integer", "Enumeration", "Boolean")
-
-
-class _DiscretePort:
-    """One Integer, Enumeration or Boolean output, read as a number for the recorded columns."""
-
-    def __init__(self, component: FmuComponent, name: str) -> None:
-        variable = component.variables[name]
-        self.component = component
-        self.vr = [variable.valueReference]
-        fmu = component.fmu
-        self.getter = fmu.getBoolean if variable.type == "Boolean" else fmu.getInteger
-
-    def get(self) -> float:
-        return float(self.getter(self.vr)[0])
-
-
-def _status(exc: FMICallException) -> str:
-    """fmpy's text for a failed call, e.g. "fmi2DoStep failed with status 3 (error)."."""
-    return str(exc).rstrip(".")
-
-
-def _to_bool(value: object) -> bool:
-    if isinstance(value, str):
-        lowered = value.strip().lower()
-        if lowered in ("1", "true", "yes", "on"):
-            return True
-        if lowered in ("0", "false", "no", "off"):
-            return False
-        raise MasterError(f"not a Boolean: {value!r}")
-    return bool(value)
+#: Rows are flushed to the CSV every this many steps (and at the end, also on errors).
+FLUSH_EVERY = 100
 
 
 @dataclass
@@ -272,268 +66,132 @@ class RunResult:
 
 
 class CoSimulation:
-    """A plant FMU and an optional controller FMU stepped together at a fixed step.
+    """The FMUs of ``system`` instantiated, initialised and ready to :meth:`run`.
 
     Args:
-        plant: path of the plant FMU.
-        controller: path of the controller FMU, or None to run the plant alone.
-        parameters: start values by variable name; each is set on every FMU that has a
-            parameter of that name (inputs too: an unconnected input keeps what is set here).
-        step: communication step h [s].
+        system: what to run (:func:`cosim.master.system.describe_system`).
         order: "gauss-seidel" or "jacobi".
-        copy_shared: copy each plant parameter to the controller parameter of the same name
-            (the NMPC's inner model gets the plant's muscle and body), unless set explicitly.
-        ignore_missing: skip (and list in ``ignored_parameters``) start values that no FMU has,
-            instead of failing: a user's own FMU need not have every parameter of ours.
+        echo_log: called with every message the FMUs log, as it arrives.
     """
 
-    def __init__(self, plant: Path, controller: Path | None = None,
-                 parameters: dict[str, object] | None = None, step: float = 1e-3,
-                 order: str = "gauss-seidel", copy_shared: bool = True,
-                 ignore_missing: bool = False,
+    def __init__(self, system: System, *, order: str = "gauss-seidel",
                  echo_log: Callable[[LogRecord], None] | None = None) -> None:
         if order not in ORDERS:
             raise MasterError(f"order = {order!r} is unknown (allowed: {', '.join(ORDERS)})")
-        if not (math.isfinite(step) and step > 0):
-            raise MasterError(f"step = {step!r} is out of range (allowed: > 0 s)")
-        self.step = step
+        self.system = system
+        self.step = system.step
         self.order = order
         self.log: list[LogRecord] = []
         self.components: list[FmuComponent] = []
-        try:
-            self.plant = self._add(plant, "plant", echo_log)
-            self.controller = self._add(controller, "controller", echo_log) if controller else None
-            self._wire()
-            self._initialise(dict(parameters or {}), copy_shared, ignore_missing)
-        except BaseException:
-            self.close()
-            raise
+        with interrupts.deferred():
+            try:
+                for component in system.components:
+                    self.components.append(FmuComponent(component, self.log, echo_log))
+                self.initialise()
+            except BaseException:
+                self.close()
+                raise
+        self.plant = self.components[0]
+        self.controller = self.components[1] if len(self.components) > 1 else None
 
-    def _add(self, path: Path, name: str, echo) -> FmuComponent:
-        component = FmuComponent(Path(path), name, self.log, echo)
-        self.components.append(component)
-        return component
-
-    # ---------------------------------------------------------------- wiring
-    def _wire(self) -> None:
-        # Real outputs go through the fast path; Integer/Boolean outputs are recorded too (read
-        # with their own getters); String outputs are not recorded
-        plant_outputs = self._outputs_of(self.plant, ("Real",))
-        self.plant_output_names = plant_outputs
-        self.plant_output_vrs = self.plant.value_references(plant_outputs)
-        self.other_outputs = [(self.plant, n) for n in self._outputs_of(self.plant, _DISCRETE)]
-        if self.controller is None:
-            self.controller_output_names: list[str] = []
-            self.controller_output_vrs: list[int] = []
-            return
-        controller_inputs = self.controller.names("input")
-        missing = [n for n in controller_inputs if n not in self.plant.variables
-                   or self.plant.variables[n].causality != "output"]
-        if missing:
-            raise MasterError("cannot connect controller inputs " + ", ".join(missing)
-                              + f": the plant ({self.plant.path.name}) has no output of that name")
-        controller_outputs = self._outputs_of(self.controller, ("Real",))
-        self.other_outputs += [(self.controller, n)
-                               for n in self._outputs_of(self.controller, _DISCRETE)]
-        plant_inputs = self.plant.names("input")
-        fed = [n for n in plant_inputs if n in controller_outputs]
-        if not fed:
-            raise MasterError(
-                f"cannot connect: no controller output matches a plant input (plant inputs: "
-                f"{', '.join(plant_inputs) or 'none'}; controller outputs: "
-                f"{', '.join(controller_outputs) or 'none'})")
-        for name in controller_inputs + fed:
-            a = self.plant.variables[name]
-            b = self.controller.variables[name]
-            if a.type != "Real" or b.type != "Real":
-                raise MasterError(f"cannot connect {name}: only Real connections are supported "
-                                  f"(plant {a.type}, controller {b.type})")
-        self.connected_inputs = controller_inputs
-        self.fed_plant_inputs = fed
-        self.to_controller_index = [plant_outputs.index(n) for n in controller_inputs]
-        self.to_controller_dst = self.controller.value_references(controller_inputs)
-        self.to_plant_src = self.controller.value_references(fed)
-        self.to_plant_dst = self.plant.value_references(fed)
-        self.controller_output_names = controller_outputs
-        self.controller_output_vrs = self.controller.value_references(controller_outputs)
-
-    @staticmethod
-    def _outputs_of(component: FmuComponent, types: tuple[str, ...]) -> list[str]:
-        return [n for n in component.names("output") if component.variables[n].type in types]
+    @classmethod
+    def from_fmus(cls, plant: Path | str, controller: Path | str | None = None,
+                  parameters: dict[str, object] | None = None, *, step: float = STEP,
+                  order: str = "gauss-seidel", copy_shared: bool = True,
+                  ignore_missing: bool = False,
+                  component_parameters: dict[str, dict[str, object]] | None = None,
+                  echo_log: Callable[[LogRecord], None] | None = None) -> CoSimulation:
+        """``CoSimulation(describe_system(...))`` in one call (see
+        :func:`cosim.master.system.describe_system` for the arguments)."""
+        system = describe_system(plant, controller, parameters, step=step,
+                                 component_parameters=component_parameters,
+                                 copy_shared=copy_shared, ignore_missing=ignore_missing)
+        return cls(system, order=order, echo_log=echo_log)
 
     # ---------------------------------------------------------------- start values
-    def _initialise(self, parameters: dict[str, object], copy_shared: bool,
-                    ignore_missing: bool) -> None:
-        unknown = [n for n in parameters if not any(n in c.variables for c in self.components)]
-        self.ignored_parameters = unknown if ignore_missing else []
-        if unknown and not ignore_missing:
-            raise MasterError("no FMU has a variable named " + ", ".join(unknown))
-        for name in unknown:
-            del parameters[name]
-        settable = ("parameter", "input")
-        for component in self.components:
-            component.call("setupExperiment", component.fmu.setupExperiment, None, 0.0)
-        for component in self.components:
-            own = {n: v for n, v in parameters.items()
-                   if n in component.variables and component.variables[n].causality in settable}
-            component.set_values(own)
-        if copy_shared and self.controller is not None:
-            shared = {}
-            for name, variable in self.controller.variables.items():
-                if variable.causality != "parameter" or name in parameters:
-                    continue
-                source = self.plant.variables.get(name)
-                if source is None or source.causality != "parameter" or source.type != variable.type:
-                    continue
-                shared[name] = self._read(self.plant, source)
-            self.controller.set_values(shared)
-            self.copied_parameters = sorted(shared)
-        else:
-            self.copied_parameters = []
-        for component in self.components:
-            component.call("enterInitializationMode", component.fmu.enterInitializationMode)
-        for component in self.components:
-            component.call("exitInitializationMode", component.fmu.exitInitializationMode)
+    def initialise(self) -> None:
+        """Start values of the system in instantiated mode, then initialisation mode for all
+        FMUs in turn (FMI 2.0: setupExperiment, set, enter, exit)."""
+        for fmu in self.components:
+            fmu.initialise(fmu.component.start_values)
+        for fmu in self.components:
+            fmu.enter_initialisation()
+        for fmu in self.components:
+            fmu.exit_initialisation()
 
-    @staticmethod
-    def _read(component: FmuComponent, variable) -> object:
-        vr = [variable.valueReference]
-        if variable.type == "Real":
-            return component.fmu.getReal(vr)[0]
-        if variable.type in ("Integer", "Enumeration"):
-            return component.fmu.getInteger(vr)[0]
-        if variable.type == "Boolean":
-            return bool(component.fmu.getBoolean(vr)[0])
-        value = component.fmu.getString(vr)[0]
-        return value.decode() if isinstance(value, bytes) else value
+    def reset(self, system: System | None = None) -> None:
+        """``fmi2Reset`` every FMU and initialise again, with the start values of ``system`` (the
+        same FMUs, e.g. other parameters: :meth:`System` of ``describe_system``) or the current
+        ones. A run after a reset equals one on fresh instances."""
+        if system is not None:
+            if [(c.fmu, c.name) for c in system.components] != [(c.fmu, c.name)
+                                                               for c in self.system.components]:
+                raise MasterError("reset: the system has other FMUs than this co-simulation")
+            self.system = system
+            for fmu, component in zip(self.components, system.components, strict=True):
+                fmu.component = component
+        with interrupts.deferred():
+            self.log.clear()      # the components append to this very list
+            for fmu in self.components:
+                fmu.reset()
+            self.initialise()
 
     # ---------------------------------------------------------------- stepping
     @property
     def column_names(self) -> list[str]:
-        return ["time", *self.plant_output_names, *self.controller_output_names,
-                *(name for _, name in self.other_outputs)]
+        components = self.system.components
+        names = ["time"]
+        for component in components:
+            names += component.names("output", ("Real",))
+        for component in components:
+            names += component.names("output", DISCRETE_TYPES)
+        return names
 
     def run(self, duration: float, csv_path: Path | None = None,
             progress: Callable[[int], None] | None = None,
-            extra_columns: dict[str, np.ndarray] | None = None) -> RunResult:
+            extra_columns: dict[str, np.ndarray] | None = None,
+            hooks: Iterable[object] = ()) -> RunResult:
         """Step until ``duration`` and return every output at every communication point.
 
-        Rows are written to ``csv_path`` as the run goes (flushed every 100 steps), so a run that
-        fails keeps what it computed. ``extra_columns`` (same length as the run + 1) are appended
-        to each row, e.g. the unassisted run beside the assisted one.
+        Rows are written to ``csv_path`` as the run goes (flushed every :data:`FLUSH_EVERY`
+        steps), so a run that fails or is interrupted keeps what it computed. ``extra_columns``
+        (same length as the run + 1) are appended to each row, e.g. the unassisted run beside the
+        assisted one. ``hooks``: see the module docstring.
         """
         n = int(round(duration / self.step))
         if n < 1 or not math.isclose(n * self.step, duration, rel_tol=1e-9, abs_tol=1e-12):
             raise MasterError(f"duration = {duration!r} is not a positive multiple of the "
                               f"step {self.step!r} s")
+        for fmu in self.components:
+            if not fmu.usable:
+                raise MasterError(f"{fmu.name} is unusable after an earlier {fmu.state}")
         names = self.column_names
         extra = extra_columns or {}
         for key, column in extra.items():
             if len(column) != n + 1:
                 raise MasterError(f"extra column {key} has {len(column)} rows, expected {n + 1}")
-        data = np.full((n + 1, len(names)), np.nan)
-        h = self.step
-        plant, controller = self.plant, self.controller
-        # preallocated ctypes buffers: fmpy's getReal/setReal build new arrays on every call
-        plant_out = _RealPort(plant, self.plant_output_vrs)
-        n_y = len(self.plant_output_vrs)
-        n_c = len(self.controller_output_vrs)
-        others = [_DiscretePort(component, name) for component, name in self.other_outputs]
-        if controller is not None:
-            controller_in = _RealPort(controller, self.to_controller_dst)
-            controller_out = _RealPort(controller, self.controller_output_vrs)
-            command_in = _RealPort(plant, self.to_plant_dst)
-            # the commands are among the controller's outputs: one read per step gets both
-            command_index = [self.controller_output_names.index(name)
-                             for name in self.fed_plant_inputs]
-            index = self.to_controller_index
-            jacobi = self.order == "jacobi"
-            if jacobi:
-                outputs = controller_out.get()                # the controller's initial outputs
-                for j, i in enumerate(command_index):
-                    command_in.values[j] = outputs[i]
-        handle = open(csv_path, "w", newline="") if csv_path else None  # noqa: SIM115
-        writer = csv.writer(handle) if handle else None
-        if writer:
-            writer.writerow([*names, *extra])
-        extra_values = list(extra.values())
-        written = 0
-
-        def write_rows(upto: int) -> None:
-            nonlocal written
-            if writer and upto > written:
-                writer.writerows([repr(float(v)) for v in data[k]]
-                                 + [repr(float(col[k])) for col in extra_values]
-                                 for k in range(written, upto))
-                handle.flush()
-                written = upto
-
-        current, what = plant, "getReal"
-        complete = 0          # rows [0, complete) hold every value
-        failure: MasterError | None = None
-        k = 0
-        start = time.perf_counter()
-        try:
-            for k in range(n + 1):
-                t = k * h
-                row = data[k]
-                current, what = plant, "getReal"
-                y = plant_out.get()
-                row[0] = t
-                row[1:1 + n_y] = y
-                if controller is not None:
-                    if k < n:
-                        values = controller_in.values
-                        for j, i in enumerate(index):
-                            values[j] = y[i]
-                        current, what = controller, "setReal"
-                        controller_in.put()
-                        if jacobi:
-                            current, what = plant, "setReal"
-                            command_in.put()      # the command of the previous step
-                        current, what = controller, "doStep"
-                        controller_in.do_step(t, h)
-                        current, what = controller, "getReal"
-                        outputs = controller_out.get()
-                        for j, i in enumerate(command_index):
-                            command_in.values[j] = outputs[i]
-                        if not jacobi:
-                            current, what = plant, "setReal"
-                            command_in.put()
-                    else:
-                        current, what = controller, "getReal"
-                        outputs = controller_out.get()
-                    row[1 + n_y:1 + n_y + n_c] = outputs
-                for j, port in enumerate(others, start=1 + n_y + n_c):
-                    current, what = port.component, "getInteger/getBoolean"
-                    row[j] = port.get()
-                complete = k + 1
-                if k < n:
-                    current, what = plant, "doStep"
-                    plant_out.do_step(t, h)
-                if progress:
-                    progress(k)
-                if k % 100 == 99:
-                    write_rows(complete)
-        except FMICallException as exc:
-            failure = MasterError(f"{current.name}.{what} at t = {k * h:.6f} s returned "
-                                  f"{_status(exc)}{current.last_error()}")
-        finally:
-            wall = time.perf_counter() - start
-            if handle:
-                write_rows(complete)   # what was computed stays on disk, also on errors
-                handle.close()
-        if failure is not None:
-            raise failure
+        with _CsvRows(csv_path, [*names, *extra], list(extra.values())) as rows, \
+                interrupts.deferred():
+            data = np.full((n + 1, len(names)), np.nan)
+            loop = _Loop(self, data, list(hooks))
+            start = time.perf_counter()
+            try:
+                loop.run(n, progress, rows)
+            finally:
+                wall = time.perf_counter() - start
+                rows.write(data, loop.complete)   # what was computed stays on disk
+                if isinstance(loop.failure, Interrupted):
+                    interrupts.clear()            # reported as such below
+        if loop.failure is not None:
+            raise loop.failure
         columns = {name: data[:, i] for i, name in enumerate(names)}
-        return RunResult(columns, n * h, wall, list(self.log))
+        return RunResult(columns, n * self.step, wall, list(self.log))
 
     def close(self) -> None:
-        for component in reversed(self.components):
-            try:
-                component.free()
-            except Exception:  # noqa: BLE001 - freeing must not hide the original error
-                pass
+        """Free the FMU instances (as far as the FMI state machine allows)."""
+        with interrupts.deferred():
+            for fmu in reversed(self.components):
+                fmu.free()
         self.components = []
 
     def __enter__(self) -> CoSimulation:
@@ -541,3 +199,183 @@ class CoSimulation:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _CsvRows:
+    """The result CSV, written in blocks of complete rows."""
+
+    def __init__(self, path: Path | None, header: list[str], extra: list[np.ndarray]) -> None:
+        self.path = path
+        self.header = header
+        self.extra = extra
+        self.written = 0
+        self.handle = None
+        self.writer = None
+
+    def __enter__(self) -> _CsvRows:
+        if self.path is not None:
+            self.handle = open(self.path, "w", newline="")  # noqa: SIM115 - closed in __exit__
+            self.writer = csv.writer(self.handle)
+            self.writer.writerow(self.header)
+        return self
+
+    def write(self, data: np.ndarray, upto: int) -> None:
+        """Append rows [written, upto) of ``data`` (and of the extra columns)."""
+        if self.writer is None or upto <= self.written:
+            return
+        self.writer.writerows([repr(float(v)) for v in data[k]]
+                              + [repr(float(col[k])) for col in self.extra]
+                              for k in range(self.written, upto))
+        self.handle.flush()
+        self.written = upto
+
+    def __exit__(self, *exc) -> None:
+        if self.handle is not None:
+            self.handle.close()
+
+
+class _Loop:
+    """The stepping loop of one :meth:`CoSimulation.run` (preallocated ports, the hooks)."""
+
+    def __init__(self, cosim: CoSimulation, data: np.ndarray, hooks: list[object]) -> None:
+        system = cosim.system
+        self.cosim = cosim
+        self.data = data
+        self.h = cosim.step
+        self.jacobi = cosim.order == "jacobi"
+        plant, controller = cosim.plant, cosim.controller
+        plant_outputs = plant.component.names("output", ("Real",))
+        self.plant_out = RealPort(plant, plant_outputs)
+        self.n_y = len(plant_outputs)
+        self.others = [DiscretePort(fmu, name) for fmu in cosim.components
+                       for name in fmu.component.names("output", DISCRETE_TYPES)]
+        self.controller = controller
+        self.to_controller_hooks = [h.to_controller for h in hooks if hasattr(h, "to_controller")]
+        self.to_plant_hooks = [h.to_plant for h in hooks if hasattr(h, "to_plant")]
+        self.timers = [h.step_times for h in hooks if hasattr(h, "step_times")]
+        if controller is not None:
+            controller_outputs = controller.component.names("output", ("Real",))
+            self.n_c = len(controller_outputs)
+            self.controller_in = RealPort(controller, system.to_controller)
+            self.controller_out = RealPort(controller, controller_outputs)
+            self.command_in = RealPort(plant, system.to_plant)
+            self.to_controller_index = [plant_outputs.index(n) for n in system.to_controller]
+            # the commands are among the controller's outputs: one read per step gets both
+            self.command_index = [controller_outputs.index(n) for n in system.to_plant]
+        self.complete = 0          # rows [0, complete) hold every value
+        self.failure: MasterError | None = None
+        self.controller_ns = 0     # the last controller doStep's wall time (timers only)
+        self.current, self.what = plant, "getReal"   # the FMU call in progress (for errors)
+
+    def run(self, n: int, progress: Callable[[int], None] | None, rows: _CsvRows) -> None:
+        """Steps 0..n (row n holds the outputs at t_n); a failed FMI call or an interrupt ends
+        the loop with :attr:`failure` set and rows [0, :attr:`complete`) filled."""
+        h, data = self.h, self.data
+        timers = self.timers
+        clock = time.perf_counter_ns
+        self.current, self.what = self.cosim.plant, "getReal"
+        if self.controller is not None and self.jacobi:
+            self._initial_command()
+        k = 0
+        try:
+            for k in range(n + 1):
+                if interrupts.requested():
+                    raise Interrupted(f"interrupted after t = {k * h:.6g} s ({self.complete} rows "
+                                      "kept)")
+                t = k * h
+                row = data[k]
+                start_ns = clock() if timers else 0
+                y = self._read_plant(row, t)
+                if self.controller is not None:
+                    self._control(k, t, y, row, last=k == n)
+                self._read_discrete(row)
+                self.complete = k + 1
+                if k < n:
+                    self._step_plant(k, t, start_ns)
+                if progress:
+                    progress(k)
+                if k % FLUSH_EVERY == FLUSH_EVERY - 1:
+                    rows.write(data, self.complete)
+        except FMICallException as exc:
+            current = self.current
+            current.failed(exc)
+            self.failure = MasterError(f"{current.name}.{self.what} at t = {k * h:.6f} s returned "
+                                       f"{status_text(exc)}{current.last_error()}")
+        except Interrupted as exc:
+            self.failure = exc
+
+    def _initial_command(self) -> None:
+        """Jacobi: the plant's first command is the controller's initial output."""
+        self.current, self.what = self.controller, "getReal"
+        outputs = self.controller_out.get()
+        values = self.command_in.values
+        for j, i in enumerate(self.command_index):
+            values[j] = outputs[i]
+        for hook in self.to_plant_hooks:
+            hook(0, 0.0, values)
+
+    def _read_plant(self, row: np.ndarray, t: float):
+        self.current, self.what = self.cosim.plant, "getReal"
+        y = self.plant_out.get()
+        row[0] = t
+        row[1:1 + self.n_y] = y
+        return y
+
+    def _control(self, k: int, t: float, y, row: np.ndarray, last: bool) -> None:
+        """Plant outputs -> controller inputs -> controller doStep -> command (Gauss-Seidel: set
+        on the plant now; Jacobi: the previous command is set, this one at the next step)."""
+        controller, plant = self.controller, self.cosim.plant
+        controller_out, command = self.controller_out, self.command_in.values
+        if not last:
+            values = self.controller_in.values
+            for j, i in enumerate(self.to_controller_index):
+                values[j] = y[i]
+            for hook in self.to_controller_hooks:
+                hook(k, t, values)
+            self.current, self.what = controller, "setReal"
+            self.controller_in.put()
+            if self.jacobi:
+                self.current, self.what = plant, "setReal"
+                self.command_in.put()          # the command of the previous step
+            self.current, self.what = controller, "doStep"
+            if self.timers:
+                c0 = time.perf_counter_ns()
+                self.controller_in.do_step(t, self.h)
+                self.controller_ns = time.perf_counter_ns() - c0
+            else:
+                self.controller_in.do_step(t, self.h)
+        self.current, self.what = controller, "getReal"
+        outputs = controller_out.get()
+        row[1 + self.n_y:1 + self.n_y + self.n_c] = outputs
+        if last:
+            return
+        for j, i in enumerate(self.command_index):
+            command[j] = outputs[i]
+        for hook in self.to_plant_hooks:         # at the step at which the plant gets it
+            if self.jacobi:
+                hook(k + 1, (k + 1) * self.h, command)
+            else:
+                hook(k, t, command)
+        if not self.jacobi:
+            self.current, self.what = plant, "setReal"
+            self.command_in.put()
+
+    def _read_discrete(self, row: np.ndarray) -> None:
+        others = self.others
+        for j, port in enumerate(others, start=len(row) - len(others)):
+            self.current, self.what = port.owner, "getInteger/getBoolean"
+            row[j] = port.get()
+
+    def _step_plant(self, k: int, t: float, start_ns: int) -> None:
+        self.current, self.what = self.cosim.plant, "doStep"
+        if self.timers:
+            p0 = time.perf_counter_ns()
+            self.plant_out.do_step(t, self.h)
+            plant_ns = time.perf_counter_ns() - p0
+            for timer in self.timers:
+                timer(k, start_ns, self.controller_ns, plant_ns)
+        else:
+            self.plant_out.do_step(t, self.h)
+
+
+__all__ = ["ORDERS", "CoSimulation", "RunResult"]

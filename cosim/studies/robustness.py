@@ -11,10 +11,9 @@ master steps them. Between them sit two fault layers:
 - :class:`Actuator` between the controller output and the plant input: a saturation below the
   limit the NMPC assumes, and a first-order lag.
 
-The same two layers can sit between the FMUs: :class:`FaultyCoSimulation` (a
-:class:`cosim.master.CoSimulation` whose controller inputs and plant input pass through them,
-with start values per FMU so that the plant can differ from the NMPC's inner model); the study
-cross-checks a few cases through the FMUs.
+The same two layers can sit between the FMUs as master hooks (:class:`FaultLayers` on a
+:class:`cosim.master.CoSimulation` with start values per FMU, so that the plant can differ from
+the NMPC's inner model); the study cross-checks a few cases through the FMUs.
 
 The NMPC always keeps the linearised inner model with the nominal muscle parameters; the plant
 gets the perturbed muscle or another contraction model. In the scenario cases the NMPC is told the
@@ -47,9 +46,15 @@ import numpy as np
 
 from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus
+from cosim.arguments import DefaultsHelpFormatter
+from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
+from cosim.errors import UserError
+from cosim.export.pythonfmu import build_all
+from cosim.master import CONTROLLER, PLANT, CoSimulation, describe_system
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
+from fmu_src.statistics import median_p99_max
 
 #: Pass criterion of the control goal: worst per-hop peak <= GOAL_TOLERANCE x threshold.
 GOAL_TOLERANCE = 1.03
@@ -329,16 +334,8 @@ def unassisted_peaks(case: Case) -> np.ndarray:
 
 def hop_peak_times(record: LoopRecord, pulses: PulseTrain) -> tuple[np.ndarray, np.ndarray]:
     """(peak [N], time of the peak [s]) of every full hop period after the onset."""
-    peaks, times = [], []
-    start = pulses.onset
-    while start + pulses.period <= record.time[-1] + 1e-9:
-        mask = (record.time >= start - 1e-9) & (record.time < start + pulses.period - 1e-9)
-        index = np.flatnonzero(mask)
-        best = index[np.argmax(record.tendon_force[index])]
-        peaks.append(float(record.tendon_force[best]))
-        times.append(float(record.time[best]))
-        start += pulses.period
-    return np.array(peaks), np.array(times)
+    index = hopping.hop_peak_indices(record.time, record.tendon_force, pulses.period, pulses.onset)
+    return record.tendon_force[index].astype(float), record.time[index].astype(float)
 
 
 def evaluate(case: Case, record: LoopRecord, unassisted: np.ndarray | None = None) -> dict[str, Any]:
@@ -388,21 +385,13 @@ def evaluate(case: Case, record: LoopRecord, unassisted: np.ndarray | None = Non
         "status_counts": {s.name.lower(): int(np.count_nonzero(statuses == int(s)))
                           for s in StepStatus},
         "controller": record.stats,
-        "solve_time_us": _stats_us(record.solve_time[steps & (record.solve_time > 0)]),
+        "solve_time_us": median_p99_max(record.solve_time[steps & (record.solve_time > 0)], 1e6),
     }
     if unassisted is not None and unassisted.size > 1:
         result["unassisted_worst_peak_after_first_hop_N"] = float(unassisted[1:].max())
         # assistance that raises the peak above the unassisted one is worse than none
         result["worse_than_unassisted"] = worst_peak > float(unassisted[1:].max())
     return result
-
-
-def _stats_us(seconds: np.ndarray) -> dict[str, float]:
-    if seconds.size == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan}
-    us = seconds * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
-            "max": float(us.max())}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -533,86 +522,41 @@ def study_cases(calibration: Calibration, quick: bool = False) -> list[Case]:
 # The FMU path: the same fault layers between the FMUs
 # ------------------------------------------------------------------------------------------------
 
-class _FaultyFmu:
-    """Proxy of an fmpy FMU2Slave that routes the master's write of the given value references
-    through a fault function; everything else goes to the FMU unchanged.
+class FaultLayers:
+    """The two fault layers of a case as master hooks (:meth:`cosim.master.CoSimulation.run`):
+    the measurement channel on the values the plant passes to the controller, the actuator on
+    the commanded force the controller passes to the plant."""
 
-    Both of fmpy's paths are covered: ``setReal(vrs, values)`` and the raw
-    ``fmi2SetReal(component, vrs, n, values)`` with ctypes arrays (the master's stepping loop).
-    :attr:`calls` counts the faulted writes, so a master that bypasses both is detected.
-    """
+    def __init__(self, case: Case, to_controller: Sequence[str], to_plant: Sequence[str]) -> None:
+        self.channel = MeasurementChannel(case.sensor, case.pulses)
+        self.actuator = Actuator(case.actuator) if case.actuator.active else None
+        self._order = [list(to_controller).index(n) for n in MEASUREMENT_NAMES]
+        self._command = list(to_plant).index("actuator_force")
 
-    def __init__(self, fmu: Any, vrs: list[int], fault) -> None:
-        self._fmu = fmu
-        self._vrs = list(vrs)
-        self._fault = fault
-        self.calls = 0
+    def to_controller(self, k: int, _t: float, values) -> None:
+        faulty = self.channel(k * SAMPLE_TIME, [values[i] for i in self._order])
+        for j, i in enumerate(self._order):
+            values[i] = float(faulty[j])
 
-    def setReal(self, vr, value):  # noqa: N802 - fmpy's name
-        if list(vr) == self._vrs:
-            self.calls += 1
-            value = self._fault(list(value))
-        return self._fmu.setReal(vr, value)
-
-    def fmi2SetReal(self, component, vr, nvr, value):  # noqa: N802 - FMI's name
-        if nvr == len(self._vrs) and [vr[i] for i in range(nvr)] == self._vrs:
-            from fmpy.fmi2 import fmi2Real
-
-            self.calls += 1
-            value = (fmi2Real * nvr)(*self._fault([value[i] for i in range(nvr)]))
-        return self._fmu.fmi2SetReal(component, vr, nvr, value)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._fmu, name)
+    def to_plant(self, _k: int, _t: float, values) -> None:
+        if self.actuator is not None:
+            values[self._command] = self.actuator(values[self._command])
 
 
-def faulty_cosimulation(case: Case, plant_fmu: Path, controller_fmu: Path, deadline: float = 0.0):
-    """A :class:`cosim.master.CoSimulation` of ``case`` through the FMUs with the fault layers.
+def faulty_cosimulation(case: Case, plant_fmu: Path, controller_fmu: Path,
+                        deadline: float = 0.0) -> tuple[CoSimulation, FaultLayers]:
+    """A :class:`cosim.master.CoSimulation` of ``case`` through the FMUs and its fault layers.
 
     Start values are set per FMU (the plant gets the case's plant, the controller its nominal
     inner model), so nothing is copied from plant to controller (``copy_shared=False``).
     ``deadline``: the controller's ``solve_deadline`` (0: none, reproducible).
     """
-    from cosim.master.cosimulation import CoSimulation
-
     plant_values, controller_values = fmu_start_values(case, deadline)
-
-    class _CaseCoSimulation(CoSimulation):
-        def _initialise(self, parameters, copy_shared, ignore_missing):  # noqa: ANN001
-            # per-FMU start values before the shared ones (instantiated mode, FMI 2.0 allows it)
-            self.plant.set_values(plant_values)
-            self.controller.set_values(controller_values)
-            super()._initialise(parameters, copy_shared, ignore_missing)
-
-    cosim = _CaseCoSimulation(plant_fmu, controller_fmu, {}, step=SAMPLE_TIME, copy_shared=False)
-    try:
-        channel = MeasurementChannel(case.sensor, case.pulses)
-        actuator = Actuator(case.actuator)
-        names = cosim.connected_inputs
-        order = [names.index(n) for n in MEASUREMENT_NAMES]
-        counter = {"k": 0}
-
-        def measure(values: list[float]) -> list[float]:
-            true = [values[i] for i in order]
-            faulty = channel(counter["k"] * SAMPLE_TIME, true)
-            counter["k"] += 1
-            out = list(values)
-            for j, i in enumerate(order):
-                out[i] = float(faulty[j])
-            return out
-
-        def actuate(values: list[float]) -> list[float]:
-            return [actuator(values[0]), *values[1:]]
-
-        cosim.controller.fmu = _FaultyFmu(cosim.controller.fmu, cosim.to_controller_dst, measure)
-        if case.actuator.active:
-            cosim.plant.fmu = _FaultyFmu(cosim.plant.fmu, cosim.to_plant_dst, actuate)
-        cosim.fault_channel = channel
-        cosim.fault_actuator = actuator
-    except BaseException:
-        cosim.close()
-        raise
-    return cosim
+    system = describe_system(plant_fmu, controller_fmu, step=SAMPLE_TIME, copy_shared=False,
+                             component_parameters={PLANT: plant_values,
+                                                   CONTROLLER: controller_values})
+    cosim = CoSimulation(system)
+    return cosim, FaultLayers(case, system.to_controller, system.to_plant)
 
 
 def fmu_start_values(case: Case, deadline: float = 0.0) -> tuple[dict[str, object], dict[str, object]]:
@@ -646,14 +590,9 @@ def fmu_start_values(case: Case, deadline: float = 0.0) -> tuple[dict[str, objec
 def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> LoopRecord:
     """``case`` through the FMUs and the master (deadline off); the record as :func:`run_case`'s
     (the applied force is the plant's input: the command through the actuator layer)."""
-    with faulty_cosimulation(case, plant_fmu, controller_fmu) as cosim:
-        cols = cosim.run(case.duration).columns
-        steps = len(cols["time"]) - 1
-        proxies = [cosim.controller.fmu] + ([cosim.plant.fmu] if case.actuator.active else [])
-        for proxy in proxies:
-            if proxy.calls != steps:
-                raise RuntimeError(f"the master wrote the wired inputs {proxy.calls} times through "
-                                   f"the fault layer in {steps} steps: it bypasses the layer")
+    cosim, faults = faulty_cosimulation(case, plant_fmu, controller_fmu)
+    with cosim:
+        cols = cosim.run(case.duration, hooks=[faults]).columns
     commanded = cols["actuator_force"].copy()
     commanded[-1] = 0.0
     # the applied force is a deterministic function of the commands: replay the actuator layer
@@ -707,8 +646,6 @@ def run_study(quick: bool = False, fmu_dir: Path | None = None,
 
 def fmu_cross_check(cases: list[Case], fmu_dir: Path, quick: bool) -> list[dict[str, Any]]:
     """A few cases again through the FMUs and the master: worst peak and max deviation."""
-    from cosim.cli import CONTROLLER_FMU, PLANT_FMU
-
     wanted = ("plant degroote", "noise 1 %") if quick else (
         "nominal", "plant ceinms", "plant degroote", "F0 -10 %", "noise 1 %", "stale 10 ms",
         "NaN burst 5 ms", "saturation 300 N", "lag 20 ms")
@@ -802,40 +739,34 @@ def write_report(report: dict[str, Any], out: Path) -> tuple[Path, Path]:
     return md_path, json_path
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from cosim.cli import DEFAULT_FMU_DIR, OneLineParser
-
-    parser = OneLineParser(prog="python -m cosim robustness",
-                     description="Robustness study of the NMPC: model mismatch, scenario range, "
-                                 "sensor and actuator faults; writes DIR/robustness.md and "
-                                 "DIR/robustness.json.")
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "robustness", formatter_class=DefaultsHelpFormatter,
+        help="robustness study: model mismatch, scenario range, sensor and actuator faults",
+        description="Robustness study of the NMPC: model mismatch, scenario range, sensor and "
+                    "actuator faults; writes DIR/robustness.md and DIR/robustness.json.")
     parser.add_argument("--out", type=Path, default=Path("results/robustness"),
                         help="output folder (default results/robustness)")
     parser.add_argument("--quick", action="store_true", help="a subset of the cases, 3 hops each")
     parser.add_argument("--no-fmu", action="store_true",
                         help="skip the cross-check through the FMUs")
-    parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
-                        help=f"where the project's FMUs are built (default {DEFAULT_FMU_DIR})")
-    return parser
+    parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
+                        help=f"where the project's FMUs are built (default {FMU_DIR})")
+    parser.set_defaults(execute=execute)
 
 
-def main(argv: list[str] | None = None) -> int:
+def execute(args: argparse.Namespace) -> int:
     """``python -m cosim robustness [--out DIR] [--quick] [--no-fmu] [--fmu-dir DIR]``."""
-    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        print(f"error: cannot create output folder {args.out}: {exc.strerror}", file=sys.stderr)
-        return 1
+        raise UserError(f"cannot create output folder {args.out}: {exc.strerror}") from None
     fmu_dir = None
     if not args.no_fmu:
-        from cosim.export.pythonfmu import build_all
-
         try:
             build_all(args.fmu_dir, force=False)
         except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
-            print(f"error: building the FMUs in {args.fmu_dir} failed: {exc}", file=sys.stderr)
-            return 1
+            raise UserError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
         fmu_dir = args.fmu_dir
 
     def progress(entry: dict[str, Any]) -> None:
@@ -850,11 +781,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
-
 __all__ = ["Actuator", "ActuatorFaults", "Calibration", "Case", "LoopRecord",
            "MeasurementChannel", "SensorFaults", "calibrate", "evaluate", "faulty_cosimulation",
-           "fmu_start_values", "main", "run_case", "run_fmu_case", "run_study", "study_cases",
+           "fmu_start_values", "FaultLayers", "run_case", "run_fmu_case", "run_study", "study_cases",
            "unassisted_peaks", "write_report"]

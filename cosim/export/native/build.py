@@ -1,7 +1,8 @@
 """Building the native (Python-free) FMUs: generate C with CasADi, compile, pack.
 
-``build_native_fmus(dest)`` writes ``dest/MtuLegPlantNative.fmu`` (and, where the controller
-package provides it, ``dest/TendonForceNmpcNative.fmu``). Each FMU:
+:func:`build_native_fmu` builds one FMU from a :class:`NativeFmuSpec` (the package's
+``build_native_fmus`` builds them all: ``dest/MtuLegPlantNative.fmu`` and
+``dest/TendonForceNmpcNative.fmu``). Each FMU:
 
 - ``modelDescription.xml`` from the pythonfmu twin's variable table (:mod:`cosim.export.native.variables`);
 - ``sources/``: the hand-written adapter and model (``cosim/export/native/c``), the CasADi-generated C,
@@ -218,36 +219,3 @@ def _install(path: Path, write: Callable[[Path], object]) -> None:
         os.replace(part, path)
     finally:
         part.unlink(missing_ok=True)
-
-
-def native_specs() -> dict[str, Callable[[], NativeFmuSpec]]:
-    """Native FMU name -> spec factory (the controller only if its modules exist)."""
-    from cosim.export.native import plant_fmu
-
-    specs: dict[str, Callable[[], NativeFmuSpec]] = {PLANT_ID: plant_fmu.spec}
-    try:
-        from cosim.export.native import nmpc_fmu
-    except ImportError:
-        return specs
-    if nmpc_fmu.available():
-        specs[CONTROLLER_ID] = nmpc_fmu.spec
-    return specs
-
-
-def build_native_fmus(dest: Path = DEFAULT_DEST, force: bool = False) -> list[Path]:
-    """Build every native FMU into ``dest`` (only stale ones unless ``force``)."""
-    return [build_native_fmu(factory(), Path(dest), force) for factory in native_specs().values()]
-
-
-def build_native_plant_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
-    """``dest/MtuLegPlantNative.fmu`` (builder signature of ``cosim.export.pythonfmu.FMU_BUILDERS``)."""
-    from cosim.export.native import plant_fmu
-
-    return build_native_fmu(plant_fmu.spec(), Path(dest), force)
-
-
-def build_native_controller_fmu(dest: Path = DEFAULT_DEST, force: bool = False) -> Path:
-    """``dest/TendonForceNmpcNative.fmu`` (builder signature of ``cosim.export.pythonfmu.FMU_BUILDERS``)."""
-    from cosim.export.native import nmpc_fmu
-
-    return build_native_fmu(nmpc_fmu.spec(), Path(dest), force)

@@ -20,49 +20,43 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 from fmpy import extract, read_model_description
 
+from cosim.export.native import build_native_fmus
 from cosim.export.native.build import (
     C_DIR,
     CC,
     CONTROLLER_ID,
     DEFAULT_DEST,
     PLANT_ID,
-    build_native_fmus,
     fmi_headers_dir,
 )
+from fmu_src.statistics import median_p99_max
 
 _SIGNALS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 
 
-def _summary_us(seconds: np.ndarray) -> dict[str, float]:
-    us = np.asarray(seconds) * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
-            "max": float(us.max())}
-
-
 def master_loop(plant: Path, controller: Path, duration: float) -> dict:
     """The all-native loop through the fmpy master."""
-    from cosim.master.cosimulation import CoSimulation
+    from cosim.master import CoSimulation
 
-    with CoSimulation(plant, controller) as sim:
+    with CoSimulation.from_fmus(plant, controller) as sim:
         result = sim.run(duration)
     c = result.columns
     steps = len(c["time"]) - 1
     return {"steps": steps, "wall_time_s": result.wall_time,
             "real_time_factor": result.real_time_factor,
             "loop_step_us_mean": result.wall_time / steps * 1e6,
-            "solve_time_us": _summary_us(c["solve_time"][:-1]),
+            "solve_time_us": median_p99_max(c["solve_time"][:-1], 1e6),
             "deadline_misses": int(c["deadline_misses"][-1]),
             "peak_tendon_force_N": float(c["tendon_force"].max())}
 
 
 def plant_alone(plant: Path, duration: float) -> dict:
     """The native plant alone through the fmpy master (excitation pulse train, no actuator)."""
-    from cosim.master.cosimulation import CoSimulation
+    from cosim.master import CoSimulation
 
-    with CoSimulation(plant, None) as sim:
+    with CoSimulation.from_fmus(plant, None) as sim:
         result = sim.run(duration)
     steps = len(result.columns["time"]) - 1
     return {"steps": steps, "wall_time_s": result.wall_time,

@@ -36,6 +36,7 @@ from controller.formulation import (
     Formulation,
     FormulationSettings,
 )
+from cosim.export.native.build import generate_c
 
 SOLVER_NAME = "nmpc_solver"
 ROLLOUT_NAME = "nmpc_rollout"
@@ -146,8 +147,6 @@ def generate(directory: Path, settings: FormulationSettings | None = None,
     options = options or SolverOptions()
     formulation = Formulation(settings)
     solver = make_solver(formulation, options)
-    from cosim.export.native.build import generate_c
-
     rollout = formulation._rollout   # the cold start's model rollout (Formulation.initial_guess)
     if rollout.name() != ROLLOUT_NAME:
         raise RuntimeError(f"the formulation's rollout is named {rollout.name()!r}, expected "

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from cosim.export.native.build import generate_c
 from fmu_src import contraction, geometry, leg
 from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
 
@@ -138,8 +139,6 @@ class GeneratedPlant:
 def generate(directory, name: str = "mtu_leg_plant_casadi") -> GeneratedPlant:
     """Write ``name.c`` and ``name.h`` (every plant Function) into ``directory``."""
     from pathlib import Path
-
-    from cosim.export.native.build import generate_c
 
     models = supported_models()
     functions = [*(rk4_function(model) for model in models), tendon_force_function(),

@@ -54,22 +54,17 @@ import os
 import re
 import sys
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from cosim.cli import (
-    CONTROLLER_FMU,
-    DEFAULT_FMU_DIR,
-    EXIT_FAILURE,
-    EXIT_USAGE,
-    PLANT_FMU,
-    OneLineParser,
-    UserError,
-    _number,
-)
+from cosim.arguments import DefaultsHelpFormatter, number, whole
+from cosim.defaults import CONTROLLER_FMU, EXIT_USAGE, FMU_DIR, PLANT_FMU, STEP
+from cosim.errors import UserError
+from cosim.export.pythonfmu import resolve_fmus
+from cosim.master import ORDERS, MasterError, typed_value
 
 if TYPE_CHECKING:  # the worker module imports dask and fmpy: not needed to check a grid
     from cosim.studies.sweep.worker import SweepPoint
@@ -100,6 +95,8 @@ WORKER_WAIT_S = 60.0
 
 
 class GridError(UserError):
+    exit_code = EXIT_USAGE
+
     """Bad ``--grid`` syntax or values (a usage error: exit code 2)."""
 
 
@@ -195,34 +192,14 @@ def fmu_parameters(plant: Path, controller: Path | None) -> dict[str, Parameter]
 
 
 def _convert(kind: str, value: object, what: str) -> object:
-    """A start value as the FMU type wants it (lists are text until here)."""
+    """A start value as the FMU type wants it (grid values are text until here); a value that
+    does not fit is a usage error."""
     if value is None:
         return ""
-    text = str(value).strip()
-    if kind == "Real":
-        try:
-            number = float(value)
-        except ValueError:
-            raise GridError(f"{what}: {text!r} is not a number") from None
-        if not math.isfinite(number):
-            raise GridError(f"{what}: {text!r} is not a finite number")
-        return number
-    if kind in ("Integer", "Enumeration"):
-        try:
-            number = float(value)
-        except ValueError:
-            raise GridError(f"{what}: {text!r} is not a whole number") from None
-        if not number.is_integer():
-            raise GridError(f"{what}: {text!r} is not a whole number")
-        return int(number)
-    if kind == "Boolean":
-        lowered = text.lower()
-        if lowered in ("1", "true", "yes", "on"):
-            return True
-        if lowered in ("0", "false", "no", "off"):
-            return False
-        raise GridError(f"{what}: {text!r} is not a Boolean (true/false)")
-    return text
+    try:
+        return typed_value(kind, str(value).strip() if isinstance(value, str) else value, what)
+    except MasterError as exc:
+        raise GridError(str(exc)) from None
 
 
 def typed_axes(axes: list[Axis], parameters: dict[str, Parameter]) -> list[Axis]:
@@ -527,55 +504,51 @@ def plot_summary(rows: list[dict[str, str]], axes: list[Axis], path: Path) -> bo
 
 
 # ---------------------------------------------------------------- the command
-def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="python -m cosim sweep",
-                     description="Run every combination of a parameter grid unassisted and "
-                                 "assisted on Dask; write OUT/sweep.csv (one row per point), "
-                                 "OUT/sweep_summary.png and OUT/sweep.json. Points already in "
-                                 "the table are skipped, so the same command resumes a sweep.",
-                     epilog="GRID items: NAME=START:STOP:COUNT (evenly spaced), NAME=V1,V2,... "
-                            "or NAME=V (fixed). NAME: threshold, actuator_limit, hop_frequency, "
-                            "duty_cycle, body_weight, max_isometric_force, tendon_slack_length "
-                            "or any other parameter of the FMUs. The NMPC's wall-clock solve_deadline "
-                            "is 0 (none) unless given, so that figures do not depend on the "
-                            "machine's load.")
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sweep", help="parameter sweeps of the closed loop on Dask",
+        formatter_class=DefaultsHelpFormatter,
+        description="Run every combination of a parameter grid unassisted and assisted on Dask; "
+                    "write OUT/sweep.csv (one row per point), OUT/sweep_summary.png and "
+                    "OUT/sweep.json. Points already in the table are skipped, so the same command "
+                    "resumes a sweep.",
+        epilog="GRID items: NAME=START:STOP:COUNT (evenly spaced), NAME=V1,V2,... or NAME=V "
+               "(fixed). NAME: threshold, actuator_limit, hop_frequency, duty_cycle, body_weight, "
+               "max_isometric_force, tendon_slack_length or any other parameter of the FMUs. The "
+               "NMPC's wall-clock solve_deadline is 0 (none) unless given, so that figures do not "
+               "depend on the machine's load.")
     parser.add_argument("--grid", nargs="+", required=True, metavar="NAME=SPEC",
                         help="the parameters and their values (see below)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786 (default: "
                              "a local cluster of --workers processes)")
-    parser.add_argument("--workers", type=_whole(1, 1024), default=None,
+    parser.add_argument("--workers", type=whole(1, 1024), default=None,
                         help=f"worker processes of the local cluster (default {os.cpu_count() or 1},"
                              f" the cores)")
     parser.add_argument("--out", type=Path, default=Path("results/sweep"),
                         help="output folder (default results/sweep)")
-    parser.add_argument("--duration", type=_number(0, 3600, unit="s"), default=4.0,
+    parser.add_argument("--duration", type=number(0, 3600, unit="s"), default=4.0,
                         help="simulated time of each run [s] (default 4)")
-    parser.add_argument("--step", type=_number(0, 1, unit="s"), default=1e-3,
+    parser.add_argument("--step", type=number(0, 1, unit="s"), default=STEP,
                         help="communication step [s] (default 0.001)")
-    parser.add_argument("--order", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+    parser.add_argument("--order", choices=ORDERS, default="gauss-seidel",
                         help="master step order (default gauss-seidel)")
-    parser.add_argument("--plant", type=Path, help=f"plant FMU (default: {DEFAULT_FMU_DIR / PLANT_FMU})")
+    parser.add_argument("--plant", type=Path, help=f"plant FMU (default: {FMU_DIR / PLANT_FMU})")
     parser.add_argument("--controller", help=f"controller FMU, or 'none' for unassisted runs only "
-                                             f"(default: {DEFAULT_FMU_DIR / CONTROLLER_FMU})")
-    parser.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
-                        help=f"where the project's FMUs are built (default {DEFAULT_FMU_DIR})")
+                                             f"(default: {FMU_DIR / CONTROLLER_FMU})")
+    parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
+                        help=f"where the project's FMUs are built (default {FMU_DIR})")
     parser.add_argument("--retry-failed", action="store_true",
                         help="run the points that failed before again (default: skip them too)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
-    return parser
+    parser.set_defaults(execute=execute, interrupted_hint="the points done so far are in the "
+                        "table: run the same command again to resume")
 
 
-def _whole(low: int, high: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{text} is out of range (allowed: {low}..{high})")
-        return value
-    return parse
+def execute(args: argparse.Namespace) -> int:
+    """``python -m cosim sweep ARGS``: 0 when every point has a row (UserError otherwise)."""
+    sweep(args)
+    return 0
 
 
 @dataclass
@@ -603,8 +576,6 @@ class SweepReport:
 
 def sweep(args: argparse.Namespace) -> SweepReport:
     """Run the sweep the parsed command line describes (raises UserError for user errors)."""
-    from cosim.run import resolve_fmus
-
     axes = parse_grid(args.grid)
     if args.scheduler and args.workers is not None:
         raise UserError("--workers sets the size of the local cluster; with --scheduler the "
@@ -613,7 +584,7 @@ def sweep(args: argparse.Namespace) -> SweepReport:
     steps = round(args.duration / args.step)
     if steps < 1 or not math.isclose(steps * args.step, args.duration, rel_tol=1e-9):
         raise UserError(f"--duration {args.duration:g} is not a multiple of --step {args.step:g}")
-    plant, controller = resolve_fmus(args)
+    plant, controller = resolve_fmus(args.plant, args.controller, args.fmu_dir)
     parameters = fmu_parameters(plant, controller)
     axes = with_sweep_defaults(typed_axes(axes, parameters), parameters)
     digest = fmu_digest(plant, controller)
@@ -682,29 +653,3 @@ def sweep(args: argparse.Namespace) -> SweepReport:
     if rows and len(failed_rows) == len(rows):
         raise UserError(f"every point failed; first error: {failed_rows[0]['error']}")
     return report
-
-
-def main(argv: Iterable[str] | None = None) -> int:
-    """``python -m cosim sweep ARGS``: 0 when every point has a row, non-zero with one line."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as exc:  # --help (0) or a one-line usage error (2)
-        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
-    try:
-        sweep(args)
-    except GridError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
-    except KeyboardInterrupt:
-        print("error: interrupted; the points done so far are in the table: run the same "
-              "command again to resume", file=sys.stderr)
-        return EXIT_FAILURE
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

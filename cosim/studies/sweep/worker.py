@@ -8,9 +8,9 @@ the loop) and, for every point, calls ``fmi2Reset`` and initialises them again w
 point's start values (section 5.3). A run after a reset equals one on fresh instances
 (tests/test_sweep.py checks the figures for identity).
 
-- :class:`ReusableCoSimulation` is :class:`cosim.master.CoSimulation` plus
-  :meth:`~ReusableCoSimulation.reset_and_initialise`: the master's wiring, start-value
-  phases and stepping, with instances kept across runs.
+- :meth:`cosim.master.CoSimulation.reset` resets the instances and initialises them with the
+  start values of the point's system description: the master's wiring, start-value phases and
+  stepping, with instances kept across runs.
 - :class:`PointRunner` holds the unassisted loop (plant alone) and the assisted loop (plant +
   controller) of one process and turns a :class:`SweepPoint` into one table row. A point
   that fails becomes a row with ``status = "failed"`` and the error; the instances are then
@@ -39,8 +39,8 @@ import numpy as np
 from distributed import WorkerPlugin, get_worker
 
 from cosim import results
-from cosim.master import exit_guard
-from cosim.master.cosimulation import CoSimulation, FmuComponent, MasterError, RunResult
+from cosim.master import CoSimulation, FmuComponent, MasterError, RunResult, describe_system, exit_guard
+from fmu_src import hopping
 
 exit_guard.install()
 
@@ -97,50 +97,15 @@ class SweepPoint:
     order: str = "gauss-seidel"
 
 
-class ReusableCoSimulation(CoSimulation):
-    """A :class:`CoSimulation` whose FMU instances are reset and initialised again per run."""
-
-    def reset_and_initialise(self, parameters: dict[str, object] | None = None,
-                             copy_shared: bool = True, ignore_missing: bool = False) -> None:
-        """``fmi2Reset`` every FMU, then the master's start-value phases with ``parameters``.
-
-        After ``fmi2Reset`` an FMU is as just instantiated (PythonFMU runs the slave's
-        ``__init__`` again), so the run that follows equals one on fresh instances.
-        """
-        self.log.clear()      # the components append to this very list
-        for component in self.components:
-            component.call("reset", component.fmu.reset)
-        self._initialise(dict(parameters or {}), copy_shared, ignore_missing)
-
-
 def read_variable(component: FmuComponent | None, name: str) -> object | None:
     """The current value of a variable, or None if the FMU (or the variable) is absent."""
     if component is None or name not in component.variables:
         return None
-    return CoSimulation._read(component, component.variables[name])
+    return component.get_value(name)
 
 
-def hop_windows(time: np.ndarray, onset: float, period: float) -> list[np.ndarray]:
-    """Index masks of the complete hops ``[onset + k T, onset + (k+1) T)`` inside the run.
-
-    A hop starts with its excitation pulse, so each window holds that hop's stance peak; a last
-    hop that the run cuts short is left out (its peak may be missing).
-    """
-    if not (math.isfinite(onset) and math.isfinite(period) and period > 0) or time.size == 0:
-        return []
-    end = float(time[-1])
-    eps = 1e-9 * max(1.0, end)
-    windows = []
-    k = 0
-    while onset + (k + 1) * period <= end + eps:
-        start, stop = onset + k * period, onset + (k + 1) * period
-        windows.append((time >= start - eps) & (time < stop - eps))
-        k += 1
-    return windows
-
-
-def _hop_peaks(force: np.ndarray, windows: list[np.ndarray]) -> list[float]:
-    return [float(np.max(force[w])) for w in windows if np.any(w)]
+def _hop_peaks(force: np.ndarray, time: np.ndarray, onset: float, period: float) -> list[float]:
+    return [float(p) for p in hopping.hop_peaks(time, force, period, onset)]
 
 
 def _join(values: list[float]) -> str:
@@ -170,10 +135,9 @@ def run_figures(unassisted: RunResult, assisted: RunResult | None, *, threshold:
     summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver, step)
     nan = math.nan
     time = unassisted.columns["time"]
-    windows = hop_windows(time, hop_onset, hop_period)
     row: dict[str, object] = dict.fromkeys(FIGURE_COLUMNS, nan)
-    row["hops"] = len(windows)
-    peaks = _hop_peaks(unassisted.columns["tendon_force"], windows)[1:]
+    row["hops"] = len(hopping.hop_windows(time, hop_onset, hop_period))
+    peaks = _hop_peaks(unassisted.columns["tendon_force"], time, hop_onset, hop_period)[1:]
     row["unassisted_peak_tendon_force_N"] = summary["unassisted"]["peak_tendon_force_N"]
     row["unassisted_hop_peaks_N"] = _join(peaks)
     row["unassisted_peak_after_first_hop_N"] = max(peaks) if peaks else nan
@@ -184,7 +148,7 @@ def run_figures(unassisted: RunResult, assisted: RunResult | None, *, threshold:
         return row
     a, c = summary["assisted"], summary["controller"]
     cols = assisted.columns
-    peaks = _hop_peaks(cols["tendon_force"], hop_windows(cols["time"], hop_onset, hop_period))[1:]
+    peaks = _hop_peaks(cols["tendon_force"], cols["time"], hop_onset, hop_period)[1:]
     row["assisted_peak_tendon_force_N"] = a["peak_tendon_force_N"]
     row["assisted_hop_peaks_N"] = _join(peaks)
     row["assisted_peak_after_first_hop_N"] = max(peaks) if peaks else nan
@@ -233,19 +197,19 @@ class PointRunner:
     step: float = 1e-3
     order: str = "gauss-seidel"
     instantiations: int = 0
-    _unassisted: ReusableCoSimulation | None = None
-    _assisted: ReusableCoSimulation | None = None
+    _unassisted: CoSimulation | None = None
+    _assisted: CoSimulation | None = None
     _runs_on_instances: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def _loops(self) -> tuple[ReusableCoSimulation, ReusableCoSimulation | None]:
+    def _loops(self) -> tuple[CoSimulation, CoSimulation | None]:
         if self._unassisted is None:
-            unassisted = ReusableCoSimulation(self.plant, None, step=self.step, order=self.order)
+            unassisted = CoSimulation.from_fmus(self.plant, None, step=self.step, order=self.order)
             assisted = None
             if self.controller is not None:
                 try:
-                    assisted = ReusableCoSimulation(self.plant, self.controller, step=self.step,
-                                                    order=self.order)
+                    assisted = CoSimulation.from_fmus(self.plant, self.controller, step=self.step,
+                                                      order=self.order)
                 except BaseException:
                     unassisted.close()
                     raise
@@ -312,13 +276,14 @@ class PointRunner:
         instance_run = self._runs_on_instances
         plant_parameters = {k: v for k, v in point.parameters.items()
                             if k in unassisted_loop.plant.variables}
-        unassisted_loop.reset_and_initialise(plant_parameters)
+        unassisted_loop.reset(describe_system(self.plant, None, plant_parameters, step=self.step))
         onset, period = hop_timing(unassisted_loop)
         unassisted = unassisted_loop.run(point.duration)
         assisted = None
         threshold, limit, solver = math.nan, math.nan, "none"
         if assisted_loop is not None:
-            assisted_loop.reset_and_initialise(point.parameters)
+            assisted_loop.reset(describe_system(self.plant, self.controller, point.parameters,
+                                                step=self.step))
             threshold, limit, solver = loop_settings(assisted_loop)
             assisted = assisted_loop.run(point.duration)
         row = run_figures(unassisted, assisted, threshold=threshold, actuator_limit=limit,

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from cosim.errors import UserError
 
-class ValidationInputError(Exception):
+
+class ValidationInputError(UserError):
     """Bad user input to the validation study: a missing data directory, an unreadable or malformed
     storage file, an unknown task or muscle name. The message is one complete line."""

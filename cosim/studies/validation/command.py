@@ -1,34 +1,24 @@
-"""``python -m cosim validate``: the command line of the validation study.
-
-User errors (a missing data directory, a malformed file, an unknown task or muscle) print one line
-``error: ...`` and return 1; ``--help`` prints the usage and returns 0.
-"""
+"""``python -m cosim validate``: the command line of the validation study."""
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-from cosim.cli import OneLineParser
-from cosim.studies.validation.errors import ValidationInputError
-
-EXIT_FAILURE = 1
-EXIT_USAGE = 2
-
-
+from cosim.arguments import DefaultsHelpFormatter
+from cosim.studies.validation.study import format_table, run_validation
+from cosim.studies.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
 
 
 def _names(text: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from cosim.studies.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
-
-    parser = OneLineParser(
-        prog="python -m cosim validate",
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "validate", help="the model validation study (paper Section III.A)",
+        formatter_class=DefaultsHelpFormatter,
         description="Model validation study (paper Section III.A): the undamped, regression and "
                     "linearised closed-form contraction models against the CEINMS-style and De "
                     "Groote reference models on an ankle dynamometer task and on walking/running "
@@ -46,33 +36,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quick", action="store_true",
                         help="short tasks (5 s dynamometer, 3 s gait) for a fast check")
     parser.add_argument("--quiet", action="store_true", help="print no table")
-    return parser
+    parser.set_defaults(execute=execute)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the study from command-line arguments; returns the process exit code."""
-    parser = build_parser()
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    from cosim.studies.validation.study import format_table, run_validation
-    from cosim.studies.validation.tasks import default_data_dir
-
+def execute(args: argparse.Namespace) -> int:
+    """Run the study; ValidationInputError (a UserError) for bad input."""
     data_dir = args.data if args.data is not None else default_data_dir()
     started = time.perf_counter()
-    try:
-        summary = run_validation(data_dir, args.out, tasks=args.tasks, muscles=args.muscles,
-                                 quick=args.quick)
-    except ValidationInputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return EXIT_FAILURE
+    summary = run_validation(data_dir, args.out, tasks=args.tasks, muscles=args.muscles,
+                             quick=args.quick)
     if not args.quiet:
         print(format_table(summary))
         print(f"wrote {args.out / 'validation.json'}, {args.out / 'report.md'} "
               f"({time.perf_counter() - started:.1f} s)")
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
