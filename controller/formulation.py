@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from fmu_src import leg, symbolic
-from fmu_src.checks import require_choice, require_in_range, require_positive
+from fmu_src.checks import bounded, check_fields, one_of
 from fmu_src.leg import HoppingParameters
 
 #: "excitation": the measured excitation is held over the horizon and the activation follows the
@@ -52,14 +52,23 @@ from fmu_src.leg import HoppingParameters
 ACTIVATION_PREDICTIONS = ("excitation", "held")
 _ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held"}
 
-#: Measured state, the controller's inputs (``../shared/DESIGN.md``), in this order.
-MEASUREMENT_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
+#: Measured state, the controller's inputs (``../shared/DESIGN.md``), in this order: name,
+#: unit and description (the controller FMU's input variables, ``controller.parameters``).
+MEASUREMENTS = (
+    ("tendon_force", "N", "Measured Achilles tendon force F_T"),
+    ("mtu_length", "m", "Measured muscle-tendon unit length L_MT"),
+    ("mtu_velocity", "m/s", "Measured muscle-tendon unit lengthening velocity dL_MT/dt"),
+    ("activation", "1", "Measured (estimated) muscle activation a"),
+    ("excitation", "1", "Measured muscle excitation (EMG envelope)"),
+)
+MEASUREMENT_NAMES = tuple(name for name, _, _ in MEASUREMENTS)
 
 #: The inner model's constants in p (:data:`fmu_src.symbolic.MODEL_PARAMETERS`, pythonfmu names).
 MODEL_PARAMETER_NAMES = symbolic.MODEL_PARAMETERS
-#: Layout of the NLP parameter vector p.
-PARAMETER_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "previous_actuator_force",
-                   "excitation", "force_threshold", "weight_u", "weight_du", "weight_force",
+#: Layout of the NLP parameter vector p: the measured state, the previous actuator force, the
+#: measured excitation, the run-time parameters, the model constants.
+PARAMETER_NAMES = (*MEASUREMENT_NAMES[:4], "previous_actuator_force", MEASUREMENT_NAMES[4],
+                   "force_threshold", "weight_u", "weight_du", "weight_force",
                    "slack_weight_linear", "slack_weight_quadratic", *MODEL_PARAMETER_NAMES)
 #: Slice of the model constants in p.
 MODEL_SLICE = slice(PARAMETER_NAMES.index(MODEL_PARAMETER_NAMES[0]), len(PARAMETER_NAMES))
@@ -67,6 +76,9 @@ MODEL_SLICE = slice(PARAMETER_NAMES.index(MODEL_PARAMETER_NAMES[0]), len(PARAMET
 SCALING_MODEL = HoppingParameters()
 N_STATE = 5     # z = [F_T, L_MT, V_MT, a, u_prev]
 N_MODEL = 4     # the leg's force state [F_T, L_MT, V_MT, a]
+#: Ranges of the scales (finite, > 0) and of the cost weights (finite, >= 0).
+_POSITIVE = {"low": 0.0, "high": float("inf"), "high_inclusive": False}
+_WEIGHT = {"low": 0.0, "high": 1e9, "low_inclusive": True}
 
 
 @dataclass(frozen=True)
@@ -88,29 +100,20 @@ class FormulationSettings:
             variables [N], [m], [m/s]; the MTU length is measured from the standing length.
     """
 
-    horizon_steps: int = 15
-    sample_time: float = 1e-3
-    integrator_steps: int = 1
-    activation_prediction: str = "excitation"
-    actuator_force_scale: float = 1000.0
-    actuator_increment_scale: float = 100.0
-    tendon_force_scale: float = 1500.0
-    min_tendon_force: float = 1.0
-    variable_force_scale: float = 1000.0
-    variable_length_scale: float = 0.01
-    variable_velocity_scale: float = 0.1
+    horizon_steps: int = bounded(15, low=1, high=200, low_inclusive=True, integer=True)
+    sample_time: float = bounded(1e-3, low=0.0, high=1.0, unit="s")
+    integrator_steps: int = bounded(1, low=1, high=200, low_inclusive=True, integer=True)
+    activation_prediction: str = one_of("excitation", choices=ACTIVATION_PREDICTIONS)
+    actuator_force_scale: float = bounded(1000.0, **_POSITIVE)
+    actuator_increment_scale: float = bounded(100.0, **_POSITIVE)
+    tendon_force_scale: float = bounded(1500.0, **_POSITIVE)
+    min_tendon_force: float = bounded(1.0, **_POSITIVE)
+    variable_force_scale: float = bounded(1000.0, **_POSITIVE)
+    variable_length_scale: float = bounded(0.01, **_POSITIVE)
+    variable_velocity_scale: float = bounded(0.1, **_POSITIVE)
 
     def __post_init__(self) -> None:
-        for name in ("horizon_steps", "integrator_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or not 1 <= value <= 200:
-                raise ValueError(f"{name} = {value!r} (allowed: integer in [1, 200])")
-        require_in_range("sample_time", self.sample_time, 0.0, 1.0, "s")
-        require_choice("activation_prediction", self.activation_prediction, ACTIVATION_PREDICTIONS)
-        for name in ("actuator_force_scale", "actuator_increment_scale", "tendon_force_scale",
-                     "min_tendon_force", "variable_force_scale", "variable_length_scale",
-                     "variable_velocity_scale"):
-            require_positive(name, getattr(self, name))
+        check_fields(self)
 
     def key(self) -> str:
         """A stable text that identifies the NLP (used, with the solver options, for caching)."""
@@ -131,13 +134,13 @@ class RuntimeParameters:
             parameters, its other constants must be the library defaults').
     """
 
-    force_threshold: float = 1500.0
-    actuator_force_max: float = 1000.0
-    weight_u: float = 1.0
-    weight_du: float = 1.0
-    weight_force: float = 0.2
-    slack_weight_linear: float = 10.0
-    slack_weight_quadratic: float = 0.1
+    force_threshold: float = bounded(1500.0, low=0.0, high=1e6, unit="N")
+    actuator_force_max: float = bounded(1000.0, low=0.0, high=1e5, unit="N", low_inclusive=True)
+    weight_u: float = bounded(1.0, **_WEIGHT)
+    weight_du: float = bounded(1.0, **_WEIGHT)
+    weight_force: float = bounded(0.2, **_WEIGHT)
+    slack_weight_linear: float = bounded(10.0, **_WEIGHT)
+    slack_weight_quadratic: float = bounded(0.1, **_WEIGHT)
     model: HoppingParameters = field(default_factory=HoppingParameters)
 
     def __post_init__(self) -> None:
@@ -151,12 +154,7 @@ class RuntimeParameters:
             name, value, fixed = differences[0]
             raise ValueError(f"{name} = {value!r} is not an NMPC run-time parameter (allowed: "
                              f"{fixed!r}, the library default the NLP is built with)")
-        require_in_range("force_threshold", self.force_threshold, 0.0, 1e6, "N")
-        require_in_range("actuator_force_max", self.actuator_force_max, 0.0, 1e5, "N",
-                         low_inclusive=True)
-        for name in ("weight_u", "weight_du", "weight_force", "slack_weight_linear",
-                     "slack_weight_quadratic"):
-            require_in_range(name, getattr(self, name), 0.0, 1e9, low_inclusive=True)
+        check_fields(self)
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,12 @@ from controller.formulation import (
 from controller.solvers import Backend, make_backend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
+from fmu_src.checks import Range
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
+
+#: Samples between a measurement and the moment its command acts on the plant.
+INPUT_DELAY_STEPS = Range(0, 10, low_inclusive=True, integer=True)
 
 
 class StepStatus(IntEnum):
@@ -119,10 +123,7 @@ class NmpcController:
                  solver_options: dict | None = None, deadline: float | None = 1e-3,
                  record_solve_times: bool = True, warm_up: bool = True,
                  input_delay_steps: int = 0) -> None:
-        if int(input_delay_steps) != input_delay_steps or not 0 <= input_delay_steps <= 10:
-            raise ValueError(f"input_delay_steps = {input_delay_steps!r} is out of range "
-                             "(allowed: integer in [0, 10])")
-        self.input_delay_steps = int(input_delay_steps)
+        self.input_delay_steps = INPUT_DELAY_STEPS.check("input_delay_steps", input_delay_steps)
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))

@@ -16,20 +16,17 @@ grid (the FMU is built with canHandleVariableCommunicationStepSize = false).
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
-from pythonfmu import DefaultExperiment, Integer, String
+from pythonfmu import DefaultExperiment
 
 from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
-    from controller.formulation import ACTIVATION_PREDICTIONS, FormulationSettings, RuntimeParameters
+    from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
     from controller.nmpc import NmpcController, StepStatus
-    from controller.solvers import BACKENDS
-    from fmu_src.activation import ActivationParameters
-    from fmu_src.leg import HoppingParameters
+    from controller.parameters import CONTROLLER, FMU_PARAMETERS
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
     _IMPORT_ERROR = (f"{type(_exc).__name__}: {_exc} (the FMU needs numpy, scipy and casadi in "
@@ -37,8 +34,6 @@ except ImportError as _exc:  # pragma: no cover - depends on the host interprete
 
 #: Relative tolerance of the communication step against sample_time.
 STEP_TOLERANCE = 1e-6
-
-_INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 
 
 class TendonForceNmpc(SafeSlave):
@@ -64,156 +59,21 @@ class TendonForceNmpc(SafeSlave):
             self.version = None
             return
         self.version = controller.__version__
-        runtime = RuntimeParameters()
-        settings = FormulationSettings()
-        model = runtime.model
-        muscle, activation = model.muscle, model.activation
-        # inputs (the plant's outputs of the same names)
-        self.tendon_force = 0.0
-        self.mtu_length = 0.0
-        self.mtu_velocity = 0.0
-        self.activation = 0.0
-        self.excitation = 0.0
-        # outputs
-        self.actuator_force = 0.0
-        self.solve_time = 0.0
-        self.solver_status = 0.0
-        self.predicted_peak_tendon_force = 0.0
-        self.deadline_misses = 0.0
-        self.solver_failures = 0.0
-        self.invalid_inputs = 0.0
-        # parameters
-        self.force_threshold = runtime.force_threshold
-        self.actuator_force_max = runtime.actuator_force_max
-        self.horizon_steps = settings.horizon_steps
-        self.sample_time = settings.sample_time
-        self.weight_u = runtime.weight_u
-        self.weight_du = runtime.weight_du
-        self.weight_force = runtime.weight_force
-        self.slack_weight_linear = runtime.slack_weight_linear
-        self.slack_weight_quadratic = runtime.slack_weight_quadratic
-        self.solver = "rti"
-        self.sqp_iterations = 1
-        self.solve_deadline = 1e-3
-        self.input_delay_steps = 0
-        self.activation_prediction = settings.activation_prediction
-        self.body_weight = model.body_weight
-        self.gravity = model.gravity
-        self.max_isometric_force = muscle.max_isometric_force
-        self.optimal_fiber_length = muscle.optimal_fiber_length
-        self.tendon_slack_length = muscle.tendon_slack_length
-        self.pennation_angle = muscle.pennation_angle
-        self.max_contraction_velocity = muscle.max_contraction_velocity
-        self.damping = model.contraction.damping
-        self.activation_time_constant = activation.activation_time_constant
-        self.deactivation_time_constant = activation.deactivation_time_constant
-
-        self.input("tendon_force", "Measured Achilles tendon force F_T", "N")
-        self.input("mtu_length", "Measured muscle-tendon unit length L_MT", "m")
-        self.input("mtu_velocity", "Measured muscle-tendon unit lengthening velocity dL_MT/dt", "m/s")
-        self.input("activation", "Measured (estimated) muscle activation a", "1")
-        self.input("excitation", "Measured muscle excitation (EMG envelope)", "1")
-        self.output("actuator_force", "Commanded actuator force, held over the next sample, "
-                    "always finite and within [0, actuator_force_max]", "N")
-        self.output("solve_time", "Wall time of this sample's NMPC solve", "s")
-        # counters and status as integer-valued Reals: masters that wire outputs by name read
-        # Reals (the project's master reads every output with fmi2GetReal)
-        self.output("solver_status", "0 ok; fallback to the previous plan: 1 solver failure, "
-                    "2 deadline miss, 3 non-finite input (integer-valued)", "1")
-        self.output("predicted_peak_tendon_force", "Largest tendon force predicted over the "
-                    "horizon of the plan in use", "N")
-        self.output("deadline_misses", "Solves slower than solve_deadline so far (integer-valued)",
-                    "1")
-        self.output("solver_failures", "Failed solves so far (integer-valued)", "1")
-        self.output("invalid_inputs", "Samples with a non-finite input so far (integer-valued)",
-                    "1")
-        self.parameter("force_threshold", "Tendon force bound (soft constraint)", "N")
-        self.parameter("actuator_force_max", "Actuator force limit u_max (0 <= u <= u_max)", "N")
-        self.parameter("horizon_steps", "Prediction and control horizon N in samples", kind=Integer)
-        self.parameter("sample_time", "Controller sample time T_s (must equal the communication "
-                       "step)", "s")
-        self.parameter("weight_u", "Cost weight w1 of (u / 1000 N)^2", "1")
-        self.parameter("weight_du", "Cost weight w2 of (du / 100 N)^2", "1")
-        self.parameter("weight_force", "Cost weight w3 of (F_T / 1500 N)^2", "1")
-        self.parameter("slack_weight_linear", "Exact-penalty weight of the force bound's slack, "
-                       "per newton of violation (unit 1/N)")
-        self.parameter("slack_weight_quadratic", "Quadratic penalty weight of the force bound's "
-                       "slack, per squared newton (unit 1/N2)")
-        self.parameter("solver", "NLP solver: rti (code-generated SQP with qrqp, real-time) or "
-                       "ipopt (interior point, the paper's reference, not real-time)", kind=String)
-        self.parameter("sqp_iterations", "SQP iterations per sample of the rti solver (1: real-time "
-                       "iteration)", kind=Integer)
-        self.parameter("solve_deadline", "Solve-time budget of the rti solver; a slower solve "
-                       "applies the previous plan (0: no deadline)", "s")
-        self.parameter("input_delay_steps", "Samples before a command acts on the plant: 0 for a "
-                       "Gauss-Seidel master, 1 for Jacobi masters (libcosim, ecos, fmpy.ssp); the "
-                       "state is predicted over the delay", kind=Integer)
-        self.parameter("activation_prediction", "Activation over the horizon: excitation (activation "
-                       "dynamics driven by the measured excitation) or held (measured activation "
-                       "constant, the paper's)", kind=String)
-        self.parameter("body_weight", "Inner model: body weight W carried by the MTU in stance", "N")
-        self.parameter("gravity", "Inner model: gravitational acceleration g", "m/s2")
-        self.parameter("max_isometric_force", "Inner model: maximum isometric force F0", "N")
-        self.parameter("optimal_fiber_length", "Inner model: optimal fibre length l_opt", "m")
-        self.parameter("tendon_slack_length", "Inner model: tendon slack length l_Ts", "m")
-        self.parameter("pennation_angle", "Inner model: pennation angle at optimal fibre length",
-                       "rad")
-        self.parameter("max_contraction_velocity", "Inner model: maximum contraction velocity in "
-                       "optimal fibre lengths per second", "1/s")
-        self.parameter("damping", "Inner model: parallel fibre damping beta (normalised)", "1")
-        self.parameter("activation_time_constant", "Inner model: activation time constant tau_a",
-                       "s")
-        self.parameter("deactivation_time_constant", "Inner model: deactivation time constant "
-                       "tau_d", "s")
+        # inputs (the plant's outputs of the same names), outputs and parameters, from the table
+        CONTROLLER.declare(self)
 
     # ------------------------------------------------------------------------------------------
     def _configuration(self) -> tuple[FormulationSettings, RuntimeParameters]:
         """The library settings from the parameter variables (the dataclasses validate them)."""
-        defaults = HoppingParameters()
-        muscle = defaults.muscle.with_(
-            max_isometric_force=float(self.max_isometric_force),
-            optimal_fiber_length=float(self.optimal_fiber_length),
-            tendon_slack_length=float(self.tendon_slack_length),
-            pennation_angle=float(self.pennation_angle),
-            max_contraction_velocity=float(self.max_contraction_velocity))
-        model = HoppingParameters(
-            muscle=muscle,
-            contraction=replace(defaults.contraction, damping=float(self.damping)),
-            activation=ActivationParameters(
-                activation_time_constant=float(self.activation_time_constant),
-                deactivation_time_constant=float(self.deactivation_time_constant),
-                smoothing=defaults.activation.smoothing),
-            body_weight=float(self.body_weight), gravity=float(self.gravity))
-        settings = FormulationSettings(horizon_steps=int(self.horizon_steps),
-                                       sample_time=float(self.sample_time),
-                                       activation_prediction=str(self.activation_prediction))
+        values = CONTROLLER.values(self)
+        model = CONTROLLER.build("model", values)
+        settings = CONTROLLER.build("settings", values)
         # the inner model's constants are NLP parameters: one compiled solver serves every value
-        runtime = RuntimeParameters(
-            model=model,
-            force_threshold=float(self.force_threshold),
-            actuator_force_max=float(self.actuator_force_max),
-            weight_u=float(self.weight_u), weight_du=float(self.weight_du),
-            weight_force=float(self.weight_force),
-            slack_weight_linear=float(self.slack_weight_linear),
-            slack_weight_quadratic=float(self.slack_weight_quadratic))
+        runtime = CONTROLLER.build("runtime", values, model=model)
         return settings, runtime
 
     def validate_parameters(self) -> None:
-        if self.solver not in BACKENDS:
-            raise ValueError(f"solver = {self.solver!r} is unknown (allowed: {', '.join(BACKENDS)})")
-        if self.activation_prediction not in ACTIVATION_PREDICTIONS:
-            raise ValueError(f"activation_prediction = {self.activation_prediction!r} is unknown "
-                             f"(allowed: {', '.join(ACTIVATION_PREDICTIONS)})")
-        if not 1 <= int(self.sqp_iterations) <= 100:
-            raise ValueError(f"sqp_iterations = {self.sqp_iterations!r} is out of range "
-                             "(allowed: [1, 100])")
-        if not 0 <= int(self.input_delay_steps) <= 10:
-            raise ValueError(f"input_delay_steps = {self.input_delay_steps!r} is out of range "
-                             "(allowed: [0, 10])")
-        deadline = float(self.solve_deadline)
-        if not (math.isfinite(deadline) and 0.0 <= deadline <= 10.0):
-            raise ValueError(f"solve_deadline = {self.solve_deadline!r} s is out of range "
-                             "(allowed: [0, 10] s, 0 = none)")
+        CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
         self._configuration()
 
     def _make_controller(self) -> NmpcController:
@@ -253,12 +113,13 @@ class TendonForceNmpc(SafeSlave):
             raise ValueError(f"communication step {step_size!r} s != sample_time {sample!r} s "
                              "(the NMPC runs on its sample grid; set the master's step to "
                              "sample_time)")
-        measurement = [_as_float(getattr(self, name)) for name in _INPUTS]
+        measurement = [_as_float(getattr(self, name)) for name in MEASUREMENT_NAMES]
         result = self._controller.step(measurement)
         invalid = result.status == StepStatus.INVALID_INPUT
         if invalid and not self._invalid_input_run:
             # once per run of invalid samples (a 1 kHz loop must not flood the log)
-            values = ", ".join(f"{n} = {v!r}" for n, v in zip(_INPUTS, measurement, strict=True)
+            values = ", ".join(f"{n} = {v!r}" for n, v in zip(MEASUREMENT_NAMES, measurement,
+                                                               strict=True)
                                if not math.isfinite(v))
             self.log_warning(f"non-finite input at t = {current_time:.6g} s ({values}): the "
                              "previous plan is applied (solver_status 3); further invalid "

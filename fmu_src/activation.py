@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from fmu_src.checks import require_in_range, require_positive
+from fmu_src.checks import bounded, check_fields
 
 
 @dataclass(frozen=True)
@@ -25,15 +25,12 @@ class ActivationParameters:
             values (OpenSim suggests > 0.1) switch more sharply.
     """
 
-    activation_time_constant: float = 0.015
-    deactivation_time_constant: float = 0.060
-    smoothing: float = 0.1
+    activation_time_constant: float = bounded(0.015, low=0.0, high=1.0, unit="s")
+    deactivation_time_constant: float = bounded(0.060, low=0.0, high=1.0, unit="s")
+    smoothing: float = bounded(0.1, low=0.0, high=math.inf, high_inclusive=False)
 
     def __post_init__(self) -> None:
-        require_in_range("activation_time_constant", self.activation_time_constant, 0.0, 1.0, "s")
-        require_in_range("deactivation_time_constant", self.deactivation_time_constant, 0.0, 1.0,
-                         "s")
-        require_positive("smoothing", self.smoothing)
+        check_fields(self)
 
 
 def activation_derivative(excitation, activation, params: ActivationParameters = ActivationParameters()):
@@ -57,16 +54,16 @@ class PulseTrain:
             in the paper's Fig. 7.
     """
 
-    frequency: float = 2.5
-    duty_cycle: float = 0.10
-    amplitude: float = 1.0
-    onset: float = 0.05
+    # refusals name the plant FMU's parameters
+    frequency: float = bounded(2.5, low=0.0, high=20.0, unit="Hz", name="hop_frequency")
+    duty_cycle: float = bounded(0.10, low=0.0, high=1.0, high_inclusive=False)
+    amplitude: float = bounded(1.0, low=0.0, high=1.0, low_inclusive=True,
+                               name="excitation_amplitude")
+    onset: float = bounded(0.05, low=0.0, high=3600.0, unit="s", low_inclusive=True,
+                           name="excitation_onset")
 
     def __post_init__(self) -> None:
-        require_in_range("hop_frequency", self.frequency, 0.0, 20.0, "Hz")
-        require_in_range("duty_cycle", self.duty_cycle, 0.0, 1.0, high_inclusive=False)
-        require_in_range("excitation_amplitude", self.amplitude, 0.0, 1.0, low_inclusive=True)
-        require_in_range("excitation_onset", self.onset, 0.0, 3600.0, "s", low_inclusive=True)
+        check_fields(self)
 
     @property
     def period(self) -> float:

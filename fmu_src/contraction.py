@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from fmu_src import curves, geometry
-from fmu_src.checks import require_choice, require_in_range, require_positive
+from fmu_src.checks import bounded, check_fields, require_choice
 from fmu_src.muscles import MuscleParameters
 
 CLOSED_FORM_MODELS = ("linearised", "regression", "undamped")
@@ -48,24 +48,20 @@ class ContractionParameters:
             l_opt(a) = l_opt (gamma (1 - a) + 1) [1]; 0.15 (CEINMS ``percentageChange``).
     """
 
-    damping: float = 0.1
-    force_velocity_slope: float = curves.FORCE_VELOCITY_SLOPE_AT_ZERO
-    tendon_strain_at_one_norm_force: float = curves.TENDON_STRAIN_AT_ONE_NORM_FORCE
-    tendon_sharpness: float = curves.TENDON_SOFTPLUS_SHARPNESS
+    # damping > 0: the linearised model divides by s a f_L + beta, which is beta at a = 0
+    damping: float = bounded(0.1, low=0.0, high=10.0)
+    force_velocity_slope: float = bounded(curves.FORCE_VELOCITY_SLOPE_AT_ZERO, low=0.0, high=100.0)
+    tendon_strain_at_one_norm_force: float = bounded(curves.TENDON_STRAIN_AT_ONE_NORM_FORCE,
+                                                     low=0.0, high=0.5)
+    tendon_sharpness: float = bounded(curves.TENDON_SOFTPLUS_SHARPNESS, low=0.0, high=math.inf,
+                                      high_inclusive=False)
     regression_coefficients: tuple[float, ...] = ()
-    degroote_damping: float = 0.01
-    ceinms_optimal_length_shift: float = curves.CEINMS_OPTIMAL_LENGTH_ACTIVATION_SHIFT
+    degroote_damping: float = bounded(0.01, low=0.0, high=10.0)
+    ceinms_optimal_length_shift: float = bounded(curves.CEINMS_OPTIMAL_LENGTH_ACTIVATION_SHIFT,
+                                                 low=0.0, high=1.0, low_inclusive=True)
 
     def __post_init__(self) -> None:
-        # > 0: the linearised model divides by s a f_L + beta, which is beta at a = 0
-        require_in_range("damping", self.damping, 0.0, 10.0)
-        require_in_range("force_velocity_slope", self.force_velocity_slope, 0.0, 100.0)
-        require_in_range("tendon_strain_at_one_norm_force", self.tendon_strain_at_one_norm_force,
-                         0.0, 0.5)
-        require_positive("tendon_sharpness", self.tendon_sharpness)
-        require_in_range("degroote_damping", self.degroote_damping, 0.0, 10.0)
-        require_in_range("ceinms_optimal_length_shift", self.ceinms_optimal_length_shift, 0.0, 1.0,
-                         low_inclusive=True)
+        check_fields(self)
         if self.regression_coefficients and len(self.regression_coefficients) != 8:
             raise ValueError(f"regression_coefficients has {len(self.regression_coefficients)} "
                              "values (allowed: exactly 8, p1..p8 of eq. 4)")

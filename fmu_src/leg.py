@@ -18,7 +18,7 @@ import numpy as np
 
 from fmu_src import contraction, geometry, reference
 from fmu_src.activation import ActivationParameters, activation_derivative
-from fmu_src.checks import require_choice, require_in_range
+from fmu_src.checks import bounded, check_fields, one_of, require_choice, require_in_range
 from fmu_src.contraction import ContractionParameters
 from fmu_src.muscles import MuscleParameters, triceps_surae
 
@@ -44,14 +44,12 @@ class HoppingParameters:
     muscle: MuscleParameters = field(default_factory=triceps_surae)
     contraction: ContractionParameters = field(default_factory=ContractionParameters)
     activation: ActivationParameters = field(default_factory=ActivationParameters)
-    body_weight: float = 700.0
-    gravity: float = GRAVITY
-    contraction_model: str = "linearised"
+    body_weight: float = bounded(700.0, low=0.0, high=1e5, unit="N")
+    gravity: float = bounded(GRAVITY, low=0.0, high=100.0, unit="m/s2")
+    contraction_model: str = one_of("linearised", choices=CONTRACTION_MODELS)
 
     def __post_init__(self) -> None:
-        require_in_range("body_weight", self.body_weight, 0.0, 1e5, "N")
-        require_in_range("gravity", self.gravity, 0.0, 100.0, "m/s2")
-        require_choice("contraction_model", self.contraction_model, CONTRACTION_MODELS)
+        check_fields(self)
 
     @property
     def needs_mx(self) -> bool:

@@ -14,21 +14,20 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import fields
+from dataclasses import replace
 
-from pythonfmu import Boolean, DefaultExperiment, String
+from pythonfmu import DefaultExperiment
 
-from fmu_src.fmi.slave import SafeSlave, require_finite, shadowed_package_differences
+from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import casadi as ca
 
     import fmu_src
     from fmu_src import leg
-    from fmu_src.activation import ActivationParameters, PulseTrain
     from fmu_src.compiled import CompiledFunction
-    from fmu_src.contraction import ContractionParameters
-    from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
+    from fmu_src.fmi.parameters import PLANT
+    from fmu_src.leg import HoppingParameters
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
     _IMPORT_ERROR = (f"{type(_exc).__name__}: {_exc} (the FMU needs numpy, scipy and casadi in "
@@ -100,37 +99,8 @@ class MtuLegPlant(SafeSlave):
             self.version = None
             return
         self.version = fmu_src.__version__
-        defaults = HoppingParameters()
-        pulses = PulseTrain()
-        muscle, contraction, activation = defaults.muscle, defaults.contraction, defaults.activation
-
-        # parameters: defaults are the library's dataclass defaults
-        self.contraction_model = defaults.contraction_model
-        self.body_weight = defaults.body_weight
-        self.gravity = defaults.gravity
-        self.hop_frequency = pulses.frequency
-        self.duty_cycle = pulses.duty_cycle
-        self.excitation_amplitude = pulses.amplitude
-        self.excitation_onset = pulses.onset
-        self.use_external_excitation = False
-        self.max_isometric_force = muscle.max_isometric_force
-        self.optimal_fiber_length = muscle.optimal_fiber_length
-        self.tendon_slack_length = muscle.tendon_slack_length
-        self.pennation_angle = muscle.pennation_angle
-        self.max_contraction_velocity = muscle.max_contraction_velocity
-        self.damping = contraction.damping
-        self.activation_time_constant = activation.activation_time_constant
-        self.deactivation_time_constant = activation.deactivation_time_constant
-        # inputs
-        self.actuator_force = 0.0
-        self.excitation_input = 0.0
-        # outputs (set from the standing state at exitInitializationMode)
-        self.tendon_force = 0.0
-        self.mtu_length = 0.0
-        self.mtu_velocity = 0.0
-        self.activation = 0.0
-        self.excitation = 0.0
-        self.fiber_length = 0.0
+        # inputs, outputs and parameters (defaults: the library's), from the variable table
+        PLANT.declare(self)
         # hidden state
         self._state = [0.0, 0.0, 0.0, 0.0]   # [l_M, L_MT, dL_MT/dt, a] as floats
         self._time = 0.0                     # [s] end of the last step
@@ -140,75 +110,25 @@ class MtuLegPlant(SafeSlave):
         self._outputs = None
         self._steppers: dict[int, object] = {}   # rounded step size -> step Function
 
-        self.input("actuator_force", "Exoskeleton actuator force in parallel to the MTU", "N")
-        self.input("excitation_input", "Muscle excitation used instead of the internal pulse "
-                   "train when use_external_excitation is true", "1")
-        self.output("tendon_force", "Achilles tendon force F_T", "N")
-        self.output("mtu_length", "Muscle-tendon unit length L_MT", "m")
-        self.output("mtu_velocity", "Muscle-tendon unit lengthening velocity dL_MT/dt", "m/s")
-        self.output("activation", "Muscle activation a", "1")
-        self.output("excitation", "Muscle excitation applied over the next step (pulse train at "
-                    "the current time, or the last excitation_input)", "1")
-        self.output("fiber_length", "Muscle fibre length l_M", "m")
-        self.parameter("contraction_model", "Contraction dynamics: "
-                       + ", ".join(CONTRACTION_MODELS), kind=String)
-        self.parameter("body_weight", "Body weight W carried by the MTU in stance", "N")
-        self.parameter("gravity", "Gravitational acceleration g", "m/s2")
-        self.parameter("hop_frequency", "Excitation pulse frequency", "Hz")
-        self.parameter("duty_cycle", "Fraction of each period with the excitation on", "1")
-        self.parameter("excitation_amplitude", "Excitation while a pulse is on", "1")
-        self.parameter("excitation_onset", "Time of the first excitation pulse", "s")
-        self.parameter("use_external_excitation", "Use the excitation_input instead of the "
-                       "internal pulse train", kind=Boolean)
-        self.parameter("max_isometric_force", "Maximum isometric force F0", "N")
-        self.parameter("optimal_fiber_length", "Optimal fibre length l_opt", "m")
-        self.parameter("tendon_slack_length", "Tendon slack length l_Ts", "m")
-        self.parameter("pennation_angle", "Pennation angle at optimal fibre length", "rad")
-        self.parameter("max_contraction_velocity", "Maximum contraction velocity in optimal "
-                       "fibre lengths per second", "1/s")
-        self.parameter("damping", "Parallel fibre damping beta (normalised)", "1")
-        self.parameter("activation_time_constant", "Activation time constant tau_a", "s")
-        self.parameter("deactivation_time_constant", "Deactivation time constant tau_d", "s")
-
     # ------------------------------------------------------------------------------------------
 
     def _configure(self) -> None:
         """Build the library parameter objects from the parameter variables (validates them)."""
-        defaults = HoppingParameters()
-        muscle = defaults.muscle.with_(
-            max_isometric_force=float(self.max_isometric_force),
-            optimal_fiber_length=float(self.optimal_fiber_length),
-            tendon_slack_length=float(self.tendon_slack_length),
-            pennation_angle=float(self.pennation_angle),
-            max_contraction_velocity=float(self.max_contraction_velocity))
-        contraction_fields = {f.name: getattr(defaults.contraction, f.name)
-                              for f in fields(ContractionParameters)}
-        contraction_fields["damping"] = float(self.damping)
-        if self.contraction_model == "regression" and not contraction_fields[
-                "regression_coefficients"]:
+        values = PLANT.values(self)
+        base = HoppingParameters()
+        if values["contraction_model"] == "regression" and not base.contraction.regression_coefficients:
             from fmu_src.regression import default_regression_coefficients
 
-            contraction_fields["regression_coefficients"] = tuple(
-                float(p) for p in default_regression_coefficients())
-        activation = ActivationParameters(
-            activation_time_constant=float(self.activation_time_constant),
-            deactivation_time_constant=float(self.deactivation_time_constant),
-            smoothing=defaults.activation.smoothing)
-        self._params = HoppingParameters(
-            muscle=muscle, contraction=ContractionParameters(**contraction_fields),
-            activation=activation, body_weight=float(self.body_weight),
-            gravity=float(self.gravity), contraction_model=str(self.contraction_model))
-        self._pulses = PulseTrain(frequency=float(self.hop_frequency),
-                                  duty_cycle=float(self.duty_cycle),
-                                  amplitude=float(self.excitation_amplitude),
-                                  onset=float(self.excitation_onset))
+            base = replace(base, contraction=replace(base.contraction, regression_coefficients=tuple(
+                float(p) for p in default_regression_coefficients())))
+        self._params = PLANT.build("model", values, base)
+        self._pulses = PLANT.build("pulses", values)
         self._outputs = _outputs_function(self._params)
         self._steppers = {}
 
     def validate_parameters(self) -> None:
-        if self.contraction_model not in CONTRACTION_MODELS:
-            raise ValueError(f"contraction_model = {self.contraction_model!r} is unknown "
-                             f"(allowed: {', '.join(CONTRACTION_MODELS)})")
+        # the model choice first (its refusal lists the models), then every range
+        PLANT.check(PLANT.values(self), ["contraction_model"])
         self._configure()   # the dataclasses raise ValueError naming variable, value and range
 
     def setup_experiment(self, start_time: float, stop_time: float | None,
@@ -264,11 +184,10 @@ class MtuLegPlant(SafeSlave):
     def step(self, current_time: float, step_size: float) -> None:
         if not (step_size > 0.0 and math.isfinite(step_size)):
             raise ValueError(f"step_size = {step_size!r} s (allowed: a finite number > 0)")
-        actuator_force = require_finite("actuator_force", self.actuator_force, "N")
+        actuator_force = PLANT["actuator_force"].check(self.actuator_force)
         excitation = self._excitation_at(current_time)    # zero-order hold from the step start
-        if not 0.0 <= excitation <= 1.0:
-            raise ValueError(f"excitation_input = {excitation!r} is out of range "
-                             "(allowed: [0, 1])")
+        if self.use_external_excitation:
+            PLANT["excitation_input"].check(excitation)
         result = self._stepper(step_size)(self._state, actuator_force, excitation)
         if not all(math.isfinite(v) for v in result):
             raise FloatingPointError(

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from fmu_src.checks import require_in_range
+from fmu_src.checks import bounded, check_fields
 
 
 @dataclass(frozen=True)
@@ -28,24 +28,18 @@ class MuscleParameters:
         source: where the numbers come from.
     """
 
+    # upper bounds far above any human muscle (a lumped triceps surae is about 6-11 kN,
+    # fibres 0.03-0.1 m, tendons 0.1-0.4 m), but low enough to refuse nonsense by name
     name: str
-    max_isometric_force: float
-    optimal_fiber_length: float
-    tendon_slack_length: float
-    pennation_angle: float
-    max_contraction_velocity: float = 10.0
+    max_isometric_force: float = bounded(low=0.0, high=1e5, unit="N")
+    optimal_fiber_length: float = bounded(low=0.0, high=1.0, unit="m")
+    tendon_slack_length: float = bounded(low=0.0, high=2.0, unit="m")
+    pennation_angle: float = bounded(low=0.0, high=1.2, unit="rad", low_inclusive=True)
+    max_contraction_velocity: float = bounded(10.0, low=0.0, high=100.0, unit="1/s")
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        # upper bounds far above any human muscle (a lumped triceps surae is about 6-11 kN,
-        # fibres 0.03-0.1 m, tendons 0.1-0.4 m), but low enough to refuse nonsense by name
-        require_in_range("max_isometric_force", self.max_isometric_force, 0.0, 1e5, "N")
-        require_in_range("optimal_fiber_length", self.optimal_fiber_length, 0.0, 1.0, "m")
-        require_in_range("tendon_slack_length", self.tendon_slack_length, 0.0, 2.0, "m")
-        require_in_range("pennation_angle", self.pennation_angle, 0.0, 1.2, "rad",
-                         low_inclusive=True)
-        require_in_range("max_contraction_velocity", self.max_contraction_velocity, 0.0, 100.0,
-                         "1/s")
+        check_fields(self)
 
     @property
     def fiber_width(self) -> float:

@@ -10,30 +10,43 @@ every value (the native plant FMU, ``cosim.export.native.plant``, and the NMPC's
 
 The other constants stay numbers, the library defaults' (or those of ``defaults``): the tendon
 curve (strain at F0, softplus sharpness: ``curves.tendon_stiffness_constant`` needs a float), the
-force-velocity slope, the activation smoothing and the regression coefficients.
+force-velocity slope, the activation smoothing, the reference models' constants and the
+regression coefficients.
+
+Which constants are symbols, and where each lives in :class:`HoppingParameters`, is the FMUs'
+shared table :data:`fmu_src.fmi.parameters.MODEL` (one mapping for the FMUs, this module and the
+studies).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from types import SimpleNamespace
+from typing import Any
 
 import casadi as ca
 
+from fmu_src.fmi.parameters import MODEL
+from fmu_src.fmi.table import get_path
 from fmu_src.leg import HoppingParameters
 
 #: Model constants that the stand-in takes from the symbol vector ``p``, in this order (they are
 #: also the pythonfmu FMUs' parameter names).
-MODEL_PARAMETERS = (
-    "body_weight", "gravity", "max_isometric_force", "optimal_fiber_length", "tendon_slack_length",
-    "pennation_angle", "max_contraction_velocity", "damping", "activation_time_constant",
-    "deactivation_time_constant",
-)
+MODEL_PARAMETERS = tuple(MODEL)
 
 
 def _regression_coefficients() -> tuple[float, ...]:
     from fmu_src.regression import default_regression_coefficients
 
     return tuple(float(c) for c in default_regression_coefficients())
+
+
+def _namespace(obj: Any) -> Any:
+    """A mutable copy of a (nested) dataclass as SimpleNamespaces."""
+    if not dataclasses.is_dataclass(obj):
+        return obj
+    return SimpleNamespace(**{f.name: _namespace(getattr(obj, f.name))
+                              for f in dataclasses.fields(obj)})
 
 
 def symbolic_parameters(p, model: str, defaults: HoppingParameters | None = None) -> SimpleNamespace:
@@ -44,41 +57,22 @@ def symbolic_parameters(p, model: str, defaults: HoppingParameters | None = None
     property using ``math.sin`` on the dataclass) is written with ``ca.sin``.
     """
     d = defaults or HoppingParameters()
-    v = {name: p[i] for i, name in enumerate(MODEL_PARAMETERS)}
-    muscle = SimpleNamespace(
-        name=d.muscle.name, max_isometric_force=v["max_isometric_force"],
-        optimal_fiber_length=v["optimal_fiber_length"],
-        tendon_slack_length=v["tendon_slack_length"], pennation_angle=v["pennation_angle"],
-        max_contraction_velocity=v["max_contraction_velocity"],
-        fiber_width=v["optimal_fiber_length"] * ca.sin(v["pennation_angle"]))
-    coefficients = (_regression_coefficients() if model == "regression"
-                    and not d.contraction.regression_coefficients
-                    else d.contraction.regression_coefficients)
-    contraction_ = SimpleNamespace(
-        damping=v["damping"], force_velocity_slope=d.contraction.force_velocity_slope,
-        tendon_strain_at_one_norm_force=d.contraction.tendon_strain_at_one_norm_force,
-        tendon_sharpness=d.contraction.tendon_sharpness, regression_coefficients=coefficients)
-    activation = SimpleNamespace(
-        activation_time_constant=v["activation_time_constant"],
-        deactivation_time_constant=v["deactivation_time_constant"],
-        smoothing=d.activation.smoothing)
-    return SimpleNamespace(muscle=muscle, contraction=contraction_, activation=activation,
-                           body_weight=v["body_weight"], gravity=v["gravity"],
-                           contraction_model=model, needs_mx=False)
+    stand_in = _namespace(d)
+    for i, row in enumerate(MODEL.values()):
+        *parents, last = row.path.split(".")
+        setattr(get_path(stand_in, ".".join(parents)) if parents else stand_in, last, p[i])
+    muscle = stand_in.muscle
+    muscle.fiber_width = muscle.optimal_fiber_length * ca.sin(muscle.pennation_angle)
+    if model == "regression" and not d.contraction.regression_coefficients:
+        stand_in.contraction.regression_coefficients = _regression_coefficients()
+    stand_in.contraction_model = model
+    stand_in.needs_mx = False
+    return stand_in
 
 
 def model_values(params: HoppingParameters) -> dict[str, float]:
     """The :data:`MODEL_PARAMETERS` of a library parameter set by name."""
-    m, c, a = params.muscle, params.contraction, params.activation
-    return {"body_weight": float(params.body_weight), "gravity": float(params.gravity),
-            "max_isometric_force": float(m.max_isometric_force),
-            "optimal_fiber_length": float(m.optimal_fiber_length),
-            "tendon_slack_length": float(m.tendon_slack_length),
-            "pennation_angle": float(m.pennation_angle),
-            "max_contraction_velocity": float(m.max_contraction_velocity),
-            "damping": float(c.damping),
-            "activation_time_constant": float(a.activation_time_constant),
-            "deactivation_time_constant": float(a.deactivation_time_constant)}
+    return {name: float(get_path(params, row.path)) for name, row in MODEL.items()}
 
 
 def parameter_vector(params: HoppingParameters) -> list[float]:

@@ -165,7 +165,9 @@ def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, pyt
     for name, attributes in theirs.items():
         expected = dict(attributes)
         got = dict(mine[name])
-        if name == "contraction_model":   # lists what this native FMU supports
+        # the model choice lists what this native FMU supports; a reference model's parameter
+        # says that it is unused here
+        if name == "contraction_model" or name in plant.UNUSED_PARAMETERS:
             assert got.pop("description").startswith(expected.pop("description"))
         assert got == expected, name
 

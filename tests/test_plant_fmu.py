@@ -45,7 +45,7 @@ EXCITATION = OUTPUTS.index("excitation")
 PARAMETERS = ("contraction_model", "body_weight", "hop_frequency", "duty_cycle",
               "excitation_amplitude", "max_isometric_force", "optimal_fiber_length",
               "tendon_slack_length", "pennation_angle", "max_contraction_velocity", "damping",
-              "activation_time_constant", "deactivation_time_constant")
+              "activation_time_constant", "deactivation_time_constant", "degroote_damping")
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -342,6 +342,28 @@ def test_contraction_models(plant_dir, model):
     plant.free()
     reference = hopping.simulate_rk4(_library_parameters(model), n * 1e-3)
     np.testing.assert_allclose(fmu_rows[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
+
+
+def test_degroote_damping_reaches_the_degroote_model_and_damping_does_not(plant_dir):
+    """The degroote model's damping is its own parameter: setting it changes the FMU's result
+    (to the library's with that damping); ``damping``, as documented, does not touch it."""
+    n = 150
+
+    def run(**parameters) -> np.ndarray:
+        plant = Plant(plant_dir, "degroote", contraction_model="degroote", **parameters).init()
+        rows = plant.run(0.0, n)
+        plant.free()
+        return rows
+
+    default, changed, other = run(), run(degroote_damping=0.05), run(damping=0.5)
+    assert np.max(np.abs(changed[:, 0] - default[:, 0])) > 10.0         # newtons (about 50)
+    np.testing.assert_array_equal(other, default)
+    from dataclasses import replace
+
+    params = HoppingParameters(contraction_model="degroote")
+    params = replace(params, contraction=replace(params.contraction, degroote_damping=0.05))
+    reference = hopping.simulate_rk4(params, n * 1e-3)
+    np.testing.assert_allclose(changed[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
 
 
 def _library_parameters(model: str) -> HoppingParameters:

@@ -47,8 +47,10 @@ import numpy as np
 
 from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus
+from controller.parameters import CONTROLLER
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
+from fmu_src.fmi.parameters import PLANT
 from fmu_src.leg import HoppingParameters
 
 #: Pass criterion of the control goal: worst per-hop peak <= GOAL_TOLERANCE x threshold.
@@ -616,29 +618,10 @@ def faulty_cosimulation(case: Case, plant_fmu: Path, controller_fmu: Path, deadl
 
 
 def fmu_start_values(case: Case, deadline: float = 0.0) -> tuple[dict[str, object], dict[str, object]]:
-    """(plant start values, controller start values) of ``case``."""
-    def model_values(p: HoppingParameters) -> dict[str, object]:
-        m = p.muscle
-        return {"body_weight": p.body_weight, "gravity": p.gravity,
-                "max_isometric_force": m.max_isometric_force,
-                "optimal_fiber_length": m.optimal_fiber_length,
-                "tendon_slack_length": m.tendon_slack_length,
-                "pennation_angle": m.pennation_angle,
-                "max_contraction_velocity": m.max_contraction_velocity,
-                "damping": p.contraction.damping,
-                "activation_time_constant": p.activation.activation_time_constant,
-                "deactivation_time_constant": p.activation.deactivation_time_constant}
-
-    plant = {**model_values(case.plant), "contraction_model": case.plant.contraction_model,
-             "hop_frequency": case.pulses.frequency, "duty_cycle": case.pulses.duty_cycle,
-             "excitation_amplitude": case.pulses.amplitude,
-             "excitation_onset": case.pulses.onset}
-    r = case.runtime
-    controller = {**model_values(case.controller_model), "force_threshold": r.force_threshold,
-                  "actuator_force_max": r.actuator_force_max, "weight_u": r.weight_u,
-                  "weight_du": r.weight_du, "weight_force": r.weight_force,
-                  "slack_weight_linear": r.slack_weight_linear,
-                  "slack_weight_quadratic": r.slack_weight_quadratic,
+    """(plant start values, controller start values) of ``case``: every parameter that the
+    case's library objects hold, by the FMUs' variable tables."""
+    plant = PLANT.values_of(model=case.plant, pulses=case.pulses)
+    controller = {**CONTROLLER.values_of(model=case.controller_model, runtime=case.runtime),
                   "solve_deadline": deadline}
     return plant, controller
 

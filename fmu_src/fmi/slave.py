@@ -3,9 +3,11 @@
 Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the hooks:
 
 ``__init__``
-    ``super().__init__(**kwargs)``, set the attributes, then register each variable in one call
-    with :meth:`SafeSlave.parameter`, :meth:`SafeSlave.input`, :meth:`SafeSlave.output` (or
-    :meth:`SafeSlave.add`): name, description, unit. Keep it cheap and free of CasADi: the builder
+    ``super().__init__(**kwargs)``, then declare the variables from the FMU's variable table
+    (:meth:`fmu_src.fmi.table.Table.declare`: attributes at their start values, description,
+    unit, min/max), or register each one with :meth:`SafeSlave.parameter`,
+    :meth:`SafeSlave.input`, :meth:`SafeSlave.output` (or :meth:`SafeSlave.add`). Keep it cheap
+    and free of CasADi: the builder
     instantiates it (``instance_name="dummyInstance"``) to write the XML, and it runs again per
     ``fmi2Instantiate`` and ``fmi2Reset``.
 ``validate_parameters()``
@@ -36,6 +38,8 @@ What the base class does for you:
   releases them a second time (a segfault, seen under ``PYTHONMALLOC=debug``), so
   :func:`_balance_pythonfmu_release` adds those three references first;
 - ``to_xml`` adds ``UnitDefinitions`` (SI base-unit exponents), ``unit=`` on Real variables,
+  ``min``/``max`` on the numeric variables registered with bounds (from the FMU's variable
+  table, :mod:`fmu_src.fmi.table`),
   ``dependencies=""`` on Outputs (outputs change only inside ``do_step``: no direct
   feedthrough) and ``InitialUnknowns`` with the knowns from :meth:`SafeSlave.initial_dependencies`
   (default: every parameter, no input), in schema order;
@@ -94,6 +98,7 @@ _STATE_TAG = "tendon-force-nmpc/fmu-state/1"
 _PLUMBING = frozenset({
     "vars", "log_queue", "instance_name", "resources", "visible", "guid", "author", "license",
     "version", "copyright", "modelName", "description", "default_experiment", "_fmi_units",
+    "_fmi_bounds",
 })
 
 _PARAMETER_CAUSALITIES = (Fmi2Causality.parameter, Fmi2Causality.calculatedParameter)
@@ -176,6 +181,7 @@ class SafeSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._fmi_units: dict[str, str] = {}
+        self._fmi_bounds: dict[str, tuple[str, str]] = {}
         #: "instantiated", "initialization", "stepping" or "failed"
         self.fmi_mode = "instantiated"
         #: Reason why the instance cannot run (set by a refused initialisation).
@@ -185,9 +191,11 @@ class SafeSlave(Fmi2Slave):
     # Variables: one call each, with description and unit
     # ------------------------------------------------------------------------------------------
 
-    def add(self, variable: ScalarVariable, unit: str | None = None) -> ScalarVariable:
+    def add(self, variable: ScalarVariable, unit: str | None = None,
+            bounds: tuple[str, str] | None = None) -> ScalarVariable:
         """Register ``variable`` (name = attribute of ``self``) with an optional unit from
-        :data:`UNITS` (Real variables only)."""
+        :data:`UNITS` (Real variables only) and optional FMI ``min``/``max`` texts (Real and
+        Integer variables; see :meth:`fmu_src.fmi.table.Variable.fmi_bounds`)."""
         if not variable.description:
             raise ValueError(f"variable {variable.name!r} needs a description")
         if unit is not None:
@@ -197,6 +205,10 @@ class SafeSlave(Fmi2Slave):
                 raise ValueError(f"unit {unit!r} of {variable.name!r} is not in fmi_support.UNITS "
                                  f"(allowed: {', '.join(UNITS)})")
             self._fmi_units[variable.name] = unit
+        if bounds is not None:
+            if not isinstance(variable, (Real, Integer)):
+                raise ValueError(f"min/max on non-numeric variable {variable.name!r}")
+            self._fmi_bounds[variable.name] = bounds
         self.register_variable(variable, nested=False)
         return variable
 
@@ -457,6 +469,12 @@ class SafeSlave(Fmi2Slave):
             unit = self._fmi_units.get(element.get("name"))
             if unit is not None:
                 element.find("Real").set("unit", unit)
+            bounds = self._fmi_bounds.get(element.get("name"))
+            if bounds is not None:
+                kind = element.find("Real")
+                kind = kind if kind is not None else element.find("Integer")
+                kind.set("min", bounds[0])
+                kind.set("max", bounds[1])
         structure = root.find("ModelStructure")
         outputs = structure.find("Outputs")
         if outputs is not None:

@@ -58,12 +58,14 @@ def _make_slave(parameters: Mapping[str, object], instance_name: str = "dummyIns
 def table(parameters: Mapping[str, object] | None = None) -> list[variables.Variable]:
     """The native NMPC's variables: the pythonfmu controller's, with the built value as the only
     allowed choice of each String parameter."""
+    from controller.parameters import CONTROLLER
+
     factory = functools.partial(_make_slave, dict(parameters or {}))
     root = variables.slave_xml(factory)
     choices = {e.get("name"): (e.find("String").get("start", ""),)
                for e in root.find("ModelVariables")
                if e.find("String") is not None and e.get("causality") == "parameter"}
-    return variables.table_from_slave(factory, choices=choices)
+    return variables.table_from_slave(factory, CONTROLLER, choices=choices)
 
 
 def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]:
@@ -99,7 +101,7 @@ refused at initialisation):</p>
 def generate(sources_dir: Path, guid: str,
              parameters: Mapping[str, object] | None = None) -> tuple[str, dict[str, str], str]:
     """modelDescription.xml, the sources and the documentation of the native NMPC."""
-    from controller.formulation import PARAMETER_NAMES
+    from controller.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES
     from controller.tendon_force_nmpc import STEP_TOLERANCE
 
     parameters = dict(parameters or {})
@@ -111,8 +113,7 @@ def generate(sources_dir: Path, guid: str,
     generated, _formulation = nmpc.generate(sources_dir, settings, options)
     by_name = variables.by_name(rows)
     fixed = fixed_parameters(rows)
-    measurement = [by_name[n].value_reference for n in
-                   ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")]
+    measurement = [by_name[n].value_reference for n in MEASUREMENT_NAMES]
     p_vrs = [by_name[n].value_reference if n in by_name and by_name[n].causality == "parameter"
              else -1 for n in PARAMETER_NAMES]
     defines = {

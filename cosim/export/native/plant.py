@@ -34,9 +34,9 @@ import casadi as ca
 from fmu_src import contraction, geometry, leg
 from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
 
-__all__ = ["C_PARAMETERS", "RUNTIME_PARAMETERS", "GeneratedPlant", "generate", "parameter_vector",
-           "rk4_function", "standing_function", "supported_models", "symbolic_parameters",
-           "tendon_force_function"]
+__all__ = ["C_PARAMETERS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS", "GeneratedPlant", "generate",
+           "parameter_vector", "rk4_function", "standing_function", "supported_models",
+           "symbolic_parameters", "tendon_force_function"]
 
 #: Plant parameters (pythonfmu variable names) that are inputs of the generated Functions, in
 #: the order of the parameter vector ``p`` (:data:`fmu_src.symbolic.MODEL_PARAMETERS`).
@@ -44,6 +44,9 @@ RUNTIME_PARAMETERS = MODEL_PARAMETERS
 #: Plant parameters handled by the hand-written C model (excitation and model choice).
 C_PARAMETERS = ("contraction_model", "hop_frequency", "duty_cycle", "excitation_amplitude",
                 "excitation_onset", "use_external_excitation")
+#: Plant parameters of the reference models, which the native plant does not have: accepted
+#: (range-checked) and unused, as their descriptions in the native XML say.
+UNUSED_PARAMETERS = ("degroote_damping",)
 
 #: Bisection steps of the standing state: the bracket (< 2 l_opt wide) shrinks below one ulp.
 STANDING_BISECTION_STEPS = 80

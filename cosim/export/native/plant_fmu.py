@@ -28,13 +28,15 @@ def slave_class() -> type:
 
 def table() -> list[variables.Variable]:
     """The native plant's variables: the pythonfmu plant's, ranges included."""
-    rows = variables.table_from_slave(slave_class(), choices={
+    from fmu_src.fmi.parameters import PLANT
+
+    rows = variables.table_from_slave(slave_class(), PLANT, choices={
         "contraction_model": plant.supported_models()})
     # inputs have no range here: the model checks them at the step, as the pythonfmu plant does
     names = {v.name for v in rows}
-    missing = [n for n in (*plant.RUNTIME_PARAMETERS, *plant.C_PARAMETERS) if n not in names]
-    unknown = [v.name for v in rows if v.causality == "parameter"
-               and v.name not in (*plant.RUNTIME_PARAMETERS, *plant.C_PARAMETERS)]
+    handled = (*plant.RUNTIME_PARAMETERS, *plant.C_PARAMETERS, *plant.UNUSED_PARAMETERS)
+    missing = [n for n in handled if n not in names]
+    unknown = [v.name for v in rows if v.causality == "parameter" and v.name not in handled]
     if missing or unknown:
         raise variables.TableError(
             "the pythonfmu plant's parameters changed: "
@@ -47,6 +49,9 @@ def table() -> list[variables.Variable]:
 def _describe(variable: variables.Variable) -> str:
     if variable.name == "contraction_model":
         return (f"{variable.description} (this native FMU: {', '.join(plant.supported_models())})")
+    if variable.name in plant.UNUSED_PARAMETERS:
+        return (f"{variable.description} (unused by this native FMU, which has no reference "
+                "model; checked against its range)")
     return variable.description
 
 

@@ -2,9 +2,9 @@
 
 Nothing is retyped: :func:`table_from_slave` instantiates the pythonfmu slave class (as the
 PythonFMU builder does) and reads its ``to_xml()`` - names, value references, causality,
-variability, start values, descriptions and units - and finds each parameter's allowed range by
-asking the slave's own ``validate_parameters`` to refuse a NaN, then parsing the library's
-message (``fmu_src.checks``: "name = nan is out of range (allowed: (0, 100000] N)").
+variability, start values, descriptions, units, min/max - and takes each parameter's allowed
+range from the twin's variable table (:mod:`fmu_src.fmi.table`: the same
+:class:`fmu_src.checks.Range` that the library's checks and the XML's min/max use).
 From the table come ``config.h`` (for ``fmi2_cs.c``) and ``modelDescription.xml`` (the pythonfmu
 XML with this FMU's identifier, GUID and capabilities).
 """
@@ -12,34 +12,19 @@ XML with this FMU's identifier, GUID and capabilities).
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
-_RANGE = re.compile(r"^(?P<name>\w+) = .* \(allowed: (?P<left>[\[(])(?P<low>[^,]+), "
-                    r"(?P<high>[^\])]+)(?P<right>[\])])(?: (?P<unit>[^,)\s]+))?(?:, [^)]*)?\)$")
+from fmu_src.checks import Range
+from fmu_src.fmi.table import Table
+
 _TYPES = ("Real", "Integer", "Boolean", "String")
 
 
 class TableError(RuntimeError):
     """The pythonfmu twin's variables cannot be turned into a native table."""
-
-
-@dataclass(frozen=True)
-class Range:
-    """Allowed values low..high of a number (inclusive or not at each end)."""
-
-    low: float
-    high: float
-    low_inclusive: bool
-    high_inclusive: bool
-
-    def contains(self, value: float) -> bool:
-        ok = math.isfinite(value) or (math.isinf(value) and value > 0 and math.isinf(self.high))
-        ok = ok and (value >= self.low if self.low_inclusive else value > self.low)
-        return ok and (value <= self.high if self.high_inclusive else value < self.high)
 
 
 @dataclass(frozen=True)
@@ -64,55 +49,39 @@ def slave_xml(slave_class: type, instance_name: str = "dummyInstance") -> Elemen
     return slave_class(instance_name=instance_name).to_xml()
 
 
-def parse_range(message: str, name: str) -> Range | None:
-    """The range in a library refusal message for ``name``, or None if it names another."""
-    match = _RANGE.match(message.strip().splitlines()[0])
-    if match is None or match["name"] != name:
-        return None
-    return Range(float(match["low"]), float(match["high"]), match["left"] == "[",
-                 match["right"] == "]")
-
-
-def probe_range(slave_class: type, name: str) -> Range | None:
-    """The range that ``slave_class.validate_parameters`` enforces on parameter ``name``."""
-    slave = slave_class(instance_name="rangeProbe")
-    setattr(slave, name, math.nan)
-    try:
-        slave.validate_parameters()
-    except ValueError as exc:
-        return parse_range(str(exc), name)
-    return None
-
-
-def table_from_slave(slave_class: type, choices: dict[str, Iterable[str]] | None = None,
-                     ranges: dict[str, Range] | None = None) -> list[Variable]:
+def table_from_slave(slave_class: type, variable_table: Table,
+                     choices: dict[str, Iterable[str]] | None = None) -> list[Variable]:
     """The variables of a pythonfmu slave, ranges included.
 
     Args:
-        slave_class: the ``Fmi2Slave`` subclass of the twin FMU.
+        slave_class: the ``Fmi2Slave`` subclass of the twin FMU (or a factory of instances).
+        variable_table: the twin's variable table; each numeric parameter gets its range, which
+            the C adapter checks at ``fmi2Set*`` and at exitInitializationMode. Inputs keep none
+            there (the model checks them at the step, or falls back, as the twin does).
         choices: allowed values of String parameters (what the native model supports).
-        ranges: ranges of variables that ``validate_parameters`` does not check (inputs); they
-            override probed ones.
     """
     root = slave_xml(slave_class)
     choices = {k: tuple(v) for k, v in (choices or {}).items()}
-    ranges = dict(ranges or {})
     table = []
     for element in root.find("ModelVariables"):
         kind = next((child for child in element if child.tag in _TYPES), None)
         if kind is None:
             raise TableError(f"{element.get('name')}: unsupported variable type")
         name = element.get("name")
+        if name not in variable_table:
+            raise TableError(f"{name} is not in the twin's variable table")
+        row = variable_table[name]
         variable = Variable(
             name=name, value_reference=int(element.get("valueReference")), type=kind.tag,
             causality=element.get("causality", "local"),
             variability=element.get("variability", "continuous"),
             description=element.get("description", ""), unit=kind.get("unit", ""),
             start=kind.get("start"), choices=choices.get(name), element=element)
+        if (variable.type, variable.causality) != (row.fmi_type, row.causality):
+            raise TableError(f"{name}: the XML says {variable.type} {variable.causality}, the "
+                             f"table {row.fmi_type} {row.causality}")
         if variable.causality == "parameter" and variable.type in ("Real", "Integer"):
-            variable = replace(variable, range=probe_range(slave_class, name))
-        if name in ranges:
-            variable = replace(variable, range=ranges[name])
+            variable = replace(variable, range=row.range)
         table.append(variable)
     table.sort(key=lambda v: v.value_reference)
     if [v.value_reference for v in table] != list(range(len(table))):

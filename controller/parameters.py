@@ -1,0 +1,97 @@
+"""The variable table of the controller FMU ``TendonForceNmpc`` (value-reference order).
+
+Rows are sourced in ``model`` (the inner model, a :class:`fmu_src.leg.HoppingParameters`: the
+rows of :data:`fmu_src.fmi.parameters.MODEL`, shared with the plant), ``runtime``
+(:class:`controller.formulation.RuntimeParameters`) and ``settings``
+(:class:`controller.formulation.FormulationSettings`); the solver choice, its iterations, the
+deadline and the input delay are the FMU's own (arguments of
+:class:`controller.nmpc.NmpcController`). The inputs are
+:data:`controller.formulation.MEASUREMENTS`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from controller.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
+from controller.nmpc import INPUT_DELAY_STEPS
+from controller.solvers import BACKENDS
+from fmu_src.checks import Range
+from fmu_src.fmi.parameters import MODEL
+from fmu_src.fmi.table import Table, Variable, input_variable, output_variable, parameter
+
+_HELD = "unused when activation_prediction is held"
+#: Inner-model rows whose value the NLP does not use with the held activation prediction.
+_UNUSED_WHEN_HELD = ("activation_time_constant", "deactivation_time_constant")
+
+
+def inner_model(row: Variable) -> Variable:
+    """A shared model row as the controller declares it: the inner model's constant."""
+    described = row.description[0].lower() + row.description[1:]
+    row = replace(row, description=f"Inner model: {described}")
+    return row.noted(_HELD) if row.name in _UNUSED_WHEN_HELD else row
+
+
+def _measured(name: str, unit: str, description: str) -> Variable:
+    row = input_variable(name, description, unit, range=Range(-math.inf, math.inf, unit=unit))
+    return row.noted(_HELD) if name == "excitation" else row
+
+
+#: The FMU-only parameters, checked in this order before the library objects are built.
+FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "input_delay_steps",
+                  "solve_deadline")
+
+#: The controller FMU TendonForceNmpc's variables, in value-reference order.
+CONTROLLER = Table([
+    *(_measured(name, unit, description) for name, unit, description in MEASUREMENTS),
+    output_variable("actuator_force", "Commanded actuator force, held over the next sample, "
+                    "always finite and within [0, actuator_force_max]", "N"),
+    output_variable("solve_time", "Wall time of this sample's NMPC solve", "s"),
+    # counters and status as integer-valued Reals: masters that wire outputs by name read Reals
+    # (the project's master reads every output with fmi2GetReal)
+    output_variable("solver_status", "0 ok; fallback to the previous plan: 1 solver failure, "
+                    "2 deadline miss, 3 non-finite input (integer-valued)", "1"),
+    output_variable("predicted_peak_tendon_force", "Largest tendon force predicted over the "
+                    "horizon of the plan in use", "N"),
+    output_variable("deadline_misses", "Solves slower than solve_deadline so far "
+                    "(integer-valued)", "1"),
+    output_variable("solver_failures", "Failed solves so far (integer-valued)", "1"),
+    output_variable("invalid_inputs", "Samples with a non-finite input so far (integer-valued)",
+                    "1"),
+    parameter("force_threshold", "Tendon force bound (soft constraint)", "N",
+              source="runtime.force_threshold"),
+    parameter("actuator_force_max", "Actuator force limit u_max (0 <= u <= u_max)", "N",
+              source="runtime.actuator_force_max"),
+    parameter("horizon_steps", "Prediction and control horizon N in samples", fmi_type="Integer",
+              source="settings.horizon_steps"),
+    parameter("sample_time", "Controller sample time T_s (must equal the communication step)",
+              "s", source="settings.sample_time"),
+    parameter("weight_u", "Cost weight w1 of (u / 1000 N)^2", "1", source="runtime.weight_u"),
+    parameter("weight_du", "Cost weight w2 of (du / 100 N)^2", "1", source="runtime.weight_du"),
+    parameter("weight_force", "Cost weight w3 of (F_T / 1500 N)^2", "1",
+              source="runtime.weight_force"),
+    parameter("slack_weight_linear", "Exact-penalty weight of the force bound's slack, per newton "
+              "of violation (unit 1/N)", source="runtime.slack_weight_linear"),
+    parameter("slack_weight_quadratic", "Quadratic penalty weight of the force bound's slack, per "
+              "squared newton (unit 1/N2)", source="runtime.slack_weight_quadratic"),
+    parameter("solver", "NLP solver: rti (code-generated SQP with qrqp, real-time) or ipopt "
+              "(interior point, the paper's reference, not real-time)", fmi_type="String",
+              start="rti", choices=BACKENDS),
+    parameter("sqp_iterations", "SQP iterations per sample of the rti solver (1: real-time "
+              "iteration)", fmi_type="Integer", start=1,
+              range=Range(1, 100, low_inclusive=True, integer=True)).noted("unused by ipopt"),
+    parameter("solve_deadline", "Solve-time budget of the rti solver; a slower solve applies the "
+              "previous plan (0: no deadline)", "s", start=1e-3,
+              range=Range(0.0, 10.0, low_inclusive=True, unit="s")).noted("unused by ipopt"),
+    parameter("input_delay_steps", "Samples before a command acts on the plant: 0 for a "
+              "Gauss-Seidel master, 1 for Jacobi masters (libcosim, ecos, fmpy.ssp); the state is "
+              "predicted over the delay", fmi_type="Integer", start=0, range=INPUT_DELAY_STEPS),
+    parameter("activation_prediction", "Activation over the horizon: excitation (activation "
+              "dynamics driven by the measured excitation) or held (measured activation constant, "
+              "the paper's)", fmi_type="String", source="settings.activation_prediction"),
+    *(inner_model(row) for row in MODEL.values()),
+], defaults={"model": RuntimeParameters().model, "runtime": RuntimeParameters(),
+             "settings": FormulationSettings()})
+
+__all__ = ["CONTROLLER", "FMU_PARAMETERS", "inner_model"]
