@@ -31,14 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector, time_calls
+from controller.parameters import CONTROLLER
+from fmu_src.fmi.parameters import PLANT
 
 STEP = 1e-3
 GOAL_RTF = 4.0
-PLANT_OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
-                 "fiber_length")
-CONTROLLER_INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
-CONTROLLER_OUTPUTS = ("actuator_force", "solve_time", "solver_status", "predicted_peak_tendon_force",
-                      "deadline_misses", "solver_failures", "invalid_inputs")
+PLANT_OUTPUTS = PLANT.names("output")
+CONTROLLER_INPUTS = CONTROLLER.names("input")
+CONTROLLER_OUTPUTS = CONTROLLER.names("output")
 
 _NULL_SLAVE = '''
 from pythonfmu import Fmi2Causality, Fmi2Slave, Real

@@ -31,17 +31,7 @@ def _describe(low: float, high: float, low_inclusive: bool, high_inclusive: bool
 def require_in_range(name: str, value: float, low: float, high: float, unit: str = "",
                      low_inclusive: bool = False, high_inclusive: bool = True) -> float:
     """Return ``value`` as float if it lies in the range, else raise ValueError."""
-    allowed = _describe(low, high, low_inclusive, high_inclusive, unit)
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} is not a number (allowed: {allowed})") from None
-    ok = math.isfinite(number) or (math.isinf(number) and math.isinf(high) and number > 0)
-    ok = ok and (number >= low if low_inclusive else number > low)
-    ok = ok and (number <= high if high_inclusive else number < high)
-    if not ok:
-        raise ValueError(f"{name} = {value!r} is out of range (allowed: {allowed})")
-    return number
+    return Range(low, high, low_inclusive, high_inclusive, unit).check(name, value)
 
 
 def require_positive(name: str, value: float, unit: str = "") -> float:

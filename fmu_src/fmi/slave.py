@@ -501,15 +501,6 @@ class SafeSlave(Fmi2Slave):
 # Checks and bundled-source helpers
 # ----------------------------------------------------------------------------------------------
 
-def require_finite(name: str, value: float, unit: str = "") -> float:
-    """``value`` as float if finite, else ValueError naming the variable."""
-    number = float(value)
-    if not math.isfinite(number):
-        suffix = f" {unit}" if unit else ""
-        raise ValueError(f"{name} = {value!r} is not finite (allowed: any finite number{suffix})")
-    return number
-
-
 def file_digests(root: Path, relative_paths: Iterable[str]) -> dict[str, str]:
     """SHA-256 of each file under ``root`` (missing files map to "missing")."""
     digests = {}
@@ -551,5 +542,5 @@ def shadowed_package_differences(resources: str | Path | None, package: Any) -> 
 
 __all__ = [
     "BUILD_INFO_FILE", "UNITS", "Boolean", "FmiCallbackError", "Integer", "Real", "SafeSlave",
-    "String", "file_digests", "read_build_info", "require_finite", "shadowed_package_differences",
+    "String", "file_digests", "read_build_info", "shadowed_package_differences",
 ]
