@@ -17,7 +17,10 @@ Both describe the system exactly as :class:`cosim.master.CoSimulation` builds it
   name; each controller parameter that the plant also has gets the plant's value (the NMPC's
   inner model gets the plant's muscle and body); the controller's ``sample_time`` is the step;
 - the communication step (1 ms by default) in ``DefaultExperiment`` (the libcosim fixed-step
-  annotation) and in ``BaseStepSize`` of the OSP file.
+  annotation), in OMSimulator's annotation of the root ``ssd:System`` (``org.openmodelica``:
+  ``oms:FixedStepMaster stepSize``; without it OMSimulator cannot tell the system's type and
+  aborts while loading) and in ``BaseStepSize`` of the OSP file. Both annotations are vendor
+  annotations (``ssc:Annotation`` content is open in the XSD): every other tool ignores them.
 
 Every such master steps the FMUs in Jacobi order, so the plant sees the controller output one
 step late; ``CoSimulation(..., order="jacobi")`` is the like-for-like run of our own master.
@@ -44,9 +47,14 @@ NAMESPACES = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    # OMSimulator's own annotations (the namespace URI its SSD export declares)
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 OSP_NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
+OMS_ANNOTATION_TYPE = "org.openmodelica"
+#: OMSimulator's name of its fixed-step (weakly coupled, Jacobi) master, as its own export writes it.
+OMS_FIXED_STEP_MASTER = "oms-ma"
 SSD_FILE = "SystemStructure.ssd"
 OSP_FILE = "OspSystemStructure.xml"
 FMU_MIME_TYPE = "application/x-fmu-sharedlibrary"
@@ -57,6 +65,10 @@ PLANT_INSTANCE = "plant"
 CONTROLLER_INSTANCE = "controller"
 DEFAULT_OUT = Path("build/ssp") / f"{SYSTEM_NAME}.ssp"
 DEFAULT_STEP = 1e-3
+#: DefaultExperiment stop time [s]: the FMUs' default experiment (OMSimPy needs one to load).
+DEFAULT_STOP_TIME = 4.0
+#: OMSimulator's default relative tolerance, as its own export writes it beside the step.
+OMS_RELATIVE_TOLERANCE = 1e-4
 #: Controller parameter that must equal the communication step (the NMPC's sample period).
 SAMPLE_TIME_PARAMETER = "sample_time"
 VALUE_TYPES = ("Real", "Integer", "Boolean", "String")
@@ -317,6 +329,14 @@ def ssd_tree(system: SystemStructure, sources: Mapping[str, str],
         ET.SubElement(connections, _q("ssd", "Connection"),
                       {"startElement": c.start_element, "startConnector": c.start_connector,
                        "endElement": c.end_element, "endConnector": c.end_connector})
+    # OMSimulator: the system type (a fixed-step co-simulation system) and its step
+    system_annotations = ET.SubElement(ssd_system, _q("ssd", "Annotations"))
+    oms = ET.SubElement(system_annotations, _q("ssc", "Annotation"), {"type": OMS_ANNOTATION_TYPE})
+    information = ET.SubElement(ET.SubElement(oms, _q("oms", "Annotations")),
+                                _q("oms", "SimulationInformation"))
+    ET.SubElement(information, _q("oms", "FixedStepMaster"),
+                  {"description": OMS_FIXED_STEP_MASTER, "stepSize": repr(system.step),
+                   "relativeTolerance": repr(OMS_RELATIVE_TOLERANCE)})
     if system.units:
         units = ET.SubElement(root, _q("ssd", "Units"))
         for name, base in system.units.items():
@@ -392,7 +412,7 @@ class ExportedSystem:
 
 
 def export_ssp(out_file: Path | str, fmu_dir: Path | str, parameters: Mapping[str, object] | None = None,
-               step: float = DEFAULT_STEP, *, stop_time: float | None = None,
+               step: float = DEFAULT_STEP, *, stop_time: float | None = DEFAULT_STOP_TIME,
                plant_fmu: Path | str | None = None,
                controller_fmu: Path | str | None = None) -> ExportedSystem:
     """Write the SSP 1.0 package ``out_file`` and ``OspSystemStructure.xml`` beside it.
@@ -402,7 +422,8 @@ def export_ssp(out_file: Path | str, fmu_dir: Path | str, parameters: Mapping[st
         fmu_dir: folder with ``MtuLegPlant.fmu`` and ``TendonForceNmpc.fmu``.
         parameters: start values by variable name, as for :class:`cosim.master.CoSimulation`.
         step: communication step [s].
-        stop_time: optional ``DefaultExperiment`` stop time [s].
+        stop_time: ``DefaultExperiment`` stop time [s] (None: none written; OMSimPy then
+            cannot load the package).
         plant_fmu, controller_fmu: other FMUs than those in ``fmu_dir``.
 
     Returns:
@@ -532,8 +553,8 @@ def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentP
     parser = OneLineParser(prog=prog, description=(
         "Write the plant + NMPC system as an SSP 1.0 package (SystemStructure.ssd and both FMUs) "
         f"and an {OSP_FILE} beside it, with the connections, parameter values and the step of "
-        "our master. Other masters (libcosim, fmpy.ssp, ecos) step in Jacobi order: one step of "
-        "extra loop delay."))
+        "our master. Other masters (libcosim, fmpy.ssp, ecos, OMSimulator) step in Jacobi order: "
+        "one step of extra loop delay (set input_delay_steps=1)."))
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help=f"the package, ending in .ssp (default {DEFAULT_OUT}); {OSP_FILE} is "
                              "written to the same folder")
@@ -546,22 +567,48 @@ def build_parser(prog: str = "python -m cosim export-ssp") -> argparse.ArgumentP
                              "(repeatable), e.g. --set force_threshold=1400")
     parser.add_argument("--step", type=_positive, default=DEFAULT_STEP,
                         help="communication step [s] (default 0.001)")
-    parser.add_argument("--stop-time", type=_positive, help="DefaultExperiment stop time [s]")
+    parser.add_argument("--stop-time", type=_positive, default=DEFAULT_STOP_TIME,
+                        help=f"DefaultExperiment stop time [s] (default {DEFAULT_STOP_TIME:g})")
+    parser.add_argument("--native", action="store_true",
+                        help="the native (C, Python-free) pair MtuLegPlantNative.fmu and "
+                             "TendonForceNmpcNative.fmu, built in --fmu-dir if missing or stale")
+    parser.add_argument("--plant", type=Path, help="another plant FMU (default: the one in --fmu-dir)")
+    parser.add_argument("--controller", type=Path,
+                        help="another controller FMU (default: the one in --fmu-dir)")
     return parser
+
+
+def _build_defaults(fmu_dir: Path, native: bool) -> tuple[Path, Path]:
+    """Build the project's FMUs in ``fmu_dir`` if missing or stale; the default plant and
+    controller paths (the native pair with ``native``)."""
+    from cosim.export.native import CONTROLLER_ID, PLANT_ID
+    from cosim.export.pythonfmu import build_all, build_native
+
+    try:
+        built = build_native(fmu_dir, force=False) if native else build_all(fmu_dir, force=False)
+    except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
+        raise SspError(f"building the FMUs in {fmu_dir} failed: {exc}") from None
+    if native:
+        by_stem = {path.stem: path for path in built}
+        if CONTROLLER_ID not in by_stem:
+            raise SspError("the native NMPC cannot be built here (the controller package does "
+                           "not provide its sources)")
+        return by_stem[PLANT_ID], by_stem[CONTROLLER_ID]
+    from cosim.cli import CONTROLLER_FMU, PLANT_FMU
+
+    return fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU
 
 
 def main(argv: Iterable[str] | None = None) -> int:
     """``python -m cosim export-ssp``; returns the exit code (one ``error:`` line on failure)."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
-        from cosim.export.pythonfmu import build_all
-
-        try:
-            build_all(args.fmu_dir, force=False)
-        except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
-            raise SspError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
+        plant, controller = args.plant, args.controller
+        if plant is None or controller is None:
+            default_plant, default_controller = _build_defaults(args.fmu_dir, args.native)
+            plant, controller = plant or default_plant, controller or default_controller
         exported = export_ssp(args.out, args.fmu_dir, dict(args.assignments), args.step,
-                              stop_time=args.stop_time)
+                              stop_time=args.stop_time, plant_fmu=plant, controller_fmu=controller)
     except SspError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
