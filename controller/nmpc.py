@@ -32,6 +32,9 @@ from fmu_src.activation import PulseTrain
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
 
+#: Largest input delay the controller predicts over [samples].
+MAX_INPUT_DELAY_STEPS = 10
+
 
 class StepStatus(IntEnum):
     """Outcome of one controller step (the FMU's ``solver_status``)."""
@@ -119,9 +122,10 @@ class NmpcController:
                  solver_options: dict | None = None, deadline: float | None = 1e-3,
                  record_solve_times: bool = True, warm_up: bool = True,
                  input_delay_steps: int = 0) -> None:
-        if int(input_delay_steps) != input_delay_steps or not 0 <= input_delay_steps <= 10:
+        if (int(input_delay_steps) != input_delay_steps
+                or not 0 <= input_delay_steps <= MAX_INPUT_DELAY_STEPS):
             raise ValueError(f"input_delay_steps = {input_delay_steps!r} is out of range "
-                             "(allowed: integer in [0, 10])")
+                             f"(allowed: integer in [0, {MAX_INPUT_DELAY_STEPS}])")
         self.input_delay_steps = int(input_delay_steps)
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings

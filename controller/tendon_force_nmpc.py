@@ -10,7 +10,11 @@ sample time, activation prediction, solver options) select another.
 
 Each ``fmi2DoStep(t, h)`` is one controller sample: the inputs at t (the plant's outputs) give
 the actuator force held over [t, t + h). ``h`` must equal ``sample_time``: the NMPC plans on that
-grid (the FMU is built with canHandleVariableCommunicationStepSize = false).
+grid (the FMU is built with canHandleVariableCommunicationStepSize = false). A host's rounding of
+the grid is accepted (:mod:`controller.sample_grid`): a step that ends within rounding of the
+next grid point is a sample, one that ends within rounding of the grid point already reached (the
+3e-13 s last step of a host that accumulates ``t += h``) is no sample and holds the outputs; each
+case is logged once; any other step is refused.
 """
 
 from __future__ import annotations
@@ -20,13 +24,14 @@ from dataclasses import replace
 
 from pythonfmu import DefaultExperiment, Integer, String
 
+from controller.sample_grid import SampleGrid, StepKind
 from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
     from controller.formulation import ACTIVATION_PREDICTIONS, FormulationSettings, RuntimeParameters
-    from controller.nmpc import NmpcController, StepStatus
+    from controller.nmpc import MAX_INPUT_DELAY_STEPS, NmpcController, StepStatus
     from controller.solvers import BACKENDS
     from fmu_src.activation import ActivationParameters
     from fmu_src.leg import HoppingParameters
@@ -34,9 +39,6 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
     _IMPORT_ERROR = (f"{type(_exc).__name__}: {_exc} (the FMU needs numpy, scipy and casadi in "
                      "the host Python; see resources/requirements.txt)")
-
-#: Relative tolerance of the communication step against sample_time.
-STEP_TOLERANCE = 1e-6
 
 _INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 
@@ -59,6 +61,8 @@ class TendonForceNmpc(SafeSlave):
         self._controller = None
         self._controller_state = None
         self._invalid_input_run = False   # the previous sample's input was invalid
+        self._grid: SampleGrid | None = None   # the sample grid, from fmi2ExitInitializationMode
+        self._logged_rounding: set[StepKind] = set()   # step kinds whose rounding was logged
         if _IMPORT_ERROR is not None:
             self.fmi_failure = _IMPORT_ERROR
             self.version = None
@@ -207,9 +211,9 @@ class TendonForceNmpc(SafeSlave):
         if not 1 <= int(self.sqp_iterations) <= 100:
             raise ValueError(f"sqp_iterations = {self.sqp_iterations!r} is out of range "
                              "(allowed: [1, 100])")
-        if not 0 <= int(self.input_delay_steps) <= 10:
+        if not 0 <= int(self.input_delay_steps) <= MAX_INPUT_DELAY_STEPS:
             raise ValueError(f"input_delay_steps = {self.input_delay_steps!r} is out of range "
-                             "(allowed: [0, 10])")
+                             f"(allowed: [0, {MAX_INPUT_DELAY_STEPS}])")
         deadline = float(self.solve_deadline)
         if not (math.isfinite(deadline) and 0.0 <= deadline <= 10.0):
             raise ValueError(f"solve_deadline = {self.solve_deadline!r} s is out of range "
@@ -233,6 +237,7 @@ class TendonForceNmpc(SafeSlave):
                                  f"{package.__file__} and differs from the bundled copy in "
                                  f"{', '.join(stale)}; that earlier copy is used")
         self._controller = self._make_controller()
+        self._grid = SampleGrid(float(self.sample_time))
         self.actuator_force = 0.0
         self.predicted_peak_tendon_force = 0.0
 
@@ -248,11 +253,17 @@ class TendonForceNmpc(SafeSlave):
             self._controller.restore(self._controller_state)
 
     def step(self, current_time: float, step_size: float) -> None:
-        sample = float(self.sample_time)
-        if not (math.isfinite(step_size) and abs(step_size - sample) <= STEP_TOLERANCE * sample):
-            raise ValueError(f"communication step {step_size!r} s != sample_time {sample!r} s "
-                             "(the NMPC runs on its sample grid; set the master's step to "
-                             "sample_time)")
+        grid = self._grid
+        kind = grid.classify(current_time, step_size)   # GridMismatch: the step is refused
+        rounded = kind == StepKind.REMAINDER or step_size != grid.sample_time
+        if rounded and kind not in self._logged_rounding:
+            self._logged_rounding.add(kind)
+            if kind == StepKind.REMAINDER:
+                self.log_warning(grid.describe_remainder(current_time, step_size))
+            else:
+                self.log_warning(grid.describe_rounded_sample(current_time, step_size))
+        if kind == StepKind.REMAINDER:
+            return   # no sample: the outputs and the controller keep the last sample's values
         measurement = [_as_float(getattr(self, name)) for name in _INPUTS]
         result = self._controller.step(measurement)
         invalid = result.status == StepStatus.INVALID_INPUT

@@ -419,6 +419,80 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
         assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
 
+MEASUREMENTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, native_nmpc,
+                                                                  delay):
+    """input_delay_steps is a run-time value of the native NMPC: fed the measurements of a
+    Jacobi run, it gives the commands of NmpcController(input_delay_steps=delay) (same cold
+    start, no warm-up), and the delay changes them (the prediction is not skipped)."""
+    from controller.nmpc import NmpcController
+
+    values = {**NO_DEADLINE, "input_delay_steps": delay}
+    with CoSimulation(native_plant, native_nmpc, parameters=values, order="jacobi") as sim:
+        loop = sim.run(1.0).columns
+    measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
+    commands = {}
+    for d in sorted({0, delay}):
+        c = Instance(native_nmpc).instantiate().start(**{**NO_DEADLINE, "input_delay_steps": d})
+        forces = []
+        for k, m in enumerate(measurements):
+            c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
+            c.slave.doStep(k * 1e-3, 1e-3)
+            forces.append(c.get("actuator_force")[0])
+        assert c.errors() == []
+        c.free()
+        commands[d] = np.array(forces)
+    library = NmpcController(deadline=None, warm_up=False, input_delay_steps=delay)
+    expected = np.array([library.step(m).actuator_force for m in measurements])
+    library.close()
+    assert expected.max() > 100.0
+    assert np.max(np.abs(commands[delay] - expected)) < 1e-6
+    if delay:
+        assert np.max(np.abs(commands[delay] - commands[0])) > 1.0
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_nmpc,
+                                                           python_plant, python_nmpc, delay):
+    """Under a Jacobi master (our --order jacobi), native and pythonfmu pair give the same
+    closed loop for delay 0 and 1: the peaks and the series within 1e-6 N once the first
+    iterate is forgotten (the pythonfmu NMPC starts warm from a converged standing solve, the
+    native one cold: up to 5e-5 N apart in the first 0.5 s, 4e-6 N at the first hop's peak,
+    whatever the delay).
+    With input_delay_steps = 1 both reach the Jacobi figures of docs/other-tools.md."""
+    values = {**NO_DEADLINE, "input_delay_steps": delay}
+    runs = {}
+    for name, (plant_fmu, controller_fmu) in {"native": (native_plant, native_nmpc),
+                                              "pythonfmu": (python_plant, python_nmpc)}.items():
+        with CoSimulation(plant_fmu, controller_fmu, parameters=values, order="jacobi") as sim:
+            runs[name] = sim.run(2.0).columns
+    native, twin = runs["native"], runs["pythonfmu"]
+    for name in ("tendon_force", "actuator_force"):
+        assert abs(native[name].max() - twin[name].max()) < 1e-6, name
+        late = native["time"] >= 1.0
+        assert np.max(np.abs(native[name][late] - twin[name][late])) < 1e-6, name
+        assert np.max(np.abs(native[name] - twin[name])) < 1e-4, name
+    # every hop's peak after the first (the first hop still sees the first iterate: 4e-6 N)
+    assert np.max(np.abs(_peaks(native)[1:] - _peaks(twin)[1:])) < 1e-6
+    if delay == 1:
+        assert round(native["tendon_force"].max(), 1) == 1500.0
+        assert round(native["actuator_force"].max(), 1) == 580.2
+
+
+def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc):
+    c = Instance(native_nmpc).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    c.set(input_delay_steps=11)
+    c.slave.enterInitializationMode()
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        c.slave.exitInitializationMode()
+    assert any("input_delay_steps = 11" in m and "allowed: [0, 10]" in m for m in c.errors())
+    c.free()
+
+
 def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant, native_nmpc,
                                                                  python_plant, python_nmpc):
     """body_weight = 800 N on plant and controller (the native NMPC was generated for 700 N):

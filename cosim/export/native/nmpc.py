@@ -7,6 +7,8 @@ The NLP is :class:`controller.formulation.Formulation` and the solver the ``rti`
 - ``nmpc_solver`` (the nlpsol: x0 p lbx ubx lbg ubg lam_x0 lam_g0 -> x f g lam_x lam_g lam_p);
 - ``nmpc_rollout`` (the formulation's model rollout, for the cold-start initial guess; its last
   input is the model-constant part of p);
+- ``nmpc_step`` (the formulation's one-interval step of the inner model, ``step_function``: the
+  prediction over ``input_delay_steps``);
 - ``tendon_force_nmpc_constants.h``: the layout (index maps of w and g, the shift maps of the
   warm start), the scaling, the bounds pattern and the parameter-vector layout, all read from the
   Formulation object, so the C warm start and safety logic (``c/tendon_force_nmpc_model.c``)
@@ -39,6 +41,7 @@ from controller.formulation import (
 
 SOLVER_NAME = "nmpc_solver"
 ROLLOUT_NAME = "nmpc_rollout"
+STEP_NAME = "nmpc_step"
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,7 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
     """The generated header of layout, scaling and bounds constants."""
     s = formulation.settings
     lay = formulation.layout
+    rollout, step = formulation._rollout, formulation.step_function
     n = s.horizon_steps
     lbx, ubx, lbg, ubg = formulation.bounds(1.0)   # the control bound is set at run time
     shift_w, shift_g = formulation.shift_indices()
@@ -89,9 +93,11 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
         f"#define NMPC_N_MEASUREMENT {len(MEASUREMENT_NAMES)}",
         f"#define NMPC_SZ_ARG {max(solver.sz_arg(), 1)}",
         f"#define NMPC_SZ_RES {max(solver.sz_res(), 1)}",
-        # the scratch serves the solver and the cold start's rollout
-        f"#define NMPC_SZ_IW {max(solver.sz_iw(), formulation._rollout.sz_iw(), 1)}",
-        f"#define NMPC_SZ_W {max(solver.sz_w(), formulation._rollout.sz_w(), 1)}",
+        # the scratch serves the solver, the cold start's rollout and the delay's model step
+        f"#define NMPC_SZ_IW {max(solver.sz_iw(), rollout.sz_iw(), step.sz_iw(), 1)}",
+        f"#define NMPC_SZ_W {max(solver.sz_w(), rollout.sz_w(), step.sz_w(), 1)}",
+        f"#define NMPC_STEP_SZ_ARG {max(step.sz_arg(), 4)}",
+        f"#define NMPC_STEP_SZ_RES {max(step.sz_res(), 1)}",
         f"#define NMPC_ACTUATOR_FORCE_SCALE {_c_double(s.actuator_force_scale)}",
         f"#define NMPC_VARIABLE_FORCE_SCALE {_c_double(s.variable_force_scale)}",
         f"#define NMPC_MIN_TENDON_FORCE {_c_double(s.min_tendon_force)}",
@@ -149,10 +155,12 @@ def generate(directory: Path, settings: FormulationSettings | None = None,
     from cosim.export.native.build import generate_c
 
     rollout = formulation._rollout   # the cold start's model rollout (Formulation.initial_guess)
-    if rollout.name() != ROLLOUT_NAME:
-        raise RuntimeError(f"the formulation's rollout is named {rollout.name()!r}, expected "
-                           f"{ROLLOUT_NAME!r} (update cosim/export/native/nmpc.py)")
-    source, header = generate_c(name, [solver, rollout], Path(directory))
+    step = formulation.step_function   # the prediction over the input delay
+    for function, expected in ((rollout, ROLLOUT_NAME), (step, STEP_NAME)):
+        if function.name() != expected:
+            raise RuntimeError(f"the formulation's function is named {function.name()!r}, "
+                               f"expected {expected!r} (update cosim/export/native/nmpc.py)")
+    source, header = generate_c(name, [solver, rollout, step], Path(directory))
     constants = "tendon_force_nmpc_constants.h"
     (Path(directory) / constants).write_text(constants_header(formulation, options, solver),
                                              encoding="utf-8")

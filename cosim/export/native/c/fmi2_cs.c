@@ -171,6 +171,13 @@ void model_log(const ModelContext *ctx, int is_error, const char *format, ...) {
     va_end(args);
 }
 
+void model_warn(const ModelContext *ctx, const char *format, ...) {
+    va_list args;
+    va_start(args, format);
+    vlog_message((Instance *)ctx->host, fmi2Warning, format, args);
+    va_end(args);
+}
+
 /* Refuse a call made in the wrong state (the instance keeps its state). */
 static int allowed(Instance *inst, const char *function, int mask) {
     if (!inst) return 0;

@@ -56,6 +56,14 @@ void model_log(const ModelContext *ctx, int is_error, const char *format, ...)
 #endif
     ;
 
+/* Provided by the adapter: log a warning (fmi2Warning, category logStatusWarning, always
+ * forwarded): the model went on, but not quite as asked. */
+void model_warn(const ModelContext *ctx, const char *format, ...)
+#if defined __GNUC__
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+
 /* Provided by each model. */
 extern const size_t MODEL_DATA_SIZE;
 extern const size_t MODEL_SCRATCH_SIZE;

@@ -9,7 +9,15 @@
  * shifted warm start (cold start: model rollout with the previous force held), the solve, and the
  * safety logic - the output is always finite and within [0, actuator_force_max]; on a non-finite
  * input, a failed solve or a deadline miss the previous plan shifted by one step is applied (0 N
- * once it is used up).
+ * once it is used up). With input_delay_steps = d > 0 (a Jacobi master applies each command one
+ * step late) the measured state is first predicted over the d commands already sent and not yet
+ * acting, with the inner model's one-interval step (nmpc_step, the formulation's
+ * step_function), as NmpcController._predict_over_delay does.
+ *
+ * Communication steps are placed on the controller's sample grid t_0 + k sample_time as
+ * controller/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
+ * the next grid point is a sample, one ending within rounding of the grid point already reached
+ * is a remainder of the host's rounding (no sample, outputs held), anything else is refused.
  *
  * The generated solver keeps a static pool of CasADi memory objects (CASADI_MAX_NUM_THREADS, set
  * at the top of the generated source by cosim/native/nmpc_fmu.py): each solve checks one out
@@ -17,6 +25,7 @@
  * solves in parallel; beyond, a solve counts as failed and the shifted plan is applied).
  */
 #define _POSIX_C_SOURCE 200809L
+#include <float.h>
 #include <math.h>
 #include <string.h>
 #include <time.h>
@@ -27,6 +36,8 @@
 #include "tendon_force_nmpc_constants.h"
 
 enum { STATUS_OK = 0, STATUS_SOLVER_FAILURE = 1, STATUS_DEADLINE_MISS = 2, STATUS_INVALID_INPUT = 3 };
+/* controller.sample_grid.StepKind */
+enum { STEP_SAMPLE = 0, STEP_REMAINDER = 1, STEP_MISMATCH = -1 };
 
 static const int MEASUREMENT_VRS[NMPC_N_MEASUREMENT] = NMPC_MEASUREMENT_VRS;
 static const int P_PARAMETER_VRS[NMPC_N_P] = NMPC_P_PARAMETER_VRS;
@@ -45,6 +56,12 @@ typedef struct {
     double previous_force;
     double actuator_force_max, deadline;
     long long steps, solves, failures, deadline_misses, invalid_inputs, fallbacks;
+    int delay;                             /* input_delay_steps */
+    double pending[NMPC_MAX_INPUT_DELAY];  /* commands sent, not yet acting, oldest first [N] */
+    int grid_started;                      /* the sample grid (controller.sample_grid.SampleGrid) */
+    double grid_origin;                    /* t_0 [s]: the first communication point */
+    long long grid_samples;                /* samples taken since t_0 */
+    int logged_rounded_sample, logged_remainder;
 } NmpcData;
 
 typedef struct {
@@ -83,6 +100,14 @@ int model_check_parameters(const ModelContext *ctx) {
             ok = 0;
         }
     }
+    {
+        double delay = ctx->values[VR_INPUT_DELAY_STEPS];
+        if (!(delay >= 0.0 && delay <= NMPC_MAX_INPUT_DELAY)) {
+            model_log(ctx, 1, "input_delay_steps = %.17g is out of range (allowed: [0, %d])", delay,
+                      NMPC_MAX_INPUT_DELAY);
+            ok = 0;
+        }
+    }
     return ok ? MODEL_OK : MODEL_ERROR;
 }
 
@@ -106,6 +131,7 @@ int model_initialize(ModelContext *ctx, double start_time) {
     reset_controller(d);
     set_bounds(d, v[VR_ACTUATOR_FORCE_MAX]);
     d->deadline = v[VR_SOLVE_DEADLINE];
+    d->delay = (int)v[VR_INPUT_DELAY_STEPS];   /* checked: in [0, NMPC_MAX_INPUT_DELAY] */
     v[VR_ACTUATOR_FORCE] = 0.0;
     v[VR_SOLVE_TIME] = 0.0;
     v[VR_SOLVER_STATUS] = STATUS_OK;
@@ -130,6 +156,10 @@ static void finish(ModelContext *ctx, double force, double solve_time, int statu
     if (!isfinite(force)) force = 0.0;
     force = fmin(fmax(force, 0.0), d->actuator_force_max);
     d->previous_force = force;
+    if (d->delay > 0) { /* the oldest pending command now acts; this one waits */
+        memmove(d->pending, d->pending + 1, (size_t)(d->delay - 1) * sizeof d->pending[0]);
+        d->pending[d->delay - 1] = force;
+    }
     v[VR_ACTUATOR_FORCE] = force;
     v[VR_SOLVE_TIME] = solve_time;
     v[VR_SOLVER_STATUS] = status;
@@ -231,19 +261,112 @@ static int solve(NmpcData *d, NmpcScratch *s) {
     return 0;
 }
 
+/* NmpcController._predict_over_delay: advance the measured [F_T, L_MT, V_MT, a] of m over the
+ * pending commands with the inner model (model constants: p's model part), excitation held;
+ * then sanitise again. */
+static void predict_over_delay(NmpcData *d, NmpcScratch *s, double m[NMPC_N_MEASUREMENT]) {
+    double z[NMPC_N_STATE], z_next[NMPC_N_STATE], u;
+    const casadi_real *arg[NMPC_STEP_SZ_ARG];
+    casadi_real *res[NMPC_STEP_SZ_RES];
+    memset(arg, 0, sizeof arg);
+    memset(res, 0, sizeof res);
+    for (int j = 0; j < d->delay; ++j) {
+        double command = d->pending[j];
+        for (int i = 0; i < 4; ++i) z[i] = (m[i] - NMPC_STATE_OFFSET[i]) / NMPC_STATE_SCALE[i];
+        z[4] = (command - NMPC_STATE_OFFSET[4]) / NMPC_STATE_SCALE[4];
+        u = command / NMPC_ACTUATOR_FORCE_SCALE;
+        arg[0] = z;
+        arg[1] = &u;
+        arg[2] = &m[4];
+        arg[3] = &d->p[NMPC_P_MODEL];
+        res[0] = z_next;
+        if (nmpc_step(arg, res, s->iw, s->w, 0) != 0)
+            for (int i = 0; i < NMPC_N_STATE; ++i) z_next[i] = NAN; /* the solve then fails */
+        for (int i = 0; i < 4; ++i) m[i] = z_next[i] * NMPC_STATE_SCALE[i] + NMPC_STATE_OFFSET[i];
+    }
+    m[0] = fmax(m[0], NMPC_MIN_TENDON_FORCE);
+    m[3] = fmin(fmax(m[3], 0.0), 1.0);
+    m[4] = fmin(fmax(m[4], 0.0), 1.0);
+}
+
+/* p from the measurement, the parameters and the previous force (Formulation.parameter_vector) */
+static void pack_parameters(NmpcData *d, const double *v, const double m[NMPC_N_MEASUREMENT]) {
+    for (int i = 0; i < NMPC_N_P; ++i) {
+        if (NMPC_P_MEASUREMENT[i] >= 0) d->p[i] = m[NMPC_P_MEASUREMENT[i]];
+        else if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
+        else d->p[i] = d->previous_force; /* previous_actuator_force */
+    }
+}
+
+/* ---- the sample grid: controller/sample_grid.py SampleGrid, same arithmetic ---- */
+static double grid_point(const NmpcData *d, long long k, double sample) {
+    return d->grid_origin + (double)k * sample;
+}
+
+static double grid_tolerance(const NmpcData *d, double end, double sample) {
+    double accumulated = (double)d->grid_samples * DBL_EPSILON * fmax(fabs(end), sample);
+    return fmin(NMPC_STEP_TOLERANCE * sample + accumulated, NMPC_GRID_TOLERANCE_CAP * sample);
+}
+
+/* What the step is (a sample is counted); a mismatch is logged. The first step that is not
+ * exactly sample_time of each kind is logged once, as a warning. */
+static int classify_step(ModelContext *ctx, double time, double step) {
+    NmpcData *d = (NmpcData *)ctx->data;
+    double sample = ctx->values[VR_SAMPLE_TIME], end, tolerance, next, reached;
+    if (!isfinite(step) || !(step > 0.0)) {
+        model_log(ctx, 1, "communication step %.17g s (allowed: > 0 s, equal to sample_time = "
+                  "%.17g s)", step, sample);
+        return STEP_MISMATCH;
+    }
+    if (!d->grid_started) {
+        d->grid_started = 1;
+        d->grid_origin = time;
+    }
+    end = time + step;
+    tolerance = grid_tolerance(d, end, sample);
+    next = grid_point(d, d->grid_samples + 1, sample);
+    reached = grid_point(d, d->grid_samples, sample);
+    if (fabs(end - next) <= tolerance) {
+        d->grid_samples++;
+        if (step != sample && !d->logged_rounded_sample) {
+            d->logged_rounded_sample = 1;
+            model_warn(ctx, "communication step %.17g s from t = %.17g s differs from sample_time "
+                       "= %.17g s by %.3g s and ends %.3g s from the sample grid point %.17g s: "
+                       "the rounding of the host's communication time. Each step that ends within "
+                       "rounding of the next grid point t_0 + k * sample_time is one sample, as "
+                       "this one (logged once)", step, time, sample, step - sample, end - next, next);
+        }
+        return STEP_SAMPLE;
+    }
+    if (fabs(end - reached) <= tolerance) {
+        if (!d->logged_remainder) {
+            d->logged_remainder = 1;
+            model_warn(ctx, "communication step %.17g s from t = %.17g s ends within rounding "
+                       "(%.3g s) of the sample grid point %.17g s that the last sample already "
+                       "reaches: a remainder of the host's rounded communication time, not a new "
+                       "sample. The command of the last sample stays applied and every output is "
+                       "held (logged once)", step, time, tolerance, reached);
+        }
+        return STEP_REMAINDER;
+    }
+    model_log(ctx, 1, "communication step %.17g s from t = %.17g s ends at %.17g s, off the sample "
+              "grid (next sample point %.17g s, tolerance %.3g s): the NMPC runs on its sample "
+              "grid; set the master's step to sample_time = %.17g s", step, time, end, next,
+              tolerance, sample);
+    return STEP_MISMATCH;
+}
+
 int model_do_step(ModelContext *ctx, double time, double step) {
     NmpcData *d = (NmpcData *)ctx->data;
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     const double *v = ctx->values;
     double m[NMPC_N_MEASUREMENT], start, solve_time, u0, peak;
     int finite = 1, ok, late;
-    double sample = v[VR_SAMPLE_TIME];
-    if (!(isfinite(step) && fabs(step - sample) <= NMPC_STEP_TOLERANCE * sample)) {
-        model_log(ctx, 1, "communication step %.17g s != sample_time %.17g s (the NMPC runs on its "
-                  "sample grid; set the master's step to sample_time)", step, sample);
-        return MODEL_DISCARD;
+    switch (classify_step(ctx, time, step)) {
+    case STEP_SAMPLE: break;
+    case STEP_REMAINDER: return MODEL_OK; /* no sample: outputs and state stay */
+    default: return MODEL_DISCARD;
     }
-    (void)time;
     d->steps++;
     for (int i = 0; i < NMPC_N_MEASUREMENT; ++i) {
         m[i] = v[MEASUREMENT_VRS[i]];
@@ -261,10 +384,10 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     m[4] = fmin(fmax(m[4], 0.0), 1.0);
 
     start = now_seconds();
-    for (int i = 0; i < NMPC_N_P; ++i) {
-        if (NMPC_P_MEASUREMENT[i] >= 0) d->p[i] = m[NMPC_P_MEASUREMENT[i]];
-        else if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
-        else d->p[i] = d->previous_force; /* previous_actuator_force */
+    pack_parameters(d, v, m);
+    if (d->delay > 0) { /* the state when this command starts to act */
+        predict_over_delay(d, s, m);
+        pack_parameters(d, v, m);
     }
     if (d->has_solution) { /* shift primal and dual by one interval */
         for (int i = 0; i < NMPC_N_W; ++i) {
