@@ -23,8 +23,8 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from cosim import omsimulator, ssp
-from cosim.master import CoSimulation
+from cosim.export import omsimulator, ssp
+from cosim.master.cosimulation import CoSimulation
 
 ROOT = Path(__file__).resolve().parents[1]
 OMS_HOME = ROOT.parent / "shared" / "tools" / "omsimulator"
@@ -166,15 +166,17 @@ def rewrite(package: Path, out: Path, ssd: bytes) -> None:
             target.writestr(item, data)
 
 
-def test_omsimpy_runs_the_native_pair(home, packages, tmp_path):
+@pytest.mark.parametrize("pair", ["native", "pythonfmu"])
+def test_omsimpy_runs_the_package(home, packages, tmp_path, pair):
     """OMSimulator's Python package (lib/x86_64-linux-gnu on PYTHONPATH; it needs lxml) on
-    the same package: the same peaks, exit 0, no error."""
+    the same packages: the same peaks, exit 0, no error. The PythonFMU FMUs run in the
+    interpreter of the Python process itself (no LD_PRELOAD)."""
     script = tmp_path / "omsimpy_run.py"
     result = tmp_path / "omsimpy.csv"
     script.write_text(OMSIMPY_SCRIPT)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = str(home / "lib" / "x86_64-linux-gnu")
-    done = subprocess.run([sys.executable, str(script), str(packages["native"]), str(result)],
+    done = subprocess.run([sys.executable, str(script), str(packages[pair]), str(result)],
                           capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path,
                           stdin=subprocess.DEVNULL)
     if done.returncode != 0 and "No module named 'lxml'" in done.stderr:
@@ -183,7 +185,7 @@ def test_omsimpy_runs_the_native_pair(home, packages, tmp_path):
     log = omsimulator._messages(done.stdout + done.stderr)
     assert [line for line in log if line.startswith("error:")] == []
     columns = omsimulator.read_result(result)
-    reference = our_jacobi_peaks(packages["native"])
+    reference = our_jacobi_peaks(packages[pair])
     for name in PEAKS:
         assert float(np.max(columns[COLUMN[name]])) == pytest.approx(reference[name], rel=1e-6)
 

@@ -11,7 +11,7 @@ recorded series. OMSimulator's exit status stays 0 when an FMU refuses a step: r
 (:attr:`OmsRun.errors`), not only the status.
 
 OMSimulator loads the package through the ``org.openmodelica`` annotation that
-:mod:`cosim.ssp` writes (a fixed-step, weakly coupled system: Jacobi order, so set
+:mod:`cosim.export.ssp` writes (a fixed-step, weakly coupled system: Jacobi order, so set
 ``input_delay_steps = 1`` on the NMPC). It accumulates ``t += h`` and ends on the stop time, so
 its last step at ``--stopTime=4`` is 3.3e-13 s long: the NMPC FMUs take it as a rounding
 remainder of their sample grid (:mod:`controller.sample_grid`) and say so once in the log.
@@ -152,7 +152,7 @@ def run_omsimulator(ssp_file: Path | str, stop_time: float, home: Path | str, *,
 
 # ------------------------------------------------------------------------------------ command line
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="python -m cosim.omsimulator", description=(
+    parser = OneLineParser(prog="python -m cosim.export.omsimulator", description=(
         "Run an SSP package written by 'python -m cosim export-ssp' in OMSimulator and print "
         "its exit code, its errors and the peaks of plant.tendon_force and "
         "controller.actuator_force."))
