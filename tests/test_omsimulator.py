@@ -135,6 +135,18 @@ def test_the_exported_package_runs_in_omsimulator_3_of_3(home, packages, pair):
         assert sum(ROUNDED in line for line in notes) == 1
 
 
+def test_the_command_line_runs_the_native_pair(home, packages, capsys, monkeypatch):
+    """``python -m cosim.export.omsimulator PACKAGE --home DIR``, DIR relative to the working
+    folder: one summary line with exit code, errors and peaks; exit 0."""
+    monkeypatch.chdir(home.parent)
+    code = omsimulator.main([str(packages["native"]), "--home", home.name])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert code == 0, out
+    assert out[-1].startswith("OMSimulator exit code 0, 0 errors, ")
+    assert "peak plant.tendon_force 1499.99998" in out[-1]
+    assert "peak controller.actuator_force 580.2494" in out[-1]
+
+
 def test_omsimulator_reads_the_step_from_the_annotation(home, fmu_dir, tmp_path_factory,
                                                         tmp_path):
     """Without OMSimulator's annotation the package does not load; with it, OMSimulator's own

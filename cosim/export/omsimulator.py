@@ -59,7 +59,7 @@ def executable(home: Path | str) -> Path:
     path = Path(home) / EXECUTABLE
     if not (path.is_file() and os.access(path, os.X_OK)):
         raise OmsError(f"no OMSimulator executable at {path}")
-    return path
+    return path.resolve()   # absolute: the run's working folder is a temporary one
 
 
 def python_host_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
