@@ -41,7 +41,7 @@ ROUNDED = "the rounding of the host's communication time"
 @pytest.fixture(scope="module")
 def home() -> Path:
     try:
-        omsimulator.executable(OMS_HOME)
+        omsimulator.version(OMS_HOME)
     except omsimulator.OmsError as exc:
         pytest.skip(f"OMSimulator is not available here ({exc}); it is expected at "
                     "../shared/tools/omsimulator relative to the repository")
@@ -107,6 +107,30 @@ def test_ssd_carries_omsimulators_system_annotation():
     osp = root.find("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation/osp:Algorithm/"
                     "osp:FixedStepAlgorithm", ssp.NAMESPACES)
     assert float(osp.get("baseStepSize")) == 0.002
+
+
+def test_export_ssp_takes_the_native_pair_or_any_other_fmus(tmp_path, capsys):
+    """``export-ssp --native`` builds and packs the native pair; ``--plant``/``--controller``
+    pack the FMUs given (no build)."""
+    fmus = tmp_path / "fmus"
+    assert ssp.main(["--fmu-dir", str(fmus), "--native", "--out", str(tmp_path / "a.ssp")]) == 0
+    native = {c.get("name"): c.get("source") for c in ET.fromstring(ssp.read_ssd(tmp_path / "a.ssp"))
+              .iterfind("ssd:System/ssd:Elements/ssd:Component", ssp.NAMESPACES)}
+    assert native == {"plant": "resources/MtuLegPlantNative.fmu",
+                      "controller": "resources/TendonForceNmpcNative.fmu"}
+    assert not (fmus / "MtuLegPlant.fmu").exists()        # the pythonfmu pair was not built
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in ("MtuLegPlantNative.fmu", "TendonForceNmpcNative.fmu"):
+        (copy / name.replace("Native", "Other")).write_bytes((fmus / name).read_bytes())
+    out = tmp_path / "b.ssp"
+    assert ssp.main(["--fmu-dir", str(tmp_path / "unused"), "--plant", str(copy / "MtuLegPlantOther.fmu"),
+                     "--controller", str(copy / "TendonForceNmpcOther.fmu"), "--out", str(out)]) == 0
+    with zipfile.ZipFile(out) as archive:
+        assert archive.read("resources/TendonForceNmpcOther.fmu") == (
+            fmus / "TendonForceNmpcNative.fmu").read_bytes()
+    assert not (tmp_path / "unused").exists()
+    capsys.readouterr()
 
 
 def environment(pair: str) -> dict[str, str] | None:

@@ -62,6 +62,21 @@ def executable(home: Path | str) -> Path:
     return path.resolve()   # absolute: the run's working folder is a temporary one
 
 
+def version(home: Path | str) -> str:
+    """``OMSimulator --version``; OmsError if it does not start (e.g. libxerces-c missing)."""
+    program = executable(home)
+    try:
+        done = subprocess.run([str(program), "--version"], capture_output=True, text=True,
+                              timeout=60, stdin=subprocess.DEVNULL)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise OmsError(f"{program} does not start: {exc}") from None
+    if done.returncode != 0:
+        detail = (done.stderr or done.stdout).strip().splitlines()
+        raise OmsError(f"{program} does not start (exit {done.returncode}): "
+                       f"{detail[-1] if detail else 'no message'}")
+    return done.stdout.strip()
+
+
 def python_host_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
     """``base`` (default: this process's environment) set up so that a C/C++ host runs
     PythonFMU FMUs with this interpreter: its shared libpython in ``LD_PRELOAD`` (PythonFMU's
