@@ -34,8 +34,10 @@ from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
 from fmu_src.statistics import median_p99_max
 
+#: Largest input delay the controller predicts over [samples].
+MAX_INPUT_DELAY_STEPS = 10
 #: Samples between a measurement and the moment its command acts on the plant.
-INPUT_DELAY_STEPS = Range(0, 10, low_inclusive=True, integer=True)
+INPUT_DELAY_STEPS = Range(0, MAX_INPUT_DELAY_STEPS, low_inclusive=True, integer=True)
 
 
 class StepStatus(IntEnum):
@@ -120,7 +122,8 @@ class NmpcController:
                  solver_options: dict | None = None, deadline: float | None = 1e-3,
                  record_solve_times: bool = True, warm_up: bool = True,
                  input_delay_steps: int = 0) -> None:
-        self.input_delay_steps = INPUT_DELAY_STEPS.check("input_delay_steps", input_delay_steps)
+        self.input_delay_steps = int(INPUT_DELAY_STEPS.check("input_delay_steps",
+                                                             input_delay_steps))
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))

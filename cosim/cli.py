@@ -17,13 +17,13 @@ from cosim import run
 from cosim.arguments import DefaultsHelpFormatter, OneLineParser
 from cosim.defaults import EXIT_INTERRUPTED, EXIT_OK
 from cosim.errors import UserError
-from cosim.export import other_masters, pythonfmu, ssp
+from cosim.export import omsimulator, other_masters, pythonfmu, ssp
 from cosim.studies import robustness
 from cosim.studies.sweep import runner as sweep
 from cosim.studies.validation import command as validate
 
 #: The command modules, in the order ``--help`` lists them.
-COMMANDS = (pythonfmu, run, validate, robustness, sweep, ssp, other_masters)
+COMMANDS = (pythonfmu, run, validate, robustness, sweep, ssp, omsimulator, other_masters)
 
 
 def build_parser() -> OneLineParser:
