@@ -159,6 +159,11 @@ def _build(args) -> int:
         from cosim.build import build_native
 
         paths += build_native(args.out, force=args.force)
+        from cosim.native.platforms import missing_platforms_note
+
+        note = missing_platforms_note()     # e.g. no MinGW: linux64 only, said in one line
+        if note:
+            print(note, file=sys.stderr)
     for path in paths:
         print(path)
     return 0

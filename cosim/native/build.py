@@ -7,11 +7,13 @@ package provides it, ``dest/TendonForceNmpcNative.fmu``). Each FMU:
 - ``sources/``: the hand-written adapter and model (``cosim/native/c``), the CasADi-generated C,
   the generated ``config.h`` and ``buildDescription.xml``;
 - ``binaries/linux64/<id>.so`` compiled from exactly those sources with the system compiler
-  (``gcc -O2 -fPIC -shared``, FMI headers from the installed fmpy package);
+  (``gcc -O2 -fPIC -shared``, FMI headers from the installed fmpy package), and
+  ``binaries/win64/<id>.dll`` from the same sources when the MinGW-w64 cross compiler is
+  installed (:mod:`cosim.native.platforms`: one compile path for every platform);
 - ``resources/build_info.json``: the digest of every input (sources, CasADi and fmpy versions,
-  compiler and flags). An FMU whose digest matches is not rebuilt; finished FMUs are cached
-  outside the repository (:func:`native_cache_dir`), the generated C is written under
-  ``<dest>/../native/<id>/`` (``build/native/...`` for the default ``build/fmus``).
+  each platform's compiler, linker and flags). An FMU whose digest matches is not rebuilt;
+  finished FMUs are cached outside the repository (:func:`native_cache_dir`), the generated C is
+  written under ``<dest>/../native/<id>/`` (``build/native/...`` for the default ``build/fmus``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from cosim.native.platforms import LINUX64, Toolchain, selected_toolchains
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 C_DIR = PACKAGE_DIR / "c"
 ROOT = PACKAGE_DIR.parents[1]
@@ -38,12 +42,12 @@ DEFAULT_DEST = Path("build/fmus")
 PLANT_ID = "MtuLegPlantNative"
 CONTROLLER_ID = "TendonForceNmpcNative"
 BUILD_INFO = "build_info.json"
-#: Bump when the build changes in a way the digest cannot see.
+#: Bump when the build changes in a way the digest cannot see (e.g. a new MinGW runtime: the
+#: digest holds compiler and linker versions, not the system libraries linked in).
 BUILD_REVISION = "1"
-CC = os.environ.get("CC", "gcc")
-CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall",
-          "-Wno-unused-variable", "-Wno-unused-function", "-Wno-unused-parameter")
-PLATFORM = "linux64"
+#: The Linux compiler and flags (:data:`cosim.native.platforms.LINUX64`).
+CC = LINUX64.cc
+CFLAGS = LINUX64.flags
 
 
 class NativeBuildError(RuntimeError):
@@ -70,25 +74,30 @@ def native_cache_dir() -> Path:
     return Path(xdg or Path.home() / ".cache") / "tendon-force-nmpc" / "native"
 
 
-def compiler_version() -> str:
+def toolchain_record(toolchain: Toolchain) -> dict:
+    """``toolchain.record()``, or a NativeBuildError saying that its compiler cannot run."""
     try:
-        out = subprocess.run([CC, "--version"], capture_output=True, text=True, check=True)
+        return toolchain.record()
     except (OSError, subprocess.CalledProcessError) as exc:
-        raise NativeBuildError(f"no C compiler: {CC} --version failed ({exc})") from None
-    return out.stdout.splitlines()[0].strip()
+        raise NativeBuildError(f"no C compiler for {toolchain.platform}: {toolchain.cc} "
+                               f"--version failed ({exc})") from None
 
 
-def input_digest(extra_files: list[Path], extra: dict | None = None) -> str:
-    """SHA-256 over the native package, the model sources, versions and compiler flags."""
+def input_digest(extra_files: list[Path], extra: dict | None = None,
+                 toolchains: list[Toolchain] | None = None) -> str:
+    """SHA-256 over the native package, the model sources, versions, and the platforms built
+    with their compiler, linker and flags (an FMU built without win64 is stale once MinGW is
+    installed)."""
     import fmpy
 
     files = sorted(C_DIR.glob("*.[ch]")) + sorted(PACKAGE_DIR.glob("*.py"))
     files += sorted(fmi_headers_dir().glob("fmi2*.h"))
     files += [Path(p).resolve() for p in extra_files]
+    chosen = selected_toolchains() if toolchains is None else toolchains
     record = {"files": {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files},
-              "casadi": ca.__version__, "fmpy": fmpy.__version__, "cc": compiler_version(),
-              "flags": list(CFLAGS), "revision": BUILD_REVISION, "python": sys.version_info[:2],
-              "extra": extra or {}}
+              "casadi": ca.__version__, "fmpy": fmpy.__version__,
+              "toolchains": [toolchain_record(t) for t in chosen], "revision": BUILD_REVISION,
+              "python": sys.version_info[:2], "extra": extra or {}}
     return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -123,14 +132,20 @@ def generate_c(name: str, functions: list[ca.Function], directory: Path) -> tupl
     return f"{name}.c", f"{name}.h"
 
 
-def compile_library(source_dir: Path, c_files: list[str], output: Path) -> None:
-    """``gcc -O2 -fPIC -shared`` the C files of ``source_dir`` into ``output`` (no libpython)."""
-    cmd = [CC, *CFLAGS, f"-I{source_dir}", f"-I{fmi_headers_dir()}",
-           *[str(source_dir / n) for n in c_files], "-o", str(output), "-lm"]
-    result = subprocess.run(cmd, capture_output=True, text=True)
+def compile_library(source_dir: Path, c_files: list[str], output: Path,
+                    toolchain: Toolchain = LINUX64) -> None:
+    """Compile the C files of ``source_dir`` into the shared library ``output`` with
+    ``toolchain`` (the one compile path of every platform; no libpython, no CasADi)."""
+    cmd = toolchain.command([source_dir / n for n in c_files], [source_dir, fmi_headers_dir()],
+                            output)
+    try:
+        result = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:
+        raise NativeBuildError(f"compiling {output.name} for {toolchain.platform} failed: "
+                               f"{exc}") from None
     if result.returncode != 0:
-        raise NativeBuildError(f"compiling {output.name} failed:\n{' '.join(cmd)}\n"
-                               f"{result.stderr[-4000:]}")
+        raise NativeBuildError(f"compiling {output.name} for {toolchain.platform} failed:\n"
+                               f"{' '.join(cmd)}\n{result.stderr[-4000:]}")
 
 
 def read_build_info(fmu: Path) -> dict | None:
@@ -141,11 +156,13 @@ def read_build_info(fmu: Path) -> dict | None:
         return None
 
 
-def _pack(fmu: Path, model_description: str, sources: dict[str, str], library: Path,
-          identifier: str, info: dict, documentation: str) -> None:
+def _pack(fmu: Path, model_description: str, sources: dict[str, str],
+          libraries: dict[str, Path], info: dict, documentation: str) -> None:
+    """The FMU zip; ``libraries``: ``binaries/<platform>/<file>`` name -> compiled file."""
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
         archive.writestr("modelDescription.xml", model_description)
-        archive.write(library, f"binaries/{PLATFORM}/{identifier}.so")
+        for name, library in libraries.items():
+            archive.write(library, name)
         for name, text in sources.items():
             archive.writestr(f"sources/{name}", text)
         archive.writestr(f"resources/{BUILD_INFO}", json.dumps(info, indent=1, sort_keys=True))
@@ -170,7 +187,8 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
     """Build (or reuse from ``dest`` or the cache) the FMU of ``spec`` into ``dest``."""
     dest = Path(dest)
     target = dest / f"{spec.identifier}.fmu"
-    digest = input_digest(spec.digest_files, spec.digest_extra)
+    toolchains = selected_toolchains()
+    digest = input_digest(spec.digest_files, spec.digest_extra, toolchains)
     if not force:
         info = read_build_info(target) if target.is_file() else None
         if info is not None and info.get("digest") == digest:
@@ -191,14 +209,20 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
         for name, text in sources.items():
             (stage / "sources" / name).write_text(text, encoding="utf-8")
         (stage / "modelDescription.xml").write_text(model_description, encoding="utf-8")
-        library = stage / f"{spec.identifier}.so"
-        compile_library(stage / "sources", [n for n in sources if n.endswith(".c")], library)
-        info = {"digest": digest, "guid": guid, "casadi": ca.__version__, "cc": compiler_version(),
-                "flags": list(CFLAGS), "identifier": spec.identifier}
+        c_files = [n for n in sources if n.endswith(".c")]
+        libraries = {}
+        for toolchain in toolchains:   # every platform from the same sources/, one code path
+            library = stage / f"{spec.identifier}{toolchain.suffix}"
+            compile_library(stage / "sources", c_files, library, toolchain)
+            libraries[f"binaries/{toolchain.platform}/{library.name}"] = library
+        records = [toolchain_record(t) for t in toolchains]
+        info = {"digest": digest, "guid": guid, "casadi": ca.__version__,
+                "cc": records[0]["cc"], "flags": records[0]["flags"],
+                "platforms": {r["platform"]: r for r in records}, "identifier": spec.identifier}
         cache = native_cache_dir() / digest
         cache.mkdir(parents=True, exist_ok=True)
-        _install(cache / target.name, lambda part: _pack(part, model_description, sources, library,
-                                                         spec.identifier, info, documentation))
+        _install(cache / target.name, lambda part: _pack(part, model_description, sources,
+                                                         libraries, info, documentation))
         final = generated / spec.identifier
         shutil.rmtree(final, ignore_errors=True)
         os.replace(stage, final)

@@ -233,7 +233,10 @@ def model_description(twin_root: Element, model_identifier: str, guid: str, desc
 
 
 def build_description(model_identifier: str, sources: list[str]) -> str:
-    """``sources/buildDescription.xml`` (the FMI 3.0 layout, which tools also read for 2.0)."""
+    """``sources/buildDescription.xml`` (the FMI 3.0 layout, which tools also read for 2.0), with
+    the preprocessor definitions every platform's build uses (:mod:`cosim.native.platforms`)."""
+    from cosim.native.platforms import PREPROCESSOR_DEFINITIONS
+
     root = Element("fmiBuildDescription", fmiVersion="3.0")
     config = SubElement(root, "BuildConfiguration", modelIdentifier=model_identifier,
                         description="C99; compile all files into one shared library and link libm")
@@ -241,6 +244,8 @@ def build_description(model_identifier: str, sources: list[str]) -> str:
     for name in sources:
         if name.endswith(".c"):
             SubElement(files, "SourceFile", name=name)
+    for name, value in PREPROCESSOR_DEFINITIONS.items():
+        SubElement(files, "PreprocessorDefinition", name=name, value=value)
     SubElement(config, "Library", name="m")
     indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="unicode") + "\n"

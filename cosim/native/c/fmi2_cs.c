@@ -153,7 +153,7 @@ static void vlog_message(Instance *inst, fmi2Status status, const char *format, 
 
 static void log_message(Instance *inst, fmi2Status status, const char *format, ...)
 #if defined __GNUC__
-    __attribute__((format(printf, 3, 4)))
+    __attribute__((format(MODEL_PRINTF_FORMAT, 3, 4)))
 #endif
     ;
 

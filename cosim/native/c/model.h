@@ -12,6 +12,15 @@
 
 #include <stddef.h>
 
+/* The printf dialect of the logging functions. MinGW (win64 builds) is compiled with
+ * __USE_MINGW_ANSI_STDIO=1: its own C99 stdio (%zu, C99 snprintf truncation), for which the
+ * format checks must be gnu_printf; a plain "printf" there means msvcrt's dialect. */
+#if defined __MINGW_PRINTF_FORMAT
+#define MODEL_PRINTF_FORMAT __MINGW_PRINTF_FORMAT
+#else
+#define MODEL_PRINTF_FORMAT printf
+#endif
+
 typedef enum { TYPE_REAL, TYPE_INTEGER, TYPE_BOOLEAN, TYPE_STRING } VariableType;
 typedef enum { CAUSALITY_PARAMETER, CAUSALITY_INPUT, CAUSALITY_OUTPUT, CAUSALITY_LOCAL } Causality;
 typedef enum {
@@ -52,7 +61,7 @@ enum { MODEL_OK = 0, MODEL_DISCARD = 1, MODEL_ERROR = 2 };
  * with category logAll, forwarded only when debug logging is on). */
 void model_log(const ModelContext *ctx, int is_error, const char *format, ...)
 #if defined __GNUC__
-    __attribute__((format(printf, 3, 4)))
+    __attribute__((format(MODEL_PRINTF_FORMAT, 3, 4)))
 #endif
     ;
 
