@@ -3,30 +3,57 @@
  * tests/test_other_masters.py to check the recipe of docs/other-tools.md for tools that are not
  * Python programs (Simulink, Modelica tools, the FMU Compliance Checker): the PythonFMU binary
  * of an FMU is not linked to libpython, so the host process needs LD_PRELOAD=libpython3.X.so,
- * PYTHONHOME and PYTHONPATH.
+ * PYTHONHOME and PYTHONPATH. Compiled for win64 (MinGW) it is also the Windows host of
+ * tests/test_native_win64.py, which runs the native FMUs' win64 DLLs under Wine.
  *
- * It loads the plant and the controller binaries (extracted FMUs) with dlopen and steps them in
- * Gauss-Seidel order as cosim/master.py does: plant outputs at t_k -> controller inputs ->
- * controller doStep -> controller output -> plant input -> plant doStep. It prints one line:
+ * It loads the plant and the controller binaries (extracted FMUs; binaries/linux64/ID.so, on
+ * Windows binaries/win64/ID.dll) and steps them in Gauss-Seidel order as cosim/master.py does:
+ * plant outputs at t_k -> controller inputs -> controller doStep -> controller output -> plant
+ * input -> plant doStep. It prints one line:
  * "steps=N time=T peak_tendon_force=F peak_actuator_force=U".
  *
- * usage: pythonfmu_c_host STEPS STEP_SIZE
+ * usage: pythonfmu_c_host [--trajectory] STEPS STEP_SIZE
  *            PLANT_DIR PLANT_ID PLANT_GUID CONTROLLER_DIR CONTROLLER_ID CONTROLLER_GUID
  *            N_IN  (PLANT_OUT_VR CONTROLLER_IN_VR) x N_IN
  *            CONTROLLER_OUT_VR PLANT_IN_VR  PLANT_TENDON_FORCE_VR
  *            N_SET (CONTROLLER_REAL_VR VALUE) x N_SET
  * The first connected plant output is the tendon force. DIR is the folder an FMU was extracted
- * to; ID its modelIdentifier.
+ * to; ID its modelIdentifier. With --trajectory, one line "t_k tendon_force actuator_force"
+ * (%.17g) per step precedes the summary: the tendon force at t_k and the actuator force the
+ * controller computed from it for [t_k, t_k+1) (0 in the last line: no step follows).
  *
  * Before exit it calls the exported finalizePythonInterpreter() of the binaries: PythonFMU
  * 0.6.4 .. 0.7.0 otherwise touch freed memory at exit (PythonFMU issue #229).
  */
+#if !defined _WIN32
 #define _POSIX_C_SOURCE 200809L
-#include <dlfcn.h>
+#endif
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#if defined _WIN32
+#include <windows.h>
+typedef HMODULE Library;
+#define PLATFORM_BINARY "%s/binaries/win64/%s.dll"
+static Library open_library(const char *path) { return LoadLibraryA(path); }
+static void *library_symbol(Library library, const char *name) {
+    return (void *)GetProcAddress(library, name);
+}
+static const char *library_error(void) {
+    static char text[64];
+    snprintf(text, sizeof text, "Windows error %lu", (unsigned long)GetLastError());
+    return text;
+}
+#else
+#include <dlfcn.h>
+typedef void *Library;
+#define PLATFORM_BINARY "%s/binaries/linux64/%s.so"
+static Library open_library(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *library_symbol(Library library, const char *name) { return dlsym(library, name); }
+static const char *library_error(void) { return dlerror(); }
+#endif
 
 #include "fmi2Functions.h"
 
@@ -35,7 +62,7 @@
 
 typedef struct {
     const char *name;
-    void *library;
+    Library library;
     fmi2Component instance;
     fmi2InstantiateTYPE *instantiate;
     fmi2FreeInstanceTYPE *free_instance;
@@ -64,7 +91,7 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
 }
 
 static void *symbol(Fmu *fmu, const char *name) {
-    void *address = dlsym(fmu->library, name);
+    void *address = library_symbol(fmu->library, name);
     if (address == NULL) {
         fprintf(stderr, "error: %s: no symbol %s\n", fmu->name, name);
         exit(1);
@@ -84,10 +111,10 @@ static void load(Fmu *fmu, const char *name, const char *dir, const char *id, co
     char path[4096];
     char resources[4200];
     fmu->name = name;
-    snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, id);
-    fmu->library = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    snprintf(path, sizeof path, PLATFORM_BINARY, dir, id);
+    fmu->library = open_library(path);
     if (fmu->library == NULL) {
-        fprintf(stderr, "error: %s: cannot load %s: %s\n", name, path, dlerror());
+        fprintf(stderr, "error: %s: cannot load %s: %s\n", name, path, library_error());
         exit(1);
     }
     fmu->instantiate = (fmi2InstantiateTYPE *)symbol(fmu, "fmi2Instantiate");
@@ -111,18 +138,21 @@ static void load(Fmu *fmu, const char *name, const char *dir, const char *id, co
 }
 
 static void finalize_python(Fmu *fmu) {
-    void (*finalize)(void) = (void (*)(void))dlsym(fmu->library, "finalizePythonInterpreter");
+    void (*finalize)(void) =
+        (void (*)(void))library_symbol(fmu->library, "finalizePythonInterpreter");
     if (finalize != NULL) {
         finalize();
     }
 }
 
 int main(int argc, char **argv) {
-    if (argc < 13) {
+    int a = 1;
+    const int trajectory = argc > 1 && strcmp(argv[1], "--trajectory") == 0;
+    a += trajectory;
+    if (argc < a + 12) {
         fprintf(stderr, "error: too few arguments (see the header of pythonfmu_c_host.c)\n");
         return 2;
     }
-    int a = 1;
     const long steps = strtol(argv[a++], NULL, 10);
     const double h = strtod(argv[a++], NULL);
     const char *plant_dir = argv[a++], *plant_id = argv[a++], *plant_guid = argv[a++];
@@ -182,6 +212,9 @@ int main(int argc, char **argv) {
             peak_tendon = tendon;
         }
         if (k == steps) {
+            if (trajectory) {
+                printf("%.17g %.17g 0\n", t, tendon);
+            }
             break;
         }
         check(&plant, plant.get_real(plant.instance, plant_out, (size_t)n_in, y), "fmi2GetReal");
@@ -189,6 +222,9 @@ int main(int argc, char **argv) {
               "fmi2SetReal");
         check(&controller, controller.do_step(controller.instance, t, h, fmi2True), "fmi2DoStep");
         check(&controller, controller.get_real(controller.instance, &ctrl_out, 1, &u), "fmi2GetReal");
+        if (trajectory) {
+            printf("%.17g %.17g %.17g\n", t, tendon, u);
+        }
         if (u > peak_actuator) {
             peak_actuator = u;
         }
