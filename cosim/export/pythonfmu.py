@@ -37,6 +37,7 @@ from cosim.arguments import DefaultsHelpFormatter
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
 from cosim.errors import UserError
 from cosim.export.native import build_native_fmus
+from cosim.export.native.platforms import missing_platforms_note
 from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -268,6 +269,9 @@ def execute(args) -> int:
     paths = build_all(args.out, force=args.force)
     if args.native:
         paths += build_native_fmus(Path(args.out), args.force)
+        note = missing_platforms_note()     # e.g. no MinGW: linux64 only, said in one line
+        if note:
+            print(note, file=sys.stderr)
     for path in paths:
         print(path)
     return 0
