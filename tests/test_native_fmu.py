@@ -433,7 +433,7 @@ def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, 
     from controller.nmpc import NmpcController
 
     values = {**NO_DEADLINE, "input_delay_steps": delay}
-    with CoSimulation(native_plant, native_nmpc, parameters=values, order="jacobi") as sim:
+    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values, order="jacobi") as sim:
         loop = sim.run(1.0).columns
     measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
     commands = {}
@@ -469,7 +469,7 @@ def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_
     runs = {}
     for name, (plant_fmu, controller_fmu) in {"native": (native_plant, native_nmpc),
                                               "pythonfmu": (python_plant, python_nmpc)}.items():
-        with CoSimulation(plant_fmu, controller_fmu, parameters=values, order="jacobi") as sim:
+        with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=values, order="jacobi") as sim:
             runs[name] = sim.run(2.0).columns
     native, twin = runs["native"], runs["pythonfmu"]
     for name in ("tendon_force", "actuator_force"):
@@ -485,13 +485,12 @@ def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_
 
 
 def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc):
+    """A value outside the declared range is refused when it is set, by name and range."""
     c = Instance(native_nmpc).instantiate()
     c.slave.setupExperiment(startTime=0.0)
-    c.set(input_delay_steps=11)
-    c.slave.enterInitializationMode()
-    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
-        c.slave.exitInitializationMode()
-    assert any("input_delay_steps = 11" in m and "allowed: [0, 10]" in m for m in c.errors())
+    with pytest.raises(FMICallException, match="fmi2SetInteger"):
+        c.set(input_delay_steps=11)
+    assert any("input_delay_steps = 11" in m and "[0, 10]" in m for m in c.errors()), c.errors()
     c.free()
 
 

@@ -32,9 +32,15 @@ from fmpy import read_model_description
 from fmpy.util import fmu_info  # what `fmpy info` prints
 from fmpy.validation import validate_fmu
 
-from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant_fmu, platforms
-from cosim.export.native.build import (
+from cosim.export.native import (
+    CONTROLLER_ID,
+    PLANT_ID,
+    build_native_fmus,
     build_native_plant_fmu,
+    plant_fmu,
+    platforms,
+)
+from cosim.export.native.build import (
     compile_library,
     fmi_headers_dir,
     input_digest,
@@ -45,7 +51,8 @@ from cosim.master import CoSimulation
 
 WIN64 = platforms.WIN64
 OBJDUMP = "x86_64-w64-mingw32-objdump"     # Debian: binutils-mingw-w64-x86-64 (with the compiler)
-FMUCHECK = Path(os.environ.get("FMUCHECK", "/work/shared/tools/fmucheck/fmuCheck.linux64"))
+FMUCHECK = Path(os.environ.get("FMUCHECK", Path(__file__).resolve().parents[2] / "shared" / "tools"
+                                / "fmucheck" / "fmuCheck.linux64"))
 C_HOST_SOURCE = Path(__file__).with_name("pythonfmu_c_host.c")
 SIGNALS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 STEP = 1e-3
@@ -274,7 +281,7 @@ def test_closed_loop_under_wine_matches_the_linux_loop(dual, wine, win64_host, t
     wall = time.perf_counter() - start
     assert done.returncode == 0, done.stderr[-2000:]
     wine, summary = _parse(done.stdout)
-    with CoSimulation(dual[PLANT_ID], dual[CONTROLLER_ID], parameters=NO_DEADLINE) as sim:
+    with CoSimulation.from_fmus(dual[PLANT_ID], dual[CONTROLLER_ID], parameters=NO_DEADLINE) as sim:
         linux = sim.run(DURATION).columns
     assert wine.shape == (round(DURATION / STEP) + 1, 3)
     assert np.array_equal(wine[:, 0], linux["time"])

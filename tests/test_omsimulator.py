@@ -25,7 +25,8 @@ import pytest
 
 from cosim.cli import main as cli_main
 from cosim.export import omsimulator, ssp
-from cosim.master.cosimulation import CoSimulation
+from cosim.master import CoSimulation
+from cosim.master.system import Component, Connection, System, Variable
 
 ROOT = Path(__file__).resolve().parents[1]
 OMS_HOME = ROOT.parent / "shared" / "tools" / "omsimulator"
@@ -81,7 +82,7 @@ def our_jacobi_peaks(package: Path) -> dict[str, float]:
         archive.extractall(folder)
     sources = {c.get("name"): c.get("source") for c in ET.fromstring(ssp.read_ssd(package))
                .iterfind("ssd:System/ssd:Elements/ssd:Component", ssp.NAMESPACES)}
-    with CoSimulation(folder / sources["plant"], folder / sources["controller"], JACOBI,
+    with CoSimulation.from_fmus(folder / sources["plant"], folder / sources["controller"], JACOBI,
                       step=STEP, order="jacobi") as cosim:
         columns = cosim.run(STOP_TIME).columns
     return {name: float(np.max(columns[name])) for name in PEAKS}
@@ -90,12 +91,11 @@ def our_jacobi_peaks(package: Path) -> dict[str, float]:
 def test_ssd_carries_omsimulators_system_annotation():
     """Beside the standard content, the root system holds OMSimulator's annotation with the
     step, and the SSD stays valid against the SSP 1.0 XSD (no OMSimulator needed)."""
-    variable = ssp.Variable("force", "Real", "output", "N")
-    components = [ssp.Component(name, Path(f"{name}.fmu"), name, {"force": variable},
-                                connectors=[("force", "output")]) for name in ("plant", "controller")]
+    variable = Variable("force", "Real", "output", 0, "N")
+    components = [Component(name, Path(f"{name}.fmu"), name, "{guid}", {"force": variable},
+                            connectors=[("force", "output")]) for name in ("plant", "controller")]
     components[1].connectors = [("force", "input")]
-    system = ssp.SystemStructure(components, [ssp.Connection("plant", "force", "controller",
-                                                             "force")], 0.002)
+    system = System(components, [Connection("plant", "force", "controller", "force")], 0.002)
     root = ssp.ssd_tree(system, {"plant": "resources/plant.fmu",
                                  "controller": "resources/controller.fmu"}).getroot()
     assert ssp.validate_ssd(ET.tostring(root)) == []
