@@ -107,6 +107,12 @@ class TendonForceNmpc(SafeSlave):
             self._controller_state = self._controller.snapshot()
         return super()._get_fmu_state()
 
+    def release_numerics(self) -> None:
+        if self._controller is not None:
+            self._controller_state = self._controller.snapshot()   # getFMUstate stays valid
+            self._controller.close()
+            self._controller = None
+
     def on_state_restored(self) -> None:
         if self._controller is None:
             self._controller = self._make_controller()

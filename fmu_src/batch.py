@@ -11,7 +11,6 @@ and loaded back.
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import casadi as ca
@@ -20,6 +19,7 @@ import numpy as np
 from fmu_src import contraction, leg
 from fmu_src.checks import require_choice
 from fmu_src.compiled import CompiledFunction, compile_library
+from fmu_src.fmi.lifetime import process_cache
 from fmu_src.leg import HoppingParameters
 
 
@@ -49,7 +49,7 @@ def batched_function(n_frames: int, params: HoppingParameters | None = None,
     return compile_function(mapped) if compiled else mapped
 
 
-@functools.lru_cache(maxsize=16)
+@process_cache(maxsize=16)
 def batched_evaluator(n_frames: int, params: HoppingParameters | None = None) -> CompiledFunction:
     """The compiled map of :func:`batched_function` called through ctypes on numpy buffers:
     ``evaluator(states.ravel(), actuator_force, excitation)[0].reshape(N, 4)`` (no DM conversion;

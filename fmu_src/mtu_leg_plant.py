@@ -3,7 +3,8 @@
 The script is imported as the top-level module ``mtu_leg_plant`` inside the FMU (a unique name:
 PythonFMU FMUs share one ``sys.modules``). Its module body runs once per ``fmi2Instantiate``,
 so it holds only imports; the CasADi Functions are built at ``fmi2ExitInitializationMode``
-and shared between instances with equal parameters (a module-level cache).
+and shared between instances with equal parameters (a module-level cache, cleared when the
+last instance of the process goes: :mod:`fmu_src.fmi.lifetime`).
 
 Integration: :func:`fmu_src.leg.rk4_step_function` with ``ceil(h / 0.1 ms)`` RK4 sub-steps per
 communication step ``h`` (10 at 1 ms, as :func:`fmu_src.hopping.simulate_rk4`); the actuator
@@ -12,12 +13,12 @@ force and the excitation are held over the step at their values at its start (ze
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import replace
 
 from pythonfmu import DefaultExperiment
 
+from fmu_src.fmi.lifetime import process_cache
 from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
@@ -40,7 +41,7 @@ MAX_SUBSTEP = 1e-4
 _STEP_KEY_RESOLUTION = 1e-12
 
 
-@functools.lru_cache(maxsize=32)
+@process_cache(maxsize=32)
 def _step_function(params: HoppingParameters, step: float, substeps: int):
     """(x, actuator_force, excitation) -> [x_next (4), tendon_force(x_next)]: the library's RK4
     step and the tendon force in one CasADi call (half the per-step call overhead). Shared by
@@ -54,7 +55,7 @@ def _step_function(params: HoppingParameters, step: float, substeps: int):
                        ["x", "actuator_force", "excitation"], ["x_next_and_tendon_force"])
 
 
-@functools.lru_cache(maxsize=32)
+@process_cache(maxsize=32)
 def _fast_step(params: HoppingParameters, step: float, substeps: int):
     """(x, u, e) -> list of 5 floats from :func:`_step_function` compiled to C and called
     through ctypes (bit-identical to the CasADi virtual machine, 5-25x less time per step).
@@ -68,7 +69,7 @@ def _fast_step(params: HoppingParameters, step: float, substeps: int):
     return (lambda x, u, e: compiled(x, u, e)[0].tolist()), None
 
 
-@functools.lru_cache(maxsize=8)
+@process_cache(maxsize=8)
 def _outputs_function(params: HoppingParameters):
     return leg.outputs_function(params)
 
@@ -151,6 +152,10 @@ class MtuLegPlant(SafeSlave):
 
     def on_state_restored(self) -> None:
         self._configure()
+
+    def release_numerics(self) -> None:
+        self._outputs = None
+        self._steppers = {}
 
     def initial_dependencies(self, name: str) -> list[str]:
         # initial outputs: the standing state of the parameters; the excitation may be the input

@@ -41,6 +41,7 @@ import numpy as np
 from fmu_src import curves, geometry
 from fmu_src.checks import require_choice
 from fmu_src.contraction import ContractionParameters
+from fmu_src.fmi.lifetime import process_cache
 from fmu_src.muscles import MuscleParameters
 
 REFERENCE_MODELS = ("ceinms", "degroote")
@@ -201,7 +202,7 @@ def _fiber_velocity_expression(model: str, activation, fiber_length, mtu_length,
     return v * muscle.max_contraction_velocity * muscle.optimal_fiber_length
 
 
-@functools.lru_cache(maxsize=64)
+@process_cache(maxsize=64)
 def fiber_velocity_function(model: str, muscle: MuscleParameters,
                             params: ContractionParameters) -> ca.Function:
     """SX Function (activation [1], fiber_length [m], mtu_length [m]) -> dl_M/dt [m/s]."""

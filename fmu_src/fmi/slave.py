@@ -20,6 +20,10 @@ Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the
     Advance; raise on failure (the step is then refused with ``fmi2Discard``).
 ``on_state_restored()``
     Rebuild derived objects after ``fmi2SetFMUstate`` (attributes in ``fmu_state_exclude``).
+``release_numerics()``
+    Drop every CasADi object (and solver) the instance holds; called once at ``fmi2Terminate``
+    (or when the instance is deallocated first). Module-level caches of CasADi objects are
+    declared with :func:`fmu_src.fmi.lifetime.process_cache` instead.
 
 What the base class does for you:
 
@@ -45,7 +49,13 @@ What the base class does for you:
   (default: every parameter, no input), in schema order;
 - FMU state: all instance attributes except the PythonFMU plumbing and ``fmu_state_exclude`` are
   deep-copied on get and on set and pickled for serialisation, so hidden state (integrator
-  state, warm starts, counters) is included without listing it.
+  state, warm starts, counters) is included without listing it;
+- lifetime (:mod:`fmu_src.fmi.lifetime`): every instance is tracked until ``fmi2Terminate`` or its
+  deallocation, and the variables' getters and setters hold the instance weakly (PythonFMU's
+  own closures would put it in a reference cycle, so ``fmi2FreeInstance`` would leave it to the
+  interpreter's final garbage collection, which in a C host runs after CasADi's static
+  destructors: a segfault at exit). When the last instance goes, the process caches of CasADi
+  objects are cleared.
 
 Logging: PythonFMU forwards messages only if the host instantiated with ``loggingOn`` (fmpy:
 ``simulate_fmu(..., debug_logging=True)``) and without a category filter that omits them.
@@ -64,6 +74,7 @@ import json
 import math
 import pickle
 import traceback
+import weakref
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
@@ -72,6 +83,8 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from pythonfmu.variables import ScalarVariable
+
+from fmu_src.fmi import lifetime
 
 #: SI base-unit exponents of every unit the project's FMUs use (FMI 2.0 ``BaseUnit`` attributes).
 UNITS: dict[str, dict[str, int]] = {
@@ -143,6 +156,71 @@ def _balance_pythonfmu_release(slave: Fmi2Slave) -> None:
         ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
 
 
+#: The methods PythonFMU calls on an instance, with the FMI function each serves.
+_CALLBACKS = {
+    "setup_experiment": "fmi2SetupExperiment",
+    "enter_initialization_mode": "fmi2EnterInitializationMode",
+    "exit_initialization_mode": "fmi2ExitInitializationMode",
+    "do_step": "fmi2DoStep",
+    "terminate": "fmi2Terminate",
+    "set_real": "fmi2SetReal", "set_integer": "fmi2SetInteger",
+    "set_boolean": "fmi2SetBoolean", "set_string": "fmi2SetString",
+    "get_real": "fmi2GetReal", "get_integer": "fmi2GetInteger",
+    "get_boolean": "fmi2GetBoolean", "get_string": "fmi2GetString",
+    "_get_fmu_state": "fmi2GetFMUstate", "_set_fmu_state": "fmi2SetFMUstate",
+}
+
+
+def _fmi_boundary(method: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap a callback so that no exception reaches PythonFMU unbalanced: PythonFMU drops a
+    reference to the instance on *any* exception (see :func:`_balance_pythonfmu_release`), and
+    the instance holds no other reference to itself, so an unbalanced one frees it while the
+    host still uses it. An ``Exception`` becomes the callback's refusal (FmiCallbackError,
+    balanced); any other (KeyboardInterrupt, SystemExit) is balanced and goes on."""
+    callback = _CALLBACKS[method.__name__]
+
+    @functools.wraps(method)
+    def boundary(self: SafeSlave, *args: Any) -> Any:
+        try:
+            return method(self, *args)
+        except FmiCallbackError:
+            raise   # made by _refuse: balanced
+        except Exception as exc:  # noqa: BLE001 - a status for the host, not a dangling instance
+            detail = "".join(traceback.format_exception(exc)).rstrip()
+            raise self._refuse(callback, f"{type(exc).__name__}: {exc}\n{detail}") from None
+        except BaseException as exc:
+            if not getattr(exc, "_fmi_balanced", False):   # once, also through super() calls
+                _balance_pythonfmu_release(self)
+                exc._fmi_balanced = True
+            raise
+
+    boundary._fmi_boundary = True
+    return boundary
+
+
+def _wrap_callbacks(cls: type) -> None:
+    for name in _CALLBACKS:
+        method = cls.__dict__.get(name)
+        if method is not None and not getattr(method, "_fmi_boundary", False):
+            setattr(cls, name, _fmi_boundary(method))
+
+
+def _weak_accessors(instance: Fmi2Slave, name: str) -> tuple[Callable[[], Any], Callable[[Any], None]]:
+    """Getter and setter of an attribute that hold the instance weakly: PythonFMU's default
+    closures capture the instance, a reference cycle that keeps it alive after
+    ``fmi2FreeInstance`` until a garbage collection. Closures over a weak reference (as cheap to
+    call as PythonFMU's, which matters at one call per variable per step)."""
+    reference = weakref.ref(instance)
+
+    def get() -> Any:
+        return getattr(reference(), name)
+
+    def put(value: Any) -> None:
+        setattr(reference(), name, value)
+
+    return get, put
+
+
 def _guarded_init(init: Callable[..., None]) -> Callable[..., None]:
     """Wrap a subclass ``__init__``: PythonFMU runs it at fmi2Instantiate and fmi2Reset, where an
     exception is a fatal error that also releases stale references. Once SafeSlave's part has
@@ -158,7 +236,7 @@ def _guarded_init(init: Callable[..., None]) -> Callable[..., None]:
             if self.fmi_failure is None:
                 self.fmi_failure = (f"instantiation failed: {type(exc).__name__}: {exc}\n"
                                     + "".join(traceback.format_exception(exc)).rstrip())
-            self.fmi_mode = "failed"
+            self._give_up()
 
     return guarded
 
@@ -177,6 +255,7 @@ class SafeSlave(Fmi2Slave):
         super().__init_subclass__(**kwargs)
         if "__init__" in cls.__dict__:
             cls.__init__ = _guarded_init(cls.__dict__["__init__"])
+        _wrap_callbacks(cls)   # a subclass's overrides too
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -186,6 +265,7 @@ class SafeSlave(Fmi2Slave):
         self.fmi_mode = "instantiated"
         #: Reason why the instance cannot run (set by a refused initialisation).
         self.fmi_failure: str | None = None
+        lifetime.track(self)
 
     # ------------------------------------------------------------------------------------------
     # Variables: one call each, with description and unit
@@ -211,6 +291,18 @@ class SafeSlave(Fmi2Slave):
             self._fmi_bounds[variable.name] = bounds
         self.register_variable(variable, nested=False)
         return variable
+
+    def register_variable(self, var: ScalarVariable, nested: bool = True) -> None:
+        """PythonFMU's registration, with accessors that hold the instance weakly (for an
+        attribute of the instance itself), so that the instance is in no reference cycle."""
+        if not (nested and "." in var.name):
+            get, put = _weak_accessors(self, var.local_name)
+            if var.getter is None:
+                var.getter = get
+            if (var.setter is None and hasattr(self, var.local_name)
+                    and var.variability != Fmi2Variability.constant):
+                var.setter = put
+        super().register_variable(var, nested)
 
     def parameter(self, name: str, description: str, unit: str | None = None,
                   kind: type[ScalarVariable] = Real,
@@ -250,6 +342,12 @@ class SafeSlave(Fmi2Slave):
 
     def on_state_restored(self) -> None:
         """Rebuild what ``fmu_state_exclude`` left out after a state was set."""
+
+    def release_numerics(self) -> None:
+        """Drop the CasADi objects and solvers this instance holds (the instance does not step
+        again; outputs stay readable). Called at ``fmi2Terminate``: a C host may end the process
+        without a garbage collection that runs while CasADi still works (:mod:`fmu_src.fmi.lifetime`).
+        """
 
     def initial_dependencies(self, name: str) -> list[str] | None:
         """Knowns (parameters, inputs) on which the value of output ``name`` after
@@ -325,11 +423,11 @@ class SafeSlave(Fmi2Slave):
         except ValueError as exc:
             # a user error: one readable line, no traceback
             self.fmi_failure = f"invalid parameter: {exc}"
-            self.fmi_mode = "failed"
+            self._give_up()
             raise self._refuse("fmi2ExitInitializationMode", self.fmi_failure) from None
         except Exception as exc:  # noqa: BLE001
             self.fmi_failure = f"parameter check failed: {type(exc).__name__}: {exc}"
-            self.fmi_mode = "failed"
+            self._give_up()
             raise self._refuse("fmi2ExitInitializationMode",
                                self.fmi_failure + "\n" + traceback.format_exc()) from None
 
@@ -337,8 +435,8 @@ class SafeSlave(Fmi2Slave):
             try:
                 self.on_exit_initialization()
             except BaseException:
-                self.fmi_mode = "failed"
                 self.fmi_failure = "initialisation failed (see the earlier error)"
+                self._give_up()
                 raise
             self.fmi_mode = "stepping"
         self._guarded("fmi2ExitInitializationMode", build)
@@ -366,7 +464,25 @@ class SafeSlave(Fmi2Slave):
         def stop() -> None:
             if self.fmi_mode != "failed":
                 self.fmi_mode = "terminated"
+            self._retire()
         self._guarded("fmi2Terminate", stop)
+
+    def _retire(self) -> None:
+        """Release the numerics; the instance no longer counts as live (the last one to go
+        clears the process caches, :mod:`fmu_src.fmi.lifetime`)."""
+        try:
+            self.release_numerics()
+        finally:
+            lifetime.retire(self)
+
+    def _give_up(self) -> None:
+        """The instance can never step (a refused initialisation): mode "failed", retired. A
+        host need not free it: FMI 2.0 forbids any call after the fmi2Fatal it gets now."""
+        self.fmi_mode = "failed"
+        try:
+            self._retire()
+        except Exception:  # noqa: BLE001 - the refusal that follows says what went wrong
+            pass
 
     def _set_values(self, callback: str, setter: Callable[[list[int], list[Any]], None],
                     vrs: list[int], values: list[Any]) -> None:
@@ -495,6 +611,9 @@ class SafeSlave(Fmi2Slave):
                         str(i) for i in sorted(index[name] for name in knowns))
                 SubElement(unknowns, "Unknown", attributes)
         return root
+
+
+_wrap_callbacks(SafeSlave)
 
 
 # ----------------------------------------------------------------------------------------------
