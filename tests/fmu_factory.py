@@ -80,6 +80,31 @@ class {class_name}(Fmi2Slave):
         return True
 '''
 
+RAISING_CONTROLLER = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class {class_name}(Fmi2Slave):
+    """A user's plain pythonfmu controller whose do_step raises once t > {fail_time} s
+    (PythonFMU reports that as fmi2Fatal, after releasing its references to the instance)."""
+
+    author = "tests"
+    description = "controller that raises in do_step"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.tendon_force = 0.0
+        self.actuator_force = 0.0
+        self.register_variable(Real("tendon_force", causality=Fmi2Causality.input))
+        self.register_variable(Real("actuator_force", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        if current_time > {fail_time!r}:
+            raise RuntimeError("the user controller fails on purpose")
+        self.actuator_force = 0.0
+        return True
+'''
+
 
 def build_fmu(template: str, class_name: str, dest: Path, **values) -> Path:
     """Write the slave script (module name = class name, lower case) and build it into ``dest``."""
@@ -89,3 +114,61 @@ def build_fmu(template: str, class_name: str, dest: Path, **values) -> Path:
     script = dest / f"{class_name.lower()}_slave.py"
     script.write_text(textwrap.dedent(template.format(class_name=class_name, **values)))
     return Path(FmuBuilder.build_FMU(script, dest=dest))
+
+
+STATUS_CONTROLLER_SOURCE = Path(__file__).with_name("status_controller_fmu.c")
+
+STATUS_CONTROLLER_XML = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{guid}"
+    description="a user's native controller whose fmi2DoStep returns status {status} after {fail_time} s"
+    generationTool="tests/fmu_factory.py" variableNamingConvention="structured">
+  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"
+      canNotUseMemoryManagementFunctions="true"/>
+  <ModelVariables>
+    <ScalarVariable name="tendon_force" valueReference="0" causality="input" variability="continuous">
+      <Real start="0"/>
+    </ScalarVariable>
+    <ScalarVariable name="actuator_force" valueReference="1" causality="output" variability="continuous"
+        initial="exact">
+      <Real start="0"/>
+    </ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="2" dependencies=""/></Outputs>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_status_controller_fmu(dest: Path, status: int, name: str, fail_time: float = 0.5) -> Path:
+    """``dest/NAME.fmu``: the native controller of ``status_controller_fmu.c`` whose doStep
+    returns ``status`` (3 fmi2Error, 4 fmi2Fatal) after ``fail_time`` [s] (gcc needed)."""
+    import shutil
+    import subprocess
+    import uuid
+    import zipfile
+
+    import fmpy
+
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None:
+        import pytest
+
+        pytest.skip("no C compiler for the native test controller")
+    dest.mkdir(parents=True, exist_ok=True)
+    library = dest / f"{name}.so"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    done = subprocess.run([compiler, "-O1", "-Wall", "-Werror", "-std=c11", "-shared", "-fPIC",
+                           f"-I{headers}", f"-DFAIL_STATUS={int(status)}",
+                           f"-DFAIL_TIME={float(fail_time)!r}", "-o", str(library),
+                           str(STATUS_CONTROLLER_SOURCE)], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"compiling {STATUS_CONTROLLER_SOURCE.name} failed: {done.stderr}")
+    fmu = dest / f"{name}.fmu"
+    xml = STATUS_CONTROLLER_XML.format(name=name, guid=f"{{{uuid.uuid4()}}}", status=int(status),
+                                       fail_time=fail_time)
+    with zipfile.ZipFile(fmu, "w") as archive:
+        archive.writestr("modelDescription.xml", xml)
+        archive.write(library, f"binaries/linux64/{name}.so")
+    library.unlink()
+    return fmu

@@ -5,6 +5,8 @@ routes its log messages (one process-wide logger callback, by instance name), se
 variables by name with the setter and getter of their FMI type, and follows the FMI 2.0 state
 machine when things go wrong:
 
+- ``fmi2Terminate`` only once ``fmi2ExitInitializationMode`` has returned (the standard allows it
+  in the stepping states only);
 - after ``fmi2Error`` the instance only gets ``fmi2FreeInstance`` (or ``fmi2Reset``);
 - after ``fmi2Fatal`` no function of that FMU is called again, not even ``fmi2FreeInstance``
   (the standard: "it is not possible to call any other function for any of the FMU instances");
@@ -81,6 +83,8 @@ class FmuComponent:
                              instanceName=self.instance_name)
         #: "instantiated" (usable), "error" (only free/reset), "fatal" (no call at all), "freed"
         self.state = "freed"
+        #: fmi2ExitInitializationMode returned (since instantiation or the last reset)
+        self.initialised = False
         try:
             self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=True)
         except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
@@ -168,6 +172,7 @@ class FmuComponent:
 
     def exit_initialisation(self) -> None:
         self.call("exitInitializationMode", self.fmu.exitInitializationMode)
+        self.initialised = True
 
     def reset(self) -> None:
         """fmi2Reset: back to instantiated with the FMU's own start values (allowed after an
@@ -181,11 +186,12 @@ class FmuComponent:
             raise MasterError(f"{self.name}.reset returned {status_text(exc)}"
                               f"{self.last_error()}") from None
         self.state = "instantiated"
+        self.initialised = False
 
     def free(self) -> None:
-        """fmi2Terminate (if usable) and fmi2FreeInstance, as the state machine allows; never
-        raises (it runs while another error is being reported)."""
-        if self.state == "instantiated":
+        """fmi2Terminate (if usable and initialised) and fmi2FreeInstance, as the state machine
+        allows; never raises (it runs while another error is being reported)."""
+        if self.state == "instantiated" and self.initialised:
             try:
                 self.fmu.terminate()
             except FMICallException as exc:
