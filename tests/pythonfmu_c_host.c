@@ -12,7 +12,7 @@
  * input -> plant doStep. It prints one line:
  * "steps=N time=T peak_tendon_force=F peak_actuator_force=U".
  *
- * usage: pythonfmu_c_host [--trajectory] STEPS STEP_SIZE
+ * usage: pythonfmu_c_host [--trajectory] [--no-finalize] [--abandon] STEPS STEP_SIZE
  *            PLANT_DIR PLANT_ID PLANT_GUID CONTROLLER_DIR CONTROLLER_ID CONTROLLER_GUID
  *            N_IN  (PLANT_OUT_VR CONTROLLER_IN_VR) x N_IN
  *            CONTROLLER_OUT_VR PLANT_IN_VR  PLANT_TENDON_FORCE_VR
@@ -24,6 +24,13 @@
  *
  * Before exit it calls the exported finalizePythonInterpreter() of the binaries: PythonFMU
  * 0.6.4 .. 0.7.0 otherwise touch freed memory at exit (PythonFMU issue #229).
+ *
+ * --no-finalize: do not call finalizePythonInterpreter(), as a host that does not know PythonFMU
+ *     (Simulink, Dymola, OMSimulator, the FMU Compliance Checker): the interpreter is then
+ *     finalised by PythonFMU's static destructor inside exit(), after CasADi's static objects are
+ *     gone, so no CasADi object may be left for that finalisation to destroy.
+ * --abandon: neither fmi2Terminate nor fmi2FreeInstance (what FMI 2.0 requires after fmi2Fatal:
+ *     no further call to any instance of that FMU); the instances are still alive at exit.
  */
 #if !defined _WIN32
 #define _POSIX_C_SOURCE 200809L
@@ -147,9 +154,20 @@ static void finalize_python(Fmu *fmu) {
 
 int main(int argc, char **argv) {
     int a = 1;
-    const int trajectory = argc > 1 && strcmp(argv[1], "--trajectory") == 0;
-    a += trajectory;
-    if (argc < a + 12) {
+    int trajectory = 0, finalize = 1, release = 1;
+    for (; a < argc && strncmp(argv[a], "--", 2) == 0; ++a) {
+        if (strcmp(argv[a], "--trajectory") == 0) {
+            trajectory = 1;
+        } else if (strcmp(argv[a], "--no-finalize") == 0) {
+            finalize = 0;
+        } else if (strcmp(argv[a], "--abandon") == 0) {
+            release = 0;
+        } else {
+            fprintf(stderr, "error: unknown option %s\n", argv[a]);
+            return 2;
+        }
+    }
+    if (argc - a < 12) {
         fprintf(stderr, "error: too few arguments (see the header of pythonfmu_c_host.c)\n");
         return 2;
     }
@@ -231,14 +249,18 @@ int main(int argc, char **argv) {
         check(&plant, plant.set_real(plant.instance, &plant_in, 1, &u), "fmi2SetReal");
         check(&plant, plant.do_step(plant.instance, t, h, fmi2True), "fmi2DoStep");
     }
-    check(&controller, controller.terminate(controller.instance), "fmi2Terminate");
-    check(&plant, plant.terminate(plant.instance), "fmi2Terminate");
-    controller.free_instance(controller.instance);
-    plant.free_instance(plant.instance);
+    if (release) {
+        check(&controller, controller.terminate(controller.instance), "fmi2Terminate");
+        check(&plant, plant.terminate(plant.instance), "fmi2Terminate");
+        controller.free_instance(controller.instance);
+        plant.free_instance(plant.instance);
+    }
     printf("steps=%ld time=%.9g peak_tendon_force=%.17g peak_actuator_force=%.17g\n", k, t,
            peak_tendon, peak_actuator);
     fflush(stdout);
-    finalize_python(&controller);
-    finalize_python(&plant);
+    if (finalize) {
+        finalize_python(&controller);
+        finalize_python(&plant);
+    }
     return 0;
 }

@@ -28,6 +28,7 @@ from cosim.defaults import CONTROLLER_FMU, PLANT_FMU
 from cosim.export import other_masters, ssp
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation, MasterError, describe_system
+from fmu_src.fmi.lifetime import EXIT_REPORT_VARIABLE
 
 DURATION = 2.0
 STEP = 1e-3
@@ -421,6 +422,38 @@ def test_fmus_run_in_a_non_python_host_with_the_documented_environment(c_host, f
     reference = ours["gauss-seidel"]
     for name in PEAKS:
         assert float(fields[f"peak_{name}"]) == pytest.approx(float(np.max(reference[name])), rel=1e-9)
+
+
+@pytest.mark.parametrize(("options", "report"), [
+    (["--no-finalize"], "0 CasADi objects alive, 0 of 2 FMU instances live; finalised inside exit()"),
+    (["--no-finalize", "--abandon"], "2 of 2 FMU instances live; finalised inside exit()"),
+    ([], "0 CasADi objects alive, 0 of 2 FMU instances live; finalised before exit()"),
+], ids=["no-finalize", "no-finalize-abandoned", "finalized-by-the-host"])
+def test_a_c_host_exits_cleanly_however_python_is_finalised(c_host, fmu_dir, ours, tmp_path, options,
+                                                           report):
+    """A C host that never calls finalizePythonInterpreter (Simulink, Dymola, OMSimulator, the
+    FMU Compliance Checker): PythonFMU then finalises the interpreter inside exit(), after
+    CasADi's static destructors. Both FMUs in one process: exit code 0, the same peaks, and (the
+    FMUs' exit report) no CasADi object left for that finalisation. With --abandon the host
+    neither terminates nor frees (as FMI 2.0 demands after fmi2Fatal): the objects are still
+    alive at exit, and the exit hook keeps the finalisation from destroying them. A host that
+    calls finalizePythonInterpreter finalises before exit(), while everything still works."""
+    command = c_host_command(c_host, fmu_dir, tmp_path, DURATION, DETERMINISTIC)
+    command[1:1] = options
+    env = {**python_runtime_environment(), EXIT_REPORT_VARIABLE: "1"}
+    done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600,
+                          stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stderr[-3000:]
+    fields = dict(item.split("=") for item in done.stdout.split())
+    assert int(fields["steps"]) == round(DURATION / STEP)
+    for name in PEAKS:
+        assert float(fields[f"peak_{name}"]) == pytest.approx(
+            float(np.max(ours["gauss-seidel"][name])), rel=1e-9)
+    lines = [line for line in done.stderr.splitlines() if line.startswith("fmu_src.fmi.lifetime")]
+    assert len(lines) == 1 and report in lines[0], done.stderr[-3000:]
+    if "--abandon" in options:   # kept alive, not destroyed: there were some to keep
+        alive = int(lines[0].split(" at interpreter exit ")[1].split()[0])
+        assert alive > 0, lines[0]
 
 
 def test_non_python_host_without_libpython_fails_at_load(c_host, fmu_dir, tmp_path):
