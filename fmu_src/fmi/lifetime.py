@@ -11,7 +11,8 @@ it never sees this. The rule that follows: **no CasADi object may be destroyed d
 finalisation.** Three parts keep it:
 
 1. Instances: :func:`track` counts an FMU instance (``fmu_src.fmi.slave.SafeSlave`` does it
-   for every instance) until :func:`retire` is called for it (at ``fmi2Terminate``) or it is
+   for every instance) until :func:`retire` is called for it (at ``fmi2Terminate`` and at a
+   refused initialisation, after which FMI 2.0 allows no further call) or it is
    deallocated (``fmi2FreeInstance`` and ``fmi2Reset`` drop PythonFMU's reference; the base
    class keeps instances free of reference cycles so that this frees them at once).
 2. Process-wide caches: a module-level cache that may hold CasADi objects is declared with

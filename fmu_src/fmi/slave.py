@@ -21,9 +21,10 @@ Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the
 ``on_state_restored()``
     Rebuild derived objects after ``fmi2SetFMUstate`` (attributes in ``fmu_state_exclude``).
 ``release_numerics()``
-    Drop every CasADi object (and solver) the instance holds; called once at ``fmi2Terminate``
-    (or when the instance is deallocated first). Module-level caches of CasADi objects are
-    declared with :func:`fmu_src.fmi.lifetime.process_cache` instead.
+    Drop every CasADi object (and solver) the instance holds; called at ``fmi2Terminate`` and
+    when the initialisation is refused (an instance freed without either releases them with
+    itself). Module-level caches of CasADi objects are declared with
+    :func:`fmu_src.fmi.lifetime.process_cache` instead.
 
 What the base class does for you:
 
@@ -50,12 +51,13 @@ What the base class does for you:
 - FMU state: all instance attributes except the PythonFMU plumbing and ``fmu_state_exclude`` are
   deep-copied on get and on set and pickled for serialisation, so hidden state (integrator
   state, warm starts, counters) is included without listing it;
-- lifetime (:mod:`fmu_src.fmi.lifetime`): every instance is tracked until ``fmi2Terminate`` or its
-  deallocation, and the variables' getters and setters hold the instance weakly (PythonFMU's
-  own closures would put it in a reference cycle, so ``fmi2FreeInstance`` would leave it to the
-  interpreter's final garbage collection, which in a C host runs after CasADi's static
-  destructors: a segfault at exit). When the last instance goes, the process caches of CasADi
-  objects are cleared.
+- lifetime (:mod:`fmu_src.fmi.lifetime`): every instance is tracked until ``fmi2Terminate``, a
+  refused initialisation or its deallocation, and the variables' getters and setters hold the
+  instance weakly (PythonFMU's own closures would put it in a reference cycle, so
+  ``fmi2FreeInstance`` would leave it to the interpreter's final garbage collection, which in a
+  C host runs after CasADi's static destructors: a segfault at exit). When the last instance
+  goes, the process caches of CasADi objects are cleared. Every callback balances PythonFMU's
+  reference release on any exception (an instance in no cycle has no reference to spare).
 
 Logging: PythonFMU forwards messages only if the host instantiated with ``loggingOn`` (fmpy:
 ``simulate_fmu(..., debug_logging=True)``) and without a category filter that omits them.
