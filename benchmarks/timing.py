@@ -4,7 +4,7 @@ Every figure is a :class:`Figure`: median / p99 / max of many timed repetitions 
 one unit, with the id of the baseline it is compared against (measured in the same run). Timed
 loops run inside :func:`quiet_collector` (``gc.collect()`` then ``gc.disable()``), with the
 process pinned to one core by :func:`pin_to_one_core` and time taken with
-``time.perf_counter_ns`` into preallocated arrays (``../shared/notes/nmpc-solvers.md`` 7.5).
+``time.perf_counter_ns`` into preallocated arrays (``docs/background.md`` section 4).
 """
 
 from __future__ import annotations

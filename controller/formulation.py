@@ -47,12 +47,12 @@ from fmu_src.checks import bounded, check_fields, one_of
 from fmu_src.leg import HoppingParameters
 
 #: "excitation": the measured excitation is held over the horizon and the activation follows the
-#: activation dynamics (default: meets the threshold, ../shared/notes/scenario-calibration.md);
+#: activation dynamics (default: meets the threshold, docs/background.md section 1);
 #: "held": the measured activation is held constant (the paper's disturbance treatment).
 ACTIVATION_PREDICTIONS = ("excitation", "held")
 _ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held"}
 
-#: Measured state, the controller's inputs (``../shared/DESIGN.md``), in this order: name,
+#: Measured state, the controller's inputs (the README's controller contract), in this order: name,
 #: unit and description (the controller FMU's input variables, ``controller.parameters``).
 MEASUREMENTS = (
     ("tendon_force", "N", "Measured Achilles tendon force F_T"),

@@ -13,7 +13,7 @@ from fmu_src.statistics import median_p99_max
 
 def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: float,
               actuator_limit: float, solver: str, sample_time: float) -> dict:
-    """The summary.json contract of ../shared/DESIGN.md, computed from the recorded columns."""
+    """The summary.json contract (``docs/background.md`` section 5), computed from the recorded columns."""
     plant_force = unassisted.columns["tendon_force"]
     summary: dict = {
         "threshold_N": threshold,

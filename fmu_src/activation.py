@@ -20,7 +20,7 @@ class ActivationParameters:
         smoothing: b of the tanh switch between activation and deactivation [1]. 0.1 is De
             Groote's and OpenSim 4.6's default (``activation_dynamics_smoothing``); it blends the
             two time constants. It is the value the project's hopping calibration used
-            (unassisted steady peak 1885 N, ``../shared/notes/scenario-calibration.md``); larger
+            (unassisted steady peak 1885 N, ``docs/background.md`` section 1); larger
             values (OpenSim suggests > 0.1) switch more sharply.
     """
 

@@ -3,7 +3,7 @@
 gait2392: Delp 1990 / Anderson & Pandy values as in OpenSim ``gait2392_thelen2003muscle.osim``
 (opensim-models), right side. Rajagopal 2016: ``Rajagopal2016.osim`` (Millard2012EquilibriumMuscle).
 The lumped triceps surae for hopping sums F0 of SOL+MG+LG and takes F0-weighted means of the
-lengths and the pennation angle (``../shared/notes/biomech-reference.md`` 3.3).
+lengths and the pennation angle (``docs/background.md`` section 2).
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ PERIOD = 0.4      # default hop period [s]
 ONSET = 0.05      # first pulse [s]
 THRESHOLD = 1500.0
 #: Bound on the memory an instantiate/free cycle may keep (after 20 warm-up cycles) [kB].
-#: PythonFMU 0.7.0 leaks per fmi2Instantiate (../shared/notes/fmi-pythonfmu.md 1.4 e): its
+#: PythonFMU 0.7.0 leaks per fmi2Instantiate (docs/background.md section 3): its
 #: ``findClass`` executes the slave module again and the new class object (with its functions)
 #: is never released: one class per instantiate stays alive, while the slave instances and the
 #: NMPC objects are freed (counted with gc after 30 cycles: 0 instances, 0 NmpcController, 31

@@ -151,7 +151,7 @@ def test_closed_loop_keeps_the_peak_at_the_threshold():
 
 def test_held_activation_mode_is_reported_beside():
     """The paper's held-activation prediction: the actuator saturates and the peak overshoots by
-    a few per cent (../shared/notes/scenario-calibration.md: about 3.4 %)."""
+    a few per cent (docs/background.md section 1: about 3 %)."""
     trajectory, stats = closed_loop("rti", "held", 4.0)
     excitation_mode, _ = closed_loop("rti", "excitation", 4.0)
     report("rti, held", trajectory, stats)

@@ -1,7 +1,7 @@
 """Validation study (issue 6): storage reader, geometry, tasks, models against references, OpenSim.
 
-Tests that need the CEINMS-RT recordings read them from ``../shared/data/ceinms-rt-lowerlimb``
-beside the checkout (or ``$TFNMPC_DATA``) and skip, saying so, when they are absent.
+Tests that need the CEINMS-RT recordings read them from the copy shipped with the package
+(``cosim/studies/validation/data/ceinms-rt-lowerlimb``, or ``$TFNMPC_DATA``); they never skip.
 """
 
 from __future__ import annotations
@@ -24,9 +24,6 @@ def main(argv: list[str]) -> int:
     return cli_main(["validate", *argv])
 
 DATA = vtasks.default_data_dir()
-needs_data = pytest.mark.skipif(not (DATA / "gait2392.osim").is_file(),
-                                reason=f"CEINMS-RT data set not found at {DATA} "
-                                       f"(set {vtasks.DATA_ENV} or put it beside the checkout)")
 
 GOOD = """Coordinates
 version=1
@@ -83,7 +80,6 @@ def test_storage_old_mot_header_and_missing_file(tmp_path):
         table.column("hip")
 
 
-@needs_data
 @pytest.mark.parametrize("trial", ["walk36", "walk45", "run81"])
 def test_storage_reads_the_recordings(trial):
     ik = read_storage(DATA / trial / "ik.sto")
@@ -124,7 +120,6 @@ def test_nrmse_normalises_by_reference_peak_and_records_divergence():
 # Geometry and tasks
 # --------------------------------------------------------------------------------------------
 
-@needs_data
 def test_dynamometer_task_geometry_and_activation_stretches():
     task = vtasks.dynamometer_task(DATA, ("SOL", "TA", "MG"), duration=5.0)
     t = task.time
@@ -146,7 +141,6 @@ def test_dynamometer_task_geometry_and_activation_stretches():
         assert m.activation.max() > 0.3
 
 
-@needs_data
 def test_gait_task_from_recordings():
     task = vtasks.gait_task(DATA, "run81", ("SOL", "TA"), duration=2.0)
     assert task.reference == "degroote" and task.speed == 8.1
@@ -198,7 +192,6 @@ def _forces(task, muscle: str, models, params=None):
     return out
 
 
-@needs_data
 @pytest.mark.parametrize("muscle", ["TA", "MG"])
 def test_undamped_diverges_near_zero_activation_while_linearised_stays_close(muscle):
     task = vtasks.dynamometer_task(DATA, (muscle,), duration=5.0)
@@ -228,7 +221,6 @@ def test_undamped_diverges_near_zero_activation_while_linearised_stays_close(mus
     assert linear.nrmse < 0.07
 
 
-@needs_data
 def test_linearised_dynamometer_nrmse_within_the_papers_figures():
     from cosim.studies.validation.study import PAPER_DYNAMOMETER
 
@@ -240,7 +232,6 @@ def test_linearised_dynamometer_nrmse_within_the_papers_figures():
         assert c.nrmse > 1e-3   # a real comparison: the curves differ (CEINMS splines vs De Groote)
 
 
-@needs_data
 @pytest.mark.parametrize("trial", ["walk36", "run81"])
 def test_linearised_gait_nrmse_within_bound(trial):
     from cosim.studies.validation.study import GAIT_BOUND
@@ -252,7 +243,6 @@ def test_linearised_gait_nrmse_within_bound(trial):
         assert 1e-3 < c.nrmse <= GAIT_BOUND, (muscle, c.nrmse)
 
 
-@needs_data
 def test_regression_beats_linearised_where_fitted_and_not_elsewhere():
     from dataclasses import replace
 
@@ -284,7 +274,6 @@ def test_regression_beats_linearised_where_fitted_and_not_elsewhere():
                                                                   g["degroote"]).nrmse
 
 
-@needs_data
 def test_degroote_reference_agrees_with_opensim_degroote_muscle():
     from cosim.studies.validation.opensim_check import check_against_opensim
     from cosim.studies.validation.study import muscle_parameters
@@ -318,10 +307,9 @@ def test_default_data_dir_honours_environment(monkeypatch, tmp_path):
     monkeypatch.setenv(vtasks.DATA_ENV, str(tmp_path))
     assert vtasks.default_data_dir() == tmp_path
     monkeypatch.delenv(vtasks.DATA_ENV)
-    assert vtasks.default_data_dir().parts[-3:] == ("shared", "data", "ceinms-rt-lowerlimb")
+    assert vtasks.default_data_dir() == vtasks.PACKAGED_DATA_DIR
 
 
-@needs_data
 def test_cli_writes_json_csv_figures_and_report(tmp_path):
     import csv
     import json
@@ -363,7 +351,6 @@ def full_study(tmp_path_factory):
 
 
 @pytest.mark.slow
-@needs_data
 def test_full_study_reproduces_the_papers_findings(full_study):
     from cosim.studies.validation.study import GAIT_BOUND, PAPER_DYNAMOMETER
 

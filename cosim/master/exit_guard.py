@@ -11,7 +11,7 @@ every PythonFMU library still loaded while the object is alive, so the late dest
 a no-op. That is safe in a Python host (fmpy, libcosimpy, ecospy): there PythonFMU did not
 initialise the interpreter, so the reset releases nothing that Python still needs. Install it
 in every process that loads PythonFMU FMUs (masters, dask/multiprocessing workers, tests).
-See ``../shared/notes/fmi-pythonfmu.md`` section 1.6.
+See ``docs/background.md`` section 3.
 """
 
 from __future__ import annotations

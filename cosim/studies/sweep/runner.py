@@ -11,11 +11,11 @@ the sweep's settings, counts and throughput.
 Where it runs: a ``LocalCluster`` of worker *processes* (``--workers N``, one thread each) by
 default, or any ``dask.distributed`` scheduler (``--scheduler tcp://HOST:PORT``). PythonFMU FMUs
 share one interpreter and one GIL per process, so threads would not run in parallel
-(``../shared/notes/fmi-pythonfmu.md`` 1.5). The FMU files travel to the workers inside a worker
+(``docs/background.md`` section 3). The FMU files travel to the workers inside a worker
 plugin (:class:`cosim.studies.sweep.worker.SweepWorkerPlugin`); each worker instantiates them once and
-resets them between points (notes 1.4 e, 5.3). Workers need this project installed. Use a fresh
+resets them between points (same section). Workers need this project installed. Use a fresh
 cluster after rebuilding the FMUs: the interpreter of a worker keeps the packages the first FMUs
-imported (notes 1.4 a).
+imported (same section).
 
 Grid syntax (``--grid`` takes one or more): ``NAME=START:STOP:COUNT`` (COUNT >= 2 values from
 START to STOP, evenly spaced), ``NAME=V1,V2,...`` or ``NAME=V`` (a fixed start value, e.g.

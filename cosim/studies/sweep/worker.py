@@ -1,11 +1,11 @@
 """The worker side of ``python -m cosim sweep``: reused FMU instances and the figures of a point.
 
 A sweep runs hundreds of closed loops per worker process. PythonFMU leaks memory on every
-``fmi2Instantiate`` (``../shared/notes/fmi-pythonfmu.md`` section 1.4 e) and all PythonFMU
-FMUs of a process share one interpreter and one GIL (section 1.5), so each worker *process*
+``fmi2Instantiate`` (``docs/background.md`` section 3) and all PythonFMU
+FMUs of a process share one interpreter and one GIL (same section), so each worker *process*
 (never a thread pool) extracts and instantiates the FMUs once (the plant twice: alone and in
 the loop) and, for every point, calls ``fmi2Reset`` and initialises them again with the
-point's start values (section 5.3). A run after a reset equals one on fresh instances
+point's start values. A run after a reset equals one on fresh instances
 (tests/test_sweep.py checks the figures for identity).
 
 - :meth:`cosim.master.CoSimulation.reset` resets the instances and initialises them with the

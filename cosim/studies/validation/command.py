@@ -8,7 +8,13 @@ from pathlib import Path
 
 from cosim.arguments import DefaultsHelpFormatter
 from cosim.studies.validation.study import format_table, run_validation
-from cosim.studies.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
+from cosim.studies.validation.tasks import (
+    DATA_ENV,
+    PACKAGED_DATA_DIR,
+    STUDY_MUSCLES,
+    TASK_NAMES,
+    default_data_dir,
+)
 
 
 def _names(text: str) -> list[str]:
@@ -25,8 +31,8 @@ def add_parser(subparsers) -> None:
                     "recordings. Writes validation.json, one CSV per task and muscle, figures and "
                     "report.md.")
     parser.add_argument("--data", type=Path, default=None,
-                        help=f"CEINMS-RT LowerLimbModel data directory (default: ${DATA_ENV} or "
-                             f"{default_data_dir()})")
+                        help=f"CEINMS-RT LowerLimbModel data directory (default: ${DATA_ENV} if "
+                             f"set, else the copy shipped with the package, {PACKAGED_DATA_DIR})")
     parser.add_argument("--out", type=Path, default=Path("results/validation"),
                         help="output directory (default results/validation)")
     parser.add_argument("--tasks", type=_names, default=None,

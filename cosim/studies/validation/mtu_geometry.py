@@ -10,6 +10,7 @@ coordinates), because every model of the study reuses the same lengths.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import subprocess
 import sys
 import tempfile
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.defaults import EXIT_UNAVAILABLE
 from cosim.studies.validation.errors import ValidationInputError
 from cosim.studies.validation.storage import Storage
 from fmu_src.muscles import OPENSIM_NAMES
@@ -33,10 +35,27 @@ class OpenSimError(ValidationInputError):
     """OpenSim is missing or failed on the given model or data."""
 
 
+class OpenSimUnavailable(OpenSimError):
+    """The ``opensim`` package is not installed (a dependency only where its wheels exist)."""
+
+    exit_code = EXIT_UNAVAILABLE
+
+
+def require_opensim() -> None:
+    """Raise :class:`OpenSimUnavailable` if this Python cannot import ``opensim`` (looked up,
+    not imported: its bundled CasADi clashes with the project's)."""
+    if importlib.util.find_spec("opensim") is None:
+        raise OpenSimUnavailable(
+            "the validation study needs the opensim package, which is not installed: its 4.6 "
+            "wheels exist for Python 3.11-3.13 on Linux x86_64 and Windows (pip install "
+            "opensim==4.6)")
+
+
 def run_opensim_job(job: str, inputs: Mapping[str, object], timeout: float = WORKER_TIMEOUT
                     ) -> dict[str, np.ndarray]:
     """Run one job of :mod:`cosim.studies.validation.opensim_worker` in a child Python and return its
     arrays; failures raise :class:`OpenSimError` with the child's message."""
+    require_opensim()
     with tempfile.TemporaryDirectory(prefix="tfnmpc-opensim-") as tmp:
         source, target = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(source, **{k: np.asarray(v) for k, v in inputs.items()})

@@ -90,12 +90,18 @@ class Task:
 # Data location
 # --------------------------------------------------------------------------------------------
 
+#: The CEINMS-RT recordings shipped as package data (``data/ceinms-rt-lowerlimb/README.md``:
+#: provenance, licence, what each file is for); found through this package, so editable and
+#: non-editable installs alike.
+PACKAGED_DATA_DIR = Path(__file__).resolve().parent / "data" / "ceinms-rt-lowerlimb"
+
+
 def default_data_dir() -> Path:
-    """``$TFNMPC_DATA`` if set, else ``../shared/data/ceinms-rt-lowerlimb`` beside the checkout."""
+    """``$TFNMPC_DATA`` if set, else the data set shipped with this package
+    (:data:`PACKAGED_DATA_DIR`)."""
     if os.environ.get(DATA_ENV):
         return Path(os.environ[DATA_ENV])
-    repo_root = Path(__file__).resolve().parents[3]
-    return repo_root.parent / "shared" / "data" / "ceinms-rt-lowerlimb"
+    return PACKAGED_DATA_DIR
 
 
 def check_data_dir(data_dir: str | Path, tasks: Sequence[str] = TASK_NAMES) -> Path:
