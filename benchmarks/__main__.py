@@ -14,8 +14,10 @@ Sections (all by default, in this order):
 Each figure is median / p99 / max over many repetitions after warm-up, with its baseline measured
 in the same run. The process is pinned to one core and the garbage collector is off inside timed
 loops. ``--quick`` is a tiny configuration (seconds, for the tests); its numbers are not
-meaningful. Results go to ``benchmarks/results.json`` (``--out``) with the machine's description
-and its load average at the start and end: the machine may be shared.
+meaningful. Results go to ``results/benchmarks/results.json`` under the working directory
+(``--out FILE``) with the machine's description and its load average at the start and end: the
+machine may be shared. The committed ``benchmarks/results.json`` (the README's figures) changes
+only with ``--update-committed``.
 """
 
 from __future__ import annotations
@@ -36,9 +38,13 @@ from pathlib import Path  # noqa: E402
 
 from benchmarks import report  # noqa: E402
 from benchmarks.timing import machine_info, pin_to_one_core  # noqa: E402
+from cosim.arguments import DefaultsHelpFormatter  # noqa: E402
 
 SECTIONS = ("model", "nmpc", "cosim", "scaling")
-DEFAULT_OUT = Path(__file__).resolve().parent / "results.json"
+#: Where a run writes its results unless told otherwise (relative to the working directory).
+DEFAULT_OUT = Path("results/benchmarks/results.json")
+#: The committed results beside this package: written only with ``--update-committed``.
+COMMITTED_RESULTS = Path(__file__).resolve().parent / "results.json"
 SCHEMA_VERSION = 1
 
 
@@ -120,17 +126,22 @@ def _write_json(path: Path, data: dict) -> None:
     partial.replace(path)
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; ``out`` is the file this run writes (the committed one only with
+    ``--update-committed``)."""
     from benchmarks.nmpc import RUNS
     from controller.formulation import ACTIVATION_PREDICTIONS
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks",
+                                     formatter_class=DefaultsHelpFormatter,
                                      description="Performance benchmarks: writes a JSON results "
                                      "file and prints a table of median / p99 / max figures.")
     parser.add_argument("--quick", action="store_true",
                         help="tiny configuration (seconds; for tests, numbers not meaningful)")
-    parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
-                        help="JSON results file (default: benchmarks/results.json)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON results file")
+    where.add_argument("--update-committed", action="store_true",
+                       help=f"write the committed results file instead ({COMMITTED_RESULTS})")
     parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
                         help=f"run only these sections ({', '.join(SECTIONS)})")
     parser.add_argument("--solvers", nargs="+", choices=tuple(RUNS),
@@ -141,6 +152,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-native", action="store_true",
                         help="skip the all-native FMU loop in section cosim")
     args = parser.parse_args(argv)
+    if args.update_committed:
+        args.out = COMMITTED_RESULTS
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_arguments(argv)
     sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
     if args.solvers is None:
         args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "sqp"]

@@ -135,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.report",
                                      description="Print the summary table of a results file.")
     parser.add_argument("file", nargs="?", type=Path,
-                        default=Path(__file__).resolve().parent / "results.json")
+                        default=Path(__file__).resolve().parent / "results.json",
+                        help="a results file of python -m benchmarks (default: the committed "
+                             "benchmarks/results.json)")
     parser.add_argument("--full", action="store_true", help="every figure, not only the summary")
     args = parser.parse_args(argv)
     try:

@@ -20,13 +20,45 @@ FIGURE_KEYS = {"id", "label", "unit", "median", "p99", "max", "repetitions", "wa
                "load_average"}
 
 
+COMMITTED = ROOT / "benchmarks" / "results.json"
+
+
 @pytest.fixture(scope="module")
-def quick_results(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
-    out = tmp_path_factory.mktemp("bench") / "results.json"
-    proc = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+def quick_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """``python -m benchmarks --quick`` without ``--out``, from an empty working directory."""
+    cwd = tmp_path_factory.mktemp("bench")
+    committed = COMMITTED.read_bytes()
+    proc = subprocess.run([sys.executable, "-m", "benchmarks", "--quick"],
+                          cwd=cwd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(out.read_text(encoding="utf-8")), proc.stdout
+    return {"cwd": cwd, "stdout": proc.stdout, "committed_before": committed,
+            "committed_after": COMMITTED.read_bytes()}
+
+
+@pytest.fixture(scope="module")
+def quick_results(quick_run: dict) -> tuple[dict, str]:
+    out = quick_run["cwd"] / "results" / "benchmarks" / "results.json"
+    return json.loads(out.read_text(encoding="utf-8")), quick_run["stdout"]
+
+
+def test_a_run_writes_to_the_output_folder_not_the_committed_file(quick_run: dict) -> None:
+    """Issue 15 item 9: results go to ``results/benchmarks/`` of the working directory; the
+    committed file (inside site-packages after a regular install) is left alone."""
+    assert (quick_run["cwd"] / "results" / "benchmarks" / "results.json").is_file()
+    assert quick_run["committed_after"] == quick_run["committed_before"]
+    assert f"written to {Path('results/benchmarks/results.json')}" in quick_run["stdout"]
+
+
+def test_only_an_explicit_flag_targets_the_committed_file() -> None:
+    import benchmarks
+    from benchmarks.__main__ import COMMITTED_RESULTS, DEFAULT_OUT, parse_arguments
+
+    assert COMMITTED_RESULTS == Path(benchmarks.__file__).resolve().parent / "results.json"
+    assert parse_arguments(["--quick"]).out == DEFAULT_OUT == Path("results/benchmarks/results.json")
+    assert parse_arguments(["--out", "x.json"]).out == Path("x.json")
+    assert parse_arguments(["--update-committed"]).out == COMMITTED_RESULTS
+    with pytest.raises(SystemExit):
+        parse_arguments(["--update-committed", "--out", "x.json"])
 
 
 def _positive(value: object) -> bool:
