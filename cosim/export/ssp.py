@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from xml.etree import ElementTree as ET
 from cosim.arguments import DefaultsHelpFormatter, number, parse_assignment
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, STEP
 from cosim.errors import UserError
+from cosim.export.files import write_atomically
 from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus
 from cosim.export.pythonfmu import build_all
 from cosim.master.system import (
@@ -201,16 +201,9 @@ def _xml_bytes(tree: ET.ElementTree) -> bytes:
 
 
 def _write_atomically(path: Path, write) -> None:
-    """Write ``path`` through a temporary file in the same folder (no half-written package)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(handle)
-    try:
-        write(Path(temp))
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+    """Write ``path`` through a temporary file in the same folder (no half-written package),
+    with an ordinary file's mode (:func:`cosim.export.files.write_atomically`)."""
+    write_atomically(path, write)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,8 @@
 - ``resources/build_info.json``: the digest of every input (sources, CasADi and fmpy versions,
   each platform's compiler, linker and flags). An FMU whose digest matches is not rebuilt;
   finished FMUs are cached outside the repository (:func:`native_cache_dir`), the generated C is
-  written under ``<dest>/../native/<id>/`` (``build/native/...`` for the default ``build/fmus``).
+  kept in ``<dest>/native-sources/<id>/`` (everything a build writes is under ``dest``; files
+  0644 and folders 0755 with the usual umask, :mod:`cosim.export.files`).
 """
 
 from __future__ import annotations
@@ -34,12 +35,15 @@ from pathlib import Path
 
 import casadi as ca
 
+from cosim.export.files import folder_mode, write_atomically
 from cosim.export.native.platforms import LINUX64, Toolchain, selected_toolchains
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 C_DIR = PACKAGE_DIR / "c"
 ROOT = PACKAGE_DIR.parents[2]
 DEFAULT_DEST = Path("build/fmus")
+#: The folder inside ``dest`` that keeps each FMU's generated ``sources/`` for inspection.
+GENERATED_DIR = "native-sources"
 PLANT_ID = "MtuLegPlantNative"
 CONTROLLER_ID = "TendonForceNmpcNative"
 BUILD_INFO = "build_info.json"
@@ -200,10 +204,11 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
             _install(target, lambda part: shutil.copy2(cached, part))
             return target
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"tendon-force-nmpc/{spec.identifier}/{digest}")) + "}"
-    # a private stage (concurrent builds do not collide), renamed to <dest>/../native/<id> after
-    generated = dest.resolve().parent / "native"
+    # a private stage (concurrent builds do not collide), renamed to <dest>/native-sources/<id>
+    generated = dest / GENERATED_DIR
     generated.mkdir(parents=True, exist_ok=True)
     stage = Path(tempfile.mkdtemp(prefix=f".{spec.identifier}-", dir=generated))
+    stage.chmod(folder_mode())   # mkdtemp's 0700 would stay on the renamed folder
     try:
         (stage / "sources").mkdir()
         model_description, sources, documentation = spec.generate(stage / "sources", guid)
@@ -235,11 +240,5 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
 
 
 def _install(path: Path, write: Callable[[Path], object]) -> None:
-    """Write ``path`` through a temporary file in its folder and an atomic rename."""
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".part", delete=False) as handle:
-        part = Path(handle.name)
-    try:
-        write(part)
-        os.replace(part, path)
-    finally:
-        part.unlink(missing_ok=True)
+    """Write ``path`` whole or not at all, with an ordinary file's mode (not mkstemp's 0600)."""
+    write_atomically(path, write)
