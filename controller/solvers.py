@@ -21,6 +21,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -175,6 +176,18 @@ def cache_dir() -> Path:
     return root
 
 
+def announce(message: str) -> None:
+    """``note: message`` as one line on stderr: a compile takes seconds, and a terminal that stays
+    blank meanwhile looks hung. Silent where there is no stderr (some embedding hosts)."""
+    stream = sys.stderr
+    if stream is None:
+        return
+    try:
+        print(f"note: {message}", file=stream, flush=True)
+    except (OSError, ValueError):   # a closed or broken stream: the compile goes on
+        pass
+
+
 def _sqp_options(formulation: Formulation, max_iterations: int, tolerance: float,
                  qp_max_iterations: int) -> dict:
     return {
@@ -215,6 +228,8 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
     if shutil.which(compiler) is None:
         raise SolverError(f"the 'rti' solver needs a C compiler: {compiler!r} was not found on PATH "
                           "(install gcc, or use solver 'ipopt')")
+    announce(f"compiling the NMPC's real-time solver with {compiler} (first use of these "
+             f"settings: about 10-20 s; cached in {path.parent})")
     solver = ca.nlpsol(_SOLVER_NAME, "sqpmethod", formulation.nlp,
                        _sqp_options(formulation, max_iterations, tolerance, qp_max_iterations))
     work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))

@@ -60,9 +60,10 @@ def _tiny_generate(sources: Path, guid: str) -> tuple[str, dict[str, str], str]:
     return description, {"tiny.c": "int tiny_answer(void) { return 42; }\n"}, "<html></html>"
 
 
-def test_a_native_build_writes_only_under_dest_with_ordinary_modes(tmp_path, monkeypatch):
+def test_a_native_build_writes_only_under_dest_with_ordinary_modes(tmp_path, monkeypatch, capfd):
     """A build that is not in the cache: the generated C goes to DEST/native-sources/<id>/,
-    nothing beside DEST; every file 0644 and folder 0755 under umask 022."""
+    nothing beside DEST; every file 0644 and folder 0755 under umask 022. It says that it
+    compiles (item 15), and a build from the cache does not."""
     monkeypatch.setenv("TENDON_FORCE_NMPC_CACHE", str(tmp_path / "cache"))
     parent = tmp_path / "parent"
     parent.mkdir()
@@ -72,6 +73,7 @@ def test_a_native_build_writes_only_under_dest_with_ordinary_modes(tmp_path, mon
     with process_umask(0o022):
         fmu = build_native_fmu(spec, dest)
     assert fmu == dest / "TinyNative.fmu"
+    assert capfd.readouterr().err.startswith("note: building TinyNative.fmu: generating and compiling")
     assert [p.name for p in parent.iterdir()] == ["out"]
     assert (dest / GENERATED_DIR / "TinyNative" / "sources" / "tiny.c").is_file()
     for path in [dest, *dest.rglob("*")]:
@@ -87,6 +89,7 @@ def test_a_native_build_writes_only_under_dest_with_ordinary_modes(tmp_path, mon
     with process_umask(0o022):
         again = build_native_fmu(spec, tmp_path / "second")
     assert _mode(again) == 0o644
+    assert capfd.readouterr().err == ""
 
 
 def test_the_ssp_package_and_the_osp_file_are_readable_by_others(tmp_path):

@@ -203,6 +203,10 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
             dest.mkdir(parents=True, exist_ok=True)
             _install(target, lambda part: shutil.copy2(cached, part))
             return target
+    platforms = ", ".join(t.platform for t in toolchains)
+    print(f"note: building {target.name}: generating and compiling its C code for {platforms} "
+          f"(first build of these sources: tens of seconds; cached in {native_cache_dir()})",
+          file=sys.stderr, flush=True)
     guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"tendon-force-nmpc/{spec.identifier}/{digest}")) + "}"
     # a private stage (concurrent builds do not collide), renamed to <dest>/native-sources/<id>
     generated = dest / GENERATED_DIR
