@@ -126,9 +126,8 @@ def _write_json(path: Path, data: dict) -> None:
     partial.replace(path)
 
 
-def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
-    """The command line; ``out`` is the file this run writes (the committed one only with
-    ``--update-committed``)."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line's options."""
     from benchmarks.nmpc import RUNS
     from controller.formulation import ACTIVATION_PREDICTIONS
 
@@ -143,7 +142,7 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
     where.add_argument("--update-committed", action="store_true",
                        help=f"write the committed results file instead ({COMMITTED_RESULTS})")
     parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
-                        help=f"run only these sections ({', '.join(SECTIONS)})")
+                        help=f"run only these sections ({', '.join(SECTIONS)}; default: all)")
     parser.add_argument("--solvers", nargs="+", choices=tuple(RUNS),
                         help="NMPC back-ends of section nmpc (default: ipopt rti sqp; with "
                              "--quick: ipopt rti, so that no extra solver is compiled)")
@@ -151,7 +150,13 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
                         default="excitation", help="NMPC activation prediction of section nmpc")
     parser.add_argument("--no-native", action="store_true",
                         help="skip the all-native FMU loop in section cosim")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; ``out`` is the file this run writes (the committed one only with
+    ``--update-committed``)."""
+    args = build_parser().parse_args(argv)
     if args.update_committed:
         args.out = COMMITTED_RESULTS
     return args

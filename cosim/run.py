@@ -19,6 +19,9 @@ PLANT_OPTIONS = {"hop_frequency": "hop_frequency", "duty_cycle": "duty_cycle",
 CONTROLLER_OPTIONS = {"threshold": "force_threshold", "actuator_limit": "actuator_force_max",
                       "solver": "solver", "activation_prediction": "activation_prediction",
                       "deadline": "solve_deadline"}
+#: Values of the scenario that are set on every FMU that has the parameter, given or not (the
+#: summary is measured against them); the other options leave the FMU's own value when not given.
+SCENARIO_DEFAULTS = {"threshold": 1500.0, "actuator_limit": 1000.0}
 
 
 def add_parser(subparsers) -> None:
@@ -34,10 +37,11 @@ def add_parser(subparsers) -> None:
                      help="simulated time [s] (default 4)")
     run.add_argument("--step", type=number(0, 1, unit="s"), default=STEP,
                      help="communication step [s] (default 0.001)")
-    run.add_argument("--threshold", type=number(0, 1e5, unit="N"), default=1500.0,
-                     help="tendon force threshold [N] (default 1500)")
+    run.add_argument("--threshold", type=number(0, 1e5, unit="N"),
+                     help=f"tendon force threshold [N] (default {SCENARIO_DEFAULTS['threshold']:g})")
     run.add_argument("--actuator-limit", type=number(0, 1e5, low_inclusive=True, unit="N"),
-                     default=1000.0, help="actuator force limit [N] (default 1000)")
+                     help=f"actuator force limit [N] (default "
+                          f"{SCENARIO_DEFAULTS['actuator_limit']:g})")
     run.add_argument("--hop-frequency", type=number(0, 20, unit="Hz"),
                      help="excitation frequency [Hz] (default: the plant's, 2.5)")
     run.add_argument("--duty-cycle", type=number(0, 0.999999),
@@ -92,6 +96,11 @@ def execute(args: argparse.Namespace) -> int:
         raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
     plant_params = {fmu_name: getattr(args, option) for option, fmu_name in PLANT_OPTIONS.items()
                     if getattr(args, option) is not None}
+    given = {fmu_name for option, fmu_name in CONTROLLER_OPTIONS.items()
+             if getattr(args, option) is not None}
+    for option, value in SCENARIO_DEFAULTS.items():
+        if getattr(args, option) is None:
+            setattr(args, option, value)
     controller_params = {fmu_name: getattr(args, option)
                          for option, fmu_name in CONTROLLER_OPTIONS.items()
                          if getattr(args, option) is not None}
@@ -106,8 +115,9 @@ def execute(args: argparse.Namespace) -> int:
         system = describe_system(plant, controller, {**plant_params, **controller_params},
                                  step=args.step, ignore_missing=True)
         for name in system.ignored_parameters:
-            print(f"note: no FMU has a parameter {name}; the FMU's own value is used",
-                  file=sys.stderr)
+            if name in given:   # a default the user's FMU does not have is no news
+                print(f"note: no FMU has a parameter {name}; the FMU's own value is used",
+                      file=sys.stderr)
         with CoSimulation(system, order=args.order) as loop:
             solver = (str(loop.controller.get_value("solver"))
                       if "solver" in loop.controller.variables else args.solver or "unknown")

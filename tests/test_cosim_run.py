@@ -99,8 +99,8 @@ def test_a_users_controller_fmu_can_take_the_nmpcs_place(fmu_dir, tmp_path):
     done = cosim("run", "--duration", "1.2", "--fmu-dir", str(fmu_dir), "--controller",
                  str(controller), "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    # our NMPC's parameters are not in the user's FMU: said, not fatal
-    assert "no FMU has a parameter force_threshold" in done.stderr
+    # our NMPC's parameters are not in the user's FMU: defaults the user did not give are no news
+    assert "note:" not in done.stderr, done.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["assisted"]["max_actuator_force_N"] > 0.0
     assert summary["assisted"]["peak_tendon_force_N"] < summary["unassisted"]["peak_tendon_force_N"]

@@ -182,7 +182,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--python-fmus", action="store_true",
                         help="set up this Python for PythonFMU FMUs (LD_PRELOAD, PYTHONHOME, "
                              "PYTHONPATH)")
-    parser.add_argument("--out", type=Path, help="keep OMSimulator's result CSV here")
+    parser.add_argument("--out", type=Path, help="keep OMSimulator's result CSV here (default: not kept)")
     parser.set_defaults(execute=execute)
 
 

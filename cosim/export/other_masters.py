@@ -538,12 +538,17 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--duration", type=float, default=2.0, help="simulated time [s] (default 2)")
     parser.add_argument("--step", type=float, default=STEP,
                         help="communication step [s] of the API masters (default 0.001)")
-    parser.add_argument("--fmu-dir", type=Path, help="folder with the two FMUs (API masters)")
-    parser.add_argument("--ssp", type=Path, help="the .ssp package (SSP masters)")
-    parser.add_argument("--osp", type=Path, help="the OspSystemStructure.xml (libcosim-osp)")
+    parser.add_argument("--fmu-dir", type=Path,
+                        help="folder with the two FMUs (default: none; the API masters need it)")
+    parser.add_argument("--ssp", type=Path,
+                        help="the .ssp package (default: none; the SSP masters need it)")
+    parser.add_argument("--osp", type=Path,
+                        help="the OspSystemStructure.xml (default: none; libcosim-osp needs it)")
     parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=parse_assignment,
-                        action="append", default=[], help="a start value (API masters; repeatable)")
-    parser.add_argument("--out", type=Path, help="CSV of the time series")
+                        action="append", default=[],
+                        help="a start value (API masters; repeatable; default: none)")
+    parser.add_argument("--out", type=Path,
+                        help="CSV of the time series (default: none, only the peaks are printed)")
     parser.set_defaults(execute=execute)
 
 

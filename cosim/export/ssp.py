@@ -356,7 +356,7 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--set", dest="assignments", metavar="NAME=VALUE", type=parse_assignment,
                         action="append", default=[],
                         help="a start value, set on every FMU that has a parameter of that name "
-                             "(repeatable), e.g. --set force_threshold=1400")
+                             "(repeatable; default: none), e.g. --set force_threshold=1400")
     parser.add_argument("--step", type=number(0, 1, unit="s"), default=STEP,
                         help="communication step [s] (default 0.001)")
     parser.add_argument("--stop-time", type=number(0, 1e9, unit="s"), default=DEFAULT_STOP_TIME,
