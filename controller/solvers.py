@@ -157,23 +157,46 @@ class IpoptBackend(Backend):
 # Code-generated SQP / RTI
 # -------------------------------------------------------------------------------------------------
 
+def _writable(folder: Path) -> str | None:
+    """None if ``folder`` exists (created if needed) and is writable, else why not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return exc.strerror or type(exc).__name__
+    return None if os.access(folder, os.W_OK) else "not writable"
+
+
+def fallback_cache_dir() -> Path:
+    """The per-user folder in the temporary directory that :func:`cache_dir` falls back to."""
+    return Path(tempfile.gettempdir()) / f"tendon-force-nmpc-{os.getuid()}"
+
+
 def cache_dir() -> Path:
-    """Directory for compiled solvers (created if missing)."""
+    """Directory for compiled solvers (created if missing): ``$TENDON_FORCE_NMPC_CACHE``, else
+    ``$XDG_CACHE_HOME/tendon-force-nmpc``, else ``~/.cache/tendon-force-nmpc``; if that cannot be
+    written (a read-only home in some FMU hosts), a per-user folder in the temporary directory,
+    said in one line. :class:`SolverError` if neither can be written."""
     env = os.environ.get("TENDON_FORCE_NMPC_CACHE")
     if env:
         root = Path(env)
     else:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
         root = Path(base) / "tendon-force-nmpc"
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        if not os.access(root, os.W_OK):
-            raise PermissionError(str(root))
-    except OSError:
-        # read-only home (some FMU hosts): a per-user temporary directory still works
-        root = Path(tempfile.gettempdir()) / f"tendon-force-nmpc-{os.getuid()}"
-        root.mkdir(parents=True, exist_ok=True)
-    return root
+    why = _writable(root)
+    if why is None:
+        return root
+    fallback = fallback_cache_dir()
+    why_not = _writable(fallback)
+    if why_not is not None:
+        raise SolverError(f"no writable folder for the compiled solver: {root} ({why}), {fallback} "
+                          f"({why_not}); set TENDON_FORCE_NMPC_CACHE to a writable folder")
+    if str(root) not in _FALLBACKS_SAID:   # once per process: solvers are made often
+        _FALLBACKS_SAID.add(str(root))
+        announce(f"the solver cache {root} cannot be used ({why}): using {fallback}")
+    return fallback
+
+
+_FALLBACKS_SAID: set[str] = set()
 
 
 def announce(message: str) -> None:

@@ -24,7 +24,7 @@ import math
 from pythonfmu import DefaultExperiment
 
 from controller.sample_grid import SampleGrid, StepKind
-from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
+from fmu_src.fmi.slave import InitialisationRefused, SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
@@ -32,6 +32,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
     from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
     from controller.nmpc import NmpcController, StepStatus
     from controller.parameters import CONTROLLER, FMU_PARAMETERS
+    from controller.solvers import SolverError
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
     _IMPORT_ERROR = (f"{type(_exc).__name__}: {_exc} (the FMU needs numpy, scipy and casadi in "
@@ -97,7 +98,12 @@ class TendonForceNmpc(SafeSlave):
                 self.log_warning(f"{package.__name__} was imported before this FMU from "
                                  f"{package.__file__} and differs from the bundled copy in "
                                  f"{', '.join(stale)}; that earlier copy is used")
-        self._controller = self._make_controller()
+        try:
+            self._controller = self._make_controller()
+        except SolverError as exc:
+            # the host's environment (no compiler on its PATH, no writable cache): say what to
+            # change, not where in the code it was noticed
+            raise InitialisationRefused(f"solver = {self.solver!r} cannot be set up: {exc}") from None
         self._grid = SampleGrid(float(self.sample_time))
         self.actuator_force = 0.0
         self.predicted_peak_tendon_force = 0.0

@@ -104,6 +104,13 @@ _PLUMBING = frozenset({
 _PARAMETER_CAUSALITIES = (Fmi2Causality.parameter, Fmi2Causality.calculatedParameter)
 
 
+class InitialisationRefused(RuntimeError):
+    """Raise from :meth:`SafeSlave.on_exit_initialization` when the instance cannot run for a
+    reason the message states completely (no C compiler on PATH, no writable cache): it is
+    logged as that message, without a traceback, and ``fmi2ExitInitializationMode`` is refused
+    (fmi2Fatal in PythonFMU 0.7.0, the only status it has for a failed callback)."""
+
+
 class FmiCallbackError(RuntimeError):
     """Raised out of a callback so that PythonFMU reports a non-OK status (fmi2Fatal).
 
@@ -283,6 +290,8 @@ class SafeSlave(Fmi2Slave):
             return function(*args)
         except FmiCallbackError:
             raise
+        except InitialisationRefused as exc:   # stated in full: one readable message, no traceback
+            raise self._refuse(callback, str(exc)) from None
         except Exception as exc:  # noqa: BLE001 - the host must get a status, not a crash
             detail = "".join(traceback.format_exception(exc)).rstrip()
             raise self._refuse(callback, f"{type(exc).__name__}: {exc}\n{detail}") from None
@@ -336,6 +345,10 @@ class SafeSlave(Fmi2Slave):
         def build() -> None:
             try:
                 self.on_exit_initialization()
+            except InitialisationRefused as exc:
+                self.fmi_mode = "failed"
+                self.fmi_failure = str(exc)
+                raise
             except BaseException:
                 self.fmi_mode = "failed"
                 self.fmi_failure = "initialisation failed (see the earlier error)"
@@ -541,6 +554,7 @@ def shadowed_package_differences(resources: str | Path | None, package: Any) -> 
 
 
 __all__ = [
-    "BUILD_INFO_FILE", "UNITS", "Boolean", "FmiCallbackError", "Integer", "Real", "SafeSlave",
+    "BUILD_INFO_FILE", "UNITS", "Boolean", "FmiCallbackError", "InitialisationRefused", "Integer",
+    "Real", "SafeSlave",
     "String", "file_digests", "read_build_info", "shadowed_package_differences",
 ]
