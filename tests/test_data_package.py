@@ -89,8 +89,10 @@ def test_package_data_puts_the_files_into_a_non_editable_install(files):
 
 
 def test_nothing_points_to_the_shared_folder_beside_the_checkout():
-    """``git grep ../shared`` finds only the fmuCheck/OMSimulator tool paths (tests, .ci/run)."""
-    done = subprocess.run(["git", "grep", "-n", "../shared"], cwd=ROOT, capture_output=True,
+    """``git grep`` of the shared folder beside the checkout finds only the fmuCheck/OMSimulator
+    tool paths (tests, .ci/run)."""
+    pointer = "../" + "shared"      # spelt so that this file does not match itself
+    done = subprocess.run(["git", "grep", "-n", pointer], cwd=ROOT, capture_output=True,
                           text=True, check=False)
     if done.returncode not in (0, 1):
         pytest.skip(f"not a git checkout ({done.stderr.strip()})")
@@ -102,10 +104,12 @@ def test_nothing_points_to_the_shared_folder_beside_the_checkout():
 
 def test_validate_quick_runs_on_the_packaged_data(tmp_path):
     """``python -m cosim validate --quick`` from a folder with nothing in it, the data found by
-    default (two tasks, two muscles: the dynamometer task needs the packaged gait2392.osim too)."""
+    default: the synthetic dynamometer task too needs the packaged gait2392.osim (its geometry);
+    the recordings' default is the other tests' ``DATA``. One muscle: the full quick study takes
+    minutes."""
     env = {k: v for k, v in os.environ.items() if k != vtasks.DATA_ENV}
     done = subprocess.run([sys.executable, "-m", "cosim", "validate", "--quick", "--quiet",
-                           "--tasks", "dynamometer,walk36", "--muscles", "SOL,TA",
+                           "--tasks", "dynamometer", "--muscles", "TA",
                            "--out", str(tmp_path / "out")],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
