@@ -76,8 +76,8 @@ def _covered(package: str, patterns: list[str]) -> set[Path]:
 
 
 @pytest.mark.parametrize("files", [
-    pytest.param(lambda: [p for p in vtasks.PACKAGED_DATA_DIR.rglob("*") if p.is_file()],
-                 id="validation-data"),
+    pytest.param(lambda: [p for p in (ROOT / "cosim" / "studies" / "validation" / "data").rglob("*")
+                          if p.is_file()], id="validation-data"),
     pytest.param(lambda: [ROOT / "benchmarks" / "results.json"], id="benchmark-results"),
 ])
 def test_package_data_puts_the_files_into_a_non_editable_install(files):
