@@ -32,9 +32,15 @@ from fmpy import read_model_description
 from fmpy.util import fmu_info  # what `fmpy info` prints
 from fmpy.validation import validate_fmu
 
-from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant_fmu, platforms
-from cosim.export.native.build import (
+from cosim.export.native import (
+    CONTROLLER_ID,
+    PLANT_ID,
+    build_native_fmus,
     build_native_plant_fmu,
+    plant_fmu,
+    platforms,
+)
+from cosim.export.native.build import (
     compile_library,
     fmi_headers_dir,
     input_digest,
