@@ -42,15 +42,23 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from fmu_src import leg, symbolic
+from fmu_src import actuator, leg, symbolic
 from fmu_src.checks import require_choice, require_in_range, require_positive
 from fmu_src.leg import HoppingParameters
 
 #: "excitation": the measured excitation is held over the horizon and the activation follows the
 #: activation dynamics (default: meets the threshold, ../shared/notes/scenario-calibration.md);
 #: "held": the measured activation is held constant (the paper's disturbance treatment).
-ACTIVATION_PREDICTIONS = ("excitation", "held")
-_ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held"}
+#: "periodic": the excitation over the horizon is forecast by the controller (one value per
+#: interval, e.g. the last hop period's excitation repeated: :mod:`controller.excitation`) and the
+#: activation follows the activation dynamics.
+ACTIVATION_PREDICTIONS = ("excitation", "held", "periodic")
+_ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held", "periodic": "dynamics"}
+
+#: "ideal": the applied actuator force is the command (the paper's inner model, the default);
+#: "lag": the applied force F_ac is a sixth state that follows the command through the first-order
+#: lag of :mod:`fmu_src.actuator`, whose time constant is a run-time model constant.
+ACTUATOR_MODELS = ("ideal", "lag")
 
 #: Measured state, the controller's inputs (``../shared/DESIGN.md``), in this order.
 MEASUREMENT_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
@@ -63,9 +71,26 @@ PARAMETER_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "
                    "slack_weight_linear", "slack_weight_quadratic", *MODEL_PARAMETER_NAMES)
 #: Slice of the model constants in p.
 MODEL_SLICE = slice(PARAMETER_NAMES.index(MODEL_PARAMETER_NAMES[0]), len(PARAMETER_NAMES))
+
+
+def parameter_names(settings: FormulationSettings) -> tuple[str, ...]:
+    """The layout of p: :data:`PARAMETER_NAMES` for the paper's structure; the "lag" actuator
+    model adds the applied force (a state) and the lag's time constant (a model constant: the
+    model constants stay the last entries), the positive-work penalty its weight."""
+    extras = []
+    if settings.actuator_model == "lag":
+        extras.append("applied_actuator_force")
+    if settings.positive_work_penalty:
+        extras.append("positive_work_weight")
+    if settings.activation_prediction == "periodic":
+        extras += [f"excitation_forecast_{k}" for k in range(settings.interval_count)]
+    tail = ("actuator_time_constant",) if settings.actuator_model == "lag" else ()
+    if not extras and not tail:
+        return PARAMETER_NAMES
+    return (*PARAMETER_NAMES[:MODEL_SLICE.start], *extras, *MODEL_PARAMETER_NAMES, *tail)
 #: The nominal model that fixes the variable scaling (and the default run-time model).
 SCALING_MODEL = HoppingParameters()
-N_STATE = 5     # z = [F_T, L_MT, V_MT, a, u_prev]
+N_STATE = 5     # z = [F_T, L_MT, V_MT, a, u_prev] ("ideal"; "lag" appends F_ac)
 N_MODEL = 4     # the leg's force state [F_T, L_MT, V_MT, a]
 
 
@@ -86,6 +111,20 @@ class FormulationSettings:
             inverse tendon curve has a log singularity at 0 N.
         variable_force_scale, variable_length_scale, variable_velocity_scale: scaling of the decision
             variables [N], [m], [m/s]; the MTU length is measured from the standing length.
+        actuator_model: one of :data:`ACTUATOR_MODELS`.
+        coarse_steps: intervals of ``coarse_sample_time`` appended after the ``horizon_steps``
+            fine ones (0: none, the paper's horizon), one decision each: a longer look-ahead for
+            few more variables.
+        coarse_sample_time: length of a coarse interval [s].
+        coarse_integrator_steps: RK4 steps per coarse interval.
+        positive_work_penalty: add the cost of the actuator's positive power into the body,
+            ``w_P (max(0, -F_ac V_MT) / P_s)^2`` per interval (weight w_P at run time).
+        power_scale: P_s [W].
+        eliminate_states: False keeps the paper's lifted state (activation and previous command
+            are decision variables with shooting gaps); True substitutes them (the activation
+            depends on the excitation only, the previous command is the previous decision), so
+            each stage has only F_T, L_MT, V_MT (and F_ac) as variables: the same predictions
+            with a smaller QP.
     """
 
     horizon_steps: int = 15
@@ -99,22 +138,60 @@ class FormulationSettings:
     variable_force_scale: float = 1000.0
     variable_length_scale: float = 0.01
     variable_velocity_scale: float = 0.1
+    actuator_model: str = "ideal"
+    coarse_steps: int = 0
+    coarse_sample_time: float = 0.005
+    coarse_integrator_steps: int = 1
+    positive_work_penalty: bool = False
+    power_scale: float = 100.0
+    eliminate_states: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("horizon_steps", "integrator_steps"):
+        for name in ("horizon_steps", "integrator_steps", "coarse_integrator_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or not 1 <= value <= 200:
                 raise ValueError(f"{name} = {value!r} (allowed: integer in [1, 200])")
+        value = self.coarse_steps
+        if isinstance(value, bool) or int(value) != value or not 0 <= value <= 200:
+            raise ValueError(f"coarse_steps = {value!r} (allowed: integer in [0, 200])")
         require_in_range("sample_time", self.sample_time, 0.0, 1.0, "s")
+        require_in_range("coarse_sample_time", self.coarse_sample_time, 0.0, 1.0, "s")
         require_choice("activation_prediction", self.activation_prediction, ACTIVATION_PREDICTIONS)
+        require_choice("actuator_model", self.actuator_model, ACTUATOR_MODELS)
         for name in ("actuator_force_scale", "actuator_increment_scale", "tendon_force_scale",
                      "min_tendon_force", "variable_force_scale", "variable_length_scale",
                      "variable_velocity_scale"):
             require_positive(name, getattr(self, name))
 
     def key(self) -> str:
-        """A stable text that identifies the NLP (used, with the solver options, for caching)."""
-        return repr(sorted(asdict(self).items()))
+        """A stable text that identifies the NLP (used, with the solver options, for caching).
+        Settings added after the first release are left out at their defaults, so the paper's
+        NLP keeps its key (and its compiled solver)."""
+        defaults = _LATER_SETTINGS
+        items = {k: v for k, v in asdict(self).items() if k not in defaults or v != defaults[k]}
+        return repr(sorted(items.items()))
+
+    @property
+    def interval_count(self) -> int:
+        """Shooting intervals in all: fine plus coarse."""
+        return self.horizon_steps + self.coarse_steps
+
+    @property
+    def interval_lengths(self) -> tuple[float, ...]:
+        """Length of every interval [s], fine ones first."""
+        return ((self.sample_time,) * self.horizon_steps
+                + (self.coarse_sample_time,) * self.coarse_steps)
+
+    @property
+    def horizon(self) -> float:
+        """Look-ahead of the prediction [s]."""
+        return self.horizon_steps * self.sample_time + self.coarse_steps * self.coarse_sample_time
+
+
+#: Structural settings added after the first release, with their defaults (left out of the key).
+_LATER_SETTINGS = {"actuator_model": "ideal", "coarse_steps": 0, "coarse_sample_time": 0.005,
+                   "coarse_integrator_steps": 1, "positive_work_penalty": False,
+                   "power_scale": 100.0, "eliminate_states": False}
 
 
 @dataclass(frozen=True)
@@ -127,6 +204,10 @@ class RuntimeParameters:
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
         slack_weight_quadratic: rho_2 [1/N^2].
+        positive_work_weight: w_P of the positive-power cost [1] (structures with
+            ``positive_work_penalty``).
+        expected_excitation_period: the "periodic" prediction's period before it has measured
+            one [s] (for example 1 / hop frequency); 0: unknown.
         model: the inner model (linearised contraction; its :data:`MODEL_PARAMETER_NAMES` are NLP
             parameters, its other constants must be the library defaults').
     """
@@ -139,6 +220,8 @@ class RuntimeParameters:
     slack_weight_linear: float = 10.0
     slack_weight_quadratic: float = 0.1
     model: HoppingParameters = field(default_factory=HoppingParameters)
+    positive_work_weight: float = 0.0
+    expected_excitation_period: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, HoppingParameters):
@@ -155,8 +238,10 @@ class RuntimeParameters:
         require_in_range("actuator_force_max", self.actuator_force_max, 0.0, 1e5, "N",
                          low_inclusive=True)
         for name in ("weight_u", "weight_du", "weight_force", "slack_weight_linear",
-                     "slack_weight_quadratic"):
+                     "slack_weight_quadratic", "positive_work_weight"):
             require_in_range(name, getattr(self, name), 0.0, 1e9, low_inclusive=True)
+        require_in_range("expected_excitation_period", self.expected_excitation_period, 0.0, 2.0,
+                         "s", low_inclusive=True)
 
 
 @dataclass(frozen=True)
@@ -188,27 +273,27 @@ class Layout:
         return int(self.initial.size + self.gap.size + self.soft.size)
 
 
-def _stage_layout(n: int) -> Layout:
+def _stage_layout(n: int, n_state: int = N_STATE) -> Layout:
     """Stage-ordered variables [z0 u0 | z1 s1 u1 | ... | zN sN] and constraints
     [init | gap0 soft1 | gap1 soft2 | ...], which keeps the KKT matrix banded."""
-    state, control, slack = np.zeros((n + 1, N_STATE), int), np.zeros(n, int), np.zeros(n, int)
+    state, control, slack = np.zeros((n + 1, n_state), int), np.zeros(n, int), np.zeros(n, int)
     i = 0
     for k in range(n + 1):
-        state[k] = np.arange(i, i + N_STATE)
-        i += N_STATE
+        state[k] = np.arange(i, i + n_state)
+        i += n_state
         if k > 0:
             slack[k - 1] = i
             i += 1
         if k < n:
             control[k] = i
             i += 1
-    initial = np.arange(N_STATE)
-    gap, soft = np.zeros((n, N_STATE), int), np.zeros(n, int)
-    j = N_STATE
+    initial = np.arange(n_state)
+    gap, soft = np.zeros((n, n_state), int), np.zeros(n, int)
+    j = n_state
     for k in range(n):
-        gap[k] = np.arange(j, j + N_STATE)
-        soft[k] = j + N_STATE
-        j += N_STATE + 1
+        gap[k] = np.arange(j, j + n_state)
+        soft[k] = j + n_state
+        j += n_state + 1
     return Layout(state, control, slack, initial, gap, soft)
 
 
@@ -221,51 +306,102 @@ class Formulation:
         nlp: ``{"x", "p", "f", "g"}`` SX expressions for :func:`casadi.nlpsol`.
         standing_mtu_length: L_MT of the passive standing state of :data:`SCALING_MODEL`, the
             length scaling's origin [m] (fixed: it does not follow the run-time model).
+        n_state: entries of z (5, or 6 with the "lag" actuator model's applied force).
+        parameter_names: the layout of p (:func:`parameter_names`).
+        model_slice: where the model constants sit in p (the last entries).
+        step_function: (z, u, excitation, model constants) -> z after one fine interval (scaled).
     """
 
     def __init__(self, settings: FormulationSettings | None = None) -> None:
         self.settings = settings or FormulationSettings()
         s = self.settings
-        n = s.horizon_steps
-        self.layout = _stage_layout(n)
+        n = s.interval_count
+        self.lag = s.actuator_model == "lag"
+        self.n_state = N_STATE + (1 if self.lag else 0)
+        self.periodic = s.activation_prediction == "periodic"
+        # the components of z that are decision variables (all, or F_T, L_MT, V_MT (, F_ac))
+        self.decided = ((0, 1, 2) + ((N_STATE,) if self.lag else ()) if s.eliminate_states
+                        else tuple(range(self.n_state)))
+        self.parameter_names = parameter_names(s)
+        names = self.parameter_names
+        self.model_slice = slice(names.index(MODEL_PARAMETER_NAMES[0]), len(names))
+        self._index = {name: i for i, name in enumerate(names)}
+        self.layout = _stage_layout(n, len(self.decided))
         self.standing_mtu_length = float(leg.standing_state(SCALING_MODEL)[1])
-        self._state_scale = np.array([s.variable_force_scale, s.variable_length_scale,
-                                      s.variable_velocity_scale, 1.0, s.actuator_force_scale])
-        self._state_offset = np.array([0.0, self.standing_mtu_length, 0.0, 0.0, 0.0])
+        scale = [s.variable_force_scale, s.variable_length_scale, s.variable_velocity_scale, 1.0,
+                 s.actuator_force_scale]
+        offset = [0.0, self.standing_mtu_length, 0.0, 0.0, 0.0]
+        if self.lag:
+            scale.append(s.actuator_force_scale)
+            offset.append(0.0)
+        self._state_scale = np.array(scale)
+        self._state_offset = np.array(offset)
 
         self.step_function = self._discrete_dynamics()
+        self._interval_steps = [self.step_function] * s.horizon_steps
+        if s.coarse_steps:
+            coarse = self._discrete_dynamics(s.coarse_sample_time, s.coarse_integrator_steps)
+            self._interval_steps += [coarse] * s.coarse_steps
         w = ca.SX.sym("w", self.layout.n_w)
-        p = ca.SX.sym("p", len(PARAMETER_NAMES))
-        par = dict(zip(PARAMETER_NAMES, ca.vertsplit(p), strict=True))
-        p_model = p[MODEL_SLICE]
+        p = ca.SX.sym("p", len(names))
+        par = dict(zip(names, ca.vertsplit(p), strict=True))
+        p_model = p[self.model_slice]
         z = [w[self.layout.state[k]] for k in range(n + 1)]
         u = [w[self.layout.control[k]] for k in range(n)]
         slack = [w[self.layout.slack[k]] for k in range(n)]
 
         x0 = ca.vertcat(par["tendon_force"], par["mtu_length"], par["mtu_velocity"],
                         par["activation"], par["previous_actuator_force"])
+        if self.lag:
+            x0 = ca.vertcat(x0, par["applied_actuator_force"])
         g = [None] * self.layout.n_g
 
         def put(indices, expr) -> None:
             for i, e in zip(np.atleast_1d(indices), ca.vertsplit(expr), strict=True):
                 g[int(i)] = e
 
-        put(self.layout.initial, z[0] - self._scale_state_sym(x0))
+        decided = list(self.decided)
+        if s.eliminate_states:
+            put(self.layout.initial, z[0] - self._scale_state_sym(x0)[decided])
+            # the substituted components: activation (a function of p only) and previous command
+            z_full = [self._assemble(z[0], par["activation"],
+                                     par["previous_actuator_force"] / s.actuator_force_scale)]
+        else:
+            put(self.layout.initial, z[0] - self._scale_state_sym(x0))
+            z_full = [z[0]]
         fs = s.variable_force_scale
         cost = 0
+        lengths = s.interval_lengths
+        self._residuals = []   # (weight, residual): least-squares terms with a Gauss-Newton Hessian
         for k in range(n):
-            put(self.layout.gap[k], z[k + 1] - self.step_function(z[k], u[k], par["excitation"],
-                                                                   p_model))
+            e_k = par[f"excitation_forecast_{k}"] if self.periodic else par["excitation"]
+            z_next = self._interval_steps[k](z_full[k], u[k], e_k, p_model)
+            if s.eliminate_states:
+                put(self.layout.gap[k], z[k + 1] - z_next[decided])
+                z_full.append(self._assemble(z[k + 1], z_next[3], u[k]))
+            else:
+                put(self.layout.gap[k], z[k + 1] - z_next)
+                z_full.append(z[k + 1])
             # F_T,k+1 - s_k+1 <= threshold, all in scaled force units
             put(self.layout.soft[k], z[k + 1][0] - slack[k] - par["force_threshold"] / fs)
             u_n = u[k] * s.actuator_force_scale
-            du_n = (u[k] - z[k][4]) * s.actuator_force_scale
+            du_n = (u[k] - z_full[k][4]) * s.actuator_force_scale
             f_n = z[k + 1][0] * fs
-            cost += (par["weight_u"] * (u_n / s.actuator_force_scale) ** 2
+            stage = (par["weight_u"] * (u_n / s.actuator_force_scale) ** 2
                      + par["weight_du"] * (du_n / s.actuator_increment_scale) ** 2
                      + par["weight_force"] * (f_n / s.tendon_force_scale) ** 2
                      + par["slack_weight_linear"] * slack[k] * fs
                      + par["slack_weight_quadratic"] * (slack[k] * fs) ** 2)
+            factor = lengths[k] / s.sample_time   # a coarse interval stands for several samples
+            if k >= s.horizon_steps:
+                stage = stage * factor
+            if s.positive_work_penalty:
+                power = self._interval_power(z_full[k], z_full[k + 1], u[k])
+                residual = ca.fmax(power, 0.0) / s.power_scale
+                weight = par["positive_work_weight"] * factor
+                self._residuals.append((weight, residual))
+                stage = stage + weight * residual ** 2
+            cost += stage
         self.nlp = {"x": w, "p": p, "f": cost, "g": ca.vertcat(*g)}
 
         self._lbg = np.zeros(self.layout.n_g)
@@ -273,71 +409,114 @@ class Formulation:
         self._lbg[self.layout.soft] = -np.inf
         self._rollout = self._rollout_function()
         self._packed_model: HoppingParameters | None = None
-        self._packed_model_vector = np.zeros(len(MODEL_PARAMETER_NAMES))
+        self._packed_model_vector = np.zeros(self.model_slice.stop - self.model_slice.start)
 
     # ---------------------------------------------------------------------------------------------
+    def _assemble(self, decided, activation, previous):
+        """The full scaled z from its decided components and the substituted ones."""
+        parts = [decided[0], decided[1], decided[2], activation, previous]
+        if self.lag:
+            parts.append(decided[3])
+        return ca.vertcat(*parts)
+
     def _scale_state_sym(self, x):
         return (x - ca.DM(self._state_offset)) / ca.DM(self._state_scale)
 
     def scale_state(self, x: np.ndarray) -> np.ndarray:
-        """Physical z [N, m, m/s, 1, N] -> scaled z (a huge finite measurement overflows to inf,
+        """Physical z [N, m, m/s, 1, N (, N)] -> scaled z (a huge finite measurement overflows to inf,
         which the solver then reports as a failure: no warning on the real-time path)."""
         with np.errstate(over="ignore", invalid="ignore"):
             return (np.asarray(x, float) - self._state_offset) / self._state_scale
 
     def unscale_state(self, z: np.ndarray) -> np.ndarray:
-        """Scaled z -> physical z [N, m, m/s, 1, N] (works on (..., 5) arrays)."""
+        """Scaled z -> physical z [N, m, m/s, 1, N (, N)] (works on (..., n_state) arrays)."""
         return np.asarray(z, float) * self._state_scale + self._state_offset
 
-    def _discrete_dynamics(self) -> ca.Function:
-        """(z scaled, u scaled, excitation, model constants) -> z after one interval, RK4 on the
-        physical state; the constants are :data:`MODEL_PARAMETER_NAMES` (:meth:`model_vector`)."""
+    def _discrete_dynamics(self, interval: float | None = None,
+                           integrator_steps: int | None = None) -> ca.Function:
+        """(z scaled, u scaled, excitation, model constants) -> z after one interval (default the
+        fine one), RK4 on the physical state; the constants are :data:`MODEL_PARAMETER_NAMES`
+        (:meth:`model_vector`), plus the lag's time constant for the "lag" actuator model, whose
+        applied force enters each RK4 stage from the lag's closed-form solution and advances
+        exactly (:func:`fmu_src.actuator.lag_response`)."""
         s = self.settings
-        z = ca.SX.sym("z", N_STATE)
+        interval = s.sample_time if interval is None else interval
+        integrator_steps = s.integrator_steps if integrator_steps is None else integrator_steps
+        z = ca.SX.sym("z", self.n_state)
         u = ca.SX.sym("u")
         e = ca.SX.sym("e")
-        m = ca.SX.sym("model", len(MODEL_PARAMETER_NAMES))
+        m = ca.SX.sym("model", self.model_slice.stop - self.model_slice.start)
         xs = ca.SX.sym("x", N_MODEL)
         us = ca.SX.sym("F_ac")
-        model = symbolic.symbolic_parameters(m, "linearised", SCALING_MODEL)
+        m_leg = m[:len(MODEL_PARAMETER_NAMES)]
+        model = symbolic.symbolic_parameters(m_leg, "linearised", SCALING_MODEL)
         # clamp: the inverse tendon curve is singular at F_T = 0 (trial iterates may go there)
         guarded = ca.vertcat(ca.fmax(xs[0], s.min_tendon_force), xs[1], xs[2], xs[3])
-        rhs = ca.Function("rhs", [xs, us, e, m], [ca.vertcat(*leg.force_state_derivative(
+        rhs = ca.Function("rhs", [xs, us, e, m_leg], [ca.vertcat(*leg.force_state_derivative(
             guarded, us, e, model, _ACTIVATION_MODEL[s.activation_prediction]))])
         x = z[:N_MODEL] * ca.DM(self._state_scale[:N_MODEL]) + ca.DM(self._state_offset[:N_MODEL])
         force = u * s.actuator_force_scale
-        h = s.sample_time / s.integrator_steps
-        for _ in range(s.integrator_steps):
-            k1 = rhs(x, force, e, m)
-            k2 = rhs(x + 0.5 * h * k1, force, e, m)
-            k3 = rhs(x + 0.5 * h * k2, force, e, m)
-            k4 = rhs(x + h * k3, force, e, m)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        h = interval / integrator_steps
+        if self.lag:
+            tau = m[len(MODEL_PARAMETER_NAMES)]
+            half, full = actuator.lag_decay(tau, 0.5 * h), actuator.lag_decay(tau, h)
+            applied = z[N_STATE] * s.actuator_force_scale
+            for _ in range(integrator_steps):
+                f_mid = actuator.lag_response(applied, force, tau, 0.5 * h, half)
+                f_end = actuator.lag_response(applied, force, tau, h, full)
+                k1 = rhs(x, applied, e, m_leg)
+                k2 = rhs(x + 0.5 * h * k1, f_mid, e, m_leg)
+                k3 = rhs(x + 0.5 * h * k2, f_mid, e, m_leg)
+                k4 = rhs(x + h * k3, f_end, e, m_leg)
+                x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+                applied = f_end
+        else:
+            for _ in range(integrator_steps):
+                k1 = rhs(x, force, e, m)
+                k2 = rhs(x + 0.5 * h * k1, force, e, m)
+                k3 = rhs(x + 0.5 * h * k2, force, e, m)
+                k4 = rhs(x + h * k3, force, e, m)
+                x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         z_next = ca.vertcat((x - ca.DM(self._state_offset[:N_MODEL])) / ca.DM(self._state_scale[:N_MODEL]),
                             u)
+        if self.lag:
+            z_next = ca.vertcat(z_next, applied / s.actuator_force_scale)
         return ca.Function("nmpc_step", [z, u, e, m], [z_next], ["z", "u", "excitation", "model"],
                            ["z_next"])
 
     def _rollout_function(self) -> ca.Function:
         """(z0 scaled, u scaled (N), excitation, model constants) -> scaled states z_1..z_N as a
-        (5, N) matrix."""
-        n = self.settings.horizon_steps
-        z0 = ca.SX.sym("z0", N_STATE)
+        (n_state, N) matrix (N: all intervals, fine and coarse; the excitation: one value per
+        interval for the "periodic" prediction)."""
+        n = self.settings.interval_count
+        z0 = ca.SX.sym("z0", self.n_state)
         u = ca.SX.sym("u", n)
-        e = ca.SX.sym("e")
-        m = ca.SX.sym("model", len(MODEL_PARAMETER_NAMES))
+        e = ca.SX.sym("e", n if self.periodic else 1)
+        m = ca.SX.sym("model", self.model_slice.stop - self.model_slice.start)
         zs, zk = [], z0
         for k in range(n):
-            zk = self.step_function(zk, u[k], e, m)
+            zk = self._interval_steps[k](zk, u[k], e[k] if self.periodic else e, m)
             zs.append(zk)
         return ca.Function("nmpc_rollout", [z0, u, e, m], [ca.horzcat(*zs)])
 
     # ---------------------------------------------------------------------------------------------
     def parameter_vector(self, measurement: np.ndarray, previous_actuator_force: float,
-                         runtime: RuntimeParameters, out: np.ndarray | None = None) -> np.ndarray:
-        """Pack p from a measurement [F_T, L_MT, V_MT, a, e] (see :data:`MEASUREMENT_NAMES`) and
-        the run-time parameters (the model constants included)."""
-        p = np.empty(len(PARAMETER_NAMES)) if out is None else out
+                         runtime: RuntimeParameters, out: np.ndarray | None = None,
+                         applied_actuator_force: float = 0.0,
+                         excitation_forecast: np.ndarray | None = None) -> np.ndarray:
+        """Pack p from a measurement [F_T, L_MT, V_MT, a, e] (see :data:`MEASUREMENT_NAMES`), the
+        previous command, the applied force (the "lag" model's sixth state) [N], the excitation
+        of each interval ("periodic" prediction; default: the measured one held) and the
+        run-time parameters (the model constants included)."""
+        p = np.empty(len(self.parameter_names)) if out is None else out
+        if self.periodic:
+            start = self._index["excitation_forecast_0"]
+            n = self.settings.interval_count
+            p[start:start + n] = measurement[4] if excitation_forecast is None else excitation_forecast
+        if self.lag:
+            p[self._index["applied_actuator_force"]] = applied_actuator_force
+        if self.settings.positive_work_penalty:
+            p[self._index["positive_work_weight"]] = runtime.positive_work_weight
         p[0:4] = measurement[0:4]
         p[4] = previous_actuator_force
         p[5] = measurement[4]
@@ -350,14 +529,41 @@ class Formulation:
         if runtime.model is not self._packed_model:   # the model rarely changes: pack it once
             self._packed_model_vector = self.model_vector(runtime.model)
             self._packed_model = runtime.model
-        p[MODEL_SLICE] = self._packed_model_vector
+        p[self.model_slice] = self._packed_model_vector
         return p
 
-    @staticmethod
-    def model_vector(model: HoppingParameters) -> np.ndarray:
-        """The model constants of p (:data:`MODEL_PARAMETER_NAMES`) of a library parameter set,
-        the last input of :attr:`step_function`."""
-        return np.array(symbolic.parameter_vector(model))
+    def check_model(self, model: HoppingParameters) -> None:
+        """ValueError if the inner model's actuator needs another actuator model (a lag needs
+        "lag": the "ideal" NLP would silently ignore it)."""
+        if model.actuator.has_lag and not self.lag:
+            raise ValueError(f"actuator_time_constant = {model.actuator.time_constant!r} s needs "
+                             "the NMPC's actuator_model 'lag' (allowed with 'ideal': 0)")
+
+    def model_vector(self, model: HoppingParameters) -> np.ndarray:
+        """The model constants of p (:data:`MODEL_PARAMETER_NAMES`, and the lag's time constant
+        [s] for the "lag" actuator model) of a library parameter set, the last input of
+        :attr:`step_function`."""
+        values = symbolic.parameter_vector(model)
+        if self.lag:
+            values.append(model.actuator.time_constant)
+        return np.array(values)
+
+    def state_vector(self, p: np.ndarray) -> np.ndarray:
+        """The physical initial state z_0 of a parameter vector (the measured state, previous
+        command and, for "lag", the applied force)."""
+        z = p[0:N_STATE]
+        if self.lag:
+            z = np.append(z, p[self._index["applied_actuator_force"]])
+        return z
+
+    def initial_state(self, p: np.ndarray) -> np.ndarray:
+        """The scaled decided components of z_0 from a parameter vector (the initial iterate's
+        first node)."""
+        return self.scale_state(self.state_vector(p))[list(self.decided)]
+
+    def parameter_index(self, name: str) -> int:
+        """Position of ``name`` in p (:attr:`parameter_names`)."""
+        return self._index[name]
 
     def bounds(self, actuator_force_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(lbx, ubx, lbg, ubg): 0 <= u <= u_max, s >= 0, states free, g as built."""
@@ -372,47 +578,75 @@ class Formulation:
         """A primal w: the model rolled out from the measured state with the given actuator
         forces (default: the previous force held) [N], slacks at their least feasible value."""
         s = self.settings
-        n = s.horizon_steps
+        n = s.interval_count
         lay = self.layout
-        z0 = self.scale_state(p[0:5])
+        z0 = self.scale_state(self.state_vector(p))
         u = np.full(n, p[4]) if controls is None else np.asarray(controls, float)
         u = u / s.actuator_force_scale
         w = np.zeros(lay.n_w)
-        w[lay.state[0]] = z0
-        zs = np.array(self._rollout(z0, u, p[5], p[MODEL_SLICE])).T
+        zs = np.array(self._rollout(z0, u, self._rollout_excitation(p), p[self.model_slice])).T
         if not np.all(np.isfinite(zs)):
             zs = np.tile(z0, (n, 1))
-        w[lay.state[1:]] = zs
+        w[lay.state[0]] = z0[list(self.decided)]
+        w[lay.state[1:]] = zs[:, list(self.decided)]
         w[lay.control] = u
         w[lay.slack] = np.maximum(zs[:, 0] - p[6] / s.variable_force_scale, 0.0)
         return w
 
+    def _rollout_excitation(self, p: np.ndarray):
+        if self.periodic:
+            start = self._index["excitation_forecast_0"]
+            return p[start:start + self.settings.interval_count]
+        return p[5]
+
     def shift_indices(self) -> tuple[np.ndarray, np.ndarray]:
         """Index maps (for w, for g) that shift an iterate by one interval: stage k takes stage
-        k+1's values, the last stage keeps its own (warm start of the next solve)."""
+        k+1's values, the last stage keeps its own (warm start of the next solve). Coarse
+        intervals keep theirs (one sample moves them by a fraction of their length)."""
         lay = self.layout
         n = self.settings.horizon_steps
+        last = self.settings.interval_count
         iw = np.arange(lay.n_w)
         ig = np.arange(lay.n_g)
         for k in range(n + 1):
-            iw[lay.state[k]] = lay.state[min(k + 1, n)]
+            iw[lay.state[k]] = lay.state[min(k + 1, last)]
         for k in range(n):
-            iw[lay.control[k]] = lay.control[min(k + 1, n - 1)]
-            iw[lay.slack[k]] = lay.slack[min(k + 1, n - 1)]
-            ig[lay.gap[k]] = lay.gap[min(k + 1, n - 1)]
-            ig[lay.soft[k]] = lay.soft[min(k + 1, n - 1)]
+            iw[lay.control[k]] = lay.control[min(k + 1, last - 1)]
+            iw[lay.slack[k]] = lay.slack[min(k + 1, last - 1)]
+            ig[lay.gap[k]] = lay.gap[min(k + 1, last - 1)]
+            ig[lay.soft[k]] = lay.soft[min(k + 1, last - 1)]
         # the initial-state multiplier is the node-0 costate, i.e. the old gap-0 multiplier
         ig[lay.initial] = lay.gap[0]
         return iw, ig
 
+    def _interval_power(self, z0, z1, u):
+        """Mean power the actuator puts into the body over an interval [W]: -F_ac V_MT with the
+        interval means (trapezoid) of the applied force and the MTU velocity."""
+        s = self.settings
+        if self.lag:
+            force = 0.5 * (z0[N_STATE] + z1[N_STATE]) * s.actuator_force_scale
+        else:
+            force = u * s.actuator_force_scale
+        velocity = 0.5 * (z0[2] + z1[2]) * s.variable_velocity_scale
+        return -force * velocity
+
     def gauss_newton_hessian(self, triangle: bool) -> ca.Function:
         """hess_lag (w, p, sigma, lam_g) -> sigma * d2f/dw2: the cost is quadratic in w, so this
-        is exact for f; the constraints' curvature is dropped (Gauss-Newton). ``triangle`` gives
-        the upper triangle (IPOPT) instead of the full matrix (sqpmethod)."""
+        is exact for f; the constraints' curvature is dropped (Gauss-Newton). The positive-power
+        terms w r^2 enter as 2 w J_r^T J_r (Gauss-Newton, positive semi-definite). ``triangle``
+        gives the upper triangle (IPOPT) instead of the full matrix (sqpmethod)."""
         w, p = self.nlp["x"], self.nlp["p"]
         sigma = ca.SX.sym("sigma")
         lam_g = ca.SX.sym("lam_g", self.layout.n_g)
-        hess = sigma * ca.hessian(self.nlp["f"], w)[0]
+        if self._residuals:
+            quadratic = self.nlp["f"] - sum(weight * r ** 2 for weight, r in self._residuals)
+            hess = ca.hessian(quadratic, w)[0]
+            for weight, r in self._residuals:
+                jac = ca.jacobian(r, w)
+                hess = hess + 2 * weight * ca.mtimes(jac.T, jac)
+            hess = sigma * hess
+        else:
+            hess = sigma * ca.hessian(self.nlp["f"], w)[0]
         if triangle:
             hess = ca.triu(hess)
         return ca.Function("nlp_hess_l", [w, p, sigma, lam_g], [hess],
@@ -428,8 +662,10 @@ class Formulation:
 
     # ---------------------------------------------------------------------------------------------
     def predicted_states(self, w: np.ndarray) -> np.ndarray:
-        """Physical predicted states z_0..z_N from a primal w, shape (N+1, 5)."""
-        return self.unscale_state(w[self.layout.state])
+        """Physical predicted decided states z_0..z_N from a primal w, shape (N+1, n_decided)
+        (all n_state components unless ``eliminate_states``; F_T is always column 0)."""
+        d = list(self.decided)
+        return w[self.layout.state] * self._state_scale[d] + self._state_offset[d]
 
     def controls(self, w: np.ndarray) -> np.ndarray:
         """Planned actuator forces u_0..u_{N-1} [N] from a primal w."""
@@ -449,6 +685,7 @@ def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
     return m
 
 
-__all__ = ["ACTIVATION_PREDICTIONS", "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE",
+__all__ = ["ACTIVATION_PREDICTIONS", "ACTUATOR_MODELS", "parameter_names",
+           "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE",
            "PARAMETER_NAMES", "SCALING_MODEL", "Formulation",
            "FormulationSettings", "Layout", "RuntimeParameters", "sanitize_measurement"]

@@ -18,8 +18,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
+import casadi as ca
 import numpy as np
 
+from controller.excitation import PeriodicExcitationForecast
 from controller.formulation import (
     Formulation,
     FormulationSettings,
@@ -27,8 +29,9 @@ from controller.formulation import (
     sanitize_measurement,
 )
 from controller.solvers import Backend, make_backend
-from fmu_src import hopping, leg
+from fmu_src import actuator, hopping, leg
 from fmu_src.activation import PulseTrain
+from fmu_src.compiled import CompiledFunction
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
 
@@ -111,7 +114,13 @@ class NmpcController:
             the plant. 0 for a Gauss-Seidel master (the command acts at once); 1 for Jacobi
             masters (libcosim, ecos, fmpy.ssp), where the plant applies the previous command
             for one more step. The measured state is then predicted over the delay with the
-            inner model and the commands already sent, and the NLP starts from there.
+            inner model and the commands already sent, and the NLP starts from there. The
+            inner model's transport delay (``runtime.model.actuator.delay``, whole samples) adds
+            to it: the first decision is the first command that can still change the force.
+
+    With the "lag" actuator model (:attr:`FormulationSettings.actuator_model`) the applied force
+    is a state: measured if :meth:`step` gets it (an actuator with a force sensor), else predicted
+    from the commands sent through the inner model's lag.
     """
 
     def __init__(self, settings: FormulationSettings | None = None,
@@ -125,9 +134,19 @@ class NmpcController:
         self.input_delay_steps = int(input_delay_steps)
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
+        # commands sent but not yet acting on the plant, oldest first (input delay compensation)
+        self._pending: list[float] = []
+        self._applied = 0.0    # the applied force at the current sample's start ("lag") [N]
+        s = self.formulation.settings
+        self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
+        self._forecast_period = 0.0
+        self._predictor: tuple[int, CompiledFunction] | None = None   # delay prediction
+        # samples per shooting interval (coarse ones in whole samples, for the forecast)
+        self._interval_samples = [max(1, round(h / s.sample_time)) for h in s.interval_lengths]
+        self.runtime = RuntimeParameters()
+        self.formulation.check_model(self.runtime.model if runtime is None else runtime.model)
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))
         self.deadline = deadline
-        self.runtime = RuntimeParameters()
         self.set_runtime(runtime or self.runtime)
         n = self.settings.horizon_steps
         self._measurement = np.zeros(5)
@@ -135,8 +154,6 @@ class NmpcController:
         self._plan_force = np.zeros(n)           # its predicted F_T at nodes 1..N [N]
         self._plan_age = n                       # steps since the plan was computed (n: none)
         self._previous_force = 0.0
-        # commands sent but not yet acting on the plant, oldest first (input delay compensation)
-        self._pending = [0.0] * self.input_delay_steps
         self.record_solve_times = record_solve_times
         self.stats = ControllerStats()
         if warm_up:
@@ -162,11 +179,30 @@ class NmpcController:
         A new model makes the next solve a cold start (the last iterate belongs to the old one)."""
         if not isinstance(runtime, RuntimeParameters):
             raise ValueError(f"runtime = {runtime!r} (allowed: a RuntimeParameters)")
+        self.formulation.check_model(runtime.model)
+        delay = self.input_delay_steps + runtime.model.actuator.delay_steps(self.settings.sample_time)
         if runtime.model != self.runtime.model:
             self.backend.forget()
         self.runtime = runtime
         self._model_vector = self.formulation.model_vector(runtime.model)
+        self._decay = actuator.lag_decay(runtime.model.actuator.time_constant,
+                                         self.settings.sample_time)
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
+        if delay != len(self._pending):   # another delay: the queue restarts empty
+            self._pending = [0.0] * delay
+        if delay:
+            self._delay_predictor(delay)   # compiled now, not in the first timed step
+        if self.formulation.periodic and (self._forecast is None or runtime.expected_excitation_period
+                                          != self._forecast_period):
+            self._forecast = PeriodicExcitationForecast(
+                self.settings.sample_time, expected_period=runtime.expected_excitation_period)
+            self._forecast_period = runtime.expected_excitation_period
+
+    @property
+    def delay_steps(self) -> int:
+        """Samples between a command and its action: input_delay_steps plus the inner model's
+        actuator delay."""
+        return len(self._pending)
 
     def update_runtime(self, **changes: float) -> None:
         """:meth:`set_runtime` with some fields of the current values changed (validated)."""
@@ -180,7 +216,10 @@ class NmpcController:
         self._plan[:] = 0.0
         self._plan_age = self.settings.horizon_steps
         self._previous_force = 0.0
-        self._pending = [0.0] * self.input_delay_steps
+        self._pending = [0.0] * len(self._pending)
+        self._applied = 0.0
+        if self._forecast is not None:
+            self._forecast.reset()
         self.stats = ControllerStats()
 
     def close(self) -> None:
@@ -207,18 +246,31 @@ class NmpcController:
             force = 0.0
         force = min(max(force, 0.0), u_max)
         self._previous_force = force
+        acting = force
         if self._pending:
+            acting = self._pending[0]
             self._pending = [*self._pending[1:], force]
+        if self.formulation.lag:   # the inner model's lag over this sample: the next estimate
+            self._applied = acting + (self._applied - acting) * self._decay
         return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)
 
-    def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
-        """One sample: measurement [F_T N, L_MT m, V_MT m/s, a 1, e 1] -> actuator force [N]."""
+    def step(self, measurement: Sequence[float] | np.ndarray,
+             applied_force: float | None = None) -> StepResult:
+        """One sample: measurement [F_T N, L_MT m, V_MT m/s, a 1, e 1] -> actuator force [N].
+
+        ``applied_force``: the force the actuator applies now [N], from a force sensor (used by
+        the "lag" actuator model; a non-finite value is ignored: the prediction stands in)."""
         self.stats.steps += 1
+        if (applied_force is not None and self.formulation.lag and isinstance(applied_force, float | int)
+                and math.isfinite(applied_force)):
+            self._applied = float(applied_force)
         m = self._measurement
         try:
             m[:] = measurement
         except (TypeError, ValueError):
             m[:] = np.nan
+        if self._forecast is not None:
+            self._forecast.record(min(max(m[4], 0.0), 1.0) if math.isfinite(m[4]) else m[4])
         if not np.all(np.isfinite(m)):
             self.stats.invalid_inputs += 1
             self.backend.forget()   # the warm start no longer matches the state
@@ -230,11 +282,20 @@ class NmpcController:
         gc.disable()   # no collector pause inside the timed region (cheap flag, restored below)
         try:
             start = time.perf_counter()
+            applied = self._applied
+            forecast = None
+            if self._forecast is not None:
+                d = len(self._pending)
+                forecast = self._forecast.interval_means(0, [1] * d + self._interval_samples)
             if self._pending:
-                self._predict_over_delay(m)
-            self.formulation.parameter_vector(m, self._previous_force, self.runtime, out=backend.p)
+                applied = self._predict_over_delay(m, forecast)
+            f = self.formulation
+            if forecast is not None:
+                forecast = forecast[len(self._pending):]
+            f.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,
+                               applied_actuator_force=applied, excitation_forecast=forecast)
             backend.warm_start()
-            backend.x0[self.formulation.layout.state[0]] = self.formulation.scale_state(backend.p[0:5])
+            backend.x0[f.layout.state[0]] = f.initial_state(backend.p)
             ok = backend.solve()
             u0 = float(backend.x[self.formulation.layout.control[0]]) * self.settings.actuator_force_scale
             solve_time = time.perf_counter() - start
@@ -249,8 +310,10 @@ class NmpcController:
             backend.forget()
             return self._fallback(StepStatus.SOLVER_FAILURE, solve_time, m[0])
         # keep the new plan even when it is late: it is the freshest for later fallbacks
-        plan = self.formulation.controls(backend.x)
-        forces = self.formulation.predicted_states(backend.x)[1:, 0]
+        n = self.settings.horizon_steps
+        plan = self.formulation.controls(backend.x)[:n]
+        predicted = self.formulation.predicted_states(backend.x)[1:, 0]
+        forces = predicted[:n]
         late = (self.deadline is not None and backend.real_time and solve_time > self.deadline)
         if late:
             self.stats.deadline_misses += 1
@@ -260,21 +323,46 @@ class NmpcController:
         self._plan_age = 0
         if late:
             return result
-        return self._finish(u0, solve_time, StepStatus.OK, float(np.max(forces)))
+        return self._finish(u0, solve_time, StepStatus.OK, float(np.max(predicted)))
 
-    def _predict_over_delay(self, m: np.ndarray) -> None:
-        """Advance the measured state [F_T, L_MT, V_MT, a] (in place) over the input delay with
-        the inner model, applying the commands already sent and holding the excitation."""
+    def _predict_over_delay(self, m: np.ndarray, forecast: np.ndarray | None = None) -> float:
+        """Advance the measured state [F_T, L_MT, V_MT, a] (in place) over the delay with the
+        inner model, applying the commands already sent and holding the excitation (or its
+        ``forecast`` per sample); returns the applied force then [N] (the "lag" model's state;
+        else the last command sent). One compiled call for all delayed samples."""
         f = self.formulation
-        z = np.empty(5)
-        for command in self._pending:
-            z[0:4] = m[0:4]
-            z[4] = command
-            z_next = np.asarray(f.step_function(f.scale_state(z),
-                                                command / self.settings.actuator_force_scale,
-                                                m[4], self._model_vector)).ravel()
-            m[0:4] = f.unscale_state(z_next)[0:4]
+        d = len(self._pending)
+        predictor = self._delay_predictor(d)
+        z = predictor.inputs[0]
+        z[0:4] = m[0:4]
+        z[4] = self._pending[0]
+        if f.lag:
+            z[5] = self._applied
+        z[:] = f.scale_state(z)
+        predictor.inputs[1][:] = self._pending
+        predictor.inputs[1] /= self.settings.actuator_force_scale
+        predictor.inputs[2][:] = m[4] if forecast is None else forecast[:d]
+        predictor.inputs[3][:] = self._model_vector
+        x = f.unscale_state(predictor(*predictor.inputs)[0])
+        m[0:4] = x[0:4]
         sanitize_measurement(m, self.settings.min_tendon_force, out=m)
+        return float(x[5]) if f.lag else self._pending[-1]
+
+    def _delay_predictor(self, steps: int) -> CompiledFunction:
+        """(z scaled, commands scaled (steps), excitations (steps), model) -> z after ``steps``
+        fine intervals: the formulation's step chained, compiled to C (built once per delay)."""
+        if self._predictor is None or self._predictor[0] != steps:
+            f = self.formulation
+            z0 = ca.SX.sym("z", f.n_state)
+            u = ca.SX.sym("u", steps)
+            e = ca.SX.sym("e", steps)
+            model = ca.SX.sym("model", f.model_slice.stop - f.model_slice.start)
+            z = z0
+            for j in range(steps):
+                z = f.step_function(z, u[j], e[j], model)
+            fn = ca.Function(f"nmpc_delay_{steps}_{f.fingerprint()[:12]}", [z0, u, e, model], [z])
+            self._predictor = (steps, CompiledFunction(fn))
+        return self._predictor[1]
 
     def snapshot(self) -> dict:
         """Copies of everything that evolves from step to step (plan, warm start, counters),
@@ -282,7 +370,8 @@ class NmpcController:
         b = self.backend
         return {"plan": self._plan.copy(), "plan_force": self._plan_force.copy(),
                 "plan_age": self._plan_age, "previous_force": self._previous_force,
-                "pending": list(self._pending),
+                "pending": list(self._pending), "applied": self._applied,
+                "forecast": None if self._forecast is None else self._forecast.snapshot(),
                 "x": b.x.copy(), "lam_x": b.lam_x.copy(), "lam_g": b.lam_g.copy(),
                 "has_solution": b.has_solution, "runtime": self.runtime,
                 "stats": replace(self.stats, solve_times=list(self.stats.solve_times))}
@@ -295,7 +384,10 @@ class NmpcController:
         self._plan_force[:] = state["plan_force"]
         self._plan_age = int(state["plan_age"])
         self._previous_force = float(state["previous_force"])
-        self._pending = list(state.get("pending", [0.0] * self.input_delay_steps))
+        self._pending = list(state.get("pending", [0.0] * len(self._pending)))
+        self._applied = float(state.get("applied", 0.0))
+        if self._forecast is not None and state.get("forecast") is not None:
+            self._forecast.restore(state["forecast"])
         b.x[:] = state["x"]      # in place: the compiled solver points at these buffers
         b.lam_x[:] = state["lam_x"]
         b.lam_g[:] = state["lam_g"]

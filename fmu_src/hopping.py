@@ -10,6 +10,7 @@ import numpy as np
 
 from fmu_src import leg
 from fmu_src.activation import PulseTrain
+from fmu_src.actuator import TransportDelay
 from fmu_src.leg import HoppingParameters
 
 #: RK4 sub-steps per 1 ms: the linearised model's fastest time constant at a = 0 is about
@@ -25,7 +26,14 @@ class Trajectory:
     states: np.ndarray          # (n, 4) fibre-length state
     tendon_force: np.ndarray    # [N]
     excitation: np.ndarray      # [1]
-    actuator_force: np.ndarray  # [N]
+    actuator_force: np.ndarray  # [N] commanded
+    #: [N] the force the actuator applied at each sample (after its delay and lag,
+    #: :mod:`fmu_src.actuator`); None: the command (an ideal actuator)
+    applied_force: np.ndarray | None = None
+
+    @property
+    def applied_actuator_force(self) -> np.ndarray:
+        return self.actuator_force if self.applied_force is None else self.applied_force
 
     @property
     def fiber_length(self) -> np.ndarray:
@@ -47,11 +55,19 @@ class Trajectory:
 def simulate_rk4(params: HoppingParameters, duration: float, step: float = 1e-3,
                  substeps: int = DEFAULT_SUBSTEPS_PER_MS,
                  excitation: Callable[[float], float] | None = None,
-                 actuator: Callable[[float, np.ndarray], float] | None = None,
-                 x0: np.ndarray | None = None) -> Trajectory:
-    """March the plant with fixed RK4 steps; excitation and actuator force are sampled at the start
-    of each step and held (zero-order hold), as a co-simulation master does."""
+                 actuator: Callable[..., float] | None = None,
+                 x0: np.ndarray | None = None, sense_applied_force: bool = False) -> Trajectory:
+    """March the plant with fixed RK4 steps; excitation and actuator command are sampled at the
+    start of each step and held (zero-order hold), as a co-simulation master does.
+
+    ``actuator(t, x)`` returns the command [N] from the time [s] and the fibre-length state; with
+    ``sense_applied_force`` it is called as ``actuator(t, x, applied_force)`` with the force the
+    actuator applies at t [N] (a force sensor). ``params.actuator`` delays and lags the command
+    (:mod:`fmu_src.actuator`); the ideal default keeps the plain RK4 step."""
     excitation = excitation or PulseTrain()
+    if sense_applied_force or not params.actuator.ideal:
+        return _simulate_actuated(params, duration, step, substeps, excitation, actuator, x0,
+                                  sense_applied_force)
     n = int(round(duration / step))
     step_fn = leg.rk4_step_function(params, step, substeps)
     force_fn = leg.outputs_function(params)
@@ -69,6 +85,52 @@ def simulate_rk4(params: HoppingParameters, duration: float, step: float = 1e-3,
         if k < n:
             x = np.asarray(step_fn(x, act[k], exc[k])).ravel()
     return Trajectory(np.arange(n + 1) * step, states, forces, exc, act)
+
+
+def _simulate_actuated(params: HoppingParameters, duration: float, step: float, substeps: int,
+                       excitation: Callable[[float], float],
+                       actuator: Callable[..., float] | None, x0: np.ndarray | None,
+                       sense_applied_force: bool) -> Trajectory:
+    """:func:`simulate_rk4` with the actuator's delay and lag: the command passes the transport
+    delay (a FIFO of whole steps), then the lag, whose applied force is a fifth state of the RK4
+    step (:func:`fmu_src.leg.actuated_rk4_step_function`)."""
+    n = int(round(duration / step))
+    lag = params.actuator.has_lag
+    delay = TransportDelay(params.actuator.delay_steps(step))
+    step_fn = (leg.actuated_rk4_step_function if lag else leg.rk4_step_function)(params, step,
+                                                                                  substeps)
+    force_fn = leg.outputs_function(params)
+    x = np.array(leg.standing_state(params) if x0 is None else x0, dtype=float)
+    applied_now = 0.0                          # F_ac at the sample start [N]
+    states = np.empty((n + 1, 4))
+    forces = np.empty(n + 1)
+    exc = np.empty(n + 1)
+    act = np.zeros(n + 1)
+    applied = np.zeros(n + 1)
+    for k in range(n + 1):
+        t = k * step
+        states[k] = x
+        forces[k] = float(force_fn(x)[0])
+        exc[k] = excitation(t)
+        if actuator is None:
+            act[k] = 0.0
+        elif sense_applied_force:
+            act[k] = actuator(t, x, applied_now)
+        else:
+            act[k] = actuator(t, x)
+        if k == n:
+            applied[k] = applied_now
+            break
+        acting = delay.push(act[k])
+        if lag:
+            applied[k] = applied_now
+            x5 = np.asarray(step_fn(np.append(x, applied_now), acting, exc[k])).ravel()
+            x, applied_now = x5[:4], float(x5[4])
+        else:
+            applied[k] = acting
+            x = np.asarray(step_fn(x, acting, exc[k])).ravel()
+            applied_now = acting
+    return Trajectory(np.arange(n + 1) * step, states, forces, exc, act, applied)
 
 
 def simulate_reference(params: HoppingParameters, duration: float, sample_step: float = 1e-3,

@@ -16,8 +16,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from fmu_src import actuator as actuator_dynamics
 from fmu_src import contraction, geometry, reference
 from fmu_src.activation import ActivationParameters, activation_derivative
+from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import require_choice, require_in_range
 from fmu_src.contraction import ContractionParameters
 from fmu_src.muscles import MuscleParameters, triceps_surae
@@ -39,6 +41,7 @@ class HoppingParameters:
         body_weight: W, the weight carried by the MTU during stance [N] (700 N default).
         gravity: g [m/s^2].
         contraction_model: one of :data:`CONTRACTION_MODELS`.
+        actuator: how the applied actuator force follows the command (default ideal: at once).
     """
 
     muscle: MuscleParameters = field(default_factory=triceps_surae)
@@ -47,11 +50,14 @@ class HoppingParameters:
     body_weight: float = 700.0
     gravity: float = GRAVITY
     contraction_model: str = "linearised"
+    actuator: ActuatorParameters = field(default_factory=ActuatorParameters)
 
     def __post_init__(self) -> None:
         require_in_range("body_weight", self.body_weight, 0.0, 1e5, "N")
         require_in_range("gravity", self.gravity, 0.0, 100.0, "m/s2")
         require_choice("contraction_model", self.contraction_model, CONTRACTION_MODELS)
+        if not isinstance(self.actuator, ActuatorParameters):
+            raise ValueError(f"actuator = {self.actuator!r} (allowed: a fmu_src.actuator.ActuatorParameters)")
 
     @property
     def needs_mx(self) -> bool:
@@ -130,12 +136,20 @@ def outputs_function(params: HoppingParameters) -> ca.Function:
                         l_t], ["x"], ["tendon_force", "fiber_velocity", "tendon_length"])
 
 
-def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> ca.Function:
-    """CasADi Function (x, actuator_force, excitation) -> x after ``step`` seconds of
-    ``substeps`` classical RK4 steps, inputs held constant."""
+def _check_step(step: float, substeps: int) -> None:
     require_in_range("step", step, 0.0, 10.0, "s")
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps = {substeps!r} (allowed: integer >= 1)")
+
+
+def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> ca.Function:
+    """CasADi Function (x, actuator_force, excitation) -> x after ``step`` seconds of
+    ``substeps`` classical RK4 steps, inputs held constant: the applied actuator force is the
+    input (an actuator with a lag needs :func:`actuated_rk4_step_function`)."""
+    _check_step(step, substeps)
+    if params.actuator.has_lag:
+        raise ValueError(f"actuator_time_constant = {params.actuator.time_constant!r} s: the "
+                         "applied force is a state (use actuated_rk4_step_function)")
     rhs = rhs_function(params)
     x, u, e = _symbols(params, 4)
     h = step / substeps
@@ -148,6 +162,38 @@ def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> 
         xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function("hopping_rk4_step", [x, u, e], [xk], ["x", "actuator_force", "excitation"],
                        ["x_next"])
+
+
+def actuated_rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> ca.Function:
+    """CasADi Function (x5, command, excitation) -> x5 after ``step`` seconds, for an actuator
+    with a lag (:mod:`fmu_src.actuator`): x5 = [l_M, L_MT, dL_MT/dt, a, applied force F_ac [N]].
+
+    ``command`` is the (delayed) actuator command held over the step. Each of the ``substeps``
+    classical RK4 steps evaluates the leg at its stages (sub-step start, middle, end) with the
+    applied force of the lag's closed-form solution there (:func:`fmu_src.actuator.lag_response`),
+    and F_ac advances exactly: the lag needs no step-size limit, and tau = 0 gives F_ac = command
+    after the step (the first stage still sees the old F_ac: use :func:`rk4_step_function` for an
+    ideal actuator)."""
+    _check_step(step, substeps)
+    rhs = rhs_function(params)
+    sym = ca.MX.sym if params.needs_mx else ca.SX.sym
+    x, c, e = sym("x", 5), sym("command"), sym("e")
+    h = step / substeps
+    tau = params.actuator.time_constant
+    half = actuator_dynamics.lag_decay(tau, 0.5 * h)
+    full = actuator_dynamics.lag_decay(tau, h)
+    xk, force = x[0:4], x[4]
+    for _ in range(int(substeps)):
+        f_mid = actuator_dynamics.lag_response(force, c, tau, 0.5 * h, half)
+        f_end = actuator_dynamics.lag_response(force, c, tau, h, full)
+        k1 = rhs(xk, force, e)
+        k2 = rhs(xk + 0.5 * h * k1, f_mid, e)
+        k3 = rhs(xk + 0.5 * h * k2, f_mid, e)
+        k4 = rhs(xk + h * k3, f_end, e)
+        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        force = f_end
+    return ca.Function("hopping_actuated_rk4_step", [x, c, e], [ca.vertcat(xk, force)],
+                       ["x", "command", "excitation"], ["x_next"])
 
 
 def standing_state(params: HoppingParameters) -> np.ndarray:

@@ -1,0 +1,148 @@
+"""Exoskeleton actuator dynamics: a transport delay, then a first-order lag.
+
+A real actuator (motor + cable or series-elastic transmission) applies the commanded force late:
+
+    command F_cmd --(transport delay d)--> F_del(t) = F_cmd(t - d) --(lag tau)--> applied F_ac
+
+    dF_ac/dt = (F_del - F_ac) / tau                  (tau > 0)
+    F_ac = F_del                                     (tau = 0, an ideal lag-free actuator)
+
+Commands are sampled and held (zero-order hold over each sample period T_s, as a co-simulation
+master passes them), so the delay is a whole number of samples, ``d = n T_s``: the command sent at
+sample k acts from sample k + n on, and the commands in between are a first-in first-out queue
+(:class:`TransportDelay`). Over one sample the delayed command c is constant and the lag has the
+closed-form solution
+
+    F_ac(t0 + s) = c + (F_ac(t0) - c) exp(-s / tau),
+
+which :func:`lag_response` gives (exact for any tau, no step-size limit; tau = 0 gives c). The
+plant's RK4 step evaluates the leg at each RK4 stage with this applied force, and carries F_ac as a
+fifth state (:func:`fmu_src.leg.actuated_rk4_step_function`); the NMPC's inner model does the same
+(``controller.formulation``). Every function here accepts floats and CasADi expressions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import casadi as ca
+
+from fmu_src.checks import require_in_range
+
+#: Longest lag time constant accepted [s].
+MAX_TIME_CONSTANT = 1.0
+#: Longest transport delay accepted [s] (100 samples of 1 ms).
+MAX_DELAY = 0.1
+#: Relative tolerance of "a whole number of steps" for the delay.
+_STEP_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class ActuatorParameters:
+    """How the applied actuator force follows the command.
+
+    Attributes:
+        time_constant: first-order lag tau of the applied force behind the (delayed) command [s];
+            0 = no lag (the default). FMU parameter ``actuator_time_constant``.
+        delay: transport delay d between the command and the start of its action [s]; 0 = none
+            (the default). It must be a whole number of sample periods of the loop that uses it
+            (:meth:`delay_steps`). FMU parameter ``actuator_delay``.
+    """
+
+    time_constant: float = 0.0
+    delay: float = 0.0
+
+    def __post_init__(self) -> None:
+        require_in_range("actuator_time_constant", self.time_constant, 0.0, MAX_TIME_CONSTANT, "s",
+                         low_inclusive=True)
+        require_in_range("actuator_delay", self.delay, 0.0, MAX_DELAY, "s", low_inclusive=True)
+
+    @property
+    def ideal(self) -> bool:
+        """True if the applied force is the command (no lag, no delay)."""
+        return self.time_constant == 0.0 and self.delay == 0.0
+
+    @property
+    def has_lag(self) -> bool:
+        """True if the applied force is a state (tau > 0)."""
+        return self.time_constant > 0.0
+
+    def delay_steps(self, step: float) -> int:
+        """The delay in samples of ``step`` [s]; a ValueError naming ``actuator_delay`` if it is
+        not a whole number of them."""
+        return delay_steps(self.delay, step)
+
+
+def delay_steps(delay: float, step: float) -> int:
+    """``delay`` [s] as a whole number of samples of ``step`` [s] (ValueError otherwise)."""
+    require_in_range("actuator_delay", delay, 0.0, MAX_DELAY, "s", low_inclusive=True)
+    require_in_range("step", step, 0.0, 10.0, "s")
+    n = round(delay / step)
+    if abs(n * step - delay) > _STEP_TOLERANCE * step:
+        raise ValueError(f"actuator_delay = {delay!r} s is not a whole number of {step:g} s steps "
+                         f"(allowed: 0, {step:g}, {2 * step:g}, ... up to {MAX_DELAY:g} s)")
+    return int(n)
+
+
+def applied_force_rate(command, applied, time_constant):
+    """dF_ac/dt [N/s] of the lag (tau > 0): (command - applied) / tau."""
+    return (command - applied) / time_constant
+
+
+def lag_decay(time_constant, elapsed):
+    """exp(-elapsed / tau) [1], the fraction of a step change not yet applied after ``elapsed``
+    [s]; 0 for tau = 0 and elapsed > 0 (numbers), tau clamped at 1e-9 s for CasADi symbols (a
+    symbolic tau may be 0 at run time: the expression then stays finite and equals 0)."""
+    if isinstance(time_constant, (ca.SX, ca.MX, ca.DM)):
+        return ca.exp(-elapsed / ca.fmax(time_constant, 1e-9))
+    if time_constant == 0.0:
+        return 0.0 if elapsed > 0.0 else 1.0
+    return math.exp(-elapsed / time_constant)
+
+
+def lag_response(applied, command, time_constant, elapsed, decay=None):
+    """Applied force [N] ``elapsed`` [s] after a sample start at which it was ``applied`` [N], the
+    (delayed) command [N] held: c + (F_ac - c) exp(-elapsed / tau). ``decay`` passes a
+    precomputed :func:`lag_decay` (symbolic graphs share it between stages)."""
+    d = lag_decay(time_constant, elapsed) if decay is None else decay
+    return command + (applied - command) * d
+
+
+class TransportDelay:
+    """The commands sent but not yet acting: a FIFO of ``steps`` samples.
+
+    ``push(command)`` returns the command that acts over the coming sample: the one pushed
+    ``steps`` calls earlier (``initial`` [N] before that). With ``steps = 0`` it returns
+    ``command``.
+    """
+
+    def __init__(self, steps: int, initial: float = 0.0) -> None:
+        if isinstance(steps, bool) or int(steps) != steps or steps < 0:
+            raise ValueError(f"delay steps = {steps!r} (allowed: integer >= 0)")
+        self.steps = int(steps)
+        self._queue: deque[float] = deque([float(initial)] * self.steps)
+
+    def push(self, command: float) -> float:
+        if not self.steps:
+            return float(command)
+        self._queue.append(float(command))
+        return self._queue.popleft()
+
+    @property
+    def pending(self) -> list[float]:
+        """The queued commands, oldest (next to act) first [N]."""
+        return list(self._queue)
+
+    def set_pending(self, commands: Iterable[float]) -> None:
+        """Restore the queue (FMU set state): exactly ``steps`` commands, oldest first [N]."""
+        values = [float(c) for c in commands]
+        if len(values) != self.steps:
+            raise ValueError(f"pending commands: {len(values)} given (allowed: {self.steps})")
+        self._queue = deque(values)
+
+
+__all__ = ["MAX_DELAY", "MAX_TIME_CONSTANT", "ActuatorParameters", "TransportDelay",
+           "applied_force_rate", "delay_steps", "lag_decay", "lag_response"]
