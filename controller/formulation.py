@@ -208,6 +208,9 @@ class RuntimeParameters:
             ``positive_work_penalty``).
         expected_excitation_period: the "periodic" prediction's period before it has measured
             one [s] (for example 1 / hop frequency); 0: unknown.
+        contact_force: below this tendon force (at the time the next command acts) the command
+            is limited to u_max F_T / contact_force [N]: with a slack tendon the foot is
+            unloaded and the inner model, whose tendon is always taut, no longer holds (0: off).
         model: the inner model (linearised contraction; its :data:`MODEL_PARAMETER_NAMES` are NLP
             parameters, its other constants must be the library defaults').
     """
@@ -222,6 +225,7 @@ class RuntimeParameters:
     model: HoppingParameters = field(default_factory=HoppingParameters)
     positive_work_weight: float = 0.0
     expected_excitation_period: float = 0.0
+    contact_force: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, HoppingParameters):
@@ -242,6 +246,7 @@ class RuntimeParameters:
             require_in_range(name, getattr(self, name), 0.0, 1e9, low_inclusive=True)
         require_in_range("expected_excitation_period", self.expected_excitation_period, 0.0, 2.0,
                          "s", low_inclusive=True)
+        require_in_range("contact_force", self.contact_force, 0.0, 1e5, "N", low_inclusive=True)
 
 
 @dataclass(frozen=True)

@@ -137,6 +137,7 @@ class NmpcController:
         # commands sent but not yet acting on the plant, oldest first (input delay compensation)
         self._pending: list[float] = []
         self._applied = 0.0    # the applied force at the current sample's start ("lag") [N]
+        self._contact_limit = math.inf   # the command's limit from the contact force [N]
         s = self.formulation.settings
         self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
         self._forecast_period = 0.0
@@ -188,6 +189,8 @@ class NmpcController:
         self._decay = actuator.lag_decay(runtime.model.actuator.time_constant,
                                          self.settings.sample_time)
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
+        if runtime.contact_force == 0.0:
+            self._contact_limit = math.inf
         if delay != len(self._pending):   # another delay: the queue restarts empty
             self._pending = [0.0] * delay
         if delay:
@@ -218,6 +221,7 @@ class NmpcController:
         self._previous_force = 0.0
         self._pending = [0.0] * len(self._pending)
         self._applied = 0.0
+        self._contact_limit = math.inf
         if self._forecast is not None:
             self._forecast.reset()
         self.stats = ControllerStats()
@@ -244,7 +248,7 @@ class NmpcController:
         u_max = self.runtime.actuator_force_max
         if not math.isfinite(force):
             force = 0.0
-        force = min(max(force, 0.0), u_max)
+        force = min(max(force, 0.0), u_max, self._contact_limit)
         self._previous_force = force
         acting = force
         if self._pending:
@@ -290,6 +294,10 @@ class NmpcController:
             if self._pending:
                 applied = self._predict_over_delay(m, forecast)
             f = self.formulation
+            if self.runtime.contact_force > 0.0:   # m[0]: the tendon force when u_0 acts
+                self._contact_limit = self.runtime.actuator_force_max * min(
+                    1.0, m[0] / self.runtime.contact_force)
+                backend.ubx[f.layout.control[0]] = self._contact_limit / self.settings.actuator_force_scale
             if forecast is not None:
                 forecast = forecast[len(self._pending):]
             f.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,

@@ -14,6 +14,10 @@
   * the actuator's positive power into the body is penalised (``positive_work_penalty``,
     weight :data:`AWARE_POSITIVE_WORK_WEIGHT`): force that arrives late, while the MTU shortens,
     pumps energy into the bounce, which raises the next landing and the next peak;
+  * below half the body weight in tendon force the command is limited in proportion
+    (``contact_force``): with a slack tendon the inner model no longer holds, and an actuator
+    that pushes then can lift the body off (measured with a plant whose tendon is 10 % longer
+    than the inner model's: the 38 ms prediction saw 42 kN at standing and pushed 1000 N);
   * activation and previous command are substituted, not decision variables
     (``eliminate_states``): the same predictions with a smaller QP, so the longer horizon and
     the extra state stay within the real-time budget.
@@ -40,6 +44,9 @@ AWARE_SETTINGS = FormulationSettings(horizon_steps=8, coarse_steps=6, coarse_sam
 #: w_P of the positive-power cost (P_s = 100 W): 10 W of positive power over 1 ms costs as much
 #: as 10 N of threshold violation at one node.
 AWARE_POSITIVE_WORK_WEIGHT = 1e4
+#: Contact gate: below this fraction of the body weight in tendon force the command is limited
+#: in proportion (``RuntimeParameters.contact_force``): no pushing off a slack tendon.
+AWARE_CONTACT_FRACTION = 0.5
 
 
 def settings_for(variant: str, model: HoppingParameters | None = None) -> FormulationSettings:
@@ -67,6 +74,7 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
     extra = {}
     if variant == "actuator_aware":
         extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
+        extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
         if hop_frequency:
             extra["expected_excitation_period"] = 1.0 / hop_frequency
     return RuntimeParameters(force_threshold=force_threshold,
@@ -87,5 +95,6 @@ def make_nmpc(variant: str, model: HoppingParameters | None = None,
                                       hop_frequency), **controller_options)
 
 
-__all__ = ["AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "DEFAULT_SETTINGS", "NMPC_VARIANTS",
-           "PAPER_SETTINGS", "make_nmpc", "runtime_for", "settings_for"]
+__all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
+           "DEFAULT_SETTINGS", "NMPC_VARIANTS", "PAPER_SETTINGS", "make_nmpc", "runtime_for",
+           "settings_for"]

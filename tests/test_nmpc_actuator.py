@@ -303,3 +303,38 @@ def test_step_status_of_the_lag_structure():
     r = controller.step(np.array([700.0, 0.3727, 0.14, 0.0, 0.0]))
     assert r.status == StepStatus.OK
     controller.reset()
+
+
+def test_contact_gate_keeps_a_mismatched_plant_on_the_ground():
+    """A plant whose tendon is 10 % longer than the inner model's: the 38 ms prediction sees tens
+    of kN at standing. Without the contact gate the actuator-aware NMPC pushed 1000 N (more than
+    the body weight) off a slack tendon and launched the body (the plant state left every
+    physical range); with it the command stays proportional to the tendon force below half the
+    body weight, the body keeps hopping and no peak exceeds the unassisted one."""
+    nominal = HoppingParameters()
+    plant = replace(nominal, muscle=nominal.muscle.with_(
+        tendon_slack_length=1.1 * nominal.muscle.tendon_slack_length))
+    pulses = PulseTrain()
+    controller = aware(nominal)
+    gate = controller.runtime.contact_force
+    assert gate == pytest.approx(0.5 * nominal.body_weight)
+    m = np.zeros(5)
+    worst_ratio = [0.0]
+
+    def command(t, x):
+        m[0:4] = leg.fiber_state_to_force_state(x, plant)
+        m[4] = pulses(t)
+        u = controller.step(m).actuator_force
+        worst_ratio[0] = max(worst_ratio[0], u / (1000.0 * min(1.0, max(m[0], 1.0) / gate)))
+        return u
+
+    try:
+        assisted = hopping.simulate_rk4(plant, 1.25, excitation=pulses, actuator=command)
+    finally:
+        controller.close()
+    unassisted = hopping.simulate_rk4(plant, 1.25, excitation=pulses)
+    assert np.all(np.isfinite(assisted.states))
+    assert assisted.mtu_length.min() > 0.3                      # no launch
+    assert worst_ratio[0] <= 1.0 + 1e-9                         # the gate held every sample
+    later = assisted.time >= pulses.onset + pulses.period
+    assert assisted.tendon_force[later].max() <= unassisted.tendon_force[later].max()
