@@ -5,7 +5,11 @@ Each run is :func:`controller.nmpc.simulate_closed_loop` of a fresh :class:`Nmpc
 
 - ``ipopt``: the interior-point reference (CasADi + IPOPT, exact Hessian, the paper's solver);
 - ``rti``: the real-time iteration (code-generated sqpmethod + qrqp, one SQP step per sample);
-- ``sqp``: the same code-generated solver iterated to convergence (20 iterations at most).
+- ``sqp``: the same code-generated solver iterated to convergence (20 iterations at most);
+- ``rti_aware`` / ``rti_aware_delay``: the actuator-aware NMPC (:mod:`controller.variants`:
+  lag state, 8 x 1 + 6 x 5 ms horizon, periodic excitation forecast, positive-work penalty)
+  told a 20 ms lag (a 30 ms lag and a 3 ms delay), the plant lagging the same, rti back-end:
+  its goals are the rti goals, measured in the same run as ``rti``.
 
 The deadline fallback is disabled (``deadline=None``): a late solve is only counted, never
 replaced by the previous plan, so timing cannot change the trajectory and every back-end solves
@@ -28,7 +32,11 @@ from fmu_src.activation import PulseTrain
 #: name -> (back-end, solver options)
 RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1}),
                                      "sqp": ("rti", {"max_iterations": 20}),
-                                     "ipopt": ("ipopt", {})}
+                                     "ipopt": ("ipopt", {}),
+                                     "rti_aware": ("rti", {"max_iterations": 1}),
+                                     "rti_aware_delay": ("rti", {"max_iterations": 1})}
+#: The actuator-aware runs: (lag time constant [s], delay [s]) told to the NMPC and in the plant.
+AWARE_ACTUATORS = {"rti_aware": (0.020, 0.0), "rti_aware_delay": (0.030, 0.003)}
 DEADLINE_S = 1e-3
 GOAL_MEDIAN_US = 150.0
 GOAL_P99_US = 500.0
@@ -40,7 +48,16 @@ def closed_loop(name: str, duration: float, settings: FormulationSettings) -> di
     """One closed loop with back-end ``name``: solve and step times [s], counters, trajectory."""
     solver, options = RUNS[name]
     start = time.perf_counter()
-    controller = NmpcController(settings, solver=solver, solver_options=options, deadline=None)
+    if name in AWARE_ACTUATORS:   # the plant (simulate_closed_loop) lags as the inner model
+        from controller import variants
+        from fmu_src.actuator import ActuatorParameters
+        from fmu_src.leg import HoppingParameters
+
+        model = HoppingParameters(actuator=ActuatorParameters(*AWARE_ACTUATORS[name]))
+        controller = variants.make_nmpc("actuator_aware", model, hop_frequency=PulseTrain().frequency,
+                                        solver=solver, solver_options=options, deadline=None)
+    else:
+        controller = NmpcController(settings, solver=solver, solver_options=options, deadline=None)
     build_s = time.perf_counter() - start
     n = int(round(duration / settings.sample_time)) + 1
     step_ns = np.zeros(n, dtype=np.int64)
@@ -85,8 +102,13 @@ def run(duration: float, solvers: tuple[str, ...] = ("ipopt", "rti", "sqp"),
     for name in solvers:
         r = closed_loop(name, duration, settings)
         baseline = "nmpc.ipopt.solve" if name != "ipopt" and "ipopt" in solvers else None
-        figures.append(figure(f"nmpc.{name}.solve", f"{name}: solve ({settings.horizon_steps} "
-                              f"steps, {duration:g} s loop)", r["solve_s"], "us", warm_up=3,
+        label = f"{name}: solve ({settings.horizon_steps} steps, {duration:g} s loop)"
+        if name in AWARE_ACTUATORS:
+            baseline = "nmpc.rti.solve" if "rti" in solvers else None
+            lag, delay = AWARE_ACTUATORS[name]
+            label = (f"{name}: solve (actuator-aware, lag {lag * 1e3:g} ms, delay {delay * 1e3:g} ms"
+                     f", {duration:g} s loop)")
+        figures.append(figure(f"nmpc.{name}.solve", label, r["solve_s"], "us", warm_up=3,
                               baseline=baseline, scale=1e6))
         figures.append(figure(f"nmpc.{name}.step", f"{name}: NmpcController.step", r["step_ns"],
                               "us", warm_up=3, scale=1e-3))
@@ -109,16 +131,24 @@ def run(duration: float, solvers: tuple[str, ...] = ("ipopt", "rti", "sqp"),
                                   ref.median / fast.median, "x"))
             scalars.append(Scalar(f"nmpc.speedup_{name}_p99", f"ipopt / {name} solve (p99)",
                                   ref.p99 / fast.p99, "x"))
-            runs[name]["max_abs_tendon_force_difference_to_ipopt_N"] = float(np.max(np.abs(
-                trajectories[name].tendon_force - trajectories["ipopt"].tendon_force)))
+            if name not in AWARE_ACTUATORS:   # the same plant and NLP as the ipopt run
+                runs[name]["max_abs_tendon_force_difference_to_ipopt_N"] = float(np.max(np.abs(
+                    trajectories[name].tendon_force - trajectories["ipopt"].tendon_force)))
+    for name in [n for n in ("rti", *AWARE_ACTUATORS) if n in solvers]:
+        rti = med[f"nmpc.{name}.solve"]
+        goals += [Goal(f"nmpc.{name}.median", f"{name} median <= {GOAL_MEDIAN_US:g} us", rti.id,
+                       rti.median, GOAL_MEDIAN_US, "<="),
+                  Goal(f"nmpc.{name}.p99", f"{name} p99 <= {GOAL_P99_US:g} us", rti.id, rti.p99,
+                       GOAL_P99_US, "<="),
+                  Goal(f"nmpc.{name}.max", f"{name}: no solve over {GOAL_MAX_US:g} us in the loop",
+                       rti.id, rti.max, GOAL_MAX_US, "<=")]
+        if name != "rti" and "rti" in solvers:
+            scalars.append(Scalar(f"nmpc.{name}_over_rti_median", f"{name} / rti solve (median, "
+                                  "same run)", rti.median / med["nmpc.rti.solve"].median, "x"))
+            scalars.append(Scalar(f"nmpc.{name}_over_rti_p99", f"{name} / rti solve (p99, same run)",
+                                  rti.p99 / med["nmpc.rti.solve"].p99, "x"))
     if "rti" in solvers:
         rti = med["nmpc.rti.solve"]
-        goals += [Goal("nmpc.rti.median", f"rti median <= {GOAL_MEDIAN_US:g} us", rti.id,
-                       rti.median, GOAL_MEDIAN_US, "<="),
-                  Goal("nmpc.rti.p99", f"rti p99 <= {GOAL_P99_US:g} us", rti.id, rti.p99,
-                       GOAL_P99_US, "<="),
-                  Goal("nmpc.rti.max", f"rti: no solve over {GOAL_MAX_US:g} us in the loop", rti.id,
-                       rti.max, GOAL_MAX_US, "<=")]
         if "ipopt" in solvers:
             goals.append(Goal("nmpc.rti.speedup", f"rti >= {GOAL_SPEEDUP:g}x faster than ipopt "
                               "(median)", "nmpc.speedup_rti_median",

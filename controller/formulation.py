@@ -32,6 +32,20 @@ whatever model constants are passed at run time. That is only scaling (the optim
 depend on it; a few millimetres of offset against a 1 cm scale leave the QP well-conditioned).
 The constants outside :data:`MODEL_PARAMETER_NAMES` (tendon curve, force-velocity slope,
 activation smoothing) stay the library defaults': :class:`RuntimeParameters` refuses others.
+
+Structures added for actuators that lag (issue 16; each off by default, so the default settings
+build exactly the NLP above, with the same key and compiled solver):
+
+- ``actuator_model = "lag"``: the applied force F_ac is a state that follows the command
+  through :mod:`fmu_src.actuator`'s first-order lag (closed-form at the RK4 stages), its time
+  constant an NLP parameter; the measured or predicted F_ac enters as the initial state;
+- ``coarse_steps``: intervals of ``coarse_sample_time`` after the fine ones (one decision each,
+  the stage cost weighted by the interval's length in samples): a longer look-ahead;
+- ``positive_work_penalty``: a Gauss-Newton term w_P (max(0, -F_ac V_MT) / P_s)^2 per interval
+  on the power the actuator puts into the body;
+- ``activation_prediction = "periodic"``: one excitation per interval, forecast by the controller;
+- ``eliminate_states``: the activation (a function of the excitation only) and the previous
+  command (the previous decision) are substituted instead of being decision variables.
 """
 
 from __future__ import annotations

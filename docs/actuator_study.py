@@ -267,6 +267,9 @@ def timing(args) -> dict:
                       else np.asarray(leg.standing_state(plant), float)})
     n = int(round(args.duration / 1e-3))
     m = np.zeros(5)
+    cpu = time.thread_time_ns
+    for run in loops:
+        run["cpu"] = np.zeros(n, dtype=np.int64)
     gc.collect()
     gc.freeze()
     start = time.perf_counter()
@@ -275,20 +278,32 @@ def timing(args) -> dict:
             x = run["x"]
             m[0:4] = leg.fiber_state_to_force_state(x[:4], run["plant"])
             m[4] = run["pulses"](k * 1e-3)
+            t0 = cpu()
             command = run["controller"].step(m).actuator_force
+            run["cpu"][k] = cpu() - t0
             run["x"] = np.asarray(run["step"](x, run["delay"].push(command), m[4])).ravel()
     wall = time.perf_counter() - start
-    base = None
-    lines = ["| run | solve median us | p99 us | max us | median / today's |", "|---|---|---|---|---|"]
+    base = base_cpu = base_p99 = None
+    lines = ["| run | solve median us (wall) | p99 | max | median / today's | step CPU time median us "
+             "| p99 | max | CPU median / today's | CPU p99 / today's |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     out = {}
     for run in loops:
         c = run["controller"]
         us = np.asarray(c.stats.solve_times) * 1e6
         med, p99, mx = float(np.median(us)), float(np.percentile(us, 99)), float(us.max())
-        base = base or med
+        cpu_us = run["cpu"] / 1e3
+        c_med, c_p99, c_max = (float(np.median(cpu_us)), float(np.percentile(cpu_us, 99)),
+                               float(cpu_us.max()))
+        base, base_cpu, base_p99 = base or med, base_cpu or c_med, base_p99 or c_p99
         out[run["label"]] = {"median": med, "p99": p99, "max": mx, "ratio": med / base,
-                             "over_1ms": int(np.count_nonzero(us > 1000.0)), "solves": int(us.size)}
-        lines.append(f"| {run['label']} | {med:.0f} | {p99:.0f} | {mx:.0f} | {med / base:.2f} |")
+                             "over_1ms": int(np.count_nonzero(us > 1000.0)), "solves": int(us.size),
+                             "cpu_median": c_med, "cpu_p99": c_p99, "cpu_max": c_max,
+                             "cpu_ratio": c_med / base_cpu, "cpu_p99_ratio": c_p99 / base_p99,
+                             "cpu_over_1ms": int(np.count_nonzero(cpu_us > 1000.0))}
+        lines.append(f"| {run['label']} | {med:.0f} | {p99:.0f} | {mx:.0f} | {med / base:.2f} "
+                     f"| {c_med:.0f} | {c_p99:.0f} | {c_max:.0f} | {c_med / base_cpu:.2f} "
+                     f"| {c_p99 / base_p99:.2f} |")
         c.close()
     import os
 
