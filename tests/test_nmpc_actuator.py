@@ -257,11 +257,18 @@ def test_known_lag_holds_the_threshold_everywhere(tau, delay):
 
 
 def test_unmodelled_lag_does_no_harm():
-    """Plant lags 20 ms, the controllers are told 0: the default NMPC raises the peak above the
-    unassisted one (the problem of issue 16); the actuator-aware NMPC and the default NMPC with
-    only the positive-work penalty do not."""
+    """Plant lags 20 ms, the controllers are told 0: the NMPC without remedies (15 x 1 ms,
+    excitation prediction, no penalty: the default before issue 16) raises the peak above the
+    unassisted one; the actuator-aware NMPC and that NMPC with only the positive-work penalty
+    do not."""
     case = ComparisonCase(actuator_time_constant=0.02, known=False)
-    assert _figures(case, "default_nmpc")["harm"]
+    plain = NmpcController(FormulationSettings(horizon_steps=15, activation_prediction="excitation",
+                                               coarse_steps=0, positive_work_penalty=False),
+                           deadline=None)
+    try:
+        assert evaluate(case, run_case(case, plain), unassisted_record())["harm"]
+    finally:
+        plain.close()
     assert not _figures(case, "aware_nmpc")["harm"]
     settings = replace(variants.DEFAULT_SETTINGS, positive_work_penalty=True, eliminate_states=True)
     runtime = RuntimeParameters(positive_work_weight=variants.AWARE_POSITIVE_WORK_WEIGHT)
