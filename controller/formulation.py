@@ -37,13 +37,14 @@ activation smoothing) stay the library defaults': :class:`RuntimeParameters` ref
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import asdict, dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from fmu_src import leg, symbolic
-from fmu_src.checks import bounded, check_fields, one_of
+from fmu_src.checks import Range, bounded, check_fields, one_of
 from fmu_src.leg import HoppingParameters
 
 #: "excitation": the measured excitation is held over the horizon and the activation follows the
@@ -447,6 +448,56 @@ def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
     return m
 
 
-__all__ = ["ACTIVATION_PREDICTIONS", "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE",
-           "PARAMETER_NAMES", "SCALING_MODEL", "Formulation",
-           "FormulationSettings", "Layout", "RuntimeParameters", "sanitize_measurement"]
+#: The fastest MTU lengthening or shortening a measurement may plausibly show [m/s] (hopping
+#: reaches about 0.35 m/s, fast running about 1 m/s).
+MAX_PLAUSIBLE_MTU_SPEED = 5.0
+#: Plausible tendon forces, in units of the inner model's F0 [1] (a little below 0 for sensor
+#: noise at zero tension, up to a few F0).
+PLAUSIBLE_NORM_TENDON_FORCE = (-0.05, 3.0)
+#: Plausible MTU lengths, as factors of the inner model's l_Ts + l_opt [1].
+PLAUSIBLE_MTU_LENGTH_FACTORS = (0.5, 2.0)
+
+
+def plausible_ranges(model: HoppingParameters) -> dict[str, Range]:
+    """What a measured input of a plant like the inner model can be, by input name.
+
+    Outside these a measurement is most likely not connected (an unconnected input holds 0: no
+    MTU is 0 m long) or not in the units the controller expects (millimetres, kilonewtons). The
+    ranges are wide, so that a plant that differs from the inner model (other muscle parameters,
+    another contraction model) is not flagged: the tendon force within
+    :data:`PLAUSIBLE_NORM_TENDON_FORCE` times F0, the MTU length within
+    :data:`PLAUSIBLE_MTU_LENGTH_FACTORS` times l_Ts + l_opt (about the standing length), the MTU
+    speed at most :data:`MAX_PLAUSIBLE_MTU_SPEED`, activation and excitation in [0, 1].
+    """
+    muscle = model.muscle
+    f0 = muscle.max_isometric_force
+    length = muscle.tendon_slack_length + muscle.optimal_fiber_length
+    low_force, high_force = PLAUSIBLE_NORM_TENDON_FORCE
+    short, long = PLAUSIBLE_MTU_LENGTH_FACTORS
+    return {
+        "tendon_force": Range(low_force * f0, high_force * f0, low_inclusive=True, unit="N"),
+        "mtu_length": Range(short * length, long * length, low_inclusive=True, unit="m"),
+        "mtu_velocity": Range(-MAX_PLAUSIBLE_MTU_SPEED, MAX_PLAUSIBLE_MTU_SPEED,
+                              low_inclusive=True, unit="m/s"),
+        "activation": Range(0.0, 1.0, low_inclusive=True),
+        "excitation": Range(0.0, 1.0, low_inclusive=True),
+    }
+
+
+def implausible_inputs(measurement, ranges: dict[str, Range]) -> list[str]:
+    """``"name = value (plausible: range)"`` for each finite input of ``measurement`` (in
+    :data:`MEASUREMENT_NAMES` order) outside its :func:`plausible_ranges` range."""
+    found = []
+    for name, value in zip(MEASUREMENT_NAMES, measurement, strict=True):
+        plausible = ranges[name]
+        if math.isfinite(value) and not plausible.contains(value):
+            unit = f" {plausible.unit}" if plausible.unit else ""
+            found.append(f"{name} = {float(value):.6g}{unit} (plausible: {plausible.describe()})")
+    return found
+
+
+__all__ = ["ACTIVATION_PREDICTIONS", "MAX_PLAUSIBLE_MTU_SPEED", "MEASUREMENT_NAMES",
+           "MODEL_PARAMETER_NAMES", "MODEL_SLICE", "PARAMETER_NAMES",
+           "PLAUSIBLE_MTU_LENGTH_FACTORS", "PLAUSIBLE_NORM_TENDON_FORCE", "SCALING_MODEL",
+           "Formulation", "FormulationSettings", "Layout", "RuntimeParameters",
+           "implausible_inputs", "plausible_ranges", "sanitize_measurement"]

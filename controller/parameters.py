@@ -33,8 +33,23 @@ def inner_model(row: Variable) -> Variable:
     return row.noted(_HELD) if row.name in _UNUSED_WHEN_HELD else row
 
 
+#: The default plant's standing MTU length [m]: ``fmu_src.leg.standing_state`` of
+#: ``HoppingParameters()`` (a literal, so that importing the table needs no root finding;
+#: tests/test_controller_inputs.py checks it against the library).
+STANDING_MTU_LENGTH = 0.374255997804414
+
+#: Start values of the inputs: the default plant's passive standing state (F_T = W, at rest,
+#: no activation, no excitation), so that a host that connects nothing, or steps before its
+#: first exchange, gives the NMPC a state it can solve for (0 m of MTU is none).
+STANDING_MEASUREMENT = {"tendon_force": RuntimeParameters().model.body_weight,
+                        "mtu_length": STANDING_MTU_LENGTH, "mtu_velocity": 0.0,
+                        "activation": 0.0, "excitation": 0.0}
+
+
 def _measured(name: str, unit: str, description: str) -> Variable:
-    row = input_variable(name, description, unit, range=Range(-math.inf, math.inf, unit=unit))
+    row = input_variable(name, description, unit,
+                         start=STANDING_MEASUREMENT[name],
+                         range=Range(-math.inf, math.inf, unit=unit))
     return row.noted(_HELD) if name == "excitation" else row
 
 
@@ -94,4 +109,5 @@ CONTROLLER = Table([
 ], defaults={"model": RuntimeParameters().model, "runtime": RuntimeParameters(),
              "settings": FormulationSettings()})
 
-__all__ = ["CONTROLLER", "FMU_PARAMETERS", "inner_model"]
+__all__ = ["CONTROLLER", "FMU_PARAMETERS", "STANDING_MEASUREMENT", "STANDING_MTU_LENGTH",
+           "inner_model"]

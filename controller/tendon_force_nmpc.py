@@ -24,12 +24,19 @@ import math
 from pythonfmu import DefaultExperiment
 
 from controller.sample_grid import SampleGrid, StepKind
+from fmu_src.fmi.repeated import RepeatedEvent
 from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
-    from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
+    from controller.formulation import (
+        MEASUREMENT_NAMES,
+        FormulationSettings,
+        RuntimeParameters,
+        implausible_inputs,
+        plausible_ranges,
+    )
     from controller.nmpc import NmpcController, StepStatus
     from controller.parameters import CONTROLLER, FMU_PARAMETERS
     _IMPORT_ERROR: str | None = None
@@ -50,13 +57,21 @@ class TendonForceNmpc(SafeSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.001)
     # the solver holds ctypes handles: rebuilt from the parameters after a state is restored,
     # its numeric state travels in _controller_state
-    fmu_state_exclude = frozenset({"_controller"})
+    # (the event logs only bound the log's rate: they are no model state)
+    fmu_state_exclude = frozenset({"_controller", "_events"})
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self._controller = None
         self._controller_state = None
-        self._invalid_input_run = False   # the previous sample's input was invalid
+        # first occurrence in full, then counts at a bounded rate (a 1 kHz loop must not flood
+        # the log, and must not be silent either)
+        self._events = {kind: RepeatedEvent(self.log_warning, what) for kind, what in (
+            ("invalid", "samples with a non-finite input"),
+            ("implausible", "samples with implausible inputs"),
+            ("failure", "failed solves"))}
+        self._plausible = None   # the inputs' plausible ranges, from the inner model
+        self._time = 0.0         # the last sample's time [s]
         self._grid: SampleGrid | None = None   # the sample grid, from fmi2ExitInitializationMode
         self._logged_rounding: set[StepKind] = set()   # step kinds whose rounding was logged
         if _IMPORT_ERROR is not None:
@@ -98,6 +113,9 @@ class TendonForceNmpc(SafeSlave):
                                  f"{package.__file__} and differs from the bundled copy in "
                                  f"{', '.join(stale)}; that earlier copy is used")
         self._controller = self._make_controller()
+        self._plausible = plausible_ranges(self._controller.model)
+        for event in self._events.values():
+            event.reset()
         self._grid = SampleGrid(float(self.sample_time))
         self.actuator_force = 0.0
         self.predicted_peak_tendon_force = 0.0
@@ -127,16 +145,8 @@ class TendonForceNmpc(SafeSlave):
             return   # no sample: the outputs and the controller keep the last sample's values
         measurement = [_as_float(getattr(self, name)) for name in MEASUREMENT_NAMES]
         result = self._controller.step(measurement)
-        invalid = result.status == StepStatus.INVALID_INPUT
-        if invalid and not self._invalid_input_run:
-            # once per run of invalid samples (a 1 kHz loop must not flood the log)
-            values = ", ".join(f"{n} = {v!r}" for n, v in zip(MEASUREMENT_NAMES, measurement,
-                                                               strict=True)
-                               if not math.isfinite(v))
-            self.log_warning(f"non-finite input at t = {current_time:.6g} s ({values}): the "
-                             "previous plan is applied (solver_status 3); further invalid "
-                             "samples of this run are counted in invalid_inputs")
-        self._invalid_input_run = invalid
+        self._time = current_time
+        self._log_events(current_time, measurement, result)
         stats = self._controller.stats
         self.actuator_force = result.actuator_force
         self.solve_time = result.solve_time
@@ -145,6 +155,34 @@ class TendonForceNmpc(SafeSlave):
         self.deadline_misses = float(stats.deadline_misses)
         self.solver_failures = float(stats.failures)
         self.invalid_inputs = float(stats.invalid_inputs)
+
+    def _log_events(self, time: float, measurement: list[float], result) -> None:
+        """Log invalid and implausible inputs and failed solves (first in full, then counts)."""
+        events = self._events
+        if result.status == StepStatus.INVALID_INPUT:
+            values = ", ".join(f"{n} = {v!r}" for n, v in zip(MEASUREMENT_NAMES, measurement,
+                                                               strict=True)
+                               if not math.isfinite(v))
+            events["invalid"].occurred(time, lambda: (
+                f"non-finite input at t = {time:.6g} s ({values}): the previous plan is applied "
+                "(solver_status 3, counted in invalid_inputs)"))
+            return
+        implausible = implausible_inputs(measurement, self._plausible)
+        if implausible:
+            events["implausible"].occurred(time, lambda: (
+                f"implausible input at t = {time:.6g} s: {'; '.join(implausible)}; is the "
+                "input connected, and in SI units?"))
+        if result.status == StepStatus.SOLVER_FAILURE:
+            state = ", ".join(f"{n} = {v:.6g}" for n, v in zip(MEASUREMENT_NAMES, measurement,
+                                                                strict=True))
+            events["failure"].occurred(time, lambda: (
+                f"the {self.solver} solve failed at t = {time:.6g} s (inputs {state}): the "
+                "previous plan is applied (solver_status 1, counted in solver_failures)"))
+
+    def terminate(self) -> None:
+        for event in self._events.values():
+            event.flush(self._time)
+        super().terminate()
 
 
 def _as_float(value) -> float:
