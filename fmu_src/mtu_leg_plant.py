@@ -190,10 +190,14 @@ class MtuLegPlant(SafeSlave):
             PLANT["excitation_input"].check(excitation)
         result = self._stepper(step_size)(self._state, actuator_force, excitation)
         if not all(math.isfinite(v) for v in result):
+            # only the undamped model has a known singularity (near a = 0, the paper's Fig. 3)
+            known = ("; the undamped model is singular near zero activation"
+                     if self.contraction_model == "undamped" else "")
             raise FloatingPointError(
                 f"the {self.contraction_model} model's state became non-finite "
-                f"({', '.join(f'{v:.6g}' for v in result[:4])}) at activation "
-                f"{self._state[3]:.3g}; the undamped model is singular near zero activation")
+                f"({', '.join(f'{v:.6g}' for v in result[:4])}) in the step from t = "
+                f"{current_time:.6g} s at activation {self._state[3]:.3g}, actuator force "
+                f"{actuator_force:.6g} N, excitation {excitation:.3g}{known}")
         self._state = result[:4]   # commit only a good step
         self._time = current_time + step_size
         self._set_outputs(self._state, result[4], self._time)
