@@ -1,19 +1,71 @@
-"""Figures of a run: summary.json, the printed table and hopping.png (the paper's Fig. 7)."""
+"""Figures of a run: summary.json, the printed table and hopping.png (the paper's Fig. 7).
+
+``summary.json`` holds the keys of the DESIGN contract (``threshold_N``, ``actuator_limit_N``,
+times, ``unassisted``, ``assisted``, ``controller``) and, beside them, what the run was
+(:mod:`cosim.scenario`: ``scenario``, ``changed_parameters``, ``fmus``, ``versions``) and the
+unit of every column of ``result.csv`` and ``unassisted.csv`` (``column_units``: the CSV headers
+are the variable names, which masters and users read, so the units live here). A figure that does
+not exist (no solve times from a controller without ``solve_time``, no complete hop after the
+first) is ``null``: the file is strict JSON (:func:`cosim.files.json_text`).
+"""
 
 from __future__ import annotations
 
-import json
+import math
 from pathlib import Path
 
 import numpy as np
 
-from cosim.master import RunResult
+from cosim.files import write_json
+from cosim.master import CoSimulation, MasterError, RunResult, System
+from fmu_src import hopping
 from fmu_src.statistics import median_p99_max
+
+#: Relative tolerance above which the actuator force counts as beyond its limit.
+LIMIT_TOLERANCE = 1e-9
+
+
+def hop_timing(loop: CoSimulation) -> tuple[float | None, float | None]:
+    """(first pulse onset [s], hop period [s]) of the plant's pulse train, as the initialised
+    plant holds them; (None, None) for a plant without them or driven by an external
+    excitation."""
+    plant = loop.plant
+    names = plant.variables
+    if "hop_frequency" not in names:
+        return None, None
+    try:
+        if "use_external_excitation" in names and plant.get_value("use_external_excitation"):
+            return None, None
+        frequency = float(plant.get_value("hop_frequency"))
+        onset = float(plant.get_value("excitation_onset")) if "excitation_onset" in names else 0.0
+    except (MasterError, TypeError, ValueError):
+        return None, None
+    if not (math.isfinite(frequency) and frequency > 0 and math.isfinite(onset)):
+        return None, None
+    return onset, 1.0 / frequency
+
+
+def peak_after_first_hop(result: RunResult, onset: float | None,
+                         period: float | None) -> float | None:
+    """The largest per-hop peak of the tendon force after the first hop (the first starts from
+    standing), over the complete hops; None without hop timing or a second complete hop."""
+    if onset is None or period is None or not (math.isfinite(period) and period > 0):
+        return None
+    cols = result.columns
+    peaks = hopping.hop_peaks(cols["time"], cols["tendon_force"], period, onset)[1:]
+    return float(np.max(peaks)) if len(peaks) else None
 
 
 def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: float,
-              actuator_limit: float, solver: str, sample_time: float) -> dict:
-    """The summary.json contract of ../shared/DESIGN.md, computed from the recorded columns."""
+              actuator_limit: float, solver: str, sample_time: float, *,
+              hop_onset: float | None = None, hop_period: float | None = None) -> dict:
+    """The summary.json contract of DESIGN.md, computed from the recorded columns.
+
+    Statistics are over the steps taken: rows 0..n-1 of the n + 1 recorded (the last row holds
+    the outputs at the end time, which no step follows), so a 4 s run at 1 ms has 4000 samples of
+    1 ms each. ``hop_onset`` and ``hop_period`` [s] (the plant's first pulse and 1 / frequency)
+    give the peaks after the first hop.
+    """
     plant_force = unassisted.columns["tendon_force"]
     summary: dict = {
         "threshold_N": threshold,
@@ -21,6 +73,8 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
         "simulated_time_s": unassisted.simulated_time,
         "wall_time_s": unassisted.wall_time + (assisted.wall_time if assisted else 0.0),
         "unassisted": {"peak_tendon_force_N": float(np.max(plant_force)),
+                       "peak_after_first_hop_N": peak_after_first_hop(unassisted, hop_onset,
+                                                                      hop_period),
                        "wall_time_s": unassisted.wall_time,
                        "real_time_factor": unassisted.real_time_factor},
     }
@@ -31,12 +85,18 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
     force = cols["tendon_force"]
     step = float(cols["time"][1] - cols["time"][0]) if len(cols["time"]) > 1 else sample_time
     actuator = cols.get("actuator_force", np.zeros_like(force))
+    max_force, min_force = float(np.max(actuator)), float(np.min(actuator))
+    tolerance = LIMIT_TOLERANCE * max(1.0, abs(actuator_limit))
     summary["real_time_factor"] = assisted.real_time_factor
     summary["assisted"] = {
         "peak_tendon_force_N": float(np.max(force)),
-        "max_actuator_force_N": float(np.max(actuator)),
-        "min_actuator_force_N": float(np.min(actuator)),
-        "time_over_threshold_s": float(np.count_nonzero(force > threshold) * step),
+        "peak_after_first_hop_N": peak_after_first_hop(assisted, hop_onset, hop_period),
+        "max_actuator_force_N": max_force,
+        "min_actuator_force_N": min_force,
+        # outside [0, actuator_limit]: e.g. a controller that has no actuator_force_max
+        "actuator_limit_exceeded": bool(max_force > actuator_limit + tolerance
+                                        or min_force < -tolerance),
+        "time_over_threshold_s": float(np.count_nonzero(force[:-1] > threshold) * step),
         "actuator_impulse_Ns": float(np.sum(actuator[:-1]) * step),
         "wall_time_s": assisted.wall_time,
         "real_time_factor": assisted.real_time_factor,
@@ -57,32 +117,71 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
     return summary
 
 
+def column_units(system: System, names: list[str]) -> dict[str, str | None]:
+    """The unit of each result column (``time`` in s, an FMU output in the unit its XML
+    declares, ``unassisted_<name>`` in the unit of ``<name>``); None where none is declared."""
+    declared: dict[str, str | None] = {"time": "s"}
+    for component in system.components:
+        for variable in component.variables.values():
+            declared.setdefault(variable.name, variable.unit)
+    units = {}
+    for name in names:
+        base = name.removeprefix("unassisted_") if name not in declared else name
+        units[name] = declared.get(base)
+    return units
+
+
 def write_summary(summary: dict, path: Path) -> None:
-    path.write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+    """``summary`` as strict JSON (a figure that is not finite is ``null``)."""
+    write_json(path, summary)
+
+
+def _number(value: float | None, digits: int = 0, unit: str = "") -> str:
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f}{' ' + unit if unit else ''}"
 
 
 def format_table(summary: dict) -> str:
     """A short plain-text table of the run's main figures."""
+    unassisted = summary["unassisted"]
     rows = [("threshold", f"{summary['threshold_N']:.0f} N"),
-            ("unassisted peak tendon force", f"{summary['unassisted']['peak_tendon_force_N']:.1f} N")]
+            ("unassisted peak tendon force", f"{unassisted['peak_tendon_force_N']:.1f} N")]
+    if unassisted.get("peak_after_first_hop_N") is not None:
+        rows.append(("  after the first hop", _number(unassisted["peak_after_first_hop_N"], 1,
+                                                      "N")))
     if "assisted" in summary:
         a = summary["assisted"]
         c = summary["controller"]
+        limit = summary["actuator_limit_N"]
         over = a["peak_tendon_force_N"] / summary["threshold_N"] - 1.0
+        rows.append(("assisted peak tendon force",
+                     f"{a['peak_tendon_force_N']:.1f} N ({over:+.2%} of threshold)"))
+        after = a.get("peak_after_first_hop_N")
+        if after is not None:
+            rows.append(("  after the first hop", f"{after:.1f} N "
+                         f"({after / summary['threshold_N'] - 1.0:+.2%} of threshold)"))
+        if a.get("actuator_limit_exceeded"):
+            beyond = max(a["max_actuator_force_N"] - limit, -a["min_actuator_force_N"])
+            limit_text = (f"limit {limit:.0f} N EXCEEDED by {beyond:.1f} N: the controller "
+                          "does not keep the limit")
+        else:
+            limit_text = f"limit {limit:.0f} N"
+        solve = c["solve_time_us"]
         rows += [
-            ("assisted peak tendon force", f"{a['peak_tendon_force_N']:.1f} N ({over:+.2%} of threshold)"),
-            ("actuator force range", f"{a['min_actuator_force_N']:.1f} .. {a['max_actuator_force_N']:.1f} N "
-                                     f"(limit {summary['actuator_limit_N']:.0f} N)"),
+            ("actuator force range", f"{a['min_actuator_force_N']:.1f} .. "
+                                     f"{a['max_actuator_force_N']:.1f} N ({limit_text})"),
             ("time over threshold", f"{a['time_over_threshold_s'] * 1e3:.0f} ms"),
-            (f"solve time ({c['solver']})", f"median {c['solve_time_us']['median']:.0f} us, "
-                                            f"p99 {c['solve_time_us']['p99']:.0f} us, "
-                                            f"max {c['solve_time_us']['max']:.0f} us"),
+            (f"solve time ({c['solver']})",
+             f"median {_number(solve['median'], 0, 'us')}, p99 {_number(solve['p99'], 0, 'us')}, "
+             f"max {_number(solve['max'], 0, 'us')}" if _number(solve["max"]) != "n/a"
+             else "n/a (the controller has no solve_time output)"),
             ("deadline misses / failures / fallbacks",
              f"{c['deadline_misses']} / {c['failures']} / {c['fallbacks']}"),
         ]
     times = f"{summary['simulated_time_s']:.3f} s / {summary['wall_time_s']:.2f} s"
     rows += [("simulated / wall time", times),
-             ("real-time factor", f"{summary['real_time_factor']:.1f}")]
+             ("real-time factor", _number(summary["real_time_factor"], 1))]
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
@@ -90,7 +189,8 @@ def format_table(summary: dict) -> str:
 def plot_hopping(assisted: RunResult | None, unassisted: RunResult, threshold: float,
                  path: Path) -> None:
     """The paper's Fig. 7: (a) tendon force assisted vs unassisted with the threshold and the
-    actuator force, (b) activation."""
+    actuator force, (b) activation. Draws the columns that exist: a plant without an
+    ``activation`` (or ``excitation``) output leaves panel (b) with a note."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,25 +200,35 @@ def plot_hopping(assisted: RunResult | None, unassisted: RunResult, threshold: f
                                       gridspec_kw={"height_ratios": [2, 1]})
     t_u = unassisted.columns["time"]
     top.plot(t_u, unassisted.columns["tendon_force"], "r-.", lw=1.2, label="tendon force, unassisted")
+    lower = []    # (time, values, style, label) of panel (b)
     if assisted is not None:
-        t = assisted.columns["time"]
-        top.plot(t, assisted.columns["tendon_force"], "b-", lw=1.4, label="tendon force, assisted")
-        if "actuator_force" in assisted.columns:
-            top.plot(t, assisted.columns["actuator_force"], "g-", lw=1.2, label="actuator force")
-        bottom.plot(t, assisted.columns["activation"], "b-", lw=1.2, label="activation, assisted")
-        if "excitation" in assisted.columns:
-            bottom.plot(t, assisted.columns["excitation"], color="0.6", lw=0.8, label="excitation")
-    else:
-        bottom.plot(t_u, unassisted.columns["activation"], "b-", lw=1.2, label="activation")
+        cols = assisted.columns
+        t = cols["time"]
+        top.plot(t, cols["tendon_force"], "b-", lw=1.4, label="tendon force, assisted")
+        if "actuator_force" in cols:
+            top.plot(t, cols["actuator_force"], "g-", lw=1.2, label="actuator force")
+        if "activation" in cols:
+            lower.append((t, cols["activation"], {"color": "b", "lw": 1.2}, "activation, assisted"))
+        if "excitation" in cols:
+            lower.append((t, cols["excitation"], {"color": "0.6", "lw": 0.8}, "excitation"))
+    elif "activation" in unassisted.columns:
+        lower.append((t_u, unassisted.columns["activation"], {"color": "b", "lw": 1.2},
+                      "activation"))
     top.axhline(threshold, color="k", ls="--", lw=0.9, label=f"threshold {threshold:.0f} N")
     top.set_ylabel("force [N]")
     top.set_title("(a) lumped triceps surae tendon force and actuator force")
     top.legend(loc="upper right", fontsize=8)
     top.grid(alpha=0.3)
+    for time, values, style, label in lower:
+        bottom.plot(time, values, label=label, **style)
+    if lower:
+        bottom.legend(loc="upper right", fontsize=8)
+    else:
+        bottom.text(0.5, 0.5, "the plant has no activation or excitation output",
+                    ha="center", va="center", transform=bottom.transAxes)
     bottom.set_ylabel("activation [1]")
     bottom.set_xlabel("time [s]")
     bottom.set_title("(b) activation dynamics")
-    bottom.legend(loc="upper right", fontsize=8)
     bottom.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -6,11 +6,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from cosim import results
+from cosim import results, scenario
 from cosim.arguments import DefaultsHelpFormatter, number
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, RESULTS_DIR, STEP
 from cosim.errors import UserError
 from cosim.export.pythonfmu import resolve_fmus
+from cosim.files import output_folder
 from cosim.master import ORDERS, CoSimulation, RunResult, describe_system
 
 #: CLI option -> FMU variable name; each is set on whichever FMU has it.
@@ -83,13 +84,20 @@ def _run_one(cosim: CoSimulation, duration: float, label: str, csv_path: Path | 
         bar.close()
 
 
+#: What ``run`` writes into ``--out``.
+RESULT_CSV, UNASSISTED_CSV, SUMMARY, FIGURE = ("result.csv", "unassisted.csv", "summary.json",
+                                               "hopping.png")
+
+
+def _require_tendon_force(plant: Path, system) -> None:
+    if "tendon_force" not in system.plant.names("output"):
+        raise UserError(f"{plant}: the plant has no output tendon_force (the run's figures are "
+                        "those of the tendon force)")
+
+
 def execute(args: argparse.Namespace) -> int:
+    out = output_folder(args.out)      # before the build and the runs: a bad folder costs nothing
     plant, controller = resolve_fmus(args.plant, args.controller, args.fmu_dir)
-    out: Path = args.out
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
     plant_params = {fmu_name: getattr(args, option) for option, fmu_name in PLANT_OPTIONS.items()
                     if getattr(args, option) is not None}
     controller_params = {fmu_name: getattr(args, option)
@@ -97,11 +105,18 @@ def execute(args: argparse.Namespace) -> int:
                          if getattr(args, option) is not None}
     threshold, actuator_limit = args.threshold, args.actuator_limit
     alone = describe_system(plant, None, plant_params, step=args.step, ignore_missing=True)
+    _require_tendon_force(plant, alone)
+    system = alone
+    # every row of both runs goes to disk as it is computed: an interrupted or failed run keeps
+    # them (the unassisted run in unassisted.csv, the assisted one in result.csv)
     with CoSimulation(alone) as loop:
         unassisted = _run_one(loop, args.duration, "unassisted",
-                              csv_path=out / "result.csv" if controller is None else None)
+                              csv_path=out / (RESULT_CSV if controller is None else UNASSISTED_CSV))
+        hop_onset, hop_period = results.hop_timing(loop)
+        record = scenario.record(loop, args.duration) if controller is None else None
     assisted = None
     solver = "none"
+    columns = list(unassisted.columns)
     if controller is not None:
         system = describe_system(plant, controller, {**plant_params, **controller_params},
                                  step=args.step, ignore_missing=True)
@@ -113,14 +128,24 @@ def execute(args: argparse.Namespace) -> int:
                       if "solver" in loop.controller.variables else args.solver or "unknown")
             extra = {f"unassisted_{name}": unassisted.columns[name]
                      for name in ("tendon_force", "activation") if name in unassisted.columns}
-            assisted = _run_one(loop, args.duration, "assisted", out / "result.csv", extra)
-    summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver, args.step)
+            assisted = _run_one(loop, args.duration, "assisted", out / RESULT_CSV, extra)
+            record = scenario.record(loop, args.duration)
+        columns = [*assisted.columns, *extra]
+    summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver,
+                                args.step, hop_onset=hop_onset, hop_period=hop_period)
     summary["plant_fmu"] = str(plant)
     summary["controller_fmu"] = str(controller) if controller else None
     summary["order"] = args.order
-    results.write_summary(summary, out / "summary.json")
-    results.plot_hopping(assisted, unassisted, threshold, out / "hopping.png")
+    summary.update(record)
+    summary["column_units"] = results.column_units(system, columns)
+    summary["files"] = {"result": RESULT_CSV,
+                        "unassisted": UNASSISTED_CSV if controller is not None else RESULT_CSV,
+                        "figure": FIGURE}
+    results.write_summary(summary, out / SUMMARY)
+    results.plot_hopping(assisted, unassisted, threshold, out / FIGURE)
     if not args.quiet:
         print(results.format_table(summary))
-        print(f"wrote {out / 'result.csv'}, {out / 'summary.json'}, {out / 'hopping.png'}")
+        written = [out / RESULT_CSV, *([out / UNASSISTED_CSV] if controller else []),
+                   out / SUMMARY, out / FIGURE]
+        print(f"wrote {', '.join(str(p) for p in written)}")
     return 0

@@ -45,6 +45,7 @@ import numpy as np
 from cosim.arguments import DefaultsHelpFormatter, number
 from cosim.defaults import EXIT_FAILURE
 from cosim.errors import UserError
+from cosim.files import output_file_folder
 
 EXECUTABLE = Path("bin") / "OMSimulator"
 #: OMSimulator's message prefixes: "error:   ...", "warning: ...", "info:    ..."
@@ -187,6 +188,8 @@ def add_parser(subparsers) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
+    if args.out is not None:
+        output_file_folder(args.out, "result CSV")
     env = python_host_environment() if args.python_fmus else None
     try:
         run = run_omsimulator(args.ssp, args.stop_time, args.home, env=env, result_file=args.out)

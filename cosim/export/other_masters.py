@@ -46,6 +46,7 @@ from cosim.arguments import DefaultsHelpFormatter, parse_assignment
 from cosim.defaults import CONTROLLER_FMU, EXIT_UNAVAILABLE, PLANT_FMU, STEP
 from cosim.errors import UserError
 from cosim.export.ssp import PARAMETER_SET, osp_start_values, read_ssd, ssd_start_values
+from cosim.files import output_file_folder
 from cosim.master import exit_guard
 from cosim.master.system import CONTROLLER as CONTROLLER_INSTANCE
 from cosim.master.system import PLANT as PLANT_INSTANCE
@@ -548,6 +549,8 @@ def add_parser(subparsers) -> None:
 
 
 def execute(args) -> int:
+    if args.out:
+        output_file_folder(args.out, "result CSV")
     try:
         run = run_master(args.master, args.duration, fmu_dir=args.fmu_dir,
                          parameters=dict(args.assignments), step=args.step, ssp_file=args.ssp,

@@ -38,6 +38,7 @@ from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
 from cosim.errors import UserError
 from cosim.export.native import build_native_fmus
 from cosim.export.native.platforms import missing_platforms_note
+from cosim.files import output_folder
 from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -266,6 +267,7 @@ def add_parser(subparsers) -> None:
 
 
 def execute(args) -> int:
+    output_folder(args.out)      # before the build: a read-only folder is one line, not a traceback
     paths = build_all(args.out, force=args.force)
     if args.native:
         paths += build_native_fmus(Path(args.out), args.force)

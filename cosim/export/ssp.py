@@ -42,6 +42,7 @@ from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, STEP
 from cosim.errors import UserError
 from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus
 from cosim.export.pythonfmu import build_all
+from cosim.files import output_file_folder
 from cosim.master.system import (
     SYSTEM_NAME,
     Component,
@@ -396,6 +397,7 @@ def _build_defaults(fmu_dir: Path, native: bool) -> tuple[Path, Path]:
 
 def execute(args) -> int:
     """``python -m cosim export-ssp``: writes the package and prints the two paths."""
+    output_file_folder(args.out, "package")      # before the build
     plant, controller = args.plant, args.controller
     if plant is None or controller is None:
         default_plant, default_controller = _build_defaults(args.fmu_dir, args.native)

@@ -201,8 +201,15 @@ class CoSimulation:
         self.close()
 
 
+def _time_text(t: float) -> str:
+    """A communication point k h as written in the CSV: 15 significant digits drop the float
+    product's last-bit noise (19.74, not 19.740000000000002); every other value keeps its
+    shortest exact representation."""
+    return repr(float(f"{t:.15g}"))
+
+
 class _CsvRows:
-    """The result CSV, written in blocks of complete rows."""
+    """The result CSV, written in blocks of complete rows (``time`` first)."""
 
     def __init__(self, path: Path | None, header: list[str], extra: list[np.ndarray]) -> None:
         self.path = path
@@ -223,7 +230,8 @@ class _CsvRows:
         """Append rows [written, upto) of ``data`` (and of the extra columns)."""
         if self.writer is None or upto <= self.written:
             return
-        self.writer.writerows([repr(float(v)) for v in data[k]]
+        self.writer.writerows([_time_text(data[k, 0])]
+                              + [repr(float(v)) for v in data[k, 1:]]
                               + [repr(float(col[k])) for col in self.extra]
                               for k in range(self.written, upto))
         self.handle.flush()
@@ -280,8 +288,9 @@ class _Loop:
         try:
             for k in range(n + 1):
                 if interrupts.requested():
+                    kept = f" in {rows.path}" if rows.path is not None else ", no file written"
                     raise Interrupted(f"interrupted after t = {k * h:.6g} s ({self.complete} rows "
-                                      "kept)")
+                                      f"kept{kept})")
                 t = k * h
                 row = data[k]
                 start_ns = clock() if timers else 0

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from cosim.arguments import DefaultsHelpFormatter
+from cosim.files import output_folder
 from cosim.studies.validation.study import format_table, run_validation
 from cosim.studies.validation.tasks import DATA_ENV, STUDY_MUSCLES, TASK_NAMES, default_data_dir
 
@@ -41,6 +42,7 @@ def add_parser(subparsers) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     """Run the study; ValidationInputError (a UserError) for bad input."""
+    output_folder(args.out)      # before the study: a bad folder costs nothing
     data_dir = args.data if args.data is not None else default_data_dir()
     started = time.perf_counter()
     summary = run_validation(data_dir, args.out, tasks=args.tasks, muscles=args.muscles,
