@@ -141,6 +141,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-native", action="store_true",
                         help="skip the all-native FMU loop in section cosim")
     args = parser.parse_args(argv)
+    from cosim.cli import guarded  # the commands' error boundary: one line, the exit code
+
+    return guarded(_run, args, argv)
+
+
+def _run(args: argparse.Namespace, argv: list[str] | None) -> int:
+    from cosim.files import output_file_folder
+    from cosim.master import Interrupted, interrupts
+
+    output_file_folder(args.out, "results file")    # before minutes of measurements
     sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
     if args.solvers is None:
         args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "sqp"]
@@ -158,7 +168,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[benchmarks] {name} ... (load {os.getloadavg()[0]:.2f})", file=sys.stderr, flush=True)
         load_start = list(os.getloadavg())
         t0 = time.perf_counter()
-        section = run_section(name, config, args)
+        try:
+            interrupts.check()      # also a Ctrl-C that CasADi's wrappers swallowed
+            section = run_section(name, config, args)
+        except (KeyboardInterrupt, Interrupted):    # Ctrl-C: the sections done are kept
+            done = list(results["sections"])
+            if not done:
+                raise Interrupted(f"interrupted in section {name}, the first; nothing written "
+                                  f"to {args.out}") from None
+            results["interrupted"] = f"in section {name}"
+            results["elapsed_s"] = time.perf_counter() - start
+            _write_json(args.out, results)
+            raise Interrupted(f"interrupted in section {name}; the sections done "
+                              f"({', '.join(done)}) are in {args.out}") from None
         data = _serialisable(section)
         data["elapsed_s"] = time.perf_counter() - t0
         data["load_average_start"] = load_start

@@ -30,7 +30,7 @@ import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector, time_calls
 from controller.parameters import CONTROLLER
-from cosim.master import CoSimulation
+from cosim.master import CoSimulation, interrupts
 from fmu_src.fmi.parameters import PLANT
 
 STEP = 1e-3
@@ -154,8 +154,9 @@ def measure_loop(plant: Path, controller: Path, parameters: dict, duration: floa
         step_ns = times.step_durations()           # n - 1 intervals: steps 0..n-2
         plant_ns = times.plant[:times.count]
         controller_ns = times.controller[:times.count]
-        exchange_ns = {k: time_calls(call, exchange_repetitions, exchange_repetitions // 10)
-                       for k, call in _exchange_calls(sim).items()}
+        with interrupts.deferred():   # the calls run FMU code: a Ctrl-C waits until they end
+            exchange_ns = {k: time_calls(call, exchange_repetitions, exchange_repetitions // 10)
+                           for k, call in _exchange_calls(sim).items()}
     columns = result.columns
     return {"step_ns": step_ns, "plant_ns": plant_ns, "controller_ns": controller_ns,
             "rest_ns": step_ns - plant_ns[:len(step_ns)] - controller_ns[:len(step_ns)],

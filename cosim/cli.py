@@ -18,6 +18,7 @@ from cosim.arguments import DefaultsHelpFormatter, OneLineParser
 from cosim.defaults import EXIT_INTERRUPTED, EXIT_OK
 from cosim.errors import UserError
 from cosim.export import omsimulator, other_masters, pythonfmu, ssp
+from cosim.master import interrupts
 from cosim.studies import robustness
 from cosim.studies.sweep import runner as sweep
 from cosim.studies.validation import command as validate
@@ -40,7 +41,8 @@ def guarded(function: Callable[..., int | None], *args: Any, interrupted: str = 
     """``function(*args)`` behind the error boundary: its exit code (0 for None), or one line on
     stderr and the code of the UserError or of the interrupt."""
     try:
-        return function(*args) or EXIT_OK
+        with interrupts.raising():   # a Ctrl-C that a library swallows still stops the command
+            return function(*args) or EXIT_OK
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -253,24 +253,26 @@ def test_a_line_cut_by_a_killed_sweep_is_dropped(tmp_path):
 
 
 def test_a_failing_point_is_recorded_and_the_others_run(fmus, tmp_path, capsys):
-    args = ["--grid", "body_weight=-100,700", FIXED, "--duration", "0.3", "--workers", "1",
-            "--out", str(tmp_path), *fmu_args(fmus)]
+    # valid values (a value outside an FMU's min/max is refused before the sweep starts), but
+    # the undamped plant is singular at zero activation: its first step fails
+    args = ["--grid", "contraction_model=undamped,linearised", FIXED, "--duration", "0.3",
+            "--workers", "1", "--out", str(tmp_path), *fmu_args(fmus)]
     assert main(args) == 0
     captured = capsys.readouterr()
     assert "1 ok, 1 failed" in captured.out
-    rows = {r["body_weight"]: r for r in read_table(tmp_path)}
-    assert rows["-100.0"]["status"] == "failed"
-    assert "body_weight = -100.0 is out of range" in rows["-100.0"]["error"]
-    assert rows["-100.0"]["assisted_peak_tendon_force_N"] == ""  # no figures, not zeros
-    assert rows["700.0"]["status"] == "ok" and rows["700.0"]["error"] == ""
-    assert float(rows["700.0"]["assisted_peak_tendon_force_N"]) > 0
+    rows = {r["contraction_model"]: r for r in read_table(tmp_path)}
+    assert rows["undamped"]["status"] == "failed"
+    assert "the undamped model's state became non-finite" in rows["undamped"]["error"]
+    assert rows["undamped"]["assisted_peak_tendon_force_N"] == ""  # no figures, not zeros
+    assert rows["linearised"]["status"] == "ok" and rows["linearised"]["error"] == ""
+    assert float(rows["linearised"]["assisted_peak_tendon_force_N"]) > 0
     # a failed point counts as done; --retry-failed runs it (only it) again
     assert main(args) == 0
     assert "2 already in the table" in capsys.readouterr().out
     assert main([*args, "--retry-failed"]) == 0
     assert "1 already in the table, 0 ok, 1 failed" in capsys.readouterr().out
     table = read_table(tmp_path)
-    assert sorted(r["body_weight"] for r in table) == ["-100.0", "700.0"]
+    assert sorted(r["contraction_model"] for r in table) == ["linearised", "undamped"]
 
 
 def test_a_plant_only_sweep_has_no_assisted_figures(fmus, tmp_path):
@@ -289,7 +291,7 @@ def test_a_plant_only_sweep_has_no_assisted_figures(fmus, tmp_path):
 
 
 def test_every_point_failing_is_an_error(fmus, tmp_path, capsys):
-    code = main(["--grid", "body_weight=-100", "--duration", "0.1", "--workers", "1",
+    code = main(["--grid", "contraction_model=undamped", "--duration", "0.1", "--workers", "1",
                  "--out", str(tmp_path), *fmu_args(fmus), "--quiet"])
     err = capsys.readouterr().err
     assert code == 1

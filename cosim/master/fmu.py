@@ -34,6 +34,7 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
+from cosim.master import interrupts
 from cosim.master.errors import MasterError
 from cosim.master.system import Component, Value, typed_value
 
@@ -108,7 +109,8 @@ class FmuComponent:
             raise MasterError(f"{self.name}.{what}: the instance is unusable after an earlier "
                               f"{self.state}")
         try:
-            return function(*args)
+            with interrupts.deferred():    # a Ctrl-C never lands inside the FMU's code
+                return function(*args)
         except FMICallException as exc:
             self.failed(exc)
             raise MasterError(f"{self.name}.{what} returned {status_text(exc)}"

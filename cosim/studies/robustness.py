@@ -32,7 +32,6 @@ so; the actuator force stays within [0, u_max] in every case regardless.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -51,7 +50,8 @@ from cosim.arguments import DefaultsHelpFormatter
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
 from cosim.errors import UserError
 from cosim.export.pythonfmu import build_all
-from cosim.master import CONTROLLER, PLANT, CoSimulation, describe_system
+from cosim.files import output_folder, write_json
+from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.fmi.parameters import PLANT as PLANT_TABLE
@@ -604,10 +604,16 @@ def run_study(quick: bool = False, fmu_dir: Path | None = None,
     cases = study_cases(calibration, quick)
     results = []
     start = time.perf_counter()
+    interrupted = None
     for case in cases:
         t0 = time.perf_counter()
-        record = run_case(case)
-        entry = evaluate(case, record, unassisted_peaks(case))
+        try:
+            interrupts.check()         # also a Ctrl-C that CasADi's wrappers swallowed
+            record = run_case(case)
+            entry = evaluate(case, record, unassisted_peaks(case))
+        except (KeyboardInterrupt, Interrupted):   # Ctrl-C: the report keeps the cases done
+            interrupted = f"interrupted after {len(results)} of {len(cases)} cases"
+            break
         entry["wall_time_s"] = time.perf_counter() - t0
         results.append(entry)
         if progress:
@@ -622,8 +628,14 @@ def run_study(quick: bool = False, fmu_dir: Path | None = None,
         "cases": results,
         "wall_time_s": time.perf_counter() - start,
     }
-    if fmu_dir is not None:
-        report["fmu_cross_check"] = fmu_cross_check(cases, fmu_dir, quick)
+    if interrupted:
+        report["interrupted"] = interrupted
+    elif fmu_dir is not None:
+        try:
+            interrupts.check()
+            report["fmu_cross_check"] = fmu_cross_check(cases, fmu_dir, quick)
+        except (KeyboardInterrupt, Interrupted):
+            report["interrupted"] = "interrupted in the cross-check through the FMUs"
     return report
 
 
@@ -662,6 +674,8 @@ def format_report(report: dict[str, Any]) -> str:
              + f"; hold / NaN windows start {report['calibration']['window_offset_s'] * 1e3:.0f} ms "
                "after each pulse onset (10 ms before the unassisted force crosses the threshold).",
              "",
+             *([f"**Incomplete: {report['interrupted']} (Ctrl-C).**", ""]
+               if report.get("interrupted") else []),
              "| group | case | threshold N | unassisted peak N | worst peak N | over threshold N "
              "| ratio | peaks per hop N | command min..max N | applied min..max N | failures "
              "| invalid inputs | fallbacks | goal |",
@@ -717,7 +731,7 @@ def write_report(report: dict[str, Any], out: Path) -> tuple[Path, Path]:
     out.mkdir(parents=True, exist_ok=True)
     json_path = out / "robustness.json"
     md_path = out / "robustness.md"
-    json_path.write_text(json.dumps(report, indent=2, allow_nan=True) + "\n", encoding="utf-8")
+    write_json(json_path, report)
     md_path.write_text(format_report(report), encoding="utf-8")
     return md_path, json_path
 
@@ -740,10 +754,7 @@ def add_parser(subparsers) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     """``python -m cosim robustness [--out DIR] [--quick] [--no-fmu] [--fmu-dir DIR]``."""
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder {args.out}: {exc.strerror}") from None
+    output_folder(args.out)      # before the build and the study
     fmu_dir = None
     if not args.no_fmu:
         try:
@@ -759,6 +770,9 @@ def execute(args: argparse.Namespace) -> int:
 
     report = run_study(args.quick, fmu_dir, progress)
     md_path, json_path = write_report(report, args.out)
+    if report.get("interrupted"):
+        raise Interrupted(f"{report['interrupted']}; the cases done are in {md_path} and "
+                          f"{json_path}")
     print(format_report(report))
     print(f"wrote {md_path}, {json_path}")
     return 0

@@ -56,7 +56,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -64,7 +64,8 @@ from cosim.arguments import DefaultsHelpFormatter, number, whole
 from cosim.defaults import CONTROLLER_FMU, EXIT_USAGE, FMU_DIR, PLANT_FMU, STEP
 from cosim.errors import UserError
 from cosim.export.pythonfmu import resolve_fmus
-from cosim.master import ORDERS, MasterError, typed_value
+from cosim.files import output_folder, write_json
+from cosim.master import ORDERS, Interrupted, MasterError, interrupts, typed_value
 
 if TYPE_CHECKING:  # the worker module imports dask and fmpy: not needed to check a grid
     from cosim.studies.sweep.worker import SweepPoint
@@ -91,6 +92,8 @@ SWEEP_DEFAULTS: dict[str, object] = {"solve_deadline": 0.0}
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 CONNECT_TIMEOUT_S = 30.0
+#: A grid with more points to run than this is refused unless ``--max-points`` allows them.
+MAX_POINTS = 2000
 WORKER_WAIT_S = 60.0
 
 
@@ -165,15 +168,42 @@ def parse_grid(specs: Sequence[str]) -> list[Axis]:
 # ---------------------------------------------------------------- FMU variables
 @dataclass(frozen=True)
 class Parameter:
-    """A settable start value of the plant or the controller."""
+    """A settable start value of the plant or the controller.
+
+    ``bounds``: (FMU file name, min, max) of every FMU that has the parameter, from the
+    ``min``/``max`` its modelDescription.xml declares (None where it declares none); a grid value
+    goes to every FMU that has the parameter, so it must lie inside all of them.
+    """
 
     name: str
     type: str
     default: object
+    bounds: tuple[tuple[str, float | None, float | None], ...] = ()
+
+    def check(self, value: object, what: str) -> None:
+        """A :class:`GridError` if ``value`` lies outside an FMU's declared [min, max]."""
+        if self.type not in ("Real", "Integer") or isinstance(value, bool):
+            return
+        number = float(value)
+        for fmu, low, high in self.bounds:
+            if (low is not None and number < low) or (high is not None and number > high):
+                allowed = f"[{'-inf' if low is None else repr(low)}, " \
+                          f"{'inf' if high is None else repr(high)}]"
+                raise GridError(f"{what}: {self.name} = {value!r} is out of range (allowed: "
+                                f"{allowed}, the min/max of {fmu})")
+
+
+def _bound(text: object) -> float | None:
+    try:
+        value = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) else None
 
 
 def fmu_parameters(plant: Path, controller: Path | None) -> dict[str, Parameter]:
-    """Parameters of both FMUs by name (the plant's default wins where both have one)."""
+    """Parameters of both FMUs by name (the plant's default wins where both have one), with the
+    bounds every FMU that has them declares."""
     from fmpy import read_model_description
 
     found: dict[str, Parameter] = {}
@@ -185,9 +215,16 @@ def fmu_parameters(plant: Path, controller: Path | None) -> dict[str, Parameter]
         except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken archive
             raise UserError(f"cannot read {path}: {exc}") from None
         for variable in description.modelVariables:
-            if variable.causality == "parameter" and variable.name not in found:
-                found[variable.name] = Parameter(variable.name, variable.type,
-                                                 _convert(variable.type, variable.start, variable.name))
+            if variable.causality != "parameter":
+                continue
+            bound = (Path(path).name, _bound(variable.min), _bound(variable.max))
+            known = found.get(variable.name)
+            if known is None:
+                found[variable.name] = Parameter(
+                    variable.name, variable.type,
+                    _convert(variable.type, variable.start, variable.name), (bound,))
+            else:
+                found[variable.name] = replace(known, bounds=(*known.bounds, bound))
     return found
 
 
@@ -212,6 +249,8 @@ def typed_axes(axes: list[Axis], parameters: dict[str, Parameter]) -> list[Axis]
             raise GridError(f"--grid {axis.spec!r}: no FMU has a parameter {axis.variable!r} "
                             f"(known: {', '.join(known)})")
         values = tuple(_convert(parameter.type, v, f"--grid {axis.spec!r}") for v in axis.values)
+        for value in values:
+            parameter.check(value, f"--grid {axis.spec!r}")
         if len(set(values)) != len(values):
             raise GridError(f"--grid {axis.spec!r}: two values are the same")
         typed.append(Axis(axis.column, axis.variable, values, axis.spec))
@@ -378,10 +417,14 @@ class _Cluster:
         from distributed import Client, LocalCluster
 
         if self.address is None:
-            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                        processes=True, host="127.0.0.1", dashboard_address=None,
-                                        silence_logs=logging.ERROR)
-            self.client = Client(self.cluster)
+            # the worker processes ignore SIGINT: a Ctrl-C (sent to the whole process group)
+            # is this process's to handle, which stops the workers' points itself
+            # (cosim.studies.sweep.worker.stop_points) and closes the cluster
+            with interrupts.ignored_by_new_processes():
+                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                            processes=True, host="127.0.0.1",
+                                            dashboard_address=None, silence_logs=logging.ERROR)
+                self.client = Client(self.cluster)
         else:
             try:
                 self.client = Client(self.address, timeout=CONNECT_TIMEOUT_S)
@@ -403,12 +446,21 @@ class _Cluster:
             self.cluster.close()
 
 
+#: How often the client looks for finished points and for a Ctrl-C [s].
+POLL_S = 0.05
+
+
 def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path | None,
                digest: str) -> Iterator[tuple[PlannedPoint, dict[str, object]]]:
-    """Submit every point and yield (point, worker row) as they finish (any order)."""
+    """Submit every point and yield (point, worker row) as they finish (any order).
+
+    Between finished points it looks for a Ctrl-C (:mod:`cosim.master.interrupts`, deferred by
+    the caller): then the points still running stop between two steps, the others are
+    cancelled, and :class:`Interrupted` is raised. Rows of points stopped so are not yielded
+    (status "interrupted": a resumed sweep runs them again)."""
     from distributed import as_completed
 
-    from cosim.studies.sweep.worker import SweepWorkerPlugin, error_line, run_point
+    from cosim.studies.sweep.worker import INTERRUPTED, SweepWorkerPlugin, error_line, run_point
 
     name = f"cosim-sweep-{digest}"
     plugin = SweepWorkerPlugin(name, (plant.name, plant.read_bytes()),
@@ -418,17 +470,38 @@ def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path
     except Exception as exc:  # noqa: BLE001 - e.g. a worker without this project installed
         raise UserError(f"the dask workers cannot run the sweep: {error_line(exc)}") from None
     futures = {client.submit(run_point, name, p.task, pure=False): p for p in points}
+    finished = as_completed(list(futures))
     try:
-        for future in as_completed(futures):
+        while not finished.is_empty():
+            if interrupts.requested():
+                raise Interrupted("interrupted")
+            if not finished.has_ready():
+                time.sleep(POLL_S)
+                continue
+            future = next(finished)
             point = futures.pop(future)
             try:
                 row = future.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the point failed
                 row = {"status": "failed", "error": f"the task failed on the cluster: {error_line(exc)}"}
-            yield point, row
+            if row.get("status") != INTERRUPTED:
+                yield point, row
+        if interrupts.requested():     # after the last point: still the user's request
+            raise Interrupted("interrupted")
     finally:
-        for future in futures:
-            future.cancel()
+        if futures:
+            _stop_workers(client, name, list(futures))
+
+
+def _stop_workers(client, plugin_name: str, futures: list) -> None:
+    """Cancel ``futures`` and stop the points running on the workers (between two steps)."""
+    from cosim.studies.sweep.worker import stop_points
+
+    try:
+        client.cancel(futures)
+        client.run(stop_points, plugin_name, on_error="ignore")
+    except Exception:  # noqa: BLE001 - a worker that is gone has nothing left to stop
+        pass
 
 
 # ---------------------------------------------------------------- plots
@@ -453,7 +526,9 @@ def plot_summary(rows: list[dict[str, str]], axes: list[Axis], path: Path) -> bo
                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values)]
     if not ok or not varying:
         return False
-    fig, grid = plt.subplots(2, len(varying), figsize=(4.2 * len(varying), 7), squeeze=False)
+    # at least 6.4 in wide: one varying parameter's panels must still hold the whole title
+    fig, grid = plt.subplots(2, len(varying), figsize=(max(4.2 * len(varying), 6.4), 7),
+                             squeeze=False)
     series = (("unassisted_peak_tendon_force_N", "unassisted", "r", 0),
               ("assisted_peak_tendon_force_N", "assisted", "b", 0),
               ("actuator_positive_work_J", "positive (delivered)", "g", 1),
@@ -495,8 +570,8 @@ def plot_summary(rows: list[dict[str, str]], axes: list[Axis], path: Path) -> bo
         else:
             grid[panel][0].text(0.5, 0.5, "no assisted runs", ha="center",
                                 transform=grid[panel][0].transAxes)
-    fig.suptitle(f"{len(ok)} points: mean over the other parameters (line), min..max (band), "
-                 "each point (dots)", fontsize=10)
+    fig.suptitle(f"{len(ok)} points\nline: mean over the other parameters, band: min..max, "
+                 "dots: each point", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -540,6 +615,8 @@ def add_parser(subparsers) -> None:
                         help=f"where the project's FMUs are built (default {FMU_DIR})")
     parser.add_argument("--retry-failed", action="store_true",
                         help="run the points that failed before again (default: skip them too)")
+    parser.add_argument("--max-points", type=whole(1, 10**9), default=MAX_POINTS,
+                        help="refuse a grid with more points to run than this")
     parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary line")
     parser.set_defaults(execute=execute, interrupted_hint="the points done so far are in the "
                         "table: run the same command again to resume")
@@ -574,8 +651,29 @@ class SweepReport:
         return 60.0 * ran / self.elapsed_s if self.elapsed_s > 0 else math.nan
 
 
+def _earlier_runs(path: Path) -> list[dict[str, object]]:
+    """The invocations an existing ``sweep.json`` records (an older file: its one grid)."""
+    try:
+        earlier = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    if not isinstance(earlier, dict):
+        return []
+    runs = earlier.get("runs")
+    if isinstance(runs, list):
+        return [run for run in runs if isinstance(run, dict)]
+    return [{key: earlier[key] for key in RUN_KEYS if key in earlier}]
+
+
+#: What ``sweep.json`` records of each invocation (in ``runs``, and at the top for the last one).
+RUN_KEYS = ("grid", "inputs", "duration_s", "step_s", "order", "plant_fmu", "controller_fmu",
+            "fmu_digest", "scheduler", "workers", "points", "skipped", "ok", "failed",
+            "interrupted", "elapsed_s", "runs_per_minute", "cpu_per_run_s", "started_utc")
+
+
 def sweep(args: argparse.Namespace) -> SweepReport:
-    """Run the sweep the parsed command line describes (raises UserError for user errors)."""
+    """Run the sweep the parsed command line describes (raises UserError for user errors,
+    :class:`Interrupted` after a Ctrl-C, with the finished points kept in the table)."""
     axes = parse_grid(args.grid)
     if args.scheduler and args.workers is not None:
         raise UserError("--workers sets the size of the local cluster; with --scheduler the "
@@ -584,61 +682,86 @@ def sweep(args: argparse.Namespace) -> SweepReport:
     steps = round(args.duration / args.step)
     if steps < 1 or not math.isclose(steps * args.step, args.duration, rel_tol=1e-9):
         raise UserError(f"--duration {args.duration:g} is not a multiple of --step {args.step:g}")
+    out = output_folder(args.out)
     plant, controller = resolve_fmus(args.plant, args.controller, args.fmu_dir)
     parameters = fmu_parameters(plant, controller)
     axes = with_sweep_defaults(typed_axes(axes, parameters), parameters)
     digest = fmu_digest(plant, controller)
     points = plan_points(axes, parameters, args.duration, args.step, args.order, digest)
-    out: Path = args.out
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create output folder {out}: {exc.strerror}") from None
     table = Table(out / TABLE_FILE, table_columns(axes))
     ids = {p.task.point_id for p in points}
-    if args.retry_failed:
-        table.drop_failed(ids)
     done = table.done(args.retry_failed)
     pending = [p for p in points if p.task.point_id not in done]
+    if len(pending) > args.max_points:
+        raise GridError(f"the grid has {len(points)} points, {len(pending)} of them to run: more "
+                        f"than --max-points {args.max_points}; give --max-points {len(pending)} "
+                        "to run them")
+    if args.retry_failed:
+        table.drop_failed(ids)
     report = SweepReport(len(points), len(points) - len(pending), 0, 0, 0.0, workers,
                          2 if controller else 1)
+    started_utc = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    interrupted = False
     started = time.perf_counter()
     if pending:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(pending), desc="sweep", unit="point", file=sys.stderr,
-                   disable=True if args.quiet else None, mininterval=0.5)
-        try:
-            with _Cluster(args.scheduler, workers) as client, table.appender() as append:
-                if args.scheduler:
-                    report.workers = len(client.scheduler_info(n_workers=-1)["workers"])
-                started = time.perf_counter()
-                for point, row in run_points(client, pending, plant, controller, digest):
-                    append(table_row(point, row, digest))
-                    if row.get("status") == "ok":
-                        report.ok += 1
-                        report.cpu_s += float(row.get("cpu_time_s") or 0.0)
-                    else:
-                        report.failed += 1
-                    bar.update(1)
-                    bar.set_postfix(failed=report.failed, refresh=False)
-        finally:
-            bar.close()
-            report.elapsed_s = time.perf_counter() - started
+        bar = None
+        # Ctrl-C only sets a flag: run_points stops the points between steps and keeps the
+        # finished ones (a KeyboardInterrupt inside dask's client would print its traceback)
+        with interrupts.deferred():
+            try:
+                with _Cluster(args.scheduler, workers) as client, table.appender() as append:
+                    if args.scheduler:
+                        report.workers = len(client.scheduler_info(n_workers=-1)["workers"])
+                    if not args.quiet:     # what starts, before a long silence
+                        where = (f"{report.workers} worker{'s' if report.workers != 1 else ''}"
+                                 + (f" of {args.scheduler}" if args.scheduler else ""))
+                        print(f"sweep: {len(points)} points, {report.skipped} already in the "
+                              f"table, {len(pending)} to run on {where}", file=sys.stderr)
+                    # after the cluster: tqdm's monitor thread must not exist before it
+                    bar = tqdm(total=len(pending), desc="sweep", unit="point", file=sys.stderr,
+                               disable=True if args.quiet else None, mininterval=0.5)
+                    started = time.perf_counter()
+                    for point, row in run_points(client, pending, plant, controller, digest):
+                        append(table_row(point, row, digest))
+                        if row.get("status") == "ok":
+                            report.ok += 1
+                            report.cpu_s += float(row.get("cpu_time_s") or 0.0)
+                        else:
+                            report.failed += 1
+                        bar.update(1)
+                        bar.set_postfix(failed=report.failed, refresh=False)
+            except Interrupted:
+                interrupted = True
+            finally:
+                if bar is not None:
+                    bar.close()
+                report.elapsed_s = time.perf_counter() - started
+            interrupted = interrupted or interrupts.requested()
+            interrupts.clear()
     rows = [row for row in table.rows if row["point_id"] in ids]
     plotted = plot_summary(rows, axes, out / PLOT_FILE)
-    meta = {"grid": [a.spec for a in axes], "inputs": input_columns(axes),
-            "duration_s": args.duration, "step_s": args.step, "order": args.order,
-            "plant_fmu": str(plant), "controller_fmu": str(controller) if controller else None,
-            "fmu_digest": digest, "scheduler": args.scheduler or "local",
-            "workers": report.workers, "points": report.points, "skipped": report.skipped,
-            "ok": report.ok, "failed": report.failed, "elapsed_s": report.elapsed_s,
-            "runs_per_minute": report.runs_per_minute, "cpu_per_run_s": report.cpu_per_run_s,
-            "table": TABLE_FILE,
-            "plot": PLOT_FILE if plotted else None}
-    (out / META_FILE).write_text(json.dumps(meta, indent=2, allow_nan=True) + "\n")
+    this_run = {"grid": [a.spec for a in axes], "inputs": input_columns(axes),
+                "duration_s": args.duration, "step_s": args.step, "order": args.order,
+                "plant_fmu": str(plant), "controller_fmu": str(controller) if controller else None,
+                "fmu_digest": digest, "scheduler": args.scheduler or "local",
+                "workers": report.workers, "points": report.points, "skipped": report.skipped,
+                "ok": report.ok, "failed": report.failed, "interrupted": interrupted,
+                "elapsed_s": report.elapsed_s, "runs_per_minute": report.runs_per_minute,
+                "cpu_per_run_s": report.cpu_per_run_s, "started_utc": started_utc}
+    runs = [*_earlier_runs(out / META_FILE), this_run]
+    # the top level describes this invocation (as before); "runs" every invocation whose rows
+    # are in the table, oldest first: a second grid in the same folder adds its rows and its run
+    meta = {**this_run, "table": TABLE_FILE, "table_rows": len(table.rows),
+            "plot": PLOT_FILE if plotted else None, "runs": runs}
+    write_json(out / META_FILE, meta)
+    ran = report.ok + report.failed
+    if interrupted:
+        raise Interrupted(f"interrupted after {ran} of {len(pending)} points ({report.ok} ok, "
+                          f"{report.failed} failed; the table {out / TABLE_FILE} keeps them): run "
+                          "the same command again to resume")
     if not args.quiet:
-        ran = report.ok + report.failed
         speed = (f" in {report.elapsed_s:.1f} s on {report.workers} worker"
                  f"{'s' if report.workers != 1 else ''}: {report.runs_per_minute:.1f} runs/min, "
                  f"{report.cpu_per_run_s:.2f} s CPU per run" if ran else "")

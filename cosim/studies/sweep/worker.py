@@ -39,7 +39,15 @@ import numpy as np
 from distributed import WorkerPlugin, get_worker
 
 from cosim import results
-from cosim.master import CoSimulation, FmuComponent, MasterError, RunResult, describe_system, exit_guard
+from cosim.master import (
+    CoSimulation,
+    FmuComponent,
+    Interrupted,
+    MasterError,
+    RunResult,
+    describe_system,
+    exit_guard,
+)
 from fmu_src import hopping
 
 exit_guard.install()
@@ -71,6 +79,9 @@ FIGURE_COLUMNS = (
 TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "solve_time_max_us", "deadline_misses",
                   "unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor",
                   "cpu_time_s")
+
+#: The status of a point stopped by :func:`stop_points` (the client keeps no row of it).
+INTERRUPTED = "interrupted"
 
 #: What the worker adds about the run itself.
 RUN_COLUMNS = ("unassisted_wall_time_s", "assisted_wall_time_s", "assisted_real_time_factor",
@@ -201,6 +212,16 @@ class PointRunner:
     _assisted: CoSimulation | None = None
     _runs_on_instances: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    _stop: threading.Event = field(default_factory=threading.Event)
+
+    def stop(self) -> None:
+        """Stop the point that runs (between two steps) and every later one: they return
+        ``status = "interrupted"``. Called from the worker's event loop (another thread)."""
+        self._stop.set()
+
+    def _check_stop(self) -> None:
+        if self._stop.is_set():
+            raise Interrupted("the sweep was interrupted")
 
     def _loops(self) -> tuple[CoSimulation, CoSimulation | None]:
         if self._unassisted is None:
@@ -239,6 +260,8 @@ class PointRunner:
                 row.update(self._run(point))
                 row["status"], row["error"] = "ok", ""
                 row["cpu_time_s"] = time.thread_time() - cpu
+            except Interrupted as exc:   # stopped between steps: the instances stay usable
+                row["status"], row["error"] = INTERRUPTED, str(exc)
             except Exception as exc:  # noqa: BLE001 - a failed point is a row, not a stop
                 said = self._fmu_error()
                 self.close()  # after an FMI error only fmi2FreeInstance is safe
@@ -270,6 +293,8 @@ class PointRunner:
         return ""
 
     def _run(self, point: SweepPoint) -> dict[str, object]:
+        self._check_stop()
+        stop_hook = _StopBetweenSteps(self._stop)
         unassisted_loop, assisted_loop = self._loops()
         self._clear_logs()
         self._runs_on_instances += 1
@@ -278,18 +303,31 @@ class PointRunner:
                             if k in unassisted_loop.plant.variables}
         unassisted_loop.reset(describe_system(self.plant, None, plant_parameters, step=self.step))
         onset, period = hop_timing(unassisted_loop)
-        unassisted = unassisted_loop.run(point.duration)
+        unassisted = unassisted_loop.run(point.duration, hooks=[stop_hook])
         assisted = None
         threshold, limit, solver = math.nan, math.nan, "none"
         if assisted_loop is not None:
             assisted_loop.reset(describe_system(self.plant, self.controller, point.parameters,
                                                 step=self.step))
             threshold, limit, solver = loop_settings(assisted_loop)
-            assisted = assisted_loop.run(point.duration)
+            self._check_stop()
+            assisted = assisted_loop.run(point.duration, hooks=[stop_hook])
         row = run_figures(unassisted, assisted, threshold=threshold, actuator_limit=limit,
                           solver=solver, step=point.step, hop_onset=onset, hop_period=period)
         row["instance_run"] = instance_run
         return row
+
+
+class _StopBetweenSteps:
+    """A master hook that ends a run between two steps once ``event`` is set (the master keeps
+    what was computed and raises the :class:`Interrupted`)."""
+
+    def __init__(self, event: threading.Event) -> None:
+        self.event = event
+
+    def step_times(self, k: int, *_times: int) -> None:
+        if self.event.is_set():
+            raise Interrupted(f"the sweep was interrupted at step {k}")
 
 
 def error_line(exc: BaseException, limit: int = 500) -> str:
@@ -348,6 +386,17 @@ class SweepWorkerPlugin(WorkerPlugin):
             self.runner = None
         if self._directory:
             shutil.rmtree(self._directory, ignore_errors=True)
+
+
+def stop_points(plugin_name: str, dask_worker=None) -> bool:
+    """Run by the client on every worker (``client.run``) after a Ctrl-C: the sweep's point
+    that runs there stops between two steps, later ones do not start. True if there was one."""
+    worker = dask_worker if dask_worker is not None else get_worker()
+    plugin = worker.plugins.get(plugin_name)
+    if plugin is None or plugin.runner is None:
+        return False
+    plugin.runner.stop()
+    return True
 
 
 def run_point(plugin_name: str, point: SweepPoint) -> dict[str, object]:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.master import interrupts
 from cosim.studies.validation.errors import ValidationInputError
 from cosim.studies.validation.storage import Storage
 from fmu_src.muscles import OPENSIM_NAMES
@@ -41,8 +42,11 @@ def run_opensim_job(job: str, inputs: Mapping[str, object], timeout: float = WOR
         source, target = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(source, **{k: np.asarray(v) for k, v in inputs.items()})
         try:
-            done = subprocess.run([sys.executable, str(WORKER), job, str(source), str(target)],
-                                  capture_output=True, text=True, timeout=timeout, check=False)
+            # the child ignores a Ctrl-C (sent to the whole process group): it finishes its job
+            # and this process is interrupted after it, so no process ends by the signal
+            with interrupts.ignored_by_new_processes():
+                done = subprocess.run([sys.executable, str(WORKER), job, str(source), str(target)],
+                                      capture_output=True, text=True, timeout=timeout, check=False)
         except subprocess.TimeoutExpired:
             raise OpenSimError(f"OpenSim job {job!r} took longer than {timeout:g} s") from None
         if done.returncode != 0 or not target.is_file():

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cosim.master import Interrupted, interrupts
 from cosim.studies.validation import tasks as task_module
 from cosim.studies.validation.errors import ValidationInputError
 from cosim.studies.validation.metrics import Comparison, compare
@@ -206,6 +207,7 @@ def _generalisation(pairs: Sequence[PairResult], primary: dict[str, str],
     muscle -> nRMSE against that task's primary reference (None: diverged)."""
     out: dict[str, dict[str, dict[str, float | None]]] = {}
     for train in pairs:
+        interrupts.check()
         if train.fit is None:
             continue
         fitted = replace(params, regression_coefficients=train.fit.coefficients)
@@ -268,10 +270,29 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
                    muscles: Sequence[str] | None = None, quick: bool = False,
                    params: ContractionParameters | None = None, figures: bool = True,
                    opensim: bool = True) -> dict:
+    """See :func:`_run_validation`; a Ctrl-C raises :class:`Interrupted` (exit 130) naming the
+    task/muscle pairs whose time series are on disk (each CSV is written when its pair is done;
+    validation.json and report.md at the end)."""
+    done: list[PairResult] = []
+    try:
+        return _run_validation(data_dir, out_dir, tasks, muscles, quick, params, figures,
+                               opensim, done)
+    except KeyboardInterrupt:
+        raise Interrupted(f"interrupted after {len(done)} task/muscle pair"
+                          f"{'s' if len(done) != 1 else ''}; their time series are in "
+                          f"{Path(out_dir) / 'csv'} (validation.json and report.md are written "
+                          "at the end)") from None
+
+
+def _run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[str] | None,
+                    muscles: Sequence[str] | None, quick: bool,
+                    params: ContractionParameters | None, figures: bool, opensim: bool,
+                    done: list[PairResult]) -> dict:
     """Run the study and write ``out_dir``/validation.json, csv/TASK_MUSCLE.csv, figures/*.png
     and report.md; returns the JSON content.
 
     Args:
+        done: the finished task/muscle pairs are appended here as they finish.
         data_dir: the CEINMS-RT LowerLimbModel data set (gait2392.osim, walk36/, ...).
         out_dir: output directory (created).
         tasks: task names (default all: dynamometer, walk36, walk45, run81).
@@ -293,12 +314,15 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
 
     primary = {t.name: t.reference for t in built}
     timing = {"tasks_and_geometry": wallclock.perf_counter() - started}
-    pairs: list[PairResult] = []
+    pairs = done
     for task in built:
         for muscle in muscles:
             pair = _run_pair(task, muscle, params)
             _fit_regression(pair, task.reference, params)
-            pairs.append(pair)
+            with interrupts.deferred():      # at once and whole: an interrupted study keeps it
+                _write_csv(pair, out / "csv")
+                pairs.append(pair)
+            interrupts.check()                 # a Ctrl-C that CasADi's wrappers swallowed
 
     by_reference = _comparisons(pairs)
     stage = _stage_timer()
@@ -354,16 +378,17 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
                                      for m in ("undamped", "linearised"))
     timing["regression_fits"] = sum(p.runtime.get("regression_fit", 0.0) for p in pairs)
     timing["regression_generalisation"] = stage()
+    interrupts.check()
     if pairs:
         summary["integration_check"] = {"task": pairs[0].task, "muscle": pairs[0].muscle,
                                         "max_change_at_double_substeps":
                                             _integration_check(pairs[0], params)}
     timing["integration_check"] = stage()
+    interrupts.check()
     if opensim:
         summary["opensim_degroote_check"] = _opensim_check(built, params)
         timing["opensim_check"] = stage()
-    for pair in pairs:
-        _write_csv(pair, out / "csv")
+    interrupts.check()
     if figures:
         from cosim.studies.validation.figures import write_figures
 
