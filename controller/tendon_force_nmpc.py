@@ -66,7 +66,7 @@ class TendonForceNmpc(SafeSlave):
         self._controller_state = None
         # first occurrence in full, then counts at a bounded rate (a 1 kHz loop must not flood
         # the log, and must not be silent either)
-        self._events = {kind: RepeatedEvent(self.log_warning, what) for kind, what in (
+        self._events = {kind: RepeatedEvent(what) for kind, what in (
             ("invalid", "samples with a non-finite input"),
             ("implausible", "samples with implausible inputs"),
             ("failure", "failed solves"))}
@@ -171,23 +171,24 @@ class TendonForceNmpc(SafeSlave):
                                if not math.isfinite(v))
             events["invalid"].occurred(time, lambda: (
                 f"non-finite input at t = {time:.6g} s ({values}): the previous plan is applied "
-                "(solver_status 3, counted in invalid_inputs)"))
+                "(solver_status 3, counted in invalid_inputs)"), self.log_warning)
             return
         implausible = implausible_inputs(measurement, self._plausible)
         if implausible:
             events["implausible"].occurred(time, lambda: (
                 f"implausible input at t = {time:.6g} s: {'; '.join(implausible)}; is the "
-                "input connected, and in SI units?"))
+                "input connected, and in SI units?"), self.log_warning)
         if result.status == StepStatus.SOLVER_FAILURE:
             state = ", ".join(f"{n} = {v:.6g}" for n, v in zip(MEASUREMENT_NAMES, measurement,
                                                                 strict=True))
             events["failure"].occurred(time, lambda: (
                 f"the {self.solver} solve failed at t = {time:.6g} s (inputs {state}): the "
-                "previous plan is applied (solver_status 1, counted in solver_failures)"))
+                "previous plan is applied (solver_status 1, counted in solver_failures)"),
+                self.log_warning)
 
     def terminate(self) -> None:
         for event in self._events.values():
-            event.flush(self._time)
+            event.flush(self._time, self.log_warning)
         super().terminate()
 
 

@@ -115,10 +115,10 @@ def test_repeated_events_are_logged_with_a_doubling_interval():
     from fmu_src.fmi.repeated import RepeatedEvent
 
     lines: list[str] = []
-    event = RepeatedEvent(lines.append, "misses", interval=1.0, max_interval=4.0)
+    event = RepeatedEvent("misses", interval=1.0, max_interval=4.0)
     for k in range(20_001):          # every millisecond for 20 s
-        event.occurred(k * 1e-3, lambda: "the first miss")
-    event.flush(20.0)
+        event.occurred(k * 1e-3, lambda: "the first miss", lines.append)
+    event.flush(20.0, lines.append)
     assert lines[0].startswith("the first miss")
     # counts at t = 1, 3, 7, 11, 15, 19 s (the interval doubles up to 4 s), the rest at the end
     assert len(lines) == 1 + 6 + 1, lines
