@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, time_calls
+from cosim.master import interrupts
 from fmu_src import batch, contraction, hopping, leg, reference
 from fmu_src.activation import PulseTrain
 from fmu_src.compiled import CompiledFunction
@@ -96,6 +97,7 @@ def run(n_frames: int, scalar_repetitions: int, batched_repetitions: int,
     u_row = frames["actuator_force"][None, :]
     e_row = frames["excitation"][None, :]
     for model in models:
+        interrupts.check()   # a Ctrl-C that CasADi's wrappers swallowed stops here
         params = model_parameters(model)
         states = frames["force_states" if model in contraction.CLOSED_FORM_MODELS else "fibre_states"]
         rows = [list(map(float, row)) for row in states]

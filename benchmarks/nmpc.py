@@ -22,6 +22,7 @@ import numpy as np
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController, simulate_closed_loop
+from cosim.master import interrupts
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 
@@ -83,7 +84,9 @@ def run(duration: float, solvers: tuple[str, ...] = ("ipopt", "rti", "sqp"),
     trajectories = {}
     pulses = PulseTrain()
     for name in solvers:
+        interrupts.check()   # a Ctrl-C that CasADi's wrappers swallowed stops here
         r = closed_loop(name, duration, settings)
+        interrupts.check()
         baseline = "nmpc.ipopt.solve" if name != "ipopt" and "ipopt" in solvers else None
         figures.append(figure(f"nmpc.{name}.solve", f"{name}: solve ({settings.horizon_steps} "
                               f"steps, {duration:g} s loop)", r["solve_s"], "us", warm_up=3,

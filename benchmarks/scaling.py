@@ -16,6 +16,7 @@ import numpy as np
 from benchmarks.nmpc import closed_loop
 from benchmarks.timing import Figure, Scalar, figure, time_calls
 from controller.formulation import FormulationSettings
+from cosim.master import interrupts
 from fmu_src import leg
 from fmu_src.leg import HoppingParameters
 
@@ -31,6 +32,7 @@ def run(horizons: tuple[int, ...], duration: float, substeps: tuple[int, ...],
     scalars: list[Scalar] = []
     horizon_runs: dict[str, dict] = {}
     for n in horizons:
+        interrupts.check()   # a Ctrl-C that CasADi's wrappers swallowed stops here
         r = closed_loop("rti", duration, FormulationSettings(horizon_steps=n))
         base = f"scaling.horizon_{horizons[0]}.solve" if n != horizons[0] else None
         figures.append(figure(f"scaling.horizon_{n}.solve", f"rti solve, N = {n}", r["solve_s"],
@@ -53,6 +55,7 @@ def run(horizons: tuple[int, ...], duration: float, substeps: tuple[int, ...],
     results = {}
     plant_runs: dict[str, dict] = {}
     for s in substeps:
+        interrupts.check()   # a Ctrl-C that CasADi's wrappers swallowed stops here
         fn = leg.rk4_step_function(params, 1e-3, s)
         reps = min(scalar_repetitions, n_frames)
         samples = time_calls(lambda i, f=fn: f(rows[i], 0.0, es[i]), reps, max(10, reps // 10))
