@@ -78,6 +78,13 @@ def test_sweep_json_describes_every_grid_in_the_table(fmus, tmp_path, capsys):
     assert meta["grid"][0] == "threshold=1600" and meta["table_rows"] == 3
     assert all(run["interrupted"] is False for run in meta["runs"])
     assert (tmp_path / "sweep.csv").read_text().count("\n") == 4
+    # the same grid again runs nothing: its rates do not exist, and sweep.json stays JSON
+    assert main(["--grid", "threshold=1600", *common]) == 0
+
+    def refuse(constant: str):
+        raise ValueError(f"sweep.json holds {constant}")
+    meta = json.loads((tmp_path / "sweep.json").read_text(), parse_constant=refuse)
+    assert meta["skipped"] == 1 and meta["runs_per_minute"] is None and len(meta["runs"]) == 3
 
 
 def _beyond_the_edges(fig) -> list[float]:
