@@ -2,7 +2,13 @@
 
 import sys
 
-from cosim.cli import main
+try:
+    from cosim.cli import main
+except KeyboardInterrupt:   # Ctrl-C while the modules load: one line and 130, as later on
+    from cosim.defaults import EXIT_INTERRUPTED
+
+    print("error: interrupted", file=sys.stderr)
+    sys.exit(EXIT_INTERRUPTED)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -157,10 +157,15 @@ def _children(pid: int) -> list[int]:
 
 
 def _ignores_sigint(pid: int) -> bool:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("SigIgn:"):
-            return bool(int(line.split()[1], 16) & (1 << (signal.SIGINT - 1)))
-    return False
+    """SIGINT blocked (or ignored) in every thread of process ``pid``: it never reaches it."""
+    bit = 1 << (signal.SIGINT - 1)
+    tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    for task in tasks:
+        fields = dict(line.split(":", 1) for line in (task / "status").read_text().splitlines()
+                      if ":" in line)
+        if not (int(fields["SigBlk"], 16) | int(fields["SigIgn"], 16)) & bit:
+            return False
+    return bool(tasks)
 
 
 def _interrupt_sweep(fmu_dir: Path, tmp_path: Path) -> None:
@@ -168,7 +173,7 @@ def _interrupt_sweep(fmu_dir: Path, tmp_path: Path) -> None:
     table = out / "sweep.csv"
     args = ["-m", "cosim", "sweep", "--grid", "threshold=1200:1800:24", "--workers", "2",
             "--duration", "0.6", "--fmu-dir", str(fmu_dir), "--out", str(out), "--quiet"]
-    workers: dict[int, bool] = {}    # the sweep's child processes: do they ignore SIGINT?
+    workers: dict[int, bool] = {}    # the sweep's child processes: is SIGINT kept from them?
 
     def ready(pid: int) -> bool:   # two points in the table, the others running or queued
         if _data_rows(table) < 2:
@@ -194,7 +199,7 @@ def _interrupt_sweep(fmu_dir: Path, tmp_path: Path) -> None:
     assert all(None not in row and None not in row.values() for row in rows)
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["interrupted"] is True and meta["ok"] == ok
-    # the worker processes ignored the signal (the command stopped them), and none is left
+    # the signal never reached the worker processes (the command stopped them); none is left
     assert len(workers) >= 2 and all(workers.values()), workers
     deadline = time.monotonic() + 10
     while any(Path(f"/proc/{pid}").exists() for pid in workers) and time.monotonic() < deadline:

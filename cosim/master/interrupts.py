@@ -18,9 +18,9 @@ swallowed.
 Only the main thread can install signal handlers; elsewhere (Dask worker threads) the blocks are
 no-ops and SIGINT handling is the host's business.
 
-:func:`ignored_by_new_processes` keeps SIGINT away from the processes started inside it (a Dask
+:func:`kept_from_new_processes` keeps SIGINT away from the processes started inside it (a Dask
 cluster's workers, the validation's OpenSim jobs): the command that owns them receives the
-Ctrl-C alone, in its main thread, and stops them itself.
+Ctrl-C alone and stops them itself.
 """
 
 from __future__ import annotations
@@ -112,28 +112,40 @@ def deferred() -> Iterator[None]:
                 raise KeyboardInterrupt
 
 
-@contextmanager
-def ignored_by_new_processes() -> Iterator[None]:
-    """Processes started inside the block ignore SIGINT for their whole life (an ignored signal
-    stays ignored across fork and exec, and Python then installs no handler of its own): a Dask
-    cluster's worker processes, which a Ctrl-C at the terminal reaches too (one process group),
-    are stopped by the command that owns them, not by the signal.
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker now, if it is not running: starting it (as the
+    first multiprocessing child does) unblocks SIGINT in the calling thread again, and a
+    process started from that thread afterwards would receive the Ctrl-C."""
+    try:
+        from multiprocessing import resource_tracker
+    except ImportError:     # no POSIX resource tracker on this platform
+        return
+    resource_tracker.ensure_running()
 
-    Meanwhile this thread blocks SIGINT, and so do the threads started inside (they inherit the
-    mask): a Ctrl-C that arrives is kept pending and delivered to the previous handler (e.g. the
-    flag of :func:`deferred`) when the block ends. Enter it before other threads exist: a thread
-    started earlier that does not block SIGINT could take the signal and drop it.
+
+@contextmanager
+def kept_from_new_processes() -> Iterator[None]:
+    """Processes started inside the block never receive SIGINT: a Dask cluster's worker
+    processes and the validation's OpenSim jobs are in the terminal's process group, so a Ctrl-C
+    would reach them too; the command that owns them stops them instead.
+
+    The block blocks SIGINT in this thread; threads started inside inherit the blocked signal,
+    and so do the processes started from any of them (a blocked signal stays blocked across fork
+    and exec, and Python leaves it so). SIGINT is blocked, not ignored: a Ctrl-C that arrives
+    meanwhile is handled (by a thread that does not block it, such as a native thread of a
+    numerical library, or by this one when the block ends) and reaches the current handler,
+    e.g. the flag of :func:`deferred`. An ignored SIGINT would be inherited too, but a process
+    has threads it does not know of, and one of them could take the signal and drop it.
     """
     if not _main_thread():
         yield
         return
+    _start_resource_tracker()
     mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, handler if handler is not None else signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
-__all__ = ["check", "clear", "deferred", "ignored_by_new_processes", "raising", "requested"]
+__all__ = ["check", "clear", "deferred", "kept_from_new_processes", "raising", "requested"]

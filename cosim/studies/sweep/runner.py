@@ -417,10 +417,10 @@ class _Cluster:
         from distributed import Client, LocalCluster
 
         if self.address is None:
-            # the worker processes ignore SIGINT: a Ctrl-C (sent to the whole process group)
-            # is this process's to handle, which stops the workers' points itself
-            # (cosim.studies.sweep.worker.stop_points) and closes the cluster
-            with interrupts.ignored_by_new_processes():
+            # the worker processes never get SIGINT (it is blocked in them): a Ctrl-C (sent to
+            # the whole process group) is this process's to handle, which stops the workers'
+            # points itself (cosim.studies.sweep.worker.stop_points) and closes the cluster
+            with interrupts.kept_from_new_processes():
                 self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                             processes=True, host="127.0.0.1",
                                             dashboard_address=None, silence_logs=logging.ERROR)

@@ -42,9 +42,9 @@ def run_opensim_job(job: str, inputs: Mapping[str, object], timeout: float = WOR
         source, target = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(source, **{k: np.asarray(v) for k, v in inputs.items()})
         try:
-            # the child ignores a Ctrl-C (sent to the whole process group): it finishes its job
-            # and this process is interrupted after it, so no process ends by the signal
-            with interrupts.ignored_by_new_processes():
+            # the child never gets a Ctrl-C (sent to the whole process group): it finishes its
+            # job, and this process is interrupted after it, so no process ends by the signal
+            with interrupts.deferred(), interrupts.kept_from_new_processes():
                 done = subprocess.run([sys.executable, str(WORKER), job, str(source), str(target)],
                                       capture_output=True, text=True, timeout=timeout, check=False)
         except subprocess.TimeoutExpired:
