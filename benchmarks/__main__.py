@@ -39,6 +39,9 @@ from pathlib import Path  # noqa: E402
 from benchmarks import report  # noqa: E402
 from benchmarks.timing import machine_info, pin_to_one_core  # noqa: E402
 from cosim.arguments import DefaultsHelpFormatter  # noqa: E402
+from cosim.cli import guarded  # noqa: E402 - the commands' error boundary: one line, the exit code
+from cosim.files import output_file_folder  # noqa: E402
+from cosim.master import Interrupted, interrupts  # noqa: E402
 
 SECTIONS = ("model", "nmpc", "cosim", "scaling")
 #: Where a run writes its results unless told otherwise (relative to the working directory).
@@ -165,6 +168,11 @@ def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_arguments(argv)
+    return guarded(_run, args, argv)
+
+
+def _run(args: argparse.Namespace, argv: list[str] | None) -> int:
+    output_file_folder(args.out, "results file")    # before minutes of measurements
     sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
     if args.solvers is None:
         args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "sqp", "rti_aware",
@@ -183,7 +191,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[benchmarks] {name} ... (load {os.getloadavg()[0]:.2f})", file=sys.stderr, flush=True)
         load_start = list(os.getloadavg())
         t0 = time.perf_counter()
-        section = run_section(name, config, args)
+        try:
+            interrupts.check()      # also a Ctrl-C that CasADi's wrappers swallowed
+            section = run_section(name, config, args)
+        except (KeyboardInterrupt, Interrupted):    # Ctrl-C: the sections done are kept
+            done = list(results["sections"])
+            if not done:
+                raise Interrupted(f"interrupted in section {name}, the first; nothing written "
+                                  f"to {args.out}") from None
+            results["interrupted"] = f"in section {name}"
+            results["elapsed_s"] = time.perf_counter() - start
+            _write_json(args.out, results)
+            raise Interrupted(f"interrupted in section {name}; the sections done "
+                              f"({', '.join(done)}) are in {args.out}") from None
         data = _serialisable(section)
         data["elapsed_s"] = time.perf_counter() - t0
         data["load_average_start"] = load_start

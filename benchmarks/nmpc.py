@@ -26,6 +26,7 @@ import numpy as np
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController, simulate_closed_loop
+from cosim.master import interrupts
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 
@@ -100,7 +101,9 @@ def run(duration: float, solvers: tuple[str, ...] = ("ipopt", "rti", "sqp"),
     trajectories = {}
     pulses = PulseTrain()
     for name in solvers:
+        interrupts.check()   # a Ctrl-C that CasADi's wrappers swallowed stops here
         r = closed_loop(name, duration, settings)
+        interrupts.check()
         baseline = "nmpc.ipopt.solve" if name != "ipopt" and "ipopt" in solvers else None
         label = f"{name}: solve ({settings.horizon_steps} steps, {duration:g} s loop)"
         if name in AWARE_ACTUATORS:
