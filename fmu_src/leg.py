@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from fmu_src import contraction, geometry, reference
+from fmu_src import contraction, curves, geometry, reference
 from fmu_src.activation import ActivationParameters, activation_derivative
 from fmu_src.checks import require_choice, require_in_range
 from fmu_src.contraction import ContractionParameters
@@ -151,11 +151,19 @@ def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> 
 
 
 def standing_state(params: HoppingParameters) -> np.ndarray:
-    """Passive standing equilibrium: a = 0, F_T = W, fibre at rest, body at rest.
+    """Passive standing equilibrium of the selected contraction model: a = 0, F_T = W, fibre at
+    rest (zero fibre velocity), body at rest.
 
-    The fibre length is the root of the linearised model's velocity at a = 0 (the passive
-    force along the fibre carries W), the same for every model so that all start alike.
+    The tendon length carries W on the model's own tendon curve, the fibre length is the root of
+    the model's own fibre velocity at a = 0 (:func:`standing_fiber_velocity`). The linearised
+    model's root is the passive balance f_PE(l_M / l_opt) = W / (F0 cos(alpha)); the undamped
+    model's velocity is 0/0 at a = 0, its zero-velocity limit is that same balance, so it starts
+    there too. The other models (regression, ceinms, degroote, full_range) have their own roots:
+    the regression model's fitted velocity is not zero at zero contractile force, the CEINMS model
+    has its own tendon and passive curves.
     """
+    if params.contraction_model not in ("linearised", "undamped"):
+        return _own_standing_state(params)
     from scipy.optimize import brentq
 
     muscle = params.muscle
@@ -173,6 +181,62 @@ def standing_state(params: HoppingParameters) -> np.ndarray:
     low = max(muscle.fiber_width * 1.0001, 0.3 * muscle.optimal_fiber_length)
     l_m = brentq(velocity, low, 2.0 * muscle.optimal_fiber_length, xtol=1e-15, rtol=1e-15)
     l_mt = l_t + float(geometry.fiber_length_along_tendon(l_m, muscle))
+    return np.array([l_m, l_mt, 0.0, 0.0])
+
+
+def standing_tendon_length(params: HoppingParameters) -> float:
+    """Tendon length [m] that carries the body weight W on the model's own tendon curve."""
+    muscle, c = params.muscle, params.contraction
+    if params.contraction_model != "ceinms":
+        return float(geometry.tendon_length_from_force(params.body_weight, muscle,
+                                                       c.tendon_strain_at_one_norm_force,
+                                                       c.tendon_sharpness))
+    from scipy.optimize import brentq
+
+    # the one-sided CEINMS strain curve has no closed-form inverse; it is increasing above slack
+    target = params.body_weight / muscle.max_isometric_force
+    strain = brentq(lambda s: float(curves.ceinms_one_sided_tendon_force_strain(s)) - target,
+                    1e-12, 0.5, xtol=1e-16, rtol=4 * np.finfo(float).eps, maxiter=500)
+    return muscle.tendon_slack_length * (1.0 + strain)
+
+
+def standing_fiber_velocity(params: HoppingParameters, fiber_length: float) -> float:
+    """Normalised fibre velocity [1] of the selected model at a = 0, fibre length [m] and
+    F_T = W: zero at the passive standing equilibrium."""
+    muscle = params.muscle
+    cos_a = float(geometry.cos_pennation(fiber_length, muscle))
+    norm_force = params.body_weight / (muscle.max_isometric_force * cos_a)
+    norm_length = fiber_length / muscle.optimal_fiber_length
+    c = params.contraction
+    model = params.contraction_model
+    if model == "ceinms":
+        v = reference.ceinms_norm_fiber_velocity(0.0, norm_length, norm_force, c.damping,
+                                                 c.ceinms_optimal_length_shift)
+    elif model == "degroote":
+        v = reference.degroote_norm_fiber_velocity(0.0, norm_length, norm_force, c.degroote_damping)
+    else:
+        v = contraction.norm_fiber_velocity(model, 0.0, norm_length, norm_force, c)
+    return float(v)
+
+
+def _own_standing_state(params: HoppingParameters) -> np.ndarray:
+    """:func:`standing_state` of a model with its own root (brentq on
+    :func:`standing_fiber_velocity`, which decreases with the fibre length: a longer fibre carries
+    more passive force, leaving less for the velocity term)."""
+    from scipy.optimize import brentq
+
+    muscle = params.muscle
+    low = max(muscle.fiber_width * 1.0001, 0.3 * muscle.optimal_fiber_length)
+    high = 2.0 * muscle.optimal_fiber_length
+    v_low, v_high = standing_fiber_velocity(params, low), standing_fiber_velocity(params, high)
+    if not (np.isfinite(v_low) and np.isfinite(v_high) and v_low * v_high <= 0.0):
+        raise ValueError(
+            f"body_weight = {params.body_weight!r} N has no passive standing equilibrium in the "
+            f"{params.contraction_model} model (allowed: a weight whose fibre-velocity root lies "
+            f"in ({low:.4g}, {high:.4g}) m of fibre length)")
+    l_m = brentq(lambda x: standing_fiber_velocity(params, x), low, high, xtol=1e-15,
+                 rtol=4 * np.finfo(float).eps, maxiter=500)
+    l_mt = standing_tendon_length(params) + float(geometry.fiber_length_along_tendon(l_m, muscle))
     return np.array([l_m, l_mt, 0.0, 0.0])
 
 
