@@ -15,9 +15,10 @@ Generated Functions (``p`` is the vector of :data:`RUNTIME_PARAMETERS`):
 - ``mtu_leg_rk4_<model>(x[4], actuator_force, excitation, p, h) -> x_next``: one RK4 step of
   length ``h`` for each supported contraction model;
 - ``mtu_leg_tendon_force(x[4], p) -> tendon_force``;
-- ``mtu_leg_standing(p) -> (x0[4], ok)``: :func:`fmu_src.leg.standing_state` with the scipy
-  ``brentq`` replaced by a fixed 80-step bisection (straight-line code) on the same function and
-  bracket; ``ok`` is 0 where brentq would find no sign change.
+- ``mtu_leg_standing(p, model) -> (x0[4], ok)``: :func:`fmu_src.leg.standing_state` with the
+  scipy ``brentq`` replaced by a fixed 80-step bisection (straight-line code) on the same function
+  and bracket, for the model of index ``model`` in :func:`supported_models` (each model stands in
+  its own equilibrium); ``ok`` is 0 where brentq would find no sign change.
 
 Parameters that stay constants of the build (not FMU variables of the pythonfmu plant either):
 the tendon curve (strain at F0, softplus sharpness: ``curves.tendon_stiffness_constant`` needs a
@@ -93,9 +94,14 @@ def tendon_force_function() -> ca.Function:
                        ["x", "p"], ["tendon_force"])
 
 
-def standing_function() -> ca.Function:
-    """:func:`fmu_src.leg.standing_state` as straight-line code: bisection instead of brentq."""
+def standing_function(models: tuple[str, ...] | None = None) -> ca.Function:
+    """:func:`fmu_src.leg.standing_state` as straight-line code: bisection instead of brentq, on
+    the fibre velocity at a = 0 of the model whose index in ``models`` (default
+    :func:`supported_models`) is the second input (the linearised root for the linearised and
+    undamped models, as the library's)."""
+    models = models or supported_models()
     p = ca.SX.sym("p", len(RUNTIME_PARAMETERS))
+    index = ca.SX.sym("model")
     params = symbolic_parameters(p, "linearised")
     muscle, c = params.muscle, params.contraction
     weight = params.body_weight
@@ -105,8 +111,14 @@ def standing_function() -> ca.Function:
     def velocity(l_m):
         cos_a = geometry.cos_pennation(l_m, muscle)
         norm_force = weight / (muscle.max_isometric_force * cos_a)
-        return contraction.linearised_norm_fiber_velocity(0.0, l_m / muscle.optimal_fiber_length,
-                                                          norm_force, c)
+        v = contraction.linearised_norm_fiber_velocity(0.0, l_m / muscle.optimal_fiber_length,
+                                                       norm_force, c)
+        for i, model in enumerate(models):
+            if model not in ("linearised", "undamped"):   # the others have their own root
+                own = symbolic_parameters(p, model).contraction
+                v = ca.if_else(index == i, contraction.norm_fiber_velocity(
+                    model, 0.0, l_m / muscle.optimal_fiber_length, norm_force, own), v)
+        return v
 
     low = ca.fmax(muscle.fiber_width * 1.0001, 0.3 * muscle.optimal_fiber_length)
     high = 2.0 * muscle.optimal_fiber_length
@@ -123,7 +135,7 @@ def standing_function() -> ca.Function:
     l_mt = l_t + geometry.fiber_length_along_tendon(l_m, muscle)
     x0 = ca.vertcat(l_m, l_mt, 0.0, 0.0)
     ok = ca.logic_and(ok, ca.logic_and(l_mt == l_mt, weight > 0))
-    return ca.Function("mtu_leg_standing", [p], [x0, ok], ["p"], ["x0", "ok"])
+    return ca.Function("mtu_leg_standing", [p, index], [x0, ok], ["p", "model"], ["x0", "ok"])
 
 
 @dataclass(frozen=True)
@@ -143,7 +155,7 @@ def generate(directory, name: str = "mtu_leg_plant_casadi") -> GeneratedPlant:
 
     models = supported_models()
     functions = [*(rk4_function(model) for model in models), tendon_force_function(),
-                 standing_function()]
+                 standing_function(models)]
     source, header = generate_c(name, functions, Path(directory))
     return GeneratedPlant(source, header, models)
 

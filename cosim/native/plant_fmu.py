@@ -73,7 +73,7 @@ def generate(sources_dir: Path, guid: str) -> tuple[str, dict[str, str], str]:
     rows = table()
     generated = plant.generate(sources_dir, GENERATED)
     functions = [plant.rk4_function(m) for m in generated.models]
-    functions += [plant.tendon_force_function(), plant.standing_function()]
+    functions += [plant.tendon_force_function(), plant.standing_function(generated.models)]
     sz_w = max(f.sz_w() for f in functions)
     sz_iw = max(f.sz_iw() for f in functions)
     rows_by_name = variables.by_name(rows)

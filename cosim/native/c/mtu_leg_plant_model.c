@@ -82,8 +82,8 @@ int model_check_parameters(const ModelContext *ctx) {
 int model_initialize(ModelContext *ctx, double start_time) {
     PlantData *d = (PlantData *)ctx->data;
     const char *model = ctx->strings[VR_CONTRACTION_MODEL];
-    double x0[4], ok = 0.0;
-    const casadi_real *arg[1];
+    double x0[4], ok = 0.0, model_index;
+    const casadi_real *arg[2];
     casadi_real *res[2];
     casadi_int iw[PLANT_SZ_IW + 1];
     casadi_real w[PLANT_SZ_W + 1];
@@ -93,7 +93,9 @@ int model_initialize(ModelContext *ctx, double start_time) {
     for (int i = 0; i < PLANT_N_MODELS; ++i)
         if (strcmp(model, MODEL_NAMES[i]) == 0) d->model = i;
     if (d->model < 0) return MODEL_ERROR;
+    model_index = (double)d->model; /* each model stands in its own equilibrium */
     arg[0] = d->p;
+    arg[1] = &model_index;
     res[0] = x0;
     res[1] = &ok;
     if (mtu_leg_standing(arg, res, iw, w, 0) != 0 || ok == 0.0) {
