@@ -10,6 +10,10 @@ F_T / (F0 cos alpha)) to the normalised fibre velocity v_M / (v_max l_opt), expl
   c1 + c2 / (c3 + exp(c4 v)) fitted to the De Groote curve; it divides by a f_L and leaves the
   curve's range when the activation is near zero, so it is unstable there (paper Fig. 3).
 - ``regression``: paper eq. 4 with coefficients p1..p8.
+- ``full_range``: the damped equilibrium with the full De Groote force-velocity curve,
+  a f_L f_V(v) + f_PE + beta v = F, solved by a fixed number of Newton steps from the linearised
+  solution, unrolled (:mod:`fmu_src.full_range`): valid over the whole force-velocity range,
+  closed-form, smooth and finite at a = 0.
 
 The reference models (implicit, spline curves) are in :mod:`fmu_src.reference`.
 """
@@ -23,11 +27,11 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from fmu_src import curves, geometry
+from fmu_src import curves, full_range, geometry
 from fmu_src.checks import require_choice, require_in_range, require_positive
 from fmu_src.muscles import MuscleParameters
 
-CLOSED_FORM_MODELS = ("linearised", "regression", "undamped")
+CLOSED_FORM_MODELS = ("linearised", "regression", "undamped", "full_range")
 
 
 @dataclass(frozen=True)
@@ -156,6 +160,10 @@ def norm_fiber_velocity(model: str, activation, norm_fiber_length, norm_fiber_fo
                                               params)
     if model == "undamped":
         return undamped_norm_fiber_velocity(activation, norm_fiber_length, norm_fiber_force)
+    if model == "full_range":
+        return full_range.full_range_norm_fiber_velocity(
+            activation, norm_fiber_length, norm_fiber_force, params.damping,
+            params.force_velocity_slope)
     if not params.regression_coefficients:
         raise ValueError("contraction_model = 'regression' needs regression_coefficients "
                          "(allowed: 8 finite numbers p1..p8)")

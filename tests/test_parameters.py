@@ -61,13 +61,14 @@ def test_negative_or_out_of_range_values(build, name, value):
 
 
 @pytest.mark.parametrize(("call", "allowed"), [
-    (lambda: HoppingParameters(contraction_model="hill"), "linearised, regression, undamped, ceinms"),
+    (lambda: HoppingParameters(contraction_model="hill"),
+     "linearised, regression, undamped, full_range, ceinms"),
     (lambda: contraction.norm_fiber_velocity("hill", 0.5, 1.0, 0.5, ContractionParameters()),
-     "linearised, regression, undamped"),
+     "linearised, regression, undamped, full_range"),
     (lambda: reference.fiber_velocity("hill", 0.5, 0.05, 0.3, SOL, ContractionParameters()),
      "ceinms, degroote"),
     (lambda: prescribed.simulate_prescribed("hill", SOL, [0.0, 1.0], [0.3, 0.3], [0.1, 0.1]),
-     "linearised, regression, undamped, ceinms, degroote"),
+     "linearised, regression, undamped, full_range, ceinms, degroote"),
 ])
 def test_unknown_model_name(call, allowed):
     with pytest.raises(ValueError) as excinfo:
