@@ -29,10 +29,10 @@ from cosim.validation.tasks import Task  # noqa: E402
 from fmu_src import contraction, curves, tendon_polynomial  # noqa: E402
 
 COLOURS = {"ceinms": "black", "degroote": "0.45", "undamped": "tab:red", "regression": "tab:orange",
-           "linearised": "tab:blue"}
+           "linearised": "tab:blue", "full_range": "tab:cyan"}
 LABELS = {"ceinms": "CEINMS-style reference", "degroote": "De Groote implicit reference",
           "undamped": "undamped baseline [16]", "regression": "regression (eq. 4)",
-          "linearised": "linearised + damper"}
+          "linearised": "linearised + damper", "full_range": "full range (De Groote F-V) + damper"}
 PANELS = (("dynamometer", "SOL"), ("dynamometer", "MG"), ("walk36", "SOL"), ("run81", "SOL"))
 
 
@@ -188,7 +188,7 @@ def _column_order(column: tuple[str, str]) -> tuple[int, int, str]:
 
 def overview_figure(summary_nrmse: dict, path: Path) -> Path | None:
     """Bars of every model's nRMSE per task and muscle (diverged shown as a hatched bar)."""
-    models = [m for m in ("undamped", "regression", "linearised", "ceinms", "degroote")
+    models = [m for m in ("undamped", "regression", "linearised", "full_range", "ceinms", "degroote")
               if m in summary_nrmse]
     columns = sorted({(t, m) for model in models for t, ms in summary_nrmse[model].items()
                       for m in ms}, key=_column_order)

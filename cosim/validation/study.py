@@ -2,9 +2,11 @@
 
 Models (:mod:`fmu_src.contraction`): ``undamped`` (the explicit baseline of [16]), ``regression``
 (eq. 4, p1..p8 fitted per muscle and task with cost eq. 5 by :mod:`fmu_src.regression`, then
-tested on every other muscle and task) and ``linearised`` (linearised force-velocity with a
-parallel damper, no per-muscle fitting). References (:mod:`fmu_src.reference`): ``ceinms``
-(CEINMS-style damped equilibrium, spline curves; the paper's reference on the dynamometer) and
+tested on every other muscle and task), ``linearised`` (linearised force-velocity with a
+parallel damper, no per-muscle fitting) and ``full_range`` (the damped De Groote equilibrium in
+closed form, :mod:`fmu_src.full_range`: the full force-velocity curve, the same damper).
+References (:mod:`fmu_src.reference`): ``ceinms`` (CEINMS-style damped equilibrium, spline
+curves; the paper's reference on the dynamometer) and
 ``degroote`` (De Groote 2016 implicit; the paper's reference for walking and running). Every run
 is :func:`fmu_src.prescribed.simulate_prescribed` on the task's L_MT(t) and a(t).
 
@@ -33,16 +35,17 @@ from fmu_src import prescribed, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.muscles import GAIT2392, MuscleParameters
 
-MODELS = ("undamped", "regression", "linearised")
+MODELS = ("undamped", "regression", "linearised", "full_range")
 REFERENCES = ("ceinms", "degroote")
 #: RK4 substeps per 10 ms sample. De Groote's damping 0.01 makes its tendon-fibre time constant
 #: about 0.15 ms at zero activation, so it needs 16 (RK4 is unstable at 4); the others (damping
 #: 0.1 or the closed forms) are converged at 4. The study re-checks this at twice the substeps.
-SUBSTEPS = {"ceinms": 4, "degroote": 16, "undamped": 4, "regression": 4, "linearised": 4}
+SUBSTEPS = {"ceinms": 4, "degroote": 16, "undamped": 4, "regression": 4, "linearised": 4,
+            "full_range": 4}
 #: State of each run: De Groote in its own tendon-force form; the others in the fibre-length form,
 #: the form in which :mod:`fmu_src.regression` fits eq. 4.
 FORMS = {"ceinms": "fiber", "degroote": "force", "undamped": "fiber", "regression": "fiber",
-         "linearised": "fiber"}
+         "linearised": "fiber", "full_range": "fiber"}
 #: Residual evaluations of each regression fit (the fit's Jacobian is exact, from CasADi AD).
 REGRESSION_EVALUATIONS = 100
 #: The paper's dynamometer nRMSE (Section III.A), SOL / TA / MG / LG.
@@ -99,7 +102,7 @@ def simulate(model: str, muscle: MuscleParameters, time: np.ndarray, mtu_length:
 def _run_pair(task: Task, muscle: str, params: ContractionParameters) -> PairResult:
     m = task.muscles[muscle]
     pair = PairResult(task.name, muscle, task.time, m.mtu_length, m.activation, m.excitation)
-    for model in (*REFERENCES, "undamped", "linearised"):
+    for model in (*REFERENCES, "undamped", "linearised", "full_range"):
         started = wallclock.perf_counter()
         force, error = simulate(model, muscle_parameters(muscle), task.time, m.mtu_length,
                                 m.activation, params)
@@ -144,7 +147,7 @@ def _integration_check(pair: PairResult, params: ContractionParameters) -> dict[
     """Largest change of each model's force [N / reference peak] when the substeps double."""
     peak = float(np.max(np.abs(pair.forces["ceinms"]))) or 1.0
     changes = {}
-    for model in (*REFERENCES, "linearised"):
+    for model in (*REFERENCES, "linearised", "full_range"):
         finer, error = simulate(model, muscle_parameters(pair.muscle), pair.time, pair.mtu_length,
                                 pair.activation, params, substeps=2 * SUBSTEPS[model])
         if error is None:
@@ -351,7 +354,7 @@ def run_validation(data_dir: str | Path, out_dir: str | Path, tasks: Sequence[st
     }
     timing["reference_runs"] = sum(p.runtime.get(r, 0.0) for p in pairs for r in REFERENCES)
     timing["closed_form_runs"] = sum(p.runtime.get(m, 0.0) for p in pairs
-                                     for m in ("undamped", "linearised"))
+                                     for m in ("undamped", "linearised", "full_range"))
     timing["regression_fits"] = sum(p.runtime.get("regression_fit", 0.0) for p in pairs)
     timing["regression_generalisation"] = stage()
     if pairs:
