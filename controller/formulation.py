@@ -18,13 +18,21 @@ well-conditioned. The cost is paper eq. 8 with normalised terms,
 with hard 0 <= u_k <= u_max and the tendon-force bound F_T,k <= threshold (k = 1..N) softened by a
 slack s_k >= 0 with an exact (L1) plus L2 penalty, so the problem is feasible for every state.
 
-Structural choices (horizon, sample time, integrator steps, activation prediction) are fixed when
+Structural choices (horizon, sample time, integrator steps, activation prediction, the inner
+model's contraction equations ``inner_model``, the offset parameter) are fixed when
 the NLP is built; everything the master may change at run time (measured state, excitation,
 previous force, threshold, actuator limit, weights, penalties, and the inner model's constants
 :data:`MODEL_PARAMETER_NAMES`: body weight, gravity, F0, l_opt, l_Ts, pennation, v_max, damping,
 activation and deactivation time constants) enters as an NLP parameter or a bound, so one compiled
 solver serves all their values. The model enters through the symbolic stand-in parameters of
 :mod:`fmu_src.symbolic` (the equations are the library's, :func:`fmu_src.leg.force_state_derivative`).
+
+``inner_model`` "linearised" is the paper's model; "full_range" is the damped De Groote
+equilibrium solved in closed form (:mod:`fmu_src.full_range`), valid over the whole
+force-velocity range. With ``force_rate_offset`` the NLP takes one more parameter after
+:data:`PARAMETER_NAMES`, an offset d [N/s] on the inner model's dF_T/dt held over the horizon
+(z_k+1 = F(z_k, u_k) + [d T_s, 0, 0, 0, 0]): the hook of offset-free MPC, whose estimate comes
+from :mod:`controller.estimation`. Both default off / "linearised": the paper's NLP unchanged.
 
 The variable scaling is fixed at build time from the library's nominal model
 (:data:`SCALING_MODEL`, ``HoppingParameters()``): the length offset is its standing MTU length,
@@ -51,6 +59,9 @@ from fmu_src.leg import HoppingParameters
 #: "held": the measured activation is held constant (the paper's disturbance treatment).
 ACTIVATION_PREDICTIONS = ("excitation", "held")
 _ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held"}
+#: Contraction equations of the inner model: "linearised" (the paper's), "full_range"
+#: (:mod:`fmu_src.full_range`).
+INNER_MODELS = ("linearised", "full_range")
 
 #: Measured state, the controller's inputs (``../shared/DESIGN.md``), in this order.
 MEASUREMENT_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
@@ -63,6 +74,9 @@ PARAMETER_NAMES = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "
                    "slack_weight_linear", "slack_weight_quadratic", *MODEL_PARAMETER_NAMES)
 #: Slice of the model constants in p.
 MODEL_SLICE = slice(PARAMETER_NAMES.index(MODEL_PARAMETER_NAMES[0]), len(PARAMETER_NAMES))
+#: Index in p of the dF_T/dt offset [N/s] when ``FormulationSettings.force_rate_offset`` is on
+#: (one entry after :data:`PARAMETER_NAMES`).
+FORCE_RATE_OFFSET_INDEX = len(PARAMETER_NAMES)
 #: The nominal model that fixes the variable scaling (and the default run-time model).
 SCALING_MODEL = HoppingParameters()
 N_STATE = 5     # z = [F_T, L_MT, V_MT, a, u_prev]
@@ -79,6 +93,8 @@ class FormulationSettings:
         sample_time: T_s, interval length [s].
         integrator_steps: RK4 steps per interval [1].
         activation_prediction: one of :data:`ACTIVATION_PREDICTIONS`.
+        inner_model: the contraction equations, one of :data:`INNER_MODELS`.
+        force_rate_offset: add the NLP parameter d [N/s] on dF_T/dt (offset-free MPC).
         actuator_force_scale: u_s in the cost and the variable scaling [N].
         actuator_increment_scale: du_s in the cost [N].
         tendon_force_scale: F_s in the cost [N].
@@ -92,6 +108,8 @@ class FormulationSettings:
     sample_time: float = 1e-3
     integrator_steps: int = 1
     activation_prediction: str = "excitation"
+    inner_model: str = "linearised"
+    force_rate_offset: bool = False
     actuator_force_scale: float = 1000.0
     actuator_increment_scale: float = 100.0
     tendon_force_scale: float = 1500.0
@@ -107,6 +125,9 @@ class FormulationSettings:
                 raise ValueError(f"{name} = {value!r} (allowed: integer in [1, 200])")
         require_in_range("sample_time", self.sample_time, 0.0, 1.0, "s")
         require_choice("activation_prediction", self.activation_prediction, ACTIVATION_PREDICTIONS)
+        require_choice("inner_model", self.inner_model, INNER_MODELS)
+        if not isinstance(self.force_rate_offset, bool):
+            raise ValueError(f"force_rate_offset = {self.force_rate_offset!r} (allowed: True, False)")
         for name in ("actuator_force_scale", "actuator_increment_scale", "tendon_force_scale",
                      "min_tendon_force", "variable_force_scale", "variable_length_scale",
                      "variable_velocity_scale"):
@@ -127,8 +148,9 @@ class RuntimeParameters:
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
         slack_weight_quadratic: rho_2 [1/N^2].
-        model: the inner model (linearised contraction; its :data:`MODEL_PARAMETER_NAMES` are NLP
-            parameters, its other constants must be the library defaults').
+        model: the inner model's constants (its :data:`MODEL_PARAMETER_NAMES` are NLP parameters,
+            its other constants must be the library defaults'; its contraction model one of
+            :data:`INNER_MODELS`: the equations are those of ``FormulationSettings.inner_model``).
     """
 
     force_threshold: float = 1500.0
@@ -143,9 +165,10 @@ class RuntimeParameters:
     def __post_init__(self) -> None:
         if not isinstance(self.model, HoppingParameters):
             raise ValueError(f"model = {self.model!r} (allowed: a fmu_src.leg.HoppingParameters)")
-        if self.model.contraction_model != "linearised":
+        if self.model.contraction_model not in INNER_MODELS:
             raise ValueError(f"contraction_model = {self.model.contraction_model!r} for the NMPC "
-                             "(allowed: 'linearised', the closed-form inner model of the paper)")
+                             f"(allowed: {', '.join(map(repr, INNER_MODELS))}, the closed-form "
+                             "inner models)")
         differences = symbolic.fixed_constant_differences(self.model, SCALING_MODEL)
         if differences:
             name, value, fixed = differences[0]
@@ -235,8 +258,11 @@ class Formulation:
 
         self.step_function = self._discrete_dynamics()
         w = ca.SX.sym("w", self.layout.n_w)
-        p = ca.SX.sym("p", len(PARAMETER_NAMES))
-        par = dict(zip(PARAMETER_NAMES, ca.vertsplit(p), strict=True))
+        p = ca.SX.sym("p", len(PARAMETER_NAMES) + int(s.force_rate_offset))
+        par = dict(zip(PARAMETER_NAMES, ca.vertsplit(p[:len(PARAMETER_NAMES)]), strict=True))
+        # offset-free MPC: d [N/s] on dF_T/dt, in scaled force per interval
+        offset = (ca.vertcat(p[FORCE_RATE_OFFSET_INDEX] * s.sample_time / s.variable_force_scale,
+                             ca.DM.zeros(N_STATE - 1)) if s.force_rate_offset else 0)
         p_model = p[MODEL_SLICE]
         z = [w[self.layout.state[k]] for k in range(n + 1)]
         u = [w[self.layout.control[k]] for k in range(n)]
@@ -255,7 +281,7 @@ class Formulation:
         cost = 0
         for k in range(n):
             put(self.layout.gap[k], z[k + 1] - self.step_function(z[k], u[k], par["excitation"],
-                                                                   p_model))
+                                                                   p_model) - offset)
             # F_T,k+1 - s_k+1 <= threshold, all in scaled force units
             put(self.layout.soft[k], z[k + 1][0] - slack[k] - par["force_threshold"] / fs)
             u_n = u[k] * s.actuator_force_scale
@@ -299,7 +325,7 @@ class Formulation:
         m = ca.SX.sym("model", len(MODEL_PARAMETER_NAMES))
         xs = ca.SX.sym("x", N_MODEL)
         us = ca.SX.sym("F_ac")
-        model = symbolic.symbolic_parameters(m, "linearised", SCALING_MODEL)
+        model = symbolic.symbolic_parameters(m, s.inner_model, SCALING_MODEL)
         # clamp: the inverse tendon curve is singular at F_T = 0 (trial iterates may go there)
         guarded = ca.vertcat(ca.fmax(xs[0], s.min_tendon_force), xs[1], xs[2], xs[3])
         rhs = ca.Function("rhs", [xs, us, e, m], [ca.vertcat(*leg.force_state_derivative(
@@ -334,10 +360,12 @@ class Formulation:
 
     # ---------------------------------------------------------------------------------------------
     def parameter_vector(self, measurement: np.ndarray, previous_actuator_force: float,
-                         runtime: RuntimeParameters, out: np.ndarray | None = None) -> np.ndarray:
+                         runtime: RuntimeParameters, out: np.ndarray | None = None,
+                         force_rate_offset: float = 0.0) -> np.ndarray:
         """Pack p from a measurement [F_T, L_MT, V_MT, a, e] (see :data:`MEASUREMENT_NAMES`) and
-        the run-time parameters (the model constants included)."""
-        p = np.empty(len(PARAMETER_NAMES)) if out is None else out
+        the run-time parameters (the model constants included); ``force_rate_offset`` [N/s] is
+        the offset d where the NLP has it (``FormulationSettings.force_rate_offset``)."""
+        p = np.empty(self.nlp["p"].numel()) if out is None else out
         p[0:4] = measurement[0:4]
         p[4] = previous_actuator_force
         p[5] = measurement[4]
@@ -351,6 +379,8 @@ class Formulation:
             self._packed_model_vector = self.model_vector(runtime.model)
             self._packed_model = runtime.model
         p[MODEL_SLICE] = self._packed_model_vector
+        if self.settings.force_rate_offset:
+            p[FORCE_RATE_OFFSET_INDEX] = force_rate_offset
         return p
 
     @staticmethod
@@ -449,6 +479,7 @@ def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
     return m
 
 
-__all__ = ["ACTIVATION_PREDICTIONS", "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE",
+__all__ = ["ACTIVATION_PREDICTIONS", "FORCE_RATE_OFFSET_INDEX", "INNER_MODELS", "MEASUREMENT_NAMES",
+           "MODEL_PARAMETER_NAMES", "MODEL_SLICE",
            "PARAMETER_NAMES", "SCALING_MODEL", "Formulation",
            "FormulationSettings", "Layout", "RuntimeParameters", "sanitize_measurement"]

@@ -139,6 +139,9 @@ class NmpcController:
         self._pending = [0.0] * self.input_delay_steps
         self.record_solve_times = record_solve_times
         self.stats = ControllerStats()
+        #: offset d [N/s] on the inner model's dF_T/dt for the next solves (an estimator's output,
+        #: :mod:`controller.estimation`); used where ``settings.force_rate_offset`` is on
+        self.force_rate_offset = 0.0
         if warm_up:
             self._warm_up()
 
@@ -232,7 +235,8 @@ class NmpcController:
             start = time.perf_counter()
             if self._pending:
                 self._predict_over_delay(m)
-            self.formulation.parameter_vector(m, self._previous_force, self.runtime, out=backend.p)
+            self.formulation.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,
+                                              force_rate_offset=self.force_rate_offset)
             backend.warm_start()
             backend.x0[self.formulation.layout.state[0]] = self.formulation.scale_state(backend.p[0:5])
             ok = backend.solve()
