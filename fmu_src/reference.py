@@ -130,6 +130,20 @@ def ceinms_norm_fiber_velocity(activation, norm_fiber_length, norm_fiber_force, 
     return ca.if_else(at_break[0] > 0, below, ca.if_else(at_break[-1] < 0, above, inside))
 
 
+def ceinms_residual(norm_fiber_velocity, activation, norm_fiber_length, norm_fiber_force,
+                    damping, optimal_length_shift: float = curves.CEINMS_OPTIMAL_LENGTH_ACTIVATION_SHIFT):
+    """CEINMS fibre equilibrium residual [1] whose root :func:`ceinms_norm_fiber_velocity` is:
+    a f_a(l_M / l_opt(a)) f_v(clip(v, -1, 1)) + f_p(l_M / l_opt) + d v - F_T / (F0 cos(alpha))
+    (f_a clamped at 0, f_v held beyond +-1, the damper linear), for an implicit formulation that
+    keeps the velocity as an unknown (the oracle's NLP, :mod:`controller.oracle`)."""
+    shifted = norm_fiber_length / (optimal_length_shift * (1.0 - activation) + 1.0)
+    active = activation * ca.fmax(curves.ceinms_active_force_length(shifted), 0.0)
+    held = ca.fmin(ca.fmax(norm_fiber_velocity, -1.0), 1.0)
+    return (active * curves.ceinms_force_velocity(held)
+            + curves.ceinms_passive_force_length(norm_fiber_length)
+            + damping * norm_fiber_velocity - norm_fiber_force)
+
+
 def ceinms_tendon_force(fiber_length, mtu_length, muscle: MuscleParameters):
     """CEINMS one-sided tendon force F_T [N] from fibre and MTU length [m] (strain curve)."""
     strain = geometry.tendon_length(mtu_length, fiber_length, muscle) / muscle.tendon_slack_length - 1.0
@@ -174,6 +188,22 @@ def degroote_norm_fiber_velocity(activation, norm_fiber_length, norm_fiber_force
 # --------------------------------------------------------------------------------------------
 # Fibre-length and tendon-force forms
 # --------------------------------------------------------------------------------------------
+
+def fiber_residual(model: str, norm_fiber_velocity, activation, fiber_length, mtu_length,
+                   muscle: MuscleParameters, params: ContractionParameters):
+    """The fibre equilibrium residual [1] of a reference model at a normalised fibre velocity,
+    for activation [1], fibre and MTU length [m]: zero at :func:`fiber_velocity` / (v_max l_opt)."""
+    require_choice("contraction_model", model, REFERENCE_MODELS)
+    cos_a = geometry.cos_pennation(fiber_length, muscle)
+    norm_force = tendon_force(model, fiber_length, mtu_length, muscle, params) / (
+        muscle.max_isometric_force * cos_a)
+    norm_length = fiber_length / muscle.optimal_fiber_length
+    if model == "ceinms":
+        return ceinms_residual(norm_fiber_velocity, activation, norm_length, norm_force,
+                               params.damping, params.ceinms_optimal_length_shift)
+    return degroote_residual(norm_fiber_velocity, activation, norm_length, norm_force,
+                             params.degroote_damping)
+
 
 def tendon_force(model: str, fiber_length, mtu_length, muscle: MuscleParameters,
                  params: ContractionParameters):
