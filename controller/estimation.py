@@ -1,0 +1,397 @@
+"""Estimation for the NMPC from what an exoskeleton measures (tendon force, MTU length and
+velocity, activation/EMG): a standing calibration of the tendon slack length, and offset-free
+MPC (an integrating disturbance on the inner model's force dynamics).
+
+Standing calibration. The inner model turns the measured tendon force into a tendon length
+(l_Ts (1 + strain(F_T / F0))) and the MTU length into the fibre length that the force-velocity,
+force-length and passive curves see, so an error in the tendon slack length moves the inferred
+fibre by the same amount (3 cm, 0.55 l_opt, for +10 %), and every predicted force rate is wrong
+(the NMPC then pushes with all it has while the real force is low: over-assistance). While the
+person stands still and relaxed (activation and excitation ~0, MTU at rest, the tendon loaded),
+the inner model's passive equilibrium must hold: f_PE(l_M / l_opt) = F_T / (F0 cos(alpha)) with
+l_M from L_MT - l_T(F_T; l_Ts); :func:`standing_tendon_slack_length` solves that for l_Ts (one
+equation, one unknown, monotone), and :class:`StandingCalibration` does it online from the first
+``samples`` standing samples, once, before the controller has anything to do. Where the plant
+differs from the inner model in other ways (F0, other curves), the calibrated l_Ts is the value
+that makes the inner model's standing state the measured one.
+
+The NMPC's inner model is not the person: its tendon-force rate dF_T/dt is wrong by an amount
+that depends on the state (the force-velocity curve, the tendon and passive curves, the damping,
+the muscle parameters). Offset-free MPC lumps that error into a disturbance d [N/s] on dF_T/dt,
+
+    F_T,k+1 = Phi_F(x_k, u_k, e_k) + d_k T_s,        d_k+1 = d_k + w_k,
+
+with Phi_F the inner model's one-interval prediction (the NLP's own step,
+:attr:`controller.formulation.Formulation.step_function`), estimates d from the prediction error
+of the measured force, and lets the NMPC predict with the estimate held over its horizon
+(``FormulationSettings(force_rate_offset=True)``, :attr:`controller.nmpc.NmpcController.force_rate_offset`).
+The other states (MTU length and velocity, activation) are measured and their dynamics (eq. 6,
+the activation dynamics) carry no muscle model, so one disturbance suffices.
+
+The estimator is a scalar Kalman filter of that random walk with the measured one-step error
+y_k = F_T,k - Phi_F(x_k-1, u_k-1, e_k-1) = d T_s + v_k (process noise q [(N/s)^2 per step],
+measurement noise r [N^2]); its steady-state gain makes it a first-order filter of the error rate
+y / T_s with the time constant :attr:`ForceRateOffsetEstimator.time_constant`. Two rules keep it
+from doing harm: the estimate is clipped to +-``max_offset`` and it decays to zero while the
+tendon is unloaded (F_T below ``active_force``: flight, where there is no stance to predict and
+the force rates are those of a slack tendon).
+
+:class:`EstimatingNmpc` wraps an :class:`~controller.nmpc.NmpcController` with either or both
+behind the controller's ``step`` interface.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from controller.formulation import FormulationSettings
+from controller.nmpc import NmpcController, StepResult, StepStatus
+from fmu_src import contraction, geometry
+from fmu_src.checks import require_in_range
+from fmu_src.leg import HoppingParameters
+
+# ------------------------------------------------------------------------------------------------
+# Standing calibration of the tendon slack length
+# ------------------------------------------------------------------------------------------------
+
+def _standing_residual(model: HoppingParameters, slack_length: float, tendon_force: float,
+                       mtu_length: float) -> float:
+    """The inner model's passive fibre velocity times its damping [1] at a = 0 for a measured
+    standing state and a trial l_Ts: F_T / (F0 cos) - f_PE (zero at the equilibrium, increasing
+    in l_Ts)."""
+    muscle = model.muscle.with_(tendon_slack_length=slack_length)
+    c = model.contraction
+    l_t = float(geometry.tendon_length_from_force(tendon_force, muscle,
+                                                  c.tendon_strain_at_one_norm_force,
+                                                  c.tendon_sharpness))
+    l_m = float(geometry.fiber_length(mtu_length, l_t, muscle))
+    cos_a = float(geometry.cos_pennation(l_m, muscle))
+    norm_force = tendon_force / (muscle.max_isometric_force * cos_a)
+    # the same condition as fmu_src.leg.standing_state: the linearised velocity at a = 0
+    return c.damping * float(contraction.linearised_norm_fiber_velocity(
+        0.0, l_m / muscle.optimal_fiber_length, norm_force, c))
+
+
+def standing_tendon_slack_length(model: HoppingParameters, tendon_force: float,
+                                 mtu_length: float, max_change: float = 0.3) -> float:
+    """Tendon slack length [m] at which a measured passive standing state (a = 0, at rest, tendon
+    force F_T [N], MTU length L_MT [m]) is the inner model's equilibrium (module docstring).
+
+    Raises ValueError when there is none within ``max_change`` (fraction) of ``model``'s l_Ts.
+    """
+    from scipy.optimize import brentq
+
+    require_in_range("tendon_force", tendon_force, 0.0, 1e6, "N")
+    require_in_range("mtu_length", mtu_length, 0.0, 10.0, "m")
+    nominal = model.muscle.tendon_slack_length
+    strain = float(geometry.tendon_length_from_force(
+        tendon_force, model.muscle, model.contraction.tendon_strain_at_one_norm_force,
+        model.contraction.tendon_sharpness)) / nominal
+    # longer tendons leave no fibre along the MTU: the residual grows without bound there
+    low = (1.0 - max_change) * nominal
+    high = min((1.0 + max_change) * nominal, (1.0 - 1e-9) * mtu_length / strain)
+    r_low = _standing_residual(model, low, tendon_force, mtu_length) if low < high else math.nan
+    r_high = _standing_residual(model, high, tendon_force, mtu_length) if low < high else math.nan
+    if not (math.isfinite(r_low) and math.isfinite(r_high) and r_low <= 0.0 <= r_high):
+        raise ValueError(f"tendon_force = {tendon_force!r} N and mtu_length = {mtu_length!r} m are "
+                         f"no passive standing state of the inner model for any "
+                         f"tendon_slack_length in [{low:.4g}, {high:.4g}] m (allowed: a relaxed "
+                         "standing measurement)")
+    return brentq(lambda x: _standing_residual(model, x, tendon_force, mtu_length), low, high,
+                  xtol=1e-14, rtol=4 * np.finfo(float).eps, maxiter=500)
+
+
+@dataclass(frozen=True)
+class CalibrationSettings:
+    """When a sample counts as standing, and how many are averaged.
+
+    Attributes:
+        samples: consecutive standing samples averaged before calibrating [1].
+        max_activation: activation and excitation at most this [1].
+        max_mtu_velocity: |dL_MT/dt| at most this [m/s].
+        min_tendon_force: the tendon carries at least this [N].
+        max_change: the calibrated l_Ts stays within this fraction of the nominal one [1].
+        max_wait: samples the controller holds 0 N while waiting for the calibration; after them
+            it assists with the uncalibrated model [1] (an uncalibrated NMPC may push while the
+            person stands, and a moving body is no standing state: it would never calibrate).
+    """
+
+    samples: int = 20
+    max_activation: float = 1e-3
+    max_mtu_velocity: float = 1e-3
+    min_tendon_force: float = 100.0
+    max_change: float = 0.3
+    max_wait: int = 200
+
+    def __post_init__(self) -> None:
+        for name, low in (("samples", 1), ("max_wait", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < low:
+                raise ValueError(f"{name} = {value!r} (allowed: integer >= {low})")
+        require_in_range("max_activation", self.max_activation, 0.0, 1.0, low_inclusive=True)
+        require_in_range("max_mtu_velocity", self.max_mtu_velocity, 0.0, 10.0, "m/s",
+                         low_inclusive=True)
+        require_in_range("min_tendon_force", self.min_tendon_force, 0.0, 1e6, "N")
+        require_in_range("max_change", self.max_change, 0.0, 0.9)
+
+
+class StandingCalibration:
+    """Online :func:`standing_tendon_slack_length`: the first ``samples`` consecutive standing
+    samples (see :class:`CalibrationSettings`) are averaged and calibrate the model once.
+
+    Attributes:
+        calibrated: the calibrated inner model (None until then).
+        tendon_slack_length: its l_Ts [m] (None until then).
+        error: why a calibration was refused (the measurement was no standing state), else None.
+    """
+
+    def __init__(self, settings: CalibrationSettings | None = None) -> None:
+        self.settings = settings or CalibrationSettings()
+        self.reset()
+
+    def reset(self) -> None:
+        self._window: list[tuple[float, float]] = []
+        self.waited = 0
+        self.calibrated: HoppingParameters | None = None
+        self.tendon_slack_length: float | None = None
+        self.error: str | None = None
+
+    @property
+    def done(self) -> bool:
+        """Calibrated, refused, or waited longer than ``max_wait`` samples."""
+        return (self.calibrated is not None or self.error is not None
+                or self.waited >= self.settings.max_wait)
+
+    def update(self, measurement: Sequence[float] | np.ndarray,
+               model: HoppingParameters) -> HoppingParameters | None:
+        """A new sample [F_T, L_MT, V_MT, a, e]; returns the calibrated model on the sample that
+        completes the calibration, else None."""
+        if self.done:
+            return None
+        self.waited += 1
+        s = self.settings
+        f_t, l_mt, v_mt, a, e = (float(v) for v in measurement)
+        standing = (all(math.isfinite(v) for v in (f_t, l_mt, v_mt, a, e))
+                    and abs(v_mt) <= s.max_mtu_velocity and a <= s.max_activation
+                    and e <= s.max_activation and f_t >= s.min_tendon_force)
+        if not standing:
+            self._window.clear()
+            return None
+        self._window.append((f_t, l_mt))
+        if len(self._window) < s.samples:
+            return None
+        force, length = (float(np.mean(x)) for x in zip(*self._window, strict=True))
+        try:
+            slack = standing_tendon_slack_length(model, force, length, s.max_change)
+        except ValueError as exc:
+            self.error = str(exc)
+            return None
+        self.tendon_slack_length = slack
+        self.calibrated = replace(model, muscle=model.muscle.with_(tendon_slack_length=slack))
+        return self.calibrated
+
+
+# ------------------------------------------------------------------------------------------------
+# Offset-free MPC: the dF_T/dt offset
+# ------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Tuning of :class:`ForceRateOffsetEstimator`.
+
+    Attributes:
+        process_noise: q, variance of the disturbance's random walk per sample [(N/s)^2].
+        measurement_noise: r, variance of the force measurement's one-step error [N^2].
+        max_offset: d is clipped to [min_offset, max_offset] [N/s].
+        min_offset: the lower clip [N/s] (None: -max_offset). The default 0 lets the estimate
+            only raise the predicted force: measured on the mismatch cases, a negative offset
+            (the model over-predicting the rise) held over the horizon lowers the forecast just
+            before the landing peaks of the De Groote plant (worst peak 1.008 -> 1.031 x the
+            threshold), and the one-sided estimate was as good or better on every case.
+        active_force: below this measured tendon force [N] the estimate decays (flight).
+        decay: factor per sample of that decay [1].
+    """
+
+    process_noise: float = 1e8
+    measurement_noise: float = 1.0
+    max_offset: float = 5e4
+    min_offset: float | None = 0.0
+    active_force: float = 50.0
+    decay: float = 0.9
+
+    def __post_init__(self) -> None:
+        require_in_range("process_noise", self.process_noise, 0.0, 1e20)
+        require_in_range("measurement_noise", self.measurement_noise, 0.0, 1e12)
+        require_in_range("max_offset", self.max_offset, 0.0, 1e9, "N/s", low_inclusive=True)
+        if self.min_offset is not None:
+            require_in_range("min_offset", self.min_offset, -self.max_offset, self.max_offset,
+                             "N/s", low_inclusive=True)
+        require_in_range("active_force", self.active_force, 0.0, 1e6, "N", low_inclusive=True)
+        require_in_range("decay", self.decay, 0.0, 1.0, low_inclusive=True)
+def steady_state_gain(process_noise: float, measurement_noise: float, sample_time: float) -> float:
+    """Steady-state Kalman gain K of d_k+1 = d_k + w (var q), y = T_s d + v (var r): the update
+    is d <- d + K (y - T_s d); K T_s in (0, 1] is the filter's weight of the newest error rate."""
+    h, q, r = sample_time, process_noise, measurement_noise
+    # Riccati: P = P^- (1 - K h), P^- = P + q, K = P^- h / (h^2 P^- + r)  ->  quadratic in P^-
+    # h^2 P^-^2 - q h^2 P^- - q r = 0
+    p_prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r / (h * h)))
+    return p_prior * h / (h * h * p_prior + r)
+
+
+class ForceRateOffsetEstimator:
+    """Kalman estimate of the offset d [N/s] on the inner model's dF_T/dt (module docstring).
+
+    Args:
+        controller: the NMPC whose inner model predicts (its formulation's one-interval step,
+            compiled to C once for the real-time path) and whose model constants are used.
+        settings: the filter's tuning.
+    """
+
+    def __init__(self, controller: NmpcController, settings: EstimatorSettings | None = None) -> None:
+        self.controller = controller
+        self.settings = settings or EstimatorSettings()
+        f = controller.formulation
+        self._scale_state = f.scale_state
+        self._unscale_force = f.settings.variable_force_scale
+        self._force_scale = f.settings.actuator_force_scale
+        self.sample_time = f.settings.sample_time
+        self.gain = steady_state_gain(self.settings.process_noise,
+                                      self.settings.measurement_noise, self.sample_time)
+        self._step = _fast_function(f.step_function)
+        self.reset()
+
+    @property
+    def time_constant(self) -> float:
+        """Time constant [s] of the equivalent first-order filter of the error rate."""
+        weight = min(self.gain * self.sample_time, 1.0)
+        return math.inf if weight <= 0.0 else (
+            -self.sample_time / math.log(1.0 - weight) if weight < 1.0 else 0.0)
+
+    def reset(self) -> None:
+        """Forget the estimate and the last sample."""
+        self.offset = 0.0
+        self._prediction = math.nan
+        self.last_error = 0.0
+
+    def update(self, measurement: Sequence[float] | np.ndarray) -> float:
+        """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: correct d with the error of the last
+        prediction (see :meth:`predict`) and return it [N/s]."""
+        s = self.settings
+        force = float(measurement[0])
+        if not math.isfinite(force):
+            self._prediction = math.nan
+            return self.offset
+        if force < s.active_force:
+            self.offset *= s.decay
+        elif math.isfinite(self._prediction):
+            error = force - self._prediction
+            self.last_error = error
+            self.offset += self.gain * error   # error = y - T_s d: the innovation
+            low = -s.max_offset if s.min_offset is None else s.min_offset
+            self.offset = min(max(self.offset, low), s.max_offset)
+        self._prediction = math.nan
+        return self.offset
+
+    def predict(self, measurement: Sequence[float] | np.ndarray, actuator_force: float,
+                model_vector: np.ndarray) -> None:
+        """Store the prediction of the next measured force: the inner model over one interval
+        from ``measurement`` with ``actuator_force`` [N] applied, plus d T_s."""
+        m = np.asarray(measurement, dtype=float)
+        if not (np.all(np.isfinite(m)) and math.isfinite(actuator_force)):
+            self._prediction = math.nan
+            return
+        z = np.empty(5)
+        z[0] = max(m[0], self.controller.settings.min_tendon_force)
+        z[1:4] = m[1:4]
+        z[3] = min(max(z[3], 0.0), 1.0)
+        z[4] = actuator_force
+        out = self._step(self._scale_state(z), actuator_force / self._force_scale,
+                         min(max(m[4], 0.0), 1.0), model_vector)
+        self._prediction = float(out[0]) * self._unscale_force + self.offset * self.sample_time
+
+
+def _fast_function(function):
+    """``function`` compiled to C and called through ctypes (fmu_src.compiled), or the CasADi
+    Function itself when no C compiler is available; returns a callable giving a flat array."""
+    from fmu_src.compiled import CompiledFunction
+
+    try:
+        compiled = CompiledFunction(function)
+    except (RuntimeError, OSError):
+        return lambda *args: np.asarray(function(*args)).ravel()
+    return lambda *args: compiled(*args)[0]
+
+
+class EstimatingNmpc:
+    """An NMPC with a standing calibration and/or the dF_T/dt offset estimate, behind the NMPC's
+    ``step`` interface (``settings``, ``model``, ``stats``, ``step``, ``reset``, ``close``).
+
+    Args:
+        controller: the NMPC (built with ``FormulationSettings(force_rate_offset=True)`` if an
+            offset estimator is given).
+        offset: the offset estimator (None: no offset-free MPC).
+        calibration: the standing calibration (None: none). Until it is done the command is 0 N
+            (no solve); on the sample that completes it the controller's model becomes the
+            calibrated one (:meth:`NmpcController.set_runtime`: one cold start, while standing,
+            before there is anything to do).
+    """
+
+    def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
+                 calibration: StandingCalibration | None = None) -> None:
+        if offset is not None and not controller.settings.force_rate_offset:
+            raise ValueError("force_rate_offset = False in the controller's settings (allowed: "
+                             "True: the NLP needs the offset parameter for offset-free MPC)")
+        self.controller = controller
+        self.offset = offset
+        self.calibration = calibration
+        self.offsets: list[float] = []
+
+    @property
+    def settings(self) -> FormulationSettings:
+        return self.controller.settings
+
+    @property
+    def model(self) -> HoppingParameters:
+        return self.controller.model
+
+    @property
+    def stats(self):
+        return self.controller.stats
+
+    def reset(self) -> None:
+        self.controller.reset()
+        if self.offset is not None:
+            self.offset.reset()
+        if self.calibration is not None:
+            self.calibration.reset()
+        self.offsets = []
+
+    def close(self) -> None:
+        self.controller.close()
+
+    def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
+        """Calibrate (while standing), update the offset from the new measurement, solve with
+        both, then predict the next force for the offset's next update."""
+        c = self.controller
+        if self.calibration is not None and not self.calibration.done:
+            calibrated = self.calibration.update(measurement, c.model)
+            if calibrated is not None:
+                c.update_runtime(model=calibrated)
+            elif not self.calibration.done:
+                force = float(measurement[0])
+                return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
+        if self.offset is not None:
+            c.force_rate_offset = self.offset.update(measurement)
+            self.offsets.append(c.force_rate_offset)
+        result = c.step(measurement)
+        if self.offset is not None:
+            self.offset.predict(measurement, result.actuator_force, c._model_vector)
+        return result
+
+
+__all__ = ["CalibrationSettings", "EstimatingNmpc", "EstimatorSettings", "ForceRateOffsetEstimator",
+           "StandingCalibration", "standing_tendon_slack_length", "steady_state_gain"]
