@@ -1,0 +1,397 @@
+"""Python closed loops of the controller variants on plants that are not their inner model
+(issue 17's mismatch cases): ``python -m controller.mismatch [--quick] [--out DIR]``.
+
+Every loop is the plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`: 1 ms steps
+of 10 RK4 sub-steps from the plant's own standing equilibrium, Gauss-Seidel as the master steps
+the FMUs), driven by :func:`controller.nmpc.simulate_closed_loop` (the NMPC variants) or
+:func:`controller.oracle.simulate_oracle_loop` (the oracle). No FMUs: the FMU study
+(``python -m cosim mismatch``) is to reproduce these through the master.
+
+Per case the threshold is ``threshold_fraction`` (0.8) times the plant's own unassisted worst peak
+after the first hop (the nominal case keeps the task's 1500 N), the actuator limit 1000 N, and
+the NMPC is told the scenario (body weight) but keeps the nominal muscle (its inner model's
+constants); the oracle gets the plant itself. Figures per case and controller: worst peak after
+hop 1 / threshold, harm (assisted worst peak above the unassisted one), the actuator impulse
+(integral of the applied force over the run [N s]) and its ratio to the oracle's, the largest
+force, whether the actuator was saturated before the worst peak, solver failures and solve times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.estimation import (
+    CalibrationSettings,
+    EstimatingNmpc,
+    EstimatorSettings,
+    ForceRateOffsetEstimator,
+    StandingCalibration,
+)
+from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.nmpc import NmpcController, simulate_closed_loop
+from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
+from fmu_src import hopping
+from fmu_src.activation import PulseTrain
+from fmu_src.contraction import ContractionParameters
+from fmu_src.hopping import Trajectory
+from fmu_src.leg import HoppingParameters
+
+#: The control goal: worst peak after hop 1 <= GOAL_TOLERANCE x threshold.
+GOAL_TOLERANCE = 1.03
+THRESHOLD_FRACTION = 0.8
+ACTUATOR_FORCE_MAX = 1000.0
+#: The actuator counts as saturated at a peak if the force came within this fraction of the
+#: limit in the window [s] before it.
+SATURATION_FRACTION = 0.98
+SATURATION_WINDOW = 0.03
+
+
+@dataclass(frozen=True)
+class MismatchCase:
+    """One plant against the controllers.
+
+    Attributes:
+        name: short label.
+        plant: the plant's model.
+        nmpc_model: the constants the NMPC is told (nominal muscle, the scenario's body weight).
+        pulses: the excitation.
+        hops: full hop periods after the onset.
+        threshold_fraction: threshold / unassisted worst peak after hop 1 (None: ``threshold``).
+        threshold: the fixed threshold [N] where ``threshold_fraction`` is None.
+    """
+
+    name: str
+    plant: HoppingParameters
+    nmpc_model: HoppingParameters = field(default_factory=HoppingParameters)
+    pulses: PulseTrain = field(default_factory=PulseTrain)
+    hops: int = 4
+    threshold_fraction: float | None = THRESHOLD_FRACTION
+    threshold: float = 1500.0
+
+    @property
+    def duration(self) -> float:
+        steps = math.ceil((self.pulses.onset + self.hops * self.pulses.period) / 1e-3 - 1e-9)
+        return steps * 1e-3
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A controller variant: NMPC settings and estimation, or the oracle.
+
+    Attributes:
+        name: label.
+        settings: the NMPC's structural settings (None: the oracle); ``force_rate_offset`` on
+            means offset-free MPC with ``estimator``.
+        calibration: the standing calibration of l_Ts (:class:`controller.estimation.StandingCalibration`).
+        estimator: the offset estimator's tuning.
+        calibration_settings: the calibration's.
+        oracle: the oracle's settings (``settings`` None).
+    """
+
+    name: str
+    settings: FormulationSettings | None = None
+    calibration: bool = False
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    calibration_settings: CalibrationSettings = field(default_factory=CalibrationSettings)
+    oracle: OracleSettings = field(default_factory=OracleSettings)
+
+
+def regression_plant(**changes) -> HoppingParameters:
+    """The regression plant with the library's default fit (as the plant FMU fills it in)."""
+    from fmu_src.regression import default_regression_coefficients
+
+    coefficients = tuple(float(p) for p in default_regression_coefficients())
+    return HoppingParameters(contraction=ContractionParameters(
+        regression_coefficients=coefficients), contraction_model="regression", **changes)
+
+
+def scaled_muscle(params: HoppingParameters, **factors: float) -> HoppingParameters:
+    """``params`` with muscle fields multiplied (max_isometric_force=1.2 is +20 %)."""
+    changes = {name: getattr(params.muscle, name) * factor for name, factor in factors.items()}
+    return replace(params, muscle=params.muscle.with_(**changes))
+
+
+def vmax_plant(vmax: float) -> HoppingParameters:
+    d = HoppingParameters()
+    return replace(d, muscle=d.muscle.with_(max_contraction_velocity=vmax))
+
+
+def case_list(quick: bool = False) -> list[MismatchCase]:
+    """Issue 17's mismatch cases (``quick``: a subset)."""
+    d = HoppingParameters()
+    heavy = HoppingParameters(body_weight=900.0)
+    cases = [
+        MismatchCase("nominal", d, threshold_fraction=None),
+        MismatchCase("ceinms W 900 N", replace(heavy, contraction_model="ceinms"), heavy),
+        MismatchCase("degroote", HoppingParameters(contraction_model="degroote")),
+        MismatchCase("regression", regression_plant()),
+        MismatchCase("l_Ts +10 %", scaled_muscle(d, tendon_slack_length=1.1)),
+        MismatchCase("vmax 13/s", vmax_plant(13.0)),
+    ]
+    if not quick:
+        for label, name in (("F0", "max_isometric_force"), ("l_Ts", "tendon_slack_length")):
+            for factor in (0.8, 1.2):
+                sign = "+" if factor > 1 else "-"
+                cases.append(MismatchCase(f"{label} {sign}20 %", scaled_muscle(d, **{name: factor})))
+        for vmax in (4.0, 6.0, 8.0, 15.0):
+            cases.append(MismatchCase(f"vmax {vmax:g}/s", vmax_plant(vmax)))
+    return cases
+
+
+def variant_catalogue() -> list[Variant]:
+    """Every variant the study knows (``--variants`` picks by name)."""
+    default = FormulationSettings()
+    offset = replace(default, force_rate_offset=True)
+    full = replace(default, inner_model="full_range")
+    variants = [
+        Variant("default", default),
+        Variant("offset", offset),
+        Variant("calibrated", default, calibration=True),
+        Variant("calibrated + offset", offset, calibration=True),
+        Variant("full_range", full),
+        Variant("full_range calibrated", full, calibration=True),
+        Variant("full_range calibrated + offset", replace(full, force_rate_offset=True),
+                calibration=True),
+        Variant("oracle"),
+        Variant("oracle held excitation", oracle=OracleSettings(excitation_preview="held")),
+        Variant("oracle N 15 held", oracle=OracleSettings(horizon_steps=15,
+                                                          excitation_preview="held")),
+    ]
+    for n in (30, 60):
+        variants.append(Variant(f"default N {n}", replace(default, horizon_steps=n)))
+        variants.append(Variant(f"calibrated + offset N {n}", replace(offset, horizon_steps=n),
+                                calibration=True))
+    return variants
+
+
+#: The variants of the main table.
+DEFAULT_VARIANTS = ("default", "calibrated", "calibrated + offset", "full_range",
+                    "full_range calibrated + offset", "calibrated + offset N 30", "oracle")
+
+
+def default_variants() -> list[Variant]:
+    """The variants of the main table (:data:`DEFAULT_VARIANTS`)."""
+    return [v for v in variant_catalogue() if v.name in DEFAULT_VARIANTS]
+
+
+# ------------------------------------------------------------------------------------------------
+# Closed loops and their figures
+# ------------------------------------------------------------------------------------------------
+
+def hop_peaks_with_times(trajectory: Trajectory, pulses: PulseTrain) -> tuple[np.ndarray, np.ndarray]:
+    """(peak [N], its time [s]) of every full hop period after the onset."""
+    peaks, times = [], []
+    start = pulses.onset
+    t, f = trajectory.time, trajectory.tendon_force
+    while start + pulses.period <= t[-1] + 1e-9:
+        index = np.flatnonzero((t >= start - 1e-9) & (t < start + pulses.period - 1e-9))
+        best = index[np.argmax(f[index])]
+        peaks.append(float(f[best]))
+        times.append(float(t[best]))
+        start += pulses.period
+    return np.array(peaks), np.array(times)
+
+
+def unassisted(case: MismatchCase) -> dict[str, Any]:
+    """The plant alone: per-hop peaks, the worst after hop 1 and the case's threshold [N]."""
+    trajectory = hopping.simulate_rk4(case.plant, case.duration, excitation=case.pulses)
+    peaks, _ = hop_peaks_with_times(trajectory, case.pulses)
+    worst = float(peaks[1:].max())
+    threshold = (case.threshold if case.threshold_fraction is None
+                 else case.threshold_fraction * worst)
+    return {"hop_peaks_N": peaks.tolist(), "worst_peak_after_first_hop_N": worst,
+            "threshold_N": threshold, "initial_tendon_force_N": float(trajectory.tendon_force[0]),
+            "max_tendon_force_N": float(trajectory.tendon_force.max())}
+
+
+def make_controller(case: MismatchCase, variant: Variant, threshold: float):
+    """The variant's controller for the case (an object with the NMPC's ``step`` interface, or
+    an :class:`OracleController`)."""
+    if variant.settings is None:
+        runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
+                                    weight_force=0.0)
+        return OracleController(case.plant, runtime, variant.oracle, case.pulses)
+    runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
+                                model=case.nmpc_model)
+    nmpc = NmpcController(variant.settings, runtime, solver="rti", deadline=None)
+    offset = (ForceRateOffsetEstimator(nmpc, variant.estimator)
+              if variant.settings.force_rate_offset else None)
+    calibration = StandingCalibration(variant.calibration_settings) if variant.calibration else None
+    if offset is None and calibration is None:
+        return nmpc
+    return EstimatingNmpc(nmpc, offset, calibration)
+
+
+def run(case: MismatchCase, variant: Variant, reference: dict[str, Any]) -> dict[str, Any]:
+    """One closed loop of ``variant`` on ``case``; its figures (JSON-ready)."""
+    threshold = reference["threshold_N"]
+    controller = make_controller(case, variant, threshold)
+    started = time.perf_counter()
+    try:
+        if isinstance(controller, OracleController):
+            trajectory = simulate_oracle_loop(controller, case.duration, case.pulses)
+        else:
+            trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
+                                              excitation=case.pulses)
+    finally:
+        if not isinstance(controller, OracleController):
+            controller.close()
+    wall = time.perf_counter() - started
+    return evaluate(case, trajectory, reference, controller.stats, wall)
+
+
+def evaluate(case: MismatchCase, trajectory: Trajectory, reference: dict[str, Any], stats,
+             wall_time: float) -> dict[str, Any]:
+    threshold = reference["threshold_N"]
+    peaks, times = hop_peaks_with_times(trajectory, case.pulses)
+    later, later_times = peaks[1:], times[1:]
+    worst_index = int(np.argmax(later))
+    worst = float(later[worst_index])
+    applied = trajectory.actuator_force[:-1]
+    t = trajectory.time[:-1]
+    window = (t >= later_times[worst_index] - SATURATION_WINDOW) & (t <= later_times[worst_index])
+    saturated = bool(np.any(applied[window] >= SATURATION_FRACTION * ACTUATOR_FORCE_MAX))
+    step = float(trajectory.time[1] - trajectory.time[0])
+    unassisted_worst = reference["worst_peak_after_first_hop_N"]
+    solve = stats.solve_time_summary_us()
+    return {
+        "hop_peaks_N": [round(float(p), 2) for p in peaks],
+        "worst_peak_after_first_hop_N": worst,
+        "worst_peak_ratio": worst / threshold,
+        "goal_holds": worst <= GOAL_TOLERANCE * threshold,
+        "harm": worst > unassisted_worst,
+        "harm_margin_N": worst - unassisted_worst,
+        "impulse_Ns": float(np.sum(applied) * step),
+        "max_actuator_force_N": float(applied.max()),
+        "min_actuator_force_N": float(applied.min()),
+        "saturated_before_worst_peak": saturated,
+        "failures": int(stats.failures), "fallbacks": int(stats.fallbacks),
+        "solve_time_us": solve, "wall_time_s": wall_time,
+    }
+
+
+def run_study(cases: list[MismatchCase], variants: list[Variant], progress=None) -> dict[str, Any]:
+    """Every variant on every case; impulse ratios against the oracle where it ran."""
+    results = []
+    for case in cases:
+        reference = unassisted(case)
+        entry = {"name": case.name, "plant_model": case.plant.contraction_model,
+                 "unassisted": reference, "controllers": {}}
+        for variant in variants:
+            figures = run(case, variant, reference)
+            entry["controllers"][variant.name] = figures
+            if progress:
+                progress(case, variant, figures, reference)
+        oracle = entry["controllers"].get("oracle")
+        if oracle and oracle["impulse_Ns"] > 0.0:
+            for figures in entry["controllers"].values():
+                figures["impulse_over_oracle"] = figures["impulse_Ns"] / oracle["impulse_Ns"]
+        results.append(entry)
+    return {"goal_tolerance": GOAL_TOLERANCE, "threshold_fraction": THRESHOLD_FRACTION,
+            "actuator_force_max_N": ACTUATOR_FORCE_MAX, "variants": [v.name for v in variants],
+            "cases": results}
+
+
+def format_table(report: dict[str, Any]) -> str:
+    """Markdown: one row per case, per controller worst peak / threshold, impulse / oracle, harm."""
+    names = report["variants"]
+    lines = ["| case | unassisted N | threshold N | " + " | ".join(names) + " |",
+             "|---|---|---|" + "---|" * len(names)]
+    for entry in report["cases"]:
+        cells = []
+        for name in names:
+            r = entry["controllers"][name]
+            text = f"{r['worst_peak_ratio']:.3f}"
+            if "impulse_over_oracle" in r and name != "oracle":
+                text += f" / {r['impulse_over_oracle']:.2f}x"
+            elif name == "oracle":
+                text += f" / {r['impulse_Ns']:.1f} Ns"
+            if r["saturated_before_worst_peak"]:
+                text += " sat"
+            if r["harm"]:
+                text += " **HARM**"
+            cells.append(text)
+        u = entry["unassisted"]
+        lines.append(f"| {entry['name']} | {u['worst_peak_after_first_hop_N']:.0f} "
+                     f"| {u['threshold_N']:.0f} | " + " | ".join(cells) + " |")
+    lines += ["", "Cells: worst peak after hop 1 / threshold, actuator impulse / the oracle's "
+              "(the oracle's own impulse in N s); sat = actuator saturated before the worst peak; "
+              "HARM = assisted worst peak above the unassisted one."]
+    return "\n".join(lines)
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """Bad options in one line (as ``cosim.cli.OneLineParser``, which controller must not import)."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        print(f"error: {self.prog}: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _OneLineParser(prog="python -m controller.mismatch",
+                            description="Controller variants on plants that are not their inner "
+                                        "model, in Python closed loops (no FMUs); writes "
+                                        "DIR/mismatch.json and DIR/mismatch.md.")
+    parser.add_argument("--out", type=Path, default=Path("results/mismatch-python"),
+                        help="output folder (default results/mismatch-python)")
+    parser.add_argument("--quick", action="store_true", help="a subset of the cases")
+    parser.add_argument("--cases", nargs="+", metavar="NAME", help="only these cases (names)")
+    parser.add_argument("--variants", nargs="+", metavar="NAME", help="only these controllers")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m controller.mismatch [--quick] [--out DIR] [--cases ...] [--variants ...]``."""
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    cases = case_list(args.quick)
+    variants = default_variants()
+    for wanted, available, what in ((args.cases, case_list(), "case"),
+                                    (args.variants, variant_catalogue(), "variant")):
+        if wanted:
+            names = [x.name for x in available]
+            unknown = [w for w in wanted if w not in names]
+            if unknown:
+                print(f"error: {what} {unknown[0]!r} is unknown (allowed: {', '.join(names)})",
+                      file=sys.stderr)
+                return 2
+    if args.cases:
+        cases = [c for c in case_list() if c.name in args.cases]
+    if args.variants:
+        variants = [v for v in variant_catalogue() if v.name in args.variants]
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"error: cannot create output folder {args.out}: {exc.strerror}", file=sys.stderr)
+        return 1
+
+    def progress(case, variant, figures, reference) -> None:
+        print(f"{case.name:<16} {variant.name:<26} worst {figures['worst_peak_after_first_hop_N']:7.1f} N"
+              f" / threshold {reference['threshold_N']:6.0f} N = {figures['worst_peak_ratio']:.3f}"
+              f"  impulse {figures['impulse_Ns']:6.1f} Ns  max {figures['max_actuator_force_N']:5.0f} N"
+              f"{'  HARM' if figures['harm'] else ''}  ({figures['wall_time_s']:.0f} s)",
+              file=sys.stderr, flush=True)
+
+    report = run_study(cases, variants, progress)
+    (args.out / "mismatch.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+    table = format_table(report)
+    (args.out / "mismatch.md").write_text(table + "\n", encoding="utf-8")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["MismatchCase", "Variant", "case_list", "default_variants", "evaluate", "main", "run",
+           "run_study", "unassisted"]
