@@ -373,6 +373,32 @@ class EstimatingNmpc:
     def close(self) -> None:
         self.controller.close()
 
+    def snapshot(self) -> dict:
+        """Everything that evolves from step to step (the controller's :meth:`snapshot`, the
+        offset estimate and its pending prediction, the calibration's progress), for FMU
+        get/set state; see :meth:`restore`."""
+        state: dict = {"controller": self.controller.snapshot(), "offsets": list(self.offsets)}
+        if self.offset is not None:
+            o = self.offset
+            state["offset"] = (o.offset, o._prediction, o.last_error)
+        if self.calibration is not None:
+            c = self.calibration
+            state["calibration"] = (list(c._window), c.waited, c.calibrated,
+                                    c.tendon_slack_length, c.error)
+        return state
+
+    def restore(self, state: dict) -> None:
+        """Return to a :meth:`snapshot` of an EstimatingNmpc built alike."""
+        self.controller.restore(state["controller"])
+        self.offsets = list(state["offsets"])
+        if self.offset is not None:
+            self.offset.offset, self.offset._prediction, self.offset.last_error = state["offset"]
+        if self.calibration is not None:
+            window, waited, calibrated, slack, error = state["calibration"]
+            c = self.calibration
+            c._window, c.waited, c.calibrated, c.tendon_slack_length, c.error = (
+                list(window), waited, calibrated, slack, error)
+
     def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
         """Calibrate (while standing), update the offset from the new measurement, solve with
         both, then predict the next force for the offset's next update."""

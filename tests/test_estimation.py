@@ -172,6 +172,39 @@ def test_calibration_removes_the_over_assistance_of_a_longer_tendon():
     assert worst[True] == pytest.approx(1534.0, rel=0.01) and impulses[True] < 0.3 * impulses[False]
 
 
+def test_snapshot_and_restore_replay_the_same_steps():
+    """FMU get/set state: after restoring a snapshot the wrapper repeats its steps exactly, the
+    calibration's progress and the offset estimate included."""
+    plant = _with_slack(1.1)
+    nmpc = NmpcController(FormulationSettings(force_rate_offset=True), deadline=None)
+    controller = EstimatingNmpc(nmpc, ForceRateOffsetEstimator(nmpc, EstimatorSettings(
+        min_offset=None)), StandingCalibration(CalibrationSettings(samples=5)))
+    try:
+        x = leg.standing_state(plant)
+        step = leg.rk4_step_function(plant, 1e-3, 10)
+        states, first = [], []
+        for k in range(80):              # calibrates at sample 5, then a pulse from 20 ms
+            e = 1.0 if k >= 20 else 0.0
+            if k == 3:
+                saved = controller.snapshot()
+            m = np.append(leg.fiber_state_to_force_state(x, plant), e)
+            result = controller.step(m)
+            if k >= 3:
+                states.append((x.copy(), e))
+                first.append(result)
+            x = np.asarray(step(x, result.actuator_force, e)).ravel()
+        controller.restore(saved)
+        assert not controller.calibration.done
+        again = [controller.step(np.append(leg.fiber_state_to_force_state(s, plant), e))
+                 for s, e in states]
+    finally:
+        nmpc.close()
+    assert [r.actuator_force for r in again] == [r.actuator_force for r in first]
+    assert controller.calibration.tendon_slack_length == pytest.approx(
+        plant.muscle.tendon_slack_length, rel=1e-10)
+    assert max(r.actuator_force for r in first) > 10.0 and controller.offset.offset != 0.0
+
+
 def test_estimating_nmpc_needs_the_offset_parameter():
     nmpc = NmpcController(deadline=None, warm_up=False)
     try:
