@@ -46,6 +46,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import casadi as ca
 import numpy as np
 
 from controller.formulation import FormulationSettings
@@ -255,13 +256,23 @@ class ForceRateOffsetEstimator:
         self.controller = controller
         self.settings = settings or EstimatorSettings()
         f = controller.formulation
-        self._scale_state = f.scale_state
-        self._unscale_force = f.settings.variable_force_scale
-        self._force_scale = f.settings.actuator_force_scale
-        self.sample_time = f.settings.sample_time
+        s = f.settings
+        self.sample_time = s.sample_time
         self.gain = steady_state_gain(self.settings.process_noise,
                                       self.settings.measurement_noise, self.sample_time)
-        self._step = _fast_function(f.step_function)
+        # the NLP's own one-interval step, only its force, compiled: a few us per sample
+        z, u, e = ca.SX.sym("z", 5), ca.SX.sym("u"), ca.SX.sym("e")
+        m = ca.SX.sym("model", f.step_function.size1_in(3))
+        self._function = ca.Function("next_tendon_force", [z, u, e, m],
+                                     [f.step_function(z, u, e, m)[0] * s.variable_force_scale])
+        self._offset_scale = [(float(o), float(c)) for o, c in
+                              zip(f.unscale_state(np.zeros(5)),
+                                  f.unscale_state(np.ones(5)) - f.unscale_state(np.zeros(5)),
+                                  strict=True)]
+        self._force_scale = s.actuator_force_scale
+        self._min_force = s.min_tendon_force
+        self._compiled = _compiled(self._function)
+        self._model: np.ndarray | None = None
         self.reset()
 
     @property
@@ -300,30 +311,40 @@ class ForceRateOffsetEstimator:
                 model_vector: np.ndarray) -> None:
         """Store the prediction of the next measured force: the inner model over one interval
         from ``measurement`` with ``actuator_force`` [N] applied, plus d T_s."""
-        m = np.asarray(measurement, dtype=float)
-        if not (np.all(np.isfinite(m)) and math.isfinite(actuator_force)):
+        values = [float(v) for v in measurement[:5]]
+        if not (all(math.isfinite(v) for v in values) and math.isfinite(actuator_force)):
             self._prediction = math.nan
             return
-        z = np.empty(5)
-        z[0] = max(m[0], self.controller.settings.min_tendon_force)
-        z[1:4] = m[1:4]
-        z[3] = min(max(z[3], 0.0), 1.0)
-        z[4] = actuator_force
-        out = self._step(self._scale_state(z), actuator_force / self._force_scale,
-                         min(max(m[4], 0.0), 1.0), model_vector)
-        self._prediction = float(out[0]) * self._unscale_force + self.offset * self.sample_time
+        physical = (max(values[0], self._min_force), values[1], values[2],
+                    min(max(values[3], 0.0), 1.0), actuator_force)
+        excitation = min(max(values[4], 0.0), 1.0)
+        compiled = self._compiled
+        if compiled is None:
+            z = [(x - o) / c for x, (o, c) in zip(physical, self._offset_scale, strict=True)]
+            force = float(self._function(z, actuator_force / self._force_scale, excitation,
+                                         model_vector))
+        else:
+            z_buffer, u_buffer, e_buffer, m_buffer = compiled.inputs
+            for i, (x, (o, c)) in enumerate(zip(physical, self._offset_scale, strict=True)):
+                z_buffer[i] = (x - o) / c
+            u_buffer[0] = actuator_force / self._force_scale
+            e_buffer[0] = excitation
+            if model_vector is not self._model:      # the model rarely changes
+                m_buffer[:] = model_vector
+                self._model = model_vector
+            force = float(compiled.evaluate()[0][0])
+        self._prediction = force + self.offset * self.sample_time
 
 
-def _fast_function(function):
-    """``function`` compiled to C and called through ctypes (fmu_src.compiled), or the CasADi
-    Function itself when no C compiler is available; returns a callable giving a flat array."""
+def _compiled(function):
+    """``function`` compiled to C and called through ctypes (:class:`fmu_src.compiled.CompiledFunction`),
+    or None when no C compiler is available (the CasADi Function is called then)."""
     from fmu_src.compiled import CompiledFunction
 
     try:
-        compiled = CompiledFunction(function)
+        return CompiledFunction(function)
     except (RuntimeError, OSError):
-        return lambda *args: np.asarray(function(*args)).ravel()
-    return lambda *args: compiled(*args)[0]
+        return None
 
 
 class EstimatingNmpc:

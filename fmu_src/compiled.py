@@ -98,3 +98,10 @@ class CompiledFunction:
         if self._call(*self._call_args) != 0:
             raise RuntimeError(f"{self.function.name()} returned an error")
         return self.outputs
+
+    def evaluate(self) -> list[np.ndarray]:
+        """Run on what the input buffers hold now (``self.inputs``, written by the caller in
+        place: no copy); returns the output buffers."""
+        if self._call(*self._call_args) != 0:
+            raise RuntimeError(f"{self.function.name()} returned an error")
+        return self.outputs
