@@ -2,8 +2,10 @@
 
 A frame is one evaluation of the leg's right-hand side for one sample: the tendon-force state
 derivative of :func:`fmu_src.batch.frame_function` for the closed-form models (linearised,
-regression, undamped) and the fibre-length state derivative of :func:`fmu_src.leg.state_derivative`
-for the implicit reference models (De Groote, CEINMS; their Newton solves unrolled in SX).
+regression, undamped, full_range: its 6 Newton steps unrolled) and the fibre-length state
+derivative of :func:`fmu_src.leg.state_derivative` for the implicit reference models (De Groote,
+CEINMS; their safeguarded Newton solves unrolled in SX). The 0.3 us/frame goal (issue 7) was set
+for the paper's closed-form models; full_range is measured against it too.
 
 Inputs are the frames of an unassisted hopping trajectory (:func:`fmu_src.hopping.simulate_rk4`,
 one frame per 1 ms sample) with the activation kept >= ``MIN_ACTIVATION`` (the undamped model

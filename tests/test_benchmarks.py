@@ -66,7 +66,7 @@ def test_figures_are_finite_and_positive(quick_results: tuple[dict, str]) -> Non
 def test_expected_figures_and_goals(quick_results: tuple[dict, str]) -> None:
     results, _ = quick_results
     ids = {f["id"] for s in results["sections"].values() for f in s["figures"]}
-    for model in ("linearised", "regression", "undamped"):
+    for model in ("linearised", "regression", "undamped", "full_range"):
         assert {f"model.{model}.{way}" for way in ("scalar", "map", "compiled")} <= ids
     assert {"nmpc.ipopt.solve", "nmpc.rti.solve", "cosim.python.step", "cosim.python.plant_doStep",
             "cosim.python.controller_doStep", "cosim.trivial.step"} <= ids
