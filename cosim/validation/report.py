@@ -129,11 +129,13 @@ def _differences(summary: dict) -> list[str]:
     if pairs:
         better = [k for k in pairs if full[k] < lin_all[k]]
         worst = max(pairs, key=lambda k: full[k] - lin_all[k])
+        increase = full[worst] - lin_all[worst]
         out.append(f"- Full-range model (the De Groote force-velocity curve instead of its tangent, "
                    f"the same damper): lower nRMSE than the linearised model in {len(better)} of "
                    f"{len(pairs)} pairs; median {statistics.median(full[k] for k in pairs):.3f} "
-                   f"against {statistics.median(lin_all[k] for k in pairs):.3f}; the largest "
-                   f"increase {full[worst] - lin_all[worst]:+.3f} ({worst[0]} {worst[1]}).")
+                   f"against {statistics.median(lin_all[k] for k in pairs):.3f}; "
+                   + (f"the largest increase {increase:+.4f} ({worst[0]} {worst[1]})."
+                      if increase > 0 else "never higher."))
     und = _floats(ours, "undamped")
     gait = [k for k in und if k[0] != "dynamometer"]
     if gait:
