@@ -14,14 +14,17 @@ expression for floats, SX and MX, smooth in every input (so AD derivatives of th
 converge to the implicit-function derivatives), and finite at a = 0, where R is linear and v_0
 is already the root.
 
-How the constants were chosen (``tests/test_full_range.py`` re-measures them): over the operating
-grid a in [0, 1], l_M/l_opt in [0.4, 1.8] (so a f_L in [0, 1]) and fibre forces F in [0, 3] F0
-(velocities up to +-30 v_max at beta = 0.1), the largest error of v against the exact root
-(bracketed bisection to rounding) relative to max(1, |v|) after k steps from v_0 is
+How the constants were chosen (``tests/test_full_range.py`` re-measures them): on the operating
+grid a f_L in [0, 1] x (f_PE - F) in [-3, 1.8] (201 x 481 points: every activation, fibre length
+and fibre force up to 3 F0; roots up to +-30 v_max at beta = 0.1, +-300 at 0.01), the largest
+error of v against the exact root (bisection to rounding, :func:`exact_root`) relative to
+max(1, |v|) after k steps from v_0 is (:func:`newton_errors`)
 
     k            1      2      3      4      5      6      7
-    beta 0.1   5e-1   9e-2   2e-3   7e-7   1e-13  2e-15  2e-15
-    beta 0.01  9e-1   5e-1   1e-1   3e-3   3e-6   4e-12  3e-15
+    beta 0.3   2e-1   9e-3   1e-5   4e-11  1e-15  9e-16  9e-16
+    beta 0.1   5e-1   7e-2   1e-3   2e-7   1e-14  1e-15  1e-15
+    beta 0.03  7e-1   3e-1   2e-2   8e-5   2e-9   2e-15  2e-15
+    beta 0.01  9e-1   5e-1   9e-2   2e-3   1e-6   6e-13  2e-15
 
 Plain Newton converged on every grid point for beta in [0.001, 0.3] (measured), so no
 safeguard is applied: projecting each iterate onto the bracket [min(0, v_far), max(0, v_far)],
@@ -29,6 +32,14 @@ v_far = -R(0)/beta (where the root must lie), changed no iterate on the grid and
 kinks. As in the linearised model, R' >= beta needs a f_L >= 0 (activations in [0, 1]). Six
 steps make the model exact to rounding for beta >= 0.01 (the De Groote damping); five would do
 for the default 0.1. :func:`newton_errors` is the measurement.
+
+The damping is the model's ``damping`` (0.1, the linearised model's, an NLP parameter of the
+NMPC). Measured for the NMPC's integrator (one RK4 step per 1 ms): the 15 ms force prediction
+along an unassisted hop differs from a 50-step-per-ms integration by at most 0.01 N at 0.1,
+0.016 N at 0.03, and diverges at De Groote's 0.01 (the passive fibre's time constant at a = 0 is
+about 2.7 ms x beta / 0.1, below RK4's 1 ms stability limit there); against the references on the
+dynamometer (SOL) the damping changes little (nRMSE vs CEINMS 0.047 / 0.046 / 0.044 / 0.042 at
+0.01 / 0.03 / 0.1 / 0.3). So 0.1 stays; 0.03 is the smallest that a 1 ms step carries.
 """
 
 from __future__ import annotations
