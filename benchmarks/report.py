@@ -32,8 +32,8 @@ SUMMARY_ROWS = (
     ("cosim.python.real_time_factor", "  real-time factor"),
     ("cosim.trivial.step", "FMU loop step, trivial FMUs (call overhead) [us]"),
     ("cosim.trivial.real_time_factor", "  real-time factor"),
-    ("cosim.native.step", "FMU loop step, native C FMUs [us]"),
-    ("cosim.native.real_time_factor", "  real-time factor"),
+    ("cosim.export.native.step", "FMU loop step, native C FMUs [us]"),
+    ("cosim.export.native.real_time_factor", "  real-time factor"),
     ("scaling.horizon_15.solve", "rti solve, N = 15 [us]"),
     ("scaling.horizon_30.solve", "rti solve, N = 30 [us]"),
     ("scaling.horizon_50.solve", "rti solve, N = 50 [us]"),
@@ -135,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.report",
                                      description="Print the summary table of a results file.")
     parser.add_argument("file", nargs="?", type=Path,
-                        default=Path(__file__).resolve().parent / "results.json")
+                        default=Path(__file__).resolve().parent / "results.json",
+                        help="a results file of python -m benchmarks (default: the committed "
+                             "benchmarks/results.json)")
     parser.add_argument("--full", action="store_true", help="every figure, not only the summary")
     args = parser.parse_args(argv)
     try:

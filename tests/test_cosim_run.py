@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.build import build_all
+from cosim.export.pythonfmu import build_all
 from tests.fmu_factory import PROPORTIONAL_CONTROLLER, build_fmu
 
 THRESHOLD = 1500.0
@@ -33,7 +33,10 @@ def cosim(*args: str, cwd: Path, stdout=None, timeout: float = 600) -> subproces
 @pytest.fixture(scope="session")
 def default_run(fmu_dir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("run")
-    done = cosim("run", "--duration", "2", "--fmu-dir", str(fmu_dir), "--out", str(out), cwd=out)
+    # no solve deadline: a late solve (a loaded machine) would apply the previous plan, and the
+    # run would then depend on the load; the comparison with the Python loop needs it fixed
+    done = cosim("run", "--duration", "2", "--deadline", "0", "--fmu-dir", str(fmu_dir), "--out",
+                 str(out), cwd=out)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -69,7 +72,7 @@ def test_master_equals_the_python_closed_loop(default_run):
     from controller.nmpc import NmpcController, simulate_closed_loop
 
     data = np.genfromtxt(default_run / "result.csv", delimiter=",", names=True)
-    controller = NmpcController()
+    controller = NmpcController(deadline=None)
     try:
         loop = simulate_closed_loop(controller, 2.0)
     finally:
@@ -96,8 +99,8 @@ def test_a_users_controller_fmu_can_take_the_nmpcs_place(fmu_dir, tmp_path):
     done = cosim("run", "--duration", "1.2", "--fmu-dir", str(fmu_dir), "--controller",
                  str(controller), "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    # our NMPC's parameters are not in the user's FMU: said, not fatal
-    assert "no FMU has a parameter force_threshold" in done.stderr
+    # our NMPC's parameters are not in the user's FMU: defaults the user did not give are no news
+    assert "note:" not in done.stderr, done.stderr
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["assisted"]["max_actuator_force_N"] > 0.0
     assert summary["assisted"]["peak_tendon_force_N"] < summary["unassisted"]["peak_tendon_force_N"]

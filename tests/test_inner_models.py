@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from controller.formulation import (
-    FORCE_RATE_OFFSET_INDEX,
     PARAMETER_NAMES,
     Formulation,
     FormulationSettings,
@@ -52,7 +51,8 @@ def test_the_offset_parameter_exists_only_when_asked_and_shifts_the_prediction()
     plain = Formulation()
     assert plain.nlp["p"].numel() == len(PARAMETER_NAMES)
     with_offset = Formulation(FormulationSettings(force_rate_offset=True))
-    assert with_offset.nlp["p"].numel() == len(PARAMETER_NAMES) + 1 == FORCE_RATE_OFFSET_INDEX + 1
+    assert with_offset.nlp["p"].numel() == len(PARAMETER_NAMES) + 1
+    assert with_offset.parameter_index("tendon_force_rate_offset") == with_offset.model_slice.start - 1
     # the same NLP otherwise: at d = 0 the constraints are the plain ones
     w = plain.initial_guess(plain.parameter_vector(np.array([900.0, 0.375, 0.0, 0.2, 0.2]), 0.0,
                                                    RuntimeParameters()))

@@ -25,7 +25,7 @@ PERIOD = 0.4      # default hop period [s]
 ONSET = 0.05      # first pulse [s]
 THRESHOLD = 1500.0
 #: Bound on the memory an instantiate/free cycle may keep (after 20 warm-up cycles) [kB].
-#: PythonFMU 0.7.0 leaks per fmi2Instantiate (../shared/notes/fmi-pythonfmu.md 1.4 e): its
+#: PythonFMU 0.7.0 leaks per fmi2Instantiate (docs/background.md section 3): its
 #: ``findClass`` executes the slave module again and the new class object (with its functions)
 #: is never released: one class per instantiate stays alive, while the slave instances and the
 #: NMPC objects are freed (counted with gc after 30 cycles: 0 instances, 0 NmpcController, 31
@@ -61,7 +61,7 @@ def last_json(stdout: str) -> dict:
 
 @pytest.fixture(scope="module")
 def fmu_dir(tmp_path_factory) -> Path:
-    from cosim.build import build_all
+    from cosim.export.pythonfmu import build_all
 
     folder = tmp_path_factory.mktemp("fmus")
     build_all(folder)
@@ -75,14 +75,14 @@ def fmu_dir(tmp_path_factory) -> Path:
 LONG_RUN = """
 import json, sys
 from pathlib import Path
-from cosim.master import CoSimulation
+from cosim.master.cosimulation import CoSimulation
 from tests.test_long_runs import rss_kb
 folder, duration = Path(sys.argv[1]), float(sys.argv[2])
 samples = []
 def progress(k):
     if k % 5000 == 0:
         samples.append((k * 1e-3, rss_kb()))
-with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
+with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
                   {"solve_deadline": 0.0}) as loop:
     result = loop.run(duration, progress=progress)
 cols = result.columns
@@ -151,7 +151,7 @@ def cycle_child(fmu_path: str, cycles: int) -> None:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from cosim import exit_guard
+    from cosim.master import exit_guard
     from fmu_src import leg
     from fmu_src.leg import HoppingParameters
 
@@ -213,10 +213,10 @@ def test_instantiate_free_cycles(fmu_dir, fmu_name):
 CSV_RUN = """
 import sys
 from pathlib import Path
-from cosim.master import CoSimulation
+from cosim.master.cosimulation import CoSimulation
 folder = Path(sys.argv[1])
 parameters = {"solve_deadline": 0.0}       # no deadline: results independent of machine load
-with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu", parameters) as loop:
+with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu", parameters) as loop:
     loop.run(float(sys.argv[3]), csv_path=Path(sys.argv[2]))
 """
 
@@ -249,12 +249,12 @@ def test_repeated_runs_give_identical_csvs(fmu_dir, tmp_path):
 VALGRIND_RUN = """
 import atexit, sys
 from pathlib import Path
-from cosim import exit_guard
-from cosim.master import CoSimulation
+from cosim.master import exit_guard
+from cosim.master.cosimulation import CoSimulation
 if sys.argv[2] == "without-guard":
     atexit.unregister(exit_guard.reset_pythonfmu_states)
 folder = Path(sys.argv[1])
-with CoSimulation(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
+with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmpc.fmu",
                   {"solve_deadline": 0.0}) as loop:
     result = loop.run(0.02)
 print("peak", max(result.columns["tendon_force"]))

@@ -34,7 +34,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.build import build_plant_fmu, is_up_to_date, read_fmu_build_info
+from cosim.export.pythonfmu import build_plant_fmu, is_up_to_date, read_fmu_build_info
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
@@ -45,7 +45,7 @@ EXCITATION = OUTPUTS.index("excitation")
 PARAMETERS = ("contraction_model", "body_weight", "hop_frequency", "duty_cycle",
               "excitation_amplitude", "max_isometric_force", "optimal_fiber_length",
               "tendon_slack_length", "pennation_angle", "max_contraction_velocity", "damping",
-              "activation_time_constant", "deactivation_time_constant")
+              "activation_time_constant", "deactivation_time_constant", "degroote_damping")
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -344,6 +344,28 @@ def test_contraction_models(plant_dir, model):
     np.testing.assert_allclose(fmu_rows[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
 
 
+def test_degroote_damping_reaches_the_degroote_model_and_damping_does_not(plant_dir):
+    """The degroote model's damping is its own parameter: setting it changes the FMU's result
+    (to the library's with that damping); ``damping``, as documented, does not touch it."""
+    n = 150
+
+    def run(**parameters) -> np.ndarray:
+        plant = Plant(plant_dir, "degroote", contraction_model="degroote", **parameters).init()
+        rows = plant.run(0.0, n)
+        plant.free()
+        return rows
+
+    default, changed, other = run(), run(degroote_damping=0.05), run(damping=0.5)
+    assert np.max(np.abs(changed[:, 0] - default[:, 0])) > 10.0         # newtons (about 50)
+    np.testing.assert_array_equal(other, default)
+    from dataclasses import replace
+
+    params = HoppingParameters(contraction_model="degroote")
+    params = replace(params, contraction=replace(params.contraction, degroote_damping=0.05))
+    reference = hopping.simulate_rk4(params, n * 1e-3)
+    np.testing.assert_allclose(changed[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
+
+
 def _library_parameters(model: str) -> HoppingParameters:
     if model != "regression":
         return HoppingParameters(contraction_model=model)
@@ -359,7 +381,7 @@ def _library_parameters(model: str) -> HoppingParameters:
 
 RUNNER = textwrap.dedent("""
     import hashlib, sys
-    from cosim import exit_guard
+    from cosim.master import exit_guard
     exit_guard.install()
     import fmpy
     from fmpy.fmi1 import FMICallException
