@@ -95,6 +95,9 @@ class Variant:
         estimator: the offset estimator's tuning.
         calibration_settings: the calibration's.
         oracle: the oracle's settings (``settings`` None).
+        base: a named NMPC of :mod:`controller.variants` ("paper", "default", "actuator_aware")
+            whose structure and run-time values are used (``settings`` then only says whether
+            the offset parameter is added: its ``force_rate_offset``).
     """
 
     name: str
@@ -103,6 +106,7 @@ class Variant:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     calibration_settings: CalibrationSettings = field(default_factory=CalibrationSettings)
     oracle: OracleSettings = field(default_factory=OracleSettings)
+    base: str | None = None
 
 
 def regression_plant(**changes) -> HoppingParameters:
@@ -166,6 +170,10 @@ def variant_catalogue() -> list[Variant]:
         Variant("oracle N 15 held", oracle=OracleSettings(horizon_steps=15,
                                                           excitation_preview="held")),
     ]
+    variants += [Variant("paper", default, base="paper"),
+                 Variant("actuator_aware", default, base="actuator_aware"),
+                 Variant("actuator_aware calibrated + offset", offset, calibration=True,
+                         base="actuator_aware")]
     for n in (30, 60):
         variants.append(Variant(f"default N {n}", replace(default, horizon_steps=n)))
         variants.append(Variant(f"calibrated + offset N {n}", replace(offset, horizon_steps=n),
@@ -175,7 +183,8 @@ def variant_catalogue() -> list[Variant]:
 
 #: The variants of the main table.
 DEFAULT_VARIANTS = ("default", "calibrated", "calibrated + offset", "full_range",
-                    "full_range calibrated + offset", "calibrated + offset N 30", "oracle")
+                    "full_range calibrated + offset", "calibrated + offset N 30", "actuator_aware",
+                    "actuator_aware calibrated + offset", "oracle")
 
 
 def default_variants() -> list[Variant]:
@@ -220,11 +229,20 @@ def make_controller(case: MismatchCase, variant: Variant, threshold: float):
         runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
                                     weight_force=0.0)
         return OracleController(case.plant, runtime, variant.oracle, case.pulses)
-    runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
-                                model=case.nmpc_model)
-    nmpc = NmpcController(variant.settings, runtime, solver="rti", deadline=None)
+    if variant.base is not None:
+        from controller import variants
+
+        settings = replace(variants.settings_for(variant.base, case.nmpc_model),
+                           force_rate_offset=variant.settings.force_rate_offset)
+        runtime = variants.runtime_for(variant.base, case.nmpc_model, threshold,
+                                       ACTUATOR_FORCE_MAX, case.pulses.frequency)
+        nmpc = NmpcController(settings, runtime, solver="rti", deadline=None)
+    else:
+        runtime = RuntimeParameters(force_threshold=threshold,
+                                    actuator_force_max=ACTUATOR_FORCE_MAX, model=case.nmpc_model)
+        nmpc = NmpcController(variant.settings, runtime, solver="rti", deadline=None)
     offset = (ForceRateOffsetEstimator(nmpc, variant.estimator)
-              if variant.settings.force_rate_offset else None)
+              if nmpc.settings.force_rate_offset else None)
     calibration = StandingCalibration(variant.calibration_settings) if variant.calibration else None
     if offset is None and calibration is None:
         return nmpc
