@@ -46,6 +46,15 @@ build exactly the NLP above, with the same key and compiled solver):
 - ``activation_prediction = "periodic"``: one excitation per interval, forecast by the controller;
 - ``eliminate_states``: the activation (a function of the excitation only) and the previous
   command (the previous decision) are substituted instead of being decision variables.
+
+Structures added for model-class mismatch (issue 17; also off by default):
+
+- ``inner_model``: the contraction equations, "linearised" (the paper's) or "full_range" (the
+  damped De Groote equilibrium solved in closed form, :mod:`fmu_src.full_range`, valid over the
+  whole force-velocity range);
+- ``force_rate_offset``: one more NLP parameter ``tendon_force_rate_offset``, an offset d [N/s]
+  on the inner model's dF_T/dt held over the horizon (z_k+1 = F(z_k, u_k) + [d T_k, 0, ...]):
+  the hook of offset-free MPC, whose estimate comes from :mod:`controller.estimation`.
 """
 
 from __future__ import annotations
@@ -74,6 +83,10 @@ _ACTIVATION_MODEL = {"excitation": "dynamics", "held": "held", "periodic": "dyna
 #: "lag": the applied force F_ac is a sixth state that follows the command through the first-order
 #: lag of :mod:`fmu_src.actuator`, whose time constant is a run-time model constant.
 ACTUATOR_MODELS = ("ideal", "lag")
+
+#: Contraction equations of the inner model: "linearised" (the paper's), "full_range"
+#: (:mod:`fmu_src.full_range`).
+INNER_MODELS = ("linearised", "full_range")
 
 #: Measured state, the controller's inputs (the README's controller contract), in this order: name,
 #: unit and description (the controller FMU's input variables, ``controller.parameters``).
@@ -108,6 +121,8 @@ def parameter_names(settings: FormulationSettings) -> tuple[str, ...]:
         extras.append("positive_work_weight")
     if settings.activation_prediction == "periodic":
         extras += [f"excitation_forecast_{k}" for k in range(settings.interval_count)]
+    if settings.force_rate_offset:
+        extras.append("tendon_force_rate_offset")
     tail = ("actuator_time_constant",) if settings.actuator_model == "lag" else ()
     if not extras and not tail:
         return PARAMETER_NAMES
@@ -152,6 +167,8 @@ class FormulationSettings:
             depends on the excitation only, the previous command is the previous decision), so
             each stage has only F_T, L_MT, V_MT (and F_ac) as variables: the same predictions
             with a smaller QP.
+        inner_model: the contraction equations, one of :data:`INNER_MODELS`.
+        force_rate_offset: add the NLP parameter d [N/s] on dF_T/dt (offset-free MPC).
     """
 
     horizon_steps: int = bounded(15, low=1, high=200, low_inclusive=True, integer=True)
@@ -172,10 +189,12 @@ class FormulationSettings:
     positive_work_penalty: bool = False
     power_scale: float = bounded(100.0, **_POSITIVE)
     eliminate_states: bool = False
+    inner_model: str = one_of("linearised", choices=INNER_MODELS)
+    force_rate_offset: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
-        for name in ("positive_work_penalty", "eliminate_states"):
+        for name in ("positive_work_penalty", "eliminate_states", "force_rate_offset"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} = {getattr(self, name)!r} (allowed: True or False)")
 
@@ -207,7 +226,8 @@ class FormulationSettings:
 #: Structural settings added after the first release, with their defaults (left out of the key).
 _LATER_SETTINGS = {"actuator_model": "ideal", "coarse_steps": 0, "coarse_sample_time": 0.005,
                    "coarse_integrator_steps": 1, "positive_work_penalty": False,
-                   "power_scale": 100.0, "eliminate_states": False}
+                   "power_scale": 100.0, "eliminate_states": False, "inner_model": "linearised",
+                   "force_rate_offset": False}
 
 
 @dataclass(frozen=True)
@@ -227,8 +247,9 @@ class RuntimeParameters:
         contact_force: below this tendon force (at the time the next command acts) the command
             is limited to u_max F_T / contact_force [N]: with a slack tendon the foot is
             unloaded and the inner model, whose tendon is always taut, no longer holds (0: off).
-        model: the inner model (linearised contraction; its :data:`MODEL_PARAMETER_NAMES` are NLP
-            parameters, its other constants must be the library defaults').
+        model: the inner model's constants (its :data:`MODEL_PARAMETER_NAMES` are NLP parameters,
+            its other constants must be the library defaults'; its contraction model one of
+            :data:`INNER_MODELS`: the equations are those of ``FormulationSettings.inner_model``).
     """
 
     force_threshold: float = bounded(1500.0, low=0.0, high=1e6, unit="N")
@@ -247,9 +268,10 @@ class RuntimeParameters:
     def __post_init__(self) -> None:
         if not isinstance(self.model, HoppingParameters):
             raise ValueError(f"model = {self.model!r} (allowed: a fmu_src.leg.HoppingParameters)")
-        if self.model.contraction_model != "linearised":
+        if self.model.contraction_model not in INNER_MODELS:
             raise ValueError(f"contraction_model = {self.model.contraction_model!r} for the NMPC "
-                             "(allowed: 'linearised', the closed-form inner model of the paper)")
+                             f"(allowed: {', '.join(map(repr, INNER_MODELS))}, the closed-form "
+                             "inner models)")
         differences = symbolic.fixed_constant_differences(self.model, SCALING_MODEL)
         if differences:
             name, value, fixed = differences[0]
@@ -390,6 +412,9 @@ class Formulation:
         for k in range(n):
             e_k = par[f"excitation_forecast_{k}"] if self.periodic else par["excitation"]
             z_next = self._interval_steps[k](z_full[k], u[k], e_k, p_model)
+            if s.force_rate_offset:   # offset-free MPC: d [N/s] on dF_T/dt, scaled force per interval
+                z_next = z_next + ca.vertcat(par["tendon_force_rate_offset"] * lengths[k] / fs,
+                                             ca.DM.zeros(self.n_state - 1))
             if s.eliminate_states:
                 put(self.layout.gap[k], z[k + 1] - z_next[decided])
                 z_full.append(self._assemble(z[k + 1], z_next[3], u[k]))
@@ -463,7 +488,7 @@ class Formulation:
         xs = ca.SX.sym("x", N_MODEL)
         us = ca.SX.sym("F_ac")
         m_leg = m[:len(MODEL_PARAMETER_NAMES)]
-        model = symbolic.symbolic_parameters(m_leg, "linearised", SCALING_MODEL)
+        model = symbolic.symbolic_parameters(m_leg, s.inner_model, SCALING_MODEL)
         # clamp: the inverse tendon curve is singular at F_T = 0 (trial iterates may go there)
         guarded = ca.vertcat(ca.fmax(xs[0], s.min_tendon_force), xs[1], xs[2], xs[3])
         rhs = ca.Function("rhs", [xs, us, e, m_leg], [ca.vertcat(*leg.force_state_derivative(
@@ -517,11 +542,13 @@ class Formulation:
     def parameter_vector(self, measurement: np.ndarray, previous_actuator_force: float,
                          runtime: RuntimeParameters, out: np.ndarray | None = None,
                          applied_actuator_force: float = 0.0,
-                         excitation_forecast: np.ndarray | None = None) -> np.ndarray:
+                         excitation_forecast: np.ndarray | None = None,
+                         force_rate_offset: float = 0.0) -> np.ndarray:
         """Pack p from a measurement [F_T, L_MT, V_MT, a, e] (see :data:`MEASUREMENT_NAMES`), the
         previous command, the applied force (the "lag" model's sixth state) [N], the excitation
-        of each interval ("periodic" prediction; default: the measured one held) and the
-        run-time parameters (the model constants included)."""
+        of each interval ("periodic" prediction; default: the measured one held), the dF_T/dt
+        offset [N/s] (``force_rate_offset`` structures) and the run-time parameters (the model
+        constants included)."""
         p = np.empty(len(self.parameter_names)) if out is None else out
         if self.periodic:
             start = self._index["excitation_forecast_0"]
@@ -531,6 +558,8 @@ class Formulation:
             p[self._index["applied_actuator_force"]] = applied_actuator_force
         if self.settings.positive_work_penalty:
             p[self._index["positive_work_weight"]] = runtime.positive_work_weight
+        if self.settings.force_rate_offset:
+            p[self._index["tendon_force_rate_offset"]] = force_rate_offset
         p[0:4] = measurement[0:4]
         p[4] = previous_actuator_force
         p[5] = measurement[4]
@@ -747,7 +776,7 @@ def implausible_inputs(measurement, ranges: dict[str, Range]) -> list[str]:
     return found
 
 
-__all__ = ["ACTIVATION_PREDICTIONS", "ACTUATOR_MODELS", "MAX_PLAUSIBLE_MTU_SPEED",
+__all__ = ["ACTIVATION_PREDICTIONS", "ACTUATOR_MODELS", "INNER_MODELS", "MAX_PLAUSIBLE_MTU_SPEED",
            "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE", "PARAMETER_NAMES",
            "PLAUSIBLE_MTU_LENGTH_FACTORS", "PLAUSIBLE_NORM_TENDON_FORCE", "SCALING_MODEL",
            "Formulation", "FormulationSettings", "Layout", "RuntimeParameters",
