@@ -68,6 +68,7 @@ import numpy as np
 
 from fmu_src import actuator, leg, symbolic
 from fmu_src.checks import Range, bounded, check_fields, one_of
+from fmu_src.integration import END, rk4_step
 from fmu_src.leg import HoppingParameters
 
 #: "excitation": the measured excitation is held over the horizon and the activation follows the
@@ -501,21 +502,14 @@ class Formulation:
             half, full = actuator.lag_decay(tau, 0.5 * h), actuator.lag_decay(tau, h)
             applied = z[N_STATE] * s.actuator_force_scale
             for _ in range(integrator_steps):
-                f_mid = actuator.lag_response(applied, force, tau, 0.5 * h, half)
-                f_end = actuator.lag_response(applied, force, tau, h, full)
-                k1 = rhs(x, applied, e, m_leg)
-                k2 = rhs(x + 0.5 * h * k1, f_mid, e, m_leg)
-                k3 = rhs(x + 0.5 * h * k2, f_mid, e, m_leg)
-                k4 = rhs(x + h * k3, f_end, e, m_leg)
-                x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-                applied = f_end
+                stages = (applied, actuator.lag_response(applied, force, tau, 0.5 * h, half),
+                          actuator.lag_response(applied, force, tau, h, full))
+                x = rk4_step(lambda state, where, stages=stages: rhs(state, stages[where], e, m_leg),
+                             x, h)
+                applied = stages[END]
         else:
             for _ in range(integrator_steps):
-                k1 = rhs(x, force, e, m)
-                k2 = rhs(x + 0.5 * h * k1, force, e, m)
-                k3 = rhs(x + 0.5 * h * k2, force, e, m)
-                k4 = rhs(x + h * k3, force, e, m)
-                x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+                x = rk4_step(lambda state, _where: rhs(state, force, e, m), x, h)
         z_next = ca.vertcat((x - ca.DM(self._state_offset[:N_MODEL])) / ca.DM(self._state_scale[:N_MODEL]),
                             u)
         if self.lag:

@@ -21,7 +21,6 @@ import hashlib
 import os
 import shutil
 import subprocess
-import sys
 import tempfile
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -30,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from controller.formulation import Formulation
+from fmu_src.cache import announce, cache_root
 
 BACKENDS = ("rti", "ipopt")
 #: Bump when the code generation below changes in a way the fingerprint does not see.
@@ -157,60 +157,6 @@ class IpoptBackend(Backend):
 # Code-generated SQP / RTI
 # -------------------------------------------------------------------------------------------------
 
-def _writable(folder: Path) -> str | None:
-    """None if ``folder`` exists (created if needed) and is writable, else why not."""
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return exc.strerror or type(exc).__name__
-    return None if os.access(folder, os.W_OK) else "not writable"
-
-
-def fallback_cache_dir() -> Path:
-    """The per-user folder in the temporary directory that :func:`cache_dir` falls back to."""
-    return Path(tempfile.gettempdir()) / f"tendon-force-nmpc-{os.getuid()}"
-
-
-def cache_dir() -> Path:
-    """Directory for compiled solvers (created if missing): ``$TENDON_FORCE_NMPC_CACHE``, else
-    ``$XDG_CACHE_HOME/tendon-force-nmpc``, else ``~/.cache/tendon-force-nmpc``; if that cannot be
-    written (a read-only home in some FMU hosts), a per-user folder in the temporary directory,
-    said in one line. :class:`SolverError` if neither can be written."""
-    env = os.environ.get("TENDON_FORCE_NMPC_CACHE")
-    if env:
-        root = Path(env)
-    else:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        root = Path(base) / "tendon-force-nmpc"
-    why = _writable(root)
-    if why is None:
-        return root
-    fallback = fallback_cache_dir()
-    why_not = _writable(fallback)
-    if why_not is not None:
-        raise SolverError(f"no writable folder for the compiled solver: {root} ({why}), {fallback} "
-                          f"({why_not}); set TENDON_FORCE_NMPC_CACHE to a writable folder")
-    if str(root) not in _FALLBACKS_SAID:   # once per process: solvers are made often
-        _FALLBACKS_SAID.add(str(root))
-        announce(f"the solver cache {root} cannot be used ({why}): using {fallback}")
-    return fallback
-
-
-_FALLBACKS_SAID: set[str] = set()
-
-
-def announce(message: str) -> None:
-    """``note: message`` as one line on stderr: a compile takes seconds, and a terminal that stays
-    blank meanwhile looks hung. Silent where there is no stderr (some embedding hosts)."""
-    stream = sys.stderr
-    if stream is None:
-        return
-    try:
-        print(f"note: {message}", file=stream, flush=True)
-    except (OSError, ValueError):   # a closed or broken stream: the compile goes on
-        pass
-
-
 def _sqp_options(formulation: Formulation, max_iterations: int, tolerance: float,
                  qp_max_iterations: int) -> dict:
     return {
@@ -238,7 +184,7 @@ def compiled_solver_path(formulation: Formulation, max_iterations: int, toleranc
         digest.update(part.encode())
         digest.update(b"\0")
     key = digest.hexdigest()[:24]
-    return cache_dir() / f"{_SOLVER_NAME}-{key}.so", key
+    return cache_root() / f"{_SOLVER_NAME}-{key}.so", key
 
 
 def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tolerance: float = 1e-6,

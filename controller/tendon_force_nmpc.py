@@ -40,6 +40,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
     from controller.nmpc import NmpcController, StepStatus
     from controller.parameters import CONTROLLER, FMU_PARAMETERS
     from controller.solvers import SolverError
+    from fmu_src.cache import CacheError
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
     _IMPORT_ERROR = (f"{type(_exc).__name__}: {_exc} (the FMU needs numpy, scipy and casadi in "
@@ -115,7 +116,7 @@ class TendonForceNmpc(SafeSlave):
                                  f"{', '.join(stale)}; that earlier copy is used")
         try:
             self._controller = self._make_controller()
-        except SolverError as exc:
+        except (SolverError, CacheError) as exc:
             # the host's environment (no compiler on its PATH, no writable cache): say what to
             # change, not where in the code it was noticed
             raise InitialisationRefused(f"solver = {self.solver!r} cannot be set up: {exc}") from None

@@ -21,14 +21,12 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from fmu_src.cache import cache_root
+
 
 def cache_directory() -> Path:
-    """Where compiled Functions are kept."""
-    root = os.environ.get("TENDON_FORCE_NMPC_CACHE")
-    if root:
-        return Path(root) / "compiled"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "tendon-force-nmpc" / "compiled"
+    """Where compiled Functions are kept (``compiled/`` in :func:`fmu_src.cache.cache_root`)."""
+    return cache_root() / "compiled"
 
 
 def compile_library(function: ca.Function, directory: Path | None = None) -> Path:

@@ -22,6 +22,7 @@ from fmu_src.activation import ActivationParameters, activation_derivative
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import bounded, check_fields, one_of, require_choice, require_in_range
 from fmu_src.contraction import ContractionParameters
+from fmu_src.integration import END, rk4_step
 from fmu_src.muscles import MuscleParameters, triceps_surae
 
 CONTRACTION_MODELS = contraction.CLOSED_FORM_MODELS + reference.REFERENCE_MODELS
@@ -154,11 +155,7 @@ def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> 
     h = step / substeps
     xk = x
     for _ in range(int(substeps)):
-        k1 = rhs(xk, u, e)
-        k2 = rhs(xk + 0.5 * h * k1, u, e)
-        k3 = rhs(xk + 0.5 * h * k2, u, e)
-        k4 = rhs(xk + h * k3, u, e)
-        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        xk = rk4_step(lambda state, _where: rhs(state, u, e), xk, h)
     return ca.Function("hopping_rk4_step", [x, u, e], [xk], ["x", "actuator_force", "excitation"],
                        ["x_next"])
 
@@ -183,14 +180,10 @@ def actuated_rk4_step_function(params: HoppingParameters, step: float, substeps:
     full = actuator_dynamics.lag_decay(tau, h)
     xk, force = x[0:4], x[4]
     for _ in range(int(substeps)):
-        f_mid = actuator_dynamics.lag_response(force, c, tau, 0.5 * h, half)
-        f_end = actuator_dynamics.lag_response(force, c, tau, h, full)
-        k1 = rhs(xk, force, e)
-        k2 = rhs(xk + 0.5 * h * k1, f_mid, e)
-        k3 = rhs(xk + 0.5 * h * k2, f_mid, e)
-        k4 = rhs(xk + h * k3, f_end, e)
-        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        force = f_end
+        stages = (force, actuator_dynamics.lag_response(force, c, tau, 0.5 * h, half),
+                  actuator_dynamics.lag_response(force, c, tau, h, full))
+        xk = rk4_step(lambda state, where, stages=stages: rhs(state, stages[where], e), xk, h)
+        force = stages[END]
     return ca.Function("hopping_actuated_rk4_step", [x, c, e], [ca.vertcat(xk, force)],
                        ["x", "command", "excitation"], ["x_next"])
 

@@ -34,6 +34,7 @@ import numpy as np
 from fmu_src import contraction, geometry, reference
 from fmu_src.checks import require_choice
 from fmu_src.contraction import ContractionParameters
+from fmu_src.integration import rk4_step
 from fmu_src.muscles import MuscleParameters
 
 PRESCRIBED_MODELS = contraction.CLOSED_FORM_MODELS + reference.REFERENCE_MODELS
@@ -165,14 +166,10 @@ def rk4_interval_function(rhs: ca.Function, substeps: int) -> ca.Function:
     for i in range(m):
         j = 2 * i
 
-        def f(state, k, j=j):
+        def f(state, k, j=j):   # the prescribed inputs at the stage's sample j + k
             return rhs(state, ls[j + k], vs[j + k], as_[j + k], p)
 
-        k1 = f(xk, 0)
-        k2 = f(xk + 0.5 * dt * k1, 1)
-        k3 = f(xk + 0.5 * dt * k2, 1)
-        k4 = f(xk + dt * k3, 2)
-        xk = xk + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        xk = rk4_step(f, xk, dt)
     return ca.Function("rk4_interval", [x, h, ls, vs, as_, p], [xk])
 
 

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from controller import solvers
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation, MasterError
+from fmu_src import cache
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "other-tools.md"
@@ -150,14 +150,14 @@ def test_an_unwritable_cache_falls_back_once_then_says_what_to_set(tmp_path, mon
     blocker.write_text("")          # a folder below a file cannot be made (also for root)
     monkeypatch.setenv("TENDON_FORCE_NMPC_CACHE", str(blocker / "cache"))
     fallback = tmp_path / "tmp" / "tendon-force-nmpc-user"
-    monkeypatch.setattr(solvers, "fallback_cache_dir", lambda: fallback)
-    monkeypatch.setattr(solvers, "_FALLBACKS_SAID", set())
-    assert solvers.cache_dir() == fallback
-    assert solvers.cache_dir() == fallback
+    monkeypatch.setattr(cache, "fallback_cache_root", lambda: fallback)
+    monkeypatch.setattr(cache, "_FALLBACKS_SAID", set())
+    assert cache.cache_root() == fallback
+    assert cache.cache_root() == fallback
     err = capfd.readouterr().err.splitlines()
-    assert len(err) == 1 and err[0].startswith(f"note: the solver cache {blocker / 'cache'} cannot "
+    assert len(err) == 1 and err[0].startswith(f"note: the cache {blocker / 'cache'} cannot "
                                                f"be used") and str(fallback) in err[0], err
-    monkeypatch.setattr(solvers, "fallback_cache_dir", lambda: blocker / "tmp")
-    with pytest.raises(solvers.SolverError, match="no writable folder for the compiled solver: .*"
-                                                  "set TENDON_FORCE_NMPC_CACHE to a writable folder"):
-        solvers.cache_dir()
+    monkeypatch.setattr(cache, "fallback_cache_root", lambda: blocker / "tmp")
+    with pytest.raises(cache.CacheError, match="no writable folder for compiled code: .*"
+                                               "set TENDON_FORCE_NMPC_CACHE to a writable folder"):
+        cache.cache_root()

@@ -30,11 +30,11 @@ from fmpy.fmi2 import (
 from fmpy.validation import validate_fmu
 
 from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
-from cosim.export.native.build import read_build_info
 from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 from cosim.master.cosimulation import CoSimulation
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
+from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import HoppingParameters
 
 NO_DEADLINE = {"solve_deadline": 0.0}   # deterministic comparisons on a loaded machine

@@ -45,9 +45,9 @@ from cosim.export.native.build import (
     fmi_headers_dir,
     input_digest,
     native_cache_dir,
-    read_build_info,
 )
 from cosim.master import CoSimulation
+from fmu_src.fmi.slave import read_build_info
 
 WIN64 = platforms.WIN64
 OBJDUMP = "x86_64-w64-mingw32-objdump"     # Debian: binutils-mingw-w64-x86-64 (with the compiler)

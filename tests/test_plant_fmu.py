@@ -34,9 +34,10 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.export.pythonfmu import build_plant_fmu, is_up_to_date, read_fmu_build_info
+from cosim.export.pythonfmu import build_plant_fmu, is_up_to_date
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
+from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
 
 OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
@@ -165,7 +166,7 @@ def test_validate_and_model_description(plant_fmu):
 
 
 def test_build_is_reused_until_sources_change(plant_fmu, tmp_path):
-    info = read_fmu_build_info(plant_fmu)
+    info = read_build_info(plant_fmu)
     assert is_up_to_date(plant_fmu, info["digest"])
     assert not is_up_to_date(plant_fmu, "0" * 64)
     stamp = plant_fmu.stat().st_mtime_ns

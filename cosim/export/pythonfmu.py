@@ -26,7 +26,6 @@ import json
 import shutil
 import sys
 import tempfile
-import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -39,7 +38,7 @@ from cosim.errors import UserError
 from cosim.export.native import build_native_fmus
 from cosim.export.native.platforms import missing_platforms_note
 from cosim.files import output_folder
-from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests
+from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests, read_build_info
 
 ROOT = Path(__file__).resolve().parents[2]
 FMU_SRC = ROOT / "fmu_src"
@@ -105,18 +104,9 @@ def sources_digest(slave_script: Path, packages: Iterable[Path], options: dict,
     return hashlib.sha256(text.encode("utf-8")).hexdigest(), bundled
 
 
-def read_fmu_build_info(fmu: Path) -> dict | None:
-    """The ``resources/build_info.json`` of a built FMU, or None if absent or unreadable."""
-    try:
-        with zipfile.ZipFile(fmu) as archive:
-            return json.loads(archive.read(f"resources/{BUILD_INFO_FILE}").decode("utf-8"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
-        return None
-
-
 def is_up_to_date(fmu: Path, digest: str) -> bool:
     """True if ``fmu`` exists and was built from sources with this digest."""
-    info = read_fmu_build_info(fmu) if Path(fmu).is_file() else None
+    info = read_build_info(fmu) if Path(fmu).is_file() else None
     return info is not None and info.get("digest") == digest
 
 

@@ -77,6 +77,7 @@ import math
 import pickle
 import traceback
 import weakref
+import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
@@ -644,14 +645,20 @@ def file_digests(root: Path, relative_paths: Iterable[str]) -> dict[str, str]:
     return digests
 
 
-def read_build_info(resources: str | Path | None) -> dict[str, Any] | None:
-    """The build record in an FMU's resources/ folder, or None outside an FMU."""
-    if not resources:
+def read_build_info(location: str | Path | None) -> dict[str, Any] | None:
+    """The build record (``build_info.json``) of an FMU: ``location`` is its ``resources/`` folder
+    (inside a running FMU) or the ``.fmu`` archive; None if there is none or it cannot be read."""
+    if not location:
         return None
-    path = Path(resources) / BUILD_INFO_FILE
-    if not path.is_file():
+    location = Path(location)
+    try:
+        if location.is_dir():
+            path = location / BUILD_INFO_FILE
+            return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+        with zipfile.ZipFile(location) as archive:
+            return json.loads(archive.read(f"resources/{BUILD_INFO_FILE}").decode("utf-8"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError):
         return None
-    return json.loads(path.read_text(encoding="utf-8"))
 
 
 def shadowed_package_differences(resources: str | Path | None, package: Any) -> list[str]:

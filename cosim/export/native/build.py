@@ -37,6 +37,8 @@ import casadi as ca
 
 from cosim.export.files import folder_mode, write_atomically
 from cosim.export.native.platforms import LINUX64, Toolchain, selected_toolchains
+from fmu_src.cache import cache_root
+from fmu_src.fmi.slave import BUILD_INFO_FILE, read_build_info
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 C_DIR = PACKAGE_DIR / "c"
@@ -46,7 +48,6 @@ DEFAULT_DEST = Path("build/fmus")
 GENERATED_DIR = "native-sources"
 PLANT_ID = "MtuLegPlantNative"
 CONTROLLER_ID = "TendonForceNmpcNative"
-BUILD_INFO = "build_info.json"
 #: Bump when the build changes in a way the digest cannot see (e.g. a new MinGW runtime: the
 #: digest holds compiler and linker versions, not the system libraries linked in).
 BUILD_REVISION = "1"
@@ -70,14 +71,8 @@ def fmi_headers_dir() -> Path:
 
 
 def native_cache_dir() -> Path:
-    """Finished native FMUs by digest: ``$TENDON_FORCE_NMPC_CACHE/native``, else
-    ``$XDG_CACHE_HOME/tendon-force-nmpc/native``, else ``~/.cache/tendon-force-nmpc/native``."""
-    base = os.environ.get("TENDON_FORCE_NMPC_CACHE")
-    if base:
-        return Path(base) / "native"
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return Path(xdg or Path.home() / ".cache") / "tendon-force-nmpc" / "native"
-
+    """Finished native FMUs by digest: ``native/`` in :func:`fmu_src.cache.cache_root`."""
+    return cache_root() / "native"
 
 def toolchain_record(toolchain: Toolchain) -> dict:
     """``toolchain.record()``, or a NativeBuildError saying that its compiler cannot run."""
@@ -153,14 +148,6 @@ def compile_library(source_dir: Path, c_files: list[str], output: Path,
                                f"{' '.join(cmd)}\n{result.stderr[-4000:]}")
 
 
-def read_build_info(fmu: Path) -> dict | None:
-    try:
-        with zipfile.ZipFile(fmu) as archive:
-            return json.loads(archive.read(f"resources/{BUILD_INFO}").decode("utf-8"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError):
-        return None
-
-
 def _pack(fmu: Path, model_description: str, sources: dict[str, str],
           libraries: dict[str, Path], info: dict, documentation: str) -> None:
     """The FMU zip; ``libraries``: ``binaries/<platform>/<file>`` name -> compiled file."""
@@ -170,7 +157,7 @@ def _pack(fmu: Path, model_description: str, sources: dict[str, str],
             archive.write(library, name)
         for name, text in sources.items():
             archive.writestr(f"sources/{name}", text)
-        archive.writestr(f"resources/{BUILD_INFO}", json.dumps(info, indent=1, sort_keys=True))
+        archive.writestr(f"resources/{BUILD_INFO_FILE}", json.dumps(info, indent=1, sort_keys=True))
         archive.writestr("documentation/index.html", documentation)
 
 

@@ -34,6 +34,7 @@ import casadi as ca
 
 from cosim.export.native.build import generate_c
 from fmu_src import contraction, geometry, leg
+from fmu_src.integration import rk4_step
 from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
 
 __all__ = ["C_PARAMETERS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS", "GeneratedPlant", "generate",
@@ -80,11 +81,7 @@ def rk4_function(model: str) -> ca.Function:
     def rhs(xk):
         return ca.vertcat(*leg.state_derivative(xk, u, e, params))
 
-    k1 = rhs(x)
-    k2 = rhs(x + 0.5 * h * k1)
-    k3 = rhs(x + 0.5 * h * k2)
-    k4 = rhs(x + h * k3)
-    x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    x_next = rk4_step(lambda state, _where: rhs(state), x, h)
     return ca.Function(f"mtu_leg_rk4_{model}", [x, u, e, p, h], [x_next],
                        ["x", "actuator_force", "excitation", "p", "h"], ["x_next"])
 

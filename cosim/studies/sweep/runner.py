@@ -66,6 +66,7 @@ from cosim.errors import UserError
 from cosim.export.pythonfmu import resolve_fmus
 from cosim.files import output_folder, write_json
 from cosim.master import ORDERS, Interrupted, MasterError, interrupts, typed_value
+from fmu_src.fmi.slave import read_build_info
 
 if TYPE_CHECKING:  # the worker module imports dask and fmpy: not needed to check a grid
     from cosim.studies.sweep.worker import SweepPoint
@@ -270,14 +271,12 @@ def with_sweep_defaults(axes: list[Axis], parameters: dict[str, Parameter]) -> l
 # ---------------------------------------------------------------- points and the table
 def fmu_digest(plant: Path, controller: Path | None) -> str:
     """A short digest of the FMUs' sources (their build digest, else the files' bytes)."""
-    from cosim.export.pythonfmu import read_fmu_build_info
-
     parts = []
     for path in (plant, controller):
         if path is None:
             parts.append("none")
             continue
-        info = read_fmu_build_info(path) or {}
+        info = read_build_info(path) or {}
         parts.append(str(info.get("digest") or hashlib.sha256(path.read_bytes()).hexdigest()))
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 

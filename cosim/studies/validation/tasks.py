@@ -25,6 +25,7 @@ from cosim.studies.validation import mtu_geometry
 from cosim.studies.validation.errors import ValidationInputError
 from cosim.studies.validation.storage import read_storage
 from fmu_src.activation import ActivationParameters, activation_derivative
+from fmu_src.integration import rk4_step
 from fmu_src.muscles import OPENSIM_NAMES
 
 #: Muscles of the study (the paper shows SOL, TA, MG, LG).
@@ -142,11 +143,9 @@ def integrate_activation(time: np.ndarray, excitation: np.ndarray,
     h = float(fine[1] - fine[0])
     a, e0, e1 = ca.SX.sym("a"), ca.SX.sym("e0"), ca.SX.sym("e1")
     em = 0.5 * (e0 + e1)
-    k1 = activation_derivative(e0, a, params)
-    k2 = activation_derivative(em, a + 0.5 * h * k1, params)
-    k3 = activation_derivative(em, a + 0.5 * h * k2, params)
-    k4 = activation_derivative(e1, a + h * k3, params)
-    rk4 = ca.Function("rk4", [a, ca.vertcat(e0, e1)], [a + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)])
+    stages = (e0, em, e1)    # the excitation at the step's start, middle and end
+    step = rk4_step(lambda state, where: activation_derivative(stages[where], state, params), a, h)
+    rk4 = ca.Function("rk4", [a, ca.vertcat(e0, e1)], [step])
     e_fine = np.interp(fine, time, excitation)
     pairs = np.vstack([e_fine[:-1], e_fine[1:]])
     start = float(excitation[0] if initial is None else initial)
