@@ -66,38 +66,10 @@ def simulate_rk4(params: HoppingParameters, duration: float, step: float = 1e-3,
     actuator applies at t [N] (a force sensor). ``params.actuator`` delays and lags the command
     (:mod:`fmu_src.actuator`); the ideal default keeps the plain RK4 step."""
     excitation = excitation or PulseTrain()
-    if sense_applied_force or not params.actuator.ideal:
-        return _simulate_actuated(params, duration, step, substeps, excitation, actuator, x0,
-                                  sense_applied_force)
-    n = int(round(duration / step))
-    step_fn = leg.rk4_step_function(params, step, substeps)
-    force_fn = leg.outputs_function(params)
-    x = np.array(leg.standing_state(params) if x0 is None else x0, dtype=float)
-    states = np.empty((n + 1, 4))
-    forces = np.empty(n + 1)
-    exc = np.empty(n + 1)
-    act = np.zeros(n + 1)
-    for k in range(n + 1):
-        t = k * step
-        states[k] = x
-        forces[k] = float(force_fn(x)[0])
-        exc[k] = excitation(t)
-        act[k] = actuator(t, x) if actuator else 0.0
-        if k < n:
-            x = np.asarray(step_fn(x, act[k], exc[k])).ravel()
-    return Trajectory(np.arange(n + 1) * step, states, forces, exc, act)
-
-
-def _simulate_actuated(params: HoppingParameters, duration: float, step: float, substeps: int,
-                       excitation: Callable[[float], float],
-                       actuator: Callable[..., float] | None, x0: np.ndarray | None,
-                       sense_applied_force: bool) -> Trajectory:
-    """:func:`simulate_rk4` with the actuator's delay and lag: the command passes the transport
-    delay (a FIFO of whole steps), then the lag, whose applied force is a fifth state of the RK4
-    step (:func:`fmu_src.leg.actuated_rk4_step_function`)."""
     n = int(round(duration / step))
     lag = params.actuator.has_lag
     delay = TransportDelay(params.actuator.delay_steps(step))
+    # the ideal actuator keeps the plain 4-state RK4 step; a lag makes F_ac a fifth state
     step_fn = (leg.actuated_rk4_step_function if lag else leg.rk4_step_function)(params, step,
                                                                                   substeps)
     force_fn = leg.outputs_function(params)
@@ -122,7 +94,7 @@ def _simulate_actuated(params: HoppingParameters, duration: float, step: float, 
         if k == n:
             applied[k] = applied_now
             break
-        acting = delay.push(act[k])
+        acting = delay.push(act[k])           # the command itself without a transport delay
         if lag:
             applied[k] = applied_now
             x5 = np.asarray(step_fn(np.append(x, applied_now), acting, exc[k])).ravel()
