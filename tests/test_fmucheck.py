@@ -16,8 +16,6 @@ from __future__ import annotations
 import csv
 import os
 import subprocess
-import sys
-import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +26,7 @@ from cosim.export.native import build_native_fmus
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation
 from fmu_src.fmi.lifetime import EXIT_REPORT_VARIABLE
+from tests.c_hosts import c_host_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 FMUCHECK = Path(os.environ.get("FMUCHECK") or ROOT / "../shared/tools/fmucheck/fmuCheck.linux64")
@@ -58,19 +57,6 @@ def recorded(fmus) -> dict[str, np.ndarray]:
     with CoSimulation.from_fmus(fmus["MtuLegPlant"], fmus["TendonForceNmpc"],
                                 {"solve_deadline": 0.0}, step=STEP) as loop:
         return loop.run(DURATION).columns
-
-
-def host_environment() -> dict[str, str]:
-    """What a C host needs for a PythonFMU FMU (docs/other-tools.md): libpython preloaded, this
-    interpreter's prefix, the site-packages with casadi and numpy."""
-    library = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(sysconfig.get_config_var("INSTSONAME"))
-    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not library.is_file():
-        pytest.skip(f"this Python has no shared libpython ({library}): a C host cannot load it")
-    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONHOME", "PYTHONPATH", "LD_PRELOAD")}
-    env.update(LD_PRELOAD=str(library), PYTHONHOME=sys.base_prefix,
-               PYTHONPATH=os.pathsep.join(paths), **{EXIT_REPORT_VARIABLE: "1"})
-    return env
 
 
 def write_inputs(fmu: Path, recorded: dict[str, np.ndarray], path: Path) -> list[str]:
@@ -105,7 +91,7 @@ def test_the_checker_runs_each_fmu_to_a_clean_exit(checker, fmus, recorded, name
         done = subprocess.run([str(checker), "-h", repr(STEP), "-s", repr(DURATION), "-l", "3",
                                "-n", "0", "-i", str(inputs), "-o", str(out), "-t", str(tmp_path),
                                str(fmu)], capture_output=True, text=True, timeout=300,
-                              env=host_environment(), stdin=subprocess.DEVNULL)
+                              env=c_host_environment(**{EXIT_REPORT_VARIABLE: "1"}), stdin=subprocess.DEVNULL)
         log = done.stdout + done.stderr
         assert done.returncode == 0, f"run {run + 1}: exit status {done.returncode}\n{log[-3000:]}"
         assert "\t0 Error(s)" in log and "FMU reported:\n\t0 warning(s) and error(s)" in log, log
@@ -113,7 +99,8 @@ def test_the_checker_runs_each_fmu_to_a_clean_exit(checker, fmus, recorded, name
             report = [line for line in log.splitlines() if line.startswith("fmu_src.fmi.lifetime")]
             assert len(report) == 1 and report[0].startswith(
                 "fmu_src.fmi.lifetime: at interpreter exit 0 CasADi objects alive, 0 of 1 FMU "
-                "instances live; finalised inside exit(): kept them and "), log[-3000:]
+                "instances live; finalised inside exit(), before the static destructors "
+                "(finalizePythonInterpreter)"), log[-3000:]
         header, rows = read_output(out)
         assert header == ["time", *outputs]
         assert rows.shape == (n + 1, len(header))                 # every step, nothing cut off
@@ -150,21 +137,15 @@ def valgrind_errors(log: str) -> list[str]:
     return ["\n".join(block) for block in blocks]
 
 
-#: PythonFMU 0.7.0's own exit bug (upstream issue #229): its library destructor assigns to the
-#: static shared_ptr<PyState> after exit() destroyed it. In its code, not the FMU's; the project
-#: does not patch PythonFMU, and a C host cannot avoid it short of calling
-#: finalizePythonInterpreter before exit (tests/test_other_masters.py, the default C host).
-PYTHONFMU_229 = ("finalizePythonInterpreter", "_dl_fini")
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", PYTHONFMU_FMUS)
-def test_the_checker_under_valgrind_sees_no_invalid_access_but_pythonfmus_own(
+def test_the_checker_under_valgrind_sees_no_invalid_access(
         checker, fmus, recorded, name, tmp_path):
     """Under valgrind (PYTHONMALLOC=malloc) the checker's run of a PythonFMU FMU touches no freed
-    or invalid memory, except PythonFMU's #229: not CasADi's destroyed statics, not the second
-    release of scipy's _uarray exception type (its static destructor, then its module's m_free,
-    both before this project's exit hook kept the extension modules)."""
+    or invalid memory: not CasADi's destroyed statics, not the second release of scipy's _uarray
+    exception type (its static destructor, then its module's m_free), not PythonFMU's own #229
+    (its unload hook assigning to the destroyed shared_ptr<PyState>): the FMUs have exit()
+    finalise the interpreter before any of those static destructors."""
     import shutil
 
     if shutil.which("valgrind") is None:
@@ -177,9 +158,8 @@ def test_the_checker_under_valgrind_sees_no_invalid_access_but_pythonfmus_own(
                            str(checker), "-h", repr(STEP), "-s", "0.02", "-l", "3", "-n", "0",
                            "-i", str(inputs), "-o", str(tmp_path / "out.csv"), "-t", str(tmp_path),
                            str(fmus[name])], capture_output=True, text=True, timeout=3600,
-                          env={**host_environment(), "PYTHONMALLOC": "malloc"},
+                          env=c_host_environment(**{EXIT_REPORT_VARIABLE: "1", "PYTHONMALLOC": "malloc"}),
                           stdin=subprocess.DEVNULL)
     assert done.returncode == 0, (done.returncode, done.stdout[-2000:], done.stderr[-2000:])
     errors = valgrind_errors(log.read_text())
-    others = [e for e in errors if not all(frame in e for frame in PYTHONFMU_229)]
-    assert not others, "\n\n".join(others[:5])
+    assert not errors, "\n\n".join(errors[:5])

@@ -18,7 +18,6 @@ import re
 import shlex
 import subprocess
 import sys
-import sysconfig
 from pathlib import Path
 
 import pytest
@@ -26,6 +25,7 @@ import pytest
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation, MasterError
 from fmu_src import cache
+from tests.c_hosts import c_host_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "other-tools.md"
@@ -60,18 +60,6 @@ def checker() -> Path:
     return FMUCHECK.resolve()
 
 
-def host_environment(**changes: str) -> dict[str, str]:
-    """The page's environment for PythonFMU FMUs in a C host."""
-    library = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(sysconfig.get_config_var("INSTSONAME"))
-    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not library.is_file():
-        pytest.skip(f"this Python has no shared libpython ({library}): a C host cannot load it")
-    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONHOME", "PYTHONPATH", "LD_PRELOAD")}
-    env.update(LD_PRELOAD=str(library), PYTHONHOME=sys.base_prefix,
-               PYTHONPATH=os.pathsep.join(paths), **changes)
-    return env
-
-
 def documented_command(checker: Path) -> list[str]:
     lines = [line for line in documented_block("python write_inputs.py").splitlines()
              if line.startswith("fmuCheck.linux64")]
@@ -81,7 +69,7 @@ def documented_command(checker: Path) -> list[str]:
 
 def check(command: list[str], cwd: Path, **env: str) -> tuple[subprocess.CompletedProcess, str]:
     done = subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=600,
-                          env=host_environment(**env), stdin=subprocess.DEVNULL)
+                          env=c_host_environment(**env), stdin=subprocess.DEVNULL)
     return done, done.stdout + done.stderr
 
 

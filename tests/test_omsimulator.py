@@ -27,6 +27,7 @@ from cosim.cli import main as cli_main
 from cosim.export import omsimulator, ssp
 from cosim.master import CoSimulation
 from cosim.master.system import Component, Connection, System, Variable
+from tests.c_hosts import c_host_environment
 
 ROOT = Path(__file__).resolve().parents[1]
 OMS_HOME = ROOT.parent / "shared" / "tools" / "omsimulator"
@@ -137,7 +138,7 @@ def test_export_ssp_takes_the_native_pair_or_any_other_fmus(tmp_path, capsys):
 
 
 def environment(pair: str) -> dict[str, str] | None:
-    return omsimulator.python_host_environment() if pair == "pythonfmu" else None
+    return c_host_environment() if pair == "pythonfmu" else None
 
 
 @pytest.mark.parametrize("pair", ["native", "pythonfmu"])

@@ -14,8 +14,6 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
-import sys
-import sysconfig
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -29,6 +27,7 @@ from cosim.export import other_masters, ssp
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation, MasterError, describe_system
 from fmu_src.fmi.lifetime import EXIT_REPORT_VARIABLE
+from tests.c_hosts import c_host_environment
 
 DURATION = 2.0
 STEP = 1e-3
@@ -354,18 +353,6 @@ def test_export_ssp_command_bad_input_is_one_line(fmu_dir, tmp_path, capsys, arg
 C_HOST_SOURCE = Path(__file__).with_name("pythonfmu_c_host.c")
 
 
-def python_runtime_environment() -> dict[str, str]:
-    """The environment docs/other-tools.md gives a non-Python host (Linux): this interpreter's
-    libpython preloaded, its base prefix as PYTHONHOME, its site-packages on PYTHONPATH."""
-    library = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(sysconfig.get_config_var("INSTSONAME"))
-    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not library.is_file():
-        pytest.skip(f"this Python has no shared libpython ({library}): a C host cannot load it")
-    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONHOME", "PYTHONPATH", "LD_PRELOAD")}
-    env.update(LD_PRELOAD=str(library), PYTHONHOME=sys.base_prefix, PYTHONPATH=os.pathsep.join(paths))
-    return env
-
-
 @pytest.fixture(scope="session")
 def c_host(tmp_path_factory) -> Path:
     compiler = shutil.which("gcc") or shutil.which("cc")
@@ -414,7 +401,7 @@ def test_fmus_run_in_a_non_python_host_with_the_documented_environment(c_host, f
     """A C host (Gauss-Seidel, as our master) with LD_PRELOAD, PYTHONHOME and PYTHONPATH:
     the same peaks as our Gauss-Seidel run, and exit code 0."""
     command = c_host_command(c_host, fmu_dir, tmp_path, DURATION, DETERMINISTIC)
-    done = subprocess.run(command, capture_output=True, text=True, env=python_runtime_environment(),
+    done = subprocess.run(command, capture_output=True, text=True, env=c_host_environment(),
                           timeout=600, stdin=subprocess.DEVNULL)
     assert done.returncode == 0, done.stderr
     fields = dict(item.split("=") for item in done.stdout.split())
@@ -424,23 +411,29 @@ def test_fmus_run_in_a_non_python_host_with_the_documented_environment(c_host, f
         assert float(fields[f"peak_{name}"]) == pytest.approx(float(np.max(reference[name])), rel=1e-9)
 
 
+#: the exit report when the FMUs' exit handler finalised the interpreter (fmu_src.fmi.lifetime)
+EARLY = "finalised inside exit(), before the static destructors (finalizePythonInterpreter)"
+
+
 @pytest.mark.parametrize(("options", "report"), [
-    (["--no-finalize"], "0 CasADi objects alive, 0 of 2 FMU instances live; finalised inside exit()"),
-    (["--no-finalize", "--abandon"], "2 of 2 FMU instances live; finalised inside exit()"),
+    (["--no-finalize"], "0 CasADi objects alive, 0 of 2 FMU instances live; " + EARLY),
+    (["--no-finalize", "--abandon"], "2 of 2 FMU instances live; " + EARLY),
     ([], "0 CasADi objects alive, 0 of 2 FMU instances live; finalised before exit()"),
 ], ids=["no-finalize", "no-finalize-abandoned", "finalized-by-the-host"])
 def test_a_c_host_exits_cleanly_however_python_is_finalised(c_host, fmu_dir, ours, tmp_path, options,
                                                            report):
     """A C host that never calls finalizePythonInterpreter (Simulink, Dymola, OMSimulator, the
-    FMU Compliance Checker): PythonFMU then finalises the interpreter inside exit(), after
-    CasADi's static destructors. Both FMUs in one process: exit code 0, the same peaks, and (the
-    FMUs' exit report) no CasADi object left for that finalisation. With --abandon the host
-    neither terminates nor frees (as FMI 2.0 demands after fmi2Fatal): the objects are still
-    alive at exit, and the exit hook keeps the finalisation from destroying them. A host that
+    FMU Compliance Checker): left to PythonFMU, the interpreter would be finalised inside exit()
+    after CasADi's static destructors, and PythonFMU's unload hook would then write into freed
+    memory (its issue #229). The FMUs make exit() finalise it first, before the static
+    destructors. Both FMUs in one process: exit code 0, the same peaks, and (the FMUs' exit
+    report) no CasADi object left for that finalisation and the finalisation at that point. With
+    --abandon the host neither terminates nor frees (as FMI 2.0 demands after fmi2Fatal): the
+    objects are still alive at exit and are destroyed while CasADi still works. A host that
     calls finalizePythonInterpreter finalises before exit(), while everything still works."""
     command = c_host_command(c_host, fmu_dir, tmp_path, DURATION, DETERMINISTIC)
     command[1:1] = options
-    env = {**python_runtime_environment(), EXIT_REPORT_VARIABLE: "1"}
+    env = {**c_host_environment(), EXIT_REPORT_VARIABLE: "1"}
     done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600,
                           stdin=subprocess.DEVNULL)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -458,7 +451,7 @@ def test_a_c_host_exits_cleanly_however_python_is_finalised(c_host, fmu_dir, our
 
 def test_non_python_host_without_libpython_fails_at_load(c_host, fmu_dir, tmp_path):
     command = c_host_command(c_host, fmu_dir, tmp_path, 0.01, DETERMINISTIC)
-    env = {k: v for k, v in python_runtime_environment().items() if k != "LD_PRELOAD"}
+    env = {k: v for k, v in c_host_environment().items() if k != "LD_PRELOAD"}
     done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120,
                           stdin=subprocess.DEVNULL)
     assert done.returncode == 1

@@ -33,8 +33,6 @@ import math
 import os
 import re
 import subprocess
-import sys
-import sysconfig
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -45,6 +43,7 @@ import numpy as np
 from cosim.arguments import DefaultsHelpFormatter, number
 from cosim.defaults import EXIT_FAILURE
 from cosim.errors import UserError
+from cosim.export.c_host import python_host_environment
 from cosim.files import output_file_folder
 
 EXECUTABLE = Path("bin") / "OMSimulator"
@@ -77,22 +76,6 @@ def version(home: Path | str) -> str:
         raise OmsError(f"{program} does not start (exit {done.returncode}): "
                        f"{detail[-1] if detail else 'no message'}")
     return done.stdout.strip()
-
-
-def python_host_environment(base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """``base`` (default: this process's environment) set up so that a C/C++ host runs
-    PythonFMU FMUs with this interpreter: its shared libpython in ``LD_PRELOAD`` (PythonFMU's
-    binary is not linked to libpython), its base prefix as ``PYTHONHOME`` and its site-packages
-    (numpy, scipy, casadi) as ``PYTHONPATH``. OmsError if this Python has no shared libpython."""
-    library = Path(str(sysconfig.get_config_var("LIBDIR"))) / str(sysconfig.get_config_var("INSTSONAME"))
-    if not sysconfig.get_config_var("Py_ENABLE_SHARED") or not library.is_file():
-        raise OmsError(f"this Python has no shared libpython ({library}): a C host cannot load it")
-    paths = dict.fromkeys([sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]])
-    env = {k: v for k, v in (os.environ if base is None else base).items()
-           if k not in ("PYTHONHOME", "PYTHONPATH", "LD_PRELOAD")}
-    env.update(LD_PRELOAD=str(library), PYTHONHOME=sys.base_prefix,
-               PYTHONPATH=os.pathsep.join(paths))
-    return env
 
 
 @dataclass

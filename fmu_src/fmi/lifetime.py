@@ -107,6 +107,7 @@ def track(instance: object) -> None:
 
 def retire(instance: object) -> None:
     """``instance`` holds no CasADi object any more and will not step again (idempotent)."""
+    _finalise_before_static_destructors()
     entry = _live.get(id(instance))
     if entry is not None and entry() is instance:
         del _live[id(instance)]
@@ -152,10 +153,115 @@ def _install_exit_hook() -> None:
         _watch_process_exit()
         atexit.register(_keep_survivors)
         _exit_hook_installed = True
+    _finalise_before_static_destructors()
+
+
+# ---------------------------------------------------------------------------------------------
+# PythonFMU's own exit bug in a C host (its issue #229)
+# ---------------------------------------------------------------------------------------------
+
+#: PythonFMU libraries pinned here (path -> address of their finalizePythonInterpreter).
+_pinned: dict[str, int] = {}
+
+
+def embedded_interpreter() -> bool:
+    """True if this interpreter was started by an FMU's binary in a C host, not by a ``python``
+    program (``Py_Initialize`` without a command line leaves ``sys.orig_argv`` empty)."""
+    return not getattr(sys, "orig_argv", [""])
+
+
+def _mapped_files() -> list[str]:
+    """Paths of the files mapped into this process, in order of first appearance."""
+    paths: dict[str, None] = {}
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            for line in maps:
+                parts = line.rstrip("\n").split(maxsplit=5)
+                if len(parts) == 6:   # FMUs are often unpacked to folders removed already
+                    paths[parts[5].removesuffix(" (deleted)")] = None
+    except OSError:   # no /proc: not Linux, where the bug does not arise this way
+        pass
+    return list(paths)
+
+
+_mapped_when_registered: frozenset[str] = frozenset()
+
+
+def _finalise_before_static_destructors() -> None:
+    """In a C host, make ``exit()`` call ``finalizePythonInterpreter()`` of every PythonFMU
+    library loaded so far *before* the C++ static destructors of anything loaded earlier.
+
+    PythonFMU 0.7.0 keeps its interpreter in a namespace-scope ``shared_ptr<PyState>``: at
+    ``exit()`` its static destructor frees the control block, and the library's
+    ``__attribute__((destructor))`` then assigns ``nullptr`` to the destroyed pointer, which
+    decrements a count inside freed memory (PythonFMU issue #229; an abort such as "corrupted
+    double-linked list" wherever the heap layout makes malloc notice). Calling
+    ``finalizePythonInterpreter()`` first empties the pointer while it is alive (the interpreter
+    is finalised there, as a Python host does it, while CasADi's and scipy's statics still
+    work), so both later calls find nothing to release. The call is one more ``__cxa_atexit``
+    handler: ``exit()`` runs those last-registered first. Registering again at each instance
+    (and at its end) keeps the handler after the libraries loaded in between; a second call
+    is a no-op. Each library is pinned (``RTLD_NODELETE``) so that the handler never points into
+    an unloaded library. Nothing is done in a Python host, which finalises before ``exit()``
+    (there ``cosim.master.exit_guard`` resets the pointers). glibc only."""
+    global _mapped_when_registered, _early_exit_flag
+    if not embedded_interpreter():
+        return
+    mapped = _mapped_files()
+    if frozenset(mapped) == _mapped_when_registered:
+        return   # nothing loaded since the handlers were registered: they still run first
+    found = _libc_register()
+    if found is None:
+        return
+    register = found[1]
+    mode = os.RTLD_NOW | os.RTLD_NOLOAD | getattr(os, "RTLD_NODELETE", 0)
+    for path in mapped:
+        if path.endswith(".so") and "/binaries/linux64/" in path and path not in _pinned:
+            try:
+                library = ctypes.CDLL(path, mode=mode)   # still loaded: pin it; never load anew
+                finalize = library.finalizePythonInterpreter
+            except (OSError, AttributeError):          # gone, or not a PythonFMU binary
+                continue
+            _pinned[path] = ctypes.cast(finalize, ctypes.c_void_p).value
+    for address in _pinned.values():
+        register(address, None, None)
+    _early_exit_flag = _flag_set_at_exit(_early_exit_flag)   # runs just before them
+    _mapped_when_registered = frozenset(_mapped_files())
 
 
 # set by the C runtime's exit(): 8 bytes from malloc, never freed (written after Python is gone)
 _exit_flag: int | None = None
+# set by exit() just before it calls finalizePythonInterpreter (see below)
+_early_exit_flag: int | None = None
+
+
+def _libc_register() -> tuple[Any, Any] | None:
+    """glibc and its ``__cxa_atexit`` (typed), or None elsewhere."""
+    try:
+        libc = ctypes.CDLL(None)
+        libc.malloc.restype = ctypes.c_void_p
+        libc.malloc.argtypes = [ctypes.c_size_t]
+        register = libc.__cxa_atexit
+    except (OSError, AttributeError):  # not glibc
+        return None
+    register.restype = ctypes.c_int
+    register.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    return libc, register
+
+
+def _flag_set_at_exit(flag: int | None = None) -> int | None:
+    """Register ``time(flag)`` as an exit handler (a new 8-byte flag unless one is given): the
+    flag is non-zero once ``exit()`` reached that handler. None where that cannot be done."""
+    found = _libc_register()
+    if found is None:
+        return None
+    libc, register = found
+    if flag is None:
+        flag = libc.malloc(8)
+        if not flag:
+            return None
+        ctypes.memset(flag, 0, 8)
+    return flag if register(ctypes.cast(libc.time, ctypes.c_void_p), flag, None) == 0 else None
 
 
 def _watch_process_exit() -> None:
@@ -165,28 +271,18 @@ def _watch_process_exit() -> None:
     ``PyState`` (registered when the FMU's binary was loaded, before any Python code ran), which
     is where a C host's interpreter is finalised. glibc only; elsewhere the flag stays unset."""
     global _exit_flag
-    try:
-        libc = ctypes.CDLL(None)
-        libc.malloc.restype = ctypes.c_void_p
-        libc.malloc.argtypes = [ctypes.c_size_t]
-        register = libc.__cxa_atexit
-        register.restype = ctypes.c_int
-        register.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-        flag = libc.malloc(8)
-        if not flag:
-            return
-        ctypes.memset(flag, 0, 8)
-        if register(ctypes.cast(libc.time, ctypes.c_void_p), flag, None) == 0:
-            _exit_flag = flag   # time(flag) at exit: a non-zero time_t
-    except (OSError, AttributeError):  # not glibc
-        pass
+    _exit_flag = _flag_set_at_exit()
+
+
+def _flag_is_set(flag: int | None) -> bool:
+    return flag is not None and ctypes.c_int64.from_address(flag).value != 0
 
 
 def finalising_inside_exit() -> bool:
     """True while the interpreter is finalised from inside the C runtime's ``exit()``, after the
     static destructors of CasADi, scipy and the other extension modules have run (a C host that
     does not call PythonFMU's ``finalizePythonInterpreter``)."""
-    return _exit_flag is not None and ctypes.c_int64.from_address(_exit_flag).value != 0
+    return _flag_is_set(_exit_flag)
 
 
 def _extension_modules() -> list[Any]:
@@ -212,8 +308,12 @@ def _keep_survivors() -> None:
         for survivor in survivors:
             kinds[type(survivor).__name__] = kinds.get(type(survivor).__name__, 0) + 1
         detail = ", ".join(f"{n} {k}" for k, n in sorted(kinds.items()))
-        where = (f"inside exit(): kept them and {len(modules)} extension modules" if inside_exit
-                 else "before exit()")
+        if inside_exit:
+            where = f"inside exit(): kept them and {len(modules)} extension modules"
+        elif _flag_is_set(_early_exit_flag):
+            where = "inside exit(), before the static destructors (finalizePythonInterpreter)"
+        else:
+            where = "before exit()"
         sys.stderr.write(f"fmu_src.fmi.lifetime: at interpreter exit {len(survivors)} CasADi objects "
                          f"alive{f' ({detail})' if detail else ''}, {live_instances()} of "
                          f"{_tracked_ever} FMU instances live; finalised {where}\n")
