@@ -6,7 +6,11 @@
   least-squares cost), the whole solver generated as C, compiled once with the system C compiler
   (``-O3``) and called through ctypes on preallocated numpy buffers, so a call costs no Python ->
   CasADi conversion. ``max_iterations = 1`` is the real-time iteration (one full SQP step per
-  sample, warm-started by shifting); larger values iterate to convergence.
+  sample, warm-started by shifting); larger values iterate to convergence. Its QP solver is
+  ``qp``: ``"qrqp"`` (the baseline, CasADi's sparse active-set QP on the multiple-shooting QP)
+  or ``"daqp"`` (the default: the states condensed out and the dense QP in the inputs and slacks
+  solved by DAQP, :mod:`controller.condensing`; the same QP, same iterate, about 4x faster). Both
+  libraries have the ABI of the generated nlpsol, so the ctypes machinery below serves both.
 
 Compiled solvers are cached in ``$TENDON_FORCE_NMPC_CACHE``, else ``$XDG_CACHE_HOME/tendon-force-nmpc``,
 else ``~/.cache/tendon-force-nmpc``, as ``<sha256>.so`` keyed by the NLP's expression graph, the
@@ -31,6 +35,8 @@ import numpy as np
 from controller.formulation import Formulation
 
 BACKENDS = ("rti", "ipopt")
+#: QP solvers of the ``rti`` back-end (the first is the default).
+QP_SOLVERS = ("daqp", "qrqp")
 #: Bump when the code generation below changes in a way the fingerprint does not see.
 CODEGEN_REVISION = "1"
 COMPILER_FLAGS = ("-O3", "-fPIC", "-shared", "-DCASADI_MAX_NUM_THREADS=64")
@@ -194,11 +200,15 @@ def _sqp_options(formulation: Formulation, max_iterations: int, tolerance: float
 
 
 def compiled_solver_path(formulation: Formulation, max_iterations: int, tolerance: float,
-                         qp_max_iterations: int, compiler: str = "gcc") -> tuple[Path, str]:
+                         qp_max_iterations: int, compiler: str = "gcc",
+                         qp: str = "qrqp") -> tuple[Path, str]:
     """(path of the cached library, its cache key) for these settings; nothing is built."""
     digest = hashlib.sha256()
-    for part in (CODEGEN_REVISION, ca.__version__, formulation.fingerprint(), repr(max_iterations),
-                 repr(float(tolerance)), repr(qp_max_iterations), compiler, " ".join(COMPILER_FLAGS)):
+    parts = [CODEGEN_REVISION, ca.__version__, formulation.fingerprint(), repr(max_iterations),
+             repr(float(tolerance)), repr(qp_max_iterations), compiler, " ".join(COMPILER_FLAGS)]
+    if qp != "qrqp":   # (the qrqp key is the one it always was)
+        parts += [qp, _condensed_source_digest()]
+    for part in parts:
         digest.update(part.encode())
         digest.update(b"\0")
     key = digest.hexdigest()[:24]
@@ -206,15 +216,21 @@ def compiled_solver_path(formulation: Formulation, max_iterations: int, toleranc
 
 
 def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tolerance: float = 1e-6,
-                          qp_max_iterations: int = 200, compiler: str = "gcc") -> Path:
+                          qp_max_iterations: int = 200, compiler: str = "gcc",
+                          qp: str = "qrqp") -> Path:
     """Return the cached solver library, generating and compiling it first if needed."""
+    if qp not in QP_SOLVERS:
+        raise ValueError(f"qp = {qp!r} is unknown (allowed: {', '.join(QP_SOLVERS)})")
     path, _ = compiled_solver_path(formulation, max_iterations, tolerance, qp_max_iterations,
-                                   compiler)
+                                   compiler, qp)
     if path.exists():
         return path
     if shutil.which(compiler) is None:
         raise SolverError(f"the 'rti' solver needs a C compiler: {compiler!r} was not found on PATH "
                           "(install gcc, or use solver 'ipopt')")
+    if qp == "daqp":
+        return _build_condensed_solver(formulation, path, max_iterations, tolerance,
+                                       qp_max_iterations, compiler)
     solver = ca.nlpsol(_SOLVER_NAME, "sqpmethod", formulation.nlp,
                        _sqp_options(formulation, max_iterations, tolerance, qp_max_iterations))
     work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
@@ -234,26 +250,60 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
     return path
 
 
+def _condensed_source_digest() -> str:
+    from controller import condensing
+
+    return condensing.source_digest()
+
+
+def _build_condensed_solver(formulation: Formulation, path: Path, max_iterations: int,
+                            tolerance: float, qp_max_iterations: int, compiler: str) -> Path:
+    """The ``qp="daqp"`` library: generated condensing + driver + DAQP (controller.condensing)."""
+    from controller import condensing
+
+    work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
+    try:
+        generated, _ = condensing.generate_sources(formulation, work, max_iterations, tolerance,
+                                                   qp_max_iterations)
+        out = work / path.name
+        sources = [str(work / generated), str(condensing.CSRC_DIR / condensing.DRIVER_C),
+                   *map(str, condensing.daqp_sources())]
+        proc = subprocess.run([compiler, *COMPILER_FLAGS, f"-I{work}", f"-I{condensing.CSRC_DIR}",
+                               f"-I{condensing.daqp_include_dir()}", *sources, "-o", out.name,
+                               "-lm"], cwd=work, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SolverError(f"compiling the NMPC solver failed ({compiler} exit {proc.returncode}): "
+                              f"{proc.stderr.strip()[-2000:]}")
+        os.replace(out, path)   # atomic: a concurrent loader sees no file or the whole file
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return path
+
+
 class CompiledSqpBackend(Backend):
-    """Code-generated ``sqpmethod`` + ``qrqp`` (Gauss-Newton) called through ctypes.
+    """Code-generated ``sqpmethod`` + ``qrqp`` (Gauss-Newton), or the condensed iteration with
+    DAQP (``qp="daqp"``), called through ctypes.
 
     Args:
         formulation: the NLP.
         max_iterations: SQP iterations per solve; 1 = real-time iteration (default).
-        tolerance: primal and dual tolerance when iterating to convergence.
-        qp_max_iterations: active-set iteration cap of qrqp (bounds the worst-case time).
+        tolerance: primal and dual tolerance when iterating to convergence (``daqp``: the step
+            size at which the iteration stops).
+        qp_max_iterations: active-set iteration cap of the QP solver (bounds the worst-case time).
         compiler: the C compiler on PATH.
+        qp: QP solver, one of :data:`QP_SOLVERS`.
     """
 
     name = "rti"
     real_time = True
 
     def __init__(self, formulation: Formulation, max_iterations: int = 1, tolerance: float = 1e-6,
-                 qp_max_iterations: int = 200, compiler: str = "gcc") -> None:
+                 qp_max_iterations: int = 200, compiler: str = "gcc", qp: str = QP_SOLVERS[0]) -> None:
         super().__init__(formulation)
         self.max_iterations = int(max_iterations)
+        self.qp = qp
         self.path = build_compiled_solver(formulation, max_iterations, tolerance, qp_max_iterations,
-                                          compiler)
+                                          compiler, qp)
         lib = ctypes.CDLL(str(self.path))
         self._lib = lib
         c_int_p = ctypes.POINTER(ctypes.c_longlong)
