@@ -181,6 +181,7 @@ def constants_header(formulation: Formulation, function: ca.Function, layout: Co
         f"#define RTI_MAX_ITERATIONS {int(max_iterations)}",
         f"#define RTI_TOLERANCE {float(tolerance)!r}",
         f"#define RTI_QP_MAX_ITERATIONS {int(qp_max_iterations)}",
+        f"#define RTI_SZ_W_EXPECTED {driver_work_size(function, layout)}",
         "",
         "/* w indices of the QP variables y, of the states (rows of T), g rows of the inequalities */",
         _c_array("RTI_FREE", layout.free),
@@ -235,4 +236,22 @@ def generate_sources(formulation: Formulation, directory: Path, max_iterations: 
 
 __all__ = ["CONDENSE_NAME", "CONSTANTS_H", "CSRC_DIR", "DAQP_DIR", "DRIVER_C", "DRIVER_H",
            "CondensedLayout", "condensed_qp_function", "constants_header", "daqp_include_dir",
-           "daqp_sources", "generate_sources", "source_digest"]
+           "daqp_sources", "driver_files", "driver_work_size", "generate_sources", "source_digest"]
+
+
+def driver_work_size(function: ca.Function, layout: CondensedLayout) -> int:
+    """Doubles of scratch the driver needs (its ``SZ_W``; the C checks this number)."""
+    n_y, n_in, n_x = layout.n_free, layout.n_inequality, layout.dependent.size
+    n_qp = n_y + n_in
+    return (n_y * n_y + n_y + n_y * n_in + n_in + int(layout.t_row.size) + n_x + 2 * n_qp + n_y
+            + n_qp + function.sz_w())
+
+
+def driver_files() -> dict[str, Path]:
+    """Every C file the driver is compiled from besides the generated ones (name -> path), flat:
+    the driver, DAQP's sources and headers; plus DAQP's licence as ``DAQP_LICENSE.txt``."""
+    files = {DRIVER_C: CSRC_DIR / DRIVER_C, DRIVER_H: CSRC_DIR / DRIVER_H}
+    for path in [*daqp_sources(), *sorted(daqp_include_dir().glob("*.h"))]:
+        files[path.name] = path
+    files["DAQP_LICENSE.txt"] = DAQP_DIR / "LICENSE.txt"
+    return files

@@ -27,7 +27,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
     import fmu_src
     from controller.formulation import ACTIVATION_PREDICTIONS, FormulationSettings, RuntimeParameters
     from controller.nmpc import NmpcController, StepStatus
-    from controller.solvers import BACKENDS
+    from controller.solvers import BACKENDS, QP_SOLVERS
     from fmu_src.activation import ActivationParameters
     from fmu_src.leg import HoppingParameters
     _IMPORT_ERROR: str | None = None
@@ -94,6 +94,7 @@ class TendonForceNmpc(SafeSlave):
         self.slack_weight_quadratic = runtime.slack_weight_quadratic
         self.solver = "rti"
         self.sqp_iterations = 1
+        self.qp_solver = QP_SOLVERS[0]
         self.solve_deadline = 1e-3
         self.input_delay_steps = 0
         self.activation_prediction = settings.activation_prediction
@@ -143,6 +144,9 @@ class TendonForceNmpc(SafeSlave):
                        "ipopt (interior point, the paper's reference, not real-time)", kind=String)
         self.parameter("sqp_iterations", "SQP iterations per sample of the rti solver (1: real-time "
                        "iteration)", kind=Integer)
+        self.parameter("qp_solver", "QP solver of the rti solver: daqp (states condensed out, dense "
+                       "active-set QP in the inputs and slacks, the fast default) or qrqp (CasADi's "
+                       "sparse QP on the multiple-shooting QP, the baseline)", kind=String)
         self.parameter("solve_deadline", "Solve-time budget of the rti solver; a slower solve "
                        "applies the previous plan (0: no deadline)", "s")
         self.parameter("input_delay_steps", "Samples before a command acts on the plant: 0 for a "
@@ -201,6 +205,9 @@ class TendonForceNmpc(SafeSlave):
     def validate_parameters(self) -> None:
         if self.solver not in BACKENDS:
             raise ValueError(f"solver = {self.solver!r} is unknown (allowed: {', '.join(BACKENDS)})")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver = {self.qp_solver!r} is unknown "
+                             f"(allowed: {', '.join(QP_SOLVERS)})")
         if self.activation_prediction not in ACTIVATION_PREDICTIONS:
             raise ValueError(f"activation_prediction = {self.activation_prediction!r} is unknown "
                              f"(allowed: {', '.join(ACTIVATION_PREDICTIONS)})")
@@ -218,7 +225,8 @@ class TendonForceNmpc(SafeSlave):
 
     def _make_controller(self) -> NmpcController:
         settings, runtime = self._configuration()
-        options = {"max_iterations": int(self.sqp_iterations)} if self.solver == "rti" else {}
+        options = ({"max_iterations": int(self.sqp_iterations), "qp": str(self.qp_solver)}
+                   if self.solver == "rti" else {})
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
         return NmpcController(settings, runtime, solver=str(self.solver), solver_options=options,

@@ -78,6 +78,9 @@ enum {
     SZ_W = OFF_CW + RTI_CONDENSE_SZ_W
 };
 
+/* the size controller/condensing.py computed (driver_work_size) is this one */
+typedef char rti_work_size_check[(SZ_W == RTI_SZ_W_EXPECTED) ? 1 : -1];
+
 int nmpc_solver_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
     if (sz_arg) *sz_arg = RTI_CONDENSE_SZ_ARG > 8 ? RTI_CONDENSE_SZ_ARG : 8;
     if (sz_res) *sz_res = RTI_CONDENSE_SZ_RES > 6 ? RTI_CONDENSE_SZ_RES : 6;

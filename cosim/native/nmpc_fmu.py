@@ -66,6 +66,13 @@ def table(parameters: Mapping[str, object] | None = None) -> list[variables.Vari
     return variables.table_from_slave(factory, choices=choices)
 
 
+def _solver_text(options: nmpc.SolverOptions) -> str:
+    if options.qp == "daqp":
+        return (f"CasADi {ca.__version__}-generated condensing of the QP, solved by DAQP 0.11.0 "
+                "(MIT, its C sources and licence in sources/)")
+    return f"CasADi {ca.__version__}-generated sqpmethod + qrqp solver"
+
+
 def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]:
     """Numeric parameters that are constants of the generated solver: all but the NLP's
     parameters (``controller.formulation.PARAMETER_NAMES``) and :data:`RUNTIME_EXTRA`."""
@@ -82,8 +89,8 @@ def _documentation(fixed: list[variables.Variable], options: nmpc.SolverOptions)
 <html><head><meta charset="utf-8"><title>{CONTROLLER_ID}</title></head><body>
 <h1>{CONTROLLER_ID}</h1>
 <p>Native (Python-free) build of the TendonForceNmpc FMU: the tendon-force NMPC with its
-real-time solver (CasADi {ca.__version__} sqpmethod + qrqp, Gauss-Newton Hessian,
-{options.max_iterations} SQP iteration(s) per sample, shifted primal-dual warm start) generated as
+real-time solver ({_solver_text(options)}, Gauss-Newton Hessian,
+{options.max_iterations} SQP iteration(s) per sample, shifted warm start) generated as
 C. The actuator force is always finite and within [0, actuator_force_max]; on a non-finite input,
 a failed solve or a deadline miss the previous plan shifted by one step is applied.</p>
 <p>Run-time parameters: force_threshold, actuator_force_max, the weights, the slack penalties,
@@ -107,7 +114,8 @@ def generate(sources_dir: Path, guid: str,
     slave = _make_slave(parameters)
     slave.validate_parameters()
     settings, _runtime = slave._configuration()
-    options = nmpc.SolverOptions(max_iterations=int(slave.sqp_iterations))
+    options = nmpc.SolverOptions(max_iterations=int(slave.sqp_iterations),
+                                 qp=str(getattr(slave, "qp_solver", "qrqp")))
     generated, _formulation = nmpc.generate(sources_dir, settings, options)
     by_name = variables.by_name(rows)
     fixed = fixed_parameters(rows)
@@ -127,7 +135,7 @@ def generate(sources_dir: Path, guid: str,
     sources = {name: (C_DIR / name).read_text(encoding="utf-8")
                for name in (*ADAPTER_FILES, MODEL_C)}
     sources["config.h"] = variables.config_header(CONTROLLER_ID, guid, rows, defines)
-    for name in (generated.source, generated.header, generated.constants):
+    for name in (generated.source, generated.header, generated.constants, *generated.extra):
         sources[name] = (sources_dir / name).read_text(encoding="utf-8")
     # CasADi's memory pool size (its default is 1): concurrent solves of several instances
     sources[generated.source] = (f"#define CASADI_MAX_NUM_THREADS {MAX_CONCURRENT_SOLVES}\n"
@@ -135,8 +143,8 @@ def generate(sources_dir: Path, guid: str,
     c_files = [n for n in sources if n.endswith(".c")]
     sources["buildDescription.xml"] = variables.build_description(CONTROLLER_ID, c_files)
     twin = variables.slave_xml(functools.partial(_make_slave, parameters))
-    description = (twin.get("description", "") + " (native C build: CasADi-generated sqpmethod + "
-                   "qrqp solver, no Python at run time)")
+    description = (twin.get("description", "") + " (native C build: " + _solver_text(options)
+                   + ", no Python at run time)")
     xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
                                       can_handle_variable_step=False)
     return xml, sources, _documentation(fixed, options)
@@ -149,8 +157,15 @@ def spec(parameters: Mapping[str, object] | None = None) -> NativeFmuSpec:
     parameters = dict(parameters or {})
     return NativeFmuSpec(CONTROLLER_ID,
                          functools.partial(_generate_with, parameters),
-                         python_sources("fmu_src", "controller", "cosim/native"),
+                         python_sources("fmu_src", "controller", "cosim/native") + _c_sources(),
                          {"parameters": sorted((k, repr(v)) for k, v in parameters.items())})
+
+
+def _c_sources() -> list[Path]:
+    """The controller's C sources (the daqp driver, DAQP) that go into sources/."""
+    from controller import condensing
+
+    return list(condensing.driver_files().values())
 
 
 def _generate_with(parameters: dict, sources_dir: Path, guid: str):
