@@ -39,8 +39,10 @@ ROOT = Path(__file__).resolve().parents[1]
 FMU_SRC = ROOT / "fmu_src"
 DEFAULT_DEST = Path("build/fmus")
 
-#: What a bundled package may contain; everything else (caches, editor files) stays out.
-BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz")
+#: What a bundled package may contain; everything else (caches, editor files) stays out. The C
+#: sources are the controller's condensed solver (controller/csrc: the driver and DAQP, compiled
+#: at run time like the generated solver).
+BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz", ".c", ".h")
 
 #: Host-Python packages a plant FMU imports (versions taken from this project's metadata).
 PLANT_REQUIREMENTS = ("numpy", "scipy", "casadi")

@@ -167,6 +167,11 @@ static void set_sense(Slot *s, const double *lam, const double *lower, const dou
     }
 }
 
+/* DAQP found the optimum (exactly, of the softened problem, or within its refinement) */
+static int solved(int flag) {
+    return flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_SOFT_OPTIMAL || flag == DAQP_EXIT_OPTIMAL_INEXACT;
+}
+
 /* Form the LDP (first use: allocate the workspace) and solve; the DAQP exit flag. */
 static int solve_qp(Slot *s) {
     int flag;
@@ -184,9 +189,13 @@ static int solve_qp(Slot *s) {
     } else {
         flag = daqp_update_ldp(DAQP_UPDATE_Rinv | DAQP_UPDATE_M | DAQP_UPDATE_v | DAQP_UPDATE_d |
                                DAQP_UPDATE_sense, &s->work, &s->qp);
-        if (flag < 0) return flag;
+        if (flag < 0) {
+            free_slot(s);
+            return flag;
+        }
     }
     daqp_solve(&s->result, &s->work);
+    if (!solved(s->result.exitflag)) free_slot(s); /* a retry starts from a fresh workspace */
     return s->result.exitflag;
 }
 
@@ -256,15 +265,15 @@ int nmpc_solver(const casadi_real **arg, casadi_real **res, casadi_int *iw, casa
         set_sense(s, lam, bl, bu, 1);
         flag = solve_qp(s);
         s->qp_iterations += s->result.iter > 0 ? s->result.iter : 0;
-        if (flag <= 0) { /* the warm start may be infeasible or degenerate: once more, cold */
+        if (!solved(flag)) { /* the warm start may be infeasible or degenerate: once more, cold */
             set_sense(s, lam, bl, bu, 0);
             flag = solve_qp(s);
             s->qp_iterations += s->result.iter > 0 ? s->result.iter : 0;
         }
         s->exitflag = flag;
         s->sqp_iterations = it + 1;
-        if (flag <= 0 || !all_finite(dy, RTI_N_Y) || !all_finite(lam, RTI_N_QP)) {
-            status = flag <= 0 ? NMPC_RTI_QP_FAILED : NMPC_RTI_NOT_FINITE;
+        if (!solved(flag) || !all_finite(dy, RTI_N_Y) || !all_finite(lam, RTI_N_QP)) {
+            status = !solved(flag) ? NMPC_RTI_QP_FAILED : NMPC_RTI_NOT_FINITE;
             break;
         }
         /* w = w + S dy + s: the free variables by dy, the states by T dy + t */

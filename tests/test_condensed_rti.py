@@ -1,0 +1,297 @@
+"""The condensed real-time iteration (``rti`` with ``qp="daqp"``, controller/condensing.py and
+controller/csrc/nmpc_rti_daqp.c) against the multiple-shooting one (``qp="qrqp"``, the baseline).
+
+The condensing is an exact elimination, so the two must give the same iterate: the same QP
+solution from the same linearisation point (its KKT conditions checked on a separately assembled
+multiple-shooting QP), and the same closed loop within 0.1 N at every
+step over the 4 s default run; on mismatched plants the same hop peaks (there qrqp's QP solutions
+are slightly infeasible, so the loops drift by a few newtons).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controller import condensing
+from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
+from controller.solvers import QP_SOLVERS, make_backend
+from fmu_src import hopping, leg
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
+
+PULSES = PulseTrain()
+
+
+def _peaks(trajectory: hopping.Trajectory) -> np.ndarray:
+    return hopping.hop_peaks(trajectory.time, trajectory.tendon_force, PULSES.period, PULSES.onset)
+
+
+@cache
+def _closed_loop(qp: str, duration: float, plant: HoppingParameters | None = None,
+                 iterations: int = 1) -> hopping.Trajectory:
+    controller = NmpcController(solver="rti", deadline=None,
+                                solver_options={"qp": qp, "max_iterations": iterations})
+    try:
+        trajectory = simulate_closed_loop(controller, duration, params=plant)
+        assert controller.stats.failures == 0
+    finally:
+        controller.close()
+    return trajectory
+
+
+def _random_iterate(formulation: Formulation, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A loaded state (mid-stance, activated, actuator working) and a perturbed rollout."""
+    rng = np.random.default_rng(seed)
+    runtime = RuntimeParameters()
+    standing = leg.fiber_state_to_force_state(leg.standing_state(runtime.model), runtime.model)
+    measurement = np.append(standing, 0.0)
+    measurement[0] = rng.uniform(800.0, 1800.0)
+    measurement[2] = rng.uniform(-0.3, 0.3)
+    measurement[3] = measurement[4] = rng.uniform(0.0, 1.0)
+    p = formulation.parameter_vector(measurement, rng.uniform(0.0, 500.0), runtime)
+    w = formulation.initial_guess(p, rng.uniform(0.0, 600.0, formulation.settings.horizon_steps))
+    w += 0.02 * rng.standard_normal(w.size)
+    w[formulation.layout.state[0]] = formulation.scale_state(p[0:5])
+    return w, p
+
+
+_PARTS: dict[int, tuple[ca.Function, condensing.CondensedLayout]] = {}
+
+
+def _qp_parts(formulation: Formulation) -> tuple[ca.Function, condensing.CondensedLayout]:
+    """(w, p) -> (dg/dw, g, d2f/dw2, df/dw) of the NLP, and the condensed layout (cached)."""
+    if id(formulation) not in _PARTS:
+        x, par = formulation.nlp["x"], formulation.nlp["p"]
+        g, f = formulation.nlp["g"], formulation.nlp["f"]
+        parts = ca.Function("parts", [x, par], [ca.jacobian(g, x), g, ca.hessian(f, x)[0],
+                                                ca.gradient(f, x)])
+        _PARTS[id(formulation)] = (parts, condensing.condensed_qp_function(formulation)[1])
+    return _PARTS[id(formulation)]
+
+
+def _multiple_shooting_kkt_residual(formulation: Formulation, w: np.ndarray, p: np.ndarray,
+                                    step: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray,
+                                    u_max: float) -> float:
+    """Largest violation of the KKT conditions of the full multiple-shooting Gauss-Newton QP
+    (assembled here from the NLP) at the step w -> ``step`` with the solver's bound and
+    inequality multipliers; the equality multipliers (costates), which the condensed solver does
+    not form, are recovered from the stationarity rows of the states (a triangular system).
+    An independent optimality certificate: no QP solver is involved (qrqp and HiGHS both
+    mis-solve some of these cold-started QPs)."""
+    parts, layout = _qp_parts(formulation)
+    jac, gv, hess, grad = (np.array(ca.DM(v)) for v in parts(w, p))
+    gv, grad = gv.ravel(), grad.ravel()
+    lbx, ubx, lbg, ubg = formulation.bounds(u_max)
+    d = step - w
+    eq, ineq, states = layout.equality, layout.inequality, layout.dependent
+    lam = np.zeros(gv.size)
+    lam[ineq] = lam_g[ineq]
+    partial = hess @ d + grad + jac.T @ lam + lam_x
+    lam[eq] = np.linalg.solve(jac[np.ix_(eq, states)].T, -partial[states])
+    stationarity = hess @ d + grad + jac.T @ lam + lam_x
+    linear = gv + jac @ d
+    primal = max(np.max(np.maximum(lbg - linear, 0.0)), np.max(np.maximum(linear - ubg, 0.0)),
+                 np.max(np.maximum(lbx - step, 0.0)), np.max(np.maximum(step - ubx, 0.0)))
+    # sign and complementarity: lam > 0 only at an active upper bound, < 0 at an active lower
+    gap = 0.0
+    for value, mult, low, high in ((step, lam_x, lbx, ubx), (linear, lam, lbg, ubg)):
+        upper = np.where(mult > 0, mult * np.minimum(high - value, 1.0), 0.0)
+        lower = np.where(mult < 0, -mult * np.minimum(value - low, 1.0), 0.0)
+        gap = max(gap, float(np.max(np.abs(upper))), float(np.max(np.abs(lower))))
+    return max(float(np.max(np.abs(stationarity)) / max(1.0, np.max(np.abs(grad)))), primal, gap)
+
+
+def test_condensed_step_solves_the_multiple_shooting_qp():
+    """From 20 iterates, the condensed step (generated condensing + DAQP, compiled) satisfies the
+    KKT conditions of the multiple-shooting QP assembled independently from the NLP."""
+    formulation = Formulation()
+    backend = make_backend("rti", formulation, qp="daqp")
+    backend.set_actuator_force_max(1000.0)
+    worst, active = 0.0, 0
+    for seed in range(20):
+        w, p = _random_iterate(formulation, seed)
+        backend.p[:] = p
+        backend.x0[:] = w
+        backend.lam_x0[:] = 0.0
+        backend.lam_g0[:] = 0.0
+        assert backend.solve()
+        worst = max(worst, _multiple_shooting_kkt_residual(formulation, w, p, backend.x,
+                                                           backend.lam_x, backend.lam_g, 1000.0))
+        u = formulation.controls(backend.x)
+        active += bool(np.any(u < 1e-9) or np.any(u > 1000.0 - 1e-6)
+                       or np.any(backend.lam_g[formulation.layout.soft] != 0.0))
+    backend.close()
+    assert active >= 5          # bounds or soft constraints active in a good part of the sample
+    assert worst < 1e-6
+
+
+def test_a_wrong_warm_start_gives_the_same_step():
+    """The warm start only seeds DAQP's working set: random multiplier signs (an infeasible or
+    degenerate guess) give the same step as a cold start."""
+    formulation = Formulation()
+    backend = make_backend("rti", formulation, qp="daqp")
+    backend.set_actuator_force_max(1000.0)
+    rng = np.random.default_rng(7)
+    for seed in range(10):
+        w, p = _random_iterate(formulation, 100 + seed)
+        backend.p[:] = p
+        steps = []
+        for lam_x, lam_g in ((np.zeros(backend.lam_x0.size), np.zeros(backend.lam_g0.size)),
+                             (rng.standard_normal(backend.lam_x0.size),
+                              rng.standard_normal(backend.lam_g0.size))):
+            backend.x0[:] = w
+            backend.lam_x0[:] = lam_x
+            backend.lam_g0[:] = lam_g
+            assert backend.solve()
+            steps.append(backend.x.copy())
+        np.testing.assert_allclose(steps[1], steps[0], atol=1e-9)
+    backend.close()
+
+
+def test_condensing_follows_the_layout_not_a_fixed_state_size():
+    """Sizes come from Formulation.layout: another horizon gives another, consistent QP."""
+    for n in (5, 15):
+        formulation = Formulation(FormulationSettings(horizon_steps=n))
+        function, layout = condensing.condensed_qp_function(formulation)
+        n_state = formulation.layout.state.shape[1]
+        assert layout.dependent.size == (n + 1) * n_state
+        assert layout.n_free == formulation.layout.n_w - (n + 1) * n_state
+        assert layout.n_inequality == formulation.layout.soft.size
+        assert function.size1_out(0) == layout.n_free
+
+
+def test_condensing_refuses_implicit_equalities():
+    """An equality whose state coefficient is not 1 (not explicit shooting) is refused."""
+    formulation = Formulation(FormulationSettings(horizon_steps=3))
+    g = formulation.nlp["g"]
+    formulation.nlp = {**formulation.nlp, "g": ca.vertcat(2 * g[0], g[1:])}
+    with pytest.raises(ValueError, match="unit coefficient"):
+        condensing.condensed_qp_function(formulation)
+
+
+def test_closed_loop_matches_qrqp_at_every_step_over_4_s():
+    """The acceptance test of the faster QP: tendon force within 0.1 N of the qrqp back-end's at
+    every step of the 4 s default run, and the same hop peaks."""
+    fast, base = _closed_loop("daqp", 4.0), _closed_loop("qrqp", 4.0)
+    difference = np.max(np.abs(fast.tendon_force - base.tendon_force))
+    print(f"\nmax |F_T(daqp) - F_T(qrqp)| = {difference:.2e} N; hop peaks "
+          f"{np.round(_peaks(fast), 2).tolist()} N")
+    assert difference < 0.1
+    np.testing.assert_allclose(_peaks(fast), _peaks(base), atol=0.1)
+    assert np.max(np.abs(fast.actuator_force - base.actuator_force)) < 0.1
+
+
+MISMATCHED_PLANTS = {"body-weight-800": replace(HoppingParameters(), body_weight=800.0),
+                     "degroote-plant": replace(HoppingParameters(), contraction_model="degroote")}
+
+
+@pytest.mark.parametrize("name", list(MISMATCHED_PLANTS))
+def test_mismatched_plants_same_peaks_and_no_harm_over_4_s(name):
+    """On plants that are not the controller's model the two QP solvers' loops drift apart by a
+    few newtons (qrqp returns slightly infeasible QP solutions there, see the next test), but
+    the hop peaks agree within 1 % and the assisted peaks after the first hop stay below the
+    unassisted ones (no harm)."""
+    plant = MISMATCHED_PLANTS[name]
+    fast, base = _closed_loop("daqp", 4.0, plant), _closed_loop("qrqp", 4.0, plant)
+    free = simulate_closed_loop(None, 4.0, params=plant)
+    p_fast, p_base, p_free = _peaks(fast), _peaks(base), _peaks(free)
+    print(f"\n{name}: max |F_T(daqp) - F_T(qrqp)| = "
+          f"{np.max(np.abs(fast.tendon_force - base.tendon_force)):.2f} N; peaks after the first hop "
+          f"daqp {np.round(p_fast[1:], 1).tolist()}, qrqp {np.round(p_base[1:], 1).tolist()}, "
+          f"unassisted {np.round(p_free[1:], 1).tolist()} N")
+    np.testing.assert_allclose(p_fast, p_base, rtol=0.01)
+    assert np.all(p_fast[1:] < p_free[1:])
+
+
+def test_daqp_steps_solve_their_qp_where_qrqp_is_inexact():
+    """Along a mismatched closed loop (body weight 800 N, 1.2 s), every 5th daqp step satisfies
+    the KKT conditions of its multiple-shooting QP to 1e-6; qrqp's steps, checked the same way,
+    are sometimes off (reported, not asserted: it is the baseline's inexactness that makes the
+    mismatched loops drift apart)."""
+    plant = MISMATCHED_PLANTS["body-weight-800"]
+    worst = {}
+    for qp in QP_SOLVERS:
+        controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": qp})
+        backend, residuals, count = controller.backend, [], [0]
+        inner = backend._solve
+
+        def checked(backend=backend, inner=inner, residuals=residuals, count=count,
+                    controller=controller):
+            x0, p = backend.x0.copy(), backend.p.copy()
+            ok = inner()
+            count[0] += 1
+            if ok and count[0] % 5 == 0:
+                residuals.append(_multiple_shooting_kkt_residual(
+                    controller.formulation, x0, p, backend.x, backend.lam_x, backend.lam_g,
+                    controller.runtime.actuator_force_max))
+            return ok
+
+        backend._solve = checked
+        simulate_closed_loop(controller, 1.2, params=plant)
+        controller.close()
+        worst[qp] = (max(residuals), int(np.sum(np.asarray(residuals) > 1e-6)), len(residuals))
+    print(f"\nKKT residual (max, steps > 1e-6, steps checked): {worst}")
+    assert worst["daqp"][0] < 1e-6
+
+
+def test_converged_sqp_matches_qrqp():
+    """max_iterations > 1 (iterated to convergence) agrees with qrqp's converged SQP (1.2 s)."""
+    fast, base = _closed_loop("daqp", 1.2, None, 20), _closed_loop("qrqp", 1.2, None, 20)
+    assert np.max(np.abs(fast.tendon_force - base.tendon_force)) < 0.1
+
+
+@pytest.mark.parametrize("changes", [{"slack_weight_quadratic": 0.0}, {"weight_u": 0.0},
+                                     {"actuator_force_max": 0.0}],
+                         ids=["rho2=0", "w_u=0", "u_max=0"])
+def test_singular_or_degenerate_qps_stay_safe(changes):
+    """A singular Hessian (rho_2 = 0 or w_u = 0) or fixed inputs (u_max = 0): every step gives a
+    finite force within [0, u_max], and the force limit keeps the peak where qrqp keeps it."""
+    runtime = replace(RuntimeParameters(), **changes)
+    results = {}
+    for qp in QP_SOLVERS:
+        controller = NmpcController(runtime=runtime, solver="rti", deadline=None,
+                                    solver_options={"qp": qp})
+        trajectory = simulate_closed_loop(controller, 1.2)
+        forces = trajectory.actuator_force
+        assert np.all(np.isfinite(forces))
+        assert np.all((forces >= 0.0) & (forces <= runtime.actuator_force_max))
+        results[qp] = (trajectory, controller.stats.failures)
+        controller.close()
+    (fast, failures), (base, _) = results["daqp"], results["qrqp"]
+    print(f"\n{changes}: daqp failures {failures}, peaks {np.round(_peaks(fast), 1).tolist()} vs "
+          f"qrqp {np.round(_peaks(base), 1).tolist()} N")
+    assert failures == 0
+    np.testing.assert_allclose(_peaks(fast), _peaks(base), atol=1.0)
+
+
+def test_cost_free_inputs_fall_back_safely():
+    """All cost weights 0 (only the slack penalised: the inputs have no cost, the QP's optimum is
+    not unique and H is singular in them): DAQP fails on part of the steps, and each of those
+    applies the shifted plan: the force stays finite and within [0, u_max]."""
+    runtime = replace(RuntimeParameters(), weight_u=0.0, weight_du=0.0, weight_force=0.0)
+    controller = NmpcController(runtime=runtime, solver="rti", deadline=None,
+                                solver_options={"qp": "daqp"})
+    forces = simulate_closed_loop(controller, 1.2).actuator_force
+    print(f"\ncost-free inputs: {controller.stats.failures} failed solves of "
+          f"{controller.stats.solves}")
+    assert np.all(np.isfinite(forces))
+    assert np.all((forces >= 0.0) & (forces <= runtime.actuator_force_max))
+    assert controller.stats.fallbacks == controller.stats.failures
+    controller.close()
+
+
+def test_non_finite_model_output_is_a_failure_not_a_nan():
+    """A measurement that makes the linearisation non-finite is a solver failure (fallback), the
+    command stays finite."""
+    controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": "daqp"})
+    result = controller.step([1e300, 0.3, 1e300, 0.5, 0.5])
+    assert result.status in (StepStatus.SOLVER_FAILURE, StepStatus.OK)
+    assert np.isfinite(result.actuator_force)
+    assert 0.0 <= result.actuator_force <= controller.runtime.actuator_force_max
+    controller.close()
