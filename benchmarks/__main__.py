@@ -9,7 +9,11 @@ Sections (all by default, in this order):
 - ``cosim``: the closed loop through the two FMUs with the fmpy master: us per 1 ms step, real-time
   factor, split into plant doStep, controller doStep and master + get/set, with a trivial-FMU
   baseline (and the all-native loop when the C FMUs build);
-- ``scaling``: rti solve time against horizon length, plant step cost against RK4 sub-steps.
+- ``scaling``: rti solve time against horizon length, plant step cost against RK4 sub-steps;
+- ``solvers``: the rti back-end's QP solvers side by side (qrqp baseline, daqp condensed) from C
+  (closed loop and random states), from Python, as native FMUs in the C host, callgrind
+  instructions per solve, and the acados anchor (SQP_RTI + FULL_CONDENSING_HPIPM, own venv;
+  skipped with a message where it cannot be installed, or with ``--no-acados``).
 
 Each figure is median / p99 / max over many repetitions after warm-up, with its baseline measured
 in the same run. The process is pinned to one core and the garbage collector is off inside timed
@@ -37,7 +41,7 @@ from pathlib import Path  # noqa: E402
 from benchmarks import report  # noqa: E402
 from benchmarks.timing import machine_info, pin_to_one_core  # noqa: E402
 
-SECTIONS = ("model", "nmpc", "cosim", "scaling")
+SECTIONS = ("model", "nmpc", "cosim", "scaling", "solvers")
 DEFAULT_OUT = Path(__file__).resolve().parent / "results.json"
 SCHEMA_VERSION = 1
 
@@ -59,6 +63,10 @@ class Configuration:
     substeps: tuple[int, ...]
     plant_scalar_repetitions: int
     plant_batched_repetitions: int
+    solvers_duration: float = 4.0
+    solvers_random_states: int = 1000
+    solvers_passes: int = 3
+    solvers_callgrind_solves: int = 200
 
 
 def configuration(quick: bool) -> Configuration:
@@ -69,7 +77,9 @@ def configuration(quick: bool) -> Configuration:
                              models=model_eval.MODELS, nmpc_duration=0.05, cosim_duration=0.1,
                              cosim_warm_up=0.02, exchange_repetitions=200, horizons=(5, 15),
                              scaling_duration=0.05, substeps=scaling.SUBSTEPS,
-                             plant_scalar_repetitions=200, plant_batched_repetitions=3)
+                             plant_scalar_repetitions=200, plant_batched_repetitions=3,
+                             solvers_duration=0.05, solvers_random_states=20, solvers_passes=1,
+                             solvers_callgrind_solves=0)
     return Configuration(frames=10_000, model_scalar_repetitions=10_000,
                          model_batched_repetitions=200, models=model_eval.MODELS,
                          nmpc_duration=4.0, cosim_duration=4.0, cosim_warm_up=0.2,
@@ -100,6 +110,13 @@ def run_section(name: str, config: Configuration, args: argparse.Namespace) -> d
         return scaling.run(config.horizons, config.scaling_duration, config.substeps,
                            frames["fibre_states"], frames["excitation"],
                            config.plant_scalar_repetitions, config.plant_batched_repetitions)
+    if name == "solvers":
+        from benchmarks import solvers
+
+        return solvers.run(config.solvers_duration, config.solvers_random_states,
+                           config.solvers_passes, config.solvers_callgrind_solves,
+                           acados=not (args.no_acados or args.quick),
+                           native=not (args.no_native or args.quick))
     raise ValueError(f"section {name!r} is unknown (allowed: {', '.join(SECTIONS)})")
 
 
@@ -139,7 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--activation-prediction", choices=ACTIVATION_PREDICTIONS,
                         default="excitation", help="NMPC activation prediction of section nmpc")
     parser.add_argument("--no-native", action="store_true",
-                        help="skip the all-native FMU loop in section cosim")
+                        help="skip the all-native FMU loops in sections cosim and solvers")
+    parser.add_argument("--no-acados", action="store_true",
+                        help="skip the acados anchor of section solvers (its venv is created on "
+                             "first use; --quick skips it too)")
     args = parser.parse_args(argv)
     sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
     if args.solvers is None:

@@ -4,8 +4,9 @@ Each run is :func:`controller.nmpc.simulate_closed_loop` of a fresh :class:`Nmpc
 (its constructor's three warm-up solves are not counted). Runs:
 
 - ``ipopt``: the interior-point reference (CasADi + IPOPT, exact Hessian, the paper's solver);
-- ``rti``: the real-time iteration (code-generated sqpmethod + qrqp, one SQP step per sample);
-- ``sqp``: the same code-generated solver iterated to convergence (20 iterations at most).
+- ``rti``: the real-time iteration (one SQP step per sample), QP condensed and solved by DAQP;
+- ``rti-qrqp``: the same with the baseline QP solver (code-generated sqpmethod + qrqp);
+- ``sqp``, ``sqp-qrqp``: the same solvers iterated to convergence (20 iterations at most).
 
 The deadline fallback is disabled (``deadline=None``): a late solve is only counted, never
 replaced by the previous plan, so timing cannot change the trajectory and every back-end solves
@@ -26,8 +27,10 @@ from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 
 #: name -> (back-end, solver options)
-RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1}),
-                                     "sqp": ("rti", {"max_iterations": 20}),
+RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1, "qp": "daqp"}),
+                                     "rti-qrqp": ("rti", {"max_iterations": 1, "qp": "qrqp"}),
+                                     "sqp": ("rti", {"max_iterations": 20, "qp": "daqp"}),
+                                     "sqp-qrqp": ("rti", {"max_iterations": 20, "qp": "qrqp"}),
                                      "ipopt": ("ipopt", {})}
 DEADLINE_S = 1e-3
 GOAL_MEDIAN_US = 150.0

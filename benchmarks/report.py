@@ -40,6 +40,20 @@ SUMMARY_ROWS = (
     ("scaling.substeps_1.scalar", "plant 1 ms step, 1 RK4 sub-step, Python call [us]"),
     ("scaling.substeps_10.scalar", "plant 1 ms step, 10 sub-steps (the FMU's), Python call [us]"),
     ("scaling.substeps_20.scalar", "plant 1 ms step, 20 sub-steps, Python call [us]"),
+    ("solvers.qrqp.c_loop", "rti solve from C, qrqp (baseline), 4 s closed loop [us]"),
+    ("solvers.daqp.c_loop", "rti solve from C, daqp (condensed), 4 s closed loop [us]"),
+    ("solvers.acados.c_loop", "acados SQP_RTI + FC-HPIPM from C, same states [us]"),
+    ("solvers.qrqp.c_random", "rti solve from C, qrqp, random cold starts [us]"),
+    ("solvers.daqp.c_random", "rti solve from C, daqp, random cold starts [us]"),
+    ("solvers.qrqp.python", "rti solve from Python, qrqp [us]"),
+    ("solvers.daqp.python", "rti solve from Python, daqp [us]"),
+    ("solvers.acados.python", "acados from Python (acados_template) [us]"),
+    ("solvers.qrqp.native_step", "native NMPC FMU doStep, qrqp, C host [us]"),
+    ("solvers.daqp.native_step", "native NMPC FMU doStep, daqp, C host [us]"),
+    ("solvers.qrqp.instructions", "qrqp instructions per closed-loop solve (callgrind)"),
+    ("solvers.daqp.instructions", "daqp instructions per closed-loop solve (callgrind)"),
+    ("solvers.speedup_c_loop", "qrqp / daqp, C closed loop (median)"),
+    ("solvers.speedup_instructions", "qrqp / daqp, instructions"),
 )
 
 SECTION_TITLES = {
@@ -47,6 +61,7 @@ SECTION_TITLES = {
     "nmpc": "NMPC solve time per back-end (closed loop, deadline fallback off)",
     "cosim": "Closed loop through the FMUs (fmpy master, 1 ms steps)",
     "scaling": "Cost growth: horizon length, plant RK4 sub-steps",
+    "solvers": "QP solvers of the rti back-end side by side (qrqp baseline, daqp condensed, acados)",
 }
 
 
