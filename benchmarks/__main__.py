@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
                         help=f"run only these sections ({', '.join(SECTIONS)})")
     parser.add_argument("--solvers", nargs="+", choices=tuple(RUNS),
-                        help="NMPC back-ends of section nmpc (default: ipopt rti sqp; with "
+                        help="NMPC back-ends of section nmpc (default: ipopt rti rti-qrqp sqp; with "
                              "--quick: ipopt rti, so that no extra solver is compiled)")
     parser.add_argument("--activation-prediction", choices=ACTIVATION_PREDICTIONS,
                         default="excitation", help="NMPC activation prediction of section nmpc")
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
     if args.solvers is None:
-        args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "sqp"]
+        args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "rti-qrqp", "sqp"]
     config = configuration(args.quick)
     core = pin_to_one_core()
     machine = machine_info()

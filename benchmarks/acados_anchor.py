@@ -63,7 +63,8 @@ def _summary(values_us: np.ndarray) -> dict:
 def run(z0: np.ndarray, excitation: np.ndarray, u0_ours: np.ndarray, actuator_force_scale: float,
         timeout: float = 1200.0) -> dict:
     """acados on the recorded states (scaled z0 per step, excitation, our u0 [N]): its C and
-    Python call times [us], its internal time, and max |u0_acados - u0_ours| [N]."""
+    Python call times [us], its internal time, and |u0_acados - u0_ours| [N] (median, p99, max,
+    steps over 1 N): the same OCP gives the same plan up to HPIPM's tolerance."""
     python, why = ensure_venv()
     if python is None:
         print(f"[benchmarks] {why}", file=sys.stderr)
@@ -87,7 +88,8 @@ def run(z0: np.ndarray, excitation: np.ndarray, u0_ours: np.ndarray, actuator_fo
     return {"c_loop_us": _summary(np.asarray(c["ns"]) * 1e-3),
             "c_internal_time_tot_us": _summary(np.asarray(c["time_tot_s"]) * 1e6),
             "python_us": _summary(np.asarray(py["s"]) * 1e6),
-            "max_abs_u0_difference_to_ours_N": float(np.max(np.abs(u_c - u0_ours))),
+            "u0_difference_to_ours_N": {**_summary(np.abs(u_c - u0_ours)),
+                                        "steps_over_1_N": int(np.sum(np.abs(u_c - u0_ours) > 1.0))},
             "max_abs_u0_difference_c_vs_python_N": float(np.max(np.abs(u_c - u_py))),
             "status_or": {"c": c["status_or"], "python": py["status_or"]},
-            "build_s": result["build_s"], "wheel": WHEEL, "u0_N": u_c.tolist()}
+            "build_s": result["build_s"], "wheel": WHEEL}

@@ -22,6 +22,7 @@ SUMMARY_ROWS = (
     ("model.degroote.compiled", "model, De Groote reference: compiled map [us/frame]"),
     ("nmpc.ipopt.solve", "NMPC ipopt solve, N = 15 [us]"),
     ("nmpc.rti.solve", "NMPC rti solve, N = 15 [us]"),
+    ("nmpc.rti-qrqp.solve", "NMPC rti solve with the qrqp baseline QP, N = 15 [us]"),
     ("nmpc.sqp.solve", "NMPC converged sqp solve, N = 15 [us]"),
     ("nmpc.speedup_rti_median", "ipopt / rti (median)"),
     ("cosim.python.step", "FMU loop step, PythonFMU plant + NMPC [us]"),

@@ -237,7 +237,7 @@ def run(duration: float, random_count: int, passes: int, callgrind_count: int,
         if all(ir.values()):
             for qp in QP_SOLVERS:
                 scalars.append(Scalar(f"solvers.{qp}.instructions", f"{qp}: instructions per "
-                                      "closed-loop solve (callgrind)", float(ir[qp]), "1"))
+                                      "closed-loop solve (callgrind)", float(ir[qp]), "instr"))
             scalars.append(Scalar("solvers.speedup_instructions", "qrqp / daqp instructions per "
                                   "solve (callgrind)", ir["qrqp"] / ir["daqp"], "x"))
         daqp_loop = by_id["solvers.daqp.c_loop"]

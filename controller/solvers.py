@@ -201,7 +201,7 @@ def _sqp_options(formulation: Formulation, max_iterations: int, tolerance: float
 
 def compiled_solver_path(formulation: Formulation, max_iterations: int, tolerance: float,
                          qp_max_iterations: int, compiler: str = "gcc",
-                         qp: str = "qrqp") -> tuple[Path, str]:
+                         qp: str = QP_SOLVERS[0]) -> tuple[Path, str]:
     """(path of the cached library, its cache key) for these settings; nothing is built."""
     digest = hashlib.sha256()
     parts = [CODEGEN_REVISION, ca.__version__, formulation.fingerprint(), repr(max_iterations),
@@ -217,7 +217,7 @@ def compiled_solver_path(formulation: Formulation, max_iterations: int, toleranc
 
 def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tolerance: float = 1e-6,
                           qp_max_iterations: int = 200, compiler: str = "gcc",
-                          qp: str = "qrqp") -> Path:
+                          qp: str = QP_SOLVERS[0]) -> Path:
     """Return the cached solver library, generating and compiling it first if needed."""
     if qp not in QP_SOLVERS:
         raise ValueError(f"qp = {qp!r} is unknown (allowed: {', '.join(QP_SOLVERS)})")

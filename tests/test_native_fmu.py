@@ -221,6 +221,45 @@ def test_sources_rebuild_with_fmpys_cmake_project(native_plant, tmp_path):
     assert _relative(again, original) < 1e-12
 
 
+def test_nmpc_carries_daqp_sources_and_licence(native_nmpc):
+    """The default (qp_solver daqp) native NMPC is self-contained: DAQP's C sources, the driver
+    and DAQP's MIT licence travel in sources/, and every .c there is in buildDescription.xml."""
+    with zipfile.ZipFile(native_nmpc) as archive:
+        names = set(archive.namelist())
+        build = archive.read("sources/buildDescription.xml").decode()
+        licence = archive.read("sources/DAQP_LICENSE.txt").decode()
+    assert {"sources/nmpc_rti_daqp.c", "sources/nmpc_rti_daqp.h", "sources/daqp.c",
+            "sources/api.h", "sources/nmpc_rti_daqp_constants.h"} <= names
+    assert "MIT License" in licence and "Arnstr" in licence
+    for name in names:
+        if name.startswith("sources/") and name.endswith(".c"):
+            assert f'name="{name[len("sources/"):]}"' in build, name
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
+def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant, native_nmpc, tmp_path):
+    """The NMPC's sources/ (generated condensing, driver, DAQP) rebuild with fmpy's CMake
+    project into a binary that gives the same closed loop."""
+    from fmpy.build import build_platform_binary
+
+    unzipdir = Path(extract(str(native_nmpc), unzipdir=str(tmp_path / "fmu")))
+    library = unzipdir / "binaries" / "linux64" / f"{CONTROLLER_ID}.so"
+    library.unlink()
+    (tmp_path / "cmake").mkdir()
+    build_platform_binary(unzipdir, tmp_path / "cmake")
+    assert library.is_file()
+    out = subprocess.run(["ldd", str(library)], capture_output=True, text=True, check=True)
+    assert "python" not in out.stdout.lower() and "casadi" not in out.stdout.lower()
+    rebuilt = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as archive:
+        for path in sorted(unzipdir.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(unzipdir).as_posix())
+    original = _closed_loop(native_plant, native_nmpc, 0.3)["tendon_force"]
+    again = _closed_loop(native_plant, rebuilt, 0.3)["tendon_force"]
+    assert np.max(np.abs(again - original)) < 1e-6
+
+
 def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
     before = read_build_info(native_plant)["digest"]
     mtime = native_plant.stat().st_mtime_ns
