@@ -256,18 +256,50 @@ def _condensed_source_digest() -> str:
     return condensing.source_digest()
 
 
+def _daqp_archive(compiler: str) -> list[str]:
+    """DAQP compiled once per source digest and compiler into ``<cache>/daqp-<key>.a`` (every
+    solver variant links it); its sources themselves if ``ar`` is missing."""
+    from controller import condensing
+
+    sources = [str(p) for p in condensing.daqp_sources()]
+    if shutil.which("ar") is None:
+        return sources
+    digest = hashlib.sha256()
+    for part in (condensing.source_digest(), compiler, " ".join(COMPILER_FLAGS)):
+        digest.update(part.encode())
+    archive = cache_dir() / f"daqp-{digest.hexdigest()[:24]}.a"
+    if archive.exists():
+        return [str(archive)]
+    work = Path(tempfile.mkdtemp(prefix="build-daqp-", dir=archive.parent))
+    try:
+        flags = [f for f in COMPILER_FLAGS if f != "-shared"]
+        proc = subprocess.run([compiler, *flags, f"-I{condensing.daqp_include_dir()}", "-c",
+                               *sources], cwd=work, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise SolverError(f"compiling DAQP failed ({compiler} exit {proc.returncode}): "
+                              f"{proc.stderr.strip()[-2000:]}")
+        partial = work / archive.name
+        objects = sorted(str(p.name) for p in work.glob("*.o"))
+        subprocess.run(["ar", "rcs", partial.name, *objects], cwd=work, check=True,
+                       capture_output=True)
+        os.replace(partial, archive)   # atomic, as the solver libraries
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return [str(archive)]
+
+
 def _build_condensed_solver(formulation: Formulation, path: Path, max_iterations: int,
                             tolerance: float, qp_max_iterations: int, compiler: str) -> Path:
     """The ``qp="daqp"`` library: generated condensing + driver + DAQP (controller.condensing)."""
     from controller import condensing
 
+    daqp = _daqp_archive(compiler)
     work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
     try:
         generated, _ = condensing.generate_sources(formulation, work, max_iterations, tolerance,
                                                    qp_max_iterations)
         out = work / path.name
-        sources = [str(work / generated), str(condensing.CSRC_DIR / condensing.DRIVER_C),
-                   *map(str, condensing.daqp_sources())]
+        sources = [str(work / generated), str(condensing.CSRC_DIR / condensing.DRIVER_C), *daqp]
         proc = subprocess.run([compiler, *COMPILER_FLAGS, f"-I{work}", f"-I{condensing.CSRC_DIR}",
                                f"-I{condensing.daqp_include_dir()}", *sources, "-o", out.name,
                                "-lm"], cwd=work, capture_output=True, text=True)

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("model", "nmpc", "cosim", "scaling")
+SECTIONS = ("model", "nmpc", "cosim", "scaling", "solvers")
 FIGURE_KEYS = {"id", "label", "unit", "median", "p99", "max", "repetitions", "warm_up", "baseline",
                "load_average"}
 
@@ -24,7 +24,7 @@ FIGURE_KEYS = {"id", "label", "unit", "median", "p99", "max", "repetitions", "wa
 def quick_results(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
     out = tmp_path_factory.mktemp("bench") / "results.json"
     proc = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--out", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(out.read_text(encoding="utf-8")), proc.stdout
 

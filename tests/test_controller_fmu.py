@@ -37,7 +37,7 @@ OUTPUTS = {"actuator_force": "N", "solve_time": "s", "solver_status": "1",
            "predicted_peak_tendon_force": "N"}
 PARAMETERS = {"force_threshold": "N", "actuator_force_max": "N", "horizon_steps": None,
               "sample_time": "s", "weight_u": "1", "weight_du": "1", "weight_force": "1",
-              "solver": None, "activation_prediction": None, "body_weight": "N",
+              "solver": None, "qp_solver": None, "activation_prediction": None, "body_weight": "N",
               "max_isometric_force": "N", "optimal_fiber_length": "m", "tendon_slack_length": "m",
               "pennation_angle": "rad", "max_contraction_velocity": "1/s", "damping": "1",
               "activation_time_constant": "s", "deactivation_time_constant": "s"}
@@ -134,11 +134,18 @@ def test_validate_and_model_description(controller_fmu):
     assert float(starts["actuator_force_max"]) == 1000.0
     assert int(starts["horizon_steps"]) == 15 and float(starts["sample_time"]) == 1e-3
     assert starts["solver"] == "rti" and starts["activation_prediction"] == "excitation"
+    assert variables["qp_solver"].start == "daqp"
     with zipfile.ZipFile(controller_fmu) as archive:
         names = archive.namelist()
     assert "resources/tendon_force_nmpc.py" in names
     assert "resources/controller/nmpc.py" in names and "resources/fmu_src/leg.py" in names
-    assert not any(n.endswith((".so", ".c")) and "resources/" in n for n in names)  # no solver
+    # no generated or compiled solver: it is built at run time; the only C is the condensed
+    # solver's hand-written driver and DAQP's sources (controller/csrc), compiled with it
+    assert not any(n.endswith(".so") and "resources/" in n for n in names)
+    assert not any(n.endswith(".c") and "resources/" in n
+                   and not n.startswith("resources/controller/csrc/") for n in names)
+    assert "resources/controller/csrc/nmpc_rti_daqp.c" in names
+    assert "resources/controller/csrc/daqp/LICENSE.txt" in names
     root = ET.fromstring(zipfile.ZipFile(controller_fmu).read("modelDescription.xml"))
     assert root.find("ModelStructure/InitialUnknowns") is not None
 
