@@ -29,8 +29,15 @@ from controller.formulation import (
 from controller.solvers import Backend, make_backend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
+from fmu_src.checks import Range
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
+from fmu_src.statistics import median_p99_max
+
+#: Largest input delay the controller predicts over [samples].
+MAX_INPUT_DELAY_STEPS = 10
+#: Samples between a measurement and the moment its command acts on the plant.
+INPUT_DELAY_STEPS = Range(0, MAX_INPUT_DELAY_STEPS, low_inclusive=True, integer=True)
 
 
 class StepStatus(IntEnum):
@@ -83,11 +90,7 @@ class ControllerStats:
 
     def solve_time_summary_us(self) -> dict[str, float]:
         """{"median", "p99", "max"} of the solve times [us] (NaN if there were none)."""
-        if not self.solve_times:
-            return {"median": math.nan, "p99": math.nan, "max": math.nan}
-        t = np.asarray(self.solve_times) * 1e6
-        return {"median": float(np.median(t)), "p99": float(np.percentile(t, 99)),
-                "max": float(t.max())}
+        return median_p99_max(self.solve_times, 1e6)
 
 
 class NmpcController:
@@ -119,10 +122,8 @@ class NmpcController:
                  solver_options: dict | None = None, deadline: float | None = 1e-3,
                  record_solve_times: bool = True, warm_up: bool = True,
                  input_delay_steps: int = 0) -> None:
-        if int(input_delay_steps) != input_delay_steps or not 0 <= input_delay_steps <= 10:
-            raise ValueError(f"input_delay_steps = {input_delay_steps!r} is out of range "
-                             "(allowed: integer in [0, 10])")
-        self.input_delay_steps = int(input_delay_steps)
+        self.input_delay_steps = int(INPUT_DELAY_STEPS.check("input_delay_steps",
+                                                             input_delay_steps))
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))

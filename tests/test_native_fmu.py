@@ -1,6 +1,6 @@
 """The native (Python-free) FMUs MtuLegPlantNative.fmu and TendonForceNmpcNative.fmu.
 
-Built once per session (``cosim.native.build_native_fmus``; finished FMUs are cached by input
+Built once per session (``cosim.export.native.build_native_fmus``; finished FMUs are cached by input
 digest outside the repository, so a rebuild only happens when a source changed). The pythonfmu
 twins are built too, for the comparisons and the mixed pairs.
 """
@@ -29,10 +29,10 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.build import build_controller_fmu, build_plant_fmu
-from cosim.master import CoSimulation
-from cosim.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
-from cosim.native.build import read_build_info
+from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
+from cosim.export.native.build import read_build_info
+from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
+from cosim.master.cosimulation import CoSimulation
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -165,7 +165,9 @@ def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, pyt
     for name, attributes in theirs.items():
         expected = dict(attributes)
         got = dict(mine[name])
-        if name == "contraction_model":   # lists what this native FMU supports
+        # the model choice lists what this native FMU supports; a reference model's parameter
+        # says that it is unused here
+        if name == "contraction_model" or name in plant.UNUSED_PARAMETERS:
             assert got.pop("description").startswith(expected.pop("description"))
         assert got == expected, name
 
@@ -192,7 +194,7 @@ def test_ldd_shows_no_libpython(native_plant, native_nmpc):
 
 def test_runs_in_a_c_host_without_python(native_plant, native_nmpc):
     """c/c_host_loop.c: dlopen both binaries from a plain C program and close the loop."""
-    from cosim.native.measure import c_host_loop
+    from cosim.export.native.measure import c_host_loop
 
     result = c_host_loop(native_plant, native_nmpc, 0.3)
     loop = _closed_loop(native_plant, native_nmpc, 0.3)
@@ -274,7 +276,7 @@ def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
 # ---------------------------------------------------------------------------------------------
 
 def _run_plant(fmu: Path, duration: float, **parameters) -> dict[str, np.ndarray]:
-    with CoSimulation(fmu, None, parameters=parameters) as sim:
+    with CoSimulation.from_fmus(fmu, None, parameters=parameters) as sim:
         return sim.run(duration).columns
 
 
@@ -442,7 +444,7 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
     cases = ({"body_weight": 800.0},
              {"max_isometric_force": 5200.0, "tendon_slack_length": 0.31, "damping": 0.15})
     for values in cases:
-        with CoSimulation(native_plant, native_nmpc, parameters={**values, **NO_DEADLINE}) as sim:
+        with CoSimulation.from_fmus(native_plant, native_nmpc, parameters={**values, **NO_DEADLINE}) as sim:
             loop = sim.run(0.5).columns
         muscle = d.muscle.with_(**{k: v for k, v in values.items()
                                    if k in ("max_isometric_force", "tendon_slack_length")})
@@ -458,14 +460,87 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
         assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
 
+MEASUREMENTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
+
+
+@pytest.mark.parametrize("delay", [0, 1, 3])
+def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, native_nmpc,
+                                                                  delay):
+    """input_delay_steps is a run-time value of the native NMPC: fed the measurements of a
+    Jacobi run, it gives the commands of NmpcController(input_delay_steps=delay) (same cold
+    start, no warm-up), and the delay changes them (the prediction is not skipped)."""
+    from controller.nmpc import NmpcController
+
+    values = {**NO_DEADLINE, "input_delay_steps": delay}
+    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values, order="jacobi") as sim:
+        loop = sim.run(1.0).columns
+    measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
+    commands = {}
+    for d in sorted({0, delay}):
+        c = Instance(native_nmpc).instantiate().start(**{**NO_DEADLINE, "input_delay_steps": d})
+        forces = []
+        for k, m in enumerate(measurements):
+            c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
+            c.slave.doStep(k * 1e-3, 1e-3)
+            forces.append(c.get("actuator_force")[0])
+        assert c.errors() == []
+        c.free()
+        commands[d] = np.array(forces)
+    library = NmpcController(deadline=None, warm_up=False, input_delay_steps=delay)
+    expected = np.array([library.step(m).actuator_force for m in measurements])
+    library.close()
+    assert expected.max() > 100.0
+    assert np.max(np.abs(commands[delay] - expected)) < 1e-6
+    if delay:
+        assert np.max(np.abs(commands[delay] - commands[0])) > 1.0
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_nmpc,
+                                                           python_plant, python_nmpc, delay):
+    """Under a Jacobi master (our --order jacobi), native and pythonfmu pair give the same
+    closed loop for delay 0 and 1: the peaks and the series within 1e-6 N once the first
+    iterate is forgotten (the pythonfmu NMPC starts warm from a converged standing solve, the
+    native one cold: up to 5e-5 N apart in the first 0.5 s, 4e-6 N at the first hop's peak,
+    whatever the delay).
+    With input_delay_steps = 1 both reach the Jacobi figures of docs/other-tools.md."""
+    values = {**NO_DEADLINE, "input_delay_steps": delay}
+    runs = {}
+    for name, (plant_fmu, controller_fmu) in {"native": (native_plant, native_nmpc),
+                                              "pythonfmu": (python_plant, python_nmpc)}.items():
+        with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=values, order="jacobi") as sim:
+            runs[name] = sim.run(2.0).columns
+    native, twin = runs["native"], runs["pythonfmu"]
+    for name in ("tendon_force", "actuator_force"):
+        assert abs(native[name].max() - twin[name].max()) < 1e-6, name
+        late = native["time"] >= 1.0
+        assert np.max(np.abs(native[name][late] - twin[name][late])) < 1e-6, name
+        assert np.max(np.abs(native[name] - twin[name])) < 1e-4, name
+    # every hop's peak after the first (the first hop still sees the first iterate: 4e-6 N)
+    assert np.max(np.abs(_peaks(native)[1:] - _peaks(twin)[1:])) < 1e-6
+    if delay == 1:
+        assert round(native["tendon_force"].max(), 1) == 1500.0
+        assert round(native["actuator_force"].max(), 1) == 580.2
+
+
+def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc):
+    """A value outside the declared range is refused when it is set, by name and range."""
+    c = Instance(native_nmpc).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    with pytest.raises(FMICallException, match="fmi2SetInteger"):
+        c.set(input_delay_steps=11)
+    assert any("input_delay_steps = 11" in m and "[0, 10]" in m for m in c.errors()), c.errors()
+    c.free()
+
+
 def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant, native_nmpc,
                                                                  python_plant, python_nmpc):
     """body_weight = 800 N on plant and controller (the native NMPC was generated for 700 N):
     the native pair and the pythonfmu pair give the same closed loop."""
     values = {"body_weight": 800.0, **NO_DEADLINE}
-    with CoSimulation(native_plant, native_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values) as sim:
         native = sim.run(0.5).columns
-    with CoSimulation(python_plant, python_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(python_plant, python_nmpc, parameters=values) as sim:
         twin = sim.run(0.5).columns
     default = _closed_loop(native_plant, native_nmpc, 0.5)
     assert np.max(np.abs(native["actuator_force"] - default["actuator_force"])) > 10.0
@@ -549,7 +624,7 @@ def test_nmpc_instances_step_in_parallel_threads(native_nmpc):
 
 
 def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:
-    with CoSimulation(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
+    with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
         return sim.run(duration).columns
 
 
