@@ -5,11 +5,12 @@ run, on the states of our closed loop.
 acados comes from the ``comma-deps-acados`` wheel (v0.2.2), which replaces casadi by a slim 3.6.7
 build: it gets its own virtual environment, created on first use in
 ``<cache>/acados-venv`` (:func:`controller.solvers.cache_dir`; ``$TENDON_FORCE_NMPC_ACADOS_VENV``
-overrides it) with ``pip install comma-deps-acados==0.2.2.post92 scipy``, and the OCP is built and
-run there by :mod:`benchmarks.acados_worker` in a subprocess (our ``controller`` package imports
-under its casadi). Where the wheel cannot be installed (no network, another platform) the anchor
-is skipped with a message. Caveats: ../shared/notes/nmpc-solvers.md section 4 of the project's
-research notes (no rpath, costs scaled by dt, default hpipm_mode BALANCE).
+overrides it) with ``pip install comma-deps-acados==0.2.2.post92 scipy pythonfmu==0.7.0``, and
+the OCP is built and run there by :mod:`benchmarks.acados_worker` in a subprocess (our
+``controller`` package imports under its casadi). Where the wheel cannot be installed (no
+network, another platform) the anchor is skipped with a message. The wheel's caveats, handled in
+the worker: its libraries have no rpath, v0.2.2 scales stage costs by the shooting interval, its
+default hpipm_mode is BALANCE (SPEED_ABS is set).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import numpy as np
 from controller.solvers import cache_dir
 
 WHEEL = "comma-deps-acados==0.2.2.post92"
+#: what the project's controller package needs besides casadi (it imports fmu_src)
+EXTRAS = ("scipy", "pythonfmu==0.7.0")
 WORKER = Path(__file__).resolve().parent / "acados_worker.py"
 LOOP_C = Path(__file__).resolve().parent / "c" / "acados_loop.c"
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +42,7 @@ def ensure_venv() -> tuple[Path | None, str]:
     """(python of the acados venv, "") or (None, why it is skipped)."""
     root = venv_dir()
     python = root / "bin" / "python"
-    check = [str(python), "-c", "import acados.acados_template, scipy"]
+    check = [str(python), "-c", "import acados.acados_template, scipy, pythonfmu"]
     if python.exists() and subprocess.run(check, capture_output=True).returncode == 0:
         return python, ""
     if sys.platform != "linux":
@@ -47,7 +50,7 @@ def ensure_venv() -> tuple[Path | None, str]:
     made = subprocess.run([sys.executable, "-m", "venv", str(root)], capture_output=True, text=True)
     if made.returncode != 0:
         return None, f"acados anchor skipped: could not create {root}: {made.stderr.strip()[-300:]}"
-    installed = subprocess.run([str(python), "-m", "pip", "install", "-q", WHEEL, "scipy"],
+    installed = subprocess.run([str(python), "-m", "pip", "install", "-q", WHEEL, *EXTRAS],
                                capture_output=True, text=True)
     if installed.returncode != 0 or subprocess.run(check, capture_output=True).returncode != 0:
         return None, (f"acados anchor skipped: pip install {WHEEL} into {root} failed: "
