@@ -10,7 +10,7 @@ Sections (all by default, in this order):
   factor, split into plant doStep, controller doStep and master + get/set, with a trivial-FMU
   baseline (and the all-native loop when the C FMUs build);
 - ``scaling``: rti solve time against horizon length, plant step cost against RK4 sub-steps;
-- ``solvers``: the rti back-end's QP solvers side by side (qrqp baseline, daqp condensed) from C
+- ``solvers``: the rti back-end's QP solvers side by side (qrqp baseline, condensed) from C
   (closed loop and random states), from Python, as native FMUs in the C host, callgrind
   instructions per solve, and the acados anchor (SQP_RTI + FULL_CONDENSING_HPIPM, own venv;
   skipped with a message where it cannot be installed, or with ``--no-acados``).

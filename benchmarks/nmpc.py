@@ -4,7 +4,7 @@ Each run is :func:`controller.nmpc.simulate_closed_loop` of a fresh :class:`Nmpc
 (its constructor's three warm-up solves are not counted). Runs:
 
 - ``ipopt``: the interior-point reference (CasADi + IPOPT, exact Hessian, the paper's solver);
-- ``rti``: the real-time iteration (one SQP step per sample), QP condensed and solved by DAQP;
+- ``rti``: the real-time iteration (one SQP step per sample), QP condensed and solved by the dense QP solver;
 - ``rti-qrqp``: the same with the baseline QP solver (code-generated sqpmethod + qrqp);
 - ``sqp``, ``sqp-qrqp``: the same solvers iterated to convergence (20 iterations at most).
 
@@ -27,9 +27,9 @@ from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 
 #: name -> (back-end, solver options)
-RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1, "qp": "daqp"}),
+RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1, "qp": "condensed"}),
                                      "rti-qrqp": ("rti", {"max_iterations": 1, "qp": "qrqp"}),
-                                     "sqp": ("rti", {"max_iterations": 20, "qp": "daqp"}),
+                                     "sqp": ("rti", {"max_iterations": 20, "qp": "condensed"}),
                                      "sqp-qrqp": ("rti", {"max_iterations": 20, "qp": "qrqp"}),
                                      "ipopt": ("ipopt", {})}
 DEADLINE_S = 1e-3

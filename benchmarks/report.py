@@ -42,19 +42,22 @@ SUMMARY_ROWS = (
     ("scaling.substeps_10.scalar", "plant 1 ms step, 10 sub-steps (the FMU's), Python call [us]"),
     ("scaling.substeps_20.scalar", "plant 1 ms step, 20 sub-steps, Python call [us]"),
     ("solvers.qrqp.c_loop", "rti solve from C, qrqp (baseline), 4 s closed loop [us]"),
-    ("solvers.daqp.c_loop", "rti solve from C, daqp (condensed), 4 s closed loop [us]"),
+    ("solvers.condensed.c_loop", "rti solve from C, condensed, 4 s closed loop [us]"),
     ("solvers.acados.c_loop", "acados SQP_RTI + FC-HPIPM from C, same states [us]"),
     ("solvers.qrqp.c_random", "rti solve from C, qrqp, random cold starts [us]"),
-    ("solvers.daqp.c_random", "rti solve from C, daqp, random cold starts [us]"),
+    ("solvers.condensed.c_random", "rti solve from C, condensed, random cold starts [us]"),
     ("solvers.qrqp.python", "rti solve from Python, qrqp [us]"),
-    ("solvers.daqp.python", "rti solve from Python, daqp [us]"),
+    ("solvers.condensed.python", "rti solve from Python, condensed [us]"),
     ("solvers.acados.python", "acados from Python (acados_template) [us]"),
     ("solvers.qrqp.native_step", "native NMPC FMU doStep, qrqp, C host [us]"),
-    ("solvers.daqp.native_step", "native NMPC FMU doStep, daqp, C host [us]"),
+    ("solvers.condensed.native_step", "native NMPC FMU doStep, condensed, C host [us]"),
+    ("solvers.condensed.qp_warm", "dense_qp_solve alone on the loop's QPs, warm, from C [us]"),
+    ("solvers.condensed.qp_cold", "dense_qp_solve alone on the same QPs, cold, from C [us]"),
     ("solvers.qrqp.instructions", "qrqp instructions per closed-loop solve (callgrind)"),
-    ("solvers.daqp.instructions", "daqp instructions per closed-loop solve (callgrind)"),
-    ("solvers.speedup_c_loop", "qrqp / daqp, C closed loop (median)"),
-    ("solvers.speedup_instructions", "qrqp / daqp, instructions"),
+    ("solvers.condensed.instructions", "condensed instructions per closed-loop solve (callgrind)"),
+    ("solvers.condensed.qp_warm_instructions", "  of which dense_qp_solve (warm; callgrind)"),
+    ("solvers.speedup_c_loop", "qrqp / condensed, C closed loop (median)"),
+    ("solvers.speedup_instructions", "qrqp / condensed, instructions"),
 )
 
 SECTION_TITLES = {
@@ -62,7 +65,7 @@ SECTION_TITLES = {
     "nmpc": "NMPC solve time per back-end (closed loop, deadline fallback off)",
     "cosim": "Closed loop through the FMUs (fmpy master, 1 ms steps)",
     "scaling": "Cost growth: horizon length, plant RK4 sub-steps",
-    "solvers": "QP solvers of the rti back-end side by side (qrqp baseline, daqp condensed, acados)",
+    "solvers": "QP solvers of the rti back-end side by side (qrqp baseline, condensed, acados)",
 }
 
 

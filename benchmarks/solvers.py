@@ -1,8 +1,9 @@
 """Section ``solvers``: the ``rti`` back-end's QP solvers side by side, in one run.
 
 - ``qrqp``: the baseline, CasADi ``sqpmethod`` + ``qrqp`` on the multiple-shooting QP (generated C);
-- ``daqp``: the condensed iteration (controller/condensing.py: generated condensing, the driver
-  ``controller/csrc/nmpc_rti_daqp.c`` and DAQP).
+- ``condensed``: the condensed iteration (controller/condensing.py: generated condensing, the
+  driver ``controller/csrc/nmpc_rti_condensed.c`` and the project's dense QP solver
+  ``controller/csrc/dense_qp.c``).
 
 Both libraries have the nlpsol ABI, so one C harness (``benchmarks/c/solver_replay.c``, no
 Python) times them on the same kinds of problems, interleaved call by call:
@@ -15,7 +16,7 @@ Python) times them on the same kinds of problems, interleaved call by call:
 
 Also: the Python controller's solve time (``NmpcController`` timed region, ctypes) over the same
 closed loops, the callgrind instruction count per solve (load-independent), the function profile
-of a daqp solve, and, where it can be installed (:mod:`benchmarks.acados_anchor`), acados SQP_RTI
+of a condensed solve, and, where it can be installed (:mod:`benchmarks.acados_anchor`), acados SQP_RTI
 + FULL_CONDENSING_HPIPM on the same OCP, C loop and Python, in the same run.
 """
 
@@ -149,6 +150,65 @@ def callgrind(exe: Path, library: str, data: Path, directory: Path, tag: str) ->
     return result
 
 
+QP_HARNESS_C = Path(__file__).resolve().parent / "c" / "dense_qp_replay.c"
+
+
+def write_condensed_qps(path: Path, formulation: Formulation, records: np.ndarray) -> Path:
+    """The condensed QPs of recorded solver calls, as the driver forms them at the first SQP
+    iteration (condensing at x0, bounds relative to it, the multiplier guess from lam_x0 and
+    lam_g0), for ``benchmarks/c/dense_qp_replay.c``."""
+    import casadi as ca
+
+    from controller import condensing
+
+    function, layout = condensing.condensed_qp_function(formulation)
+    lay = formulation.layout
+    sizes = (lay.n_w, formulation.nlp["p"].numel(), lay.n_w, lay.n_w, lay.n_g, lay.n_g, lay.n_w,
+             lay.n_g)
+    rows = []
+    for record in records:
+        x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0 = np.split(record, np.cumsum(sizes)[:-1])
+        H, f, at, c, _t_matrix, _t_vector = (np.array(ca.DM(v)) for v in function(x0, p))
+        y = x0[layout.free]
+        c = c.ravel()
+        rows.append(np.concatenate([H.ravel(order="F"), f.ravel(), at.ravel(order="F"),
+                                    lbx[layout.free] - y, ubx[layout.free] - y,
+                                    lbg[layout.inequality] - c, ubg[layout.inequality] - c,
+                                    lam_x0[layout.free], lam_g0[layout.inequality]]))
+    header = np.array([layout.n_free, layout.n_inequality, len(rows)], np.int32)
+    with open(path, "wb") as handle:
+        handle.write(header.tobytes())
+        handle.write(np.ascontiguousarray(rows, np.float64).tobytes())
+    return path
+
+
+def qp_alone(directory: Path, data: Path, passes: int, callgrind_count: int) -> dict:
+    """dense_qp_solve alone on the condensed QPs of a closed loop, warm (the shifted multipliers)
+    and cold: wall times [ns] and, under callgrind, instructions per solve."""
+    from controller import condensing
+
+    exe = directory / "dense_qp_replay"
+    subprocess.run([os.environ.get("CC", "gcc"), "-O3", "-std=c99", f"-I{condensing.CSRC_DIR}",
+                    str(QP_HARNESS_C), str(condensing.CSRC_DIR / condensing.QP_C), "-o", str(exe),
+                    "-lm"], check=True, capture_output=True, text=True)
+    result = {}
+    count = int(np.frombuffer(data.read_bytes()[:12], np.int32)[2])
+    for mode in ("warm", "cold"):
+        out = subprocess.run([str(exe), str(passes), str(data), mode], check=True,
+                             capture_output=True, text=True)
+        result[mode] = json.loads(out.stdout)
+        result[mode]["iterations_per_solve"] = result[mode]["iterations"] / (count * passes)
+        if callgrind_count > 0 and shutil.which("valgrind"):
+            trace = directory / f"callgrind.qp.{mode}.out"
+            subprocess.run(["valgrind", "--tool=callgrind", "--toggle-collect=dense_qp_solve",
+                            f"--callgrind-out-file={trace}", str(exe), "1", str(data), mode],
+                           check=True, capture_output=True, text=True)
+            totals = re.search(r"^(?:summary|totals):\s+(\d+)", trace.read_text(errors="replace"),
+                               re.M)
+            result[mode]["instructions_per_solve"] = int(totals.group(1)) / count if totals else None
+    return result
+
+
 def _truncated(path: Path, formulation: Formulation, records: np.ndarray, count: int) -> Path:
     return write_records(path, formulation, records[:count])
 
@@ -221,41 +281,54 @@ def run(duration: float, random_count: int, passes: int, callgrind_count: int,
                 exe, loops[qp]["library"], _truncated(
                     short_random, formulation, np.fromfile(random, np.float64, offset=16).reshape(
                         random_count, -1), callgrind_count), work, f"{qp}.random")
-        base, fast = loops["qrqp"]["trajectory"], loops["daqp"]["trajectory"]
+        qps = write_condensed_qps(work / "qps.bin", formulation, loops["condensed"]["records"])
+        alone = qp_alone(work, qps, passes, callgrind_count)
+        runs["condensed"]["qp_alone"] = {mode: {k: v for k, v in r.items() if k != "ns"}
+                                         for mode, r in alone.items()}
+        for mode, what in (("warm", "warm-started from the shifted multipliers"),
+                           ("cold", "cold (empty working set)")):
+            figures.append(figure(f"solvers.condensed.qp_{mode}", "condensed: dense_qp_solve "
+                                  f"alone from C on the closed loop's QPs, {what}",
+                                  alone[mode]["ns"], "us", warm_up=0, scale=1e-3))
+            if alone[mode].get("instructions_per_solve"):
+                scalars.append(Scalar(f"solvers.condensed.qp_{mode}_instructions",
+                                      f"dense_qp_solve instructions per solve ({mode})",
+                                      float(alone[mode]["instructions_per_solve"]), "instr"))
+        base, fast = loops["qrqp"]["trajectory"], loops["condensed"]["trajectory"]
         difference = float(np.max(np.abs(fast.tendon_force - base.tendon_force)))
         runs["comparison"] = {"max_abs_tendon_force_difference_N": difference,
                               "same_hop_peaks_within_0.1_N": bool(np.allclose(
-                                  runs["daqp"]["hop_peaks_N"], runs["qrqp"]["hop_peaks_N"],
+                                  runs["condensed"]["hop_peaks_N"], runs["qrqp"]["hop_peaks_N"],
                                   atol=0.1))}
         by_id = {f.id: f for f in figures}
         for kind in ("c_loop", "c_random", "python"):
-            scalars.append(Scalar(f"solvers.speedup_{kind}", f"qrqp / daqp median ({kind})",
+            scalars.append(Scalar(f"solvers.speedup_{kind}", f"qrqp / condensed median ({kind})",
                                   by_id[f"solvers.qrqp.{kind}"].median
-                                  / by_id[f"solvers.daqp.{kind}"].median, "x"))
+                                  / by_id[f"solvers.condensed.{kind}"].median, "x"))
         ir = {qp: runs[qp].get("callgrind_loop", {}).get("instructions_per_solve")
               for qp in QP_SOLVERS}
         if all(ir.values()):
             for qp in QP_SOLVERS:
                 scalars.append(Scalar(f"solvers.{qp}.instructions", f"{qp}: instructions per "
                                       "closed-loop solve (callgrind)", float(ir[qp]), "instr"))
-            scalars.append(Scalar("solvers.speedup_instructions", "qrqp / daqp instructions per "
-                                  "solve (callgrind)", ir["qrqp"] / ir["daqp"], "x"))
-        daqp_loop = by_id["solvers.daqp.c_loop"]
-        goals += [Goal("solvers.daqp.c_median", f"daqp solve from C median <= "
-                       f"{GOAL_NATIVE_MEDIAN_US:g} us", daqp_loop.id, daqp_loop.median,
+            scalars.append(Scalar("solvers.speedup_instructions", "qrqp / condensed instructions per "
+                                  "solve (callgrind)", ir["qrqp"] / ir["condensed"], "x"))
+        condensed_loop = by_id["solvers.condensed.c_loop"]
+        goals += [Goal("solvers.condensed.c_median", f"condensed solve from C median <= "
+                       f"{GOAL_NATIVE_MEDIAN_US:g} us", condensed_loop.id, condensed_loop.median,
                        GOAL_NATIVE_MEDIAN_US, "<="),
-                  Goal("solvers.daqp.c_p99", f"daqp solve from C p99 <= {GOAL_NATIVE_P99_US:g} us",
-                       daqp_loop.id, daqp_loop.p99, GOAL_NATIVE_P99_US, "<="),
+                  Goal("solvers.condensed.c_p99", f"condensed solve from C p99 <= {GOAL_NATIVE_P99_US:g} us",
+                       condensed_loop.id, condensed_loop.p99, GOAL_NATIVE_P99_US, "<="),
                   ]
         if acados:
             from benchmarks import acados_anchor
 
             lay = formulation.layout
-            records = loops["daqp"]["records"]
+            records = loops["condensed"]["records"]
             z0 = records[:, lay.state[0]]
             n_w = lay.n_w
             excitation = records[:, n_w + PARAMETER_NAMES.index("excitation")]
-            u0 = loops["daqp"]["trajectory"].actuator_force[:len(records)]
+            u0 = loops["condensed"]["trajectory"].actuator_force[:len(records)]
             runs["acados"] = acados_anchor.run(z0, excitation, u0,
                                                formulation.settings.actuator_force_scale)
             if "c_loop_us" in runs["acados"]:
@@ -268,8 +341,8 @@ def run(duration: float, random_count: int, passes: int, callgrind_count: int,
                                       "(acados_template)", "us", a["python_us"]["median"],
                                       a["python_us"]["p99"], a["python_us"]["max"],
                                       a["python_us"]["count"], 0))
-                goals.append(Goal("solvers.daqp.below_acados", "daqp C median below acados' C "
-                                  "median (same OCP, same run)", daqp_loop.id, daqp_loop.median,
+                goals.append(Goal("solvers.condensed.below_acados", "condensed C median below acados' C "
+                                  "median (same OCP, same run)", condensed_loop.id, condensed_loop.median,
                                   a["c_loop_us"]["median"], "<="))
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -283,19 +356,19 @@ def run(duration: float, random_count: int, passes: int, callgrind_count: int,
                                   "fmi2DoStep in the C host (best of "
                                   f"{len(steps)} alternating runs)", "us", best["median"],
                                   best["p99"], best["max"], int(hosts[qp][0]["steps"]), 0))
-        native_step = {f.id: f for f in figures}["solvers.daqp.native_step"]
-        goals += [Goal("solvers.daqp.native_median", f"native NMPC step median <= "
+        native_step = {f.id: f for f in figures}["solvers.condensed.native_step"]
+        goals += [Goal("solvers.condensed.native_median", f"native NMPC step median <= "
                        f"{GOAL_NATIVE_MEDIAN_US:g} us", native_step.id, native_step.median,
                        GOAL_NATIVE_MEDIAN_US, "<="),
-                  Goal("solvers.daqp.native_p99", f"native NMPC step p99 <= "
+                  Goal("solvers.condensed.native_p99", f"native NMPC step p99 <= "
                        f"{GOAL_NATIVE_P99_US:g} us", native_step.id, native_step.p99,
                        GOAL_NATIVE_P99_US, "<=")]
         if "c_loop_us" in runs.get("acados", {}):
-            goals.append(Goal("solvers.daqp.native_below_acados", "native NMPC step median below "
+            goals.append(Goal("solvers.condensed.native_below_acados", "native NMPC step median below "
                               "acados' C-loop median (same run)", native_step.id,
                               native_step.median, runs["acados"]["c_loop_us"]["median"], "<="))
-    python = by_id["solvers.daqp.python"]
-    goals.append(Goal("solvers.daqp.python_median", f"daqp solve from Python median <= "
+    python = by_id["solvers.condensed.python"]
+    goals.append(Goal("solvers.condensed.python_median", f"condensed solve from Python median <= "
                       f"{GOAL_PYTHON_MEDIAN_US:g} us", python.id, python.median,
                       GOAL_PYTHON_MEDIAN_US, "<="))
     return {"config": {"duration_s": duration, "random_states": random_count, "passes": passes,

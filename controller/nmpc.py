@@ -129,7 +129,11 @@ class NmpcController:
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))
         self.deadline = deadline
         self.runtime = RuntimeParameters()
-        self.set_runtime(runtime or self.runtime)
+        try:
+            self.set_runtime(runtime or self.runtime)
+        except ValueError:
+            self.backend.close()   # weights the back-end refuses: nothing stays checked out
+            raise
         n = self.settings.horizon_steps
         self._measurement = np.zeros(5)
         self._plan = np.zeros(n)                 # accepted actuator plan u_0..u_{N-1} [N]
@@ -160,9 +164,14 @@ class NmpcController:
     # ---------------------------------------------------------------------------------------------
     def set_runtime(self, runtime: RuntimeParameters) -> None:
         """Change threshold, actuator limit, weights, penalties or the inner model (no rebuild).
-        A new model makes the next solve a cold start (the last iterate belongs to the old one)."""
+        A new model makes the next solve a cold start (the last iterate belongs to the old one).
+        Raises ValueError for weights the back-end refuses (the condensed QP solver needs a
+        strictly convex QP, :func:`controller.condensing.convexity_problem`)."""
         if not isinstance(runtime, RuntimeParameters):
             raise ValueError(f"runtime = {runtime!r} (allowed: a RuntimeParameters)")
+        # the condensed QP solver needs a strictly convex QP: it refuses weights that are not
+        self.backend.check_runtime(runtime.weight_u, runtime.weight_du,
+                                   runtime.slack_weight_quadratic)
         if runtime.model != self.runtime.model:
             self.backend.forget()
         self.runtime = runtime

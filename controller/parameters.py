@@ -81,9 +81,11 @@ CONTROLLER = Table([
     parameter("sqp_iterations", "SQP iterations per sample of the rti solver (1: real-time "
               "iteration)", fmi_type="Integer", start=1,
               range=Range(1, 100, low_inclusive=True, integer=True)).noted("unused by ipopt"),
-    parameter("qp_solver", "QP solver of the rti solver: daqp (states condensed out, dense "
-              "active-set QP in the inputs and slacks, the fast default) or qrqp (CasADi's sparse "
-              "QP on the multiple-shooting QP, the baseline)", fmi_type="String",
+    parameter("qp_solver", "QP solver of the rti solver: condensed (states condensed out, the "
+              "project's dense dual active-set QP solver in the inputs and slacks, the fast "
+              "default; needs slack_weight_quadratic > 0 and weight_u > 0 or weight_du > 0) or "
+              "qrqp (CasADi's sparse QP on the multiple-shooting QP, the baseline)",
+              fmi_type="String",
               start=QP_SOLVERS[0], choices=QP_SOLVERS).noted("unused by ipopt"),
     parameter("solve_deadline", "Solve-time budget of the rti solver; a slower solve applies the "
               "previous plan (0: no deadline)", "s", start=1e-3,

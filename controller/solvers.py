@@ -8,9 +8,11 @@
   CasADi conversion. ``max_iterations = 1`` is the real-time iteration (one full SQP step per
   sample, warm-started by shifting); larger values iterate to convergence. Its QP solver is
   ``qp``: ``"qrqp"`` (the baseline, CasADi's sparse active-set QP on the multiple-shooting QP)
-  or ``"daqp"`` (the default: the states condensed out and the dense QP in the inputs and slacks
-  solved by DAQP, :mod:`controller.condensing`; the same QP, same iterate, about 4x faster). Both
-  libraries have the ABI of the generated nlpsol, so the ctypes machinery below serves both.
+  or ``"condensed"`` (the default: the states condensed out and the dense QP in the inputs and
+  slacks solved by the project's dual active-set solver ``controller/csrc/dense_qp.c``,
+  :mod:`controller.condensing`; the same QP, same iterate, several times faster; it needs a
+  strictly convex QP, :func:`controller.condensing.convexity_problem`). Both libraries have the
+  ABI of the generated nlpsol, so the ctypes machinery below serves both.
 
 Compiled solvers are cached in ``$TENDON_FORCE_NMPC_CACHE``, else ``$XDG_CACHE_HOME/tendon-force-nmpc``,
 else ``~/.cache/tendon-force-nmpc``, as ``<sha256>.so`` keyed by the NLP's expression graph, the
@@ -36,7 +38,7 @@ from controller.formulation import Formulation
 
 BACKENDS = ("rti", "ipopt")
 #: QP solvers of the ``rti`` back-end (the first is the default).
-QP_SOLVERS = ("daqp", "qrqp")
+QP_SOLVERS = ("condensed", "qrqp")
 #: Bump when the code generation below changes in a way the fingerprint does not see.
 CODEGEN_REVISION = "1"
 COMPILER_FLAGS = ("-O3", "-fPIC", "-shared", "-DCASADI_MAX_NUM_THREADS=64")
@@ -117,6 +119,10 @@ class Backend(ABC):
 
     def close(self) -> None:  # noqa: B027 - only the compiled back-end holds native resources
         """Release native resources (idempotent)."""
+
+    def check_runtime(self, weight_u: float, weight_du: float,  # noqa: B027 - most accept all
+                      slack_weight_quadratic: float) -> None:
+        """Raise ValueError if this back-end cannot solve the NLP with these cost weights."""
 
 
 # -------------------------------------------------------------------------------------------------
@@ -228,7 +234,7 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
     if shutil.which(compiler) is None:
         raise SolverError(f"the 'rti' solver needs a C compiler: {compiler!r} was not found on PATH "
                           "(install gcc, or use solver 'ipopt')")
-    if qp == "daqp":
+    if qp == "condensed":
         return _build_condensed_solver(formulation, path, max_iterations, tolerance,
                                        qp_max_iterations, compiler)
     solver = ca.nlpsol(_SOLVER_NAME, "sqpmethod", formulation.nlp,
@@ -256,53 +262,22 @@ def _condensed_source_digest() -> str:
     return condensing.source_digest()
 
 
-def _daqp_archive(compiler: str) -> list[str]:
-    """DAQP compiled once per source digest and compiler into ``<cache>/daqp-<key>.a`` (every
-    solver variant links it); its sources themselves if ``ar`` is missing."""
-    from controller import condensing
-
-    sources = [str(p) for p in condensing.daqp_sources()]
-    if shutil.which("ar") is None:
-        return sources
-    digest = hashlib.sha256()
-    for part in (condensing.source_digest(), compiler, " ".join(COMPILER_FLAGS)):
-        digest.update(part.encode())
-    archive = cache_dir() / f"daqp-{digest.hexdigest()[:24]}.a"
-    if archive.exists():
-        return [str(archive)]
-    work = Path(tempfile.mkdtemp(prefix="build-daqp-", dir=archive.parent))
-    try:
-        flags = [f for f in COMPILER_FLAGS if f != "-shared"]
-        proc = subprocess.run([compiler, *flags, f"-I{condensing.daqp_include_dir()}", "-c",
-                               *sources], cwd=work, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise SolverError(f"compiling DAQP failed ({compiler} exit {proc.returncode}): "
-                              f"{proc.stderr.strip()[-2000:]}")
-        partial = work / archive.name
-        objects = sorted(str(p.name) for p in work.glob("*.o"))
-        subprocess.run(["ar", "rcs", partial.name, *objects], cwd=work, check=True,
-                       capture_output=True)
-        os.replace(partial, archive)   # atomic, as the solver libraries
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return [str(archive)]
-
-
 def _build_condensed_solver(formulation: Formulation, path: Path, max_iterations: int,
                             tolerance: float, qp_max_iterations: int, compiler: str) -> Path:
-    """The ``qp="daqp"`` library: generated condensing + driver + DAQP (controller.condensing)."""
+    """The ``qp="condensed"`` library: generated condensing + driver + dense QP solver
+    (controller.condensing)."""
     from controller import condensing
 
-    daqp = _daqp_archive(compiler)
     work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
     try:
         generated, _ = condensing.generate_sources(formulation, work, max_iterations, tolerance,
                                                    qp_max_iterations)
         out = work / path.name
-        sources = [str(work / generated), str(condensing.CSRC_DIR / condensing.DRIVER_C), *daqp]
+        sources = [str(work / generated), str(condensing.CSRC_DIR / condensing.DRIVER_C),
+                   str(condensing.CSRC_DIR / condensing.QP_C)]
         proc = subprocess.run([compiler, *COMPILER_FLAGS, f"-I{work}", f"-I{condensing.CSRC_DIR}",
-                               f"-I{condensing.daqp_include_dir()}", *sources, "-o", out.name,
-                               "-lm"], cwd=work, capture_output=True, text=True)
+                               *sources, "-o", out.name, "-lm"], cwd=work, capture_output=True,
+                              text=True)
         if proc.returncode != 0:
             raise SolverError(f"compiling the NMPC solver failed ({compiler} exit {proc.returncode}): "
                               f"{proc.stderr.strip()[-2000:]}")
@@ -314,13 +289,13 @@ def _build_condensed_solver(formulation: Formulation, path: Path, max_iterations
 
 class CompiledSqpBackend(Backend):
     """Code-generated ``sqpmethod`` + ``qrqp`` (Gauss-Newton), or the condensed iteration with
-    DAQP (``qp="daqp"``), called through ctypes.
+    the dense QP solver (``qp="condensed"``), called through ctypes.
 
     Args:
         formulation: the NLP.
         max_iterations: SQP iterations per solve; 1 = real-time iteration (default).
-        tolerance: primal and dual tolerance when iterating to convergence (``daqp``: the step
-            size at which the iteration stops).
+        tolerance: primal and dual tolerance when iterating to convergence (``condensed``: the
+            step size at which the iteration stops).
         qp_max_iterations: active-set iteration cap of the QP solver (bounds the worst-case time).
         compiler: the C compiler on PATH.
         qp: QP solver, one of :data:`QP_SOLVERS`.
@@ -368,6 +343,15 @@ class CompiledSqpBackend(Backend):
         self._call_args = (ctypes.addressof(self._arg), ctypes.addressof(self._res),
                            self._iw.ctypes.data, self._w.ctypes.data, self._mem)
         self.return_code = 0
+
+    def check_runtime(self, weight_u: float, weight_du: float,
+                      slack_weight_quadratic: float) -> None:
+        if self.qp == "condensed":
+            from controller import condensing
+
+            problem = condensing.convexity_problem(weight_u, weight_du, slack_weight_quadratic)
+            if problem:
+                raise ValueError(problem)
 
     def _solve(self) -> bool:
         if self._fn is None:

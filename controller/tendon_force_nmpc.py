@@ -29,6 +29,7 @@ from fmu_src.fmi.slave import SafeSlave, shadowed_package_differences
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
+    from controller.condensing import convexity_problem
     from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
     from controller.nmpc import NmpcController, StepStatus
     from controller.parameters import CONTROLLER, FMU_PARAMETERS
@@ -79,7 +80,12 @@ class TendonForceNmpc(SafeSlave):
 
     def validate_parameters(self) -> None:
         CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
-        self._configuration()
+        _settings, runtime = self._configuration()
+        if self.solver == "rti" and self.qp_solver == "condensed":
+            problem = convexity_problem(runtime.weight_u, runtime.weight_du,
+                                        runtime.slack_weight_quadratic)
+            if problem:
+                raise ValueError(problem)
 
     def _make_controller(self) -> NmpcController:
         settings, runtime = self._configuration()

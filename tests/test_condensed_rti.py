@@ -1,5 +1,6 @@
-"""The condensed real-time iteration (``rti`` with ``qp="daqp"``, controller/condensing.py and
-controller/csrc/nmpc_rti_daqp.c) against the multiple-shooting one (``qp="qrqp"``, the baseline).
+"""The condensed real-time iteration (``rti`` with ``qp="condensed"``, controller/condensing.py,
+controller/csrc/nmpc_rti_condensed.c and the dense QP solver controller/csrc/dense_qp.c) against
+the multiple-shooting one (``qp="qrqp"``, the baseline).
 
 The condensing is an exact elimination, so the two must give the same iterate: the same QP
 solution from the same linearisation point (its KKT conditions checked on a separately assembled
@@ -18,7 +19,12 @@ import numpy as np
 import pytest
 
 from controller import condensing
-from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.formulation import (
+    PARAMETER_NAMES,
+    Formulation,
+    FormulationSettings,
+    RuntimeParameters,
+)
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
 from controller.solvers import QP_SOLVERS, make_backend
 from fmu_src import hopping, leg
@@ -108,10 +114,11 @@ def _multiple_shooting_kkt_residual(formulation: Formulation, w: np.ndarray, p: 
 
 
 def test_condensed_step_solves_the_multiple_shooting_qp():
-    """From 20 iterates, the condensed step (generated condensing + DAQP, compiled) satisfies the
-    KKT conditions of the multiple-shooting QP assembled independently from the NLP."""
+    """From 20 iterates, the condensed step (generated condensing + dense QP solver, compiled)
+    satisfies the KKT conditions of the multiple-shooting QP assembled independently from the
+    NLP, to 1e-9."""
     formulation = Formulation()
-    backend = make_backend("rti", formulation, qp="daqp")
+    backend = make_backend("rti", formulation, qp="condensed")
     backend.set_actuator_force_max(1000.0)
     worst, active = 0.0, 0
     for seed in range(20):
@@ -127,15 +134,17 @@ def test_condensed_step_solves_the_multiple_shooting_qp():
         active += bool(np.any(u < 1e-9) or np.any(u > 1000.0 - 1e-6)
                        or np.any(backend.lam_g[formulation.layout.soft] != 0.0))
     backend.close()
+    print(f"\nKKT residual of the multiple-shooting QP: {worst:.1e} ({active} of 20 with active "
+          "constraints)")
     assert active >= 5          # bounds or soft constraints active in a good part of the sample
-    assert worst < 1e-6
+    assert worst < 1e-9
 
 
 def test_a_wrong_warm_start_gives_the_same_step():
-    """The warm start only seeds DAQP's working set: random multiplier signs (an infeasible or
-    degenerate guess) give the same step as a cold start."""
+    """The warm start only seeds the QP solver's working set: random multiplier signs (a guess
+    that is not dual feasible, or dependent) give the same step as a cold start."""
     formulation = Formulation()
-    backend = make_backend("rti", formulation, qp="daqp")
+    backend = make_backend("rti", formulation, qp="condensed")
     backend.set_actuator_force_max(1000.0)
     rng = np.random.default_rng(7)
     for seed in range(10):
@@ -178,9 +187,9 @@ def test_condensing_refuses_implicit_equalities():
 def test_closed_loop_matches_qrqp_at_every_step_over_4_s():
     """The acceptance test of the faster QP: tendon force within 0.1 N of the qrqp back-end's at
     every step of the 4 s default run, and the same hop peaks."""
-    fast, base = _closed_loop("daqp", 4.0), _closed_loop("qrqp", 4.0)
+    fast, base = _closed_loop("condensed", 4.0), _closed_loop("qrqp", 4.0)
     difference = np.max(np.abs(fast.tendon_force - base.tendon_force))
-    print(f"\nmax |F_T(daqp) - F_T(qrqp)| = {difference:.2e} N; hop peaks "
+    print(f"\nmax |F_T(condensed) - F_T(qrqp)| = {difference:.2e} N; hop peaks "
           f"{np.round(_peaks(fast), 2).tolist()} N")
     assert difference < 0.1
     np.testing.assert_allclose(_peaks(fast), _peaks(base), atol=0.1)
@@ -198,20 +207,21 @@ def test_mismatched_plants_same_peaks_and_no_harm_over_4_s(name):
     the hop peaks agree within 1 % and the assisted peaks after the first hop stay below the
     unassisted ones (no harm)."""
     plant = MISMATCHED_PLANTS[name]
-    fast, base = _closed_loop("daqp", 4.0, plant), _closed_loop("qrqp", 4.0, plant)
+    fast, base = _closed_loop("condensed", 4.0, plant), _closed_loop("qrqp", 4.0, plant)
     free = simulate_closed_loop(None, 4.0, params=plant)
     p_fast, p_base, p_free = _peaks(fast), _peaks(base), _peaks(free)
-    print(f"\n{name}: max |F_T(daqp) - F_T(qrqp)| = "
+    print(f"\n{name}: max |F_T(condensed) - F_T(qrqp)| = "
           f"{np.max(np.abs(fast.tendon_force - base.tendon_force)):.2f} N; peaks after the first hop "
-          f"daqp {np.round(p_fast[1:], 1).tolist()}, qrqp {np.round(p_base[1:], 1).tolist()}, "
+          f"condensed {np.round(p_fast[1:], 1).tolist()}, qrqp {np.round(p_base[1:], 1).tolist()}, "
           f"unassisted {np.round(p_free[1:], 1).tolist()} N")
     np.testing.assert_allclose(p_fast, p_base, rtol=0.01)
     assert np.all(p_fast[1:] < p_free[1:])
 
 
-def test_daqp_steps_solve_their_qp_where_qrqp_is_inexact():
-    """Along a mismatched closed loop (body weight 800 N, 1.2 s), every 5th daqp step satisfies
-    the KKT conditions of its multiple-shooting QP to 1e-6; qrqp's steps, checked the same way,
+def test_condensed_steps_solve_their_qp_where_qrqp_is_inexact():
+    """Along a mismatched closed loop (body weight 800 N, 1.2 s), every 5th condensed step
+    satisfies the KKT conditions of its multiple-shooting QP to 1e-9; qrqp's steps, checked the
+    same way,
     are sometimes off (reported, not asserted: it is the baseline's inexactness that makes the
     mismatched loops drift apart)."""
     plant = MISMATCHED_PLANTS["body-weight-800"]
@@ -237,21 +247,64 @@ def test_daqp_steps_solve_their_qp_where_qrqp_is_inexact():
         controller.close()
         worst[qp] = (max(residuals), int(np.sum(np.asarray(residuals) > 1e-6)), len(residuals))
     print(f"\nKKT residual (max, steps > 1e-6, steps checked): {worst}")
-    assert worst["daqp"][0] < 1e-6
+    assert worst["condensed"][0] < 1e-9
+
+
+def test_random_cold_starts_condensed_exact_where_qrqp_reports_wrong_answers():
+    """300 random cold-started states (benchmarks.solvers.random_problems, the benchmark's):
+    every condensed step satisfies the KKT conditions of its multiple-shooting QP to 1e-9 and
+    keeps 0 <= u <= u_max. qrqp, checked the same way, reports success on all of them while
+    some of its answers are wrong (a KKT residual far above 1e-6, an input bound violated by
+    newtons): the evidence behind docs/rti-solvers.md's finding, printed, not asserted."""
+    from benchmarks.solvers import random_problems
+
+    formulation = Formulation()
+    lay = formulation.layout
+    sizes = (lay.n_w, formulation.nlp["p"].numel(), lay.n_w, lay.n_w, lay.n_g, lay.n_g, lay.n_w,
+             lay.n_g)
+    records = random_problems(formulation, 300)
+    summary = {}
+    for qp in QP_SOLVERS:
+        backend = make_backend("rti", formulation, qp=qp)
+        backend.set_actuator_force_max(1000.0)
+        successes, residuals, violations = 0, [], []
+        for record in records:
+            parts = np.split(record, np.cumsum(sizes)[:-1])
+            for buffer, value in zip((backend.x0, backend.p, backend.lbx, backend.ubx, backend.lbg,
+                                      backend.ubg, backend.lam_x0, backend.lam_g0), parts,
+                                     strict=True):
+                buffer[:] = value
+            w, p = backend.x0.copy(), backend.p.copy()
+            if not backend.solve():
+                continue
+            successes += 1
+            u = formulation.controls(backend.x)
+            violations.append(max(float(np.max(-u)), float(np.max(u - 1000.0)), 0.0))
+            residuals.append(_multiple_shooting_kkt_residual(formulation, w, p, backend.x,
+                                                             backend.lam_x, backend.lam_g, 1000.0))
+        backend.close()
+        residuals = np.asarray(residuals)
+        summary[qp] = {"successes": successes, "kkt_max": float(residuals.max()),
+                       "kkt_over_1e-6": int(np.sum(residuals > 1e-6)),
+                       "u_bound_violation_max_N": max(violations)}
+    print(f"\nrandom cold starts (300): {summary}")
+    assert summary["condensed"]["successes"] == 300
+    assert summary["condensed"]["kkt_max"] < 1e-9
+    assert summary["condensed"]["u_bound_violation_max_N"] <= 1e-6
 
 
 def test_converged_sqp_matches_qrqp():
     """max_iterations > 1 (iterated to convergence) agrees with qrqp's converged SQP (1.2 s)."""
-    fast, base = _closed_loop("daqp", 1.2, None, 20), _closed_loop("qrqp", 1.2, None, 20)
+    fast, base = _closed_loop("condensed", 1.2, None, 20), _closed_loop("qrqp", 1.2, None, 20)
     assert np.max(np.abs(fast.tendon_force - base.tendon_force)) < 0.1
 
 
-@pytest.mark.parametrize("changes", [{"slack_weight_quadratic": 0.0}, {"weight_u": 0.0},
-                                     {"actuator_force_max": 0.0}],
-                         ids=["rho2=0", "w_u=0", "u_max=0"])
-def test_singular_or_degenerate_qps_stay_safe(changes):
-    """A singular Hessian (rho_2 = 0 or w_u = 0) or fixed inputs (u_max = 0): every step gives a
-    finite force within [0, u_max], and the force limit keeps the peak where qrqp keeps it."""
+@pytest.mark.parametrize("changes", [{"weight_u": 0.0}, {"actuator_force_max": 0.0}],
+                         ids=["w_u=0", "u_max=0"])
+def test_fixed_inputs_or_increment_cost_only_stay_safe(changes):
+    """w_u = 0 (the input block of H is then w_du D'D plus semi-definite terms: still positive
+    definite) and fixed inputs (u_max = 0: every input bound an equality): every step gives a
+    finite force within [0, u_max], no solve fails, and the peaks are qrqp's."""
     runtime = replace(RuntimeParameters(), **changes)
     results = {}
     for qp in QP_SOLVERS:
@@ -263,33 +316,61 @@ def test_singular_or_degenerate_qps_stay_safe(changes):
         assert np.all((forces >= 0.0) & (forces <= runtime.actuator_force_max))
         results[qp] = (trajectory, controller.stats.failures)
         controller.close()
-    (fast, failures), (base, _) = results["daqp"], results["qrqp"]
-    print(f"\n{changes}: daqp failures {failures}, peaks {np.round(_peaks(fast), 1).tolist()} vs "
-          f"qrqp {np.round(_peaks(base), 1).tolist()} N")
+    (fast, failures), (base, _) = results["condensed"], results["qrqp"]
+    print(f"\n{changes}: condensed failures {failures}, peaks {np.round(_peaks(fast), 1).tolist()} "
+          f"vs qrqp {np.round(_peaks(base), 1).tolist()} N")
     assert failures == 0
     np.testing.assert_allclose(_peaks(fast), _peaks(base), atol=1.0)
 
 
-def test_cost_free_inputs_fall_back_safely():
-    """All cost weights 0 (only the slack penalised: the inputs have no cost, the QP's optimum is
-    not unique and H is singular in them): DAQP fails on part of the steps, and each of those
-    applies the shifted plan: the force stays finite and within [0, u_max]."""
-    runtime = replace(RuntimeParameters(), weight_u=0.0, weight_du=0.0, weight_force=0.0)
-    controller = NmpcController(runtime=runtime, solver="rti", deadline=None,
-                                solver_options={"qp": "daqp"})
-    forces = simulate_closed_loop(controller, 1.2).actuator_force
-    print(f"\ncost-free inputs: {controller.stats.failures} failed solves of "
-          f"{controller.stats.solves}")
-    assert np.all(np.isfinite(forces))
-    assert np.all((forces >= 0.0) & (forces <= runtime.actuator_force_max))
-    assert controller.stats.fallbacks == controller.stats.failures
+NOT_STRICTLY_CONVEX = [{"slack_weight_quadratic": 0.0}, {"weight_u": 0.0, "weight_du": 0.0},
+                       {"weight_u": 0.0, "weight_du": 0.0, "weight_force": 0.0}]
+
+
+@pytest.mark.parametrize("changes", NOT_STRICTLY_CONVEX, ids=["rho2=0", "w_u=w_du=0", "no-input-cost"])
+def test_condensed_refuses_weights_without_a_strictly_convex_qp(changes):
+    """The dense QP solver needs a positive-definite H: the controller refuses such weights with
+    a clear error, at construction and in set_runtime (keeping its weights); qrqp takes them."""
+    runtime = replace(RuntimeParameters(), **changes)
+    with pytest.raises(ValueError, match="condensed QP's Hessian"):
+        NmpcController(runtime=runtime, solver="rti", deadline=None, warm_up=False,
+                       solver_options={"qp": "condensed"})
+    controller = NmpcController(solver="rti", deadline=None, warm_up=False,
+                                solver_options={"qp": "condensed"})
+    with pytest.raises(ValueError, match="allowed with the condensed QP solver"):
+        controller.set_runtime(runtime)
+    assert controller.runtime == RuntimeParameters()
     controller.close()
+    baseline = NmpcController(runtime=runtime, solver="rti", deadline=None, warm_up=False,
+                              solver_options={"qp": "qrqp"})
+    baseline.close()
+
+
+@pytest.mark.parametrize("changes", NOT_STRICTLY_CONVEX, ids=["rho2=0", "w_u=w_du=0", "no-input-cost"])
+def test_the_c_driver_refuses_a_singular_hessian(changes):
+    """Past the Python check (such weights written straight into p), the compiled solver's own
+    Cholesky check refuses the QP: NMPC_RTI_NOT_CONVEX (4), a failed solve, nothing written to
+    the outputs that could be applied."""
+    formulation = Formulation()
+    backend = make_backend("rti", formulation, qp="condensed")
+    backend.set_actuator_force_max(1000.0)
+    w, p = _random_iterate(formulation, 3)
+    runtime = replace(RuntimeParameters(), **changes)
+    for name in ("weight_u", "weight_du", "weight_force", "slack_weight_quadratic"):
+        p[PARAMETER_NAMES.index(name)] = getattr(runtime, name)
+    backend.p[:] = p
+    backend.x0[:] = w
+    backend.x[:] = 0.0
+    assert not backend.solve()
+    assert backend.return_code == 4
+    assert np.all(backend.x == 0.0)
+    backend.close()
 
 
 def test_non_finite_model_output_is_a_failure_not_a_nan():
     """A measurement that makes the linearisation non-finite is a solver failure (fallback), the
     command stays finite."""
-    controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": "daqp"})
+    controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": "condensed"})
     result = controller.step([1e300, 0.3, 1e300, 0.5, 0.5])
     assert result.status in (StepStatus.SOLVER_FAILURE, StepStatus.OK)
     assert np.isfinite(result.actuator_force)

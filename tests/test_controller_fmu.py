@@ -134,18 +134,18 @@ def test_validate_and_model_description(controller_fmu):
     assert float(starts["actuator_force_max"]) == 1000.0
     assert int(starts["horizon_steps"]) == 15 and float(starts["sample_time"]) == 1e-3
     assert starts["solver"] == "rti" and starts["activation_prediction"] == "excitation"
-    assert variables["qp_solver"].start == "daqp"
+    assert variables["qp_solver"].start == "condensed"
     with zipfile.ZipFile(controller_fmu) as archive:
         names = archive.namelist()
     assert "resources/tendon_force_nmpc.py" in names
     assert "resources/controller/nmpc.py" in names and "resources/fmu_src/leg.py" in names
     # no generated or compiled solver: it is built at run time; the only C is the condensed
-    # solver's hand-written driver and DAQP's sources (controller/csrc), compiled with it
+    # solver's hand-written driver and QP solver (controller/csrc), compiled with it
     assert not any(n.endswith(".so") and "resources/" in n for n in names)
     assert not any(n.endswith(".c") and "resources/" in n
                    and not n.startswith("resources/controller/csrc/") for n in names)
-    assert "resources/controller/csrc/nmpc_rti_daqp.c" in names
-    assert "resources/controller/csrc/daqp/LICENSE.txt" in names
+    assert {"resources/controller/csrc/nmpc_rti_condensed.c",
+            "resources/controller/csrc/dense_qp.c"} <= set(names)
     root = ET.fromstring(zipfile.ZipFile(controller_fmu).read("modelDescription.xml"))
     assert root.find("ModelStructure/InitialUnknowns") is not None
 
@@ -195,6 +195,21 @@ def test_bad_parameter_is_refused_with_its_name(controller_dir):
         assert any("solver" in m and "simplex" in m for m in fmu.messages)
     finally:
         fmu.free()
+
+
+def test_condensed_qp_refuses_a_singular_hessian_by_name(controller_dir):
+    """slack_weight_quadratic = 0 is in its range but leaves the condensed QP's Hessian singular:
+    refused at initialisation with the name, the value and what is allowed; qrqp takes it."""
+    fmu = Controller(controller_dir, slack_weight_quadratic=0.0)
+    try:
+        with pytest.raises(FMICallException):
+            fmu.init()
+        assert any("slack_weight_quadratic = 0.0" in m and "condensed QP solver: > 0" in m
+                   for m in fmu.messages), fmu.messages
+    finally:
+        fmu.free()
+    fmu = Controller(controller_dir, slack_weight_quadratic=0.0, qp_solver="qrqp").init()
+    fmu.free()
 
 
 def test_state_round_trip_replays_identically(controller_dir):

@@ -29,7 +29,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
+from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, nmpc_fmu, plant
 from cosim.export.native.build import read_build_info
 from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 from cosim.master.cosimulation import CoSimulation
@@ -223,25 +223,30 @@ def test_sources_rebuild_with_fmpys_cmake_project(native_plant, tmp_path):
     assert _relative(again, original) < 1e-12
 
 
-def test_nmpc_carries_daqp_sources_and_licence(native_nmpc):
-    """The default (qp_solver daqp) native NMPC is self-contained: DAQP's C sources, the driver
-    and DAQP's MIT licence travel in sources/, and every .c there is in buildDescription.xml."""
+def test_nmpc_carries_its_condensed_solver_sources(native_nmpc):
+    """The default (qp_solver condensed) native NMPC is self-contained: the driver, the dense QP
+    solver and the generated condensing travel in sources/, every .c there is in
+    buildDescription.xml, and nothing else is in sources/."""
     with zipfile.ZipFile(native_nmpc) as archive:
         names = set(archive.namelist())
         build = archive.read("sources/buildDescription.xml").decode()
-        licence = archive.read("sources/DAQP_LICENSE.txt").decode()
-    assert {"sources/nmpc_rti_daqp.c", "sources/nmpc_rti_daqp.h", "sources/daqp.c",
-            "sources/api.h", "sources/nmpc_rti_daqp_constants.h"} <= names
-    assert "MIT License" in licence and "Arnstr" in licence
-    for name in names:
-        if name.startswith("sources/") and name.endswith(".c"):
-            assert f'name="{name[len("sources/"):]}"' in build, name
+    sources = {n[len("sources/"):] for n in names if n.startswith("sources/") and not n.endswith("/")}
+    assert {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
+            "nmpc_rti_condensed_constants.h"} <= sources
+    generated = {"tendon_force_nmpc_casadi.c", "tendon_force_nmpc_casadi.h",
+                 "tendon_force_nmpc_constants.h", "config.h", "buildDescription.xml"}
+    adapter = {*nmpc_fmu.ADAPTER_FILES, nmpc_fmu.MODEL_C}
+    assert sources <= {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
+                       "nmpc_rti_condensed_constants.h"} | generated | adapter, sources
+    for name in sources:
+        if name.endswith(".c"):
+            assert f'name="{name}"' in build, name
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
 def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant, native_nmpc, tmp_path):
-    """The NMPC's sources/ (generated condensing, driver, DAQP) rebuild with fmpy's CMake
-    project into a binary that gives the same closed loop."""
+    """The NMPC's sources/ (generated condensing, driver, dense QP solver) rebuild with fmpy's
+    CMake project into a binary that gives the same closed loop."""
     from fmpy.build import build_platform_binary
 
     unzipdir = Path(extract(str(native_nmpc), unzipdir=str(tmp_path / "fmu")))
@@ -385,6 +390,25 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
         c.slave.exitInitializationMode()
     assert any("horizon_steps = 10" in m and "allowed: 15" in m for m in c.errors())
+    c.free()
+
+
+@pytest.mark.parametrize(("values", "named"), [
+    ({"slack_weight_quadratic": 0.0}, "slack_weight_quadratic = 0"),
+    ({"weight_u": 0.0, "weight_du": 0.0}, "weight_u = 0 and weight_du = 0")])
+def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc, values,
+                                                                            named):
+    """The condensed QP solver needs a positive-definite Hessian: weights that make it singular
+    are refused at fmi2ExitInitializationMode with the variable, its value and what is allowed
+    (controller.condensing.convexity_problem, as the pythonfmu controller does)."""
+    c = Instance(native_nmpc).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    c.set(**values)     # each value is within its declared range [0, 1e9]
+    c.slave.enterInitializationMode()
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        c.slave.exitInitializationMode()
+    assert any(named in m and "allowed with this native NMPC's condensed QP solver" in m
+               for m in c.errors()), c.errors()
     c.free()
 
 

@@ -382,10 +382,7 @@ def test_two_processes_build_the_same_solver_at_once(tmp_path):
     assert all(p.returncode == 0 for p in procs), outputs
     paths = {out.strip() for out, _ in outputs}
     assert len(paths) == 1
-    names = sorted(p.name for p in tmp_path.iterdir())
-    # the solver library, and DAQP's archive that the daqp solvers link (no temporary files)
-    assert [n for n in names if not n.startswith("daqp-")] == [Path(paths.pop()).name]
-    assert all(n.endswith(".a") for n in names if n.startswith("daqp-"))
+    assert [p.name for p in tmp_path.iterdir()] == [Path(paths.pop()).name]
     env_check = subprocess.run([sys.executable, "-c", _BUILD_SCRIPT], env=env, cwd=ROOT,
                                capture_output=True, text=True, timeout=600)
     assert env_check.returncode == 0
@@ -462,14 +459,14 @@ def _relative_error(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(np.asarray(a) - b)) / np.max(np.abs(b)))
 
 
-@pytest.mark.parametrize("qp", ["qrqp", "daqp"])
+@pytest.mark.parametrize("qp", ["qrqp", "condensed"])
 def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch, qp):
     """Body weight and F0 are NLP parameters: controllers for other values load the solver file
     of the first without compiling again, and the closed loops reproduce the ones recorded with
     per-model solvers (to 1e-9 relative). The recordings are the qrqp back-end's: its 800 N loop
-    contains 4 steps whose QP solution is inexact (KKT residual up to 3.0), which the daqp loop,
-    exact at every step (tests/test_condensed_rti.py), does not reproduce: for daqp only the
-    nominal loop is compared with the recording."""
+    contains 4 steps whose QP solution is inexact (KKT residual up to 3.0), which the condensed
+    loop, exact at every step (tests/test_condensed_rti.py), does not reproduce: for the
+    condensed QP only the nominal loop is compared with the recording."""
     from controller import solvers
 
     monkeypatch.setenv("TENDON_FORCE_NMPC_CACHE", str(tmp_path))
@@ -494,9 +491,7 @@ def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch, qp):
             loops[name] = simulate_closed_loop(controller, 1.0)
         finally:
             controller.close()
-    # solver libraries compiled (DAQP's own archive, built once, is not one of them)
-    libraries = [c for c in compiles if any(str(a).endswith(".so") for a in c)]
-    assert len(libraries) == 1 and len(set(paths.values())) == 1
+    assert len(compiles) == 1 and len(set(paths.values())) == 1
     assert [p.name for p in tmp_path.glob("*.so")] == [paths["nominal"].name]
     for name in ("nominal", "w800") if qp == "qrqp" else ("nominal",):
         prefix = "warm" if name == "nominal" else name

@@ -44,8 +44,8 @@ ROOT = Path(__file__).resolve().parents[2]
 FMU_SRC = ROOT / "fmu_src"
 
 #: What a bundled package may contain; everything else (caches, editor files) stays out. The C
-#: sources are the controller's condensed solver (controller/csrc: the driver and DAQP, compiled
-#: at run time like the generated solver).
+#: sources are the controller's condensed solver (controller/csrc: the driver and the dense QP
+#: solver, compiled at run time like the generated solver).
 BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz", ".c", ".h")
 
 #: Host-Python packages a plant FMU imports (versions taken from this project's metadata).

@@ -3,13 +3,14 @@
 The NLP is :class:`controller.formulation.Formulation` and the solver the ``rti`` back-end's with
 the Gauss-Newton Hessian (one full SQP step per sample by default), with its QP solver
 (:attr:`SolverOptions.qp`): ``qrqp``, CasADi's ``sqpmethod`` + ``qrqp`` with the options of
-``controller.solvers._sqp_options``, or ``daqp`` (default), the condensed iteration of
+``controller.solvers._sqp_options``, or ``condensed`` (default), the condensed iteration of
 :mod:`controller.condensing` (the generated ``nmpc_condense`` + the driver
-``controller/csrc/nmpc_rti_daqp.c`` + DAQP's C sources, all copied flat into ``sources/``, DAQP's
-MIT licence as ``DAQP_LICENSE.txt``). Both provide ``nmpc_solver`` with the same ABI. Generated:
+``controller/csrc/nmpc_rti_condensed.c`` + the project's dense QP solver
+``controller/csrc/dense_qp.c``, copied flat into ``sources/``). Both provide ``nmpc_solver`` with
+the same ABI. Generated:
 
 - ``nmpc_solver`` (the nlpsol: x0 p lbx ubx lbg ubg lam_x0 lam_g0 -> x f g lam_x lam_g lam_p;
-  for ``daqp`` the driver, around the generated ``nmpc_condense``);
+  for ``condensed`` the driver, around the generated ``nmpc_condense``);
 - ``nmpc_rollout`` (the formulation's model rollout, for the cold-start initial guess; its last
   input is the model-constant part of p);
 - ``nmpc_step`` (the formulation's one-interval step of the inner model, ``step_function``: the
@@ -110,6 +111,8 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
         f"#define NMPC_MIN_TENDON_FORCE {_c_double(s.min_tendon_force)}",
         f"#define NMPC_SAMPLE_TIME {_c_double(s.sample_time)}",
         f"#define NMPC_MAX_ITERATIONS {int(options.max_iterations)}",
+        "/* 1: the condensed QP solver (it needs a strictly convex QP, condensing.convexity_problem) */",
+        f"#define NMPC_QP_CONDENSED {int(options.qp == 'condensed')}",
         f"#define NMPC_P_FORCE_THRESHOLD {PARAMETER_NAMES.index('force_threshold')}",
         f"#define NMPC_P_PREVIOUS_FORCE {PARAMETER_NAMES.index('previous_actuator_force')}",
         f"#define NMPC_P_EXCITATION {PARAMETER_NAMES.index('excitation')}",
@@ -143,7 +146,7 @@ class GeneratedNmpc:
     source: str
     header: str
     constants: str
-    #: further files written next to them (the daqp driver, DAQP, its licence)
+    #: further files written next to them (the condensed driver and the QP solver)
     extra: tuple[str, ...] = ()
 
 
@@ -166,7 +169,7 @@ def generate(directory: Path, settings: FormulationSettings | None = None,
         if function.name() != expected:
             raise RuntimeError(f"the formulation's function is named {function.name()!r}, "
                                f"expected {expected!r} (update cosim/export/native/nmpc.py)")
-    if options.qp == "daqp":
+    if options.qp == "condensed":
         return _generate_condensed(Path(directory), formulation, options, name, [rollout, step]), \
             formulation
     if options.qp != "qrqp":
@@ -204,9 +207,9 @@ class _DriverSizes:
 
 def _generate_condensed(directory: Path, formulation: Formulation, options: SolverOptions,
                         name: str, others: list[ca.Function]) -> GeneratedNmpc:
-    """The ``daqp`` sources: nmpc_condense and ``others`` (the rollout, the step) generated into
-    ``name.c``, the driver's constants, the driver and DAQP copied in; ``name.h`` also declares
-    nmpc_solver."""
+    """The ``condensed`` sources: nmpc_condense and ``others`` (the rollout, the step) generated
+    into ``name.c``, the driver's constants, the driver and the QP solver copied in; ``name.h``
+    also declares nmpc_solver."""
     from controller import condensing
 
     function, layout = condensing.condensed_qp_function(formulation)

@@ -72,9 +72,9 @@ def table(parameters: Mapping[str, object] | None = None) -> list[variables.Vari
 
 
 def _solver_text(options: nmpc.SolverOptions) -> str:
-    if options.qp == "daqp":
-        return (f"CasADi {ca.__version__}-generated condensing of the QP, solved by DAQP 0.11.0 "
-                "(MIT, its C sources and licence in sources/)")
+    if options.qp == "condensed":
+        return (f"CasADi {ca.__version__}-generated condensing of the QP, solved by the project's "
+                "dense dual active-set QP solver (dense_qp.c, in sources/)")
     return f"CasADi {ca.__version__}-generated sqpmethod + qrqp solver"
 
 
@@ -171,7 +171,7 @@ def spec(parameters: Mapping[str, object] | None = None) -> NativeFmuSpec:
 
 
 def _c_sources() -> list[Path]:
-    """The controller's C sources (the daqp driver, DAQP) that go into sources/."""
+    """The controller's hand-written C (the condensed driver, the QP solver) for sources/."""
     from controller import condensing
 
     return list(condensing.driver_files().values())

@@ -1,5 +1,5 @@
 /*
- * nmpc_rti_daqp.c - the NMPC's real-time iteration with condensing and DAQP.
+ * nmpc_rti_condensed.c - the NMPC's real-time iteration with condensing and a dense QP solver.
  *
  * One SQP iteration (or up to RTI_MAX_ITERATIONS) of the Gauss-Newton NLP of
  * controller.formulation.Formulation, as the generated sqpmethod + qrqp does it, but with the QP
@@ -7,22 +7,22 @@
  * iterate and eliminates the states, giving the dense QP in the free variables y (actuator forces,
  * slacks)
  *     min 1/2 dy' H dy + f' dy  s.t.  lbx_y - y <= dy <= ubx_y - y,  lbg_in - c <= A dy <= ubg_in - c,
- * which DAQP (dual active set, vendored in daqp/) solves warm-started from the active set of the
- * multipliers passed in (lam_x0, lam_g0: the previous solution shifted by the caller); then
- * w = w + S dy + s (the states from dx = T dy + t).
+ * which dense_qp.c (dual active set) solves warm-started from the active set of the multipliers
+ * passed in (lam_x0, lam_g0: the previous solution shifted by the caller); then w = w + S dy + s
+ * (the states from dx = T dy + t).
  *
- * The entry points mirror a CasADi-generated nlpsol named nmpc_solver (nmpc_rti_daqp.h). Each
- * memory slot (checkout/release) owns one DAQP workspace, allocated at its first solve and kept:
- * a solve allocates nothing. The working set carries no information between solves (it is rebuilt
- * from lam_x0/lam_g0 every time), so any slot may serve any controller instance.
+ * The entry points mirror a CasADi-generated nlpsol named nmpc_solver (nmpc_rti_condensed.h).
+ * The QP solver's doubles live in the caller's w (SZ_W), its ints in the memory slot
+ * (checkout/release), all sized at build time: a solve allocates nothing. Nothing carries over
+ * between solves (the working set is rebuilt from lam_x0/lam_g0 every time), so any slot may serve
+ * any controller instance.
  */
 #include <math.h>
-#include <stdlib.h>
 #include <string.h>
 
-#include "nmpc_rti_daqp.h"
-#include "nmpc_rti_daqp_constants.h"
-#include "api.h"
+#include "nmpc_rti_condensed.h"
+#include "nmpc_rti_condensed_constants.h"
+#include "dense_qp.h"
 
 #ifndef NMPC_RTI_POOL
 #define NMPC_RTI_POOL 64
@@ -34,12 +34,7 @@
 int nmpc_condense(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
 typedef struct {
-    DAQPWorkspace work;
-    DAQPProblem qp;
-    DAQPSettings settings;
-    DAQPResult result;
-    int sense[RTI_N_QP];
-    int ready;       /* the workspace is set up */
+    int qp_ints[DENSE_QP_WORK_INTS(RTI_N_Y, RTI_N_IN)];
     int in_use;
     int qp_iterations, sqp_iterations, exitflag;
 } Slot;
@@ -62,7 +57,7 @@ static void lock(void) {}
 static void unlock(void) {}
 #endif
 
-/* scratch layout in w: condense outputs, QP bounds, DAQP result, the condense function's own */
+/* scratch layout in w: condense outputs, QP bounds, QP solution, QP solver, condense's own */
 enum {
     OFF_H = 0,
     OFF_F = OFF_H + RTI_N_Y * RTI_N_Y,
@@ -74,7 +69,8 @@ enum {
     OFF_BL = OFF_BU + RTI_N_QP,
     OFF_DY = OFF_BL + RTI_N_QP,
     OFF_LAM = OFF_DY + RTI_N_Y,
-    OFF_CW = OFF_LAM + RTI_N_QP,
+    OFF_QP = OFF_LAM + RTI_N_QP,
+    OFF_CW = OFF_QP + DENSE_QP_WORK_REALS(RTI_N_Y, RTI_N_IN),
     SZ_W = OFF_CW + RTI_CONDENSE_SZ_W
 };
 
@@ -112,15 +108,7 @@ void nmpc_solver_release(int mem) {
     unlock();
 }
 
-static void free_slot(Slot *s) {
-    if (s->ready) {
-        s->work.settings = NULL; /* ours, not DAQP's to free */
-        free_daqp_workspace(&s->work);
-        free_daqp_ldp(&s->work);
-        s->ready = 0;
-    }
-}
-
+/* (the slots hold no resources: the reference count is kept for the nlpsol ABI) */
 void nmpc_solver_incref(void) {
     lock();
     ref_count++;
@@ -129,9 +117,7 @@ void nmpc_solver_incref(void) {
 
 void nmpc_solver_decref(void) {
     lock();
-    if (ref_count > 0 && --ref_count == 0)
-        for (int i = 0; i < NMPC_RTI_POOL; ++i)
-            if (!pool[i].in_use) free_slot(&pool[i]);
+    if (ref_count > 0) ref_count--;
     unlock();
 }
 
@@ -144,8 +130,8 @@ int nmpc_solver_stats(int mem, int *qp_iterations, int *sqp_iterations, int *exi
 }
 
 static double finite_bound(double b) {
-    if (b >= DAQP_INF) return DAQP_INF;
-    if (b <= -DAQP_INF) return -DAQP_INF;
+    if (b >= DENSE_QP_INF) return DENSE_QP_INF;
+    if (b <= -DENSE_QP_INF) return -DENSE_QP_INF;
     return b;
 }
 
@@ -153,50 +139,6 @@ static int all_finite(const double *v, int n) {
     double acc = 0.0;
     for (int i = 0; i < n; ++i) acc += v[i] * 0.0; /* NaN or inf makes it NaN */
     return acc == 0.0;
-}
-
-/* Active-set guess from multipliers (CasADi's sign convention, as DAQP's: > 0 upper, < 0 lower);
- * a fixed variable or an equality row is an immutable active constraint. */
-static void set_sense(Slot *s, const double *lam, const double *lower, const double *upper, int warm) {
-    for (int i = 0; i < RTI_N_QP; ++i) {
-        int sense = 0;
-        if (lower[i] == upper[i]) sense = DAQP_ACTIVE | DAQP_IMMUTABLE;
-        else if (warm && lam[i] > 0.0 && upper[i] < DAQP_INF) sense = DAQP_ACTIVE;
-        else if (warm && lam[i] < 0.0 && lower[i] > -DAQP_INF) sense = DAQP_ACTIVE | DAQP_LOWER;
-        s->sense[i] = sense;
-    }
-}
-
-/* DAQP found the optimum (exactly, of the softened problem, or within its refinement) */
-static int solved(int flag) {
-    return flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_SOFT_OPTIMAL || flag == DAQP_EXIT_OPTIMAL_INEXACT;
-}
-
-/* Form the LDP (first use: allocate the workspace) and solve; the DAQP exit flag. */
-static int solve_qp(Slot *s) {
-    int flag;
-    if (!s->ready) {
-        daqp_default_settings(&s->settings);
-        s->settings.iter_limit = RTI_QP_MAX_ITERATIONS;
-        memset(&s->work, 0, sizeof s->work);
-        s->work.settings = &s->settings;
-        flag = setup_daqp(&s->qp, &s->work, NULL);
-        if (flag < 0) {
-            s->work.settings = NULL;
-            return flag; /* setup_daqp freed what it allocated */
-        }
-        s->ready = 1;
-    } else {
-        flag = daqp_update_ldp(DAQP_UPDATE_Rinv | DAQP_UPDATE_M | DAQP_UPDATE_v | DAQP_UPDATE_d |
-                               DAQP_UPDATE_sense, &s->work, &s->qp);
-        if (flag < 0) {
-            free_slot(s);
-            return flag;
-        }
-    }
-    daqp_solve(&s->result, &s->work);
-    if (!solved(s->result.exitflag)) free_slot(s); /* a retry starts from a fresh workspace */
-    return s->result.exitflag;
 }
 
 int nmpc_solver(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem) {
@@ -233,9 +175,8 @@ int nmpc_solver(const casadi_real **arg, casadi_real **res, casadi_int *iw, casa
         cres[4] = Tnz;
         cres[5] = tv;
         if (nmpc_condense(carg, cres, iw, w + OFF_CW, 0) != 0) { status = NMPC_RTI_NOT_FINITE; break; }
-        if (!all_finite(H, RTI_N_Y * RTI_N_Y) || !all_finite(fq, RTI_N_Y) ||
-            !all_finite(At, RTI_N_Y * RTI_N_IN) || !all_finite(c, RTI_N_IN) ||
-            !all_finite(Tnz, RTI_T_NNZ) || !all_finite(tv, RTI_N_X)) {
+        /* (H, f and A the QP solver checks: DENSE_QP_BAD_DATA) */
+        if (!all_finite(c, RTI_N_IN) || !all_finite(Tnz, RTI_T_NNZ) || !all_finite(tv, RTI_N_X)) {
             status = NMPC_RTI_NOT_FINITE;
             break;
         }
@@ -248,33 +189,45 @@ int nmpc_solver(const casadi_real **arg, casadi_real **res, casadi_int *iw, casa
             bl[RTI_N_Y + j] = finite_bound(lbg[RTI_INEQUALITY[j]] - c[j]);
             bu[RTI_N_Y + j] = finite_bound(ubg[RTI_INEQUALITY[j]] - c[j]);
         }
-        s->qp.n = RTI_N_Y;
-        s->qp.m = RTI_N_QP;
-        s->qp.ms = RTI_N_Y;
-        s->qp.H = H;
-        s->qp.f = fq;
-        s->qp.A = At; /* A (RTI_N_IN x RTI_N_Y) row-major = A' column-major */
-        s->qp.bupper = bu;
-        s->qp.blower = bl;
-        s->qp.sense = s->sense;
-        s->qp.break_points = NULL;
-        s->qp.nh = 0;
-        s->qp.problem_type = 0;
-        s->result.x = dy;
-        s->result.lam = lam;
-        set_sense(s, lam, bl, bu, 1);
-        flag = solve_qp(s);
-        s->qp_iterations += s->result.iter > 0 ? s->result.iter : 0;
-        if (!solved(flag)) { /* the warm start may be infeasible or degenerate: once more, cold */
-            set_sense(s, lam, bl, bu, 0);
-            flag = solve_qp(s);
-            s->qp_iterations += s->result.iter > 0 ? s->result.iter : 0;
+        {
+            DenseQp qp;
+            DenseQpSettings settings;
+            DenseQpInfo info;
+            qp.n = RTI_N_Y;
+            qp.m = RTI_N_IN;
+            qp.H = H;
+            qp.g = fq;
+            qp.A = At; /* A (RTI_N_IN x RTI_N_Y) row-major = A' column-major */
+            qp.lb = bl;
+            qp.ub = bu;
+            qp.lbA = bl + RTI_N_Y;
+            qp.ubA = bu + RTI_N_Y;
+            dense_qp_default_settings(&settings);
+            settings.max_iterations = RTI_QP_MAX_ITERATIONS;
+            /* warm: the working set the multipliers name (lam is read before it is written) */
+            flag = dense_qp_solve(&qp, &settings, lam, dy, lam, w + OFF_QP, s->qp_ints, &info);
+            s->qp_iterations += info.iterations;
+            if (flag == DENSE_QP_ITERATION_LIMIT) { /* a poor guess: once more from W empty */
+                flag = dense_qp_solve(&qp, &settings, NULL, dy, lam, w + OFF_QP, s->qp_ints, &info);
+                s->qp_iterations += info.iterations;
+            }
         }
         s->exitflag = flag;
         s->sqp_iterations = it + 1;
-        if (!solved(flag) || !all_finite(dy, RTI_N_Y) || !all_finite(lam, RTI_N_QP)) {
-            status = !solved(flag) ? NMPC_RTI_QP_FAILED : NMPC_RTI_NOT_FINITE;
+        if (flag != DENSE_QP_OPTIMAL || !all_finite(dy, RTI_N_Y) || !all_finite(lam, RTI_N_QP)) {
+            status = flag == DENSE_QP_NOT_CONVEX ? NMPC_RTI_NOT_CONVEX
+                     : flag == DENSE_QP_BAD_DATA || flag == DENSE_QP_OPTIMAL ? NMPC_RTI_NOT_FINITE
+                     : NMPC_RTI_QP_FAILED;
             break;
+        }
+        if (f) { /* the QP's model value 1/2 dy'H dy + f'dy */
+            double value = 0.0;
+            for (int col = 0; col < RTI_N_Y; ++col) {
+                double hd = 0.0;
+                for (int row = 0; row < RTI_N_Y; ++row) hd += H[row + col * RTI_N_Y] * dy[row];
+                value += dy[col] * (0.5 * hd + fq[col]);
+            }
+            *f = value;
         }
         /* w = w + S dy + s: the free variables by dy, the states by T dy + t */
         for (int i = 0; i < RTI_N_Y; ++i) {
@@ -292,12 +245,18 @@ int nmpc_solver(const casadi_real **arg, casadi_real **res, casadi_int *iw, casa
                 step = fmax(step, fabs(dx[i]));
             }
         }
-        if (f) *f = s->result.fval;
         if (step <= RTI_TOLERANCE) break;
     }
     if (status != NMPC_RTI_OK) return status;
     if (x) memcpy(x, wbar, sizeof wbar);
-    if (g) for (int i = 0; i < RTI_N_G; ++i) g[i] = NAN; /* not computed */
+    if (g) { /* not g(x): the last QP's linearised constraints at its step (the gaps are 0) */
+        memset(g, 0, RTI_N_G * sizeof *g);
+        for (int j = 0; j < RTI_N_IN; ++j) {
+            double value = c[j];
+            for (int i = 0; i < RTI_N_Y; ++i) value += At[i + j * RTI_N_Y] * dy[i];
+            g[RTI_INEQUALITY[j]] = value;
+        }
+    }
     if (lam_x) {
         memset(lam_x, 0, RTI_N_W * sizeof *lam_x);
         for (int i = 0; i < RTI_N_Y; ++i) lam_x[RTI_FREE[i]] = lam[i];
