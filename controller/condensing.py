@@ -9,7 +9,8 @@ shooting gaps) determine the states: linearised at the iterate w̄,
 
 so dx = T dy + t by forward substitution (for explicit RK4 shooting this is the classical
 condensing, T's blocks are products of the stage Jacobians). Substituted into the Gauss-Newton QP
-that ``sqpmethod`` solves (cost Hessian and gradient of f, linearised inequalities g_in), it leaves
+that ``sqpmethod`` solves (the Gauss-Newton Hessian of f, its gradient, linearised inequalities
+g_in), it leaves
 
     min  1/2 dy' H dy + f' dy   s.t.  lbx_y - ȳ <= dy <= ubx_y - ȳ,  lbg_in - c <= A dy <= ubg_in - c
 
@@ -142,7 +143,10 @@ def condensed_qp_function(formulation: Formulation) -> tuple[ca.Function, Conden
     s_mat[free.tolist(), :] = ca.SX.eye(n_y)
     s_vec = ca.SX(n_w, 1)
     s_vec[dependent.tolist()] = small_t
-    hess_f, grad_f = ca.hessian(f, w)
+    # the Gauss-Newton Hessian of the cost, as sqpmethod gets it (exact for the quadratic terms,
+    # 2 w J'J for the positive-power residuals)
+    hess_f = formulation.gauss_newton_hessian(triangle=False)(w, p, 1.0, ca.DM.zeros(g.numel()))
+    grad_f = ca.gradient(f, w)
     hess = ca.mtimes([s_mat.T, hess_f, s_mat])
     grad = ca.mtimes(s_mat.T, ca.mtimes(hess_f, s_vec) + grad_f)
     j_in = jac[inequality.tolist(), :]

@@ -71,12 +71,13 @@ _PARTS: dict[int, tuple[ca.Function, condensing.CondensedLayout]] = {}
 
 
 def _qp_parts(formulation: Formulation) -> tuple[ca.Function, condensing.CondensedLayout]:
-    """(w, p) -> (dg/dw, g, d2f/dw2, df/dw) of the NLP, and the condensed layout (cached)."""
+    """(w, p) -> (dg/dw, g, the Gauss-Newton Hessian of f (sqpmethod's), df/dw) of the NLP, and
+    the condensed layout (cached)."""
     if id(formulation) not in _PARTS:
         x, par = formulation.nlp["x"], formulation.nlp["p"]
         g, f = formulation.nlp["g"], formulation.nlp["f"]
-        parts = ca.Function("parts", [x, par], [ca.jacobian(g, x), g, ca.hessian(f, x)[0],
-                                                ca.gradient(f, x)])
+        hess = formulation.gauss_newton_hessian(triangle=False)(x, par, 1.0, ca.DM.zeros(g.numel()))
+        parts = ca.Function("parts", [x, par], [ca.jacobian(g, x), g, hess, ca.gradient(f, x)])
         _PARTS[id(formulation)] = (parts, condensing.condensed_qp_function(formulation)[1])
     return _PARTS[id(formulation)]
 
