@@ -84,7 +84,7 @@ def _qp_parts(formulation: Formulation) -> tuple[ca.Function, condensing.Condens
 
 def _multiple_shooting_kkt_residual(formulation: Formulation, w: np.ndarray, p: np.ndarray,
                                     step: np.ndarray, lam_x: np.ndarray, lam_g: np.ndarray,
-                                    u_max: float) -> float:
+                                    u_max: float, bounds: tuple | None = None) -> float:
     """Largest violation of the KKT conditions of the full multiple-shooting Gauss-Newton QP
     (assembled here from the NLP) at the step w -> ``step`` with the solver's bound and
     inequality multipliers; the equality multipliers (costates), which the condensed solver does
@@ -94,7 +94,7 @@ def _multiple_shooting_kkt_residual(formulation: Formulation, w: np.ndarray, p: 
     parts, layout = _qp_parts(formulation)
     jac, gv, hess, grad = (np.array(ca.DM(v)) for v in parts(w, p))
     gv, grad = gv.ravel(), grad.ravel()
-    lbx, ubx, lbg, ubg = formulation.bounds(u_max)
+    lbx, ubx, lbg, ubg = formulation.bounds(u_max) if bounds is None else bounds
     d = step - w
     eq, ineq, states = layout.equality, layout.inequality, layout.dependent
     lam = np.zeros(gv.size)
@@ -292,6 +292,51 @@ def test_random_cold_starts_condensed_exact_where_qrqp_reports_wrong_answers():
     assert summary["condensed"]["successes"] == 300
     assert summary["condensed"]["kkt_max"] < 1e-9
     assert summary["condensed"]["u_bound_violation_max_N"] <= 1e-6
+
+
+def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
+    """The actuator-aware NMPC (controller.variants: lag state, 8 x 1 + 6 x 5 ms, eliminated
+    states, positive-work residuals in the Gauss-Newton Hessian) on a plant with a 20 ms lag
+    that it is told: every 5th condensed step satisfies the KKT conditions of its
+    multiple-shooting QP to 1e-9, no solve fails, and the hop peaks are qrqp's within 0.5 N."""
+    from controller.comparison import ComparisonCase, evaluate, run_case
+    from controller.variants import make_nmpc
+
+    case = ComparisonCase(actuator_time_constant=0.02)
+    figures, residuals = {}, []
+    for qp in QP_SOLVERS:
+        controller = make_nmpc("actuator_aware", case.controller_model("aware_nmpc"),
+                               case.force_threshold, case.actuator_force_max, case.hop_frequency,
+                               deadline=None, solver_options={"qp": qp})
+        backend, count = controller.backend, [0]
+        inner = backend._solve
+
+        def checked(backend=backend, inner=inner, count=count, controller=controller, qp=qp):
+            x0, p = backend.x0.copy(), backend.p.copy()
+            # the bounds as solved (the contact gate lowers the command's upper bound)
+            bounds = (backend.lbx.copy(), backend.ubx.copy(), backend.lbg.copy(),
+                      backend.ubg.copy())
+            ok = inner()
+            count[0] += 1
+            if qp == "condensed" and ok and count[0] % 5 == 0:
+                residuals.append(_multiple_shooting_kkt_residual(
+                    controller.formulation, x0, p, backend.x, backend.lam_x, backend.lam_g,
+                    controller.runtime.actuator_force_max, bounds))
+            return ok
+
+        backend._solve = checked
+        try:
+            record = run_case(case, controller)
+            assert controller.stats.failures == 0
+        finally:
+            controller.close()
+        figures[qp] = evaluate(case, record)
+    print(f"\nactuator-aware, 20 ms lag: KKT residual {max(residuals):.1e} over "
+          f"{len(residuals)} steps; worst peak condensed {figures['condensed']['worst_peak_N']:.2f}"
+          f" N, qrqp {figures['qrqp']['worst_peak_N']:.2f} N")
+    assert len(residuals) > 100 and max(residuals) < 1e-9
+    np.testing.assert_allclose(figures["condensed"]["hop_peaks_N"], figures["qrqp"]["hop_peaks_N"],
+                               atol=0.5)
 
 
 def test_converged_sqp_matches_qrqp():
