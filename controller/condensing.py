@@ -42,7 +42,6 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from controller import dense_qp
 from controller.formulation import Formulation
 
 #: The C sources: the driver (``nmpc_rti_condensed.c``/``.h``) and the QP solver (``dense_qp``).
@@ -224,11 +223,11 @@ def source_digest() -> str:
 def convexity_problem(weight_u: float, weight_du: float, slack_weight_quadratic: float) -> str | None:
     """Why the condensed QP's Hessian would not be positive definite for these cost weights
     (None: it is). The dense QP solver needs a strictly convex QP: rho_2 > 0 makes the slack
-    block positive definite, w_u > 0 or w_du > 0 the input block (see the module docstring)."""
-    if not slack_weight_quadratic > 0.0:
+    block positive definite (its range in RuntimeParameters excludes 0), w_u > 0 or w_du > 0 the
+    input block (see the module docstring); qrqp also solves the QP without the latter."""
+    if not slack_weight_quadratic > 0.0:   # (RuntimeParameters refuses it too)
         return (f"slack_weight_quadratic = {slack_weight_quadratic!r} leaves the condensed QP's "
-                "Hessian singular in the slacks (allowed with the condensed QP solver: > 0; "
-                "qrqp accepts 0)")
+                "Hessian singular in the slacks (allowed: > 0)")
     if not (weight_u > 0.0 or weight_du > 0.0):
         return (f"weight_u = {weight_u!r} and weight_du = {weight_du!r} leave the condensed QP's "
                 "Hessian without a positive-definite input block (allowed with the condensed QP "
@@ -255,8 +254,8 @@ def generate_sources(formulation: Formulation, directory: Path, max_iterations: 
 
 __all__ = ["CONDENSE_NAME", "CONSTANTS_H", "CSRC_DIR", "DRIVER_C", "DRIVER_H", "QP_C", "QP_H",
            "CondensedLayout", "c_sources", "condensed_qp_function", "constants_header",
-           "convexity_problem", "driver_files", "driver_work_size", "generate_sources",
-           "source_digest"]
+           "convexity_problem", "dense_qp_work_reals", "driver_files", "driver_work_size",
+           "generate_sources", "source_digest"]
 
 
 def driver_work_size(function: ca.Function, layout: CondensedLayout) -> int:
@@ -265,7 +264,14 @@ def driver_work_size(function: ca.Function, layout: CondensedLayout) -> int:
     n_y, n_in, n_x = layout.n_free, layout.n_inequality, layout.dependent.size
     n_qp = n_y + n_in
     return (n_y * n_y + n_y + n_y * n_in + n_in + int(layout.t_row.size) + n_x + 2 * n_qp + n_y
-            + n_qp + dense_qp.work_reals(n_y, n_in) + function.sz_w())
+            + n_qp + dense_qp_work_reals(n_y, n_in) + function.sz_w())
+
+
+def dense_qp_work_reals(n: int, m: int) -> int:
+    """Doubles of workspace of ``csrc/dense_qp.c`` for n variables and m rows: its
+    ``DENSE_QP_WORK_REALS`` (the driver's static check and tests/test_dense_qp.py compare)."""
+    k = min(n, m)   # DENSE_QP_MAX_ROWS
+    return 2 * n * n + (n + k) * k + 8 * n + 4 * (n + m) + m + 3 * k
 
 
 def driver_files() -> dict[str, Path]:

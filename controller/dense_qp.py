@@ -58,22 +58,6 @@ class Result:
         return self.status == Status.OPTIMAL
 
 
-def max_rows(n: int, m: int) -> int:
-    """The most general rows a working set holds (``DENSE_QP_MAX_ROWS``)."""
-    return min(n, m)
-
-
-def work_reals(n: int, m: int) -> int:
-    """Doubles of workspace for n variables and m rows (``DENSE_QP_WORK_REALS``)."""
-    k = max_rows(n, m)
-    return 2 * n * n + (n + k) * k + 8 * n + 4 * (n + m) + m + 3 * k
-
-
-def work_ints(n: int, m: int) -> int:
-    """Ints of workspace (``DENSE_QP_WORK_INTS``)."""
-    return 6 * n + 2 * (n + m) + max_rows(n, m)
-
-
 def source_digest() -> str:
     digest = hashlib.sha256()
     for path in (SOURCE_C, SOURCE_H):
@@ -159,5 +143,4 @@ class DenseQpSolver:
         return Result(Status(status), x, lam, int(iterations.value))
 
 
-__all__ = ["DenseQpSolver", "Result", "Status", "build_library", "max_rows", "source_digest",
-           "work_ints", "work_reals"]
+__all__ = ["DenseQpSolver", "Result", "Status", "build_library", "source_digest"]

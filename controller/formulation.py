@@ -218,7 +218,8 @@ class RuntimeParameters:
         actuator_force_max: actuator force limit u_max [N] (hard: 0 <= u <= u_max).
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
-        slack_weight_quadratic: rho_2 [1/N^2].
+        slack_weight_quadratic: rho_2 [1/N^2], > 0 (with it and w_u > 0 or w_du > 0 the QP is
+            strictly convex: :func:`controller.condensing.convexity_problem`).
         positive_work_weight: w_P of the positive-power cost [1] (structures with
             ``positive_work_penalty``).
         expected_excitation_period: the "periodic" prediction's period before it has measured
@@ -236,7 +237,8 @@ class RuntimeParameters:
     weight_du: float = bounded(1.0, **_WEIGHT)
     weight_force: float = bounded(0.2, **_WEIGHT)
     slack_weight_linear: float = bounded(10.0, **_WEIGHT)
-    slack_weight_quadratic: float = bounded(0.1, **_WEIGHT)
+    # > 0: the L2 part keeps the QP strictly convex (the condensed QP solver needs it)
+    slack_weight_quadratic: float = bounded(0.1, low=0.0, high=1e9)
     model: HoppingParameters = field(default_factory=HoppingParameters)
     positive_work_weight: float = bounded(0.0, **_WEIGHT)
     expected_excitation_period: float = bounded(0.0, low=0.0, high=2.0, unit="s",

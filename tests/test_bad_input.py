@@ -33,7 +33,7 @@ STEP_SIZES = {"zero": 0.0, "negative": -1e-3, "nan": math.nan, "inf": math.inf, 
 PLANT_LEGAL = {("excitation_amplitude", "zero"), ("excitation_onset", "zero"),
                ("pennation_angle", "zero")}
 CONTROLLER_LEGAL = {("weight_u", "zero"), ("weight_du", "zero"), ("weight_force", "zero"),
-                    ("slack_weight_linear", "zero"), ("slack_weight_quadratic", "zero"),
+                    ("slack_weight_linear", "zero"),
                     ("actuator_force_max", "zero"), ("solve_deadline", "zero"),
                     ("input_delay_steps", "zero"), ("pennation_angle", "zero")}
 #: Known validation gaps of the model library, found by these probes and listed here so that a

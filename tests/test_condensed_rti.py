@@ -369,14 +369,18 @@ def test_fixed_inputs_or_increment_cost_only_stay_safe(changes):
     np.testing.assert_allclose(_peaks(fast), _peaks(base), atol=1.0)
 
 
-NOT_STRICTLY_CONVEX = [{"slack_weight_quadratic": 0.0}, {"weight_u": 0.0, "weight_du": 0.0},
-                       {"weight_u": 0.0, "weight_du": 0.0, "weight_force": 0.0}]
+#: Weights whose QP is not strictly convex (rho_2 = 0 is outside RuntimeParameters' range).
+SINGULAR_INPUT_BLOCK = [{"weight_u": 0.0, "weight_du": 0.0},
+                        {"weight_u": 0.0, "weight_du": 0.0, "weight_force": 0.0}]
 
 
-@pytest.mark.parametrize("changes", NOT_STRICTLY_CONVEX, ids=["rho2=0", "w_u=w_du=0", "no-input-cost"])
+@pytest.mark.parametrize("changes", SINGULAR_INPUT_BLOCK, ids=["w_u=w_du=0", "no-input-cost"])
 def test_condensed_refuses_weights_without_a_strictly_convex_qp(changes):
     """The dense QP solver needs a positive-definite H: the controller refuses such weights with
-    a clear error, at construction and in set_runtime (keeping its weights); qrqp takes them."""
+    a clear error, at construction and in set_runtime (keeping its weights); qrqp takes them.
+    rho_2 = 0 is refused for every solver by its range."""
+    with pytest.raises(ValueError, match=r"slack_weight_quadratic = 0.0 is out of range"):
+        replace(RuntimeParameters(), slack_weight_quadratic=0.0)
     runtime = replace(RuntimeParameters(), **changes)
     with pytest.raises(ValueError, match="condensed QP's Hessian"):
         NmpcController(runtime=runtime, solver="rti", deadline=None, warm_up=False,
@@ -392,18 +396,18 @@ def test_condensed_refuses_weights_without_a_strictly_convex_qp(changes):
     baseline.close()
 
 
-@pytest.mark.parametrize("changes", NOT_STRICTLY_CONVEX, ids=["rho2=0", "w_u=w_du=0", "no-input-cost"])
+@pytest.mark.parametrize("changes", [{"slack_weight_quadratic": 0.0}, *SINGULAR_INPUT_BLOCK],
+                         ids=["rho2=0", "w_u=w_du=0", "no-input-cost"])
 def test_the_c_driver_refuses_a_singular_hessian(changes):
-    """Past the Python check (such weights written straight into p), the compiled solver's own
+    """Past the Python checks (such weights written straight into p), the compiled solver's own
     Cholesky check refuses the QP: NMPC_RTI_NOT_CONVEX (4), a failed solve, nothing written to
     the outputs that could be applied."""
     formulation = Formulation()
     backend = make_backend("rti", formulation, qp="condensed")
     backend.set_actuator_force_max(1000.0)
     w, p = _random_iterate(formulation, 3)
-    runtime = replace(RuntimeParameters(), **changes)
-    for name in ("weight_u", "weight_du", "weight_force", "slack_weight_quadratic"):
-        p[PARAMETER_NAMES.index(name)] = getattr(runtime, name)
+    for name, value in changes.items():
+        p[PARAMETER_NAMES.index(name)] = value
     backend.p[:] = p
     backend.x0[:] = w
     backend.x[:] = 0.0

@@ -198,17 +198,18 @@ def test_bad_parameter_is_refused_with_its_name(controller_dir):
 
 
 def test_condensed_qp_refuses_a_singular_hessian_by_name(controller_dir):
-    """slack_weight_quadratic = 0 is in its range but leaves the condensed QP's Hessian singular:
-    refused at initialisation with the name, the value and what is allowed; qrqp takes it."""
-    fmu = Controller(controller_dir, slack_weight_quadratic=0.0)
+    """weight_u = weight_du = 0 are each in range but leave the condensed QP's Hessian singular:
+    refused at initialisation with the names, the values and what is allowed; qrqp takes them."""
+    fmu = Controller(controller_dir, weight_u=0.0, weight_du=0.0)
     try:
         with pytest.raises(FMICallException):
             fmu.init()
-        assert any("slack_weight_quadratic = 0.0" in m and "condensed QP solver: > 0" in m
-                   for m in fmu.messages), fmu.messages
+        assert any("weight_u = 0.0 and weight_du = 0.0" in m
+                   and "allowed with the condensed QP solver" in m for m in fmu.messages), \
+            fmu.messages
     finally:
         fmu.free()
-    fmu = Controller(controller_dir, slack_weight_quadratic=0.0, qp_solver="qrqp").init()
+    fmu = Controller(controller_dir, weight_u=0.0, weight_du=0.0, qp_solver="qrqp").init()
     fmu.free()
 
 

@@ -111,9 +111,12 @@ def _check_finite(result) -> None:
     assert np.all(np.isfinite(result.x)) and np.all(np.isfinite(result.lam))
 
 
-def test_work_sizes_match_the_c_macros(solver):
+def test_work_size_formula_of_the_driver_is_the_c_macro(solver):
+    """controller.condensing sizes the driver's scratch with it (the driver also checks it)."""
+    from controller import condensing
+
     for n, m in ((1, 0), (1, 5), (30, 15), (15, 30), (7, 7), (40, 0)):
-        assert solver.work_sizes(n, m) == (dense_qp.work_reals(n, m), dense_qp.work_ints(n, m))
+        assert solver.work_sizes(n, m)[0] == condensing.dense_qp_work_reals(n, m)
 
 
 def test_random_strictly_convex_qps_match_qpoases(solver):

@@ -26,6 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("fmu_src", "controller", "cosim", "benchmarks")
 #: Optional on purpose: the other co-simulation masters (``pip install -e ".[masters]"``).
 OPTIONAL = {"libcosimpy", "ecospy"}
+#: Scripts another interpreter runs, with what it has: the acados anchor's worker runs in the venv
+#: that benchmarks.acados_anchor creates (its wheel replaces casadi, so it cannot be an extra here).
+SEPARATE_INTERPRETER = {"benchmarks/acados_worker.py"}
 
 
 def imported_modules() -> dict[str, set[str]]:
@@ -33,6 +36,8 @@ def imported_modules() -> dict[str, set[str]]:
     found: dict[str, set[str]] = {}
     for package in PACKAGES:
         for path in (ROOT / package).rglob("*.py"):
+            if str(path.relative_to(ROOT)) in SEPARATE_INTERPRETER:
+                continue
             tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
             for node in ast.walk(tree):
                 names = []

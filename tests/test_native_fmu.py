@@ -393,21 +393,24 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
     c.free()
 
 
-@pytest.mark.parametrize(("values", "named"), [
-    ({"slack_weight_quadratic": 0.0}, "slack_weight_quadratic = 0"),
-    ({"weight_u": 0.0, "weight_du": 0.0}, "weight_u = 0 and weight_du = 0")])
-def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc, values,
-                                                                            named):
-    """The condensed QP solver needs a positive-definite Hessian: weights that make it singular
-    are refused at fmi2ExitInitializationMode with the variable, its value and what is allowed
-    (controller.condensing.convexity_problem, as the pythonfmu controller does)."""
+def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc):
+    """The condensed QP solver needs a positive-definite Hessian: weight_u = weight_du = 0 (each
+    within its declared range [0, 1e9]) leaves the input block singular and is refused at
+    fmi2ExitInitializationMode with the variables, their values and what is allowed
+    (controller.condensing.convexity_problem, as the pythonfmu controller does);
+    slack_weight_quadratic = 0 is outside its declared range (0, 1e9] and refused when set."""
     c = Instance(native_nmpc).instantiate()
     c.slave.setupExperiment(startTime=0.0)
-    c.set(**values)     # each value is within its declared range [0, 1e9]
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        c.set(slack_weight_quadratic=0.0)
+    assert any("slack_weight_quadratic = 0 is out of range (allowed: (0, 1000000000])" in m
+               for m in c.errors()), c.errors()
+    c.set(weight_u=0.0, weight_du=0.0)
     c.slave.enterInitializationMode()
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
         c.slave.exitInitializationMode()
-    assert any(named in m and "allowed with this native NMPC's condensed QP solver" in m
+    assert any("weight_u = 0 and weight_du = 0" in m
+               and "allowed with this native NMPC's condensed QP solver" in m
                for m in c.errors()), c.errors()
     c.free()
 

@@ -103,15 +103,9 @@ int model_check_parameters(const ModelContext *ctx) {
         }
     }
 #if NMPC_QP_CONDENSED
-    { /* controller.condensing.convexity_problem: the dense QP solver needs a strictly convex QP */
-        double w_u = ctx->values[VR_WEIGHT_U], w_du = ctx->values[VR_WEIGHT_DU],
-               rho_2 = ctx->values[VR_SLACK_WEIGHT_QUADRATIC];
-        if (!(rho_2 > 0.0)) {
-            model_log(ctx, 1, "slack_weight_quadratic = %.17g leaves the condensed QP's Hessian "
-                      "singular in the slacks (allowed with this native NMPC's condensed QP "
-                      "solver: > 0; a build with qp_solver qrqp accepts 0)", rho_2);
-            ok = 0;
-        }
+    { /* controller.condensing.convexity_problem: the dense QP solver needs a strictly convex QP
+       * (slack_weight_quadratic > 0 is its declared range, checked when it is set) */
+        double w_u = ctx->values[VR_WEIGHT_U], w_du = ctx->values[VR_WEIGHT_DU];
         if (!(w_u > 0.0 || w_du > 0.0)) {
             model_log(ctx, 1, "weight_u = %.17g and weight_du = %.17g leave the condensed QP's "
                       "Hessian without a positive-definite input block (allowed with this native "
