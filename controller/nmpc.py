@@ -162,6 +162,9 @@ class NmpcController:
         self._previous_force = 0.0
         self.record_solve_times = record_solve_times
         self.stats = ControllerStats()
+        #: offset d [N/s] on the inner model's dF_T/dt for the next solves (an estimator's output,
+        #: :mod:`controller.estimation`); used where ``settings.force_rate_offset`` is on
+        self.force_rate_offset = 0.0
         if warm_up:
             self._warm_up()
 
@@ -311,7 +314,8 @@ class NmpcController:
             if forecast is not None:
                 forecast = forecast[len(self._pending):]
             f.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,
-                               applied_actuator_force=applied, excitation_forecast=forecast)
+                               applied_actuator_force=applied, excitation_forecast=forecast,
+                               force_rate_offset=self.force_rate_offset)
             backend.warm_start()
             backend.x0[f.layout.state[0]] = f.initial_state(backend.p)
             ok = backend.solve()
