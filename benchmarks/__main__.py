@@ -9,7 +9,11 @@ Sections (all by default, in this order):
 - ``cosim``: the closed loop through the two FMUs with the fmpy master: us per 1 ms step, real-time
   factor, split into plant doStep, controller doStep and master + get/set, with a trivial-FMU
   baseline (and the all-native loop when the C FMUs build);
-- ``scaling``: rti solve time against horizon length, plant step cost against RK4 sub-steps.
+- ``scaling``: rti solve time against horizon length, plant step cost against RK4 sub-steps;
+- ``solvers``: the rti back-end's QP solvers side by side (qrqp baseline, condensed) from C
+  (closed loop and random states), from Python, as native FMUs in the C host, callgrind
+  instructions per solve, and the acados anchor (SQP_RTI + FULL_CONDENSING_HPIPM, own venv;
+  skipped with a message where it cannot be installed, or with ``--no-acados``).
 
 Each figure is median / p99 / max over many repetitions after warm-up, with its baseline measured
 in the same run. The process is pinned to one core and the garbage collector is off inside timed
@@ -43,7 +47,7 @@ from cosim.cli import guarded  # noqa: E402 - the commands' error boundary: one 
 from cosim.files import output_file_folder  # noqa: E402
 from cosim.master import Interrupted, interrupts  # noqa: E402
 
-SECTIONS = ("model", "nmpc", "cosim", "scaling")
+SECTIONS = ("model", "nmpc", "cosim", "scaling", "solvers")
 #: Where a run writes its results unless told otherwise (relative to the working directory).
 DEFAULT_OUT = Path("results/benchmarks/results.json")
 #: The committed results beside this package: written only with ``--update-committed``.
@@ -68,6 +72,10 @@ class Configuration:
     substeps: tuple[int, ...]
     plant_scalar_repetitions: int
     plant_batched_repetitions: int
+    solvers_duration: float = 4.0
+    solvers_random_states: int = 1000
+    solvers_passes: int = 3
+    solvers_callgrind_solves: int = 200
 
 
 def configuration(quick: bool) -> Configuration:
@@ -78,7 +86,9 @@ def configuration(quick: bool) -> Configuration:
                              models=model_eval.MODELS, nmpc_duration=0.05, cosim_duration=0.1,
                              cosim_warm_up=0.02, exchange_repetitions=200, horizons=(5, 15),
                              scaling_duration=0.05, substeps=scaling.SUBSTEPS,
-                             plant_scalar_repetitions=200, plant_batched_repetitions=3)
+                             plant_scalar_repetitions=200, plant_batched_repetitions=3,
+                             solvers_duration=0.05, solvers_random_states=20, solvers_passes=1,
+                             solvers_callgrind_solves=0)
     return Configuration(frames=10_000, model_scalar_repetitions=10_000,
                          model_batched_repetitions=200, models=model_eval.MODELS,
                          nmpc_duration=4.0, cosim_duration=4.0, cosim_warm_up=0.2,
@@ -109,6 +119,13 @@ def run_section(name: str, config: Configuration, args: argparse.Namespace) -> d
         return scaling.run(config.horizons, config.scaling_duration, config.substeps,
                            frames["fibre_states"], frames["excitation"],
                            config.plant_scalar_repetitions, config.plant_batched_repetitions)
+    if name == "solvers":
+        from benchmarks import solvers
+
+        return solvers.run(config.solvers_duration, config.solvers_random_states,
+                           config.solvers_passes, config.solvers_callgrind_solves,
+                           acados=not (args.no_acados or args.quick),
+                           native=not (args.no_native or args.quick))
     raise ValueError(f"section {name!r} is unknown (allowed: {', '.join(SECTIONS)})")
 
 
@@ -147,13 +164,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION",
                         help=f"run only these sections ({', '.join(SECTIONS)}; default: all)")
     parser.add_argument("--solvers", nargs="+", choices=tuple(RUNS),
-                        help="NMPC back-ends of section nmpc (default: ipopt rti sqp rti_aware "
-                             "rti_aware_delay; with "
+                        help="NMPC back-ends of section nmpc (default: ipopt rti rti-qrqp sqp "
+                             "rti_aware rti_aware_delay; with "
                              "--quick: ipopt rti, so that no extra solver is compiled)")
     parser.add_argument("--activation-prediction", choices=ACTIVATION_PREDICTIONS,
                         default="excitation", help="NMPC activation prediction of section nmpc")
     parser.add_argument("--no-native", action="store_true",
-                        help="skip the all-native FMU loop in section cosim")
+                        help="skip the all-native FMU loops in sections cosim and solvers")
+    parser.add_argument("--no-acados", action="store_true",
+                        help="skip the acados anchor of section solvers (its venv is created on "
+                             "first use; --quick skips it too)")
     return parser
 
 
@@ -175,8 +195,8 @@ def _run(args: argparse.Namespace, argv: list[str] | None) -> int:
     output_file_folder(args.out, "results file")    # before minutes of measurements
     sections = [s for s in SECTIONS if s in (args.only or SECTIONS)]
     if args.solvers is None:
-        args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "sqp", "rti_aware",
-                                                            "rti_aware_delay"]
+        args.solvers = ["ipopt", "rti"] if args.quick else ["ipopt", "rti", "rti-qrqp", "sqp",
+                                                            "rti_aware", "rti_aware_delay"]
     config = configuration(args.quick)
     core = pin_to_one_core()
     machine = machine_info()

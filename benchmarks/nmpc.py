@@ -4,8 +4,10 @@ Each run is :func:`controller.nmpc.simulate_closed_loop` of a fresh :class:`Nmpc
 (its constructor's three warm-up solves are not counted). Runs:
 
 - ``ipopt``: the interior-point reference (CasADi + IPOPT, exact Hessian, the paper's solver);
-- ``rti``: the real-time iteration (code-generated sqpmethod + qrqp, one SQP step per sample);
-- ``sqp``: the same code-generated solver iterated to convergence (20 iterations at most);
+- ``rti``: the real-time iteration (one SQP step per sample), QP condensed and solved by the
+  dense QP solver (``controller/csrc/dense_qp.c``);
+- ``rti-qrqp``: the same with the baseline QP solver (code-generated sqpmethod + qrqp);
+- ``sqp``, ``sqp-qrqp``: the same solvers iterated to convergence (20 iterations at most);
 - ``rti_aware`` / ``rti_aware_delay``: the actuator-aware NMPC (:mod:`controller.variants`:
   lag state, 8 x 1 + 6 x 5 ms horizon, periodic excitation forecast, positive-work penalty)
   told a 20 ms lag (a 30 ms lag and a 3 ms delay), the plant lagging the same, rti back-end:
@@ -31,8 +33,10 @@ from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 
 #: name -> (back-end, solver options)
-RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1}),
-                                     "sqp": ("rti", {"max_iterations": 20}),
+RUNS: dict[str, tuple[str, dict]] = {"rti": ("rti", {"max_iterations": 1, "qp": "condensed"}),
+                                     "rti-qrqp": ("rti", {"max_iterations": 1, "qp": "qrqp"}),
+                                     "sqp": ("rti", {"max_iterations": 20, "qp": "condensed"}),
+                                     "sqp-qrqp": ("rti", {"max_iterations": 20, "qp": "qrqp"}),
                                      "ipopt": ("ipopt", {}),
                                      "rti_aware": ("rti", {"max_iterations": 1}),
                                      "rti_aware_delay": ("rti", {"max_iterations": 1})}

@@ -16,7 +16,7 @@ from dataclasses import replace
 
 from controller.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
 from controller.nmpc import INPUT_DELAY_STEPS
-from controller.solvers import BACKENDS
+from controller.solvers import BACKENDS, QP_SOLVERS
 from fmu_src.checks import Range
 from fmu_src.fmi.parameters import MODEL
 from fmu_src.fmi.table import Table, Variable, input_variable, output_variable, parameter
@@ -54,8 +54,8 @@ def _measured(name: str, unit: str, description: str) -> Variable:
 
 
 #: The FMU-only parameters, checked in this order before the library objects are built.
-FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "input_delay_steps",
-                  "solve_deadline")
+FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "qp_solver",
+                  "input_delay_steps", "solve_deadline")
 
 #: The controller FMU TendonForceNmpc's variables, in value-reference order.
 CONTROLLER = Table([
@@ -90,12 +90,18 @@ CONTROLLER = Table([
               "of violation (unit 1/N)", source="runtime.slack_weight_linear"),
     parameter("slack_weight_quadratic", "Quadratic penalty weight of the force bound's slack, per "
               "squared newton (unit 1/N2)", source="runtime.slack_weight_quadratic"),
-    parameter("solver", "NLP solver: rti (code-generated SQP with qrqp, real-time) or ipopt "
+    parameter("solver", "NLP solver: rti (code-generated SQP, real-time) or ipopt "
               "(interior point, the paper's reference, not real-time)", fmi_type="String",
               start="rti", choices=BACKENDS),
     parameter("sqp_iterations", "SQP iterations per sample of the rti solver (1: real-time "
               "iteration)", fmi_type="Integer", start=1,
               range=Range(1, 100, low_inclusive=True, integer=True)).noted("unused by ipopt"),
+    parameter("qp_solver", "QP solver of the rti solver: condensed (states condensed out, the "
+              "project's dense dual active-set QP solver in the inputs and slacks, the fast "
+              "default; needs slack_weight_quadratic > 0 and weight_u > 0 or weight_du > 0) or "
+              "qrqp (CasADi's sparse QP on the multiple-shooting QP, the baseline)",
+              fmi_type="String",
+              start=QP_SOLVERS[0], choices=QP_SOLVERS).noted("unused by ipopt"),
     parameter("solve_deadline", "Solve-time budget of the rti solver; a slower solve applies the "
               "previous plan (0: no deadline)", "s", start=1e-3,
               range=Range(0.0, 10.0, low_inclusive=True, unit="s")).noted("unused by ipopt"),

@@ -30,6 +30,7 @@ from fmu_src.fmi.slave import InitialisationRefused, SafeSlave, shadowed_package
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
+    from controller.condensing import convexity_problem
     from controller.formulation import (
         MEASUREMENT_NAMES,
         FormulationSettings,
@@ -96,11 +97,17 @@ class TendonForceNmpc(SafeSlave):
 
     def validate_parameters(self) -> None:
         CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
-        self._configuration()
+        _settings, runtime = self._configuration()
+        if self.solver == "rti" and self.qp_solver == "condensed":
+            problem = convexity_problem(runtime.weight_u, runtime.weight_du,
+                                        runtime.slack_weight_quadratic)
+            if problem:
+                raise ValueError(problem)
 
     def _make_controller(self) -> NmpcController:
         settings, runtime = self._configuration()
-        options = {"max_iterations": int(self.sqp_iterations)} if self.solver == "rti" else {}
+        options = ({"max_iterations": int(self.sqp_iterations), "qp": str(self.qp_solver)}
+                   if self.solver == "rti" else {})
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
         return NmpcController(settings, runtime, solver=str(self.solver), solver_options=options,

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("model", "nmpc", "cosim", "scaling")
+SECTIONS = ("model", "nmpc", "cosim", "scaling", "solvers")
 FIGURE_KEYS = {"id", "label", "unit", "median", "p99", "max", "repetitions", "warm_up", "baseline",
                "load_average"}
 

@@ -37,7 +37,7 @@ OUTPUTS = {"actuator_force": "N", "solve_time": "s", "solver_status": "1",
            "predicted_peak_tendon_force": "N"}
 PARAMETERS = {"force_threshold": "N", "actuator_force_max": "N", "horizon_steps": None,
               "sample_time": "s", "weight_u": "1", "weight_du": "1", "weight_force": "1",
-              "solver": None, "activation_prediction": None, "body_weight": "N",
+              "solver": None, "qp_solver": None, "activation_prediction": None, "body_weight": "N",
               "max_isometric_force": "N", "optimal_fiber_length": "m", "tendon_slack_length": "m",
               "pennation_angle": "rad", "max_contraction_velocity": "1/s", "damping": "1",
               "activation_time_constant": "s", "deactivation_time_constant": "s"}
@@ -134,11 +134,18 @@ def test_validate_and_model_description(controller_fmu):
     assert float(starts["actuator_force_max"]) == 1000.0
     assert int(starts["horizon_steps"]) == 15 and float(starts["sample_time"]) == 1e-3
     assert starts["solver"] == "rti" and starts["activation_prediction"] == "excitation"
+    assert variables["qp_solver"].start == "condensed"
     with zipfile.ZipFile(controller_fmu) as archive:
         names = archive.namelist()
     assert "resources/tendon_force_nmpc.py" in names
     assert "resources/controller/nmpc.py" in names and "resources/fmu_src/leg.py" in names
-    assert not any(n.endswith((".so", ".c")) and "resources/" in n for n in names)  # no solver
+    # no generated or compiled solver: it is built at run time; the only C is the condensed
+    # solver's hand-written driver and QP solver (controller/csrc), compiled with it
+    assert not any(n.endswith(".so") and "resources/" in n for n in names)
+    assert not any(n.endswith(".c") and "resources/" in n
+                   and not n.startswith("resources/controller/csrc/") for n in names)
+    assert {"resources/controller/csrc/nmpc_rti_condensed.c",
+            "resources/controller/csrc/dense_qp.c"} <= set(names)
     root = ET.fromstring(zipfile.ZipFile(controller_fmu).read("modelDescription.xml"))
     assert root.find("ModelStructure/InitialUnknowns") is not None
 
@@ -188,6 +195,22 @@ def test_bad_parameter_is_refused_with_its_name(controller_dir):
         assert any("solver" in m and "simplex" in m for m in fmu.messages)
     finally:
         fmu.free()
+
+
+def test_condensed_qp_refuses_a_singular_hessian_by_name(controller_dir):
+    """weight_u = weight_du = 0 are each in range but leave the condensed QP's Hessian singular:
+    refused at initialisation with the names, the values and what is allowed; qrqp takes them."""
+    fmu = Controller(controller_dir, weight_u=0.0, weight_du=0.0)
+    try:
+        with pytest.raises(FMICallException):
+            fmu.init()
+        assert any("weight_u = 0.0 and weight_du = 0.0" in m
+                   and "allowed with the condensed QP solver" in m for m in fmu.messages), \
+            fmu.messages
+    finally:
+        fmu.free()
+    fmu = Controller(controller_dir, weight_u=0.0, weight_du=0.0, qp_solver="qrqp").init()
+    fmu.free()
 
 
 def test_state_round_trip_replays_identically(controller_dir):

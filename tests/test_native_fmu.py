@@ -29,7 +29,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, plant
+from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, nmpc_fmu, plant
 from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 from cosim.master.cosimulation import CoSimulation
 from fmu_src import hopping
@@ -223,6 +223,50 @@ def test_sources_rebuild_with_fmpys_cmake_project(native_plant, tmp_path):
     assert _relative(again, original) < 1e-12
 
 
+def test_nmpc_carries_its_condensed_solver_sources(native_nmpc):
+    """The default (qp_solver condensed) native NMPC is self-contained: the driver, the dense QP
+    solver and the generated condensing travel in sources/, every .c there is in
+    buildDescription.xml, and nothing else is in sources/."""
+    with zipfile.ZipFile(native_nmpc) as archive:
+        names = set(archive.namelist())
+        build = archive.read("sources/buildDescription.xml").decode()
+    sources = {n[len("sources/"):] for n in names if n.startswith("sources/") and not n.endswith("/")}
+    assert {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
+            "nmpc_rti_condensed_constants.h"} <= sources
+    generated = {"tendon_force_nmpc_casadi.c", "tendon_force_nmpc_casadi.h",
+                 "tendon_force_nmpc_constants.h", "config.h", "buildDescription.xml"}
+    adapter = {*nmpc_fmu.ADAPTER_FILES, nmpc_fmu.MODEL_C}
+    assert sources <= {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
+                       "nmpc_rti_condensed_constants.h"} | generated | adapter, sources
+    for name in sources:
+        if name.endswith(".c"):
+            assert f'name="{name}"' in build, name
+
+
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
+def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant, native_nmpc, tmp_path):
+    """The NMPC's sources/ (generated condensing, driver, dense QP solver) rebuild with fmpy's
+    CMake project into a binary that gives the same closed loop."""
+    from fmpy.build import build_platform_binary
+
+    unzipdir = Path(extract(str(native_nmpc), unzipdir=str(tmp_path / "fmu")))
+    library = unzipdir / "binaries" / "linux64" / f"{CONTROLLER_ID}.so"
+    library.unlink()
+    (tmp_path / "cmake").mkdir()
+    build_platform_binary(unzipdir, tmp_path / "cmake")
+    assert library.is_file()
+    out = subprocess.run(["ldd", str(library)], capture_output=True, text=True, check=True)
+    assert "python" not in out.stdout.lower() and "casadi" not in out.stdout.lower()
+    rebuilt = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as archive:
+        for path in sorted(unzipdir.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(unzipdir).as_posix())
+    original = _closed_loop(native_plant, native_nmpc, 0.3)["tendon_force"]
+    again = _closed_loop(native_plant, rebuilt, 0.3)["tendon_force"]
+    assert np.max(np.abs(again - original)) < 1e-6
+
+
 def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
     before = read_build_info(native_plant)["digest"]
     mtime = native_plant.stat().st_mtime_ns
@@ -346,6 +390,28 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
         c.slave.exitInitializationMode()
     assert any("horizon_steps = 10" in m and "allowed: 15" in m for m in c.errors())
+    c.free()
+
+
+def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc):
+    """The condensed QP solver needs a positive-definite Hessian: weight_u = weight_du = 0 (each
+    within its declared range [0, 1e9]) leaves the input block singular and is refused at
+    fmi2ExitInitializationMode with the variables, their values and what is allowed
+    (controller.condensing.convexity_problem, as the pythonfmu controller does);
+    slack_weight_quadratic = 0 is outside its declared range (0, 1e9] and refused when set."""
+    c = Instance(native_nmpc).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        c.set(slack_weight_quadratic=0.0)
+    assert any("slack_weight_quadratic = 0 is out of range (allowed: (0, 1000000000])" in m
+               for m in c.errors()), c.errors()
+    c.set(weight_u=0.0, weight_du=0.0)
+    c.slave.enterInitializationMode()
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        c.slave.exitInitializationMode()
+    assert any("weight_u = 0 and weight_du = 0" in m
+               and "allowed with this native NMPC's condensed QP solver" in m
+               for m in c.errors()), c.errors()
     c.free()
 
 

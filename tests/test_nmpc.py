@@ -459,10 +459,14 @@ def _relative_error(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(np.asarray(a) - b)) / np.max(np.abs(b)))
 
 
-def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch):
+@pytest.mark.parametrize("qp", ["qrqp", "condensed"])
+def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch, qp):
     """Body weight and F0 are NLP parameters: controllers for other values load the solver file
     of the first without compiling again, and the closed loops reproduce the ones recorded with
-    per-model solvers (to 1e-9 relative)."""
+    per-model solvers (to 1e-9 relative). The recordings are the qrqp back-end's: its 800 N loop
+    contains 4 steps whose QP solution is inexact (KKT residual up to 3.0), which the condensed
+    loop, exact at every step (tests/test_condensed_rti.py), does not reproduce: for the
+    condensed QP only the nominal loop is compared with the recording."""
     from controller import solvers
 
     monkeypatch.setenv("TENDON_FORCE_NMPC_CACHE", str(tmp_path))
@@ -480,7 +484,8 @@ def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch):
               "f0": HoppingParameters(muscle=d.muscle.with_(max_isometric_force=5000.0))}
     paths, loops = {}, {}
     for name, model in models.items():
-        controller = NmpcController(runtime=RuntimeParameters(model=model), deadline=None)
+        controller = NmpcController(runtime=RuntimeParameters(model=model), deadline=None,
+                                    solver_options={"qp": qp})
         try:
             paths[name] = controller.backend.path
             loops[name] = simulate_closed_loop(controller, 1.0)
@@ -488,7 +493,7 @@ def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch):
             controller.close()
     assert len(compiles) == 1 and len(set(paths.values())) == 1
     assert [p.name for p in tmp_path.glob("*.so")] == [paths["nominal"].name]
-    for name in ("nominal", "w800"):
+    for name in ("nominal", "w800") if qp == "qrqp" else ("nominal",):
         prefix = "warm" if name == "nominal" else name
         np.testing.assert_array_equal(loops[name].time, recorded["warm_time"])
         assert _relative_error(loops[name].actuator_force, recorded[f"{prefix}_actuator_force"]) < 1e-9
