@@ -15,10 +15,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -26,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.solvers import SolverError
-from fmu_src.cache import cache_root
+from fmu_src.cache import CompileError, cache_root, shared_library
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"
 SOURCE_C = CSRC_DIR / "dense_qp.c"
@@ -69,23 +65,11 @@ def source_digest() -> str:
 def build_library(compiler: str = "gcc") -> Path:
     """The compiled solver (built into the cache on first use)."""
     key = hashlib.sha256(f"{source_digest()}\0{compiler}\0{' '.join(FLAGS)}".encode()).hexdigest()
-    path = cache_root() / f"dense_qp-{key[:24]}.so"
-    if path.exists():
-        return path
-    if shutil.which(compiler) is None:
-        raise SolverError(f"the dense QP solver needs a C compiler: {compiler!r} was not found")
-    work = Path(tempfile.mkdtemp(prefix="build-dense-qp-", dir=path.parent))
     try:
-        out = work / path.name
-        proc = subprocess.run([compiler, *FLAGS, str(SOURCE_C), "-o", str(out), "-lm"],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise SolverError(f"compiling dense_qp.c failed ({compiler} exit {proc.returncode}): "
-                              f"{proc.stderr.strip()[-2000:]}")
-        os.replace(out, path)   # atomic, as the NMPC solver libraries
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return path
+        return shared_library(cache_root() / f"dense_qp-{key[:24]}.so", lambda _: [SOURCE_C],
+                              what="the dense QP solver", compiler=compiler, flags=FLAGS)
+    except CompileError as exc:
+        raise SolverError(str(exc)) from None
 
 
 class DenseQpSolver:

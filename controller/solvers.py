@@ -25,9 +25,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
-import shutil
-import subprocess
-import tempfile
 from abc import ABC, abstractmethod
 from pathlib import Path
 
@@ -35,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from controller.formulation import Formulation
-from fmu_src.cache import announce, cache_root
+from fmu_src.cache import CompileError, announce, cache_root, shared_library
 
 BACKENDS = ("rti", "ipopt")
 #: QP solvers of the ``rti`` back-end (the first is the default).
@@ -211,64 +208,45 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
         raise ValueError(f"qp = {qp!r} is unknown (allowed: {', '.join(QP_SOLVERS)})")
     path, _ = compiled_solver_path(formulation, max_iterations, tolerance, qp_max_iterations,
                                    compiler, qp)
-    if path.exists():
-        return path
-    if shutil.which(compiler) is None:
-        raise SolverError(f"the 'rti' solver needs a C compiler: {compiler!r} was not found on PATH "
-                          "(install gcc, or use solver 'ipopt')")
-    announce(f"compiling the NMPC's real-time solver with {compiler} (first use of these "
-             f"settings: about 10-20 s; cached in {path.parent})")
+
+    def announce_build() -> None:
+        announce(f"compiling the NMPC's real-time solver with {compiler} (first use of these "
+                 f"settings: about 10-20 s; cached in {path.parent})")
+
     if qp == "condensed":
-        return _build_condensed_solver(formulation, path, max_iterations, tolerance,
-                                       qp_max_iterations, compiler)
-    solver = ca.nlpsol(_SOLVER_NAME, "sqpmethod", formulation.nlp,
-                       _sqp_options(formulation, max_iterations, tolerance, qp_max_iterations))
-    work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
+        from controller import condensing
+
+        def write(folder: Path) -> list[Path]:
+            generated, _ = condensing.generate_sources(formulation, folder, max_iterations,
+                                                       tolerance, qp_max_iterations)
+            return [folder / generated, condensing.CSRC_DIR / condensing.DRIVER_C,
+                    condensing.CSRC_DIR / condensing.QP_C]
+
+        include_dirs: tuple[Path, ...] = (condensing.CSRC_DIR,)
+    else:
+        def write(folder: Path) -> list[Path]:
+            solver = ca.nlpsol(_SOLVER_NAME, "sqpmethod", formulation.nlp,
+                               _sqp_options(formulation, max_iterations, tolerance,
+                                            qp_max_iterations))
+            generator = ca.CodeGenerator(f"{_SOLVER_NAME}.c", {"with_header": False})
+            generator.add(solver)
+            generator.generate(str(folder) + os.sep)
+            return [folder / f"{_SOLVER_NAME}.c"]
+
+        include_dirs = ()
     try:
-        gen = ca.CodeGenerator(f"{_SOLVER_NAME}.c", {"with_header": False})
-        gen.add(solver)
-        gen.generate(str(work) + os.sep)
-        out = work / path.name
-        proc = subprocess.run([compiler, *COMPILER_FLAGS, f"{_SOLVER_NAME}.c", "-o", out.name, "-lm"],
-                              cwd=work, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise SolverError(f"compiling the NMPC solver failed ({compiler} exit {proc.returncode}): "
-                              f"{proc.stderr.strip()[-2000:]}")
-        os.replace(out, path)   # atomic: a concurrent loader sees no file or the whole file
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return path
+        return shared_library(path, write, what="the 'rti' solver", compiler=compiler,
+                              flags=COMPILER_FLAGS, include_dirs=include_dirs,
+                              hint="install gcc, or use solver 'ipopt'",
+                              before_compiling=announce_build)
+    except CompileError as exc:
+        raise SolverError(str(exc)) from None
 
 
 def _condensed_source_digest() -> str:
     from controller import condensing
 
     return condensing.source_digest()
-
-
-def _build_condensed_solver(formulation: Formulation, path: Path, max_iterations: int,
-                            tolerance: float, qp_max_iterations: int, compiler: str) -> Path:
-    """The ``qp="condensed"`` library: generated condensing + driver + dense QP solver
-    (controller.condensing)."""
-    from controller import condensing
-
-    work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
-    try:
-        generated, _ = condensing.generate_sources(formulation, work, max_iterations, tolerance,
-                                                   qp_max_iterations)
-        out = work / path.name
-        sources = [str(work / generated), str(condensing.CSRC_DIR / condensing.DRIVER_C),
-                   str(condensing.CSRC_DIR / condensing.QP_C)]
-        proc = subprocess.run([compiler, *COMPILER_FLAGS, f"-I{work}", f"-I{condensing.CSRC_DIR}",
-                               *sources, "-o", out.name, "-lm"], cwd=work, capture_output=True,
-                              text=True)
-        if proc.returncode != 0:
-            raise SolverError(f"compiling the NMPC solver failed ({compiler} exit {proc.returncode}): "
-                              f"{proc.stderr.strip()[-2000:]}")
-        os.replace(out, path)   # atomic: a concurrent loader sees no file or the whole file
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    return path
 
 
 class CompiledSqpBackend(Backend):

@@ -1,4 +1,5 @@
-"""The one cache folder of compiled code, and the one-line notes that say a compile is under way.
+"""The one cache folder of compiled code, the one way to build a shared library into it, and the
+one-line notes that say a compile is under way.
 
 Everything the project compiles on first use (the plant's step, the NMPC's solver, the native FMUs)
 lives under :func:`cache_root`: ``$TENDON_FORCE_NMPC_CACHE``, else
@@ -11,8 +12,11 @@ from __future__ import annotations
 
 import getpass
 import os
+import shutil
+import subprocess
 import sys
 import tempfile
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 ENVIRONMENT_VARIABLE = "TENDON_FORCE_NMPC_CACHE"
@@ -20,6 +24,10 @@ ENVIRONMENT_VARIABLE = "TENDON_FORCE_NMPC_CACHE"
 
 class CacheError(RuntimeError):
     """No writable folder for compiled code (the message says what to set)."""
+
+
+class CompileError(RuntimeError):
+    """A shared library could not be built: no compiler, or the compiler failed (its message)."""
 
 
 def _writable(folder: Path) -> str | None:
@@ -65,6 +73,45 @@ def cache_root() -> Path:
     return fallback
 
 
+def shared_library(path: Path, write_sources: Callable[[Path], Iterable[str | Path]], *,
+                   what: str, compiler: str = "gcc", flags: Iterable[str] = ("-O2", "-fPIC", "-shared"),
+                   include_dirs: Iterable[str | Path] = (), hint: str = "",
+                   before_compiling: Callable[[], None] | None = None) -> Path:
+    """The shared library ``path``, built first if it does not exist.
+
+    ``write_sources(folder)`` writes what is generated into a private temporary folder beside
+    ``path`` and returns the C files to compile (there or elsewhere); they are compiled with
+    ``compiler flags -I<that folder> -I<include_dirs> sources -o <tmp> -lm`` and renamed into place atomically, so
+    that a concurrent process loads no library or the whole one (the temporary folder goes in
+    any case). ``what`` names the library in the messages; ``hint`` follows the missing-compiler
+    message; ``before_compiling`` runs once a build is certain (to announce it). CompileError if
+    the compiler is missing or fails."""
+    path = Path(path)
+    if path.exists():
+        return path
+    if shutil.which(compiler) is None:
+        raise CompileError(f"{what} needs a C compiler: {compiler!r} was not found on PATH"
+                           + (f" ({hint})" if hint else ""))
+    if before_compiling is not None:
+        before_compiling()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="build-", dir=path.parent))
+    try:
+        sources = [str(source) for source in write_sources(work)]
+        out = work / path.name
+        done = subprocess.run([compiler, *flags, f"-I{work}",   # headers generated beside them
+                               *(f"-I{folder}" for folder in include_dirs),
+                               *sources, "-o", str(out), "-lm"], cwd=work, capture_output=True,
+                              text=True)
+        if done.returncode != 0:
+            raise CompileError(f"compiling {what} failed ({compiler} exit {done.returncode}): "
+                               f"{done.stderr.strip()[-2000:]}")
+        os.replace(out, path)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return path
+
+
 def announce(message: str) -> None:
     """``note: message`` as one line on stderr: a compile takes seconds, and a terminal that stays
     blank meanwhile looks hung. Silent where there is no stderr (some embedding hosts)."""
@@ -77,4 +124,5 @@ def announce(message: str) -> None:
         pass
 
 
-__all__ = ["CacheError", "announce", "cache_root", "fallback_cache_root"]
+__all__ = ["CacheError", "CompileError", "announce", "cache_root", "fallback_cache_root",
+           "shared_library"]

@@ -3,9 +3,8 @@
 Calling a CasADi Function from Python converts every argument to a DM and back (10-30 us per
 call, more than the arithmetic of a plant step); the generated C called through ctypes with
 numpy buffers costs about a microsecond. The library is built with the system C compiler on
-first use and cached by the hash of the generated source (``$TENDON_FORCE_NMPC_CACHE`` or
-``~/.cache/tendon-force-nmpc/compiled``); builds write to a temporary name and rename
-atomically, so concurrent processes never load half a library.
+first use and cached by the hash of the generated source (``compiled/`` in
+:func:`fmu_src.cache.cache_root`; built by :func:`fmu_src.cache.shared_library`).
 """
 
 from __future__ import annotations
@@ -14,14 +13,13 @@ import ctypes
 import hashlib
 import os
 import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from fmu_src.cache import cache_root
+from fmu_src.cache import CompileError, cache_root, shared_library
 
 
 def cache_directory() -> Path:
@@ -31,30 +29,24 @@ def cache_directory() -> Path:
 
 def compile_library(function: ca.Function, directory: Path | None = None) -> Path:
     """Generate C for ``function``, compile it (``-O2``) and return the shared library's path."""
-    compiler = shutil.which("gcc") or shutil.which("cc")
-    if compiler is None:
-        raise RuntimeError("no C compiler (gcc or cc) on PATH")
+    compiler = "gcc" if shutil.which("gcc") or not shutil.which("cc") else "cc"
+    name = f"{function.name()}.c"
     with tempfile.TemporaryDirectory() as tmp:
-        name = f"{function.name()}.c"
         generator = ca.CodeGenerator(name, {"with_header": False, "casadi_int": "long long int"})
         generator.add(function)
         generator.generate(tmp + os.sep)
         text = (Path(tmp) / name).read_text()
     digest = hashlib.sha256((text + ca.__version__).encode()).hexdigest()[:20]
-    target = (directory or cache_directory()) / digest
-    library = target / f"{function.name()}.so"
-    if not library.exists():
-        target.mkdir(parents=True, exist_ok=True)
-        source = target / f".{function.name()}.{os.getpid()}.c"
-        source.write_text(text)
-        partial = target / f".{function.name()}.{os.getpid()}.so"
-        done = subprocess.run([compiler, "-O2", "-fPIC", "-shared", str(source), "-o", str(partial),
-                               "-lm"], capture_output=True, text=True)
-        source.unlink(missing_ok=True)
-        if done.returncode != 0:
-            raise RuntimeError(f"compiling {function.name()} failed: {done.stderr.strip()[-500:]}")
-        partial.replace(library)
-    return library
+    library = (directory or cache_directory()) / digest / f"{function.name()}.so"
+
+    def write(folder: Path) -> list[Path]:
+        (folder / name).write_text(text)
+        return [folder / name]
+
+    try:
+        return shared_library(library, write, what=function.name(), compiler=compiler)
+    except CompileError as exc:
+        raise RuntimeError(str(exc)) from None
 
 
 class CompiledFunction:

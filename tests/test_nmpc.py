@@ -467,17 +467,18 @@ def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch, qp):
     contains 4 steps whose QP solution is inexact (KKT residual up to 3.0), which the condensed
     loop, exact at every step (tests/test_condensed_rti.py), does not reproduce: for the
     condensed QP only the nominal loop is compared with the recording."""
-    from controller import solvers
+    from fmu_src import cache
 
     monkeypatch.setenv("TENDON_FORCE_NMPC_CACHE", str(tmp_path))
     compiles = []
-    real_run = solvers.subprocess.run
+    real_run = cache.subprocess.run
 
     def counting_run(cmd, *args, **kwargs):
-        compiles.append(cmd)
+        if any("nmpc_solver" in str(part) for part in cmd):   # not the plant's compiled step
+            compiles.append(cmd)
         return real_run(cmd, *args, **kwargs)
 
-    monkeypatch.setattr(solvers.subprocess, "run", counting_run)
+    monkeypatch.setattr(cache.subprocess, "run", counting_run)
     recorded = np.load(RECORDED)
     d = HoppingParameters()
     models = {"nominal": d, "w800": HoppingParameters(body_weight=800.0),
