@@ -215,13 +215,14 @@ def _truncated(path: Path, formulation: Formulation, records: np.ndarray, count:
 
 def native_loops(duration: float, rounds: int = 2) -> dict:
     """The native NMPC FMU built with each QP solver, with the native plant in the C host
-    (cosim/export/native/c/c_host_loop.c, no Python), alternating ``rounds`` times; per solver the
+    (benchmarks/c/c_host_loop.c, no Python), alternating ``rounds`` times; per solver the
     controller fmi2DoStep and its solve_time output [us] (median/p99/max of each round)."""
+    from benchmarks.c_host import c_host_loop
+    from cosim.defaults import FMU_DIR
     from cosim.export.native import build_native_plant_fmu, nmpc_fmu
-    from cosim.export.native.build import DEFAULT_DEST, build_native_fmu
-    from cosim.export.native.measure import c_host_loop
+    from cosim.export.native.build import build_native_fmu
 
-    dest = DEFAULT_DEST.resolve().parent / "native-qp"
+    dest = FMU_DIR.resolve().parent / "native-qp"
     plant = build_native_plant_fmu(dest / "plant")
     fmus = {qp: build_native_fmu(nmpc_fmu.spec({"qp_solver": qp}), dest / qp)
             for qp in QP_SOLVERS}

@@ -81,11 +81,11 @@ def shared_library(path: Path, write_sources: Callable[[Path], Iterable[str | Pa
 
     ``write_sources(folder)`` writes what is generated into a private temporary folder beside
     ``path`` and returns the C files to compile (there or elsewhere); they are compiled with
-    ``compiler flags -I<that folder> -I<include_dirs> sources -o <tmp> -lm`` and renamed into place atomically, so
-    that a concurrent process loads no library or the whole one (the temporary folder goes in
-    any case). ``what`` names the library in the messages; ``hint`` follows the missing-compiler
-    message; ``before_compiling`` runs once a build is certain (to announce it). CompileError if
-    the compiler is missing or fails."""
+    ``compiler flags -I<that folder> -I<include_dirs> sources -o <tmp> -lm`` and renamed into
+    place atomically, so that a concurrent process loads no library or the whole one (the
+    temporary folder goes in any case). ``what`` names the library in the messages; ``hint``
+    follows the missing-compiler message; ``before_compiling`` runs once a build is certain (to
+    announce it). CompileError if the compiler is missing or fails."""
     path = Path(path)
     if path.exists():
         return path

@@ -193,8 +193,8 @@ def test_ldd_shows_no_libpython(native_plant, native_nmpc):
 
 
 def test_runs_in_a_c_host_without_python(native_plant, native_nmpc):
-    """c/c_host_loop.c: dlopen both binaries from a plain C program and close the loop."""
-    from cosim.export.native.measure import c_host_loop
+    """benchmarks/c/c_host_loop.c: dlopen both binaries from a plain C program and close the loop."""
+    from benchmarks.c_host import c_host_loop
 
     result = c_host_loop(native_plant, native_nmpc, 0.3)
     loop = _closed_loop(native_plant, native_nmpc, 0.3)

@@ -43,7 +43,6 @@ from fmu_src.fmi.slave import BUILD_INFO_FILE, read_build_info
 PACKAGE_DIR = Path(__file__).resolve().parent
 C_DIR = PACKAGE_DIR / "c"
 ROOT = PACKAGE_DIR.parents[2]
-DEFAULT_DEST = Path("build/fmus")
 #: The folder inside ``dest`` that keeps each FMU's generated ``sources/`` for inspection.
 GENERATED_DIR = "native-sources"
 PLANT_ID = "MtuLegPlantNative"
