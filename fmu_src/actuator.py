@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from fmu_src.checks import require_in_range
+from fmu_src.checks import bounded, check_fields, require_in_range
 
 #: Longest lag time constant accepted [s].
 MAX_TIME_CONSTANT = 1.0
@@ -52,13 +52,13 @@ class ActuatorParameters:
             (:meth:`delay_steps`). FMU parameter ``actuator_delay``.
     """
 
-    time_constant: float = 0.0
-    delay: float = 0.0
+    time_constant: float = bounded(0.0, low=0.0, high=MAX_TIME_CONSTANT, unit="s",
+                                   low_inclusive=True, name="actuator_time_constant")
+    delay: float = bounded(0.0, low=0.0, high=MAX_DELAY, unit="s", low_inclusive=True,
+                           name="actuator_delay")
 
     def __post_init__(self) -> None:
-        require_in_range("actuator_time_constant", self.time_constant, 0.0, MAX_TIME_CONSTANT, "s",
-                         low_inclusive=True)
-        require_in_range("actuator_delay", self.delay, 0.0, MAX_DELAY, "s", low_inclusive=True)
+        check_fields(self)   # the ranges the FMUs' tables and XML min/max read too
 
     @property
     def ideal(self) -> bool:

@@ -9,6 +9,14 @@ last instance of the process goes: :mod:`fmu_src.fmi.lifetime`).
 Integration: :func:`fmu_src.leg.rk4_step_function` with ``ceil(h / 0.1 ms)`` RK4 sub-steps per
 communication step ``h`` (10 at 1 ms, as :func:`fmu_src.hopping.simulate_rk4`); the actuator
 force and the excitation are held over the step at their values at its start (zero-order hold).
+
+The actuator (:mod:`fmu_src.actuator`, as :func:`fmu_src.hopping.simulate_rk4` applies it): the
+command passes a transport delay of ``actuator_delay`` (a FIFO of whole communication steps,
+:class:`fmu_src.actuator.TransportDelay`, fixed at the first step), then a first-order lag of
+``actuator_time_constant``, whose applied force is a fifth state of the step
+(:func:`fmu_src.leg.actuated_rk4_step_function`). The ideal default (both 0) takes the plain step
+above. ``applied_actuator_force`` is the applied force at the end of the step (without a lag the
+delayed command that acted over it). FMU states carry the applied force and the pending commands.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
 
     import fmu_src
     from fmu_src import leg
+    from fmu_src.actuator import TransportDelay
     from fmu_src.compiled import CompiledFunction
     from fmu_src.fmi.parameters import PLANT
     from fmu_src.leg import HoppingParameters
@@ -56,12 +65,28 @@ def _step_function(params: HoppingParameters, step: float, substeps: int):
 
 
 @process_cache(maxsize=32)
+def _actuated_step_function(params: HoppingParameters, step: float, substeps: int):
+    """(x5, command, excitation) -> [x5_next (5), tendon_force(x_next)] for an actuator with a
+    lag: the library's actuated RK4 step (x5 = [l_M, L_MT, V_MT, a, F_ac]) and the tendon force."""
+    rk4 = leg.actuated_rk4_step_function(params, step, substeps)
+    outputs = _outputs_function(params)
+    sym = ca.MX.sym if params.needs_mx else ca.SX.sym
+    x, c, e = sym("x", 5), sym("command"), sym("excitation")
+    x_next = rk4(x, c, e)
+    return ca.Function("mtu_leg_plant_actuated_step", [x, c, e],
+                       [ca.vertcat(x_next, outputs(x_next[0:4])[0])],
+                       ["x", "command", "excitation"], ["x_next_and_tendon_force"])
+
+
+@process_cache(maxsize=32)
 def _fast_step(params: HoppingParameters, step: float, substeps: int):
-    """(x, u, e) -> list of 5 floats from :func:`_step_function` compiled to C and called
-    through ctypes (bit-identical to the CasADi virtual machine, 5-25x less time per step).
+    """(x, u, e) -> list of 5 floats (6 with a lag: the applied force before the tendon force)
+    from :func:`_step_function` (:func:`_actuated_step_function` with a lag) compiled to C and
+    called through ctypes (bit-identical to the CasADi virtual machine, 5-25x less time per step).
     Falls back to the CasADi Function when no C compiler is available; the second value says
     why (None when compiled)."""
-    function = _step_function(params, step, substeps)
+    build = _actuated_step_function if params.actuator.has_lag else _step_function
+    function = build(params, step, substeps)
     try:
         compiled = CompiledFunction(function)
     except (RuntimeError, OSError) as exc:
@@ -104,6 +129,9 @@ class MtuLegPlant(SafeSlave):
         PLANT.declare(self)
         # hidden state
         self._state = [0.0, 0.0, 0.0, 0.0]   # [l_M, L_MT, dL_MT/dt, a] as floats
+        self._applied = 0.0                  # [N] applied actuator force (the lag's state)
+        self._delay: TransportDelay | None = None   # pending commands, from the first step
+        self._delay_key: int | None = None   # rounded communication step the delay counts in
         self._time = 0.0                     # [s] end of the last step
         self._start_time = 0.0
         self._params = None
@@ -145,6 +173,9 @@ class MtuLegPlant(SafeSlave):
                              f"{', '.join(stale)}; that earlier copy is used")
         self._state = [float(v) for v in leg.standing_state(self._params)]
         self._time = self._start_time
+        self._applied = 0.0
+        self._delay = None
+        self._delay_key = None
         step = self.default_step
         self._stepper(step)   # build the usual one now
         x = self._state
@@ -171,6 +202,22 @@ class MtuLegPlant(SafeSlave):
         self.fiber_length, self.mtu_length, self.mtu_velocity, self.activation = x
         self.tendon_force = tendon_force
         self.excitation = self._excitation_at(time)
+        self.applied_actuator_force = self._applied
+
+    def _delay_line(self, step_size: float) -> TransportDelay:
+        """The transport delay in samples of ``step_size`` [s], made at the first step; a
+        ValueError naming ``actuator_delay`` if the delay is no whole number of them, or if the
+        step changes while commands are pending (they were counted in the first step)."""
+        key = round(step_size / _STEP_KEY_RESOLUTION)
+        if self._delay is None:
+            self._delay = TransportDelay(self._params.actuator.delay_steps(step_size))
+            self._delay_key = key
+        elif key != self._delay_key and self._delay.steps:
+            first = self._delay_key * _STEP_KEY_RESOLUTION
+            raise ValueError(f"actuator_delay = {self.actuator_delay!r} s counts whole "
+                             f"communication steps of the first step, {first:.9g} s; this step is "
+                             f"{step_size:.9g} s (allowed with a delay: a constant step)")
+        return self._delay
 
     def _stepper(self, step_size: float):
         """Step Function for ``step_size`` [s], cached by a rounded key (masters compute h as a
@@ -193,7 +240,15 @@ class MtuLegPlant(SafeSlave):
         excitation = self._excitation_at(current_time)    # zero-order hold from the step start
         if self.use_external_excitation:
             PLANT["excitation_input"].check(excitation)
-        result = self._stepper(step_size)(self._state, actuator_force, excitation)
+        delay = self._delay_line(step_size)
+        acting = delay.pending[0] if delay.steps else actuator_force   # the delayed command
+        lag = self._params.actuator.has_lag
+        if lag:
+            result = self._stepper(step_size)([*self._state, self._applied], acting, excitation)
+            applied, tendon_force = result[4], result[5]
+        else:
+            result = self._stepper(step_size)(self._state, acting, excitation)
+            applied, tendon_force = acting, result[4]
         if not all(math.isfinite(v) for v in result):
             # only the undamped model has a known singularity (near a = 0, the paper's Fig. 3)
             known = ("; the undamped model is singular near zero activation"
@@ -204,8 +259,11 @@ class MtuLegPlant(SafeSlave):
                 f"{current_time:.6g} s at activation {self._state[3]:.3g}, actuator force "
                 f"{actuator_force:.6g} N, excitation {excitation:.3g}{known}")
         self._state = result[:4]   # commit only a good step
+        self._applied = applied
+        if delay.steps:
+            delay.push(actuator_force)
         self._time = current_time + step_size
-        self._set_outputs(self._state, result[4], self._time)
+        self._set_outputs(self._state, tendon_force, self._time)
 
 
 #: First step size seen per rounded key (module level: shared like the Function cache).

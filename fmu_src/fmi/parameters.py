@@ -44,6 +44,16 @@ MODEL: dict[str, Variable] = {v.name: v for v in (
               source="model.activation.deactivation_time_constant"),
 )}
 
+#: The actuator rows of both FMUs: the plant's actuator, and what the controller is told of it
+#: (the master copies the plant's values into the controller's rows of the same names).
+ACTUATOR: dict[str, Variable] = {v.name: v for v in (
+    parameter("actuator_time_constant", "Actuator lag: time constant of the first-order lag of "
+              "the applied actuator force behind the (delayed) command (0: none, an ideal "
+              "actuator)", "s", source="model.actuator.time_constant"),
+    parameter("actuator_delay", "Actuator transport delay between a command and the start of "
+              "its action (0: none)", "s", source="model.actuator.delay"),
+)}
+
 _PULSE_NOTE = "unused when use_external_excitation is true"
 
 #: The plant FMU MtuLegPlant's variables, in value-reference order.
@@ -87,8 +97,15 @@ PLANT = Table([
               "reference model (De Groote's 0.01)", "1",
               source="model.contraction.degroote_damping").noted(
         "unused by the other models, which use damping"),
+    # added after the first release: at the end, so that the earlier value references stay
+    ACTUATOR["actuator_time_constant"],
+    ACTUATOR["actuator_delay"].noted("a whole number of communication steps: refused at the "
+                                     "first step otherwise, or if the step then changes"),
+    output_variable("applied_actuator_force", "Actuator force applied on the MTU at the end of "
+                    "the step: the lag's state, or without a lag the (delayed) command that acted "
+                    "over the step (0 before the first step)", "N"),
 ], defaults={"model": HoppingParameters(), "pulses": PulseTrain()})
 
 assert set(MODEL) <= set(PLANT.names("parameter")), "the plant declares every inner-model row"
 
-__all__ = ["MODEL", "PLANT"]
+__all__ = ["ACTUATOR", "MODEL", "PLANT"]
