@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from cosim import results, scenario
-from cosim.arguments import DefaultsHelpFormatter, number
+from cosim.arguments import DefaultsHelpFormatter, number, parse_assignment
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, RESULTS_DIR, STEP
 from cosim.errors import UserError
 from cosim.export.pythonfmu import resolve_fmus
@@ -19,7 +19,7 @@ PLANT_OPTIONS = {"hop_frequency": "hop_frequency", "duty_cycle": "duty_cycle",
                  "body_weight": "body_weight", "contraction_model": "contraction_model"}
 CONTROLLER_OPTIONS = {"threshold": "force_threshold", "actuator_limit": "actuator_force_max",
                       "solver": "solver", "activation_prediction": "activation_prediction",
-                      "deadline": "solve_deadline"}
+                      "deadline": "solve_deadline", "configuration": "configuration"}
 #: Values of the scenario that are set on every FMU that has the parameter, given or not (the
 #: summary is measured against them); the other options leave the FMU's own value when not given.
 SCENARIO_DEFAULTS = {"threshold": 1500.0, "actuator_limit": 1000.0}
@@ -58,7 +58,20 @@ def add_parser(subparsers) -> None:
                                                      "excitation (default) or held")
     run.add_argument("--contraction-model",
                      help="plant contraction model: linearised (default), regression, undamped, "
-                          "ceinms, degroote")
+                          "full_range, ceinms, degroote")
+    run.add_argument("--configuration",
+                     help="NMPC configuration: paper, default, actuator_aware (default: the "
+                          "controller's, default)")
+    run.add_argument("--set", dest="assignments", metavar="NAME=VALUE", action="append",
+                     type=parse_assignment, default=[],
+                     help="a start value by FMU variable name, on every FMU that has a parameter "
+                          "or input of that name; plant.NAME=VALUE or controller.NAME=VALUE for "
+                          "one FMU only, which wins (repeatable; default: none), e.g. --set "
+                          "actuator_time_constant=0.02 --set controller.actuator_time_constant=0")
+    run.add_argument("--disconnect", metavar="NAME", action="append", default=[],
+                     help="leave an optional controller input unconnected although the plant has "
+                          "the output, e.g. applied_actuator_force: no force sensor (repeatable; "
+                          "default: none)")
     run.add_argument("--order", choices=ORDERS, default="gauss-seidel",
                      help="master step order (default gauss-seidel)")
     run.add_argument("--out", type=Path, default=RESULTS_DIR,
@@ -99,11 +112,44 @@ def _require_tendon_force(plant: Path, system) -> None:
                         "those of the tendon force)")
 
 
+#: ``--set`` prefixes of a per-component value.
+_COMPONENTS = ("plant", "controller")
+
+
+def _assignments(pairs: list[tuple[str, str]]) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
+    """``--set`` values: (on every FMU that has the name, {"plant"|"controller": values})."""
+    shared: dict[str, str] = {}
+    own: dict[str, dict[str, str]] = {}
+    for name, value in pairs:
+        component, dot, rest = name.partition(".")
+        if dot and component in _COMPONENTS:
+            own.setdefault(component, {})[rest] = value
+        else:
+            shared[name] = value
+    return shared, own
+
+
+def _refuse_unknown(names, system, what: str = "--set") -> None:
+    unknown = [n for n in names if n in system.ignored_parameters]
+    if unknown:
+        raise UserError(f"{what}: no FMU has a parameter or input named {', '.join(unknown)}")
+
+
 def execute(args: argparse.Namespace) -> int:
     out = output_folder(args.out)      # before the build and the runs: a bad folder costs nothing
     plant, controller = resolve_fmus(args.plant, args.controller, args.fmu_dir)
+    assigned, assigned_own = _assignments(args.assignments)
+    options = {fmu_name: option for option, fmu_name in {**PLANT_OPTIONS, **CONTROLLER_OPTIONS}.items()}
+    for name in [*assigned, *(n for values in assigned_own.values() for n in values)]:
+        if name in options:   # the summary's figures are measured against the option's value
+            raise UserError(f"--set {name}: use --{options[name].replace('_', '-')}")
+    if controller is None and "controller" in assigned_own:
+        raise UserError("--set controller.NAME=VALUE: there is no controller (--controller none)")
+    if controller is None and args.disconnect:
+        raise UserError("--disconnect: there is no controller (--controller none)")
     plant_params = {fmu_name: getattr(args, option) for option, fmu_name in PLANT_OPTIONS.items()
                     if getattr(args, option) is not None}
+    plant_params.update(assigned)
     given = {fmu_name for option, fmu_name in CONTROLLER_OPTIONS.items()
              if getattr(args, option) is not None}
     for option, value in SCENARIO_DEFAULTS.items():
@@ -113,7 +159,11 @@ def execute(args: argparse.Namespace) -> int:
                          for option, fmu_name in CONTROLLER_OPTIONS.items()
                          if getattr(args, option) is not None}
     threshold, actuator_limit = args.threshold, args.actuator_limit
-    alone = describe_system(plant, None, plant_params, step=args.step, ignore_missing=True)
+    alone = describe_system(plant, None, plant_params, step=args.step, ignore_missing=True,
+                            component_parameters={k: v for k, v in assigned_own.items()
+                                                  if k == "plant"})
+    if controller is None:
+        _refuse_unknown(assigned, alone)
     _require_tendon_force(plant, alone)
     system = alone
     # every row of both runs goes to disk as it is computed: an interrupted or failed run keeps
@@ -128,7 +178,10 @@ def execute(args: argparse.Namespace) -> int:
     columns = list(unassisted.columns)
     if controller is not None:
         system = describe_system(plant, controller, {**plant_params, **controller_params},
-                                 step=args.step, ignore_missing=True)
+                                 step=args.step, ignore_missing=True,
+                                 component_parameters=assigned_own,
+                                 disconnected=tuple(args.disconnect))
+        _refuse_unknown(assigned, system)
         for name in system.ignored_parameters:
             if name in given:   # a default the user's FMU does not have is no news
                 print(f"note: no FMU has a parameter {name}; the FMU's own value is used",

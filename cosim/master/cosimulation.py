@@ -100,12 +100,14 @@ class CoSimulation:
                   order: str = "gauss-seidel", copy_shared: bool = True,
                   ignore_missing: bool = False,
                   component_parameters: dict[str, dict[str, object]] | None = None,
-                  echo_log: Callable[[LogRecord], None] | None = None) -> CoSimulation:
+                  echo_log: Callable[[LogRecord], None] | None = None,
+                  disconnected: tuple[str, ...] = ()) -> CoSimulation:
         """``CoSimulation(describe_system(...))`` in one call (see
         :func:`cosim.master.system.describe_system` for the arguments)."""
         system = describe_system(plant, controller, parameters, step=step,
                                  component_parameters=component_parameters,
-                                 copy_shared=copy_shared, ignore_missing=ignore_missing)
+                                 copy_shared=copy_shared, ignore_missing=ignore_missing,
+                                 disconnected=disconnected)
         return cls(system, order=order, echo_log=echo_log)
 
     # ---------------------------------------------------------------- start values

@@ -5,12 +5,20 @@ the other masters' runners (:mod:`cosim.export.other_masters`) all consume a :cl
 by :func:`describe_system`, so each of them wires and parameterises the system in the same way:
 
 - components ``plant`` and (optionally) ``controller``;
-- connections by name: every controller input is fed by the plant output of the same name (an input
-  that no plant output feeds is an error), and every plant input that has a controller output of the
-  same name is fed by it (at least one must be); only Real connections;
+- connections by name: every controller input is fed by the plant output of the same name, and
+  every plant input that has a controller output of the same name is fed by it (at least one must
+  be); only Real connections. A controller input that no plant output feeds is an error, unless it
+  is **optional**: a Real input whose ``start`` in ``modelDescription.xml`` is NaN ("not measured":
+  the FMU holds NaN until a value arrives and does without it, e.g. the NMPC's
+  ``applied_actuator_force``, a force sensor that a plant may not have). An optional input is
+  connected when the plant has the output, and left unconnected otherwise or when it is named in
+  ``disconnected`` (:attr:`System.unconnected` lists them). The rule needs nothing but the XML, so
+  it holds for any FMU, and every consumer of the :class:`System` (our master, the SSP export, the
+  other masters' runners) leaves the same inputs unconnected;
 - start values: each given value goes to every FMU that has a parameter or an input of that name
   (an unknown name is an error, or listed in :attr:`System.ignored_parameters`); per-component values
-  go to that component only; with ``copy_shared``, each controller parameter that the plant also has
+  go to that component only and win over a given value of the same name; with ``copy_shared``,
+  each controller parameter that the plant also has
   (same type) and that was not given gets the plant's value (the NMPC's inner model gets the plant's
   muscle and body); the controller's ``sample_time`` parameter, if it has one, is the step unless given.
 
@@ -95,6 +103,8 @@ class System:
     shared_parameters: list[str] = field(default_factory=list)
     #: given start values that no FMU has (with ``ignore_missing``)
     ignored_parameters: list[str] = field(default_factory=list)
+    #: optional controller inputs left unconnected (no plant output of the name, or disconnected)
+    unconnected: list[str] = field(default_factory=list)
     name: str = SYSTEM_NAME
 
     def component(self, name: str) -> Component:
@@ -209,9 +219,31 @@ def read_component(path: Path | str, name: str) -> tuple[Component, dict[str, di
 
 
 # ------------------------------------------------------------------------------------ the system
-def _connect(plant: Component, controller: Component) -> list[Connection]:
-    controller_inputs = controller.names("input")
+def is_optional_input(variable: Variable) -> bool:
+    """True for an optional input: a Real input whose XML start value is NaN (module docstring)."""
+    if variable.causality != "input" or variable.type != "Real" or variable.start is None:
+        return False
+    try:
+        return math.isnan(float(variable.start))
+    except ValueError:
+        return False
+
+
+def _connect(plant: Component, controller: Component,
+             disconnected: tuple[str, ...] = ()) -> tuple[list[Connection], list[str]]:
+    """(connections, optional controller inputs left unconnected)."""
+    for name in disconnected:
+        variable = controller.variables.get(name)
+        if variable is None or not is_optional_input(variable):
+            optional = [n for n, v in controller.variables.items() if is_optional_input(v)]
+            raise MasterError(f"cannot leave {name} unconnected: it is no optional input of the "
+                              f"controller ({controller.fmu.name}; optional inputs, whose start "
+                              f"is NaN: {', '.join(optional) or 'none'})")
     plant_outputs = plant.names("output")
+    unconnected = [n for n in controller.names("input")
+                   if is_optional_input(controller.variables[n])
+                   and (n in disconnected or n not in plant_outputs)]
+    controller_inputs = [n for n in controller.names("input") if n not in unconnected]
     missing = [n for n in controller_inputs if n not in plant_outputs]
     if missing:
         raise MasterError("cannot connect controller inputs " + ", ".join(missing)
@@ -230,7 +262,7 @@ def _connect(plant: Component, controller: Component) -> list[Connection]:
             raise MasterError(f"cannot connect {name}: only Real connections are supported "
                               f"(plant {kinds[0]}, controller {kinds[1]})")
     return ([Connection(PLANT, n, CONTROLLER, n) for n in controller_inputs]
-            + [Connection(CONTROLLER, n, PLANT, n) for n in fed])
+            + [Connection(CONTROLLER, n, PLANT, n) for n in fed]), unconnected
 
 
 def _xml_start(variable: Variable) -> Value | None:
@@ -241,7 +273,8 @@ def _xml_start(variable: Variable) -> Value | None:
 def describe_system(plant_fmu: Path | str, controller_fmu: Path | str | None = None,
                     parameters: Mapping[str, object] | None = None, *, step: float = STEP,
                     component_parameters: Mapping[str, Mapping[str, object]] | None = None,
-                    copy_shared: bool = True, ignore_missing: bool = False) -> System:
+                    copy_shared: bool = True, ignore_missing: bool = False,
+                    disconnected: tuple[str, ...] | list[str] = ()) -> System:
     """The system of ``plant_fmu`` and (unless None) ``controller_fmu`` (module docstring).
 
     Args:
@@ -249,23 +282,29 @@ def describe_system(plant_fmu: Path | str, controller_fmu: Path | str | None = N
             input of that name.
         step: communication step [s].
         component_parameters: start values of one component only, by component name
-            (``"plant"``, ``"controller"``); applied before ``parameters``.
+            (``"plant"``, ``"controller"``); they win over ``parameters`` of the same name.
         copy_shared: give each controller parameter the plant's value of the same name, unless
             set explicitly.
         ignore_missing: skip (and list in :attr:`System.ignored_parameters`) given names that no
             FMU has, instead of failing: a user's own FMU need not have every parameter of ours.
+        disconnected: optional controller inputs to leave unconnected although the plant has
+            the output (e.g. ``applied_actuator_force``: an actuator without a force sensor).
     """
     if not (isinstance(step, (int, float)) and math.isfinite(step) and 0 < step <= 1):
         raise MasterError(f"step = {step!r} is out of range (allowed: (0, 1] s)")
     plant, units = read_component(plant_fmu, PLANT)
     components = [plant]
     connections: list[Connection] = []
+    unconnected: list[str] = []
     controller = None
     if controller_fmu is not None:
         controller, controller_units = read_component(controller_fmu, CONTROLLER)
         units = {**controller_units, **units}
         components.append(controller)
-        connections = _connect(plant, controller)
+        connections, unconnected = _connect(plant, controller, tuple(disconnected))
+    elif disconnected:
+        raise MasterError(f"cannot leave {', '.join(disconnected)} unconnected: there is no "
+                          "controller")
     _set_connectors(components, connections)
     ignored = _set_start_values(components, dict(parameters or {}),
                                 {name: dict(v) for name, v in (component_parameters or {}).items()},
@@ -281,7 +320,8 @@ def describe_system(plant_fmu: Path | str, controller_fmu: Path | str | None = N
                                                                          SAMPLE_TIME_PARAMETER)
     used_units = {c.variables[n].unit for c in components for n, _ in c.connectors}
     return System(components, connections, float(step),
-                  {u: units[u] for u in sorted(units) if u in used_units}, shared, ignored)
+                  {u: units[u] for u in sorted(units) if u in used_units}, shared, ignored,
+                  unconnected)
 
 
 def _set_connectors(components: list[Component], connections: list[Connection]) -> None:
@@ -311,8 +351,9 @@ def _set_start_values(components: list[Component], given: dict[str, object],
             if variable is None or variable.causality not in SETTABLE:
                 raise MasterError(f"{component.name} ({component.fmu.name}) has no parameter or "
                                   f"input named {name}")
-        own = {**own, **{n: v for n, v in given.items()
-                         if n in component.variables and component.variables[n].causality in SETTABLE}}
+        own = {**{n: v for n, v in given.items()
+                  if n in component.variables and component.variables[n].causality in SETTABLE},
+               **own}   # the component's own value wins
         for name, value in own.items():
             component.start_values[name] = typed_value(component.variables[name].type, value,
                                                        f"{component.name}.{name}")
@@ -337,4 +378,5 @@ def _share_plant_values(plant: Component, controller: Component) -> list[str]:
 
 
 __all__ = ["CONTROLLER", "PLANT", "SAMPLE_TIME_PARAMETER", "SYSTEM_NAME", "Component", "Connection",
-           "System", "Value", "Variable", "describe_system", "read_component", "typed_value"]
+           "System", "Value", "Variable", "describe_system", "is_optional_input", "read_component",
+           "typed_value"]

@@ -597,6 +597,9 @@ class SafeSlave(Fmi2Slave):
             # schema order: ModelExchange?, CoSimulation?, UnitDefinitions?, TypeDefinitions?, ...
             root.insert(list(root).index(root.find("CoSimulation")) + 1, definitions)
         for element in root.find("ModelVariables"):
+            real = element.find("Real")
+            if real is not None and real.get("start", "").lower() == "nan":
+                real.set("start", "NaN")   # xs:double's spelling (PythonFMU writes "nan")
             unit = self._fmi_units.get(element.get("name"))
             if unit is not None:
                 element.find("Real").set("unit", unit)

@@ -14,6 +14,10 @@ Adding a parameter is one row: the slave declares it (:meth:`Table.declare`), va
 builds it (:meth:`Table.build`), and ``modelDescription.xml``, the native FMUs' checks and the
 start values of studies (:meth:`Table.values_of`) follow.
 
+An input whose start value is NaN is optional (:attr:`Variable.optional`): "not measured" until
+a master connects it, the one rule every master of the project applies
+(:func:`cosim.master.system.describe_system`); such an input has no XML ``min``/``max``.
+
 This module needs only the standard library and pythonfmu (like :mod:`fmu_src.fmi.slave`).
 """
 
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from typing import Any
@@ -90,6 +95,14 @@ class Variable:
     def numeric(self) -> bool:
         return self.fmi_type in ("Real", "Integer")
 
+    @property
+    def optional(self) -> bool:
+        """True for an optional input: a Real input whose start value is NaN, "not measured".
+        A master may leave it unconnected (the FMU then keeps NaN and does without it,
+        :mod:`cosim.master.system`); its XML has no min/max (no range holds NaN)."""
+        return (self.causality == "input" and self.fmi_type == "Real"
+                and isinstance(self.start, float) and math.isnan(self.start))
+
     def noted(self, note: str) -> Variable:
         """A copy whose description ends with ``; note`` (what this FMU does with the value)."""
         return replace(self, description=f"{self.description}; {note}")
@@ -109,7 +122,7 @@ class Variable:
 
     def fmi_bounds(self) -> tuple[str, str] | None:
         """(min, max) attribute texts of the XML, None for Boolean and String variables."""
-        if self.range is None:
+        if self.range is None or self.optional:
             return None
         low, high = self.range.inclusive_bounds()
         text = str if self.fmi_type == "Integer" else (lambda v: repr(float(v)))
