@@ -260,14 +260,17 @@ class ForceRateOffsetEstimator:
         self.sample_time = s.sample_time
         self.gain = steady_state_gain(self.settings.process_noise,
                                       self.settings.measurement_noise, self.sample_time)
-        # the NLP's own one-interval step, only its force, compiled: a few us per sample
-        z, u, e = ca.SX.sym("z", 5), ca.SX.sym("u"), ca.SX.sym("e")
+        # the NLP's own one-interval step, only its force, compiled: a few us per sample (its
+        # state z has the applied force as a sixth entry with the "lag" actuator model)
+        self._lag = f.lag
+        n = f.n_state
+        z, u, e = ca.SX.sym("z", n), ca.SX.sym("u"), ca.SX.sym("e")
         m = ca.SX.sym("model", f.step_function.size1_in(3))
         self._function = ca.Function("next_tendon_force", [z, u, e, m],
                                      [f.step_function(z, u, e, m)[0] * s.variable_force_scale])
         self._offset_scale = [(float(o), float(c)) for o, c in
-                              zip(f.unscale_state(np.zeros(5)),
-                                  f.unscale_state(np.ones(5)) - f.unscale_state(np.zeros(5)),
+                              zip(f.unscale_state(np.zeros(n)),
+                                  f.unscale_state(np.ones(n)) - f.unscale_state(np.zeros(n)),
                                   strict=True)]
         self._force_scale = s.actuator_force_scale
         self._min_force = s.min_tendon_force
@@ -308,15 +311,20 @@ class ForceRateOffsetEstimator:
         return self.offset
 
     def predict(self, measurement: Sequence[float] | np.ndarray, actuator_force: float,
-                model_vector: np.ndarray) -> None:
+                model_vector: np.ndarray, applied_force: float = 0.0) -> None:
         """Store the prediction of the next measured force: the inner model over one interval
-        from ``measurement`` with ``actuator_force`` [N] applied, plus d T_s."""
+        from ``measurement`` with ``actuator_force`` [N] acting on the plant (the command of
+        this sample, or the delayed one), plus d T_s; ``applied_force`` [N] is the applied force
+        at the sample start (the "lag" actuator model's state; unused otherwise)."""
         values = [float(v) for v in measurement[:5]]
-        if not (all(math.isfinite(v) for v in values) and math.isfinite(actuator_force)):
+        if not (all(math.isfinite(v) for v in values) and math.isfinite(actuator_force)
+                and math.isfinite(applied_force)):
             self._prediction = math.nan
             return
         physical = (max(values[0], self._min_force), values[1], values[2],
                     min(max(values[3], 0.0), 1.0), actuator_force)
+        if self._lag:
+            physical = (*physical, applied_force)
         excitation = min(max(values[4], 0.0), 1.0)
         compiled = self._compiled
         if compiled is None:
@@ -362,13 +370,16 @@ class EstimatingNmpc:
     """
 
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
-                 calibration: StandingCalibration | None = None) -> None:
+                 calibration: StandingCalibration | None = None,
+                 record_offsets: bool = True) -> None:
         if offset is not None and not controller.settings.force_rate_offset:
             raise ValueError("force_rate_offset = False in the controller's settings (allowed: "
                              "True: the NLP needs the offset parameter for offset-free MPC)")
         self.controller = controller
         self.offset = offset
         self.calibration = calibration
+        #: keep every sample's offset in :attr:`offsets` (off for long FMU runs)
+        self.record_offsets = record_offsets
         self.offsets: list[float] = []
 
     @property
@@ -420,9 +431,12 @@ class EstimatingNmpc:
             c._window, c.waited, c.calibrated, c.tendon_slack_length, c.error = (
                 list(window), waited, calibrated, slack, error)
 
-    def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
+    def step(self, measurement: Sequence[float] | np.ndarray,
+             applied_force: float | None = None) -> StepResult:
         """Calibrate (while standing), update the offset from the new measurement, solve with
-        both, then predict the next force for the offset's next update."""
+        both, then predict the next force for the offset's next update (with the command that
+        acts on the plant over this sample and the applied force at its start).
+        ``applied_force``: the force sensor's value, as for :meth:`NmpcController.step`."""
         c = self.controller
         if self.calibration is not None and not self.calibration.done:
             calibrated = self.calibration.update(measurement, c.model)
@@ -433,10 +447,12 @@ class EstimatingNmpc:
                 return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
         if self.offset is not None:
             c.force_rate_offset = self.offset.update(measurement)
-            self.offsets.append(c.force_rate_offset)
-        result = c.step(measurement)
+            if self.record_offsets:
+                self.offsets.append(c.force_rate_offset)
+        result = c.step(measurement, applied_force)
         if self.offset is not None:
-            self.offset.predict(measurement, result.actuator_force, c._model_vector)
+            self.offset.predict(measurement, c.acting_force, c._model_vector,
+                                c.applied_at_sample_start)
         return result
 
 

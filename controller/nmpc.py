@@ -138,6 +138,12 @@ class NmpcController:
         # commands sent but not yet acting on the plant, oldest first (input delay compensation)
         self._pending: list[float] = []
         self._applied = 0.0    # the applied force at the current sample's start ("lag") [N]
+        #: the command that acts on the plant over the sample of the last step [N] (the command
+        #: itself, or with a delay the one sent that many samples earlier)
+        self.acting_force = 0.0
+        #: the applied force at the start of the last step's sample [N] (measured or predicted;
+        #: the "lag" actuator model's state, else 0)
+        self.applied_at_sample_start = 0.0
         self._contact_limit = math.inf   # the command's limit from the contact force [N]
         s = self.formulation.settings
         self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
@@ -258,6 +264,8 @@ class NmpcController:
         if self._pending:
             acting = self._pending[0]
             self._pending = [*self._pending[1:], force]
+        self.acting_force = acting
+        self.applied_at_sample_start = self._applied
         if self.formulation.lag:   # the inner model's lag over this sample: the next estimate
             self._applied = acting + (self._applied - acting) * self._decay
         return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)

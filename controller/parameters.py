@@ -6,7 +6,15 @@ rows of :data:`fmu_src.fmi.parameters.MODEL`, shared with the plant), ``runtime`
 (:class:`controller.formulation.FormulationSettings`); the solver choice, its iterations, the
 deadline and the input delay are the FMU's own (arguments of
 :class:`controller.nmpc.NmpcController`). The inputs are
-:data:`controller.formulation.MEASUREMENTS`.
+:data:`controller.formulation.MEASUREMENTS` and the optional ``applied_actuator_force`` (start
+NaN: it may stay unconnected, :attr:`fmu_src.fmi.table.Variable.optional`).
+
+``configuration`` names a configuration of :mod:`controller.variants`; the rows sourced in
+``settings`` and ``runtime`` (:data:`CONFIGURED_ROOTS`) that are left at their start values take
+that configuration's values, any other value overrides it (:mod:`controller.configuration`).
+The actuator rows (:data:`fmu_src.fmi.parameters.ACTUATOR`, the plant's names: the master copies
+the plant's values) are what the controller is told of the actuator; ``hop_frequency`` (the
+plant's name too) is the periodic forecast's expected period.
 """
 
 from __future__ import annotations
@@ -17,8 +25,10 @@ from dataclasses import replace
 from controller.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
 from controller.nmpc import INPUT_DELAY_STEPS
 from controller.solvers import BACKENDS
+from controller.variants import DEFAULT_VARIANT, NMPC_VARIANTS
+from fmu_src.activation import PulseTrain
 from fmu_src.checks import Range
-from fmu_src.fmi.parameters import MODEL
+from fmu_src.fmi.parameters import ACTUATOR, MODEL
 from fmu_src.fmi.table import Table, Variable, input_variable, output_variable, parameter
 
 _HELD = "unused when activation_prediction is held"
@@ -53,9 +63,22 @@ def _measured(name: str, unit: str, description: str) -> Variable:
     return row.noted(_HELD) if name == "excitation" else row
 
 
+def told(row: Variable) -> Variable:
+    """A shared actuator row as the controller declares it: what it is told of the actuator."""
+    described = row.description[0].lower() + row.description[1:]
+    return replace(row, description=f"What the controller is told of the {described}")
+
+
 #: The FMU-only parameters, checked in this order before the library objects are built.
 FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "input_delay_steps",
-                  "solve_deadline")
+                  "solve_deadline", "configuration")
+
+#: Rows whose start value means "the configuration's" (controller.configuration): the
+#: structure of the NLP and its run-time weights; any other value overrides the configuration's.
+CONFIGURED_ROOTS = ("settings", "runtime")
+
+_START_IS_CONFIGURATION = ("; left at its start value it takes the configuration's (another value "
+                           "overrides it)")
 
 #: The controller FMU TendonForceNmpc's variables, in value-reference order.
 CONTROLLER = Table([
@@ -106,8 +129,45 @@ CONTROLLER = Table([
               "dynamics driven by the measured excitation) or held (measured activation constant, "
               "the paper's)", fmi_type="String", source="settings.activation_prediction"),
     *(inner_model(row) for row in MODEL.values()),
+    # added after the first release: at the end, so that the earlier value references stay
+    input_variable("applied_actuator_force", "Measured actuator force on the MTU (an actuator "
+                   "with a force sensor); optional: NaN, the start value, or unconnected means not "
+                   "measured, and the controller predicts it from its commands; used by "
+                   "configurations that model the actuator's lag", "N", start=math.nan,
+                   range=Range(-math.inf, math.inf, unit="N")),
+    output_variable("tendon_force_rate_offset", "Offset-free MPC: the estimated offset on the "
+                    "inner model's dF_T/dt held over the horizon (0 without offset_estimation)",
+                    "N/s"),
+    output_variable("calibrated_tendon_slack_length", "Tendon slack length of the inner model in "
+                    "use: the standing calibration's once it is done, else tendon_slack_length",
+                    "m"),
+    parameter("configuration", "NMPC configuration (controller.variants): paper (15 x 1 ms, "
+              "activation held, ideal actuator), default (15 x 1 ms, activation from the "
+              "excitation, ideal actuator), actuator_aware (the actuator's lag as a state, its "
+              "delay predicted through, 8 x 1 ms + 6 x 5 ms, periodic excitation forecast, "
+              "positive-work penalty, contact gate). horizon_steps, sample_time, "
+              "activation_prediction, inner_model, the weights and the slack penalties left at "
+              "their start values take the configuration's", fmi_type="String",
+              start=DEFAULT_VARIANT, choices=NMPC_VARIANTS),
+    parameter("inner_model", "Contraction equations of the inner model: linearised (the "
+              "paper's) or full_range (the damped De Groote equilibrium, valid over the whole "
+              "force-velocity range)", fmi_type="String",
+              source="settings.inner_model").noted(_START_IS_CONFIGURATION[2:]),
+    parameter("standing_calibration", "Calibrate the inner model's tendon slack length on the "
+              "first relaxed standing samples (0 N until then, at most 200 samples)",
+              fmi_type="Boolean", start=False),
+    parameter("offset_estimation", "Offset-free MPC: estimate an offset on the inner model's "
+              "dF_T/dt from the one-step force prediction error (Kalman filter) and predict with "
+              "it", fmi_type="Boolean", start=False),
+    parameter("hop_frequency", "Expected hop frequency: the periodic excitation forecast's "
+              "period before it has measured one", "Hz", source="pulses.frequency").noted(
+        "used by configurations with the periodic forecast (actuator_aware)"),
+    told(ACTUATOR["actuator_time_constant"]).noted(
+        "a lag > 0 needs a configuration that models it (actuator_aware)"),
+    told(ACTUATOR["actuator_delay"]).noted("a whole number of sample_time; the state is "
+                                           "predicted through the commands not yet acting"),
 ], defaults={"model": RuntimeParameters().model, "runtime": RuntimeParameters(),
-             "settings": FormulationSettings()})
+             "settings": FormulationSettings(), "pulses": PulseTrain()})
 
-__all__ = ["CONTROLLER", "FMU_PARAMETERS", "STANDING_MEASUREMENT", "STANDING_MTU_LENGTH",
-           "inner_model"]
+__all__ = ["CONFIGURED_ROOTS", "CONTROLLER", "FMU_PARAMETERS", "STANDING_MEASUREMENT",
+           "STANDING_MTU_LENGTH", "inner_model", "told"]

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from controller.nmpc import ControllerStats, StepResult, StepStatus
-from fmu_src.checks import require_in_range
+from fmu_src.checks import bounded, check_fields
 
 
 @dataclass(frozen=True)
@@ -46,17 +46,13 @@ class PdGains:
             (0: the raw finite difference).
     """
 
-    proportional_gain: float = 1.0
-    derivative_gain: float = 0.0
-    prediction_time: float = 0.01
-    rate_filter_time: float = 0.0
+    proportional_gain: float = bounded(1.0, low=0.0, high=1e3, low_inclusive=True)
+    derivative_gain: float = bounded(0.0, low=0.0, high=10.0, unit="s", low_inclusive=True)
+    prediction_time: float = bounded(0.01, low=0.0, high=0.2, unit="s", low_inclusive=True)
+    rate_filter_time: float = bounded(0.0, low=0.0, high=1.0, unit="s", low_inclusive=True)
 
     def __post_init__(self) -> None:
-        require_in_range("proportional_gain", self.proportional_gain, 0.0, 1e3, low_inclusive=True)
-        require_in_range("derivative_gain", self.derivative_gain, 0.0, 10.0, "s", low_inclusive=True)
-        require_in_range("prediction_time", self.prediction_time, 0.0, 0.2, "s", low_inclusive=True)
-        require_in_range("rate_filter_time", self.rate_filter_time, 0.0, 1.0, "s",
-                         low_inclusive=True)
+        check_fields(self)   # the ranges the PD FMU's table and XML min/max read too
 
 
 @dataclass(frozen=True)
@@ -69,15 +65,12 @@ class PdSettings:
         sample_time: T_s [s].
     """
 
-    force_threshold: float = 1500.0
-    actuator_force_max: float = 1000.0
-    sample_time: float = 1e-3
+    force_threshold: float = bounded(1500.0, low=0.0, high=1e6, unit="N")
+    actuator_force_max: float = bounded(1000.0, low=0.0, high=1e5, unit="N", low_inclusive=True)
+    sample_time: float = bounded(1e-3, low=0.0, high=1.0, unit="s")
 
     def __post_init__(self) -> None:
-        require_in_range("force_threshold", self.force_threshold, 0.0, 1e6, "N")
-        require_in_range("actuator_force_max", self.actuator_force_max, 0.0, 1e5, "N",
-                         low_inclusive=True)
-        require_in_range("sample_time", self.sample_time, 0.0, 1.0, "s")
+        check_fields(self)
 
 
 class PredictivePdController:

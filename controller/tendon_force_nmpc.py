@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 from pythonfmu import DefaultExperiment
+from pythonfmu.enums import Fmi2Status
 
 from controller.sample_grid import SampleGrid, StepKind
 from fmu_src.fmi.repeated import RepeatedEvent
@@ -30,14 +31,13 @@ from fmu_src.fmi.slave import InitialisationRefused, SafeSlave, shadowed_package
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
+    from controller.configuration import Configuration, configure, make_controller
     from controller.formulation import (
         MEASUREMENT_NAMES,
-        FormulationSettings,
-        RuntimeParameters,
         implausible_inputs,
         plausible_ranges,
     )
-    from controller.nmpc import NmpcController, StepStatus
+    from controller.nmpc import StepStatus
     from controller.parameters import CONTROLLER, FMU_PARAMETERS
     from controller.solvers import SolverError
     _IMPORT_ERROR: str | None = None
@@ -84,27 +84,24 @@ class TendonForceNmpc(SafeSlave):
         CONTROLLER.declare(self)
 
     # ------------------------------------------------------------------------------------------
-    def _configuration(self) -> tuple[FormulationSettings, RuntimeParameters]:
-        """The library settings from the parameter variables (the dataclasses validate them)."""
-        values = CONTROLLER.values(self)
-        model = CONTROLLER.build("model", values)
-        settings = CONTROLLER.build("settings", values)
-        # the inner model's constants are NLP parameters: one compiled solver serves every value
-        runtime = CONTROLLER.build("runtime", values, model=model)
-        return settings, runtime
+    def _configuration(self) -> Configuration:
+        """The library objects from the parameter variables (:mod:`controller.configuration`:
+        the named configuration, the overrides, the inner model; the dataclasses validate them).
+        The inner model's constants are NLP parameters: one compiled solver serves every value."""
+        return configure(CONTROLLER.values(self))
 
     def validate_parameters(self) -> None:
         CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
         self._configuration()
 
-    def _make_controller(self) -> NmpcController:
-        settings, runtime = self._configuration()
+    def _make_controller(self):
         options = {"max_iterations": int(self.sqp_iterations)} if self.solver == "rti" else {}
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
-        return NmpcController(settings, runtime, solver=str(self.solver), solver_options=options,
-                              deadline=deadline, record_solve_times=False,
-                              input_delay_steps=int(self.input_delay_steps))
+        return make_controller(self._configuration(), solver=str(self.solver),
+                               solver_options=options, deadline=deadline,
+                               record_solve_times=False,
+                               input_delay_steps=int(self.input_delay_steps))
 
     def on_exit_initialization(self) -> None:
         for package in (fmu_src, controller):
@@ -123,8 +120,11 @@ class TendonForceNmpc(SafeSlave):
         for event in self._events.values():
             event.reset()
         self._grid = SampleGrid(float(self.sample_time))
+        self._calibration_reported = False
         self.actuator_force = 0.0
         self.predicted_peak_tendon_force = 0.0
+        self.tendon_force_rate_offset = 0.0
+        self.calibrated_tendon_slack_length = self._controller.model.muscle.tendon_slack_length
 
     def _get_fmu_state(self):
         if self._controller is not None:
@@ -156,10 +156,12 @@ class TendonForceNmpc(SafeSlave):
         if kind == StepKind.REMAINDER:
             return   # no sample: the outputs and the controller keep the last sample's values
         measurement = [_as_float(getattr(self, name)) for name in MEASUREMENT_NAMES]
-        result = self._controller.step(measurement)
+        # the optional force sensor: NaN (not measured) leaves the prediction in charge
+        result = self._controller.step(measurement, _as_float(self.applied_actuator_force))
         self._time = current_time
         self._log_events(current_time, measurement, result)
         stats = self._controller.stats
+        self._estimation_outputs(current_time)
         self.actuator_force = result.actuator_force
         self.solve_time = result.solve_time
         self.solver_status = float(result.status)
@@ -167,6 +169,27 @@ class TendonForceNmpc(SafeSlave):
         self.deadline_misses = float(stats.deadline_misses)
         self.solver_failures = float(stats.failures)
         self.invalid_inputs = float(stats.invalid_inputs)
+
+    def _estimation_outputs(self, time: float) -> None:
+        """The estimates as outputs; the calibration's outcome logged once."""
+        controller = self._controller
+        nmpc = getattr(controller, "controller", controller)   # an EstimatingNmpc wraps it
+        self.tendon_force_rate_offset = float(nmpc.force_rate_offset)
+        self.calibrated_tendon_slack_length = float(controller.model.muscle.tendon_slack_length)
+        calibration = getattr(controller, "calibration", None)
+        if calibration is None or self._calibration_reported or not calibration.done:
+            return
+        self._calibration_reported = True
+        if calibration.calibrated is not None:
+            self.log(f"{self.modelName} '{self.instance_name}': standing calibration at t = "
+                     f"{time:.6g} s: tendon_slack_length {self.tendon_slack_length:.6g} m -> "
+                     f"{calibration.tendon_slack_length:.6g} m in the inner model", Fmi2Status.ok)
+        else:
+            reason = calibration.error or (f"no {calibration.settings.samples} consecutive relaxed "
+                                           f"standing samples in the first "
+                                           f"{calibration.settings.max_wait}")
+            self.log_warning(f"standing calibration gave up at t = {time:.6g} s ({reason}): the "
+                             "inner model keeps tendon_slack_length")
 
     def _log_events(self, time: float, measurement: list[float], result) -> None:
         """Log invalid and implausible inputs and failed solves (first in full, then counts)."""

@@ -34,6 +34,9 @@ from controller.nmpc import NmpcController
 from fmu_src.leg import HoppingParameters
 
 NMPC_VARIANTS = ("paper", "default", "actuator_aware")
+#: The library's default NMPC (what ``NmpcController()`` builds); the controller FMU's default
+#: ``configuration``.
+DEFAULT_VARIANT = "default"
 
 PAPER_SETTINGS = FormulationSettings(activation_prediction="held")
 DEFAULT_SETTINGS = FormulationSettings()
@@ -96,5 +99,5 @@ def make_nmpc(variant: str, model: HoppingParameters | None = None,
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
-           "DEFAULT_SETTINGS", "NMPC_VARIANTS", "PAPER_SETTINGS", "make_nmpc", "runtime_for",
-           "settings_for"]
+           "DEFAULT_SETTINGS", "DEFAULT_VARIANT", "NMPC_VARIANTS", "PAPER_SETTINGS", "make_nmpc",
+           "runtime_for", "settings_for"]

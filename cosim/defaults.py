@@ -11,6 +11,8 @@ from pathlib import Path
 FMU_DIR = Path("build/fmus")
 PLANT_FMU = "MtuLegPlant.fmu"
 CONTROLLER_FMU = "TendonForceNmpc.fmu"
+#: The predictive PD controller FMU (the NMPC's contract: ``--controller build/fmus/TendonForcePd.fmu``).
+PD_FMU = "TendonForcePd.fmu"
 #: The master's communication step and the NMPC's sample time [s].
 STEP = 1e-3
 #: Where ``python -m cosim run`` writes its files.

@@ -40,7 +40,7 @@ from fmu_src.activation import PulseTrain
 from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
 
 OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
-           "fiber_length")
+           "fiber_length", "applied_actuator_force")
 EXCITATION = OUTPUTS.index("excitation")
 PARAMETERS = ("contraction_model", "body_weight", "hop_frequency", "duty_cycle",
               "excitation_amplitude", "max_isometric_force", "optimal_fiber_length",

@@ -11,17 +11,23 @@ import pytest
 
 from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
 from controller.parameters import CONTROLLER
+from controller.pd_parameters import PD
 from controller.tendon_force_nmpc import TendonForceNmpc
+from controller.tendon_force_pd import TendonForcePd
 from cosim.studies import robustness
 from fmu_src import symbolic
 from fmu_src.activation import PulseTrain
+from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import RANGE, Range, bounded, check_fields
 from fmu_src.fmi.parameters import MODEL, PLANT
 from fmu_src.fmi.table import Table, TableError, get_path, parameter
 from fmu_src.leg import HoppingParameters
 from fmu_src.mtu_leg_plant import MtuLegPlant
 
-TABLES = {"plant": (PLANT, MtuLegPlant), "controller": (CONTROLLER, TendonForceNmpc)}
+TABLES = {"plant": (PLANT, MtuLegPlant), "controller": (CONTROLLER, TendonForceNmpc),
+          "pd": (PD, TendonForcePd)}
+#: Values a row's whole range needs of the other rows (a lag needs a configuration with one).
+_CONTEXT = {("controller", "actuator_time_constant"): {"configuration": "actuator_aware"}}
 
 
 def _numeric(table: Table, causality: str = "parameter"):
@@ -57,14 +63,17 @@ def test_xml_min_max_are_the_table_bounds_for_every_numeric_parameter_and_input(
     for element in root.find("ModelVariables"):
         row = table[element.get("name")]
         kind = next(iter(element))
-        if row.causality == "output" or not row.numeric:
+        if row.causality == "output" or not row.numeric or row.optional:
+            # an optional input's start is NaN, which no range holds: it has none in the XML
             assert "min" not in kind.attrib and "max" not in kind.attrib, row.name
+            assert not row.optional or kind.get("start") == "NaN", row.name   # xs:double's NaN
             continue
         assert (kind.get("min"), kind.get("max")) == row.fmi_bounds(), row.name
         low, high = float(kind.get("min")), float(kind.get("max"))
         assert low <= float(kind.get("start")) <= high, row.name
         seen.add(row.name)
-    assert seen == {v.name for v in _numeric(table)} | {v.name for v in _numeric(table, "input")}
+    assert seen == ({v.name for v in _numeric(table)}
+                    | {v.name for v in _numeric(table, "input") if not v.optional})
     assert [e.get("name") for e in root.find("ModelVariables")] == list(table.names())
 
 
@@ -75,12 +84,17 @@ def test_the_xml_range_is_exactly_what_the_fmu_accepts(which):
     table, slave_class = TABLES[which]
     for row in _numeric(table):
         low, high = row.range.inclusive_bounds()
+        context = _CONTEXT.get((which, row.name), {})
         for value in (low, high):
             slave = slave_class(instance_name="edge")
+            for name, other in context.items():
+                setattr(slave, name, other)
             setattr(slave, row.name, value)
             slave.validate_parameters()
         for value in _outside(row):
             slave = slave_class(instance_name="outside")
+            for name, other in context.items():
+                setattr(slave, name, other)
             setattr(slave, row.name, value)
             with pytest.raises(ValueError) as refused:
                 slave.validate_parameters()
@@ -118,8 +132,10 @@ def test_plant_inputs_are_refused_outside_their_xml_range():
             setattr(plant, name, 0.0)
     # the controller's inputs are the measurement, any finite value (it falls back on others)
     assert PLANT["actuator_force"].range.unbounded
-    assert CONTROLLER.names("input") == MEASUREMENT_NAMES
-    assert all(CONTROLLER[n].range.unbounded for n in MEASUREMENT_NAMES)
+    assert CONTROLLER.names("input") == (*MEASUREMENT_NAMES, "applied_actuator_force")
+    assert all(CONTROLLER[n].range.unbounded for n in CONTROLLER.names("input"))
+    assert [n for n in CONTROLLER.names("input") if CONTROLLER[n].optional] == [
+        "applied_actuator_force"]
 
 
 def test_range_bounds_are_exact_at_both_ends():
@@ -161,10 +177,11 @@ def test_the_fmus_build_their_library_objects_from_the_table():
 
     nmpc = TendonForceNmpc(instance_name="build")
     nmpc.body_weight, nmpc.weight_du, nmpc.horizon_steps = 800.0, 2.0, 12
-    settings, runtime = nmpc._configuration()
-    assert settings == FormulationSettings(horizon_steps=12)
-    assert runtime == RuntimeParameters(weight_du=2.0,
-                                        model=HoppingParameters(body_weight=800.0))
+    nmpc.actuator_delay = 0.003
+    configuration = nmpc._configuration()
+    assert configuration.settings == FormulationSettings(horizon_steps=12)
+    assert configuration.runtime == RuntimeParameters(weight_du=2.0, model=HoppingParameters(
+        body_weight=800.0, actuator=ActuatorParameters(delay=0.003)))
 
 
 def test_start_values_of_a_study_case_come_from_the_tables():

@@ -218,10 +218,20 @@ def build_controller_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
                      **CONTROLLER_OPTIONS)
 
 
+def build_pd_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
+    """``dest/TendonForcePd.fmu`` from ``controller/tendon_force_pd.py``: the predictive PD with
+    the NMPC's contract (``controller`` and ``fmu_src`` bundled)."""
+    return build_fmu(CONTROLLER_SRC / "tendon_force_pd.py", dest, [CONTROLLER_SRC, FMU_SRC],
+                     model_identifier="TendonForcePd",
+                     requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
+                     **CONTROLLER_OPTIONS)
+
+
 #: FMU name -> builder ``(dest, force) -> Path``; other FMUs register themselves here.
 FMU_BUILDERS: dict[str, Callable[[Path, bool], Path]] = {
     "MtuLegPlant": build_plant_fmu,
     "TendonForceNmpc": build_controller_fmu,
+    "TendonForcePd": build_pd_fmu,
 }
 
 

@@ -11,7 +11,16 @@ muscle, damping, activation time constants) are NLP parameters like the threshol
 weights: free at run time, so a master may copy the plant's values into them.
 ``input_delay_steps`` (0 .. ``MAX_INPUT_DELAY_STEPS``) is a run-time value too: the C model
 predicts the state over the delay with the generated one-interval step of the inner model, as
-``NmpcController`` does.
+``NmpcController`` does; so is ``actuator_delay`` (what the NMPC is told of the actuator's
+transport delay, a whole number of ``sample_time``, which adds to it).
+
+Configurations (``configuration``, ``inner_model``): the C model serves the NLPs of the paper's
+structure (:data:`controller.formulation.PARAMETER_NAMES`: an ideal actuator, no coarse
+intervals, no forecast, no offset), i.e. ``paper`` and ``default`` with either inner model, one
+per build (String parameters allow only the built value). :func:`generate` refuses the others by
+name, and the FMU refuses at initialisation what it cannot serve: a told lag
+(``actuator_time_constant`` > 0: it models an ideal actuator) and the estimation switches
+(``standing_calibration``, ``offset_estimation``), which run in ``TendonForceNmpc``.
 """
 
 from __future__ import annotations
@@ -30,8 +39,15 @@ MODEL_C = "tendon_force_nmpc_model.c"
 MAX_CONCURRENT_SOLVES = 64
 ADAPTER_FILES = ("fmi2_cs.c", "model.h")
 #: Parameters that the C model reads at run time besides the NLP parameters (bounds, deadline,
-#: the delay it predicts over).
-RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps")
+#: the delays it predicts over), or accepts and does not need (``hop_frequency``: only the
+#: periodic forecast, which no native configuration has, uses it; its description says so).
+RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "actuator_delay",
+                 "hop_frequency")
+#: Parameters the C model checks itself: a value other than 0 / false is refused by name at
+#: initialisation (it models an ideal actuator and has no estimator).
+REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation")
+#: The configurations (controller.variants) whose NLP the C model serves.
+SERVED_CONFIGURATIONS = ("paper", "default")
 
 
 def available() -> bool:
@@ -76,9 +92,29 @@ def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]
     parameters (``controller.formulation.PARAMETER_NAMES``) and :data:`RUNTIME_EXTRA`."""
     from controller.formulation import PARAMETER_NAMES
 
-    runtime = set(PARAMETER_NAMES) | set(RUNTIME_EXTRA)
+    runtime = set(PARAMETER_NAMES) | set(RUNTIME_EXTRA) | set(REFUSED_UNLESS_OFF)
     return [v for v in rows if v.causality == "parameter" and v.type in ("Real", "Integer")
             and v.name not in runtime]
+
+
+def check_served(configuration) -> None:
+    """ValueError naming the parameter if the C model cannot serve ``configuration`` (a
+    :class:`controller.configuration.Configuration`): another structure than the paper's NLP,
+    an estimator, a told lag."""
+    from controller.formulation import PARAMETER_NAMES, parameter_names
+
+    if configuration.variant not in SERVED_CONFIGURATIONS:
+        raise ValueError(f"configuration = {configuration.variant!r} is not served by the native "
+                         f"NMPC (allowed: {', '.join(SERVED_CONFIGURATIONS)}; the others run in "
+                         "TendonForceNmpc)")
+    for name in ("standing_calibration", "offset_estimation"):
+        if getattr(configuration, name):
+            raise ValueError(f"{name} = True is not served by the native NMPC (allowed: False; "
+                             "the estimation runs in TendonForceNmpc)")
+    settings = configuration.settings
+    if parameter_names(settings) != PARAMETER_NAMES or settings.coarse_steps:
+        raise ValueError(f"the NLP of these settings ({settings.key()}) is not the paper's "
+                         "structure, which is what the native NMPC serves")
 
 
 def _documentation(fixed: list[variables.Variable], options: nmpc.SolverOptions) -> str:
@@ -93,10 +129,14 @@ C. The actuator force is always finite and within [0, actuator_force_max]; on a 
 a failed solve or a deadline miss the previous plan shifted by one step is applied.</p>
 <p>Run-time parameters: force_threshold, actuator_force_max, the weights, the slack penalties,
 solve_deadline, input_delay_steps (0 for a Gauss-Seidel master, 1 for a Jacobi master: the state
-is predicted over the commands not yet acting) and the inner model's constants (body_weight,
+is predicted over the commands not yet acting), actuator_delay (the actuator's transport delay,
+a whole number of sample_time, predicted through likewise) and the inner model's constants (body_weight,
 gravity, max_isometric_force, optimal_fiber_length, tendon_slack_length, pennation_angle,
-max_contraction_velocity, damping, activation_time_constant, deactivation_time_constant). Fixed
-by this build (other values are refused at initialisation):</p>
+max_contraction_velocity, damping, activation_time_constant, deactivation_time_constant).
+hop_frequency is accepted and unused (no periodic forecast here). Refused unless 0 / false, at
+initialisation: actuator_time_constant (this NMPC models an ideal actuator), standing_calibration
+and offset_estimation (the estimators run in TendonForceNmpc). Fixed by this build (other values
+are refused at initialisation):</p>
 <ul>{items}</ul>
 </body></html>
 """
@@ -108,12 +148,15 @@ def generate(sources_dir: Path, guid: str,
     from controller.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES
     from controller.nmpc import MAX_INPUT_DELAY_STEPS
     from controller.sample_grid import GRID_TOLERANCE_CAP, STEP_TOLERANCE
+    from fmu_src.actuator import MAX_DELAY
 
     parameters = dict(parameters or {})
     rows = table(parameters)
     slave = _make_slave(parameters)
     slave.validate_parameters()
-    settings, _runtime = slave._configuration()
+    configuration = slave._configuration()
+    check_served(configuration)
+    settings = configuration.settings
     options = nmpc.SolverOptions(max_iterations=int(slave.sqp_iterations))
     generated, _formulation = nmpc.generate(sources_dir, settings, options)
     by_name = variables.by_name(rows)
@@ -121,6 +164,12 @@ def generate(sources_dir: Path, guid: str,
     measurement = [by_name[n].value_reference for n in MEASUREMENT_NAMES]
     p_vrs = [by_name[n].value_reference if n in by_name and by_name[n].causality == "parameter"
              else -1 for n in PARAMETER_NAMES]
+    unfilled = [n for n, vr in zip(PARAMETER_NAMES, p_vrs, strict=True)
+                if vr < 0 and n not in MEASUREMENT_NAMES and n != "previous_actuator_force"]
+    if unfilled:   # the C packs measurements, parameters and the previous force, nothing else
+        raise RuntimeError(f"NLP parameters {', '.join(unfilled)} have no source in the native "
+                           "NMPC (update cosim/export/native/nmpc_fmu.py)")
+    sample = float(settings.sample_time)
     defines = {
         "NMPC_MEASUREMENT_VRS": "{" + ", ".join(map(str, measurement)) + "}",
         "NMPC_P_PARAMETER_VRS": "{" + ", ".join(map(str, p_vrs)) + "}",
@@ -131,6 +180,9 @@ def generate(sources_dir: Path, guid: str,
         "NMPC_STEP_TOLERANCE": repr(float(STEP_TOLERANCE)),
         "NMPC_GRID_TOLERANCE_CAP": repr(float(GRID_TOLERANCE_CAP)),
         "NMPC_MAX_INPUT_DELAY": str(int(MAX_INPUT_DELAY_STEPS)),
+        # the told actuator delay in samples (fmu_src.actuator.delay_steps), and the queue for both
+        "NMPC_MAX_ACTUATOR_DELAY": str(int(round(MAX_DELAY / sample))),
+        "NMPC_MAX_DELAY": str(int(MAX_INPUT_DELAY_STEPS) + int(round(MAX_DELAY / sample))),
     }
     sources = {name: (C_DIR / name).read_text(encoding="utf-8")
                for name in (*ADAPTER_FILES, MODEL_C)}

@@ -14,6 +14,11 @@ Generated Functions (``p`` is the vector of :data:`RUNTIME_PARAMETERS`):
 
 - ``mtu_leg_rk4_<model>(x[4], actuator_force, excitation, p, h) -> x_next``: one RK4 step of
   length ``h`` for each supported contraction model;
+- ``mtu_leg_rk4_actuated_<model>(x[4], applied, command, excitation, p, h, tau) -> (x_next,
+  applied_next)``: the same step for an actuator with a first-order lag of time constant ``tau``
+  (:mod:`fmu_src.actuator`): the applied force at each RK4 stage from the lag's closed-form
+  solution, advanced exactly, as :func:`fmu_src.leg.actuated_rk4_step_function` per sub-step
+  (the C model keeps the transport delay's queue and uses the plain step without a lag);
 - ``mtu_leg_tendon_force(x[4], p) -> tendon_force``;
 - ``mtu_leg_standing(p, model) -> (x0[4], ok)``: :func:`fmu_src.leg.standing_state` with the
   scipy ``brentq`` replaced by a fixed 80-step bisection (straight-line code) on the same function
@@ -33,19 +38,24 @@ from dataclasses import dataclass
 import casadi as ca
 
 from cosim.export.native.build import generate_c
-from fmu_src import contraction, geometry, leg
+from fmu_src import actuator, contraction, geometry, leg
 from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
 
-__all__ = ["C_PARAMETERS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS", "GeneratedPlant", "generate",
-           "parameter_vector", "rk4_function", "standing_function", "supported_models",
-           "symbolic_parameters", "tendon_force_function"]
+__all__ = ["C_PARAMETERS", "MAX_DELAY_STEPS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS",
+           "GeneratedPlant", "actuated_rk4_function", "generate", "parameter_vector",
+           "rk4_function", "standing_function", "supported_models", "symbolic_parameters",
+           "tendon_force_function"]
 
 #: Plant parameters (pythonfmu variable names) that are inputs of the generated Functions, in
 #: the order of the parameter vector ``p`` (:data:`fmu_src.symbolic.MODEL_PARAMETERS`).
 RUNTIME_PARAMETERS = MODEL_PARAMETERS
 #: Plant parameters handled by the hand-written C model (excitation and model choice).
 C_PARAMETERS = ("contraction_model", "hop_frequency", "duty_cycle", "excitation_amplitude",
-                "excitation_onset", "use_external_excitation")
+                "excitation_onset", "use_external_excitation", "actuator_time_constant",
+                "actuator_delay")
+#: Longest transport delay of the native plant, in communication steps (its queue is part of the
+#: FMU state, a fixed array): 100 ms at 0.1 ms steps; longer ones are refused by name.
+MAX_DELAY_STEPS = 1000
 #: Plant parameters of the reference models, which the native plant does not have: accepted
 #: (range-checked) and unused, as their descriptions in the native XML say.
 UNUSED_PARAMETERS = ("degroote_damping",)
@@ -57,7 +67,7 @@ STANDING_BISECTION_STEPS = 80
 def supported_models() -> tuple[str, ...]:
     """Contraction models the native plant generates: the closed-form ones that need no data
     beyond the library's defaults ("regression" only where its default coefficients exist)."""
-    models = ["linearised", "undamped"]
+    models = ["linearised", "undamped", "full_range"]
     try:
         from fmu_src.regression import default_regression_coefficients  # noqa: F401
     except ImportError:
@@ -87,6 +97,36 @@ def rk4_function(model: str) -> ca.Function:
     x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function(f"mtu_leg_rk4_{model}", [x, u, e, p, h], [x_next],
                        ["x", "actuator_force", "excitation", "p", "h"], ["x_next"])
+
+
+def actuated_rk4_function(model: str) -> ca.Function:
+    """One classical RK4 step of :func:`fmu_src.leg.state_derivative` with the lag's applied
+    force at each stage (:func:`fmu_src.actuator.lag_response`), as
+    ``fmu_src.leg.actuated_rk4_step_function`` does per sub-step; ``tau`` > 0 [s]."""
+    x = ca.SX.sym("x", 4)
+    applied = ca.SX.sym("applied")
+    command = ca.SX.sym("command")
+    e = ca.SX.sym("excitation")
+    p = ca.SX.sym("p", len(RUNTIME_PARAMETERS))
+    h = ca.SX.sym("h")
+    tau = ca.SX.sym("tau")
+    params = symbolic_parameters(p, model)
+
+    def rhs(xk, force):
+        return ca.vertcat(*leg.state_derivative(xk, force, e, params))
+
+    half, full = actuator.lag_decay(tau, 0.5 * h), actuator.lag_decay(tau, h)
+    f_mid = actuator.lag_response(applied, command, tau, 0.5 * h, half)
+    f_end = actuator.lag_response(applied, command, tau, h, full)
+    k1 = rhs(x, applied)
+    k2 = rhs(x + 0.5 * h * k1, f_mid)
+    k3 = rhs(x + 0.5 * h * k2, f_mid)
+    k4 = rhs(x + h * k3, f_end)
+    x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(f"mtu_leg_rk4_actuated_{model}", [x, applied, command, e, p, h, tau],
+                       [x_next, f_end],
+                       ["x", "applied", "command", "excitation", "p", "h", "tau"],
+                       ["x_next", "applied_next"])
 
 
 def tendon_force_function() -> ca.Function:
@@ -156,7 +196,8 @@ def generate(directory, name: str = "mtu_leg_plant_casadi") -> GeneratedPlant:
     from pathlib import Path
 
     models = supported_models()
-    functions = [*(rk4_function(model) for model in models), tendon_force_function(),
+    functions = [*(rk4_function(model) for model in models),
+                 *(actuated_rk4_function(model) for model in models), tendon_force_function(),
                  standing_function(models)]
     source, header = generate_c(name, functions, Path(directory))
     return GeneratedPlant(source, header, models)

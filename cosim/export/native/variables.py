@@ -106,6 +106,8 @@ def _c_string(text: str | None) -> str:
 def _c_double(value: float) -> str:
     if math.isinf(value):
         return "INFINITY" if value > 0 else "-INFINITY"
+    if math.isnan(value):
+        return "NAN"   # an optional input's start ("not measured")
     return repr(float(value))
 
 

@@ -8,6 +8,12 @@
  * file adds what the pythonfmu plant does around them: the excitation pulse train (as
  * fmu_src.activation.PulseTrain, sampled at the step start and held), ceil(h / 0.1 ms) RK4
  * sub-steps per communication step, the step refusal on non-finite states, and the outputs.
+ *
+ * The actuator (fmu_src/actuator.py, as fmu_src/mtu_leg_plant.py applies it): the command passes
+ * a transport delay of actuator_delay, a FIFO of whole communication steps fixed at the first step
+ * (fmu_src.actuator.TransportDelay), then a first-order lag of actuator_time_constant whose applied
+ * force advances with the generated actuated RK4 step; without a lag the plain step takes the
+ * delayed command. applied_actuator_force is the applied force at the end of the step.
  */
 #include <math.h>
 #include <string.h>
@@ -21,12 +27,22 @@ typedef int (*StepFunction)(const casadi_real **arg, casadi_real **res, casadi_i
 
 static const char *const MODEL_NAMES[PLANT_N_MODELS] = PLANT_MODEL_NAMES;
 static const StepFunction MODEL_STEPS[PLANT_N_MODELS] = PLANT_MODEL_STEPS;
+static const StepFunction MODEL_ACTUATED_STEPS[PLANT_N_MODELS] = PLANT_MODEL_ACTUATED_STEPS;
 static const int PARAMETER_VRS[PLANT_N_PARAMETERS] = PLANT_PARAMETER_VRS;
+
+/* fmu_src.actuator._STEP_TOLERANCE: a delay within this fraction of a step of n steps is n steps */
+#define DELAY_STEP_TOLERANCE 1e-6
 
 typedef struct {
     double x[4];                    /* [fiber_length, mtu_length, mtu_velocity, activation] */
     double p[PLANT_N_PARAMETERS];   /* the generated Functions' parameter vector */
     int model;                      /* index into MODEL_STEPS */
+    double applied;                 /* applied actuator force [N] (the lag's state) */
+    int delay_started;              /* the delay's step count is fixed (at the first step) */
+    double delay_step;              /* the communication step it counts [s] */
+    int delay_steps;                /* commands in the queue */
+    int delay_head;                 /* index of the oldest (next to act) in the ring */
+    double pending[PLANT_MAX_DELAY_STEPS]; /* commands sent, not yet acting [N] (a ring) */
 } PlantData;
 
 const size_t MODEL_DATA_SIZE = sizeof(PlantData);
@@ -69,6 +85,38 @@ static void update_outputs(ModelContext *ctx, double time) {
     v[VR_ACTIVATION] = d->x[3];
     v[VR_TENDON_FORCE] = force;
     v[VR_EXCITATION] = excitation_at(ctx, time);
+    v[VR_APPLIED_ACTUATOR_FORCE] = d->applied;
+}
+
+/* fmu_src.actuator.delay_steps at the first step; later steps must keep that step while
+ * commands are pending (PlantData.delay_step). MODEL_ERROR with a log line naming actuator_delay. */
+static int delay_line(ModelContext *ctx, double step) {
+    PlantData *d = (PlantData *)ctx->data;
+    double delay = ctx->values[VR_ACTUATOR_DELAY], n;
+    if (!d->delay_started) {
+        n = floor(delay / step + 0.5);
+        if (fabs(n * step - delay) > DELAY_STEP_TOLERANCE * step) {
+            model_log(ctx, 1, "actuator_delay = %.17g s is not a whole number of %g s steps "
+                      "(allowed: 0, %g, %g, ... up to 0.1 s)", delay, step, step, 2.0 * step);
+            return MODEL_ERROR;
+        }
+        if (n > PLANT_MAX_DELAY_STEPS) {
+            model_log(ctx, 1, "actuator_delay = %.17g s is %.0f steps of %g s (allowed: at most "
+                      "%d steps in this native plant)", delay, n, step, PLANT_MAX_DELAY_STEPS);
+            return MODEL_ERROR;
+        }
+        d->delay_started = 1;
+        d->delay_step = step;
+        d->delay_steps = (int)n;
+        d->delay_head = 0;
+        for (int i = 0; i < d->delay_steps; ++i) d->pending[i] = 0.0;
+    } else if (d->delay_steps > 0 && fabs(step - d->delay_step) > 1e-12) { /* the pythonfmu key */
+        model_log(ctx, 1, "actuator_delay = %.17g s counts whole communication steps of the first "
+                  "step, %.9g s; this step is %.9g s (allowed with a delay: a constant step)",
+                  delay, d->delay_step, step);
+        return MODEL_ERROR;
+    }
+    return MODEL_OK;
 }
 
 int model_check_parameters(const ModelContext *ctx) {
@@ -117,10 +165,11 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     const double *v = ctx->values;
     double actuator_force = v[VR_ACTUATOR_FORCE];
     double excitation = excitation_at(ctx, time); /* zero-order hold from the step start */
-    double x[4], x_next[4], h;
-    int substeps;
-    const casadi_real *arg[5];
-    casadi_real *res[1];
+    double tau = v[VR_ACTUATOR_TIME_CONSTANT];
+    double x[4], x_next[4], h, acting, applied, applied_next;
+    int substeps, status;
+    const casadi_real *arg[7];
+    casadi_real *res[2];
     casadi_int iw[PLANT_SZ_IW + 1];
     casadi_real w[PLANT_SZ_W + 1];
     if (!isfinite(actuator_force)) {
@@ -132,23 +181,45 @@ int model_do_step(ModelContext *ctx, double time, double step) {
         model_log(ctx, 1, "excitation_input = %.17g is out of range (allowed: [0, 1])", excitation);
         return MODEL_DISCARD;
     }
+    status = delay_line(ctx, step);
+    if (status != MODEL_OK) return status;
+    acting = d->delay_steps > 0 ? d->pending[d->delay_head] : actuator_force; /* delayed command */
     /* fmu_src.mtu_leg_plant.substeps_for */
     substeps = (int)ceil(step / PLANT_MAX_SUBSTEP - 1e-9);
     if (substeps < 1) substeps = 1;
     h = step / substeps;
     memcpy(x, d->x, sizeof x);
-    arg[0] = x;
-    arg[1] = &actuator_force;
-    arg[2] = &excitation;
-    arg[3] = d->p;
-    arg[4] = &h;
-    res[0] = x_next;
-    for (int k = 0; k < substeps; ++k) {
-        if (MODEL_STEPS[d->model](arg, res, iw, w, 0) != 0) return MODEL_ERROR;
-        memcpy(x, x_next, sizeof x);
+    applied = d->applied;
+    if (tau > 0.0) { /* fmu_src.leg.actuated_rk4_step_function, one sub-step per call */
+        arg[0] = x;
+        arg[1] = &applied;
+        arg[2] = &acting;
+        arg[3] = &excitation;
+        arg[4] = d->p;
+        arg[5] = &h;
+        arg[6] = &tau;
+        res[0] = x_next;
+        res[1] = &applied_next;
+        for (int k = 0; k < substeps; ++k) {
+            if (MODEL_ACTUATED_STEPS[d->model](arg, res, iw, w, 0) != 0) return MODEL_ERROR;
+            memcpy(x, x_next, sizeof x);
+            applied = applied_next;
+        }
+    } else {
+        arg[0] = x;
+        arg[1] = &acting;
+        arg[2] = &excitation;
+        arg[3] = d->p;
+        arg[4] = &h;
+        res[0] = x_next;
+        for (int k = 0; k < substeps; ++k) {
+            if (MODEL_STEPS[d->model](arg, res, iw, w, 0) != 0) return MODEL_ERROR;
+            memcpy(x, x_next, sizeof x);
+        }
+        applied = acting;
     }
-    for (int i = 0; i < 4; ++i) {
-        if (!isfinite(x[i])) {
+    for (int i = 0; i < 5; ++i) {
+        if (!isfinite(i < 4 ? x[i] : applied)) {
             int undamped = strcmp(MODEL_NAMES[d->model], "undamped") == 0;
             model_log(ctx, 1, "the %s model's state became non-finite (%.6g, %.6g, %.6g, %.6g) at "
                       "activation %.3g%s", MODEL_NAMES[d->model], x[0], x[1], x[2], x[3], d->x[3],
@@ -160,6 +231,11 @@ int model_do_step(ModelContext *ctx, double time, double step) {
         }
     }
     memcpy(d->x, x, sizeof x); /* commit only a good step */
+    d->applied = applied;
+    if (d->delay_steps > 0) { /* this command joins the queue; the oldest has acted */
+        d->pending[d->delay_head] = actuator_force;
+        d->delay_head = (d->delay_head + 1) % d->delay_steps;
+    }
     update_outputs(ctx, time + step);
     return MODEL_OK;
 }

@@ -12,7 +12,12 @@
  * once it is used up). With input_delay_steps = d > 0 (a Jacobi master applies each command one
  * step late) the measured state is first predicted over the d commands already sent and not yet
  * acting, with the inner model's one-interval step (nmpc_step, the formulation's
- * step_function), as NmpcController._predict_over_delay does.
+ * step_function), as NmpcController._predict_over_delay does. actuator_delay (what the NMPC is
+ * told of the actuator's transport delay, a whole number of sample_time) adds its samples to d.
+ *
+ * This NMPC models an ideal actuator and has no estimator: actuator_time_constant > 0,
+ * standing_calibration and offset_estimation are refused by name at initialisation (the
+ * pythonfmu TendonForceNmpc runs them).
  *
  * Communication steps are placed on the controller's sample grid t_0 + k sample_time as
  * controller/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
@@ -56,8 +61,8 @@ typedef struct {
     double previous_force;
     double actuator_force_max, deadline;
     long long steps, solves, failures, deadline_misses, invalid_inputs, fallbacks;
-    int delay;                             /* input_delay_steps */
-    double pending[NMPC_MAX_INPUT_DELAY];  /* commands sent, not yet acting, oldest first [N] */
+    int delay;                             /* input_delay_steps + the actuator delay's samples */
+    double pending[NMPC_MAX_DELAY];        /* commands sent, not yet acting, oldest first [N] */
     int grid_started;                      /* the sample grid (controller.sample_grid.SampleGrid) */
     double grid_origin;                    /* t_0 [s]: the first communication point */
     long long grid_samples;                /* samples taken since t_0 */
@@ -88,6 +93,20 @@ static double now_seconds(void) {
 }
 #endif
 
+/* fmu_src.actuator.delay_steps of actuator_delay in samples of the built sample_time, or -1
+ * (logged, naming actuator_delay) if it is no whole number of them or too long. */
+static int actuator_delay_steps(const ModelContext *ctx) {
+    double delay = ctx->values[VR_ACTUATOR_DELAY], n = floor(delay / NMPC_SAMPLE_TIME + 0.5);
+    if (!(fabs(n * NMPC_SAMPLE_TIME - delay) <= 1e-6 * NMPC_SAMPLE_TIME)
+        || n < 0.0 || n > NMPC_MAX_ACTUATOR_DELAY) {
+        model_log(ctx, 1, "actuator_delay = %.17g s is not a whole number of %g s steps (allowed: 0, "
+                  "%g, %g, ... up to %g s)", delay, NMPC_SAMPLE_TIME, NMPC_SAMPLE_TIME,
+                  2.0 * NMPC_SAMPLE_TIME, NMPC_MAX_ACTUATOR_DELAY * NMPC_SAMPLE_TIME);
+        return -1;
+    }
+    return (int)n;
+}
+
 int model_check_parameters(const ModelContext *ctx) {
     int ok = 1;
     for (int i = 0; i < NMPC_N_FIXED; ++i) {
@@ -107,6 +126,23 @@ int model_check_parameters(const ModelContext *ctx) {
                       NMPC_MAX_INPUT_DELAY);
             ok = 0;
         }
+    }
+    if (actuator_delay_steps(ctx) < 0) ok = 0;
+    if (ctx->values[VR_ACTUATOR_TIME_CONSTANT] != 0.0) {
+        model_log(ctx, 1, "actuator_time_constant = %.17g s is not supported by this native NMPC "
+                  "(allowed: 0 s: it models an ideal actuator; TendonForceNmpc with configuration "
+                  "actuator_aware models a lag)", ctx->values[VR_ACTUATOR_TIME_CONSTANT]);
+        ok = 0;
+    }
+    if (ctx->values[VR_STANDING_CALIBRATION] != 0.0) {
+        model_log(ctx, 1, "standing_calibration = true is not supported by this native NMPC "
+                  "(allowed: false; the estimation runs in TendonForceNmpc)");
+        ok = 0;
+    }
+    if (ctx->values[VR_OFFSET_ESTIMATION] != 0.0) {
+        model_log(ctx, 1, "offset_estimation = true is not supported by this native NMPC "
+                  "(allowed: false; the estimation runs in TendonForceNmpc)");
+        ok = 0;
     }
     return ok ? MODEL_OK : MODEL_ERROR;
 }
@@ -131,7 +167,8 @@ int model_initialize(ModelContext *ctx, double start_time) {
     reset_controller(d);
     set_bounds(d, v[VR_ACTUATOR_FORCE_MAX]);
     d->deadline = v[VR_SOLVE_DEADLINE];
-    d->delay = (int)v[VR_INPUT_DELAY_STEPS];   /* checked: in [0, NMPC_MAX_INPUT_DELAY] */
+    /* checked: input_delay_steps in [0, NMPC_MAX_INPUT_DELAY], the actuator's in [0, ..._ACTUATOR_DELAY] */
+    d->delay = (int)v[VR_INPUT_DELAY_STEPS] + actuator_delay_steps(ctx);
     v[VR_ACTUATOR_FORCE] = 0.0;
     v[VR_SOLVE_TIME] = 0.0;
     v[VR_SOLVER_STATUS] = STATUS_OK;
@@ -289,12 +326,14 @@ static void predict_over_delay(NmpcData *d, NmpcScratch *s, double m[NMPC_N_MEAS
     m[4] = fmin(fmax(m[4], 0.0), 1.0);
 }
 
-/* p from the measurement, the parameters and the previous force (Formulation.parameter_vector) */
+/* p from the measurement, the parameters and the previous force (Formulation.parameter_vector);
+ * cosim/export/native/nmpc_fmu.py generates no other entry (it refuses NLPs that have one) */
 static void pack_parameters(NmpcData *d, const double *v, const double m[NMPC_N_MEASUREMENT]) {
     for (int i = 0; i < NMPC_N_P; ++i) {
         if (NMPC_P_MEASUREMENT[i] >= 0) d->p[i] = m[NMPC_P_MEASUREMENT[i]];
         else if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
-        else d->p[i] = d->previous_force; /* previous_actuator_force */
+        else if (i == NMPC_P_PREVIOUS_FORCE) d->p[i] = d->previous_force;
+        else d->p[i] = NAN; /* unreachable: the solve would fail, never guess */
     }
 }
 
