@@ -39,6 +39,7 @@ import casadi as ca
 
 from cosim.export.native.build import generate_c
 from fmu_src import actuator, contraction, geometry, leg
+from fmu_src.integration import END, rk4_step
 from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
 
 __all__ = ["C_PARAMETERS", "MAX_DELAY_STEPS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS",
@@ -90,11 +91,7 @@ def rk4_function(model: str) -> ca.Function:
     def rhs(xk):
         return ca.vertcat(*leg.state_derivative(xk, u, e, params))
 
-    k1 = rhs(x)
-    k2 = rhs(x + 0.5 * h * k1)
-    k3 = rhs(x + 0.5 * h * k2)
-    k4 = rhs(x + h * k3)
-    x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    x_next = rk4_step(lambda state, _where: rhs(state), x, h)
     return ca.Function(f"mtu_leg_rk4_{model}", [x, u, e, p, h], [x_next],
                        ["x", "actuator_force", "excitation", "p", "h"], ["x_next"])
 
@@ -116,15 +113,12 @@ def actuated_rk4_function(model: str) -> ca.Function:
         return ca.vertcat(*leg.state_derivative(xk, force, e, params))
 
     half, full = actuator.lag_decay(tau, 0.5 * h), actuator.lag_decay(tau, h)
-    f_mid = actuator.lag_response(applied, command, tau, 0.5 * h, half)
-    f_end = actuator.lag_response(applied, command, tau, h, full)
-    k1 = rhs(x, applied)
-    k2 = rhs(x + 0.5 * h * k1, f_mid)
-    k3 = rhs(x + 0.5 * h * k2, f_mid)
-    k4 = rhs(x + h * k3, f_end)
-    x_next = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    # the applied force at the stages' START, MIDDLE and END (fmu_src.integration)
+    stages = (applied, actuator.lag_response(applied, command, tau, 0.5 * h, half),
+              actuator.lag_response(applied, command, tau, h, full))
+    x_next = rk4_step(lambda state, where: rhs(state, stages[where]), x, h)
     return ca.Function(f"mtu_leg_rk4_actuated_{model}", [x, applied, command, e, p, h, tau],
-                       [x_next, f_end],
+                       [x_next, stages[END]],
                        ["x", "applied", "command", "excitation", "p", "h", "tau"],
                        ["x_next", "applied_next"])
 
