@@ -1,0 +1,298 @@
+"""The controller FMU's configuration (issues 16 and 17): ``configuration``, ``inner_model``,
+the told actuator (``actuator_time_constant``, ``actuator_delay``), the estimation switches,
+the optional input ``applied_actuator_force``, and their refusals by name.
+
+:func:`controller.configuration.configure` is checked against :mod:`controller.variants`; the
+FMU TendonForceNmpc.fmu (built once, stepped by hand with fmpy) against the library controller
+built the same way from the same values, sample by sample, on measurements of a plant that is
+not the controller's model (so that the estimators have something to estimate).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from controller import variants
+from controller.configuration import configure, make_controller
+from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
+from controller.formulation import FormulationSettings
+from controller.nmpc import NmpcController
+from controller.parameters import CONTROLLER
+from cosim.export.pythonfmu import build_controller_fmu
+from fmu_src import hopping, leg
+from fmu_src.actuator import ActuatorParameters
+from fmu_src.leg import HoppingParameters
+
+INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
+SAMPLES = 420   # standing, the first pulse and the first (limited) peak
+
+
+def _values(**changes) -> dict:
+    """Every controller parameter at its start value, with ``changes``."""
+    values = {row.name: row.start for row in CONTROLLER.parameters()}
+    values.update(changes)
+    return values
+
+
+# ------------------------------------------------------------------------- configure (library)
+def test_start_values_are_the_default_configuration():
+    c = configure(_values())
+    assert c.variant == "default" == variants.DEFAULT_VARIANT
+    assert c.settings == variants.DEFAULT_SETTINGS == FormulationSettings()
+    assert c.runtime == variants.runtime_for("default", c.model, hop_frequency=2.5)
+    assert not (c.standing_calibration or c.offset_estimation)
+    assert isinstance(make_controller(c, deadline=None), NmpcController)
+
+
+def test_each_configuration_takes_its_variants_settings():
+    assert configure(_values(configuration="paper")).settings == variants.PAPER_SETTINGS
+    aware = configure(_values(configuration="actuator_aware"))
+    assert aware.settings == variants.settings_for("actuator_aware")
+    assert aware.runtime.positive_work_weight == variants.AWARE_POSITIVE_WORK_WEIGHT
+    assert aware.runtime.contact_force == pytest.approx(variants.AWARE_CONTACT_FRACTION * 700.0)
+    assert aware.runtime.expected_excitation_period == pytest.approx(1 / 2.5)
+    told = configure(_values(configuration="actuator_aware", actuator_time_constant=0.02,
+                             actuator_delay=0.003))
+    assert told.settings.actuator_model == "lag"
+    assert told.model.actuator == ActuatorParameters(time_constant=0.02, delay=0.003)
+
+
+def test_a_value_other_than_the_start_overrides_the_configuration():
+    c = configure(_values(configuration="actuator_aware", horizon_steps=10,
+                          inner_model="full_range", weight_du=3.0))
+    assert c.settings.horizon_steps == 10 and c.settings.coarse_steps == 6
+    assert c.settings.inner_model == "full_range"
+    assert c.runtime.weight_du == 3.0
+    assert c.runtime.positive_work_weight == variants.AWARE_POSITIVE_WORK_WEIGHT
+    assert configure(_values(configuration="paper", activation_prediction="periodic")
+                     ).settings.activation_prediction == "periodic"
+    assert configure(_values(hop_frequency=2.0, configuration="actuator_aware")
+                     ).runtime.expected_excitation_period == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(("changes", "needle"), [
+    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"actuator_time_constant": 0.02, "configuration": "paper"}, "actuator_time_constant = 0.02"),
+    ({"actuator_delay": 0.0025}, "actuator_delay"),
+    ({"configuration": "fastest"}, "configuration"),
+    ({"inner_model": "hill"}, "inner_model"),
+    ({"hop_frequency": -1.0}, "hop_frequency"),
+])
+def test_values_the_controller_cannot_serve_are_refused_by_name(changes, needle):
+    with pytest.raises(ValueError, match=needle):
+        configure(_values(**changes))
+
+
+def test_estimation_switches_wrap_the_nmpc():
+    c = configure(_values(offset_estimation=True, standing_calibration=True))
+    assert c.settings.force_rate_offset
+    controller = make_controller(c, deadline=None)
+    assert isinstance(controller, EstimatingNmpc)
+    assert controller.offset is not None and controller.calibration is not None
+    assert not controller.record_offsets
+    only = make_controller(configure(_values(standing_calibration=True)), deadline=None)
+    assert only.offset is None and only.calibration is not None
+    assert not configure(_values(standing_calibration=True)).settings.force_rate_offset
+
+
+# ------------------------------------------------------------------------------- the FMU itself
+@pytest.fixture(scope="module")
+def controller_dir(tmp_path_factory):
+    fmu = build_controller_fmu(tmp_path_factory.mktemp("configured_fmus"), force=True)
+    return extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp("configured"))), \
+        read_model_description(str(fmu))
+
+
+class Fmu:
+    """One TendonForceNmpc instance, stepped by hand; ``messages`` has its log."""
+
+    def __init__(self, controller_dir, **parameters) -> None:
+        unzipdir, md = controller_dir
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.types = {v.name: v.type for v in md.modelVariables}
+        self.messages: list[str] = []
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName="configured")
+
+        def logger(_env, _instance, _status, _category, message):
+            self.messages.append((message or b"").decode(errors="replace"))
+
+        # kept alive as long as the instance: the FMU calls them
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        for name, value in {"solve_deadline": 0.0, **parameters}.items():
+            kind = self.types[name]
+            if kind == "String":
+                self.fmu.setString([self.vr[name]], [value])
+            elif kind == "Boolean":
+                self.fmu.setBoolean([self.vr[name]], [bool(value)])
+            elif kind == "Integer":
+                self.fmu.setInteger([self.vr[name]], [int(value)])
+            else:
+                self.fmu.setReal([self.vr[name]], [float(value)])
+
+    def init(self) -> Fmu:
+        self.fmu.exitInitializationMode()
+        return self
+
+    def step(self, k: int, measurement, applied: float | None = None) -> float:
+        self.fmu.setReal([self.vr[n] for n in INPUTS], [float(v) for v in measurement])
+        if applied is not None:
+            self.fmu.setReal([self.vr["applied_actuator_force"]], [applied])
+        self.fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+        return self.get("actuator_force")
+
+    def get(self, name: str) -> float:
+        return self.fmu.getReal([self.vr[name]])[0]
+
+    def free(self) -> None:
+        try:
+            self.fmu.terminate()
+        except FMICallException:
+            pass
+        self.fmu.freeInstance()
+
+
+@pytest.fixture(scope="module")
+def measurements() -> np.ndarray:
+    """A plant whose tendon is 3 % longer than the inner model's, unassisted: [F_T, L_MT, V_MT,
+    a, e] per sample (a mismatch for the offset and the calibration to find)."""
+    model = HoppingParameters()
+    plant = replace(model, muscle=replace(model.muscle,
+                                          tendon_slack_length=1.03 * model.muscle.tendon_slack_length))
+    trajectory = hopping.simulate_rk4(plant, SAMPLES * 1e-3)   # from its own standing state
+    return np.array([np.append(leg.fiber_state_to_force_state(trajectory.states[k], plant),
+                               trajectory.excitation[k]) for k in range(SAMPLES)])
+
+
+#: A force sensor's reading that is not what the controller predicts (so using it shows).
+def _sensor(k: int) -> float:
+    return 150.0 + 100.0 * math.sin(0.05 * k)
+
+
+def _compare(controller_dir, measurements, parameters: dict, library, sensed: bool = False,
+             outputs: tuple[str, ...] = ()) -> dict[str, list[float]]:
+    """Step the FMU and ``library`` with the same measurements; the FMU's command equals the
+    library's to 1e-9 N at every sample. Returns the FMU's command and ``outputs`` per sample."""
+    fmu = Fmu(controller_dir, **parameters).init()
+    seen: dict[str, list[float]] = {"actuator_force": [], **{n: [] for n in outputs}}
+    try:
+        for k, m in enumerate(measurements):
+            applied = _sensor(k) if sensed else None
+            force = fmu.step(k, m, applied)
+            expected = library.step(m) if applied is None else library.step(m, applied)
+            assert force == pytest.approx(expected.actuator_force, abs=1e-9), k
+            assert 0.0 <= force <= 1000.0
+            seen["actuator_force"].append(force)
+            for name in outputs:
+                seen[name].append(fmu.get(name))
+    finally:
+        fmu.free()
+    return seen
+
+
+def _aware(model: HoppingParameters) -> NmpcController:
+    return variants.make_nmpc("actuator_aware", model, hop_frequency=2.5, deadline=None)
+
+
+def test_fmu_runs_the_actuator_aware_nmpc_told_of_lag_and_delay(controller_dir, measurements):
+    model = replace(HoppingParameters(), actuator=ActuatorParameters(time_constant=0.02,
+                                                                     delay=0.003))
+    parameters = {"configuration": "actuator_aware", "actuator_time_constant": 0.02,
+                  "actuator_delay": 0.003}
+    predicted = _compare(controller_dir, measurements, parameters, _aware(model))
+    assert max(predicted["actuator_force"]) > 100.0
+    # with the sensor connected the controller uses it, not its prediction
+    sensed = _compare(controller_dir, measurements, parameters, _aware(model), sensed=True)
+    assert max(abs(a - b) for a, b in zip(predicted["actuator_force"],
+                                          sensed["actuator_force"], strict=True)) > 1.0
+
+
+def test_fmu_told_of_a_delay_predicts_through_it(controller_dir, measurements):
+    model = replace(HoppingParameters(), actuator=ActuatorParameters(delay=0.003))
+    library = NmpcController(runtime=variants.runtime_for("default", model, hop_frequency=2.5),
+                             deadline=None)
+    delayed = _compare(controller_dir, measurements, {"actuator_delay": 0.003}, library)
+    ideal = _compare(controller_dir, measurements, {},
+                     NmpcController(deadline=None))
+    assert max(abs(a - b) for a, b in zip(delayed["actuator_force"], ideal["actuator_force"],
+                                          strict=True)) > 1.0
+
+
+@pytest.mark.parametrize("configuration", ["paper", "default"])
+def test_fmu_runs_the_named_configuration_and_inner_model(controller_dir, measurements,
+                                                           configuration):
+    model = HoppingParameters()
+    settings = replace(variants.settings_for(configuration), inner_model="full_range")
+    library = NmpcController(settings, variants.runtime_for(configuration, model), deadline=None)
+    _compare(controller_dir, measurements[:300],
+             {"configuration": configuration, "inner_model": "full_range"}, library)
+
+
+def test_fmu_estimates_as_the_library(controller_dir, measurements):
+    c = configure(_values(offset_estimation=True, standing_calibration=True))
+    nmpc = NmpcController(c.settings, c.runtime, deadline=None)
+    library = EstimatingNmpc(nmpc, ForceRateOffsetEstimator(nmpc), StandingCalibration())
+    seen = _compare(controller_dir, measurements,
+                    {"offset_estimation": True, "standing_calibration": True}, library,
+                    outputs=("tendon_force_rate_offset", "calibrated_tendon_slack_length"))
+    assert seen["tendon_force_rate_offset"][-1] == pytest.approx(nmpc.force_rate_offset, abs=1e-9)
+    assert abs(seen["tendon_force_rate_offset"][-1]) > 0.0
+    slack = seen["calibrated_tendon_slack_length"]
+    nominal = HoppingParameters().muscle.tendon_slack_length
+    assert slack[0] == nominal   # before the 20 standing samples
+    assert slack[-1] == pytest.approx(library.calibration.tendon_slack_length, rel=1e-12)
+    assert slack[-1] > 1.01 * nominal   # it found the longer tendon
+
+
+def test_fmu_without_estimation_reports_none(controller_dir, measurements):
+    seen = _compare(controller_dir, measurements[:120], {}, NmpcController(deadline=None),
+                    outputs=("tendon_force_rate_offset", "calibrated_tendon_slack_length"))
+    assert set(seen["tendon_force_rate_offset"]) == {0.0}
+    assert set(seen["calibrated_tendon_slack_length"]) == {
+        HoppingParameters().muscle.tendon_slack_length}
+
+
+@pytest.mark.parametrize(("parameters", "needle"), [
+    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"actuator_delay": 0.0025}, "actuator_delay"),
+    ({"configuration": "actuator_aware", "actuator_delay": 0.0005}, "actuator_delay"),
+])
+def test_fmu_refuses_what_it_cannot_serve_by_name(controller_dir, parameters, needle):
+    fmu = Fmu(controller_dir, **parameters)
+    try:
+        with pytest.raises(FMICallException):
+            fmu.init()
+        assert any(needle in m for m in fmu.messages), fmu.messages
+    finally:
+        fmu.free()
+
+
+def test_an_unknown_configuration_is_refused_by_name(controller_dir):
+    fmu = Fmu(controller_dir, configuration="fastest")
+    try:
+        with pytest.raises(FMICallException):
+            fmu.init()
+        assert any("configuration" in m and "fastest" in m and "actuator_aware" in m
+                   for m in fmu.messages), fmu.messages
+    finally:
+        fmu.free()
