@@ -665,3 +665,165 @@ def test_1000_instantiate_step_free_cycles_do_not_grow(which, native, native_nmp
     before, after = cycle_rss(native[which], 1000)
     print(f"{which}: RSS before {before} KiB, after 1000 cycles {after} KiB")
     assert after - before < 1024, f"RSS {before} -> {after} KiB"
+
+
+# ---------------------------------------------------------------------------------------------
+# The actuator (issue 16) and the controller configuration (issues 16, 17) in the native FMUs
+# ---------------------------------------------------------------------------------------------
+
+#: A command that changes every step, so that a delay of n steps shows sample by sample [N].
+COMMANDS = 300.0 + 250.0 * np.sin(np.arange(400) * 0.07) + 40.0 * np.cos(np.arange(400) * 1.3)
+
+
+def _commanded_plant(fmu: Path, step: float = 1e-3, **values) -> np.ndarray:
+    """[tendon_force, applied_actuator_force] per step of ``fmu`` driven by :data:`COMMANDS`."""
+    p = Instance(fmu).instantiate().start(**values)
+    rows = []
+    for k, command in enumerate(COMMANDS):
+        p.set(actuator_force=command)
+        p.slave.doStep(k * step, step)
+        rows.append(p.get("tendon_force", "applied_actuator_force"))
+    assert p.errors() == []
+    p.free()
+    return np.array(rows)
+
+
+@pytest.mark.parametrize(("tau", "delay"), [(0.0, 0.003), (0.02, 0.0), (0.02, 0.003)])
+def test_native_plant_applies_the_lag_and_delay_of_the_pythonfmu_plant(native_plant, python_plant,
+                                                                       tau, delay):
+    values = {"actuator_time_constant": tau, "actuator_delay": delay}
+    native = _commanded_plant(native_plant, **values)
+    twin = _commanded_plant(python_plant, **values)
+    assert _relative(native[:, 0], twin[:, 0]) < 1e-9
+    assert np.max(np.abs(native[:, 1] - twin[:, 1])) < 1e-6
+    ideal = _commanded_plant(native_plant)
+    assert np.array_equal(ideal[:, 1], COMMANDS)   # ideal: the applied force is the command
+    n = round(delay / 1e-3)
+    if tau == 0.0:   # a pure delay: the command of n steps earlier
+        assert np.array_equal(native[n:, 1], COMMANDS[:-n]) and set(native[:n, 1]) == {0.0}
+    assert np.max(np.abs(native[:, 0] - ideal[:, 0])) > 1.0
+
+
+def test_native_plant_runs_the_full_range_model(native_plant, python_plant):
+    native = _run_plant(native_plant, 1.0, contraction_model="full_range")
+    twin = _run_plant(python_plant, 1.0, contraction_model="full_range")
+    assert _relative(native["tendon_force"], twin["tendon_force"]) < 1e-6
+    assert _relative(native["tendon_force"], _run_plant(native_plant, 1.0)["tendon_force"]) > 1e-4
+
+
+def test_native_plant_state_carries_the_pending_commands_and_the_applied_force(native_plant):
+    p = Instance(native_plant).instantiate().start(actuator_time_constant=0.02,
+                                                  actuator_delay=0.005)
+    for k in range(100):
+        p.set(actuator_force=COMMANDS[k])
+        p.slave.doStep(k * 1e-3, 1e-3)
+    blob = p.slave.serializeFMUstate(p.slave.getFMUstate())
+    runs = []
+    for _ in range(2):
+        rows = []
+        for k in range(100, 130):
+            p.set(actuator_force=COMMANDS[k])
+            p.slave.doStep(k * 1e-3, 1e-3)
+            rows.append(p.get("tendon_force", "applied_actuator_force"))
+        runs.append(rows)
+        p.slave.setFMUstate(p.slave.deSerializeFMUstate(blob))
+    assert runs[0] == runs[1]
+    p.free()
+
+
+@pytest.mark.parametrize(("step", "delay", "needles"), [
+    (1e-3, 0.0025, ("actuator_delay = 0.0025", "whole number")),
+    (5e-5, 0.1, ("actuator_delay = 0.1", "at most 1000 steps")),
+])
+def test_native_plant_refuses_a_delay_it_cannot_serve_by_name(native_plant, step, delay, needles):
+    p = Instance(native_plant).instantiate().start(actuator_delay=delay)
+    with pytest.raises(FMICallException):
+        p.slave.doStep(0.0, step)
+    assert any(all(n in m for n in needles) for m in p.errors()), p.errors()
+    p.free()
+
+
+def test_native_plant_refuses_a_step_change_while_commands_are_pending(native_plant):
+    p = Instance(native_plant).instantiate().start(actuator_delay=0.003)
+    p.slave.doStep(0.0, 1e-3)
+    with pytest.raises(FMICallException):
+        p.slave.doStep(1e-3, 5e-4)
+    assert any("actuator_delay" in m and "constant step" in m for m in p.errors()), p.errors()
+    p.free()
+
+
+def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant, native_nmpc):
+    """actuator_delay = 3 ms on both FMUs: the native NMPC gives the commands of the library's
+    NMPC told of the same delay (cold start), and the delay changes them."""
+    from controller.formulation import RuntimeParameters
+    from controller.nmpc import NmpcController
+    from fmu_src.actuator import ActuatorParameters
+
+    values = {**NO_DEADLINE, "actuator_delay": 0.003}
+    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values) as sim:
+        loop = sim.run(0.8).columns
+    assert loop["applied_actuator_force"].max() > 100.0
+    measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
+    commands = {}
+    for delay in (0.0, 0.003):
+        c = Instance(native_nmpc).instantiate().start(**{**NO_DEADLINE, "actuator_delay": delay})
+        forces = []
+        for k, m in enumerate(measurements):
+            c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
+            c.slave.doStep(k * 1e-3, 1e-3)
+            forces.append(c.get("actuator_force")[0])
+        assert c.errors() == []
+        c.free()
+        commands[delay] = np.array(forces)
+    model = replace(HoppingParameters(), actuator=ActuatorParameters(delay=0.003))
+    library = NmpcController(runtime=RuntimeParameters(model=model), deadline=None, warm_up=False)
+    expected = np.array([library.step(m).actuator_force for m in measurements])
+    library.close()
+    assert np.max(np.abs(commands[0.003] - expected)) < 1e-6
+    assert np.max(np.abs(commands[0.003] - commands[0.0])) > 1.0
+    assert round(loop["tendon_force"][loop["time"] > 0.45].max(), 0) <= 1501.0
+
+
+@pytest.mark.parametrize(("values", "needle"), [
+    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"actuator_delay": 0.0025}, "actuator_delay = 0.0025"),
+    ({"standing_calibration": True}, "standing_calibration"),
+    ({"offset_estimation": True}, "offset_estimation"),
+])
+def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc, values, needle):
+    c = Instance(native_nmpc).instantiate()
+    with pytest.raises(FMICallException):
+        c.start(**values)
+    assert any(needle in m and "allowed" in m for m in c.errors()), c.errors()
+    c.free()
+
+
+@pytest.mark.parametrize(("name", "value"), [("configuration", "actuator_aware"),
+                                             ("inner_model", "full_range")])
+def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc, name, value):
+    c = Instance(native_nmpc).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    with pytest.raises(FMICallException):
+        c.set(**{name: value})
+    assert any(name in m and value in m for m in c.errors()), c.errors()
+    c.start(hop_frequency=2.0)   # accepted and unused
+    c.free()
+
+
+@pytest.mark.parametrize(("changes", "needle"), [
+    ({"configuration": "actuator_aware"}, "configuration = 'actuator_aware'"),
+    ({"offset_estimation": True}, "offset_estimation"),
+    ({"standing_calibration": True}, "standing_calibration"),
+])
+def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
+    from controller.configuration import configure
+    from controller.parameters import CONTROLLER
+    from cosim.export.native import nmpc_fmu
+
+    values = {row.name: row.start for row in CONTROLLER.parameters()}
+    for served in nmpc_fmu.SERVED_CONFIGURATIONS:
+        for inner in ("linearised", "full_range"):
+            nmpc_fmu.check_served(configure({**values, "configuration": served,
+                                             "inner_model": inner}))
+    with pytest.raises(ValueError, match=needle):
+        nmpc_fmu.check_served(configure({**values, **changes}))
