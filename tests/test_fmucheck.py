@@ -34,7 +34,7 @@ FMUCHECK = Path(os.environ.get("FMUCHECK") or ROOT / "../shared/tools/fmucheck/f
 STEP = 1e-3
 DURATION = 1.0     # two and a half hops: stance, push-off, flight
 RUNS = 5
-PYTHONFMU_FMUS = ("MtuLegPlant", "TendonForceNmpc")
+PYTHONFMU_FMUS = ("MtuLegPlant", "TendonForceNmpc", "TendonForcePd")
 NATIVE_FMUS = ("MtuLegPlantNative", "TendonForceNmpcNative")
 
 
