@@ -31,11 +31,13 @@ STEP_SIZES = {"zero": 0.0, "negative": -1e-3, "nan": math.nan, "inf": math.inf, 
 #: Parameters whose value 0 / negative / huge is legal and used (accepted, then must step finely).
 #: Everything else must refuse every bad value.
 PLANT_LEGAL = {("excitation_amplitude", "zero"), ("excitation_onset", "zero"),
-               ("pennation_angle", "zero")}
+               ("pennation_angle", "zero"), ("actuator_time_constant", "zero"),
+               ("actuator_delay", "zero")}   # 0 s: an ideal actuator
 CONTROLLER_LEGAL = {("weight_u", "zero"), ("weight_du", "zero"), ("weight_force", "zero"),
                     ("slack_weight_linear", "zero"), ("slack_weight_quadratic", "zero"),
                     ("actuator_force_max", "zero"), ("solve_deadline", "zero"),
-                    ("input_delay_steps", "zero"), ("pennation_angle", "zero")}
+                    ("input_delay_steps", "zero"), ("pennation_angle", "zero"),
+                    ("actuator_time_constant", "zero"), ("actuator_delay", "zero")}
 #: Known validation gaps of the model library, found by these probes and listed here so that a
 #: fix shows up: refused, but the log line names no variable (KNOWN_UNNAMED), or accepted
 #: (KNOWN_ACCEPTED). Both are empty since the muscle parameters got upper bounds and the damping
@@ -426,14 +428,18 @@ def test_plant_inputs(fmus):
 
 def test_controller_inputs_give_a_bounded_force_and_count_invalid_samples(fmus):
     results = run_group(fmus["TendonForceNmpc"], "inputs")["results"]
-    assert len(results) == 5 * 6
+    assert len(results) == 6 * 6
     for r in results:
         key = (r["name"], r["label"])
         # the controller never refuses a measurement: it falls back and says so in its status
         assert not r["refused"], (key, r)
         force, _solve_time, status = r["value"][0], r["value"][1], r["value"][2]
         assert math.isfinite(force) and 0.0 <= force <= 1000.0, key
-        if r["label"] in ("nan", "inf", "-inf"):
+        if r["name"] == "applied_actuator_force":
+            # the optional force sensor: a non-finite reading is "not measured" (the default
+            # configuration predicts none); the solve goes on
+            assert status == 0.0, key
+        elif r["label"] in ("nan", "inf", "-inf"):
             assert status == 3.0, key                  # INVALID_INPUT
             # a warning names the input (once per run of invalid samples)
             assert any(f"{r['name']} = " in line for line in r["log"]), (key, r["log"])

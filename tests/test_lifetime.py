@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 from pythonfmu import Real
 
+from controller.parameters import CONTROLLER
 from controller.tendon_force_nmpc import TendonForceNmpc
 from cosim.export.pythonfmu import build_all
 from fmu_src.fmi import lifetime
@@ -54,7 +55,12 @@ def _run(slave, steps: int = 3) -> None:
         slave.set_real([reals[n] for n in names], [float(v) for v in measured])
     for k in range(steps):
         assert slave.do_step(k * 1e-3, 1e-3)
-    assert all(math.isfinite(v) for v in slave.get_real(list(reals.values())))
+    # an optional input (start NaN, "not measured": the NMPC's force sensor) left unset stays NaN
+    optional = ({n for n in CONTROLLER.names("input") if CONTROLLER[n].optional}
+                if isinstance(slave, TendonForceNmpc) else set())
+    assert all(math.isnan(v) for v in slave.get_real([reals[n] for n in optional]))
+    assert all(math.isfinite(v) for v in slave.get_real([vr for n, vr in reals.items()
+                                                         if n not in optional]))
     slave._set_fmu_state(slave._get_fmu_state())
 
 
