@@ -260,15 +260,17 @@ class ForceRateOffsetEstimator:
         self.sample_time = s.sample_time
         self.gain = steady_state_gain(self.settings.process_noise,
                                       self.settings.measurement_noise, self.sample_time)
-        # the NLP's own one-interval step, only its force, compiled: a few us per sample
-        z, u, e = ca.SX.sym("z", 5), ca.SX.sym("u"), ca.SX.sym("e")
+        # the NLP's own one-interval step, only its force, compiled: a few us per sample (with
+        # the "lag" actuator model z has the applied force as its sixth entry)
+        self._n_state = f.n_state
+        z, u, e = ca.SX.sym("z", f.n_state), ca.SX.sym("u"), ca.SX.sym("e")
         m = ca.SX.sym("model", f.step_function.size1_in(3))
         self._function = ca.Function("next_tendon_force", [z, u, e, m],
                                      [f.step_function(z, u, e, m)[0] * s.variable_force_scale])
+        zeros, ones = np.zeros(f.n_state), np.ones(f.n_state)
         self._offset_scale = [(float(o), float(c)) for o, c in
-                              zip(f.unscale_state(np.zeros(5)),
-                                  f.unscale_state(np.ones(5)) - f.unscale_state(np.zeros(5)),
-                                  strict=True)]
+                              zip(f.unscale_state(zeros),
+                                  f.unscale_state(ones) - f.unscale_state(zeros), strict=True)]
         self._force_scale = s.actuator_force_scale
         self._min_force = s.min_tendon_force
         self._compiled = _compiled(self._function)
@@ -308,15 +310,18 @@ class ForceRateOffsetEstimator:
         return self.offset
 
     def predict(self, measurement: Sequence[float] | np.ndarray, actuator_force: float,
-                model_vector: np.ndarray) -> None:
+                model_vector: np.ndarray, applied_force: float = 0.0) -> None:
         """Store the prediction of the next measured force: the inner model over one interval
-        from ``measurement`` with ``actuator_force`` [N] applied, plus d T_s."""
+        from ``measurement`` with ``actuator_force`` [N] the command acting over it (with a
+        transport delay: the oldest command sent, :attr:`NmpcController.acting_force`) and, for
+        the "lag" actuator model, ``applied_force`` [N] the applied force at its start, plus d T_s."""
         values = [float(v) for v in measurement[:5]]
-        if not (all(math.isfinite(v) for v in values) and math.isfinite(actuator_force)):
+        if not (all(math.isfinite(v) for v in values) and math.isfinite(actuator_force)
+                and math.isfinite(applied_force)):
             self._prediction = math.nan
             return
         physical = (max(values[0], self._min_force), values[1], values[2],
-                    min(max(values[3], 0.0), 1.0), actuator_force)
+                    min(max(values[3], 0.0), 1.0), actuator_force, applied_force)[:self._n_state]
         excitation = min(max(values[4], 0.0), 1.0)
         compiled = self._compiled
         if compiled is None:
@@ -348,8 +353,10 @@ def _compiled(function):
 
 
 class EstimatingNmpc:
-    """An NMPC with a standing calibration and/or the dF_T/dt offset estimate, behind the NMPC's
-    ``step`` interface (``settings``, ``model``, ``stats``, ``step``, ``reset``, ``close``).
+    """An NMPC with a standing calibration, the dF_T/dt offset estimate and/or the force-velocity
+    slope estimate, behind the NMPC's ``step`` interface (``settings``, ``model``, ``stats``,
+    ``step``, ``reset``, ``close``, ``snapshot``, ``restore``; any other attribute is the wrapped
+    controller's).
 
     Args:
         controller: the NMPC (built with ``FormulationSettings(force_rate_offset=True)`` if an
@@ -359,17 +366,27 @@ class EstimatingNmpc:
             (no solve); on the sample that completes it the controller's model becomes the
             calibrated one (:meth:`NmpcController.set_runtime`: one cold start, while standing,
             before there is anything to do).
+        slope: the force-velocity slope estimator
+            (:class:`controller.slope_estimation.ForceVelocitySlopeEstimator`, None: the
+            library slope), updated from every measurement before the offset.
     """
 
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
-                 calibration: StandingCalibration | None = None) -> None:
+                 calibration: StandingCalibration | None = None, slope=None) -> None:
         if offset is not None and not controller.settings.force_rate_offset:
             raise ValueError("force_rate_offset = False in the controller's settings (allowed: "
                              "True: the NLP needs the offset parameter for offset-free MPC)")
         self.controller = controller
         self.offset = offset
         self.calibration = calibration
+        self.slope = slope
         self.offsets: list[float] = []
+
+    def __getattr__(self, name: str):
+        # the wrapped NMPC's other attributes (plan, runtime, formulation, set_runtime, ...)
+        if name == "controller":   # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.controller, name)
 
     @property
     def settings(self) -> FormulationSettings:
@@ -389,6 +406,8 @@ class EstimatingNmpc:
             self.offset.reset()
         if self.calibration is not None:
             self.calibration.reset()
+        if self.slope is not None:
+            self.slope.reset()
         self.offsets = []
 
     def close(self) -> None:
@@ -406,6 +425,8 @@ class EstimatingNmpc:
             c = self.calibration
             state["calibration"] = (list(c._window), c.waited, c.calibrated,
                                     c.tendon_slack_length, c.error)
+        if self.slope is not None:
+            state["slope"] = self.slope.snapshot()
         return state
 
     def restore(self, state: dict) -> None:
@@ -419,10 +440,14 @@ class EstimatingNmpc:
             c = self.calibration
             c._window, c.waited, c.calibrated, c.tendon_slack_length, c.error = (
                 list(window), waited, calibrated, slack, error)
+        if self.slope is not None:
+            self.slope.restore(state["slope"])
 
-    def step(self, measurement: Sequence[float] | np.ndarray) -> StepResult:
+    def step(self, measurement: Sequence[float] | np.ndarray,
+             applied_force: float | None = None) -> StepResult:
         """Calibrate (while standing), update the offset from the new measurement, solve with
-        both, then predict the next force for the offset's next update."""
+        both, then predict the next force for the offset's next update (``applied_force``: the
+        actuator's force sensor, as for :meth:`NmpcController.step`)."""
         c = self.controller
         if self.calibration is not None and not self.calibration.done:
             calibrated = self.calibration.update(measurement, c.model)
@@ -431,12 +456,15 @@ class EstimatingNmpc:
             elif not self.calibration.done:
                 force = float(measurement[0])
                 return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
+        if self.slope is not None:
+            self.slope.update(measurement)
         if self.offset is not None:
             c.force_rate_offset = self.offset.update(measurement)
             self.offsets.append(c.force_rate_offset)
-        result = c.step(measurement)
+        result = c.step(measurement, applied_force)
         if self.offset is not None:
-            self.offset.predict(measurement, result.actuator_force, c._model_vector)
+            self.offset.predict(measurement, c.acting_force, c._model_vector,
+                                c.acting_applied_force)
         return result
 
 

@@ -54,7 +54,12 @@ Structures added for model-class mismatch (issue 17; also off by default):
   whole force-velocity range);
 - ``force_rate_offset``: one more NLP parameter ``tendon_force_rate_offset``, an offset d [N/s]
   on the inner model's dF_T/dt held over the horizon (z_k+1 = F(z_k, u_k) + [d T_k, 0, ...]):
-  the hook of offset-free MPC, whose estimate comes from :mod:`controller.estimation`.
+  the hook of offset-free MPC, whose estimate comes from :mod:`controller.estimation`;
+- ``force_velocity_slope_parameter``: the force-velocity slope s = df_V/dv of the inner model
+  (a fixed constant otherwise) becomes the last model constant in p, ``force_velocity_slope``:
+  the hook of its online estimation (:mod:`controller.estimation`), which is how the NMPC learns
+  how much its actuator can change the force of a muscle whose force depends less (or more) on
+  its velocity than the inner model's.
 """
 
 from __future__ import annotations
@@ -119,11 +124,14 @@ def parameter_names(settings: FormulationSettings) -> tuple[str, ...]:
         extras.append("applied_actuator_force")
     if settings.positive_work_penalty:
         extras.append("positive_work_weight")
+    if settings.impulse_cost:
+        extras.append("weight_impulse")
     if settings.activation_prediction == "periodic":
         extras += [f"excitation_forecast_{k}" for k in range(settings.interval_count)]
     if settings.force_rate_offset:
         extras.append("tendon_force_rate_offset")
-    tail = ("actuator_time_constant",) if settings.actuator_model == "lag" else ()
+    tail = (("actuator_time_constant",) if settings.actuator_model == "lag" else ()) + (
+        ("force_velocity_slope",) if settings.force_velocity_slope_parameter else ())
     if not extras and not tail:
         return PARAMETER_NAMES
     return (*PARAMETER_NAMES[:MODEL_SLICE.start], *extras, *MODEL_PARAMETER_NAMES, *tail)
@@ -169,6 +177,13 @@ class FormulationSettings:
             with a smaller QP.
         inner_model: the contraction equations, one of :data:`INNER_MODELS`.
         force_rate_offset: add the NLP parameter d [N/s] on dF_T/dt (offset-free MPC).
+        impulse_cost: add the linear cost of the actuator impulse, ``w_I (u_k / u_s)`` per
+            interval (times its length in samples; u >= 0, so it is the impulse): the least
+            actuator effort in the sense of an exoskeleton's energy and the user's comfort,
+            where the quadratic w_u term alone spreads the force over a longer push.
+        force_velocity_slope_parameter: the inner model's force-velocity slope s [1] is an NLP
+            parameter (the last model constant, :meth:`Formulation.model_vector`) instead of
+            the library constant.
     """
 
     horizon_steps: int = bounded(15, low=1, high=200, low_inclusive=True, integer=True)
@@ -191,10 +206,13 @@ class FormulationSettings:
     eliminate_states: bool = False
     inner_model: str = one_of("linearised", choices=INNER_MODELS)
     force_rate_offset: bool = False
+    force_velocity_slope_parameter: bool = False
+    impulse_cost: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
-        for name in ("positive_work_penalty", "eliminate_states", "force_rate_offset"):
+        for name in ("positive_work_penalty", "eliminate_states", "force_rate_offset",
+                     "force_velocity_slope_parameter", "impulse_cost"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} = {getattr(self, name)!r} (allowed: True or False)")
 
@@ -227,7 +245,8 @@ class FormulationSettings:
 _LATER_SETTINGS = {"actuator_model": "ideal", "coarse_steps": 0, "coarse_sample_time": 0.005,
                    "coarse_integrator_steps": 1, "positive_work_penalty": False,
                    "power_scale": 100.0, "eliminate_states": False, "inner_model": "linearised",
-                   "force_rate_offset": False}
+                   "force_rate_offset": False, "force_velocity_slope_parameter": False,
+                   "impulse_cost": False}
 
 
 @dataclass(frozen=True)
@@ -240,6 +259,7 @@ class RuntimeParameters:
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
         slack_weight_quadratic: rho_2 [1/N^2].
+        weight_impulse: w_I of the linear impulse cost [1] (structures with ``impulse_cost``).
         positive_work_weight: w_P of the positive-power cost [1] (structures with
             ``positive_work_penalty``).
         expected_excitation_period: the "periodic" prediction's period before it has measured
@@ -261,6 +281,7 @@ class RuntimeParameters:
     slack_weight_quadratic: float = bounded(0.1, **_WEIGHT)
     model: HoppingParameters = field(default_factory=HoppingParameters)
     positive_work_weight: float = bounded(0.0, **_WEIGHT)
+    weight_impulse: float = bounded(0.0, **_WEIGHT)
     expected_excitation_period: float = bounded(0.0, low=0.0, high=2.0, unit="s",
                                                 low_inclusive=True)
     contact_force: float = bounded(0.0, low=0.0, high=1e5, unit="N", low_inclusive=True)
@@ -432,6 +453,8 @@ class Formulation:
                      + par["slack_weight_linear"] * slack[k] * fs
                      + par["slack_weight_quadratic"] * (slack[k] * fs) ** 2)
             factor = lengths[k] / s.sample_time   # a coarse interval stands for several samples
+            if s.impulse_cost:
+                stage = stage + par["weight_impulse"] * u[k]
             if k >= s.horizon_steps:
                 stage = stage * factor
             if s.positive_work_penalty:
@@ -489,6 +512,9 @@ class Formulation:
         us = ca.SX.sym("F_ac")
         m_leg = m[:len(MODEL_PARAMETER_NAMES)]
         model = symbolic.symbolic_parameters(m_leg, s.inner_model, SCALING_MODEL)
+        if s.force_velocity_slope_parameter:   # the last model constant (after the lag's tau)
+            model.contraction.force_velocity_slope = m[m.numel() - 1]
+            m_leg = m   # rhs needs the slope as well
         # clamp: the inverse tendon curve is singular at F_T = 0 (trial iterates may go there)
         guarded = ca.vertcat(ca.fmax(xs[0], s.min_tendon_force), xs[1], xs[2], xs[3])
         rhs = ca.Function("rhs", [xs, us, e, m_leg], [ca.vertcat(*leg.force_state_derivative(
@@ -558,6 +584,8 @@ class Formulation:
             p[self._index["applied_actuator_force"]] = applied_actuator_force
         if self.settings.positive_work_penalty:
             p[self._index["positive_work_weight"]] = runtime.positive_work_weight
+        if self.settings.impulse_cost:
+            p[self._index["weight_impulse"]] = runtime.weight_impulse
         if self.settings.force_rate_offset:
             p[self._index["tendon_force_rate_offset"]] = force_rate_offset
         p[0:4] = measurement[0:4]
@@ -583,12 +611,15 @@ class Formulation:
                              "the NMPC's actuator_model 'lag' (allowed with 'ideal': 0)")
 
     def model_vector(self, model: HoppingParameters) -> np.ndarray:
-        """The model constants of p (:data:`MODEL_PARAMETER_NAMES`, and the lag's time constant
-        [s] for the "lag" actuator model) of a library parameter set, the last input of
+        """The model constants of p (:data:`MODEL_PARAMETER_NAMES`, the lag's time constant
+        [s] for the "lag" actuator model, the force-velocity slope [1] with
+        ``force_velocity_slope_parameter``) of a library parameter set, the last input of
         :attr:`step_function`."""
         values = symbolic.parameter_vector(model)
         if self.lag:
             values.append(model.actuator.time_constant)
+        if self.settings.force_velocity_slope_parameter:
+            values.append(model.contraction.force_velocity_slope)
         return np.array(values)
 
     def state_vector(self, p: np.ndarray) -> np.ndarray:

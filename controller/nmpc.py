@@ -41,6 +41,9 @@ from fmu_src.statistics import median_p99_max
 MAX_INPUT_DELAY_STEPS = 10
 #: Samples between a measurement and the moment its command acts on the plant.
 INPUT_DELAY_STEPS = Range(0, MAX_INPUT_DELAY_STEPS, low_inclusive=True, integer=True)
+#: Force-velocity slopes the NMPC accepts for its inner model [1] (finite, > 0: the linearised
+#: model divides by s a f_L + beta).
+FORCE_VELOCITY_SLOPES = Range(0.0, 100.0)
 
 
 class StepStatus(IntEnum):
@@ -138,6 +141,12 @@ class NmpcController:
         # commands sent but not yet acting on the plant, oldest first (input delay compensation)
         self._pending: list[float] = []
         self._applied = 0.0    # the applied force at the current sample's start ("lag") [N]
+        self._slope: float | None = None   # the estimated force-velocity slope (None: the model's)
+        #: the command that acts on the plant over the last step's sample (the oldest pending one
+        #: with a delay) and the applied force at that sample's start ("lag") [N]: what a
+        #: one-step prediction of the plant needs (:mod:`controller.estimation`)
+        self.acting_force = 0.0
+        self.acting_applied_force = 0.0
         self._contact_limit = math.inf   # the command's limit from the contact force [N]
         s = self.formulation.settings
         self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
@@ -169,6 +178,29 @@ class NmpcController:
         """The inner model in use (``runtime.model``)."""
         return self.runtime.model
 
+    @property
+    def force_velocity_slope(self) -> float:
+        """The inner model's force-velocity slope s = df_V/dv [1] the next solves use: the model's,
+        or an estimate set here (structures with ``force_velocity_slope_parameter`` only)."""
+        return self.model.contraction.force_velocity_slope if self._slope is None else self._slope
+
+    @force_velocity_slope.setter
+    def force_velocity_slope(self, value: float | None) -> None:
+        if not self.settings.force_velocity_slope_parameter:
+            raise ValueError("force_velocity_slope_parameter = False in the NMPC's settings "
+                             "(allowed: True, the slope is then an NLP parameter)")
+        if value is not None:
+            value = float(FORCE_VELOCITY_SLOPES.check("force_velocity_slope", value))
+        self._slope = value
+        self._model_vector = self._with_slope(self._base_model_vector)
+
+    def _with_slope(self, vector: np.ndarray) -> np.ndarray:
+        """The model vector with the estimated slope (a new array: users cache by identity)."""
+        if self._slope is not None:
+            vector = vector.copy()
+            vector[-1] = self._slope
+        return vector
+
     def _warm_up(self) -> None:
         """Solve at the run-time model's passive standing state (hops start from standing)."""
         standing = leg.standing_state(self.model)
@@ -189,7 +221,8 @@ class NmpcController:
         if runtime.model != self.runtime.model:
             self.backend.forget()
         self.runtime = runtime
-        self._model_vector = self.formulation.model_vector(runtime.model)
+        self._base_model_vector = self.formulation.model_vector(runtime.model)
+        self._model_vector = self._with_slope(self._base_model_vector)
         self._decay = actuator.lag_decay(runtime.model.actuator.time_constant,
                                          self.settings.sample_time)
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
@@ -225,6 +258,7 @@ class NmpcController:
         self._previous_force = 0.0
         self._pending = [0.0] * len(self._pending)
         self._applied = 0.0
+        self.acting_force = self.acting_applied_force = 0.0
         self._contact_limit = math.inf
         if self._forecast is not None:
             self._forecast.reset()
@@ -258,6 +292,8 @@ class NmpcController:
         if self._pending:
             acting = self._pending[0]
             self._pending = [*self._pending[1:], force]
+        self.acting_force = acting
+        self.acting_applied_force = self._applied
         if self.formulation.lag:   # the inner model's lag over this sample: the next estimate
             self._applied = acting + (self._applied - acting) * self._decay
         return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)
@@ -307,6 +343,8 @@ class NmpcController:
             f.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,
                                applied_actuator_force=applied, excitation_forecast=forecast,
                                force_rate_offset=self.force_rate_offset)
+            if self._slope is not None:   # the model constants' last entry
+                backend.p[f.model_slice.stop - 1] = self._slope
             backend.warm_start()
             backend.x0[f.layout.state[0]] = f.initial_state(backend.p)
             ok = backend.solve()
@@ -358,6 +396,8 @@ class NmpcController:
         predictor.inputs[3][:] = self._model_vector
         x = f.unscale_state(predictor(*predictor.inputs)[0])
         m[0:4] = x[0:4]
+        if self.settings.force_rate_offset:   # the offset acts over the delay too (additive in F_T)
+            m[0] += self.force_rate_offset * d * self.settings.sample_time
         sanitize_measurement(m, self.settings.min_tendon_force, out=m)
         return float(x[5]) if f.lag else self._pending[-1]
 
@@ -383,7 +423,7 @@ class NmpcController:
         b = self.backend
         return {"plan": self._plan.copy(), "plan_force": self._plan_force.copy(),
                 "plan_age": self._plan_age, "previous_force": self._previous_force,
-                "pending": list(self._pending), "applied": self._applied,
+                "pending": list(self._pending), "applied": self._applied, "slope": self._slope,
                 "forecast": None if self._forecast is None else self._forecast.snapshot(),
                 "x": b.x.copy(), "lam_x": b.lam_x.copy(), "lam_g": b.lam_g.copy(),
                 "has_solution": b.has_solution, "runtime": self.runtime,
@@ -399,6 +439,8 @@ class NmpcController:
         self._previous_force = float(state["previous_force"])
         self._pending = list(state.get("pending", [0.0] * len(self._pending)))
         self._applied = float(state.get("applied", 0.0))
+        if state.get("slope") is not None or self._slope is not None:
+            self.force_velocity_slope = state.get("slope")
         if self._forecast is not None and state.get("forecast") is not None:
             self._forecast.restore(state["forecast"])
         b.x[:] = state["x"]      # in place: the compiled solver points at these buffers
