@@ -41,6 +41,7 @@ from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
+from fmu_src.actuator import ActuatorParameters
 from fmu_src.contraction import ContractionParameters
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
@@ -89,15 +90,20 @@ class Variant:
 
     Attributes:
         name: label.
-        settings: the NMPC's structural settings (None: the oracle); ``force_rate_offset`` on
+        settings: the NMPC's structural settings (None without ``base``: the oracle); ``force_rate_offset`` on
             means offset-free MPC with ``estimator``.
         calibration: the standing calibration of l_Ts (:class:`controller.estimation.StandingCalibration`).
         estimator: the offset estimator's tuning.
         calibration_settings: the calibration's.
         oracle: the oracle's settings (``settings`` None).
-        base: a named NMPC of :mod:`controller.variants` ("paper", "default", "actuator_aware")
-            whose structure and run-time values are used (``settings`` then only says whether
-            the offset parameter is added: its ``force_rate_offset``).
+        base: a named NMPC of :mod:`controller.variants` ("paper", "default", "actuator_aware",
+            "robust") whose structure and run-time values are used (``settings`` then only says
+            whether the offset parameter is added: its ``force_rate_offset``; for the estimating
+            variants, "robust", ``settings`` is ignored and its estimators are used).
+        changes: for an estimating ``base``: changes of its structural settings (an ablation,
+            e.g. ``(("positive_work_penalty", False),)``).
+        estimators: for an estimating ``base``: which of its estimators run ("calibration",
+            "offset", "slope").
     """
 
     name: str
@@ -107,6 +113,8 @@ class Variant:
     calibration_settings: CalibrationSettings = field(default_factory=CalibrationSettings)
     oracle: OracleSettings = field(default_factory=OracleSettings)
     base: str | None = None
+    changes: tuple[tuple[str, Any], ...] = ()
+    estimators: tuple[str, ...] = ("calibration", "offset", "slope")
 
 
 def regression_plant(**changes) -> HoppingParameters:
@@ -148,7 +156,17 @@ def case_list(quick: bool = False) -> list[MismatchCase]:
                 cases.append(MismatchCase(f"{label} {sign}20 %", scaled_muscle(d, **{name: factor})))
         for vmax in (4.0, 6.0, 8.0, 15.0):
             cases.append(MismatchCase(f"vmax {vmax:g}/s", vmax_plant(vmax)))
+        cases.append(lag_case(0.02))
     return cases
+
+
+def lag_case(time_constant: float) -> MismatchCase:
+    """The nominal plant whose actuator lags ``time_constant`` [s] behind the command, the NMPC
+    told an ideal actuator (issue 16's unmodelled lag), at the task's 1500 N."""
+    d = HoppingParameters()
+    plant = replace(d, actuator=ActuatorParameters(time_constant=time_constant))
+    return MismatchCase(f"lag {time_constant * 1e3:g} ms unmodelled", plant,
+                        threshold_fraction=None)
 
 
 def variant_catalogue() -> list[Variant]:
@@ -174,6 +192,12 @@ def variant_catalogue() -> list[Variant]:
                  Variant("actuator_aware", default, base="actuator_aware"),
                  Variant("actuator_aware calibrated + offset", offset, calibration=True,
                          base="actuator_aware")]
+    variants += [
+        Variant("robust", base="robust"),
+        Variant("robust no slope", base="robust", estimators=("calibration", "offset")),
+        Variant("robust no penalty", base="robust", changes=(("positive_work_penalty", False),)),
+        Variant("robust no estimation", base="robust", estimators=()),
+    ]
     for n in (30, 60):
         variants.append(Variant(f"default N {n}", replace(default, horizon_steps=n)))
         variants.append(Variant(f"calibrated + offset N {n}", replace(offset, horizon_steps=n),
@@ -225,13 +249,22 @@ def unassisted(case: MismatchCase) -> dict[str, Any]:
 def make_controller(case: MismatchCase, variant: Variant, threshold: float):
     """The variant's controller for the case (an object with the NMPC's ``step`` interface, or
     an :class:`OracleController`)."""
-    if variant.settings is None:
+    if variant.settings is None and variant.base is None:   # the oracle
         runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
                                     weight_force=0.0)
         return OracleController(case.plant, runtime, variant.oracle, case.pulses)
     if variant.base is not None:
         from controller import variants
 
+        if variant.base in variants.ESTIMATING_VARIANTS:
+            settings = replace(variants.settings_for(variant.base, case.nmpc_model),
+                               **dict(variant.changes))
+            runtime = variants.runtime_for(variant.base, case.nmpc_model, threshold,
+                                           ACTUATOR_FORCE_MAX, case.pulses.frequency)
+            nmpc = NmpcController(settings, runtime, solver="rti", deadline=None)
+            wanted = set(variant.estimators)
+            return variants.with_estimation(nmpc, "calibration" in wanted, "offset" in wanted,
+                                            "slope" in wanted)
         settings = replace(variants.settings_for(variant.base, case.nmpc_model),
                            force_rate_offset=variant.settings.force_rate_offset)
         runtime = variants.runtime_for(variant.base, case.nmpc_model, threshold,
@@ -274,7 +307,7 @@ def evaluate(case: MismatchCase, trajectory: Trajectory, reference: dict[str, An
     later, later_times = peaks[1:], times[1:]
     worst_index = int(np.argmax(later))
     worst = float(later[worst_index])
-    applied = trajectory.actuator_force[:-1]
+    applied = trajectory.applied_actuator_force[:-1]   # after the actuator's lag, if any
     t = trajectory.time[:-1]
     window = (t >= later_times[worst_index] - SATURATION_WINDOW) & (t <= later_times[worst_index])
     saturated = bool(np.any(applied[window] >= SATURATION_FRACTION * ACTUATOR_FORCE_MAX))

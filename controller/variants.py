@@ -22,18 +22,40 @@
     (``eliminate_states``): the same predictions with a smaller QP, so the longer horizon and
     the extra state stay within the real-time budget.
 
-:func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold.
+- ``robust``: the configuration for a plant that is not the inner model (issue 17) and an actuator
+  that may be slower than the controller is told (issue 16), :data:`DEFAULT_CONFIGURATION`
+  (``docs/model-mismatch.md`` has the measurements):
+
+  * with an ideal actuator (the lag it is told is 0) the paper's 15 x 1 ms horizon with the
+    predicted activation (on its own model: the nominal 1500.0 N) plus the positive-work penalty
+    and the contact gate of ``actuator_aware`` (do no harm: an unmodelled lag must not pump the
+    bounce); with a lag it is told, the ``actuator_aware`` structure (lag state, 38 ms horizon,
+    periodic excitation forecast), which a lagging actuator needs;
+  * estimation from what an exoskeleton measures (:mod:`controller.estimation`,
+    :mod:`controller.slope_estimation`): the standing calibration of the tendon slack length,
+    the offset on dF_T/dt (offset-free MPC) and the force-velocity slope (the muscle's
+    resistance to a velocity change, which decides how much the actuator can unload it).
+
+:func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold
+(``robust`` as an :class:`~controller.estimation.EstimatingNmpc` around the NMPC).
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
+from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
+from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
-NMPC_VARIANTS = ("paper", "default", "actuator_aware")
+NMPC_VARIANTS = ("paper", "default", "actuator_aware", "robust")
+#: The configuration a controller (FMU, study) uses unless it is told another: one of
+#: :data:`NMPC_VARIANTS`.
+DEFAULT_CONFIGURATION = "robust"
+#: Variants whose controller estimates from the measurements (an EstimatingNmpc).
+ESTIMATING_VARIANTS = ("robust",)
 
 PAPER_SETTINGS = FormulationSettings(activation_prediction="held")
 DEFAULT_SETTINGS = FormulationSettings()
@@ -47,6 +69,16 @@ AWARE_POSITIVE_WORK_WEIGHT = 1e4
 #: Contact gate: below this fraction of the body weight in tendon force the command is limited
 #: in proportion (``RuntimeParameters.contact_force``): no pushing off a slack tendon.
 AWARE_CONTACT_FRACTION = 0.5
+#: The robust NMPC's structure for an ideal actuator: 15 x 1 ms, predicted activation, the
+#: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope.
+ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_offset=True,
+                                      force_velocity_slope_parameter=True)
+#: w_P of the robust NMPC with an ideal actuator: a tenth of the actuator-aware one. Measured
+#: (docs/model-mismatch.md): on the regression plant, a near force source that the actuator can
+#: only unload by pushing while the MTU shortens, w_P 0 / 1e2 / 1e3 / 3e3 / 1e4 gave 0.953 / 0.984 /
+#: 1.000 / 1.039 / 1.094 x the threshold; with an unmodelled 20 ms lag 2256 N (harm) / 1736 /
+#: 1689 / 1678 / 1669 N against 1884 N unassisted.
+ROBUST_POSITIVE_WORK_WEIGHT = 1e3
 
 
 def settings_for(variant: str, model: HoppingParameters | None = None) -> FormulationSettings:
@@ -60,6 +92,11 @@ def settings_for(variant: str, model: HoppingParameters | None = None) -> Formul
     if variant == "actuator_aware":
         return replace(AWARE_SETTINGS,
                        actuator_model="lag" if model.actuator.has_lag else "ideal")
+    if variant == "robust":
+        if model.actuator.has_lag:
+            return replace(AWARE_SETTINGS, actuator_model="lag", force_rate_offset=True,
+                           force_velocity_slope_parameter=True)
+        return ROBUST_SETTINGS
     raise ValueError(f"nmpc variant = {variant!r} is unknown (allowed: {', '.join(NMPC_VARIANTS)})")
 
 
@@ -72,8 +109,10 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
     model = model or HoppingParameters()
     settings_for(variant, model)   # validates the name
     extra = {}
-    if variant == "actuator_aware":
-        extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
+    if variant in ("actuator_aware", "robust"):
+        extra["positive_work_weight"] = (
+            ROBUST_POSITIVE_WORK_WEIGHT if variant == "robust" and not model.actuator.has_lag
+            else AWARE_POSITIVE_WORK_WEIGHT)
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
         if hop_frequency:
             extra["expected_excitation_period"] = 1.0 / hop_frequency
@@ -83,18 +122,35 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
 
 def make_nmpc(variant: str, model: HoppingParameters | None = None,
               force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
-              hop_frequency: float | None = None, **controller_options) -> NmpcController:
-    """An :class:`NmpcController` of ``variant`` (rti back-end unless ``solver`` says otherwise).
+              hop_frequency: float | None = None,
+              **controller_options) -> NmpcController | EstimatingNmpc:
+    """An :class:`NmpcController` of ``variant`` (rti back-end unless ``solver`` says otherwise),
+    for :data:`ESTIMATING_VARIANTS` wrapped with its estimators (:func:`with_estimation`).
 
     The paper's and the default NMPC model an ideal actuator: a model with a lag is refused by
-    name (``actuator_time_constant``); its delay, if any, is predicted through by all three.
+    name (``actuator_time_constant``); its delay, if any, is predicted through by all.
     ``controller_options`` go to :class:`NmpcController` (``deadline``, ``solver`` ...)."""
     model = model or HoppingParameters()
-    return NmpcController(settings_for(variant, model),
+    nmpc = NmpcController(settings_for(variant, model),
                           runtime_for(variant, model, force_threshold, actuator_force_max,
                                       hop_frequency), **controller_options)
+    return with_estimation(nmpc) if variant in ESTIMATING_VARIANTS else nmpc
+
+
+def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
+                    slope: bool = True) -> EstimatingNmpc:
+    """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
+    exists and it is asked for): the standing calibration, the dF_T/dt offset, the
+    force-velocity slope."""
+    s = nmpc.settings
+    return EstimatingNmpc(
+        nmpc,
+        ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None,
+        StandingCalibration() if calibration else None,
+        ForceVelocitySlopeEstimator(nmpc) if slope and s.force_velocity_slope_parameter else None)
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
-           "DEFAULT_SETTINGS", "NMPC_VARIANTS", "PAPER_SETTINGS", "make_nmpc", "runtime_for",
-           "settings_for"]
+           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_VARIANTS", "NMPC_VARIANTS",
+           "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS", "make_nmpc",
+           "runtime_for", "settings_for", "with_estimation"]

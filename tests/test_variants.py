@@ -1,0 +1,79 @@
+"""The named NMPC configurations (controller/variants.py), in particular the default one."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller import mismatch, variants
+from controller.estimation import EstimatingNmpc
+from controller.nmpc import NmpcController
+from fmu_src.actuator import ActuatorParameters
+from fmu_src.leg import HoppingParameters
+
+LAGGING = HoppingParameters(actuator=ActuatorParameters(time_constant=0.02))
+
+
+def test_the_default_configuration_is_the_robust_nmpc_with_every_estimator():
+    assert variants.DEFAULT_CONFIGURATION in variants.NMPC_VARIANTS
+    controller = variants.make_nmpc(variants.DEFAULT_CONFIGURATION, deadline=None)
+    try:
+        assert isinstance(controller, EstimatingNmpc)
+        assert controller.calibration is not None
+        assert controller.offset is not None
+        assert controller.slope is not None
+        s = controller.settings
+        # an ideal actuator: the paper's 15 x 1 ms horizon, so its own model gives 1500.0 N
+        assert (s.horizon_steps, s.coarse_steps, s.actuator_model) == (15, 0, "ideal")
+        assert s.positive_work_penalty and s.force_rate_offset and s.force_velocity_slope_parameter
+        assert controller.runtime.positive_work_weight == variants.ROBUST_POSITIVE_WORK_WEIGHT
+        assert controller.runtime.contact_force > 0.0
+    finally:
+        controller.close()
+
+
+def test_a_lag_it_is_told_selects_the_actuator_aware_structure():
+    s = variants.settings_for("robust", LAGGING)
+    assert s.actuator_model == "lag" and s.activation_prediction == "periodic"
+    assert s.coarse_steps == variants.AWARE_SETTINGS.coarse_steps
+    assert s.force_rate_offset and s.force_velocity_slope_parameter
+    runtime = variants.runtime_for("robust", LAGGING)
+    assert runtime.positive_work_weight == variants.AWARE_POSITIVE_WORK_WEIGHT
+    for name in ("paper", "default", "actuator_aware"):
+        assert not isinstance(variants.make_nmpc(name, deadline=None), EstimatingNmpc)
+
+
+def test_with_estimation_leaves_out_what_the_nlp_cannot_take():
+    nmpc = NmpcController(variants.DEFAULT_SETTINGS, deadline=None)
+    try:
+        wrapped = variants.with_estimation(nmpc)
+        assert wrapped.offset is None and wrapped.slope is None
+        assert wrapped.calibration is not None
+    finally:
+        nmpc.close()
+
+
+def _robust(case: mismatch.MismatchCase) -> tuple[dict, dict]:
+    reference = mismatch.unassisted(case)
+    return mismatch.run(case, mismatch.Variant("robust", base="robust"), reference), reference
+
+
+def test_the_default_nmpc_on_its_own_model_keeps_the_headline():
+    figures, _ = _robust(mismatch.case_list(quick=True)[0])
+    assert figures["worst_peak_after_first_hop_N"] == pytest.approx(1500.0, abs=0.05)
+
+
+@pytest.mark.parametrize("name", ["regression", "ceinms W 900 N"])
+def test_the_default_nmpc_holds_the_reference_plants(name):
+    """Without the slope estimate the regression plant gives 1.21 x the threshold, without the
+    offset the CEINMS plant 1.11 x (docs/model-mismatch.md)."""
+    case = next(c for c in mismatch.case_list(quick=True) if c.name == name)
+    figures, _ = _robust(case)
+    assert figures["worst_peak_ratio"] <= mismatch.GOAL_TOLERANCE
+    assert not figures["harm"]
+
+
+def test_the_default_nmpc_does_no_harm_with_an_unmodelled_lag():
+    """The plant's actuator lags 20 ms, the NMPC is told 0: without the positive-work penalty the
+    push arrives while the MTU shortens and the peak rises to 2256 N (1884 N unassisted)."""
+    figures, reference = _robust(mismatch.lag_case(0.02))
+    assert figures["worst_peak_after_first_hop_N"] < reference["worst_peak_after_first_hop_N"]
