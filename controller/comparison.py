@@ -35,11 +35,13 @@ from fmu_src.checks import require_in_range
 from fmu_src.leg import HoppingParameters
 
 #: Controller names: the paper's NMPC (activation held), the default NMPC, the actuator-aware
-#: NMPC and the predictive PD.
-CONTROLLERS = ("paper_nmpc", "default_nmpc", "aware_nmpc", "predictive_pd")
-_NMPC_VARIANT = {"paper_nmpc": "paper", "default_nmpc": "default", "aware_nmpc": "actuator_aware"}
+#: NMPC, the predictive PD and the robust NMPC (:data:`controller.variants.DEFAULT_CONFIGURATION`,
+#: with its estimators).
+CONTROLLERS = ("paper_nmpc", "default_nmpc", "aware_nmpc", "predictive_pd", "robust_nmpc")
+_NMPC_VARIANT = {"paper_nmpc": "paper", "default_nmpc": "default", "aware_nmpc": "actuator_aware",
+                 "robust_nmpc": "robust"}
 #: Controllers that use what they are told about the actuator (the others model none).
-ACTUATOR_AWARE = ("aware_nmpc",)
+ACTUATOR_AWARE = ("aware_nmpc", "robust_nmpc")
 #: Pass criterion: worst per-hop peak after the first <= GOAL_TOLERANCE x threshold.
 GOAL_TOLERANCE = 1.03
 #: The actuator counts as saturated at a peak if the command was at its limit (within 0.1 %) in

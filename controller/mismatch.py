@@ -39,6 +39,7 @@ from controller.estimation import (
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
+from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
@@ -99,7 +100,8 @@ class Variant:
         base: a named NMPC of :mod:`controller.variants` ("paper", "default", "actuator_aware",
             "robust") whose structure and run-time values are used (``settings`` then only says
             whether the offset parameter is added: its ``force_rate_offset``; for the estimating
-            variants, "robust", ``settings`` is ignored and its estimators are used).
+            variants, "robust", ``settings`` is ignored and its estimators are used), or
+            "predictive_pd": the PD of :mod:`controller.predictive_pd` with its default gains.
         changes: for an estimating ``base``: changes of its structural settings (an ablation,
             e.g. ``(("positive_work_penalty", False),)``).
         estimators: for an estimating ``base``: which of its estimators run ("calibration",
@@ -197,6 +199,7 @@ def variant_catalogue() -> list[Variant]:
         Variant("robust no slope", base="robust", estimators=("calibration", "offset")),
         Variant("robust no penalty", base="robust", changes=(("positive_work_penalty", False),)),
         Variant("robust no estimation", base="robust", estimators=()),
+        Variant("predictive_pd", base="predictive_pd"),
     ]
     for n in (30, 60):
         variants.append(Variant(f"default N {n}", replace(default, horizon_steps=n)))
@@ -253,6 +256,8 @@ def make_controller(case: MismatchCase, variant: Variant, threshold: float):
         runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
                                     weight_force=0.0)
         return OracleController(case.plant, runtime, variant.oracle, case.pulses)
+    if variant.base == "predictive_pd":   # issue 16's baseline, its default gains
+        return PredictivePdController(DEFAULT_GAINS, PdSettings(threshold, ACTUATOR_FORCE_MAX))
     if variant.base is not None:
         from controller import variants
 

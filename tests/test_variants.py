@@ -77,3 +77,21 @@ def test_the_default_nmpc_does_no_harm_with_an_unmodelled_lag():
     push arrives while the MTU shortens and the peak rises to 2256 N (1884 N unassisted)."""
     figures, reference = _robust(mismatch.lag_case(0.02))
     assert figures["worst_peak_after_first_hop_N"] < reference["worst_peak_after_first_hop_N"]
+
+
+def test_the_studies_build_the_robust_nmpc_and_the_pd():
+    from controller import comparison
+    from controller.predictive_pd import PredictivePdController
+
+    case = comparison.ComparisonCase(1.0, 2.5, 0.02, 0.0, True)
+    controller = comparison.make_controller("robust_nmpc", case)
+    try:
+        assert isinstance(controller, EstimatingNmpc)
+        assert controller.settings.actuator_model == "lag"   # it is told the lag
+        assert controller.model.actuator.time_constant == 0.02
+    finally:
+        controller.close()
+    pd = mismatch.make_controller(mismatch.case_list(quick=True)[0],
+                                  mismatch.Variant("predictive_pd", base="predictive_pd"), 1400.0)
+    assert isinstance(pd, PredictivePdController)
+    assert pd.settings.force_threshold == 1400.0
