@@ -43,7 +43,7 @@ behind the controller's ``step`` interface.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -352,6 +352,11 @@ def _compiled(function):
         return None
 
 
+#: Relative change of w_P below which :class:`EstimatingNmpc` keeps the one in use (a new
+#: run-time parameter set per sample would cost a validation each).
+WORK_WEIGHT_STEP = 0.05
+
+
 class EstimatingNmpc:
     """An NMPC with a standing calibration, the dF_T/dt offset estimate and/or the force-velocity
     slope estimate, behind the NMPC's ``step`` interface (``settings``, ``model``, ``stats``,
@@ -369,10 +374,18 @@ class EstimatingNmpc:
         slope: the force-velocity slope estimator
             (:class:`controller.slope_estimation.ForceVelocitySlopeEstimator`, None: the
             library slope), updated from every measurement before the offset.
+        positive_work_weight: w_P [1] as a function of the slope in use (None: the run-time
+            value stays): set when it moves by more than :data:`WORK_WEIGHT_STEP` of itself
+            (structures with ``positive_work_penalty`` and a ``slope`` estimator).
     """
 
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
-                 calibration: StandingCalibration | None = None, slope=None) -> None:
+                 calibration: StandingCalibration | None = None, slope=None,
+                 positive_work_weight: Callable[[float], float] | None = None) -> None:
+        if positive_work_weight is not None and not (
+                slope is not None and controller.settings.positive_work_penalty):
+            raise ValueError("positive_work_weight needs a slope estimator and "
+                             "positive_work_penalty = True in the controller's settings")
         if offset is not None and not controller.settings.force_rate_offset:
             raise ValueError("force_rate_offset = False in the controller's settings (allowed: "
                              "True: the NLP needs the offset parameter for offset-free MPC)")
@@ -380,6 +393,8 @@ class EstimatingNmpc:
         self.offset = offset
         self.calibration = calibration
         self.slope = slope
+        self.positive_work_weight = positive_work_weight
+        self._base_work_weight = controller.runtime.positive_work_weight
         self.offsets: list[float] = []
 
     def __getattr__(self, name: str):
@@ -408,6 +423,9 @@ class EstimatingNmpc:
             self.calibration.reset()
         if self.slope is not None:
             self.slope.reset()
+        if (self.positive_work_weight is not None
+                and self.controller.runtime.positive_work_weight != self._base_work_weight):
+            self.controller.update_runtime(positive_work_weight=self._base_work_weight)
         self.offsets = []
 
     def close(self) -> None:
@@ -457,7 +475,12 @@ class EstimatingNmpc:
                 force = float(measurement[0])
                 return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
         if self.slope is not None:
-            self.slope.update(measurement)
+            slope = self.slope.update(measurement)
+            if self.positive_work_weight is not None:
+                weight = float(self.positive_work_weight(slope))
+                if abs(weight - c.runtime.positive_work_weight) > WORK_WEIGHT_STEP * max(
+                        weight, c.runtime.positive_work_weight):
+                    c.update_runtime(positive_work_weight=weight)
         if self.offset is not None:
             c.force_rate_offset = self.offset.update(measurement)
             self.offsets.append(c.force_rate_offset)

@@ -158,7 +158,7 @@ def case_list(quick: bool = False) -> list[MismatchCase]:
                 cases.append(MismatchCase(f"{label} {sign}20 %", scaled_muscle(d, **{name: factor})))
         for vmax in (4.0, 6.0, 8.0, 15.0):
             cases.append(MismatchCase(f"vmax {vmax:g}/s", vmax_plant(vmax)))
-        cases.append(lag_case(0.02))
+        cases += [lag_case(0.01), lag_case(0.02), lag_case(0.03)]
     return cases
 
 

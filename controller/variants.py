@@ -73,12 +73,28 @@ AWARE_CONTACT_FRACTION = 0.5
 #: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope.
 ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_offset=True,
                                       force_velocity_slope_parameter=True)
-#: w_P of the robust NMPC with an ideal actuator: a tenth of the actuator-aware one. Measured
-#: (docs/model-mismatch.md): on the regression plant, a near force source that the actuator can
-#: only unload by pushing while the MTU shortens, w_P 0 / 1e2 / 1e3 / 3e3 / 1e4 gave 0.953 / 0.984 /
-#: 1.000 / 1.039 / 1.094 x the threshold; with an unmodelled 20 ms lag 2256 N (harm) / 1736 /
-#: 1689 / 1678 / 1669 N against 1884 N unassisted.
-ROBUST_POSITIVE_WORK_WEIGHT = 1e3
+#: w_P of the robust NMPC with an ideal actuator at the library's force-velocity slope (the
+#: actuator-aware one); :func:`robust_positive_work_weight` lowers it with the estimated slope.
+ROBUST_POSITIVE_WORK_WEIGHT = AWARE_POSITIVE_WORK_WEIGHT
+#: The exponent of that scaling, (s / s_library)^2, clipped to at most 1.
+ROBUST_WORK_SLOPE_EXPONENT = 2.0
+
+
+def robust_positive_work_weight(slope: float, model: HoppingParameters | None = None) -> float:
+    """w_P [1] of the robust NMPC for the force-velocity slope s in use [1]:
+    ``ROBUST_POSITIVE_WORK_WEIGHT min(1, (s / s_library)^2)``.
+
+    Why: on a muscle that is nearly a force source (small s) the actuator unloads the tendon
+    only by pushing while the MTU shortens, which is positive work, and a weight that keeps a
+    late push from pumping the bounce (an actuator slower than the controller is told) keeps it
+    from unloading at all. Measured (docs/model-mismatch.md), a fixed w_P 0 / 1e2 / 1e3 / 3e3 /
+    1e4: regression plant (s ~ 0.4) 0.953 / 0.984 / 1.000 / 1.039 / 1.094 x the threshold; the
+    nominal plant with an unmodelled 30 ms lag 1910 N (harm at 1e3) / 1827 (3e3) / 1751 (1e4)
+    against 1884 N unassisted. The estimate is the library slope on the nominal muscle (within
+    the deadband), so the nominal plant keeps 1e4."""
+    model = model or HoppingParameters()
+    ratio = slope / model.contraction.force_velocity_slope
+    return ROBUST_POSITIVE_WORK_WEIGHT * min(1.0, ratio ** ROBUST_WORK_SLOPE_EXPONENT)
 
 
 def settings_for(variant: str, model: HoppingParameters | None = None) -> FormulationSettings:
@@ -110,9 +126,7 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
     settings_for(variant, model)   # validates the name
     extra = {}
     if variant in ("actuator_aware", "robust"):
-        extra["positive_work_weight"] = (
-            ROBUST_POSITIVE_WORK_WEIGHT if variant == "robust" and not model.actuator.has_lag
-            else AWARE_POSITIVE_WORK_WEIGHT)
+        extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
         if hop_frequency:
             extra["expected_excitation_period"] = 1.0 / hop_frequency
@@ -143,14 +157,21 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     exists and it is asked for): the standing calibration, the dF_T/dt offset, the
     force-velocity slope."""
     s = nmpc.settings
+    slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
+                       if slope and s.force_velocity_slope_parameter else None)
+    weight = None
+    if slope_estimator is not None and s.positive_work_penalty and not s.actuator_model == "lag":
+        library = HoppingParameters()
+        weight = lambda value: robust_positive_work_weight(value, library)  # noqa: E731
     return EstimatingNmpc(
         nmpc,
         ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None,
         StandingCalibration() if calibration else None,
-        ForceVelocitySlopeEstimator(nmpc) if slope and s.force_velocity_slope_parameter else None)
+        slope_estimator, weight)
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
            "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_VARIANTS", "NMPC_VARIANTS",
-           "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS", "make_nmpc",
-           "runtime_for", "settings_for", "with_estimation"]
+           "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS",
+           "ROBUST_WORK_SLOPE_EXPONENT", "make_nmpc", "robust_positive_work_weight", "runtime_for",
+           "settings_for", "with_estimation"]

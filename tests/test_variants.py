@@ -72,11 +72,47 @@ def test_the_default_nmpc_holds_the_reference_plants(name):
     assert not figures["harm"]
 
 
-def test_the_default_nmpc_does_no_harm_with_an_unmodelled_lag():
-    """The plant's actuator lags 20 ms, the NMPC is told 0: without the positive-work penalty the
-    push arrives while the MTU shortens and the peak rises to 2256 N (1884 N unassisted)."""
-    figures, reference = _robust(mismatch.lag_case(0.02))
+@pytest.mark.parametrize("lag", [0.02, 0.03])
+def test_the_default_nmpc_does_no_harm_with_an_unmodelled_lag(lag):
+    """The plant's actuator lags, the NMPC is told 0: without the positive-work penalty the push
+    arrives while the MTU shortens and the peak rises to 2256 N at 20 ms (1884 N unassisted);
+    with w_P 1e3 instead of 1e4 to 1910 N at 30 ms."""
+    figures, reference = _robust(mismatch.lag_case(lag))
     assert figures["worst_peak_after_first_hop_N"] < reference["worst_peak_after_first_hop_N"]
+
+
+def test_the_positive_work_weight_follows_the_slope():
+    library = HoppingParameters().contraction.force_velocity_slope
+    w = variants.ROBUST_POSITIVE_WORK_WEIGHT
+    assert variants.robust_positive_work_weight(library) == w
+    assert variants.robust_positive_work_weight(3.0 * library) == w
+    assert variants.robust_positive_work_weight(0.5 * library) == pytest.approx(0.25 * w)
+    nmpc = NmpcController(variants.DEFAULT_SETTINGS, deadline=None)
+    try:
+        with pytest.raises(ValueError, match="positive_work_weight"):
+            EstimatingNmpc(nmpc, positive_work_weight=variants.robust_positive_work_weight)
+    finally:
+        nmpc.close()
+
+
+def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
+    """The regression plant's slope (~0.4) lowers w_P to a few percent, and reset restores it."""
+    case = next(c for c in mismatch.case_list(quick=True) if c.name == "regression")
+    reference = mismatch.unassisted(case)
+    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"),
+                                          reference["threshold_N"])
+    try:
+        from controller.nmpc import simulate_closed_loop
+
+        simulate_closed_loop(controller, case.duration, params=case.plant, excitation=case.pulses)
+        assert controller.slope.slope < 1.0
+        assert controller.runtime.positive_work_weight < 0.1 * variants.ROBUST_POSITIVE_WORK_WEIGHT
+        assert controller.runtime.positive_work_weight == pytest.approx(
+            variants.robust_positive_work_weight(controller.slope.slope), rel=0.06)
+        controller.reset()
+        assert controller.runtime.positive_work_weight == variants.ROBUST_POSITIVE_WORK_WEIGHT
+    finally:
+        controller.close()
 
 
 def test_the_studies_build_the_robust_nmpc_and_the_pd():
