@@ -43,7 +43,7 @@ behind the controller's ``step`` interface.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -355,9 +355,16 @@ def _compiled(function):
         return None
 
 
+#: Relative change of w_P below which :class:`EstimatingNmpc` keeps the one in use (a new
+#: run-time parameter set per sample would cost a validation each).
+WORK_WEIGHT_STEP = 0.05
+
+
 class EstimatingNmpc:
-    """An NMPC with a standing calibration and/or the dF_T/dt offset estimate, behind the NMPC's
-    ``step`` interface (``settings``, ``model``, ``stats``, ``step``, ``reset``, ``close``).
+    """An NMPC with a standing calibration, the dF_T/dt offset estimate and/or the force-velocity
+    slope estimate, behind the NMPC's ``step`` interface (``settings``, ``model``, ``stats``,
+    ``step``, ``reset``, ``close``, ``snapshot``, ``restore``; any other attribute is the wrapped
+    controller's).
 
     Args:
         controller: the NMPC (built with ``FormulationSettings(force_rate_offset=True)`` if an
@@ -367,11 +374,22 @@ class EstimatingNmpc:
             (no solve); on the sample that completes it the controller's model becomes the
             calibrated one (:meth:`NmpcController.set_runtime`: one cold start, while standing,
             before there is anything to do).
+        slope: the force-velocity slope estimator
+            (:class:`controller.slope_estimation.ForceVelocitySlopeEstimator`, None: the
+            library slope), updated from every measurement before the offset.
+        positive_work_weight: w_P [1] as a function of the slope in use (None: the run-time
+            value stays): set when it moves by more than :data:`WORK_WEIGHT_STEP` of itself
+            (structures with ``positive_work_penalty`` and a ``slope`` estimator).
     """
 
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
-                 calibration: StandingCalibration | None = None,
+                 calibration: StandingCalibration | None = None, slope=None,
+                 positive_work_weight: Callable[[float], float] | None = None,
                  record_offsets: bool = True) -> None:
+        if positive_work_weight is not None and not (
+                slope is not None and controller.settings.positive_work_penalty):
+            raise ValueError("positive_work_weight needs a slope estimator and "
+                             "positive_work_penalty = True in the controller's settings")
         if offset is not None and not controller.settings.force_rate_offset:
             raise ValueError("force_rate_offset = False in the controller's settings (allowed: "
                              "True: the NLP needs the offset parameter for offset-free MPC)")
@@ -380,7 +398,16 @@ class EstimatingNmpc:
         self.calibration = calibration
         #: keep every sample's offset in :attr:`offsets` (off for long FMU runs)
         self.record_offsets = record_offsets
+        self.slope = slope
+        self.positive_work_weight = positive_work_weight
+        self._base_work_weight = controller.runtime.positive_work_weight
         self.offsets: list[float] = []
+
+    def __getattr__(self, name: str):
+        # the wrapped NMPC's other attributes (plan, runtime, formulation, set_runtime, ...)
+        if name == "controller":   # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.controller, name)
 
     @property
     def settings(self) -> FormulationSettings:
@@ -400,6 +427,11 @@ class EstimatingNmpc:
             self.offset.reset()
         if self.calibration is not None:
             self.calibration.reset()
+        if self.slope is not None:
+            self.slope.reset()
+        if (self.positive_work_weight is not None
+                and self.controller.runtime.positive_work_weight != self._base_work_weight):
+            self.controller.update_runtime(positive_work_weight=self._base_work_weight)
         self.offsets = []
 
     def close(self) -> None:
@@ -417,6 +449,8 @@ class EstimatingNmpc:
             c = self.calibration
             state["calibration"] = (list(c._window), c.waited, c.calibrated,
                                     c.tendon_slack_length, c.error)
+        if self.slope is not None:
+            state["slope"] = self.slope.snapshot()
         return state
 
     def restore(self, state: dict) -> None:
@@ -430,6 +464,8 @@ class EstimatingNmpc:
             c = self.calibration
             c._window, c.waited, c.calibrated, c.tendon_slack_length, c.error = (
                 list(window), waited, calibrated, slack, error)
+        if self.slope is not None:
+            self.slope.restore(state["slope"])
 
     def step(self, measurement: Sequence[float] | np.ndarray,
              applied_force: float | None = None) -> StepResult:
@@ -445,6 +481,13 @@ class EstimatingNmpc:
             elif not self.calibration.done:
                 force = float(measurement[0])
                 return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
+        if self.slope is not None:
+            slope = self.slope.update(measurement)
+            if self.positive_work_weight is not None:
+                weight = float(self.positive_work_weight(slope))
+                if abs(weight - c.runtime.positive_work_weight) > WORK_WEIGHT_STEP * max(
+                        weight, c.runtime.positive_work_weight):
+                    c.update_runtime(positive_work_weight=weight)
         if self.offset is not None:
             c.force_rate_offset = self.offset.update(measurement)
             if self.record_offsets:

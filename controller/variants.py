@@ -22,21 +22,42 @@
     (``eliminate_states``): the same predictions with a smaller QP, so the longer horizon and
     the extra state stay within the real-time budget.
 
-:func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold.
+- ``robust``: the configuration for a plant that is not the inner model (issue 17) and an actuator
+  that may be slower than the controller is told (issue 16), :data:`DEFAULT_CONFIGURATION`
+  (``docs/model-mismatch.md`` has the measurements):
+
+  * with an ideal actuator (the lag it is told is 0) the paper's 15 x 1 ms horizon with the
+    predicted activation (on its own model: the nominal 1500.0 N) plus the positive-work penalty
+    and the contact gate of ``actuator_aware`` (do no harm: an unmodelled lag must not pump the
+    bounce); with a lag it is told, the ``actuator_aware`` structure (lag state, 38 ms horizon,
+    periodic excitation forecast), which a lagging actuator needs;
+  * estimation from what an exoskeleton measures (:mod:`controller.estimation`,
+    :mod:`controller.slope_estimation`): the standing calibration of the tendon slack length,
+    the offset on dF_T/dt (offset-free MPC) and the force-velocity slope (the muscle's
+    resistance to a velocity change, which decides how much the actuator can unload it).
+
+:func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold
+(``robust`` as an :class:`~controller.estimation.EstimatingNmpc` around the NMPC).
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
+from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
+from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
-NMPC_VARIANTS = ("paper", "default", "actuator_aware")
-#: The library's default NMPC (what ``NmpcController()`` builds); the controller FMU's default
-#: ``configuration``.
+NMPC_VARIANTS = ("paper", "default", "actuator_aware", "robust")
+#: The configuration a controller (study) uses unless it is told another: one of
+#: :data:`NMPC_VARIANTS`.
+DEFAULT_CONFIGURATION = "robust"
+#: The controller FMU's default ``configuration``.
 DEFAULT_VARIANT = "default"
+#: Variants whose controller estimates from the measurements (an EstimatingNmpc).
+ESTIMATING_VARIANTS = ("robust",)
 
 PAPER_SETTINGS = FormulationSettings(activation_prediction="held")
 DEFAULT_SETTINGS = FormulationSettings()
@@ -50,6 +71,32 @@ AWARE_POSITIVE_WORK_WEIGHT = 1e4
 #: Contact gate: below this fraction of the body weight in tendon force the command is limited
 #: in proportion (``RuntimeParameters.contact_force``): no pushing off a slack tendon.
 AWARE_CONTACT_FRACTION = 0.5
+#: The robust NMPC's structure for an ideal actuator: 15 x 1 ms, predicted activation, the
+#: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope.
+ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_offset=True,
+                                      force_velocity_slope_parameter=True)
+#: w_P of the robust NMPC with an ideal actuator at the library's force-velocity slope (the
+#: actuator-aware one); :func:`robust_positive_work_weight` lowers it with the estimated slope.
+ROBUST_POSITIVE_WORK_WEIGHT = AWARE_POSITIVE_WORK_WEIGHT
+#: The exponent of that scaling, (s / s_library)^2, clipped to at most 1.
+ROBUST_WORK_SLOPE_EXPONENT = 2.0
+
+
+def robust_positive_work_weight(slope: float, model: HoppingParameters | None = None) -> float:
+    """w_P [1] of the robust NMPC for the force-velocity slope s in use [1]:
+    ``ROBUST_POSITIVE_WORK_WEIGHT min(1, (s / s_library)^2)``.
+
+    Why: on a muscle that is nearly a force source (small s) the actuator unloads the tendon
+    only by pushing while the MTU shortens, which is positive work, and a weight that keeps a
+    late push from pumping the bounce (an actuator slower than the controller is told) keeps it
+    from unloading at all. Measured (docs/model-mismatch.md), a fixed w_P 0 / 1e2 / 1e3 / 3e3 /
+    1e4: regression plant (s ~ 0.4) 0.953 / 0.984 / 1.000 / 1.039 / 1.094 x the threshold; the
+    nominal plant with an unmodelled 30 ms lag 1910 N (harm at 1e3) / 1827 (3e3) / 1751 (1e4)
+    against 1884 N unassisted. The estimate is the library slope on the nominal muscle (within
+    the deadband), so the nominal plant keeps 1e4."""
+    model = model or HoppingParameters()
+    ratio = slope / model.contraction.force_velocity_slope
+    return ROBUST_POSITIVE_WORK_WEIGHT * min(1.0, ratio ** ROBUST_WORK_SLOPE_EXPONENT)
 
 
 def settings_for(variant: str, model: HoppingParameters | None = None) -> FormulationSettings:
@@ -63,6 +110,11 @@ def settings_for(variant: str, model: HoppingParameters | None = None) -> Formul
     if variant == "actuator_aware":
         return replace(AWARE_SETTINGS,
                        actuator_model="lag" if model.actuator.has_lag else "ideal")
+    if variant == "robust":
+        if model.actuator.has_lag:
+            return replace(AWARE_SETTINGS, actuator_model="lag", force_rate_offset=True,
+                           force_velocity_slope_parameter=True)
+        return ROBUST_SETTINGS
     raise ValueError(f"nmpc variant = {variant!r} is unknown (allowed: {', '.join(NMPC_VARIANTS)})")
 
 
@@ -75,7 +127,7 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
     model = model or HoppingParameters()
     settings_for(variant, model)   # validates the name
     extra = {}
-    if variant == "actuator_aware":
+    if variant in ("actuator_aware", "robust"):
         extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
         if hop_frequency:
@@ -86,18 +138,42 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
 
 def make_nmpc(variant: str, model: HoppingParameters | None = None,
               force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
-              hop_frequency: float | None = None, **controller_options) -> NmpcController:
-    """An :class:`NmpcController` of ``variant`` (rti back-end unless ``solver`` says otherwise).
+              hop_frequency: float | None = None,
+              **controller_options) -> NmpcController | EstimatingNmpc:
+    """An :class:`NmpcController` of ``variant`` (rti back-end unless ``solver`` says otherwise),
+    for :data:`ESTIMATING_VARIANTS` wrapped with its estimators (:func:`with_estimation`).
 
     The paper's and the default NMPC model an ideal actuator: a model with a lag is refused by
-    name (``actuator_time_constant``); its delay, if any, is predicted through by all three.
+    name (``actuator_time_constant``); its delay, if any, is predicted through by all.
     ``controller_options`` go to :class:`NmpcController` (``deadline``, ``solver`` ...)."""
     model = model or HoppingParameters()
-    return NmpcController(settings_for(variant, model),
+    nmpc = NmpcController(settings_for(variant, model),
                           runtime_for(variant, model, force_threshold, actuator_force_max,
                                       hop_frequency), **controller_options)
+    return with_estimation(nmpc) if variant in ESTIMATING_VARIANTS else nmpc
+
+
+def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
+                    slope: bool = True) -> EstimatingNmpc:
+    """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
+    exists and it is asked for): the standing calibration, the dF_T/dt offset, the
+    force-velocity slope."""
+    s = nmpc.settings
+    slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
+                       if slope and s.force_velocity_slope_parameter else None)
+    weight = None
+    if slope_estimator is not None and s.positive_work_penalty and not s.actuator_model == "lag":
+        library = HoppingParameters()
+        weight = lambda value: robust_positive_work_weight(value, library)  # noqa: E731
+    return EstimatingNmpc(
+        nmpc,
+        ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None,
+        StandingCalibration() if calibration else None,
+        slope_estimator, weight)
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
-           "DEFAULT_SETTINGS", "DEFAULT_VARIANT", "NMPC_VARIANTS", "PAPER_SETTINGS", "make_nmpc",
-           "runtime_for", "settings_for"]
+           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "DEFAULT_VARIANT", "ESTIMATING_VARIANTS",
+           "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS",
+           "ROBUST_WORK_SLOPE_EXPONENT", "make_nmpc", "robust_positive_work_weight", "runtime_for",
+           "settings_for", "with_estimation"]

@@ -1,0 +1,133 @@
+"""The named NMPC configurations (controller/variants.py), in particular the default one."""
+
+from __future__ import annotations
+
+import pytest
+
+from controller import mismatch, variants
+from controller.estimation import EstimatingNmpc
+from controller.nmpc import NmpcController
+from fmu_src.actuator import ActuatorParameters
+from fmu_src.leg import HoppingParameters
+
+LAGGING = HoppingParameters(actuator=ActuatorParameters(time_constant=0.02))
+
+
+def test_the_default_configuration_is_the_robust_nmpc_with_every_estimator():
+    assert variants.DEFAULT_CONFIGURATION in variants.NMPC_VARIANTS
+    controller = variants.make_nmpc(variants.DEFAULT_CONFIGURATION, deadline=None)
+    try:
+        assert isinstance(controller, EstimatingNmpc)
+        assert controller.calibration is not None
+        assert controller.offset is not None
+        assert controller.slope is not None
+        s = controller.settings
+        # an ideal actuator: the paper's 15 x 1 ms horizon, so its own model gives 1500.0 N
+        assert (s.horizon_steps, s.coarse_steps, s.actuator_model) == (15, 0, "ideal")
+        assert s.positive_work_penalty and s.force_rate_offset and s.force_velocity_slope_parameter
+        assert controller.runtime.positive_work_weight == variants.ROBUST_POSITIVE_WORK_WEIGHT
+        assert controller.runtime.contact_force > 0.0
+    finally:
+        controller.close()
+
+
+def test_a_lag_it_is_told_selects_the_actuator_aware_structure():
+    s = variants.settings_for("robust", LAGGING)
+    assert s.actuator_model == "lag" and s.activation_prediction == "periodic"
+    assert s.coarse_steps == variants.AWARE_SETTINGS.coarse_steps
+    assert s.force_rate_offset and s.force_velocity_slope_parameter
+    runtime = variants.runtime_for("robust", LAGGING)
+    assert runtime.positive_work_weight == variants.AWARE_POSITIVE_WORK_WEIGHT
+    for name in ("paper", "default", "actuator_aware"):
+        assert not isinstance(variants.make_nmpc(name, deadline=None), EstimatingNmpc)
+
+
+def test_with_estimation_leaves_out_what_the_nlp_cannot_take():
+    nmpc = NmpcController(variants.DEFAULT_SETTINGS, deadline=None)
+    try:
+        wrapped = variants.with_estimation(nmpc)
+        assert wrapped.offset is None and wrapped.slope is None
+        assert wrapped.calibration is not None
+    finally:
+        nmpc.close()
+
+
+def _robust(case: mismatch.MismatchCase) -> tuple[dict, dict]:
+    reference = mismatch.unassisted(case)
+    return mismatch.run(case, mismatch.Variant("robust", base="robust"), reference), reference
+
+
+def test_the_default_nmpc_on_its_own_model_keeps_the_headline():
+    figures, _ = _robust(mismatch.case_list(quick=True)[0])
+    assert figures["worst_peak_after_first_hop_N"] == pytest.approx(1500.0, abs=0.05)
+
+
+@pytest.mark.parametrize("name", ["regression", "ceinms W 900 N"])
+def test_the_default_nmpc_holds_the_reference_plants(name):
+    """Without the slope estimate the regression plant gives 1.21 x the threshold, without the
+    offset the CEINMS plant 1.11 x (docs/model-mismatch.md)."""
+    case = next(c for c in mismatch.case_list(quick=True) if c.name == name)
+    figures, _ = _robust(case)
+    assert figures["worst_peak_ratio"] <= mismatch.GOAL_TOLERANCE
+    assert not figures["harm"]
+
+
+@pytest.mark.parametrize("lag", [0.02, 0.03])
+def test_the_default_nmpc_does_no_harm_with_an_unmodelled_lag(lag):
+    """The plant's actuator lags, the NMPC is told 0: without the positive-work penalty the push
+    arrives while the MTU shortens and the peak rises to 2256 N at 20 ms (1884 N unassisted);
+    with w_P 1e3 instead of 1e4 to 1910 N at 30 ms."""
+    figures, reference = _robust(mismatch.lag_case(lag))
+    assert figures["worst_peak_after_first_hop_N"] < reference["worst_peak_after_first_hop_N"]
+
+
+def test_the_positive_work_weight_follows_the_slope():
+    library = HoppingParameters().contraction.force_velocity_slope
+    w = variants.ROBUST_POSITIVE_WORK_WEIGHT
+    assert variants.robust_positive_work_weight(library) == w
+    assert variants.robust_positive_work_weight(3.0 * library) == w
+    assert variants.robust_positive_work_weight(0.5 * library) == pytest.approx(0.25 * w)
+    nmpc = NmpcController(variants.DEFAULT_SETTINGS, deadline=None)
+    try:
+        with pytest.raises(ValueError, match="positive_work_weight"):
+            EstimatingNmpc(nmpc, positive_work_weight=variants.robust_positive_work_weight)
+    finally:
+        nmpc.close()
+
+
+def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
+    """The regression plant's slope (~0.4) lowers w_P to a few percent, and reset restores it."""
+    case = next(c for c in mismatch.case_list(quick=True) if c.name == "regression")
+    reference = mismatch.unassisted(case)
+    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"),
+                                          reference["threshold_N"])
+    try:
+        from controller.nmpc import simulate_closed_loop
+
+        simulate_closed_loop(controller, case.duration, params=case.plant, excitation=case.pulses)
+        assert controller.slope.slope < 1.0
+        assert controller.runtime.positive_work_weight < 0.1 * variants.ROBUST_POSITIVE_WORK_WEIGHT
+        assert controller.runtime.positive_work_weight == pytest.approx(
+            variants.robust_positive_work_weight(controller.slope.slope), rel=0.06)
+        controller.reset()
+        assert controller.runtime.positive_work_weight == variants.ROBUST_POSITIVE_WORK_WEIGHT
+    finally:
+        controller.close()
+
+
+def test_the_studies_build_the_robust_nmpc_and_the_pd():
+    from controller import comparison
+    from controller.predictive_pd import PredictivePdController
+
+    case = comparison.ComparisonCase(1.0, 2.5, 0.02, 0.0, True)
+    controller = comparison.make_controller("robust_nmpc", case)
+    try:
+        assert isinstance(controller, EstimatingNmpc)
+        assert controller.settings.actuator_model == "lag"   # it is told the lag
+        assert controller.model.actuator.time_constant == 0.02
+    finally:
+        controller.close()
+    pd = mismatch.make_controller(mismatch.case_list(quick=True)[0],
+                                  mismatch.Variant("predictive_pd", base="predictive_pd"), 1400.0)
+    assert isinstance(pd, PredictivePdController)
+    assert pd.settings.force_threshold == 1400.0
