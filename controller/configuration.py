@@ -1,9 +1,10 @@
 """The controller FMU's parameter values -> the library objects of the NMPC it runs.
 
 ``configuration`` names a configuration of :mod:`controller.variants` ("paper", "default",
-"actuator_aware"): its structural settings (:func:`controller.variants.settings_for`) and
-run-time values (:func:`controller.variants.runtime_for`: threshold, limit, the positive-work
-weight, the contact gate, the forecast's expected period from ``hop_frequency``) are the base.
+"actuator_aware", "robust"): its structural settings
+(:func:`controller.variants.settings_for`) and run-time values
+(:func:`controller.variants.runtime_for`: threshold, limit, the positive-work weight, the
+contact gate, the forecast's expected period from ``hop_frequency``) are the base.
 Every row of the FMU's table sourced in ``settings`` or ``runtime``
 (:data:`controller.parameters.CONFIGURED_ROOTS`: horizon, sample time, activation prediction,
 inner model, weights, slack penalties) that is left at its start value takes the
@@ -19,9 +20,11 @@ copied by the master) and what the controller is told of the actuator
 it: the others are refused by name (they would ignore it). The delay must be a whole number of
 ``sample_time`` (refused by name otherwise).
 
-Estimation (:mod:`controller.estimation`): ``standing_calibration`` (the tendon slack length
-from the first relaxed standing samples) and ``offset_estimation`` (offset-free MPC: the NLP
-gets the offset parameter), each with the library's default tuning.
+Estimation (:mod:`controller.estimation`): ``robust`` always estimates (the standing
+calibration, the dF_T/dt offset and the force-velocity slope, :func:`controller.variants.
+with_estimation`); for the others ``standing_calibration`` (the tendon slack length from the
+first relaxed standing samples) and ``offset_estimation`` (offset-free MPC: the NLP gets the
+offset parameter) switch them on, each with the library's default tuning.
 """
 
 from __future__ import annotations
@@ -109,6 +112,10 @@ def make_controller(configuration: Configuration, **options: Any) -> NmpcControl
     keyword arguments: solver, deadline, input_delay_steps ...), wrapped in an
     :class:`EstimatingNmpc` (offsets not recorded: an FMU may run for hours) when it estimates."""
     nmpc = NmpcController(configuration.settings, configuration.runtime, **options)
+    if configuration.variant in variants.ESTIMATING_VARIANTS:
+        estimating = variants.with_estimation(nmpc)   # its estimators, each with its tuning
+        estimating.record_offsets = False
+        return estimating
     if not (configuration.standing_calibration or configuration.offset_estimation):
         return nmpc
     offset = ForceRateOffsetEstimator(nmpc) if configuration.offset_estimation else None

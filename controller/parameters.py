@@ -25,7 +25,7 @@ from dataclasses import replace
 from controller.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
 from controller.nmpc import INPUT_DELAY_STEPS
 from controller.solvers import BACKENDS, QP_SOLVERS
-from controller.variants import DEFAULT_VARIANT, NMPC_VARIANTS
+from controller.variants import NMPC_VARIANTS
 from fmu_src.activation import PulseTrain
 from fmu_src.checks import Range
 from fmu_src.fmi.parameters import ACTUATOR, MODEL
@@ -68,6 +68,13 @@ def told(row: Variable) -> Variable:
     described = row.description[0].lower() + row.description[1:]
     return replace(row, description=f"What the controller is told of the {described}")
 
+
+#: The controller FMU's default configuration: the paper's NLP with predicted activation, as the
+#: native twin runs it. The library's recommendation, robust (controller.variants.
+#: DEFAULT_CONFIGURATION), is one value away (configuration = robust); as the FMU's default it
+#: would change the default run's actuator profile and part ways with the native NMPC, which
+#: cannot estimate.
+FMU_DEFAULT_CONFIGURATION = "default"
 
 #: The FMU-only parameters, checked in this order before the library objects are built.
 FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "qp_solver",
@@ -151,10 +158,13 @@ CONTROLLER = Table([
               "activation held, ideal actuator), default (15 x 1 ms, activation from the "
               "excitation, ideal actuator), actuator_aware (the actuator's lag as a state, its "
               "delay predicted through, 8 x 1 ms + 6 x 5 ms, periodic excitation forecast, "
-              "positive-work penalty, contact gate). horizon_steps, sample_time, "
+              "positive-work penalty, contact gate), robust (the default: default's horizon with "
+              "the positive-work penalty scaled by the estimated force-velocity slope and the "
+              "contact gate, standing calibration and the dF_T/dt offset estimated; "
+              "actuator_aware's structure when told a lag). horizon_steps, sample_time, "
               "activation_prediction, inner_model, the weights and the slack penalties left at "
               "their start values take the configuration's", fmi_type="String",
-              start=DEFAULT_VARIANT, choices=NMPC_VARIANTS),
+              start=FMU_DEFAULT_CONFIGURATION, choices=NMPC_VARIANTS),
     parameter("inner_model", "Contraction equations of the inner model: linearised (the "
               "paper's) or full_range (the damped De Groote equilibrium, valid over the whole "
               "force-velocity range)", fmi_type="String",

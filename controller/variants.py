@@ -51,11 +51,9 @@ from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
 NMPC_VARIANTS = ("paper", "default", "actuator_aware", "robust")
-#: The configuration a controller (study) uses unless it is told another: one of
+#: The configuration a controller (the FMU, a study) uses unless it is told another: one of
 #: :data:`NMPC_VARIANTS`.
 DEFAULT_CONFIGURATION = "robust"
-#: The controller FMU's default ``configuration``.
-DEFAULT_VARIANT = "default"
 #: Variants whose controller estimates from the measurements (an EstimatingNmpc).
 ESTIMATING_VARIANTS = ("robust",)
 
@@ -118,6 +116,10 @@ def settings_for(variant: str, model: HoppingParameters | None = None) -> Formul
     raise ValueError(f"nmpc variant = {variant!r} is unknown (allowed: {', '.join(NMPC_VARIANTS)})")
 
 
+#: The longest expected excitation period the forecast takes [s] (its parameter's range).
+MAX_EXPECTED_PERIOD = 2.0
+
+
 def runtime_for(variant: str, model: HoppingParameters | None = None,
                 force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
                 hop_frequency: float | None = None) -> RuntimeParameters:
@@ -131,7 +133,9 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
         extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
         if hop_frequency:
-            extra["expected_excitation_period"] = 1.0 / hop_frequency
+            # hops slower than the forecast's longest period (2 s) start from that period: the
+            # forecast then measures the real one from the excitation
+            extra["expected_excitation_period"] = min(1.0 / hop_frequency, MAX_EXPECTED_PERIOD)
     return RuntimeParameters(force_threshold=force_threshold,
                              actuator_force_max=actuator_force_max, model=model, **extra)
 
@@ -173,7 +177,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
-           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "DEFAULT_VARIANT", "ESTIMATING_VARIANTS",
+           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_VARIANTS",
            "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS",
            "ROBUST_WORK_SLOPE_EXPONENT", "make_nmpc", "robust_positive_work_weight", "runtime_for",
            "settings_for", "with_estimation"]

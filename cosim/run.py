@@ -60,8 +60,8 @@ def add_parser(subparsers) -> None:
                      help="plant contraction model: linearised (default), regression, undamped, "
                           "full_range, ceinms, degroote")
     run.add_argument("--configuration",
-                     help="NMPC configuration: paper, default, actuator_aware (default: the "
-                          "controller's, default)")
+                     help="NMPC configuration: paper, default, actuator_aware, robust (default: "
+                          "the controller's, default)")
     run.add_argument("--set", dest="assignments", metavar="NAME=VALUE", action="append",
                      type=parse_assignment, default=[],
                      help="a start value by FMU variable name, on every FMU that has a parameter "

@@ -30,7 +30,7 @@ from controller.configuration import configure, make_controller
 from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController
-from controller.parameters import CONTROLLER
+from controller.parameters import CONTROLLER, FMU_DEFAULT_CONFIGURATION
 from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters
@@ -50,11 +50,22 @@ def _values(**changes) -> dict:
 # ------------------------------------------------------------------------- configure (library)
 def test_start_values_are_the_default_configuration():
     c = configure(_values())
-    assert c.variant == "default" == variants.DEFAULT_VARIANT
+    assert c.variant == "default" == FMU_DEFAULT_CONFIGURATION
     assert c.settings == variants.DEFAULT_SETTINGS == FormulationSettings()
     assert c.runtime == variants.runtime_for("default", c.model, hop_frequency=2.5)
     assert not (c.standing_calibration or c.offset_estimation)
     assert isinstance(make_controller(c, deadline=None), NmpcController)
+
+
+def test_robust_wraps_the_nmpc_with_its_three_estimators():
+    c = configure(_values(configuration="robust"))
+    assert c.variant == variants.DEFAULT_CONFIGURATION
+    assert c.settings == variants.settings_for("robust", c.model)
+    assert c.runtime == variants.runtime_for("robust", c.model, hop_frequency=2.5)
+    controller = make_controller(c, deadline=None)
+    assert isinstance(controller, EstimatingNmpc) and not controller.record_offsets
+    assert controller.offset is not None and controller.calibration is not None
+    assert controller.slope is not None and controller.positive_work_weight is not None
 
 
 def test_each_configuration_takes_its_variants_settings():
@@ -84,7 +95,7 @@ def test_a_value_other_than_the_start_overrides_the_configuration():
 
 
 @pytest.mark.parametrize(("changes", "needle"), [
-    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"actuator_time_constant": 0.02, "configuration": "default"}, "actuator_time_constant = 0.02"),
     ({"actuator_time_constant": 0.02, "configuration": "paper"}, "actuator_time_constant = 0.02"),
     ({"actuator_delay": 0.0025}, "actuator_delay"),
     ({"configuration": "fastest"}, "configuration"),
@@ -97,15 +108,22 @@ def test_values_the_controller_cannot_serve_are_refused_by_name(changes, needle)
 
 
 def test_estimation_switches_wrap_the_nmpc():
-    c = configure(_values(offset_estimation=True, standing_calibration=True))
+    c = configure(_values(configuration="default", offset_estimation=True,
+                          standing_calibration=True))
     assert c.settings.force_rate_offset
     controller = make_controller(c, deadline=None)
     assert isinstance(controller, EstimatingNmpc)
     assert controller.offset is not None and controller.calibration is not None
     assert not controller.record_offsets
-    only = make_controller(configure(_values(standing_calibration=True)), deadline=None)
+    calibrating = _values(configuration="default", standing_calibration=True)
+    only = make_controller(configure(calibrating), deadline=None)
     assert only.offset is None and only.calibration is not None
-    assert not configure(_values(standing_calibration=True)).settings.force_rate_offset
+    assert not configure(calibrating).settings.force_rate_offset
+
+
+def test_robust_with_a_told_lag_takes_the_aware_structure():
+    told = configure(_values(configuration="robust", actuator_time_constant=0.02))
+    assert told.variant == "robust" and told.settings.actuator_model == "lag"
 
 
 # ------------------------------------------------------------------------------- the FMU itself
@@ -227,12 +245,23 @@ def test_fmu_runs_the_actuator_aware_nmpc_told_of_lag_and_delay(controller_dir, 
                                           sensed["actuator_force"], strict=True)) > 1.0
 
 
+def test_fmu_runs_the_robust_configuration_as_the_library(controller_dir, measurements):
+    """configuration = robust is the library's robust NMPC with its estimators."""
+    library = variants.make_nmpc("robust", HoppingParameters(), hop_frequency=2.5, deadline=None)
+    seen = _compare(controller_dir, measurements, {"configuration": "robust"}, library,
+                    outputs=("calibrated_tendon_slack_length",))
+    assert max(seen["actuator_force"]) > 10.0
+    assert seen["calibrated_tendon_slack_length"][-1] == pytest.approx(
+        library.controller.model.muscle.tendon_slack_length, rel=1e-12)
+
+
 def test_fmu_told_of_a_delay_predicts_through_it(controller_dir, measurements):
     model = replace(HoppingParameters(), actuator=ActuatorParameters(delay=0.003))
     library = NmpcController(runtime=variants.runtime_for("default", model, hop_frequency=2.5),
                              deadline=None)
-    delayed = _compare(controller_dir, measurements, {"actuator_delay": 0.003}, library)
-    ideal = _compare(controller_dir, measurements, {},
+    delayed = _compare(controller_dir, measurements,
+                       {"configuration": "default", "actuator_delay": 0.003}, library)
+    ideal = _compare(controller_dir, measurements, {"configuration": "default"},
                      NmpcController(deadline=None))
     assert max(abs(a - b) for a, b in zip(delayed["actuator_force"], ideal["actuator_force"],
                                           strict=True)) > 1.0
@@ -265,7 +294,8 @@ def test_fmu_estimates_as_the_library(controller_dir, measurements):
 
 
 def test_fmu_without_estimation_reports_none(controller_dir, measurements):
-    seen = _compare(controller_dir, measurements[:120], {}, NmpcController(deadline=None),
+    seen = _compare(controller_dir, measurements[:120], {"configuration": "default"},
+                    NmpcController(deadline=None),
                     outputs=("tendon_force_rate_offset", "calibrated_tendon_slack_length"))
     assert set(seen["tendon_force_rate_offset"]) == {0.0}
     assert set(seen["calibrated_tendon_slack_length"]) == {
@@ -273,7 +303,7 @@ def test_fmu_without_estimation_reports_none(controller_dir, measurements):
 
 
 @pytest.mark.parametrize(("parameters", "needle"), [
-    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"configuration": "default", "actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
     ({"actuator_delay": 0.0025}, "actuator_delay"),
     ({"configuration": "actuator_aware", "actuator_delay": 0.0005}, "actuator_delay"),
 ])

@@ -54,9 +54,12 @@ def controller_dir(controller_fmu):
 
 
 class Controller:
-    """One FMU2Slave instance of the controller, stepped by hand."""
+    """One FMU2Slave instance of the controller, stepped by hand. The tests here check the NMPC
+    itself against :class:`NmpcController`: configuration ``default`` (no estimators) unless a
+    test names another (the FMU's default, robust: tests/test_controller_configuration.py)."""
 
     def __init__(self, controller_dir, name: str = "nmpc", **parameters) -> None:
+        parameters.setdefault("configuration", "default")
         unzipdir, md = controller_dir
         self.md = md
         self.vr = {v.name: v.valueReference for v in md.modelVariables}

@@ -100,7 +100,8 @@ def test_an_unmodelled_lag_is_a_per_component_value(fmu_dir, tmp_path):
 @pytest.mark.parametrize(("args", "message"), [
     (["--set", "no_such_parameter=1"], "no FMU has a parameter or input named no_such_parameter"),
     (["--set", "force_threshold=1400"], "use --threshold"),
-    (["--set", "controller.actuator_time_constant=0.02"], "actuator_time_constant = 0.02"),
+    (["--configuration", "default", "--set", "controller.actuator_time_constant=0.02"],
+     "actuator_time_constant = 0.02"),
     (["--set", "actuator_delay=0.0025"], "actuator_delay"),
     (["--set", "nonsense"], "is not NAME=VALUE"),
     (["--configuration", "fastest"], "configuration"),

@@ -178,6 +178,7 @@ def test_the_fmus_build_their_library_objects_from_the_table():
     nmpc = TendonForceNmpc(instance_name="build")
     nmpc.body_weight, nmpc.weight_du, nmpc.horizon_steps = 800.0, 2.0, 12
     nmpc.actuator_delay = 0.003
+    nmpc.configuration = "default"
     configuration = nmpc._configuration()
     assert configuration.settings == FormulationSettings(horizon_steps=12)
     assert configuration.runtime == RuntimeParameters(weight_du=2.0, model=HoppingParameters(

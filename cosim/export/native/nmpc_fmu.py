@@ -65,9 +65,14 @@ def slave_class() -> type:
     return TendonForceNmpc
 
 
+#: The configuration the native NMPC is built for unless told another (the pythonfmu
+#: controller's default, robust, estimates: that runs in Python only).
+NATIVE_CONFIGURATION = "default"
+
+
 def _make_slave(parameters: Mapping[str, object], instance_name: str = "dummyInstance"):
     slave = slave_class()(instance_name=instance_name)
-    for name, value in parameters.items():
+    for name, value in {"configuration": NATIVE_CONFIGURATION, **parameters}.items():
         if not hasattr(slave, name):
             raise ValueError(f"{name} is not a parameter of TendonForceNmpc")
         setattr(slave, name, value)
