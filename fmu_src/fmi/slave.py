@@ -77,6 +77,7 @@ import math
 import pickle
 import traceback
 import weakref
+import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
@@ -597,6 +598,9 @@ class SafeSlave(Fmi2Slave):
             # schema order: ModelExchange?, CoSimulation?, UnitDefinitions?, TypeDefinitions?, ...
             root.insert(list(root).index(root.find("CoSimulation")) + 1, definitions)
         for element in root.find("ModelVariables"):
+            real = element.find("Real")
+            if real is not None and real.get("start", "").lower() == "nan":
+                real.set("start", "NaN")   # xs:double's spelling (PythonFMU writes "nan")
             unit = self._fmi_units.get(element.get("name"))
             if unit is not None:
                 element.find("Real").set("unit", unit)
@@ -644,14 +648,20 @@ def file_digests(root: Path, relative_paths: Iterable[str]) -> dict[str, str]:
     return digests
 
 
-def read_build_info(resources: str | Path | None) -> dict[str, Any] | None:
-    """The build record in an FMU's resources/ folder, or None outside an FMU."""
-    if not resources:
+def read_build_info(location: str | Path | None) -> dict[str, Any] | None:
+    """The build record (``build_info.json``) of an FMU: ``location`` is its ``resources/`` folder
+    (inside a running FMU) or the ``.fmu`` archive; None if there is none or it cannot be read."""
+    if not location:
         return None
-    path = Path(resources) / BUILD_INFO_FILE
-    if not path.is_file():
+    location = Path(location)
+    try:
+        if location.is_dir():
+            path = location / BUILD_INFO_FILE
+            return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
+        with zipfile.ZipFile(location) as archive:
+            return json.loads(archive.read(f"resources/{BUILD_INFO_FILE}").decode("utf-8"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, UnicodeDecodeError):
         return None
-    return json.loads(path.read_text(encoding="utf-8"))
 
 
 def shadowed_package_differences(resources: str | Path | None, package: Any) -> list[str]:
