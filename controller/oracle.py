@@ -46,6 +46,9 @@ from fmu_src.leg import HoppingParameters
 
 EXCITATION_PREVIEWS = ("exact", "held")
 _N_X = 4
+#: A previous force at most this large [N] counts as none for ``OracleSettings.skip_idle``
+#: (IPOPT's interior point leaves a force at its lower bound at about 1e-8 N, not 0).
+IDLE_FORCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,13 @@ class OracleSettings:
         excitation_preview: "exact" (the true future excitation) or "held".
         tolerance: IPOPT ``tol``.
         max_iterations: IPOPT ``max_iter``.
+        skip_idle: answer 0 N without IPOPT when the previous force was (within
+            :data:`IDLE_FORCE`) 0 and the model, rolled out with 0 N over the horizon, stays at or
+            under the threshold: every cost term is non-negative and all vanish there, so 0 N is
+            the optimum (unique while ``weight_u`` > 0); the IPOPT answer would be the same to its
+            tolerance. Most samples of a hop are such (3-10 times fewer solves). Only with
+            ``weight_force`` = 0 (the studies' oracle): otherwise the tendon-force term does not
+            vanish at 0 N.
         costs: the NMPC's cost scales (``actuator_force_scale``, ``actuator_increment_scale``,
             ``tendon_force_scale``) and variable force scale.
     """
@@ -69,6 +79,7 @@ class OracleSettings:
     excitation_preview: str = "exact"
     tolerance: float = 1e-6
     max_iterations: int = 200
+    skip_idle: bool = True
     costs: FormulationSettings = FormulationSettings()
 
     def __post_init__(self) -> None:
@@ -229,6 +240,13 @@ class OracleFormulation:
         self.step = ca.Function("oracle_step", [xr, ur, er],
                                 [x_next, ca.vertcat(*[velocity(st) for st in stages])])
         self.tendon_force = force_of_state
+        # the tendon forces of the constraints F_1..F_N with 0 N over the horizon, in one call
+        # (the idle test of OracleSettings.skip_idle)
+        idle_step = ca.Function("oracle_idle_step", [xr, er], [self.step(xr, 0.0, er)[0]])
+        es = sym("e", n)
+        states = idle_step.mapaccum("oracle_idle_rollout", n)(xr, es.T)
+        self.idle_forces = ca.Function("oracle_idle_forces", [xr, es],
+                                       [force_of_state.map(n)(states)[0].T])
 
     def scale_state(self, x: np.ndarray) -> np.ndarray:
         return (np.asarray(x, float) - self.offset) / self.scale
@@ -303,6 +321,8 @@ class OracleController:
         self.p = np.zeros(f.n_p)
         self.stats = ControllerStats()
         self.iterations: list[int] = []
+        #: samples answered by the idle test (``OracleSettings.skip_idle``), no IPOPT call
+        self.idle_steps = 0
         self.reset()
 
     def reset(self) -> None:
@@ -339,6 +359,16 @@ class OracleController:
         p[_N_X + 1:_N_X + 1 + n] = e
         p[_N_X + 1 + n:] = (r.force_threshold, r.weight_u, r.weight_du, r.weight_force,
                             r.slack_weight_linear, r.slack_weight_quadratic)
+        if (s.skip_idle and r.weight_u > 0.0 and r.weight_force == 0.0
+                and self._previous_force <= IDLE_FORCE):
+            idle = np.asarray(f.idle_forces(x, e)).ravel()
+            if np.all(np.isfinite(idle)) and idle.max() <= r.force_threshold:
+                self.idle_steps += 1
+                self._w = None            # the next solve starts from a rollout, as the first
+                self._plan = np.zeros(n)
+                self._plan_force = idle
+                self._plan_age = 0
+                return self._finish(0.0, 0.0, StepStatus.OK, float(idle.max()))
         if self._w is None:
             w0 = f.rollout(x, np.full(n, self._previous_force), e, r.force_threshold)
             lam_x0, lam_g0 = np.zeros(f.n_w), np.zeros(f.n_g)
