@@ -74,6 +74,8 @@ class Scenario:
             muscle with the plant's body weight).
         actuator_known: an actuator-aware controller is told the plant's actuator (else an
             ideal one).
+        oracle: the oracle runs on this scenario (it is slow on the implicit plants: a study
+            may keep it to some).
         row, column: where the case sits in the heatmaps.
         axes: the grid values of the case (JSON).
     """
@@ -87,6 +89,7 @@ class Scenario:
     actuator_force_max: float = 1000.0
     told_model: HoppingParameters | None = None
     actuator_known: bool = True
+    oracle: bool = True
     row: str = ""
     column: str = ""
     axes: tuple[tuple[str, Any], ...] = ()
@@ -440,6 +443,8 @@ def _run_one(scenario: Scenario, spec: ControllerSpec, threshold: float, unassis
     interrupts.check()
     if spec.fmu is None and not scenario.actuator_ideal:
         return {"skipped": "the oracle models an ideal actuator"}
+    if spec.fmu is None and not scenario.oracle:
+        return {"skipped": "the study runs the oracle on other scenarios of this plant"}
     try:
         record = controlled(scenario, spec, threshold, loops)
     except Interrupted:

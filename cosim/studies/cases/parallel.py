@@ -1,0 +1,105 @@
+"""Every group of scenarios of a study, in this process or on a Dask ``LocalCluster``.
+
+A group (:func:`cosim.studies.cases.runner.run_group`: scenarios with the same plant) is the
+unit of work: one Dask task, or one step of the loop in this process. Each process keeps its FMU
+instances across groups (:class:`cosim.studies.cases.runner.Loops`, reset between runs). The
+worker processes are started with SIGINT blocked (:func:`cosim.master.interrupts.
+kept_from_new_processes`): a Ctrl-C is this process's, which cancels what is left and keeps the
+groups that finished. The workers read the FMUs from the folder given (a local cluster shares
+this machine's file system).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from cosim.errors import UserError
+from cosim.master import Interrupted, interrupts
+from cosim.studies.cases.runner import ControllerSpec, Loops, Scenario, run_group
+
+#: How often the client looks for finished groups and for a Ctrl-C [s].
+POLL_S = 0.05
+
+_WORKER_LOOPS: dict[str, Loops] = {}
+
+
+def run_group_task(fmu_dir: str, scenarios: Sequence[Scenario],
+                   controllers: Sequence[ControllerSpec]) -> list[dict[str, Any]]:
+    """The Dask task: :func:`run_group` on this worker's reused FMU instances."""
+    loops = _WORKER_LOOPS.get(fmu_dir)
+    if loops is None:
+        loops = _WORKER_LOOPS[fmu_dir] = Loops(Path(fmu_dir))
+    return run_group(scenarios, controllers, loops)
+
+
+def run_all(groups: Sequence[Sequence[Scenario]], controllers: Sequence[ControllerSpec],
+            fmu_dir: Path, *, dask: bool = False, workers: int = 2,
+            progress: Callable[[list[dict[str, Any]]], None] | None = None,
+            done: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """The entries of every group, in the groups' order. ``done`` (a list) receives the entries
+    as groups finish, so a caller keeps them when a Ctrl-C raises :class:`Interrupted`."""
+    done = [] if done is None else done
+    if not dask:
+        loops = Loops(fmu_dir)
+        try:
+            for group in groups:
+                interrupts.check()
+                entries = run_group(group, controllers, loops)
+                done.extend(entries)
+                if progress:
+                    progress(entries)
+        finally:
+            loops.close()
+        return done
+    finished: dict[int, list[dict[str, Any]]] = {}
+    for index, entries in _on_dask(groups, controllers, fmu_dir, workers):
+        finished[index] = entries
+        done.extend(entries)
+        if progress:
+            progress(entries)
+    return [e for i in sorted(finished) for e in finished[i]]
+
+
+def _on_dask(groups, controllers, fmu_dir: Path, workers: int):
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise UserError("--dask needs the package distributed (pip install distributed)") from None
+    with interrupts.kept_from_new_processes():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        fmus = str(Path(fmu_dir).resolve())
+        futures = {client.submit(run_group_task, fmus, list(g), list(controllers), pure=False): i
+                   for i, g in enumerate(groups)}
+        pending = as_completed(list(futures))
+        try:
+            while not pending.is_empty():
+                if interrupts.requested():
+                    raise Interrupted("interrupted")
+                if not pending.has_ready():
+                    time.sleep(POLL_S)
+                    continue
+                future = next(pending)
+                index = futures.pop(future)
+                try:
+                    entries = future.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. a worker died: the study stops
+                    raise UserError(f"a study task failed on the Dask cluster: "
+                                    f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+                yield index, entries
+        finally:
+            if futures:
+                client.cancel(list(futures), force=True)
+    finally:
+        client.close()
+        cluster.close()
+
+
+__all__ = ["run_all", "run_group_task"]
