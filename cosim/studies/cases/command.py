@@ -39,13 +39,15 @@ class Study:
         groups: the scenario groups of the size asked for (each a list, same plant).
         controllers: the controllers.
         notes: markdown paragraphs of the report (what the grid is, what the oracle is, ...).
+        options: the command's own options -> keyword arguments of ``groups``.
     """
 
     name: str
     title: str
-    groups: Callable[[str], list[list[Scenario]]]
+    groups: Callable[..., list[list[Scenario]]]
     controllers: Callable[[str], list[ControllerSpec]]
     notes: Callable[[dict[str, Any]], list[str]]
+    options: Callable[[argparse.Namespace], dict[str, Any]] = lambda _args: {}
 
 
 def add_options(parser: argparse.ArgumentParser, default_out: str) -> None:
@@ -72,7 +74,8 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
         build_all(args.fmu_dir, force=False)
     except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
         raise UserError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
-    groups = study.groups(args.size)
+    options = study.options(args)
+    groups = study.groups(args.size, **options)
     controllers = study.controllers(args.size)
     runs = sum(len(g) for g in groups)
     print(f"{study.name}: {runs} scenarios in {len(groups)} groups x {len(controllers)} "
@@ -98,7 +101,7 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
         entries, interrupted = done, "interrupted"
     result = {"study": study.name, "grid": args.size,
               "command": "python -m cosim " + shlex.join([study.name, *(argv or _argv())]),
-              "goal_tolerance": GOAL_TOLERANCE,
+              "goal_tolerance": GOAL_TOLERANCE, "options": options,
               "controllers": [c.name for c in controllers],
               "controller_specs": [{"name": c.name, "fmu": c.fmu or "none (library-level oracle)",
                                     "parameters": dict(c.parameters),

@@ -19,7 +19,7 @@ import argparse
 from itertools import product
 from typing import Any
 
-from cosim.arguments import DefaultsHelpFormatter
+from cosim.arguments import DefaultsHelpFormatter, number
 from cosim.defaults import CONTROLLER_FMU, PD_FMU
 from cosim.studies.cases import command
 from cosim.studies.cases.runner import ControllerSpec, Scenario, with_actuator
@@ -47,9 +47,10 @@ def controllers(_size: str = "full") -> list[ControllerSpec]:
             ControllerSpec("predictive_pd", PD_FMU, (), nmpc=False)]
 
 
-def groups(size: str = "full") -> list[list[Scenario]]:
+def groups(size: str = "full", threshold_fraction: float | None = None) -> list[list[Scenario]]:
     """One group per (amplitude, frequency, lag, delay): the actuator known and, unless ideal,
-    unknown."""
+    unknown. ``threshold_fraction``: thresholds relative to each plant's unassisted worst peak
+    after hop 1 (else the task's 1500 N)."""
     amplitudes, frequencies, actuators, hops = GRIDS[size]
     result = []
     for (lag, delay), a, f in product(actuators, amplitudes, frequencies):
@@ -61,7 +62,8 @@ def groups(size: str = "full") -> list[list[Scenario]]:
             column = f"A {a:g}, {f:g} Hz"
             group.append(Scenario(
                 f"amplitude {a:g}, {f:g} Hz, {act}", plant, PulseTrain(frequency=f, amplitude=a),
-                hops=hops, threshold=THRESHOLD, actuator_force_max=ACTUATOR_FORCE_MAX,
+                hops=hops, threshold=THRESHOLD, threshold_fraction=threshold_fraction,
+                actuator_force_max=ACTUATOR_FORCE_MAX,
                 actuator_known=known, row=act, column=column,
                 axes=(("excitation_amplitude", a), ("hop_frequency", f),
                       ("actuator_time_constant_s", lag), ("actuator_delay_s", delay),
@@ -71,13 +73,16 @@ def groups(size: str = "full") -> list[list[Scenario]]:
 
 
 def notes(result: dict[str, Any]) -> list[str]:
+    fraction = result.get("options", {}).get("threshold_fraction")
+    threshold = (f"Threshold {fraction:g} x each case's unassisted worst peak after hop 1"
+                 if fraction else "Threshold 1500 N")
     return [
         "Issue 16's comparison, through the FMUs: the plant FMU with the case's actuator lag and "
         "transport delay (`actuator_time_constant`, `actuator_delay`) and the controller FMU "
         "(`TendonForceNmpc.fmu` with `configuration` = paper / default / actuator_aware, or "
         "`TendonForcePd.fmu` with its default gains), our master (`cosim.master.CoSimulation`) "
         "at 1 ms, Gauss-Seidel, the NMPC's solve deadline off (`solve_deadline = 0`: results "
-        "independent of the machine's load). Threshold 1500 N, actuator limit 1000 N. *Known*: the "
+        "independent of the machine's load). " + threshold + ", actuator limit 1000 N. *Known*: the "
         "actuator-aware NMPC is told the plant's lag and delay; *unknown*: it is told 0. The "
         "paper's and default NMPCs and the PD model no actuator (known = unknown, run once).",
         "",
@@ -91,7 +96,8 @@ def notes(result: dict[str, Any]) -> list[str]:
 
 
 STUDY = command.Study("compare", "Controller comparison through the FMUs (issue 16)", groups,
-                      controllers, notes)
+                      controllers, notes,
+                      lambda args: {"threshold_fraction": args.threshold_fraction})
 
 
 def add_parser(subparsers) -> None:
@@ -104,6 +110,11 @@ def add_parser(subparsers) -> None:
                     "delay (known / unknown to the controller), through the FMUs; writes "
                     "DIR/compare.json, DIR/report.md, DIR/heatmaps.png.")
     command.add_options(parser, "results/compare")
+    parser.add_argument("--threshold-fraction", type=number(0.0, 2.0),
+                        default=None, metavar="F",
+                        help="threshold = F x each case's unassisted worst peak after hop 1, so "
+                             "that the task means the same at every amplitude and frequency "
+                             "(default: off, the task's 1500 N)")
     parser.set_defaults(execute=execute)
 
 
