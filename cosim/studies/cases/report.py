@@ -90,14 +90,14 @@ def case_table(result: dict[str, Any]) -> str:
             if r["saturated_before_worst_peak"] and not r["goal_holds"]:
                 text += " s"
             if r["harm"]:
-                text += " **HARM**"
+                text += f" **HARM** {r['harm_margin_N']:+.1f} N"
             cells.append(text)
         lines.append(f"| {s['name']} | {s['unassisted']['worst_peak_N']:.0f} | {s['threshold_N']:.0f} | "
                      + " | ".join(cells) + " |")
     lines += ["", "Cells: worst peak after hop 1 / threshold, then the actuator impulse per hop "
               "(N s, or x the oracle's where the oracle ran); s = missed with the actuator "
-              "saturated before the worst peak; **HARM** = assisted worst peak above the "
-              "unassisted one."]
+              "saturated before the worst peak; **HARM** +x N = assisted worst peak after hop 1 "
+              "x N above the unassisted one."]
     return "\n".join(lines)
 
 
