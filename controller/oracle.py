@@ -65,10 +65,10 @@ class OracleSettings:
         skip_idle: answer 0 N without IPOPT when the previous force was (within
             :data:`IDLE_FORCE`) 0 and the model, rolled out with 0 N over the horizon, stays at or
             under the threshold: every cost term is non-negative and all vanish there, so 0 N is
-            the optimum (unique while ``weight_u`` > 0); the IPOPT answer would be the same to its
-            tolerance. Most samples of a hop are such (3-10 times fewer solves). Only with
-            ``weight_force`` = 0 (the studies' oracle): otherwise the tendon-force term does not
-            vanish at 0 N.
+            the optimum (unique while ``weight_u`` > 0); IPOPT's interior point answers a few tenths
+            of a newton off the bound there (its barrier; tests/test_oracle.py). Most samples of a
+            hop are such (3-10 times fewer solves). Only with ``weight_force`` = 0 (the studies'
+            oracle): otherwise the tendon-force term does not vanish at 0 N.
         costs: the NMPC's cost scales (``actuator_force_scale``, ``actuator_increment_scale``,
             ``tendon_force_scale``) and variable force scale.
     """

@@ -82,3 +82,28 @@ def test_oracle_settings_are_checked():
     with pytest.raises(ValueError, match="excitation_preview = 'future'"):
         OracleSettings(excitation_preview="future")
     assert replace(OracleSettings(), integrator_steps=4).integrator_steps == 4
+
+
+def test_idle_samples_answer_what_ipopt_answers():
+    """OracleSettings.skip_idle: where the 0 N rollout stays under the threshold and the previous
+    force was 0, the oracle answers 0 N without IPOPT (the exact optimum: every cost term vanishes
+    there); IPOPT on the same samples answers within its interior point's distance from the bound
+    (measured 0.3-0.6 N: the cost's gradient at 0 N is 0, so the barrier term sets it), under
+    1 N = 0.1 % of u_max. Not taken with weight_force > 0 (the force term does not vanish)."""
+    plant = HoppingParameters()
+    pulses = PulseTrain()
+    x = leg.standing_state(plant)
+    runtime = RuntimeParameters(force_threshold=1500.0, weight_force=0.0)
+    times = (0.0, 0.05, 0.1)      # standing, before the first pulse
+    answers = {}
+    for skip in (True, False):
+        oracle = OracleController(plant, runtime, OracleSettings(horizon_steps=20, skip_idle=skip),
+                                  pulses)
+        answers[skip] = [oracle.step_state(x, t).actuator_force for t in times]
+        assert oracle.idle_steps == (len(times) if skip else 0)
+    assert answers[True] == [0.0] * len(times)
+    assert all(0.0 <= u < 1.0 for u in answers[False])
+    weighted = OracleController(plant, replace(runtime, weight_force=0.1),
+                                OracleSettings(horizon_steps=20), pulses)
+    weighted.step_state(x, 0.0)
+    assert weighted.idle_steps == 0
