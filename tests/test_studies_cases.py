@@ -210,3 +210,21 @@ def test_unwritable_output_folder_is_one_line(tmp_path):
                            str(blocker / "out")], capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
     assert len(done.stderr.strip().splitlines()) == 1 and done.stderr.startswith("error")
+
+
+def test_dask_gives_the_entries_of_the_in_process_run(fmu_dir):
+    """Two groups on a two-process local cluster: the same figures as in this process (solve
+    and wall times aside), in the groups' order."""
+    from cosim.studies.cases.parallel import run_all
+
+    groups = [[Scenario("ideal", hops=2)],
+              [Scenario("lag", with_actuator(HoppingParameters(), 0.010, 0.0), hops=2)]]
+    specs = [_by_name("predictive_pd")]
+    here = run_all(groups, specs, fmu_dir)
+    there = run_all(groups, specs, fmu_dir, dask=True, workers=2)
+    assert [e["name"] for e in there] == ["ideal", "lag"]
+    for a, b in zip(here, there, strict=True):
+        fa, fb = a["controllers"]["predictive_pd"], b["controllers"]["predictive_pd"]
+        assert fa["hop_peaks_N"] == fb["hop_peaks_N"]
+        assert fa["impulse_per_hop_Ns"] == fb["impulse_per_hop_Ns"]
+        assert a["unassisted"]["hop_peaks_N"] == b["unassisted"]["hop_peaks_N"]

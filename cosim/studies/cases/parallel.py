@@ -71,7 +71,7 @@ def _on_dask(groups, controllers, fmu_dir: Path, workers: int):
         raise UserError("--dask needs the package distributed (pip install distributed)") from None
     with interrupts.kept_from_new_processes():
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
+                               host="127.0.0.1", dashboard_address=":0",
                                silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
