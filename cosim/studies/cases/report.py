@@ -70,8 +70,8 @@ def summary_table(result: dict[str, Any]) -> str:
 
 def case_table(result: dict[str, Any]) -> str:
     """One row per scenario: unassisted peak, threshold, then per controller the worst peak /
-    threshold with marks (s saturated, HARM), and the impulse per hop (x the oracle's where it
-    ran)."""
+    threshold with marks (sat: missed, saturated; HARM), and the impulse per hop (x the oracle's
+    where it ran)."""
     names = result["controllers"]
     lines = ["| case | unassisted N | threshold N | " + " | ".join(names) + " |",
              "|---|---|---|" + "---|" * len(names)]
@@ -88,14 +88,14 @@ def case_table(result: dict[str, Any]) -> str:
             else:
                 text += f" / {r['impulse_per_hop_Ns']:.1f} Ns"
             if r["saturated_before_worst_peak"] and not r["goal_holds"]:
-                text += " s"
+                text += " sat"
             if r["harm"]:
                 text += f" **HARM** {r['harm_margin_N']:+.1f} N"
             cells.append(text)
         lines.append(f"| {s['name']} | {s['unassisted']['worst_peak_N']:.0f} | {s['threshold_N']:.0f} | "
                      + " | ".join(cells) + " |")
     lines += ["", "Cells: worst peak after hop 1 / threshold, then the actuator impulse per hop "
-              "(N s, or x the oracle's where the oracle ran); s = missed with the actuator "
+              "(N s, or x the oracle's where the oracle ran); sat = missed with the actuator "
               "saturated before the worst peak; **HARM** +x N = assisted worst peak after hop 1 "
               "x N above the unassisted one."]
     return "\n".join(lines)
