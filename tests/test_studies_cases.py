@@ -150,7 +150,7 @@ def test_grids():
     quick = [s for g in compare.groups("quick") for s in g]
     assert len(quick) == 5 and {s.actuator_known for s in quick} == {True, False}
     medium = compare.groups("medium")
-    assert len(medium) == 2 * 2 * 8 and sum(len(g) for g in medium) == 4 * (1 + 7 * 2)
+    assert len(medium) == 2 * 3 * 8 and sum(len(g) for g in medium) == 6 * (1 + 7 * 2)
     full = compare.groups("full")
     assert len(full) == 9 * 8
     assert len(mismatch.plants()) == 19

@@ -29,7 +29,7 @@ from fmu_src.leg import HoppingParameters
 #: The grid of each size: amplitudes, frequencies [Hz], (lag [s], delay [s]) pairs, hops.
 GRIDS = {
     "quick": ((1.0,), (2.5,), ((0.0, 0.0), (0.020, 0.0), (0.020, 0.003)), 4),
-    "medium": ((0.5, 1.0), (2.0, 3.0),
+    "medium": ((0.5, 1.0), (2.0, 2.5, 3.0),
                tuple(product((0.0, 0.010, 0.020, 0.030), (0.0, 0.003))), 4),
     "full": ((0.5, 0.75, 1.0), (2.0, 2.5, 3.0),
              tuple(product((0.0, 0.010, 0.020, 0.030), (0.0, 0.003))), 4),
