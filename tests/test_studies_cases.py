@@ -228,3 +228,39 @@ def test_dask_gives_the_entries_of_the_in_process_run(fmu_dir):
         assert fa["hop_peaks_N"] == fb["hop_peaks_N"]
         assert fa["impulse_per_hop_Ns"] == fb["impulse_per_hop_Ns"]
         assert a["unassisted"]["hop_peaks_N"] == b["unassisted"]["hop_peaks_N"]
+
+
+def test_ctrl_c_keeps_the_scenarios_done_and_exits_130(fmu_dir, tmp_path):
+    """SIGINT to the process group (as a terminal's Ctrl-C) after the first finished scenario:
+    exit 130, one line, the finished scenarios in the JSON and the report."""
+    import os
+    import re
+    import signal
+    import time
+
+    out = tmp_path / "compare"
+    stderr_path = tmp_path / "stderr.txt"
+    with open(stderr_path, "w") as stderr:
+        process = subprocess.Popen([sys.executable, "-m", "cosim", "compare", "--medium", "--out",
+                                    str(out), "--fmu-dir", str(fmu_dir)], stdout=subprocess.PIPE,
+                                   stderr=stderr, text=True, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 300
+            while "paper_nmpc" not in stderr_path.read_text():
+                assert process.poll() is None and time.monotonic() < deadline
+                time.sleep(0.05)
+            os.killpg(process.pid, signal.SIGINT)
+            process.communicate(timeout=300)
+        finally:
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.communicate()
+    text = stderr_path.read_text()
+    assert process.returncode == 130 and "Traceback" not in text, text[-3000:]
+    errors = [line for line in text.splitlines() if line.startswith("error")]
+    assert len(errors) == 1, text[-3000:]
+    match = re.match(r"error: interrupted after (\d+) of 90 scenarios; they are in ", errors[0])
+    assert match, errors
+    result = json.loads((out / "compare.json").read_text())
+    assert len(result["scenarios"]) == int(match[1]) >= 1
+    assert "Incomplete" in (out / "report.md").read_text()

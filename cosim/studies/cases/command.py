@@ -109,7 +109,7 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
               "scenarios": entries, "wall_time_s": time.perf_counter() - started,
               "dask": bool(args.dask)}
     if interrupted:
-        result["interrupted"] = f"{len(entries)} of {runs} scenarios done"
+        result["interrupted"] = f"interrupted after {len(entries)} of {runs} scenarios"
     json_path = write_json(out / f"{study.name}.json", result)
     heatmaps = out / "heatmaps.png"
     plotted = bool(entries) and report.plot_heatmaps(result, heatmaps, study.title)
@@ -133,7 +133,7 @@ def render(study: Study, result: dict[str, Any], heatmaps: str | None) -> str:
              f"{len(result['scenarios'])} scenarios, {result['wall_time_s']:.0f} s wall"
              f"{', Dask' if result['dask'] else ''}).", ""]
     if result.get("interrupted"):
-        lines += [f"**Interrupted**: {result['interrupted']}.", ""]
+        lines += [f"**Incomplete**: {result['interrupted']}.", ""]
     lines += study.notes(result)
     lines += ["", "## Per controller", "", report.summary_table(result), ""]
     if heatmaps:
