@@ -166,7 +166,8 @@ def test_quick_compare_writes_its_files(fmu_dir, tmp_path, capsys):
     out = tmp_path / "compare"
     assert main(["compare", "--quick", "--out", str(out), "--fmu-dir", str(fmu_dir)]) == 0
     result = json.loads((out / "compare.json").read_text())
-    assert result["controllers"] == ["paper_nmpc", "default_nmpc", "aware_nmpc", "predictive_pd"]
+    assert result["controllers"] == ["paper_nmpc", "default_nmpc", "aware_nmpc", "robust_nmpc",
+                                     "predictive_pd"]
     assert len(result["scenarios"]) == 5
     for s in result["scenarios"]:
         for name in result["controllers"]:
@@ -176,6 +177,9 @@ def test_quick_compare_writes_its_files(fmu_dir, tmp_path, capsys):
     lag = next(s for s in result["scenarios"] if s["name"].endswith("lag 20 ms, delay 0 ms, known"))
     assert lag["controllers"]["aware_nmpc"]["goal_holds"]
     assert not lag["controllers"]["aware_nmpc"]["harm"]
+    # the robust NMPC does no harm in any case, told the actuator or not
+    assert not any(s["controllers"]["robust_nmpc"]["harm"] for s in result["scenarios"])
+    assert lag["controllers"]["robust_nmpc"]["goal_holds"]
     report = (out / "report.md").read_text()
     assert "| aware_nmpc |" in report and "heatmaps.png" in report
     assert (out / "heatmaps.png").stat().st_size > 10_000

@@ -39,10 +39,12 @@ ACTUATOR_FORCE_MAX = 1000.0
 
 
 def controllers(_size: str = "full") -> list[ControllerSpec]:
-    """The four controllers of issue 16."""
+    """The four controllers of issue 16 and the robust NMPC (told the actuator where known)."""
     return [ControllerSpec("paper_nmpc", CONTROLLER_FMU, (("configuration", "paper"),)),
             ControllerSpec("default_nmpc", CONTROLLER_FMU, (("configuration", "default"),)),
             ControllerSpec("aware_nmpc", CONTROLLER_FMU, (("configuration", "actuator_aware"),),
+                           actuator_aware=True),
+            ControllerSpec("robust_nmpc", CONTROLLER_FMU, (("configuration", "robust"),),
                            actuator_aware=True),
             ControllerSpec("predictive_pd", PD_FMU, (), nmpc=False)]
 

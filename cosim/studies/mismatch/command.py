@@ -90,6 +90,7 @@ def controllers(size: str = "full") -> list[ControllerSpec]:
             ControllerSpec("full_range", CONTROLLER_FMU, (("configuration", "default"), *full)),
             ControllerSpec("full_range_estimation", CONTROLLER_FMU,
                            (("configuration", "default"), *full, *estimation)),
+            ControllerSpec("robust_nmpc", CONTROLLER_FMU, (("configuration", "robust"),)),
             ControllerSpec("predictive_pd", PD_FMU, (), nmpc=False),
             ControllerSpec("oracle", None, nmpc=False)]
 
