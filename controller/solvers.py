@@ -166,8 +166,10 @@ class IpoptBackend(Backend):
 # Code-generated SQP / RTI
 # -------------------------------------------------------------------------------------------------
 
-def _sqp_options(formulation: Formulation, max_iterations: int, tolerance: float,
-                 qp_max_iterations: int) -> dict:
+def sqp_options(formulation: Formulation, max_iterations: int, tolerance: float,
+                qp_max_iterations: int) -> dict:
+    """The ``sqpmethod`` + ``qrqp`` options of the qrqp back-end (also what the native NMPC
+    generates its qrqp solver with)."""
     return {
         "qpsol": "qrqp",
         "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False,
@@ -226,7 +228,7 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
     else:
         def write(folder: Path) -> list[Path]:
             solver = ca.nlpsol(_SOLVER_NAME, "sqpmethod", formulation.nlp,
-                               _sqp_options(formulation, max_iterations, tolerance,
+                               sqp_options(formulation, max_iterations, tolerance,
                                             qp_max_iterations))
             generator = ca.CodeGenerator(f"{_SOLVER_NAME}.c", {"with_header": False})
             generator.add(solver)

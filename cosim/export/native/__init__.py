@@ -24,11 +24,8 @@ from cosim.export.native.build import (
 
 
 def native_specs() -> dict[str, Callable[[], NativeFmuSpec]]:
-    """Native FMU name -> spec factory (the controller only if its code generator is usable)."""
-    specs: dict[str, Callable[[], NativeFmuSpec]] = {PLANT_ID: plant_fmu.spec}
-    if nmpc_fmu.available():
-        specs[CONTROLLER_ID] = nmpc_fmu.spec
-    return specs
+    """Native FMU name -> spec factory."""
+    return {PLANT_ID: plant_fmu.spec, CONTROLLER_ID: nmpc_fmu.spec}
 
 
 def build_native_fmus(dest: Path = FMU_DIR, force: bool = False) -> list[Path]:

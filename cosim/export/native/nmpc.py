@@ -3,7 +3,7 @@
 The NLP is :class:`controller.formulation.Formulation` and the solver the ``rti`` back-end's with
 the Gauss-Newton Hessian (one full SQP step per sample by default), with its QP solver
 (:attr:`SolverOptions.qp`): ``qrqp``, CasADi's ``sqpmethod`` + ``qrqp`` with the options of
-``controller.solvers._sqp_options``, or ``condensed`` (default), the condensed iteration of
+``controller.solvers.sqp_options``, or ``condensed`` (default), the condensed iteration of
 :mod:`controller.condensing` (the generated ``nmpc_condense`` + the driver
 ``controller/csrc/nmpc_rti_condensed.c`` + the project's dense QP solver
 ``controller/csrc/dense_qp.c``, copied flat into ``sources/``). Both provide ``nmpc_solver`` with
@@ -153,8 +153,8 @@ class GeneratedNmpc:
 def make_solver(formulation: Formulation, options: SolverOptions) -> ca.Function:
     """The ``rti`` back-end's nlpsol (same options as :func:`controller.solvers.build_compiled_solver`)."""
     return ca.nlpsol(SOLVER_NAME, "sqpmethod", formulation.nlp,
-                     solvers._sqp_options(formulation, options.max_iterations, options.tolerance,
-                                          options.qp_max_iterations))
+                     solvers.sqp_options(formulation, options.max_iterations, options.tolerance,
+                                         options.qp_max_iterations))
 
 
 def generate(directory: Path, settings: FormulationSettings | None = None,

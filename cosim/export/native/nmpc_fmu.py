@@ -50,15 +50,6 @@ REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_
 SERVED_CONFIGURATIONS = ("paper", "default")
 
 
-def available() -> bool:
-    """True if the controller package provides what the native NMPC is generated from."""
-    try:
-        from controller import formulation, solvers, tendon_force_nmpc  # noqa: F401
-    except ImportError:
-        return False
-    return hasattr(solvers, "_sqp_options") and hasattr(tendon_force_nmpc, "TendonForceNmpc")
-
-
 def slave_class() -> type:
     from controller.tendon_force_nmpc import TendonForceNmpc
 
