@@ -25,8 +25,13 @@ from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from controller.sample_grid import SampleGrid, StepKind
-from fmu_src.fmi.repeated import RepeatedEvent
-from fmu_src.fmi.slave import InitialisationRefused, SafeSlave, shadowed_package_differences
+from fmu_src.fmi.repeated import RepeatedEvent, flush_all
+from fmu_src.fmi.slave import (
+    InitialisationRefused,
+    SafeSlave,
+    real_input,
+    shadowed_package_differences,
+)
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
@@ -163,9 +168,9 @@ class TendonForceNmpc(SafeSlave):
                 self.log_warning(grid.describe_rounded_sample(current_time, step_size))
         if kind == StepKind.REMAINDER:
             return   # no sample: the outputs and the controller keep the last sample's values
-        measurement = [_as_float(getattr(self, name)) for name in MEASUREMENT_NAMES]
+        measurement = [real_input(getattr(self, name)) for name in MEASUREMENT_NAMES]
         # the optional force sensor: NaN (not measured) leaves the prediction in charge
-        result = self._controller.step(measurement, _as_float(self.applied_actuator_force))
+        result = self._controller.step(measurement, real_input(self.applied_actuator_force))
         self._time = current_time
         self._log_events(current_time, measurement, result)
         stats = self._controller.stats
@@ -224,16 +229,8 @@ class TendonForceNmpc(SafeSlave):
                 self.log_warning)
 
     def terminate(self) -> None:
-        for event in self._events.values():
-            event.flush(self._time, self.log_warning)
+        flush_all(self._events.values(), self._time, self.log_warning)
         super().terminate()
-
-
-def _as_float(value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 __all__ = ["TendonForceNmpc"]

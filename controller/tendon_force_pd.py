@@ -15,13 +15,11 @@ refused). The controller holds no CasADi objects: its whole state is in the FMU 
 
 from __future__ import annotations
 
-import math
-
 from pythonfmu import DefaultExperiment
 
 from controller.sample_grid import SampleGrid, StepKind
-from fmu_src.fmi.repeated import RepeatedEvent
-from fmu_src.fmi.slave import SafeSlave
+from fmu_src.fmi.repeated import RepeatedEvent, flush_all
+from fmu_src.fmi.slave import SafeSlave, real_input
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy
     import controller
@@ -87,7 +85,7 @@ class TendonForcePd(SafeSlave):
                 self.log_warning(grid.describe_rounded_sample(current_time, step_size))
         if kind == StepKind.REMAINDER:
             return   # no sample: the outputs and the controller keep the last sample's values
-        force = _as_float(self.tendon_force)
+        force = real_input(self.tendon_force)
         result = self._controller.step([force])
         self._time = current_time
         if result.status == StepStatus.INVALID_INPUT:
@@ -102,16 +100,8 @@ class TendonForcePd(SafeSlave):
         self.invalid_inputs = float(self._controller.stats.invalid_inputs)
 
     def terminate(self) -> None:
-        for event in self._events.values():
-            event.flush(self._time, self.log_warning)
+        flush_all(self._events.values(), self._time, self.log_warning)
         super().terminate()
-
-
-def _as_float(value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return math.nan
 
 
 __all__ = ["TendonForcePd"]

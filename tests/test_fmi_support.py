@@ -10,7 +10,7 @@ from pythonfmu import Integer, String
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src.checks import require_in_range
-from fmu_src.fmi.slave import UNITS, FmiCallbackError, SafeSlave
+from fmu_src.fmi.slave import UNITS, FmiCallbackError, SafeSlave, real_input
 
 
 class Counter(SafeSlave):
@@ -143,3 +143,9 @@ def test_failing_constructor_is_reported_at_initialisation():
         slave.exit_initialization_mode()
     with pytest.raises(RuntimeError, match="cannot describe"):
         slave.to_xml()                   # a build would fail loudly
+
+
+def test_real_input_is_a_float_or_nan():
+    assert real_input(1) == 1.0 and real_input("2.5") == 2.5
+    for bad in (None, "x", object()):
+        assert math.isnan(real_input(bad))

@@ -15,7 +15,7 @@ Standard library only (it runs inside the FMUs).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 
 class RepeatedEvent:
@@ -64,4 +64,10 @@ class RepeatedEvent:
         self.reported, self._since = self.count, time
 
 
-__all__ = ["RepeatedEvent"]
+def flush_all(events: Iterable[RepeatedEvent], time: float, log: Callable[[str], None]) -> None:
+    """:meth:`RepeatedEvent.flush` of each of ``events`` (at fmi2Terminate)."""
+    for event in events:
+        event.flush(time, log)
+
+
+__all__ = ["RepeatedEvent", "flush_all"]

@@ -684,8 +684,17 @@ def shadowed_package_differences(resources: str | Path | None, package: Any) -> 
     return sorted(rel for rel, digest in bundled.items() if current[rel] != digest)
 
 
+def real_input(value: Any) -> float:
+    """A host's value of a Real input as a float; NaN for one that is not a number (the
+    controllers count it as an invalid input instead of failing the step)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 __all__ = [
     "BUILD_INFO_FILE", "UNITS", "Boolean", "FmiCallbackError", "InitialisationRefused", "Integer",
     "Real", "SafeSlave",
-    "String", "file_digests", "read_build_info", "shadowed_package_differences",
+    "String", "file_digests", "read_build_info", "real_input", "shadowed_package_differences",
 ]
