@@ -37,7 +37,8 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 #: Relative tolerance of a communication step against the sample time (the rounding of a host
@@ -67,6 +68,8 @@ class SampleGrid:
     sample_time: float
     origin: float | None = None
     samples: int = 0
+    #: the step kinds accepted by rounding that :meth:`step` has logged (once each)
+    logged: set[StepKind] = field(default_factory=set)
 
     def tolerance(self, end: float) -> float:
         """How far [s] a step's end may lie from a grid point, after :attr:`samples` samples."""
@@ -101,6 +104,19 @@ class SampleGrid:
             f"off the sample grid (next sample point {self.point(self.samples + 1)!r} s, "
             f"tolerance {tolerance:.3g} s): the NMPC runs on its sample grid; set the master's "
             f"step to sample_time = {period!r} s")
+
+    def step(self, current_time: float, step_size: float, log: Callable[[str], None]) -> StepKind:
+        """:meth:`classify`, and the first step of each kind that only rounding makes fit (a
+        sample whose step is not exactly the sample time, a remainder) logged with ``log`` (e.g.
+        the slave's ``log_warning``): what a sampled controller FMU does at each
+        ``fmi2DoStep``. :class:`GridMismatch` as :meth:`classify`."""
+        kind = self.classify(current_time, step_size)
+        rounded = kind == StepKind.REMAINDER or step_size != self.sample_time
+        if rounded and kind not in self.logged:
+            self.logged.add(kind)
+            log(self.describe_remainder(current_time, step_size) if kind == StepKind.REMAINDER
+                else self.describe_rounded_sample(current_time, step_size))
+        return kind
 
     def describe_rounded_sample(self, current_time: float, step_size: float) -> str:
         """The log line for a sample whose step is not exactly the sample time (call it after

@@ -81,7 +81,6 @@ class TendonForceNmpc(SafeSlave):
         self._plausible = None   # the inputs' plausible ranges, from the inner model
         self._time = 0.0         # the last sample's time [s]
         self._grid: SampleGrid | None = None   # the sample grid, from fmi2ExitInitializationMode
-        self._logged_rounding: set[StepKind] = set()   # step kinds whose rounding was logged
         if _IMPORT_ERROR is not None:
             self.fmi_failure = _IMPORT_ERROR
             self.version = None
@@ -157,15 +156,8 @@ class TendonForceNmpc(SafeSlave):
             self._controller.restore(self._controller_state)
 
     def step(self, current_time: float, step_size: float) -> None:
-        grid = self._grid
-        kind = grid.classify(current_time, step_size)   # GridMismatch: the step is refused
-        rounded = kind == StepKind.REMAINDER or step_size != grid.sample_time
-        if rounded and kind not in self._logged_rounding:
-            self._logged_rounding.add(kind)
-            if kind == StepKind.REMAINDER:
-                self.log_warning(grid.describe_remainder(current_time, step_size))
-            else:
-                self.log_warning(grid.describe_rounded_sample(current_time, step_size))
+        # GridMismatch: the step is refused
+        kind = self._grid.step(current_time, step_size, self.log_warning)
         if kind == StepKind.REMAINDER:
             return   # no sample: the outputs and the controller keep the last sample's values
         measurement = [real_input(getattr(self, name)) for name in MEASUREMENT_NAMES]

@@ -50,7 +50,6 @@ class TendonForcePd(SafeSlave):
         self._events = {"invalid": RepeatedEvent("samples with a non-finite tendon force")}
         self._time = 0.0
         self._grid: SampleGrid | None = None
-        self._logged_rounding: set[StepKind] = set()
         if _IMPORT_ERROR is not None:
             self.fmi_failure = _IMPORT_ERROR
             self.version = None
@@ -74,15 +73,8 @@ class TendonForcePd(SafeSlave):
         self.predicted_tendon_force = 0.0
 
     def step(self, current_time: float, step_size: float) -> None:
-        grid = self._grid
-        kind = grid.classify(current_time, step_size)   # GridMismatch: the step is refused
-        rounded = kind == StepKind.REMAINDER or step_size != grid.sample_time
-        if rounded and kind not in self._logged_rounding:
-            self._logged_rounding.add(kind)
-            if kind == StepKind.REMAINDER:
-                self.log_warning(grid.describe_remainder(current_time, step_size))
-            else:
-                self.log_warning(grid.describe_rounded_sample(current_time, step_size))
+        # GridMismatch: the step is refused
+        kind = self._grid.step(current_time, step_size, self.log_warning)
         if kind == StepKind.REMAINDER:
             return   # no sample: the outputs and the controller keep the last sample's values
         force = real_input(self.tendon_force)

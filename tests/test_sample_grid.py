@@ -135,6 +135,25 @@ def test_the_allowance_is_capped():
         grid.classify(grid.point(10**9), 1.02 * T)
 
 
+def test_step_logs_each_kind_of_rounding_once_and_exact_steps_never():
+    grid, lines = SampleGrid(T), []
+    t = 0.0
+    for _ in range(3):                       # exact steps: samples, nothing said
+        assert grid.step(t, T, lines.append) == StepKind.SAMPLE
+        t += T
+    assert lines == []
+    for _ in range(3):                       # accumulated times: rounded samples, said once
+        assert grid.step(t, T * (1 + 1e-9), lines.append) == StepKind.SAMPLE
+        t = grid.point(grid.samples)
+    assert len(lines) == 1 and "the rounding of the host's communication time" in lines[0]
+    for _ in range(2):                       # remainders: said once, no sample
+        assert grid.step(t, 1e-13, lines.append) == StepKind.REMAINDER
+    assert len(lines) == 2 and "not a new sample" in lines[1]
+    with pytest.raises(GridMismatch):
+        grid.step(t, 2 * T, lines.append)
+    assert len(lines) == 2
+
+
 # ------------------------------------------------------------------------------------ the FMUs
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
