@@ -20,25 +20,15 @@ import atexit
 import ctypes
 import os
 
+from fmu_src.fmi.lifetime import fmu_binaries
+
 _installed = False
 
 
 def loaded_pythonfmu_libraries() -> list[str]:
-    """Paths of the FMU binaries (``.../binaries/linux64/*.so``) mapped into this process."""
-    paths: list[str] = []
-    try:
-        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
-            for line in maps:
-                parts = line.rstrip("\n").split(maxsplit=5)
-                if len(parts) < 6:
-                    continue
-                # fmpy extracts FMUs to temporary folders that are often removed already
-                path = parts[5].removesuffix(" (deleted)")
-                if path.endswith(".so") and "/binaries/linux64/" in path and path not in paths:
-                    paths.append(path)
-    except OSError:  # not Linux: no /proc, and the crash is Linux-specific
-        pass
-    return paths
+    """Paths of the FMU binaries (``.../binaries/linux64/*.so``) mapped into this process (fmpy
+    extracts FMUs to temporary folders that are often removed already: those count too)."""
+    return fmu_binaries()
 
 
 def reset_pythonfmu_states() -> int:

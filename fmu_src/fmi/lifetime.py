@@ -184,6 +184,13 @@ def _mapped_files() -> list[str]:
     return list(paths)
 
 
+def fmu_binaries(mapped: list[str] | None = None) -> list[str]:
+    """Paths of the FMU binaries (``.../binaries/linux64/*.so``) among ``mapped`` (default: the
+    files mapped into this process now)."""
+    return [path for path in (_mapped_files() if mapped is None else mapped)
+            if path.endswith(".so") and "/binaries/linux64/" in path]
+
+
 _mapped_when_registered: frozenset[str] = frozenset()
 
 
@@ -215,8 +222,8 @@ def _finalise_before_static_destructors() -> None:
         return
     register = found[1]
     mode = os.RTLD_NOW | os.RTLD_NOLOAD | getattr(os, "RTLD_NODELETE", 0)
-    for path in mapped:
-        if path.endswith(".so") and "/binaries/linux64/" in path and path not in _pinned:
+    for path in fmu_binaries(mapped):
+        if path not in _pinned:
             try:
                 library = ctypes.CDLL(path, mode=mode)   # still loaded: pin it; never load anew
                 finalize = library.finalizePythonInterpreter
@@ -226,7 +233,7 @@ def _finalise_before_static_destructors() -> None:
     for address in _pinned.values():
         register(address, None, None)
     _early_exit_flag = _flag_set_at_exit(_early_exit_flag)   # runs just before them
-    _mapped_when_registered = frozenset(_mapped_files())
+    _mapped_when_registered = frozenset(mapped)   # pinning maps nothing new
 
 
 # set by the C runtime's exit(): 8 bytes from malloc, never freed (written after Python is gone)
@@ -320,5 +327,6 @@ def _keep_survivors() -> None:
         sys.stderr.flush()
 
 
-__all__ = ["EXIT_REPORT_VARIABLE", "casadi_objects", "clear_process_caches", "finalising_inside_exit",
-           "live_instances", "process_cache", "registered_caches", "retire", "track"]
+__all__ = ["EXIT_REPORT_VARIABLE", "casadi_objects", "clear_process_caches", "embedded_interpreter",
+           "finalising_inside_exit", "fmu_binaries", "live_instances", "process_cache",
+           "registered_caches", "retire", "track"]
