@@ -19,7 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from fmu_src.cache import CompileError, cache_root, shared_library
+from fmu_src.cache import cache_root, shared_library
 
 
 def cache_directory() -> Path:
@@ -28,8 +28,9 @@ def cache_directory() -> Path:
 
 
 def compile_library(function: ca.Function, directory: Path | None = None) -> Path:
-    """Generate C for ``function``, compile it (``-O2``) and return the shared library's path."""
-    compiler = "gcc" if shutil.which("gcc") or not shutil.which("cc") else "cc"
+    """Generate C for ``function``, compile it (``-O2``) and return the shared library's path
+    (:class:`fmu_src.cache.CompileError`, a RuntimeError, without a compiler or if it fails)."""
+    compiler = "cc" if shutil.which("gcc") is None and shutil.which("cc") else "gcc"
     name = f"{function.name()}.c"
     with tempfile.TemporaryDirectory() as tmp:
         generator = ca.CodeGenerator(name, {"with_header": False, "casadi_int": "long long int"})
@@ -43,10 +44,7 @@ def compile_library(function: ca.Function, directory: Path | None = None) -> Pat
         (folder / name).write_text(text)
         return [folder / name]
 
-    try:
-        return shared_library(library, write, what=function.name(), compiler=compiler)
-    except CompileError as exc:
-        raise RuntimeError(str(exc)) from None
+    return shared_library(library, write, what=function.name(), compiler=compiler)
 
 
 class CompiledFunction:
