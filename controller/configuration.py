@@ -113,7 +113,9 @@ def make_controller(configuration: Configuration, **options: Any) -> NmpcControl
     :class:`EstimatingNmpc` (offsets not recorded: an FMU may run for hours) when it estimates."""
     nmpc = NmpcController(configuration.settings, configuration.runtime, **options)
     if configuration.variant in variants.ESTIMATING_VARIANTS:
-        estimating = variants.with_estimation(nmpc)   # its estimators, each with its tuning
+        # its estimators, each with its tuning; the actuator-aware NMPC it may hand over to is
+        # built as this one is
+        estimating = variants.with_estimation(nmpc, controller_options=options)
         estimating.record_offsets = False
         return estimating
     if not (configuration.standing_calibration or configuration.offset_estimation):

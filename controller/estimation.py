@@ -385,7 +385,7 @@ class EstimatingNmpc:
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
                  calibration: StandingCalibration | None = None, slope=None,
                  positive_work_weight: Callable[[float], float] | None = None,
-                 record_offsets: bool = True) -> None:
+                 record_offsets: bool = True, adaptation=None) -> None:
         if positive_work_weight is not None and not (
                 slope is not None and controller.settings.positive_work_penalty):
             raise ValueError("positive_work_weight needs a slope estimator and "
@@ -402,6 +402,11 @@ class EstimatingNmpc:
         self.positive_work_weight = positive_work_weight
         self._base_work_weight = controller.runtime.positive_work_weight
         self.offsets: list[float] = []
+        #: the actuator identification and the hand-over to the actuator-aware NMPC
+        #: (:class:`controller.actuator_identification.ActuatorAdaptation`, None: none)
+        self.adaptation = adaptation
+        if adaptation is not None:
+            adaptation.attach(self)
 
     def __getattr__(self, name: str):
         # the wrapped NMPC's other attributes (plan, runtime, formulation, set_runtime, ...)
@@ -422,6 +427,8 @@ class EstimatingNmpc:
         return self.controller.stats
 
     def reset(self) -> None:
+        if self.adaptation is not None:   # first: it decides which controller runs
+            self.adaptation.reset(self)
         self.controller.reset()
         if self.offset is not None:
             self.offset.reset()
@@ -442,6 +449,8 @@ class EstimatingNmpc:
         offset estimate and its pending prediction, the calibration's progress), for FMU
         get/set state; see :meth:`restore`."""
         state: dict = {"controller": self.controller.snapshot(), "offsets": list(self.offsets)}
+        if self.adaptation is not None:
+            state["adaptation"] = self.adaptation.snapshot()
         if self.offset is not None:
             o = self.offset
             state["offset"] = (o.offset, o._prediction, o.last_error)
@@ -455,6 +464,8 @@ class EstimatingNmpc:
 
     def restore(self, state: dict) -> None:
         """Return to a :meth:`snapshot` of an EstimatingNmpc built alike."""
+        if self.adaptation is not None:   # first: it decides which controller runs
+            self.adaptation.restore(self, state["adaptation"])
         self.controller.restore(state["controller"])
         self.offsets = list(state["offsets"])
         if self.offset is not None:
@@ -472,7 +483,18 @@ class EstimatingNmpc:
         """Calibrate (while standing), update the offset from the new measurement, solve with
         both, then predict the next force for the offset's next update (with the command that
         acts on the plant over this sample and the applied force at its start).
-        ``applied_force``: the force sensor's value, as for :meth:`NmpcController.step`."""
+        ``applied_force``: the force sensor's value, as for :meth:`NmpcController.step`.
+        With an actuator adaptation the identifier sees every sample first (it may hand over
+        to the actuator-aware NMPC) and learns the command sent."""
+        if self.adaptation is None:
+            return self._step(measurement, applied_force)
+        self.adaptation.update(self, measurement)
+        result = self._step(measurement, applied_force)
+        self.adaptation.record(result.actuator_force)
+        return result
+
+    def _step(self, measurement: Sequence[float] | np.ndarray,
+              applied_force: float | None) -> StepResult:
         c = self.controller
         if self.calibration is not None and not self.calibration.done:
             calibrated = self.calibration.update(measurement, c.model)
@@ -481,6 +503,7 @@ class EstimatingNmpc:
             elif not self.calibration.done:
                 force = float(measurement[0])
                 return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
+        probe = None if self.adaptation is None else self.adaptation.probe_command(self)
         if self.slope is not None:
             slope = self.slope.update(measurement)
             if self.positive_work_weight is not None:
@@ -492,7 +515,12 @@ class EstimatingNmpc:
             c.force_rate_offset = self.offset.update(measurement)
             if self.record_offsets:
                 self.offsets.append(c.force_rate_offset)
-        result = c.step(measurement, applied_force)
+        if probe is None:
+            result = c.step(measurement, applied_force)
+        else:   # the actuator probe: its command, the NMPC's bookkeeping
+            c.observe_excitation(float(measurement[4]))
+            force = float(measurement[0])
+            result = c.send(probe, force if math.isfinite(force) else 0.0)
         if self.offset is not None:
             self.offset.predict(measurement, c.acting_force, c._model_vector,
                                 c.applied_at_sample_start)

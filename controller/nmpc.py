@@ -323,8 +323,7 @@ class NmpcController:
             m[:] = measurement
         except (TypeError, ValueError):
             m[:] = np.nan
-        if self._forecast is not None:
-            self._forecast.record(min(max(m[4], 0.0), 1.0) if math.isfinite(m[4]) else m[4])
+        self.observe_excitation(m[4])
         if not np.all(np.isfinite(m)):
             self.stats.invalid_inputs += 1
             self.backend.forget()   # the warm start no longer matches the state
@@ -385,6 +384,24 @@ class NmpcController:
         if late:
             return result
         return self._finish(u0, solve_time, StepStatus.OK, float(np.max(predicted)))
+
+    def send(self, force: float, peak: float = 0.0) -> StepResult:
+        """A sample whose command [N] was decided elsewhere (the robust NMPC's actuator probe
+        while standing, :mod:`controller.actuator_identification`): no solve, but the same
+        clipping and bookkeeping as a step (previous force, commands in flight, the applied
+        force), so that the next solve knows what was sent. ``peak``: the predicted peak to
+        report [N]."""
+        self.stats.steps += 1
+        return self._finish(float(force), 0.0, StepStatus.OK, peak)
+
+    def observe_excitation(self, excitation: float) -> None:
+        """Record a measured excitation [1] in the periodic forecast (if the structure has one)
+        without solving: :meth:`step` does it, and a controller kept in reserve (the robust
+        NMPC's actuator-aware one, :mod:`controller.actuator_identification`) is fed so, so that
+        its forecast knows the hop pattern when it takes over."""
+        if self._forecast is not None:
+            e = float(excitation)
+            self._forecast.record(min(max(e, 0.0), 1.0) if math.isfinite(e) else e)
 
     def _predict_over_delay(self, m: np.ndarray, forecast: np.ndarray | None = None) -> float:
         """Advance the measured state [F_T, L_MT, V_MT, a] (in place) over the delay with the

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from controller.actuator_identification import ActuatorAdaptation, ActuatorIdentifier
 from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
@@ -154,14 +155,20 @@ def make_nmpc(variant: str, model: HoppingParameters | None = None,
     nmpc = NmpcController(settings_for(variant, model),
                           runtime_for(variant, model, force_threshold, actuator_force_max,
                                       hop_frequency), **controller_options)
-    return with_estimation(nmpc) if variant in ESTIMATING_VARIANTS else nmpc
+    if variant not in ESTIMATING_VARIANTS:
+        return nmpc
+    return with_estimation(nmpc, controller_options=controller_options)
 
 
 def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
-                    slope: bool = True) -> EstimatingNmpc:
+                    slope: bool = True, identify_actuator: bool = True,
+                    controller_options: dict | None = None) -> EstimatingNmpc:
     """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
     exists and it is asked for): the standing calibration, the dF_T/dt offset, the
-    force-velocity slope."""
+    force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
+    and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
+    ``controller_options`` build its NMPC as ``nmpc`` was built: solver, deadline,
+    input_delay_steps ...)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
@@ -169,14 +176,41 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     if slope_estimator is not None and s.positive_work_penalty and not s.actuator_model == "lag":
         library = HoppingParameters()
         weight = lambda value: robust_positive_work_weight(value, library)  # noqa: E731
-    return EstimatingNmpc(
-        nmpc,
-        ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None,
-        StandingCalibration() if calibration else None,
-        slope_estimator, weight)
+    offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
+    adaptation = (actuator_adaptation(nmpc, offset_estimator is not None, controller_options)
+                  if identify_actuator else None)
+    return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
+                          slope_estimator, weight, adaptation=adaptation)
 
 
-__all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
+def actuator_adaptation(nmpc: NmpcController, offset: bool,
+                        controller_options: dict | None = None) -> ActuatorAdaptation:
+    """The identification of ``nmpc``'s actuator (:mod:`controller.actuator_identification`,
+    the lag it is told as the prior) and the NMPC that takes over once a lag or delay is found:
+    ``nmpc`` itself if it models a lag, else the actuator-aware structure (lag state, 38 ms
+    horizon, periodic forecast, positive-work penalty :data:`AWARE_POSITIVE_WORK_WEIGHT`) with
+    ``nmpc``'s estimation hooks and run-time values, built now (compiled before the first step)
+    with ``controller_options``. ``offset``: it gets its own dF_T/dt offset estimator."""
+    s = nmpc.settings
+    if s.actuator_model == "lag":
+        lag = nmpc
+    else:
+        lag_settings = replace(AWARE_SETTINGS, actuator_model="lag", sample_time=s.sample_time,
+                               inner_model=s.inner_model, force_rate_offset=s.force_rate_offset,
+                               force_velocity_slope_parameter=s.force_velocity_slope_parameter)
+        lag = NmpcController(lag_settings, replace(
+            nmpc.runtime, positive_work_weight=AWARE_POSITIVE_WORK_WEIGHT),
+            **(controller_options or {}))
+    model = nmpc.model
+    identifier = ActuatorIdentifier(s.sample_time, model.body_weight, model.gravity,
+                                    model.actuator.time_constant)
+    lag_offset = None
+    if offset and lag.settings.force_rate_offset:
+        lag_offset = ForceRateOffsetEstimator(lag)
+    return ActuatorAdaptation(identifier, lag, lag_offset, nmpc.delay_steps)
+
+
+__all__ = ["AWARE_CONTACT_FRACTION", "actuator_adaptation", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
            "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_VARIANTS",
            "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS",
            "ROBUST_WORK_SLOPE_EXPONENT", "make_nmpc", "robust_positive_work_weight", "runtime_for",

@@ -1,0 +1,432 @@
+"""Online identification of the exoskeleton actuator's lag and transport delay from what the
+controller measures, without a force sensor.
+
+Why: an NMPC that believes its actuator ideal while the real one lags 20-30 ms saturates its
+command, and the force it asked for arrives after the peak, while the MTU shortens: it pumps
+energy into the bounce and raises the next peak above the unassisted one (docs/actuator.md).
+An NMPC that knows the lag plans through it (the actuator-aware structure holds the threshold
+with every lag it is told). So the robust NMPC finds out.
+
+The measurement carries the applied force. The hopping leg's equation of motion (paper eq. 6,
+:func:`fmu_src.leg.mtu_acceleration`) involves no muscle model:
+
+    d2L_MT/dt2 = -(g / W) (F_T + F_ac - W),
+
+so over a window of ``M`` samples of T_s the mean applied force is, from the measured tendon
+force and MTU velocity alone (the trapezoidal rule on F_T),
+
+    mean F_ac = W - mean F_T - (W / g) (V_k - V_k-M) / (M T_s).
+
+That holds for every contraction model and every muscle parameter of the plant (the muscle only
+decides F_T, which is measured); it needs the body weight, which the controller already has.
+A window of several samples keeps a noisy velocity's derivative in check.
+
+:class:`ActuatorIdentifier` runs a bank of candidate actuators, each a first-order lag tau
+behind the commands that acted on the plant, delayed by d more samples (the grids
+:attr:`IdentifierSettings.time_constants` x :attr:`IdentifierSettings.delays`), each predicting
+that windowed mean with the lag's closed-form solution over every held sample
+(:func:`fmu_src.actuator.lag_response`, its exact sample mean). The squared differences between
+the reconstruction and each candidate's prediction are summed with exponential forgetting. A
+candidate replaces the told actuator only on evidence: the told actuator's squared-error sum
+above :attr:`IdentifierSettings.min_squared_error` (a push has to have been seen) and the
+candidate's sum at most :attr:`IdentifierSettings.evidence_ratio` of the told one's (noise adds to
+every candidate alike, so it cannot pass that test). While the
+commands stay constant every candidate predicts the same and nothing is learnt, which is right.
+
+:class:`ActuatorAdaptation` is what the robust NMPC does with it
+(:func:`controller.variants.with_estimation`): it keeps the actuator-aware NMPC (lag state,
+38 ms horizon, periodic excitation forecast) compiled beside the one it starts with, feeds its
+forecast, and hands over to it, with the identified lag and delay as its inner model's actuator,
+the commands in flight, the applied force the identified actuator has now and the estimates, as
+soon as the identifier concludes. Later conclusions update that actuator while no command is
+out (a new inner model is a cold start of the solver: not in the middle of a push).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from fmu_src.actuator import ActuatorParameters
+from fmu_src.checks import require_in_range
+
+if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no cycle)
+    from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator
+    from controller.nmpc import NmpcController
+    from fmu_src.leg import HoppingParameters
+
+
+@dataclass(frozen=True)
+class IdentifierSettings:
+    """Tuning of :class:`ActuatorIdentifier`.
+
+    Attributes:
+        time_constants: the candidate lags [s] (0 = ideal).
+        delays: the candidate transport delays beyond the told one [samples].
+        window: samples over which the applied force is reconstructed.
+        memory: time constant of the forgetting of the squared errors [s].
+        min_squared_error: the told actuator's squared-error sum [N^2] below which nothing is
+            concluded (the default: 30 N of error over 50 samples).
+        evidence_ratio: the largest ratio of a candidate's squared-error sum to the told
+            actuator's for it to be taken.
+    """
+
+    time_constants: tuple[float, ...] = (0.0, 0.0025, 0.005, 0.0075, 0.01, 0.0125, 0.015, 0.0175,
+                                         0.02, 0.0225, 0.025, 0.0275, 0.03, 0.035, 0.04, 0.05,
+                                         0.06, 0.08, 0.1)
+    delays: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
+    window: int = 5
+    memory: float = 0.5
+    min_squared_error: float = 4.5e4
+    evidence_ratio: float = 0.25
+
+    def __post_init__(self) -> None:
+        if not self.time_constants or any(not (math.isfinite(t) and 0.0 <= t <= 1.0)
+                                          for t in self.time_constants):
+            raise ValueError(f"time_constants = {self.time_constants!r} (allowed: a non-empty "
+                             "tuple of values in [0, 1] s)")
+        if not self.delays or any(int(d) != d or not 0 <= d <= 100 for d in self.delays):
+            raise ValueError(f"delays = {self.delays!r} (allowed: a non-empty tuple of whole "
+                             "numbers of samples in [0, 100])")
+        require_in_range("window", self.window, 1, 1000)
+        require_in_range("memory", self.memory, 0.0, 100.0, low_inclusive=False)
+        require_in_range("min_squared_error", self.min_squared_error, 0.0, 1e12)
+        require_in_range("evidence_ratio", self.evidence_ratio, 0.0, 1.0, low_inclusive=False)
+
+
+@dataclass(frozen=True)
+class IdentifiedActuator:
+    """An actuator of the bank: its lag [s] and its delay beyond the told one [samples]."""
+
+    time_constant: float
+    delay_steps: int
+
+
+class ActuatorIdentifier:
+    """The actuator's lag and delay, identified from the measured tendon force and MTU velocity
+    (module docstring).
+
+    Args:
+        sample_time: T_s [s], the controller's sample time.
+        body_weight: W [N] of the inner model.
+        gravity: g [m/s^2] of the inner model.
+        told_time_constant: the lag the controller is told [s] (the prior: kept until the
+            evidence says otherwise; it joins the candidates if it is not one).
+        settings: the tuning.
+
+    Per sample, :meth:`update` with the new measurement, then :meth:`record` with the command
+    that acts on the plant over the coming sample (after the controller's own known delays).
+    """
+
+    def __init__(self, sample_time: float, body_weight: float, gravity: float,
+                 told_time_constant: float = 0.0,
+                 settings: IdentifierSettings | None = None) -> None:
+        self.settings = s = settings or IdentifierSettings()
+        require_in_range("sample_time", sample_time, 0.0, 1.0, low_inclusive=False)
+        require_in_range("body_weight", body_weight, 0.0, 1e5, low_inclusive=False)
+        require_in_range("gravity", gravity, 0.0, 100.0, low_inclusive=False)
+        self.sample_time = float(sample_time)
+        self.body_weight = float(body_weight)
+        self.gravity = float(gravity)
+        taus = sorted(set(s.time_constants) | {float(told_time_constant)})
+        grid = [(tau, int(d)) for d in sorted(set(s.delays)) for tau in taus]
+        self.candidates = tuple(IdentifiedActuator(tau, d) for tau, d in grid)
+        self._told = self.candidates.index(IdentifiedActuator(float(told_time_constant), 0))
+        tau = np.array([c.time_constant for c in self.candidates])
+        self._delay = np.array([c.delay_steps for c in self.candidates])
+        h = self.sample_time
+        with np.errstate(divide="ignore"):
+            self._decay = np.where(tau > 0.0, np.exp(-h / np.maximum(tau, 1e-300)), 0.0)
+        # the lag's mean over a held sample: c + (x - c) (tau / h) (1 - exp(-h / tau))
+        self._mean_fraction = np.where(tau > 0.0, tau / h * (1.0 - self._decay), 0.0)
+        self._forget = math.exp(-h / s.memory)
+        self._commands_kept = max(s.delays) + 1
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: the told actuator again."""
+        n = len(self.candidates)
+        self._state = np.zeros(n)           # each candidate's applied force at the sample start
+        self._means: deque[np.ndarray] = deque(maxlen=self.settings.window)
+        self._samples: deque[tuple[float, float]] = deque(maxlen=self.settings.window + 1)
+        self._commands: deque[float] = deque([0.0] * self._commands_kept,
+                                             maxlen=self._commands_kept)
+        self._squared = np.zeros(n)
+        self._weight = 0.0                  # the forgetting-weighted number of errors summed
+        self.identified = self.candidates[self._told]
+        #: the reconstructed mean applied force of the last full window [N] (nan: none yet)
+        self.reconstructed = math.nan
+
+    @property
+    def told(self) -> IdentifiedActuator:
+        return self.candidates[self._told]
+
+    def rms_errors(self) -> np.ndarray:
+        """Each candidate's forgetting-weighted RMS error [N] (zeros before any window)."""
+        return np.sqrt(self._squared / self._weight) if self._weight > 0.0 else self._squared.copy()
+
+    def applied_force(self, actuator: IdentifiedActuator | None = None) -> float:
+        """A candidate's applied force at the coming sample's start [N] (default: the identified)."""
+        index = self.candidates.index(actuator or self.identified)
+        return float(self._state[index])
+
+    def update(self, measurement: Sequence[float] | np.ndarray) -> IdentifiedActuator:
+        """New sample [F_T N, L_MT m, V_MT m/s, ...]: compare the reconstruction of the last
+        window with every candidate and return the identified actuator. A non-finite or held
+        (unchanged) measurement breaks the window (no reconstruction across it)."""
+        force, velocity = float(measurement[0]), float(measurement[2])
+        sample = (force, velocity)
+        if not (math.isfinite(force) and math.isfinite(velocity)) or (
+                self._samples and self._samples[-1] == sample):
+            self._samples.clear()
+            self._means.clear()
+            return self.identified
+        self._samples.append(sample)
+        s = self.settings
+        if len(self._samples) == s.window + 1 and len(self._means) == s.window:
+            forces = [f for f, _ in self._samples]
+            mean_tendon = (sum(forces) - 0.5 * (forces[0] + forces[-1])) / s.window
+            rate = (self._samples[-1][1] - self._samples[0][1]) / (s.window * self.sample_time)
+            w = self.body_weight
+            self.reconstructed = w - mean_tendon - (w / self.gravity) * rate
+            error = self.reconstructed - sum(self._means) / s.window
+            self._squared = self._forget * self._squared + error * error
+            self._weight = self._forget * self._weight + 1.0
+            self._decide()
+        return self.identified
+
+    def record(self, acting_force: float) -> None:
+        """The command [N] that acts on the plant over the coming sample (as far as the
+        controller knows: after its input and told transport delays): advance every candidate
+        over that sample."""
+        command = float(acting_force) if math.isfinite(acting_force) else 0.0
+        self._commands.append(command)
+        commands = np.asarray(self._commands)[-1 - self._delay]   # each candidate's delayed one
+        x = self._state
+        self._means.append(commands + (x - commands) * self._mean_fraction)
+        self._state = commands + (x - commands) * self._decay
+
+    def _decide(self) -> None:
+        s = self.settings
+        told = self._squared[self._told]
+        if told < s.min_squared_error:
+            return
+        best = int(np.argmin(self._squared))
+        current = self.candidates.index(self.identified)
+        if best == current:
+            return
+        # a new candidate needs the evidence against the told actuator and against the current one
+        if self._squared[best] <= s.evidence_ratio * told and self._squared[best] <= (
+                1.0 - 0.25 * (1.0 - s.evidence_ratio)) * self._squared[current]:
+            self.identified = self.candidates[best]
+
+    def snapshot(self) -> dict:
+        return {"state": self._state.copy(), "means": [m.copy() for m in self._means],
+                "samples": list(self._samples), "commands": list(self._commands),
+                "squared": self._squared.copy(), "weight": self._weight,
+                "identified": self.identified, "reconstructed": self.reconstructed}
+
+    def restore(self, state: dict) -> None:
+        self._state = np.array(state["state"], dtype=float)
+        self._means = deque((np.array(m, dtype=float) for m in state["means"]),
+                            maxlen=self.settings.window)
+        self._samples = deque(state["samples"], maxlen=self.settings.window + 1)
+        self._commands = deque(state["commands"], maxlen=self._commands_kept)
+        self._squared = np.array(state["squared"], dtype=float)
+        self._weight = float(state["weight"])
+        self.identified = state["identified"]
+        self.reconstructed = float(state["reconstructed"])
+
+
+#: Relative change of the identified lag below which the adaptation keeps the inner model's.
+RELATIVE_LAG_CHANGE = 0.2
+
+
+@dataclass(frozen=True)
+class ProbeSettings:
+    """The actuator probe: one short push while the person stands, right after the standing
+    calibration, so that the actuator is identified before the first hop needs it (else the
+    first push the NMPC makes is the first evidence, and that hop is planned with the told
+    actuator). 150 N for 20 ms: a fifth of the standing tendon force of the default leg, long
+    enough for lags up to about 30 ms to show (the squared-error sum of the ideal model is
+    about 2e5 N^2 for a 20 ms lag, 4 x :attr:`IdentifierSettings.min_squared_error`), and the
+    decay after it shows the rest.
+
+    Attributes:
+        force: the probe's command [N] (0: no probe), at most the actuator limit.
+        samples: its length [samples].
+    """
+
+    force: float = 150.0
+    samples: int = 20
+
+    def __post_init__(self) -> None:
+        require_in_range("force", self.force, 0.0, 1e5, "N", low_inclusive=True)
+        if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 0:
+            raise ValueError(f"samples = {self.samples!r} (allowed: integer >= 0)")
+
+
+class ActuatorAdaptation:
+    """Switch an :class:`~controller.estimation.EstimatingNmpc` to the actuator-aware NMPC once
+    the actuator is identified (module docstring), and keep that NMPC's actuator up to date.
+
+    Args:
+        identifier: the bank (its told lag is the inner model's).
+        lag_controller: the NMPC with the "lag" actuator model that takes over (it may be the
+            estimating NMPC's own controller: then only the updates happen).
+        lag_offset: the offset estimator of ``lag_controller`` (None: no offset-free MPC).
+        told_delay_steps: the samples between a command sent and its action that the
+            controller knows of (its input delay plus the told transport delay).
+        probe: the push while standing (:class:`ProbeSettings`; it needs a standing
+            calibration, and happens once it has succeeded).
+    """
+
+    def __init__(self, identifier: ActuatorIdentifier, lag_controller: NmpcController,
+                 lag_offset: ForceRateOffsetEstimator | None, told_delay_steps: int,
+                 probe: ProbeSettings | None = None) -> None:
+        self.probe = probe or ProbeSettings()
+        self._probe_left: int | None = None    # samples of the probe still to send (None: not yet)
+        if lag_controller.settings.actuator_model != "lag":
+            raise ValueError("lag_controller: actuator_model = "
+                             f"{lag_controller.settings.actuator_model!r} (allowed: 'lag')")
+        self.identifier = identifier
+        self.lag_controller = lag_controller
+        self.lag_offset = lag_offset
+        self.told_delay_steps = int(told_delay_steps)
+        self._told_delay = lag_controller.model.actuator.delay
+        self._lag_runtime = lag_controller.runtime
+        self._start: tuple | None = None    # what the estimating NMPC started with
+        self._sent: deque[float] = deque(maxlen=self.told_delay_steps + max(
+            identifier.settings.delays) + 1)
+        #: the sample count at which the lag controller took over (None: it has not)
+        self.switched_at: int | None = None
+        self._samples = 0
+
+    @property
+    def switched(self) -> bool:
+        return self.switched_at is not None
+
+    def attach(self, nmpc: EstimatingNmpc) -> None:
+        """Remember what ``nmpc`` starts with (for :meth:`reset`); a ``nmpc`` that already runs
+        the lag controller counts as switched."""
+        self._start = (nmpc.controller, nmpc.offset, nmpc.positive_work_weight,
+                       nmpc._base_work_weight)
+        self._sent.extend([0.0] * self._sent.maxlen)
+        if nmpc.controller is self.lag_controller:
+            self.switched_at = 0
+
+    def update(self, nmpc: EstimatingNmpc, measurement: Sequence[float] | np.ndarray) -> None:
+        """The new measurement: identify, and switch or update the actuator if it says so."""
+        self._samples += 1
+        identified = self.identifier.update(measurement)
+        if not self.switched:
+            e = float(measurement[4]) if len(measurement) > 4 else math.nan
+            self.lag_controller.observe_excitation(e)
+            if identified != self.identifier.told:
+                self._hand_over(nmpc, identified)
+            return
+        actuator = nmpc.controller.model.actuator
+        delay = round((actuator.delay - self._told_delay) / nmpc.controller.settings.sample_time)
+        lag = actuator.time_constant
+        changed = identified.delay_steps != delay or abs(identified.time_constant - lag) > (
+            RELATIVE_LAG_CHANGE * max(lag, identified.time_constant))
+        if changed and identified != self.identifier.told and nmpc.controller._previous_force == 0.0:
+            self._set_actuator(nmpc.controller, identified)
+
+    def probe_command(self, nmpc: EstimatingNmpc) -> float | None:
+        """The probe's command for this sample [N] (None: no probe now). It starts on the sample
+        on which ``nmpc``'s standing calibration has succeeded (never without one: standing is
+        what makes a push harmless and its response clear) and runs once."""
+        if self._probe_left is None:
+            calibration = nmpc.calibration
+            if (calibration is None or not calibration.calibrated or self.probe.force <= 0.0
+                    or self.probe.samples == 0):
+                return None
+            self._probe_left = self.probe.samples
+        if self._probe_left <= 0:
+            return None
+        self._probe_left -= 1
+        return min(self.probe.force, nmpc.controller.runtime.actuator_force_max)
+
+    def record(self, sent_force: float) -> None:
+        """The command sent this sample [N]: the identifier gets the one that acts on the plant
+        over the coming sample as far as the controller knows (after its told delays)."""
+        self._sent.append(float(sent_force))
+        self.identifier.record(self._sent[-1 - self.told_delay_steps])
+
+    def _set_actuator(self, lag: NmpcController, actuator: IdentifiedActuator,
+                      base: HoppingParameters | None = None) -> None:
+        """Give ``lag`` the identified actuator (in ``base``, default its own inner model), the
+        commands in flight and the applied force the identified actuator has now."""
+        previous = self._sent[-1]
+        model = replace(base or lag.model, actuator=ActuatorParameters(
+            actuator.time_constant,
+            self._told_delay + actuator.delay_steps * lag.settings.sample_time))
+        lag.set_runtime(replace(lag.runtime, model=model))
+        n = lag.delay_steps
+        lag._pending = list(self._sent)[-n:] if n else []
+        lag._previous_force = previous
+        lag._applied = self.identifier.applied_force(actuator)
+
+    def _hand_over(self, nmpc: EstimatingNmpc, actuator: IdentifiedActuator) -> None:
+        old, lag = nmpc.controller, self.lag_controller
+        self._set_actuator(lag, actuator, old.model)   # the calibrated muscle
+        if nmpc.slope is not None:
+            nmpc.slope.controller = lag
+            lag.force_velocity_slope = old._slope
+        if self.lag_offset is not None:
+            self.lag_offset.reset()
+        nmpc.offset = self.lag_offset
+        nmpc.positive_work_weight = None   # the lag structure keeps its w_P
+        nmpc._base_work_weight = lag.runtime.positive_work_weight
+        nmpc.controller = lag
+        self.switched_at = self._samples
+
+    def reset(self, nmpc: EstimatingNmpc) -> None:
+        """Back to the controller ``nmpc`` started with, the told actuator, nothing identified."""
+        self.identifier.reset()
+        self._sent.extend([0.0] * self._sent.maxlen)
+        self._samples = 0
+        self._probe_left = None
+        if self._start is None:
+            return
+        controller, offset, weight, base = self._start
+        self.lag_controller.set_runtime(self._lag_runtime)
+        if controller is not self.lag_controller:
+            self.lag_controller.reset(keep_warm_start=True)
+            self.switched_at = None
+        nmpc.controller, nmpc.offset = controller, offset
+        nmpc.positive_work_weight, nmpc._base_work_weight = weight, base
+        if nmpc.slope is not None:
+            nmpc.slope.controller = controller
+
+    def snapshot(self) -> dict:
+        return {"identifier": self.identifier.snapshot(), "sent": list(self._sent),
+                "switched_at": self.switched_at, "samples": self._samples,
+                "probe_left": self._probe_left}
+
+    def restore(self, nmpc: EstimatingNmpc, state: dict) -> None:
+        """Return to a :meth:`snapshot` (before ``nmpc``'s controller restores its own state)."""
+        self.reset(nmpc)
+        self.identifier.restore(state["identifier"])
+        self._sent.extend(state["sent"])
+        self._samples = int(state["samples"])
+        self._probe_left = state["probe_left"]
+        if state["switched_at"] is not None and not self.switched:
+            lag = self.lag_controller
+            if nmpc.slope is not None:
+                nmpc.slope.controller = lag
+            nmpc.offset = self.lag_offset
+            nmpc.positive_work_weight = None
+            nmpc._base_work_weight = lag.runtime.positive_work_weight
+            nmpc.controller = lag
+        self.switched_at = state["switched_at"]
+
+
+__all__ = ["ActuatorAdaptation", "ActuatorIdentifier", "IdentifiedActuator", "IdentifierSettings",
+           "ProbeSettings", "RELATIVE_LAG_CHANGE"]
