@@ -145,19 +145,26 @@ class ActuatorIdentifier:
         # the lag's mean over a held sample: c + (x - c) (tau / h) (1 - exp(-h / tau))
         self._mean_fraction = np.where(tau > 0.0, tau / h * (1.0 - self._decay), 0.0)
         self._forget = math.exp(-h / s.memory)
-        self._commands_kept = max(s.delays) + 1
+        self._commands_kept = k = max(s.delays) + 1
+        self._delay_index = np.array([(head - self._delay) % k for head in range(k)])
         self.reset()
 
     def reset(self) -> None:
         """Forget everything: the told actuator again."""
-        n = len(self.candidates)
+        n, window = len(self.candidates), self.settings.window
         self._state = np.zeros(n)           # each candidate's applied force at the sample start
-        self._means: deque[np.ndarray] = deque(maxlen=self.settings.window)
-        self._samples: deque[tuple[float, float]] = deque(maxlen=self.settings.window + 1)
-        self._commands: deque[float] = deque([0.0] * self._commands_kept,
-                                             maxlen=self._commands_kept)
+        # each candidate's mean applied force over the last ``window`` samples: a ring and its sum
+        self._means = np.zeros((window, n))
+        self._mean_sum = np.zeros(n)
+        self._mean_count = 0
+        self._mean_head = 0
+        self._samples: deque[tuple[float, float]] = deque(maxlen=window + 1)
+        # the acting commands, a ring; _delay_index[head]: each candidate's delayed entry
+        self._commands = np.zeros(self._commands_kept)
+        self._command_head = 0
         self._squared = np.zeros(n)
         self._weight = 0.0                  # the forgetting-weighted number of errors summed
+        self._identified = self._told      # its index
         self.identified = self.candidates[self._told]
         #: the reconstructed mean applied force of the last full window [N] (nan: none yet)
         self.reconstructed = math.nan
@@ -183,33 +190,55 @@ class ActuatorIdentifier:
         sample = (force, velocity)
         if not (math.isfinite(force) and math.isfinite(velocity)) or (
                 self._samples and self._samples[-1] == sample):
-            self._samples.clear()
-            self._means.clear()
+            self._break_window()
             return self.identified
         self._samples.append(sample)
         s = self.settings
-        if len(self._samples) == s.window + 1 and len(self._means) == s.window:
+        if len(self._samples) == s.window + 1 and self._mean_count == s.window:
             forces = [f for f, _ in self._samples]
             mean_tendon = (sum(forces) - 0.5 * (forces[0] + forces[-1])) / s.window
             rate = (self._samples[-1][1] - self._samples[0][1]) / (s.window * self.sample_time)
             w = self.body_weight
             self.reconstructed = w - mean_tendon - (w / self.gravity) * rate
-            error = self.reconstructed - sum(self._means) / s.window
-            self._squared = self._forget * self._squared + error * error
+            error = self.reconstructed - self._mean_sum / s.window
+            self._squared *= self._forget
+            self._squared += error * error
             self._weight = self._forget * self._weight + 1.0
             self._decide()
         return self.identified
+
+    def _break_window(self) -> None:
+        self._samples.clear()
+        self._means[:] = 0.0
+        self._mean_sum[:] = 0.0
+        self._mean_count = self._mean_head = 0
 
     def record(self, acting_force: float) -> None:
         """The command [N] that acts on the plant over the coming sample (as far as the
         controller knows: after its input and told transport delays): advance every candidate
         over that sample."""
         command = float(acting_force) if math.isfinite(acting_force) else 0.0
-        self._commands.append(command)
-        commands = np.asarray(self._commands)[-1 - self._delay]   # each candidate's delayed one
-        x = self._state
-        self._means.append(commands + (x - commands) * self._mean_fraction)
-        self._state = commands + (x - commands) * self._decay
+        head = (self._command_head + 1) % self._commands_kept
+        self._commands[head] = command
+        self._command_head = head
+        commands = self._commands.take(self._delay_index[head])   # each candidate's delayed one
+        difference = self._state - commands
+        mean = difference * self._mean_fraction
+        mean += commands
+        row = self._mean_head
+        if self._mean_count == self.settings.window:
+            self._mean_sum -= self._means[row]
+        else:
+            self._mean_count += 1
+        self._means[row] = mean
+        self._mean_sum += mean
+        self._mean_head = (row + 1) % self.settings.window
+        if row == 0:   # no drift of the running sum over hours: recomputed once per window
+            self._mean_sum[:] = self._means.sum(axis=0) if self._mean_count == self.settings.window \
+                else self._means[:self._mean_count].sum(axis=0)
+        difference *= self._decay
+        difference += commands
+        self._state = difference
 
     def _decide(self) -> None:
         s = self.settings
@@ -217,29 +246,35 @@ class ActuatorIdentifier:
         if told < s.min_squared_error:
             return
         best = int(np.argmin(self._squared))
-        current = self.candidates.index(self.identified)
+        current = self._identified
         if best == current:
             return
         # a new candidate needs the evidence against the told actuator and against the current one
         if self._squared[best] <= s.evidence_ratio * told and self._squared[best] <= (
                 1.0 - 0.25 * (1.0 - s.evidence_ratio)) * self._squared[current]:
+            self._identified = best
             self.identified = self.candidates[best]
 
     def snapshot(self) -> dict:
-        return {"state": self._state.copy(), "means": [m.copy() for m in self._means],
-                "samples": list(self._samples), "commands": list(self._commands),
+        return {"state": self._state.copy(), "means": self._means.copy(),
+                "mean_sum": self._mean_sum.copy(), "mean_count": self._mean_count,
+                "mean_head": self._mean_head, "samples": list(self._samples),
+                "commands": self._commands.copy(), "command_head": self._command_head,
                 "squared": self._squared.copy(), "weight": self._weight,
                 "identified": self.identified, "reconstructed": self.reconstructed}
 
     def restore(self, state: dict) -> None:
         self._state = np.array(state["state"], dtype=float)
-        self._means = deque((np.array(m, dtype=float) for m in state["means"]),
-                            maxlen=self.settings.window)
+        self._means = np.array(state["means"], dtype=float)
+        self._mean_sum = np.array(state["mean_sum"], dtype=float)
+        self._mean_count, self._mean_head = int(state["mean_count"]), int(state["mean_head"])
         self._samples = deque(state["samples"], maxlen=self.settings.window + 1)
-        self._commands = deque(state["commands"], maxlen=self._commands_kept)
+        self._commands = np.array(state["commands"], dtype=float)
+        self._command_head = int(state["command_head"])
         self._squared = np.array(state["squared"], dtype=float)
         self._weight = float(state["weight"])
         self.identified = state["identified"]
+        self._identified = self.candidates.index(self.identified)
         self.reconstructed = float(state["reconstructed"])
 
 
