@@ -501,8 +501,10 @@ class EstimatingNmpc:
             if calibrated is not None:
                 c.update_runtime(model=calibrated)
             elif not self.calibration.done:
-                force = float(measurement[0])
-                return StepResult(0.0, 0.0, StepStatus.OK, force if math.isfinite(force) else 0.0)
+                if not all(math.isfinite(float(v)) for v in measurement[:5]):
+                    # the NMPC's own handling: counted, reported as INVALID_INPUT, 0 N (no plan)
+                    return c.step(measurement, applied_force)
+                return StepResult(0.0, 0.0, StepStatus.OK, float(measurement[0]))
         probe = None if self.adaptation is None else self.adaptation.probe_command(self)
         if self.slope is not None:
             slope = self.slope.update(measurement)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from controller import variants
 from controller.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
 from controller.nmpc import INPUT_DELAY_STEPS
 from controller.solvers import BACKENDS, QP_SOLVERS
@@ -69,12 +70,13 @@ def told(row: Variable) -> Variable:
     return replace(row, description=f"What the controller is told of the {described}")
 
 
-#: The controller FMU's default configuration: the paper's NLP with predicted activation, as the
-#: native twin runs it. The library's recommendation, robust (controller.variants.
-#: DEFAULT_CONFIGURATION), is one value away (configuration = robust); as the FMU's default it
-#: would change the default run's actuator profile and part ways with the native NMPC, which
-#: cannot estimate.
-FMU_DEFAULT_CONFIGURATION = "default"
+#: The controller FMU's default configuration: the library's, robust (controller.variants.
+#: DEFAULT_CONFIGURATION): it estimates what differs between the person and its inner model and
+#: identifies its actuator, so that an actuator slower than it is told does no harm. The
+#: native twin cannot estimate: it runs ``default`` (the paper's NLP with predicted activation,
+#: cosim.export.native.nmpc_fmu.NATIVE_CONFIGURATION), which a PythonFMU controller runs with
+#: configuration = default.
+FMU_DEFAULT_CONFIGURATION = variants.DEFAULT_CONFIGURATION
 
 #: The FMU-only parameters, checked in this order before the library objects are built.
 FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "qp_solver",

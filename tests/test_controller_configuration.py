@@ -48,9 +48,23 @@ def _values(**changes) -> dict:
 
 
 # ------------------------------------------------------------------------- configure (library)
-def test_start_values_are_the_default_configuration():
+def test_start_values_are_the_robust_configuration():
     c = configure(_values())
-    assert c.variant == "default" == FMU_DEFAULT_CONFIGURATION
+    assert c.variant == "robust" == FMU_DEFAULT_CONFIGURATION == variants.DEFAULT_CONFIGURATION
+    assert c.settings == variants.ROBUST_SETTINGS
+    assert c.runtime == variants.runtime_for("robust", c.model, hop_frequency=2.5)
+    controller = make_controller(c, deadline=None)
+    try:   # its estimators and the actuator identification with the aware NMPC in reserve
+        assert isinstance(controller, EstimatingNmpc)
+        assert controller.adaptation is not None and not controller.adaptation.switched
+        assert controller.adaptation.lag_controller.settings.actuator_model == "lag"
+    finally:
+        controller.close()
+
+
+def test_configuration_default_is_the_papers_nlp_with_predicted_activation():
+    c = configure(_values(configuration="default"))
+    assert c.variant == "default"
     assert c.settings == variants.DEFAULT_SETTINGS == FormulationSettings()
     assert c.runtime == variants.runtime_for("default", c.model, hop_frequency=2.5)
     assert not (c.standing_calibration or c.offset_estimation)
@@ -278,11 +292,13 @@ def test_fmu_runs_the_named_configuration_and_inner_model(controller_dir, measur
 
 
 def test_fmu_estimates_as_the_library(controller_dir, measurements):
-    c = configure(_values(offset_estimation=True, standing_calibration=True))
+    c = configure(_values(configuration="default", offset_estimation=True,
+                          standing_calibration=True))
     nmpc = NmpcController(c.settings, c.runtime, deadline=None)
     library = EstimatingNmpc(nmpc, ForceRateOffsetEstimator(nmpc), StandingCalibration())
     seen = _compare(controller_dir, measurements,
-                    {"offset_estimation": True, "standing_calibration": True}, library,
+                    {"configuration": "default", "offset_estimation": True,
+                     "standing_calibration": True}, library,
                     outputs=("tendon_force_rate_offset", "calibrated_tendon_slack_length"))
     assert seen["tendon_force_rate_offset"][-1] == pytest.approx(nmpc.force_rate_offset, abs=1e-9)
     assert abs(seen["tendon_force_rate_offset"][-1]) > 0.0

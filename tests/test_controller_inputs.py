@@ -22,11 +22,13 @@ from fmu_src.leg import HoppingParameters
 STEP = 1e-3
 
 
-def _controller(name: str) -> TendonForceNmpc:
+def _controller(name: str, configuration: str | None = None) -> TendonForceNmpc:
     nmpc = TendonForceNmpc(instance_name=name)
     nmpc.setup_experiment(0.0, None, None)
     nmpc.enter_initialization_mode()
     nmpc.solve_deadline = 0.0      # no wall-clock fallbacks: the statuses are the solver's
+    if configuration is not None:
+        nmpc.configuration = configuration
     nmpc.exit_initialization_mode()
     return nmpc
 
@@ -61,7 +63,9 @@ def test_an_unconnected_controller_solves_from_its_start_values():
 
 
 def test_implausible_inputs_and_failed_solves_are_logged_first_then_counted():
-    nmpc = _controller("zeros")
+    # the default configuration solves from the first sample (robust first waits up to 200
+    # samples for a standing calibration that zeros never give, then solves likewise)
+    nmpc = _controller("zeros", "default")
     for name in MEASUREMENT_NAMES:        # a host that sets 0 on every input
         setattr(nmpc, name, 0.0)
     steps = 3000

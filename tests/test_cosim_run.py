@@ -69,10 +69,13 @@ def test_result_csv_holds_every_connected_variable(default_run):
 
 def test_master_equals_the_python_closed_loop(default_run):
     """The FMUs through the master and the library + controller in Python give the same loop."""
-    from controller.nmpc import NmpcController, simulate_closed_loop
+    from controller import variants
+    from controller.nmpc import simulate_closed_loop
 
     data = np.genfromtxt(default_run / "result.csv", delimiter=",", names=True)
-    controller = NmpcController(deadline=None)
+    # the controller FMU's default configuration, robust, as the library builds it
+    controller = variants.make_nmpc(variants.DEFAULT_CONFIGURATION, hop_frequency=2.5,
+                                    deadline=None)
     try:
         loop = simulate_closed_loop(controller, 2.0)
     finally:

@@ -29,6 +29,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
+from controller.parameters import FMU_DEFAULT_CONFIGURATION
 from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, nmpc_fmu, plant
 from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 from cosim.master.cosimulation import CoSimulation
@@ -37,7 +38,9 @@ from fmu_src.activation import PulseTrain
 from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import HoppingParameters
 
-NO_DEADLINE = {"solve_deadline": 0.0}   # deterministic comparisons on a loaded machine
+# deterministic comparisons on a loaded machine, and the configuration the native NMPC is built
+# for (the pythonfmu NMPC's default is robust, which estimates: Python only)
+NO_DEADLINE = {"solve_deadline": 0.0, "configuration": nmpc_fmu.NATIVE_CONFIGURATION}
 
 
 @pytest.fixture(scope="session")
@@ -169,6 +172,9 @@ def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, pyt
         # says that it is unused here
         if name == "contraction_model" or name in plant.UNUSED_PARAMETERS:
             assert got.pop("description").startswith(expected.pop("description"))
+        if name == "configuration":   # the native NMPC runs the one it is built for
+            assert got.pop("start") == nmpc_fmu.NATIVE_CONFIGURATION
+            assert expected.pop("start") == FMU_DEFAULT_CONFIGURATION
         assert got == expected, name
 
 
@@ -886,7 +892,8 @@ def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
     from controller.parameters import CONTROLLER
     from cosim.export.native import nmpc_fmu
 
-    values = {row.name: row.start for row in CONTROLLER.parameters()}
+    values = {**{row.name: row.start for row in CONTROLLER.parameters()},
+              "configuration": nmpc_fmu.NATIVE_CONFIGURATION}
     for served in nmpc_fmu.SERVED_CONFIGURATIONS:
         for inner in ("linearised", "full_range"):
             nmpc_fmu.check_served(configure({**values, "configuration": served,

@@ -137,6 +137,10 @@ def test_export_ssp_takes_the_native_pair_or_any_other_fmus(tmp_path, capsys):
     capsys.readouterr()
 
 
+#: Peak actuator force [N] of our Jacobi run of each pair (docs/other-tools.md).
+JACOBI_ACTUATOR_PEAK = {"native": 580.2, "pythonfmu": 829.3}
+
+
 def environment(pair: str) -> dict[str, str] | None:
     return c_host_environment() if pair == "pythonfmu" else None
 
@@ -150,7 +154,8 @@ def test_the_exported_package_runs_in_omsimulator_3_of_3(home, packages, pair):
     segfault after the results are written), which comes with the hardening work."""
     reference = our_jacobi_peaks(packages[pair])
     assert reference["tendon_force"] == pytest.approx(1500.0, abs=0.05)
-    assert reference["actuator_force"] == pytest.approx(580.2, abs=0.05)
+    # the native NMPC runs configuration = default, the pythonfmu one its default, robust
+    assert reference["actuator_force"] == pytest.approx(JACOBI_ACTUATOR_PEAK[pair], abs=0.05)
     for run_index in range(RUNS):
         run = omsimulator.run_omsimulator(packages[pair], STOP_TIME, home, env=environment(pair))
         assert run.returncode == 0, (run_index, run.returncode, run.log[-5:])

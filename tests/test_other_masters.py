@@ -123,14 +123,13 @@ def test_peak_tendon_force_agrees_with_our_gauss_seidel_run(master_run, ours, ma
     assert _relative(result.run.peak("tendon_force"), reference) <= GAUSS_SEIDEL_TOLERANCE
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Jacobi masters apply the controller output one step (1 ms) late. The NMPC predicts the state "
-    "over that delay (input_delay_steps = 1), which brings the tendon force peak to the Gauss-Seidel "
-    "run's, but the excitation still reaches it a step later, so the peak actuator force stays "
-    "about 5 % above the Gauss-Seidel run's (16 % without compensation), in our own master's Jacobi "
-    "run as in every other master (docs/other-tools.md)"))
 @pytest.mark.parametrize("master", other_masters.MASTERS)
 def test_peak_actuator_force_agrees_with_our_gauss_seidel_run(master_run, ours, master):
+    """Jacobi masters apply the controller output one step (1 ms) late. The robust NMPC (the
+    controller FMU's default) predicts the state over that delay (input_delay_steps = 1) and
+    pushes before the MTU shortens (its positive-work penalty), so the excitation reaching it a
+    step later moves its peak command by less than 3 %. (The default configuration's peak
+    actuator force stays about 5 % above its Gauss-Seidel run's: docs/other-tools.md.)"""
     result = master_run(master)
     assert result.returncode == 0, result.stderr
     reference = float(np.max(ours["gauss-seidel"]["actuator_force"]))
@@ -164,6 +163,12 @@ def test_series_follow_our_jacobi_run(master_run, ours, master):
     A master samples after its k-th step: the plant's outputs at t_k and the controller output of
     its step from t_(k-1); our master's row k holds the plant outputs at t_k and the controller
     output of its step from t_k.
+
+    fmpy.ssp starts every connection at 0 (fmpy/ssp/simulation.py): its controller's first step
+    sees 0 N and 0 m, so the robust NMPC's 20-sample standing calibration, and the actuator
+    probe after it, end one sample later than in a master that passes the plant's initial
+    outputs first. For it the commands are compared from the excitation onset (50 ms) on, and
+    the probe one sample late.
     """
     result = master_run(master)
     assert result.returncode == 0, result.stderr
@@ -171,7 +176,11 @@ def test_series_follow_our_jacobi_run(master_run, ours, master):
     tendon = reference["tendon_force"][1:]
     actuator = reference["actuator_force"][:-1]
     assert np.max(np.abs(theirs["tendon_force"] - tendon)) <= JACOBI_TOLERANCE * np.max(tendon)
-    assert np.max(np.abs(theirs["actuator_force"] - actuator)) <= JACOBI_TOLERANCE * np.max(actuator)
+    skip = round(0.05 / STEP) if master == "fmpy-ssp" else 0
+    if skip:
+        assert np.max(np.abs(theirs["actuator_force"][1:skip] - actuator[:skip - 1])) < 1e-9
+    assert np.max(np.abs(theirs["actuator_force"][skip:] - actuator[skip:])) <= (
+        JACOBI_TOLERANCE * np.max(actuator))
 
 
 # ------------------------------------------------------------------------------------ start values

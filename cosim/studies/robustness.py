@@ -565,8 +565,10 @@ def fmu_start_values(case: Case, deadline: float = 0.0) -> tuple[dict[str, objec
     """(plant start values, controller start values) of ``case``: every parameter that the
     case's library objects hold, by the FMUs' variable tables."""
     plant = PLANT_TABLE.values_of(model=case.plant, pulses=case.pulses)
+    # the study's NMPC is the library's default NmpcController: configuration "default" (the
+    # FMU's own default, robust, estimates and identifies its actuator)
     controller = {**CONTROLLER_TABLE.values_of(model=case.controller_model, runtime=case.runtime),
-                  "solve_deadline": deadline}
+                  "solve_deadline": deadline, "configuration": "default"}
     return plant, controller
 
 
