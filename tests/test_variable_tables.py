@@ -196,7 +196,8 @@ def test_start_values_of_a_study_case_come_from_the_tables():
     assert plant["duty_cycle"] == 0.15
     assert set(controller) == ({v.name for v in CONTROLLER.parameters("model")}
                                | {v.name for v in CONTROLLER.parameters("runtime")}
-                               | {"solve_deadline"})
+                               | {"solve_deadline", "configuration"})
+    assert controller["configuration"] == "default"   # the study's NMPC, the library default
 
 
 def test_no_plant_parameter_is_silently_ignored():
