@@ -196,7 +196,9 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
     scalars: list[Scalar] = []
     goals: list[Goal] = []
     loops: dict[str, dict] = {}
-    parameters = {"solve_deadline": 0.0}
+    # the default configuration, which the native NMPC is built for: the same NLP on both
+    # (the PythonFMU NMPC's own default, robust, estimates: docs/actuator.md has its cost)
+    parameters = {"solve_deadline": 0.0, "configuration": "default"}
     warm = int(round(warm_up_duration / STEP))
     with tempfile.TemporaryDirectory(prefix="bench_fmus_") as tmp:
         dest = Path(tmp)
