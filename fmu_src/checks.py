@@ -69,8 +69,11 @@ class Range:
     integer: bool = False
 
     def __post_init__(self) -> None:
-        if not self.low < self.high:
-            raise ValueError(f"Range({self.low!r}, {self.high!r}): low must be below high")
+        # low == high, both inclusive: the one value allowed (a parameter compiled in)
+        single = self.low == self.high and self.low_inclusive and self.high_inclusive
+        if not (self.low < self.high or single):
+            raise ValueError(f"Range({self.low!r}, {self.high!r}): low must be below high "
+                             "(or equal to it, both ends inclusive)")
 
     @property
     def unbounded(self) -> bool:

@@ -172,6 +172,10 @@ def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, pyt
         # says that it is unused here
         if name == "contraction_model" or name in plant.UNUSED_PARAMETERS:
             assert got.pop("description").startswith(expected.pop("description"))
+        if name in plant.FIXED_PARAMETERS:   # compiled in: its start value is its only value
+            assert got.pop("description").startswith(expected.pop("description"))
+            assert got.pop("min") == got.pop("max") == expected["start"]
+            expected.pop("min"), expected.pop("max")
         if name == "configuration":   # the native NMPC runs the one it is built for
             assert got.pop("start") == nmpc_fmu.NATIVE_CONFIGURATION
             assert expected.pop("start") == FMU_DEFAULT_CONFIGURATION
@@ -554,6 +558,19 @@ def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_
     if delay == 1:
         assert round(native["tendon_force"].max(), 1) == 1500.0
         assert round(native["actuator_force"].max(), 1) == 580.2
+
+
+def test_native_plant_refuses_a_tendon_it_does_not_have(native_plant):
+    """The tendon curve is compiled in: the library's strain at F0 is accepted, another value
+    is refused when it is set, by name and range (the pythonfmu plant takes it)."""
+    c = Instance(native_plant).instantiate()
+    c.slave.setupExperiment(startTime=0.0)
+    c.set(tendon_strain_at_one_norm_force=0.049)
+    with pytest.raises(FMICallException, match="fmi2SetReal"):
+        c.set(tendon_strain_at_one_norm_force=0.032)
+    assert any("tendon_strain_at_one_norm_force = 0.032" in m and "[0.0490000" in m
+               for m in c.errors()), c.errors()
+    c.free()
 
 
 def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc):

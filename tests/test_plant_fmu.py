@@ -46,7 +46,8 @@ EXCITATION = OUTPUTS.index("excitation")
 PARAMETERS = ("contraction_model", "body_weight", "hop_frequency", "duty_cycle",
               "excitation_amplitude", "max_isometric_force", "optimal_fiber_length",
               "tendon_slack_length", "pennation_angle", "max_contraction_velocity", "damping",
-              "activation_time_constant", "deactivation_time_constant", "degroote_damping")
+              "activation_time_constant", "deactivation_time_constant", "degroote_damping",
+              "tendon_strain_at_one_norm_force")
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -365,6 +366,39 @@ def test_degroote_damping_reaches_the_degroote_model_and_damping_does_not(plant_
     params = replace(params, contraction=replace(params.contraction, degroote_damping=0.05))
     reference = hopping.simulate_rk4(params, n * 1e-3)
     np.testing.assert_allclose(changed[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("model", ["linearised", "degroote", "ceinms"])
+def test_tendon_strain_reaches_the_plant_and_starts_it_standing(plant_dir, model):
+    """``tendon_strain_at_one_norm_force`` (issue 17: a plant whose tendon is stiffer than the
+    controller's, CEINMS's 3.2 % at F0 instead of 4.9 %): the FMU runs the library's plant with
+    that tendon, from that plant's own standing equilibrium; ceinms keeps its own spline."""
+    from dataclasses import replace
+
+    from fmu_src import curves
+
+    # the curve's meaning: l_T = (1 + strain) l_Ts at F0, whatever the strain
+    assert float(curves.tendon_force_length_inverse(1.0, 0.032)) == pytest.approx(1.032, abs=1e-12)
+    n = 150
+    plant = Plant(plant_dir, f"stiff-{model}", contraction_model=model,
+                  tendon_strain_at_one_norm_force=0.032).init()
+    rows = plant.run(0.0, n)
+    plant.free()
+    params = HoppingParameters(contraction_model=model)
+    params = replace(params, contraction=replace(params.contraction,
+                                                 tendon_strain_at_one_norm_force=0.032))
+    reference = hopping.simulate_rk4(params, n * 1e-3)
+    np.testing.assert_allclose(rows[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
+    # standing before the excitation onset (50 ms): the force stays where it starts
+    assert np.ptp(rows[:40, 0]) < 1e-6 * rows[0, 0]
+    default = Plant(plant_dir, f"default-{model}", contraction_model=model).init()
+    default_rows = default.run(0.0, n)
+    default.free()
+    difference = np.max(np.abs(rows[:, 0] - default_rows[:, 0]))
+    if model == "ceinms":
+        assert difference == 0.0
+    else:
+        assert difference > 1.0   # a stiffer tendon shows
 
 
 def _library_parameters(model: str) -> HoppingParameters:

@@ -153,9 +153,9 @@ def test_grids():
     assert len(medium) == 2 * 3 * 8 and sum(len(g) for g in medium) == 6 * (1 + 7 * 2)
     full = compare.groups("full")
     assert len(full) == 9 * 8
-    assert len(mismatch.plants()) == 19
+    assert len(mismatch.plants()) == 20
     m = [s for g in mismatch.groups("medium") for s in g]
-    assert len(m) == 19 * 4
+    assert len(m) == 20 * 4
     # the oracle only where the grid says, never on the implicit references in the medium grid
     assert all(not s.oracle for s in m if s.plant.contraction_model in mismatch.IMPLICIT)
     assert any(s.oracle for s in m)

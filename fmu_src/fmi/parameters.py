@@ -104,6 +104,12 @@ PLANT = Table([
     output_variable("applied_actuator_force", "Actuator force applied on the MTU at the end of "
                     "the step: the lag's state, or without a lag the (delayed) command that acted "
                     "over the step (0 before the first step)", "N"),
+    # added with issue 17: a plant whose tendon is not the controller's (plant only)
+    parameter("tendon_strain_at_one_norm_force", "Tendon strain at the maximum isometric force: "
+              "the stiffness of the De Groote tendon curve (0.049: OpenSim's and De Groote's; "
+              "CEINMS's stiffer tendon is about 0.032)", "1",
+              source="model.contraction.tendon_strain_at_one_norm_force").noted(
+        "unused by ceinms, whose tendon is its own spline"),
 ], defaults={"model": HoppingParameters(), "pulses": PulseTrain()})
 
 assert set(MODEL) <= set(PLANT.names("parameter")), "the plant declares every inner-model row"

@@ -42,7 +42,7 @@ from fmu_src import actuator, contraction, geometry, leg
 from fmu_src.integration import END, rk4_step
 from fmu_src.symbolic import MODEL_PARAMETERS, parameter_vector, symbolic_parameters
 
-__all__ = ["C_PARAMETERS", "MAX_DELAY_STEPS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS",
+__all__ = ["C_PARAMETERS", "FIXED_PARAMETERS", "MAX_DELAY_STEPS", "RUNTIME_PARAMETERS", "UNUSED_PARAMETERS",
            "GeneratedPlant", "actuated_rk4_function", "generate", "parameter_vector",
            "rk4_function", "standing_function", "supported_models", "symbolic_parameters",
            "tendon_force_function"]
@@ -60,6 +60,10 @@ MAX_DELAY_STEPS = 1000
 #: Plant parameters of the reference models, which the native plant does not have: accepted
 #: (range-checked) and unused, as their descriptions in the native XML say.
 UNUSED_PARAMETERS = ("degroote_damping",)
+#: Plant parameters whose value is compiled into the generated code (the tendon curve's
+#: exponent needs a float): the native plant takes the library default only, and refuses any
+#: other value by name and range at fmi2Set*.
+FIXED_PARAMETERS = ("tendon_strain_at_one_norm_force",)
 
 #: Bisection steps of the standing state: the bracket (< 2 l_opt wide) shrinks below one ulp.
 STANDING_BISECTION_STEPS = 80

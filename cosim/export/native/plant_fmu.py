@@ -10,12 +10,14 @@ most :data:`cosim.export.native.plant.MAX_DELAY_STEPS` communication steps).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import casadi as ca
 
 from cosim.export.native import plant, variables
 from cosim.export.native.build import C_DIR, PLANT_ID, NativeFmuSpec, python_sources
+from fmu_src.checks import Range
 
 MODEL_C = "mtu_leg_plant_model.c"
 ADAPTER_FILES = ("fmi2_cs.c", "model.h")
@@ -36,7 +38,8 @@ def table() -> list[variables.Variable]:
         "contraction_model": plant.supported_models()})
     # inputs have no range here: the model checks them at the step, as the pythonfmu plant does
     names = {v.name for v in rows}
-    handled = (*plant.RUNTIME_PARAMETERS, *plant.C_PARAMETERS, *plant.UNUSED_PARAMETERS)
+    handled = (*plant.RUNTIME_PARAMETERS, *plant.C_PARAMETERS, *plant.UNUSED_PARAMETERS,
+               *plant.FIXED_PARAMETERS)
     missing = [n for n in handled if n not in names]
     unknown = [v.name for v in rows if v.causality == "parameter" and v.name not in handled]
     if missing or unknown:
@@ -45,12 +48,23 @@ def table() -> list[variables.Variable]:
             + (f"missing {', '.join(missing)}; " if missing else "")
             + (f"not handled by the native plant: {', '.join(unknown)}" if unknown else "")
             + " (update cosim/export/native/plant.py)")
-    return rows
+    return [_fixed(v) if v.name in plant.FIXED_PARAMETERS else v for v in rows]
+
+
+def _fixed(variable: variables.Variable) -> variables.Variable:
+    """A parameter compiled in at its start value: the only value in its range (the XML's
+    min/max say so as well: :func:`variables.model_description`)."""
+    value = float(variable.start)
+    return replace(variable, range=Range(value, value, low_inclusive=True, high_inclusive=True,
+                                         unit=variable.range.unit if variable.range else ""))
 
 
 def _describe(variable: variables.Variable) -> str:
     if variable.name == "contraction_model":
         return (f"{variable.description} (this native FMU: {', '.join(plant.supported_models())})")
+    if variable.name in plant.FIXED_PARAMETERS:
+        return (f"{variable.description} (fixed at {variable.start} in this native FMU: its "
+                "tendon curve is compiled in; other values are refused)")
     if variable.name in plant.UNUSED_PARAMETERS:
         return (f"{variable.description} (unused by this native FMU, which has no reference "
                 "model; checked against its range)")

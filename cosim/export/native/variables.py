@@ -193,10 +193,17 @@ def model_description(twin_root: Element, model_identifier: str, guid: str, desc
             root.append(element)
     variables = SubElement(root, "ModelVariables")
     rewritten = {v.name: describe(v) for v in table} if describe else {}
+    # a parameter with one allowed value (compiled in): min = max = that value in the XML too
+    single = {v.name: v.start for v in table
+              if v.range is not None and v.range.low == v.range.high}
     for element in twin_root.find("ModelVariables"):
         name = element.get("name")
         if name in rewritten and rewritten[name] != element.get("description"):
             element.set("description", rewritten[name])
+        if name in single:
+            kind = next(child for child in element if child.tag in _TYPES)
+            kind.set("min", single[name])
+            kind.set("max", single[name])
         variables.append(element)
     root.append(twin_root.find("ModelStructure"))
     indent(root)

@@ -4,7 +4,8 @@ plants that are not their inner model, through the FMUs (issue 17).
 Plants: the contraction models at the nominal muscle (linearised = the NMPC's own, linearised
 with damping 0.01, regression, ceinms with a 900 N body, degroote at its own damping 0.01 and at
 0.1) and the linearised plant with other muscle-tendon parameters (F0 and l_Ts +-10 / 20 %, vmax
-4..15 l_opt/s from type I to type IIx fibres), x excitation amplitude x hop frequency. The
+4..15 l_opt/s from type I to type IIx fibres, CEINMS's stiffer tendon: 3.2 % strain at F0, the
+plant FMU's ``tendon_strain_at_one_norm_force``), x excitation amplitude x hop frequency. The
 threshold of every case is 0.8 x that plant's own unassisted worst peak after hop 1 (the task
 means the same on every plant), the actuator limit 1000 N, the actuator ideal.
 
@@ -59,6 +60,9 @@ def plants() -> dict[str, tuple[HoppingParameters, HoppingParameters]]:
                 scaled_muscle(d, **{name: factor}), d)
     for vmax in (4.0, 6.0, 8.0, 13.0, 15.0):
         result[f"vmax {vmax:g}/s"] = (vmax_plant(vmax), d)
+    # CEINMS's stiffer tendon (3.2 % strain at F0 against 4.9 %) on the inner model's muscle
+    result["tendon strain 3.2 %"] = (replace(d, contraction=replace(
+        d.contraction, tendon_strain_at_one_norm_force=0.032)), d)
     return result
 
 
