@@ -362,7 +362,7 @@ class ActuatorAdaptation:
         if not self.switched:
             e = float(measurement[4]) if len(measurement) > 4 else math.nan
             self.lag_controller.observe_excitation(e)
-            if identified != self.identifier.told:
+            if identified != self.identifier.told and self._representable(identified):
                 self._hand_over(nmpc, identified)
             return
         actuator = nmpc.controller.model.actuator
@@ -370,8 +370,19 @@ class ActuatorAdaptation:
         lag = actuator.time_constant
         changed = identified.delay_steps != delay or abs(identified.time_constant - lag) > (
             RELATIVE_LAG_CHANGE * max(lag, identified.time_constant))
-        if changed and identified != self.identifier.told and nmpc.controller._previous_force == 0.0:
+        if (changed and identified != self.identifier.told and self._representable(identified)
+                and nmpc.controller._previous_force == 0.0):
             self._set_actuator(nmpc.controller, identified)
+
+    def _representable(self, actuator: IdentifiedActuator) -> bool:
+        """Whether the lag NMPC's inner model can take ``actuator`` (a told delay near the
+        longest one plus an identified one may exceed it: then the told actuator stays)."""
+        try:
+            ActuatorParameters(actuator.time_constant, self._told_delay + actuator.delay_steps
+                               * self.lag_controller.settings.sample_time)
+        except ValueError:
+            return False
+        return True
 
     def probe_command(self, nmpc: EstimatingNmpc) -> float | None:
         """The probe's command for this sample [N] (None: no probe now). It starts on the sample

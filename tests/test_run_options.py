@@ -115,3 +115,19 @@ def test_bad_values_give_one_line_and_a_nonzero_exit(fmu_dir, tmp_path, args, me
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_the_default_controller_identifies_an_actuator_it_is_not_told_about(fmu_dir, tmp_path):
+    """The README's row: the plant lags 20 ms, the controller FMU (its start value, robust) is
+    told an ideal actuator; it identifies the lag while standing and holds the threshold (the
+    default configuration, which cannot, harms: 2265.7 N against 1885.2 N unassisted)."""
+    out = tmp_path / "lag"
+    done = cosim_run(fmu_dir, out, "--deadline", "0", "--duration", "1.2",
+                     "--set", "plant.actuator_time_constant=0.02",
+                     "--set", "controller.actuator_time_constant=0")
+    assert done.returncode == 0, done.stderr
+    assert _changed(out) == {"plant": {"actuator_time_constant": 0.02},
+                             "controller": {"solve_deadline": 0.0}}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["assisted"]["peak_after_first_hop_N"] <= 1.03 * 1500.0
+    assert summary["unassisted"]["peak_after_first_hop_N"] > 1800.0
