@@ -288,6 +288,21 @@ def test_degroote_reference_agrees_with_opensim_degroote_muscle():
     assert check.nrmse_study > check.nrmse_matched
 
 
+def test_the_opensim_check_survives_a_stiff_case():
+    """walk36, SOL (``validate --tasks walk36 --muscles SOL`` gave a traceback): the matched
+    settings (damping 1e-6, a sharp tendon) leave the fixed-step RK4's physical range there; the
+    adaptive solver takes over and the agreement with OpenSim is the same."""
+    from cosim.studies.validation.opensim_check import check_against_opensim
+    from cosim.studies.validation.study import muscle_parameters
+
+    task = vtasks.gait_task(DATA, "walk36", ("SOL",), duration=3.0)
+    m = task.muscles["SOL"]
+    check = check_against_opensim(muscle_parameters("SOL"), task.time, m.mtu_length, m.activation)
+    assert np.all(np.isfinite(check.matched)) and np.all(np.isfinite(check.study))
+    assert check.nrmse_matched < 1e-3
+    assert check.nrmse_study < 0.01
+
+
 # --------------------------------------------------------------------------------------------
 # Command line and outputs
 # --------------------------------------------------------------------------------------------

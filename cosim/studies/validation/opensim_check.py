@@ -72,9 +72,17 @@ def check_against_opensim(muscle: MuscleParameters, time: np.ndarray, mtu_length
                              tendon_sharpness=MATCHED_SHARPNESS)
     forces = []
     for p in (matched_params, params):
-        result = prescribed.simulate_prescribed("degroote", muscle, time, mtu_length, activation, p,
-                                                form="force", substeps=SUBSTEPS,
-                                                initial_fiber_length=fiber_length0)
+        try:
+            result = prescribed.simulate_prescribed("degroote", muscle, time, mtu_length,
+                                                    activation, p, form="force",
+                                                    substeps=SUBSTEPS,
+                                                    initial_fiber_length=fiber_length0)
+        except RuntimeError:
+            # the matched settings (almost no damping, a sharp tendon) are stiff at low
+            # activation: where the fixed-step RK4 leaves the physical range, the adaptive one
+            result = prescribed.simulate_prescribed("degroote", muscle, time, mtu_length,
+                                                    activation, p, form="force", method="ivp",
+                                                    initial_fiber_length=fiber_length0)
         forces.append(result.tendon_force)
     return OpenSimCheck(time, opensim, forces[0], forces[1],
                         compare(time, forces[0], opensim).nrmse,
