@@ -917,3 +917,25 @@ def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
                                              "inner_model": inner}))
     with pytest.raises(ValueError, match=needle):
         nmpc_fmu.check_served(configure({**values, **changes}))
+
+
+def test_the_build_digest_does_not_depend_on_where_the_checkout_is(tmp_path, monkeypatch):
+    """The native cache is keyed by the sources' content and their paths inside the repository:
+    a clone elsewhere with the same sources reuses the cached FMUs."""
+    from cosim.export.native import build
+
+    spec_files = [build.ROOT / "fmu_src" / "leg.py"]
+    digest = build.input_digest(spec_files)
+    copy = tmp_path / "elsewhere"
+    for source in [*sorted(build.C_DIR.glob("*.[ch]")), *sorted(build.PACKAGE_DIR.glob("*.py")),
+                   *spec_files]:
+        target = copy / source.relative_to(build.ROOT)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(source.read_bytes())
+    package = copy / build.PACKAGE_DIR.relative_to(build.ROOT)
+    monkeypatch.setattr(build, "ROOT", copy)
+    monkeypatch.setattr(build, "PACKAGE_DIR", package)
+    monkeypatch.setattr(build, "C_DIR", package / "c")
+    assert build.input_digest([copy / "fmu_src" / "leg.py"]) == digest
+    (copy / "fmu_src" / "leg.py").write_text("# changed\n")
+    assert build.input_digest([copy / "fmu_src" / "leg.py"]) != digest

@@ -90,14 +90,28 @@ def input_digest(extra_files: list[Path], extra: dict | None = None,
     import fmpy
 
     files = sorted(C_DIR.glob("*.[ch]")) + sorted(PACKAGE_DIR.glob("*.py"))
-    files += sorted(fmi_headers_dir().glob("fmi2*.h"))
     files += [Path(p).resolve() for p in extra_files]
     chosen = selected_toolchains() if toolchains is None else toolchains
-    record = {"files": {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in files},
+    named = {_digest_name(p): p for p in files}
+    # the installed fmpy's FMI headers by name: wherever that environment is
+    named.update({f"fmi-headers/{p.name}": p for p in sorted(fmi_headers_dir().glob("fmi2*.h"))})
+    record = {"files": {name: hashlib.sha256(p.read_bytes()).hexdigest()
+                        for name, p in named.items()},
               "casadi": ca.__version__, "fmpy": fmpy.__version__,
               "toolchains": [toolchain_record(t) for t in chosen], "revision": BUILD_REVISION,
               "python": sys.version_info[:2], "extra": extra or {}}
     return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _digest_name(path: Path) -> str:
+    """A project file's name in the digest: its path in the repository, so that two checkouts
+    of the same sources at other paths share the cached FMUs (a file outside the repository:
+    its folder and name)."""
+    path = Path(path).resolve()
+    try:
+        return path.relative_to(ROOT.resolve()).as_posix()
+    except ValueError:
+        return f"{path.parent.name}/{path.name}"
 
 
 def python_sources(*packages: str) -> list[Path]:
