@@ -174,7 +174,7 @@ def grid(args) -> dict:
 # -------------------------------------------------------------------------------------------------
 
 ROBUSTNESS_CONTROLLERS = ("paper_nmpc", "default_nmpc", "default_nmpc_penalty", "aware_nmpc",
-                          "predictive_pd")
+                          "robust_nmpc", "predictive_pd")
 
 
 def robustness_controller(name: str, case):
@@ -190,7 +190,8 @@ def robustness_controller(name: str, case):
                                                r.actuator_force_max),
                           positive_work_weight=variants.AWARE_POSITIVE_WORK_WEIGHT)
         return NmpcController(settings, runtime, deadline=None)
-    variant = {"paper_nmpc": "paper", "default_nmpc": "default", "aware_nmpc": "actuator_aware"}[name]
+    variant = {"paper_nmpc": "paper", "default_nmpc": "default", "aware_nmpc": "actuator_aware",
+               "robust_nmpc": "robust"}[name]
     return variants.make_nmpc(variant, model, r.force_threshold, r.actuator_force_max,
                               case.pulses.frequency, deadline=None)
 
