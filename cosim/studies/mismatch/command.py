@@ -136,8 +136,9 @@ def notes(result: dict[str, Any]) -> list[str]:
         f"{len(result['scenarios'])} scenarios (minutes per run on the implicit plants); "
         "impulses are given as x the oracle's where it ran.",
         "",
-        "Not in the grid: the ceinms tendon curve on the linearised plant (the plant FMU has no "
-        "parameter for a tendon curve; the ceinms plant carries its own).",
+        "CEINMS's stiffer tendon on the linearised plant is the plant \"tendon strain 3.2 %\" "
+        "(the plant FMU's `tendon_strain_at_one_norm_force` = 0.032: the De Groote curve's "
+        "stiffness at CEINMS's strain at F0, not CEINMS's spline shape).",
     ]
 
 
