@@ -55,8 +55,9 @@ class ContractionParameters:
     # damping > 0: the linearised model divides by s a f_L + beta, which is beta at a = 0
     damping: float = bounded(0.1, low=0.0, high=10.0)
     force_velocity_slope: float = bounded(curves.FORCE_VELOCITY_SLOPE_AT_ZERO, low=0.0, high=100.0)
+    # 1-20 % at F0 (human Achilles tendons: about 3-10 %); near 0 the curve's exponent diverges
     tendon_strain_at_one_norm_force: float = bounded(curves.TENDON_STRAIN_AT_ONE_NORM_FORCE,
-                                                     low=0.0, high=0.5)
+                                                     low=0.01, high=0.2, low_inclusive=True)
     tendon_sharpness: float = bounded(curves.TENDON_SOFTPLUS_SHARPNESS, low=0.0, high=math.inf,
                                       high_inclusive=False)
     regression_coefficients: tuple[float, ...] = ()
