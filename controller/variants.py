@@ -177,20 +177,21 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
         library = HoppingParameters()
         weight = lambda value: robust_positive_work_weight(value, library)  # noqa: E731
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
-    adaptation = (actuator_adaptation(nmpc, offset_estimator is not None, controller_options)
+    adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
                           slope_estimator, weight, adaptation=adaptation)
 
 
-def actuator_adaptation(nmpc: NmpcController, offset: bool,
+def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,
                         controller_options: dict | None = None) -> ActuatorAdaptation:
     """The identification of ``nmpc``'s actuator (:mod:`controller.actuator_identification`,
     the lag it is told as the prior) and the NMPC that takes over once a lag or delay is found:
     ``nmpc`` itself if it models a lag, else the actuator-aware structure (lag state, 38 ms
     horizon, periodic forecast, positive-work penalty :data:`AWARE_POSITIVE_WORK_WEIGHT`) with
     ``nmpc``'s estimation hooks and run-time values, built now (compiled before the first step)
-    with ``controller_options``. ``offset``: it gets its own dF_T/dt offset estimator."""
+    with ``controller_options``. ``offset``: ``nmpc``'s dF_T/dt offset estimator (None: none);
+    the actuator-aware NMPC built here gets its own, ``nmpc`` itself keeps this one."""
     s = nmpc.settings
     if s.actuator_model == "lag":
         lag = nmpc
@@ -204,8 +205,8 @@ def actuator_adaptation(nmpc: NmpcController, offset: bool,
     model = nmpc.model
     identifier = ActuatorIdentifier(s.sample_time, model.body_weight, model.gravity,
                                     model.actuator.time_constant)
-    lag_offset = None
-    if offset and lag.settings.force_rate_offset:
+    lag_offset = offset
+    if lag is not nmpc and offset is not None:
         lag_offset = ForceRateOffsetEstimator(lag)
     return ActuatorAdaptation(identifier, lag, lag_offset, nmpc.delay_steps)
 
