@@ -153,9 +153,8 @@ class ActuatorIdentifier:
         """Forget everything: the told actuator again."""
         n, window = len(self.candidates), self.settings.window
         self._state = np.zeros(n)           # each candidate's applied force at the sample start
-        # each candidate's mean applied force over the last ``window`` samples: a ring and its sum
+        # each candidate's mean applied force over the last ``window`` samples, a ring
         self._means = np.zeros((window, n))
-        self._mean_sum = np.zeros(n)
         self._mean_count = 0
         self._mean_head = 0
         self._samples: deque[tuple[float, float]] = deque(maxlen=window + 1)
@@ -200,7 +199,7 @@ class ActuatorIdentifier:
             rate = (self._samples[-1][1] - self._samples[0][1]) / (s.window * self.sample_time)
             w = self.body_weight
             self.reconstructed = w - mean_tendon - (w / self.gravity) * rate
-            error = self.reconstructed - self._mean_sum / s.window
+            error = self.reconstructed - self._means.sum(axis=0) / s.window
             self._squared *= self._forget
             self._squared += error * error
             self._weight = self._forget * self._weight + 1.0
@@ -210,7 +209,6 @@ class ActuatorIdentifier:
     def _break_window(self) -> None:
         self._samples.clear()
         self._means[:] = 0.0
-        self._mean_sum[:] = 0.0
         self._mean_count = self._mean_head = 0
 
     def record(self, acting_force: float) -> None:
@@ -225,17 +223,9 @@ class ActuatorIdentifier:
         difference = self._state - commands
         mean = difference * self._mean_fraction
         mean += commands
-        row = self._mean_head
-        if self._mean_count == self.settings.window:
-            self._mean_sum -= self._means[row]
-        else:
-            self._mean_count += 1
-        self._means[row] = mean
-        self._mean_sum += mean
-        self._mean_head = (row + 1) % self.settings.window
-        if row == 0:   # no drift of the running sum over hours: recomputed once per window
-            self._mean_sum[:] = self._means.sum(axis=0) if self._mean_count == self.settings.window \
-                else self._means[:self._mean_count].sum(axis=0)
+        self._means[self._mean_head] = mean
+        self._mean_head = (self._mean_head + 1) % self.settings.window
+        self._mean_count = min(self._mean_count + 1, self.settings.window)
         difference *= self._decay
         difference += commands
         self._state = difference
@@ -257,7 +247,7 @@ class ActuatorIdentifier:
 
     def snapshot(self) -> dict:
         return {"state": self._state.copy(), "means": self._means.copy(),
-                "mean_sum": self._mean_sum.copy(), "mean_count": self._mean_count,
+                "mean_count": self._mean_count,
                 "mean_head": self._mean_head, "samples": list(self._samples),
                 "commands": self._commands.copy(), "command_head": self._command_head,
                 "squared": self._squared.copy(), "weight": self._weight,
@@ -266,7 +256,6 @@ class ActuatorIdentifier:
     def restore(self, state: dict) -> None:
         self._state = np.array(state["state"], dtype=float)
         self._means = np.array(state["means"], dtype=float)
-        self._mean_sum = np.array(state["mean_sum"], dtype=float)
         self._mean_count, self._mean_head = int(state["mean_count"]), int(state["mean_head"])
         self._samples = deque(state["samples"], maxlen=self.settings.window + 1)
         self._commands = np.array(state["commands"], dtype=float)
@@ -423,15 +412,21 @@ class ActuatorAdaptation:
         old, lag = nmpc.controller, self.lag_controller
         self._set_actuator(lag, actuator, old.model)   # the calibrated muscle
         if nmpc.slope is not None:
-            nmpc.slope.controller = lag
             lag.force_velocity_slope = old._slope
         if self.lag_offset is not None:
             self.lag_offset.reset()
-        nmpc.offset = self.lag_offset
-        nmpc.positive_work_weight = None   # the lag structure keeps its w_P
-        nmpc._base_work_weight = lag.runtime.positive_work_weight
-        nmpc.controller = lag
+        self._run(nmpc, lag, self.lag_offset, None, lag.runtime.positive_work_weight)
         self.switched_at = self._samples
+
+    @staticmethod
+    def _run(nmpc: EstimatingNmpc, controller: NmpcController,
+             offset: ForceRateOffsetEstimator | None, weight, base_weight: float) -> None:
+        """Make ``controller`` the one ``nmpc`` runs, with its offset estimator and w_P rule
+        (the lag structure keeps its w_P: ``weight`` None); the slope estimate follows it."""
+        nmpc.controller, nmpc.offset = controller, offset
+        nmpc.positive_work_weight, nmpc._base_work_weight = weight, base_weight
+        if nmpc.slope is not None:
+            nmpc.slope.controller = controller
 
     def reset(self, nmpc: EstimatingNmpc) -> None:
         """Back to the controller ``nmpc`` started with, the told actuator, nothing identified."""
@@ -446,10 +441,7 @@ class ActuatorAdaptation:
         if controller is not self.lag_controller:
             self.lag_controller.reset(keep_warm_start=True)
             self.switched_at = None
-        nmpc.controller, nmpc.offset = controller, offset
-        nmpc.positive_work_weight, nmpc._base_work_weight = weight, base
-        if nmpc.slope is not None:
-            nmpc.slope.controller = controller
+        self._run(nmpc, controller, offset, weight, base)
 
     def snapshot(self) -> dict:
         return {"identifier": self.identifier.snapshot(), "sent": list(self._sent),
@@ -465,12 +457,7 @@ class ActuatorAdaptation:
         self._probe_left = state["probe_left"]
         if state["switched_at"] is not None and not self.switched:
             lag = self.lag_controller
-            if nmpc.slope is not None:
-                nmpc.slope.controller = lag
-            nmpc.offset = self.lag_offset
-            nmpc.positive_work_weight = None
-            nmpc._base_work_weight = lag.runtime.positive_work_weight
-            nmpc.controller = lag
+            self._run(nmpc, lag, self.lag_offset, None, lag.runtime.positive_work_weight)
         self.switched_at = state["switched_at"]
 
 
