@@ -327,6 +327,11 @@ def evaluate(case: MismatchCase, trajectory: Trajectory, reference: dict[str, An
         "harm": worst > unassisted_worst,
         "harm_margin_N": worst - unassisted_worst,
         "impulse_Ns": float(np.sum(applied) * step),
+        # the studies' per-hop figure: hop 0 starts from standing (and holds the robust NMPC's
+        # actuator probe), so the mean is over the later hops
+        "impulse_per_hop_Ns": float(np.mean([applied[w[:-1]].sum() * step for w in
+                                             hopping.hop_windows(trajectory.time, case.pulses.onset,
+                                                                 case.pulses.period)[1:]])),
         "max_actuator_force_N": float(applied.max()),
         "min_actuator_force_N": float(applied.min()),
         "saturated_before_worst_peak": saturated,

@@ -161,8 +161,9 @@ CONTROLLER = Table([
               "excitation, ideal actuator), actuator_aware (the actuator's lag as a state, its "
               "delay predicted through, 8 x 1 ms + 6 x 5 ms, periodic excitation forecast, "
               "positive-work penalty, contact gate), robust (the default: default's horizon with "
-              "the positive-work penalty scaled by the estimated force-velocity slope and the "
-              "contact gate, standing calibration and the dF_T/dt offset estimated; "
+              "the positive-work penalty scaled by the estimated force-velocity slope, a linear "
+              "impulse cost in place of most of eq. 8's quadratic ones and the contact gate, "
+              "standing calibration and the dF_T/dt offset estimated; "
               "actuator_aware's structure when told a lag). horizon_steps, sample_time, "
               "activation_prediction, inner_model, the weights and the slack penalties left at "
               "their start values take the configuration's", fmi_type="String",

@@ -73,7 +73,20 @@ AWARE_CONTACT_FRACTION = 0.5
 #: The robust NMPC's structure for an ideal actuator: 15 x 1 ms, predicted activation, the
 #: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope.
 ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_offset=True,
-                                      force_velocity_slope_parameter=True)
+                                      force_velocity_slope_parameter=True, impulse_cost=True)
+#: The robust NMPC's cost weights with an ideal actuator: the actuator impulse, linear in the
+#: force (w_I; the force is >= 0), in place of most of eq. 8's quadratic force and increment
+#: terms, and no cost on the tendon force below the threshold. Why: a quadratic force cost
+#: spreads the push over the horizon and an increment cost smooths it, and both spend impulse
+#: where it unloads the peak least (a 1 N s push unloads the nominal peak by 54 N 20 ms before
+#: it, by 19 N 5 ms before it: docs/model-mismatch.md); the linear cost spends it where it
+#: unloads most. Measured on the medium mismatch grid (library loops, 80 cases): the cases where
+#: the predictive PD holds the threshold with less impulse 38 -> 15 of 46, impulse / the PD's
+#: median 1.16 -> 0.95, held 79 / 80 either way, no harm. The small w_u, w_du > 0 keep the
+#: condensed QP strictly convex.
+ROBUST_COST_WEIGHTS = {"weight_u": 0.01, "weight_du": 0.01, "weight_force": 0.0,
+                       "weight_impulse": 3.0}
+_EQ8_RUNTIME = RuntimeParameters()
 #: w_P of the robust NMPC with an ideal actuator at the library's force-velocity slope (the
 #: actuator-aware one); :func:`robust_positive_work_weight` lowers it with the estimated slope.
 ROBUST_POSITIVE_WORK_WEIGHT = AWARE_POSITIVE_WORK_WEIGHT
@@ -130,6 +143,8 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
     model = model or HoppingParameters()
     settings_for(variant, model)   # validates the name
     extra = {}
+    if variant == "robust" and settings_for(variant, model).impulse_cost:
+        extra.update(ROBUST_COST_WEIGHTS)
     if variant in ("actuator_aware", "robust"):
         extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
@@ -199,8 +214,10 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
         lag_settings = replace(AWARE_SETTINGS, actuator_model="lag", sample_time=s.sample_time,
                                inner_model=s.inner_model, force_rate_offset=s.force_rate_offset,
                                force_velocity_slope_parameter=s.force_velocity_slope_parameter)
+        # the actuator-aware structure's own cost (it has no impulse term): eq. 8's weights
+        aware_cost = {name: getattr(_EQ8_RUNTIME, name) for name in ROBUST_COST_WEIGHTS}
         lag = NmpcController(lag_settings, replace(
-            nmpc.runtime, positive_work_weight=AWARE_POSITIVE_WORK_WEIGHT),
+            nmpc.runtime, positive_work_weight=AWARE_POSITIVE_WORK_WEIGHT, **aware_cost),
             **(controller_options or {}))
     model = nmpc.model
     identifier = ActuatorIdentifier(s.sample_time, model.body_weight, model.gravity,
@@ -213,6 +230,7 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
 
 __all__ = ["AWARE_CONTACT_FRACTION", "actuator_adaptation", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
            "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_VARIANTS",
-           "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS",
+           "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_COST_WEIGHTS", "ROBUST_POSITIVE_WORK_WEIGHT",
+           "ROBUST_SETTINGS",
            "ROBUST_WORK_SLOPE_EXPONENT", "make_nmpc", "robust_positive_work_weight", "runtime_for",
            "settings_for", "with_estimation"]

@@ -52,6 +52,9 @@ def test_figures_of_a_loop():
     assert figures["worst_peak_ratio"] == pytest.approx(worst / 1500.0)
     assert figures["harm"] == (worst > 1900.0) and not figures["goal_holds"]
     assert figures["impulse_Ns"] == pytest.approx(np.sum(actuator[:-1]) * 1e-3)
+    # per hop: the mean over hops 1 and 2 (hop 0 starts from standing)
+    assert figures["impulse_per_hop_Ns"] == pytest.approx(
+        np.sum(actuator[:-1][t[:-1] >= 0.45]) * 1e-3 / 2)
     assert figures["saturated_before_worst_peak"]
     figures = mismatch.evaluate(case, _trajectory(force, actuator),
                                 {**reference, "worst_peak_after_first_hop_N": 1700.0},

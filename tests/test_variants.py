@@ -62,6 +62,18 @@ def test_the_default_nmpc_on_its_own_model_keeps_the_headline():
     assert figures["worst_peak_after_first_hop_N"] == pytest.approx(1500.0, abs=0.05)
 
 
+def test_where_the_pd_holds_the_threshold_the_default_nmpc_spends_less_impulse():
+    """On its own model the PD peaks at 0.997 x the threshold with 7.24 N s per hop (after hop
+    1); with eq. 8's quadratic force, increment and tendon-force costs the robust NMPC held
+    1500.0 N with 7.83 N s, with the linear impulse cost 7.07 N s."""
+    case = mismatch.case_list(quick=True)[0]
+    reference = mismatch.unassisted(case)
+    robust = mismatch.run(case, mismatch.Variant("robust", base="robust"), reference)
+    pd = mismatch.run(case, mismatch.Variant("pd", base="predictive_pd"), reference)
+    assert pd["worst_peak_ratio"] <= 1.0 and robust["worst_peak_ratio"] <= 1.0 + 1e-6
+    assert robust["impulse_per_hop_Ns"] <= 0.99 * pd["impulse_per_hop_Ns"]
+
+
 @pytest.mark.parametrize("name", ["regression", "ceinms W 900 N"])
 def test_the_default_nmpc_holds_the_reference_plants(name):
     """Without the slope estimate the regression plant gives 1.21 x the threshold, without the
