@@ -43,7 +43,7 @@ behind the controller's ``step`` interface.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -358,6 +358,9 @@ def _compiled(function):
 #: Relative change of w_P below which :class:`EstimatingNmpc` keeps the one in use (a new
 #: run-time parameter set per sample would cost a validation each).
 WORK_WEIGHT_STEP = 0.05
+#: A plan binds the threshold when its predicted peak is within this of it [N]
+#: (:class:`EstimatingNmpc` ``bound_cost``).
+BINDING_MARGIN = 1.0
 
 
 class EstimatingNmpc:
@@ -380,12 +383,19 @@ class EstimatingNmpc:
         positive_work_weight: w_P [1] as a function of the slope in use (None: the run-time
             value stays): set when it moves by more than :data:`WORK_WEIGHT_STEP` of itself
             (structures with ``positive_work_penalty`` and a ``slope`` estimator).
+        bound_cost: run-time cost weights (``RuntimeParameters`` field names) that the
+            controller takes on the first sample whose plan binds the threshold (its predicted
+            peak within :data:`BINDING_MARGIN` of it), for good (until :meth:`reset`); before
+            it, the weights it was built with. None: the weights stay. Only a controller whose
+            structure has ``impulse_cost`` takes them (after a hand-over to the actuator-aware
+            NMPC, which has none, that one keeps its own).
     """
 
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
                  calibration: StandingCalibration | None = None, slope=None,
                  positive_work_weight: Callable[[float], float] | None = None,
-                 record_offsets: bool = True, adaptation=None) -> None:
+                 record_offsets: bool = True, adaptation=None,
+                 bound_cost: Mapping[str, float] | None = None) -> None:
         if positive_work_weight is not None and not (
                 slope is not None and controller.settings.positive_work_penalty):
             raise ValueError("positive_work_weight needs a slope estimator and "
@@ -402,6 +412,11 @@ class EstimatingNmpc:
         self.positive_work_weight = positive_work_weight
         self._base_work_weight = controller.runtime.positive_work_weight
         self.offsets: list[float] = []
+        self.bound_cost = dict(bound_cost) if bound_cost else None
+        self._unbound_cost = ({name: getattr(controller.runtime, name) for name in bound_cost}
+                              if bound_cost else None)
+        #: whether a plan has bound the threshold (then ``bound_cost`` is in use)
+        self.threshold_bound = False
         #: the actuator identification and the hand-over to the actuator-aware NMPC
         #: (:class:`controller.actuator_identification.ActuatorAdaptation`, None: none)
         self.adaptation = adaptation
@@ -439,6 +454,9 @@ class EstimatingNmpc:
         if (self.positive_work_weight is not None
                 and self.controller.runtime.positive_work_weight != self._base_work_weight):
             self.controller.update_runtime(positive_work_weight=self._base_work_weight)
+        if self.threshold_bound and self.controller.settings.impulse_cost:
+            self.controller.update_runtime(**self._unbound_cost)
+        self.threshold_bound = False
         self.offsets = []
 
     def close(self) -> None:
@@ -448,7 +466,8 @@ class EstimatingNmpc:
         """Everything that evolves from step to step (the controller's :meth:`snapshot`, the
         offset estimate and its pending prediction, the calibration's progress), for FMU
         get/set state; see :meth:`restore`."""
-        state: dict = {"controller": self.controller.snapshot(), "offsets": list(self.offsets)}
+        state: dict = {"controller": self.controller.snapshot(), "offsets": list(self.offsets),
+                       "threshold_bound": self.threshold_bound}
         if self.adaptation is not None:
             state["adaptation"] = self.adaptation.snapshot()
         if self.offset is not None:
@@ -466,8 +485,9 @@ class EstimatingNmpc:
         """Return to a :meth:`snapshot` of an EstimatingNmpc built alike."""
         if self.adaptation is not None:   # first: it decides which controller runs
             self.adaptation.restore(self, state["adaptation"])
-        self.controller.restore(state["controller"])
+        self.controller.restore(state["controller"])   # its run-time weights included
         self.offsets = list(state["offsets"])
+        self.threshold_bound = bool(state.get("threshold_bound", False))
         if self.offset is not None:
             self.offset.offset, self.offset._prediction, self.offset.last_error = state["offset"]
         if self.calibration is not None:
@@ -526,8 +546,15 @@ class EstimatingNmpc:
         if self.offset is not None:
             self.offset.predict(measurement, c.acting_force, c._model_vector,
                                 c.applied_at_sample_start)
+        if (self.bound_cost is not None and not self.threshold_bound
+                and result.predicted_peak_tendon_force
+                >= c.runtime.force_threshold - BINDING_MARGIN):
+            self.threshold_bound = True
+            if c.settings.impulse_cost:
+                c.update_runtime(**self.bound_cost)   # from the next sample's solve on
         return result
 
 
-__all__ = ["CalibrationSettings", "EstimatingNmpc", "EstimatorSettings", "ForceRateOffsetEstimator",
-           "StandingCalibration", "standing_tendon_slack_length", "steady_state_gain"]
+__all__ = ["BINDING_MARGIN", "CalibrationSettings", "EstimatingNmpc", "EstimatorSettings",
+           "ForceRateOffsetEstimator", "StandingCalibration", "standing_tendon_slack_length",
+           "steady_state_gain"]

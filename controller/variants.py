@@ -84,6 +84,12 @@ ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_off
 #: the predictive PD holds the threshold with less impulse 38 -> 15 of 46, impulse / the PD's
 #: median 1.16 -> 0.95, held 79 / 80 either way, no harm. The small w_u, w_du > 0 keep the
 #: condensed QP strictly convex.
+#: It takes them on the first sample whose plan binds the threshold (``EstimatingNmpc``
+#: ``bound_cost``); until then eq. 8's weights (and w_I = 0), whose quadratic force cost
+#: shaves a little off every peak. Why: where nothing needs doing, the actuator probe while
+#: standing perturbs the hops that follow by a few newtons either way (amplitude 0.5, 2.5 Hz,
+#: 1500 N: +5.9 N on the unassisted peak with the impulse cost from the start, harm), and eq.
+#: 8's shaving (-13.9 N, 1.0 N s per hop) keeps every peak under the unassisted one.
 ROBUST_COST_WEIGHTS = {"weight_u": 0.01, "weight_du": 0.01, "weight_force": 0.0,
                        "weight_impulse": 3.0}
 _EQ8_RUNTIME = RuntimeParameters()
@@ -143,8 +149,6 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
     model = model or HoppingParameters()
     settings_for(variant, model)   # validates the name
     extra = {}
-    if variant == "robust" and settings_for(variant, model).impulse_cost:
-        extra.update(ROBUST_COST_WEIGHTS)
     if variant in ("actuator_aware", "robust"):
         extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
@@ -183,7 +187,8 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
     and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
     ``controller_options`` build its NMPC as ``nmpc`` was built: solver, deadline,
-    input_delay_steps ...)."""
+    input_delay_steps ...). A structure with ``impulse_cost`` whose weights are eq. 8's takes
+    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
@@ -194,8 +199,12 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
     adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)
+    # the impulse cost once the threshold binds, unless the weights were chosen otherwise
+    unbound = all(getattr(nmpc.runtime, name) == getattr(_EQ8_RUNTIME, name)
+                  for name in ROBUST_COST_WEIGHTS)
+    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound else None
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
-                          slope_estimator, weight, adaptation=adaptation)
+                          slope_estimator, weight, adaptation=adaptation, bound_cost=bound_cost)
 
 
 def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from controller import mismatch, variants
 from controller.estimation import EstimatingNmpc
-from controller.nmpc import NmpcController
+from controller.nmpc import NmpcController, simulate_closed_loop
+from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
 
@@ -72,6 +75,52 @@ def test_where_the_pd_holds_the_threshold_the_default_nmpc_spends_less_impulse()
     pd = mismatch.run(case, mismatch.Variant("pd", base="predictive_pd"), reference)
     assert pd["worst_peak_ratio"] <= 1.0 and robust["worst_peak_ratio"] <= 1.0 + 1e-6
     assert robust["impulse_per_hop_Ns"] <= 0.99 * pd["impulse_per_hop_Ns"]
+
+
+def test_with_nothing_to_do_the_probe_does_no_harm():
+    """Amplitude 0.5, 2.5 Hz: the unassisted peak (1431.2 N) is under the 1500 N threshold.
+    The standing probe perturbs the hops after it; with the impulse cost from the start the
+    NMPC never pushes again and the worst peak was 5.9 N above the unassisted one. Until a plan
+    binds the threshold the robust NMPC keeps eq. 8's weights, which shave every peak."""
+    case = mismatch.MismatchCase("A 0.5, 2.5 Hz", HoppingParameters(),
+                                 pulses=PulseTrain(frequency=2.5, amplitude=0.5),
+                                 threshold_fraction=None)
+    reference = mismatch.unassisted(case)
+    assert reference["worst_peak_after_first_hop_N"] < case.threshold
+    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"),
+                                          case.threshold)
+    try:
+        trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
+                                          excitation=case.pulses)
+        assert not controller.threshold_bound and controller.runtime.weight_impulse == 0.0
+        figures = mismatch.evaluate(case, trajectory, reference, controller.stats, 0.0)
+    finally:
+        controller.close()
+    assert figures["harm_margin_N"] < -5.0
+
+
+def test_the_impulse_cost_once_the_threshold_binds_and_until_reset():
+    controller = variants.make_nmpc("robust", deadline=None)
+    try:
+        assert controller.runtime.weight_impulse == 0.0 and controller.runtime.weight_u == 1.0
+        simulate_closed_loop(controller, 0.6)      # hop 1's plan reaches 1500 N
+        assert controller.threshold_bound
+        for name, value in variants.ROBUST_COST_WEIGHTS.items():
+            assert getattr(controller.runtime, name) == value
+        state = controller.snapshot()
+        controller.reset()
+        assert not controller.threshold_bound and controller.runtime.weight_impulse == 0.0
+        controller.restore(state)
+        assert controller.threshold_bound and controller.runtime.weight_impulse == 3.0
+    finally:
+        controller.close()
+    # weights a user chose stay his
+    nmpc = NmpcController(variants.ROBUST_SETTINGS, replace(variants.runtime_for("robust"),
+                                                            weight_u=0.5), deadline=None)
+    try:
+        assert variants.with_estimation(nmpc, identify_actuator=False).bound_cost is None
+    finally:
+        nmpc.close()
 
 
 @pytest.mark.parametrize("name", ["regression", "ceinms W 900 N"])
