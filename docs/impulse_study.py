@@ -10,9 +10,11 @@ lower peak costs more impulse. So per case where the PD holds, the NMPC runs fou
 - ``told nominal, threshold``: as in the study (the nominal muscle, the case's threshold);
 - ``told nominal, PD's peak``: its threshold set to the peak the PD reached (max of it and the
   threshold): the impulse each controller needs for the same peak;
-- ``told the plant``: the inner model given the plant's own muscle-tendon constants (only for
-  the plants the linearised inner model can be: other F0, l_Ts, vmax, damping): what is
-  left when the model is right, at the threshold and at the PD's peak.
+- ``told the plant``: the inner model given the plant's own muscle-tendon constants (the
+  plants with other F0, l_Ts or vmax): what is left when the model is right, at the threshold
+  and at the PD's peak. Not the damping 0.01 plant: the NLP's integration is built for the
+  library's damping 0.1, and told 0.01 the NMPC misses or over-assists (measured: 0.77-1.10 x
+  the threshold with 23-40 N s per hop); nor the 3.2 % tendon, a constant the NLP is built with.
 
 Per case: worst peak after hop 1 / threshold and the actuator impulse per hop after hop 1 [N s].
 
@@ -84,7 +86,8 @@ def run_case(key: tuple[str, float, float]) -> dict[str, Any]:
         return row
     pd_peak = max(1.0, pd["worst_peak_ratio"]) * threshold
     runs = [("told_nominal", False)]
-    if plant.contraction_model == "linearised":
+    if plant.contraction_model == "linearised" and (
+            plant.contraction.damping == told.contraction.damping):
         runs.append(("told_plant", True))
     for label, told_plant in runs:
         try:

@@ -138,7 +138,7 @@ def test_export_ssp_takes_the_native_pair_or_any_other_fmus(tmp_path, capsys):
 
 
 #: Peak actuator force [N] of our Jacobi run of each pair (docs/other-tools.md).
-JACOBI_ACTUATOR_PEAK = {"native": 580.2, "pythonfmu": 829.3}
+JACOBI_ACTUATOR_PEAK = {"native": 580.2, "pythonfmu": 1000.0}
 
 
 def environment(pair: str) -> dict[str, str] | None:

@@ -136,19 +136,29 @@ def test_peak_actuator_force_agrees_with_our_gauss_seidel_run(master_run, ours, 
     assert _relative(result.run.peak("actuator_force"), reference) <= GAUSS_SEIDEL_TOLERANCE
 
 
+def _impulse(columns: dict[str, np.ndarray]) -> float:
+    """The commanded actuator impulse [N s]: the robust NMPC's pushes reach the actuator limit
+    in every run, so its peak no longer tells the runs apart."""
+    return float(np.sum(columns["actuator_force"][:-1]) * STEP)
+
+
 def test_our_jacobi_run_differs_from_gauss_seidel_by_the_loop_delay_only(ours):
-    """What the xfail above is about: one step of delay, the same tendon force peak."""
+    """One step of delay, the same tendon force peak; the late command costs a little more
+    impulse (measured 31.91 against 31.88 N s)."""
     jacobi, gauss_seidel = ours["jacobi"], ours["gauss-seidel"]
     assert _relative(np.max(jacobi["tendon_force"]), np.max(gauss_seidel["tendon_force"])) < 0.001
-    assert np.max(jacobi["actuator_force"]) > np.max(gauss_seidel["actuator_force"])
+    assert _impulse(jacobi) > _impulse(gauss_seidel)
 
 
 def test_delay_compensation_brings_jacobi_closer_to_gauss_seidel(ours):
+    """Compensated, the impulse is the Gauss-Seidel run's to 0.1 %; uncompensated, 53 % more."""
     gauss_seidel = ours["gauss-seidel"]
-    for name in PEAKS:
-        reference = float(np.max(gauss_seidel[name]))
-        compensated = _relative(float(np.max(ours["jacobi"][name])), reference)
-        uncompensated = _relative(float(np.max(ours["jacobi-uncompensated"][name])), reference)
+    figures = {"tendon_force": lambda c: float(np.max(c["tendon_force"])),
+               "actuator impulse": _impulse}
+    for name, figure in figures.items():
+        reference = figure(gauss_seidel)
+        compensated = _relative(figure(ours["jacobi"]), reference)
+        uncompensated = _relative(figure(ours["jacobi-uncompensated"]), reference)
         assert compensated < uncompensated, name
     # uncompensated, the tendon force peak sits visibly below the threshold (the NMPC acts late
     # and so earlier than needed); compensated, it reaches the Gauss-Seidel run's
@@ -179,8 +189,11 @@ def test_series_follow_our_jacobi_run(master_run, ours, master):
     skip = round(0.05 / STEP) if master == "fmpy-ssp" else 0
     if skip:
         assert np.max(np.abs(theirs["actuator_force"][1:skip] - actuator[:skip - 1])) < 1e-9
+    # fmpy.ssp's state differs by that sample, and the robust NMPC's near bang-bang pushes
+    # (its impulse cost) carry it into the commands: measured 0.57 % of the largest
+    tolerance = 2 * JACOBI_TOLERANCE if skip else JACOBI_TOLERANCE
     assert np.max(np.abs(theirs["actuator_force"][skip:] - actuator[skip:])) <= (
-        JACOBI_TOLERANCE * np.max(actuator))
+        tolerance * np.max(actuator))
 
 
 # ------------------------------------------------------------------------------------ start values
