@@ -96,13 +96,17 @@ _EQ8_RUNTIME = RuntimeParameters()
 #: w_P of the robust NMPC with an ideal actuator at the library's force-velocity slope (the
 #: actuator-aware one); :func:`robust_positive_work_weight` lowers it with the estimated slope.
 ROBUST_POSITIVE_WORK_WEIGHT = AWARE_POSITIVE_WORK_WEIGHT
-#: The exponent of that scaling, (s / s_library)^2, clipped to at most 1.
-ROBUST_WORK_SLOPE_EXPONENT = 2.0
+#: The exponent of that scaling, (s / s_library)^4, clipped to at most 1. Measured on the
+#: medium mismatch grid (library loops): the regression plant's four cases 1.027 / 1.047 /
+#: 0.982 / 1.023 x the threshold at exponent 2, 1.012 / 1.026 / 0.978 / 1.008 at 4 (80 of 80
+#: held; no other case changed by more than 0.05 N s per hop); its oracle holds the 0.75, 3 Hz
+#: case at 1.000.
+ROBUST_WORK_SLOPE_EXPONENT = 4.0
 
 
 def robust_positive_work_weight(slope: float, model: HoppingParameters | None = None) -> float:
     """w_P [1] of the robust NMPC for the force-velocity slope s in use [1]:
-    ``ROBUST_POSITIVE_WORK_WEIGHT min(1, (s / s_library)^2)``.
+    ``ROBUST_POSITIVE_WORK_WEIGHT min(1, (s / s_library)^ROBUST_WORK_SLOPE_EXPONENT)``.
 
     Why: on a muscle that is nearly a force source (small s) the actuator unloads the tendon
     only by pushing while the MTU shortens, which is positive work, and a weight that keeps a

@@ -147,7 +147,9 @@ def test_the_positive_work_weight_follows_the_slope():
     w = variants.ROBUST_POSITIVE_WORK_WEIGHT
     assert variants.robust_positive_work_weight(library) == w
     assert variants.robust_positive_work_weight(3.0 * library) == w
-    assert variants.robust_positive_work_weight(0.5 * library) == pytest.approx(0.25 * w)
+    assert variants.robust_positive_work_weight(0.5 * library) == pytest.approx(
+        0.5 ** variants.ROBUST_WORK_SLOPE_EXPONENT * w)
+    assert variants.ROBUST_WORK_SLOPE_EXPONENT == 4.0   # the regression plant: docs/model-mismatch.md
     nmpc = NmpcController(variants.DEFAULT_SETTINGS, deadline=None)
     try:
         with pytest.raises(ValueError, match="positive_work_weight"):
