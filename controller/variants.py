@@ -31,6 +31,9 @@
     and the contact gate of ``actuator_aware`` (do no harm: an unmodelled lag must not pump the
     bounce); with a lag it is told, the ``actuator_aware`` structure (lag state, 38 ms horizon,
     periodic excitation forecast), which a lagging actuator needs;
+  * once a plan binds the threshold, a cost linear in the actuator force (the impulse) in
+    place of most of eq. 8's quadratic terms (:data:`ROBUST_COST_WEIGHTS`): it pushes where a
+    newton second unloads the peak most; before it, eq. 8's weights;
   * estimation from what an exoskeleton measures (:mod:`controller.estimation`,
     :mod:`controller.slope_estimation`): the standing calibration of the tendon slack length,
     the offset on dF_T/dt (offset-free MPC) and the force-velocity slope (the muscle's
@@ -71,7 +74,8 @@ AWARE_POSITIVE_WORK_WEIGHT = 1e4
 #: in proportion (``RuntimeParameters.contact_force``): no pushing off a slack tendon.
 AWARE_CONTACT_FRACTION = 0.5
 #: The robust NMPC's structure for an ideal actuator: 15 x 1 ms, predicted activation, the
-#: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope.
+#: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope, and
+#: the impulse-cost term.
 ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_offset=True,
                                       force_velocity_slope_parameter=True, impulse_cost=True)
 #: The robust NMPC's cost weights with an ideal actuator: the actuator impulse, linear in the
