@@ -126,10 +126,10 @@ def test_peak_tendon_force_agrees_with_our_gauss_seidel_run(master_run, ours, ma
 @pytest.mark.parametrize("master", other_masters.MASTERS)
 def test_peak_actuator_force_agrees_with_our_gauss_seidel_run(master_run, ours, master):
     """Jacobi masters apply the controller output one step (1 ms) late. The robust NMPC (the
-    controller FMU's default) predicts the state over that delay (input_delay_steps = 1) and
-    pushes before the MTU shortens (its positive-work penalty), so the excitation reaching it a
-    step later moves its peak command by less than 3 %. (The default configuration's peak
-    actuator force stays about 5 % above its Gauss-Seidel run's: docs/other-tools.md.)"""
+    controller FMU's default) predicts the state over that delay (input_delay_steps = 1); its
+    pushes reach the 1000 N limit in both orders (its impulse cost), so the peaks agree, and the
+    impulse is compared below. (The default configuration's peak actuator force stays about
+    5 % above its Gauss-Seidel run's: docs/other-tools.md.)"""
     result = master_run(master)
     assert result.returncode == 0, result.stderr
     reference = float(np.max(ours["gauss-seidel"]["actuator_force"]))
