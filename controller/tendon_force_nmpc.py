@@ -72,6 +72,7 @@ class TendonForceNmpc(SafeSlave):
         super().__init__(**kwargs)
         self._controller = None
         self._controller_state = None
+        self._calibration_reported = False   # every state attribute exists from here on
         # first occurrence in full, then counts at a bounded rate (a 1 kHz loop must not flood
         # the log, and must not be silent either)
         self._events = {kind: RepeatedEvent(what) for kind, what in (
@@ -138,10 +139,9 @@ class TendonForceNmpc(SafeSlave):
         self.tendon_force_rate_offset = 0.0
         self.calibrated_tendon_slack_length = self._controller.model.muscle.tendon_slack_length
 
-    def _get_fmu_state(self):
+    def before_state_saved(self) -> None:
         if self._controller is not None:
             self._controller_state = self._controller.snapshot()
-        return super()._get_fmu_state()
 
     def release_numerics(self) -> None:
         if self._controller is not None:

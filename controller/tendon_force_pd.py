@@ -43,6 +43,7 @@ class TendonForcePd(SafeSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.001)
     # the event log only bounds the log's rate: no model state
     fmu_state_exclude = frozenset({"_events"})
+    fmu_state_classes = ("controller.predictive_pd:PredictivePdController",)
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

@@ -117,6 +117,7 @@ class MtuLegPlant(SafeSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=default_step)
     # derived from the parameters, rebuilt in on_state_restored
     fmu_state_exclude = frozenset({"_params", "_pulses", "_outputs", "_steppers"})
+    fmu_state_classes = ("fmu_src.actuator:TransportDelay",)
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

@@ -10,6 +10,7 @@ from pythonfmu import Integer, String
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src.checks import require_in_range
+from fmu_src.fmi import state_format
 from fmu_src.fmi.slave import UNITS, FmiCallbackError, SafeSlave, real_input
 
 
@@ -117,7 +118,8 @@ def test_state_includes_hidden_attributes_and_survives_bytes():
     slave = _ready(mode="down")
     slave.do_step(0.0, 0.25)
     state = slave._get_fmu_state()
-    assert "_cache" not in state["attributes"] and "vars" not in state["attributes"]
+    _, _, attributes = state_format.decode(state.data)
+    assert "_cache" not in attributes and "vars" not in attributes
     slave.do_step(0.25, 0.25)
     after = (slave.level, slave.steps, list(slave._history))
     blob = Counter._fmu_state_to_bytes(state)
@@ -131,10 +133,11 @@ def test_state_includes_hidden_attributes_and_survives_bytes():
 
 def test_unreadable_state_is_refused():
     slave = _ready()
-    with pytest.raises(FmiCallbackError, match="cannot be read"):
+    with pytest.raises(FmiCallbackError, match="size: 7 bytes is too short"):
         slave._set_fmu_state(Counter._fmu_state_from_bytes(b"garbage"))
-    with pytest.raises(FmiCallbackError, match="not a serialised FMU state"):
-        slave._set_fmu_state(Counter._fmu_state_from_bytes(pickle.dumps({"x": 1})))
+    with pytest.raises(FmiCallbackError, match="magic: the bytes are not a serialised state"):
+        slave._set_fmu_state(Counter._fmu_state_from_bytes(pickle.dumps({"x": 1, "y": "z" * 64})))
+    assert slave.level == 0.0 and slave.steps == 0   # refused: nothing was set
 
 
 def test_failing_constructor_is_reported_at_initialisation():

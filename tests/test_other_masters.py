@@ -12,7 +12,6 @@ runs are deterministic and comparable.
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import zipfile
 from pathlib import Path
@@ -27,7 +26,7 @@ from cosim.export import other_masters, ssp
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation, MasterError, describe_system
 from fmu_src.fmi.lifetime import EXIT_REPORT_VARIABLE
-from tests.c_hosts import c_host_environment
+from tests.c_hosts import c_host_environment, compile_c_host
 
 DURATION = 2.0
 STEP = 1e-3
@@ -377,17 +376,7 @@ C_HOST_SOURCE = Path(__file__).with_name("pythonfmu_c_host.c")
 
 @pytest.fixture(scope="session")
 def c_host(tmp_path_factory) -> Path:
-    compiler = shutil.which("gcc") or shutil.which("cc")
-    if compiler is None:
-        pytest.skip("no C compiler for the non-Python host")
-    import fmpy
-
-    headers = Path(fmpy.__file__).parent / "c-code"
-    binary = tmp_path_factory.mktemp("c_host") / "pythonfmu_c_host"
-    done = subprocess.run([compiler, "-O2", "-Wall", "-Werror", "-std=c11", f"-I{headers}", "-o",
-                           str(binary), str(C_HOST_SOURCE), "-ldl"], capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    return binary
+    return compile_c_host(C_HOST_SOURCE, tmp_path_factory.mktemp("c_host"))
 
 
 def c_host_command(c_host: Path, fmu_dir: Path, folder: Path, duration: float,

@@ -3,7 +3,10 @@
 Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the hooks:
 
 ``__init__``
-    ``super().__init__(**kwargs)``, then declare the variables from the FMU's variable table
+    ``super().__init__(**kwargs)``, create every attribute the instance will have (the FMU
+    state is the set of instance attributes: a state is restored only into an instance with
+    the same attribute names, so none may appear later), then declare the variables from the
+    FMU's variable table
     (:meth:`fmu_src.fmi.table.Table.declare`: attributes at their start values, description,
     unit, min/max), or register each one with :meth:`SafeSlave.parameter`,
     :meth:`SafeSlave.input`, :meth:`SafeSlave.output` (or :meth:`SafeSlave.add`). Keep it cheap
@@ -49,8 +52,12 @@ What the base class does for you:
   feedthrough) and ``InitialUnknowns`` with the knowns from :meth:`SafeSlave.initial_dependencies`
   (default: every parameter, no input), in schema order;
 - FMU state: all instance attributes except the PythonFMU plumbing and ``fmu_state_exclude`` are
-  deep-copied on get and on set and pickled for serialisation, so hidden state (integrator
-  state, warm starts, counters) is included without listing it;
+  the state, so hidden state (integrator state, warm starts, counters) is included without
+  listing it. ``fmi2GetFMUstate`` encodes them as data (:mod:`fmu_src.fmi.state_format`: JSON
+  and raw arrays, no pickle), and ``fmi2SetFMUstate`` decodes and checks every state before it
+  sets anything (format, checksum, model, GUID, attribute names, variable types and parameter
+  ranges), whether it came from this instance or from bytes a host deserialised: a state
+  runs no code, and a refused one leaves the instance as it was;
 - lifetime (:mod:`fmu_src.fmi.lifetime`): every instance is tracked until ``fmi2Terminate``, a
   refused initialisation or its deallocation, and the variables' getters and setters hold the
   instance weakly (PythonFMU's own closures would put it in a reference cycle, so
@@ -68,26 +75,25 @@ casadi are missing, so that a slave can report that cleanly.
 
 from __future__ import annotations
 
-import copy
 import ctypes
 import functools
 import hashlib
 import json
 import math
-import pickle
 import traceback
 import weakref
 import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, ClassVar
+from xml.etree import ElementTree
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from pythonfmu.variables import ScalarVariable
 
-from fmu_src.fmi import lifetime
+from fmu_src.fmi import lifetime, state_format
 
 #: SI base-unit exponents of every unit the project's FMUs use (FMI 2.0 ``BaseUnit`` attributes).
 UNITS: dict[str, dict[str, int]] = {
@@ -106,9 +112,6 @@ UNITS: dict[str, dict[str, int]] = {
 
 #: File in the FMU's resources/ that records what was bundled (written by ``cosim.export.pythonfmu``).
 BUILD_INFO_FILE = "build_info.json"
-
-#: Magic tag of serialised FMU states, so a foreign blob is refused with a clear message.
-_STATE_TAG = "tendon-force-nmpc/fmu-state/1"
 
 #: Attributes of Fmi2Slave and SafeSlave that are plumbing, never FMU state.
 _PLUMBING = frozenset({
@@ -138,12 +141,28 @@ class FmiCallbackError(RuntimeError):
         return str(self)
 
 
-class _InvalidState:
-    """What ``_fmu_state_from_bytes`` returns for bytes it cannot read (it must not raise: it is
-    a static method, so the failure is reported by ``_set_fmu_state``, which has a logger)."""
+class FmuState:
+    """An FMU state as the host holds it (``fmi2FMUstate``): its serialised bytes. Made by
+    ``fmi2GetFMUstate`` or, unchecked, by ``fmi2DeSerializeFMUstate``; ``fmi2SetFMUstate`` reads
+    and checks them every time."""
 
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+
+@functools.lru_cache(maxsize=16)
+def _model_guid(resources: str | None) -> str | None:
+    """The ``guid`` of the ``modelDescription.xml`` beside an FMU's ``resources/`` folder (the
+    FMU's own file, trusted like its resources), or None where there is none."""
+    if not resources:
+        return None
+    path = Path(resources).parent / "modelDescription.xml"
+    try:
+        return ElementTree.parse(path).getroot().get("guid")
+    except (OSError, ElementTree.ParseError):
+        return None
 
 
 def _status_name(status: Any) -> str:
@@ -257,9 +276,14 @@ class SafeSlave(Fmi2Slave):
     Class attributes a subclass may set:
         fmu_state_exclude: attribute names that are derived (rebuilt by
             :meth:`on_state_restored`) or not copyable (CasADi Functions, solvers, caches).
+        fmu_state_classes: the project classes that are no dataclasses whose instances the
+            state holds, as ``module:qualname`` (dataclasses of ``fmu_src`` and ``controller``
+            need no listing): a serialised state may rebuild these and no other
+            (:mod:`fmu_src.fmi.state_format`).
     """
 
     fmu_state_exclude: ClassVar[frozenset[str]] = frozenset()
+    fmu_state_classes: ClassVar[tuple[str, ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -349,6 +373,10 @@ class SafeSlave(Fmi2Slave):
     def step(self, current_time: float, step_size: float) -> None:
         """Advance from ``current_time`` by ``step_size`` [s]; raise on failure."""
         raise NotImplementedError
+
+    def before_state_saved(self) -> None:
+        """Bring the state attributes up to date before a state is taken (e.g. copy a solver's
+        warm start from an object in ``fmu_state_exclude``)."""
 
     def on_state_restored(self) -> None:
         """Rebuild what ``fmu_state_exclude`` left out after a state was set."""
@@ -537,48 +565,92 @@ class SafeSlave(Fmi2Slave):
         return self._guarded("fmi2GetString", super().get_string, vrs)
 
     # ------------------------------------------------------------------------------------------
-    # FMU state: everything but the plumbing, deep-copied both ways
+    # FMU state: everything but the plumbing, as data (fmu_src.fmi.state_format)
     # ------------------------------------------------------------------------------------------
 
     def _state_names(self) -> list[str]:
         excluded = _PLUMBING | self.fmu_state_exclude
         return [name for name in vars(self) if name not in excluded]
 
-    def _get_fmu_state(self) -> dict[str, Any]:
-        def snapshot() -> dict[str, Any]:
-            return {"tag": _STATE_TAG, "model": self.modelName,
-                    "attributes": copy.deepcopy({n: getattr(self, n) for n in self._state_names()})}
-        return self._guarded("fmi2GetFMUstate", snapshot)
+    def _model_guid(self) -> str | None:
+        """The GUID of this FMU's ``modelDescription.xml`` (beside ``resources/``); None for an
+        instance made outside an FMU (PythonFMU's ``self.guid`` is new in every instance)."""
+        return _model_guid(self.resources)
+
+    def _encoded_state(self) -> FmuState:
+        self.before_state_saved()
+        return FmuState(state_format.encode(
+            self.modelName, self._model_guid(), {n: getattr(self, n) for n in self._state_names()},
+            self.fmu_state_classes))
+
+    def _get_fmu_state(self) -> FmuState:
+        return self._guarded("fmi2GetFMUstate", self._encoded_state)
 
     def _set_fmu_state(self, state: Any) -> None:
-        if isinstance(state, _InvalidState):
-            raise self._refuse("fmi2SetFMUstate", state.reason)
-        if not (isinstance(state, dict) and state.get("tag") == _STATE_TAG
-                and state.get("model") == self.modelName):
+        if not isinstance(state, FmuState):
             raise self._refuse("fmi2SetFMUstate", f"not a {self.modelName} FMU state")
+        try:
+            attributes = self._checked_state(state.data)
+        except state_format.StateFormatError as exc:
+            raise self._refuse("fmi2SetFMUstate", f"the FMU state is refused ({exc}); the "
+                               "instance keeps its state") from None
 
         def restore() -> None:
-            # copy again: the host may set the same state several times
-            for name, value in copy.deepcopy(state["attributes"]).items():
-                setattr(self, name, value)
-            if self.fmi_mode == "stepping":
-                self.on_state_restored()
+            backup = self._encoded_state()   # trusted: taken from this instance just now
+            try:
+                self._apply_state(attributes)
+            except Exception:
+                self._apply_state(state_format.decode(backup.data, self.fmu_state_classes)[2])
+                raise
         self._guarded("fmi2SetFMUstate", restore)
 
-    @staticmethod
-    def _fmu_state_to_bytes(state: dict[str, Any]) -> bytes:
-        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+    def _apply_state(self, attributes: dict[str, Any]) -> None:
+        for name, value in attributes.items():
+            setattr(self, name, value)
+        if self.fmi_mode == "stepping":
+            self.on_state_restored()
+
+    def _checked_state(self, data: bytes) -> dict[str, Any]:
+        """The attributes of a serialised state, decoded and checked against this instance;
+        raises :class:`state_format.StateFormatError` naming the check that failed."""
+        _, _, attributes = state_format.decode(data, self.fmu_state_classes, self.modelName,
+                                               self._model_guid())
+        names = set(self._state_names())
+        missing, unexpected = sorted(names - set(attributes)), sorted(set(attributes) - names)
+        if missing or unexpected:
+            raise state_format.StateFormatError(
+                "attributes: " + "; ".join(part for part in (
+                    f"missing {', '.join(missing)}" if missing else "",
+                    f"unexpected {', '.join(unexpected)}" if unexpected else "") if part))
+        variables = {v.name: v for v in self.vars.values()}
+        for name, value in attributes.items():
+            if name in variables:
+                self._check_variable_value(variables[name], value)
+        return attributes
+
+    def _check_variable_value(self, variable: ScalarVariable, value: Any) -> None:
+        """An FMU variable's value in a state: its FMI type; a parameter within its min/max."""
+        expected = {Real: (float, int), Integer: (int,), Boolean: (bool,), String: (str,)}
+        kinds = next(k for cls, k in expected.items() if isinstance(variable, cls))
+        if not isinstance(value, kinds) or (isinstance(value, bool) and bool not in kinds):
+            raise state_format.StateFormatError(
+                f"variable {variable.name}: a {type(value).__name__}, not a {type(variable).__name__}")
+        bounds = self._fmi_bounds.get(variable.name)
+        if bounds is not None and variable.causality in _PARAMETER_CAUSALITIES:
+            low, high = (float(text) for text in bounds)
+            if not low <= value <= high:
+                raise state_format.StateFormatError(
+                    f"variable {variable.name} = {value!r} is outside [{bounds[0]}, {bounds[1]}]")
 
     @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> Any:
-        try:
-            value = pickle.loads(state)
-        except Exception as exc:  # noqa: BLE001 - reported by _set_fmu_state
-            return _InvalidState(f"the serialised FMU state cannot be read ({type(exc).__name__}: "
-                                 f"{exc})")
-        if not (isinstance(value, dict) and value.get("tag") == _STATE_TAG):
-            return _InvalidState("the bytes are not a serialised FMU state of this project")
-        return value
+    def _fmu_state_to_bytes(state: FmuState) -> bytes:
+        return state.data   # made and checked by fmi2GetFMUstate
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes) -> FmuState:
+        # untrusted bytes: kept as they are, read and checked by fmi2SetFMUstate, which can log
+        # (a static method has no logger, and its exception could not be balanced)
+        return FmuState(bytes(state))
 
     # ------------------------------------------------------------------------------------------
     # modelDescription.xml

@@ -744,10 +744,53 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     return fmi2OK;
 }
 
-/* Serialised form: the snapshot, the model memory and each string inlined (MAX_STRING bytes per
- * variable). */
-#define SERIALIZED_SIZE (sizeof(Snapshot) + MODEL_DATA_SIZE + (size_t)N_VARIABLES * MAX_STRING)
-#define STRINGS_OFFSET (sizeof(Snapshot) + MODEL_DATA_SIZE)
+/* Serialised form (fmi2SerializeFMUstate): a header, the snapshot's fields one by one, the model
+ * memory, each string inlined (MAX_STRING bytes per variable) and a checksum. The bytes a host
+ * hands to fmi2DeSerializeFMUstate are untrusted (a saved file): every field is checked before
+ * anything is copied, and a refusal names the check that failed.
+ *
+ *   offset  size                 field
+ *   0       16                   tag "TFN-NATIVE-STATE"
+ *   16      4                    format version (STATE_FORMAT_VERSION)
+ *   20      4                    byte-order mark 0x01020304 (written in the host's byte order)
+ *   24      8                    total size in bytes
+ *   32      GUID_FIELD           the FMU's GUID, NUL-padded
+ *   ...     4 x 4                state, stop_time_defined, terminate_requested, last_step_status
+ *   ...     3 x 8                start_time, time, stop_time
+ *   ...     8 x N_VARIABLES      values
+ *   ...     MODEL_DATA_SIZE      model memory
+ *   ...     MAX_STRING x N       strings
+ *   end-8   8                    FNV-1a 64 checksum of every byte before it
+ */
+#define STATE_TAG "TFN-NATIVE-STATE"
+#define STATE_TAG_SIZE 16
+#define STATE_FORMAT_VERSION 1u
+#define STATE_BYTE_ORDER 0x01020304u
+#define GUID_FIELD 64
+#define HEADER_SIZE (STATE_TAG_SIZE + 4 + 4 + 8 + GUID_FIELD)
+#define FIELDS_SIZE (4 * 4 + 3 * 8 + (size_t)N_VARIABLES * 8)
+#define STRINGS_OFFSET (HEADER_SIZE + FIELDS_SIZE + MODEL_DATA_SIZE)
+#define CHECKSUM_OFFSET (STRINGS_OFFSET + (size_t)N_VARIABLES * MAX_STRING)
+#define SERIALIZED_SIZE (CHECKSUM_OFFSET + 8)
+
+static unsigned long long fnv1a64(const unsigned char *bytes, size_t n) {
+    unsigned long long hash = 0xcbf29ce484222325ull;
+    for (size_t i = 0; i < n; ++i) {
+        hash ^= bytes[i];
+        hash *= 0x100000001b3ull;
+    }
+    return hash;
+}
+
+static unsigned char *put(unsigned char *at, const void *value, size_t size) {
+    memcpy(at, value, size);
+    return at + size;
+}
+
+static const unsigned char *take(const unsigned char *at, void *value, size_t size) {
+    memcpy(value, at, size);
+    return at + size;
+}
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     Instance *inst = INSTANCE(c);
@@ -760,51 +803,139 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
                                  size_t size) {
     Instance *inst = INSTANCE(c);
     const Snapshot *s = (const Snapshot *)FMUstate;
-    Snapshot flat;
+    unsigned char *at = (unsigned char *)serializedState;
+    unsigned int version = STATE_FORMAT_VERSION, order = STATE_BYTE_ORDER;
+    unsigned long long total = SERIALIZED_SIZE, checksum;
+    int fields[4];
+    char guid[GUID_FIELD];
     if (!inst || !s || s->magic != SNAPSHOT_MAGIC || !serializedState || size < SERIALIZED_SIZE) {
         log_message(inst, fmi2Error, "%s: fmi2SerializeFMUstate: invalid state or buffer "
-                    "(need %zu bytes)", MODEL_IDENTIFIER_STRING, SERIALIZED_SIZE);
+                    "(need %zu bytes)", MODEL_IDENTIFIER_STRING, (size_t)SERIALIZED_SIZE);
         return fmi2Error;
     }
-    flat = *s;
-    memset(flat.strings, 0, sizeof flat.strings);
-    flat.data = NULL;
-    memcpy(serializedState, &flat, sizeof flat);
-    memcpy(serializedState + sizeof flat, s->data, MODEL_DATA_SIZE);
-    memset(serializedState + STRINGS_OFFSET, 0, (size_t)N_VARIABLES * MAX_STRING);
+    memset(serializedState, 0, SERIALIZED_SIZE);
+    memset(guid, 0, sizeof guid);
+    strncpy(guid, MODEL_GUID, sizeof guid - 1);
+    fields[0] = (int)s->state;
+    fields[1] = s->stop_time_defined;
+    fields[2] = s->terminate_requested;
+    fields[3] = (int)s->last_step_status;
+    at = put(at, STATE_TAG, STATE_TAG_SIZE);
+    at = put(at, &version, 4);
+    at = put(at, &order, 4);
+    at = put(at, &total, 8);
+    at = put(at, guid, GUID_FIELD);
+    at = put(at, fields, sizeof fields);
+    at = put(at, &s->start_time, 8);
+    at = put(at, &s->time, 8);
+    at = put(at, &s->stop_time, 8);
+    at = put(at, s->values, sizeof s->values);
+    put(at, s->data, MODEL_DATA_SIZE);
     for (int vr = 0; vr < N_VARIABLES; ++vr)
         if (s->strings[vr])
             strncpy(serializedState + STRINGS_OFFSET + (size_t)vr * MAX_STRING, s->strings[vr],
                     MAX_STRING - 1);
+    checksum = fnv1a64((const unsigned char *)serializedState, CHECKSUM_OFFSET);
+    memcpy(serializedState + CHECKSUM_OFFSET, &checksum, 8);
     return fmi2OK;
+}
+
+static int is_instance_state(int value) {
+    switch (value) {
+    case STATE_INSTANTIATED: case STATE_INITIALIZATION: case STATE_STEP_COMPLETE:
+    case STATE_STEP_FAILED: case STATE_TERMINATED: case STATE_ERROR:
+        return 1;   /* STATE_FATAL is never saved: fmi2GetFMUstate is not allowed there */
+    default:
+        return 0;
+    }
+}
+
+/* NULL if the serialised state may be read, else which check failed. */
+static const char *serialized_state_problem(const unsigned char *bytes, size_t size) {
+    unsigned int version, order;
+    unsigned long long total, checksum;
+    int fields[4];
+    double times[3];
+    char guid[GUID_FIELD];
+    const unsigned char *at;
+    if (size != SERIALIZED_SIZE) return "size: not the size of a serialised state of this FMU";
+    if (memcmp(bytes, STATE_TAG, STATE_TAG_SIZE) != 0)
+        return "tag: the bytes are not a serialised state of this project's native FMUs";
+    at = take(bytes + STATE_TAG_SIZE, &version, 4);
+    at = take(at, &order, 4);
+    at = take(at, &total, 8);
+    at = take(at, guid, GUID_FIELD);
+    if (order != STATE_BYTE_ORDER) return "byte order: written on a machine of another byte order";
+    if (version != STATE_FORMAT_VERSION) return "version: another format version";
+    if (total != SERIALIZED_SIZE) return "size: the header's size is not the state's";
+    take(bytes + CHECKSUM_OFFSET, &checksum, 8);
+    if (checksum != fnv1a64(bytes, CHECKSUM_OFFSET))
+        return "checksum: the state is corrupted";
+    if (guid[GUID_FIELD - 1] != '\0' || strcmp(guid, MODEL_GUID) != 0)
+        return "GUID: the state is of another build of this FMU";
+    at = take(at, fields, sizeof fields);
+    at = take(at, times, sizeof times);
+    if (!is_instance_state(fields[0])) return "fields: not an instance state";
+    if ((fields[1] != 0 && fields[1] != 1) || (fields[2] != 0 && fields[2] != 1))
+        return "fields: a flag is neither 0 nor 1";
+    if (fields[3] < (int)fmi2OK || fields[3] > (int)fmi2Pending)
+        return "fields: not an FMI status";
+    if (!isfinite(times[0]) || !isfinite(times[1]) || (fields[1] && !isfinite(times[2])))
+        return "fields: a time is not finite";
+    for (int vr = 0; vr < N_VARIABLES; ++vr)
+        if (VARIABLES[vr].type == TYPE_STRING
+            && memchr(bytes + STRINGS_OFFSET + (size_t)vr * MAX_STRING, '\0', MAX_STRING) == NULL)
+            return "strings: a string is not terminated";
+    return NULL;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance *inst = INSTANCE(c);
+    const unsigned char *bytes = (const unsigned char *)serializedState;
+    const unsigned char *at;
+    const char *problem;
+    int fields[4];
     Snapshot *s;
-    if (!inst || !serializedState || !FMUstate || size != SERIALIZED_SIZE
-        || ((const Snapshot *)(const void *)serializedState)->magic != SNAPSHOT_MAGIC) {
-        log_message(inst, fmi2Error, "%s: fmi2DeSerializeFMUstate: not a serialised state of this "
-                    "FMU", MODEL_IDENTIFIER_STRING);
+    if (!inst || !FMUstate) return fmi2Error;
+    problem = serializedState ? serialized_state_problem(bytes, size) : "bytes: NULL";
+    if (problem) {
+        log_message(inst, fmi2Error, "%s: fmi2DeSerializeFMUstate: refused (%s); the FMU state "
+                    "was not read", MODEL_IDENTIFIER_STRING, problem);
         return fmi2Error;
     }
     s = (Snapshot *)allocate(inst, 1, sizeof(Snapshot));
     if (!s) return fmi2Error;
-    memcpy(s, serializedState, sizeof *s);
-    memset(s->strings, 0, sizeof s->strings);
+    s->magic = SNAPSHOT_MAGIC;
+    at = take(bytes + HEADER_SIZE, fields, sizeof fields);
+    s->state = (InstanceState)fields[0];
+    s->stop_time_defined = fields[1];
+    s->terminate_requested = fields[2];
+    s->last_step_status = (fmi2Status)fields[3];
+    at = take(at, &s->start_time, 8);
+    at = take(at, &s->time, 8);
+    at = take(at, &s->stop_time, 8);
+    at = take(at, s->values, sizeof s->values);
+    for (int vr = 0; vr < N_VARIABLES; ++vr) {   /* a parameter in its range, as when set */
+        const VariableInfo *v = &VARIABLES[vr];
+        if (v->causality == CAUSALITY_PARAMETER && v->type != TYPE_STRING
+            && !value_allowed(inst, v, s->values[vr])) {
+            log_message(inst, fmi2Error, "%s: fmi2DeSerializeFMUstate: refused (parameter %s); "
+                        "the FMU state was not read", MODEL_IDENTIFIER_STRING, v->name);
+            release(inst, s);
+            return fmi2Error;
+        }
+    }
     s->data = (unsigned char *)allocate(inst, MODEL_DATA_SIZE > 0 ? MODEL_DATA_SIZE : 1, 1);
     if (!s->data) {
         release(inst, s);
         return fmi2Error;
     }
-    memcpy(s->data, serializedState + sizeof *s, MODEL_DATA_SIZE);
+    take(at, s->data, MODEL_DATA_SIZE);
     for (int vr = 0; vr < N_VARIABLES; ++vr) {
-        char text[MAX_STRING];
         if (VARIABLES[vr].type != TYPE_STRING) continue;
-        memcpy(text, serializedState + STRINGS_OFFSET + (size_t)vr * MAX_STRING, MAX_STRING);
-        text[MAX_STRING - 1] = '\0';
-        if (!(s->strings[vr] = duplicate(inst, text))) {
+        if (!(s->strings[vr] = duplicate(inst, serializedState + STRINGS_OFFSET
+                                                   + (size_t)vr * MAX_STRING))) {
             snapshot_free(inst, s);
             return fmi2Error;
         }
