@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import comparison, variants
-from controller.comparison import ComparisonCase, evaluate, hop_windows, run_case
+from controller import variants
 from controller.nmpc import NmpcController
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController, tune_gains
+from cosim.studies.compare import library as comparison
+from cosim.studies.compare.library import ComparisonCase, evaluate, hop_windows, run_case
 
 # -------------------------------------------------------------------------------------------------
 # Why it overshoots: the energy balance per hop

@@ -1,9 +1,9 @@
 """The robust NMPC against the predictive PD on actuator impulse, where the PD holds the
 threshold (issue 17: "where the PD holds, the NMPC holds too, with no more impulse"), in Python
-closed loops of the plant library (the same loops as ``python -m controller.mismatch``; the FMU
+closed loops of the plant library (the same loops as ``python -m cosim.studies.mismatch.library``; the FMU
 study ``python -m cosim mismatch`` gives the same figures through the master).
 
-"Holds" allows 3 % over the threshold (``controller.mismatch.GOAL_TOLERANCE``), and the PD uses
+"Holds" allows 3 % over the threshold (``cosim.studies.mismatch.library.GOAL_TOLERANCE``), and the PD uses
 it: in many cases it rides 1-3 % over the threshold, where the NMPC holds at or under it, and a
 lower peak costs more impulse. So per case where the PD holds, the NMPC runs four times:
 
@@ -37,7 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from controller import variants
-from controller.mismatch import (
+from controller.nmpc import simulate_closed_loop
+from cosim.studies.mismatch.command import plants
+from cosim.studies.mismatch.library import (
     GOAL_TOLERANCE,
     MismatchCase,
     Variant,
@@ -46,8 +48,6 @@ from controller.mismatch import (
     make_controller,
     unassisted,
 )
-from controller.nmpc import simulate_closed_loop
-from cosim.studies.mismatch.command import plants
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters

@@ -14,13 +14,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller import comparison, variants
+from controller import variants
 from controller.actuator_identification import (
     ActuatorIdentifier,
     IdentifiedActuator,
     IdentifierSettings,
     ProbeSettings,
 )
+from cosim.studies.compare import library as comparison
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters

@@ -1,12 +1,13 @@
-"""The comparison harness (controller.comparison): cases, figures, the study loop."""
+"""The comparison harness (cosim.studies.compare.library): cases, figures, the study loop."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controller import comparison
-from controller.comparison import (
+from controller.predictive_pd import PredictivePdController
+from cosim.studies.compare import library as comparison
+from cosim.studies.compare.library import (
     ComparisonCase,
     LoopRecord,
     comparison_grid,
@@ -14,7 +15,6 @@ from controller.comparison import (
     resolve_threshold,
     run_comparison,
 )
-from controller.predictive_pd import PredictivePdController
 
 
 def test_grid_sizes():

@@ -299,8 +299,8 @@ def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
     states, positive-work residuals in the Gauss-Newton Hessian) on a plant with a 20 ms lag
     that it is told: every 5th condensed step satisfies the KKT conditions of its
     multiple-shooting QP to 1e-9, no solve fails, and the hop peaks are qrqp's within 0.5 N."""
-    from controller.comparison import ComparisonCase, evaluate, run_case
     from controller.variants import make_nmpc
+    from cosim.studies.compare.library import ComparisonCase, evaluate, run_case
 
     case = ComparisonCase(actuator_time_constant=0.02)
     figures, residuals = {}, []

@@ -1,4 +1,4 @@
-"""The Python mismatch study (controller.mismatch): its cases, figures and command line."""
+"""The Python mismatch study (cosim.studies.mismatch.library): its cases, figures and command line."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller import mismatch
 from controller.nmpc import ControllerStats
+from cosim.studies.mismatch import library as mismatch
 from fmu_src.activation import PulseTrain
 from fmu_src.hopping import Trajectory
 

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from controller import variants
-from controller.comparison import ComparisonCase, evaluate, run_case
 from controller.excitation import PeriodicExcitationForecast
 from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus
 from controller.solvers import IpoptBackend
+from cosim.studies.compare.library import ComparisonCase, evaluate, run_case
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters

@@ -7,9 +7,9 @@ import pytest
 
 from controller.estimation import EstimatingNmpc
 from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
-from controller.mismatch import MismatchCase, hop_peaks_with_times, regression_plant
 from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.slope_estimation import ForceVelocitySlopeEstimator, SlopeEstimatorSettings
+from cosim.studies.mismatch.library import MismatchCase, hop_peaks_with_times, regression_plant
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
 

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import comparison
 from cosim.cli import main
 from cosim.studies.cases.runner import (
     ControllerSpec,
@@ -25,6 +24,7 @@ from cosim.studies.cases.runner import (
     with_actuator,
 )
 from cosim.studies.compare import command as compare
+from cosim.studies.compare import library as comparison
 from cosim.studies.mismatch import command as mismatch
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters

@@ -6,9 +6,10 @@ from dataclasses import replace
 
 import pytest
 
-from controller import mismatch, variants
+from controller import variants
 from controller.estimation import EstimatingNmpc
 from controller.nmpc import NmpcController, simulate_closed_loop
+from cosim.studies.mismatch import library as mismatch
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
@@ -179,8 +180,8 @@ def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
 
 
 def test_the_studies_build_the_robust_nmpc_and_the_pd():
-    from controller import comparison
     from controller.predictive_pd import PredictivePdController
+    from cosim.studies.compare import library as comparison
 
     case = comparison.ComparisonCase(1.0, 2.5, 0.02, 0.0, True)
     controller = comparison.make_controller("robust_nmpc", case)

@@ -26,11 +26,11 @@ from dataclasses import replace
 from itertools import product
 from typing import Any
 
-from controller.mismatch import regression_plant, scaled_muscle, vmax_plant
 from cosim.arguments import DefaultsHelpFormatter
 from cosim.defaults import CONTROLLER_FMU, PD_FMU
 from cosim.studies.cases import command
 from cosim.studies.cases.runner import ControllerSpec, Scenario
+from cosim.studies.mismatch.library import regression_plant, scaled_muscle, vmax_plant
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
 

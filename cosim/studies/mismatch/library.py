@@ -1,5 +1,5 @@
 """Python closed loops of the controller variants on plants that are not their inner model
-(issue 17's mismatch cases): ``python -m controller.mismatch [--quick] [--out DIR]``.
+(issue 17's mismatch cases): ``python -m cosim.studies.mismatch.library [--quick] [--out DIR]``.
 
 Every loop is the plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`: 1 ms steps
 of 10 RK4 sub-steps from the plant's own standing equilibrium, Gauss-Seidel as the master steps
@@ -399,7 +399,7 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _OneLineParser(prog="python -m controller.mismatch",
+    parser = _OneLineParser(prog="python -m cosim.studies.mismatch.library",
                             description="Controller variants on plants that are not their inner "
                                         "model, in Python closed loops (no FMUs); writes "
                                         "DIR/mismatch.json and DIR/mismatch.md.")
@@ -412,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m controller.mismatch [--quick] [--out DIR] [--cases ...] [--variants ...]``."""
+    """``python -m cosim.studies.mismatch.library [--quick] [--out DIR] [--cases ...] [--variants ...]``."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     cases = case_list(args.quick)
     variants = default_variants()
