@@ -1,8 +1,10 @@
 """Building the project's FMUs with PythonFMU, and rebuilding only when the sources changed.
 
 - :func:`build_fmu` builds any PythonFMU slave script. Project packages (e.g. ``fmu_src``) are
-  copied, filtered to sources, into the FMU's ``resources/``, which PythonFMU puts first on
-  ``sys.path``: the FMU then needs only numpy/scipy/casadi in the host Python, listed in
+  copied into the FMU's ``resources/``, which PythonFMU puts first on ``sys.path``: their data
+  files and only the Python modules the slave scripts import (:func:`bundle_plan`, the import
+  closure of :mod:`cosim.export.bundle`; no study, no baseline such as ``controller/oracle.py``).
+  The FMU then needs only numpy/scipy/casadi in the host Python, listed in
   ``resources/requirements.txt``. ``resources/build_info.json`` records a digest of the script,
   the bundled files, the options and the PythonFMU version (:func:`sources_digest`); an FMU is
   rebuilt only if that digest changed (:func:`is_up_to_date`) or ``force`` is given.
@@ -15,7 +17,10 @@ PythonFMU FMUs in a process share one interpreter, so the first ``import fmu_src
 or by the first FMU instantiated) is used by all of them. FMUs built together by
 :func:`build_all` bundle identical copies, so that is harmless; an FMU that finds a different
 copy already imported logs a warning listing the differing files
-(:func:`fmu_src.fmi.slave.shadowed_package_differences`).
+(:func:`fmu_src.fmi.slave.shadowed_package_differences`). For the same reason every FMU bundles
+the modules that any of :data:`PYTHONFMU_SLAVES` imports from a package it carries, not only
+its own: the copy that one FMU imports first must hold the modules the others import from it
+(the plant's slave alone does not import ``fmu_src.hopping``, the NMPC's does).
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import json
 import shutil
 import sys
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import pythonfmu
@@ -35,6 +40,7 @@ from pythonfmu.builder import FmuBuilder
 from cosim.arguments import DefaultsHelpFormatter
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
 from cosim.errors import UserError
+from cosim.export.bundle import bundled_files, import_closure, top_package
 from cosim.export.native import build_native_fmus
 from cosim.export.native.platforms import missing_platforms_note
 from cosim.files import output_folder
@@ -42,11 +48,13 @@ from fmu_src.fmi.slave import BUILD_INFO_FILE, file_digests, read_build_info
 
 ROOT = Path(__file__).resolve().parents[2]
 FMU_SRC = ROOT / "fmu_src"
+CONTROLLER_SRC = ROOT / "controller"
 
-#: What a bundled package may contain; everything else (caches, editor files) stays out. The C
-#: sources are the controller's condensed solver (controller/csrc: the driver and the dense QP
-#: solver, compiled at run time like the generated solver).
-BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz", ".c", ".h")
+#: The slave scripts of the project's PythonFMU FMUs (plant, NMPC, PD). Several FMUs run in one
+#: process (a master loads the plant and a controller) and share its packages, so every FMU that
+#: bundles a project package carries what any of these imports from it (:func:`build_fmu`).
+PYTHONFMU_SLAVES = (FMU_SRC / "mtu_leg_plant.py", CONTROLLER_SRC / "tendon_force_nmpc.py",
+                    CONTROLLER_SRC / "tendon_force_pd.py")
 
 #: Host-Python packages a plant FMU imports (versions taken from this project's metadata).
 PLANT_REQUIREMENTS = ("numpy", "scipy", "casadi")
@@ -60,15 +68,23 @@ PLANT_OPTIONS: dict[str, bool] = {
 }
 
 
-def package_files(package_dir: Path) -> list[str]:
-    """Relative paths (posix) of the files of a package that are bundled, sorted."""
-    files = []
-    for path in sorted(package_dir.rglob("*")):
-        rel = path.relative_to(package_dir)
-        if (path.is_file() and path.suffix in BUNDLED_SUFFIXES
-                and not any(part == "__pycache__" or part.startswith(".") for part in rel.parts)):
-            files.append(rel.as_posix())
-    return files
+#: A bundle: package name -> (its folder, the relative paths of the files the FMU carries).
+Bundle = Mapping[str, tuple[Path, list[str]]]
+
+
+def bundle_plan(scripts: Iterable[Path],
+                packages: Iterable[Path]) -> dict[str, tuple[Path, list[str]]]:
+    """What an FMU carries of each package folder in ``packages``: its data files and the modules
+    that running ``scripts`` may import (:func:`cosim.export.bundle.import_closure`). The imports
+    are followed through the scripts' own packages too (the NMPC's slave reaches
+    ``fmu_src.hopping`` through ``controller``), whether or not this FMU bundles them."""
+    scripts = [Path(s).resolve() for s in scripts]
+    folders = {Path(p).resolve().name: Path(p).resolve() for p in packages}
+    if not folders:
+        return {}
+    roots = {top.name: top for top in map(top_package, scripts) if top is not None}
+    modules = import_closure(scripts, {**roots, **folders})
+    return {name: (folder, bundled_files(folder, modules)) for name, folder in folders.items()}
 
 
 def requirements_for(names: Iterable[str]) -> list[str]:
@@ -90,11 +106,12 @@ def requirements_for(names: Iterable[str]) -> list[str]:
     return [lines.get(name, name) for name in sorted(wanted)]
 
 
-def sources_digest(slave_script: Path, packages: Iterable[Path], options: dict,
+def sources_digest(slave_script: Path, bundle: Bundle, options: dict,
                    requirements: Iterable[str]) -> tuple[str, dict[str, dict[str, str]]]:
-    """SHA-256 over everything that goes into an FMU, and the per-file digests of each package."""
+    """SHA-256 over everything that goes into an FMU (the files of ``bundle``, not the rest of
+    their packages: editing a study rebuilds no FMU), and the per-file digests of each package."""
     slave_script = Path(slave_script)
-    bundled = {Path(p).name: file_digests(Path(p), package_files(Path(p))) for p in packages}
+    bundled = {name: file_digests(folder, files) for name, (folder, files) in bundle.items()}
     record = {
         "script": [slave_script.name, hashlib.sha256(slave_script.read_bytes()).hexdigest()],
         "bundled": bundled,
@@ -113,8 +130,8 @@ def is_up_to_date(fmu: Path, digest: str) -> bool:
 
 
 def build_fmu(slave_script: Path, dest_dir: Path, project_files: Iterable[Path] = (),
-              *, model_identifier: str | None = None, requirements: Iterable[str] = (),
-              force: bool = False, **options) -> Path:
+              *, shared_with: Iterable[Path] = (), model_identifier: str | None = None,
+              requirements: Iterable[str] = (), force: bool = False, **options) -> Path:
     """Build (or reuse) the FMU of a PythonFMU slave script.
 
     Args:
@@ -122,7 +139,13 @@ def build_fmu(slave_script: Path, dest_dir: Path, project_files: Iterable[Path] 
             name inside the FMU and must be unique among the FMUs of a process.
         dest_dir: folder of the FMU, created if needed.
         project_files: packages (folders) or single files to bundle into ``resources/``;
-            folders are filtered to :data:`BUNDLED_SUFFIXES` and without caches.
+            a folder gives its data files (:data:`cosim.export.bundle.BUNDLED_SUFFIXES`, no
+            caches) and the Python modules that the slave script, the project's own slaves
+            (:data:`PYTHONFMU_SLAVES`) and ``shared_with`` import (:func:`bundle_plan`):
+            whichever FMU of a process imports a package first, its copy then holds what
+            the others import from it.
+        shared_with: other slave scripts whose FMUs may run in the same process as this one
+            and bundle the same packages (a user's second FMU).
         model_identifier: expected FMU name (the slave class name); the FMU is
             ``dest_dir/<model_identifier>.fmu``. Needed for the up-to-date check.
         requirements: lines of ``resources/requirements.txt`` (host-Python packages).
@@ -136,8 +159,9 @@ def build_fmu(slave_script: Path, dest_dir: Path, project_files: Iterable[Path] 
     dest_dir = Path(dest_dir)
     project_files = [Path(p).resolve() for p in project_files]
     requirements = list(requirements)
-    packages = [p for p in project_files if p.is_dir()]
-    digest, bundled = sources_digest(slave_script, packages, options, requirements)
+    bundle = bundle_plan([slave_script, *PYTHONFMU_SLAVES, *shared_with],
+                         [p for p in project_files if p.is_dir()])
+    digest, bundled = sources_digest(slave_script, bundle, options, requirements)
     if model_identifier is not None:
         target = dest_dir / f"{model_identifier}.fmu"
         if not force and is_up_to_date(target, digest):
@@ -148,7 +172,7 @@ def build_fmu(slave_script: Path, dest_dir: Path, project_files: Iterable[Path] 
         staged: list[Path] = []
         for item in project_files:
             if item.is_dir():
-                for rel in package_files(item):
+                for rel in bundle[item.name][1]:
                     (stage / item.name / rel).parent.mkdir(parents=True, exist_ok=True)
                     shutil.copy2(item / rel, stage / item.name / rel)
                 staged.append(stage / item.name)
@@ -192,8 +216,6 @@ def build_plant_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
                      **PLANT_OPTIONS)
 
 
-CONTROLLER_SRC = ROOT / "controller"
-
 #: FMU build options of the NMPC controller: it plans on a fixed sample grid.
 CONTROLLER_OPTIONS: dict[str, bool] = {
     **PLANT_OPTIONS,
@@ -202,8 +224,8 @@ CONTROLLER_OPTIONS: dict[str, bool] = {
 
 
 def build_controller_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
-    """``dest/TendonForceNmpc.fmu`` from ``controller/tendon_force_nmpc.py`` with ``controller``
-    and ``fmu_src`` bundled (the NMPC's inner model is the plant library's)."""
+    """``dest/TendonForceNmpc.fmu`` from ``controller/tendon_force_nmpc.py`` with what it runs of
+    ``controller`` and ``fmu_src`` bundled (the NMPC's inner model is the plant library's)."""
     return build_fmu(CONTROLLER_SRC / "tendon_force_nmpc.py", dest, [CONTROLLER_SRC, FMU_SRC],
                      model_identifier="TendonForceNmpc",
                      requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
@@ -212,7 +234,7 @@ def build_controller_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
 
 def build_pd_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
     """``dest/TendonForcePd.fmu`` from ``controller/tendon_force_pd.py``: the predictive PD with
-    the NMPC's contract (``controller`` and ``fmu_src`` bundled)."""
+    the NMPC's contract (what it runs of ``controller`` and ``fmu_src`` bundled)."""
     return build_fmu(CONTROLLER_SRC / "tendon_force_pd.py", dest, [CONTROLLER_SRC, FMU_SRC],
                      model_identifier="TendonForcePd",
                      requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
