@@ -17,6 +17,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -136,6 +137,12 @@ class NmpcController:
                  input_delay_steps: int = 0) -> None:
         self.input_delay_steps = int(INPUT_DELAY_STEPS.check("input_delay_steps",
                                                              input_delay_steps))
+        #: the keyword options it was built with (solver, solver_options, deadline, ...): a
+        #: controller that takes over from it (the robust NMPC's hand-over) is built with them
+        self.options: dict[str, Any] = {
+            "solver": solver, "solver_options": dict(solver_options or {}), "deadline": deadline,
+            "record_solve_times": record_solve_times, "warm_up": warm_up,
+            "input_delay_steps": self.input_delay_steps}
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
         # commands sent but not yet acting on the plant, oldest first (input delay compensation)

@@ -194,7 +194,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     exists and it is asked for): the standing calibration, the dF_T/dt offset, the
     force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
     and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
-    ``controller_options`` build its NMPC as ``nmpc`` was built: solver, deadline,
+    its NMPC is built as ``nmpc`` was, ``controller_options`` changing some: solver, deadline,
     input_delay_steps ...). A structure with ``impulse_cost`` whose weights are eq. 8's takes
     :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold."""
     s = nmpc.settings
@@ -222,8 +222,10 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
     ``nmpc`` itself if it models a lag, else the actuator-aware structure (lag state, 38 ms
     horizon, periodic forecast, positive-work penalty :data:`AWARE_POSITIVE_WORK_WEIGHT`) with
     ``nmpc``'s estimation hooks and run-time values, built now (compiled before the first step)
-    with ``controller_options``. ``offset``: ``nmpc``'s dF_T/dt offset estimator (None: none);
-    the actuator-aware NMPC built here gets its own, ``nmpc`` itself keeps this one."""
+    with ``nmpc``'s options (:attr:`NmpcController.options`: the same solver and deadline, so a
+    hand-over changes the structure, not how it is solved), ``controller_options`` changing
+    some. ``offset``: ``nmpc``'s dF_T/dt offset estimator (None: none); the actuator-aware NMPC
+    built here gets its own, ``nmpc`` itself keeps this one."""
     s = nmpc.settings
     if s.actuator_model == "lag":
         lag = nmpc
@@ -235,7 +237,7 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
         aware_cost = {name: getattr(_EQ8_RUNTIME, name) for name in ROBUST_COST_WEIGHTS}
         lag = NmpcController(lag_settings, replace(
             nmpc.runtime, positive_work_weight=AWARE_POSITIVE_WORK_WEIGHT, **aware_cost),
-            **(controller_options or {}))
+            **{**nmpc.options, **(controller_options or {})})
     model = nmpc.model
     identifier = ActuatorIdentifier(s.sample_time, model.body_weight, model.gravity,
                                     model.actuator.time_constant)

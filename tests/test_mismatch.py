@@ -71,6 +71,20 @@ def test_nominal_loop_holds_the_task():
     assert not figures["harm"] and figures["failures"] == 0 and figures["impulse_Ns"] > 1.0
 
 
+def test_the_robust_variant_hands_over_to_an_nmpc_without_a_deadline():
+    """The study runs every NMPC without a deadline (reproducible on a loaded machine): the
+    actuator-aware NMPC that the robust one may hand over to too."""
+    case = mismatch.case_list(quick=True)[0]
+    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"), 1500.0)
+    lag = controller.adaptation.lag_controller
+    try:
+        assert controller.controller.deadline is None and lag is not controller.controller
+        assert lag.deadline is None and lag.options == controller.controller.options
+    finally:
+        lag.close()
+        controller.close()
+
+
 def test_command_line_refuses_unknown_names_in_one_line(capsys, tmp_path):
     assert mismatch.main(["--cases", "moon", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -56,6 +56,23 @@ def test_with_estimation_leaves_out_what_the_nlp_cannot_take():
         nmpc.close()
 
 
+@pytest.mark.parametrize("deadline", [None, 5e-3])
+def test_the_hand_over_nmpc_is_built_as_the_nmpc_it_replaces(deadline):
+    """The actuator-aware NMPC that the actuator identification hands over to gets the options
+    of the NMPC it replaces: built with the library's defaults instead, it had a 1 ms deadline
+    beside a main NMPC without one, and under load its fallbacks made a run machine-dependent."""
+    nmpc = NmpcController(variants.ROBUST_SETTINGS, variants.runtime_for("robust"),
+                          deadline=deadline, record_solve_times=False, warm_up=False)
+    lag = variants.with_estimation(nmpc).adaptation.lag_controller
+    try:
+        assert lag is not nmpc and lag.settings.actuator_model == "lag"
+        assert lag.deadline == deadline and lag.backend.name == nmpc.backend.name == "rti"
+        assert lag.options == nmpc.options and not lag.record_solve_times
+    finally:
+        lag.close()
+        nmpc.close()
+
+
 def _robust(case: mismatch.MismatchCase) -> tuple[dict, dict]:
     reference = mismatch.unassisted(case)
     return mismatch.run(case, mismatch.Variant("robust", base="robust"), reference), reference
