@@ -54,12 +54,18 @@ from controller.nmpc import NmpcController
 from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
-NMPC_VARIANTS = ("paper", "default", "actuator_aware", "robust")
+#: The named configurations: the controller FMU's ``configuration`` values, and the labels of
+#: the studies' NMPCs.
+CONFIGURATIONS = ("paper", "default", "actuator_aware", "robust")
 #: The configuration a controller (the FMU, a study) uses unless it is told another: one of
-#: :data:`NMPC_VARIANTS`.
+#: :data:`CONFIGURATIONS`.
 DEFAULT_CONFIGURATION = "robust"
-#: Variants whose controller estimates from the measurements (an EstimatingNmpc).
-ESTIMATING_VARIANTS = ("robust",)
+#: Configurations whose controller estimates from the measurements (an EstimatingNmpc).
+ESTIMATING_CONFIGURATIONS = ("robust",)
+#: The former names of the two, still read by controller/configuration.py and
+#: controller/parameters.py: to go once those read the names above.
+NMPC_VARIANTS = CONFIGURATIONS
+ESTIMATING_VARIANTS = ESTIMATING_CONFIGURATIONS
 
 PAPER_SETTINGS = FormulationSettings(activation_prediction="held")
 DEFAULT_SETTINGS = FormulationSettings()
@@ -125,39 +131,41 @@ def robust_positive_work_weight(slope: float, model: HoppingParameters | None = 
     return ROBUST_POSITIVE_WORK_WEIGHT * min(1.0, ratio ** ROBUST_WORK_SLOPE_EXPONENT)
 
 
-def settings_for(variant: str, model: HoppingParameters | None = None) -> FormulationSettings:
-    """The structural settings of ``variant`` for an inner model (whose actuator lag decides the
-    actuator model of ``actuator_aware``)."""
+def settings_for(configuration: str,
+                 model: HoppingParameters | None = None) -> FormulationSettings:
+    """The structural settings of ``configuration`` for an inner model (whose actuator lag
+    decides the actuator model of ``actuator_aware``)."""
     model = model or HoppingParameters()
-    if variant == "paper":
+    if configuration == "paper":
         return PAPER_SETTINGS
-    if variant == "default":
+    if configuration == "default":
         return DEFAULT_SETTINGS
-    if variant == "actuator_aware":
+    if configuration == "actuator_aware":
         return replace(AWARE_SETTINGS,
                        actuator_model="lag" if model.actuator.has_lag else "ideal")
-    if variant == "robust":
+    if configuration == "robust":
         if model.actuator.has_lag:
             return replace(AWARE_SETTINGS, actuator_model="lag", force_rate_offset=True,
                            force_velocity_slope_parameter=True)
         return ROBUST_SETTINGS
-    raise ValueError(f"nmpc variant = {variant!r} is unknown (allowed: {', '.join(NMPC_VARIANTS)})")
+    raise ValueError(f"configuration = {configuration!r} is unknown "
+                     f"(allowed: {', '.join(CONFIGURATIONS)})")
 
 
 #: The longest expected excitation period the forecast takes [s] (its parameter's range).
 MAX_EXPECTED_PERIOD = 2.0
 
 
-def runtime_for(variant: str, model: HoppingParameters | None = None,
+def runtime_for(configuration: str, model: HoppingParameters | None = None,
                 force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
                 hop_frequency: float | None = None) -> RuntimeParameters:
-    """Run-time parameters of ``variant``: the inner model, threshold and actuator limit, and
-    for ``actuator_aware`` the positive-work weight and the expected excitation period
+    """Run-time parameters of ``configuration``: the inner model, threshold and actuator limit,
+    and for ``actuator_aware`` the positive-work weight and the expected excitation period
     (1 / ``hop_frequency`` [Hz]; None: learnt from the excitation alone)."""
     model = model or HoppingParameters()
-    settings_for(variant, model)   # validates the name
+    settings_for(configuration, model)   # validates the name
     extra = {}
-    if variant in ("actuator_aware", "robust"):
+    if configuration in ("actuator_aware", "robust"):
         extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
         extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
         if hop_frequency:
@@ -168,21 +176,22 @@ def runtime_for(variant: str, model: HoppingParameters | None = None,
                              actuator_force_max=actuator_force_max, model=model, **extra)
 
 
-def make_nmpc(variant: str, model: HoppingParameters | None = None,
+def make_nmpc(configuration: str, model: HoppingParameters | None = None,
               force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
               hop_frequency: float | None = None,
               **controller_options) -> NmpcController | EstimatingNmpc:
-    """An :class:`NmpcController` of ``variant`` (rti back-end unless ``solver`` says otherwise),
-    for :data:`ESTIMATING_VARIANTS` wrapped with its estimators (:func:`with_estimation`).
+    """An :class:`NmpcController` of ``configuration`` (rti back-end unless ``solver`` says
+    otherwise), for :data:`ESTIMATING_CONFIGURATIONS` wrapped with its estimators
+    (:func:`with_estimation`).
 
     The paper's and the default NMPC model an ideal actuator: a model with a lag is refused by
     name (``actuator_time_constant``); its delay, if any, is predicted through by all.
     ``controller_options`` go to :class:`NmpcController` (``deadline``, ``solver`` ...)."""
     model = model or HoppingParameters()
-    nmpc = NmpcController(settings_for(variant, model),
-                          runtime_for(variant, model, force_threshold, actuator_force_max,
+    nmpc = NmpcController(settings_for(configuration, model),
+                          runtime_for(configuration, model, force_threshold, actuator_force_max,
                                       hop_frequency), **controller_options)
-    if variant not in ESTIMATING_VARIANTS:
+    if configuration not in ESTIMATING_CONFIGURATIONS:
         return nmpc
     return with_estimation(nmpc, controller_options=controller_options)
 
@@ -247,9 +256,9 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
     return ActuatorAdaptation(identifier, lag, lag_offset, nmpc.delay_steps)
 
 
-__all__ = ["AWARE_CONTACT_FRACTION", "actuator_adaptation", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
-           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_VARIANTS",
-           "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_COST_WEIGHTS", "ROBUST_POSITIVE_WORK_WEIGHT",
-           "ROBUST_SETTINGS",
-           "ROBUST_WORK_SLOPE_EXPONENT", "make_nmpc", "robust_positive_work_weight", "runtime_for",
+__all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "CONFIGURATIONS",
+           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_CONFIGURATIONS",
+           "ESTIMATING_VARIANTS", "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_COST_WEIGHTS",
+           "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS", "ROBUST_WORK_SLOPE_EXPONENT",
+           "actuator_adaptation", "make_nmpc", "robust_positive_work_weight", "runtime_for",
            "settings_for", "with_estimation"]

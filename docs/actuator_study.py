@@ -66,18 +66,18 @@ def energy(args) -> dict:
               "| landing V_MT m/s | landing peak N |", "|---" * 12 + "|"]
     lines = list(header)
     runs = {"unassisted": (ComparisonCase(), None),
-            "default NMPC, ideal actuator": (ComparisonCase(), "default_nmpc"),
+            "default NMPC, ideal actuator": (ComparisonCase(), "default"),
             "default NMPC, unmodelled lag 20 ms": (ComparisonCase(actuator_time_constant=0.02,
-                                                                   known=False), "default_nmpc"),
+                                                                   known=False), "default"),
             "default NMPC told the lag (15 x 1 ms, lag state, no penalty)":
                 (ComparisonCase(actuator_time_constant=0.02), "known_lag_only"),
             "actuator-aware NMPC, unmodelled lag 20 ms": (ComparisonCase(actuator_time_constant=0.02,
-                                                                          known=False), "aware_nmpc"),
+                                                                          known=False), "actuator_aware"),
             "actuator-aware NMPC, known lag 20 ms": (ComparisonCase(actuator_time_constant=0.02),
-                                                     "aware_nmpc")}
+                                                     "actuator_aware")}
     for label, (case, name) in runs.items():
         if name == "known_lag_only":
-            model = case.controller_model("aware_nmpc")
+            model = case.controller_model("actuator_aware")
             controller = NmpcController(replace(variants.DEFAULT_SETTINGS, actuator_model="lag"),
                                         variants.runtime_for("default", model), deadline=None)
             record = run_case(case, controller)
@@ -116,9 +116,9 @@ ABLATION_CASES = [ComparisonCase()] + [
 
 def ablation_controller(name: str, case: ComparisonCase):
     settings_changes, runtime_changes = ABLATION[name]
-    told = case.controller_model("aware_nmpc")
+    told = case.controller_model("actuator_aware")
     if settings_changes is None:
-        return comparison.make_controller("aware_nmpc", case)
+        return comparison.make_controller("actuator_aware", case)
     if settings_changes.get("actuator_model") == "lag" and not told.actuator.has_lag:
         settings_changes = {**settings_changes, "actuator_model": "ideal"}
     if settings_changes.get("actuator_model") != "lag":   # an ideal model: told nothing of a lag
@@ -174,8 +174,8 @@ def grid(args) -> dict:
 # The robustness study's cases with every controller
 # -------------------------------------------------------------------------------------------------
 
-ROBUSTNESS_CONTROLLERS = ("paper_nmpc", "default_nmpc", "default_nmpc_penalty", "aware_nmpc",
-                          "robust_nmpc", "predictive_pd")
+ROBUSTNESS_CONTROLLERS = ("paper", "default", "default_penalty", "actuator_aware",
+                          "robust", "predictive_pd")
 
 
 def robustness_controller(name: str, case):
@@ -185,15 +185,13 @@ def robustness_controller(name: str, case):
     if name == "predictive_pd":
         return PredictivePdController(DEFAULT_GAINS, PdSettings(r.force_threshold,
                                                                 r.actuator_force_max))
-    if name == "default_nmpc_penalty":
+    if name == "default_penalty":
         settings = replace(variants.DEFAULT_SETTINGS, positive_work_penalty=True, eliminate_states=True)
         runtime = replace(variants.runtime_for("default", model, r.force_threshold,
                                                r.actuator_force_max),
                           positive_work_weight=variants.AWARE_POSITIVE_WORK_WEIGHT)
         return NmpcController(settings, runtime, deadline=None)
-    variant = {"paper_nmpc": "paper", "default_nmpc": "default", "aware_nmpc": "actuator_aware",
-               "robust_nmpc": "robust"}[name]
-    return variants.make_nmpc(variant, model, r.force_threshold, r.actuator_force_max,
+    return variants.make_nmpc(name, model, r.force_threshold, r.actuator_force_max,
                               case.pulses.frequency, deadline=None)
 
 
@@ -237,11 +235,11 @@ def robustness(args) -> dict:
 # -------------------------------------------------------------------------------------------------
 
 TIMING_RUNS = {
-    "default (today's rti)": ("default_nmpc", ComparisonCase()),
-    "paper": ("paper_nmpc", ComparisonCase()),
-    "actuator-aware, ideal actuator": ("aware_nmpc", ComparisonCase()),
-    "actuator-aware, lag 20 ms": ("aware_nmpc", ComparisonCase(actuator_time_constant=0.02)),
-    "actuator-aware, lag 30 ms + delay 3 ms": ("aware_nmpc", ComparisonCase(actuator_time_constant=0.03,
+    "default (today's rti)": ("default", ComparisonCase()),
+    "paper": ("paper", ComparisonCase()),
+    "actuator-aware, ideal actuator": ("actuator_aware", ComparisonCase()),
+    "actuator-aware, lag 20 ms": ("actuator_aware", ComparisonCase(actuator_time_constant=0.02)),
+    "actuator-aware, lag 30 ms + delay 3 ms": ("actuator_aware", ComparisonCase(actuator_time_constant=0.03,
                                                                             actuator_delay=0.003)),
     "predictive PD": ("predictive_pd", ComparisonCase()),
 }

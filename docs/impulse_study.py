@@ -41,8 +41,9 @@ from controller.nmpc import simulate_closed_loop
 from cosim.studies.mismatch.command import plants
 from cosim.studies.mismatch.library import (
     GOAL_TOLERANCE,
+    PREDICTIVE_PD,
     MismatchCase,
-    Variant,
+    StudyController,
     evaluate,
     hop_peaks_with_times,
     make_controller,
@@ -78,7 +79,8 @@ def run_case(key: tuple[str, float, float]) -> dict[str, Any]:
     case = MismatchCase(name, plant, told, PulseTrain(frequency=frequency, amplitude=amplitude))
     reference = unassisted(case)
     threshold = reference["threshold_N"]
-    pd = _figures(case, make_controller(case, Variant("pd", base="predictive_pd"), threshold),
+    pd = _figures(case, make_controller(case, StudyController("pd", configuration=PREDICTIVE_PD),
+                                      threshold),
                   reference)
     row: dict[str, Any] = {"plant": name, "amplitude": amplitude, "frequency_Hz": frequency,
                            "threshold_N": threshold, "predictive_pd": pd}

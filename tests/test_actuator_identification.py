@@ -98,7 +98,7 @@ def _run(lag: float, delay: float = 0.0, threshold_fraction: float | None = None
                                      known=False, hops=4, threshold_fraction=threshold_fraction)
     unassisted = comparison.run_case(case, None)
     case = comparison.resolve_threshold(case, unassisted)
-    controller = comparison.make_controller("robust_nmpc", case)
+    controller = comparison.make_controller("robust", case)
     try:
         record = comparison.run_case(case, controller)
         figures = comparison.evaluate(case, record, unassisted)

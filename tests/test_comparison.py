@@ -104,11 +104,34 @@ def test_controllers_by_name_and_their_parameters():
     assert isinstance(comparison.make_controller("predictive_pd", case), PredictivePdController)
     with pytest.raises(ValueError, match="controller"):
         comparison.make_controller("bang_bang", case)
-    told = comparison.controller_parameters("aware_nmpc", case)
+    told = comparison.controller_parameters("actuator_aware", case)
     assert told["actuator_time_constant"] == 0.02 and told["actuator_delay"] == 0.003
-    untold = comparison.controller_parameters("default_nmpc", case)
+    untold = comparison.controller_parameters("default", case)
     assert untold["actuator_time_constant"] == 0.0
-    blind = comparison.controller_parameters("aware_nmpc", ComparisonCase(actuator_time_constant=0.02,
-                                                                          known=False))
+    blind = comparison.controller_parameters("actuator_aware",
+                                             ComparisonCase(actuator_time_constant=0.02, known=False))
     assert blind["actuator_time_constant"] == 0.0
     assert case.plant_parameters()["actuator_time_constant"] == 0.02
+
+
+def test_every_study_labels_a_configuration_by_its_name():
+    """One name per configuration: the FMU's ``configuration`` values label the NMPCs of the
+    library comparison, of the FMU studies (compare, mismatch) and of the library mismatch
+    study wherever a configuration runs unchanged."""
+    from controller.variants import CONFIGURATIONS
+    from cosim.studies.compare import command as compare
+    from cosim.studies.mismatch import command as mismatch_command
+    from cosim.studies.mismatch import library as mismatch
+
+    assert [c for c in comparison.CONTROLLERS if c != "predictive_pd"] == list(CONFIGURATIONS)
+    assert [comparison.configuration_of(c) for c in CONFIGURATIONS] == list(CONFIGURATIONS)
+    assert comparison.configuration_of("predictive_pd") is None
+    for specs in (compare.controllers(), mismatch_command.controllers()):
+        unchanged = {s.name: dict(s.parameters)["configuration"] for s in specs
+                     if len(s.parameters) == 1}
+        assert unchanged and all(name == value for name, value in unchanged.items()), unchanged
+    library = {c.name: c.configuration for c in mismatch.controller_catalogue()
+               if c.configuration in CONFIGURATIONS and not c.changes and not c.calibration
+               and c.estimators == ("calibration", "offset", "slope")}
+    assert set(library) == set(CONFIGURATIONS)
+    assert all(name == configuration for name, configuration in library.items()), library

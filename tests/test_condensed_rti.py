@@ -305,7 +305,7 @@ def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
     case = ComparisonCase(actuator_time_constant=0.02)
     figures, residuals = {}, []
     for qp in QP_SOLVERS:
-        controller = make_nmpc("actuator_aware", case.controller_model("aware_nmpc"),
+        controller = make_nmpc("actuator_aware", case.controller_model("actuator_aware"),
                                case.force_threshold, case.actuator_force_max, case.hop_frequency,
                                deadline=None, solver_options={"qp": qp})
         backend, count = controller.backend, [0]

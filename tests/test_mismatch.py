@@ -65,8 +65,8 @@ def test_figures_of_a_loop():
 def test_nominal_loop_holds_the_task():
     case = replace(mismatch.case_list()[0], hops=2)
     reference = mismatch.unassisted(case)
-    variant = next(v for v in mismatch.variant_catalogue() if v.name == "default")
-    figures = mismatch.run(case, variant, reference)
+    default = next(c for c in mismatch.controller_catalogue() if c.name == "default")
+    figures = mismatch.run(case, default, reference)
     assert figures["worst_peak_after_first_hop_N"] == pytest.approx(1500.0, abs=0.5)
     assert not figures["harm"] and figures["failures"] == 0 and figures["impulse_Ns"] > 1.0
 
@@ -75,7 +75,8 @@ def test_the_robust_variant_hands_over_to_an_nmpc_without_a_deadline():
     """The study runs every NMPC without a deadline (reproducible on a loaded machine): the
     actuator-aware NMPC that the robust one may hand over to too."""
     case = mismatch.case_list(quick=True)[0]
-    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"), 1500.0)
+    robust = mismatch.StudyController("robust", configuration="robust")
+    controller = mismatch.make_controller(case, robust, 1500.0)
     lag = controller.adaptation.lag_controller
     try:
         assert controller.controller.deadline is None and lag is not controller.controller

@@ -243,7 +243,7 @@ def _figures(case: ComparisonCase, controller: str) -> dict:
 
 @pytest.mark.parametrize("tau, delay", [(0.020, 0.0), (0.030, 0.003)])
 def test_known_lag_holds_the_threshold(tau, delay):
-    e = _figures(ComparisonCase(actuator_time_constant=tau, actuator_delay=delay), "aware_nmpc")
+    e = _figures(ComparisonCase(actuator_time_constant=tau, actuator_delay=delay), "actuator_aware")
     assert e["worst_peak_N"] <= 1.03 * 1500.0, e["hop_peaks_N"]
     assert not e["harm"]
 
@@ -252,7 +252,7 @@ def test_known_lag_holds_the_threshold(tau, delay):
 @pytest.mark.parametrize("tau", [0.010, 0.020, 0.030])
 @pytest.mark.parametrize("delay", [0.0, 0.003])
 def test_known_lag_holds_the_threshold_everywhere(tau, delay):
-    e = _figures(ComparisonCase(actuator_time_constant=tau, actuator_delay=delay), "aware_nmpc")
+    e = _figures(ComparisonCase(actuator_time_constant=tau, actuator_delay=delay), "actuator_aware")
     assert e["worst_peak_N"] <= 1.03 * 1500.0, e["hop_peaks_N"]
 
 
@@ -269,7 +269,7 @@ def test_unmodelled_lag_does_no_harm():
         assert evaluate(case, run_case(case, plain), unassisted_record())["harm"]
     finally:
         plain.close()
-    assert not _figures(case, "aware_nmpc")["harm"]
+    assert not _figures(case, "actuator_aware")["harm"]
     settings = replace(variants.DEFAULT_SETTINGS, positive_work_penalty=True, eliminate_states=True)
     runtime = RuntimeParameters(positive_work_weight=variants.AWARE_POSITIVE_WORK_WEIGHT)
     controller = NmpcController(settings, runtime, deadline=None)
@@ -290,7 +290,7 @@ def test_positive_work_penalty_keeps_the_nominal_peak_without_positive_work():
         penalised = evaluate(ComparisonCase(), run_case(ComparisonCase(), controller))
     finally:
         controller.close()
-    default = _figures(ComparisonCase(), "default_nmpc")
+    default = _figures(ComparisonCase(), "default")
     assert abs(default["worst_peak_N"] - 1500.0) < 0.05
     assert abs(penalised["worst_peak_N"] - 1500.0) < 0.5
     assert default["positive_work_per_hop_J"] > 1.0
@@ -298,7 +298,7 @@ def test_positive_work_penalty_keeps_the_nominal_peak_without_positive_work():
 
 
 def test_aware_controller_ideal_actuator_holds_and_reports_ok():
-    e = _figures(ComparisonCase(), "aware_nmpc")
+    e = _figures(ComparisonCase(), "actuator_aware")
     assert e["worst_peak_N"] <= 1500.5
     assert e["controller_stats"]["failures"] == 0
     assert e["commanded_within_bounds"]

@@ -58,9 +58,9 @@ def _by_name(name: str) -> ControllerSpec:
 
 
 @pytest.mark.parametrize(("controller", "lag", "delay", "known"), [
-    ("default_nmpc", 0.0, 0.0, True),
-    ("aware_nmpc", 0.020, 0.003, True),
-    ("aware_nmpc", 0.020, 0.0, False),
+    ("default", 0.0, 0.0, True),
+    ("actuator_aware", 0.020, 0.003, True),
+    ("actuator_aware", 0.020, 0.0, False),
     ("predictive_pd", 0.010, 0.0, True),
 ])
 def test_a_case_through_the_fmus_equals_the_library_loop(loops, controller, lag, delay, known):
@@ -88,7 +88,7 @@ def test_unknown_actuator_reaches_the_controller_as_zero(loops, fmu_dir):
     plant = with_actuator(HoppingParameters(), 0.020, 0.0)
     group = [Scenario("known", plant, hops=3, actuator_known=True),
              Scenario("unknown", plant, hops=3, actuator_known=False)]
-    aware, default = _by_name("aware_nmpc"), _by_name("default_nmpc")
+    aware, default = _by_name("actuator_aware"), _by_name("default")
     declared = loops.declared(aware.fmu)
     assert aware.fmu_values(group[0], 1500.0, declared)["actuator_time_constant"] == 0.020
     assert aware.fmu_values(group[1], 1500.0, declared)["actuator_time_constant"] == 0.0
@@ -166,7 +166,7 @@ def test_quick_compare_writes_its_files(fmu_dir, tmp_path, capsys):
     out = tmp_path / "compare"
     assert main(["compare", "--quick", "--out", str(out), "--fmu-dir", str(fmu_dir)]) == 0
     result = json.loads((out / "compare.json").read_text())
-    assert result["controllers"] == ["paper_nmpc", "default_nmpc", "aware_nmpc", "robust_nmpc",
+    assert result["controllers"] == ["paper", "default", "actuator_aware", "robust",
                                      "predictive_pd"]
     assert len(result["scenarios"]) == 5
     for s in result["scenarios"]:
@@ -175,13 +175,13 @@ def test_quick_compare_writes_its_files(fmu_dir, tmp_path, capsys):
             assert r["commanded_within_bounds"] and np.isfinite(r["worst_peak_ratio"])
     # the actuator-aware NMPC holds the known 20 ms lag; the ideal-actuator NMPCs do harm there
     lag = next(s for s in result["scenarios"] if s["name"].endswith("lag 20 ms, delay 0 ms, known"))
-    assert lag["controllers"]["aware_nmpc"]["goal_holds"]
-    assert not lag["controllers"]["aware_nmpc"]["harm"]
+    assert lag["controllers"]["actuator_aware"]["goal_holds"]
+    assert not lag["controllers"]["actuator_aware"]["harm"]
     # the robust NMPC does no harm in any case, told the actuator or not
-    assert not any(s["controllers"]["robust_nmpc"]["harm"] for s in result["scenarios"])
-    assert lag["controllers"]["robust_nmpc"]["goal_holds"]
+    assert not any(s["controllers"]["robust"]["harm"] for s in result["scenarios"])
+    assert lag["controllers"]["robust"]["goal_holds"]
     report = (out / "report.md").read_text()
-    assert "| aware_nmpc |" in report and "heatmaps.png" in report
+    assert "| actuator_aware |" in report and "heatmaps.png" in report
     assert (out / "heatmaps.png").stat().st_size > 10_000
     assert "| controller |" in capsys.readouterr().out
 
@@ -250,7 +250,8 @@ def test_ctrl_c_keeps_the_scenarios_done_and_exits_130(fmu_dir, tmp_path):
                                    stderr=stderr, text=True, start_new_session=True)
         try:
             deadline = time.monotonic() + 300
-            while "paper_nmpc" not in stderr_path.read_text():
+            # the first scenario's progress line: "<scenario>: paper 1.234, default ..."
+            while not re.search(r"\bpaper \d", stderr_path.read_text()):
                 assert process.poll() is None and time.monotonic() < deadline
                 time.sleep(0.05)
             os.killpg(process.pid, signal.SIGINT)

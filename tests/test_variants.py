@@ -15,10 +15,13 @@ from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
 
 LAGGING = HoppingParameters(actuator=ActuatorParameters(time_constant=0.02))
+#: The mismatch study's robust NMPC and predictive PD.
+ROBUST = mismatch.StudyController("robust", configuration="robust")
+PD = mismatch.StudyController("predictive_pd", configuration=mismatch.PREDICTIVE_PD)
 
 
 def test_the_default_configuration_is_the_robust_nmpc_with_every_estimator():
-    assert variants.DEFAULT_CONFIGURATION in variants.NMPC_VARIANTS
+    assert variants.DEFAULT_CONFIGURATION in variants.CONFIGURATIONS
     controller = variants.make_nmpc(variants.DEFAULT_CONFIGURATION, deadline=None)
     try:
         assert isinstance(controller, EstimatingNmpc)
@@ -75,7 +78,7 @@ def test_the_hand_over_nmpc_is_built_as_the_nmpc_it_replaces(deadline):
 
 def _robust(case: mismatch.MismatchCase) -> tuple[dict, dict]:
     reference = mismatch.unassisted(case)
-    return mismatch.run(case, mismatch.Variant("robust", base="robust"), reference), reference
+    return mismatch.run(case, ROBUST, reference), reference
 
 
 def test_the_default_nmpc_on_its_own_model_keeps_the_headline():
@@ -89,8 +92,8 @@ def test_where_the_pd_holds_the_threshold_the_default_nmpc_spends_less_impulse()
     1500.0 N with 7.83 N s, with the linear impulse cost 7.07 N s."""
     case = mismatch.case_list(quick=True)[0]
     reference = mismatch.unassisted(case)
-    robust = mismatch.run(case, mismatch.Variant("robust", base="robust"), reference)
-    pd = mismatch.run(case, mismatch.Variant("pd", base="predictive_pd"), reference)
+    robust = mismatch.run(case, ROBUST, reference)
+    pd = mismatch.run(case, PD, reference)
     assert pd["worst_peak_ratio"] <= 1.0 and robust["worst_peak_ratio"] <= 1.0 + 1e-6
     assert robust["impulse_per_hop_Ns"] <= 0.99 * pd["impulse_per_hop_Ns"]
 
@@ -105,7 +108,7 @@ def test_with_nothing_to_do_the_probe_does_no_harm():
                                  threshold_fraction=None)
     reference = mismatch.unassisted(case)
     assert reference["worst_peak_after_first_hop_N"] < case.threshold
-    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"),
+    controller = mismatch.make_controller(case, ROBUST,
                                           case.threshold)
     try:
         trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
@@ -180,7 +183,7 @@ def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
     """The regression plant's slope (~0.4) lowers w_P to a few percent, and reset restores it."""
     case = next(c for c in mismatch.case_list(quick=True) if c.name == "regression")
     reference = mismatch.unassisted(case)
-    controller = mismatch.make_controller(case, mismatch.Variant("robust", base="robust"),
+    controller = mismatch.make_controller(case, ROBUST,
                                           reference["threshold_N"])
     try:
         from controller.nmpc import simulate_closed_loop
@@ -201,7 +204,7 @@ def test_the_studies_build_the_robust_nmpc_and_the_pd():
     from cosim.studies.compare import library as comparison
 
     case = comparison.ComparisonCase(1.0, 2.5, 0.02, 0.0, True)
-    controller = comparison.make_controller("robust_nmpc", case)
+    controller = comparison.make_controller("robust", case)
     try:
         assert isinstance(controller, EstimatingNmpc)
         assert controller.settings.actuator_model == "lag"   # it is told the lag
@@ -209,6 +212,6 @@ def test_the_studies_build_the_robust_nmpc_and_the_pd():
     finally:
         controller.close()
     pd = mismatch.make_controller(mismatch.case_list(quick=True)[0],
-                                  mismatch.Variant("predictive_pd", base="predictive_pd"), 1400.0)
+                                  PD, 1400.0)
     assert isinstance(pd, PredictivePdController)
     assert pd.settings.force_threshold == 1400.0

@@ -40,11 +40,11 @@ ACTUATOR_FORCE_MAX = 1000.0
 
 def controllers(_size: str = "full") -> list[ControllerSpec]:
     """The four controllers of issue 16 and the robust NMPC (told the actuator where known)."""
-    return [ControllerSpec("paper_nmpc", CONTROLLER_FMU, (("configuration", "paper"),)),
-            ControllerSpec("default_nmpc", CONTROLLER_FMU, (("configuration", "default"),)),
-            ControllerSpec("aware_nmpc", CONTROLLER_FMU, (("configuration", "actuator_aware"),),
+    return [ControllerSpec("paper", CONTROLLER_FMU, (("configuration", "paper"),)),
+            ControllerSpec("default", CONTROLLER_FMU, (("configuration", "default"),)),
+            ControllerSpec("actuator_aware", CONTROLLER_FMU, (("configuration", "actuator_aware"),),
                            actuator_aware=True),
-            ControllerSpec("robust_nmpc", CONTROLLER_FMU, (("configuration", "robust"),),
+            ControllerSpec("robust", CONTROLLER_FMU, (("configuration", "robust"),),
                            actuator_aware=True),
             ControllerSpec("predictive_pd", PD_FMU, (), nmpc=False)]
 
@@ -105,7 +105,7 @@ STUDY = command.Study("compare", "Controller comparison through the FMUs (issue 
 def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "compare", formatter_class=DefaultsHelpFormatter,
-        help="NMPC variants vs the predictive PD over excitation x actuator lag/delay, through "
+        help="NMPC configurations vs the predictive PD over excitation x actuator lag/delay, through "
              "the FMUs",
         description="The paper's NMPC, the default NMPC, the actuator-aware NMPC and the "
                     "predictive PD over excitation amplitude x hop frequency x actuator lag x "

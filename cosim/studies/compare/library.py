@@ -2,7 +2,7 @@
 
 The cases span excitation amplitude x hop frequency x actuator lag x transport delay, with the
 actuator known to the controller or not (:func:`comparison_grid`); the controllers are the NMPC
-variants of :mod:`controller.variants` and the predictive PD (:data:`CONTROLLERS`). A case runs
+configurations of :mod:`controller.variants` and the predictive PD (:data:`CONTROLLERS`). A case runs
 the plant library (:func:`fmu_src.hopping.simulate_rk4`: the plant FMU's RK4, with the
 actuator's delay and lag in the plant) in a Gauss-Seidel loop at 1 ms with the controller
 (:func:`run_case`); :func:`evaluate` turns any sampled run (this loop's or an FMU run's columns)
@@ -27,21 +27,20 @@ import numpy as np
 
 from controller.nmpc import ControllerStats, StepResult
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
-from controller.variants import make_nmpc
+from controller.variants import CONFIGURATIONS, make_nmpc
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import require_in_range
 from fmu_src.leg import HoppingParameters
 
-#: Controller names: the paper's NMPC (activation held), the default NMPC, the actuator-aware
-#: NMPC, the predictive PD and the robust NMPC (:data:`controller.variants.DEFAULT_CONFIGURATION`,
-#: with its estimators).
-CONTROLLERS = ("paper_nmpc", "default_nmpc", "aware_nmpc", "predictive_pd", "robust_nmpc")
-_NMPC_VARIANT = {"paper_nmpc": "paper", "default_nmpc": "default", "aware_nmpc": "actuator_aware",
-                 "robust_nmpc": "robust"}
+#: Controller names: the NMPC configurations by their names (:data:`controller.variants.
+#: CONFIGURATIONS`: the paper's NMPC with activation held, the default NMPC, the actuator-aware
+#: NMPC, the robust NMPC with its estimators, :data:`controller.variants.DEFAULT_CONFIGURATION`)
+#: and the predictive PD.
+CONTROLLERS = ("paper", "default", "actuator_aware", "predictive_pd", "robust")
 #: Controllers that use what they are told about the actuator (the others model none).
-ACTUATOR_AWARE = ("aware_nmpc", "robust_nmpc")
+ACTUATOR_AWARE = ("actuator_aware", "robust")
 #: Pass criterion: worst per-hop peak after the first <= GOAL_TOLERANCE x threshold.
 GOAL_TOLERANCE = 1.03
 #: The actuator counts as saturated at a peak if the command was at its limit (within 0.1 %) in
@@ -150,8 +149,8 @@ def resolve_threshold(case: ComparisonCase, unassisted: LoopRecord) -> Compariso
 
 def controller_parameters(controller: str, case: ComparisonCase) -> dict[str, Any]:
     """The controller FMU's start values for ``case`` (FMU parameter names): threshold, limit,
-    and what the controller is told of the actuator (the NMPC variant's structure is
-    :func:`controller.variants.settings_for` of :func:`nmpc_variant`)."""
+    and what the controller is told of the actuator (an NMPC's structure is
+    :func:`controller.variants.settings_for` of its configuration, :func:`configuration_of`)."""
     model = case.controller_model(controller)
     values: dict[str, Any] = {"force_threshold": case.force_threshold,
                               "actuator_force_max": case.actuator_force_max}
@@ -161,9 +160,10 @@ def controller_parameters(controller: str, case: ComparisonCase) -> dict[str, An
     return values
 
 
-def nmpc_variant(controller: str) -> str | None:
-    """The :mod:`controller.variants` name of an NMPC controller (None for the PD)."""
-    return _NMPC_VARIANT.get(controller)
+def configuration_of(controller: str) -> str | None:
+    """The configuration of an NMPC controller (:data:`controller.variants.CONFIGURATIONS`: its
+    name), None for the PD."""
+    return controller if controller in CONFIGURATIONS else None
 
 
 def make_controller(controller: str, case: ComparisonCase, deadline: float | None = None) -> Controller:
@@ -171,9 +171,9 @@ def make_controller(controller: str, case: ComparisonCase, deadline: float | Non
     if controller == "predictive_pd":
         return PredictivePdController(DEFAULT_GAINS, PdSettings(case.force_threshold,
                                                                 case.actuator_force_max))
-    if controller not in _NMPC_VARIANT:
+    if controller not in CONFIGURATIONS:
         raise ValueError(f"controller = {controller!r} is unknown (allowed: {', '.join(CONTROLLERS)})")
-    return make_nmpc(_NMPC_VARIANT[controller], case.controller_model(controller),
+    return make_nmpc(controller, case.controller_model(controller),
                      case.force_threshold, case.actuator_force_max, case.hop_frequency,
                      deadline=deadline)
 
@@ -435,5 +435,5 @@ def format_report(result: dict[str, Any]) -> str:
 __all__ = ["ACTUATOR_AWARE", "AMPLITUDES", "CONTROLLERS", "DELAYS", "FREQUENCIES", "GOAL_TOLERANCE",
            "LAGS", "ComparisonCase", "Controller", "LoopRecord", "comparison_grid",
            "controller_parameters", "evaluate", "format_report", "hop_windows", "make_controller",
-           "nmpc_variant", "resolve_threshold",
+           "configuration_of", "resolve_threshold",
            "run_case", "run_comparison", "summary_rows"]

@@ -87,14 +87,14 @@ def _grid(size: str):
 def controllers(size: str = "full") -> list[ControllerSpec]:
     estimation = (("standing_calibration", True), ("offset_estimation", True))
     full = (("inner_model", "full_range"),)
-    return [ControllerSpec("paper_nmpc", CONTROLLER_FMU, (("configuration", "paper"),)),
-            ControllerSpec("default_nmpc", CONTROLLER_FMU, (("configuration", "default"),)),
+    return [ControllerSpec("paper", CONTROLLER_FMU, (("configuration", "paper"),)),
+            ControllerSpec("default", CONTROLLER_FMU, (("configuration", "default"),)),
             ControllerSpec("default_estimation", CONTROLLER_FMU,
                            (("configuration", "default"), *estimation)),
             ControllerSpec("full_range", CONTROLLER_FMU, (("configuration", "default"), *full)),
             ControllerSpec("full_range_estimation", CONTROLLER_FMU,
                            (("configuration", "default"), *full, *estimation)),
-            ControllerSpec("robust_nmpc", CONTROLLER_FMU, (("configuration", "robust"),)),
+            ControllerSpec("robust", CONTROLLER_FMU, (("configuration", "robust"),)),
             ControllerSpec("predictive_pd", PD_FMU, (), nmpc=False),
             ControllerSpec("oracle", None, nmpc=False)]
 
@@ -150,9 +150,10 @@ def add_parser(subparsers) -> None:
     parser = subparsers.add_parser(
         "mismatch", formatter_class=DefaultsHelpFormatter,
         help="the controllers on plants that are not their inner model, through the FMUs",
-        description="The NMPC variants (paper, default, full-range inner model, with and "
-                    "without estimation), the predictive PD and the oracle on other contraction "
-                    "models and muscle-tendon parameters x excitation amplitude x hop "
+        description="The NMPC configurations (paper, default, robust; default with a "
+                    "full-range inner model, with and without estimation), the predictive PD "
+                    "and the oracle on other contraction models and muscle-tendon parameters "
+                    "x excitation amplitude x hop "
                     "frequency, threshold 0.8 x each plant's unassisted peak, through the FMUs "
                     "(the oracle at library level); writes DIR/mismatch.json, DIR/report.md, "
                     "DIR/heatmaps.png.")

@@ -1,9 +1,10 @@
-"""Python closed loops of the controller variants on plants that are not their inner model
-(issue 17's mismatch cases): ``python -m cosim.studies.mismatch.library [--quick] [--out DIR]``.
+"""Python closed loops of the NMPC configurations, their ablations, the predictive PD and the
+oracle on plants that are not their inner model (issue 17's mismatch cases):
+``python -m cosim.studies.mismatch.library [--quick] [--out DIR]``.
 
 Every loop is the plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`: 1 ms steps
 of 10 RK4 sub-steps from the plant's own standing equilibrium, Gauss-Seidel as the master steps
-the FMUs), driven by :func:`controller.nmpc.simulate_closed_loop` (the NMPC variants) or
+the FMUs), driven by :func:`controller.nmpc.simulate_closed_loop` (the NMPCs and the PD) or
 :func:`controller.oracle.simulate_oracle_loop` (the oracle). No FMUs: the FMU study
 (``python -m cosim mismatch``) is to reproduce these through the master.
 
@@ -85,27 +86,33 @@ class MismatchCase:
         return steps * 1e-3
 
 
+#: The :attr:`StudyController.configuration` of the predictive PD (not an NMPC configuration).
+PREDICTIVE_PD = "predictive_pd"
+
+
 @dataclass(frozen=True)
-class Variant:
-    """A controller variant: NMPC settings and estimation, or the oracle.
+class StudyController:
+    """A controller of the study: a named configuration (or an ablation of it), NMPC settings
+    with estimation, the predictive PD, or the oracle.
 
     Attributes:
-        name: label.
-        settings: the NMPC's structural settings (None without ``base``: the oracle); ``force_rate_offset`` on
-            means offset-free MPC with ``estimator``.
+        name: label (a configuration run unchanged is labelled by its name).
+        settings: the NMPC's structural settings (None without ``configuration``: the oracle);
+            ``force_rate_offset`` on means offset-free MPC with ``estimator``.
         calibration: the standing calibration of l_Ts (:class:`controller.estimation.StandingCalibration`).
         estimator: the offset estimator's tuning.
         calibration_settings: the calibration's.
         oracle: the oracle's settings (``settings`` None).
-        base: a named NMPC of :mod:`controller.variants` ("paper", "default", "actuator_aware",
-            "robust") whose structure and run-time values are used (``settings`` then only says
-            whether the offset parameter is added: its ``force_rate_offset``; for the estimating
-            variants, "robust", ``settings`` is ignored and its estimators are used), or
-            "predictive_pd": the PD of :mod:`controller.predictive_pd` with its default gains.
-        changes: for an estimating ``base``: changes of its structural settings (an ablation,
-            e.g. ``(("positive_work_penalty", False),)``).
-        estimators: for an estimating ``base``: which of its estimators run ("calibration",
-            "offset", "slope").
+        configuration: a named configuration (:data:`controller.variants.CONFIGURATIONS`:
+            "paper", "default", "actuator_aware", "robust") whose structure and run-time values
+            are used (``settings`` then only says whether the offset parameter is added: its
+            ``force_rate_offset``; for the estimating configuration, "robust", ``settings`` is
+            ignored and its estimators are used), or :data:`PREDICTIVE_PD`: the PD of
+            :mod:`controller.predictive_pd` with its default gains.
+        changes: for an estimating ``configuration``: changes of its structural settings (an
+            ablation, e.g. ``(("positive_work_penalty", False),)``).
+        estimators: for an estimating ``configuration``: which of its estimators run
+            ("calibration", "offset", "slope").
     """
 
     name: str
@@ -114,7 +121,7 @@ class Variant:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     calibration_settings: CalibrationSettings = field(default_factory=CalibrationSettings)
     oracle: OracleSettings = field(default_factory=OracleSettings)
-    base: str | None = None
+    configuration: str | None = None
     changes: tuple[tuple[str, Any], ...] = ()
     estimators: tuple[str, ...] = ("calibration", "offset", "slope")
 
@@ -171,52 +178,55 @@ def lag_case(time_constant: float) -> MismatchCase:
                         threshold_fraction=None)
 
 
-def variant_catalogue() -> list[Variant]:
-    """Every variant the study knows (``--variants`` picks by name)."""
+def controller_catalogue() -> list[StudyController]:
+    """Every controller the study knows (``--controllers`` picks by name)."""
     default = FormulationSettings()
     offset = replace(default, force_rate_offset=True)
     full = replace(default, inner_model="full_range")
-    variants = [
-        Variant("default", default),
-        Variant("offset", offset),
-        Variant("calibrated", default, calibration=True),
-        Variant("calibrated + offset", offset, calibration=True),
-        Variant("full_range", full),
-        Variant("full_range calibrated", full, calibration=True),
-        Variant("full_range calibrated + offset", replace(full, force_rate_offset=True),
-                calibration=True),
-        Variant("oracle"),
-        Variant("oracle held excitation", oracle=OracleSettings(excitation_preview="held")),
-        Variant("oracle N 15 held", oracle=OracleSettings(horizon_steps=15,
-                                                          excitation_preview="held")),
+    catalogue = [
+        StudyController("default", default, configuration="default"),
+        StudyController("offset", offset),
+        StudyController("calibrated", default, calibration=True),
+        StudyController("calibrated + offset", offset, calibration=True),
+        StudyController("full_range", full),
+        StudyController("full_range calibrated", full, calibration=True),
+        StudyController("full_range calibrated + offset", replace(full, force_rate_offset=True),
+                        calibration=True),
+        StudyController("oracle"),
+        StudyController("oracle held excitation",
+                        oracle=OracleSettings(excitation_preview="held")),
+        StudyController("oracle N 15 held", oracle=OracleSettings(horizon_steps=15,
+                                                                  excitation_preview="held")),
     ]
-    variants += [Variant("paper", default, base="paper"),
-                 Variant("actuator_aware", default, base="actuator_aware"),
-                 Variant("actuator_aware calibrated + offset", offset, calibration=True,
-                         base="actuator_aware")]
-    variants += [
-        Variant("robust", base="robust"),
-        Variant("robust no slope", base="robust", estimators=("calibration", "offset")),
-        Variant("robust no penalty", base="robust", changes=(("positive_work_penalty", False),)),
-        Variant("robust no estimation", base="robust", estimators=()),
-        Variant("predictive_pd", base="predictive_pd"),
+    catalogue += [StudyController("paper", default, configuration="paper"),
+                  StudyController("actuator_aware", default, configuration="actuator_aware"),
+                  StudyController("actuator_aware calibrated + offset", offset, calibration=True,
+                                  configuration="actuator_aware")]
+    catalogue += [
+        StudyController("robust", configuration="robust"),
+        StudyController("robust no slope", configuration="robust",
+                        estimators=("calibration", "offset")),
+        StudyController("robust no penalty", configuration="robust",
+                        changes=(("positive_work_penalty", False),)),
+        StudyController("robust no estimation", configuration="robust", estimators=()),
+        StudyController("predictive_pd", configuration=PREDICTIVE_PD),
     ]
     for n in (30, 60):
-        variants.append(Variant(f"default N {n}", replace(default, horizon_steps=n)))
-        variants.append(Variant(f"calibrated + offset N {n}", replace(offset, horizon_steps=n),
-                                calibration=True))
-    return variants
+        catalogue.append(StudyController(f"default N {n}", replace(default, horizon_steps=n)))
+        catalogue.append(StudyController(f"calibrated + offset N {n}",
+                                         replace(offset, horizon_steps=n), calibration=True))
+    return catalogue
 
 
-#: The variants of the main table.
-DEFAULT_VARIANTS = ("default", "calibrated", "calibrated + offset", "full_range",
-                    "full_range calibrated + offset", "calibrated + offset N 30", "actuator_aware",
-                    "actuator_aware calibrated + offset", "oracle")
+#: The controllers of the main table.
+DEFAULT_CONTROLLERS = ("default", "calibrated", "calibrated + offset", "full_range",
+                       "full_range calibrated + offset", "calibrated + offset N 30",
+                       "actuator_aware", "actuator_aware calibrated + offset", "oracle")
 
 
-def default_variants() -> list[Variant]:
-    """The variants of the main table (:data:`DEFAULT_VARIANTS`)."""
-    return [v for v in variant_catalogue() if v.name in DEFAULT_VARIANTS]
+def default_controllers() -> list[StudyController]:
+    """The controllers of the main table (:data:`DEFAULT_CONTROLLERS`)."""
+    return [c for c in controller_catalogue() if c.name in DEFAULT_CONTROLLERS]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -249,48 +259,48 @@ def unassisted(case: MismatchCase) -> dict[str, Any]:
             "max_tendon_force_N": float(trajectory.tendon_force.max())}
 
 
-def make_controller(case: MismatchCase, variant: Variant, threshold: float):
-    """The variant's controller for the case (an object with the NMPC's ``step`` interface, or
+def make_controller(case: MismatchCase, spec: StudyController, threshold: float):
+    """The controller ``spec`` for the case (an object with the NMPC's ``step`` interface, or
     an :class:`OracleController`)."""
-    if variant.settings is None and variant.base is None:   # the oracle
+    if spec.settings is None and spec.configuration is None:   # the oracle
         runtime = RuntimeParameters(force_threshold=threshold, actuator_force_max=ACTUATOR_FORCE_MAX,
                                     weight_force=0.0)
-        return OracleController(case.plant, runtime, variant.oracle, case.pulses)
-    if variant.base == "predictive_pd":   # issue 16's baseline, its default gains
+        return OracleController(case.plant, runtime, spec.oracle, case.pulses)
+    if spec.configuration == PREDICTIVE_PD:   # issue 16's baseline, its default gains
         return PredictivePdController(DEFAULT_GAINS, PdSettings(threshold, ACTUATOR_FORCE_MAX))
-    if variant.base is not None:
+    if spec.configuration is not None:
         from controller import variants
 
-        if variant.base in variants.ESTIMATING_VARIANTS:
-            settings = replace(variants.settings_for(variant.base, case.nmpc_model),
-                               **dict(variant.changes))
-            runtime = variants.runtime_for(variant.base, case.nmpc_model, threshold,
+        if spec.configuration in variants.ESTIMATING_CONFIGURATIONS:
+            settings = replace(variants.settings_for(spec.configuration, case.nmpc_model),
+                               **dict(spec.changes))
+            runtime = variants.runtime_for(spec.configuration, case.nmpc_model, threshold,
                                            ACTUATOR_FORCE_MAX, case.pulses.frequency)
             nmpc = NmpcController(settings, runtime, solver="rti", deadline=None)
-            wanted = set(variant.estimators)
+            wanted = set(spec.estimators)
             return variants.with_estimation(nmpc, "calibration" in wanted, "offset" in wanted,
                                             "slope" in wanted)
-        settings = replace(variants.settings_for(variant.base, case.nmpc_model),
-                           force_rate_offset=variant.settings.force_rate_offset)
-        runtime = variants.runtime_for(variant.base, case.nmpc_model, threshold,
+        settings = replace(variants.settings_for(spec.configuration, case.nmpc_model),
+                           force_rate_offset=spec.settings.force_rate_offset)
+        runtime = variants.runtime_for(spec.configuration, case.nmpc_model, threshold,
                                        ACTUATOR_FORCE_MAX, case.pulses.frequency)
         nmpc = NmpcController(settings, runtime, solver="rti", deadline=None)
     else:
         runtime = RuntimeParameters(force_threshold=threshold,
                                     actuator_force_max=ACTUATOR_FORCE_MAX, model=case.nmpc_model)
-        nmpc = NmpcController(variant.settings, runtime, solver="rti", deadline=None)
-    offset = (ForceRateOffsetEstimator(nmpc, variant.estimator)
+        nmpc = NmpcController(spec.settings, runtime, solver="rti", deadline=None)
+    offset = (ForceRateOffsetEstimator(nmpc, spec.estimator)
               if nmpc.settings.force_rate_offset else None)
-    calibration = StandingCalibration(variant.calibration_settings) if variant.calibration else None
+    calibration = StandingCalibration(spec.calibration_settings) if spec.calibration else None
     if offset is None and calibration is None:
         return nmpc
     return EstimatingNmpc(nmpc, offset, calibration)
 
 
-def run(case: MismatchCase, variant: Variant, reference: dict[str, Any]) -> dict[str, Any]:
-    """One closed loop of ``variant`` on ``case``; its figures (JSON-ready)."""
+def run(case: MismatchCase, spec: StudyController, reference: dict[str, Any]) -> dict[str, Any]:
+    """One closed loop of ``spec`` on ``case``; its figures (JSON-ready)."""
     threshold = reference["threshold_N"]
-    controller = make_controller(case, variant, threshold)
+    controller = make_controller(case, spec, threshold)
     started = time.perf_counter()
     try:
         if isinstance(controller, OracleController):
@@ -340,31 +350,32 @@ def evaluate(case: MismatchCase, trajectory: Trajectory, reference: dict[str, An
     }
 
 
-def run_study(cases: list[MismatchCase], variants: list[Variant], progress=None) -> dict[str, Any]:
-    """Every variant on every case; impulse ratios against the oracle where it ran."""
+def run_study(cases: list[MismatchCase], controllers: list[StudyController],
+              progress=None) -> dict[str, Any]:
+    """Every controller on every case; impulse ratios against the oracle where it ran."""
     results = []
     for case in cases:
         reference = unassisted(case)
         entry = {"name": case.name, "plant_model": case.plant.contraction_model,
                  "unassisted": reference, "controllers": {}}
-        for variant in variants:
-            figures = run(case, variant, reference)
-            entry["controllers"][variant.name] = figures
+        for spec in controllers:
+            figures = run(case, spec, reference)
+            entry["controllers"][spec.name] = figures
             if progress:
-                progress(case, variant, figures, reference)
+                progress(case, spec, figures, reference)
         oracle = entry["controllers"].get("oracle")
         if oracle and oracle["impulse_Ns"] > 0.0:
             for figures in entry["controllers"].values():
                 figures["impulse_over_oracle"] = figures["impulse_Ns"] / oracle["impulse_Ns"]
         results.append(entry)
     return {"goal_tolerance": GOAL_TOLERANCE, "threshold_fraction": THRESHOLD_FRACTION,
-            "actuator_force_max_N": ACTUATOR_FORCE_MAX, "variants": [v.name for v in variants],
+            "actuator_force_max_N": ACTUATOR_FORCE_MAX, "controllers": [c.name for c in controllers],
             "cases": results}
 
 
 def format_table(report: dict[str, Any]) -> str:
     """Markdown: one row per case, per controller worst peak / threshold, impulse / oracle, harm."""
-    names = report["variants"]
+    names = report["controllers"]
     lines = ["| case | unassisted N | threshold N | " + " | ".join(names) + " |",
              "|---|---|---|" + "---|" * len(names)]
     for entry in report["cases"]:
@@ -400,24 +411,26 @@ class _OneLineParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(prog="python -m cosim.studies.mismatch.library",
-                            description="Controller variants on plants that are not their inner "
-                                        "model, in Python closed loops (no FMUs); writes "
+                            description="The NMPC configurations and baselines on plants that "
+                                        "are not their inner model, in Python closed loops (no "
+                                        "FMUs); writes "
                                         "DIR/mismatch.json and DIR/mismatch.md.")
     parser.add_argument("--out", type=Path, default=Path("results/mismatch-python"),
                         help="output folder (default results/mismatch-python)")
     parser.add_argument("--quick", action="store_true", help="a subset of the cases")
     parser.add_argument("--cases", nargs="+", metavar="NAME", help="only these cases (names)")
-    parser.add_argument("--variants", nargs="+", metavar="NAME", help="only these controllers")
+    parser.add_argument("--controllers", nargs="+", metavar="NAME", help="only these controllers")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cosim.studies.mismatch.library [--quick] [--out DIR] [--cases ...] [--variants ...]``."""
+    """``python -m cosim.studies.mismatch.library [--quick] [--out DIR] [--cases ...]
+    [--controllers ...]``."""
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     cases = case_list(args.quick)
-    variants = default_variants()
+    controllers = default_controllers()
     for wanted, available, what in ((args.cases, case_list(), "case"),
-                                    (args.variants, variant_catalogue(), "variant")):
+                                    (args.controllers, controller_catalogue(), "controller")):
         if wanted:
             names = [x.name for x in available]
             unknown = [w for w in wanted if w not in names]
@@ -427,22 +440,22 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
     if args.cases:
         cases = [c for c in case_list() if c.name in args.cases]
-    if args.variants:
-        variants = [v for v in variant_catalogue() if v.name in args.variants]
+    if args.controllers:
+        controllers = [c for c in controller_catalogue() if c.name in args.controllers]
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         print(f"error: cannot create output folder {args.out}: {exc.strerror}", file=sys.stderr)
         return 1
 
-    def progress(case, variant, figures, reference) -> None:
-        print(f"{case.name:<16} {variant.name:<26} worst {figures['worst_peak_after_first_hop_N']:7.1f} N"
+    def progress(case, spec, figures, reference) -> None:
+        print(f"{case.name:<16} {spec.name:<26} worst {figures['worst_peak_after_first_hop_N']:7.1f} N"
               f" / threshold {reference['threshold_N']:6.0f} N = {figures['worst_peak_ratio']:.3f}"
               f"  impulse {figures['impulse_Ns']:6.1f} Ns  max {figures['max_actuator_force_N']:5.0f} N"
               f"{'  HARM' if figures['harm'] else ''}  ({figures['wall_time_s']:.0f} s)",
               file=sys.stderr, flush=True)
 
-    report = run_study(cases, variants, progress)
+    report = run_study(cases, controllers, progress)
     (args.out / "mismatch.json").write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
     table = format_table(report)
     (args.out / "mismatch.md").write_text(table + "\n", encoding="utf-8")
@@ -454,5 +467,6 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["MismatchCase", "Variant", "case_list", "default_variants", "evaluate", "main", "run",
+__all__ = ["DEFAULT_CONTROLLERS", "PREDICTIVE_PD", "MismatchCase", "StudyController", "case_list",
+           "controller_catalogue", "default_controllers", "evaluate", "main", "run",
            "run_study", "unassisted"]
