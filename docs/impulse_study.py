@@ -1,9 +1,9 @@
 """The robust NMPC against the predictive PD on actuator impulse, where the PD holds the
 threshold (issue 17: "where the PD holds, the NMPC holds too, with no more impulse"), in Python
-closed loops of the plant library (the same loops as ``python -m controller.mismatch``; the FMU
+closed loops of the plant library (the same loops as ``python -m cosim.studies.mismatch.library``; the FMU
 study ``python -m cosim mismatch`` gives the same figures through the master).
 
-"Holds" allows 3 % over the threshold (``controller.mismatch.GOAL_TOLERANCE``), and the PD uses
+"Holds" allows 3 % over the threshold (``cosim.studies.mismatch.library.GOAL_TOLERANCE``), and the PD uses
 it: in many cases it rides 1-3 % over the threshold, where the NMPC holds at or under it, and a
 lower peak costs more impulse. So per case where the PD holds, the NMPC runs four times:
 
@@ -37,17 +37,18 @@ from pathlib import Path
 from typing import Any
 
 from controller import variants
-from controller.mismatch import (
+from controller.nmpc import simulate_closed_loop
+from cosim.studies.mismatch.command import plants
+from cosim.studies.mismatch.library import (
     GOAL_TOLERANCE,
+    PREDICTIVE_PD,
     MismatchCase,
-    Variant,
+    StudyController,
     evaluate,
     hop_peaks_with_times,
     make_controller,
     unassisted,
 )
-from controller.nmpc import simulate_closed_loop
-from cosim.studies.mismatch.command import plants
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -78,7 +79,8 @@ def run_case(key: tuple[str, float, float]) -> dict[str, Any]:
     case = MismatchCase(name, plant, told, PulseTrain(frequency=frequency, amplitude=amplitude))
     reference = unassisted(case)
     threshold = reference["threshold_N"]
-    pd = _figures(case, make_controller(case, Variant("pd", base="predictive_pd"), threshold),
+    pd = _figures(case, make_controller(case, StudyController("pd", configuration=PREDICTIVE_PD),
+                                      threshold),
                   reference)
     row: dict[str, Any] = {"plant": name, "amplitude": amplitude, "frequency_Hz": frequency,
                            "threshold_N": threshold, "predictive_pd": pd}
