@@ -20,7 +20,7 @@ in the same run. The process is pinned to one core and the garbage collector is 
 loops. ``--quick`` is a tiny configuration (seconds, for the tests); its numbers are not
 meaningful. Results go to ``results/benchmarks/results.json`` under the working directory
 (``--out FILE``) with the machine's description and its load average at the start and end: the
-machine may be shared. The committed ``benchmarks/results.json`` (the README's figures) changes
+machine may be shared. The committed ``benchmarks/results.json`` (the figures of docs/benchmarks.md) changes
 only with ``--update-committed``.
 """
 

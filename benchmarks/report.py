@@ -1,4 +1,4 @@
-"""The printed tables of a benchmark run (Markdown, so the README can show them as they are).
+"""The printed tables of a benchmark run (Markdown, so docs/benchmarks.md can show them as they are).
 
 ``python -m benchmarks.report [FILE]`` prints the summary of a results file again (default
 ``benchmarks/results.json``) without measuring anything.

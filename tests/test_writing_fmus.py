@@ -96,7 +96,7 @@ def test_run_options_reach_the_parameters_of_our_names(user_dir, fmu_dir):
     assert summary["assisted"]["max_actuator_force_N"] == pytest.approx(50.0)
 
 
-def test_the_readme_says_what_a_controller_needs():
-    text = README.read_text(encoding="utf-8")
-    assert "docs/writing-fmus.md" in text
-    assert "only `actuator_force`" in text
+def test_the_readme_leads_to_what_a_controller_needs():
+    """The README sends a reader to this page, whose contract says what a controller needs."""
+    assert "(docs/writing-fmus.md)" in README.read_text(encoding="utf-8")
+    assert "only `actuator_force`" in PAGE.read_text(encoding="utf-8")
