@@ -7,12 +7,15 @@
 contact gate, the forecast's expected period from ``hop_frequency``) are the base.
 Every row of the FMU's table sourced in ``settings`` or ``runtime``
 (:data:`controller.parameters.CONFIGURED_ROOTS`: horizon, sample time, activation prediction,
-inner model, weights, slack penalties) that is left at its start value takes the
-configuration's value; any other value overrides it. So ``configuration = paper`` gives the
-paper's held activation although ``activation_prediction`` reads "excitation", and
-``horizon_steps = 10`` with ``actuator_aware`` gives 10 fine intervals before its coarse ones.
-A value equal to the start value cannot override a configuration (``activation_prediction =
-excitation`` with ``paper`` stays held: that is the ``default`` configuration).
+inner model, weights, slack penalties) that the user left unset takes the configuration's
+value; a value the user set (``chosen``: the FMU's host set it before initialisation,
+:attr:`fmu_src.fmi.slave.SafeSlave.host_set`) overrides it, even one equal to the start value.
+So ``configuration = paper`` gives the paper's held activation although
+``activation_prediction`` reads "excitation", ``activation_prediction = excitation`` set with
+``paper`` gives the excitation, and ``horizon_steps = 10`` with ``actuator_aware`` gives 10 fine
+intervals before its coarse ones. With ``robust``, a cost weight set (any of
+:data:`controller.parameters.ROBUST_SWITCHED_WEIGHTS`) holds throughout: no switch to the
+impulse cost when a plan binds the threshold.
 
 The inner model (``model`` rows) is always the FMU's values: its muscle and body (the plant's,
 copied by the master) and what the controller is told of the actuator
@@ -24,20 +27,30 @@ Estimation (:mod:`controller.estimation`): ``robust`` always estimates (the stan
 calibration, the dF_T/dt offset and the force-velocity slope, :func:`controller.variants.
 with_estimation`); for the others ``standing_calibration`` (the tendon slack length from the
 first relaxed standing samples) and ``offset_estimation`` (offset-free MPC: the NLP gets the
-offset parameter) switch them on, each with the library's default tuning.
+offset parameter) switch them on, each with the library's default tuning. A parameter that the
+configuration does not use (:data:`controller.parameters.USED_BY`) is refused by name when set
+(:data:`controller.parameters.REFUSED_WHEN_UNUSED`: the two switches with ``robust``), else its
+description says so (``hop_frequency``, which the master copies from the plant).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from controller import variants
 from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
-from controller.parameters import CONFIGURED_ROOTS, CONTROLLER
+from controller.parameters import (
+    CONFIGURED_ROOTS,
+    CONTROLLER,
+    REFUSED_WHEN_UNUSED,
+    ROBUST_SWITCHED_WEIGHTS,
+    UNUSED_BECAUSE,
+    USED_BY,
+)
 from fmu_src.fmi.table import get_path
 from fmu_src.leg import HoppingParameters
 
@@ -52,6 +65,7 @@ class Configuration:
         runtime: threshold, limit, weights and the inner model.
         standing_calibration: calibrate l_Ts while standing.
         offset_estimation: estimate the dF_T/dt offset.
+        chosen: the parameters the user set (FMU names), which override the configuration.
     """
 
     variant: str
@@ -59,26 +73,45 @@ class Configuration:
     runtime: RuntimeParameters
     standing_calibration: bool = False
     offset_estimation: bool = False
+    chosen: frozenset[str] = field(default_factory=frozenset)
 
     @property
     def model(self) -> HoppingParameters:
         return self.runtime.model
 
 
-def _configured(values: Mapping[str, Any], root: str, base: Any) -> dict[str, Any]:
-    """``values`` with each row of ``root`` left at its start value replaced by ``base``'s."""
+def _configured(values: Mapping[str, Any], root: str, base: Any,
+                chosen: Collection[str]) -> dict[str, Any]:
+    """``values`` with each row of ``root`` that is not ``chosen`` replaced by ``base``'s."""
     resolved = dict(values)
     for row in CONTROLLER.parameters(root):
-        if row.typed(values[row.name]) == row.start:
+        if row.name not in chosen:
             resolved[row.name] = get_path(base, row.path)
     return resolved
 
 
-def configure(values: Mapping[str, Any]) -> Configuration:
+def refuse_unused(variant: str, values: Mapping[str, Any], chosen: Collection[str]) -> None:
+    """ValueError naming the first parameter of :data:`controller.parameters.REFUSED_WHEN_UNUSED`
+    that is ``chosen`` although configuration ``variant`` does not use it: its value, the
+    configuration, why, and the configurations that use it."""
+    for name in REFUSED_WHEN_UNUSED:
+        users = USED_BY[name]
+        if name in chosen and variant not in users:
+            raise ValueError(
+                f"{name} = {values[name]!r} is not used by configuration {variant!r} "
+                f"({UNUSED_BECAUSE[variant, name]}; used by: {', '.join(users)}): leave it "
+                f"unset with {variant!r}, or choose a configuration that uses it")
+
+
+def configure(values: Mapping[str, Any], *, chosen: Collection[str]) -> Configuration:
     """The configuration of the FMU parameter values ``values`` (by name, every parameter of
-    :data:`controller.parameters.CONTROLLER`); a ValueError names a refused value."""
+    :data:`controller.parameters.CONTROLLER`), of which the user set ``chosen`` (the others
+    of :data:`controller.parameters.CONFIGURED_ROOTS` take the configuration's values); a
+    ValueError names a refused value."""
     CONTROLLER.check(values, ["configuration"])
     variant = str(values["configuration"])
+    chosen = frozenset(chosen)
+    refuse_unused(variant, values, chosen)
     model = CONTROLLER.build("model", values)
     base_settings = variants.settings_for(variant, model)
     if model.actuator.has_lag and base_settings.actuator_model != "lag":
@@ -87,7 +120,7 @@ def configure(values: Mapping[str, Any]) -> Configuration:
             f"{variant!r} models an ideal actuator and would ignore the lag (allowed: 0 with "
             f"{variant!r}; a lag > 0 with a configuration that models it: "
             f"{', '.join(_lag_configurations())}; an unmodelled lag: tell the controller 0)")
-    resolved = _configured(values, "settings", base_settings)
+    resolved = _configured(values, "settings", base_settings, chosen)
     settings = CONTROLLER.build("settings", resolved, base_settings)
     offset = bool(values["offset_estimation"])
     if offset:
@@ -96,9 +129,10 @@ def configure(values: Mapping[str, Any]) -> Configuration:
     pulses = CONTROLLER.build("pulses", values)   # validates hop_frequency, by name
     base_runtime = variants.runtime_for(variant, model, float(values["force_threshold"]),
                                         float(values["actuator_force_max"]), pulses.frequency)
-    resolved = _configured(resolved, "runtime", base_runtime)
+    resolved = _configured(resolved, "runtime", base_runtime, chosen)
     runtime = CONTROLLER.build("runtime", resolved, base_runtime, model=model)
-    return Configuration(variant, settings, runtime, bool(values["standing_calibration"]), offset)
+    return Configuration(variant, settings, runtime, bool(values["standing_calibration"]), offset,
+                         chosen)
 
 
 def _lag_configurations() -> list[str]:
@@ -114,8 +148,10 @@ def make_controller(configuration: Configuration, **options: Any) -> NmpcControl
     nmpc = NmpcController(configuration.settings, configuration.runtime, **options)
     if configuration.variant in variants.ESTIMATING_VARIANTS:
         # its estimators, each with its tuning; the actuator-aware NMPC it may hand over to is
-        # built as this one is
-        estimating = variants.with_estimation(nmpc, controller_options=options)
+        # built as this one is; cost weights the user set hold throughout
+        chose_weights = bool(configuration.chosen & set(ROBUST_SWITCHED_WEIGHTS))
+        estimating = variants.with_estimation(nmpc, controller_options=options,
+                                              cost_switch=not chose_weights)
         estimating.record_offsets = False
         return estimating
     if not (configuration.standing_calibration or configuration.offset_estimation):
@@ -126,5 +162,6 @@ def make_controller(configuration: Configuration, **options: Any) -> NmpcControl
 
 
 assert set(CONFIGURED_ROOTS) <= set(CONTROLLER.defaults)
+assert set(ROBUST_SWITCHED_WEIGHTS) == set(variants.ROBUST_COST_WEIGHTS) - {"weight_impulse"}
 
-__all__ = ["Configuration", "configure", "make_controller"]
+__all__ = ["Configuration", "configure", "make_controller", "refuse_unused"]

@@ -10,8 +10,10 @@ deadline and the input delay are the FMU's own (arguments of
 NaN: it may stay unconnected, :attr:`fmu_src.fmi.table.Variable.optional`).
 
 ``configuration`` names a configuration of :mod:`controller.variants`; the rows sourced in
-``settings`` and ``runtime`` (:data:`CONFIGURED_ROOTS`) that are left at their start values take
-that configuration's values, any other value overrides it (:mod:`controller.configuration`).
+``settings`` and ``runtime`` (:data:`CONFIGURED_ROOTS`) that the host leaves unset take that
+configuration's values, a value the host sets overrides it, even one equal to the start value
+(:mod:`controller.configuration`). A parameter that a configuration does not use
+(:data:`USED_BY`) is refused by name when set with it, or its description says so.
 The actuator rows (:data:`fmu_src.fmi.parameters.ACTUATOR`, the plant's names: the master copies
 the plant's values) are what the controller is told of the actuator; ``hop_frequency`` (the
 plant's name too) is the periodic forecast's expected period.
@@ -32,7 +34,7 @@ from fmu_src.checks import Range
 from fmu_src.fmi.parameters import ACTUATOR, MODEL
 from fmu_src.fmi.table import Table, Variable, input_variable, output_variable, parameter
 
-_HELD = "unused when activation_prediction is held"
+_HELD = "unused when activation_prediction is held (the paper configuration's)"
 #: Inner-model rows whose value the NLP does not use with the held activation prediction.
 _UNUSED_WHEN_HELD = ("activation_time_constant", "deactivation_time_constant")
 
@@ -82,12 +84,50 @@ FMU_DEFAULT_CONFIGURATION = variants.DEFAULT_CONFIGURATION
 FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "qp_solver",
                   "input_delay_steps", "solve_deadline", "configuration")
 
-#: Rows whose start value means "the configuration's" (controller.configuration): the
-#: structure of the NLP and its run-time weights; any other value overrides the configuration's.
+#: Rows that a host may leave to the configuration (controller.configuration): the structure
+#: of the NLP and its run-time weights; a value the host sets overrides the configuration's.
 CONFIGURED_ROOTS = ("settings", "runtime")
 
-_START_IS_CONFIGURATION = ("; left at its start value it takes the configuration's (another value "
-                           "overrides it)")
+#: The configurations that use each parameter that not every configuration uses. Set with one of
+#: the others, a parameter of :data:`REFUSED_WHEN_UNUSED` is refused by name at
+#: initialisation; the others only say so in their description, because the master copies the
+#: plant's value of the same name into them whatever the configuration (cosim.master.system).
+USED_BY: dict[str, tuple[str, ...]] = {
+    "standing_calibration": ("paper", "default", "actuator_aware"),
+    "offset_estimation": ("paper", "default", "actuator_aware"),
+    "hop_frequency": ("actuator_aware", "robust"),
+}
+REFUSED_WHEN_UNUSED = ("standing_calibration", "offset_estimation")
+#: Why a configuration that does not use a refused parameter does without it.
+UNUSED_BECAUSE: dict[tuple[str, str], str] = {
+    ("robust", "standing_calibration"): "it always calibrates the inner model's tendon slack "
+                                        "length while standing",
+    ("robust", "offset_estimation"): "it always estimates the dF_T/dt offset",
+}
+
+#: Cost weights that the robust configuration replaces once a plan binds the threshold
+#: (controller.variants.ROBUST_COST_WEIGHTS) unless one of them is set.
+ROBUST_SWITCHED_WEIGHTS = ("weight_u", "weight_du", "weight_force")
+
+_CONFIGURED = ("unset, the configuration's value (the start value is the default "
+               "configuration's); set, even to the start value, it overrides the configuration's")
+_SWITCHED = ("with robust, unset: eq. 8's until a plan binds the threshold, then the impulse "
+             "cost's; set (any of weight_u, weight_du, weight_force): the set weights hold "
+             "throughout, without the impulse cost")
+
+
+def _unused_note(name: str) -> str:
+    users = USED_BY[name]
+    others = [c for c in NMPC_VARIANTS if c not in users]
+    refused = name in REFUSED_WHEN_UNUSED
+    return (f"used by {', '.join(users)}; unused by {', '.join(others)}"
+            + ("; set with those, it is refused at initialisation" if refused else ""))
+
+
+def configured(row: Variable) -> Variable:
+    """A row of :data:`CONFIGURED_ROOTS` as declared: its description says what unset means."""
+    row = row.noted(_CONFIGURED)
+    return row.noted(_SWITCHED) if row.name in ROBUST_SWITCHED_WEIGHTS else row
 
 #: The controller FMU TendonForceNmpc's variables, in value-reference order.
 CONTROLLER = Table([
@@ -110,18 +150,18 @@ CONTROLLER = Table([
               source="runtime.force_threshold"),
     parameter("actuator_force_max", "Actuator force limit u_max (0 <= u <= u_max)", "N",
               source="runtime.actuator_force_max"),
-    parameter("horizon_steps", "Prediction and control horizon N in samples", fmi_type="Integer",
-              source="settings.horizon_steps"),
-    parameter("sample_time", "Controller sample time T_s (must equal the communication step)",
-              "s", source="settings.sample_time"),
-    parameter("weight_u", "Cost weight w1 of (u / 1000 N)^2", "1", source="runtime.weight_u"),
-    parameter("weight_du", "Cost weight w2 of (du / 100 N)^2", "1", source="runtime.weight_du"),
-    parameter("weight_force", "Cost weight w3 of (F_T / 1500 N)^2", "1",
-              source="runtime.weight_force"),
-    parameter("slack_weight_linear", "Exact-penalty weight of the force bound's slack, per newton "
-              "of violation (unit 1/N)", source="runtime.slack_weight_linear"),
-    parameter("slack_weight_quadratic", "Quadratic penalty weight of the force bound's slack, per "
-              "squared newton (unit 1/N2)", source="runtime.slack_weight_quadratic"),
+    configured(parameter("horizon_steps", "Prediction and control horizon N in samples", fmi_type="Integer",
+              source="settings.horizon_steps")),
+    configured(parameter("sample_time", "Controller sample time T_s (must equal the communication step)",
+              "s", source="settings.sample_time")),
+    configured(parameter("weight_u", "Cost weight w1 of (u / 1000 N)^2", "1", source="runtime.weight_u")),
+    configured(parameter("weight_du", "Cost weight w2 of (du / 100 N)^2", "1", source="runtime.weight_du")),
+    configured(parameter("weight_force", "Cost weight w3 of (F_T / 1500 N)^2", "1",
+              source="runtime.weight_force")),
+    configured(parameter("slack_weight_linear", "Exact-penalty weight of the force bound's slack, per newton "
+              "of violation (unit 1/N)", source="runtime.slack_weight_linear")),
+    configured(parameter("slack_weight_quadratic", "Quadratic penalty weight of the force bound's slack, per "
+              "squared newton (unit 1/N2)", source="runtime.slack_weight_quadratic")),
     parameter("solver", "NLP solver: rti (code-generated SQP, real-time) or ipopt "
               "(interior point, the paper's reference, not real-time)", fmi_type="String",
               start="rti", choices=BACKENDS),
@@ -140,9 +180,9 @@ CONTROLLER = Table([
     parameter("input_delay_steps", "Samples before a command acts on the plant: 0 for a "
               "Gauss-Seidel master, 1 for Jacobi masters (libcosim, ecos, fmpy.ssp); the state is "
               "predicted over the delay", fmi_type="Integer", start=0, range=INPUT_DELAY_STEPS),
-    parameter("activation_prediction", "Activation over the horizon: excitation (activation "
+    configured(parameter("activation_prediction", "Activation over the horizon: excitation (activation "
               "dynamics driven by the measured excitation) or held (measured activation constant, "
-              "the paper's)", fmi_type="String", source="settings.activation_prediction"),
+              "the paper's)", fmi_type="String", source="settings.activation_prediction")),
     *(inner_model(row) for row in MODEL.values()),
     # added after the first release: at the end, so that the earlier value references stay
     input_variable("applied_actuator_force", "Measured actuator force on the MTU (an actuator "
@@ -165,29 +205,43 @@ CONTROLLER = Table([
               "impulse cost in place of most of eq. 8's quadratic terms once a plan reaches the "
               "threshold, and the contact gate, "
               "standing calibration and the dF_T/dt offset estimated; "
-              "actuator_aware's structure when told a lag). horizon_steps, sample_time, "
-              "activation_prediction, inner_model, the weights and the slack penalties left at "
-              "their start values take the configuration's", fmi_type="String",
+              "actuator_aware's structure when told a lag, and once it has identified a lag or "
+              "delay: then with sample_time and inner_model but without the impulse cost). "
+              "horizon_steps, sample_time, activation_prediction, inner_model, the weights and "
+              "the slack penalties that the host leaves unset take the configuration's; a value "
+              "the host sets before initialisation overrides it, even one equal to the start "
+              "value (a host that sets every parameter overrides them all). A parameter that "
+              "the configuration does not use says so in its description, or is refused by "
+              "name when set", fmi_type="String",
               start=FMU_DEFAULT_CONFIGURATION, choices=NMPC_VARIANTS),
     parameter("inner_model", "Contraction equations of the inner model: linearised (the "
               "paper's) or full_range (the damped De Groote equilibrium, valid over the whole "
               "force-velocity range)", fmi_type="String",
-              source="settings.inner_model").noted(_START_IS_CONFIGURATION[2:]),
+              source="settings.inner_model").noted(_CONFIGURED),
     parameter("standing_calibration", "Calibrate the inner model's tendon slack length on the "
               "first relaxed standing samples (0 N until then, at most 200 samples)",
-              fmi_type="Boolean", start=False),
+              fmi_type="Boolean", start=False).noted(_unused_note("standing_calibration")),
     parameter("offset_estimation", "Offset-free MPC: estimate an offset on the inner model's "
               "dF_T/dt from the one-step force prediction error (Kalman filter) and predict with "
-              "it", fmi_type="Boolean", start=False),
+              "it", fmi_type="Boolean", start=False).noted(_unused_note("offset_estimation")),
     parameter("hop_frequency", "Expected hop frequency: the periodic excitation forecast's "
               "period before it has measured one", "Hz", source="pulses.frequency").noted(
-        "used by configurations with the periodic forecast (actuator_aware)"),
+        _unused_note("hop_frequency") + " (their forecast, with activation_prediction = "
+        "periodic set, learns the period from the excitation alone; the master copies the "
+        "plant's value whatever the configuration)"),
     told(ACTUATOR["actuator_time_constant"]).noted(
-        "a lag > 0 needs a configuration that models it (actuator_aware)"),
+        "a lag > 0 needs a configuration that models it (actuator_aware, robust): paper and "
+        "default refuse it"),
     told(ACTUATOR["actuator_delay"]).noted("a whole number of sample_time; the state is "
                                            "predicted through the commands not yet acting"),
 ], defaults={"model": RuntimeParameters().model, "runtime": RuntimeParameters(),
              "settings": FormulationSettings(), "pulses": PulseTrain()})
 
-__all__ = ["CONFIGURED_ROOTS", "CONTROLLER", "FMU_PARAMETERS", "STANDING_MEASUREMENT",
-           "STANDING_MTU_LENGTH", "inner_model", "told"]
+assert set(USED_BY) <= set(CONTROLLER.names("parameter"))
+assert all(c in NMPC_VARIANTS for users in USED_BY.values() for c in users)
+assert all((c, name) in UNUSED_BECAUSE for name in REFUSED_WHEN_UNUSED
+           for c in NMPC_VARIANTS if c not in USED_BY[name])
+
+__all__ = ["CONFIGURED_ROOTS", "CONTROLLER", "FMU_PARAMETERS", "REFUSED_WHEN_UNUSED",
+           "ROBUST_SWITCHED_WEIGHTS", "STANDING_MEASUREMENT", "STANDING_MTU_LENGTH",
+           "UNUSED_BECAUSE", "USED_BY", "configured", "inner_model", "told"]

@@ -92,9 +92,10 @@ class TendonForceNmpc(SafeSlave):
     # ------------------------------------------------------------------------------------------
     def _configuration(self) -> Configuration:
         """The library objects from the parameter variables (:mod:`controller.configuration`:
-        the named configuration, the overrides, the inner model; the dataclasses validate them).
-        The inner model's constants are NLP parameters: one compiled solver serves every value."""
-        return configure(CONTROLLER.values(self))
+        the named configuration, the overrides the host set, the inner model; the dataclasses
+        validate them). The inner model's constants are NLP parameters: one compiled solver
+        serves every value."""
+        return configure(CONTROLLER.values(self), chosen=self.host_set)
 
     def validate_parameters(self) -> None:
         CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)

@@ -189,14 +189,16 @@ def make_nmpc(variant: str, model: HoppingParameters | None = None,
 
 def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
                     slope: bool = True, identify_actuator: bool = True,
-                    controller_options: dict | None = None) -> EstimatingNmpc:
+                    controller_options: dict | None = None,
+                    cost_switch: bool = True) -> EstimatingNmpc:
     """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
     exists and it is asked for): the standing calibration, the dF_T/dt offset, the
     force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
     and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
     ``controller_options`` build its NMPC as ``nmpc`` was built: solver, deadline,
     input_delay_steps ...). A structure with ``impulse_cost`` whose weights are eq. 8's takes
-    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold."""
+    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold, unless ``cost_switch`` is
+    False (weights a user chose, even eq. 8's, hold throughout)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
@@ -210,7 +212,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     # the impulse cost once the threshold binds, unless the weights were chosen otherwise
     unbound = all(getattr(nmpc.runtime, name) == getattr(_EQ8_RUNTIME, name)
                   for name in ROBUST_COST_WEIGHTS)
-    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound else None
+    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound and cost_switch else None
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
                           slope_estimator, weight, adaptation=adaptation, bound_cost=bound_cost)
 

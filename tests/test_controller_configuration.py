@@ -1,6 +1,8 @@
 """The controller FMU's configuration (issues 16 and 17): ``configuration``, ``inner_model``,
 the told actuator (``actuator_time_constant``, ``actuator_delay``), the estimation switches,
-the optional input ``applied_actuator_force``, and their refusals by name.
+the optional input ``applied_actuator_force``, and their refusals by name; a value the host sets
+overrides the configuration even when it equals the start value, and a parameter that the
+configuration does not use is refused by name or says so in the XML (issue 25, item 6).
 
 :func:`controller.configuration.configure` is checked against :mod:`controller.variants`; the
 FMU TendonForceNmpc.fmu (built once, stepped by hand with fmpy) against the library controller
@@ -26,11 +28,17 @@ from fmpy.fmi2 import (
 )
 
 from controller import variants
-from controller.configuration import configure, make_controller
+from controller.configuration import Configuration, configure, make_controller
 from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController
-from controller.parameters import CONTROLLER, FMU_DEFAULT_CONFIGURATION
+from controller.parameters import (
+    CONFIGURED_ROOTS,
+    CONTROLLER,
+    FMU_DEFAULT_CONFIGURATION,
+    REFUSED_WHEN_UNUSED,
+    USED_BY,
+)
 from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters
@@ -47,9 +55,14 @@ def _values(**changes) -> dict:
     return values
 
 
+def _configure(**chosen) -> Configuration:
+    """The configuration of the start values with the parameters ``chosen`` set by a user."""
+    return configure(_values(**chosen), chosen=chosen)
+
+
 # ------------------------------------------------------------------------- configure (library)
 def test_start_values_are_the_robust_configuration():
-    c = configure(_values())
+    c = _configure()
     assert c.variant == "robust" == FMU_DEFAULT_CONFIGURATION == variants.DEFAULT_CONFIGURATION
     assert c.settings == variants.ROBUST_SETTINGS
     assert c.runtime == variants.runtime_for("robust", c.model, hop_frequency=2.5)
@@ -63,7 +76,7 @@ def test_start_values_are_the_robust_configuration():
 
 
 def test_configuration_default_is_the_papers_nlp_with_predicted_activation():
-    c = configure(_values(configuration="default"))
+    c = _configure(configuration="default")
     assert c.variant == "default"
     assert c.settings == variants.DEFAULT_SETTINGS == FormulationSettings()
     assert c.runtime == variants.runtime_for("default", c.model, hop_frequency=2.5)
@@ -72,7 +85,7 @@ def test_configuration_default_is_the_papers_nlp_with_predicted_activation():
 
 
 def test_robust_wraps_the_nmpc_with_its_three_estimators():
-    c = configure(_values(configuration="robust"))
+    c = _configure(configuration="robust")
     assert c.variant == variants.DEFAULT_CONFIGURATION
     assert c.settings == variants.settings_for("robust", c.model)
     assert c.runtime == variants.runtime_for("robust", c.model, hop_frequency=2.5)
@@ -83,29 +96,29 @@ def test_robust_wraps_the_nmpc_with_its_three_estimators():
 
 
 def test_each_configuration_takes_its_variants_settings():
-    assert configure(_values(configuration="paper")).settings == variants.PAPER_SETTINGS
-    aware = configure(_values(configuration="actuator_aware"))
+    assert _configure(configuration="paper").settings == variants.PAPER_SETTINGS
+    aware = _configure(configuration="actuator_aware")
     assert aware.settings == variants.settings_for("actuator_aware")
     assert aware.runtime.positive_work_weight == variants.AWARE_POSITIVE_WORK_WEIGHT
     assert aware.runtime.contact_force == pytest.approx(variants.AWARE_CONTACT_FRACTION * 700.0)
     assert aware.runtime.expected_excitation_period == pytest.approx(1 / 2.5)
-    told = configure(_values(configuration="actuator_aware", actuator_time_constant=0.02,
-                             actuator_delay=0.003))
+    told = _configure(configuration="actuator_aware", actuator_time_constant=0.02,
+                             actuator_delay=0.003)
     assert told.settings.actuator_model == "lag"
     assert told.model.actuator == ActuatorParameters(time_constant=0.02, delay=0.003)
 
 
 def test_a_value_other_than_the_start_overrides_the_configuration():
-    c = configure(_values(configuration="actuator_aware", horizon_steps=10,
-                          inner_model="full_range", weight_du=3.0))
+    c = _configure(configuration="actuator_aware", horizon_steps=10,
+                          inner_model="full_range", weight_du=3.0)
     assert c.settings.horizon_steps == 10 and c.settings.coarse_steps == 6
     assert c.settings.inner_model == "full_range"
     assert c.runtime.weight_du == 3.0
     assert c.runtime.positive_work_weight == variants.AWARE_POSITIVE_WORK_WEIGHT
-    assert configure(_values(configuration="paper", activation_prediction="periodic")
-                     ).settings.activation_prediction == "periodic"
-    assert configure(_values(hop_frequency=2.0, configuration="actuator_aware")
-                     ).runtime.expected_excitation_period == pytest.approx(0.5)
+    assert _configure(configuration="paper", activation_prediction="periodic"
+                      ).settings.activation_prediction == "periodic"
+    assert _configure(hop_frequency=2.0, configuration="actuator_aware"
+                      ).runtime.expected_excitation_period == pytest.approx(0.5)
 
 
 @pytest.mark.parametrize(("changes", "needle"), [
@@ -118,34 +131,83 @@ def test_a_value_other_than_the_start_overrides_the_configuration():
 ])
 def test_values_the_controller_cannot_serve_are_refused_by_name(changes, needle):
     with pytest.raises(ValueError, match=needle):
-        configure(_values(**changes))
+        _configure(**changes)
 
 
 def test_estimation_switches_wrap_the_nmpc():
-    c = configure(_values(configuration="default", offset_estimation=True,
-                          standing_calibration=True))
+    c = _configure(configuration="default", offset_estimation=True,
+                          standing_calibration=True)
     assert c.settings.force_rate_offset
     controller = make_controller(c, deadline=None)
     assert isinstance(controller, EstimatingNmpc)
     assert controller.offset is not None and controller.calibration is not None
     assert not controller.record_offsets
-    calibrating = _values(configuration="default", standing_calibration=True)
-    only = make_controller(configure(calibrating), deadline=None)
+    calibrating = _configure(configuration="default", standing_calibration=True)
+    only = make_controller(calibrating, deadline=None)
     assert only.offset is None and only.calibration is not None
-    assert not configure(calibrating).settings.force_rate_offset
+    assert not calibrating.settings.force_rate_offset
 
 
 def test_robust_with_a_told_lag_takes_the_aware_structure():
-    told = configure(_values(configuration="robust", actuator_time_constant=0.02))
+    told = _configure(configuration="robust", actuator_time_constant=0.02)
     assert told.variant == "robust" and told.settings.actuator_model == "lag"
+
+
+def test_a_value_set_equal_to_the_start_value_overrides_the_configuration():
+    """Set, activation_prediction = excitation (its start value) gives paper the excitation;
+    unset, paper keeps its held activation although the value is the same."""
+    values = _values(configuration="paper")
+    assert configure(values, chosen={"configuration"}).settings.activation_prediction == "held"
+    chosen = configure(values, chosen={"configuration", "activation_prediction"})
+    assert chosen.settings.activation_prediction == "excitation"
+    aware = _configure(configuration="actuator_aware", horizon_steps=15)
+    assert aware.settings.horizon_steps == 15 != variants.AWARE_SETTINGS.horizon_steps
+
+
+def test_a_value_not_set_takes_the_configuration_whatever_it_is():
+    """What decides is whether the user set it, not its value."""
+    c = configure(_values(configuration="actuator_aware", horizon_steps=10),
+                  chosen={"configuration"})
+    assert c.settings.horizon_steps == variants.AWARE_SETTINGS.horizon_steps
+
+
+def test_robust_keeps_its_impulse_cost_unless_a_weight_is_set():
+    """Unset, robust's weights switch to the impulse cost once a plan binds the threshold; a
+    weight set, even eq. 8's own, holds throughout."""
+    unset = make_controller(_configure(configuration="robust"), deadline=None)
+    chosen = make_controller(_configure(configuration="robust", weight_u=1.0), deadline=None)
+    try:
+        assert unset.bound_cost == variants.ROBUST_COST_WEIGHTS
+        assert chosen.bound_cost is None
+        assert chosen.controller.runtime.weight_u == unset.controller.runtime.weight_u == 1.0
+    finally:
+        unset.close()
+        chosen.close()
+
+
+@pytest.mark.parametrize("name", REFUSED_WHEN_UNUSED)
+@pytest.mark.parametrize("value", [True, False])
+def test_robust_refuses_an_estimation_switch_it_does_not_use(name, value):
+    with pytest.raises(ValueError) as refused:
+        _configure(configuration="robust", **{name: value})
+    message = str(refused.value)
+    assert f"{name} = {value!r}" in message and "'robust'" in message
+    assert "paper, default, actuator_aware" in message   # the configurations that use it
+    for configuration in USED_BY[name]:   # used there: accepted, and it switches the estimator on
+        c = _configure(configuration=configuration, **{name: True})
+        assert getattr(c, name)
 
 
 # ------------------------------------------------------------------------------- the FMU itself
 @pytest.fixture(scope="module")
-def controller_dir(tmp_path_factory):
-    fmu = build_controller_fmu(tmp_path_factory.mktemp("configured_fmus"), force=True)
-    return extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp("configured"))), \
-        read_model_description(str(fmu))
+def controller_fmu(tmp_path_factory):
+    return build_controller_fmu(tmp_path_factory.mktemp("configured_fmus"), force=True)
+
+
+@pytest.fixture(scope="module")
+def controller_dir(controller_fmu, tmp_path_factory):
+    return extract(str(controller_fmu), unzipdir=str(tmp_path_factory.mktemp("configured"))), \
+        read_model_description(str(controller_fmu))
 
 
 class Fmu:
@@ -292,8 +354,8 @@ def test_fmu_runs_the_named_configuration_and_inner_model(controller_dir, measur
 
 
 def test_fmu_estimates_as_the_library(controller_dir, measurements):
-    c = configure(_values(configuration="default", offset_estimation=True,
-                          standing_calibration=True))
+    c = _configure(configuration="default", offset_estimation=True,
+                          standing_calibration=True)
     nmpc = NmpcController(c.settings, c.runtime, deadline=None)
     library = EstimatingNmpc(nmpc, ForceRateOffsetEstimator(nmpc), StandingCalibration())
     seen = _compare(controller_dir, measurements,
@@ -341,4 +403,73 @@ def test_an_unknown_configuration_is_refused_by_name(controller_dir):
         assert any("configuration" in m and "fastest" in m and "actuator_aware" in m
                    for m in fmu.messages), fmu.messages
     finally:
+        fmu.free()
+
+
+@pytest.mark.parametrize("name", REFUSED_WHEN_UNUSED)
+@pytest.mark.parametrize("value", [True, False])
+def test_fmu_refuses_by_name_an_estimation_switch_robust_does_not_use(controller_dir, name,
+                                                                       value):
+    """Set through fmi2SetBoolean (False is the start value): fmi2ExitInitializationMode is
+    refused, and the log names the parameter, its value, the configuration and its users."""
+    fmu = Fmu(controller_dir, configuration="robust", **{name: value})
+    try:
+        with pytest.raises(FMICallException):
+            fmu.init()
+        assert any(f"{name} = {value!r}" in m and "'robust'" in m
+                   and "paper, default, actuator_aware" in m for m in fmu.messages), fmu.messages
+    finally:
+        fmu.free()
+
+
+def test_fmu_left_alone_runs_robust_with_its_estimators(controller_dir):
+    """Nothing set: robust with the switches at their start values initialises."""
+    fmu = Fmu(controller_dir).init()
+    fmu.free()
+
+
+def test_fmu_value_set_equal_to_the_start_value_overrides_the_configuration(controller_dir,
+                                                                          measurements):
+    """paper with activation_prediction = excitation set (its start value) runs the default
+    configuration's NLP, sample by sample; left unset, paper holds the activation."""
+    chosen = _compare(controller_dir, measurements[:300],
+                      {"configuration": "paper", "activation_prediction": "excitation"},
+                      NmpcController(variants.DEFAULT_SETTINGS, deadline=None))
+    held = _compare(controller_dir, measurements[:300], {"configuration": "paper"},
+                    NmpcController(variants.PAPER_SETTINGS, deadline=None))
+    assert max(abs(a - b) for a, b in zip(chosen["actuator_force"], held["actuator_force"],
+                                          strict=True)) > 1.0
+
+
+def test_fmu_xml_says_which_configurations_use_each_parameter(controller_dir):
+    """Every parameter that not every configuration uses names the ones that do and the ones
+    that do not; every row a configuration sets says that a value set overrides it."""
+    _unzipdir, md = controller_dir
+    described = {v.name: v.description for v in md.modelVariables}
+    for name, users in USED_BY.items():
+        others = [c for c in variants.NMPC_VARIANTS if c not in users]
+        assert f"used by {', '.join(users)}; unused by {', '.join(others)}" in described[name]
+        assert ("refused at initialisation" in described[name]) == (name in REFUSED_WHEN_UNUSED)
+    for root in CONFIGURED_ROOTS:
+        for row in CONTROLLER.parameters(root):
+            if row.name not in ("force_threshold", "actuator_force_max"):
+                assert "set, even to the start value, it overrides" in described[row.name]
+    assert "(the paper configuration's)" in described["activation_time_constant"]
+
+
+def test_the_master_sets_nothing_a_configuration_refuses(controller_dir, controller_fmu,
+                                                          tmp_path_factory):
+    """The default run's start values (cosim.master.system: the plant's values of the shared
+    names, the step as sample_time, the scenario's threshold and limit) initialise every
+    configuration (with the plant's 0 s actuator lag)."""
+    from cosim.export.pythonfmu import build_plant_fmu
+    from cosim.master.system import describe_system
+
+    plant = build_plant_fmu(tmp_path_factory.mktemp("plant_fmus"))
+    system = describe_system(plant, controller_fmu, {"force_threshold": 1500.0,
+                                                 "actuator_force_max": 1000.0})
+    given = system.controller.start_values
+    assert not set(given) & set(REFUSED_WHEN_UNUSED)
+    for configuration in variants.NMPC_VARIANTS:
+        fmu = Fmu(controller_dir, **{**given, "configuration": configuration}).init()
         fmu.free()

@@ -914,9 +914,11 @@ def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
     for served in nmpc_fmu.SERVED_CONFIGURATIONS:
         for inner in ("linearised", "full_range"):
             nmpc_fmu.check_served(configure({**values, "configuration": served,
-                                             "inner_model": inner}))
+                                             "inner_model": inner},
+                                            chosen={"configuration", "inner_model"}))
     with pytest.raises(ValueError, match=needle):
-        nmpc_fmu.check_served(configure({**values, **changes}))
+        nmpc_fmu.check_served(configure({**values, **changes},
+                                        chosen={"configuration", *changes}))
 
 
 def test_the_build_digest_does_not_depend_on_where_the_checkout_is(tmp_path, monkeypatch):

@@ -13,7 +13,8 @@ Subclass :class:`SafeSlave` instead of ``pythonfmu.Fmi2Slave`` and implement the
 ``validate_parameters()``
     Called at ``fmi2ExitInitializationMode``; raise ``ValueError`` naming the variable, the value
     and the allowed range (the library's :mod:`fmu_src.checks` messages do). The message is
-    logged and the call refused.
+    logged and the call refused. :attr:`SafeSlave.host_set` names the variables the host set
+    before (a value the user chose, even one equal to the start value).
 ``on_exit_initialization()``
     Build the numerics (CasADi Functions) once parameters are known; compute the initial outputs.
 ``step(current_time, step_size)``
@@ -275,6 +276,10 @@ class SafeSlave(Fmi2Slave):
         self.fmi_mode = "instantiated"
         #: Reason why the instance cannot run (set by a refused initialisation).
         self.fmi_failure: str | None = None
+        #: Names of the variables the host set before fmi2ExitInitializationMode (through
+        #: fmi2SetReal/Integer/Boolean/String, or :meth:`preset`): a value a user chose, which a
+        #: slave must not take for a start value left alone even when the two are equal.
+        self.host_set: set[str] = set()
         lifetime.track(self)
 
     # ------------------------------------------------------------------------------------------
@@ -321,6 +326,15 @@ class SafeSlave(Fmi2Slave):
         value is the attribute's current value."""
         return self.add(kind(name, causality=Fmi2Causality.parameter, variability=variability,
                              description=description), unit)
+
+    def preset(self, name: str, value: Any) -> None:
+        """Set variable ``name`` to ``value`` as a host does before initialisation (counted in
+        :attr:`host_set`): for builders that configure an instance without an FMI host."""
+        if self.fmi_mode not in ("instantiated", "initialization"):
+            raise RuntimeError(f"{name} preset in mode {self.fmi_mode!r} (allowed only before "
+                               "fmi2ExitInitializationMode)")
+        setattr(self, name, value)
+        self.host_set.add(name)
 
     def input(self, name: str, description: str, unit: str | None = None,
               kind: type[ScalarVariable] = Real) -> ScalarVariable:
@@ -511,6 +525,8 @@ class SafeSlave(Fmi2Slave):
                     raise self._refuse(callback, f"{variable.name} is a fixed parameter and cannot "
                                                  f"be set in mode {self.fmi_mode!r} (reset first)")
         self._guarded(callback, setter, vrs, values)
+        if self.fmi_mode in ("instantiated", "initialization"):
+            self.host_set.update(self.vars[vr].name for vr in vrs)
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         self._set_values("fmi2SetReal", super().set_real, vrs, values)

@@ -20,7 +20,11 @@ intervals, no forecast, no offset), i.e. ``paper`` and ``default`` with either i
 per build (String parameters allow only the built value). :func:`generate` refuses the others by
 name, and the FMU refuses at initialisation what it cannot serve: a told lag
 (``actuator_time_constant`` > 0: it models an ideal actuator) and the estimation switches
-(``standing_calibration``, ``offset_estimation``), which run in ``TendonForceNmpc``.
+(``standing_calibration``, ``offset_estimation``), which run in ``TendonForceNmpc``; the XML
+description of each says so (:data:`NATIVE_NOTES`), after the twin's, which names the
+configurations that use it. As in the twin, a value the host sets overrides the configuration
+even when it equals the start value: the built configuration's values are the start values, and
+each fixed one is checked against the built value, so the two FMUs agree on every value.
 """
 
 from __future__ import annotations
@@ -48,6 +52,18 @@ RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "a
 REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation")
 #: The configurations (controller.variants) whose NLP the C model serves.
 SERVED_CONFIGURATIONS = ("paper", "default")
+#: What the native build does with the parameters its configuration may use but it does not
+#: serve: added to their XML description (the pythonfmu twin's says which configurations use
+#: each), so that the native FMU does not differ silently from TendonForceNmpc.
+NATIVE_NOTES = {
+    "actuator_time_constant": "this native build refuses a value other than 0 at "
+                              "initialisation: it models an ideal actuator",
+    "standing_calibration": "this native build refuses true at initialisation: the estimators "
+                            "run in TendonForceNmpc",
+    "offset_estimation": "this native build refuses true at initialisation: the estimators run "
+                         "in TendonForceNmpc",
+    "hop_frequency": "this native build accepts it and does not use it (no periodic forecast)",
+}
 
 
 def slave_class() -> type:
@@ -66,7 +82,7 @@ def _make_slave(parameters: Mapping[str, object], instance_name: str = "dummyIns
     for name, value in {"configuration": NATIVE_CONFIGURATION, **parameters}.items():
         if not hasattr(slave, name):
             raise ValueError(f"{name} is not a parameter of TendonForceNmpc")
-        setattr(slave, name, value)
+        slave.preset(name, value)   # as a host sets it: a value chosen, even the start value
     return slave
 
 
@@ -202,8 +218,17 @@ def generate(sources_dir: Path, guid: str,
     description = (twin.get("description", "") + " (native C build: " + _solver_text(options)
                    + ", no Python at run time)")
     xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
-                                      can_handle_variable_step=False)
+                                      describe=_describe, can_handle_variable_step=False)
     return xml, sources, _documentation(fixed, options)
+
+
+assert set(REFUSED_UNLESS_OFF) <= set(NATIVE_NOTES)
+
+
+def _describe(row: variables.Variable) -> str:
+    """The native XML's description of ``row``: the twin's, with :data:`NATIVE_NOTES`."""
+    note = NATIVE_NOTES.get(row.name)
+    return f"{row.description}; {note}" if note else row.description
 
 
 def spec(parameters: Mapping[str, object] | None = None) -> NativeFmuSpec:
