@@ -117,11 +117,15 @@ _SWITCHED = ("with robust, unset: eq. 8's until a plan binds the threshold, then
 
 
 def _unused_note(name: str) -> str:
+    """What a parameter's description says of the configurations that use it (and, for one of
+    :data:`REFUSED_WHEN_UNUSED`, why the others do not and that they refuse it)."""
     users = USED_BY[name]
     others = [c for c in NMPC_VARIANTS if c not in users]
-    refused = name in REFUSED_WHEN_UNUSED
-    return (f"used by {', '.join(users)}; unused by {', '.join(others)}"
-            + ("; set with those, it is refused at initialisation" if refused else ""))
+    note = f"used by {', '.join(users)}; unused by {', '.join(others)}"
+    if name not in REFUSED_WHEN_UNUSED:
+        return note
+    return "; ".join([note, *(f"{c}: {UNUSED_BECAUSE[c, name]}, and refuses it set (at "
+                              "initialisation)" for c in others)])
 
 
 def configured(row: Variable) -> Variable:

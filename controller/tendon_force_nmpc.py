@@ -98,7 +98,10 @@ class TendonForceNmpc(SafeSlave):
         return configure(CONTROLLER.values(self), chosen=self.host_set)
 
     def validate_parameters(self) -> None:
-        CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
+        values = CONTROLLER.values(self)
+        CONTROLLER.check(values, FMU_PARAMETERS)
+        # every value in range, also one a configuration replaces (it was not set by the host)
+        CONTROLLER.check(values, CONTROLLER.names("parameter"))
         runtime = self._configuration().runtime
         if self.solver == "rti" and self.qp_solver == "condensed":
             problem = convexity_problem(runtime.weight_u, runtime.weight_du,

@@ -449,7 +449,8 @@ def test_fmu_xml_says_which_configurations_use_each_parameter(controller_dir):
     for name, users in USED_BY.items():
         others = [c for c in variants.NMPC_VARIANTS if c not in users]
         assert f"used by {', '.join(users)}; unused by {', '.join(others)}" in described[name]
-        assert ("refused at initialisation" in described[name]) == (name in REFUSED_WHEN_UNUSED)
+        assert ("refuses it set (at initialisation)" in described[name]) == (
+            name in REFUSED_WHEN_UNUSED)
     for root in CONFIGURED_ROOTS:
         for row in CONTROLLER.parameters(root):
             if row.name not in ("force_threshold", "actuator_force_max"):

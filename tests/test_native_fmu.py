@@ -176,6 +176,9 @@ def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, pyt
             assert got.pop("description").startswith(expected.pop("description"))
             assert got.pop("min") == got.pop("max") == expected["start"]
             expected.pop("min"), expected.pop("max")
+        if which == "nmpc" and name in nmpc_fmu.NATIVE_NOTES:   # what the native build does
+            assert got.pop("description") == (f"{expected.pop('description')}; "
+                                              f"{nmpc_fmu.NATIVE_NOTES[name]}")
         if name == "configuration":   # the native NMPC runs the one it is built for
             assert got.pop("start") == nmpc_fmu.NATIVE_CONFIGURATION
             assert expected.pop("start") == FMU_DEFAULT_CONFIGURATION

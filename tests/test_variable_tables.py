@@ -176,9 +176,10 @@ def test_the_fmus_build_their_library_objects_from_the_table():
     assert plant._pulses == PulseTrain(frequency=2.0)
 
     nmpc = TendonForceNmpc(instance_name="build")
-    nmpc.body_weight, nmpc.weight_du, nmpc.horizon_steps = 800.0, 2.0, 12
-    nmpc.actuator_delay = 0.003
-    nmpc.configuration = "default"
+    # as a host sets them (a configured row only counts when set: controller.configuration)
+    for name, value in {"body_weight": 800.0, "weight_du": 2.0, "horizon_steps": 12,
+                        "actuator_delay": 0.003, "configuration": "default"}.items():
+        nmpc.preset(name, value)
     configuration = nmpc._configuration()
     assert configuration.settings == FormulationSettings(horizon_steps=12)
     assert configuration.runtime == RuntimeParameters(weight_du=2.0, model=HoppingParameters(
