@@ -54,7 +54,8 @@ def _record(backend: CompiledSqpBackend) -> np.ndarray:
 def closed_loop(qp: str, duration: float) -> dict:
     """The default closed loop with the ``rti`` back-end and QP solver ``qp``: the recorded
     problems, the Python solve times [s], the trajectory and the library path."""
-    controller = NmpcController(solver="rti", solver_options={"qp": qp}, deadline=None)
+    controller = NmpcController(configuration="default",
+                                solver="rti", solver_options={"qp": qp}, deadline=None)
     backend = controller.backend
     records: list[np.ndarray] = []
     inner = backend._solve

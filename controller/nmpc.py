@@ -104,10 +104,13 @@ class NmpcController:
 
     Args:
         settings: structural settings of the NLP (horizon, sample time, integrator steps,
-            activation prediction); rebuilding is needed to change them.
+            activation prediction); rebuilding is needed to change them. None: those of
+            ``configuration``.
         runtime: threshold, actuator limit, weights, penalties and the inner model's constants
             (:attr:`RuntimeParameters.model`), all NLP parameters or bounds: changeable with
-            :meth:`set_runtime`, one compiled solver serves every value.
+            :meth:`set_runtime`, one compiled solver serves every value. None: those of
+            ``configuration`` if ``settings`` is None too, else :class:`RuntimeParameters`'
+            defaults (eq. 8's weights).
         solver: back-end name, ``"rti"`` (default) or ``"ipopt"``.
         solver_options: keyword options of the back-end (see :mod:`controller.solvers`).
         deadline: solve-time budget [s] (default 1 ms); None disables it. It is enforced on
@@ -116,6 +119,13 @@ class NmpcController:
         record_solve_times: keep every solve time in :attr:`stats` (off for long FMU runs).
         warm_up: run one throw-away solve at construction, so that the first real solve does
             not pay for page faults and cold caches.
+        configuration: the named configuration (:data:`controller.variants.NMPC_VARIANTS`)
+            whose NLP (and run-time values) the NMPC takes when ``settings`` is None; default
+            the library's, :data:`controller.variants.DEFAULT_CONFIGURATION` (robust). Why it is
+            only the NMPC of ``robust``: its estimators and its switch to the impulse cost wrap
+            the NMPC (:func:`controller.variants.make_nmpc` builds the whole configuration), so
+            this NMPC is robust's with the estimates at their priors (no offset, the library's
+            force-velocity slope) and eq. 8's weights throughout.
         input_delay_steps: samples between the measurement and the moment the command acts on
             the plant. 0 for a Gauss-Seidel master (the command acts at once); 1 for Jacobi
             masters (libcosim, ecos, fmpy.ssp), where the plant applies the previous command
@@ -133,7 +143,12 @@ class NmpcController:
                  runtime: RuntimeParameters | None = None, solver: str = "rti",
                  solver_options: dict | None = None, deadline: float | None = 1e-3,
                  record_solve_times: bool = True, warm_up: bool = True,
-                 input_delay_steps: int = 0) -> None:
+                 input_delay_steps: int = 0, configuration: str | None = None) -> None:
+        if settings is None:
+            settings, runtime = _configuration_nlp(configuration, runtime)
+        elif configuration is not None:
+            raise ValueError(f"configuration = {configuration!r} with settings: give one of the "
+                             "two (the settings are the NLP's structure)")
         self.input_delay_steps = int(INPUT_DELAY_STEPS.check("input_delay_steps",
                                                              input_delay_steps))
         self.formulation = Formulation(settings)
@@ -482,6 +497,19 @@ class NmpcController:
         use, both shifted to the current step (copies)."""
         age = min(self._plan_age, self.settings.horizon_steps)
         return self._plan[age:].copy(), self._plan_force[age:].copy()
+
+
+def _configuration_nlp(configuration: str | None, runtime: RuntimeParameters | None
+                       ) -> tuple[FormulationSettings, RuntimeParameters]:
+    """The NLP settings of ``configuration`` (None: the library's default) for the inner model
+    of ``runtime``, and ``runtime`` (None: the configuration's run-time values)."""
+    # the named configurations build on this module: imported when one is asked for
+    from controller import variants
+
+    configuration = configuration or variants.DEFAULT_CONFIGURATION
+    model = runtime.model if runtime is not None else HoppingParameters()
+    settings = variants.settings_for(configuration, model)
+    return settings, runtime or variants.runtime_for(configuration, model)
 
 
 def simulate_closed_loop(controller: NmpcController | None, duration: float,

@@ -41,7 +41,7 @@ def _peaks(trajectory: hopping.Trajectory) -> np.ndarray:
 @cache
 def _closed_loop(qp: str, duration: float, plant: HoppingParameters | None = None,
                  iterations: int = 1) -> hopping.Trajectory:
-    controller = NmpcController(solver="rti", deadline=None,
+    controller = NmpcController(configuration="default", solver="rti", deadline=None,
                                 solver_options={"qp": qp, "max_iterations": iterations})
     try:
         trajectory = simulate_closed_loop(controller, duration, params=plant)
@@ -228,7 +228,8 @@ def test_condensed_steps_solve_their_qp_where_qrqp_is_inexact():
     plant = MISMATCHED_PLANTS["body-weight-800"]
     worst = {}
     for qp in QP_SOLVERS:
-        controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": qp})
+        controller = NmpcController(configuration="default",
+                                    solver="rti", deadline=None, solver_options={"qp": qp})
         backend, residuals, count = controller.backend, [], [0]
         inner = backend._solve
 
@@ -354,7 +355,7 @@ def test_fixed_inputs_or_increment_cost_only_stay_safe(changes):
     runtime = replace(RuntimeParameters(), **changes)
     results = {}
     for qp in QP_SOLVERS:
-        controller = NmpcController(runtime=runtime, solver="rti", deadline=None,
+        controller = NmpcController(configuration="default", runtime=runtime, solver="rti", deadline=None,
                                     solver_options={"qp": qp})
         trajectory = simulate_closed_loop(controller, 1.2)
         forces = trajectory.actuator_force
@@ -383,15 +384,16 @@ def test_condensed_refuses_weights_without_a_strictly_convex_qp(changes):
         replace(RuntimeParameters(), slack_weight_quadratic=0.0)
     runtime = replace(RuntimeParameters(), **changes)
     with pytest.raises(ValueError, match="condensed QP's Hessian"):
-        NmpcController(runtime=runtime, solver="rti", deadline=None, warm_up=False,
+        NmpcController(configuration="default", runtime=runtime, solver="rti", deadline=None, warm_up=False,
                        solver_options={"qp": "condensed"})
-    controller = NmpcController(solver="rti", deadline=None, warm_up=False,
+    controller = NmpcController(configuration="default", solver="rti", deadline=None, warm_up=False,
                                 solver_options={"qp": "condensed"})
     with pytest.raises(ValueError, match="allowed with the condensed QP solver"):
         controller.set_runtime(runtime)
     assert controller.runtime == RuntimeParameters()
     controller.close()
-    baseline = NmpcController(runtime=runtime, solver="rti", deadline=None, warm_up=False,
+    baseline = NmpcController(configuration="default",
+                              runtime=runtime, solver="rti", deadline=None, warm_up=False,
                               solver_options={"qp": "qrqp"})
     baseline.close()
 
@@ -420,7 +422,8 @@ def test_the_c_driver_refuses_a_singular_hessian(changes):
 def test_non_finite_model_output_is_a_failure_not_a_nan():
     """A measurement that makes the linearisation non-finite is a solver failure (fallback), the
     command stays finite."""
-    controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": "condensed"})
+    controller = NmpcController(configuration="default",
+                                solver="rti", deadline=None, solver_options={"qp": "condensed"})
     result = controller.step([1e300, 0.3, 1e300, 0.5, 0.5])
     assert result.status in (StepStatus.SOLVER_FAILURE, StepStatus.OK)
     assert np.isfinite(result.actuator_force)

@@ -333,12 +333,13 @@ def test_fmu_runs_the_robust_configuration_as_the_library(controller_dir, measur
 
 def test_fmu_told_of_a_delay_predicts_through_it(controller_dir, measurements):
     model = replace(HoppingParameters(), actuator=ActuatorParameters(delay=0.003))
-    library = NmpcController(runtime=variants.runtime_for("default", model, hop_frequency=2.5),
+    library = NmpcController(configuration="default",
+                             runtime=variants.runtime_for("default", model, hop_frequency=2.5),
                              deadline=None)
     delayed = _compare(controller_dir, measurements,
                        {"configuration": "default", "actuator_delay": 0.003}, library)
     ideal = _compare(controller_dir, measurements, {"configuration": "default"},
-                     NmpcController(deadline=None))
+                     NmpcController(configuration="default", deadline=None))
     assert max(abs(a - b) for a, b in zip(delayed["actuator_force"], ideal["actuator_force"],
                                           strict=True)) > 1.0
 
@@ -373,7 +374,7 @@ def test_fmu_estimates_as_the_library(controller_dir, measurements):
 
 def test_fmu_without_estimation_reports_none(controller_dir, measurements):
     seen = _compare(controller_dir, measurements[:120], {"configuration": "default"},
-                    NmpcController(deadline=None),
+                    NmpcController(configuration="default", deadline=None),
                     outputs=("tendon_force_rate_offset", "calibrated_tendon_slack_length"))
     assert set(seen["tendon_force_rate_offset"]) == {0.0}
     assert set(seen["calibrated_tendon_slack_length"]) == {

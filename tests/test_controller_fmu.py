@@ -157,10 +157,10 @@ def test_fmu_equals_the_python_controller(controller_dir):
     """Same measurements -> the same actuator forces as NmpcController in Python (to 1e-9 N).
     No deadline on either side: a timing-dependent fallback would make them differ."""
     model = RuntimeParameters().model
-    reference = NmpcController()
+    reference = NmpcController(configuration="default")
     trajectory = simulate_closed_loop(reference, 0.55)   # into the 2nd (limited) hop
     fmu = Controller(controller_dir, solve_deadline=0.0).init()
-    python = NmpcController(deadline=None)
+    python = NmpcController(configuration="default", deadline=None)
     try:
         worst = 0.0
         for k in range(0, 550):

@@ -162,7 +162,7 @@ def test_calibration_removes_the_over_assistance_of_a_longer_tendon():
     runtime = RuntimeParameters(force_threshold=1534.0)
     impulses, worst = {}, {}
     for calibrated in (False, True):
-        nmpc = NmpcController(runtime=runtime, deadline=None)
+        nmpc = NmpcController(configuration="default", runtime=runtime, deadline=None)
         controller = EstimatingNmpc(nmpc, None, StandingCalibration()) if calibrated else nmpc
         run = simulate_closed_loop(controller, 0.85, params=plant)
         nmpc.close()
@@ -206,7 +206,7 @@ def test_snapshot_and_restore_replay_the_same_steps():
 
 
 def test_estimating_nmpc_needs_the_offset_parameter():
-    nmpc = NmpcController(deadline=None, warm_up=False)
+    nmpc = NmpcController(configuration="default", deadline=None, warm_up=False)
     try:
         with pytest.raises(ValueError, match="force_rate_offset = False"):
             EstimatingNmpc(nmpc, ForceRateOffsetEstimator(nmpc))

@@ -468,7 +468,8 @@ def test_native_nmpc_matches_the_python_controller(native_plant, native_nmpc):
     from controller.nmpc import NmpcController, simulate_closed_loop
 
     loop = _closed_loop(native_plant, native_nmpc, 1.0)
-    reference = simulate_closed_loop(NmpcController(deadline=None, warm_up=False), 1.0)
+    reference = simulate_closed_loop(NmpcController(configuration="default",
+                                                    deadline=None, warm_up=False), 1.0)
     assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
     assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
@@ -491,7 +492,8 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
         contraction = replace(d.contraction, damping=values.get("damping", d.contraction.damping))
         model = HoppingParameters(muscle=muscle, contraction=contraction,
                                   body_weight=values.get("body_weight", d.body_weight))
-        controller = NmpcController(runtime=RuntimeParameters(model=model), deadline=None,
+        controller = NmpcController(configuration="default",
+                                    runtime=RuntimeParameters(model=model), deadline=None,
                                     warm_up=False)
         reference = simulate_closed_loop(controller, 0.5)
         controller.close()
@@ -507,7 +509,8 @@ MEASUREMENTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "exc
 def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, native_nmpc,
                                                                   delay):
     """input_delay_steps is a run-time value of the native NMPC: fed the measurements of a
-    Jacobi run, it gives the commands of NmpcController(input_delay_steps=delay) (same cold
+    Jacobi run, it gives the commands of the default configuration's NmpcController with
+    input_delay_steps=delay (same cold
     start, no warm-up), and the delay changes them (the prediction is not skipped)."""
     from controller.nmpc import NmpcController
 
@@ -526,7 +529,7 @@ def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, 
         assert c.errors() == []
         c.free()
         commands[d] = np.array(forces)
-    library = NmpcController(deadline=None, warm_up=False, input_delay_steps=delay)
+    library = NmpcController(configuration="default", deadline=None, warm_up=False, input_delay_steps=delay)
     expected = np.array([library.step(m).actuator_force for m in measurements])
     library.close()
     assert expected.max() > 100.0
@@ -868,7 +871,8 @@ def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant, nati
         c.free()
         commands[delay] = np.array(forces)
     model = replace(HoppingParameters(), actuator=ActuatorParameters(delay=0.003))
-    library = NmpcController(runtime=RuntimeParameters(model=model), deadline=None, warm_up=False)
+    library = NmpcController(configuration="default",
+                             runtime=RuntimeParameters(model=model), deadline=None, warm_up=False)
     expected = np.array([library.step(m).actuator_force for m in measurements])
     library.close()
     assert np.max(np.abs(commands[0.003] - expected)) < 1e-6

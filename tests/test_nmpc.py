@@ -125,7 +125,7 @@ def test_structural_settings_are_validated():
     with pytest.raises(ValueError, match="force_threshold"):
         RuntimeParameters(force_threshold=math.nan)
     with pytest.raises(ValueError, match="solver"):
-        NmpcController(solver="simplex")
+        NmpcController(configuration="default", solver="simplex")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -263,7 +263,7 @@ def _loaded_measurements(n: int) -> list[np.ndarray]:
 
 
 def test_non_finite_input_applies_the_shifted_plan_then_zero():
-    controller = NmpcController(deadline=None)   # a cold first solve may be slow
+    controller = NmpcController(configuration="default", deadline=None)   # a cold first solve may be slow
     measurements = _loaded_measurements(3)
     for m in measurements:
         result = controller.step(m)
@@ -287,7 +287,7 @@ def test_non_finite_input_applies_the_shifted_plan_then_zero():
 
 
 def test_deadline_miss_applies_the_previous_plan():
-    controller = NmpcController(deadline=1e-9)   # every solve is late
+    controller = NmpcController(configuration="default", deadline=1e-9)   # every solve is late
     first = controller.step(_loaded_measurements(1)[0])
     assert first.status == StepStatus.DEADLINE_MISS and first.actuator_force == 0.0
     plan, _ = controller.plan()   # the late plan is kept for the following fallbacks
@@ -299,13 +299,13 @@ def test_deadline_miss_applies_the_previous_plan():
 
 
 def test_ipopt_reference_is_never_cut_off_by_the_deadline():
-    controller = NmpcController(solver="ipopt", deadline=1e-9)
+    controller = NmpcController(configuration="default", solver="ipopt", deadline=1e-9)
     result = controller.step(_standing_measurement())
     assert result.status == StepStatus.OK and controller.stats.deadline_misses == 0
 
 
 def test_solver_failure_applies_the_previous_plan(monkeypatch):
-    controller = NmpcController(deadline=None)
+    controller = NmpcController(configuration="default", deadline=None)
     for m in _loaded_measurements(3):
         controller.step(m)
     plan, _ = controller.plan()
@@ -322,7 +322,8 @@ _CONTROLLER: list[NmpcController] = []
 
 def _shared_controller() -> NmpcController:
     if not _CONTROLLER:
-        _CONTROLLER.append(NmpcController(deadline=None))   # statuses must not depend on load
+        # no deadline: statuses must not depend on load
+        _CONTROLLER.append(NmpcController(configuration="default", deadline=None))
     return _CONTROLLER[0]
 
 
@@ -427,7 +428,7 @@ def _delayed_loop(controller: NmpcController, duration: float) -> np.ndarray:
 def test_input_delay_compensation_holds_the_threshold_with_a_delayed_actuator():
     peaks = {}
     for delay in (0, 1):
-        controller = NmpcController(deadline=None, input_delay_steps=delay)
+        controller = NmpcController(configuration="default", deadline=None, input_delay_steps=delay)
         try:
             force = _delayed_loop(controller, 1.2)
         finally:
@@ -442,7 +443,7 @@ def test_input_delay_compensation_holds_the_threshold_with_a_delayed_actuator():
 @pytest.mark.parametrize("delay", [-1, 0.5, 11])
 def test_input_delay_steps_is_checked(delay):
     with pytest.raises(ValueError, match="input_delay_steps"):
-        NmpcController(input_delay_steps=delay, warm_up=False)
+        NmpcController(configuration="default", input_delay_steps=delay, warm_up=False)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -451,7 +452,8 @@ def test_input_delay_steps_is_checked(delay):
 
 #: Closed loops recorded before the model constants became NLP parameters (commit 667d2b5, when
 #: each model had its own compiled solver): simulate_closed_loop(NmpcController(deadline=None),
-#: 1 s) for the default model ("warm_*") and for body_weight = 800 N ("w800_*").
+#: 1 s), the default configuration's NMPC then, for the default model ("warm_*") and for
+#: body_weight = 800 N ("w800_*").
 RECORDED = ROOT / "tests" / "data" / "nmpc_closed_loop_recorded.npz"
 
 
@@ -485,7 +487,8 @@ def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch, qp):
               "f0": HoppingParameters(muscle=d.muscle.with_(max_isometric_force=5000.0))}
     paths, loops = {}, {}
     for name, model in models.items():
-        controller = NmpcController(runtime=RuntimeParameters(model=model), deadline=None,
+        controller = NmpcController(configuration="default",
+                                    runtime=RuntimeParameters(model=model), deadline=None,
                                     solver_options={"qp": qp})
         try:
             paths[name] = controller.backend.path
@@ -516,7 +519,7 @@ def test_set_runtime_changes_the_model_without_rebuild():
         controller.reset()
         assert controller.backend is backend and controller.backend.path == path
         assert controller.model == heavy
-        fresh = NmpcController(runtime=RuntimeParameters(model=heavy), deadline=None,
+        fresh = NmpcController(configuration="default", runtime=RuntimeParameters(model=heavy), deadline=None,
                                warm_up=False)
         assert fresh.backend.path == path
         for _ in range(5):

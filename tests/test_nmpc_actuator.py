@@ -110,13 +110,15 @@ def test_paper_structure_keeps_its_layout_and_key():
 
 def test_ideal_structure_refuses_a_lag_it_would_ignore():
     with pytest.raises(ValueError, match="actuator_time_constant.*'lag'"):
-        NmpcController(runtime=RuntimeParameters(model=HoppingParameters(actuator=LAG)),
+        NmpcController(configuration="default",
+                       runtime=RuntimeParameters(model=HoppingParameters(actuator=LAG)),
                        warm_up=False)
 
 
 def test_actuator_delay_adds_to_the_input_delay():
     model = HoppingParameters(actuator=ActuatorParameters(delay=0.003))
-    controller = NmpcController(runtime=RuntimeParameters(model=model), input_delay_steps=1,
+    controller = NmpcController(configuration="default",
+                                runtime=RuntimeParameters(model=model), input_delay_steps=1,
                                 warm_up=False)
     assert controller.delay_steps == 4
     with pytest.raises(ValueError, match="actuator_delay"):

@@ -34,6 +34,33 @@ def test_the_default_configuration_is_the_robust_nmpc_with_every_estimator():
         controller.close()
 
 
+def test_nmpc_controller_defaults_to_the_librarys_default_configuration():
+    """NmpcController() is the NMPC of robust (its estimators wrap it); configuration names
+    another; settings and a configuration together are refused."""
+    assert variants.DEFAULT_CONFIGURATION == "robust"
+    nmpc = NmpcController(deadline=None, warm_up=False)
+    try:
+        assert nmpc.settings == variants.settings_for("robust") == variants.ROBUST_SETTINGS
+        assert nmpc.runtime == variants.runtime_for("robust")
+    finally:
+        nmpc.close()
+    told = NmpcController(runtime=variants.runtime_for("robust", LAGGING), deadline=None,
+                          warm_up=False)   # the structure follows the inner model's actuator
+    default = NmpcController(configuration="default", deadline=None, warm_up=False)
+    try:
+        assert told.settings == variants.settings_for("robust", LAGGING)
+        assert told.settings.actuator_model == "lag"
+        assert default.settings == variants.DEFAULT_SETTINGS
+        assert default.runtime == variants.runtime_for("default")
+    finally:
+        told.close()
+        default.close()
+    with pytest.raises(ValueError, match="configuration = 'paper' with settings"):
+        NmpcController(variants.DEFAULT_SETTINGS, configuration="paper", warm_up=False)
+    with pytest.raises(ValueError, match="fastest"):
+        NmpcController(configuration="fastest", warm_up=False)
+
+
 def test_a_lag_it_is_told_selects_the_actuator_aware_structure():
     s = variants.settings_for("robust", LAGGING)
     assert s.actuator_model == "lag" and s.activation_prediction == "periodic"
