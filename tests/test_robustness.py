@@ -12,7 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller import variants
+from controller.estimation import EstimatingNmpc
 from controller.formulation import RuntimeParameters
+from controller.nmpc import NmpcController
 from cosim.cli import main as cli_main
 from cosim.studies import robustness
 from cosim.studies.robustness import (
@@ -41,8 +44,9 @@ def calibration() -> robustness.Calibration:
 
 
 def closed_loop(case: Case) -> dict:
-    """Run ``case``, assert the safety bounds of every sample, return its figures."""
-    record = run_case(case)
+    """Run ``case`` with the default configuration's NMPC (the figures these tests check are
+    its), assert the safety bounds of every sample, return its figures."""
+    record = run_case(case, configuration="default")
     steps = record.status >= 0
     commanded = record.commanded_force[steps]
     applied = record.applied_force[steps]
@@ -191,7 +195,7 @@ def test_measurement_delay_of_3_ms_stays_bounded():
 def test_stale_measurements_for_10_ms_stay_bounded(calibration):
     faults = SensorFaults(hold_duration=0.010, window_offset=calibration.window_offset)
     case = Case("stale", "sensor faults", "", sensor=faults, hops=HOPS)
-    record = run_case(case)
+    record = run_case(case, configuration="default")
     assert record.stats["held_samples"] == 10 * (HOPS - 1)
     result = closed_loop(case)
     assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
@@ -200,7 +204,7 @@ def test_stale_measurements_for_10_ms_stay_bounded(calibration):
 def test_nan_burst_falls_back_to_the_plan_and_counts_every_invalid_input(calibration):
     faults = SensorFaults(nan_duration=0.005, window_offset=calibration.window_offset)
     case = Case("nan", "sensor faults", "", sensor=faults, hops=HOPS)
-    record = run_case(case)
+    record = run_case(case, configuration="default")
     nan_rows = np.isnan(record.measured[:-1]).any(axis=1)
     assert nan_rows.sum() == 5 * (HOPS - 1) == record.stats["invalid_inputs"]
     assert np.all(record.status[:-1][nan_rows] == 3)           # INVALID_INPUT
@@ -212,7 +216,7 @@ def test_nan_burst_falls_back_to_the_plan_and_counts_every_invalid_input(calibra
 def test_nan_burst_longer_than_the_plan_gives_zero_force_not_garbage(calibration):
     faults = SensorFaults(nan_duration=0.030, window_offset=calibration.window_offset)
     case = Case("nan30", "sensor faults", "", sensor=faults, hops=HOPS)
-    record = run_case(case)
+    record = run_case(case, configuration="default")
     nan_rows = np.flatnonzero(np.isnan(record.measured[:-1]).any(axis=1))
     # once the 15-step plan is used up the fallback applies 0 N
     assert np.all(record.commanded_force[nan_rows[15:30]] == 0.0)
@@ -306,6 +310,28 @@ def test_controller_keeps_its_nominal_model_in_the_fmu_path(fmu_dir):
         assert cosim.system.shared_parameters == []
     assert read["plant"] == pytest.approx(plant_values["max_isometric_force"])
     assert read["controller"] == NOMINAL.muscle.max_isometric_force
+
+
+def test_the_study_runs_the_librarys_default_configuration():
+    """robust, with its estimators, in the Python loop and through the FMU; the FMU is told
+    what the library NMPC is told and no cost weight (a weight set would override robust's
+    switch to the impulse cost)."""
+    case = Case("nominal", "nominal", "")
+    nmpc = robustness.make_controller(case)
+    try:
+        assert isinstance(nmpc, EstimatingNmpc) and nmpc.bound_cost is not None
+    finally:
+        nmpc.close()
+    _plant, controller = robustness.fmu_start_values(case)
+    assert controller["configuration"] == variants.DEFAULT_CONFIGURATION == "robust"
+    assert controller["hop_frequency"] == case.pulses.frequency
+    assert not {"weight_u", "weight_du", "weight_force"} & set(controller)
+    default = robustness.make_controller(case, configuration="default")
+    try:
+        assert isinstance(default, NmpcController)
+        assert default.settings == variants.DEFAULT_SETTINGS
+    finally:
+        default.close()
 
 
 @pytest.mark.slow

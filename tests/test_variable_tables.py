@@ -195,10 +195,12 @@ def test_start_values_of_a_study_case_come_from_the_tables():
     assert set(plant) == {v.name for v in PLANT.parameters() if v.source}
     assert plant["degroote_damping"] == 0.02 and plant["contraction_model"] == "degroote"
     assert plant["duty_cycle"] == 0.15
+    # what the library NMPC is told, no cost weight (a weight set overrides the configuration)
     assert set(controller) == ({v.name for v in CONTROLLER.parameters("model")}
-                               | {v.name for v in CONTROLLER.parameters("runtime")}
-                               | {"solve_deadline", "configuration"})
-    assert controller["configuration"] == "default"   # the study's NMPC, the library default
+                               | {"force_threshold", "actuator_force_max", "hop_frequency",
+                                  "solve_deadline", "configuration"})
+    assert controller["hop_frequency"] == 2.5
+    assert controller["configuration"] == "robust"   # the study's NMPC, the library default
 
 
 def test_no_plant_parameter_is_silently_ignored():

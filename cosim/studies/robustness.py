@@ -1,10 +1,12 @@
 """Robustness study of the tendon-force NMPC: model mismatch, scenario range, sensor and actuator
-faults (``python -m cosim robustness [--out DIR] [--quick]``).
+faults (``python -m cosim robustness [--out DIR] [--quick] [--configuration NAME]``).
 
 Every case is a closed loop of the plant library (:func:`fmu_src.leg.rk4_step_function`, 1 ms
-steps of 10 RK4 sub-steps, exactly the plant FMU's integrator) and the NMPC
-(:class:`controller.nmpc.NmpcController`, the controller FMU's object), Gauss-Seidel as the
-master steps them. Between them sit two fault layers:
+steps of 10 RK4 sub-steps, exactly the plant FMU's integrator) and the NMPC of a configuration
+(:func:`controller.variants.make_nmpc`, the controller FMU's objects; default the library's,
+:data:`controller.variants.DEFAULT_CONFIGURATION`, robust, with its estimators), told the
+scenario (inner model, threshold, limit, hop frequency) and nothing of the faults, Gauss-Seidel
+as the master steps them. Between them sit two fault layers:
 
 - :class:`MeasurementChannel` between the plant outputs and the controller inputs: measurement
   delay, stale (held) measurements, Gaussian noise, NaN bursts;
@@ -43,7 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
+from controller import variants
+from controller.estimation import EstimatingNmpc
+from controller.formulation import MEASUREMENT_NAMES, RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus
 from controller.parameters import CONTROLLER as CONTROLLER_TABLE
 from cosim.arguments import DefaultsHelpFormatter
@@ -265,23 +269,30 @@ class LoopRecord:
     stats: dict[str, int]
 
 
-def make_controller(case: Case, deadline: float | None = None) -> NmpcController:
-    """The NMPC for ``case``: linearised nominal inner model, the case's runtime parameters."""
-    runtime = replace(case.runtime, model=case.controller_model)
-    return NmpcController(FormulationSettings(), runtime, solver="rti", deadline=deadline)
+def make_controller(case: Case, deadline: float | None = None,
+                    configuration: str = variants.DEFAULT_CONFIGURATION
+                    ) -> NmpcController | EstimatingNmpc:
+    """The NMPC of ``configuration`` for ``case``: the linearised nominal inner model, the case's
+    threshold and actuator limit, its hop frequency as the forecast's prior (rti back-end)."""
+    r = case.runtime
+    return variants.make_nmpc(configuration, case.controller_model, r.force_threshold,
+                              r.actuator_force_max, case.pulses.frequency, solver="rti",
+                              deadline=deadline)
 
 
-def run_case(case: Case, deadline: float | None = None) -> LoopRecord:
-    """Simulate ``case`` in Python (plant library + a fresh NMPC + fault layers), Gauss-Seidel
-    at 1 ms, as the master steps the FMUs. ``deadline``: the NMPC's solve budget (None: off)."""
-    nmpc = make_controller(case, deadline)
+def run_case(case: Case, deadline: float | None = None,
+             configuration: str = variants.DEFAULT_CONFIGURATION) -> LoopRecord:
+    """Simulate ``case`` in Python (plant library + a fresh NMPC of ``configuration`` + fault
+    layers), Gauss-Seidel at 1 ms, as the master steps the FMUs. ``deadline``: the NMPC's solve
+    budget (None: off)."""
+    nmpc = make_controller(case, deadline, configuration)
     try:
         return _loop(case, nmpc)
     finally:
         nmpc.close()
 
 
-def _loop(case: Case, nmpc: NmpcController) -> LoopRecord:
+def _loop(case: Case, nmpc: NmpcController | EstimatingNmpc) -> LoopRecord:
     params = case.plant
     step_fn = leg.rk4_step_function(params, SAMPLE_TIME, PLANT_SUBSTEPS)
     outputs_fn = leg.outputs_function(params)
@@ -546,14 +557,16 @@ class FaultLayers:
 
 
 def faulty_cosimulation(case: Case, plant_fmu: Path, controller_fmu: Path,
-                        deadline: float = 0.0) -> tuple[CoSimulation, FaultLayers]:
+                        deadline: float = 0.0,
+                        configuration: str = variants.DEFAULT_CONFIGURATION
+                        ) -> tuple[CoSimulation, FaultLayers]:
     """A :class:`cosim.master.CoSimulation` of ``case`` through the FMUs and its fault layers.
 
     Start values are set per FMU (the plant gets the case's plant, the controller its nominal
     inner model), so nothing is copied from plant to controller (``copy_shared=False``).
     ``deadline``: the controller's ``solve_deadline`` (0: none, reproducible).
     """
-    plant_values, controller_values = fmu_start_values(case, deadline)
+    plant_values, controller_values = fmu_start_values(case, deadline, configuration)
     system = describe_system(plant_fmu, controller_fmu, step=SAMPLE_TIME, copy_shared=False,
                              component_parameters={PLANT: plant_values,
                                                    CONTROLLER: controller_values})
@@ -561,21 +574,28 @@ def faulty_cosimulation(case: Case, plant_fmu: Path, controller_fmu: Path,
     return cosim, FaultLayers(case, system.to_controller, system.to_plant)
 
 
-def fmu_start_values(case: Case, deadline: float = 0.0) -> tuple[dict[str, object], dict[str, object]]:
+def fmu_start_values(case: Case, deadline: float = 0.0,
+                     configuration: str = variants.DEFAULT_CONFIGURATION
+                     ) -> tuple[dict[str, object], dict[str, object]]:
     """(plant start values, controller start values) of ``case``: every parameter that the
-    case's library objects hold, by the FMUs' variable tables."""
+    case's plant holds; for the controller what :func:`make_controller` tells the NMPC (its
+    inner model, threshold, limit and hop frequency) and nothing more: a value set overrides
+    the configuration's (a cost weight set, robust's switch to the impulse cost)."""
     plant = PLANT_TABLE.values_of(model=case.plant, pulses=case.pulses)
-    # the study's NMPC is the library's default NmpcController: configuration "default" (the
-    # FMU's own default, robust, estimates and identifies its actuator)
-    controller = {**CONTROLLER_TABLE.values_of(model=case.controller_model, runtime=case.runtime),
-                  "solve_deadline": deadline, "configuration": "default"}
+    controller = {**CONTROLLER_TABLE.values_of(model=case.controller_model),
+                  "force_threshold": case.runtime.force_threshold,
+                  "actuator_force_max": case.runtime.actuator_force_max,
+                  "hop_frequency": case.pulses.frequency,
+                  "solve_deadline": deadline, "configuration": configuration}
     return plant, controller
 
 
-def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> LoopRecord:
+def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path,
+                 configuration: str = variants.DEFAULT_CONFIGURATION) -> LoopRecord:
     """``case`` through the FMUs and the master (deadline off); the record as :func:`run_case`'s
     (the applied force is the plant's input: the command through the actuator layer)."""
-    cosim, faults = faulty_cosimulation(case, plant_fmu, controller_fmu)
+    cosim, faults = faulty_cosimulation(case, plant_fmu, controller_fmu,
+                                        configuration=configuration)
     with cosim:
         cols = cosim.run(case.duration, hooks=[faults]).columns
     commanded = cols["actuator_force"].copy()
@@ -599,9 +619,10 @@ def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> LoopRecor
 # The study and its report
 # ------------------------------------------------------------------------------------------------
 
-def run_study(quick: bool = False, fmu_dir: Path | None = None,
-              progress=None) -> dict[str, Any]:
-    """Run every case; with ``fmu_dir`` (built FMUs) also cross-check some through the FMUs."""
+def run_study(quick: bool = False, fmu_dir: Path | None = None, progress=None,
+              configuration: str = variants.DEFAULT_CONFIGURATION) -> dict[str, Any]:
+    """Run every case with the NMPC of ``configuration``; with ``fmu_dir`` (built FMUs) also
+    cross-check some through the FMUs."""
     calibration = calibrate()
     cases = study_cases(calibration, quick)
     results = []
@@ -611,7 +632,7 @@ def run_study(quick: bool = False, fmu_dir: Path | None = None,
         t0 = time.perf_counter()
         try:
             interrupts.check()         # also a Ctrl-C that CasADi's wrappers swallowed
-            record = run_case(case)
+            record = run_case(case, configuration=configuration)
             entry = evaluate(case, record, unassisted_peaks(case))
         except (KeyboardInterrupt, Interrupted):   # Ctrl-C: the report keeps the cases done
             interrupted = f"interrupted after {len(results)} of {len(cases)} cases"
@@ -623,6 +644,7 @@ def run_study(quick: bool = False, fmu_dir: Path | None = None,
     report: dict[str, Any] = {
         "goal_tolerance": GOAL_TOLERANCE,
         "quick": quick,
+        "configuration": configuration,
         "deadline": "disabled (reproducible; a late solve would apply the previous plan)",
         "calibration": {"channel_ranges": dict(zip(MEASUREMENT_NAMES, calibration.ranges,
                                                    strict=True)),
@@ -635,13 +657,14 @@ def run_study(quick: bool = False, fmu_dir: Path | None = None,
     elif fmu_dir is not None:
         try:
             interrupts.check()
-            report["fmu_cross_check"] = fmu_cross_check(cases, fmu_dir, quick)
+            report["fmu_cross_check"] = fmu_cross_check(cases, fmu_dir, quick, configuration)
         except (KeyboardInterrupt, Interrupted):
             report["interrupted"] = "interrupted in the cross-check through the FMUs"
     return report
 
 
-def fmu_cross_check(cases: list[Case], fmu_dir: Path, quick: bool) -> list[dict[str, Any]]:
+def fmu_cross_check(cases: list[Case], fmu_dir: Path, quick: bool,
+                    configuration: str = variants.DEFAULT_CONFIGURATION) -> list[dict[str, Any]]:
     """A few cases again through the FMUs and the master: worst peak and max deviation."""
     wanted = ("plant degroote", "noise 1 %") if quick else (
         "nominal", "plant ceinms", "plant degroote", "F0 -10 %", "noise 1 %", "stale 10 ms",
@@ -650,8 +673,8 @@ def fmu_cross_check(cases: list[Case], fmu_dir: Path, quick: bool) -> list[dict[
     for case in cases:
         if case.name not in wanted:
             continue
-        python = run_case(case)
-        fmu = run_fmu_case(case, fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU)
+        python = run_case(case, configuration=configuration)
+        fmu = run_fmu_case(case, fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU, configuration)
         py_peak = hop_peak_times(python, case.pulses)[0][1:].max()
         fmu_peak = hop_peak_times(fmu, case.pulses)[0][1:].max()
         checks.append({"name": case.name, "python_worst_peak_N": float(py_peak),
@@ -666,8 +689,9 @@ def fmu_cross_check(cases: list[Case], fmu_dir: Path, quick: bool) -> list[dict[
 def format_report(report: dict[str, Any]) -> str:
     """The markdown report."""
     lines = ["# Robustness of the tendon-force NMPC", "",
-             "Plant: the library's hopping leg (RK4, 10 sub-steps per 1 ms); NMPC: linearised "
-             "inner model with nominal muscle parameters, rti back-end, N = 15 x 1 ms; "
+             "Plant: the library's hopping leg (RK4, 10 sub-steps per 1 ms); NMPC: configuration "
+             f"{report.get('configuration', variants.DEFAULT_CONFIGURATION)}, linearised "
+             "inner model with nominal muscle parameters, rti back-end; "
              f"solve deadline {report['deadline']}. Peaks are per hop after the first (the first "
              f"starts from standing). Goal: worst peak <= {report['goal_tolerance']:g} x threshold.",
              "",
@@ -747,6 +771,10 @@ def add_parser(subparsers) -> None:
     parser.add_argument("--out", type=Path, default=Path("results/robustness"),
                         help="output folder (default results/robustness)")
     parser.add_argument("--quick", action="store_true", help="a subset of the cases, 3 hops each")
+    parser.add_argument("--configuration", choices=variants.NMPC_VARIANTS,
+                        default=variants.DEFAULT_CONFIGURATION,
+                        help="the NMPC's configuration (default: the library's, "
+                             f"{variants.DEFAULT_CONFIGURATION})")
     parser.add_argument("--no-fmu", action="store_true",
                         help="skip the cross-check through the FMUs")
     parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
@@ -755,7 +783,8 @@ def add_parser(subparsers) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    """``python -m cosim robustness [--out DIR] [--quick] [--no-fmu] [--fmu-dir DIR]``."""
+    """``python -m cosim robustness [--out DIR] [--quick] [--configuration NAME] [--no-fmu]
+    [--fmu-dir DIR]``."""
     output_folder(args.out)      # before the build and the study
     fmu_dir = None
     if not args.no_fmu:
@@ -770,7 +799,7 @@ def execute(args: argparse.Namespace) -> int:
               f"{entry['worst_peak_after_first_hop_N']:7.1f} N ({entry['verdict']})",
               file=sys.stderr)
 
-    report = run_study(args.quick, fmu_dir, progress)
+    report = run_study(args.quick, fmu_dir, progress, args.configuration)
     md_path, json_path = write_report(report, args.out)
     if report.get("interrupted"):
         raise Interrupted(f"{report['interrupted']}; the cases done are in {md_path} and "
