@@ -21,6 +21,7 @@ from enum import IntEnum
 import casadi as ca
 import numpy as np
 
+from controller import named_configurations
 from controller.excitation import PeriodicExcitationForecast
 from controller.formulation import (
     Formulation,
@@ -503,13 +504,10 @@ def _configuration_nlp(configuration: str | None, runtime: RuntimeParameters | N
                        ) -> tuple[FormulationSettings, RuntimeParameters]:
     """The NLP settings of ``configuration`` (None: the library's default) for the inner model
     of ``runtime``, and ``runtime`` (None: the configuration's run-time values)."""
-    # the named configurations build on this module: imported when one is asked for
-    from controller import variants
-
-    configuration = configuration or variants.DEFAULT_CONFIGURATION
+    configuration = configuration or named_configurations.DEFAULT_CONFIGURATION
     model = runtime.model if runtime is not None else HoppingParameters()
-    settings = variants.settings_for(configuration, model)
-    return settings, runtime or variants.runtime_for(configuration, model)
+    settings = named_configurations.settings_for(configuration, model)
+    return settings, runtime or named_configurations.runtime_for(configuration, model)
 
 
 def simulate_closed_loop(controller: NmpcController | None, duration: float,
