@@ -93,12 +93,16 @@ class TendonForceNmpc(SafeSlave):
     # ------------------------------------------------------------------------------------------
     def _configuration(self) -> Configuration:
         """The library objects from the parameter variables (:mod:`controller.configuration`:
-        the named configuration, the overrides, the inner model; the dataclasses validate them).
-        The inner model's constants are NLP parameters: one compiled solver serves every value."""
-        return configure(CONTROLLER.values(self))
+        the named configuration, the overrides the host set, the inner model; the dataclasses
+        validate them). The inner model's constants are NLP parameters: one compiled solver
+        serves every value."""
+        return configure(CONTROLLER.values(self), chosen=self.host_set)
 
     def validate_parameters(self) -> None:
-        CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
+        values = CONTROLLER.values(self)
+        CONTROLLER.check(values, FMU_PARAMETERS)
+        # every value in range, also one a configuration replaces (it was not set by the host)
+        CONTROLLER.check(values, CONTROLLER.names("parameter"))
         runtime = self._configuration().runtime
         if self.solver == "rti" and self.qp_solver == "condensed":
             problem = convexity_problem(runtime.weight_u, runtime.weight_du,
@@ -117,6 +121,8 @@ class TendonForceNmpc(SafeSlave):
                                input_delay_steps=int(self.input_delay_steps))
 
     def on_exit_initialization(self) -> None:
+        for warning in self._configuration().warnings:
+            self.log_warning(warning)
         for package in (fmu_src, controller):
             stale = shadowed_package_differences(self.resources, package)
             if stale:

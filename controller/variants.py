@@ -49,41 +49,26 @@ from dataclasses import replace
 
 from controller.actuator_identification import ActuatorAdaptation, ActuatorIdentifier
 from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.formulation import RuntimeParameters
+from controller.named_configurations import (
+    AWARE_CONTACT_FRACTION,
+    AWARE_POSITIVE_WORK_WEIGHT,
+    AWARE_SETTINGS,
+    CONFIGURATIONS,
+    DEFAULT_CONFIGURATION,
+    DEFAULT_SETTINGS,
+    PAPER_SETTINGS,
+    ROBUST_SETTINGS,
+    runtime_for,
+    settings_for,
+)
 from controller.nmpc import NmpcController
 from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
-#: The named configurations: the controller FMU's ``configuration`` values, and the labels of
-#: the studies' NMPCs.
-CONFIGURATIONS = ("paper", "default", "actuator_aware", "robust")
-#: The configuration a controller (the FMU, a study) uses unless it is told another: one of
-#: :data:`CONFIGURATIONS`.
-DEFAULT_CONFIGURATION = "robust"
 #: Configurations whose controller estimates from the measurements (an EstimatingNmpc).
 ESTIMATING_CONFIGURATIONS = ("robust",)
-#: The former names of the two, still read by controller/configuration.py and
-#: controller/parameters.py: to go once those read the names above.
-NMPC_VARIANTS = CONFIGURATIONS
-ESTIMATING_VARIANTS = ESTIMATING_CONFIGURATIONS
 
-PAPER_SETTINGS = FormulationSettings(activation_prediction="held")
-DEFAULT_SETTINGS = FormulationSettings()
-#: The actuator-aware NMPC's structure for an ideal actuator ("lag" replaces "ideal" for a lag).
-AWARE_SETTINGS = FormulationSettings(horizon_steps=8, coarse_steps=6, coarse_sample_time=0.005,
-                                     coarse_integrator_steps=1, activation_prediction="periodic",
-                                     positive_work_penalty=True, eliminate_states=True)
-#: w_P of the positive-power cost (P_s = 100 W): 10 W of positive power over 1 ms costs as much
-#: as 10 N of threshold violation at one node.
-AWARE_POSITIVE_WORK_WEIGHT = 1e4
-#: Contact gate: below this fraction of the body weight in tendon force the command is limited
-#: in proportion (``RuntimeParameters.contact_force``): no pushing off a slack tendon.
-AWARE_CONTACT_FRACTION = 0.5
-#: The robust NMPC's structure for an ideal actuator: 15 x 1 ms, predicted activation, the
-#: positive-work penalty, the NLP parameters of the offset and of the force-velocity slope, and
-#: the impulse-cost term.
-ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_offset=True,
-                                      force_velocity_slope_parameter=True, impulse_cost=True)
 #: The robust NMPC's cost weights with an ideal actuator: the actuator impulse, linear in the
 #: force (w_I; the force is >= 0), in place of most of eq. 8's quadratic force and increment
 #: terms, and no cost on the tendon force below the threshold. Why: a quadratic force cost
@@ -131,51 +116,6 @@ def robust_positive_work_weight(slope: float, model: HoppingParameters | None = 
     return ROBUST_POSITIVE_WORK_WEIGHT * min(1.0, ratio ** ROBUST_WORK_SLOPE_EXPONENT)
 
 
-def settings_for(configuration: str,
-                 model: HoppingParameters | None = None) -> FormulationSettings:
-    """The structural settings of ``configuration`` for an inner model (whose actuator lag
-    decides the actuator model of ``actuator_aware``)."""
-    model = model or HoppingParameters()
-    if configuration == "paper":
-        return PAPER_SETTINGS
-    if configuration == "default":
-        return DEFAULT_SETTINGS
-    if configuration == "actuator_aware":
-        return replace(AWARE_SETTINGS,
-                       actuator_model="lag" if model.actuator.has_lag else "ideal")
-    if configuration == "robust":
-        if model.actuator.has_lag:
-            return replace(AWARE_SETTINGS, actuator_model="lag", force_rate_offset=True,
-                           force_velocity_slope_parameter=True)
-        return ROBUST_SETTINGS
-    raise ValueError(f"configuration = {configuration!r} is unknown "
-                     f"(allowed: {', '.join(CONFIGURATIONS)})")
-
-
-#: The longest expected excitation period the forecast takes [s] (its parameter's range).
-MAX_EXPECTED_PERIOD = 2.0
-
-
-def runtime_for(configuration: str, model: HoppingParameters | None = None,
-                force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
-                hop_frequency: float | None = None) -> RuntimeParameters:
-    """Run-time parameters of ``configuration``: the inner model, threshold and actuator limit,
-    and for ``actuator_aware`` the positive-work weight and the expected excitation period
-    (1 / ``hop_frequency`` [Hz]; None: learnt from the excitation alone)."""
-    model = model or HoppingParameters()
-    settings_for(configuration, model)   # validates the name
-    extra = {}
-    if configuration in ("actuator_aware", "robust"):
-        extra["positive_work_weight"] = AWARE_POSITIVE_WORK_WEIGHT
-        extra["contact_force"] = AWARE_CONTACT_FRACTION * model.body_weight
-        if hop_frequency:
-            # hops slower than the forecast's longest period (2 s) start from that period: the
-            # forecast then measures the real one from the excitation
-            extra["expected_excitation_period"] = min(1.0 / hop_frequency, MAX_EXPECTED_PERIOD)
-    return RuntimeParameters(force_threshold=force_threshold,
-                             actuator_force_max=actuator_force_max, model=model, **extra)
-
-
 def make_nmpc(configuration: str, model: HoppingParameters | None = None,
               force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
               hop_frequency: float | None = None,
@@ -198,14 +138,16 @@ def make_nmpc(configuration: str, model: HoppingParameters | None = None,
 
 def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
                     slope: bool = True, identify_actuator: bool = True,
-                    controller_options: dict | None = None) -> EstimatingNmpc:
+                    controller_options: dict | None = None,
+                    cost_switch: bool = True) -> EstimatingNmpc:
     """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
     exists and it is asked for): the standing calibration, the dF_T/dt offset, the
     force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
     and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
     its NMPC is built as ``nmpc`` was, ``controller_options`` changing some: solver, deadline,
     input_delay_steps ...). A structure with ``impulse_cost`` whose weights are eq. 8's takes
-    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold."""
+    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold, unless ``cost_switch`` is
+    False (weights a user chose, even eq. 8's, hold throughout)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
@@ -219,7 +161,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     # the impulse cost once the threshold binds, unless the weights were chosen otherwise
     unbound = all(getattr(nmpc.runtime, name) == getattr(_EQ8_RUNTIME, name)
                   for name in ROBUST_COST_WEIGHTS)
-    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound else None
+    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound and cost_switch else None
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
                           slope_estimator, weight, adaptation=adaptation, bound_cost=bound_cost)
 
@@ -257,8 +199,8 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "CONFIGURATIONS",
-           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_CONFIGURATIONS",
-           "ESTIMATING_VARIANTS", "NMPC_VARIANTS", "PAPER_SETTINGS", "ROBUST_COST_WEIGHTS",
+           "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_CONFIGURATIONS", "PAPER_SETTINGS",
+           "ROBUST_COST_WEIGHTS",
            "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS", "ROBUST_WORK_SLOPE_EXPONENT",
            "actuator_adaptation", "make_nmpc", "robust_positive_work_weight", "runtime_for",
            "settings_for", "with_estimation"]

@@ -176,9 +176,10 @@ def test_the_fmus_build_their_library_objects_from_the_table():
     assert plant._pulses == PulseTrain(frequency=2.0)
 
     nmpc = TendonForceNmpc(instance_name="build")
-    nmpc.body_weight, nmpc.weight_du, nmpc.horizon_steps = 800.0, 2.0, 12
-    nmpc.actuator_delay = 0.003
-    nmpc.configuration = "default"
+    # as a host sets them (a configured row only counts when set: controller.configuration)
+    for name, value in {"body_weight": 800.0, "weight_du": 2.0, "horizon_steps": 12,
+                        "actuator_delay": 0.003, "configuration": "default"}.items():
+        nmpc.preset(name, value)
     configuration = nmpc._configuration()
     assert configuration.settings == FormulationSettings(horizon_steps=12)
     assert configuration.runtime == RuntimeParameters(weight_du=2.0, model=HoppingParameters(
@@ -194,10 +195,12 @@ def test_start_values_of_a_study_case_come_from_the_tables():
     assert set(plant) == {v.name for v in PLANT.parameters() if v.source}
     assert plant["degroote_damping"] == 0.02 and plant["contraction_model"] == "degroote"
     assert plant["duty_cycle"] == 0.15
+    # what the library NMPC is told, no cost weight (a weight set overrides the configuration)
     assert set(controller) == ({v.name for v in CONTROLLER.parameters("model")}
-                               | {v.name for v in CONTROLLER.parameters("runtime")}
-                               | {"solve_deadline", "configuration"})
-    assert controller["configuration"] == "default"   # the study's NMPC, the library default
+                               | {"force_threshold", "actuator_force_max", "hop_frequency",
+                                  "solve_deadline", "configuration"})
+    assert controller["hop_frequency"] == 2.5
+    assert controller["configuration"] == "robust"   # the study's NMPC, the library default
 
 
 def test_no_plant_parameter_is_silently_ignored():
