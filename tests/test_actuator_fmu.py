@@ -2,9 +2,10 @@
 ``applied_actuator_force``, FMU states with pending commands, refusals by name, and the
 full_range contraction model in the plant FMU.
 
-The FMU is stepped by hand (fmpy ``FMU2Slave``) with a fixed command sequence and compared with
-:func:`fmu_src.hopping.simulate_rk4` given the same commands: the same equations
-(:mod:`fmu_src.actuator`, :func:`fmu_src.leg.actuated_rk4_step_function`), so the same numbers.
+The session's FMU is stepped by hand (:class:`tests.fmu_stepping.SteppedFmu`) with a fixed
+command sequence and compared with :func:`fmu_src.hopping.simulate_rk4` given the same commands:
+the same equations (:mod:`fmu_src.actuator`, :func:`fmu_src.leg.actuated_rk4_step_function`), so
+the same numbers.
 """
 
 from __future__ import annotations
@@ -14,16 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 
-from cosim.export.pythonfmu import build_plant_fmu
 from cosim.master import CoSimulation, MasterError
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
+from tests.fmu_stepping import SteppedFmu
 
 STEP = 1e-3
 STEPS = 400
@@ -31,60 +29,20 @@ STEPS = 400
 COMMANDS = 300.0 + 250.0 * np.sin(np.arange(STEPS + 1) * 0.07) + 40.0 * np.cos(np.arange(STEPS + 1) * 1.3)
 
 
-@pytest.fixture(scope="module")
-def plant_fmu_path(tmp_path_factory) -> Path:
-    return build_plant_fmu(tmp_path_factory.mktemp("actuator_fmus"), force=True)
+def _plant(plant_fmu: Path, name: str = "plant", **parameters) -> SteppedFmu:
+    """One instance of the plant FMU, initialised with ``parameters``."""
+    return SteppedFmu(plant_fmu, name).start(**parameters)
 
 
-@pytest.fixture(scope="module")
-def plant(plant_fmu_path, tmp_path_factory) -> tuple[str, object]:
-    fmu = plant_fmu_path
-    unzipdir = extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp("actuator_unzipped")))
-    return unzipdir, read_model_description(str(fmu))
-
-
-class Plant:
-    """One instance of the plant FMU, stepped by hand."""
-
-    def __init__(self, plant, name: str = "plant", **parameters) -> None:
-        unzipdir, md = plant
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for key, value in parameters.items():
-            if isinstance(value, str):
-                self.fmu.setString([self.vr[key]], [value])
-            else:
-                self.fmu.setReal([self.vr[key]], [value])
-
-    def init(self) -> Plant:
-        self.fmu.exitInitializationMode()
-        return self
-
-    def get(self, *names: str) -> list[float]:
-        return self.fmu.getReal([self.vr[n] for n in names])
-
-    def step(self, k: int, command: float, step: float = STEP) -> None:
-        self.fmu.setReal([self.vr["actuator_force"]], [float(command)])
-        self.fmu.doStep(k * step, step)
-
-    def run(self, start: int, commands) -> np.ndarray:
-        """Rows [tendon_force, applied_actuator_force, mtu_length] after each step."""
-        rows = []
-        for j, command in enumerate(commands):
-            self.step(start + j, command)
-            rows.append(self.get("tendon_force", "applied_actuator_force", "mtu_length"))
-        return np.array(rows)
-
-    def free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
-        self.fmu.freeInstance()
+def _run(fmu: SteppedFmu, start: int, commands) -> np.ndarray:
+    """Step ``fmu`` from sample ``start`` with one command [N] per step; rows [tendon_force,
+    applied_actuator_force, mtu_length] after each step."""
+    rows = []
+    for j, command in enumerate(commands):
+        fmu.set(actuator_force=command)
+        fmu.step((start + j) * STEP, STEP)
+        rows.append(fmu.get("tendon_force", "applied_actuator_force", "mtu_length"))
+    return np.array(rows)
 
 
 def _library(actuator: ActuatorParameters, model: str = "linearised"):
@@ -96,14 +54,14 @@ def _library(actuator: ActuatorParameters, model: str = "linearised"):
 
 @pytest.mark.parametrize(("tau", "delay"), [(0.0, 0.0), (0.0, 0.003), (0.02, 0.0), (0.02, 0.003),
                                             (0.03, 0.02)])
-def test_the_fmu_applies_the_libraries_lag_and_delay(plant, tau, delay):
+def test_the_fmu_applies_the_libraries_lag_and_delay(plant_fmu, tau, delay):
     """Tendon force and applied force, step by step, equal the library's closed loop with the
     same commands (the applied force after step k is the library's at k + 1 with a lag, the
     delayed command of step k without)."""
-    fmu = Plant(plant, actuator_time_constant=tau, actuator_delay=delay).init()
+    fmu = _plant(plant_fmu, actuator_time_constant=tau, actuator_delay=delay)
     try:
         assert fmu.get("applied_actuator_force") == [0.0]
-        rows = fmu.run(0, COMMANDS[:STEPS])
+        rows = _run(fmu, 0, COMMANDS[:STEPS])
     finally:
         fmu.free()
     reference = _library(ActuatorParameters(tau, delay))
@@ -117,11 +75,11 @@ def test_the_fmu_applies_the_libraries_lag_and_delay(plant, tau, delay):
         assert np.all(rows[:steps, 1] == 0.0)
 
 
-def test_the_ideal_actuator_is_todays_plant(plant):
+def test_the_ideal_actuator_is_todays_plant(plant_fmu):
     """tau = 0 and no delay: the plain step, the applied force is the command of the step."""
-    fmu = Plant(plant).init()
+    fmu = _plant(plant_fmu)
     try:
-        rows = fmu.run(0, COMMANDS[:100])
+        rows = _run(fmu, 0, COMMANDS[:100])
     finally:
         fmu.free()
     params = HoppingParameters()
@@ -132,25 +90,25 @@ def test_the_ideal_actuator_is_todays_plant(plant):
 
 
 @pytest.mark.parametrize(("tau", "delay"), [(0.0, 0.005), (0.02, 0.003)])
-def test_fmu_state_carries_the_applied_force_and_the_pending_commands(plant, tau, delay):
+def test_fmu_state_carries_the_applied_force_and_the_pending_commands(plant_fmu, tau, delay):
     """getFMUstate after 150 steps; 100 more steps; setFMUstate (also from serialised bytes)
     and the same 100 steps give the same rows. With other commands after the restore, the
     first delay-many applied forces are still the commands sent before the snapshot."""
-    fmu = Plant(plant, actuator_time_constant=tau, actuator_delay=delay).init()
+    fmu = _plant(plant_fmu, actuator_time_constant=tau, actuator_delay=delay)
     try:
-        fmu.run(0, COMMANDS[:150])
-        state = fmu.fmu.getFMUstate()
-        serialised = fmu.fmu.serializeFMUstate(state)
-        first = fmu.run(150, COMMANDS[150:250])
-        fmu.fmu.setFMUstate(state)
-        again = fmu.run(150, COMMANDS[150:250])
+        _run(fmu, 0, COMMANDS[:150])
+        state = fmu.get_state()
+        serialised = fmu.serialise_state(state)
+        first = _run(fmu, 150, COMMANDS[150:250])
+        fmu.set_state(state)
+        again = _run(fmu, 150, COMMANDS[150:250])
         np.testing.assert_array_equal(again, first)
-        fmu.fmu.setFMUstate(fmu.fmu.deSerializeFMUstate(serialised))
-        from_bytes = fmu.run(150, COMMANDS[150:250])
+        fmu.set_state(fmu.deserialise_state(serialised))
+        from_bytes = _run(fmu, 150, COMMANDS[150:250])
         np.testing.assert_array_equal(from_bytes, first)
-        fmu.fmu.setFMUstate(state)
-        other = fmu.run(150, np.zeros(10))
-        fmu.fmu.freeFMUstate(state)
+        fmu.set_state(state)
+        other = _run(fmu, 150, np.zeros(10))
+        fmu.free_state(state)
     finally:
         fmu.free()
     steps = round(delay / STEP)
@@ -168,9 +126,9 @@ def test_fmu_state_carries_the_applied_force_and_the_pending_commands(plant, tau
     ({"actuator_time_constant": 1.5}, "actuator_time_constant = 1.5 is out of range"),
     ({"actuator_delay": 0.2}, "actuator_delay = 0.2 is out of range (allowed: [0, 0.1] s)"),
 ])
-def test_bad_actuator_parameters_are_refused_by_name(plant_fmu_path, parameters, needle):
+def test_bad_actuator_parameters_are_refused_by_name(plant_fmu, parameters, needle):
     with pytest.raises(MasterError) as refused:
-        CoSimulation.from_fmus(plant_fmu_path, None, parameters)
+        CoSimulation.from_fmus(plant_fmu, None, parameters)
     assert needle in str(refused.value)
 
 
@@ -190,14 +148,14 @@ def _last_error(slave) -> str:
     return slave.log_queue[-1].msg.splitlines()[0]
 
 
-def test_a_delay_off_the_step_grid_is_refused_by_name_at_the_first_step(plant_fmu_path):
+def test_a_delay_off_the_step_grid_is_refused_by_name_at_the_first_step(plant_fmu):
     slave = _slave(actuator_delay=0.0025)
     assert not slave.do_step(0.0, 1e-3)
     assert _last_error(slave).endswith(
         "ValueError: actuator_delay = 0.0025 s is not a whole number of 0.001 s steps (allowed: "
         "0, 0.001, 0.002, ... up to 0.1 s)")
     with pytest.raises(MasterError, match="actuator_delay = 0.0025 s is not a whole number"):
-        with CoSimulation.from_fmus(plant_fmu_path, None, {"actuator_delay": 0.0025}) as loop:
+        with CoSimulation.from_fmus(plant_fmu, None, {"actuator_delay": 0.0025}) as loop:
             loop.run(0.01)
 
 
@@ -219,13 +177,13 @@ def test_a_delay_counts_the_first_step_and_refuses_another_step_by_name():
     assert free.do_step(0.0, 5e-4) and free.do_step(5e-4, 1e-3)
 
 
-def test_the_full_range_model_runs_in_the_plant_fmu(plant):
+def test_the_full_range_model_runs_in_the_plant_fmu(plant_fmu):
     """contraction_model = full_range: the library's trajectory, in its own standing
     equilibrium."""
-    fmu = Plant(plant, contraction_model="full_range").init()
+    fmu = _plant(plant_fmu, contraction_model="full_range")
     try:
         start = fmu.get("tendon_force")[0]
-        rows = fmu.run(0, COMMANDS[:STEPS])
+        rows = _run(fmu, 0, COMMANDS[:STEPS])
     finally:
         fmu.free()
     reference = _library(ActuatorParameters(), "full_range")
@@ -234,13 +192,13 @@ def test_the_full_range_model_runs_in_the_plant_fmu(plant):
     assert abs(start - HoppingParameters().body_weight) < 1e-6   # standing: F_T = W
 
 
-def test_lagged_plant_with_a_zero_command_stays_unassisted(plant):
+def test_lagged_plant_with_a_zero_command_stays_unassisted(plant_fmu):
     """A lag and a delay do nothing without commands: the unassisted run."""
-    fmu = Plant(plant, actuator_time_constant=0.02, actuator_delay=0.003).init()
-    ideal = Plant(plant, name="ideal").init()
+    fmu = _plant(plant_fmu, actuator_time_constant=0.02, actuator_delay=0.003)
+    ideal = _plant(plant_fmu, name="ideal")
     try:
-        lagged_rows = fmu.run(0, np.zeros(300))
-        ideal_rows = ideal.run(0, np.zeros(300))
+        lagged_rows = _run(fmu, 0, np.zeros(300))
+        ideal_rows = _run(ideal, 0, np.zeros(300))
     finally:
         fmu.free()
         ideal.free()

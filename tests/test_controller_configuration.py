@@ -3,27 +3,20 @@ the told actuator (``actuator_time_constant``, ``actuator_delay``), the estimati
 the optional input ``applied_actuator_force``, and their refusals by name.
 
 :func:`controller.configuration.configure` is checked against :mod:`controller.variants`; the
-FMU TendonForceNmpc.fmu (built once, stepped by hand with fmpy) against the library controller
-built the same way from the same values, sample by sample, on measurements of a plant that is
-not the controller's model (so that the estimators have something to estimate).
+FMU TendonForceNmpc.fmu (the session's, stepped by hand with tests/fmu_stepping.py) against the
+library controller built the same way from the same values, sample by sample, on measurements of
+a plant that is not the controller's model (so that the estimators have something to estimate).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 
 from controller import variants
 from controller.configuration import configure, make_controller
@@ -31,10 +24,10 @@ from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, Stan
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController
 from controller.parameters import CONTROLLER, FMU_DEFAULT_CONFIGURATION
-from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
+from tests.fmu_stepping import SteppedFmu
 
 INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 SAMPLES = 420   # standing, the first pulse and the first (limited) peak
@@ -142,66 +135,26 @@ def test_robust_with_a_told_lag_takes_the_aware_structure():
 
 # ------------------------------------------------------------------------------- the FMU itself
 @pytest.fixture(scope="module")
-def controller_dir(tmp_path_factory):
-    fmu = build_controller_fmu(tmp_path_factory.mktemp("configured_fmus"), force=True)
-    return extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp("configured"))), \
-        read_model_description(str(fmu))
+def controller_dir(controller_fmu) -> Path:
+    """The session's TendonForceNmpc.fmu (tests/conftest.py)."""
+    return controller_fmu
 
 
-class Fmu:
-    """One TendonForceNmpc instance, stepped by hand; ``messages`` has its log."""
+def _configured(controller_fmu: Path, **parameters) -> SteppedFmu:
+    """One TendonForceNmpc instance in initialisation mode with ``parameters`` (no deadline
+    unless given); ``messages`` has its log."""
+    return SteppedFmu(controller_fmu, "configured").setup().enter_initialisation(
+        **{"solve_deadline": 0.0, **parameters})
 
-    def __init__(self, controller_dir, **parameters) -> None:
-        unzipdir, md = controller_dir
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.types = {v.name: v.type for v in md.modelVariables}
-        self.messages: list[str] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName="configured")
 
-        def logger(_env, _instance, _status, _category, message):
-            self.messages.append((message or b"").decode(errors="replace"))
-
-        # kept alive as long as the instance: the FMU calls them
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in {"solve_deadline": 0.0, **parameters}.items():
-            kind = self.types[name]
-            if kind == "String":
-                self.fmu.setString([self.vr[name]], [value])
-            elif kind == "Boolean":
-                self.fmu.setBoolean([self.vr[name]], [bool(value)])
-            elif kind == "Integer":
-                self.fmu.setInteger([self.vr[name]], [int(value)])
-            else:
-                self.fmu.setReal([self.vr[name]], [float(value)])
-
-    def init(self) -> Fmu:
-        self.fmu.exitInitializationMode()
-        return self
-
-    def step(self, k: int, measurement, applied: float | None = None) -> float:
-        self.fmu.setReal([self.vr[n] for n in INPUTS], [float(v) for v in measurement])
-        if applied is not None:
-            self.fmu.setReal([self.vr["applied_actuator_force"]], [applied])
-        self.fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
-        return self.get("actuator_force")
-
-    def get(self, name: str) -> float:
-        return self.fmu.getReal([self.vr[name]])[0]
-
-    def free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
-        self.fmu.freeInstance()
+def _step(fmu: SteppedFmu, k: int, measurement, applied: float | None = None) -> float:
+    """Sample ``k``: the measurement (and the sensed actuator force if given), one step; the
+    command [N]."""
+    fmu.set(**dict(zip(INPUTS, measurement, strict=True)))
+    if applied is not None:
+        fmu.set(applied_actuator_force=applied)
+    fmu.step(k * 1e-3, 1e-3)
+    return fmu.value("actuator_force")
 
 
 @pytest.fixture(scope="module")
@@ -225,18 +178,18 @@ def _compare(controller_dir, measurements, parameters: dict, library, sensed: bo
              outputs: tuple[str, ...] = ()) -> dict[str, list[float]]:
     """Step the FMU and ``library`` with the same measurements; the FMU's command equals the
     library's to 1e-9 N at every sample. Returns the FMU's command and ``outputs`` per sample."""
-    fmu = Fmu(controller_dir, **parameters).init()
+    fmu = _configured(controller_dir, **parameters).exit_initialisation()
     seen: dict[str, list[float]] = {"actuator_force": [], **{n: [] for n in outputs}}
     try:
         for k, m in enumerate(measurements):
             applied = _sensor(k) if sensed else None
-            force = fmu.step(k, m, applied)
+            force = _step(fmu, k, m, applied)
             expected = library.step(m) if applied is None else library.step(m, applied)
             assert force == pytest.approx(expected.actuator_force, abs=1e-9), k
             assert 0.0 <= force <= 1000.0
             seen["actuator_force"].append(force)
             for name in outputs:
-                seen[name].append(fmu.get(name))
+                seen[name].append(fmu.value(name))
     finally:
         fmu.free()
     return seen
@@ -324,20 +277,20 @@ def test_fmu_without_estimation_reports_none(controller_dir, measurements):
     ({"configuration": "actuator_aware", "actuator_delay": 0.0005}, "actuator_delay"),
 ])
 def test_fmu_refuses_what_it_cannot_serve_by_name(controller_dir, parameters, needle):
-    fmu = Fmu(controller_dir, **parameters)
+    fmu = _configured(controller_dir, **parameters)
     try:
         with pytest.raises(FMICallException):
-            fmu.init()
+            fmu.exit_initialisation()
         assert any(needle in m for m in fmu.messages), fmu.messages
     finally:
         fmu.free()
 
 
 def test_an_unknown_configuration_is_refused_by_name(controller_dir):
-    fmu = Fmu(controller_dir, configuration="fastest")
+    fmu = _configured(controller_dir, configuration="fastest")
     try:
         with pytest.raises(FMICallException):
-            fmu.init()
+            fmu.exit_initialisation()
         assert any("configuration" in m and "fastest" in m and "actuator_aware" in m
                    for m in fmu.messages), fmu.messages
     finally:

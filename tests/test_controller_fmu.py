@@ -1,8 +1,8 @@
 """The controller FMU TendonForceNmpc.fmu: model description, equality with the Python
 controller, step-size check, FMU state, and a property test that it never crashes.
 
-The FMU is built once per session into a temporary folder and driven in-process through fmpy's
-low-level ``FMU2Slave``.
+The FMU is the session's (tests/conftest.py), stepped by hand in-process with
+:class:`tests.fmu_stepping.SteppedFmu`.
 """
 
 from __future__ import annotations
@@ -14,23 +14,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 from fmpy.validation import validate_fmu
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from controller.formulation import RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
-from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import leg
+from tests.fmu_stepping import SteppedFmu
 
 INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 OUTPUTS = {"actuator_force": "N", "solve_time": "s", "solver_status": "1",
@@ -43,75 +36,22 @@ PARAMETERS = {"force_threshold": "N", "actuator_force_max": "N", "horizon_steps"
               "activation_time_constant": "s", "deactivation_time_constant": "s"}
 
 
-@pytest.fixture(scope="session")
-def controller_fmu(tmp_path_factory) -> Path:
-    return build_controller_fmu(tmp_path_factory.mktemp("fmus"), force=True)
+def _controller(controller_fmu: Path, name: str = "nmpc", **parameters) -> SteppedFmu:
+    """One instance of the controller in initialisation mode with ``parameters``. The tests here
+    check the NMPC itself against :class:`NmpcController`: configuration ``default`` (no
+    estimators) unless a test names another (the FMU's default, robust:
+    tests/test_controller_configuration.py)."""
+    parameters.setdefault("configuration", "default")
+    return SteppedFmu(controller_fmu, name).setup().enter_initialisation(**parameters)
 
 
-@pytest.fixture(scope="session")
-def controller_dir(controller_fmu):
-    return extract(str(controller_fmu)), read_model_description(str(controller_fmu))
-
-
-class Controller:
-    """One FMU2Slave instance of the controller, stepped by hand. The tests here check the NMPC
-    itself against :class:`NmpcController`: configuration ``default`` (no estimators) unless a
-    test names another (the FMU's default, robust: tests/test_controller_configuration.py)."""
-
-    def __init__(self, controller_dir, name: str = "nmpc", **parameters) -> None:
-        parameters.setdefault("configuration", "default")
-        unzipdir, md = controller_dir
-        self.md = md
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.types = {v.name: v.type for v in md.modelVariables}
-        self.messages: list[str] = []
-
-        def logger(_env, _instance, _status, _category, message):
-            self.messages.append((message or b"").decode(errors="replace"))
-
-        # keep the callbacks alive as long as the instance: the FMU calls them
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for key, value in parameters.items():
-            self.set(key, value)
-
-    def set(self, name: str, value) -> None:
-        kind = self.types[name]
-        if kind == "String":
-            self.fmu.setString([self.vr[name]], [value])
-        elif kind == "Integer":
-            self.fmu.setInteger([self.vr[name]], [int(value)])
-        else:
-            self.fmu.setReal([self.vr[name]], [float(value)])
-
-    def init(self) -> Controller:
-        self.fmu.exitInitializationMode()
-        return self
-
-    def step(self, t: float, measurement, h: float = 1e-3) -> tuple[float, float, int, float]:
-        self.fmu.setReal([self.vr[n] for n in INPUTS], [float(v) for v in measurement])
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-        return self.outputs()
-
-    def outputs(self) -> tuple[float, float, int, float]:
-        force, solve_time, status, peak = self.fmu.getReal(
-            [self.vr[n] for n in ("actuator_force", "solve_time", "solver_status",
-                                  "predicted_peak_tendon_force")])
-        return force, solve_time, int(status), peak
-
-    def free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
-        self.fmu.freeInstance()
+def _step(fmu: SteppedFmu, t: float, measurement, h: float = 1e-3) -> tuple[float, float, int, float]:
+    """Set the measurement, step from ``t`` [s] over ``h`` [s]; (force, solve time, status, peak)."""
+    fmu.set(**dict(zip(INPUTS, measurement, strict=True)))
+    fmu.step(t, h)
+    force, solve_time, status, peak = fmu.get("actuator_force", "solve_time", "solver_status",
+                                              "predicted_peak_tendon_force")
+    return force, solve_time, int(status), peak
 
 
 def test_validate_and_model_description(controller_fmu):
@@ -153,20 +93,20 @@ def test_validate_and_model_description(controller_fmu):
     assert root.find("ModelStructure/InitialUnknowns") is not None
 
 
-def test_fmu_equals_the_python_controller(controller_dir):
+def test_fmu_equals_the_python_controller(controller_fmu):
     """Same measurements -> the same actuator forces as NmpcController in Python (to 1e-9 N).
     No deadline on either side: a timing-dependent fallback would make them differ."""
     model = RuntimeParameters().model
     reference = NmpcController()
     trajectory = simulate_closed_loop(reference, 0.55)   # into the 2nd (limited) hop
-    fmu = Controller(controller_dir, solve_deadline=0.0).init()
+    fmu = _controller(controller_fmu, solve_deadline=0.0).exit_initialisation()
     python = NmpcController(deadline=None)
     try:
         worst = 0.0
         for k in range(0, 550):
             m = np.append(leg.fiber_state_to_force_state(trajectory.states[k], model),
                           trajectory.excitation[k])
-            force, solve_time, status, peak = fmu.step(k * 1e-3, m)
+            force, solve_time, status, peak = _step(fmu, k * 1e-3, m)
             expected = python.step(m)
             assert status == 0 and expected.status == StepStatus.OK
             worst = max(worst, abs(force - expected.actuator_force))
@@ -180,56 +120,57 @@ def test_fmu_equals_the_python_controller(controller_dir):
         reference.close()
 
 
-def test_wrong_step_size_is_refused(controller_dir):
-    fmu = Controller(controller_dir).init()
+def test_wrong_step_size_is_refused(controller_fmu):
+    fmu = _controller(controller_fmu).exit_initialisation()
     try:
         with pytest.raises(FMICallException):
-            fmu.step(0.0, [700.0, 0.374, 0.0, 0.0, 0.0], h=2e-3)
+            _step(fmu, 0.0, [700.0, 0.374, 0.0, 0.0, 0.0], h=2e-3)
         assert any("sample_time" in m for m in fmu.messages)
     finally:
         fmu.free()
 
 
-def test_bad_parameter_is_refused_with_its_name(controller_dir):
-    fmu = Controller(controller_dir, solver="simplex")
+def test_bad_parameter_is_refused_with_its_name(controller_fmu):
+    fmu = _controller(controller_fmu, solver="simplex")
     try:
         with pytest.raises(FMICallException):
-            fmu.init()
+            fmu.exit_initialisation()
         assert any("solver" in m and "simplex" in m for m in fmu.messages)
     finally:
         fmu.free()
 
 
-def test_condensed_qp_refuses_a_singular_hessian_by_name(controller_dir):
+def test_condensed_qp_refuses_a_singular_hessian_by_name(controller_fmu):
     """weight_u = weight_du = 0 are each in range but leave the condensed QP's Hessian singular:
     refused at initialisation with the names, the values and what is allowed; qrqp takes them."""
-    fmu = Controller(controller_dir, weight_u=0.0, weight_du=0.0)
+    fmu = _controller(controller_fmu, weight_u=0.0, weight_du=0.0)
     try:
         with pytest.raises(FMICallException):
-            fmu.init()
+            fmu.exit_initialisation()
         assert any("weight_u = 0.0 and weight_du = 0.0" in m
                    and "allowed with the condensed QP solver" in m for m in fmu.messages), \
             fmu.messages
     finally:
         fmu.free()
-    fmu = Controller(controller_dir, weight_u=0.0, weight_du=0.0, qp_solver="qrqp").init()
+    fmu = _controller(controller_fmu, weight_u=0.0, weight_du=0.0, qp_solver="qrqp").exit_initialisation()
     fmu.free()
 
 
-def test_state_round_trip_replays_identically(controller_dir):
+def test_state_round_trip_replays_identically(controller_fmu):
     model = RuntimeParameters().model
     trajectory = simulate_closed_loop(None, 0.3)
     measurements = [np.append(leg.fiber_state_to_force_state(trajectory.states[k], model),
                               trajectory.excitation[k]) for k in range(300)]
-    fmu = Controller(controller_dir, solve_deadline=0.0).init()   # no timing-dependent fallback
+    # no deadline: no timing-dependent fallback
+    fmu = _controller(controller_fmu, solve_deadline=0.0).exit_initialisation()
     try:
         for k in range(200):
-            fmu.step(k * 1e-3, measurements[k])
-        state = fmu.fmu.getFMUstate()
-        first = [fmu.step(k * 1e-3, measurements[k])[0] for k in range(200, 260)]
-        fmu.fmu.setFMUstate(state)
-        second = [fmu.step(k * 1e-3, measurements[k])[0] for k in range(200, 260)]
-        fmu.fmu.freeFMUstate(state)
+            _step(fmu, k * 1e-3, measurements[k])
+        state = fmu.get_state()
+        first = [_step(fmu, k * 1e-3, measurements[k])[0] for k in range(200, 260)]
+        fmu.set_state(state)
+        second = [_step(fmu, k * 1e-3, measurements[k])[0] for k in range(200, 260)]
+        fmu.free_state(state)
         assert first == second
     finally:
         fmu.free()
@@ -245,17 +186,17 @@ _VALUE = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-2.
        u_max=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(0.0, 2000.0)),
        horizon=st.sampled_from([15, 15, 15, 0, -4]),
        inputs=st.lists(st.lists(_VALUE, min_size=5, max_size=5), min_size=1, max_size=6))
-def test_property_fmu_never_crashes(controller_dir, threshold, u_max, horizon, inputs):
+def test_property_fmu_never_crashes(controller_fmu, threshold, u_max, horizon, inputs):
     """Random parameters (refused at initialisation if invalid) and random finite or non-finite
     inputs: every call returns, the instance can be freed, and the outputs are finite with the
     actuator force in [0, actuator_force_max]."""
-    fmu = Controller(controller_dir, force_threshold=threshold, actuator_force_max=u_max,
+    fmu = _controller(controller_fmu, force_threshold=threshold, actuator_force_max=u_max,
                      horizon_steps=horizon)
     try:
         valid = (math.isfinite(threshold) and 0.0 < threshold <= 1e6 and math.isfinite(u_max)
                  and 0.0 <= u_max <= 1e5 and horizon >= 1)
         try:
-            fmu.init()
+            fmu.exit_initialisation()
             initialised = True
         except FMICallException:
             initialised = False
@@ -265,7 +206,7 @@ def test_property_fmu_never_crashes(controller_dir, threshold, u_max, horizon, i
             assert any("refused" in m for m in fmu.messages)
             return
         for k, measurement in enumerate(inputs):
-            force, solve_time, status, peak = fmu.step(k * 1e-3, measurement)
+            force, solve_time, status, peak = _step(fmu, k * 1e-3, measurement)
             assert math.isfinite(force) and 0.0 <= force <= u_max
             assert math.isfinite(solve_time) and math.isfinite(peak)
             assert status in tuple(StepStatus)

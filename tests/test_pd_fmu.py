@@ -13,85 +13,37 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 from fmpy.validation import validate_fmu
 
 from controller.formulation import MEASUREMENT_NAMES
 from controller.nmpc import StepStatus, simulate_closed_loop
 from controller.predictive_pd import DEFAULT_GAINS, PdGains, PdSettings, PredictivePdController
 from cosim.defaults import CONTROLLER_FMU, PD_FMU
-from cosim.export.pythonfmu import FMU_BUILDERS, build_all
+from cosim.export.pythonfmu import FMU_BUILDERS
 from fmu_src import leg
 from fmu_src.leg import HoppingParameters
+from tests.fmu_stepping import SteppedFmu
 
 
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("pd_fmus")
-    built = build_all(folder)   # what `python -m cosim build` does
-    assert folder / PD_FMU in built and folder / CONTROLLER_FMU in built
-    return folder
+def _pd(pd_fmu: Path, **parameters) -> SteppedFmu:
+    """One TendonForcePd instance in initialisation mode with ``parameters``."""
+    return SteppedFmu(pd_fmu, "pd").setup().enter_initialisation(**parameters)
 
 
-@pytest.fixture(scope="module")
-def pd_dir(fmu_dir, tmp_path_factory):
-    fmu = fmu_dir / PD_FMU
-    return extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp("pd"))), \
-        read_model_description(str(fmu))
+def _step(fmu: SteppedFmu, k: int, measurement, h: float = 1e-3) -> tuple[float, int, float]:
+    """Sample ``k``: the measurement, one step of ``h`` [s]; (force, status, predicted force)."""
+    fmu.set(**dict(zip(MEASUREMENT_NAMES, measurement, strict=True)))
+    fmu.step(k * 1e-3, h)
+    force, status, predicted = fmu.get("actuator_force", "solver_status", "predicted_tendon_force")
+    return force, int(status), predicted
 
 
-class Pd:
-    """One TendonForcePd instance, stepped by hand; ``messages`` has its log."""
-
-    def __init__(self, pd_dir, **parameters) -> None:
-        unzipdir, md = pd_dir
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.messages: list[str] = []
-
-        def logger(_env, _instance, _status, _category, message):
-            self.messages.append((message or b"").decode(errors="replace"))
-
-        self._callbacks = fmi2CallbackFunctions()   # kept alive as long as the instance
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName="pd")
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in parameters.items():
-            self.fmu.setReal([self.vr[name]], [float(value)])
-
-    def init(self) -> Pd:
-        self.fmu.exitInitializationMode()
-        return self
-
-    def step(self, k: int, measurement, h: float = 1e-3) -> tuple[float, int, float]:
-        self.fmu.setReal([self.vr[n] for n in MEASUREMENT_NAMES], [float(v) for v in measurement])
-        self.fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=h)
-        force, status, predicted = self.fmu.getReal(
-            [self.vr[n] for n in ("actuator_force", "solver_status", "predicted_tendon_force")])
-        return force, int(status), predicted
-
-    def free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
-        self.fmu.freeInstance()
-
-
-def test_the_build_registers_it_beside_the_nmpc():
+def test_the_build_registers_it_beside_the_nmpc(fmu_dir):
     assert list(FMU_BUILDERS)[:3] == ["MtuLegPlant", "TendonForceNmpc", "TendonForcePd"]
+    # the session's folder is what `python -m cosim build` (build_all) makes
+    assert (fmu_dir / PD_FMU).is_file() and (fmu_dir / CONTROLLER_FMU).is_file()
 
 
 def test_it_has_the_nmpcs_contract(fmu_dir):
@@ -113,7 +65,7 @@ def test_it_has_the_nmpcs_contract(fmu_dir):
     assert float(variables["prediction_time"].start) == DEFAULT_GAINS.prediction_time
 
 
-def test_fmu_equals_the_library_pd(pd_dir):
+def test_fmu_equals_the_library_pd(pd_fmu):
     """Same measurements (a NaN among them) -> the library's commands, to 1e-9 N."""
     model = HoppingParameters()
     trajectory = simulate_closed_loop(None, 0.5)
@@ -121,8 +73,8 @@ def test_fmu_equals_the_library_pd(pd_dir):
                     rate_filter_time=0.002)
     settings = PdSettings(force_threshold=1400.0, actuator_force_max=800.0)
     library = PredictivePdController(gains, settings)
-    fmu = Pd(pd_dir, force_threshold=1400.0, actuator_force_max=800.0, proportional_gain=2.0,
-             derivative_gain=0.004, prediction_time=0.015, rate_filter_time=0.002).init()
+    fmu = _pd(pd_fmu, force_threshold=1400.0, actuator_force_max=800.0, proportional_gain=2.0,
+             derivative_gain=0.004, prediction_time=0.015, rate_filter_time=0.002).exit_initialisation()
     try:
         commanded = []
         for k in range(500):
@@ -130,7 +82,7 @@ def test_fmu_equals_the_library_pd(pd_dir):
                           trajectory.excitation[k])
             if k == 300:
                 m[0] = math.nan
-            force, status, predicted = fmu.step(k, m)
+            force, status, predicted = _step(fmu, k, m)
             expected = library.step(m)
             assert force == pytest.approx(expected.actuator_force, abs=1e-9), k
             assert status == int(expected.status)
@@ -139,7 +91,7 @@ def test_fmu_equals_the_library_pd(pd_dir):
             commanded.append(force)
         assert library.stats.invalid_inputs == 1
         assert max(commanded) > 100.0
-        assert int(fmu.fmu.getReal([fmu.vr["invalid_inputs"]])[0]) == 1
+        assert int(fmu.value("invalid_inputs")) == 1
         assert expected.status == StepStatus.OK
     finally:
         fmu.free()
@@ -148,22 +100,22 @@ def test_fmu_equals_the_library_pd(pd_dir):
 @pytest.mark.parametrize(("name", "value"), [("proportional_gain", -1.0),
                                              ("prediction_time", 0.5),
                                              ("actuator_force_max", -5.0)])
-def test_a_bad_parameter_is_refused_by_name(pd_dir, name, value):
-    fmu = Pd(pd_dir)
+def test_a_bad_parameter_is_refused_by_name(pd_fmu, name, value):
+    fmu = _pd(pd_fmu)
     try:
         with pytest.raises(FMICallException):
-            fmu.fmu.setReal([fmu.vr[name]], [value])
-            fmu.init()
+            fmu.set(**{name: value})
+            fmu.exit_initialisation()
         assert any(name in m for m in fmu.messages), fmu.messages
     finally:
         fmu.free()
 
 
-def test_a_step_off_the_sample_grid_is_refused(pd_dir):
-    fmu = Pd(pd_dir).init()
+def test_a_step_off_the_sample_grid_is_refused(pd_fmu):
+    fmu = _pd(pd_fmu).exit_initialisation()
     try:
         with pytest.raises(FMICallException):
-            fmu.step(0, [700.0, 0.374, 0.0, 0.0, 0.0], h=2e-3)
+            _step(fmu, 0, [700.0, 0.374, 0.0, 0.0, 0.0], h=2e-3)
         assert any("sample_time" in m for m in fmu.messages), fmu.messages
     finally:
         fmu.free()

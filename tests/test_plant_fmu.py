@@ -1,8 +1,8 @@
 """The plant FMU MtuLegPlant.fmu: model description, accuracy, FMU state, errors, determinism.
 
-The FMU is built once per session into a temporary folder; tests talk to it through fmpy
-(``simulate_fmu`` and the low-level ``FMU2Slave``) in this process, and through a subprocess
-for the exit status.
+The FMU is the session's (tests/conftest.py); tests talk to it through fmpy's ``simulate_fmu``
+and :class:`tests.fmu_stepping.SteppedFmu` in this process, and through a subprocess for the exit
+status.
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
-    FMU2Slave,
     fmi2CallbackAllocateMemoryTYPE,
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
@@ -39,6 +38,7 @@ from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
+from tests.fmu_stepping import SteppedFmu
 
 OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
            "fiber_length", "applied_actuator_force")
@@ -85,52 +85,28 @@ LOG_CAPTURE = LogCapture()   # module level: alive until the interpreter exits
 
 
 @pytest.fixture(scope="session")
-def plant_fmu(tmp_path_factory) -> Path:
-    return build_plant_fmu(tmp_path_factory.mktemp("fmus"), force=True)
+def plant_dir(plant_fmu, tmp_path_factory) -> str:
+    """The session's plant FMU extracted (simulate_fmu runs from it: a failed simulate_fmu of the
+    archive leaves its own extraction behind)."""
+    return extract(str(plant_fmu), unzipdir=str(tmp_path_factory.mktemp("plant_unzipped")))
 
 
-@pytest.fixture(scope="session")
-def plant_dir(plant_fmu, tmp_path_factory) -> tuple[str, object]:
-    unzipdir = extract(str(plant_fmu), unzipdir=str(tmp_path_factory.mktemp("plant_unzipped")))
-    return unzipdir, read_model_description(str(plant_fmu))
+def _plant(plant_fmu: Path, name: str = "plant", **parameters) -> SteppedFmu:
+    """One instance of the plant in initialisation mode with ``parameters``."""
+    return SteppedFmu(plant_fmu, name).setup().enter_initialisation(**parameters)
 
 
-class Plant:
-    """One FMU2Slave instance of the plant with its log messages, stepped by hand."""
+def _outputs(plant: SteppedFmu) -> np.ndarray:
+    return np.array(plant.get(*OUTPUTS))
 
-    def __init__(self, plant_dir, name: str = "plant", **parameters) -> None:
-        unzipdir, md = plant_dir
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(loggingOn=True)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for key, value in parameters.items():
-            if isinstance(value, str):
-                self.fmu.setString([self.vr[key]], [value])
-            elif isinstance(value, bool):
-                self.fmu.setBoolean([self.vr[key]], [value])
-            else:
-                self.fmu.setReal([self.vr[key]], [value])
 
-    def init(self) -> Plant:
-        self.fmu.exitInitializationMode()
-        return self
-
-    def outputs(self) -> np.ndarray:
-        return np.array(self.fmu.getReal([self.vr[n] for n in OUTPUTS]))
-
-    def run(self, t0: float, n: int, h: float = 1e-3) -> np.ndarray:
-        rows = []
-        for k in range(n):
-            self.fmu.doStep(currentCommunicationPoint=t0 + k * h, communicationStepSize=h)
-            rows.append(self.outputs())
-        return np.array(rows)
-
-    def free(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+def _run(plant: SteppedFmu, t0: float, n: int, h: float = 1e-3) -> np.ndarray:
+    """``n`` steps of ``h`` [s] from ``t0`` [s]; the :data:`OUTPUTS` after each."""
+    rows = []
+    for k in range(n):
+        plant.step(t0 + k * h, h)
+        rows.append(_outputs(plant))
+    return np.array(rows)
 
 
 def test_validate_and_model_description(plant_fmu):
@@ -205,64 +181,62 @@ def test_other_step_sizes(plant_fmu, step):
     assert np.abs(result["tendon_force"] - reference.tendon_force).max() < 0.005 * peak
 
 
-def test_state_round_trip_is_bit_identical(plant_dir):
-    plant = Plant(plant_dir).init()
-    plant.fmu.setReal([plant.vr["actuator_force"]], [150.0])
-    plant.run(0.0, 60)                        # into the first pulse
-    state = plant.fmu.getFMUstate()
-    first = plant.run(0.06, 100)
-    plant.fmu.setFMUstate(state)
-    again = plant.run(0.06, 100)
+def test_state_round_trip_is_bit_identical(plant_fmu):
+    plant = _plant(plant_fmu).exit_initialisation()
+    plant.set(actuator_force=150.0)
+    _run(plant, 0.0, 60)                      # into the first pulse
+    state = plant.get_state()
+    first = _run(plant, 0.06, 100)
+    plant.set_state(state)
+    again = _run(plant, 0.06, 100)
     np.testing.assert_array_equal(first, again)
-    blob = plant.fmu.serializeFMUstate(state)
-    plant.fmu.freeFMUstate(state)
-    plant.run(0.16, 10)                       # move away, then restore from bytes
-    restored = plant.fmu.deSerializeFMUstate(blob)
-    plant.fmu.setFMUstate(restored)
-    np.testing.assert_array_equal(first, plant.run(0.06, 100))
+    blob = plant.serialise_state(state)
+    plant.free_state(state)
+    _run(plant, 0.16, 10)                     # move away, then restore from bytes
+    restored = plant.deserialise_state(blob)
+    plant.set_state(restored)
+    np.testing.assert_array_equal(first, _run(plant, 0.06, 100))
     # the bytes also restore another instance, including the hidden state and the inputs
-    other = Plant(plant_dir, "other").init()
-    other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
-    np.testing.assert_array_equal(first, other.run(0.06, 100))
+    other = _plant(plant_fmu, "other").exit_initialisation()
+    other.set_state(other.deserialise_state(blob))
+    np.testing.assert_array_equal(first, _run(other, 0.06, 100))
     plant.free()
     other.free()
 
 
-def test_reset_rebuilds_the_instance(plant_dir):
-    plant = Plant(plant_dir, "reset", body_weight=650.0).init()
-    first = plant.run(0.0, 120)
-    plant.fmu.reset()                         # PythonFMU runs __init__ again: defaults
-    plant.fmu.setupExperiment(startTime=0.0)
-    plant.fmu.enterInitializationMode()
-    plant.fmu.setReal([plant.vr["body_weight"]], [650.0])
-    plant.fmu.exitInitializationMode()
-    np.testing.assert_array_equal(first, plant.run(0.0, 120))
+def test_reset_rebuilds_the_instance(plant_fmu):
+    plant = _plant(plant_fmu, "reset", body_weight=650.0).exit_initialisation()
+    first = _run(plant, 0.0, 120)
+    plant.reset()                             # PythonFMU runs __init__ again: defaults
+    plant.setup().enter_initialisation(body_weight=650.0).exit_initialisation()
+    np.testing.assert_array_equal(first, _run(plant, 0.0, 120))
     plant.free()
 
 
-def test_two_instances_identical_and_deterministic(plant_dir):
-    a, b = Plant(plant_dir, "a").init(), Plant(plant_dir, "b").init()
+def test_two_instances_identical_and_deterministic(plant_fmu):
+    a = _plant(plant_fmu, "a").exit_initialisation()
+    b = _plant(plant_fmu, "b").exit_initialisation()
     rows_a, rows_b = [], []
     for k in range(400):                      # interleaved: no shared mutable state
-        rows_a.append(a.run(k * 1e-3, 1)[0])
-        rows_b.append(b.run(k * 1e-3, 1)[0])
+        rows_a.append(_run(a, k * 1e-3, 1)[0])
+        rows_b.append(_run(b, k * 1e-3, 1)[0])
     np.testing.assert_array_equal(np.array(rows_a), np.array(rows_b))
     a.free()
     b.free()
-    c = Plant(plant_dir, "c").init()
-    np.testing.assert_array_equal(np.array(rows_a), c.run(0.0, 400))
+    c = _plant(plant_fmu, "c").exit_initialisation()
+    np.testing.assert_array_equal(np.array(rows_a), _run(c, 0.0, 400))
     c.free()
 
 
-def test_external_excitation_replaces_the_pulse_train(plant_dir):
+def test_external_excitation_replaces_the_pulse_train(plant_fmu):
     pulses = PulseTrain()
-    internal = Plant(plant_dir, "internal").init()
-    external = Plant(plant_dir, "external", use_external_excitation=True).init()
+    internal = _plant(plant_fmu, "internal").exit_initialisation()
+    external = _plant(plant_fmu, "external", use_external_excitation=True).exit_initialisation()
     peak_activation = 0.0
     for k in range(300):
         t = k * 1e-3
-        external.fmu.setReal([external.vr["excitation_input"]], [pulses(t)])
-        got, want = external.run(t, 1)[0], internal.run(t, 1)[0]
+        external.set(excitation_input=pulses(t))
+        got, want = _run(external, t, 1)[0], _run(internal, t, 1)[0]
         # the excitation output is the last input (the plant cannot know the next one); the
         # internal pulse train reports its value at the new time
         assert got[EXCITATION] == pulses(t)
@@ -296,64 +270,67 @@ def _expect_refusal(unzipdir: str, start_values: dict, needle: str) -> None:
     ({"max_isometric_force": 0.0}, "max_isometric_force = 0.0"),
 ])
 def test_bad_parameter_is_refused_and_the_process_goes_on(plant_dir, start_values, needle):
-    _expect_refusal(plant_dir[0], start_values, needle)
-    ok = fmpy.simulate_fmu(plant_dir[0], stop_time=0.01, output=["tendon_force"])
+    _expect_refusal(plant_dir, start_values, needle)
+    ok = fmpy.simulate_fmu(plant_dir, stop_time=0.01, output=["tendon_force"])
     assert ok["tendon_force"][0] == pytest.approx(HoppingParameters().body_weight)
 
 
-def test_failed_instance_can_be_freed_and_bad_inputs_are_discarded(plant_dir):
+def test_failed_instance_can_be_freed_and_bad_inputs_are_discarded(plant_fmu):
     # exception path + fmi2FreeInstance: PythonFMU releases its references twice without
-    # the balance in fmi_support; this would crash (segfault seen under PYTHONMALLOC=debug)
+    # the balance in fmi_support; this would crash (segfault seen under PYTHONMALLOC=debug).
+    # The raw fmi2FreeInstance after the fatal is the case under test (SteppedFmu.free would
+    # call nothing after a fatal, as the standard asks).
     for k in range(3):
-        bad = Plant(plant_dir, f"bad{k}", body_weight=-5.0)
+        bad = _plant(plant_fmu, f"bad{k}", body_weight=-5.0)
         with pytest.raises(FMICallException):
-            bad.init()
+            bad.exit_initialisation()
         bad.fmu.freeInstance()
-    plant = Plant(plant_dir).init()
-    before = plant.outputs()
-    plant.fmu.setReal([plant.vr["actuator_force"]], [math.inf])
+    plant = _plant(plant_fmu).exit_initialisation()
+    before = _outputs(plant)
+    plant.set(actuator_force=math.inf)
     with pytest.raises(FMICallException) as failure:
-        plant.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+        plant.step(0.0, 1e-3)
     assert failure.value.status == fmi2Discard
-    np.testing.assert_array_equal(before, plant.outputs())   # the refused step left no trace
+    np.testing.assert_array_equal(before, _outputs(plant))   # the refused step left no trace
     # the instance steps on after a refused step
-    plant.fmu.setReal([plant.vr["actuator_force"]], [0.0])
-    assert plant.run(0.0, 5)[-1, 0] == pytest.approx(before[0], rel=1e-6)
+    plant.set(actuator_force=0.0)
+    assert _run(plant, 0.0, 5)[-1, 0] == pytest.approx(before[0], rel=1e-6)
     with pytest.raises(FMICallException) as failure:
-        plant.fmu.setFMUstate(plant.fmu.deSerializeFMUstate(b"not a state"))
+        plant.set_state(plant.deserialise_state(b"not a state"))
     assert failure.value.status == fmi2Fatal
-    assert plant.run(0.005, 5).shape == (5, len(OUTPUTS))        # still usable
+    assert _run(plant, 0.005, 5).shape == (5, len(OUTPUTS))      # still usable
     plant.free()
 
 
 @pytest.mark.parametrize("model", CONTRACTION_MODELS)
-def test_contraction_models(plant_dir, model):
+def test_contraction_models(plant_fmu, model):
     """Every model of the library runs in the FMU exactly as in the library's RK4 driver;
     the undamped baseline is singular at zero activation, and its first step is refused."""
     if model == "regression":
         pytest.importorskip("fmu_src.regression")
-    plant = Plant(plant_dir, model, contraction_model=model).init()
+    plant = _plant(plant_fmu, model, contraction_model=model).exit_initialisation()
     if model == "undamped":
         with pytest.raises(FMICallException) as failure:
-            plant.run(0.0, 1)
+            _run(plant, 0.0, 1)
         assert failure.value.status == fmi2Discard
         plant.free()
         return
     n = 120
-    fmu_rows = plant.run(0.0, n)
+    fmu_rows = _run(plant, 0.0, n)
     plant.free()
     reference = hopping.simulate_rk4(_library_parameters(model), n * 1e-3)
     np.testing.assert_allclose(fmu_rows[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
 
 
-def test_degroote_damping_reaches_the_degroote_model_and_damping_does_not(plant_dir):
+def test_degroote_damping_reaches_the_degroote_model_and_damping_does_not(plant_fmu):
     """The degroote model's damping is its own parameter: setting it changes the FMU's result
     (to the library's with that damping); ``damping``, as documented, does not touch it."""
     n = 150
 
     def run(**parameters) -> np.ndarray:
-        plant = Plant(plant_dir, "degroote", contraction_model="degroote", **parameters).init()
-        rows = plant.run(0.0, n)
+        plant = _plant(plant_fmu, "degroote", contraction_model="degroote",
+                       **parameters).exit_initialisation()
+        rows = _run(plant, 0.0, n)
         plant.free()
         return rows
 
@@ -369,7 +346,7 @@ def test_degroote_damping_reaches_the_degroote_model_and_damping_does_not(plant_
 
 
 @pytest.mark.parametrize("model", ["linearised", "degroote", "ceinms"])
-def test_tendon_strain_reaches_the_plant_and_starts_it_standing(plant_dir, model):
+def test_tendon_strain_reaches_the_plant_and_starts_it_standing(plant_fmu, model):
     """``tendon_strain_at_one_norm_force`` (issue 17: a plant whose tendon is stiffer than the
     controller's, CEINMS's 3.2 % at F0 instead of 4.9 %): the FMU runs the library's plant with
     that tendon, from that plant's own standing equilibrium; ceinms keeps its own spline."""
@@ -380,9 +357,9 @@ def test_tendon_strain_reaches_the_plant_and_starts_it_standing(plant_dir, model
     # the curve's meaning: l_T = (1 + strain) l_Ts at F0, whatever the strain
     assert float(curves.tendon_force_length_inverse(1.0, 0.032)) == pytest.approx(1.032, abs=1e-12)
     n = 150
-    plant = Plant(plant_dir, f"stiff-{model}", contraction_model=model,
-                  tendon_strain_at_one_norm_force=0.032).init()
-    rows = plant.run(0.0, n)
+    plant = _plant(plant_fmu, f"stiff-{model}", contraction_model=model,
+                   tendon_strain_at_one_norm_force=0.032).exit_initialisation()
+    rows = _run(plant, 0.0, n)
     plant.free()
     params = HoppingParameters(contraction_model=model)
     params = replace(params, contraction=replace(params.contraction,
@@ -391,8 +368,8 @@ def test_tendon_strain_reaches_the_plant_and_starts_it_standing(plant_dir, model
     np.testing.assert_allclose(rows[:, 0], reference.tendon_force[1:], rtol=1e-9, atol=1e-6)
     # standing before the excitation onset (50 ms): the force stays where it starts
     assert np.ptp(rows[:40, 0]) < 1e-6 * rows[0, 0]
-    default = Plant(plant_dir, f"default-{model}", contraction_model=model).init()
-    default_rows = default.run(0.0, n)
+    default = _plant(plant_fmu, f"default-{model}", contraction_model=model).exit_initialisation()
+    default_rows = _run(default, 0.0, n)
     default.free()
     difference = np.max(np.abs(rows[:, 0] - default_rows[:, 0]))
     if model == "ceinms":
