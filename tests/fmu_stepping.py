@@ -171,9 +171,16 @@ class SteppedFmu:
         self.fmu.exitInitializationMode()
         return self
 
-    def start(self, *, stop_time: float | None = None, **values: Any) -> SteppedFmu:
-        """setupExperiment at t = 0 s, enter initialisation, set ``values``, exit initialisation."""
-        return self.setup(0.0, stop_time).enter_initialisation(**values).exit_initialisation()
+    def start(self, *, stop_time: float | None = None, values_before_initialisation: bool = False,
+              **values: Any) -> SteppedFmu:
+        """setupExperiment at t = 0 s, enter initialisation, set ``values``, exit initialisation;
+        with ``values_before_initialisation`` the values are set before entering initialisation
+        mode (in the instantiated state, as fmpy's simulate_fmu and the master do)."""
+        self.setup(0.0, stop_time)
+        if values_before_initialisation:
+            self.set_values(values)
+            return self.enter_initialisation().exit_initialisation()
+        return self.enter_initialisation(**values).exit_initialisation()
 
     def reset(self) -> SteppedFmu:
         """fmi2Reset: back to instantiated with the FMU's own start values."""

@@ -11,7 +11,7 @@ with finite outputs; the process never crashes, and the FMU goes on working afte
 
 from __future__ import annotations
 
-import ctypes
+import itertools
 import json
 import math
 import os
@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from tests.fmu_stepping import SteppedFmu
 
 ROOT = Path(__file__).resolve().parents[1]
 BAD_REALS = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf, "negative": -1.0, "zero": 0.0,
@@ -56,66 +58,24 @@ KNOWN_INPUT_ACCEPTED = {("actuator_force", "huge")}
 # The child process: runs one group of probes and prints one JSON document
 # ------------------------------------------------------------------------------------------------
 
-class _Host:
-    """One logger for the process (fmpy's logger proxy keeps only the last one registered) and
-    instances on a pre-extracted FMU."""
-
-    def __init__(self, fmu_path: str) -> None:
-        from fmpy import calloc, extract, free, read_model_description
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-        from fmpy.logging import addLoggerProxy
-
-        self.md = read_model_description(fmu_path)
-        self.unzipdir = extract(fmu_path)
-        self.variables = {v.name: v for v in self.md.modelVariables}
-        self.messages: list[str] = []
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(ctypes.byref(self.callbacks))
-        self.count = 0
-
-    def _log(self, _env, _instance, _status, _category, message) -> None:
-        self.messages.append((message or b"").decode("utf-8", errors="replace"))
-
-    def new(self):
-        from fmpy.fmi2 import FMU2Slave
-
-        self.count += 1
-        fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                        modelIdentifier=self.md.coSimulation.modelIdentifier,
-                        instanceName=f"probe{self.count}")
-        fmu.instantiate(loggingOn=True, callbacks=self.callbacks)
-        return fmu
-
-    def set(self, fmu, name: str, value: Any) -> None:
-        variable = self.variables[name]
-        vr = [variable.valueReference]
-        if variable.type == "Real":
-            fmu.setReal(vr, [float(value)])
-        elif variable.type == "Integer":
-            fmu.setInteger(vr, [int(value)])
-        elif variable.type == "Boolean":
-            fmu.setBoolean(vr, [bool(value)])
-        else:
-            fmu.setString(vr, [str(value)])
-
-    def outputs(self, fmu) -> list[float]:
-        names = [v.name for v in self.md.modelVariables if v.causality == "output"]
-        return fmu.getReal([self.variables[n].valueReference for n in names])
+_PROBES = itertools.count(1)
 
 
-def _attempt(host: _Host, action) -> dict[str, Any]:
+def _new(fmu_path: str) -> SteppedFmu:
+    """A fresh instance of the FMU (one extraction per process), logging on."""
+    return SteppedFmu(fmu_path, f"probe{next(_PROBES)}")
+
+
+def _outputs(fmu: SteppedFmu) -> list[float]:
+    return fmu.get(*[v.name for v in fmu.model_description.modelVariables
+                     if v.causality == "output"])
+
+
+def _attempt(fmu: SteppedFmu, action) -> dict[str, Any]:
     """Run ``action``; the outcome, the FMI status if refused, and the log lines it produced."""
     from fmpy.fmi1 import FMICallException
 
-    first = len(host.messages)
+    first = len(fmu.log)
     outcome: dict[str, Any] = {"refused": False}
     try:
         value = action()
@@ -123,107 +83,92 @@ def _attempt(host: _Host, action) -> dict[str, Any]:
             outcome["value"] = value
     except FMICallException as exc:
         outcome.update(refused=True, status=int(exc.status), error=str(exc))
-    outcome["log"] = host.messages[first:]
+    outcome["log"] = fmu.messages[first:]
     return outcome
 
 
-def _free(fmu) -> None:
-    from fmpy.fmi1 import FMICallException
-
-    try:
-        fmu.terminate()
-    except FMICallException:
-        pass
-    fmu.freeInstance()
-
-
-def _init_and_step(host: _Host, fmu, steps: int, inputs: dict[str, float] | None = None):
+def _init_and_step(fmu: SteppedFmu, steps: int, inputs: dict[str, float] | None = None):
     def run() -> list[list[float]]:
-        fmu.exitInitializationMode()
+        fmu.exit_initialisation()
         rows = []
         for k in range(steps):
-            for name, value in (inputs or {}).items():
-                host.set(fmu, name, value)
-            fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
-            rows.append(host.outputs(fmu))
+            fmu.set_values(inputs or {})
+            fmu.step(k * 1e-3, 1e-3)
+            rows.append(_outputs(fmu))
         return rows
     return run
 
 
-def _parameter_probes(host: _Host, names: list[str], steps: int) -> list[dict[str, Any]]:
+def _parameter_probes(fmu_path: str, variables: dict[str, Any], names: list[str],
+                      steps: int) -> list[dict[str, Any]]:
     results = []
     for name in names:
-        kind = host.variables[name].type
+        kind = variables[name].type
         values = {"Real": BAD_REALS, "Integer": BAD_INTEGERS, "String": BAD_STRINGS}.get(kind, {})
         for label, value in values.items():
-            fmu = host.new()
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-            set_result = _attempt(host, lambda fmu=fmu, v=value, n=name: host.set(fmu, n, v))
-            result = _attempt(host, _init_and_step(host, fmu, steps))
+            with _new(fmu_path).setup().enter_initialisation() as fmu:
+                set_result = _attempt(fmu, lambda fmu=fmu, v=value, n=name: fmu.set(**{n: v}))
+                result = _attempt(fmu, _init_and_step(fmu, steps))
             result["log"] = set_result["log"] + result["log"]
             result.update(name=name, label=label, set_refused=set_result["refused"])
-            _free(fmu)
             results.append(result)
     return results
 
 
-def _input_probes(host: _Host, names: list[str], extra: dict[str, Any]) -> list[dict[str, Any]]:
+def _input_probes(fmu_path: str, names: list[str], extra: dict[str, Any]) -> list[dict[str, Any]]:
     results = []
     for name in names:
         for label, value in BAD_REALS.items():
-            fmu = host.new()
-            fmu.setupExperiment(startTime=0.0)
-            fmu.enterInitializationMode()
-            for key, v in extra.items():
-                host.set(fmu, key, v)
-            fmu.exitInitializationMode()
-            for k in range(3):      # a few good steps first
-                fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
+            with _new(fmu_path).setup().enter_initialisation() as fmu:
+                for key, v in extra.items():
+                    fmu.set(**{key: v})
+                fmu.exit_initialisation()
+                for k in range(3):      # a few good steps first
+                    fmu.step(k * 1e-3, 1e-3)
 
-            def bad_step(fmu=fmu, v=value, name=name) -> list[float]:
-                host.set(fmu, name, v)
-                fmu.doStep(currentCommunicationPoint=3e-3, communicationStepSize=1e-3)
-                return host.outputs(fmu)
-            result = _attempt(host, bad_step)
-            result["after"] = host.outputs(fmu)
+                def bad_step(fmu=fmu, v=value, name=name) -> list[float]:
+                    fmu.set(**{name: v})
+                    fmu.step(3e-3, 1e-3)
+                    return _outputs(fmu)
+                result = _attempt(fmu, bad_step)
+                result["after"] = _outputs(fmu)
             result.update(name=name, label=label)
-            _free(fmu)
             results.append(result)
     return results
 
 
-def _step_size_probes(host: _Host, extra: dict[str, Any]) -> list[dict[str, Any]]:
+def _step_size_probes(fmu_path: str, extra: dict[str, Any]) -> list[dict[str, Any]]:
     results = []
     for label, h in STEP_SIZES.items():
-        fmu = host.new()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        for key, v in extra.items():
-            host.set(fmu, key, v)
-        fmu.exitInitializationMode()
-        before = host.outputs(fmu)
+        with _new(fmu_path).setup().enter_initialisation() as fmu:
+            for key, v in extra.items():
+                fmu.set(**{key: v})
+            fmu.exit_initialisation()
+            before = _outputs(fmu)
 
-        def step(fmu=fmu, h=h) -> None:
-            fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
-        result = _attempt(host, step)
-        result.update(name="communicationStepSize", label=label, before=before,
-                      after=host.outputs(fmu))
-        _free(fmu)
+            def step(fmu=fmu, h=h) -> None:
+                fmu.step(0.0, h)
+            result = _attempt(fmu, step)
+            result.update(name="communicationStepSize", label=label, before=before,
+                          after=_outputs(fmu))
         results.append(result)
     return results
 
 
-def _sequence_probes(host: _Host, fixed_parameter: str, value: float) -> list[dict[str, Any]]:
-    """Calls out of the FMI 2.0 sequence, each on a fresh instance."""
+def _sequence_probes(fmu_path: str, fixed_parameter: str, value: float) -> list[dict[str, Any]]:
+    """Calls out of the FMI 2.0 sequence, each on a fresh instance (the raw fmpy calls: the
+    sequence is what is probed)."""
+    from fmpy import read_model_description
+
+    variables = {v.name: v for v in read_model_description(fmu_path).modelVariables}
     results = []
 
     def probe(label: str, prepare, call) -> None:
-        fmu = host.new()
-        prepare(fmu)
-        result = _attempt(host, lambda: call(fmu))
+        with _new(fmu_path) as stepped:
+            fmu = stepped.fmu
+            prepare(fmu)
+            result = _attempt(stepped, lambda: call(fmu))
         result.update(name="sequence", label=label)
-        _free(fmu)
         results.append(result)
 
     def nothing(fmu) -> None:
@@ -249,7 +194,7 @@ def _sequence_probes(host: _Host, fixed_parameter: str, value: float) -> list[di
     probe("doStep in initialisation mode",
           lambda f: (f.setupExperiment(startTime=0.0), f.enterInitializationMode()), step)
     probe("setReal of a fixed parameter after initialisation", initialised,
-          lambda f: host.set(f, fixed_parameter, value))
+          lambda f: f.setReal([variables[fixed_parameter].valueReference], [float(value)]))
     probe("doStep after terminate", terminated, step)
     probe("exitInitializationMode without enterInitializationMode", setup,
           lambda f: f.exitInitializationMode())
@@ -265,31 +210,35 @@ def _sequence_probes(host: _Host, fixed_parameter: str, value: float) -> list[di
     probe("getReal of an unknown value reference", initialised, lambda f: f.getReal([99999]))
     probe("setReal of an unknown value reference", initialised,
           lambda f: f.setReal([99999], [1.0]))
-    string_vr = next(v.valueReference for v in host.md.modelVariables if v.type == "String")
+    string_vr = next(v.valueReference for v in variables.values() if v.type == "String")
     probe("setReal of a String variable", nothing, lambda f: f.setReal([string_vr], [1.0]))
     return results
 
 
 def child(group: str, fmu_path: str) -> None:
     """Entry point of the subprocess: run ``group`` on the FMU, print the JSON results."""
+    from fmpy import read_model_description
+
     from cosim.master import exit_guard
 
     exit_guard.install()
-    host = _Host(fmu_path)
-    parameters = [v.name for v in host.md.modelVariables if v.causality == "parameter"]
-    plant = host.md.coSimulation.modelIdentifier == "MtuLegPlant"
+    md = read_model_description(fmu_path)
+    variables = {v.name: v for v in md.modelVariables}
+    parameters = [v.name for v in md.modelVariables if v.causality == "parameter"]
+    plant = md.coSimulation.modelIdentifier == "MtuLegPlant"
     if group == "parameters":
-        names = [n for n in parameters if host.variables[n].type != "Boolean"]
+        names = [n for n in parameters if variables[n].type != "Boolean"]
         if not plant:   # the inner-model parameters alone; the rest is the "runtime" group
             names = [n for n in names if n in _CONTROLLER_MODEL_PARAMETERS]
-        results = _parameter_probes(host, names, steps=5)
+        results = _parameter_probes(fmu_path, variables, names, steps=5)
     elif group == "runtime":
         names = [n for n in parameters if n not in _CONTROLLER_MODEL_PARAMETERS]
-        results = _parameter_probes(host, names, steps=5)
+        results = _parameter_probes(fmu_path, variables, names, steps=5)
     elif group == "inputs":
         if plant:
-            results = _input_probes(host, ["actuator_force"], {})
-            results += _input_probes(host, ["excitation_input"], {"use_external_excitation": True})
+            results = _input_probes(fmu_path, ["actuator_force"], {})
+            results += _input_probes(fmu_path, ["excitation_input"],
+                                     {"use_external_excitation": True})
         else:
             from fmu_src import leg
             from fmu_src.leg import HoppingParameters
@@ -298,20 +247,17 @@ def child(group: str, fmu_path: str) -> None:
             standing = leg.fiber_state_to_force_state(leg.standing_state(params), params)
             baseline = dict(zip(("tendon_force", "mtu_length", "mtu_velocity", "activation"),
                                 (float(v) for v in standing), strict=True))
-            results = _input_probes(host, [v.name for v in host.md.modelVariables
-                                           if v.causality == "input"], baseline)
+            results = _input_probes(fmu_path, [v.name for v in md.modelVariables
+                                               if v.causality == "input"], baseline)
     elif group == "steps":
-        results = _step_size_probes(host, {})
+        results = _step_size_probes(fmu_path, {})
     elif group == "sequence":
-        results = _sequence_probes(host, "body_weight", 650.0)
+        results = _sequence_probes(fmu_path, "body_weight", 650.0)
     else:
         raise SystemExit(f"unknown group {group}")
     # the FMU still works in this process after all of that
-    fmu = host.new()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    healthy = _attempt(host, _init_and_step(host, fmu, 5))
-    _free(fmu)
+    with _new(fmu_path).setup().enter_initialisation() as fmu:
+        healthy = _attempt(fmu, _init_and_step(fmu, 5))
     print("RESULTS " + json.dumps({"results": results, "healthy": healthy}))
 
 
@@ -326,12 +272,9 @@ _CONTROLLER_MODEL_PARAMETERS = (
 # ------------------------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    from cosim.export.pythonfmu import build_all
-
-    folder = tmp_path_factory.mktemp("fmus")
-    paths = build_all(folder)
-    return {p.stem: p for p in paths}
+def fmus(plant_fmu, controller_fmu, pd_fmu) -> dict[str, Path]:
+    """The run's PythonFMU FMUs by name (tests/conftest.py)."""
+    return {p.stem: p for p in (plant_fmu, controller_fmu, pd_fmu)}
 
 
 def run_group(fmu: Path, group: str, timeout: float = 600) -> dict[str, Any]:

@@ -59,15 +59,6 @@ def last_json(stdout: str) -> dict:
                            if line.startswith("{")))
 
 
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    from cosim.export.pythonfmu import build_all
-
-    folder = tmp_path_factory.mktemp("fmus")
-    build_all(folder)
-    return folder
-
-
 # ------------------------------------------------------------------------------------------------
 # Long hopping run: drift and RSS
 # ------------------------------------------------------------------------------------------------
@@ -148,41 +139,31 @@ def test_hopping_for_60_s_without_drift_or_memory_growth(fmu_dir):
 def cycle_child(fmu_path: str, cycles: int) -> None:
     """Entry point of the subprocess: ``cycles`` x (instantiate, initialise, 10 steps,
     terminate, free) in one process; prints the RSS after 1, 20 and every cycle count."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+    from fmpy import extract
 
     from cosim.master import exit_guard
     from fmu_src import leg
     from fmu_src.leg import HoppingParameters
+    from tests.fmu_stepping import SteppedFmu
 
     exit_guard.install()
-    md = read_model_description(fmu_path)
     unzipdir = extract(fmu_path)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    plant = md.coSimulation.modelIdentifier == "MtuLegPlant"
     params = HoppingParameters()
     standing = leg.fiber_state_to_force_state(leg.standing_state(params), params)
     rss = {}
     outputs = []
     for k in range(1, cycles + 1):
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"i{k}")
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        if not plant:
-            fmu.setReal([vr["solve_deadline"]], [0.0])
-        fmu.exitInitializationMode()
+        fmu = SteppedFmu(fmu_path, f"i{k}", unzipdir=unzipdir, logging_on=False)
+        plant = fmu.model_description.coSimulation.modelIdentifier == "MtuLegPlant"
+        fmu.start(**({} if plant else {"solve_deadline": 0.0}))
         for step in range(10):
             if not plant:
-                fmu.setReal([vr[n] for n in ("tendon_force", "mtu_length", "mtu_velocity",
-                                             "activation", "excitation")],
-                            [*(float(v) for v in standing), 1.0])
-            fmu.doStep(currentCommunicationPoint=step * 1e-3, communicationStepSize=1e-3)
-        name = "tendon_force" if plant else "actuator_force"
-        outputs.append(fmu.getReal([vr[name]])[0])
-        fmu.terminate()
-        fmu.freeInstance()
+                fmu.set(**dict(zip(("tendon_force", "mtu_length", "mtu_velocity", "activation",
+                                    "excitation"), [*(float(v) for v in standing), 1.0],
+                                   strict=True)))
+            fmu.step(step * 1e-3, 1e-3)
+        outputs.append(fmu.value("tendon_force" if plant else "actuator_force"))
+        fmu.free()
         if k in (1, 20) or k % 20 == 0:
             rss[k] = rss_kb()
     print(json.dumps({"rss": rss, "distinct_outputs": len(set(outputs)),

@@ -1,8 +1,9 @@
 """The native (Python-free) FMUs MtuLegPlantNative.fmu and TendonForceNmpcNative.fmu.
 
-Built once per session (``cosim.export.native.build_native_fmus``; finished FMUs are cached by input
-digest outside the repository, so a rebuild only happens when a source changed). The pythonfmu
-twins are built too, for the comparisons and the mixed pairs.
+Built once per run (tests/conftest.py: ``cosim.export.native.build_native_fmus``; finished FMUs
+are cached by input digest outside the repository, so a rebuild only happens when a source
+changed), with the run's pythonfmu twins for the comparisons and the mixed pairs. Instances are
+stepped by hand with :class:`tests.fmu_stepping.SteppedFmu`.
 """
 
 from __future__ import annotations
@@ -20,123 +21,31 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 from fmpy.validation import validate_fmu
 
 from controller.parameters import FMU_DEFAULT_CONFIGURATION
 from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, nmpc_fmu, plant
-from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 from cosim.master.cosimulation import CoSimulation
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import HoppingParameters
+from tests.fmu_stepping import SteppedFmu
 
 # deterministic comparisons on a loaded machine, and the configuration the native NMPC is built
 # for (the pythonfmu NMPC's default is robust, which estimates: Python only)
 NO_DEADLINE = {"solve_deadline": 0.0, "configuration": nmpc_fmu.NATIVE_CONFIGURATION}
 
 
-@pytest.fixture(scope="session")
-def fmu_dir(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("native_fmus")
+def _native(fmu: Path, name: str = "native", **options) -> SteppedFmu:
+    """One instance as these tests have always made it: ``loggingOn`` off (errors are logged
+    anyway), start values set before initialisation mode (:func:`_start`)."""
+    return SteppedFmu(fmu, name, logging_on=False, **options)
 
 
-@pytest.fixture(scope="session")
-def native(fmu_dir) -> dict[str, Path]:
-    paths = build_native_fmus(fmu_dir)
-    return {p.stem: p for p in paths}
-
-
-@pytest.fixture(scope="session")
-def native_plant(native) -> Path:
-    return native[PLANT_ID]
-
-
-@pytest.fixture(scope="session")
-def native_nmpc(native) -> Path:
-    if CONTROLLER_ID not in native:
-        pytest.skip("the controller package does not provide the native NMPC's sources")
-    return native[CONTROLLER_ID]
-
-
-@pytest.fixture(scope="session")
-def python_plant(fmu_dir) -> Path:
-    return build_plant_fmu(fmu_dir)
-
-
-@pytest.fixture(scope="session")
-def python_nmpc(fmu_dir) -> Path:
-    return build_controller_fmu(fmu_dir)
-
-
-class Instance:
-    """One FMU2Slave instance with its log, stepped by hand."""
-
-    def __init__(self, fmu: Path, name: str = "native", unzipdir: str | None = None) -> None:
-        self.md = read_model_description(str(fmu))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.log: list[tuple[int, str]] = []
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=unzipdir or extract(str(fmu)),
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName=name)
-        self._callbacks = self._make_callbacks()
-
-    def _make_callbacks(self) -> fmi2CallbackFunctions:
-        from fmpy import calloc, free
-
-        def logger(_env, _instance, status, _category, message):
-            self.log.append((status, (message or b"").decode()))
-
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        return callbacks
-
-    def instantiate(self) -> Instance:
-        self.slave.instantiate(callbacks=self._callbacks, loggingOn=False)
-        return self
-
-    def start(self, **values) -> Instance:
-        self.slave.setupExperiment(startTime=0.0)
-        self.set(**values)
-        self.slave.enterInitializationMode()
-        self.slave.exitInitializationMode()
-        return self
-
-    def set(self, **values) -> None:
-        for name, value in values.items():
-            kind = next(v.type for v in self.md.modelVariables if v.name == name)
-            vr = [self.vr[name]]
-            if kind == "Real":
-                self.slave.setReal(vr, [float(value)])
-            elif kind == "Integer":
-                self.slave.setInteger(vr, [int(value)])
-            elif kind == "Boolean":
-                self.slave.setBoolean(vr, [bool(value)])
-            else:
-                self.slave.setString(vr, [str(value)])
-
-    def get(self, *names: str) -> list[float]:
-        return self.slave.getReal([self.vr[n] for n in names])
-
-    def errors(self) -> list[str]:
-        return [m for s, m in self.log if s >= 3]
-
-    def free(self) -> None:
-        """fmi2FreeInstance and unload the library (fmpy's freeInstance)."""
-        self.slave.freeInstance()
-
-    def free_instance_only(self) -> None:
-        """fmi2FreeInstance, keeping the library loaded (as a C host cycling instances does)."""
-        self.slave.fmi2FreeInstance(self.slave.component)
+def _start(instance: SteppedFmu, **values) -> SteppedFmu:
+    """setupExperiment, ``values`` in the instantiated state, then initialisation."""
+    return instance.start(values_before_initialisation=True, **values)
 
 
 def _model_variables(fmu: Path) -> dict[str, dict]:
@@ -153,16 +62,16 @@ def _model_variables(fmu: Path) -> dict[str, dict]:
 # Model description, binary, build
 # ---------------------------------------------------------------------------------------------
 
-def test_fmpy_validate_finds_no_problems(native_plant, native_nmpc):
-    assert validate_fmu(str(native_plant)) == []
-    assert validate_fmu(str(native_nmpc)) == []
+def test_fmpy_validate_finds_no_problems(native_plant_fmu, native_nmpc_fmu):
+    assert validate_fmu(str(native_plant_fmu)) == []
+    assert validate_fmu(str(native_nmpc_fmu)) == []
 
 
 @pytest.mark.parametrize("which", ["plant", "nmpc"])
-def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, python_plant,
-                                           python_nmpc):
-    native_fmu, twin = (native_plant, python_plant) if which == "plant" else (native_nmpc,
-                                                                             python_nmpc)
+def test_variables_are_the_pythonfmu_twins(which, native_plant_fmu, native_nmpc_fmu, plant_fmu,
+                                           controller_fmu):
+    native_fmu, twin = ((native_plant_fmu, plant_fmu) if which == "plant"
+                        else (native_nmpc_fmu, controller_fmu))
     mine, theirs = _model_variables(native_fmu), _model_variables(twin)
     assert list(mine) == list(theirs)
     for name, attributes in theirs.items():
@@ -182,8 +91,8 @@ def test_variables_are_the_pythonfmu_twins(which, native_plant, native_nmpc, pyt
         assert got == expected, name
 
 
-def test_sources_and_binary(native_plant, native_nmpc):
-    for fmu, identifier in ((native_plant, PLANT_ID), (native_nmpc, CONTROLLER_ID)):
+def test_sources_and_binary(native_plant_fmu, native_nmpc_fmu):
+    for fmu, identifier in ((native_plant_fmu, PLANT_ID), (native_nmpc_fmu, CONTROLLER_ID)):
         with zipfile.ZipFile(fmu) as archive:
             names = archive.namelist()
         assert f"binaries/linux64/{identifier}.so" in names
@@ -192,8 +101,8 @@ def test_sources_and_binary(native_plant, native_nmpc):
         assert not any(n.startswith("sources/fmi2Function") for n in names)   # headers: the tool's
 
 
-def test_ldd_shows_no_libpython(native_plant, native_nmpc):
-    for fmu in (native_plant, native_nmpc):
+def test_ldd_shows_no_libpython(native_plant_fmu, native_nmpc_fmu):
+    for fmu in (native_plant_fmu, native_nmpc_fmu):
         md = read_model_description(str(fmu))
         library = (Path(extract(str(fmu))) / "binaries" / "linux64"
                    / f"{md.coSimulation.modelIdentifier}.so")
@@ -202,22 +111,22 @@ def test_ldd_shows_no_libpython(native_plant, native_nmpc):
         assert "casadi" not in out.stdout.lower(), out.stdout
 
 
-def test_runs_in_a_c_host_without_python(native_plant, native_nmpc):
+def test_runs_in_a_c_host_without_python(native_plant_fmu, native_nmpc_fmu):
     """benchmarks/c/c_host_loop.c: dlopen both binaries from a plain C program and close the loop."""
     from benchmarks.c_host import c_host_loop
 
-    result = c_host_loop(native_plant, native_nmpc, 0.3)
-    loop = _closed_loop(native_plant, native_nmpc, 0.3)
+    result = c_host_loop(native_plant_fmu, native_nmpc_fmu, 0.3)
+    loop = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.3)
     assert result["steps"] == 300
     assert abs(result["peak_tendon_force_N"] / loop["tendon_force"].max() - 1) < 0.005
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
-def test_sources_rebuild_with_fmpys_cmake_project(native_plant, tmp_path):
+def test_sources_rebuild_with_fmpys_cmake_project(native_plant_fmu, tmp_path):
     """sources/ is complete: fmpy's own build (CMake, its FMI headers) makes a working binary."""
     from fmpy.build import build_platform_binary
 
-    unzipdir = Path(extract(str(native_plant), unzipdir=str(tmp_path / "fmu")))
+    unzipdir = Path(extract(str(native_plant_fmu), unzipdir=str(tmp_path / "fmu")))
     library = unzipdir / "binaries" / "linux64" / f"{PLANT_ID}.so"
     library.unlink()
     (tmp_path / "cmake").mkdir()
@@ -228,16 +137,16 @@ def test_sources_rebuild_with_fmpys_cmake_project(native_plant, tmp_path):
         for path in sorted(unzipdir.rglob("*")):
             if path.is_file():
                 archive.write(path, path.relative_to(unzipdir).as_posix())
-    original = _run_plant(native_plant, 0.5)["tendon_force"]
+    original = _run_plant(native_plant_fmu, 0.5)["tendon_force"]
     again = _run_plant(rebuilt, 0.5)["tendon_force"]
     assert _relative(again, original) < 1e-12
 
 
-def test_nmpc_carries_its_condensed_solver_sources(native_nmpc):
+def test_nmpc_carries_its_condensed_solver_sources(native_nmpc_fmu):
     """The default (qp_solver condensed) native NMPC is self-contained: the driver, the dense QP
     solver and the generated condensing travel in sources/, every .c there is in
     buildDescription.xml, and nothing else is in sources/."""
-    with zipfile.ZipFile(native_nmpc) as archive:
+    with zipfile.ZipFile(native_nmpc_fmu) as archive:
         names = set(archive.namelist())
         build = archive.read("sources/buildDescription.xml").decode()
     sources = {n[len("sources/"):] for n in names if n.startswith("sources/") and not n.endswith("/")}
@@ -254,12 +163,12 @@ def test_nmpc_carries_its_condensed_solver_sources(native_nmpc):
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
-def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant, native_nmpc, tmp_path):
+def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant_fmu, native_nmpc_fmu, tmp_path):
     """The NMPC's sources/ (generated condensing, driver, dense QP solver) rebuild with fmpy's
     CMake project into a binary that gives the same closed loop."""
     from fmpy.build import build_platform_binary
 
-    unzipdir = Path(extract(str(native_nmpc), unzipdir=str(tmp_path / "fmu")))
+    unzipdir = Path(extract(str(native_nmpc_fmu), unzipdir=str(tmp_path / "fmu")))
     library = unzipdir / "binaries" / "linux64" / f"{CONTROLLER_ID}.so"
     library.unlink()
     (tmp_path / "cmake").mkdir()
@@ -272,18 +181,18 @@ def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant, native_nmpc
         for path in sorted(unzipdir.rglob("*")):
             if path.is_file():
                 archive.write(path, path.relative_to(unzipdir).as_posix())
-    original = _closed_loop(native_plant, native_nmpc, 0.3)["tendon_force"]
-    again = _closed_loop(native_plant, rebuilt, 0.3)["tendon_force"]
+    original = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.3)["tendon_force"]
+    again = _closed_loop(native_plant_fmu, rebuilt, 0.3)["tendon_force"]
     assert np.max(np.abs(again - original)) < 1e-6
 
 
-def test_build_is_reused_when_up_to_date(fmu_dir, native_plant):
-    before = read_build_info(native_plant)["digest"]
-    mtime = native_plant.stat().st_mtime_ns
-    again = build_native_fmus(fmu_dir)
-    assert native_plant in again
-    assert native_plant.stat().st_mtime_ns == mtime
-    assert read_build_info(native_plant)["digest"] == before
+def test_build_is_reused_when_up_to_date(native_plant_fmu):
+    before = read_build_info(native_plant_fmu)["digest"]
+    mtime = native_plant_fmu.stat().st_mtime_ns
+    again = build_native_fmus(native_plant_fmu.parent)
+    assert native_plant_fmu in again
+    assert native_plant_fmu.stat().st_mtime_ns == mtime
+    assert read_build_info(native_plant_fmu)["digest"] == before
 
 
 # ---------------------------------------------------------------------------------------------
@@ -299,27 +208,27 @@ def _relative(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
 
 
-def test_native_plant_matches_the_library_over_4_s(native_plant):
-    native = _run_plant(native_plant, 4.0)
+def test_native_plant_matches_the_library_over_4_s(native_plant_fmu):
+    native = _run_plant(native_plant_fmu, 4.0)
     reference = hopping.simulate_rk4(HoppingParameters(), 4.0)
     assert _relative(native["tendon_force"], reference.tendon_force) < 1e-6
     assert np.array_equal(native["excitation"], reference.excitation)
     assert _relative(native["mtu_length"], reference.mtu_length) < 1e-9
 
 
-def test_native_plant_matches_the_pythonfmu_plant_over_4_s(native_plant, python_plant):
-    native = _run_plant(native_plant, 4.0)
-    twin = _run_plant(python_plant, 4.0)
+def test_native_plant_matches_the_pythonfmu_plant_over_4_s(native_plant_fmu, plant_fmu):
+    native = _run_plant(native_plant_fmu, 4.0)
+    twin = _run_plant(plant_fmu, 4.0)
     for name in ("tendon_force", "mtu_length", "mtu_velocity", "activation", "fiber_length"):
         assert _relative(native[name], twin[name]) < 1e-6, name
     assert np.array_equal(native["excitation"], twin["excitation"])
 
 
-def test_runtime_parameters_need_no_rebuild(native_plant):
+def test_runtime_parameters_need_no_rebuild(native_plant_fmu):
     changes = {"body_weight": 820.0, "damping": 0.15, "max_isometric_force": 5200.0,
                "pennation_angle": 0.3, "activation_time_constant": 0.02, "hop_frequency": 2.0,
                "duty_cycle": 0.15, "excitation_amplitude": 0.8}
-    native = _run_plant(native_plant, 1.5, **changes)
+    native = _run_plant(native_plant_fmu, 1.5, **changes)
     d = HoppingParameters()
     params = HoppingParameters(
         muscle=d.muscle.with_(max_isometric_force=5200.0, pennation_angle=0.3),
@@ -331,48 +240,48 @@ def test_runtime_parameters_need_no_rebuild(native_plant):
     assert _relative(native["tendon_force"], reference.tendon_force) < 1e-6
 
 
-def test_regression_model_matches_the_pythonfmu_plant(native_plant, python_plant):
+def test_regression_model_matches_the_pythonfmu_plant(native_plant_fmu, plant_fmu):
     if "regression" not in plant.supported_models():
         pytest.skip("no default regression coefficients in this library")
-    native = _run_plant(native_plant, 1.0, contraction_model="regression")
-    twin = _run_plant(python_plant, 1.0, contraction_model="regression")
+    native = _run_plant(native_plant_fmu, 1.0, contraction_model="regression")
+    twin = _run_plant(plant_fmu, 1.0, contraction_model="regression")
     assert _relative(native["tendon_force"], twin["tendon_force"]) < 1e-6
 
 
-def test_external_excitation_and_variable_steps(native_plant):
-    p = Instance(native_plant).instantiate().start(use_external_excitation=True)
+def test_external_excitation_and_variable_steps(native_plant_fmu):
+    p = _start(_native(native_plant_fmu), use_external_excitation=True)
     x0 = p.get("tendon_force")[0]
     t = 0.0
     for h in (1e-3, 2.5e-4, 2e-3):
         p.set(excitation_input=0.7)
-        p.slave.doStep(t, h)
+        p.step(t, h)
         t += h
     assert p.get("excitation") == [0.7]
     assert p.get("activation")[0] > 0.0 and p.get("tendon_force")[0] != x0
     p.set(excitation_input=1.5)
     with pytest.raises(FMICallException):
-        p.slave.doStep(t, 1e-3)
+        p.step(t, 1e-3)
     assert any("excitation_input = 1.5" in m and "allowed: [0, 1]" in m for m in p.errors())
     p.free()
 
 
-def test_fmu_state_round_trip(native_plant):
-    p = Instance(native_plant).instantiate().start()
+def test_fmu_state_round_trip(native_plant_fmu):
+    p = _start(_native(native_plant_fmu))
     for k in range(100):
-        p.slave.doStep(k * 1e-3, 1e-3)
-    state = p.slave.getFMUstate()
-    blob = p.slave.serializeFMUstate(state)
+        p.step(k * 1e-3, 1e-3)
+    state = p.get_state()
+    blob = p.serialise_state(state)
     first = []
     for k in range(100, 200):
-        p.slave.doStep(k * 1e-3, 1e-3)
+        p.step(k * 1e-3, 1e-3)
         first.append(p.get("tendon_force")[0])
-    p.slave.setFMUstate(p.slave.deSerializeFMUstate(blob))
+    p.set_state(p.deserialise_state(blob))
     second = []
     for k in range(100, 200):
-        p.slave.doStep(k * 1e-3, 1e-3)
+        p.step(k * 1e-3, 1e-3)
         second.append(p.get("tendon_force")[0])
     assert first == second
-    p.slave.freeFMUstate(state)
+    p.free_state(state)
     p.free()
 
 
@@ -380,8 +289,8 @@ def test_fmu_state_round_trip(native_plant):
 # Errors: bad parameters, call sequence
 # ---------------------------------------------------------------------------------------------
 
-def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
-    p = Instance(native_plant).instantiate()
+def test_bad_parameter_is_refused_with_a_log_line(native_plant_fmu, native_nmpc_fmu):
+    p = _native(native_plant_fmu)
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         p.set(body_weight=-1.0)
     assert any("body_weight = -1" in m and "allowed: (0, 100000] N" in m for m in p.errors())
@@ -390,68 +299,68 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant, native_nmpc):
     assert any("contraction_model = 'ceinms'" in m and "linearised" in m for m in p.errors())
     p.free()
 
-    c = Instance(native_nmpc).instantiate()
+    c = _native(native_nmpc_fmu)
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         c.set(body_weight=-1.0)    # inner-model parameters are range-checked as in the library
     assert any("body_weight = -1" in m and "allowed: (0, 100000] N" in m for m in c.errors())
-    c.slave.setupExperiment(startTime=0.0)
+    c.setup()
     c.set(horizon_steps=10)        # in range, but not the horizon the solver was generated for
-    c.slave.enterInitializationMode()
+    c.enter_initialisation()
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
-        c.slave.exitInitializationMode()
+        c.exit_initialisation()
     assert any("horizon_steps = 10" in m and "allowed: 15" in m for m in c.errors())
     c.free()
 
 
-def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc):
+def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc_fmu):
     """The condensed QP solver needs a positive-definite Hessian: weight_u = weight_du = 0 (each
     within its declared range [0, 1e9]) leaves the input block singular and is refused at
     fmi2ExitInitializationMode with the variables, their values and what is allowed
     (controller.condensing.convexity_problem, as the pythonfmu controller does);
     slack_weight_quadratic = 0 is outside its declared range (0, 1e9] and refused when set."""
-    c = Instance(native_nmpc).instantiate()
-    c.slave.setupExperiment(startTime=0.0)
+    c = _native(native_nmpc_fmu)
+    c.setup()
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         c.set(slack_weight_quadratic=0.0)
     assert any("slack_weight_quadratic = 0 is out of range (allowed: (0, 1000000000])" in m
                for m in c.errors()), c.errors()
     c.set(weight_u=0.0, weight_du=0.0)
-    c.slave.enterInitializationMode()
+    c.enter_initialisation()
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
-        c.slave.exitInitializationMode()
+        c.exit_initialisation()
     assert any("weight_u = 0 and weight_du = 0" in m
                and "allowed with this native NMPC's condensed QP solver" in m
                for m in c.errors()), c.errors()
     c.free()
 
 
-def test_out_of_sequence_calls_are_refused(native_plant):
-    p = Instance(native_plant).instantiate()
+def test_out_of_sequence_calls_are_refused(native_plant_fmu):
+    p = _native(native_plant_fmu)
     with pytest.raises(FMICallException, match="fmi2DoStep"):
-        p.slave.doStep(0.0, 1e-3)
+        p.step(0.0, 1e-3)
     with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
-        p.slave.exitInitializationMode()
+        p.exit_initialisation()
     with pytest.raises(FMICallException, match="fmi2GetReal"):
         p.get("tendon_force")            # outputs exist from initialisation on
-    assert p.slave.getReal([p.vr["body_weight"]]) == [700.0]   # parameters may be read
+    assert p.fmu.getReal([p.vr["body_weight"]]) == [700.0]   # parameters may be read
     p.start()
     with pytest.raises(FMICallException, match="fmi2SetupExperiment"):
-        p.slave.setupExperiment(startTime=0.0)
+        p.setup()
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         p.set(body_weight=710.0)         # fixed after initialisation
     with pytest.raises(FMICallException, match="fmi2DoStep"):
-        p.slave.doStep(0.5, 1e-3)        # not contiguous
+        p.step(0.5, 1e-3)        # not contiguous
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         p.set(tendon_force=1.0)          # an output
     assert any("must not be called in state 'instantiated'" in m for m in p.errors())
     assert any("steps must be contiguous" in m for m in p.errors())
-    p.slave.doStep(0.0, 1e-3)            # still usable after refused calls
-    p.slave.terminate()
+    p.step(0.0, 1e-3)            # still usable after refused calls
+    p.terminate()
     with pytest.raises(FMICallException, match="fmi2DoStep"):
-        p.slave.doStep(1e-3, 1e-3)
-    p.slave.reset()
+        p.step(1e-3, 1e-3)
+    p.reset()
     p.start()
-    p.slave.doStep(0.0, 1e-3)
+    p.step(0.0, 1e-3)
     p.free()
 
 
@@ -459,18 +368,18 @@ def test_out_of_sequence_calls_are_refused(native_plant):
 # NMPC
 # ---------------------------------------------------------------------------------------------
 
-def test_native_nmpc_matches_the_python_controller(native_plant, native_nmpc):
+def test_native_nmpc_matches_the_python_controller(native_plant_fmu, native_nmpc_fmu):
     """Same solver, same warm start and fallback logic: the all-native loop reproduces the
     library's closed loop (controller.nmpc.simulate_closed_loop) to solver rounding."""
     from controller.nmpc import NmpcController, simulate_closed_loop
 
-    loop = _closed_loop(native_plant, native_nmpc, 1.0)
+    loop = _closed_loop(native_plant_fmu, native_nmpc_fmu, 1.0)
     reference = simulate_closed_loop(NmpcController(deadline=None, warm_up=False), 1.0)
     assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
     assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
 
-def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, native_nmpc):
+def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant_fmu, native_nmpc_fmu):
     """The inner model's constants are NLP parameters of the one generated solver: a body weight
     or F0 other than the build's defaults is accepted and the all-native loop reproduces the
     library's closed loop for them (the solver was generated for none of these values)."""
@@ -481,7 +390,8 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
     cases = ({"body_weight": 800.0},
              {"max_isometric_force": 5200.0, "tendon_slack_length": 0.31, "damping": 0.15})
     for values in cases:
-        with CoSimulation.from_fmus(native_plant, native_nmpc, parameters={**values, **NO_DEADLINE}) as sim:
+        with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu,
+                                    parameters={**values, **NO_DEADLINE}) as sim:
             loop = sim.run(0.5).columns
         muscle = d.muscle.with_(**{k: v for k, v in values.items()
                                    if k in ("max_isometric_force", "tendon_slack_length")})
@@ -501,7 +411,7 @@ MEASUREMENTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "exc
 
 
 @pytest.mark.parametrize("delay", [0, 1, 3])
-def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, native_nmpc,
+def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant_fmu, native_nmpc_fmu,
                                                                   delay):
     """input_delay_steps is a run-time value of the native NMPC: fed the measurements of a
     Jacobi run, it gives the commands of NmpcController(input_delay_steps=delay) (same cold
@@ -509,16 +419,16 @@ def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, 
     from controller.nmpc import NmpcController
 
     values = {**NO_DEADLINE, "input_delay_steps": delay}
-    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values, order="jacobi") as sim:
+    with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu, parameters=values, order="jacobi") as sim:
         loop = sim.run(1.0).columns
     measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
     commands = {}
     for d in sorted({0, delay}):
-        c = Instance(native_nmpc).instantiate().start(**{**NO_DEADLINE, "input_delay_steps": d})
+        c = _start(_native(native_nmpc_fmu), **{**NO_DEADLINE, "input_delay_steps": d})
         forces = []
         for k, m in enumerate(measurements):
             c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
-            c.slave.doStep(k * 1e-3, 1e-3)
+            c.step(k * 1e-3, 1e-3)
             forces.append(c.get("actuator_force")[0])
         assert c.errors() == []
         c.free()
@@ -533,8 +443,8 @@ def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant, 
 
 
 @pytest.mark.parametrize("delay", [0, 1])
-def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_nmpc,
-                                                           python_plant, python_nmpc, delay):
+def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant_fmu, native_nmpc_fmu,
+                                                           plant_fmu, controller_fmu, delay):
     """Under a Jacobi master (our --order jacobi), native and pythonfmu pair give the same
     closed loop for delay 0 and 1: the peaks and the series within 1e-6 N once the first
     iterate is forgotten (the pythonfmu NMPC starts warm from a converged standing solve, the
@@ -543,9 +453,10 @@ def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_
     With input_delay_steps = 1 both reach the Jacobi figures of docs/other-tools.md."""
     values = {**NO_DEADLINE, "input_delay_steps": delay}
     runs = {}
-    for name, (plant_fmu, controller_fmu) in {"native": (native_plant, native_nmpc),
-                                              "pythonfmu": (python_plant, python_nmpc)}.items():
-        with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=values, order="jacobi") as sim:
+    for name, (plant_path, controller_path) in {"native": (native_plant_fmu, native_nmpc_fmu),
+                                                "pythonfmu": (plant_fmu, controller_fmu)}.items():
+        with CoSimulation.from_fmus(plant_path, controller_path, parameters=values,
+                                    order="jacobi") as sim:
             runs[name] = sim.run(2.0).columns
     native, twin = runs["native"], runs["pythonfmu"]
     for name in ("tendon_force", "actuator_force"):
@@ -560,11 +471,11 @@ def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant, native_
         assert round(native["actuator_force"].max(), 1) == 580.2
 
 
-def test_native_plant_refuses_a_tendon_it_does_not_have(native_plant):
+def test_native_plant_refuses_a_tendon_it_does_not_have(native_plant_fmu):
     """The tendon curve is compiled in: the library's strain at F0 is accepted, another value
     is refused when it is set, by name and range (the pythonfmu plant takes it)."""
-    c = Instance(native_plant).instantiate()
-    c.slave.setupExperiment(startTime=0.0)
+    c = _native(native_plant_fmu)
+    c.setup()
     c.set(tendon_strain_at_one_norm_force=0.049)
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         c.set(tendon_strain_at_one_norm_force=0.032)
@@ -573,57 +484,57 @@ def test_native_plant_refuses_a_tendon_it_does_not_have(native_plant):
     c.free()
 
 
-def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc):
+def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc_fmu):
     """A value outside the declared range is refused when it is set, by name and range."""
-    c = Instance(native_nmpc).instantiate()
-    c.slave.setupExperiment(startTime=0.0)
+    c = _native(native_nmpc_fmu)
+    c.setup()
     with pytest.raises(FMICallException, match="fmi2SetInteger"):
         c.set(input_delay_steps=11)
     assert any("input_delay_steps = 11" in m and "[0, 10]" in m for m in c.errors()), c.errors()
     c.free()
 
 
-def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant, native_nmpc,
-                                                                 python_plant, python_nmpc):
+def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant_fmu, native_nmpc_fmu,
+                                                                 plant_fmu, controller_fmu):
     """body_weight = 800 N on plant and controller (the native NMPC was generated for 700 N):
     the native pair and the pythonfmu pair give the same closed loop."""
     values = {"body_weight": 800.0, **NO_DEADLINE}
-    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu, parameters=values) as sim:
         native = sim.run(0.5).columns
-    with CoSimulation.from_fmus(python_plant, python_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=values) as sim:
         twin = sim.run(0.5).columns
-    default = _closed_loop(native_plant, native_nmpc, 0.5)
+    default = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.5)
     assert np.max(np.abs(native["actuator_force"] - default["actuator_force"])) > 10.0
     assert abs(native["tendon_force"].max() / twin["tendon_force"].max() - 1) < 0.005
     assert np.max(np.abs(native["actuator_force"] - twin["actuator_force"])) < 1e-3
 
 
-def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc):
-    c = Instance(native_nmpc).instantiate().start(**NO_DEADLINE)
+def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc_fmu):
+    c = _start(_native(native_nmpc_fmu), **NO_DEADLINE)
     good = {"tendon_force": 1400.0, "mtu_length": 0.376, "mtu_velocity": 0.3, "activation": 0.6,
             "excitation": 1.0}
     c.set(**good)
-    c.slave.doStep(0.0, 1e-3)
+    c.step(0.0, 1e-3)
     assert c.get("solver_status") == [0.0]
     plan_force = c.get("actuator_force")[0]
     for k, bad in enumerate((float("nan"), float("inf"), -float("inf")), start=1):
         c.set(**{**good, "mtu_velocity": bad})
-        c.slave.doStep(k * 1e-3, 1e-3)
+        c.step(k * 1e-3, 1e-3)
         force, status, invalid = c.get("actuator_force", "solver_status", "invalid_inputs")
         assert np.isfinite(force) and 0.0 <= force <= 1000.0
         assert status == 3.0 and invalid == k
     c.set(**{**good, "tendon_force": -5.0})   # below the model's domain: clipped, still solves
-    c.slave.doStep(4e-3, 1e-3)
+    c.step(4e-3, 1e-3)
     assert np.isfinite(c.get("actuator_force")[0])
     with pytest.raises(FMICallException):   # the NMPC plans on its own sample grid
-        c.slave.doStep(5e-3, 2e-3)
+        c.step(5e-3, 2e-3)
     assert any("sample_time" in m for m in c.errors())
     assert np.isfinite(plan_force)
     c.free()
 
 
-def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc):
-    c = Instance(native_nmpc).instantiate().start(**NO_DEADLINE)
+def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc_fmu):
+    c = _start(_native(native_nmpc_fmu), **NO_DEADLINE)
     rng = np.random.default_rng(3)
 
     def inputs(k: int) -> dict[str, float]:
@@ -634,43 +545,43 @@ def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc):
         out = []
         for k in range(start, start + count):
             c.set(**inputs(k))
-            c.slave.doStep(k * 1e-3, 1e-3)
+            c.step(k * 1e-3, 1e-3)
             out += c.get("actuator_force", "predicted_peak_tendon_force", "solver_status")
         return out
 
     run(0, int(rng.integers(20, 40)))
-    k0 = int(round(c.slave.getRealStatus(2) / 1e-3))   # fmi2LastSuccessfulTime
-    state = c.slave.getFMUstate()
+    k0 = int(round(c.fmu.getRealStatus(2) / 1e-3))   # fmi2LastSuccessfulTime
+    state = c.get_state()
     first = run(k0, 30)
-    c.slave.setFMUstate(state)
+    c.set_state(state)
     assert run(k0, 30) == first
-    c.slave.freeFMUstate(state)
+    c.free_state(state)
     c.free()
 
 
-def test_nmpc_instances_step_in_parallel_threads(native_nmpc):
+def test_nmpc_instances_step_in_parallel_threads(native_nmpc_fmu):
     """Several instances of one loaded library, stepped from threads at once (ctypes releases
     the GIL), give the results of a serial run."""
-    unzipdir = extract(str(native_nmpc))
+    unzipdir = extract(str(native_nmpc_fmu))
 
-    def run(instance: Instance) -> list[float]:
+    def run(instance: SteppedFmu) -> list[float]:
         out = []
         for k in range(150):
             instance.set(tendon_force=1300.0 + 300.0 * np.sin(0.05 * k), mtu_length=0.376,
                          mtu_velocity=0.2 * np.cos(0.05 * k), activation=0.5, excitation=1.0)
-            instance.slave.doStep(k * 1e-3, 1e-3)
+            instance.step(k * 1e-3, 1e-3)
             out += instance.get("actuator_force", "solver_status")
         return out
 
-    instances = [Instance(native_nmpc, f"nmpc{i}", unzipdir).instantiate().start(**NO_DEADLINE)
+    instances = [_start(_native(native_nmpc_fmu, f"nmpc{i}", unzipdir=unzipdir), **NO_DEADLINE)
                  for i in range(5)]
     serial = run(instances[0])
     with ThreadPoolExecutor(max_workers=4) as pool:
         parallel = list(pool.map(run, instances[1:]))
     assert all(result == serial for result in parallel)
     for instance in instances:
-        instance.free_instance_only()
-    instances[0].slave.freeLibrary()
+        instance.fmu.fmi2FreeInstance(instance.fmu.component)   # the library stays loaded
+    instances[0].fmu.freeLibrary()
 
 
 def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:
@@ -683,29 +594,29 @@ def _peaks(columns: dict[str, np.ndarray]) -> np.ndarray:
     return hopping.hop_peaks(columns["time"], columns["tendon_force"], pulses.period, pulses.onset)
 
 
-def test_closed_loop_native_vs_pythonfmu_short(native_plant, native_nmpc, python_plant,
-                                               python_nmpc):
-    native = _closed_loop(native_plant, native_nmpc, 0.5)
-    twin = _closed_loop(python_plant, python_nmpc, 0.5)
+def test_closed_loop_native_vs_pythonfmu_short(native_plant_fmu, native_nmpc_fmu, plant_fmu,
+                                               controller_fmu):
+    native = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.5)
+    twin = _closed_loop(plant_fmu, controller_fmu, 0.5)
     assert abs(native["tendon_force"].max() / twin["tendon_force"].max() - 1) < 0.005
     assert np.max(np.abs(native["actuator_force"] - twin["actuator_force"])) < 1e-3
 
 
 @pytest.mark.slow
-def test_closed_loop_native_vs_pythonfmu_peaks_over_4_s(native_plant, native_nmpc, python_plant,
-                                                        python_nmpc):
-    native = _peaks(_closed_loop(native_plant, native_nmpc, 4.0))
-    twin = _peaks(_closed_loop(python_plant, python_nmpc, 4.0))
+def test_closed_loop_native_vs_pythonfmu_peaks_over_4_s(native_plant_fmu, native_nmpc_fmu, plant_fmu,
+                                                        controller_fmu):
+    native = _peaks(_closed_loop(native_plant_fmu, native_nmpc_fmu, 4.0))
+    twin = _peaks(_closed_loop(plant_fmu, controller_fmu, 4.0))
     assert len(native) == len(twin) >= 9
     assert np.max(np.abs(native / twin - 1)) < 0.005
 
 
 @pytest.mark.parametrize("pair", ["native plant + pythonfmu NMPC", "pythonfmu plant + native NMPC"])
-def test_mixed_pairs(pair, native_plant, native_nmpc, python_plant, python_nmpc):
-    plant_fmu, controller_fmu = ((native_plant, python_nmpc) if pair.startswith("native")
-                                 else (python_plant, native_nmpc))
-    mixed = _closed_loop(plant_fmu, controller_fmu, 0.5)
-    native = _closed_loop(native_plant, native_nmpc, 0.5)
+def test_mixed_pairs(pair, native_plant_fmu, native_nmpc_fmu, plant_fmu, controller_fmu):
+    plant_path, controller_path = ((native_plant_fmu, controller_fmu) if pair.startswith("native")
+                                   else (plant_fmu, native_nmpc_fmu))
+    mixed = _closed_loop(plant_path, controller_path, 0.5)
+    native = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.5)
     assert np.all(np.isfinite(mixed["actuator_force"]))
     assert abs(mixed["tendon_force"].max() / native["tendon_force"].max() - 1) < 0.005
 
@@ -722,15 +633,15 @@ def _rss_kib() -> int:
 def cycle_rss(fmu: Path, cycles: int, steps: int = 10) -> tuple[int, int]:
     """RSS [KiB] after 20 warm-up cycles and after ``cycles`` more instantiate / initialise /
     step / terminate / free cycles of one loaded library."""
-    instance = Instance(fmu)
+    instance = _native(fmu, instantiate=False)
 
     def cycle() -> None:
-        instance.instantiate().start(**({"solve_deadline": 0.0} if "solve_deadline"
-                                         in instance.vr else {}))
+        _start(instance.instantiate(), **({"solve_deadline": 0.0} if "solve_deadline"
+                                          in instance.vr else {}))
         for k in range(steps):
-            instance.slave.doStep(k * 1e-3, 1e-3)
-        instance.slave.terminate()
-        instance.free_instance_only()
+            instance.step(k * 1e-3, 1e-3)
+        instance.terminate()
+        instance.fmu.fmi2FreeInstance(instance.fmu.component)   # the library stays loaded
 
     for _ in range(20):
         cycle()
@@ -738,20 +649,20 @@ def cycle_rss(fmu: Path, cycles: int, steps: int = 10) -> tuple[int, int]:
     for _ in range(cycles):
         cycle()
     after = _rss_kib()
-    instance.slave.freeLibrary()
+    instance.fmu.freeLibrary()
     return before, after
 
 
 @pytest.mark.parametrize("which", [PLANT_ID, CONTROLLER_ID])
-def test_instantiate_step_free_cycles_do_not_grow(which, native, native_nmpc):
-    before, after = cycle_rss(native[which], 200)
+def test_instantiate_step_free_cycles_do_not_grow(which, native_fmus, native_nmpc_fmu):
+    before, after = cycle_rss(native_fmus[which], 200)
     assert after - before < 1024, f"RSS {before} -> {after} KiB"
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("which", [PLANT_ID, CONTROLLER_ID])
-def test_1000_instantiate_step_free_cycles_do_not_grow(which, native, native_nmpc):
-    before, after = cycle_rss(native[which], 1000)
+def test_1000_instantiate_step_free_cycles_do_not_grow(which, native_fmus, native_nmpc_fmu):
+    before, after = cycle_rss(native_fmus[which], 1000)
     print(f"{which}: RSS before {before} KiB, after 1000 cycles {after} KiB")
     assert after - before < 1024, f"RSS {before} -> {after} KiB"
 
@@ -766,11 +677,11 @@ COMMANDS = 300.0 + 250.0 * np.sin(np.arange(400) * 0.07) + 40.0 * np.cos(np.aran
 
 def _commanded_plant(fmu: Path, step: float = 1e-3, **values) -> np.ndarray:
     """[tendon_force, applied_actuator_force] per step of ``fmu`` driven by :data:`COMMANDS`."""
-    p = Instance(fmu).instantiate().start(**values)
+    p = _start(_native(fmu), **values)
     rows = []
     for k, command in enumerate(COMMANDS):
         p.set(actuator_force=command)
-        p.slave.doStep(k * step, step)
+        p.step(k * step, step)
         rows.append(p.get("tendon_force", "applied_actuator_force"))
     assert p.errors() == []
     p.free()
@@ -778,14 +689,14 @@ def _commanded_plant(fmu: Path, step: float = 1e-3, **values) -> np.ndarray:
 
 
 @pytest.mark.parametrize(("tau", "delay"), [(0.0, 0.003), (0.02, 0.0), (0.02, 0.003)])
-def test_native_plant_applies_the_lag_and_delay_of_the_pythonfmu_plant(native_plant, python_plant,
+def test_native_plant_applies_the_lag_and_delay_of_the_pythonfmu_plant(native_plant_fmu, plant_fmu,
                                                                        tau, delay):
     values = {"actuator_time_constant": tau, "actuator_delay": delay}
-    native = _commanded_plant(native_plant, **values)
-    twin = _commanded_plant(python_plant, **values)
+    native = _commanded_plant(native_plant_fmu, **values)
+    twin = _commanded_plant(plant_fmu, **values)
     assert _relative(native[:, 0], twin[:, 0]) < 1e-9
     assert np.max(np.abs(native[:, 1] - twin[:, 1])) < 1e-6
-    ideal = _commanded_plant(native_plant)
+    ideal = _commanded_plant(native_plant_fmu)
     assert np.array_equal(ideal[:, 1], COMMANDS)   # ideal: the applied force is the command
     n = round(delay / 1e-3)
     if tau == 0.0:   # a pure delay: the command of n steps earlier
@@ -793,29 +704,29 @@ def test_native_plant_applies_the_lag_and_delay_of_the_pythonfmu_plant(native_pl
     assert np.max(np.abs(native[:, 0] - ideal[:, 0])) > 1.0
 
 
-def test_native_plant_runs_the_full_range_model(native_plant, python_plant):
-    native = _run_plant(native_plant, 1.0, contraction_model="full_range")
-    twin = _run_plant(python_plant, 1.0, contraction_model="full_range")
+def test_native_plant_runs_the_full_range_model(native_plant_fmu, plant_fmu):
+    native = _run_plant(native_plant_fmu, 1.0, contraction_model="full_range")
+    twin = _run_plant(plant_fmu, 1.0, contraction_model="full_range")
     assert _relative(native["tendon_force"], twin["tendon_force"]) < 1e-6
-    assert _relative(native["tendon_force"], _run_plant(native_plant, 1.0)["tendon_force"]) > 1e-4
+    assert _relative(native["tendon_force"], _run_plant(native_plant_fmu, 1.0)["tendon_force"]) > 1e-4
 
 
-def test_native_plant_state_carries_the_pending_commands_and_the_applied_force(native_plant):
-    p = Instance(native_plant).instantiate().start(actuator_time_constant=0.02,
+def test_native_plant_state_carries_the_pending_commands_and_the_applied_force(native_plant_fmu):
+    p = _start(_native(native_plant_fmu), actuator_time_constant=0.02,
                                                   actuator_delay=0.005)
     for k in range(100):
         p.set(actuator_force=COMMANDS[k])
-        p.slave.doStep(k * 1e-3, 1e-3)
-    blob = p.slave.serializeFMUstate(p.slave.getFMUstate())
+        p.step(k * 1e-3, 1e-3)
+    blob = p.serialise_state(p.get_state())
     runs = []
     for _ in range(2):
         rows = []
         for k in range(100, 130):
             p.set(actuator_force=COMMANDS[k])
-            p.slave.doStep(k * 1e-3, 1e-3)
+            p.step(k * 1e-3, 1e-3)
             rows.append(p.get("tendon_force", "applied_actuator_force"))
         runs.append(rows)
-        p.slave.setFMUstate(p.slave.deSerializeFMUstate(blob))
+        p.set_state(p.deserialise_state(blob))
     assert runs[0] == runs[1]
     p.free()
 
@@ -824,24 +735,24 @@ def test_native_plant_state_carries_the_pending_commands_and_the_applied_force(n
     (1e-3, 0.0025, ("actuator_delay = 0.0025", "whole number")),
     (5e-5, 0.1, ("actuator_delay = 0.1", "at most 1000 steps")),
 ])
-def test_native_plant_refuses_a_delay_it_cannot_serve_by_name(native_plant, step, delay, needles):
-    p = Instance(native_plant).instantiate().start(actuator_delay=delay)
+def test_native_plant_refuses_a_delay_it_cannot_serve_by_name(native_plant_fmu, step, delay, needles):
+    p = _start(_native(native_plant_fmu), actuator_delay=delay)
     with pytest.raises(FMICallException):
-        p.slave.doStep(0.0, step)
+        p.step(0.0, step)
     assert any(all(n in m for n in needles) for m in p.errors()), p.errors()
     p.free()
 
 
-def test_native_plant_refuses_a_step_change_while_commands_are_pending(native_plant):
-    p = Instance(native_plant).instantiate().start(actuator_delay=0.003)
-    p.slave.doStep(0.0, 1e-3)
+def test_native_plant_refuses_a_step_change_while_commands_are_pending(native_plant_fmu):
+    p = _start(_native(native_plant_fmu), actuator_delay=0.003)
+    p.step(0.0, 1e-3)
     with pytest.raises(FMICallException):
-        p.slave.doStep(1e-3, 5e-4)
+        p.step(1e-3, 5e-4)
     assert any("actuator_delay" in m and "constant step" in m for m in p.errors()), p.errors()
     p.free()
 
 
-def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant, native_nmpc):
+def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant_fmu, native_nmpc_fmu):
     """actuator_delay = 3 ms on both FMUs: the native NMPC gives the commands of the library's
     NMPC told of the same delay (cold start), and the delay changes them."""
     from controller.formulation import RuntimeParameters
@@ -849,17 +760,17 @@ def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant, nati
     from fmu_src.actuator import ActuatorParameters
 
     values = {**NO_DEADLINE, "actuator_delay": 0.003}
-    with CoSimulation.from_fmus(native_plant, native_nmpc, parameters=values) as sim:
+    with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu, parameters=values) as sim:
         loop = sim.run(0.8).columns
     assert loop["applied_actuator_force"].max() > 100.0
     measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
     commands = {}
     for delay in (0.0, 0.003):
-        c = Instance(native_nmpc).instantiate().start(**{**NO_DEADLINE, "actuator_delay": delay})
+        c = _start(_native(native_nmpc_fmu), **{**NO_DEADLINE, "actuator_delay": delay})
         forces = []
         for k, m in enumerate(measurements):
             c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
-            c.slave.doStep(k * 1e-3, 1e-3)
+            c.step(k * 1e-3, 1e-3)
             forces.append(c.get("actuator_force")[0])
         assert c.errors() == []
         c.free()
@@ -879,8 +790,8 @@ def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant, nati
     ({"standing_calibration": True}, "standing_calibration"),
     ({"offset_estimation": True}, "offset_estimation"),
 ])
-def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc, values, needle):
-    c = Instance(native_nmpc).instantiate()
+def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc_fmu, values, needle):
+    c = _native(native_nmpc_fmu)
     with pytest.raises(FMICallException):
         c.start(**values)
     assert any(needle in m and "allowed" in m for m in c.errors()), c.errors()
@@ -889,9 +800,9 @@ def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc, values, n
 
 @pytest.mark.parametrize(("name", "value"), [("configuration", "actuator_aware"),
                                              ("inner_model", "full_range")])
-def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc, name, value):
-    c = Instance(native_nmpc).instantiate()
-    c.slave.setupExperiment(startTime=0.0)
+def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc_fmu, name, value):
+    c = _native(native_nmpc_fmu)
+    c.setup()
     with pytest.raises(FMICallException):
         c.set(**{name: value})
     assert any(name in m and value in m for m in c.errors()), c.errors()

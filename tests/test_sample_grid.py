@@ -16,15 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 
 from controller.sample_grid import (
     GRID_TOLERANCE_CAP,
@@ -33,8 +25,8 @@ from controller.sample_grid import (
     SampleGrid,
     StepKind,
 )
-from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus
-from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
+from cosim.export.native import CONTROLLER_ID, PLANT_ID
+from tests.fmu_stepping import SteppedFmu
 
 T = 1e-3
 INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
@@ -156,69 +148,29 @@ def test_step_logs_each_kind_of_rounding_once_and_exact_steps_never():
 
 # ------------------------------------------------------------------------------------ the FMUs
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
-    folder = tmp_path_factory.mktemp("grid_fmus")
-    native = {p.stem: p for p in build_native_fmus(folder)}
-    pairs = {"pythonfmu": (build_plant_fmu(folder), build_controller_fmu(folder))}
-    if CONTROLLER_ID in native:
-        pairs["native"] = (native[PLANT_ID], native[CONTROLLER_ID])
+def fmus(plant_fmu, controller_fmu, native_fmus) -> dict[str, tuple[Path, Path]]:
+    """The run's (plant, controller) pairs: PythonFMU, and native where it is provided."""
+    pairs = {"pythonfmu": (plant_fmu, controller_fmu)}
+    if CONTROLLER_ID in native_fmus:
+        pairs["native"] = (native_fmus[PLANT_ID], native_fmus[CONTROLLER_ID])
     return pairs
-
-
-class Slave:
-    """An FMU2Slave with its log (status, message)."""
-
-    def __init__(self, fmu: Path, name: str) -> None:
-        md = read_model_description(str(fmu))
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.types = {v.name: v.type for v in md.modelVariables}
-        self.log: list[tuple[int, str]] = []
-
-        def logger(_env, _instance, status, _category, message):
-            self.log.append((status, (message or b"").decode(errors="replace")))
-
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-
-    def start(self, stop: float, **values) -> Slave:
-        self.fmu.setupExperiment(startTime=0.0, stopTime=stop)
-        self.fmu.enterInitializationMode()
-        for name, value in values.items():
-            setter = {"Integer": self.fmu.setInteger, "Real": self.fmu.setReal}[self.types[name]]
-            setter([self.vr[name]], [value])
-        self.fmu.exitInitializationMode()
-        return self
-
-    def get(self, names) -> list[float]:
-        return self.fmu.getReal([self.vr[n] for n in names])
-
-    def messages(self, status: int) -> list[str]:
-        return [m for s, m in self.log if s == status]
-
-    def free(self) -> None:
-        self.fmu.terminate()
-        self.fmu.freeInstance()
 
 
 def jacobi_loop(pair: tuple[Path, Path], steps: list[tuple[float, float]], stop: float):
     """Plant and controller stepped from the values exchanged at each t (Jacobi, as
     OMSimulator); returns the actuator and tendon force after every step and both slaves."""
-    plant = Slave(pair[0], "plant").start(stop)
-    controller = Slave(pair[1], "controller").start(stop, solve_deadline=0.0, input_delay_steps=1)
+    plant = SteppedFmu(pair[0], "plant").start(stop_time=stop)
+    controller = SteppedFmu(pair[1], "controller").start(stop_time=stop, solve_deadline=0.0,
+                                                         input_delay_steps=1)
     rows = []
     for t, h in steps:
-        y = plant.get(INPUTS)
-        u = controller.get(["actuator_force"])
-        controller.fmu.setReal([controller.vr[n] for n in INPUTS], y)
-        plant.fmu.setReal([plant.vr["actuator_force"]], u)
-        plant.fmu.doStep(t, h)
-        controller.fmu.doStep(t, h)
-        rows.append(plant.get(["tendon_force"]) + controller.get(STATE_OUTPUTS))
+        y = plant.get(*INPUTS)
+        u = controller.value("actuator_force")
+        controller.set(**dict(zip(INPUTS, y, strict=True)))
+        plant.set(actuator_force=u)
+        plant.step(t, h)
+        controller.step(t, h)
+        rows.append(plant.get("tendon_force") + controller.get(*STATE_OUTPUTS))
     return np.array(rows), plant, controller
 
 
@@ -235,11 +187,11 @@ def test_nmpc_takes_accumulated_host_times_over_4_s(fmus, pair):
         fmus[pair], [(k * T, T) for k in range(4000)], stop)
     try:
         for slave in (plant, controller, exact_plant, exact_controller):
-            assert [m for s, m in slave.log if s >= 3] == []          # no error, no fatal
-        warnings = controller.messages(1)
+            assert slave.errors() == []                               # no error, no fatal
+        warnings = controller.messages_with(1)
         assert sum(REMAINDER in m for m in warnings) == 1
         assert sum(ROUNDED in m for m in warnings) == 1
-        assert exact_controller.messages(1) == []                     # an exact grid: silent
+        assert exact_controller.messages_with(1) == []                # an exact grid: silent
         assert np.array_equal(rows[-1, 1:], rows[-2, 1:])             # the remainder: held
         # the same closed loop as on the exact grid (a step that differs by an ulp integrates
         # by an ulp more or less)
@@ -256,12 +208,12 @@ def test_nmpc_takes_accumulated_host_times_over_4_s(fmus, pair):
 def test_nmpc_still_refuses_a_step_off_its_grid(fmus, pair, step):
     if pair not in fmus:
         pytest.skip("the controller package does not provide the native NMPC's sources")
-    controller = Slave(fmus[pair][1], "controller").start(1.0, solve_deadline=0.0)
+    controller = SteppedFmu(fmus[pair][1], "controller").start(stop_time=1.0, solve_deadline=0.0)
     try:
         for k in range(5):
-            controller.fmu.doStep(k * T, T)
+            controller.step(k * T, T)
         with pytest.raises(FMICallException):
-            controller.fmu.doStep(5 * T, step)
-        assert any("off the sample grid" in m for m in controller.messages(3))
+            controller.step(5 * T, step)
+        assert any("off the sample grid" in m for m in controller.messages_with(3))
     finally:
-        controller.fmu.freeInstance()
+        controller.free()
