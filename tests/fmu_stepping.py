@@ -99,6 +99,7 @@ class SteppedFmu:
         unzipdir: an extracted copy to use; default: one extraction per path and process.
         logging_on: the ``loggingOn`` argument of fmi2Instantiate.
         instantiate: call fmi2Instantiate now (else :meth:`instantiate` does).
+        call_logger: called with fmpy's line for every FMI call (fmpy's ``fmiCallLogger``).
 
     Attributes:
         fmu: the fmpy ``FMU2Slave`` (for the calls this class does not wrap).
@@ -110,7 +111,8 @@ class SteppedFmu:
     """
 
     def __init__(self, fmu: Path | str, name: str = "fmu", *, unzipdir: str | None = None,
-                 logging_on: bool = True, instantiate: bool = True) -> None:
+                 logging_on: bool = True, instantiate: bool = True,
+                 call_logger: Callable[[str], None] | None = None) -> None:
         self.path = Path(fmu)
         self.model_description = _model_description(_key(self.path))
         self.variables = {v.name: v for v in self.model_description.modelVariables}
@@ -122,7 +124,8 @@ class SteppedFmu:
         self.fmu = FMU2TrackedSlave(self, guid=self.model_description.guid,
                                      unzipDirectory=unzipdir or _extracted(_key(self.path)),
                                      modelIdentifier=self.model_description.coSimulation.modelIdentifier,
-                                     instanceName=self.instance_name)
+                                     instanceName=self.instance_name,
+                                     fmiCallLogger=call_logger)
         # the typed setters and getters of this instance, bound once
         self._setters = {kind: (getattr(self.fmu, method), convert)
                          for kind, (method, convert) in _SETTERS.items()}
