@@ -10,18 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.export.pythonfmu import build_all
 from tests.fmu_factory import PROPORTIONAL_CONTROLLER, build_fmu
 
 THRESHOLD = 1500.0
 ACTUATOR_LIMIT = 1000.0
-
-
-@pytest.fixture(scope="session")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("fmus")
-    build_all(folder)
-    return folder
 
 
 def cosim(*args: str, cwd: Path, stdout=None, timeout: float = 600) -> subprocess.CompletedProcess:

@@ -22,8 +22,6 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from cosim.export.native import build_native_fmus
-from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation
 from fmu_src.fmi.lifetime import EXIT_REPORT_VARIABLE
 from tests.c_hosts import c_host_environment
@@ -45,10 +43,9 @@ def checker() -> Path:
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    folder = tmp_path_factory.mktemp("fmucheck_fmus")
-    paths = build_all(folder) + build_native_fmus(folder)
-    return {p.stem: p for p in paths}
+def fmus(plant_fmu, controller_fmu, pd_fmu, native_fmus) -> dict[str, Path]:
+    """The run's FMUs by name, PythonFMU and native (tests/conftest.py)."""
+    return {**{p.stem: p for p in (plant_fmu, controller_fmu, pd_fmu)}, **native_fmus}
 
 
 @pytest.fixture(scope="module")

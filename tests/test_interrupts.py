@@ -22,18 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from cosim.export.pythonfmu import build_all
-
 ROOT = Path(__file__).resolve().parents[1]
 INTERRUPTED = 130
 STEP = 1e-3
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("interrupt_fmus")
-    build_all(folder)
-    return folder
 
 
 def _data_rows(path: Path) -> int:

@@ -22,7 +22,6 @@ from pythonfmu import Real
 
 from controller.parameters import CONTROLLER
 from controller.tendon_force_nmpc import TendonForceNmpc
-from cosim.export.pythonfmu import build_all
 from fmu_src.fmi import lifetime
 from fmu_src.fmi.slave import FmiCallbackError
 from fmu_src.leg import HoppingParameters, fiber_state_to_force_state, standing_state
@@ -185,9 +184,8 @@ HOST = textwrap.dedent("""
 
 
 @pytest.fixture(scope="module")
-def host_report(tmp_path_factory) -> dict:
-    folder = tmp_path_factory.mktemp("lifetime_fmus")
-    plant, controller = build_all(folder)[:2]
+def host_report(plant_fmu, controller_fmu) -> dict:
+    plant, controller = plant_fmu, controller_fmu
     assert (Path(plant).stem, Path(controller).stem) == ("MtuLegPlant", "TendonForceNmpc")
     done = subprocess.run([sys.executable, "-c", HOST, str(plant), str(controller)],
                           capture_output=True, text=True, timeout=900, stdin=subprocess.DEVNULL)

@@ -35,7 +35,6 @@ from fmpy.validation import validate_fmu
 from cosim.export.native import (
     CONTROLLER_ID,
     PLANT_ID,
-    build_native_fmus,
     build_native_plant_fmu,
     plant_fmu,
     platforms,
@@ -84,14 +83,14 @@ def _wine_loader() -> str | None:
 
 
 @pytest.fixture(scope="module")
-def dual(tmp_path_factory) -> dict[str, Path]:
-    """Both native FMUs, with binaries/win64 (MinGW present)."""
+def dual(native_fmus) -> dict[str, Path]:
+    """Both native FMUs of the run (tests/conftest.py: built for every toolchain found), with
+    binaries/win64 (MinGW present)."""
     if not WIN64.available():
         pytest.skip(f"no {WIN64.cc} (Debian: gcc-mingw-w64-x86-64)")
-    paths = {p.stem: p for p in build_native_fmus(tmp_path_factory.mktemp("dual_fmus"))}
-    if CONTROLLER_ID not in paths:
+    if CONTROLLER_ID not in native_fmus:
         pytest.skip("the controller package does not provide the native NMPC's sources")
-    return paths
+    return native_fmus
 
 
 def _extract(fmu: Path, folder: Path) -> Path:

@@ -24,7 +24,6 @@ import pytest
 from cosim.cli import main as cli_main
 from cosim.defaults import CONTROLLER_FMU, PLANT_FMU
 from cosim.export import other_masters, ssp
-from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation, MasterError, describe_system
 from fmu_src.fmi.lifetime import EXIT_REPORT_VARIABLE
 from tests.c_hosts import c_host_environment
@@ -40,13 +39,6 @@ PEAKS = ("tendon_force", "actuator_force")
 #: Start values of every FMI type, none of which makes the NMPC compile a new solver.
 TYPED_START_VALUES = {"solve_deadline": 0.0, "force_threshold": 1400.0, "solver": "ipopt",
                       "sqp_iterations": 3, "use_external_excitation": True, "excitation_input": 0.2}
-
-
-@pytest.fixture(scope="session")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("fmus")
-    build_all(folder)
-    return folder
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -270,15 +269,6 @@ def test_scenario_range(frequency, duty, weight, threshold):
 # ------------------------------------------------------------------------------------------------
 # Through the FMUs, and the study command
 # ------------------------------------------------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    from cosim.export.pythonfmu import build_all
-
-    folder = tmp_path_factory.mktemp("fmus")
-    build_all(folder)
-    return folder
-
 
 def test_fmus_with_faults_between_them_equal_the_python_loop(fmu_dir, calibration):
     """De Groote plant (parameters on the plant only) and 1 % noise between the FMUs."""

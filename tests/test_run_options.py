@@ -13,16 +13,8 @@ from pathlib import Path
 import pytest
 
 from cosim.defaults import CONTROLLER_FMU, PD_FMU, PLANT_FMU
-from cosim.export.pythonfmu import build_all
 from cosim.master import MasterError
 from cosim.master.system import Connection, describe_system
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("option_fmus")
-    build_all(folder)
-    return folder
 
 
 def cosim_run(fmu_dir: Path, out: Path, *args: str) -> subprocess.CompletedProcess:

@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 
 from cosim import results
-from cosim.export.pythonfmu import build_all
 from cosim.master import RunResult
 from tests.fmu_factory import FIRST_ORDER_PLANT, PROPORTIONAL_CONTROLLER, build_fmu
 
@@ -37,13 +36,6 @@ def strict_json(path: Path) -> dict:
     def refuse(constant: str):
         raise ValueError(f"{path.name} holds {constant}: not JSON")
     return json.loads(path.read_text(), parse_constant=refuse)
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("output_fmus")
-    build_all(folder)
-    return folder
 
 
 @pytest.fixture(scope="module")

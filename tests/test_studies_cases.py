@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,15 +34,6 @@ from fmu_src.leg import HoppingParameters
 #: and of the impulse per hop [relative].
 PEAK_TOLERANCE_N = 0.5
 IMPULSE_TOLERANCE = 0.005
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    from cosim.export.pythonfmu import build_all
-
-    folder = tmp_path_factory.mktemp("fmus")
-    build_all(folder)
-    return folder
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from cosim.cli import main as cli_main
-from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation
 from cosim.studies.sweep.runner import (
     TABLE_FILE,
@@ -52,10 +51,9 @@ FIXED = "solve_deadline=0"
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> tuple[Path, Path]:
-    folder = tmp_path_factory.mktemp("sweep_fmus")
-    built = {path.name: path for path in build_all(folder)}
-    return built["MtuLegPlant.fmu"], built["TendonForceNmpc.fmu"]
+def fmus(plant_fmu, controller_fmu) -> tuple[Path, Path]:
+    """The run's plant and NMPC (tests/conftest.py)."""
+    return plant_fmu, controller_fmu
 
 
 def fmu_args(fmus) -> list[str]:

@@ -13,7 +13,6 @@ import matplotlib
 import pytest
 
 from cosim.cli import main as cli_main
-from cosim.export.pythonfmu import build_all
 
 matplotlib.use("Agg")
 
@@ -26,11 +25,9 @@ def main(argv: list[str]) -> int:
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> list[str]:
-    folder = tmp_path_factory.mktemp("grid_fmus")
-    built = {path.name: path for path in build_all(folder)}
-    return ["--plant", str(built["MtuLegPlant.fmu"]), "--controller",
-            str(built["TendonForceNmpc.fmu"])]
+def fmus(plant_fmu, controller_fmu) -> list[str]:
+    """The options that name the run's plant and NMPC (tests/conftest.py)."""
+    return ["--plant", str(plant_fmu), "--controller", str(controller_fmu)]
 
 
 @pytest.mark.parametrize(("spec", "name", "allowed"), [

@@ -24,7 +24,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.export.pythonfmu import build_plant_fmu
 from tests.fmu_factory import RAISING_CONTROLLER, build_fmu, build_status_controller_fmu
 
 RUNS = 10
@@ -34,8 +33,9 @@ STEP = 1e-3
 
 
 @pytest.fixture(scope="module")
-def plant(tmp_path_factory) -> Path:
-    return build_plant_fmu(tmp_path_factory.mktemp("plant"))
+def plant(plant_fmu) -> Path:
+    """The run's plant (tests/conftest.py)."""
+    return plant_fmu
 
 
 @pytest.fixture(scope="module")

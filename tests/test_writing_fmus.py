@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 from fmpy.validation import validate_fmu
 
-from cosim.export.pythonfmu import build_all
 from tests.fmu_factory import PROPORTIONAL_CONTROLLER, build_fmu
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,13 +33,6 @@ def documented_block(first_line: str, text: str | None = None) -> str:
 def run(*args: str, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout)
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("fmus")
-    build_all(folder)
-    return folder
 
 
 @pytest.fixture(scope="module")
