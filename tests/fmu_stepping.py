@@ -71,22 +71,26 @@ class FmuMessage:
     text: str
 
 
-class FMU2TrackedSlave(FMU2Slave):
-    """fmpy's FMU2Slave that tells its owner the outcome of every FMI call (fmpy 0.3.32, pinned,
-    sends each one through ``_call``). The name starts with "FMU2": fmpy picks the FMI version of
-    the functions it loads from the class name."""
+#: Called after every FMI call with its name and its failure (None: it returned OK or warning).
+Outcome = Callable[[str, FMICallException | None], None]
 
-    def __init__(self, owner: SteppedFmu, **kwargs: Any) -> None:
-        self._owner = owner
+
+class FMU2TrackedSlave(FMU2Slave):
+    """fmpy's FMU2Slave that reports the outcome of every FMI call to ``outcome`` (fmpy 0.3.32,
+    pinned, sends each one through ``_call``). The name starts with "FMU2": fmpy picks the FMI
+    version of the functions it loads from the class name."""
+
+    def __init__(self, outcome: Outcome, **kwargs: Any) -> None:
+        self.outcome = outcome
         super().__init__(**kwargs)
 
     def _call(self, fname: str, *args: Any) -> Any:
         try:
             result = super()._call(fname, *args)
         except FMICallException as exc:
-            self._owner._failed(exc)
+            self.outcome(fname, exc)
             raise
-        self._owner._succeeded(fname)
+        self.outcome(fname, None)
         return result
 
 
@@ -121,7 +125,7 @@ class SteppedFmu:
         self.logging_on = logging_on
         self.state = "loaded"
         self.instance_name = _register_route(name, self.log)
-        self.fmu = FMU2TrackedSlave(self, guid=self.model_description.guid,
+        self.fmu = FMU2TrackedSlave(self._track, guid=self.model_description.guid,
                                      unzipDirectory=unzipdir or _extracted(_key(self.path)),
                                      modelIdentifier=self.model_description.coSimulation.modelIdentifier,
                                      instanceName=self.instance_name,
@@ -135,16 +139,19 @@ class SteppedFmu:
             self.instantiate()
 
     # ---------------------------------------------------------------- the state machine
-    def _failed(self, exc: FMICallException) -> None:
-        if exc.status >= FMI2_FATAL:
-            self.state = "fatal"
-        elif exc.status >= FMI2_ERROR and self.state != "fatal":
-            self.state = "error"
-
-    def _succeeded(self, fname: str) -> None:
-        if self.state in ("fatal", "error") and fname != "fmi2Reset":
-            return          # a later call that returns OK does not undo the error
-        self.state = _NEXT_STATE.get(fname, self.state)
+    def _track(self, fname: str, failure: FMICallException | None) -> None:
+        """The state after FMI call ``fname`` (``failure``: what it raised, if it failed)."""
+        if failure is not None:
+            if failure.status >= FMI2_FATAL:
+                self.state = "fatal"
+            elif failure.status >= FMI2_ERROR and self.state != "fatal":
+                self.state = "error"
+        elif fname == "fmi2FreeInstance":
+            self.state = "freed"          # also when a test frees by hand, after anything
+        elif self.state not in ("error", "fatal") or (fname == "fmi2Reset"
+                                                     and self.state == "error"):
+            # a later call that returns OK does not undo an error; a reset does
+            self.state = _NEXT_STATE.get(fname, self.state)
 
     @property
     def usable(self) -> bool:
@@ -201,7 +208,7 @@ class SteppedFmu:
             try:
                 self.fmu.terminate()
             except FMICallException:
-                pass        # recorded by _failed: free below only if that allows it
+                pass        # recorded by _track: free below only if that allows it
         if self.state == "loaded":     # never instantiated: only the library to unload
             self.fmu.freeLibrary()
             self.state = "freed"
@@ -291,7 +298,7 @@ class SteppedFmu:
 #: The state after an FMI call that returned OK (calls not named leave it unchanged).
 _NEXT_STATE = {"fmi2EnterInitializationMode": "initialisation",
                "fmi2ExitInitializationMode": "stepping", "fmi2Terminate": "terminated",
-               "fmi2Reset": "instantiated", "fmi2FreeInstance": "freed"}
+               "fmi2Reset": "instantiated"}
 
 
 # ---------------------------------------------------------------- one logger for the process

@@ -64,6 +64,17 @@ def test_after_fmi2_fatal_nothing_is_called(tmp_path, capfd):
     assert "VIOLATION" not in capfd.readouterr().err
 
 
+def test_an_instance_a_test_freed_by_hand_is_not_freed_again(tmp_path, capfd):
+    calls: list[str] = []
+    controller = _stepped_until_it_fails(build_status_controller_fmu(tmp_path, 3, "HandFreed",
+                                                                     FAIL_TIME), calls)
+    controller.fmu.freeInstance()            # fmpy's own call, past the helper
+    freed = len(calls)
+    controller.free()
+    assert calls[freed:] == [] and controller.state == "freed"
+    assert "VIOLATION" not in capfd.readouterr().err
+
+
 def test_a_stepping_instance_is_terminated_then_freed(tmp_path, capfd):
     calls: list[str] = []
     fmu = build_status_controller_fmu(tmp_path, 3, "StepOk", FAIL_TIME)
