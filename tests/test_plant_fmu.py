@@ -391,6 +391,8 @@ def _library_parameters(model: str) -> HoppingParameters:
     return HoppingParameters(contraction=contraction, contraction_model=model)
 
 
+#: A fresh process that frees a fatal instance (the PythonFMU double release) with raw fmpy
+#: calls on purpose: tests/fmu_stepping.py would call nothing after the fmi2Fatal.
 RUNNER = textwrap.dedent("""
     import hashlib, sys
     from cosim.master import exit_guard
