@@ -5,27 +5,21 @@ overrides the configuration even when it equals the start value, and a parameter
 configuration does not use is refused by name or says so in the XML (issue 25, item 6).
 
 :func:`controller.configuration.configure` is checked against :mod:`controller.variants`; the
-FMU TendonForceNmpc.fmu (built once, stepped by hand with fmpy) against the library controller
-built the same way from the same values, sample by sample, on measurements of a plant that is
-not the controller's model (so that the estimators have something to estimate).
+FMU TendonForceNmpc.fmu (the session's, stepped by hand with tests/fmu_stepping.py) against the
+library controller built the same way from the same values, sample by sample, on measurements of
+a plant that is not the controller's model (so that the estimators have something to estimate).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 
 from controller import variants
 from controller.configuration import Configuration, configure, make_controller
@@ -39,10 +33,10 @@ from controller.parameters import (
     USED_BY,
     WARNED_WHEN_UNUSED,
 )
-from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
+from tests.fmu_stepping import SteppedFmu
 
 INPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 SAMPLES = 420   # standing, the first pulse and the first (limited) peak
@@ -204,70 +198,26 @@ def test_robust_ignores_with_a_warning_an_estimation_switch_it_does_not_use(name
 
 # ------------------------------------------------------------------------------- the FMU itself
 @pytest.fixture(scope="module")
-def controller_fmu(tmp_path_factory):
-    return build_controller_fmu(tmp_path_factory.mktemp("configured_fmus"), force=True)
+def controller_dir(controller_fmu) -> Path:
+    """The session's TendonForceNmpc.fmu (tests/conftest.py)."""
+    return controller_fmu
 
 
-@pytest.fixture(scope="module")
-def controller_dir(controller_fmu, tmp_path_factory):
-    return extract(str(controller_fmu), unzipdir=str(tmp_path_factory.mktemp("configured"))), \
-        read_model_description(str(controller_fmu))
+def _configured(controller_fmu: Path, **parameters) -> SteppedFmu:
+    """One TendonForceNmpc instance in initialisation mode with ``parameters`` (no deadline
+    unless given); ``messages`` has its log."""
+    return SteppedFmu(controller_fmu, "configured").setup().enter_initialisation(
+        **{"solve_deadline": 0.0, **parameters})
 
 
-class Fmu:
-    """One TendonForceNmpc instance, stepped by hand; ``messages`` has its log."""
-
-    def __init__(self, controller_dir, **parameters) -> None:
-        unzipdir, md = controller_dir
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        self.types = {v.name: v.type for v in md.modelVariables}
-        self.messages: list[str] = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                             modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName="configured")
-
-        def logger(_env, _instance, _status, _category, message):
-            self.messages.append((message or b"").decode(errors="replace"))
-
-        # kept alive as long as the instance: the FMU calls them
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.fmu.instantiate(loggingOn=True, callbacks=self._callbacks)
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        for name, value in {"solve_deadline": 0.0, **parameters}.items():
-            kind = self.types[name]
-            if kind == "String":
-                self.fmu.setString([self.vr[name]], [value])
-            elif kind == "Boolean":
-                self.fmu.setBoolean([self.vr[name]], [bool(value)])
-            elif kind == "Integer":
-                self.fmu.setInteger([self.vr[name]], [int(value)])
-            else:
-                self.fmu.setReal([self.vr[name]], [float(value)])
-
-    def init(self) -> Fmu:
-        self.fmu.exitInitializationMode()
-        return self
-
-    def step(self, k: int, measurement, applied: float | None = None) -> float:
-        self.fmu.setReal([self.vr[n] for n in INPUTS], [float(v) for v in measurement])
-        if applied is not None:
-            self.fmu.setReal([self.vr["applied_actuator_force"]], [applied])
-        self.fmu.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
-        return self.get("actuator_force")
-
-    def get(self, name: str) -> float:
-        return self.fmu.getReal([self.vr[name]])[0]
-
-    def free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except FMICallException:
-            pass
-        self.fmu.freeInstance()
+def _step(fmu: SteppedFmu, k: int, measurement, applied: float | None = None) -> float:
+    """Sample ``k``: the measurement (and the sensed actuator force if given), one step; the
+    command [N]."""
+    fmu.set(**dict(zip(INPUTS, measurement, strict=True)))
+    if applied is not None:
+        fmu.set(applied_actuator_force=applied)
+    fmu.step(k * 1e-3, 1e-3)
+    return fmu.value("actuator_force")
 
 
 @pytest.fixture(scope="module")
@@ -291,18 +241,18 @@ def _compare(controller_dir, measurements, parameters: dict, library, sensed: bo
              outputs: tuple[str, ...] = ()) -> dict[str, list[float]]:
     """Step the FMU and ``library`` with the same measurements; the FMU's command equals the
     library's to 1e-9 N at every sample. Returns the FMU's command and ``outputs`` per sample."""
-    fmu = Fmu(controller_dir, **parameters).init()
+    fmu = _configured(controller_dir, **parameters).exit_initialisation()
     seen: dict[str, list[float]] = {"actuator_force": [], **{n: [] for n in outputs}}
     try:
         for k, m in enumerate(measurements):
             applied = _sensor(k) if sensed else None
-            force = fmu.step(k, m, applied)
+            force = _step(fmu, k, m, applied)
             expected = library.step(m) if applied is None else library.step(m, applied)
             assert force == pytest.approx(expected.actuator_force, abs=1e-9), k
             assert 0.0 <= force <= 1000.0
             seen["actuator_force"].append(force)
             for name in outputs:
-                seen[name].append(fmu.get(name))
+                seen[name].append(fmu.value(name))
     finally:
         fmu.free()
     return seen
@@ -391,20 +341,20 @@ def test_fmu_without_estimation_reports_none(controller_dir, measurements):
     ({"configuration": "actuator_aware", "actuator_delay": 0.0005}, "actuator_delay"),
 ])
 def test_fmu_refuses_what_it_cannot_serve_by_name(controller_dir, parameters, needle):
-    fmu = Fmu(controller_dir, **parameters)
+    fmu = _configured(controller_dir, **parameters)
     try:
         with pytest.raises(FMICallException):
-            fmu.init()
+            fmu.exit_initialisation()
         assert any(needle in m for m in fmu.messages), fmu.messages
     finally:
         fmu.free()
 
 
 def test_an_unknown_configuration_is_refused_by_name(controller_dir):
-    fmu = Fmu(controller_dir, configuration="fastest")
+    fmu = _configured(controller_dir, configuration="fastest")
     try:
         with pytest.raises(FMICallException):
-            fmu.init()
+            fmu.exit_initialisation()
         assert any("configuration" in m and "fastest" in m and "actuator_aware" in m
                    for m in fmu.messages), fmu.messages
     finally:
@@ -418,9 +368,9 @@ def test_fmu_ignores_with_a_warning_an_estimation_switch_robust_does_not_use(con
     """Set through fmi2SetBoolean (False is the start value, as a Modelica tool or Simulink sets
     every parameter): the FMU initialises, and its log names the parameter, its value, the
     configuration and the configurations that use it."""
-    fmu = Fmu(controller_dir, configuration="robust", **{name: value})
+    fmu = _configured(controller_dir, configuration="robust", **{name: value})
     try:
-        fmu.init()
+        fmu.exit_initialisation()
         assert any(f"{name} = {value!r} is ignored" in m and "'robust'" in m
                    and "paper, default, actuator_aware" in m for m in fmu.messages), fmu.messages
     finally:
@@ -429,7 +379,7 @@ def test_fmu_ignores_with_a_warning_an_estimation_switch_robust_does_not_use(con
 
 def test_fmu_left_alone_runs_robust_with_its_estimators(controller_dir):
     """Nothing set: robust with the switches at their start values initialises."""
-    fmu = Fmu(controller_dir).init()
+    fmu = _configured(controller_dir).exit_initialisation()
     fmu.free()
 
 
@@ -449,7 +399,7 @@ def test_fmu_value_set_equal_to_the_start_value_overrides_the_configuration(cont
 def test_fmu_xml_says_which_configurations_use_each_parameter(controller_dir):
     """Every parameter that not every configuration uses names the ones that do and the ones
     that do not; every row a configuration sets says that a value set overrides it."""
-    _unzipdir, md = controller_dir
+    md = read_model_description(str(controller_dir))
     described = {v.name: v.description for v in md.modelVariables}
     for name, users in USED_BY.items():
         others = [c for c in variants.CONFIGURATIONS if c not in users]
@@ -477,7 +427,8 @@ def test_the_master_sets_nothing_a_configuration_refuses(controller_dir, control
     given = system.controller.start_values
     assert not set(given) & set(WARNED_WHEN_UNUSED)
     for configuration in variants.CONFIGURATIONS:
-        fmu = Fmu(controller_dir, **{**given, "configuration": configuration}).init()
+        fmu = _configured(controller_dir, **{**given, "configuration": configuration})
+        fmu.exit_initialisation()
         fmu.free()
 
 
@@ -486,16 +437,16 @@ def test_a_host_that_sets_every_parameter_to_its_start_value_initialises_every_c
     """What a Modelica tool's or Simulink's FMU import does: every parameter set, at its start
     value. Every configuration initialises (robust warns that it ignores the two switches and
     keeps the set weights)."""
-    _unzipdir, md = controller_dir
+    md = read_model_description(str(controller_dir))
     convert = {"Real": float, "Integer": int, "Boolean": lambda text: text in ("true", "1"),
                "String": str}
     every = {v.name: convert[v.type](v.start) for v in md.modelVariables
              if v.causality == "parameter" and v.start is not None}
     assert {"standing_calibration", "offset_estimation", "weight_u"} <= set(every)
     for configuration in variants.CONFIGURATIONS:
-        fmu = Fmu(controller_dir, **{**every, "configuration": configuration})
+        fmu = _configured(controller_dir, **{**every, "configuration": configuration})
         try:
-            fmu.init()
+            fmu.exit_initialisation()
             warned = [m for m in fmu.messages if "is ignored: configuration" in m
                       or "keeps the set cost weights" in m]
             assert len(warned) == (3 if configuration == "robust" else 0), fmu.messages

@@ -32,23 +32,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 
-from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus
-from cosim.export.pythonfmu import build_controller_fmu, build_pd_fmu, build_plant_fmu
+from cosim.export.native import CONTROLLER_ID, PLANT_ID
 from fmu_src.actuator import TransportDelay
 from fmu_src.fmi import state_format
 from fmu_src.fmi.state_format import StateFormatError
 from fmu_src.leg import HoppingParameters
 from tests.c_hosts import c_host_environment, compile_c_host
+from tests.fmu_stepping import SteppedFmu
 
 FMUS = ["MtuLegPlant", "TendonForceNmpc", "TendonForcePd", "MtuLegPlantNative",
         "TendonForceNmpcNative"]
@@ -219,90 +212,60 @@ def test_deep_nesting_and_non_finite_literals_are_refused():
 # ------------------------------------------------------------------------------- through fmpy
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    folder = tmp_path_factory.mktemp("state_fmus")
-    paths = [build_plant_fmu(folder, force=True), build_controller_fmu(folder, force=True),
-             build_pd_fmu(folder, force=True), *build_native_fmus(folder)]
-    built = {path.stem: path for path in paths}
+def fmus(fmu_dir, native_fmus) -> dict[str, Path]:
+    """This run's FMUs (tests/conftest.py) by model identifier."""
+    built = {**{path.stem: path for path in fmu_dir.glob("*.fmu")}, **native_fmus}
     assert set(FMUS) <= set(built)
     return built
 
 
-@pytest.fixture(scope="module")
-def extracted(fmus) -> dict[str, tuple[str, object]]:
-    return {name: (extract(str(path)), read_model_description(str(path)))
-            for name, path in fmus.items()}
+def _instance(fmus, name: str, instance: str = "state") -> SteppedFmu:
+    return SteppedFmu(fmus[name], instance)
 
 
-class _Instance:
-    """One FMU2Slave with the messages it logged."""
+def _initialised(fmus, name: str, instance: str) -> SteppedFmu:
+    fmu = _instance(fmus, name, instance)
+    # no solve deadline: deterministic on a loaded machine
+    return fmu.start(**({"solve_deadline": 0.0} if "solve_deadline" in fmu.vr else {}))
 
-    def __init__(self, extracted, name: str, instance: str = "state") -> None:
-        self.unzipdir, self.md = extracted[name]
-        self.name = name
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.inputs = {v.name for v in self.md.modelVariables if v.causality == "input"}
-        self.log: list[str] = []
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName=instance)
 
-        def logger(_env, _instance, _status, _category, message):
-            self.log.append((message or b"").decode())
-
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.slave.instantiate(callbacks=self.callbacks, loggingOn=True)
-
-    def initialise(self) -> _Instance:
-        self.slave.setupExperiment(startTime=0.0)
-        self.slave.enterInitializationMode()
-        if "solve_deadline" in self.vr:   # deterministic on a loaded machine
-            self.slave.setReal([self.vr["solve_deadline"]], [0.0])
-        self.slave.exitInitializationMode()
-        return self
-
-    def run(self, inputs: list[dict[str, float]], k0: int) -> list[list[float]]:
-        """Steps from k0 with the given inputs, every Real output after each."""
-        outputs = [v.valueReference for v in self.md.modelVariables   # solve_time: wall time
-                   if v.causality == "output" and v.type == "Real" and v.name != "solve_time"]
-        rows = []
-        for k, values in enumerate(inputs, start=k0):
-            names = [n for n in values if n in self.inputs]
-            self.slave.setReal([self.vr[n] for n in names], [values[n] for n in names])
-            self.slave.doStep(currentCommunicationPoint=k * 1e-3, communicationStepSize=1e-3)
-            rows.append(self.slave.getReal(outputs))
-        return rows
-
-    def free(self) -> None:
-        self.slave.terminate()
-        self.slave.freeInstance()
+def _run(fmu: SteppedFmu, inputs: list[dict[str, float]], k0: int) -> list[list[float]]:
+    """Steps from k0 with the given inputs (those the FMU has), every Real output after each
+    but solve_time (wall time)."""
+    names = [v.name for v in fmu.model_description.modelVariables
+             if v.causality == "output" and v.type == "Real" and v.name != "solve_time"]
+    wanted = [v.name for v in fmu.model_description.modelVariables if v.causality == "input"]
+    rows = []
+    for k, values in enumerate(inputs, start=k0):
+        fmu.set(**{n: values[n] for n in wanted if n in values})
+        fmu.step(k * 1e-3, 1e-3)
+        rows.append(fmu.get(*names))
+    return rows
 
 
 @pytest.fixture(scope="module")
-def plant_inputs(extracted) -> list[dict[str, float]]:
+def plant_inputs(fmus) -> list[dict[str, float]]:
     """What a controller measures: the plant's outputs over 2 x STEPS unassisted steps."""
-    plant = _Instance(extracted, "MtuLegPlant", "recorder").initialise()
-    names = [v.name for v in plant.md.modelVariables if v.causality == "output"
-             and v.type == "Real"]
-    rows = [dict(zip(names, row, strict=True)) for row in plant.run([{}] * (2 * STEPS), 0)]
-    plant.free()
+    with _initialised(fmus, "MtuLegPlant", "recorder") as plant:
+        names = [v.name for v in plant.model_description.modelVariables
+                 if v.causality == "output" and v.type == "Real"]
+        rows = []
+        for k in range(2 * STEPS):
+            plant.step(k * 1e-3, 1e-3)
+            rows.append(dict(zip(names, plant.get(*names), strict=True)))
     return [{**row, "actuator_force": 100.0 * (k % 7)} for k, row in enumerate(rows)]
 
 
 @pytest.fixture(scope="module")
-def saved_states(extracted, plant_inputs) -> dict[str, bytes]:
+def saved_states(fmus, plant_inputs) -> dict[str, bytes]:
     """A serialised state of each FMU after STEPS steps."""
     states = {}
     for name in FMUS:
-        fmu = _Instance(extracted, name, "saver").initialise()
-        fmu.run(plant_inputs[:STEPS], 0)
-        state = fmu.slave.getFMUstate()
-        states[name] = bytes(fmu.slave.serializeFMUstate(state))
-        fmu.slave.freeFMUstate(state)
-        fmu.free()
+        with _initialised(fmus, name, "saver") as fmu:
+            _run(fmu, plant_inputs[:STEPS], 0)
+            state = fmu.get_state()
+            states[name] = bytes(fmu.serialise_state(state))
+            fmu.free_state(state)
     return states
 
 
@@ -332,38 +295,23 @@ def test_the_payload_runs_code_when_unpickled(tmp_path):
 
 
 @pytest.mark.parametrize("name", FMUS)
-def test_no_malformed_state_is_restored_and_none_runs_code(name, extracted, saved_states,
-                                                           tmp_path):
+def test_no_malformed_state_is_restored_and_none_runs_code(name, fmus, saved_states, tmp_path):
     marker = tmp_path / "ran"
     for variant, data in _variants(saved_states[name], marker).items():
-        fmu = _Instance(extracted, name, variant)
-        with pytest.raises(FMICallException) as refusal:
-            state = fmu.slave.deSerializeFMUstate(data)      # native: refused here
-            fmu.slave.setFMUstate(state)                     # PythonFMU: refused here (fatal)
-        assert not marker.exists(), f"{name}: the {variant} state ran code"
-        text = "\n".join(fmu.log)
-        assert "refused" in text, (variant, text)
-        if name in PYTHONFMU:
-            assert "fatal" in str(refusal.value).lower()     # PythonFMU 0.7.0: no fmi2Error path
-            continue                                         # after fmi2Fatal: no further call
-        assert "fmi2DeSerializeFMUstate" in str(refusal.value)
-        fmu.initialise()                                     # fmi2Error: the instance goes on
-        fmu.free()
-
-
-@pytest.mark.parametrize("name", sorted(PYTHONFMU))
-def test_a_state_of_another_fmu_or_build_is_refused_by_name(name, extracted, saved_states):
-    other = "TendonForcePd" if name != "TendonForcePd" else "MtuLegPlant"
-    fmu = _Instance(extracted, name, "foreign")
-    with pytest.raises(FMICallException):
-        fmu.slave.setFMUstate(fmu.slave.deSerializeFMUstate(saved_states[other]))
-    assert any(f"model: the state is of {other}, this FMU is {name}" in m for m in fmu.log), fmu.log
-    model, _, attributes = state_format.decode(saved_states[name], _classes(name))
-    rebuilt = state_format.encode(model, "{another-build}", attributes, _classes(name))
-    fmu = _Instance(extracted, name, "another-build")
-    with pytest.raises(FMICallException):
-        fmu.slave.setFMUstate(fmu.slave.deSerializeFMUstate(rebuilt))
-    assert any("GUID: the state is of the FMU build {another-build}" in m for m in fmu.log)
+        with _instance(fmus, name, variant) as fmu:
+            with pytest.raises(FMICallException) as refusal:
+                state = fmu.deserialise_state(data)      # native: refused here
+                fmu.set_state(state)                     # PythonFMU: refused here (fatal)
+            assert not marker.exists(), f"{name}: the {variant} state ran code"
+            text = "\n".join(fmu.messages)
+            assert "refused" in text, (variant, text)
+            if name in PYTHONFMU:
+                assert fmu.state == "fatal"              # PythonFMU 0.7.0: no fmi2Error path
+                continue                                 # after fmi2Fatal: no further call
+            assert "fmi2DeSerializeFMUstate" in str(refusal.value)
+            fmu.setup()                                  # fmi2Error: the instance goes on
+            fmu.enter_initialisation()
+            fmu.exit_initialisation()
 
 
 def _classes(name: str) -> tuple[str, ...]:
@@ -372,33 +320,48 @@ def _classes(name: str) -> tuple[str, ...]:
 
 
 @pytest.mark.parametrize("name", sorted(PYTHONFMU))
-def test_a_parameter_out_of_its_range_in_a_state_is_refused(name, extracted, saved_states):
-    fmu = _Instance(extracted, name, "range")
-    parameter = next(v for v in fmu.md.modelVariables if v.causality == "parameter"
-                     and v.type == "Real" and v.max is not None)
-    model, guid, attributes = state_format.decode(saved_states[name], _classes(name))
-    attributes[parameter.name] = float(parameter.max) * 2 + 1
-    forged = state_format.encode(model, guid, attributes, _classes(name))
-    with pytest.raises(FMICallException):
-        fmu.slave.setFMUstate(fmu.slave.deSerializeFMUstate(forged))
-    assert any(f"variable {parameter.name} = " in m and "is outside" in m for m in fmu.log), fmu.log
+def test_a_state_of_another_fmu_or_build_is_refused_by_name(name, fmus, saved_states):
+    other = "TendonForcePd" if name != "TendonForcePd" else "MtuLegPlant"
+    with _instance(fmus, name, "foreign") as fmu:
+        with pytest.raises(FMICallException):
+            fmu.set_state(fmu.deserialise_state(saved_states[other]))
+        assert any(f"model: the state is of {other}, this FMU is {name}" in m
+                   for m in fmu.messages), fmu.messages
+    model, _, attributes = state_format.decode(saved_states[name], _classes(name))
+    rebuilt = state_format.encode(model, "{another-build}", attributes, _classes(name))
+    with _instance(fmus, name, "another-build") as fmu:
+        with pytest.raises(FMICallException):
+            fmu.set_state(fmu.deserialise_state(rebuilt))
+        assert any("GUID: the state is of the FMU build {another-build}" in m
+                   for m in fmu.messages)
+
+
+@pytest.mark.parametrize("name", sorted(PYTHONFMU))
+def test_a_parameter_out_of_its_range_in_a_state_is_refused(name, fmus, saved_states):
+    with _instance(fmus, name, "range") as fmu:
+        parameter = next(v for v in fmu.model_description.modelVariables
+                         if v.causality == "parameter" and v.type == "Real" and v.max is not None)
+        model, guid, attributes = state_format.decode(saved_states[name], _classes(name))
+        attributes[parameter.name] = float(parameter.max) * 2 + 1
+        forged = state_format.encode(model, guid, attributes, _classes(name))
+        with pytest.raises(FMICallException):
+            fmu.set_state(fmu.deserialise_state(forged))
+        assert any(f"variable {parameter.name} = " in m and "is outside" in m
+                   for m in fmu.messages), fmu.messages
 
 
 @pytest.mark.parametrize("initialised", [True, False], ids=["into-initialised", "into-instantiated"])
 @pytest.mark.parametrize("name", FMUS)
-def test_a_valid_state_restores_bit_for_bit_in_another_instance(name, initialised, extracted,
+def test_a_valid_state_restores_bit_for_bit_in_another_instance(name, initialised, fmus,
                                                                 saved_states, plant_inputs):
     """The continuation from a deserialised state equals the uninterrupted run, restored into
     an initialised instance or into one just instantiated (a saved operating point)."""
-    uninterrupted = _Instance(extracted, name, "uninterrupted").initialise()
-    expected = uninterrupted.run(plant_inputs, 0)[STEPS:]
-    uninterrupted.free()
-    restored = _Instance(extracted, name, "restored")
-    if initialised:
-        restored.initialise()
-    restored.slave.setFMUstate(restored.slave.deSerializeFMUstate(saved_states[name]))
-    assert restored.run(plant_inputs[STEPS:], STEPS) == expected
-    restored.free()
+    with _initialised(fmus, name, "uninterrupted") as uninterrupted:
+        expected = _run(uninterrupted, plant_inputs, 0)[STEPS:]
+    with (_initialised(fmus, name, "restored") if initialised
+          else _instance(fmus, name, "restored")) as restored:
+        restored.set_state(restored.deserialise_state(saved_states[name]))
+        assert _run(restored, plant_inputs[STEPS:], STEPS) == expected
 
 
 # ---------------------------------------------------------------------------------- a C host
