@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import machine_info, pin_to_one_core, quiet_collector
-from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
+from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController, simulate_closed_loop
+from controller.robust import EstimatingNmpc
 
 GOAL_MEDIAN_US = 150.0
 GOAL_P99_US = 500.0

@@ -57,13 +57,12 @@ def closed_loop(qp: str, duration: float) -> dict:
     controller = NmpcController(solver="rti", solver_options={"qp": qp}, deadline=None)
     backend = controller.backend
     records: list[np.ndarray] = []
-    inner = backend._solve
 
-    def recording_solve() -> bool:
+    def recording_solve(inner) -> bool:
         records.append(_record(backend))
         return inner()
 
-    backend._solve = recording_solve  # type: ignore[method-assign]
+    backend.solve_hook = recording_solve
     try:
         with quiet_collector():
             trajectory = simulate_closed_loop(controller, duration)

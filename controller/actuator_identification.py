@@ -34,7 +34,7 @@ every candidate alike, so it cannot pass that test). While the
 commands stay constant every candidate predicts the same and nothing is learnt, which is right.
 
 :class:`ActuatorAdaptation` is what the robust NMPC does with it
-(:func:`controller.variants.with_estimation`): it keeps the actuator-aware NMPC (lag state,
+(:class:`controller.robust.EstimatingNmpc`): it keeps the actuator-aware NMPC (lag state,
 38 ms horizon, periodic excitation forecast) compiled beside the one it starts with, feeds its
 forecast, and hands over to it, with the identified lag and delay as its inner model's actuator,
 the commands in flight, the applied force the identified actuator has now and the estimates, as
@@ -56,7 +56,7 @@ from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import require_in_range
 
 if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no cycle)
-    from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator
+    from controller.estimation import ForceRateOffsetEstimator
     from controller.nmpc import NmpcController
     from fmu_src.leg import HoppingParameters
 
@@ -295,73 +295,114 @@ class ProbeSettings:
             raise ValueError(f"samples = {self.samples!r} (allowed: integer >= 0)")
 
 
+class ActuatorProbe:
+    """The push while standing (:class:`ProbeSettings`): it starts on the first sample on which
+    the standing calibration has succeeded (never without one: standing is what makes a push
+    harmless and its response clear) and runs once, until :meth:`reset`."""
+
+    def __init__(self, settings: ProbeSettings | None = None) -> None:
+        self.settings = settings or ProbeSettings()
+        self.reset()
+
+    def reset(self) -> None:
+        """Not sent yet."""
+        self._left: int | None = None    # samples still to send (None: not started)
+
+    def command(self, calibrated: bool, actuator_force_max: float) -> float | None:
+        """The probe's command for this sample [N] (None: no probe now). ``calibrated``: the
+        standing calibration has succeeded; ``actuator_force_max``: the actuator limit [N]."""
+        if self._left is None:
+            s = self.settings
+            if not calibrated or s.force <= 0.0 or s.samples == 0:
+                return None
+            self._left = s.samples
+        if self._left <= 0:
+            return None
+        self._left -= 1
+        return min(self.settings.force, actuator_force_max)
+
+    def snapshot(self) -> dict:
+        return {"left": self._left}
+
+    def restore(self, state: dict) -> None:
+        self._left = None if state["left"] is None else int(state["left"])
+
+
 class ActuatorAdaptation:
-    """Switch an :class:`~controller.estimation.EstimatingNmpc` to the actuator-aware NMPC once
-    the actuator is identified (module docstring), and keep that NMPC's actuator up to date.
+    """The hand-over from the NMPC a robust controller starts with to the actuator-aware NMPC
+    once the actuator is identified (module docstring), and the updates of that NMPC's
+    actuator afterwards. It decides and prepares; :class:`controller.robust.EstimatingNmpc`
+    runs :attr:`running` (and its offset estimator, :meth:`offset_estimator`).
 
     Args:
         identifier: the bank (its told lag is the inner model's).
-        lag_controller: the NMPC with the "lag" actuator model that takes over (it may be the
-            estimating NMPC's own controller: then only the updates happen).
+        controller: the NMPC the robust controller starts with.
+        lag_controller: the NMPC with the "lag" actuator model that takes over (it may be
+            ``controller`` itself: then only the updates happen).
         lag_offset: the offset estimator of ``lag_controller`` (None: no offset-free MPC).
         told_delay_steps: the samples between a command sent and its action that the
             controller knows of (its input delay plus the told transport delay).
-        probe: the push while standing (:class:`ProbeSettings`; it needs a standing
+        probe: the push while standing (:class:`ActuatorProbe`; it needs a standing
             calibration, and happens once it has succeeded).
     """
 
-    def __init__(self, identifier: ActuatorIdentifier, lag_controller: NmpcController,
-                 lag_offset: ForceRateOffsetEstimator | None, told_delay_steps: int,
-                 probe: ProbeSettings | None = None) -> None:
-        self.probe = probe or ProbeSettings()
-        self._probe_left: int | None = None    # samples of the probe still to send (None: not yet)
+    def __init__(self, identifier: ActuatorIdentifier, controller: NmpcController,
+                 lag_controller: NmpcController, lag_offset: ForceRateOffsetEstimator | None,
+                 told_delay_steps: int, probe: ActuatorProbe | None = None) -> None:
         if lag_controller.settings.actuator_model != "lag":
             raise ValueError("lag_controller: actuator_model = "
                              f"{lag_controller.settings.actuator_model!r} (allowed: 'lag')")
         self.identifier = identifier
+        self.probe = probe or ActuatorProbe()
+        self.controller = controller
         self.lag_controller = lag_controller
         self.lag_offset = lag_offset
         self.told_delay_steps = int(told_delay_steps)
         self._told_delay = lag_controller.model.actuator.delay
         self._lag_runtime = lag_controller.runtime
-        self._start: tuple | None = None    # what the estimating NMPC started with
         self._sent: deque[float] = deque(maxlen=self.told_delay_steps + max(
             identifier.settings.delays) + 1)
-        #: the sample count at which the lag controller took over (None: it has not)
-        self.switched_at: int | None = None
+        self._sent.extend([0.0] * self._sent.maxlen)
+        #: the sample count at which the lag controller took over (None: it has not; 0: it
+        #: ran from the start)
+        self.switched_at: int | None = 0 if controller is lag_controller else None
         self._samples = 0
 
     @property
     def switched(self) -> bool:
         return self.switched_at is not None
 
-    def attach(self, nmpc: EstimatingNmpc) -> None:
-        """Remember what ``nmpc`` starts with (for :meth:`reset`); a ``nmpc`` that already runs
-        the lag controller counts as switched."""
-        self._start = (nmpc.controller, nmpc.offset, nmpc.positive_work_weight,
-                       nmpc._base_work_weight)
-        self._sent.extend([0.0] * self._sent.maxlen)
-        if nmpc.controller is self.lag_controller:
-            self.switched_at = 0
+    @property
+    def running(self) -> NmpcController:
+        """The NMPC that runs now: ``lag_controller`` once it has taken over, else
+        ``controller``."""
+        return self.lag_controller if self.switched else self.controller
 
-    def update(self, nmpc: EstimatingNmpc, measurement: Sequence[float] | np.ndarray) -> None:
-        """The new measurement: identify, and switch or update the actuator if it says so."""
+    def offset_estimator(self, start: ForceRateOffsetEstimator | None
+                         ) -> ForceRateOffsetEstimator | None:
+        """The offset estimator of :attr:`running`: ``start`` (the one of ``controller``) or,
+        once switched, :attr:`lag_offset`."""
+        return self.lag_offset if self.switched else start
+
+    def update(self, measurement: Sequence[float] | np.ndarray) -> None:
+        """The new measurement: identify, and hand over or update the actuator if it says so."""
         self._samples += 1
         identified = self.identifier.update(measurement)
         if not self.switched:
             e = float(measurement[4]) if len(measurement) > 4 else math.nan
             self.lag_controller.observe_excitation(e)
             if identified != self.identifier.told and self._representable(identified):
-                self._hand_over(nmpc, identified)
+                self._hand_over(identified)
             return
-        actuator = nmpc.controller.model.actuator
-        delay = round((actuator.delay - self._told_delay) / nmpc.controller.settings.sample_time)
+        running = self.lag_controller
+        actuator = running.model.actuator
+        delay = round((actuator.delay - self._told_delay) / running.settings.sample_time)
         lag = actuator.time_constant
         changed = identified.delay_steps != delay or abs(identified.time_constant - lag) > (
             RELATIVE_LAG_CHANGE * max(lag, identified.time_constant))
         if (changed and identified != self.identifier.told and self._representable(identified)
-                and nmpc.controller._previous_force == 0.0):
-            self._set_actuator(nmpc.controller, identified)
+                and running.previous_force == 0.0):
+            self._set_actuator(running, identified)
 
     def _representable(self, actuator: IdentifiedActuator) -> bool:
         """Whether the lag NMPC's inner model can take ``actuator`` (a told delay near the
@@ -373,20 +414,10 @@ class ActuatorAdaptation:
             return False
         return True
 
-    def probe_command(self, nmpc: EstimatingNmpc) -> float | None:
-        """The probe's command for this sample [N] (None: no probe now). It starts on the sample
-        on which ``nmpc``'s standing calibration has succeeded (never without one: standing is
-        what makes a push harmless and its response clear) and runs once."""
-        if self._probe_left is None:
-            calibration = nmpc.calibration
-            if (calibration is None or not calibration.calibrated or self.probe.force <= 0.0
-                    or self.probe.samples == 0):
-                return None
-            self._probe_left = self.probe.samples
-        if self._probe_left <= 0:
-            return None
-        self._probe_left -= 1
-        return min(self.probe.force, nmpc.controller.runtime.actuator_force_max)
+    def probe_command(self, calibrated: bool) -> float | None:
+        """The probe's command for this sample [N] (None: no probe now), within the running
+        NMPC's actuator limit (:class:`ActuatorProbe`)."""
+        return self.probe.command(calibrated, self.running.runtime.actuator_force_max)
 
     def record(self, sent_force: float) -> None:
         """The command sent this sample [N]: the identifier gets the one that acts on the plant
@@ -398,68 +429,48 @@ class ActuatorAdaptation:
                       base: HoppingParameters | None = None) -> None:
         """Give ``lag`` the identified actuator (in ``base``, default its own inner model), the
         commands in flight and the applied force the identified actuator has now."""
-        previous = self._sent[-1]
         model = replace(base or lag.model, actuator=ActuatorParameters(
             actuator.time_constant,
             self._told_delay + actuator.delay_steps * lag.settings.sample_time))
         lag.set_runtime(replace(lag.runtime, model=model))
-        n = lag.delay_steps
-        lag._pending = list(self._sent)[-n:] if n else []
-        lag._previous_force = previous
-        lag._applied = self.identifier.applied_force(actuator)
+        lag.continue_from(self._sent, self.identifier.applied_force(actuator))
 
-    def _hand_over(self, nmpc: EstimatingNmpc, actuator: IdentifiedActuator) -> None:
-        old, lag = nmpc.controller, self.lag_controller
+    def _hand_over(self, actuator: IdentifiedActuator) -> None:
+        """``lag_controller`` takes over from ``controller``: the calibrated muscle, the
+        identified actuator, the commands in flight, the estimated slope and a fresh offset."""
+        old, lag = self.controller, self.lag_controller
         self._set_actuator(lag, actuator, old.model)   # the calibrated muscle
-        if nmpc.slope is not None:
-            lag.force_velocity_slope = old._slope
+        if lag.settings.force_velocity_slope_parameter:
+            lag.force_velocity_slope = old.estimated_force_velocity_slope
         if self.lag_offset is not None:
             self.lag_offset.reset()
-        self._run(nmpc, lag, self.lag_offset, None, lag.runtime.positive_work_weight)
         self.switched_at = self._samples
 
-    @staticmethod
-    def _run(nmpc: EstimatingNmpc, controller: NmpcController,
-             offset: ForceRateOffsetEstimator | None, weight, base_weight: float) -> None:
-        """Make ``controller`` the one ``nmpc`` runs, with its offset estimator and w_P rule
-        (the lag structure keeps its w_P: ``weight`` None); the slope estimate follows it."""
-        nmpc.controller, nmpc.offset = controller, offset
-        nmpc.positive_work_weight, nmpc._base_work_weight = weight, base_weight
-        if nmpc.slope is not None:
-            nmpc.slope.controller = controller
-
-    def reset(self, nmpc: EstimatingNmpc) -> None:
-        """Back to the controller ``nmpc`` started with, the told actuator, nothing identified."""
+    def reset(self) -> None:
+        """Back to ``controller``, the told actuator, nothing identified, no probe sent."""
         self.identifier.reset()
+        self.probe.reset()
         self._sent.extend([0.0] * self._sent.maxlen)
         self._samples = 0
-        self._probe_left = None
-        if self._start is None:
-            return
-        controller, offset, weight, base = self._start
         self.lag_controller.set_runtime(self._lag_runtime)
-        if controller is not self.lag_controller:
+        if self.controller is not self.lag_controller:
             self.lag_controller.reset(keep_warm_start=True)
             self.switched_at = None
-        self._run(nmpc, controller, offset, weight, base)
 
     def snapshot(self) -> dict:
         return {"identifier": self.identifier.snapshot(), "sent": list(self._sent),
                 "switched_at": self.switched_at, "samples": self._samples,
-                "probe_left": self._probe_left}
+                "probe": self.probe.snapshot()}
 
-    def restore(self, nmpc: EstimatingNmpc, state: dict) -> None:
-        """Return to a :meth:`snapshot` (before ``nmpc``'s controller restores its own state)."""
-        self.reset(nmpc)
+    def restore(self, state: dict) -> None:
+        """Return to a :meth:`snapshot` (before the running NMPC restores its own state)."""
+        self.reset()
         self.identifier.restore(state["identifier"])
         self._sent.extend(state["sent"])
         self._samples = int(state["samples"])
-        self._probe_left = state["probe_left"]
-        if state["switched_at"] is not None and not self.switched:
-            lag = self.lag_controller
-            self._run(nmpc, lag, self.lag_offset, None, lag.runtime.positive_work_weight)
+        self.probe.restore(state["probe"])
         self.switched_at = state["switched_at"]
 
 
-__all__ = ["ActuatorAdaptation", "ActuatorIdentifier", "IdentifiedActuator", "IdentifierSettings",
-           "ProbeSettings", "RELATIVE_LAG_CHANGE"]
+__all__ = ["ActuatorAdaptation", "ActuatorIdentifier", "ActuatorProbe", "IdentifiedActuator",
+           "IdentifierSettings", "ProbeSettings", "RELATIVE_LAG_CHANGE"]

@@ -34,10 +34,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from controller import variants
-from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
+from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
 from controller.parameters import CONFIGURED_ROOTS, CONTROLLER
+from controller.robust import EstimatingNmpc
 from fmu_src.fmi.table import get_path
 from fmu_src.leg import HoppingParameters
 

@@ -36,21 +36,20 @@ from doing harm: the estimate is clipped to +-``max_offset`` and it decays to ze
 tendon is unloaded (F_T below ``active_force``: flight, where there is no stance to predict and
 the force rates are those of a slack tendon).
 
-:class:`EstimatingNmpc` wraps an :class:`~controller.nmpc.NmpcController` with either or both
-behind the controller's ``step`` interface.
+:class:`controller.robust.EstimatingNmpc` runs them beside an
+:class:`~controller.nmpc.NmpcController`, in the robust configuration's order.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 
-from controller.formulation import FormulationSettings
-from controller.nmpc import NmpcController, StepResult, StepStatus
+from controller.nmpc import NmpcController
 from fmu_src import contraction, geometry
 from fmu_src.checks import require_in_range
 from fmu_src.leg import HoppingParameters
@@ -161,6 +160,20 @@ class StandingCalibration:
         self.tendon_slack_length: float | None = None
         self.error: str | None = None
 
+    def snapshot(self) -> dict:
+        """Its progress (plain data, copies), for :meth:`restore`."""
+        return {"window": [list(sample) for sample in self._window], "waited": self.waited,
+                "calibrated": self.calibrated, "tendon_slack_length": self.tendon_slack_length,
+                "error": self.error}
+
+    def restore(self, state: dict) -> None:
+        """Return to a :meth:`snapshot`."""
+        self._window = [(float(f), float(length)) for f, length in state["window"]]
+        self.waited = int(state["waited"])
+        self.calibrated = state["calibrated"]
+        self.tendon_slack_length = state["tendon_slack_length"]
+        self.error = state["error"]
+
     @property
     def done(self) -> bool:
         """Calibrated, refused, or waited longer than ``max_wait`` samples."""
@@ -253,7 +266,6 @@ class ForceRateOffsetEstimator:
     """
 
     def __init__(self, controller: NmpcController, settings: EstimatorSettings | None = None) -> None:
-        self.controller = controller
         self.settings = settings or EstimatorSettings()
         f = controller.formulation
         s = f.settings
@@ -274,7 +286,7 @@ class ForceRateOffsetEstimator:
                                   strict=True)]
         self._force_scale = s.actuator_force_scale
         self._min_force = s.min_tendon_force
-        self._compiled = _compiled(self._function)
+        self._compiled = compiled_or_none(self._function)
         self._model: np.ndarray | None = None
         self.reset()
 
@@ -290,6 +302,18 @@ class ForceRateOffsetEstimator:
         self.offset = 0.0
         self._prediction = math.nan
         self.last_error = 0.0
+
+    def snapshot(self) -> dict:
+        """The estimate, the pending prediction and the last error (plain data), for
+        :meth:`restore`."""
+        return {"offset": self.offset, "prediction": self._prediction,
+                "last_error": self.last_error}
+
+    def restore(self, state: dict) -> None:
+        """Return to a :meth:`snapshot`."""
+        self.offset = float(state["offset"])
+        self._prediction = float(state["prediction"])
+        self.last_error = float(state["last_error"])
 
     def update(self, measurement: Sequence[float] | np.ndarray) -> float:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: correct d with the error of the last
@@ -344,7 +368,7 @@ class ForceRateOffsetEstimator:
         self._prediction = force + self.offset * self.sample_time
 
 
-def _compiled(function):
+def compiled_or_none(function: ca.Function):
     """``function`` compiled to C and called through ctypes (:class:`fmu_src.compiled.CompiledFunction`),
     or None when no C compiler is available (the CasADi Function is called then)."""
     from fmu_src.compiled import CompiledFunction
@@ -355,206 +379,6 @@ def _compiled(function):
         return None
 
 
-#: Relative change of w_P below which :class:`EstimatingNmpc` keeps the one in use (a new
-#: run-time parameter set per sample would cost a validation each).
-WORK_WEIGHT_STEP = 0.05
-#: A plan binds the threshold when its predicted peak is within this of it [N]
-#: (:class:`EstimatingNmpc` ``bound_cost``).
-BINDING_MARGIN = 1.0
-
-
-class EstimatingNmpc:
-    """An NMPC with a standing calibration, the dF_T/dt offset estimate and/or the force-velocity
-    slope estimate, behind the NMPC's ``step`` interface (``settings``, ``model``, ``stats``,
-    ``step``, ``reset``, ``close``, ``snapshot``, ``restore``; any other attribute is the wrapped
-    controller's).
-
-    Args:
-        controller: the NMPC (built with ``FormulationSettings(force_rate_offset=True)`` if an
-            offset estimator is given).
-        offset: the offset estimator (None: no offset-free MPC).
-        calibration: the standing calibration (None: none). Until it is done the command is 0 N
-            (no solve); on the sample that completes it the controller's model becomes the
-            calibrated one (:meth:`NmpcController.set_runtime`: one cold start, while standing,
-            before there is anything to do).
-        slope: the force-velocity slope estimator
-            (:class:`controller.slope_estimation.ForceVelocitySlopeEstimator`, None: the
-            library slope), updated from every measurement before the offset.
-        positive_work_weight: w_P [1] as a function of the slope in use (None: the run-time
-            value stays): set when it moves by more than :data:`WORK_WEIGHT_STEP` of itself
-            (structures with ``positive_work_penalty`` and a ``slope`` estimator).
-        bound_cost: run-time cost weights (``RuntimeParameters`` field names) that the
-            controller takes on the first sample whose plan binds the threshold (its predicted
-            peak within :data:`BINDING_MARGIN` of it), for good (until :meth:`reset`); before
-            it, the weights it was built with. None: the weights stay. Only a controller whose
-            structure has ``impulse_cost`` takes them (after a hand-over to the actuator-aware
-            NMPC, which has none, that one keeps its own).
-    """
-
-    def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
-                 calibration: StandingCalibration | None = None, slope=None,
-                 positive_work_weight: Callable[[float], float] | None = None,
-                 record_offsets: bool = True, adaptation=None,
-                 bound_cost: Mapping[str, float] | None = None) -> None:
-        if positive_work_weight is not None and not (
-                slope is not None and controller.settings.positive_work_penalty):
-            raise ValueError("positive_work_weight needs a slope estimator and "
-                             "positive_work_penalty = True in the controller's settings")
-        if offset is not None and not controller.settings.force_rate_offset:
-            raise ValueError("force_rate_offset = False in the controller's settings (allowed: "
-                             "True: the NLP needs the offset parameter for offset-free MPC)")
-        self.controller = controller
-        self.offset = offset
-        self.calibration = calibration
-        #: keep every sample's offset in :attr:`offsets` (off for long FMU runs)
-        self.record_offsets = record_offsets
-        self.slope = slope
-        self.positive_work_weight = positive_work_weight
-        self._base_work_weight = controller.runtime.positive_work_weight
-        self.offsets: list[float] = []
-        self.bound_cost = dict(bound_cost) if bound_cost else None
-        self._unbound_cost = ({name: getattr(controller.runtime, name) for name in bound_cost}
-                              if bound_cost else None)
-        #: whether a plan has bound the threshold (then ``bound_cost`` is in use)
-        self.threshold_bound = False
-        #: the actuator identification and the hand-over to the actuator-aware NMPC
-        #: (:class:`controller.actuator_identification.ActuatorAdaptation`, None: none)
-        self.adaptation = adaptation
-        if adaptation is not None:
-            adaptation.attach(self)
-
-    def __getattr__(self, name: str):
-        # the wrapped NMPC's other attributes (plan, runtime, formulation, set_runtime, ...)
-        if name == "controller":   # not set yet (copy, unpickling): no recursion
-            raise AttributeError(name)
-        return getattr(self.controller, name)
-
-    @property
-    def settings(self) -> FormulationSettings:
-        return self.controller.settings
-
-    @property
-    def model(self) -> HoppingParameters:
-        return self.controller.model
-
-    @property
-    def stats(self):
-        return self.controller.stats
-
-    def reset(self) -> None:
-        if self.adaptation is not None:   # first: it decides which controller runs
-            self.adaptation.reset(self)
-        self.controller.reset()
-        if self.offset is not None:
-            self.offset.reset()
-        if self.calibration is not None:
-            self.calibration.reset()
-        if self.slope is not None:
-            self.slope.reset()
-        if (self.positive_work_weight is not None
-                and self.controller.runtime.positive_work_weight != self._base_work_weight):
-            self.controller.update_runtime(positive_work_weight=self._base_work_weight)
-        if self.threshold_bound and self.controller.settings.impulse_cost:
-            self.controller.update_runtime(**self._unbound_cost)
-        self.threshold_bound = False
-        self.offsets = []
-
-    def close(self) -> None:
-        self.controller.close()
-
-    def snapshot(self) -> dict:
-        """Everything that evolves from step to step (the controller's :meth:`snapshot`, the
-        offset estimate and its pending prediction, the calibration's progress), for FMU
-        get/set state; see :meth:`restore`."""
-        state: dict = {"controller": self.controller.snapshot(), "offsets": list(self.offsets),
-                       "threshold_bound": self.threshold_bound}
-        if self.adaptation is not None:
-            state["adaptation"] = self.adaptation.snapshot()
-        if self.offset is not None:
-            o = self.offset
-            state["offset"] = (o.offset, o._prediction, o.last_error)
-        if self.calibration is not None:
-            c = self.calibration
-            state["calibration"] = (list(c._window), c.waited, c.calibrated,
-                                    c.tendon_slack_length, c.error)
-        if self.slope is not None:
-            state["slope"] = self.slope.snapshot()
-        return state
-
-    def restore(self, state: dict) -> None:
-        """Return to a :meth:`snapshot` of an EstimatingNmpc built alike."""
-        if self.adaptation is not None:   # first: it decides which controller runs
-            self.adaptation.restore(self, state["adaptation"])
-        self.controller.restore(state["controller"])   # its run-time weights included
-        self.offsets = list(state["offsets"])
-        self.threshold_bound = bool(state.get("threshold_bound", False))
-        if self.offset is not None:
-            self.offset.offset, self.offset._prediction, self.offset.last_error = state["offset"]
-        if self.calibration is not None:
-            window, waited, calibrated, slack, error = state["calibration"]
-            c = self.calibration
-            c._window, c.waited, c.calibrated, c.tendon_slack_length, c.error = (
-                list(window), waited, calibrated, slack, error)
-        if self.slope is not None:
-            self.slope.restore(state["slope"])
-
-    def step(self, measurement: Sequence[float] | np.ndarray,
-             applied_force: float | None = None) -> StepResult:
-        """Calibrate (while standing), update the offset from the new measurement, solve with
-        both, then predict the next force for the offset's next update (with the command that
-        acts on the plant over this sample and the applied force at its start).
-        ``applied_force``: the force sensor's value, as for :meth:`NmpcController.step`.
-        With an actuator adaptation the identifier sees every sample first (it may hand over
-        to the actuator-aware NMPC) and learns the command sent."""
-        if self.adaptation is None:
-            return self._step(measurement, applied_force)
-        self.adaptation.update(self, measurement)
-        result = self._step(measurement, applied_force)
-        self.adaptation.record(result.actuator_force)
-        return result
-
-    def _step(self, measurement: Sequence[float] | np.ndarray,
-              applied_force: float | None) -> StepResult:
-        c = self.controller
-        if self.calibration is not None and not self.calibration.done:
-            calibrated = self.calibration.update(measurement, c.model)
-            if calibrated is not None:
-                c.update_runtime(model=calibrated)
-            elif not self.calibration.done:
-                if not all(math.isfinite(float(v)) for v in measurement[:5]):
-                    # the NMPC's own handling: counted, reported as INVALID_INPUT, 0 N (no plan)
-                    return c.step(measurement, applied_force)
-                return StepResult(0.0, 0.0, StepStatus.OK, float(measurement[0]))
-        probe = None if self.adaptation is None else self.adaptation.probe_command(self)
-        if self.slope is not None:
-            slope = self.slope.update(measurement)
-            if self.positive_work_weight is not None:
-                weight = float(self.positive_work_weight(slope))
-                if abs(weight - c.runtime.positive_work_weight) > WORK_WEIGHT_STEP * max(
-                        weight, c.runtime.positive_work_weight):
-                    c.update_runtime(positive_work_weight=weight)
-        if self.offset is not None:
-            c.force_rate_offset = self.offset.update(measurement)
-            if self.record_offsets:
-                self.offsets.append(c.force_rate_offset)
-        if probe is None:
-            result = c.step(measurement, applied_force)
-        else:   # the actuator probe: its command, the NMPC's bookkeeping
-            c.observe_excitation(float(measurement[4]))
-            force = float(measurement[0])
-            result = c.send(probe, force if math.isfinite(force) else 0.0)
-        if self.offset is not None:
-            self.offset.predict(measurement, c.acting_force, c._model_vector,
-                                c.applied_at_sample_start)
-        if (self.bound_cost is not None and not self.threshold_bound
-                and result.predicted_peak_tendon_force
-                >= c.runtime.force_threshold - BINDING_MARGIN):
-            self.threshold_bound = True
-            if c.settings.impulse_cost:
-                c.update_runtime(**self.bound_cost)   # from the next sample's solve on
-        return result
-
-
-__all__ = ["BINDING_MARGIN", "CalibrationSettings", "EstimatingNmpc", "EstimatorSettings",
-           "ForceRateOffsetEstimator", "StandingCalibration", "standing_tendon_slack_length",
+__all__ = ["CalibrationSettings", "EstimatorSettings", "ForceRateOffsetEstimator",
+           "StandingCalibration", "compiled_or_none", "standing_tendon_slack_length",
            "steady_state_gain"]

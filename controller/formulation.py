@@ -545,6 +545,13 @@ class Formulation:
         return ca.Function("nmpc_step", [z, u, e, m], [z_next], ["z", "u", "excitation", "model"],
                            ["z_next"])
 
+    @property
+    def rollout_function(self) -> ca.Function:
+        """The cold start's model rollout (:meth:`initial_guess`): (z0 scaled, u scaled (N),
+        excitation, model constants) -> scaled states z_1..z_N, a (n_state, N) matrix; the
+        native controller FMU generates its C from it."""
+        return self._rollout
+
     def _rollout_function(self) -> ca.Function:
         """(z0 scaled, u scaled (N), excitation, model constants) -> scaled states z_1..z_N as a
         (n_state, N) matrix (N: all intervals, fine and coarse; the excitation: one value per

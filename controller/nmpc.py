@@ -206,6 +206,45 @@ class NmpcController:
         self._slope = value
         self._model_vector = self._with_slope(self._base_model_vector)
 
+    @property
+    def estimated_force_velocity_slope(self) -> float | None:
+        """The force-velocity slope [1] set by an estimator (None: the inner model's own)."""
+        return self._slope
+
+    @property
+    def model_vector(self) -> np.ndarray:
+        """The inner model's constants as the NLP takes them (the estimated slope included):
+        the array in use, replaced (never changed in place) when the model or the slope changes,
+        so that a caller may cache by identity. Read only."""
+        return self._model_vector
+
+    @property
+    def previous_force(self) -> float:
+        """The last command sent [N] (0 after :meth:`reset`)."""
+        return self._previous_force
+
+    @property
+    def predicted_applied_force(self) -> float:
+        """The applied force expected at the next sample's start [N]: the "lag" actuator
+        model's prediction from the commands that acted (or the force sensor's last value);
+        0 without the lag model."""
+        return self._applied
+
+    def continue_from(self, sent: Sequence[float], applied_force: float) -> None:
+        """Take over from another controller of the same plant: ``sent`` are the commands sent
+        so far, oldest first [N] (at least :attr:`delay_steps` of them and one), and
+        ``applied_force`` the force the actuator applies now [N]. The newest ``delay_steps``
+        become the commands in flight, the newest the previous command (the increment cost's
+        reference), ``applied_force`` the lag model's state."""
+        commands = [float(f) for f in sent]
+        n = len(self._pending)
+        if len(commands) < max(n, 1):
+            raise ValueError(f"sent has {len(commands)} commands (allowed: at least "
+                             f"{max(n, 1)}: the delay's and the previous one)")
+        self._pending = commands[-n:] if n else []
+        self._previous_force = commands[-1]
+        self._applied = float(applied_force)
+
     def _with_slope(self, vector: np.ndarray) -> np.ndarray:
         """The model vector with the estimated slope (a new array: users cache by identity)."""
         if self._slope is not None:

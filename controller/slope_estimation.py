@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from controller.estimation import compiled_or_none
 from controller.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
 from controller.nmpc import FORCE_VELOCITY_SLOPES, NmpcController
 from fmu_src import curves, geometry, symbolic
@@ -136,9 +137,13 @@ class ForceVelocitySlopeEstimator:
     """Recursive least-squares estimate of the force-velocity slope s (module docstring).
 
     Args:
-        controller: the NMPC whose inner model's constants are used (its calibrated model, as
-            it changes) and whose slope :meth:`update` sets.
+        controller: the NMPC it estimates for (its structure must have the slope parameter and
+            the linearised inner model; its inner model's slope is the library slope).
         settings: the tuning.
+
+    Per sample, :meth:`update` with the measurement and the inner model's constants in use
+    (:attr:`controller.nmpc.NmpcController.model_vector`: the calibrated model, as it changes);
+    the caller gives the NMPC the slope it returns.
 
     Attributes:
         slope: the slope in use [1] (the library slope until ``min_samples`` informative
@@ -155,13 +160,10 @@ class ForceVelocitySlopeEstimator:
             raise ValueError(f"inner_model = {controller.settings.inner_model!r} with the slope "
                              "estimate (allowed: 'linearised': the estimate is the linearised "
                              "model's slope)")
-        self.controller = controller
         self.settings = settings or SlopeEstimatorSettings()
         self.sample_time = controller.settings.sample_time
         self._function = slope_regressor_function()
-        from controller.estimation import _compiled
-
-        self._compiled = _compiled(self._function)
+        self._compiled = compiled_or_none(self._function)
         self._n_model = len(MODEL_PARAMETER_NAMES)
         self.nominal = controller.model.contraction.force_velocity_slope
         self.reset()
@@ -178,10 +180,13 @@ class ForceVelocitySlopeEstimator:
         self.estimate = self.nominal
         self.last_regressor: tuple[float, float] | None = None
 
-    def update(self, measurement: Sequence[float] | np.ndarray) -> float:
+    def update(self, measurement: Sequence[float] | np.ndarray,
+               model_vector: Sequence[float] | np.ndarray) -> float:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: add the regression point between it and
-        the sample ``span`` before (when both are informative), set the controller's slope and
-        return it [1]. A non-finite or held (unchanged) measurement adds nothing."""
+        the sample ``span`` before (when both are informative) and return the slope to use [1].
+        ``model_vector``: the inner model's constants in use (at least those of
+        :data:`controller.formulation.MODEL_PARAMETER_NAMES`, in that order). A non-finite or
+        held (unchanged) measurement adds nothing."""
         s = self.settings
         values = tuple(float(v) for v in measurement[:4])
         sample = values if all(math.isfinite(v) for v in values) else None
@@ -191,7 +196,7 @@ class ForceVelocitySlopeEstimator:
         self._history.append(sample)
         self.last_regressor = None
         if (old is not None and sample is not None and min(old[0], sample[0]) >= s.min_tendon_force):
-            model = self.controller._model_vector[:self._n_model]
+            model = model_vector[:self._n_model]
             args = (old[0], sample[0], old[1], sample[1], old[2], sample[2], old[3], sample[3],
                     s.span * self.sample_time)
             y, phi, active, _ = self._evaluate(args, model)
@@ -205,8 +210,6 @@ class ForceVelocitySlopeEstimator:
             if abs(estimate - self.nominal) > band:
                 slope = estimate
         self.estimate = float(self._theta[0])
-        if slope != self.slope or self.controller._slope is None:
-            self.controller.force_velocity_slope = slope
         self.slope = slope
         return slope
 

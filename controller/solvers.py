@@ -26,6 +26,7 @@ import ctypes
 import hashlib
 import os
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -77,6 +78,9 @@ class Backend(ABC):
         self.lbx, self.ubx, self.lbg, self.ubg = formulation.bounds(1000.0)
         self._shift_w, self._shift_g = formulation.shift_indices()
         self.has_solution = False
+        #: a wrapper around every raw solve (None: none): it gets the raw solve, calls it and
+        #: returns its success; tests and benchmarks record or check the problems so
+        self.solve_hook: Callable[[Callable[[], bool]], bool] | None = None
 
     def set_actuator_force_max(self, actuator_force_max: float) -> None:
         """Upper bound of the actuator force [N] for the following solves."""
@@ -108,7 +112,9 @@ class Backend(ABC):
     def solve(self) -> bool:
         """Solve from the current initial iterate; True if the solver reports success and the
         result is finite."""
-        ok = self._solve() and bool(np.all(np.isfinite(self.x)))
+        hook = self.solve_hook
+        ok = (self._solve() if hook is None else hook(self._solve)) and bool(
+            np.all(np.isfinite(self.x)))
         self.has_solution = ok
         return ok
 

@@ -45,6 +45,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
     )
     from controller.nmpc import StepStatus
     from controller.parameters import CONTROLLER, FMU_PARAMETERS
+    from controller.robust import EstimatingNmpc
     from controller.solvers import SolverError
     from fmu_src.cache import CacheError
     _IMPORT_ERROR: str | None = None
@@ -178,10 +179,9 @@ class TendonForceNmpc(SafeSlave):
     def _estimation_outputs(self, time: float) -> None:
         """The estimates as outputs; the calibration's outcome logged once."""
         controller = self._controller
-        nmpc = getattr(controller, "controller", controller)   # an EstimatingNmpc wraps it
-        self.tendon_force_rate_offset = float(nmpc.force_rate_offset)
+        self.tendon_force_rate_offset = float(controller.force_rate_offset)
         self.calibrated_tendon_slack_length = float(controller.model.muscle.tendon_slack_length)
-        calibration = getattr(controller, "calibration", None)
+        calibration = controller.calibration if isinstance(controller, EstimatingNmpc) else None
         if calibration is None or self._calibration_reported or not calibration.done:
             return
         self._calibration_reported = True

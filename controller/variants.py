@@ -40,17 +40,23 @@
     resistance to a velocity change, which decides how much the actuator can unload it).
 
 :func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold
-(``robust`` as an :class:`~controller.estimation.EstimatingNmpc` around the NMPC).
+(``robust`` as an :class:`~controller.robust.EstimatingNmpc` around the NMPC: the composition
+that lists its mechanisms in the order a sample runs them).
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from controller.actuator_identification import ActuatorAdaptation, ActuatorIdentifier
-from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
+from controller.actuator_identification import (
+    ActuatorAdaptation,
+    ActuatorIdentifier,
+    ActuatorProbe,
+)
+from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
+from controller.robust import BindingCostSwitch, EstimatingNmpc, SlopeScaledWorkWeight
 from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
@@ -94,9 +100,10 @@ ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_off
 #: the predictive PD holds the threshold with less impulse 38 -> 15 of 46, impulse / the PD's
 #: median 1.16 -> 0.95, held 79 / 80 either way, no harm. The small w_u, w_du > 0 keep the
 #: condensed QP strictly convex.
-#: It takes them on the first sample whose plan binds the threshold (``EstimatingNmpc``
-#: ``bound_cost``); until then eq. 8's weights (and w_I = 0), whose quadratic force cost
-#: shaves a little off every peak. Why: where nothing needs doing, the actuator probe while
+#: It takes them on the first sample whose plan binds the threshold
+#: (:class:`controller.robust.BindingCostSwitch`); until then eq. 8's weights (and w_I = 0),
+#: whose quadratic force cost shaves a little off every peak. Why: where nothing needs doing,
+#: the actuator probe while
 #: standing perturbs the hops that follow by a few newtons either way (amplitude 0.5, 2.5 Hz,
 #: 1500 N: +5.9 N on the unassisted peak with the impulse cost from the start, harm), and eq.
 #: 8's shaving (-13.9 N, 1.0 N s per hop) keeps every peak under the unassisted one.
@@ -199,42 +206,49 @@ def make_nmpc(configuration: str, model: HoppingParameters | None = None,
 def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
                     slope: bool = True, identify_actuator: bool = True,
                     controller_options: dict | None = None) -> EstimatingNmpc:
-    """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
-    exists and it is asked for): the standing calibration, the dF_T/dt offset, the
-    force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
-    and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
-    its NMPC is built as ``nmpc`` was, ``controller_options`` changing some: solver, deadline,
-    input_delay_steps ...). A structure with ``impulse_cost`` whose weights are eq. 8's takes
-    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold."""
+    """``nmpc`` with the robust configuration's mechanisms (:mod:`controller.robust` lists them
+    in the order a sample runs them), each where its NLP parameter or term exists and it is
+    asked for: the standing calibration, the dF_T/dt offset, the force-velocity slope with the
+    slope-scaled w_P (:func:`robust_positive_work_weight`, structures with the positive-work
+    penalty and an ideal actuator), the cost switch to :data:`ROBUST_COST_WEIGHTS` once a plan
+    binds the threshold (a structure with ``impulse_cost`` whose weights are eq. 8's), and
+    (``identify_actuator``) the identification of the actuator's lag and delay with the
+    actuator probe and the hand-over to the actuator-aware structure
+    (:func:`actuator_adaptation`; its NMPC is built as ``nmpc`` was, ``controller_options``
+    changing some: solver, deadline, input_delay_steps ...)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
-    weight = None
+    work_weight = None
     if slope_estimator is not None and s.positive_work_penalty and not s.actuator_model == "lag":
         library = HoppingParameters()
-        weight = lambda value: robust_positive_work_weight(value, library)  # noqa: E731
+        work_weight = SlopeScaledWorkWeight(
+            lambda value: robust_positive_work_weight(value, library),
+            nmpc.runtime.positive_work_weight)
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
     adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)
     # the impulse cost once the threshold binds, unless the weights were chosen otherwise
-    unbound = all(getattr(nmpc.runtime, name) == getattr(_EQ8_RUNTIME, name)
-                  for name in ROBUST_COST_WEIGHTS)
-    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound else None
+    unbound = {name: getattr(nmpc.runtime, name) for name in ROBUST_COST_WEIGHTS}
+    cost_switch = (BindingCostSwitch(ROBUST_COST_WEIGHTS, unbound) if s.impulse_cost and all(
+        value == getattr(_EQ8_RUNTIME, name) for name, value in unbound.items()) else None)
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
-                          slope_estimator, weight, adaptation=adaptation, bound_cost=bound_cost)
+                          slope_estimator, work_weight=work_weight, cost_switch=cost_switch,
+                          adaptation=adaptation)
 
 
 def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,
                         controller_options: dict | None = None) -> ActuatorAdaptation:
     """The identification of ``nmpc``'s actuator (:mod:`controller.actuator_identification`,
-    the lag it is told as the prior) and the NMPC that takes over once a lag or delay is found:
-    ``nmpc`` itself if it models a lag, else the actuator-aware structure (lag state, 38 ms
-    horizon, periodic forecast, positive-work penalty :data:`AWARE_POSITIVE_WORK_WEIGHT`) with
-    ``nmpc``'s estimation hooks and run-time values, built now (compiled before the first step)
-    with ``nmpc``'s options (:attr:`NmpcController.options`: the same solver and deadline, so a
-    hand-over changes the structure, not how it is solved), ``controller_options`` changing
-    some. ``offset``: ``nmpc``'s dF_T/dt offset estimator (None: none); the actuator-aware NMPC
-    built here gets its own, ``nmpc`` itself keeps this one."""
+    the lag it is told as the prior), the actuator probe, and the NMPC that takes over once a
+    lag or delay is found: ``nmpc`` itself if it models a lag, else the actuator-aware
+    structure (lag state, 38 ms horizon, periodic forecast, positive-work penalty
+    :data:`AWARE_POSITIVE_WORK_WEIGHT`) with ``nmpc``'s estimation hooks and run-time values,
+    built now (compiled before the first step) with ``nmpc``'s options
+    (:attr:`NmpcController.options`: the same solver and deadline, so a hand-over changes the
+    structure, not how it is solved), ``controller_options`` changing some. ``offset``:
+    ``nmpc``'s dF_T/dt offset estimator (None: none); the actuator-aware NMPC built here gets
+    its own, ``nmpc`` itself keeps this one."""
     s = nmpc.settings
     if s.actuator_model == "lag":
         lag = nmpc
@@ -253,7 +267,8 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
     lag_offset = offset
     if lag is not nmpc and offset is not None:
         lag_offset = ForceRateOffsetEstimator(lag)
-    return ActuatorAdaptation(identifier, lag, lag_offset, nmpc.delay_steps)
+    return ActuatorAdaptation(identifier, nmpc, lag, lag_offset, nmpc.delay_steps,
+                              ActuatorProbe())
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "CONFIGURATIONS",

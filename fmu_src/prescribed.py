@@ -221,7 +221,7 @@ def simulate_prescribed(model: str, muscle: MuscleParameters, time, mtu_length: 
     a = np.asarray(inputs.activation(time), dtype=float)
     l_m0 = (float(initial_fiber_length) if initial_fiber_length is not None else
             reference.isometric_fiber_length(model, float(a[0]), float(l_mt[0]), muscle, params))
-    force_fn = _force_function(model, muscle, params)
+    force_fn = tendon_force_function(model, muscle, params)
     x0 = l_m0 if form == "fiber" else float(force_fn(l_m0, l_mt[0]))
     rhs = rhs_function(model, muscle, params, form)
     if method == "rk4":
@@ -268,7 +268,9 @@ def _check_fixed_step(model: str, form: str, muscle: MuscleParameters, states: n
                            "increase substeps or use method='ivp'")
 
 
-def _force_function(model: str, muscle: MuscleParameters, params: ContractionParameters):
+def tendon_force_function(model: str, muscle: MuscleParameters,
+                          params: ContractionParameters) -> ca.Function:
+    """(fibre length l_M [m], MTU length L_MT [m]) -> tendon force F_T [N] of ``model``."""
     l_m, l_mt = ca.SX.sym("l_m"), ca.SX.sym("l_mt")
     return ca.Function("tendon_force", [l_m, l_mt],
                        [model_tendon_force(model, l_m, l_mt, muscle, params)])

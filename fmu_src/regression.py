@@ -127,7 +127,7 @@ def _simulation(task: Task, params: ContractionParameters, substeps: int, fiber_
     p = ca.MX.sym("p", 8)
     states = prescribed.rk4_trajectory(step, fiber_length0,
                                        *prescribed.stage_inputs(inputs, task.time, substeps), p)
-    force = prescribed._force_function("regression", muscle, params).map(task.time.size)
+    force = prescribed.tendon_force_function("regression", muscle, params).map(task.time.size)
     return ca.Function("regression_simulation", [p], [force(states, task.mtu_length[None, :]).T])
 
 

@@ -25,6 +25,7 @@ from cosim.studies.compare import library as comparison
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
+from fmu_src.fmi import state_format
 from fmu_src.leg import HoppingParameters
 
 
@@ -154,7 +155,10 @@ def test_the_hand_over_survives_a_snapshot():
         first = commands[60]
         controller.reset()
         assert not controller.adaptation.switched and controller.settings.actuator_model == "ideal"
-        controller.restore(state)
+        # a snapshot is plain data: it goes through the FMU state format (no code, no objects
+        # but the project's dataclasses) and restores from the decoded copy
+        _, _, decoded = state_format.decode(state_format.encode("robust", None, {"s": state}))
+        controller.restore(decoded["s"])
         assert controller.settings.actuator_model == "lag"
         assert controller.step(measurement).actuator_force == pytest.approx(first, abs=1e-6)
     finally:

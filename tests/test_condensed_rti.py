@@ -230,9 +230,8 @@ def test_condensed_steps_solve_their_qp_where_qrqp_is_inexact():
     for qp in QP_SOLVERS:
         controller = NmpcController(solver="rti", deadline=None, solver_options={"qp": qp})
         backend, residuals, count = controller.backend, [], [0]
-        inner = backend._solve
 
-        def checked(backend=backend, inner=inner, residuals=residuals, count=count,
+        def checked(inner, backend=backend, residuals=residuals, count=count,
                     controller=controller):
             x0, p = backend.x0.copy(), backend.p.copy()
             ok = inner()
@@ -243,7 +242,7 @@ def test_condensed_steps_solve_their_qp_where_qrqp_is_inexact():
                     controller.runtime.actuator_force_max))
             return ok
 
-        backend._solve = checked
+        backend.solve_hook = checked
         simulate_closed_loop(controller, 1.2, params=plant)
         controller.close()
         worst[qp] = (max(residuals), int(np.sum(np.asarray(residuals) > 1e-6)), len(residuals))
@@ -309,9 +308,8 @@ def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
                                case.force_threshold, case.actuator_force_max, case.hop_frequency,
                                deadline=None, solver_options={"qp": qp})
         backend, count = controller.backend, [0]
-        inner = backend._solve
 
-        def checked(backend=backend, inner=inner, count=count, controller=controller, qp=qp):
+        def checked(inner, backend=backend, count=count, controller=controller, qp=qp):
             x0, p = backend.x0.copy(), backend.p.copy()
             # the bounds as solved (the contact gate lowers the command's upper bound)
             bounds = (backend.lbx.copy(), backend.ubx.copy(), backend.lbg.copy(),
@@ -324,7 +322,7 @@ def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
                     controller.runtime.actuator_force_max, bounds))
             return ok
 
-        backend._solve = checked
+        backend.solve_hook = checked
         try:
             record = run_case(case, controller)
             assert controller.stats.failures == 0

@@ -27,10 +27,11 @@ from fmpy.fmi2 import (
 
 from controller import variants
 from controller.configuration import configure, make_controller
-from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
+from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
 from controller.formulation import FormulationSettings
 from controller.nmpc import NmpcController
 from controller.parameters import CONTROLLER, FMU_DEFAULT_CONFIGURATION
+from controller.robust import EstimatingNmpc
 from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters
@@ -79,7 +80,7 @@ def test_robust_wraps_the_nmpc_with_its_three_estimators():
     controller = make_controller(c, deadline=None)
     assert isinstance(controller, EstimatingNmpc) and not controller.record_offsets
     assert controller.offset is not None and controller.calibration is not None
-    assert controller.slope is not None and controller.positive_work_weight is not None
+    assert controller.slope is not None and controller.work_weight is not None
 
 
 def test_each_configuration_takes_its_variants_settings():
@@ -266,7 +267,7 @@ def test_fmu_runs_the_robust_configuration_as_the_library(controller_dir, measur
                     outputs=("calibrated_tendon_slack_length",))
     assert max(seen["actuator_force"]) > 10.0
     assert seen["calibrated_tendon_slack_length"][-1] == pytest.approx(
-        library.controller.model.muscle.tendon_slack_length, rel=1e-12)
+        library.nmpc.model.muscle.tendon_slack_length, rel=1e-12)
 
 
 def test_fmu_told_of_a_delay_predicts_through_it(controller_dir, measurements):

@@ -9,7 +9,6 @@ import pytest
 
 from controller.estimation import (
     CalibrationSettings,
-    EstimatingNmpc,
     EstimatorSettings,
     ForceRateOffsetEstimator,
     StandingCalibration,
@@ -18,6 +17,7 @@ from controller.estimation import (
 )
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
+from controller.robust import EstimatingNmpc
 from fmu_src import hopping, leg
 from fmu_src.leg import HoppingParameters
 

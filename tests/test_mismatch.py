@@ -79,8 +79,8 @@ def test_the_robust_variant_hands_over_to_an_nmpc_without_a_deadline():
     controller = mismatch.make_controller(case, robust, 1500.0)
     lag = controller.adaptation.lag_controller
     try:
-        assert controller.controller.deadline is None and lag is not controller.controller
-        assert lag.deadline is None and lag.options == controller.controller.options
+        assert controller.nmpc.deadline is None and lag is not controller.nmpc
+        assert lag.deadline is None and lag.options == controller.nmpc.options
     finally:
         lag.close()
         controller.close()

@@ -187,7 +187,7 @@ def test_applied_force_estimate_follows_the_plant_and_a_sensor():
     step = controller.step
 
     def recording(m, applied=None):
-        estimates.append(controller._applied)
+        estimates.append(controller.predicted_applied_force)
         return step(m, applied)
 
     controller.step = recording

@@ -227,7 +227,7 @@ def test_omsimpy_runs_the_package(home, packages, tmp_path, pair):
     if done.returncode != 0 and "No module named 'lxml'" in done.stderr:
         pytest.skip("this Python has no lxml, which OMSimPy needs")
     assert done.returncode == 0, done.stderr[-2000:]
-    log = omsimulator._messages(done.stdout + done.stderr)
+    log = omsimulator.log_messages(done.stdout + done.stderr)
     assert [line for line in log if line.startswith("error:")] == []
     columns = omsimulator.read_result(result)
     reference = our_jacobi_peaks(packages[pair])

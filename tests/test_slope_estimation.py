@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.estimation import EstimatingNmpc
 from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
+from controller.robust import EstimatingNmpc
 from controller.slope_estimation import ForceVelocitySlopeEstimator, SlopeEstimatorSettings
 from cosim.studies.mismatch.library import MismatchCase, hop_peaks_with_times, regression_plant
 from fmu_src.activation import PulseTrain
@@ -95,10 +95,12 @@ def test_snapshot_restore_and_non_finite_measurements():
     try:
         estimator = ForceVelocitySlopeEstimator(controller, SlopeEstimatorSettings(min_samples=0))
         before = estimator.snapshot()
-        assert estimator.update([np.nan, 0.4, 0.0, 0.5, 0.5]) == LIBRARY_SLOPE
+        assert estimator.update([np.nan, 0.4, 0.0, 0.5, 0.5],
+                                controller.model_vector) == LIBRARY_SLOPE
         assert estimator.samples == 0
-        estimator._theta[0] = 1.0
+        estimator.restore({**before, "theta": np.array([1.0, 0.0])})
+        assert estimator.snapshot()["theta"][0] == 1.0
         estimator.restore(before)
-        assert estimator._theta[0] == LIBRARY_SLOPE
+        assert estimator.snapshot()["theta"][0] == LIBRARY_SLOPE
     finally:
         controller.close()

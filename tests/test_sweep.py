@@ -347,7 +347,8 @@ def test_a_sweep_through_a_dask_scheduler_and_worker_on_loopback(fmus, tmp_path,
         from distributed import Client
 
         with Client(address, timeout=30) as client:
-            guarded = client.run(lambda: __import__("cosim.master.exit_guard", fromlist=["x"])._installed)
+            guarded = client.run(
+                lambda: __import__("cosim.master.exit_guard", fromlist=["x"]).installed())
         assert list(guarded.values()) == [True]
     finally:
         for process in reversed(started):

@@ -7,8 +7,8 @@ from dataclasses import replace
 import pytest
 
 from controller import variants
-from controller.estimation import EstimatingNmpc
 from controller.nmpc import NmpcController, simulate_closed_loop
+from controller.robust import EstimatingNmpc, SlopeScaledWorkWeight
 from cosim.studies.mismatch import library as mismatch
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
@@ -139,7 +139,7 @@ def test_the_impulse_cost_once_the_threshold_binds_and_until_reset():
     nmpc = NmpcController(variants.ROBUST_SETTINGS, replace(variants.runtime_for("robust"),
                                                             weight_u=0.5), deadline=None)
     try:
-        assert variants.with_estimation(nmpc, identify_actuator=False).bound_cost is None
+        assert variants.with_estimation(nmpc, identify_actuator=False).cost_switch is None
     finally:
         nmpc.close()
 
@@ -173,14 +173,16 @@ def test_the_positive_work_weight_follows_the_slope():
     assert variants.ROBUST_WORK_SLOPE_EXPONENT == 4.0   # the regression plant: docs/model-mismatch.md
     nmpc = NmpcController(variants.DEFAULT_SETTINGS, deadline=None)
     try:
-        with pytest.raises(ValueError, match="positive_work_weight"):
-            EstimatingNmpc(nmpc, positive_work_weight=variants.robust_positive_work_weight)
+        with pytest.raises(ValueError, match="positive_work_penalty"):
+            EstimatingNmpc(nmpc, work_weight=SlopeScaledWorkWeight(
+                variants.robust_positive_work_weight, variants.ROBUST_POSITIVE_WORK_WEIGHT))
     finally:
         nmpc.close()
 
 
 def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
-    """The regression plant's slope (~0.4) lowers w_P to a few percent, and reset restores it."""
+    """The regression plant's slope (~0.4) lowers w_P to a few percent, and reset restores it
+    and the library slope."""
     case = next(c for c in mismatch.case_list(quick=True) if c.name == "regression")
     reference = mismatch.unassisted(case)
     controller = mismatch.make_controller(case, ROBUST,
@@ -193,8 +195,11 @@ def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
         assert controller.runtime.positive_work_weight < 0.1 * variants.ROBUST_POSITIVE_WORK_WEIGHT
         assert controller.runtime.positive_work_weight == pytest.approx(
             variants.robust_positive_work_weight(controller.slope.slope), rel=0.06)
+        assert controller.nmpc.estimated_force_velocity_slope == controller.slope.slope
         controller.reset()
         assert controller.runtime.positive_work_weight == variants.ROBUST_POSITIVE_WORK_WEIGHT
+        # and the library slope again, as in a fresh controller
+        assert controller.nmpc.estimated_force_velocity_slope is None
     finally:
         controller.close()
 

@@ -99,7 +99,7 @@ class OmsRun:
         return float(np.max(self.columns[name]))
 
 
-def _messages(text: str) -> list[str]:
+def log_messages(text: str) -> list[str]:
     """The log as messages: a line without a level prefix continues the one before."""
     messages: list[str] = []
     for line in text.splitlines():
@@ -145,7 +145,7 @@ def run_omsimulator(ssp_file: Path | str, stop_time: float, home: Path | str, *,
         done = subprocess.run(command, capture_output=True, text=True, timeout=timeout,
                               env=dict(env) if env is not None else None, stdin=subprocess.DEVNULL,
                               cwd=folder)
-        log = _messages(done.stdout + done.stderr)
+        log = log_messages(done.stdout + done.stderr)
         columns = read_result(result) if result.is_file() else {}
     return OmsRun(done.returncode, log, columns)
 

@@ -47,6 +47,11 @@ def reset_pythonfmu_states() -> int:
     return count
 
 
+def installed() -> bool:
+    """Whether :func:`install` has registered the exit hook in this process."""
+    return _installed
+
+
 def install() -> None:
     """Register the exit hook once per process (idempotent)."""
     global _installed

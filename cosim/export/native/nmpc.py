@@ -80,7 +80,7 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
     """The generated header of layout, scaling and bounds constants."""
     s = formulation.settings
     lay = formulation.layout
-    rollout, step = formulation._rollout, formulation.step_function
+    rollout, step = formulation.rollout_function, formulation.step_function
     n = s.horizon_steps
     lbx, ubx, lbg, ubg = formulation.bounds(1.0)   # the control bound is set at run time
     shift_w, shift_g = formulation.shift_indices()
@@ -163,7 +163,7 @@ def generate(directory: Path, settings: FormulationSettings | None = None,
     """Write the solver C, its header and the constants header into ``directory``."""
     options = options or SolverOptions()
     formulation = Formulation(settings)
-    rollout = formulation._rollout   # the cold start's model rollout (Formulation.initial_guess)
+    rollout = formulation.rollout_function   # the cold start's model rollout (Formulation.initial_guess)
     step = formulation.step_function   # the prediction over the input delay
     for function, expected in ((rollout, ROLLOUT_NAME), (step, STEP_NAME)):
         if function.name() != expected:

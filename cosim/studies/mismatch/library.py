@@ -32,7 +32,6 @@ import numpy as np
 
 from controller.estimation import (
     CalibrationSettings,
-    EstimatingNmpc,
     EstimatorSettings,
     ForceRateOffsetEstimator,
     StandingCalibration,
@@ -41,6 +40,7 @@ from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
+from controller.robust import EstimatingNmpc
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
