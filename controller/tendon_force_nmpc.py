@@ -92,15 +92,19 @@ class TendonForceNmpc(SafeSlave):
         CONTROLLER.declare(self)
 
     # ------------------------------------------------------------------------------------------
-    def _configuration(self) -> Configuration:
+    def resolved_configuration(self) -> Configuration:
         """The library objects from the parameter variables (:mod:`controller.configuration`:
-        the named configuration, the overrides, the inner model; the dataclasses validate them).
-        The inner model's constants are NLP parameters: one compiled solver serves every value."""
-        return configure(CONTROLLER.values(self))
+        the named configuration, the overrides the host set, the inner model; the dataclasses
+        validate them). The inner model's constants are NLP parameters: one compiled solver
+        serves every value."""
+        return configure(CONTROLLER.values(self), chosen=self.host_set)
 
     def validate_parameters(self) -> None:
-        CONTROLLER.check(CONTROLLER.values(self), FMU_PARAMETERS)
-        runtime = self._configuration().runtime
+        values = CONTROLLER.values(self)
+        CONTROLLER.check(values, FMU_PARAMETERS)
+        # every value in range, also one a configuration replaces (it was not set by the host)
+        CONTROLLER.check(values, CONTROLLER.names("parameter"))
+        runtime = self.resolved_configuration().runtime
         if self.solver == "rti" and self.qp_solver == "condensed":
             problem = convexity_problem(runtime.weight_u, runtime.weight_du,
                                         runtime.slack_weight_quadratic)
@@ -112,12 +116,14 @@ class TendonForceNmpc(SafeSlave):
                    if self.solver == "rti" else {})
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
-        return make_controller(self._configuration(), solver=str(self.solver),
+        return make_controller(self.resolved_configuration(), solver=str(self.solver),
                                solver_options=options, deadline=deadline,
                                record_solve_times=False,
                                input_delay_steps=int(self.input_delay_steps))
 
     def on_exit_initialization(self) -> None:
+        for warning in self.resolved_configuration().warnings:
+            self.log_warning(warning)
         for package in (fmu_src, controller):
             stale = shadowed_package_differences(self.resources, package)
             if stale:
