@@ -149,7 +149,7 @@ def _write_json(path: Path, data: dict) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The command line's options."""
     from benchmarks.nmpc import RUNS
-    from controller.formulation import ACTIVATION_PREDICTIONS
+    from controller.nlp.formulation import ACTIVATION_PREDICTIONS
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks",
                                      formatter_class=DefaultsHelpFormatter,

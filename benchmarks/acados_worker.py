@@ -4,7 +4,7 @@ so it cannot share the project's environment). Not imported by the project.
 
 usage: python acados_worker.py PROBLEMS.npz WORK_DIR OUT.json
 
-The OCP is :class:`controller.formulation.Formulation`'s, built from its ``step_function`` (same
+The OCP is :class:`controller.nlp.formulation.Formulation`'s, built from its ``step_function`` (same
 scaled variables, RK4 step, cost, soft tendon-force bound, input bounds), in acados' form: the
 excitation is a constant state (only x0 is set per step), the inner model's constants are numeric
 (acados gets them as constants, ours as run-time parameters: if anything an advantage to acados),
@@ -48,7 +48,7 @@ def build(work: Path):
     import casadi as ca
     from acados.acados_template import AcadosModel, AcadosOcp, AcadosOcpSolver
 
-    from controller.formulation import Formulation, RuntimeParameters
+    from controller.nlp.formulation import Formulation, RuntimeParameters
 
     formulation = Formulation()
     s, runtime = formulation.settings, RuntimeParameters()

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector, time_calls
-from controller.parameters import CONTROLLER
+from controller.fmu.parameters import CONTROLLER
 from cosim.master import CoSimulation, interrupts
 from fmu_src.fmi.parameters import PLANT
 

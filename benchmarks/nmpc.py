@@ -5,10 +5,10 @@ Each run is :func:`controller.nmpc.simulate_closed_loop` of a fresh :class:`Nmpc
 
 - ``ipopt``: the interior-point reference (CasADi + IPOPT, exact Hessian, the paper's solver);
 - ``rti``: the real-time iteration (one SQP step per sample), QP condensed and solved by the
-  dense QP solver (``controller/csrc/dense_qp.c``);
+  dense QP solver (``controller/nlp/csrc/dense_qp.c``);
 - ``rti-qrqp``: the same with the baseline QP solver (code-generated sqpmethod + qrqp);
 - ``sqp``, ``sqp-qrqp``: the same solvers iterated to convergence (20 iterations at most);
-- ``rti_aware`` / ``rti_aware_delay``: the actuator-aware NMPC (:mod:`controller.variants`:
+- ``rti_aware`` / ``rti_aware_delay``: the actuator-aware NMPC (:mod:`controller.configurations.variants`:
   lag state, 8 x 1 + 6 x 5 ms horizon, periodic excitation forecast, positive-work penalty)
   told a 20 ms lag (a 30 ms lag and a 3 ms delay), the plant lagging the same, rti back-end:
   its goals are the rti goals, measured in the same run as ``rti``.
@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector
-from controller.formulation import FormulationSettings
+from controller.nlp.formulation import FormulationSettings
 from controller.nmpc import NmpcController, simulate_closed_loop
 from cosim.master import interrupts
 from fmu_src import hopping
@@ -54,7 +54,7 @@ def closed_loop(name: str, duration: float, settings: FormulationSettings) -> di
     solver, options = RUNS[name]
     start = time.perf_counter()
     if name in AWARE_ACTUATORS:   # the plant (simulate_closed_loop) lags as the inner model
-        from controller import variants
+        from controller.configurations import variants
         from fmu_src.actuator import ActuatorParameters
         from fmu_src.leg import HoppingParameters
 

@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import machine_info, pin_to_one_core, quiet_collector
-from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import FormulationSettings
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.nlp.formulation import FormulationSettings
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.robust import EstimatingNmpc
 
 GOAL_MEDIAN_US = 150.0
 GOAL_P99_US = 500.0

@@ -15,7 +15,7 @@ import numpy as np
 
 from benchmarks.nmpc import closed_loop
 from benchmarks.timing import Figure, Scalar, figure, time_calls
-from controller.formulation import FormulationSettings
+from controller.nlp.formulation import FormulationSettings
 from cosim.master import interrupts
 from fmu_src import leg
 from fmu_src.leg import HoppingParameters

@@ -1,9 +1,9 @@
 """Section ``solvers``: the ``rti`` back-end's QP solvers side by side, in one run.
 
 - ``qrqp``: the baseline, CasADi ``sqpmethod`` + ``qrqp`` on the multiple-shooting QP (generated C);
-- ``condensed``: the condensed iteration (controller/condensing.py: generated condensing, the
-  driver ``controller/csrc/nmpc_rti_condensed.c`` and the project's dense QP solver
-  ``controller/csrc/dense_qp.c``).
+- ``condensed``: the condensed iteration (controller/nlp/condensing.py: generated condensing, the
+  driver ``controller/nlp/csrc/nmpc_rti_condensed.c`` and the project's dense QP solver
+  ``controller/nlp/csrc/dense_qp.c``).
 
 Both libraries have the nlpsol ABI, so one C harness (``benchmarks/c/solver_replay.c``, no
 Python) times them on the same kinds of problems, interleaved call by call:
@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.timing import Figure, Goal, Scalar, figure, quiet_collector
-from controller.formulation import PARAMETER_NAMES, Formulation, RuntimeParameters
+from controller.nlp.formulation import PARAMETER_NAMES, Formulation, RuntimeParameters
+from controller.nlp.solvers import QP_SOLVERS, CompiledSqpBackend
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.solvers import QP_SOLVERS, CompiledSqpBackend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 
@@ -159,7 +159,7 @@ def write_condensed_qps(path: Path, formulation: Formulation, records: np.ndarra
     lam_g0), for ``benchmarks/c/dense_qp_replay.c``."""
     import casadi as ca
 
-    from controller import condensing
+    from controller.nlp import condensing
 
     function, layout = condensing.condensed_qp_function(formulation)
     lay = formulation.layout
@@ -185,7 +185,7 @@ def write_condensed_qps(path: Path, formulation: Formulation, records: np.ndarra
 def qp_alone(directory: Path, data: Path, passes: int, callgrind_count: int) -> dict:
     """dense_qp_solve alone on the condensed QPs of a closed loop, warm (the shifted multipliers)
     and cold: wall times [ns] and, under callgrind, instructions per solve."""
-    from controller import condensing
+    from controller.nlp import condensing
 
     exe = directory / "dense_qp_replay"
     subprocess.run([os.environ.get("CC", "gcc"), "-O3", "-std=c99", f"-I{condensing.CSRC_DIR}",

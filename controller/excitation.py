@@ -9,7 +9,7 @@ than twice the period (the pattern stopped), the forecast is the measured excita
 NMPC's "excitation" prediction. A forecast that turns out wrong costs nothing lasting: every
 sample the NMPC starts again from the measurement.
 
-Used by the NMPC's "periodic" activation prediction (:mod:`controller.formulation`): with an
+Used by the NMPC's "periodic" activation prediction (:mod:`controller.nlp.formulation`): with an
 actuator that lags, knowing that a pulse comes lets the controller build up force before it.
 """
 

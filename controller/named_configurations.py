@@ -1,6 +1,6 @@
 """The named NMPC configurations' NLP structures and run-time values, by name: data, no
 controller object (what :class:`controller.nmpc.NmpcController` takes for a configuration's name,
-and what :mod:`controller.variants` composes with the estimators; the configurations themselves
+and what :mod:`controller.configurations.variants` composes with the estimators; the configurations themselves
 are described there).
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from fmu_src.leg import HoppingParameters
 
 CONFIGURATIONS = ("paper", "default", "actuator_aware", "robust")

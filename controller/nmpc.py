@@ -24,13 +24,13 @@ import numpy as np
 
 from controller import named_configurations
 from controller.excitation import PeriodicExcitationForecast
-from controller.formulation import (
+from controller.nlp.formulation import (
     Formulation,
     FormulationSettings,
     RuntimeParameters,
     sanitize_measurement,
 )
-from controller.solvers import Backend, make_backend
+from controller.nlp.solvers import Backend, make_backend
 from fmu_src import actuator, hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.checks import Range
@@ -114,18 +114,20 @@ class NmpcController:
             ``configuration`` if ``settings`` is None too, else :class:`RuntimeParameters`'
             defaults (eq. 8's weights).
         solver: back-end name, ``"rti"`` (default) or ``"ipopt"``.
-        solver_options: keyword options of the back-end (see :mod:`controller.solvers`).
+        solver_options: keyword options of the back-end (see :mod:`controller.nlp.solvers`).
         deadline: solve-time budget [s] (default 1 ms); None disables it. It is enforced on
             real-time back-ends only: the ``ipopt`` reference is never cut off, its times are
             only reported.
         record_solve_times: keep every solve time in :attr:`stats` (off for long FMU runs).
         warm_up: run one throw-away solve at construction, so that the first real solve does
             not pay for page faults and cold caches.
-        configuration: the named configuration (:data:`controller.variants.CONFIGURATIONS`)
-            whose NLP (and run-time values) the NMPC takes when ``settings`` is None; default
-            the library's, :data:`controller.variants.DEFAULT_CONFIGURATION` (robust). Why it is
+        configuration: the named configuration
+            (:data:`controller.configurations.variants.CONFIGURATIONS`) whose NLP (and run-time
+            values) the NMPC takes when ``settings`` is None; default the library's,
+            :data:`controller.configurations.variants.DEFAULT_CONFIGURATION` (robust). Why it is
             only the NMPC of ``robust``: its estimators and its switch to the impulse cost wrap
-            the NMPC (:func:`controller.variants.make_nmpc` builds the whole configuration), so
+            the NMPC (:func:`controller.configurations.variants.make_nmpc` builds the whole
+            configuration), so
             this NMPC is robust's with the estimates at their priors (no offset, the library's
             force-velocity slope) and eq. 8's weights throughout.
         input_delay_steps: samples between the measurement and the moment the command acts on
@@ -282,7 +284,7 @@ class NmpcController:
         """Change threshold, actuator limit, weights, penalties or the inner model (no rebuild).
         A new model makes the next solve a cold start (the last iterate belongs to the old one).
         Raises ValueError for weights the back-end refuses (the condensed QP solver needs a
-        strictly convex QP, :func:`controller.condensing.convexity_problem`)."""
+        strictly convex QP, :func:`controller.nlp.condensing.convexity_problem`)."""
         if not isinstance(runtime, RuntimeParameters):
             raise ValueError(f"runtime = {runtime!r} (allowed: a RuntimeParameters)")
         self.formulation.check_model(runtime.model)
@@ -449,7 +451,7 @@ class NmpcController:
 
     def send(self, force: float, peak: float = 0.0) -> StepResult:
         """A sample whose command [N] was decided elsewhere (the robust NMPC's actuator probe
-        while standing, :mod:`controller.actuator_identification`): no solve, but the same
+        while standing, :mod:`controller.estimation.actuator_identification`): no solve, but the same
         clipping and bookkeeping as a step (previous force, commands in flight, the applied
         force), so that the next solve knows what was sent. ``peak``: the predicted peak to
         report [N]."""
@@ -459,7 +461,7 @@ class NmpcController:
     def observe_excitation(self, excitation: float) -> None:
         """Record a measured excitation [1] in the periodic forecast (if the structure has one)
         without solving: :meth:`step` does it, and a controller kept in reserve (the robust
-        NMPC's actuator-aware one, :mod:`controller.actuator_identification`) is fed so, so that
+        NMPC's actuator-aware one, :mod:`controller.estimation.actuator_identification`) is fed so, so that
         its forecast knows the hop pattern when it takes over."""
         if self._forecast is not None:
             e = float(excitation)

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import variants
+from controller.baselines.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController, tune_gains
+from controller.configurations import variants
 from controller.nmpc import NmpcController
-from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController, tune_gains
 from cosim.studies.compare import library as comparison
 from cosim.studies.compare.library import ComparisonCase, evaluate, hop_windows, run_case
 

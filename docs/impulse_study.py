@@ -36,7 +36,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from controller import variants
+from controller.configurations import variants
 from controller.nmpc import simulate_closed_loop
 from cosim.studies.mismatch.command import plants
 from cosim.studies.mismatch.library import (

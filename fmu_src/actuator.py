@@ -18,7 +18,7 @@ closed-form solution
 which :func:`lag_response` gives (exact for any tau, no step-size limit; tau = 0 gives c). The
 plant's RK4 step evaluates the leg at each RK4 stage with this applied force, and carries F_ac as a
 fifth state (:func:`fmu_src.leg.actuated_rk4_step_function`); the NMPC's inner model does the same
-(``controller.formulation``). Every function here accepts floats and CasADi expressions.
+(``controller.nlp.formulation``). Every function here accepts floats and CasADi expressions.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The classical fourth-order Runge-Kutta step, written once for every integrator of the project.
 
-The plant's step (:mod:`fmu_src.leg`), the NMPC's shooting intervals (``controller.formulation``),
+The plant's step (:mod:`fmu_src.leg`), the NMPC's shooting intervals (``controller.nlp.formulation``),
 the prescribed-kinematics simulations (:mod:`fmu_src.prescribed`), the native plant's generated step
 and the validation's activation integration all advance with :func:`rk4_step`. It works on numbers,
 numpy arrays and CasADi expressions alike.

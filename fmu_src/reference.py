@@ -136,7 +136,7 @@ def ceinms_residual(norm_fiber_velocity, activation, norm_fiber_length, norm_fib
     """CEINMS fibre equilibrium residual [1] whose root :func:`ceinms_norm_fiber_velocity` is:
     a f_a(l_M / l_opt(a)) f_v(clip(v, -1, 1)) + f_p(l_M / l_opt) + d v - F_T / (F0 cos(alpha))
     (f_a clamped at 0, f_v held beyond +-1, the damper linear), for an implicit formulation that
-    keeps the velocity as an unknown (the oracle's NLP, :mod:`controller.oracle`)."""
+    keeps the velocity as an unknown (the oracle's NLP, :mod:`controller.baselines.oracle`)."""
     shifted = norm_fiber_length / (optimal_length_shift * (1.0 - activation) + 1.0)
     active = activation * ca.fmax(curves.ceinms_active_force_length(shifted), 0.0)
     held = ca.fmin(ca.fmax(norm_fiber_velocity, -1.0), 1.0)

@@ -6,7 +6,7 @@ objects, so they accept stand-ins whose attributes are CasADi symbols. The valid
 cannot hold symbols (their checks call ``float()``), hence :func:`symbolic_parameters`. Generated
 code then takes the constants of :data:`MODEL_PARAMETERS` as inputs: one compiled function serves
 every value (the native plant FMU, ``cosim.export.native.plant``, and the NMPC's NLP,
-``controller.formulation``).
+``controller.nlp.formulation``).
 
 The other constants stay numbers, the library defaults' (or those of ``defaults``): the tendon
 curve (strain at F0, softplus sharpness: ``curves.tendon_stiffness_constant`` needs a float), the

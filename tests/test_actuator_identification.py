@@ -1,5 +1,5 @@
 """The actuator's lag and delay identified from the measured tendon force and MTU velocity
-(controller/actuator_identification.py), and the robust NMPC's hand-over to the actuator-aware
+(controller/estimation/actuator_identification.py), and the robust NMPC's hand-over to the actuator-aware
 structure.
 
 The identifier sees only what the controller measures; the plant is the library's RK4 with its
@@ -14,8 +14,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller import variants
-from controller.actuator_identification import (
+from controller.configurations import variants
+from controller.estimation.actuator_identification import (
     ActuatorIdentifier,
     IdentifiedActuator,
     IdentifierSettings,

@@ -1,8 +1,10 @@
 """The layer rules of docs/architecture.md, checked by tools: import-linter's contracts in
-pyproject.toml and no import cycle between the project's modules (lazy imports included)."""
+pyproject.toml, no import cycle between the project's modules (lazy imports included), and a
+controller package whose sub-packages show its layers."""
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +20,7 @@ def test_import_linter_contracts_are_kept():
     done = subprocess.run([str(lint), "--config", str(ROOT / "pyproject.toml")], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
-    assert "BROKEN" not in done.stdout and "4 kept, 0 broken" in done.stdout, done.stdout[-3000:]
+    assert "BROKEN" not in done.stdout and "8 kept, 0 broken" in done.stdout, done.stdout[-3000:]
 
 
 def import_cycles(graph: grimp.ImportGraph) -> list[list[str]]:
@@ -79,3 +81,24 @@ def test_the_cycle_finder_finds_a_cycle():
 def test_no_import_cycles():
     graph = grimp.build_graph(*PACKAGES)
     assert import_cycles(graph) == []
+
+
+#: The most modules directly in controller/ (its core); the rest lives in the sub-packages.
+MAX_CONTROLLER_MODULES = 6
+CONTROLLER_PACKAGES = ("nlp", "estimation", "configurations", "baselines", "fmu")
+
+
+def test_the_controller_package_shows_its_layers():
+    """A few core modules directly in controller/, each sub-package of the import-linter
+    contract with an __init__ whose docstring names its public face (its modules)."""
+    root = ROOT / "controller"
+    modules = sorted(p.name for p in root.glob("*.py") if p.name != "__init__.py")
+    assert len(modules) <= MAX_CONTROLLER_MODULES, modules
+    packages = sorted(p.parent.name for p in root.glob("*/__init__.py"))
+    assert packages == sorted(CONTROLLER_PACKAGES)
+    for name in CONTROLLER_PACKAGES:
+        init = root / name / "__init__.py"
+        doc = ast.get_docstring(ast.parse(init.read_text(encoding="utf-8"))) or ""
+        for module in sorted((root / name).glob("*.py")):
+            if module.name != "__init__.py":
+                assert f"controller.{name}.{module.stem}" in doc, (init, module.name)

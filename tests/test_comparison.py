@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.predictive_pd import PredictivePdController
+from controller.baselines.predictive_pd import PredictivePdController
 from cosim.studies.compare import library as comparison
 from cosim.studies.compare.library import (
     ComparisonCase,
@@ -118,7 +118,7 @@ def test_every_study_labels_a_configuration_by_its_name():
     """One name per configuration: the FMU's ``configuration`` values label the NMPCs of the
     library comparison, of the FMU studies (compare, mismatch) and of the library mismatch
     study wherever a configuration runs unchanged."""
-    from controller.variants import CONFIGURATIONS
+    from controller.configurations.variants import CONFIGURATIONS
     from cosim.studies.compare import command as compare
     from cosim.studies.mismatch import command as mismatch_command
     from cosim.studies.mismatch import library as mismatch

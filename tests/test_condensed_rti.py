@@ -1,5 +1,5 @@
-"""The condensed real-time iteration (``rti`` with ``qp="condensed"``, controller/condensing.py,
-controller/csrc/nmpc_rti_condensed.c and the dense QP solver controller/csrc/dense_qp.c) against
+"""The condensed real-time iteration (``rti`` with ``qp="condensed"``, controller/nlp/condensing.py,
+controller/nlp/csrc/nmpc_rti_condensed.c and the dense QP solver controller/nlp/csrc/dense_qp.c) against
 the multiple-shooting one (``qp="qrqp"``, the baseline).
 
 The condensing is an exact elimination, so the two must give the same iterate: the same QP
@@ -18,15 +18,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controller import condensing
-from controller.formulation import (
+from controller.nlp import condensing
+from controller.nlp.formulation import (
     PARAMETER_NAMES,
     Formulation,
     FormulationSettings,
     RuntimeParameters,
 )
+from controller.nlp.solvers import QP_SOLVERS, make_backend
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
-from controller.solvers import QP_SOLVERS, make_backend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -295,11 +295,11 @@ def test_random_cold_starts_condensed_exact_where_qrqp_reports_wrong_answers():
 
 
 def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
-    """The actuator-aware NMPC (controller.variants: lag state, 8 x 1 + 6 x 5 ms, eliminated
+    """The actuator-aware NMPC (controller.configurations.variants: lag state, 8 x 1 + 6 x 5 ms, eliminated
     states, positive-work residuals in the Gauss-Newton Hessian) on a plant with a 20 ms lag
     that it is told: every 5th condensed step satisfies the KKT conditions of its
     multiple-shooting QP to 1e-9, no solve fails, and the hop peaks are qrqp's within 0.5 N."""
-    from controller.variants import make_nmpc
+    from controller.configurations.variants import make_nmpc
     from cosim.studies.compare.library import ComparisonCase, evaluate, run_case
 
     case = ComparisonCase(actuator_time_constant=0.02)

@@ -4,10 +4,11 @@ the optional input ``applied_actuator_force``, and their refusals by name; a val
 overrides the configuration even when it equals the start value, and a parameter that the
 configuration does not use is refused by name or says so in the XML (issue 25, item 6).
 
-:func:`controller.configuration.configure` is checked against :mod:`controller.variants`; the
-FMU TendonForceNmpc.fmu (built once, stepped by hand with fmpy) against the library controller
-built the same way from the same values, sample by sample, on measurements of a plant that is
-not the controller's model (so that the estimators have something to estimate).
+:func:`controller.fmu.configuration.configure` is checked against
+:mod:`controller.configurations.variants`; the FMU TendonForceNmpc.fmu (built once, stepped by
+hand with fmpy) against the library controller built the same way from the same values, sample
+by sample, on measurements of a plant that is not the controller's model (so that the
+estimators have something to estimate).
 """
 
 from __future__ import annotations
@@ -27,19 +28,20 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from controller import variants
-from controller.configuration import Configuration, configure, make_controller
-from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import FormulationSettings
-from controller.nmpc import NmpcController
-from controller.parameters import (
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.fmu.configuration import Configuration, configure, make_controller
+from controller.fmu.parameters import (
     CONFIGURED_ROOTS,
     CONTROLLER,
     FMU_DEFAULT_CONFIGURATION,
     USED_BY,
     WARNED_WHEN_UNUSED,
 )
-from controller.robust import EstimatingNmpc
+from controller.nlp.formulation import FormulationSettings
+from controller.nmpc import NmpcController
 from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters

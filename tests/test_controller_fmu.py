@@ -27,7 +27,7 @@ from fmpy.validation import validate_fmu
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from controller.formulation import RuntimeParameters
+from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
 from cosim.export.pythonfmu import build_controller_fmu
 from fmu_src import leg
@@ -143,12 +143,12 @@ def test_validate_and_model_description(controller_fmu):
     assert "resources/tendon_force_nmpc.py" in names
     assert "resources/controller/nmpc.py" in names and "resources/fmu_src/leg.py" in names
     # no generated or compiled solver: it is built at run time; the only C is the condensed
-    # solver's hand-written driver and QP solver (controller/csrc), compiled with it
+    # solver's hand-written driver and QP solver (controller/nlp/csrc), compiled with it
     assert not any(n.endswith(".so") and "resources/" in n for n in names)
     assert not any(n.endswith(".c") and "resources/" in n
-                   and not n.startswith("resources/controller/csrc/") for n in names)
-    assert {"resources/controller/csrc/nmpc_rti_condensed.c",
-            "resources/controller/csrc/dense_qp.c"} <= set(names)
+                   and not n.startswith("resources/controller/nlp/csrc/") for n in names)
+    assert {"resources/controller/nlp/csrc/nmpc_rti_condensed.c",
+            "resources/controller/nlp/csrc/dense_qp.c"} <= set(names)
     root = ET.fromstring(zipfile.ZipFile(controller_fmu).read("modelDescription.xml"))
     assert root.find("ModelStructure/InitialUnknowns") is not None
 

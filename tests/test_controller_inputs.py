@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.formulation import MEASUREMENT_NAMES
+from controller.fmu.parameters import CONTROLLER
+from controller.fmu.tendon_force_nmpc import TendonForceNmpc
+from controller.nlp.formulation import MEASUREMENT_NAMES
 from controller.nmpc import StepStatus
-from controller.parameters import CONTROLLER
-from controller.tendon_force_nmpc import TendonForceNmpc
 from fmu_src import leg
 from fmu_src.leg import HoppingParameters
 
@@ -94,7 +94,7 @@ def test_a_plausible_closed_loop_logs_nothing_implausible():
     model, are all plausible (the ranges flag unconnected inputs, not mismatch)."""
     from dataclasses import replace
 
-    from controller.formulation import implausible_inputs, plausible_ranges
+    from controller.nlp.formulation import implausible_inputs, plausible_ranges
 
     for params in (HoppingParameters(),
                    replace(HoppingParameters(), body_weight=900.0,

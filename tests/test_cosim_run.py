@@ -69,7 +69,7 @@ def test_result_csv_holds_every_connected_variable(default_run):
 
 def test_master_equals_the_python_closed_loop(default_run):
     """The FMUs through the master and the library + controller in Python give the same loop."""
-    from controller import variants
+    from controller.configurations import variants
     from controller.nmpc import simulate_closed_loop
 
     data = np.genfromtxt(default_run / "result.csv", delimiter=",", names=True)

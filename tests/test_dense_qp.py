@@ -1,4 +1,4 @@
-"""The dense QP solver ``controller/csrc/dense_qp.c`` (dual active set) on its own.
+"""The dense QP solver ``controller/nlp/csrc/dense_qp.c`` (dual active set) on its own.
 
 Reference: CasADi's ``qpoases`` conic plugin (qpOASES, an independent active-set solver, used as a
 library at test time only) and the KKT conditions checked here in numpy; infeasibility is
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from controller import dense_qp
-from controller.dense_qp import DenseQpSolver, Status
+from controller.nlp import dense_qp
+from controller.nlp.dense_qp import DenseQpSolver, Status
 
 CSRC = Path(dense_qp.__file__).resolve().parent / "csrc"
 
@@ -112,8 +112,8 @@ def _check_finite(result) -> None:
 
 
 def test_work_size_formula_of_the_driver_is_the_c_macro(solver):
-    """controller.condensing sizes the driver's scratch with it (the driver also checks it)."""
-    from controller import condensing
+    """controller.nlp.condensing sizes the driver's scratch with it (the driver also checks it)."""
+    from controller.nlp import condensing
 
     for n, m in ((1, 0), (1, 5), (30, 15), (15, 30), (7, 7), (40, 0)):
         assert solver.work_sizes(n, m)[0] == condensing.dense_qp_work_reals(n, m)
@@ -347,8 +347,8 @@ def test_solver_and_driver_compile_warning_free(compiler, tmp_path):
     out = subprocess.run([compiler, *flags, "-Wconversion", str(CSRC / "dense_qp.c"), "-o",
                           str(tmp_path / "qp.o")], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    from controller import condensing
-    from controller.formulation import Formulation, FormulationSettings
+    from controller.nlp import condensing
+    from controller.nlp.formulation import Formulation, FormulationSettings
 
     formulation = Formulation(FormulationSettings(horizon_steps=3))
     condensing.generate_sources(formulation, tmp_path, 1, 1e-6, 20)

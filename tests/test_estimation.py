@@ -7,17 +7,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.estimation import (
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.calibration import (
     CalibrationSettings,
-    EstimatorSettings,
-    ForceRateOffsetEstimator,
     StandingCalibration,
     standing_tendon_slack_length,
+)
+from controller.estimation.offset import (
+    EstimatorSettings,
+    ForceRateOffsetEstimator,
     steady_state_gain,
 )
-from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.robust import EstimatingNmpc
 from fmu_src import hopping, leg
 from fmu_src.leg import HoppingParameters
 

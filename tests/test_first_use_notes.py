@@ -3,8 +3,8 @@ takes about 10-20 s, and a terminal that stays blank that long looks hung."""
 
 from __future__ import annotations
 
-from controller.formulation import Formulation, FormulationSettings
-from controller.solvers import build_compiled_solver
+from controller.nlp.formulation import Formulation, FormulationSettings
+from controller.nlp.solvers import build_compiled_solver
 
 
 def test_compiling_the_solver_prints_one_line_first_and_a_cached_one_nothing(tmp_path, monkeypatch,

@@ -90,13 +90,13 @@ def test_the_closure_follows_every_kind_of_import_and_leaves_the_rest_out(tmp_pa
 
 # --------------------------------------------------------------------------------- the real FMUs
 def test_the_controller_fmus_carry_no_study_and_no_oracle(fmus):
-    assert (ROOT / "controller" / "oracle.py").is_file()      # there to be left out
+    assert (ROOT / "controller" / "baselines" / "oracle.py").is_file()   # there to be left out
     for name in CONTROLLER_FMUS:
         packages = resources(fmus[name])
         assert set(packages) == {"controller", "fmu_src", "pythonfmu"}, name   # no cosim/
         controller = packages["controller"]
-        assert "nmpc.py" in controller and "csrc/nmpc_rti_condensed.c" in controller, name
-        assert "oracle.py" not in controller, name
+        assert "nmpc.py" in controller and "nlp/csrc/nmpc_rti_condensed.c" in controller, name
+        assert "baselines/oracle.py" not in controller, name
         assert not {"comparison.py", "mismatch.py", "library.py"} & controller, name
         # a study has a command line; nothing the FMU runs does
         with zipfile.ZipFile(fmus[name]) as archive:
@@ -105,7 +105,7 @@ def test_the_controller_fmus_carry_no_study_and_no_oracle(fmus):
                     package = "controller" if rel in controller else "fmu_src"
                     text = archive.read(f"resources/{package}/{rel}").decode("utf-8")
                     assert "import argparse" not in text, (name, package, rel)
-        assert set(package_files(ROOT / "controller")) - controller >= {"oracle.py"}
+        assert set(package_files(ROOT / "controller")) - controller >= {"baselines/oracle.py"}
 
 
 def test_every_fmu_carries_the_same_copy_of_a_package(fmus):
@@ -166,7 +166,7 @@ def test_a_study_edit_rebuilds_no_fmu_and_a_bundled_edit_does(project_copy, tmp_
     dest = tmp_path_factory.mktemp("built")
 
     def build() -> Path:
-        return build_fmu(root / "controller" / "tendon_force_nmpc.py", dest,
+        return build_fmu(root / "controller" / "fmu" / "tendon_force_nmpc.py", dest,
                          [root / "controller", root / "fmu_src"], shared_with=slaves,
                          model_identifier="TendonForceNmpc", **CONTROLLER_OPTIONS)
 
@@ -176,7 +176,7 @@ def test_a_study_edit_rebuilds_no_fmu_and_a_bundled_edit_does(project_copy, tmp_
 
     first = digest()
     stamp = (dest / "TendonForceNmpc.fmu").stat().st_mtime_ns
-    with (root / "controller" / "oracle.py").open("a", encoding="utf-8") as oracle:
+    with (root / "controller" / "baselines" / "oracle.py").open("a", encoding="utf-8") as oracle:
         oracle.write("\n# a study's edit\n")
     (root / "controller" / "a_new_study.py").write_text("import argparse\n", encoding="utf-8")
     assert digest() == first
@@ -187,13 +187,14 @@ def test_a_study_edit_rebuilds_no_fmu_and_a_bundled_edit_does(project_copy, tmp_
     assert second != first
     # a new import brings its module in (and changes the digest with it)
     with (root / "controller" / "nmpc.py").open("a", encoding="utf-8") as nmpc:
-        nmpc.write("\nfrom controller import oracle  # noqa\n")
+        nmpc.write("\nfrom controller.baselines import oracle  # noqa\n")
     assert digest() != second
-    assert "oracle.py" in resources(dest / "TendonForceNmpc.fmu")["controller"]
+    assert "baselines/oracle.py" in resources(dest / "TendonForceNmpc.fmu")["controller"]
 
 
 def test_the_plan_of_the_project_fmus_is_their_slaves_imports():
     plan = bundle_plan(PYTHONFMU_SLAVES, [pythonfmu.CONTROLLER_SRC, pythonfmu.FMU_SRC])
     controller = set(plan["controller"][1])
-    assert {"nmpc.py", "predictive_pd.py", "estimation.py", "configuration.py"} <= controller
-    assert "oracle.py" not in controller
+    assert {"nmpc.py", "baselines/predictive_pd.py", "estimation/offset.py",
+            "fmu/configuration.py"} <= controller
+    assert "baselines/oracle.py" not in controller

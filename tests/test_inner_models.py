@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controller.formulation import (
+from controller.nlp.formulation import (
     PARAMETER_NAMES,
     Formulation,
     FormulationSettings,

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 from pythonfmu import Real
 
-from controller.parameters import CONTROLLER
-from controller.tendon_force_nmpc import TendonForceNmpc
+from controller.fmu.parameters import CONTROLLER
+from controller.fmu.tendon_force_nmpc import TendonForceNmpc
 from cosim.export.pythonfmu import build_all
 from fmu_src.fmi import lifetime
 from fmu_src.fmi.slave import FmiCallbackError

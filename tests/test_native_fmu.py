@@ -29,7 +29,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from controller.parameters import FMU_DEFAULT_CONFIGURATION
+from controller.fmu.parameters import FMU_DEFAULT_CONFIGURATION
 from cosim.export.native import CONTROLLER_ID, PLANT_ID, build_native_fmus, nmpc_fmu, plant
 from cosim.export.pythonfmu import build_controller_fmu, build_plant_fmu
 from cosim.master.cosimulation import CoSimulation
@@ -410,7 +410,7 @@ def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(nati
     """The condensed QP solver needs a positive-definite Hessian: weight_u = weight_du = 0 (each
     within its declared range [0, 1e9]) leaves the input block singular and is refused at
     fmi2ExitInitializationMode with the variables, their values and what is allowed
-    (controller.condensing.convexity_problem, as the pythonfmu controller does);
+    (controller.nlp.condensing.convexity_problem, as the pythonfmu controller does);
     slack_weight_quadratic = 0 is outside its declared range (0, 1e9] and refused when set."""
     c = Instance(native_nmpc).instantiate()
     c.slave.setupExperiment(startTime=0.0)
@@ -478,7 +478,7 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant, nati
     """The inner model's constants are NLP parameters of the one generated solver: a body weight
     or F0 other than the build's defaults is accepted and the all-native loop reproduces the
     library's closed loop for them (the solver was generated for none of these values)."""
-    from controller.formulation import RuntimeParameters
+    from controller.nlp.formulation import RuntimeParameters
     from controller.nmpc import NmpcController, simulate_closed_loop
 
     d = HoppingParameters()
@@ -850,7 +850,7 @@ def test_native_plant_refuses_a_step_change_while_commands_are_pending(native_pl
 def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant, native_nmpc):
     """actuator_delay = 3 ms on both FMUs: the native NMPC gives the commands of the library's
     NMPC told of the same delay (cold start), and the delay changes them."""
-    from controller.formulation import RuntimeParameters
+    from controller.nlp.formulation import RuntimeParameters
     from controller.nmpc import NmpcController
     from fmu_src.actuator import ActuatorParameters
 
@@ -912,8 +912,8 @@ def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc, name, val
     ({"standing_calibration": True}, "standing_calibration"),
 ])
 def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
-    from controller.configuration import configure
-    from controller.parameters import CONTROLLER
+    from controller.fmu.configuration import configure
+    from controller.fmu.parameters import CONTROLLER
     from cosim.export.native import nmpc_fmu
 
     values = {**{row.name: row.start for row in CONTROLLER.parameters()},

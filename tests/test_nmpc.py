@@ -22,9 +22,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.nlp.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.nlp.solvers import IpoptBackend, make_backend
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
-from controller.solvers import IpoptBackend, make_backend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -365,8 +365,8 @@ def test_malformed_measurement_is_an_invalid_input():
 
 _BUILD_SCRIPT = """
 import sys
-from controller.formulation import Formulation, FormulationSettings
-from controller.solvers import build_compiled_solver
+from controller.nlp.formulation import Formulation, FormulationSettings
+from controller.nlp.solvers import build_compiled_solver
 path = build_compiled_solver(Formulation(FormulationSettings(horizon_steps=5)))
 print(path)
 """

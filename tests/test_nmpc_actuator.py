@@ -11,11 +11,11 @@ from functools import cache
 import numpy as np
 import pytest
 
-from controller import variants
+from controller.configurations import variants
 from controller.excitation import PeriodicExcitationForecast
-from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.nlp.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.nlp.solvers import IpoptBackend
 from controller.nmpc import NmpcController, StepStatus
-from controller.solvers import IpoptBackend
 from cosim.studies.compare.library import ComparisonCase, evaluate, run_case
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
@@ -103,7 +103,7 @@ def test_paper_structure_keeps_its_layout_and_key():
     f = Formulation()
     assert "actuator_model" not in FormulationSettings().key()
     assert f.n_state == 5 and f.decided == (0, 1, 2, 3, 4)
-    from controller.formulation import PARAMETER_NAMES
+    from controller.nlp.formulation import PARAMETER_NAMES
 
     assert f.parameter_names == PARAMETER_NAMES
 

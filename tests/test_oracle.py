@@ -7,9 +7,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.formulation import RuntimeParameters
+from controller.baselines.oracle import (
+    OracleController,
+    OracleFormulation,
+    OracleSettings,
+    simulate_oracle_loop,
+)
+from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import StepStatus
-from controller.oracle import OracleController, OracleFormulation, OracleSettings, simulate_oracle_loop
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters

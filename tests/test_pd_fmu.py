@@ -24,9 +24,9 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-from controller.formulation import MEASUREMENT_NAMES
+from controller.baselines.predictive_pd import DEFAULT_GAINS, PdGains, PdSettings, PredictivePdController
+from controller.nlp.formulation import MEASUREMENT_NAMES
 from controller.nmpc import StepStatus, simulate_closed_loop
-from controller.predictive_pd import DEFAULT_GAINS, PdGains, PdSettings, PredictivePdController
 from cosim.defaults import CONTROLLER_FMU, PD_FMU
 from cosim.export.pythonfmu import FMU_BUILDERS, build_all
 from fmu_src import leg

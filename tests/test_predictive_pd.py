@@ -1,4 +1,4 @@
-"""The predictive PD baseline (controller.predictive_pd): its law, its bounds, its tuning."""
+"""The predictive PD baseline (controller.baselines.predictive_pd): its law, its bounds, its tuning."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.nmpc import StepStatus
-from controller.predictive_pd import (
+from controller.baselines.predictive_pd import (
     DEFAULT_GAINS,
     TUNING_GRID,
     PdGains,
@@ -20,6 +19,7 @@ from controller.predictive_pd import (
     tune_gains,
     tuning_objective,
 )
+from controller.nmpc import StepStatus
 
 
 def test_law_on_a_force_ramp():

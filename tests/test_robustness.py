@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller import variants
-from controller.formulation import RuntimeParameters
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc
+from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import NmpcController
-from controller.robust import EstimatingNmpc
 from cosim.cli import main as cli_main
 from cosim.studies import robustness
 from cosim.studies.robustness import (

@@ -1,4 +1,4 @@
-"""The NMPC FMUs on a host's rounded communication grid (controller.sample_grid).
+"""The NMPC FMUs on a host's rounded communication grid (controller.fmu.sample_grid).
 
 A host that accumulates ``t += h`` (OMSimulator, fmpy.ssp) passes step sizes that differ from
 the sample time by rounding and, at a stop time its drifted sum falls short of, a last step of
@@ -26,7 +26,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from controller.sample_grid import (
+from controller.fmu.sample_grid import (
     GRID_TOLERANCE_CAP,
     STEP_TOLERANCE,
     GridMismatch,

@@ -1,14 +1,14 @@
-"""The force-velocity slope estimate (controller/slope_estimation.py) and its NLP parameter."""
+"""The force-velocity slope estimate (controller/estimation/slope.py) and its NLP parameter."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.slope import ForceVelocitySlopeEstimator, SlopeEstimatorSettings
+from controller.nlp.formulation import Formulation, FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.robust import EstimatingNmpc
-from controller.slope_estimation import ForceVelocitySlopeEstimator, SlopeEstimatorSettings
 from cosim.studies.mismatch.library import MismatchCase, hop_peaks_with_times, regression_plant
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters

@@ -368,7 +368,7 @@ def test_a_state_of_another_fmu_or_build_is_refused_by_name(name, extracted, sav
 
 def _classes(name: str) -> tuple[str, ...]:
     return {"MtuLegPlant": ("fmu_src.actuator:TransportDelay",),
-            "TendonForcePd": ("controller.predictive_pd:PredictivePdController",)}.get(name, ())
+            "TendonForcePd": ("controller.baselines.predictive_pd:PredictivePdController",)}.get(name, ())
 
 
 @pytest.mark.parametrize("name", sorted(PYTHONFMU))

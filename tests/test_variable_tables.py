@@ -9,11 +9,11 @@ from dataclasses import dataclass, replace
 
 import pytest
 
-from controller.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
-from controller.parameters import CONTROLLER
-from controller.pd_parameters import PD
-from controller.tendon_force_nmpc import TendonForceNmpc
-from controller.tendon_force_pd import TendonForcePd
+from controller.fmu.parameters import CONTROLLER
+from controller.fmu.pd_parameters import PD
+from controller.fmu.tendon_force_nmpc import TendonForceNmpc
+from controller.fmu.tendon_force_pd import TendonForcePd
+from controller.nlp.formulation import MEASUREMENT_NAMES, FormulationSettings, RuntimeParameters
 from cosim.studies import robustness
 from fmu_src import symbolic
 from fmu_src.activation import PulseTrain
@@ -176,7 +176,7 @@ def test_the_fmus_build_their_library_objects_from_the_table():
     assert plant._pulses == PulseTrain(frequency=2.0)
 
     nmpc = TendonForceNmpc(instance_name="build")
-    # as a host sets them (a configured row only counts when set: controller.configuration)
+    # as a host sets them (a configured row only counts when set: controller.fmu.configuration)
     for name, value in {"body_weight": 800.0, "weight_du": 2.0, "horizon_steps": 12,
                         "actuator_delay": 0.003, "configuration": "default"}.items():
         nmpc.preset(name, value)

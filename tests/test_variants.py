@@ -1,4 +1,4 @@
-"""The named NMPC configurations (controller/variants.py), in particular the default one."""
+"""The named NMPC configurations (controller/configurations/variants.py), in particular the default one."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ from dataclasses import replace
 
 import pytest
 
-from controller import variants
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc, SlopeScaledWorkWeight
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.robust import EstimatingNmpc, SlopeScaledWorkWeight
 from cosim.studies.mismatch import library as mismatch
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
@@ -232,7 +232,7 @@ def test_on_a_force_source_the_default_nmpc_lowers_its_work_weight():
 
 
 def test_the_studies_build_the_robust_nmpc_and_the_pd():
-    from controller.predictive_pd import PredictivePdController
+    from controller.baselines.predictive_pd import PredictivePdController
     from cosim.studies.compare import library as comparison
 
     case = comparison.ComparisonCase(1.0, 2.5, 0.02, 0.0, True)

@@ -1,5 +1,5 @@
 /*
- * dense_qp_replay.c - time the dense QP solver (controller/csrc/dense_qp.c) alone on recorded
+ * dense_qp_replay.c - time the dense QP solver (controller/nlp/csrc/dense_qp.c) alone on recorded
  * condensed QPs, from C (no Python).
  *
  * usage: dense_qp_replay PASSES DATA warm|cold

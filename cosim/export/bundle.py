@@ -1,14 +1,14 @@
 """What a PythonFMU slave needs of the project's packages: the closure of its project imports.
 
 An FMU carries the modules its slave script runs, not whole folders: a study or a baseline that
-sits in a bundled package (``controller/oracle.py``) stays out, and editing it rebuilds no FMU.
+sits in a bundled package (``controller/baselines/oracle.py``) stays out, and editing it rebuilds no FMU.
 :func:`import_closure` reads the sources (``ast``, nothing is imported) and follows every
 ``import`` and ``from ... import`` of a project package, at module level or inside a function
 (a lazy import runs too), relative ones included; importing ``a.b.c`` also runs ``a/__init__.py``
 and ``a/b/__init__.py``, so those and their imports come along. Imports of other packages
 (numpy, casadi, the standard library) are the host Python's and are not followed.
 
-Non-Python files of a package (the controller's C sources in ``controller/csrc``) are data the
+Non-Python files of a package (the controller's C sources in ``controller/nlp/csrc``) are data the
 modules open by path, not import: :func:`bundled_files` keeps every one of them.
 """
 
@@ -19,7 +19,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 #: What a bundled package may contain; everything else (caches, editor files) stays out. The C
-#: sources are the controller's condensed solver (controller/csrc: the driver and the dense QP
+#: sources are the controller's condensed solver (controller/nlp/csrc: the driver and the dense QP
 #: solver, compiled at run time like the generated solver).
 BUNDLED_SUFFIXES = (".py", ".json", ".csv", ".txt", ".npz", ".c", ".h")
 

@@ -14,7 +14,7 @@ OMSimulator loads the package through the ``org.openmodelica`` annotation that
 :mod:`cosim.export.ssp` writes (a fixed-step, weakly coupled system: Jacobi order, so set
 ``input_delay_steps = 1`` on the NMPC). It accumulates ``t += h`` and ends on the stop time, so
 its last step at ``--stopTime=4`` is 3.3e-13 s long: the NMPC FMUs take it as a rounding
-remainder of their sample grid (:mod:`controller.sample_grid`) and say so once in the log.
+remainder of their sample grid (:mod:`controller.fmu.sample_grid`) and say so once in the log.
 
 PythonFMU FMUs need a Python runtime in the C++ process (:func:`python_host_environment`:
 ``LD_PRELOAD`` of the shared libpython, ``PYTHONHOME``, ``PYTHONPATH``); the native FMUs need

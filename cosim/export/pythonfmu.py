@@ -3,7 +3,7 @@
 - :func:`build_fmu` builds any PythonFMU slave script. Project packages (e.g. ``fmu_src``) are
   copied into the FMU's ``resources/``, which PythonFMU puts first on ``sys.path``: their data
   files and only the Python modules the slave scripts import (:func:`bundle_plan`, the import
-  closure of :mod:`cosim.export.bundle`; no study, no baseline such as ``controller/oracle.py``).
+  closure of :mod:`cosim.export.bundle`; no study, no baseline such as ``controller/baselines/oracle.py``).
   The FMU then needs only numpy/scipy/casadi in the host Python, listed in
   ``resources/requirements.txt``. ``resources/build_info.json`` records a digest of the script,
   the bundled files, the options and the PythonFMU version (:func:`sources_digest`); an FMU is
@@ -53,8 +53,8 @@ CONTROLLER_SRC = ROOT / "controller"
 #: The slave scripts of the project's PythonFMU FMUs (plant, NMPC, PD). Several FMUs run in one
 #: process (a master loads the plant and a controller) and share its packages, so every FMU that
 #: bundles a project package carries what any of these imports from it (:func:`build_fmu`).
-PYTHONFMU_SLAVES = (FMU_SRC / "mtu_leg_plant.py", CONTROLLER_SRC / "tendon_force_nmpc.py",
-                    CONTROLLER_SRC / "tendon_force_pd.py")
+PYTHONFMU_SLAVES = (FMU_SRC / "mtu_leg_plant.py", CONTROLLER_SRC / "fmu" / "tendon_force_nmpc.py",
+                    CONTROLLER_SRC / "fmu" / "tendon_force_pd.py")
 
 #: Host-Python packages a plant FMU imports (versions taken from this project's metadata).
 PLANT_REQUIREMENTS = ("numpy", "scipy", "casadi")
@@ -224,18 +224,18 @@ CONTROLLER_OPTIONS: dict[str, bool] = {
 
 
 def build_controller_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
-    """``dest/TendonForceNmpc.fmu`` from ``controller/tendon_force_nmpc.py`` with what it runs of
+    """``dest/TendonForceNmpc.fmu`` from ``controller/fmu/tendon_force_nmpc.py`` with what it runs of
     ``controller`` and ``fmu_src`` bundled (the NMPC's inner model is the plant library's)."""
-    return build_fmu(CONTROLLER_SRC / "tendon_force_nmpc.py", dest, [CONTROLLER_SRC, FMU_SRC],
+    return build_fmu(CONTROLLER_SRC / "fmu" / "tendon_force_nmpc.py", dest, [CONTROLLER_SRC, FMU_SRC],
                      model_identifier="TendonForceNmpc",
                      requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
                      **CONTROLLER_OPTIONS)
 
 
 def build_pd_fmu(dest: Path = FMU_DIR, force: bool = False) -> Path:
-    """``dest/TendonForcePd.fmu`` from ``controller/tendon_force_pd.py``: the predictive PD with
+    """``dest/TendonForcePd.fmu`` from ``controller/fmu/tendon_force_pd.py``: the predictive PD with
     the NMPC's contract (what it runs of ``controller`` and ``fmu_src`` bundled)."""
-    return build_fmu(CONTROLLER_SRC / "tendon_force_pd.py", dest, [CONTROLLER_SRC, FMU_SRC],
+    return build_fmu(CONTROLLER_SRC / "fmu" / "tendon_force_pd.py", dest, [CONTROLLER_SRC, FMU_SRC],
                      model_identifier="TendonForcePd",
                      requirements=requirements_for(PLANT_REQUIREMENTS), force=force,
                      **CONTROLLER_OPTIONS)

@@ -22,7 +22,7 @@ by :func:`describe_system`, so each of them wires and parameterises the system i
   (same type) and that was not given gets the plant's value (the NMPC's inner model gets the plant's
   muscle and body); the controller's ``sample_time`` parameter, if it has one, is the step unless given.
   An FMU may treat every value set before initialisation as the user's choice: the NMPC FMU does
-  (a value set overrides its configuration's, :mod:`controller.configuration`), which the copied
+  (a value set overrides its configuration's, :mod:`controller.fmu.configuration`), which the copied
   values never change (the inner model and the actuator are no configuration's, its
   ``hop_frequency`` only says which configurations use it, and ``sample_time`` is each
   configuration's 1 ms at the default step).

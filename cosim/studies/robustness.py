@@ -3,8 +3,8 @@ faults (``python -m cosim robustness [--out DIR] [--quick] [--configuration NAME
 
 Every case is a closed loop of the plant library (:func:`fmu_src.leg.rk4_step_function`, 1 ms
 steps of 10 RK4 sub-steps, exactly the plant FMU's integrator) and the NMPC of a configuration
-(:func:`controller.variants.make_nmpc`, the controller FMU's objects; default the library's,
-:data:`controller.variants.DEFAULT_CONFIGURATION`, robust, with its estimators), told the
+(:func:`controller.configurations.variants.make_nmpc`, the controller FMU's objects; default the library's,
+:data:`controller.configurations.variants.DEFAULT_CONFIGURATION`, robust, with its estimators), told the
 scenario (inner model, threshold, limit, hop frequency) and nothing of the faults, Gauss-Seidel
 as the master steps them. Between them sit two fault layers:
 
@@ -45,11 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from controller import variants
-from controller.formulation import MEASUREMENT_NAMES, RuntimeParameters
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc
+from controller.fmu.parameters import CONTROLLER as CONTROLLER_TABLE
+from controller.nlp.formulation import MEASUREMENT_NAMES, RuntimeParameters
 from controller.nmpc import NmpcController, StepStatus
-from controller.parameters import CONTROLLER as CONTROLLER_TABLE
-from controller.robust import EstimatingNmpc
 from cosim.arguments import DefaultsHelpFormatter
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU
 from cosim.errors import UserError

@@ -5,7 +5,7 @@
 :mod:`fmu_src.symbolic` makes them the parameter vector of generated code, in this order).
 :data:`PLANT` is the variable table of ``MtuLegPlant`` (value-reference order): its rows are
 sourced in ``model`` (a :class:`fmu_src.leg.HoppingParameters`) and ``pulses`` (a
-:class:`fmu_src.activation.PulseTrain`); the controller's table is ``controller.parameters``.
+:class:`fmu_src.activation.PulseTrain`); the controller's table is ``controller.fmu.parameters``.
 
 Every model's constants are settable and none is silently ignored: a row's description says
 which contraction models (or settings) use it.

@@ -15,7 +15,7 @@ predicts the state over the delay with the generated one-interval step of the in
 transport delay, a whole number of ``sample_time``, which adds to it).
 
 Configurations (``configuration``, ``inner_model``): the C model serves the NLPs of the paper's
-structure (:data:`controller.formulation.PARAMETER_NAMES`: an ideal actuator, no coarse
+structure (:data:`controller.nlp.formulation.PARAMETER_NAMES`: an ideal actuator, no coarse
 intervals, no forecast, no offset), i.e. ``paper`` and ``default`` with either inner model, one
 per build (String parameters allow only the built value). :func:`generate` refuses the others by
 name, and the FMU refuses at initialisation what it cannot serve: a told lag
@@ -50,7 +50,7 @@ RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "a
 #: Parameters the C model checks itself: a value other than 0 / false is refused by name at
 #: initialisation (it models an ideal actuator and has no estimator).
 REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation")
-#: The configurations (controller.variants) whose NLP the C model serves.
+#: The configurations (controller.configurations.variants) whose NLP the C model serves.
 SERVED_CONFIGURATIONS = ("paper", "default")
 #: What the native build does with the parameters its configuration may use but it does not
 #: serve: added to their XML description (the pythonfmu twin's says which configurations use
@@ -67,7 +67,7 @@ NATIVE_NOTES = {
 
 
 def slave_class() -> type:
-    from controller.tendon_force_nmpc import TendonForceNmpc
+    from controller.fmu.tendon_force_nmpc import TendonForceNmpc
 
     return TendonForceNmpc
 
@@ -89,7 +89,7 @@ def _make_slave(parameters: Mapping[str, object], instance_name: str = "dummyIns
 def table(parameters: Mapping[str, object] | None = None) -> list[variables.Variable]:
     """The native NMPC's variables: the pythonfmu controller's, with the built value as the only
     allowed choice of each String parameter."""
-    from controller.parameters import CONTROLLER
+    from controller.fmu.parameters import CONTROLLER
 
     factory = functools.partial(_make_slave, dict(parameters or {}))
     root = variables.slave_xml(factory)
@@ -108,8 +108,8 @@ def _solver_text(options: nmpc.SolverOptions) -> str:
 
 def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]:
     """Numeric parameters that are constants of the generated solver: all but the NLP's
-    parameters (``controller.formulation.PARAMETER_NAMES``) and :data:`RUNTIME_EXTRA`."""
-    from controller.formulation import PARAMETER_NAMES
+    parameters (``controller.nlp.formulation.PARAMETER_NAMES``) and :data:`RUNTIME_EXTRA`."""
+    from controller.nlp.formulation import PARAMETER_NAMES
 
     runtime = set(PARAMETER_NAMES) | set(RUNTIME_EXTRA) | set(REFUSED_UNLESS_OFF)
     return [v for v in rows if v.causality == "parameter" and v.type in ("Real", "Integer")
@@ -118,9 +118,9 @@ def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]
 
 def check_served(configuration) -> None:
     """ValueError naming the parameter if the C model cannot serve ``configuration`` (a
-    :class:`controller.configuration.Configuration`): another structure than the paper's NLP,
+    :class:`controller.fmu.configuration.Configuration`): another structure than the paper's NLP,
     an estimator, a told lag."""
-    from controller.formulation import PARAMETER_NAMES, parameter_names
+    from controller.nlp.formulation import PARAMETER_NAMES, parameter_names
 
     if configuration.variant not in SERVED_CONFIGURATIONS:
         raise ValueError(f"configuration = {configuration.variant!r} is not served by the native "
@@ -164,9 +164,9 @@ are refused at initialisation):</p>
 def generate(sources_dir: Path, guid: str,
              parameters: Mapping[str, object] | None = None) -> tuple[str, dict[str, str], str]:
     """modelDescription.xml, the sources and the documentation of the native NMPC."""
-    from controller.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES
+    from controller.fmu.sample_grid import GRID_TOLERANCE_CAP, STEP_TOLERANCE
+    from controller.nlp.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES
     from controller.nmpc import MAX_INPUT_DELAY_STEPS
-    from controller.sample_grid import GRID_TOLERANCE_CAP, STEP_TOLERANCE
     from fmu_src.actuator import MAX_DELAY
 
     parameters = dict(parameters or {})
@@ -245,7 +245,7 @@ def spec(parameters: Mapping[str, object] | None = None) -> NativeFmuSpec:
 
 def _c_sources() -> list[Path]:
     """The controller's hand-written C (the condensed driver, the QP solver) for sources/."""
-    from controller import condensing
+    from controller.nlp import condensing
 
     return list(condensing.driver_files().values())
 

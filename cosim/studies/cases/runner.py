@@ -9,8 +9,8 @@ actuator (``actuator_known``).
 
 A :class:`ControllerSpec` is a controller FMU (a file of the FMU folder) and its fixed parameter
 values (``configuration``, ``inner_model``, estimation switches, ...), or the oracle
-(:class:`controller.oracle.OracleController`): a Python-level yardstick with the plant's own
-model, run at library level (:func:`controller.oracle.simulate_oracle_loop`, the plant library's
+(:class:`controller.baselines.oracle.OracleController`): a Python-level yardstick with the plant's own
+model, run at library level (:func:`controller.baselines.oracle.simulate_oracle_loop`, the plant library's
 RK4, the same 1 ms Gauss-Seidel loop), never an FMU.
 
 :func:`run_group` runs the plant FMU alone (the unassisted reference, and the threshold when it
@@ -36,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from controller.formulation import RuntimeParameters
-from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
-from controller.parameters import CONTROLLER as CONTROLLER_TABLE
+from controller.baselines.oracle import OracleController, OracleSettings, simulate_oracle_loop
+from controller.fmu.parameters import CONTROLLER as CONTROLLER_TABLE
+from controller.nlp.formulation import RuntimeParameters
 from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain

@@ -2,7 +2,8 @@
 
 The cases span excitation amplitude x hop frequency x actuator lag x transport delay, with the
 actuator known to the controller or not (:func:`comparison_grid`); the controllers are the NMPC
-configurations of :mod:`controller.variants` and the predictive PD (:data:`CONTROLLERS`). A case runs
+configurations of :mod:`controller.configurations.variants` and the predictive PD
+(:data:`CONTROLLERS`). A case runs
 the plant library (:func:`fmu_src.hopping.simulate_rk4`: the plant FMU's RK4, with the
 actuator's delay and lag in the plant) in a Gauss-Seidel loop at 1 ms with the controller
 (:func:`run_case`); :func:`evaluate` turns any sampled run (this loop's or an FMU run's columns)
@@ -25,19 +26,19 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from controller.baselines.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
+from controller.configurations.variants import CONFIGURATIONS, make_nmpc
 from controller.nmpc import ControllerStats, StepResult
-from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
-from controller.variants import CONFIGURATIONS, make_nmpc
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import require_in_range
 from fmu_src.leg import HoppingParameters
 
-#: Controller names: the NMPC configurations by their names (:data:`controller.variants.
-#: CONFIGURATIONS`: the paper's NMPC with activation held, the default NMPC, the actuator-aware
-#: NMPC, the robust NMPC with its estimators, :data:`controller.variants.DEFAULT_CONFIGURATION`)
-#: and the predictive PD.
+#: Controller names: the NMPC configurations by their names
+#: (:data:`controller.configurations.variants.CONFIGURATIONS`: the paper's NMPC with activation
+#: held, the default NMPC, the actuator-aware NMPC, the robust NMPC with its estimators,
+#: :data:`controller.configurations.variants.DEFAULT_CONFIGURATION`) and the predictive PD.
 CONTROLLERS = ("paper", "default", "actuator_aware", "predictive_pd", "robust")
 #: Controllers that use what they are told about the actuator (the others model none).
 ACTUATOR_AWARE = ("actuator_aware", "robust")
@@ -150,7 +151,8 @@ def resolve_threshold(case: ComparisonCase, unassisted: LoopRecord) -> Compariso
 def controller_parameters(controller: str, case: ComparisonCase) -> dict[str, Any]:
     """The controller FMU's start values for ``case`` (FMU parameter names): threshold, limit,
     and what the controller is told of the actuator (an NMPC's structure is
-    :func:`controller.variants.settings_for` of its configuration, :func:`configuration_of`)."""
+    :func:`controller.configurations.variants.settings_for` of its configuration,
+    :func:`configuration_of`)."""
     model = case.controller_model(controller)
     values: dict[str, Any] = {"force_threshold": case.force_threshold,
                               "actuator_force_max": case.actuator_force_max}
@@ -161,7 +163,7 @@ def controller_parameters(controller: str, case: ComparisonCase) -> dict[str, An
 
 
 def configuration_of(controller: str) -> str | None:
-    """The configuration of an NMPC controller (:data:`controller.variants.CONFIGURATIONS`: its
+    """The configuration of an NMPC controller (:data:`controller.configurations.variants.CONFIGURATIONS`: its
     name), None for the PD."""
     return controller if controller in CONFIGURATIONS else None
 

@@ -14,7 +14,7 @@ paper``), the default NMPC, the default with estimation (``standing_calibration`
 ``offset_estimation``), the full-range inner model (``inner_model = full_range``) without and
 with estimation, and ``TendonForcePd.fmu``; every NMPC is told the nominal muscle and the
 scenario's body weight (FMU start values per FMU, nothing copied from the plant). The oracle
-(:class:`controller.oracle.OracleController`, the plant's own model in the NLP, IPOPT, 60 ms
+(:class:`controller.baselines.oracle.OracleController`, the plant's own model in the NLP, IPOPT, 60 ms
 horizon, the true future excitation) is the yardstick: library level, not an FMU, and slow
 (minutes per run on the implicit plants), so a grid runs it on the cases it names.
 """
@@ -127,10 +127,10 @@ def notes(result: dict[str, Any]) -> list[str]:
         "(start values per FMU: nothing is copied from the plant). Threshold = 0.8 x the "
         "plant's own unassisted worst peak after hop 1, actuator limit 1000 N, ideal actuator.",
         "",
-        "**The oracle is not an FMU**: `controller.oracle.OracleController` (the plant's own "
+        "**The oracle is not an FMU**: `controller.baselines.oracle.OracleController` (the plant's own "
         "model in the NLP, the implicit references' exact equations, IPOPT, 60 x 1 ms, the true "
         "future excitation) in the same case runner at library level "
-        "(`controller.oracle.simulate_oracle_loop`: the plant library's RK4, 1 ms Gauss-Seidel, "
+        "(`controller.baselines.oracle.simulate_oracle_loop`: the plant library's RK4, 1 ms Gauss-Seidel, "
         "the same figures). It is the yardstick: can any controller with this actuator hold "
         f"this threshold on this plant? It ran on {oracle_runs} of "
         f"{len(result['scenarios'])} scenarios (minutes per run on the implicit plants); "

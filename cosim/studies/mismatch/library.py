@@ -5,7 +5,7 @@ oracle on plants that are not their inner model (issue 17's mismatch cases):
 Every loop is the plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`: 1 ms steps
 of 10 RK4 sub-steps from the plant's own standing equilibrium, Gauss-Seidel as the master steps
 the FMUs), driven by :func:`controller.nmpc.simulate_closed_loop` (the NMPCs and the PD) or
-:func:`controller.oracle.simulate_oracle_loop` (the oracle). No FMUs: the FMU study
+:func:`controller.baselines.oracle.simulate_oracle_loop` (the oracle). No FMUs: the FMU study
 (``python -m cosim mismatch``) is to reproduce these through the master.
 
 Per case the threshold is ``threshold_fraction`` (0.8) times the plant's own unassisted worst peak
@@ -30,17 +30,13 @@ from typing import Any
 
 import numpy as np
 
-from controller.estimation import (
-    CalibrationSettings,
-    EstimatorSettings,
-    ForceRateOffsetEstimator,
-    StandingCalibration,
-)
-from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.baselines.oracle import OracleController, OracleSettings, simulate_oracle_loop
+from controller.baselines.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.calibration import CalibrationSettings, StandingCalibration
+from controller.estimation.offset import EstimatorSettings, ForceRateOffsetEstimator
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
-from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
-from controller.robust import EstimatingNmpc
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
@@ -99,16 +95,17 @@ class StudyController:
         name: label (a configuration run unchanged is labelled by its name).
         settings: the NMPC's structural settings (None without ``configuration``: the oracle);
             ``force_rate_offset`` on means offset-free MPC with ``estimator``.
-        calibration: the standing calibration of l_Ts (:class:`controller.estimation.StandingCalibration`).
+        calibration: the standing calibration of l_Ts
+            (:class:`controller.estimation.calibration.StandingCalibration`).
         estimator: the offset estimator's tuning.
         calibration_settings: the calibration's.
         oracle: the oracle's settings (``settings`` None).
-        configuration: a named configuration (:data:`controller.variants.CONFIGURATIONS`:
+        configuration: a named configuration (:data:`controller.configurations.variants.CONFIGURATIONS`:
             "paper", "default", "actuator_aware", "robust") whose structure and run-time values
             are used (``settings`` then only says whether the offset parameter is added: its
             ``force_rate_offset``; for the estimating configuration, "robust", ``settings`` is
             ignored and its estimators are used), or :data:`PREDICTIVE_PD`: the PD of
-            :mod:`controller.predictive_pd` with its default gains.
+            :mod:`controller.baselines.predictive_pd` with its default gains.
         changes: for an estimating ``configuration``: changes of its structural settings (an
             ablation, e.g. ``(("positive_work_penalty", False),)``).
         estimators: for an estimating ``configuration``: which of its estimators run
@@ -269,7 +266,7 @@ def make_controller(case: MismatchCase, spec: StudyController, threshold: float)
     if spec.configuration == PREDICTIVE_PD:   # issue 16's baseline, its default gains
         return PredictivePdController(DEFAULT_GAINS, PdSettings(threshold, ACTUATOR_FORCE_MAX))
     if spec.configuration is not None:
-        from controller import variants
+        from controller.configurations import variants
 
         if spec.configuration in variants.ESTIMATING_CONFIGURATIONS:
             settings = replace(variants.settings_for(spec.configuration, case.nmpc_model),

@@ -1,12 +1,12 @@
 /*
  * tendon_force_nmpc_model.c - the tendon-force NMPC behind fmi2_cs.c (native twin of
- * controller/tendon_force_nmpc.py).
+ * controller/fmu/tendon_force_nmpc.py).
  *
- * The solver is the real-time back-end of controller/solvers.py with its built QP solver: the
+ * The solver is the real-time back-end of controller/nlp/solvers.py with its built QP solver: the
  * condensed iteration (CasADi-generated condensing in tendon_force_nmpc_casadi.c, the driver
  * nmpc_rti_condensed.c, the dense QP solver dense_qp.c) or the CasADi-generated sqpmethod + qrqp,
  * both Gauss-Newton; the layout, scaling and bounds come from
- * controller.formulation.Formulation (tendon_force_nmpc_constants.h). This file is the C version
+ * controller.nlp.formulation.Formulation (tendon_force_nmpc_constants.h). This file is the C version
  * of controller.nmpc.NmpcController.step: measurement check and sanitising, parameter packing,
  * shifted warm start (cold start: model rollout with the previous force held), the solve, and the
  * safety logic - the output is always finite and within [0, actuator_force_max]; on a non-finite
@@ -22,7 +22,7 @@
  * pythonfmu TendonForceNmpc runs them).
  *
  * Communication steps are placed on the controller's sample grid t_0 + k sample_time as
- * controller/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
+ * controller/fmu/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
  * the next grid point is a sample, one ending within rounding of the grid point already reached
  * is a remainder of the host's rounding (no sample, outputs held), anything else is refused.
  *
@@ -43,7 +43,7 @@
 #include "tendon_force_nmpc_constants.h"
 
 enum { STATUS_OK = 0, STATUS_SOLVER_FAILURE = 1, STATUS_DEADLINE_MISS = 2, STATUS_INVALID_INPUT = 3 };
-/* controller.sample_grid.StepKind */
+/* controller.fmu.sample_grid.StepKind */
 enum { STEP_SAMPLE = 0, STEP_REMAINDER = 1, STEP_MISMATCH = -1 };
 
 static const int MEASUREMENT_VRS[NMPC_N_MEASUREMENT] = NMPC_MEASUREMENT_VRS;
@@ -65,7 +65,7 @@ typedef struct {
     long long steps, solves, failures, deadline_misses, invalid_inputs, fallbacks;
     int delay;                             /* input_delay_steps + the actuator delay's samples */
     double pending[NMPC_MAX_DELAY];        /* commands sent, not yet acting, oldest first [N] */
-    int grid_started;                      /* the sample grid (controller.sample_grid.SampleGrid) */
+    int grid_started;                      /* the sample grid (controller.fmu.sample_grid.SampleGrid) */
     double grid_origin;                    /* t_0 [s]: the first communication point */
     long long grid_samples;                /* samples taken since t_0 */
     int logged_rounded_sample, logged_remainder;
@@ -122,7 +122,7 @@ int model_check_parameters(const ModelContext *ctx) {
         }
     }
 #if NMPC_QP_CONDENSED
-    { /* controller.condensing.convexity_problem: the dense QP solver needs a strictly convex QP
+    { /* controller.nlp.condensing.convexity_problem: the dense QP solver needs a strictly convex QP
        * (slack_weight_quadratic > 0 is its declared range, checked when it is set) */
         double w_u = ctx->values[VR_WEIGHT_U], w_du = ctx->values[VR_WEIGHT_DU];
         if (!(w_u > 0.0 || w_du > 0.0)) {
@@ -352,7 +352,7 @@ static void pack_parameters(NmpcData *d, const double *v, const double m[NMPC_N_
     }
 }
 
-/* ---- the sample grid: controller/sample_grid.py SampleGrid, same arithmetic ---- */
+/* ---- the sample grid: controller/fmu/sample_grid.py SampleGrid, same arithmetic ---- */
 static double grid_point(const NmpcData *d, long long k, double sample) {
     return d->grid_origin + (double)k * sample;
 }
@@ -432,7 +432,7 @@ int model_do_step(ModelContext *ctx, double time, double step) {
         fallback(ctx, STATUS_INVALID_INPUT, 0.0, NAN);
         return MODEL_OK;
     }
-    /* controller.formulation.sanitize_measurement */
+    /* controller.nlp.formulation.sanitize_measurement */
     m[0] = fmax(m[0], NMPC_MIN_TENDON_FORCE);
     m[3] = fmin(fmax(m[3], 0.0), 1.0);
     m[4] = fmin(fmax(m[4], 0.0), 1.0);

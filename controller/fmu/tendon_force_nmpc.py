@@ -3,7 +3,7 @@
 The script is imported as the top-level module ``tendon_force_nmpc`` inside the FMU (a unique
 name: PythonFMU FMUs share one ``sys.modules``). Its module body holds only imports; the NLP and
 the solver are built at ``fmi2ExitInitializationMode`` (the compiled ``rti`` solver comes from
-the user cache, see :mod:`controller.solvers`; the first use compiles it, about 10 s). The inner
+the user cache, see :mod:`controller.nlp.solvers`; the first use compiles it, about 10 s). The inner
 model's parameters (body weight, gravity, muscle, damping, activation time constants) are NLP
 parameters: every value uses the same compiled solver, only the structural parameters (horizon,
 sample time, activation prediction, solver options) select another.
@@ -11,7 +11,7 @@ sample time, activation prediction, solver options) select another.
 Each ``fmi2DoStep(t, h)`` is one controller sample: the inputs at t (the plant's outputs) give
 the actuator force held over [t, t + h). ``h`` must equal ``sample_time``: the NMPC plans on that
 grid (the FMU is built with canHandleVariableCommunicationStepSize = false). A host's rounding of
-the grid is accepted (:mod:`controller.sample_grid`): a step that ends within rounding of the
+the grid is accepted (:mod:`controller.fmu.sample_grid`): a step that ends within rounding of the
 next grid point is a sample, one that ends within rounding of the grid point already reached (the
 3e-13 s last step of a host that accumulates ``t += h``) is no sample and holds the outputs; each
 case is logged once; any other step is refused.
@@ -24,7 +24,7 @@ import math
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from controller.sample_grid import SampleGrid, StepKind
+from controller.fmu.sample_grid import SampleGrid, StepKind
 from fmu_src.fmi.repeated import RepeatedEvent, flush_all
 from fmu_src.fmi.slave import (
     InitialisationRefused,
@@ -36,17 +36,17 @@ from fmu_src.fmi.slave import (
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
-    from controller.condensing import convexity_problem
-    from controller.configuration import Configuration, configure, make_controller
-    from controller.formulation import (
+    from controller.configurations.robust import EstimatingNmpc
+    from controller.fmu.configuration import Configuration, configure, make_controller
+    from controller.fmu.parameters import CONTROLLER, FMU_PARAMETERS
+    from controller.nlp.condensing import convexity_problem
+    from controller.nlp.formulation import (
         MEASUREMENT_NAMES,
         implausible_inputs,
         plausible_ranges,
     )
+    from controller.nlp.solvers import SolverError
     from controller.nmpc import StepStatus
-    from controller.parameters import CONTROLLER, FMU_PARAMETERS
-    from controller.robust import EstimatingNmpc
-    from controller.solvers import SolverError
     from fmu_src.cache import CacheError
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
@@ -93,7 +93,7 @@ class TendonForceNmpc(SafeSlave):
 
     # ------------------------------------------------------------------------------------------
     def resolved_configuration(self) -> Configuration:
-        """The library objects from the parameter variables (:mod:`controller.configuration`:
+        """The library objects from the parameter variables (:mod:`controller.fmu.configuration`:
         the named configuration, the overrides the host set, the inner model; the dataclasses
         validate them). The inner model's constants are NLP parameters: one compiled solver
         serves every value."""

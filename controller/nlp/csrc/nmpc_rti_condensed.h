@@ -3,8 +3,8 @@
  * condensing + the dense QP solver dense_qp.c) behind the ABI of a CasADi-generated nlpsol named
  * nmpc_solver:
  *   arg: x0 p lbx ubx lbg ubg lam_x0 lam_g0      res: x f g lam_x lam_g lam_p
- * so that controller/solvers.py (ctypes) and the native NMPC FMU call it like the generated
- * sqpmethod. Generated from controller/condensing.py; see there for the method.
+ * so that controller/nlp/solvers.py (ctypes) and the native NMPC FMU call it like the generated
+ * sqpmethod. Generated from controller/nlp/condensing.py; see there for the method.
  */
 #ifndef NMPC_RTI_CONDENSED_H
 #define NMPC_RTI_CONDENSED_H
@@ -35,7 +35,7 @@ enum {
     NMPC_RTI_NOT_FINITE = 2,    /* non-finite QP data or step */
     NMPC_RTI_NO_MEMORY = 3,     /* the memory slot is invalid */
     NMPC_RTI_NOT_CONVEX = 4     /* the condensed QP's Hessian is not positive definite: a cost
-                                   weight that must be > 0 (controller/condensing.py) is 0 */
+                                   weight that must be > 0 (controller/nlp/condensing.py) is 0 */
 };
 
 NMPC_RTI_API int nmpc_solver(const casadi_real **arg, casadi_real **res, casadi_int *iw,

@@ -2,14 +2,14 @@
 
 The script is imported as the top-level module ``tendon_force_pd`` inside the FMU (a unique
 name: PythonFMU FMUs share one ``sys.modules``). The control law is
-:class:`controller.predictive_pd.PredictivePdController` (the module docstring there has the
-equations and the tuning); the variables are the table :data:`controller.pd_parameters.PD`,
+:class:`controller.baselines.predictive_pd.PredictivePdController` (the module docstring there has the
+equations and the tuning); the variables are the table :data:`controller.fmu.pd_parameters.PD`,
 with the NMPC's contract (the plant's outputs as inputs, ``actuator_force`` out, threshold and
 actuator limit of the NMPC's names), so ``python -m cosim run --controller
 build/fmus/TendonForcePd.fmu`` runs it in the NMPC's place.
 
 Each ``fmi2DoStep(t, h)`` is one sample, on the grid of ``sample_time`` as for the NMPC
-(:mod:`controller.sample_grid`: a host's rounding is accepted and logged once, any other step
+(:mod:`controller.fmu.sample_grid`: a host's rounding is accepted and logged once, any other step
 refused). The controller holds no CasADi objects: its whole state is in the FMU state.
 """
 
@@ -17,15 +17,15 @@ from __future__ import annotations
 
 from pythonfmu import DefaultExperiment
 
-from controller.sample_grid import SampleGrid, StepKind
+from controller.fmu.sample_grid import SampleGrid, StepKind
 from fmu_src.fmi.repeated import RepeatedEvent, flush_all
 from fmu_src.fmi.slave import SafeSlave, real_input
 
 try:  # the FMU must load (and report) even if the host Python lacks numpy
     import controller
+    from controller.baselines.predictive_pd import PredictivePdController
+    from controller.fmu.pd_parameters import PD
     from controller.nmpc import StepStatus
-    from controller.pd_parameters import PD
-    from controller.predictive_pd import PredictivePdController
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
     _IMPORT_ERROR = (f"{type(_exc).__name__}: {_exc} (the FMU needs numpy, scipy and casadi in "
@@ -43,7 +43,7 @@ class TendonForcePd(SafeSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=4.0, step_size=0.001)
     # the event log only bounds the log's rate: no model state
     fmu_state_exclude = frozenset({"_events"})
-    fmu_state_classes = ("controller.predictive_pd:PredictivePdController",)
+    fmu_state_classes = ("controller.baselines.predictive_pd:PredictivePdController",)
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)

@@ -1,12 +1,12 @@
 """The controller FMU's parameter values -> the library objects of the NMPC it runs.
 
-``configuration`` names a configuration of :mod:`controller.variants` ("paper", "default",
+``configuration`` names a configuration of :mod:`controller.configurations.variants` ("paper", "default",
 "actuator_aware", "robust"): its structural settings
-(:func:`controller.variants.settings_for`) and run-time values
-(:func:`controller.variants.runtime_for`: threshold, limit, the positive-work weight, the
+(:func:`controller.configurations.variants.settings_for`) and run-time values
+(:func:`controller.configurations.variants.runtime_for`: threshold, limit, the positive-work weight, the
 contact gate, the forecast's expected period from ``hop_frequency``) are the base.
 Every row of the FMU's table sourced in ``settings`` or ``runtime``
-(:data:`controller.parameters.CONFIGURED_ROOTS`: horizon, sample time, activation prediction,
+(:data:`controller.fmu.parameters.CONFIGURED_ROOTS`: horizon, sample time, activation prediction,
 inner model, weights, slack penalties) that the user left unset takes the configuration's
 value; a value the user set (``chosen``: the FMU's host set it before initialisation,
 :attr:`fmu_src.fmi.slave.SafeSlave.host_set`) overrides it, even one equal to the start value.
@@ -14,7 +14,7 @@ So ``configuration = paper`` gives the paper's held activation although
 ``activation_prediction`` reads "excitation", ``activation_prediction = excitation`` set with
 ``paper`` gives the excitation, and ``horizon_steps = 10`` with ``actuator_aware`` gives 10 fine
 intervals before its coarse ones. With ``robust``, a cost weight set (any of
-:data:`controller.parameters.ROBUST_SWITCHED_WEIGHTS`) holds throughout: no switch to the
+:data:`controller.fmu.parameters.ROBUST_SWITCHED_WEIGHTS`) holds throughout: no switch to the
 impulse cost when a plan binds the threshold.
 
 The inner model (``model`` rows) is always the FMU's values: its muscle and body (the plant's,
@@ -24,12 +24,12 @@ it: the others are refused by name (they would ignore it). The delay must be a w
 ``sample_time`` (refused by name otherwise).
 
 Estimation (:mod:`controller.estimation`): ``robust`` always estimates (the standing
-calibration, the dF_T/dt offset and the force-velocity slope, :func:`controller.variants.
+calibration, the dF_T/dt offset and the force-velocity slope, :func:`controller.configurations.variants.
 with_estimation`); for the others ``standing_calibration`` (the tendon slack length from the
 first relaxed standing samples) and ``offset_estimation`` (offset-free MPC: the NLP gets the
 offset parameter) switch them on, each with the library's default tuning. A parameter that the
-configuration does not use (:data:`controller.parameters.USED_BY`) says so in its description;
-set, the two switches with ``robust`` (:data:`controller.parameters.WARNED_WHEN_UNUSED`) are
+configuration does not use (:data:`controller.fmu.parameters.USED_BY`) says so in its description;
+set, the two switches with ``robust`` (:data:`controller.fmu.parameters.WARNED_WHEN_UNUSED`) are
 ignored with a warning that names them (:attr:`Configuration.warnings`), as are robust's switched
 cost weights, which then hold throughout. Neither is refused: a Modelica tool's or Simulink's FMU
 import sets every parameter at its start value.
@@ -41,11 +41,11 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from controller import variants
-from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import FormulationSettings, RuntimeParameters
-from controller.nmpc import NmpcController
-from controller.parameters import (
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.fmu.parameters import (
     CONFIGURED_ROOTS,
     CONTROLLER,
     ROBUST_SWITCHED_WEIGHTS,
@@ -53,7 +53,8 @@ from controller.parameters import (
     USED_BY,
     WARNED_WHEN_UNUSED,
 )
-from controller.robust import EstimatingNmpc
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
+from controller.nmpc import NmpcController
 from fmu_src.fmi.table import get_path
 from fmu_src.leg import HoppingParameters
 
@@ -63,7 +64,7 @@ class Configuration:
     """What the controller FMU runs.
 
     Attributes:
-        variant: the :mod:`controller.variants` name.
+        variant: the :mod:`controller.configurations.variants` name.
         settings: the NLP's structure (``force_rate_offset`` on with ``offset_estimation``).
         runtime: threshold, limit, weights and the inner model.
         standing_calibration: calibrate l_Ts while standing.
@@ -98,7 +99,7 @@ def _configured(values: Mapping[str, Any], root: str, base: Any,
 
 def unused_warnings(variant: str, values: Mapping[str, Any],
                     chosen: Collection[str]) -> tuple[str, ...]:
-    """A warning for each parameter of :data:`controller.parameters.WARNED_WHEN_UNUSED` that is
+    """A warning for each parameter of :data:`controller.fmu.parameters.WARNED_WHEN_UNUSED` that is
     ``chosen`` although configuration ``variant`` does not use it (its value, the configuration,
     why, the configurations that use it), and one if robust's switched weights are chosen."""
     warnings = [f"{name} = {values[name]!r} is ignored: configuration {variant!r} does not use it "
@@ -114,8 +115,8 @@ def unused_warnings(variant: str, values: Mapping[str, Any],
 
 def configure(values: Mapping[str, Any], *, chosen: Collection[str]) -> Configuration:
     """The configuration of the FMU parameter values ``values`` (by name, every parameter of
-    :data:`controller.parameters.CONTROLLER`), of which the user set ``chosen`` (the others
-    of :data:`controller.parameters.CONFIGURED_ROOTS` take the configuration's values); a
+    :data:`controller.fmu.parameters.CONTROLLER`), of which the user set ``chosen`` (the others
+    of :data:`controller.fmu.parameters.CONFIGURED_ROOTS` take the configuration's values); a
     ValueError names a refused value."""
     CONTROLLER.check(values, ["configuration"])
     variant = str(values["configuration"])

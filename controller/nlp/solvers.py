@@ -1,4 +1,4 @@
-"""Solver back-ends for the NMPC's NLP (:class:`controller.formulation.Formulation`).
+"""Solver back-ends for the NMPC's NLP (:class:`controller.nlp.formulation.Formulation`).
 
 - ``ipopt``: CasADi + IPOPT (interior point, exact Hessian), the paper's solver. The reference:
   about 10 ms per solve here, so not real-time at 1 kHz.
@@ -9,9 +9,9 @@
   sample, warm-started by shifting); larger values iterate to convergence. Its QP solver is
   ``qp``: ``"qrqp"`` (the baseline, CasADi's sparse active-set QP on the multiple-shooting QP)
   or ``"condensed"`` (the default: the states condensed out and the dense QP in the inputs and
-  slacks solved by the project's dual active-set solver ``controller/csrc/dense_qp.c``,
-  :mod:`controller.condensing`; the same QP, same iterate, several times faster; it needs a
-  strictly convex QP, :func:`controller.condensing.convexity_problem`). Both libraries have the
+  slacks solved by the project's dual active-set solver ``controller/nlp/csrc/dense_qp.c``,
+  :mod:`controller.nlp.condensing`; the same QP, same iterate, several times faster; it needs a
+  strictly convex QP, :func:`controller.nlp.condensing.convexity_problem`). Both libraries have the
   ABI of the generated nlpsol, so the ctypes machinery below serves both.
 
 Compiled solvers are cached in ``$TENDON_FORCE_NMPC_CACHE``, else ``$XDG_CACHE_HOME/tendon-force-nmpc``,
@@ -32,7 +32,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from controller.formulation import Formulation
+from controller.nlp.formulation import Formulation
 from fmu_src.cache import CompileError, announce, cache_root, shared_library
 
 BACKENDS = ("rti", "ipopt")
@@ -222,7 +222,7 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
                  f"settings: about 10-20 s; cached in {path.parent})")
 
     if qp == "condensed":
-        from controller import condensing
+        from controller.nlp import condensing
 
         def write(folder: Path) -> list[Path]:
             generated, _ = condensing.generate_sources(formulation, folder, max_iterations,
@@ -252,7 +252,7 @@ def build_compiled_solver(formulation: Formulation, max_iterations: int = 1, tol
 
 
 def _condensed_source_digest() -> str:
-    from controller import condensing
+    from controller.nlp import condensing
 
     return condensing.source_digest()
 
@@ -317,7 +317,7 @@ class CompiledSqpBackend(Backend):
     def check_runtime(self, weight_u: float, weight_du: float,
                       slack_weight_quadratic: float) -> None:
         if self.qp == "condensed":
-            from controller import condensing
+            from controller.nlp import condensing
 
             problem = condensing.convexity_problem(weight_u, weight_du, slack_weight_quadratic)
             if problem:

@@ -2,8 +2,8 @@
  * nmpc_rti_condensed.c - the NMPC's real-time iteration with condensing and a dense QP solver.
  *
  * One SQP iteration (or up to RTI_MAX_ITERATIONS) of the Gauss-Newton NLP of
- * controller.formulation.Formulation, as the generated sqpmethod + qrqp does it, but with the QP
- * condensed: nmpc_condense (CasADi-generated, controller/condensing.py) linearises along the
+ * controller.nlp.formulation.Formulation, as the generated sqpmethod + qrqp does it, but with the QP
+ * condensed: nmpc_condense (CasADi-generated, controller/nlp/condensing.py) linearises along the
  * iterate and eliminates the states, giving the dense QP in the free variables y (actuator forces,
  * slacks)
  *     min 1/2 dy' H dy + f' dy  s.t.  lbx_y - y <= dy <= ubx_y - y,  lbg_in - c <= A dy <= ubg_in - c,
@@ -30,7 +30,7 @@
 
 #define RTI_N_QP (RTI_N_Y + RTI_N_IN)
 
-/* the generated condensing function (controller/condensing.py, CONDENSE_NAME) */
+/* the generated condensing function (controller/nlp/condensing.py, CONDENSE_NAME) */
 int nmpc_condense(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
 
 typedef struct {
@@ -74,7 +74,7 @@ enum {
     SZ_W = OFF_CW + RTI_CONDENSE_SZ_W
 };
 
-/* the size controller/condensing.py computed (driver_work_size) is this one */
+/* the size controller/nlp/condensing.py computed (driver_work_size) is this one */
 typedef char rti_work_size_check[(SZ_W == RTI_SZ_W_EXPECTED) ? 1 : -1];
 
 int nmpc_solver_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w) {

@@ -1,11 +1,11 @@
 """The robust NMPC in one place: an NMPC and the mechanisms around it, in the order a sample
 runs them.
 
-What ``robust`` is (:mod:`controller.variants`, ``docs/model-mismatch.md`` and
+What ``robust`` is (:mod:`controller.configurations.variants`, ``docs/model-mismatch.md`` and
 ``docs/actuator.md`` have the measurements behind each choice):
 
-Structure of the NLP (:func:`controller.variants.settings_for`,
-:func:`controller.variants.runtime_for`; fixed once built):
+Structure of the NLP (:func:`controller.configurations.variants.settings_for`,
+:func:`controller.configurations.variants.runtime_for`; fixed once built):
 
 - the positive-work penalty (``positive_work_penalty``, weight w_P), an impulse-cost term
   (``impulse_cost``, weight w_I), the contact gate (``RuntimeParameters.contact_force``), and
@@ -16,25 +16,25 @@ Structure of the NLP (:func:`controller.variants.settings_for`,
 Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot`` and
 ``restore``):
 
-1. the actuator identification (:class:`controller.actuator_identification.ActuatorAdaptation`):
+1. the actuator identification (:class:`controller.estimation.actuator_identification.ActuatorAdaptation`):
    the identifier sees the measurement first, and on evidence of a lag or delay the
    actuator-aware NMPC takes over (the NMPC that runs from then on);
 2. the standing calibration of the tendon slack length
-   (:class:`controller.estimation.StandingCalibration`): 0 N until it is done, then the
+   (:class:`controller.estimation.calibration.StandingCalibration`): 0 N until it is done, then the
    calibrated inner model;
-3. the actuator probe (:class:`controller.actuator_identification.ActuatorProbe`): one short
+3. the actuator probe (:class:`controller.estimation.actuator_identification.ActuatorProbe`): one short
    push right after the calibration, so that the actuator is identified before the first hop;
 4. the force-velocity slope estimate
-   (:class:`controller.slope_estimation.ForceVelocitySlopeEstimator`), given to the NMPC;
+   (:class:`controller.estimation.slope.ForceVelocitySlopeEstimator`), given to the NMPC;
 5. the slope-scaled positive-work weight (:class:`SlopeScaledWorkWeight`);
-6. the dF_T/dt offset estimate (:class:`controller.estimation.ForceRateOffsetEstimator`),
+6. the dF_T/dt offset estimate (:class:`controller.estimation.offset.ForceRateOffsetEstimator`),
    given to the NMPC (offset-free MPC);
 7. the NMPC's solve (:class:`controller.nmpc.NmpcController`), or the probe's command;
 8. the offset estimator's prediction of the next force;
 9. the cost switch once a plan binds the threshold (:class:`BindingCostSwitch`);
 10. the identifier records the command sent.
 
-:func:`controller.variants.with_estimation` builds the robust set; the other configurations'
+:func:`controller.configurations.variants.with_estimation` builds the robust set; the other configurations'
 ``standing_calibration`` and ``offset_estimation`` use the same composition with only those.
 """
 
@@ -45,11 +45,12 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from controller.actuator_identification import ActuatorAdaptation
-from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.estimation.actuator_identification import ActuatorAdaptation
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.estimation.slope import ForceVelocitySlopeEstimator
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import ControllerStats, NmpcController, StepResult, StepStatus
-from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
 #: Relative change of w_P below which :class:`SlopeScaledWorkWeight` keeps the one in use (a
@@ -62,7 +63,7 @@ BINDING_MARGIN = 1.0
 
 class SlopeScaledWorkWeight:
     """The positive-work weight w_P [1] as a function of the force-velocity slope in use
-    (:func:`controller.variants.robust_positive_work_weight`).
+    (:func:`controller.configurations.variants.robust_positive_work_weight`).
 
     Args:
         weight_of_slope: w_P for a slope [1].

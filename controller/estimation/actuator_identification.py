@@ -34,7 +34,7 @@ every candidate alike, so it cannot pass that test). While the
 commands stay constant every candidate predicts the same and nothing is learnt, which is right.
 
 :class:`ActuatorAdaptation` is what the robust NMPC does with it
-(:class:`controller.robust.EstimatingNmpc`): it keeps the actuator-aware NMPC (lag state,
+(:class:`controller.configurations.robust.EstimatingNmpc`): it keeps the actuator-aware NMPC (lag state,
 38 ms horizon, periodic excitation forecast) compiled beside the one it starts with, feeds its
 forecast, and hands over to it, with the identified lag and delay as its inner model's actuator,
 the commands in flight, the applied force the identified actuator has now and the estimates, as
@@ -56,7 +56,7 @@ from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import require_in_range
 
 if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no cycle)
-    from controller.estimation import ForceRateOffsetEstimator
+    from controller.estimation.offset import ForceRateOffsetEstimator
     from controller.nmpc import NmpcController
     from fmu_src.leg import HoppingParameters
 
@@ -331,7 +331,7 @@ class ActuatorProbe:
 class ActuatorAdaptation:
     """The hand-over from the NMPC a robust controller starts with to the actuator-aware NMPC
     once the actuator is identified (module docstring), and the updates of that NMPC's
-    actuator afterwards. It decides and prepares; :class:`controller.robust.EstimatingNmpc`
+    actuator afterwards. It decides and prepares; :class:`controller.configurations.robust.EstimatingNmpc`
     runs :attr:`running` (and its offset estimator, :meth:`offset_estimator`).
 
     Args:

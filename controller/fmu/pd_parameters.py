@@ -1,27 +1,27 @@
 """The variable table of the controller FMU ``TendonForcePd`` (value-reference order): the
-predictive PD of :mod:`controller.predictive_pd` with the NMPC's contract.
+predictive PD of :mod:`controller.baselines.predictive_pd` with the NMPC's contract.
 
-Inputs: the plant's outputs of :data:`controller.formulation.MEASUREMENTS`, as the NMPC's (so
+Inputs: the plant's outputs of :data:`controller.nlp.formulation.MEASUREMENTS`, as the NMPC's (so
 the two FMUs are interchangeable in every system; the PD uses only the tendon force). Output
 ``actuator_force``, always finite and within [0, actuator_force_max]. Parameters sourced in
-``settings`` (:class:`controller.predictive_pd.PdSettings`: threshold, actuator limit, sample
-time) and ``gains`` (:class:`controller.predictive_pd.PdGains`, start values
-:data:`controller.predictive_pd.DEFAULT_GAINS`, the result of the documented tuning
-:func:`controller.predictive_pd.tune_gains` on the default scenario).
+``settings`` (:class:`controller.baselines.predictive_pd.PdSettings`: threshold, actuator limit, sample
+time) and ``gains`` (:class:`controller.baselines.predictive_pd.PdGains`, start values
+:data:`controller.baselines.predictive_pd.DEFAULT_GAINS`, the result of the documented tuning
+:func:`controller.baselines.predictive_pd.tune_gains` on the default scenario).
 """
 
 from __future__ import annotations
 
 import math
 
-from controller.formulation import MEASUREMENTS
-from controller.parameters import STANDING_MEASUREMENT
-from controller.predictive_pd import DEFAULT_GAINS, PdSettings
+from controller.baselines.predictive_pd import DEFAULT_GAINS, PdSettings
+from controller.fmu.parameters import STANDING_MEASUREMENT
+from controller.nlp.formulation import MEASUREMENTS
 from fmu_src.checks import Range
 from fmu_src.fmi.table import Table, Variable, input_variable, output_variable, parameter
 
 _UNUSED = "unused by the PD (an input of the NMPC's contract: the two FMUs are interchangeable)"
-_TUNED = "start value: controller.predictive_pd.DEFAULT_GAINS (tune_gains on the default scenario)"
+_TUNED = "start value: controller.baselines.predictive_pd.DEFAULT_GAINS (tune_gains on the default scenario)"
 
 
 def _measured(name: str, unit: str, description: str) -> Variable:

@@ -12,7 +12,7 @@ with a small slope is nearly a force source: the fibre takes up the change and t
 stays). A person's muscle is not the inner model: the regression plant of the paper's eq. 4
 resists with dF_CE/dv about 0.4 at the force peak of a hop where the inner model has 2.0, and a
 plant whose fibres are faster (v_max) has a smaller slope in the inner model's normalised
-velocity. An offset on dF_T/dt (:class:`controller.estimation.ForceRateOffsetEstimator`) corrects
+velocity. An offset on dF_T/dt (:class:`controller.estimation.offset.ForceRateOffsetEstimator`) corrects
 the prediction's bias but not this sensitivity, so an NMPC that trusts the library slope pushes
 too little and too late on such a muscle.
 
@@ -47,8 +47,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controller.estimation import compiled_or_none
-from controller.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
+from controller.estimation.offset import compiled_or_none
+from controller.nlp.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
 from controller.nmpc import FORCE_VELOCITY_SLOPES, NmpcController
 from fmu_src import curves, geometry, symbolic
 from fmu_src.checks import require_in_range
@@ -108,7 +108,7 @@ class SlopeEstimatorSettings:
 def slope_regressor_function() -> ca.Function:
     """(F_T,0, F_T,1 [N], L_MT,0, L_MT,1 [m], V_MT,0, V_MT,1 [m/s], a_0, a_1 [1], h [s], model
     constants) -> (y, phi, a f_L, v) on the midpoint of two measurements h apart (module
-    docstring), the model constants those of :data:`controller.formulation.MODEL_PARAMETER_NAMES`
+    docstring), the model constants those of :data:`controller.nlp.formulation.MODEL_PARAMETER_NAMES`
     (the inner model's, the other constants the library's)."""
     names = "F0 F1 L0 L1 V0 V1 a0 a1 h".split()
     f0, f1, l0, l1, v0, v1, a0, a1, h = (ca.SX.sym(n) for n in names)
@@ -185,7 +185,7 @@ class ForceVelocitySlopeEstimator:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: add the regression point between it and
         the sample ``span`` before (when both are informative) and return the slope to use [1].
         ``model_vector``: the inner model's constants in use (at least those of
-        :data:`controller.formulation.MODEL_PARAMETER_NAMES`, in that order). A non-finite or
+        :data:`controller.nlp.formulation.MODEL_PARAMETER_NAMES`, in that order). A non-finite or
         held (unchanged) measurement adds nothing."""
         s = self.settings
         values = tuple(float(v) for v in measurement[:4])

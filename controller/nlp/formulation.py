@@ -95,7 +95,7 @@ ACTUATOR_MODELS = ("ideal", "lag")
 INNER_MODELS = ("linearised", "full_range")
 
 #: Measured state, the controller's inputs (the README's controller contract), in this order: name,
-#: unit and description (the controller FMU's input variables, ``controller.parameters``).
+#: unit and description (the controller FMU's input variables, ``controller.fmu.parameters``).
 MEASUREMENTS = (
     ("tendon_force", "N", "Measured Achilles tendon force F_T"),
     ("mtu_length", "m", "Measured muscle-tendon unit length L_MT"),
@@ -260,7 +260,7 @@ class RuntimeParameters:
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
         slack_weight_quadratic: rho_2 [1/N^2], > 0 (with it and w_u > 0 or w_du > 0 the QP is
-            strictly convex: :func:`controller.condensing.convexity_problem`).
+            strictly convex: :func:`controller.nlp.condensing.convexity_problem`).
         weight_impulse: w_I of the linear impulse cost [1] (structures with ``impulse_cost``).
         positive_work_weight: w_P of the positive-power cost [1] (structures with
             ``positive_work_penalty``).

@@ -1,4 +1,4 @@
-"""Python binding of the dense QP solver ``controller/csrc/dense_qp.c`` (ctypes).
+"""Python binding of the dense QP solver ``controller/nlp/csrc/dense_qp.c`` (ctypes).
 
 The condensed real-time iteration calls the solver from C (``csrc/nmpc_rti_condensed.c``); this
 binding serves its tests and benchmarks: :class:`DenseQpSolver` compiles ``dense_qp.c`` once into
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.solvers import SolverError
+from controller.nlp.solvers import SolverError
 from fmu_src.cache import CompileError, cache_root, shared_library
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controller.formulation import FormulationSettings, RuntimeParameters
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import ControllerStats, StepResult, StepStatus
 from fmu_src import hopping, leg, reference
 from fmu_src.activation import PulseTrain, activation_derivative

@@ -2,17 +2,17 @@
 
 Rows are sourced in ``model`` (the inner model, a :class:`fmu_src.leg.HoppingParameters`: the
 rows of :data:`fmu_src.fmi.parameters.MODEL`, shared with the plant), ``runtime``
-(:class:`controller.formulation.RuntimeParameters`) and ``settings``
-(:class:`controller.formulation.FormulationSettings`); the solver choice, its iterations, the
+(:class:`controller.nlp.formulation.RuntimeParameters`) and ``settings``
+(:class:`controller.nlp.formulation.FormulationSettings`); the solver choice, its iterations, the
 deadline and the input delay are the FMU's own (arguments of
 :class:`controller.nmpc.NmpcController`). The inputs are
-:data:`controller.formulation.MEASUREMENTS` and the optional ``applied_actuator_force`` (start
+:data:`controller.nlp.formulation.MEASUREMENTS` and the optional ``applied_actuator_force`` (start
 NaN: it may stay unconnected, :attr:`fmu_src.fmi.table.Variable.optional`).
 
-``configuration`` names a configuration of :mod:`controller.variants`; the rows sourced in
+``configuration`` names a configuration of :mod:`controller.configurations.variants`; the rows sourced in
 ``settings`` and ``runtime`` (:data:`CONFIGURED_ROOTS`) that the host leaves unset take that
 configuration's values, a value the host sets overrides it, even one equal to the start value
-(:mod:`controller.configuration`). A parameter that a configuration does not use
+(:mod:`controller.fmu.configuration`). A parameter that a configuration does not use
 (:data:`USED_BY`) is refused by name when set with it, or its description says so.
 The actuator rows (:data:`fmu_src.fmi.parameters.ACTUATOR`, the plant's names: the master copies
 the plant's values) are what the controller is told of the actuator; ``hop_frequency`` (the
@@ -24,11 +24,11 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from controller import variants
-from controller.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
+from controller.configurations import variants
+from controller.configurations.variants import CONFIGURATIONS
+from controller.nlp.formulation import MEASUREMENTS, FormulationSettings, RuntimeParameters
+from controller.nlp.solvers import BACKENDS, QP_SOLVERS
 from controller.nmpc import INPUT_DELAY_STEPS
-from controller.solvers import BACKENDS, QP_SOLVERS
-from controller.variants import CONFIGURATIONS
 from fmu_src.activation import PulseTrain
 from fmu_src.checks import Range
 from fmu_src.fmi.parameters import ACTUATOR, MODEL
@@ -72,7 +72,7 @@ def told(row: Variable) -> Variable:
     return replace(row, description=f"What the controller is told of the {described}")
 
 
-#: The controller FMU's default configuration: the library's, robust (controller.variants.
+#: The controller FMU's default configuration: the library's, robust (controller.configurations.variants.
 #: DEFAULT_CONFIGURATION): it estimates what differs between the person and its inner model and
 #: identifies its actuator, so that an actuator slower than it is told does no harm. The
 #: native twin cannot estimate: it runs ``default`` (the paper's NLP with predicted activation,
@@ -84,7 +84,7 @@ FMU_DEFAULT_CONFIGURATION = variants.DEFAULT_CONFIGURATION
 FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "qp_solver",
                   "input_delay_steps", "solve_deadline", "configuration")
 
-#: Rows that a host may leave to the configuration (controller.configuration): the structure
+#: Rows that a host may leave to the configuration (controller.fmu.configuration): the structure
 #: of the NLP and its run-time weights; a value the host sets overrides the configuration's.
 CONFIGURED_ROOTS = ("settings", "runtime")
 
@@ -109,7 +109,7 @@ UNUSED_BECAUSE: dict[tuple[str, str], str] = {
 }
 
 #: Cost weights that the robust configuration replaces once a plan binds the threshold
-#: (controller.variants.ROBUST_COST_WEIGHTS) unless one of them is set.
+#: (controller.configurations.variants.ROBUST_COST_WEIGHTS) unless one of them is set.
 ROBUST_SWITCHED_WEIGHTS = ("weight_u", "weight_du", "weight_force")
 
 _CONFIGURED = ("unset, the configuration's value (the start value is the default "
@@ -203,17 +203,15 @@ CONTROLLER = Table([
     output_variable("calibrated_tendon_slack_length", "Tendon slack length of the inner model in "
                     "use: the standing calibration's once it is done, else tendon_slack_length",
                     "m"),
-    parameter("configuration", "NMPC configuration (controller.variants): paper (15 x 1 ms, "
-              "activation held, ideal actuator), default (15 x 1 ms, activation from the "
+    parameter("configuration", "NMPC configuration (controller.configurations.variants): "
+              "paper (15 x 1 ms, activation held, ideal actuator), default (15 x 1 ms, activation from the "
               "excitation, ideal actuator), actuator_aware (the actuator's lag as a state, its "
               "delay predicted through, 8 x 1 ms + 6 x 5 ms, periodic excitation forecast, "
-              "positive-work penalty, contact gate), robust (the default: default's horizon with "
-              "the positive-work penalty scaled by the estimated force-velocity slope, a linear "
-              "impulse cost in place of most of eq. 8's quadratic terms once a plan reaches the "
-              "threshold, and the contact gate, "
-              "standing calibration and the dF_T/dt offset estimated; "
-              "actuator_aware's structure when told a lag, and once it has identified a lag or "
-              "delay: then with sample_time and inner_model but without the impulse cost). "
+              "positive-work penalty, contact gate), robust (the default: for a plant that is "
+              "not the inner model and an actuator that may lag; default's horizon with "
+              "estimators, actuator_aware's structure when told or once it has identified a lag "
+              "or delay; its mechanisms, in the order a sample runs them, are listed in one "
+              "place, controller/configurations/robust.py). "
               "horizon_steps, sample_time, activation_prediction, inner_model, the weights and "
               "the slack penalties that the host leaves unset take the configuration's; a value "
               "the host sets before initialisation overrides it, even one equal to the start "

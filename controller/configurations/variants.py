@@ -1,7 +1,7 @@
 """The NMPC configurations the studies compare, by name, and one factory for them.
 
 - ``paper``: the paper's formulation: 15 x 1 ms, activation held over the horizon, ideal actuator.
-- ``default``: the project's default (:class:`~controller.formulation.FormulationSettings`
+- ``default``: the project's default (:class:`~controller.nlp.formulation.FormulationSettings`
   defaults): 15 x 1 ms, activation predicted from the measured excitation, ideal actuator.
 - ``actuator_aware``: the NMPC that knows its actuator and does no harm by design
   (``docs/actuator.md`` has the measurements behind each choice):
@@ -35,12 +35,12 @@
     place of most of eq. 8's quadratic terms (:data:`ROBUST_COST_WEIGHTS`): it pushes where a
     newton second unloads the peak most; before it, eq. 8's weights;
   * estimation from what an exoskeleton measures (:mod:`controller.estimation`,
-    :mod:`controller.slope_estimation`): the standing calibration of the tendon slack length,
+    :mod:`controller.estimation.slope`): the standing calibration of the tendon slack length,
     the offset on dF_T/dt (offset-free MPC) and the force-velocity slope (the muscle's
     resistance to a velocity change, which decides how much the actuator can unload it).
 
 :func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold
-(``robust`` as an :class:`~controller.robust.EstimatingNmpc` around the NMPC: the composition
+(``robust`` as an :class:`~controller.configurations.robust.EstimatingNmpc` around the NMPC: the composition
 that lists its mechanisms in the order a sample runs them).
 """
 
@@ -48,13 +48,15 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from controller.actuator_identification import (
+from controller.configurations.robust import BindingCostSwitch, EstimatingNmpc, SlopeScaledWorkWeight
+from controller.estimation.actuator_identification import (
     ActuatorAdaptation,
     ActuatorIdentifier,
     ActuatorProbe,
 )
-from controller.estimation import ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import RuntimeParameters
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.estimation.slope import ForceVelocitySlopeEstimator
 from controller.named_configurations import (
     AWARE_CONTACT_FRACTION,
     AWARE_POSITIVE_WORK_WEIGHT,
@@ -67,9 +69,8 @@ from controller.named_configurations import (
     runtime_for,
     settings_for,
 )
+from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import NmpcController
-from controller.robust import BindingCostSwitch, EstimatingNmpc, SlopeScaledWorkWeight
-from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
 #: Configurations whose controller estimates from the measurements (an EstimatingNmpc).
@@ -86,7 +87,7 @@ ESTIMATING_CONFIGURATIONS = ("robust",)
 #: median 1.16 -> 0.95, held 79 / 80 either way, no harm. The small w_u, w_du > 0 keep the
 #: condensed QP strictly convex.
 #: It takes them on the first sample whose plan binds the threshold
-#: (:class:`controller.robust.BindingCostSwitch`); until then eq. 8's weights (and w_I = 0),
+#: (:class:`controller.configurations.robust.BindingCostSwitch`); until then eq. 8's weights (and w_I = 0),
 #: whose quadratic force cost shaves a little off every peak. Why: where nothing needs doing,
 #: the actuator probe while
 #: standing perturbs the hops that follow by a few newtons either way (amplitude 0.5, 2.5 Hz,
@@ -147,7 +148,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
                     slope: bool = True, identify_actuator: bool = True,
                     controller_options: dict | None = None,
                     cost_switch: bool = True) -> EstimatingNmpc:
-    """``nmpc`` with the robust configuration's mechanisms (:mod:`controller.robust` lists them
+    """``nmpc`` with the robust configuration's mechanisms (:mod:`controller.configurations.robust` lists them
     in the order a sample runs them), each where its NLP parameter or term exists and it is
     asked for: the standing calibration, the dF_T/dt offset, the force-velocity slope with the
     slope-scaled w_P (:func:`robust_positive_work_weight`, structures with the positive-work
@@ -183,7 +184,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
 
 def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,
                         controller_options: dict | None = None) -> ActuatorAdaptation:
-    """The identification of ``nmpc``'s actuator (:mod:`controller.actuator_identification`,
+    """The identification of ``nmpc``'s actuator (:mod:`controller.estimation.actuator_identification`,
     the lag it is told as the prior), the actuator probe, and the NMPC that takes over once a
     lag or delay is found: ``nmpc`` itself if it models a lag, else the actuator-aware
     structure (lag state, 38 ms horizon, periodic forecast, positive-work penalty

@@ -1,0 +1,20 @@
+"""Estimation from what an exoskeleton measures, for the NMPC's inner model: each estimator a
+class with ``reset``, ``snapshot`` and ``restore``, run per sample by
+:class:`controller.configurations.robust.EstimatingNmpc`.
+
+Public face:
+
+- :mod:`controller.estimation.calibration`: the standing calibration of the tendon slack length
+  (:class:`~controller.estimation.calibration.StandingCalibration`).
+- :mod:`controller.estimation.offset`: offset-free MPC, the dF_T/dt offset
+  (:class:`~controller.estimation.offset.ForceRateOffsetEstimator`).
+- :mod:`controller.estimation.slope`: the force-velocity slope
+  (:class:`~controller.estimation.slope.ForceVelocitySlopeEstimator`).
+- :mod:`controller.estimation.actuator_identification`: the actuator's lag and delay
+  (:class:`~controller.estimation.actuator_identification.ActuatorIdentifier`), the probe while
+  standing and the hand-over to the actuator-aware NMPC
+  (:class:`~controller.estimation.actuator_identification.ActuatorAdaptation`).
+
+The estimators use the NMPC (:mod:`controller.nmpc`) and the NLP (:mod:`controller.nlp`), never
+a configuration or an FMU. The modules are imported by name, not re-exported here.
+"""
