@@ -34,6 +34,7 @@ try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy
 
     import fmu_src
     from fmu_src import leg
+    from fmu_src.activation import PulseTrain
     from fmu_src.actuator import TransportDelay
     from fmu_src.compiled import CompiledFunction
     from fmu_src.fmi.parameters import PLANT
@@ -188,6 +189,22 @@ class MtuLegPlant(SafeSlave):
     def release_numerics(self) -> None:
         self._outputs = None
         self._steppers = {}
+
+    @property
+    def plant_model(self) -> HoppingParameters | None:
+        """The plant's model built from the parameter values (None before they are validated)."""
+        return self._params
+
+    @property
+    def excitation_pulses(self) -> PulseTrain | None:
+        """The excitation's pulse train from the parameter values (None before they are
+        validated)."""
+        return self._pulses
+
+    @property
+    def holds_numerics(self) -> bool:
+        """Whether the instance holds compiled functions (not after fmi2Terminate)."""
+        return self._outputs is not None or bool(self._steppers)
 
     def initial_dependencies(self, name: str) -> list[str]:
         # initial outputs: the standing state of the parameters; the excitation may be the input

@@ -253,6 +253,6 @@ def test_parameters_reach_the_library_objects():
     slave = MtuLegPlant(instance_name="table")
     slave.actuator_time_constant, slave.actuator_delay = 0.02, 0.003
     slave.validate_parameters()
-    assert slave._params == replace(HoppingParameters(),
+    assert slave.plant_model == replace(HoppingParameters(),
                                     actuator=ActuatorParameters(time_constant=0.02, delay=0.003))
 

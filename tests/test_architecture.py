@@ -102,3 +102,43 @@ def test_the_controller_package_shows_its_layers():
         for module in sorted((root / name).glob("*.py")):
             if module.name != "__init__.py":
                 assert f"controller.{name}.{module.stem}" in doc, (init, module.name)
+
+
+#: Private names of other libraries that a test has to use, there being no public way: the
+#: methods by which PythonFMU's C wrapper (the host's side) gets and sets an FMU state, and
+#: argparse's parser internals (the help texts of every option).
+THIRD_PARTY_PRIVATE = frozenset({
+    "_get_fmu_state", "_set_fmu_state", "_fmu_state_to_bytes", "_fmu_state_from_bytes",
+    "_actions", "_SubParsersAction", "_HelpAction", "_get_formatter", "_expand_help"})
+
+
+def private_reach_ins(path: Path) -> list[str]:
+    """``obj._name`` in ``path`` on an object other than ``self``, ``cls`` or ``super()``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                and not node.attr.startswith("__")):
+            continue
+        owner = node.value
+        if isinstance(owner, ast.Name) and owner.id in ("self", "cls"):
+            continue
+        if (isinstance(owner, ast.Call) and isinstance(owner.func, ast.Name)
+                and owner.func.id == "super"):
+            continue
+        found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_the_finder_finds_a_private_reach_in(tmp_path, monkeypatch):
+    source = tmp_path / "module.py"
+    source.write_text("class A:\n    def f(self, other):\n        self._x = super()._y\n"
+                      "        return other._z\n", encoding="utf-8")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert private_reach_ins(source) == ["module.py:4: other._z"]
+
+
+def test_no_module_reads_or_writes_another_objects_private_attributes():
+    """Hand-overs, resets and snapshots go through public methods and properties (issue 25)."""
+    found = [hit for package in (*PACKAGES, "tests") for path in sorted((ROOT / package).rglob("*.py"))
+             for hit in private_reach_ins(path) if hit.rsplit(".", 1)[-1] not in THIRD_PARTY_PRIVATE]
+    assert found == []

@@ -26,7 +26,7 @@ class Counter(SafeSlave):
         self.mode = "up"
         self.steps = 0
         self.level = 0.0
-        self._history: list[float] = []
+        self.history: list[float] = []
         self._cache = object()          # not copyable state: excluded
         self.parameter("rate", "Rate of change", "1/s")
         self.parameter("mode", "up or down", kind=String)
@@ -46,7 +46,7 @@ class Counter(SafeSlave):
         sign = 1.0 if self.mode == "up" else -1.0
         self.level += sign * self.rate * step_size
         self.steps += 1
-        self._history.append(self.level)
+        self.history.append(self.level)
 
 
 def _ready(**parameters) -> Counter:
@@ -121,14 +121,14 @@ def test_state_includes_hidden_attributes_and_survives_bytes():
     _, _, attributes = state_format.decode(state.data)
     assert "_cache" not in attributes and "vars" not in attributes
     slave.do_step(0.25, 0.25)
-    after = (slave.level, slave.steps, list(slave._history))
+    after = (slave.level, slave.steps, list(slave.history))
     blob = Counter._fmu_state_to_bytes(state)
     slave._set_fmu_state(Counter._fmu_state_from_bytes(blob))
-    assert (slave.level, slave.steps, slave._history) == (-0.5, 1, [-0.5])
+    assert (slave.level, slave.steps, slave.history) == (-0.5, 1, [-0.5])
     slave.do_step(0.25, 0.25)
-    assert (slave.level, slave.steps, slave._history) == after
+    assert (slave.level, slave.steps, slave.history) == after
     slave._set_fmu_state(state)          # the same state twice: it was not aliased
-    assert slave._history == [-0.5]
+    assert slave.history == [-0.5]
 
 
 def test_unreadable_state_is_refused():

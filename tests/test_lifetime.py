@@ -111,8 +111,8 @@ def test_terminate_releases_the_numerics_and_retires_the_instance():
         _run(slave)
     plant.terminate()
     nmpc.terminate()
-    assert plant._outputs is None and plant._steppers == {}
-    assert nmpc._controller is None and nmpc._controller_state is not None   # state kept
+    assert not plant.holds_numerics
+    assert not nmpc.holds_numerics and nmpc.keeps_controller_state   # state kept
     assert lifetime.live_instances() == before
     # outputs stay readable after fmi2Terminate, a step is refused
     assert plant.get_real([0]) == [float(plant.actuator_force)]

@@ -169,11 +169,11 @@ def test_the_fmus_build_their_library_objects_from_the_table():
     plant.max_isometric_force = 6000.0
     plant.hop_frequency = 2.0
     plant.validate_parameters()
-    assert plant._params == HoppingParameters(
+    assert plant.plant_model == HoppingParameters(
         muscle=HoppingParameters().muscle.with_(max_isometric_force=6000.0),
         contraction=replace(HoppingParameters().contraction, damping=0.3, degroote_damping=0.02),
         contraction_model="degroote")
-    assert plant._pulses == PulseTrain(frequency=2.0)
+    assert plant.excitation_pulses == PulseTrain(frequency=2.0)
 
     nmpc = TendonForceNmpc(instance_name="build")
     # as a host sets them (a configured row only counts when set: controller.fmu.configuration)

@@ -156,6 +156,16 @@ class TendonForceNmpc(SafeSlave):
             self._controller.close()
             self._controller = None
 
+    @property
+    def holds_numerics(self) -> bool:
+        """Whether the instance holds its NMPC and solver (not after fmi2Terminate)."""
+        return self._controller is not None
+
+    @property
+    def keeps_controller_state(self) -> bool:
+        """Whether the NMPC's last state is kept (a state saved after fmi2Terminate restores it)."""
+        return self._controller_state is not None
+
     def on_state_restored(self) -> None:
         if self._controller is None:
             self._controller = self._make_controller()

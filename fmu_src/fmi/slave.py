@@ -211,6 +211,12 @@ def _fmi_boundary(method: Callable[..., Any]) -> Callable[..., Any]:
 
     @functools.wraps(method)
     def boundary(self: SafeSlave, *args: Any) -> Any:
+        # a subclass's callback that calls super()'s runs through two boundaries: only the
+        # outermost, whose exception reaches PythonFMU, balances (a count per instance, kept
+        # here and not on the instance: an attribute would be part of its FMU state)
+        key = id(self)
+        depth = _BOUNDARY_DEPTH.get(key, 0) + 1
+        _BOUNDARY_DEPTH[key] = depth
         try:
             return method(self, *args)
         except FmiCallbackError:
@@ -218,20 +224,30 @@ def _fmi_boundary(method: Callable[..., Any]) -> Callable[..., Any]:
         except Exception as exc:  # noqa: BLE001 - a status for the host, not a dangling instance
             detail = "".join(traceback.format_exception(exc)).rstrip()
             raise self._refuse(callback, f"{type(exc).__name__}: {exc}\n{detail}") from None
-        except BaseException as exc:
-            if not getattr(exc, "_fmi_balanced", False):   # once, also through super() calls
+        except BaseException:
+            if depth == 1:
                 _balance_pythonfmu_release(self)
-                exc._fmi_balanced = True
             raise
+        finally:
+            if depth == 1:
+                del _BOUNDARY_DEPTH[key]
+            else:
+                _BOUNDARY_DEPTH[key] = depth - 1
 
-    boundary._fmi_boundary = True
+    _BOUNDARIES.add(boundary)
     return boundary
+
+
+#: Callbacks running now, per instance (``id``): how many boundaries deep.
+_BOUNDARY_DEPTH: dict[int, int] = {}
+#: The callbacks already wrapped by :func:`_fmi_boundary` (a class inherits its parent's).
+_BOUNDARIES: weakref.WeakSet[Callable[..., Any]] = weakref.WeakSet()
 
 
 def _wrap_callbacks(cls: type) -> None:
     for name in _CALLBACKS:
         method = cls.__dict__.get(name)
-        if method is not None and not getattr(method, "_fmi_boundary", False):
+        if method is not None and method not in _BOUNDARIES:
             setattr(cls, name, _fmi_boundary(method))
 
 
