@@ -4,8 +4,8 @@ runs them.
 What ``robust`` is (:mod:`controller.configurations.variants`, ``docs/model-mismatch.md`` and
 ``docs/actuator.md`` have the measurements behind each choice):
 
-Structure of the NLP (:func:`controller.configurations.variants.settings_for`,
-:func:`controller.configurations.variants.runtime_for`; fixed once built):
+Structure of the NLP (:func:`controller.named_configurations.settings_for`,
+:func:`controller.named_configurations.runtime_for`; fixed once built):
 
 - the positive-work penalty (``positive_work_penalty``, weight w_P), an impulse-cost term
   (``impulse_cost``, weight w_I), the contact gate (``RuntimeParameters.contact_force``), and
@@ -16,14 +16,16 @@ Structure of the NLP (:func:`controller.configurations.variants.settings_for`,
 Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot`` and
 ``restore``):
 
-1. the actuator identification (:class:`controller.estimation.actuator_identification.ActuatorAdaptation`):
-   the identifier sees the measurement first, and on evidence of a lag or delay the
-   actuator-aware NMPC takes over (the NMPC that runs from then on);
+1. the actuator identification
+   (:class:`controller.estimation.actuator_identification.ActuatorAdaptation`): the identifier
+   sees the measurement first, and on evidence of a lag or delay the actuator-aware NMPC takes
+   over (the NMPC that runs from then on);
 2. the standing calibration of the tendon slack length
-   (:class:`controller.estimation.calibration.StandingCalibration`): 0 N until it is done, then the
-   calibrated inner model;
-3. the actuator probe (:class:`controller.estimation.actuator_identification.ActuatorProbe`): one short
-   push right after the calibration, so that the actuator is identified before the first hop;
+   (:class:`controller.estimation.calibration.StandingCalibration`): 0 N until it is done, then
+   the calibrated inner model;
+3. the actuator probe (:class:`controller.estimation.actuator_identification.ActuatorProbe`):
+   one short push right after the calibration, so that the actuator is identified before the
+   first hop;
 4. the force-velocity slope estimate
    (:class:`controller.estimation.slope.ForceVelocitySlopeEstimator`), given to the NMPC;
 5. the slope-scaled positive-work weight (:class:`SlopeScaledWorkWeight`);
@@ -34,8 +36,9 @@ Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot
 9. the cost switch once a plan binds the threshold (:class:`BindingCostSwitch`);
 10. the identifier records the command sent.
 
-:func:`controller.configurations.variants.with_estimation` builds the robust set; the other configurations'
-``standing_calibration`` and ``offset_estimation`` use the same composition with only those.
+:func:`controller.configurations.variants.with_estimation` builds the robust set; the other
+configurations' ``standing_calibration`` and ``offset_estimation`` use the same composition
+with only those.
 """
 
 from __future__ import annotations
