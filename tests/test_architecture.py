@@ -1,8 +1,10 @@
 """The layer rules of docs/architecture.md, checked by tools: import-linter's contracts in
-pyproject.toml and no import cycle between the project's modules (lazy imports included)."""
+pyproject.toml, no import cycle between the project's modules (lazy imports included), and a
+controller package whose sub-packages show its layers."""
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +20,7 @@ def test_import_linter_contracts_are_kept():
     done = subprocess.run([str(lint), "--config", str(ROOT / "pyproject.toml")], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
-    assert "BROKEN" not in done.stdout and "4 kept, 0 broken" in done.stdout, done.stdout[-3000:]
+    assert "BROKEN" not in done.stdout and "8 kept, 0 broken" in done.stdout, done.stdout[-3000:]
 
 
 def import_cycles(graph: grimp.ImportGraph) -> list[list[str]]:
@@ -79,3 +81,64 @@ def test_the_cycle_finder_finds_a_cycle():
 def test_no_import_cycles():
     graph = grimp.build_graph(*PACKAGES)
     assert import_cycles(graph) == []
+
+
+#: The most modules directly in controller/ (its core); the rest lives in the sub-packages.
+MAX_CONTROLLER_MODULES = 6
+CONTROLLER_PACKAGES = ("nlp", "estimation", "configurations", "baselines", "fmu")
+
+
+def test_the_controller_package_shows_its_layers():
+    """A few core modules directly in controller/, each sub-package of the import-linter
+    contract with an __init__ whose docstring names its public face (its modules)."""
+    root = ROOT / "controller"
+    modules = sorted(p.name for p in root.glob("*.py") if p.name != "__init__.py")
+    assert len(modules) <= MAX_CONTROLLER_MODULES, modules
+    packages = sorted(p.parent.name for p in root.glob("*/__init__.py"))
+    assert packages == sorted(CONTROLLER_PACKAGES)
+    for name in CONTROLLER_PACKAGES:
+        init = root / name / "__init__.py"
+        doc = ast.get_docstring(ast.parse(init.read_text(encoding="utf-8"))) or ""
+        for module in sorted((root / name).glob("*.py")):
+            if module.name != "__init__.py":
+                assert f"controller.{name}.{module.stem}" in doc, (init, module.name)
+
+
+#: Private names of other libraries that a test has to use, there being no public way: the
+#: methods by which PythonFMU's C wrapper (the host's side) gets and sets an FMU state, and
+#: argparse's parser internals (the help texts of every option).
+THIRD_PARTY_PRIVATE = frozenset({
+    "_get_fmu_state", "_set_fmu_state", "_fmu_state_to_bytes", "_fmu_state_from_bytes",
+    "_actions", "_SubParsersAction", "_HelpAction", "_get_formatter", "_expand_help"})
+
+
+def private_reach_ins(path: Path) -> list[str]:
+    """``obj._name`` in ``path`` on an object other than ``self``, ``cls`` or ``super()``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                and not node.attr.startswith("__")):
+            continue
+        owner = node.value
+        if isinstance(owner, ast.Name) and owner.id in ("self", "cls"):
+            continue
+        if (isinstance(owner, ast.Call) and isinstance(owner.func, ast.Name)
+                and owner.func.id == "super"):
+            continue
+        found.append(f"{path.relative_to(ROOT)}:{node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_the_finder_finds_a_private_reach_in(tmp_path, monkeypatch):
+    source = tmp_path / "module.py"
+    source.write_text("class A:\n    def f(self, other):\n        self._x = super()._y\n"
+                      "        return other._z\n", encoding="utf-8")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert private_reach_ins(source) == ["module.py:4: other._z"]
+
+
+def test_no_module_reads_or_writes_another_objects_private_attributes():
+    """Hand-overs, resets and snapshots go through public methods and properties (issue 25)."""
+    found = [hit for package in (*PACKAGES, "tests") for path in sorted((ROOT / package).rglob("*.py"))
+             for hit in private_reach_ins(path) if hit.rsplit(".", 1)[-1] not in THIRD_PARTY_PRIVATE]
+    assert found == []

@@ -1,5 +1,5 @@
-"""The condensed real-time iteration (``rti`` with ``qp="condensed"``, controller/condensing.py,
-controller/csrc/nmpc_rti_condensed.c and the dense QP solver controller/csrc/dense_qp.c) against
+"""The condensed real-time iteration (``rti`` with ``qp="condensed"``, controller/nlp/condensing.py,
+controller/nlp/csrc/nmpc_rti_condensed.c and the dense QP solver controller/nlp/csrc/dense_qp.c) against
 the multiple-shooting one (``qp="qrqp"``, the baseline).
 
 The condensing is an exact elimination, so the two must give the same iterate: the same QP
@@ -18,15 +18,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controller import condensing
-from controller.formulation import (
+from controller.nlp import condensing
+from controller.nlp.formulation import (
     PARAMETER_NAMES,
     Formulation,
     FormulationSettings,
     RuntimeParameters,
 )
+from controller.nlp.solvers import QP_SOLVERS, make_backend
 from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
-from controller.solvers import QP_SOLVERS, make_backend
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -231,9 +231,8 @@ def test_condensed_steps_solve_their_qp_where_qrqp_is_inexact():
         controller = NmpcController(configuration="default",
                                     solver="rti", deadline=None, solver_options={"qp": qp})
         backend, residuals, count = controller.backend, [], [0]
-        inner = backend._solve
 
-        def checked(backend=backend, inner=inner, residuals=residuals, count=count,
+        def checked(inner, backend=backend, residuals=residuals, count=count,
                     controller=controller):
             x0, p = backend.x0.copy(), backend.p.copy()
             ok = inner()
@@ -244,7 +243,7 @@ def test_condensed_steps_solve_their_qp_where_qrqp_is_inexact():
                     controller.runtime.actuator_force_max))
             return ok
 
-        backend._solve = checked
+        backend.solve_hook = checked
         simulate_closed_loop(controller, 1.2, params=plant)
         controller.close()
         worst[qp] = (max(residuals), int(np.sum(np.asarray(residuals) > 1e-6)), len(residuals))
@@ -296,11 +295,11 @@ def test_random_cold_starts_condensed_exact_where_qrqp_reports_wrong_answers():
 
 
 def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
-    """The actuator-aware NMPC (controller.variants: lag state, 8 x 1 + 6 x 5 ms, eliminated
+    """The actuator-aware NMPC (controller.configurations.variants: lag state, 8 x 1 + 6 x 5 ms, eliminated
     states, positive-work residuals in the Gauss-Newton Hessian) on a plant with a 20 ms lag
     that it is told: every 5th condensed step satisfies the KKT conditions of its
     multiple-shooting QP to 1e-9, no solve fails, and the hop peaks are qrqp's within 0.5 N."""
-    from controller.variants import make_nmpc
+    from controller.configurations.variants import make_nmpc
     from cosim.studies.compare.library import ComparisonCase, evaluate, run_case
 
     case = ComparisonCase(actuator_time_constant=0.02)
@@ -310,9 +309,8 @@ def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
                                case.force_threshold, case.actuator_force_max, case.hop_frequency,
                                deadline=None, solver_options={"qp": qp})
         backend, count = controller.backend, [0]
-        inner = backend._solve
 
-        def checked(backend=backend, inner=inner, count=count, controller=controller, qp=qp):
+        def checked(inner, backend=backend, count=count, controller=controller, qp=qp):
             x0, p = backend.x0.copy(), backend.p.copy()
             # the bounds as solved (the contact gate lowers the command's upper bound)
             bounds = (backend.lbx.copy(), backend.ubx.copy(), backend.lbg.copy(),
@@ -325,7 +323,7 @@ def test_actuator_aware_nmpc_condensed_exact_and_as_qrqp():
                     controller.runtime.actuator_force_max, bounds))
             return ok
 
-        backend._solve = checked
+        backend.solve_hook = checked
         try:
             record = run_case(case, controller)
             assert controller.stats.failures == 0

@@ -4,10 +4,11 @@ the optional input ``applied_actuator_force``, and their refusals by name; a val
 overrides the configuration even when it equals the start value, and a parameter that the
 configuration does not use is refused by name or says so in the XML (issue 25, item 6).
 
-:func:`controller.configuration.configure` is checked against :mod:`controller.variants`; the
-FMU TendonForceNmpc.fmu (the session's, stepped by hand with tests/fmu_stepping.py) against the
-library controller built the same way from the same values, sample by sample, on measurements of
-a plant that is not the controller's model (so that the estimators have something to estimate).
+:func:`controller.fmu.configuration.configure` is checked against
+:mod:`controller.configurations.variants`; the FMU TendonForceNmpc.fmu (the session's, stepped
+by hand with tests/fmu_stepping.py) against the library controller built the same way from
+the same values, sample by sample, on measurements of a plant that is not the controller's
+model (so that the estimators have something to estimate).
 """
 
 from __future__ import annotations
@@ -21,18 +22,20 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
-from controller import variants
-from controller.configuration import Configuration, configure, make_controller
-from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import FormulationSettings
-from controller.nmpc import NmpcController
-from controller.parameters import (
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.fmu.configuration import Configuration, configure, make_controller
+from controller.fmu.parameters import (
     CONFIGURED_ROOTS,
     CONTROLLER,
     FMU_DEFAULT_CONFIGURATION,
     USED_BY,
     WARNED_WHEN_UNUSED,
 )
+from controller.nlp.formulation import FormulationSettings
+from controller.nmpc import NmpcController
 from fmu_src import hopping, leg
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
@@ -86,7 +89,7 @@ def test_robust_wraps_the_nmpc_with_its_three_estimators():
     controller = make_controller(c, deadline=None)
     assert isinstance(controller, EstimatingNmpc) and not controller.record_offsets
     assert controller.offset is not None and controller.calibration is not None
-    assert controller.slope is not None and controller.positive_work_weight is not None
+    assert controller.slope is not None and controller.work_weight is not None
 
 
 def test_each_configuration_takes_its_variants_settings():
@@ -171,9 +174,9 @@ def test_robust_keeps_its_impulse_cost_unless_a_weight_is_set():
     unset = make_controller(_configure(configuration="robust"), deadline=None)
     chosen = make_controller(_configure(configuration="robust", weight_u=1.0), deadline=None)
     try:
-        assert unset.bound_cost == variants.ROBUST_COST_WEIGHTS
-        assert chosen.bound_cost is None
-        assert chosen.controller.runtime.weight_u == unset.controller.runtime.weight_u == 1.0
+        assert unset.cost_switch.bound_cost == variants.ROBUST_COST_WEIGHTS
+        assert chosen.cost_switch is None
+        assert chosen.nmpc.runtime.weight_u == unset.nmpc.runtime.weight_u == 1.0
     finally:
         unset.close()
         chosen.close()
@@ -282,7 +285,7 @@ def test_fmu_runs_the_robust_configuration_as_the_library(controller_dir, measur
                     outputs=("calibrated_tendon_slack_length",))
     assert max(seen["actuator_force"]) > 10.0
     assert seen["calibrated_tendon_slack_length"][-1] == pytest.approx(
-        library.controller.model.muscle.tendon_slack_length, rel=1e-12)
+        library.nmpc.model.muscle.tendon_slack_length, rel=1e-12)
 
 
 def test_fmu_told_of_a_delay_predicts_through_it(controller_dir, measurements):

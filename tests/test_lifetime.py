@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 from pythonfmu import Real
 
-from controller.parameters import CONTROLLER
-from controller.tendon_force_nmpc import TendonForceNmpc
+from controller.fmu.parameters import CONTROLLER
+from controller.fmu.tendon_force_nmpc import TendonForceNmpc
 from fmu_src.fmi import lifetime
 from fmu_src.fmi.slave import FmiCallbackError
 from fmu_src.leg import HoppingParameters, fiber_state_to_force_state, standing_state
@@ -110,8 +110,8 @@ def test_terminate_releases_the_numerics_and_retires_the_instance():
         _run(slave)
     plant.terminate()
     nmpc.terminate()
-    assert plant._outputs is None and plant._steppers == {}
-    assert nmpc._controller is None and nmpc._controller_state is not None   # state kept
+    assert not plant.holds_numerics
+    assert not nmpc.holds_numerics and nmpc.keeps_controller_state   # state kept
     assert lifetime.live_instances() == before
     # outputs stay readable after fmi2Terminate, a step is refused
     assert plant.get_real([0]) == [float(plant.actuator_force)]

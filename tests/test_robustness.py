@@ -11,9 +11,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller import variants
-from controller.estimation import EstimatingNmpc
-from controller.formulation import RuntimeParameters
+from controller.configurations import variants
+from controller.configurations.robust import EstimatingNmpc
+from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import NmpcController
 from cosim.cli import main as cli_main
 from cosim.studies import robustness
@@ -309,7 +309,7 @@ def test_the_study_runs_the_librarys_default_configuration():
     case = Case("nominal", "nominal", "")
     nmpc = robustness.make_controller(case)
     try:
-        assert isinstance(nmpc, EstimatingNmpc) and nmpc.bound_cost is not None
+        assert isinstance(nmpc, EstimatingNmpc) and nmpc.cost_switch is not None
     finally:
         nmpc.close()
     _plant, controller = robustness.fmu_start_values(case)

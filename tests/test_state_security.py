@@ -316,7 +316,7 @@ def test_no_malformed_state_is_restored_and_none_runs_code(name, fmus, saved_sta
 
 def _classes(name: str) -> tuple[str, ...]:
     return {"MtuLegPlant": ("fmu_src.actuator:TransportDelay",),
-            "TendonForcePd": ("controller.predictive_pd:PredictivePdController",)}.get(name, ())
+            "TendonForcePd": ("controller.baselines.predictive_pd:PredictivePdController",)}.get(name, ())
 
 
 @pytest.mark.parametrize("name", sorted(PYTHONFMU))

@@ -14,7 +14,7 @@ OMSimulator loads the package through the ``org.openmodelica`` annotation that
 :mod:`cosim.export.ssp` writes (a fixed-step, weakly coupled system: Jacobi order, so set
 ``input_delay_steps = 1`` on the NMPC). It accumulates ``t += h`` and ends on the stop time, so
 its last step at ``--stopTime=4`` is 3.3e-13 s long: the NMPC FMUs take it as a rounding
-remainder of their sample grid (:mod:`controller.sample_grid`) and say so once in the log.
+remainder of their sample grid (:mod:`controller.fmu.sample_grid`) and say so once in the log.
 
 PythonFMU FMUs need a Python runtime in the C++ process (:func:`python_host_environment`:
 ``LD_PRELOAD`` of the shared libpython, ``PYTHONHOME``, ``PYTHONPATH``); the native FMUs need
@@ -99,7 +99,7 @@ class OmsRun:
         return float(np.max(self.columns[name]))
 
 
-def _messages(text: str) -> list[str]:
+def log_messages(text: str) -> list[str]:
     """The log as messages: a line without a level prefix continues the one before."""
     messages: list[str] = []
     for line in text.splitlines():
@@ -145,7 +145,7 @@ def run_omsimulator(ssp_file: Path | str, stop_time: float, home: Path | str, *,
         done = subprocess.run(command, capture_output=True, text=True, timeout=timeout,
                               env=dict(env) if env is not None else None, stdin=subprocess.DEVNULL,
                               cwd=folder)
-        log = _messages(done.stdout + done.stderr)
+        log = log_messages(done.stdout + done.stderr)
         columns = read_result(result) if result.is_file() else {}
     return OmsRun(done.returncode, log, columns)
 

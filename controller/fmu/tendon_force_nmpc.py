@@ -3,7 +3,7 @@
 The script is imported as the top-level module ``tendon_force_nmpc`` inside the FMU (a unique
 name: PythonFMU FMUs share one ``sys.modules``). Its module body holds only imports; the NLP and
 the solver are built at ``fmi2ExitInitializationMode`` (the compiled ``rti`` solver comes from
-the user cache, see :mod:`controller.solvers`; the first use compiles it, about 10 s). The inner
+the user cache, see :mod:`controller.nlp.solvers`; the first use compiles it, about 10 s). The inner
 model's parameters (body weight, gravity, muscle, damping, activation time constants) are NLP
 parameters: every value uses the same compiled solver, only the structural parameters (horizon,
 sample time, activation prediction, solver options) select another.
@@ -11,7 +11,7 @@ sample time, activation prediction, solver options) select another.
 Each ``fmi2DoStep(t, h)`` is one controller sample: the inputs at t (the plant's outputs) give
 the actuator force held over [t, t + h). ``h`` must equal ``sample_time``: the NMPC plans on that
 grid (the FMU is built with canHandleVariableCommunicationStepSize = false). A host's rounding of
-the grid is accepted (:mod:`controller.sample_grid`): a step that ends within rounding of the
+the grid is accepted (:mod:`controller.fmu.sample_grid`): a step that ends within rounding of the
 next grid point is a sample, one that ends within rounding of the grid point already reached (the
 3e-13 s last step of a host that accumulates ``t += h``) is no sample and holds the outputs; each
 case is logged once; any other step is refused.
@@ -24,7 +24,7 @@ import math
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
-from controller.sample_grid import SampleGrid, StepKind
+from controller.fmu.sample_grid import SampleGrid, StepKind
 from fmu_src.fmi.repeated import RepeatedEvent, flush_all
 from fmu_src.fmi.slave import (
     InitialisationRefused,
@@ -36,16 +36,17 @@ from fmu_src.fmi.slave import (
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
-    from controller.condensing import convexity_problem
-    from controller.configuration import Configuration, configure, make_controller
-    from controller.formulation import (
+    from controller.configurations.robust import EstimatingNmpc
+    from controller.fmu.configuration import Configuration, configure, make_controller
+    from controller.fmu.parameters import CONTROLLER, FMU_PARAMETERS
+    from controller.nlp.condensing import convexity_problem
+    from controller.nlp.formulation import (
         MEASUREMENT_NAMES,
         implausible_inputs,
         plausible_ranges,
     )
+    from controller.nlp.solvers import SolverError
     from controller.nmpc import StepStatus
-    from controller.parameters import CONTROLLER, FMU_PARAMETERS
-    from controller.solvers import SolverError
     from fmu_src.cache import CacheError
     _IMPORT_ERROR: str | None = None
 except ImportError as _exc:  # pragma: no cover - depends on the host interpreter
@@ -91,8 +92,8 @@ class TendonForceNmpc(SafeSlave):
         CONTROLLER.declare(self)
 
     # ------------------------------------------------------------------------------------------
-    def _configuration(self) -> Configuration:
-        """The library objects from the parameter variables (:mod:`controller.configuration`:
+    def resolved_configuration(self) -> Configuration:
+        """The library objects from the parameter variables (:mod:`controller.fmu.configuration`:
         the named configuration, the overrides the host set, the inner model; the dataclasses
         validate them). The inner model's constants are NLP parameters: one compiled solver
         serves every value."""
@@ -103,7 +104,7 @@ class TendonForceNmpc(SafeSlave):
         CONTROLLER.check(values, FMU_PARAMETERS)
         # every value in range, also one a configuration replaces (it was not set by the host)
         CONTROLLER.check(values, CONTROLLER.names("parameter"))
-        runtime = self._configuration().runtime
+        runtime = self.resolved_configuration().runtime
         if self.solver == "rti" and self.qp_solver == "condensed":
             problem = convexity_problem(runtime.weight_u, runtime.weight_du,
                                         runtime.slack_weight_quadratic)
@@ -115,13 +116,13 @@ class TendonForceNmpc(SafeSlave):
                    if self.solver == "rti" else {})
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
-        return make_controller(self._configuration(), solver=str(self.solver),
+        return make_controller(self.resolved_configuration(), solver=str(self.solver),
                                solver_options=options, deadline=deadline,
                                record_solve_times=False,
                                input_delay_steps=int(self.input_delay_steps))
 
     def on_exit_initialization(self) -> None:
-        for warning in self._configuration().warnings:
+        for warning in self.resolved_configuration().warnings:
             self.log_warning(warning)
         for package in (fmu_src, controller):
             stale = shadowed_package_differences(self.resources, package)
@@ -155,6 +156,16 @@ class TendonForceNmpc(SafeSlave):
             self._controller.close()
             self._controller = None
 
+    @property
+    def holds_numerics(self) -> bool:
+        """Whether the instance holds its NMPC and solver (not after fmi2Terminate)."""
+        return self._controller is not None
+
+    @property
+    def keeps_controller_state(self) -> bool:
+        """Whether the NMPC's last state is kept (a state saved after fmi2Terminate restores it)."""
+        return self._controller_state is not None
+
     def on_state_restored(self) -> None:
         if self._controller is None:
             self._controller = self._make_controller()
@@ -184,10 +195,9 @@ class TendonForceNmpc(SafeSlave):
     def _estimation_outputs(self, time: float) -> None:
         """The estimates as outputs; the calibration's outcome logged once."""
         controller = self._controller
-        nmpc = getattr(controller, "controller", controller)   # an EstimatingNmpc wraps it
-        self.tendon_force_rate_offset = float(nmpc.force_rate_offset)
+        self.tendon_force_rate_offset = float(controller.force_rate_offset)
         self.calibrated_tendon_slack_length = float(controller.model.muscle.tendon_slack_length)
-        calibration = getattr(controller, "calibration", None)
+        calibration = controller.calibration if isinstance(controller, EstimatingNmpc) else None
         if calibration is None or self._calibration_reported or not calibration.done:
             return
         self._calibration_reported = True

@@ -12,7 +12,7 @@ with a small slope is nearly a force source: the fibre takes up the change and t
 stays). A person's muscle is not the inner model: the regression plant of the paper's eq. 4
 resists with dF_CE/dv about 0.4 at the force peak of a hop where the inner model has 2.0, and a
 plant whose fibres are faster (v_max) has a smaller slope in the inner model's normalised
-velocity. An offset on dF_T/dt (:class:`controller.estimation.ForceRateOffsetEstimator`) corrects
+velocity. An offset on dF_T/dt (:class:`controller.estimation.offset.ForceRateOffsetEstimator`) corrects
 the prediction's bias but not this sensitivity, so an NMPC that trusts the library slope pushes
 too little and too late on such a muscle.
 
@@ -47,7 +47,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controller.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
+from controller.estimation.offset import compiled_or_none
+from controller.nlp.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
 from controller.nmpc import FORCE_VELOCITY_SLOPES, NmpcController
 from fmu_src import curves, geometry, symbolic
 from fmu_src.checks import require_in_range
@@ -107,7 +108,7 @@ class SlopeEstimatorSettings:
 def slope_regressor_function() -> ca.Function:
     """(F_T,0, F_T,1 [N], L_MT,0, L_MT,1 [m], V_MT,0, V_MT,1 [m/s], a_0, a_1 [1], h [s], model
     constants) -> (y, phi, a f_L, v) on the midpoint of two measurements h apart (module
-    docstring), the model constants those of :data:`controller.formulation.MODEL_PARAMETER_NAMES`
+    docstring), the model constants those of :data:`controller.nlp.formulation.MODEL_PARAMETER_NAMES`
     (the inner model's, the other constants the library's)."""
     names = "F0 F1 L0 L1 V0 V1 a0 a1 h".split()
     f0, f1, l0, l1, v0, v1, a0, a1, h = (ca.SX.sym(n) for n in names)
@@ -136,9 +137,13 @@ class ForceVelocitySlopeEstimator:
     """Recursive least-squares estimate of the force-velocity slope s (module docstring).
 
     Args:
-        controller: the NMPC whose inner model's constants are used (its calibrated model, as
-            it changes) and whose slope :meth:`update` sets.
+        controller: the NMPC it estimates for (its structure must have the slope parameter and
+            the linearised inner model; its inner model's slope is the library slope).
         settings: the tuning.
+
+    Per sample, :meth:`update` with the measurement and the inner model's constants in use
+    (:attr:`controller.nmpc.NmpcController.model_vector`: the calibrated model, as it changes);
+    the caller gives the NMPC the slope it returns.
 
     Attributes:
         slope: the slope in use [1] (the library slope until ``min_samples`` informative
@@ -155,13 +160,10 @@ class ForceVelocitySlopeEstimator:
             raise ValueError(f"inner_model = {controller.settings.inner_model!r} with the slope "
                              "estimate (allowed: 'linearised': the estimate is the linearised "
                              "model's slope)")
-        self.controller = controller
         self.settings = settings or SlopeEstimatorSettings()
         self.sample_time = controller.settings.sample_time
         self._function = slope_regressor_function()
-        from controller.estimation import _compiled
-
-        self._compiled = _compiled(self._function)
+        self._compiled = compiled_or_none(self._function)
         self._n_model = len(MODEL_PARAMETER_NAMES)
         self.nominal = controller.model.contraction.force_velocity_slope
         self.reset()
@@ -178,10 +180,13 @@ class ForceVelocitySlopeEstimator:
         self.estimate = self.nominal
         self.last_regressor: tuple[float, float] | None = None
 
-    def update(self, measurement: Sequence[float] | np.ndarray) -> float:
+    def update(self, measurement: Sequence[float] | np.ndarray,
+               model_vector: Sequence[float] | np.ndarray) -> float:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: add the regression point between it and
-        the sample ``span`` before (when both are informative), set the controller's slope and
-        return it [1]. A non-finite or held (unchanged) measurement adds nothing."""
+        the sample ``span`` before (when both are informative) and return the slope to use [1].
+        ``model_vector``: the inner model's constants in use (at least those of
+        :data:`controller.nlp.formulation.MODEL_PARAMETER_NAMES`, in that order). A non-finite or
+        held (unchanged) measurement adds nothing."""
         s = self.settings
         values = tuple(float(v) for v in measurement[:4])
         sample = values if all(math.isfinite(v) for v in values) else None
@@ -191,7 +196,7 @@ class ForceVelocitySlopeEstimator:
         self._history.append(sample)
         self.last_regressor = None
         if (old is not None and sample is not None and min(old[0], sample[0]) >= s.min_tendon_force):
-            model = self.controller._model_vector[:self._n_model]
+            model = model_vector[:self._n_model]
             args = (old[0], sample[0], old[1], sample[1], old[2], sample[2], old[3], sample[3],
                     s.span * self.sample_time)
             y, phi, active, _ = self._evaluate(args, model)
@@ -205,8 +210,6 @@ class ForceVelocitySlopeEstimator:
             if abs(estimate - self.nominal) > band:
                 slope = estimate
         self.estimate = float(self._theta[0])
-        if slope != self.slope or self.controller._slope is None:
-            self.controller.force_velocity_slope = slope
         self.slope = slope
         return slope
 

@@ -95,7 +95,7 @@ ACTUATOR_MODELS = ("ideal", "lag")
 INNER_MODELS = ("linearised", "full_range")
 
 #: Measured state, the controller's inputs (the README's controller contract), in this order: name,
-#: unit and description (the controller FMU's input variables, ``controller.parameters``).
+#: unit and description (the controller FMU's input variables, ``controller.fmu.parameters``).
 MEASUREMENTS = (
     ("tendon_force", "N", "Measured Achilles tendon force F_T"),
     ("mtu_length", "m", "Measured muscle-tendon unit length L_MT"),
@@ -260,7 +260,7 @@ class RuntimeParameters:
         weight_u, weight_du, weight_force: w_1, w_2, w_3 of eq. 8 on the normalised terms [1].
         slack_weight_linear: rho_1, exact-penalty weight per newton of violation [1/N].
         slack_weight_quadratic: rho_2 [1/N^2], > 0 (with it and w_u > 0 or w_du > 0 the QP is
-            strictly convex: :func:`controller.condensing.convexity_problem`).
+            strictly convex: :func:`controller.nlp.condensing.convexity_problem`).
         weight_impulse: w_I of the linear impulse cost [1] (structures with ``impulse_cost``).
         positive_work_weight: w_P of the positive-power cost [1] (structures with
             ``positive_work_penalty``).
@@ -544,6 +544,13 @@ class Formulation:
             z_next = ca.vertcat(z_next, applied / s.actuator_force_scale)
         return ca.Function("nmpc_step", [z, u, e, m], [z_next], ["z", "u", "excitation", "model"],
                            ["z_next"])
+
+    @property
+    def rollout_function(self) -> ca.Function:
+        """The cold start's model rollout (:meth:`initial_guess`): (z0 scaled, u scaled (N),
+        excitation, model constants) -> scaled states z_1..z_N, a (n_state, N) matrix; the
+        native controller FMU generates its C from it."""
+        return self._rollout
 
     def _rollout_function(self) -> ca.Function:
         """(z0 scaled, u scaled (N), excitation, model constants) -> scaled states z_1..z_N as a

@@ -1,7 +1,7 @@
 """The NMPC configurations the studies compare, by name, and one factory for them.
 
 - ``paper``: the paper's formulation: 15 x 1 ms, activation held over the horizon, ideal actuator.
-- ``default``: the project's default (:class:`~controller.formulation.FormulationSettings`
+- ``default``: the project's default (:class:`~controller.nlp.formulation.FormulationSettings`
   defaults): 15 x 1 ms, activation predicted from the measured excitation, ideal actuator.
 - ``actuator_aware``: the NMPC that knows its actuator and does no harm by design
   (``docs/actuator.md`` has the measurements behind each choice):
@@ -35,21 +35,28 @@
     place of most of eq. 8's quadratic terms (:data:`ROBUST_COST_WEIGHTS`): it pushes where a
     newton second unloads the peak most; before it, eq. 8's weights;
   * estimation from what an exoskeleton measures (:mod:`controller.estimation`,
-    :mod:`controller.slope_estimation`): the standing calibration of the tendon slack length,
+    :mod:`controller.estimation.slope`): the standing calibration of the tendon slack length,
     the offset on dF_T/dt (offset-free MPC) and the force-velocity slope (the muscle's
     resistance to a velocity change, which decides how much the actuator can unload it).
 
 :func:`make_nmpc` builds any of them for an inner model (its actuator included) and a threshold
-(``robust`` as an :class:`~controller.estimation.EstimatingNmpc` around the NMPC).
+(``robust`` as an :class:`~controller.configurations.robust.EstimatingNmpc` around the NMPC: the composition
+that lists its mechanisms in the order a sample runs them).
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from controller.actuator_identification import ActuatorAdaptation, ActuatorIdentifier
-from controller.estimation import EstimatingNmpc, ForceRateOffsetEstimator, StandingCalibration
-from controller.formulation import RuntimeParameters
+from controller.configurations.robust import BindingCostSwitch, EstimatingNmpc, SlopeScaledWorkWeight
+from controller.estimation.actuator_identification import (
+    ActuatorAdaptation,
+    ActuatorIdentifier,
+    ActuatorProbe,
+)
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.estimation.slope import ForceVelocitySlopeEstimator
 from controller.named_configurations import (
     AWARE_CONTACT_FRACTION,
     AWARE_POSITIVE_WORK_WEIGHT,
@@ -62,8 +69,8 @@ from controller.named_configurations import (
     runtime_for,
     settings_for,
 )
+from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import NmpcController
-from controller.slope_estimation import ForceVelocitySlopeEstimator
 from fmu_src.leg import HoppingParameters
 
 #: Configurations whose controller estimates from the measurements (an EstimatingNmpc).
@@ -79,9 +86,10 @@ ESTIMATING_CONFIGURATIONS = ("robust",)
 #: the predictive PD holds the threshold with less impulse 38 -> 15 of 46, impulse / the PD's
 #: median 1.16 -> 0.95, held 79 / 80 either way, no harm. The small w_u, w_du > 0 keep the
 #: condensed QP strictly convex.
-#: It takes them on the first sample whose plan binds the threshold (``EstimatingNmpc``
-#: ``bound_cost``); until then eq. 8's weights (and w_I = 0), whose quadratic force cost
-#: shaves a little off every peak. Why: where nothing needs doing, the actuator probe while
+#: It takes them on the first sample whose plan binds the threshold
+#: (:class:`controller.configurations.robust.BindingCostSwitch`); until then eq. 8's weights (and w_I = 0),
+#: whose quadratic force cost shaves a little off every peak. Why: where nothing needs doing,
+#: the actuator probe while
 #: standing perturbs the hops that follow by a few newtons either way (amplitude 0.5, 2.5 Hz,
 #: 1500 N: +5.9 N on the unassisted peak with the impulse cost from the start, harm), and eq.
 #: 8's shaving (-13.9 N, 1.0 N s per hop) keeps every peak under the unassisted one.
@@ -140,43 +148,52 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
                     slope: bool = True, identify_actuator: bool = True,
                     controller_options: dict | None = None,
                     cost_switch: bool = True) -> EstimatingNmpc:
-    """``nmpc`` with the robust configuration's estimators (each where its NLP parameter
-    exists and it is asked for): the standing calibration, the dF_T/dt offset, the
-    force-velocity slope, and (``identify_actuator``) the identification of the actuator's lag
-    and delay with the hand-over to the actuator-aware structure (:func:`actuator_adaptation`;
-    its NMPC is built as ``nmpc`` was, ``controller_options`` changing some: solver, deadline,
-    input_delay_steps ...). A structure with ``impulse_cost`` whose weights are eq. 8's takes
-    :data:`ROBUST_COST_WEIGHTS` once its plan binds the threshold, unless ``cost_switch`` is
-    False (weights a user chose, even eq. 8's, hold throughout)."""
+    """``nmpc`` with the robust configuration's mechanisms (:mod:`controller.configurations.robust` lists them
+    in the order a sample runs them), each where its NLP parameter or term exists and it is
+    asked for: the standing calibration, the dF_T/dt offset, the force-velocity slope with the
+    slope-scaled w_P (:func:`robust_positive_work_weight`, structures with the positive-work
+    penalty and an ideal actuator), the cost switch to :data:`ROBUST_COST_WEIGHTS` once a plan
+    binds the threshold (a structure with ``impulse_cost`` whose weights are eq. 8's, unless
+    ``cost_switch`` is False: weights a user chose, even eq. 8's, hold throughout), and
+    (``identify_actuator``) the identification of the actuator's lag and delay with the
+    actuator probe and the hand-over to the actuator-aware structure
+    (:func:`actuator_adaptation`; its NMPC is built as ``nmpc`` was, ``controller_options``
+    changing some: solver, deadline, input_delay_steps ...)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
-    weight = None
+    work_weight = None
     if slope_estimator is not None and s.positive_work_penalty and not s.actuator_model == "lag":
         library = HoppingParameters()
-        weight = lambda value: robust_positive_work_weight(value, library)  # noqa: E731
+        work_weight = SlopeScaledWorkWeight(
+            lambda value: robust_positive_work_weight(value, library),
+            nmpc.runtime.positive_work_weight)
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
     adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)
     # the impulse cost once the threshold binds, unless the weights were chosen otherwise
-    unbound = all(getattr(nmpc.runtime, name) == getattr(_EQ8_RUNTIME, name)
-                  for name in ROBUST_COST_WEIGHTS)
-    bound_cost = ROBUST_COST_WEIGHTS if s.impulse_cost and unbound and cost_switch else None
+    unbound = {name: getattr(nmpc.runtime, name) for name in ROBUST_COST_WEIGHTS}
+    switch = (BindingCostSwitch(ROBUST_COST_WEIGHTS, unbound)
+              if s.impulse_cost and cost_switch and all(
+                  value == getattr(_EQ8_RUNTIME, name) for name, value in unbound.items())
+              else None)
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
-                          slope_estimator, weight, adaptation=adaptation, bound_cost=bound_cost)
+                          slope_estimator, work_weight=work_weight, cost_switch=switch,
+                          adaptation=adaptation)
 
 
 def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,
                         controller_options: dict | None = None) -> ActuatorAdaptation:
-    """The identification of ``nmpc``'s actuator (:mod:`controller.actuator_identification`,
-    the lag it is told as the prior) and the NMPC that takes over once a lag or delay is found:
-    ``nmpc`` itself if it models a lag, else the actuator-aware structure (lag state, 38 ms
-    horizon, periodic forecast, positive-work penalty :data:`AWARE_POSITIVE_WORK_WEIGHT`) with
-    ``nmpc``'s estimation hooks and run-time values, built now (compiled before the first step)
-    with ``nmpc``'s options (:attr:`NmpcController.options`: the same solver and deadline, so a
-    hand-over changes the structure, not how it is solved), ``controller_options`` changing
-    some. ``offset``: ``nmpc``'s dF_T/dt offset estimator (None: none); the actuator-aware NMPC
-    built here gets its own, ``nmpc`` itself keeps this one."""
+    """The identification of ``nmpc``'s actuator (:mod:`controller.estimation.actuator_identification`,
+    the lag it is told as the prior), the actuator probe, and the NMPC that takes over once a
+    lag or delay is found: ``nmpc`` itself if it models a lag, else the actuator-aware
+    structure (lag state, 38 ms horizon, periodic forecast, positive-work penalty
+    :data:`AWARE_POSITIVE_WORK_WEIGHT`) with ``nmpc``'s estimation hooks and run-time values,
+    built now (compiled before the first step) with ``nmpc``'s options
+    (:attr:`NmpcController.options`: the same solver and deadline, so a hand-over changes the
+    structure, not how it is solved), ``controller_options`` changing some. ``offset``:
+    ``nmpc``'s dF_T/dt offset estimator (None: none); the actuator-aware NMPC built here gets
+    its own, ``nmpc`` itself keeps this one."""
     s = nmpc.settings
     if s.actuator_model == "lag":
         lag = nmpc
@@ -195,7 +212,8 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
     lag_offset = offset
     if lag is not nmpc and offset is not None:
         lag_offset = ForceRateOffsetEstimator(lag)
-    return ActuatorAdaptation(identifier, lag, lag_offset, nmpc.delay_steps)
+    return ActuatorAdaptation(identifier, nmpc, lag, lag_offset, nmpc.delay_steps,
+                              ActuatorProbe())
 
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "CONFIGURATIONS",
