@@ -103,7 +103,6 @@ def run(duration: float, solvers: tuple[str, ...] = ("ipopt", "rti", "sqp"),
     goals: list[Goal] = []
     runs: dict[str, dict] = {}
     trajectories = {}
-    pulses = PulseTrain()
     for name in solvers:
         interrupts.check()   # a Ctrl-C that CasADi's wrappers swallowed stops here
         r = closed_loop(name, duration, settings)
@@ -121,8 +120,7 @@ def run(duration: float, solvers: tuple[str, ...] = ("ipopt", "rti", "sqp"),
                               "us", warm_up=3, scale=1e-3))
         trajectory = r["trajectory"]
         trajectories[name] = trajectory
-        peaks = hopping.hop_peaks(trajectory.time, trajectory.tendon_force, pulses.period,
-                                  pulses.onset)
+        peaks = hopping.hop_peaks(trajectory.tendon_force, trajectory.excitation)
         runs[name] = {**r["counts"], "wall_time_s": r["wall_s"], "construction_s": r["build_s"],
                       "peak_tendon_force_N": float(np.max(trajectory.tendon_force)),
                       "hop_peaks_N": [round(float(p), 2) for p in peaks],

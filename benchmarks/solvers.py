@@ -37,7 +37,6 @@ from controller.formulation import PARAMETER_NAMES, Formulation, RuntimeParamete
 from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.solvers import QP_SOLVERS, CompiledSqpBackend
 from fmu_src import hopping, leg
-from fmu_src.activation import PulseTrain
 
 HARNESS_C = Path(__file__).resolve().parent / "c" / "solver_replay.c"
 GOAL_NATIVE_MEDIAN_US = 40.0
@@ -239,7 +238,6 @@ def run(duration: float, random_count: int, passes: int, callgrind_count: int,
     scalars: list[Scalar] = []
     goals: list[Goal] = []
     runs: dict[str, dict] = {}
-    pulses = PulseTrain()
     loops = {qp: closed_loop(qp, duration) for qp in QP_SOLVERS}
     formulation = loops[QP_SOLVERS[0]]["formulation"]
     work = Path(tempfile.mkdtemp(prefix="solvers_"))
@@ -269,7 +267,7 @@ def run(duration: float, random_count: int, passes: int, callgrind_count: int,
                         "failures_c_random": random_c["failures"],
                         "failures_python": loops[qp]["failures"],
                         "hop_peaks_N": [round(float(p), 3) for p in hopping.hop_peaks(
-                            trajectory.time, trajectory.tendon_force, pulses.period, pulses.onset)],
+                            trajectory.tendon_force, trajectory.excitation)],
                         "library": loops[qp]["library"]}
             if callgrind_count <= 0:
                 continue

@@ -247,8 +247,7 @@ def default_scenario_figures(controller: PredictivePdController, hops: int = 5) 
         return controller.step(m).actuator_force
 
     trajectory = hopping.simulate_rk4(params, duration, excitation=pulses, actuator=actuator)
-    peaks = hopping.hop_peaks(trajectory.time, trajectory.tendon_force, pulses.period,
-                              pulses.onset)
+    peaks = hopping.hop_peaks(trajectory.tendon_force, trajectory.excitation)
     after = trajectory.time >= pulses.onset + pulses.period - 1e-9
     impulse = float(np.sum(trajectory.applied_actuator_force[after][:-1])) * 1e-3 / (hops - 1)
     return float(peaks[1:].max()), impulse

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim.files import write_json
-from cosim.master import CoSimulation, MasterError, RunResult, System
+from cosim.master import RunResult, System
 from fmu_src import hopping
 from fmu_src.statistics import median_p99_max
 
@@ -25,46 +25,25 @@ from fmu_src.statistics import median_p99_max
 LIMIT_TOLERANCE = 1e-9
 
 
-def hop_timing(loop: CoSimulation) -> tuple[float | None, float | None]:
-    """(first pulse onset [s], hop period [s]) of the plant's pulse train, as the initialised
-    plant holds them; (None, None) for a plant without them or driven by an external
-    excitation."""
-    plant = loop.plant
-    names = plant.variables
-    if "hop_frequency" not in names:
-        return None, None
-    try:
-        if "use_external_excitation" in names and plant.get_value("use_external_excitation"):
-            return None, None
-        frequency = float(plant.get_value("hop_frequency"))
-        onset = float(plant.get_value("excitation_onset")) if "excitation_onset" in names else 0.0
-    except (MasterError, TypeError, ValueError):
-        return None, None
-    if not (math.isfinite(frequency) and frequency > 0 and math.isfinite(onset)):
-        return None, None
-    return onset, 1.0 / frequency
-
-
-def peak_after_first_hop(result: RunResult, onset: float | None,
-                         period: float | None) -> float | None:
+def peak_after_first_hop(result: RunResult) -> float | None:
     """The largest per-hop peak of the tendon force after the first hop (the first starts from
-    standing), over the complete hops; None without hop timing or a second complete hop."""
-    if onset is None or period is None or not (math.isfinite(period) and period > 0):
-        return None
+    standing), over the complete hops cut at the excitation's pulse onsets
+    (:func:`fmu_src.hopping.peak_after_first_hop`); None without an ``excitation`` column or a
+    second complete hop."""
     cols = result.columns
-    peaks = hopping.hop_peaks(cols["time"], cols["tendon_force"], period, onset)[1:]
-    return float(np.max(peaks)) if len(peaks) else None
+    if "excitation" not in cols:
+        return None
+    peak = hopping.peak_after_first_hop(cols["tendon_force"], cols["excitation"])
+    return peak if math.isfinite(peak) else None
 
 
 def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: float,
-              actuator_limit: float, solver: str, sample_time: float, *,
-              hop_onset: float | None = None, hop_period: float | None = None) -> dict:
+              actuator_limit: float, solver: str, sample_time: float) -> dict:
     """The summary.json contract (``docs/background.md`` section 5), computed from the recorded columns.
 
     Statistics are over the steps taken: rows 0..n-1 of the n + 1 recorded (the last row holds
     the outputs at the end time, which no step follows), so a 4 s run at 1 ms has 4000 samples of
-    1 ms each. ``hop_onset`` and ``hop_period`` [s] (the plant's first pulse and 1 / frequency)
-    give the peaks after the first hop.
+    1 ms each. The hops are cut at the recorded excitation's pulse onsets.
     """
     plant_force = unassisted.columns["tendon_force"]
     summary: dict = {
@@ -73,8 +52,7 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
         "simulated_time_s": unassisted.simulated_time,
         "wall_time_s": unassisted.wall_time + (assisted.wall_time if assisted else 0.0),
         "unassisted": {"peak_tendon_force_N": float(np.max(plant_force)),
-                       "peak_after_first_hop_N": peak_after_first_hop(unassisted, hop_onset,
-                                                                      hop_period),
+                       "peak_after_first_hop_N": peak_after_first_hop(unassisted),
                        "wall_time_s": unassisted.wall_time,
                        "real_time_factor": unassisted.real_time_factor},
     }
@@ -90,7 +68,7 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
     summary["real_time_factor"] = assisted.real_time_factor
     summary["assisted"] = {
         "peak_tendon_force_N": float(np.max(force)),
-        "peak_after_first_hop_N": peak_after_first_hop(assisted, hop_onset, hop_period),
+        "peak_after_first_hop_N": peak_after_first_hop(assisted),
         "max_actuator_force_N": max_force,
         "min_actuator_force_N": min_force,
         # outside [0, actuator_limit]: e.g. a controller that has no actuator_force_max

@@ -171,7 +171,6 @@ def execute(args: argparse.Namespace) -> int:
     with CoSimulation(alone) as loop:
         unassisted = _run_one(loop, args.duration, "unassisted",
                               csv_path=out / (RESULT_CSV if controller is None else UNASSISTED_CSV))
-        hop_onset, hop_period = results.hop_timing(loop)
         record = scenario.record(loop, args.duration) if controller is None else None
     assisted = None
     solver = "none"
@@ -195,7 +194,7 @@ def execute(args: argparse.Namespace) -> int:
             record = scenario.record(loop, args.duration)
         columns = [*assisted.columns, *extra]
     summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver,
-                                args.step, hop_onset=hop_onset, hop_period=hop_period)
+                                args.step)
     summary["plant_fmu"] = str(plant)
     summary["controller_fmu"] = str(controller) if controller else None
     summary["order"] = args.order

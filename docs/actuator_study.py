@@ -27,15 +27,16 @@ import numpy as np
 from controller import variants
 from controller.nmpc import NmpcController
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController, tune_gains
+from cosim.studies import figures
 from cosim.studies.compare import library as comparison
-from cosim.studies.compare.library import ComparisonCase, evaluate, hop_windows, run_case
+from cosim.studies.compare.library import ComparisonCase, evaluate, run_case
 
 # -------------------------------------------------------------------------------------------------
 # Why it overshoots: the energy balance per hop
 # -------------------------------------------------------------------------------------------------
 
 
-def hop_energy_table(case: ComparisonCase, record: comparison.LoopRecord, label: str) -> list[str]:
+def hop_energy_table(case: ComparisonCase, record: figures.RunRecord, label: str) -> list[str]:
     """One row per hop: force peak (time after the pulse onset, MTU velocity there, applied force
     there), when the applied force peaks, actuator positive/negative work, flight apex (lowest
     MTU length), landing velocity and the landing's force peak."""
@@ -43,7 +44,7 @@ def hop_energy_table(case: ComparisonCase, record: comparison.LoopRecord, label:
     t, f, v, fa = record.time, record.tendon_force, record.mtu_velocity, record.applied_force
     length = np.cumsum(v) * 1e-3   # MTU length change from the start [m] (only differences used)
     power = -fa * v
-    for h, w in enumerate(hop_windows(t, case.pulses)):
+    for h, w in enumerate(figures.hops(record)):
         onset = t[w[0]]
         i = w[np.argmax(f[w])]
         j = w[np.argmax(fa[w])]

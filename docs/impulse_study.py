@@ -3,7 +3,7 @@ threshold (issue 17: "where the PD holds, the NMPC holds too, with no more impul
 closed loops of the plant library (the same loops as ``python -m cosim.studies.mismatch.library``; the FMU
 study ``python -m cosim mismatch`` gives the same figures through the master).
 
-"Holds" allows 3 % over the threshold (``cosim.studies.mismatch.library.GOAL_TOLERANCE``), and the PD uses
+"Holds" allows 3 % over the threshold (``cosim.studies.figures.GOAL_TOLERANCE``), and the PD uses
 it: in many cases it rides 1-3 % over the threshold, where the NMPC holds at or under it, and a
 lower peak costs more impulse. So per case where the PD holds, the NMPC runs four times:
 
@@ -38,14 +38,14 @@ from typing import Any
 
 from controller import variants
 from controller.nmpc import simulate_closed_loop
+from cosim.studies import figures
+from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from cosim.studies.mismatch.command import plants
 from cosim.studies.mismatch.library import (
-    GOAL_TOLERANCE,
     PREDICTIVE_PD,
     MismatchCase,
     StudyController,
     evaluate,
-    hop_peaks_with_times,
     make_controller,
     unassisted,
 )
@@ -109,14 +109,15 @@ def response() -> list[tuple[int, float]]:
     (default scenario) acting ``lead`` before the unassisted peak of hop 2 (the third)."""
     case = MismatchCase("nominal", HoppingParameters(), hops=3)
     free = hopping.simulate_rk4(case.plant, case.duration, excitation=case.pulses)
-    peaks, times = hop_peaks_with_times(free, case.pulses)
+    peaks, index = figures.hop_peaks(RunRecord.of_trajectory(free))
+    times = free.time[index]
     result = []
     for lead in LEADS_MS:
         start = times[2] - lead * 1e-3
         pushed = hopping.simulate_rk4(
             case.plant, case.duration, excitation=case.pulses,
             actuator=lambda t, x, start=start: 1000.0 if start <= t < start + 1e-3 - 1e-9 else 0.0)
-        result.append((lead, float(peaks[2] - hop_peaks_with_times(pushed, case.pulses)[0][2])))
+        result.append((lead, float(peaks[2] - figures.hop_peaks(RunRecord.of_trajectory(pushed))[0][2])))
     return result
 
 

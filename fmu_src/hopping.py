@@ -140,35 +140,49 @@ def simulate_reference(params: HoppingParameters, duration: float, sample_step: 
     return Trajectory(t_eval, states, forces, exc, np.zeros(n + 1))
 
 
-def hop_windows(time: np.ndarray, onset: float, period: float) -> list[np.ndarray]:
-    """Index masks of the complete hops ``[onset + k T, onset + (k+1) T)`` inside ``time`` [s].
+def pulse_onsets(excitation: np.ndarray) -> np.ndarray:
+    """Sample indices where an excitation pulse starts: the rising edges of the sampled
+    ``excitation`` [1] (a sample above the run's baseline, its minimum, whose predecessor is not;
+    a run that starts inside a pulse has an onset at sample 0; pulses of any amplitude count).
+    A hop starts with its pulse, so these are the hop starts, whatever the period from one hop
+    to the next; a constant excitation has none."""
+    e = np.asarray(excitation, dtype=float)
+    if e.size == 0 or not np.all(np.isfinite(e)):
+        return np.array([], dtype=int)
+    low, high = float(e.min()), float(e.max())
+    if high <= low:
+        return np.array([], dtype=int)
+    on = e > low + 1e-3 * (high - low)      # above the baseline (a pulse of any height)
+    rising = on & ~np.concatenate(([False], on[:-1]))
+    return np.flatnonzero(rising)
 
-    A hop starts with its excitation pulse, so each window holds that hop's stance peak; a last
-    hop that the samples cut short is left out (its peak may be missing). Window bounds are
-    ``onset + k T`` (never accumulated), with a tolerance of 1e-9 relative to the run's end.
+
+def hop_windows(excitation: np.ndarray) -> list[np.ndarray]:
+    """Sample indices of each complete hop: from one pulse onset (:func:`pulse_onsets`) up to,
+    not including, the next one (hop 0 first).
+
+    A hop starts with its excitation pulse, so each window holds that hop's stance peak; the
+    samples after the last onset are a hop the run cut short (its peak may be missing) and are
+    left out. The windows follow the onsets, so an irregular hop period is segmented as a
+    regular one.
     """
-    time = np.asarray(time, dtype=float)
-    if not (math.isfinite(onset) and math.isfinite(period) and period > 0) or time.size == 0:
-        return []
-    end = float(time[-1])
-    eps = 1e-9 * max(1.0, end)
-    windows = []
-    k = 0
-    while onset + (k + 1) * period <= end + eps:
-        start, stop = onset + k * period, onset + (k + 1) * period
-        windows.append((time >= start - eps) & (time < stop - eps))
-        k += 1
-    return windows
+    onsets = pulse_onsets(excitation)
+    return [np.arange(start, stop) for start, stop in zip(onsets[:-1], onsets[1:], strict=True)]
 
 
-def hop_peak_indices(time: np.ndarray, force: np.ndarray, period: float,
-                     onset: float = 0.0) -> np.ndarray:
+def hop_peak_indices(force: np.ndarray, excitation: np.ndarray) -> np.ndarray:
     """Index of the largest ``force`` sample in each complete hop (:func:`hop_windows`)."""
     force = np.asarray(force, dtype=float)
-    indices = [np.flatnonzero(w) for w in hop_windows(time, onset, period)]
-    return np.array([i[np.argmax(force[i])] for i in indices if i.size], dtype=int)
+    return np.array([w[np.argmax(force[w])] for w in hop_windows(excitation)], dtype=int)
 
 
-def hop_peaks(time: np.ndarray, force: np.ndarray, period: float, onset: float = 0.0) -> np.ndarray:
-    """Peak of ``force`` in each complete excitation period after ``onset`` [same unit as force]."""
-    return np.asarray(force, dtype=float)[hop_peak_indices(time, force, period, onset)]
+def hop_peaks(force: np.ndarray, excitation: np.ndarray) -> np.ndarray:
+    """Peak of ``force`` in each complete hop (:func:`hop_windows`) [same unit as force]."""
+    return np.asarray(force, dtype=float)[hop_peak_indices(force, excitation)]
+
+
+def peak_after_first_hop(force: np.ndarray, excitation: np.ndarray) -> float:
+    """The largest per-hop peak of ``force`` after hop 0 (which starts from standing) over the
+    complete hops (:func:`hop_peaks`); NaN without a second complete hop."""
+    peaks = hop_peaks(force, excitation)
+    return float(peaks[1:].max()) if peaks.size > 1 else math.nan

@@ -9,12 +9,12 @@ from controller.predictive_pd import PredictivePdController
 from cosim.studies.compare import library as comparison
 from cosim.studies.compare.library import (
     ComparisonCase,
-    LoopRecord,
     comparison_grid,
     evaluate,
     resolve_threshold,
     run_comparison,
 )
+from cosim.studies.figures import RunRecord, hops
 
 
 def test_grid_sizes():
@@ -34,20 +34,21 @@ def test_case_validation_names_the_parameter():
         ComparisonCase(threshold_fraction=0.0)
 
 
-def _synthetic(case: ComparisonCase, peaks: list[float], command_peak: float) -> LoopRecord:
+def _synthetic(case: ComparisonCase, peaks: list[float], command_peak: float,
+               applied: float = 100.0) -> RunRecord:
     """A record with a 20 ms triangular force pulse of the given height 30 ms into each hop,
-    a constant 100 N applied force and the MTU velocity -0.1 m/s (positive power 10 W)."""
+    a constant applied force (100 N) and the MTU velocity -0.1 m/s (positive power 10 W)."""
     t = np.arange(int(round(case.duration / 1e-3)) + 1) * 1e-3
     force = np.full(t.size, 600.0)
-    for h, windows in enumerate(comparison.hop_windows(t, case.pulses)):
-        top = windows[0] + 30
+    excitation = np.array([case.pulses(x) for x in t])
+    record = RunRecord(t, force, excitation, np.full(t.size, command_peak),
+                       np.full(t.size, applied), np.full(t.size, -0.1),
+                       solve_time=np.full(t.size, 1e-4))
+    for h, window in enumerate(hops(record)):
+        top = window[0] + 30
         for j in range(-10, 11):
             force[top + j] = peaks[h] - (peaks[h] - 600.0) * abs(j) / 10
-    commanded = np.full(t.size, command_peak)
-    status = np.zeros(t.size, dtype=int)
-    status[-1] = -1
-    return LoopRecord(t, force, np.full(t.size, -0.1), commanded, np.full(t.size, 100.0),
-                      np.full(t.size, 1e-4), status)
+    return record
 
 
 def test_figures_of_a_known_record():
@@ -65,8 +66,12 @@ def test_figures_of_a_known_record():
     assert e["positive_work_per_hop_J"] == pytest.approx(10.0 * 0.4)
     assert e["negative_work_per_hop_J"] == 0.0
     assert e["harm"] and e["unassisted_worst_peak_N"] == 1580.0
-    assert e["saturated_before_worst_peak"] and not e["goal_holds"]
-    assert e["verdict"].startswith("cannot hold")
+    # saturated is the applied force at the limit: a command at the limit is not enough
+    assert not e["saturated_before_worst_peak"] and not e["goal_holds"]
+    assert e["verdict"].startswith("missed")
+    at_limit = evaluate(case, _synthetic(case, [1400.0, 1600.0, 1550.0], 1000.0, applied=990.0),
+                        baseline)
+    assert at_limit["saturated_before_worst_peak"] and at_limit["verdict"].startswith("cannot hold")
     e2 = evaluate(case, _synthetic(case, [1400.0, 1500.0, 1540.0], 500.0), baseline)
     assert e2["goal_holds"] and not e2["harm"] and not e2["saturated_before_worst_peak"]
 

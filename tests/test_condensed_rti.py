@@ -35,7 +35,7 @@ PULSES = PulseTrain()
 
 
 def _peaks(trajectory: hopping.Trajectory) -> np.ndarray:
-    return hopping.hop_peaks(trajectory.time, trajectory.tendon_force, PULSES.period, PULSES.onset)
+    return hopping.hop_peaks(trajectory.tendon_force, trajectory.excitation)
 
 
 @cache

@@ -147,7 +147,7 @@ def test_estimating_nmpc_leaves_the_nominal_case_as_it_is():
         if name != "default":
             assert controller.calibration.calibrated.muscle == NOMINAL.muscle
         nmpc.close()
-    peaks = {k: hopping.hop_peaks(r.time, r.tendon_force, 0.4, 0.05) for k, r in runs.items()}
+    peaks = {k: hopping.hop_peaks(r.tendon_force, r.excitation) for k, r in runs.items()}
     assert peaks["default"][1] == pytest.approx(1500.0, abs=0.5)
     assert peaks["calibrated"][1] == pytest.approx(peaks["default"][1], abs=0.1)
     assert np.max(np.abs(runs["calibrated"].tendon_force - runs["default"].tendon_force)) < 5.0
@@ -167,7 +167,7 @@ def test_calibration_removes_the_over_assistance_of_a_longer_tendon():
         run = simulate_closed_loop(controller, 0.85, params=plant)
         nmpc.close()
         impulses[calibrated] = float(np.sum(run.actuator_force[:-1]) * 1e-3)
-        worst[calibrated] = float(hopping.hop_peaks(run.time, run.tendon_force, 0.4, 0.05)[1])
+        worst[calibrated] = float(hopping.hop_peaks(run.tendon_force, run.excitation)[1])
     assert worst[False] < 0.9 * 1534.0 and impulses[False] > 200.0
     assert worst[True] == pytest.approx(1534.0, rel=0.01) and impulses[True] < 0.3 * impulses[False]
 

@@ -94,7 +94,7 @@ def test_plant_with_the_full_range_model_is_de_groote_at_the_same_damping():
                   contraction=replace(d.contraction, degroote_damping=d.contraction.damping))
     a, b = hopping.simulate_rk4(full, 1.0), hopping.simulate_rk4(ref, 1.0)
     assert np.max(np.abs(a.tendon_force - b.tendon_force)) < 1e-6
-    peaks = hopping.hop_peaks(a.time, a.tendon_force, 0.4, 0.05)
+    peaks = hopping.hop_peaks(a.tendon_force, a.excitation)
     assert peaks.size == 2 and peaks.min() > 1000.0
 
 

@@ -44,7 +44,7 @@ def test_periodic_cycle_at_excitation_frequency(default_run):
     assert np.max(np.abs(last - previous)) < 1e-3 * peak   # period T ...
     half = tr.tendon_force[-steps - steps // 2:-steps // 2]
     assert np.max(np.abs(last - half)) > 0.3 * peak         # ... and not T/2
-    peaks = hopping.hop_peaks(tr.time, tr.tendon_force, PERIOD, ONSET)
+    peaks = hopping.hop_peaks(tr.tendon_force, tr.excitation)
     assert 1700.0 < peaks[-1] < 2300.0
     assert peaks[-1] == pytest.approx(1885.0, abs=5.0)      # scenario-calibration.md
     assert np.all(tr.tendon_force >= 0.0)
@@ -63,7 +63,7 @@ def test_cycle_average_tendon_force_is_body_weight(default_run):
 def test_reference_models_hop_stably(model, low, high):
     tr = hopping.simulate_rk4(HoppingParameters(contraction_model=model), 4.0)
     assert np.all(np.isfinite(tr.states))
-    peaks = hopping.hop_peaks(tr.time, tr.tendon_force, PERIOD, ONSET)
+    peaks = hopping.hop_peaks(tr.tendon_force, tr.excitation)
     assert np.all((peaks[2:] > low) & (peaks[2:] < high))
     assert np.all(tr.tendon_force >= 0.0)
     assert np.mean(tr.tendon_force[-5 * 400 - 1:-1]) == pytest.approx(700.0, rel=0.02)
@@ -99,3 +99,24 @@ def test_plant_rk4_matches_tight_solve_ivp(model):
     rk4 = hopping.simulate_rk4(params, 4.0)
     exact = hopping.simulate_reference(params, 4.0, rtol=1e-9, atol=1e-11)
     assert np.max(np.abs(rk4.tendon_force - exact.tendon_force)) < 0.5  # [N], measured <= 0.05
+
+
+def test_hops_are_cut_at_the_pulse_onsets_whatever_the_period():
+    """Irregular hopping: the hop windows follow the excitation's rising edges, not a period."""
+    onsets = [50, 420, 850, 1200, 1640]               # periods 370, 430, 350, 440 ms
+    excitation = np.zeros(1800)
+    for start in onsets:
+        excitation[start:start + 40] = 0.8 if start != 850 else 0.5   # any pulse height
+    assert hopping.pulse_onsets(excitation).tolist() == onsets
+    windows = hopping.hop_windows(excitation)
+    assert [(int(w[0]), int(w[-1]) + 1) for w in windows] == list(zip(onsets[:-1], onsets[1:],
+                                                                       strict=True))
+    force = np.zeros(1800)
+    for k, start in enumerate(onsets):
+        force[start + 100] = 1000.0 + k               # one peak 100 ms into each hop
+    np.testing.assert_array_equal(hopping.hop_peaks(force, excitation), [1000.0, 1001.0, 1002.0,
+                                                                          1003.0])
+    assert hopping.peak_after_first_hop(force, excitation) == 1003.0
+    # a run that starts inside a pulse has an onset at sample 0; a constant one has none
+    assert hopping.pulse_onsets(np.r_[np.ones(5), np.zeros(5), np.ones(5)]).tolist() == [0, 10]
+    assert hopping.pulse_onsets(np.full(10, 0.3)).size == 0

@@ -21,8 +21,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PERIOD = 0.4      # default hop period [s]
-ONSET = 0.05      # first pulse [s]
 THRESHOLD = 1500.0
 #: Bound on the memory an instantiate/free cycle may keep (after 20 warm-up cycles) [kB].
 #: PythonFMU 0.7.0 leaks per fmi2Instantiate (docs/background.md section 3): its
@@ -88,16 +86,17 @@ with CoSimulation.from_fmus(folder / "MtuLegPlant.fmu", folder / "TendonForceNmp
 cols = result.columns
 print(json.dumps({"rss": samples, "time": cols["time"].tolist(),
                   "tendon_force": cols["tendon_force"].tolist(),
+                  "excitation": cols["excitation"].tolist(),
                   "actuator_force": cols["actuator_force"][:-1].tolist(),
                   "status": cols["solver_status"][:-1].tolist(),
                   "rtf": result.real_time_factor}))
 """
 
 
-def hop_peaks(time: np.ndarray, force: np.ndarray) -> np.ndarray:
+def hop_peaks(force: np.ndarray, excitation: np.ndarray) -> np.ndarray:
     from fmu_src.hopping import hop_peaks as peaks
 
-    return peaks(time, force, PERIOD, ONSET)
+    return peaks(force, excitation)
 
 
 def long_run(fmu_dir: Path, duration: float) -> dict:
@@ -109,7 +108,7 @@ def long_run(fmu_dir: Path, duration: float) -> dict:
     assert np.all(np.isfinite(force)) and np.all(np.isfinite(actuator))
     assert actuator.min() >= 0.0 and actuator.max() <= 1000.0
     assert max(data["status"]) == 0          # no fallback of any kind in a fault-free run
-    data["peaks"] = hop_peaks(np.asarray(data["time"]), force)
+    data["peaks"] = hop_peaks(force, np.asarray(data["excitation"]))
     return data
 
 

@@ -32,8 +32,11 @@ def test_cases_and_thresholds():
 
 
 def _trajectory(force: np.ndarray, actuator: np.ndarray) -> Trajectory:
+    """The default pulse train's excitation (its onsets cut the hops), no states."""
     n = force.size
-    return Trajectory(np.arange(n) * 1e-3, np.zeros((n, 4)), force, np.zeros(n), actuator)
+    t = np.arange(n) * 1e-3
+    excitation = np.array([PulseTrain()(x) for x in t])
+    return Trajectory(t, np.zeros((n, 4)), force, excitation, actuator)
 
 
 def test_figures_of_a_loop():

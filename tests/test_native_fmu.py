@@ -679,8 +679,7 @@ def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict
 
 
 def _peaks(columns: dict[str, np.ndarray]) -> np.ndarray:
-    pulses = PulseTrain()
-    return hopping.hop_peaks(columns["time"], columns["tendon_force"], pulses.period, pulses.onset)
+    return hopping.hop_peaks(columns["tendon_force"], columns["excitation"])
 
 
 def test_closed_loop_native_vs_pythonfmu_short(native_plant, native_nmpc, python_plant,

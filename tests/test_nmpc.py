@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def peaks(trajectory: hopping.Trajectory) -> np.ndarray:
     """Peak tendon force of each hop [N]."""
-    return hopping.hop_peaks(trajectory.time, trajectory.tendon_force, PERIOD, ONSET)
+    return hopping.hop_peaks(trajectory.tendon_force, trajectory.excitation)
 
 
 @cache

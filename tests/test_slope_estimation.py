@@ -9,7 +9,8 @@ from controller.estimation import EstimatingNmpc
 from controller.formulation import Formulation, FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.slope_estimation import ForceVelocitySlopeEstimator, SlopeEstimatorSettings
-from cosim.studies.mismatch.library import MismatchCase, hop_peaks_with_times, regression_plant
+from cosim.studies.mismatch.library import MismatchCase, regression_plant
+from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
 
@@ -30,7 +31,7 @@ def _loop(plant: HoppingParameters, threshold: float, settings=None):
                                           excitation=PulseTrain())
     finally:
         wrapped.close()
-    peaks, _ = hop_peaks_with_times(trajectory, PulseTrain())
+    peaks = hopping.hop_peaks(trajectory.tendon_force, trajectory.excitation)
     return estimator, peaks
 
 

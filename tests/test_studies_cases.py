@@ -13,13 +13,12 @@ import numpy as np
 import pytest
 
 from cosim.cli import main
+from cosim.studies import figures as run_figures
 from cosim.studies.cases.runner import (
     ControllerSpec,
     Loops,
-    Record,
     Scenario,
     figures,
-    hop_peaks,
     run_group,
     with_actuator,
 )
@@ -97,12 +96,12 @@ def test_unknown_actuator_reaches_the_controller_as_zero(loops, fmu_dir):
     assert default.run_key(group[0]) == default.run_key(group[1])
 
 
-def _record(force: np.ndarray, applied: float = 100.0) -> Record:
+def _record(force: np.ndarray, applied: float = 100.0) -> run_figures.RunRecord:
     t = np.arange(force.size) * 1e-3
-    stepped = np.ones(t.size, dtype=bool)
-    stepped[-1] = False
-    return Record(t, force, np.full(t.size, -0.1), np.full(t.size, applied),
-                  np.full(t.size, applied), np.full(t.size, 1e-4), stepped)
+    excitation = np.array([PulseTrain()(x) for x in t])
+    return run_figures.RunRecord(t, force, excitation, np.full(t.size, applied),
+                                 np.full(t.size, applied), np.full(t.size, -0.1),
+                                 solve_time=np.full(t.size, 1e-4))
 
 
 def _peaked(scenario: Scenario, peaks: list[float]) -> np.ndarray:
@@ -110,8 +109,7 @@ def _peaked(scenario: Scenario, peaks: list[float]) -> np.ndarray:
     t = np.arange(int(round(scenario.duration / 1e-3)) + 1) * 1e-3
     force = np.full(t.size, 600.0)
     record = _record(force)
-    _, windows = hop_peaks(record, scenario.pulses)
-    for h, w in enumerate(windows):
+    for h, w in enumerate(run_figures.hops(record)):
         for j in range(-10, 11):
             force[w[0] + 30 + j] = peaks[h] - (peaks[h] - 600.0) * abs(j) / 10
     return force
@@ -122,7 +120,7 @@ def _peaked(scenario: Scenario, peaks: list[float]) -> np.ndarray:
                                                   ([1300.0, 1650.0, 1700.0], False)])
 def test_harm_is_the_assisted_worst_peak_after_hop_1_above_the_unassisted(assisted, harm):
     scenario = Scenario("s", hops=3, threshold=1500.0)
-    unassisted = hop_peaks(_record(_peaked(scenario, [2000.0, 1700.0, 1690.0])), scenario.pulses)[0]
+    unassisted = run_figures.hop_peaks(_record(_peaked(scenario, [2000.0, 1700.0, 1690.0])))[0]
     worst_unassisted = float(unassisted[1:].max())   # hop 0 (2000 N) is left out: 1700 N
     f = figures(scenario, 1500.0, _record(_peaked(scenario, assisted)), worst_unassisted)
     assert f["hop_peaks_N"] == pytest.approx(assisted)

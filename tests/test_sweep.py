@@ -32,10 +32,10 @@ from cosim.studies.sweep.worker import (
     FIGURE_COLUMNS,
     TIMING_COLUMNS,
     actuator_work,
-    hop_timing,
     loop_settings,
     run_figures,
 )
+from fmu_src.activation import PulseTrain
 from fmu_src.hopping import hop_windows
 
 DURATION = 0.8
@@ -72,13 +72,12 @@ def single_run_figures(fmus, parameters: dict[str, object], duration: float) -> 
     """The point through cosim.master.cosimulation on fresh instances, as ``python -m cosim run`` does it."""
     plant, controller = fmus
     with CoSimulation.from_fmus(plant, None, parameters, ignore_missing=True) as alone:
-        onset, period = hop_timing(alone)
         unassisted = alone.run(duration)
     with CoSimulation.from_fmus(plant, controller, parameters) as loop:
         threshold, limit, solver = loop_settings(loop)
         assisted = loop.run(duration)
     figures = run_figures(unassisted, assisted, threshold=threshold, actuator_limit=limit,
-                          solver=solver, step=1e-3, hop_onset=onset, hop_period=period)
+                          solver=solver, step=1e-3)
     # independent of run_figures: straight from the recorded columns
     figures["_peaks"] = (float(np.max(unassisted.columns["tendon_force"])),
                          float(np.max(assisted.columns["tendon_force"])),
@@ -104,12 +103,12 @@ def assert_row_equals_single_run(row: dict[str, str], fmus, duration: float) -> 
 # ---------------------------------------------------------------- figures
 def test_hops_are_the_complete_excitation_periods():
     time = np.arange(1001) * 1e-3                     # 0 .. 1 s
-    windows = hop_windows(time, onset=0.05, period=0.4)
+    pulses = PulseTrain()                             # 2.5 Hz from 0.05 s
+    windows = hop_windows(np.array([pulses(t) for t in time]))
     assert len(windows) == 2                          # [0.05, 0.45), [0.45, 0.85); 0.85.. is cut
-    assert [int(w.sum()) for w in windows] == [400, 400]
+    assert [w.size for w in windows] == [400, 400]
     assert time[windows[1]][0] == pytest.approx(0.45) and time[windows[1]][-1] == pytest.approx(0.849)
-    assert hop_windows(time, onset=0.0, period=1.0)[0].sum() == 1000
-    assert hop_windows(time, onset=0.05, period=float("nan")) == []
+    assert hop_windows(np.zeros(time.size)) == []     # no pulse, no hop
 
 
 def test_actuator_work_is_force_times_shortening():

@@ -52,18 +52,14 @@ from cosim.errors import UserError
 from cosim.export.pythonfmu import build_all
 from cosim.files import output_folder, write_json
 from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
+from cosim.studies import figures
+from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.fmi.parameters import PLANT as PLANT_TABLE
 from fmu_src.leg import HoppingParameters
 from fmu_src.statistics import median_p99_max
 
-#: Pass criterion of the control goal: worst per-hop peak <= GOAL_TOLERANCE x threshold.
-GOAL_TOLERANCE = 1.03
-#: The actuator counts as saturated at a peak if the applied force came within this fraction of
-#: its effective limit in the SATURATION_WINDOW before the peak.
-SATURATION_FRACTION = 0.98
-SATURATION_WINDOW = 0.03
 SAMPLE_TIME = 1e-3
 PLANT_SUBSTEPS = hopping.DEFAULT_SUBSTEPS_PER_MS
 
@@ -251,27 +247,13 @@ class Case:
         return limit
 
 
-@dataclass
-class LoopRecord:
-    """Sampled closed loop: one row per sample (time k ms), the last row has no command."""
-
-    time: np.ndarray
-    tendon_force: np.ndarray
-    measured: np.ndarray           # (n, 5) what the controller received
-    commanded_force: np.ndarray    # controller output [N]
-    applied_force: np.ndarray      # plant input [N]
-    status: np.ndarray             # StepStatus per sample (-1: no step)
-    solve_time: np.ndarray         # [s]
-    stats: dict[str, int]
-
-
 def make_controller(case: Case, deadline: float | None = None) -> NmpcController:
     """The NMPC for ``case``: linearised nominal inner model, the case's runtime parameters."""
     runtime = replace(case.runtime, model=case.controller_model)
     return NmpcController(FormulationSettings(), runtime, solver="rti", deadline=deadline)
 
 
-def run_case(case: Case, deadline: float | None = None) -> LoopRecord:
+def run_case(case: Case, deadline: float | None = None) -> RunRecord:
     """Simulate ``case`` in Python (plant library + a fresh NMPC + fault layers), Gauss-Seidel
     at 1 ms, as the master steps the FMUs. ``deadline``: the NMPC's solve budget (None: off)."""
     nmpc = make_controller(case, deadline)
@@ -281,7 +263,7 @@ def run_case(case: Case, deadline: float | None = None) -> LoopRecord:
         nmpc.close()
 
 
-def _loop(case: Case, nmpc: NmpcController) -> LoopRecord:
+def _loop(case: Case, nmpc: NmpcController) -> RunRecord:
     params = case.plant
     step_fn = leg.rk4_step_function(params, SAMPLE_TIME, PLANT_SUBSTEPS)
     outputs_fn = leg.outputs_function(params)
@@ -290,6 +272,7 @@ def _loop(case: Case, nmpc: NmpcController) -> LoopRecord:
     n = int(round(case.duration / SAMPLE_TIME))
     x = np.asarray(leg.standing_state(params), dtype=float)
     force = np.empty(n + 1)
+    excitation = np.empty(n + 1)
     measured = np.full((n + 1, 5), np.nan)
     commanded = np.zeros(n + 1)
     applied = np.zeros(n + 1)
@@ -299,9 +282,9 @@ def _loop(case: Case, nmpc: NmpcController) -> LoopRecord:
         t = k * SAMPLE_TIME
         f_t = float(outputs_fn(x)[0])
         force[k] = f_t
+        e = excitation[k] = case.pulses(t)
         if k == n:
             break
-        e = case.pulses(t)
         m = channel(t, (f_t, x[1], x[2], x[3], e))
         measured[k] = m
         result = nmpc.step(m)
@@ -318,44 +301,36 @@ def _loop(case: Case, nmpc: NmpcController) -> LoopRecord:
              "deadline_misses": s.deadline_misses, "invalid_inputs": s.invalid_inputs,
              "fallbacks": s.fallbacks, "held_samples": channel.held_samples,
              "nan_samples": channel.nan_samples}
-    return LoopRecord(np.arange(n + 1) * SAMPLE_TIME, force, measured, commanded, applied, status,
-                      solve_time, stats)
+    # the MTU velocity is not recorded: the study reports no work
+    return RunRecord(np.arange(n + 1) * SAMPLE_TIME, force, excitation, commanded, applied,
+                     np.full(n + 1, np.nan), case.runtime.force_threshold,
+                     case.runtime.actuator_force_max, case.actuator_limit, status=status,
+                     solve_time=solve_time, measured=measured, stats=stats)
 
 
 def unassisted_peaks(case: Case) -> np.ndarray:
     """Per-hop peaks of the case's plant without assistance [N]."""
     trajectory = hopping.simulate_rk4(case.plant, case.duration, step=SAMPLE_TIME,
                                       excitation=case.pulses)
-    return hopping.hop_peaks(trajectory.time, trajectory.tendon_force, case.pulses.period,
-                             case.pulses.onset)
+    return figures.hop_peaks(RunRecord.of_trajectory(trajectory))[0]
 
 
 # ------------------------------------------------------------------------------------------------
 # Evaluation
 # ------------------------------------------------------------------------------------------------
 
-def hop_peak_times(record: LoopRecord, pulses: PulseTrain) -> tuple[np.ndarray, np.ndarray]:
-    """(peak [N], time of the peak [s]) of every full hop period after the onset."""
-    index = hopping.hop_peak_indices(record.time, record.tendon_force, pulses.period, pulses.onset)
-    return record.tendon_force[index].astype(float), record.time[index].astype(float)
-
-
-def evaluate(case: Case, record: LoopRecord, unassisted: np.ndarray | None = None) -> dict[str, Any]:
-    """The figures of one case (JSON-ready)."""
+def evaluate(case: Case, record: RunRecord, unassisted: np.ndarray | None = None) -> dict[str, Any]:
+    """The figures of one case (JSON-ready, :func:`cosim.studies.figures.run_figures`; the
+    saturation is against the actuator's real limit, :attr:`Case.actuator_limit`)."""
     threshold = case.runtime.force_threshold
     u_max = case.runtime.actuator_force_max
-    peaks, peak_times = hop_peak_times(record, case.pulses)
-    later, later_times = peaks[1:], peak_times[1:]
-    worst = int(np.argmax(later))
-    worst_peak = float(later[worst])
-    steps = record.status >= 0
-    commanded = record.commanded_force[steps]
-    applied = record.applied_force[steps]
     limit = case.actuator_limit
-    window = (record.time[steps] >= later_times[worst] - SATURATION_WINDOW) & (
-        record.time[steps] <= later_times[worst])
-    saturated = bool(np.any(applied[window] >= SATURATION_FRACTION * limit)) if limit > 0 else True
-    holds = worst_peak <= GOAL_TOLERANCE * threshold
+    reference = (float(unassisted[1:].max()) if unassisted is not None and unassisted.size > 1
+                 else None)
+    f = figures.run_figures(replace(record, threshold=threshold, actuator_force_max=u_max,
+                                    actuator_limit=limit), reference)
+    later = np.asarray(f.hop_peaks[1:])
+    worst_peak, holds, saturated = f.worst_peak, f.goal_holds, f.saturated
     if holds:
         verdict = "holds"
     elif saturated:
@@ -363,36 +338,35 @@ def evaluate(case: Case, record: LoopRecord, unassisted: np.ndarray | None = Non
                    "(too weak for the load)")
     else:
         verdict = "missed (actuator not saturated)"
-    within = bool(np.all(np.isfinite(commanded)) and commanded.min() >= 0.0
-                  and commanded.max() <= u_max)
-    statuses = record.status[steps]
+    statuses = record.status[record.stepped]
     result = {
         "name": case.name, "group": case.group, "description": case.description,
         "plant_model": case.plant.contraction_model,
         "threshold_N": threshold, "actuator_force_max_N": u_max,
         "actuator_real_limit_N": limit,
-        "hop_peaks_N": [round(float(p), 3) for p in peaks],
+        "hop_peaks_N": [round(p, 3) for p in f.hop_peaks],
         "worst_peak_after_first_hop_N": worst_peak,
         "worst_peak_over_threshold_N": worst_peak - threshold,
         "worst_peak_ratio": worst_peak / threshold,
         "hop_peak_spread_N": float(later.max() - later.min()),
-        "commanded_force_min_N": float(commanded.min()),
-        "commanded_force_max_N": float(commanded.max()),
-        "applied_force_min_N": float(applied.min()),
-        "applied_force_max_N": float(applied.max()),
-        "commanded_within_bounds": within,
+        "commanded_force_min_N": f.commanded_min,
+        "commanded_force_max_N": f.commanded_max,
+        "applied_force_min_N": f.applied_min,
+        "applied_force_max_N": f.applied_max,
+        "commanded_within_bounds": f.commanded_within_bounds,
         "saturated_at_worst_peak": saturated,
         "goal_holds": holds,
         "verdict": verdict,
         "status_counts": {s.name.lower(): int(np.count_nonzero(statuses == int(s)))
                           for s in StepStatus},
         "controller": record.stats,
-        "solve_time_us": median_p99_max(record.solve_time[steps & (record.solve_time > 0)], 1e6),
+        "solve_time_us": median_p99_max(record.solve_time[record.stepped & (record.solve_time > 0)],
+                                        1e6),
     }
-    if unassisted is not None and unassisted.size > 1:
-        result["unassisted_worst_peak_after_first_hop_N"] = float(unassisted[1:].max())
+    if reference is not None:
+        result["unassisted_worst_peak_after_first_hop_N"] = reference
         # assistance that raises the peak above the unassisted one is worse than none
-        result["worse_than_unassisted"] = worst_peak > float(unassisted[1:].max())
+        result["worse_than_unassisted"] = f.harm
     return result
 
 
@@ -411,7 +385,7 @@ def perturbed(params: HoppingParameters, **factors: float) -> HoppingParameters:
     return replace(params, muscle=params.muscle.with_(**muscle_changes), contraction=contraction)
 
 
-def channel_ranges(record: LoopRecord | hopping.Trajectory) -> tuple[float, ...]:
+def channel_ranges(record: RunRecord | hopping.Trajectory) -> tuple[float, ...]:
     """Range (max - min) of each measured signal of a run, in :data:`MEASUREMENT_NAMES` order."""
     if isinstance(record, hopping.Trajectory):
         columns = [record.tendon_force, record.mtu_length, record.mtu_velocity, record.activation,
@@ -572,7 +546,7 @@ def fmu_start_values(case: Case, deadline: float = 0.0) -> tuple[dict[str, objec
     return plant, controller
 
 
-def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> LoopRecord:
+def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> RunRecord:
     """``case`` through the FMUs and the master (deadline off); the record as :func:`run_case`'s
     (the applied force is the plant's input: the command through the actuator layer)."""
     cosim, faults = faulty_cosimulation(case, plant_fmu, controller_fmu)
@@ -591,8 +565,10 @@ def run_fmu_case(case: Case, plant_fmu: Path, controller_fmu: Path) -> LoopRecor
              "deadline_misses": int(cols["deadline_misses"][-1]),
              "invalid_inputs": int(cols["invalid_inputs"][-1]),
              "fallbacks": int(np.count_nonzero(status[:-1] > 0))}
-    return LoopRecord(cols["time"], cols["tendon_force"], measured, commanded,
-                      np.asarray(applied_trace), status, cols["solve_time"], stats)
+    return RunRecord(cols["time"], cols["tendon_force"], cols["excitation"], commanded,
+                     np.asarray(applied_trace), cols["mtu_velocity"], case.runtime.force_threshold,
+                     case.runtime.actuator_force_max, case.actuator_limit, status=status,
+                     solve_time=cols["solve_time"], measured=measured, stats=stats)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -652,8 +628,8 @@ def fmu_cross_check(cases: list[Case], fmu_dir: Path, quick: bool) -> list[dict[
             continue
         python = run_case(case)
         fmu = run_fmu_case(case, fmu_dir / PLANT_FMU, fmu_dir / CONTROLLER_FMU)
-        py_peak = hop_peak_times(python, case.pulses)[0][1:].max()
-        fmu_peak = hop_peak_times(fmu, case.pulses)[0][1:].max()
+        py_peak = figures.peak_after_first_hop(python)
+        fmu_peak = figures.peak_after_first_hop(fmu)
         checks.append({"name": case.name, "python_worst_peak_N": float(py_peak),
                        "fmu_worst_peak_N": float(fmu_peak),
                        "max_tendon_force_difference_N": float(
@@ -780,7 +756,7 @@ def execute(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["Actuator", "ActuatorFaults", "Calibration", "Case", "LoopRecord",
+__all__ = ["Actuator", "ActuatorFaults", "Calibration", "Case", "RunRecord",
            "MeasurementChannel", "SensorFaults", "calibrate", "evaluate", "faulty_cosimulation",
            "fmu_start_values", "FaultLayers", "run_case", "run_fmu_case", "run_study", "study_cases",
            "unassisted_peaks", "write_report"]

@@ -40,19 +40,14 @@ from controller.formulation import RuntimeParameters
 from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
 from controller.parameters import CONTROLLER as CONTROLLER_TABLE
 from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
-from fmu_src import hopping
+from cosim.studies import figures as run_figures
+from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src.activation import PulseTrain
 from fmu_src.fmi.parameters import MODEL as MODEL_ROWS
 from fmu_src.fmi.parameters import PLANT as PLANT_TABLE
 from fmu_src.leg import HoppingParameters
 
 SAMPLE_TIME = 1e-3
-#: The control goal: worst peak after hop 1 <= GOAL_TOLERANCE x threshold.
-GOAL_TOLERANCE = 1.03
-#: The actuator counts as saturated at the worst peak if the applied force came within
-#: SATURATION_FRACTION of the limit in the SATURATION_WINDOW [s] before it.
-SATURATION_FRACTION = 0.98
-SATURATION_WINDOW = 0.03
 #: Controller parameters every study sets when the FMU declares them (the others are the
 #: controller's own, from :class:`ControllerSpec`).
 _ACTUATOR_ROWS = ("actuator_time_constant", "actuator_delay")
@@ -170,28 +165,6 @@ class ControllerSpec:
         return values
 
 
-@dataclass
-class Record:
-    """A sampled closed loop, one row per 1 ms sample (the last row has no command).
-
-    Attributes:
-        time [s], tendon_force [N], mtu_velocity [m/s], commanded [N] (the controller's
-        output), applied [N] (the force the actuator applied on the MTU at each sample),
-        solve_time [s] (0 where none), stepped (samples with a controller step),
-        stats: the controller's counters, wall_time [s].
-    """
-
-    time: np.ndarray
-    tendon_force: np.ndarray
-    mtu_velocity: np.ndarray
-    commanded: np.ndarray
-    applied: np.ndarray
-    solve_time: np.ndarray
-    stepped: np.ndarray
-    stats: dict[str, int] = field(default_factory=dict)
-    wall_time: float = 0.0
-
-
 class _PlantInput:
     """Master hook: remembers the force command the plant receives at each step (what the
     controller's output became after every hook before it)."""
@@ -256,7 +229,8 @@ class Loops:
 
 
 def _record(columns: dict[str, np.ndarray], plant_input: _PlantInput | None,
-            wall_time: float) -> Record:
+            wall_time: float, threshold: float = math.nan,
+            actuator_force_max: float = math.nan) -> RunRecord:
     t = columns["time"]
     n = t.size
     stepped = np.zeros(n, dtype=bool)
@@ -274,45 +248,41 @@ def _record(columns: dict[str, np.ndarray], plant_input: _PlantInput | None,
                                                       "invalid_inputs") if name in columns}
     if "solver_status" in columns:
         stats["fallbacks"] = int(np.count_nonzero(columns["solver_status"][:-1] > 0))
-    return Record(t, np.asarray(columns["tendon_force"], float),
-                  np.asarray(columns["mtu_velocity"], float), commanded, applied, solve, stepped,
-                  stats, wall_time)
+    return RunRecord(t, np.asarray(columns["tendon_force"], float),
+                     np.asarray(columns["excitation"], float), commanded, applied,
+                     np.asarray(columns["mtu_velocity"], float), threshold, actuator_force_max,
+                     stepped=stepped, solve_time=solve, stats=stats, wall_time=wall_time)
 
 
-def unassisted(scenario: Scenario, loops: Loops) -> Record:
+def unassisted(scenario: Scenario, loops: Loops) -> RunRecord:
     """The plant FMU alone."""
     start = time.perf_counter()
     columns, _ = loops.run(None, scenario.plant_values(), None, scenario.duration)
     return _record(columns, None, time.perf_counter() - start)
 
 
-def hop_peaks(record: Record, pulses: PulseTrain) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(peak of every full pulse period after the onset [N], the sample indices of each)."""
-    windows = [np.flatnonzero(w) for w in hopping.hop_windows(record.time, pulses.onset,
-                                                               pulses.period)]
-    return np.array([record.tendon_force[w].max() for w in windows]), windows
-
-
-def threshold_of(scenario: Scenario, reference: Record) -> float:
+def threshold_of(scenario: Scenario, reference: RunRecord) -> float:
     """The scenario's threshold [N]: fixed, or its fraction of the unassisted worst peak after
     hop 1 (rounded to 0.1 N)."""
     if scenario.threshold_fraction is None:
         return scenario.threshold
-    peaks, _ = hop_peaks(reference, scenario.pulses)
-    return round(scenario.threshold_fraction * float(peaks[1:].max()), 1)
+    return round(scenario.threshold_fraction * run_figures.peak_after_first_hop(reference), 1)
 
 
-def controlled(scenario: Scenario, spec: ControllerSpec, threshold: float, loops: Loops) -> Record:
+def controlled(scenario: Scenario, spec: ControllerSpec, threshold: float,
+               loops: Loops) -> RunRecord:
     """One closed loop of ``spec`` on ``scenario``: through the FMUs, or the oracle in Python."""
     start = time.perf_counter()
     if spec.fmu is None:
         return _oracle(scenario, spec, threshold, start)
     values = spec.fmu_values(scenario, threshold, loops.declared(spec.fmu))
     columns, hook = loops.run(spec.fmu, scenario.plant_values(), values, scenario.duration)
-    return _record(columns, hook, time.perf_counter() - start)
+    return _record(columns, hook, time.perf_counter() - start, threshold,
+                   scenario.actuator_force_max)
 
 
-def _oracle(scenario: Scenario, spec: ControllerSpec, threshold: float, start: float) -> Record:
+def _oracle(scenario: Scenario, spec: ControllerSpec, threshold: float,
+            start: float) -> RunRecord:
     if not scenario.actuator_ideal:
         raise ValueError("the oracle models an ideal actuator: it runs only where the plant's is")
     runtime = RuntimeParameters(force_threshold=threshold,
@@ -332,64 +302,39 @@ def _oracle(scenario: Scenario, spec: ControllerSpec, threshold: float, start: f
     times = getattr(s, "solve_times", None)
     if times is not None and len(times):
         solve[:min(len(times), n - 1)] = np.asarray(times, float)[:n - 1]
-    return Record(trajectory.time, trajectory.tendon_force, trajectory.mtu_velocity, commanded,
-                  commanded, solve, stepped, stats, time.perf_counter() - start)
+    return RunRecord(trajectory.time, trajectory.tendon_force, trajectory.excitation, commanded,
+                     commanded, trajectory.mtu_velocity, threshold, scenario.actuator_force_max,
+                     stepped=stepped, solve_time=solve, stats=stats,
+                     wall_time=time.perf_counter() - start)
 
 
-def _us(seconds: np.ndarray) -> dict[str, float]:
-    if seconds.size == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan}
-    us = seconds * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
-            "max": float(us.max())}
-
-
-def figures(scenario: Scenario, threshold: float, record: Record,
+def figures(scenario: Scenario, threshold: float, record: RunRecord,
             unassisted_worst: float) -> dict[str, Any]:
-    """The JSON-ready figures of one run. Hop 0 starts from standing: it is left out of every
-    per-hop figure. Impulse and work are of the applied force; harm is the assisted worst peak
-    after hop 1 above the unassisted one."""
-    u_max = scenario.actuator_force_max
-    peaks, windows = hop_peaks(record, scenario.pulses)
-    later = peaks[1:]
-    worst_hop = 1 + int(np.argmax(later))
-    worst = float(later.max())
-    after = np.concatenate(windows[1:])
-    dt = SAMPLE_TIME
-    applied, commanded, t = record.applied, record.commanded, record.time
-    power = -applied * record.mtu_velocity          # into the body [W]
-    impulses = [float(applied[w].sum() * dt) for w in windows[1:]]
-    positive = [float(np.clip(power[w], 0.0, None).sum() * dt) for w in windows[1:]]
-    negative = [float(np.clip(power[w], None, 0.0).sum() * dt) for w in windows[1:]]
-    i_peak = int(windows[worst_hop][np.argmax(record.tendon_force[windows[worst_hop]])])
-    window = (t >= t[i_peak] - SATURATION_WINDOW) & (t <= t[i_peak])
-    saturated = bool(u_max <= 0 or np.any(applied[window] >= SATURATION_FRACTION * u_max))
-    holds = worst <= GOAL_TOLERANCE * threshold
-    steps = record.stepped
-    within = bool(not steps.any() or (np.all(np.isfinite(commanded[steps]))
-                                      and commanded[steps].min() >= 0.0
-                                      and commanded[steps].max() <= u_max))
-    solves = record.solve_time[steps & (record.solve_time > 0)]
+    """The JSON-ready figures of one run (:func:`cosim.studies.figures.run_figures`). Hop 0
+    starts from standing: it is left out of every per-hop figure. Impulse and work are of the
+    applied force; harm is the assisted worst peak after hop 1 above the unassisted one."""
+    f = run_figures.run_figures(replace(record, threshold=threshold,
+                                        actuator_force_max=scenario.actuator_force_max),
+                                unassisted_worst)
     return {
-        "hop_peaks_N": [round(float(p), 3) for p in peaks],
-        "worst_peak_N": worst,
-        "worst_peak_ratio": worst / threshold,
-        "time_over_threshold_s": float(np.count_nonzero(record.tendon_force[after] > threshold) * dt),
+        "hop_peaks_N": [round(p, 3) for p in f.hop_peaks],
+        "worst_peak_N": f.worst_peak,
+        "worst_peak_ratio": f.worst_peak_ratio,
+        "time_over_threshold_s": f.time_over_threshold,
         "unassisted_worst_peak_N": unassisted_worst,
-        "harm": worst > unassisted_worst,
-        "harm_margin_N": worst - unassisted_worst,
-        "commanded_force_max_N": float(commanded[steps].max()) if steps.any() else 0.0,
-        "applied_force_max_N": float(applied[after].max()),
-        "impulse_per_hop_Ns": float(np.mean(impulses)),
-        "impulse_per_hop_max_Ns": float(np.max(impulses)),
-        "positive_work_per_hop_J": float(np.mean(positive)),
-        "negative_work_per_hop_J": float(np.mean(negative)),
-        "saturated_before_worst_peak": saturated,
-        "commanded_within_bounds": within,
-        "goal_holds": holds,
-        "verdict": ("holds" if holds else "cannot hold: actuator saturated before the peak"
-                    if saturated else "missed (actuator not saturated)"),
-        "solve_time_us": _us(solves),
+        "harm": f.harm,
+        "harm_margin_N": f.worst_peak - unassisted_worst,
+        "commanded_force_max_N": f.commanded_max,
+        "applied_force_max_N": f.applied_max_after_first_hop,
+        "impulse_per_hop_Ns": float(np.mean(f.impulse_per_hop)),
+        "impulse_per_hop_max_Ns": float(np.max(f.impulse_per_hop)),
+        "positive_work_per_hop_J": float(np.mean(f.positive_work_per_hop)),
+        "negative_work_per_hop_J": float(np.mean(f.negative_work_per_hop)),
+        "saturated_before_worst_peak": f.saturated,
+        "commanded_within_bounds": f.commanded_within_bounds,
+        "goal_holds": f.goal_holds,
+        "verdict": f.verdict,
+        "solve_time_us": f.solve_time_us,
         "controller_stats": record.stats,
         "wall_time_s": record.wall_time,
     }
@@ -408,7 +353,7 @@ def run_group(scenarios: Sequence[Scenario], controllers: Sequence[ControllerSpe
         if (s.plant, s.pulses, s.hops) != (first.plant, first.pulses, first.hops):
             raise ValueError("run_group: the scenarios of a group share the plant and the pulses")
     reference = unassisted(first, loops)
-    peaks, _ = hop_peaks(reference, first.pulses)
+    peaks, _ = run_figures.hop_peaks(reference)
     done: dict[tuple, dict[str, Any]] = {}
     entries = []
     for scenario in scenarios:
@@ -460,5 +405,5 @@ def with_actuator(params: HoppingParameters, time_constant: float, delay: float)
                                             delay=delay))
 
 
-__all__ = ["GOAL_TOLERANCE", "ControllerSpec", "Loops", "Record", "Scenario", "controlled",
-           "figures", "hop_peaks", "run_group", "threshold_of", "unassisted", "with_actuator"]
+__all__ = ["GOAL_TOLERANCE", "ControllerSpec", "Loops", "Scenario", "controlled", "figures",
+           "run_group", "threshold_of", "unassisted", "with_actuator"]

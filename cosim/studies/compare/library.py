@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -28,6 +28,8 @@ import numpy as np
 from controller.nmpc import ControllerStats, StepResult
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
 from controller.variants import CONFIGURATIONS, make_nmpc
+from cosim.studies import figures
+from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
@@ -41,11 +43,6 @@ from fmu_src.leg import HoppingParameters
 CONTROLLERS = ("paper", "default", "actuator_aware", "predictive_pd", "robust")
 #: Controllers that use what they are told about the actuator (the others model none).
 ACTUATOR_AWARE = ("actuator_aware", "robust")
-#: Pass criterion: worst per-hop peak after the first <= GOAL_TOLERANCE x threshold.
-GOAL_TOLERANCE = 1.03
-#: The actuator counts as saturated at a peak if the command was at its limit (within 0.1 %) in
-#: the SATURATION_WINDOW before it: it gave all it could.
-SATURATION_WINDOW = 0.03
 SAMPLE_TIME = 1e-3
 
 
@@ -138,13 +135,13 @@ class ComparisonCase:
                 "actuator_delay": self.actuator_delay}
 
 
-def resolve_threshold(case: ComparisonCase, unassisted: LoopRecord) -> ComparisonCase:
+def resolve_threshold(case: ComparisonCase, unassisted: RunRecord) -> ComparisonCase:
     """``case`` with ``force_threshold`` = ``threshold_fraction`` x its unassisted worst peak
     after the first hop (rounded to 0.1 N); unchanged without a fraction."""
     if case.threshold_fraction is None:
         return case
-    peaks = [unassisted.tendon_force[w].max() for w in hop_windows(unassisted.time, case.pulses)]
-    return replace(case, force_threshold=round(case.threshold_fraction * float(max(peaks[1:])), 1))
+    worst = figures.peak_after_first_hop(unassisted)
+    return replace(case, force_threshold=round(case.threshold_fraction * worst, 1))
 
 
 def controller_parameters(controller: str, case: ComparisonCase) -> dict[str, Any]:
@@ -178,30 +175,7 @@ def make_controller(controller: str, case: ComparisonCase, deadline: float | Non
                      deadline=deadline)
 
 
-@dataclass
-class LoopRecord:
-    """A sampled closed loop (one row per 1 ms sample; the last row has no command).
-
-    Attributes:
-        time, tendon_force [N], mtu_velocity [m/s], commanded_force [N], applied_force [N]
-            (the force the actuator applied at each sample), solve_time [s], status (StepStatus,
-            -1: no step).
-        stats: the controller's counters.
-        wall_time: wall time of the run [s].
-    """
-
-    time: np.ndarray
-    tendon_force: np.ndarray
-    mtu_velocity: np.ndarray
-    commanded_force: np.ndarray
-    applied_force: np.ndarray
-    solve_time: np.ndarray
-    status: np.ndarray
-    stats: dict[str, int] = field(default_factory=dict)
-    wall_time: float = 0.0
-
-
-def run_case(case: ComparisonCase, controller: Controller | str | None) -> LoopRecord:
+def run_case(case: ComparisonCase, controller: Controller | str | None) -> RunRecord:
     """Simulate ``case`` with ``controller`` (an object, a name from :data:`CONTROLLERS` for a
     fresh one, or None: unassisted), Gauss-Seidel at 1 ms as the master steps the FMUs."""
     owned = isinstance(controller, str)
@@ -214,7 +188,7 @@ def run_case(case: ComparisonCase, controller: Controller | str | None) -> LoopR
             ctl.close()
 
 
-def _loop(case: ComparisonCase, ctl: Controller | None, start: float) -> LoopRecord:
+def _loop(case: ComparisonCase, ctl: Controller | None, start: float) -> RunRecord:
     plant, pulses = case.plant, case.pulses
     n = int(round(case.duration / SAMPLE_TIME))
     status = np.full(n + 1, -1, dtype=int)
@@ -241,78 +215,43 @@ def _loop(case: ComparisonCase, ctl: Controller | None, start: float) -> LoopRec
         stats = {"steps": s.steps, "solves": s.solves, "failures": s.failures,
                  "deadline_misses": s.deadline_misses, "invalid_inputs": s.invalid_inputs,
                  "fallbacks": s.fallbacks}
-    return LoopRecord(trajectory.time, trajectory.tendon_force, trajectory.mtu_velocity,
-                      trajectory.actuator_force, trajectory.applied_actuator_force, solve_time,
-                      status, stats, time.perf_counter() - start)
+    return RunRecord.of_trajectory(
+        trajectory, threshold=case.force_threshold, actuator_force_max=case.actuator_force_max,
+        status=status, solve_time=solve_time, stats=stats,
+        wall_time=time.perf_counter() - start)
 
 
-def hop_windows(time_: np.ndarray, pulses: PulseTrain) -> list[np.ndarray]:
-    """Sample indices of every full pulse period after the onset (hop 0 first)."""
-    return [np.flatnonzero(w) for w in hopping.hop_windows(time_, pulses.onset, pulses.period)]
-
-
-def evaluate(case: ComparisonCase, record: LoopRecord,
-             unassisted: LoopRecord | None = None) -> dict[str, Any]:
-    """The figures of one run (JSON-ready). Hop 0 starts from standing and is left out of every
-    per-hop figure; impulse and work are of the applied force."""
-    threshold, u_max = case.force_threshold, case.actuator_force_max
-    t, f = record.time, record.tendon_force
-    windows = hop_windows(t, case.pulses)
-    peaks = np.array([f[w].max() for w in windows])
-    peak_index = [int(w[np.argmax(f[w])]) for w in windows]
-    later = peaks[1:]
-    worst_hop = 1 + int(np.argmax(later))
-    worst = float(later.max())
-    after = np.concatenate(windows[1:])
-    dt = SAMPLE_TIME
-    over = float(np.count_nonzero(f[after] > threshold) * dt)
-    applied, commanded = record.applied_force, record.commanded_force
-    power = -applied * record.mtu_velocity   # into the body [W]
-    impulses = [float(applied[w].sum() * dt) for w in windows[1:]]
-    positive = [float(np.clip(power[w], 0.0, None).sum() * dt) for w in windows[1:]]
-    negative = [float(np.clip(power[w], None, 0.0).sum() * dt) for w in windows[1:]]
-    i_peak = peak_index[worst_hop]
-    window = (t >= t[i_peak] - SATURATION_WINDOW) & (t <= t[i_peak]) & (record.status >= 0)
-    saturated = bool(np.any(commanded[window] >= (1.0 - 1e-3) * u_max)) if u_max > 0 else True
-    holds = worst <= GOAL_TOLERANCE * threshold
-    steps = record.status >= 0
-    within = bool(np.all(np.isfinite(commanded[steps])) and commanded[steps].min() >= 0.0
-                  and commanded[steps].max() <= u_max)
+def evaluate(case: ComparisonCase, record: RunRecord,
+             unassisted: RunRecord | None = None) -> dict[str, Any]:
+    """The figures of one run (JSON-ready, :func:`cosim.studies.figures.run_figures`). Hop 0
+    starts from standing and is left out of every per-hop figure; impulse and work are of the
+    applied force."""
+    f = figures.run_figures(replace(record, threshold=case.force_threshold,
+                                    actuator_force_max=case.actuator_force_max), unassisted)
     result: dict[str, Any] = {
-        "hop_peaks_N": [round(float(p), 3) for p in peaks],
-        "worst_peak_N": worst,
-        "worst_peak_ratio": worst / threshold,
-        "worst_peak_over_threshold_N": worst - threshold,
-        "time_over_threshold_s": over,
-        "commanded_force_max_N": float(commanded[steps].max()) if steps.any() else 0.0,
-        "applied_force_max_N": float(applied[after].max()),
-        "impulse_per_hop_Ns": float(np.mean(impulses)),
-        "impulse_per_hop_max_Ns": float(np.max(impulses)),
-        "positive_work_per_hop_J": float(np.mean(positive)),
-        "negative_work_per_hop_J": float(np.mean(negative)),
-        "saturated_before_worst_peak": saturated,
-        "commanded_within_bounds": within,
-        "goal_holds": holds,
-        "verdict": ("holds" if holds else "cannot hold: actuator saturated before the peak"
-                    if saturated else "missed (actuator not saturated)"),
-        "solve_time_us": _stats_us(record.solve_time[steps & (record.solve_time > 0)]),
+        "hop_peaks_N": [round(p, 3) for p in f.hop_peaks],
+        "worst_peak_N": f.worst_peak,
+        "worst_peak_ratio": f.worst_peak_ratio,
+        "worst_peak_over_threshold_N": f.worst_peak - case.force_threshold,
+        "time_over_threshold_s": f.time_over_threshold,
+        "commanded_force_max_N": f.commanded_max,
+        "applied_force_max_N": f.applied_max_after_first_hop,
+        "impulse_per_hop_Ns": float(np.mean(f.impulse_per_hop)),
+        "impulse_per_hop_max_Ns": float(np.max(f.impulse_per_hop)),
+        "positive_work_per_hop_J": float(np.mean(f.positive_work_per_hop)),
+        "negative_work_per_hop_J": float(np.mean(f.negative_work_per_hop)),
+        "saturated_before_worst_peak": f.saturated,
+        "commanded_within_bounds": f.commanded_within_bounds,
+        "goal_holds": f.goal_holds,
+        "verdict": f.verdict,
+        "solve_time_us": f.solve_time_us,
         "controller_stats": record.stats,
         "wall_time_s": record.wall_time,
     }
     if unassisted is not None:
-        u_peaks = np.array([unassisted.tendon_force[w].max() for w in hop_windows(unassisted.time,
-                                                                                  case.pulses)])
-        result["unassisted_worst_peak_N"] = float(u_peaks[1:].max())
-        result["harm"] = worst > float(u_peaks[1:].max())
+        result["unassisted_worst_peak_N"] = f.unassisted_worst_peak
+        result["harm"] = f.harm
     return result
-
-
-def _stats_us(seconds: np.ndarray) -> dict[str, float]:
-    if seconds.size == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan}
-    us = seconds * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
-            "max": float(us.max())}
 
 
 # -------------------------------------------------------------------------------------------------
@@ -364,7 +303,7 @@ def run_comparison(cases: list[ComparisonCase], controllers: Iterable[str] = CON
         if name not in CONTROLLERS:
             raise ValueError(f"controller = {name!r} is unknown (allowed: {', '.join(CONTROLLERS)})")
     start = time.perf_counter()
-    unassisted: dict[tuple, LoopRecord] = {}
+    unassisted: dict[tuple, RunRecord] = {}
     done: dict[tuple, dict[str, Any]] = {}
     entries = []
     for case in cases:
@@ -433,7 +372,7 @@ def format_report(result: dict[str, Any]) -> str:
 
 
 __all__ = ["ACTUATOR_AWARE", "AMPLITUDES", "CONTROLLERS", "DELAYS", "FREQUENCIES", "GOAL_TOLERANCE",
-           "LAGS", "ComparisonCase", "Controller", "LoopRecord", "comparison_grid",
-           "controller_parameters", "evaluate", "format_report", "hop_windows", "make_controller",
+           "LAGS", "ComparisonCase", "Controller", "comparison_grid",
+           "controller_parameters", "evaluate", "format_report", "make_controller",
            "configuration_of", "resolve_threshold",
            "run_case", "run_comparison", "summary_rows"]

@@ -41,6 +41,8 @@ from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
 from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
+from cosim.studies import figures
+from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
@@ -48,14 +50,8 @@ from fmu_src.contraction import ContractionParameters
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
 
-#: The control goal: worst peak after hop 1 <= GOAL_TOLERANCE x threshold.
-GOAL_TOLERANCE = 1.03
 THRESHOLD_FRACTION = 0.8
 ACTUATOR_FORCE_MAX = 1000.0
-#: The actuator counts as saturated at a peak if the force came within this fraction of the
-#: limit in the window [s] before it.
-SATURATION_FRACTION = 0.98
-SATURATION_WINDOW = 0.03
 
 
 @dataclass(frozen=True)
@@ -233,24 +229,10 @@ def default_controllers() -> list[StudyController]:
 # Closed loops and their figures
 # ------------------------------------------------------------------------------------------------
 
-def hop_peaks_with_times(trajectory: Trajectory, pulses: PulseTrain) -> tuple[np.ndarray, np.ndarray]:
-    """(peak [N], its time [s]) of every full hop period after the onset."""
-    peaks, times = [], []
-    start = pulses.onset
-    t, f = trajectory.time, trajectory.tendon_force
-    while start + pulses.period <= t[-1] + 1e-9:
-        index = np.flatnonzero((t >= start - 1e-9) & (t < start + pulses.period - 1e-9))
-        best = index[np.argmax(f[index])]
-        peaks.append(float(f[best]))
-        times.append(float(t[best]))
-        start += pulses.period
-    return np.array(peaks), np.array(times)
-
-
 def unassisted(case: MismatchCase) -> dict[str, Any]:
     """The plant alone: per-hop peaks, the worst after hop 1 and the case's threshold [N]."""
     trajectory = hopping.simulate_rk4(case.plant, case.duration, excitation=case.pulses)
-    peaks, _ = hop_peaks_with_times(trajectory, case.pulses)
+    peaks, _ = figures.hop_peaks(RunRecord.of_trajectory(trajectory))
     worst = float(peaks[1:].max())
     threshold = (case.threshold if case.threshold_fraction is None
                  else case.threshold_fraction * worst)
@@ -317,36 +299,29 @@ def run(case: MismatchCase, spec: StudyController, reference: dict[str, Any]) ->
 
 def evaluate(case: MismatchCase, trajectory: Trajectory, reference: dict[str, Any], stats,
              wall_time: float) -> dict[str, Any]:
+    """The figures of one closed loop (JSON-ready, :func:`cosim.studies.figures.run_figures`):
+    impulse and saturation are of the force the actuator applied (after its lag, if any)."""
     threshold = reference["threshold_N"]
-    peaks, times = hop_peaks_with_times(trajectory, case.pulses)
-    later, later_times = peaks[1:], times[1:]
-    worst_index = int(np.argmax(later))
-    worst = float(later[worst_index])
-    applied = trajectory.applied_actuator_force[:-1]   # after the actuator's lag, if any
-    t = trajectory.time[:-1]
-    window = (t >= later_times[worst_index] - SATURATION_WINDOW) & (t <= later_times[worst_index])
-    saturated = bool(np.any(applied[window] >= SATURATION_FRACTION * ACTUATOR_FORCE_MAX))
-    step = float(trajectory.time[1] - trajectory.time[0])
     unassisted_worst = reference["worst_peak_after_first_hop_N"]
-    solve = stats.solve_time_summary_us()
+    f = figures.run_figures(RunRecord.of_trajectory(trajectory, threshold=threshold,
+                                                    actuator_force_max=ACTUATOR_FORCE_MAX),
+                            unassisted_worst)
     return {
-        "hop_peaks_N": [round(float(p), 2) for p in peaks],
-        "worst_peak_after_first_hop_N": worst,
-        "worst_peak_ratio": worst / threshold,
-        "goal_holds": worst <= GOAL_TOLERANCE * threshold,
-        "harm": worst > unassisted_worst,
-        "harm_margin_N": worst - unassisted_worst,
-        "impulse_Ns": float(np.sum(applied) * step),
+        "hop_peaks_N": [round(p, 2) for p in f.hop_peaks],
+        "worst_peak_after_first_hop_N": f.worst_peak,
+        "worst_peak_ratio": f.worst_peak_ratio,
+        "goal_holds": f.goal_holds,
+        "harm": f.harm,
+        "harm_margin_N": f.worst_peak - unassisted_worst,
+        "impulse_Ns": f.impulse,
         # the studies' per-hop figure: hop 0 starts from standing (and holds the robust NMPC's
         # actuator probe), so the mean is over the later hops
-        "impulse_per_hop_Ns": float(np.mean([applied[w[:-1]].sum() * step for w in
-                                             hopping.hop_windows(trajectory.time, case.pulses.onset,
-                                                                 case.pulses.period)[1:]])),
-        "max_actuator_force_N": float(applied.max()),
-        "min_actuator_force_N": float(applied.min()),
-        "saturated_before_worst_peak": saturated,
+        "impulse_per_hop_Ns": float(np.mean(f.impulse_per_hop)),
+        "max_actuator_force_N": f.applied_max,
+        "min_actuator_force_N": f.applied_min,
+        "saturated_before_worst_peak": f.saturated,
         "failures": int(stats.failures), "fallbacks": int(stats.fallbacks),
-        "solve_time_us": solve, "wall_time_s": wall_time,
+        "solve_time_us": stats.solve_time_summary_us(), "wall_time_s": wall_time,
     }
 
 

@@ -115,10 +115,6 @@ def read_variable(component: FmuComponent | None, name: str) -> object | None:
     return component.get_value(name)
 
 
-def _hop_peaks(force: np.ndarray, time: np.ndarray, onset: float, period: float) -> list[float]:
-    return [float(p) for p in hopping.hop_peaks(time, force, period, onset)]
-
-
 def _join(values: list[float]) -> str:
     return " ".join(repr(v) for v in values)
 
@@ -135,20 +131,29 @@ def actuator_work(actuator_force: np.ndarray, mtu_length: np.ndarray) -> tuple[f
     return float(np.sum(per_step[per_step > 0])), float(np.sum(per_step[per_step < 0]))
 
 
+def _hop_peaks(run: RunResult) -> list[float]:
+    """The tendon-force peak of each complete hop after hop 0 [N] (hops cut at the recorded
+    excitation's pulse onsets, :func:`fmu_src.hopping.hop_peaks`)."""
+    cols = run.columns
+    if "excitation" not in cols:
+        return []
+    return [float(p) for p in hopping.hop_peaks(cols["tendon_force"], cols["excitation"])[1:]]
+
+
 def run_figures(unassisted: RunResult, assisted: RunResult | None, *, threshold: float,
-                actuator_limit: float, solver: str, step: float, hop_onset: float,
-                hop_period: float) -> dict[str, object]:
+                actuator_limit: float, solver: str, step: float) -> dict[str, object]:
     """The table's figures of one point from its two runs (``assisted`` None: plant only).
 
     The overall figures are :func:`cosim.results.summarise`'s (the ``run`` command's
-    summary.json), so a sweep row and a single run agree by construction of the same code.
+    summary.json), so a sweep row and a single run agree by construction of the same code;
+    the hops are cut at the excitation's pulse onsets.
     """
     summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver, step)
     nan = math.nan
-    time = unassisted.columns["time"]
     row: dict[str, object] = dict.fromkeys(FIGURE_COLUMNS, nan)
-    row["hops"] = len(hopping.hop_windows(time, hop_onset, hop_period))
-    peaks = _hop_peaks(unassisted.columns["tendon_force"], time, hop_onset, hop_period)[1:]
+    excitation = unassisted.columns.get("excitation")
+    row["hops"] = len(hopping.hop_windows(excitation)) if excitation is not None else 0
+    peaks = _hop_peaks(unassisted)
     row["unassisted_peak_tendon_force_N"] = summary["unassisted"]["peak_tendon_force_N"]
     row["unassisted_hop_peaks_N"] = _join(peaks)
     row["unassisted_peak_after_first_hop_N"] = max(peaks) if peaks else nan
@@ -159,7 +164,7 @@ def run_figures(unassisted: RunResult, assisted: RunResult | None, *, threshold:
         return row
     a, c = summary["assisted"], summary["controller"]
     cols = assisted.columns
-    peaks = _hop_peaks(cols["tendon_force"], cols["time"], hop_onset, hop_period)[1:]
+    peaks = _hop_peaks(assisted)
     row["assisted_peak_tendon_force_N"] = a["peak_tendon_force_N"]
     row["assisted_hop_peaks_N"] = _join(peaks)
     row["assisted_peak_after_first_hop_N"] = max(peaks) if peaks else nan
@@ -179,14 +184,6 @@ def run_figures(unassisted: RunResult, assisted: RunResult | None, *, threshold:
     row["assisted_wall_time_s"] = assisted.wall_time
     row["assisted_real_time_factor"] = assisted.real_time_factor
     return row
-
-
-def hop_timing(loop: CoSimulation) -> tuple[float, float]:
-    """(first pulse onset [s], hop period [s]) as the plant holds them after initialisation."""
-    frequency = read_variable(loop.plant, "hop_frequency")
-    onset = read_variable(loop.plant, "excitation_onset")
-    period = 1.0 / float(frequency) if frequency else math.nan
-    return (float(onset) if onset is not None else 0.0), period
 
 
 def loop_settings(loop: CoSimulation) -> tuple[float, float, str]:
@@ -302,7 +299,6 @@ class PointRunner:
         plant_parameters = {k: v for k, v in point.parameters.items()
                             if k in unassisted_loop.plant.variables}
         unassisted_loop.reset(describe_system(self.plant, None, plant_parameters, step=self.step))
-        onset, period = hop_timing(unassisted_loop)
         unassisted = unassisted_loop.run(point.duration, hooks=[stop_hook])
         assisted = None
         threshold, limit, solver = math.nan, math.nan, "none"
@@ -313,7 +309,7 @@ class PointRunner:
             self._check_stop()
             assisted = assisted_loop.run(point.duration, hooks=[stop_hook])
         row = run_figures(unassisted, assisted, threshold=threshold, actuator_limit=limit,
-                          solver=solver, step=point.step, hop_onset=onset, hop_period=period)
+                          solver=solver, step=point.step)
         row["instance_run"] = instance_run
         return row
 
