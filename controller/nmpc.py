@@ -491,26 +491,73 @@ class NmpcController:
         return self._plan[age:].copy(), self._plan_force[age:].copy()
 
 
-def simulate_closed_loop(controller: NmpcController | None, duration: float,
+def simulate_closed_loop(controller: Any, duration: float,
                          params: HoppingParameters | None = None,
-                         excitation: PulseTrain | None = None) -> Trajectory:
-    """The plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`, 1 ms steps) with
-    ``controller`` commanding the actuator (None: unassisted), no FMUs.
+                         excitation: PulseTrain | None = None, *, hooks: Sequence[Any] = (),
+                         force_sensor: bool = False, state_feedback: bool = False,
+                         step: float | None = None, final_step: bool = True,
+                         step_results: list[StepResult] | None = None) -> Trajectory:
+    """The Python closed loop of every library-level study: the plant library's hopping leg
+    (:func:`fmu_src.hopping.simulate_rk4`, 1 ms steps) with ``controller`` commanding the
+    actuator (None: unassisted), no FMUs, Gauss-Seidel as the master steps the FMUs.
 
     At each step start the plant state is turned into the measurement (tendon force from the
     fibre-length state, MTU length and velocity, activation, the excitation applied over the
-    step), the controller's force is applied over the step (Gauss-Seidel, as the master does).
+    step, in :data:`controller.formulation.MEASUREMENT_NAMES` order); the controller's force is
+    applied over the step.
+
+    Args:
+        controller: ``step(measurement[, applied_force]) -> StepResult`` (the NMPC, its
+            estimating wrapper, the predictive PD), or with ``state_feedback``
+            ``step_state(state, t) -> StepResult`` (the oracle: the plant's own state).
+        params: the plant (default: the controller's inner model).
+        hooks: objects with any of the master's hook methods (:meth:`cosim.master.
+            CoSimulation.run`): ``to_controller(k, t, values)`` edits the measurement list in
+            place before the controller sees it (sensor faults), ``to_plant(k, t, values)`` the
+            list ``[actuator_force]`` the plant receives (actuator faults).
+        force_sensor: the controller also gets the force the actuator applied at the sample [N].
+        step: the sample time [s] (default: the controller's ``settings.sample_time``).
+        final_step: the controller also steps at the last sample (its command is recorded, never
+            applied); False: the last command is held there without a step (hooks included),
+            as in the master's last row.
+        step_results: if given, every step's :class:`StepResult` is appended (the controller's
+            own command, before the ``to_plant`` hooks).
+
+    Returns the trajectory; its ``actuator_force`` is what the plant received.
     """
     params = params or (controller.model if controller else HoppingParameters())
     excitation = excitation or PulseTrain()
     if controller is None:
         return hopping.simulate_rk4(params, duration, excitation=excitation)
-    measurement = np.zeros(5)
+    step = controller.settings.sample_time if step is None else step
+    last = int(round(duration / step))
+    to_controller = [h for h in hooks if hasattr(h, "to_controller")]
+    to_plant = [h for h in hooks if hasattr(h, "to_plant")]
+    command = [0.0]                       # the plant's input
+    sample = [0]
 
-    def actuator(t: float, x: np.ndarray) -> float:
-        measurement[0:4] = leg.fiber_state_to_force_state(x, params)
-        measurement[4] = excitation(t)
-        return controller.step(measurement).actuator_force
+    def actuator(t: float, x: np.ndarray, applied: float) -> float:
+        k = sample[0]
+        sample[0] += 1
+        if not np.all(np.isfinite(x)):
+            raise FloatingPointError(f"the plant state became non-finite at t = {t:.3f} s")
+        if k == last and not final_step:
+            return command[0]
+        values = [*leg.fiber_state_to_force_state(x, params), excitation(t)]
+        for hook in to_controller:
+            hook.to_controller(k, t, values)
+        if state_feedback:
+            result = controller.step_state(x, t)
+        elif force_sensor:
+            result = controller.step(np.asarray(values, dtype=float), applied)
+        else:
+            result = controller.step(np.asarray(values, dtype=float))
+        if step_results is not None:
+            step_results.append(result)
+        command[0] = result.actuator_force
+        for hook in to_plant:
+            hook.to_plant(k, t, command)
+        return command[0]
 
-    return hopping.simulate_rk4(params, duration, step=controller.settings.sample_time,
-                                excitation=excitation, actuator=actuator)
+    return hopping.simulate_rk4(params, duration, step=step, excitation=excitation,
+                                actuator=actuator, sense_applied_force=True)

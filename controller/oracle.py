@@ -21,9 +21,9 @@ bounds 0 <= u <= u_max, 1 ms decisions) with everything the NMPC has to guess kn
 
 The controller object has the NMPC's step interface (:class:`controller.nmpc.StepResult`,
 :class:`controller.nmpc.ControllerStats`) with the plant state as its input,
-:meth:`OracleController.step_state`; :func:`simulate_oracle_loop` runs it on the plant library
-with :func:`fmu_src.hopping.simulate_rk4` (the closed loop of
-:func:`controller.nmpc.simulate_closed_loop`, which passes the plant state to its actuator).
+:meth:`OracleController.step_state`; it runs on the one Python closed loop,
+:func:`controller.nmpc.simulate_closed_loop` with ``state_feedback=True`` (the plant library's
+hopping leg; the loop passes the plant state to it).
 """
 
 from __future__ import annotations
@@ -38,10 +38,9 @@ import numpy as np
 
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import ControllerStats, StepResult, StepStatus
-from fmu_src import hopping, leg, reference
+from fmu_src import leg, reference
 from fmu_src.activation import PulseTrain, activation_derivative
 from fmu_src.checks import require_choice, require_in_range
-from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
 
 EXCITATION_PREVIEWS = ("exact", "held")
@@ -412,17 +411,4 @@ class OracleController:
         return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)
 
 
-def simulate_oracle_loop(oracle: OracleController, duration: float,
-                         excitation: PulseTrain | None = None) -> Trajectory:
-    """The plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`, 1 ms steps of 10
-    RK4 sub-steps, from the plant's standing state) with the oracle commanding the actuator from
-    the plant state, Gauss-Seidel as the master steps the FMUs."""
-    excitation = excitation or oracle.excitation
-    oracle.excitation = excitation
-    return hopping.simulate_rk4(oracle.formulation.plant, duration,
-                                step=oracle.settings.sample_time, excitation=excitation,
-                                actuator=lambda t, x: oracle.step_state(x, t).actuator_force)
-
-
-__all__ = ["EXCITATION_PREVIEWS", "OracleController", "OracleFormulation", "OracleSettings",
-           "simulate_oracle_loop"]
+__all__ = ["EXCITATION_PREVIEWS", "OracleController", "OracleFormulation", "OracleSettings"]

@@ -232,25 +232,19 @@ def tune_gains(simulate: Callable[[PredictivePdController], tuple[float, float]]
 def default_scenario_figures(controller: PredictivePdController, hops: int = 5) -> tuple[float, float]:
     """(worst per-hop peak after the first [N], mean actuator impulse per hop [N s]) of
     ``controller`` on the default scenario (library plant, ideal actuator, Gauss-Seidel 1 ms)."""
-    from fmu_src import hopping, leg
+    from controller.nmpc import simulate_closed_loop
+    from fmu_src import hopping
     from fmu_src.activation import PulseTrain
     from fmu_src.leg import HoppingParameters
 
-    params = HoppingParameters()
     pulses = PulseTrain()
     duration = round((pulses.onset + hops * pulses.period) / 1e-3) * 1e-3
-    m = np.zeros(5)
-
-    def actuator(t: float, x: np.ndarray) -> float:
-        m[0:4] = leg.fiber_state_to_force_state(x, params)
-        m[4] = pulses(t)
-        return controller.step(m).actuator_force
-
-    trajectory = hopping.simulate_rk4(params, duration, excitation=pulses, actuator=actuator)
+    trajectory = simulate_closed_loop(controller, duration, HoppingParameters(), pulses, step=1e-3)
     peaks = hopping.hop_peaks(trajectory.tendon_force, trajectory.excitation)
-    after = trajectory.time >= pulses.onset + pulses.period - 1e-9
-    impulse = float(np.sum(trajectory.applied_actuator_force[after][:-1])) * 1e-3 / (hops - 1)
-    return float(peaks[1:].max()), impulse
+    applied = trajectory.applied_actuator_force
+    # hops 1..: hop 0 starts from standing
+    impulses = [float(np.sum(applied[w])) * 1e-3 for w in hopping.hop_windows(trajectory.excitation)[1:]]
+    return float(peaks[1:].max()), float(np.mean(impulses))
 
 
 #: The gains :func:`tune_gains` selects on the default scenario (re-derived by a test).

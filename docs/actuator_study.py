@@ -44,9 +44,10 @@ def hop_energy_table(case: ComparisonCase, record: figures.RunRecord, label: str
     t, f, v, fa = record.time, record.tendon_force, record.mtu_velocity, record.applied_force
     length = np.cumsum(v) * 1e-3   # MTU length change from the start [m] (only differences used)
     power = -fa * v
+    _, peak_index = figures.hop_peaks(record)
     for h, w in enumerate(figures.hops(record)):
         onset = t[w[0]]
-        i = w[np.argmax(f[w])]
+        i = peak_index[h]
         j = w[np.argmax(fa[w])]
         landing = w[(t[w] - onset > 0.12)]
         k = landing[np.argmax(f[landing])]
@@ -210,7 +211,7 @@ def robustness(args) -> dict:
         for name in ROBUSTNESS_CONTROLLERS:
             controller = robustness_controller(name, case)
             try:
-                record = study._loop(case, controller)   # the study's closed loop and fault layers
+                record = study.run_loop(case, controller)   # the study's closed loop and fault layers
             finally:
                 controller.close()
             e = study.evaluate(case, record, unassisted)

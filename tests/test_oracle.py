@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from controller.formulation import RuntimeParameters
-from controller.nmpc import StepStatus
-from controller.oracle import OracleController, OracleFormulation, OracleSettings, simulate_oracle_loop
+from controller.nmpc import StepStatus, simulate_closed_loop
+from controller.oracle import OracleController, OracleFormulation, OracleSettings
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -55,7 +55,7 @@ def test_oracle_holds_the_threshold_with_less_force_than_it_needs_without_previe
     for name, settings in (("oracle", OracleSettings(horizon_steps=40)),
                            ("short", OracleSettings(horizon_steps=15, excitation_preview="held"))):
         oracle = OracleController(plant, runtime, settings, pulses)
-        run = simulate_oracle_loop(oracle, 0.2)
+        run = simulate_closed_loop(oracle, 0.2, plant, pulses, state_feedback=True)
         results[name] = run
         assert oracle.stats.failures == 0
         assert np.all((run.actuator_force >= 0.0) & (run.actuator_force <= 1000.0))

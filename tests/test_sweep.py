@@ -19,15 +19,8 @@ import pytest
 from cosim.cli import main as cli_main
 from cosim.export.pythonfmu import build_all
 from cosim.master import CoSimulation
-from cosim.studies.sweep.runner import (
-    TABLE_FILE,
-    Parameter,
-    Table,
-    _cell,
-    parse_axis,
-    parse_grid,
-    with_sweep_defaults,
-)
+from cosim.studies.sweep.grid import Parameter, parse_axis, parse_grid, with_sweep_defaults
+from cosim.studies.sweep.table import TABLE_FILE, Table, _cell
 from cosim.studies.sweep.worker import (
     FIGURE_COLUMNS,
     TIMING_COLUMNS,
@@ -356,9 +349,9 @@ def test_a_sweep_through_a_dask_scheduler_and_worker_on_loopback(fmus, tmp_path,
 
 
 def test_an_unreachable_scheduler_is_one_line(fmus, tmp_path, capsys, monkeypatch):
-    import cosim.studies.sweep.runner
+    import cosim.studies.sweep.cluster
 
-    monkeypatch.setattr(cosim.studies.sweep.runner, "CONNECT_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(cosim.studies.sweep.cluster, "CONNECT_TIMEOUT_S", 2.0)
     code = main(["--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--grid", "threshold=1400",
                  "--out", str(tmp_path), *fmu_args(fmus)])
     err = capsys.readouterr().err

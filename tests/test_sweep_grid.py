@@ -101,9 +101,10 @@ def _beyond_the_edges(fig) -> list[float]:
 def test_the_summary_plot_shows_every_title_whole(tmp_path, monkeypatch, columns):
     from matplotlib.figure import Figure
 
-    from cosim.studies.sweep import runner
+    from cosim.studies.sweep.grid import Axis
+    from cosim.studies.sweep.plot import plot_summary
 
-    axes = [runner.Axis(c, c, (1.0, 2.0, 3.0), f"{c}=1:3:3") for c in columns]
+    axes = [Axis(c, c, (1.0, 2.0, 3.0), f"{c}=1:3:3") for c in columns]
     rows = []
     for i, value in enumerate((1.0, 2.0, 3.0)):
         row = {"status": "ok", "threshold": "1500.0", "unassisted_peak_tendon_force_N": "1880",
@@ -119,5 +120,5 @@ def test_the_summary_plot_shows_every_title_whole(tmp_path, monkeypatch, columns
         return save(fig, *args, **kwargs)
 
     monkeypatch.setattr(Figure, "savefig", checked)
-    assert runner.plot_summary(rows, axes, tmp_path / "summary.png")
+    assert plot_summary(rows, axes, tmp_path / "summary.png")
     assert len(beyond) == 1 and max(beyond[0]) <= 0.01, beyond

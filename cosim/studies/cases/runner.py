@@ -10,7 +10,7 @@ actuator (``actuator_known``).
 A :class:`ControllerSpec` is a controller FMU (a file of the FMU folder) and its fixed parameter
 values (``configuration``, ``inner_model``, estimation switches, ...), or the oracle
 (:class:`controller.oracle.OracleController`): a Python-level yardstick with the plant's own
-model, run at library level (:func:`controller.oracle.simulate_oracle_loop`, the plant library's
+model, run at library level (:func:`controller.nmpc.simulate_closed_loop`, the plant library's
 RK4, the same 1 ms Gauss-Seidel loop), never an FMU.
 
 :func:`run_group` runs the plant FMU alone (the unassisted reference, and the threshold when it
@@ -37,7 +37,8 @@ from typing import Any
 import numpy as np
 
 from controller.formulation import RuntimeParameters
-from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
+from controller.nmpc import simulate_closed_loop
+from controller.oracle import OracleController, OracleSettings
 from controller.parameters import CONTROLLER as CONTROLLER_TABLE
 from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
 from cosim.studies import figures as run_figures
@@ -289,7 +290,8 @@ def _oracle(scenario: Scenario, spec: ControllerSpec, threshold: float,
                                 actuator_force_max=scenario.actuator_force_max, weight_force=0.0)
     oracle = OracleController(scenario.plant, runtime, spec.oracle or OracleSettings(),
                               scenario.pulses)
-    trajectory = simulate_oracle_loop(oracle, scenario.duration, scenario.pulses)
+    trajectory = simulate_closed_loop(oracle, scenario.duration, scenario.plant, scenario.pulses,
+                                      state_feedback=True)
     n = trajectory.time.size
     stepped = np.ones(n, dtype=bool)
     stepped[-1] = False

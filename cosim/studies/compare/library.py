@@ -3,10 +3,10 @@
 The cases span excitation amplitude x hop frequency x actuator lag x transport delay, with the
 actuator known to the controller or not (:func:`comparison_grid`); the controllers are the NMPC
 configurations of :mod:`controller.variants` and the predictive PD (:data:`CONTROLLERS`). A case runs
-the plant library (:func:`fmu_src.hopping.simulate_rk4`: the plant FMU's RK4, with the
-actuator's delay and lag in the plant) in a Gauss-Seidel loop at 1 ms with the controller
-(:func:`run_case`); :func:`evaluate` turns any sampled run (this loop's or an FMU run's columns)
-into the figures: worst per-hop peak after the first hop and its ratio to the threshold, time
+the plant library (the plant FMU's RK4, with the actuator's delay and lag in the plant) on the
+one Python closed loop, :func:`controller.nmpc.simulate_closed_loop`, Gauss-Seidel at 1 ms with
+the controller (:func:`run_case`); :func:`evaluate` turns any sampled run (this loop's or an FMU
+run's columns) into the figures: worst per-hop peak after the first hop and its ratio to the threshold, time
 over the threshold, harm (assisted worst peak above the unassisted one), actuator peak, impulse
 and work per hop, saturation before the worst peak, solve times.
 
@@ -25,12 +25,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from controller.nmpc import ControllerStats, StepResult
+from controller.nmpc import ControllerStats, StepResult, simulate_closed_loop
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
 from controller.variants import CONFIGURATIONS, make_nmpc
 from cosim.studies import figures
 from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
-from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.checks import require_in_range
@@ -189,36 +188,28 @@ def run_case(case: ComparisonCase, controller: Controller | str | None) -> RunRe
 
 
 def _loop(case: ComparisonCase, ctl: Controller | None, start: float) -> RunRecord:
-    plant, pulses = case.plant, case.pulses
-    n = int(round(case.duration / SAMPLE_TIME))
-    status = np.full(n + 1, -1, dtype=int)
-    solve_time = np.zeros(n + 1)
-    m = np.zeros(5)
-    k = [0]
-
-    def actuator(t: float, x: np.ndarray, applied: float) -> float:
-        m[0:4] = leg.fiber_state_to_force_state(x, plant)
-        m[4] = pulses(t)
-        result = ctl.step(m, applied if case.force_sensor else None)
-        status[k[0]] = int(result.status)
-        solve_time[k[0]] = result.solve_time
-        k[0] += 1
-        return result.actuator_force
-
-    trajectory = hopping.simulate_rk4(plant, case.duration, step=SAMPLE_TIME, excitation=pulses,
-                                      actuator=actuator if ctl is not None else None,
-                                      sense_applied_force=True)
-    status[-1] = -1
-    stats = {}
-    if ctl is not None:
-        s = ctl.stats
-        stats = {"steps": s.steps, "solves": s.solves, "failures": s.failures,
-                 "deadline_misses": s.deadline_misses, "invalid_inputs": s.invalid_inputs,
-                 "fallbacks": s.fallbacks}
-    return RunRecord.of_trajectory(
-        trajectory, threshold=case.force_threshold, actuator_force_max=case.actuator_force_max,
-        status=status, solve_time=solve_time, stats=stats,
-        wall_time=time.perf_counter() - start)
+    task = {"threshold": case.force_threshold, "actuator_force_max": case.actuator_force_max}
+    if ctl is None:
+        trajectory = simulate_closed_loop(None, case.duration, case.plant, case.pulses)
+        return RunRecord.of_trajectory(trajectory, status=np.full(trajectory.time.size, -1),
+                                       solve_time=np.zeros(trajectory.time.size),
+                                       wall_time=time.perf_counter() - start, **task)
+    results: list[StepResult] = []
+    trajectory = simulate_closed_loop(ctl, case.duration, case.plant, case.pulses,
+                                      force_sensor=case.force_sensor, step=SAMPLE_TIME,
+                                      step_results=results)
+    n = trajectory.time.size
+    status = np.full(n, -1, dtype=int)
+    solve_time = np.zeros(n)
+    # the last sample's step is never applied: it has no status (as a master's last row)
+    status[:n - 1] = [int(r.status) for r in results[:n - 1]]
+    solve_time[:n - 1] = [r.solve_time for r in results[:n - 1]]
+    s = ctl.stats
+    stats = {"steps": s.steps, "solves": s.solves, "failures": s.failures,
+             "deadline_misses": s.deadline_misses, "invalid_inputs": s.invalid_inputs,
+             "fallbacks": s.fallbacks}
+    return RunRecord.of_trajectory(trajectory, status=status, solve_time=solve_time, stats=stats,
+                                   wall_time=time.perf_counter() - start, **task)
 
 
 def evaluate(case: ComparisonCase, record: RunRecord,

@@ -130,9 +130,9 @@ def notes(result: dict[str, Any]) -> list[str]:
         "**The oracle is not an FMU**: `controller.oracle.OracleController` (the plant's own "
         "model in the NLP, the implicit references' exact equations, IPOPT, 60 x 1 ms, the true "
         "future excitation) in the same case runner at library level "
-        "(`controller.oracle.simulate_oracle_loop`: the plant library's RK4, 1 ms Gauss-Seidel, "
-        "the same figures). It is the yardstick: can any controller with this actuator hold "
-        f"this threshold on this plant? It ran on {oracle_runs} of "
+        "(`controller.nmpc.simulate_closed_loop` with the plant's state: the plant library's RK4, "
+        "1 ms Gauss-Seidel, the same figures). It is the yardstick: can any controller with "
+        f"this actuator hold this threshold on this plant? It ran on {oracle_runs} of "
         f"{len(result['scenarios'])} scenarios (minutes per run on the implicit plants); "
         "impulses are given as x the oracle's where it ran.",
         "",

@@ -4,8 +4,8 @@ oracle on plants that are not their inner model (issue 17's mismatch cases):
 
 Every loop is the plant library's hopping leg (:func:`fmu_src.hopping.simulate_rk4`: 1 ms steps
 of 10 RK4 sub-steps from the plant's own standing equilibrium, Gauss-Seidel as the master steps
-the FMUs), driven by :func:`controller.nmpc.simulate_closed_loop` (the NMPCs and the PD) or
-:func:`controller.oracle.simulate_oracle_loop` (the oracle). No FMUs: the FMU study
+the FMUs), driven by :func:`controller.nmpc.simulate_closed_loop` (the NMPCs and the PD; the
+oracle with the plant's state). No FMUs: the FMU study
 (``python -m cosim mismatch``) is to reproduce these through the master.
 
 Per case the threshold is ``threshold_fraction`` (0.8) times the plant's own unassisted worst peak
@@ -39,7 +39,7 @@ from controller.estimation import (
 )
 from controller.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
-from controller.oracle import OracleController, OracleSettings, simulate_oracle_loop
+from controller.oracle import OracleController, OracleSettings
 from controller.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
 from cosim.studies import figures
 from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
@@ -285,11 +285,9 @@ def run(case: MismatchCase, spec: StudyController, reference: dict[str, Any]) ->
     controller = make_controller(case, spec, threshold)
     started = time.perf_counter()
     try:
-        if isinstance(controller, OracleController):
-            trajectory = simulate_oracle_loop(controller, case.duration, case.pulses)
-        else:
-            trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
-                                              excitation=case.pulses)
+        trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
+                                          excitation=case.pulses,
+                                          state_feedback=isinstance(controller, OracleController))
     finally:
         if not isinstance(controller, OracleController):
             controller.close()
