@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.studies.figures import GOAL_TOLERANCE
+
 #: Colour scale of the heatmaps: worst peak / threshold.
 RATIO_RANGE = (0.8, 1.4)
 
@@ -54,7 +56,8 @@ def summary_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def summary_table(result: dict[str, Any]) -> str:
-    lines = ["| controller | runs | holds (<= 1.03 x threshold) | saturated misses | other misses "
+    lines = [f"| controller | runs | holds (<= {GOAL_TOLERANCE:g} x threshold) | saturated misses "
+             "| other misses "
              "| harm | largest (assisted - unassisted) N | worst peak / threshold | median "
              "| impulse per hop N s | solve median us | solve p99 (worst run) us |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -340,7 +340,8 @@ def summary_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
 
 def format_report(result: dict[str, Any]) -> str:
     """Markdown: the summary per controller, then one row per case and controller."""
-    lines = ["| controller | cases | holds (<= 1.03 x threshold) | saturated misses | other misses "
+    lines = [f"| controller | cases | holds (<= {GOAL_TOLERANCE:g} x threshold) | saturated misses "
+             "| other misses "
              "| harm | worst peak / threshold | median | impulse per hop N s "
              "| solve median us | solve p99 (worst case) us |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]

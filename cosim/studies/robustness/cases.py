@@ -97,9 +97,9 @@ def calibrate(threshold: float = RuntimeParameters().force_threshold) -> Calibra
     pulses = PulseTrain()
     trajectory = hopping.simulate_rk4(HoppingParameters(), pulses.onset + 3 * pulses.period,
                                       excitation=pulses)
-    start = pulses.onset + pulses.period     # the second hop (the first starts from standing)
-    inside = (trajectory.time >= start) & (trajectory.time < start + pulses.period)
-    crossing = np.flatnonzero(inside & (trajectory.tendon_force > threshold))
+    second = hopping.hop_windows(trajectory.excitation)[1]   # the first starts from standing
+    start = trajectory.time[second[0]]
+    crossing = second[trajectory.tendon_force[second] > threshold]
     offset = trajectory.time[crossing[0]] - start - 0.010 if crossing.size else 0.03
     return Calibration(channel_ranges(trajectory), round(max(offset, 0.0), 3))
 
