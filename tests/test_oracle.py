@@ -7,14 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.baselines.oracle import (
-    OracleController,
-    OracleFormulation,
-    OracleSettings,
-    simulate_oracle_loop,
-)
+from controller.baselines.oracle import OracleController, OracleFormulation, OracleSettings
 from controller.nlp.formulation import RuntimeParameters
-from controller.nmpc import StepStatus
+from controller.nmpc import StepStatus, simulate_closed_loop
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -60,7 +55,7 @@ def test_oracle_holds_the_threshold_with_less_force_than_it_needs_without_previe
     for name, settings in (("oracle", OracleSettings(horizon_steps=40)),
                            ("short", OracleSettings(horizon_steps=15, excitation_preview="held"))):
         oracle = OracleController(plant, runtime, settings, pulses)
-        run = simulate_oracle_loop(oracle, 0.2)
+        run = simulate_closed_loop(oracle, 0.2, plant, pulses, state_feedback=True)
         results[name] = run
         assert oracle.stats.failures == 0
         assert np.all((run.actuator_force >= 0.0) & (run.actuator_force <= 1000.0))
