@@ -19,6 +19,7 @@ from typing import Any
 
 from cosim.errors import UserError
 from cosim.master import Interrupted, interrupts
+from cosim.master.child_imports import project_imports_for_new_processes
 from cosim.studies.cases.runner import ControllerSpec, Loops, Scenario, run_group
 
 #: How often the client looks for finished groups and for a Ctrl-C [s].
@@ -69,7 +70,8 @@ def _on_dask(groups, controllers, fmu_dir: Path, workers: int):
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise UserError("--dask needs the package distributed (pip install distributed)") from None
-    with interrupts.kept_from_new_processes():
+    with interrupts.kept_from_new_processes(), \
+            project_imports_for_new_processes():
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=":0",
                                silence_logs=logging.ERROR)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from cosim.errors import UserError
 from cosim.master import Interrupted, interrupts
+from cosim.master.child_imports import project_imports_for_new_processes
 from cosim.studies.sweep.plan import PlannedPoint
 
 CONNECT_TIMEOUT_S = 30.0
@@ -32,7 +33,8 @@ class Cluster:
             # the worker processes never get SIGINT (it is blocked in them): a Ctrl-C (sent to
             # the whole process group) is this process's to handle, which stops the workers'
             # points itself (cosim.studies.sweep.worker.stop_points) and closes the cluster
-            with interrupts.kept_from_new_processes():
+            with interrupts.kept_from_new_processes(), \
+                    project_imports_for_new_processes():
                 self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                             processes=True, host="127.0.0.1",
                                             dashboard_address=None, silence_logs=logging.ERROR)
