@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -232,6 +233,29 @@ class RunFigures:
             return "holds"
         return ("cannot hold: actuator saturated before the peak" if self.saturated
                 else "missed (actuator not saturated)")
+
+    def entry(self, record: RunRecord) -> dict[str, Any]:
+        """The figures every study writes for a run (its JSON keys, units in the names), with
+        the run's controller statistics and wall time; a study adds its own keys."""
+        return {
+            "hop_peaks_N": [round(p, 3) for p in self.hop_peaks],
+            "worst_peak_N": self.worst_peak,
+            "worst_peak_ratio": self.worst_peak_ratio,
+            "time_over_threshold_s": self.time_over_threshold,
+            "commanded_force_max_N": self.commanded_max,
+            "applied_force_max_N": self.applied_max_after_first_hop,
+            "impulse_per_hop_Ns": float(np.mean(self.impulse_per_hop)),
+            "impulse_per_hop_max_Ns": float(np.max(self.impulse_per_hop)),
+            "positive_work_per_hop_J": float(np.mean(self.positive_work_per_hop)),
+            "negative_work_per_hop_J": float(np.mean(self.negative_work_per_hop)),
+            "saturated_before_worst_peak": self.saturated,
+            "commanded_within_bounds": self.commanded_within_bounds,
+            "goal_holds": self.goal_holds,
+            "verdict": self.verdict,
+            "solve_time_us": self.solve_time_us,
+            "controller_stats": record.stats,
+            "wall_time_s": record.wall_time,
+        }
 
 
 def run_figures(record: RunRecord, unassisted: RunRecord | float | None = None) -> RunFigures:

@@ -222,24 +222,8 @@ def evaluate(case: ComparisonCase, record: RunRecord,
     f = figures.run_figures(replace(record, threshold=case.force_threshold,
                                     actuator_force_max=case.actuator_force_max), unassisted)
     result: dict[str, Any] = {
-        "hop_peaks_N": [round(p, 3) for p in f.hop_peaks],
-        "worst_peak_N": f.worst_peak,
-        "worst_peak_ratio": f.worst_peak_ratio,
+        **f.entry(record),
         "worst_peak_over_threshold_N": f.worst_peak - case.force_threshold,
-        "time_over_threshold_s": f.time_over_threshold,
-        "commanded_force_max_N": f.commanded_max,
-        "applied_force_max_N": f.applied_max_after_first_hop,
-        "impulse_per_hop_Ns": float(np.mean(f.impulse_per_hop)),
-        "impulse_per_hop_max_Ns": float(np.max(f.impulse_per_hop)),
-        "positive_work_per_hop_J": float(np.mean(f.positive_work_per_hop)),
-        "negative_work_per_hop_J": float(np.mean(f.negative_work_per_hop)),
-        "saturated_before_worst_peak": f.saturated,
-        "commanded_within_bounds": f.commanded_within_bounds,
-        "goal_holds": f.goal_holds,
-        "verdict": f.verdict,
-        "solve_time_us": f.solve_time_us,
-        "controller_stats": record.stats,
-        "wall_time_s": record.wall_time,
     }
     if unassisted is not None:
         result["unassisted_worst_peak_N"] = f.unassisted_worst_peak
