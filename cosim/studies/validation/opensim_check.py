@@ -11,7 +11,9 @@ Two of our settings differ from OpenSim's on purpose, so the check is made twice
 - ``matched``: fibre damping 1e-6 (OpenSim's explicit mode ignores damping; our implicit solve
   needs d > 0) and a tendon softplus sharpness of 2000 (OpenSim's tendon curve is two-sided;
   ours is one-sided, smoothed by a softplus whose offset at zero force is ln 2 / sharpness F0).
-  This isolates curves, pennation, the implicit solve and integration.
+  This isolates curves, pennation, the implicit solve and integration. (The damping term itself
+  is pinned to OpenSim's implicit tendon-compliance mode, where OpenSim uses it, in
+  tests/test_degroote_damping.py.)
 - ``study``: the settings the validation study uses (damping 0.01, sharpness 50).
 """
 
