@@ -49,14 +49,22 @@ def test_transport_delay_is_a_fifo():
     assert TransportDelay(0).push(4.5) == 4.5
 
 
-def test_lag_response_is_the_solution_of_the_lag_ode():
-    """Closed form against solve_ivp of dF/dt = (c - F) / tau."""
+def test_lag_response_is_the_closed_form_of_a_first_order_lag():
+    """lag_response [N] against F(t) = c + (F0 - c) exp(-t / tau), the solution of
+    dF/dt = (c - F) / tau written out here (not the project's lag_decay)."""
     tau, c, f0 = 0.02, 800.0, 150.0
-    sol = solve_ivp(lambda _t, y: [actuator.applied_force_rate(c, y[0], tau)], (0.0, 0.05), [f0],
-                    rtol=1e-12, atol=1e-10, t_eval=[0.001, 0.01, 0.05])
-    for t, f in zip(sol.t, sol.y[0], strict=True):
-        assert actuator.lag_response(f0, c, tau, t) == pytest.approx(f, abs=1e-7)
+    for t in (0.0, 0.001, 0.01, 0.05, 0.2):
+        expected = c + (f0 - c) * np.exp(-t / tau)
+        assert actuator.lag_response(f0, c, tau, t) == pytest.approx(expected, rel=1e-14, abs=1e-12)
     assert actuator.lag_response(f0, c, 0.0, 0.001) == c   # no lag: the command at once
+
+
+@pytest.mark.parametrize("command, applied, tau", [(800.0, 150.0, 0.02), (0.0, 900.0, 0.005),
+                                                   (-50.0, 25.0, 0.1)])
+def test_applied_force_rate_is_the_first_order_lag_rate(command, applied, tau):
+    """applied_force_rate [N/s] against the hand-written (c - F) / tau."""
+    assert actuator.applied_force_rate(command, applied, tau) == pytest.approx(
+        (command - applied) / tau, rel=1e-14)
 
 
 def test_actuated_step_agrees_with_a_tight_reference_integration():
@@ -79,7 +87,7 @@ def test_actuated_step_agrees_with_a_tight_reference_integration():
 
         def f(_t, y, command=command, e=e):
             return [*np.asarray(rhs(y[:4], y[4], e)).ravel(),
-                    actuator.applied_force_rate(command, y[4], tau)]
+                    (command - y[4]) / tau]     # the lag, written out: not the project's
 
         reference = solve_ivp(f, (t, t + 1e-3), reference, method="DOP853", rtol=1e-11,
                               atol=1e-12).y[:, -1]
