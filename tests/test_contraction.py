@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
-from fmu_src import batch, geometry, leg, muscles, prescribed, reference, regression
+from fmu_src import batch, leg, muscles, prescribed, reference, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.leg import HoppingParameters
 
@@ -60,21 +61,88 @@ def test_linearised_finite_at_zero_activation_undamped_not():
         assert not np.all(np.isfinite(undamped.tendon_force)), a
 
 
+# De Groote et al. 2016 curves, written out again here (not imported from fmu_src.curves) so the
+# equilibrium below is independent of the project's code. Constants as published in OpenSim 4.6
+# DeGrooteFregly2016Muscle (the paper's b11..b34 with b11 raised so that f_L(1) = 1).
+_B = ((0.8150671134243542, 1.055033428970575, 0.162384573599574, 0.063303448465465),
+      (0.433004984392647, 0.716775413397760, -0.029947116970696, 0.200356847296188),
+      (0.1, 1.0, 0.5 / np.sqrt(2.0), 0.0))
+_K_PE, _E0, _L_PE_MIN = 4.0, 0.6, 0.2        # passive exponent, strain at F0, zero-force length
+_C1, _C2, _C3, _E_T = 0.2, 1.0, 0.2, 0.049   # tendon curve and its strain at F0
+_K_T = np.log((1.0 + _C3) / _C1) / (1.0 + _E_T - _C2)
+_SHARPNESS = 50.0                             # softplus that keeps the tendon one-sided
+
+
+def _active_fl(length: float) -> float:
+    """f_L(l~M) [1]: sum of b1 exp(-0.5 (l~M - b2)^2 / (b3 + b4 l~M)^2)."""
+    return sum(b1 * np.exp(-0.5 * (length - b2) ** 2 / (b3 + b4 * length) ** 2)
+               for b1, b2, b3, b4 in _B)
+
+
+def _passive_fl(length: float) -> float:
+    """f_PE(l~M) [1], zero at l~M = 0.2 and one at 1 + e0."""
+    offset = np.exp(_K_PE * (_L_PE_MIN - 1.0) / _E0)
+    return (np.exp(_K_PE * (length - 1.0) / _E0) - offset) / (np.exp(_K_PE) - offset)
+
+
+def _tendon_fl(length: float) -> float:
+    """One-sided f_T(l~T) [1]: softplus of c1 exp(kT (l - c2)) - c3."""
+    raw = _SHARPNESS * (_C1 * np.exp(_K_T * (length - _C2)) - _C3)
+    return float(np.logaddexp(0.0, raw)) / _SHARPNESS
+
+
+def _hand_written_isometric_fiber_length(a: float, l_mt: float) -> float:
+    """Fibre length [m] where the tendon force equals F0 (a f_L + f_PE) cos(alpha), with
+    l_MT = l_T + l_M cos(alpha) and l_M sin(alpha) = l_opt sin(alpha_opt); brentq root."""
+    l_opt, f0 = SOL.optimal_fiber_length, SOL.max_isometric_force
+    height = l_opt * np.sin(SOL.pennation_angle)
+
+    def imbalance(l_m: float) -> float:
+        cos_a = np.sqrt(l_m ** 2 - height ** 2) / l_m
+        l_t = l_mt - l_m * cos_a
+        fiber = f0 * (a * _active_fl(l_m / l_opt) + _passive_fl(l_m / l_opt)) * cos_a
+        return f0 * _tendon_fl(l_t / SOL.tendon_slack_length) - fiber
+
+    # from a nearly perpendicular fibre (tendon long, pulls harder) to a slack tendon
+    longest = np.hypot(height, l_mt - 0.9 * SOL.tendon_slack_length)
+    return brentq(imbalance, height * (1.0 + 1e-9), longest, xtol=1e-16,
+                  rtol=4 * np.finfo(float).eps, maxiter=500)
+
+
+def _hand_written_tendon_force(a: float, l_mt: float) -> float:
+    """Tendon force [N] at the hand-written static equilibrium."""
+    l_m = _hand_written_isometric_fiber_length(a, l_mt)
+    height = SOL.optimal_fiber_length * np.sin(SOL.pennation_angle)
+    l_t = l_mt - np.sqrt(l_m ** 2 - height ** 2)
+    return SOL.max_isometric_force * _tendon_fl(l_t / SOL.tendon_slack_length)
+
+
+@pytest.mark.parametrize("a", [0.0, 0.4, 1.0])
+def test_isometric_fiber_length_is_the_hand_written_equilibrium(a):
+    """reference.isometric_fiber_length [m] against an independent root of the equilibrium
+    equations written out in this test (1e-13 relative: both roots are to machine precision and
+    agree to ~1e-15; the margin is for the conditioning of the residual near the root)."""
+    l_mt = BASE + 0.003
+    project = reference.isometric_fiber_length("degroote", a, l_mt, SOL, ContractionParameters())
+    assert project == pytest.approx(_hand_written_isometric_fiber_length(a, l_mt), rel=1e-13)
+
+
 @pytest.mark.parametrize("a", [0.0, 0.4, 1.0])
 def test_linearised_isometric_steady_state_is_the_equilibrium(a):
+    """Both models settle, from a fibre 10 % too long, on the tendon force of the static
+    equilibrium solved independently in this test (1e-12 relative: after 1.5 s both are within
+    ~6e-14 of it, the rounding of the settled state; the test used to allow 1e-7)."""
     params = ContractionParameters()
     l_mt = BASE + 0.003
     t = np.linspace(0.0, 1.5, 1501)
-    start = 1.1 * reference.isometric_fiber_length("degroote", a, l_mt, SOL, params)
+    start = 1.1 * _hand_written_isometric_fiber_length(a, l_mt)
     results = {m: prescribed.simulate_prescribed(m, SOL, t, np.full_like(t, l_mt), np.full_like(t, a),
                                                  params, initial_fiber_length=start)
                for m in ("linearised", "degroote")}
-    # static equilibrium solved independently: tendon force = F0 (a f_L + f_PE) cos(alpha)
-    l_m = reference.isometric_fiber_length("degroote", a, l_mt, SOL, params)
-    expected = float(geometry.tendon_force(geometry.tendon_length(l_mt, l_m, SOL), SOL))
+    expected = _hand_written_tendon_force(a, l_mt)
     for model, result in results.items():
         assert abs(result.tendon_force[0] - expected) > 10.0  # it starts away from equilibrium
-        assert result.tendon_force[-1] == pytest.approx(expected, rel=1e-7), model
+        assert result.tendon_force[-1] == pytest.approx(expected, rel=1e-12), model
 
 
 def test_eq2_force_state_matches_fibre_state():
