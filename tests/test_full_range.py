@@ -7,6 +7,7 @@ from dataclasses import replace
 import casadi as ca
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from fmu_src import curves, full_range, hopping, leg, prescribed, reference
 from fmu_src.contraction import ContractionParameters, norm_fiber_velocity
@@ -16,11 +17,44 @@ from fmu_src.leg import HoppingParameters
 ACTIVE, OFFSET = (g.ravel() for g in np.meshgrid(np.linspace(0.0, 1.0, 201),
                                                  np.linspace(-3.0, 1.8, 481)))
 
+#: De Groote force-velocity constants d1..d4 as published in OpenSim 4.6 DeGrooteFregly2016Muscle,
+#: retyped here (not imported) so the roots below do not share the module's curve.
+_D1, _D2, _D3, _D4 = -0.3211346127989808, -8.149, -0.374, 0.8825327733249912
+
+
+def _brentq_root(active: float, offset: float, damping: float) -> float:
+    """Root v [1] of the hand-written R(v) = active f_V(v) + offset + beta v (f_V = d1 asinh(d2 v
+    + d3) + d4), by scipy's brentq: R is increasing and R(0) and R(-(active + offset) / beta)
+    have opposite signs (f_V > 0 there)."""
+    def r(v: float) -> float:
+        return active * (_D1 * np.arcsinh(_D2 * v + _D3) + _D4) + offset + damping * v
+
+    far = -(active + offset) / damping
+    if active == 0.0:                            # R is linear: far is the root
+        return far
+    if far == 0.0:
+        return 0.0
+    low, high = min(0.0, far), max(0.0, far)
+    return brentq(r, low, high, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
+
+
+@pytest.mark.parametrize("damping", [0.01, 0.1])
+def test_exact_root_is_the_brentq_root_of_the_hand_written_residual(damping):
+    """exact_root (the module's bisection, the reference of newton_errors) against scipy's brentq
+    on the residual written out in this test, over every 17th point of the operating grid;
+    1e-13 relative to max(1, |v|): both are solved to rounding."""
+    active, offset = ACTIVE[::17], OFFSET[::17]
+    expected = np.array([_brentq_root(a, o, damping) for a, o in zip(active, offset, strict=True)])
+    bisected = full_range.exact_root(active, offset, damping)
+    assert np.max(np.abs(bisected - expected) / np.maximum(1.0, np.abs(expected))) < 1e-13
+    assert np.ptp(expected) > 10.0               # far beyond the linear part of the curve
+
 
 @pytest.mark.parametrize("damping", [0.01, 0.1])
 def test_newton_steps_reach_the_exact_root_over_the_operating_range(damping):
     """The measurement behind NEWTON_STEPS: from the linearised start the error against a
-    200-bisection root falls quadratically and is at rounding level after the chosen steps."""
+    200-bisection root (exact_root, itself checked against brentq above) falls quadratically
+    and is at rounding level after the chosen steps."""
     errors = full_range.newton_errors(ACTIVE, OFFSET, damping, max_steps=full_range.NEWTON_STEPS)
     assert errors[0] > 1e-2                     # the linearised start is far off somewhere
     assert errors[-1] < 1e-11
@@ -31,7 +65,8 @@ def test_newton_steps_reach_the_exact_root_over_the_operating_range(damping):
 
 
 def test_casadi_expression_equals_the_exact_implicit_roots():
-    """The unrolled expression against two independent exact solves: bisection (numpy) and the
+    """The unrolled expression against scipy's brentq on the residual written out in this test
+    (f_V retyped; a f_L and f_PE from fmu_src.curves, checked in test_curves.py) and against the
     De Groote reference's safeguarded Newton (at the same damping)."""
     a, l_m, f = ca.SX.sym("a"), ca.SX.sym("l"), ca.SX.sym("f")
     beta = 0.1
@@ -42,7 +77,8 @@ def test_casadi_expression_equals_the_exact_implicit_roots():
     ours, degroote = (np.asarray(o).ravel() for o in fn.map(3000)(act, length, force))
     fl = np.array([float(curves.active_force_length(x)) for x in length])
     fpe = np.array([float(curves.passive_force_length(x)) for x in length])
-    exact = full_range.exact_root(act * fl, fpe - force, beta)
+    exact = np.array([_brentq_root(a_fl, o, beta)
+                      for a_fl, o in zip(act * fl, fpe - force, strict=True)])
     scale = np.maximum(1.0, np.abs(exact))
     assert np.max(np.abs(ours - exact) / scale) < 1e-12
     assert np.max(np.abs(ours - degroote) / scale) < 1e-12
