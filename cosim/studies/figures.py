@@ -299,7 +299,30 @@ def run_figures(record: RunRecord, unassisted: RunRecord | float | None = None) 
         solve_time_us=solve_time_us(record))
 
 
+def controller_summary(name: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One controller's row of a study's summary over its run entries
+    (:meth:`RunFigures.entry`): runs, goal held, saturated and other misses, harm, worst and
+    median ratio, mean impulse per hop, median and worst p99 of the solve-time medians (NaN
+    where no run has one)."""
+    ratios = [r["worst_peak_ratio"] for r in runs]
+    medians = [r["solve_time_us"]["median"] for r in runs
+               if math.isfinite(r["solve_time_us"]["median"])]
+    p99 = [r["solve_time_us"]["p99"] for r in runs if math.isfinite(r["solve_time_us"]["p99"])]
+    return {
+        "controller": name, "cases": len(runs),
+        "holds": sum(r["goal_holds"] for r in runs),
+        "saturated": sum((not r["goal_holds"]) and r["saturated_before_worst_peak"] for r in runs),
+        "missed": sum((not r["goal_holds"]) and not r["saturated_before_worst_peak"] for r in runs),
+        "harm": sum(bool(r.get("harm")) for r in runs),
+        "worst_ratio": max(ratios, default=math.nan),
+        "median_ratio": float(np.median(ratios)) if ratios else math.nan,
+        "impulse_per_hop_Ns": (float(np.mean([r["impulse_per_hop_Ns"] for r in runs]))
+                               if runs else math.nan),
+        "solve_median_us": float(np.median(medians)) if medians else math.nan,
+        "solve_p99_us": float(np.max(p99)) if p99 else math.nan}
+
+
 __all__ = ["GOAL_TOLERANCE", "SATURATION_FRACTION", "SATURATION_WINDOW", "RunFigures", "RunRecord",
-           "goal_holds", "harm", "hop_peaks", "hops", "impulse_per_hop", "peak_after_first_hop",
-           "run_figures", "saturated_before", "solve_time_us", "time_over_threshold",
-           "work_per_hop"]
+           "controller_summary", "goal_holds", "harm", "hop_peaks", "hops", "impulse_per_hop",
+           "peak_after_first_hop", "run_figures", "saturated_before", "solve_time_us",
+           "time_over_threshold", "work_per_hop"]

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from cosim.studies import figures
 from cosim.studies.figures import GOAL_TOLERANCE
 
 #: Colour scale of the heatmaps: worst peak / threshold.
@@ -33,25 +34,11 @@ def summary_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
     for name in result["controllers"]:
         mine = _runs(result, name)
         entries = [s["controllers"].get(name, {}) for s in result["scenarios"]]
-        medians = [r["solve_time_us"]["median"] for r in mine
-                   if math.isfinite(r["solve_time_us"]["median"])]
-        p99 = [r["solve_time_us"]["p99"] for r in mine if math.isfinite(r["solve_time_us"]["p99"])]
-        ratios = [r["worst_peak_ratio"] for r in mine]
         rows.append({
-            "controller": name, "cases": len(mine),
-            "holds": sum(r["goal_holds"] for r in mine),
-            "saturated": sum((not r["goal_holds"]) and r["saturated_before_worst_peak"] for r in mine),
-            "missed": sum((not r["goal_holds"]) and not r["saturated_before_worst_peak"] for r in mine),
-            "harm": sum(bool(r["harm"]) for r in mine),
+            **figures.controller_summary(name, mine),
             "largest_harm_margin_N": max((r["harm_margin_N"] for r in mine), default=math.nan),
             "skipped": sum("skipped" in e for e in entries),
-            "failed": sum("error" in e for e in entries),
-            "worst_ratio": max(ratios, default=math.nan),
-            "median_ratio": float(np.median(ratios)) if ratios else math.nan,
-            "impulse_per_hop_Ns": float(np.mean([r["impulse_per_hop_Ns"] for r in mine]))
-            if mine else math.nan,
-            "solve_median_us": float(np.median(medians)) if medians else math.nan,
-            "solve_p99_us": float(np.max(p99)) if p99 else math.nan})
+            "failed": sum("error" in e for e in entries)})
     return rows
 
 

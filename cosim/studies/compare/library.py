@@ -308,19 +308,7 @@ def summary_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
         mine = [r for r in result["results"] if r["controller"] == name]
         if not mine:
             continue
-        ratios = [r["worst_peak_ratio"] for r in mine]
-        medians = [r["solve_time_us"]["median"] for r in mine if math.isfinite(r["solve_time_us"]["median"])]
-        p99 = [r["solve_time_us"]["p99"] for r in mine if math.isfinite(r["solve_time_us"]["p99"])]
-        rows.append({
-            "controller": name, "cases": len(mine),
-            "holds": sum(r["goal_holds"] for r in mine),
-            "saturated": sum((not r["goal_holds"]) and r["saturated_before_worst_peak"] for r in mine),
-            "missed": sum((not r["goal_holds"]) and not r["saturated_before_worst_peak"] for r in mine),
-            "harm": sum(bool(r.get("harm")) for r in mine),
-            "worst_ratio": max(ratios), "median_ratio": float(np.median(ratios)),
-            "impulse_per_hop_Ns": float(np.mean([r["impulse_per_hop_Ns"] for r in mine])),
-            "solve_median_us": float(np.median(medians)) if medians else math.nan,
-            "solve_p99_us": float(np.max(p99)) if p99 else math.nan})
+        rows.append(figures.controller_summary(name, mine))
     return rows
 
 
