@@ -147,7 +147,7 @@ def make_nmpc(configuration: str, model: HoppingParameters | None = None,
 def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
                     slope: bool = True, identify_actuator: bool = True,
                     controller_options: dict | None = None,
-                    cost_switch: bool = True) -> EstimatingNmpc:
+                    cost_switch: bool = True, record_offsets: bool = True) -> EstimatingNmpc:
     """``nmpc`` with the robust configuration's mechanisms (:mod:`controller.configurations.robust` lists them
     in the order a sample runs them), each where its NLP parameter or term exists and it is
     asked for: the standing calibration, the dF_T/dt offset, the force-velocity slope with the
@@ -158,7 +158,8 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     (``identify_actuator``) the identification of the actuator's lag and delay with the
     actuator probe and the hand-over to the actuator-aware structure
     (:func:`actuator_adaptation`; its NMPC is built as ``nmpc`` was, ``controller_options``
-    changing some: solver, deadline, input_delay_steps ...)."""
+    changing some: solver, deadline, input_delay_steps ...). ``record_offsets``: keep the offset
+    estimates of every sample (not in an FMU, which may run for hours)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
@@ -179,7 +180,7 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
               else None)
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
                           slope_estimator, work_weight=work_weight, cost_switch=switch,
-                          adaptation=adaptation)
+                          adaptation=adaptation, record_offsets=record_offsets)
 
 
 def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,

@@ -43,8 +43,6 @@ from typing import Any
 
 from controller.configurations import variants
 from controller.configurations.robust import EstimatingNmpc
-from controller.estimation.calibration import StandingCalibration
-from controller.estimation.offset import ForceRateOffsetEstimator
 from controller.fmu.parameters import (
     CONFIGURED_ROOTS,
     CONTROLLER,
@@ -161,15 +159,16 @@ def make_controller(configuration: Configuration, **options: Any) -> NmpcControl
         # its estimators, each with its tuning; the actuator-aware NMPC it may hand over to is
         # built as this one is; cost weights the user set hold throughout
         chose_weights = bool(configuration.chosen & set(ROBUST_SWITCHED_WEIGHTS))
-        estimating = variants.with_estimation(nmpc, controller_options=options,
-                                              cost_switch=not chose_weights)
-        estimating.record_offsets = False
-        return estimating
+        return variants.with_estimation(nmpc, controller_options=options,
+                                        cost_switch=not chose_weights, record_offsets=False)
     if not (configuration.standing_calibration or configuration.offset_estimation):
         return nmpc
-    offset = ForceRateOffsetEstimator(nmpc) if configuration.offset_estimation else None
-    calibration = StandingCalibration() if configuration.standing_calibration else None
-    return EstimatingNmpc(nmpc, offset, calibration, record_offsets=False)
+    # the switches' estimators, by the same composition (the NLP has the offset parameter
+    # exactly when offset_estimation is on: configure)
+    return variants.with_estimation(nmpc, calibration=configuration.standing_calibration,
+                                    offset=configuration.offset_estimation, slope=False,
+                                    identify_actuator=False, cost_switch=False,
+                                    record_offsets=False)
 
 
 assert set(CONFIGURED_ROOTS) <= set(CONTROLLER.defaults)

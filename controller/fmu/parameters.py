@@ -95,9 +95,12 @@ CONFIGURED_ROOTS = ("settings", "runtime")
 #: Simulink's FMU import sets every parameter, at its start value, when the user set none.
 #: ``hop_frequency`` gets no warning: the master copies the plant's value of the same name into
 #: it whatever the configuration (cosim.master.system).
+#: The configurations whose estimation the two switches turn on: those that do not always
+#: estimate.
+_SWITCHED_ESTIMATION = tuple(c for c in CONFIGURATIONS if c not in variants.ESTIMATING_CONFIGURATIONS)
 USED_BY: dict[str, tuple[str, ...]] = {
-    "standing_calibration": ("paper", "default", "actuator_aware"),
-    "offset_estimation": ("paper", "default", "actuator_aware"),
+    "standing_calibration": _SWITCHED_ESTIMATION,
+    "offset_estimation": _SWITCHED_ESTIMATION,
     "hop_frequency": ("actuator_aware", "robust"),
 }
 WARNED_WHEN_UNUSED = ("standing_calibration", "offset_estimation")

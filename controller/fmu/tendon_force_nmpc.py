@@ -111,18 +111,19 @@ class TendonForceNmpc(SafeSlave):
             if problem:
                 raise ValueError(problem)
 
-    def _make_controller(self):
+    def _make_controller(self, configuration: Configuration):
         options = ({"max_iterations": int(self.sqp_iterations), "qp": str(self.qp_solver)}
                    if self.solver == "rti" else {})
         deadline = float(self.solve_deadline) or None
         # no per-solve time log: an FMU may run for hours; the outputs carry the times
-        return make_controller(self.resolved_configuration(), solver=str(self.solver),
+        return make_controller(configuration, solver=str(self.solver),
                                solver_options=options, deadline=deadline,
                                record_solve_times=False,
                                input_delay_steps=int(self.input_delay_steps))
 
     def on_exit_initialization(self) -> None:
-        for warning in self.resolved_configuration().warnings:
+        configuration = self.resolved_configuration()
+        for warning in configuration.warnings:
             self.log_warning(warning)
         for package in (fmu_src, controller):
             stale = shadowed_package_differences(self.resources, package)
@@ -131,7 +132,7 @@ class TendonForceNmpc(SafeSlave):
                                  f"{package.__file__} and differs from the bundled copy in "
                                  f"{', '.join(stale)}; that earlier copy is used")
         try:
-            self._controller = self._make_controller()
+            self._controller = self._make_controller(configuration)
         except (SolverError, CacheError) as exc:
             # the host's environment (no compiler on its PATH, no writable cache): say what to
             # change, not where in the code it was noticed
@@ -167,8 +168,8 @@ class TendonForceNmpc(SafeSlave):
         return self._controller_state is not None
 
     def on_state_restored(self) -> None:
-        if self._controller is None:
-            self._controller = self._make_controller()
+        if self._controller is None:   # the restored parameters' configuration
+            self._controller = self._make_controller(self.resolved_configuration())
         if self._controller_state is not None:
             self._controller.restore(self._controller_state)
 
