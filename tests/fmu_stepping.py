@@ -335,6 +335,17 @@ def _process_callbacks() -> fmi2CallbackFunctions:
 
 
 # ---------------------------------------------------------------- extraction, once per file
+def extracted(fmu: Path | str) -> Path:
+    """The folder the FMU ``fmu`` is extracted to, once per process (as every
+    :class:`SteppedFmu` of it uses)."""
+    return Path(_extracted(_key(Path(fmu))))
+
+
+def model_description(fmu: Path | str) -> Any:
+    """fmpy's model description of ``fmu``, read once per process."""
+    return _model_description(_key(Path(fmu)))
+
+
 def _key(path: Path) -> tuple[str, int, int]:
     """The path and its file's modification time and size: an FMU rebuilt at the same path is
     read and extracted again."""

@@ -20,7 +20,6 @@ from cosim.export.pythonfmu import (
     CONTROLLER_OPTIONS,
     PYTHONFMU_SLAVES,
     ROOT,
-    build_all,
     build_fmu,
     bundle_plan,
 )
@@ -29,9 +28,9 @@ CONTROLLER_FMUS = ("TendonForceNmpc.fmu", "TendonForcePd.fmu")
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    """The three PythonFMU FMUs, built (packaging only: fast) into a folder of this module."""
-    return {path.name: path for path in build_all(tmp_path_factory.mktemp("fmus"), force=True)}
+def fmus(fmu_dir) -> dict[str, Path]:
+    """The run's three PythonFMU FMUs (tests/conftest.py)."""
+    return {path.name: path for path in fmu_dir.glob("*.fmu")}
 
 
 def resources(fmu: Path) -> dict[str, set[str]]:

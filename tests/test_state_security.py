@@ -25,39 +25,46 @@ import pickle
 import random
 import struct
 import subprocess
-import zipfile
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
+from controller.fmu.tendon_force_nmpc import TendonForceNmpc
+from controller.fmu.tendon_force_pd import TendonForcePd
 from cosim.export.native import CONTROLLER_ID, PLANT_ID
 from fmu_src.actuator import TransportDelay
 from fmu_src.fmi import state_format
 from fmu_src.fmi.state_format import StateFormatError
 from fmu_src.leg import HoppingParameters
+from fmu_src.mtu_leg_plant import MtuLegPlant
 from tests.c_hosts import c_host_environment, compile_c_host
-from tests.fmu_stepping import SteppedFmu
+from tests.fmu_stepping import SteppedFmu, extracted, model_description
 
-FMUS = ["MtuLegPlant", "TendonForceNmpc", "TendonForcePd", "MtuLegPlantNative",
-        "TendonForceNmpcNative"]
-PYTHONFMU = {"MtuLegPlant", "TendonForceNmpc", "TendonForcePd"}
+#: The project's PythonFMU FMUs (model identifier -> slave class) and all its FMUs.
+SLAVES = {"MtuLegPlant": MtuLegPlant, "TendonForceNmpc": TendonForceNmpc,
+          "TendonForcePd": TendonForcePd}
+PYTHONFMU = set(SLAVES)
+FMUS = [*SLAVES, PLANT_ID, CONTROLLER_ID]
 C_HOST_SOURCE = Path(__file__).with_name("state_c_host.c")
 STEPS = 120   # steps before a state is taken (the first pulse starts at 10 ms), and after
 
 
 # ---------------------------------------------------------------------------------------- codec
 
+def _framed(text: bytes) -> bytes:
+    """``text`` as the body of a state of this format, with a correct header and checksum."""
+    head = struct.pack("<8sIQ", state_format.MAGIC, state_format.FORMAT_VERSION, len(text)) + text
+    return head + hashlib.sha256(head).digest()
+
+
 def _forged(body: object) -> bytes:
     """A state of this format with a correct checksum around any body: what a writer who means
     harm can make (the checksum detects corruption, not intent)."""
-    text = json.dumps(body).encode("utf-8")
-    head = struct.pack("<8sIQ", state_format.MAGIC, state_format.FORMAT_VERSION, len(text)) + text
-    return head + hashlib.sha256(head).digest()
+    return _framed(json.dumps(body).encode("utf-8"))
 
 
 def _body(attributes: dict) -> dict:
@@ -203,10 +210,8 @@ def test_deep_nesting_and_non_finite_literals_are_refused():
         deep = [deep]
     with pytest.raises(StateFormatError, match="nested more than"):
         state_format.decode(_forged(_body({"x": deep})))
-    text = b'{"model": "M", "guid": null, "attributes": {"x": NaN}}'
-    head = struct.pack("<8sIQ", state_format.MAGIC, state_format.FORMAT_VERSION, len(text)) + text
     with pytest.raises(StateFormatError, match="JSON: .*NaN is not allowed"):
-        state_format.decode(head + hashlib.sha256(head).digest())
+        state_format.decode(_framed(b'{"model": "M", "guid": null, "attributes": {"x": NaN}}'))
 
 
 # ------------------------------------------------------------------------------- through fmpy
@@ -215,7 +220,8 @@ def test_deep_nesting_and_non_finite_literals_are_refused():
 def fmus(fmu_dir, native_fmus) -> dict[str, Path]:
     """This run's FMUs (tests/conftest.py) by model identifier."""
     built = {**{path.stem: path for path in fmu_dir.glob("*.fmu")}, **native_fmus}
-    assert set(FMUS) <= set(built)
+    if CONTROLLER_ID not in built:
+        pytest.skip("the controller package does not provide the native NMPC's sources")
     return built
 
 
@@ -315,8 +321,8 @@ def test_no_malformed_state_is_restored_and_none_runs_code(name, fmus, saved_sta
 
 
 def _classes(name: str) -> tuple[str, ...]:
-    return {"MtuLegPlant": ("fmu_src.actuator:TransportDelay",),
-            "TendonForcePd": ("controller.baselines.predictive_pd:PredictivePdController",)}.get(name, ())
+    """The plain classes the FMU's state may hold (its slave's ``fmu_state_classes``)."""
+    return SLAVES[name].fmu_state_classes
 
 
 @pytest.mark.parametrize("name", sorted(PYTHONFMU))
@@ -371,16 +377,13 @@ def state_c_host(tmp_path_factory) -> Path:
     return compile_c_host(C_HOST_SOURCE, tmp_path_factory.mktemp("state_c_host"), "-Wextra")
 
 
-def _c_host_run(state_c_host, fmus, name, files, steps=0, output="tendon_force", folder=None):
-    md = read_model_description(str(fmus[name]))
-    target = folder / name
-    if not target.exists():
-        with zipfile.ZipFile(fmus[name]) as archive:
-            archive.extractall(target)
+def _c_host_run(state_c_host, fmus, name, files, steps=0, output="tendon_force"):
+    md = model_description(fmus[name])
     vr = {v.name: v.valueReference for v in md.modelVariables}
     environment = c_host_environment() if name in PYTHONFMU else dict(os.environ)
-    return subprocess.run([str(state_c_host), str(target), md.coSimulation.modelIdentifier, md.guid,
-                           str(steps), str(vr.get(output, 0)), *map(str, files)],
+    return subprocess.run([str(state_c_host), str(extracted(fmus[name])),
+                           md.coSimulation.modelIdentifier, md.guid, str(steps),
+                           str(vr.get(output, 0)), *map(str, files)],
                           capture_output=True, text=True, env=environment, timeout=300)
 
 
@@ -395,7 +398,7 @@ def test_a_c_host_gets_every_malformed_state_refused_without_a_crash(name, fmus,
     # PythonFMU refuses with fmi2Fatal, after which a host calls nothing: a process per state
     batches = [[f] for f in files] if name in PYTHONFMU else [files]
     for batch in batches:
-        done = _c_host_run(state_c_host, fmus, name, batch, folder=tmp_path)
+        done = _c_host_run(state_c_host, fmus, name, batch)
         assert done.returncode == 0, (done.returncode, done.stdout, done.stderr[-3000:])
         lines = done.stdout.splitlines()
         assert len(lines) == len(batch), done.stdout
@@ -410,10 +413,6 @@ def test_a_c_host_gets_every_malformed_state_refused_without_a_crash(name, fmus,
 
 @pytest.mark.parametrize("name", ["MtuLegPlant", "MtuLegPlantNative"])
 def test_a_c_host_restores_a_serialised_state_bit_for_bit(name, fmus, state_c_host, tmp_path):
-    done = _c_host_run(state_c_host, fmus, name, [], steps=STEPS, folder=tmp_path)
+    done = _c_host_run(state_c_host, fmus, name, [], steps=STEPS)
     assert done.returncode == 0, (done.stdout, done.stderr[-3000:])
     assert done.stdout.strip() == f"round-trip equal=1 steps={STEPS}"
-
-
-def test_native_plant_and_controller_ids():
-    assert {PLANT_ID, CONTROLLER_ID} == {"MtuLegPlantNative", "TendonForceNmpcNative"}

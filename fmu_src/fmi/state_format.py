@@ -157,7 +157,7 @@ def _encode(value: Any, path: str, context: _Encoding) -> Any:
         return _encode_numpy(value, path, context)
     if isinstance(value, enum.Enum) and _is_project_class(kind):
         return {"$enum": _class_path(kind), "name": value.name}
-    if _is_state_class(kind, context.classes) and not isinstance(value, type):
+    if _is_state_class(kind, context.classes):
         if not _is_frozen(value):
             context.once(value, path)
         return {"$object": _class_path(kind),
