@@ -6,7 +6,8 @@ PythonFMU puts the ``resources/`` folder of every FMU it instantiates at the fro
 follow the packages' own ``__path__``. A spawned child (a Dask worker, a multiprocessing job)
 starts from this process's ``sys.path`` and imports everything afresh: it would take the project
 from the first FMU's bundled copy, which holds only what that FMU runs (``cosim.export.bundle``),
-and fail on a study module (``ModuleNotFoundError: controller.baselines.oracle``).
+and fail on a study module (``ModuleNotFoundError: controller.baselines.oracle``). A program run
+with ``subprocess`` builds its own ``sys.path`` and needs none of this.
 :func:`project_imports_for_new_processes` hides the FMUs' folders from the processes started
 inside it.
 """

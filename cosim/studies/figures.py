@@ -187,7 +187,7 @@ class RunFigures:
     [N s], work [J]).
 
     Attributes:
-        hop_peaks: peak of each complete hop (hop 0 first); peak_times: their times.
+        hop_peaks: peak of each complete hop (hop 0 first).
         worst_hop: the hop (1..) of the worst peak after hop 1; worst_peak: that peak;
             worst_index: its sample.
         worst_peak_ratio: worst_peak / threshold.
@@ -204,7 +204,6 @@ class RunFigures:
     """
 
     hop_peaks: tuple[float, ...]
-    peak_times: tuple[float, ...]
     worst_hop: int
     worst_peak: float
     worst_index: int
@@ -279,7 +278,6 @@ def run_figures(record: RunRecord, unassisted: RunRecord | float | None = None) 
     positive, negative = work_per_hop(record)
     return RunFigures(
         hop_peaks=tuple(float(p) for p in peaks),
-        peak_times=tuple(float(record.time[i]) for i in index),
         worst_hop=worst_hop, worst_peak=worst, worst_index=int(index[worst_hop]),
         worst_peak_ratio=worst / record.threshold,
         goal_holds=goal_holds(worst, record.threshold),

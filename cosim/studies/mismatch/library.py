@@ -37,6 +37,7 @@ from controller.estimation.calibration import CalibrationSettings, StandingCalib
 from controller.estimation.offset import EstimatorSettings, ForceRateOffsetEstimator
 from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController, simulate_closed_loop
+from cosim.arguments import OneLineParser
 from cosim.studies import figures
 from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src import hopping
@@ -371,16 +372,8 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """Bad options in one line (as ``cosim.cli.OneLineParser``, which controller must not import)."""
-
-    def error(self, message: str):  # noqa: D401 - argparse API
-        print(f"error: {self.prog}: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _OneLineParser(prog="python -m cosim.studies.mismatch.library",
+    parser = OneLineParser(prog="python -m cosim.studies.mismatch.library",
                             description="The NMPC configurations and baselines on plants that "
                                         "are not their inner model, in Python closed loops (no "
                                         "FMUs); writes "

@@ -21,7 +21,6 @@ import numpy as np
 
 from cosim.defaults import EXIT_UNAVAILABLE
 from cosim.master import interrupts
-from cosim.master.child_imports import project_imports_for_new_processes
 from cosim.studies.validation.errors import ValidationInputError
 from cosim.studies.validation.storage import Storage
 from fmu_src.muscles import OPENSIM_NAMES
@@ -64,8 +63,7 @@ def run_opensim_job(job: str, inputs: Mapping[str, object], timeout: float = WOR
         try:
             # the child never gets a Ctrl-C (sent to the whole process group): it finishes its
             # job, and this process is interrupted after it, so no process ends by the signal
-            with interrupts.deferred(), interrupts.kept_from_new_processes(), \
-                    project_imports_for_new_processes():
+            with interrupts.deferred(), interrupts.kept_from_new_processes():
                 done = subprocess.run([sys.executable, str(WORKER), job, str(source), str(target)],
                                       capture_output=True, text=True, timeout=timeout, check=False)
         except subprocess.TimeoutExpired:
