@@ -64,12 +64,15 @@ def simulate_rk4(params: HoppingParameters, duration: float, step: float = 1e-3,
     ``actuator(t, x)`` returns the command [N] from the time [s] and the fibre-length state; with
     ``sense_applied_force`` it is called as ``actuator(t, x, applied_force)`` with the force the
     actuator applies at t [N] (a force sensor). ``params.actuator`` delays and lags the command
-    (:mod:`fmu_src.actuator`); the ideal default keeps the plain RK4 step."""
+    (:mod:`fmu_src.actuator`) and limits its rate (``force_rate_limit``); the ideal default keeps
+    the plain RK4 step. A :class:`fmu_src.activation.PulseTrain` with variability gives
+    irregular hops."""
     excitation = excitation or PulseTrain()
     n = int(round(duration / step))
-    lag = params.actuator.has_lag
+    lag = params.actuator.has_state
     delay = TransportDelay(params.actuator.delay_steps(step))
-    # the ideal actuator keeps the plain 4-state RK4 step; a lag makes F_ac a fifth state
+    # the ideal actuator keeps the plain 4-state RK4 step; a lag or a rate limit makes F_ac a
+    # fifth state
     step_fn = (leg.actuated_rk4_step_function if lag else leg.rk4_step_function)(params, step,
                                                                                   substeps)
     force_fn = leg.outputs_function(params)

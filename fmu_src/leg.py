@@ -145,11 +145,14 @@ def _check_step(step: float, substeps: int) -> None:
 def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> ca.Function:
     """CasADi Function (x, actuator_force, excitation) -> x after ``step`` seconds of
     ``substeps`` classical RK4 steps, inputs held constant: the applied actuator force is the
-    input (an actuator with a lag needs :func:`actuated_rk4_step_function`)."""
+    input (an actuator with a lag or a rate limit needs :func:`actuated_rk4_step_function`)."""
     _check_step(step, substeps)
     if params.actuator.has_lag:
         raise ValueError(f"actuator_time_constant = {params.actuator.time_constant!r} s: the "
                          "applied force is a state (use actuated_rk4_step_function)")
+    if params.actuator.rate_limited:
+        raise ValueError(f"actuator_force_rate_limit = {params.actuator.force_rate_limit!r} N/s: "
+                         "the applied force is a state (use actuated_rk4_step_function)")
     rhs = rhs_function(params)
     x, u, e = _symbols(params, 4)
     h = step / substeps
@@ -162,26 +165,29 @@ def rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> 
 
 def actuated_rk4_step_function(params: HoppingParameters, step: float, substeps: int) -> ca.Function:
     """CasADi Function (x5, command, excitation) -> x5 after ``step`` seconds, for an actuator
-    with a lag (:mod:`fmu_src.actuator`): x5 = [l_M, L_MT, dL_MT/dt, a, applied force F_ac [N]].
+    with a lag or a rate limit (:mod:`fmu_src.actuator`): x5 = [l_M, L_MT, dL_MT/dt, a, applied
+    force F_ac [N]].
 
     ``command`` is the (delayed) actuator command held over the step. Each of the ``substeps``
     classical RK4 steps evaluates the leg at its stages (sub-step start, middle, end) with the
-    applied force of the lag's closed-form solution there (:func:`fmu_src.actuator.lag_response`),
-    and F_ac advances exactly: the lag needs no step-size limit, and tau = 0 gives F_ac = command
-    after the step (the first stage still sees the old F_ac: use :func:`rk4_step_function` for an
-    ideal actuator)."""
+    applied force of the actuator's closed-form solution there
+    (:func:`fmu_src.actuator.limited_response`: the lag, rate-limited if
+    ``force_rate_limit`` > 0), and F_ac advances exactly: neither needs a step-size limit, and
+    tau = 0 without a rate limit gives F_ac = command after the step (the first stage still sees
+    the old F_ac: use :func:`rk4_step_function` for an ideal actuator)."""
     _check_step(step, substeps)
     rhs = rhs_function(params)
     sym = ca.MX.sym if params.needs_mx else ca.SX.sym
     x, c, e = sym("x", 5), sym("command"), sym("e")
     h = step / substeps
     tau = params.actuator.time_constant
+    rate = params.actuator.force_rate_limit
     half = actuator_dynamics.lag_decay(tau, 0.5 * h)
     full = actuator_dynamics.lag_decay(tau, h)
     xk, force = x[0:4], x[4]
     for _ in range(int(substeps)):
-        stages = (force, actuator_dynamics.lag_response(force, c, tau, 0.5 * h, half),
-                  actuator_dynamics.lag_response(force, c, tau, h, full))
+        stages = (force, actuator_dynamics.limited_response(force, c, tau, rate, 0.5 * h, half),
+                  actuator_dynamics.limited_response(force, c, tau, rate, h, full))
         xk = rk4_step(lambda state, where, stages=stages: rhs(state, stages[where], e), xk, h)
         force = stages[END]
     return ca.Function("hopping_actuated_rk4_step", [x, c, e], [ca.vertcat(xk, force)],

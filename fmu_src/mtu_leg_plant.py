@@ -86,7 +86,7 @@ def _fast_step(params: HoppingParameters, step: float, substeps: int):
     called through ctypes (bit-identical to the CasADi virtual machine, 5-25x less time per step).
     Falls back to the CasADi Function when no C compiler is available; the second value says
     why (None when compiled)."""
-    build = _actuated_step_function if params.actuator.has_lag else _step_function
+    build = _actuated_step_function if params.actuator.has_state else _step_function
     function = build(params, step, substeps)
     try:
         compiled = CompiledFunction(function)
@@ -260,7 +260,7 @@ class MtuLegPlant(SafeSlave):
             PLANT["excitation_input"].check(excitation)
         delay = self._delay_line(step_size)
         acting = delay.pending[0] if delay.steps else actuator_force   # the delayed command
-        lag = self._params.actuator.has_lag
+        lag = self._params.actuator.has_state
         if lag:
             result = self._stepper(step_size)([*self._state, self._applied], acting, excitation)
             applied, tendon_force = result[4], result[5]

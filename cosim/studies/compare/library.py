@@ -115,9 +115,8 @@ class ComparisonCase:
 
     @property
     def duration(self) -> float:
-        """Onset plus ``hops`` periods, on the 1 ms grid [s]."""
-        p = self.pulses
-        return math.ceil((p.onset + self.hops * p.period) / SAMPLE_TIME - 1e-9) * SAMPLE_TIME
+        """The onset of hop ``hops`` (the end of the last hop of the run), on the 1 ms grid [s]."""
+        return math.ceil(self.pulses.hop_onset(self.hops) / SAMPLE_TIME - 1e-9) * SAMPLE_TIME
 
     @property
     def label(self) -> str:

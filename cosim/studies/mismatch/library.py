@@ -75,7 +75,8 @@ class MismatchCase:
 
     @property
     def duration(self) -> float:
-        steps = math.ceil((self.pulses.onset + self.hops * self.pulses.period) / 1e-3 - 1e-9)
+        # the onset of hop ``hops``: the end of the run's last hop, whatever the hops' periods
+        steps = math.ceil(self.pulses.hop_onset(self.hops) / 1e-3 - 1e-9)
         return steps * 1e-3
 
 

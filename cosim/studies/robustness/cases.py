@@ -45,8 +45,8 @@ class Case:
 
     @property
     def duration(self) -> float:
-        """Onset plus ``hops`` periods, on the 1 ms grid [s]."""
-        steps = math.ceil((self.pulses.onset + self.hops * self.pulses.period) / SAMPLE_TIME - 1e-9)
+        """The onset of hop ``hops`` (the end of the last hop of the run), on the 1 ms grid [s]."""
+        steps = math.ceil(self.pulses.hop_onset(self.hops) / SAMPLE_TIME - 1e-9)
         return steps * SAMPLE_TIME
 
     @property

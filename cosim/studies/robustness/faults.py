@@ -84,11 +84,10 @@ class MeasurementChannel:
     def _in_window(self, time: float, duration: float) -> bool:
         if duration <= 0.0 or time < self.pulses.onset:
             return False
-        period = self.pulses.period
-        hop = math.floor((time - self.pulses.onset) / period + 1e-9)
+        hop = self.pulses.hop_at(time)       # the pulse onsets: hops need not be periodic
         if hop < self.faults.first_window_hop:
             return False
-        start = self.pulses.onset + hop * period + self.faults.window_offset
+        start = self.pulses.hop_onset(hop) + self.faults.window_offset
         return start - 1e-9 <= time < start + duration - 1e-9
 
     def __call__(self, time: float, true_measurement: Sequence[float]) -> np.ndarray:
