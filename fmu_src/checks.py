@@ -21,10 +21,13 @@ CHOICES = "choices"
 NAME = "name"
 
 
-def _describe(low: float, high: float, low_inclusive: bool, high_inclusive: bool, unit: str) -> str:
+def _describe(low: float, high: float, low_inclusive: bool, high_inclusive: bool, unit: str,
+              integer: bool = False) -> str:
     left = "[" if low_inclusive else "("
     right = "]" if high_inclusive else ")"
     suffix = f" {unit}" if unit else ""
+    if integer:   # every digit: 2147483647, not 2.14748e+09
+        return f"{left}{low:.0f}, {high:.0f}{right}{suffix}"
     return f"{left}{low:g}, {high:g}{right}{suffix}"
 
 
@@ -86,7 +89,8 @@ class Range:
             text = "any integer" if self.integer else "any finite number"
         else:
             text = _describe(self.low, self.high, self.low_inclusive and math.isfinite(self.low),
-                             self.high_inclusive and math.isfinite(self.high), "")
+                             self.high_inclusive and math.isfinite(self.high), "",
+                             self.integer and math.isfinite(self.low) and math.isfinite(self.high))
             text = f"integer in {text}" if self.integer else text
         return f"{text} {self.unit}" if self.unit else text
 

@@ -13,10 +13,13 @@ force and the excitation are held over the step at their values at its start (ze
 The actuator (:mod:`fmu_src.actuator`, as :func:`fmu_src.hopping.simulate_rk4` applies it): the
 command passes a transport delay of ``actuator_delay`` (a FIFO of whole communication steps,
 :class:`fmu_src.actuator.TransportDelay`, fixed at the first step), then a first-order lag of
-``actuator_time_constant``, whose applied force is a fifth state of the step
-(:func:`fmu_src.leg.actuated_rk4_step_function`). The ideal default (both 0) takes the plain step
-above. ``applied_actuator_force`` is the applied force at the end of the step (without a lag the
-delayed command that acted over it). FMU states carry the applied force and the pending commands.
+``actuator_time_constant`` and a rate limit of ``actuator_force_rate_limit``, whose applied force
+is a fifth state of the step (:func:`fmu_src.leg.actuated_rk4_step_function`). The ideal default
+(all 0) takes the plain step above. The excitation is :class:`fmu_src.activation.PulseTrain`
+of the parameters, hop-to-hop variability included (``hop_period_variability``,
+``excitation_amplitude_variability``, ``variability_seed``). ``applied_actuator_force`` is the
+applied force at the end of the step (without a lag and a rate limit the delayed command that
+acted over it). FMU states carry the applied force and the pending commands.
 """
 
 from __future__ import annotations

@@ -34,7 +34,10 @@ STEP_SIZES = {"zero": 0.0, "negative": -1e-3, "nan": math.nan, "inf": math.inf, 
 #: Everything else must refuse every bad value.
 PLANT_LEGAL = {("excitation_amplitude", "zero"), ("excitation_onset", "zero"),
                ("pennation_angle", "zero"), ("actuator_time_constant", "zero"),
-               ("actuator_delay", "zero")}   # 0 s: an ideal actuator
+               ("actuator_delay", "zero"),   # 0 s: an ideal actuator
+               ("actuator_force_rate_limit", "zero"),   # no rate limit
+               ("hop_period_variability", "zero"), ("excitation_amplitude_variability", "zero"),
+               ("variability_seed", "zero"), ("variability_seed", "huge")}   # any seed
 CONTROLLER_LEGAL = {("weight_u", "zero"), ("weight_du", "zero"), ("weight_force", "zero"),
                     ("slack_weight_linear", "zero"),
                     ("actuator_force_max", "zero"), ("solve_deadline", "zero"),
@@ -330,7 +333,9 @@ def test_plant_parameters(fmus):
     names = {r["name"] for r in results}
     assert names >= {"contraction_model", "body_weight", "gravity", "hop_frequency", "duty_cycle",
                      "excitation_amplitude", "excitation_onset", *_CONTROLLER_MODEL_PARAMETERS}
-    assert len(results) == 6 * (len(names) - 1) + len(BAD_STRINGS)
+    integers = {r["name"] for r in results if r["name"] == "variability_seed"}
+    assert len(results) == (6 * (len(names) - 1 - len(integers)) + len(BAD_STRINGS)
+                            + len(BAD_INTEGERS) * len(integers))
     gaps = check_parameter_results(results, PLANT_LEGAL)
     assert gaps == KNOWN_UNNAMED | KNOWN_ACCEPTED
 

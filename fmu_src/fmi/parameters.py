@@ -52,6 +52,9 @@ ACTUATOR: dict[str, Variable] = {v.name: v for v in (
               "actuator)", "s", source="model.actuator.time_constant"),
     parameter("actuator_delay", "Actuator transport delay between a command and the start of "
               "its action (0: none)", "s", source="model.actuator.delay"),
+    parameter("actuator_force_rate_limit", "Actuator force rate limit: the largest rate of the "
+              "applied force, after the delay and the lag (0: none)", "N/s",
+              source="model.actuator.force_rate_limit"),
 )}
 
 _PULSE_NOTE = "unused when use_external_excitation is true"
@@ -110,6 +113,18 @@ PLANT = Table([
               "CEINMS's stiffer tendon is about 0.032)", "1",
               source="model.contraction.tendon_strain_at_one_norm_force").noted(
         "unused by ceinms, whose tendon is its own spline"),
+    # added with issue 26: irregular hops and a rate-limited actuator (plant)
+    parameter("hop_period_variability", "Coefficient of variation of each hop's period (each "
+              "period T (1 + CV z), z a standard normal of variability_seed, kept within 0.5 to "
+              "1.5 T; 0: every period 1 / hop_frequency)", "1",
+              source="pulses.period_variability").noted(_PULSE_NOTE),
+    parameter("excitation_amplitude_variability", "Coefficient of variation of each pulse's "
+              "amplitude (excitation_amplitude (1 + CV z'), clipped to [0, 1]; 0: every pulse "
+              "excitation_amplitude)", "1", source="pulses.amplitude_variability").noted(_PULSE_NOTE),
+    parameter("variability_seed", "Seed of the hop-to-hop draws (the same seed gives the same "
+              "hops in every host and in both plant FMUs)", fmi_type="Integer",
+              source="pulses.seed").noted(_PULSE_NOTE),
+    ACTUATOR["actuator_force_rate_limit"],
 ], defaults={"model": HoppingParameters(), "pulses": PulseTrain()})
 
 assert set(MODEL) <= set(PLANT.names("parameter")), "the plant declares every inner-model row"

@@ -14,11 +14,13 @@ Generated Functions (``p`` is the vector of :data:`RUNTIME_PARAMETERS`):
 
 - ``mtu_leg_rk4_<model>(x[4], actuator_force, excitation, p, h) -> x_next``: one RK4 step of
   length ``h`` for each supported contraction model;
-- ``mtu_leg_rk4_actuated_<model>(x[4], applied, command, excitation, p, h, tau) -> (x_next,
-  applied_next)``: the same step for an actuator with a first-order lag of time constant ``tau``
-  (:mod:`fmu_src.actuator`): the applied force at each RK4 stage from the lag's closed-form
-  solution, advanced exactly, as :func:`fmu_src.leg.actuated_rk4_step_function` per sub-step
-  (the C model keeps the transport delay's queue and uses the plain step without a lag);
+- ``mtu_leg_rk4_actuated_<model>(x[4], applied, command, excitation, p, h, tau, rate_limit)
+  -> (x_next, applied_next)``: the same step for an actuator with a first-order lag of time
+  constant ``tau`` and a force rate limit ``rate_limit`` [N/s] (0: none) (:mod:`fmu_src.actuator`):
+  the applied force at each RK4 stage from the actuator's closed-form solution
+  (:func:`fmu_src.actuator.limited_response`), advanced exactly, as
+  :func:`fmu_src.leg.actuated_rk4_step_function` per sub-step (the C model keeps the transport
+  delay's queue and uses the plain step without a lag and a rate limit);
 - ``mtu_leg_tendon_force(x[4], p) -> tendon_force``;
 - ``mtu_leg_standing(p, model) -> (x0[4], ok)``: :func:`fmu_src.leg.standing_state` with the
   scipy ``brentq`` replaced by a fixed 80-step bisection (straight-line code) on the same function
@@ -53,7 +55,8 @@ RUNTIME_PARAMETERS = MODEL_PARAMETERS
 #: Plant parameters handled by the hand-written C model (excitation and model choice).
 C_PARAMETERS = ("contraction_model", "hop_frequency", "duty_cycle", "excitation_amplitude",
                 "excitation_onset", "use_external_excitation", "actuator_time_constant",
-                "actuator_delay")
+                "actuator_delay", "hop_period_variability", "excitation_amplitude_variability",
+                "variability_seed", "actuator_force_rate_limit")
 #: Longest transport delay of the native plant, in communication steps (its queue is part of the
 #: FMU state, a fixed array): 100 ms at 0.1 ms steps; longer ones are refused by name.
 MAX_DELAY_STEPS = 1000
@@ -101,9 +104,11 @@ def rk4_function(model: str) -> ca.Function:
 
 
 def actuated_rk4_function(model: str) -> ca.Function:
-    """One classical RK4 step of :func:`fmu_src.leg.state_derivative` with the lag's applied
-    force at each stage (:func:`fmu_src.actuator.lag_response`), as
-    ``fmu_src.leg.actuated_rk4_step_function`` does per sub-step; ``tau`` > 0 [s]."""
+    """One classical RK4 step of :func:`fmu_src.leg.state_derivative` with the actuator's
+    applied force at each stage (:func:`fmu_src.actuator.limited_response`: the lag, rate-limited
+    where ``rate_limit`` > 0 [N/s], chosen at run time), as
+    ``fmu_src.leg.actuated_rk4_step_function`` does per sub-step; ``tau`` >= 0 [s] (0 with a rate
+    limit only)."""
     x = ca.SX.sym("x", 4)
     applied = ca.SX.sym("applied")
     command = ca.SX.sym("command")
@@ -111,6 +116,7 @@ def actuated_rk4_function(model: str) -> ca.Function:
     p = ca.SX.sym("p", len(RUNTIME_PARAMETERS))
     h = ca.SX.sym("h")
     tau = ca.SX.sym("tau")
+    rate = ca.SX.sym("rate_limit")
     params = symbolic_parameters(p, model)
 
     def rhs(xk, force):
@@ -118,12 +124,12 @@ def actuated_rk4_function(model: str) -> ca.Function:
 
     half, full = actuator.lag_decay(tau, 0.5 * h), actuator.lag_decay(tau, h)
     # the applied force at the stages' START, MIDDLE and END (fmu_src.integration)
-    stages = (applied, actuator.lag_response(applied, command, tau, 0.5 * h, half),
-              actuator.lag_response(applied, command, tau, h, full))
+    stages = (applied, actuator.limited_response(applied, command, tau, rate, 0.5 * h, half),
+              actuator.limited_response(applied, command, tau, rate, h, full))
     x_next = rk4_step(lambda state, where: rhs(state, stages[where]), x, h)
-    return ca.Function(f"mtu_leg_rk4_actuated_{model}", [x, applied, command, e, p, h, tau],
+    return ca.Function(f"mtu_leg_rk4_actuated_{model}", [x, applied, command, e, p, h, tau, rate],
                        [x_next, stages[END]],
-                       ["x", "applied", "command", "excitation", "p", "h", "tau"],
+                       ["x", "applied", "command", "excitation", "p", "h", "tau", "rate_limit"],
                        ["x_next", "applied_next"])
 
 

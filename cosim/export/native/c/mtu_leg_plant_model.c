@@ -6,16 +6,19 @@
  * cosim/native/plant.py): one RK4 sub-step per contraction model, the tendon force of the state
  * and the standing equilibrium, all with the muscle/body/activation parameters as inputs. This
  * file adds what the pythonfmu plant does around them: the excitation pulse train (as
- * fmu_src.activation.PulseTrain, sampled at the step start and held), ceil(h / 0.1 ms) RK4
+ * fmu_src.activation.PulseTrain, sampled at the step start and held, with its hop-to-hop
+ * variability drawn by the same counter-based generator, bit for bit), ceil(h / 0.1 ms) RK4
  * sub-steps per communication step, the step refusal on non-finite states, and the outputs.
  *
  * The actuator (fmu_src/actuator.py, as fmu_src/mtu_leg_plant.py applies it): the command passes
  * a transport delay of actuator_delay, a FIFO of whole communication steps fixed at the first step
- * (fmu_src.actuator.TransportDelay), then a first-order lag of actuator_time_constant whose applied
- * force advances with the generated actuated RK4 step; without a lag the plain step takes the
- * delayed command. applied_actuator_force is the applied force at the end of the step.
+ * (fmu_src.actuator.TransportDelay), then a first-order lag of actuator_time_constant and a rate
+ * limit of actuator_force_rate_limit, whose applied force advances with the generated actuated RK4
+ * step; without a lag and a rate limit the plain step takes the delayed command.
+ * applied_actuator_force is the applied force at the end of the step.
  */
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #include "model.h"
@@ -43,12 +46,16 @@ typedef struct {
     int delay_steps;                /* commands in the queue */
     int delay_head;                 /* index of the oldest (next to act) in the ring */
     double pending[PLANT_MAX_DELAY_STEPS]; /* commands sent, not yet acting [N] (a ring) */
+    /* the variable pulse train's hop under way (a cache: any time can be looked up from hop 0) */
+    double hop;                     /* its index (exact in a double) */
+    double hop_onset;               /* its onset t_i [s] */
+    double hop_period;              /* its period T_i [s] */
 } PlantData;
 
 const size_t MODEL_DATA_SIZE = sizeof(PlantData);
 const size_t MODEL_SCRATCH_SIZE = 0; /* the generated Functions' work fits on the stack */
 
-/* fmu_src.activation.PulseTrain.__call__ */
+/* fmu_src.activation.PulseTrain.__call__ without variability */
 static double pulse_train(double time, double frequency, double duty_cycle, double amplitude,
                           double onset) {
     double period, phase;
@@ -59,9 +66,65 @@ static double pulse_train(double time, double frequency, double duty_cycle, doub
     return phase < duty_cycle * period - 1e-12 ? amplitude : 0.0;
 }
 
-static double excitation_at(const ModelContext *ctx, double time) {
+/* fmu_src.activation.splitmix64 (integers modulo 2^64) */
+static uint64_t splitmix64(uint64_t key) {
+    uint64_t z = key + UINT64_C(0x9E3779B97F4A7C15);
+    z = (z ^ (z >> 30)) * UINT64_C(0xBF58476D1CE4E5B9);
+    z = (z ^ (z >> 27)) * UINT64_C(0x94D049BB133111EB);
+    return z ^ (z >> 31);
+}
+
+/* fmu_src.activation.hop_normal: 12 uniforms of 53 bits, summed in order, minus 6 (exact
+ * products, a fixed order of sums: the Python draw's bits) */
+static double hop_normal(double seed, double hop, int stream) {
+    uint64_t base = ((uint64_t)seed << 32) + ((uint64_t)hop * 2u + (uint64_t)stream) * 12u;
+    double total = 0.0;
+    for (uint64_t j = 0; j < 12u; ++j)
+        total += (double)(splitmix64(base + j) >> 11) * 0x1.0p-53;
+    return total - 6.0;
+}
+
+/* fmu_src.activation.PulseTrain.hop_period */
+static double hop_period(const double *v, double hop) {
+    double cv = v[VR_HOP_PERIOD_VARIABILITY], period = 1.0 / v[VR_HOP_FREQUENCY], factor;
+    if (cv == 0.0) return period;
+    factor = fmin(fmax(1.0 + cv * hop_normal(v[VR_VARIABILITY_SEED], hop, 0), 0.5), 1.5);
+    return period * factor;
+}
+
+/* fmu_src.activation.PulseTrain.hop_amplitude */
+static double hop_amplitude(const double *v, double hop) {
+    double cv = v[VR_EXCITATION_AMPLITUDE_VARIABILITY], amplitude = v[VR_EXCITATION_AMPLITUDE];
+    if (cv == 0.0) return amplitude;
+    return fmin(fmax(amplitude * (1.0 + cv * hop_normal(v[VR_VARIABILITY_SEED], hop, 1)), 0.0),
+                1.0);
+}
+
+/* fmu_src.activation.PulseTrain.__call__ with variability: the hop under way is the last i with
+ * t_i - 1e-12 <= time, the onsets summed hop by hop (t_{i+1} = t_i + T_i) as in Python; the
+ * cached hop moves forwards, and restarts from hop 0 for an earlier time. */
+static double variable_pulse_train(PlantData *d, const double *v, double time) {
+    double onset = v[VR_EXCITATION_ONSET];
+    if (time < onset) return 0.0;
+    if (d->hop_period <= 0.0 || time < d->hop_onset - 1e-12) {
+        d->hop = 0.0;
+        d->hop_onset = onset;
+        d->hop_period = hop_period(v, 0.0);
+    }
+    while (d->hop_onset + d->hop_period - 1e-12 <= time) {
+        d->hop_onset = d->hop_onset + d->hop_period;
+        d->hop += 1.0;
+        d->hop_period = hop_period(v, d->hop);
+    }
+    return time - d->hop_onset < v[VR_DUTY_CYCLE] * d->hop_period - 1e-12
+               ? hop_amplitude(v, d->hop) : 0.0;
+}
+
+static double excitation_at(ModelContext *ctx, double time) {
     const double *v = ctx->values;
     if (v[VR_USE_EXTERNAL_EXCITATION] != 0.0) return v[VR_EXCITATION_INPUT];
+    if (v[VR_HOP_PERIOD_VARIABILITY] > 0.0 || v[VR_EXCITATION_AMPLITUDE_VARIABILITY] > 0.0)
+        return variable_pulse_train((PlantData *)ctx->data, v, time);
     return pulse_train(time, v[VR_HOP_FREQUENCY], v[VR_DUTY_CYCLE], v[VR_EXCITATION_AMPLITUDE],
                        v[VR_EXCITATION_ONSET]);
 }
@@ -165,10 +228,10 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     const double *v = ctx->values;
     double actuator_force = v[VR_ACTUATOR_FORCE];
     double excitation = excitation_at(ctx, time); /* zero-order hold from the step start */
-    double tau = v[VR_ACTUATOR_TIME_CONSTANT];
+    double tau = v[VR_ACTUATOR_TIME_CONSTANT], rate_limit = v[VR_ACTUATOR_FORCE_RATE_LIMIT];
     double x[4], x_next[4], h, acting, applied, applied_next;
     int substeps, status;
-    const casadi_real *arg[7];
+    const casadi_real *arg[8];
     casadi_real *res[2];
     casadi_int iw[PLANT_SZ_IW + 1];
     casadi_real w[PLANT_SZ_W + 1];
@@ -190,7 +253,7 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     h = step / substeps;
     memcpy(x, d->x, sizeof x);
     applied = d->applied;
-    if (tau > 0.0) { /* fmu_src.leg.actuated_rk4_step_function, one sub-step per call */
+    if (tau > 0.0 || rate_limit > 0.0) { /* fmu_src.leg.actuated_rk4_step_function, per sub-step */
         arg[0] = x;
         arg[1] = &applied;
         arg[2] = &acting;
@@ -198,6 +261,7 @@ int model_do_step(ModelContext *ctx, double time, double step) {
         arg[4] = d->p;
         arg[5] = &h;
         arg[6] = &tau;
+        arg[7] = &rate_limit;
         res[0] = x_next;
         res[1] = &applied_next;
         for (int k = 0; k < substeps; ++k) {
