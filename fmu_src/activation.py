@@ -69,6 +69,7 @@ def splitmix64(key: int) -> int:
     return z ^ (z >> 31)
 
 
+@functools.lru_cache(maxsize=1 << 14)   # a pure function, asked for at every sample of a hop
 def hop_normal(seed: int, hop: int, stream: int) -> float:
     """The standard normal draw [1] of hop ``hop`` (0 = the first pulse) in ``stream``
     (:data:`PERIOD_STREAM` or :data:`AMPLITUDE_STREAM`) for ``seed``: counter-based, so any hop's
@@ -76,7 +77,8 @@ def hop_normal(seed: int, hop: int, stream: int) -> float:
 
     Each of :data:`NORMAL_TERMS` uniforms is the top 53 bits of ``splitmix64(seed * 2^32 +
     counter)`` times 2^-53 (exact), counter = (2 hop + stream) 12 + j; their sum minus 6, added
-    in that order, is an Irwin-Hall normal: mean 0, variance 1, bounded to [-6, 6]. Only integer
+    in that order, is an Irwin-Hall normal: mean 0, variance 1, bounded to [-6, 6] (its tails
+    beyond about 3 standard deviations are lighter than a normal's). Only integer
     operations, exact products and sums in a fixed order: every IEEE-754 host (and the native
     plant's C, ``mtu_leg_plant_model.c``) draws the same bits (no log or cos of a libm)."""
     base = (seed << 32) + (2 * hop + stream) * NORMAL_TERMS
@@ -100,8 +102,8 @@ class PulseTrain:
         t_0 = ``onset``,  t_{i+1} = t_i + T_i
 
     The period is truncated to [0.5, 1.5] T so that a hop stays positive and within a factor
-    of 1.5 of the nominal one (this cuts only draws beyond 1 / (2 CV) standard deviations: none
-    at a CV of 0.1, which the Irwin-Hall bound of 6 already excludes, 5 % at 0.25); the pulse
+    of 1.5 of the nominal one (this cuts only draws beyond 1 / (2 CV) standard deviations: below
+    one in a million at a CV of 0.1, 5 % at 0.25, 10 % at 0.3); the pulse
     always ends before the next onset (the duty cycle is of the hop's own period). A pulse whose
     amplitude clips to 0 leaves its hop without excitation. :meth:`onsets` lists the t_i.
 
