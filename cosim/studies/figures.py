@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from fmu_src import hopping
+from fmu_src.statistics import median_p99_max
 
 #: The control goal: worst peak after hop 1 <= GOAL_TOLERANCE x threshold ("held").
 GOAL_TOLERANCE = 1.03
@@ -171,14 +172,10 @@ def work_per_hop(record: RunRecord) -> tuple[list[float], list[float]]:
 
 def solve_time_us(record: RunRecord) -> dict[str, float]:
     """Median, p99 and max of the solve times of the steps that solved [us] (NaN without)."""
-    seconds = np.array([]) if record.solve_time is None else np.asarray(record.solve_time)
-    if seconds.size:
-        seconds = seconds[record.stepped & (seconds > 0)]
-    if seconds.size == 0:
-        return {"median": math.nan, "p99": math.nan, "max": math.nan}
-    us = seconds * 1e6
-    return {"median": float(np.median(us)), "p99": float(np.percentile(us, 99)),
-            "max": float(us.max())}
+    if record.solve_time is None:
+        return median_p99_max([])
+    seconds = np.asarray(record.solve_time)
+    return median_p99_max(seconds[record.stepped & (seconds > 0)], 1e6)
 
 
 @dataclass(frozen=True)

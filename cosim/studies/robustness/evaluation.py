@@ -11,7 +11,6 @@ from controller.nmpc import StepStatus
 from cosim.studies import figures
 from cosim.studies.figures import RunRecord
 from cosim.studies.robustness.cases import Case
-from fmu_src.statistics import median_p99_max
 
 
 def evaluate(case: Case, record: RunRecord, unassisted: np.ndarray | None = None) -> dict[str, Any]:
@@ -55,8 +54,7 @@ def evaluate(case: Case, record: RunRecord, unassisted: np.ndarray | None = None
         "status_counts": {s.name.lower(): int(np.count_nonzero(statuses == int(s)))
                           for s in StepStatus},
         "controller": record.stats,
-        "solve_time_us": median_p99_max(record.solve_time[record.stepped & (record.solve_time > 0)],
-                                        1e6),
+        "solve_time_us": f.solve_time_us,
     }
     if reference is not None:
         result["unassisted_worst_peak_after_first_hop_N"] = reference
