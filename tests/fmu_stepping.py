@@ -16,10 +16,10 @@ the helper only records them, through every FMI call the instance makes, also th
 on the raw :attr:`SteppedFmu.fmu` (``FMU2Slave``). It never refuses a call: several tests call
 an FMU out of sequence on purpose, to check that the FMU refuses.
 
-Logging: one ctypes logger for the whole process routes each message by instance name, and it
-lives until the process ends (an FMU may log after a fatal, and fmpy's native logger proxy keeps
-only the last logger registered: a freed one crashes the next message). Without the proxy a
-message arrives as the FMU passed it; ``%%`` (printf's escape, as FMI asks) is un-escaped.
+Logging: the master's one ctypes logger for the whole process
+(:func:`cosim.master.fmu.process_callbacks`, :func:`cosim.master.fmu.register_log_route`) routes
+each message by instance name to the instance's :attr:`SteppedFmu.log`, as it does for the
+master's own instances; it lives until the process ends (an FMU may log after a fatal).
 
 Use it as a context manager::
 
@@ -34,22 +34,23 @@ from __future__ import annotations
 import atexit
 import shutil
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any
 
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
+from fmpy.fmi2 import FMU2Slave
 
-FMI2_ERROR, FMI2_FATAL = 3, 4
+from cosim.master.fmu import (
+    FMI2_ERROR,
+    FMI2_FATAL,
+    STATUS_LABELS,
+    LogRecord,
+    drop_log_route,
+    process_callbacks,
+    register_log_route,
+)
 
 #: FMI type -> (fmpy setter, conversion of the value), looked up once per variable set.
 _SETTERS: dict[str, tuple[str, Callable[[Any], Any]]] = {
@@ -60,15 +61,6 @@ _GETTERS: dict[str, tuple[str, Callable[[Any], Any]]] = {
     "Real": ("getReal", float), "Integer": ("getInteger", int),
     "Enumeration": ("getInteger", int), "Boolean": ("getBoolean", bool),
     "String": ("getString", lambda v: v.decode() if isinstance(v, bytes) else v)}
-
-
-@dataclass(frozen=True)
-class FmuMessage:
-    """One message the FMU sent through the logger callback (status 0 ok ... 4 fatal)."""
-
-    status: int
-    category: str
-    text: str
 
 
 #: Called after every FMI call with its name and its failure (None: it returned OK or warning).
@@ -109,7 +101,7 @@ class SteppedFmu:
         fmu: the fmpy ``FMU2Slave`` (for the calls this class does not wrap).
         model_description: fmpy's model description.
         variables: name -> fmpy ``ScalarVariable``; :attr:`vr` name -> value reference.
-        log: every message of this instance, in order.
+        log: every message of this instance, in order (the master's ``LogRecord``).
         state: "loaded", "instantiated", "initialisation", "stepping", "terminated", "error"
             (only free or reset allowed), "fatal" (no call allowed) or "freed".
     """
@@ -121,10 +113,10 @@ class SteppedFmu:
         self.model_description = _model_description(_key(self.path))
         self.variables = {v.name: v for v in self.model_description.modelVariables}
         self.vr = {name: v.valueReference for name, v in self.variables.items()}
-        self.log: list[FmuMessage] = []
+        self.log: list[LogRecord] = []
         self.logging_on = logging_on
         self.state = "loaded"
-        self.instance_name = _register_route(name, self.log)
+        self.instance_name = register_log_route(name, self.log)
         self.fmu = FMU2TrackedSlave(self._track, guid=self.model_description.guid,
                                      unzipDirectory=unzipdir or _extracted(_key(self.path)),
                                      modelIdentifier=self.model_description.coSimulation.modelIdentifier,
@@ -161,7 +153,7 @@ class SteppedFmu:
     # ---------------------------------------------------------------- life cycle
     def instantiate(self) -> SteppedFmu:
         """fmi2Instantiate with the process's logger."""
-        self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=self.logging_on)
+        self.fmu.instantiate(callbacks=process_callbacks(), loggingOn=self.logging_on)
         self.state = "instantiated"
         return self
 
@@ -219,7 +211,7 @@ class SteppedFmu:
                 pass
             self.state = "freed"
         if self.state == "freed":
-            _ROUTES.pop(self.instance_name, None)
+            drop_log_route(self.instance_name)
         # a fatal instance keeps its route and its memory: the FMU may still log
 
     def __enter__(self) -> SteppedFmu:
@@ -284,54 +276,22 @@ class SteppedFmu:
     @property
     def messages(self) -> list[str]:
         """The text of every message, in order."""
-        return [m.text for m in self.log]
+        return [m.message for m in self.log]
 
     def messages_with(self, status: int) -> list[str]:
         """The text of the messages of exactly ``status`` (1 warning, 3 error, 4 fatal)."""
-        return [m.text for m in self.log if m.status == status]
+        return [m.message for m in self.log if m.status == STATUS_LABELS[status]]
 
     def errors(self) -> list[str]:
         """The text of the error and fatal messages."""
-        return [m.text for m in self.log if m.status >= FMI2_ERROR]
+        return [m.message for m in self.log
+                if m.status in (STATUS_LABELS[FMI2_ERROR], STATUS_LABELS[FMI2_FATAL])]
 
 
 #: The state after an FMI call that returned OK (calls not named leave it unchanged).
 _NEXT_STATE = {"fmi2EnterInitializationMode": "initialisation",
                "fmi2ExitInitializationMode": "stepping", "fmi2Terminate": "terminated",
                "fmi2Reset": "instantiated"}
-
-
-# ---------------------------------------------------------------- one logger for the process
-_ROUTES: dict[str, list[FmuMessage]] = {}
-_CALLBACKS: list[fmi2CallbackFunctions] = []
-
-
-def _register_route(name: str, log: list[FmuMessage]) -> str:
-    """A process-unique instance name whose messages are appended to ``log``."""
-    unique, k = name, 1
-    while unique in _ROUTES:
-        k += 1
-        unique = f"{name}#{k}"
-    _ROUTES[unique] = log
-    return unique
-
-
-def _route(_env, instance, status, category, message) -> None:
-    log = _ROUTES.get((instance or b"").decode(errors="replace"))
-    if log is not None:
-        log.append(FmuMessage(int(status), (category or b"").decode(errors="replace"),
-                              (message or b"").decode(errors="replace").replace("%%", "%")))
-
-
-def _process_callbacks() -> fmi2CallbackFunctions:
-    """The callbacks every instance of this process shares (created once, never freed)."""
-    if not _CALLBACKS:
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(_route)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        _CALLBACKS.append(callbacks)
-    return _CALLBACKS[0]
 
 
 # ---------------------------------------------------------------- extraction, once per file

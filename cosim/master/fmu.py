@@ -78,7 +78,7 @@ class FmuComponent:
         self._log = log
         self.unzipdir = extract(str(self.path))
         _remove_at_exit(self.unzipdir)
-        self.instance_name = _register_log_route(self.name, log, echo)
+        self.instance_name = register_log_route(self.name, log, echo)
         self.fmu = FMU2Slave(guid=component.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=component.model_identifier,
                              instanceName=self.instance_name)
@@ -87,9 +87,9 @@ class FmuComponent:
         #: fmi2ExitInitializationMode returned (since instantiation or the last reset)
         self.initialised = False
         try:
-            self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=True)
+            self.fmu.instantiate(callbacks=process_callbacks(), loggingOn=True)
         except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
-            _LOG_ROUTES.pop(self.instance_name, None)
+            drop_log_route(self.instance_name)
             raise MasterError(f"{self.path}: fmi2Instantiate failed ({exc})"
                               f"{self.last_error()}") from None
         self.state = "instantiated"
@@ -205,26 +205,35 @@ class FmuComponent:
                 pass
             self.state = "freed"
         # a fatal instance keeps its memory until the process ends: no call is allowed
-        _LOG_ROUTES.pop(self.instance_name, None)
+        drop_log_route(self.instance_name)
 
 
 # One logger callback for the whole process, routing each message by instance name. The master
 # does not use fmpy's native logger proxy (fmpy.logging.addLoggerProxy): that proxy keeps ONE
 # static Python logger per process, so the last caller would receive every FMU's messages and a
 # freed logger would crash the next message. Without it a message arrives as the FMU passed it:
-# FMUs that escape '%' as '%%' for printf (as FMI asks) are un-escaped here.
+# FMUs that escape '%' as '%%' for printf (as FMI asks) are un-escaped here. The tests' hand
+# stepping (tests/fmu_stepping.py) routes its instances' messages through the same callback.
 _LOG_ROUTES: dict[str, tuple[list[LogRecord], Callable[[LogRecord], None] | None]] = {}
 _CALLBACKS: list[fmi2CallbackFunctions] = []
 
 
-def _register_log_route(name: str, log: list[LogRecord], echo) -> str:
-    """A process-unique instance name (``name``, ``name#2``, ...) whose messages go to ``log``."""
+def register_log_route(name: str, log: list[LogRecord],
+                       echo: Callable[[LogRecord], None] | None = None) -> str:
+    """A process-unique instance name (``name``, ``name#2``, ...) whose messages go to ``log``
+    (and to ``echo``, if given, as they arrive)."""
     unique, k = name, 1
     while unique in _LOG_ROUTES:
         k += 1
         unique = f"{name}#{k}"
     _LOG_ROUTES[unique] = (log, echo)
     return unique
+
+
+def drop_log_route(instance_name: str) -> None:
+    """Stop routing the messages of ``instance_name`` (its instance is freed; a message for it
+    is dropped from now on)."""
+    _LOG_ROUTES.pop(instance_name, None)
 
 
 def _route_message(_env, instance, status, category, message) -> None:
@@ -241,7 +250,7 @@ def _route_message(_env, instance, status, category, message) -> None:
         echo(record)
 
 
-def _process_callbacks() -> fmi2CallbackFunctions:
+def process_callbacks() -> fmi2CallbackFunctions:
     """The callbacks every instance of this process shares (created once, never freed)."""
     if not _CALLBACKS:
         from fmpy import calloc, free
@@ -309,4 +318,5 @@ class DiscretePort:
         return float(self.getter(self.vr)[0])
 
 
-__all__ = ["DISCRETE_TYPES", "DiscretePort", "FmuComponent", "LogRecord", "RealPort", "status_text"]
+__all__ = ["DISCRETE_TYPES", "DiscretePort", "FmuComponent", "LogRecord", "RealPort",
+           "drop_log_route", "process_callbacks", "register_log_route", "status_text"]
