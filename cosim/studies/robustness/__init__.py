@@ -38,16 +38,11 @@ loop), :mod:`.fmu` (a case through the FMUs), :mod:`.evaluation` (its figures), 
 (every case, the FMU cross-check), :mod:`.report` (markdown, JSON), :mod:`.command` (the CLI).
 """
 
+# what the command line, the tests and the docs' scripts read from the package; the rest is
+# imported from its module
 from cosim.studies.figures import GOAL_TOLERANCE
-from cosim.studies.robustness.cases import (
-    Calibration,
-    Case,
-    calibrate,
-    channel_ranges,
-    perturbed,
-    study_cases,
-)
-from cosim.studies.robustness.command import add_parser, execute
+from cosim.studies.robustness.cases import Calibration, Case, calibrate, perturbed, study_cases
+from cosim.studies.robustness.command import add_parser
 from cosim.studies.robustness.evaluation import evaluate
 from cosim.studies.robustness.faults import (
     Actuator,
@@ -58,11 +53,8 @@ from cosim.studies.robustness.faults import (
 )
 from cosim.studies.robustness.fmu import faulty_cosimulation, fmu_start_values, run_fmu_case
 from cosim.studies.robustness.loop import make_controller, run_case, run_loop, unassisted_peaks
-from cosim.studies.robustness.report import format_report, write_report
-from cosim.studies.robustness.study import fmu_cross_check, run_study
 
 __all__ = ["GOAL_TOLERANCE", "Actuator", "ActuatorFaults", "Calibration", "Case", "FaultLayers",
-           "MeasurementChannel", "SensorFaults", "add_parser", "calibrate", "channel_ranges",
-           "evaluate", "execute", "faulty_cosimulation", "fmu_cross_check", "fmu_start_values",
-           "format_report", "make_controller", "perturbed", "run_case", "run_fmu_case", "run_loop",
-           "run_study", "study_cases", "unassisted_peaks", "write_report"]
+           "MeasurementChannel", "SensorFaults", "add_parser", "calibrate", "evaluate",
+           "faulty_cosimulation", "fmu_start_values", "make_controller", "perturbed", "run_case",
+           "run_fmu_case", "run_loop", "study_cases", "unassisted_peaks"]
