@@ -87,6 +87,8 @@ def summarise(assisted: RunResult | None, unassisted: RunResult, threshold: floa
     summary["controller"] = {
         "solver": solver,
         "solve_time_us": median_p99_max(solve_time, 1e6),
+        # the contract's name (DESIGN.md) for the solves slower than the sample, whether the
+        # controller enforced a deadline or not (--deadline 0): docs/running.md
         "deadline_misses": int(np.count_nonzero(solve_time > sample_time)),
         "failures": int(np.count_nonzero(status == 1)),
         "invalid_inputs": int(np.count_nonzero(status == 3)),
@@ -146,6 +148,8 @@ def format_table(summary: dict) -> str:
         else:
             limit_text = f"limit {limit:.0f} N"
         solve = c["solve_time_us"]
+        step = summary.get("scenario", {}).get("step_s")
+        sample = f"the {step * 1e3:g} ms sample" if step else "the sample"
         rows += [
             ("actuator force range", f"{a['min_actuator_force_N']:.1f} .. "
                                      f"{a['max_actuator_force_N']:.1f} N ({limit_text})"),
@@ -154,8 +158,10 @@ def format_table(summary: dict) -> str:
              f"median {_number(solve['median'], 0, 'us')}, p99 {_number(solve['p99'], 0, 'us')}, "
              f"max {_number(solve['max'], 0, 'us')}" if _number(solve["max"]) != "n/a"
              else "n/a (the controller has no solve_time output)"),
-            ("deadline misses / failures / fallbacks",
-             f"{c['deadline_misses']} / {c['failures']} / {c['fallbacks']}"),
+            # not "deadline misses": with --deadline 0 no deadline is enforced, yet solves
+            # can still take longer than a sample
+            (f"solves over {sample}", str(c["deadline_misses"])),
+            ("failures / fallbacks", f"{c['failures']} / {c['fallbacks']}"),
         ]
     times = f"{summary['simulated_time_s']:.3f} s / {summary['wall_time_s']:.2f} s"
     rows += [("simulated / wall time", times),

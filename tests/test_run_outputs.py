@@ -136,6 +136,22 @@ def test_time_over_threshold_counts_the_steps_not_the_samples():
     assert summary["assisted"]["time_over_threshold_s"] == pytest.approx(3.0, abs=1e-12)
 
 
+def test_solves_over_the_sample_are_not_printed_as_deadline_misses():
+    """The contract's ``deadline_misses`` counts the solves slower than the sample, enforced
+    deadline or not (``--deadline 0``): the table calls them what they are."""
+    force = np.full(11, 1000.0)
+    assisted = _result(force, np.zeros(11))
+    assisted.columns["solve_time"] = np.array([5e-4, 2e-3, 1e-3, 3e-3, *[1e-4] * 6, 9.0])
+    assisted.columns["solver_status"] = np.zeros(11)
+    summary = results.summarise(assisted, _result(force), 1500.0, 1000.0, "rti", STEP)
+    summary["scenario"] = {"step_s": STEP}
+    assert summary["controller"]["deadline_misses"] == 2   # the last row is no step: not 9 s
+    table = results.format_table(summary).splitlines()
+    assert any(line.split("  ")[0] == "solves over the 1 ms sample" and line.split()[-1] == "2"
+               for line in table), table
+    assert not any("deadline" in line for line in table), table
+
+
 # ------------------------------------------------------------------------------------------------
 # a user's controller: no solve_time (NaN), no actuator_force_max (item 5); a user's plant (12)
 # ------------------------------------------------------------------------------------------------
