@@ -4,6 +4,9 @@
   and start values that our master, the SSP export and the other masters' runners consume;
 - :mod:`cosim.master.fmu`: one FMU instance (typed access by name, log routing, FMI state machine);
 - :mod:`cosim.master.cosimulation`: :class:`CoSimulation`, the loop and its hooks;
+- :mod:`cosim.master.noise`: ``MeasurementNoise``, sensor noise as a ``to_controller`` hook of
+  either closed loop (imported from there: it needs the controller's measurement names, which
+  the engine itself does not);
 - :mod:`cosim.master.interrupts`: Ctrl-C outside FMU code; :mod:`cosim.master.exit_guard`:
   PythonFMU's exit crash in Python hosts.
 """

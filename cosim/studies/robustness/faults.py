@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.nlp.formulation import MEASUREMENT_NAMES
+from cosim.master.noise import MeasurementNoise
 from fmu_src.activation import PulseTrain
 
 SAMPLE_TIME = 1e-3
@@ -24,7 +25,8 @@ class SensorFaults:
 
     Attributes:
         noise_fraction: Gaussian noise sigma on every measured input as a fraction of that
-            signal's range (``channel_ranges``) [1].
+            signal's range (``channel_ranges``) [1]: :class:`cosim.master.noise.MeasurementNoise`
+            with these ranges as its scales.
         channel_ranges: range of each measured input, in :data:`MEASUREMENT_NAMES` order
             (tendon force [N], MTU length [m], MTU velocity [m/s], activation [1], excitation [1]).
         delay_steps: measurement delay in samples (1 ms each) [1].
@@ -76,8 +78,9 @@ class MeasurementChannel:
         self.step = step
         self._history: deque[np.ndarray] = deque(maxlen=faults.delay_steps + 1)
         self._held: np.ndarray | None = None
-        self._rng = np.random.default_rng(faults.seed)
-        self._sigma = faults.noise_fraction * np.asarray(faults.channel_ranges, dtype=float)
+        self._noise = MeasurementNoise(faults.noise_fraction, faults.seed,
+                                       scales=dict(zip(MEASUREMENT_NAMES, faults.channel_ranges,
+                                                       strict=True)))
         self.held_samples = 0
         self.nan_samples = 0
 
@@ -102,8 +105,7 @@ class MeasurementChannel:
             self.held_samples += 1
         else:
             self._held = None
-        if self.faults.noise_fraction > 0.0:
-            measured = measured + self._rng.normal(0.0, 1.0, measured.size) * self._sigma
+        self._noise.to_controller(round(time / self.step), time, measured)
         if self._in_window(time, self.faults.nan_duration):
             measured[:] = np.nan
             self.nan_samples += 1
