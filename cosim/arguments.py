@@ -73,4 +73,19 @@ def whole(low: int, high: int) -> Callable[[str], int]:
     return parse
 
 
-__all__ = ["DefaultsHelpFormatter", "OneLineParser", "number", "parse_assignment", "whole"]
+def add_sensor_noise_options(parser: argparse.ArgumentParser) -> None:
+    """``--sensor-noise FRACTION`` and ``--noise-seed N`` (the commands that run a controller
+    build ``cosim.master.noise.MeasurementNoise`` from them)."""
+    parser.add_argument("--sensor-noise", metavar="FRACTION", type=number(0, 1, low_inclusive=True),
+                        default=0.0,
+                        help="white Gaussian noise on every measurement the controller receives, "
+                             "sigma = FRACTION x the signal's scale (cosim.master.noise."
+                             "SIGNAL_SCALES: 1800 N tendon force, 29 mm MTU length, 0.72 m/s MTU "
+                             "velocity, 0.79 activation, 1 excitation, 1000 N actuator force) "
+                             "(default 0: none)")
+    parser.add_argument("--noise-seed", metavar="N", type=whole(0, 2**32 - 1), default=0,
+                        help="seed of the sensor noise (default 0)")
+
+
+__all__ = ["DefaultsHelpFormatter", "OneLineParser", "add_sensor_noise_options", "number",
+           "parse_assignment", "whole"]

@@ -157,6 +157,10 @@ def format_table(summary: dict) -> str:
             ("deadline misses / failures / fallbacks",
              f"{c['deadline_misses']} / {c['failures']} / {c['fallbacks']}"),
         ]
+        noise = summary.get("sensor_noise")
+        if noise and noise["fraction"] > 0.0:
+            rows.append(("sensor noise", f"{noise['fraction']:.3g} x each signal's scale "
+                                         f"(seed {noise['seed']})"))
     times = f"{summary['simulated_time_s']:.3f} s / {summary['wall_time_s']:.2f} s"
     rows += [("simulated / wall time", times),
              ("real-time factor", _number(summary["real_time_factor"], 1))]

@@ -7,12 +7,13 @@ import sys
 from pathlib import Path
 
 from cosim import results, scenario
-from cosim.arguments import DefaultsHelpFormatter, number, parse_assignment
+from cosim.arguments import DefaultsHelpFormatter, add_sensor_noise_options, number, parse_assignment
 from cosim.defaults import CONTROLLER_FMU, FMU_DIR, PLANT_FMU, RESULTS_DIR, STEP
 from cosim.errors import UserError
 from cosim.export.pythonfmu import resolve_fmus
 from cosim.files import output_folder
 from cosim.master import ORDERS, CoSimulation, RunResult, describe_system
+from cosim.master.noise import MeasurementNoise
 
 #: CLI option -> FMU variable name; each is set on whichever FMU has it.
 PLANT_OPTIONS = {"hop_frequency": "hop_frequency", "duty_cycle": "duty_cycle",
@@ -72,6 +73,7 @@ def add_parser(subparsers) -> None:
                      help="leave an optional controller input unconnected although the plant has "
                           "the output, e.g. applied_actuator_force: no force sensor (repeatable; "
                           "default: none)")
+    add_sensor_noise_options(run)
     run.add_argument("--order", choices=ORDERS, default="gauss-seidel",
                      help="master step order (default gauss-seidel)")
     run.add_argument("--out", type=Path, default=RESULTS_DIR,
@@ -91,12 +93,12 @@ def _progress(total_steps: int, label: str):
 
 
 def _run_one(cosim: CoSimulation, duration: float, label: str, csv_path: Path | None = None,
-             extra=None) -> RunResult:
+             extra=None, hooks=()) -> RunResult:
     steps = int(round(duration / cosim.step)) + 1
     bar = _progress(steps, label)
     try:
         return cosim.run(duration, csv_path=csv_path, progress=lambda _k: bar.update(1),
-                         extra_columns=extra)
+                         extra_columns=extra, hooks=hooks)
     finally:
         bar.close()
 
@@ -147,6 +149,8 @@ def execute(args: argparse.Namespace) -> int:
         raise UserError("--set controller.NAME=VALUE: there is no controller (--controller none)")
     if controller is None and args.disconnect:
         raise UserError("--disconnect: there is no controller (--controller none)")
+    if controller is None and args.sensor_noise:
+        raise UserError("--sensor-noise: there is no controller (--controller none)")
     plant_params = {fmu_name: getattr(args, option) for option, fmu_name in PLANT_OPTIONS.items()
                     if getattr(args, option) is not None}
     plant_params.update(assigned)
@@ -166,6 +170,18 @@ def execute(args: argparse.Namespace) -> int:
         _refuse_unknown(assigned, alone)
     _require_tendon_force(plant, alone)
     system = alone
+    noise = None
+    if controller is not None:     # described before the runs: a bad value costs nothing
+        system = describe_system(plant, controller, {**plant_params, **controller_params},
+                                 step=args.step, ignore_missing=True,
+                                 component_parameters=assigned_own,
+                                 disconnected=tuple(args.disconnect))
+        _refuse_unknown(assigned, system)
+        try:     # without noise no input needs a scale (a controller FMU of other inputs)
+            noise = MeasurementNoise(args.sensor_noise, args.noise_seed,
+                                     names=system.to_controller if args.sensor_noise else ())
+        except ValueError as exc:
+            raise UserError(f"--sensor-noise: {exc}") from None
     # every row of both runs goes to disk as it is computed: an interrupted or failed run keeps
     # them (the unassisted run in unassisted.csv, the assisted one in result.csv)
     with CoSimulation(alone) as loop:
@@ -176,11 +192,6 @@ def execute(args: argparse.Namespace) -> int:
     solver = "none"
     columns = list(unassisted.columns)
     if controller is not None:
-        system = describe_system(plant, controller, {**plant_params, **controller_params},
-                                 step=args.step, ignore_missing=True,
-                                 component_parameters=assigned_own,
-                                 disconnected=tuple(args.disconnect))
-        _refuse_unknown(assigned, system)
         for name in system.ignored_parameters:
             if name in given:   # a default the user's FMU does not have is no news
                 print(f"note: no FMU has a parameter {name}; the FMU's own value is used",
@@ -190,7 +201,8 @@ def execute(args: argparse.Namespace) -> int:
                       if "solver" in loop.controller.variables else args.solver or "unknown")
             extra = {f"unassisted_{name}": unassisted.columns[name]
                      for name in ("tendon_force", "activation") if name in unassisted.columns}
-            assisted = _run_one(loop, args.duration, "assisted", out / RESULT_CSV, extra)
+            assisted = _run_one(loop, args.duration, "assisted", out / RESULT_CSV, extra,
+                                hooks=[noise] if noise.fraction > 0.0 else [])
             record = scenario.record(loop, args.duration)
         columns = [*assisted.columns, *extra]
     summary = results.summarise(assisted, unassisted, threshold, actuator_limit, solver,
@@ -198,6 +210,7 @@ def execute(args: argparse.Namespace) -> int:
     summary["plant_fmu"] = str(plant)
     summary["controller_fmu"] = str(controller) if controller else None
     summary["order"] = args.order
+    summary["sensor_noise"] = noise.summary() if noise is not None else None
     summary.update(record)
     summary["column_units"] = results.column_units(system, columns)
     summary["files"] = {"result": RESULT_CSV,

@@ -14,19 +14,23 @@ import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from cosim.arguments import whole
+from cosim.arguments import add_sensor_noise_options, whole
 from cosim.defaults import FMU_DIR
 from cosim.errors import UserError
 from cosim.export.pythonfmu import build_all
 from cosim.files import output_folder, write_json
 from cosim.master import Interrupted
+from cosim.master.noise import SIGNAL_SCALES, MeasurementNoise, derived_seed
 from cosim.studies.cases import report
 from cosim.studies.cases.parallel import run_all
 from cosim.studies.cases.runner import GOAL_TOLERANCE, ControllerSpec, Scenario
+
+#: The signals whose sigma the JSON records (every one a controller FMU can receive).
+_SCALED = tuple(SIGNAL_SCALES)
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,18 @@ def add_options(parser: argparse.ArgumentParser, default_out: str) -> None:
                         help="Dask worker processes with --dask (default 2)")
     parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
                         help=f"where the project's FMUs are built (default {FMU_DIR})")
+    add_sensor_noise_options(parser)
+
+
+def with_sensor_noise(groups: list[list[Scenario]], fraction: float,
+                      seed: int) -> list[list[Scenario]]:
+    """Every scenario with the sensor noise ``fraction``; a group's scenarios (one plant and
+    excitation, the actuator known or not) share a seed derived from ``seed`` and the group's
+    first case, so they differ only in what the controller is told."""
+    if fraction == 0.0:
+        return groups
+    return [[replace(s, sensor_noise=fraction, noise_seed=derived_seed(seed, group[0].name))
+             for s in group] for group in groups]
 
 
 def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
@@ -75,7 +91,8 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
     except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
         raise UserError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
     options = study.options(args)
-    groups = study.groups(args.size, **options)
+    groups = with_sensor_noise(study.groups(args.size, **options), args.sensor_noise,
+                               args.noise_seed)
     controllers = study.controllers(args.size)
     runs = sum(len(g) for g in groups)
     print(f"{study.name}: {runs} scenarios in {len(groups)} groups x {len(controllers)} "
@@ -102,6 +119,10 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
     result = {"study": study.name, "grid": args.size,
               "command": "python -m cosim " + shlex.join([study.name, *(argv or _argv())]),
               "goal_tolerance": GOAL_TOLERANCE, "options": options,
+              "sensor_noise": {"fraction": args.sensor_noise, "seed": args.noise_seed,
+                               "sigma": MeasurementNoise(args.sensor_noise, names=_SCALED).sigma,
+                               "case_seeds": "derived_seed(seed, the group's first case name); "
+                                             "the oracle takes the plant's state (no noise)"},
               "controllers": [c.name for c in controllers],
               "controller_specs": [{"name": c.name, "fmu": c.fmu or "none (library-level oracle)",
                                     "parameters": dict(c.parameters),
@@ -134,6 +155,12 @@ def render(study: Study, result: dict[str, Any], heatmaps: str | None) -> str:
              f"{', Dask' if result['dask'] else ''}).", ""]
     if result.get("interrupted"):
         lines += [f"**Incomplete**: {result['interrupted']}.", ""]
+    noise = result.get("sensor_noise", {})
+    if noise.get("fraction"):
+        sigma = ", ".join(f"{name} {value:.3g}" for name, value in noise["sigma"].items())
+        lines += [f"Sensor noise on every controller input: sigma = {noise['fraction']:g} x each "
+                  f"signal's scale ({sigma}; SI units), seed {noise['seed']} (each group its "
+                  "own seed derived from it; the oracle takes the plant's state).", ""]
     lines += study.notes(result)
     lines += ["", "## Per controller", "", report.summary_table(result), ""]
     if heatmaps:
@@ -145,4 +172,4 @@ def render(study: Study, result: dict[str, Any], heatmaps: str | None) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Study", "add_options", "execute", "render"]
+__all__ = ["Study", "add_options", "execute", "render", "with_sensor_noise"]

@@ -41,6 +41,7 @@ from controller.fmu.parameters import CONTROLLER as CONTROLLER_TABLE
 from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import simulate_closed_loop
 from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
+from cosim.master.noise import MeasurementNoise
 from cosim.studies import figures as run_figures
 from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src.activation import PulseTrain
@@ -72,6 +73,10 @@ class Scenario:
             ideal one).
         oracle: the oracle runs on this scenario (it is slow on the implicit plants: a study
             may keep it to some).
+        sensor_noise: white Gaussian noise on every measurement a controller FMU receives,
+            sigma = this fraction x the signal's scale (:class:`cosim.master.noise.
+            MeasurementNoise`) [1]; 0: none. The oracle takes the plant's state: no noise.
+        noise_seed: the noise's seed: every controller of the case gets the same noise.
         row, column: where the case sits in the heatmaps.
         axes: the grid values of the case (JSON).
     """
@@ -86,6 +91,8 @@ class Scenario:
     told_model: HoppingParameters | None = None
     actuator_known: bool = True
     oracle: bool = True
+    sensor_noise: float = 0.0
+    noise_seed: int = 0
     row: str = ""
     column: str = ""
     axes: tuple[tuple[str, Any], ...] = ()
@@ -95,6 +102,7 @@ class Scenario:
             raise ValueError(f"hops = {self.hops!r} (allowed: integer in [2, 100])")
         if self.threshold_fraction is not None and not 0.0 < self.threshold_fraction <= 2.0:
             raise ValueError(f"threshold_fraction = {self.threshold_fraction!r} (allowed: (0, 2])")
+        MeasurementNoise(self.sensor_noise, self.noise_seed)    # refuses a bad value by name
 
     @property
     def duration(self) -> float:
@@ -144,7 +152,8 @@ class ControllerSpec:
         controller that is never told it)."""
         told = self.actuator_aware and scenario.actuator_known
         return (self.name, scenario.plant, scenario.pulses, scenario.hops, scenario.threshold,
-                scenario.threshold_fraction, scenario.actuator_force_max, scenario.model, told)
+                scenario.threshold_fraction, scenario.actuator_force_max, scenario.model, told,
+                scenario.sensor_noise, scenario.noise_seed)
 
     def fmu_values(self, scenario: Scenario, threshold: float,
                    declared: Sequence[str]) -> dict[str, Any]:
@@ -197,7 +206,10 @@ class Loops:
         return self._declared[fmu]
 
     def run(self, controller: str | None, plant_values: Mapping[str, Any],
-            controller_values: Mapping[str, Any] | None, duration: float) -> tuple[dict, _PlantInput | None]:
+            controller_values: Mapping[str, Any] | None, duration: float,
+            noise: tuple[float, int] = (0.0, 0)) -> tuple[dict, _PlantInput | None]:
+        """One run of the plant FMU with ``controller`` (None: alone); ``noise``: (fraction,
+        seed) of the sensor noise on the controller's inputs."""
         plant = self.fmu_dir / "MtuLegPlant.fmu"
         component_parameters = {PLANT: dict(plant_values)}
         if controller is not None:
@@ -213,7 +225,10 @@ class Loops:
                 loop.reset(system)
             hook = (_PlantInput(system.to_plant, int(round(duration / SAMPLE_TIME)))
                     if controller is not None else None)
-            result = loop.run(duration, hooks=[hook] if hook else [])
+            hooks = [hook] if hook else []
+            if controller is not None and noise[0] > 0.0:
+                hooks.insert(0, MeasurementNoise(*noise, names=system.to_controller))
+            result = loop.run(duration, hooks=hooks)
         except BaseException:
             self.drop(controller)   # after an FMI error only fmi2FreeInstance is safe
             raise
@@ -277,7 +292,8 @@ def controlled(scenario: Scenario, spec: ControllerSpec, threshold: float,
     if spec.fmu is None:
         return _oracle(scenario, spec, threshold, start)
     values = spec.fmu_values(scenario, threshold, loops.declared(spec.fmu))
-    columns, hook = loops.run(spec.fmu, scenario.plant_values(), values, scenario.duration)
+    columns, hook = loops.run(spec.fmu, scenario.plant_values(), values, scenario.duration,
+                              noise=(scenario.sensor_noise, scenario.noise_seed))
     return _record(columns, hook, time.perf_counter() - start, threshold,
                    scenario.actuator_force_max)
 
@@ -346,6 +362,7 @@ def run_group(scenarios: Sequence[Scenario], controllers: Sequence[ControllerSpe
         entry: dict[str, Any] = {
             "name": scenario.name, "row": scenario.row, "column": scenario.column,
             "axes": dict(scenario.axes), "threshold_N": threshold,
+            "sensor_noise": {"fraction": scenario.sensor_noise, "seed": scenario.noise_seed},
             "unassisted": {"hop_peaks_N": [round(float(p), 3) for p in peaks],
                            "worst_peak_N": worst, "worst_peak_ratio": worst / threshold,
                            "initial_tendon_force_N": float(reference.tendon_force[0]),
