@@ -300,6 +300,11 @@ class NmpcController:
         self._decay = actuator.lag_decay(runtime.model.actuator.time_constant,
                                          self.settings.sample_time)
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
+        # refuses a limit the structure has no rows for, by name
+        self.backend.set_actuator_force_rate_limit(runtime.actuator_force_rate_limit)
+        #: the largest change from one command to the next [N] (inf: no rate limit)
+        self.max_command_change = (runtime.actuator_force_rate_limit * self.settings.sample_time
+                                   if runtime.actuator_force_rate_limit > 0.0 else math.inf)
         if runtime.contact_force == 0.0:
             self._contact_limit = math.inf
         if delay != len(self._pending):   # another delay: the queue restarts empty
@@ -356,11 +361,21 @@ class NmpcController:
             peak = measured_force if math.isfinite(measured_force) else 0.0
         return self._finish(force, solve_time, status, peak)
 
+    def _command_ceiling(self) -> float:
+        """The contact gate's limit on the next command [N], never below what the rate limit
+        lets the command fall to (the device cannot drop faster: the gate waits for it)."""
+        return max(self._contact_limit, self._previous_force - self.max_command_change)
+
     def _finish(self, force: float, solve_time: float, status: StepStatus, peak: float) -> StepResult:
         u_max = self.runtime.actuator_force_max
         if not math.isfinite(force):
             force = 0.0
-        force = min(max(force, 0.0), u_max, self._contact_limit)
+        change = self.max_command_change   # a hard limit of the device: every path (a solve,
+        if change < math.inf:              # a fallback, a probe) keeps it, exactly
+            before = self._previous_force
+            force = min(max(force, before - change), before + change)
+        # [0, u_max] wins over the rate limit (only a lowered u_max can make them disagree)
+        force = min(max(force, 0.0), u_max, self._command_ceiling())
         self._previous_force = force
         acting = force
         if self._pending:
@@ -410,7 +425,9 @@ class NmpcController:
             if self.runtime.contact_force > 0.0:   # m[0]: the tendon force when u_0 acts
                 self._contact_limit = self.runtime.actuator_force_max * min(
                     1.0, m[0] / self.runtime.contact_force)
-                backend.ubx[f.layout.control[0]] = self._contact_limit / self.settings.actuator_force_scale
+                backend.ubx[f.layout.control[0]] = (min(self._command_ceiling(),
+                                                        self.runtime.actuator_force_max)
+                                                    / self.settings.actuator_force_scale)
             if forecast is not None:
                 forecast = forecast[len(self._pending):]
             f.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,

@@ -39,7 +39,8 @@ CONTROLLER_LEGAL = {("weight_u", "zero"), ("weight_du", "zero"), ("weight_force"
                     ("slack_weight_linear", "zero"),
                     ("actuator_force_max", "zero"), ("solve_deadline", "zero"),
                     ("input_delay_steps", "zero"), ("pennation_angle", "zero"),
-                    ("actuator_time_constant", "zero"), ("actuator_delay", "zero")}
+                    ("actuator_time_constant", "zero"), ("actuator_delay", "zero"),
+                    ("actuator_force_rate_limit", "zero")}   # 0 N/s: no rate limit
 #: Known validation gaps of the model library, found by these probes and listed here so that a
 #: fix shows up: refused, but the log line names no variable (KNOWN_UNNAMED), or accepted
 #: (KNOWN_ACCEPTED). Both are empty since the muscle parameters got upper bounds and the damping

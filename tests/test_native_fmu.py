@@ -795,6 +795,7 @@ def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant_fmu, 
     ({"actuator_delay": 0.0025}, "actuator_delay = 0.0025"),
     ({"standing_calibration": True}, "standing_calibration"),
     ({"offset_estimation": True}, "offset_estimation"),
+    ({"actuator_force_rate_limit": 20000.0}, "actuator_force_rate_limit = 20000"),
 ])
 def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc_fmu, values, needle):
     c = _native(native_nmpc_fmu)
@@ -820,6 +821,7 @@ def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc_fmu, name,
     ({"configuration": "actuator_aware"}, "configuration = 'actuator_aware'"),
     ({"offset_estimation": True}, "offset_estimation"),
     ({"standing_calibration": True}, "standing_calibration"),
+    ({"actuator_force_rate_limit": 20000.0}, "actuator_force_rate_limit = 20000.0"),
 ])
 def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
     from controller.fmu.configuration import configure

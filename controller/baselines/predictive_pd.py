@@ -9,6 +9,10 @@ rate, and acts on the predicted excess over the threshold:
     e_k   = max(F_T,k + T_p r_k - F_threshold, 0)    (predicted excess [N], 0 below)
     u_k   = clip(K_p e_k + K_d (e_k - e_k-1) / T_s, 0, u_max)
 
+With an actuator force rate limit R (:attr:`PdSettings.actuator_force_rate_limit`, 0: none) the
+command's change from the previous one is clipped to +-R T_s first (every sample, a non-finite
+input's 0 N too: the device cannot step), then to [0, u_max].
+
 The excess is taken where it is positive: below the threshold the controller is idle, so a jump
 of the force rate far below the threshold (a pulse onset) kicks no derivative action.
 
@@ -63,11 +67,15 @@ class PdSettings:
         force_threshold: F_threshold [N].
         actuator_force_max: u_max [N].
         sample_time: T_s [s].
+        actuator_force_rate_limit: R [N/s]: each command differs from the one before by at
+            most R T_s (0: no limit).
     """
 
     force_threshold: float = bounded(1500.0, low=0.0, high=1e6, unit="N")
     actuator_force_max: float = bounded(1000.0, low=0.0, high=1e5, unit="N", low_inclusive=True)
     sample_time: float = bounded(1e-3, low=0.0, high=1.0, unit="s")
+    actuator_force_rate_limit: float = bounded(0.0, low=0.0, high=1e9, unit="N/s",
+                                               low_inclusive=True)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -94,6 +102,7 @@ class PredictivePdController:
         self._last_force: float | None = None
         self._rate = 0.0
         self._last_excess: float | None = None
+        self._last_command = 0.0   # the rate limit's reference [N]
         self.stats = ControllerStats()
 
     def close(self) -> None:
@@ -121,7 +130,7 @@ class PredictivePdController:
             self.stats.fallbacks += 1
             self._last_force = None
             self._last_excess = None
-            return StepResult(0.0, 0.0, StepStatus.INVALID_INPUT, 0.0)
+            return StepResult(self._send(0.0), 0.0, StepStatus.INVALID_INPUT, 0.0)
         g, s = self.gains, self.settings
         h = s.sample_time
         if self._last_force is not None:
@@ -141,7 +150,7 @@ class PredictivePdController:
         command = g.proportional_gain * excess + g.derivative_gain * derivative
         if not math.isfinite(command):   # a huge finite measurement can overflow
             command = 0.0
-        command = min(max(command, 0.0), s.actuator_force_max)
+        command = self._send(command)
         elapsed = time.perf_counter() - start
         self.stats.solves += 1
         if self.record_solve_times:
@@ -149,16 +158,28 @@ class PredictivePdController:
         return StepResult(command, elapsed, StepStatus.OK,
                           predicted if math.isfinite(predicted) else 0.0)
 
+    def _send(self, command: float) -> float:
+        """``command`` [N] within the rate limit of the last one sent, then [0, u_max] (which
+        wins: only a lowered u_max can make the two disagree); remembered as the last sent."""
+        s = self.settings
+        if s.actuator_force_rate_limit > 0.0:
+            change = s.actuator_force_rate_limit * s.sample_time
+            command = min(max(command, self._last_command - change), self._last_command + change)
+        command = min(max(command, 0.0), s.actuator_force_max)
+        self._last_command = command
+        return command
+
     def snapshot(self) -> dict:
         """Copies of the evolving state (FMU get/set state); see :meth:`restore`."""
         return {"last_force": self._last_force, "rate": self._rate,
-                "last_excess": self._last_excess,
+                "last_excess": self._last_excess, "last_command": self._last_command,
                 "stats": replace(self.stats, solve_times=list(self.stats.solve_times))}
 
     def restore(self, state: dict) -> None:
         self._last_force = state["last_force"]
         self._rate = float(state["rate"])
         self._last_excess = state["last_excess"]
+        self._last_command = float(state["last_command"])
         s = state["stats"]
         self.stats = replace(s, solve_times=list(s.solve_times))
 

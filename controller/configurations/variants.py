@@ -126,19 +126,23 @@ def robust_positive_work_weight(slope: float, model: HoppingParameters | None = 
 
 def make_nmpc(configuration: str, model: HoppingParameters | None = None,
               force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
-              hop_frequency: float | None = None,
+              hop_frequency: float | None = None, actuator_force_rate_limit: float = 0.0,
               **controller_options) -> NmpcController | EstimatingNmpc:
     """An :class:`NmpcController` of ``configuration`` (rti back-end unless ``solver`` says
     otherwise), for :data:`ESTIMATING_CONFIGURATIONS` wrapped with its estimators
-    (:func:`with_estimation`).
+    (:func:`with_estimation`). ``actuator_force_rate_limit`` [N/s] > 0: the NLP bounds every
+    command change by it (the ``actuator_rate_limit`` structure), the hand-over NMPC too.
 
     The paper's and the default NMPC model an ideal actuator: a model with a lag is refused by
     name (``actuator_time_constant``); its delay, if any, is predicted through by all.
     ``controller_options`` go to :class:`NmpcController` (``deadline``, ``solver`` ...)."""
     model = model or HoppingParameters()
-    nmpc = NmpcController(settings_for(configuration, model),
-                          runtime_for(configuration, model, force_threshold, actuator_force_max,
-                                      hop_frequency), **controller_options)
+    settings = settings_for(configuration, model)
+    runtime = runtime_for(configuration, model, force_threshold, actuator_force_max, hop_frequency)
+    if actuator_force_rate_limit > 0.0:
+        settings = replace(settings, actuator_rate_limit=True)
+        runtime = replace(runtime, actuator_force_rate_limit=actuator_force_rate_limit)
+    nmpc = NmpcController(settings, runtime, **controller_options)
     if configuration not in ESTIMATING_CONFIGURATIONS:
         return nmpc
     return with_estimation(nmpc, controller_options=controller_options)
@@ -201,7 +205,8 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
     else:
         lag_settings = replace(AWARE_SETTINGS, actuator_model="lag", sample_time=s.sample_time,
                                inner_model=s.inner_model, force_rate_offset=s.force_rate_offset,
-                               force_velocity_slope_parameter=s.force_velocity_slope_parameter)
+                               force_velocity_slope_parameter=s.force_velocity_slope_parameter,
+                               actuator_rate_limit=s.actuator_rate_limit)
         # the actuator-aware structure's own cost (it has no impulse term): eq. 8's weights
         aware_cost = {name: getattr(_EQ8_RUNTIME, name) for name in ROBUST_COST_WEIGHTS}
         lag = NmpcController(lag_settings, replace(

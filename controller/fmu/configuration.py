@@ -21,7 +21,9 @@ The inner model (``model`` rows) is always the FMU's values: its muscle and body
 copied by the master) and what the controller is told of the actuator
 (``actuator_time_constant``, ``actuator_delay``). A lag > 0 needs a configuration that models
 it: the others are refused by name (they would ignore it). The delay must be a whole number of
-``sample_time`` (refused by name otherwise).
+``sample_time`` (refused by name otherwise). What it is told of the actuator's force rate limit
+(``actuator_force_rate_limit``) is the FMU's value too, whatever the configuration: a value > 0
+adds the NLP's command-change bounds (``actuator_rate_limit``), the hand-over NMPC's too.
 
 Estimation (:mod:`controller.estimation`): ``robust`` always estimates (the standing
 calibration, the dF_T/dt offset and the force-velocity slope, :func:`controller.configurations.variants.
@@ -138,7 +140,11 @@ def configure(values: Mapping[str, Any], *, chosen: Collection[str]) -> Configur
     base_runtime = variants.runtime_for(variant, model, float(values["force_threshold"]),
                                         float(values["actuator_force_max"]), pulses.frequency)
     resolved = _configured(resolved, "runtime", base_runtime, chosen)
-    runtime = CONTROLLER.build("runtime", resolved, base_runtime, model=model)
+    # the told rate limit is the FMU's value whatever the configuration, as the threshold
+    runtime = CONTROLLER.build("runtime", resolved, base_runtime, model=model,
+                               actuator_force_rate_limit=float(values["actuator_force_rate_limit"]))
+    if runtime.actuator_force_rate_limit > 0.0:   # the NLP's command-change rows
+        settings = replace(settings, actuator_rate_limit=True)
     calibration = bool(values["standing_calibration"]) and variant in USED_BY["standing_calibration"]
     return Configuration(variant, settings, runtime, calibration, offset, chosen,
                          unused_warnings(variant, values, chosen))

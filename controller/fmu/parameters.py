@@ -22,7 +22,7 @@ plant's name too) is the periodic forecast's expected period.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 from controller.configurations import variants
 from controller.configurations.variants import CONFIGURATIONS
@@ -30,7 +30,7 @@ from controller.nlp.formulation import MEASUREMENTS, FormulationSettings, Runtim
 from controller.nlp.solvers import BACKENDS, QP_SOLVERS
 from controller.nmpc import INPUT_DELAY_STEPS
 from fmu_src.activation import PulseTrain
-from fmu_src.checks import Range
+from fmu_src.checks import RANGE, Range
 from fmu_src.fmi.parameters import ACTUATOR, MODEL
 from fmu_src.fmi.table import Table, Variable, input_variable, output_variable, parameter
 
@@ -66,6 +66,11 @@ def _measured(name: str, unit: str, description: str) -> Variable:
     return row.noted(_HELD) if name == "excitation" else row
 
 
+def _field_range(cls: type, name: str) -> Range:
+    """The range of a library dataclass field (what its own check enforces)."""
+    return next(f.metadata[RANGE] for f in fields(cls) if f.name == name)
+
+
 def told(row: Variable) -> Variable:
     """A shared actuator row as the controller declares it: what it is told of the actuator."""
     described = row.description[0].lower() + row.description[1:]
@@ -82,7 +87,8 @@ FMU_DEFAULT_CONFIGURATION = variants.DEFAULT_CONFIGURATION
 
 #: The FMU-only parameters, checked in this order before the library objects are built.
 FMU_PARAMETERS = ("solver", "activation_prediction", "sqp_iterations", "qp_solver",
-                  "input_delay_steps", "solve_deadline", "configuration")
+                  "input_delay_steps", "solve_deadline", "configuration",
+                  "actuator_force_rate_limit")
 
 #: Rows that a host may leave to the configuration (controller.fmu.configuration): the structure
 #: of the NLP and its run-time weights; a value the host sets overrides the configuration's.
@@ -242,6 +248,13 @@ CONTROLLER = Table([
         "default refuse it"),
     told(ACTUATOR["actuator_delay"]).noted("a whole number of sample_time; the state is "
                                            "predicted through the commands not yet acting"),
+    parameter("actuator_force_rate_limit", "What the controller is told of the actuator's force "
+              "rate limit R (0: none): every command differs from the one before by at most R "
+              "sample_time, on every path (a solve: the NLP bounds each command change, the "
+              "first against the last command sent; a fallback plan; the robust configuration's "
+              "actuator probe and hand-over), so that the force of an actuator with that limit "
+              "never reaches it", "N/s", start=0.0,
+              range=_field_range(RuntimeParameters, "actuator_force_rate_limit")),
 ], defaults={"model": RuntimeParameters().model, "runtime": RuntimeParameters(),
              "settings": FormulationSettings(), "pulses": PulseTrain()})
 

@@ -57,6 +57,9 @@ PD = Table([
     parameter("rate_filter_time", "Time constant of the first-order filter on the measured force "
               "rate (0: the raw finite difference)", "s",
               source="gains.rate_filter_time").noted(_TUNED),
+    parameter("actuator_force_rate_limit", "What the controller is told of the actuator's force "
+              "rate limit R (0: none): each command differs from the one before by at most R "
+              "sample_time", "N/s", source="settings.actuator_force_rate_limit"),
 ], defaults={"settings": PdSettings(), "gains": DEFAULT_GAINS})
 
 __all__ = ["PD"]

@@ -60,6 +60,15 @@ Structures added for model-class mismatch (issue 17; also off by default):
   the hook of its online estimation (:mod:`controller.estimation`), which is how the NMPC learns
   how much its actuator can change the force of a muscle whose force depends less (or more) on
   its velocity than the inner model's.
+
+Structure added for a rate-limited actuator (issue 26; off by default):
+
+- ``actuator_rate_limit``: one more constraint row per interval, the command change
+  u_k - u_{k-1} (u_{-1} the last command sent, ``previous_actuator_force`` in p) bounded by
+  +-R T, R = :attr:`RuntimeParameters.actuator_force_rate_limit` [N/s] and T the time between
+  the two commands (T_s for the first and the fine intervals, the previous interval's length
+  after it). The bounds are set at run time (:meth:`Formulation.bounds`; R = 0: none), so one
+  solver serves every limit; a plant whose applied force has the same limit never reaches it.
 """
 
 from __future__ import annotations
@@ -185,6 +194,8 @@ class FormulationSettings:
         force_velocity_slope_parameter: the inner model's force-velocity slope s [1] is an NLP
             parameter (the last model constant, :meth:`Formulation.model_vector`) instead of
             the library constant.
+        actuator_rate_limit: add the rows that bound each command change by the actuator's
+            force rate limit (:attr:`RuntimeParameters.actuator_force_rate_limit`, at run time).
     """
 
     horizon_steps: int = bounded(15, low=1, high=200, low_inclusive=True, integer=True)
@@ -209,11 +220,12 @@ class FormulationSettings:
     force_rate_offset: bool = False
     force_velocity_slope_parameter: bool = False
     impulse_cost: bool = False
+    actuator_rate_limit: bool = False
 
     def __post_init__(self) -> None:
         check_fields(self)
         for name in ("positive_work_penalty", "eliminate_states", "force_rate_offset",
-                     "force_velocity_slope_parameter", "impulse_cost"):
+                     "force_velocity_slope_parameter", "impulse_cost", "actuator_rate_limit"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} = {getattr(self, name)!r} (allowed: True or False)")
 
@@ -247,7 +259,7 @@ _LATER_SETTINGS = {"actuator_model": "ideal", "coarse_steps": 0, "coarse_sample_
                    "coarse_integrator_steps": 1, "positive_work_penalty": False,
                    "power_scale": 100.0, "eliminate_states": False, "inner_model": "linearised",
                    "force_rate_offset": False, "force_velocity_slope_parameter": False,
-                   "impulse_cost": False}
+                   "impulse_cost": False, "actuator_rate_limit": False}
 
 
 @dataclass(frozen=True)
@@ -269,6 +281,9 @@ class RuntimeParameters:
         contact_force: below this tendon force (at the time the next command acts) the command
             is limited to u_max F_T / contact_force [N]: with a slack tendon the foot is
             unloaded and the inner model, whose tendon is always taut, no longer holds (0: off).
+        actuator_force_rate_limit: the actuator's force rate limit R [N/s] (0: none): every
+            command differs from the one before by at most R T_s (a hard limit of the device;
+            structures with ``actuator_rate_limit``).
         model: the inner model's constants (its :data:`MODEL_PARAMETER_NAMES` are NLP parameters,
             its other constants must be the library defaults'; its contraction model one of
             :data:`INNER_MODELS`: the equations are those of ``FormulationSettings.inner_model``).
@@ -288,6 +303,8 @@ class RuntimeParameters:
     expected_excitation_period: float = bounded(0.0, low=0.0, high=2.0, unit="s",
                                                 low_inclusive=True)
     contact_force: float = bounded(0.0, low=0.0, high=1e5, unit="N", low_inclusive=True)
+    actuator_force_rate_limit: float = bounded(0.0, low=0.0, high=1e9, unit="N/s",
+                                               low_inclusive=True)
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, HoppingParameters):
@@ -315,6 +332,8 @@ class Layout:
         initial: (5,) indices of the initial-state equality in g.
         gap: (N, 5) indices of the shooting gaps in g.
         soft: (N,) indices of the soft force bounds (nodes 1..N) in g.
+        rate: (N,) indices of the command-change bounds u_k - u_{k-1} in g (``actuator_rate_limit``;
+            empty without).
     """
 
     state: np.ndarray
@@ -323,6 +342,7 @@ class Layout:
     initial: np.ndarray
     gap: np.ndarray
     soft: np.ndarray
+    rate: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
 
     @property
     def n_w(self) -> int:
@@ -330,12 +350,13 @@ class Layout:
 
     @property
     def n_g(self) -> int:
-        return int(self.initial.size + self.gap.size + self.soft.size)
+        return int(self.initial.size + self.gap.size + self.soft.size + self.rate.size)
 
 
-def _stage_layout(n: int, n_state: int = N_STATE) -> Layout:
+def _stage_layout(n: int, n_state: int = N_STATE, rate_rows: bool = False) -> Layout:
     """Stage-ordered variables [z0 u0 | z1 s1 u1 | ... | zN sN] and constraints
-    [init | gap0 soft1 | gap1 soft2 | ...], which keeps the KKT matrix banded."""
+    [init | gap0 soft1 | gap1 soft2 | ...], which keeps the KKT matrix banded; the command-change
+    rows (``rate_rows``) after them (a structure added later: the others keep their rows)."""
     state, control, slack = np.zeros((n + 1, n_state), int), np.zeros(n, int), np.zeros(n, int)
     i = 0
     for k in range(n + 1):
@@ -354,7 +375,8 @@ def _stage_layout(n: int, n_state: int = N_STATE) -> Layout:
         gap[k] = np.arange(j, j + n_state)
         soft[k] = j + n_state
         j += n_state + 1
-    return Layout(state, control, slack, initial, gap, soft)
+    rate = np.arange(j, j + n) if rate_rows else np.zeros(0, int)
+    return Layout(state, control, slack, initial, gap, soft, rate)
 
 
 class Formulation:
@@ -386,7 +408,7 @@ class Formulation:
         names = self.parameter_names
         self.model_slice = slice(names.index(MODEL_PARAMETER_NAMES[0]), len(names))
         self._index = {name: i for i, name in enumerate(names)}
-        self.layout = _stage_layout(n, len(self.decided))
+        self.layout = _stage_layout(n, len(self.decided), s.actuator_rate_limit)
         self.standing_mtu_length = float(leg.standing_state(SCALING_MODEL)[1])
         scale = [s.variable_force_scale, s.variable_length_scale, s.variable_velocity_scale, 1.0,
                  s.actuator_force_scale]
@@ -447,6 +469,10 @@ class Formulation:
                 z_full.append(z[k + 1])
             # F_T,k+1 - s_k+1 <= threshold, all in scaled force units
             put(self.layout.soft[k], z[k + 1][0] - slack[k] - par["force_threshold"] / fs)
+            if s.actuator_rate_limit:   # u_k - u_{k-1}, the first against the last sent (scaled)
+                before = (par["previous_actuator_force"] / s.actuator_force_scale if k == 0
+                          else u[k - 1])
+                put(self.layout.rate[k], u[k] - before)
             u_n = u[k] * s.actuator_force_scale
             du_n = (u[k] - z_full[k][4]) * s.actuator_force_scale
             f_n = z[k + 1][0] * fs
@@ -472,6 +498,11 @@ class Formulation:
         self._lbg = np.zeros(self.layout.n_g)
         self._ubg = np.zeros(self.layout.n_g)
         self._lbg[self.layout.soft] = -np.inf
+        self._lbg[self.layout.rate] = -np.inf    # no limit until bounds() is given one
+        self._ubg[self.layout.rate] = np.inf
+        # time between command k-1 and command k [s]: a sample for the first, then the
+        # previous interval's length
+        self._command_spacing = np.array((s.sample_time, *s.interval_lengths[:-1]))
         self._rollout = self._rollout_function()
         self._packed_model: HoppingParameters | None = None
         self._packed_model_vector = np.zeros(self.model_slice.stop - self.model_slice.start)
@@ -642,14 +673,28 @@ class Formulation:
         """Position of ``name`` in p (:attr:`parameter_names`)."""
         return self._index[name]
 
-    def bounds(self, actuator_force_max: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(lbx, ubx, lbg, ubg): 0 <= u <= u_max, s >= 0, states free, g as built."""
+    def bounds(self, actuator_force_max: float, actuator_force_rate_limit: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(lbx, ubx, lbg, ubg): 0 <= u <= u_max, s >= 0, states free, g as built; with
+        ``actuator_rate_limit`` each command change within +-R T (R =
+        ``actuator_force_rate_limit`` [N/s], 0: unbounded). ValueError for R > 0 without that
+        structure (the NLP would ignore it)."""
         lbx = np.full(self.layout.n_w, -np.inf)
         ubx = np.full(self.layout.n_w, np.inf)
         lbx[self.layout.control] = 0.0
         ubx[self.layout.control] = actuator_force_max / self.settings.actuator_force_scale
         lbx[self.layout.slack] = 0.0
-        return lbx, ubx, self._lbg.copy(), self._ubg.copy()
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        if actuator_force_rate_limit > 0.0:
+            if not self.settings.actuator_rate_limit:
+                raise ValueError(f"actuator_force_rate_limit = {actuator_force_rate_limit!r} N/s "
+                                 "needs the NMPC's actuator_rate_limit structure (allowed "
+                                 "without it: 0, no limit)")
+            change = (actuator_force_rate_limit * self._command_spacing
+                      / self.settings.actuator_force_scale)
+            lbg[self.layout.rate] = -change
+            ubg[self.layout.rate] = change
+        return lbx, ubx, lbg, ubg
 
     def initial_guess(self, p: np.ndarray, controls: np.ndarray | None = None) -> np.ndarray:
         """A primal w: the model rolled out from the measured state with the given actuator
@@ -692,6 +737,8 @@ class Formulation:
             iw[lay.slack[k]] = lay.slack[min(k + 1, last - 1)]
             ig[lay.gap[k]] = lay.gap[min(k + 1, last - 1)]
             ig[lay.soft[k]] = lay.soft[min(k + 1, last - 1)]
+            if lay.rate.size:
+                ig[lay.rate[k]] = lay.rate[min(k + 1, last - 1)]
         # the initial-state multiplier is the node-0 costate, i.e. the old gap-0 multiplier
         ig[lay.initial] = lay.gap[0]
         return iw, ig

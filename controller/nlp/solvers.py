@@ -87,6 +87,13 @@ class Backend(ABC):
         _, ubx, _, _ = self.formulation.bounds(actuator_force_max)
         self.ubx[:] = ubx   # in place: the compiled solver holds pointers to these buffers
 
+    def set_actuator_force_rate_limit(self, actuator_force_rate_limit: float) -> None:
+        """The bound R [N/s] on each command change for the following solves (0: none;
+        structures with ``actuator_rate_limit``, :meth:`Formulation.bounds`)."""
+        _, _, lbg, ubg = self.formulation.bounds(1.0, actuator_force_rate_limit)
+        self.lbg[:] = lbg   # in place, as ubx
+        self.ubg[:] = ubg
+
     def cold_start(self, controls: np.ndarray | None = None) -> None:
         """Initial iterate from a model rollout of :attr:`p` (``controls`` [N] or the previous
         force held), zero multipliers."""

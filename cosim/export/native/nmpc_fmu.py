@@ -20,7 +20,9 @@ intervals, no forecast, no offset), i.e. ``paper`` and ``default`` with either i
 per build (String parameters allow only the built value). :func:`generate` refuses the others by
 name, and the FMU refuses at initialisation what it cannot serve: a told lag
 (``actuator_time_constant`` > 0: it models an ideal actuator) and the estimation switches
-(``standing_calibration``, ``offset_estimation``), which run in ``TendonForceNmpc``; the XML
+(``standing_calibration``, ``offset_estimation``), which run in ``TendonForceNmpc``, and a told
+actuator force rate limit (``actuator_force_rate_limit`` > 0: its NLP has no command-change
+bounds); the XML
 description of each says so (:data:`NATIVE_NOTES`), after the twin's, which names the
 configurations that use it. As in the twin, a value the host sets overrides the configuration
 even when it equals the start value: the built configuration's values are the start values, and
@@ -49,7 +51,8 @@ RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "a
                  "hop_frequency")
 #: Parameters the C model checks itself: a value other than 0 / false is refused by name at
 #: initialisation (it models an ideal actuator and has no estimator).
-REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation")
+REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation",
+                      "actuator_force_rate_limit")
 #: The configurations (controller.configurations.variants) whose NLP the C model serves.
 SERVED_CONFIGURATIONS = ("paper", "default")
 #: What the native build does with the parameters its configuration may use but it does not
@@ -63,6 +66,9 @@ NATIVE_NOTES = {
     "offset_estimation": "this native build refuses true at initialisation: the estimators run "
                          "in TendonForceNmpc",
     "hop_frequency": "this native build accepts it and does not use it (no periodic forecast)",
+    "actuator_force_rate_limit": "this native build refuses a value other than 0 at "
+                                 "initialisation: its NLP has no command-change bounds (they run "
+                                 "in TendonForceNmpc)",
 }
 
 
@@ -130,6 +136,11 @@ def check_served(configuration) -> None:
         if getattr(configuration, name):
             raise ValueError(f"{name} = True is not served by the native NMPC (allowed: False; "
                              "the estimation runs in TendonForceNmpc)")
+    if configuration.runtime.actuator_force_rate_limit > 0.0:
+        raise ValueError(f"actuator_force_rate_limit = "
+                         f"{configuration.runtime.actuator_force_rate_limit!r} N/s is not served "
+                         "by the native NMPC (allowed: 0, no limit; TendonForceNmpc bounds the "
+                         "command changes)")
     settings = configuration.settings
     if parameter_names(settings) != PARAMETER_NAMES or settings.coarse_steps:
         raise ValueError(f"the NLP of these settings ({settings.key()}) is not the paper's "

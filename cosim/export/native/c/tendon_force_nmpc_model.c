@@ -19,7 +19,8 @@
  *
  * This NMPC models an ideal actuator and has no estimator: actuator_time_constant > 0,
  * standing_calibration and offset_estimation are refused by name at initialisation (the
- * pythonfmu TendonForceNmpc runs them).
+ * pythonfmu TendonForceNmpc runs them), and so is actuator_force_rate_limit > 0 (its NLP has no
+ * command-change bounds).
  *
  * Communication steps are placed on the controller's sample grid t_0 + k sample_time as
  * controller/fmu/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
@@ -157,6 +158,12 @@ int model_check_parameters(const ModelContext *ctx) {
     if (ctx->values[VR_OFFSET_ESTIMATION] != 0.0) {
         model_log(ctx, 1, "offset_estimation = true is not supported by this native NMPC "
                   "(allowed: false; the estimation runs in TendonForceNmpc)");
+        ok = 0;
+    }
+    if (ctx->values[VR_ACTUATOR_FORCE_RATE_LIMIT] != 0.0) {
+        model_log(ctx, 1, "actuator_force_rate_limit = %.17g N/s is not supported by this native "
+                  "NMPC (allowed: 0 N/s, no limit: its NLP has no command-change bounds; "
+                  "TendonForceNmpc bounds them)", ctx->values[VR_ACTUATOR_FORCE_RATE_LIMIT]);
         ok = 0;
     }
     return ok ? MODEL_OK : MODEL_ERROR;
