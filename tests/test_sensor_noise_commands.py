@@ -75,6 +75,30 @@ def test_run_applies_and_records_the_noise(fmu_dir, tmp_path):
     assert summary["assisted"]["peak_tendon_force_N"] <= 1.03 * 1500.0
 
 
+def test_the_same_seed_gives_the_same_loop_through_the_fmus_and_in_python(fmu_dir, tmp_path):
+    """The hook draws per signal in its table's order whatever the host's order: the master
+    (connection order, the force sensor among them) and the Python loop (MEASUREMENT_NAMES)
+    give the same noisy closed loop (bit for bit when measured; the stated tolerance is the
+    noise-free comparison's, tests/test_cosim_run.py)."""
+    from controller.configurations import variants
+    from controller.nmpc import simulate_closed_loop
+    from cosim.master.noise import MeasurementNoise
+
+    _, master = _run(fmu_dir, tmp_path / "master", "--sensor-noise", "0.01", "--noise-seed", "3")
+    loops = []
+    for hooks in ([MeasurementNoise(0.01, 3)], []):
+        controller = variants.make_nmpc(variants.DEFAULT_CONFIGURATION, hop_frequency=2.5,
+                                        deadline=None)
+        try:
+            loops.append(simulate_closed_loop(controller, 1.0, hooks=hooks))
+        finally:
+            controller.close()
+    noisy, clean = loops
+    peak = master["tendon_force"].max()
+    assert np.max(np.abs(noisy.tendon_force - master["tendon_force"])) <= 0.005 * peak
+    assert np.max(np.abs(clean.tendon_force - master["tendon_force"])) > 0.005 * peak
+
+
 def test_a_case_gets_the_noise_and_records_it(fmu_dir):
     robust = ControllerSpec("robust", CONTROLLER_FMU, (("configuration", "robust"),),
                             actuator_aware=True)
