@@ -123,3 +123,22 @@ def test_a_groups_cases_share_the_seed_and_groups_differ():
     assert with_sensor_noise(groups, 0.0, 1) is groups
     with pytest.raises(ValueError, match="fraction"):
         Scenario("bad", sensor_noise=-0.1)
+
+
+def test_quick_compare_records_the_noise_of_every_case(fmu_dir, tmp_path):
+    from cosim.cli import main
+
+    out = tmp_path / "compare"
+    assert main(["compare", "--quick", "--sensor-noise", "0.01", "--noise-seed", "1", "--out",
+                 str(out), "--fmu-dir", str(fmu_dir)]) == 0
+    result = json.loads((out / "compare.json").read_text())
+    assert result["sensor_noise"]["fraction"] == 0.01 and result["sensor_noise"]["seed"] == 1
+    assert result["sensor_noise"]["sigma"]["tendon_force"] == pytest.approx(18.0)
+    seeds = {}
+    for s in result["scenarios"]:
+        assert s["sensor_noise"]["fraction"] == 0.01
+        seeds.setdefault(s["name"].split(", known")[0].split(", unknown")[0], set()).add(
+            s["sensor_noise"]["seed"])
+    assert all(len(group) == 1 for group in seeds.values())            # shared in a group
+    assert len({next(iter(group)) for group in seeds.values()}) == len(seeds)   # not across
+    assert "Sensor noise on every controller input" in (out / "report.md").read_text()
