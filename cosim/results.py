@@ -163,6 +163,10 @@ def format_table(summary: dict) -> str:
             (f"solves over {sample}", str(c["deadline_misses"])),
             ("failures / fallbacks", f"{c['failures']} / {c['fallbacks']}"),
         ]
+        noise = summary.get("sensor_noise")
+        if noise and noise["fraction"] > 0.0:
+            rows.append(("sensor noise", f"{noise['fraction']:.3g} x each signal's scale "
+                                         f"(seed {noise['seed']})"))
     times = f"{summary['simulated_time_s']:.3f} s / {summary['wall_time_s']:.2f} s"
     rows += [("simulated / wall time", times),
              ("real-time factor", _number(summary["real_time_factor"], 1))]
