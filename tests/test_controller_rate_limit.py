@@ -25,6 +25,7 @@ from controller.nmpc import NmpcController, simulate_closed_loop
 from cosim.defaults import CONTROLLER_FMU, PD_FMU
 from fmu_src import hopping
 from fmu_src.activation import PulseTrain
+from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
 from tests.fmu_stepping import SteppedFmu
 
@@ -262,3 +263,13 @@ def test_cosim_run_refuses_a_negative_limit_in_one_line(fmu_dir, tmp_path):
     assert done.returncode != 0
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "actuator_force_rate_limit" in lines[0], done.stderr
+
+
+def test_a_rate_limit_in_the_inner_model_alone_is_refused_not_ignored():
+    """The told limit lives in RuntimeParameters.actuator_force_rate_limit; an inner model whose
+    actuator carries another one would otherwise be ignored silently."""
+    limited = HoppingParameters(actuator=ActuatorParameters(force_rate_limit=2e4))
+    with pytest.raises(ValueError, match="actuator_force_rate_limit = 20000.0 N/s in the inner"):
+        RuntimeParameters(model=limited)
+    told = RuntimeParameters(model=limited, actuator_force_rate_limit=2e4)
+    assert told.actuator_force_rate_limit == 2e4

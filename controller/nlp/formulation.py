@@ -318,6 +318,14 @@ class RuntimeParameters:
             name, value, fixed = differences[0]
             raise ValueError(f"{name} = {value!r} is not an NMPC run-time parameter (allowed: "
                              f"{fixed!r}, the library default the NLP is built with)")
+        # the told rate limit has one home, actuator_force_rate_limit: an inner model that
+        # carries another would be silently ignored
+        told = self.model.actuator.force_rate_limit
+        if told not in (0.0, self.actuator_force_rate_limit):
+            raise ValueError(f"actuator_force_rate_limit = {told!r} N/s in the inner model's "
+                             "actuator: the NMPC bounds its commands by RuntimeParameters."
+                             f"actuator_force_rate_limit ({self.actuator_force_rate_limit!r} N/s;"
+                             " allowed in the model: 0 or that value)")
         check_fields(self)
 
 
