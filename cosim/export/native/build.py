@@ -11,6 +11,9 @@
   (``gcc -O2 -fPIC -shared``, FMI headers from the installed fmpy package), and
   ``binaries/win64/<id>.dll`` from the same sources when the MinGW-w64 cross compiler is
   installed (:mod:`cosim.export.native.platforms`: one compile path for every platform);
+  an FMI 3.0 build (``NativeFmuSpec.fmi_version == 3``: the wrapper ``c/fmi3_cs.c`` instead of
+  ``c/fmi2_cs.c`` over the same model and ``c/adapter.c``) names them by platform tuple,
+  ``binaries/{x86_64-linux,x86_64-windows,aarch64-linux}/``;
 - ``resources/build_info.json``: the digest of every input (sources, CasADi and fmpy versions,
   each platform's compiler, linker and flags). An FMU whose digest matches is not rebuilt;
   finished FMUs are cached outside the repository (:func:`native_cache_dir`), the generated C is
@@ -50,6 +53,16 @@ CONTROLLER_ID = "TendonForceNmpcNative"
 #: Bump when the build changes in a way the digest cannot see (e.g. a new MinGW runtime: the
 #: digest holds compiler and linker versions, not the system libraries linked in).
 BUILD_REVISION = "1"
+#: The FMI versions a native FMU is built for, and the adapter files of each (the version's
+#: wrapper first, then the version-free half and the model interface: one model core).
+FMI_VERSIONS = (2, 3)
+ADAPTER_FILES: dict[int, tuple[str, ...]] = {
+    2: ("fmi2_cs.c", "adapter.c", "adapter.h", "model.h"),
+    3: ("fmi3_cs.c", "adapter.c", "adapter.h", "model.h"),
+}
+#: Where ``python -m cosim build --native --fmi-version 3`` puts the FMI 3.0 FMUs, inside the
+#: FMU folder (their names are the FMI 2.0 twins').
+FMI3_SUBDIR = "fmi3"
 #: The Linux compiler and flags (:data:`cosim.export.native.platforms.LINUX64`).
 CC = LINUX64.cc
 CFLAGS = LINUX64.flags
@@ -60,13 +73,22 @@ class NativeBuildError(RuntimeError):
 
 
 def fmi_headers_dir() -> Path:
-    """The FMI 2.0 headers shipped with the installed fmpy package."""
+    """The FMI 2.0 and 3.0 headers shipped with the installed fmpy package."""
     import fmpy
 
     path = Path(fmpy.__file__).resolve().parent / "c-code"
-    if not (path / "fmi2Functions.h").is_file():
-        raise NativeBuildError(f"fmpy has no FMI 2.0 headers in {path}")
+    for version, header in ((2, "fmi2Functions.h"), (3, "fmi3Functions.h")):
+        if not (path / header).is_file():
+            raise NativeBuildError(f"fmpy has no FMI {version}.0 headers in {path}")
     return path
+
+
+def check_fmi_version(fmi_version: int) -> int:
+    """``fmi_version`` if a native FMU can be built for it, else a NativeBuildError."""
+    if fmi_version not in FMI_VERSIONS:
+        raise NativeBuildError(f"fmi_version = {fmi_version!r} is not supported (allowed: "
+                               f"{', '.join(map(str, FMI_VERSIONS))})")
+    return fmi_version
 
 
 def native_cache_dir() -> Path:
@@ -94,7 +116,8 @@ def input_digest(extra_files: list[Path], extra: dict | None = None,
     chosen = selected_toolchains() if toolchains is None else toolchains
     named = {_digest_name(p): p for p in files}
     # the installed fmpy's FMI headers by name: wherever that environment is
-    named.update({f"fmi-headers/{p.name}": p for p in sorted(fmi_headers_dir().glob("fmi2*.h"))})
+    named.update({f"fmi-headers/{p.name}": p
+                  for p in sorted(fmi_headers_dir().glob("fmi[23]*.h"))})
     record = {"files": {name: hashlib.sha256(p.read_bytes()).hexdigest()
                         for name, p in named.items()},
               "casadi": ca.__version__, "fmpy": fmpy.__version__,
@@ -179,20 +202,25 @@ class NativeFmuSpec:
     """How to make one native FMU.
 
     ``generate(stage, guid) -> (model_description, sources, documentation)`` writes nothing
-    itself; it returns the texts (the CasADi C included).
+    itself; it returns the texts (the CasADi C included). ``fmi_version`` 3: an FMI 3.0 FMU
+    (``guid`` is then its instantiation token), whose binaries go to the FMI 3.0 platform
+    folders; the version is part of the digest (``digest_extra``), so the two never share a
+    cache entry or a GUID.
     """
 
     identifier: str
     generate: Callable[[Path, str], tuple[str, dict[str, str], str]]
     digest_files: list[Path]
     digest_extra: dict = field(default_factory=dict)
+    fmi_version: int = 2
 
 
 def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Path:
     """Build (or reuse from ``dest`` or the cache) the FMU of ``spec`` into ``dest``."""
     dest = Path(dest)
     target = dest / f"{spec.identifier}.fmu"
-    toolchains = selected_toolchains()
+    version = check_fmi_version(spec.fmi_version)
+    toolchains = selected_toolchains(version)
     digest = input_digest(spec.digest_files, spec.digest_extra, toolchains)
     if not force:
         info = read_build_info(target) if target.is_file() else None
@@ -203,7 +231,7 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
             dest.mkdir(parents=True, exist_ok=True)
             _install(target, lambda part: shutil.copy2(cached, part))
             return target
-    platforms = ", ".join(t.platform for t in toolchains)
+    platforms = ", ".join(t.folder(version) for t in toolchains)
     print(f"note: building {target.name}: generating and compiling its C code for {platforms} "
           f"(first build of these sources: tens of seconds; cached in {native_cache_dir()})",
           file=sys.stderr, flush=True)
@@ -222,13 +250,17 @@ def build_native_fmu(spec: NativeFmuSpec, dest: Path, force: bool = False) -> Pa
         c_files = [n for n in sources if n.endswith(".c")]
         libraries = {}
         for toolchain in toolchains:   # every platform from the same sources/, one code path
-            library = stage / f"{spec.identifier}{toolchain.suffix}"
+            library = stage / toolchain.folder(version) / f"{spec.identifier}{toolchain.suffix}"
+            library.parent.mkdir()
             compile_library(stage / "sources", c_files, library, toolchain)
-            libraries[f"binaries/{toolchain.platform}/{library.name}"] = library
-        records = [toolchain_record(t) for t in toolchains]
+            libraries[f"binaries/{toolchain.folder(version)}/{library.name}"] = library
+        records = {t.folder(version): toolchain_record(t) for t in toolchains}
+        first = records[toolchains[0].folder(version)]
         info = {"digest": digest, "guid": guid, "casadi": ca.__version__,
-                "cc": records[0]["cc"], "flags": records[0]["flags"],
-                "platforms": {r["platform"]: r for r in records}, "identifier": spec.identifier}
+                "cc": first["cc"], "flags": first["flags"], "platforms": records,
+                "identifier": spec.identifier}
+        if version != 2:
+            info["fmi_version"] = f"{version}.0"
         cache = native_cache_dir() / digest
         cache.mkdir(parents=True, exist_ok=True)
         _install(cache / target.name, lambda part: _pack(part, model_description, sources,

@@ -36,12 +36,14 @@ from pathlib import Path
 import casadi as ca
 
 from cosim.export.native import nmpc, variables
+from cosim.export.native.build import ADAPTER_FILES as BUILD_ADAPTER_FILES
 from cosim.export.native.build import C_DIR, CONTROLLER_ID, NativeFmuSpec, python_sources
 
 MODEL_C = "tendon_force_nmpc_model.c"
 #: Solves that may run at the same time in one process (CasADi memory objects of the library).
 MAX_CONCURRENT_SOLVES = 64
-ADAPTER_FILES = ("fmi2_cs.c", "model.h")
+#: The FMI 2.0 adapter files (each version's: ``build.ADAPTER_FILES``).
+ADAPTER_FILES = BUILD_ADAPTER_FILES[2]
 #: Parameters that the C model reads at run time besides the NLP parameters (bounds, deadline,
 #: the delays it predicts over), or accepts and does not need (``hop_frequency``: only the
 #: periodic forecast, which no native configuration has, uses it; its description says so).
@@ -161,9 +163,10 @@ are refused at initialisation):</p>
 """
 
 
-def generate(sources_dir: Path, guid: str,
-             parameters: Mapping[str, object] | None = None) -> tuple[str, dict[str, str], str]:
-    """modelDescription.xml, the sources and the documentation of the native NMPC."""
+def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | None = None,
+             fmi_version: int = 2) -> tuple[str, dict[str, str], str]:
+    """modelDescription.xml, the sources and the documentation of the native NMPC (FMI
+    ``fmi_version``; 3: ``guid`` is the instantiation token)."""
     from controller.fmu.sample_grid import GRID_TOLERANCE_CAP, STEP_TOLERANCE
     from controller.nlp.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES
     from controller.nmpc import MAX_INPUT_DELAY_STEPS
@@ -205,8 +208,9 @@ def generate(sources_dir: Path, guid: str,
         "NMPC_MAX_DELAY": str(int(MAX_INPUT_DELAY_STEPS) + int(round(MAX_DELAY / sample))),
     }
     sources = {name: (C_DIR / name).read_text(encoding="utf-8")
-               for name in (*ADAPTER_FILES, MODEL_C)}
-    sources["config.h"] = variables.config_header(CONTROLLER_ID, guid, rows, defines)
+               for name in (*BUILD_ADAPTER_FILES[fmi_version], MODEL_C)}
+    sources["config.h"] = variables.config_header(CONTROLLER_ID, guid, rows, defines,
+                                                   fmi_version)
     for name in (generated.source, generated.header, generated.constants, *generated.extra):
         sources[name] = (sources_dir / name).read_text(encoding="utf-8")
     # CasADi's memory pool size (its default is 1): concurrent solves of several instances
@@ -217,8 +221,12 @@ def generate(sources_dir: Path, guid: str,
     twin = variables.slave_xml(functools.partial(_make_slave, parameters))
     description = (twin.get("description", "") + " (native C build: " + _solver_text(options)
                    + ", no Python at run time)")
-    xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
-                                      describe=_describe, can_handle_variable_step=False)
+    if fmi_version == 3:
+        xml = variables.model_description_fmi3(twin, CONTROLLER_ID, guid, description, rows,
+                                               describe=_describe, can_handle_variable_step=False)
+    else:
+        xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
+                                          describe=_describe, can_handle_variable_step=False)
     return xml, sources, _documentation(fixed, options)
 
 
@@ -231,16 +239,19 @@ def _describe(row: variables.Variable) -> str:
     return f"{row.description}; {note}" if note else row.description
 
 
-def spec(parameters: Mapping[str, object] | None = None) -> NativeFmuSpec:
+def spec(parameters: Mapping[str, object] | None = None, fmi_version: int = 2) -> NativeFmuSpec:
     """The build of the native NMPC, for the pythonfmu controller's defaults or ``parameters``
     (e.g. ``{"horizon_steps": 10}``: start values and built constants change together; for the
-    run-time parameters, e.g. ``{"body_weight": 800.0}``, only the start values change)."""
+    run-time parameters, e.g. ``{"body_weight": 800.0}``, only the start values change), as an
+    FMI ``fmi_version`` FMU (2 or 3)."""
     parameters = dict(parameters or {})
+    extra: dict = {"parameters": sorted((k, repr(v)) for k, v in parameters.items())}
+    if fmi_version != 2:   # the FMI 2.0 digest stays what it was
+        extra["fmi_version"] = fmi_version
     return NativeFmuSpec(CONTROLLER_ID,
-                         functools.partial(_generate_with, parameters),
+                         functools.partial(_generate_with, parameters, fmi_version),
                          python_sources("fmu_src", "controller", "cosim/export/native")
-                         + _c_sources(),
-                         {"parameters": sorted((k, repr(v)) for k, v in parameters.items())})
+                         + _c_sources(), extra, fmi_version)
 
 
 def _c_sources() -> list[Path]:
@@ -250,5 +261,5 @@ def _c_sources() -> list[Path]:
     return list(condensing.driver_files().values())
 
 
-def _generate_with(parameters: dict, sources_dir: Path, guid: str):
-    return generate(sources_dir, guid, parameters)
+def _generate_with(parameters: dict, fmi_version: int, sources_dir: Path, guid: str):
+    return generate(sources_dir, guid, parameters, fmi_version)

@@ -10,17 +10,20 @@ most :data:`cosim.export.native.plant.MAX_DELAY_STEPS` communication steps).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import replace
 from pathlib import Path
 
 import casadi as ca
 
 from cosim.export.native import plant, variables
+from cosim.export.native.build import ADAPTER_FILES as BUILD_ADAPTER_FILES
 from cosim.export.native.build import C_DIR, PLANT_ID, NativeFmuSpec, python_sources
 from fmu_src.checks import Range
 
 MODEL_C = "mtu_leg_plant_model.c"
-ADAPTER_FILES = ("fmi2_cs.c", "model.h")
+#: The FMI 2.0 adapter files (each version's: ``build.ADAPTER_FILES``).
+ADAPTER_FILES = BUILD_ADAPTER_FILES[2]
 GENERATED = "mtu_leg_plant_casadi"
 
 
@@ -84,16 +87,18 @@ communication step, inputs held over the step).</p>
 available natively. The actuator: a transport delay of actuator_delay (a whole number of
 communication steps, at most {plant.MAX_DELAY_STEPS} of them) and a first-order lag of
 actuator_time_constant; applied_actuator_force is the applied force at the end of the step.
-Parameters are checked at fmi2Set* and at fmi2ExitInitializationMode; a
+Parameters are checked when set and at exit of initialisation mode; a
 refused value is logged with the variable, the value and the allowed range.</p>
 <p>Build the binary for another platform from <code>sources/</code> (see
-<code>sources/buildDescription.xml</code>) with the FMI 2.0 headers.</p>
+<code>sources/buildDescription.xml</code>) with the FMI headers of this FMU's version.</p>
 </body></html>
 """
 
 
-def generate(sources_dir: Path, guid: str) -> tuple[str, dict[str, str], str]:
-    """modelDescription.xml, the sources and the documentation of the native plant."""
+def generate(sources_dir: Path, guid: str,
+             fmi_version: int = 2) -> tuple[str, dict[str, str], str]:
+    """modelDescription.xml, the sources and the documentation of the native plant (FMI
+    ``fmi_version``; 3: ``guid`` is the instantiation token)."""
     rows = table()
     generated = plant.generate(sources_dir, GENERATED)
     functions = [plant.rk4_function(m) for m in generated.models]
@@ -117,8 +122,9 @@ def generate(sources_dir: Path, guid: str) -> tuple[str, dict[str, str], str]:
         "PLANT_SZ_IW": str(sz_iw),
     }
     sources = {name: (C_DIR / name).read_text(encoding="utf-8")
-               for name in (*ADAPTER_FILES, MODEL_C)}
-    sources["config.h"] = variables.config_header(PLANT_ID, guid, rows, defines)
+               for name in (*BUILD_ADAPTER_FILES[fmi_version], MODEL_C)}
+    sources["config.h"] = variables.config_header(PLANT_ID, guid, rows, defines,
+                                                   fmi_version)
     for name in (generated.source, generated.header):
         sources[name] = (sources_dir / name).read_text(encoding="utf-8")
     c_files = [n for n in sources if n.endswith(".c")]
@@ -126,8 +132,12 @@ def generate(sources_dir: Path, guid: str) -> tuple[str, dict[str, str], str]:
     twin = variables.slave_xml(slave_class())
     description = (twin.get("description", "") + " (native C build: CasADi-generated numerics, "
                    "no Python at run time)")
-    xml = variables.model_description(twin, PLANT_ID, guid, description, c_files, rows,
-                                      describe=_describe)
+    if fmi_version == 3:
+        xml = variables.model_description_fmi3(twin, PLANT_ID, guid, description, rows,
+                                               describe=_describe)
+    else:
+        xml = variables.model_description(twin, PLANT_ID, guid, description, c_files, rows,
+                                          describe=_describe)
     return xml, sources, _documentation(generated.models)
 
 
@@ -137,5 +147,14 @@ def _max_substep() -> float:
     return MAX_SUBSTEP
 
 
-def spec() -> NativeFmuSpec:
-    return NativeFmuSpec(PLANT_ID, generate, python_sources("fmu_src", "cosim/export/native"))
+def spec(fmi_version: int = 2) -> NativeFmuSpec:
+    """The build of the native plant as an FMI ``fmi_version`` FMU (2 or 3)."""
+    if fmi_version == 2:   # the FMI 2.0 spec as it always was (its digest unchanged by this option)
+        return NativeFmuSpec(PLANT_ID, generate, python_sources("fmu_src", "cosim/export/native"))
+    return NativeFmuSpec(PLANT_ID, functools.partial(_generate_version, fmi_version),
+                         python_sources("fmu_src", "cosim/export/native"),
+                         {"fmi_version": fmi_version}, fmi_version)
+
+
+def _generate_version(fmi_version: int, sources_dir: Path, guid: str):
+    return generate(sources_dir, guid, fmi_version)
