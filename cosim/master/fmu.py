@@ -1,9 +1,12 @@
-"""One instantiated FMI 2.0 co-simulation FMU: typed access by name, log routing, the state machine.
+"""One instantiated FMI 2.0 or 3.0 co-simulation FMU: typed access by name, log routing, the state
+machine.
 
-:class:`FmuComponent` instantiates the FMU of a :class:`cosim.master.system.Component` with fmpy,
-routes its log messages (one process-wide logger callback, by instance name), sets and reads
-variables by name with the setter and getter of their FMI type, and follows the FMI 2.0 state
-machine when things go wrong:
+:class:`FmuComponent` instantiates the FMU of a :class:`cosim.master.system.Component` with fmpy
+(``FMU2Slave`` or ``FMU3Slave``, by the component's ``fmi_version``), routes its log messages
+(FMI 2.0: one process-wide logger callback, by instance name; FMI 3.0, whose logger gets no
+instance name: one callback per instance), sets and reads variables by name with the setter and
+getter of their FMI type (the system's FMI 2.0 type names; Real is Float64 in FMI 3.0, Integer
+Int32), and follows the FMI state machine when things go wrong:
 
 - ``fmi2Terminate`` only once ``fmi2ExitInitializationMode`` has returned (the standard allows it
   in the stepping states only);
@@ -11,6 +14,11 @@ machine when things go wrong:
 - after ``fmi2Fatal`` no function of that FMU is called again, not even ``fmi2FreeInstance``
   (the standard: "it is not possible to call any other function for any of the FMU instances");
   its memory is left to the process exit.
+
+FMI 3.0 differs for the master only in these calls: the start time goes to
+``fmi3EnterInitializationMode`` (there is no setupExperiment), doStep has four outputs (none of
+which can be set by these FMUs' flags: no event mode, no early return), and an fmi3Error leaves
+the instance Terminated, which is the same "only free or reset" as after fmi2Error.
 
 :class:`RealPort` and :class:`DiscretePort` are the stepping loop's typed ports: preallocated ctypes
 buffers for the Real values exchanged every step, and single Integer/Boolean outputs.
@@ -21,6 +29,7 @@ from __future__ import annotations
 import atexit
 import shutil
 from collections.abc import Callable, Mapping
+from ctypes import byref
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,13 +44,16 @@ from fmpy.fmi2 import (
     fmi2Real,
     fmi2ValueReference,
 )
+from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64, fmi3ValueReference
 
 from cosim.master import interrupts
 from cosim.master.errors import MasterError
 from cosim.master.system import Component, Value, typed_value
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+#: fmi2Status and fmi3Status share these numbers.
 FMI2_ERROR, FMI2_FATAL = 3, 4
+FMI3 = "3.0"
 DISCRETE_TYPES = ("Integer", "Enumeration", "Boolean")
 
 
@@ -79,18 +91,28 @@ class FmuComponent:
         self.unzipdir = extract(str(self.path))
         _remove_at_exit(self.unzipdir)
         self.instance_name = _register_log_route(self.name, log, echo)
-        self.fmu = FMU2Slave(guid=component.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=component.model_identifier,
-                             instanceName=self.instance_name)
+        #: FMI 3.0 (fmi3* calls) rather than 2.0
+        self.fmi3 = component.fmi_version == FMI3
+        slave = FMU3Slave if self.fmi3 else FMU2Slave
+        self.fmu = slave(guid=component.guid, unzipDirectory=self.unzipdir,
+                         modelIdentifier=component.model_identifier,
+                         instanceName=self.instance_name)
         #: "instantiated" (usable), "error" (only free/reset), "fatal" (no call at all), "freed"
         self.state = "freed"
-        #: fmi2ExitInitializationMode returned (since instantiation or the last reset)
+        #: exitInitializationMode returned (since instantiation or the last reset)
         self.initialised = False
+        #: FMI 3.0: the start time, given to enterInitializationMode
+        self.start_time = 0.0
         try:
-            self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=True)
+            if self.fmi3:
+                self.fmu.instantiate(loggingOn=True,
+                                     logMessage=_fmi3_log_route(self.instance_name))
+            else:
+                self.fmu.instantiate(callbacks=_process_callbacks(), loggingOn=True)
         except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
             _LOG_ROUTES.pop(self.instance_name, None)
-            raise MasterError(f"{self.path}: fmi2Instantiate failed ({exc})"
+            function = "fmi3InstantiateCoSimulation" if self.fmi3 else "fmi2Instantiate"
+            raise MasterError(f"{self.path}: {function} failed ({exc})"
                               f"{self.last_error()}") from None
         self.state = "instantiated"
 
@@ -135,9 +157,7 @@ class FmuComponent:
             variable = self.variables[name]
             typed = typed_value(variable.type, value, f"{self.name}.{name}")
             vr = [variable.value_reference]
-            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
-                      "Enumeration": self.fmu.setInteger, "Boolean": self.fmu.setBoolean,
-                      "String": self.fmu.setString}[variable.type]
+            setter = self.accessors("set")[variable.type]
             if not self.usable:
                 raise MasterError(f"{self.name}: cannot set {name}: the instance is unusable "
                                   f"after an earlier {self.state}")
@@ -148,29 +168,44 @@ class FmuComponent:
                 raise MasterError(f"{self.name}: setting {name} = {value!r} failed "
                                   f"({status_text(exc)}){self.last_error()}") from None
 
+    def accessors(self, kind: str) -> dict[str, Callable[..., Any]]:
+        """fmpy's getters or setters (``kind`` "get" or "set") by the system's type name."""
+        fmu = self.fmu
+        if self.fmi3:
+            names = {"Real": "Float64", "Integer": "Int32", "Enumeration": "Int64",
+                     "Boolean": "Boolean", "String": "String"}
+        else:
+            names = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer",
+                     "Boolean": "Boolean", "String": "String"}
+        return {kind_name: getattr(fmu, kind + fmi_name) for kind_name, fmi_name in names.items()}
+
     def get_value(self, name: str) -> Value:
         """The current value of variable ``name``, as its FMI type."""
         variable = self.variables[name]
         vr = [variable.value_reference]
-        if variable.type == "Real":
-            return self.call(f"get {name}", self.fmu.getReal, vr)[0]
-        if variable.type in ("Integer", "Enumeration"):
-            return self.call(f"get {name}", self.fmu.getInteger, vr)[0]
+        value = self.call(f"get {name}", self.accessors("get")[variable.type], vr)[0]
         if variable.type == "Boolean":
-            return bool(self.call(f"get {name}", self.fmu.getBoolean, vr)[0])
-        value = self.call(f"get {name}", self.fmu.getString, vr)[0]
+            return bool(value)
         return value.decode() if isinstance(value, bytes) else value
 
     # ---------------------------------------------------------------- life cycle
     def initialise(self, start_values: Mapping[str, object], start_time: float = 0.0) -> None:
-        """setupExperiment and the start values (instantiated mode); initialisation mode follows
-        in :meth:`enter_initialisation` and :meth:`exit_initialisation` (called for all FMUs in
+        """setupExperiment (FMI 2.0; FMI 3.0 takes the start time at enterInitializationMode)
+        and the start values (instantiated mode); initialisation mode follows in
+        :meth:`enter_initialisation` and :meth:`exit_initialisation` (called for all FMUs in
         turn by the master)."""
-        self.call("setupExperiment", self.fmu.setupExperiment, None, start_time)
+        if self.fmi3:
+            self.start_time = start_time
+        else:
+            self.call("setupExperiment", self.fmu.setupExperiment, None, start_time)
         self.set_values(start_values)
 
     def enter_initialisation(self) -> None:
-        self.call("enterInitializationMode", self.fmu.enterInitializationMode)
+        if self.fmi3:
+            self.call("enterInitializationMode", self.fmu.enterInitializationMode, None,
+                      self.start_time)
+        else:
+            self.call("enterInitializationMode", self.fmu.enterInitializationMode)
 
     def exit_initialisation(self) -> None:
         self.call("exitInitializationMode", self.fmu.exitInitializationMode)
@@ -228,10 +263,27 @@ def _register_log_route(name: str, log: list[LogRecord], echo) -> str:
 
 
 def _route_message(_env, instance, status, category, message) -> None:
-    record = LogRecord((instance or b"").decode(errors="replace"),
-                       STATUS_LABELS[status] if 0 <= status < 6 else str(status),
+    _deliver(LogRecord((instance or b"").decode(errors="replace"), _status_label(status),
                        (category or b"").decode(errors="replace"),
-                       (message or b"").decode(errors="replace").replace("%%", "%"))
+                       (message or b"").decode(errors="replace").replace("%%", "%")))
+
+
+def _status_label(status: int) -> str:
+    return STATUS_LABELS[status] if 0 <= status < 6 else str(status)
+
+
+def _fmi3_log_route(instance_name: str) -> Callable[..., None]:
+    """The FMI 3.0 logMessage callback of one instance: FMI 3.0 passes no instance name (the
+    instance environment would be its place; fmpy passes NULL) and plain text, not a printf
+    format, so nothing is un-escaped."""
+    def log_message(_env, status, category, message) -> None:
+        _deliver(LogRecord(instance_name, _status_label(status),
+                           (category or b"").decode(errors="replace"),
+                           (message or b"").decode(errors="replace")))
+    return log_message
+
+
+def _deliver(record: LogRecord) -> None:
     route = _LOG_ROUTES.get(record.instance)
     if route is None:
         return
@@ -269,31 +321,51 @@ def _remove_at_exit(folder: str) -> None:
 
 # ---------------------------------------------------------------- the stepping loop's ports
 class RealPort:
-    """Real values of one FMU in preallocated ctypes buffers (fmpy's getReal/setReal build new
-    arrays on every call). ``values`` is the buffer; ``get`` reads into it, ``put`` writes it."""
+    """Real (FMI 3.0: Float64) values of one FMU in preallocated ctypes buffers (fmpy's
+    getReal/setReal build new arrays on every call). ``values`` is the buffer; ``get`` reads into
+    it, ``put`` writes it."""
 
     def __init__(self, fmu: FmuComponent, names: list[str]) -> None:
         self.owner = fmu
         self._fmu = fmu.fmu
+        self._fmi3 = fmu.fmi3
         self.names = list(names)
         self.count = len(names)
-        self.vrs = (fmi2ValueReference * self.count)(
-            *[fmu.variables[n].value_reference for n in names])
-        self.values = (fmi2Real * self.count)()
+        reference, real = (fmi3ValueReference, fmi3Float64) if fmu.fmi3 else (fmi2ValueReference,
+                                                                              fmi2Real)
+        self.vrs = (reference * self.count)(*[fmu.variables[n].value_reference for n in names])
+        self.values = (real * self.count)()
+        if fmu.fmi3:   # fmi3DoStep's outputs, allocated once
+            self._step_outputs = tuple(byref(x) for x in (fmi3Boolean(), fmi3Boolean(),
+                                                          fmi3Boolean(), fmi3Float64()))
 
     def get(self):
         """Read into :attr:`values` and return it (raises FMICallException on a bad status)."""
         if self.count:
-            self._fmu.fmi2GetReal(self._fmu.component, self.vrs, self.count, self.values)
+            if self._fmi3:
+                self._fmu.fmi3GetFloat64(self._fmu.component, self.vrs, self.count, self.values,
+                                         self.count)
+            else:
+                self._fmu.fmi2GetReal(self._fmu.component, self.vrs, self.count, self.values)
         return self.values
 
     def put(self) -> None:
         """Write :attr:`values` to the FMU."""
         if self.count:
-            self._fmu.fmi2SetReal(self._fmu.component, self.vrs, self.count, self.values)
+            if self._fmi3:
+                self._fmu.fmi3SetFloat64(self._fmu.component, self.vrs, self.count, self.values,
+                                         self.count)
+            else:
+                self._fmu.fmi2SetReal(self._fmu.component, self.vrs, self.count, self.values)
 
     def do_step(self, t: float, h: float) -> None:
-        self._fmu.fmi2DoStep(self._fmu.component, t, h, 1)
+        if self._fmi3:
+            # eventHandlingNeeded, terminateSimulation, earlyReturn, lastSuccessfulTime: the
+            # flags of these FMUs (hasEventMode, mightReturnEarlyFromDoStep false) leave nothing
+            # to act on; a refused step raises
+            self._fmu.fmi3DoStep(self._fmu.component, t, h, True, *self._step_outputs)
+        else:
+            self._fmu.fmi2DoStep(self._fmu.component, t, h, 1)
 
 
 class DiscretePort:
@@ -303,7 +375,7 @@ class DiscretePort:
         variable = fmu.variables[name]
         self.owner = fmu
         self.vr = [variable.value_reference]
-        self.getter = fmu.fmu.getBoolean if variable.type == "Boolean" else fmu.fmu.getInteger
+        self.getter = fmu.accessors("get")[variable.type]
 
     def get(self) -> float:
         return float(self.getter(self.vr)[0])

@@ -47,6 +47,12 @@ SYSTEM_NAME = "AssistedHopping"
 SAMPLE_TIME_PARAMETER = "sample_time"
 #: FMI 2.0 variable types a start value may have.
 VALUE_TYPES = ("Real", "Integer", "Enumeration", "Boolean", "String")
+#: The FMI versions the master runs.
+FMI_VERSIONS = ("2.0", "3.0")
+#: FMI 3.0 variable types by their FMI 2.0 names (the system speaks FMI 2.0 types; the FMU layer
+#: calls each version's functions): Float64 is Real, Int32 Integer.
+FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Enumeration": "Enumeration",
+              "Boolean": "Boolean", "String": "String"}
 SETTABLE = ("parameter", "input")
 _BASE_UNIT_FIELDS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
@@ -72,12 +78,14 @@ class Component:
     name: str
     fmu: Path
     model_identifier: str
-    guid: str
+    guid: str                   # FMI 3.0: the instantiation token
     variables: dict[str, Variable]
     #: what the master sets before initialisation, in this order (typed)
     start_values: dict[str, Value] = field(default_factory=dict)
     #: (variable name, "input" | "output"): every connected input and every output
     connectors: list[tuple[str, str]] = field(default_factory=list)
+    #: the FMU's fmiVersion, "2.0" or "3.0" (which API :class:`cosim.master.fmu.FmuComponent` calls)
+    fmi_version: str = "2.0"
 
     def names(self, causality: str, types: tuple[str, ...] = VALUE_TYPES) -> list[str]:
         """Variable names of a causality (and FMI types), in the XML's order."""
@@ -195,12 +203,22 @@ def read_component(path: Path | str, name: str) -> tuple[Component, dict[str, di
         description = read_model_description(str(path))
     except Exception as exc:  # noqa: BLE001 - fmpy raises many kinds for a broken archive
         raise MasterError(f"cannot read {path}: {exc}") from None
-    if description.fmiVersion != "2.0" or description.coSimulation is None:
-        raise MasterError(f"{path} is not an FMI 2.0 co-simulation FMU")
+    if description.fmiVersion not in FMI_VERSIONS or description.coSimulation is None:
+        raise MasterError(f"{path} is not an FMI 2.0 or 3.0 co-simulation FMU (fmiVersion "
+                          f"{description.fmiVersion})")
     variables = {}
     for v in description.modelVariables:
+        kind = v.type
+        if description.fmiVersion == "3.0":
+            if v.causality == "independent":
+                continue   # time: the master's own clock
+            if kind not in FMI3_TYPES or v.shape:
+                raise MasterError(f"{path}: variable {v.name} is of type {kind}"
+                                  f"{' (an array)' if v.shape else ''}; the master supports the "
+                                  f"FMI 3.0 scalar types {', '.join(FMI3_TYPES)}")
+            kind = FMI3_TYPES[kind]
         unit = v.unit or getattr(v.declaredType, "unit", None)
-        variables[v.name] = Variable(v.name, v.type, v.causality, v.valueReference, unit,
+        variables[v.name] = Variable(v.name, kind, v.causality, v.valueReference, unit,
                                      None if v.start is None else str(v.start))
     units = {}
     for unit in description.unitDefinitions or []:
@@ -219,7 +237,7 @@ def read_component(path: Path | str, name: str) -> tuple[Component, dict[str, di
                 attributes["offset"] = repr(offset)
         units[unit.name] = attributes
     component = Component(name, path, description.coSimulation.modelIdentifier, description.guid,
-                          variables)
+                          variables, fmi_version=description.fmiVersion)
     return component, units
 
 
