@@ -73,7 +73,8 @@ def fmu_record(fmu: FmuComponent) -> dict[str, object]:
         description = read_model_description(str(fmu.path))
     except Exception:  # noqa: BLE001 - the run read it already; a record is best effort
         return record
-    record.update({"model_name": description.modelName, "guid": description.guid,
+    record.update({"model_name": description.modelName, "fmi_version": description.fmiVersion,
+                   "guid": description.guid,   # FMI 3.0: the instantiation token
                    "model_version": description.version,
                    "generation_tool": description.generationTool})
     return record

@@ -287,15 +287,22 @@ def add_parser(subparsers) -> None:
     build.add_argument("--native", action="store_true",
                        help="also build the Python-free C FMUs MtuLegPlantNative and "
                             "TendonForceNmpcNative")
+    build.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
+                       help="FMI version of the native FMUs (3: FMI 3.0 co-simulation, into "
+                            "OUT/fmi3/, binaries for x86_64-linux, x86_64-windows and "
+                            "aarch64-linux where their compilers are installed)")
     build.set_defaults(execute=execute)
 
 
 def execute(args) -> int:
     output_folder(args.out)      # before the build: a read-only folder is one line, not a traceback
+    if args.fmi_version != 2 and not args.native:
+        raise UserError(f"--fmi-version {args.fmi_version} needs --native (the PythonFMU FMUs "
+                        "are FMI 2.0)")
     paths = build_all(args.out, force=args.force)
     if args.native:
-        paths += build_native_fmus(Path(args.out), args.force)
-        note = missing_platforms_note()     # e.g. no MinGW: linux64 only, said in one line
+        paths += build_native_fmus(Path(args.out), args.force, args.fmi_version)
+        note = missing_platforms_note(args.fmi_version)   # e.g. no MinGW, said in one line
         if note:
             print(note, file=sys.stderr)
     for path in paths:
