@@ -5,8 +5,9 @@ PythonFMU builder does) and reads its ``to_xml()`` - names, value references, ca
 variability, start values, descriptions, units, min/max - and takes each parameter's allowed
 range from the twin's variable table (:mod:`fmu_src.fmi.table`: the same
 :class:`fmu_src.checks.Range` that the library's checks and the XML's min/max use).
-From the table come ``config.h`` (for ``fmi2_cs.c``) and ``modelDescription.xml`` (the pythonfmu
-XML with this FMU's identifier, GUID and capabilities).
+From the table come ``config.h`` (for the adapter, ``c/adapter.c`` with ``fmi2_cs.c`` or
+``fmi3_cs.c``) and ``modelDescription.xml``: the pythonfmu XML with this FMU's identifier, GUID
+and capabilities (FMI 2.0), or that translated to FMI 3.0 (:func:`model_description_fmi3`).
 """
 
 from __future__ import annotations

@@ -1,11 +1,13 @@
 /*
- * model.h - the interface between the generic FMI 2.0 co-simulation adapter (fmi2_cs.c) and one
- * model (mtu_leg_plant_model.c, tendon_force_nmpc_model.c).
+ * model.h - the interface between the generic FMI co-simulation adapter (adapter.c with the FMI 2.0
+ * wrapper fmi2_cs.c or the FMI 3.0 wrapper fmi3_cs.c) and one model (mtu_leg_plant_model.c,
+ * tendon_force_nmpc_model.c).
  *
  * The model code knows nothing about FMI calls, states or callbacks; the adapter knows nothing
- * about the physics. Each FMU is compiled from fmi2_cs.c + one model file + the C code CasADi
- * generated for it + a generated "config.h" (identifier, GUID and the variable table, written by
- * cosim/native/variables.py from the same table as the pythonfmu FMU's modelDescription.xml).
+ * about the physics. Each FMU is compiled from one wrapper + adapter.c + one model file + the C
+ * code CasADi generated for it + a generated "config.h" (FMI version, identifier, GUID or
+ * instantiation token and the variable table, written by cosim/export/native/variables.py from
+ * the same table as the pythonfmu FMU's modelDescription.xml).
  */
 #ifndef NATIVE_MODEL_H
 #define NATIVE_MODEL_H
