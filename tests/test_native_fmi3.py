@@ -199,6 +199,29 @@ def test_fmusim_runs_each_fmu_with_exit_0(fmi3, fmi2, tmp_path):
     assert np.array_equal(three["tendon_force"], two["tendon_force"])
 
 
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="needs cmake")
+def test_the_sources_rebuild_with_fmpys_cmake_project(fmi3, tmp_path):
+    """``sources/`` and ``buildDescription.xml`` are enough for a host to compile the FMU: fmpy's
+    CMake project rebuilds the plant's x86_64-linux binary (all 75 functions), which gives the
+    shipped binary's trajectory."""
+    from fmpy.build import build_platform_binary
+
+    unzipdir = _extract(fmi3[PLANT_ID], tmp_path / "fmu").resolve()
+    library = unzipdir / "binaries" / "x86_64-linux" / f"{PLANT_ID}.so"
+    library.unlink()
+    (tmp_path / "cmake").mkdir()
+    build_platform_binary(str(unzipdir), str(tmp_path / "cmake"))
+    assert library.is_file()
+    rebuilt = tmp_path / "rebuilt.fmu"
+    with zipfile.ZipFile(rebuilt, "w") as archive:
+        for path in sorted(unzipdir.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(unzipdir).as_posix())
+    shipped = simulate_fmu(str(fmi3[PLANT_ID]), stop_time=0.3, output_interval=STEP)
+    again = simulate_fmu(str(rebuilt), stop_time=0.3, output_interval=STEP)
+    assert np.max(np.abs(again["tendon_force"] - shipped["tendon_force"])) < 1e-9
+
+
 # ---------------------------------------------------------------------------------------------
 # Our master
 # ---------------------------------------------------------------------------------------------
