@@ -7,9 +7,9 @@
  * causality, variability and range checks, FMU state copies and logging through the host's
  * callback. The numerics live behind model.h; the variable table comes from the generated
  * config.h; the version-free half (instance layout, logging, value checks, FMU state copies and
- * their serialised form) is adapter.c, shared with the FMI 3.0 wrapper fmi3_cs.c. Written for this project (in the style of the modelica Reference-FMUs: model code
- * separate from the FMI layer); the FMI headers are the standard's, taken from the fmpy package
- * at build time.
+ * their serialised form) is adapter.c, shared with the FMI 3.0 wrapper fmi3_cs.c. Written for
+ * this project (in the style of the modelica Reference-FMUs: model code separate from the FMI
+ * layer); the FMI headers are the standard's, taken from the fmpy package at build time.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -89,9 +89,6 @@ void adapter_release(const Instance *inst, void *p) {
     else free(p);
 }
 
-#define allocate adapter_allocate
-#define release adapter_release
-
 #define INSTANCE(c) ((Instance *)(c))
 
 /* ------------------------------------------------------------------------------------------ */
@@ -141,7 +138,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                     MODEL_IDENTIFIER_STRING, fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
         return NULL;
     }
-    inst = (Instance *)allocate(&probe, 1, sizeof(Instance));
+    inst = (Instance *)adapter_allocate(&probe, 1, sizeof(Instance));
     if (!inst) {
         log_message(&probe, fmi2Error, "%s: fmi2Instantiate: out of memory", MODEL_IDENTIFIER_STRING);
         return NULL;
@@ -150,16 +147,18 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->callbacks = *functions;
     inst->logging_on = loggingOn;
     inst->name = duplicate(inst, instanceName);
-    inst->data = (unsigned char *)allocate(inst, MODEL_DATA_SIZE > 0 ? MODEL_DATA_SIZE : 1, 1);
-    inst->scratch = (unsigned char *)allocate(inst, MODEL_SCRATCH_SIZE > 0 ? MODEL_SCRATCH_SIZE : 1, 1);
+    inst->data = (unsigned char *)adapter_allocate(inst, MODEL_DATA_SIZE > 0 ? MODEL_DATA_SIZE : 1,
+                                                   1);
+    inst->scratch = (unsigned char *)adapter_allocate(
+        inst, MODEL_SCRATCH_SIZE > 0 ? MODEL_SCRATCH_SIZE : 1, 1);
     attach_context(inst);
     if (!inst->name || !inst->data || !inst->scratch || set_start_values(inst) != 0) {
         log_message(&probe, fmi2Error, "%s: fmi2Instantiate: out of memory", MODEL_IDENTIFIER_STRING);
         free_strings(inst, inst->strings);
-        release(inst, inst->scratch);
-        release(inst, inst->data);
-        release(inst, inst->name);
-        release(&probe, inst);
+        adapter_release(inst, inst->scratch);
+        adapter_release(inst, inst->data);
+        adapter_release(inst, inst->name);
+        adapter_release(&probe, inst);
         return NULL;
     }
     inst->state = STATE_INSTANTIATED;
@@ -173,9 +172,9 @@ void fmi2FreeInstance(fmi2Component c) {
     if (!inst) return;
     callbacks = inst->callbacks;
     free_strings(inst, inst->strings);
-    release(inst, inst->scratch);
-    release(inst, inst->data);
-    release(inst, inst->name);
+    adapter_release(inst, inst->scratch);
+    adapter_release(inst, inst->data);
+    adapter_release(inst, inst->name);
     if (callbacks.freeMemory) callbacks.freeMemory(inst);
     else free(inst);
 }
@@ -359,7 +358,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
             log_message(inst, fmi2Error, "%s: fmi2SetString: out of memory", MODEL_IDENTIFIER_STRING);
             return fmi2Error;
         }
-        release(inst, inst->strings[vr[i]]);
+        adapter_release(inst, inst->strings[vr[i]]);
         inst->strings[vr[i]] = copy;
         changed = changed || v->causality == CAUSALITY_PARAMETER;
     }
