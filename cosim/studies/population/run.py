@@ -117,8 +117,9 @@ def pulses_of(subject: Subject, options: PopulationOptions) -> PulseTrain:
     """The subject's excitation (its own hop draws with ``hop_variability``)."""
     if not options.hop_variability:
         return subject.pulses()
-    return subject.pulses(HOP_PERIOD_VARIABILITY, HOP_AMPLITUDE_VARIABILITY,
-                          derived_seed(options.seed, f"hops of subject {subject.index}"))
+    # the plant's variability_seed is an FMI Integer (31 bits); derived_seed gives 32
+    seed = derived_seed(options.seed, f"hops of subject {subject.index}") & 0x7FFFFFFF
+    return subject.pulses(HOP_PERIOD_VARIABILITY, HOP_AMPLITUDE_VARIABILITY, seed)
 
 
 def noise_seed(subject: Subject, options: PopulationOptions) -> int:
@@ -127,9 +128,10 @@ def noise_seed(subject: Subject, options: PopulationOptions) -> int:
 
 
 def duration_of(pulses: PulseTrain, hops: int) -> float:
-    """Onset plus ``hops`` and a half mean periods, on the 1 ms grid [s]: ``hops`` complete
-    hops whose onsets the recorded excitation shows."""
-    return math.ceil((pulses.onset + (hops + 0.5) * pulses.period) / SAMPLE_TIME - 1e-9) * SAMPLE_TIME
+    """The onset of hop ``hops`` (from the pulse train: irregular hops too) plus half a mean
+    period, on the 1 ms grid [s]: the run records that onset, so it has ``hops`` complete hops."""
+    end = pulses.hop_onset(hops) + 0.5 * pulses.period
+    return math.ceil(end / SAMPLE_TIME - 1e-9) * SAMPLE_TIME
 
 
 def robust_controller(subject: Subject, threshold: float, actuator_force_max: float):
