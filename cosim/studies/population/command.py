@@ -44,8 +44,9 @@ from cosim.studies.sweep.table import Table
 TABLE_FILE = "subjects.csv"
 SUMMARY_FILE = "summary.json"
 REPORT_FILE = "report.md"
-#: --quick: subjects and hops (at most 5 minutes on 2 cores, measured in the README).
-QUICK = (24, 4)
+#: --quick: subjects and hops (at most 5 minutes on 2 cores, measured in the README); the same
+#: hops as the full population, so its subjects are the full population's first ones.
+QUICK = (24, 6)
 #: The full population: subjects and hops.
 FULL = (200, 6)
 #: How often the client looks for finished subjects and for a Ctrl-C [s].

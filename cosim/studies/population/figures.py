@@ -100,7 +100,8 @@ def plot_held_share(rows: list[dict[str, Any]], controllers: Sequence[str], path
     force = np.array(sorted({r["subject"]: r["max_isometric_force_N"] for r in runs}.values()))
     edges = np.quantile(force, np.linspace(0, 1, FORCE_BINS + 1))
     centres = 0.5 * (edges[:-1] + edges[1:])
-    for name in names:
+    styles = ("o-", "s--", "^:", "d-.")
+    for j, name in enumerate(names):
         mine = [r for r in runs if r["controller"] == name]
         shares = []
         for k in range(FORCE_BINS):
@@ -108,7 +109,8 @@ def plot_held_share(rows: list[dict[str, Any]], controllers: Sequence[str], path
             shares.append(_share([r for r in mine if edges[k] <= r["max_isometric_force_N"]
                                   and (r["max_isometric_force_N"] <= edges[k + 1] if last
                                        else r["max_isometric_force_N"] < edges[k + 1])]))
-        forces.plot(centres, shares, marker="o", label=name)
+        # equal shares would hide one another: each controller its own marker and line
+        forces.plot(centres, shares, styles[j % len(styles)], markersize=8 - 1.5 * j, label=name)
     forces.set_xlabel("F0 [N] (quartile bins, bin centres)")
     forces.set_ylabel("share of subjects held")
     forces.set_ylim(0, 1.05)
