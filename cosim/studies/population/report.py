@@ -65,7 +65,8 @@ def render(summary: dict[str, Any], command: str, figures: Sequence[str],
     lines.append("")
     if figures:
         lines += ["## Figures", ""] + [f"![{name}]({name})" for name in figures] + [""]
-    lines += ["Per subject and controller: subjects.csv; the figures: summary.json.", ""]
+    lines += ["Per subject and controller: `subjects.csv`; these figures as JSON: `summary.json`.",
+              ""]
     return "\n".join(lines)
 
 
