@@ -78,13 +78,14 @@ def add_parser(subparsers) -> None:
                         help="each hop's period (CV 5 %%) and amplitude (CV 10 %%) drawn")
     parser.add_argument("--sensor-noise", type=number(0.0, 1.0, low_inclusive=True), default=0.0,
                         metavar="F", help="white noise on every measurement, sigma = F x the "
-                                          "signal's scale (cosim.master.noise)")
+                                          "signal's scale (cosim.master.noise; default 0: exact)")
     parser.add_argument("--actuator-lag-max", type=number(0.0, 0.2, low_inclusive=True, unit="s"),
                         default=0.0, metavar="S",
-                        help="an unmodelled actuator lag per subject drawn from [0, S] s")
+                        help="an unmodelled actuator lag per subject drawn from [0, S] s "
+                             "(default 0: an ideal actuator)")
     parser.add_argument("--oracle", type=whole(0, 100000), default=0, metavar="K",
                         help="also run the oracle on the first K subjects (slow; ideal "
-                             "actuators only)")
+                             "actuators only; default 0: none)")
     parser.add_argument("--seed", type=whole(0, 2**31 - 1), default=2026,
                         help="the population's seed (subjects, hops, noise)")
     parser.add_argument("--out", type=Path, default=Path("results/population"), metavar="DIR",
