@@ -12,7 +12,10 @@ import sys
 import numpy as np
 import pytest
 
+from controller.nmpc import simulate_closed_loop
 from cosim import cli
+from cosim.studies import figures
+from cosim.studies.figures import RunRecord
 from cosim.studies.population import command, subjects
 from cosim.studies.population.run import COLUMNS, PopulationOptions, duration_of, pulses_of, subject_rows
 from cosim.studies.population.subjects import draw_subject, draw_subjects
@@ -136,7 +139,14 @@ def test_field_conditions_reach_the_plant_and_the_oracle_skips_a_lag():
     pulses = pulses_of(subject, options)
     periods = {round(pulses.hop_onset(i + 1) - pulses.hop_onset(i), 6) for i in range(4)}
     assert len(periods) > 1                                           # irregular hops
-    assert duration_of(pulses, 3) > pulses.hop_onset(3)
+    duration = duration_of(pulses, 3)
+    assert duration > pulses.hop_onset(3)
+    # the figures cut the hops where the pulse train starts them, irregular ones too
+    record = RunRecord.of_trajectory(simulate_closed_loop(None, duration, subject.plant, pulses))
+    starts = [record.time[w[0]] for w in figures.hops(record)]
+    onsets = pulses.onsets(duration)
+    assert len(starts) == 3 and len(onsets) == 4
+    assert starts == pytest.approx([math.ceil(t / 1e-3 - 1e-9) * 1e-3 for t in onsets[:3]])
     rows = subject_rows(subject, options, ["predictive_pd", "oracle"])
     assert rows[0]["status"] == "ok" and rows[0]["noise_seed"] != ""
     assert rows[1]["status"] == "skipped" and "ideal actuator" in rows[1]["error"]
