@@ -127,6 +127,8 @@ def run_tasks(tasks: Sequence[tuple[Subject, tuple[str, ...]]], options: Populat
               dask: bool, workers: int) -> Iterator[list[dict[str, Any]]]:
     """The rows of each task as it finishes (in this process: in order; on Dask: any order).
     A Ctrl-C raises :class:`Interrupted` between subjects (on Dask, the rest is cancelled)."""
+    if not tasks:          # nothing left: no cluster to start
+        return
     if not dask:
         for subject, controllers in tasks:
             interrupts.check()

@@ -43,7 +43,8 @@ def render(summary: dict[str, Any], command: str, figures: Sequence[str],
     yard = summary["robust_where_yardstick_holds"]
     both = summary["impulse_per_hop_where_robust_and_pd_hold_Ns"]
     lines = ["# Virtual population", "",
-             f"`{command}`: {summary['subjects']} subjects, {wall_time:.0f} s wall.", "",
+             f"`{command}`: {summary['subjects']} subjects ({summary['subjects_run_now']} run by "
+             f"this invocation, {wall_time:.0f} s wall; the others were in subjects.csv).", "",
              "Conditions: " + "; ".join(conditions) + ". Every controller is told the "
              "subject's body weight, mean hop frequency and the actuator as configured (ideal), "
              "the nominal muscle otherwise. The distributions and their sources: "
