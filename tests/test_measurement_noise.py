@@ -92,3 +92,5 @@ def test_the_robustness_channel_draws_the_noise_it_drew_before():
 def test_derived_seeds_differ_between_cases_and_repeat():
     assert derived_seed(1, "case a") == derived_seed(1, "case a")
     assert len({derived_seed(s, c) for s in (0, 1) for c in ("a", "b")}) == 4
+    # every derived seed is a valid plant variability_seed (an FMI Integer, 31 bits)
+    assert all(0 <= derived_seed(s, f"case {s}") <= 2 ** 31 - 1 for s in range(200))

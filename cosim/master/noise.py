@@ -40,8 +40,9 @@ SIGNAL_SCALES: Mapping[str, float] = {
 
 def derived_seed(seed: int, key: str) -> int:
     """A seed for one case of a study, from the study's seed and the case's name: the same pair
-    gives the same seed in every process (a Dask worker too), different cases different noise."""
-    return zlib.crc32(f"{int(seed)}:{key}".encode())
+    gives the same seed in every process (a Dask worker too), different cases different noise.
+    31 bits, so that it is also a valid FMI Integer (the plant's ``variability_seed``)."""
+    return zlib.crc32(f"{int(seed)}:{key}".encode()) & 0x7FFFFFFF
 
 
 class MeasurementNoise:

@@ -117,8 +117,7 @@ def pulses_of(subject: Subject, options: PopulationOptions) -> PulseTrain:
     """The subject's excitation (its own hop draws with ``hop_variability``)."""
     if not options.hop_variability:
         return subject.pulses()
-    # the plant's variability_seed is an FMI Integer (31 bits); derived_seed gives 32
-    seed = derived_seed(options.seed, f"hops of subject {subject.index}") & 0x7FFFFFFF
+    seed = derived_seed(options.seed, f"hops of subject {subject.index}")
     return subject.pulses(HOP_PERIOD_VARIABILITY, HOP_AMPLITUDE_VARIABILITY, seed)
 
 
