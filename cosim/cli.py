@@ -1,5 +1,5 @@
-"""The command line: ``python -m cosim build | run | validate | robustness | compare | mismatch | sweep
-| export-ssp``.
+"""The command line: ``python -m cosim build | run | validate | robustness | compare | mismatch | field
+| sweep | export-ssp``.
 
 Each command lives in the module that does its work and offers ``add_parser(subparsers)`` (its
 options, with ``set_defaults(execute=...)``) and ``execute(args) -> int``. This module builds the
@@ -22,13 +22,14 @@ from cosim.export import omsimulator, other_masters, pythonfmu, ssp
 from cosim.master import interrupts
 from cosim.studies import robustness
 from cosim.studies.compare import command as compare
+from cosim.studies.field import command as field
 from cosim.studies.mismatch import command as mismatch
 from cosim.studies.sweep import runner as sweep
 from cosim.studies.validation import command as validate
 
 #: The command modules, in the order ``--help`` lists them.
-COMMANDS = (pythonfmu, run, validate, robustness, compare, mismatch, sweep, ssp, omsimulator,
-            other_masters)
+COMMANDS = (pythonfmu, run, validate, robustness, compare, mismatch, field, sweep, ssp,
+            omsimulator, other_masters)
 
 
 def build_parser() -> OneLineParser:
