@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from controller import named_configurations
-from controller.excitation import PeriodicExcitationForecast
+from controller.excitation import ForecastSettings, PeriodicExcitationForecast
 from controller.nlp.formulation import (
     Formulation,
     FormulationSettings,
@@ -177,6 +177,7 @@ class NmpcController:
         s = self.formulation.settings
         self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
         self._forecast_period = 0.0
+        self._forecast_settings = ForecastSettings()   # the metronome forecast until told
         self._predictor: tuple[int, CompiledFunction] | None = None   # delay prediction
         # samples per shooting interval (coarse ones in whole samples, for the forecast)
         self._interval_samples = [max(1, round(h / s.sample_time)) for h in s.interval_lengths]
@@ -308,9 +309,29 @@ class NmpcController:
             self._delay_predictor(delay)   # compiled now, not in the first timed step
         if self.formulation.periodic and (self._forecast is None or runtime.expected_excitation_period
                                           != self._forecast_period):
-            self._forecast = PeriodicExcitationForecast(
-                self.settings.sample_time, expected_period=runtime.expected_excitation_period)
-            self._forecast_period = runtime.expected_excitation_period
+            self._new_forecast(runtime.expected_excitation_period)
+
+    def _new_forecast(self, expected_period: float) -> None:
+        self._forecast = PeriodicExcitationForecast(
+            self.settings.sample_time, expected_period=expected_period,
+            settings=self._forecast_settings)
+        self._forecast_period = expected_period
+
+    @property
+    def excitation_forecast_settings(self) -> ForecastSettings:
+        """How the "periodic" prediction's forecast treats hop-to-hop variability
+        (:class:`controller.excitation.ForecastSettings`; default the metronome forecast)."""
+        return self._forecast_settings
+
+    @excitation_forecast_settings.setter
+    def excitation_forecast_settings(self, settings: ForecastSettings) -> None:
+        """A new forecast with ``settings`` (its history starts empty: set it before a run)."""
+        if not isinstance(settings, ForecastSettings):
+            raise ValueError(f"excitation_forecast_settings = {settings!r} (allowed: a "
+                             "ForecastSettings)")
+        self._forecast_settings = settings
+        if self._forecast is not None:
+            self._new_forecast(self._forecast_period)
 
     @property
     def delay_steps(self) -> int:

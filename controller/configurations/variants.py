@@ -57,6 +57,7 @@ from controller.estimation.actuator_identification import (
 from controller.estimation.calibration import StandingCalibration
 from controller.estimation.offset import ForceRateOffsetEstimator
 from controller.estimation.slope import ForceVelocitySlopeEstimator
+from controller.excitation import ForecastSettings
 from controller.named_configurations import (
     AWARE_CONTACT_FRACTION,
     AWARE_POSITIVE_WORK_WEIGHT,
@@ -105,6 +106,17 @@ ROBUST_POSITIVE_WORK_WEIGHT = AWARE_POSITIVE_WORK_WEIGHT
 #: held; no other case changed by more than 0.05 N s per hop); its oracle holds the 0.75, 3 Hz
 #: case at 1.000.
 ROBUST_WORK_SLOPE_EXPONENT = 4.0
+#: The robust NMPC's excitation forecast (its actuator-aware NMPC's, :mod:`controller.excitation`):
+#: the next pulse forecast 2 standard deviations of the measured period early (10 % CV assumed
+#: until three periods are measured), over the last 6 periods, the current pulse at its measured
+#: amplitude. Why: with a lag the force has to be built before the pulse, and a hop that comes
+#: earlier than the last one's period was pushed too late (the metronome forecast). Tuned on the
+#: field study's TUNE seeds (docs/field-conditions.md): hops with period CV 10 % and amplitude
+#: CV 20 %, a told 20 ms lag, worst 1622 / 1587 / 1568 N -> 1498 / 1499 / 1498 N at k = 2 (k = 1:
+#: 1605 / 1504 / 1572 N); periodic hops are forecast as before from the third hop on (the
+#: measured deviation is 0).
+ROBUST_EXCITATION_FORECAST = ForecastSettings(timing_sigmas=2.0, prior_period_variability=0.1,
+                                              periods_kept=6, scale_to_current_pulse=True)
 
 
 def robust_positive_work_weight(slope: float, model: HoppingParameters | None = None) -> float:
@@ -172,6 +184,8 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
     adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)
+    if adaptation is not None:   # hops vary: the forecast of the NMPC that plans through a lag
+        adaptation.lag_controller.excitation_forecast_settings = ROBUST_EXCITATION_FORECAST
     # the impulse cost once the threshold binds, unless the weights were chosen otherwise
     unbound = {name: getattr(nmpc.runtime, name) for name in ROBUST_COST_WEIGHTS}
     switch = (BindingCostSwitch(ROBUST_COST_WEIGHTS, unbound)
@@ -219,7 +233,7 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "CONFIGURATIONS",
            "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_CONFIGURATIONS", "PAPER_SETTINGS",
-           "ROBUST_COST_WEIGHTS",
+           "ROBUST_COST_WEIGHTS", "ROBUST_EXCITATION_FORECAST",
            "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS", "ROBUST_WORK_SLOPE_EXPONENT",
            "actuator_adaptation", "make_nmpc", "robust_positive_work_weight", "runtime_for",
            "settings_for", "with_estimation"]
