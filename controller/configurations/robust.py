@@ -22,7 +22,10 @@ Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot
    over (the NMPC that runs from then on);
 2. the standing calibration of the tendon slack length
    (:class:`controller.estimation.calibration.StandingCalibration`): 0 N until it is done, then
-   the calibrated inner model;
+   the calibrated inner model (its body weight the standing force where that differs), and the
+   measurement noise and the body weight it saw to the identifier
+   (:meth:`controller.estimation.actuator_identification.ActuatorIdentifier.set_measurement_noise`)
+   and the offset estimators;
 3. the actuator probe (:class:`controller.estimation.actuator_identification.ActuatorProbe`):
    one short push right after the calibration, so that the actuator is identified before the
    first hop;
@@ -30,7 +33,8 @@ Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot
    (:class:`controller.estimation.slope.ForceVelocitySlopeEstimator`), given to the NMPC;
 5. the slope-scaled positive-work weight (:class:`SlopeScaledWorkWeight`);
 6. the dF_T/dt offset estimate (:class:`controller.estimation.offset.ForceRateOffsetEstimator`),
-   given to the NMPC (offset-free MPC);
+   given to the NMPC (offset-free MPC); with a noisy force the NMPC starts from its filtered
+   force;
 7. the NMPC's solve (:class:`controller.nmpc.NmpcController`), or the probe's command;
 8. the offset estimator's prediction of the next force;
 9. the cost switch once a plan binds the threshold (:class:`BindingCostSwitch`);
@@ -256,6 +260,9 @@ class EstimatingNmpc:
         calibrated = calibration.update(measurement, nmpc.model)
         if calibrated is not None:
             nmpc.update_runtime(model=calibrated)
+            self._set_measurement_noise(calibration.noise)
+            if self.adaptation is not None:   # the weight standing showed (a carried load)
+                self.adaptation.identifier.set_body_weight(calibrated.body_weight)
             return None
         if calibration.done:
             return None
@@ -263,6 +270,18 @@ class EstimatingNmpc:
             # the NMPC's own handling: counted, reported as INVALID_INPUT, 0 N (no plan)
             return nmpc.step(measurement, applied_force)
         return StepResult(0.0, 0.0, StepStatus.OK, float(measurement[0]))
+
+    def _set_measurement_noise(self, noise: Sequence[float]) -> None:
+        """The noise standing showed [F_T N, L_MT m, V_MT m/s, a, e]: the identifier's window and
+        allowance, the offset estimators' force filter."""
+        if self.adaptation is not None:
+            self.adaptation.identifier.set_measurement_noise(noise[0], noise[2])
+        offsets = [self.offset]
+        if self.adaptation is not None and self.adaptation.lag_offset is not self.offset:
+            offsets.append(self.adaptation.lag_offset)
+        for offset in offsets:
+            if offset is not None:
+                offset.set_measurement_noise(noise[0])
 
     def _assist(self, nmpc: NmpcController, measurement: Sequence[float] | np.ndarray,
                 applied_force: float | None) -> StepResult:
@@ -282,6 +301,9 @@ class EstimatingNmpc:
             nmpc.force_rate_offset = offset.update(measurement)
             if self.record_offsets:
                 self.offsets.append(nmpc.force_rate_offset)
+            if offset.force_gain < 1.0:   # a noisy force: the NMPC starts from the filtered
+                measurement = np.array(measurement, dtype=float)
+                measurement[0] = offset.filtered_force
         if probe is None:                                      # 7. the solve
             result = nmpc.step(measurement, applied_force)
         else:   # the probe: its command, the NMPC's bookkeeping

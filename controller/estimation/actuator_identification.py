@@ -33,6 +33,20 @@ candidate's sum at most :attr:`IdentifierSettings.evidence_ratio` of the told on
 every candidate alike, so it cannot pass that test). While the
 commands stay constant every candidate predicts the same and nothing is learnt, which is right.
 
+With noisy measurements (:meth:`ActuatorIdentifier.set_measurement_noise`, the standing
+calibration's noise of F_T and V_MT, sigma_F and sigma_V) the reconstruction's own noise is
+
+    sigma_r^2(M) = sigma_F^2 (M - 1/2) / M^2 + 2 (W / g)^2 sigma_V^2 / (M T_s)^2
+
+(the trapezoidal mean of F_T, the velocity difference over M samples): the window becomes the
+shortest M from :attr:`IdentifierSettings.window` up to :attr:`IdentifierSettings.max_window`
+with sigma_r <= :attr:`IdentifierSettings.reconstruction_noise`, and the decision sees each
+squared-error sum less its expected noise part sigma_r^2 x the forgetting weight, and takes a
+candidate only if the told actuator's sum exceeds its sum by at least
+:attr:`IdentifierSettings.significance` x M sigma_r^2 (M overlapping windows share their noise).
+Exact measurements: sigma_r = 0 and the tests above unchanged. Plain arithmetic on the
+candidates' arrays.
+
 :class:`ActuatorAdaptation` is what the robust NMPC does with it
 (:class:`controller.configurations.robust.EstimatingNmpc`): it keeps the actuator-aware NMPC (lag state,
 38 ms horizon, periodic excitation forecast) compiled beside the one it starts with, feeds its
@@ -74,6 +88,10 @@ class IdentifierSettings:
             concluded (the default: 30 N of error over 50 samples).
         evidence_ratio: the largest ratio of a candidate's squared-error sum to the told
             actuator's for it to be taken.
+        max_window: the longest window noisy measurements may need [samples].
+        reconstruction_noise: the reconstruction's noise the window is lengthened to [N].
+        significance: with noise, the told actuator's squared-error sum must exceed a
+            candidate's by this many times M sigma_r^2 [1] (module docstring).
     """
 
     time_constants: tuple[float, ...] = (0.0, 0.0025, 0.005, 0.0075, 0.01, 0.0125, 0.015, 0.0175,
@@ -84,6 +102,9 @@ class IdentifierSettings:
     memory: float = 0.5
     min_squared_error: float = 4.5e4
     evidence_ratio: float = 0.25
+    max_window: int = 50
+    reconstruction_noise: float = 30.0
+    significance: float = 5.0
 
     def __post_init__(self) -> None:
         if not self.time_constants or any(not (math.isfinite(t) and 0.0 <= t <= 1.0)
@@ -97,6 +118,9 @@ class IdentifierSettings:
         require_in_range("memory", self.memory, 0.0, 100.0, low_inclusive=False)
         require_in_range("min_squared_error", self.min_squared_error, 0.0, 1e12)
         require_in_range("evidence_ratio", self.evidence_ratio, 0.0, 1.0, low_inclusive=False)
+        require_in_range("max_window", self.max_window, self.window, 1000)
+        require_in_range("reconstruction_noise", self.reconstruction_noise, 0.0, 1e6, "N")
+        require_in_range("significance", self.significance, 0.0, 1e6, low_inclusive=True)
 
 
 @dataclass(frozen=True)
@@ -147,26 +171,65 @@ class ActuatorIdentifier:
         self._forget = math.exp(-h / s.memory)
         self._commands_kept = k = max(s.delays) + 1
         self._delay_index = np.array([(head - self._delay) % k for head in range(k)])
+        self._base_settings = s
+        #: the reconstruction's noise variance sigma_r^2 [N^2] (0: exact measurements)
+        self.noise_variance = 0.0
         self.reset()
 
     def reset(self) -> None:
-        """Forget everything: the told actuator again."""
+        """Forget everything: the told actuator again, exact measurements."""
+        self.settings = self._base_settings
+        self.noise_variance = 0.0
+        self._restart_evidence()
+        self._commands = np.zeros(self._commands_kept)
+        self._command_head = 0
+        self._state = np.zeros(len(self.candidates))   # each candidate's applied force now
+        self._identified = self._told      # its index
+        self.identified = self.candidates[self._told]
+
+    def _restart_evidence(self) -> None:
+        """An empty window of ``settings.window`` samples and no squared errors."""
         n, window = len(self.candidates), self.settings.window
-        self._state = np.zeros(n)           # each candidate's applied force at the sample start
         # each candidate's mean applied force over the last ``window`` samples, a ring
         self._means = np.zeros((window, n))
         self._mean_count = 0
         self._mean_head = 0
         self._samples: deque[tuple[float, float]] = deque(maxlen=window + 1)
-        # the acting commands, a ring; _delay_index[head]: each candidate's delayed entry
-        self._commands = np.zeros(self._commands_kept)
-        self._command_head = 0
+        # (the acting commands: a ring; _delay_index[head]: each candidate's delayed entry)
         self._squared = np.zeros(n)
         self._weight = 0.0                  # the forgetting-weighted number of errors summed
-        self._identified = self._told      # its index
-        self.identified = self.candidates[self._told]
         #: the reconstructed mean applied force of the last full window [N] (nan: none yet)
         self.reconstructed = math.nan
+
+    def reconstruction_variance(self, window: int, force_sigma: float,
+                                velocity_sigma: float) -> float:
+        """sigma_r^2 [N^2] of the reconstruction over ``window`` samples with white noise of
+        ``force_sigma`` [N] on F_T and ``velocity_sigma`` [m/s] on V_MT (module docstring)."""
+        mass = self.body_weight / self.gravity
+        return (force_sigma ** 2 * (window - 0.5) / window ** 2
+                + 2.0 * (mass * velocity_sigma / (window * self.sample_time)) ** 2)
+
+    def set_body_weight(self, body_weight: float) -> None:
+        """The weight the MTU carries [N] (the standing calibration's, when it differs from the
+        told one: a carried load): the reconstruction's W from now on."""
+        self.body_weight = require_in_range("body_weight", body_weight, 0.0, 1e5, "N")
+
+    def set_measurement_noise(self, force_sigma: float, velocity_sigma: float) -> None:
+        """The measurement noise [N, m/s] (e.g. from the standing calibration): the window and
+        the decision's noise allowance from it (module docstring); with a new window the
+        evidence so far (noise with the former window) is dropped, the identified actuator and
+        the candidates' states stay."""
+        require_in_range("force_sigma", force_sigma, 0.0, 1e5, "N", low_inclusive=True)
+        require_in_range("velocity_sigma", velocity_sigma, 0.0, 100.0, "m/s", low_inclusive=True)
+        base = self._base_settings
+        window = base.window
+        while (window < base.max_window and self.reconstruction_variance(
+                window, force_sigma, velocity_sigma) > base.reconstruction_noise ** 2):
+            window += 1
+        self.noise_variance = self.reconstruction_variance(window, force_sigma, velocity_sigma)
+        if window != self.settings.window:   # (exact measurements: nothing changes)
+            self.settings = replace(base, window=window)
+            self._restart_evidence()
 
     @property
     def told(self) -> IdentifiedActuator:
@@ -232,16 +295,22 @@ class ActuatorIdentifier:
 
     def _decide(self) -> None:
         s = self.settings
-        told = self._squared[self._told]
+        # the sums less their expected noise part (0 with exact measurements)
+        floor = self.noise_variance * self._weight
+        told = self._squared[self._told] - floor
         if told < s.min_squared_error:
             return
         best = int(np.argmin(self._squared))
         current = self._identified
         if best == current:
             return
+        signal = max(self._squared[best] - floor, 0.0)
+        if (self._squared[self._told] - self._squared[best]
+                < s.significance * s.window * self.noise_variance):
+            return   # within what the noise makes of the difference
         # a new candidate needs the evidence against the told actuator and against the current one
-        if self._squared[best] <= s.evidence_ratio * told and self._squared[best] <= (
-                1.0 - 0.25 * (1.0 - s.evidence_ratio)) * self._squared[current]:
+        if signal <= s.evidence_ratio * told and signal <= (
+                1.0 - 0.25 * (1.0 - s.evidence_ratio)) * (self._squared[current] - floor):
             self._identified = best
             self.identified = self.candidates[best]
 
@@ -251,9 +320,12 @@ class ActuatorIdentifier:
                 "mean_head": self._mean_head, "samples": list(self._samples),
                 "commands": self._commands.copy(), "command_head": self._command_head,
                 "squared": self._squared.copy(), "weight": self._weight,
-                "identified": self.identified, "reconstructed": self.reconstructed}
+                "identified": self.identified, "reconstructed": self.reconstructed,
+                "window": self.settings.window, "noise_variance": self.noise_variance}
 
     def restore(self, state: dict) -> None:
+        self.settings = replace(self._base_settings, window=int(state["window"]))
+        self.noise_variance = float(state["noise_variance"])
         self._state = np.array(state["state"], dtype=float)
         self._means = np.array(state["means"], dtype=float)
         self._mean_count, self._mean_head = int(state["mean_count"]), int(state["mean_head"])
@@ -281,16 +353,29 @@ class ProbeSettings:
     about 2e5 N^2 for a 20 ms lag, 4 x :attr:`IdentifierSettings.min_squared_error`), and the
     decay after it shows the rest.
 
+    With noisy measurements the push must stand out of the reconstruction's noise sigma_r
+    (:meth:`ActuatorIdentifier.set_measurement_noise`): it is at least ``noise_ratio`` x sigma_r,
+    at most ``max_force`` (tuned on the field study's TUNE seeds, docs/field-conditions.md: with 1 %
+    sensor noise, sigma_r about 29 N, a 150 N or 250 N probe left a 20 ms lag unidentified
+    until the first hop's push in some draws (that hop 1664-1722 N), 350 N identified it in
+    every one).
+
     Attributes:
         force: the probe's command [N] (0: no probe), at most the actuator limit.
         samples: its length [samples].
+        noise_ratio: the probe is at least this x sigma_r [1].
+        max_force: ... and at most this [N] (half the default leg's standing tendon force).
     """
 
     force: float = 150.0
     samples: int = 20
+    noise_ratio: float = 12.0
+    max_force: float = 400.0
 
     def __post_init__(self) -> None:
         require_in_range("force", self.force, 0.0, 1e5, "N", low_inclusive=True)
+        require_in_range("noise_ratio", self.noise_ratio, 0.0, 1e3, low_inclusive=True)
+        require_in_range("max_force", self.max_force, 0.0, 1e5, "N", low_inclusive=True)
         if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 0:
             raise ValueError(f"samples = {self.samples!r} (allowed: integer >= 0)")
 
@@ -308,9 +393,11 @@ class ActuatorProbe:
         """Not sent yet."""
         self._left: int | None = None    # samples still to send (None: not started)
 
-    def command(self, calibrated: bool, actuator_force_max: float) -> float | None:
+    def command(self, calibrated: bool, actuator_force_max: float,
+                noise: float = 0.0) -> float | None:
         """The probe's command for this sample [N] (None: no probe now). ``calibrated``: the
-        standing calibration has succeeded; ``actuator_force_max``: the actuator limit [N]."""
+        standing calibration has succeeded; ``actuator_force_max``: the actuator limit [N];
+        ``noise``: the identifier's reconstruction noise sigma_r [N] (0: exact)."""
         if self._left is None:
             s = self.settings
             if not calibrated or s.force <= 0.0 or s.samples == 0:
@@ -319,7 +406,11 @@ class ActuatorProbe:
         if self._left <= 0:
             return None
         self._left -= 1
-        return min(self.settings.force, actuator_force_max)
+        s = self.settings
+        force = s.force
+        if noise > 0.0 and force > 0.0:
+            force = max(force, min(s.noise_ratio * noise, s.max_force))
+        return min(force, actuator_force_max)
 
     def snapshot(self) -> dict:
         return {"left": self._left}
@@ -417,7 +508,8 @@ class ActuatorAdaptation:
     def probe_command(self, calibrated: bool) -> float | None:
         """The probe's command for this sample [N] (None: no probe now), within the running
         NMPC's actuator limit (:class:`ActuatorProbe`)."""
-        return self.probe.command(calibrated, self.running.runtime.actuator_force_max)
+        return self.probe.command(calibrated, self.running.runtime.actuator_force_max,
+                                  math.sqrt(self.identifier.noise_variance))
 
     def record(self, sent_force: float) -> None:
         """The command sent this sample [N]: the identifier gets the one that acts on the plant

@@ -22,6 +22,18 @@ from doing harm: the estimate is clipped to +-``max_offset`` and it decays to ze
 tendon is unloaded (F_T below ``active_force``: flight, where there is no stance to predict and
 the force rates are those of a slack tendon).
 
+With a noisy force measurement (white, sigma_F [N]: :meth:`ForceRateOffsetEstimator.set_measurement_noise`,
+from the standing calibration) the measured force is filtered too: with the one-step
+prediction's own error variance q_F (:attr:`EstimatorSettings.prediction_noise`), the steady-state
+scalar Kalman filter of F_T has the prior variance P = (q_F + sqrt(q_F^2 + 4 q_F sigma_F^2)) / 2
+and the gain G = P / (P + sigma_F^2), and the NMPC starts from
+
+    F_hat_k = F_pred,k + G (F_T,k - F_pred,k)
+
+(:attr:`ForceRateOffsetEstimator.filtered_force`); the offset's measurement noise becomes
+r + P + sigma_F^2 (the innovation's variance), so its gain falls with the noise. Without
+noise G = 1: the measured force, the gains above. Plain arithmetic on scalars.
+
 :class:`controller.configurations.robust.EstimatingNmpc` runs it beside the NMPC, in the robust
 configuration's order.
 """
@@ -54,6 +66,8 @@ class EstimatorSettings:
             threshold), and the one-sided estimate was as good or better on every case.
         active_force: below this measured tendon force [N] the estimate decays (flight).
         decay: factor per sample of that decay [1].
+        prediction_noise: q_F, the variance of the inner model's one-step force prediction
+            beyond the offset [N^2], for the force filter with a noisy measurement.
     """
 
     process_noise: float = 1e8
@@ -62,6 +76,7 @@ class EstimatorSettings:
     min_offset: float | None = 0.0
     active_force: float = 50.0
     decay: float = 0.9
+    prediction_noise: float = 25.0
 
     def __post_init__(self) -> None:
         require_in_range("process_noise", self.process_noise, 0.0, 1e20)
@@ -72,6 +87,7 @@ class EstimatorSettings:
                              "N/s", low_inclusive=True)
         require_in_range("active_force", self.active_force, 0.0, 1e6, "N", low_inclusive=True)
         require_in_range("decay", self.decay, 0.0, 1.0, low_inclusive=True)
+        require_in_range("prediction_noise", self.prediction_noise, 0.0, 1e12, "N^2")
 def steady_state_gain(process_noise: float, measurement_noise: float, sample_time: float) -> float:
     """Steady-state Kalman gain K of d_k+1 = d_k + w (var q), y = T_s d + v (var r): the update
     is d <- d + K (y - T_s d); K T_s in (0, 1] is the filter's weight of the newest error rate."""
@@ -96,8 +112,9 @@ class ForceRateOffsetEstimator:
         f = controller.formulation
         s = f.settings
         self.sample_time = s.sample_time
-        self.gain = steady_state_gain(self.settings.process_noise,
-                                      self.settings.measurement_noise, self.sample_time)
+        self._exact_gain = steady_state_gain(self.settings.process_noise,
+                                             self.settings.measurement_noise, self.sample_time)
+        self.set_measurement_noise(0.0)
         # the NLP's own one-interval step, only its force, compiled: a few us per sample (its
         # state z has the applied force as a sixth entry with the "lag" actuator model)
         self._lag = f.lag
@@ -123,32 +140,60 @@ class ForceRateOffsetEstimator:
         return math.inf if weight <= 0.0 else (
             -self.sample_time / math.log(1.0 - weight) if weight < 1.0 else 0.0)
 
+    def set_measurement_noise(self, force_sigma: float) -> None:
+        """The force measurement's white noise [N] (module docstring): the force filter's gain
+        :attr:`force_gain` and the offset's :attr:`gain` from it (0: exact, G = 1)."""
+        require_in_range("force_sigma", force_sigma, 0.0, 1e5, "N", low_inclusive=True)
+        variance = float(force_sigma) ** 2
+        #: the measurement noise sigma_F [N] the filters are set for
+        self.force_sigma = float(force_sigma)
+        if variance == 0.0:
+            self.force_gain = 1.0
+            self.gain = self._exact_gain
+            return
+        q = self.settings.prediction_noise
+        prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * variance))
+        #: G, the weight of the measured force in :attr:`filtered_force` [1]
+        self.force_gain = prior / (prior + variance)
+        self.gain = steady_state_gain(self.settings.process_noise,
+                                      self.settings.measurement_noise + prior + variance,
+                                      self.sample_time)
+
     def reset(self) -> None:
-        """Forget the estimate and the last sample."""
+        """Forget the estimate and the last sample (the noise it is set for stays)."""
         self.offset = 0.0
         self._prediction = math.nan
         self.last_error = 0.0
+        #: the filtered tendon force of the last update [N] (module docstring)
+        self.filtered_force = math.nan
 
     def snapshot(self) -> dict:
         """The estimate, the pending prediction and the last error (plain data), for
         :meth:`restore`."""
         return {"offset": self.offset, "prediction": self._prediction,
-                "last_error": self.last_error}
+                "last_error": self.last_error, "filtered_force": self.filtered_force,
+                "force_sigma": self.force_sigma}
 
     def restore(self, state: dict) -> None:
         """Return to a :meth:`snapshot`."""
         self.offset = float(state["offset"])
         self._prediction = float(state["prediction"])
         self.last_error = float(state["last_error"])
+        self.filtered_force = float(state["filtered_force"])
+        if float(state["force_sigma"]) != self.force_sigma:
+            self.set_measurement_noise(float(state["force_sigma"]))
 
     def update(self, measurement: Sequence[float] | np.ndarray) -> float:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: correct d with the error of the last
         prediction (see :meth:`predict`) and return it [N/s]."""
         s = self.settings
         force = float(measurement[0])
+        self.filtered_force = force
         if not math.isfinite(force):
             self._prediction = math.nan
             return self.offset
+        if math.isfinite(self._prediction) and self.force_gain < 1.0:
+            self.filtered_force = self._prediction + self.force_gain * (force - self._prediction)
         if force < s.active_force:
             self.offset *= s.decay
         elif math.isfinite(self._prediction):

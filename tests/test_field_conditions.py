@@ -1,0 +1,167 @@
+"""The robust NMPC in field conditions (issue 26 item 4, docs/field-conditions.md): each test a
+small case of the field study (:mod:`cosim.studies.field`) that fails without the mechanism it
+names, two-sided where the unassisted peak is above the threshold: held (worst peak after hop 1
+<= 1.03 x threshold) and not over-assisting (>= 0.97 x)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controller.configurations import variants
+from controller.estimation.actuator_identification import ActuatorIdentifier
+from controller.estimation.calibration import StandingCalibration
+from controller.estimation.noise import noise_sigma, still_noise_sigma
+from controller.excitation import PeriodicExcitationForecast
+from cosim.studies import figures
+from cosim.studies.field.cases import THRESHOLD, FieldCase, FieldConditions
+from cosim.studies.field.hops import VariableHops
+from cosim.studies.field.loop import make_robust, run_controlled, run_unassisted
+from cosim.studies.robustness.cases import calibrate
+from fmu_src import leg
+from fmu_src.activation import PulseTrain
+from fmu_src.leg import HoppingParameters
+
+NOMINAL = HoppingParameters()
+HELD = figures.GOAL_TOLERANCE * THRESHOLD
+NOT_OVER_ASSISTING = 0.97 * THRESHOLD
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    return calibrate(THRESHOLD)
+
+
+def _run(case: FieldCase, calibration):
+    """(robust's worst peak after hop 1 [N], the unassisted one [N], the controller)."""
+    unassisted = figures.peak_after_first_hop(run_unassisted(case))
+    controller = make_robust(case)
+    record = run_controlled(case, controller, calibration)
+    controller.close()
+    return figures.peak_after_first_hop(record), unassisted, controller
+
+
+# -- the hops vary: the forecast with timing uncertainty -------------------------------------
+
+def test_forecast_expects_an_early_hop_from_the_measured_period_spread():
+    """Periods 380 / 420 / 380 / 420 ms measured: the robust forecast puts the next pulse two
+    standard deviations (about 2 x 22 ms) before the mean period; the metronome forecast one
+    period after the last onset."""
+    periods = [380, 420, 380, 420]
+    onsets = np.concatenate(([50], 50 + np.cumsum(periods)))
+    signal = np.zeros(onsets[-1] + 500)
+    for start in onsets:
+        signal[start:start + 40] = 1.0
+    robust = PeriodicExcitationForecast(1e-3, settings=variants.ROBUST_EXCITATION_FORECAST)
+    metronome = PeriodicExcitationForecast(1e-3)
+    now = onsets[-1] + 320
+    for k in range(now + 1):
+        robust.record(signal[k])
+        metronome.record(signal[k])
+    ahead = np.arange(1, 120)
+    deviation = np.std(periods, ddof=1)
+    early = onsets[-1] + round(np.mean(periods) - 2.0 * deviation) - now
+    np.testing.assert_array_equal(np.flatnonzero(robust.forecast(ahead))[:1] + 1, [early])
+    np.testing.assert_array_equal(np.flatnonzero(metronome.forecast(ahead))[:1] + 1,
+                                  [onsets[-1] + periods[-1] - now])
+
+
+def test_variable_hops_with_a_told_lag_are_held(calibration):
+    """Hop period CV 10 %, amplitude CV 20 %, a 20 ms lag the controller is told (6 hops, seed
+    11): the metronome forecast pushed hop 4 too late (1552 N); the forecast with timing
+    uncertainty holds every hop."""
+    case = FieldCase("hops, told lag", "hop variability", FieldConditions(
+        period_variability=0.10, amplitude_variability=0.20, lag=0.020, lag_told=True), 11, 6)
+    worst, unassisted, _ = _run(case, calibration)
+    assert unassisted > THRESHOLD
+    assert NOT_OVER_ASSISTING <= worst <= HELD
+
+
+def test_variable_hops_are_drawn_from_the_seed():
+    pulses = PulseTrain()
+    a, b = VariableHops(pulses, 5, 0.1, 0.2, 3), VariableHops(pulses, 5, 0.1, 0.2, 3)
+    np.testing.assert_array_equal(a.onsets, b.onsets)
+    assert np.std(np.diff(a.onsets)) > 0.0 and np.all(a.amplitudes <= 1.0)
+    assert not np.array_equal(a.onsets, VariableHops(pulses, 5, 0.1, 0.2, 4).onsets)
+    assert np.all(np.diff(VariableHops(pulses, 5).onsets) == pytest.approx(pulses.period))
+
+
+# -- noisy measurements ---------------------------------------------------------------------
+
+def _noisy_standing(sigma: np.ndarray, samples: int, seed: int = 1) -> np.ndarray:
+    x = leg.standing_state(NOMINAL)
+    clean = np.array([float(leg.tendon_force_of_state(x, NOMINAL)), x[1], x[2], x[3], 0.0])
+    return clean + np.random.default_rng(seed).normal(size=(samples, 5)) * sigma
+
+
+def test_noise_estimates_from_second_differences():
+    sigma = np.array([18.0, 3e-4, 7e-3, 8e-3, 1e-2])
+    window = _noisy_standing(sigma, 4000)
+    np.testing.assert_allclose(still_noise_sigma(window), sigma, rtol=0.05)
+    np.testing.assert_allclose(noise_sigma(window), sigma, rtol=0.1)
+    stepped = window.copy()
+    stepped[2000:, 1] += 0.05        # one step: the robust estimate does not see it
+    assert noise_sigma(stepped)[1] == pytest.approx(noise_sigma(window)[1], rel=0.01)
+
+
+def test_standing_calibration_triggers_with_noise_and_measures_it():
+    """1 % noise (each signal's range): |V_MT| <= 1 mm/s never held; the bounds from the noise
+    the window shows calibrate on the first 20 samples, l_Ts and W right, the noise measured."""
+    sigma = 0.01 * np.array([1785.0, 0.0285, 0.722, 0.794, 1.0])
+    calibration = StandingCalibration()
+    model = None
+    for sample in _noisy_standing(sigma, 60):
+        model = model or calibration.update(sample, NOMINAL)
+    assert model is not None and calibration.waited <= 25
+    assert model.muscle.tendon_slack_length == pytest.approx(
+        NOMINAL.muscle.tendon_slack_length, rel=2e-3)
+    assert model.body_weight == NOMINAL.body_weight   # within 2 %: the told weight stays
+    np.testing.assert_allclose(calibration.noise[::2], sigma[::2], rtol=0.5)
+
+
+def test_standing_calibration_measures_a_carried_load():
+    plant = replace(NOMINAL, body_weight=1.2 * NOMINAL.body_weight)
+    x = leg.standing_state(plant)
+    standing = np.array([float(leg.tendon_force_of_state(x, plant)), x[1], x[2], x[3], 0.0])
+    calibration = StandingCalibration()
+    model = None
+    while model is None:
+        model = calibration.update(standing, NOMINAL)
+    assert model.body_weight == pytest.approx(plant.body_weight, rel=1e-9)
+
+
+def test_identifier_window_and_allowance_follow_the_noise():
+    identifier = ActuatorIdentifier(1e-3, 700.0, 9.81)
+    identifier.set_measurement_noise(0.0, 0.0)       # exact: the settings stay
+    assert identifier.settings.window == 5 and identifier.noise_variance == 0.0
+    identifier.set_measurement_noise(17.85, 7.22e-3)   # 1 % noise
+    s = identifier.settings
+    assert s.window > 5
+    assert identifier.noise_variance <= s.reconstruction_noise ** 2
+    assert identifier.reconstruction_variance(s.window - 1, 17.85, 7.22e-3) > (
+        s.reconstruction_noise ** 2)
+
+
+def test_noise_alone_does_not_over_assist(calibration):
+    """1 % sensor noise, ideal actuator: the one-sided offset filter turned noise into a
+    positive dF_T/dt offset (1384 N at 1500 N); the noise-set filters hold the threshold
+    without over-assisting."""
+    case = FieldCase("noise", "sensor noise", FieldConditions(noise=0.01), 11, 6)
+    worst, unassisted, controller = _run(case, calibration)
+    assert unassisted > THRESHOLD
+    assert NOT_OVER_ASSISTING <= worst <= HELD
+    assert controller.offset.force_gain < 1.0
+
+
+def test_noise_with_an_unmodelled_lag_is_identified_before_the_first_hop(calibration):
+    """1 % noise and a 20 ms lag not told: the calibration and the probe ran (the probe above
+    the reconstruction's noise), the lag is identified while standing, and the threshold is
+    held with no harm (1695 N before)."""
+    case = FieldCase("noise, lag", "sensor noise", FieldConditions(noise=0.01, lag=0.020), 11, 6)
+    worst, unassisted, controller = _run(case, calibration)
+    adaptation = controller.adaptation
+    assert adaptation.switched_at is not None and adaptation.switched_at < 450   # hop 1: 450 ms
+    assert adaptation.identifier.identified.time_constant == pytest.approx(0.020, abs=0.0051)
+    assert worst <= HELD and worst < unassisted
