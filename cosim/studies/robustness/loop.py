@@ -28,13 +28,15 @@ def make_controller(case: Case, deadline: float | None = None,
 
 
 def run_case(case: Case, deadline: float | None = None,
-             configuration: str = variants.DEFAULT_CONFIGURATION) -> RunRecord:
+             configuration: str = variants.DEFAULT_CONFIGURATION,
+             force_sensor: bool = False) -> RunRecord:
     """Simulate ``case`` in Python (plant library + a fresh NMPC of ``configuration`` + fault
     layers), Gauss-Seidel at 1 ms, as the master steps the FMUs. ``deadline``: the NMPC's solve
-    budget (None: off)."""
+    budget (None: off); ``force_sensor``: the NMPC also gets the applied force, as the
+    controller FMU does from the plant FMU (used by the lag model after a hand-over)."""
     nmpc = make_controller(case, deadline, configuration)
     try:
-        return run_loop(case, nmpc)
+        return run_loop(case, nmpc, force_sensor)
     finally:
         nmpc.close()
 
@@ -49,9 +51,10 @@ class _Received:
         self.values[k] = values
 
 
-def run_loop(case: Case, controller) -> RunRecord:
+def run_loop(case: Case, controller, force_sensor: bool = False) -> RunRecord:
     """``case`` with ``controller`` (any object with the NMPC's ``step``) on the Python closed
-    loop, the case's fault layers as its hooks; the record of :func:`cosim.studies.figures`."""
+    loop, the case's fault layers as its hooks (``force_sensor``: the controller also gets the
+    applied force); the record of :func:`cosim.studies.figures`."""
     n = int(round(case.duration / SAMPLE_TIME))
     faults = FaultLayers(case.sensor, case.actuator, case.pulses)
     received = _Received(n + 1)
@@ -59,6 +62,7 @@ def run_loop(case: Case, controller) -> RunRecord:
     try:
         trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
                                           excitation=case.pulses, hooks=[faults, received],
+                                          force_sensor=force_sensor,
                                           step=SAMPLE_TIME, final_step=False,
                                           step_results=results)
     except FloatingPointError as exc:
