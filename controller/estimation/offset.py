@@ -31,8 +31,13 @@ and the gain G = P / (P + sigma_F^2), and the NMPC starts from
     F_hat_k = F_pred,k + G (F_T,k - F_pred,k)
 
 (:attr:`ForceRateOffsetEstimator.filtered_force`); the offset's measurement noise becomes
-r + P + sigma_F^2 (the innovation's variance), so its gain falls with the noise. Without
-noise G = 1: the measured force, the gains above. Plain arithmetic on scalars.
+r_y = r + P + sigma_F^2 (the innovation's variance), so its gain falls with the noise, and the
+noise still left in the estimate, sigma_d = sqrt(w / (2 - w) r_y) / T_s (w = K T_s, the
+estimate an exponential average of y / T_s), is not handed to the NMPC: it gets the estimate
+shrunk towards 0 by :attr:`EstimatorSettings.noise_sigmas` sigma_d (with the one-sided clip,
+noise alone otherwise makes a positive offset of about 0.4 sigma_d, and the NMPC over-assists).
+Without noise G = 1, sigma_d = 0: the measured force, the gains and the estimate above. Plain
+arithmetic on scalars.
 
 :class:`controller.configurations.robust.EstimatingNmpc` runs it beside the NMPC, in the robust
 configuration's order.
@@ -68,6 +73,8 @@ class EstimatorSettings:
         decay: factor per sample of that decay [1].
         prediction_noise: q_F, the variance of the inner model's one-step force prediction
             beyond the offset [N^2], for the force filter with a noisy measurement.
+        noise_sigmas: the offset handed to the NMPC is the estimate shrunk towards 0 by this
+            many standard deviations of its noise [1] (module docstring).
     """
 
     process_noise: float = 1e8
@@ -77,6 +84,7 @@ class EstimatorSettings:
     active_force: float = 50.0
     decay: float = 0.9
     prediction_noise: float = 25.0
+    noise_sigmas: float = 2.0
 
     def __post_init__(self) -> None:
         require_in_range("process_noise", self.process_noise, 0.0, 1e20)
@@ -88,6 +96,7 @@ class EstimatorSettings:
         require_in_range("active_force", self.active_force, 0.0, 1e6, "N", low_inclusive=True)
         require_in_range("decay", self.decay, 0.0, 1.0, low_inclusive=True)
         require_in_range("prediction_noise", self.prediction_noise, 0.0, 1e12, "N^2")
+        require_in_range("noise_sigmas", self.noise_sigmas, 0.0, 100.0, low_inclusive=True)
 def steady_state_gain(process_noise: float, measurement_noise: float, sample_time: float) -> float:
     """Steady-state Kalman gain K of d_k+1 = d_k + w (var q), y = T_s d + v (var r): the update
     is d <- d + K (y - T_s d); K T_s in (0, 1] is the filter's weight of the newest error rate."""
@@ -150,14 +159,17 @@ class ForceRateOffsetEstimator:
         if variance == 0.0:
             self.force_gain = 1.0
             self.gain = self._exact_gain
+            #: sigma_d, the noise left in the estimate [N/s] (module docstring)
+            self.offset_noise = 0.0
             return
         q = self.settings.prediction_noise
         prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * variance))
         #: G, the weight of the measured force in :attr:`filtered_force` [1]
         self.force_gain = prior / (prior + variance)
-        self.gain = steady_state_gain(self.settings.process_noise,
-                                      self.settings.measurement_noise + prior + variance,
-                                      self.sample_time)
+        innovation = self.settings.measurement_noise + prior + variance
+        self.gain = steady_state_gain(self.settings.process_noise, innovation, self.sample_time)
+        weight = min(self.gain * self.sample_time, 1.0)
+        self.offset_noise = math.sqrt(weight / (2.0 - weight) * innovation) / self.sample_time
 
     def reset(self) -> None:
         """Forget the estimate and the last sample (the noise it is set for stays)."""
@@ -191,7 +203,7 @@ class ForceRateOffsetEstimator:
         self.filtered_force = force
         if not math.isfinite(force):
             self._prediction = math.nan
-            return self.offset
+            return self.nmpc_offset
         if math.isfinite(self._prediction) and self.force_gain < 1.0:
             self.filtered_force = self._prediction + self.force_gain * (force - self._prediction)
         if force < s.active_force:
@@ -203,7 +215,16 @@ class ForceRateOffsetEstimator:
             low = -s.max_offset if s.min_offset is None else s.min_offset
             self.offset = min(max(self.offset, low), s.max_offset)
         self._prediction = math.nan
-        return self.offset
+        return self.nmpc_offset
+
+    @property
+    def nmpc_offset(self) -> float:
+        """The offset handed to the NMPC [N/s]: the estimate shrunk towards 0 by
+        ``noise_sigmas`` x :attr:`offset_noise` (the estimate itself without noise)."""
+        allowance = self.settings.noise_sigmas * self.offset_noise
+        if allowance == 0.0:
+            return self.offset
+        return math.copysign(max(abs(self.offset) - allowance, 0.0), self.offset)
 
     def predict(self, measurement: Sequence[float] | np.ndarray, actuator_force: float,
                 model_vector: np.ndarray, applied_force: float = 0.0) -> None:
