@@ -19,7 +19,6 @@ from cosim.studies import figures
 from cosim.studies.field.cases import THRESHOLD, FieldCase, FieldConditions
 from cosim.studies.field.hops import VariableHops
 from cosim.studies.field.loop import make_robust, run_controlled, run_unassisted
-from cosim.studies.robustness.cases import calibrate
 from fmu_src import leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
@@ -29,16 +28,11 @@ HELD = figures.GOAL_TOLERANCE * THRESHOLD
 NOT_OVER_ASSISTING = 0.97 * THRESHOLD
 
 
-@pytest.fixture(scope="module")
-def calibration():
-    return calibrate(THRESHOLD)
-
-
-def _run(case: FieldCase, calibration):
+def _run(case: FieldCase):
     """(robust's worst peak after hop 1 [N], the unassisted one [N], the controller)."""
     unassisted = figures.peak_after_first_hop(run_unassisted(case))
     controller = make_robust(case)
-    record = run_controlled(case, controller, calibration)
+    record = run_controlled(case, controller)
     controller.close()
     return figures.peak_after_first_hop(record), unassisted, controller
 
@@ -68,13 +62,13 @@ def test_forecast_expects_an_early_hop_from_the_measured_period_spread():
                                   [onsets[-1] + periods[-1] - now])
 
 
-def test_variable_hops_with_a_told_lag_are_held(calibration):
+def test_variable_hops_with_a_told_lag_are_held():
     """Hop period CV 10 %, amplitude CV 20 %, a 20 ms lag the controller is told (6 hops, seed
     11): the metronome forecast pushed hop 4 too late (1552 N); the forecast with timing
     uncertainty holds every hop."""
     case = FieldCase("hops, told lag", "hop variability", FieldConditions(
         period_variability=0.10, amplitude_variability=0.20, lag=0.020, lag_told=True), 11, 6)
-    worst, unassisted, _ = _run(case, calibration)
+    worst, unassisted, _ = _run(case)
     assert unassisted > THRESHOLD
     assert NOT_OVER_ASSISTING <= worst <= HELD
 
@@ -144,23 +138,23 @@ def test_identifier_window_and_allowance_follow_the_noise():
         s.reconstruction_noise ** 2)
 
 
-def test_noise_alone_does_not_over_assist(calibration):
+def test_noise_alone_does_not_over_assist():
     """1 % sensor noise, ideal actuator: the one-sided offset filter turned noise into a
     positive dF_T/dt offset (1384 N at 1500 N); the noise-set filters hold the threshold
     without over-assisting."""
     case = FieldCase("noise", "sensor noise", FieldConditions(noise=0.01), 11, 6)
-    worst, unassisted, controller = _run(case, calibration)
+    worst, unassisted, controller = _run(case)
     assert unassisted > THRESHOLD
     assert NOT_OVER_ASSISTING <= worst <= HELD
     assert controller.offset.force_gain < 1.0
 
 
-def test_noise_with_an_unmodelled_lag_is_identified_before_the_first_hop(calibration):
+def test_noise_with_an_unmodelled_lag_is_identified_before_the_first_hop():
     """1 % noise and a 20 ms lag not told: the calibration and the probe ran (the probe above
     the reconstruction's noise), the lag is identified while standing, and the threshold is
     held with no harm (1714 N before; a 150 N probe is lost in the noise of this draw)."""
     case = FieldCase("noise, lag", "sensor noise", FieldConditions(noise=0.01, lag=0.020), 13, 6)
-    worst, unassisted, controller = _run(case, calibration)
+    worst, unassisted, controller = _run(case)
     adaptation = controller.adaptation
     assert adaptation.switched_at is not None and adaptation.switched_at < 450   # hop 1: 450 ms
     assert adaptation.identifier.identified.time_constant == pytest.approx(0.020, abs=0.0051)

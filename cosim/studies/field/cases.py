@@ -2,9 +2,10 @@
 
 Classes: hop period CV up to 10 % and amplitude CV up to 20 % with an ideal actuator, a lag the
 controller is told and an unmodelled lag up to 30 ms; sensor noise up to 1 % (sigma as a fraction
-of each signal's range, :class:`cosim.studies.robustness.faults.SensorFaults`) alone and with an
-unmodelled lag; an actuator force rate limit down to 10 kN/s the controller is not told; a body
-weight +20 % it is not told; combinations. Every case is drawn from its seed (the hops and the
+of each signal's scale, :class:`cosim.master.noise.MeasurementNoise`, the hook of
+``python -m cosim run --sensor-noise``) alone and with an unmodelled lag; an actuator force rate
+limit down to 10 kN/s, told and not told; a body weight +20 % the controller is not told;
+combinations. Every case is drawn from its seed (the hops and the
 noise); the TUNE seeds are what the controller was tuned on, the REPORT seeds are held out.
 """
 
@@ -35,7 +36,8 @@ class FieldConditions:
         lag: the plant actuator's first-order lag [s].
         lag_told: the controller is told ``lag`` (else it models an ideal actuator).
         noise: sensor noise sigma as a fraction of each measured signal's range [1].
-        rate_limit: the applied force's rate limit [N/s] (0: none), not told.
+        rate_limit: the applied force's rate limit [N/s] (0: none).
+        rate_limit_told: the controller is told ``rate_limit`` (its NLP bounds each change).
         body_weight_factor: the plant's body weight over the one the controller is told [1].
     """
 
@@ -45,6 +47,7 @@ class FieldConditions:
     lag_told: bool = False
     noise: float = 0.0
     rate_limit: float = 0.0
+    rate_limit_told: bool = False
     body_weight_factor: float = 1.0
 
 
@@ -90,6 +93,8 @@ def _groups(quick: bool) -> list[tuple[str, str, FieldConditions]]:
                                                                           lag=0.020)),
         ("rate 10 kN/s not told", "rate limit", FieldConditions(rate_limit=1e4)),
         ("rate 20 kN/s not told", "rate limit", FieldConditions(rate_limit=2e4)),
+        ("rate 10 kN/s told", "rate limit", FieldConditions(rate_limit=1e4, rate_limit_told=True)),
+        ("rate 20 kN/s told", "rate limit", FieldConditions(rate_limit=2e4, rate_limit_told=True)),
         ("W +20 % not told", "body weight", FieldConditions(body_weight_factor=1.2)),
         ("hops 5/10 %, noise 0.5 %, lag 20 ms, W +20 %", "combination",
          replace(mild, noise=0.005, lag=0.020, body_weight_factor=1.2)),
@@ -97,7 +102,7 @@ def _groups(quick: bool) -> list[tuple[str, str, FieldConditions]]:
          replace(hops, noise=0.01, rate_limit=2e4)),
     ]
     if quick:
-        cases = [cases[i] for i in (0, 2, 4, 6, 7, 9, 10)]
+        cases = [cases[i] for i in (0, 2, 4, 6, 7, 9, 11, 12)]
     return cases
 
 

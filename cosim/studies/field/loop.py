@@ -1,17 +1,21 @@
-"""One field case on the Python closed loop: the plant library's leg with the case's hops,
-the robust NMPC behind the sensor-noise hook, and the rate limit on the applied force."""
+"""One field case on the Python closed loop: the plant library's leg with the case's hops, a
+controller (the robust NMPC, the bang-bang yardstick) behind the sensor-noise hook
+(:class:`cosim.master.noise.MeasurementNoise`, seeded by the case), and the rate limit on the
+applied force."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from controller.baselines.bang_bang import BangBangSettings, best_prediction_time
 from controller.configurations import variants
 from controller.nmpc import StepResult, simulate_closed_loop
+from cosim.master.noise import MeasurementNoise
+from cosim.studies import figures
 from cosim.studies.field.cases import ACTUATOR_FORCE_MAX, THRESHOLD, FieldCase
 from cosim.studies.field.hops import VariableHops
 from cosim.studies.figures import RunRecord
-from cosim.studies.robustness.cases import Calibration
-from cosim.studies.robustness.faults import SAMPLE_TIME, ActuatorFaults, FaultLayers, SensorFaults
+from cosim.studies.robustness.faults import SAMPLE_TIME
 from fmu_src import hopping
 
 
@@ -36,14 +40,13 @@ def excitation(case: FieldCase) -> VariableHops:
                         case.seed)
 
 
-def hooks(case: FieldCase, calibration: Calibration) -> list:
-    """The case's sensor noise (seeded by the case) and rate limit, as closed-loop hooks."""
+def hooks(case: FieldCase) -> list:
+    """The case's sensor noise (seeded by the case: every controller of the case gets the same
+    noise) and rate limit, as closed-loop hooks (fresh ones for each run)."""
     c = case.conditions
     result: list = []
     if c.noise > 0.0:
-        sensor = SensorFaults(noise_fraction=c.noise, channel_ranges=calibration.ranges,
-                              seed=case.seed)
-        result.append(FaultLayers(sensor, ActuatorFaults(), case.pulses))
+        result.append(MeasurementNoise(c.noise, case.seed))
     if c.rate_limit > 0.0:
         if c.lag > 0.0:
             raise ValueError(f"{case.name}: a rate limit with a lag (allowed: one of them, "
@@ -55,18 +58,20 @@ def hooks(case: FieldCase, calibration: Calibration) -> list:
 def make_robust(case: FieldCase):
     """The robust NMPC as a user configures it: the nominal leg (the lag if told), the task's
     threshold and actuator limit, the nominal hop frequency."""
+    c = case.conditions
     return variants.make_nmpc("robust", case.controller_model, THRESHOLD, ACTUATOR_FORCE_MAX,
-                              case.pulses.frequency, solver="rti", deadline=None,
-                              record_solve_times=False)
+                              case.pulses.frequency,
+                              c.rate_limit if c.rate_limit_told else 0.0,
+                              solver="rti", deadline=None, record_solve_times=False)
 
 
-def run_controlled(case: FieldCase, controller, calibration: Calibration) -> RunRecord:
+def run_controlled(case: FieldCase, controller) -> RunRecord:
     """``case`` with ``controller`` (the NMPC's ``step``) on the closed loop."""
     pulses = excitation(case)
     n = int(round(pulses.duration / SAMPLE_TIME))
     results: list[StepResult] = []
     trajectory = simulate_closed_loop(controller, pulses.duration, params=case.plant,
-                                      excitation=pulses, hooks=hooks(case, calibration),
+                                      excitation=pulses, hooks=hooks(case),
                                       step=SAMPLE_TIME, final_step=False, step_results=results)
     commanded = np.zeros(n + 1)
     commanded[:n] = [r.actuator_force for r in results]
@@ -86,5 +91,19 @@ def run_unassisted(case: FieldCase) -> RunRecord:
                                    actuator_limit=ACTUATOR_FORCE_MAX)
 
 
+def run_yardstick(case: FieldCase) -> tuple[float, float, float]:
+    """The bang-bang yardstick on ``case`` (:func:`controller.baselines.bang_bang.
+    best_prediction_time`, the same noise): (its worst peak after hop 1 [N], impulse per hop
+    [N s], the tau chosen [s])."""
+    def simulate(controller):
+        record = run_controlled(case, controller)
+        impulse = figures.impulse_per_hop(record)
+        return figures.peak_after_first_hop(record), sum(impulse) / len(impulse), None
+
+    choice = best_prediction_time(simulate, BangBangSettings(THRESHOLD, ACTUATOR_FORCE_MAX),
+                                  model=case.controller_model)
+    return choice.worst_peak, choice.impulse_per_hop, choice.prediction_time
+
+
 __all__ = ["ForceRateLimit", "excitation", "hooks", "make_robust", "run_controlled",
-           "run_unassisted"]
+           "run_unassisted", "run_yardstick"]
