@@ -159,3 +159,22 @@ def test_noise_with_an_unmodelled_lag_is_identified_before_the_first_hop():
     assert adaptation.switched_at is not None and adaptation.switched_at < 450   # hop 1: 450 ms
     assert adaptation.identifier.identified.time_constant == pytest.approx(0.020, abs=0.0051)
     assert worst <= HELD and worst < unassisted
+
+
+# -- a told rate limit --------------------------------------------------------------------------
+
+def test_told_rate_limit_is_respected_and_held():
+    """10 kN/s told: robust's 15 x 1 ms horizon saw the push too late (1777 N); the
+    actuator-aware horizon with the command-change rows holds, every command change within
+    R T_s (the plant's limiter never acts)."""
+    case = FieldCase("rate told", "rate limit", FieldConditions(rate_limit=1e4,
+                                                                rate_limit_told=True), 11, 6)
+    controller = make_robust(case)
+    assert controller.settings == variants.ROBUST_RATE_LIMITED_SETTINGS
+    record = run_controlled(case, controller)
+    controller.close()
+    worst = figures.peak_after_first_hop(record)
+    assert NOT_OVER_ASSISTING <= worst <= HELD
+    steps = record.commanded_force[record.stepped]
+    assert np.max(np.abs(np.diff(steps))) <= 1e4 * 1e-3 + 1e-9
+    np.testing.assert_allclose(record.applied_force[record.stepped], steps, atol=1e-9)

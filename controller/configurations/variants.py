@@ -70,7 +70,7 @@ from controller.named_configurations import (
     runtime_for,
     settings_for,
 )
-from controller.nlp.formulation import RuntimeParameters
+from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import NmpcController
 from fmu_src.leg import HoppingParameters
 
@@ -136,6 +136,27 @@ def robust_positive_work_weight(slope: float, model: HoppingParameters | None = 
     return ROBUST_POSITIVE_WORK_WEIGHT * min(1.0, ratio ** ROBUST_WORK_SLOPE_EXPONENT)
 
 
+#: The robust NMPC's structure with an ideal actuator and a told rate limit: the actuator-aware
+#: horizon (8 x 1 ms + 6 x 5 ms, the excitation forecast) with the command-change rows and robust's
+#: estimation parameters. Why: a push that may rise by at most R T_s per sample has to start
+#: earlier than the 15 ms horizon sees. Tuned on the field study's TUNE seeds
+#: (docs/field-conditions.md): told 10 kN/s 1777 N -> 1501 N, 20 kN/s 1698 N -> 1497 N.
+ROBUST_RATE_LIMITED_SETTINGS = replace(AWARE_SETTINGS, force_rate_offset=True,
+                                       force_velocity_slope_parameter=True,
+                                       actuator_rate_limit=True)
+
+
+def rate_limited_settings(configuration: str, settings: FormulationSettings
+                          ) -> FormulationSettings:
+    """The NLP structure of ``configuration`` with a told rate limit: ``settings`` with the
+    command-change rows (``actuator_rate_limit``); robust's ideal-actuator structure
+    (:data:`ROBUST_SETTINGS`, not one a user changed) becomes
+    :data:`ROBUST_RATE_LIMITED_SETTINGS`."""
+    if configuration == "robust" and settings == ROBUST_SETTINGS:
+        return ROBUST_RATE_LIMITED_SETTINGS
+    return replace(settings, actuator_rate_limit=True)
+
+
 def make_nmpc(configuration: str, model: HoppingParameters | None = None,
               force_threshold: float = 1500.0, actuator_force_max: float = 1000.0,
               hop_frequency: float | None = None, actuator_force_rate_limit: float = 0.0,
@@ -152,7 +173,7 @@ def make_nmpc(configuration: str, model: HoppingParameters | None = None,
     settings = settings_for(configuration, model)
     runtime = runtime_for(configuration, model, force_threshold, actuator_force_max, hop_frequency)
     if actuator_force_rate_limit > 0.0:
-        settings = replace(settings, actuator_rate_limit=True)
+        settings = rate_limited_settings(configuration, settings)
         runtime = replace(runtime, actuator_force_rate_limit=actuator_force_rate_limit)
     nmpc = NmpcController(settings, runtime, **controller_options)
     if configuration not in ESTIMATING_CONFIGURATIONS:
@@ -188,8 +209,10 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
     adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)
-    if adaptation is not None:   # hops vary: the forecast of the NMPC that plans through a lag
+    if adaptation is not None:   # hops vary: the forecast of every NMPC that forecasts
         adaptation.lag_controller.excitation_forecast_settings = ROBUST_EXCITATION_FORECAST
+        if nmpc.formulation.periodic:
+            nmpc.excitation_forecast_settings = ROBUST_EXCITATION_FORECAST
     # the impulse cost once the threshold binds, unless the weights were chosen otherwise
     unbound = {name: getattr(nmpc.runtime, name) for name in ROBUST_COST_WEIGHTS}
     switch = (BindingCostSwitch(ROBUST_COST_WEIGHTS, unbound)
@@ -238,7 +261,8 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS", "CONFIGURATIONS",
            "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "ESTIMATING_CONFIGURATIONS", "PAPER_SETTINGS",
-           "ROBUST_COST_WEIGHTS", "ROBUST_EXCITATION_FORECAST",
+           "ROBUST_COST_WEIGHTS", "ROBUST_EXCITATION_FORECAST", "ROBUST_RATE_LIMITED_SETTINGS",
            "ROBUST_POSITIVE_WORK_WEIGHT", "ROBUST_SETTINGS", "ROBUST_WORK_SLOPE_EXPONENT",
-           "actuator_adaptation", "make_nmpc", "robust_positive_work_weight", "runtime_for",
+           "actuator_adaptation", "make_nmpc", "rate_limited_settings",
+           "robust_positive_work_weight", "runtime_for",
            "settings_for", "with_estimation"]

@@ -144,7 +144,7 @@ def configure(values: Mapping[str, Any], *, chosen: Collection[str]) -> Configur
     runtime = CONTROLLER.build("runtime", resolved, base_runtime, model=model,
                                actuator_force_rate_limit=float(values["actuator_force_rate_limit"]))
     if runtime.actuator_force_rate_limit > 0.0:   # the NLP's command-change rows
-        settings = replace(settings, actuator_rate_limit=True)
+        settings = variants.rate_limited_settings(variant, settings)
     calibration = bool(values["standing_calibration"]) and variant in USED_BY["standing_calibration"]
     return Configuration(variant, settings, runtime, calibration, offset, chosen,
                          unused_warnings(variant, values, chosen))
