@@ -14,6 +14,9 @@ Public face:
   (:class:`~controller.estimation.actuator_identification.ActuatorIdentifier`), the probe while
   standing and the hand-over to the actuator-aware NMPC
   (:class:`~controller.estimation.actuator_identification.ActuatorAdaptation`).
+- :mod:`controller.estimation.noise`: the white-noise level of a measured signal from its own
+  second differences (:func:`~controller.estimation.noise.noise_sigma`), which the standing
+  calibration measures and the identifier and the offset estimator are set from.
 
 The estimators use the NMPC (:mod:`controller.nmpc`) and the NLP (:mod:`controller.nlp`), never
 a configuration or an FMU. The modules are imported by name, not re-exported here.
