@@ -16,8 +16,7 @@ from controller.estimation.calibration import StandingCalibration
 from controller.estimation.noise import noise_sigma, still_noise_sigma
 from controller.excitation import PeriodicExcitationForecast
 from cosim.studies import figures
-from cosim.studies.field.cases import THRESHOLD, FieldCase, FieldConditions
-from cosim.studies.field.hops import VariableHops
+from cosim.studies.field.cases import RUN_END_MARGIN, THRESHOLD, FieldCase, FieldConditions
 from cosim.studies.field.loop import make_robust, run_controlled, run_unassisted
 from fmu_src import leg
 from fmu_src.activation import PulseTrain
@@ -64,22 +63,31 @@ def test_forecast_expects_an_early_hop_from_the_measured_period_spread():
 
 def test_variable_hops_with_a_told_lag_are_held():
     """Hop period CV 10 %, amplitude CV 20 %, a 20 ms lag the controller is told (6 hops, seed
-    11): the metronome forecast pushed hop 4 too late (1552 N); the forecast with timing
-    uncertainty holds every hop."""
+    12 of the plant's draws): the metronome forecast pushes too late (1594 N); the forecast with
+    timing uncertainty holds every hop (1498 N). (Seed 11's six hops are held by both.)"""
     case = FieldCase("hops, told lag", "hop variability", FieldConditions(
-        period_variability=0.10, amplitude_variability=0.20, lag=0.020, lag_told=True), 11, 6)
+        period_variability=0.10, amplitude_variability=0.20, lag=0.020, lag_told=True), 12, 6)
     worst, unassisted, _ = _run(case)
     assert unassisted > THRESHOLD
     assert NOT_OVER_ASSISTING <= worst <= HELD
 
 
-def test_variable_hops_are_drawn_from_the_seed():
-    pulses = PulseTrain()
-    a, b = VariableHops(pulses, 5, 0.1, 0.2, 3), VariableHops(pulses, 5, 0.1, 0.2, 3)
-    np.testing.assert_array_equal(a.onsets, b.onsets)
-    assert np.std(np.diff(a.onsets)) > 0.0 and np.all(a.amplitudes <= 1.0)
-    assert not np.array_equal(a.onsets, VariableHops(pulses, 5, 0.1, 0.2, 4).onsets)
-    assert np.all(np.diff(VariableHops(pulses, 5).onsets) == pytest.approx(pulses.period))
+def test_variable_hops_are_the_plants_draws_of_the_seed():
+    """The case's hops are the plant's pulse train with the case's variability and seed (the
+    hops the plant FMUs draw from ``hop_period_variability`` etc.); the run ends 10 ms after
+    the onset that closes the last hop."""
+    conditions = FieldConditions(period_variability=0.1, amplitude_variability=0.2)
+    case = FieldCase("hops", "hop variability", conditions, 3, 5)
+    pulses = case.excitation
+    assert pulses == PulseTrain(period_variability=0.1, amplitude_variability=0.2, seed=3)
+    onsets = np.array(pulses.onsets(case.duration))
+    assert len(onsets) == case.hops + 1
+    assert case.duration == pytest.approx(onsets[-1] + RUN_END_MARGIN, abs=1e-3)
+    assert np.std(np.diff(onsets)) > 0.0
+    other = FieldCase("hops", "hop variability", conditions, 4, 5).excitation
+    assert not np.allclose(onsets, other.onsets(case.duration)[:len(onsets)])
+    metronome = FieldCase("periodic", "hop variability", FieldConditions(), 3, 5).excitation
+    assert np.diff(metronome.onsets(2.0)) == pytest.approx(metronome.period)
 
 
 # -- noisy measurements ---------------------------------------------------------------------
@@ -177,4 +185,25 @@ def test_told_rate_limit_is_respected_and_held():
     assert NOT_OVER_ASSISTING <= worst <= HELD
     steps = record.commanded_force[record.stepped]
     assert np.max(np.abs(np.diff(steps))) <= 1e4 * 1e-3 + 1e-9
-    np.testing.assert_allclose(record.applied_force[record.stepped], steps, atol=1e-9)
+    # the plant's limiter reaches each command within its sample: F_ac at k + 1 is command k
+    k = np.flatnonzero(record.stepped)[:-1]
+    np.testing.assert_allclose(record.applied_force[k + 1], record.commanded_force[k], atol=1e-6)
+
+
+def test_rate_limit_with_an_untold_lag_is_the_plants_actuator():
+    """10 kN/s and a 20 ms lag, neither told: the plant's actuator lags the command and then
+    limits the applied force's rate to R (the study's former hook could not do both)."""
+    case = FieldCase("rate, lag", "combination", FieldConditions(rate_limit=1e4, lag=0.020),
+                     11, 3)
+    controller = make_robust(case)
+    record = run_controlled(case, controller)
+    controller.close()
+    applied, commanded = record.applied_force, record.commanded_force
+    move = np.abs(np.diff(applied))
+    assert np.max(move) <= 1e4 * 1e-3 * (1 + 1e-9)
+    # the limit acted: somewhere the lag alone would have moved F_ac faster than R
+    gap = np.abs(commanded[:-1] - applied[:-1])
+    assert np.max(gap) * -np.expm1(-1e-3 / 0.020) > 1e4 * 1e-3
+    # a ramp alone would move min(|command - F_ac|, R T_s) per sample; the lag moves less
+    ramp = np.minimum(gap, 1e4 * 1e-3)
+    assert np.max(ramp - move) > 5.0

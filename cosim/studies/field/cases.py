@@ -5,14 +5,20 @@ controller is told and an unmodelled lag up to 30 ms; sensor noise up to 1 % (si
 of each signal's scale, :class:`cosim.master.noise.MeasurementNoise`, the hook of
 ``python -m cosim run --sensor-noise``) alone and with an unmodelled lag; an actuator force rate
 limit down to 10 kN/s, told and not told; a body weight +20 % the controller is not told;
-combinations. Every case is drawn from its seed (the hops and the
-noise); the TUNE seeds are what the controller was tuned on, the REPORT seeds are held out.
+combinations. Every case is drawn from its seed: the hops are the plant's own
+(:class:`fmu_src.activation.PulseTrain` with ``period_variability``, ``amplitude_variability`` and
+``seed``, the plant FMUs' ``hop_period_variability``, ``excitation_amplitude_variability`` and
+``variability_seed``), the noise the master's hook; the rate limit and the lag are the plant's
+actuator (:class:`fmu_src.actuator.ActuatorParameters`). The TUNE seeds are what the controller
+was tuned on, the REPORT seeds are held out.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
+from cosim.studies.robustness.faults import SAMPLE_TIME
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
@@ -24,6 +30,9 @@ REPORT_SEEDS = (101, 102, 103)
 SEED_SETS = {"tune": TUNE_SEEDS, "report": REPORT_SEEDS}
 THRESHOLD = 1500.0          #: [N]
 ACTUATOR_FORCE_MAX = 1000.0  #: [N]
+#: A run ends this long after the onset that closes its last hop [s] (that onset's sample is
+#: recorded, so the last hop's window is complete).
+RUN_END_MARGIN = 0.010
 
 
 @dataclass(frozen=True)
@@ -36,7 +45,7 @@ class FieldConditions:
         lag: the plant actuator's first-order lag [s].
         lag_told: the controller is told ``lag`` (else it models an ideal actuator).
         noise: sensor noise sigma as a fraction of each measured signal's range [1].
-        rate_limit: the applied force's rate limit [N/s] (0: none).
+        rate_limit: the plant actuator's force rate limit [N/s] (0: none), after its lag.
         rate_limit_told: the controller is told ``rate_limit`` (its NLP bounds each change).
         body_weight_factor: the plant's body weight over the one the controller is told [1].
     """
@@ -53,7 +62,8 @@ class FieldConditions:
 
 @dataclass(frozen=True)
 class FieldCase:
-    """One closed loop: ``conditions`` drawn with ``seed``, ``hops`` hops of ``pulses``."""
+    """One closed loop: ``conditions`` drawn with ``seed``, ``hops`` hops of ``pulses`` (the
+    nominal train; :attr:`excitation` has the case's variability)."""
 
     name: str
     group: str
@@ -63,11 +73,27 @@ class FieldCase:
     pulses: PulseTrain = field(default_factory=PulseTrain)
 
     @property
+    def excitation(self) -> PulseTrain:
+        """The plant's pulse train with the case's hop-to-hop variability, drawn from ``seed``."""
+        c = self.conditions
+        return replace(self.pulses, period_variability=c.period_variability,
+                       amplitude_variability=c.amplitude_variability, seed=self.seed)
+
+    @property
+    def duration(self) -> float:
+        """:data:`RUN_END_MARGIN` after the onset of hop ``hops`` (the end of the last hop),
+        on the 1 ms grid [s]."""
+        end = self.excitation.hop_onset(self.hops) + RUN_END_MARGIN
+        return math.ceil(end / SAMPLE_TIME - 1e-9) * SAMPLE_TIME
+
+    @property
     def plant(self) -> HoppingParameters:
+        """The leg the case runs: the body weight, the actuator's lag and rate limit."""
         nominal = HoppingParameters()
         c = self.conditions
         return replace(nominal, body_weight=nominal.body_weight * c.body_weight_factor,
-                       actuator=ActuatorParameters(time_constant=c.lag))
+                       actuator=ActuatorParameters(time_constant=c.lag,
+                                                   force_rate_limit=c.rate_limit))
 
     @property
     def controller_model(self) -> HoppingParameters:
@@ -100,6 +126,8 @@ def _groups(quick: bool) -> list[tuple[str, str, FieldConditions]]:
          replace(mild, noise=0.005, lag=0.020, body_weight_factor=1.2)),
         ("hops 10/20 %, noise 1 %, rate 20 kN/s", "combination",
          replace(hops, noise=0.01, rate_limit=2e4)),
+        ("rate 10 kN/s, lag 20 ms, neither told", "combination",
+         FieldConditions(rate_limit=1e4, lag=0.020)),
     ]
     if quick:
         cases = [cases[i] for i in (0, 2, 4, 6, 7, 9, 11, 12)]
@@ -114,5 +142,6 @@ def field_cases(seeds: tuple[int, ...], quick: bool = False) -> list[FieldCase]:
             for seed in seeds for name, group, conditions in _groups(quick)]
 
 
-__all__ = ["ACTUATOR_FORCE_MAX", "REPORT_SEEDS", "SEED_SETS", "THRESHOLD", "TUNE_SEEDS",
+__all__ = ["ACTUATOR_FORCE_MAX", "REPORT_SEEDS", "RUN_END_MARGIN", "SEED_SETS", "THRESHOLD",
+           "TUNE_SEEDS",
            "FieldCase", "FieldConditions", "field_cases"]

@@ -1,7 +1,7 @@
-"""One field case on the Python closed loop: the plant library's leg with the case's hops, a
-controller (the robust NMPC, the bang-bang yardstick) behind the sensor-noise hook
-(:class:`cosim.master.noise.MeasurementNoise`, seeded by the case), and the rate limit on the
-applied force."""
+"""One field case on the Python closed loop: the plant library's leg with the case's hops and
+actuator (lag, rate limit: :attr:`FieldCase.plant`), a controller (the robust NMPC, the bang-bang
+yardstick) behind the sensor-noise hook (:class:`cosim.master.noise.MeasurementNoise`, seeded by
+the case)."""
 
 from __future__ import annotations
 
@@ -13,46 +13,16 @@ from controller.nmpc import StepResult, simulate_closed_loop
 from cosim.master.noise import MeasurementNoise
 from cosim.studies import figures
 from cosim.studies.field.cases import ACTUATOR_FORCE_MAX, THRESHOLD, FieldCase
-from cosim.studies.field.hops import VariableHops
 from cosim.studies.figures import RunRecord
 from cosim.studies.robustness.faults import SAMPLE_TIME
 from fmu_src import hopping
 
 
-class ForceRateLimit:
-    """A ``to_plant`` hook: the force the plant receives changes by at most ``rate_limit`` [N/s]
-    per sample from the last one (the plant's actuator here is ideal, so it limits the applied
-    force's rate)."""
-
-    def __init__(self, rate_limit: float, step: float = SAMPLE_TIME) -> None:
-        self.max_change = float(rate_limit) * step
-        self.force = 0.0
-
-    def to_plant(self, _k: int, _t: float, values) -> None:
-        self.force = min(max(values[0], self.force - self.max_change),
-                         self.force + self.max_change)
-        values[0] = self.force
-
-
-def excitation(case: FieldCase) -> VariableHops:
-    c = case.conditions
-    return VariableHops(case.pulses, case.hops, c.period_variability, c.amplitude_variability,
-                        case.seed)
-
-
 def hooks(case: FieldCase) -> list:
     """The case's sensor noise (seeded by the case: every controller of the case gets the same
-    noise) and rate limit, as closed-loop hooks (fresh ones for each run)."""
+    noise) as a closed-loop hook (a fresh one for each run)."""
     c = case.conditions
-    result: list = []
-    if c.noise > 0.0:
-        result.append(MeasurementNoise(c.noise, case.seed))
-    if c.rate_limit > 0.0:
-        if c.lag > 0.0:
-            raise ValueError(f"{case.name}: a rate limit with a lag (allowed: one of them, "
-                             "until the plant limits the rate after its lag)")
-        result.append(ForceRateLimit(c.rate_limit))
-    return result
+    return [MeasurementNoise(c.noise, case.seed)] if c.noise > 0.0 else []
 
 
 def make_robust(case: FieldCase):
@@ -67,11 +37,10 @@ def make_robust(case: FieldCase):
 
 def run_controlled(case: FieldCase, controller) -> RunRecord:
     """``case`` with ``controller`` (the NMPC's ``step``) on the closed loop."""
-    pulses = excitation(case)
-    n = int(round(pulses.duration / SAMPLE_TIME))
+    n = int(round(case.duration / SAMPLE_TIME))
     results: list[StepResult] = []
-    trajectory = simulate_closed_loop(controller, pulses.duration, params=case.plant,
-                                      excitation=pulses, hooks=hooks(case),
+    trajectory = simulate_closed_loop(controller, case.duration, params=case.plant,
+                                      excitation=case.excitation, hooks=hooks(case),
                                       step=SAMPLE_TIME, final_step=False, step_results=results)
     commanded = np.zeros(n + 1)
     commanded[:n] = [r.actuator_force for r in results]
@@ -83,9 +52,8 @@ def run_controlled(case: FieldCase, controller) -> RunRecord:
 
 
 def run_unassisted(case: FieldCase) -> RunRecord:
-    pulses = excitation(case)
-    trajectory = hopping.simulate_rk4(case.plant, pulses.duration, step=SAMPLE_TIME,
-                                      excitation=pulses)
+    trajectory = hopping.simulate_rk4(case.plant, case.duration, step=SAMPLE_TIME,
+                                      excitation=case.excitation)
     return RunRecord.of_trajectory(trajectory, threshold=THRESHOLD,
                                    actuator_force_max=ACTUATOR_FORCE_MAX,
                                    actuator_limit=ACTUATOR_FORCE_MAX)
@@ -105,5 +73,4 @@ def run_yardstick(case: FieldCase) -> tuple[float, float, float]:
     return choice.worst_peak, choice.impulse_per_hop, choice.prediction_time
 
 
-__all__ = ["ForceRateLimit", "excitation", "hooks", "make_robust", "run_controlled",
-           "run_unassisted", "run_yardstick"]
+__all__ = ["hooks", "make_robust", "run_controlled", "run_unassisted", "run_yardstick"]
