@@ -107,15 +107,19 @@ ROBUST_POSITIVE_WORK_WEIGHT = AWARE_POSITIVE_WORK_WEIGHT
 #: case at 1.000.
 ROBUST_WORK_SLOPE_EXPONENT = 4.0
 #: The robust NMPC's excitation forecast (its actuator-aware NMPC's, :mod:`controller.excitation`):
-#: the next pulse forecast 2 standard deviations of the measured period early (10 % CV assumed
+#: the next pulse forecast 2 standard deviations of the measured period early (5 % CV assumed
 #: until three periods are measured), over the last 6 periods, the current pulse at its measured
 #: amplitude. Why: with a lag the force has to be built before the pulse, and a hop that comes
 #: earlier than the last one's period was pushed too late (the metronome forecast). Tuned on the
 #: field study's TUNE seeds (docs/field-conditions.md): hops with period CV 10 % and amplitude
 #: CV 20 %, a told 20 ms lag, worst 1622 / 1587 / 1568 N -> 1498 / 1499 / 1498 N at k = 2 (k = 1:
 #: 1605 / 1504 / 1572 N); periodic hops are forecast as before from the third hop on (the
-#: measured deviation is 0).
-ROBUST_EXCITATION_FORECAST = ForecastSettings(timing_sigmas=2.0, prior_period_variability=0.1,
+#: measured deviation is 0). The prior CV: 10 % at first, then 5 %, from the full compare grid
+#: (periodic hops through the FMUs, 1500 N): at 10 % the early forecast of hops 2 and 3 made
+#: the NMPC push against a phantom peak where the leg alone stays under the threshold, harm in 9
+#: of 135 cases (amplitude 1, 2 Hz, a lag or delay: up to +28 N); at 5 % none. On the TUNE hop
+#: cases the two priors hold the same number (10 of 12).
+ROBUST_EXCITATION_FORECAST = ForecastSettings(timing_sigmas=2.0, prior_period_variability=0.05,
                                               periods_kept=6, scale_to_current_pulse=True)
 
 
