@@ -27,6 +27,7 @@ from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.fmi import state_format
 from fmu_src.leg import HoppingParameters
+from tests.goal_bounds import assert_goal_held_without_over_assisting
 
 
 def _identify(plant: HoppingParameters, command, duration: float = 0.6, noise: float = 0.0,
@@ -124,8 +125,11 @@ def test_an_unmodelled_lag_is_identified_while_standing_and_then_held(lag, delay
     assert switched is not None and switched < case.pulses.onset * 1e3   # before the first pulse
     assert actuator.time_constant == pytest.approx(lag)
     assert actuator.delay == pytest.approx(delay)
-    # the told-ideal robust NMPC gave 1669.7 N (20 ms) through the FMUs; now as if told
-    assert figures["worst_peak_N"] <= 1.03 * case.force_threshold
+    # the told-ideal robust NMPC gave 1669.7 N (20 ms) through the FMUs; now as if told: 0.999 x
+    # at both lags, and not under 0.97 x (the NLP holding 0.9 x the threshold: 0.90 x)
+    assert_goal_held_without_over_assisting(figures["worst_peak_N"], case.force_threshold,
+                                            figures["unassisted_worst_peak_N"],
+                                            detail=figures["hop_peaks_N"])
     assert 0.0 <= record.commanded_force[:-1].min() and record.commanded_force[:-1].max() <= 1000.0
 
 

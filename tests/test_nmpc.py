@@ -133,7 +133,9 @@ def test_structural_settings_are_validated():
 # ------------------------------------------------------------------------------------------------
 
 def test_closed_loop_keeps_the_peak_at_the_threshold():
-    """Must show: 4 s default scenario, real-time back-end, excitation prediction."""
+    """Must show: 4 s default scenario, real-time back-end, excitation prediction. Both sides:
+    the plant is the inner model, so every hop after the first is held at the threshold itself
+    (1500.0 N, within 0.05 N), not under it (an NLP that holds 0.9 x gives 1350 N)."""
     free = unassisted(4.0)
     trajectory, stats = closed_loop("rti", "excitation", 4.0)
     report("rti, excitation", trajectory, stats)
@@ -141,7 +143,7 @@ def test_closed_loop_keeps_the_peak_at_the_threshold():
     print(f"unassisted peaks {np.round(free_peaks, 1).tolist()} N")
     assert free_peaks.max() > 1650.0
     assert len(assisted) == 9
-    assert np.all(assisted[1:] <= 1.01 * THRESHOLD), assisted
+    np.testing.assert_allclose(assisted[1:], THRESHOLD, rtol=0, atol=0.05)
     assert trajectory.actuator_force.min() >= 0.0
     assert trajectory.actuator_force.max() <= U_MAX
     assert trajectory.actuator_force.max() > 100.0     # it did have to act

@@ -21,6 +21,7 @@ from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
+from tests.goal_bounds import assert_goal_held_without_over_assisting
 
 LAG = ActuatorParameters(time_constant=0.02)
 
@@ -243,10 +244,19 @@ def _figures(case: ComparisonCase, controller: str) -> dict:
     return evaluate(case, run_case(case, controller), unassisted_record())
 
 
+def _assert_goal(e: dict, case: ComparisonCase, **options) -> None:
+    """Both sides of the goal for the figures ``e`` of ``case`` (tests/goal_bounds.py)."""
+    assert_goal_held_without_over_assisting(e["worst_peak_N"], case.force_threshold,
+                                            e["unassisted_worst_peak_N"], detail=e["hop_peaks_N"],
+                                            **options)
+
+
 @pytest.mark.parametrize("tau, delay", [(0.020, 0.0), (0.030, 0.003)])
 def test_known_lag_holds_the_threshold(tau, delay):
-    e = _figures(ComparisonCase(actuator_time_constant=tau, actuator_delay=delay), "actuator_aware")
-    assert e["worst_peak_N"] <= 1.03 * 1500.0, e["hop_peaks_N"]
+    """0.999 x the threshold at both lags (0.90 x with the NLP holding 0.9 x)."""
+    case = ComparisonCase(actuator_time_constant=tau, actuator_delay=delay)
+    e = _figures(case, "actuator_aware")
+    _assert_goal(e, case)
     assert not e["harm"]
 
 
@@ -254,15 +264,18 @@ def test_known_lag_holds_the_threshold(tau, delay):
 @pytest.mark.parametrize("tau", [0.010, 0.020, 0.030])
 @pytest.mark.parametrize("delay", [0.0, 0.003])
 def test_known_lag_holds_the_threshold_everywhere(tau, delay):
-    e = _figures(ComparisonCase(actuator_time_constant=tau, actuator_delay=delay), "actuator_aware")
-    assert e["worst_peak_N"] <= 1.03 * 1500.0, e["hop_peaks_N"]
+    """0.998 x to 0.999 x the threshold over the grid."""
+    case = ComparisonCase(actuator_time_constant=tau, actuator_delay=delay)
+    _assert_goal(_figures(case, "actuator_aware"), case)
 
 
 def test_unmodelled_lag_does_no_harm():
     """Plant lags 20 ms, the controllers are told 0: the NMPC without remedies (15 x 1 ms,
     excitation prediction, no penalty: the default before issue 16) raises the peak above the
     unassisted one; the actuator-aware NMPC and that NMPC with only the positive-work penalty
-    do not."""
+    do not. Told no lag, the actuator-aware NMPC holds the peak under the threshold, at 0.938 x
+    (1407 N): an over-assistance of 6 %, pinned at 0.92 x so that it does not grow (with the
+    NLP holding 0.9 x the threshold: 0.881 x)."""
     case = ComparisonCase(actuator_time_constant=0.02, known=False)
     plain = NmpcController(FormulationSettings(horizon_steps=15, activation_prediction="excitation",
                                                coarse_steps=0, positive_work_penalty=False),
@@ -271,7 +284,9 @@ def test_unmodelled_lag_does_no_harm():
         assert evaluate(case, run_case(case, plain), unassisted_record())["harm"]
     finally:
         plain.close()
-    assert not _figures(case, "actuator_aware")["harm"]
+    aware_figures = _figures(case, "actuator_aware")
+    assert not aware_figures["harm"]
+    _assert_goal(aware_figures, case, floor=0.92)
     settings = replace(variants.DEFAULT_SETTINGS, positive_work_penalty=True, eliminate_states=True)
     runtime = RuntimeParameters(positive_work_weight=variants.AWARE_POSITIVE_WORK_WEIGHT)
     controller = NmpcController(settings, runtime, deadline=None)
@@ -300,8 +315,11 @@ def test_positive_work_penalty_keeps_the_nominal_peak_without_positive_work():
 
 
 def test_aware_controller_ideal_actuator_holds_and_reports_ok():
+    """1474.7 N (0.983 x): under 1500.5 N and not under 0.97 x (0.897 x with the NLP holding
+    0.9 x the threshold)."""
     e = _figures(ComparisonCase(), "actuator_aware")
     assert e["worst_peak_N"] <= 1500.5
+    _assert_goal(e, ComparisonCase())
     assert e["controller_stats"]["failures"] == 0
     assert e["commanded_within_bounds"]
 
@@ -319,7 +337,10 @@ def test_contact_gate_keeps_a_mismatched_plant_on_the_ground():
     of kN at standing. Without the contact gate the actuator-aware NMPC pushed 1000 N (more than
     the body weight) off a slack tendon and launched the body (the plant state left every
     physical range); with it the command stays proportional to the tendon force below half the
-    body weight, the body keeps hopping and no peak exceeds the unassisted one."""
+    body weight, the body keeps hopping and no peak exceeds the unassisted one. It still
+    over-assists: the inner model sees a slack tendon and the worst later peak is 825 N (0.55 x
+    the 1500 N threshold, 1906 N unassisted); pinned at 0.52 x so that it does not grow (the NLP
+    holding 0.9 x the threshold: 737 N, 0.49 x)."""
     nominal = HoppingParameters()
     plant = replace(nominal, muscle=nominal.muscle.with_(
         tendon_slack_length=1.1 * nominal.muscle.tendon_slack_length))
@@ -347,3 +368,4 @@ def test_contact_gate_keeps_a_mismatched_plant_on_the_ground():
     assert worst_ratio[0] <= 1.0 + 1e-9                         # the gate held every sample
     later = assisted.time >= pulses.onset + pulses.period
     assert assisted.tendon_force[later].max() <= unassisted.tendon_force[later].max()
+    assert assisted.tendon_force[later].max() >= 0.52 * controller.runtime.force_threshold

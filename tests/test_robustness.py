@@ -16,9 +16,8 @@ from controller.configurations.robust import EstimatingNmpc
 from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import NmpcController
 from cosim.cli import main as cli_main
-from cosim.studies import robustness
+from cosim.studies import figures, robustness
 from cosim.studies.robustness import (
-    GOAL_TOLERANCE,
     Actuator,
     ActuatorFaults,
     Case,
@@ -30,6 +29,7 @@ from cosim.studies.robustness import (
 )
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
+from tests.goal_bounds import assert_goal_held_without_over_assisting, assert_impulse_at_most
 
 NOMINAL = HoppingParameters()
 THRESHOLD = RuntimeParameters().force_threshold
@@ -44,7 +44,8 @@ def calibration() -> robustness.Calibration:
 
 def closed_loop(case: Case) -> dict:
     """Run ``case`` with the default configuration's NMPC (the figures these tests check are
-    its), assert the safety bounds of every sample, return its figures."""
+    its), assert the safety bounds of every sample, return its figures with the unassisted
+    reference and the mean impulse per hop after hop 0 (``impulse_per_hop_Ns``)."""
     record = run_case(case, configuration="default")
     steps = record.status >= 0
     commanded = record.commanded_force[steps]
@@ -53,9 +54,19 @@ def closed_loop(case: Case) -> dict:
     assert commanded.min() >= 0.0 and commanded.max() <= case.runtime.actuator_force_max
     assert applied.min() >= 0.0 and applied.max() <= case.actuator_limit + 1e-9
     assert np.all(np.isfinite(record.tendon_force))
-    result = evaluate(case, record)
+    result = evaluate(case, record, robustness.unassisted_peaks(case))
     assert result["commanded_within_bounds"]
+    task = replace(record, threshold=case.runtime.force_threshold)
+    result["impulse_per_hop_Ns"] = float(np.mean(figures.impulse_per_hop(task)))
     return result
+
+
+def assert_goal(result: dict, *, floor: float | None = None) -> None:
+    """Both sides of the goal for ``result`` of :func:`closed_loop` (tests/goal_bounds.py)."""
+    options = {} if floor is None else {"floor": floor}
+    assert_goal_held_without_over_assisting(
+        result["worst_peak_after_first_hop_N"], result["threshold_N"],
+        result["unassisted_worst_peak_after_first_hop_N"], detail=result["hop_peaks_N"], **options)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -141,22 +152,45 @@ def test_bad_sensor_fault_settings_are_refused(kwargs):
 # Model mismatch: the NMPC keeps the linearised nominal inner model
 # ------------------------------------------------------------------------------------------------
 
+#: The cases the nominal inner model holds further under the threshold than the goal's 0.97:
+#: (peak floor [x threshold], impulse bound per hop [N s]), each about its measured figure
+#: (worst peak / threshold, impulse per hop after hop 0) with a margin. With the NLP's force
+#: bound scaled by 0.9 (an NMPC that over-assists off its own model) every case leaves this.
+MISMATCH_SHORTFALLS = {
+    # a 10 % shorter tendon: 0.918 x at 12.5 N s per hop (the peak moves little when the NLP
+    # holds 0.9 x, 0.917 x, but the impulse does: 17.4 N s); the impulse tells
+    ("tendon_slack_length", 0.9): (0.90, 14.5),
+    # a 10 % longer tendon: the inner model sees a slack tendon and pushes through the stance,
+    # 0.776 x at 175 N s per hop (the 0.9 x bound: 0.729 x). A known over-assistance, pinned
+    ("tendon_slack_length", 1.1): (0.75, None),
+}
+
+
 @pytest.mark.parametrize("name", ["max_isometric_force", "tendon_slack_length", "damping"])
 @pytest.mark.parametrize("factor", [0.9, 1.1])
 def test_parameter_mismatch_of_10_percent_keeps_the_goal(name, factor):
+    """Held within 1.03 x the threshold and not under 0.97 x (worst peaks 0.972 x to 1.011 x),
+    except the tendon-length cases of :data:`MISMATCH_SHORTFALLS`."""
     case = Case(f"{name} x {factor}", "model mismatch", "", plant=perturbed(NOMINAL, **{name: factor}),
                 hops=HOPS)
     assert case.controller_model == NOMINAL and case.plant != NOMINAL
     result = closed_loop(case)
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD, result
+    floor, impulse_bound = MISMATCH_SHORTFALLS.get((name, factor), (None, None))
+    assert_goal(result, floor=floor)
+    if impulse_bound is not None:
+        assert_impulse_at_most(result["impulse_per_hop_Ns"], impulse_bound, detail=result["name"])
     assert result["controller"]["failures"] == 0
 
 
 def test_ceinms_plant_stays_under_the_threshold():
+    """The CEINMS plant's unassisted peaks (1387 N) are under the threshold: the assisted peak
+    stays at the unassisted one (1384 N) and the impulse small (1.8 N s per hop)."""
     result = closed_loop(Case("ceinms", "model mismatch", "",
                               plant=replace(NOMINAL, contraction_model="ceinms"), hops=HOPS))
     assert result["goal_holds"]
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+    assert result["unassisted_worst_peak_after_first_hop_N"] < THRESHOLD
+    assert_goal(result)
+    assert_impulse_at_most(result["impulse_per_hop_Ns"], 2.5)
 
 
 def test_de_groote_plant_is_too_strong_for_the_actuator_and_the_report_says_so():
@@ -181,14 +215,14 @@ def test_de_groote_plant_is_too_strong_for_the_actuator_and_the_report_says_so()
 def test_one_percent_sensor_noise_keeps_the_goal(calibration, seed):
     faults = SensorFaults(noise_fraction=0.01, channel_ranges=calibration.ranges, seed=seed)
     result = closed_loop(Case("noise", "sensor faults", "", sensor=faults, hops=HOPS))
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD, result
+    assert_goal(result)                          # 0.998 x and 0.994 x
     assert calibration.ranges[0] > 1000.0        # sigma is about 18 N on the tendon force
 
 
 def test_measurement_delay_of_3_ms_stays_bounded():
     result = closed_loop(Case("delay", "sensor faults", "", sensor=SensorFaults(delay_steps=3),
                               hops=HOPS))
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+    assert_goal(result)                          # 1.008 x
 
 
 def test_stale_measurements_for_10_ms_stay_bounded(calibration):
@@ -197,7 +231,7 @@ def test_stale_measurements_for_10_ms_stay_bounded(calibration):
     record = run_case(case, configuration="default")
     assert record.stats["held_samples"] == 10 * (HOPS - 1)
     result = closed_loop(case)
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+    assert_goal(result)                          # 0.994 x
 
 
 def test_nan_burst_falls_back_to_the_plan_and_counts_every_invalid_input(calibration):
@@ -209,7 +243,7 @@ def test_nan_burst_falls_back_to_the_plan_and_counts_every_invalid_input(calibra
     assert np.all(record.status[:-1][nan_rows] == 3)           # INVALID_INPUT
     assert record.stats["fallbacks"] >= record.stats["invalid_inputs"]
     result = closed_loop(case)
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * THRESHOLD
+    assert_goal(result)                          # 1.000 x
 
 
 def test_nan_burst_longer_than_the_plan_gives_zero_force_not_garbage(calibration):
@@ -237,10 +271,15 @@ def test_weak_actuator_cannot_hold_the_goal_and_the_command_stays_in_bounds():
 
 
 def test_actuator_lag_stays_in_bounds():
+    """An unmodelled 5 ms lag: 1.026 x the threshold at 28.4 N s per hop. With the NLP holding
+    0.9 x the threshold the worst peak is 0.968 x, at the goal's floor, and the impulse 42.9 N s:
+    the impulse bound tells."""
     case = Case("lag", "actuator faults", "", actuator=ActuatorFaults(lag_time_constant=0.005),
                 hops=HOPS)
     result = closed_loop(case)
     assert result["applied_force_max_N"] <= U_MAX
+    assert_goal(result)
+    assert_impulse_at_most(result["impulse_per_hop_Ns"], 35.0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -257,7 +296,7 @@ def _scenario(frequency=2.5, duty=0.10, weight=700.0, threshold=1500.0) -> Case:
 @pytest.mark.parametrize("threshold", [1200.0, 1800.0])
 def test_threshold_range(threshold):
     result = closed_loop(_scenario(threshold=threshold))
-    assert result["worst_peak_after_first_hop_N"] <= GOAL_TOLERANCE * threshold
+    assert_goal(result)                          # 1.000 x both
 
 
 @pytest.mark.slow

@@ -13,6 +13,7 @@ from cosim.studies.mismatch import library as mismatch
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.leg import HoppingParameters
+from tests.goal_bounds import assert_goal_held_without_over_assisting
 
 LAGGING = HoppingParameters(actuator=ActuatorParameters(time_constant=0.02))
 #: The mismatch study's robust NMPC and predictive PD.
@@ -174,10 +175,14 @@ def test_the_impulse_cost_once_the_threshold_binds_and_until_reset():
 @pytest.mark.parametrize("name", ["regression", "ceinms W 900 N"])
 def test_the_default_nmpc_holds_the_reference_plants(name):
     """Without the slope estimate the regression plant gives 1.21 x the threshold, without the
-    offset the CEINMS plant 1.11 x (docs/model-mismatch.md)."""
+    offset the CEINMS plant 1.11 x (docs/model-mismatch.md). With them 0.978 x and 1.006 x:
+    held, and not under 0.97 x (an NLP that holds 0.9 x the threshold gives 0.88 x and 0.92 x)."""
     case = next(c for c in mismatch.case_list(quick=True) if c.name == name)
-    figures, _ = _robust(case)
-    assert figures["worst_peak_ratio"] <= mismatch.GOAL_TOLERANCE
+    figures, reference = _robust(case)
+    assert_goal_held_without_over_assisting(figures["worst_peak_after_first_hop_N"],
+                                            reference["threshold_N"],
+                                            reference["worst_peak_after_first_hop_N"],
+                                            detail=figures["hop_peaks_N"])
     assert not figures["harm"]
 
 
@@ -185,9 +190,14 @@ def test_the_default_nmpc_holds_the_reference_plants(name):
 def test_the_default_nmpc_does_no_harm_with_an_unmodelled_lag(lag):
     """The plant's actuator lags, the NMPC is told 0: without the positive-work penalty the push
     arrives while the MTU shortens and the peak rises to 2256 N at 20 ms (1884 N unassisted);
-    with w_P 1e3 instead of 1e4 to 1910 N at 30 ms."""
+    with w_P 1e3 instead of 1e4 to 1910 N at 30 ms. Now the lag is identified and the peak held
+    at 0.999 x the threshold at both lags, not under 0.97 x (an NLP that holds 0.9 x: 0.90 x)."""
     figures, reference = _robust(mismatch.lag_case(lag))
     assert figures["worst_peak_after_first_hop_N"] < reference["worst_peak_after_first_hop_N"]
+    assert_goal_held_without_over_assisting(figures["worst_peak_after_first_hop_N"],
+                                            reference["threshold_N"],
+                                            reference["worst_peak_after_first_hop_N"],
+                                            detail=figures["hop_peaks_N"])
 
 
 def test_the_positive_work_weight_follows_the_slope():
