@@ -10,6 +10,7 @@ from scipy.optimize import brentq
 from fmu_src import batch, leg, muscles, prescribed, reference, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.leg import HoppingParameters
+from tests.hand_written_model import active_force_length, passive_force_length, tendon_force_length
 
 SOL = muscles.muscle("SOL")
 BASE = 1.02 * SOL.tendon_slack_length + SOL.optimal_fiber_length * np.cos(SOL.pennation_angle)
@@ -61,34 +62,9 @@ def test_linearised_finite_at_zero_activation_undamped_not():
         assert not np.all(np.isfinite(undamped.tendon_force)), a
 
 
-# De Groote et al. 2016 curves, written out again here (not imported from fmu_src.curves) so the
-# equilibrium below is independent of the project's code. Constants as published in OpenSim 4.6
-# DeGrooteFregly2016Muscle (the paper's b11..b34 with b11 raised so that f_L(1) = 1).
-_B = ((0.8150671134243542, 1.055033428970575, 0.162384573599574, 0.063303448465465),
-      (0.433004984392647, 0.716775413397760, -0.029947116970696, 0.200356847296188),
-      (0.1, 1.0, 0.5 / np.sqrt(2.0), 0.0))
-_K_PE, _E0, _L_PE_MIN = 4.0, 0.6, 0.2        # passive exponent, strain at F0, zero-force length
-_C1, _C2, _C3, _E_T = 0.2, 1.0, 0.2, 0.049   # tendon curve and its strain at F0
-_K_T = np.log((1.0 + _C3) / _C1) / (1.0 + _E_T - _C2)
-_SHARPNESS = 50.0                             # softplus that keeps the tendon one-sided
-
-
-def _active_fl(length: float) -> float:
-    """f_L(l~M) [1]: sum of b1 exp(-0.5 (l~M - b2)^2 / (b3 + b4 l~M)^2)."""
-    return sum(b1 * np.exp(-0.5 * (length - b2) ** 2 / (b3 + b4 * length) ** 2)
-               for b1, b2, b3, b4 in _B)
-
-
-def _passive_fl(length: float) -> float:
-    """f_PE(l~M) [1], zero at l~M = 0.2 and one at 1 + e0."""
-    offset = np.exp(_K_PE * (_L_PE_MIN - 1.0) / _E0)
-    return (np.exp(_K_PE * (length - 1.0) / _E0) - offset) / (np.exp(_K_PE) - offset)
-
-
-def _tendon_fl(length: float) -> float:
-    """One-sided f_T(l~T) [1]: softplus of c1 exp(kT (l - c2)) - c3."""
-    raw = _SHARPNESS * (_C1 * np.exp(_K_T * (length - _C2)) - _C3)
-    return float(np.logaddexp(0.0, raw)) / _SHARPNESS
+# The equilibrium below uses the De Groote et al. 2016 curves written out again in
+# tests/hand_written_model.py (not imported from fmu_src.curves), so it is independent of the
+# project's code.
 
 
 def _hand_written_isometric_fiber_length(a: float, l_mt: float) -> float:
@@ -100,8 +76,8 @@ def _hand_written_isometric_fiber_length(a: float, l_mt: float) -> float:
     def imbalance(l_m: float) -> float:
         cos_a = np.sqrt(l_m ** 2 - height ** 2) / l_m
         l_t = l_mt - l_m * cos_a
-        fiber = f0 * (a * _active_fl(l_m / l_opt) + _passive_fl(l_m / l_opt)) * cos_a
-        return f0 * _tendon_fl(l_t / SOL.tendon_slack_length) - fiber
+        fiber = f0 * (a * active_force_length(l_m / l_opt) + passive_force_length(l_m / l_opt)) * cos_a
+        return f0 * tendon_force_length(l_t / SOL.tendon_slack_length) - fiber
 
     # from a nearly perpendicular fibre (tendon long, pulls harder) to a slack tendon
     longest = np.hypot(height, l_mt - 0.9 * SOL.tendon_slack_length)
@@ -114,7 +90,7 @@ def _hand_written_tendon_force(a: float, l_mt: float) -> float:
     l_m = _hand_written_isometric_fiber_length(a, l_mt)
     height = SOL.optimal_fiber_length * np.sin(SOL.pennation_angle)
     l_t = l_mt - np.sqrt(l_m ** 2 - height ** 2)
-    return SOL.max_isometric_force * _tendon_fl(l_t / SOL.tendon_slack_length)
+    return SOL.max_isometric_force * tendon_force_length(l_t / SOL.tendon_slack_length)
 
 
 @pytest.mark.parametrize("a", [0.0, 0.4, 1.0])

@@ -39,6 +39,7 @@ from fmu_src.activation import PulseTrain
 from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import CONTRACTION_MODELS, HoppingParameters
 from tests.fmu_stepping import SteppedFmu
+from tests.hand_written_model import HandWrittenLeg
 
 OUTPUTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation",
            "fiber_length", "applied_actuator_force")
@@ -155,7 +156,10 @@ def test_build_is_reused_until_sources_change(plant_fmu, tmp_path):
     assert not any("__pycache__" in n for n in names)
 
 
-def test_simulate_fmu_matches_solve_ivp_reference(plant_fmu):
+def test_simulate_fmu_translates_the_library_model(plant_fmu):
+    """A translation check (the project against itself): the FMU steps the library's equations,
+    so it is within 0.5 % of the peak of the library's own solve_ivp reference and equal to the
+    library's RK4 driver to rounding. The independent reference is the next test."""
     result = fmpy.simulate_fmu(str(plant_fmu), stop_time=4.0, step_size=1e-3,
                                output_interval=1e-3, output=list(OUTPUTS))
     params = HoppingParameters()
@@ -169,6 +173,19 @@ def test_simulate_fmu_matches_solve_ivp_reference(plant_fmu):
     np.testing.assert_allclose(result["tendon_force"], rk4.tendon_force, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(result["activation"], rk4.activation, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(result["excitation"], rk4.excitation)
+
+
+def test_simulate_fmu_matches_a_hand_written_solve_ivp_reference(plant_fmu):
+    """The FMU's tendon force over the 4 s default run against solve_ivp (DOP853, rtol 1e-10)
+    of the plant written out again in numpy from the published equations
+    (tests/hand_written_model.py: no equation of fmu_src). The FMU's 1 ms RK4 with 10 sub-steps
+    is within 4e-5 N of it (peak 1885 N); 1e-3 N leaves room for the integrators' error only."""
+    result = fmpy.simulate_fmu(str(plant_fmu), stop_time=4.0, step_size=1e-3,
+                               output_interval=1e-3, output=["tendon_force"])
+    times, force = HandWrittenLeg().simulate(4.0)
+    np.testing.assert_allclose(result["time"], times, atol=1e-12)
+    assert force.max() > 1800.0                        # it hops
+    np.testing.assert_allclose(result["tendon_force"], force, rtol=0, atol=1e-3)
 
 
 @pytest.mark.parametrize("step", [2e-3, 5e-4])
