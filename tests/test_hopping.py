@@ -92,9 +92,10 @@ def test_force_state_matches_fibre_state_hopping(default_run):
     assert np.max(np.abs(np.array(forces) - default_run.tendon_force[:n + 1])) < 0.05  # [N]
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("model", ["linearised", "ceinms", "degroote"])
 def test_plant_rk4_matches_tight_solve_ivp(model):
+    """Every plant model's 1 ms RK4 against solve_ivp at rtol 1e-9 over the 4 s default run (was
+    slow; 2-5 s each on one core, so in the default suite)."""
     params = HoppingParameters(contraction_model=model)
     rk4 = hopping.simulate_rk4(params, 4.0)
     exact = hopping.simulate_reference(params, 4.0, rtol=1e-9, atol=1e-11)
