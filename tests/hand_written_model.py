@@ -69,7 +69,7 @@ def force_velocity_slope_at_zero() -> float:
 
 
 class HandWrittenLeg:
-    """The unassisted default hopping leg, state [l_M, L_MT, dL_MT/dt, a] (SI units)."""
+    """The default hopping leg, state [l_M, L_MT, dL_MT/dt, a] (SI units)."""
 
     def __init__(self, params: HoppingParameters | None = None) -> None:
         muscle = (params or HoppingParameters()).muscle
@@ -85,8 +85,8 @@ class HandWrittenLeg:
         tendon_length = mtu_length - np.sqrt(fiber_length ** 2 - self.height ** 2)
         return self.f0 * tendon_force_length(tendon_length / self.l_ts)
 
-    def derivative(self, x: np.ndarray, excitation: float) -> np.ndarray:
-        """dx/dt of the state x at an excitation [1] (no actuator force)."""
+    def derivative(self, x: np.ndarray, excitation: float, actuator_force: float = 0.0) -> np.ndarray:
+        """dx/dt of the state x at an excitation [1] and an actuator force [N]."""
         l_m, l_mt, v_mt, a = x
         cos_a = np.sqrt(l_m ** 2 - self.height ** 2) / l_m
         force = self.tendon_force(l_m, l_mt)
@@ -97,7 +97,8 @@ class HandWrittenLeg:
         z = 0.5 + 1.5 * a
         rate = (f + 0.5) / (ACTIVATION_TIME_CONSTANT * z) + (0.5 - f) * z / DEACTIVATION_TIME_CONSTANT
         return np.array([v_norm * self.v_max * self.l_opt, v_mt,
-                         -(GRAVITY / BODY_WEIGHT) * (force - BODY_WEIGHT), rate * (excitation - a)])
+                         -(GRAVITY / BODY_WEIGHT) * (force + actuator_force - BODY_WEIGHT),
+                         rate * (excitation - a)])
 
     def standing_state(self) -> np.ndarray:
         """a = 0, at rest, F_T = W: the tendon length on the tendon curve, the fibre length where

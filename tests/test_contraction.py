@@ -7,10 +7,17 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from fmu_src import batch, leg, muscles, prescribed, reference, regression
+from fmu_src import batch, contraction, leg, muscles, prescribed, reference, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.leg import HoppingParameters
-from tests.hand_written_model import active_force_length, passive_force_length, tendon_force_length
+from tests.hand_written_model import (
+    FORCE_VELOCITY_D,
+    HandWrittenLeg,
+    active_force_length,
+    force_velocity_slope_at_zero,
+    passive_force_length,
+    tendon_force_length,
+)
 
 SOL = muscles.muscle("SOL")
 BASE = 1.02 * SOL.tendon_slack_length + SOL.optimal_fiber_length * np.cos(SOL.pennation_angle)
@@ -150,3 +157,105 @@ def test_batched_evaluation_matches_frames():
     # a frame is the force-state leg model
     xdot = leg.force_state_derivative(states[0], u[0], e[0], params)
     assert float(xdot[2]) == pytest.approx(expected[0, 2], rel=1e-12)
+
+
+# The closed-form models' fibre velocities against their defining equations, evaluated here
+# with the hand-written curves (written to kill the mutants that survived: docs/testing.md).
+
+_STATES = [(0.3, 0.9, 0.5), (0.7, 1.1, 0.9), (1.0, 0.95, 0.2)]   # (a, l~M, F~)
+
+
+@pytest.mark.parametrize(("a", "norm_length", "norm_force"), _STATES)
+def test_linearised_velocity_solves_its_damped_equilibrium(a, norm_length, norm_force):
+    """F~ = a f_L (1 + s v~) + f_PE + beta v~ at the returned v~ (s: De Groote's slope at 0)."""
+    c = ContractionParameters()
+    v = float(contraction.linearised_norm_fiber_velocity(a, norm_length, norm_force, c))
+    active = a * active_force_length(norm_length)
+    balance = (active * (1.0 + force_velocity_slope_at_zero() * v)
+               + passive_force_length(norm_length) + c.damping * v)
+    assert balance == pytest.approx(norm_force, rel=1e-12)
+    assert abs(v) > 1e-3
+
+
+@pytest.mark.parametrize(("a", "norm_length", "norm_force"), _STATES)
+def test_undamped_velocity_solves_its_logistic_equilibrium(a, norm_length, norm_force):
+    """F~ = a f_L (c1 + c2 / (c3 + exp(c4 v~))) + f_PE at the returned v~, and the logistic
+    curve is De Groote's to 3.5 % of its range on [-1, 1] (measured 2.9 %: a four-constant fit)."""
+    c1, c2, c3, c4 = contraction.logistic_force_velocity_constants()
+    v = float(contraction.undamped_norm_fiber_velocity(a, norm_length, norm_force))
+    active = a * active_force_length(norm_length)
+    logistic = c1 + c2 / (c3 + np.exp(c4 * v))
+    assert active * logistic + passive_force_length(norm_length) == pytest.approx(norm_force,
+                                                                                 rel=1e-10)
+    grid = np.linspace(-1.0, 1.0, 41)
+    d1, d2, d3, d4 = FORCE_VELOCITY_D
+    de_groote = d1 * np.arcsinh(d2 * grid + d3) + d4
+    assert np.max(np.abs(c1 + c2 / (c3 + np.exp(c4 * grid)) - de_groote)) < 0.035 * np.ptp(de_groote)
+
+
+def test_logistic_inverse_undoes_the_logistic_curve():
+    constants = contraction.logistic_force_velocity_constants()
+    for v in (-0.8, -0.2, 0.0, 0.3, 0.9):
+        f = float(contraction.logistic_force_velocity(v, constants))
+        assert float(contraction.logistic_force_velocity_inverse(f, constants)) == pytest.approx(
+            v, abs=1e-12)
+
+
+def test_regression_velocity_is_eq_4():
+    """p1 + p2 a f_L + p3 exp(p4 F_CE + p5) + p6 exp(p7 F_CE + p8), F_CE = F~ - f_PE, for
+    coefficients that weigh every term differently."""
+    p = (0.05, -0.3, 0.02, 1.5, -0.4, -0.01, -2.0, 0.3)
+    for a, norm_length, norm_force in _STATES:
+        active = a * active_force_length(norm_length)
+        contractile = norm_force - passive_force_length(norm_length)
+        expected = (p[0] + p[1] * active + p[2] * np.exp(p[3] * contractile + p[4])
+                    + p[5] * np.exp(p[6] * contractile + p[7]))
+        ours = float(contraction.regression_norm_fiber_velocity(a, norm_length, norm_force, p))
+        assert ours == pytest.approx(expected, rel=1e-13)
+        by_name = contraction.norm_fiber_velocity(
+            "regression", a, norm_length, norm_force, ContractionParameters(regression_coefficients=p))
+        assert float(by_name) == pytest.approx(expected, rel=1e-13)
+
+
+def test_model_dispatch_and_its_refusals():
+    c = ContractionParameters()
+    a, norm_length, norm_force = _STATES[1]
+    assert float(contraction.norm_fiber_velocity("linearised", a, norm_length, norm_force, c)) == \
+        float(contraction.linearised_norm_fiber_velocity(a, norm_length, norm_force, c))
+    assert float(contraction.norm_fiber_velocity("undamped", a, norm_length, norm_force, c)) == \
+        float(contraction.undamped_norm_fiber_velocity(a, norm_length, norm_force))
+    with pytest.raises(ValueError, match="regression_coefficients"):
+        contraction.norm_fiber_velocity("regression", a, norm_length, norm_force, c)
+    with pytest.raises(ValueError, match="contraction_model"):
+        contraction.norm_fiber_velocity("moon", a, norm_length, norm_force, c)
+    with pytest.raises(ValueError, match="exactly 8"):
+        ContractionParameters(regression_coefficients=(1.0, 2.0))
+    with pytest.raises(ValueError, match="finite"):
+        ContractionParameters(regression_coefficients=(1.0,) * 7 + (float("nan"),))
+
+
+@pytest.mark.parametrize("model", ["linearised", "full_range"])
+def test_fibre_velocity_and_eq_2_in_si_units(model):
+    """fiber_velocity [m/s] is v~ v_max l_opt at the fibre state's own normalised force, and
+    eq. 2's dF_T/dt at the same state is k_T (dL_MT/dt - v_M / cos(alpha)) (k_T by central
+    differences of the hand-written tendon)."""
+    params = HoppingParameters()
+    muscle, c = params.muscle, params.contraction
+    hand = HandWrittenLeg(params)
+    l_m, l_mt = hand.standing_state()[:2] + np.array([0.004, 0.010])
+    a, v_mt = 0.4, -0.3
+    height = muscle.optimal_fiber_length * np.sin(muscle.pennation_angle)
+    cos_a = np.sqrt(l_m ** 2 - height ** 2) / l_m
+    force = hand.tendon_force(l_m, l_mt)
+    v_norm = float(contraction.norm_fiber_velocity(model, a, l_m / muscle.optimal_fiber_length,
+                                                   force / (muscle.max_isometric_force * cos_a), c))
+    v_m = v_norm * muscle.max_contraction_velocity * muscle.optimal_fiber_length
+    assert float(contraction.fiber_velocity(model, a, l_m, l_mt, muscle, c)) == pytest.approx(
+        v_m, rel=1e-12)
+    if model == "linearised":
+        assert v_m == pytest.approx(hand.derivative(np.array([l_m, l_mt, v_mt, a]), 0.0)[0],
+                                    rel=1e-12)
+    step = 1e-8
+    k_t = (hand.tendon_force(l_m, l_mt + step) - hand.tendon_force(l_m, l_mt - step)) / (2 * step)
+    rate = float(contraction.tendon_force_rate(model, a, force, l_mt, v_mt, muscle, c))
+    assert rate == pytest.approx(k_t * (v_mt - v_m / cos_a), rel=1e-6)

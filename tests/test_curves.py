@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from fmu_src import curves, tendon_polynomial
+from tests.hand_written_model import FORCE_VELOCITY_D, active_force_length, tendon_force_length
 
 N_POINTS = 61
 
@@ -160,3 +161,110 @@ def test_tendon_stiffness_polynomial_fit():
     assert np.max(np.abs(ours - series(strain))) < 1e-9
     # the linear region's stiffness, about 37.5 F0 per unit strain (SIMM/Zajac tendon)
     assert ours[-1] == pytest.approx(39.0, abs=1.0)
+
+
+# The curves' parameters and the one-sided tendon against formulas written out here (written to
+# kill the mutants that survived: docs/testing.md). OpenSim checks the defaults above.
+
+@pytest.mark.parametrize("width_scale", [0.8, 1.3])
+def test_active_force_length_width_scale_stretches_the_curve_about_the_optimum(width_scale):
+    """f_L(l; w) = f_L((l - 1) / w + 1): the hand-written De Groote sum at the stretched length."""
+    lengths = np.linspace(0.5, 1.6, 23)
+    ours = [float(curves.active_force_length(x, width_scale)) for x in lengths]
+    expected = [active_force_length((x - 1.0) / width_scale + 1.0) for x in lengths]
+    np.testing.assert_allclose(ours, expected, rtol=1e-13)
+
+
+@pytest.mark.parametrize("strain", [0.4, 0.8])
+def test_passive_force_length_strain_at_one(strain):
+    """f_PE(l; e0) = (exp(4 (l - 1) / e0) - exp(4 (0.2 - 1) / e0)) / (exp(4) - exp(4 (0.2 - 1) / e0)):
+    zero at l = 0.2, one at l = 1 + e0."""
+    offset = np.exp(4.0 * (0.2 - 1.0) / strain)
+    lengths = np.linspace(0.3, 1.8, 16)
+    expected = (np.exp(4.0 * (lengths - 1.0) / strain) - offset) / (np.exp(4.0) - offset)
+    ours = [float(curves.passive_force_length(x, strain)) for x in lengths]
+    np.testing.assert_allclose(ours, expected, rtol=1e-13)
+    assert float(curves.passive_force_length(1.0 + strain, strain)) == pytest.approx(1.0, rel=1e-14)
+    assert float(curves.passive_force_length(0.2, strain)) == pytest.approx(0.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("strain", [0.03, 0.1])
+def test_tendon_force_length_strain_at_one_and_inverse(strain):
+    """f_T(l; e) = 0.2 exp(kT (l - 1)) - 0.2 with kT = ln(6) / e: one at l = 1 + e; the inverse
+    undoes it."""
+    k = np.log((1.0 + 0.2) / 0.2) / strain
+    assert curves.tendon_stiffness_constant(strain) == pytest.approx(k, rel=1e-15)
+    lengths = np.linspace(0.99, 1.0 + 1.5 * strain, 12)
+    ours = np.array([float(curves.tendon_force_length(x, strain)) for x in lengths])
+    np.testing.assert_allclose(ours, 0.2 * np.exp(k * (lengths - 1.0)) - 0.2, rtol=1e-13, atol=1e-15)
+    back = [float(curves.tendon_force_length_inverse(f, strain)) for f in ours]
+    np.testing.assert_allclose(back, lengths, rtol=1e-13)
+    assert float(curves.tendon_force_length(1.0 + strain, strain)) == pytest.approx(1.0, rel=1e-13)
+
+
+def test_force_velocity_inverse_undoes_the_curve():
+    velocities = np.linspace(-1.0, 1.0, 21)
+    forces = [float(curves.force_velocity(v)) for v in velocities]
+    back = [float(curves.force_velocity_inverse(f)) for f in forces]
+    np.testing.assert_allclose(back, velocities, atol=1e-13)
+    d1, d2, d3, _ = FORCE_VELOCITY_D
+    assert curves.FORCE_VELOCITY_SLOPE_AT_ZERO == pytest.approx(d1 * d2 / np.sqrt(1 + d3 * d3),
+                                                                rel=1e-15)
+
+
+@pytest.mark.parametrize("sharpness", [10.0, 50.0, 400.0])
+def test_softplus_and_its_inverse(sharpness):
+    """softplus(x) = ln(1 + exp(k x)) / k (numpy's logaddexp), without overflow at k x = +-4e4,
+    and softplus_inverse undoes it for y from 1e-6 to 5."""
+    x = np.concatenate([np.linspace(-0.5, 0.5, 41), [-100.0, 100.0]])
+    ours = np.array([float(curves.softplus(v, sharpness)) for v in x])
+    # ln(1 + exp(-|k x|)) without log1p: absolute accuracy in the tail, where it is ~1e-13
+    np.testing.assert_allclose(ours, np.logaddexp(0.0, sharpness * x) / sharpness, rtol=1e-13,
+                               atol=1e-16)
+    y = np.array([1e-6, 1e-3, 0.05, 0.5, 1.0, 5.0])
+    back = np.array([float(curves.softplus(curves.softplus_inverse(v, sharpness), sharpness))
+                     for v in y])
+    np.testing.assert_allclose(back, y, rtol=1e-10)
+
+
+def test_one_sided_tendon_is_the_softplus_of_de_groote_and_inverts():
+    """The hand-written one-sided tendon, and the inverse back to the length, at the defaults."""
+    lengths = np.linspace(0.97, 1.06, 19)
+    ours = np.array([float(curves.one_sided_tendon_force_length(x)) for x in lengths])
+    np.testing.assert_allclose(ours, [tendon_force_length(x) for x in lengths], rtol=1e-12,
+                               atol=1e-16)
+    carrying = lengths[ours > 1e-3]
+    back = [float(curves.one_sided_tendon_force_length_inverse(
+        float(curves.one_sided_tendon_force_length(x)))) for x in carrying]
+    np.testing.assert_allclose(back, carrying, rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["active_force_length", "passive_force_length", "force_velocity",
+                                  "tendon_force_strain"])
+def test_ceinms_splines_reproduce_a_cubic_exactly(name):
+    """An FMM spline through samples of one cubic is that cubic (its end conditions are the
+    cubic's third derivative): coefficients b, c, d of every interval are p', p''/2, p'''/6 at
+    its left knot, on the x of each CEINMS curve."""
+    x = np.asarray(curves.ceinms_spline(name).x)
+    p = np.polynomial.Polynomial([0.3, -1.2, 0.7, 2.5])
+    co = curves.fmm_spline_coefficients(x, p(x))
+    scale = np.max(np.abs(p(x))) + 1.0
+    # measured: b and c to 1e-9, d to 2.5e-5 relative (the padded end intervals are long)
+    np.testing.assert_allclose(co.b[:-1], p.deriv(1)(x[:-1]), atol=1e-9 * scale)
+    np.testing.assert_allclose(co.c[:-1], p.deriv(2)(x[:-1]) / 2, atol=1e-9 * scale)
+    np.testing.assert_allclose(co.d[:-1], 2.5, rtol=1e-4)
+    np.testing.assert_allclose(curves.spline_numpy(co, x[:-1] + 0.4 * np.diff(x)),
+                               p(x[:-1] + 0.4 * np.diff(x)), atol=1e-10 * scale)
+
+
+def test_spline_points_are_checked():
+    with pytest.raises(ValueError, match="strictly increasing"):
+        curves.fmm_spline_coefficients([0.0, 1.0, 1.0, 2.0], [0.0, 1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match=">= 4"):
+        curves.fmm_spline_coefficients([0.0, 1.0, 2.0], [0.0, 1.0, 2.0])
+    with pytest.raises(ValueError, match="matching y"):
+        curves.fmm_spline_coefficients([0.0, 1.0, 2.0, 3.0], [0.0, 1.0, 2.0])
+    with pytest.raises(ValueError, match="unknown"):
+        curves.ceinms_spline("moon")
+    with pytest.raises(ValueError, match="derivative"):
+        curves.spline_segment_polynomial(curves.ceinms_spline("force_velocity"), 0, 0.0, 3)

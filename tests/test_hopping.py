@@ -10,6 +10,7 @@ import pytest
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
+from tests.hand_written_model import HandWrittenLeg
 
 PERIOD = PulseTrain().period
 ONSET = PulseTrain().onset
@@ -121,3 +122,73 @@ def test_hops_are_cut_at_the_pulse_onsets_whatever_the_period():
     # a run that starts inside a pulse has an onset at sample 0; a constant one has none
     assert hopping.pulse_onsets(np.r_[np.ones(5), np.zeros(5), np.ones(5)]).tolist() == [0, 10]
     assert hopping.pulse_onsets(np.full(10, 0.3)).size == 0
+
+
+# The leg's equations against the plant written out again in numpy (tests/hand_written_model.py;
+# written to kill the mutants that survived: docs/testing.md).
+
+_LEG_STATES = [  # (fibre-length offset [m], MTU-length offset [m], dL_MT/dt [m/s], a, e, F_ac [N])
+    (0.000, 0.000, 0.0, 0.0, 0.0, 0.0), (0.004, 0.010, -0.3, 0.4, 1.0, 250.0),
+    (-0.006, 0.018, 0.5, 0.9, 0.0, 800.0), (0.010, 0.004, 0.1, 0.2, 1.0, 0.0)]
+
+
+@pytest.mark.parametrize(("dl_m", "dl_mt", "v_mt", "a", "e", "u"), _LEG_STATES)
+def test_the_leg_rhs_is_the_hand_written_model(dl_m, dl_mt, v_mt, a, e, u):
+    """dx/dt of the fibre-length state (fibre velocity, eq. 6, activation) and the tendon force,
+    both to 1e-12 relative."""
+    params = HoppingParameters()
+    hand = HandWrittenLeg(params)
+    standing = hand.standing_state()
+    x = standing + np.array([dl_m, dl_mt, v_mt, a])
+    expected = hand.derivative(x, e, u)
+    got = np.asarray(leg.rhs_function(params)(x, u, e)).ravel()
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    force = float(leg.tendon_force_of_state(x, params))
+    assert force == pytest.approx(hand.tendon_force(x[0], x[1]), rel=1e-12)
+    np.testing.assert_allclose(leg.fiber_state_to_force_state(x, params), [force, *x[1:]], rtol=0)
+
+
+def test_the_standing_state_is_the_hand_written_one():
+    """a = 0, at rest, F_T = W, the passive force carrying W (to 1e-12 relative), and the force
+    form's standing tendon length the same; its fibre velocity at a = 0 is zero there."""
+    params = HoppingParameters()
+    hand = HandWrittenLeg(params).standing_state()
+    np.testing.assert_allclose(leg.standing_state(params), hand, rtol=1e-12, atol=0)
+    height = params.muscle.optimal_fiber_length * np.sin(params.muscle.pennation_angle)
+    assert leg.standing_tendon_length(params) == pytest.approx(
+        hand[1] - np.sqrt(hand[0] ** 2 - height ** 2), rel=1e-12)
+    assert abs(leg.standing_fiber_velocity(params, hand[0])) < 1e-12
+    assert leg.standing_fiber_velocity(params, 1.05 * hand[0]) < 0.0 < leg.standing_fiber_velocity(
+        params, 0.95 * hand[0])
+
+
+@pytest.mark.parametrize("model", ["degroote", "ceinms", "full_range"])
+def test_other_models_stand_at_their_own_roots(model):
+    """The models with their own standing root: F_T = W on the model's tendon curve, at rest,
+    a = 0, and their fibre velocity zero there."""
+    params = HoppingParameters(contraction_model=model)
+    x = leg.standing_state(params)
+    assert x[2] == 0.0 and x[3] == 0.0
+    assert float(leg.tendon_force_of_state(x, params)) == pytest.approx(params.body_weight, rel=1e-9)
+    assert abs(leg.standing_fiber_velocity(params, x[0])) < 1e-9
+    derivative = np.asarray(leg.rhs_function(params)(x, 0.0, 0.0)).ravel()
+    np.testing.assert_allclose(derivative, 0.0, atol=1e-6)
+
+
+def test_the_force_state_rhs_is_eq_2_of_the_fibre_state():
+    """The force form's dF_T/dt equals the time derivative of F_T(l_M, L_MT) along the fibre
+    state's motion (chain rule by central differences), and its other rows are the same."""
+    params = HoppingParameters()
+    hand = HandWrittenLeg(params)
+    x = hand.standing_state() + np.array([0.004, 0.010, -0.3, 0.4])
+    e, u = 1.0, 250.0
+    dx = hand.derivative(x, e, u)
+    step = 1e-7
+    ahead, behind = x[:2] + step * dx[:2], x[:2] - step * dx[:2]
+    rate = (hand.tendon_force(*ahead) - hand.tendon_force(*behind)) / (2 * step)
+    force_state = leg.fiber_state_to_force_state(x, params)
+    got = [float(v) for v in leg.force_state_derivative(force_state, u, e, params)]
+    assert got[0] == pytest.approx(rate, rel=1e-6)
+    np.testing.assert_allclose(got[1:], dx[1:], rtol=1e-12)
+    held = [float(v) for v in leg.force_state_derivative(force_state, u, e, params, "held")]
+    assert held[3] == 0.0 and held[0] == pytest.approx(got[0], rel=1e-12)
