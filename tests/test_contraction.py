@@ -259,3 +259,30 @@ def test_fibre_velocity_and_eq_2_in_si_units(model):
     k_t = (hand.tendon_force(l_m, l_mt + step) - hand.tendon_force(l_m, l_mt - step)) / (2 * step)
     rate = float(contraction.tendon_force_rate(model, a, force, l_mt, v_mt, muscle, c))
     assert rate == pytest.approx(k_t * (v_mt - v_m / cos_a), rel=1e-6)
+
+
+def test_eq_2_carries_the_tendon_parameters():
+    """At a tendon strain and softplus sharpness that are not the defaults, near slack (where
+    the softplus matters), eq. 2's dF_T/dt equals the chain rule of F_T(l_M, L_MT) along the
+    fibre state's motion at the same parameters."""
+    from fmu_src import geometry
+
+    muscle = HoppingParameters().muscle
+    c = ContractionParameters(tendon_strain_at_one_norm_force=0.06, tendon_sharpness=20.0)
+    l_m = 1.05 * muscle.optimal_fiber_length
+    along = float(geometry.fiber_length_along_tendon(l_m, muscle))
+    l_mt = muscle.tendon_slack_length * 1.002 + along           # 0.2 % strain
+    a, v_mt = 0.3, 0.2
+
+    def force(fiber: float, mtu: float) -> float:
+        return float(geometry.tendon_force(geometry.tendon_length(mtu, fiber, muscle), muscle,
+                                           c.tendon_strain_at_one_norm_force, c.tendon_sharpness))
+
+    f_t = force(l_m, l_mt)
+    v_m = float(contraction.fiber_velocity("linearised", a, l_m, l_mt, muscle, c))
+    step = 1e-9
+    chain = (force(l_m + step * v_m, l_mt + step * v_mt)
+             - force(l_m - step * v_m, l_mt - step * v_mt)) / (2 * step)
+    rate = float(contraction.tendon_force_rate("linearised", a, f_t, l_mt, v_mt, muscle, c))
+    assert 0.0 < f_t < 0.05 * muscle.max_isometric_force
+    assert rate == pytest.approx(chain, rel=1e-5)

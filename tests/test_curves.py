@@ -268,3 +268,24 @@ def test_spline_points_are_checked():
         curves.ceinms_spline("moon")
     with pytest.raises(ValueError, match="derivative"):
         curves.spline_segment_polynomial(curves.ceinms_spline("force_velocity"), 0, 0.0, 3)
+
+
+def test_spline_expression_holds_its_end_values_and_has_exact_derivatives():
+    """On a spline whose end values differ from their neighbours: the value is held at y_0 below
+    x_0 and at y_n-1 above x_n-1 (CEINMS Curve::getValue), the derivatives are 0 there, and the
+    first and second derivative expressions are the cubics' inside."""
+    x = np.array([0.0, 0.5, 1.2, 2.0, 2.6])
+    co = curves.fmm_spline_coefficients(x, np.array([0.1, 0.9, 0.4, 1.3, 2.2]))
+    s = ca.SX.sym("s")
+    value, slope, curvature = (ca.Function("f", [s], [curves.spline_expression(co, s, d)])
+                               for d in (0, 1, 2))
+    assert float(value(3.5)) == 2.2 and float(value(-1.0)) == 0.1
+    assert float(slope(3.5)) == 0.0 == float(slope(-1.0)) == float(curvature(3.5))
+    inside = np.array([0.2, 0.7, 1.5, 2.3])
+    np.testing.assert_allclose([float(slope(v)) for v in inside], curves.spline_numpy(co, inside, 1),
+                               rtol=1e-13)
+    k = np.searchsorted(x, inside, side="right") - 1
+    np.testing.assert_allclose([float(curvature(v)) for v in inside],
+                               [curves.spline_segment_polynomial(co, int(i), v, 2)
+                                for i, v in zip(k, inside, strict=True)], rtol=1e-13)
+    assert float(curvature(0.7)) != 0.0

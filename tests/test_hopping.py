@@ -192,3 +192,9 @@ def test_the_force_state_rhs_is_eq_2_of_the_fibre_state():
     np.testing.assert_allclose(got[1:], dx[1:], rtol=1e-12)
     held = [float(v) for v in leg.force_state_derivative(force_state, u, e, params, "held")]
     assert held[3] == 0.0 and held[0] == pytest.approx(got[0], rel=1e-12)
+
+
+def test_the_force_state_rhs_refuses_an_unknown_activation_model_by_name():
+    x = leg.fiber_state_to_force_state(leg.standing_state(HoppingParameters()), HoppingParameters())
+    with pytest.raises(ValueError, match="activation_model = 'frozen'"):
+        leg.force_state_derivative(x, 0.0, 0.0, HoppingParameters(), "frozen")
