@@ -289,3 +289,5 @@ def test_spline_expression_holds_its_end_values_and_has_exact_derivatives():
                                [curves.spline_segment_polynomial(co, int(i), v, 2)
                                 for i, v in zip(k, inside, strict=True)], rtol=1e-13)
     assert float(curvature(0.7)) != 0.0
+    # the segment polynomial is the value unless a derivative is asked for
+    assert curves.spline_segment_polynomial(co, 1, 0.7) == pytest.approx(float(value(0.7)), rel=1e-14)
