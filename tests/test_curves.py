@@ -291,3 +291,11 @@ def test_spline_expression_holds_its_end_values_and_has_exact_derivatives():
     assert float(curvature(0.7)) != 0.0
     # the segment polynomial is the value unless a derivative is asked for
     assert curves.spline_segment_polynomial(co, 1, 0.7) == pytest.approx(float(value(0.7)), rel=1e-14)
+
+
+@pytest.mark.parametrize(("strain", "sharpness"), [(0.06, 20.0), (0.035, 120.0)])
+def test_one_sided_tendon_inverse_at_other_parameters(strain, sharpness):
+    lengths = np.linspace(0.995, 1.0 + 1.2 * strain, 9)
+    forces = [float(curves.one_sided_tendon_force_length(x, strain, sharpness)) for x in lengths]
+    back = [float(curves.one_sided_tendon_force_length_inverse(f, strain, sharpness)) for f in forces]
+    np.testing.assert_allclose(back, lengths, rtol=1e-12)

@@ -198,3 +198,26 @@ def test_the_force_state_rhs_refuses_an_unknown_activation_model_by_name():
     x = leg.fiber_state_to_force_state(leg.standing_state(HoppingParameters()), HoppingParameters())
     with pytest.raises(ValueError, match="activation_model = 'frozen'"):
         leg.force_state_derivative(x, 0.0, 0.0, HoppingParameters(), "frozen")
+
+
+@pytest.mark.parametrize("model", ["linearised", "ceinms"])
+def test_the_standing_tendon_carries_the_body_weight_at_other_tendon_parameters(model):
+    """The standing tendon length carries W on the model's own tendon curve (the De Groote
+    curve at a non-default strain and sharpness; CEINMS's spline) to 1e-12 relative."""
+    from dataclasses import replace
+
+    from fmu_src import curves, geometry
+    from fmu_src.contraction import ContractionParameters
+
+    params = replace(HoppingParameters(contraction_model=model), body_weight=900.0,
+                     contraction=ContractionParameters(tendon_strain_at_one_norm_force=0.06,
+                                                       tendon_sharpness=20.0))
+    muscle, c = params.muscle, params.contraction
+    l_t = leg.standing_tendon_length(params)
+    if model == "ceinms":
+        strain = l_t / muscle.tendon_slack_length - 1.0
+        force = muscle.max_isometric_force * float(curves.ceinms_one_sided_tendon_force_strain(strain))
+    else:
+        force = float(geometry.tendon_force(l_t, muscle, c.tendon_strain_at_one_norm_force,
+                                            c.tendon_sharpness))
+    assert force == pytest.approx(900.0, rel=1e-12)
