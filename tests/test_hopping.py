@@ -146,6 +146,11 @@ def test_the_leg_rhs_is_the_hand_written_model(dl_m, dl_mt, v_mt, a, e, u):
     force = float(leg.tendon_force_of_state(x, params))
     assert force == pytest.approx(hand.tendon_force(x[0], x[1]), rel=1e-12)
     np.testing.assert_allclose(leg.fiber_state_to_force_state(x, params), [force, *x[1:]], rtol=0)
+    # the outputs: F_T, the fibre velocity and l_T = L_MT - l_M cos(alpha)
+    height = params.muscle.optimal_fiber_length * np.sin(params.muscle.pennation_angle)
+    outputs = [float(v) for v in leg.outputs_function(params)(x)]
+    np.testing.assert_allclose(outputs, [hand.tendon_force(x[0], x[1]), expected[0],
+                                         x[1] - np.sqrt(x[0] ** 2 - height ** 2)], rtol=1e-12)
 
 
 def test_the_standing_state_is_the_hand_written_one():
@@ -221,3 +226,8 @@ def test_the_standing_tendon_carries_the_body_weight_at_other_tendon_parameters(
         force = float(geometry.tendon_force(l_t, muscle, c.tendon_strain_at_one_norm_force,
                                             c.tendon_sharpness))
     assert force == pytest.approx(900.0, rel=1e-12)
+
+
+def test_a_weight_no_fibre_can_carry_standing_is_refused_by_name():
+    with pytest.raises(ValueError, match="body_weight = 90000.0 N has no passive standing"):
+        leg.standing_state(HoppingParameters(contraction_model="degroote", body_weight=9e4))
