@@ -258,6 +258,9 @@ def test_ceinms_splines_reproduce_a_cubic_exactly(name):
 
 
 def test_spline_points_are_checked():
+    four = np.array([0.0, 0.7, 1.5, 3.0])                         # the fewest points it takes
+    cubic = curves.fmm_spline_coefficients(four, four ** 3)
+    np.testing.assert_allclose(cubic.d[:-1], 1.0, rtol=1e-12)
     with pytest.raises(ValueError, match="strictly increasing"):
         curves.fmm_spline_coefficients([0.0, 1.0, 1.0, 2.0], [0.0, 1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match=">= 4"):

@@ -197,6 +197,8 @@ def test_the_force_state_rhs_is_eq_2_of_the_fibre_state():
     np.testing.assert_allclose(got[1:], dx[1:], rtol=1e-12)
     held = [float(v) for v in leg.force_state_derivative(force_state, u, e, params, "held")]
     assert held[3] == 0.0 and held[0] == pytest.approx(got[0], rel=1e-12)
+    standing = leg.fiber_state_to_force_state(hand.standing_state(), params)    # a = 0
+    assert float(leg.force_state_derivative(standing, 0.0, 1.0, params, "held")[3]) == 0.0
 
 
 def test_the_force_state_rhs_refuses_an_unknown_activation_model_by_name():
