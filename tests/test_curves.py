@@ -302,3 +302,21 @@ def test_one_sided_tendon_inverse_at_other_parameters(strain, sharpness):
     forces = [float(curves.one_sided_tendon_force_length(x, strain, sharpness)) for x in lengths]
     back = [float(curves.one_sided_tendon_force_length_inverse(f, strain, sharpness)) for f in forces]
     np.testing.assert_allclose(back, lengths, rtol=1e-12)
+
+
+def test_spline_numpy_holds_its_end_values_and_is_the_expression_inside():
+    """The numpy evaluation used for fitting and plots: y_0 below x_0, y_n-1 above x_n-1, slope 0
+    outside, and the CasADi expression's value and slope inside."""
+    x = np.array([0.0, 0.5, 1.2, 2.0, 2.6])
+    co = curves.fmm_spline_coefficients(x, np.array([0.1, 0.9, 0.4, 1.3, 2.2]))
+    outside = np.array([-1.0, -0.01, 2.61, 4.0])
+    np.testing.assert_array_equal(curves.spline_numpy(co, outside), [0.1, 0.1, 2.2, 2.2])
+    np.testing.assert_array_equal(curves.spline_numpy(co, outside, 1), 0.0)
+    inside = np.array([0.2, 0.7, 1.5, 2.3])
+    s = ca.SX.sym("s")
+    for derivative in (0, 1):
+        expression = ca.Function("f", [s], [curves.spline_expression(co, s, derivative)])
+        np.testing.assert_allclose(curves.spline_numpy(co, inside, derivative),
+                                   [float(expression(v)) for v in inside], rtol=1e-13)
+    with pytest.raises(ValueError, match="derivative"):
+        curves.spline_numpy(co, inside, 2)
