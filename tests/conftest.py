@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,6 +22,23 @@ import pytest
 
 from cosim.defaults import CONTROLLER_FMU, PD_FMU, PLANT_FMU
 from cosim.master import exit_guard
+
+
+@pytest.fixture(autouse=True)
+def fresh_project_caches_under_mutmut() -> None:
+    """Under mutmut (``MUTANT_UNDER_TEST`` set: docs/testing.md), empty the functools caches of
+    the project and of the tests before each test. mutmut forks each mutant's run from the
+    process that recorded which test calls which function: without this, the mutant's tests
+    read values that the recording run cached from the unmutated code (and the recording itself
+    credits a cached function only to the first test that filled the cache)."""
+    if "MUTANT_UNDER_TEST" not in os.environ:
+        return
+    for name, module in list(sys.modules.items()):
+        if name.split(".")[0] in ("fmu_src", "controller", "cosim", "tests") or name.startswith("test_"):
+            for value in list(vars(module).values()):
+                clear = getattr(value, "cache_clear", None)
+                if callable(clear):
+                    clear()
 
 
 @pytest.fixture(scope="session", autouse=True)
