@@ -7,9 +7,17 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from fmu_src import batch, leg, muscles, prescribed, reference, regression
+from fmu_src import batch, contraction, leg, muscles, prescribed, reference, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.leg import HoppingParameters
+from tests.hand_written_model import (
+    FORCE_VELOCITY_D,
+    HandWrittenLeg,
+    active_force_length,
+    force_velocity_slope_at_zero,
+    passive_force_length,
+    tendon_force_length,
+)
 
 SOL = muscles.muscle("SOL")
 BASE = 1.02 * SOL.tendon_slack_length + SOL.optimal_fiber_length * np.cos(SOL.pennation_angle)
@@ -61,34 +69,9 @@ def test_linearised_finite_at_zero_activation_undamped_not():
         assert not np.all(np.isfinite(undamped.tendon_force)), a
 
 
-# De Groote et al. 2016 curves, written out again here (not imported from fmu_src.curves) so the
-# equilibrium below is independent of the project's code. Constants as published in OpenSim 4.6
-# DeGrooteFregly2016Muscle (the paper's b11..b34 with b11 raised so that f_L(1) = 1).
-_B = ((0.8150671134243542, 1.055033428970575, 0.162384573599574, 0.063303448465465),
-      (0.433004984392647, 0.716775413397760, -0.029947116970696, 0.200356847296188),
-      (0.1, 1.0, 0.5 / np.sqrt(2.0), 0.0))
-_K_PE, _E0, _L_PE_MIN = 4.0, 0.6, 0.2        # passive exponent, strain at F0, zero-force length
-_C1, _C2, _C3, _E_T = 0.2, 1.0, 0.2, 0.049   # tendon curve and its strain at F0
-_K_T = np.log((1.0 + _C3) / _C1) / (1.0 + _E_T - _C2)
-_SHARPNESS = 50.0                             # softplus that keeps the tendon one-sided
-
-
-def _active_fl(length: float) -> float:
-    """f_L(l~M) [1]: sum of b1 exp(-0.5 (l~M - b2)^2 / (b3 + b4 l~M)^2)."""
-    return sum(b1 * np.exp(-0.5 * (length - b2) ** 2 / (b3 + b4 * length) ** 2)
-               for b1, b2, b3, b4 in _B)
-
-
-def _passive_fl(length: float) -> float:
-    """f_PE(l~M) [1], zero at l~M = 0.2 and one at 1 + e0."""
-    offset = np.exp(_K_PE * (_L_PE_MIN - 1.0) / _E0)
-    return (np.exp(_K_PE * (length - 1.0) / _E0) - offset) / (np.exp(_K_PE) - offset)
-
-
-def _tendon_fl(length: float) -> float:
-    """One-sided f_T(l~T) [1]: softplus of c1 exp(kT (l - c2)) - c3."""
-    raw = _SHARPNESS * (_C1 * np.exp(_K_T * (length - _C2)) - _C3)
-    return float(np.logaddexp(0.0, raw)) / _SHARPNESS
+# The equilibrium below uses the De Groote et al. 2016 curves written out again in
+# tests/hand_written_model.py (not imported from fmu_src.curves), so it is independent of the
+# project's code.
 
 
 def _hand_written_isometric_fiber_length(a: float, l_mt: float) -> float:
@@ -100,8 +83,8 @@ def _hand_written_isometric_fiber_length(a: float, l_mt: float) -> float:
     def imbalance(l_m: float) -> float:
         cos_a = np.sqrt(l_m ** 2 - height ** 2) / l_m
         l_t = l_mt - l_m * cos_a
-        fiber = f0 * (a * _active_fl(l_m / l_opt) + _passive_fl(l_m / l_opt)) * cos_a
-        return f0 * _tendon_fl(l_t / SOL.tendon_slack_length) - fiber
+        fiber = f0 * (a * active_force_length(l_m / l_opt) + passive_force_length(l_m / l_opt)) * cos_a
+        return f0 * tendon_force_length(l_t / SOL.tendon_slack_length) - fiber
 
     # from a nearly perpendicular fibre (tendon long, pulls harder) to a slack tendon
     longest = np.hypot(height, l_mt - 0.9 * SOL.tendon_slack_length)
@@ -114,7 +97,7 @@ def _hand_written_tendon_force(a: float, l_mt: float) -> float:
     l_m = _hand_written_isometric_fiber_length(a, l_mt)
     height = SOL.optimal_fiber_length * np.sin(SOL.pennation_angle)
     l_t = l_mt - np.sqrt(l_m ** 2 - height ** 2)
-    return SOL.max_isometric_force * _tendon_fl(l_t / SOL.tendon_slack_length)
+    return SOL.max_isometric_force * tendon_force_length(l_t / SOL.tendon_slack_length)
 
 
 @pytest.mark.parametrize("a", [0.0, 0.4, 1.0])
@@ -174,3 +157,132 @@ def test_batched_evaluation_matches_frames():
     # a frame is the force-state leg model
     xdot = leg.force_state_derivative(states[0], u[0], e[0], params)
     assert float(xdot[2]) == pytest.approx(expected[0, 2], rel=1e-12)
+
+
+# The closed-form models' fibre velocities against their defining equations, evaluated here
+# with the hand-written curves (written to kill the mutants that survived: docs/testing.md).
+
+_STATES = [(0.3, 0.9, 0.5), (0.7, 1.1, 0.9), (1.0, 0.95, 0.2)]   # (a, l~M, F~)
+
+
+@pytest.mark.parametrize(("a", "norm_length", "norm_force"), _STATES)
+def test_linearised_velocity_solves_its_damped_equilibrium(a, norm_length, norm_force):
+    """F~ = a f_L (1 + s v~) + f_PE + beta v~ at the returned v~ (s: De Groote's slope at 0)."""
+    c = ContractionParameters()
+    v = float(contraction.linearised_norm_fiber_velocity(a, norm_length, norm_force, c))
+    active = a * active_force_length(norm_length)
+    balance = (active * (1.0 + force_velocity_slope_at_zero() * v)
+               + passive_force_length(norm_length) + c.damping * v)
+    assert balance == pytest.approx(norm_force, rel=1e-12)
+    assert abs(v) > 1e-3
+
+
+@pytest.mark.parametrize(("a", "norm_length", "norm_force"), _STATES)
+def test_undamped_velocity_solves_its_logistic_equilibrium(a, norm_length, norm_force):
+    """F~ = a f_L (c1 + c2 / (c3 + exp(c4 v~))) + f_PE at the returned v~, and the logistic
+    curve is De Groote's to 3.5 % of its range on [-1, 1] (measured 2.9 %: a four-constant fit)."""
+    c1, c2, c3, c4 = contraction.logistic_force_velocity_constants()
+    v = float(contraction.undamped_norm_fiber_velocity(a, norm_length, norm_force))
+    active = a * active_force_length(norm_length)
+    logistic = c1 + c2 / (c3 + np.exp(c4 * v))
+    assert active * logistic + passive_force_length(norm_length) == pytest.approx(norm_force,
+                                                                                 rel=1e-10)
+    grid = np.linspace(-1.0, 1.0, 41)
+    d1, d2, d3, d4 = FORCE_VELOCITY_D
+    de_groote = d1 * np.arcsinh(d2 * grid + d3) + d4
+    assert np.max(np.abs(c1 + c2 / (c3 + np.exp(c4 * grid)) - de_groote)) < 0.035 * np.ptp(de_groote)
+
+
+def test_logistic_inverse_undoes_the_logistic_curve():
+    constants = contraction.logistic_force_velocity_constants()
+    for v in (-0.8, -0.2, 0.0, 0.3, 0.9):
+        f = float(contraction.logistic_force_velocity(v, constants))
+        assert float(contraction.logistic_force_velocity_inverse(f, constants)) == pytest.approx(
+            v, abs=1e-12)
+
+
+def test_regression_velocity_is_eq_4():
+    """p1 + p2 a f_L + p3 exp(p4 F_CE + p5) + p6 exp(p7 F_CE + p8), F_CE = F~ - f_PE, for
+    coefficients that weigh every term differently."""
+    p = (0.05, -0.3, 0.02, 1.5, -0.4, -0.01, -2.0, 0.3)
+    for a, norm_length, norm_force in _STATES:
+        active = a * active_force_length(norm_length)
+        contractile = norm_force - passive_force_length(norm_length)
+        expected = (p[0] + p[1] * active + p[2] * np.exp(p[3] * contractile + p[4])
+                    + p[5] * np.exp(p[6] * contractile + p[7]))
+        ours = float(contraction.regression_norm_fiber_velocity(a, norm_length, norm_force, p))
+        assert ours == pytest.approx(expected, rel=1e-13)
+        by_name = contraction.norm_fiber_velocity(
+            "regression", a, norm_length, norm_force, ContractionParameters(regression_coefficients=p))
+        assert float(by_name) == pytest.approx(expected, rel=1e-13)
+
+
+def test_model_dispatch_and_its_refusals():
+    c = ContractionParameters()
+    a, norm_length, norm_force = _STATES[1]
+    assert float(contraction.norm_fiber_velocity("linearised", a, norm_length, norm_force, c)) == \
+        float(contraction.linearised_norm_fiber_velocity(a, norm_length, norm_force, c))
+    assert float(contraction.norm_fiber_velocity("undamped", a, norm_length, norm_force, c)) == \
+        float(contraction.undamped_norm_fiber_velocity(a, norm_length, norm_force))
+    with pytest.raises(ValueError, match="regression_coefficients"):
+        contraction.norm_fiber_velocity("regression", a, norm_length, norm_force, c)
+    with pytest.raises(ValueError, match="contraction_model"):
+        contraction.norm_fiber_velocity("moon", a, norm_length, norm_force, c)
+    with pytest.raises(ValueError, match="exactly 8"):
+        ContractionParameters(regression_coefficients=(1.0, 2.0))
+    with pytest.raises(ValueError, match="finite"):
+        ContractionParameters(regression_coefficients=(1.0,) * 7 + (float("nan"),))
+
+
+@pytest.mark.parametrize("model", ["linearised", "full_range"])
+def test_fibre_velocity_and_eq_2_in_si_units(model):
+    """fiber_velocity [m/s] is v~ v_max l_opt at the fibre state's own normalised force, and
+    eq. 2's dF_T/dt at the same state is k_T (dL_MT/dt - v_M / cos(alpha)) (k_T by central
+    differences of the hand-written tendon)."""
+    params = HoppingParameters()
+    muscle, c = params.muscle, params.contraction
+    hand = HandWrittenLeg(params)
+    l_m, l_mt = hand.standing_state()[:2] + np.array([0.004, 0.010])
+    a, v_mt = 0.4, -0.3
+    height = muscle.optimal_fiber_length * np.sin(muscle.pennation_angle)
+    cos_a = np.sqrt(l_m ** 2 - height ** 2) / l_m
+    force = hand.tendon_force(l_m, l_mt)
+    v_norm = float(contraction.norm_fiber_velocity(model, a, l_m / muscle.optimal_fiber_length,
+                                                   force / (muscle.max_isometric_force * cos_a), c))
+    v_m = v_norm * muscle.max_contraction_velocity * muscle.optimal_fiber_length
+    assert float(contraction.fiber_velocity(model, a, l_m, l_mt, muscle, c)) == pytest.approx(
+        v_m, rel=1e-12)
+    if model == "linearised":
+        assert v_m == pytest.approx(hand.derivative(np.array([l_m, l_mt, v_mt, a]), 0.0)[0],
+                                    rel=1e-12)
+    step = 1e-8
+    k_t = (hand.tendon_force(l_m, l_mt + step) - hand.tendon_force(l_m, l_mt - step)) / (2 * step)
+    rate = float(contraction.tendon_force_rate(model, a, force, l_mt, v_mt, muscle, c))
+    assert rate == pytest.approx(k_t * (v_mt - v_m / cos_a), rel=1e-6)
+
+
+def test_eq_2_carries_the_tendon_parameters():
+    """At a tendon strain and softplus sharpness that are not the defaults, near slack (where
+    the softplus matters), eq. 2's dF_T/dt equals the chain rule of F_T(l_M, L_MT) along the
+    fibre state's motion at the same parameters."""
+    from fmu_src import geometry
+
+    muscle = HoppingParameters().muscle
+    c = ContractionParameters(tendon_strain_at_one_norm_force=0.06, tendon_sharpness=20.0)
+    l_m = 1.05 * muscle.optimal_fiber_length
+    along = float(geometry.fiber_length_along_tendon(l_m, muscle))
+    l_mt = muscle.tendon_slack_length * 1.002 + along           # 0.2 % strain
+    a, v_mt = 0.3, 0.2
+
+    def force(fiber: float, mtu: float) -> float:
+        return float(geometry.tendon_force(geometry.tendon_length(mtu, fiber, muscle), muscle,
+                                           c.tendon_strain_at_one_norm_force, c.tendon_sharpness))
+
+    f_t = force(l_m, l_mt)
+    v_m = float(contraction.fiber_velocity("linearised", a, l_m, l_mt, muscle, c))
+    step = 1e-9
+    chain = (force(l_m + step * v_m, l_mt + step * v_mt)
+             - force(l_m - step * v_m, l_mt - step * v_mt)) / (2 * step)
+    rate = float(contraction.tendon_force_rate("linearised", a, f_t, l_mt, v_mt, muscle, c))
+    assert 0.0 < f_t < 0.05 * muscle.max_isometric_force
+    assert rate == pytest.approx(chain, rel=1e-5)

@@ -10,6 +10,7 @@ import pytest
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
+from tests.hand_written_model import HandWrittenLeg
 
 PERIOD = PulseTrain().period
 ONSET = PulseTrain().onset
@@ -92,9 +93,10 @@ def test_force_state_matches_fibre_state_hopping(default_run):
     assert np.max(np.abs(np.array(forces) - default_run.tendon_force[:n + 1])) < 0.05  # [N]
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("model", ["linearised", "ceinms", "degroote"])
 def test_plant_rk4_matches_tight_solve_ivp(model):
+    """Every plant model's 1 ms RK4 against solve_ivp at rtol 1e-9 over the 4 s default run (was
+    slow; 2-5 s each on one core, so in the default suite)."""
     params = HoppingParameters(contraction_model=model)
     rk4 = hopping.simulate_rk4(params, 4.0)
     exact = hopping.simulate_reference(params, 4.0, rtol=1e-9, atol=1e-11)
@@ -120,3 +122,114 @@ def test_hops_are_cut_at_the_pulse_onsets_whatever_the_period():
     # a run that starts inside a pulse has an onset at sample 0; a constant one has none
     assert hopping.pulse_onsets(np.r_[np.ones(5), np.zeros(5), np.ones(5)]).tolist() == [0, 10]
     assert hopping.pulse_onsets(np.full(10, 0.3)).size == 0
+
+
+# The leg's equations against the plant written out again in numpy (tests/hand_written_model.py;
+# written to kill the mutants that survived: docs/testing.md).
+
+_LEG_STATES = [  # (fibre-length offset [m], MTU-length offset [m], dL_MT/dt [m/s], a, e, F_ac [N])
+    (0.000, 0.000, 0.0, 0.0, 0.0, 0.0), (0.004, 0.010, -0.3, 0.4, 1.0, 250.0),
+    (-0.006, 0.018, 0.5, 0.9, 0.0, 800.0), (0.010, 0.004, 0.1, 0.2, 1.0, 0.0)]
+
+
+@pytest.mark.parametrize(("dl_m", "dl_mt", "v_mt", "a", "e", "u"), _LEG_STATES)
+def test_the_leg_rhs_is_the_hand_written_model(dl_m, dl_mt, v_mt, a, e, u):
+    """dx/dt of the fibre-length state (fibre velocity, eq. 6, activation) and the tendon force,
+    both to 1e-12 relative."""
+    params = HoppingParameters()
+    hand = HandWrittenLeg(params)
+    standing = hand.standing_state()
+    x = standing + np.array([dl_m, dl_mt, v_mt, a])
+    expected = hand.derivative(x, e, u)
+    got = np.asarray(leg.rhs_function(params)(x, u, e)).ravel()
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    force = float(leg.tendon_force_of_state(x, params))
+    assert force == pytest.approx(hand.tendon_force(x[0], x[1]), rel=1e-12)
+    np.testing.assert_allclose(leg.fiber_state_to_force_state(x, params), [force, *x[1:]], rtol=0)
+    # the outputs: F_T, the fibre velocity and l_T = L_MT - l_M cos(alpha)
+    height = params.muscle.optimal_fiber_length * np.sin(params.muscle.pennation_angle)
+    outputs = [float(v) for v in leg.outputs_function(params)(x)]
+    np.testing.assert_allclose(outputs, [hand.tendon_force(x[0], x[1]), expected[0],
+                                         x[1] - np.sqrt(x[0] ** 2 - height ** 2)], rtol=1e-12)
+
+
+def test_the_standing_state_is_the_hand_written_one():
+    """a = 0, at rest, F_T = W, the passive force carrying W (to 1e-12 relative), and the force
+    form's standing tendon length the same; its fibre velocity at a = 0 is zero there."""
+    params = HoppingParameters()
+    hand = HandWrittenLeg(params).standing_state()
+    np.testing.assert_allclose(leg.standing_state(params), hand, rtol=1e-12, atol=0)
+    height = params.muscle.optimal_fiber_length * np.sin(params.muscle.pennation_angle)
+    assert leg.standing_tendon_length(params) == pytest.approx(
+        hand[1] - np.sqrt(hand[0] ** 2 - height ** 2), rel=1e-12)
+    assert abs(leg.standing_fiber_velocity(params, hand[0])) < 1e-12
+    assert leg.standing_fiber_velocity(params, 1.05 * hand[0]) < 0.0 < leg.standing_fiber_velocity(
+        params, 0.95 * hand[0])
+
+
+@pytest.mark.parametrize("model", ["degroote", "ceinms", "full_range"])
+def test_other_models_stand_at_their_own_roots(model):
+    """The models with their own standing root: F_T = W on the model's tendon curve, at rest,
+    a = 0, and their fibre velocity zero there."""
+    params = HoppingParameters(contraction_model=model)
+    x = leg.standing_state(params)
+    assert x[2] == 0.0 and x[3] == 0.0
+    assert float(leg.tendon_force_of_state(x, params)) == pytest.approx(params.body_weight, rel=1e-9)
+    assert abs(leg.standing_fiber_velocity(params, x[0])) < 1e-9
+    derivative = np.asarray(leg.rhs_function(params)(x, 0.0, 0.0)).ravel()
+    np.testing.assert_allclose(derivative, 0.0, atol=1e-6)
+
+
+def test_the_force_state_rhs_is_eq_2_of_the_fibre_state():
+    """The force form's dF_T/dt equals the time derivative of F_T(l_M, L_MT) along the fibre
+    state's motion (chain rule by central differences), and its other rows are the same."""
+    params = HoppingParameters()
+    hand = HandWrittenLeg(params)
+    x = hand.standing_state() + np.array([0.004, 0.010, -0.3, 0.4])
+    e, u = 1.0, 250.0
+    dx = hand.derivative(x, e, u)
+    step = 1e-7
+    ahead, behind = x[:2] + step * dx[:2], x[:2] - step * dx[:2]
+    rate = (hand.tendon_force(*ahead) - hand.tendon_force(*behind)) / (2 * step)
+    force_state = leg.fiber_state_to_force_state(x, params)
+    got = [float(v) for v in leg.force_state_derivative(force_state, u, e, params)]
+    assert got[0] == pytest.approx(rate, rel=1e-6)
+    np.testing.assert_allclose(got[1:], dx[1:], rtol=1e-12)
+    held = [float(v) for v in leg.force_state_derivative(force_state, u, e, params, "held")]
+    assert held[3] == 0.0 and held[0] == pytest.approx(got[0], rel=1e-12)
+    standing = leg.fiber_state_to_force_state(hand.standing_state(), params)    # a = 0
+    assert float(leg.force_state_derivative(standing, 0.0, 1.0, params, "held")[3]) == 0.0
+
+
+def test_the_force_state_rhs_refuses_an_unknown_activation_model_by_name():
+    x = leg.fiber_state_to_force_state(leg.standing_state(HoppingParameters()), HoppingParameters())
+    with pytest.raises(ValueError, match="activation_model = 'frozen'"):
+        leg.force_state_derivative(x, 0.0, 0.0, HoppingParameters(), "frozen")
+
+
+@pytest.mark.parametrize("model", ["linearised", "ceinms"])
+def test_the_standing_tendon_carries_the_body_weight_at_other_tendon_parameters(model):
+    """The standing tendon length carries W on the model's own tendon curve (the De Groote
+    curve at a non-default strain and sharpness; CEINMS's spline) to 1e-12 relative."""
+    from dataclasses import replace
+
+    from fmu_src import curves, geometry
+    from fmu_src.contraction import ContractionParameters
+
+    params = replace(HoppingParameters(contraction_model=model), body_weight=900.0,
+                     contraction=ContractionParameters(tendon_strain_at_one_norm_force=0.06,
+                                                       tendon_sharpness=20.0))
+    muscle, c = params.muscle, params.contraction
+    l_t = leg.standing_tendon_length(params)
+    if model == "ceinms":
+        strain = l_t / muscle.tendon_slack_length - 1.0
+        force = muscle.max_isometric_force * float(curves.ceinms_one_sided_tendon_force_strain(strain))
+    else:
+        force = float(geometry.tendon_force(l_t, muscle, c.tendon_strain_at_one_norm_force,
+                                            c.tendon_sharpness))
+    assert force == pytest.approx(900.0, rel=1e-12)
+
+
+def test_a_weight_no_fibre_can_carry_standing_is_refused_by_name():
+    with pytest.raises(ValueError, match="body_weight = 90000.0 N has no passive standing"):
+        leg.standing_state(HoppingParameters(contraction_model="degroote", body_weight=9e4))
