@@ -89,8 +89,8 @@ def test_package_data_puts_the_files_into_a_non_editable_install(files):
 
 
 def test_nothing_points_to_the_shared_folder_beside_the_checkout():
-    """``git grep`` of the shared folder beside the checkout finds only the fmuCheck/OMSimulator
-    tool paths (tests, .ci/run)."""
+    """``git grep`` of the shared folder beside the checkout finds only the fmuCheck, OMSimulator
+    and fmusim tool paths (tests, .ci/run)."""
     pointer = "../" + "shared"      # spelt so that this file does not match itself
     done = subprocess.run(["git", "grep", "-n", pointer], cwd=ROOT, capture_output=True,
                           text=True, check=False)
@@ -98,7 +98,8 @@ def test_nothing_points_to_the_shared_folder_beside_the_checkout():
         pytest.skip(f"not a git checkout ({done.stderr.strip()})")
     offending = [line for line in done.stdout.splitlines()
                  if not (line.startswith(("tests/", ".ci/run:"))
-                         and ("tools/fmucheck" in line or "tools/omsimulator" in line))]
+                         and any(f"tools/{tool}" in line
+                                 for tool in ("fmucheck", "omsimulator", "fmusim")))]
     assert not offending, "\n".join(offending)
 
 

@@ -37,7 +37,9 @@ class Cluster:
                     project_imports_for_new_processes():
                 self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                             processes=True, host="127.0.0.1",
-                                            dashboard_address=None, silence_logs=logging.ERROR)
+                                            # a free port: None still binds 8787, and a
+                                            # second study on the machine then warns on stderr
+                                            dashboard_address=":0", silence_logs=logging.ERROR)
                 self.client = Client(self.cluster)
         else:
             try:
