@@ -129,7 +129,9 @@ def test_no_compiler_under_our_master_is_one_clear_logged_message(work, tmp_path
                                     echo_log=records.append) as loop:
             loop.run(0.01)
     assert NO_COMPILER in str(failure.value)
-    logged = "\n".join(r.message for r in records if r.instance == "controller")
+    # the process-unique instance name: "controller", or "controller#2" ... when another
+    # instance of that name (a session fixture's) is alive in this test process
+    logged = "\n".join(r.message for r in records if r.instance.split("#")[0] == "controller")
     assert NO_COMPILER in logged and "Traceback" not in logged, logged
 
 
