@@ -38,7 +38,7 @@ from cosim.studies.population.run import (
     subject_rows,
 )
 from cosim.studies.population.subjects import Subject, draw_subjects
-from cosim.studies.sweep.cluster import Cluster
+from cosim.studies.sweep.cluster import Cluster, finished_futures
 from cosim.studies.sweep.table import Table
 
 TABLE_FILE = "subjects.csv"
@@ -49,8 +49,6 @@ REPORT_FILE = "report.md"
 QUICK = (24, 6)
 #: The full population: subjects and hops.
 FULL = (200, 6)
-#: How often the client looks for finished subjects and for a Ctrl-C [s].
-POLL_S = 0.05
 
 
 def add_parser(subparsers) -> None:
@@ -135,22 +133,14 @@ def run_tasks(tasks: Sequence[tuple[Subject, tuple[str, ...]]], options: Populat
             yield subject_rows(subject, options, controllers)
         return
     try:
-        from distributed import as_completed
+        import distributed  # noqa: F401 - only to say what is missing before anything runs
     except ImportError:
         raise UserError("--dask needs the package distributed (pip install distributed)") from None
     with Cluster(None, workers) as client:
         futures = {client.submit(subject_rows, s, options, c, pure=False): s.index
                    for s, c in tasks}
-        finished = as_completed(list(futures))
         try:
-            while not finished.is_empty():
-                if interrupts.requested():
-                    raise Interrupted("interrupted")
-                if not finished.has_ready():
-                    time.sleep(POLL_S)
-                    continue
-                future = next(finished)
-                futures.pop(future)
+            for _subject, future in finished_futures(futures):
                 try:
                     rows = future.result()
                 except Exception as exc:  # noqa: BLE001 - e.g. a worker died: the study stops

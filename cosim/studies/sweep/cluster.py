@@ -66,6 +66,24 @@ class Cluster:
 POLL_S = 0.05
 
 
+def finished_futures(futures: dict) -> Iterator[tuple[object, object]]:
+    """(key, future) of each future of ``futures`` (future -> key) as it finishes, in any
+    order, popped from ``futures``; between them a Ctrl-C (:mod:`cosim.master.interrupts`,
+    deferred by the caller) raises :class:`Interrupted`. What is left in ``futures`` is the
+    caller's to cancel (in a ``finally``)."""
+    from distributed import as_completed
+
+    finished = as_completed(list(futures))
+    while not finished.is_empty():
+        if interrupts.requested():
+            raise Interrupted("interrupted")
+        if not finished.has_ready():
+            time.sleep(POLL_S)
+            continue
+        future = next(finished)
+        yield futures.pop(future), future
+
+
 def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path | None,
                digest: str) -> Iterator[tuple[PlannedPoint, dict[str, object]]]:
     """Submit every point and yield (point, worker row) as they finish (any order).
@@ -74,8 +92,6 @@ def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path
     the caller): then the points still running stop between two steps, the others are
     cancelled, and :class:`Interrupted` is raised. Rows of points stopped so are not yielded
     (status "interrupted": a resumed sweep runs them again)."""
-    from distributed import as_completed
-
     from cosim.studies.sweep.worker import INTERRUPTED, SweepWorkerPlugin, error_line, run_point
 
     name = f"cosim-sweep-{digest}"
@@ -86,16 +102,8 @@ def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path
     except Exception as exc:  # noqa: BLE001 - e.g. a worker without this project installed
         raise UserError(f"the dask workers cannot run the sweep: {error_line(exc)}") from None
     futures = {client.submit(run_point, name, p.task, pure=False): p for p in points}
-    finished = as_completed(list(futures))
     try:
-        while not finished.is_empty():
-            if interrupts.requested():
-                raise Interrupted("interrupted")
-            if not finished.has_ready():
-                time.sleep(POLL_S)
-                continue
-            future = next(finished)
-            point = futures.pop(future)
+        for point, future in finished_futures(futures):
             try:
                 row = future.result()
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the point failed
@@ -120,4 +128,5 @@ def _stop_workers(client, plugin_name: str, futures: list) -> None:
         pass
 
 
-__all__ = ["CONNECT_TIMEOUT_S", "POLL_S", "WORKER_WAIT_S", "Cluster", "run_points"]
+__all__ = ["CONNECT_TIMEOUT_S", "POLL_S", "WORKER_WAIT_S", "Cluster", "finished_futures",
+           "run_points"]
