@@ -6,24 +6,21 @@ instances across groups (:class:`cosim.studies.cases.runner.Loops`, reset betwee
 worker processes are started with SIGINT blocked (:func:`cosim.master.interrupts.
 kept_from_new_processes`): a Ctrl-C is this process's, which cancels what is left and keeps the
 groups that finished. The workers read the FMUs from the folder given (a local cluster shares
-this machine's file system).
+this machine's file system). The cluster and its result loop are the sweep's
+(:class:`cosim.studies.sweep.cluster.Cluster`, :func:`~cosim.studies.sweep.cluster.finished_futures`),
+as the population's are.
 """
 
 from __future__ import annotations
 
-import logging
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from cosim.errors import UserError
-from cosim.master import Interrupted, interrupts
-from cosim.master.child_imports import project_imports_for_new_processes
+from cosim.master import interrupts
 from cosim.studies.cases.runner import ControllerSpec, Loops, Scenario, run_group
-
-#: How often the client looks for finished groups and for a Ctrl-C [s].
-POLL_S = 0.05
+from cosim.studies.sweep.cluster import Cluster, finished_futures
 
 _WORKER_LOOPS: dict[str, Loops] = {}
 
@@ -67,29 +64,15 @@ def run_all(groups: Sequence[Sequence[Scenario]], controllers: Sequence[Controll
 
 def _on_dask(groups, controllers, fmu_dir: Path, workers: int):
     try:
-        from distributed import Client, LocalCluster, as_completed
+        import distributed  # noqa: F401 - only to say what is missing before anything runs
     except ImportError:
         raise UserError("--dask needs the package distributed (pip install distributed)") from None
-    with interrupts.kept_from_new_processes(), \
-            project_imports_for_new_processes():
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-    try:
+    with Cluster(None, workers) as client:
         fmus = str(Path(fmu_dir).resolve())
         futures = {client.submit(run_group_task, fmus, list(g), list(controllers), pure=False): i
                    for i, g in enumerate(groups)}
-        pending = as_completed(list(futures))
         try:
-            while not pending.is_empty():
-                if interrupts.requested():
-                    raise Interrupted("interrupted")
-                if not pending.has_ready():
-                    time.sleep(POLL_S)
-                    continue
-                future = next(pending)
-                index = futures.pop(future)
+            for index, future in finished_futures(futures):
                 try:
                     entries = future.result()
                 except Exception as exc:  # noqa: BLE001 - e.g. a worker died: the study stops
@@ -99,9 +82,6 @@ def _on_dask(groups, controllers, fmu_dir: Path, workers: int):
         finally:
             if futures:
                 client.cancel(list(futures), force=True)
-    finally:
-        client.close()
-        cluster.close()
 
 
 __all__ = ["run_all", "run_group_task"]
