@@ -169,16 +169,8 @@ def model_description(twin_root: Element, model_identifier: str, guid: str, desc
     ``ModelStructure`` are the twin's; ``describe`` may rewrite a variable's description (e.g.
     to list the values this FMU supports).
     """
-    root = Element("fmiModelDescription", {
-        "fmiVersion": "2.0", "modelName": model_identifier, "guid": guid,
-        "description": description,
-        "generationTool": "tendon-force-nmpc cosim.export.native (CasADi C code generation)",
-        "generationDateAndTime": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "variableNamingConvention": twin_root.get("variableNamingConvention", "flat"),
-    })
-    for key in ("author", "license", "version", "copyright"):
-        if twin_root.get(key):
-            root.set(key, twin_root.get(key))
+    root = _description_root(twin_root, model_identifier, description,
+                             {"fmiVersion": "2.0", "guid": guid})
     cosim = SubElement(root, "CoSimulation", {
         "modelIdentifier": model_identifier, "needsExecutionTool": "false",
         "canHandleVariableCommunicationStepSize": "true" if can_handle_variable_step else "false",
@@ -300,6 +292,25 @@ def _fmi3_structure(twin_structure: Element, position_to_vr: list[int]) -> Eleme
     return structure
 
 
+def _description_root(twin_root: Element, model_identifier: str, description: str,
+                      version: dict[str, str]) -> Element:
+    """The ``fmiModelDescription`` element of either FMI version: ``version`` holds the
+    version's own attributes (fmiVersion and the GUID or the instantiation token); the
+    naming convention, author, licence, version and copyright are the twin's."""
+    root = Element("fmiModelDescription", {
+        "fmiVersion": version["fmiVersion"], "modelName": model_identifier,
+        **{k: v for k, v in version.items() if k != "fmiVersion"},
+        "description": description,
+        "generationTool": "tendon-force-nmpc cosim.export.native (CasADi C code generation)",
+        "generationDateAndTime": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "variableNamingConvention": twin_root.get("variableNamingConvention", "flat"),
+    })
+    for key in ("author", "license", "version", "copyright"):
+        if twin_root.get(key):
+            root.set(key, twin_root.get(key))
+    return root
+
+
 def model_description_fmi3(twin_root: Element, model_identifier: str, token: str,
                            description: str, table: list[Variable],
                            describe: Callable[[Variable], str] | None = None,
@@ -309,16 +320,8 @@ def model_description_fmi3(twin_root: Element, model_identifier: str, token: str
     in FMI 3.0 elements, plus the independent variable ``time``; ``token`` is the
     instantiation token. The FMI 3.0 capability flags are spelled out (the schema lets an FMI
     2.0 spelling such as ``canGetAndSetFMUstate`` pass silently, and a host then reads false)."""
-    root = Element("fmiModelDescription", {
-        "fmiVersion": "3.0", "modelName": model_identifier, "instantiationToken": token,
-        "description": description,
-        "generationTool": "tendon-force-nmpc cosim.export.native (CasADi C code generation)",
-        "generationDateAndTime": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "variableNamingConvention": twin_root.get("variableNamingConvention", "flat"),
-    })
-    for key in ("author", "license", "version", "copyright"):
-        if twin_root.get(key):
-            root.set(key, twin_root.get(key))
+    root = _description_root(twin_root, model_identifier, description,
+                             {"fmiVersion": "3.0", "instantiationToken": token})
     SubElement(root, "CoSimulation", {
         "modelIdentifier": model_identifier, "needsExecutionTool": "false",
         "canBeInstantiatedOnlyOncePerProcess": "false", "canGetAndSetFMUState": "true",
