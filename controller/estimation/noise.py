@@ -24,28 +24,29 @@ import numpy as np
 PHI_75 = 0.6744897501960817
 
 
-def noise_sigma(samples: np.ndarray) -> np.ndarray:
-    """The noise standard deviation of each column of ``samples`` (rows: consecutive samples,
-    at least 3), in the columns' units (module docstring)."""
+def second_differences(samples: np.ndarray) -> np.ndarray:
+    """d_k = x_k - 2 x_{k-1} + x_{k-2} of each column of ``samples`` (rows: consecutive
+    samples, at least 3; a 1-D array is one column)."""
     x = np.asarray(samples, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
     if x.shape[0] < 3:
         raise ValueError(f"samples has {x.shape[0]} rows (allowed: at least 3)")
-    second = x[2:] - 2.0 * x[1:-1] + x[:-2]
+    return x[2:] - 2.0 * x[1:-1] + x[:-2]
+
+
+def noise_sigma(samples: np.ndarray) -> np.ndarray:
+    """The noise standard deviation of each column of ``samples`` (rows: consecutive samples,
+    at least 3), in the columns' units (module docstring)."""
+    second = second_differences(samples)
     return np.median(np.abs(second), axis=0) / (PHI_75 * math.sqrt(6.0))
 
 
 def still_noise_sigma(samples: np.ndarray) -> np.ndarray:
     """The noise standard deviation of each column of ``samples`` (at least 3 rows) of a still
     signal, from the mean square of the second differences (module docstring)."""
-    x = np.asarray(samples, dtype=float)
-    if x.ndim == 1:
-        x = x[:, None]
-    if x.shape[0] < 3:
-        raise ValueError(f"samples has {x.shape[0]} rows (allowed: at least 3)")
-    second = x[2:] - 2.0 * x[1:-1] + x[:-2]
+    second = second_differences(samples)
     return np.sqrt(np.mean(second * second, axis=0) / 6.0)
 
 
-__all__ = ["PHI_75", "noise_sigma", "still_noise_sigma"]
+__all__ = ["PHI_75", "noise_sigma", "second_differences", "still_noise_sigma"]
