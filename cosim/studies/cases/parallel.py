@@ -7,8 +7,7 @@ worker processes are started with SIGINT blocked (:func:`cosim.master.interrupts
 kept_from_new_processes`): a Ctrl-C is this process's, which cancels what is left and keeps the
 groups that finished. The workers read the FMUs from the folder given (a local cluster shares
 this machine's file system). The cluster and its result loop are the sweep's
-(:class:`cosim.studies.sweep.cluster.Cluster`, :func:`~cosim.studies.sweep.cluster.finished_futures`),
-as the population's are.
+(:func:`cosim.studies.sweep.cluster.local_results`), as the population's are.
 """
 
 from __future__ import annotations
@@ -17,10 +16,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from cosim.errors import UserError
 from cosim.master import interrupts
 from cosim.studies.cases.runner import ControllerSpec, Loops, Scenario, run_group
-from cosim.studies.sweep.cluster import Cluster, finished_futures
+from cosim.studies.sweep.cluster import local_results
 
 _WORKER_LOOPS: dict[str, Loops] = {}
 
@@ -63,25 +61,9 @@ def run_all(groups: Sequence[Sequence[Scenario]], controllers: Sequence[Controll
 
 
 def _on_dask(groups, controllers, fmu_dir: Path, workers: int):
-    try:
-        import distributed  # noqa: F401 - only to say what is missing before anything runs
-    except ImportError:
-        raise UserError("--dask needs the package distributed (pip install distributed)") from None
-    with Cluster(None, workers) as client:
-        fmus = str(Path(fmu_dir).resolve())
-        futures = {client.submit(run_group_task, fmus, list(g), list(controllers), pure=False): i
-                   for i, g in enumerate(groups)}
-        try:
-            for index, future in finished_futures(futures):
-                try:
-                    entries = future.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. a worker died: the study stops
-                    raise UserError(f"a study task failed on the Dask cluster: "
-                                    f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
-                yield index, entries
-        finally:
-            if futures:
-                client.cancel(list(futures), force=True)
+    fmus = str(Path(fmu_dir).resolve())
+    work = {i: (run_group_task, fmus, list(g), list(controllers)) for i, g in enumerate(groups)}
+    yield from local_results(workers, work, "a study task")
 
 
 __all__ = ["run_all", "run_group_task"]

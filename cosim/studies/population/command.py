@@ -38,7 +38,7 @@ from cosim.studies.population.run import (
     subject_rows,
 )
 from cosim.studies.population.subjects import Subject, draw_subjects
-from cosim.studies.sweep.cluster import Cluster, finished_futures
+from cosim.studies.sweep.cluster import local_results
 from cosim.studies.sweep.table import Table
 
 TABLE_FILE = "subjects.csv"
@@ -132,24 +132,9 @@ def run_tasks(tasks: Sequence[tuple[Subject, tuple[str, ...]]], options: Populat
             interrupts.check()
             yield subject_rows(subject, options, controllers)
         return
-    try:
-        import distributed  # noqa: F401 - only to say what is missing before anything runs
-    except ImportError:
-        raise UserError("--dask needs the package distributed (pip install distributed)") from None
-    with Cluster(None, workers) as client:
-        futures = {client.submit(subject_rows, s, options, c, pure=False): s.index
-                   for s, c in tasks}
-        try:
-            for _subject, future in finished_futures(futures):
-                try:
-                    rows = future.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. a worker died: the study stops
-                    raise UserError(f"a subject failed on the Dask cluster: "
-                                    f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
-                yield rows
-        finally:
-            if futures:
-                client.cancel(list(futures), force=True)
+    work = {s.index: (subject_rows, s, options, c) for s, c in tasks}
+    for _subject, rows in local_results(workers, work, "a subject"):
+        yield rows
 
 
 def execute(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:

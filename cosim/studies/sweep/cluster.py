@@ -84,6 +84,31 @@ def finished_futures(futures: dict) -> Iterator[tuple[object, object]]:
         yield futures.pop(future), future
 
 
+def local_results(workers: int, tasks: dict, what: str) -> Iterator[tuple[object, object]]:
+    """Run each task (key -> (function, *arguments)) on a new local cluster of ``workers``
+    processes and yield (key, result) as each finishes, in any order. A task that raises stops
+    the study: a :class:`UserError` naming ``what`` (e.g. "a subject"); a Ctrl-C raises
+    :class:`Interrupted` between results; either way the tasks left are cancelled."""
+    try:
+        import distributed  # noqa: F401 - only to say what is missing before anything runs
+    except ImportError:
+        raise UserError("--dask needs the package distributed (pip install distributed)") from None
+    with Cluster(None, workers) as client:
+        futures = {client.submit(function, *arguments, pure=False): key
+                   for key, (function, *arguments) in tasks.items()}
+        try:
+            for key, future in finished_futures(futures):
+                try:
+                    result = future.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. a worker died: the study stops
+                    raise UserError(f"{what} failed on the Dask cluster: "
+                                    f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+                yield key, result
+        finally:
+            if futures:
+                client.cancel(list(futures), force=True)
+
+
 def run_points(client, points: list[PlannedPoint], plant: Path, controller: Path | None,
                digest: str) -> Iterator[tuple[PlannedPoint, dict[str, object]]]:
     """Submit every point and yield (point, worker row) as they finish (any order).
@@ -129,4 +154,4 @@ def _stop_workers(client, plugin_name: str, futures: list) -> None:
 
 
 __all__ = ["CONNECT_TIMEOUT_S", "POLL_S", "WORKER_WAIT_S", "Cluster", "finished_futures",
-           "run_points"]
+           "local_results", "run_points"]
