@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.baselines.predictive_pd import measured_tendon_force
 from controller.nmpc import ControllerStats, StepResult, StepStatus
 from fmu_src.checks import bounded, check_fields
 from fmu_src.leg import HoppingParameters
@@ -100,10 +101,7 @@ class BangBangController:
         0 or u_max (``applied_force`` is accepted for the NMPC's interface and not used)."""
         start = time.perf_counter()
         self.stats.steps += 1
-        try:
-            force = float(measurement[0])
-        except (TypeError, ValueError, IndexError):
-            force = math.nan
+        force = measured_tendon_force(measurement)
         if not math.isfinite(force):
             self.stats.invalid_inputs += 1
             self.stats.fallbacks += 1

@@ -38,6 +38,15 @@ from controller.nmpc import ControllerStats, StepResult, StepStatus
 from fmu_src.checks import bounded, check_fields
 
 
+def measured_tendon_force(measurement: Sequence[float] | np.ndarray) -> float:
+    """The tendon force [N] of a measurement [F_T N, ...]; NaN where there is none to read (a
+    short, non-numeric or non-finite measurement: the caller's invalid input)."""
+    try:
+        return float(measurement[0])
+    except (TypeError, ValueError, IndexError):
+        return math.nan
+
+
 @dataclass(frozen=True)
 class PdGains:
     """Gains of the predictive PD.
@@ -121,10 +130,7 @@ class PredictivePdController:
         (``applied_force`` is accepted for the NMPC's interface and not used)."""
         start = time.perf_counter()
         self.stats.steps += 1
-        try:
-            force = float(measurement[0])
-        except (TypeError, ValueError, IndexError):
-            force = math.nan
+        force = measured_tendon_force(measurement)
         if not math.isfinite(force):
             self.stats.invalid_inputs += 1
             self.stats.fallbacks += 1
@@ -273,4 +279,5 @@ DEFAULT_GAINS = PdGains(proportional_gain=0.5, derivative_gain=0.04, prediction_
 
 
 __all__ = ["DEFAULT_GAINS", "TUNING_GRID", "PdGains", "PdSettings", "PredictivePdController",
-           "TuningResult", "default_scenario_figures", "tune_gains", "tuning_objective"]
+           "TuningResult", "default_scenario_figures", "measured_tendon_force", "tune_gains",
+           "tuning_objective"]
