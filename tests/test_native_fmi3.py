@@ -34,7 +34,16 @@ from cosim.export.native.build import fmi_headers_dir
 from cosim.master import CoSimulation
 from fmu_src.fmi.slave import read_build_info
 from tests.conftest import _build_shared
-from tests.test_native_win64 import OBJDUMP, _wine_loader, wine  # noqa: F401 - the Wine fixture
+from tests.test_native_win64 import (  # noqa: F401 - wine: the Wine fixture
+    DURATION,
+    OBJDUMP,
+    SIGNALS,
+    STEP,
+    _extract,
+    _host_arguments,
+    _wine_loader,
+    wine,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FMUSIM = Path(os.environ.get("FMUSIM", ROOT.parent / "shared" / "tools" / "fmusim" / "bin"
@@ -44,10 +53,7 @@ HOST_SOURCE = Path(__file__).with_name("fmi3_c_host.c")
 QEMU = "qemu-aarch64"
 AARCH64_SYSROOT = Path("/usr/aarch64-linux-gnu")
 AARCH64_NM = "aarch64-linux-gnu-nm"
-STEP = 1e-3
-DURATION = 4.0
 NO_DEADLINE = {"solve_deadline": 0.0}
-SIGNALS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "excitation")
 ELF_MACHINE_AARCH64 = 183
 
 
@@ -74,12 +80,6 @@ def fmi2(native_fmus) -> dict[str, Path]:
     if CONTROLLER_ID not in native_fmus:
         pytest.skip("the controller package does not provide the native NMPC's sources")
     return native_fmus
-
-
-def _extract(fmu: Path, folder: Path) -> Path:
-    with zipfile.ZipFile(fmu) as archive:
-        archive.extractall(folder)
-    return folder
 
 
 def _closed_loop(plant: Path, controller: Path) -> dict[str, np.ndarray]:
@@ -415,22 +415,6 @@ def test_fmu_state_serialises_and_restores_the_trajectory(fmi3, tmp_path):
 # ---------------------------------------------------------------------------------------------
 # Other platforms: the C host under qemu-aarch64 and Wine
 # ---------------------------------------------------------------------------------------------
-
-def _host_arguments(fmus: dict[str, Path], folder: Path, to_host_path=str) -> list[str]:
-    """fmi3_c_host arguments: the FMI 3.0 pair, 4 s, no solve deadline, the trajectory."""
-    args = ["--trajectory", str(round(DURATION / STEP)), repr(STEP)]
-    vrs = {}
-    for name in (PLANT_ID, CONTROLLER_ID):
-        md = read_model_description(str(fmus[name]))
-        args += [to_host_path(_extract(fmus[name], folder / name)), name, md.guid]
-        vrs[name] = {v.name: v.valueReference for v in md.modelVariables}
-    p, c = vrs[PLANT_ID], vrs[CONTROLLER_ID]
-    args.append(str(len(SIGNALS)))
-    for signal in SIGNALS:
-        args += [str(p[signal]), str(c[signal])]
-    args += [str(c["actuator_force"]), str(p["actuator_force"]), str(p["tendon_force"]), "1",
-             str(c["solve_deadline"]), "0.0"]
-    return args
 
 
 def _compare_with_linux(stdout: str, fmus: dict[str, Path], label: str) -> None:

@@ -244,8 +244,9 @@ def win64_host(tmp_path_factory) -> Path:
     return exe
 
 
-def _host_arguments(fmus: dict[str, Path], folder: Path, to_host_path) -> list[str]:
-    """pythonfmu_c_host arguments: the native pair, 4 s, no solve deadline, the trajectory."""
+def _host_arguments(fmus: dict[str, Path], folder: Path, to_host_path=str) -> list[str]:
+    """The C hosts' arguments (``pythonfmu_c_host``, and ``fmi3_c_host`` of the FMI 3.0 tests):
+    the native pair, 4 s, no solve deadline, the trajectory."""
     args = ["--trajectory", str(round(DURATION / STEP)), repr(STEP)]
     vrs = {}
     for name in (PLANT_ID, CONTROLLER_ID):
