@@ -80,6 +80,22 @@ class CompiledFunction:
         self._call_args = (ctypes.addressof(self._arg), ctypes.addressof(self._res),
                            self._iw.ctypes.data, self._w.ctypes.data, 0)
 
+    @property
+    def pointer_counts(self) -> tuple[int, int]:
+        """How many argument and result pointers a call needs (sz_arg, sz_res)."""
+        return len(self._arg), len(self._res)
+
+    @property
+    def work_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The integer and real work arrays (scratch of one call)."""
+        return self._iw, self._w
+
+    @property
+    def entry_point(self) -> ctypes._CFuncPtr:
+        """The generated C function (``int f(const double**, double**, long long*, double*,
+        int)``), for C code that calls it directly."""
+        return self._call
+
     def __call__(self, *inputs) -> list[np.ndarray]:
         for buffer, value in zip(self.inputs, inputs, strict=True):
             buffer[:] = value

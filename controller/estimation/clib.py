@@ -1,0 +1,130 @@
+"""The C library of the robust NMPC's mechanisms (``controller/estimation/csrc``), for Python.
+
+Every mechanism of the robust configuration that keeps a state from sample to sample is written
+once, in C (``csrc/<mechanism>.c``/``.h``; ``csrc/estimation.h`` says how they are built), and
+run from that one source by both controller FMUs: the native FMU compiles the files, the
+PythonFMU controller calls them through this binding. :func:`library` compiles every ``.c``
+file of the folder into one shared library in the solver cache (:func:`fmu_src.cache.cache_root`,
+keyed by the sources' digest, the compiler and the flags) on first use.
+
+The Python classes of the mechanisms (:mod:`controller.estimation`) check the settings, fill
+the C settings struct and keep the C state in a buffer of its size (:class:`CState`: a
+snapshot is a copy of its bytes). Model equations stay CasADi expressions: a mechanism that
+needs one gets the generated function as an :class:`EstFunction` (:func:`c_function`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+from pathlib import Path
+
+from fmu_src.cache import CompileError, cache_root, shared_library
+from fmu_src.compiled import CompiledFunction
+
+CSRC_DIR = Path(__file__).resolve().parent / "csrc"
+#: -ffp-contract=off: no fused multiply-adds, so every platform rounds as Python does.
+FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+class EstimationLibraryError(RuntimeError):
+    """The mechanisms' C library cannot be built (no C compiler, or it fails)."""
+
+
+def source_files() -> list[Path]:
+    """The library's C sources and headers, sorted."""
+    return sorted([*CSRC_DIR.glob("*.c"), *CSRC_DIR.glob("*.h")])
+
+
+def source_digest() -> str:
+    digest = hashlib.sha256()
+    for path in source_files():
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def build_library(compiler: str = "gcc") -> Path:
+    """The compiled library (built into the cache on first use)."""
+    key = hashlib.sha256(f"{source_digest()}\0{compiler}\0{' '.join(FLAGS)}".encode()).hexdigest()
+    sources = [path for path in source_files() if path.suffix == ".c"]
+    try:
+        return shared_library(cache_root() / f"estimation-{key[:24]}.so", lambda _: sources,
+                              what="the robust NMPC's estimators", compiler=compiler,
+                              flags=FLAGS, include_dirs=[CSRC_DIR])
+    except CompileError as exc:
+        raise EstimationLibraryError(str(exc)) from None
+
+
+@functools.cache
+def library() -> ctypes.CDLL:
+    """The loaded library (one per process)."""
+    return ctypes.CDLL(str(build_library()))
+
+
+def declare(name: str, restype, *argtypes) -> ctypes._CFuncPtr:
+    """The library's function ``name`` with its C signature."""
+    function = getattr(library(), name)
+    function.restype = restype
+    function.argtypes = list(argtypes)
+    return function
+
+
+class EstFunction(ctypes.Structure):
+    """``EstFunction`` of ``csrc/estimation.h``: a generated function and its arrays."""
+
+    _fields_ = [("eval", ctypes.c_void_p), ("arg", ctypes.c_void_p), ("res", ctypes.c_void_p),
+                ("iw", ctypes.c_void_p), ("w", ctypes.c_void_p)]
+
+
+class CFunction:
+    """An :class:`EstFunction` for a compiled CasADi Function, with the arrays it points to
+    (kept alive here). It has its own argument and result pointer arrays (the C code writes
+    them; the :class:`~fmu_src.compiled.CompiledFunction`'s own stay as they are) and shares
+    its work arrays (scratch, used by one call at a time)."""
+
+    def __init__(self, compiled: CompiledFunction) -> None:
+        self.compiled = compiled
+        n_arg, n_res = compiled.pointer_counts
+        self._arg = (ctypes.c_void_p * n_arg)()
+        self._res = (ctypes.c_void_p * n_res)()
+        iw, w = compiled.work_arrays
+        self.struct = EstFunction(ctypes.cast(compiled.entry_point, ctypes.c_void_p).value,
+                                  ctypes.addressof(self._arg), ctypes.addressof(self._res),
+                                  iw.ctypes.data, w.ctypes.data)
+        self._work = (iw, w)
+
+    @property
+    def pointer(self) -> ctypes._Pointer:
+        """``const EstFunction *`` for the C calls."""
+        return ctypes.pointer(self.struct)
+
+
+def c_function(compiled: CompiledFunction) -> CFunction:
+    """``compiled`` as an EstFunction for the mechanisms' C code."""
+    return CFunction(compiled)
+
+
+class CState:
+    """A mechanism's C state struct in a buffer of its size (``size`` bytes, from the library's
+    ``<name>_state_size``): :meth:`snapshot` copies its bytes, :meth:`restore` writes them back."""
+
+    def __init__(self, size: int) -> None:
+        self.buffer = ctypes.create_string_buffer(int(size))
+
+    @property
+    def pointer(self) -> ctypes.c_void_p:
+        return ctypes.cast(self.buffer, ctypes.c_void_p)
+
+    def snapshot(self) -> bytes:
+        return self.buffer.raw
+
+    def restore(self, state: bytes) -> None:
+        if len(state) != len(self.buffer):
+            raise ValueError(f"state has {len(state)} bytes (allowed: {len(self.buffer)}, "
+                             "a snapshot of this mechanism)")
+        ctypes.memmove(self.buffer, state, len(state))
+
+
+__all__ = ["CFunction", "CSRC_DIR", "CState", "EstFunction", "EstimationLibraryError", "FLAGS",
+           "build_library", "c_function", "declare", "library", "source_digest", "source_files"]
