@@ -34,9 +34,20 @@ def test_a_state_snapshot_restores_its_bytes_and_refuses_another_size():
     saved = state.snapshot()
     ctypes.memset(state.buffer, 0, 16)
     state.restore(saved)
-    assert state.snapshot() == b"0123456789abcdef"
+    assert state.snapshot().tobytes() == b"0123456789abcdef"
+    assert state.snapshot().dtype == np.uint8   # a numeric array: the FMU state format's
     with pytest.raises(ValueError, match="16"):
         state.restore(b"short")
+
+
+def test_a_state_its_check_refuses_leaves_the_previous_one():
+    refuse_nonzero_first_byte = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p)(
+        lambda pointer: ctypes.cast(pointer, ctypes.POINTER(ctypes.c_ubyte))[0])
+    state = clib.CState(4, check=refuse_nonzero_first_byte)
+    state.restore(np.array([0, 1, 2, 3], dtype=np.uint8))
+    with pytest.raises(ValueError, match="limits"):
+        state.restore(b"\x05\x00\x00\x00")
+    assert state.snapshot().tolist() == [0, 1, 2, 3]
 
 
 def test_the_library_is_built_from_every_source_of_the_folder():

@@ -20,6 +20,8 @@ import functools
 import hashlib
 from pathlib import Path
 
+import numpy as np
+
 from fmu_src.cache import CompileError, cache_root, shared_library
 from fmu_src.compiled import CompiledFunction
 
@@ -107,23 +109,38 @@ def c_function(compiled: CompiledFunction) -> CFunction:
 
 class CState:
     """A mechanism's C state struct in a buffer of its size (``size`` bytes, from the library's
-    ``<name>_state_size``): :meth:`snapshot` copies its bytes, :meth:`restore` writes them back."""
+    ``<name>_state_size``): :meth:`snapshot` copies its bytes into a uint8 array (what the FMU
+    state format carries), :meth:`restore` writes them back.
 
-    def __init__(self, size: int) -> None:
+    A state handed back by a host is untrusted (``docs/security.md``): ``check``, the
+    mechanism's C validation (``int <name>_state_check(const void *state)``, 0 if every count
+    and index is within its struct's limits), runs on the restored bytes, and a refused state
+    leaves the previous one in place (ValueError).
+    """
+
+    def __init__(self, size: int, check: ctypes._CFuncPtr | None = None) -> None:
         self.buffer = ctypes.create_string_buffer(int(size))
+        self._check = check
 
     @property
     def pointer(self) -> ctypes.c_void_p:
         return ctypes.cast(self.buffer, ctypes.c_void_p)
 
-    def snapshot(self) -> bytes:
-        return self.buffer.raw
+    def snapshot(self) -> np.ndarray:
+        return np.frombuffer(self.buffer.raw, dtype=np.uint8).copy()
 
-    def restore(self, state: bytes) -> None:
-        if len(state) != len(self.buffer):
-            raise ValueError(f"state has {len(state)} bytes (allowed: {len(self.buffer)}, "
+    def restore(self, state: bytes | np.ndarray) -> None:
+        data = np.ascontiguousarray(state, dtype=np.uint8).tobytes() if isinstance(
+            state, np.ndarray) else bytes(state)
+        if len(data) != len(self.buffer):
+            raise ValueError(f"state has {len(data)} bytes (allowed: {len(self.buffer)}, "
                              "a snapshot of this mechanism)")
-        ctypes.memmove(self.buffer, state, len(state))
+        previous = self.buffer.raw
+        ctypes.memmove(self.buffer, data, len(data))
+        if self._check is not None and self._check(self.pointer) != 0:
+            ctypes.memmove(self.buffer, previous, len(previous))
+            raise ValueError("state: a count or an index is outside its limits (allowed: a "
+                             "snapshot of this mechanism)")
 
 
 __all__ = ["CFunction", "CSRC_DIR", "CState", "EstFunction", "EstimationLibraryError", "FLAGS",
