@@ -15,29 +15,18 @@ The other states (MTU length and velocity, activation) are measured and their dy
 the activation dynamics) carry no muscle model, so one disturbance suffices.
 
 The estimator is a scalar Kalman filter of that random walk with the measured one-step error
-y_k = F_T,k - Phi_F(x_k-1, u_k-1, e_k-1) = d T_s + v_k (process noise q [(N/s)^2 per step],
-measurement noise r [N^2]); its steady-state gain makes it a first-order filter of the error rate
-y / T_s with the time constant :attr:`ForceRateOffsetEstimator.time_constant`. Two rules keep it
-from doing harm: the estimate is clipped to +-``max_offset`` and it decays to zero while the
-tendon is unloaded (F_T below ``active_force``: flight, where there is no stance to predict and
-the force rates are those of a slack tendon).
+(its steady-state gain: a first-order filter of the error rate with the time constant
+:attr:`ForceRateOffsetEstimator.time_constant`); two rules keep it from doing harm: the estimate
+is clipped to [``min_offset``, ``max_offset``] and it decays to zero while the tendon is unloaded.
+With a noisy force measurement (:meth:`ForceRateOffsetEstimator.set_measurement_noise`, from the
+standing calibration) the measured force is filtered too (:attr:`ForceRateOffsetEstimator.filtered_force`)
+and the offset handed to the NMPC is the estimate shrunk by ``noise_sigmas`` times the noise
+left in it (:attr:`ForceRateOffsetEstimator.nmpc_offset`).
 
-With a noisy force measurement (white, sigma_F [N]: :meth:`ForceRateOffsetEstimator.set_measurement_noise`,
-from the standing calibration) the measured force is filtered too: with the one-step
-prediction's own error variance q_F (:attr:`EstimatorSettings.prediction_noise`), the steady-state
-scalar Kalman filter of F_T has the prior variance P = (q_F + sqrt(q_F^2 + 4 q_F sigma_F^2)) / 2
-and the gain G = P / (P + sigma_F^2), and the NMPC starts from
-
-    F_hat_k = F_pred,k + G (F_T,k - F_pred,k)
-
-(:attr:`ForceRateOffsetEstimator.filtered_force`); the offset's measurement noise becomes
-r_y = r + P + sigma_F^2 (the innovation's variance), so its gain falls with the noise, and the
-noise still left in the estimate, sigma_d = sqrt(w / (2 - w) r_y) / T_s (w = K T_s, the
-estimate an exponential average of y / T_s), is not handed to the NMPC: it gets the estimate
-shrunk towards 0 by :attr:`EstimatorSettings.noise_sigmas` sigma_d (with the one-sided clip,
-noise alone otherwise makes a positive offset of about 0.4 sigma_d, and the NMPC over-assists).
-Without noise G = 1, sigma_d = 0: the measured force, the gains and the estimate above. Plain
-arithmetic on scalars.
+The estimator's arithmetic is written once, in C (``controller/estimation/csrc/force_rate_offset.c``,
+its header has the formulas), and run from that source by both controller FMUs; this module
+checks the settings, builds the CasADi Function of the inner model's one-interval force that
+the C code calls, and holds the C state (:mod:`controller.estimation.clib`).
 
 :class:`controller.configurations.robust.EstimatingNmpc` runs it beside the NMPC, in the robust
 configuration's order.
@@ -45,15 +34,25 @@ configuration's order.
 
 from __future__ import annotations
 
-import math
+import ctypes
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import casadi as ca
 import numpy as np
 
+from controller.estimation import clib
 from controller.nmpc import NmpcController
 from fmu_src.checks import require_in_range
+from fmu_src.compiled import CompiledFunction
+
+#: FORCE_RATE_OFFSET_MAX_STATE of csrc/force_rate_offset.h: the inner model's largest state
+#: (F_T, L_MT, V_MT, a, the command, the applied force of the "lag" actuator model)
+_MAX_STATE = 6
+#: FORCE_RATE_OFFSET_N_MEASUREMENT: F_T, L_MT, V_MT, a, e
+N_MEASUREMENT = 5
 
 
 @dataclass(frozen=True)
@@ -97,134 +96,204 @@ class EstimatorSettings:
         require_in_range("decay", self.decay, 0.0, 1.0, low_inclusive=True)
         require_in_range("prediction_noise", self.prediction_noise, 0.0, 1e12, "N^2")
         require_in_range("noise_sigmas", self.noise_sigmas, 0.0, 100.0, low_inclusive=True)
+
+
+class _CSettings(ctypes.Structure):
+    """``ForceRateOffsetSettings`` of ``csrc/force_rate_offset.h`` (the header has the units)."""
+
+    _fields_ = [("sample_time", ctypes.c_double), ("process_noise", ctypes.c_double),
+                ("measurement_noise", ctypes.c_double), ("min_offset", ctypes.c_double),
+                ("max_offset", ctypes.c_double), ("active_force", ctypes.c_double),
+                ("decay", ctypes.c_double), ("prediction_noise", ctypes.c_double),
+                ("noise_sigmas", ctypes.c_double),
+                ("state_offset", ctypes.c_double * _MAX_STATE),
+                ("state_scale", ctypes.c_double * _MAX_STATE),
+                ("actuator_force_scale", ctypes.c_double), ("min_tendon_force", ctypes.c_double),
+                ("n_state", ctypes.c_int)]
+
+
+class _CState(ctypes.Structure):
+    """``ForceRateOffsetState`` of ``csrc/force_rate_offset.h``: a view of the C state's bytes."""
+
+    _fields_ = [("offset", ctypes.c_double), ("prediction", ctypes.c_double),
+                ("last_error", ctypes.c_double), ("filtered_force", ctypes.c_double),
+                ("force_sigma", ctypes.c_double), ("force_gain", ctypes.c_double),
+                ("gain", ctypes.c_double), ("offset_noise", ctypes.c_double)]
+
+
+@functools.cache
+def _library() -> SimpleNamespace:
+    """The C functions of the estimator, declared once (the library is built on first use)."""
+    p, d, i = ctypes.c_void_p, ctypes.c_double, ctypes.c_int
+    c = SimpleNamespace(
+        settings_size=clib.declare("force_rate_offset_settings_size", i),
+        state_size=clib.declare("force_rate_offset_state_size", i),
+        max_state=clib.declare("force_rate_offset_max_state", i),
+        steady_state_gain=clib.declare("force_rate_offset_steady_state_gain", d, d, d, d),
+        set_measurement_noise=clib.declare("force_rate_offset_set_measurement_noise", i, p, p, d),
+        reset=clib.declare("force_rate_offset_reset", None, p),
+        update=clib.declare("force_rate_offset_update", d, p, p, d),
+        nmpc_offset=clib.declare("force_rate_offset_nmpc_offset", d, p, p),
+        predict=clib.declare("force_rate_offset_predict", i, p, p, p, p, d, p, d),
+        time_constant=clib.declare("force_rate_offset_time_constant", d, p, p))
+    # the structs above are this module's copy of the header's layout: it must be the compiler's
+    for name, ours, theirs in (("ForceRateOffsetSettings", _CSettings, c.settings_size()),
+                               ("ForceRateOffsetState", _CState, c.state_size())):
+        if ctypes.sizeof(ours) != theirs:
+            raise clib.EstimationLibraryError(
+                f"{name} has {theirs} bytes in C, {ctypes.sizeof(ours)} in "
+                "controller/estimation/offset.py (allowed: equal; the header changed)")
+    if c.max_state() != _MAX_STATE:
+        raise clib.EstimationLibraryError(
+            f"FORCE_RATE_OFFSET_MAX_STATE = {c.max_state()} in C (allowed: {_MAX_STATE}, "
+            "controller/estimation/offset.py's)")
+    return c
+
+
 def steady_state_gain(process_noise: float, measurement_noise: float, sample_time: float) -> float:
-    """Steady-state Kalman gain K of d_k+1 = d_k + w (var q), y = T_s d + v (var r): the update
-    is d <- d + K (y - T_s d); K T_s in (0, 1] is the filter's weight of the newest error rate."""
-    h, q, r = sample_time, process_noise, measurement_noise
-    # Riccati: P = P^- (1 - K h), P^- = P + q, K = P^- h / (h^2 P^- + r)  ->  quadratic in P^-
-    # h^2 P^-^2 - q h^2 P^- - q r = 0
-    p_prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r / (h * h)))
-    return p_prior * h / (h * h * p_prior + r)
+    """Steady-state Kalman gain K [1/s] of d_k+1 = d_k + w (var q), y = T_s d + v (var r): the
+    update is d <- d + K (y - T_s d); K T_s in (0, 1] is the filter's weight of the newest
+    error rate (``force_rate_offset_steady_state_gain`` in ``csrc/force_rate_offset.c``)."""
+    return _library().steady_state_gain(float(process_noise), float(measurement_noise),
+                                        float(sample_time))
 
 
 class ForceRateOffsetEstimator:
-    """Kalman estimate of the offset d [N/s] on the inner model's dF_T/dt (module docstring).
+    """Kalman estimate of the offset d [N/s] on the inner model's dF_T/dt (module docstring;
+    the arithmetic is ``csrc/force_rate_offset.c``'s, the state a C struct).
 
     Args:
         controller: the NMPC whose inner model predicts (its formulation's one-interval step,
-            compiled to C once for the real-time path) and whose model constants are used.
+            compiled to C once and called by the estimator's C code) and whose model constants
+            are used.
         settings: the filter's tuning.
+
+    Raises:
+        ValueError: an inner model with more states than the C code holds (``n_state``).
+        clib.EstimationLibraryError: no C compiler (the estimator is C).
     """
 
     def __init__(self, controller: NmpcController, settings: EstimatorSettings | None = None) -> None:
         self.settings = settings or EstimatorSettings()
         f = controller.formulation
         s = f.settings
-        self.sample_time = s.sample_time
-        self._exact_gain = steady_state_gain(self.settings.process_noise,
-                                             self.settings.measurement_noise, self.sample_time)
-        self.set_measurement_noise(0.0)
-        # the NLP's own one-interval step, only its force, compiled: a few us per sample (its
-        # state z has the applied force as a sixth entry with the "lag" actuator model)
-        self._lag = f.lag
         n = f.n_state
+        require_in_range("n_state", n, 1, _MAX_STATE, low_inclusive=True)
+        self._c = _library()
+        #: T_s [s]
+        self.sample_time = s.sample_time
+        # the NLP's own one-interval step, only its force (its state z has the applied force as
+        # a sixth entry with the "lag" actuator model): the model equation stays CasADi's,
+        # generated to C and called from the estimator's C code
         z, u, e = ca.SX.sym("z", n), ca.SX.sym("u"), ca.SX.sym("e")
         m = ca.SX.sym("model", f.step_function.size1_in(3))
         self._function = ca.Function("next_tendon_force", [z, u, e, m],
                                      [f.step_function(z, u, e, m)[0] * s.variable_force_scale])
-        self._offset_scale = [(float(o), float(c)) for o, c in
-                              zip(f.unscale_state(np.zeros(n)),
-                                  f.unscale_state(np.ones(n)) - f.unscale_state(np.zeros(n)),
-                                  strict=True)]
-        self._force_scale = s.actuator_force_scale
-        self._min_force = s.min_tendon_force
-        self._compiled = compiled_or_none(self._function)
-        self._model: np.ndarray | None = None
+        self._model_size = int(f.step_function.size1_in(3))
+        self._next_tendon_force = clib.c_function(CompiledFunction(self._function))
+        self._next_tendon_force_address = ctypes.addressof(self._next_tendon_force.struct)
+        offset = np.asarray(f.unscale_state(np.zeros(n)), dtype=float)
+        scale = np.asarray(f.unscale_state(np.ones(n)), dtype=float) - offset
+        t = self.settings
+        self._settings = _CSettings(
+            sample_time=self.sample_time, process_noise=t.process_noise,
+            measurement_noise=t.measurement_noise,
+            min_offset=-t.max_offset if t.min_offset is None else t.min_offset,
+            max_offset=t.max_offset, active_force=t.active_force, decay=t.decay,
+            prediction_noise=t.prediction_noise, noise_sigmas=t.noise_sigmas,
+            state_offset=(ctypes.c_double * _MAX_STATE)(*offset),
+            state_scale=(ctypes.c_double * _MAX_STATE)(*scale),
+            actuator_force_scale=s.actuator_force_scale, min_tendon_force=s.min_tendon_force,
+            n_state=n)
+        self._settings_address = ctypes.addressof(self._settings)
+        self._state = clib.CState(self._c.state_size())
+        self._state_address = ctypes.addressof(self._state.buffer)
+        self._view = _CState.from_buffer(self._state.buffer)
+        self._measurement = np.zeros(N_MEASUREMENT)   # F_T, L_MT, V_MT, a, e for the C call
+        self._measurement_address = self._measurement.ctypes.data
+        self._model_source: object = None
+        self._model = np.zeros(self._model_size)
+        self._model_address = self._model.ctypes.data
+        self.set_measurement_noise(0.0)
         self.reset()
+
+    # -- the C state's values -----------------------------------------------------------------
+    @property
+    def offset(self) -> float:
+        """d, the estimate [N/s]."""
+        return self._view.offset
+
+    @property
+    def prediction(self) -> float:
+        """The pending prediction of the next measured force [N] (NaN: none)."""
+        return self._view.prediction
+
+    @property
+    def last_error(self) -> float:
+        """The last one-step error F_T - F_pred the estimate was corrected with [N]."""
+        return self._view.last_error
+
+    @property
+    def filtered_force(self) -> float:
+        """The filtered tendon force of the last update [N] (module docstring)."""
+        return self._view.filtered_force
+
+    @property
+    def force_sigma(self) -> float:
+        """The measurement noise sigma_F [N] the filters are set for."""
+        return self._view.force_sigma
+
+    @property
+    def force_gain(self) -> float:
+        """G, the weight of the measured force in :attr:`filtered_force` [1]."""
+        return self._view.force_gain
+
+    @property
+    def gain(self) -> float:
+        """K, the offset's steady-state Kalman gain [1/s]."""
+        return self._view.gain
+
+    @property
+    def offset_noise(self) -> float:
+        """sigma_d, the noise left in the estimate [N/s] (module docstring)."""
+        return self._view.offset_noise
 
     @property
     def time_constant(self) -> float:
         """Time constant [s] of the equivalent first-order filter of the error rate."""
-        weight = min(self.gain * self.sample_time, 1.0)
-        return math.inf if weight <= 0.0 else (
-            -self.sample_time / math.log(1.0 - weight) if weight < 1.0 else 0.0)
-
-    def set_measurement_noise(self, force_sigma: float) -> None:
-        """The force measurement's white noise [N] (module docstring): the force filter's gain
-        :attr:`force_gain` and the offset's :attr:`gain` from it (0: exact, G = 1)."""
-        require_in_range("force_sigma", force_sigma, 0.0, 1e5, "N", low_inclusive=True)
-        variance = float(force_sigma) ** 2
-        #: the measurement noise sigma_F [N] the filters are set for
-        self.force_sigma = float(force_sigma)
-        if variance == 0.0:
-            self.force_gain = 1.0
-            self.gain = self._exact_gain
-            #: sigma_d, the noise left in the estimate [N/s] (module docstring)
-            self.offset_noise = 0.0
-            return
-        q = self.settings.prediction_noise
-        prior = 0.5 * (q + math.sqrt(q * q + 4.0 * q * variance))
-        #: G, the weight of the measured force in :attr:`filtered_force` [1]
-        self.force_gain = prior / (prior + variance)
-        innovation = self.settings.measurement_noise + prior + variance
-        self.gain = steady_state_gain(self.settings.process_noise, innovation, self.sample_time)
-        weight = min(self.gain * self.sample_time, 1.0)
-        self.offset_noise = math.sqrt(weight / (2.0 - weight) * innovation) / self.sample_time
-
-    def reset(self) -> None:
-        """Forget the estimate and the last sample (the noise it is set for stays)."""
-        self.offset = 0.0
-        self._prediction = math.nan
-        self.last_error = 0.0
-        #: the filtered tendon force of the last update [N] (module docstring)
-        self.filtered_force = math.nan
-
-    def snapshot(self) -> dict:
-        """The estimate, the pending prediction and the last error (plain data), for
-        :meth:`restore`."""
-        return {"offset": self.offset, "prediction": self._prediction,
-                "last_error": self.last_error, "filtered_force": self.filtered_force,
-                "force_sigma": self.force_sigma}
-
-    def restore(self, state: dict) -> None:
-        """Return to a :meth:`snapshot`."""
-        self.offset = float(state["offset"])
-        self._prediction = float(state["prediction"])
-        self.last_error = float(state["last_error"])
-        self.filtered_force = float(state["filtered_force"])
-        if float(state["force_sigma"]) != self.force_sigma:
-            self.set_measurement_noise(float(state["force_sigma"]))
-
-    def update(self, measurement: Sequence[float] | np.ndarray) -> float:
-        """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: correct d with the error of the last
-        prediction (see :meth:`predict`) and return it [N/s]."""
-        s = self.settings
-        force = float(measurement[0])
-        self.filtered_force = force
-        if not math.isfinite(force):
-            self._prediction = math.nan
-            return self.nmpc_offset
-        if math.isfinite(self._prediction) and self.force_gain < 1.0:
-            self.filtered_force = self._prediction + self.force_gain * (force - self._prediction)
-        if force < s.active_force:
-            self.offset *= s.decay
-        elif math.isfinite(self._prediction):
-            error = force - self._prediction
-            self.last_error = error
-            self.offset += self.gain * error   # error = y - T_s d: the innovation
-            low = -s.max_offset if s.min_offset is None else s.min_offset
-            self.offset = min(max(self.offset, low), s.max_offset)
-        self._prediction = math.nan
-        return self.nmpc_offset
+        return self._c.time_constant(self._settings_address, self._state_address)
 
     @property
     def nmpc_offset(self) -> float:
         """The offset handed to the NMPC [N/s]: the estimate shrunk towards 0 by
         ``noise_sigmas`` x :attr:`offset_noise` (the estimate itself without noise)."""
-        allowance = self.settings.noise_sigmas * self.offset_noise
-        if allowance == 0.0:
-            return self.offset
-        return math.copysign(max(abs(self.offset) - allowance, 0.0), self.offset)
+        return self._c.nmpc_offset(self._settings_address, self._state_address)
+
+    # -- the mechanism ------------------------------------------------------------------------
+    def set_measurement_noise(self, force_sigma: float) -> None:
+        """The force measurement's white noise [N] (module docstring): the force filter's gain
+        :attr:`force_gain` and the offset's :attr:`gain` from it (0: exact, G = 1)."""
+        sigma = require_in_range("force_sigma", force_sigma, 0.0, 1e5, "N", low_inclusive=True)
+        if self._c.set_measurement_noise(self._settings_address, self._state_address, sigma) != 0:
+            raise ValueError(f"force_sigma = {sigma!r} N (allowed: [0, 1e5] N)")
+
+    def reset(self) -> None:
+        """Forget the estimate and the last sample (the noise it is set for stays)."""
+        self._c.reset(self._state_address)
+
+    def snapshot(self) -> bytes:
+        """The C state's bytes (the estimate, the pending prediction, the last error, the noise
+        and the gains it is set for), for :meth:`restore`."""
+        return self._state.snapshot()
+
+    def restore(self, state: bytes) -> None:
+        """Return to a :meth:`snapshot` (of an estimator built alike)."""
+        self._state.restore(state)
+
+    def update(self, measurement: Sequence[float] | np.ndarray) -> float:
+        """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: correct d with the error of the last
+        prediction (see :meth:`predict`) and return :attr:`nmpc_offset` [N/s]."""
+        return self._c.update(self._settings_address, self._state_address, float(measurement[0]))
 
     def predict(self, measurement: Sequence[float] | np.ndarray, actuator_force: float,
                 model_vector: np.ndarray, applied_force: float = 0.0) -> None:
@@ -232,39 +301,25 @@ class ForceRateOffsetEstimator:
         from ``measurement`` with ``actuator_force`` [N] acting on the plant (the command of
         this sample, or the delayed one), plus d T_s; ``applied_force`` [N] is the applied force
         at the sample start (the "lag" actuator model's state; unused otherwise)."""
-        values = [float(v) for v in measurement[:5]]
-        if not (all(math.isfinite(v) for v in values) and math.isfinite(actuator_force)
-                and math.isfinite(applied_force)):
-            self._prediction = math.nan
-            return
-        physical = (max(values[0], self._min_force), values[1], values[2],
-                    min(max(values[3], 0.0), 1.0), actuator_force)
-        if self._lag:
-            physical = (*physical, applied_force)
-        excitation = min(max(values[4], 0.0), 1.0)
-        compiled = self._compiled
-        if compiled is None:
-            z = [(x - o) / c for x, (o, c) in zip(physical, self._offset_scale, strict=True)]
-            force = float(self._function(z, actuator_force / self._force_scale, excitation,
-                                         model_vector))
-        else:
-            z_buffer, u_buffer, e_buffer, m_buffer = compiled.inputs
-            for i, (x, (o, c)) in enumerate(zip(physical, self._offset_scale, strict=True)):
-                z_buffer[i] = (x - o) / c
-            u_buffer[0] = actuator_force / self._force_scale
-            e_buffer[0] = excitation
-            if model_vector is not self._model:      # the model rarely changes
-                m_buffer[:] = model_vector
-                self._model = model_vector
-            force = float(compiled.evaluate()[0][0])
-        self._prediction = force + self.offset * self.sample_time
+        self._measurement[:] = measurement[:N_MEASUREMENT]
+        if model_vector is not self._model_source:      # the model rarely changes
+            model = np.ascontiguousarray(model_vector, dtype=float)
+            if model.shape != (self._model_size,):
+                raise ValueError(f"model_vector has shape {model.shape} (allowed: "
+                                 f"({self._model_size},), the formulation's model vector)")
+            self._model, self._model_source = model, model_vector
+            self._model_address = model.ctypes.data
+        status = self._c.predict(self._settings_address, self._state_address,
+                                 self._next_tendon_force_address, self._measurement_address,
+                                 float(actuator_force), self._model_address,
+                                 float(applied_force))
+        if status != 0:
+            raise RuntimeError(f"next_tendon_force returned an error ({status})")
 
 
 def compiled_or_none(function: ca.Function):
     """``function`` compiled to C and called through ctypes (:class:`fmu_src.compiled.CompiledFunction`),
     or None when no C compiler is available (the CasADi Function is called then)."""
-    from fmu_src.compiled import CompiledFunction
-
     try:
         return CompiledFunction(function)
     except (RuntimeError, OSError):
