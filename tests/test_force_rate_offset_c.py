@@ -13,6 +13,7 @@ import pytest
 from controller.configurations.variants import make_nmpc
 from controller.estimation.offset import EstimatorSettings, ForceRateOffsetEstimator
 from fmu_src import leg
+from fmu_src.fmi import state_format
 from fmu_src.leg import HoppingParameters
 
 
@@ -67,10 +68,12 @@ def test_a_snapshot_continues_bit_for_bit_in_a_fresh_instance(robust, variant, f
     first.set_measurement_noise(force_sigma)
     samples = _samples(120, seed=4)
     _run(first, nmpc.model_vector, samples[:60])
-    saved = first.snapshot()
-    assert isinstance(saved, bytes) and math.isfinite(first.prediction)   # one pending
+    assert math.isfinite(first.prediction)   # one pending
+    # through the FMU state format (fmi2SerializeFMUstate: plain data only)
+    _, _, decoded = state_format.decode(state_format.encode("offset", None,
+                                                            {"s": first.snapshot()}))
     fresh = ForceRateOffsetEstimator(nmpc, settings)   # its noise: 0 until restored
-    fresh.restore(saved)
+    fresh.restore(decoded["s"])
     assert fresh.force_sigma == force_sigma and fresh.gain == first.gain
     assert _run(fresh, nmpc.model_vector, samples[60:]) == _run(first, nmpc.model_vector,
                                                                 samples[60:])
@@ -103,6 +106,8 @@ def test_sizes_the_c_code_does_not_hold_are_refused_by_name(robust):
         estimator.set_measurement_noise(2e5)
     with pytest.raises(ValueError, match="state has 3 bytes"):
         estimator.restore(b"abc")
+    with pytest.raises(ValueError, match="state has dtype float64"):
+        estimator.restore(np.zeros(8))
 
 
 def test_the_c_code_refuses_a_bad_noise_itself(robust):
@@ -114,7 +119,7 @@ def test_the_c_code_refuses_a_bad_noise_itself(robust):
     for bad in (math.nan, -1.0, math.inf, 1e6):
         assert c.set_measurement_noise(estimator._settings_address, estimator._state_address,
                                        bad) == -1
-    assert estimator.snapshot() == before
+    assert np.array_equal(estimator.snapshot(), before)
 
 
 def test_non_finite_inputs_leave_the_outputs_finite(robust):
