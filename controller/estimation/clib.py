@@ -130,8 +130,10 @@ class CState:
         return np.frombuffer(self.buffer.raw, dtype=np.uint8).copy()
 
     def restore(self, state: bytes | np.ndarray) -> None:
-        data = np.ascontiguousarray(state, dtype=np.uint8).tobytes() if isinstance(
-            state, np.ndarray) else bytes(state)
+        if isinstance(state, np.ndarray) and state.dtype != np.uint8:
+            raise ValueError(f"state has dtype {state.dtype} (allowed: uint8, a snapshot of this "
+                             "mechanism)")
+        data = state.tobytes() if isinstance(state, np.ndarray) else bytes(state)
         if len(data) != len(self.buffer):
             raise ValueError(f"state has {len(data)} bytes (allowed: {len(self.buffer)}, "
                              "a snapshot of this mechanism)")

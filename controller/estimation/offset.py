@@ -285,16 +285,11 @@ class ForceRateOffsetEstimator:
         """The C state's bytes (the estimate, the pending prediction, the last error, the noise
         and the gains it is set for) as a uint8 array (plain data the FMU state format holds),
         for :meth:`restore`."""
-        return np.frombuffer(self._state.snapshot(), dtype=np.uint8).copy()
+        return self._state.snapshot()
 
     def restore(self, state: np.ndarray | bytes) -> None:
         """Return to a :meth:`snapshot` (of an estimator built alike; its bytes too)."""
-        if isinstance(state, np.ndarray):
-            if state.dtype != np.uint8:
-                raise ValueError(f"state has dtype {state.dtype} (allowed: uint8, a snapshot of "
-                                 "this estimator)")
-            state = state.tobytes()
-        self._state.restore(bytes(state))
+        self._state.restore(state)
 
     def update(self, measurement: Sequence[float] | np.ndarray) -> float:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: correct d with the error of the last
