@@ -1,0 +1,121 @@
+"""The periodic excitation forecast in C (controller/estimation/csrc/excitation_forecast.c, bound
+by controller.excitation): a snapshot restored into a fresh instance continues bit for bit, a
+forged state is refused by its field, the largest settings run and larger ones are refused by
+name, non-finite excitations leave every output finite, and the interval means sum as numpy
+does (the Python the C replaced took them with numpy)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.configurations import variants
+from controller.excitation import MAX_PERIODS_KEPT, ForecastSettings, PeriodicExcitationForecast
+from fmu_src.activation import PulseTrain
+
+#: irregular hops (period CV 10 %, amplitude CV 20 %) with 1 % noise: sums of its samples round
+NOISY_HOPS = PulseTrain(period_variability=0.1, amplitude_variability=0.2, seed=12)
+#: the NMPC's intervals (8 x 1 ms, 6 x 5 ms) and longer ones (numpy's blocks of 8 and 128)
+LENGTHS = [1] * 8 + [5] * 6 + [9, 17, 200]
+
+
+def _excitation(samples: int, seed: int = 3) -> np.ndarray:
+    noise = np.random.default_rng(seed).standard_normal(samples)
+    return np.array([NOISY_HOPS(k * 1e-3) for k in range(samples)]) + 0.01 * noise
+
+
+def _outputs(forecast: PeriodicExcitationForecast) -> tuple:
+    return (forecast.period_samples, forecast.forecast(np.arange(-2, 300)).tobytes(),
+            forecast.interval_means(1, LENGTHS).tobytes())
+
+
+def test_a_snapshot_restored_into_a_fresh_instance_continues_bit_for_bit():
+    signal = _excitation(4000)
+    running = PeriodicExcitationForecast(1e-3, expected_period=0.4,
+                                         settings=variants.ROBUST_EXCITATION_FORECAST)
+    for e in signal[:2500]:
+        running.record(e)
+    fresh = PeriodicExcitationForecast(1e-3, expected_period=0.4,
+                                       settings=variants.ROBUST_EXCITATION_FORECAST)
+    fresh.restore(running.snapshot())
+    for e in signal[2500:]:
+        running.record(e)
+        fresh.record(e)
+        assert _outputs(fresh) == _outputs(running)
+    assert running.period_samples is not None   # the hops were followed
+
+
+def test_a_forged_state_is_refused_by_its_field_and_the_forecast_kept():
+    forecast = PeriodicExcitationForecast(1e-3)
+    for e in _excitation(1500):
+        forecast.record(e)
+    before = _outputs(forecast)
+    state = forecast.snapshot()
+    history_bytes = 8 * (2 * 4000 + 1)
+    periods_bytes = 8 * MAX_PERIODS_KEPT
+    # the int64 fields after the two rings: period_count, count, onset_count, onset, ...
+    fields = {"period_count": -1, "count": -5, "onset_count": 7, "onset": 10 ** 9}
+    for index, (name, value) in enumerate(fields.items()):
+        forged = state.copy()
+        offset = history_bytes + periods_bytes + 8 * index
+        forged[offset:offset + 8] = np.frombuffer(np.int64(value).tobytes(), np.uint8)
+        with pytest.raises(ValueError, match=f"{name} is not one"):
+            forecast.restore(forged)
+    forged = state.copy()
+    forged[:8] = np.frombuffer(np.float64(math.nan).tobytes(), np.uint8)
+    with pytest.raises(ValueError, match="history is not one"):
+        forecast.restore(forged)
+    with pytest.raises(ValueError, match="bytes"):
+        forecast.restore(state[:-1])
+    assert _outputs(forecast) == before
+
+
+def test_the_largest_settings_run_and_larger_ones_are_refused_by_name():
+    largest = PeriodicExcitationForecast(
+        1e-3, max_period=4.0, settings=ForecastSettings(timing_sigmas=10.0,
+                                                        prior_period_variability=1.0,
+                                                        periods_kept=MAX_PERIODS_KEPT,
+                                                        scale_to_current_pulse=True))
+    for e in _excitation(12000):
+        largest.record(e)
+    assert largest.period_samples is not None
+    assert np.all(np.isfinite(largest.interval_means(0, LENGTHS)))
+    with pytest.raises(ValueError, match=r"max_period = 4.5 s is 4500 samples.*at most 4000"):
+        PeriodicExcitationForecast(1e-3, max_period=4.5)
+    with pytest.raises(ValueError, match=r"max_period = 2.0 s is 8000 samples"):
+        PeriodicExcitationForecast(2.5e-4)
+    with pytest.raises(ValueError, match=rf"periods_kept = {MAX_PERIODS_KEPT + 1}"):
+        ForecastSettings(periods_kept=MAX_PERIODS_KEPT + 1)
+    with pytest.raises(ValueError, match="interval lengths"):
+        largest.interval_means(0, [1, 0, 5])
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_excitations_hold_the_last_value_and_keep_every_output_finite(bad):
+    forecast = PeriodicExcitationForecast(1e-3, expected_period=0.4,
+                                          settings=variants.ROBUST_EXCITATION_FORECAST)
+    forecast.record(bad)   # before any finite value: 0 held
+    assert np.array_equal(forecast.forecast(np.arange(3)), np.zeros(3))
+    signal = _excitation(3000)
+    for k, e in enumerate(signal):
+        forecast.record(bad if k % 97 == 0 or 1300 <= k < 1320 else e)
+        if k % 50 == 0:
+            assert np.all(np.isfinite(forecast.interval_means(0, LENGTHS)))
+            assert np.all(np.isfinite(forecast.forecast(np.arange(-5, 400))))
+    forecast.record(bad)
+    assert forecast.forecast(np.array([0]))[0] == signal[-1]
+    assert forecast.period_samples is not None   # the pulses were followed through the bad ones
+
+
+def test_interval_means_are_numpys_sums_of_the_forecast_samples():
+    forecast = PeriodicExcitationForecast(1e-3, settings=variants.ROBUST_EXCITATION_FORECAST)
+    start = 3
+    starts = np.concatenate(([0], np.cumsum(LENGTHS)[:-1]))
+    for k, e in enumerate(_excitation(3000)):
+        forecast.record(e)
+        if k % 37 == 0:
+            samples = forecast.forecast(np.arange(start, start + sum(LENGTHS)))
+            expected = np.add.reduceat(samples, starts) / np.asarray(LENGTHS, dtype=float)
+            assert forecast.interval_means(start, LENGTHS).tobytes() == expected.tobytes()
