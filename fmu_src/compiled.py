@@ -14,6 +14,7 @@ import hashlib
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -91,7 +92,7 @@ class CompiledFunction:
         return self._iw, self._w
 
     @property
-    def entry_point(self) -> ctypes._CFuncPtr:
+    def entry_point(self) -> Callable[..., int]:
         """The generated C function (``int f(const double**, double**, long long*, double*,
         int)``), for C code that calls it directly."""
         return self._call

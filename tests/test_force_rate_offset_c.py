@@ -4,6 +4,7 @@ the C code does not hold are refused by name, and non-finite inputs leave the ou
 
 from __future__ import annotations
 
+import ctypes
 import math
 from types import SimpleNamespace
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from controller.configurations.variants import make_nmpc
+from controller.estimation import clib
 from controller.estimation.offset import EstimatorSettings, ForceRateOffsetEstimator
 from fmu_src import leg
 from fmu_src.fmi import state_format
@@ -115,10 +117,10 @@ def test_the_c_code_refuses_a_bad_noise_itself(robust):
     estimator = ForceRateOffsetEstimator(robust.nmpc)
     estimator.set_measurement_noise(15.0)
     before = estimator.snapshot()
-    c = estimator._c
+    set_noise = clib.declare("force_rate_offset_set_measurement_noise", ctypes.c_int,
+                             ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double)
     for bad in (math.nan, -1.0, math.inf, 1e6):
-        assert c.set_measurement_noise(estimator._settings_address, estimator._state_address,
-                                       bad) == -1
+        assert set_noise(*estimator.c_arguments, bad) == -1
     assert np.array_equal(estimator.snapshot(), before)
 
 

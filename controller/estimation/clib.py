@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +65,7 @@ def library() -> ctypes.CDLL:
     return ctypes.CDLL(str(build_library()))
 
 
-def declare(name: str, restype, *argtypes) -> ctypes._CFuncPtr:
+def declare(name: str, restype, *argtypes) -> Callable[..., object]:
     """The library's function ``name`` with its C signature."""
     function = getattr(library(), name)
     function.restype = restype
@@ -97,8 +98,8 @@ class CFunction:
         self._work = (iw, w)
 
     @property
-    def pointer(self) -> ctypes._Pointer:
-        """``const EstFunction *`` for the C calls."""
+    def pointer(self) -> object:
+        """``const EstFunction *`` for the C calls (a ctypes pointer)."""
         return ctypes.pointer(self.struct)
 
 
@@ -118,7 +119,7 @@ class CState:
     leaves the previous one in place (ValueError).
     """
 
-    def __init__(self, size: int, check: ctypes._CFuncPtr | None = None) -> None:
+    def __init__(self, size: int, check: Callable[[ctypes.c_void_p], int] | None = None) -> None:
         self.buffer = ctypes.create_string_buffer(int(size))
         self._check = check
 

@@ -269,6 +269,12 @@ class ForceRateOffsetEstimator:
         ``noise_sigmas`` x :attr:`offset_noise` (the estimate itself without noise)."""
         return self._c.nmpc_offset(self._settings_address, self._state_address)
 
+    @property
+    def c_arguments(self) -> tuple[int, int]:
+        """The addresses of its C settings and state structs (``csrc/force_rate_offset.h``), for C
+        code that runs the mechanism on them (the composition, a test of the C entry points)."""
+        return self._settings_address, self._state_address
+
     # -- the mechanism ------------------------------------------------------------------------
     def set_measurement_noise(self, force_sigma: float) -> None:
         """The force measurement's white noise [N] (module docstring): the force filter's gain
