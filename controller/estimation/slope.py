@@ -35,23 +35,39 @@ to a prediction from the measured state), not its secant. On the inner model its
 exact up to the finite difference (2.452 against 2.451 on the default hop); the NMPC gets the
 estimate through the NLP parameter ``force_velocity_slope``
 (``FormulationSettings(force_velocity_slope_parameter=True)``).
+
+The estimator itself (the history, the held-sample and informative-sample tests, the least
+squares, the clip and the deadband, with their formulas) is C, one source for both controller
+FMUs: ``csrc/force_velocity_slope.c`` / ``.h`` (:mod:`controller.estimation.clib`). This module
+keeps the settings and their checks, the regressor's equation (:func:`slope_regressor_function`,
+CasADi, generated to C and called from the C code) and the binding.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
+import ctypes
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from controller.estimation.offset import compiled_or_none
+from controller.estimation import clib
 from controller.nlp.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
 from controller.nmpc import FORCE_VELOCITY_SLOPES, NmpcController
 from fmu_src import curves, geometry, symbolic
 from fmu_src.checks import require_in_range
+from fmu_src.compiled import CompiledFunction
+
+#: Largest ``min_samples`` (the C count is a 64-bit integer; far above any run's samples).
+MAX_MIN_SAMPLES = 10**15
+
+
+@functools.cache
+def max_span() -> int:
+    """The longest ``span`` the C state holds (``FORCE_VELOCITY_SLOPE_MAX_SPAN``) [1]."""
+    return int(clib.declare("force_velocity_slope_max_span", ctypes.c_int)())
 
 
 @dataclass(frozen=True)
@@ -59,9 +75,10 @@ class SlopeEstimatorSettings:
     """Tuning of :class:`ForceVelocitySlopeEstimator`.
 
     Attributes:
-        span: samples between the two measurements of one regression point [1] (the force rate
-            is their difference quotient: a longer span lowers the noise of the inferred fibre
-            velocity, a shorter one follows the stance more closely).
+        span: samples between the two measurements of one regression point [1], at most
+            :func:`max_span` (the force rate is their difference quotient: a longer span lowers
+            the noise of the inferred fibre velocity, a shorter one follows the stance more
+            closely).
         forgetting_samples: memory of the recursive least squares in informative samples [1]
             (forgetting factor 1 - 1 / forgetting_samples).
         prior_samples: weight of the library slope before any data, in samples of a typical
@@ -69,8 +86,8 @@ class SlopeEstimatorSettings:
         min_tendon_force: both samples carry at least this tendon force [N] (a slack or lightly
             loaded tendon gives no reliable fibre velocity).
         min_active_force: a f_L at the midpoint at least this [1].
-        min_samples: informative samples before the estimate is used [1] (until then the NMPC
-            keeps the library slope).
+        min_samples: informative samples before the estimate is used [1], at most
+            :data:`MAX_MIN_SAMPLES` (until then the NMPC keeps the library slope).
         min_slope, max_slope: the estimate is clipped to this range [1].
         deadband: the NMPC keeps the library slope while the estimate is within this fraction
             of it [1] (and, once it has left, returns to it when the estimate is back within
@@ -89,10 +106,10 @@ class SlopeEstimatorSettings:
     deadband: float = 0.2
 
     def __post_init__(self) -> None:
-        for name, low in (("span", 1), ("min_samples", 0)):
+        for name, low, high in (("span", 1, max_span()), ("min_samples", 0, MAX_MIN_SAMPLES)):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < low:
-                raise ValueError(f"{name} = {value!r} (allowed: integer >= {low})")
+            if isinstance(value, bool) or int(value) != value or not low <= value <= high:
+                raise ValueError(f"{name} = {value!r} (allowed: integer in [{low}, {high}])")
         require_in_range("forgetting_samples", self.forgetting_samples, 1.0, 1e9, low_inclusive=True)
         require_in_range("prior_samples", self.prior_samples, 0.0, 1e9)
         require_in_range("min_tendon_force", self.min_tendon_force, 0.0, 1e6, "N", low_inclusive=True)
@@ -133,8 +150,50 @@ def slope_regressor_function() -> ca.Function:
                        [y, active * v, active, v])
 
 
+class _CSettings(ctypes.Structure):
+    """``ForceVelocitySlopeSettings`` of ``csrc/force_velocity_slope.h`` (its size is checked
+    against the library's)."""
+
+    _fields_ = [("span", ctypes.c_int), ("sample_time", ctypes.c_double),
+                ("forgetting_samples", ctypes.c_double), ("prior_samples", ctypes.c_double),
+                ("min_tendon_force", ctypes.c_double), ("min_active_force", ctypes.c_double),
+                ("min_samples", ctypes.c_longlong), ("min_slope", ctypes.c_double),
+                ("max_slope", ctypes.c_double), ("deadband", ctypes.c_double),
+                ("library_slope", ctypes.c_double)]
+
+
+class _Library:
+    """The estimator's C functions (``csrc/force_velocity_slope.h``), declared once."""
+
+    def __init__(self) -> None:
+        p, d, i = ctypes.c_void_p, ctypes.c_double, ctypes.c_int
+        d_out = ctypes.POINTER(ctypes.c_double)
+        size = clib.declare("force_velocity_slope_settings_size", i)()
+        if size != ctypes.sizeof(_CSettings):
+            raise clib.EstimationLibraryError(
+                f"ForceVelocitySlopeSettings has {size} bytes in the C library, the binding's "
+                f"{ctypes.sizeof(_CSettings)} (csrc/force_velocity_slope.h and slope.py differ)")
+        self.state_size = clib.declare("force_velocity_slope_state_size", i)()
+        self.reset = clib.declare("force_velocity_slope_reset", None, p, p)
+        self.state_valid = clib.declare("force_velocity_slope_state_valid", i, p, p)
+        self.update = clib.declare("force_velocity_slope_update", i, p, p, p, p, p)
+        self.set_fit = clib.declare("force_velocity_slope_set_fit", None, p, d, d)
+        self.fit = clib.declare("force_velocity_slope_fit", None, p, d_out, d_out)
+        self.slope = clib.declare("force_velocity_slope_slope", d, p)
+        self.estimate = clib.declare("force_velocity_slope_estimate", d, p)
+        self.samples = clib.declare("force_velocity_slope_samples", ctypes.c_longlong, p)
+        self.last_regressor = clib.declare("force_velocity_slope_last_regressor", i, p, d_out,
+                                           d_out)
+
+
+@functools.cache
+def _library() -> _Library:
+    return _Library()
+
+
 class ForceVelocitySlopeEstimator:
-    """Recursive least-squares estimate of the force-velocity slope s (module docstring).
+    """Recursive least-squares estimate of the force-velocity slope s (module docstring; the
+    estimator runs in C, ``csrc/force_velocity_slope.c``).
 
     Args:
         controller: the NMPC it estimates for (its structure must have the slope parameter and
@@ -150,6 +209,7 @@ class ForceVelocitySlopeEstimator:
             samples have been seen, and while the estimate is within the deadband).
         estimate: the least-squares estimate itself [1].
         samples: informative samples so far.
+        last_regressor: (y, phi) [1] of the pair the last sample added, None if it added none.
     """
 
     def __init__(self, controller: NmpcController, settings: SlopeEstimatorSettings | None = None) -> None:
@@ -162,23 +222,26 @@ class ForceVelocitySlopeEstimator:
                              "model's slope)")
         self.settings = settings or SlopeEstimatorSettings()
         self.sample_time = controller.settings.sample_time
-        self._function = slope_regressor_function()
-        self._compiled = compiled_or_none(self._function)
-        self._n_model = len(MODEL_PARAMETER_NAMES)
         self.nominal = controller.model.contraction.force_velocity_slope
+        s = self.settings
+        self._c = _library()
+        self._c_settings = _CSettings(
+            s.span, self.sample_time, s.forgetting_samples, s.prior_samples, s.min_tendon_force,
+            s.min_active_force, s.min_samples, s.min_slope, s.max_slope, s.deadband, self.nominal)
+        self._regressor = clib.c_function(CompiledFunction(slope_regressor_function()))
+        self._state = clib.CState(self._c.state_size)
+        # the C calls' arguments, as addresses (the buffers stay where they are)
+        self._measurement = (ctypes.c_double * 4)()
+        self._model = np.zeros(len(MODEL_PARAMETER_NAMES))
+        self._addresses = (ctypes.addressof(self._state.buffer), ctypes.addressof(self._c_settings),
+                           ctypes.addressof(self._regressor.struct),
+                           ctypes.addressof(self._measurement), self._model.ctypes.data)
+        self._out = (ctypes.c_double(), ctypes.c_double())
         self.reset()
 
     def reset(self) -> None:
         """Forget the data: the library slope again."""
-        s = self.settings
-        self._history: deque[tuple[float, float, float, float] | None] = deque(maxlen=s.span)
-        self._theta = np.array([self.nominal, 0.0])
-        # prior information: prior_samples regressors of phi = 0.1 on s, a weak one on c
-        self._p = np.diag([1.0 / (s.prior_samples * 0.01), 1.0 / max(s.prior_samples, 1e-9)])
-        self.samples = 0
-        self.slope = self.nominal
-        self.estimate = self.nominal
-        self.last_regressor: tuple[float, float] | None = None
+        self._c.reset(self._addresses[0], self._addresses[1])
 
     def update(self, measurement: Sequence[float] | np.ndarray,
                model_vector: Sequence[float] | np.ndarray) -> float:
@@ -187,63 +250,60 @@ class ForceVelocitySlopeEstimator:
         ``model_vector``: the inner model's constants in use (at least those of
         :data:`controller.nlp.formulation.MODEL_PARAMETER_NAMES`, in that order). A non-finite or
         held (unchanged) measurement adds nothing."""
-        s = self.settings
-        values = tuple(float(v) for v in measurement[:4])
-        sample = values if all(math.isfinite(v) for v in values) else None
-        if sample is not None and self._history and self._history[-1] == sample:
-            sample = None   # a held (stale) measurement: its force rate is no force rate
-        old = self._history[0] if len(self._history) == s.span else None
-        self._history.append(sample)
-        self.last_regressor = None
-        if (old is not None and sample is not None and min(old[0], sample[0]) >= s.min_tendon_force):
-            model = model_vector[:self._n_model]
-            args = (old[0], sample[0], old[1], sample[1], old[2], sample[2], old[3], sample[3],
-                    s.span * self.sample_time)
-            y, phi, active, _ = self._evaluate(args, model)
-            if active >= s.min_active_force and math.isfinite(y) and math.isfinite(phi):
-                self._add(y, phi)
-                self.last_regressor = (y, phi)
-        slope = self.nominal
-        if self.samples >= s.min_samples:
-            estimate = min(max(float(self._theta[0]), s.min_slope), s.max_slope)
-            band = s.deadband * self.nominal * (0.5 if self.slope != self.nominal else 1.0)
-            if abs(estimate - self.nominal) > band:
-                slope = estimate
-        self.estimate = float(self._theta[0])
-        self.slope = slope
-        return slope
+        m = self._measurement
+        m[0], m[1], m[2], m[3] = (float(measurement[0]), float(measurement[1]),
+                                  float(measurement[2]), float(measurement[3]))
+        self._model[:] = model_vector[:len(self._model)]
+        state = self._addresses[0]
+        status = self._c.update(*self._addresses)
+        if status != 0:
+            raise RuntimeError(f"force_velocity_slope_regressor returned {status}")
+        return self._c.slope(state)
 
-    def _evaluate(self, args: tuple[float, ...], model: np.ndarray) -> tuple[float, ...]:
-        compiled = self._compiled
-        if compiled is None:
-            return tuple(float(v) for v in self._function(*args, model))
-        buffers = compiled.inputs
-        for buffer, value in zip(buffers[:9], args, strict=True):
-            buffer[0] = value
-        buffers[9][:] = model
-        return tuple(float(v[0]) for v in compiled.evaluate())
+    @property
+    def slope(self) -> float:
+        return self._c.slope(self._addresses[0])
 
-    def _add(self, y: float, phi: float) -> None:
-        """One RLS step on y = [phi 1] theta with forgetting."""
-        lam = 1.0 - 1.0 / self.settings.forgetting_samples
-        h = np.array([phi, 1.0])
-        ph = self._p @ h
-        gain = ph / (lam + h @ ph)
-        self._theta = self._theta + gain * (y - h @ self._theta)
-        self._p = (self._p - np.outer(gain, ph)) / lam
-        self.samples += 1
+    @property
+    def estimate(self) -> float:
+        return self._c.estimate(self._addresses[0])
+
+    @property
+    def samples(self) -> int:
+        return self._c.samples(self._addresses[0])
+
+    @property
+    def last_regressor(self) -> tuple[float, float] | None:
+        y, phi = self._out
+        if not self._c.last_regressor(self._addresses[0], ctypes.byref(y), ctypes.byref(phi)):
+            return None
+        return (y.value, phi.value)
+
+    def _fit(self) -> np.ndarray:
+        """theta = [slope, intercept] [1] of the C state."""
+        slope, intercept = self._out
+        self._c.fit(self._addresses[0], ctypes.byref(slope), ctypes.byref(intercept))
+        return np.array([slope.value, intercept.value])
 
     def snapshot(self) -> dict:
-        return {"history": list(self._history), "theta": self._theta.copy(), "p": self._p.copy(),
-                "samples": self.samples, "slope": self.slope, "estimate": self.estimate}
+        """The C state's bytes (``state``, as uint8: the FMU state format keeps arrays) and the
+        fit ``theta`` = [slope, intercept] [1] read from them (see :meth:`restore`)."""
+        return {"state": np.frombuffer(self._state.snapshot(), dtype=np.uint8).copy(),
+                "theta": self._fit()}
 
     def restore(self, state: dict) -> None:
-        self._history = deque(state["history"], maxlen=self.settings.span)
-        self._theta = np.array(state["theta"], dtype=float)
-        self._p = np.array(state["p"], dtype=float)
-        self.samples = int(state["samples"])
-        self.slope = float(state["slope"])
-        self.estimate = float(state["estimate"])
+        """Return to a :meth:`snapshot` of an estimator with the same settings; its ``theta``
+        is written after the bytes (so a caller may start the fit from a chosen one). A state
+        these settings cannot continue from (another span, corrupt bytes) is refused."""
+        before = self._state.snapshot()
+        self._state.restore(np.asarray(state["state"], dtype=np.uint8).tobytes())
+        if not self._c.state_valid(self._addresses[0], self._addresses[1]):
+            self._state.restore(before)
+            raise ValueError(f"state: not a slope estimator's state with span = "
+                             f"{self.settings.span} (allowed: a snapshot of one built alike)")
+        theta = state["theta"]
+        self._c.set_fit(self._addresses[0], float(theta[0]), float(theta[1]))
 
 
-__all__ = ["ForceVelocitySlopeEstimator", "SlopeEstimatorSettings", "slope_regressor_function"]
+__all__ = ["ForceVelocitySlopeEstimator", "MAX_MIN_SAMPLES", "SlopeEstimatorSettings", "max_span",
+           "slope_regressor_function"]
