@@ -1,0 +1,145 @@
+"""The force-velocity slope estimator in C (controller/estimation/csrc/force_velocity_slope.c)
+behind its Python binding (controller/estimation/slope.py): a snapshot continues bit for bit in
+a fresh instance, the largest sizes are refused by name, non-finite and held inputs add nothing,
+and the fit is the weighted least squares of the pairs it took."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from controller.estimation.slope import (
+    MAX_MIN_SAMPLES,
+    ForceVelocitySlopeEstimator,
+    SlopeEstimatorSettings,
+    max_span,
+)
+from controller.nlp.formulation import MODEL_PARAMETER_NAMES, FormulationSettings
+from controller.nmpc import NmpcController
+from cosim.studies.mismatch.library import regression_plant
+from fmu_src import hopping, leg
+from fmu_src.fmi import state_format
+
+SLOPE = FormulationSettings(force_velocity_slope_parameter=True)
+
+
+@pytest.fixture(scope="module")
+def controller():
+    nmpc = NmpcController(SLOPE, deadline=None)
+    yield nmpc
+    nmpc.close()
+
+
+@functools.cache
+def _measurements() -> np.ndarray:
+    """Unassisted hops of the regression plant (its small slope takes the estimate out of the
+    deadband), as the controller measures them: [F_T N, L_MT m, V_MT m/s, a 1, e 1] per ms."""
+    plant = regression_plant()
+    trajectory = hopping.simulate_rk4(plant, 1.2)
+    forces = np.array([leg.fiber_state_to_force_state(x, plant) for x in trajectory.states])
+    return np.column_stack([forces, trajectory.excitation])
+
+
+def _outputs(estimator: ForceVelocitySlopeEstimator, measurements, model) -> list[tuple]:
+    return [(estimator.update(m, model), estimator.estimate, estimator.samples,
+             estimator.last_regressor) for m in measurements]
+
+
+def test_a_snapshot_restored_into_a_fresh_instance_continues_bit_for_bit(controller):
+    measurements, model = _measurements(), controller.model_vector
+    first = ForceVelocitySlopeEstimator(controller)
+    _outputs(first, measurements[:480], model)   # mid-stance: the history holds a stance
+    saved = first.snapshot()
+    # through the FMU state format, as fmi2SerializeFMUstate stores it
+    _, _, decoded = state_format.decode(state_format.encode("x", None, {"s": saved}))
+    fresh = ForceVelocitySlopeEstimator(controller)
+    fresh.restore(decoded["s"])
+    assert fresh.slope == first.slope and fresh.samples == first.samples
+    expected = _outputs(first, measurements[480:], model)
+    assert _outputs(fresh, measurements[480:], model) == expected
+    assert expected[-1][0] != first.nominal   # the estimate is in use: the state mattered
+
+
+def test_the_largest_sizes_are_refused_by_name(controller):
+    assert max_span() == 64
+    longest = ForceVelocitySlopeEstimator(controller, SlopeEstimatorSettings(span=max_span()))
+    _outputs(longest, _measurements()[:400], controller.model_vector)
+    assert longest.samples > 0
+    with pytest.raises(ValueError, match=r"span = 65 \(allowed: integer in \[1, 64\]\)"):
+        SlopeEstimatorSettings(span=max_span() + 1)
+    with pytest.raises(ValueError, match="min_samples"):
+        SlopeEstimatorSettings(min_samples=MAX_MIN_SAMPLES + 1)
+    SlopeEstimatorSettings(min_samples=MAX_MIN_SAMPLES)
+
+
+def test_a_state_of_other_settings_or_corrupt_bytes_is_refused(controller):
+    estimator = ForceVelocitySlopeEstimator(controller)
+    _outputs(estimator, _measurements()[:300], controller.model_vector)
+    before = estimator.snapshot()
+    longer = ForceVelocitySlopeEstimator(controller, SlopeEstimatorSettings(span=10))
+    _outputs(longer, _measurements()[:308], controller.model_vector)   # its ring at index 8
+    with pytest.raises(ValueError, match="span = 5"):
+        estimator.restore(longer.snapshot())
+    with pytest.raises(ValueError, match="bytes"):
+        estimator.restore({**before, "state": before["state"][:-1]})
+    after = estimator.snapshot()   # a refused state leaves the estimator as it was
+    assert after["state"].tobytes() == before["state"].tobytes()
+
+
+def test_non_finite_inputs_add_nothing_and_keep_the_outputs_finite(controller):
+    measurements, model = _measurements(), controller.model_vector
+    estimator = ForceVelocitySlopeEstimator(controller, SlopeEstimatorSettings(deadband=0.0))
+    _outputs(estimator, measurements[:440], model)
+    bad_model = np.array(model, dtype=float)
+    bad_model[MODEL_PARAMETER_NAMES.index("damping")] = np.nan   # y NaN, a f_L finite
+    for k, m in enumerate(measurements[440:640]):   # a stance
+        samples = estimator.samples
+        m = m.copy()
+        if k % 3 == 0:
+            m[k // 3 % 4] = (np.nan, np.inf, -np.inf)[k // 3 % 3]   # every channel, each kind
+            slope = estimator.update(m, model)
+        elif k % 3 == 1:
+            slope = estimator.update(m, bad_model)   # a model that gives no finite regressor
+        else:
+            slope = estimator.update(m, model)
+            continue
+        assert estimator.samples == samples and estimator.last_regressor is None
+        assert np.isfinite(slope) and np.isfinite(estimator.estimate)
+        assert 0.05 <= slope <= 10.0
+
+
+def test_a_held_measurement_adds_no_pair(controller):
+    measurements, model = _measurements(), controller.model_vector
+    span = SlopeEstimatorSettings().span
+    estimator = ForceVelocitySlopeEstimator(controller)
+    _outputs(estimator, measurements[:480], model)
+    assert estimator.last_regressor is not None   # mid-stance: every sample adds a pair
+    samples = estimator.samples
+    estimator.update(measurements[479], model)    # the same again: held
+    assert estimator.samples == samples and estimator.last_regressor is None
+    outputs = _outputs(estimator, measurements[480:480 + span + 1], model)
+    # the held entry is the partner of the span-th sample after it: that one adds no pair
+    added = [regressor is not None for *_, regressor in outputs]
+    assert added == [True] * (span - 1) + [False, True]
+
+
+def test_the_fit_is_the_weighted_least_squares_of_its_pairs(controller):
+    """theta minimises sum_k lambda^(n-k) (y_k - s phi_k - c)^2 + lambda^n |theta - theta_0|^2
+    weighted by P_0^-1 (the prior), over the pairs the estimator reports."""
+    settings = SlopeEstimatorSettings(forgetting_samples=50.0)
+    estimator = ForceVelocitySlopeEstimator(controller, settings)
+    pairs = [r for *_, r in _outputs(estimator, _measurements()[:900], controller.model_vector)
+             if r is not None]
+    n, lam = len(pairs), 1.0 - 1.0 / settings.forgetting_samples
+    assert n == estimator.samples > 100
+    weights = lam ** np.arange(n - 1, -1, -1)
+    h = np.array([[phi, 1.0] for _, phi in pairs])
+    y = np.array([y for y, _ in pairs])
+    prior = np.diag([settings.prior_samples * 0.01, settings.prior_samples]) * lam**n
+    theta0 = np.array([estimator.nominal, 0.0])
+    normal = h.T @ (weights[:, None] * h) + prior
+    theta = np.linalg.solve(normal, h.T @ (weights * y) + prior @ theta0)
+    assert estimator.snapshot()["theta"] == pytest.approx(theta, rel=1e-8, abs=1e-10)
+    assert estimator.estimate == estimator.snapshot()["theta"][0]
