@@ -1,52 +1,58 @@
 """The white-noise level of measured signals from their own samples.
 
-For samples x_k = s(t_k) + n_k of a smooth signal s with white noise n of standard deviation
-sigma, the second difference d_k = x_k - 2 x_{k-1} + x_{k-2} is the noise's (variance
-6 sigma^2) plus s'' T_s^2, which a standing body (or any signal that is locally linear over
-three samples) makes zero. The estimate is robust to a few samples that move (a step, an
-outlier): the median absolute second difference, scaled to a standard deviation,
-
-    sigma = median_k |d_k| / (PHI_75 sqrt(6)),   PHI_75 = 0.6745 (the normal's 75 % quantile),
-
-per column, and, for a window known to be still (its samples all pass a test built on the
-robust estimate), the efficient one from the mean square, sigma^2 = mean_k d_k^2 / 6
-(:func:`still_noise_sigma`). Plain arithmetic on an array (a sort for the median): a C twin is
-a loop.
+The second differences of a smooth signal sampled with white noise are the noise's (a standing
+body, or any signal locally linear over three samples, adds nothing), so their median absolute
+value gives a noise standard deviation robust to a few samples that move (a step, an outlier),
+:func:`noise_sigma`, and, for a window known to be still, their mean square the efficient one,
+:func:`still_noise_sigma`. Written once, in C: ``csrc/measurement_noise.c`` (the formulas are in
+``csrc/measurement_noise.h``); the standing calibration's C code calls it directly, and these
+functions are its binding for arrays.
 """
 
 from __future__ import annotations
 
-import math
+import ctypes
+import functools
 
 import numpy as np
 
-#: The standard normal's 75 % quantile: median |N(0, 1)| [1].
-PHI_75 = 0.6744897501960817
+from controller.estimation import clib
 
 
-def second_differences(samples: np.ndarray) -> np.ndarray:
-    """d_k = x_k - 2 x_{k-1} + x_{k-2} of each column of ``samples`` (rows: consecutive
-    samples, at least 3; a 1-D array is one column)."""
+@functools.cache
+def _c() -> tuple[ctypes._CFuncPtr, ctypes._CFuncPtr]:
+    vp, c_int = ctypes.c_void_p, ctypes.c_int
+    return (clib.declare("measurement_noise_sigma", c_int, vp, c_int, c_int, vp, vp),
+            clib.declare("measurement_noise_still_sigma", c_int, vp, c_int, c_int, vp))
+
+
+def _columns(samples: np.ndarray) -> np.ndarray:
+    """``samples`` as a C-ordered 2-D float array (a 1-D array is one column), at least 3 rows."""
     x = np.asarray(samples, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
     if x.shape[0] < 3:
         raise ValueError(f"samples has {x.shape[0]} rows (allowed: at least 3)")
-    return x[2:] - 2.0 * x[1:-1] + x[:-2]
+    return np.ascontiguousarray(x)
 
 
 def noise_sigma(samples: np.ndarray) -> np.ndarray:
     """The noise standard deviation of each column of ``samples`` (rows: consecutive samples,
-    at least 3), in the columns' units (module docstring)."""
-    second = second_differences(samples)
-    return np.median(np.abs(second), axis=0) / (PHI_75 * math.sqrt(6.0))
+    at least 3), in the columns' units, robust to a few moving samples (module docstring)."""
+    x = _columns(samples)
+    sigma = np.empty(x.shape[1])
+    scratch = np.empty(x.shape[0] - 2)
+    _c()[0](x.ctypes.data, x.shape[0], x.shape[1], sigma.ctypes.data, scratch.ctypes.data)
+    return sigma
 
 
 def still_noise_sigma(samples: np.ndarray) -> np.ndarray:
     """The noise standard deviation of each column of ``samples`` (at least 3 rows) of a still
     signal, from the mean square of the second differences (module docstring)."""
-    second = second_differences(samples)
-    return np.sqrt(np.mean(second * second, axis=0) / 6.0)
+    x = _columns(samples)
+    sigma = np.empty(x.shape[1])
+    _c()[1](x.ctypes.data, x.shape[0], x.shape[1], sigma.ctypes.data)
+    return sigma
 
 
-__all__ = ["PHI_75", "noise_sigma", "second_differences", "still_noise_sigma"]
+__all__ = ["noise_sigma", "still_noise_sigma"]
