@@ -61,7 +61,7 @@ class _Settings(ctypes.Structure):
 class _Outputs(ctypes.Structure):
     """``StandingCalibrationOutputs`` (the first member of the C state)."""
 
-    _fields_ = [("outcome", ctypes.c_int), ("waited", ctypes.c_int),
+    _fields_ = [("outcome", ctypes.c_int), ("waited", ctypes.c_int), ("done", ctypes.c_int),
                 ("tendon_slack_length", ctypes.c_double), ("body_weight", ctypes.c_double),
                 ("calibrated_body_weight", ctypes.c_double),
                 ("noise", ctypes.c_double * _CHANNELS),
@@ -80,8 +80,7 @@ def _c() -> dict[str, ctypes._CFuncPtr]:
         "settings_size": clib.declare("standing_calibration_settings_size", c_int),
         "outputs_size": clib.declare("standing_calibration_outputs_size", c_int),
         "max_samples": clib.declare("standing_calibration_max_samples", c_int),
-        "reset": clib.declare("standing_calibration_reset", None, vp),
-        "done": clib.declare("standing_calibration_done", c_int, ctypes.POINTER(_Settings), vp),
+        "reset": clib.declare("standing_calibration_reset", None, ctypes.POINTER(_Settings), vp),
         "update": clib.declare("standing_calibration_update", c_int, ctypes.POINTER(_Settings),
                                vp, pd, pd, est),
         "slack": clib.declare("standing_tendon_slack_length", c_int, est, pd, c_int, c_double,
@@ -292,7 +291,7 @@ class StandingCalibration:
     def __init__(self, settings: CalibrationSettings | None = None) -> None:
         self.settings = settings or CalibrationSettings()
         c = _c()
-        self._update, self._done = c["update"], c["done"]
+        self._update = c["update"]
         self._settings = self.settings.c_struct()
         self._settings_pointer = ctypes.pointer(self._settings)
         self._state = clib.CState(c["state_size"]())
@@ -302,7 +301,7 @@ class StandingCalibration:
         self.reset()
 
     def reset(self) -> None:
-        _c()["reset"](self._state.pointer)
+        _c()["reset"](self._settings_pointer, self._state.pointer)
         self.calibrated: HoppingParameters | None = None
 
     def snapshot(self) -> dict:
@@ -321,7 +320,7 @@ class StandingCalibration:
     @property
     def done(self) -> bool:
         """Calibrated, refused, or waited longer than ``max_wait`` samples."""
-        return bool(self._done(self._settings_pointer, self._state.pointer))
+        return bool(self._outputs.done)
 
     @property
     def tendon_slack_length(self) -> float | None:

@@ -13,15 +13,19 @@ int standing_calibration_settings_size(void) { return (int)sizeof(StandingCalibr
 int standing_calibration_outputs_size(void) { return (int)sizeof(StandingCalibrationOutputs); }
 int standing_calibration_max_samples(void) { return STANDING_CALIBRATION_MAX_SAMPLES; }
 
-void standing_calibration_reset(StandingCalibrationState *state) {
-    memset(state, 0, sizeof(*state));
-    state->outputs.outcome = STANDING_CALIBRATION_WAITING;
+/* outputs.done from the outcome and the samples waited (once per sample: the host reads it
+ * on every sample after the calibration). */
+static void update_done(const StandingCalibrationSettings *settings,
+                        StandingCalibrationState *state) {
+    StandingCalibrationOutputs *out = &state->outputs;
+    out->done = out->outcome != STANDING_CALIBRATION_WAITING || out->waited >= settings->max_wait;
 }
 
-int standing_calibration_done(const StandingCalibrationSettings *settings,
-                              const StandingCalibrationState *state) {
-    return state->outputs.outcome != STANDING_CALIBRATION_WAITING
-           || state->outputs.waited >= settings->max_wait;
+void standing_calibration_reset(const StandingCalibrationSettings *settings,
+                                StandingCalibrationState *state) {
+    memset(state, 0, sizeof(*state));
+    state->outputs.outcome = STANDING_CALIBRATION_WAITING;
+    update_done(settings, state);   /* max_wait = 0: done at once */
 }
 
 /* The standing residual [1] and the tendon length [m] at a trial l_Ts [m]; 0 on success. */
@@ -164,11 +168,9 @@ static double window_mean(const StandingCalibrationState *state, int channel) {
     return sum / state->count;
 }
 
-int standing_calibration_update(const StandingCalibrationSettings *s,
-                                StandingCalibrationState *state, const double *measurement,
-                                const double *model, const EstFunction *residual) {
+static int update(const StandingCalibrationSettings *s, StandingCalibrationState *state,
+                  const double *measurement, const double *model, const EstFunction *residual) {
     StandingCalibrationOutputs *out = &state->outputs;
-    if (standing_calibration_done(s, state)) return STANDING_CALIBRATION_WAITING;
     out->waited += 1;
     for (int c = 0; c < CHANNELS; ++c) {
         if (!isfinite(measurement[c])) {   /* no standing window across a lost sample */
@@ -216,4 +218,13 @@ int standing_calibration_update(const StandingCalibrationSettings *s,
     }
     for (int c = 0; c < CHANNELS; ++c) out->noise[c] = sigma[c] > 0.0 ? still[c] : 0.0;
     return STANDING_CALIBRATION_CALIBRATED;
+}
+
+int standing_calibration_update(const StandingCalibrationSettings *settings,
+                                StandingCalibrationState *state, const double *measurement,
+                                const double *model, const EstFunction *residual) {
+    if (state->outputs.done) return STANDING_CALIBRATION_WAITING;
+    const int status = update(settings, state, measurement, model, residual);
+    update_done(settings, state);
+    return status;
 }

@@ -80,6 +80,7 @@ typedef struct {
 typedef struct {
     int outcome;                    /* WAITING, CALIBRATED or REFUSED */
     int waited;                     /* samples seen while not done [samples] */
+    int done;                       /* calibrated, refused or waited max_wait samples */
     double tendon_slack_length;     /* the calibrated l_Ts [m] */
     double body_weight;             /* the window's mean F_T [N] */
     double calibrated_body_weight;  /* the calibrated model's W [N] (the rule above) */
@@ -104,11 +105,9 @@ int standing_calibration_settings_size(void);
 int standing_calibration_outputs_size(void);
 int standing_calibration_max_samples(void);
 
-void standing_calibration_reset(StandingCalibrationState *state);
-
-/* Done: calibrated, refused, or waited max_wait samples. */
-int standing_calibration_done(const StandingCalibrationSettings *settings,
-                              const StandingCalibrationState *state);
+/* The state before the first sample (done at once for max_wait = 0). */
+void standing_calibration_reset(const StandingCalibrationSettings *settings,
+                                StandingCalibrationState *state);
 
 /* One sample measurement[0..5) with the model constants in use (`model`, the vector the residual
  * takes): WAITING, CALIBRATED (on the sample that calibrates), REFUSED (on the sample that is
