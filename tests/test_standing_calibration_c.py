@@ -19,6 +19,7 @@ from controller.estimation.calibration import (
 )
 from controller.estimation.noise import noise_sigma, still_noise_sigma
 from fmu_src import leg, symbolic
+from fmu_src.fmi import state_format
 from fmu_src.leg import HoppingParameters
 
 NOMINAL = HoppingParameters()
@@ -46,17 +47,51 @@ def test_a_snapshot_restored_into_a_fresh_instance_continues_bit_for_bit():
     first = StandingCalibration()
     for sample in stream[:15]:                 # mid-window, not yet calibrated
         assert first.update(sample, NOMINAL) is None
+    # through the FMU state format (fmi2SerializeFMUstate: plain data only)
+    _, _, decoded = state_format.decode(state_format.encode("calibration", None,
+                                                            {"s": first.snapshot()}))
     fresh = StandingCalibration()
-    fresh.restore(first.snapshot())
+    fresh.restore(decoded["s"])
     assert _outputs(fresh) == _outputs(first)
     for sample in stream[15:]:
         a, b = first.update(sample, NOMINAL), fresh.update(sample, NOMINAL)
         assert (a is None) == (b is None) and a == b
         assert _outputs(fresh) == _outputs(first)
-        assert fresh.snapshot()["state"] == first.snapshot()["state"]
+        assert fresh.snapshot()["state"].tobytes() == first.snapshot()["state"].tobytes()
     assert first.calibrated is not None and fresh.calibrated == first.calibrated
     with pytest.raises(ValueError, match="bytes"):
         fresh.restore({"state": b"short", "calibrated": None})
+
+
+def test_a_restored_state_with_a_window_beyond_its_size_is_refused_and_changes_nothing():
+    calibration = StandingCalibration()
+    for sample in _noisy(10):
+        calibration.update(sample, NOMINAL)
+    before = calibration.snapshot()
+    # the window's count follows the outputs struct (C99: members in order, no padding before
+    # an int after a struct of doubles and ints whose size is a multiple of 8)
+    count_at = _outputs_size()
+    for count in (501, -1, 2 ** 30):
+        bad = before["state"].copy()
+        bad[count_at:count_at + 4] = np.frombuffer(np.int32(count).tobytes(), dtype=np.uint8)
+        with pytest.raises(ValueError, match="outside its limits"):
+            calibration.restore({"state": bad, "calibrated": None})
+        assert calibration.snapshot()["state"].tobytes() == before["state"].tobytes()
+    for outcome in (3, -1):
+        bad = before["state"].copy()
+        bad[0:4] = np.frombuffer(np.int32(outcome).tobytes(), dtype=np.uint8)
+        with pytest.raises(ValueError, match="outside its limits"):
+            calibration.restore({"state": bad, "calibrated": None})
+    fine = before["state"].copy()                 # a count within the C window is run on
+    fine[count_at:count_at + 4] = np.frombuffer(np.int32(500).tobytes(), dtype=np.uint8)
+    calibration.restore({"state": fine, "calibrated": None})
+    assert calibration.update(_standing(), NOMINAL) is None   # the window refills from 19
+    assert calibration.waited == 11
+
+
+def _outputs_size() -> int:
+    from controller.estimation.calibration import _c
+    return int(_c()["outputs_size"]())
 
 
 def test_reset_forgets_the_window_and_the_outcome():

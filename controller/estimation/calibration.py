@@ -80,6 +80,7 @@ def _c() -> dict[str, ctypes._CFuncPtr]:
         "settings_size": clib.declare("standing_calibration_settings_size", c_int),
         "outputs_size": clib.declare("standing_calibration_outputs_size", c_int),
         "max_samples": clib.declare("standing_calibration_max_samples", c_int),
+        "state_check": clib.declare("standing_calibration_state_check", c_int, vp),
         "reset": clib.declare("standing_calibration_reset", None, ctypes.POINTER(_Settings), vp),
         "update": clib.declare("standing_calibration_update", c_int, ctypes.POINTER(_Settings),
                                vp, pd, pd, est),
@@ -294,7 +295,7 @@ class StandingCalibration:
         self._update = c["update"]
         self._settings = self.settings.c_struct()
         self._settings_pointer = ctypes.pointer(self._settings)
-        self._state = clib.CState(c["state_size"]())
+        self._state = clib.CState(c["state_size"](), check=c["state_check"])
         self._outputs = _Outputs.from_buffer(self._state.buffer)
         self._sample = (ctypes.c_double * _CHANNELS)()
         self._model: _Model | None = None
@@ -305,11 +306,13 @@ class StandingCalibration:
         self.calibrated: HoppingParameters | None = None
 
     def snapshot(self) -> dict:
-        """Its progress (the C state's bytes and the calibrated model), for :meth:`restore`."""
+        """Its progress (the C state's bytes as a uint8 array and the calibrated model: plain
+        data for the FMU state format), for :meth:`restore`."""
         return {"state": self._state.snapshot(), "calibrated": self.calibrated}
 
     def restore(self, state: dict) -> None:
-        """Return to a :meth:`snapshot`."""
+        """Return to a :meth:`snapshot` (ValueError for one of another size, or whose window or
+        outcome the C check refuses: the state stays as it was)."""
         self._state.restore(state["state"])
         self.calibrated = state["calibrated"]
 

@@ -21,6 +21,17 @@ static void update_done(const StandingCalibrationSettings *settings,
     out->done = out->outcome != STANDING_CALIBRATION_WAITING || out->waited >= settings->max_wait;
 }
 
+int standing_calibration_state_check(const void *state) {
+    const StandingCalibrationState *st = (const StandingCalibrationState *)state;
+    const StandingCalibrationOutputs *out = &st->outputs;
+    const int known = out->outcome == STANDING_CALIBRATION_WAITING
+                      || out->outcome == STANDING_CALIBRATION_CALIBRATED
+                      || out->outcome == STANDING_CALIBRATION_REFUSED;
+    const int ok = st->count >= 0 && st->count <= STANDING_CALIBRATION_MAX_SAMPLES
+                   && out->waited >= 0 && known && (out->done == 0 || out->done == 1);
+    return ok ? 0 : -1;
+}
+
 void standing_calibration_reset(const StandingCalibrationSettings *settings,
                                 StandingCalibrationState *state) {
     memset(state, 0, sizeof(*state));
@@ -178,10 +189,12 @@ static int update(const StandingCalibrationSettings *s, StandingCalibrationState
             return STANDING_CALIBRATION_WAITING;
         }
     }
-    if (state->count == s->samples) {   /* drop the oldest */
-        memmove(&state->window[0][0], &state->window[1][0],
+    if (state->count >= s->samples) {   /* keep the newest samples - 1 (a restored state of a
+                                         * longer window too) */
+        const int drop = state->count - (s->samples - 1);
+        memmove(&state->window[0][0], &state->window[drop][0],
                 sizeof(state->window[0]) * (size_t)(s->samples - 1));
-        state->count -= 1;
+        state->count = s->samples - 1;
     }
     memcpy(state->window[state->count], measurement, sizeof(state->window[0]));
     state->count += 1;

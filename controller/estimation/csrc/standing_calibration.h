@@ -105,6 +105,11 @@ int standing_calibration_settings_size(void);
 int standing_calibration_outputs_size(void);
 int standing_calibration_max_samples(void);
 
+/* 0 if a state handed back by a host (fmi2SetFMUstate, a deserialised snapshot: untrusted) is
+ * one this code can run on: 0 <= count <= MAX_SAMPLES, waited >= 0, a known outcome, done 0 or
+ * 1; else -1. */
+int standing_calibration_state_check(const void *state);
+
 /* The state before the first sample (done at once for max_wait = 0). */
 void standing_calibration_reset(const StandingCalibrationSettings *settings,
                                 StandingCalibrationState *state);
