@@ -72,9 +72,8 @@ class _Outputs(ctypes.Structure):
 @functools.cache
 def _c() -> dict[str, ctypes._CFuncPtr]:
     """The C functions, declared once (checks that the structs above match the header)."""
-    vp, pd, c_int, c_double = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), ctypes.c_int, \
-        ctypes.c_double
-    est = ctypes.POINTER(clib.EstFunction)
+    vp, c_int, c_double = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    pd, est = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(clib.EstFunction)
     functions = {
         "state_size": clib.declare("standing_calibration_state_size", c_int),
         "settings_size": clib.declare("standing_calibration_settings_size", c_int),
@@ -277,7 +276,8 @@ class StandingCalibration:
     samples that is a standing state (see :class:`CalibrationSettings` and
     ``csrc/standing_calibration.h``) is averaged and calibrates the model once.
 
-    Attributes (read from the C state):
+    Attributes (read from the C state but ``calibrated``, the model given to :meth:`update`
+    with the calibrated l_Ts and body weight the C code reported):
         calibrated: the calibrated inner model (None until then).
         tendon_slack_length: its l_Ts [m] (None until then).
         error: why a calibration was refused (the measurement was no standing state), else None.
