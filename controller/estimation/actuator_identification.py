@@ -7,45 +7,25 @@ energy into the bounce and raises the next peak above the unassisted one (docs/a
 An NMPC that knows the lag plans through it (the actuator-aware structure holds the threshold
 with every lag it is told). So the robust NMPC finds out.
 
-The measurement carries the applied force. The hopping leg's equation of motion (paper eq. 6,
-:func:`fmu_src.leg.mtu_acceleration`) involves no muscle model:
+The measurement carries the applied force: the hopping leg's equation of motion (paper eq. 6,
+:func:`fmu_src.leg.mtu_acceleration`) involves no muscle model, so the mean applied force over a
+window of samples follows from the measured tendon force and MTU velocity alone, for every
+contraction model and muscle parameter of the plant. :class:`ActuatorIdentifier` runs a bank
+of candidate actuators, each a first-order lag behind the commands that acted on the plant,
+delayed by some more samples (the grids :attr:`IdentifierSettings.time_constants` x
+:attr:`IdentifierSettings.delays`), each predicting that windowed mean with the lag's exact
+sample mean; the squared differences are summed with exponential forgetting, and a candidate
+replaces the told actuator only on evidence (and, with noisy measurements, a longer window and
+a noise allowance: :meth:`ActuatorIdentifier.set_measurement_noise`). :class:`ActuatorProbe` is
+the push while standing that gives it that evidence before the first hop.
 
-    d2L_MT/dt2 = -(g / W) (F_T + F_ac - W),
-
-so over a window of ``M`` samples of T_s the mean applied force is, from the measured tendon
-force and MTU velocity alone (the trapezoidal rule on F_T),
-
-    mean F_ac = W - mean F_T - (W / g) (V_k - V_k-M) / (M T_s).
-
-That holds for every contraction model and every muscle parameter of the plant (the muscle only
-decides F_T, which is measured); it needs the body weight, which the controller already has.
-A window of several samples keeps a noisy velocity's derivative in check.
-
-:class:`ActuatorIdentifier` runs a bank of candidate actuators, each a first-order lag tau
-behind the commands that acted on the plant, delayed by d more samples (the grids
-:attr:`IdentifierSettings.time_constants` x :attr:`IdentifierSettings.delays`), each predicting
-that windowed mean with the lag's closed-form solution over every held sample
-(:func:`fmu_src.actuator.lag_response`, its exact sample mean). The squared differences between
-the reconstruction and each candidate's prediction are summed with exponential forgetting. A
-candidate replaces the told actuator only on evidence: the told actuator's squared-error sum
-above :attr:`IdentifierSettings.min_squared_error` (a push has to have been seen) and the
-candidate's sum at most :attr:`IdentifierSettings.evidence_ratio` of the told one's (noise adds to
-every candidate alike, so it cannot pass that test). While the
-commands stay constant every candidate predicts the same and nothing is learnt, which is right.
-
-With noisy measurements (:meth:`ActuatorIdentifier.set_measurement_noise`, the standing
-calibration's noise of F_T and V_MT, sigma_F and sigma_V) the reconstruction's own noise is
-
-    sigma_r^2(M) = sigma_F^2 (M - 1/2) / M^2 + 2 (W / g)^2 sigma_V^2 / (M T_s)^2
-
-(the trapezoidal mean of F_T, the velocity difference over M samples): the window becomes the
-shortest M from :attr:`IdentifierSettings.window` up to :attr:`IdentifierSettings.max_window`
-with sigma_r <= :attr:`IdentifierSettings.reconstruction_noise`, and the decision sees each
-squared-error sum less its expected noise part sigma_r^2 x the forgetting weight, and takes a
-candidate only if the told actuator's sum exceeds its sum by at least
-:attr:`IdentifierSettings.significance` x M sigma_r^2 (M overlapping windows share their noise).
-Exact measurements: sigma_r = 0 and the tests above unchanged. Plain arithmetic on the
-candidates' arrays.
+Both mechanisms are written once, in C: ``controller/estimation/csrc/actuator_identification.h``
+(the reconstruction, the bank, the evidence, the decision rules and the noise window, with their
+formulas) and ``csrc/actuator_probe.h`` (the probe's rule); both controller FMUs run that source
+(:mod:`controller.estimation.clib`). What stays here: the settings and their checks, the
+candidate grid, the CasADi Function of the lag's sample coefficients the C code calls
+(:func:`lag_sample_function`, from :func:`fmu_src.actuator.lag_decay`: the model equation), and
+the binding.
 
 :class:`ActuatorAdaptation` is what the robust NMPC does with it
 (:class:`controller.configurations.robust.EstimatingNmpc`): it keeps the actuator-aware NMPC (lag state,
@@ -58,16 +38,21 @@ out (a new inner model is a cold start of the solver: not in the middle of a pus
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
+import casadi as ca
 import numpy as np
 
-from fmu_src.actuator import ActuatorParameters
+from controller.estimation import clib
+from fmu_src.actuator import ActuatorParameters, lag_decay
 from fmu_src.checks import require_in_range
+from fmu_src.compiled import CompiledFunction
 
 if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no cycle)
     from controller.estimation.offset import ForceRateOffsetEstimator
@@ -75,9 +60,107 @@ if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no 
     from fmu_src.leg import HoppingParameters
 
 
+# -- the C library's side -----------------------------------------------------------------------
+
+@functools.cache
+def limits() -> dict[str, int]:
+    """The C bank's fixed maximum sizes (``csrc/actuator_identification.h``): ``candidates``
+    (lag x delay, the told lag included), ``window`` [samples], ``delay`` [samples]."""
+    library = clib.library()
+    return {name: ctypes.c_int.in_dll(library, f"actuator_identification_max_{name}").value
+            for name in ("candidates", "window", "delay")}
+
+
+@functools.cache
+def lag_sample_function() -> ca.Function:
+    """(tau [s], T_s [s]) -> (exp(-T_s / tau), (tau / T_s)(1 - exp(-T_s / tau))) [1, 1]: the
+    lag's applied force at the end of a held sample and its exact mean over the sample are
+    c + (x - c) times these (:func:`fmu_src.actuator.lag_response`, its integral over the sample
+    / T_s); 0 and 0 for an ideal actuator (tau = 0: the command at once)."""
+    tau = ca.SX.sym("time_constant")
+    step = ca.SX.sym("sample_time")
+    decay = ca.if_else(tau > 0.0, lag_decay(tau, step), 0.0)
+    mean_fraction = ca.if_else(tau > 0.0, tau / step * (1.0 - decay), 0.0)
+    return ca.Function("actuator_lag_sample", [tau, step], [decay, mean_fraction],
+                       ["time_constant", "sample_time"], ["decay", "mean_fraction"])
+
+
+@functools.cache
+def _compiled_lag_sample() -> clib.CFunction:
+    return clib.c_function(CompiledFunction(lag_sample_function()))
+
+
+#: What actuator_identification_configure / _check_state refuse (csrc/actuator_identification.h).
+_C_ERRORS = {1: "n_candidates", 2: "told", 3: "delay_steps", 4: "window", 5: "a number",
+             6: "the lag's Function", 10: "window", 11: "the ring heads and counts",
+             12: "identified", 13: "body_weight, noise_variance or weight"}
+
+
+@functools.cache
+def _identification_c():
+    """The bank's C functions and the ctypes mirror of its settings struct (checked against
+    the C sizeof)."""
+    n = limits()["candidates"]
+    c_int, c_double, voidp = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+    class Settings(ctypes.Structure):
+        """``ActuatorIdentificationSettings`` (csrc/actuator_identification.h)."""
+
+        _fields_ = [("n_candidates", c_int), ("told", c_int), ("window", c_int),
+                    ("max_window", c_int), ("sample_time", c_double), ("gravity", c_double),
+                    ("told_body_weight", c_double), ("memory", c_double),
+                    ("min_squared_error", c_double), ("evidence_ratio", c_double),
+                    ("reconstruction_noise", c_double), ("significance", c_double),
+                    ("time_constant", c_double * n), ("delay_steps", c_int * n),
+                    ("commands_kept", c_int), ("forget", c_double), ("decay", c_double * n),
+                    ("mean_fraction", c_double * n)]
+
+    def declare(name, restype, *argtypes):
+        return clib.declare(f"actuator_identification_{name}", restype, *argtypes)
+
+    size = declare("settings_size", ctypes.c_long)()
+    if size != ctypes.sizeof(Settings):
+        raise clib.EstimationLibraryError(f"ActuatorIdentificationSettings: {size} bytes in C, "
+                                          f"{ctypes.sizeof(Settings)} in its Python mirror")
+    return {"Settings": Settings,
+            "configure": declare("configure", c_int, voidp, ctypes.POINTER(clib.EstFunction)),
+            "state_size": declare("state_size", ctypes.c_long, voidp),
+            "reset": declare("reset", None, voidp, voidp),
+            "check_state": declare("check_state", c_int, voidp, voidp),
+            "update": declare("update", c_int, voidp, voidp, c_double, c_double),
+            "record": declare("record", None, voidp, voidp, c_double),
+            "reconstruction_variance": declare("reconstruction_variance", c_double, voidp, voidp,
+                                               c_int, c_double, c_double),
+            "set_measurement_noise": declare("set_measurement_noise", None, voidp, voidp,
+                                             c_double, c_double),
+            "set_body_weight": declare("set_body_weight", None, voidp, c_double),
+            "identified": declare("identified", c_int, voidp),
+            "window": declare("window", c_int, voidp),
+            "noise_variance": declare("noise_variance", c_double, voidp),
+            "reconstructed": declare("reconstructed", c_double, voidp),
+            "body_weight": declare("body_weight", c_double, voidp),
+            "applied_force": declare("applied_force", c_double, voidp, voidp, c_int),
+            "predicted": declare("predicted", None, voidp, voidp, voidp),
+            "rms_errors": declare("rms_errors", None, voidp, voidp, voidp)}
+
+
+def _state_bytes(state: bytes | bytearray | np.ndarray) -> bytes:
+    """A snapshot's bytes (a snapshot is a uint8 array: the FMU state format keeps arrays)."""
+    if isinstance(state, np.ndarray):
+        if state.dtype != np.uint8 or state.ndim != 1:
+            raise ValueError(f"state: a {state.dtype} array of shape {state.shape} (allowed: the "
+                             "1-d uint8 array of a snapshot)")
+        return state.tobytes()
+    if isinstance(state, (bytes, bytearray)):
+        return bytes(state)
+    raise ValueError(f"state: a {type(state).__name__} (allowed: a snapshot, a uint8 array)")
+
+
+# -- the identifier -----------------------------------------------------------------------------
+
 @dataclass(frozen=True)
 class IdentifierSettings:
-    """Tuning of :class:`ActuatorIdentifier`.
+    """Tuning of :class:`ActuatorIdentifier` (``csrc/actuator_identification.h``).
 
     Attributes:
         time_constants: the candidate lags [s] (0 = ideal).
@@ -91,7 +174,10 @@ class IdentifierSettings:
         max_window: the longest window noisy measurements may need [samples].
         reconstruction_noise: the reconstruction's noise the window is lengthened to [N].
         significance: with noise, the told actuator's squared-error sum must exceed a
-            candidate's by this many times M sigma_r^2 [1] (module docstring).
+            candidate's by this many times M sigma_r^2 [1] (the header).
+
+    The C bank's sizes bound them (:func:`limits`): the delays at ``delay``, the windows at
+    ``window``, the candidates (lags x delays, with the told lag) at ``candidates``.
     """
 
     time_constants: tuple[float, ...] = (0.0, 0.0025, 0.005, 0.0075, 0.01, 0.0125, 0.015, 0.0175,
@@ -107,18 +193,25 @@ class IdentifierSettings:
     significance: float = 5.0
 
     def __post_init__(self) -> None:
+        size = limits()
         if not self.time_constants or any(not (math.isfinite(t) and 0.0 <= t <= 1.0)
                                           for t in self.time_constants):
             raise ValueError(f"time_constants = {self.time_constants!r} (allowed: a non-empty "
                              "tuple of values in [0, 1] s)")
-        if not self.delays or any(int(d) != d or not 0 <= d <= 100 for d in self.delays):
+        if not self.delays or any(int(d) != d or not 0 <= d <= size["delay"] for d in self.delays):
             raise ValueError(f"delays = {self.delays!r} (allowed: a non-empty tuple of whole "
-                             "numbers of samples in [0, 100])")
-        require_in_range("window", self.window, 1, 1000)
+                             f"numbers of samples in [0, {size['delay']}])")
+        candidates = len(set(self.time_constants)) * len(set(self.delays))
+        if candidates > size["candidates"]:
+            raise ValueError(f"time_constants x delays = {candidates} candidates (allowed: at "
+                             f"most {size['candidates']}, the told lag included)")
+        require_in_range("window", self.window, 1, size["window"])
         require_in_range("memory", self.memory, 0.0, 100.0, low_inclusive=False)
         require_in_range("min_squared_error", self.min_squared_error, 0.0, 1e12)
         require_in_range("evidence_ratio", self.evidence_ratio, 0.0, 1.0, low_inclusive=False)
-        require_in_range("max_window", self.max_window, self.window, 1000)
+        # (inclusive: the noise may lengthen the window to max_window, and these settings with it)
+        require_in_range("max_window", self.max_window, self.window, size["window"],
+                         low_inclusive=True)
         require_in_range("reconstruction_noise", self.reconstruction_noise, 0.0, 1e6, "N")
         require_in_range("significance", self.significance, 0.0, 1e6, low_inclusive=True)
 
@@ -133,7 +226,7 @@ class IdentifiedActuator:
 
 class ActuatorIdentifier:
     """The actuator's lag and delay, identified from the measured tendon force and MTU velocity
-    (module docstring).
+    (module docstring; the C bank, ``csrc/actuator_identification.h``, does the arithmetic).
 
     Args:
         sample_time: T_s [s], the controller's sample time.
@@ -150,197 +243,198 @@ class ActuatorIdentifier:
     def __init__(self, sample_time: float, body_weight: float, gravity: float,
                  told_time_constant: float = 0.0,
                  settings: IdentifierSettings | None = None) -> None:
-        self.settings = s = settings or IdentifierSettings()
+        s = settings or IdentifierSettings()
         require_in_range("sample_time", sample_time, 0.0, 1.0, low_inclusive=False)
         require_in_range("body_weight", body_weight, 0.0, 1e5, low_inclusive=False)
         require_in_range("gravity", gravity, 0.0, 100.0, low_inclusive=False)
-        self.sample_time = float(sample_time)
-        self.body_weight = float(body_weight)
-        self.gravity = float(gravity)
+        require_in_range("told_time_constant", told_time_constant, 0.0, 1.0, "s",
+                         low_inclusive=True)
         taus = sorted(set(s.time_constants) | {float(told_time_constant)})
         grid = [(tau, int(d)) for d in sorted(set(s.delays)) for tau in taus]
+        if len(grid) > limits()["candidates"]:
+            raise ValueError(f"time_constants x delays = {len(grid)} candidates with "
+                             f"told_time_constant = {told_time_constant!r} s (allowed: at most "
+                             f"{limits()['candidates']})")
         self.candidates = tuple(IdentifiedActuator(tau, d) for tau, d in grid)
         self._told = self.candidates.index(IdentifiedActuator(float(told_time_constant), 0))
-        tau = np.array([c.time_constant for c in self.candidates])
-        self._delay = np.array([c.delay_steps for c in self.candidates])
-        h = self.sample_time
-        with np.errstate(divide="ignore"):
-            self._decay = np.where(tau > 0.0, np.exp(-h / np.maximum(tau, 1e-300)), 0.0)
-        # the lag's mean over a held sample: c + (x - c) (tau / h) (1 - exp(-h / tau))
-        self._mean_fraction = np.where(tau > 0.0, tau / h * (1.0 - self._decay), 0.0)
-        self._forget = math.exp(-h / s.memory)
-        self._commands_kept = k = max(s.delays) + 1
-        self._delay_index = np.array([(head - self._delay) % k for head in range(k)])
         self._base_settings = s
-        #: the reconstruction's noise variance sigma_r^2 [N^2] (0: exact measurements)
-        self.noise_variance = 0.0
+        self._windowed = {s.window: s}   # the settings of each window used (the noise's)
+        self._c = c = _identification_c()
+        config = c["Settings"](
+            n_candidates=len(grid), told=self._told, window=s.window, max_window=s.max_window,
+            sample_time=float(sample_time), gravity=float(gravity),
+            told_body_weight=float(body_weight), memory=float(s.memory),
+            min_squared_error=float(s.min_squared_error), evidence_ratio=float(s.evidence_ratio),
+            reconstruction_noise=float(s.reconstruction_noise),
+            significance=float(s.significance))
+        for i, (tau, d) in enumerate(grid):
+            config.time_constant[i] = tau
+            config.delay_steps[i] = d
+        code = c["configure"](ctypes.byref(config), _compiled_lag_sample().pointer)
+        if code:
+            raise clib.EstimationLibraryError(
+                f"actuator identification: the C bank refused its settings ({_C_ERRORS[code]})")
+        self._config = config
+        self._state = clib.CState(c["state_size"](ctypes.byref(config)))
+        self._pointers = (ctypes.addressof(config), ctypes.addressof(self._state.buffer))
+        self._update = c["update"]
+        self._record = c["record"]
         self.reset()
 
-    def reset(self) -> None:
-        """Forget everything: the told actuator again, exact measurements."""
-        self.settings = self._base_settings
-        self.noise_variance = 0.0
-        self._restart_evidence()
-        self._commands = np.zeros(self._commands_kept)
-        self._command_head = 0
-        self._state = np.zeros(len(self.candidates))   # each candidate's applied force now
-        self._identified = self._told      # its index
-        self.identified = self.candidates[self._told]
+    # -- readings of the C settings and state --------------------------------------------------
+    @property
+    def sample_time(self) -> float:
+        """T_s [s]."""
+        return self._config.sample_time
 
-    def _restart_evidence(self) -> None:
-        """An empty window of ``settings.window`` samples and no squared errors."""
-        n, window = len(self.candidates), self.settings.window
-        # each candidate's mean applied force over the last ``window`` samples, a ring
-        self._means = np.zeros((window, n))
-        self._mean_count = 0
-        self._mean_head = 0
-        self._samples: deque[tuple[float, float]] = deque(maxlen=window + 1)
-        # (the acting commands: a ring; _delay_index[head]: each candidate's delayed entry)
-        self._squared = np.zeros(n)
-        self._weight = 0.0                  # the forgetting-weighted number of errors summed
-        #: the reconstructed mean applied force of the last full window [N] (nan: none yet)
-        self.reconstructed = math.nan
+    @property
+    def gravity(self) -> float:
+        """g [m/s^2]."""
+        return self._config.gravity
 
-    def reconstruction_variance(self, window: int, force_sigma: float,
-                                velocity_sigma: float) -> float:
-        """sigma_r^2 [N^2] of the reconstruction over ``window`` samples with white noise of
-        ``force_sigma`` [N] on F_T and ``velocity_sigma`` [m/s] on V_MT (module docstring)."""
-        mass = self.body_weight / self.gravity
-        return (force_sigma ** 2 * (window - 0.5) / window ** 2
-                + 2.0 * (mass * velocity_sigma / (window * self.sample_time)) ** 2)
+    @property
+    def body_weight(self) -> float:
+        """W [N] of the reconstruction (the told one, or the standing calibration's)."""
+        return self._c["body_weight"](self._pointers[1])
 
-    def set_body_weight(self, body_weight: float) -> None:
-        """The weight the MTU carries [N] (the standing calibration's, when it differs from the
-        told one: a carried load): the reconstruction's W from now on."""
-        self.body_weight = require_in_range("body_weight", body_weight, 0.0, 1e5, "N")
+    @property
+    def noise_variance(self) -> float:
+        """The reconstruction's noise variance sigma_r^2 [N^2] (0: exact measurements)."""
+        return self._c["noise_variance"](self._pointers[1])
 
-    def set_measurement_noise(self, force_sigma: float, velocity_sigma: float) -> None:
-        """The measurement noise [N, m/s] (e.g. from the standing calibration): the window and
-        the decision's noise allowance from it (module docstring); with a new window the
-        evidence so far (noise with the former window) is dropped, the identified actuator and
-        the candidates' states stay."""
-        require_in_range("force_sigma", force_sigma, 0.0, 1e5, "N", low_inclusive=True)
-        require_in_range("velocity_sigma", velocity_sigma, 0.0, 100.0, "m/s", low_inclusive=True)
-        base = self._base_settings
-        window = base.window
-        while (window < base.max_window and self.reconstruction_variance(
-                window, force_sigma, velocity_sigma) > base.reconstruction_noise ** 2):
-            window += 1
-        self.noise_variance = self.reconstruction_variance(window, force_sigma, velocity_sigma)
-        if window != self.settings.window:   # (exact measurements: nothing changes)
-            self.settings = replace(base, window=window)
-            self._restart_evidence()
+    @property
+    def reconstructed(self) -> float:
+        """The reconstructed mean applied force of the last full window [N] (nan: none yet)."""
+        return self._c["reconstructed"](self._pointers[1])
+
+    @property
+    def settings(self) -> IdentifierSettings:
+        """The tuning, with the window the measurement noise asks for."""
+        window = self._c["window"](self._pointers[1])
+        settings = self._windowed.get(window)
+        if settings is None:
+            settings = self._windowed[window] = replace(self._base_settings, window=window)
+        return settings
+
+    @property
+    def identified(self) -> IdentifiedActuator:
+        """The candidate the evidence points at (the told actuator until it says otherwise)."""
+        return self.candidates[self._c["identified"](self._pointers[1])]
 
     @property
     def told(self) -> IdentifiedActuator:
         return self.candidates[self._told]
 
+    # -- the per-sample calls -----------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget everything: the told actuator again, the told body weight, exact
+        measurements."""
+        self._c["reset"](*self._pointers)
+
+    def reconstruction_variance(self, window: int, force_sigma: float,
+                                velocity_sigma: float) -> float:
+        """sigma_r^2 [N^2] of the reconstruction over ``window`` samples with white noise of
+        ``force_sigma`` [N] on F_T and ``velocity_sigma`` [m/s] on V_MT (the header)."""
+        if isinstance(window, bool) or int(window) != window or window < 1:
+            raise ValueError(f"window = {window!r} (allowed: a whole number of samples >= 1)")
+        return self._c["reconstruction_variance"](*self._pointers, int(window),
+                                                  float(force_sigma), float(velocity_sigma))
+
+    def set_body_weight(self, body_weight: float) -> None:
+        """The weight the MTU carries [N] (the standing calibration's, when it differs from the
+        told one: a carried load): the reconstruction's W from now on."""
+        weight = require_in_range("body_weight", body_weight, 0.0, 1e5, "N")
+        self._c["set_body_weight"](self._pointers[1], weight)
+
+    def set_measurement_noise(self, force_sigma: float, velocity_sigma: float) -> None:
+        """The measurement noise [N, m/s] (e.g. from the standing calibration): the window and
+        the decision's noise allowance from it (the header); with a new window the evidence so
+        far (noise with the former window) is dropped, the identified actuator and the
+        candidates' states stay."""
+        force_sigma = require_in_range("force_sigma", force_sigma, 0.0, 1e5, "N",
+                                       low_inclusive=True)
+        velocity_sigma = require_in_range("velocity_sigma", velocity_sigma, 0.0, 100.0, "m/s",
+                                          low_inclusive=True)
+        self._c["set_measurement_noise"](*self._pointers, force_sigma, velocity_sigma)
+
     def rms_errors(self) -> np.ndarray:
         """Each candidate's forgetting-weighted RMS error [N] (zeros before any window)."""
-        return np.sqrt(self._squared / self._weight) if self._weight > 0.0 else self._squared.copy()
+        rms = np.empty(len(self.candidates))
+        self._c["rms_errors"](*self._pointers, rms.ctypes.data)
+        return rms
+
+    def predicted_forces(self) -> np.ndarray:
+        """Each candidate's predicted mean applied force over the window [N] (nan until a
+        window of commands was recorded)."""
+        predicted = np.empty(len(self.candidates))
+        self._c["predicted"](*self._pointers, predicted.ctypes.data)
+        return predicted
 
     def applied_force(self, actuator: IdentifiedActuator | None = None) -> float:
         """A candidate's applied force at the coming sample's start [N] (default: the identified)."""
         index = self.candidates.index(actuator or self.identified)
-        return float(self._state[index])
+        return self._c["applied_force"](*self._pointers, index)
 
     def update(self, measurement: Sequence[float] | np.ndarray) -> IdentifiedActuator:
         """New sample [F_T N, L_MT m, V_MT m/s, ...]: compare the reconstruction of the last
         window with every candidate and return the identified actuator. A non-finite or held
         (unchanged) measurement breaks the window (no reconstruction across it)."""
-        force, velocity = float(measurement[0]), float(measurement[2])
-        sample = (force, velocity)
-        if not (math.isfinite(force) and math.isfinite(velocity)) or (
-                self._samples and self._samples[-1] == sample):
-            self._break_window()
-            return self.identified
-        self._samples.append(sample)
-        s = self.settings
-        if len(self._samples) == s.window + 1 and self._mean_count == s.window:
-            forces = [f for f, _ in self._samples]
-            mean_tendon = (sum(forces) - 0.5 * (forces[0] + forces[-1])) / s.window
-            rate = (self._samples[-1][1] - self._samples[0][1]) / (s.window * self.sample_time)
-            w = self.body_weight
-            self.reconstructed = w - mean_tendon - (w / self.gravity) * rate
-            error = self.reconstructed - self._means.sum(axis=0) / s.window
-            self._squared *= self._forget
-            self._squared += error * error
-            self._weight = self._forget * self._weight + 1.0
-            self._decide()
-        return self.identified
-
-    def _break_window(self) -> None:
-        self._samples.clear()
-        self._means[:] = 0.0
-        self._mean_count = self._mean_head = 0
+        index = self._update(*self._pointers, float(measurement[0]), float(measurement[2]))
+        return self.candidates[index]
 
     def record(self, acting_force: float) -> None:
         """The command [N] that acts on the plant over the coming sample (as far as the
-        controller knows: after its input and told transport delays): advance every candidate
-        over that sample."""
-        command = float(acting_force) if math.isfinite(acting_force) else 0.0
-        head = (self._command_head + 1) % self._commands_kept
-        self._commands[head] = command
-        self._command_head = head
-        commands = self._commands.take(self._delay_index[head])   # each candidate's delayed one
-        difference = self._state - commands
-        mean = difference * self._mean_fraction
-        mean += commands
-        self._means[self._mean_head] = mean
-        self._mean_head = (self._mean_head + 1) % self.settings.window
-        self._mean_count = min(self._mean_count + 1, self.settings.window)
-        difference *= self._decay
-        difference += commands
-        self._state = difference
+        controller knows: after its input and told transport delays; non-finite: 0 N): advance
+        every candidate over that sample."""
+        self._record(*self._pointers, float(acting_force))
 
-    def _decide(self) -> None:
-        s = self.settings
-        # the sums less their expected noise part (0 with exact measurements)
-        floor = self.noise_variance * self._weight
-        told = self._squared[self._told] - floor
-        if told < s.min_squared_error:
-            return
-        best = int(np.argmin(self._squared))
-        current = self._identified
-        if best == current:
-            return
-        signal = max(self._squared[best] - floor, 0.0)
-        if (self._squared[self._told] - self._squared[best]
-                < s.significance * s.window * self.noise_variance):
-            return   # within what the noise makes of the difference
-        # a new candidate needs the evidence against the told actuator and against the current one
-        if signal <= s.evidence_ratio * told and signal <= (
-                1.0 - 0.25 * (1.0 - s.evidence_ratio)) * (self._squared[current] - floor):
-            self._identified = best
-            self.identified = self.candidates[best]
+    # -- state --------------------------------------------------------------------------------
+    def snapshot(self) -> np.ndarray:
+        """The C state's bytes, as a uint8 array (plain data for the FMU state format)."""
+        return np.frombuffer(self._state.snapshot(), dtype=np.uint8).copy()
 
-    def snapshot(self) -> dict:
-        return {"state": self._state.copy(), "means": self._means.copy(),
-                "mean_count": self._mean_count,
-                "mean_head": self._mean_head, "samples": list(self._samples),
-                "commands": self._commands.copy(), "command_head": self._command_head,
-                "squared": self._squared.copy(), "weight": self._weight,
-                "identified": self.identified, "reconstructed": self.reconstructed,
-                "window": self.settings.window, "noise_variance": self.noise_variance}
-
-    def restore(self, state: dict) -> None:
-        self.settings = replace(self._base_settings, window=int(state["window"]))
-        self.noise_variance = float(state["noise_variance"])
-        self._state = np.array(state["state"], dtype=float)
-        self._means = np.array(state["means"], dtype=float)
-        self._mean_count, self._mean_head = int(state["mean_count"]), int(state["mean_head"])
-        self._samples = deque(state["samples"], maxlen=self.settings.window + 1)
-        self._commands = np.array(state["commands"], dtype=float)
-        self._command_head = int(state["command_head"])
-        self._squared = np.array(state["squared"], dtype=float)
-        self._weight = float(state["weight"])
-        self.identified = state["identified"]
-        self._identified = self.candidates.index(self.identified)
-        self.reconstructed = float(state["reconstructed"])
+    def restore(self, state: bytes | np.ndarray) -> None:
+        """Return to a :meth:`snapshot` of an identifier built alike (ValueError, the state as
+        it was, if it is none: its size, or the field out of range)."""
+        data = _state_bytes(state)
+        before = self._state.snapshot()
+        self._state.restore(data)
+        code = self._c["check_state"](*self._pointers)
+        if code:
+            self._state.restore(before)
+            raise ValueError(f"identifier state: {_C_ERRORS[code]} out of range (allowed: a "
+                             "snapshot of an identifier built alike)")
 
 
 #: Relative change of the identified lag below which the adaptation keeps the inner model's.
 RELATIVE_LAG_CHANGE = 0.2
+
+
+# -- the probe ----------------------------------------------------------------------------------
+
+@functools.cache
+def _probe_c():
+    """The probe's C functions and the ctypes mirror of its settings struct."""
+    c_int, c_double, voidp = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+    class Settings(ctypes.Structure):
+        """``ActuatorProbeSettings`` (csrc/actuator_probe.h)."""
+
+        _fields_ = [("force", c_double), ("noise_ratio", c_double), ("max_force", c_double),
+                    ("samples", c_int), ("reserved", c_int)]
+
+    def declare(name, restype, *argtypes):
+        return clib.declare(f"actuator_probe_{name}", restype, *argtypes)
+
+    size = declare("settings_size", ctypes.c_long)()
+    if size != ctypes.sizeof(Settings):
+        raise clib.EstimationLibraryError(f"ActuatorProbeSettings: {size} bytes in C, "
+                                          f"{ctypes.sizeof(Settings)} in its Python mirror")
+    return {"Settings": Settings, "state_size": declare("state_size", ctypes.c_long),
+            "reset": declare("reset", None, voidp),
+            "check_state": declare("check_state", c_int, voidp, voidp),
+            "command": declare("command", c_int, voidp, voidp, c_int, c_double, c_double,
+                               voidp)}
 
 
 @dataclass(frozen=True)
@@ -358,7 +452,7 @@ class ProbeSettings:
     at most ``max_force`` (tuned on the field study's TUNE seeds, docs/field-conditions.md: with 1 %
     sensor noise, sigma_r about 29 N, a 150 N or 250 N probe left a 20 ms lag unidentified
     until the first hop's push in some draws (that hop 1664-1722 N), 350 N identified it in
-    every one).
+    every one). The rule in C: ``csrc/actuator_probe.h``.
 
     Attributes:
         force: the probe's command [N] (0: no probe), at most the actuator limit.
@@ -378,6 +472,7 @@ class ProbeSettings:
         require_in_range("max_force", self.max_force, 0.0, 1e5, "N", low_inclusive=True)
         if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 0:
             raise ValueError(f"samples = {self.samples!r} (allowed: integer >= 0)")
+        require_in_range("samples", self.samples, 0, 2 ** 31 - 1, low_inclusive=True)
 
 
 class ActuatorProbe:
@@ -386,37 +481,44 @@ class ActuatorProbe:
     harmless and its response clear) and runs once, until :meth:`reset`."""
 
     def __init__(self, settings: ProbeSettings | None = None) -> None:
-        self.settings = settings or ProbeSettings()
+        self.settings = s = settings or ProbeSettings()
+        self._c = c = _probe_c()
+        self._config = c["Settings"](force=float(s.force), noise_ratio=float(s.noise_ratio),
+                                     max_force=float(s.max_force), samples=int(s.samples))
+        self._state = clib.CState(c["state_size"]())
+        self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state.buffer))
+        self._force = ctypes.c_double()   # the command's result (its address: a cheaper call)
+        self._command = functools.partial(c["command"], *self._pointers)
+        self._force_address = ctypes.addressof(self._force)
         self.reset()
 
     def reset(self) -> None:
         """Not sent yet."""
-        self._left: int | None = None    # samples still to send (None: not started)
+        self._c["reset"](self._pointers[1])
 
     def command(self, calibrated: bool, actuator_force_max: float,
                 noise: float = 0.0) -> float | None:
         """The probe's command for this sample [N] (None: no probe now). ``calibrated``: the
         standing calibration has succeeded; ``actuator_force_max``: the actuator limit [N];
         ``noise``: the identifier's reconstruction noise sigma_r [N] (0: exact)."""
-        if self._left is None:
-            s = self.settings
-            if not calibrated or s.force <= 0.0 or s.samples == 0:
-                return None
-            self._left = s.samples
-        if self._left <= 0:
-            return None
-        self._left -= 1
-        s = self.settings
-        force = s.force
-        if noise > 0.0 and force > 0.0:
-            force = max(force, min(s.noise_ratio * noise, s.max_force))
-        return min(force, actuator_force_max)
+        if self._command(1 if calibrated else 0, float(actuator_force_max), float(noise),
+                         self._force_address):
+            return self._force.value
+        return None
 
-    def snapshot(self) -> dict:
-        return {"left": self._left}
+    def snapshot(self) -> np.ndarray:
+        """The C state's bytes, as a uint8 array."""
+        return np.frombuffer(self._state.snapshot(), dtype=np.uint8).copy()
 
-    def restore(self, state: dict) -> None:
-        self._left = None if state["left"] is None else int(state["left"])
+    def restore(self, state: bytes | np.ndarray) -> None:
+        """Return to a :meth:`snapshot` (ValueError, the state as it was, if it is none)."""
+        data = _state_bytes(state)
+        before = self._state.snapshot()
+        self._state.restore(data)
+        if self._c["check_state"](*self._pointers):
+            self._state.restore(before)
+            raise ValueError(f"probe state: samples left out of range (allowed: -1 to "
+                             f"{self.settings.samples}, a snapshot of a probe built alike)")
 
 
 class ActuatorAdaptation:
