@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
 
@@ -70,7 +70,7 @@ class _Outputs(ctypes.Structure):
 
 
 @functools.cache
-def _c() -> dict[str, ctypes._CFuncPtr]:
+def _c() -> dict[str, Callable[..., object]]:
     """The C functions, declared once (checks that the structs above match the header)."""
     vp, c_int, c_double = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     pd, est = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(clib.EstFunction)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+from collections.abc import Callable
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from controller.estimation import clib
 
 
 @functools.cache
-def _c() -> tuple[ctypes._CFuncPtr, ctypes._CFuncPtr]:
+def _c() -> tuple[Callable[..., object], Callable[..., object]]:
     vp, c_int = ctypes.c_void_p, ctypes.c_int
     return (clib.declare("measurement_noise_sigma", c_int, vp, c_int, c_int, vp, vp),
             clib.declare("measurement_noise_still_sigma", c_int, vp, c_int, c_int, vp))
