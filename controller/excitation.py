@@ -16,10 +16,10 @@ known, or when the last onset is older than twice the mean period (the pattern s
 forecast is the measured excitation held: the NMPC's "excitation" prediction. A forecast that
 turns out wrong costs nothing lasting: every sample the NMPC starts again from the measurement.
 
-The mechanism is written once, in C (``controller/estimation/csrc/excitation_forecast.h`` has
+The mechanism is written once, in C (``controller/clib/csrc/excitation_forecast.h`` has
 the formulas, ``excitation_forecast.c`` the code), run by both controller FMUs; this module
 checks the settings, fills the C settings struct and keeps the C state
-(:mod:`controller.estimation.clib`).
+(:mod:`controller.clib`).
 
 Used by the NMPC's "periodic" activation prediction (:mod:`controller.nlp.formulation`): with an
 actuator that lags, knowing that a pulse comes lets the controller build up force before it; the
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.estimation import clib
+from controller import clib
 from fmu_src.checks import require_in_range
 
 #: The most periods :attr:`ForecastSettings.periods_kept` may keep (the C state's ring,

@@ -1,4 +1,4 @@
-"""The actuator identification bank and the probe in C (controller/estimation/csrc/
+"""The actuator identification bank and the probe in C (controller/clib/csrc/
 actuator_identification.c, actuator_probe.c) through their binding: a snapshot is the whole
 state (a fresh instance continues from it bit for bit), the C sizes are refused by name, a
 forged state is refused, non-finite inputs keep the outputs finite, and the lag's per-sample

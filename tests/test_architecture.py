@@ -85,7 +85,7 @@ def test_no_import_cycles():
 
 #: The most modules directly in controller/ (its core); the rest lives in the sub-packages.
 MAX_CONTROLLER_MODULES = 6
-CONTROLLER_PACKAGES = ("nlp", "estimation", "configurations", "baselines", "fmu")
+CONTROLLER_PACKAGES = ("clib", "nlp", "estimation", "configurations", "baselines", "fmu")
 
 
 def test_the_controller_package_shows_its_layers():

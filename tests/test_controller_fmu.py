@@ -84,17 +84,17 @@ def test_validate_and_model_description(controller_fmu):
     assert "resources/controller/nmpc.py" in names and "resources/fmu_src/leg.py" in names
     # no generated or compiled solver: it is built at run time; the only C is the hand-written
     # kind, compiled at run time too: the condensed solver's driver and QP solver
-    # (controller/nlp/csrc) and the robust NMPC's mechanisms (controller/estimation/csrc)
-    c_folders = ("resources/controller/nlp/csrc/", "resources/controller/estimation/csrc/")
+    # (controller/nlp/csrc) and the robust NMPC's mechanisms (controller/clib/csrc)
+    c_folders = ("resources/controller/nlp/csrc/", "resources/controller/clib/csrc/")
     assert not any(n.endswith(".so") and "resources/" in n for n in names)
     assert not any(n.endswith(".c") and "resources/" in n and not n.startswith(c_folders)
                    for n in names)
     assert {"resources/controller/nlp/csrc/nmpc_rti_condensed.c",
             "resources/controller/nlp/csrc/dense_qp.c",
-            "resources/controller/estimation/csrc/estimation.c",
-            "resources/controller/estimation/csrc/force_rate_offset.c",
-            "resources/controller/estimation/csrc/force_velocity_slope.c",
-            "resources/controller/estimation/csrc/excitation_forecast.c"} <= set(names)
+            "resources/controller/clib/csrc/estimation.c",
+            "resources/controller/clib/csrc/force_rate_offset.c",
+            "resources/controller/clib/csrc/force_velocity_slope.c",
+            "resources/controller/clib/csrc/excitation_forecast.c"} <= set(names)
     root = ET.fromstring(zipfile.ZipFile(controller_fmu).read("modelDescription.xml"))
     assert root.find("ModelStructure/InitialUnknowns") is not None
 

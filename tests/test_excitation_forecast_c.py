@@ -1,4 +1,4 @@
-"""The periodic excitation forecast in C (controller/estimation/csrc/excitation_forecast.c, bound
+"""The periodic excitation forecast in C (controller/clib/csrc/excitation_forecast.c, bound
 by controller.excitation): a snapshot restored into a fresh instance continues bit for bit, a
 forged state is refused by its field, the largest settings run and larger ones are refused by
 name, non-finite excitations leave every output finite, and the interval means sum as numpy

@@ -1,4 +1,4 @@
-"""The dF_T/dt offset estimator's C port (controller/estimation/csrc/force_rate_offset.c through
+"""The dF_T/dt offset estimator's C port (controller/clib/csrc/force_rate_offset.c through
 controller/estimation/offset.py): a snapshot continues bit for bit in a fresh instance, sizes
 the C code does not hold are refused by name, and non-finite inputs leave the outputs finite."""
 
@@ -11,8 +11,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from controller import clib
 from controller.configurations.variants import make_nmpc
-from controller.estimation import clib
 from controller.estimation.offset import EstimatorSettings, ForceRateOffsetEstimator
 from fmu_src import leg
 from fmu_src.fmi import state_format

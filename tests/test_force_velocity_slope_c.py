@@ -1,4 +1,4 @@
-"""The force-velocity slope estimator in C (controller/estimation/csrc/force_velocity_slope.c)
+"""The force-velocity slope estimator in C (controller/clib/csrc/force_velocity_slope.c)
 behind its Python binding (controller/estimation/slope.py): a snapshot continues bit for bit in
 a fresh instance, the largest sizes are refused by name, non-finite and held inputs add nothing,
 and the fit is the weighted least squares of the pairs it took."""

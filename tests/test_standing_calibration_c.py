@@ -1,4 +1,4 @@
-"""The standing calibration and the noise estimate in C (controller/estimation/csrc/
+"""The standing calibration and the noise estimate in C (controller/clib/csrc/
 standing_calibration.c, measurement_noise.c): what their Python bindings add to the older
 tests: the C state as a snapshot, the window's size limit, non-finite samples, the C root
 finder's tolerance, the median's two cases."""

@@ -18,9 +18,9 @@ Public face:
   second differences (:func:`~controller.estimation.noise.noise_sigma`), which the standing
   calibration measures and the identifier and the offset estimator are set from.
 
-- :mod:`controller.estimation.clib`: the C library the mechanisms run in (``csrc/``, one source
-  for both controller FMUs: the native one compiles it, the Python classes here are its
-  bindings), its loader and the shapes the bindings share (a C state, a generated function).
+
+Each estimator's arithmetic is C (:mod:`controller.clib`, ``controller/clib/csrc``: one source
+for both controller FMUs); the classes here are its bindings.
 
 The estimators use the NMPC (:mod:`controller.nmpc`) and the NLP (:mod:`controller.nlp`), never
 a configuration or an FMU. The modules are imported by name, not re-exported here.

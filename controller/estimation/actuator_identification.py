@@ -19,10 +19,10 @@ replaces the told actuator only on evidence (and, with noisy measurements, a lon
 a noise allowance: :meth:`ActuatorIdentifier.set_measurement_noise`). :class:`ActuatorProbe` is
 the push while standing that gives it that evidence before the first hop.
 
-Both mechanisms are written once, in C: ``controller/estimation/csrc/actuator_identification.h``
+Both mechanisms are written once, in C: ``controller/clib/csrc/actuator_identification.h``
 (the reconstruction, the bank, the evidence, the decision rules and the noise window, with their
 formulas) and ``csrc/actuator_probe.h`` (the probe's rule); both controller FMUs run that source
-(:mod:`controller.estimation.clib`). What stays here: the settings and their checks, the
+(:mod:`controller.clib`). What stays here: the settings and their checks, the
 candidate grid, the CasADi Function of the lag's sample coefficients the C code calls
 (:func:`lag_sample_function`, from :func:`fmu_src.actuator.lag_decay`: the model equation), and
 the binding.
@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from controller.estimation import clib
+from controller import clib
 from fmu_src.actuator import ActuatorParameters, lag_decay
 from fmu_src.checks import require_in_range
 from fmu_src.compiled import CompiledFunction

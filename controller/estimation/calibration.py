@@ -34,7 +34,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from controller.estimation import clib
+from controller import clib
 from controller.nlp.formulation import MODEL_PARAMETER_NAMES
 from fmu_src import contraction, geometry, symbolic
 from fmu_src.checks import require_in_range

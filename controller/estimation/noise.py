@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from controller.estimation import clib
+from controller import clib
 
 
 @functools.cache

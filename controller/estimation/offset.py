@@ -23,10 +23,10 @@ standing calibration) the measured force is filtered too (:attr:`ForceRateOffset
 and the offset handed to the NMPC is the estimate shrunk by ``noise_sigmas`` times the noise
 left in it (:attr:`ForceRateOffsetEstimator.nmpc_offset`).
 
-The estimator's arithmetic is written once, in C (``controller/estimation/csrc/force_rate_offset.c``,
+The estimator's arithmetic is written once, in C (``controller/clib/csrc/force_rate_offset.c``,
 its header has the formulas), and run from that source by both controller FMUs; this module
 checks the settings, builds the CasADi Function of the inner model's one-interval force that
-the C code calls, and holds the C state (:mod:`controller.estimation.clib`).
+the C code calls, and holds the C state (:mod:`controller.clib`).
 
 :class:`controller.configurations.robust.EstimatingNmpc` runs it beside the NMPC, in the robust
 configuration's order.
@@ -43,7 +43,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-from controller.estimation import clib
+from controller import clib
 from controller.nmpc import NmpcController
 from fmu_src.checks import require_in_range
 from fmu_src.compiled import CompiledFunction

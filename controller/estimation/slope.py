@@ -38,7 +38,7 @@ estimate through the NLP parameter ``force_velocity_slope``
 
 The estimator itself (the history, the held-sample and informative-sample tests, the least
 squares, the clip and the deadband, with their formulas) is C, one source for both controller
-FMUs: ``csrc/force_velocity_slope.c`` / ``.h`` (:mod:`controller.estimation.clib`). This module
+FMUs: ``csrc/force_velocity_slope.c`` / ``.h`` (:mod:`controller.clib`). This module
 keeps the settings and their checks, the regressor's equation (:func:`slope_regressor_function`,
 CasADi, generated to C and called from the C code) and the binding.
 """
@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controller.estimation import clib
+from controller import clib
 from controller.nlp.formulation import MODEL_PARAMETER_NAMES, SCALING_MODEL
 from controller.nmpc import FORCE_VELOCITY_SLOPES, NmpcController
 from fmu_src import curves, geometry, symbolic

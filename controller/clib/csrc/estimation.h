@@ -1,6 +1,6 @@
 /* The robust NMPC's mechanisms in C, one source for both controller FMUs.
  *
- * The PythonFMU controller calls them through ctypes (controller/estimation/clib.py compiles
+ * The PythonFMU controller calls them through ctypes (controller/clib/__init__.py compiles
  * every .c file of this folder into one shared library); the native controller FMU compiles the
  * same files. Each mechanism has
  *

@@ -1,4 +1,6 @@
-"""The C library of the robust NMPC's mechanisms (``controller/estimation/csrc``), for Python.
+"""The C library of the robust NMPC's mechanisms (``controller/clib/csrc``), for Python.
+
+The bottom layer of :mod:`controller` (it imports nothing of it).
 
 Every mechanism of the robust configuration that keeps a state from sample to sample is written
 once, in C (``csrc/<mechanism>.c``/``.h``; ``csrc/estimation.h`` says how they are built), and
@@ -7,10 +9,11 @@ PythonFMU controller calls them through this binding. :func:`library` compiles e
 file of the folder into one shared library in the solver cache (:func:`fmu_src.cache.cache_root`,
 keyed by the sources' digest, the compiler and the flags) on first use.
 
-The Python classes of the mechanisms (:mod:`controller.estimation`) check the settings, fill
-the C settings struct and keep the C state in a buffer of its size (:class:`CState`: a
-snapshot is a copy of its bytes). Model equations stay CasADi expressions: a mechanism that
-needs one gets the generated function as an :class:`EstFunction` (:func:`c_function`).
+The Python classes of the mechanisms (:mod:`controller.estimation`,
+:mod:`controller.excitation`) check the settings, fill the C settings struct and keep the C
+state in a buffer of its size (:class:`CState`: a snapshot is a copy of its bytes). Model
+equations stay CasADi expressions: a mechanism that needs one gets the generated function as
+an :class:`EstFunction` (:func:`c_function`).
 """
 
 from __future__ import annotations

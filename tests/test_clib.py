@@ -1,4 +1,4 @@
-"""The binding of the mechanisms' C library (controller/estimation/clib.py): a generated CasADi
+"""The binding of the mechanisms' C library (controller/clib/__init__.py): a generated CasADi
 Function called from the C side gives CasADi's own values, and a C state round-trips."""
 
 import ctypes
@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controller.estimation import clib
+from controller import clib
 from fmu_src.compiled import CompiledFunction
 
 
