@@ -35,6 +35,10 @@ from fmu_src.fmi.parameters import PLANT
 
 STEP = 1e-3
 GOAL_RTF = 4.0
+#: Issue 27's goals for the FMU default configuration (robust) through the PythonFMU pair: the
+#: closed loop's real-time factor and the controller's doStep median [us].
+GOAL_ROBUST_RTF = 8.0
+GOAL_ROBUST_DO_STEP_US = 60.0
 PLANT_OUTPUTS = PLANT.names("output")
 CONTROLLER_INPUTS = CONTROLLER.names("input")
 CONTROLLER_OUTPUTS = CONTROLLER.names("output")
@@ -196,8 +200,10 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
     scalars: list[Scalar] = []
     goals: list[Goal] = []
     loops: dict[str, dict] = {}
-    # the default configuration, which the native NMPC is built for: the same NLP on both
-    # (the PythonFMU NMPC's own default, robust, estimates: docs/actuator.md has its cost)
+    # the headline: the controller FMU's own default configuration, robust (its estimators and
+    # the impulse cost around the NMPC); beside it the default configuration, which the native
+    # NMPC is built for: the same NLP on both
+    robust = {"solve_deadline": 0.0, "configuration": "robust"}
     parameters = {"solve_deadline": 0.0, "configuration": "default"}
     warm = int(round(warm_up_duration / STEP))
     with tempfile.TemporaryDirectory(prefix="bench_fmus_") as tmp:
@@ -205,8 +211,10 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
         plant, controller = build_all(dest)[:2]
         null_plant, null_controller = build_null_fmus(dest / "null")
         configurations = [("trivial", "trivial FMUs", null_plant, null_controller, {}, None),
-                          ("python", "PythonFMU plant + NMPC", plant, controller, parameters,
-                           "cosim.trivial")]
+                          ("python_robust", "PythonFMU plant + NMPC, robust (the FMU default)",
+                           plant, controller, robust, "cosim.trivial"),
+                          ("python", "PythonFMU plant + NMPC, default configuration", plant,
+                           controller, parameters, "cosim.trivial")]
         if native:
             try:
                 from cosim.export.native import build_native_fmus
@@ -237,6 +245,14 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
     rtf = next(s.value for s in scalars if s.id == "cosim.python.real_time_factor")
     goals.append(Goal("cosim.python.rtf", f"closed loop through the PythonFMU FMUs: real-time "
                       f"factor >= {GOAL_RTF:g}", "cosim.python.real_time_factor", rtf, GOAL_RTF, ">="))
+    robust_rtf = next(s.value for s in scalars if s.id == "cosim.python_robust.real_time_factor")
+    goals.append(Goal("cosim.python_robust.rtf", "closed loop through the PythonFMU FMUs, robust: "
+                      f"real-time factor >= {GOAL_ROBUST_RTF:g}",
+                      "cosim.python_robust.real_time_factor", robust_rtf, GOAL_ROBUST_RTF, ">="))
+    do_step = next(f.median for f in figures if f.id == "cosim.python_robust.controller_doStep")
+    goals.append(Goal("cosim.python_robust.controller_doStep", "PythonFMU controller doStep with "
+                      f"robust: median <= {GOAL_ROBUST_DO_STEP_US:g} us",
+                      "cosim.python_robust.controller_doStep", do_step, GOAL_ROBUST_DO_STEP_US, "<="))
     return {"config": {"duration_s": duration, "warm_up_duration_s": warm_up_duration,
                        "step_s": STEP, "order": "gauss-seidel",
                        "exchange_repetitions": exchange_repetitions,

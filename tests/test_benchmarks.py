@@ -101,10 +101,12 @@ def test_expected_figures_and_goals(quick_results: tuple[dict, str]) -> None:
     for model in ("linearised", "regression", "undamped", "full_range"):
         assert {f"model.{model}.{way}" for way in ("scalar", "map", "compiled")} <= ids
     assert {"nmpc.ipopt.solve", "nmpc.rti.solve", "cosim.python.step", "cosim.python.plant_doStep",
-            "cosim.python.controller_doStep", "cosim.trivial.step"} <= ids
+            "cosim.python.controller_doStep", "cosim.trivial.step",
+            "cosim.python_robust.controller_doStep", "cosim.python_robust.nmpc_solve"} <= ids
     goals = {g["id"]: g for g in results["goals"]}
     assert {"model.linearised.batched", "nmpc.rti.median", "nmpc.rti.p99", "nmpc.rti.max",
-            "nmpc.rti.speedup", "cosim.python.rtf"} <= set(goals)
+            "nmpc.rti.speedup", "cosim.python.rtf", "cosim.python_robust.rtf",
+            "cosim.python_robust.controller_doStep"} <= set(goals)
     for goal in goals.values():
         assert isinstance(goal["met"], bool) and _positive(goal["value"]) and _positive(goal["limit"])
     nmpc = results["sections"]["nmpc"]
