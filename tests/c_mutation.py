@@ -1,0 +1,179 @@
+"""Mutation testing of the robust NMPC's C mechanisms (``controller/clib/csrc``), on demand.
+
+mutmut mutates Python only; the mechanisms' arithmetic is C. This driver mutates a C source with
+universalmutator (``mutate FILE c``, from the package index: the ``mutation`` extra), and for each
+mutant (all, or a seeded random sample) writes it into a scratch copy of the repository, compiles
+it (a mutant that does not compile is "invalid", not counted) and runs the mechanism's fast tests
+(:data:`TESTS`) there with ``-x``: a test failure or a timeout kills it, otherwise it survives.
+The scratch copy has its own compiled-code cache, so the project's cache is not touched.
+
+    .venv/bin/pip install -e ".[test,mutation]"
+    nice -n 15 .venv/bin/python tests/c_mutation.py [--sample N] [--seed S] [--out FILE] [SOURCE ...]
+
+SOURCE: file names in ``controller/clib/csrc`` (default: every one in :data:`TESTS`). The report
+(``--out``, default ``results/c_mutation.json``) lists every survivor with its line, the original
+and the mutated text; docs/testing.md lists and explains them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CSRC = Path("controller/clib/csrc")
+#: The fast tests of each mechanism's C source (its port's tests and its binding's).
+TESTS = {
+    "force_rate_offset.c": ["tests/test_force_rate_offset_c.py", "tests/test_estimation.py"],
+    "force_velocity_slope.c": ["tests/test_force_velocity_slope_c.py",
+                               "tests/test_slope_estimation.py"],
+    "standing_calibration.c": ["tests/test_standing_calibration_c.py", "tests/test_estimation.py",
+                               "tests/test_standing.py"],
+    "measurement_noise.c": ["tests/test_standing_calibration_c.py", "tests/test_estimation.py"],
+    "actuator_identification.c": ["tests/test_actuator_identification_c.py",
+                                  "tests/test_actuator_identification.py"],
+    "actuator_probe.c": ["tests/test_actuator_identification_c.py",
+                         "tests/test_actuator_identification.py"],
+    "excitation_forecast.c": ["tests/test_excitation_forecast_c.py", "tests/test_nmpc_actuator.py"],
+}
+#: A mutant's tests taking longer than this [s] (an endless loop) count as killed.
+TIMEOUT = 600.0
+
+
+def tracked_files() -> list[str]:
+    done = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True)
+    return done.stdout.splitlines()
+
+
+def scratch_copy(target: Path) -> None:
+    """The tracked files of the working tree (as they are now) into ``target``."""
+    for name in tracked_files():
+        source = ROOT / name
+        if source.is_file():
+            destination = target / name
+            destination.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, destination)
+
+
+def generate_mutants(source: Path, directory: Path) -> list[Path]:
+    """universalmutator's mutants of ``source`` (C rules, no compile check: done per mutant)."""
+    tool = shutil.which("mutate", path=str(Path(sys.executable).parent)) or shutil.which("mutate")
+    if tool is None:
+        raise SystemExit("error: universalmutator's `mutate` is not installed (allowed: "
+                         "pip install -e \".[test,mutation]\")")
+    directory.mkdir(parents=True, exist_ok=True)
+    subprocess.run([tool, str(source), "c", "--noCheck", "--mutantDir", str(directory)],
+                   cwd=directory, capture_output=True, text=True, check=True)
+    return sorted(directory.glob(f"{source.stem}.mutant.*{source.suffix}"),
+                  key=lambda p: int(p.name.split(".mutant.")[1].split(".")[0]))
+
+
+def changed_line(original: list[str], mutant: list[str]) -> tuple[int, str, str]:
+    """(line number, original text, mutated text) of the first line that differs."""
+    for number, (before, after) in enumerate(zip(original, mutant, strict=False), start=1):
+        if before != after:
+            return number, before.strip(), after.strip()
+    return len(original), "", ""
+
+
+def compiles(tree: Path, name: str) -> bool:
+    done = subprocess.run(["gcc", "-std=c99", "-fsyntax-only", f"-I{tree / CSRC}",
+                           str(tree / CSRC / name)], capture_output=True, text=True)
+    return done.returncode == 0
+
+
+def run_tests(tree: Path, tests: list[str], environment: dict[str, str]) -> str:
+    """``killed`` or ``survived`` (a timeout kills)."""
+    try:
+        done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-n", "0",
+                               "-p", "no:cacheprovider", "-m", "not slow", *tests],
+                              cwd=tree, env=environment, capture_output=True, text=True,
+                              timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        return "killed"
+    return "survived" if done.returncode == 0 else "killed"
+
+
+def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: int,
+                  environment: dict[str, str]) -> dict:
+    source = tree / CSRC / name
+    original_text = source.read_text()
+    original = original_text.splitlines()
+    if run_tests(tree, TESTS[name], environment) != "survived":
+        raise SystemExit(f"error: the tests of {name} fail on the unmutated sources in the "
+                         "scratch copy (allowed: a tree whose tests pass)")
+    mutants = generate_mutants(source, work / "mutants" / name)
+    chosen = mutants if sample is None or sample >= len(mutants) else sorted(
+        random.Random(seed).sample(mutants, sample), key=mutants.index)
+    counts = {"generated": len(mutants), "run": 0, "invalid": 0, "killed": 0, "survived": 0}
+    survivors = []
+    try:
+        for mutant in chosen:
+            text = mutant.read_text()
+            source.write_text(text)
+            if not compiles(tree, name):
+                counts["invalid"] += 1
+                continue
+            counts["run"] += 1
+            verdict = run_tests(tree, TESTS[name], environment)
+            counts[verdict] += 1
+            if verdict == "survived":
+                line, before, after = changed_line(original, text.splitlines())
+                survivors.append({"mutant": mutant.name, "line": line, "original": before,
+                                  "mutated": after})
+            print(f"{name} {mutant.name}: {verdict}", flush=True)
+    finally:
+        source.write_text(original_text)
+    checked = counts["killed"] + counts["survived"]
+    counts["score"] = counts["killed"] / checked if checked else float("nan")
+    return {**counts, "survivors": survivors}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("sources", nargs="*", default=sorted(TESTS),
+                        help="C files of controller/clib/csrc (default: all with tests)")
+    parser.add_argument("--sample", type=int, default=None,
+                        help="mutants per file, drawn at random (default: all)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sample (default 0)")
+    parser.add_argument("--out", type=Path, default=Path("results/c_mutation.json"),
+                        help="JSON report (default results/c_mutation.json)")
+    args = parser.parse_args(argv)
+    unknown = [s for s in args.sources if s not in TESTS]
+    if unknown:
+        print(f"error: sources {unknown} (allowed: {', '.join(sorted(TESTS))})", file=sys.stderr)
+        return 2
+    if args.sample is not None and args.sample < 1:
+        print(f"error: --sample {args.sample} (allowed: >= 1)", file=sys.stderr)
+        return 2
+    report: dict = {"tool": "universalmutator (mutate FILE c)", "sample": args.sample,
+                    "seed": args.seed, "files": {}}
+    start = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="c-mutation-") as tmp:
+        work = Path(tmp)
+        tree = work / "tree"
+        scratch_copy(tree)
+        environment = dict(os.environ, TENDON_FORCE_NMPC_CACHE=str(work / "cache"),
+                           PYTHONPATH=str(tree))
+        for name in args.sources:
+            report["files"][name] = mutate_source(name, tree, work, args.sample, args.seed,
+                                                  environment)
+    report["wall_time_s"] = time.monotonic() - start
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    for name, r in report["files"].items():
+        print(f"{name}: {r['generated']} generated, {r['run']} run, {r['invalid']} invalid, "
+              f"{r['killed']} killed, {r['survived']} survived, score {r['score']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
