@@ -40,6 +40,13 @@ Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot
 9. the cost switch once a plan binds the threshold (:class:`BindingCostSwitch`);
 10. the identifier records the command sent.
 
+The order and the rules are C, written once for both controller FMUs
+(``controller/clib/csrc/robust_composition.h``): the composition calls the mechanisms' C functions
+directly and each NMPC through an ops table (:class:`controller.estimation.nmpc_ops.NmpcOps`,
+ctypes callbacks into the :class:`NmpcController` here; the native FMU's own NMPC there). This
+module is its binding: the settings and the C state (the cost switch's), the NMPCs' own state
+and the results they return.
+
 :func:`controller.configurations.variants.with_estimation` builds the robust set; the other
 configurations' ``standing_calibration`` and ``offset_estimation`` use the same composition
 with only those.
@@ -47,100 +54,161 @@ with only those.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Mapping, Sequence
+import ctypes
+import functools
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from controller import clib
 from controller.estimation.actuator_identification import ActuatorAdaptation
 from controller.estimation.calibration import StandingCalibration
+from controller.estimation.nmpc_ops import COST_WEIGHT_NAMES, MAX_MEASUREMENT, NmpcOps
 from controller.estimation.offset import ForceRateOffsetEstimator
 from controller.estimation.slope import ForceVelocitySlopeEstimator
 from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import ControllerStats, NmpcController, StepResult, StepStatus
 from fmu_src.leg import HoppingParameters
 
-#: Relative change of w_P below which :class:`SlopeScaledWorkWeight` keeps the one in use (a
-#: new run-time parameter set per sample would cost a validation each).
+#: Relative change of w_P below which the slope-scaled w_P keeps the one in use (a new
+#: run-time parameter set per sample would cost a validation each).
 WORK_WEIGHT_STEP = 0.05
 #: A plan binds the threshold when its predicted peak is within this of it [N]
 #: (:class:`BindingCostSwitch`).
 BINDING_MARGIN = 1.0
 
+_STANDING, _SOLVED, _PROBE, _FAILED = 0, 1, 2, 3   # robust_composition.h's kinds
+_ERRORS = {1: "an NMPC op failed", 2: "a mechanism's C code failed",
+           3: "a measurement of another length (allowed: 5 to 8 values)"}
+_voidp = ctypes.c_void_p
+
+
+class _WorkWeightRule(ctypes.Structure):
+    """``RobustWorkWeight``."""
+
+    _fields_ = [("base_weight", ctypes.c_double), ("library_slope", ctypes.c_double),
+                ("exponent", ctypes.c_double)]
+
+
+class _Settings(ctypes.Structure):
+    """``RobustCompositionSettings``."""
+
+    _fields_ = [("start", _voidp), ("adaptation", _voidp), ("adaptation_state", _voidp),
+                ("calibration_settings", _voidp), ("calibration", _voidp),
+                ("slope_settings", _voidp), ("slope", _voidp), ("slope_regressor", _voidp),
+                ("offset_settings", _voidp), ("offset", _voidp), ("offset_next_force", _voidp),
+                ("lag_offset_next_force", _voidp), ("work_weight", _WorkWeightRule),
+                ("base_work_weight", ctypes.c_double), ("work_weight_step", ctypes.c_double),
+                ("binding_margin", ctypes.c_double),
+                ("bound_cost", ctypes.c_double * len(COST_WEIGHT_NAMES)),
+                ("unbound_cost", ctypes.c_double * len(COST_WEIGHT_NAMES)),
+                ("has_work_weight", ctypes.c_int), ("has_cost_switch", ctypes.c_int)]
+
+
+class _State(ctypes.Structure):
+    """``RobustCompositionState``: a view of the C state's bytes."""
+
+    _fields_ = [("bound", ctypes.c_int), ("reserved", ctypes.c_int)]
+
+
+class _Output(ctypes.Structure):
+    """``RobustStepOutput``."""
+
+    _fields_ = [("command", ctypes.c_double), ("peak", ctypes.c_double),
+                ("offset", ctypes.c_double), ("status", ctypes.c_int), ("kind", ctypes.c_int),
+                ("error", ctypes.c_int), ("offset_given", ctypes.c_int), ("nmpc", ctypes.c_int),
+                ("reserved", ctypes.c_int)]
+
+
+@functools.cache
+def _composition_c() -> dict:
+    """The composition's C functions, its structs' sizes checked against the C ones."""
+    for name, ours in (("robust_composition_settings", _Settings),
+                       ("robust_composition_state", _State), ("robust_step_output", _Output)):
+        theirs = clib.declare(f"{name}_size", ctypes.c_long)()
+        if theirs != ctypes.sizeof(ours):
+            raise clib.EstimationLibraryError(f"{name}: {theirs} bytes in C, "
+                                              f"{ctypes.sizeof(ours)} in its Python mirror")
+    c_int, c_double = ctypes.c_int, ctypes.c_double
+    return {"step": clib.declare("robust_composition_step", c_int, _voidp, _voidp, _voidp,
+                                 c_int, c_double, c_int, _voidp),
+            "reset": clib.declare("robust_composition_reset", c_int, _voidp, _voidp),
+            "check": clib.declare("robust_composition_state_check", c_int, _voidp, _voidp),
+            "work_weight": clib.declare("robust_work_weight", c_double, _voidp, c_double)}
+
+
+class WorkWeightOfSlope:
+    """w_P [1] as a function of the force-velocity slope s [1]:
+    ``base_weight min(1, (s / library_slope)^exponent)`` (``robust_work_weight`` in
+    ``csrc/robust_composition.c``, the one home of the formula: calling this object calls it).
+
+    Args:
+        base_weight: w_P at and above the library slope [1].
+        library_slope: s_library [1].
+        exponent: [1].
+    """
+
+    def __init__(self, base_weight: float, library_slope: float, exponent: float) -> None:
+        self.rule = _WorkWeightRule(float(base_weight), float(library_slope), float(exponent))
+        self._address = ctypes.addressof(self.rule)
+
+    def __call__(self, slope: float) -> float:
+        return _composition_c()["work_weight"](self._address, float(slope))
+
 
 class SlopeScaledWorkWeight:
     """The positive-work weight w_P [1] as a function of the force-velocity slope in use
-    (:func:`controller.configurations.variants.robust_positive_work_weight`).
+    (:func:`controller.configurations.variants.robust_positive_work_weight`); the composition's
+    C code gives it to the NMPC when it differs from the one in use by more than
+    :data:`WORK_WEIGHT_STEP` of either.
 
     Args:
-        weight_of_slope: w_P for a slope [1].
-        base_weight: the w_P the NMPC was built with (:meth:`reset` returns to it).
+        weight_of_slope: w_P for a slope [1], a :class:`WorkWeightOfSlope` (its ``rule`` is what
+            the C code evaluates).
+        base_weight: the w_P the NMPC was built with (a reset returns to it).
     """
 
-    def __init__(self, weight_of_slope: Callable[[float], float], base_weight: float) -> None:
+    def __init__(self, weight_of_slope: WorkWeightOfSlope, base_weight: float) -> None:
+        if not isinstance(getattr(weight_of_slope, "rule", None), _WorkWeightRule):
+            raise ValueError(f"weight_of_slope = {weight_of_slope!r} (allowed: a "
+                             "WorkWeightOfSlope, the formula the C composition evaluates)")
         self.weight_of_slope = weight_of_slope
         self.base_weight = float(base_weight)
 
-    def update(self, nmpc: NmpcController, slope: float) -> None:
-        """Give ``nmpc`` the weight of ``slope`` [1] when it differs from the one in use by more
-        than :data:`WORK_WEIGHT_STEP` of either."""
-        weight = float(self.weight_of_slope(slope))
-        current = nmpc.runtime.positive_work_weight
-        if abs(weight - current) > WORK_WEIGHT_STEP * max(weight, current):
-            nmpc.update_runtime(positive_work_weight=weight)
-
-    def reset(self, nmpc: NmpcController) -> None:
-        """``nmpc`` back to the base weight."""
-        if nmpc.runtime.positive_work_weight != self.base_weight:
-            nmpc.update_runtime(positive_work_weight=self.base_weight)
-
 
 class BindingCostSwitch:
-    """Run-time cost weights (``RuntimeParameters`` field names) that the NMPC takes on the first
+    """Run-time cost weights (``RuntimeParameters`` field names: those of
+    :data:`controller.estimation.nmpc_ops.COST_WEIGHT_NAMES`) that the NMPC takes on the first
     sample whose plan binds the threshold (its predicted peak within :data:`BINDING_MARGIN` of
-    it), for good (until :meth:`reset`); before it, the weights it was built with. Only an NMPC
-    whose structure has ``impulse_cost`` takes them (after a hand-over to the actuator-aware
-    NMPC, which has none, that one keeps its own).
+    it), for good (until a reset); before it, the weights it was built with. Only an NMPC whose
+    structure has ``impulse_cost`` takes them (after a hand-over to the actuator-aware NMPC,
+    which has none, that one keeps its own). The switch is the composition's C code.
 
     Args:
         bound: the weights once bound.
-        unbound: the weights before (:meth:`reset` returns to them).
+        unbound: the weights before (a reset returns to them).
     """
 
     def __init__(self, bound: Mapping[str, float], unbound: Mapping[str, float]) -> None:
         if set(bound) != set(unbound):
             raise ValueError(f"bound names {sorted(bound)} and unbound names {sorted(unbound)} "
                              "(allowed: the same weights)")
+        if set(bound) != set(COST_WEIGHT_NAMES):
+            raise ValueError(f"cost weight names {sorted(bound)} (allowed: "
+                             f"{', '.join(COST_WEIGHT_NAMES)})")
         self.bound_cost = dict(bound)
         self.unbound_cost = dict(unbound)
-        #: whether a plan has bound the threshold (then ``bound_cost`` is in use)
-        self.bound = False
+        self._state: _State | None = None   # the composition's C state, once it runs it
 
-    def update(self, nmpc: NmpcController, result: StepResult) -> None:
-        """After ``nmpc``'s step: switch once its plan binds the threshold (from the next
-        sample's solve on)."""
-        if (not self.bound and result.predicted_peak_tendon_force
-                >= nmpc.runtime.force_threshold - BINDING_MARGIN):
-            self.bound = True
-            if nmpc.settings.impulse_cost:
-                nmpc.update_runtime(**self.bound_cost)
-
-    def reset(self, nmpc: NmpcController) -> None:
-        """Unbound again, ``nmpc`` with the weights it was built with."""
-        if self.bound and nmpc.settings.impulse_cost:
-            nmpc.update_runtime(**self.unbound_cost)
-        self.bound = False
-
-    def snapshot(self) -> dict:
-        return {"bound": self.bound}
-
-    def restore(self, state: dict) -> None:
-        self.bound = bool(state["bound"])
+    @property
+    def bound(self) -> bool:
+        """Whether a plan has bound the threshold (then ``bound_cost`` is in use)."""
+        return self._state is not None and bool(self._state.bound)
 
 
 class EstimatingNmpc:
     """An NMPC with the robust configuration's mechanisms (module docstring), each optional,
-    behind the NMPC's ``step`` interface.
+    behind the NMPC's ``step`` interface; the sample runs in C (``robust_composition_step``).
 
     Args:
         controller: the NMPC it starts with (built with ``FormulationSettings(
@@ -157,6 +225,10 @@ class EstimatingNmpc:
         adaptation: the actuator identification and the hand-over to the actuator-aware NMPC
             (None: none); its ``controller`` must be ``controller``.
         record_offsets: keep every sample's offset in :attr:`offsets` (off for long FMU runs).
+
+    Attributes:
+        error: the exception of the NMPC op that made the last failed sample fail (a step that
+            failed returns 0 N with ``StepStatus.SOLVER_FAILURE``), else None.
     """
 
     def __init__(self, controller: NmpcController, offset: ForceRateOffsetEstimator | None = None,
@@ -186,6 +258,50 @@ class EstimatingNmpc:
         self.record_offsets = record_offsets
         #: every sample's offset estimate [N/s] (with ``record_offsets``)
         self.offsets: list[float] = []
+        self.error: BaseException | None = None
+        self._c = _composition_c()
+        if adaptation is not None:
+            self._ops = [adaptation.start_ops, adaptation.lag_ops]
+        else:
+            self._ops = [NmpcOps(controller)]
+        for ops in self._ops:
+            ops.calibration = calibration
+        self._sample = self._ops[0].sample
+        self._settings = self._c_settings()
+        self._state = clib.CState(ctypes.sizeof(_State))
+        self._view = _State.from_buffer(self._state.buffer)
+        if cost_switch is not None:
+            cost_switch._state = self._view
+        self._output = _Output()
+        self._pointers = (ctypes.addressof(self._settings), ctypes.addressof(self._state.buffer))
+        self._output_address = ctypes.addressof(self._output)
+
+    def _c_settings(self) -> _Settings:
+        """The C settings: the mechanisms' structs, the start NMPC's ops, the rules' values."""
+        config = _Settings(start=self._ops[0].address, work_weight_step=WORK_WEIGHT_STEP,
+                           binding_margin=BINDING_MARGIN)
+        if self.adaptation is not None:
+            config.adaptation, config.adaptation_state = self.adaptation.c_arguments
+            lag_offset = self.adaptation.lag_offset
+            if lag_offset is not None:
+                config.lag_offset_next_force = lag_offset.c_next_tendon_force
+        if self.calibration is not None:
+            config.calibration_settings, config.calibration = self.calibration.c_arguments
+        if self.slope is not None:
+            config.slope_settings, config.slope, config.slope_regressor = self.slope.c_arguments
+        if self.offset is not None:
+            config.offset_settings, config.offset = self.offset.c_arguments
+            config.offset_next_force = self.offset.c_next_tendon_force
+        if self.work_weight is not None:
+            config.has_work_weight = 1
+            config.work_weight = self.work_weight.weight_of_slope.rule
+            config.base_work_weight = self.work_weight.base_weight
+        if self.cost_switch is not None:
+            config.has_cost_switch = 1
+            for i, name in enumerate(COST_WEIGHT_NAMES):
+                config.bound_cost[i] = self.cost_switch.bound_cost[name]
+                config.unbound_cost[i] = self.cost_switch.unbound_cost[name]
+        return config
 
     # -- what runs now ------------------------------------------------------------------------
     @property
@@ -228,7 +344,7 @@ class EstimatingNmpc:
     @property
     def threshold_bound(self) -> bool:
         """Whether a plan has bound the threshold (:class:`BindingCostSwitch`)."""
-        return self.cost_switch is not None and self.cost_switch.bound
+        return self.cost_switch is not None and bool(self._view.bound)
 
     def plan(self) -> tuple[np.ndarray, np.ndarray]:
         """The running NMPC's plan (:meth:`NmpcController.plan`)."""
@@ -238,103 +354,44 @@ class EstimatingNmpc:
     def step(self, measurement: Sequence[float] | np.ndarray,
              applied_force: float | None = None) -> StepResult:
         """One sample: measurement [F_T N, L_MT m, V_MT m/s, a 1, e 1] -> actuator force [N],
-        through the mechanisms in the module docstring's order. ``applied_force``: the force
-        sensor's value, as for :meth:`NmpcController.step`."""
-        adaptation = self.adaptation
-        if adaptation is not None:                             # 1. identification, hand-over
-            adaptation.update(measurement)
-        nmpc = self.nmpc
-        result = self._standing(nmpc, measurement, applied_force)   # 2. standing calibration
-        if result is None:
-            result = self._assist(nmpc, measurement, applied_force)   # 3.-9.
-        if adaptation is not None:                             # 10. the command sent
-            adaptation.record(result.actuator_force)
-        return result
-
-    def _standing(self, nmpc: NmpcController, measurement: Sequence[float] | np.ndarray,
-                  applied_force: float | None) -> StepResult | None:
-        """The standing calibration's sample: the result while it waits (0 N), else None."""
-        calibration = self.calibration
-        if calibration is None or calibration.done:
-            return None
-        calibrated = calibration.update(measurement, nmpc.model)
-        if calibrated is not None:
-            nmpc.update_runtime(model=calibrated)
-            self._set_measurement_noise(calibration.noise)
-            if self.adaptation is not None:   # the weight standing showed (a carried load)
-                self.adaptation.identifier.set_body_weight(calibrated.body_weight)
-            return None
-        if calibration.done:
-            return None
-        if not all(math.isfinite(float(v)) for v in measurement[:5]):
-            # the NMPC's own handling: counted, reported as INVALID_INPUT, 0 N (no plan)
-            return nmpc.step(measurement, applied_force)
-        return StepResult(0.0, 0.0, StepStatus.OK, float(measurement[0]))
-
-    def _set_measurement_noise(self, noise: Sequence[float]) -> None:
-        """The noise standing showed [F_T N, L_MT m, V_MT m/s, a, e]: the identifier's window and
-        allowance, the offset estimators' force filter."""
-        if self.adaptation is not None:
-            self.adaptation.identifier.set_measurement_noise(noise[0], noise[2])
-        offsets = [self.offset]
-        if self.adaptation is not None and self.adaptation.lag_offset is not self.offset:
-            offsets.append(self.adaptation.lag_offset)
-        for offset in offsets:
-            if offset is not None:
-                offset.set_measurement_noise(noise[0])
-
-    def _assist(self, nmpc: NmpcController, measurement: Sequence[float] | np.ndarray,
-                applied_force: float | None) -> StepResult:
-        probe = None                                           # 3. the actuator probe
-        if self.adaptation is not None:
-            calibrated = self.calibration is not None and self.calibration.calibrated is not None
-            probe = self.adaptation.probe_command(calibrated)
-        if self.slope is not None:                             # 4. the slope estimate
-            slope = self.slope.update(measurement, nmpc.model_vector)
-            if slope != nmpc.estimated_force_velocity_slope:
-                nmpc.force_velocity_slope = slope
-            work_weight = self.running_work_weight             # 5. w_P of the slope
-            if work_weight is not None:
-                work_weight.update(nmpc, slope)
-        offset = self.running_offset
-        if offset is not None:                                 # 6. the offset estimate
-            nmpc.force_rate_offset = offset.update(measurement)
-            if self.record_offsets:
-                self.offsets.append(nmpc.force_rate_offset)
-            if offset.force_gain < 1.0:   # a noisy force: the NMPC starts from the filtered
-                measurement = np.array(measurement, dtype=float)
-                measurement[0] = offset.filtered_force
-        if probe is None:                                      # 7. the solve
-            result = nmpc.step(measurement, applied_force)
-        else:   # the probe: its command, the NMPC's bookkeeping
-            nmpc.observe_excitation(float(measurement[4]))
-            force = float(measurement[0])
-            result = nmpc.send(probe, force if math.isfinite(force) else 0.0)
-        if offset is not None:                                 # 8. the next force's prediction
-            offset.predict(measurement, nmpc.acting_force, nmpc.model_vector,
-                           nmpc.applied_at_sample_start)
-        if self.cost_switch is not None:                       # 9. the cost switch
-            self.cost_switch.update(nmpc, result)
-        return result
+        through the mechanisms in the module docstring's order (``robust_composition_step``).
+        ``applied_force``: the force sensor's value, as for :meth:`NmpcController.step`. A
+        sample an NMPC op or a mechanism fails is 0 N with ``StepStatus.SOLVER_FAILURE``
+        (:attr:`error` keeps why)."""
+        sample = self._sample
+        buffer = sample.buffer
+        n = len(measurement)
+        for i in range(min(n, MAX_MEASUREMENT)):
+            buffer[i] = float(measurement[i])
+        sample.measurement = measurement
+        sample.result = None
+        with_applied = applied_force is not None
+        out = self._output
+        self._c["step"](*self._pointers, sample.address, n,
+                        float(applied_force) if with_applied else 0.0, with_applied,
+                        self._output_address)
+        if self.record_offsets and out.offset_given:
+            self.offsets.append(out.offset)
+        kind = out.kind
+        if kind == _SOLVED or kind == _PROBE:
+            return sample.result
+        if kind == _STANDING:
+            return StepResult(0.0, 0.0, StepStatus.OK, float(measurement[0]))
+        self.error = sample.error or RuntimeError(_ERRORS.get(out.error, f"error {out.error}"))
+        sample.error = None
+        return StepResult(0.0, 0.0, StepStatus.SOLVER_FAILURE, 0.0)
 
     # -- life cycle ---------------------------------------------------------------------------
     def reset(self) -> None:
         """Back to the start: the first NMPC, no estimate, unbound, nothing identified."""
-        if self.adaptation is not None:   # first: it decides which NMPC runs
-            self.adaptation.reset()
-        c = self.controller
-        c.reset()
-        if self.offset is not None:
-            self.offset.reset()
+        if self.adaptation is not None:
+            self.adaptation.reset_controllers()
+        self.controller.reset()
+        if self._c["reset"](*self._pointers):   # the C states, and the start NMPC's values
+            error, self._sample.error = self._sample.error, None
+            raise RuntimeError("the robust composition's reset failed") from error
         if self.calibration is not None:
-            self.calibration.reset()
-        if self.slope is not None:
-            self.slope.reset()
-            c.force_velocity_slope = None   # the model's until the first estimate
-        if self.work_weight is not None:
-            self.work_weight.reset(c)
-        if self.cost_switch is not None:
-            self.cost_switch.reset(c)
+            self.calibration.calibrated = None
         self.offsets = []
 
     def close(self) -> None:
@@ -345,9 +402,10 @@ class EstimatingNmpc:
 
     def snapshot(self) -> dict:
         """Everything that evolves from step to step, as plain data (the running NMPC's
-        :meth:`~NmpcController.snapshot`, each mechanism's), for FMU get/set state; see
-        :meth:`restore`."""
-        state: dict = {"controller": self.nmpc.snapshot(), "offsets": list(self.offsets)}
+        :meth:`~NmpcController.snapshot`, the composition's C state, each mechanism's), for FMU
+        get/set state; see :meth:`restore`."""
+        state: dict = {"controller": self.nmpc.snapshot(), "offsets": list(self.offsets),
+                       "composition": self._state.snapshot()}
         for name, part in self._parts():
             state[name] = part.snapshot()
         offset = self.running_offset
@@ -356,7 +414,14 @@ class EstimatingNmpc:
         return state
 
     def restore(self, state: dict) -> None:
-        """Return to a :meth:`snapshot` of an EstimatingNmpc built alike."""
+        """Return to a :meth:`snapshot` of an EstimatingNmpc built alike (ValueError for a
+        composition state its C check refuses: the state stays)."""
+        before = self._state.snapshot()
+        self._state.restore(state["composition"])
+        if self._c["check"](*self._pointers):
+            self._state.restore(before)
+            raise ValueError("composition state: bound out of range (allowed: a snapshot of "
+                             "an EstimatingNmpc built alike)")
         if self.adaptation is not None:   # first: it decides which NMPC runs
             self.adaptation.restore(state["adaptation"])
         self.nmpc.restore(state["controller"])   # its run-time weights included
@@ -371,9 +436,9 @@ class EstimatingNmpc:
     def _parts(self) -> list[tuple[str, object]]:
         """The mechanisms with a state of their own, by snapshot key."""
         parts = (("adaptation", self.adaptation), ("calibration", self.calibration),
-                 ("slope", self.slope), ("cost_switch", self.cost_switch))
+                 ("slope", self.slope))
         return [(name, part) for name, part in parts if part is not None]
 
 
 __all__ = ["BINDING_MARGIN", "BindingCostSwitch", "EstimatingNmpc", "SlopeScaledWorkWeight",
-           "WORK_WEIGHT_STEP"]
+           "WORK_WEIGHT_STEP", "WorkWeightOfSlope"]

@@ -48,7 +48,12 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from controller.configurations.robust import BindingCostSwitch, EstimatingNmpc, SlopeScaledWorkWeight
+from controller.configurations.robust import (
+    BindingCostSwitch,
+    EstimatingNmpc,
+    SlopeScaledWorkWeight,
+    WorkWeightOfSlope,
+)
 from controller.estimation.actuator_identification import (
     ActuatorAdaptation,
     ActuatorIdentifier,
@@ -123,21 +128,33 @@ ROBUST_EXCITATION_FORECAST = ForecastSettings(timing_sigmas=2.0, prior_period_va
                                               periods_kept=6, scale_to_current_pulse=True)
 
 
-def robust_positive_work_weight(slope: float, model: HoppingParameters | None = None) -> float:
-    """w_P [1] of the robust NMPC for the force-velocity slope s in use [1]:
-    ``ROBUST_POSITIVE_WORK_WEIGHT min(1, (s / s_library)^ROBUST_WORK_SLOPE_EXPONENT)``.
+class _RobustPositiveWorkWeight(WorkWeightOfSlope):
+    """:func:`robust_positive_work_weight`'s rule for the library model, with a model's slope
+    as an option."""
 
-    Why: on a muscle that is nearly a force source (small s) the actuator unloads the tendon
-    only by pushing while the MTU shortens, which is positive work, and a weight that keeps a
-    late push from pumping the bounce (an actuator slower than the controller is told) keeps it
-    from unloading at all. Measured (docs/model-mismatch.md), a fixed w_P 0 / 1e2 / 1e3 / 3e3 /
-    1e4: regression plant (s ~ 0.4) 0.953 / 0.984 / 1.000 / 1.039 / 1.094 x the threshold; the
-    nominal plant with an unmodelled 30 ms lag 1910 N (harm at 1e3) / 1827 (3e3) / 1751 (1e4)
-    against 1884 N unassisted. The estimate is the library slope on the nominal muscle (within
-    the deadband), so the nominal plant keeps 1e4."""
-    model = model or HoppingParameters()
-    ratio = slope / model.contraction.force_velocity_slope
-    return ROBUST_POSITIVE_WORK_WEIGHT * min(1.0, ratio ** ROBUST_WORK_SLOPE_EXPONENT)
+    def __call__(self, slope: float, model: HoppingParameters | None = None) -> float:
+        if model is None:
+            return super().__call__(slope)
+        return WorkWeightOfSlope(ROBUST_POSITIVE_WORK_WEIGHT, model.contraction.force_velocity_slope,
+                                 ROBUST_WORK_SLOPE_EXPONENT)(slope)
+
+
+#: w_P [1] of the robust NMPC for the force-velocity slope s in use [1] (and optionally the
+#: ``model`` whose slope is s_library, default the library's):
+#: ``ROBUST_POSITIVE_WORK_WEIGHT min(1, (s / s_library)^ROBUST_WORK_SLOPE_EXPONENT)``, evaluated by
+#: the composition's C code (``robust_work_weight``), which this object calls.
+#:
+#: Why: on a muscle that is nearly a force source (small s) the actuator unloads the tendon
+#: only by pushing while the MTU shortens, which is positive work, and a weight that keeps a
+#: late push from pumping the bounce (an actuator slower than the controller is told) keeps it
+#: from unloading at all. Measured (docs/model-mismatch.md), a fixed w_P 0 / 1e2 / 1e3 / 3e3 /
+#: 1e4: regression plant (s ~ 0.4) 0.953 / 0.984 / 1.000 / 1.039 / 1.094 x the threshold; the
+#: nominal plant with an unmodelled 30 ms lag 1910 N (harm at 1e3) / 1827 (3e3) / 1751 (1e4)
+#: against 1884 N unassisted. The estimate is the library slope on the nominal muscle (within
+#: the deadband), so the nominal plant keeps 1e4.
+robust_positive_work_weight = _RobustPositiveWorkWeight(
+    ROBUST_POSITIVE_WORK_WEIGHT, HoppingParameters().contraction.force_velocity_slope,
+    ROBUST_WORK_SLOPE_EXPONENT)
 
 
 #: The robust NMPC's structure with an ideal actuator and a told rate limit: the actuator-aware
@@ -206,10 +223,8 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
                        if slope and s.force_velocity_slope_parameter else None)
     work_weight = None
     if slope_estimator is not None and s.positive_work_penalty and not s.actuator_model == "lag":
-        library = HoppingParameters()
-        work_weight = SlopeScaledWorkWeight(
-            lambda value: robust_positive_work_weight(value, library),
-            nmpc.runtime.positive_work_weight)
+        work_weight = SlopeScaledWorkWeight(robust_positive_work_weight,
+                                            nmpc.runtime.positive_work_weight)
     offset_estimator = ForceRateOffsetEstimator(nmpc) if offset and s.force_rate_offset else None
     adaptation = (actuator_adaptation(nmpc, offset_estimator, controller_options)
                   if identify_actuator else None)

@@ -41,7 +41,6 @@ from __future__ import annotations
 import ctypes
 import functools
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -50,14 +49,14 @@ import casadi as ca
 import numpy as np
 
 from controller import clib
-from fmu_src.actuator import ActuatorParameters, lag_decay
+from controller.estimation.nmpc_ops import NmpcOps
+from fmu_src.actuator import MAX_DELAY, MAX_TIME_CONSTANT, lag_decay
 from fmu_src.checks import require_in_range
 from fmu_src.compiled import CompiledFunction
 
 if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no cycle)
     from controller.estimation.offset import ForceRateOffsetEstimator
     from controller.nmpc import NmpcController
-    from fmu_src.leg import HoppingParameters
 
 
 # -- the C library's side -----------------------------------------------------------------------
@@ -325,6 +324,12 @@ class ActuatorIdentifier:
     def told(self) -> IdentifiedActuator:
         return self.candidates[self._told]
 
+    @property
+    def c_arguments(self) -> tuple[int, int]:
+        """The addresses of its C settings and state (``csrc/actuator_identification.h``), for
+        C code that runs the bank on them (the robust composition)."""
+        return self._pointers
+
     # -- the per-sample calls -----------------------------------------------------------------
     def reset(self) -> None:
         """Forget everything: the told actuator again, the told body weight, exact
@@ -496,6 +501,11 @@ class ActuatorProbe:
         """Not sent yet."""
         self._c["reset"](self._pointers[1])
 
+    @property
+    def c_arguments(self) -> tuple[int, int]:
+        """The addresses of its C settings and state (``csrc/actuator_probe.h``)."""
+        return self._pointers
+
     def command(self, calibrated: bool, actuator_force_max: float,
                 noise: float = 0.0) -> float | None:
         """The probe's command for this sample [N] (None: no probe now). ``calibrated``: the
@@ -521,11 +531,61 @@ class ActuatorProbe:
                              f"{self.settings.samples}, a snapshot of a probe built alike)")
 
 
+class _AdaptationSettings(ctypes.Structure):
+    """``RobustAdaptationSettings`` (csrc/robust_composition.h)."""
+
+    _fields_ = [("identifier_settings", ctypes.c_void_p), ("identifier", ctypes.c_void_p),
+                ("probe_settings", ctypes.c_void_p), ("probe", ctypes.c_void_p),
+                ("start", ctypes.c_void_p), ("lag", ctypes.c_void_p),
+                ("lag_offset_settings", ctypes.c_void_p), ("lag_offset", ctypes.c_void_p),
+                ("told_delay", ctypes.c_double), ("sample_time", ctypes.c_double),
+                ("max_time_constant", ctypes.c_double), ("max_delay", ctypes.c_double),
+                ("relative_lag_change", ctypes.c_double), ("told_delay_steps", ctypes.c_int),
+                ("n_sent", ctypes.c_int), ("lag_has_slope", ctypes.c_int),
+                ("reserved", ctypes.c_int)]
+
+
+_MAX_SENT = 128   # ROBUST_MAX_SENT
+
+
+class _AdaptationState(ctypes.Structure):
+    """``RobustAdaptationState``: a view of the C state's bytes."""
+
+    _fields_ = [("sent", ctypes.c_double * _MAX_SENT), ("samples", ctypes.c_longlong),
+                ("switched_at", ctypes.c_longlong)]
+
+
+@functools.cache
+def _adaptation_c() -> dict:
+    """The adaptation's C functions (csrc/robust_composition.h), its structs' sizes checked."""
+    voidp = ctypes.c_void_p
+
+    def declare(name, restype, *argtypes):
+        return clib.declare(f"robust_adaptation_{name}", restype, *argtypes)
+
+    for name, ours in (("settings", _AdaptationSettings), ("state", _AdaptationState)):
+        theirs = declare(f"{name}_size", ctypes.c_long)()
+        if theirs != ctypes.sizeof(ours):
+            raise clib.EstimationLibraryError(f"RobustAdaptation {name}: {theirs} bytes in C, "
+                                              f"{ctypes.sizeof(ours)} in its Python mirror")
+    return {"reset": declare("reset", None, voidp, voidp),
+            "check": declare("state_check", ctypes.c_int, voidp, voidp),
+            "update": declare("update", ctypes.c_int, voidp, voidp, voidp, ctypes.c_int),
+            "probe_command": declare("probe_command", ctypes.c_int, voidp, voidp, ctypes.c_int,
+                                     ctypes.c_double, voidp),
+            "record": declare("record", None, voidp, voidp, ctypes.c_double)}
+
+
 class ActuatorAdaptation:
     """The hand-over from the NMPC a robust controller starts with to the actuator-aware NMPC
     once the actuator is identified (module docstring), and the updates of that NMPC's
     actuator afterwards. It decides and prepares; :class:`controller.configurations.robust.EstimatingNmpc`
     runs :attr:`running` (and its offset estimator, :meth:`offset_estimator`).
+
+    The rules are C (``csrc/robust_composition.h``: ``robust_adaptation_*``, which the robust
+    composition calls on its sample); this is their binding: the settings, the C state (the
+    commands sent, the samples, the sample of the hand-over) and the two NMPCs' ops tables
+    (:class:`controller.estimation.nmpc_ops.NmpcOps`).
 
     Args:
         identifier: the bank (its told lag is the inner model's).
@@ -551,19 +611,49 @@ class ActuatorAdaptation:
         self.lag_controller = lag_controller
         self.lag_offset = lag_offset
         self.told_delay_steps = int(told_delay_steps)
+        n_sent = self.told_delay_steps + max(identifier.settings.delays) + 1
+        if not 1 <= n_sent <= _MAX_SENT:
+            raise ValueError(f"told_delay_steps = {told_delay_steps!r} (allowed: at most "
+                             f"{_MAX_SENT - 1 - max(identifier.settings.delays)}"
+                             " samples with these candidate delays)")
         self._told_delay = lag_controller.model.actuator.delay
         self._lag_runtime = lag_controller.runtime
-        self._sent: deque[float] = deque(maxlen=self.told_delay_steps + max(
-            identifier.settings.delays) + 1)
-        self._sent.extend([0.0] * self._sent.maxlen)
-        #: the sample count at which the lag controller took over (None: it has not; 0: it
-        #: ran from the start)
-        self.switched_at: int | None = 0 if controller is lag_controller else None
-        self._samples = 0
+        self.start_ops = NmpcOps(controller)
+        self.lag_ops = (self.start_ops if lag_controller is controller
+                        else NmpcOps(lag_controller, self.start_ops.sample))
+        offset_settings, offset_state = lag_offset.c_arguments if lag_offset else (None, None)
+        self._c = _adaptation_c()
+        self._config = _AdaptationSettings(
+            *identifier.c_arguments, *self.probe.c_arguments, self.start_ops.address,
+            self.lag_ops.address, offset_settings, offset_state, self._told_delay,
+            lag_controller.settings.sample_time, MAX_TIME_CONSTANT, MAX_DELAY,
+            RELATIVE_LAG_CHANGE, self.told_delay_steps, n_sent,
+            1 if lag_controller.settings.force_velocity_slope_parameter else 0, 0)
+        self._state = clib.CState(ctypes.sizeof(_AdaptationState))
+        self._view = _AdaptationState.from_buffer(self._state.buffer)
+        self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state.buffer))
+        self._c["reset"](*self._pointers)
+
+    @property
+    def c_arguments(self) -> tuple[int, int]:
+        """The addresses of its C settings and state (``RobustAdaptationSettings``/``State``)."""
+        return self._pointers
+
+    @property
+    def switched_at(self) -> int | None:
+        """The sample count at which the lag controller took over (None: it has not; 0: it ran
+        from the start)."""
+        at = self._view.switched_at
+        return None if at < 0 else int(at)
 
     @property
     def switched(self) -> bool:
-        return self.switched_at is not None
+        return self._view.switched_at >= 0
+
+    @property
+    def sent(self) -> list[float]:
+        """The commands sent, oldest first [N] (as many as the hand-over needs)."""
+        return list(self._view.sent[:self._config.n_sent])
 
     @property
     def running(self) -> NmpcController:
@@ -577,93 +667,65 @@ class ActuatorAdaptation:
         once switched, :attr:`lag_offset`."""
         return self.lag_offset if self.switched else start
 
-    def update(self, measurement: Sequence[float] | np.ndarray) -> None:
-        """The new measurement: identify, and hand over or update the actuator if it says so."""
-        self._samples += 1
-        identified = self.identifier.update(measurement)
-        if not self.switched:
-            e = float(measurement[4]) if len(measurement) > 4 else math.nan
-            self.lag_controller.observe_excitation(e)
-            if identified != self.identifier.told and self._representable(identified):
-                self._hand_over(identified)
-            return
-        running = self.lag_controller
-        actuator = running.model.actuator
-        delay = round((actuator.delay - self._told_delay) / running.settings.sample_time)
-        lag = actuator.time_constant
-        changed = identified.delay_steps != delay or abs(identified.time_constant - lag) > (
-            RELATIVE_LAG_CHANGE * max(lag, identified.time_constant))
-        if (changed and identified != self.identifier.told and self._representable(identified)
-                and running.previous_force == 0.0):
-            self._set_actuator(running, identified)
+    def _raise_failed(self) -> None:
+        sample = self.start_ops.sample
+        error, sample.error = sample.error, None
+        raise RuntimeError("an NMPC op of the actuator adaptation failed") from error
 
-    def _representable(self, actuator: IdentifiedActuator) -> bool:
-        """Whether the lag NMPC's inner model can take ``actuator`` (a told delay near the
-        longest one plus an identified one may exceed it: then the told actuator stays)."""
-        try:
-            ActuatorParameters(actuator.time_constant, self._told_delay + actuator.delay_steps
-                               * self.lag_controller.settings.sample_time)
-        except ValueError:
-            return False
-        return True
+    def update(self, measurement: Sequence[float] | np.ndarray) -> None:
+        """The new measurement: identify, and hand over or update the actuator if it says so
+        (``robust_adaptation_update``)."""
+        sample = self.start_ops.sample
+        n = min(len(measurement), len(sample.buffer))
+        for i in range(n):
+            sample.buffer[i] = float(measurement[i])
+        sample.measurement = measurement
+        if self._c["update"](*self._pointers, sample.address, n):
+            self._raise_failed()
 
     def probe_command(self, calibrated: bool) -> float | None:
         """The probe's command for this sample [N] (None: no probe now), within the running
         NMPC's actuator limit (:class:`ActuatorProbe`)."""
-        return self.probe.command(calibrated, self.running.runtime.actuator_force_max,
-                                  math.sqrt(self.identifier.noise_variance))
+        force = ctypes.c_double()
+        if self._c["probe_command"](*self._pointers, 1 if calibrated else 0,
+                                    float(self.running.runtime.actuator_force_max),
+                                    ctypes.addressof(force)):
+            return force.value
+        return None
 
     def record(self, sent_force: float) -> None:
         """The command sent this sample [N]: the identifier gets the one that acts on the plant
         over the coming sample as far as the controller knows (after its told delays)."""
-        self._sent.append(float(sent_force))
-        self.identifier.record(self._sent[-1 - self.told_delay_steps])
+        self._c["record"](*self._pointers, float(sent_force))
 
-    def _set_actuator(self, lag: NmpcController, actuator: IdentifiedActuator,
-                      base: HoppingParameters | None = None) -> None:
-        """Give ``lag`` the identified actuator (in ``base``, default its own inner model), the
-        commands in flight and the applied force the identified actuator has now."""
-        model = replace(base or lag.model, actuator=ActuatorParameters(
-            actuator.time_constant,
-            self._told_delay + actuator.delay_steps * lag.settings.sample_time))
-        lag.set_runtime(replace(lag.runtime, model=model))
-        lag.continue_from(self._sent, self.identifier.applied_force(actuator))
-
-    def _hand_over(self, actuator: IdentifiedActuator) -> None:
-        """``lag_controller`` takes over from ``controller``: the calibrated muscle, the
-        identified actuator, the commands in flight, the estimated slope and a fresh offset."""
-        old, lag = self.controller, self.lag_controller
-        self._set_actuator(lag, actuator, old.model)   # the calibrated muscle
-        if lag.settings.force_velocity_slope_parameter:
-            lag.force_velocity_slope = old.estimated_force_velocity_slope
-        if self.lag_offset is not None:
-            self.lag_offset.reset()
-        self.switched_at = self._samples
-
-    def reset(self) -> None:
-        """Back to ``controller``, the told actuator, nothing identified, no probe sent."""
-        self.identifier.reset()
-        self.probe.reset()
-        self._sent.extend([0.0] * self._sent.maxlen)
-        self._samples = 0
+    def reset_controllers(self) -> None:
+        """The NMPCs' part of :meth:`reset`: the lag NMPC back to its run-time values (the told
+        actuator) and, if it is not ``controller``, its plan forgotten."""
         self.lag_controller.set_runtime(self._lag_runtime)
         if self.controller is not self.lag_controller:
             self.lag_controller.reset(keep_warm_start=True)
-            self.switched_at = None
+
+    def reset(self) -> None:
+        """Back to ``controller``, the told actuator, nothing identified, no probe sent."""
+        self._c["reset"](*self._pointers)
+        self.reset_controllers()
 
     def snapshot(self) -> dict:
-        return {"identifier": self.identifier.snapshot(), "sent": list(self._sent),
-                "switched_at": self.switched_at, "samples": self._samples,
+        return {"identifier": self.identifier.snapshot(), "state": self._state.snapshot(),
                 "probe": self.probe.snapshot()}
 
     def restore(self, state: dict) -> None:
-        """Return to a :meth:`snapshot` (before the running NMPC restores its own state)."""
+        """Return to a :meth:`snapshot` (before the running NMPC restores its own state;
+        ValueError, and reset, for a state the C check refuses)."""
         self.reset()
         self.identifier.restore(state["identifier"])
-        self._sent.extend(state["sent"])
-        self._samples = int(state["samples"])
         self.probe.restore(state["probe"])
-        self.switched_at = state["switched_at"]
+        before = self._state.snapshot()
+        self._state.restore(state["state"])
+        if self._c["check"](*self._pointers):
+            self._state.restore(before)
+            raise ValueError("adaptation state: samples or switched_at out of range (allowed: "
+                             "a snapshot of an adaptation built alike)")
 
 
 __all__ = ["ActuatorAdaptation", "ActuatorIdentifier", "ActuatorProbe", "IdentifiedActuator",

@@ -348,6 +348,21 @@ class StandingCalibration:
         return _no_standing_state(out.refused_tendon_force, out.refused_mtu_length,
                                   out.refused_low, out.refused_high)
 
+    @property
+    def c_arguments(self) -> tuple[int, int]:
+        """The addresses of its C settings and state structs (``csrc/standing_calibration.h``),
+        for C code that runs the mechanism on them (the robust composition)."""
+        return ctypes.addressof(self._settings), ctypes.addressof(self._state.buffer)
+
+    def c_model(self, model: HoppingParameters) -> tuple[int, int]:
+        """The addresses of ``model``'s constants vector and of its residual's EstFunction, as
+        :meth:`update` passes them to the C code (kept while ``model`` is the one in use)."""
+        inner = self._model
+        if inner is None or inner.model is not model:
+            inner = self._model = _Model(model)
+        return (ctypes.cast(inner.vector_pointer, ctypes.c_void_p).value,
+                ctypes.addressof(inner.residual.struct))
+
     def update(self, measurement: Sequence[float] | np.ndarray,
                model: HoppingParameters) -> HoppingParameters | None:
         """A new sample [F_T, L_MT, V_MT, a, e]; returns the calibrated model on the sample that

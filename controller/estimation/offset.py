@@ -275,6 +275,12 @@ class ForceRateOffsetEstimator:
         code that runs the mechanism on them (the composition, a test of the C entry points)."""
         return self._settings_address, self._state_address
 
+    @property
+    def c_next_tendon_force(self) -> int:
+        """The address of the EstFunction of its inner model's next tendon force (the
+        ``next_tendon_force`` that ``force_rate_offset_predict`` takes)."""
+        return self._next_tendon_force_address
+
     # -- the mechanism ------------------------------------------------------------------------
     def set_measurement_noise(self, force_sigma: float) -> None:
         """The force measurement's white noise [N] (module docstring): the force filter's gain

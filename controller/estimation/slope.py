@@ -243,6 +243,13 @@ class ForceVelocitySlopeEstimator:
         """Forget the data: the library slope again."""
         self._c.reset(self._addresses[0], self._addresses[1])
 
+    @property
+    def c_arguments(self) -> tuple[int, int, int]:
+        """The addresses of its C settings and state structs and of its regressor's
+        EstFunction (``csrc/force_velocity_slope.h``), for C code that runs the mechanism on
+        them (the robust composition)."""
+        return self._addresses[1], self._addresses[0], self._addresses[2]
+
     def update(self, measurement: Sequence[float] | np.ndarray,
                model_vector: Sequence[float] | np.ndarray) -> float:
         """New sample [F_T N, L_MT m, V_MT m/s, a 1, e 1]: add the regression point between it and
