@@ -200,6 +200,10 @@ class BindingCostSwitch:
         self.unbound_cost = dict(unbound)
         self._state: _State | None = None   # the composition's C state, once it runs it
 
+    def attach(self, state: _State) -> None:
+        """Read :attr:`bound` from ``state``, the C state of the composition that runs it."""
+        self._state = state
+
     @property
     def bound(self) -> bool:
         """Whether a plan has bound the threshold (then ``bound_cost`` is in use)."""
@@ -271,7 +275,7 @@ class EstimatingNmpc:
         self._state = clib.CState(ctypes.sizeof(_State))
         self._view = _State.from_buffer(self._state.buffer)
         if cost_switch is not None:
-            cost_switch._state = self._view
+            cost_switch.attach(self._view)
         self._output = _Output()
         self._pointers = (ctypes.addressof(self._settings), ctypes.addressof(self._state.buffer))
         self._output_address = ctypes.addressof(self._output)
