@@ -5,6 +5,7 @@ an exception in an NMPC op gives a finite 0 N command and a status, never a cras
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import replace
 
@@ -122,3 +123,35 @@ def test_an_exception_in_an_nmpc_op_gives_0_N_and_a_status_never_a_crash(lagging
         assert result.status == StepStatus.OK
     finally:
         controller.close()
+
+
+def _without_probe(controller):
+    """``controller`` with a 0 N probe (``force``, the first field of the C probe settings): the
+    actuator is then identified from the first hop's push, after the hops have started."""
+    ctypes.c_double.from_address(controller.adaptation.probe.c_arguments[0]).value = 0.0
+    return controller
+
+
+def test_a_snapshot_before_a_hand_over_during_the_hops_continues_bit_for_bit():
+    """The actuator-aware NMPC waiting in reserve has seen the hops (its excitation forecast):
+    a snapshot a few samples before a hand-over in the first hop carries it, and the restored
+    composition continues with the same commands (without it: up to 893 N apart)."""
+    recorder, steps = _Recorder(), []
+    controller = _without_probe(make_nmpc("robust", NOMINAL, deadline=None))
+    try:
+        simulate_closed_loop(controller, 0.8, params=LAGGING, hooks=[recorder], step_results=steps)
+        switched_at = controller.adaptation.switched_at
+    finally:
+        controller.close()
+    assert switched_at is not None and switched_at > 100   # in the first hop (onset 50 ms)
+    commands, measurements = [s.actuator_force for s in steps], recorder.measurements
+    at = switched_at - 5
+    first = _without_probe(make_nmpc("robust", NOMINAL, deadline=None))
+    second = _without_probe(make_nmpc("robust", NOMINAL, deadline=None))
+    try:
+        assert _replay(first, measurements[:at]) == commands[:at]
+        second.restore(first.snapshot())
+        assert _replay(second, measurements[at:]) == commands[at:]
+    finally:
+        first.close()
+        second.close()

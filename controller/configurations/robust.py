@@ -406,10 +406,13 @@ class EstimatingNmpc:
 
     def snapshot(self) -> dict:
         """Everything that evolves from step to step, as plain data (the running NMPC's
-        :meth:`~NmpcController.snapshot`, the composition's C state, each mechanism's), for FMU
-        get/set state; see :meth:`restore`."""
+        :meth:`~NmpcController.snapshot`, the waiting actuator-aware NMPC's, the composition's C
+        state, each mechanism's), for FMU get/set state; see :meth:`restore`."""
         state: dict = {"controller": self.nmpc.snapshot(), "offsets": list(self.offsets),
                        "composition": self._state.snapshot()}
+        reserve = self._reserve()
+        if reserve is not None:   # its forecast has seen the hops (a later hand-over needs it)
+            state["reserve"] = reserve.snapshot()
         for name, part in self._parts():
             state[name] = part.snapshot()
         offset = self.running_offset
@@ -429,6 +432,9 @@ class EstimatingNmpc:
         if self.adaptation is not None:   # first: it decides which NMPC runs
             self.adaptation.restore(state["adaptation"])
         self.nmpc.restore(state["controller"])   # its run-time weights included
+        reserve = self._reserve()
+        if reserve is not None and "reserve" in state:
+            reserve.restore(state["reserve"])
         self.offsets = list(state["offsets"])
         for name, part in self._parts():
             if name != "adaptation":
@@ -436,6 +442,13 @@ class EstimatingNmpc:
         offset = self.running_offset
         if offset is not None:
             offset.restore(state["offset"])
+
+    def _reserve(self) -> NmpcController | None:
+        """The actuator-aware NMPC while it waits for a hand-over (None: none, or it runs)."""
+        a = self.adaptation
+        if a is None or a.lag_controller is self.controller or a.switched:
+            return None
+        return a.lag_controller
 
     def _parts(self) -> list[tuple[str, object]]:
         """The mechanisms with a state of their own, by snapshot key."""
