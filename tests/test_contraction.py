@@ -110,6 +110,18 @@ def test_isometric_fiber_length_is_the_hand_written_equilibrium(a):
     assert project == pytest.approx(_hand_written_isometric_fiber_length(a, l_mt), rel=1e-13)
 
 
+@pytest.mark.parametrize(("a", "shift"), [(0.4, -0.03), (0.4, 0.003), (1.0, -0.01), (1.0, 0.03)])
+def test_isometric_fiber_length_is_the_hand_written_equilibrium_over_mtu_lengths(a, shift):
+    """The same at MTU lengths from 3 cm shorter to 3 cm longer than l_Ts + l_opt cos(alpha_opt):
+    both roots to machine precision, 1e-13 relative and no absolute tolerance (pytest.approx's
+    default 1e-12 would be 2e-11 of these lengths; brentq's default xtol of 2e-12 m leaves up to
+    1e-11 here)."""
+    l_mt = SOL.tendon_slack_length + SOL.optimal_fiber_length * np.cos(SOL.pennation_angle) + shift
+    project = reference.isometric_fiber_length("degroote", a, l_mt, SOL, ContractionParameters())
+    expected = _hand_written_isometric_fiber_length(a, l_mt)
+    assert project == pytest.approx(expected, rel=1e-13, abs=0.0)
+
+
 @pytest.mark.parametrize("a", [0.0, 0.4, 1.0])
 def test_linearised_isometric_steady_state_is_the_equilibrium(a):
     """Both models settle, from a fibre 10 % too long, on the tendon force of the static

@@ -84,3 +84,26 @@ def test_force_form_rejects_ceinms_and_zero_damping():
     with pytest.raises(ValueError) as excinfo:
         reference.ceinms_norm_fiber_velocity(0.5, 1.0, 0.5, damping=0.0)
     _check(excinfo, "damping", "0.0", "(0, 10]")
+
+
+def test_reference_tendon_force_names_an_unknown_model():
+    """The whole message, from its first character (a substring test would pass a name with
+    anything around it)."""
+    with pytest.raises(ValueError) as excinfo:
+        reference.tendon_force("hill", 0.05, 0.3, SOL, ContractionParameters())
+    assert str(excinfo.value) == "contraction_model = 'hill' is unknown (allowed: ceinms, degroote)"
+
+
+def test_degroote_solve_refuses_zero_damping():
+    with pytest.raises(ValueError) as excinfo:
+        reference.degroote_norm_fiber_velocity(0.5, 1.0, 0.5, damping=0.0)
+    _check(excinfo, "degroote_damping", "0.0", "(0, 10]")
+
+
+def test_isometric_fiber_length_refuses_an_mtu_no_longer_than_its_search_bound():
+    """l_MT = 0.98 l_Ts exactly: no fibre length is left to search (the longest fibre has its
+    tendon 2 % below slack), refused by name instead of a root finder's NaN."""
+    l_mt = 0.98 * SOL.tendon_slack_length
+    with pytest.raises(ValueError) as excinfo:
+        reference.isometric_fiber_length("degroote", 0.5, l_mt, SOL, ContractionParameters())
+    _check(excinfo, "mtu_length", repr(l_mt), "allowed")

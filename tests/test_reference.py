@@ -10,6 +10,14 @@ from scipy.optimize import brentq
 from fmu_src import curves, leg, muscles, prescribed, reference, regression
 from fmu_src.contraction import ContractionParameters
 from fmu_src.leg import HoppingParameters
+from tests.hand_written_model import (
+    FORCE_VELOCITY_D,
+    TENDON_C1,
+    TENDON_C2,
+    TENDON_C3,
+    active_force_length,
+    passive_force_length,
+)
 
 SOL = muscles.muscle("SOL")
 
@@ -177,3 +185,147 @@ def test_a_fixed_step_solution_that_leaves_the_physical_range_is_refused():
         simulate_prescribed("degroote", muscle("SOL"), time, mtu_length, activation, substeps=1)
     fine = simulate_prescribed("degroote", muscle("SOL"), time, mtu_length, activation, substeps=64)
     assert np.all(np.isfinite(fine.tendon_force))
+
+
+# --------------------------------------------------------------------------------------------
+# Tests written for mutants of fmu_src/reference.py that survived (docs/testing.md)
+# --------------------------------------------------------------------------------------------
+
+def test_safeguarded_newton_ends_with_one_plain_newton_step():
+    """With no safeguarded iterations the solve is the one final Newton step t - R(t)/R'(t)
+    (the step that makes the derivatives the IFT ones): 1.5 - (1.5^3 - 2) / (3 * 1.5^2)."""
+    t = reference._safeguarded_newton(lambda t: t ** 3 - 2.0, lambda t: 3.0 * t ** 2,
+                                      1.0, 2.0, 1.5, 0)
+    assert float(t) == pytest.approx(1.5 - 1.375 / 6.75, rel=1e-15, abs=0.0)
+
+
+@pytest.mark.parametrize(("low", "high", "start", "expected"), [
+    (-10.0, 1.0, -3.0, np.pi / 2 - 1.0),    # Newton from -3 lands at +9.5, above the bracket
+    (-1.0, 10.0, 3.0, 1.0 - np.pi / 2)])    # and from +3 at -9.5, below it
+def test_safeguarded_newton_bisects_a_step_that_leaves_the_bracket(low, high, start, expected):
+    """R = atan(t): plain Newton diverges from |t| > 1.39. One safeguarded iteration from the
+    start replaces the step by the bracket's midpoint (-1 or +1, the start having become one
+    end), and the final Newton step from +-1 lands at +-(pi/2 - 1); enough iterations converge
+    to the root 0 where Newton alone would not."""
+    residual, derivative = ca.atan, (lambda t: 1.0 / (1.0 + t * t))
+    one = reference._safeguarded_newton(residual, derivative, low, high, start, 1)
+    assert float(one) == pytest.approx(expected, rel=1e-15, abs=0.0)
+    assert abs(float(reference._safeguarded_newton(residual, derivative, low, high, start, 30))) \
+        < 1e-15
+
+
+#: CEINMS's f_v knots on [-1, 1] (the breaks of its piecewise cubic; f_v is held beyond them)
+_FV_BREAKS = (-1.0, -0.6, -0.3, -0.1, 0.0, 0.1, 0.3, 0.6, 0.8, 1.0)
+#: a prescribed velocity inside every interval and beyond the held ends, and 1e-6 inside each
+#: end of every interval (a start away from such a root needs more than a few bisections)
+_SEGMENT_VELOCITIES = (-1.2, -0.8, -0.45, -0.2, -0.05, 0.05, 0.2, 0.45, 0.7, 0.85, 0.95, 2.5,
+                       *(b + s for b in _FV_BREAKS for s in (-1e-6, 1e-6)))
+
+
+@pytest.mark.parametrize("damping", [0.01, 0.1, 1.0])
+def test_ceinms_velocity_recovers_a_prescribed_velocity_in_every_segment(damping):
+    """The force that the numpy residual above (clamped f_a, f_v held beyond +-1, linear damper)
+    gives at a prescribed velocity v* is solved back to v* (1e-12): the root is found on the
+    right interval of the piecewise cubic, in the last one (0.8 to 1) too, and within 1e-6 of an
+    interval's end. Random forces hit these rarely: f_v rises only 1.75 to 1.78 on the last
+    interval, and within 1e-6 of a knot is a sliver (the worst of the cases here is 4e-14)."""
+    a_s, l_s, f_s = ca.SX.sym("a"), ca.SX.sym("l"), ca.SX.sym("f")
+    fn = ca.Function("v", [a_s, l_s, f_s],
+                     [reference.ceinms_norm_fiber_velocity(a_s, l_s, f_s, damping)])
+    cases = [(a, length, v_star, _ceinms_residual(v_star, a, length, 0.0, damping))
+             for a in (0.05, 0.3, 1.0) for length in (0.6, 1.0, 1.4, 1.8)
+             for v_star in _SEGMENT_VELOCITIES]
+    cases = [case for case in cases if case[3] >= 0.0]  # a tendon cannot push
+    assert {case[2] for case in cases} == set(_SEGMENT_VELOCITIES)  # every segment is solved
+    for a, length, v_star, force in cases:
+        v = float(fn(a, length, force))
+        assert abs(v - v_star) <= 1e-12 * max(1.0, abs(v_star)), (a, length, v_star)
+
+
+def _hand_written_degroote_force(v, a, length, damping):
+    """F_T / (F0 cos(alpha)) [1] that De Groote's damped fibre carries at a normalised velocity v:
+    a f_L f_V(v) + f_PE + beta v, with the curves of tests/hand_written_model.py; and dF/dv."""
+    d1, d2, d3, d4 = FORCE_VELOCITY_D
+    z = d2 * v + d3
+    active = a * active_force_length(length)
+    # asinh(z) = ln(z + sqrt(z^2 + 1)) without the log form's cancellation for z << 0
+    force = active * (d1 * np.arcsinh(z) + d4) + passive_force_length(length)
+    return force + damping * v, active * d1 * d2 / np.sqrt(z * z + 1.0) + damping
+
+
+@pytest.mark.parametrize("damping", [1e-4, 0.01, 0.1, 1.0])
+def test_degroote_velocity_recovers_a_prescribed_velocity(damping):
+    """The force of the hand-written De Groote fibre at a prescribed velocity v* (1e-8 to 100 in
+    both directions, and 0) is solved back to v*, within 1e-14 (1 + F) / R_v (45 eps of F over
+    the residual's slope; the solve stays within about 1 eps of F over it), also where the
+    linearised start is the root to rounding (|v*| tiny, beta small): the bracket is
+    [0, -R(0) / beta] whatever side of 1 it lies on."""
+    a_s, l_s, f_s = ca.SX.sym("a"), ca.SX.sym("l"), ca.SX.sym("f")
+    fn = ca.Function("v", [a_s, l_s, f_s],
+                     [reference.degroote_norm_fiber_velocity(a_s, l_s, f_s, damping)])
+    speeds = np.logspace(-8.0, 2.0, 11)
+    checked = 0
+    for a in (1e-6, 0.05, 0.3, 0.6, 1.0):
+        for length in (0.6, 1.0, 1.5, 1.8):
+            for v_star in (*(-speeds), 0.0, *speeds):
+                force, slope = _hand_written_degroote_force(v_star, a, length, damping)
+                if force < 0.0:  # a tendon cannot push
+                    continue
+                v = float(fn(a, length, force))
+                assert abs(v - v_star) <= 1e-14 * (1.0 + force) / slope, (a, length, v_star)
+                checked += 1
+    assert checked > 300
+
+
+def test_degroote_tendon_force_takes_the_tendon_parameters():
+    """reference.tendon_force of De Groote's model with a non-default tendon (strain 0.06 at F0,
+    softplus sharpness 5) is the hand-written softplus of c1 exp(kT (l~T - c2)) - c3, near slack
+    where the sharpness matters (strain 0.5 %: 0.155 F0; the default sharpness 50 gives 0.036 F0,
+    the default strain 0.049 gives 0.160 F0)."""
+    strain_at_one, sharpness = 0.06, 5.0
+    params = ContractionParameters(tendon_strain_at_one_norm_force=strain_at_one,
+                                   tendon_sharpness=sharpness)
+    height = SOL.optimal_fiber_length * np.sin(SOL.pennation_angle)
+    l_m = SOL.optimal_fiber_length
+    l_mt = 1.005 * SOL.tendon_slack_length + np.sqrt(l_m ** 2 - height ** 2)
+    k_t = np.log((1.0 + TENDON_C3) / TENDON_C1) / (1.0 + strain_at_one - TENDON_C2)
+    raw = sharpness * (TENDON_C1 * np.exp(k_t * (1.005 - TENDON_C2)) - TENDON_C3)
+    expected = SOL.max_isometric_force * np.logaddexp(0.0, raw) / sharpness
+    assert float(reference.tendon_force("degroote", l_m, l_mt, SOL, params)) == \
+        pytest.approx(expected, rel=1e-13, abs=0.0)
+
+
+@pytest.mark.parametrize("params", [
+    ContractionParameters(), ContractionParameters(damping=0.05, ceinms_optimal_length_shift=0.3)])
+def test_ceinms_fiber_velocity_takes_the_damping_and_optimal_length_shift(params):
+    """reference.fiber_velocity of CEINMS [m/s] is v_max l_opt times the brentq root of the numpy
+    residual above, at the damping and the activation-dependent optimal-length shift of
+    ``params``, with the tendon force from the CEINMS strain curve and the constant-thickness
+    geometry written out here (1e-12 relative)."""
+    a, l_m = 0.3, 1.1 * SOL.optimal_fiber_length
+    height = SOL.optimal_fiber_length * np.sin(SOL.pennation_angle)
+    along = np.sqrt(l_m ** 2 - height ** 2)
+    l_mt = 1.02 * SOL.tendon_slack_length + along
+    norm_force = (SOL.max_isometric_force * float(curves.ceinms_one_sided_tendon_force_strain(0.02))
+                  / (SOL.max_isometric_force * along / l_m))
+    exact = brentq(_ceinms_residual, -1e3, 1e3, xtol=1e-15, rtol=1e-15, maxiter=2000,
+                   args=(a, l_m / SOL.optimal_fiber_length, norm_force, params.damping,
+                         params.ceinms_optimal_length_shift))
+    assert abs(exact) > 0.4  # away from rest, where neither the damping nor the shift would act
+    ours = float(reference.fiber_velocity("ceinms", a, l_m, l_mt, SOL, params))
+    assert ours == pytest.approx(exact * SOL.max_contraction_velocity * SOL.optimal_fiber_length,
+                                 rel=1e-12, abs=0.0)
+
+
+def test_a_slack_mtu_at_zero_activation_rests_at_the_longest_fibre_searched():
+    """De Groote at a = 0 with the MTU 0.4 % longer than the tendon's slack length: the softplus
+    tendon still pulls a little 2 % below slack, more than the passive fibre there, so the fibre
+    lengthens over the whole search and isometric_fiber_length returns its longest fibre, the
+    one whose tendon is 2 % below slack (constant thickness: hypot(height, l_MT - 0.98 l_Ts))."""
+    params = ContractionParameters()
+    l_mt = 1.004 * SOL.tendon_slack_length
+    height = SOL.optimal_fiber_length * np.sin(SOL.pennation_angle)
+    longest = np.hypot(height, l_mt - 0.98 * SOL.tendon_slack_length)
+    l_m = reference.isometric_fiber_length("degroote", 0.0, l_mt, SOL, params)
+    assert l_m == pytest.approx(longest, rel=1e-15, abs=0.0)
+    assert float(reference.fiber_velocity("degroote", 0.0, l_m, l_mt, SOL, params)) > 0.0
