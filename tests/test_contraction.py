@@ -107,7 +107,7 @@ def test_isometric_fiber_length_is_the_hand_written_equilibrium(a):
     agree to ~1e-15; the margin is for the conditioning of the residual near the root)."""
     l_mt = BASE + 0.003
     project = reference.isometric_fiber_length("degroote", a, l_mt, SOL, ContractionParameters())
-    assert project == pytest.approx(_hand_written_isometric_fiber_length(a, l_mt), rel=1e-13)
+    assert project == pytest.approx(_hand_written_isometric_fiber_length(a, l_mt), rel=1e-13, abs=0.0)
 
 
 @pytest.mark.parametrize(("a", "shift"), [(0.4, -0.03), (0.4, 0.003), (1.0, -0.01), (1.0, 0.03)])
@@ -223,10 +223,10 @@ def test_regression_velocity_is_eq_4():
         expected = (p[0] + p[1] * active + p[2] * np.exp(p[3] * contractile + p[4])
                     + p[5] * np.exp(p[6] * contractile + p[7]))
         ours = float(contraction.regression_norm_fiber_velocity(a, norm_length, norm_force, p))
-        assert ours == pytest.approx(expected, rel=1e-13)
+        assert ours == pytest.approx(expected, rel=1e-13, abs=0.0)
         by_name = contraction.norm_fiber_velocity(
             "regression", a, norm_length, norm_force, ContractionParameters(regression_coefficients=p))
-        assert float(by_name) == pytest.approx(expected, rel=1e-13)
+        assert float(by_name) == pytest.approx(expected, rel=1e-13, abs=0.0)
 
 
 def test_model_dispatch_and_its_refusals():
