@@ -30,6 +30,7 @@ from controller.nlp.formulation import (
     RuntimeParameters,
     sanitize_measurement,
 )
+from controller.nlp.nmpc_core import MAX_DELAY, NmpcCore
 from controller.nlp.solvers import Backend, make_backend
 from fmu_src import actuator, hopping, leg
 from fmu_src.activation import PulseTrain
@@ -163,17 +164,11 @@ class NmpcController:
             "input_delay_steps": self.input_delay_steps}
         self.formulation = Formulation(settings)
         self.settings = self.formulation.settings
-        # commands sent but not yet acting on the plant, oldest first (input delay compensation)
-        self._pending: list[float] = []
-        self._applied = 0.0    # the applied force at the current sample's start ("lag") [N]
+        # the command rules and what they keep (plan, previous command, commands in flight, the
+        # lag model's applied force, contact limit, counters): the C core both FMUs run
+        self._core = NmpcCore(self.settings.horizon_steps)
+        self._solve_times: list[float] = []
         self._slope: float | None = None   # the estimated force-velocity slope (None: the model's)
-        #: the command that acts on the plant over the sample of the last step [N] (the command
-        #: itself, or with a delay the one sent that many samples earlier)
-        self.acting_force = 0.0
-        #: the applied force at the start of the last step's sample [N] (measured or predicted;
-        #: the "lag" actuator model's state, else 0)
-        self.applied_at_sample_start = 0.0
-        self._contact_limit = math.inf   # the command's limit from the contact force [N]
         s = self.formulation.settings
         self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
         self._forecast_period = 0.0
@@ -190,14 +185,8 @@ class NmpcController:
         except ValueError:
             self.backend.close()   # weights the back-end refuses: nothing stays checked out
             raise
-        n = self.settings.horizon_steps
         self._measurement = np.zeros(5)
-        self._plan = np.zeros(n)                 # accepted actuator plan u_0..u_{N-1} [N]
-        self._plan_force = np.zeros(n)           # its predicted F_T at nodes 1..N [N]
-        self._plan_age = n                       # steps since the plan was computed (n: none)
-        self._previous_force = 0.0
         self.record_solve_times = record_solve_times
-        self.stats = ControllerStats()
         #: offset d [N/s] on the inner model's dF_T/dt for the next solves (an estimator's output,
         #: :mod:`controller.estimation`); used where ``settings.force_rate_offset`` is on
         self.force_rate_offset = 0.0
@@ -238,16 +227,36 @@ class NmpcController:
         return self._model_vector
 
     @property
+    def stats(self) -> ControllerStats:
+        """The counters since construction or :meth:`reset` (the C core's, read now) and the
+        solve times (the list itself: it grows with later solves)."""
+        st = self._core.state
+        return ControllerStats(st.steps, st.solves, st.failures, st.deadline_misses,
+                               st.invalid_inputs, st.fallbacks, self._solve_times)
+
+    @property
     def previous_force(self) -> float:
         """The last command sent [N] (0 after :meth:`reset`)."""
-        return self._previous_force
+        return self._core.state.previous_force
+
+    @property
+    def acting_force(self) -> float:
+        """The command that acts on the plant over the sample of the last step [N] (the command
+        itself, or with a delay the one sent that many samples earlier)."""
+        return self._core.state.acting_force
+
+    @property
+    def applied_at_sample_start(self) -> float:
+        """The applied force at the start of the last step's sample [N] (measured or predicted;
+        the "lag" actuator model's state, else 0)."""
+        return self._core.state.applied_at_sample_start
 
     @property
     def predicted_applied_force(self) -> float:
         """The applied force expected at the next sample's start [N]: the "lag" actuator
         model's prediction from the commands that acted (or the force sensor's last value);
         0 without the lag model."""
-        return self._applied
+        return self._core.state.applied
 
     def continue_from(self, sent: Sequence[float], applied_force: float) -> None:
         """Take over from another controller of the same plant: ``sent`` are the commands sent
@@ -255,14 +264,7 @@ class NmpcController:
         ``applied_force`` the force the actuator applies now [N]. The newest ``delay_steps``
         become the commands in flight, the newest the previous command (the increment cost's
         reference), ``applied_force`` the lag model's state."""
-        commands = [float(f) for f in sent]
-        n = len(self._pending)
-        if len(commands) < max(n, 1):
-            raise ValueError(f"sent has {len(commands)} commands (allowed: at least "
-                             f"{max(n, 1)}: the delay's and the previous one)")
-        self._pending = commands[-n:] if n else []
-        self._previous_force = commands[-1]
-        self._applied = float(applied_force)
+        self._core.continue_from([float(f) for f in sent], applied_force)
 
     def _with_slope(self, vector: np.ndarray) -> np.ndarray:
         """The model vector with the estimated slope (a new array: users cache by identity)."""
@@ -293,23 +295,25 @@ class NmpcController:
         self.backend.check_runtime(runtime.weight_u, runtime.weight_du,
                                    runtime.slack_weight_quadratic)
         delay = self.input_delay_steps + runtime.model.actuator.delay_steps(self.settings.sample_time)
+        if delay > MAX_DELAY:
+            raise ValueError(f"input_delay_steps + actuator_delay = {delay} samples (allowed: at "
+                             f"most {MAX_DELAY} samples of {self.settings.sample_time} s)")
         if runtime.model != self.runtime.model:
             self.backend.forget()
         self.runtime = runtime
         self._base_model_vector = self.formulation.model_vector(runtime.model)
         self._model_vector = self._with_slope(self._base_model_vector)
-        self._decay = actuator.lag_decay(runtime.model.actuator.time_constant,
-                                         self.settings.sample_time)
+        decay = actuator.lag_decay(runtime.model.actuator.time_constant,
+                                   self.settings.sample_time)
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
         # refuses a limit the structure has no rows for, by name
         self.backend.set_actuator_force_rate_limit(runtime.actuator_force_rate_limit)
         #: the largest change from one command to the next [N] (inf: no rate limit)
         self.max_command_change = (runtime.actuator_force_rate_limit * self.settings.sample_time
                                    if runtime.actuator_force_rate_limit > 0.0 else math.inf)
-        if runtime.contact_force == 0.0:
-            self._contact_limit = math.inf
-        if delay != len(self._pending):   # another delay: the queue restarts empty
-            self._pending = [0.0] * delay
+        # no contact gate: no contact limit; another delay: the queue restarts with zeros
+        self._core.configure(runtime.actuator_force_max, self.max_command_change, decay,
+                             runtime.contact_force, delay, self.formulation.lag)
         if delay:
             self._delay_predictor(delay)   # compiled now, not in the first timed step
         if self.formulation.periodic and (self._forecast is None or runtime.expected_excitation_period
@@ -342,7 +346,7 @@ class NmpcController:
     def delay_steps(self) -> int:
         """Samples between a command and its action: input_delay_steps plus the inner model's
         actuator delay."""
-        return len(self._pending)
+        return self._core.state.n_pending
 
     def update_runtime(self, **changes: float) -> None:
         """:meth:`set_runtime` with some fields of the current values changed (validated)."""
@@ -353,60 +357,14 @@ class NmpcController:
         the solver's last iterate."""
         if not keep_warm_start:
             self.backend.forget()
-        self._plan[:] = 0.0
-        self._plan_age = self.settings.horizon_steps
-        self._previous_force = 0.0
-        self._pending = [0.0] * len(self._pending)
-        self._applied = 0.0
-        self.acting_force = self.applied_at_sample_start = 0.0
-        self._contact_limit = math.inf
+        self._core.reset()
         if self._forecast is not None:
             self._forecast.reset()
-        self.stats = ControllerStats()
+        self._solve_times = []
 
     def close(self) -> None:
         """Release the solver."""
         self.backend.close()
-
-    # ---------------------------------------------------------------------------------------------
-    def _fallback(self, status: StepStatus, solve_time: float, measured_force: float) -> StepResult:
-        """The previous plan shifted by one step, or 0 N once it is used up."""
-        self.stats.fallbacks += 1
-        self._plan_age += 1
-        n = self.settings.horizon_steps
-        if self._plan_age < n:
-            force = float(self._plan[self._plan_age])
-            peak = float(np.max(self._plan_force[self._plan_age:]))
-        else:
-            force = 0.0
-            peak = measured_force if math.isfinite(measured_force) else 0.0
-        return self._finish(force, solve_time, status, peak)
-
-    def _command_ceiling(self) -> float:
-        """The contact gate's limit on the next command [N], never below what the rate limit
-        lets the command fall to (the device cannot drop faster: the gate waits for it)."""
-        return max(self._contact_limit, self._previous_force - self.max_command_change)
-
-    def _finish(self, force: float, solve_time: float, status: StepStatus, peak: float) -> StepResult:
-        u_max = self.runtime.actuator_force_max
-        if not math.isfinite(force):
-            force = 0.0
-        change = self.max_command_change   # a hard limit of the device: every path (a solve,
-        if change < math.inf:              # a fallback, a probe) keeps it, exactly
-            before = self._previous_force
-            force = min(max(force, before - change), before + change)
-        # [0, u_max] wins over the rate limit (only a lowered u_max can make them disagree)
-        force = min(max(force, 0.0), u_max, self._command_ceiling())
-        self._previous_force = force
-        acting = force
-        if self._pending:
-            acting = self._pending[0]
-            self._pending = [*self._pending[1:], force]
-        self.acting_force = acting
-        self.applied_at_sample_start = self._applied
-        if self.formulation.lag:   # the inner model's lag over this sample: the next estimate
-            self._applied = acting + (self._applied - acting) * self._decay
-        return StepResult(force, solve_time, status, peak if math.isfinite(peak) else 0.0)
 
     def step(self, measurement: Sequence[float] | np.ndarray,
              applied_force: float | None = None) -> StepResult:
@@ -414,10 +372,12 @@ class NmpcController:
 
         ``applied_force``: the force the actuator applies now [N], from a force sensor (used by
         the "lag" actuator model; a non-finite value is ignored: the prediction stands in)."""
-        self.stats.steps += 1
+        core = self._core
+        st = core.state
+        st.steps += 1
         if (applied_force is not None and self.formulation.lag and isinstance(applied_force, float | int)
                 and math.isfinite(applied_force)):
-            self._applied = float(applied_force)
+            st.applied = float(applied_force)
         m = self._measurement
         try:
             m[:] = measurement
@@ -425,9 +385,8 @@ class NmpcController:
             m[:] = np.nan
         self.observe_excitation(m[4])
         if not np.all(np.isfinite(m)):
-            self.stats.invalid_inputs += 1
             self.backend.forget()   # the warm start no longer matches the state
-            return self._fallback(StepStatus.INVALID_INPUT, 0.0, float("nan"))
+            return StepResult(core.invalid_input(), 0.0, StepStatus.INVALID_INPUT, st.peak)
         sanitize_measurement(m, self.settings.min_tendon_force, out=m)
 
         backend = self.backend
@@ -435,23 +394,20 @@ class NmpcController:
         gc.disable()   # no collector pause inside the timed region (cheap flag, restored below)
         try:
             start = time.perf_counter()
-            applied = self._applied
+            applied = st.applied
+            d = st.n_pending
             forecast = None
             if self._forecast is not None:
-                d = len(self._pending)
                 forecast = self._forecast.interval_means(0, [1] * d + self._interval_samples)
-            if self._pending:
+            if d:
                 applied = self._predict_over_delay(m, forecast)
             f = self.formulation
             if self.runtime.contact_force > 0.0:   # m[0]: the tendon force when u_0 acts
-                self._contact_limit = self.runtime.actuator_force_max * min(
-                    1.0, m[0] / self.runtime.contact_force)
-                backend.ubx[f.layout.control[0]] = (min(self._command_ceiling(),
-                                                        self.runtime.actuator_force_max)
+                backend.ubx[f.layout.control[0]] = (core.contact_gate(m[0])
                                                     / self.settings.actuator_force_scale)
             if forecast is not None:
-                forecast = forecast[len(self._pending):]
-            f.parameter_vector(m, self._previous_force, self.runtime, out=backend.p,
+                forecast = forecast[d:]
+            f.parameter_vector(m, st.previous_force, self.runtime, out=backend.p,
                                applied_actuator_force=applied, excitation_forecast=forecast,
                                force_rate_offset=self.force_rate_offset)
             if self._slope is not None:   # the model constants' last entry
@@ -464,28 +420,22 @@ class NmpcController:
         finally:
             if gc_enabled:
                 gc.enable()
-        self.stats.solves += 1
         if self.record_solve_times:
-            self.stats.solve_times.append(solve_time)
+            self._solve_times.append(solve_time)
         if not ok:
-            self.stats.failures += 1
             backend.forget()
-            return self._fallback(StepStatus.SOLVER_FAILURE, solve_time, m[0])
+            return StepResult(core.solve_failed(m[0]), solve_time, StepStatus.SOLVER_FAILURE,
+                              st.peak)
         # keep the new plan even when it is late: it is the freshest for later fallbacks
         n = self.settings.horizon_steps
         plan = self.formulation.controls(backend.x)[:n]
         predicted = self.formulation.predicted_states(backend.x)[1:, 0]
         forces = predicted[:n]
         late = (self.deadline is not None and backend.real_time and solve_time > self.deadline)
-        if late:
-            self.stats.deadline_misses += 1
-            result = self._fallback(StepStatus.DEADLINE_MISS, solve_time, m[0])
-        self._plan[:] = plan
-        self._plan_force[:] = forces
-        self._plan_age = 0
-        if late:
-            return result
-        return self._finish(u0, solve_time, StepStatus.OK, float(np.max(predicted)))
+        # a late plan is kept too (the freshest for later fallbacks); the old one's is sent
+        force = core.solved(plan, forces, u0, float(np.max(predicted)), late, m[0])
+        return StepResult(force, solve_time,
+                          StepStatus.DEADLINE_MISS if late else StepStatus.OK, st.peak)
 
     def send(self, force: float, peak: float = 0.0) -> StepResult:
         """A sample whose command [N] was decided elsewhere (the robust NMPC's actuator probe
@@ -493,8 +443,8 @@ class NmpcController:
         clipping and bookkeeping as a step (previous force, commands in flight, the applied
         force), so that the next solve knows what was sent. ``peak``: the predicted peak to
         report [N]."""
-        self.stats.steps += 1
-        return self._finish(float(force), 0.0, StepStatus.OK, peak)
+        force = self._core.send(float(force), float(peak))
+        return StepResult(force, 0.0, StepStatus.OK, self._core.state.peak)
 
     def observe_excitation(self, excitation: float) -> None:
         """Record a measured excitation [1] in the periodic forecast (if the structure has one)
@@ -511,15 +461,16 @@ class NmpcController:
         ``forecast`` per sample); returns the applied force then [N] (the "lag" model's state;
         else the last command sent). One compiled call for all delayed samples."""
         f = self.formulation
-        d = len(self._pending)
+        pending = self._core.pending
+        d = len(pending)
         predictor = self._delay_predictor(d)
         z = predictor.inputs[0]
         z[0:4] = m[0:4]
-        z[4] = self._pending[0]
+        z[4] = pending[0]
         if f.lag:
-            z[5] = self._applied
+            z[5] = self._core.state.applied
         z[:] = f.scale_state(z)
-        predictor.inputs[1][:] = self._pending
+        predictor.inputs[1][:] = pending
         predictor.inputs[1] /= self.settings.actuator_force_scale
         predictor.inputs[2][:] = m[4] if forecast is None else forecast[:d]
         predictor.inputs[3][:] = self._model_vector
@@ -528,7 +479,7 @@ class NmpcController:
         if self.settings.force_rate_offset:   # the offset acts over the delay too (additive in F_T)
             m[0] += self.force_rate_offset * d * self.settings.sample_time
         sanitize_measurement(m, self.settings.min_tendon_force, out=m)
-        return float(x[5]) if f.lag else self._pending[-1]
+        return float(x[5]) if f.lag else float(pending[-1])
 
     def _delay_predictor(self, steps: int) -> CompiledFunction:
         """(z scaled, commands scaled (steps), excitations (steps), model) -> z after ``steps``
@@ -547,27 +498,24 @@ class NmpcController:
         return self._predictor[1]
 
     def snapshot(self) -> dict:
-        """Copies of everything that evolves from step to step (plan, warm start, counters),
-        for FMU get/set state; see :meth:`restore`."""
+        """Copies of everything that evolves from step to step (the C core's state: plan,
+        commands in flight, applied force, counters; the warm start, the forecast), for FMU
+        get/set state; see :meth:`restore`. ``pending`` and ``applied`` repeat the core's
+        commands in flight and applied force for readers (restore takes the core's)."""
         b = self.backend
-        return {"plan": self._plan.copy(), "plan_force": self._plan_force.copy(),
-                "plan_age": self._plan_age, "previous_force": self._previous_force,
-                "pending": list(self._pending), "applied": self._applied, "slope": self._slope,
+        core = self._core
+        return {"core": core.snapshot(), "pending": [float(u) for u in core.pending],
+                "applied": core.state.applied, "slope": self._slope,
                 "forecast": None if self._forecast is None else self._forecast.snapshot(),
                 "x": b.x.copy(), "lam_x": b.lam_x.copy(), "lam_g": b.lam_g.copy(),
                 "has_solution": b.has_solution, "runtime": self.runtime,
-                "stats": replace(self.stats, solve_times=list(self.stats.solve_times))}
+                "solve_times": list(self._solve_times)}
 
     def restore(self, state: dict) -> None:
         """Return to a :meth:`snapshot` of a controller with the same settings."""
         b = self.backend
         self.set_runtime(state["runtime"])   # first: a model change would drop the warm start
-        self._plan[:] = state["plan"]
-        self._plan_force[:] = state["plan_force"]
-        self._plan_age = int(state["plan_age"])
-        self._previous_force = float(state["previous_force"])
-        self._pending = list(state.get("pending", [0.0] * len(self._pending)))
-        self._applied = float(state.get("applied", 0.0))
+        self._core.restore(state["core"])    # checked in C; refused: the current one stays
         if state.get("slope") is not None or self._slope is not None:
             self.force_velocity_slope = state.get("slope")
         if self._forecast is not None and state.get("forecast") is not None:
@@ -576,14 +524,14 @@ class NmpcController:
         b.lam_x[:] = state["lam_x"]
         b.lam_g[:] = state["lam_g"]
         b.has_solution = bool(state["has_solution"])
-        s = state["stats"]
-        self.stats = replace(s, solve_times=list(s.solve_times))
+        self._solve_times = list(state["solve_times"])
 
     def plan(self) -> tuple[np.ndarray, np.ndarray]:
         """(planned actuator forces [N], predicted tendon forces at nodes 1..N [N]) of the plan in
         use, both shifted to the current step (copies)."""
-        age = min(self._plan_age, self.settings.horizon_steps)
-        return self._plan[age:].copy(), self._plan_force[age:].copy()
+        core = self._core
+        age = min(core.state.plan_age, self.settings.horizon_steps)
+        return core.plan[age:].copy(), core.plan_force[age:].copy()
 
 
 def _configuration_nlp(configuration: str | None, runtime: RuntimeParameters | None

@@ -1,0 +1,185 @@
+"""The NMPC's command rules in C (controller/nlp/csrc/nmpc_core.c, controller.nlp.nmpc_core):
+what the core must do beyond the NMPC tests that run it: a restored state continues bit for
+bit, a corrupt one is refused by its check, and the clamp order (rate limit, then [0, u_max],
+then the contact ceiling) is pinned."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.configurations.variants import make_nmpc
+from controller.nlp import nmpc_core
+from controller.nlp.nmpc_core import NmpcCore
+from controller.nmpc import simulate_closed_loop
+from fmu_src.actuator import ActuatorParameters
+from fmu_src.leg import HoppingParameters
+
+U_MAX = 1000.0
+
+
+def core(change: float = math.inf, contact: float = 0.0, delay: int = 0, lag: bool = False,
+         decay: float = 0.0, horizon: int = 5, u_max: float = U_MAX) -> NmpcCore:
+    c = NmpcCore(horizon)
+    c.configure(u_max, change, decay, contact, delay, lag)
+    return c
+
+
+def test_the_rate_limit_comes_before_the_force_range():
+    """A lowered u_max below what the rate limit allows wins: 600 N from 950 N with 10 N per
+    sample is 940 N by the rate limit, then 500 N by u_max (the other order would send 940 N)."""
+    c = core(change=10.0, u_max=500.0)
+    c.state.previous_force = 950.0
+    assert c.finish(600.0, 0.0) == 500.0
+    c.state.previous_force = 950.0
+    assert c.finish(-100.0, 0.0) == 500.0     # below the rate limit's floor: u_max again
+
+
+def test_a_non_finite_force_is_zero_then_rate_limited():
+    c = core(change=100.0)
+    c.state.previous_force = 500.0
+    assert c.finish(math.nan, 0.0) == 400.0
+    assert c.finish(math.inf, 0.0) == 300.0
+    assert c.finish(-math.inf, math.nan) == 200.0 and c.state.peak == 0.0
+
+
+def test_the_contact_ceiling_comes_last_and_waits_for_the_rate_limit():
+    """The contact gate caps the command after [0, u_max], but never below what the rate limit
+    lets the command fall to: from 800 N with 100 N per sample the ceiling is 700 N even with
+    no contact."""
+    c = core(change=100.0, contact=100.0)
+    c.state.previous_force = 800.0
+    bound = c.contact_gate(0.0)                   # no tendon force: contact limit 0 N
+    assert c.state.contact_limit == 0.0 and bound == 700.0
+    assert c.finish(1000.0, 0.0) == 700.0         # rate limit 900 N, u_max 1000 N, ceiling 700 N
+    c.contact_gate(50.0)                          # half contact: 500 N
+    assert c.finish(1000.0, 0.0) == 600.0         # the ceiling still follows the rate limit
+    c = core(contact=100.0)                       # no rate limit: the ceiling itself
+    c.contact_gate(25.0)
+    assert c.finish(900.0, 0.0) == 250.0
+    c.contact_gate(400.0)                         # full contact: u_max
+    assert c.finish(2000.0, 0.0) == U_MAX
+
+
+def test_the_queue_and_the_lag_model():
+    """With 2 commands in flight the oldest acts; the lag model decays toward the acting one."""
+    decay = math.exp(-1e-3 / 0.02)
+    c = core(delay=2, lag=True, decay=decay)
+    sent = [100.0, 200.0, 300.0, 400.0]
+    acting, applied = [], []
+    for u in sent:
+        c.finish(u, 0.0)
+        acting.append(c.state.acting_force)
+        applied.append(c.state.applied)
+    assert acting == [0.0, 0.0, 100.0, 200.0]
+    expected, a = [], 0.0
+    for u in acting:
+        a = u + (a - u) * decay
+        expected.append(a)
+    assert applied == expected
+    assert list(c.pending) == [300.0, 400.0]
+
+
+def test_continue_from_needs_the_delay_and_the_previous_command():
+    c = core(delay=2)
+    with pytest.raises(ValueError, match="at least 2"):
+        c.continue_from([1.0], 0.0)
+    c.continue_from([1.0, 2.0, 3.0], 5.0)
+    assert list(c.pending) == [2.0, 3.0]
+    assert c.state.previous_force == 3.0 and c.state.applied == 5.0
+
+
+def _scripted(c: NmpcCore, rng: np.random.Generator, samples: int) -> list[float]:
+    """A run of every outcome (solves, late solves, failures, invalid inputs, probes)."""
+    out = []
+    for _ in range(samples):
+        kind = rng.integers(5)
+        if kind == 0:
+            plan, forces = rng.uniform(-50, 1100, c.horizon), rng.uniform(0, 2000, c.horizon)
+            out.append(c.solved(plan, forces, plan[0], float(forces.max()), bool(rng.integers(2)),
+                                float(rng.uniform(0, 2000))))
+        elif kind == 1:
+            out.append(c.solve_failed(float(rng.uniform(0, 2000))))
+        elif kind == 2:
+            out.append(c.invalid_input())
+        elif kind == 3:
+            out.append(c.send(float(rng.uniform(-100, 1100)), 1.0))
+        else:
+            c.contact_gate(float(rng.uniform(0, 400)))
+            out.append(c.finish(float(rng.uniform(-100, 1100)), 2.0))
+        out.append(c.state.peak)
+    return out
+
+
+def test_a_restored_core_continues_bit_for_bit():
+    settings = {"change": 30.0, "contact": 300.0, "delay": 3, "lag": True, "decay": 0.9}
+    first = core(**settings)
+    rng = np.random.default_rng(7)
+    _scripted(first, rng, 40)
+    snapshot = first.snapshot()
+    rng_state = rng.bit_generator.state
+    expected = _scripted(first, rng, 60)
+    fresh = core(**settings)
+    fresh.restore(snapshot)
+    rng.bit_generator.state = rng_state
+    assert _scripted(fresh, rng, 60) == expected
+    assert fresh.snapshot().tobytes() == first.snapshot().tobytes()
+
+
+@pytest.mark.parametrize("field, value", [
+    ("plan_age", 6), ("plan_age", -1), ("n_pending", 3), ("n_pending", 200), ("fallbacks", -1),
+    ("previous_force", math.nan), ("applied", math.inf), ("contact_limit", -math.inf),
+])
+def test_a_corrupt_state_is_refused_and_the_old_one_stays(field, value):
+    c = core(delay=2)
+    c.finish(123.0, 0.0)
+    good = c.snapshot()
+    forged = core(delay=2)
+    setattr(forged.state, field, value)
+    with pytest.raises(ValueError, match="nmpc_core_state_check"):
+        c.restore(forged.snapshot())
+    assert c.snapshot().tobytes() == good.tobytes()
+    with pytest.raises(ValueError, match="bytes"):
+        c.restore(good[:-1])
+    with pytest.raises(ValueError, match="uint8"):
+        c.restore(good.astype(np.float64))
+
+
+def test_the_plan_in_the_state_is_refused_when_not_finite():
+    c = core()
+    forged = core()
+    forged.state.plan[2] = math.nan
+    with pytest.raises(ValueError):
+        c.restore(forged.snapshot())
+
+
+def test_settings_out_of_range_are_refused_by_name():
+    c = core()
+    with pytest.raises(ValueError, match="delay is 129 samples"):
+        c.configure(U_MAX, math.inf, 0.0, 0.0, nmpc_core.MAX_DELAY + 1, False)
+    with pytest.raises(ValueError, match="actuator_force_max = nan"):
+        c.configure(math.nan, math.inf, 0.0, 0.0, 0, False)
+    with pytest.raises(ValueError, match="horizon_steps = 201"):
+        NmpcCore(nmpc_core.MAX_HORIZON + 1)
+
+
+def test_a_restored_controller_continues_bit_for_bit():
+    """NmpcController's snapshot carries the core's state: a fresh controller restored from it
+    sends what the first one sends (a told lag and delay: the queue and the applied force)."""
+    model = HoppingParameters(actuator=ActuatorParameters(time_constant=0.02, delay=0.002))
+
+    def build():
+        return make_nmpc("actuator_aware", model, deadline=None)
+
+    first = build()
+    simulate_closed_loop(first, 0.45, model)   # into the first hop: a plan and commands in flight
+    snapshot = first.snapshot()
+    assert any(snapshot["pending"]) and snapshot["applied"] > 0.0
+    measurement = np.array([900.0, 0.36, -0.2, 0.5, 1.0])
+    expected = [first.step(measurement + 10.0 * k).actuator_force for k in range(20)]
+    fresh = build()
+    fresh.restore(snapshot)
+    assert [fresh.step(measurement + 10.0 * k).actuator_force for k in range(20)] == expected
+    assert fresh.stats.steps == first.stats.steps and fresh.stats.solves == first.stats.solves
