@@ -147,19 +147,20 @@ def test_sources_rebuild_with_fmpys_cmake_project(native_plant_fmu, tmp_path):
 
 def test_nmpc_carries_its_condensed_solver_sources(native_nmpc_fmu):
     """The default (qp_solver condensed) native NMPC is self-contained: the driver, the dense QP
-    solver and the generated condensing travel in sources/, every .c there is in
-    buildDescription.xml, and nothing else is in sources/."""
+    solver, the NMPC core's command rules and the generated condensing travel in sources/,
+    every .c there is in buildDescription.xml, and nothing else is in sources/."""
     with zipfile.ZipFile(native_nmpc_fmu) as archive:
         names = set(archive.namelist())
         build = archive.read("sources/buildDescription.xml").decode()
     sources = {n[len("sources/"):] for n in names if n.startswith("sources/") and not n.endswith("/")}
     assert {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
-            "nmpc_rti_condensed_constants.h"} <= sources
+            "nmpc_rti_condensed_constants.h", "nmpc_core.c", "nmpc_core.h"} <= sources
     generated = {"tendon_force_nmpc_casadi.c", "tendon_force_nmpc_casadi.h",
                  "tendon_force_nmpc_constants.h", "config.h", "buildDescription.xml"}
     adapter = {*nmpc_fmu.ADAPTER_FILES, nmpc_fmu.MODEL_C}
     assert sources <= {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
-                       "nmpc_rti_condensed_constants.h"} | generated | adapter, sources
+                       "nmpc_rti_condensed_constants.h", "nmpc_core.c",
+                       "nmpc_core.h"} | generated | adapter, sources
     for name in sources:
         if name.endswith(".c"):
             assert f'name="{name}"' in build, name

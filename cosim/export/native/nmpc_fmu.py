@@ -37,6 +37,7 @@ from pathlib import Path
 
 import casadi as ca
 
+from controller.nlp import nmpc_core
 from cosim.export.native import nmpc, variables
 from cosim.export.native.build import ADAPTER_FILES as BUILD_ADAPTER_FILES
 from cosim.export.native.build import C_DIR, CONTROLLER_ID, NativeFmuSpec, python_sources
@@ -224,6 +225,8 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
                                                    fmi_version)
     for name in (generated.source, generated.header, generated.constants, *generated.extra):
         sources[name] = (sources_dir / name).read_text(encoding="utf-8")
+    for path in nmpc_core.source_files():   # the command rules NmpcController runs too
+        sources[path.name] = path.read_text(encoding="utf-8")
     # CasADi's memory pool size (its default is 1): concurrent solves of several instances
     sources[generated.source] = (f"#define CASADI_MAX_NUM_THREADS {MAX_CONCURRENT_SOLVES}\n"
                                  + sources[generated.source])
@@ -266,10 +269,11 @@ def spec(parameters: Mapping[str, object] | None = None, fmi_version: int = 2) -
 
 
 def _c_sources() -> list[Path]:
-    """The controller's hand-written C (the condensed driver, the QP solver) for sources/."""
+    """The controller's hand-written C (the condensed driver, the QP solver, the NMPC core) for
+    sources/."""
     from controller.nlp import condensing
 
-    return list(condensing.driver_files().values())
+    return [*condensing.driver_files().values(), *nmpc_core.source_files()]
 
 
 def _generate_with(parameters: dict, fmi_version: int, sources_dir: Path, guid: str):

@@ -8,10 +8,13 @@
  * both Gauss-Newton; the layout, scaling and bounds come from
  * controller.nlp.formulation.Formulation (tendon_force_nmpc_constants.h). This file is the C version
  * of controller.nmpc.NmpcController.step: measurement check and sanitising, parameter packing,
- * shifted warm start (cold start: model rollout with the previous force held), the solve, and the
- * safety logic - the output is always finite and within [0, actuator_force_max]; on a non-finite
- * input, a failed solve or a deadline miss the previous plan shifted by one step is applied (0 N
- * once it is used up). With input_delay_steps = d > 0 (a Jacobi master applies each command one
+ * shifted warm start (cold start: model rollout with the previous force held) and the solve. The
+ * command rules are not written here: the NMPC core (controller/nlp/csrc/nmpc_core.c, copied into
+ * sources/, the same C that NmpcController runs through ctypes) keeps the plan, the previous
+ * command, the commands in flight and the counters, and makes the output - always finite and
+ * within [0, actuator_force_max]; on a non-finite input, a failed solve or a deadline miss the
+ * previous plan shifted by one step is applied (0 N once it is used up). A restored FMU state is
+ * run only if the core's state check passes. With input_delay_steps = d > 0 (a Jacobi master applies each command one
  * step late) the measured state is first predicted over the d commands already sent and not yet
  * acting, with the inner model's one-interval step (nmpc_step, the formulation's
  * step_function), as NmpcController._predict_over_delay does. actuator_delay (what the NMPC is
@@ -40,8 +43,16 @@
 
 #include "model.h"
 #include "config.h"
+#include "nmpc_core.h"
 #include "tendon_force_nmpc_casadi.h"
 #include "tendon_force_nmpc_constants.h"
+
+#if NMPC_N > NMPC_CORE_MAX_HORIZON
+#error "horizon_steps exceeds the NMPC core's NMPC_CORE_MAX_HORIZON (controller/nlp/csrc/nmpc_core.h)"
+#endif
+#if NMPC_MAX_DELAY > NMPC_CORE_MAX_DELAY
+#error "input_delay_steps + actuator_delay in samples can exceed NMPC_CORE_MAX_DELAY (nmpc_core.h)"
+#endif
 
 enum { STATUS_OK = 0, STATUS_SOLVER_FAILURE = 1, STATUS_DEADLINE_MISS = 2, STATUS_INVALID_INPUT = 3 };
 /* controller.fmu.sample_grid.StepKind */
@@ -57,15 +68,12 @@ typedef struct {
     double x0[NMPC_N_W], lam_x0[NMPC_N_W], lam_g0[NMPC_N_G];               /* next iterate */
     double p[NMPC_N_P];
     double lbx[NMPC_N_W], ubx[NMPC_N_W];
-    double plan[NMPC_N];        /* accepted actuator plan u_0..u_{N-1} [N] */
-    double plan_force[NMPC_N];  /* its predicted tendon force at nodes 1..N [N] */
-    int plan_age;               /* steps since the plan was computed (NMPC_N: none) */
     int has_solution;
-    double previous_force;
-    double actuator_force_max, deadline;
-    long long steps, solves, failures, deadline_misses, invalid_inputs, fallbacks;
-    int delay;                             /* input_delay_steps + the actuator delay's samples */
-    double pending[NMPC_MAX_DELAY];        /* commands sent, not yet acting, oldest first [N] */
+    double deadline;
+    /* the command rules' settings and state (plan, previous command, the commands in flight,
+     * input_delay_steps + the actuator delay's samples of them, the counters) */
+    NmpcCoreSettings core_settings;
+    NmpcCoreState core;
     int grid_started;                      /* the sample grid (controller.fmu.sample_grid.SampleGrid) */
     double grid_origin;                    /* t_0 [s]: the first communication point */
     long long grid_samples;                /* samples taken since t_0 */
@@ -174,23 +182,32 @@ static void set_bounds(NmpcData *d, double actuator_force_max) {
     memcpy(d->ubx, NMPC_UBX, sizeof d->ubx);
     for (int k = 0; k < NMPC_N; ++k)
         d->ubx[NMPC_CONTROL_INDEX[k]] = actuator_force_max / NMPC_ACTUATOR_FORCE_SCALE;
-    d->actuator_force_max = actuator_force_max;
+    d->core_settings.actuator_force_max = actuator_force_max;
 }
 
-static void reset_controller(NmpcData *d) {
+/* An ideal actuator (no lag), no rate limit, no contact gate: what this build refuses otherwise
+ * (model_check_parameters); delay: the commands in flight. */
+static void reset_controller(NmpcData *d, int delay) {
     memset(d, 0, sizeof *d);
-    d->plan_age = NMPC_N;
+    d->core_settings.max_command_change = INFINITY;
+    d->core_settings.horizon = NMPC_N;
+    d->core_settings.delay = delay;
+    nmpc_core_reset(&d->core_settings, &d->core);
 }
 
 int model_initialize(ModelContext *ctx, double start_time) {
     NmpcData *d = (NmpcData *)ctx->data;
     double *v = ctx->values;
     (void)start_time;
-    reset_controller(d);
-    set_bounds(d, v[VR_ACTUATOR_FORCE_MAX]);
-    d->deadline = v[VR_SOLVE_DEADLINE];
     /* checked: input_delay_steps in [0, NMPC_MAX_INPUT_DELAY], the actuator's in [0, ..._ACTUATOR_DELAY] */
-    d->delay = (int)v[VR_INPUT_DELAY_STEPS] + actuator_delay_steps(ctx);
+    reset_controller(d, (int)v[VR_INPUT_DELAY_STEPS] + actuator_delay_steps(ctx));
+    set_bounds(d, v[VR_ACTUATOR_FORCE_MAX]);
+    if (nmpc_core_settings_changed(&d->core_settings, &d->core) != 0) {
+        model_log(ctx, 1, "actuator_force_max = %.17g N is not finite and >= 0 (allowed: [0, inf) N)",
+                  v[VR_ACTUATOR_FORCE_MAX]);
+        return MODEL_ERROR;
+    }
+    d->deadline = v[VR_SOLVE_DEADLINE];
     v[VR_ACTUATOR_FORCE] = 0.0;
     v[VR_SOLVE_TIME] = 0.0;
     v[VR_SOLVER_STATUS] = STATUS_OK;
@@ -208,41 +225,17 @@ int model_parameters_changed(ModelContext *ctx) {
     return MODEL_OK;
 }
 
-/* The force to apply: finite, clipped to [0, u_max]; it becomes the previous force. */
-static void finish(ModelContext *ctx, double force, double solve_time, int status, double peak) {
-    NmpcData *d = (NmpcData *)ctx->data;
+/* The outputs of a sample whose command the core made. */
+static void set_outputs(ModelContext *ctx, double force, double solve_time, int status) {
+    const NmpcData *d = (const NmpcData *)ctx->data;
     double *v = ctx->values;
-    if (!isfinite(force)) force = 0.0;
-    force = fmin(fmax(force, 0.0), d->actuator_force_max);
-    d->previous_force = force;
-    if (d->delay > 0) { /* the oldest pending command now acts; this one waits */
-        memmove(d->pending, d->pending + 1, (size_t)(d->delay - 1) * sizeof d->pending[0]);
-        d->pending[d->delay - 1] = force;
-    }
     v[VR_ACTUATOR_FORCE] = force;
     v[VR_SOLVE_TIME] = solve_time;
     v[VR_SOLVER_STATUS] = status;
-    v[VR_PREDICTED_PEAK_TENDON_FORCE] = isfinite(peak) ? peak : 0.0;
-    v[VR_DEADLINE_MISSES] = (double)d->deadline_misses;
-    v[VR_SOLVER_FAILURES] = (double)d->failures;
-    v[VR_INVALID_INPUTS] = (double)d->invalid_inputs;
-}
-
-/* The previous plan shifted by one step, or 0 N once it is used up. */
-static void fallback(ModelContext *ctx, int status, double solve_time, double measured_force) {
-    NmpcData *d = (NmpcData *)ctx->data;
-    double force, peak;
-    d->fallbacks++;
-    d->plan_age++;
-    if (d->plan_age < NMPC_N) {
-        force = d->plan[d->plan_age];
-        peak = -INFINITY;
-        for (int k = d->plan_age; k < NMPC_N; ++k) peak = fmax(peak, d->plan_force[k]);
-    } else {
-        force = 0.0;
-        peak = isfinite(measured_force) ? measured_force : 0.0;
-    }
-    finish(ctx, force, solve_time, status, peak);
+    v[VR_PREDICTED_PEAK_TENDON_FORCE] = d->core.peak;
+    v[VR_DEADLINE_MISSES] = (double)d->core.deadline_misses;
+    v[VR_SOLVER_FAILURES] = (double)d->core.failures;
+    v[VR_INVALID_INPUTS] = (double)d->core.invalid_inputs;
 }
 
 /* Formulation.initial_guess: the model rolled out with the previous force held, slacks at
@@ -329,8 +322,8 @@ static void predict_over_delay(NmpcData *d, NmpcScratch *s, double m[NMPC_N_MEAS
     casadi_real *res[NMPC_STEP_SZ_RES];
     memset(arg, 0, sizeof arg);
     memset(res, 0, sizeof res);
-    for (int j = 0; j < d->delay; ++j) {
-        double command = d->pending[j];
+    for (int j = 0; j < d->core.n_pending; ++j) {
+        double command = d->core.pending[j];
         for (int i = 0; i < 4; ++i) z[i] = (m[i] - NMPC_STATE_OFFSET[i]) / NMPC_STATE_SCALE[i];
         z[4] = (command - NMPC_STATE_OFFSET[4]) / NMPC_STATE_SCALE[4];
         u = command / NMPC_ACTUATOR_FORCE_SCALE;
@@ -354,7 +347,7 @@ static void pack_parameters(NmpcData *d, const double *v, const double m[NMPC_N_
     for (int i = 0; i < NMPC_N_P; ++i) {
         if (NMPC_P_MEASUREMENT[i] >= 0) d->p[i] = m[NMPC_P_MEASUREMENT[i]];
         else if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
-        else if (i == NMPC_P_PREVIOUS_FORCE) d->p[i] = d->previous_force;
+        else if (i == NMPC_P_PREVIOUS_FORCE) d->p[i] = d->core.previous_force;
         else d->p[i] = NAN; /* unreachable: the solve would fail, never guess */
     }
 }
@@ -421,22 +414,31 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     NmpcData *d = (NmpcData *)ctx->data;
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     const double *v = ctx->values;
-    double m[NMPC_N_MEASUREMENT], start, solve_time, u0, peak;
-    int finite = 1, ok, late;
+    double m[NMPC_N_MEASUREMENT], plan[NMPC_N], plan_force[NMPC_N], start, solve_time, u0, peak;
+    double force;
+    int finite = 1, ok, late, problem;
+    /* a state restored from a host's bytes is untrusted: no out-of-range index is run on */
+    problem = nmpc_core_state_check(&d->core_settings, &d->core);
+    if (problem != 0 || d->core_settings.horizon != NMPC_N || d->core_settings.lag != 0) {
+        model_log(ctx, 1, "the NMPC core's state fails its check %d (nmpc_core_state_check; "
+                  "allowed: a state of this FMU, horizon %d): a corrupt FMU state was set", problem,
+                  NMPC_N);
+        return MODEL_ERROR;
+    }
     switch (classify_step(ctx, time, step)) {
     case STEP_SAMPLE: break;
     case STEP_REMAINDER: return MODEL_OK; /* no sample: outputs and state stay */
     default: return MODEL_DISCARD;
     }
-    d->steps++;
+    d->core.steps++;
     for (int i = 0; i < NMPC_N_MEASUREMENT; ++i) {
         m[i] = v[MEASUREMENT_VRS[i]];
         finite = finite && isfinite(m[i]);
     }
     if (!finite) {
-        d->invalid_inputs++;
         d->has_solution = 0; /* the warm start no longer matches the state */
-        fallback(ctx, STATUS_INVALID_INPUT, 0.0, NAN);
+        force = nmpc_core_invalid_input(&d->core_settings, &d->core);
+        set_outputs(ctx, force, 0.0, STATUS_INVALID_INPUT);
         return MODEL_OK;
     }
     /* controller.nlp.formulation.sanitize_measurement */
@@ -446,7 +448,7 @@ int model_do_step(ModelContext *ctx, double time, double step) {
 
     start = now_seconds();
     pack_parameters(d, v, m);
-    if (d->delay > 0) { /* the state when this command starts to act */
+    if (d->core.n_pending > 0) { /* the state when this command starts to act */
         predict_over_delay(d, s, m);
         pack_parameters(d, v, m);
     }
@@ -465,26 +467,22 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     d->has_solution = ok;
     u0 = d->x[NMPC_CONTROL_INDEX[0]] * NMPC_ACTUATOR_FORCE_SCALE;
     solve_time = now_seconds() - start;
-    d->solves++;
     if (!ok) {
-        d->failures++;
         d->has_solution = 0;
-        fallback(ctx, STATUS_SOLVER_FAILURE, solve_time, m[0]);
+        force = nmpc_core_solve_failed(&d->core_settings, &d->core, m[0]);
+        set_outputs(ctx, force, solve_time, STATUS_SOLVER_FAILURE);
         return MODEL_OK;
     }
     late = d->deadline > 0.0 && solve_time > d->deadline;
-    if (late) { /* apply the old plan, but keep the new one for later fallbacks */
-        d->deadline_misses++;
-        fallback(ctx, STATUS_DEADLINE_MISS, solve_time, m[0]);
-    }
     peak = -INFINITY;
     for (int k = 0; k < NMPC_N; ++k) {
-        d->plan[k] = d->x[NMPC_CONTROL_INDEX[k]] * NMPC_ACTUATOR_FORCE_SCALE;
-        d->plan_force[k] = d->x[NMPC_STATE_INDEX[(k + 1) * NMPC_N_STATE]] * NMPC_STATE_SCALE[0]
-                           + NMPC_STATE_OFFSET[0];
-        peak = fmax(peak, d->plan_force[k]);
+        plan[k] = d->x[NMPC_CONTROL_INDEX[k]] * NMPC_ACTUATOR_FORCE_SCALE;
+        plan_force[k] = d->x[NMPC_STATE_INDEX[(k + 1) * NMPC_N_STATE]] * NMPC_STATE_SCALE[0]
+                        + NMPC_STATE_OFFSET[0];
+        peak = fmax(peak, plan_force[k]);
     }
-    d->plan_age = 0;
-    if (!late) finish(ctx, u0, solve_time, STATUS_OK, peak);
+    /* late: the old plan's fallback is sent, the new plan kept for later fallbacks */
+    force = nmpc_core_solved(&d->core_settings, &d->core, plan, plan_force, u0, peak, late, m[0]);
+    set_outputs(ctx, force, solve_time, late ? STATUS_DEADLINE_MISS : STATUS_OK);
     return MODEL_OK;
 }
