@@ -11,15 +11,14 @@ previous plan shifted by one step (0 N once it is used up or if there is none) a
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from controller import named_configurations
@@ -28,9 +27,8 @@ from controller.nlp.formulation import (
     Formulation,
     FormulationSettings,
     RuntimeParameters,
-    sanitize_measurement,
 )
-from controller.nlp.nmpc_core import MAX_DELAY, NmpcCore
+from controller.nlp.nmpc_core import MAX_DELAY, CoreProblem, NmpcCore, Sample
 from controller.nlp.solvers import Backend, make_backend
 from fmu_src import actuator, hopping, leg
 from fmu_src.activation import PulseTrain
@@ -172,20 +170,28 @@ class NmpcController:
         s = self.formulation.settings
         self._forecast: PeriodicExcitationForecast | None = None   # "periodic" (set_runtime)
         self._forecast_period = 0.0
+        self._forecast_means = np.zeros(0)   # the last forecast the C step read [1]
         self._forecast_settings = ForecastSettings()   # the metronome forecast until told
-        self._predictor: tuple[int, CompiledFunction] | None = None   # delay prediction
         # samples per shooting interval (coarse ones in whole samples, for the forecast)
         self._interval_samples = [max(1, round(h / s.sample_time)) for h in s.interval_lengths]
         self.runtime = RuntimeParameters()
         self.formulation.check_model(self.runtime.model if runtime is None else runtime.model)
         self.backend: Backend = make_backend(solver, self.formulation, **(solver_options or {}))
         self.deadline = deadline
+        self._measurement = np.zeros(5)
         try:
+            # the sample's logic in C: the cold start's rollout and the delay's one-interval
+            # step compiled, the solve the back-end's entry point (or a call back into it)
+            self._problem = CoreProblem(self.formulation, self.backend,
+                                        CompiledFunction(self.formulation.rollout_function),
+                                        CompiledFunction(self.formulation.step_function))
             self.set_runtime(runtime or self.runtime)
         except ValueError:
             self.backend.close()   # weights the back-end refuses: nothing stays checked out
             raise
-        self._measurement = np.zeros(5)
+        self._sample = Sample(measurement=self._measurement.ctypes.data)
+        self._core_step = self._core.step_call()
+        self._sample_address = ctypes.addressof(self._sample)
         self.record_solve_times = record_solve_times
         #: offset d [N/s] on the inner model's dF_T/dt for the next solves (an estimator's output,
         #: :mod:`controller.estimation`); used where ``settings.force_rate_offset`` is on
@@ -314,8 +320,8 @@ class NmpcController:
         # no contact gate: no contact limit; another delay: the queue restarts with zeros
         self._core.configure(runtime.actuator_force_max, self.max_command_change, decay,
                              runtime.contact_force, delay, self.formulation.lag)
-        if delay:
-            self._delay_predictor(delay)   # compiled now, not in the first timed step
+        # p's entries that change only with the run-time values (the C packs the others)
+        self.formulation.parameter_vector(np.zeros(5), 0.0, runtime, out=self.backend.p)
         if self.formulation.periodic and (self._forecast is None or runtime.expected_excitation_period
                                           != self._forecast_period):
             self._new_forecast(runtime.expected_excitation_period)
@@ -384,58 +390,35 @@ class NmpcController:
         except (TypeError, ValueError):
             m[:] = np.nan
         self.observe_excitation(m[4])
-        if not np.all(np.isfinite(m)):
-            self.backend.forget()   # the warm start no longer matches the state
-            return StepResult(core.invalid_input(), 0.0, StepStatus.INVALID_INPUT, st.peak)
-        sanitize_measurement(m, self.settings.min_tendon_force, out=m)
-
         backend = self.backend
+        sample = self._sample
+        if self._forecast is not None:   # the delay's samples, then the shooting intervals
+            # kept referenced here: the C reads it through the pointer
+            self._forecast_means = self._forecast.interval_means(
+                0, [1] * st.n_pending + self._interval_samples)
+            sample.forecast = self._forecast_means.ctypes.data
+        sample.force_rate_offset = self.force_rate_offset
+        sample.force_velocity_slope = self.force_velocity_slope
+        deadline = self.deadline
+        sample.deadline = deadline if deadline is not None and backend.real_time else math.inf
+        sample.has_solution = backend.has_solution
+        # the back-end's compiled solve, or a call back into it (ipopt, a watched solve)
+        problem = (self._problem.direct_address if backend.direct_solve()
+                   else self._problem.calling_back_address)
         gc_enabled = gc.isenabled()
         gc.disable()   # no collector pause inside the timed region (cheap flag, restored below)
         try:
-            start = time.perf_counter()
-            applied = st.applied
-            d = st.n_pending
-            forecast = None
-            if self._forecast is not None:
-                forecast = self._forecast.interval_means(0, [1] * d + self._interval_samples)
-            if d:
-                applied = self._predict_over_delay(m, forecast)
-            f = self.formulation
-            if self.runtime.contact_force > 0.0:   # m[0]: the tendon force when u_0 acts
-                backend.ubx[f.layout.control[0]] = (core.contact_gate(m[0])
-                                                    / self.settings.actuator_force_scale)
-            if forecast is not None:
-                forecast = forecast[d:]
-            f.parameter_vector(m, st.previous_force, self.runtime, out=backend.p,
-                               applied_actuator_force=applied, excitation_forecast=forecast,
-                               force_rate_offset=self.force_rate_offset)
-            if self._slope is not None:   # the model constants' last entry
-                backend.p[f.model_slice.stop - 1] = self._slope
-            backend.warm_start()
-            backend.x0[f.layout.state[0]] = f.initial_state(backend.p)
-            ok = backend.solve()
-            u0 = float(backend.x[self.formulation.layout.control[0]]) * self.settings.actuator_force_scale
-            solve_time = time.perf_counter() - start
+            force = self._core_step(problem, self._sample_address)
         finally:
             if gc_enabled:
                 gc.enable()
-        if self.record_solve_times:
+        backend.has_solution = bool(sample.has_solution)
+        self._problem.raise_error()
+        status = StepStatus(sample.status)
+        solve_time = sample.solve_time
+        if status != StepStatus.INVALID_INPUT and self.record_solve_times:
             self._solve_times.append(solve_time)
-        if not ok:
-            backend.forget()
-            return StepResult(core.solve_failed(m[0]), solve_time, StepStatus.SOLVER_FAILURE,
-                              st.peak)
-        # keep the new plan even when it is late: it is the freshest for later fallbacks
-        n = self.settings.horizon_steps
-        plan = self.formulation.controls(backend.x)[:n]
-        predicted = self.formulation.predicted_states(backend.x)[1:, 0]
-        forces = predicted[:n]
-        late = (self.deadline is not None and backend.real_time and solve_time > self.deadline)
-        # a late plan is kept too (the freshest for later fallbacks); the old one's is sent
-        force = core.solved(plan, forces, u0, float(np.max(predicted)), late, m[0])
-        return StepResult(force, solve_time,
-                          StepStatus.DEADLINE_MISS if late else StepStatus.OK, st.peak)
+        return StepResult(force, solve_time, status, st.peak)
 
     def send(self, force: float, peak: float = 0.0) -> StepResult:
         """A sample whose command [N] was decided elsewhere (the robust NMPC's actuator probe
@@ -454,48 +437,6 @@ class NmpcController:
         if self._forecast is not None:
             e = float(excitation)
             self._forecast.record(min(max(e, 0.0), 1.0) if math.isfinite(e) else e)
-
-    def _predict_over_delay(self, m: np.ndarray, forecast: np.ndarray | None = None) -> float:
-        """Advance the measured state [F_T, L_MT, V_MT, a] (in place) over the delay with the
-        inner model, applying the commands already sent and holding the excitation (or its
-        ``forecast`` per sample); returns the applied force then [N] (the "lag" model's state;
-        else the last command sent). One compiled call for all delayed samples."""
-        f = self.formulation
-        pending = self._core.pending
-        d = len(pending)
-        predictor = self._delay_predictor(d)
-        z = predictor.inputs[0]
-        z[0:4] = m[0:4]
-        z[4] = pending[0]
-        if f.lag:
-            z[5] = self._core.state.applied
-        z[:] = f.scale_state(z)
-        predictor.inputs[1][:] = pending
-        predictor.inputs[1] /= self.settings.actuator_force_scale
-        predictor.inputs[2][:] = m[4] if forecast is None else forecast[:d]
-        predictor.inputs[3][:] = self._model_vector
-        x = f.unscale_state(predictor(*predictor.inputs)[0])
-        m[0:4] = x[0:4]
-        if self.settings.force_rate_offset:   # the offset acts over the delay too (additive in F_T)
-            m[0] += self.force_rate_offset * d * self.settings.sample_time
-        sanitize_measurement(m, self.settings.min_tendon_force, out=m)
-        return float(x[5]) if f.lag else float(pending[-1])
-
-    def _delay_predictor(self, steps: int) -> CompiledFunction:
-        """(z scaled, commands scaled (steps), excitations (steps), model) -> z after ``steps``
-        fine intervals: the formulation's step chained, compiled to C (built once per delay)."""
-        if self._predictor is None or self._predictor[0] != steps:
-            f = self.formulation
-            z0 = ca.SX.sym("z", f.n_state)
-            u = ca.SX.sym("u", steps)
-            e = ca.SX.sym("e", steps)
-            model = ca.SX.sym("model", f.model_slice.stop - f.model_slice.start)
-            z = z0
-            for j in range(steps):
-                z = f.step_function(z, u[j], e[j], model)
-            fn = ca.Function(f"nmpc_delay_{steps}_{f.fingerprint()[:12]}", [z0, u, e, model], [z])
-            self._predictor = (steps, CompiledFunction(fn))
-        return self._predictor[1]
 
     def snapshot(self) -> dict:
         """Copies of everything that evolves from step to step (the C core's state: plan,

@@ -1,7 +1,8 @@
-"""The NMPC's command rules in C (controller/nlp/csrc/nmpc_core.c, controller.nlp.nmpc_core):
+"""The NMPC's per-sample logic in C (controller/nlp/csrc/nmpc_core.c, controller.nlp.nmpc_core):
 what the core must do beyond the NMPC tests that run it: a restored state continues bit for
-bit, a corrupt one is refused by its check, and the clamp order (rate limit, then [0, u_max],
-then the contact ceiling) is pinned."""
+bit, a corrupt one is refused by its check, the clamp order (rate limit, then [0, u_max], then
+the contact ceiling) is pinned, a watched or reference solve is called back into Python alike,
+and the delay is predicted with the one-interval step."""
 
 from __future__ import annotations
 
@@ -13,8 +14,10 @@ import pytest
 from controller.configurations.variants import make_nmpc
 from controller.nlp import nmpc_core
 from controller.nlp.nmpc_core import NmpcCore
-from controller.nmpc import simulate_closed_loop
+from controller.nlp.solvers import SolverError
+from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
 from fmu_src.actuator import ActuatorParameters
+from fmu_src.compiled import CompiledFunction
 from fmu_src.leg import HoppingParameters
 
 U_MAX = 1000.0
@@ -183,3 +186,66 @@ def test_a_restored_controller_continues_bit_for_bit():
     fresh.restore(snapshot)
     assert [fresh.step(measurement + 10.0 * k).actuator_force for k in range(20)] == expected
     assert fresh.stats.steps == first.stats.steps and fresh.stats.solves == first.stats.solves
+
+
+# ------------------------------------------------------------------- the whole sample in C
+
+def _loaded(k: int) -> np.ndarray:
+    """A measurement of a loaded tendon (the k-th of a short ramp)."""
+    return np.array([1200.0 + 40.0 * k, 0.36, -0.1, 0.6, 1.0])
+
+
+def test_a_watched_solve_runs_through_the_call_back_alike():
+    """With a solve_hook the core calls the solve back into Python: the same commands as the
+    compiled entry point called from C."""
+    direct = NmpcController(configuration="default", deadline=None)
+    watched = NmpcController(configuration="default", deadline=None)
+    calls = []
+    watched.backend.solve_hook = lambda solve: calls.append(1) or solve()
+    for k in range(12):
+        a, b = watched.step(_loaded(k)), direct.step(_loaded(k))
+        assert (a.actuator_force, a.status, a.predicted_peak_tendon_force) == (
+            b.actuator_force, b.status, b.predicted_peak_tendon_force)
+    assert len(calls) == 12
+    direct.close()
+    watched.close()
+
+
+def test_an_error_in_a_called_back_solve_is_raised():
+    controller = NmpcController(configuration="default", deadline=None)
+
+    def failing(_solve):
+        raise RuntimeError("the watched solve failed")
+
+    controller.backend.solve_hook = failing
+    with pytest.raises(RuntimeError, match="the watched solve failed"):
+        controller.step(_loaded(0))
+    controller.backend.solve_hook = None
+    assert controller.step(_loaded(1)).status == StepStatus.OK   # and it goes on
+    controller.close()
+    with pytest.raises(SolverError, match="closed"):
+        controller.step(_loaded(2))
+
+
+def test_the_delay_is_predicted_with_the_one_interval_step():
+    """Over 2 commands in flight the core advances the scaled state with the formulation's
+    one-interval step twice (what the native FMU can do for any delay), then sanitises."""
+    model = HoppingParameters(actuator=ActuatorParameters(delay=0.002))
+    controller = make_nmpc("default", model, deadline=None)
+    for k in range(3):
+        controller.step(_loaded(k))
+    f = controller.formulation
+    pending = controller.snapshot()["pending"]
+    assert len(pending) == 2 and any(pending)
+    measurement = _loaded(3)
+    step = CompiledFunction(f.step_function)
+    z = f.scale_state(np.append(measurement[:4], pending[0]))
+    for u in pending:
+        z = step(z, u / f.settings.actuator_force_scale, measurement[4],
+                 controller.model_vector)[0].copy()
+    expected = f.unscale_state(z)[:4]
+    expected[0] = max(expected[0], f.settings.min_tendon_force)
+    expected[3] = min(max(expected[3], 0.0), 1.0)
+    controller.step(measurement)
+    assert controller.backend.p[:4].tolist() == expected.tolist()
+    controller.close()

@@ -10,10 +10,11 @@ Public face:
   :func:`~controller.nlp.solvers.make_backend`).
 - :mod:`controller.nlp.condensing`: the condensed real-time iteration (its C driver in
   ``csrc/``); :mod:`controller.nlp.dense_qp`: the binding of the project's dense QP solver
-  (``csrc/dense_qp.c``); :mod:`controller.nlp.nmpc_core`: the binding of the NMPC's command
-  rules (``csrc/nmpc_core.c``: fallback, rate limit, clipping, contact ceiling, the commands in
-  flight, the lag model's applied force, the counters), which the native controller FMU
-  compiles too.
+  (``csrc/dense_qp.c``); :mod:`controller.nlp.nmpc_core`: the binding of the NMPC's
+  per-sample logic (``csrc/nmpc_core.c``: the measurement check, the prediction over a delay,
+  the contact gate, the parameter packing, warm and cold start, the solve through the nlpsol
+  ABI, the plan, the fallback, rate limit, clipping, the commands in flight, the lag model's
+  applied force, the counters), which the native controller FMU compiles too.
 
 Nothing here knows the controller object, an estimator or an FMU. The modules are imported by
 name, not re-exported here: an FMU bundles only the modules its slave imports.

@@ -532,6 +532,16 @@ class Formulation:
         with np.errstate(over="ignore", invalid="ignore"):
             return (np.asarray(x, float) - self._state_offset) / self._state_scale
 
+    @property
+    def state_scale(self) -> np.ndarray:
+        """The scale of each component of z (physical z = scaled z * scale + offset), a copy."""
+        return self._state_scale.copy()
+
+    @property
+    def state_offset(self) -> np.ndarray:
+        """The offset of each component of z (see :attr:`state_scale`), a copy."""
+        return self._state_offset.copy()
+
     def unscale_state(self, z: np.ndarray) -> np.ndarray:
         """Scaled z -> physical z [N, m, m/s, 1, N (, N)] (works on (..., n_state) arrays)."""
         return np.asarray(z, float) * self._state_scale + self._state_offset

@@ -1,13 +1,19 @@
-"""Python binding of the NMPC's per-sample command rules ``controller/nlp/csrc/nmpc_core.c``.
+"""Python binding of the NMPC's per-sample logic ``controller/nlp/csrc/nmpc_core.c``.
 
-The rules that turn a solve's outcome into the command sent (the fallback to the previous plan,
-the rate-limit clamp, [0, u_max], the contact ceiling, the commands in flight of a delay, the
-"lag" actuator model's applied force, the counters) are written once, in C: the native
-controller FMU compiles ``nmpc_core.c``, :class:`controller.nmpc.NmpcController` calls it through
-this binding. :func:`library` compiles it into the solver cache (:func:`fmu_src.cache.cache_root`,
-keyed by the source digest, the compiler and the flags) on first use; :class:`NmpcCore` holds
-the C settings and state structs (a snapshot is the state's bytes as a uint8 array, what the FMU
-state format carries; a restored one is checked by ``nmpc_core_state_check`` before it is used).
+The sample (the measurement check and sanitising, the prediction over the commands in flight
+with the generated one-interval step, the contact gate, the measured part of p, the warm start
+by the shift maps or the cold start by the generated rollout, the solve through the nlpsol ABI,
+the plan read-out, the deadline) and the rules that turn its outcome into the command sent (the
+fallback to the previous plan, the rate-limit clamp, [0, u_max], the contact ceiling, the
+commands in flight of a delay, the "lag" actuator model's applied force, the counters) are
+written once, in C: the native controller FMU compiles ``nmpc_core.c``,
+:class:`controller.nmpc.NmpcController` calls it through this binding (:class:`CoreProblem`
+hands it the back-end's buffers and compiled solver, or a call back into the ipopt reference).
+:func:`library` compiles it into the solver cache (:func:`fmu_src.cache.cache_root`, keyed by
+the source digest, the compiler and the flags) on first use; :class:`NmpcCore` holds the C
+settings and state structs (a snapshot is the state's bytes as a uint8 array, what the FMU
+state format carries; a restored one is checked by ``nmpc_core_state_check`` before it is
+used).
 """
 
 from __future__ import annotations
@@ -17,10 +23,12 @@ import functools
 import hashlib
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from fmu_src.cache import CompileError, cache_root, shared_library
+from fmu_src.compiled import CompiledFunction
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"
 SOURCE_C = CSRC_DIR / "nmpc_core.c"
@@ -83,6 +91,40 @@ class State(ctypes.Structure):
                 ("plan_age", ctypes.c_int), ("n_pending", ctypes.c_int)]
 
 
+class Function(ctypes.Structure):
+    """``NmpcCoreFunction`` of nmpc_core.h: a generated function, its pointer tables and work."""
+
+    _fields_ = [("eval", ctypes.c_void_p), ("arg", ctypes.c_void_p), ("res", ctypes.c_void_p),
+                ("iw", ctypes.c_void_p), ("w", ctypes.c_void_p), ("mem", ctypes.c_int)]
+
+
+class Problem(ctypes.Structure):
+    """``NmpcCoreProblem`` of nmpc_core.h: the NLP's arrays (the host's) and layout."""
+
+    _fields_ = [*[(name, ctypes.c_int) for name in ("n_w", "n_g", "n_state", "n_decided",
+                                                    "n_intervals")],
+                *[(name, ctypes.c_void_p) for name in (
+                    "x0", "p", "lbx", "ubx", "lbg", "ubg", "lam_x0", "lam_g0", "x", "f", "g",
+                    "lam_x", "lam_g", "shift_w", "shift_g", "state_index", "control_index",
+                    "slack_index", "decided", "state_scale", "state_offset")],
+                *[(name, ctypes.c_double) for name in (
+                    "actuator_force_scale", "variable_force_scale", "min_tendon_force",
+                    "sample_time")],
+                *[(name, ctypes.c_int) for name in ("p_model", "n_model", "p_forecast",
+                                                    "p_applied", "p_offset", "p_slope")],
+                ("solver", Function), ("rollout", Function), ("step", Function)]
+
+
+class Sample(ctypes.Structure):
+    """``NmpcCoreSample`` of nmpc_core.h: one sample's inputs and outputs."""
+
+    _fields_ = [("measurement", ctypes.c_void_p), ("forecast", ctypes.c_void_p),
+                ("force_rate_offset", ctypes.c_double),
+                ("force_velocity_slope", ctypes.c_double), ("deadline", ctypes.c_double),
+                ("has_solution", ctypes.c_int), ("status", ctypes.c_int),
+                ("solve_time", ctypes.c_double)]
+
+
 _P = ctypes.c_void_p
 _D = ctypes.c_double
 _SIGNATURES = {
@@ -101,7 +143,12 @@ _SIGNATURES = {
     "nmpc_core_invalid_input": (_D, _P, _P),
     "nmpc_core_solve_failed": (_D, _P, _P, _D),
     "nmpc_core_solved": (_D, _P, _P, _P, _P, _D, _D, ctypes.c_int, _D),
+    "nmpc_core_problem_check": (ctypes.c_int, _P),
+    "nmpc_core_step": (_D, _P, _P, _P, _P),
 }
+#: what the C calls back for a solve without a compiled entry point (the ipopt reference):
+#: the nlpsol ABI
+SOLVE_CALLBACK = ctypes.CFUNCTYPE(ctypes.c_int, _P, _P, _P, _P, ctypes.c_int)
 
 
 @functools.cache
@@ -226,6 +273,12 @@ class NmpcCore:
         return self._solved(self._new_plan_address, self._new_forces_address, u0, peak,
                             int(late), measured_force)
 
+    def step_call(self) -> Any:
+        """``nmpc_core_step`` with this core's settings and state bound: call it with the
+        address of a problem (:class:`CoreProblem`) and of a :class:`Sample` to run one sample;
+        it returns the command [N]."""
+        return functools.partial(self.lib.nmpc_core_step, self._s, self._st)
+
     # ---------------------------------------------------------------------------------------------
     def snapshot(self) -> np.ndarray:
         """The state's bytes (uint8)."""
@@ -252,5 +305,97 @@ class NmpcCore:
                              "this NMPC's core)")
 
 
-__all__ = ["MAX_DELAY", "MAX_HORIZON", "NmpcCore", "NmpcCoreError", "Settings", "State",
+def c_function(compiled: CompiledFunction) -> tuple[Function, tuple]:
+    """``compiled`` as an NmpcCoreFunction with pointer tables of its own (the C writes them)
+    and its work arrays, and what must stay alive while the C may call it."""
+    n_arg, n_res = compiled.pointer_counts
+    arg, res = (ctypes.c_void_p * n_arg)(), (ctypes.c_void_p * n_res)()
+    iw, w = compiled.work_arrays
+    function = Function(ctypes.cast(compiled.entry_point, ctypes.c_void_p).value,
+                        ctypes.addressof(arg), ctypes.addressof(res), iw.ctypes.data,
+                        w.ctypes.data, 0)
+    return function, (arg, res, compiled)
+
+
+def _address(array: np.ndarray) -> int:
+    if not (array.flags.c_contiguous and array.dtype == np.float64):
+        raise NmpcCoreError("the solver's buffers must be contiguous float64 arrays")
+    return array.ctypes.data
+
+
+class CoreProblem:
+    """The NLP of an NMPC as the core's ``NmpcCoreProblem``: the back-end's buffers, the
+    layout, scaling and parameter positions of ``formulation``, the compiled ``rollout`` (the
+    cold start) and one-interval ``step`` (the prediction over a delay), and the solve: the
+    back-end's compiled entry point (:meth:`Backend.c_solver`), or a call back into
+    :meth:`Backend.solve` (the ipopt reference, and any back-end with a ``solve_hook``)."""
+
+    def __init__(self, formulation: Any, backend: Any, rollout: CompiledFunction,
+                 step: CompiledFunction) -> None:
+        f, s, lay = formulation, formulation.settings, formulation.layout
+        shift_w, shift_g = f.shift_indices()
+        ints = {name: np.ascontiguousarray(np.ravel(value), dtype=np.int32) for name, value in (
+            ("shift_w", shift_w), ("shift_g", shift_g), ("state_index", lay.state),
+            ("control_index", lay.control), ("slack_index", lay.slack),
+            ("decided", f.decided))}
+        reals = {"state_scale": f.state_scale, "state_offset": f.state_offset}
+        index = f.parameter_index
+        pr = self.direct = Problem(
+            n_w=lay.n_w, n_g=lay.n_g, n_state=f.n_state, n_decided=len(f.decided),
+            n_intervals=s.interval_count,
+            **{name: _address(getattr(backend, name)) for name in (
+                "x0", "p", "lbx", "ubx", "lbg", "ubg", "lam_x0", "lam_g0", "x", "f", "g",
+                "lam_x", "lam_g")},
+            **{name: a.ctypes.data for name, a in ints.items()},
+            **{name: a.ctypes.data for name, a in reals.items()},
+            actuator_force_scale=s.actuator_force_scale,
+            variable_force_scale=s.variable_force_scale, min_tendon_force=s.min_tendon_force,
+            sample_time=s.sample_time, p_model=f.model_slice.start,
+            n_model=f.model_slice.stop - f.model_slice.start,
+            p_forecast=index("excitation_forecast_0") if f.periodic else -1,
+            p_applied=index("applied_actuator_force") if f.lag else -1,
+            p_offset=index("tendon_force_rate_offset") if s.force_rate_offset else -1,
+            p_slope=f.model_slice.stop - 1 if s.force_velocity_slope_parameter else -1)
+        pr.rollout, rollout_alive = c_function(rollout)
+        pr.step, step_alive = c_function(step)
+        #: the solve's exception in a call back (raised by :meth:`raise_error`)
+        self.error: BaseException | None = None
+
+        def call_back(_arg: int, _res: int, _iw: int, _w: int, _mem: int) -> int:
+            try:
+                return 0 if backend.solve() else 1
+            except BaseException as exc:  # noqa: BLE001 - re-raised after the C returns
+                self.error = exc
+                return 1
+
+        self._call_back = SOLVE_CALLBACK(call_back)
+        tables = ((ctypes.c_void_p * 8)(), (ctypes.c_void_p * 6)())
+        self.calling_back = Problem.from_buffer_copy(pr)
+        self.calling_back.solver = Function(
+            ctypes.cast(self._call_back, ctypes.c_void_p).value, ctypes.addressof(tables[0]),
+            ctypes.addressof(tables[1]), None, None, 0)
+        solver = backend.c_solver()
+        if solver is None:
+            self.direct = self.calling_back
+        else:
+            entry, arg, res, iw, w, mem = solver
+            pr.solver = Function(entry, arg, res, iw, w, mem)
+        self._alive = (ints, reals, rollout_alive, step_alive, tables, backend)
+        problem = library().nmpc_core_problem_check(ctypes.addressof(self.direct))
+        if problem != 0:
+            raise ValueError(f"the NLP does not fit the NMPC core (check {problem} of "
+                             "nmpc_core_problem_check: at most 8 state components and 256 "
+                             "intervals)")
+        self.direct_address = ctypes.addressof(self.direct)
+        self.calling_back_address = ctypes.addressof(self.calling_back)
+
+    def raise_error(self) -> None:
+        """Raise the exception a call back caught (and forget it)."""
+        if self.error is not None:
+            error, self.error = self.error, None
+            raise error
+
+
+__all__ = ["MAX_DELAY", "MAX_HORIZON", "SOLVE_CALLBACK", "CoreProblem", "Function",
+           "NmpcCore", "NmpcCoreError", "Problem", "Sample", "Settings", "State", "c_function",
            "build_library", "library", "source_digest", "source_files"]

@@ -128,6 +128,18 @@ class Backend(ABC):
     @abstractmethod
     def _solve(self) -> bool: ...
 
+    def c_solver(self) -> tuple[int, int, int, int, int, int] | None:
+        """The compiled solver for C callers (the NMPC core): (entry point, argument pointer
+        table, result pointer table, integer work, real work, memory index) as addresses; None
+        if the back-end has none (the core then calls :meth:`solve` back)."""
+        return None
+
+    def direct_solve(self) -> bool:
+        """True if a C caller may call :meth:`c_solver`'s entry point itself now: there is one,
+        and :meth:`solve` wraps nothing around it (no :attr:`solve_hook`, no replaced
+        ``_solve``: tests and benchmarks that watch or fake the solves are called back)."""
+        return False
+
     def close(self) -> None:  # noqa: B027 - only the compiled back-end holds native resources
         """Release native resources (idempotent)."""
 
@@ -329,6 +341,15 @@ class CompiledSqpBackend(Backend):
             problem = condensing.convexity_problem(weight_u, weight_du, slack_weight_quadratic)
             if problem:
                 raise ValueError(problem)
+
+    def c_solver(self) -> tuple[int, int, int, int, int, int] | None:
+        if self._fn is None:
+            raise SolverError("solver is closed")
+        entry = ctypes.cast(self._fn, ctypes.c_void_p).value
+        return (entry, *self._call_args)
+
+    def direct_solve(self) -> bool:
+        return self._fn is not None and self.solve_hook is None and "_solve" not in vars(self)
 
     def _solve(self) -> bool:
         if self._fn is None:
