@@ -84,8 +84,6 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
     n = s.horizon_steps
     lbx, ubx, lbg, ubg = formulation.bounds(1.0)   # the control bound is set at run time
     shift_w, shift_g = formulation.shift_indices()
-    scale = formulation.unscale_state(np.eye(5)) - formulation.unscale_state(np.zeros((5, 5)))
-    offset = formulation.unscale_state(np.zeros(5))
     measurement_index = [MEASUREMENT_NAMES.index(p) if p in MEASUREMENT_NAMES else -1
                          for p in PARAMETER_NAMES]
     lines = [
@@ -106,6 +104,11 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
         f"#define NMPC_SZ_W {max(solver.sz_w(), rollout.sz_w(), step.sz_w(), 1)}",
         f"#define NMPC_STEP_SZ_ARG {max(step.sz_arg(), 4)}",
         f"#define NMPC_STEP_SZ_RES {max(step.sz_res(), 1)}",
+        f"#define NMPC_ROLLOUT_SZ_ARG {max(rollout.sz_arg(), 4)}",
+        f"#define NMPC_ROLLOUT_SZ_RES {max(rollout.sz_res(), 1)}",
+        "/* components of the inner model's z, of them decided at each node, intervals */",
+        f"#define NMPC_N_Z {formulation.n_state}",
+        f"#define NMPC_N_INTERVALS {s.interval_count}",
         f"#define NMPC_ACTUATOR_FORCE_SCALE {_c_double(s.actuator_force_scale)}",
         f"#define NMPC_VARIABLE_FORCE_SCALE {_c_double(s.variable_force_scale)}",
         f"#define NMPC_MIN_TENDON_FORCE {_c_double(s.min_tendon_force)}",
@@ -126,9 +129,10 @@ def constants_header(formulation: Formulation, options: SolverOptions, solver: c
         "/* warm start: w0[i] = w[NMPC_SHIFT_W[i]] (Formulation.shift_indices) */",
         _c_array("NMPC_SHIFT_W", "int", shift_w),
         _c_array("NMPC_SHIFT_G", "int", shift_g),
-        "/* physical z = scaled z * scale + offset (Formulation.unscale_state) */",
-        _c_array("NMPC_STATE_SCALE", "double", np.diag(scale)),
-        _c_array("NMPC_STATE_OFFSET", "double", offset),
+        _c_array("NMPC_DECIDED", "int", formulation.decided),
+        "/* physical z = scaled z * scale + offset (Formulation.state_scale, state_offset) */",
+        _c_array("NMPC_STATE_SCALE", "double", formulation.state_scale),
+        _c_array("NMPC_STATE_OFFSET", "double", formulation.state_offset),
         "/* bounds with u_max = 1 N (Formulation.bounds); the control upper bound is scaled */",
         _c_array("NMPC_LBX", "double", lbx),
         _c_array("NMPC_UBX", "double", ubx),

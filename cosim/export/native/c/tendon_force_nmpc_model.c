@@ -6,19 +6,20 @@
  * condensed iteration (CasADi-generated condensing in tendon_force_nmpc_casadi.c, the driver
  * nmpc_rti_condensed.c, the dense QP solver dense_qp.c) or the CasADi-generated sqpmethod + qrqp,
  * both Gauss-Newton; the layout, scaling and bounds come from
- * controller.nlp.formulation.Formulation (tendon_force_nmpc_constants.h). This file is the C version
- * of controller.nmpc.NmpcController.step: measurement check and sanitising, parameter packing,
- * shifted warm start (cold start: model rollout with the previous force held) and the solve. The
- * command rules are not written here: the NMPC core (controller/nlp/csrc/nmpc_core.c, copied into
- * sources/, the same C that NmpcController runs through ctypes) keeps the plan, the previous
- * command, the commands in flight and the counters, and makes the output - always finite and
- * within [0, actuator_force_max]; on a non-finite input, a failed solve or a deadline miss the
- * previous plan shifted by one step is applied (0 N once it is used up). A restored FMU state is
- * run only if the core's state check passes. With input_delay_steps = d > 0 (a Jacobi master applies each command one
- * step late) the measured state is first predicted over the d commands already sent and not yet
- * acting, with the inner model's one-interval step (nmpc_step, the formulation's
- * step_function), as NmpcController._predict_over_delay does. actuator_delay (what the NMPC is
- * told of the actuator's transport delay, a whole number of sample_time) adds its samples to d.
+ * controller.nlp.formulation.Formulation (tendon_force_nmpc_constants.h). The sample itself is not
+ * written here: the NMPC core (controller/nlp/csrc/nmpc_core.c, copied into sources/, the same C
+ * that controller.nmpc.NmpcController runs through ctypes) checks and sanitises the measurement,
+ * predicts it over the commands in flight, packs the measured part of p, warm-starts (cold start:
+ * the model rollout with the previous force held), solves, reads the plan out and makes the
+ * command - always finite and within [0, actuator_force_max]; on a non-finite input, a failed
+ * solve or a deadline miss the previous plan shifted by one step is applied (0 N once it is used
+ * up). This file gives it the NLP (NmpcCoreProblem: the generated solver, rollout and
+ * one-interval step nmpc_step, the constants' layout), packs p's parameter entries from the FMU
+ * variables, places the steps on the sample grid and sets the outputs. A restored FMU state is
+ * run only if the core's state check passes. With input_delay_steps = d > 0 (a Jacobi master
+ * applies each command one step late) the core predicts the measured state over the d commands
+ * already sent and not yet acting; actuator_delay (what the NMPC is told of the actuator's
+ * transport delay, a whole number of sample_time) adds its samples to d.
  *
  * This NMPC models an ideal actuator and has no estimator: actuator_time_constant > 0,
  * standing_calibration and offset_estimation are refused by name at initialisation (the
@@ -39,7 +40,6 @@
 #include <float.h>
 #include <math.h>
 #include <string.h>
-#include <time.h>
 
 #include "model.h"
 #include "config.h"
@@ -50,11 +50,13 @@
 #if NMPC_N > NMPC_CORE_MAX_HORIZON
 #error "horizon_steps exceeds the NMPC core's NMPC_CORE_MAX_HORIZON (controller/nlp/csrc/nmpc_core.h)"
 #endif
+#if NMPC_N_Z > NMPC_CORE_MAX_STATE || NMPC_N_INTERVALS > NMPC_CORE_MAX_INTERVALS
+#error "the NLP is larger than nmpc_core_step handles (NMPC_CORE_MAX_STATE, _INTERVALS in nmpc_core.h)"
+#endif
 #if NMPC_MAX_DELAY > NMPC_CORE_MAX_DELAY
 #error "input_delay_steps + actuator_delay in samples can exceed NMPC_CORE_MAX_DELAY (nmpc_core.h)"
 #endif
 
-enum { STATUS_OK = 0, STATUS_SOLVER_FAILURE = 1, STATUS_DEADLINE_MISS = 2, STATUS_INVALID_INPUT = 3 };
 /* controller.fmu.sample_grid.StepKind */
 enum { STEP_SAMPLE = 0, STEP_REMAINDER = 1, STEP_MISMATCH = -1 };
 
@@ -83,26 +85,15 @@ typedef struct {
 typedef struct {
     casadi_int iw[NMPC_SZ_IW];
     casadi_real w[NMPC_SZ_W];
+    /* pointer tables of the three generated functions (the core writes them) */
+    const casadi_real *solver_arg[NMPC_SZ_ARG], *rollout_arg[NMPC_ROLLOUT_SZ_ARG],
+        *step_arg[NMPC_STEP_SZ_ARG];
+    casadi_real *solver_res[NMPC_SZ_RES], *rollout_res[NMPC_ROLLOUT_SZ_RES],
+        *step_res[NMPC_STEP_SZ_RES];
 } NmpcScratch;
 
 const size_t MODEL_DATA_SIZE = sizeof(NmpcData);
 const size_t MODEL_SCRATCH_SIZE = sizeof(NmpcScratch);
-
-#if defined _WIN32
-#include <windows.h>
-static double now_seconds(void) {
-    LARGE_INTEGER count, frequency;
-    QueryPerformanceCounter(&count);
-    QueryPerformanceFrequency(&frequency);
-    return (double)count.QuadPart / (double)frequency.QuadPart;
-}
-#else
-static double now_seconds(void) {
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
-}
-#endif
 
 /* fmu_src.actuator.delay_steps of actuator_delay in samples of the built sample_time, or -1
  * (logged, naming actuator_delay) if it is no whole number of them or too long. */
@@ -210,7 +201,7 @@ int model_initialize(ModelContext *ctx, double start_time) {
     d->deadline = v[VR_SOLVE_DEADLINE];
     v[VR_ACTUATOR_FORCE] = 0.0;
     v[VR_SOLVE_TIME] = 0.0;
-    v[VR_SOLVER_STATUS] = STATUS_OK;
+    v[VR_SOLVER_STATUS] = NMPC_CORE_OK;
     v[VR_PREDICTED_PEAK_TENDON_FORCE] = 0.0;
     v[VR_DEADLINE_MISSES] = 0.0;
     v[VR_SOLVER_FAILURES] = 0.0;
@@ -238,32 +229,6 @@ static void set_outputs(ModelContext *ctx, double force, double solve_time, int 
     v[VR_INVALID_INPUTS] = (double)d->core.invalid_inputs;
 }
 
-/* Formulation.initial_guess: the model rolled out with the previous force held, slacks at
- * their least feasible value, zero multipliers. */
-static void cold_start(NmpcData *d, NmpcScratch *s) {
-    double z0[NMPC_N_STATE], u[NMPC_N], zs[NMPC_N_STATE * NMPC_N];
-    const casadi_real *arg[4] = {z0, u, &d->p[NMPC_P_EXCITATION], &d->p[NMPC_P_MODEL]};
-    casadi_real *res[1] = {zs};
-    int finite = 1;
-    for (int i = 0; i < NMPC_N_STATE; ++i) z0[i] = (d->p[i] - NMPC_STATE_OFFSET[i]) / NMPC_STATE_SCALE[i];
-    for (int k = 0; k < NMPC_N; ++k) u[k] = d->p[NMPC_P_PREVIOUS_FORCE] / NMPC_ACTUATOR_FORCE_SCALE;
-    if (nmpc_rollout(arg, res, s->iw, s->w, 0) != 0) finite = 0;
-    for (int i = 0; i < NMPC_N_STATE * NMPC_N && finite; ++i) finite = isfinite(zs[i]);
-    if (!finite)
-        for (int k = 0; k < NMPC_N; ++k) memcpy(&zs[k * NMPC_N_STATE], z0, sizeof z0);
-    memset(d->x0, 0, sizeof d->x0);
-    for (int i = 0; i < NMPC_N_STATE; ++i) d->x0[NMPC_STATE_INDEX[i]] = z0[i];
-    for (int k = 0; k < NMPC_N; ++k) {
-        for (int i = 0; i < NMPC_N_STATE; ++i)
-            d->x0[NMPC_STATE_INDEX[(k + 1) * NMPC_N_STATE + i]] = zs[k * NMPC_N_STATE + i];
-        d->x0[NMPC_CONTROL_INDEX[k]] = u[k];
-        d->x0[NMPC_SLACK_INDEX[k]] =
-            fmax(zs[k * NMPC_N_STATE] - d->p[NMPC_P_FORCE_THRESHOLD] / NMPC_VARIABLE_FORCE_SCALE, 0.0);
-    }
-    memset(d->lam_x0, 0, sizeof d->lam_x0);
-    memset(d->lam_g0, 0, sizeof d->lam_g0);
-}
-
 /* A spin lock around CasADi's memory pool (its checkout/release are not thread-safe). */
 #if defined _MSC_VER
 #include <intrin.h>
@@ -279,77 +244,67 @@ static void lock_pool(void) {}
 static void unlock_pool(void) {}
 #endif
 
-static int solve(NmpcData *d, NmpcScratch *s) {
-    const casadi_real *arg[NMPC_SZ_ARG];
-    casadi_real *res[NMPC_SZ_RES];
-    int mem, status;
-    memset(arg, 0, sizeof arg);
-    memset(res, 0, sizeof res);
-    arg[0] = d->x0;
-    arg[1] = d->p;
-    arg[2] = d->lbx;
-    arg[3] = d->ubx;
-    arg[4] = NMPC_LBG;
-    arg[5] = NMPC_UBG;
-    arg[6] = d->lam_x0;
-    arg[7] = d->lam_g0;
-    res[0] = d->x;
-    res[1] = &d->f;
-    res[2] = d->g;
-    res[3] = d->lam_x;
-    res[4] = d->lam_g;
-    res[5] = NULL; /* lam_p is not computed */
+/* The solver under the pool's lock (the core calls it with the nlpsol ABI; mem unused): -1 if
+ * no memory object is free. */
+static int locked_solver(const double **arg, double **res, long long *iw, double *w, int mem) {
+    int status;
+    (void)mem;
     lock_pool();
     mem = nmpc_solver_checkout();
     unlock_pool();
     if (mem < 0) return -1;
-    status = nmpc_solver(arg, res, s->iw, s->w, mem);
+    status = nmpc_solver(arg, res, (casadi_int *)iw, w, mem);
     lock_pool();
     nmpc_solver_release(mem);
     unlock_pool();
-    if (status != 0) return status;
-    for (int i = 0; i < NMPC_N_W; ++i)
-        if (!isfinite(d->x[i])) return -2;
-    return 0;
+    return status;
 }
 
-/* NmpcController._predict_over_delay: advance the measured [F_T, L_MT, V_MT, a] of m over the
- * pending commands with the inner model (model constants: p's model part), excitation held;
- * then sanitise again. */
-static void predict_over_delay(NmpcData *d, NmpcScratch *s, double m[NMPC_N_MEASUREMENT]) {
-    double z[NMPC_N_STATE], z_next[NMPC_N_STATE], u;
-    const casadi_real *arg[NMPC_STEP_SZ_ARG];
-    casadi_real *res[NMPC_STEP_SZ_RES];
-    memset(arg, 0, sizeof arg);
-    memset(res, 0, sizeof res);
-    for (int j = 0; j < d->core.n_pending; ++j) {
-        double command = d->core.pending[j];
-        for (int i = 0; i < 4; ++i) z[i] = (m[i] - NMPC_STATE_OFFSET[i]) / NMPC_STATE_SCALE[i];
-        z[4] = (command - NMPC_STATE_OFFSET[4]) / NMPC_STATE_SCALE[4];
-        u = command / NMPC_ACTUATOR_FORCE_SCALE;
-        arg[0] = z;
-        arg[1] = &u;
-        arg[2] = &m[4];
-        arg[3] = &d->p[NMPC_P_MODEL];
-        res[0] = z_next;
-        if (nmpc_step(arg, res, s->iw, s->w, 0) != 0)
-            for (int i = 0; i < NMPC_N_STATE; ++i) z_next[i] = NAN; /* the solve then fails */
-        for (int i = 0; i < 4; ++i) m[i] = z_next[i] * NMPC_STATE_SCALE[i] + NMPC_STATE_OFFSET[i];
-    }
-    m[0] = fmax(m[0], NMPC_MIN_TENDON_FORCE);
-    m[3] = fmin(fmax(m[3], 0.0), 1.0);
-    m[4] = fmin(fmax(m[4], 0.0), 1.0);
+static int rollout(const double **arg, double **res, long long *iw, double *w, int mem) {
+    return nmpc_rollout(arg, res, (casadi_int *)iw, w, mem);
 }
 
-/* p from the measurement, the parameters and the previous force (Formulation.parameter_vector);
- * cosim/export/native/nmpc_fmu.py generates no other entry (it refuses NLPs that have one) */
-static void pack_parameters(NmpcData *d, const double *v, const double m[NMPC_N_MEASUREMENT]) {
-    for (int i = 0; i < NMPC_N_P; ++i) {
-        if (NMPC_P_MEASUREMENT[i] >= 0) d->p[i] = m[NMPC_P_MEASUREMENT[i]];
-        else if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
-        else if (i == NMPC_P_PREVIOUS_FORCE) d->p[i] = d->core.previous_force;
-        else d->p[i] = NAN; /* unreachable: the solve would fail, never guess */
-    }
+static int one_interval_step(const double **arg, double **res, long long *iw, double *w, int mem) {
+    return nmpc_step(arg, res, (casadi_int *)iw, w, mem);
+}
+
+/* The NLP as the core takes it: this instance's buffers, the generated layout and functions. */
+static NmpcCoreProblem problem(NmpcData *d, NmpcScratch *s) {
+    NmpcCoreProblem pr;
+    memset(&pr, 0, sizeof pr);
+    pr.n_w = NMPC_N_W;
+    pr.n_g = NMPC_N_G;
+    pr.n_state = NMPC_N_Z;
+    pr.n_decided = NMPC_N_STATE;
+    pr.n_intervals = NMPC_N_INTERVALS;
+    pr.x0 = d->x0, pr.p = d->p, pr.lbx = d->lbx, pr.ubx = d->ubx;
+    pr.lbg = NMPC_LBG, pr.ubg = NMPC_UBG;
+    pr.lam_x0 = d->lam_x0, pr.lam_g0 = d->lam_g0;
+    pr.x = d->x, pr.f = &d->f, pr.g = d->g, pr.lam_x = d->lam_x, pr.lam_g = d->lam_g;
+    pr.shift_w = NMPC_SHIFT_W, pr.shift_g = NMPC_SHIFT_G;
+    pr.state_index = NMPC_STATE_INDEX, pr.control_index = NMPC_CONTROL_INDEX;
+    pr.slack_index = NMPC_SLACK_INDEX, pr.decided = NMPC_DECIDED;
+    pr.state_scale = NMPC_STATE_SCALE, pr.state_offset = NMPC_STATE_OFFSET;
+    pr.actuator_force_scale = NMPC_ACTUATOR_FORCE_SCALE;
+    pr.variable_force_scale = NMPC_VARIABLE_FORCE_SCALE;
+    pr.min_tendon_force = NMPC_MIN_TENDON_FORCE;
+    pr.sample_time = NMPC_SAMPLE_TIME;
+    /* cosim/export/native/nmpc_fmu.py refuses NLPs with a forecast, a lag, an offset or a slope */
+    pr.p_model = NMPC_P_MODEL, pr.n_model = NMPC_N_P_MODEL;
+    pr.p_forecast = pr.p_applied = pr.p_offset = pr.p_slope = -1;
+    pr.solver.eval = locked_solver, pr.solver.arg = s->solver_arg, pr.solver.res = s->solver_res;
+    pr.rollout.eval = rollout, pr.rollout.arg = s->rollout_arg, pr.rollout.res = s->rollout_res;
+    pr.step.eval = one_interval_step, pr.step.arg = s->step_arg, pr.step.res = s->step_res;
+    pr.solver.iw = pr.rollout.iw = pr.step.iw = (long long *)s->iw;
+    pr.solver.w = pr.rollout.w = pr.step.w = s->w;
+    return pr;
+}
+
+/* p's entries from the FMU's parameters (Formulation.parameter_vector; the core packs the
+ * measurement and the previous command) */
+static void pack_parameters(NmpcData *d, const double *v) {
+    for (int i = 0; i < NMPC_N_P; ++i)
+        if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
 }
 
 /* ---- the sample grid: controller/fmu/sample_grid.py SampleGrid, same arithmetic ---- */
@@ -414,15 +369,16 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     NmpcData *d = (NmpcData *)ctx->data;
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     const double *v = ctx->values;
-    double m[NMPC_N_MEASUREMENT], plan[NMPC_N], plan_force[NMPC_N], start, solve_time, u0, peak;
-    double force;
-    int finite = 1, ok, late, problem;
+    double m[NMPC_N_MEASUREMENT], force;
+    NmpcCoreProblem pr;
+    NmpcCoreSample sample;
+    int problem_code;
     /* a state restored from a host's bytes is untrusted: no out-of-range index is run on */
-    problem = nmpc_core_state_check(&d->core_settings, &d->core);
-    if (problem != 0 || d->core_settings.horizon != NMPC_N || d->core_settings.lag != 0) {
+    problem_code = nmpc_core_state_check(&d->core_settings, &d->core);
+    if (problem_code != 0 || d->core_settings.horizon != NMPC_N || d->core_settings.lag != 0) {
         model_log(ctx, 1, "the NMPC core's state fails its check %d (nmpc_core_state_check; "
-                  "allowed: a state of this FMU, horizon %d): a corrupt FMU state was set", problem,
-                  NMPC_N);
+                  "allowed: a state of this FMU, horizon %d): a corrupt FMU state was set",
+                  problem_code, NMPC_N);
         return MODEL_ERROR;
     }
     switch (classify_step(ctx, time, step)) {
@@ -431,58 +387,15 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     default: return MODEL_DISCARD;
     }
     d->core.steps++;
-    for (int i = 0; i < NMPC_N_MEASUREMENT; ++i) {
-        m[i] = v[MEASUREMENT_VRS[i]];
-        finite = finite && isfinite(m[i]);
-    }
-    if (!finite) {
-        d->has_solution = 0; /* the warm start no longer matches the state */
-        force = nmpc_core_invalid_input(&d->core_settings, &d->core);
-        set_outputs(ctx, force, 0.0, STATUS_INVALID_INPUT);
-        return MODEL_OK;
-    }
-    /* controller.nlp.formulation.sanitize_measurement */
-    m[0] = fmax(m[0], NMPC_MIN_TENDON_FORCE);
-    m[3] = fmin(fmax(m[3], 0.0), 1.0);
-    m[4] = fmin(fmax(m[4], 0.0), 1.0);
-
-    start = now_seconds();
-    pack_parameters(d, v, m);
-    if (d->core.n_pending > 0) { /* the state when this command starts to act */
-        predict_over_delay(d, s, m);
-        pack_parameters(d, v, m);
-    }
-    if (d->has_solution) { /* shift primal and dual by one interval */
-        for (int i = 0; i < NMPC_N_W; ++i) {
-            d->x0[i] = d->x[NMPC_SHIFT_W[i]];
-            d->lam_x0[i] = d->lam_x[NMPC_SHIFT_W[i]];
-        }
-        for (int i = 0; i < NMPC_N_G; ++i) d->lam_g0[i] = d->lam_g[NMPC_SHIFT_G[i]];
-    } else {
-        cold_start(d, s);
-    }
-    for (int i = 0; i < NMPC_N_STATE; ++i)
-        d->x0[NMPC_STATE_INDEX[i]] = (d->p[i] - NMPC_STATE_OFFSET[i]) / NMPC_STATE_SCALE[i];
-    ok = solve(d, s) == 0;
-    d->has_solution = ok;
-    u0 = d->x[NMPC_CONTROL_INDEX[0]] * NMPC_ACTUATOR_FORCE_SCALE;
-    solve_time = now_seconds() - start;
-    if (!ok) {
-        d->has_solution = 0;
-        force = nmpc_core_solve_failed(&d->core_settings, &d->core, m[0]);
-        set_outputs(ctx, force, solve_time, STATUS_SOLVER_FAILURE);
-        return MODEL_OK;
-    }
-    late = d->deadline > 0.0 && solve_time > d->deadline;
-    peak = -INFINITY;
-    for (int k = 0; k < NMPC_N; ++k) {
-        plan[k] = d->x[NMPC_CONTROL_INDEX[k]] * NMPC_ACTUATOR_FORCE_SCALE;
-        plan_force[k] = d->x[NMPC_STATE_INDEX[(k + 1) * NMPC_N_STATE]] * NMPC_STATE_SCALE[0]
-                        + NMPC_STATE_OFFSET[0];
-        peak = fmax(peak, plan_force[k]);
-    }
-    /* late: the old plan's fallback is sent, the new plan kept for later fallbacks */
-    force = nmpc_core_solved(&d->core_settings, &d->core, plan, plan_force, u0, peak, late, m[0]);
-    set_outputs(ctx, force, solve_time, late ? STATUS_DEADLINE_MISS : STATUS_OK);
+    for (int i = 0; i < NMPC_N_MEASUREMENT; ++i) m[i] = v[MEASUREMENT_VRS[i]];
+    pack_parameters(d, v);
+    pr = problem(d, s);
+    memset(&sample, 0, sizeof sample);
+    sample.measurement = m;
+    sample.deadline = d->deadline > 0.0 ? d->deadline : INFINITY;
+    sample.has_solution = d->has_solution;
+    force = nmpc_core_step(&d->core_settings, &d->core, &pr, &sample);
+    d->has_solution = sample.has_solution;
+    set_outputs(ctx, force, sample.solve_time, sample.status);
     return MODEL_OK;
 }
