@@ -7,6 +7,7 @@ and the delay is predicted with the one-interval step."""
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -249,3 +250,47 @@ def test_the_delay_is_predicted_with_the_one_interval_step():
     controller.step(measurement)
     assert controller.backend.p[:4].tolist() == expected.tolist()
     controller.close()
+
+
+# ------------------------------------------------------------------------ the native FMU
+
+def _fnv1a64(data: bytes) -> int:
+    """The checksum of the native FMUs' serialised state (cosim/export/native/c/adapter.c)."""
+    value = 0xcbf29ce484222325
+    for byte in data:
+        value = ((value ^ byte) * 0x100000001b3) & 0xFFFFFFFFFFFFFFFF
+    return value
+
+
+def test_the_native_fmu_steps_no_forged_core_state(native_nmpc_fmu):
+    """A well-formed serialised state (right size, tag, checksum) whose NMPC core holds a plan
+    age far outside its plan is restored, but the next doStep refuses it by the core's state
+    check (fmi2Error) instead of reading beyond the plan."""
+    from fmpy.fmi1 import FMICallException
+
+    from tests.fmu_stepping import SteppedFmu
+
+    steps = 30
+    loaded = {"tendon_force": 900.0, "mtu_length": 0.36, "mtu_velocity": -0.1,
+              "activation": 0.5, "excitation": 1.0}
+    with SteppedFmu(native_nmpc_fmu, "saver").start(solve_deadline=0.0) as fmu:
+        for k in range(steps):
+            fmu.set(**loaded)
+            fmu.step(k * 1e-3, 1e-3)
+        state = fmu.get_state()
+        data = bytearray(fmu.serialise_state(state))
+        fmu.free_state(state)
+    # the core's counters (steps, solves, no failure, miss, invalid input or fallback), then
+    # plan_age 0 and no command in flight: found once in the model memory
+    pattern = struct.pack("<qq", steps, steps) + bytes(32) + struct.pack("<ii", 0, 0)
+    at = data.find(pattern)
+    assert at >= 0 and data.find(pattern, at + 1) < 0
+    data[at + 48:at + 52] = struct.pack("<i", 10 ** 6)
+    data[-8:] = struct.pack("<Q", _fnv1a64(bytes(data[:-8])))
+    with SteppedFmu(native_nmpc_fmu, "forged").start(solve_deadline=0.0) as fmu:
+        state = fmu.deserialise_state(bytes(data))
+        fmu.set_state(state)
+        fmu.set(**loaded)
+        with pytest.raises(FMICallException):
+            fmu.step(steps * 1e-3, 1e-3)
+        assert any("nmpc_core_state_check" in m for m in fmu.messages), fmu.messages
