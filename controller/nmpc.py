@@ -28,12 +28,11 @@ from controller.nlp.formulation import (
     FormulationSettings,
     RuntimeParameters,
 )
-from controller.nlp.nmpc_core import MAX_DELAY, CoreProblem, NmpcCore, Sample
+from controller.nlp.nmpc_core import MAX_DELAY, NmpcCore, Sample
 from controller.nlp.solvers import Backend, make_backend
 from fmu_src import actuator, hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.checks import Range
-from fmu_src.compiled import CompiledFunction
 from fmu_src.hopping import Trajectory
 from fmu_src.leg import HoppingParameters
 from fmu_src.statistics import median_p99_max
@@ -182,9 +181,7 @@ class NmpcController:
         try:
             # the sample's logic in C: the cold start's rollout and the delay's one-interval
             # step compiled, the solve the back-end's entry point (or a call back into it)
-            self._problem = CoreProblem(self.formulation, self.backend,
-                                        CompiledFunction(self.formulation.rollout_function),
-                                        CompiledFunction(self.formulation.step_function))
+            self._problem = self.backend.core_problem
             self.set_runtime(runtime or self.runtime)
         except ValueError:
             self.backend.close()   # weights the back-end refuses: nothing stays checked out

@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import weakref
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -145,6 +146,8 @@ _SIGNATURES = {
     "nmpc_core_solved": (_D, _P, _P, _P, _P, _D, _D, ctypes.c_int, _D),
     "nmpc_core_problem_check": (ctypes.c_int, _P),
     "nmpc_core_step": (_D, _P, _P, _P, _P),
+    "nmpc_core_cold_start": (None, _P),
+    "nmpc_core_warm_start": (None, _P),
 }
 #: what the C calls back for a solve without a compiled entry point (the ipopt reference):
 #: the nlpsol ABI
@@ -324,7 +327,8 @@ def _address(array: np.ndarray) -> int:
 
 
 class CoreProblem:
-    """The NLP of an NMPC as the core's ``NmpcCoreProblem``: the back-end's buffers, the
+    """The NLP of a solver back-end as the core's ``NmpcCoreProblem`` (the back-end's
+    :attr:`~controller.nlp.solvers.Backend.core_problem`): its buffers, the
     layout, scaling and parameter positions of ``formulation``, the compiled ``rollout`` (the
     cold start) and one-interval ``step`` (the prediction over a delay), and the solve: the
     back-end's compiled entry point (:meth:`Backend.c_solver`), or a call back into
@@ -360,10 +364,11 @@ class CoreProblem:
         pr.step, step_alive = c_function(step)
         #: the solve's exception in a call back (raised by :meth:`raise_error`)
         self.error: BaseException | None = None
+        owner = weakref.ref(backend)   # the back-end keeps its problem: no reference cycle
 
         def call_back(_arg: int, _res: int, _iw: int, _w: int, _mem: int) -> int:
             try:
-                return 0 if backend.solve() else 1
+                return 0 if owner().solve() else 1
             except BaseException as exc:  # noqa: BLE001 - re-raised after the C returns
                 self.error = exc
                 return 1
@@ -380,7 +385,7 @@ class CoreProblem:
         else:
             entry, arg, res, iw, w, mem = solver
             pr.solver = Function(entry, arg, res, iw, w, mem)
-        self._alive = (ints, reals, rollout_alive, step_alive, tables, backend)
+        self._alive = (ints, reals, rollout_alive, step_alive, tables)
         problem = library().nmpc_core_problem_check(ctypes.addressof(self.direct))
         if problem != 0:
             raise ValueError(f"the NLP does not fit the NMPC core (check {problem} of "
@@ -388,6 +393,16 @@ class CoreProblem:
                              "intervals)")
         self.direct_address = ctypes.addressof(self.direct)
         self.calling_back_address = ctypes.addressof(self.calling_back)
+
+    def cold_start(self) -> None:
+        """The back-end's x0 and multipliers from the model rollout of its p
+        (``nmpc_core_cold_start``)."""
+        library().nmpc_core_cold_start(self.direct_address)
+
+    def warm_start(self) -> None:
+        """The back-end's x0 and multipliers: its last solution shifted by one interval
+        (``nmpc_core_warm_start``)."""
+        library().nmpc_core_warm_start(self.direct_address)
 
     def raise_error(self) -> None:
         """Raise the exception a call back caught (and forget it)."""

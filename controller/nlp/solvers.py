@@ -33,7 +33,9 @@ import casadi as ca
 import numpy as np
 
 from controller.nlp.formulation import Formulation
+from controller.nlp.nmpc_core import CoreProblem
 from fmu_src.cache import CompileError, announce, cache_root, shared_library
+from fmu_src.compiled import CompiledFunction
 
 BACKENDS = ("rti", "ipopt")
 #: QP solvers of the ``rti`` back-end (the first is the default).
@@ -76,8 +78,8 @@ class Backend(ABC):
         self.lam_g = np.zeros(lay.n_g)
         self.f = np.zeros(1)
         self.lbx, self.ubx, self.lbg, self.ubg = formulation.bounds(1000.0)
-        self._shift_w, self._shift_g = formulation.shift_indices()
         self.has_solution = False
+        self._core_problem: CoreProblem | None = None
         #: a wrapper around every raw solve (None: none): it gets the raw solve, calls it and
         #: returns its success; tests and benchmarks record or check the problems so
         self.solve_hook: Callable[[Callable[[], bool]], bool] | None = None
@@ -94,22 +96,36 @@ class Backend(ABC):
         self.lbg[:] = lbg   # in place, as ubx
         self.ubg[:] = ubg
 
+    @property
+    def core_problem(self) -> CoreProblem:
+        """This back-end's NLP as the NMPC core takes it (:class:`controller.nlp.nmpc_core.
+        CoreProblem`: its buffers, the layout, the compiled rollout and one-interval step, its
+        solve), built on first use; the core's warm and cold start and the NMPC's sample run
+        on it."""
+        if self._core_problem is None:
+            f = self.formulation
+            self._core_problem = CoreProblem(f, self, CompiledFunction(f.rollout_function),
+                                             CompiledFunction(f.step_function))
+        return self._core_problem
+
     def cold_start(self, controls: np.ndarray | None = None) -> None:
-        """Initial iterate from a model rollout of :attr:`p` (``controls`` [N] or the previous
-        force held), zero multipliers."""
+        """Initial iterate from a model rollout of :attr:`p` (``controls`` [N], or the previous
+        force held: the NMPC core's cold start), zero multipliers."""
+        if controls is None:
+            self.core_problem.cold_start()
+            return
         self.x0[:] = self.formulation.initial_guess(self.p, controls)
         self.lam_x0[:] = 0.0
         self.lam_g0[:] = 0.0
 
     def warm_start(self) -> bool:
-        """Initial iterate = last solution shifted by one interval (primal and dual); falls back
-        to :meth:`cold_start` if there is none. Returns True if it was shifted."""
+        """Initial iterate = last solution shifted by one interval (primal and dual: the NMPC
+        core's warm start); falls back to :meth:`cold_start` if there is none. Returns True if
+        it was shifted."""
         if not self.has_solution:
             self.cold_start()
             return False
-        np.take(self.x, self._shift_w, out=self.x0)
-        np.take(self.lam_x, self._shift_w, out=self.lam_x0)
-        np.take(self.lam_g, self._shift_g, out=self.lam_g0)
+        self.core_problem.warm_start()
         return True
 
     def forget(self) -> None:
