@@ -43,21 +43,36 @@ def source_files() -> list[Path]:
     return sorted([*CSRC_DIR.glob("*.c"), *CSRC_DIR.glob("*.h")])
 
 
-def source_digest() -> str:
+def files_digest(files: list[Path]) -> str:
+    """SHA-256 of the names and contents of ``files`` (what a compiled library is keyed by)."""
     digest = hashlib.sha256()
-    for path in source_files():
+    for path in files:
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()
 
 
+def source_digest() -> str:
+    return files_digest(source_files())
+
+
+def compiled_library(name: str, files: list[Path], what: str, compiler: str = "gcc") -> Path:
+    """The shared library ``name`` compiled from the ``.c`` files among ``files`` (their folders
+    on the include path) with :data:`FLAGS`, built into the cache on first use and keyed by the
+    files' digest, the compiler and the flags (:class:`fmu_src.cache.CompileError` without a
+    compiler or if it fails). The mechanisms' library and the NMPC core
+    (:mod:`controller.nlp.nmpc_core`) are built so."""
+    key = hashlib.sha256(f"{files_digest(files)}\0{compiler}\0{' '.join(FLAGS)}".encode()).hexdigest()
+    sources = [path for path in files if path.suffix == ".c"]
+    folders = sorted({path.parent for path in files})
+    return shared_library(cache_root() / f"{name}-{key[:24]}.so", lambda _: sources, what=what,
+                          compiler=compiler, flags=FLAGS, include_dirs=folders)
+
+
 def build_library(compiler: str = "gcc") -> Path:
     """The compiled library (built into the cache on first use)."""
-    key = hashlib.sha256(f"{source_digest()}\0{compiler}\0{' '.join(FLAGS)}".encode()).hexdigest()
-    sources = [path for path in source_files() if path.suffix == ".c"]
     try:
-        return shared_library(cache_root() / f"estimation-{key[:24]}.so", lambda _: sources,
-                              what="the robust NMPC's estimators", compiler=compiler,
-                              flags=FLAGS, include_dirs=[CSRC_DIR])
+        return compiled_library("estimation", source_files(), "the robust NMPC's estimators",
+                                compiler)
     except CompileError as exc:
         raise EstimationLibraryError(str(exc)) from None
 
@@ -150,4 +165,5 @@ class CState:
 
 
 __all__ = ["CFunction", "CSRC_DIR", "CState", "EstFunction", "EstimationLibraryError", "FLAGS",
+           "compiled_library", "files_digest",
            "build_library", "c_function", "declare", "library", "source_digest", "source_files"]

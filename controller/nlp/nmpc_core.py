@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import hashlib
 import weakref
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,14 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from fmu_src.cache import CompileError, cache_root, shared_library
+from controller import clib
+from fmu_src.cache import CompileError
 from fmu_src.compiled import CompiledFunction
 
 CSRC_DIR = Path(__file__).resolve().parent / "csrc"
 SOURCE_C = CSRC_DIR / "nmpc_core.c"
 SOURCE_H = CSRC_DIR / "nmpc_core.h"
 #: -ffp-contract=off: no fused multiply-adds, so the C rounds as Python does.
-FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
 #: the state struct's sizes (NMPC_CORE_MAX_HORIZON, NMPC_CORE_MAX_DELAY of nmpc_core.h)
 MAX_HORIZON = 200
 MAX_DELAY = 128
@@ -51,19 +50,14 @@ def source_files() -> list[Path]:
 
 
 def source_digest() -> str:
-    digest = hashlib.sha256()
-    for path in source_files():
-        digest.update(path.name.encode() + b"\0" + path.read_bytes())
-    return digest.hexdigest()
+    return clib.files_digest(source_files())
 
 
 def build_library(compiler: str = "gcc") -> Path:
     """The compiled core (built into the cache on first use)."""
-    key = hashlib.sha256(f"{source_digest()}\0{compiler}\0{' '.join(FLAGS)}".encode()).hexdigest()
     try:
-        return shared_library(cache_root() / f"nmpc_core-{key[:24]}.so", lambda _: [SOURCE_C],
-                              what="the NMPC's command rules", compiler=compiler, flags=FLAGS,
-                              include_dirs=[CSRC_DIR])
+        return clib.compiled_library("nmpc_core", source_files(), "the NMPC's command rules",
+                                     compiler)
     except CompileError as exc:
         raise NmpcCoreError(str(exc)) from None
 
