@@ -92,7 +92,7 @@ def test_a_corrupt_composition_state_is_refused_and_the_state_stays():
         controller.close()
 
 
-def test_an_exception_in_an_nmpc_op_gives_0_N_and_a_status_never_a_crash(lagging_run):
+def test_an_exception_in_an_nmpc_op_gives_0_N_and_a_status_never_a_crash(lagging_run, monkeypatch):
     measurements, commands, _ = lagging_run
     controller = make_nmpc("robust", NOMINAL, deadline=None)
     try:
@@ -109,12 +109,12 @@ def test_an_exception_in_an_nmpc_op_gives_0_N_and_a_status_never_a_crash(lagging
         assert isinstance(controller.error, ZeroDivisionError)
         del nmpc.step   # the NMPC's own method again: the composition goes on
 
-        acting = nmpc.acting_force
-        del nmpc.acting_force   # the read op raises (AttributeError) before the solve
-        try:
+        def broken_reading(self):
+            raise AttributeError("acting_force is unreadable")
+
+        with monkeypatch.context() as patch:   # the read op raises before the solve
+            patch.setattr(type(nmpc), "acting_force", property(broken_reading))
             result = controller.step(measurements[121])
-        finally:
-            nmpc.acting_force = acting
         assert result.status == StepStatus.SOLVER_FAILURE and result.actuator_force == 0.0
         assert isinstance(controller.error, AttributeError)
         for m in measurements[122:200]:

@@ -91,6 +91,17 @@ def declare(name: str, restype, *argtypes) -> Callable[..., object]:
     return function
 
 
+def check_mirror(size_function: str, mirror: type[ctypes.Structure]) -> None:
+    """EstimationLibraryError unless the ctypes ``mirror`` of a C struct has the size the C
+    function ``size_function`` (``long f(void)``: the struct's ``sizeof``) reports: a binding's
+    copy of a header's layout must be the compiler's."""
+    theirs = declare(size_function, ctypes.c_long)()
+    if theirs != ctypes.sizeof(mirror):
+        raise EstimationLibraryError(f"{size_function}: {theirs} bytes in C, "
+                                     f"{ctypes.sizeof(mirror)} in its Python mirror "
+                                     f"{mirror.__name__} (allowed: equal; the header changed)")
+
+
 class EstFunction(ctypes.Structure):
     """``EstFunction`` of ``csrc/estimation.h``: a generated function and its arrays."""
 
@@ -165,5 +176,5 @@ class CState:
 
 
 __all__ = ["CFunction", "CSRC_DIR", "CState", "EstFunction", "EstimationLibraryError", "FLAGS",
-           "compiled_library", "files_digest",
+           "check_mirror", "compiled_library", "files_digest",
            "build_library", "c_function", "declare", "library", "source_digest", "source_files"]

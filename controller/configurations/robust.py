@@ -125,10 +125,7 @@ def _composition_c() -> dict:
     """The composition's C functions, its structs' sizes checked against the C ones."""
     for name, ours in (("robust_composition_settings", _Settings),
                        ("robust_composition_state", _State), ("robust_step_output", _Output)):
-        theirs = clib.declare(f"{name}_size", ctypes.c_long)()
-        if theirs != ctypes.sizeof(ours):
-            raise clib.EstimationLibraryError(f"{name}: {theirs} bytes in C, "
-                                              f"{ctypes.sizeof(ours)} in its Python mirror")
+        clib.check_mirror(f"{name}_size", ours)
     c_int, c_double = ctypes.c_int, ctypes.c_double
     return {"step": clib.declare("robust_composition_step", c_int, _voidp, _voidp, _voidp,
                                  c_int, c_double, c_int, _voidp),

@@ -117,10 +117,7 @@ def _identification_c():
     def declare(name, restype, *argtypes):
         return clib.declare(f"actuator_identification_{name}", restype, *argtypes)
 
-    size = declare("settings_size", ctypes.c_long)()
-    if size != ctypes.sizeof(Settings):
-        raise clib.EstimationLibraryError(f"ActuatorIdentificationSettings: {size} bytes in C, "
-                                          f"{ctypes.sizeof(Settings)} in its Python mirror")
+    clib.check_mirror("actuator_identification_settings_size", Settings)
     return {"Settings": Settings,
             "configure": declare("configure", c_int, voidp, ctypes.POINTER(clib.EstFunction)),
             "state_size": declare("state_size", ctypes.c_long, voidp),
@@ -431,10 +428,7 @@ def _probe_c():
     def declare(name, restype, *argtypes):
         return clib.declare(f"actuator_probe_{name}", restype, *argtypes)
 
-    size = declare("settings_size", ctypes.c_long)()
-    if size != ctypes.sizeof(Settings):
-        raise clib.EstimationLibraryError(f"ActuatorProbeSettings: {size} bytes in C, "
-                                          f"{ctypes.sizeof(Settings)} in its Python mirror")
+    clib.check_mirror("actuator_probe_settings_size", Settings)
     return {"Settings": Settings, "state_size": declare("state_size", ctypes.c_long),
             "reset": declare("reset", None, voidp),
             "check_state": declare("check_state", c_int, voidp, voidp),
@@ -564,10 +558,7 @@ def _adaptation_c() -> dict:
         return clib.declare(f"robust_adaptation_{name}", restype, *argtypes)
 
     for name, ours in (("settings", _AdaptationSettings), ("state", _AdaptationState)):
-        theirs = declare(f"{name}_size", ctypes.c_long)()
-        if theirs != ctypes.sizeof(ours):
-            raise clib.EstimationLibraryError(f"RobustAdaptation {name}: {theirs} bytes in C, "
-                                              f"{ctypes.sizeof(ours)} in its Python mirror")
+        clib.check_mirror(f"robust_adaptation_{name}_size", ours)
     return {"reset": declare("reset", None, voidp, voidp),
             "check": declare("state_check", ctypes.c_int, voidp, voidp),
             "update": declare("update", ctypes.c_int, voidp, voidp, voidp, ctypes.c_int),

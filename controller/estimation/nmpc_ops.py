@@ -85,10 +85,7 @@ class Ops(ctypes.Structure):
 def check_layout() -> None:
     """The ctypes mirrors here have the C sizes (else the header changed)."""
     for name, ours in (("robust_nmpc_ops", Ops), ("robust_nmpc_reading", Reading)):
-        theirs = clib.declare(f"{name}_size", ctypes.c_long)()
-        if theirs != ctypes.sizeof(ours):
-            raise clib.EstimationLibraryError(f"{name}: {theirs} bytes in C, "
-                                              f"{ctypes.sizeof(ours)} in its Python mirror")
+        clib.check_mirror(f"{name}_size", ours)
 
 
 class Sample:
