@@ -53,7 +53,7 @@ CEINMS_NEWTON_ITERATIONS = 8
 DEGROOTE_NEWTON_ITERATIONS = 10
 
 
-def _safeguarded_newton(residual, derivative, low, high, start, iterations: int):
+def safeguarded_newton(residual, derivative, low, high, start, iterations: int):
     """Root of an increasing function on [low, high] (R(low) <= 0 <= R(high)).
 
     Newton steps that leave the bracket are replaced by bisection; the bracket shrinks every step.
@@ -123,7 +123,7 @@ def ceinms_norm_fiber_velocity(activation, norm_fiber_length, norm_fiber_force, 
 
     r0, r1 = residual(0.0), residual(length)
     start = length * (-r0) / (r1 - r0)  # regula falsi inside the interval
-    inside = x0 + _safeguarded_newton(residual, derivative, 0.0, length, start,
+    inside = x0 + safeguarded_newton(residual, derivative, 0.0, length, start,
                                       CEINMS_NEWTON_ITERATIONS)
     # beyond +-1 f_v is held, so R is linear in v there
     below = -(active * fv_end[0] + offset) / damping
@@ -183,7 +183,7 @@ def degroote_norm_fiber_velocity(activation, norm_fiber_length, norm_fiber_force
         z = curves.FV_D2 * v + curves.FV_D3
         return active * curves.FV_D1 * curves.FV_D2 / ca.sqrt(z * z + 1.0) + damping
 
-    return _safeguarded_newton(residual, derivative, low, high, start, DEGROOTE_NEWTON_ITERATIONS)
+    return safeguarded_newton(residual, derivative, low, high, start, DEGROOTE_NEWTON_ITERATIONS)
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,8 +30,12 @@ from tests.c_hosts import c_host_environment
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "other-tools.md"
 FMUCHECK = Path(os.environ.get("FMUCHECK") or ROOT / "../shared/tools/fmucheck/fmuCheck.linux64")
-NO_COMPILER = ("solver = 'rti' cannot be set up: the 'rti' solver needs a C compiler: 'gcc' was not "
-               "found on PATH")
+NO_COMPILER = ("the controller's C code cannot be built: the NMPC core needs a C compiler: 'gcc' was "
+               "not found on PATH")
+#: In a process that has loaded the NMPC core already (an earlier controller in a Python host),
+#: the first thing to compile is the real-time solver of the structure, and it says so.
+NO_COMPILER_FOR_THE_SOLVER = ("solver = 'rti' cannot be set up: the 'rti' solver needs a C compiler: "
+                              "'gcc' was not found on PATH")
 
 
 def documented_block(first_line: str) -> str:
@@ -128,11 +132,13 @@ def test_no_compiler_under_our_master_is_one_clear_logged_message(work, tmp_path
         with CoSimulation.from_fmus(fmus / "MtuLegPlant.fmu", fmus / "TendonForceNmpc.fmu",
                                     echo_log=records.append) as loop:
             loop.run(0.01)
-    assert NO_COMPILER in str(failure.value)
+    message = next((m for m in (NO_COMPILER, NO_COMPILER_FOR_THE_SOLVER) if m in str(failure.value)),
+                   None)
+    assert message is not None, str(failure.value)
     # the process-unique instance name: "controller", or "controller#2" ... when another
     # instance of that name (a session fixture's) is alive in this test process
     logged = "\n".join(r.message for r in records if r.instance.split("#")[0] == "controller")
-    assert NO_COMPILER in logged and "Traceback" not in logged, logged
+    assert message in logged and "Traceback" not in logged, logged
 
 
 def test_an_unwritable_cache_falls_back_once_then_says_what_to_set(tmp_path, monkeypatch, capfd):

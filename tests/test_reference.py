@@ -191,10 +191,10 @@ def test_a_fixed_step_solution_that_leaves_the_physical_range_is_refused():
 # Tests written for mutants of fmu_src/reference.py that survived (docs/testing.md)
 # --------------------------------------------------------------------------------------------
 
-def test_safeguarded_newton_ends_with_one_plain_newton_step():
+def testsafeguarded_newton_ends_with_one_plain_newton_step():
     """With no safeguarded iterations the solve is the one final Newton step t - R(t)/R'(t)
     (the step that makes the derivatives the IFT ones): 1.5 - (1.5^3 - 2) / (3 * 1.5^2)."""
-    t = reference._safeguarded_newton(lambda t: t ** 3 - 2.0, lambda t: 3.0 * t ** 2,
+    t = reference.safeguarded_newton(lambda t: t ** 3 - 2.0, lambda t: 3.0 * t ** 2,
                                       1.0, 2.0, 1.5, 0)
     assert float(t) == pytest.approx(1.5 - 1.375 / 6.75, rel=1e-15, abs=0.0)
 
@@ -202,15 +202,15 @@ def test_safeguarded_newton_ends_with_one_plain_newton_step():
 @pytest.mark.parametrize(("low", "high", "start", "expected"), [
     (-10.0, 1.0, -3.0, np.pi / 2 - 1.0),    # Newton from -3 lands at +9.5, above the bracket
     (-1.0, 10.0, 3.0, 1.0 - np.pi / 2)])    # and from +3 at -9.5, below it
-def test_safeguarded_newton_bisects_a_step_that_leaves_the_bracket(low, high, start, expected):
+def testsafeguarded_newton_bisects_a_step_that_leaves_the_bracket(low, high, start, expected):
     """R = atan(t): plain Newton diverges from |t| > 1.39. One safeguarded iteration from the
     start replaces the step by the bracket's midpoint (-1 or +1, the start having become one
     end), and the final Newton step from +-1 lands at +-(pi/2 - 1); enough iterations converge
     to the root 0 where Newton alone would not."""
     residual, derivative = ca.atan, (lambda t: 1.0 / (1.0 + t * t))
-    one = reference._safeguarded_newton(residual, derivative, low, high, start, 1)
+    one = reference.safeguarded_newton(residual, derivative, low, high, start, 1)
     assert float(one) == pytest.approx(expected, rel=1e-15, abs=0.0)
-    assert abs(float(reference._safeguarded_newton(residual, derivative, low, high, start, 30))) \
+    assert abs(float(reference.safeguarded_newton(residual, derivative, low, high, start, 30))) \
         < 1e-15
 
 

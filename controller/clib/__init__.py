@@ -34,8 +34,18 @@ CSRC_DIR = Path(__file__).resolve().parent / "csrc"
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
 
 
-class EstimationLibraryError(RuntimeError):
+class CLibraryError(RuntimeError):
+    """One of the controller's C libraries cannot be built or loaded (no C compiler, or it
+    fails): every controller configuration and solver runs on them."""
+
+
+class EstimationLibraryError(CLibraryError):
     """The mechanisms' C library cannot be built (no C compiler, or it fails)."""
+
+
+#: What to do without a compiler (appended to the message).
+COMPILER_HINT = ("install gcc; the controller's C code is compiled once, on first use, and "
+                 "reused from the cache")
 
 
 def source_files() -> list[Path]:
@@ -65,13 +75,14 @@ def compiled_library(name: str, files: list[Path], what: str, compiler: str = "g
     sources = [path for path in files if path.suffix == ".c"]
     folders = sorted({path.parent for path in files})
     return shared_library(cache_root() / f"{name}-{key[:24]}.so", lambda _: sources, what=what,
-                          compiler=compiler, flags=FLAGS, include_dirs=folders)
+                          compiler=compiler, flags=FLAGS, include_dirs=folders,
+                          hint=COMPILER_HINT)
 
 
 def build_library(compiler: str = "gcc") -> Path:
     """The compiled library (built into the cache on first use)."""
     try:
-        return compiled_library("estimation", source_files(), "the robust NMPC's estimators",
+        return compiled_library("estimation", source_files(), "the robust NMPC's mechanisms",
                                 compiler)
     except CompileError as exc:
         raise EstimationLibraryError(str(exc)) from None
@@ -175,6 +186,6 @@ class CState:
                              "snapshot of this mechanism)")
 
 
-__all__ = ["CFunction", "CSRC_DIR", "CState", "EstFunction", "EstimationLibraryError", "FLAGS",
-           "check_mirror", "compiled_library", "files_digest",
-           "build_library", "c_function", "declare", "library", "source_digest", "source_files"]
+__all__ = ["CFunction", "CLibraryError", "COMPILER_HINT", "CSRC_DIR", "CState", "EstFunction",
+           "EstimationLibraryError", "FLAGS", "build_library", "c_function", "check_mirror",
+           "compiled_library", "declare", "files_digest", "library", "source_digest", "source_files"]

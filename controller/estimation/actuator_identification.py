@@ -53,6 +53,7 @@ from controller.estimation.nmpc_ops import NmpcOps
 from fmu_src.actuator import MAX_DELAY, MAX_TIME_CONSTANT, lag_decay
 from fmu_src.checks import require_in_range
 from fmu_src.compiled import CompiledFunction
+from fmu_src.fmi.lifetime import process_cache
 
 if TYPE_CHECKING:   # the adaptation's collaborators (no import at run time: no cycle)
     from controller.estimation.offset import ForceRateOffsetEstimator
@@ -70,7 +71,7 @@ def limits() -> dict[str, int]:
             for name in ("candidates", "window", "delay")}
 
 
-@functools.cache
+@process_cache(maxsize=1)
 def lag_sample_function() -> ca.Function:
     """(tau [s], T_s [s]) -> (exp(-T_s / tau), (tau / T_s)(1 - exp(-T_s / tau))) [1, 1]: the
     lag's applied force at the end of a held sample and its exact mean over the sample are
@@ -84,7 +85,7 @@ def lag_sample_function() -> ca.Function:
                        ["time_constant", "sample_time"], ["decay", "mean_fraction"])
 
 
-@functools.cache
+@process_cache(maxsize=1)
 def _compiled_lag_sample() -> clib.CFunction:
     return clib.c_function(CompiledFunction(lag_sample_function()))
 

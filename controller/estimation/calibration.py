@@ -39,6 +39,7 @@ from controller.nlp.formulation import MODEL_PARAMETER_NAMES
 from fmu_src import contraction, geometry, symbolic
 from fmu_src.checks import require_in_range
 from fmu_src.compiled import CompiledFunction
+from fmu_src.fmi.lifetime import process_cache
 from fmu_src.leg import HoppingParameters
 
 _CHANNELS = 5   # [F_T N, L_MT m, V_MT m/s, a 1, e 1], STANDING_CALIBRATION_CHANNELS
@@ -127,7 +128,7 @@ def standing_residual_function(tendon_strain_at_one_norm_force: float, tendon_sh
 # simplify across them (cos_pennation's sqrt(l_M^2 - w^2) of l_M = sqrt(w^2 + x^2) to |x|, and
 # beta (y / beta) to y), which rounds otherwise than fmu_src's float evaluation and
 # fmu_src.leg.standing_state: the l_Ts calibrated on an exact standing state would move by an ulp.
-@functools.cache
+@process_cache(maxsize=1)
 def _fiber_length_function() -> ca.Function:
     """(L_MT [m], l_T [m], fibre width [m]) -> l_M [m] (:func:`fmu_src.geometry.fiber_length`)."""
     mtu_length, tendon_length, width = (ca.SX.sym(n) for n in ("L_MT", "l_T", "w"))
@@ -135,7 +136,7 @@ def _fiber_length_function() -> ca.Function:
     return ca.Function("standing_fiber_length", [mtu_length, tendon_length, width], [fiber])
 
 
-@functools.cache
+@process_cache(maxsize=8)
 def _passive_velocity_function(force_velocity_slope: float) -> ca.Function:
     """(l_M / l_opt [1], F_T / (F0 cos) [1], damping beta [1]) -> the linearised normalised fibre
     velocity at a = 0 [1] (:func:`fmu_src.contraction.linearised_norm_fiber_velocity`)."""
@@ -145,7 +146,7 @@ def _passive_velocity_function(force_velocity_slope: float) -> ca.Function:
     return ca.Function("standing_passive_velocity", [norm_length, norm_force, damping], [velocity])
 
 
-@functools.lru_cache(maxsize=8)
+@process_cache(maxsize=8)
 def _residual(fixed: tuple[float, float, float]) -> clib.CFunction:
     """The compiled residual for the constants outside the vector (tendon strain at F0,
     softplus sharpness, force-velocity slope), as an EstFunction."""

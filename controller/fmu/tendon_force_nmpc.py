@@ -36,6 +36,7 @@ from fmu_src.fmi.slave import (
 try:  # the FMU must load (and report) even if the host Python lacks numpy/scipy/casadi
     import controller
     import fmu_src
+    from controller import clib
     from controller.configurations.robust import EstimatingNmpc
     from controller.fmu.configuration import Configuration, configure, make_controller
     from controller.fmu.parameters import CONTROLLER, FMU_PARAMETERS
@@ -137,6 +138,8 @@ class TendonForceNmpc(SafeSlave):
             # the host's environment (no compiler on its PATH, no writable cache): say what to
             # change, not where in the code it was noticed
             raise InitialisationRefused(f"solver = {self.solver!r} cannot be set up: {exc}") from None
+        except clib.CLibraryError as exc:   # the NMPC core, the mechanisms: every solver
+            raise InitialisationRefused(f"the controller's C code cannot be built: {exc}") from None
         self._plausible = plausible_ranges(self._controller.model)
         for event in self._events.values():
             event.reset()

@@ -40,7 +40,7 @@ MAX_HORIZON = 200
 MAX_DELAY = 128
 
 
-class NmpcCoreError(RuntimeError):
+class NmpcCoreError(clib.CLibraryError):
     """The core's C library cannot be built (no C compiler, or it fails)."""
 
 
@@ -56,8 +56,7 @@ def source_digest() -> str:
 def build_library(compiler: str = "gcc") -> Path:
     """The compiled core (built into the cache on first use)."""
     try:
-        return clib.compiled_library("nmpc_core", source_files(), "the NMPC's command rules",
-                                     compiler)
+        return clib.compiled_library("nmpc_core", source_files(), "the NMPC core", compiler)
     except CompileError as exc:
         raise NmpcCoreError(str(exc)) from None
 
