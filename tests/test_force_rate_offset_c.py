@@ -152,3 +152,108 @@ def test_non_finite_inputs_leave_the_outputs_finite(robust):
         estimator.predict(huge, 1e308, model, 1e308)
         assert math.isfinite(estimator.update(m)) and math.isfinite(estimator.offset)
         assert math.isfinite(estimator.time_constant) and math.isfinite(estimator.nmpc_offset)
+
+
+# -- the header's formulas, worked by hand (csrc/force_rate_offset.h) ---------------------------
+def _state_doubles(estimator: ForceRateOffsetEstimator) -> np.ndarray:
+    """The C state's eight doubles (offset, prediction, last_error, filtered_force,
+    force_sigma, force_gain, gain, offset_noise), a copy."""
+    return estimator.snapshot().view(np.float64).copy()
+
+
+def _with_offset(estimator: ForceRateOffsetEstimator, offset: float) -> None:
+    """Set d [N/s] in the C state (the struct's first double)."""
+    doubles = _state_doubles(estimator)
+    doubles[0] = offset
+    estimator.restore(doubles.view(np.uint8))
+
+
+@pytest.mark.parametrize("force_sigma", [3.0, 15.0, 60.0])
+def test_the_noisy_force_filter_has_the_headers_steady_state_gains(robust, force_sigma):
+    """G = P / (P + sigma_F^2) with P = (q_F + sqrt(q_F^2 + 4 q_F sigma_F^2)) / 2, and
+    sigma_d = sqrt(w / (2 - w) r_y) / T_s with r_y = r + P + sigma_F^2, w = K T_s; K the limit of
+    the scalar Riccati recursion iterated here in numpy."""
+    settings = EstimatorSettings()
+    estimator = ForceRateOffsetEstimator(robust.nmpc, settings)
+    estimator.set_measurement_noise(force_sigma)
+    q_f, variance, h = settings.prediction_noise, force_sigma ** 2, estimator.sample_time
+    prior = 0.5 * (q_f + np.sqrt(q_f ** 2 + 4.0 * q_f * variance))
+    assert estimator.force_gain == pytest.approx(prior / (prior + variance), rel=1e-12, abs=0)
+    assert 0.0 < estimator.force_gain < 1.0
+    r_y = settings.measurement_noise + prior + variance
+    p = 0.0
+    for _ in range(2000):   # Riccati of d_k+1 = d_k + w, y = h d + v: the gain's limit
+        p_prior = p + settings.process_noise
+        k = p_prior * h / (h * h * p_prior + r_y)
+        p = p_prior * (1.0 - k * h)
+    assert estimator.gain == pytest.approx(k, rel=1e-9, abs=0)
+    w = min(k * h, 1.0)
+    assert estimator.offset_noise == pytest.approx(np.sqrt(w / (2.0 - w) * r_y) / h, rel=1e-9,
+                                                   abs=0)
+
+
+def test_the_nmpc_offset_is_the_estimate_shrunk_towards_zero(robust):
+    """noise_sigmas sigma_d is taken off |d|; a d inside that allowance gives exactly 0."""
+    settings = EstimatorSettings(min_offset=None)
+    estimator = ForceRateOffsetEstimator(robust.nmpc, settings)
+    estimator.set_measurement_noise(15.0)
+    allowance = settings.noise_sigmas * estimator.offset_noise
+    assert allowance > 0.0
+    for offset in (0.5 * allowance, -0.5 * allowance, 0.999 * allowance):
+        _with_offset(estimator, offset)
+        assert estimator.nmpc_offset == 0.0, offset
+    for offset in (allowance + 40.0, -(allowance + 40.0)):
+        _with_offset(estimator, offset)
+        assert estimator.nmpc_offset == pytest.approx(math.copysign(40.0, offset), rel=1e-9)
+
+
+def test_a_force_without_a_prediction_is_taken_as_measured(robust):
+    """With noise (G < 1) but no pending prediction (the first sample, one after a lost one)
+    there is nothing to blend with: F_hat is the measured F_T, not NaN."""
+    estimator = ForceRateOffsetEstimator(robust.nmpc)
+    estimator.set_measurement_noise(15.0)
+    assert estimator.force_gain < 1.0 and math.isnan(estimator.prediction)
+    estimator.update(np.array([1234.5, 0.0, 0.0, 0.5, 0.5]))
+    assert estimator.filtered_force == 1234.5
+
+
+@pytest.mark.parametrize("variant", ["ideal", "lag"])
+def test_the_prediction_is_the_inner_models_step_from_the_measured_state(robust, variant):
+    """F_pred = Phi_F(z, u, e, model) + d T_s with z the NLP's scaled state [F_T, L_MT, V_MT, a,
+    command (, applied)], evaluated here by CasADi's own virtual machine (not the C)."""
+    nmpc = _nmpcs(robust)[variant]
+    f = nmpc.formulation
+    estimator = ForceRateOffsetEstimator(nmpc, EstimatorSettings(min_offset=None))
+    _with_offset(estimator, 250.0)
+    for m, command, applied in _samples(6, seed=7):
+        estimator.predict(m, command, nmpc.model_vector, applied)
+        physical = np.array([max(m[0], f.settings.min_tendon_force), m[1], m[2],
+                             min(max(m[3], 0.0), 1.0), command, applied])[:f.n_state]
+        z = np.asarray(f.scale_state(physical), dtype=float).ravel()
+        u = command / f.settings.actuator_force_scale
+        e = min(max(m[4], 0.0), 1.0)
+        force = float(estimator._function(z, u, e, nmpc.model_vector))
+        assert estimator.prediction == pytest.approx(force + 250.0 * estimator.sample_time,
+                                                     rel=1e-12, abs=1e-9)
+
+
+def test_an_error_of_the_generated_code_is_returned(robust):
+    """force_rate_offset_predict hands the generated function's non-zero status back (the
+    binding raises on it) and leaves no prediction."""
+    estimator = ForceRateOffsetEstimator(robust.nmpc)
+    real = estimator._next_tendon_force.struct
+    eval_type = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
+                                 ctypes.c_void_p, ctypes.c_int)
+    failing_eval = eval_type(lambda arg, res, iw, w, mem: 3)
+    failing = clib.EstFunction(ctypes.cast(failing_eval, ctypes.c_void_p).value, real.arg,
+                               real.res, real.iw, real.w)
+    predict = clib.declare("force_rate_offset_predict", ctypes.c_int, ctypes.c_void_p,
+                           ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double,
+                           ctypes.c_void_p, ctypes.c_double)
+    m, command, applied = _samples(1, seed=5)[0]
+    measurement = np.ascontiguousarray(m, dtype=float)
+    model = np.ascontiguousarray(robust.nmpc.model_vector, dtype=float)
+    status = predict(*estimator.c_arguments, ctypes.addressof(failing), measurement.ctypes.data,
+                     command, model.ctypes.data, applied)
+    assert status == 3
+    assert math.isnan(estimator.prediction)
