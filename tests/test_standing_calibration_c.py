@@ -5,6 +5,7 @@ finder's tolerance, the median's two cases."""
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import replace
 
@@ -193,3 +194,126 @@ def test_the_median_of_an_even_and_an_odd_count_and_a_nan_channel():
     assert sigma[0] == 4.5 / scale and math.isnan(sigma[1])
     with pytest.raises(ValueError, match="samples has 2 rows"):
         noise_sigma(np.zeros((2, 5)))
+
+
+# -- the noise estimate's C entry points and the header's rules, anchored in numpy / scipy ------
+def _robust_sigma(x: np.ndarray) -> np.ndarray:
+    """measurement_noise.h's robust sigma, in numpy: median |d_k| / (PHI_75 sqrt(6))."""
+    d = x[2:] - 2.0 * x[1:-1] + x[:-2]
+    return np.median(np.abs(d), axis=0) / (0.6744897501960817 * math.sqrt(6.0))
+
+
+def _still_sigma(x: np.ndarray) -> np.ndarray:
+    """measurement_noise.h's still-window sigma, in numpy: sqrt(mean d_k^2 / 6)."""
+    d = x[2:] - 2.0 * x[1:-1] + x[:-2]
+    return np.sqrt(np.mean(d * d, axis=0) / 6.0)
+
+
+def test_the_c_noise_estimates_refuse_fewer_than_three_rows_and_take_three():
+    """rows < 3: -1 and sigma untouched (the binding refuses them before the C call, the native
+    FMU calls the C directly); three rows: one second difference, |d| / (PHI_75 sqrt 6)."""
+    from controller.estimation.noise import _c as noise_c
+    robust, still = noise_c()
+    scratch = np.zeros(8)
+    for rows in (0, 1, 2):
+        samples = np.ones((max(rows, 1), 2))
+        sigma = np.full(2, 7.0)
+        assert robust(samples.ctypes.data, rows, 2, sigma.ctypes.data, scratch.ctypes.data) == -1
+        assert still(samples.ctypes.data, rows, 2, sigma.ctypes.data) == -1
+        assert np.array_equal(sigma, [7.0, 7.0]), rows
+    three = np.array([[1.0, 0.0], [2.0, 5.0], [4.0, -3.0]])   # d = 1, -13
+    assert np.array_equal(noise_sigma(three), _robust_sigma(three))
+    assert still_noise_sigma(three) == pytest.approx([1.0 / math.sqrt(6.0),
+                                                      13.0 / math.sqrt(6.0)], rel=1e-15, abs=0)
+
+
+def test_a_restored_state_whose_done_flag_is_not_0_or_1_is_refused():
+    calibration = StandingCalibration()
+    for sample in _noisy(5):
+        calibration.update(sample, NOMINAL)
+    before = calibration.snapshot()
+    for done in (-1, 2):
+        bad = before["state"].copy()
+        bad[8:12] = np.frombuffer(np.int32(done).tobytes(), dtype=np.uint8)   # outputs.done
+        with pytest.raises(ValueError, match="outside its limits"):
+            calibration.restore({"state": bad, "calibrated": None})
+        assert calibration.snapshot()["state"].tobytes() == before["state"].tobytes()
+
+
+def test_the_reported_noise_is_the_still_estimate_of_each_channel_and_0_where_exact():
+    """Per channel: sqrt(mean d^2 / 6) of the window (numpy) where that channel's own robust
+    sigma is > 0; exactly 0 for the noise-free channels (V_MT, e here)."""
+    sigma = ONE_PERCENT * np.array([1.0, 1.0, 0.0, 0.001, 0.0])   # a stays far below 1e-3
+    stream = _noisy(20, sigma, seed=9)
+    stream[:, 2] = 0.0
+    stream[:, 4] = 0.0
+    calibration = StandingCalibration()
+    for sample in stream:
+        calibration.update(sample, NOMINAL)
+    assert calibration.noise is not None
+    expected = _still_sigma(stream)
+    expected[_robust_sigma(stream) == 0.0] = 0.0
+    assert expected[[0, 1, 3]].min() > 0.0 and expected[2] == expected[4] == 0.0
+    assert np.allclose(calibration.noise, expected, rtol=1e-12, atol=0.0)
+
+
+def test_a_window_whose_mean_velocity_is_off_is_no_standing_state():
+    """Every |V_MT| within its sample bound (1e-3 + 4 sigma) but the window's mean beyond 1e-3
+    + 3 sigma / sqrt(n): not standing (the mean test sums every sample), no calibration."""
+    settings = CalibrationSettings()
+    sigma = ONE_PERCENT * np.array([1.0, 1.0, 0.0, 0.0, 0.0])
+    stream = _noisy(20, sigma, seed=11)
+    noise = np.random.default_rng(12).normal(size=20) * 1e-4
+    stream[:, 2] = settings.max_mtu_velocity + 2e-4 + noise
+    stream[-1, 2] = 0.0                                   # the newest sample at rest
+    spread = _robust_sigma(stream)[2]
+    assert np.all(np.abs(stream[:, 2]) <= settings.max_mtu_velocity
+                  + settings.sample_sigmas * spread)
+    assert abs(stream[:, 2].mean()) > (settings.max_mtu_velocity
+                                       + settings.mean_sigmas * spread / math.sqrt(20))
+    calibration = StandingCalibration(settings)
+    assert all(calibration.update(sample, NOMINAL) is None for sample in stream)
+    assert calibration.noise is None and calibration.error is None
+
+
+def _brent_via_c(function, nominal: float, max_change: float) -> tuple[int, float]:
+    """standing_tendon_slack_length on a hand-written residual `function` (l_Ts -> residual;
+    tendon length 1e-3 l_Ts, so the no-fibre limit is far away): its status and root."""
+    from controller import clib
+    from controller.estimation.calibration import _c
+    eval_type = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(ctypes.POINTER(ctypes.c_double)),
+                                 ctypes.POINTER(ctypes.POINTER(ctypes.c_double)),
+                                 ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int)
+
+    def evaluate(arg, res, iw, w, mem):
+        x = arg[0][0]
+        res[0][0] = function(x)
+        res[1][0] = 1e-3 * x
+        return 0
+
+    callback = eval_type(evaluate)
+    args, results = (ctypes.c_void_p * 4)(), (ctypes.c_void_p * 2)()
+    struct = clib.EstFunction(ctypes.cast(callback, ctypes.c_void_p).value,
+                              ctypes.addressof(args), ctypes.addressof(results), None, None)
+    model = (ctypes.c_double * 1)(nominal)
+    root, low, high = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
+    status = _c()["slack"](ctypes.pointer(struct), model, 0, 100.0, 10.0, max_change,
+                           ctypes.byref(root), ctypes.byref(low), ctypes.byref(high))
+    return status, root.value
+
+
+@pytest.mark.parametrize("name, function", [
+    ("linear, an exact root on a bisection step", lambda x: x - 2.0),
+    ("cubic", lambda x: (x - 1.7) ** 3 + 0.01 * (x - 1.7)),
+    ("exponential", lambda x: math.exp(8.0 * (x - 2.3)) - 1.0),
+    ("steep tanh", lambda x: math.tanh(40.0 * (x - 2.45))),
+])
+def test_the_c_root_finder_is_scipys_brentq(name, function):
+    """The header's Brent variant is scipy.optimize.brentq's: on hand-written residuals over
+    [1, 3] the same root to the last bit (scipy at the C tolerances), an exact zero returned."""
+    from scipy.optimize import brentq
+    status, root = _brent_via_c(function, nominal=2.0, max_change=0.5)
+    assert status == 1, name   # STANDING_CALIBRATION_CALIBRATED
+    expected = brentq(function, 1.0, 3.0, xtol=1e-14, rtol=4.0 * 2.220446049250313e-16,
+                      maxiter=500)
+    assert root == expected, name
