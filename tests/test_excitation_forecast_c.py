@@ -119,3 +119,85 @@ def test_interval_means_are_numpys_sums_of_the_forecast_samples():
             samples = forecast.forecast(np.arange(start, start + sum(LENGTHS)))
             expected = np.add.reduceat(samples, starts) / np.asarray(LENGTHS, dtype=float)
             assert forecast.interval_means(start, LENGTHS).tobytes() == expected.tobytes()
+
+
+# -- the state check's ranges and the header's forecast rules, worked by hand -------------------
+#: bytes of the two rings before the int64 fields (period_count, count, onset_count, onset,
+#: previous_onset), the doubles last, high, low, then the int armed
+_HISTORY_BYTES = 8 * (2 * 4000 + 1)
+_INTS_AT = _HISTORY_BYTES + 8 * MAX_PERIODS_KEPT
+
+
+def _pulses(onsets: list[int], samples: int, width: int = 40, base: float = 0.1,
+            high: float = 0.7) -> np.ndarray:
+    """A pulse train of `high` [1] for `width` samples from each onset on a `base` level."""
+    e = np.full(samples, base)
+    for onset in onsets:
+        e[onset:onset + width] = high
+    return e
+
+
+def test_a_kept_period_shorter_than_min_period_or_an_armed_flag_not_0_or_1_is_refused():
+    forecast = PeriodicExcitationForecast(1e-3)            # min_period 0.05 s: 50 samples
+    for e in _pulses([50, 200, 350], 400):
+        forecast.record(e)
+    state = forecast.snapshot()
+    for period in (49.0, 1.0):
+        forged = state.copy()
+        forged[_HISTORY_BYTES:_HISTORY_BYTES + 8] = np.frombuffer(np.float64(period).tobytes(),
+                                                                  np.uint8)
+        with pytest.raises(ValueError, match="periods is not one"):
+            forecast.restore(forged)
+    armed_at = _INTS_AT + 8 * 8
+    for armed in (2, -1):
+        forged = state.copy()
+        forged[armed_at:armed_at + 4] = np.frombuffer(np.int32(armed).tobytes(), np.uint8)
+        with pytest.raises(ValueError, match="armed is not one"):
+            forecast.restore(forged)
+    assert forecast.snapshot().tobytes() == state.tobytes()
+
+
+def test_the_onset_count_stops_at_two_and_such_a_state_restores():
+    """onset_count counts "none, one, two or more" onsets (the header: at most 2 counted)."""
+    forecast = PeriodicExcitationForecast(1e-3)
+    for e in _pulses([50, 200, 350, 500, 650], 700):
+        forecast.record(e)
+    onset_count_at = _INTS_AT + 2 * 8
+    state = forecast.snapshot()
+    assert int(state[onset_count_at:onset_count_at + 8].view(np.int64)[0]) == 2
+    fresh = PeriodicExcitationForecast(1e-3)
+    fresh.restore(state)
+    assert fresh.period_samples == forecast.period_samples == 150
+
+
+def test_a_pulse_past_its_last_period_is_not_scaled():
+    """Periods 150, 150, 150, 100 (mean 137.5, o_next = o + 138): 110 samples after the last
+    onset the last period is over, so the samples up to o_next are h[o - 1] (the header's
+    min(p + (t - o), o - 1)) unscaled, though e_n (0.5) differs from h[p + n - o] (0.7)."""
+    settings = ForecastSettings(periods_kept=4, scale_to_current_pulse=True)
+    forecast = PeriodicExcitationForecast(1e-3, settings=settings)
+    e = _pulses([50, 200, 350, 500, 600], 711)
+    e[600:] = 0.7
+    e[650:] = 0.5                 # the current pulse lower than the last one
+    for value in e:
+        forecast.record(value)
+    assert forecast.period_samples == 100
+    now, onset = 710, 600
+    ahead = forecast.forecast(np.arange(1, onset + 138 - now))
+    assert np.array_equal(ahead, np.full(ahead.size, e[onset - 1]))
+    assert forecast.forecast(np.array([onset + 138 - now]))[0] == e[onset]
+
+
+def test_the_current_pulse_is_scaled_to_its_amplitude_within_its_period():
+    """The same train 60 samples after the last onset: the current period's samples h[p + (t -
+    o)] times e_n / h[p + n - o] (0.5 / 0.7)."""
+    settings = ForecastSettings(periods_kept=4, scale_to_current_pulse=True)
+    forecast = PeriodicExcitationForecast(1e-3, settings=settings)
+    e = _pulses([50, 200, 350, 500, 600], 661)
+    e[630:] = 0.5
+    for value in e:
+        forecast.record(value)
+    now, onset, previous = 660, 600, 500
+    offsets = np.arange(1, 20)
+    expected = e[previous + (now + offsets - onset)] * (0.5 / e[previous + now - onset])
+    assert forecast.forecast(offsets) == pytest.approx(expected, rel=1e-15, abs=0)
