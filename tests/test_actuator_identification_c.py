@@ -6,6 +6,7 @@ blends are fmu_src.actuator's lag response and its exact sample mean."""
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import replace
 
@@ -198,3 +199,57 @@ def test_the_bank_keeps_its_window_with_exact_measurements_and_refuses_noise_out
     assert identifier.noise_variance == identifier.reconstruction_variance(8, 1e3, 0.0)
     with pytest.raises(ValueError, match="force_sigma"):
         identifier.set_measurement_noise(math.nan, 0.0)
+
+
+# -- the C bank's own checks and the header's reconstruction, worked by hand --------------------
+def test_the_c_bank_refuses_a_sample_time_or_gravity_that_is_not_positive():
+    """actuator_identification_configure checks its numbers itself (the native FMU calls it
+    without the binding's checks): AI_BAD_NUMBER (5) for T_s or g <= 0."""
+    from controller.estimation.actuator_identification import (
+        _compiled_lag_sample,
+        _identification_c,
+    )
+    c = _identification_c()
+    good = ActuatorIdentifier(STEP, 700.0, 9.81)._config
+    for name, bad in (("sample_time", 0.0), ("sample_time", -0.5), ("gravity", 0.0),
+                      ("gravity", -0.5), ("memory", 0.0), ("told_body_weight", -1.0)):
+        config = type(good).from_buffer_copy(bytes(good))
+        setattr(config, name, bad)
+        assert c["configure"](ctypes.byref(config), _compiled_lag_sample().pointer) == 5, name
+    config = type(good).from_buffer_copy(bytes(good))
+    assert c["configure"](ctypes.byref(config), _compiled_lag_sample().pointer) == 0
+
+
+def test_a_fresh_identifiers_snapshot_restores_and_continues_alike():
+    """The reset state is one the state check accepts (every ring head within its ring)."""
+    samples = _stream(0.1)
+    first, second = ActuatorIdentifier(STEP, 700.0, 9.81), ActuatorIdentifier(STEP, 700.0, 9.81)
+    _run(second, samples[:30])
+    second.restore(first.snapshot())
+    assert math.isnan(second.reconstructed)
+    _run(second, samples)
+    _run(first, samples)
+    assert second.snapshot().tobytes() == first.snapshot().tobytes()
+    assert second.reconstructed == first.reconstructed and math.isfinite(first.reconstructed)
+
+
+def test_the_reconstruction_is_the_headers_window_mean():
+    """mean F_ac = W - mean F_T - (W / g) (V_k - V_k-M) / (M T_s), the mean of F_T the
+    trapezoidal rule over the M + 1 samples (numpy here), NaN until a window is full."""
+    weight, gravity = 700.0, 9.81
+    identifier = ActuatorIdentifier(STEP, weight, gravity)
+    window = identifier.settings.window
+    rng = np.random.default_rng(21)
+    forces = rng.uniform(400.0, 1600.0, 3 * window)
+    velocities = rng.uniform(-0.3, 0.3, 3 * window)
+    for k, (force, velocity) in enumerate(zip(forces, velocities, strict=True)):
+        identifier.update(np.array([force, 0.0, velocity, 0.0, 0.0]))
+        identifier.record(100.0)
+        if k < window:
+            assert math.isnan(identifier.reconstructed), k
+            continue
+        f = forces[k - window:k + 1]
+        mean_force = np.trapezoid(f, dx=1.0) / window
+        rate = (velocities[k] - velocities[k - window]) / (window * STEP)
+        expected = weight - mean_force - weight / gravity * rate
+        assert identifier.reconstructed == pytest.approx(expected, rel=1e-12, abs=1e-9), k
