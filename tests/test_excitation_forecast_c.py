@@ -14,6 +14,7 @@ import pytest
 from controller.configurations import variants
 from controller.excitation import MAX_PERIODS_KEPT, ForecastSettings, PeriodicExcitationForecast
 from fmu_src.activation import PulseTrain
+from tests.c_sanitized import run_sanitized
 
 #: irregular hops (period CV 10 %, amplitude CV 20 %) with 1 % noise: sums of its samples round
 NOISY_HOPS = PulseTrain(period_variability=0.1, amplitude_variability=0.2, seed=12)
@@ -201,3 +202,12 @@ def test_the_current_pulse_is_scaled_to_its_amplitude_within_its_period():
     offsets = np.arange(1, 20)
     expected = e[previous + (now + offsets - onset)] * (0.5 / e[previous + now - onset])
     assert forecast.forecast(offsets) == pytest.approx(expected, rel=1e-15, abs=0)
+
+
+def test_the_c_forecast_runs_clean_under_the_sanitizers(tmp_path):
+    """The largest ring reset, three rings' worth of a period-150 pulse train recorded, its
+    forecasts and interval means read, under AddressSanitizer/UBSan (a write past the ring,
+    into the struct's next member that the reset then clears, shows nowhere else)."""
+    done = run_sanitized("excitation_forecast", ["excitation_forecast.c"], tmp_path)
+    assert done.returncode == 0 and done.stderr == "", done.stderr[-2000:]
+    assert int(done.stdout) == 150

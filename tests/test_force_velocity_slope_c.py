@@ -21,6 +21,7 @@ from controller.nmpc import NmpcController
 from cosim.studies.mismatch.library import regression_plant
 from fmu_src import hopping, leg
 from fmu_src.fmi import state_format
+from tests.c_sanitized import run_sanitized
 
 SLOPE = FormulationSettings(force_velocity_slope_parameter=True)
 
@@ -143,3 +144,28 @@ def test_the_fit_is_the_weighted_least_squares_of_its_pairs(controller):
     theta = np.linalg.solve(normal, h.T @ (weights * y) + prior @ theta0)
     assert estimator.snapshot()["theta"] == pytest.approx(theta, rel=1e-8, abs=1e-10)
     assert estimator.estimate == estimator.snapshot()["theta"][0]
+
+
+def test_the_c_estimator_runs_clean_under_the_sanitizers_and_fits_an_exact_line(tmp_path):
+    """Its ring, held test and least squares under AddressSanitizer/UBSan (an out-of-bounds
+    write the binding's results cannot show fails here), on pairs of the exact line y = 2 phi +
+    0.1 (a hand-written regressor): the fit recovers it (a prior of 1e-6 samples)."""
+    done = run_sanitized("force_velocity_slope", ["force_velocity_slope.c"], tmp_path)
+    assert done.returncode == 0 and done.stderr == "", done.stderr[-2000:]
+    slope, intercept, pairs = done.stdout.split()
+    assert int(pairs) == 197   # 200 samples, a span of 3: every later one pairs
+    assert float(slope) == pytest.approx(2.0, abs=1e-6)
+    assert float(intercept) == pytest.approx(0.1, abs=1e-6)
+
+
+def test_a_measurement_is_held_only_when_every_channel_repeats(controller):
+    """The held test compares all four measured values: a stance with the activation frozen
+    (its force, length and velocity moving) still adds a pair on every sample."""
+    measurements, model = _measurements(), controller.model_vector
+    estimator = ForceVelocitySlopeEstimator(controller)
+    _outputs(estimator, measurements[:480], model)
+    frozen = measurements[480:500].copy()
+    frozen[:, 3] = measurements[479, 3]
+    samples = estimator.samples
+    added = [r is not None for *_, r in _outputs(estimator, frozen, model)]
+    assert all(added) and estimator.samples == samples + 20
