@@ -210,7 +210,8 @@ def test_the_c_bank_refuses_a_sample_time_or_gravity_that_is_not_positive():
         _identification_c,
     )
     c = _identification_c()
-    good = ActuatorIdentifier(STEP, 700.0, 9.81)._config
+    identifier = ActuatorIdentifier(STEP, 700.0, 9.81)
+    good = c["Settings"].from_address(identifier.c_arguments[0])
     for name, bad in (("sample_time", 0.0), ("sample_time", -0.5), ("gravity", 0.0),
                       ("gravity", -0.5), ("memory", 0.0), ("told_body_weight", -1.0)):
         config = type(good).from_buffer_copy(bytes(good))

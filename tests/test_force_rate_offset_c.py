@@ -232,7 +232,8 @@ def test_the_prediction_is_the_inner_models_step_from_the_measured_state(robust,
         z = np.asarray(f.scale_state(physical), dtype=float).ravel()
         u = command / f.settings.actuator_force_scale
         e = min(max(m[4], 0.0), 1.0)
-        force = float(estimator._function(z, u, e, nmpc.model_vector))
+        # the formulation's own one-interval step, evaluated by CasADi (not the compiled code)
+        force = float(f.step_function(z, u, e, nmpc.model_vector)[0]) * f.settings.variable_force_scale
         assert estimator.prediction == pytest.approx(force + 250.0 * estimator.sample_time,
                                                      rel=1e-12, abs=1e-9)
 
@@ -241,7 +242,7 @@ def test_an_error_of_the_generated_code_is_returned(robust):
     """force_rate_offset_predict hands the generated function's non-zero status back (the
     binding raises on it) and leaves no prediction."""
     estimator = ForceRateOffsetEstimator(robust.nmpc)
-    real = estimator._next_tendon_force.struct
+    real = clib.EstFunction.from_address(estimator.c_next_tendon_force)
     eval_type = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
                                  ctypes.c_void_p, ctypes.c_int)
     failing_eval = eval_type(lambda arg, res, iw, w, mem: 3)
