@@ -311,11 +311,11 @@ class NmpcController:
         self.backend.set_actuator_force_max(runtime.actuator_force_max)
         # refuses a limit the structure has no rows for, by name
         self.backend.set_actuator_force_rate_limit(runtime.actuator_force_rate_limit)
-        #: the largest change from one command to the next [N] (inf: no rate limit)
-        self.max_command_change = (runtime.actuator_force_rate_limit * self.settings.sample_time
-                                   if runtime.actuator_force_rate_limit > 0.0 else math.inf)
+        # the largest change from one command to the next [N] (inf: no rate limit)
+        max_command_change = (runtime.actuator_force_rate_limit * self.settings.sample_time
+                              if runtime.actuator_force_rate_limit > 0.0 else math.inf)
         # no contact gate: no contact limit; another delay: the queue restarts with zeros
-        self._core.configure(runtime.actuator_force_max, self.max_command_change, decay,
+        self._core.configure(runtime.actuator_force_max, max_command_change, decay,
                              runtime.contact_force, delay, self.formulation.lag)
         # p's entries that change only with the run-time values (the C packs the others)
         self.formulation.parameter_vector(np.zeros(5), 0.0, runtime, out=self.backend.p)

@@ -330,14 +330,4 @@ class ForceRateOffsetEstimator:
             raise RuntimeError(f"next_tendon_force returned an error ({status})")
 
 
-def compiled_or_none(function: ca.Function):
-    """``function`` compiled to C and called through ctypes (:class:`fmu_src.compiled.CompiledFunction`),
-    or None when no C compiler is available (the CasADi Function is called then)."""
-    try:
-        return CompiledFunction(function)
-    except (RuntimeError, OSError):
-        return None
-
-
-__all__ = ["EstimatorSettings", "ForceRateOffsetEstimator", "compiled_or_none",
-           "steady_state_gain"]
+__all__ = ["EstimatorSettings", "ForceRateOffsetEstimator", "steady_state_gain"]

@@ -682,11 +682,6 @@ class Formulation:
             z = np.append(z, p[self._index["applied_actuator_force"]])
         return z
 
-    def initial_state(self, p: np.ndarray) -> np.ndarray:
-        """The scaled decided components of z_0 from a parameter vector (the initial iterate's
-        first node)."""
-        return self.scale_state(self.state_vector(p))[list(self.decided)]
-
     def parameter_index(self, name: str) -> int:
         """Position of ``name`` in p (:attr:`parameter_names`)."""
         return self._index[name]
@@ -803,28 +798,9 @@ class Formulation:
         return digest.hexdigest()
 
     # ---------------------------------------------------------------------------------------------
-    def predicted_states(self, w: np.ndarray) -> np.ndarray:
-        """Physical predicted decided states z_0..z_N from a primal w, shape (N+1, n_decided)
-        (all n_state components unless ``eliminate_states``; F_T is always column 0)."""
-        d = list(self.decided)
-        return w[self.layout.state] * self._state_scale[d] + self._state_offset[d]
-
     def controls(self, w: np.ndarray) -> np.ndarray:
         """Planned actuator forces u_0..u_{N-1} [N] from a primal w."""
         return w[self.layout.control] * self.settings.actuator_force_scale
-
-
-def sanitize_measurement(measurement: np.ndarray, min_tendon_force: float,
-                         out: np.ndarray | None = None) -> np.ndarray:
-    """Clip a finite measurement to the model's domain: F_T >= min_tendon_force (the inverse
-    tendon curve's guard), activation and excitation in [0, 1]."""
-    m = np.array(measurement, float) if out is None else out
-    if out is not None:
-        m[:] = measurement
-    m[0] = max(m[0], min_tendon_force)
-    m[3] = min(max(m[3], 0.0), 1.0)
-    m[4] = min(max(m[4], 0.0), 1.0)
-    return m
 
 
 #: The fastest MTU lengthening or shortening a measurement may plausibly show [m/s] (hopping
@@ -879,4 +855,4 @@ __all__ = ["ACTIVATION_PREDICTIONS", "ACTUATOR_MODELS", "INNER_MODELS", "MAX_PLA
            "MEASUREMENT_NAMES", "MODEL_PARAMETER_NAMES", "MODEL_SLICE", "PARAMETER_NAMES",
            "PLAUSIBLE_MTU_LENGTH_FACTORS", "PLAUSIBLE_NORM_TENDON_FORCE", "SCALING_MODEL",
            "Formulation", "FormulationSettings", "Layout", "RuntimeParameters",
-           "implausible_inputs", "parameter_names", "plausible_ranges", "sanitize_measurement"]
+           "implausible_inputs", "parameter_names", "plausible_ranges"]

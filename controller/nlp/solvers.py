@@ -108,15 +108,10 @@ class Backend(ABC):
                                              CompiledFunction(f.step_function))
         return self._core_problem
 
-    def cold_start(self, controls: np.ndarray | None = None) -> None:
-        """Initial iterate from a model rollout of :attr:`p` (``controls`` [N], or the previous
-        force held: the NMPC core's cold start), zero multipliers."""
-        if controls is None:
-            self.core_problem.cold_start()
-            return
-        self.x0[:] = self.formulation.initial_guess(self.p, controls)
-        self.lam_x0[:] = 0.0
-        self.lam_g0[:] = 0.0
+    def cold_start(self) -> None:
+        """Initial iterate from a model rollout of :attr:`p` with the previous force held (the
+        NMPC core's cold start), zero multipliers."""
+        self.core_problem.cold_start()
 
     def warm_start(self) -> bool:
         """Initial iterate = last solution shifted by one interval (primal and dual: the NMPC

@@ -183,7 +183,8 @@ int nmpc_core_problem_check(const NmpcCoreProblem *pr) {
     return 0;
 }
 
-/* controller.nlp.formulation.sanitize_measurement */
+/* A finite measurement clipped to the inner model's domain: F_T >= min_tendon_force (the inverse
+ * tendon curve's guard), activation and excitation in [0, 1]. */
 static void sanitize(double *m, double min_tendon_force) {
     m[0] = py_max(m[0], min_tendon_force);
     m[3] = py_min(py_max(m[3], 0.0), 1.0);
