@@ -21,7 +21,12 @@
 #include <string.h>
 
 #include "nmpc_rti_condensed.h"
-#include "nmpc_rti_condensed_constants.h"
+/* the generated constants of one NLP: a build with several NLPs compiles this file once per
+ * NLP, each with its own header (and its external names #defined to prefixed ones) */
+#ifndef NMPC_RTI_CONSTANTS_HEADER
+#define NMPC_RTI_CONSTANTS_HEADER "nmpc_rti_condensed_constants.h"
+#endif
+#include NMPC_RTI_CONSTANTS_HEADER
 #include "dense_qp.h"
 
 #ifndef NMPC_RTI_POOL
