@@ -40,7 +40,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from types import SimpleNamespace
 
-import casadi as ca
 import numpy as np
 
 from controller import clib
@@ -185,10 +184,7 @@ class ForceRateOffsetEstimator:
         # the NLP's own one-interval step, only its force (its state z has the applied force as
         # a sixth entry with the "lag" actuator model): the model equation stays CasADi's,
         # generated to C and called from the estimator's C code
-        z, u, e = ca.SX.sym("z", n), ca.SX.sym("u"), ca.SX.sym("e")
-        m = ca.SX.sym("model", f.step_function.size1_in(3))
-        self._function = ca.Function("next_tendon_force", [z, u, e, m],
-                                     [f.step_function(z, u, e, m)[0] * s.variable_force_scale])
+        self._function = f.next_tendon_force_function()
         self._model_size = int(f.step_function.size1_in(3))
         self._next_tendon_force = clib.c_function(CompiledFunction(self._function))
         self._next_tendon_force_address = ctypes.addressof(self._next_tendon_force.struct)

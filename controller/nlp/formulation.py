@@ -594,6 +594,17 @@ class Formulation:
         return ca.Function("nmpc_step", [z, u, e, m], [z_next], ["z", "u", "excitation", "model"],
                            ["z_next"])
 
+    def next_tendon_force_function(self) -> ca.Function:
+        """(z scaled, u scaled, excitation, model constants) -> the tendon force after one fine
+        interval [N]: :attr:`step_function`'s first component unscaled, the prediction of the
+        dF_T/dt offset estimator (:mod:`controller.estimation.offset`), which both controller
+        FMUs generate to C from here."""
+        step = self.step_function
+        z, u, e = ca.SX.sym("z", self.n_state), ca.SX.sym("u"), ca.SX.sym("e")
+        m = ca.SX.sym("model", step.size1_in(3))
+        return ca.Function("next_tendon_force", [z, u, e, m],
+                           [step(z, u, e, m)[0] * self.settings.variable_force_scale])
+
     @property
     def rollout_function(self) -> ca.Function:
         """The cold start's model rollout (:meth:`initial_guess`): (z0 scaled, u scaled (N),
