@@ -319,6 +319,20 @@ def _address(array: np.ndarray) -> int:
     return array.ctypes.data
 
 
+def parameter_positions(formulation: Any) -> dict[str, int]:
+    """Where the core writes p's entries that change from sample to sample (NmpcCoreProblem's
+    p_model, n_model, p_forecast, p_applied, p_offset, p_slope; -1: the NLP has none), from a
+    :class:`controller.nlp.formulation.Formulation`: the Python host's and the native one's."""
+    f, s = formulation, formulation.settings
+    index = f.parameter_index
+    return {"p_model": f.model_slice.start, "n_model": f.model_slice.stop - f.model_slice.start,
+            "p_forecast": index("excitation_forecast_0") if f.periodic else -1,
+            "p_applied": index("applied_actuator_force") if f.lag else -1,
+            "p_offset": index("tendon_force_rate_offset") if s.force_rate_offset else -1,
+            # the slope is the last model constant
+            "p_slope": f.model_slice.stop - 1 if s.force_velocity_slope_parameter else -1}
+
+
 class CoreProblem:
     """The NLP of a solver back-end as the core's ``NmpcCoreProblem`` (the back-end's
     :attr:`~controller.nlp.solvers.Backend.core_problem`): its buffers, the
@@ -336,7 +350,6 @@ class CoreProblem:
             ("control_index", lay.control), ("slack_index", lay.slack),
             ("decided", f.decided))}
         reals = {"state_scale": f.state_scale, "state_offset": f.state_offset}
-        index = f.parameter_index
         pr = self.direct = Problem(
             n_w=lay.n_w, n_g=lay.n_g, n_state=f.n_state, n_decided=len(f.decided),
             n_intervals=s.interval_count,
@@ -347,12 +360,7 @@ class CoreProblem:
             **{name: a.ctypes.data for name, a in reals.items()},
             actuator_force_scale=s.actuator_force_scale,
             variable_force_scale=s.variable_force_scale, min_tendon_force=s.min_tendon_force,
-            sample_time=s.sample_time, p_model=f.model_slice.start,
-            n_model=f.model_slice.stop - f.model_slice.start,
-            p_forecast=index("excitation_forecast_0") if f.periodic else -1,
-            p_applied=index("applied_actuator_force") if f.lag else -1,
-            p_offset=index("tendon_force_rate_offset") if s.force_rate_offset else -1,
-            p_slope=f.model_slice.stop - 1 if s.force_velocity_slope_parameter else -1)
+            sample_time=s.sample_time, **parameter_positions(f))
         pr.rollout, rollout_alive = c_function(rollout)
         pr.step, step_alive = c_function(step)
         #: the solve's exception in a call back (raised by :meth:`raise_error`)
@@ -406,4 +414,4 @@ class CoreProblem:
 
 __all__ = ["MAX_DELAY", "MAX_HORIZON", "SOLVE_CALLBACK", "CoreProblem", "Function",
            "NmpcCore", "NmpcCoreError", "Problem", "Sample", "Settings", "State", "c_function",
-           "build_library", "library", "source_digest", "source_files"]
+           "build_library", "library", "parameter_positions", "source_digest", "source_files"]
