@@ -35,6 +35,17 @@ ROBUST_SETTINGS = FormulationSettings(positive_work_penalty=True, force_rate_off
                                       force_velocity_slope_parameter=True, impulse_cost=True)
 
 
+
+def hand_over_settings(settings: FormulationSettings) -> FormulationSettings:
+    """The structure of the actuator-aware NMPC that the robust NMPC of ``settings`` (an ideal
+    actuator) hands over to once a lag or delay is identified: :data:`AWARE_SETTINGS` with the
+    "lag" actuator model, and ``settings``' sample time, inner model, estimation hooks (offset,
+    slope) and rate-limit rows (:func:`controller.configurations.variants.actuator_adaptation`)."""
+    return replace(AWARE_SETTINGS, actuator_model="lag", sample_time=settings.sample_time,
+                   inner_model=settings.inner_model, force_rate_offset=settings.force_rate_offset,
+                   force_velocity_slope_parameter=settings.force_velocity_slope_parameter,
+                   actuator_rate_limit=settings.actuator_rate_limit)
+
 def settings_for(configuration: str,
                  model: HoppingParameters | None = None) -> FormulationSettings:
     """The structural settings of ``configuration`` for an inner model (whose actuator lag decides the
@@ -82,4 +93,5 @@ def runtime_for(configuration: str, model: HoppingParameters | None = None,
 
 __all__ = ["AWARE_CONTACT_FRACTION", "AWARE_POSITIVE_WORK_WEIGHT", "AWARE_SETTINGS",
            "DEFAULT_CONFIGURATION", "DEFAULT_SETTINGS", "MAX_EXPECTED_PERIOD", "CONFIGURATIONS",
-           "PAPER_SETTINGS", "ROBUST_SETTINGS", "runtime_for", "settings_for"]
+           "PAPER_SETTINGS", "ROBUST_SETTINGS", "hand_over_settings", "runtime_for",
+           "settings_for"]

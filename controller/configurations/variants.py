@@ -72,6 +72,7 @@ from controller.named_configurations import (
     DEFAULT_SETTINGS,
     PAPER_SETTINGS,
     ROBUST_SETTINGS,
+    hand_over_settings,
     runtime_for,
     settings_for,
 )
@@ -259,10 +260,7 @@ def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator |
     if s.actuator_model == "lag":
         lag = nmpc
     else:
-        lag_settings = replace(AWARE_SETTINGS, actuator_model="lag", sample_time=s.sample_time,
-                               inner_model=s.inner_model, force_rate_offset=s.force_rate_offset,
-                               force_velocity_slope_parameter=s.force_velocity_slope_parameter,
-                               actuator_rate_limit=s.actuator_rate_limit)
+        lag_settings = hand_over_settings(s)
         # the actuator-aware structure's own cost (it has no impulse term): eq. 8's weights
         aware_cost = {name: getattr(_EQ8_RUNTIME, name) for name in ROBUST_COST_WEIGHTS}
         lag = NmpcController(lag_settings, replace(
