@@ -20,6 +20,14 @@ the same ABI. Generated:
   Formulation object, so the C warm start and safety logic (``c/tendon_force_nmpc_model.c``)
   follow :class:`controller.nmpc.NmpcController` index for index.
 
+Several NLPs in one build (the robust NMPC's start NLP and the actuator-aware one it hands over
+to): :func:`generate_nlps` writes, for each ``prefix: (settings, options)``, the same solver,
+rollout and step (and the offset estimator's next tendon force) under that prefix
+(:func:`generate_nlp`), a constant descriptor ``const NativeNlp <prefix>_nlp`` (``c/native_nlp.h``)
+from the Formulation instead of the macros of ``tendon_force_nmpc_constants.h``, the extra
+functions the mechanisms call (``native_functions.c``, each a ``NativeFunction``) and
+``native_nlps.h`` with the buffer sizes an instance needs for all of them.
+
 The NLP's structure is fixed when it is generated (as for the pythonfmu controller, which
 compiles a solver per structure at run time - a native FMU cannot): horizon, sample time,
 activation prediction and SQP iterations are constants of the build. The threshold, actuator
@@ -30,13 +38,15 @@ parameters and bounds, free at run time.
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from controller.nlp import solvers
+from controller.nlp import nmpc_core, solvers
 from controller.nlp.formulation import (
     MEASUREMENT_NAMES,
     MODEL_SLICE,
@@ -236,3 +246,348 @@ def _generate_condensed(directory: Path, formulation: Formulation, options: Solv
     (directory / constants).write_text(constants_header(formulation, options, sizes),
                                        encoding="utf-8")
     return GeneratedNmpc(source, header, constants, tuple(extra))
+
+
+# -------------------------------------------------------------------------------------------------
+# Several NLPs in one native build: each under a prefix, described by a constant NativeNlp
+# (c/native_nlp.h), and the extra functions the mechanisms call, as NativeFunctions
+# -------------------------------------------------------------------------------------------------
+
+#: CasADi's memory pool size in every generated source (its default is 1): concurrent solves of
+#: several instances in one process (``nmpc_fmu.MAX_CONCURRENT_SOLVES`` for the default build).
+POOL_SIZE = 64
+#: The descriptor contract (``c/native_nlp.h``) and the generated header of one build.
+NLP_HEADER = "native_nlp.h"
+NLPS_HEADER = "native_nlps.h"
+#: The generated file of the extra functions (``<name>`` and ``const NativeFunction
+#: <name>_function`` each).
+FUNCTIONS_NAME = "native_functions"
+#: NativeNlpParameters of native_nlp.h, in its order: p's entries that the native host writes
+#: itself (by name; -1 where the NLP has none).
+NLP_PARAMETERS = ("force_threshold", "weight_u", "weight_du", "weight_force", "weight_impulse",
+                  "positive_work_weight", "body_weight", "tendon_slack_length",
+                  "actuator_time_constant")
+#: p's entries that the NMPC core packs itself at each sample (nmpc_core_step: the measurement,
+#: the previous command, the forecast, the applied force, the offset, the slope): no FMU variable.
+CORE_PACKED = (*MEASUREMENT_NAMES, "previous_actuator_force", "applied_actuator_force",
+               "tendon_force_rate_offset", "force_velocity_slope")
+#: The smallest pointer tables of an instance: the nlpsol ABI's 8 inputs and 6 outputs.
+MIN_SZ_ARG, MIN_SZ_RES = 8, 6
+#: Name prefixes of the hand-written C linked beside the generated (the NMPC core, the QP
+#: solver) and of the extra functions' file: no NLP or function may take them.
+RESERVED_NAMES = ("nmpc_core", "dense_qp", FUNCTIONS_NAME)
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def renamed(function: ca.Function, name: str) -> ca.Function:
+    """``function`` under another name (an MX wrapper that calls it: the same arithmetic, the
+    original generated as a static helper)."""
+    inputs = function.mx_in()
+    return ca.Function(name, inputs, function.call(inputs), function.name_in(),
+                       function.name_out())
+
+
+def driver_symbols() -> tuple[str, ...]:
+    """The external names of the condensed driver (``nmpc_rti_condensed.h``'s NMPC_RTI_API
+    functions) and the generated condensing it calls: what one NLP's copy of the driver renames."""
+    from controller.nlp import condensing
+
+    text = (condensing.CSRC_DIR / condensing.DRIVER_H).read_text(encoding="utf-8")
+    names = re.findall(r"NMPC_RTI_API\s+[A-Za-z_][\w\s\*]*?\b(\w+)\s*\(", text)
+    if SOLVER_NAME not in names:
+        raise RuntimeError(f"{condensing.DRIVER_H} declares no {SOLVER_NAME} (update "
+                           "cosim/export/native/nmpc.py)")
+    return (*names, condensing.CONDENSE_NAME)
+
+
+def _check_identifier(what: str, name: str) -> str:
+    if not isinstance(name, str) or not _IDENTIFIER.match(name):
+        raise ValueError(f"{what} = {name!r} (allowed: a C identifier, [A-Za-z_][A-Za-z0-9_]*)")
+    return name
+
+
+def nlp_parameter_index(formulation: Formulation) -> dict[str, int]:
+    """NativeNlpParameters: the position in p of each of :data:`NLP_PARAMETERS` (-1: absent)."""
+    names = formulation.parameter_names
+    return {name: formulation.parameter_index(name) if name in names else -1
+            for name in NLP_PARAMETERS}
+
+
+def parameter_value_references(formulation: Formulation, value_references: Mapping[str, int]
+                               ) -> list[int]:
+    """p_vrs: for each entry of p, the value reference of the FMU variable of its name, -1 for
+    what the core packs (:data:`CORE_PACKED`, the excitation forecast) and what the host writes
+    by name (:data:`NLP_PARAMETERS`). ValueError naming the entries that have neither."""
+    own = set(CORE_PACKED) | set(NLP_PARAMETERS)
+    vrs, missing = [], []
+    for name in formulation.parameter_names:
+        if name in own or name.startswith("excitation_forecast_"):
+            vrs.append(-1)
+        elif name in value_references:
+            vrs.append(int(value_references[name]))
+        else:
+            vrs.append(-1)
+            missing.append(name)
+    if missing:
+        raise ValueError(f"NLP parameters {', '.join(missing)} have no FMU variable in "
+                         "value_references (allowed: a mapping of every other p entry's name to "
+                         "its value reference)")
+    return vrs
+
+
+@dataclass(frozen=True)
+class FunctionSizes:
+    """The work sizes of a generated function (its NativeFunction's sz_arg, sz_res, sz_iw,
+    sz_w)."""
+
+    arg: int
+    res: int
+    iw: int
+    w: int
+
+    @classmethod
+    def of(cls, function: ca.Function | _DriverSizes) -> FunctionSizes:
+        return cls(int(function.sz_arg()), int(function.sz_res()), int(function.sz_iw()),
+                   int(function.sz_w()))
+
+    def c(self) -> str:
+        return f"{self.arg}, {self.res}, {self.iw}, {self.w}"
+
+
+@dataclass(frozen=True)
+class GeneratedNlp:
+    """What :func:`generate_nlp` wrote for one NLP.
+
+    Attributes:
+        prefix: the NLP's prefix (its descriptor is ``<prefix>_nlp``).
+        formulation: the NLP.
+        files: the files written (names in the directory): ``<prefix>_casadi.c``/``.h``, with
+            qp "condensed" ``<prefix>_rti_constants.h`` and ``<prefix>_rti.c``, and
+            ``<prefix>_nlp.c``.
+        sizes: the work sizes of its solver, rollout, step and next tendon force.
+    """
+
+    prefix: str
+    formulation: Formulation
+    files: tuple[str, ...]
+    sizes: dict[str, FunctionSizes]
+
+
+def generate_nlp(directory: Path, prefix: str, settings: FormulationSettings,
+                 options: SolverOptions | None = None,
+                 value_references: Mapping[str, int] | None = None) -> GeneratedNlp:
+    """Write the C of one NLP under ``prefix`` into ``directory``: the CasADi-generated
+    ``<prefix>_solver`` (qp "qrqp": the sqpmethod; "condensed": the driver
+    ``controller/nlp/csrc/nmpc_rti_condensed.c`` compiled in ``<prefix>_rti.c`` with its external
+    names prefixed, around the generated ``<prefix>_condense``), ``<prefix>_rollout``,
+    ``<prefix>_step`` and ``<prefix>_next_tendon_force``, and ``<prefix>_nlp.c`` defining
+    ``const NativeNlp <prefix>_nlp`` (c/native_nlp.h) from the Formulation. ``value_references``:
+    FMU variable name -> value reference, for p_vrs (:func:`parameter_value_references`).
+
+    Compile the ``.c`` files with ``-I`` this package's ``c/`` (native_nlp.h) and
+    ``controller/nlp/csrc`` (nmpc_core.h, the driver's headers), together with ``nmpc_core.c``
+    and, once for all NLPs, ``dense_qp.c``."""
+    options = options or SolverOptions()
+    _check_identifier("prefix", prefix)
+    if options.qp not in solvers.QP_SOLVERS:
+        raise ValueError(f"qp = {options.qp!r} is unknown (allowed: {', '.join(solvers.QP_SOLVERS)})")
+    directory = Path(directory)
+    formulation = Formulation(settings)
+    p_vrs = parameter_value_references(formulation, value_references or {})   # (first: fails fast)
+    names = {part: f"{prefix}_{part}" for part in ("solver", "rollout", "step",
+                                                   "next_tendon_force")}
+    functions = {"rollout": renamed(formulation.rollout_function, names["rollout"]),
+                 "step": renamed(formulation.step_function, names["step"]),
+                 "next_tendon_force": renamed(formulation.next_tendon_force_function(),
+                                              names["next_tendon_force"])}
+    casadi_name = f"{prefix}_casadi"
+    condensed = options.qp == "condensed"
+    files: list[str] = []
+    if condensed:
+        from controller.nlp import condensing
+
+        condense, layout = condensing.condensed_qp_function(formulation)
+        condense = renamed(condense, f"{prefix}_condense")
+        generated = [condense, *functions.values()]
+        solver_sizes = FunctionSizes.of(_DriverSizes(
+            max(MIN_SZ_ARG, condense.sz_arg()), max(MIN_SZ_RES, condense.sz_res()),
+            max(1, condense.sz_iw()), condensing.driver_work_size(condense, layout)))
+    else:
+        solver = ca.nlpsol(names["solver"], "sqpmethod", formulation.nlp,
+                           solvers.sqp_options(formulation, options.max_iterations,
+                                               options.tolerance, options.qp_max_iterations))
+        generated = [solver, *functions.values()]
+        solver_sizes = FunctionSizes.of(solver)
+    source, header = generate_c(casadi_name, generated, directory)
+    _prepend_pool_size(directory / source)
+    files += [source, header]
+    if condensed:
+        constants = f"{prefix}_rti_constants.h"
+        (directory / constants).write_text(
+            condensing.constants_header(formulation, condense, layout, options.max_iterations,
+                                        options.tolerance, options.qp_max_iterations),
+            encoding="utf-8")
+        driver = f"{prefix}_rti.c"
+        (directory / driver).write_text(_driver_wrapper(prefix, constants), encoding="utf-8")
+        files += [constants, driver]
+    sizes = {"solver": solver_sizes, **{k: FunctionSizes.of(f) for k, f in functions.items()}}
+    descriptor = f"{prefix}_nlp.c"
+    (directory / descriptor).write_text(
+        _descriptor_source(prefix, formulation, options, header, sizes, p_vrs), encoding="utf-8")
+    files.append(descriptor)
+    return GeneratedNlp(prefix, formulation, tuple(files), sizes)
+
+
+def _prepend_pool_size(path: Path) -> None:
+    path.write_text(f"#define CASADI_MAX_NUM_THREADS {POOL_SIZE}\n"
+                    + path.read_text(encoding="utf-8"), encoding="utf-8")
+
+
+def _driver_wrapper(prefix: str, constants: str) -> str:
+    """``<prefix>_rti.c``: the condensed driver with its constants header and external names
+    this NLP's. The driver's text is copied in (after a #line to its own file) rather than
+    #included, so that no ``nmpc_rti_condensed.c`` has to sit among the sources without a
+    constants header of its own: every ``.c`` of a build compiles alone."""
+    from controller.nlp import condensing
+
+    lines = [f"/* {prefix}_rti.c: generated by cosim/export/native/nmpc.py - the condensed RTI "
+             f"driver ({condensing.DRIVER_C})", f" * of the NLP {prefix}, its external names "
+             "prefixed. Do not edit. */",
+             f'#define NMPC_RTI_CONSTANTS_HEADER "{constants}"']
+    lines += [f"#define {name} {prefix}_{name.removeprefix('nmpc_')}" for name in driver_symbols()]
+    lines += ['#line 1 "nmpc_rti_condensed.c"',
+              (condensing.CSRC_DIR / condensing.DRIVER_C).read_text(encoding="utf-8")]
+    return "\n".join(lines)
+
+
+def _descriptor_source(prefix: str, formulation: Formulation, options: SolverOptions,
+                       casadi_header: str, sizes: dict[str, FunctionSizes],
+                       p_vrs: list[int]) -> str:
+    """``<prefix>_nlp.c``: the NativeNlp of ``formulation`` (designated initialisers: the
+    fields by name)."""
+    f, s, lay = formulation, formulation.settings, formulation.layout
+    lbx, ubx, _, _ = f.bounds(1.0)          # the controls' upper bound at u_max = 1 N
+    _, _, lbg, ubg = f.bounds(1.0, 0.0)     # no rate limit
+    shift_w, shift_g = f.shift_indices()
+    samples = [max(1, round(h / s.sample_time)) for h in s.interval_lengths]
+    positions = nmpc_core.parameter_positions(f)
+    index = nlp_parameter_index(f)
+    arrays = [
+        ("int", "state_index", np.ravel(lay.state)), ("int", "control_index", lay.control),
+        ("int", "slack_index", lay.slack), ("int", "decided", f.decided),
+        ("int", "shift_w", shift_w), ("int", "shift_g", shift_g),
+        ("double", "state_scale", f.state_scale), ("double", "state_offset", f.state_offset),
+        ("double", "lbx", lbx), ("double", "ubx", ubx), ("double", "lbg", lbg),
+        ("double", "ubg", ubg), ("int", "p_vrs", p_vrs), ("int", "interval_samples", samples)]
+    condensed = options.qp == "condensed"
+    solver = f"{prefix}_solver"
+    lines = [f"/* {prefix}_nlp.c: generated by cosim/export/native/nmpc.py from",
+             " * controller.nlp.formulation.Formulation. Do not edit. */",
+             "#include <math.h>", "", f'#include "{NLP_HEADER}"', f'#include "{casadi_header}"', ""]
+    if condensed:   # the condensed driver's entry points (<prefix>_rti.c)
+        lines += [f"int {solver}(const double **arg, double **res, long long *iw, double *w, "
+                  "int mem);", f"int {solver}_checkout(void);",
+                  f"void {solver}_release(int mem);", ""]
+    lines += [_c_array(f"{prefix}_{name}", ctype, values) for ctype, name, values in arrays]
+    fields = {
+        "name": f'"{prefix}"', "horizon": s.horizon_steps, "n_w": lay.n_w, "n_g": lay.n_g,
+        "n_p": len(f.parameter_names), "n_state": f.n_state, "n_decided": len(f.decided),
+        "n_intervals": s.interval_count,
+        **{name: f"{prefix}_{name}" for _, name, _ in arrays},
+        "actuator_force_scale": _c_double(s.actuator_force_scale),
+        "variable_force_scale": _c_double(s.variable_force_scale),
+        "min_tendon_force": _c_double(s.min_tendon_force),
+        "sample_time": _c_double(s.sample_time),
+        **positions,
+        "p_index": "{" + ", ".join(f".{k} = {v}" for k, v in index.items()) + "}",
+        "lag": int(f.lag), "periodic": int(f.periodic), "impulse_cost": int(s.impulse_cost),
+        "positive_work_penalty": int(s.positive_work_penalty),
+        "force_rate_offset": int(s.force_rate_offset),
+        "force_velocity_slope_parameter": int(s.force_velocity_slope_parameter),
+        "condensed": int(condensed),
+        "solver_checkout": f"{solver}_checkout", "solver_release": f"{solver}_release",
+        **{part: f"{{{prefix}_{part}, {sizes[part].c()}}}" for part in (
+            "solver", "rollout", "step", "next_tendon_force")},
+    }
+    lines += ["", f"const NativeNlp {prefix}_nlp = {{"]
+    lines += [f"    .{name} = {value}," for name, value in fields.items()]
+    lines += ["};", ""]
+    return "\n".join(lines)
+
+
+def generate_functions(directory: Path, functions: Mapping[str, ca.Function]
+                       ) -> tuple[list[str], dict[str, FunctionSizes]]:
+    """``native_functions.c``/``.h``: each function generated under its key's name, and
+    ``const NativeFunction <name>_function`` of each (its eval and work sizes)."""
+    directory = Path(directory)
+    renamed_functions = {_check_identifier("function name", name): renamed(function, name)
+                         for name, function in functions.items()}
+    source, header = generate_c(FUNCTIONS_NAME, list(renamed_functions.values()), directory)
+    sizes = {name: FunctionSizes.of(f) for name, f in renamed_functions.items()}
+    path = directory / source
+    table = ["", "/* the functions as the native mechanisms take them (native_nlp.h) */",
+             f'#include "{NLP_HEADER}"']
+    table += [f"const NativeFunction {name}_function = {{{name}, {size.c()}}};"
+              for name, size in sizes.items()]
+    path.write_text(f"#define CASADI_MAX_NUM_THREADS {POOL_SIZE}\n"
+                    + path.read_text(encoding="utf-8") + "\n".join(table) + "\n",
+                    encoding="utf-8")
+    return [source, header], sizes
+
+
+def generate_nlps(directory: Path,
+                  nlps: Mapping[str, tuple[FormulationSettings, SolverOptions | None]],
+                  value_references: Mapping[str, int] | None = None,
+                  functions: Mapping[str, ca.Function] | None = None) -> list[str]:
+    """The C of several NLPs for one native build (:func:`generate_nlp` for each ``prefix:
+    (settings, options)``), the extra ``functions`` (name -> CasADi Function, in
+    ``native_functions.c``: :func:`generate_functions`) and ``native_nlps.h``, which declares
+    ``<prefix>_nlp`` and ``<name>_function`` of each and the sizes an instance's buffers need:
+    NATIVE_MAX_W, _G, _P, _STATE, _INTERVALS, _HORIZON (the largest NLP's) and NATIVE_SZ_ARG,
+    _RES, _IW, _W (the work arrays one instance shares between all its functions: the largest
+    of every function's; arg/res at least 8/6, iw/w at least 1). Returns the files written
+    (names in ``directory``)."""
+    functions = dict(functions or {})
+    if not nlps:
+        raise ValueError("nlps is empty (allowed: at least one prefix: (settings, options))")
+    taken = list(RESERVED_NAMES)
+    for name in [*nlps, *functions]:   # every generated name starts with a prefix or a name
+        _check_identifier("prefix" if name in nlps else "function name", name)
+        for other in taken:
+            if name == other or name.startswith(other + "_") or other.startswith(name + "_"):
+                raise ValueError(f"{name!r} and {other!r} would generate clashing C names "
+                                 "(allowed: names none of which starts with another's + '_', "
+                                 f"nor with one of {', '.join(RESERVED_NAMES)})")
+        taken.append(name)
+    directory = Path(directory)
+    generated = [generate_nlp(directory, prefix, settings, options, value_references)
+                 for prefix, (settings, options) in nlps.items()]
+    files = [name for nlp in generated for name in nlp.files]
+    all_sizes = [size for nlp in generated for size in nlp.sizes.values()]
+    if functions:
+        function_files, function_sizes = generate_functions(directory, functions)
+        files += function_files
+        all_sizes += list(function_sizes.values())
+    maxima = {
+        "NATIVE_MAX_W": max(g.formulation.layout.n_w for g in generated),
+        "NATIVE_MAX_G": max(g.formulation.layout.n_g for g in generated),
+        "NATIVE_MAX_P": max(len(g.formulation.parameter_names) for g in generated),
+        "NATIVE_MAX_STATE": max(g.formulation.n_state for g in generated),
+        "NATIVE_MAX_INTERVALS": max(g.formulation.settings.interval_count for g in generated),
+        "NATIVE_MAX_HORIZON": max(g.formulation.settings.horizon_steps for g in generated),
+        "NATIVE_SZ_ARG": max([MIN_SZ_ARG, *(s.arg for s in all_sizes)]),
+        "NATIVE_SZ_RES": max([MIN_SZ_RES, *(s.res for s in all_sizes)]),
+        "NATIVE_SZ_IW": max([1, *(s.iw for s in all_sizes)]),
+        "NATIVE_SZ_W": max([1, *(s.w for s in all_sizes)]),
+    }
+    lines = [f"/* {NLPS_HEADER}: generated by cosim/export/native/nmpc.py - the NLPs and functions "
+             "of this build. Do not edit. */", "#ifndef NATIVE_NLPS_H", "#define NATIVE_NLPS_H",
+             "", f'#include "{NLP_HEADER}"', "", f"#define NATIVE_N_NLPS {len(generated)}"]
+    lines += [f"extern const NativeNlp {g.prefix}_nlp;" for g in generated]
+    lines += [f"extern const NativeFunction {name}_function;" for name in functions]
+    lines += ["", "/* an instance's buffers: the largest NLP's sizes, the work arrays shared by all "
+              "its functions */"]
+    lines += [f"#define {name} {value}" for name, value in maxima.items()]
+    lines += ["", "#endif", ""]
+    (directory / NLPS_HEADER).write_text("\n".join(lines), encoding="utf-8")
+    return [*files, NLPS_HEADER]
