@@ -1,10 +1,12 @@
 """The options and the flow that ``python -m cosim compare`` and ``python -m cosim mismatch`` share.
 
 Both take ``--quick`` (a grid small enough for a CI test), ``--medium``, ``--out DIR``,
-``--dask`` (a local Dask cluster of ``--workers`` processes), ``--fmu-dir DIR``; both build the
-project's FMUs if they are missing or stale, run their grid through :mod:`cosim.studies.cases`,
-and write ``DIR/<study>.json``, ``DIR/report.md`` and ``DIR/heatmaps.png``. A Ctrl-C keeps the
-groups that finished (written, then exit 130).
+``--dask`` (a local Dask cluster of ``--workers`` processes), ``--fmu-dir DIR``, ``--native`` (the
+native controller FMU as a column beside the controllers :data:`cosim.studies.cases.native.
+NATIVE_CONFIGURATIONS` names, compared case by case: :mod:`cosim.studies.cases.twins`); both
+build the project's FMUs if they are missing or stale, run their grid through
+:mod:`cosim.studies.cases`, and write ``DIR/<study>.json``, ``DIR/report.md`` and
+``DIR/heatmaps.png``. A Ctrl-C keeps the groups that finished (written, then exit 130).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from cosim.export.pythonfmu import build_all
 from cosim.files import output_folder, write_json
 from cosim.master import Interrupted
 from cosim.master.noise import SIGNAL_SCALES, MeasurementNoise, derived_seed
-from cosim.studies.cases import report
+from cosim.studies.cases import native, report, twins
 from cosim.studies.cases.parallel import run_all
 from cosim.studies.cases.runner import GOAL_TOLERANCE, ControllerSpec, Scenario
 
@@ -70,6 +72,11 @@ def add_options(parser: argparse.ArgumentParser, default_out: str) -> None:
                         help="Dask worker processes with --dask (default 2)")
     parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR,
                         help=f"where the project's FMUs are built (default {FMU_DIR})")
+    parser.add_argument("--native", action="store_true",
+                        help="also build the native FMUs into the FMU folder and run the native "
+                             "controller FMU as a column '<name>_native' beside each NMPC with "
+                             f"configuration {' / '.join(native.NATIVE_CONFIGURATIONS)}; the "
+                             "report compares the two case by case (default: off)")
     add_sensor_noise_options(parser)
 
 
@@ -86,14 +93,19 @@ def with_sensor_noise(groups: list[list[Scenario]], fraction: float,
 
 def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
     out = output_folder(args.out)          # before the build and the study
+    native_column = bool(getattr(args, "native", False))
     try:
         build_all(args.fmu_dir, force=False)
+        if native_column:
+            native.build_native(args.fmu_dir)
     except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
         raise UserError(f"building the FMUs in {args.fmu_dir} failed: {exc}") from None
     options = study.options(args)
     groups = with_sensor_noise(study.groups(args.size, **options), args.sensor_noise,
                                args.noise_seed)
     controllers = study.controllers(args.size)
+    if native_column:
+        controllers = native.with_native_columns(controllers)
     runs = sum(len(g) for g in groups)
     print(f"{study.name}: {runs} scenarios in {len(groups)} groups x {len(controllers)} "
           f"controllers ({args.size} grid{', on Dask' if args.dask else ''})", file=sys.stderr)
@@ -105,7 +117,7 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
                 if "worst_peak_ratio" in r:
                     cells.append(f"{name} {r['worst_peak_ratio']:.3f}{' HARM' if r['harm'] else ''}")
                 else:
-                    cells.append(f"{name} {'skipped' if 'skipped' in r else 'failed'}")
+                    cells.append(f"{name} {report.not_run(r)}")
             print(f"{e['name']}: " + ", ".join(cells), file=sys.stderr, flush=True)
 
     started = time.perf_counter()
@@ -126,9 +138,13 @@ def execute(study: Study, args: argparse.Namespace, argv: Sequence[str] | None =
               "controllers": [c.name for c in controllers],
               "controller_specs": [{"name": c.name, "fmu": c.fmu or "none (library-level oracle)",
                                     "parameters": dict(c.parameters),
-                                    "told_the_actuator": c.actuator_aware} for c in controllers],
+                                    "told_the_actuator": c.actuator_aware}
+                                   | ({"native_twin_of": c.twin_of} if c.twin_of else {})
+                                   for c in controllers],
               "scenarios": entries, "wall_time_s": time.perf_counter() - started,
               "dask": bool(args.dask)}
+    if native_column:
+        result["native_vs_pythonfmu"] = twins.summary(_twin_cases(entries))
     if interrupted:
         result["interrupted"] = f"interrupted after {len(entries)} of {runs} scenarios"
     json_path = write_json(out / f"{study.name}.json", result)
@@ -166,10 +182,18 @@ def render(study: Study, result: dict[str, Any], heatmaps: str | None) -> str:
     if heatmaps:
         lines += [f"![heatmaps]({heatmaps})", ""]
     lines += ["## Per case", "", report.case_table(result), ""]
+    if "native_vs_pythonfmu" in result:
+        lines += twins.section(result["native_vs_pythonfmu"], _twin_cases(result["scenarios"]),
+                               native.NATIVE_FMU)
     failed = report.failures(result)
     if failed:
         lines += ["## Failed runs", "", *failed, ""]
     return "\n".join(lines)
+
+
+def _twin_cases(entries: list[dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    """(case name, its native twins' comparisons) of every case that has any."""
+    return [(e["name"], e["native_vs_pythonfmu"]) for e in entries if e.get("native_vs_pythonfmu")]
 
 
 __all__ = ["Study", "add_options", "execute", "render", "with_sensor_noise"]

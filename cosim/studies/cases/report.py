@@ -38,7 +38,8 @@ def summary_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
             **figures.controller_summary(name, mine),
             "largest_harm_margin_N": max((r["harm_margin_N"] for r in mine), default=math.nan),
             "skipped": sum("skipped" in e for e in entries),
-            "failed": sum("error" in e for e in entries)})
+            "failed": sum("error" in e for e in entries),
+            "not served": sum("not_served" in e for e in entries)})
     return rows
 
 
@@ -49,7 +50,7 @@ def summary_table(result: dict[str, Any]) -> str:
              "| impulse per hop N s | solve median us | solve p99 (worst run) us |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary_rows(result):
-        extra = "".join(f" ({r[k]} {k})" for k in ("skipped", "failed") if r[k])
+        extra = "".join(f" ({r[k]} {k})" for k in ("skipped", "failed", "not served") if r[k])
         lines.append(f"| {r['controller']} | {r['cases']}{extra} | {r['holds']} | {r['saturated']} "
                      f"| {r['missed']} | {r['harm']} | {r['largest_harm_margin_N']:+.1f} "
                      f"| {r['worst_ratio']:.3f} | {r['median_ratio']:.3f} "
@@ -70,7 +71,7 @@ def case_table(result: dict[str, Any]) -> str:
         for name in names:
             r = s["controllers"].get(name, {})
             if "worst_peak_ratio" not in r:
-                cells.append("skipped" if "skipped" in r else "failed" if "error" in r else "")
+                cells.append(not_run(r) if r else "")
                 continue
             text = f"{r['worst_peak_ratio']:.3f}"
             if "impulse_over_oracle" in r and r.get("impulse_over_oracle") != 1.0:
@@ -89,6 +90,13 @@ def case_table(result: dict[str, Any]) -> str:
               "saturated before the worst peak; **HARM** +x N = assisted worst peak after hop 1 "
               "x N above the unassisted one."]
     return "\n".join(lines)
+
+
+def not_run(entry: dict[str, Any]) -> str:
+    """Why a controller's entry has no figures: "skipped", "not served" (its FMU refused the
+    case at initialisation) or "failed"."""
+    return ("skipped" if "skipped" in entry else "not served" if "not_served" in entry
+            else "failed")
 
 
 def failures(result: dict[str, Any]) -> list[str]:
@@ -152,4 +160,5 @@ def plot_heatmaps(result: dict[str, Any], path: Path, title: str) -> bool:
     return True
 
 
-__all__ = ["RATIO_RANGE", "case_table", "failures", "plot_heatmaps", "summary_rows", "summary_table"]
+__all__ = ["RATIO_RANGE", "case_table", "failures", "not_run", "plot_heatmaps", "summary_rows",
+           "summary_table"]

@@ -40,9 +40,18 @@ from controller.baselines.oracle import OracleController, OracleSettings
 from controller.fmu.parameters import CONTROLLER as CONTROLLER_TABLE
 from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import simulate_closed_loop
-from cosim.master import CONTROLLER, PLANT, CoSimulation, Interrupted, describe_system, interrupts
+from cosim.master import (
+    CONTROLLER,
+    PLANT,
+    CoSimulation,
+    Interrupted,
+    MasterError,
+    describe_system,
+    interrupts,
+)
 from cosim.master.noise import MeasurementNoise
 from cosim.studies import figures as run_figures
+from cosim.studies.cases.twins import twin_comparison
 from cosim.studies.figures import GOAL_TOLERANCE, RunRecord
 from fmu_src.activation import PulseTrain
 from fmu_src.fmi.parameters import MODEL as MODEL_ROWS
@@ -137,6 +146,9 @@ class ControllerSpec:
         actuator_aware: it is told the plant's actuator when the scenario says it is known.
         nmpc: it is an NMPC FMU (takes the inner model, ``solve_deadline``, ``hop_frequency``).
         oracle: the oracle's settings (``fmu`` None).
+        twin_of: the name of the study's controller this one is the native twin of (the same
+            values, another FMU: :mod:`cosim.studies.cases.native`); a case its FMU refuses at
+            initialisation is "not served", and each case both ran is compared sample by sample.
     """
 
     name: str
@@ -145,6 +157,7 @@ class ControllerSpec:
     actuator_aware: bool = False
     nmpc: bool = True
     oracle: OracleSettings | None = None
+    twin_of: str | None = None
 
     def run_key(self, scenario: Scenario) -> tuple:
         """Runs with equal keys are the same closed loop (e.g. known and unknown actuator for a
@@ -172,6 +185,11 @@ class ControllerSpec:
         values = {k: v for k, v in values.items() if k in declared}
         values.update(dict(self.parameters))
         return values
+
+
+class InitialisationRefused(MasterError):
+    """The controller FMU refused its start values at initialisation (the message ends with the
+    line the FMU logged: the variable, its value and the allowed range)."""
 
 
 class _PlantInput:
@@ -218,10 +236,20 @@ class Loops:
                                  component_parameters=component_parameters)
         loop = self._loops.get(controller)
         try:
-            if loop is None:
-                loop = self._loops[controller] = CoSimulation(system)
-            else:
-                loop.reset(system)
+            try:
+                if loop is None:
+                    loop = self._loops[controller] = CoSimulation(system)
+                else:
+                    loop.reset(system)
+            except Interrupted:
+                raise
+            except MasterError as exc:
+                # the controller's own refusal ("controller.<call> returned fmi2Error: <its
+                # line>", "controller: setting ..."), not the plant's
+                if controller is not None and str(exc).startswith((f"{CONTROLLER}.",
+                                                                   f"{CONTROLLER}:")):
+                    raise InitialisationRefused(str(exc)) from None
+                raise
             hook = (_PlantInput(system.to_plant, int(round(duration / SAMPLE_TIME)))
                     if controller is not None else None)
             hooks = [hook] if hook else []
@@ -354,6 +382,10 @@ def run_group(scenarios: Sequence[Scenario], controllers: Sequence[ControllerSpe
     reference = unassisted(first, loops)
     peaks, _ = run_figures.hop_peaks(reference)
     done: dict[tuple, dict[str, Any]] = {}
+    # the trajectories of the native twins and their PythonFMU controllers, for their comparison
+    twinned = {s.twin_of for s in controllers if s.twin_of} | {
+        s.name for s in controllers if s.twin_of}
+    records: dict[tuple, RunRecord] = {}
     entries = []
     for scenario in scenarios:
         threshold = threshold_of(scenario, reference)
@@ -370,8 +402,13 @@ def run_group(scenarios: Sequence[Scenario], controllers: Sequence[ControllerSpe
         for spec in controllers:
             key = spec.run_key(scenario)
             if key not in done:
-                done[key] = _run_one(scenario, spec, threshold, worst, loops)
+                done[key], record = _run_one(scenario, spec, threshold, worst, loops)
+                if record is not None and spec.name in twinned:
+                    records[key] = record
             entry["controllers"][spec.name] = dict(done[key])
+        twins = _twins(scenario, controllers, entry["controllers"], records, worst)
+        if twins:
+            entry["native_vs_pythonfmu"] = twins
         oracle = next((entry["controllers"][s.name] for s in controllers
                        if s.fmu is None and "impulse_per_hop_Ns" in entry["controllers"][s.name]),
                       None)
@@ -383,20 +420,56 @@ def run_group(scenarios: Sequence[Scenario], controllers: Sequence[ControllerSpe
     return entries
 
 
+def _twins(scenario: Scenario, controllers: Sequence[ControllerSpec],
+           results: Mapping[str, dict[str, Any]],
+           records: Mapping[tuple, RunRecord],
+           unassisted_worst: float) -> dict[str, dict[str, Any]]:
+    """Native twin name -> its comparison with its PythonFMU controller on ``scenario``
+    (:func:`cosim.studies.cases.twins.twin_comparison`), "not_served" with the FMU's line, or
+    "not_compared" when one of the two has no run."""
+    by_name = {s.name: s for s in controllers}
+    result = {}
+    for spec in controllers:
+        if not spec.twin_of:
+            continue
+        native, pythonfmu = results[spec.name], results[spec.twin_of]
+        twin = {"pythonfmu": spec.twin_of}
+        if "not_served" in native:
+            twin["not_served"] = native["not_served"]
+        elif "worst_peak_ratio" not in native or "worst_peak_ratio" not in pythonfmu:
+            failed = spec.name if "worst_peak_ratio" not in native else spec.twin_of
+            twin["not_compared"] = f"{failed} has no run on this case"
+        else:
+            twin.update(twin_comparison(records[spec.run_key(scenario)],
+                                        records[by_name[spec.twin_of].run_key(scenario)],
+                                        unassisted_worst))
+        result[spec.name] = twin
+    return result
+
+
 def _run_one(scenario: Scenario, spec: ControllerSpec, threshold: float, unassisted_worst: float,
-             loops: Loops) -> dict[str, Any]:
+             loops: Loops) -> tuple[dict[str, Any], RunRecord | None]:
+    """(the JSON-ready entry, the record or None without a run)."""
     interrupts.check()
     if spec.fmu is None and not scenario.actuator_ideal:
-        return {"skipped": "the oracle models an ideal actuator"}
+        return {"skipped": "the oracle models an ideal actuator"}, None
     if spec.fmu is None and not scenario.oracle:
-        return {"skipped": "the study runs the oracle on other scenarios of this plant"}
+        return {"skipped": "the study runs the oracle on other scenarios of this plant"}, None
     try:
         record = controlled(scenario, spec, threshold, loops)
     except Interrupted:
         raise
+    except InitialisationRefused as exc:
+        if not spec.twin_of:
+            return {"error": _one_line(exc)}, None
+        return {"not_served": _one_line(exc, 600)}, None
     except Exception as exc:  # noqa: BLE001 - a failed run is an entry, not a stop
-        return {"error": " ".join(str(exc).split())[:300] or type(exc).__name__}
-    return figures(scenario, threshold, record, unassisted_worst)
+        return {"error": _one_line(exc)}, None
+    return figures(scenario, threshold, record, unassisted_worst), record
+
+
+def _one_line(exc: BaseException, limit: int = 300) -> str:
+    return " ".join(str(exc).split())[:limit] or type(exc).__name__
 
 
 def with_actuator(params: HoppingParameters, time_constant: float, delay: float) -> HoppingParameters:
@@ -405,5 +478,5 @@ def with_actuator(params: HoppingParameters, time_constant: float, delay: float)
                                             delay=delay))
 
 
-__all__ = ["GOAL_TOLERANCE", "ControllerSpec", "Loops", "Scenario", "controlled", "figures",
-           "run_group", "threshold_of", "unassisted", "with_actuator"]
+__all__ = ["GOAL_TOLERANCE", "ControllerSpec", "InitialisationRefused", "Loops", "Scenario",
+           "controlled", "figures", "run_group", "threshold_of", "unassisted", "with_actuator"]
