@@ -12,6 +12,11 @@ Resumable as the sweep is: the rows already in ``subjects.csv`` (of the same pop
 digest, :attr:`.run.PopulationOptions.digest`) are not run again, so after a Ctrl-C (the finished
 subjects kept, exit 130) the same command goes on where it stopped; a larger ``--subjects`` or
 ``--oracle`` adds the missing rows. A folder that holds another population is refused.
+
+``--native`` builds the native FMUs into ``--fmu-dir`` (:func:`cosim.studies.cases.native.
+build_native`) and adds the robust NMPC's native twin "robust_native" (:mod:`.native`): its
+rows carry their comparison with the robust NMPC's run (the columns :data:`.run.TWIN_COLUMNS`,
+so its ``subjects.csv`` has them too), and the report its section "Native vs PythonFMU".
 """
 
 from __future__ import annotations
@@ -25,13 +30,17 @@ from pathlib import Path
 from typing import Any
 
 from cosim.arguments import DefaultsHelpFormatter, number, whole
+from cosim.defaults import FMU_DIR
 from cosim.errors import UserError
 from cosim.files import output_folder, write_json
 from cosim.master import Interrupted, interrupts
+from cosim.studies.cases import native
 from cosim.studies.population import figures, report, summary
 from cosim.studies.population.run import (
     COLUMNS,
-    CONTROLLERS,
+    NATIVE,
+    TWIN_COLUMNS,
+    TWIN_OF,
     PopulationOptions,
     point_id,
     pulses_of,
@@ -88,12 +97,20 @@ def add_parser(subparsers) -> None:
                         help="the population's seed (subjects, hops, noise)")
     parser.add_argument("--out", type=Path, default=Path("results/population"), metavar="DIR",
                         help="output folder")
+    parser.add_argument("--native", action="store_true",
+                        help="also build the native FMUs into --fmu-dir and run the native "
+                             f"controller FMU as a column '{NATIVE}' beside the robust NMPC "
+                             "(its start values, the same loop); the report compares the two "
+                             "subject by subject (default: off)")
+    parser.add_argument("--fmu-dir", type=Path, default=FMU_DIR, metavar="DIR",
+                        help="where --native builds the native FMUs")
     parser.set_defaults(execute=execute, interrupted_hint="the subjects done so far are in "
                         "subjects.csv: run the same command again to resume")
 
 
-def options_of(args: argparse.Namespace) -> PopulationOptions:
-    """The study's options (a UserError names a refused value)."""
+def options_of(args: argparse.Namespace, native_fmu: str = "") -> PopulationOptions:
+    """The study's options (a UserError names a refused value); ``native_fmu``: the native
+    controller FMU's path with ``--native``."""
     count, hops = QUICK if args.quick else FULL
     count = args.subjects if args.subjects is not None else count
     if args.oracle > count:
@@ -104,7 +121,7 @@ def options_of(args: argparse.Namespace) -> PopulationOptions:
                                  hop_variability=args.hop_variability,
                                  sensor_noise=args.sensor_noise,
                                  actuator_lag_max=args.actuator_lag_max, oracle=args.oracle,
-                                 hops=hops)
+                                 hops=hops, native_fmu=native_fmu)
     except ValueError as exc:
         raise UserError(str(exc)) from None
 
@@ -145,8 +162,14 @@ def execute(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
     except (TypeError, ValueError) as exc:
         raise UserError(f"--hop-variability: {exc}") from None
     out = output_folder(args.out)
+    if getattr(args, "native", False):
+        try:
+            native.build_native(args.fmu_dir)
+        except Exception as exc:  # noqa: BLE001 - a failed build is one line for the user
+            raise UserError(f"building the native FMUs in {args.fmu_dir} failed: {exc}") from None
+        options = options_of(args, str((Path(args.fmu_dir) / native.NATIVE_FMU).resolve()))
     # the sweep's table: header fixed, a cut last line dropped, rows flushed as they come
-    table = Table(out / TABLE_FILE, COLUMNS)
+    table = Table(out / TABLE_FILE, COLUMNS + (TWIN_COLUMNS if options.native else []))
     others = {r["population_digest"] for r in table.rows} - {options.digest}
     if others:
         raise UserError(f"{out / TABLE_FILE} holds another population (other seed, hops, "
@@ -173,10 +196,11 @@ def execute(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
     rows = [summary.typed(r) for r in table.rows if r["point_id"] in wanted]
     options_json = {**{k: getattr(options, k) for k in options.__dataclass_fields__},
                     "digest": options.digest}
-    result = summary.summarise(rows, CONTROLLERS, options_json)
+    result = summary.summarise(rows, options.columns, options_json,
+                               twin=(NATIVE, TWIN_OF) if options.native else None)
     result.update(command=command, wall_time_s=wall, subjects_run_now=len(tasks),
                   complete=not interrupted)
-    written = figures.plot_all(rows, CONTROLLERS, out)
+    written = figures.plot_all(rows, options.columns, out)
     write_json(out / SUMMARY_FILE, result)
     (out / REPORT_FILE).write_text(report.render(result, command, written, wall),
                                    encoding="utf-8")

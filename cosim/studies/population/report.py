@@ -6,6 +6,9 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from cosim.studies.cases import twins
+from cosim.studies.cases.native import NATIVE_FMU
+
 
 def _f(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
@@ -19,9 +22,11 @@ def summary_table(summary: dict[str, Any]) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     for name, c in summary["controllers"].items():
         w = c["worst_ratio"]
-        lines.append(f"| {name} | {c['subjects']} | {c['held']} ({100 * c['held_share']:.0f} %) "
-                     f"| {c['harm']} | {c['failed']} | {_f(w['median'])} | {_f(w['p95'])} "
-                     f"| {_f(w['max'])} | {_f(c['impulse_per_hop_Ns']['median'], 1)} |")
+        served = f" ({c['not_served']} not served)" if c.get("not_served") else ""
+        lines.append(f"| {name} | {c['subjects']}{served} | {c['held']} "
+                     f"({_f(100 * c['held_share'], 0)} %) | {c['harm']} | {c['failed']} "
+                     f"| {_f(w['median'])} | {_f(w['p95'])} | {_f(w['max'])} "
+                     f"| {_f(c['impulse_per_hop_Ns']['median'], 1)} |")
     return "\n".join(lines)
 
 
@@ -64,6 +69,10 @@ def render(summary: dict[str, Any], command: str, figures: Sequence[str],
         lines.append(f"| {name} | " + " | ".join(
             f"{100 * shares[f]:.0f} %" if f in shares else "" for f in fibers) + " |")
     lines.append("")
+    if "native_vs_pythonfmu" in summary:
+        lines += twins.section(summary["native_vs_pythonfmu"],
+                               [(case, t) for case, t in summary["native_vs_pythonfmu_subjects"]],
+                               NATIVE_FMU)
     if figures:
         lines += ["## Figures", ""] + [f"![{name}]({name})" for name in figures] + [""]
     lines += ["Per subject and controller: `subjects.csv`; these figures as JSON: `summary.json`.",

@@ -15,7 +15,12 @@ after hop 1 and so its threshold (``threshold_fraction`` x that peak, rounded to
   (:func:`controller.baselines.bang_bang.best_prediction_time`);
 - **oracle** (the first ``oracle`` subjects): the NMPC task solved with the plant's own model,
   state and excitation (no sensor noise: it reads the state). It models an ideal actuator, so
-  it is skipped on a subject whose plant has a lag.
+  it is skipped on a subject whose plant has a lag;
+- **robust_native** (with ``native_fmu``, when :data:`cosim.studies.cases.native.
+  NATIVE_CONFIGURATIONS` names the robust NMPC's configuration): the native controller FMU
+  with the robust NMPC's start values in the same loop (:mod:`.native`), compared with the
+  robust NMPC's run sample by sample (:func:`cosim.studies.cases.twins.twin_comparison`); a
+  subject it refuses at initialisation is a row "not_served" with the FMU's line.
 
 Every controller is told the subject's body weight, its mean hop frequency and the actuator as
 configured (ideal, 1000 N), the nominal muscle otherwise. The plant has the subject's muscle,
@@ -41,18 +46,25 @@ from controller.baselines.oracle import OracleController, OracleSettings
 from controller.baselines.predictive_pd import DEFAULT_GAINS, PdSettings, PredictivePdController
 from controller.fmu.configuration import configure, make_controller
 from controller.fmu.parameters import CONTROLLER as CONTROLLER_TABLE
+from controller.named_configurations import DEFAULT_CONFIGURATION
 from controller.nlp.formulation import RuntimeParameters
 from controller.nmpc import StepResult, simulate_closed_loop
 from cosim.master import Interrupted, interrupts
 from cosim.master.noise import MeasurementNoise, derived_seed
 from cosim.studies import figures
+from cosim.studies.cases.native import NATIVE_CONFIGURATIONS
+from cosim.studies.cases.twins import twin_comparison
 from cosim.studies.figures import RunRecord
+from cosim.studies.population.native import FmuController, NotServed, start_values
 from cosim.studies.population.subjects import Subject
 from fmu_src.activation import PulseTrain
 
 SAMPLE_TIME = 1e-3
 #: The controllers, side by side (the oracle only on the first subjects).
 CONTROLLERS = ("robust", "predictive_pd", "yardstick", "oracle")
+#: The robust NMPC's native twin (with ``native_fmu``) and the controller it is the twin of.
+NATIVE = "robust_native"
+TWIN_OF = "robust"
 #: Hop-to-hop variability of ``--hop-variability``: CV of the period and of the amplitude [1].
 HOP_PERIOD_VARIABILITY = 0.05
 HOP_AMPLITUDE_VARIABILITY = 0.10
@@ -73,6 +85,8 @@ class PopulationOptions:
         oracle: the oracle runs on subjects 0 .. oracle - 1.
         hops: pulse periods simulated after the onset.
         actuator_force_max: u_max [N].
+        native_fmu: the native controller FMU's path: each subject also runs the robust NMPC's
+            native twin ("" : none). It adds rows, it changes none: not in the digest.
     """
 
     subjects: int = 200
@@ -84,6 +98,7 @@ class PopulationOptions:
     oracle: int = 0
     hops: int = 6
     actuator_force_max: float = 1000.0
+    native_fmu: str = ""
 
     def __post_init__(self) -> None:
         if int(self.subjects) != self.subjects or self.subjects < 1:
@@ -105,12 +120,25 @@ class PopulationOptions:
     def digest(self) -> str:
         """What makes a subject's rows the same in two invocations (not the population's size
         nor the oracle's count: a resumed study may grow them), 12 hex digits."""
-        values = {k: v for k, v in asdict(self).items() if k not in ("subjects", "oracle")}
+        values = {k: v for k, v in asdict(self).items()
+                  if k not in ("subjects", "oracle", "native_fmu")}
         return hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
+
+    @property
+    def native(self) -> bool:
+        """The robust NMPC's native twin runs (a native FMU given, and its configuration one
+        that gets a twin)."""
+        return bool(self.native_fmu) and DEFAULT_CONFIGURATION in NATIVE_CONFIGURATIONS
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        """Every controller of the study, in the report's order."""
+        return CONTROLLERS + ((NATIVE,) if self.native else ())
 
     def controllers_of(self, index: int) -> tuple[str, ...]:
         """The controllers subject ``index`` runs."""
-        return CONTROLLERS if index < self.oracle else CONTROLLERS[:-1]
+        own = CONTROLLERS if index < self.oracle else CONTROLLERS[:-1]
+        return own + ((NATIVE,) if self.native else ())
 
 
 def pulses_of(subject: Subject, options: PopulationOptions) -> PulseTrain:
@@ -133,14 +161,16 @@ def duration_of(pulses: PulseTrain, hops: int) -> float:
     return math.ceil(end / SAMPLE_TIME - 1e-9) * SAMPLE_TIME
 
 
-def robust_controller(subject: Subject, threshold: float, actuator_force_max: float):
-    """The controller FMU's default configuration for ``subject``, built as the FMU builds it:
-    its parameter values with the ones a study sets (threshold, limit, the told model, the hop
-    frequency, no solve deadline) marked as set by the host."""
+def robust_controller(subject: Subject, threshold: float, actuator_force_max: float,
+                      configuration: str | None = None):
+    """The controller FMU's default configuration (or ``configuration``) for ``subject``, built
+    as the FMU builds it: its parameter values with the ones a study sets (threshold, limit, the
+    told model, the hop frequency, no solve deadline) marked as set by the host."""
     values = {v.name: v.start for v in CONTROLLER_TABLE.parameters()}
-    chosen = {**CONTROLLER_TABLE.values_of(model=subject.told_model),
-              "force_threshold": threshold, "actuator_force_max": actuator_force_max,
-              "hop_frequency": subject.hop_frequency, "solve_deadline": 0.0}
+    chosen = start_values(subject, threshold, actuator_force_max,
+                          configuration or DEFAULT_CONFIGURATION)
+    if configuration is None:
+        del chosen["configuration"]       # the FMU's own start value
     values.update(chosen)
     configuration = configure(values, chosen=chosen)
     # the FMU's options of its solver (controller.fmu.tendon_force_nmpc)
@@ -215,7 +245,33 @@ def run_controller(name: str, subject: Subject, pulses: PulseTrain, duration: fl
         oracle = OracleController(subject.plant, runtime, OracleSettings(), pulses)
         return closed_loop(oracle, subject, pulses, duration, threshold, options,
                            state_feedback=True), {}
-    raise ValueError(f"controller = {name!r} is unknown (allowed: {', '.join(CONTROLLERS)})")
+    if name == NATIVE and options.native_fmu:
+        return native_run(subject, pulses, duration, threshold, options), {}
+    raise ValueError(f"controller = {name!r} is unknown (allowed: {', '.join(options.columns)})")
+
+
+def native_run(subject: Subject, pulses: PulseTrain, duration: float, threshold: float,
+               options: PopulationOptions, configuration: str = DEFAULT_CONFIGURATION
+               ) -> RunRecord:
+    """The native controller FMU (``options.native_fmu``) with the start values of the robust
+    NMPC in ``configuration`` on the subject (:class:`.native.NotServed` if it refuses them)."""
+    values = start_values(subject, threshold, options.actuator_force_max, configuration)
+    controller = FmuController(options.native_fmu, values, SAMPLE_TIME)
+    try:
+        return closed_loop(controller, subject, pulses, duration, threshold, options)
+    finally:
+        controller.close()
+
+
+def twin_row(native: RunRecord, twin: RunRecord, unassisted_worst_peak: float) -> dict[str, Any]:
+    """The native row's comparison columns (:data:`TWIN_COLUMNS`) against its twin's run."""
+    c = twin_comparison(native, twin, unassisted_worst_peak)
+    return {"twin_of": TWIN_OF,
+            "max_tendon_force_difference_N": c["max_tendon_force_difference_N"],
+            "max_command_difference_N": c["max_command_difference_N"],
+            "same_verdicts": c["same_verdicts"],
+            "twin_held": c["verdicts"]["pythonfmu"]["goal_holds"],
+            "twin_harm": c["verdicts"]["pythonfmu"]["harm"]}
 
 
 def subject_rows(subject: Subject, options: PopulationOptions,
@@ -236,6 +292,7 @@ def subject_rows(subject: Subject, options: PopulationOptions,
             "sensor_noise": options.sensor_noise,
             "noise_seed": noise_seed(subject, options) if options.sensor_noise > 0 else ""}
     rows = []
+    records: dict[str, RunRecord] = {}
     for name in controllers:
         interrupts.check()
         row = {**base, "point_id": point_id(options, subject.index, name), "controller": name}
@@ -246,8 +303,19 @@ def subject_rows(subject: Subject, options: PopulationOptions,
         try:
             record, extra = run_controller(name, subject, pulses, duration, threshold, options)
             f = figures.run_figures(record, unassisted)
+            if name == NATIVE:
+                # its twin's run of this call, or again (a resumed study may have it already)
+                twin = records.get(TWIN_OF) or run_controller(
+                    TWIN_OF, subject, pulses, duration, threshold, options)[0]
+                extra = {**extra, **twin_row(record, twin, unassisted)}
+            elif name == TWIN_OF and NATIVE in controllers:
+                records[name] = record
         except (KeyboardInterrupt, Interrupted):
             raise
+        except NotServed as exc:
+            rows.append({**row, "status": "not_served",
+                         "error": " ".join(str(exc).split())[:600]})
+            continue
         except Exception as exc:  # noqa: BLE001 - a failed run is a row, the study goes on
             rows.append({**row, "status": "failed",
                          "error": " ".join(str(exc).split())[:300] or type(exc).__name__})
@@ -278,8 +346,12 @@ COLUMNS = ["point_id", "population_digest", "subject", "controller", "status", "
            "tendon_stiffness_N_per_mm", "fiber_type", "max_contraction_velocity_lopt_per_s",
            "hop_frequency_Hz", "excitation_amplitude", "actuator_lag_s", "sensor_noise",
            "noise_seed", "wall_time_s", "unassisted_wall_time_s"]
+#: The columns a study with the native twin adds (its row's comparison with the twin's run).
+TWIN_COLUMNS = ["twin_of", "max_tendon_force_difference_N", "max_command_difference_N",
+                "same_verdicts", "twin_held", "twin_harm"]
 
 
-__all__ = ["COLUMNS", "CONTROLLERS", "HOP_AMPLITUDE_VARIABILITY", "HOP_PERIOD_VARIABILITY",
-           "PopulationOptions", "closed_loop", "duration_of", "noise_seed", "point_id",
-           "pulses_of", "robust_controller", "run_controller", "subject_rows"]
+__all__ = ["COLUMNS", "CONTROLLERS", "HOP_AMPLITUDE_VARIABILITY", "HOP_PERIOD_VARIABILITY", "NATIVE",
+           "TWIN_COLUMNS", "TWIN_OF", "PopulationOptions", "closed_loop", "duration_of",
+           "native_run", "noise_seed", "point_id", "pulses_of", "robust_controller",
+           "run_controller", "subject_rows", "twin_row"]

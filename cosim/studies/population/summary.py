@@ -6,7 +6,10 @@ threshold; a failed run does not hold), ``harm`` (the assisted worst peak above 
 one), ``held_share`` = held / subjects run, the worst peak / threshold (median, 95th percentile,
 max over the runs that finished) and the median impulse per hop. Across controllers
 (:func:`summarise`): the robust NMPC where the yardstick holds, the impulse per hop of the robust
-NMPC and the PD where both hold, the held share per fibre type.
+NMPC and the PD where both hold, the held share per fibre type, and with the native column
+"native vs PythonFMU" (:func:`twin_cases`, :func:`cosim.studies.cases.twins.summary`). A row
+"not_served" (the native FMU refused the subject at initialisation) is counted apart, as a
+skipped one is: it is not a failed run.
 """
 
 from __future__ import annotations
@@ -17,12 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from cosim.studies.cases import twins
 from cosim.studies.figures import GOAL_TOLERANCE
 
 _FLOATS = ("threshold_N", "unassisted_worst_peak_N", "worst_peak_N", "worst_ratio",
            "impulse_per_hop_Ns", "commanded_max_N", "max_isometric_force_N", "body_mass_kg",
-           "actuator_lag_s", "wall_time_s", "yardstick_tau_s")
-_FLAGS = ("held", "harm", "saturated", "commanded_within_bounds")
+           "actuator_lag_s", "wall_time_s", "yardstick_tau_s", "max_tendon_force_difference_N",
+           "max_command_difference_N")
+_FLAGS = ("held", "harm", "saturated", "commanded_within_bounds", "same_verdicts", "twin_held",
+          "twin_harm")
 
 
 def typed(row: Mapping[str, Any]) -> dict[str, Any]:
@@ -50,12 +56,14 @@ def _stats(values: Iterable[float]) -> dict[str, float]:
 
 def controller_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The figures of one controller's rows (typed, :func:`typed`)."""
-    ran = [r for r in rows if r["status"] != "skipped"]
+    ran = [r for r in rows if r["status"] not in ("skipped", "not_served")]
     ok = [r for r in ran if r["status"] == "ok"]
     held = sum(1 for r in ok if r["held"])
     impulses = [r["impulse_per_hop_Ns"] for r in ok]
+    not_served = sum(1 for r in rows if r["status"] == "not_served")
     return {"subjects": len(ran), "failed": len(ran) - len(ok),
-            "skipped": len(rows) - len(ran), "held": held,
+            "skipped": len(rows) - len(ran) - not_served, "held": held,
+            **({"not_served": not_served} if not_served else {}),
             "harm": sum(1 for r in ok if r["harm"]),
             "held_share": held / len(ran) if ran else math.nan,
             "worst_ratio": _stats(r["worst_ratio"] for r in ok),
@@ -75,9 +83,32 @@ def _held(row: dict[str, Any] | None) -> bool:
     return bool(row and row["status"] == "ok" and row["held"])
 
 
+def twin_cases(rows: Iterable[dict[str, Any]], native: str,
+               pythonfmu: str) -> list[tuple[str, dict[str, dict[str, Any]]]]:
+    """(subject, {``native``: its comparison with ``pythonfmu``}) of every row of the native
+    column (typed), as :func:`cosim.studies.cases.twins.summary` takes them: compared,
+    "not_served" with the FMU's line, or "not_compared" (the run failed)."""
+    cases = []
+    for r in sorted((r for r in rows if r["controller"] == native), key=lambda r: r["subject"]):
+        twin: dict[str, Any] = {"pythonfmu": pythonfmu}
+        if r["status"] == "not_served":
+            twin["not_served"] = r["error"]
+        elif r["status"] != "ok":
+            twin["not_compared"] = r["error"]
+        else:
+            twin.update({k: r[k] for k in ("max_tendon_force_difference_N",
+                                           "max_command_difference_N", "same_verdicts")})
+            twin["verdicts"] = {"native": {"goal_holds": r["held"], "harm": r["harm"]},
+                                "pythonfmu": {"goal_holds": r["twin_held"],
+                                              "harm": r["twin_harm"]}}
+        cases.append((f"subject {r['subject']}", {native: twin}))
+    return cases
+
+
 def summarise(rows: list[dict[str, Any]], controllers: Iterable[str],
-              options: Mapping[str, Any]) -> dict[str, Any]:
-    """``summary.json`` of the typed rows."""
+              options: Mapping[str, Any], twin: tuple[str, str] | None = None) -> dict[str, Any]:
+    """``summary.json`` of the typed rows; ``twin``: (the native column, the controller it is
+    the twin of), whose comparison it adds."""
     subjects = by_subject(rows)
     result: dict[str, Any] = {
         "subjects": len(subjects), "threshold_fraction": options["threshold_fraction"],
@@ -107,7 +138,11 @@ def summarise(rows: list[dict[str, Any]], controllers: Iterable[str],
             if mine:
                 shares.setdefault(name, {})[fiber] = sum(1 for r in mine if _held(r)) / len(mine)
     result["held_share_by_fiber_type"] = shares
+    native = twin_cases(rows, *twin) if twin else []
+    if native:
+        result["native_vs_pythonfmu"] = twins.summary(native)
+        result["native_vs_pythonfmu_subjects"] = [[case, twin] for case, twin in native]
     return result
 
 
-__all__ = ["by_subject", "controller_summary", "summarise", "typed"]
+__all__ = ["by_subject", "controller_summary", "summarise", "twin_cases", "typed"]
