@@ -245,3 +245,19 @@ def test_population_with_the_native_column(native_nmpc_fmu, tmp_path):
     s = summary["native_vs_pythonfmu"]["robust_native"]
     assert s["compared"] + s["not_served"] == 1
     assert "## Native vs PythonFMU" in (out / "report.md").read_text(encoding="utf-8")
+
+
+def test_a_population_folder_made_without_native_refuses_the_native_rows(tmp_path):
+    from cosim.errors import UserError
+    from cosim.studies.population.command import table_columns
+    from cosim.studies.population.run import COLUMNS, TWIN_COLUMNS
+
+    table = tmp_path / "subjects.csv"
+    assert table_columns(table, False) == COLUMNS
+    assert table_columns(table, True) == COLUMNS + TWIN_COLUMNS
+    table.write_text(",".join(COLUMNS) + "\n", encoding="utf-8")
+    assert table_columns(table, False) == COLUMNS
+    with pytest.raises(UserError, match="made without --native"):
+        table_columns(table, True)
+    table.write_text(",".join(COLUMNS + TWIN_COLUMNS) + "\n", encoding="utf-8")
+    assert table_columns(table, False) == COLUMNS + TWIN_COLUMNS   # resumed without --native

@@ -22,6 +22,7 @@ so its ``subjects.csv`` has them too), and the report its section "Native vs Pyt
 from __future__ import annotations
 
 import argparse
+import csv
 import shlex
 import sys
 import time
@@ -126,6 +127,22 @@ def options_of(args: argparse.Namespace, native_fmu: str = "") -> PopulationOpti
         raise UserError(str(exc)) from None
 
 
+def table_columns(path: Path, native_column: bool) -> list[str]:
+    """The header of ``subjects.csv``: :data:`.run.COLUMNS`, and :data:`.run.TWIN_COLUMNS` with
+    the native column or where the file already has them (a run without ``--native`` resumes a
+    folder made with it). A file without them cannot take the native rows: a UserError."""
+    with_twin = COLUMNS + TWIN_COLUMNS
+    if path.exists():
+        with open(path, newline="", encoding="utf-8") as handle:
+            header = next(csv.reader(handle), [])
+        if header == with_twin:
+            return with_twin
+        if native_column and header == COLUMNS:
+            raise UserError(f"{path} was made without --native: its columns cannot hold the "
+                            "native column's rows; choose another --out or leave out --native")
+    return with_twin if native_column else COLUMNS
+
+
 def pending_tasks(subjects: Sequence[Subject], options: PopulationOptions,
                   done: set[str]) -> list[tuple[Subject, tuple[str, ...]]]:
     """(subject, the controllers whose rows are missing) of every subject with any missing."""
@@ -169,7 +186,7 @@ def execute(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
             raise UserError(f"building the native FMUs in {args.fmu_dir} failed: {exc}") from None
         options = options_of(args, str((Path(args.fmu_dir) / native.NATIVE_FMU).resolve()))
     # the sweep's table: header fixed, a cut last line dropped, rows flushed as they come
-    table = Table(out / TABLE_FILE, COLUMNS + (TWIN_COLUMNS if options.native else []))
+    table = Table(out / TABLE_FILE, table_columns(out / TABLE_FILE, options.native))
     others = {r["population_digest"] for r in table.rows} - {options.digest}
     if others:
         raise UserError(f"{out / TABLE_FILE} holds another population (other seed, hops, "
@@ -225,4 +242,4 @@ def _argv() -> list[str]:
 
 
 __all__ = ["FULL", "QUICK", "REPORT_FILE", "SUMMARY_FILE", "TABLE_FILE", "add_parser", "execute",
-           "options_of", "pending_tasks", "run_tasks"]
+           "options_of", "pending_tasks", "run_tasks", "table_columns"]
