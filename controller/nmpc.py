@@ -117,8 +117,8 @@ class NmpcController:
             real-time back-ends only: the ``ipopt`` reference is never cut off, its times are
             only reported.
         record_solve_times: keep every solve time in :attr:`stats` (off for long FMU runs).
-        warm_up: run one throw-away solve at construction, so that the first real solve does
-            not pay for page faults and cold caches.
+        warm_up: run three throw-away solves at construction, so that the first real solve
+            does not pay for page faults and cold caches (its numbers are those without).
         configuration: the named configuration
             (:data:`controller.configurations.variants.CONFIGURATIONS`) whose NLP (and run-time
             values) the NMPC takes when ``settings`` is None; default the library's,
@@ -277,13 +277,15 @@ class NmpcController:
         return vector
 
     def _warm_up(self) -> None:
-        """Solve at the run-time model's passive standing state (hops start from standing)."""
+        """Solve at the run-time model's passive standing state, then forget it all: the pages
+        and caches are warm, the numbers untouched (the first real solve is a cold start, as
+        in the native controller FMU, which has no such warm-up: a warm start from this iterate
+        would make the two FMUs' commands differ from the first sample on)."""
         standing = leg.standing_state(self.model)
         measurement = np.append(leg.fiber_state_to_force_state(standing, self.model), 0.0)
         for _ in range(3):
             self.step(measurement)
-        # keep the converged standing iterate as the first warm start: hops start from standing
-        self.reset(keep_warm_start=True)
+        self.reset()
 
     # ---------------------------------------------------------------------------------------------
     def set_runtime(self, runtime: RuntimeParameters) -> None:
