@@ -156,6 +156,12 @@ class PeriodicExcitationForecast:
         self._interval_key: tuple | None = None
         self.reset()
 
+    @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build writes
+        into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._settings
+
     def reset(self) -> None:
         """Forget the history."""
         self._c.reset(*self._pointers)

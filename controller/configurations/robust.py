@@ -306,6 +306,12 @@ class EstimatingNmpc:
 
     # -- what runs now ------------------------------------------------------------------------
     @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (``RobustCompositionSettings``, the ctypes mirror; read only):
+        a native build writes its numbers into its sources (its pointers are the host's)."""
+        return self._settings
+
+    @property
     def nmpc(self) -> NmpcController:
         """The NMPC that runs now: ``controller``, or the actuator-aware one after a hand-over."""
         return self.controller if self.adaptation is None else self.adaptation.running

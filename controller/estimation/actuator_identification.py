@@ -323,6 +323,12 @@ class ActuatorIdentifier:
         return self.candidates[self._told]
 
     @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build
+        writes into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._config
+
+    @property
     def c_arguments(self) -> tuple[int, int]:
         """The addresses of its C settings and state (``csrc/actuator_identification.h``), for
         C code that runs the bank on them (the robust composition)."""
@@ -497,6 +503,12 @@ class ActuatorProbe:
         self._c["reset"](self._pointers[1])
 
     @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build
+        writes into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._config
+
+    @property
     def c_arguments(self) -> tuple[int, int]:
         """The addresses of its C settings and state (``csrc/actuator_probe.h``)."""
         return self._pointers
@@ -625,6 +637,12 @@ class ActuatorAdaptation:
         self._view = _AdaptationState.from_buffer(self._state.buffer)
         self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state.buffer))
         self._c["reset"](*self._pointers)
+
+    @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build
+        writes into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._config
 
     @property
     def c_arguments(self) -> tuple[int, int]:

@@ -350,6 +350,12 @@ class StandingCalibration:
                                   out.refused_low, out.refused_high)
 
     @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build
+        writes into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._settings
+
+    @property
     def c_arguments(self) -> tuple[int, int]:
         """The addresses of its C settings and state structs (``csrc/standing_calibration.h``),
         for C code that runs the mechanism on them (the robust composition)."""

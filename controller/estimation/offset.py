@@ -266,6 +266,12 @@ class ForceRateOffsetEstimator:
         return self._c.nmpc_offset(self._settings_address, self._state_address)
 
     @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build
+        writes into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._settings
+
+    @property
     def c_arguments(self) -> tuple[int, int]:
         """The addresses of its C settings and state structs (``csrc/force_rate_offset.h``), for C
         code that runs the mechanism on them (the composition, a test of the C entry points)."""

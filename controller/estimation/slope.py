@@ -244,6 +244,12 @@ class ForceVelocitySlopeEstimator:
         self._c.reset(self._addresses[0], self._addresses[1])
 
     @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (the ctypes mirror; read only): what a native build
+        writes into its sources as constants (cosim/export/native/robust_build.py)."""
+        return self._c_settings
+
+    @property
     def c_arguments(self) -> tuple[int, int, int]:
         """The addresses of its C settings and state structs and of its regressor's
         EstFunction (``csrc/force_velocity_slope.h``), for C code that runs the mechanism on
