@@ -346,7 +346,7 @@ class FunctionSizes:
     w: int
 
     @classmethod
-    def of(cls, function: ca.Function | _DriverSizes) -> FunctionSizes:
+    def of(cls, function: ca.Function) -> FunctionSizes:
         return cls(int(function.sz_arg()), int(function.sz_res()), int(function.sz_iw()),
                    int(function.sz_w()))
 
@@ -387,6 +387,8 @@ def generate_nlp(directory: Path, prefix: str, settings: FormulationSettings,
     Compile the ``.c`` files with ``-I`` this package's ``c/`` (native_nlp.h) and
     ``controller/nlp/csrc`` (nmpc_core.h, the driver's headers), together with ``nmpc_core.c``
     and, once for all NLPs, ``dense_qp.c``."""
+    from controller.nlp import condensing
+
     options = options or SolverOptions()
     _check_identifier("prefix", prefix)
     if options.qp not in solvers.QP_SOLVERS:
@@ -404,14 +406,13 @@ def generate_nlp(directory: Path, prefix: str, settings: FormulationSettings,
     condensed = options.qp == "condensed"
     files: list[str] = []
     if condensed:
-        from controller.nlp import condensing
-
         condense, layout = condensing.condensed_qp_function(formulation)
         condense = renamed(condense, f"{prefix}_condense")
         generated = [condense, *functions.values()]
-        solver_sizes = FunctionSizes.of(_DriverSizes(
+        # what the driver's <prefix>_solver_work reports
+        solver_sizes = FunctionSizes(
             max(MIN_SZ_ARG, condense.sz_arg()), max(MIN_SZ_RES, condense.sz_res()),
-            max(1, condense.sz_iw()), condensing.driver_work_size(condense, layout)))
+            max(1, condense.sz_iw()), condensing.driver_work_size(condense, layout))
     else:
         solver = ca.nlpsol(names["solver"], "sqpmethod", formulation.nlp,
                            solvers.sqp_options(formulation, options.max_iterations,
