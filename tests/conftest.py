@@ -130,3 +130,17 @@ def native_nmpc_fmu(native_fmus) -> Path:
     if CONTROLLER_ID not in native_fmus:
         pytest.skip("the controller package does not provide the native NMPC's sources")
     return native_fmus[CONTROLLER_ID]
+
+
+@pytest.fixture(scope="session")
+def native_default_nmpc_fmu(tmp_path_factory, native_nmpc_fmu) -> Path:
+    """This run's TendonForceNmpcNative.fmu built for ``configuration = default`` (one NLP, no
+    estimator: ``nmpc_fmu.spec({"configuration": "default"})``), in a folder of its own (the
+    default build, :func:`native_nmpc_fmu`, is robust)."""
+    from cosim.export.native import nmpc_fmu
+    from cosim.export.native.build import build_native_fmu
+
+    def build(folder: Path) -> list[Path]:
+        return [build_native_fmu(nmpc_fmu.spec({"configuration": "default"}), folder)]
+
+    return _build_shared(tmp_path_factory, "session_native_default_nmpc", build)[0]

@@ -32,9 +32,10 @@ from fmu_src.fmi.slave import read_build_info
 from fmu_src.leg import HoppingParameters
 from tests.fmu_stepping import SteppedFmu
 
-# deterministic comparisons on a loaded machine, and the configuration the native NMPC is built
-# for (the pythonfmu NMPC's default is robust, which estimates: Python only)
-NO_DEADLINE = {"solve_deadline": 0.0, "configuration": nmpc_fmu.NATIVE_CONFIGURATION}
+# deterministic comparisons on a loaded machine, and the configuration of the native NMPC these
+# tests run (the native build of configuration default, ``native_default_nmpc_fmu``; the default
+# build is robust, tests/test_native_robust.py)
+NO_DEADLINE = {"solve_deadline": 0.0, "configuration": "default"}
 
 
 def _native(fmu: Path, name: str = "native", **options) -> SteppedFmu:
@@ -119,7 +120,7 @@ def test_runs_in_a_c_host_without_python(native_plant_fmu, native_nmpc_fmu):
     from benchmarks.c_host import c_host_loop
 
     result = c_host_loop(native_plant_fmu, native_nmpc_fmu, 0.3)
-    loop = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.3)
+    loop = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.3, "robust")
     assert result["steps"] == 300
     assert abs(result["peak_tendon_force_N"] / loop["tendon_force"].max() - 1) < 0.005
 
@@ -146,21 +147,26 @@ def test_sources_rebuild_with_fmpys_cmake_project(native_plant_fmu, tmp_path):
 
 
 def test_nmpc_carries_its_condensed_solver_sources(native_nmpc_fmu):
-    """The default (qp_solver condensed) native NMPC is self-contained: the driver, the dense QP
-    solver, the NMPC core's command rules and the generated condensing travel in sources/,
-    every .c there is in buildDescription.xml, and nothing else is in sources/."""
+    """The default (robust, qp_solver condensed) native NMPC is self-contained: the dense QP
+    solver, the NMPC core, the mechanisms and their composition (controller/clib/csrc), the
+    native NMPC and, per NLP, the generated condensing, the driver compiled under the NLP's
+    prefix and its descriptor travel in sources/; every .c there is in buildDescription.xml, and
+    nothing else is in sources/."""
+    from controller import clib
+
     with zipfile.ZipFile(native_nmpc_fmu) as archive:
         names = set(archive.namelist())
         build = archive.read("sources/buildDescription.xml").decode()
     sources = {n[len("sources/"):] for n in names if n.startswith("sources/") and not n.endswith("/")}
-    assert {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
-            "nmpc_rti_condensed_constants.h", "nmpc_core.c", "nmpc_core.h"} <= sources
-    generated = {"tendon_force_nmpc_casadi.c", "tendon_force_nmpc_casadi.h",
-                 "tendon_force_nmpc_constants.h", "config.h", "buildDescription.xml"}
+    hand_written = {"nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h", "nmpc_core.c",
+                    "nmpc_core.h", *nmpc_fmu.NATIVE_C_FILES,
+                    *(path.name for path in clib.source_files())}
+    per_nlp = {f"{prefix}_{part}" for prefix in (nmpc_fmu.START_PREFIX, nmpc_fmu.LAG_PREFIX)
+               for part in ("casadi.c", "casadi.h", "rti_constants.h", "rti.c", "nlp.c")}
+    generated = {*per_nlp, "native_functions.c", "native_functions.h", "native_nlps.h",
+                 "native_robust.c", "native_robust.h", "config.h", "buildDescription.xml"}
     adapter = {*nmpc_fmu.ADAPTER_FILES, nmpc_fmu.MODEL_C}
-    assert sources <= {"nmpc_rti_condensed.c", "nmpc_rti_condensed.h", "dense_qp.c", "dense_qp.h",
-                       "nmpc_rti_condensed_constants.h", "nmpc_core.c",
-                       "nmpc_core.h"} | generated | adapter, sources
+    assert hand_written | generated | adapter == sources
     for name in sources:
         if name.endswith(".c"):
             assert f'name="{name}"' in build, name
@@ -185,8 +191,8 @@ def test_nmpc_sources_rebuild_with_fmpys_cmake_project(native_plant_fmu, native_
         for path in sorted(unzipdir.rglob("*")):
             if path.is_file():
                 archive.write(path, path.relative_to(unzipdir).as_posix())
-    original = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.3)["tendon_force"]
-    again = _closed_loop(native_plant_fmu, rebuilt, 0.3)["tendon_force"]
+    original = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.3, "robust")["tendon_force"]
+    again = _closed_loop(native_plant_fmu, rebuilt, 0.3, "robust")["tendon_force"]
     assert np.max(np.abs(again - original)) < 1e-6
 
 
@@ -293,7 +299,7 @@ def test_fmu_state_round_trip(native_plant_fmu):
 # Errors: bad parameters, call sequence
 # ---------------------------------------------------------------------------------------------
 
-def test_bad_parameter_is_refused_with_a_log_line(native_plant_fmu, native_nmpc_fmu):
+def test_bad_parameter_is_refused_with_a_log_line(native_plant_fmu, native_default_nmpc_fmu):
     p = _native(native_plant_fmu)
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         p.set(body_weight=-1.0)
@@ -303,7 +309,7 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant_fmu, native_nmpc_
     assert any("contraction_model = 'ceinms'" in m and "linearised" in m for m in p.errors())
     p.free()
 
-    c = _native(native_nmpc_fmu)
+    c = _native(native_default_nmpc_fmu)
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         c.set(body_weight=-1.0)    # inner-model parameters are range-checked as in the library
     assert any("body_weight = -1" in m and "allowed: (0, 100000] N" in m for m in c.errors())
@@ -316,13 +322,13 @@ def test_bad_parameter_is_refused_with_a_log_line(native_plant_fmu, native_nmpc_
     c.free()
 
 
-def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_nmpc_fmu):
+def test_native_condensed_nmpc_refuses_weights_without_a_strictly_convex_qp(native_default_nmpc_fmu):
     """The condensed QP solver needs a positive-definite Hessian: weight_u = weight_du = 0 (each
     within its declared range [0, 1e9]) leaves the input block singular and is refused at
     fmi2ExitInitializationMode with the variables, their values and what is allowed
     (controller.nlp.condensing.convexity_problem, as the pythonfmu controller does);
     slack_weight_quadratic = 0 is outside its declared range (0, 1e9] and refused when set."""
-    c = _native(native_nmpc_fmu)
+    c = _native(native_default_nmpc_fmu)
     c.setup()
     with pytest.raises(FMICallException, match="fmi2SetReal"):
         c.set(slack_weight_quadratic=0.0)
@@ -372,19 +378,19 @@ def test_out_of_sequence_calls_are_refused(native_plant_fmu):
 # NMPC
 # ---------------------------------------------------------------------------------------------
 
-def test_native_nmpc_matches_the_python_controller(native_plant_fmu, native_nmpc_fmu):
+def test_native_nmpc_matches_the_python_controller(native_plant_fmu, native_default_nmpc_fmu):
     """Same solver, same warm start and fallback logic: the all-native loop reproduces the
     library's closed loop (controller.nmpc.simulate_closed_loop) to solver rounding."""
     from controller.nmpc import NmpcController, simulate_closed_loop
 
-    loop = _closed_loop(native_plant_fmu, native_nmpc_fmu, 1.0)
+    loop = _closed_loop(native_plant_fmu, native_default_nmpc_fmu, 1.0)
     reference = simulate_closed_loop(NmpcController(configuration="default",
                                                     deadline=None, warm_up=False), 1.0)
     assert np.max(np.abs(loop["actuator_force"][:-1] - reference.actuator_force[:-1])) < 1e-5
     assert np.max(np.abs(loop["tendon_force"] - reference.tendon_force)) < 1e-5
 
 
-def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant_fmu, native_nmpc_fmu):
+def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant_fmu, native_default_nmpc_fmu):
     """The inner model's constants are NLP parameters of the one generated solver: a body weight
     or F0 other than the build's defaults is accepted and the all-native loop reproduces the
     library's closed loop for them (the solver was generated for none of these values)."""
@@ -395,7 +401,7 @@ def test_native_nmpc_takes_inner_model_parameters_at_run_time(native_plant_fmu, 
     cases = ({"body_weight": 800.0},
              {"max_isometric_force": 5200.0, "tendon_slack_length": 0.31, "damping": 0.15})
     for values in cases:
-        with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu,
+        with CoSimulation.from_fmus(native_plant_fmu, native_default_nmpc_fmu,
                                     parameters={**values, **NO_DEADLINE}) as sim:
             loop = sim.run(0.5).columns
         muscle = d.muscle.with_(**{k: v for k, v in values.items()
@@ -417,7 +423,7 @@ MEASUREMENTS = ("tendon_force", "mtu_length", "mtu_velocity", "activation", "exc
 
 
 @pytest.mark.parametrize("delay", [0, 1, 3])
-def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant_fmu, native_nmpc_fmu,
+def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant_fmu, native_default_nmpc_fmu,
                                                                   delay):
     """input_delay_steps is a run-time value of the native NMPC: fed the measurements of a
     Jacobi run, it gives the commands of the default configuration's NmpcController with
@@ -426,12 +432,13 @@ def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant_f
     from controller.nmpc import NmpcController
 
     values = {**NO_DEADLINE, "input_delay_steps": delay}
-    with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu, parameters=values, order="jacobi") as sim:
+    with CoSimulation.from_fmus(native_plant_fmu, native_default_nmpc_fmu, parameters=values,
+                                order="jacobi") as sim:
         loop = sim.run(1.0).columns
     measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
     commands = {}
     for d in sorted({0, delay}):
-        c = _start(_native(native_nmpc_fmu), **{**NO_DEADLINE, "input_delay_steps": d})
+        c = _start(_native(native_default_nmpc_fmu), **{**NO_DEADLINE, "input_delay_steps": d})
         forces = []
         for k, m in enumerate(measurements):
             c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
@@ -450,7 +457,7 @@ def test_native_nmpc_predicts_over_the_input_delay_as_the_library(native_plant_f
 
 
 @pytest.mark.parametrize("delay", [0, 1])
-def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant_fmu, native_nmpc_fmu,
+def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant_fmu, native_default_nmpc_fmu,
                                                            plant_fmu, controller_fmu, delay):
     """Under a Jacobi master (our --order jacobi), native and pythonfmu pair give the same
     closed loop for delay 0 and 1: the peaks and the series within 1e-6 N once the first
@@ -460,7 +467,7 @@ def test_native_nmpc_jacobi_run_equals_the_pythonfmu_nmpcs(native_plant_fmu, nat
     With input_delay_steps = 1 both reach the Jacobi figures of docs/other-tools.md."""
     values = {**NO_DEADLINE, "input_delay_steps": delay}
     runs = {}
-    for name, (plant_path, controller_path) in {"native": (native_plant_fmu, native_nmpc_fmu),
+    for name, (plant_path, controller_path) in {"native": (native_plant_fmu, native_default_nmpc_fmu),
                                                 "pythonfmu": (plant_fmu, controller_fmu)}.items():
         with CoSimulation.from_fmus(plant_path, controller_path, parameters=values,
                                     order="jacobi") as sim:
@@ -491,9 +498,9 @@ def test_native_plant_refuses_a_tendon_it_does_not_have(native_plant_fmu):
     c.free()
 
 
-def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc_fmu):
+def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_default_nmpc_fmu):
     """A value outside the declared range is refused when it is set, by name and range."""
-    c = _native(native_nmpc_fmu)
+    c = _native(native_default_nmpc_fmu)
     c.setup()
     with pytest.raises(FMICallException, match="fmi2SetInteger"):
         c.set(input_delay_steps=11)
@@ -501,23 +508,23 @@ def test_native_nmpc_refuses_an_input_delay_it_does_not_implement(native_nmpc_fm
     c.free()
 
 
-def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant_fmu, native_nmpc_fmu,
+def test_closed_loop_native_vs_pythonfmu_for_another_body_weight(native_plant_fmu, native_default_nmpc_fmu,
                                                                  plant_fmu, controller_fmu):
     """body_weight = 800 N on plant and controller (the native NMPC was generated for 700 N):
     the native pair and the pythonfmu pair give the same closed loop."""
     values = {"body_weight": 800.0, **NO_DEADLINE}
-    with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu, parameters=values) as sim:
+    with CoSimulation.from_fmus(native_plant_fmu, native_default_nmpc_fmu, parameters=values) as sim:
         native = sim.run(0.5).columns
     with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=values) as sim:
         twin = sim.run(0.5).columns
-    default = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.5)
+    default = _closed_loop(native_plant_fmu, native_default_nmpc_fmu, 0.5)
     assert np.max(np.abs(native["actuator_force"] - default["actuator_force"])) > 10.0
     assert abs(native["tendon_force"].max() / twin["tendon_force"].max() - 1) < 0.005
     assert np.max(np.abs(native["actuator_force"] - twin["actuator_force"])) < 1e-3
 
 
-def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc_fmu):
-    c = _start(_native(native_nmpc_fmu), **NO_DEADLINE)
+def test_nmpc_output_is_safe_for_bad_inputs(native_default_nmpc_fmu):
+    c = _start(_native(native_default_nmpc_fmu), **NO_DEADLINE)
     good = {"tendon_force": 1400.0, "mtu_length": 0.376, "mtu_velocity": 0.3, "activation": 0.6,
             "excitation": 1.0}
     c.set(**good)
@@ -540,8 +547,8 @@ def test_nmpc_output_is_safe_for_bad_inputs(native_nmpc_fmu):
     c.free()
 
 
-def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc_fmu):
-    c = _start(_native(native_nmpc_fmu), **NO_DEADLINE)
+def test_nmpc_fmu_state_includes_the_warm_start(native_default_nmpc_fmu):
+    c = _start(_native(native_default_nmpc_fmu), **NO_DEADLINE)
     rng = np.random.default_rng(3)
 
     def inputs(k: int) -> dict[str, float]:
@@ -566,10 +573,10 @@ def test_nmpc_fmu_state_includes_the_warm_start(native_nmpc_fmu):
     c.free()
 
 
-def test_nmpc_instances_step_in_parallel_threads(native_nmpc_fmu):
+def test_nmpc_instances_step_in_parallel_threads(native_default_nmpc_fmu):
     """Several instances of one loaded library, stepped from threads at once (ctypes releases
     the GIL), give the results of a serial run."""
-    unzipdir = extract(str(native_nmpc_fmu))
+    unzipdir = extract(str(native_default_nmpc_fmu))
 
     def run(instance: SteppedFmu) -> list[float]:
         out = []
@@ -580,7 +587,7 @@ def test_nmpc_instances_step_in_parallel_threads(native_nmpc_fmu):
             out += instance.get("actuator_force", "solver_status")
         return out
 
-    instances = [_start(_native(native_nmpc_fmu, f"nmpc{i}", unzipdir=unzipdir), **NO_DEADLINE)
+    instances = [_start(_native(native_default_nmpc_fmu, f"nmpc{i}", unzipdir=unzipdir), **NO_DEADLINE)
                  for i in range(5)]
     serial = run(instances[0])
     with ThreadPoolExecutor(max_workers=4) as pool:
@@ -591,8 +598,12 @@ def test_nmpc_instances_step_in_parallel_threads(native_nmpc_fmu):
     instances[0].fmu.freeLibrary()
 
 
-def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float) -> dict[str, np.ndarray]:
-    with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=NO_DEADLINE) as sim:
+def _closed_loop(plant_fmu: Path, controller_fmu: Path, duration: float,
+                 configuration: str = "default") -> dict[str, np.ndarray]:
+    """The pair through our master, the deadline off, the controller's ``configuration`` (the
+    native default build: robust)."""
+    parameters = {**NO_DEADLINE, "configuration": configuration}
+    with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=parameters) as sim:
         return sim.run(duration).columns
 
 
@@ -600,29 +611,29 @@ def _peaks(columns: dict[str, np.ndarray]) -> np.ndarray:
     return hopping.hop_peaks(columns["tendon_force"], columns["excitation"])
 
 
-def test_closed_loop_native_vs_pythonfmu_short(native_plant_fmu, native_nmpc_fmu, plant_fmu,
+def test_closed_loop_native_vs_pythonfmu_short(native_plant_fmu, native_default_nmpc_fmu, plant_fmu,
                                                controller_fmu):
-    native = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.5)
+    native = _closed_loop(native_plant_fmu, native_default_nmpc_fmu, 0.5)
     twin = _closed_loop(plant_fmu, controller_fmu, 0.5)
     assert abs(native["tendon_force"].max() / twin["tendon_force"].max() - 1) < 0.005
     assert np.max(np.abs(native["actuator_force"] - twin["actuator_force"])) < 1e-3
 
 
 @pytest.mark.slow
-def test_closed_loop_native_vs_pythonfmu_peaks_over_4_s(native_plant_fmu, native_nmpc_fmu, plant_fmu,
+def test_closed_loop_native_vs_pythonfmu_peaks_over_4_s(native_plant_fmu, native_default_nmpc_fmu, plant_fmu,
                                                         controller_fmu):
-    native = _peaks(_closed_loop(native_plant_fmu, native_nmpc_fmu, 4.0))
+    native = _peaks(_closed_loop(native_plant_fmu, native_default_nmpc_fmu, 4.0))
     twin = _peaks(_closed_loop(plant_fmu, controller_fmu, 4.0))
     assert len(native) == len(twin) >= 9
     assert np.max(np.abs(native / twin - 1)) < 0.005
 
 
 @pytest.mark.parametrize("pair", ["native plant + pythonfmu NMPC", "pythonfmu plant + native NMPC"])
-def test_mixed_pairs(pair, native_plant_fmu, native_nmpc_fmu, plant_fmu, controller_fmu):
+def test_mixed_pairs(pair, native_plant_fmu, native_default_nmpc_fmu, plant_fmu, controller_fmu):
     plant_path, controller_path = ((native_plant_fmu, controller_fmu) if pair.startswith("native")
-                                   else (plant_fmu, native_nmpc_fmu))
+                                   else (plant_fmu, native_default_nmpc_fmu))
     mixed = _closed_loop(plant_path, controller_path, 0.5)
-    native = _closed_loop(native_plant_fmu, native_nmpc_fmu, 0.5)
+    native = _closed_loop(native_plant_fmu, native_default_nmpc_fmu, 0.5)
     assert np.all(np.isfinite(mixed["actuator_force"]))
     assert abs(mixed["tendon_force"].max() / native["tendon_force"].max() - 1) < 0.005
 
@@ -660,14 +671,14 @@ def cycle_rss(fmu: Path, cycles: int, steps: int = 10) -> tuple[int, int]:
 
 
 @pytest.mark.parametrize("which", [PLANT_ID, CONTROLLER_ID])
-def test_instantiate_step_free_cycles_do_not_grow(which, native_fmus, native_nmpc_fmu):
+def test_instantiate_step_free_cycles_do_not_grow(which, native_fmus, native_default_nmpc_fmu):
     before, after = cycle_rss(native_fmus[which], 200)
     assert after - before < 1024, f"RSS {before} -> {after} KiB"
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("which", [PLANT_ID, CONTROLLER_ID])
-def test_1000_instantiate_step_free_cycles_do_not_grow(which, native_fmus, native_nmpc_fmu):
+def test_1000_instantiate_step_free_cycles_do_not_grow(which, native_fmus, native_default_nmpc_fmu):
     before, after = cycle_rss(native_fmus[which], 1000)
     print(f"{which}: RSS before {before} KiB, after 1000 cycles {after} KiB")
     assert after - before < 1024, f"RSS {before} -> {after} KiB"
@@ -758,7 +769,7 @@ def test_native_plant_refuses_a_step_change_while_commands_are_pending(native_pl
     p.free()
 
 
-def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant_fmu, native_nmpc_fmu):
+def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant_fmu, native_default_nmpc_fmu):
     """actuator_delay = 3 ms on both FMUs: the native NMPC gives the commands of the library's
     NMPC told of the same delay (cold start), and the delay changes them."""
     from controller.nlp.formulation import RuntimeParameters
@@ -766,13 +777,13 @@ def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant_fmu, 
     from fmu_src.actuator import ActuatorParameters
 
     values = {**NO_DEADLINE, "actuator_delay": 0.003}
-    with CoSimulation.from_fmus(native_plant_fmu, native_nmpc_fmu, parameters=values) as sim:
+    with CoSimulation.from_fmus(native_plant_fmu, native_default_nmpc_fmu, parameters=values) as sim:
         loop = sim.run(0.8).columns
     assert loop["applied_actuator_force"].max() > 100.0
     measurements = np.column_stack([loop[n] for n in MEASUREMENTS])[:-1]
     commands = {}
     for delay in (0.0, 0.003):
-        c = _start(_native(native_nmpc_fmu), **{**NO_DEADLINE, "actuator_delay": delay})
+        c = _start(_native(native_default_nmpc_fmu), **{**NO_DEADLINE, "actuator_delay": delay})
         forces = []
         for k, m in enumerate(measurements):
             c.set(**dict(zip(MEASUREMENTS, m, strict=True)))
@@ -798,8 +809,8 @@ def test_native_nmpc_predicts_through_the_told_actuator_delay(native_plant_fmu, 
     ({"offset_estimation": True}, "offset_estimation"),
     ({"actuator_force_rate_limit": 20000.0}, "actuator_force_rate_limit = 20000"),
 ])
-def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc_fmu, values, needle):
-    c = _native(native_nmpc_fmu)
+def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_default_nmpc_fmu, values, needle):
+    c = _native(native_default_nmpc_fmu)
     with pytest.raises(FMICallException):
         c.start(**values)
     assert any(needle in m and "allowed" in m for m in c.errors()), c.errors()
@@ -808,8 +819,8 @@ def test_native_nmpc_refuses_what_it_cannot_serve_by_name(native_nmpc_fmu, value
 
 @pytest.mark.parametrize(("name", "value"), [("configuration", "actuator_aware"),
                                              ("inner_model", "full_range")])
-def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc_fmu, name, value):
-    c = _native(native_nmpc_fmu)
+def test_native_nmpc_accepts_only_its_built_configuration(native_default_nmpc_fmu, name, value):
+    c = _native(native_default_nmpc_fmu)
     c.setup()
     with pytest.raises(FMICallException):
         c.set(**{name: value})
@@ -823,6 +834,9 @@ def test_native_nmpc_accepts_only_its_built_configuration(native_nmpc_fmu, name,
     ({"offset_estimation": True}, "offset_estimation"),
     ({"standing_calibration": True}, "standing_calibration"),
     ({"actuator_force_rate_limit": 20000.0}, "actuator_force_rate_limit = 20000.0"),
+    ({"configuration": "robust", "actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"configuration": "robust", "actuator_force_rate_limit": 1e4},
+     "actuator_force_rate_limit = 10000.0"),
 ])
 def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
     from controller.fmu.configuration import configure
@@ -830,7 +844,7 @@ def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
     from cosim.export.native import nmpc_fmu
 
     values = {**{row.name: row.start for row in CONTROLLER.parameters()},
-              "configuration": nmpc_fmu.NATIVE_CONFIGURATION}
+              "configuration": "default"}
     for served in nmpc_fmu.SERVED_CONFIGURATIONS:
         for inner in ("linearised", "full_range"):
             nmpc_fmu.check_served(configure({**values, "configuration": served,

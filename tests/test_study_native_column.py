@@ -3,8 +3,8 @@ beside its PythonFMU controller on the same cases, the report compares the two s
 (``native vs PythonFMU``), and a case the native FMU refuses at initialisation is "not served"
 without hiding the PythonFMU results.
 
-The native build of today serves ``configuration = default``: the twins here are of the default
-NMPC (the same C core in both FMUs, so they agree far inside 0.01 N)."""
+The twins here are of the robust NMPC, the configuration the native build serves (the same C
+core, mechanisms and composition in both FMUs, so they agree far inside 0.01 N)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from fmu_src.leg import HoppingParameters
 
 #: Issue 27: the two controllers give the same tendon force and command at every sample [N].
 TWIN_TOLERANCE_N = 0.01
-DEFAULT = ControllerSpec("default", CONTROLLER_FMU, (("configuration", "default"),))
+ROBUST = ControllerSpec("robust", CONTROLLER_FMU, (("configuration", "robust"),))
 
 
 @pytest.fixture(scope="module")
@@ -49,15 +49,15 @@ def loops(study_fmus):
     loops.close()
 
 
-def test_the_native_default_column_equals_the_pythonfmu_default(loops):
-    specs = with_native_columns([DEFAULT], ("default",))
-    assert [s.name for s in specs] == ["default", "default_native"]
-    assert specs[1].fmu == NATIVE_FMU and specs[1].parameters == DEFAULT.parameters
+def test_the_native_robust_column_equals_the_pythonfmu_robust(loops):
+    specs = with_native_columns([ROBUST], ("robust",))
+    assert [s.name for s in specs] == ["robust", "robust_native"]
+    assert specs[1].fmu == NATIVE_FMU and specs[1].parameters == ROBUST.parameters
     entry = run_group([Scenario("ideal", hops=3)], specs, loops)[0]
-    native, pythonfmu = entry["controllers"]["default_native"], entry["controllers"]["default"]
+    native, pythonfmu = entry["controllers"]["robust_native"], entry["controllers"]["robust"]
     assert native["commanded_within_bounds"] and pythonfmu["commanded_within_bounds"]
-    twin = entry["native_vs_pythonfmu"]["default_native"]
-    assert twin["pythonfmu"] == "default"
+    twin = entry["native_vs_pythonfmu"]["robust_native"]
+    assert twin["pythonfmu"] == "robust"
     assert twin["max_tendon_force_difference_N"] < TWIN_TOLERANCE_N
     assert twin["max_command_difference_N"] < TWIN_TOLERANCE_N
     # the assistance moved the force: a zero difference is not two unassisted runs
@@ -74,17 +74,17 @@ def test_a_case_the_native_fmu_refuses_is_not_served_and_the_pythonfmu_run_stays
     """The native twin told a lag it refuses (its line names the variable, the value and the
     allowed range); the PythonFMU controller's run is whole, and the native column goes on with
     the next case on a fresh instance."""
-    refused = replace(native_twin(DEFAULT),
-                      parameters=(*DEFAULT.parameters, ("actuator_time_constant", 0.02)))
-    entry = run_group([Scenario("ideal", hops=3)], [DEFAULT, refused], loops)[0]
-    assert "worst_peak_ratio" in entry["controllers"]["default"]
-    line = entry["controllers"]["default_native"]["not_served"]
+    refused = replace(native_twin(ROBUST),
+                      parameters=(*ROBUST.parameters, ("actuator_time_constant", 0.02)))
+    entry = run_group([Scenario("ideal", hops=3)], [ROBUST, refused], loops)[0]
+    assert "worst_peak_ratio" in entry["controllers"]["robust"]
+    line = entry["controllers"]["robust_native"]["not_served"]
     assert "actuator_time_constant = 0.02" in line and "allowed" in line
-    assert "error" not in entry["controllers"]["default_native"]
-    assert entry["native_vs_pythonfmu"]["default_native"] == {"pythonfmu": "default",
+    assert "error" not in entry["controllers"]["robust_native"]
+    assert entry["native_vs_pythonfmu"]["robust_native"] == {"pythonfmu": "robust",
                                                               "not_served": line}
     # a twin told the plant's lag where it is known: refused there, served where it is not
-    told = with_native_columns([replace(DEFAULT, name="told", actuator_aware=True)], ("default",))
+    told = with_native_columns([replace(ROBUST, name="told", actuator_aware=True)], ("robust",))
     lag = with_actuator(HoppingParameters(), 0.02, 0.0)
     known, unknown = run_group([Scenario("known", lag, hops=3),
                                 Scenario("unknown", lag, hops=3, actuator_known=False)], told, loops)
@@ -97,7 +97,7 @@ def test_a_case_the_native_fmu_refuses_is_not_served_and_the_pythonfmu_run_stays
 def test_a_refusal_is_an_error_for_a_controller_that_is_no_twin(loops):
     """"Not served" is the native column's; any other controller's refusal stays a failed run."""
     alone = ControllerSpec("native_alone", NATIVE_FMU,
-                           (("configuration", "default"), ("actuator_time_constant", 0.02)))
+                           (("configuration", "robust"), ("actuator_time_constant", 0.02)))
     entry = run_group([Scenario("ideal", hops=2)], [alone], loops)[0]
     assert "actuator_time_constant" in entry["controllers"]["native_alone"]["error"]
     assert "native_vs_pythonfmu" not in entry
@@ -160,6 +160,9 @@ def test_quick_compare_with_the_native_column(study_fmus, tmp_path):
                                      "robust_native", "predictive_pd"]
     summary = result["native_vs_pythonfmu"]["robust_native"]
     assert summary["compared"] + summary["not_served"] + summary["not_compared"] == 5
+    # served: the ideal actuator and the two lags the controller is not told; refused by name:
+    # the two it is told (the native robust build serves a told ideal actuator)
+    assert (summary["compared"], summary["not_served"]) == (3, 2)
     assert summary["same_verdicts"] == summary["compared"]
     for s in result["scenarios"]:
         assert "worst_peak_ratio" in s["controllers"]["robust"]
@@ -191,15 +194,15 @@ def _subject_task(hops: int = 3):
     return options, subject, pulses, duration, unassisted, round(0.85 * unassisted, 1)
 
 
-def test_the_population_native_default_equals_the_library_default(native_nmpc_fmu):
+def test_the_population_native_robust_equals_the_library_robust(native_nmpc_fmu):
     """The native FMU stepped in the population's loop against the library controller it is the
-    twin of (both ``configuration = default``): the same run."""
+    twin of (both ``configuration = robust``): the same run."""
     from cosim.studies.population.run import closed_loop, native_run, robust_controller, twin_row
 
     options, subject, pulses, duration, unassisted, threshold = _subject_task()
     options = replace(options, native_fmu=str(native_nmpc_fmu))
-    native = native_run(subject, pulses, duration, threshold, options, configuration="default")
-    library = robust_controller(subject, threshold, options.actuator_force_max, "default")
+    native = native_run(subject, pulses, duration, threshold, options, configuration="robust")
+    library = robust_controller(subject, threshold, options.actuator_force_max, "robust")
     try:
         twin = closed_loop(library, subject, pulses, duration, threshold, options)
     finally:
@@ -215,7 +218,7 @@ def test_the_population_native_fmu_refuses_a_told_lag_by_name(native_nmpc_fmu):
     from cosim.studies.population.native import FmuController, NotServed, start_values
 
     _options, subject, *_rest, threshold = _subject_task()
-    values = {**start_values(subject, threshold, 1000.0, "default"), "actuator_time_constant": 0.02}
+    values = {**start_values(subject, threshold, 1000.0, "robust"), "actuator_time_constant": 0.02}
     with pytest.raises(NotServed, match=r"actuator_time_constant = 0\.02.*allowed"):
         FmuController(native_nmpc_fmu, values, 1e-3)
 
@@ -236,11 +239,8 @@ def test_population_with_the_native_column(native_nmpc_fmu, tmp_path):
     assert set(rows) == {"robust", "predictive_pd", "yardstick", "robust_native"}
     assert rows["robust"]["status"] == "ok"
     native = rows["robust_native"]
-    if native["status"] == "not_served":
-        assert "TendonForceNmpcNative" in native["error"]
-    else:
-        assert native["status"] == "ok" and native["same_verdicts"] == "true"
-        assert float(native["max_tendon_force_difference_N"]) < TWIN_TOLERANCE_N
+    assert native["status"] == "ok" and native["same_verdicts"] == "true"
+    assert float(native["max_tendon_force_difference_N"]) < TWIN_TOLERANCE_N
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     s = summary["native_vs_pythonfmu"]["robust_native"]
     assert s["compared"] + s["not_served"] == 1

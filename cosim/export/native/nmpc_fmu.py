@@ -14,16 +14,18 @@ predicts the state over the delay with the generated one-interval step of the in
 ``NmpcController`` does; so is ``actuator_delay`` (what the NMPC is told of the actuator's
 transport delay, a whole number of ``sample_time``, which adds to it).
 
-Configurations (``configuration``, ``inner_model``): the C model serves the NLPs of the paper's
-structure (:data:`controller.nlp.formulation.PARAMETER_NAMES`: an ideal actuator, no coarse
-intervals, no forecast, no offset), i.e. ``paper`` and ``default`` with either inner model, one
-per build (String parameters allow only the built value). :func:`generate` refuses the others by
-name, and the FMU refuses at initialisation what it cannot serve: a told lag
-(``actuator_time_constant`` > 0: it models an ideal actuator) and the estimation switches
-(``standing_calibration``, ``offset_estimation``), which run in ``TendonForceNmpc``, and a told
-actuator force rate limit (``actuator_force_rate_limit`` > 0: its NLP has no command-change
-bounds); the XML
-description of each says so (:data:`NATIVE_NOTES`), after the twin's, which names the
+Configurations (``configuration``, ``inner_model``), one per build (String parameters allow only
+the built value): ``robust`` (the default, as the pythonfmu controller's: two generated NLPs,
+the one it starts with and the actuator-aware one it may hand over to, and the mechanisms of
+``controller/clib/csrc`` with the settings of their Python factories,
+:mod:`cosim.export.native.robust_build`), ``paper`` and ``default`` (one NLP, no estimator). The
+C is that of the pythonfmu controller; only the NLPs' descriptors and the settings are
+generated. :func:`generate` refuses the others by name, and the FMU refuses at initialisation
+what it cannot serve: a told lag (``actuator_time_constant`` > 0: robust starts with another
+structure then; an unmodelled lag is identified), a told actuator force rate limit
+(``actuator_force_rate_limit`` > 0: no command-change bounds) and, with paper / default, the
+estimation switches (``standing_calibration``, ``offset_estimation``); the XML description of
+each says so (:data:`NATIVE_NOTES`), after the twin's, which names the
 configurations that use it. As in the twin, a value the host sets overrides the configuration
 even when it equals the start value: the built configuration's values are the start values, and
 each fixed one is checked against the built value, so the two FMUs agree on every value.
@@ -33,12 +35,13 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 import casadi as ca
 
 from controller.nlp import nmpc_core
-from cosim.export.native import nmpc, variables
+from cosim.export.native import nmpc, robust_build, variables
 from cosim.export.native.build import ADAPTER_FILES as BUILD_ADAPTER_FILES
 from cosim.export.native.build import C_DIR, CONTROLLER_ID, NativeFmuSpec, python_sources
 
@@ -56,19 +59,27 @@ RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "a
 #: initialisation (it models an ideal actuator and has no estimator).
 REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation",
                       "actuator_force_rate_limit")
-#: The configurations (controller.configurations.variants) whose NLP the C model serves.
-SERVED_CONFIGURATIONS = ("paper", "default")
+#: The configurations (controller.configurations.variants) the C model serves, one per build.
+SERVED_CONFIGURATIONS = ("robust", "paper", "default")
+ROBUST = "robust"
+#: The prefixes of the generated NLPs (cosim.export.native.nmpc.generate_nlps): the NMPC a
+#: build starts with, and robust's actuator-aware NMPC it may hand over to.
+START_PREFIX = "start"
+LAG_PREFIX = "lag"
+#: The hand-written C of the native controller beside the model file (c/).
+NATIVE_C_FILES = ("native_nlp.h", "native_nmpc.h", "native_nmpc.c")
 #: What the native build does with the parameters its configuration may use but it does not
 #: serve: added to their XML description (the pythonfmu twin's says which configurations use
 #: each), so that the native FMU does not differ silently from TendonForceNmpc.
 NATIVE_NOTES = {
     "actuator_time_constant": "this native build refuses a value other than 0 at "
-                              "initialisation: it models an ideal actuator",
-    "standing_calibration": "this native build refuses true at initialisation: the estimators "
-                            "run in TendonForceNmpc",
-    "offset_estimation": "this native build refuses true at initialisation: the estimators run "
-                         "in TendonForceNmpc",
-    "hop_frequency": "this native build accepts it and does not use it (no periodic forecast)",
+                              "initialisation: it is built for a told ideal actuator",
+    "standing_calibration": "this native build refuses true at initialisation with paper and "
+                            "default (robust calibrates, natively too)",
+    "offset_estimation": "this native build refuses true at initialisation with paper and "
+                         "default (robust estimates the offset, natively too)",
+    "hop_frequency": "the native paper and default builds accept it and do not use it (no "
+                     "periodic forecast)",
     "actuator_force_rate_limit": "this native build refuses a value other than 0 at "
                                  "initialisation: its NLP has no command-change bounds (they run "
                                  "in TendonForceNmpc)",
@@ -81,9 +92,9 @@ def slave_class() -> type:
     return TendonForceNmpc
 
 
-#: The configuration the native NMPC is built for unless told another (the pythonfmu
-#: controller's default, robust, estimates: that runs in Python only).
-NATIVE_CONFIGURATION = "default"
+#: The configuration the native NMPC is built for unless told another: the pythonfmu
+#: controller's default, robust.
+NATIVE_CONFIGURATION = ROBUST
 
 
 def _make_slave(parameters: Mapping[str, object], instance_name: str = "dummyInstance"):
@@ -127,30 +138,45 @@ def fixed_parameters(rows: list[variables.Variable]) -> list[variables.Variable]
 
 def check_served(configuration) -> None:
     """ValueError naming the parameter if the C model cannot serve ``configuration`` (a
-    :class:`controller.fmu.configuration.Configuration`): another structure than the paper's NLP,
-    an estimator, a told lag."""
+    :class:`controller.fmu.configuration.Configuration`): another configuration than
+    :data:`SERVED_CONFIGURATIONS`, a told lag (robust then starts with another structure), a told
+    rate limit, the estimation switches with paper / default, an NLP structure a user changed."""
+    from controller.named_configurations import settings_for
     from controller.nlp.formulation import PARAMETER_NAMES, parameter_names
 
-    if configuration.variant not in SERVED_CONFIGURATIONS:
-        raise ValueError(f"configuration = {configuration.variant!r} is not served by the native "
-                         f"NMPC (allowed: {', '.join(SERVED_CONFIGURATIONS)}; the others run in "
+    variant = configuration.variant
+    if variant not in SERVED_CONFIGURATIONS:
+        raise ValueError(f"configuration = {variant!r} is not served by the native NMPC "
+                         f"(allowed: {', '.join(SERVED_CONFIGURATIONS)}; the others run in "
                          "TendonForceNmpc)")
-    for name in ("standing_calibration", "offset_estimation"):
-        if getattr(configuration, name):
-            raise ValueError(f"{name} = True is not served by the native NMPC (allowed: False; "
-                             "the estimation runs in TendonForceNmpc)")
+    if variant != ROBUST:
+        for name in ("standing_calibration", "offset_estimation"):
+            if getattr(configuration, name):
+                raise ValueError(f"{name} = True is not served by the native NMPC with "
+                                 f"configuration {variant!r} (allowed: False; configuration "
+                                 "robust estimates, natively too)")
     if configuration.runtime.actuator_force_rate_limit > 0.0:
         raise ValueError(f"actuator_force_rate_limit = "
                          f"{configuration.runtime.actuator_force_rate_limit!r} N/s is not served "
                          "by the native NMPC (allowed: 0, no limit; TendonForceNmpc bounds the "
                          "command changes)")
+    if configuration.model.actuator.time_constant > 0.0:
+        raise ValueError(f"actuator_time_constant = {configuration.model.actuator.time_constant!r}"
+                         " s is not served by the native NMPC (allowed: 0, a told ideal actuator; "
+                         "robust identifies a lag and hands over to its actuator-aware NMPC)")
     settings = configuration.settings
-    if parameter_names(settings) != PARAMETER_NAMES or settings.coarse_steps:
+    if variant == ROBUST:   # either inner model
+        if replace(settings, inner_model=settings_for(ROBUST).inner_model) != settings_for(
+                ROBUST, configuration.model):
+            raise ValueError(f"the NLP of these settings ({settings.key()}) is not robust's, "
+                             "which is what the native robust build serves")
+    elif parameter_names(settings) != PARAMETER_NAMES or settings.coarse_steps:
         raise ValueError(f"the NLP of these settings ({settings.key()}) is not the paper's "
                          "structure, which is what the native NMPC serves")
 
 
-def _documentation(fixed: list[variables.Variable], options: nmpc.SolverOptions) -> str:
+def _documentation(fixed: list[variables.Variable], options: nmpc.SolverOptions,
+                   variant: str) -> str:
     items = "".join(f"<li><code>{v.name}</code> = {v.start} {v.unit}</li>" for v in fixed)
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{CONTROLLER_ID}</title></head><body>
@@ -166,13 +192,44 @@ is predicted over the commands not yet acting), actuator_delay (the actuator's t
 a whole number of sample_time, predicted through likewise) and the inner model's constants (body_weight,
 gravity, max_isometric_force, optimal_fiber_length, tendon_slack_length, pennation_angle,
 max_contraction_velocity, damping, activation_time_constant, deactivation_time_constant).
-hop_frequency is accepted and unused (no periodic forecast here). Refused unless 0 / false, at
-initialisation: actuator_time_constant (this NMPC models an ideal actuator), standing_calibration
-and offset_estimation (the estimators run in TendonForceNmpc). Fixed by this build (other values
-are refused at initialisation):</p>
+{_configuration_text(variant)} Refused unless 0, at initialisation: actuator_time_constant
+(it is built for a told ideal actuator) and actuator_force_rate_limit (its NLP has no
+command-change bounds). Fixed by this build (other values are refused at initialisation):</p>
 <ul>{items}</ul>
 </body></html>
 """
+
+
+def _configuration_text(variant: str) -> str:
+    if variant == ROBUST:
+        return ("Configuration robust, as in TendonForceNmpc: the standing calibration of the "
+                "tendon slack length (0 N until it is done), the actuator probe and the "
+                "identification of an unmodelled lag or delay with the hand-over to the "
+                "actuator-aware NMPC (lag state, 38 ms horizon, excitation forecast from the "
+                "measured hops and hop_frequency), the force-velocity slope estimate with the "
+                "slope-scaled positive-work weight, the dF_T/dt offset estimate and the switch to "
+                "the impulse cost once a plan binds the threshold: the same C as the pythonfmu "
+                "controller runs, with the settings of its Python factories.")
+    return (f"Configuration {variant}: no estimator (standing_calibration and offset_estimation "
+            "are refused unless false); hop_frequency is accepted and unused (no periodic "
+            "forecast).")
+
+
+def _nlps(configuration, options: nmpc.SolverOptions):
+    """({prefix: (settings, options)}, the robust composition or None): the NLPs of the build
+    and, for robust, the composition the PythonFMU controller builds (its mechanisms' settings
+    go into the sources, :mod:`cosim.export.native.robust_build`)."""
+    from controller.fmu.configuration import make_controller
+
+    if configuration.variant != ROBUST:
+        return {START_PREFIX: (configuration.settings, options)}, None
+    controller = make_controller(configuration, solver="rti", deadline=None, warm_up=False,
+                                 record_solve_times=False,
+                                 solver_options={"max_iterations": options.max_iterations,
+                                                 "qp": options.qp})
+    lag = controller.adaptation.lag_controller
+    return {START_PREFIX: (controller.controller.settings, options),
+            LAG_PREFIX: (lag.settings, options)}, controller
 
 
 def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | None = None,
@@ -180,7 +237,8 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     """modelDescription.xml, the sources and the documentation of the native NMPC (FMI
     ``fmi_version``; 3: ``guid`` is the instantiation token)."""
     from controller.fmu.sample_grid import GRID_TOLERANCE_CAP, STEP_TOLERANCE
-    from controller.nlp.formulation import MEASUREMENT_NAMES, PARAMETER_NAMES
+    from controller.named_configurations import MAX_EXPECTED_PERIOD
+    from controller.nlp.formulation import MEASUREMENT_NAMES
     from controller.nmpc import MAX_INPUT_DELAY_STEPS
     from fmu_src.actuator import MAX_DELAY
 
@@ -190,46 +248,50 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     slave.validate_parameters()
     configuration = slave.resolved_configuration()
     check_served(configuration)
-    settings = configuration.settings
     options = nmpc.SolverOptions(max_iterations=int(slave.sqp_iterations),
                                  qp=str(getattr(slave, "qp_solver", "qrqp")))
-    generated, _formulation = nmpc.generate(sources_dir, settings, options)
+    nlps, composition = _nlps(configuration, options)
     by_name = variables.by_name(rows)
+    value_references = {v.name: v.value_reference for v in rows if v.causality == "parameter"}
+    functions = {}
+    sources: dict[str, str] = {}
+    if composition is not None:
+        source, header, functions = robust_build.generate(composition)
+        composition.close()
+        sources[robust_build.SOURCE] = source
+        sources[robust_build.HEADER] = header
+    generated = nmpc.generate_nlps(sources_dir, nlps, value_references, functions)
     fixed = fixed_parameters(rows)
     measurement = [by_name[n].value_reference for n in MEASUREMENT_NAMES]
-    p_vrs = [by_name[n].value_reference if n in by_name and by_name[n].causality == "parameter"
-             else -1 for n in PARAMETER_NAMES]
-    unfilled = [n for n, vr in zip(PARAMETER_NAMES, p_vrs, strict=True)
-                if vr < 0 and n not in MEASUREMENT_NAMES and n != "previous_actuator_force"]
-    if unfilled:   # the C packs measurements, parameters and the previous force, nothing else
-        raise RuntimeError(f"NLP parameters {', '.join(unfilled)} have no source in the native "
-                           "NMPC (update cosim/export/native/nmpc_fmu.py)")
-    sample = float(settings.sample_time)
+    sample = float(configuration.settings.sample_time)
     defines = {
-        "NMPC_MEASUREMENT_VRS": "{" + ", ".join(map(str, measurement)) + "}",
-        "NMPC_P_PARAMETER_VRS": "{" + ", ".join(map(str, p_vrs)) + "}",
-        "NMPC_N_FIXED": str(len(fixed)),
-        "NMPC_FIXED_VRS": "{" + ", ".join(str(v.value_reference) for v in fixed) + "}",
-        "NMPC_FIXED_VALUES": "{" + ", ".join(repr(float(getattr(slave, v.name))) for v in fixed)
-                             + "}",
+        "NATIVE_ROBUST": "1" if composition is not None else "0",
+        "NATIVE_NLPS": "{" + ", ".join(f"&{prefix}_nlp" for prefix in nlps) + "}",
+        "NATIVE_MEASUREMENT_VRS": "{" + ", ".join(map(str, measurement)) + "}",
+        "NATIVE_N_FIXED": str(len(fixed)),
+        "NATIVE_FIXED_VRS": "{" + ", ".join([*(str(v.value_reference) for v in fixed), "-1"])
+                            + "}",
+        "NATIVE_FIXED_VALUES": "{" + ", ".join([*(repr(float(getattr(slave, v.name)))
+                                                  for v in fixed), "0.0"]) + "}",
         "NMPC_STEP_TOLERANCE": repr(float(STEP_TOLERANCE)),
         "NMPC_GRID_TOLERANCE_CAP": repr(float(GRID_TOLERANCE_CAP)),
-        "NMPC_MAX_INPUT_DELAY": str(int(MAX_INPUT_DELAY_STEPS)),
-        # the told actuator delay in samples (fmu_src.actuator.delay_steps), and the queue for both
-        "NMPC_MAX_ACTUATOR_DELAY": str(int(round(MAX_DELAY / sample))),
-        "NMPC_MAX_DELAY": str(int(MAX_INPUT_DELAY_STEPS) + int(round(MAX_DELAY / sample))),
+        "NATIVE_MAX_INPUT_DELAY": str(int(MAX_INPUT_DELAY_STEPS)),
+        # the told actuator delay in samples (fmu_src.actuator.delay_steps)
+        "NATIVE_MAX_ACTUATOR_DELAY": str(int(round(MAX_DELAY / sample))),
+        # the inner model's force-velocity slope (a constant of the library's model; the NLP
+        # parameter of robust's until an estimate) and the forecast's longest expected period
+        "NATIVE_MODEL_FORCE_VELOCITY_SLOPE": robust_build.c_double(
+            configuration.model.contraction.force_velocity_slope),
+        "NATIVE_MAX_EXPECTED_PERIOD": robust_build.c_double(MAX_EXPECTED_PERIOD),
     }
-    sources = {name: (C_DIR / name).read_text(encoding="utf-8")
-               for name in (*BUILD_ADAPTER_FILES[fmi_version], MODEL_C)}
+    for name in (*BUILD_ADAPTER_FILES[fmi_version], MODEL_C, *NATIVE_C_FILES):
+        sources[name] = (C_DIR / name).read_text(encoding="utf-8")
     sources["config.h"] = variables.config_header(CONTROLLER_ID, guid, rows, defines,
                                                    fmi_version)
-    for name in (generated.source, generated.header, generated.constants, *generated.extra):
+    for name in generated:
         sources[name] = (sources_dir / name).read_text(encoding="utf-8")
-    for path in nmpc_core.source_files():   # the command rules NmpcController runs too
+    for path in _c_sources():   # the C NmpcController and the mechanisms run too
         sources[path.name] = path.read_text(encoding="utf-8")
-    # CasADi's memory pool size (its default is 1): concurrent solves of several instances
-    sources[generated.source] = (f"#define CASADI_MAX_NUM_THREADS {MAX_CONCURRENT_SOLVES}\n"
-                                 + sources[generated.source])
     c_files = [n for n in sources if n.endswith(".c")]
     sources["buildDescription.xml"] = variables.build_description(CONTROLLER_ID, c_files)
     twin = variables.slave_xml(functools.partial(_make_slave, parameters))
@@ -241,7 +303,7 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     else:
         xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
                                           describe=_describe, can_handle_variable_step=False)
-    return xml, sources, _documentation(fixed, options)
+    return xml, sources, _documentation(fixed, options, configuration.variant)
 
 
 assert set(REFUSED_UNLESS_OFF) <= set(NATIVE_NOTES)
@@ -269,11 +331,17 @@ def spec(parameters: Mapping[str, object] | None = None, fmi_version: int = 2) -
 
 
 def _c_sources() -> list[Path]:
-    """The controller's hand-written C (the condensed driver, the QP solver, the NMPC core) for
-    sources/."""
+    """The controller's hand-written C for sources/: the condensed driver and the QP solver, the
+    NMPC core, the mechanisms and their composition (controller/clib/csrc), all of it what the
+    PythonFMU controller runs too."""
+    from controller import clib
     from controller.nlp import condensing
 
-    return [*condensing.driver_files().values(), *nmpc_core.source_files()]
+    # the driver's own .c is copied into each NLP's <prefix>_rti.c (nmpc.generate_nlp): not
+    # compiled alone
+    driver = [path for name, path in condensing.driver_files().items()
+              if name != condensing.DRIVER_C]
+    return [*driver, *nmpc_core.source_files(), *clib.source_files()]
 
 
 def _generate_with(parameters: dict, fmi_version: int, sources_dir: Path, guid: str):

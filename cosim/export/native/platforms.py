@@ -36,7 +36,10 @@ from pathlib import Path
 #: ``__USE_MINGW_ANSI_STDIO``: MinGW's C99 printf family (``%zu``, C99 ``snprintf``) instead of
 #: msvcrt's; ignored elsewhere.
 PREPROCESSOR_DEFINITIONS: dict[str, str] = {"CASADI_SYMBOL_EXPORT": "", "__USE_MINGW_ANSI_STDIO": "1"}
-COMMON_FLAGS = ("-std=c99", "-O2", "-shared", "-fvisibility=hidden", "-Wall",
+#: ``-ffp-contract=off``: no fused multiply-adds, as the controller's C libraries are compiled for
+#: the PythonFMU controller (controller/clib): both FMUs round alike on every platform.
+COMMON_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-shared", "-fvisibility=hidden",
+                "-Wall",
                 "-Wno-unused-variable", "-Wno-unused-function", "-Wno-unused-parameter")
 
 

@@ -1,40 +1,34 @@
 /*
- * tendon_force_nmpc_model.c - the tendon-force NMPC behind fmi2_cs.c (native twin of
+ * tendon_force_nmpc_model.c - the tendon-force NMPC behind fmi2_cs.c / fmi3_cs.c (native twin of
  * controller/fmu/tendon_force_nmpc.py).
  *
- * The solver is the real-time back-end of controller/nlp/solvers.py with its built QP solver: the
- * condensed iteration (CasADi-generated condensing in tendon_force_nmpc_casadi.c, the driver
- * nmpc_rti_condensed.c, the dense QP solver dense_qp.c) or the CasADi-generated sqpmethod + qrqp,
- * both Gauss-Newton; the layout, scaling and bounds come from
- * controller.nlp.formulation.Formulation (tendon_force_nmpc_constants.h). The sample itself is not
- * written here: the NMPC core (controller/nlp/csrc/nmpc_core.c, copied into sources/, the same C
- * that controller.nmpc.NmpcController runs through ctypes) checks and sanitises the measurement,
- * predicts it over the commands in flight, packs the measured part of p, warm-starts (cold start:
- * the model rollout with the previous force held), solves, reads the plan out and makes the
- * command - always finite and within [0, actuator_force_max]; on a non-finite input, a failed
- * solve or a deadline miss the previous plan shifted by one step is applied (0 N once it is used
- * up). This file gives it the NLP (NmpcCoreProblem: the generated solver, rollout and
- * one-interval step nmpc_step, the constants' layout), packs p's parameter entries from the FMU
- * variables, places the steps on the sample grid and sets the outputs. A restored FMU state is
- * run only if the core's state check passes. With input_delay_steps = d > 0 (a Jacobi master
- * applies each command one step late) the core predicts the measured state over the d commands
- * already sent and not yet acting; actuator_delay (what the NMPC is told of the actuator's
- * transport delay, a whole number of sample_time) adds its samples to d.
+ * Nothing of the controller is written here. The NLPs are generated (cosim/export/native/nmpc.py:
+ * the real-time solver, the cold start's rollout and the one-interval step of each, described by
+ * a NativeNlp, native_nlp.h); one NMPC is such an NLP run by the NMPC core
+ * (controller/nlp/csrc/nmpc_core.c, the same C that controller.nmpc.NmpcController runs), with
+ * the run-time values, the forecast and the estimates of native_nmpc.c. The `robust` build adds
+ * the mechanisms and their composition (controller/clib/csrc: the standing calibration, the
+ * actuator identification with its probe and the hand-over to the actuator-aware NMPC, the
+ * force-velocity slope with the slope-scaled w_P, the dF_T/dt offset, the cost switch at
+ * binding), the same C the PythonFMU controller calls, with the settings its Python factories
+ * make (cosim/export/native/robust_build.py writes them into native_robust.c). This file places
+ * the steps on the sample grid, fills the NMPCs' run-time values and the few settings that
+ * follow the FMU's parameters, points the composition at the instance's states, and sets the
+ * outputs.
  *
- * This NMPC models an ideal actuator and has no estimator: actuator_time_constant > 0,
- * standing_calibration and offset_estimation are refused by name at initialisation (the
- * pythonfmu TendonForceNmpc runs them), and so is actuator_force_rate_limit > 0 (its NLP has no
- * command-change bounds).
+ * Every state is in the model data (plain data, no pointers: fmi2GetFMUstate copies it); the
+ * pointers (the NMPCs' problems, the ops tables, the mechanisms' settings) are in the scratch,
+ * bound from the data at each step. A restored state runs only if every check passes.
+ *
+ * Served (cosim/export/native/nmpc_fmu.py): the built configuration only (String parameters
+ * allow only it); a told lag (actuator_time_constant > 0) and a told rate limit
+ * (actuator_force_rate_limit > 0) are refused by name at initialisation; with `paper` and
+ * `default` also the estimation switches (standing_calibration, offset_estimation).
  *
  * Communication steps are placed on the controller's sample grid t_0 + k sample_time as
  * controller/fmu/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
  * the next grid point is a sample, one ending within rounding of the grid point already reached
  * is a remainder of the host's rounding (no sample, outputs held), anything else is refused.
- *
- * The generated solver keeps a static pool of CasADi memory objects (CASADI_MAX_NUM_THREADS, set
- * at the top of the generated source by cosim/native/nmpc_fmu.py): each solve checks one out
- * under a spin lock, so instances may be stepped from several threads at once (up to that many
- * solves in parallel; beyond, a solve counts as failed and the shifted plan is applied).
  */
 #define _POSIX_C_SOURCE 200809L
 #include <float.h>
@@ -43,39 +37,40 @@
 
 #include "model.h"
 #include "config.h"
-#include "nmpc_core.h"
-#include "tendon_force_nmpc_casadi.h"
-#include "tendon_force_nmpc_constants.h"
-
-#if NMPC_N > NMPC_CORE_MAX_HORIZON
-#error "horizon_steps exceeds the NMPC core's NMPC_CORE_MAX_HORIZON (controller/nlp/csrc/nmpc_core.h)"
-#endif
-#if NMPC_N_Z > NMPC_CORE_MAX_STATE || NMPC_N_INTERVALS > NMPC_CORE_MAX_INTERVALS
-#error "the NLP is larger than nmpc_core_step handles (NMPC_CORE_MAX_STATE, _INTERVALS in nmpc_core.h)"
-#endif
-#if NMPC_MAX_DELAY > NMPC_CORE_MAX_DELAY
-#error "input_delay_steps + actuator_delay in samples can exceed NMPC_CORE_MAX_DELAY (nmpc_core.h)"
+#include "native_nmpc.h"
+#if NATIVE_ROBUST
+#include "native_robust.h"
 #endif
 
 /* controller.fmu.sample_grid.StepKind */
 enum { STEP_SAMPLE = 0, STEP_REMAINDER = 1, STEP_MISMATCH = -1 };
 
-static const int MEASUREMENT_VRS[NMPC_N_MEASUREMENT] = NMPC_MEASUREMENT_VRS;
-static const int P_PARAMETER_VRS[NMPC_N_P] = NMPC_P_PARAMETER_VRS;
-static const int FIXED_VRS[NMPC_N_FIXED] = NMPC_FIXED_VRS;
-static const double FIXED_VALUES[NMPC_N_FIXED] = NMPC_FIXED_VALUES;
+static const int MEASUREMENT_VRS[5] = NATIVE_MEASUREMENT_VRS;
+static const int FIXED_VRS[NATIVE_N_FIXED + 1] = NATIVE_FIXED_VRS;
+static const double FIXED_VALUES[NATIVE_N_FIXED + 1] = NATIVE_FIXED_VALUES;
+
+#if NATIVE_ROBUST
+#define N_NMPC 2   /* the start NMPC, the actuator-aware one it may hand over to */
+#else
+#define N_NMPC 1
+#endif
 
 typedef struct {
-    double x[NMPC_N_W], lam_x[NMPC_N_W], lam_g[NMPC_N_G], g[NMPC_N_G], f;  /* last solution */
-    double x0[NMPC_N_W], lam_x0[NMPC_N_W], lam_g0[NMPC_N_G];               /* next iterate */
-    double p[NMPC_N_P];
-    double lbx[NMPC_N_W], ubx[NMPC_N_W];
-    int has_solution;
-    double deadline;
-    /* the command rules' settings and state (plan, previous command, the commands in flight,
-     * input_delay_steps + the actuator delay's samples of them, the counters) */
-    NmpcCoreSettings core_settings;
-    NmpcCoreState core;
+    NativeNmpcState nmpc[N_NMPC];
+#if NATIVE_ROBUST
+    double identifier[NATIVE_IDENTIFIER_STATE_DOUBLES];   /* ActuatorIdentificationState */
+    ActuatorProbeState probe;
+    StandingCalibrationState calibration;
+    ForceVelocitySlopeState slope;
+    ForceRateOffsetState offset[N_NMPC];
+    RobustAdaptationState adaptation;
+    RobustCompositionState composition;
+    ActuatorIdentificationSettings identifier_settings;   /* with the FMU's gravity, weight */
+    RobustAdaptationSettings adaptation_numbers;          /* (pointers NULL: set in scratch) */
+    RobustCompositionSettings composition_numbers;
+    int calibration_reported;
+    int last_kind;
+#endif
     int grid_started;                      /* the sample grid (controller.fmu.sample_grid.SampleGrid) */
     double grid_origin;                    /* t_0 [s]: the first communication point */
     long long grid_samples;                /* samples taken since t_0 */
@@ -83,49 +78,123 @@ typedef struct {
 } NmpcData;
 
 typedef struct {
-    casadi_int iw[NMPC_SZ_IW];
-    casadi_real w[NMPC_SZ_W];
-    /* pointer tables of the three generated functions (the core writes them) */
-    const casadi_real *solver_arg[NMPC_SZ_ARG], *rollout_arg[NMPC_ROLLOUT_SZ_ARG],
-        *step_arg[NMPC_STEP_SZ_ARG];
-    casadi_real *solver_res[NMPC_SZ_RES], *rollout_res[NMPC_ROLLOUT_SZ_RES],
-        *step_res[NMPC_STEP_SZ_RES];
+    NativeWork work;
+    NativeNmpc nmpc[N_NMPC];
+#if NATIVE_ROBUST
+    RobustAdaptationSettings adaptation;
+    RobustCompositionSettings composition;
+    EstFunction slope_regressor;
+#endif
 } NmpcScratch;
 
 const size_t MODEL_DATA_SIZE = sizeof(NmpcData);
 const size_t MODEL_SCRATCH_SIZE = sizeof(NmpcScratch);
 
+static const NativeNlp *const NLPS[N_NMPC] = NATIVE_NLPS;
+
+#if NATIVE_ROBUST
+/* named_configurations.runtime_for: the contact gate at a fraction of the body weight (both
+ * NMPCs); the actuator-aware NMPC's excitation forecast (variants.with_estimation) */
+static const double CONTACT_FRACTION[N_NMPC] = {NATIVE_CONTACT_FRACTION, NATIVE_CONTACT_FRACTION};
+static const ExcitationForecastSettings *forecast_settings(int i) {
+    return i == 1 ? &native_lag_forecast_settings : NULL;
+}
+#else
+static const double CONTACT_FRACTION[N_NMPC] = {0.0};   /* no contact gate */
+static const ExcitationForecastSettings *forecast_settings(int i) { (void)i; return NULL; }
+#endif
+
 /* fmu_src.actuator.delay_steps of actuator_delay in samples of the built sample_time, or -1
  * (logged, naming actuator_delay) if it is no whole number of them or too long. */
 static int actuator_delay_steps(const ModelContext *ctx) {
-    double delay = ctx->values[VR_ACTUATOR_DELAY], n = floor(delay / NMPC_SAMPLE_TIME + 0.5);
-    if (!(fabs(n * NMPC_SAMPLE_TIME - delay) <= 1e-6 * NMPC_SAMPLE_TIME)
-        || n < 0.0 || n > NMPC_MAX_ACTUATOR_DELAY) {
+    double sample = NLPS[0]->sample_time;
+    double delay = ctx->values[VR_ACTUATOR_DELAY], n = floor(delay / sample + 0.5);
+    if (!(fabs(n * sample - delay) <= 1e-6 * sample) || n < 0.0 || n > NATIVE_MAX_ACTUATOR_DELAY) {
         model_log(ctx, 1, "actuator_delay = %.17g s is not a whole number of %g s steps (allowed: 0, "
-                  "%g, %g, ... up to %g s)", delay, NMPC_SAMPLE_TIME, NMPC_SAMPLE_TIME,
-                  2.0 * NMPC_SAMPLE_TIME, NMPC_MAX_ACTUATOR_DELAY * NMPC_SAMPLE_TIME);
+                  "%g, %g, ... up to %g s)", delay, sample, sample, 2.0 * sample,
+                  NATIVE_MAX_ACTUATOR_DELAY * sample);
         return -1;
     }
     return (int)n;
 }
 
+/* Pointers from the data: the NMPCs, and for robust the mechanisms' settings and the ops. */
+static void bind(ModelContext *ctx) {
+    NmpcData *d = (NmpcData *)ctx->data;
+    NmpcScratch *s = (NmpcScratch *)ctx->scratch;
+    for (int i = 0; i < N_NMPC; ++i)
+        native_nmpc_bind(&s->nmpc[i], NLPS[i], &d->nmpc[i], &s->work,
+#if NATIVE_ROBUST
+                         &native_standing_residual_function
+#else
+                         NULL
+#endif
+        );
+#if NATIVE_ROBUST
+    {
+        RobustAdaptationSettings *a = &s->adaptation;
+        RobustCompositionSettings *c = &s->composition;
+        *a = d->adaptation_numbers;
+        a->identifier_settings = &d->identifier_settings;
+        a->identifier = (ActuatorIdentificationState *)d->identifier;
+        a->probe_settings = &native_probe_settings;
+        a->probe = &d->probe;
+        a->start = &s->nmpc[0].ops;
+        a->lag = &s->nmpc[1].ops;
+        a->lag_offset_settings = &native_lag_offset_settings;
+        a->lag_offset = &d->offset[1];
+        *c = d->composition_numbers;
+        c->start = &s->nmpc[0].ops;
+        c->adaptation = a;
+        c->adaptation_state = &d->adaptation;
+        c->calibration_settings = &native_calibration_settings;
+        c->calibration = &d->calibration;
+        c->slope_settings = &native_slope_settings;
+        c->slope = &d->slope;
+        s->slope_regressor.eval = (est_eval)native_slope_regressor_function.eval;
+        s->slope_regressor.arg = s->work.arg;
+        s->slope_regressor.res = s->work.res;
+        s->slope_regressor.iw = s->work.iw;
+        s->slope_regressor.w = s->work.w;
+        c->slope_regressor = &s->slope_regressor;
+        c->offset_settings = &native_start_offset_settings;
+        c->offset = &d->offset[0];
+        c->offset_next_force = &s->nmpc[0].next_tendon_force;
+        c->lag_offset_next_force = &s->nmpc[1].next_tendon_force;
+    }
+#endif
+}
+
+/* p's entries the descriptor names (NativeNlpParameters) that are FMU variables of the same
+ * name (the others, w_P and w_I of robust, are its configuration's: initialize_robust). */
+static void set_named_parameters(NativeNmpc *n, const double *v) {
+    const NativeNlpParameters *ix = &n->nlp->p_index;
+    native_nmpc_set_parameter(n, ix->force_threshold, v[VR_FORCE_THRESHOLD]);
+    native_nmpc_set_parameter(n, ix->weight_u, v[VR_WEIGHT_U]);
+    native_nmpc_set_parameter(n, ix->weight_du, v[VR_WEIGHT_DU]);
+    native_nmpc_set_parameter(n, ix->weight_force, v[VR_WEIGHT_FORCE]);
+    native_nmpc_set_parameter(n, ix->body_weight, v[VR_BODY_WEIGHT]);
+    native_nmpc_set_parameter(n, ix->tendon_slack_length, v[VR_TENDON_SLACK_LENGTH]);
+}
+
 int model_check_parameters(const ModelContext *ctx) {
+    const double *v = ctx->values;
     int ok = 1;
-    for (int i = 0; i < NMPC_N_FIXED; ++i) {
-        const VariableInfo *v = &VARIABLES[FIXED_VRS[i]];
-        double value = ctx->values[FIXED_VRS[i]], built = FIXED_VALUES[i];
+    for (int i = 0; i < NATIVE_N_FIXED; ++i) {
+        const VariableInfo *var = &VARIABLES[FIXED_VRS[i]];
+        double value = v[FIXED_VRS[i]], built = FIXED_VALUES[i];
         if (!(fabs(value - built) <= 1e-12 * fmax(1.0, fabs(built)))) {
             model_log(ctx, 1, "%s = %.17g is not supported by this native NMPC (allowed: %.17g%s%s, "
                       "the value its solver was generated for; rebuild the native FMU for another)",
-                      v->name, value, built, v->unit[0] ? " " : "", v->unit);
+                      var->name, value, built, var->unit[0] ? " " : "", var->unit);
             ok = 0;
         }
     }
-#if NMPC_QP_CONDENSED
-    { /* controller.nlp.condensing.convexity_problem: the dense QP solver needs a strictly convex QP
-       * (slack_weight_quadratic > 0 is its declared range, checked when it is set) */
-        double w_u = ctx->values[VR_WEIGHT_U], w_du = ctx->values[VR_WEIGHT_DU];
-        if (!(w_u > 0.0 || w_du > 0.0)) {
+    for (int i = 0; i < N_NMPC; ++i) {
+        /* controller.nlp.condensing.convexity_problem: the dense QP solver needs a strictly
+         * convex QP (the actuator-aware NMPC of robust has eq. 8's weights of its own) */
+        double w_u = v[VR_WEIGHT_U], w_du = v[VR_WEIGHT_DU];
+        if (i == 0 && NLPS[i]->condensed && !(w_u > 0.0 || w_du > 0.0)) {
             model_log(ctx, 1, "weight_u = %.17g and weight_du = %.17g leave the condensed QP's "
                       "Hessian without a positive-definite input block (allowed with this native "
                       "NMPC's condensed QP solver: weight_u > 0 or weight_du > 0; a build with "
@@ -133,72 +202,134 @@ int model_check_parameters(const ModelContext *ctx) {
             ok = 0;
         }
     }
-#endif
-    {
-        double delay = ctx->values[VR_INPUT_DELAY_STEPS];
-        if (!(delay >= 0.0 && delay <= NMPC_MAX_INPUT_DELAY)) {
-            model_log(ctx, 1, "input_delay_steps = %.17g is out of range (allowed: [0, %d])", delay,
-                      NMPC_MAX_INPUT_DELAY);
-            ok = 0;
-        }
+    if (!(v[VR_INPUT_DELAY_STEPS] >= 0.0 && v[VR_INPUT_DELAY_STEPS] <= NATIVE_MAX_INPUT_DELAY)) {
+        model_log(ctx, 1, "input_delay_steps = %.17g is out of range (allowed: [0, %d])",
+                  v[VR_INPUT_DELAY_STEPS], NATIVE_MAX_INPUT_DELAY);
+        ok = 0;
     }
     if (actuator_delay_steps(ctx) < 0) ok = 0;
-    if (ctx->values[VR_ACTUATOR_TIME_CONSTANT] != 0.0) {
+    if (v[VR_ACTUATOR_TIME_CONSTANT] != 0.0) {
         model_log(ctx, 1, "actuator_time_constant = %.17g s is not supported by this native NMPC "
-                  "(allowed: 0 s: it models an ideal actuator; TendonForceNmpc with configuration "
-                  "actuator_aware models a lag)", ctx->values[VR_ACTUATOR_TIME_CONSTANT]);
+                  "(allowed: 0 s: it is built for a told ideal actuator%s)",
+                  v[VR_ACTUATOR_TIME_CONSTANT],
+                  NATIVE_ROBUST ? "; an unmodelled lag is identified and handed over to the "
+                                  "actuator-aware NMPC" : "");
         ok = 0;
     }
-    if (ctx->values[VR_STANDING_CALIBRATION] != 0.0) {
-        model_log(ctx, 1, "standing_calibration = true is not supported by this native NMPC "
-                  "(allowed: false; the estimation runs in TendonForceNmpc)");
-        ok = 0;
-    }
-    if (ctx->values[VR_OFFSET_ESTIMATION] != 0.0) {
-        model_log(ctx, 1, "offset_estimation = true is not supported by this native NMPC "
-                  "(allowed: false; the estimation runs in TendonForceNmpc)");
-        ok = 0;
-    }
-    if (ctx->values[VR_ACTUATOR_FORCE_RATE_LIMIT] != 0.0) {
+    if (v[VR_ACTUATOR_FORCE_RATE_LIMIT] != 0.0) {
         model_log(ctx, 1, "actuator_force_rate_limit = %.17g N/s is not supported by this native "
                   "NMPC (allowed: 0 N/s, no limit: its NLP has no command-change bounds; "
-                  "TendonForceNmpc bounds them)", ctx->values[VR_ACTUATOR_FORCE_RATE_LIMIT]);
+                  "TendonForceNmpc bounds them)", v[VR_ACTUATOR_FORCE_RATE_LIMIT]);
         ok = 0;
     }
+#if !NATIVE_ROBUST
+    if (v[VR_STANDING_CALIBRATION] != 0.0) {
+        model_log(ctx, 1, "standing_calibration = true is not supported by this native NMPC "
+                  "(allowed: false; configuration robust calibrates, natively too)");
+        ok = 0;
+    }
+    if (v[VR_OFFSET_ESTIMATION] != 0.0) {
+        model_log(ctx, 1, "offset_estimation = true is not supported by this native NMPC "
+                  "(allowed: false; configuration robust estimates the offset, natively too)");
+        ok = 0;
+    }
+#endif
     return ok ? MODEL_OK : MODEL_ERROR;
 }
 
-static void set_bounds(NmpcData *d, double actuator_force_max) {
-    memcpy(d->lbx, NMPC_LBX, sizeof d->lbx);
-    memcpy(d->ubx, NMPC_UBX, sizeof d->ubx);
-    for (int k = 0; k < NMPC_N; ++k)
-        d->ubx[NMPC_CONTROL_INDEX[k]] = actuator_force_max / NMPC_ACTUATOR_FORCE_SCALE;
-    d->core_settings.actuator_force_max = actuator_force_max;
+#if NATIVE_ROBUST
+/* The settings' numbers that follow the FMU's parameters (the Python factories' rules,
+ * cosim/export/native/robust_build.py), then every mechanism's state reset. */
+static int initialize_robust(ModelContext *ctx, int told_delay_steps) {
+    NmpcData *d = (NmpcData *)ctx->data;
+    NmpcScratch *s = (NmpcScratch *)ctx->scratch;
+    const double *v = ctx->values;
+    int switch_cost = native_composition_template.has_cost_switch;
+    const int cost_vrs[3] = {VR_WEIGHT_U, VR_WEIGHT_DU, VR_WEIGHT_FORCE};
+    d->identifier_settings = native_identifier_settings;
+    d->identifier_settings.gravity = v[VR_GRAVITY];
+    d->identifier_settings.told_body_weight = v[VR_BODY_WEIGHT];
+    d->adaptation_numbers = native_adaptation_template;
+    d->adaptation_numbers.told_delay = v[VR_ACTUATOR_DELAY];
+    d->adaptation_numbers.told_delay_steps = told_delay_steps;
+    d->adaptation_numbers.n_sent = told_delay_steps + NATIVE_MAX_CANDIDATE_DELAY + 1;
+    if (d->adaptation_numbers.n_sent > ROBUST_MAX_SENT) {
+        model_log(ctx, 1, "input_delay_steps + actuator_delay = %d samples (allowed: at most %d "
+                  "with the identifier's candidate delays)", told_delay_steps,
+                  ROBUST_MAX_SENT - 1 - NATIVE_MAX_CANDIDATE_DELAY);
+        return MODEL_ERROR;
+    }
+    d->composition_numbers = native_composition_template;
+    /* a cost switch only with eq. 8's weights (weights a user chose hold throughout) */
+    for (int i = 0; i < 3; ++i) {
+        d->composition_numbers.unbound_cost[i] = v[cost_vrs[i]];
+        if (v[cost_vrs[i]] != NATIVE_EQ8_COST_WEIGHTS[i]) switch_cost = 0;
+    }
+    d->composition_numbers.has_cost_switch = switch_cost;
+    bind(ctx);
+    /* the actuator-aware NMPC's own run-time values (variants.actuator_adaptation) */
+    {
+        NativeNmpc *lag = &s->nmpc[1];
+        const NativeNlpParameters *ix = &lag->nlp->p_index;
+        native_nmpc_set_parameter(lag, ix->positive_work_weight, NATIVE_LAG_POSITIVE_WORK_WEIGHT);
+        native_nmpc_set_parameter(lag, ix->weight_u, NATIVE_LAG_COST_WEIGHTS[0]);
+        native_nmpc_set_parameter(lag, ix->weight_du, NATIVE_LAG_COST_WEIGHTS[1]);
+        native_nmpc_set_parameter(lag, ix->weight_force, NATIVE_LAG_COST_WEIGHTS[2]);
+        native_nmpc_set_parameter(lag, ix->weight_impulse, NATIVE_LAG_COST_WEIGHTS[3]);
+    }
+    {
+        NativeNmpc *start = &s->nmpc[0];
+        const NativeNlpParameters *ix = &start->nlp->p_index;
+        native_nmpc_set_parameter(start, ix->positive_work_weight,
+                                  NATIVE_START_POSITIVE_WORK_WEIGHT);
+        native_nmpc_set_parameter(start, ix->weight_impulse, NATIVE_START_WEIGHT_IMPULSE);
+    }
+    force_rate_offset_reset(&d->offset[1]);   /* (the start NMPC's: the composition's reset) */
+    if (robust_composition_reset(&s->composition, &d->composition) != ROBUST_OK) {
+        model_log(ctx, 1, "the robust composition's reset failed (an NMPC refused its start "
+                  "values)");
+        return MODEL_ERROR;
+    }
+    d->calibration_reported = 0;
+    return MODEL_OK;
 }
-
-/* An ideal actuator (no lag), no rate limit, no contact gate: what this build refuses otherwise
- * (model_check_parameters); delay: the commands in flight. */
-static void reset_controller(NmpcData *d, int delay) {
-    memset(d, 0, sizeof *d);
-    d->core_settings.max_command_change = INFINITY;
-    d->core_settings.horizon = NMPC_N;
-    d->core_settings.delay = delay;
-    nmpc_core_reset(&d->core_settings, &d->core);
-}
+#endif
 
 int model_initialize(ModelContext *ctx, double start_time) {
     NmpcData *d = (NmpcData *)ctx->data;
+    NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     double *v = ctx->values;
+    int input_delay = (int)v[VR_INPUT_DELAY_STEPS], delay = actuator_delay_steps(ctx);
+    double hop_frequency = v[VR_HOP_FREQUENCY], expected = 0.0;
     (void)start_time;
-    /* checked: input_delay_steps in [0, NMPC_MAX_INPUT_DELAY], the actuator's in [0, ..._ACTUATOR_DELAY] */
-    reset_controller(d, (int)v[VR_INPUT_DELAY_STEPS] + actuator_delay_steps(ctx));
-    set_bounds(d, v[VR_ACTUATOR_FORCE_MAX]);
-    if (nmpc_core_settings_changed(&d->core_settings, &d->core) != 0) {
-        model_log(ctx, 1, "actuator_force_max = %.17g N is not finite and >= 0 (allowed: [0, inf) N)",
-                  v[VR_ACTUATOR_FORCE_MAX]);
-        return MODEL_ERROR;
+    memset(d, 0, sizeof *d);
+    bind(ctx);
+    /* named_configurations.runtime_for: the forecast's expected period from hop_frequency */
+    if (hop_frequency > 0.0) expected = fmin(1.0 / hop_frequency, NATIVE_MAX_EXPECTED_PERIOD);
+    for (int i = 0; i < N_NMPC; ++i) {
+        double contact = CONTACT_FRACTION[i] * v[VR_BODY_WEIGHT];
+        int code = native_nmpc_configure(
+            &s->nmpc[i], v, v[VR_ACTUATOR_FORCE_MAX], contact, 0.0, v[VR_ACTUATOR_DELAY],
+            input_delay, v[VR_SOLVE_DEADLINE], NATIVE_MODEL_FORCE_VELOCITY_SLOPE,
+            forecast_settings(i), expected);
+        if (code == 1) {
+            model_log(ctx, 1, "actuator_force_max = %.17g N is not finite and >= 0 (allowed: "
+                      "[0, inf) N)", v[VR_ACTUATOR_FORCE_MAX]);
+            return MODEL_ERROR;
+        }
+        if (code != 0) {
+            model_log(ctx, 1, "input_delay_steps + actuator_delay = %d samples is more than the "
+                      "NMPC core's queue holds (allowed: at most %d)", input_delay + delay,
+                      NMPC_CORE_MAX_DELAY);
+            return MODEL_ERROR;
+        }
+        set_named_parameters(&s->nmpc[i], v);
     }
-    d->deadline = v[VR_SOLVE_DEADLINE];
+#if NATIVE_ROBUST
+    if (initialize_robust(ctx, input_delay + delay) != MODEL_OK) return MODEL_ERROR;
+#endif
+    v[VR_TENDON_FORCE_RATE_OFFSET] = 0.0;
+    v[VR_CALIBRATED_TENDON_SLACK_LENGTH] = native_nmpc_tendon_slack_length(&s->nmpc[0]);
     v[VR_ACTUATOR_FORCE] = 0.0;
     v[VR_SOLVE_TIME] = 0.0;
     v[VR_SOLVER_STATUS] = NMPC_CORE_OK;
@@ -210,101 +341,16 @@ int model_initialize(ModelContext *ctx, double start_time) {
 }
 
 int model_parameters_changed(ModelContext *ctx) {
-    NmpcData *d = (NmpcData *)ctx->data;
-    set_bounds(d, ctx->values[VR_ACTUATOR_FORCE_MAX]);
-    d->deadline = ctx->values[VR_SOLVE_DEADLINE];
+    NmpcScratch *s = (NmpcScratch *)ctx->scratch;
+    bind(ctx);
+    for (int i = 0; i < N_NMPC; ++i)
+        if (native_nmpc_set_limits(&s->nmpc[i], ctx->values[VR_ACTUATOR_FORCE_MAX],
+                                   ctx->values[VR_SOLVE_DEADLINE]) != 0) {
+            model_log(ctx, 1, "actuator_force_max = %.17g N is not finite and >= 0 (allowed: "
+                      "[0, inf) N)", ctx->values[VR_ACTUATOR_FORCE_MAX]);
+            return MODEL_ERROR;
+        }
     return MODEL_OK;
-}
-
-/* The outputs of a sample whose command the core made. */
-static void set_outputs(ModelContext *ctx, double force, double solve_time, int status) {
-    const NmpcData *d = (const NmpcData *)ctx->data;
-    double *v = ctx->values;
-    v[VR_ACTUATOR_FORCE] = force;
-    v[VR_SOLVE_TIME] = solve_time;
-    v[VR_SOLVER_STATUS] = status;
-    v[VR_PREDICTED_PEAK_TENDON_FORCE] = d->core.peak;
-    v[VR_DEADLINE_MISSES] = (double)d->core.deadline_misses;
-    v[VR_SOLVER_FAILURES] = (double)d->core.failures;
-    v[VR_INVALID_INPUTS] = (double)d->core.invalid_inputs;
-}
-
-/* A spin lock around CasADi's memory pool (its checkout/release are not thread-safe). */
-#if defined _MSC_VER
-#include <intrin.h>
-static volatile long pool_lock = 0;
-static void lock_pool(void) { while (_InterlockedExchange(&pool_lock, 1)) {} }
-static void unlock_pool(void) { _InterlockedExchange(&pool_lock, 0); }
-#elif defined __GNUC__
-static char pool_lock = 0;
-static void lock_pool(void) { while (__atomic_test_and_set(&pool_lock, __ATOMIC_ACQUIRE)) {} }
-static void unlock_pool(void) { __atomic_clear(&pool_lock, __ATOMIC_RELEASE); }
-#else
-static void lock_pool(void) {}
-static void unlock_pool(void) {}
-#endif
-
-/* The solver under the pool's lock (the core calls it with the nlpsol ABI; mem unused): -1 if
- * no memory object is free. */
-static int locked_solver(const double **arg, double **res, long long *iw, double *w, int mem) {
-    int status;
-    (void)mem;
-    lock_pool();
-    mem = nmpc_solver_checkout();
-    unlock_pool();
-    if (mem < 0) return -1;
-    status = nmpc_solver(arg, res, (casadi_int *)iw, w, mem);
-    lock_pool();
-    nmpc_solver_release(mem);
-    unlock_pool();
-    return status;
-}
-
-static int rollout(const double **arg, double **res, long long *iw, double *w, int mem) {
-    return nmpc_rollout(arg, res, (casadi_int *)iw, w, mem);
-}
-
-static int one_interval_step(const double **arg, double **res, long long *iw, double *w, int mem) {
-    return nmpc_step(arg, res, (casadi_int *)iw, w, mem);
-}
-
-/* The NLP as the core takes it: this instance's buffers, the generated layout and functions. */
-static NmpcCoreProblem problem(NmpcData *d, NmpcScratch *s) {
-    NmpcCoreProblem pr;
-    memset(&pr, 0, sizeof pr);
-    pr.n_w = NMPC_N_W;
-    pr.n_g = NMPC_N_G;
-    pr.n_state = NMPC_N_Z;
-    pr.n_decided = NMPC_N_STATE;
-    pr.n_intervals = NMPC_N_INTERVALS;
-    pr.x0 = d->x0, pr.p = d->p, pr.lbx = d->lbx, pr.ubx = d->ubx;
-    pr.lbg = NMPC_LBG, pr.ubg = NMPC_UBG;
-    pr.lam_x0 = d->lam_x0, pr.lam_g0 = d->lam_g0;
-    pr.x = d->x, pr.f = &d->f, pr.g = d->g, pr.lam_x = d->lam_x, pr.lam_g = d->lam_g;
-    pr.shift_w = NMPC_SHIFT_W, pr.shift_g = NMPC_SHIFT_G;
-    pr.state_index = NMPC_STATE_INDEX, pr.control_index = NMPC_CONTROL_INDEX;
-    pr.slack_index = NMPC_SLACK_INDEX, pr.decided = NMPC_DECIDED;
-    pr.state_scale = NMPC_STATE_SCALE, pr.state_offset = NMPC_STATE_OFFSET;
-    pr.actuator_force_scale = NMPC_ACTUATOR_FORCE_SCALE;
-    pr.variable_force_scale = NMPC_VARIABLE_FORCE_SCALE;
-    pr.min_tendon_force = NMPC_MIN_TENDON_FORCE;
-    pr.sample_time = NMPC_SAMPLE_TIME;
-    /* cosim/export/native/nmpc_fmu.py refuses NLPs with a forecast, a lag, an offset or a slope */
-    pr.p_model = NMPC_P_MODEL, pr.n_model = NMPC_N_P_MODEL;
-    pr.p_forecast = pr.p_applied = pr.p_offset = pr.p_slope = -1;
-    pr.solver.eval = locked_solver, pr.solver.arg = s->solver_arg, pr.solver.res = s->solver_res;
-    pr.rollout.eval = rollout, pr.rollout.arg = s->rollout_arg, pr.rollout.res = s->rollout_res;
-    pr.step.eval = one_interval_step, pr.step.arg = s->step_arg, pr.step.res = s->step_res;
-    pr.solver.iw = pr.rollout.iw = pr.step.iw = (long long *)s->iw;
-    pr.solver.w = pr.rollout.w = pr.step.w = s->w;
-    return pr;
-}
-
-/* p's entries from the FMU's parameters (Formulation.parameter_vector; the core packs the
- * measurement and the previous command) */
-static void pack_parameters(NmpcData *d, const double *v) {
-    for (int i = 0; i < NMPC_N_P; ++i)
-        if (P_PARAMETER_VRS[i] >= 0) d->p[i] = v[P_PARAMETER_VRS[i]];
 }
 
 /* ---- the sample grid: controller/fmu/sample_grid.py SampleGrid, same arithmetic ---- */
@@ -365,20 +411,70 @@ static int classify_step(ModelContext *ctx, double time, double step) {
     return STEP_MISMATCH;
 }
 
-int model_do_step(ModelContext *ctx, double time, double step) {
+/* The outputs of a sample: the command and what the NMPC that runs now reports. */
+static void set_outputs(ModelContext *ctx, const NativeNmpc *running, double force,
+                        double solve_time, int status, double peak) {
+    const NmpcCoreState *core = &running->st->core;
+    double *v = ctx->values;
+    v[VR_ACTUATOR_FORCE] = force;
+    v[VR_SOLVE_TIME] = solve_time;
+    v[VR_SOLVER_STATUS] = status;
+    v[VR_PREDICTED_PEAK_TENDON_FORCE] = peak;
+    v[VR_DEADLINE_MISSES] = (double)core->deadline_misses;
+    v[VR_SOLVER_FAILURES] = (double)core->failures;
+    v[VR_INVALID_INPUTS] = (double)core->invalid_inputs;
+    v[VR_TENDON_FORCE_RATE_OFFSET] = running->st->offset;
+    v[VR_CALIBRATED_TENDON_SLACK_LENGTH] = native_nmpc_tendon_slack_length(running);
+}
+
+/* 0 if every state restored from a host's bytes may be run on (no out-of-range index). */
+static int state_check(ModelContext *ctx) {
+    NmpcScratch *s = (NmpcScratch *)ctx->scratch;
+    for (int i = 0; i < N_NMPC; ++i)
+        if (native_nmpc_state_check(&s->nmpc[i]) != 0) return 1 + i;
+#if NATIVE_ROBUST
+    {
+        NmpcData *d = (NmpcData *)ctx->data;
+        if (actuator_identification_check_state(&d->identifier_settings,
+                                                (const ActuatorIdentificationState *)d->identifier))
+            return 10;
+        if (actuator_probe_check_state(&native_probe_settings, &d->probe)) return 11;
+        if (standing_calibration_state_check(&d->calibration)) return 12;
+        if (robust_adaptation_state_check(&s->adaptation, &d->adaptation)) return 13;
+        if (robust_composition_state_check(&s->composition, &d->composition)) return 14;
+    }
+#endif
+    return 0;
+}
+
+#if NATIVE_ROBUST
+/* The calibration's outcome, logged once (TendonForceNmpc._estimation_outputs). */
+static void report_calibration(ModelContext *ctx, double time) {
     NmpcData *d = (NmpcData *)ctx->data;
+    const StandingCalibrationOutputs *out = &d->calibration.outputs;
+    if (d->calibration_reported || !out->done) return;
+    d->calibration_reported = 1;
+    if (out->outcome == 1)
+        model_log(ctx, 0, "standing calibration at t = %.6g s: tendon_slack_length %.6g m -> "
+                  "%.6g m in the inner model", time, ctx->values[VR_TENDON_SLACK_LENGTH],
+                  out->tendon_slack_length);
+    else
+        model_warn(ctx, "standing calibration gave up at t = %.6g s: the inner model keeps "
+                   "tendon_slack_length", time);
+}
+#endif
+
+int model_do_step(ModelContext *ctx, double time, double step) {
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     const double *v = ctx->values;
-    double m[NMPC_N_MEASUREMENT], force;
-    NmpcCoreProblem pr;
-    NmpcCoreSample sample;
+    double m[ROBUST_MAX_MEASUREMENT];
     int problem_code;
+    bind(ctx);
     /* a state restored from a host's bytes is untrusted: no out-of-range index is run on */
-    problem_code = nmpc_core_state_check(&d->core_settings, &d->core);
-    if (problem_code != 0 || d->core_settings.horizon != NMPC_N || d->core_settings.lag != 0) {
-        model_log(ctx, 1, "the NMPC core's state fails its check %d (nmpc_core_state_check; "
-                  "allowed: a state of this FMU, horizon %d): a corrupt FMU state was set",
-                  problem_code, NMPC_N);
+    problem_code = state_check(ctx);
+    if (problem_code != 0) {
+        model_log(ctx, 1, "the controller's state fails its check %d (allowed: a state of this "
+                  "FMU): a corrupt FMU state was set", problem_code);
         return MODEL_ERROR;
     }
     switch (classify_step(ctx, time, step)) {
@@ -386,16 +482,32 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     case STEP_REMAINDER: return MODEL_OK; /* no sample: outputs and state stay */
     default: return MODEL_DISCARD;
     }
-    d->core.steps++;
-    for (int i = 0; i < NMPC_N_MEASUREMENT; ++i) m[i] = v[MEASUREMENT_VRS[i]];
-    pack_parameters(d, v);
-    pr = problem(d, s);
-    memset(&sample, 0, sizeof sample);
-    sample.measurement = m;
-    sample.deadline = d->deadline > 0.0 ? d->deadline : INFINITY;
-    sample.has_solution = d->has_solution;
-    force = nmpc_core_step(&d->core_settings, &d->core, &pr, &sample);
-    d->has_solution = sample.has_solution;
-    set_outputs(ctx, force, sample.solve_time, sample.status);
+    for (int i = 0; i < 5; ++i) m[i] = v[MEASUREMENT_VRS[i]];
+#if NATIVE_ROBUST
+    {
+        NmpcData *d = (NmpcData *)ctx->data;
+        RobustStepOutput out;
+        const NativeNmpc *running;
+        /* the force sensor is optional: NaN (not measured) leaves the prediction in charge */
+        robust_composition_step(&s->composition, &d->composition, m, 5,
+                                v[VR_APPLIED_ACTUATOR_FORCE], 1, &out);
+        running = &s->nmpc[robust_adaptation_running(&s->adaptation, &d->adaptation)
+                           == &s->nmpc[1].ops ? 1 : 0];
+        /* (EstimatingNmpc.step: a standing sample is OK, a failed one SOLVER_FAILURE) */
+        set_outputs(ctx, running, out.command,
+                    out.kind == ROBUST_SOLVED ? s->nmpc[out.nmpc].solve_time : 0.0, out.status,
+                    out.peak);
+        d->last_kind = out.kind;
+        report_calibration(ctx, time);
+    }
+#else
+    {
+        int status;
+        double solve_time, force;
+        force = native_nmpc_step(&s->nmpc[0], m, v[VR_APPLIED_ACTUATOR_FORCE], 1, &status,
+                                 &solve_time);
+        set_outputs(ctx, &s->nmpc[0], force, solve_time, status, s->nmpc[0].st->core.peak);
+    }
+#endif
     return MODEL_OK;
 }
