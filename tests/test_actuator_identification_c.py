@@ -254,3 +254,22 @@ def test_the_reconstruction_is_the_headers_window_mean():
         rate = (velocities[k] - velocities[k - window]) / (window * STEP)
         expected = weight - mean_force - weight / gravity * rate
         assert identifier.reconstructed == pytest.approx(expected, rel=1e-12, abs=1e-9), k
+
+
+@pytest.mark.parametrize("told", [0.0, 0.02, 0.033, 1.0])
+def test_the_c_grid_is_every_lag_with_the_told_one_times_every_delay(told):
+    """actuator_identification_grid: the lags (the told one joining them once), each once and
+    sorted, times the delays, delay by delay; the told candidate is the told lag with no extra
+    delay (the rule written out here with Python's sets, independently of the C)."""
+    s = replace(IdentifierSettings(), time_constants=(0.04, 0.0, 0.02, 0.01), delays=(3, 0, 1))
+    identifier = ActuatorIdentifier(STEP, 700.0, 9.81, told, s)
+    lags = sorted({0.04, 0.0, 0.02, 0.01, told})
+    expected = [(tau, d) for d in (0, 1, 3) for tau in lags]
+    assert [(c.time_constant, c.delay_steps) for c in identifier.candidates] == expected
+    told_candidate = identifier.candidates[identifier.c_settings.told]
+    assert (told_candidate.time_constant, told_candidate.delay_steps) == (told, 0)
+
+
+def test_the_c_grid_needs_the_told_actuator_among_the_candidates():
+    with pytest.raises(ValueError, match="told"):
+        ActuatorIdentifier(STEP, 700.0, 9.81, 0.0, replace(IdentifierSettings(), delays=(1, 2)))

@@ -121,6 +121,7 @@ def _identification_c():
     clib.check_mirror("actuator_identification_settings_size", Settings)
     return {"Settings": Settings,
             "configure": declare("configure", c_int, voidp, ctypes.POINTER(clib.EstFunction)),
+            "grid": declare("grid", c_int, voidp, voidp, c_int, voidp, c_int, c_double),
             "state_size": declare("state_size", ctypes.c_long, voidp),
             "reset": declare("reset", None, voidp, voidp),
             "check_state": declare("check_state", c_int, voidp, voidp),
@@ -246,27 +247,30 @@ class ActuatorIdentifier:
         require_in_range("gravity", gravity, 0.0, 100.0, low_inclusive=False)
         require_in_range("told_time_constant", told_time_constant, 0.0, 1.0, "s",
                          low_inclusive=True)
-        taus = sorted(set(s.time_constants) | {float(told_time_constant)})
-        grid = [(tau, int(d)) for d in sorted(set(s.delays)) for tau in taus]
-        if len(grid) > limits()["candidates"]:
-            raise ValueError(f"time_constants x delays = {len(grid)} candidates with "
-                             f"told_time_constant = {told_time_constant!r} s (allowed: at most "
-                             f"{limits()['candidates']})")
-        self.candidates = tuple(IdentifiedActuator(tau, d) for tau, d in grid)
-        self._told = self.candidates.index(IdentifiedActuator(float(told_time_constant), 0))
-        self._base_settings = s
-        self._windowed = {s.window: s}   # the settings of each window used (the noise's)
         self._c = c = _identification_c()
         config = c["Settings"](
-            n_candidates=len(grid), told=self._told, window=s.window, max_window=s.max_window,
+            window=s.window, max_window=s.max_window,
             sample_time=float(sample_time), gravity=float(gravity),
             told_body_weight=float(body_weight), memory=float(s.memory),
             min_squared_error=float(s.min_squared_error), evidence_ratio=float(s.evidence_ratio),
             reconstruction_noise=float(s.reconstruction_noise),
             significance=float(s.significance))
-        for i, (tau, d) in enumerate(grid):
-            config.time_constant[i] = tau
-            config.delay_steps[i] = d
+        # the candidates: the lags (with the told one) x the delays, the C bank's rule
+        lags = (ctypes.c_double * len(s.time_constants))(*map(float, s.time_constants))
+        delays = (ctypes.c_int * len(s.delays))(*map(int, s.delays))
+        code = c["grid"](ctypes.byref(config), lags, len(lags), delays, len(delays),
+                         float(told_time_constant))
+        if code:
+            raise ValueError(f"time_constants x delays with told_time_constant = "
+                             f"{told_time_constant!r} s: the C bank refused them "
+                             f"({_C_ERRORS[code]}; allowed: at most {limits()['candidates']} "
+                             "candidates, delay 0 among the delays)")
+        self.candidates = tuple(IdentifiedActuator(config.time_constant[i],
+                                                   int(config.delay_steps[i]))
+                                for i in range(config.n_candidates))
+        self._told = int(config.told)
+        self._base_settings = s
+        self._windowed = {s.window: s}   # the settings of each window used (the noise's)
         code = c["configure"](ctypes.byref(config), _compiled_lag_sample().pointer)
         if code:
             raise clib.EstimationLibraryError(

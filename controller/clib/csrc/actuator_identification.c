@@ -42,6 +42,57 @@ long actuator_identification_settings_size(void) {
     return (long)sizeof(ActuatorIdentificationSettings);
 }
 
+/* values[0..n) sorted ascending into out, each once; the count. */
+static int sorted_once(const double *values, int n, double *out) {
+    int count = 0;
+    for (int i = 0; i < n; ++i) {
+        int at = 0, seen = 0;
+        while (at < count && out[at] <= values[i]) {
+            if (out[at] == values[i]) seen = 1;
+            ++at;
+        }
+        if (seen) continue;
+        memmove(out + at + 1, out + at, (size_t)(count - at) * sizeof(double));
+        out[at] = values[i];
+        ++count;
+    }
+    return count;
+}
+
+int actuator_identification_grid(ActuatorIdentificationSettings *settings,
+                                 const double *time_constants, int n_lags, const int *delays,
+                                 int n_delays, double told_time_constant) {
+    double taus[AI_MAX_CANDIDATES + 1], lags[AI_MAX_CANDIDATES + 1];
+    double steps[AI_MAX_DELAY + 1], sorted_steps[AI_MAX_DELAY + 1];
+    int n_tau, n_step, n = 0, told = -1;
+    if (n_lags < 1 || n_lags > AI_MAX_CANDIDATES || n_delays < 1 || n_delays > AI_MAX_DELAY + 1)
+        return AI_BAD_CANDIDATES;
+    for (int i = 0; i < n_lags; ++i) {
+        if (!(time_constants[i] >= 0.0 && time_constants[i] <= 1.0)) return AI_BAD_NUMBER;
+        lags[i] = time_constants[i];
+    }
+    if (!(told_time_constant >= 0.0 && told_time_constant <= 1.0)) return AI_BAD_NUMBER;
+    lags[n_lags] = told_time_constant;
+    for (int i = 0; i < n_delays; ++i) {
+        if (delays[i] < 0 || delays[i] > AI_MAX_DELAY) return AI_BAD_DELAY;
+        steps[i] = (double)delays[i];
+    }
+    n_tau = sorted_once(lags, n_lags + 1, taus);
+    n_step = sorted_once(steps, n_delays, sorted_steps);
+    if (n_tau * n_step > AI_MAX_CANDIDATES) return AI_BAD_CANDIDATES;
+    if (sorted_steps[0] != 0.0) return AI_BAD_TOLD;   /* the told actuator has no extra delay */
+    for (int d = 0; d < n_step; ++d)
+        for (int t = 0; t < n_tau; ++t) {
+            if (sorted_steps[d] == 0.0 && taus[t] == told_time_constant) told = n;
+            settings->time_constant[n] = taus[t];
+            settings->delay_steps[n] = (int)sorted_steps[d];
+            ++n;
+        }
+    settings->n_candidates = n;
+    settings->told = told;
+    return AI_OK;
+}
+
 int actuator_identification_configure(ActuatorIdentificationSettings *settings,
                                       const EstFunction *lag_sample) {
     int n = settings->n_candidates, longest = 0;

@@ -139,6 +139,16 @@ typedef struct {
 /* sizeof(ActuatorIdentificationSettings), for the binding's check of its mirror. */
 long actuator_identification_settings_size(void);
 
+/* The bank's candidates from the grids: the lags time_constants[0..n_lags) [s] with the told
+ * lag told_time_constant [s] (the prior; it joins them if it is not one), each sorted and once,
+ * times the delays delays[0..n_delays) beyond the told one [samples], sorted and once, delay
+ * by delay (n_candidates, time_constant, delay_steps); told: the told lag with no extra delay
+ * (0 must be a delay). AI_OK, or AI_BAD_CANDIDATES / AI_BAD_DELAY / AI_BAD_TOLD /
+ * AI_BAD_NUMBER (nothing is changed then). */
+int actuator_identification_grid(ActuatorIdentificationSettings *settings,
+                                 const double *time_constants, int n_lags, const int *delays,
+                                 int n_delays, double told_time_constant);
+
 /* Derive the fields below the line from those above; lag_sample: (tau [s], T_s [s]) ->
  * (exp(-T_s / tau), (tau / T_s)(1 - exp(-T_s / tau))), 0 and 0 for tau = 0. AI_OK or an error
  * code (nothing is derived then). */
