@@ -28,12 +28,14 @@ NO_DEADLINE = {"solve_deadline": 0.0}
 
 
 def _loop(plant_fmu: Path, controller_fmu: Path, duration: float, plant: dict | None = None,
-          noise: tuple[float, int] | None = None) -> dict[str, np.ndarray]:
-    # the controller is told an ideal actuator whatever the plant has (an unmodelled lag)
+          noise: tuple[float, int] | None = None, told: dict | None = None
+          ) -> dict[str, np.ndarray]:
+    # the controller is told an ideal actuator whatever the plant has (an unmodelled lag),
+    # unless the case tells it
+    controller = {"actuator_time_constant": 0.0, **(told or {})}
     with CoSimulation.from_fmus(plant_fmu, controller_fmu, parameters=dict(NO_DEADLINE),
                                 component_parameters={"plant": dict(plant or {}),
-                                                      "controller": {"actuator_time_constant": 0.0}}
-                                ) as sim:
+                                                      "controller": controller}) as sim:
         hooks = ([MeasurementNoise(noise[0], noise[1], names=sim.system.to_controller)]
                  if noise else [])
         return sim.run(duration, hooks=hooks).columns
@@ -63,6 +65,11 @@ CASES = {
     "ceinms plant": {"plant": {"contraction_model": "ceinms"}},
     "degroote plant": {"plant": {"contraction_model": "degroote"}},
     "1 % sensor noise": {"noise": (0.01, 3)},
+    "told 20 ms lag": {"plant": {"actuator_time_constant": 0.02},
+                       "told": {"actuator_time_constant": 0.02}},
+    "told 10 ms lag, plant 30 ms and 3 ms delay": {
+        "plant": {"actuator_time_constant": 0.03, "actuator_delay": 0.003},
+        "told": {"actuator_time_constant": 0.01}},
     "irregular hops, 30 ms lag": {"plant": {"hop_period_variability": 0.1,
                                             "excitation_amplitude_variability": 0.2,
                                             "variability_seed": 5,
@@ -119,8 +126,8 @@ def test_native_robust_state_restores_every_mechanism_bit_for_bit(native_nmpc_fm
 
 
 @pytest.mark.parametrize(("values", "needle"), [
-    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
     ({"actuator_force_rate_limit": 1e4}, "actuator_force_rate_limit = 10000"),
+    ({"actuator_time_constant": 1.5}, "actuator_time_constant"),
 ])
 def test_native_robust_refuses_what_it_cannot_serve_by_name(native_nmpc_fmu, values, needle):
     with SteppedFmu(native_nmpc_fmu, "refused", logging_on=False) as instance:

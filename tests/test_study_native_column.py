@@ -71,35 +71,34 @@ def test_the_native_robust_column_equals_the_pythonfmu_robust(loops):
 
 
 def test_a_case_the_native_fmu_refuses_is_not_served_and_the_pythonfmu_run_stays(loops):
-    """The native twin told a lag it refuses (its line names the variable, the value and the
-    allowed range); the PythonFMU controller's run is whole, and the native column goes on with
-    the next case on a fresh instance."""
+    """The native twin told a rate limit it refuses (its line names the variable, the value and
+    the allowed range); the PythonFMU controller's run is whole, and the native column goes on
+    with the next case on a fresh instance."""
     refused = replace(native_twin(ROBUST),
-                      parameters=(*ROBUST.parameters, ("actuator_time_constant", 0.02)))
+                      parameters=(*ROBUST.parameters, ("actuator_force_rate_limit", 1e4)))
     entry = run_group([Scenario("ideal", hops=3)], [ROBUST, refused], loops)[0]
     assert "worst_peak_ratio" in entry["controllers"]["robust"]
     line = entry["controllers"]["robust_native"]["not_served"]
-    assert "actuator_time_constant = 0.02" in line and "allowed" in line
+    assert "actuator_force_rate_limit = 10000" in line and "allowed" in line
     assert "error" not in entry["controllers"]["robust_native"]
     assert entry["native_vs_pythonfmu"]["robust_native"] == {"pythonfmu": "robust",
                                                               "not_served": line}
-    # a twin told the plant's lag where it is known: refused there, served where it is not
+    # a twin told the plant's lag where it is known, and not told it where it is not: both served
     told = with_native_columns([replace(ROBUST, name="told", actuator_aware=True)], ("robust",))
     lag = with_actuator(HoppingParameters(), 0.02, 0.0)
     known, unknown = run_group([Scenario("known", lag, hops=3),
                                 Scenario("unknown", lag, hops=3, actuator_known=False)], told, loops)
-    assert "not_served" in known["controllers"]["told_native"]
-    assert "not_served" in known["native_vs_pythonfmu"]["told_native"]
-    served = unknown["native_vs_pythonfmu"]["told_native"]
-    assert served["max_tendon_force_difference_N"] < TWIN_TOLERANCE_N and served["same_verdicts"]
+    for entry in (known, unknown):
+        served = entry["native_vs_pythonfmu"]["told_native"]
+        assert served["max_tendon_force_difference_N"] < TWIN_TOLERANCE_N and served["same_verdicts"]
 
 
 def test_a_refusal_is_an_error_for_a_controller_that_is_no_twin(loops):
     """"Not served" is the native column's; any other controller's refusal stays a failed run."""
     alone = ControllerSpec("native_alone", NATIVE_FMU,
-                           (("configuration", "robust"), ("actuator_time_constant", 0.02)))
+                           (("configuration", "robust"), ("actuator_force_rate_limit", 1e4)))
     entry = run_group([Scenario("ideal", hops=2)], [alone], loops)[0]
-    assert "actuator_time_constant" in entry["controllers"]["native_alone"]["error"]
+    assert "actuator_force_rate_limit" in entry["controllers"]["native_alone"]["error"]
     assert "native_vs_pythonfmu" not in entry
 
 
@@ -160,9 +159,8 @@ def test_quick_compare_with_the_native_column(study_fmus, tmp_path):
                                      "robust_native", "predictive_pd"]
     summary = result["native_vs_pythonfmu"]["robust_native"]
     assert summary["compared"] + summary["not_served"] + summary["not_compared"] == 5
-    # served: the ideal actuator and the two lags the controller is not told; refused by name:
-    # the two it is told (the native robust build serves a told ideal actuator)
-    assert (summary["compared"], summary["not_served"]) == (3, 2)
+    # every case served: the ideal actuator, the lags the controller is told and those it is not
+    assert (summary["compared"], summary["not_served"]) == (5, 0)
     assert summary["same_verdicts"] == summary["compared"]
     for s in result["scenarios"]:
         assert "worst_peak_ratio" in s["controllers"]["robust"]
@@ -214,12 +212,13 @@ def test_the_population_native_robust_equals_the_library_robust(native_nmpc_fmu)
     assert native.commanded_force.max() > 100.0 and native.commanded_force.min() >= 0.0
 
 
-def test_the_population_native_fmu_refuses_a_told_lag_by_name(native_nmpc_fmu):
+def test_the_population_native_fmu_refuses_a_told_rate_limit_by_name(native_nmpc_fmu):
     from cosim.studies.population.native import FmuController, NotServed, start_values
 
     _options, subject, *_rest, threshold = _subject_task()
-    values = {**start_values(subject, threshold, 1000.0, "robust"), "actuator_time_constant": 0.02}
-    with pytest.raises(NotServed, match=r"actuator_time_constant = 0\.02.*allowed"):
+    values = {**start_values(subject, threshold, 1000.0, "robust"),
+              "actuator_force_rate_limit": 1e4}
+    with pytest.raises(NotServed, match=r"actuator_force_rate_limit = 10000.*allowed"):
         FmuController(native_nmpc_fmu, values, 1e-3)
 
 

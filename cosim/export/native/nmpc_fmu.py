@@ -21,10 +21,10 @@ the one it starts with and the actuator-aware one it may hand over to, and the m
 :mod:`cosim.export.native.robust_build`), ``paper`` and ``default`` (one NLP, no estimator). The
 C is that of the pythonfmu controller; only the NLPs' descriptors and the settings are
 generated. :func:`generate` refuses the others by name, and the FMU refuses at initialisation
-what it cannot serve: a told lag (``actuator_time_constant`` > 0: robust starts with another
-structure then; an unmodelled lag is identified), a told actuator force rate limit
-(``actuator_force_rate_limit`` > 0: no command-change bounds) and, with paper / default, the
-estimation switches (``standing_calibration``, ``offset_estimation``); the XML description of
+what it cannot serve: a told actuator force rate limit (``actuator_force_rate_limit`` > 0: no
+command-change bounds) and, with paper / default, a told lag (``actuator_time_constant`` > 0;
+robust serves it: the actuator-aware NMPC from the start) and the estimation switches
+(``standing_calibration``, ``offset_estimation``); the XML description of
 each says so (:data:`NATIVE_NOTES`), after the twin's, which names the
 configurations that use it. As in the twin, a value the host sets overrides the configuration
 even when it equals the start value: the built configuration's values are the start values, and
@@ -72,8 +72,9 @@ NATIVE_C_FILES = ("native_nlp.h", "native_nmpc.h", "native_nmpc.c")
 #: serve: added to their XML description (the pythonfmu twin's says which configurations use
 #: each), so that the native FMU does not differ silently from TendonForceNmpc.
 NATIVE_NOTES = {
-    "actuator_time_constant": "this native build refuses a value other than 0 at "
-                              "initialisation: it is built for a told ideal actuator",
+    "actuator_time_constant": "the native paper and default builds refuse a value other than 0 "
+                              "at initialisation (an ideal actuator); the robust build serves "
+                              "a told lag",
     "standing_calibration": "this native build refuses true at initialisation with paper and "
                             "default (robust calibrates, natively too)",
     "offset_estimation": "this native build refuses true at initialisation with paper and "
@@ -160,12 +161,13 @@ def check_served(configuration) -> None:
                          f"{configuration.runtime.actuator_force_rate_limit!r} N/s is not served "
                          "by the native NMPC (allowed: 0, no limit; TendonForceNmpc bounds the "
                          "command changes)")
-    if configuration.model.actuator.time_constant > 0.0:
-        raise ValueError(f"actuator_time_constant = {configuration.model.actuator.time_constant!r}"
-                         " s is not served by the native NMPC (allowed: 0, a told ideal actuator; "
-                         "robust identifies a lag and hands over to its actuator-aware NMPC)")
+    told_lag = configuration.model.actuator.time_constant
+    if told_lag > 0.0 and variant != ROBUST:
+        raise ValueError(f"actuator_time_constant = {told_lag!r} s is not served by the native "
+                         f"NMPC with configuration {variant!r} (allowed: 0, an ideal actuator; "
+                         "robust serves a told lag)")
     settings = configuration.settings
-    if variant == ROBUST:   # either inner model
+    if variant == ROBUST:   # either inner model, a told lag or none
         if replace(settings, inner_model=settings_for(ROBUST).inner_model) != settings_for(
                 ROBUST, configuration.model):
             raise ValueError(f"the NLP of these settings ({settings.key()}) is not robust's, "
@@ -192,9 +194,9 @@ is predicted over the commands not yet acting), actuator_delay (the actuator's t
 a whole number of sample_time, predicted through likewise) and the inner model's constants (body_weight,
 gravity, max_isometric_force, optimal_fiber_length, tendon_slack_length, pennation_angle,
 max_contraction_velocity, damping, activation_time_constant, deactivation_time_constant).
-{_configuration_text(variant)} Refused unless 0, at initialisation: actuator_time_constant
-(it is built for a told ideal actuator) and actuator_force_rate_limit (its NLP has no
-command-change bounds). Fixed by this build (other values are refused at initialisation):</p>
+{_configuration_text(variant)} Refused unless 0, at initialisation: actuator_force_rate_limit
+(its NLPs have no command-change bounds). Fixed by this build (other values are refused at
+initialisation):</p>
 <ul>{items}</ul>
 </body></html>
 """
@@ -209,27 +211,48 @@ def _configuration_text(variant: str) -> str:
                 "measured hops and hop_frequency), the force-velocity slope estimate with the "
                 "slope-scaled positive-work weight, the dF_T/dt offset estimate and the switch to "
                 "the impulse cost once a plan binds the threshold: the same C as the pythonfmu "
-                "controller runs, with the settings of its Python factories.")
+                "controller runs, with the settings of its Python factories. Told a lag "
+                "(actuator_time_constant > 0), the actuator-aware NMPC runs from the start.")
     return (f"Configuration {variant}: no estimator (standing_calibration and offset_estimation "
-            "are refused unless false); hop_frequency is accepted and unused (no periodic "
-            "forecast).")
+            "are refused unless false), an ideal actuator (actuator_time_constant refused unless "
+            "0); hop_frequency is accepted and unused (no periodic forecast).")
 
 
-def _nlps(configuration, options: nmpc.SolverOptions):
-    """({prefix: (settings, options)}, the robust composition or None): the NLPs of the build
-    and, for robust, the composition the PythonFMU controller builds (its mechanisms' settings
-    go into the sources, :mod:`cosim.export.native.robust_build`)."""
+#: The lag [s] the robust build is generated with to write the told-lag composition's settings
+#: (the actuator-aware NMPC from the start: its settings do not depend on the lag's value,
+#: which the FMU takes at run time).
+TOLD_LAG_FOR_THE_BUILD = 0.02
+
+
+def _robust_controller(parameters: Mapping[str, object], options: nmpc.SolverOptions):
+    """The robust composition the PythonFMU controller builds for these start values."""
     from controller.fmu.configuration import make_controller
 
+    configuration = _make_slave(parameters).resolved_configuration()
+    return make_controller(configuration, solver="rti", deadline=None, warm_up=False,
+                           record_solve_times=False,
+                           solver_options={"max_iterations": options.max_iterations,
+                                           "qp": options.qp})
+
+
+def _nlps(configuration, parameters: Mapping[str, object], options: nmpc.SolverOptions):
+    """({prefix: (settings, options)}, the sources of robust's mechanisms or None): the NLPs of
+    the build and, for robust, the settings of the compositions the PythonFMU controller builds
+    told an ideal actuator and told a lag (:mod:`cosim.export.native.robust_build`) with the
+    CasADi Functions they need."""
     if configuration.variant != ROBUST:
         return {START_PREFIX: (configuration.settings, options)}, None
-    controller = make_controller(configuration, solver="rti", deadline=None, warm_up=False,
-                                 record_solve_times=False,
-                                 solver_options={"max_iterations": options.max_iterations,
-                                                 "qp": options.qp})
-    lag = controller.adaptation.lag_controller
-    return {START_PREFIX: (controller.controller.settings, options),
-            LAG_PREFIX: (lag.settings, options)}, controller
+    told = float(parameters.get("actuator_time_constant", 0.0)) or TOLD_LAG_FOR_THE_BUILD
+    ideal = _robust_controller({**parameters, "actuator_time_constant": 0.0}, options)
+    told_lag = _robust_controller({**parameters, "actuator_time_constant": told}, options)
+    try:
+        lag = ideal.adaptation.lag_controller
+        nlps = {START_PREFIX: (ideal.controller.settings, options),
+                LAG_PREFIX: (lag.settings, options)}
+        return nlps, robust_build.generate(ideal, told_lag)
+    finally:
+        ideal.close()
+        told_lag.close()
 
 
 def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | None = None,
@@ -250,14 +273,13 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     check_served(configuration)
     options = nmpc.SolverOptions(max_iterations=int(slave.sqp_iterations),
                                  qp=str(getattr(slave, "qp_solver", "qrqp")))
-    nlps, composition = _nlps(configuration, options)
+    nlps, robust = _nlps(configuration, parameters, options)
     by_name = variables.by_name(rows)
     value_references = {v.name: v.value_reference for v in rows if v.causality == "parameter"}
     functions = {}
     sources: dict[str, str] = {}
-    if composition is not None:
-        source, header, functions = robust_build.generate(composition)
-        composition.close()
+    if robust is not None:
+        source, header, functions = robust
         sources[robust_build.SOURCE] = source
         sources[robust_build.HEADER] = header
     generated = nmpc.generate_nlps(sources_dir, nlps, value_references, functions)
@@ -265,7 +287,7 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     measurement = [by_name[n].value_reference for n in MEASUREMENT_NAMES]
     sample = float(configuration.settings.sample_time)
     defines = {
-        "NATIVE_ROBUST": "1" if composition is not None else "0",
+        "NATIVE_ROBUST": "1" if robust is not None else "0",
         "NATIVE_NLPS": "{" + ", ".join(f"&{prefix}_nlp" for prefix in nlps) + "}",
         "NATIVE_MEASUREMENT_VRS": "{" + ", ".join(map(str, measurement)) + "}",
         "NATIVE_N_FIXED": str(len(fixed)),

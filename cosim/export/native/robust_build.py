@@ -73,78 +73,119 @@ def c_initializer(value: object, ctype: type | None = None) -> str:
     return str(int(value))
 
 
-def _identifier_state_size(identifier) -> int:
+def _largest_identifier_state(identifier) -> int:
+    """The identifier state's size [bytes] for the largest bank its grids make (a told lag that
+    is no candidate joins the lags): what the FMU's data reserves for any told lag."""
+    from controller.estimation.actuator_identification import ActuatorIdentifier
+
+    s = identifier.settings
+    outside = max(s.time_constants) / 2.0 + 0.5   # a lag in (0, 1] s that is no candidate
+    largest = ActuatorIdentifier(identifier.sample_time, 700.0, identifier.gravity, outside, s)
     size = declare("actuator_identification_state_size", ctypes.c_long, ctypes.c_void_p)
-    return int(size(ctypes.addressof(identifier.c_settings)))
+    return int(size(ctypes.addressof(largest.c_settings)))
 
 
-def generate(controller: EstimatingNmpc) -> tuple[str, str, dict]:
-    """(native_robust.c, native_robust.h, {name: CasADi Function}) of ``controller``, the robust
-    composition built as the PythonFMU controller builds it for the FMU's start values.
-    ValueError naming what this build cannot reproduce."""
+def _check_composition(controller: EstimatingNmpc) -> None:
+    if controller.adaptation is None or controller.calibration is None \
+            or controller.slope is None or controller.offset is None:
+        raise ValueError("the native robust build needs the robust composition with every "
+                         "mechanism (configuration robust)")
+    if controller.controller.runtime.actuator_force_rate_limit > 0.0:
+        raise ValueError("actuator_force_rate_limit > 0: the native robust build has no "
+                         "command-change bounds (allowed: 0)")
+
+
+def generate(ideal: EstimatingNmpc, told_lag: EstimatingNmpc) -> tuple[str, str, dict]:
+    """(native_robust.c, native_robust.h, {name: CasADi Function}) of the robust composition
+    as the PythonFMU controller builds it for the FMU's start values, told an ideal actuator
+    (``ideal``: it starts with robust's NLP and may hand over to the actuator-aware one) and
+    told a lag (``told_lag``: it starts with the actuator-aware NLP, which has to be the same
+    as ``ideal``'s hand-over NLP). ValueError naming what this build cannot reproduce."""
+    from controller.estimation.actuator_identification import lag_sample_function
     from controller.estimation.calibration import standing_residual_function
     from controller.estimation.slope import slope_regressor_function
 
-    adaptation = controller.adaptation
-    if adaptation is None or controller.calibration is None or controller.slope is None \
-            or controller.offset is None:
-        raise ValueError("the native robust build needs the robust composition with every "
-                         "mechanism (configuration robust)")
-    start: NmpcController = controller.controller
+    for controller in (ideal, told_lag):
+        _check_composition(controller)
+    adaptation = ideal.adaptation
+    start: NmpcController = ideal.controller
     lag: NmpcController = adaptation.lag_controller
-    if lag is start:
-        raise ValueError("actuator_time_constant > 0 (a told lag): the native robust build "
-                         "serves a told ideal actuator (allowed: 0; the lag is identified)")
-    if start.runtime.actuator_force_rate_limit > 0.0:
-        raise ValueError("actuator_force_rate_limit > 0: the native robust build has no "
-                         "command-change bounds (allowed: 0)")
+    told_start: NmpcController = told_lag.controller
+    if lag is start or told_lag.adaptation.lag_controller is not told_start:
+        raise ValueError("the compositions are not told an ideal actuator and a lag")
+    if told_start.settings != lag.settings:
+        raise ValueError(f"told a lag, robust starts with {told_start.settings.key()}, which is "
+                         f"not the NLP it hands over to ({lag.settings.key()})")
     forecast = PeriodicExcitationForecast(lag.settings.sample_time,
                                           settings=lag.excitation_forecast_settings)
-    model = start.model
-    contraction = model.contraction
+    told_forecast = PeriodicExcitationForecast(told_start.settings.sample_time,
+                                               settings=told_start.excitation_forecast_settings)
+    contraction = start.model.contraction
+    identifier = adaptation.identifier.settings
     settings = [
         ("ActuatorIdentificationSettings", "native_identifier_settings",
          adaptation.identifier.c_settings),
         ("ActuatorProbeSettings", "native_probe_settings", adaptation.probe.c_settings),
         ("StandingCalibrationSettings", "native_calibration_settings",
-         controller.calibration.c_settings),
-        ("ForceVelocitySlopeSettings", "native_slope_settings", controller.slope.c_settings),
-        ("ForceRateOffsetSettings", "native_start_offset_settings", controller.offset.c_settings),
+         ideal.calibration.c_settings),
+        ("ForceVelocitySlopeSettings", "native_slope_settings", ideal.slope.c_settings),
+        ("ForceRateOffsetSettings", "native_start_offset_settings", ideal.offset.c_settings),
         ("ForceRateOffsetSettings", "native_lag_offset_settings", adaptation.lag_offset.c_settings),
         ("ExcitationForecastSettings", "native_lag_forecast_settings", forecast.c_settings),
         ("RobustAdaptationSettings", "native_adaptation_template", adaptation.c_settings),
-        ("RobustCompositionSettings", "native_composition_template", controller.c_settings),
+        ("RobustCompositionSettings", "native_composition_template", ideal.c_settings),
+        # told a lag: the actuator-aware NMPC from the start, its own offset estimator
+        ("ForceRateOffsetSettings", "native_told_lag_offset_settings", told_lag.offset.c_settings),
+        ("RobustAdaptationSettings", "native_told_lag_adaptation_template",
+         told_lag.adaptation.c_settings),
+        ("RobustCompositionSettings", "native_told_lag_composition_template",
+         told_lag.c_settings),
     ]
+    # the mechanisms told a lag that this build writes once: they must not differ
+    for name, a, b in (("probe", adaptation.probe, told_lag.adaptation.probe),
+                       ("calibration", ideal.calibration, told_lag.calibration),
+                       ("slope", ideal.slope, told_lag.slope), ("forecast", forecast, told_forecast)):
+        if bytes(a.c_settings) != bytes(b.c_settings):
+            raise ValueError(f"the {name} settings differ with a told lag (this build writes "
+                             "them once: cosim/export/native/robust_build.py)")
     eq8 = RuntimeParameters()
     cost_names = ("weight_u", "weight_du", "weight_force", "weight_impulse")
-    max_delay = max(adaptation.identifier.settings.delays)
     defines = {
-        "NATIVE_IDENTIFIER_STATE_DOUBLES": str(-(-_identifier_state_size(adaptation.identifier)
+        "NATIVE_IDENTIFIER_STATE_DOUBLES": str(-(-_largest_identifier_state(adaptation.identifier)
                                                 // 8)),
-        "NATIVE_MAX_CANDIDATE_DELAY": str(int(max_delay)),
+        "NATIVE_MAX_CANDIDATE_DELAY": str(int(max(identifier.delays))),
         "NATIVE_CONTACT_FRACTION": c_double(variants.AWARE_CONTACT_FRACTION),
         # the run-time values the FMU has no variable for (its configuration's)
         "NATIVE_START_POSITIVE_WORK_WEIGHT": c_double(start.runtime.positive_work_weight),
         "NATIVE_START_WEIGHT_IMPULSE": c_double(start.runtime.weight_impulse),
         "NATIVE_LAG_POSITIVE_WORK_WEIGHT": c_double(lag.runtime.positive_work_weight),
+        "NATIVE_TOLD_LAG_POSITIVE_WORK_WEIGHT": c_double(told_start.runtime.positive_work_weight),
+        "NATIVE_IDENTIFIER_LAGS": str(len(identifier.time_constants)),
+        "NATIVE_IDENTIFIER_DELAYS": str(len(identifier.delays)),
     }
     arrays = {
         # the actuator-aware NMPC's own cost (eq. 8's), and eq. 8's (the cost switch's condition)
         "NATIVE_LAG_COST_WEIGHTS": [getattr(lag.runtime, n) for n in cost_names],
         "NATIVE_EQ8_COST_WEIGHTS": [getattr(eq8, n) for n in cost_names],
+        # the identifier's grids (actuator_identification_grid adds the told lag at run time)
+        "NATIVE_IDENTIFIER_LAG_GRID": list(identifier.time_constants),
     }
+    int_arrays = {"NATIVE_IDENTIFIER_DELAY_GRID": [int(d) for d in identifier.delays]}
     header = ["/* native_robust.h: generated by cosim/export/native/robust_build.py from the",
-              " * robust composition the PythonFMU controller builds. Do not edit. */",
+              " * robust compositions the PythonFMU controller builds. Do not edit. */",
               "#ifndef NATIVE_ROBUST_H", "#define NATIVE_ROBUST_H", "",
               '#include "excitation_forecast.h"', '#include "robust_composition.h"', ""]
     header += [f"#define {k} {v}" for k, v in defines.items()]
     header += [f"extern const double {k}[{len(v)}];" for k, v in arrays.items()]
+    header += [f"extern const int {k}[{len(v)}];" for k, v in int_arrays.items()]
     header += [f"extern const {ctype} {name};" for ctype, name, _ in settings]
     header += ["", "#endif", ""]
     source = ['/* native_robust.c: generated by cosim/export/native/robust_build.py. Do not edit. */',
               "#include <math.h>", "#include <stddef.h>", f'#include "{HEADER}"', ""]
     source += [f"const double {k}[{len(v)}] = {{{', '.join(c_double(x) for x in v)}}};"
                for k, v in arrays.items()]
+    source += [f"const int {k}[{len(v)}] = {{{', '.join(map(str, v))}}};"
+               for k, v in int_arrays.items()]
     source += [f"const {ctype} {name} = {c_initializer(value)};" for ctype, name, value in settings]
     source.append("")
     functions = {
@@ -152,6 +193,7 @@ def generate(controller: EstimatingNmpc) -> tuple[str, str, dict]:
             float(contraction.tendon_strain_at_one_norm_force), float(contraction.tendon_sharpness),
             float(contraction.force_velocity_slope)),
         "native_slope_regressor": slope_regressor_function(),
+        "native_lag_sample": lag_sample_function(),
     }
     return "\n".join(source), "\n".join(header), functions
 

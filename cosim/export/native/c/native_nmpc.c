@@ -32,7 +32,7 @@ static NmpcCoreFunction core_function(const NativeFunction *f, NativeWork *work)
     return c;
 }
 
-static EstFunction est_function(const NativeFunction *f, NativeWork *work) {
+EstFunction native_est_function(const NativeFunction *f, NativeWork *work) {
     EstFunction e;
     e.eval = f != NULL ? (est_eval)f->eval : NULL;
     e.arg = work->arg;
@@ -232,8 +232,8 @@ void native_nmpc_bind(NativeNmpc *n, const NativeNlp *nlp, NativeNmpcState *st, 
     pr->solver = core_function(&nlp->solver, work);
     pr->rollout = core_function(&nlp->rollout, work);
     pr->step = core_function(&nlp->step, work);
-    n->next_tendon_force = est_function(&nlp->next_tendon_force, work);
-    n->standing_residual = est_function(residual, work);
+    n->next_tendon_force = native_est_function(&nlp->next_tendon_force, work);
+    n->standing_residual = native_est_function(residual, work);
     n->ops.context = n;
     n->ops.solve = op_solve;
     n->ops.send = op_send;

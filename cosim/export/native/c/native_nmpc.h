@@ -65,6 +65,9 @@ typedef struct {
     int n_base_model;               /* the model constants before the lag's tau and the slope */
 } NativeNmpc;
 
+/* f as a mechanism takes it (estimation.h), with the instance's work (f NULL: no eval). */
+EstFunction native_est_function(const NativeFunction *f, NativeWork *work);
+
 /* Bind nlp, the state and the work (no state changes); residual: the standing calibration's
  * residual (NULL: none). */
 void native_nmpc_bind(NativeNmpc *n, const NativeNlp *nlp, NativeNmpcState *st, NativeWork *work,

@@ -68,8 +68,8 @@ typedef struct {
     ActuatorIdentificationSettings identifier_settings;   /* with the FMU's gravity, weight */
     RobustAdaptationSettings adaptation_numbers;          /* (pointers NULL: set in scratch) */
     RobustCompositionSettings composition_numbers;
+    int told_lag;            /* told a lag: the actuator-aware NMPC from the start */
     int calibration_reported;
-    int last_kind;
 #endif
     int grid_started;                      /* the sample grid (controller.fmu.sample_grid.SampleGrid) */
     double grid_origin;                    /* t_0 [s]: the first communication point */
@@ -131,36 +131,35 @@ static void bind(ModelContext *ctx) {
 #endif
         );
 #if NATIVE_ROBUST
-    {
+    {   /* told a lag, the actuator-aware NMPC (nmpc[1]) is also the one it starts with */
         RobustAdaptationSettings *a = &s->adaptation;
         RobustCompositionSettings *c = &s->composition;
+        NativeNmpc *start = &s->nmpc[d->told_lag ? 1 : 0], *lag = &s->nmpc[1];
         *a = d->adaptation_numbers;
         a->identifier_settings = &d->identifier_settings;
         a->identifier = (ActuatorIdentificationState *)d->identifier;
         a->probe_settings = &native_probe_settings;
         a->probe = &d->probe;
-        a->start = &s->nmpc[0].ops;
-        a->lag = &s->nmpc[1].ops;
-        a->lag_offset_settings = &native_lag_offset_settings;
-        a->lag_offset = &d->offset[1];
+        a->start = &start->ops;
+        a->lag = &lag->ops;
+        a->lag_offset_settings = d->told_lag ? &native_told_lag_offset_settings
+                                             : &native_lag_offset_settings;
+        a->lag_offset = &d->offset[d->told_lag ? 0 : 1];
         *c = d->composition_numbers;
-        c->start = &s->nmpc[0].ops;
+        c->start = &start->ops;
         c->adaptation = a;
         c->adaptation_state = &d->adaptation;
         c->calibration_settings = &native_calibration_settings;
         c->calibration = &d->calibration;
         c->slope_settings = &native_slope_settings;
         c->slope = &d->slope;
-        s->slope_regressor.eval = (est_eval)native_slope_regressor_function.eval;
-        s->slope_regressor.arg = s->work.arg;
-        s->slope_regressor.res = s->work.res;
-        s->slope_regressor.iw = s->work.iw;
-        s->slope_regressor.w = s->work.w;
+        s->slope_regressor = native_est_function(&native_slope_regressor_function, &s->work);
         c->slope_regressor = &s->slope_regressor;
-        c->offset_settings = &native_start_offset_settings;
+        c->offset_settings = d->told_lag ? &native_told_lag_offset_settings
+                                         : &native_start_offset_settings;
         c->offset = &d->offset[0];
-        c->offset_next_force = &s->nmpc[0].next_tendon_force;
-        c->lag_offset_next_force = &s->nmpc[1].next_tendon_force;
+        c->offset_next_force = &start->next_tendon_force;
+        c->lag_offset_next_force = &lag->next_tendon_force;
     }
 #endif
 }
@@ -208,14 +207,14 @@ int model_check_parameters(const ModelContext *ctx) {
         ok = 0;
     }
     if (actuator_delay_steps(ctx) < 0) ok = 0;
+#if !NATIVE_ROBUST
     if (v[VR_ACTUATOR_TIME_CONSTANT] != 0.0) {
         model_log(ctx, 1, "actuator_time_constant = %.17g s is not supported by this native NMPC "
-                  "(allowed: 0 s: it is built for a told ideal actuator%s)",
-                  v[VR_ACTUATOR_TIME_CONSTANT],
-                  NATIVE_ROBUST ? "; an unmodelled lag is identified and handed over to the "
-                                  "actuator-aware NMPC" : "");
+                  "(allowed: 0 s: its configuration models an ideal actuator; configuration "
+                  "robust serves a told lag)", v[VR_ACTUATOR_TIME_CONSTANT]);
         ok = 0;
     }
+#endif
     if (v[VR_ACTUATOR_FORCE_RATE_LIMIT] != 0.0) {
         model_log(ctx, 1, "actuator_force_rate_limit = %.17g N/s is not supported by this native "
                   "NMPC (allowed: 0 N/s, no limit: its NLP has no command-change bounds; "
@@ -244,12 +243,28 @@ static int initialize_robust(ModelContext *ctx, int told_delay_steps) {
     NmpcData *d = (NmpcData *)ctx->data;
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     const double *v = ctx->values;
-    int switch_cost = native_composition_template.has_cost_switch;
     const int cost_vrs[3] = {VR_WEIGHT_U, VR_WEIGHT_DU, VR_WEIGHT_FORCE};
+    const RobustCompositionSettings *composition = d->told_lag
+        ? &native_told_lag_composition_template : &native_composition_template;
+    int switch_cost = composition->has_cost_switch, code;
+    EstFunction lag_sample = native_est_function(&native_lag_sample_function, &s->work);
+    /* the identifier's bank for the lag it is told (actuator_identification_grid, _configure:
+     * variants.actuator_adaptation's ActuatorIdentifier), its gravity and told weight */
     d->identifier_settings = native_identifier_settings;
     d->identifier_settings.gravity = v[VR_GRAVITY];
     d->identifier_settings.told_body_weight = v[VR_BODY_WEIGHT];
-    d->adaptation_numbers = native_adaptation_template;
+    code = actuator_identification_grid(&d->identifier_settings, NATIVE_IDENTIFIER_LAG_GRID,
+                                        NATIVE_IDENTIFIER_LAGS, NATIVE_IDENTIFIER_DELAY_GRID,
+                                        NATIVE_IDENTIFIER_DELAYS, v[VR_ACTUATOR_TIME_CONSTANT]);
+    if (code == AI_OK) code = actuator_identification_configure(&d->identifier_settings, &lag_sample);
+    if (code != AI_OK || actuator_identification_state_size(&d->identifier_settings)
+                             > (long)sizeof d->identifier) {
+        model_log(ctx, 1, "the actuator identification refuses its bank for actuator_time_constant "
+                  "= %.17g s (code %d; allowed: [0, 1] s)", v[VR_ACTUATOR_TIME_CONSTANT], code);
+        return MODEL_ERROR;
+    }
+    d->adaptation_numbers = d->told_lag ? native_told_lag_adaptation_template
+                                        : native_adaptation_template;
     d->adaptation_numbers.told_delay = v[VR_ACTUATOR_DELAY];
     d->adaptation_numbers.told_delay_steps = told_delay_steps;
     d->adaptation_numbers.n_sent = told_delay_steps + NATIVE_MAX_CANDIDATE_DELAY + 1;
@@ -259,7 +274,7 @@ static int initialize_robust(ModelContext *ctx, int told_delay_steps) {
                   ROBUST_MAX_SENT - 1 - NATIVE_MAX_CANDIDATE_DELAY);
         return MODEL_ERROR;
     }
-    d->composition_numbers = native_composition_template;
+    d->composition_numbers = *composition;
     /* a cost switch only with eq. 8's weights (weights a user chose hold throughout) */
     for (int i = 0; i < 3; ++i) {
         d->composition_numbers.unbound_cost[i] = v[cost_vrs[i]];
@@ -267,22 +282,22 @@ static int initialize_robust(ModelContext *ctx, int told_delay_steps) {
     }
     d->composition_numbers.has_cost_switch = switch_cost;
     bind(ctx);
-    /* the actuator-aware NMPC's own run-time values (variants.actuator_adaptation) */
-    {
+    if (d->told_lag) {   /* the actuator-aware NMPC from the start: the configuration's w_P */
         NativeNmpc *lag = &s->nmpc[1];
+        native_nmpc_set_parameter(lag, lag->nlp->p_index.positive_work_weight,
+                                  NATIVE_TOLD_LAG_POSITIVE_WORK_WEIGHT);
+    } else {   /* the one it may hand over to has its own run-time values (actuator_adaptation) */
+        NativeNmpc *lag = &s->nmpc[1], *start = &s->nmpc[0];
         const NativeNlpParameters *ix = &lag->nlp->p_index;
         native_nmpc_set_parameter(lag, ix->positive_work_weight, NATIVE_LAG_POSITIVE_WORK_WEIGHT);
         native_nmpc_set_parameter(lag, ix->weight_u, NATIVE_LAG_COST_WEIGHTS[0]);
         native_nmpc_set_parameter(lag, ix->weight_du, NATIVE_LAG_COST_WEIGHTS[1]);
         native_nmpc_set_parameter(lag, ix->weight_force, NATIVE_LAG_COST_WEIGHTS[2]);
         native_nmpc_set_parameter(lag, ix->weight_impulse, NATIVE_LAG_COST_WEIGHTS[3]);
-    }
-    {
-        NativeNmpc *start = &s->nmpc[0];
-        const NativeNlpParameters *ix = &start->nlp->p_index;
-        native_nmpc_set_parameter(start, ix->positive_work_weight,
+        native_nmpc_set_parameter(start, start->nlp->p_index.positive_work_weight,
                                   NATIVE_START_POSITIVE_WORK_WEIGHT);
-        native_nmpc_set_parameter(start, ix->weight_impulse, NATIVE_START_WEIGHT_IMPULSE);
+        native_nmpc_set_parameter(start, start->nlp->p_index.weight_impulse,
+                                  NATIVE_START_WEIGHT_IMPULSE);
     }
     force_rate_offset_reset(&d->offset[1]);   /* (the start NMPC's: the composition's reset) */
     if (robust_composition_reset(&s->composition, &d->composition) != ROBUST_OK) {
@@ -303,13 +318,18 @@ int model_initialize(ModelContext *ctx, double start_time) {
     double hop_frequency = v[VR_HOP_FREQUENCY], expected = 0.0;
     (void)start_time;
     memset(d, 0, sizeof *d);
+#if NATIVE_ROBUST
+    d->told_lag = v[VR_ACTUATOR_TIME_CONSTANT] > 0.0;
+#endif
     bind(ctx);
     /* named_configurations.runtime_for: the forecast's expected period from hop_frequency */
     if (hop_frequency > 0.0) expected = fmin(1.0 / hop_frequency, NATIVE_MAX_EXPECTED_PERIOD);
     for (int i = 0; i < N_NMPC; ++i) {
         double contact = CONTACT_FRACTION[i] * v[VR_BODY_WEIGHT];
+        /* the told lag is the actuator-aware NMPC's (model_check_parameters: robust only) */
+        double told_lag = NLPS[i]->lag ? v[VR_ACTUATOR_TIME_CONSTANT] : 0.0;
         int code = native_nmpc_configure(
-            &s->nmpc[i], v, v[VR_ACTUATOR_FORCE_MAX], contact, 0.0, v[VR_ACTUATOR_DELAY],
+            &s->nmpc[i], v, v[VR_ACTUATOR_FORCE_MAX], contact, told_lag, v[VR_ACTUATOR_DELAY],
             input_delay, v[VR_SOLVE_DEADLINE], NATIVE_MODEL_FORCE_VELOCITY_SLOPE,
             forecast_settings(i), expected);
         if (code == 1) {
@@ -495,9 +515,8 @@ int model_do_step(ModelContext *ctx, double time, double step) {
                            == &s->nmpc[1].ops ? 1 : 0];
         /* (EstimatingNmpc.step: a standing sample is OK, a failed one SOLVER_FAILURE) */
         set_outputs(ctx, running, out.command,
-                    out.kind == ROBUST_SOLVED ? s->nmpc[out.nmpc].solve_time : 0.0, out.status,
+                    out.kind == ROBUST_SOLVED ? running->solve_time : 0.0, out.status,
                     out.peak);
-        d->last_kind = out.kind;
         report_calibration(ctx, time);
     }
 #else
