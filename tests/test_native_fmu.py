@@ -834,7 +834,7 @@ def test_native_nmpc_accepts_only_its_built_configuration(native_default_nmpc_fm
     ({"offset_estimation": True}, "offset_estimation"),
     ({"standing_calibration": True}, "standing_calibration"),
     ({"actuator_force_rate_limit": 20000.0}, "actuator_force_rate_limit = 20000.0"),
-    ({"configuration": "robust", "actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
+    ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
     ({"configuration": "robust", "actuator_force_rate_limit": 1e4},
      "actuator_force_rate_limit = 10000.0"),
 ])

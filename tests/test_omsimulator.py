@@ -138,7 +138,7 @@ def test_export_ssp_takes_the_native_pair_or_any_other_fmus(tmp_path, capsys):
 
 
 #: Peak actuator force [N] of our Jacobi run of each pair (docs/other-tools.md).
-JACOBI_ACTUATOR_PEAK = {"native": 580.2, "pythonfmu": 1000.0}
+JACOBI_ACTUATOR_PEAK = {"native": 1000.0, "pythonfmu": 1000.0}
 
 
 def environment(pair: str) -> dict[str, str] | None:
@@ -154,7 +154,7 @@ def test_the_exported_package_runs_in_omsimulator_3_of_3(home, packages, pair):
     segfault after the results are written), which comes with the hardening work."""
     reference = our_jacobi_peaks(packages[pair])
     assert reference["tendon_force"] == pytest.approx(1500.0, abs=0.05)
-    # the native NMPC runs configuration = default, the pythonfmu one its default, robust
+    # both NMPCs run their start value, robust (the same controller: the same peaks)
     assert reference["actuator_force"] == pytest.approx(JACOBI_ACTUATOR_PEAK[pair], abs=0.05)
     for run_index in range(RUNS):
         run = omsimulator.run_omsimulator(packages[pair], STOP_TIME, home, env=environment(pair))
@@ -176,8 +176,9 @@ def test_the_command_line_runs_the_native_pair(home, packages, capsys, monkeypat
     out = capsys.readouterr().out.strip().splitlines()
     assert code == 0, out
     assert out[-1].startswith("OMSimulator exit code 0, 0 errors, ")
-    assert "peak plant.tendon_force 1499.99998" in out[-1]
-    assert "peak controller.actuator_force 580.2494" in out[-1]
+    # robust, the native build's configuration (our Jacobi run's peaks)
+    assert "peak plant.tendon_force 1499.9999" in out[-1]
+    assert "peak controller.actuator_force 1000" in out[-1]
 
 
 def test_omsimulator_reads_the_step_from_the_annotation(home, fmu_dir, tmp_path_factory,
