@@ -109,7 +109,9 @@ def test_the_controller_package_shows_its_layers():
 #: argparse's parser internals (the help texts of every option).
 THIRD_PARTY_PRIVATE = frozenset({
     "_get_fmu_state", "_set_fmu_state", "_fmu_state_to_bytes", "_fmu_state_from_bytes",
-    "_actions", "_SubParsersAction", "_HelpAction", "_get_formatter", "_expand_help"})
+    "_actions", "_SubParsersAction", "_HelpAction", "_get_formatter", "_expand_help",
+    # ctypes' documented class attributes of a Structure and an Array type
+    "_fields_", "_type_"})
 
 
 def private_reach_ins(path: Path) -> list[str]:

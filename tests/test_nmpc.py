@@ -452,10 +452,13 @@ def test_input_delay_steps_is_checked(delay):
 # Inner-model constants are NLP parameters (one compiled solver for every value)
 # ------------------------------------------------------------------------------------------------
 
-#: Closed loops recorded before the model constants became NLP parameters (commit 667d2b5, when
-#: each model had its own compiled solver): simulate_closed_loop(NmpcController(deadline=None),
-#: 1 s), the default configuration's NMPC then, for the default model ("warm_*") and for
-#: body_weight = 800 N ("w800_*").
+#: Closed loops simulate_closed_loop(NmpcController(deadline=None), 1 s) of the default
+#: configuration's NMPC (qrqp), for the default model ("nominal_*") and for body_weight = 800 N
+#: ("w800_*"). First recorded before the model constants became NLP parameters (commit 667d2b5,
+#: when each model had its own compiled solver); recorded again when the warm-up stopped
+#: keeping its standing iterate (issue 27: the first solve is a cold start, as in the native
+#: FMU). The warm-started loops of 667d2b5 differ from these by up to 4.3e-5 N (nominal) and
+#: by 3.7e-6 N after 50 samples: the slow convergence of the one-iteration RTI from two starts.
 RECORDED = ROOT / "tests" / "data" / "nmpc_closed_loop_recorded.npz"
 
 
@@ -498,12 +501,12 @@ def test_model_constants_share_one_compiled_solver(tmp_path, monkeypatch, qp):
         finally:
             controller.close()
     assert len(compiles) == 1 and len(set(paths.values())) == 1
-    assert [p.name for p in tmp_path.glob("*.so")] == [paths["nominal"].name]
+    # (the NMPC core's own library may be compiled there too, when this process has not yet)
+    assert [p.name for p in tmp_path.glob("nmpc_solver*.so")] == [paths["nominal"].name]
     for name in ("nominal", "w800") if qp == "qrqp" else ("nominal",):
-        prefix = "warm" if name == "nominal" else name
-        np.testing.assert_array_equal(loops[name].time, recorded["warm_time"])
-        assert _relative_error(loops[name].actuator_force, recorded[f"{prefix}_actuator_force"]) < 1e-9
-        assert _relative_error(loops[name].tendon_force, recorded[f"{prefix}_tendon_force"]) < 1e-9
+        np.testing.assert_array_equal(loops[name].time, recorded["time"])
+        assert _relative_error(loops[name].actuator_force, recorded[f"{name}_actuator_force"]) < 1e-9
+        assert _relative_error(loops[name].tendon_force, recorded[f"{name}_tendon_force"]) < 1e-9
     # the constants do act: another F0 or body weight gives another closed loop
     for name in ("w800", "f0"):
         assert np.max(np.abs(loops[name].actuator_force - loops["nominal"].actuator_force)) > 10.0

@@ -262,10 +262,11 @@ def _fnv1a64(data: bytes) -> int:
     return value
 
 
-def test_the_native_fmu_steps_no_forged_core_state(native_nmpc_fmu):
+def test_the_native_fmu_steps_no_forged_core_state(native_default_nmpc_fmu):
     """A well-formed serialised state (right size, tag, checksum) whose NMPC core holds a plan
     age far outside its plan is restored, but the next doStep refuses it by the core's state
-    check (fmi2Error) instead of reading beyond the plan."""
+    check (fmi2Error) instead of reading beyond the plan. (The native build of configuration
+    default: every sample solves, so the counters are known; robust's standing samples do not.)"""
     from fmpy.fmi1 import FMICallException
 
     from tests.fmu_stepping import SteppedFmu
@@ -273,7 +274,7 @@ def test_the_native_fmu_steps_no_forged_core_state(native_nmpc_fmu):
     steps = 30
     loaded = {"tendon_force": 900.0, "mtu_length": 0.36, "mtu_velocity": -0.1,
               "activation": 0.5, "excitation": 1.0}
-    with SteppedFmu(native_nmpc_fmu, "saver").start(solve_deadline=0.0) as fmu:
+    with SteppedFmu(native_default_nmpc_fmu, "saver").start(solve_deadline=0.0) as fmu:
         for k in range(steps):
             fmu.set(**loaded)
             fmu.step(k * 1e-3, 1e-3)
@@ -287,7 +288,7 @@ def test_the_native_fmu_steps_no_forged_core_state(native_nmpc_fmu):
     assert at >= 0 and data.find(pattern, at + 1) < 0
     data[at + 48:at + 52] = struct.pack("<i", 10 ** 6)
     data[-8:] = struct.pack("<Q", _fnv1a64(bytes(data[:-8])))
-    with SteppedFmu(native_nmpc_fmu, "forged").start(solve_deadline=0.0) as fmu:
+    with SteppedFmu(native_default_nmpc_fmu, "forged").start(solve_deadline=0.0) as fmu:
         state = fmu.deserialise_state(bytes(data))
         fmu.set_state(state)
         fmu.set(**loaded)

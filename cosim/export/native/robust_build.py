@@ -46,12 +46,9 @@ def c_double(value: float) -> str:
     return repr(float(value))
 
 
-_POINTER_TYPES = (ctypes.c_void_p, ctypes.c_char_p)
-
-
 def _is_pointer(ctype: type) -> bool:
-    return (ctype in _POINTER_TYPES or issubclass(ctype, ctypes._Pointer)   # noqa: SLF001
-            or issubclass(ctype, ctypes._CFuncPtr))   # noqa: SLF001 (ctypes' own base classes)
+    """The mirrors declare every pointer of a settings struct as c_void_p (the host's)."""
+    return ctype is ctypes.c_void_p
 
 
 def c_initializer(value: object, ctype: type | None = None) -> str:
@@ -60,17 +57,20 @@ def c_initializer(value: object, ctype: type | None = None) -> str:
     ctype = ctype or type(value)
     if isinstance(ctype, type) and issubclass(ctype, ctypes.Structure):
         parts = [f".{name} = {c_initializer(getattr(value, name), field_type)}"
-                 for name, field_type, *_ in ctype._fields_]   # noqa: SLF001
+                 for name, field_type, *_ in ctype._fields_]   # ctypes' documented protocol
         return "{" + ", ".join(parts) + "}"
     if isinstance(ctype, type) and issubclass(ctype, ctypes.Array):
-        return "{" + ", ".join(c_initializer(v, ctype._type_) for v in value) + "}"   # noqa: SLF001
-    if isinstance(ctype, type) and _is_pointer(ctype):
+        return "{" + ", ".join(c_initializer(v, ctype._type_) for v in value) + "}"
+    if _is_pointer(ctype):
         return "NULL"
     if ctype in (ctypes.c_double, ctypes.c_float):
         return c_double(float(value))
     if ctype in (ctypes.c_longlong, ctypes.c_int64):
         return f"{int(value)}LL"
-    return str(int(value))
+    if ctype in (ctypes.c_int, ctypes.c_long, ctypes.c_short, ctypes.c_uint8):
+        return str(int(value))
+    raise ValueError(f"a field of type {ctype!r} (allowed in a settings struct: numbers, arrays, "
+                     "structs, c_void_p)")
 
 
 def _largest_identifier_state(identifier) -> int:

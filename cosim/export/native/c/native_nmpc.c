@@ -367,6 +367,18 @@ double native_nmpc_tendon_slack_length(const NativeNmpc *n) {
     return n->st->p[n->nlp->p_index.tendon_slack_length];
 }
 
+const char *native_nmpc_check_name(int code) {
+    switch (code) {
+    case 1: return "its horizon or actuator model";
+    case 2: return "nmpc_core_settings_check";
+    case 3: return "nmpc_core_state_check";
+    case 4: return "excitation_forecast_state_check";
+    case 5: return "has_solution";
+    case 6: return "input_delay_steps";
+    default: return "a check";
+    }
+}
+
 int native_nmpc_state_check(const NativeNmpc *n) {
     const NativeNmpcState *st = n->st;
     if (st->core_settings.horizon != n->nlp->horizon || st->core_settings.lag != n->nlp->lag)

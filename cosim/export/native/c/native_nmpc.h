@@ -101,7 +101,9 @@ double native_nmpc_step(NativeNmpc *n, const double *measurement, double applied
 /* The inner model's tendon slack length [m] in use. */
 double native_nmpc_tendon_slack_length(const NativeNmpc *n);
 
-/* 0 if a restored state fits: the core's check, the forecast's, the flags. */
+/* 0 if a restored state fits: the core's check, the forecast's, the flags; else the number of
+ * the failed check, which native_nmpc_check_name names. */
 int native_nmpc_state_check(const NativeNmpc *n);
+const char *native_nmpc_check_name(int code);
 
 #endif

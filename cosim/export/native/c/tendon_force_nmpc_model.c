@@ -447,24 +447,35 @@ static void set_outputs(ModelContext *ctx, const NativeNmpc *running, double for
     v[VR_CALIBRATED_TENDON_SLACK_LENGTH] = native_nmpc_tendon_slack_length(running);
 }
 
-/* 0 if every state restored from a host's bytes may be run on (no out-of-range index). */
-static int state_check(ModelContext *ctx) {
+/* NULL if every state restored from a host's bytes may be run on (no out-of-range index), else
+ * the name of the check that fails (and of its part in *part). */
+static const char *state_check(ModelContext *ctx, const char **part) {
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
-    for (int i = 0; i < N_NMPC; ++i)
-        if (native_nmpc_state_check(&s->nmpc[i]) != 0) return 1 + i;
+    for (int i = 0; i < N_NMPC; ++i) {
+        int code = native_nmpc_state_check(&s->nmpc[i]);
+        if (code != 0) {
+            *part = NLPS[i]->name;
+            return native_nmpc_check_name(code);
+        }
+    }
 #if NATIVE_ROBUST
     {
         NmpcData *d = (NmpcData *)ctx->data;
+        *part = "the robust composition";
         if (actuator_identification_check_state(&d->identifier_settings,
                                                 (const ActuatorIdentificationState *)d->identifier))
-            return 10;
-        if (actuator_probe_check_state(&native_probe_settings, &d->probe)) return 11;
-        if (standing_calibration_state_check(&d->calibration)) return 12;
-        if (robust_adaptation_state_check(&s->adaptation, &d->adaptation)) return 13;
-        if (robust_composition_state_check(&s->composition, &d->composition)) return 14;
+            return "actuator_identification_check_state";
+        if (actuator_probe_check_state(&native_probe_settings, &d->probe))
+            return "actuator_probe_check_state";
+        if (standing_calibration_state_check(&d->calibration))
+            return "standing_calibration_state_check";
+        if (robust_adaptation_state_check(&s->adaptation, &d->adaptation))
+            return "robust_adaptation_state_check";
+        if (robust_composition_state_check(&s->composition, &d->composition))
+            return "robust_composition_state_check";
     }
 #endif
-    return 0;
+    return NULL;
 }
 
 #if NATIVE_ROBUST
@@ -488,13 +499,13 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     NmpcScratch *s = (NmpcScratch *)ctx->scratch;
     const double *v = ctx->values;
     double m[ROBUST_MAX_MEASUREMENT];
-    int problem_code;
+    const char *failed, *part = "";
     bind(ctx);
     /* a state restored from a host's bytes is untrusted: no out-of-range index is run on */
-    problem_code = state_check(ctx);
-    if (problem_code != 0) {
-        model_log(ctx, 1, "the controller's state fails its check %d (allowed: a state of this "
-                  "FMU): a corrupt FMU state was set", problem_code);
+    failed = state_check(ctx, &part);
+    if (failed != NULL) {
+        model_log(ctx, 1, "the controller's state fails %s of %s (allowed: a state of this "
+                  "FMU): a corrupt FMU state was set", failed, part);
         return MODEL_ERROR;
     }
     switch (classify_step(ctx, time, step)) {
