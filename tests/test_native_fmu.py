@@ -833,10 +833,7 @@ def test_native_nmpc_accepts_only_its_built_configuration(native_default_nmpc_fm
     ({"configuration": "actuator_aware"}, "configuration = 'actuator_aware'"),
     ({"offset_estimation": True}, "offset_estimation"),
     ({"standing_calibration": True}, "standing_calibration"),
-    ({"actuator_force_rate_limit": 20000.0}, "actuator_force_rate_limit = 20000.0"),
     ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),
-    ({"configuration": "robust", "actuator_force_rate_limit": 1e4},
-     "actuator_force_rate_limit = 10000.0"),
 ])
 def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
     from controller.fmu.configuration import configure
@@ -847,9 +844,12 @@ def test_native_nmpc_generation_refuses_configurations_by_name(changes, needle):
               "configuration": "default"}
     for served in nmpc_fmu.SERVED_CONFIGURATIONS:
         for inner in ("linearised", "full_range"):
-            nmpc_fmu.check_served(configure({**values, "configuration": served,
-                                             "inner_model": inner},
-                                            chosen={"configuration", "inner_model"}))
+            # a told rate limit too: a build for it has the rate-limited NLPs
+            for rate_limit in (0.0, 1e4):
+                nmpc_fmu.check_served(configure(
+                    {**values, "configuration": served, "inner_model": inner,
+                     "actuator_force_rate_limit": rate_limit},
+                    chosen={"configuration", "inner_model"}))
     with pytest.raises(ValueError, match=needle):
         nmpc_fmu.check_served(configure({**values, **changes},
                                         chosen={"configuration", *changes}))

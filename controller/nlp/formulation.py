@@ -697,6 +697,13 @@ class Formulation:
         """Position of ``name`` in p (:attr:`parameter_names`)."""
         return self._index[name]
 
+    @property
+    def command_spacing(self) -> np.ndarray:
+        """(N,) time between command k-1 and command k [s] (a sample for the first, then the
+        previous interval's length): the command-change row k's bound is +-R times it, scaled
+        (:meth:`bounds`). A copy."""
+        return self._command_spacing.copy()
+
     def bounds(self, actuator_force_max: float, actuator_force_rate_limit: float = 0.0
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(lbx, ubx, lbg, ubg): 0 <= u <= u_max, s >= 0, states free, g as built; with

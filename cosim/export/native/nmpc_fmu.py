@@ -21,14 +21,24 @@ the one it starts with and the actuator-aware one it may hand over to, and the m
 :mod:`cosim.export.native.robust_build`), ``paper`` and ``default`` (one NLP, no estimator). The
 C is that of the pythonfmu controller; only the NLPs' descriptors and the settings are
 generated. :func:`generate` refuses the others by name, and the FMU refuses at initialisation
-what it cannot serve: a told actuator force rate limit (``actuator_force_rate_limit`` > 0: no
-command-change bounds) and, with paper / default, a told lag (``actuator_time_constant`` > 0;
-robust serves it: the actuator-aware NMPC from the start) and the estimation switches
-(``standing_calibration``, ``offset_estimation``); the XML description of
-each says so (:data:`NATIVE_NOTES`), after the twin's, which names the
-configurations that use it. As in the twin, a value the host sets overrides the configuration
-even when it equals the start value: the built configuration's values are the start values, and
-each fixed one is checked against the built value, so the two FMUs agree on every value.
+what it cannot serve: with paper / default a told lag (``actuator_time_constant`` > 0; robust
+serves it: the actuator-aware NMPC from the start) and the estimation switches
+(``standing_calibration``, ``offset_estimation``); the XML description of each says so
+(:data:`NATIVE_NOTES`), after the twin's, which names the configurations that use it.
+
+A told actuator force rate limit (``actuator_force_rate_limit`` > 0) is a structure chosen at
+build time, as it is the NLP's in the PythonFMU controller (the command-change rows,
+``FormulationSettings.actuator_rate_limit``; robust then starts with
+``variants.ROBUST_RATE_LIMITED_SETTINGS`` and hands over to its actuator-aware twin):
+``spec({"actuator_force_rate_limit": R})`` with R > 0 builds those NLPs (and robust's mechanisms
+as the PythonFMU controller composes them for R), and the FMU serves every told R > 0 at run
+time (the rows' bounds and the core's largest command change follow R), refusing 0 by name (its
+NLPs are not the unlimited ones). The default build (R = 0) refuses R > 0 by name, naming that
+build. Robust told a lag and a rate limit: the actuator-aware NLP with the rate rows.
+
+As in the twin, a value the host sets overrides the configuration even when it equals the start
+value: the built configuration's values are the start values, and each fixed one is checked
+against the built value, so the two FMUs agree on every value.
 """
 
 from __future__ import annotations
@@ -55,8 +65,8 @@ ADAPTER_FILES = BUILD_ADAPTER_FILES[2]
 #: periodic forecast, which no native configuration has, uses it; its description says so).
 RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "actuator_delay",
                  "hop_frequency")
-#: Parameters the C model checks itself: a value other than 0 / false is refused by name at
-#: initialisation (it models an ideal actuator and has no estimator).
+#: Parameters the C model checks itself at initialisation, refused by name where the build does
+#: not serve them (not constants of the build: each build serves a range of values).
 REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation",
                       "actuator_force_rate_limit")
 #: The configurations (controller.configurations.variants) the C model serves, one per build.
@@ -82,9 +92,20 @@ NATIVE_NOTES = {
     "hop_frequency": "the native paper and default builds accept it and do not use it (no "
                      "periodic forecast)",
     "actuator_force_rate_limit": "this native build refuses a value other than 0 at "
-                                 "initialisation: its NLP has no command-change bounds (they run "
-                                 "in TendonForceNmpc)",
+                                 "initialisation: its NLPs have no command-change rows (a native "
+                                 "build for a told rate limit serves every value > 0: "
+                                 "nmpc_fmu.spec({'actuator_force_rate_limit': R}))",
 }
+#: That note in a build for a told rate limit (:func:`is_rate_limited`).
+RATE_LIMITED_NOTE = ("this native build was generated for a told rate limit (its NLPs have the "
+                     "command-change rows): it serves every value > 0 and refuses 0 at "
+                     "initialisation (the default native build serves 0)")
+
+
+def is_rate_limited(parameters: Mapping[str, object] | None) -> bool:
+    """Whether the build of ``parameters`` (:func:`spec`'s) has the NLPs' command-change rows:
+    a told ``actuator_force_rate_limit`` > 0 [N/s]."""
+    return float((parameters or {}).get("actuator_force_rate_limit", 0.0)) > 0.0
 
 
 def slave_class() -> type:
@@ -142,6 +163,7 @@ def check_served(configuration) -> None:
     :class:`controller.fmu.configuration.Configuration`): another configuration than
     :data:`SERVED_CONFIGURATIONS`, a told lag (robust then starts with another structure), a told
     rate limit, the estimation switches with paper / default, an NLP structure a user changed."""
+    from controller.configurations import variants
     from controller.named_configurations import settings_for
     from controller.nlp.formulation import PARAMETER_NAMES, parameter_names
 
@@ -156,20 +178,19 @@ def check_served(configuration) -> None:
                 raise ValueError(f"{name} = True is not served by the native NMPC with "
                                  f"configuration {variant!r} (allowed: False; configuration "
                                  "robust estimates, natively too)")
-    if configuration.runtime.actuator_force_rate_limit > 0.0:
-        raise ValueError(f"actuator_force_rate_limit = "
-                         f"{configuration.runtime.actuator_force_rate_limit!r} N/s is not served "
-                         "by the native NMPC (allowed: 0, no limit; TendonForceNmpc bounds the "
-                         "command changes)")
     told_lag = configuration.model.actuator.time_constant
     if told_lag > 0.0 and variant != ROBUST:
         raise ValueError(f"actuator_time_constant = {told_lag!r} s is not served by the native "
                          f"NMPC with configuration {variant!r} (allowed: 0, an ideal actuator; "
                          "robust serves a told lag)")
     settings = configuration.settings
-    if variant == ROBUST:   # either inner model, a told lag or none
-        if replace(settings, inner_model=settings_for(ROBUST).inner_model) != settings_for(
-                ROBUST, configuration.model):
+    if variant == ROBUST:   # either inner model, a told lag or none, a told rate limit or none
+        # (controller.fmu.configuration.configure: the inner model, then the rate rows)
+        expected = replace(settings_for(ROBUST, configuration.model),
+                           inner_model=settings.inner_model)
+        if configuration.runtime.actuator_force_rate_limit > 0.0:
+            expected = variants.rate_limited_settings(ROBUST, expected)
+        if settings != expected:
             raise ValueError(f"the NLP of these settings ({settings.key()}) is not robust's, "
                              "which is what the native robust build serves")
     elif parameter_names(settings) != PARAMETER_NAMES or settings.coarse_steps:
@@ -177,8 +198,17 @@ def check_served(configuration) -> None:
                          "structure, which is what the native NMPC serves")
 
 
+def _rate_limit_text(rate_limited: bool) -> str:
+    if rate_limited:
+        return ("Told rate limit: actuator_force_rate_limit, any value > 0 (refused if 0, at "
+                "initialisation: this build's NLPs have the command-change rows, which bound "
+                "each command change by it).")
+    return ("Refused unless 0, at initialisation: actuator_force_rate_limit (its NLPs have no "
+            "command-change rows; a build for a told rate limit serves every value > 0).")
+
+
 def _documentation(fixed: list[variables.Variable], options: nmpc.SolverOptions,
-                   variant: str) -> str:
+                   variant: str, rate_limited: bool = False) -> str:
     items = "".join(f"<li><code>{v.name}</code> = {v.start} {v.unit}</li>" for v in fixed)
     return f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{CONTROLLER_ID}</title></head><body>
@@ -194,9 +224,8 @@ is predicted over the commands not yet acting), actuator_delay (the actuator's t
 a whole number of sample_time, predicted through likewise) and the inner model's constants (body_weight,
 gravity, max_isometric_force, optimal_fiber_length, tendon_slack_length, pennation_angle,
 max_contraction_velocity, damping, activation_time_constant, deactivation_time_constant).
-{_configuration_text(variant)} Refused unless 0, at initialisation: actuator_force_rate_limit
-(its NLPs have no command-change bounds). Fixed by this build (other values are refused at
-initialisation):</p>
+{_configuration_text(variant)} {_rate_limit_text(rate_limited)} Fixed by this build (other
+values are refused at initialisation):</p>
 <ul>{items}</ul>
 </body></html>
 """
@@ -239,7 +268,8 @@ def _nlps(configuration, parameters: Mapping[str, object], options: nmpc.SolverO
     """({prefix: (settings, options)}, the sources of robust's mechanisms or None): the NLPs of
     the build and, for robust, the settings of the compositions the PythonFMU controller builds
     told an ideal actuator and told a lag (:mod:`cosim.export.native.robust_build`) with the
-    CasADi Functions they need."""
+    CasADi Functions they need; both told ``parameters``' rate limit (> 0: the rate-limited
+    structures, e.g. ``variants.ROBUST_RATE_LIMITED_SETTINGS`` and its hand-over NLP)."""
     if configuration.variant != ROBUST:
         return {START_PREFIX: (configuration.settings, options)}, None
     told = float(parameters.get("actuator_time_constant", 0.0)) or TOLD_LAG_FOR_THE_BUILD
@@ -274,6 +304,10 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     options = nmpc.SolverOptions(max_iterations=int(slave.sqp_iterations),
                                  qp=str(getattr(slave, "qp_solver", "qrqp")))
     nlps, robust = _nlps(configuration, parameters, options)
+    rate_limited = is_rate_limited(parameters)
+    if any(s.actuator_rate_limit != rate_limited for s, _ in nlps.values()):
+        raise ValueError("the NLPs of this build do not all have the command-change rows its "
+                         "told actuator_force_rate_limit needs (cosim/export/native/nmpc_fmu.py)")
     by_name = variables.by_name(rows)
     value_references = {v.name: v.value_reference for v in rows if v.causality == "parameter"}
     functions = {}
@@ -288,6 +322,8 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     sample = float(configuration.settings.sample_time)
     defines = {
         "NATIVE_ROBUST": "1" if robust is not None else "0",
+        # the NLPs have the command-change rows (a told rate limit > 0, any value at run time)
+        "NATIVE_RATE_LIMITED": "1" if rate_limited else "0",
         "NATIVE_NLPS": "{" + ", ".join(f"&{prefix}_nlp" for prefix in nlps) + "}",
         "NATIVE_MEASUREMENT_VRS": "{" + ", ".join(map(str, measurement)) + "}",
         "NATIVE_N_FIXED": str(len(fixed)),
@@ -317,23 +353,27 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     c_files = [n for n in sources if n.endswith(".c")]
     sources["buildDescription.xml"] = variables.build_description(CONTROLLER_ID, c_files)
     twin = variables.slave_xml(functools.partial(_make_slave, parameters))
+    describe = functools.partial(_describe, rate_limited=rate_limited)
     description = (twin.get("description", "") + " (native C build: " + _solver_text(options)
                    + ", no Python at run time)")
     if fmi_version == 3:
         xml = variables.model_description_fmi3(twin, CONTROLLER_ID, guid, description, rows,
-                                               describe=_describe, can_handle_variable_step=False)
+                                               describe=describe, can_handle_variable_step=False)
     else:
         xml = variables.model_description(twin, CONTROLLER_ID, guid, description, c_files, rows,
-                                          describe=_describe, can_handle_variable_step=False)
-    return xml, sources, _documentation(fixed, options, configuration.variant)
+                                          describe=describe, can_handle_variable_step=False)
+    return xml, sources, _documentation(fixed, options, configuration.variant, rate_limited)
 
 
 assert set(REFUSED_UNLESS_OFF) <= set(NATIVE_NOTES)
 
 
-def _describe(row: variables.Variable) -> str:
-    """The native XML's description of ``row``: the twin's, with :data:`NATIVE_NOTES`."""
+def _describe(row: variables.Variable, rate_limited: bool = False) -> str:
+    """The native XML's description of ``row``: the twin's, with :data:`NATIVE_NOTES` (for a
+    build with a told rate limit, :data:`RATE_LIMITED_NOTE` on actuator_force_rate_limit)."""
     note = NATIVE_NOTES.get(row.name)
+    if rate_limited and row.name == "actuator_force_rate_limit":
+        note = RATE_LIMITED_NOTE
     return f"{row.description}; {note}" if note else row.description
 
 

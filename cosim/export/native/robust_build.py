@@ -16,9 +16,16 @@ weights (weight_u, weight_du, weight_force; a cost switch only while they are eq
 PythonFMU controller has one only while the user did not choose them), the contact gate's
 force (a fraction of the body weight) and the forecast's expected period (from
 ``hop_frequency``). Everything else in
-these settings is a constant of the library's tuning; :func:`generate` refuses a configuration
-whose settings it would not reproduce (a told lag, a told rate limit: the start NMPC is then
-another structure).
+these settings is a constant of the library's tuning; :func:`generate` refuses compositions
+whose settings it would not reproduce (told a lag, robust must start with the NLP it hands
+over to otherwise).
+
+A told rate limit is a structure of the build (:mod:`cosim.export.native.nmpc_fmu`): both
+compositions are then the PythonFMU controller's for that start value (robust starts with
+``variants.ROBUST_RATE_LIMITED_SETTINGS``, whose periodic forecast has settings of its own here,
+``native_start_forecast_settings``, and hands over to its actuator-aware twin with the rate
+rows); every mechanism's settings are written from those objects, and the limit itself is a
+run-time value of the NMPCs (``c/native_nmpc.c``), not of the mechanisms.
 """
 
 from __future__ import annotations
@@ -90,9 +97,6 @@ def _check_composition(controller: EstimatingNmpc) -> None:
             or controller.slope is None or controller.offset is None:
         raise ValueError("the native robust build needs the robust composition with every "
                          "mechanism (configuration robust)")
-    if controller.controller.runtime.actuator_force_rate_limit > 0.0:
-        raise ValueError("actuator_force_rate_limit > 0: the native robust build has no "
-                         "command-change bounds (allowed: 0)")
 
 
 def generate(ideal: EstimatingNmpc, told_lag: EstimatingNmpc) -> tuple[str, str, dict]:
@@ -116,6 +120,13 @@ def generate(ideal: EstimatingNmpc, told_lag: EstimatingNmpc) -> tuple[str, str,
     if told_start.settings != lag.settings:
         raise ValueError(f"told a lag, robust starts with {told_start.settings.key()}, which is "
                          f"not the NLP it hands over to ({lag.settings.key()})")
+    if ideal.controller.runtime.actuator_force_rate_limit \
+            != told_lag.controller.runtime.actuator_force_rate_limit:
+        raise ValueError("the compositions are told different rate limits (this build has one "
+                         "structure for both)")
+    # the start NMPC's forecast (used where its NLP forecasts: a told rate limit's structure)
+    start_forecast = PeriodicExcitationForecast(start.settings.sample_time,
+                                                settings=start.excitation_forecast_settings)
     forecast = PeriodicExcitationForecast(lag.settings.sample_time,
                                           settings=lag.excitation_forecast_settings)
     told_forecast = PeriodicExcitationForecast(told_start.settings.sample_time,
@@ -132,6 +143,8 @@ def generate(ideal: EstimatingNmpc, told_lag: EstimatingNmpc) -> tuple[str, str,
         ("ForceRateOffsetSettings", "native_start_offset_settings", ideal.offset.c_settings),
         ("ForceRateOffsetSettings", "native_lag_offset_settings", adaptation.lag_offset.c_settings),
         ("ExcitationForecastSettings", "native_lag_forecast_settings", forecast.c_settings),
+        ("ExcitationForecastSettings", "native_start_forecast_settings",
+         start_forecast.c_settings),
         ("RobustAdaptationSettings", "native_adaptation_template", adaptation.c_settings),
         ("RobustCompositionSettings", "native_composition_template", ideal.c_settings),
         # told a lag: the actuator-aware NMPC from the start, its own offset estimator

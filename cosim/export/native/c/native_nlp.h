@@ -46,6 +46,13 @@ typedef struct {
     const double *state_scale, *state_offset; /* n_state */
     const double *lbx, *ubx;   /* Formulation.bounds(1.0): the controls' upper bound is u_max = 1 N */
     const double *lbg, *ubg;   /* Formulation.bounds(1.0, 0.0): no rate limit */
+    /* the command-change rows (Formulation.layout.rate; the actuator_rate_limit structure, else
+     * none): row rate_rows[i] of g bounds u_i - u_{i-1} by +-R command_spacing[i] /
+     * actuator_force_scale for a told rate limit R [N/s] (Formulation.bounds, same order of
+     * operations); command_spacing [s] is Formulation.command_spacing */
+    int n_rate_rows;
+    const int *rate_rows;            /* n_rate_rows */
+    const double *command_spacing;   /* n_rate_rows [s] */
     double actuator_force_scale, variable_force_scale, min_tendon_force, sample_time;
     int p_model, n_model, p_forecast, p_applied, p_offset, p_slope;
     NativeNlpParameters p_index;

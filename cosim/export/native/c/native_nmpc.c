@@ -263,10 +263,18 @@ static void set_bounds(NativeNmpc *n, double actuator_force_max) {
     /* Formulation.bounds: 0 <= u <= u_max, scaled */
     for (int k = 0; k < nlp->n_intervals; ++k)
         st->ubx[nlp->control_index[k]] = actuator_force_max / nlp->actuator_force_scale;
+    /* and each command change within +-R T, scaled (R = 0: the rows stay unbounded) */
+    if (st->actuator_force_rate_limit > 0.0)
+        for (int i = 0; i < nlp->n_rate_rows; ++i) {
+            double change = st->actuator_force_rate_limit * nlp->command_spacing[i]
+                            / nlp->actuator_force_scale;
+            st->lbg[nlp->rate_rows[i]] = -change;
+            st->ubg[nlp->rate_rows[i]] = change;
+        }
 }
 
 int native_nmpc_configure(NativeNmpc *n, const double *values, double actuator_force_max,
-                          double contact_force, double actuator_time_constant,
+                          double actuator_force_rate_limit, double contact_force, double actuator_time_constant,
                           double actuator_delay, int input_delay_steps, double deadline,
                           double model_slope, const ExcitationForecastSettings *forecast,
                           double expected_period) {
@@ -280,8 +288,15 @@ int native_nmpc_configure(NativeNmpc *n, const double *values, double actuator_f
     if (nlp->p_slope >= 0) st->p[nlp->p_slope] = model_slope;
     st->input_delay_steps = input_delay_steps;
     st->deadline = deadline > 0.0 ? deadline : INFINITY;
+    /* Formulation.bounds: R > 0 needs the NLP's command-change rows (it would ignore it) */
+    if (!(actuator_force_rate_limit >= 0.0) || !isfinite(actuator_force_rate_limit)
+        || (actuator_force_rate_limit > 0.0 && nlp->n_rate_rows == 0))
+        return 3;
+    st->actuator_force_rate_limit = actuator_force_rate_limit;
     st->core_settings.actuator_force_max = actuator_force_max;
-    st->core_settings.max_command_change = INFINITY;
+    /* NmpcController.set_runtime: the largest change from one command to the next [N] */
+    st->core_settings.max_command_change = actuator_force_rate_limit > 0.0
+        ? actuator_force_rate_limit * nlp->sample_time : INFINITY;
     st->core_settings.contact_force = contact_force;
     st->core_settings.horizon = nlp->horizon;
     st->core_settings.lag = nlp->lag;
@@ -377,5 +392,8 @@ int native_nmpc_state_check(const NativeNmpc *n) {
         return 4;
     if (st->has_solution != 0 && st->has_solution != 1) return 5;
     if (st->input_delay_steps < 0 || st->input_delay_steps > NMPC_CORE_MAX_DELAY) return 6;
+    if (!(st->actuator_force_rate_limit >= 0.0) || !isfinite(st->actuator_force_rate_limit)
+        || (st->actuator_force_rate_limit > 0.0 && n->nlp->n_rate_rows == 0))
+        return 7;
     return 0;
 }

@@ -37,6 +37,7 @@ typedef struct {
     ExcitationForecastSettings forecast_settings;  /* its expected period set from hop_frequency */
     double slope;                   /* the estimated force-velocity slope [1] (NaN: the model's) */
     double model_slope;             /* the inner model's own [1] */
+    double actuator_force_rate_limit;   /* told R [N/s] (0: none): the rate rows' bounds */
     double offset;                  /* dF_T/dt offset [N/s] for the next solves */
     double actuator_time_constant;  /* its inner model's actuator lag [s] */
     double actuator_delay;          /* and transport delay [s] */
@@ -74,14 +75,18 @@ void native_nmpc_bind(NativeNmpc *n, const NativeNlp *nlp, NativeNmpcState *st, 
                       const NativeFunction *residual);
 
 /* The run-time values from the FMU's variables: p's entries by the descriptor's p_vrs (values by
- * value reference), then u_max [N], the contact gate's force [N] (0: none), the told actuator
- * (lag [s], delay [s]), input_delay_steps, the deadline [s] (<= 0: none), the inner model's
- * force-velocity slope [1] (the NLP's slope parameter until an estimate), the forecast's
- * settings and expected period [s] (0: none; periodic NLPs only). Forgets the plan, the commands
- * in flight, the warm start, the estimates and the forecast. 0, or the number of the failed
- * check: 1 u_max / contact force, 2 the delays (too long for the core's queue). */
+ * value reference), then u_max [N], the told force rate limit R [N/s] (0: none; > 0: every
+ * command change within +-R sample_time, the NLP's rate rows bounded as Formulation.bounds and
+ * the core's max_command_change = R sample_time, as NmpcController.set_runtime), the contact
+ * gate's force [N] (0: none), the told actuator (lag [s], delay [s]), input_delay_steps, the
+ * deadline [s] (<= 0: none), the inner model's force-velocity slope [1] (the NLP's slope
+ * parameter until an estimate), the forecast's settings and expected period [s] (0: none;
+ * periodic NLPs only). Forgets the plan, the commands in flight, the warm start, the estimates
+ * and the forecast. 0, or the number of the failed check: 1 u_max / contact force, 2 the delays
+ * (too long for the core's queue), 3 R (not finite and >= 0, or > 0 for an NLP without rate
+ * rows). */
 int native_nmpc_configure(NativeNmpc *n, const double *values, double actuator_force_max,
-                          double contact_force, double actuator_time_constant,
+                          double actuator_force_rate_limit, double contact_force, double actuator_time_constant,
                           double actuator_delay, int input_delay_steps, double deadline,
                           double model_slope, const ExcitationForecastSettings *forecast,
                           double expected_period);

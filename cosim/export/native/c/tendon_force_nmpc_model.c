@@ -21,9 +21,12 @@
  * bound from the data at each step. A restored state runs only if every check passes.
  *
  * Served (cosim/export/native/nmpc_fmu.py): the built configuration only (String parameters
- * allow only it); a told lag (actuator_time_constant > 0) and a told rate limit
- * (actuator_force_rate_limit > 0) are refused by name at initialisation; with `paper` and
- * `default` also the estimation switches (standing_calibration, offset_estimation).
+ * allow only it); with `paper` and `default` a told lag (actuator_time_constant > 0) and the
+ * estimation switches (standing_calibration, offset_estimation) are refused by name at
+ * initialisation. The told rate limit is a structure of the build (NATIVE_RATE_LIMITED: its NLPs
+ * have the command-change rows): a build without them refuses actuator_force_rate_limit > 0 by
+ * name, one with them serves every value > 0 and refuses 0 (its NLPs are not the unlimited
+ * ones).
  *
  * Communication steps are placed on the controller's sample grid t_0 + k sample_time as
  * controller/fmu/sample_grid.py does (same rule, same tolerances): a step ending within rounding of
@@ -97,7 +100,8 @@ static const NativeNlp *const NLPS[N_NMPC] = NATIVE_NLPS;
  * NMPCs); the actuator-aware NMPC's excitation forecast (variants.with_estimation) */
 static const double CONTACT_FRACTION[N_NMPC] = {NATIVE_CONTACT_FRACTION, NATIVE_CONTACT_FRACTION};
 static const ExcitationForecastSettings *forecast_settings(int i) {
-    return i == 1 ? &native_lag_forecast_settings : NULL;
+    /* the start NMPC's (it forecasts with a told rate limit: the actuator-aware horizon) */
+    return i == 1 ? &native_lag_forecast_settings : &native_start_forecast_settings;
 }
 #else
 static const double CONTACT_FRACTION[N_NMPC] = {0.0};   /* no contact gate */
@@ -215,12 +219,24 @@ int model_check_parameters(const ModelContext *ctx) {
         ok = 0;
     }
 #endif
-    if (v[VR_ACTUATOR_FORCE_RATE_LIMIT] != 0.0) {
+#if NATIVE_RATE_LIMITED
+    if (!(v[VR_ACTUATOR_FORCE_RATE_LIMIT] > 0.0)) {
         model_log(ctx, 1, "actuator_force_rate_limit = %.17g N/s is not supported by this native "
-                  "NMPC (allowed: 0 N/s, no limit: its NLP has no command-change bounds; "
-                  "TendonForceNmpc bounds them)", v[VR_ACTUATOR_FORCE_RATE_LIMIT]);
+                  "NMPC (allowed: (0, %g] N/s: it was built for a told rate limit, its NLPs have "
+                  "the command-change rows; the default build serves 0 N/s, no limit)",
+                  v[VR_ACTUATOR_FORCE_RATE_LIMIT], VARIABLES[VR_ACTUATOR_FORCE_RATE_LIMIT].high);
         ok = 0;
     }
+#else
+    if (v[VR_ACTUATOR_FORCE_RATE_LIMIT] != 0.0) {
+        model_log(ctx, 1, "actuator_force_rate_limit = %.17g N/s is not supported by this native "
+                  "NMPC (allowed: 0 N/s, no limit: its NLPs have no command-change rows; a "
+                  "native build that serves every told limit > 0: cosim.export.native.nmpc_fmu."
+                  "spec({\"actuator_force_rate_limit\": R}) with R > 0, or TendonForceNmpc)",
+                  v[VR_ACTUATOR_FORCE_RATE_LIMIT]);
+        ok = 0;
+    }
+#endif
 #if !NATIVE_ROBUST
     if (v[VR_STANDING_CALIBRATION] != 0.0) {
         model_log(ctx, 1, "standing_calibration = true is not supported by this native NMPC "
@@ -329,12 +345,19 @@ int model_initialize(ModelContext *ctx, double start_time) {
         /* the told lag is the actuator-aware NMPC's (model_check_parameters: robust only) */
         double told_lag = NLPS[i]->lag ? v[VR_ACTUATOR_TIME_CONSTANT] : 0.0;
         int code = native_nmpc_configure(
-            &s->nmpc[i], v, v[VR_ACTUATOR_FORCE_MAX], contact, told_lag, v[VR_ACTUATOR_DELAY],
+            &s->nmpc[i], v, v[VR_ACTUATOR_FORCE_MAX], v[VR_ACTUATOR_FORCE_RATE_LIMIT], contact,
+            told_lag, v[VR_ACTUATOR_DELAY],
             input_delay, v[VR_SOLVE_DEADLINE], NATIVE_MODEL_FORCE_VELOCITY_SLOPE,
             forecast_settings(i), expected);
         if (code == 1) {
             model_log(ctx, 1, "actuator_force_max = %.17g N is not finite and >= 0 (allowed: "
                       "[0, inf) N)", v[VR_ACTUATOR_FORCE_MAX]);
+            return MODEL_ERROR;
+        }
+        if (code == 3) {
+            model_log(ctx, 1, "actuator_force_rate_limit = %.17g N/s is not finite and >= 0, or "
+                      "this NLP has no command-change rows (allowed: [0, inf) N/s, > 0 only with "
+                      "a build for a told rate limit)", v[VR_ACTUATOR_FORCE_RATE_LIMIT]);
             return MODEL_ERROR;
         }
         if (code != 0) {
