@@ -12,6 +12,9 @@ R sample_time from the one before.
 
 from __future__ import annotations
 
+import csv
+import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +24,8 @@ from cosim.export.native import nmpc_fmu
 from cosim.master.cosimulation import CoSimulation
 from tests.fmu_stepping import SteppedFmu
 
+ROOT = Path(__file__).resolve().parents[1]
+FMUCHECK = Path(os.environ.get("FMUCHECK") or ROOT / "../shared/tools/fmucheck/fmuCheck.linux64")
 TOLERANCE = 0.01   # [N], issue 27
 SAMPLE_TIME = 1e-3   # [s], the controller's
 BUILT_RATE_LIMIT = 1e4   # [N/s], the build's start value (any R > 0 builds the same NLPs)
@@ -105,3 +110,45 @@ def test_the_rate_limited_build_starts_with_its_limit_and_says_what_it_serves(
                 .modelVariables}["actuator_force_rate_limit"]
     assert float(variable.start) == BUILT_RATE_LIMIT
     assert nmpc_fmu.RATE_LIMITED_NOTE in variable.description
+
+
+def test_the_checker_runs_the_rate_limited_build_to_a_clean_exit(rate_limited_nmpc_fmu,
+                                                                 plant_fmu, tmp_path):
+    """The FMU Compliance Checker (a C host; it runs the FMU on its start values: told
+    BUILT_RATE_LIMIT) driven by the inputs of a closed loop of our master on a plant with that
+    limit: exit 0, 0 errors, every step written, every command in [0, u_max] and within R T of
+    the one before."""
+    from fmpy import read_model_description
+
+    if not FMUCHECK.is_file():
+        pytest.skip(f"the FMU Compliance Checker is not at {FMUCHECK} (set FMUCHECK to use another)")
+    duration = 1.0
+    recorded = _loop(plant_fmu, rate_limited_nmpc_fmu,
+                     {"actuator_force_rate_limit": BUILT_RATE_LIMIT},
+                     {"actuator_force_rate_limit": BUILT_RATE_LIMIT})
+    variables = read_model_description(str(rate_limited_nmpc_fmu)).modelVariables
+    inputs = [v.name for v in variables if v.causality == "input" and v.name in recorded]
+    outputs = [v.name for v in variables if v.causality == "output"]
+    samples = round(duration / SAMPLE_TIME)
+    with (tmp_path / "inputs.csv").open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["time", *inputs])
+        for k in range(samples + 1):
+            writer.writerow([repr(float(recorded[name][k])) for name in ("time", *inputs)])
+    out = tmp_path / "out.csv"
+    done = subprocess.run([str(FMUCHECK), "-h", repr(SAMPLE_TIME), "-s", repr(duration), "-l", "3",
+                           "-n", "0", "-i", str(tmp_path / "inputs.csv"), "-o", str(out), "-t",
+                           str(tmp_path), str(rate_limited_nmpc_fmu)], capture_output=True,
+                          text=True, timeout=300, stdin=subprocess.DEVNULL)
+    log = done.stdout + done.stderr
+    assert done.returncode == 0, f"exit status {done.returncode}\n{log[-3000:]}"
+    assert "\t0 Error(s)" in log and "FMU reported:\n\t0 warning(s) and error(s)" in log, log
+    with out.open() as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0] == ["time", *outputs]
+    values = np.array(rows[1:], dtype=float)
+    assert values.shape == (samples + 1, len(outputs) + 1)
+    command = values[:, rows[0].index("actuator_force")]
+    assert np.all((command >= 0.0) & (command <= 1000.0)) and command.max() > 100.0
+    changes = np.abs(np.diff(np.concatenate(([0.0], command))))
+    assert changes.max() <= BUILT_RATE_LIMIT * SAMPLE_TIME * (1.0 + 1e-12)
