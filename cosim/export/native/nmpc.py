@@ -33,7 +33,9 @@ compiles a solver per structure at run time - a native FMU cannot): horizon, sam
 activation prediction and SQP iterations are constants of the build. The threshold, actuator
 limit, weights, penalties and the inner model's constants (body weight, gravity, muscle,
 damping, activation time constants: ``controller.nlp.formulation.MODEL_PARAMETER_NAMES``) are NLP
-parameters and bounds, free at run time.
+parameters and bounds, free at run time; so is a told force rate limit R in an NLP generated
+with the command-change rows (``FormulationSettings.actuator_rate_limit``): its descriptor
+carries the rows and the time each change spans, and ``c/native_nmpc.c`` bounds them by R.
 """
 
 from __future__ import annotations
