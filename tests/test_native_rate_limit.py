@@ -152,3 +152,24 @@ def test_the_checker_runs_the_rate_limited_build_to_a_clean_exit(rate_limited_nm
     assert np.all((command >= 0.0) & (command <= 1000.0)) and command.max() > 100.0
     changes = np.abs(np.diff(np.concatenate(([0.0], command))))
     assert changes.max() <= BUILT_RATE_LIMIT * SAMPLE_TIME * (1.0 + 1e-12)
+
+
+@pytest.mark.slow   # a second native build (~1.5 min)
+@pytest.mark.parametrize("rate_limit", [1e4, 2e4])
+def test_native_default_rate_limited_pair_equals_the_pythonfmu_pair(tmp_path_factory, plant_fmu,
+                                                                    controller_fmu, rate_limit):
+    """configuration default built for a told rate limit (its NLP with the command-change rows,
+    one NMPC, no estimator) against the PythonFMU controller told the same."""
+    from cosim.export.native.build import build_native_fmu
+
+    fmu = build_native_fmu(nmpc_fmu.spec({"configuration": "default",
+                                          "actuator_force_rate_limit": BUILT_RATE_LIMIT}),
+                           tmp_path_factory.mktemp("native_default_rate_limited"))
+    told = {"configuration": "default", "actuator_force_rate_limit": rate_limit}
+    plant = {"actuator_force_rate_limit": rate_limit}
+    native, python = _loop(plant_fmu, fmu, plant, told), _loop(plant_fmu, controller_fmu, plant, told)
+    assert np.max(np.abs(native["tendon_force"] - python["tendon_force"])) <= TOLERANCE
+    assert np.max(np.abs(native["actuator_force"] - python["actuator_force"])) <= TOLERANCE
+    assert native["actuator_force"].max() > 100.0
+    changes = np.abs(np.diff(np.concatenate(([0.0], native["actuator_force"]))))
+    assert changes.max() <= rate_limit * SAMPLE_TIME * (1.0 + 1e-12)
