@@ -91,6 +91,7 @@ class NativeNlp(ctypes.Structure):
                 *[(n, _IP) for n in ("state_index", "control_index", "slack_index", "decided",
                                      "shift_w", "shift_g")],
                 *[(n, _DP) for n in ("state_scale", "state_offset", "lbx", "ubx", "lbg", "ubg")],
+                ("n_rate_rows", ctypes.c_int), ("rate_rows", _IP), ("command_spacing", _DP),
                 *[(n, ctypes.c_double) for n in ("actuator_force_scale", "variable_force_scale",
                                                  "min_tendon_force", "sample_time")],
                 *[(n, ctypes.c_int) for n in ("p_model", "n_model", "p_forecast", "p_applied",
@@ -187,6 +188,7 @@ def test_descriptor_is_the_formulation(build, prefix: str) -> None:
     np.testing.assert_array_equal(_array(d.control_index, n), lay.control)
     np.testing.assert_array_equal(_array(d.slack_index, n), lay.slack)
     np.testing.assert_array_equal(_array(d.decided, nd), f.decided)
+    assert d.n_rate_rows == len(lay.rate)   # robust's NLPs: none (a told rate limit is its build's)
     shift_w, shift_g = f.shift_indices()
     np.testing.assert_array_equal(_array(d.shift_w, lay.n_w), shift_w)
     np.testing.assert_array_equal(_array(d.shift_g, lay.n_g), shift_g)
