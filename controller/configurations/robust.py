@@ -261,6 +261,7 @@ class EstimatingNmpc:
         self.offsets: list[float] = []
         self.error: BaseException | None = None
         self._c = _composition_c()
+        self._step_c = self._c["step"]
         if adaptation is not None:
             self._ops = [adaptation.start_ops, adaptation.lag_ops]
         else:
@@ -368,13 +369,13 @@ class EstimatingNmpc:
         sample = self._sample
         buffer = sample.buffer
         n = len(measurement)
-        for i in range(min(n, MAX_MEASUREMENT)):
-            buffer[i] = float(measurement[i])
+        m = min(n, MAX_MEASUREMENT)
+        buffer[:m] = [float(x) for x in measurement[:m]]
         sample.measurement = measurement
         sample.result = None
         with_applied = applied_force is not None
         out = self._output
-        self._c["step"](*self._pointers, sample.address, n,
+        self._step_c(*self._pointers, sample.address, n,
                         float(applied_force) if with_applied else 0.0, with_applied,
                         self._output_address)
         if self.record_offsets and out.offset_given:

@@ -129,6 +129,8 @@ class NmpcOps:
         self._reading_address = ctypes.addressof(self._reading)
         self._model_vector: np.ndarray | None = None   # the array the reading points into
         self._model_source: object = None
+        self._runtime_source: object = None   # the run-time values the reading holds
+        self._reading_size = ctypes.sizeof(Reading)
         self.struct = Ops(self.context, SOLVE(self._solve), SEND(self._send),
                           OF_DOUBLE(self._observe_excitation), CALIBRATE(self._calibrate),
                           STANDING_MODEL(self._standing_model), OF_DOUBLE(self._set_slope),
@@ -233,7 +235,15 @@ class NmpcOps:
         try:
             c, r = self.controller, self._reading
             runtime = c.runtime
-            actuator = runtime.model.actuator
+            if runtime is not self._runtime_source:   # replaced, never changed in place
+                actuator = runtime.model.actuator
+                r.positive_work_weight = runtime.positive_work_weight
+                r.force_threshold = runtime.force_threshold
+                r.actuator_force_max = runtime.actuator_force_max
+                r.actuator_time_constant = actuator.time_constant
+                r.actuator_delay = actuator.delay
+                r.impulse_cost = 1 if c.settings.impulse_cost else 0
+                self._runtime_source = runtime
             slope = c.estimated_force_velocity_slope
             vector = c.model_vector
             if vector is not self._model_source:   # replaced, never changed in place
@@ -244,13 +254,7 @@ class NmpcOps:
             r.applied_at_sample_start = c.applied_at_sample_start
             r.previous_force = c.previous_force
             r.estimated_slope = math.nan if slope is None else slope
-            r.positive_work_weight = runtime.positive_work_weight
-            r.force_threshold = runtime.force_threshold
-            r.actuator_force_max = runtime.actuator_force_max
-            r.actuator_time_constant = actuator.time_constant
-            r.actuator_delay = actuator.delay
-            r.impulse_cost = 1 if c.settings.impulse_cost else 0
-            ctypes.memmove(reading, self._reading_address, ctypes.sizeof(Reading))
+            ctypes.memmove(reading, self._reading_address, self._reading_size)
             return 0
         except Exception as exc:   # noqa: BLE001
             return self._failed(exc)

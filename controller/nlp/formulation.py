@@ -863,6 +863,8 @@ def implausible_inputs(measurement, ranges: dict[str, Range]) -> list[str]:
     found = []
     for name, value in zip(MEASUREMENT_NAMES, measurement, strict=True):
         plausible = ranges[name]
+        if plausible.low < value < plausible.high and not plausible.integer:
+            continue   # inside whatever its ends: the every-sample case, cheaply
         if math.isfinite(value) and not plausible.contains(value):
             unit = f" {plausible.unit}" if plausible.unit else ""
             found.append(f"{name} = {float(value):.6g}{unit} (plausible: {plausible.describe()})")
