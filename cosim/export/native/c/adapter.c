@@ -349,6 +349,10 @@ int snapshot_restore(Instance *inst, const char *function, const Snapshot *s) {
     inst->last_step_status = s->last_step_status;
     memcpy(inst->values, s->values, sizeof inst->values);
     memcpy(inst->data, s->data, MODEL_DATA_SIZE);
+    /* the model's work memory refers to the state it replaced: zeroed, so that a model that
+     * keeps what it derived from its data there (pointers, a mark that the data was checked)
+     * derives and checks it again from the restored data (model.h) */
+    memset(inst->scratch, 0, MODEL_SCRATCH_SIZE);
     return 0;
 }
 

@@ -52,7 +52,8 @@ typedef struct {
     char **strings;
     void *data;    /* MODEL_DATA_SIZE bytes of model memory, zeroed at instantiation and reset;
                       it must hold no pointers (it is copied by fmi2GetFMUstate) */
-    void *scratch; /* MODEL_SCRATCH_SIZE bytes of work memory, not part of the FMU state */
+    void *scratch; /* MODEL_SCRATCH_SIZE bytes of work memory, not part of the FMU state:
+                      zeroed at instantiation and whenever a state is set */
     void *host;    /* the FMI instance, for model_log */
 } ModelContext;
 

@@ -81,6 +81,10 @@ typedef struct {
 } NmpcData;
 
 typedef struct {
+    /* 1 once the pointers below are bound to the data and the data passed its checks (after
+     * initialisation, or at the first step after a state was set: the adapter zeroes the
+     * scratch then, model.h) */
+    int verified;
     NativeWork work;
     NativeNmpc nmpc[N_NMPC];
 #if NATIVE_ROBUST
@@ -334,6 +338,7 @@ int model_initialize(ModelContext *ctx, double start_time) {
     double hop_frequency = v[VR_HOP_FREQUENCY], expected = 0.0;
     (void)start_time;
     memset(d, 0, sizeof *d);
+    s->verified = 0;   /* until initialisation has made the whole state */
 #if NATIVE_ROBUST
     d->told_lag = v[VR_ACTUATOR_TIME_CONSTANT] > 0.0;
 #endif
@@ -373,6 +378,7 @@ int model_initialize(ModelContext *ctx, double start_time) {
 #endif
     v[VR_TENDON_FORCE_RATE_OFFSET] = 0.0;
     v[VR_CALIBRATED_TENDON_SLACK_LENGTH] = native_nmpc_tendon_slack_length(&s->nmpc[0]);
+    s->verified = 1;   /* the state initialisation made */
     v[VR_ACTUATOR_FORCE] = 0.0;
     v[VR_SOLVE_TIME] = 0.0;
     v[VR_SOLVER_STATUS] = NMPC_CORE_OK;
@@ -523,13 +529,16 @@ int model_do_step(ModelContext *ctx, double time, double step) {
     const double *v = ctx->values;
     double m[ROBUST_MAX_MEASUREMENT];
     const char *failed, *part = "";
-    bind(ctx);
-    /* a state restored from a host's bytes is untrusted: no out-of-range index is run on */
-    failed = state_check(ctx, &part);
-    if (failed != NULL) {
-        model_log(ctx, 1, "the controller's state fails %s of %s (allowed: a state of this "
-                  "FMU): a corrupt FMU state was set", failed, part);
-        return MODEL_ERROR;
+    if (!s->verified) {
+        /* a state restored from a host's bytes is untrusted: no out-of-range index is run on */
+        bind(ctx);
+        failed = state_check(ctx, &part);
+        if (failed != NULL) {
+            model_log(ctx, 1, "the controller's state fails %s of %s (allowed: a state of this "
+                      "FMU): a corrupt FMU state was set", failed, part);
+            return MODEL_ERROR;
+        }
+        s->verified = 1;
     }
     switch (classify_step(ctx, time, step)) {
     case STEP_SAMPLE: break;
