@@ -39,6 +39,11 @@ GOAL_RTF = 4.0
 #: closed loop's real-time factor and the controller's doStep median [us].
 GOAL_ROBUST_RTF = 8.0
 GOAL_ROBUST_DO_STEP_US = 60.0
+#: And through the native pair (the native controller's default build, robust): its NMPC solve
+#: median [us], its ratio to the native default configuration's in the same run, the RTF.
+GOAL_NATIVE_ROBUST_SOLVE_US = 30.0
+GOAL_NATIVE_ROBUST_SOLVE_RATIO = 1.5
+GOAL_NATIVE_ROBUST_RTF = 20.0
 PLANT_OUTPUTS = PLANT.names("output")
 CONTROLLER_INPUTS = CONTROLLER.names("input")
 CONTROLLER_OUTPUTS = CONTROLLER.names("output")
@@ -191,6 +196,24 @@ def _loop_figures(prefix: str, title: str, r: dict, warm_up: int,
     return out
 
 
+def _native_goals(figures: list[Figure], scalars: list[Scalar]) -> list[Goal]:
+    """Issue 27's goals for the native robust pair: its solve median, that median over the
+    native default configuration's (the same run), its real-time factor."""
+    solve = {f.id: f.median for f in figures}
+    robust, default = solve["cosim.native_robust.nmpc_solve"], solve["cosim.native.nmpc_solve"]
+    rtf = next(s.value for s in scalars if s.id == "cosim.native_robust.real_time_factor")
+    return [Goal("cosim.native_robust.nmpc_solve", "native NMPC solve with robust: median <= "
+                 f"{GOAL_NATIVE_ROBUST_SOLVE_US:g} us", "cosim.native_robust.nmpc_solve", robust,
+                 GOAL_NATIVE_ROBUST_SOLVE_US, "<="),
+            Goal("cosim.native_robust.solve_ratio", "native NMPC solve median, robust / default "
+                 f"(the same run): <= {GOAL_NATIVE_ROBUST_SOLVE_RATIO:g}",
+                 "cosim.native_robust.nmpc_solve / cosim.native.nmpc_solve", robust / default,
+                 GOAL_NATIVE_ROBUST_SOLVE_RATIO, "<="),
+            Goal("cosim.native_robust.rtf", "closed loop through the native FMUs, robust: "
+                 f"real-time factor >= {GOAL_NATIVE_ROBUST_RTF:g}",
+                 "cosim.native_robust.real_time_factor", rtf, GOAL_NATIVE_ROBUST_RTF, ">=")]
+
+
 def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
         native: bool = True) -> dict:
     """The PythonFMU loop, the trivial-FMU baseline and (if it builds) the all-native loop."""
@@ -201,8 +224,8 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
     goals: list[Goal] = []
     loops: dict[str, dict] = {}
     # the headline: the controller FMU's own default configuration, robust (its estimators and
-    # the impulse cost around the NMPC); beside it the default configuration, which the native
-    # NMPC is built for: the same NLP on both
+    # the impulse cost around the NMPC), in the PythonFMU pair and in the native pair (the native
+    # controller's default build); beside each the default configuration
     robust = {"solve_deadline": 0.0, "configuration": "robust"}
     parameters = {"solve_deadline": 0.0, "configuration": "default"}
     warm = int(round(warm_up_duration / STEP))
@@ -217,11 +240,17 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
                            controller, parameters, "cosim.trivial")]
         if native:
             try:
-                from cosim.export.native import build_native_fmus
+                from cosim.export.native import build_native_fmus, nmpc_fmu
+                from cosim.export.native.build import build_native_fmu
 
                 native_plant, native_controller = build_native_fmus(dest / "native")[:2]
-                configurations.append(("native", "native C plant + NMPC", native_plant,
-                                       native_controller, parameters, "cosim.trivial"))
+                native_default = build_native_fmu(nmpc_fmu.spec({"configuration": "default"}),
+                                                  dest / "native_default")
+                configurations += [
+                    ("native_robust", "native C plant + NMPC, robust (the FMU default)",
+                     native_plant, native_controller, robust, "cosim.trivial"),
+                    ("native", "native C plant + NMPC, default configuration", native_plant,
+                     native_default, parameters, "cosim.trivial")]
             except Exception as exc:  # noqa: BLE001 - another engineer's part; report, go on
                 loops["native"] = {"skipped": f"native FMUs did not build: "
                                               f"{type(exc).__name__}: {exc}"[:500]}
@@ -253,6 +282,8 @@ def run(duration: float, warm_up_duration: float, exchange_repetitions: int,
     goals.append(Goal("cosim.python_robust.controller_doStep", "PythonFMU controller doStep with "
                       f"robust: median <= {GOAL_ROBUST_DO_STEP_US:g} us",
                       "cosim.python_robust.controller_doStep", do_step, GOAL_ROBUST_DO_STEP_US, "<="))
+    if "native_robust" in loops:
+        goals += _native_goals(figures, scalars)
     return {"config": {"duration_s": duration, "warm_up_duration_s": warm_up_duration,
                        "step_s": STEP, "order": "gauss-seidel",
                        "exchange_repetitions": exchange_repetitions,
