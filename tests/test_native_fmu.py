@@ -830,7 +830,7 @@ def test_native_nmpc_accepts_only_its_built_configuration(native_default_nmpc_fm
 
 
 @pytest.mark.parametrize(("changes", "needle"), [
-    ({"configuration": "actuator_aware"}, "configuration = 'actuator_aware'"),
+    ({"configuration": "actuator_aware", "offset_estimation": True}, "offset_estimation"),
     ({"offset_estimation": True}, "offset_estimation"),
     ({"standing_calibration": True}, "standing_calibration"),
     ({"actuator_time_constant": 0.02}, "actuator_time_constant = 0.02"),

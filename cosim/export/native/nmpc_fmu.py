@@ -20,9 +20,11 @@ the one it starts with and the actuator-aware one it may hand over to, and the m
 ``controller/clib/csrc`` with the settings of their Python factories,
 :mod:`cosim.export.native.robust_build`), ``paper`` and ``default`` (one NLP, no estimator). The
 C is that of the pythonfmu controller; only the NLPs' descriptors and the settings are
-generated. :func:`generate` refuses the others by name, and the FMU refuses at initialisation
-what it cannot serve: with paper / default a told lag (``actuator_time_constant`` > 0; robust
-serves it: the actuator-aware NMPC from the start) and the estimation switches
+generated. ``actuator_aware`` (one NLP, its forecast and contact gate) models the lag it is
+told at the build (told 0: an ideal actuator). :func:`generate` refuses the others by name,
+and the FMU refuses at initialisation what it cannot serve: with paper / default a told lag
+(``actuator_time_constant`` > 0; robust serves it: the actuator-aware NMPC from the start; an
+actuator_aware build told 0 refuses it, one told a lag refuses 0) and the estimation switches
 (``standing_calibration``, ``offset_estimation``); the XML description of each says so
 (:data:`NATIVE_NOTES`), after the twin's, which names the configurations that use it.
 
@@ -70,8 +72,10 @@ RUNTIME_EXTRA = ("actuator_force_max", "solve_deadline", "input_delay_steps", "a
 REFUSED_UNLESS_OFF = ("actuator_time_constant", "standing_calibration", "offset_estimation",
                       "actuator_force_rate_limit")
 #: The configurations (controller.configurations.variants) the C model serves, one per build.
-SERVED_CONFIGURATIONS = ("robust", "paper", "default")
+SERVED_CONFIGURATIONS = ("robust", "paper", "default", "actuator_aware")
 ROBUST = "robust"
+#: The configurations whose NLP models a told lag (the actuator-aware structure).
+LAG_CONFIGURATIONS = ("robust", "actuator_aware")
 #: The prefixes of the generated NLPs (cosim.export.native.nmpc.generate_nlps): the NMPC a
 #: build starts with, and robust's actuator-aware NMPC it may hand over to.
 START_PREFIX = "start"
@@ -179,20 +183,20 @@ def check_served(configuration) -> None:
                                  f"configuration {variant!r} (allowed: False; configuration "
                                  "robust estimates, natively too)")
     told_lag = configuration.model.actuator.time_constant
-    if told_lag > 0.0 and variant != ROBUST:
+    if told_lag > 0.0 and variant not in LAG_CONFIGURATIONS:
         raise ValueError(f"actuator_time_constant = {told_lag!r} s is not served by the native "
                          f"NMPC with configuration {variant!r} (allowed: 0, an ideal actuator; "
-                         "robust serves a told lag)")
+                         f"{' and '.join(LAG_CONFIGURATIONS)} serve a told lag)")
     settings = configuration.settings
-    if variant == ROBUST:   # either inner model, a told lag or none, a told rate limit or none
+    if variant in LAG_CONFIGURATIONS:   # either inner model, a told lag or none, a rate limit
         # (controller.fmu.configuration.configure: the inner model, then the rate rows)
-        expected = replace(settings_for(ROBUST, configuration.model),
+        expected = replace(settings_for(variant, configuration.model),
                            inner_model=settings.inner_model)
         if configuration.runtime.actuator_force_rate_limit > 0.0:
-            expected = variants.rate_limited_settings(ROBUST, expected)
+            expected = variants.rate_limited_settings(variant, expected)
         if settings != expected:
-            raise ValueError(f"the NLP of these settings ({settings.key()}) is not robust's, "
-                             "which is what the native robust build serves")
+            raise ValueError(f"the NLP of these settings ({settings.key()}) is not {variant}'s, "
+                             f"which is what the native {variant} build serves")
     elif parameter_names(settings) != PARAMETER_NAMES or settings.coarse_steps:
         raise ValueError(f"the NLP of these settings ({settings.key()}) is not the paper's "
                          "structure, which is what the native NMPC serves")
@@ -271,7 +275,12 @@ def _nlps(configuration, parameters: Mapping[str, object], options: nmpc.SolverO
     CasADi Functions they need; both told ``parameters``' rate limit (> 0: the rate-limited
     structures, e.g. ``variants.ROBUST_RATE_LIMITED_SETTINGS`` and its hand-over NLP)."""
     if configuration.variant != ROBUST:
-        return {START_PREFIX: (configuration.settings, options)}, None
+        single = _robust_controller(parameters, options)   # (an NmpcController here)
+        try:
+            return {START_PREFIX: (configuration.settings, options)}, \
+                robust_build.generate_single(single)
+        finally:
+            single.close()
     told = float(parameters.get("actuator_time_constant", 0.0)) or TOLD_LAG_FOR_THE_BUILD
     ideal = _robust_controller({**parameters, "actuator_time_constant": 0.0}, options)
     told_lag = _robust_controller({**parameters, "actuator_time_constant": told}, options)
@@ -312,16 +321,19 @@ def generate(sources_dir: Path, guid: str, parameters: Mapping[str, object] | No
     value_references = {v.name: v.value_reference for v in rows if v.causality == "parameter"}
     functions = {}
     sources: dict[str, str] = {}
-    if robust is not None:
+    is_robust = configuration.variant == ROBUST
+    if is_robust:
         source, header, functions = robust
         sources[robust_build.SOURCE] = source
         sources[robust_build.HEADER] = header
+    else:
+        sources[robust_build.SINGLE_SOURCE], sources[robust_build.SINGLE_HEADER] = robust
     generated = nmpc.generate_nlps(sources_dir, nlps, value_references, functions)
     fixed = fixed_parameters(rows)
     measurement = [by_name[n].value_reference for n in MEASUREMENT_NAMES]
     sample = float(configuration.settings.sample_time)
     defines = {
-        "NATIVE_ROBUST": "1" if robust is not None else "0",
+        "NATIVE_ROBUST": "1" if is_robust else "0",
         # the NLPs have the command-change rows (a told rate limit > 0, any value at run time)
         "NATIVE_RATE_LIMITED": "1" if rate_limited else "0",
         "NATIVE_NLPS": "{" + ", ".join(f"&{prefix}_nlp" for prefix in nlps) + "}",

@@ -43,6 +43,8 @@
 #include "native_nmpc.h"
 #if NATIVE_ROBUST
 #include "native_robust.h"
+#else
+#include "native_single.h"
 #endif
 
 /* controller.fmu.sample_grid.StepKind */
@@ -108,8 +110,13 @@ static const ExcitationForecastSettings *forecast_settings(int i) {
     return i == 1 ? &native_lag_forecast_settings : &native_start_forecast_settings;
 }
 #else
-static const double CONTACT_FRACTION[N_NMPC] = {0.0};   /* no contact gate */
-static const ExcitationForecastSettings *forecast_settings(int i) { (void)i; return NULL; }
+/* the configuration's contact gate and forecast (named_configurations.runtime_for, the
+ * NmpcController's forecast settings): robust_build.generate_single */
+static const double CONTACT_FRACTION[N_NMPC] = {NATIVE_SINGLE_CONTACT_FRACTION};
+static const ExcitationForecastSettings *forecast_settings(int i) {
+    (void)i;
+    return &native_single_forecast_settings;
+}
 #endif
 
 /* fmu_src.actuator.delay_steps of actuator_delay in samples of the built sample_time, or -1
@@ -215,11 +222,20 @@ int model_check_parameters(const ModelContext *ctx) {
         ok = 0;
     }
     if (actuator_delay_steps(ctx) < 0) ok = 0;
-#if !NATIVE_ROBUST
+#if !NATIVE_ROBUST && !NATIVE_SINGLE_LAG
     if (v[VR_ACTUATOR_TIME_CONSTANT] != 0.0) {
         model_log(ctx, 1, "actuator_time_constant = %.17g s is not supported by this native NMPC "
-                  "(allowed: 0 s: its configuration models an ideal actuator; configuration "
-                  "robust serves a told lag)", v[VR_ACTUATOR_TIME_CONSTANT]);
+                  "(allowed: 0 s: its NLP models an ideal actuator; configuration robust serves a "
+                  "told lag, and a build of actuator_aware told one: cosim.export.native.nmpc_fmu"
+                  ".spec({\"configuration\": \"actuator_aware\", \"actuator_time_constant\": "
+                  "tau}))", v[VR_ACTUATOR_TIME_CONSTANT]);
+        ok = 0;
+    }
+#elif !NATIVE_ROBUST
+    if (!(v[VR_ACTUATOR_TIME_CONSTANT] > 0.0)) {
+        model_log(ctx, 1, "actuator_time_constant = %.17g s is not supported by this native NMPC "
+                  "(allowed: > 0 s: it was built for a told lag, its NLP has the lag state; the "
+                  "build told 0 s serves an ideal actuator)", v[VR_ACTUATOR_TIME_CONSTANT]);
         ok = 0;
     }
 #endif
@@ -375,6 +391,11 @@ int model_initialize(ModelContext *ctx, double start_time) {
     }
 #if NATIVE_ROBUST
     if (initialize_robust(ctx, input_delay + delay) != MODEL_OK) return MODEL_ERROR;
+#else
+    native_nmpc_set_parameter(&s->nmpc[0], NLPS[0]->p_index.positive_work_weight,
+                              NATIVE_SINGLE_POSITIVE_WORK_WEIGHT);
+    native_nmpc_set_parameter(&s->nmpc[0], NLPS[0]->p_index.weight_impulse,
+                              NATIVE_SINGLE_WEIGHT_IMPULSE);
 #endif
     v[VR_TENDON_FORCE_RATE_OFFSET] = 0.0;
     v[VR_CALIBRATED_TENDON_SLACK_LENGTH] = native_nmpc_tendon_slack_length(&s->nmpc[0]);
