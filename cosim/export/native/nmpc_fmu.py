@@ -257,8 +257,9 @@ def _configuration_text(variant: str) -> str:
 TOLD_LAG_FOR_THE_BUILD = 0.02
 
 
-def _robust_controller(parameters: Mapping[str, object], options: nmpc.SolverOptions):
-    """The robust composition the PythonFMU controller builds for these start values."""
+def _configured_controller(parameters: Mapping[str, object], options: nmpc.SolverOptions):
+    """The controller the PythonFMU controller builds for these start values (robust: its
+    composition, an EstimatingNmpc; the others: an NmpcController)."""
     from controller.fmu.configuration import make_controller
 
     configuration = _make_slave(parameters).resolved_configuration()
@@ -275,15 +276,15 @@ def _nlps(configuration, parameters: Mapping[str, object], options: nmpc.SolverO
     CasADi Functions they need; both told ``parameters``' rate limit (> 0: the rate-limited
     structures, e.g. ``variants.ROBUST_RATE_LIMITED_SETTINGS`` and its hand-over NLP)."""
     if configuration.variant != ROBUST:
-        single = _robust_controller(parameters, options)   # (an NmpcController here)
+        single = _configured_controller(parameters, options)
         try:
             return {START_PREFIX: (configuration.settings, options)}, \
                 robust_build.generate_single(single)
         finally:
             single.close()
     told = float(parameters.get("actuator_time_constant", 0.0)) or TOLD_LAG_FOR_THE_BUILD
-    ideal = _robust_controller({**parameters, "actuator_time_constant": 0.0}, options)
-    told_lag = _robust_controller({**parameters, "actuator_time_constant": told}, options)
+    ideal = _configured_controller({**parameters, "actuator_time_constant": 0.0}, options)
+    told_lag = _configured_controller({**parameters, "actuator_time_constant": told}, options)
     try:
         lag = ideal.adaptation.lag_controller
         nlps = {START_PREFIX: (ideal.controller.settings, options),

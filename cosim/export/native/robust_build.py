@@ -87,7 +87,8 @@ def _largest_identifier_state(identifier) -> int:
 
     s = identifier.settings
     outside = max(s.time_constants) / 2.0 + 0.5   # a lag in (0, 1] s that is no candidate
-    largest = ActuatorIdentifier(identifier.sample_time, 700.0, identifier.gravity, outside, s)
+    largest = ActuatorIdentifier(identifier.sample_time, identifier.c_settings.told_body_weight,
+                                 identifier.gravity, outside, s)
     size = declare("actuator_identification_state_size", ctypes.c_long, ctypes.c_void_p)
     return int(size(ctypes.addressof(largest.c_settings)))
 
