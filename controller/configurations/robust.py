@@ -40,6 +40,12 @@ Per sample (:meth:`EstimatingNmpc.step`, each a class with ``reset``, ``snapshot
 9. the cost switch once a plan binds the threshold (:class:`BindingCostSwitch`);
 10. the identifier records the command sent.
 
+Around steps 3-10, on every sample after the calibration, the hop-to-hop peak feedback
+(:class:`controller.estimation.peak_feedback.HopPeakFeedback`): the measured force and
+excitation before the probe, the command sent after the step; when a hop ends and the margin it
+learned from that hop's peak changes, every NMPC of the composition takes the threshold minus
+the margin (the standing calibration's force noise sets its dead band).
+
 The order and the rules are C, written once for both controller FMUs
 (``controller/clib/csrc/robust_composition.h``): the composition calls the mechanisms' C functions
 directly and each NMPC through an ops table (:class:`controller.estimation.nmpc_ops.NmpcOps`,
@@ -65,6 +71,7 @@ from controller.estimation.actuator_identification import ActuatorAdaptation
 from controller.estimation.calibration import StandingCalibration
 from controller.estimation.nmpc_ops import COST_WEIGHT_NAMES, MAX_MEASUREMENT, NmpcOps
 from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.estimation.peak_feedback import HopPeakFeedback
 from controller.estimation.slope import ForceVelocitySlopeEstimator
 from controller.nlp.formulation import FormulationSettings, RuntimeParameters
 from controller.nmpc import ControllerStats, NmpcController, StepResult, StepStatus
@@ -102,7 +109,9 @@ class _Settings(ctypes.Structure):
                 ("binding_margin", ctypes.c_double),
                 ("bound_cost", ctypes.c_double * len(COST_WEIGHT_NAMES)),
                 ("unbound_cost", ctypes.c_double * len(COST_WEIGHT_NAMES)),
-                ("has_work_weight", ctypes.c_int), ("has_cost_switch", ctypes.c_int)]
+                ("has_work_weight", ctypes.c_int), ("has_cost_switch", ctypes.c_int),
+                ("peak_feedback_settings", _voidp), ("peak_feedback", _voidp),
+                ("force_threshold", ctypes.c_double)]
 
 
 class _State(ctypes.Structure):
@@ -225,6 +234,9 @@ class EstimatingNmpc:
         cost_switch: the cost switch at binding (None: the weights stay).
         adaptation: the actuator identification and the hand-over to the actuator-aware NMPC
             (None: none); its ``controller`` must be ``controller``.
+        peak_feedback: the hop-to-hop peak feedback (None: none): the margin it learns is
+            taken off ``controller``'s threshold (its run-time value when this is built) in
+            every NMPC of the composition.
         record_offsets: keep every sample's offset in :attr:`offsets` (off for long FMU runs).
 
     Attributes:
@@ -238,6 +250,7 @@ class EstimatingNmpc:
                  work_weight: SlopeScaledWorkWeight | None = None,
                  cost_switch: BindingCostSwitch | None = None,
                  adaptation: ActuatorAdaptation | None = None,
+                 peak_feedback: HopPeakFeedback | None = None,
                  record_offsets: bool = True) -> None:
         if work_weight is not None and not (
                 slope is not None and controller.settings.positive_work_penalty):
@@ -256,6 +269,9 @@ class EstimatingNmpc:
         self.work_weight = work_weight
         self.cost_switch = cost_switch
         self.adaptation = adaptation
+        self.peak_feedback = peak_feedback
+        #: the threshold the peak feedback's margin is taken off [N]
+        self.force_threshold = float(controller.runtime.force_threshold)
         self.record_offsets = record_offsets
         #: every sample's offset estimate [N/s] (with ``record_offsets``)
         self.offsets: list[float] = []
@@ -298,6 +314,9 @@ class EstimatingNmpc:
             config.has_work_weight = 1
             config.work_weight = self.work_weight.weight_of_slope.rule
             config.base_work_weight = self.work_weight.base_weight
+        if self.peak_feedback is not None:
+            config.peak_feedback_settings, config.peak_feedback = self.peak_feedback.c_arguments
+            config.force_threshold = self.force_threshold
         if self.cost_switch is not None:
             config.has_cost_switch = 1
             for i, name in enumerate(COST_WEIGHT_NAMES):
@@ -422,6 +441,8 @@ class EstimatingNmpc:
         offset = self.running_offset
         if offset is not None:
             state["offset"] = offset.snapshot()
+        if self.peak_feedback is not None:
+            state["peak_feedback"] = self.peak_feedback.snapshot()
         return state
 
     def restore(self, state: dict) -> None:
@@ -446,6 +467,8 @@ class EstimatingNmpc:
         offset = self.running_offset
         if offset is not None:
             offset.restore(state["offset"])
+        if self.peak_feedback is not None:
+            self.peak_feedback.restore(state["peak_feedback"], self.force_threshold)
 
     def _reserve(self) -> NmpcController | None:
         """The actuator-aware NMPC while it waits for a hand-over (None: none, or it runs)."""

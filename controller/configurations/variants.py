@@ -61,6 +61,7 @@ from controller.estimation.actuator_identification import (
 )
 from controller.estimation.calibration import StandingCalibration
 from controller.estimation.offset import ForceRateOffsetEstimator
+from controller.estimation.peak_feedback import HopPeakFeedback
 from controller.estimation.slope import ForceVelocitySlopeEstimator
 from controller.excitation import ForecastSettings
 from controller.named_configurations import (
@@ -206,7 +207,8 @@ def make_nmpc(configuration: str, model: HoppingParameters | None = None,
 def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool = True,
                     slope: bool = True, identify_actuator: bool = True,
                     controller_options: dict | None = None,
-                    cost_switch: bool = True, record_offsets: bool = True) -> EstimatingNmpc:
+                    cost_switch: bool = True, record_offsets: bool = True,
+                    peak_feedback: bool = True) -> EstimatingNmpc:
     """``nmpc`` with the robust configuration's mechanisms (:mod:`controller.configurations.robust` lists them
     in the order a sample runs them), each where its NLP parameter or term exists and it is
     asked for: the standing calibration, the dF_T/dt offset, the force-velocity slope with the
@@ -217,8 +219,10 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
     (``identify_actuator``) the identification of the actuator's lag and delay with the
     actuator probe and the hand-over to the actuator-aware structure
     (:func:`actuator_adaptation`; its NMPC is built as ``nmpc`` was, ``controller_options``
-    changing some: solver, deadline, input_delay_steps ...). ``record_offsets``: keep the offset
-    estimates of every sample (not in an FMU, which may run for hours)."""
+    changing some: solver, deadline, input_delay_steps ...), and (``peak_feedback``) the
+    hop-to-hop peak feedback (:class:`controller.estimation.peak_feedback.HopPeakFeedback`).
+    ``record_offsets``: keep the offset estimates of every sample (not in an FMU, which may run
+    for hours)."""
     s = nmpc.settings
     slope_estimator = (ForceVelocitySlopeEstimator(nmpc)
                        if slope and s.force_velocity_slope_parameter else None)
@@ -239,9 +243,11 @@ def with_estimation(nmpc: NmpcController, calibration: bool = True, offset: bool
               if s.impulse_cost and cost_switch and all(
                   value == getattr(_EQ8_RUNTIME, name) for name, value in unbound.items())
               else None)
+    feedback = HopPeakFeedback(s.sample_time) if peak_feedback else None
     return EstimatingNmpc(nmpc, offset_estimator, StandingCalibration() if calibration else None,
                           slope_estimator, work_weight=work_weight, cost_switch=switch,
-                          adaptation=adaptation, record_offsets=record_offsets)
+                          adaptation=adaptation, peak_feedback=feedback,
+                          record_offsets=record_offsets)
 
 
 def actuator_adaptation(nmpc: NmpcController, offset: ForceRateOffsetEstimator | None,

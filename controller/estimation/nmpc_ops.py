@@ -78,7 +78,8 @@ class Ops(ctypes.Structure):
                 ("standing_model", STANDING_MODEL), ("set_slope", OF_DOUBLE),
                 ("set_offset", OF_DOUBLE), ("set_work_weight", OF_DOUBLE),
                 ("set_cost_weights", OF_POINTER), ("read", OF_POINTER),
-                ("continue_from", CONTINUE_FROM), ("take_actuator", TAKE_ACTUATOR)]
+                ("continue_from", CONTINUE_FROM), ("take_actuator", TAKE_ACTUATOR),
+                ("set_threshold", OF_DOUBLE)]
 
 
 @functools.cache
@@ -136,7 +137,8 @@ class NmpcOps:
                           STANDING_MODEL(self._standing_model), OF_DOUBLE(self._set_slope),
                           OF_DOUBLE(self._set_offset), OF_DOUBLE(self._set_work_weight),
                           OF_POINTER(self._set_cost_weights), OF_POINTER(self._read),
-                          CONTINUE_FROM(self._continue_from), TAKE_ACTUATOR(self._take_actuator))
+                          CONTINUE_FROM(self._continue_from), TAKE_ACTUATOR(self._take_actuator),
+                          OF_DOUBLE(self._set_threshold))
         self.address = ctypes.addressof(self.struct)
 
     def _failed(self, exc: BaseException) -> int:
@@ -227,6 +229,14 @@ class NmpcOps:
         try:
             values = (ctypes.c_double * len(COST_WEIGHT_NAMES)).from_address(weights)
             self.controller.update_runtime(**dict(zip(COST_WEIGHT_NAMES, values, strict=True)))
+            return 0
+        except Exception as exc:   # noqa: BLE001
+            return self._failed(exc)
+
+    def _set_threshold(self, _context, force_threshold) -> int:
+        try:
+            if force_threshold != self.controller.runtime.force_threshold:
+                self.controller.update_runtime(force_threshold=force_threshold)
             return 0
         except Exception as exc:   # noqa: BLE001
             return self._failed(exc)

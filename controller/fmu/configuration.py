@@ -174,7 +174,7 @@ def make_controller(configuration: Configuration, **options: Any) -> NmpcControl
     return variants.with_estimation(nmpc, calibration=configuration.standing_calibration,
                                     offset=configuration.offset_estimation, slope=False,
                                     identify_actuator=False, cost_switch=False,
-                                    record_offsets=False)
+                                    record_offsets=False, peak_feedback=False)
 
 
 assert set(CONFIGURED_ROOTS) <= set(CONTROLLER.defaults)

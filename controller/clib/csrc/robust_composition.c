@@ -129,6 +129,17 @@ void robust_adaptation_record(const RobustAdaptationSettings *s, RobustAdaptatio
 
 /* -- the composition ----------------------------------------------------------------------- */
 
+/* Both NMPCs (the start one, the actuator-aware one) take the threshold [N]; nonzero if one
+ * failed. */
+static int set_thresholds(const RobustCompositionSettings *s, double force_threshold) {
+    const RobustNmpcOps *start = s->start;
+    int failed = start->set_threshold(start->context, force_threshold) != 0;
+    const RobustAdaptationSettings *a = s->adaptation;
+    if (a != NULL && a->lag != start)
+        failed |= a->lag->set_threshold(a->lag->context, force_threshold) != 0;
+    return failed;
+}
+
 int robust_composition_reset(const RobustCompositionSettings *s, RobustCompositionState *st) {
     const RobustNmpcOps *start = s->start;
     if (s->adaptation != NULL) robust_adaptation_reset(s->adaptation, s->adaptation_state);
@@ -147,6 +158,10 @@ int robust_composition_reset(const RobustCompositionSettings *s, RobustCompositi
         if (s->has_cost_switch && st->bound && r.impulse_cost)
             failed |= start->set_cost_weights(start->context, s->unbound_cost);
     }
+    if (s->peak_feedback != NULL) {   /* no margin: the user's threshold again */
+        hop_peak_feedback_reset(s->peak_feedback);
+        failed |= set_thresholds(s, s->force_threshold);
+    }
     st->bound = 0;
     st->reserved = 0;
     return failed ? ROBUST_OP_FAILED : ROBUST_OK;
@@ -156,6 +171,10 @@ int robust_composition_state_check(const RobustCompositionSettings *s,
                                    const RobustCompositionState *st) {
     if (st->bound != 0 && st->bound != 1) return -1;
     if (st->bound && !s->has_cost_switch) return -1;
+    if (s->peak_feedback != NULL
+        && hop_peak_feedback_check_state(s->peak_feedback_settings, s->peak_feedback,
+                                         s->force_threshold))
+        return -1;
     return st->reserved == 0 ? 0 : -1;
 }
 
@@ -191,6 +210,9 @@ static int calibrated(const RobustCompositionSettings *s, const RobustNmpcOps *n
         return ROBUST_MECHANISM_FAILED;
     if (a != NULL)   /* the weight standing showed (a carried load) */
         actuator_identification_set_body_weight(a->identifier, out->calibrated_body_weight);
+    if (s->peak_feedback != NULL
+        && hop_peak_feedback_set_force_noise(s->peak_feedback, out->noise[0]))
+        return ROBUST_MECHANISM_FAILED;
     return ROBUST_OK;
 }
 
@@ -204,6 +226,11 @@ static int finite_measurement(const double *m) {
 static int assist(const RobustCompositionSettings *s, RobustCompositionState *st,
                   const RobustNmpcOps *nmpc, const double *measurement, int n,
                   double applied_force, int with_applied, RobustStepOutput *out) {
+    if (s->peak_feedback != NULL                                   /* the peak feedback */
+        && hop_peak_feedback_update(s->peak_feedback_settings, s->peak_feedback,
+                                    s->force_threshold, measurement[0], measurement[4])
+        && set_thresholds(s, s->force_threshold - s->peak_feedback->margin))
+        return ROBUST_OP_FAILED;
     RobustNmpcReading r;   /* nothing changes the NMPC before the slope's step */
     if ((s->adaptation != NULL || s->slope != NULL) && nmpc->read(nmpc->context, &r))
         return ROBUST_OP_FAILED;
@@ -331,6 +358,8 @@ done:
         if (!error) error = ROBUST_MECHANISM_FAILED;
     }
     out->error = error;
+    if (s->peak_feedback != NULL)
+        hop_peak_feedback_record(s->peak_feedback_settings, s->peak_feedback, out->command);
     if (s->adaptation != NULL && n >= 5)                           /* 10. the command sent */
         robust_adaptation_record(s->adaptation, s->adaptation_state, out->command);
     return error;

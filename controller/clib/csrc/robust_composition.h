@@ -24,7 +24,11 @@
  *     actuator-aware NMPC takes the start NMPC's model with the identified actuator, the
  *     commands in flight and the identified actuator's applied force, the estimated slope and
  *     a fresh offset estimate; afterwards a conclusion that changes its actuator (another delay,
- *     or the lag by more than relative_lag_change) is taken while no command is out.
+ *     or the lag by more than relative_lag_change) is taken while no command is out;
+ *   - the peak feedback (hop_peak_feedback.h): each sample's measured force and excitation to it
+ *     (after the calibration), each command sent; when a hop ends and its margin changes, both
+ *     NMPCs take the threshold force_threshold - margin; the standing calibration's force
+ *     noise to it.
  */
 #ifndef ROBUST_COMPOSITION_H
 #define ROBUST_COMPOSITION_H
@@ -34,6 +38,7 @@
 #include "estimation.h"
 #include "force_rate_offset.h"
 #include "force_velocity_slope.h"
+#include "hop_peak_feedback.h"
 #include "standing_calibration.h"
 
 /* The commands kept for the hand-over (told delay + the longest candidate delay + 1). */
@@ -89,6 +94,8 @@ typedef struct {
     int (*continue_from)(void *context, const double *sent, int n, double applied_force);
     /* base_context's model (the calibrated muscle) with this actuator: lag [s], delay [s] */
     int (*take_actuator)(void *context, double time_constant, double delay, void *base_context);
+    /* the force threshold [N] the next solves keep the plan under */
+    int (*set_threshold)(void *context, double force_threshold);
 } RobustNmpcOps;
 
 /* w_P(s) = base_weight min(1, (s / library_slope)^exponent) [1]. */
@@ -149,6 +156,9 @@ typedef struct {
     double unbound_cost[ROBUST_N_COST_WEIGHTS];
     int has_work_weight;
     int has_cost_switch;
+    const HopPeakFeedbackSettings *peak_feedback_settings;   /* NULL: no peak feedback */
+    HopPeakFeedbackState *peak_feedback;
+    double force_threshold;         /* the user's threshold [N] (the NMPCs get it - the margin) */
 } RobustCompositionSettings;
 
 typedef struct {

@@ -95,7 +95,8 @@ def _largest_identifier_state(identifier) -> int:
 
 def _check_composition(controller: EstimatingNmpc) -> None:
     if controller.adaptation is None or controller.calibration is None \
-            or controller.slope is None or controller.offset is None:
+            or controller.slope is None or controller.offset is None \
+            or controller.peak_feedback is None:
         raise ValueError("the native robust build needs the robust composition with every "
                          "mechanism (configuration robust)")
 
@@ -147,6 +148,8 @@ def generate(ideal: EstimatingNmpc, told_lag: EstimatingNmpc) -> tuple[str, str,
         ("ExcitationForecastSettings", "native_start_forecast_settings",
          start_forecast.c_settings),
         ("RobustAdaptationSettings", "native_adaptation_template", adaptation.c_settings),
+        ("HopPeakFeedbackSettings", "native_peak_feedback_settings",
+         ideal.peak_feedback.c_settings),
         ("RobustCompositionSettings", "native_composition_template", ideal.c_settings),
         # told a lag: the actuator-aware NMPC from the start, its own offset estimator
         ("ForceRateOffsetSettings", "native_told_lag_offset_settings", told_lag.offset.c_settings),
@@ -158,7 +161,8 @@ def generate(ideal: EstimatingNmpc, told_lag: EstimatingNmpc) -> tuple[str, str,
     # the mechanisms told a lag that this build writes once: they must not differ
     for name, a, b in (("probe", adaptation.probe, told_lag.adaptation.probe),
                        ("calibration", ideal.calibration, told_lag.calibration),
-                       ("slope", ideal.slope, told_lag.slope), ("forecast", forecast, told_forecast)):
+                       ("slope", ideal.slope, told_lag.slope), ("forecast", forecast, told_forecast),
+                       ("peak feedback", ideal.peak_feedback, told_lag.peak_feedback)):
         if bytes(a.c_settings) != bytes(b.c_settings):
             raise ValueError(f"the {name} settings differ with a told lag (this build writes "
                              "them once: cosim/export/native/robust_build.py)")

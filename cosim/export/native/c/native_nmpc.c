@@ -115,6 +115,14 @@ static int op_set_offset(void *context, double offset) {
     return 0;
 }
 
+static int op_set_threshold(void *context, double force_threshold) {
+    NativeNmpc *n = (NativeNmpc *)context;
+    /* the FMU's force_threshold range (controller.fmu.parameters) */
+    if (!(isfinite(force_threshold) && force_threshold > 0.0)) return 1;
+    native_nmpc_set_parameter(n, n->nlp->p_index.force_threshold, force_threshold);
+    return 0;
+}
+
 static int weight_in_range(double w) { return w >= 0.0 && w <= 1e9; }   /* formulation._WEIGHT */
 
 static int op_set_work_weight(void *context, double weight) {
@@ -244,6 +252,7 @@ void native_nmpc_bind(NativeNmpc *n, const NativeNlp *nlp, NativeNmpcState *st, 
     n->ops.set_offset = op_set_offset;
     n->ops.set_work_weight = op_set_work_weight;
     n->ops.set_cost_weights = op_set_cost_weights;
+    n->ops.set_threshold = op_set_threshold;
     n->ops.read = op_read;
     n->ops.continue_from = op_continue_from;
     n->ops.take_actuator = op_take_actuator;

@@ -70,6 +70,7 @@ typedef struct {
     ForceRateOffsetState offset[N_NMPC];
     RobustAdaptationState adaptation;
     RobustCompositionState composition;
+    HopPeakFeedbackState peak_feedback;
     ActuatorIdentificationSettings identifier_settings;   /* with the FMU's gravity, weight */
     RobustAdaptationSettings adaptation_numbers;          /* (pointers NULL: set in scratch) */
     RobustCompositionSettings composition_numbers;
@@ -175,6 +176,8 @@ static void bind(ModelContext *ctx) {
         c->offset = &d->offset[0];
         c->offset_next_force = &start->next_tendon_force;
         c->lag_offset_next_force = &lag->next_tendon_force;
+        c->peak_feedback_settings = &native_peak_feedback_settings;
+        c->peak_feedback = &d->peak_feedback;
     }
 #endif
 }
@@ -317,6 +320,7 @@ static int initialize_robust(ModelContext *ctx, int told_delay_steps) {
         if (v[cost_vrs[i]] != NATIVE_EQ8_COST_WEIGHTS[i]) switch_cost = 0;
     }
     d->composition_numbers.has_cost_switch = switch_cost;
+    d->composition_numbers.force_threshold = v[VR_FORCE_THRESHOLD];   /* the peak feedback's */
     bind(ctx);
     if (d->told_lag) {   /* the actuator-aware NMPC from the start: the configuration's w_P */
         NativeNmpc *lag = &s->nmpc[1];

@@ -1,0 +1,208 @@
+"""Hop-to-hop peak feedback: a margin taken off the NMPC's force threshold, learned from each
+hop's measured peak (run-to-run control).
+
+The rule is C (``csrc/hop_peak_feedback.h`` has it whole), run by the robust composition
+(``csrc/robust_composition.h``) in both controller FMUs; this module is its binding: the
+settings, the ctypes mirror of its C struct and the state a snapshot carries.
+
+Why: whatever the inner model gets wrong the same way every hop (a faster muscle than the
+nominal one, a lag too small to identify under sensor noise, the lag of the force filter with a
+noisy sensor) leaves each hop's peak above the threshold by about the same excess. The NMPC
+keeps its predicted peak at the threshold it is given, so taking a margin off that threshold
+moves the next hop's peak down by about the margin. ``docs/population.md`` has the measurements
+(tuned on population seed 7, reported on seed 2026).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller import clib
+from fmu_src.checks import require_in_range
+
+#: HOP_PEAK_MAX_WINDOW of csrc/hop_peak_feedback.h.
+MAX_WINDOW = 16
+
+
+class _CSettings(ctypes.Structure):
+    """``HopPeakFeedbackSettings``."""
+
+    _fields_ = [("rise_gain", ctypes.c_double), ("fall_gain", ctypes.c_double),
+                ("max_margin", ctypes.c_double), ("dead_band", ctypes.c_double),
+                ("noise_sigmas", ctypes.c_double), ("onset_excitation", ctypes.c_double),
+                ("rest_excitation", ctypes.c_double), ("assisted_impulse", ctypes.c_double),
+                ("sample_time", ctypes.c_double), ("window", ctypes.c_int),
+                ("ignored_hops", ctypes.c_int)]
+
+
+class _CState(ctypes.Structure):
+    """``HopPeakFeedbackState``."""
+
+    _fields_ = [("recent", ctypes.c_double * MAX_WINDOW), ("peak", ctypes.c_double),
+                ("impulse", ctypes.c_double), ("margin", ctypes.c_double),
+                ("force_noise", ctypes.c_double), ("count", ctypes.c_int),
+                ("next", ctypes.c_int), ("in_pulse", ctypes.c_int), ("hops", ctypes.c_int)]
+
+
+@functools.cache
+def _c() -> dict:
+    """The C functions, the mirrors' sizes checked against the C ones."""
+    clib.check_mirror("hop_peak_feedback_settings_size", _CSettings)
+    clib.check_mirror("hop_peak_feedback_state_size", _CState)
+    c_int, c_double, voidp = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+    def declare(name, restype, *argtypes):
+        return clib.declare(f"hop_peak_feedback_{name}", restype, *argtypes)
+
+    return {"check_settings": declare("check_settings", c_int, voidp),
+            "reset": declare("reset", None, voidp),
+            "check_state": declare("check_state", c_int, voidp, voidp, c_double),
+            "set_force_noise": declare("set_force_noise", c_int, voidp, c_double),
+            "update": declare("update", c_int, voidp, voidp, c_double, c_double, c_double),
+            "record": declare("record", None, voidp, voidp, c_double)}
+
+
+@dataclass(frozen=True)
+class PeakFeedbackSettings:
+    """Tuning of :class:`HopPeakFeedback` (the rule: ``csrc/hop_peak_feedback.h``).
+
+    Tuned on population seed 7 (200 subjects with hop variability, 0.5 % sensor noise and
+    unmodelled lags up to 30 ms; ``docs/population.md``).
+
+    Attributes:
+        rise_gain: share of a hop's excess above the threshold (beyond the dead band) added
+            to the margin [1], in (0, 1].
+        fall_gain: share of an assisted hop's shortfall (beyond the dead band) taken off the
+            margin [1], in [0, 1]: smaller than ``rise_gain`` (a peak above the threshold is
+            what the controller is for; a margin a little too large costs some impulse).
+        max_margin: the largest margin, a fraction of the threshold [1].
+        dead_band: the dead band's fraction of the threshold [1].
+        noise_sigmas: the dead band's multiple of the averaged force noise [1].
+        window: the moving average of the measured force [samples].
+        onset_excitation: a hop starts when the excitation rises above this [1].
+        rest_excitation: the onset re-arms when it falls below this [1].
+        assisted_impulse: a hop with at least this commanded impulse was assisted [N s].
+        ignored_hops: the first hops that teach nothing (the first starts from standing: its
+            peak is not what the later hops repeat, and the goal leaves it out too).
+    """
+
+    rise_gain: float = 1.0
+    fall_gain: float = 0.3
+    max_margin: float = 0.2
+    dead_band: float = 0.005
+    noise_sigmas: float = 3.0
+    window: int = 5
+    onset_excitation: float = 0.2
+    rest_excitation: float = 0.05
+    assisted_impulse: float = 0.5
+    ignored_hops: int = 1
+
+    def __post_init__(self) -> None:
+        require_in_range("rise_gain", self.rise_gain, 0.0, 1.0)
+        require_in_range("fall_gain", self.fall_gain, 0.0, 1.0, low_inclusive=True)
+        require_in_range("max_margin", self.max_margin, 0.0, 0.5, low_inclusive=True)
+        require_in_range("dead_band", self.dead_band, 0.0, 0.5, low_inclusive=True)
+        require_in_range("noise_sigmas", self.noise_sigmas, 0.0, 100.0, low_inclusive=True)
+        require_in_range("onset_excitation", self.onset_excitation, 0.0, 1.0)
+        require_in_range("rest_excitation", self.rest_excitation, 0.0, self.onset_excitation,
+                         low_inclusive=True)
+        require_in_range("assisted_impulse", self.assisted_impulse, 0.0, 1e6, "N s",
+                         low_inclusive=True)
+        if (isinstance(self.window, bool) or int(self.window) != self.window
+                or not 1 <= self.window <= MAX_WINDOW):
+            raise ValueError(f"window = {self.window!r} (allowed: an integer in 1..{MAX_WINDOW})")
+        if (isinstance(self.ignored_hops, bool) or int(self.ignored_hops) != self.ignored_hops
+                or not 0 <= self.ignored_hops <= 1000):
+            raise ValueError(f"ignored_hops = {self.ignored_hops!r} (allowed: an integer in "
+                             "0..1000)")
+
+
+class HopPeakFeedback:
+    """The margin [N] the robust composition takes off the NMPCs' threshold (module docstring).
+
+    Args:
+        sample_time: T_s [s].
+        settings: its tuning.
+    """
+
+    def __init__(self, sample_time: float, settings: PeakFeedbackSettings | None = None) -> None:
+        self.settings = s = settings or PeakFeedbackSettings()
+        self._c = c = _c()
+        self._config = _CSettings(rise_gain=s.rise_gain, fall_gain=s.fall_gain,
+                                  max_margin=s.max_margin, dead_band=s.dead_band,
+                                  noise_sigmas=s.noise_sigmas,
+                                  onset_excitation=s.onset_excitation,
+                                  rest_excitation=s.rest_excitation,
+                                  assisted_impulse=s.assisted_impulse,
+                                  sample_time=float(sample_time), window=int(s.window),
+                                  ignored_hops=int(s.ignored_hops))
+        if c["check_settings"](ctypes.addressof(self._config)):
+            raise ValueError(f"sample_time = {sample_time!r} s (allowed: (1e-6, 1] s)")
+        self._state = _CState()
+        self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state))
+        self.reset()
+
+    def reset(self) -> None:
+        """No hop seen, no margin, exact measurements."""
+        self._c["reset"](self._pointers[1])
+
+    @property
+    def c_settings(self) -> ctypes.Structure:
+        """Its C settings struct (read only): a native build writes it into its sources."""
+        return self._config
+
+    @property
+    def c_arguments(self) -> tuple[int, int]:
+        """The addresses of its C settings and state."""
+        return self._pointers
+
+    @property
+    def margin(self) -> float:
+        """The margin taken off the threshold now [N]."""
+        return float(self._state.margin)
+
+    def set_force_noise(self, force_noise: float) -> None:
+        """The force noise sigma_F [N] the dead band allows for."""
+        if self._c["set_force_noise"](self._pointers[1], float(force_noise)):
+            raise ValueError(f"force_noise = {force_noise!r} N (allowed: finite, >= 0)")
+
+    def update(self, force_threshold: float, tendon_force: float, excitation: float) -> bool:
+        """One sample's measured tendon force [N] and excitation [1] against the threshold
+        [N]: True when a hop ended and the margin changed."""
+        return bool(self._c["update"](*self._pointers, float(force_threshold),
+                                      float(tendon_force), float(excitation)))
+
+    def record(self, command: float) -> None:
+        """The command sent this sample [N]."""
+        self._c["record"](*self._pointers, float(command))
+
+    def snapshot(self) -> np.ndarray:
+        """The C state's bytes, as a uint8 array."""
+        return np.frombuffer(bytes(self._state), dtype=np.uint8).copy()
+
+    def restore(self, state: bytes | np.ndarray, force_threshold: float) -> None:
+        """Return to a :meth:`snapshot` taken with the threshold ``force_threshold`` [N]
+        (ValueError, the state as it was, if it is none)."""
+        if isinstance(state, np.ndarray):
+            if state.dtype != np.uint8 or state.ndim != 1:
+                raise ValueError(f"peak feedback state: a {state.dtype} array of shape "
+                                 f"{state.shape} (allowed: a snapshot, a 1-d uint8 array)")
+            data = state.tobytes()
+        else:
+            data = bytes(state)
+        if len(data) != ctypes.sizeof(_CState):
+            raise ValueError(f"peak feedback state has {len(data)} bytes (allowed: "
+                             f"{ctypes.sizeof(_CState)}, a snapshot of this mechanism)")
+        before = bytes(self._state)
+        ctypes.memmove(self._pointers[1], data, len(data))
+        if self._c["check_state"](*self._pointers, float(force_threshold)):
+            ctypes.memmove(self._pointers[1], before, len(before))
+            raise ValueError("peak feedback state: a count, an index or the margin is outside "
+                             "its limits (allowed: a snapshot of this mechanism)")
+
+
+__all__ = ["HopPeakFeedback", "MAX_WINDOW", "PeakFeedbackSettings"]
