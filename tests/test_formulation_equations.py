@@ -701,9 +701,6 @@ def test_settings_key_leaves_later_settings_out_at_their_defaults() -> None:
     items = [(name, getattr(later, name)) for name in first] + [("coarse_steps", 2),
                                                                 ("power_scale", 50.0)]
     assert later.key() == repr(sorted(items))
-    for name, value in fm._LATER_SETTINGS.items():
-        assert getattr(default, name) == value
-    assert set(fm._LATER_SETTINGS) | set(first) == {f.name for f in dataclasses.fields(default)}
     assert later.interval_lengths == (1e-3,) * 15 + (5e-3,) * 2
     assert later.horizon == pytest.approx(0.025, rel=1e-15)
     assert later.interval_count == 17

@@ -17,6 +17,9 @@ Public face:
 - :mod:`controller.estimation.noise`: the white-noise level of a measured signal from its own
   second differences (:func:`~controller.estimation.noise.noise_sigma`), which the standing
   calibration measures and the identifier and the offset estimator are set from.
+- :mod:`controller.estimation.peak_feedback`: the hop-to-hop peak feedback, a margin on the
+  NMPC's threshold learned from each hop's measured peak
+  (:class:`~controller.estimation.peak_feedback.HopPeakFeedback`).
 - :mod:`controller.estimation.nmpc_ops`: an NMPC as the robust composition's C code sees it
   (:class:`~controller.estimation.nmpc_ops.NmpcOps`, the ops table of
   ``csrc/robust_composition.h``, ctypes callbacks into an NmpcController).
