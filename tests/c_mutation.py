@@ -43,6 +43,7 @@ TESTS = {
     "actuator_probe.c": ["tests/test_actuator_identification_c.py",
                          "tests/test_actuator_identification.py"],
     "excitation_forecast.c": ["tests/test_excitation_forecast_c.py", "tests/test_nmpc_actuator.py"],
+    "hop_peak_feedback.c": ["tests/test_peak_feedback.py"],
 }
 #: A mutant's tests taking longer than this [s] (an endless loop) count as killed.
 TIMEOUT = 600.0
