@@ -9,10 +9,12 @@ The scratch copy has its own compiled-code cache, so the project's cache is not 
 
     .venv/bin/pip install -e ".[test,mutation]"
     nice -n 15 .venv/bin/python tests/c_mutation.py [--sample N] [--seed S] [--out FILE] [SOURCE ...]
+    nice -n 15 .venv/bin/python tests/c_mutation.py --survivors-of FILE --out AFTER [SOURCE ...]
 
 SOURCE: file names in ``controller/clib/csrc`` (default: every one in :data:`TESTS`). The report
 (``--out``, default ``results/c_mutation.json``) lists every survivor with its line, the original
-and the mutated text; docs/testing.md lists and explains them.
+and the mutated text; docs/testing.md lists and explains them. ``--survivors-of`` runs the
+survivors of such a report again (after new tests), each checked to be the same mutation.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ TESTS = {
     "excitation_forecast.c": ["tests/test_excitation_forecast_c.py", "tests/test_nmpc_actuator.py"],
     "hop_peak_feedback.c": ["tests/test_peak_feedback.py"],
 }
-#: A mutant's tests taking longer than this [s] (an endless loop) count as killed.
+#: A mutant's tests taking longer than this [s] (an endless loop) count as killed (--timeout).
 TIMEOUT = 600.0
 
 
@@ -91,29 +93,43 @@ def compiles(tree: Path, name: str) -> bool:
     return done.returncode == 0
 
 
-def run_tests(tree: Path, tests: list[str], environment: dict[str, str]) -> str:
-    """``killed`` or ``survived`` (a timeout kills)."""
+def run_tests(tree: Path, tests: list[str], environment: dict[str, str],
+              timeout: float = TIMEOUT) -> str:
+    """``killed`` or ``survived`` (a timeout [s] kills)."""
     try:
         done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-n", "0",
                                "-p", "no:cacheprovider", "-m", "not slow", *tests],
                               cwd=tree, env=environment, capture_output=True, text=True,
-                              timeout=TIMEOUT)
+                              timeout=timeout)
     except subprocess.TimeoutExpired:
         return "killed"
     return "survived" if done.returncode == 0 else "killed"
 
 
 def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: int,
-                  environment: dict[str, str]) -> dict:
+                  environment: dict[str, str], rerun: list[dict] | None = None,
+                  timeout: float = TIMEOUT) -> dict:
+    """Run the mutants of ``name`` (all, a seeded sample, or only ``rerun``: the survivors of an
+    earlier report, each checked to be the same mutation of the same source)."""
     source = tree / CSRC / name
     original_text = source.read_text()
     original = original_text.splitlines()
-    if run_tests(tree, TESTS[name], environment) != "survived":
+    if run_tests(tree, TESTS[name], environment, timeout) != "survived":
         raise SystemExit(f"error: the tests of {name} fail on the unmutated sources in the "
                          "scratch copy (allowed: a tree whose tests pass)")
     mutants = generate_mutants(source, work / "mutants" / name)
     chosen = mutants if sample is None or sample >= len(mutants) else sorted(
         random.Random(seed).sample(mutants, sample), key=mutants.index)
+    if rerun is not None:
+        by_name = {m.name: m for m in mutants}
+        chosen = []
+        for old in rerun:
+            mutant = by_name.get(old["mutant"])
+            if mutant is None or changed_line(original, mutant.read_text().splitlines()) != (
+                    old["line"], old["original"], old["mutated"]):
+                raise SystemExit(f"error: {name} {old['mutant']} is not the mutant of the "
+                                 "report (allowed: a report of the same source)")
+            chosen.append(mutant)
     counts = {"generated": len(mutants), "run": 0, "invalid": 0, "killed": 0, "survived": 0}
     survivors = []
     try:
@@ -124,7 +140,7 @@ def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: i
                 counts["invalid"] += 1
                 continue
             counts["run"] += 1
-            verdict = run_tests(tree, TESTS[name], environment)
+            verdict = run_tests(tree, TESTS[name], environment, timeout)
             counts[verdict] += 1
             if verdict == "survived":
                 line, before, after = changed_line(original, text.splitlines())
@@ -147,16 +163,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the sample (default 0)")
     parser.add_argument("--out", type=Path, default=Path("results/c_mutation.json"),
                         help="JSON report (default results/c_mutation.json)")
+    parser.add_argument("--timeout", type=float, default=TIMEOUT,
+                        help=f"seconds after which a mutant's tests count as an endless loop, "
+                             f"killed (default {TIMEOUT:g})")
+    parser.add_argument("--survivors-of", type=Path, default=None, metavar="REPORT",
+                        help="run only the survivors of an earlier report (--out) again")
     args = parser.parse_args(argv)
+    rerun: dict[str, list[dict]] | None = None
+    if args.survivors_of is not None:
+        try:
+            earlier = json.loads(args.survivors_of.read_text())["files"]
+        except (OSError, ValueError, KeyError) as error:
+            print(f"error: --survivors-of {args.survivors_of}: {error} (allowed: a report "
+                  "written by --out)", file=sys.stderr)
+            return 2
+        rerun = {name: earlier[name]["survivors"] for name in args.sources if name in earlier}
     unknown = [s for s in args.sources if s not in TESTS]
     if unknown:
         print(f"error: sources {unknown} (allowed: {', '.join(sorted(TESTS))})", file=sys.stderr)
+        return 2
+    if not args.timeout > 0.0:
+        print(f"error: --timeout {args.timeout} s (allowed: > 0)", file=sys.stderr)
         return 2
     if args.sample is not None and args.sample < 1:
         print(f"error: --sample {args.sample} (allowed: >= 1)", file=sys.stderr)
         return 2
     report: dict = {"tool": "universalmutator (mutate FILE c)", "sample": args.sample,
-                    "seed": args.seed, "files": {}}
+                    "seed": args.seed, "timeout_s": args.timeout, "survivors_of": None if rerun is None
+                    else str(args.survivors_of), "files": {}}
     start = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="c-mutation-") as tmp:
         work = Path(tmp)
@@ -165,8 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         environment = dict(os.environ, TENDON_FORCE_NMPC_CACHE=str(work / "cache"),
                            PYTHONPATH=str(tree))
         for name in args.sources:
+            if rerun is not None and name not in rerun:
+                continue
             report["files"][name] = mutate_source(name, tree, work, args.sample, args.seed,
-                                                  environment)
+                                                  environment,
+                                                  None if rerun is None else rerun[name],
+                                                  args.timeout)
     report["wall_time_s"] = time.monotonic() - start
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + "\n")
