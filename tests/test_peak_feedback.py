@@ -4,12 +4,20 @@ tests/c_mutation.py; the closed loop is tests/test_peak_feedback_closed_loop.py)
 
 from __future__ import annotations
 
+import ctypes
 import math
 
 import numpy as np
 import pytest
 
-from controller.estimation.peak_feedback import HopPeakFeedback, PeakFeedbackSettings
+from controller.estimation.peak_feedback import (
+    MAX_WINDOW,
+    HopPeakFeedback,
+    PeakFeedbackSettings,
+    _c,
+    _CSettings,
+    _CState,
+)
 
 THRESHOLD = 1500.0
 T_S = 1e-3
@@ -157,3 +165,290 @@ def test_snapshot_round_trip_and_a_tampered_state_is_refused():
 def test_bad_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         PeakFeedbackSettings(**{field: value})
+
+
+# The C checks themselves (the binding's settings refuse most of these first, so they are driven
+# here through the C structs): each documented range (PeakFeedbackSettings' docstring and
+# checks, hop_peak_feedback.h) at its ends and just outside them.
+
+def c_settings(**fields) -> _CSettings:
+    """The default settings' C struct (T_s = 1 ms) with ``fields`` replaced."""
+    s = PeakFeedbackSettings()
+    values = {"rise_gain": s.rise_gain, "fall_gain": s.fall_gain, "max_margin": s.max_margin,
+              "dead_band": s.dead_band, "noise_sigmas": s.noise_sigmas,
+              "onset_excitation": s.onset_excitation, "rest_excitation": s.rest_excitation,
+              "assisted_impulse": s.assisted_impulse, "sample_time": T_S, "window": s.window,
+              "ignored_hops": s.ignored_hops}
+    return _CSettings(**{**values, **fields})
+
+
+JUST = 1e-9     # relative step just past an end of a range
+
+
+@pytest.mark.parametrize("fields, accepted", [
+    ({}, True),
+    ({"rise_gain": 0.0}, False), ({"rise_gain": 1e-3}, True), ({"rise_gain": 1.0}, True),
+    ({"rise_gain": 1.0 + JUST}, False), ({"rise_gain": math.nan}, False),
+    ({"fall_gain": 0.0}, True), ({"fall_gain": -JUST}, False), ({"fall_gain": 1e-3}, True),
+    ({"fall_gain": 1.0}, True), ({"fall_gain": 1.0 + JUST}, False),
+    ({"max_margin": 0.0}, True), ({"max_margin": -JUST}, False), ({"max_margin": 1e-3}, True),
+    ({"max_margin": 0.5}, True), ({"max_margin": 0.5 + JUST}, False),
+    ({"dead_band": 0.0}, True), ({"dead_band": -JUST}, False), ({"dead_band": 1e-3}, True),
+    ({"dead_band": 0.5}, True), ({"dead_band": 0.5 + JUST}, False),
+    ({"noise_sigmas": 0.0}, True), ({"noise_sigmas": -JUST}, False),
+    ({"noise_sigmas": 1e-3}, True), ({"noise_sigmas": 100.0}, True),
+    ({"noise_sigmas": 100.0 * (1.0 + JUST)}, False), ({"noise_sigmas": math.inf}, False),
+    ({"onset_excitation": 1e-3, "rest_excitation": 0.0}, True),
+    ({"onset_excitation": -JUST, "rest_excitation": 0.0}, False),
+    ({"onset_excitation": 1.0}, True), ({"onset_excitation": 1.0 + JUST}, False),
+    ({"onset_excitation": math.nan}, False),
+    ({"rest_excitation": 0.0}, True), ({"rest_excitation": -JUST}, False),
+    ({"rest_excitation": 1e-3}, True), ({"rest_excitation": 0.2}, True),
+    ({"rest_excitation": 0.2 * (1.0 + JUST)}, False),
+    ({"assisted_impulse": 0.0}, True), ({"assisted_impulse": -JUST}, False),
+    ({"assisted_impulse": 1e-3}, True), ({"assisted_impulse": 1e6}, True),
+    ({"assisted_impulse": 1e6 * (1.0 + JUST)}, False),
+    ({"sample_time": 0.0}, False), ({"sample_time": 0.9e-6}, False),
+    ({"sample_time": 1.5e-6}, True), ({"sample_time": 1.0}, True),
+    ({"sample_time": 1.0 + JUST}, False), ({"sample_time": math.inf}, False),
+    ({"window": 0}, False), ({"window": 1}, True), ({"window": MAX_WINDOW}, True),
+    ({"window": MAX_WINDOW + 1}, False),
+    ({"ignored_hops": -1}, False), ({"ignored_hops": 0}, True), ({"ignored_hops": 1000}, True),
+    ({"ignored_hops": 1001}, False),
+])
+def test_the_c_settings_check_keeps_the_documented_ranges(fields, accepted):
+    settings = c_settings(**fields)
+    assert (_c()["check_settings"](ctypes.addressof(settings)) == 0) == accepted
+
+
+def learned_state() -> tuple[HopPeakFeedback, bytes]:
+    """A feedback (the defaults: window 5, one ignored hop) three hops in, a margin learned and a
+    commanded impulse counted: its snapshot."""
+    feedback = HopPeakFeedback(T_S)
+    force, excitation = hop_signals([FIRST, 1600.0, 1550.0])
+    commands = np.where(np.arange(force.size) % 400 == 150, 800.0, 0.0)
+    margin_after_each_hop(feedback, force, excitation, commands)
+    return feedback, bytes(feedback.snapshot())
+
+
+LARGEST = PeakFeedbackSettings().max_margin * THRESHOLD   # max_margin F_max [N]
+
+
+@pytest.mark.parametrize("field, value, accepted", [
+    ("count", -1, False), ("count", 0, True), ("count", 5, True), ("count", 6, False),
+    ("next", -1, False), ("next", 0, True), ("next", 4, True), ("next", 5, False),
+    ("peak", math.nan, False), ("peak", math.inf, False), ("peak", -math.inf, True),
+    ("peak", 1600.0, True),
+    ("impulse", -JUST, False), ("impulse", 0.0, True), ("impulse", 1e9, True),
+    ("impulse", 1e9 * (1.0 + JUST), False), ("impulse", math.nan, False),
+    ("force_noise", -JUST, False), ("force_noise", 0.0, True), ("force_noise", 1e9, True),
+    ("force_noise", 1e9 * (1.0 + JUST), False), ("force_noise", math.nan, False),
+    ("margin", -JUST, False), ("margin", 0.0, True), ("margin", LARGEST, True),
+    ("margin", LARGEST * (1.0 + JUST), False), ("margin", math.nan, False),
+    ("in_pulse", -1, False), ("in_pulse", 0, True), ("in_pulse", 1, True),
+    ("in_pulse", 2, False),
+    ("hops", -1, False), ("hops", 0, True), ("hops", 1, True), ("hops", 2, False),
+])
+def test_a_restored_state_keeps_the_documented_ranges(field, value, accepted):
+    """hop_peak_feedback.h's state: counts and indices within the window, hops up to
+    ignored_hops, a finite peak or -inf (no hop), impulse and noise in [0, 1e9], the margin in
+    [0, max_margin F_max], in_pulse a flag; a refused one leaves the state as it was."""
+    feedback, saved = learned_state()
+    state = _CState.from_buffer_copy(saved)
+    assert state.count == 5 and state.hops == 1 and state.impulse > 0.0 and state.margin > 0.0
+    setattr(state, field, value)
+    feedback.reset()
+    if accepted:
+        feedback.restore(bytes(state), THRESHOLD)
+        assert bytes(feedback.snapshot()) == bytes(state)
+    else:
+        with pytest.raises(ValueError, match="peak feedback state"):
+            feedback.restore(bytes(state), THRESHOLD)
+        assert _CState.from_buffer_copy(bytes(feedback.snapshot())).margin == 0.0
+
+
+@pytest.mark.parametrize("slot, value", [(0, math.nan), (4, math.inf), (2, -math.inf)])
+def test_a_restored_state_with_a_non_finite_force_in_its_average_is_refused(slot, value):
+    feedback, saved = learned_state()
+    state = _CState.from_buffer_copy(saved)
+    state.recent[slot] = value
+    with pytest.raises(ValueError, match="peak feedback state"):
+        feedback.restore(bytes(state), THRESHOLD)
+    assert bytes(feedback.snapshot()) == saved
+
+
+def test_an_infinite_margin_is_refused_even_against_an_infinite_threshold():
+    """The margin is a force [N]: finite whatever threshold it is checked against."""
+    feedback, saved = learned_state()
+    state = _CState.from_buffer_copy(saved)
+    state.margin = math.inf
+    with pytest.raises(ValueError, match="peak feedback state"):
+        feedback.restore(bytes(state), math.inf)
+
+
+@pytest.mark.parametrize("force_noise, accepted", [
+    (0.0, True), (18.0, True), (1e9, True), (-JUST, False), (-18.0, False),
+    (1e9 * (1.0 + JUST), False), (math.nan, False), (math.inf, False), (-math.inf, False)])
+def test_set_force_noise_takes_a_finite_noise_and_refuses_the_rest(force_noise, accepted):
+    feedback, saved = learned_state()
+    if accepted:
+        feedback.set_force_noise(force_noise)
+        assert _CState.from_buffer_copy(bytes(feedback.snapshot())).force_noise == force_noise
+    else:
+        with pytest.raises(ValueError, match="force_noise"):
+            feedback.set_force_noise(force_noise)
+        assert bytes(feedback.snapshot()) == saved
+
+
+def test_update_says_when_a_hop_ended_and_the_margin_changed():
+    """1 exactly at the onsets after which the margin is another, else 0 (hop_peak_feedback.h,
+    the C function's return; the binding's bool is the same)."""
+    force, excitation = hop_signals([FIRST, 1600.0, 1560.0, 1503.0, 1400.0, 2400.0, 2400.0])
+    commands = np.where(np.arange(force.size) % 400 == 150, 800.0, 0.0)
+    feedback = HopPeakFeedback(T_S)
+    said, moved = [], []
+    for f, e, u in zip(force, excitation, commands, strict=True):
+        before = feedback.margin
+        said.append(_c()["update"](*feedback.c_arguments, THRESHOLD, f, e))
+        moved.append(int(feedback.margin != before))
+        feedback.record(u)
+    assert said == moved
+    # hops 1, 2, 4, 5 move it (hop 3 is in the dead band; hop 6 is clipped at max_margin F_max)
+    assert [i // 400 for i, s in enumerate(said) if s] == [2, 3, 5, 6]
+
+
+def test_the_impulse_counts_the_positive_finite_commands_of_the_hop_only():
+    """Commands before the first onset (no hop), negative or non-finite ones add nothing; the
+    others add command T_s [N s], and an onset starts the next hop's impulse from 0."""
+    feedback = HopPeakFeedback(T_S)
+    for command in (800.0, 900.0):                 # standing: no hop yet
+        feedback.update(THRESHOLD, 300.0, 0.0)
+        feedback.record(command)
+    assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
+    feedback.update(THRESHOLD, 300.0, 0.9)          # an onset
+    for command in (400.0, -300.0, math.nan, math.inf, 0.0, 250.0):
+        feedback.record(command)
+    assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == pytest.approx(
+        (400.0 + 250.0) * T_S, rel=1e-15)
+    feedback.update(THRESHOLD, 300.0, 0.0)          # re-armed
+    feedback.update(THRESHOLD, 300.0, 0.9)          # the next onset
+    assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
+
+
+@pytest.mark.parametrize("fields, noise", [
+    ({"window": 1}, 0.0), ({"window": 3, "rise_gain": 0.5}, 0.0),
+    ({"window": MAX_WINDOW}, 25.0), ({"ignored_hops": 0, "fall_gain": 1.0}, 0.0),
+    ({"ignored_hops": 2, "dead_band": 0.0}, 0.0), ({"fall_gain": 0.0}, 8.0),
+    ({"max_margin": 0.08}, 0.0),
+    ({"assisted_impulse": 0.8, "noise_sigmas": 0.0}, 30.0),
+])
+def test_margin_follows_the_rule_written_out_for_other_settings(fields, noise):
+    """The window, the gains, the ignored hops, the dead band and the assisted impulse each
+    away from their defaults, against the same numpy rule (a noisy, sharp-peaked force: a
+    moving average of another length has another peak)."""
+    settings = PeakFeedbackSettings(**fields)
+    peaks = [FIRST, 1620.0, 1580.0, 1450.0, 1380.0, 1530.0, 1700.0, 1420.0]
+    force, excitation = hop_signals(peaks)
+    force = force + np.random.default_rng(3).normal(0.0, 20.0, force.size)
+    hop = np.arange(force.size) // 400
+    # 0.8 N s on even hops, 0.5 N s (= assisted_impulse by default) on odd ones
+    commands = np.where(np.arange(force.size) % 400 == 150, np.where(hop % 2 == 0, 800.0, 500.0),
+                        0.0)
+    feedback = HopPeakFeedback(T_S, settings)
+    feedback.set_force_noise(noise)
+    got = margin_after_each_hop(feedback, force, excitation, commands)
+    want = expected_margins(force, excitation, commands, settings, THRESHOLD, noise)
+    assert got == pytest.approx(want, abs=1e-9)
+    assert len({round(m, 6) for m in want}) >= 3, want     # the margin moves more than once
+
+
+def margins_by_sample(feedback: HopPeakFeedback, force, excitation, commands) -> np.ndarray:
+    """The margin after every sample, through C."""
+    out = []
+    for f, e, u in zip(force, excitation, commands, strict=True):
+        feedback.update(THRESHOLD, f, e)
+        feedback.record(u)
+        out.append(feedback.margin)
+    return np.array(out)
+
+
+def test_standing_before_the_first_hop_counts_no_hop():
+    """Samples before the first onset are no hop: the margins are those of the hops alone."""
+    peaks = [FIRST, 1600.0, 1400.0, 1620.0]
+    force, excitation = hop_signals(peaks)
+    commands = np.where(np.arange(force.size) % 400 == 150, 800.0, 0.0)
+    standing = 150
+    padded = [np.concatenate([np.full(standing, value), signal]) for value, signal in
+              ((300.0, force), (0.0, excitation), (900.0, commands))]
+    got = margins_by_sample(HopPeakFeedback(T_S), *padded)[standing + 400::400]
+    want = expected_margins(force, excitation, commands, PeakFeedbackSettings(), THRESHOLD)
+    assert got == pytest.approx(want, abs=1e-9)
+    assert want[1] > 0.0 and want[2] < want[1]
+
+
+def test_the_excitation_must_cross_the_onset_and_rest_levels_not_touch_them():
+    """A hop starts when e rises *above* onset_excitation and the onset re-arms when e falls
+    *below* rest_excitation (hop_peak_feedback.h): a pulse that only reaches the onset level
+    starts no hop, a rest at the rest level re-arms nothing."""
+    s = PeakFeedbackSettings()
+    force, excitation = hop_signals([FIRST, 1600.0, 1600.0, 1600.0])
+    commands = np.zeros(force.size)
+    touching = excitation.copy()
+    touching[400:440] = s.onset_excitation          # hop 1's pulse only reaches the level
+    assert margin_after_each_hop(HopPeakFeedback(T_S), force, touching, commands)[1] == 0.0
+    resting = excitation.copy()
+    resting[840:1200] = s.rest_excitation            # after hop 2's pulse e rests at the level
+    clean = margin_after_each_hop(HopPeakFeedback(T_S), force, excitation, commands)
+    held = margin_after_each_hop(HopPeakFeedback(T_S), force, resting, commands)
+    assert clean[1] > 0.0 and clean[2] > clean[1]
+    # hop 3's onset is not armed: hops 2 and 3 are one hop, learned once at hop 4's onset
+    assert held[1] == clean[1] and held[2] == clean[1] and held[3] == clean[2]
+
+
+def test_a_sample_with_a_non_finite_value_is_skipped_whole():
+    """hop_peak_feedback.h: a sample whose force or excitation is not finite is skipped, the
+    force and the excitation both: the margins are those of the signals without that sample
+    (at a hop's onset, the onset moves to the next sample; a force spike with an unknown
+    excitation does not count)."""
+    force, excitation = hop_signals([FIRST, 1600.0, 1600.0])
+    commands = np.zeros(force.size)
+
+    def final_margin(f, e) -> float:
+        return margins_by_sample(HopPeakFeedback(T_S), f, e, np.zeros(f.size))[-1]
+
+    for sample, bad_force, bad_excitation in ((400, math.nan, 0.9),    # hop 1's onset
+                                              (600, 2500.0, math.nan),  # a spike at its peak
+                                              (600, math.inf, 0.0)):
+        holed_force, holed_excitation = force.copy(), excitation.copy()
+        holed_force[sample], holed_excitation[sample] = bad_force, bad_excitation
+        without = final_margin(np.delete(force, sample), np.delete(excitation, sample))
+        assert without > 0.0
+        assert final_margin(holed_force, holed_excitation) == pytest.approx(without, abs=1e-9)
+    spiked = force.copy()
+    spiked[600] = 2500.0
+    assert final_margin(spiked, excitation) > without + 50.0      # a spike that counts
+    assert margin_after_each_hop(HopPeakFeedback(T_S), force, excitation, commands)[1] > 0.0
+
+
+@pytest.mark.parametrize("window", [5, MAX_WINDOW])
+def test_every_snapshot_restores_standing_in_a_pulse_and_between_hops(window):
+    """A snapshot is the state's bytes; whenever it is taken (standing with a full window and
+    no hop yet, in a pulse, between pulses) restoring it gives back the same bytes and the same
+    margins afterwards."""
+    settings = PeakFeedbackSettings(window=window)
+    force, excitation = hop_signals([FIRST, 1600.0, 1560.0])
+    standing = 2 * window
+    force = np.concatenate([np.full(standing, 300.0), force])
+    excitation = np.concatenate([np.zeros(standing), excitation])
+    commands = np.where(np.arange(force.size) % 400 == 150, 800.0, 0.0)
+    reference = margins_by_sample(HopPeakFeedback(T_S, settings), force, excitation, commands)
+    for cut in (standing, standing + 420, standing + 600, standing + 820):
+        feedback = HopPeakFeedback(T_S, settings)
+        margins_by_sample(feedback, force[:cut], excitation[:cut], commands[:cut])
+        saved = feedback.snapshot()
+        restored = HopPeakFeedback(T_S, settings)
+        restored.restore(saved, THRESHOLD)
+        assert bytes(restored.snapshot()) == bytes(saved)
+        rest = margins_by_sample(restored, force[cut:], excitation[cut:], commands[cut:])
+        assert rest == pytest.approx(reference[cut:], abs=1e-9)
+    assert reference[-1] > 0.0
