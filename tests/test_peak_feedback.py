@@ -18,6 +18,7 @@ from controller.estimation.peak_feedback import (
     _CSettings,
     _CState,
 )
+from tests.c_sanitized import run_sanitized
 
 THRESHOLD = 1500.0
 T_S = 1e-3
@@ -452,3 +453,60 @@ def test_every_snapshot_restores_standing_in_a_pulse_and_between_hops(window):
         rest = margins_by_sample(restored, force[cut:], excitation[cut:], commands[cut:])
         assert rest == pytest.approx(reference[cut:], abs=1e-9)
     assert reference[-1] > 0.0
+
+
+def test_the_c_source_runs_clean_under_the_sanitizers(tmp_path):
+    """The longest window (a loop one past the ring or before it reads another member or
+    outside the struct: no result the binding sees need change), standing, then hops with the
+    state checked after every sample, under AddressSanitizer/UBSan (tests/c_drivers/
+    hop_peak_feedback.c); its final margin is the numpy rule's."""
+    done = run_sanitized("hop_peak_feedback", ["hop_peak_feedback.c"], tmp_path)
+    assert done.returncode == 0 and done.stderr == "", done.stderr[-2000:]
+    settings = PeakFeedbackSettings(window=MAX_WINDOW)
+    force, excitation = hop_signals([FIRST, 1600.0, 1560.0, 1480.0, 1400.0, 1530.0])
+    commands = np.where(np.arange(force.size) % 400 == 150, 800.0, 0.0)
+    want = expected_margins(force, excitation, commands, settings, THRESHOLD)
+    assert want[-1] > 0.0 and max(want) > want[-1]
+    assert float(done.stdout) == pytest.approx(want[-1], abs=1e-9)
+
+
+def flat_hops(peaks: list[float], period: int = 400, pulse: int = 40,
+              rest_force: float = 300.0) -> tuple[np.ndarray, np.ndarray]:
+    """(tendon force [N], excitation [1]) of hops whose force is ``rest_force`` but for a
+    plateau at the hop's peak in mid-hop (so the moving average's peak is the peak itself), a
+    pulse at each start, and one more onset after the last hop."""
+    force, excitation = [], []
+    for peak in [*peaks, rest_force]:
+        k = np.arange(period)
+        force.append(np.where((k >= 100) & (k < 300), peak, rest_force))
+        excitation.append(np.where(k < pulse, 0.9, 0.0))
+    return np.concatenate(force), np.concatenate(excitation)
+
+
+def test_the_margin_is_clipped_at_zero_and_a_small_one_is_kept():
+    """The header's clip(., 0, max_margin F_max) from below, by hand with the defaults (dead
+    band D = 0.005 x 1500 = 7.5 N, rise 1, fall 0.3, every hop assisted): +10 N; a fall of
+    0.3 x 35 N = 10.5 N to -0.5 N, clipped to 0; +0.05 N, kept; a fall of 60 N, clipped to 0;
+    +10 N again."""
+    band = 7.5
+    peaks = [FIRST, THRESHOLD + band + 10.0, THRESHOLD - band - 35.0, THRESHOLD + band + 0.05,
+             THRESHOLD - band - 200.0, THRESHOLD + band + 10.0]
+    force, excitation = flat_hops(peaks)
+    commands = np.where(np.arange(force.size) % 400 == 150, 800.0, 0.0)
+    got = margin_after_each_hop(HopPeakFeedback(T_S), force, excitation, commands)
+    assert got == pytest.approx([0.0, 10.0, 0.0, 0.05, 0.0, 10.0], abs=1e-9)
+    assert got == pytest.approx(expected_margins(force, excitation, commands,
+                                                 PeakFeedbackSettings(), THRESHOLD), abs=1e-9)
+
+
+@pytest.mark.parametrize("tendon_force, excitation", [(math.nan, 0.9), (1600.0, math.inf)])
+def test_a_skipped_sample_changes_no_margin_even_at_a_hop_end(tendon_force, excitation):
+    """update's return for a non-finite sample is 0 (no hop ended, nothing changed), even
+    where a finite one would end a hop and move the margin."""
+    force, excitation_signal = hop_signals([FIRST, 1600.0])
+    feedback = HopPeakFeedback(T_S)
+    margins_by_sample(feedback, force[:800], excitation_signal[:800], np.zeros(800))
+    saved = bytes(feedback.snapshot())
+    assert _c()["update"](*feedback.c_arguments, THRESHOLD, tendon_force, excitation) == 0
+    assert bytes(feedback.snapshot()) == saved
+    assert feedback.update(THRESHOLD, force[800], excitation_signal[800]) is True
