@@ -238,6 +238,7 @@ LARGEST = PeakFeedbackSettings().max_margin * THRESHOLD   # max_margin F_max [N]
 @pytest.mark.parametrize("field, value, accepted", [
     ("count", -1, False), ("count", 0, True), ("count", 5, True), ("count", 6, False),
     ("next", -1, False), ("next", 0, True), ("next", 4, True), ("next", 5, False),
+    ("next", 6, False), ("next", MAX_WINDOW, False), ("count", MAX_WINDOW, False),
     ("peak", math.nan, False), ("peak", math.inf, False), ("peak", -math.inf, True),
     ("peak", 1600.0, True),
     ("impulse", -JUST, False), ("impulse", 0.0, True), ("impulse", 1e9, True),
@@ -327,10 +328,10 @@ def test_the_impulse_counts_the_positive_finite_commands_of_the_hop_only():
         feedback.record(command)
     assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
     feedback.update(THRESHOLD, 300.0, 0.9)          # an onset
-    for command in (400.0, -300.0, math.nan, math.inf, 0.0, 250.0):
+    for command in (400.0, -300.0, -0.5, math.nan, math.inf, 0.0, 0.05, 250.0):
         feedback.record(command)
     assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == pytest.approx(
-        (400.0 + 250.0) * T_S, rel=1e-15)
+        (400.0 + 0.05 + 250.0) * T_S, rel=1e-15)
     feedback.update(THRESHOLD, 300.0, 0.0)          # re-armed
     feedback.update(THRESHOLD, 300.0, 0.9)          # the next onset
     assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
@@ -510,3 +511,14 @@ def test_a_skipped_sample_changes_no_margin_even_at_a_hop_end(tendon_force, exci
     assert _c()["update"](*feedback.c_arguments, THRESHOLD, tendon_force, excitation) == 0
     assert bytes(feedback.snapshot()) == saved
     assert feedback.update(THRESHOLD, force[800], excitation_signal[800]) is True
+
+
+def test_a_hop_that_starts_from_a_slack_tendon_is_learned():
+    """At a hop's onset the tendon may be slack (0 N): the hop's peak is still the largest
+    moving average that follows, against the numpy rule."""
+    force, excitation = hop_signals([FIRST, 1600.0, 1580.0], rest_force=0.0)
+    commands = np.zeros(force.size)
+    got = margin_after_each_hop(HopPeakFeedback(T_S), force, excitation, commands)
+    want = expected_margins(force, excitation, commands, PeakFeedbackSettings(), THRESHOLD)
+    assert got == pytest.approx(want, abs=1e-9)
+    assert 0.0 < want[1] < want[2]
