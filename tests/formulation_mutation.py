@@ -37,26 +37,14 @@ from pathlib import Path
 
 import tomllib
 
+# the scratch copy of the tracked files: the C driver's (this script's folder is on sys.path)
+from c_mutation import scratch_copy
+
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = "controller/nlp/formulation.py"
 MODULE = "controller.nlp.formulation"
 #: The mutant of the first, generating run.
 FIRST = f"{MODULE}.xǁFormulationǁcontrols__mutmut_1"
-
-
-def tracked_files() -> list[str]:
-    done = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True)
-    return done.stdout.splitlines()
-
-
-def scratch_copy(target: Path) -> None:
-    """The tracked files of the working tree (as they are now) into ``target``."""
-    for name in tracked_files():
-        source = ROOT / name
-        if source.is_file():
-            destination = target / name
-            destination.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(source, destination)
 
 
 def toml_list(values: list[str]) -> str:

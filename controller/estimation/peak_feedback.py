@@ -141,7 +141,7 @@ class HopPeakFeedback:
                                   sample_time=float(sample_time), window=int(s.window),
                                   ignored_hops=int(s.ignored_hops))
         if c["check_settings"](ctypes.addressof(self._config)):
-            raise ValueError(f"sample_time = {sample_time!r} s (allowed: (1e-6, 1] s)")
+            raise ValueError(f"sample_time = {sample_time!r} s (allowed: [1e-6, 1] s)")
         self._state = _CState()
         self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state))
         self.reset()

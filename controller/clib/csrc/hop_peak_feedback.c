@@ -16,7 +16,7 @@ int hop_peak_feedback_check_settings(const HopPeakFeedbackSettings *s) {
     int ok = in_range(s->rise_gain, 0.0, 1.0) && s->rise_gain > 0.0
              && in_range(s->fall_gain, 0.0, 1.0) && in_range(s->max_margin, 0.0, 0.5)
              && in_range(s->dead_band, 0.0, 0.5) && in_range(s->noise_sigmas, 0.0, 100.0)
-             && in_range(s->onset_excitation, 0.0, 1.0)
+             && in_range(s->onset_excitation, 0.0, 1.0) && s->onset_excitation > 0.0
              && in_range(s->rest_excitation, 0.0, s->onset_excitation)
              && in_range(s->assisted_impulse, 0.0, 1e6) && in_range(s->sample_time, 1e-6, 1.0)
              && s->window >= 1 && s->window <= HOP_PEAK_MAX_WINDOW && s->ignored_hops >= 0

@@ -39,10 +39,11 @@ typedef struct {
     double max_margin;         /* the largest margin, a fraction of F_max [1] */
     double dead_band;          /* D's fraction of F_max [1] */
     double noise_sigmas;       /* D's multiple of the averaged force noise [1] */
-    double onset_excitation;   /* a hop starts when e rises above this [1] */
-    double rest_excitation;    /* and the onset re-arms when e falls below this [1] */
+    double onset_excitation;   /* a hop starts when e rises above this [1], in (0, 1] */
+    double rest_excitation;    /* and the onset re-arms when e falls below this [1],
+                                * in [0, onset_excitation] */
     double assisted_impulse;   /* a hop with at least this commanded impulse was assisted [N s] */
-    double sample_time;        /* T_s [s] */
+    double sample_time;        /* T_s [s], in [1e-6, 1] */
     int window;                /* the moving average's length [samples], 1..HOP_PEAK_MAX_WINDOW */
     int ignored_hops;          /* the first hops that teach nothing, >= 0 */
 } HopPeakFeedbackSettings;
