@@ -3,6 +3,7 @@ summary's schema, bad input, the distributions' ranges and resuming after a Ctrl
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -88,6 +89,8 @@ def test_the_summary_has_the_issues_schema(tiny):
     (["--threshold-fraction", "0"], "--threshold-fraction"),
     (["--no-such-option"], "unrecognized"),
     (["--subjects", "2", "--oracle", "3"], "--oracle 3"),
+    (["--hops", "2"], "--hops"),
+    (["--hops", "101"], "--hops"),
 ])
 def test_bad_input_is_one_line_before_anything_runs(tmp_path, capsys, arguments, message):
     out = tmp_path / "never"
@@ -187,3 +190,15 @@ def test_a_ctrl_c_keeps_the_finished_subjects_and_the_same_command_resumes(tmp_p
     # another population in the same folder is refused
     assert cli.main([*argv[:-2], "--seed", "1", "--out", str(out)]) == 1
     assert "another population" in capsys.readouterr().err
+
+
+def test_hops_sets_the_hops_of_every_subject():
+    parser = argparse.ArgumentParser()
+    command.add_parser(parser.add_subparsers())
+    default = command.options_of(parser.parse_args(["population"]))
+    longer = command.options_of(parser.parse_args(["population", "--hops", "12"]))
+    quick = command.options_of(parser.parse_args(["population", "--quick",
+                                                             "--hops", "9"]))
+    assert (default.hops, longer.hops, quick.hops) == (6, 12, 9)
+    assert quick.subjects == 24
+    assert longer.digest != default.digest       # other rows: the same folder does not mix them

@@ -76,6 +76,9 @@ def add_parser(subparsers) -> None:
                         help=f"how many subjects (default {FULL[0]}, {QUICK[0]} with --quick)")
     parser.add_argument("--quick", action="store_true",
                         help=f"{QUICK[0]} subjects, {QUICK[1]} hops each (a few minutes)")
+    parser.add_argument("--hops", type=whole(3, 100), default=None, metavar="N",
+                        help=f"hops simulated per subject after the onset (default {FULL[1]}; "
+                             "the goal counts hops 1 .. N-1: hop 0 starts from standing)")
     parser.add_argument("--dask", action="store_true",
                         help="run the subjects on a local Dask cluster (default: in this process)")
     parser.add_argument("--workers", type=whole(1, 64), default=2,
@@ -114,6 +117,7 @@ def options_of(args: argparse.Namespace, native_fmu: str = "") -> PopulationOpti
     controller FMU's path with ``--native``."""
     count, hops = QUICK if args.quick else FULL
     count = args.subjects if args.subjects is not None else count
+    hops = args.hops if args.hops is not None else hops
     if args.oracle > count:
         raise UserError(f"--oracle {args.oracle} is more than --subjects {count}")
     try:
