@@ -12,11 +12,11 @@ import pytest
 
 from controller.estimation.peak_feedback import (
     MAX_WINDOW,
+    CSettings,
+    CStateFields,
     HopPeakFeedback,
     PeakFeedbackSettings,
-    _c,
-    _CSettings,
-    _CState,
+    c_functions,
 )
 from tests.c_sanitized import run_sanitized
 
@@ -172,7 +172,7 @@ def test_bad_settings_are_refused_by_name(field, value):
 # here through the C structs): each documented range (PeakFeedbackSettings' docstring and
 # checks, hop_peak_feedback.h) at its ends and just outside them.
 
-def c_settings(**fields) -> _CSettings:
+def c_settings(**fields) -> CSettings:
     """The default settings' C struct (T_s = 1 ms) with ``fields`` replaced."""
     s = PeakFeedbackSettings()
     values = {"rise_gain": s.rise_gain, "fall_gain": s.fall_gain, "max_margin": s.max_margin,
@@ -180,7 +180,7 @@ def c_settings(**fields) -> _CSettings:
               "onset_excitation": s.onset_excitation, "rest_excitation": s.rest_excitation,
               "assisted_impulse": s.assisted_impulse, "sample_time": T_S, "window": s.window,
               "ignored_hops": s.ignored_hops}
-    return _CSettings(**{**values, **fields})
+    return CSettings(**{**values, **fields})
 
 
 JUST = 1e-9     # relative step just past an end of a range
@@ -220,7 +220,7 @@ JUST = 1e-9     # relative step just past an end of a range
 ])
 def test_the_c_settings_check_keeps_the_documented_ranges(fields, accepted):
     settings = c_settings(**fields)
-    assert (_c()["check_settings"](ctypes.addressof(settings)) == 0) == accepted
+    assert (c_functions()["check_settings"](ctypes.addressof(settings)) == 0) == accepted
 
 
 def learned_state() -> tuple[HopPeakFeedback, bytes]:
@@ -257,7 +257,7 @@ def test_a_restored_state_keeps_the_documented_ranges(field, value, accepted):
     ignored_hops, a finite peak or -inf (no hop), impulse and noise in [0, 1e9], the margin in
     [0, max_margin F_max], in_pulse a flag; a refused one leaves the state as it was."""
     feedback, saved = learned_state()
-    state = _CState.from_buffer_copy(saved)
+    state = CStateFields.from_buffer_copy(saved)
     assert state.count == 5 and state.hops == 1 and state.impulse > 0.0 and state.margin > 0.0
     setattr(state, field, value)
     feedback.reset()
@@ -267,13 +267,13 @@ def test_a_restored_state_keeps_the_documented_ranges(field, value, accepted):
     else:
         with pytest.raises(ValueError, match="peak feedback state"):
             feedback.restore(bytes(state), THRESHOLD)
-        assert _CState.from_buffer_copy(bytes(feedback.snapshot())).margin == 0.0
+        assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).margin == 0.0
 
 
 @pytest.mark.parametrize("slot, value", [(0, math.nan), (4, math.inf), (2, -math.inf)])
 def test_a_restored_state_with_a_non_finite_force_in_its_average_is_refused(slot, value):
     feedback, saved = learned_state()
-    state = _CState.from_buffer_copy(saved)
+    state = CStateFields.from_buffer_copy(saved)
     state.recent[slot] = value
     with pytest.raises(ValueError, match="peak feedback state"):
         feedback.restore(bytes(state), THRESHOLD)
@@ -283,7 +283,7 @@ def test_a_restored_state_with_a_non_finite_force_in_its_average_is_refused(slot
 def test_an_infinite_margin_is_refused_even_against_an_infinite_threshold():
     """The margin is a force [N]: finite whatever threshold it is checked against."""
     feedback, saved = learned_state()
-    state = _CState.from_buffer_copy(saved)
+    state = CStateFields.from_buffer_copy(saved)
     state.margin = math.inf
     with pytest.raises(ValueError, match="peak feedback state"):
         feedback.restore(bytes(state), math.inf)
@@ -296,7 +296,7 @@ def test_set_force_noise_takes_a_finite_noise_and_refuses_the_rest(force_noise, 
     feedback, saved = learned_state()
     if accepted:
         feedback.set_force_noise(force_noise)
-        assert _CState.from_buffer_copy(bytes(feedback.snapshot())).force_noise == force_noise
+        assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).force_noise == force_noise
     else:
         with pytest.raises(ValueError, match="force_noise"):
             feedback.set_force_noise(force_noise)
@@ -312,7 +312,7 @@ def test_update_says_when_a_hop_ended_and_the_margin_changed():
     said, moved = [], []
     for f, e, u in zip(force, excitation, commands, strict=True):
         before = feedback.margin
-        said.append(_c()["update"](*feedback.c_arguments, THRESHOLD, f, e))
+        said.append(c_functions()["update"](*feedback.c_arguments, THRESHOLD, f, e))
         moved.append(int(feedback.margin != before))
         feedback.record(u)
     assert said == moved
@@ -327,15 +327,15 @@ def test_the_impulse_counts_the_positive_finite_commands_of_the_hop_only():
     for command in (800.0, 900.0):                 # standing: no hop yet
         feedback.update(THRESHOLD, 300.0, 0.0)
         feedback.record(command)
-    assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
+    assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
     feedback.update(THRESHOLD, 300.0, 0.9)          # an onset
     for command in (400.0, -300.0, -0.5, math.nan, math.inf, 0.0, 0.05, 250.0):
         feedback.record(command)
-    assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == pytest.approx(
+    assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).impulse == pytest.approx(
         (400.0 + 0.05 + 250.0) * T_S, rel=1e-15)
     feedback.update(THRESHOLD, 300.0, 0.0)          # re-armed
     feedback.update(THRESHOLD, 300.0, 0.9)          # the next onset
-    assert _CState.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
+    assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).impulse == 0.0
 
 
 @pytest.mark.parametrize("fields, noise", [
@@ -509,7 +509,7 @@ def test_a_skipped_sample_changes_no_margin_even_at_a_hop_end(tendon_force, exci
     feedback = HopPeakFeedback(T_S)
     margins_by_sample(feedback, force[:800], excitation_signal[:800], np.zeros(800))
     saved = bytes(feedback.snapshot())
-    assert _c()["update"](*feedback.c_arguments, THRESHOLD, tendon_force, excitation) == 0
+    assert c_functions()["update"](*feedback.c_arguments, THRESHOLD, tendon_force, excitation) == 0
     assert bytes(feedback.snapshot()) == saved
     assert feedback.update(THRESHOLD, force[800], excitation_signal[800]) is True
 

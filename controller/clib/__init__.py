@@ -148,6 +148,19 @@ def c_function(compiled: CompiledFunction) -> CFunction:
     return CFunction(compiled)
 
 
+def snapshot_bytes(state: bytes | bytearray | np.ndarray) -> bytes:
+    """A mechanism snapshot's bytes (a snapshot is a 1-d uint8 array: the FMU state format keeps
+    arrays; bytes are taken too). ValueError for anything else."""
+    if isinstance(state, np.ndarray):
+        if state.dtype != np.uint8 or state.ndim != 1:
+            raise ValueError(f"state: a {state.dtype} array of shape {state.shape} (allowed: the "
+                             "1-d uint8 array of a snapshot)")
+        return state.tobytes()
+    if isinstance(state, (bytes, bytearray)):
+        return bytes(state)
+    raise ValueError(f"state: a {type(state).__name__} (allowed: a snapshot, a uint8 array)")
+
+
 class CState:
     """A mechanism's C state struct in a buffer of its size (``size`` bytes, from the library's
     ``<name>_state_size``): :meth:`snapshot` copies its bytes into a uint8 array (what the FMU
@@ -188,4 +201,5 @@ class CState:
 
 __all__ = ["CFunction", "CLibraryError", "COMPILER_HINT", "CSRC_DIR", "CState", "EstFunction",
            "EstimationLibraryError", "FLAGS", "build_library", "c_function", "check_mirror",
-           "compiled_library", "declare", "files_digest", "library", "source_digest", "source_files"]
+           "compiled_library", "declare", "files_digest", "library", "snapshot_bytes",
+           "source_digest", "source_files"]

@@ -142,18 +142,6 @@ def _identification_c():
             "rms_errors": declare("rms_errors", None, voidp, voidp, voidp)}
 
 
-def _state_bytes(state: bytes | bytearray | np.ndarray) -> bytes:
-    """A snapshot's bytes (a snapshot is a uint8 array: the FMU state format keeps arrays)."""
-    if isinstance(state, np.ndarray):
-        if state.dtype != np.uint8 or state.ndim != 1:
-            raise ValueError(f"state: a {state.dtype} array of shape {state.shape} (allowed: the "
-                             "1-d uint8 array of a snapshot)")
-        return state.tobytes()
-    if isinstance(state, (bytes, bytearray)):
-        return bytes(state)
-    raise ValueError(f"state: a {type(state).__name__} (allowed: a snapshot, a uint8 array)")
-
-
 # -- the identifier -----------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -409,7 +397,7 @@ class ActuatorIdentifier:
     def restore(self, state: bytes | np.ndarray) -> None:
         """Return to a :meth:`snapshot` of an identifier built alike (ValueError, the state as
         it was, if it is none: its size, or the field out of range)."""
-        data = _state_bytes(state)
+        data = clib.snapshot_bytes(state)
         before = self._state.snapshot()
         self._state.restore(data)
         code = self._c["check_state"](*self._pointers)
@@ -533,7 +521,7 @@ class ActuatorProbe:
 
     def restore(self, state: bytes | np.ndarray) -> None:
         """Return to a :meth:`snapshot` (ValueError, the state as it was, if it is none)."""
-        data = _state_bytes(state)
+        data = clib.snapshot_bytes(state)
         before = self._state.snapshot()
         self._state.restore(data)
         if self._c["check_state"](*self._pointers):

@@ -28,8 +28,8 @@ from fmu_src.checks import require_in_range
 MAX_WINDOW = 16
 
 
-class _CSettings(ctypes.Structure):
-    """``HopPeakFeedbackSettings``."""
+class CSettings(ctypes.Structure):
+    """``HopPeakFeedbackSettings``, the ctypes mirror (its C ranges: the header)."""
 
     _fields_ = [("rise_gain", ctypes.c_double), ("fall_gain", ctypes.c_double),
                 ("max_margin", ctypes.c_double), ("dead_band", ctypes.c_double),
@@ -39,8 +39,9 @@ class _CSettings(ctypes.Structure):
                 ("ignored_hops", ctypes.c_int)]
 
 
-class _CState(ctypes.Structure):
-    """``HopPeakFeedbackState``."""
+class CStateFields(ctypes.Structure):
+    """``HopPeakFeedbackState``, the ctypes mirror: a snapshot's fields
+    (``CStateFields.from_buffer_copy(bytes(snapshot))``)."""
 
     _fields_ = [("recent", ctypes.c_double * MAX_WINDOW), ("peak", ctypes.c_double),
                 ("impulse", ctypes.c_double), ("margin", ctypes.c_double),
@@ -49,10 +50,12 @@ class _CState(ctypes.Structure):
 
 
 @functools.cache
-def _c() -> dict:
-    """The C functions, the mirrors' sizes checked against the C ones."""
-    clib.check_mirror("hop_peak_feedback_settings_size", _CSettings)
-    clib.check_mirror("hop_peak_feedback_state_size", _CState)
+def c_functions() -> dict:
+    """The C functions by name (``check_settings``, ``reset``, ``check_state``,
+    ``set_force_noise``, ``update``, ``record``: ``hop_peak_feedback_<name>``), the mirrors'
+    sizes checked against the C ones."""
+    clib.check_mirror("hop_peak_feedback_settings_size", CSettings)
+    clib.check_mirror("hop_peak_feedback_state_size", CStateFields)
     c_int, c_double, voidp = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
 
     def declare(name, restype, *argtypes):
@@ -131,8 +134,8 @@ class HopPeakFeedback:
 
     def __init__(self, sample_time: float, settings: PeakFeedbackSettings | None = None) -> None:
         self.settings = s = settings or PeakFeedbackSettings()
-        self._c = c = _c()
-        self._config = _CSettings(rise_gain=s.rise_gain, fall_gain=s.fall_gain,
+        self._c = c = c_functions()
+        self._config = CSettings(rise_gain=s.rise_gain, fall_gain=s.fall_gain,
                                   max_margin=s.max_margin, dead_band=s.dead_band,
                                   noise_sigmas=s.noise_sigmas,
                                   onset_excitation=s.onset_excitation,
@@ -142,8 +145,9 @@ class HopPeakFeedback:
                                   ignored_hops=int(s.ignored_hops))
         if c["check_settings"](ctypes.addressof(self._config)):
             raise ValueError(f"sample_time = {sample_time!r} s (allowed: [1e-6, 1] s)")
-        self._state = _CState()
-        self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state))
+        self._state = clib.CState(ctypes.sizeof(CStateFields))
+        self._fields = CStateFields.from_buffer(self._state.buffer)
+        self._pointers = (ctypes.addressof(self._config), ctypes.addressof(self._state.buffer))
         self.reset()
 
     def reset(self) -> None:
@@ -163,7 +167,7 @@ class HopPeakFeedback:
     @property
     def margin(self) -> float:
         """The margin taken off the threshold now [N]."""
-        return float(self._state.margin)
+        return float(self._fields.margin)
 
     def set_force_noise(self, force_noise: float) -> None:
         """The force noise sigma_F [N] the dead band allows for."""
@@ -182,27 +186,19 @@ class HopPeakFeedback:
 
     def snapshot(self) -> np.ndarray:
         """The C state's bytes, as a uint8 array."""
-        return np.frombuffer(bytes(self._state), dtype=np.uint8).copy()
+        return self._state.snapshot()
 
     def restore(self, state: bytes | np.ndarray, force_threshold: float) -> None:
         """Return to a :meth:`snapshot` taken with the threshold ``force_threshold`` [N]
         (ValueError, the state as it was, if it is none)."""
-        if isinstance(state, np.ndarray):
-            if state.dtype != np.uint8 or state.ndim != 1:
-                raise ValueError(f"peak feedback state: a {state.dtype} array of shape "
-                                 f"{state.shape} (allowed: a snapshot, a 1-d uint8 array)")
-            data = state.tobytes()
-        else:
-            data = bytes(state)
-        if len(data) != ctypes.sizeof(_CState):
-            raise ValueError(f"peak feedback state has {len(data)} bytes (allowed: "
-                             f"{ctypes.sizeof(_CState)}, a snapshot of this mechanism)")
-        before = bytes(self._state)
-        ctypes.memmove(self._pointers[1], data, len(data))
+        data = clib.snapshot_bytes(state)
+        before = self._state.snapshot()
+        self._state.restore(data)
         if self._c["check_state"](*self._pointers, float(force_threshold)):
-            ctypes.memmove(self._pointers[1], before, len(before))
+            self._state.restore(before)
             raise ValueError("peak feedback state: a count, an index or the margin is outside "
                              "its limits (allowed: a snapshot of this mechanism)")
 
 
-__all__ = ["HopPeakFeedback", "MAX_WINDOW", "PeakFeedbackSettings"]
+__all__ = ["CSettings", "CStateFields", "HopPeakFeedback", "MAX_WINDOW",
+           "PeakFeedbackSettings", "c_functions"]
