@@ -39,13 +39,15 @@ def hop_signals(peaks: list[float], period: int = 400, pulse: int = 40,
 
 def expected_margins(force: np.ndarray, excitation: np.ndarray, commands: np.ndarray,
                      s: PeakFeedbackSettings, threshold: float, noise: float = 0.0) -> list[float]:
-    """The margin after each hop, by the rule of hop_peak_feedback.h written out again."""
+    """The margin after each hop, by the rule of hop_peak_feedback.h written out again, from
+    the start that a calibration with the force noise ``noise`` [N] gives."""
     average = np.array([force[max(0, i - s.window + 1):i + 1].mean() for i in range(force.size)])
     onsets = [i for i in range(force.size)
               if excitation[i] > s.onset_excitation
               and (i == 0 or excitation[i - 1] < s.rest_excitation)]
     band = s.dead_band * threshold + s.noise_sigmas * noise / math.sqrt(s.window)
-    margin, margins = 0.0, []
+    margin = min(s.noise_margin * noise, s.max_noise_margin * threshold)
+    margins = []
     for hop, (start, stop) in enumerate(zip(onsets[:-1], onsets[1:], strict=True)):
         if hop < s.ignored_hops:      # from standing: it teaches nothing
             margins.append(margin)
@@ -118,10 +120,10 @@ def test_the_first_hop_teaches_nothing_unless_asked():
 
 
 def test_the_dead_band_grows_with_the_force_noise():
-    settings = PeakFeedbackSettings()
+    settings = PeakFeedbackSettings(noise_margin=0.0)    # the band alone, no start
     force, excitation = hop_signals([FIRST, 1530.0])
     quiet, noisy = HopPeakFeedback(T_S, settings), HopPeakFeedback(T_S, settings)
-    noisy.set_force_noise(18.0)
+    noisy.calibrate(THRESHOLD, 18.0)
     zeros = np.zeros(force.size)
     assert margin_after_each_hop(quiet, force, excitation, zeros)[1] == pytest.approx(
         expected_margins(force, excitation, zeros, settings, THRESHOLD)[1], abs=1e-9)
@@ -178,8 +180,9 @@ def c_settings(**fields) -> CSettings:
     values = {"rise_gain": s.rise_gain, "fall_gain": s.fall_gain, "max_margin": s.max_margin,
               "dead_band": s.dead_band, "noise_sigmas": s.noise_sigmas,
               "onset_excitation": s.onset_excitation, "rest_excitation": s.rest_excitation,
-              "assisted_impulse": s.assisted_impulse, "sample_time": T_S, "window": s.window,
-              "ignored_hops": s.ignored_hops}
+              "assisted_impulse": s.assisted_impulse, "sample_time": T_S,
+              "noise_margin": s.noise_margin, "max_noise_margin": s.max_noise_margin,
+              "window": s.window, "ignored_hops": s.ignored_hops}
     return CSettings(**{**values, **fields})
 
 
@@ -192,7 +195,8 @@ JUST = 1e-9     # relative step just past an end of a range
     ({"rise_gain": 1.0 + JUST}, False), ({"rise_gain": math.nan}, False),
     ({"fall_gain": 0.0}, True), ({"fall_gain": -JUST}, False), ({"fall_gain": 1e-3}, True),
     ({"fall_gain": 1.0}, True), ({"fall_gain": 1.0 + JUST}, False),
-    ({"max_margin": 0.0}, True), ({"max_margin": -JUST}, False), ({"max_margin": 1e-3}, True),
+    ({"max_margin": 0.0, "max_noise_margin": 0.0}, True), ({"max_margin": -JUST}, False),
+    ({"max_margin": 1e-3, "max_noise_margin": 1e-3}, True),
     ({"max_margin": 0.5}, True), ({"max_margin": 0.5 + JUST}, False),
     ({"dead_band": 0.0}, True), ({"dead_band": -JUST}, False), ({"dead_band": 1e-3}, True),
     ({"dead_band": 0.5}, True), ({"dead_band": 0.5 + JUST}, False),
@@ -213,6 +217,14 @@ JUST = 1e-9     # relative step just past an end of a range
     ({"sample_time": 0.0}, False), ({"sample_time": 0.9e-6}, False),
     ({"sample_time": 1e-6}, True), ({"sample_time": 1.5e-6}, True), ({"sample_time": 1.0}, True),
     ({"sample_time": 1.0 + JUST}, False), ({"sample_time": math.inf}, False),
+    ({"noise_margin": 0.0}, True), ({"noise_margin": -JUST}, False),
+    ({"noise_margin": 100.0}, True), ({"noise_margin": 100.0 * (1.0 + JUST)}, False),
+    ({"noise_margin": math.nan}, False),
+    ({"max_noise_margin": 0.0}, True), ({"max_noise_margin": -JUST}, False),
+    ({"max_noise_margin": 0.2}, True), ({"max_noise_margin": 0.2 * (1.0 + JUST)}, False),
+    ({"max_noise_margin": 0.3, "max_margin": 0.3}, True),
+    ({"max_noise_margin": 0.3, "max_margin": 0.3 * (1.0 - JUST)}, False),
+    ({"max_noise_margin": math.inf}, False),
     ({"window": 0}, False), ({"window": 1}, True), ({"window": MAX_WINDOW}, True),
     ({"window": MAX_WINDOW + 1}, False),
     ({"ignored_hops": -1}, False), ({"ignored_hops": 0}, True), ({"ignored_hops": 1000}, True),
@@ -289,18 +301,50 @@ def test_an_infinite_margin_is_refused_even_against_an_infinite_threshold():
         feedback.restore(bytes(state), math.inf)
 
 
-@pytest.mark.parametrize("force_noise, accepted", [
-    (0.0, True), (18.0, True), (1e9, True), (-JUST, False), (-18.0, False),
-    (1e9 * (1.0 + JUST), False), (math.nan, False), (math.inf, False), (-math.inf, False)])
-def test_set_force_noise_takes_a_finite_noise_and_refuses_the_rest(force_noise, accepted):
+@pytest.mark.parametrize("force_noise, force_threshold, accepted", [
+    (0.0, THRESHOLD, True), (18.0, THRESHOLD, True), (1e9, THRESHOLD, True),
+    (-JUST, THRESHOLD, False), (-18.0, THRESHOLD, False), (1e9 * (1.0 + JUST), THRESHOLD, False),
+    (math.nan, THRESHOLD, False), (math.inf, THRESHOLD, False), (-math.inf, THRESHOLD, False),
+    (18.0, 0.0, True), (18.0, 1e9, True), (18.0, -JUST, False), (18.0, 1e9 * (1.0 + JUST), False),
+    (18.0, math.nan, False), (18.0, math.inf, False)])
+def test_calibrate_takes_a_finite_noise_and_threshold_and_refuses_the_rest(
+        force_noise, force_threshold, accepted):
     feedback, saved = learned_state()
     if accepted:
-        feedback.set_force_noise(force_noise)
+        feedback.calibrate(force_threshold, force_noise)
         assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).force_noise == force_noise
     else:
         with pytest.raises(ValueError, match="force_noise"):
-            feedback.set_force_noise(force_noise)
+            feedback.calibrate(force_threshold, force_noise)
         assert bytes(feedback.snapshot()) == saved
+
+
+@pytest.mark.parametrize("fields, noise, start", [
+    ({}, 0.0, 0.0),                                        # exact measurements: no margin
+    ({}, 2.5, 30.0),                                       # 12 x 2.5 N, under the cap
+    ({}, 9.0, 75.0),                                       # 108 N capped at 0.05 x 1500 N
+    ({"noise_margin": 0.0}, 9.0, 0.0),
+    ({"noise_margin": 3.0, "max_noise_margin": 0.2}, 9.0, 27.0),
+    ({"max_noise_margin": 0.0}, 9.0, 0.0),
+])
+def test_calibration_starts_the_margin_at_a_multiple_of_the_noise_capped(fields, noise, start):
+    """m_0 = min(noise_margin sigma_F, max_noise_margin F_max), by hand."""
+    feedback = HopPeakFeedback(T_S, PeakFeedbackSettings(**fields))
+    feedback.calibrate(THRESHOLD, noise)
+    assert feedback.margin == pytest.approx(start, abs=1e-12)
+
+
+def test_calibration_never_lowers_a_learned_margin():
+    """A margin hops taught (learned_state: 92.5 N) above the start stays; below, it is raised."""
+    feedback, _ = learned_state()
+    learned = feedback.margin
+    assert learned > 75.0
+    feedback.calibrate(THRESHOLD, 2.5)                     # start 30 N < learned
+    assert feedback.margin == learned
+    small = HopPeakFeedback(T_S, PeakFeedbackSettings(max_noise_margin=0.2))
+    small.calibrate(THRESHOLD, 1.0)                        # 12 N
+    small.calibrate(THRESHOLD, 20.0)                       # 240 N: raised
+    assert small.margin == pytest.approx(240.0, abs=1e-12)
 
 
 def test_update_says_when_a_hop_ended_and_the_margin_changed():
@@ -344,6 +388,8 @@ def test_the_impulse_counts_the_positive_finite_commands_of_the_hop_only():
     ({"ignored_hops": 2, "dead_band": 0.0}, 0.0), ({"fall_gain": 0.0}, 8.0),
     ({"max_margin": 0.08}, 0.0),
     ({"assisted_impulse": 0.8, "noise_sigmas": 0.0}, 30.0),
+    ({"noise_margin": 2.0, "max_noise_margin": 0.1}, 25.0),
+    ({"noise_margin": 0.0}, 25.0), ({"max_noise_margin": 0.0}, 30.0),
 ])
 def test_margin_follows_the_rule_written_out_for_other_settings(fields, noise):
     """The window, the gains, the ignored hops, the dead band and the assisted impulse each
@@ -358,7 +404,7 @@ def test_margin_follows_the_rule_written_out_for_other_settings(fields, noise):
     commands = np.where(np.arange(force.size) % 400 == 150, np.where(hop % 2 == 0, 800.0, 500.0),
                         0.0)
     feedback = HopPeakFeedback(T_S, settings)
-    feedback.set_force_noise(noise)
+    feedback.calibrate(THRESHOLD, noise)
     got = margin_after_each_hop(feedback, force, excitation, commands)
     want = expected_margins(force, excitation, commands, settings, THRESHOLD, noise)
     assert got == pytest.approx(want, abs=1e-9)

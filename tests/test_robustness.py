@@ -321,7 +321,8 @@ def test_fmus_with_faults_between_them_equal_the_python_loop(fmu_dir, calibratio
     fmu = robustness.run_fmu_case(case, fmu_dir / "MtuLegPlant.fmu",
                                   fmu_dir / "TendonForceNmpc.fmu")
     python = run_case(case, force_sensor=True)       # the FMU gets the applied force too
-    assert fmu.tendon_force.max() > 1600.0           # the plant really is De Groote
+    explicit = run_case(replace(case, plant=NOMINAL), force_sensor=True)
+    assert np.abs(fmu.tendon_force - explicit.tendon_force).max() > 100.0   # really De Groote
     np.testing.assert_allclose(fmu.tendon_force, python.tendon_force, rtol=0, atol=1e-6)
     np.testing.assert_allclose(fmu.commanded_force[:-1], python.commanded_force[:-1], atol=1e-6)
     assert 0.0 <= fmu.commanded_force.min() and fmu.commanded_force.max() <= U_MAX

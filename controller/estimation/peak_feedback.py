@@ -9,8 +9,11 @@ Why: whatever the inner model gets wrong the same way every hop (a faster muscle
 nominal one, a lag too small to identify under sensor noise, the lag of the force filter with a
 noisy sensor) leaves each hop's peak above the threshold by about the same excess. The NMPC
 keeps its predicted peak at the threshold it is given, so taking a margin off that threshold
-moves the next hop's peak down by about the margin. ``docs/population.md`` has the measurements
-(tuned on population seed 7, reported on seed 2026).
+moves the next hop's peak down by about the margin. With a noisy sensor the margin starts
+above 0 (a multiple of the force noise the standing calibration measured, capped): the
+estimators that correct the model are slowed by the noise, and the first assisted hops would
+otherwise peak above the threshold before any hop has taught the margin. ``docs/population.md``
+has the measurements (tuned on population seed 7, reported on seed 2026).
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ class CSettings(ctypes.Structure):
                 ("max_margin", ctypes.c_double), ("dead_band", ctypes.c_double),
                 ("noise_sigmas", ctypes.c_double), ("onset_excitation", ctypes.c_double),
                 ("rest_excitation", ctypes.c_double), ("assisted_impulse", ctypes.c_double),
-                ("sample_time", ctypes.c_double), ("window", ctypes.c_int),
+                ("sample_time", ctypes.c_double), ("noise_margin", ctypes.c_double),
+                ("max_noise_margin", ctypes.c_double), ("window", ctypes.c_int),
                 ("ignored_hops", ctypes.c_int)]
 
 
@@ -52,7 +56,7 @@ class CStateFields(ctypes.Structure):
 @functools.cache
 def c_functions() -> dict:
     """The C functions by name (``check_settings``, ``reset``, ``check_state``,
-    ``set_force_noise``, ``update``, ``record``: ``hop_peak_feedback_<name>``), the mirrors'
+    ``calibrate``, ``update``, ``record``: ``hop_peak_feedback_<name>``), the mirrors'
     sizes checked against the C ones."""
     clib.check_mirror("hop_peak_feedback_settings_size", CSettings)
     clib.check_mirror("hop_peak_feedback_state_size", CStateFields)
@@ -64,7 +68,7 @@ def c_functions() -> dict:
     return {"check_settings": declare("check_settings", c_int, voidp),
             "reset": declare("reset", None, voidp),
             "check_state": declare("check_state", c_int, voidp, voidp, c_double),
-            "set_force_noise": declare("set_force_noise", c_int, voidp, c_double),
+            "calibrate": declare("calibrate", c_int, voidp, voidp, c_double, c_double),
             "update": declare("update", c_int, voidp, voidp, c_double, c_double, c_double),
             "record": declare("record", None, voidp, voidp, c_double)}
 
@@ -91,6 +95,11 @@ class PeakFeedbackSettings:
         assisted_impulse: a hop with at least this commanded impulse was assisted [N s].
         ignored_hops: the first hops that teach nothing (the first starts from standing: its
             peak is not what the later hops repeat, and the goal leaves it out too).
+        noise_margin: the margin's start, a multiple of the force noise the standing
+            calibration measured [1] (0: no margin before a hop has taught one).
+        max_noise_margin: the margin's start at most, a fraction of the threshold [1], in
+            [0, ``max_margin``]: with 1 % noise on a muscle the model knows, a start of
+            ``noise_margin`` sigma_F would over-assist for several hops.
     """
 
     rise_gain: float = 1.0
@@ -103,6 +112,8 @@ class PeakFeedbackSettings:
     rest_excitation: float = 0.05
     assisted_impulse: float = 0.5
     ignored_hops: int = 1
+    noise_margin: float = 12.0
+    max_noise_margin: float = 0.05
 
     def __post_init__(self) -> None:
         require_in_range("rise_gain", self.rise_gain, 0.0, 1.0)
@@ -110,6 +121,9 @@ class PeakFeedbackSettings:
         require_in_range("max_margin", self.max_margin, 0.0, 0.5, low_inclusive=True)
         require_in_range("dead_band", self.dead_band, 0.0, 0.5, low_inclusive=True)
         require_in_range("noise_sigmas", self.noise_sigmas, 0.0, 100.0, low_inclusive=True)
+        require_in_range("noise_margin", self.noise_margin, 0.0, 100.0, low_inclusive=True)
+        require_in_range("max_noise_margin", self.max_noise_margin, 0.0, self.max_margin,
+                         low_inclusive=True)
         require_in_range("onset_excitation", self.onset_excitation, 0.0, 1.0)
         require_in_range("rest_excitation", self.rest_excitation, 0.0, self.onset_excitation,
                          low_inclusive=True)
@@ -141,7 +155,8 @@ class HopPeakFeedback:
                                   onset_excitation=s.onset_excitation,
                                   rest_excitation=s.rest_excitation,
                                   assisted_impulse=s.assisted_impulse,
-                                  sample_time=float(sample_time), window=int(s.window),
+                                  sample_time=float(sample_time), noise_margin=s.noise_margin,
+                                  max_noise_margin=s.max_noise_margin, window=int(s.window),
                                   ignored_hops=int(s.ignored_hops))
         if c["check_settings"](ctypes.addressof(self._config)):
             raise ValueError(f"sample_time = {sample_time!r} s (allowed: [1e-6, 1] s)")
@@ -169,10 +184,13 @@ class HopPeakFeedback:
         """The margin taken off the threshold now [N]."""
         return float(self._fields.margin)
 
-    def set_force_noise(self, force_noise: float) -> None:
-        """The force noise sigma_F [N] the dead band allows for."""
-        if self._c["set_force_noise"](self._pointers[1], float(force_noise)):
-            raise ValueError(f"force_noise = {force_noise!r} N (allowed: finite, >= 0)")
+    def calibrate(self, force_threshold: float, force_noise: float) -> None:
+        """The standing calibration's force noise sigma_F [N], with the threshold [N]: the
+        dead band's noise from now on, and the margin raised to its start if it is below
+        (ValueError, nothing changed, if either is negative or not finite)."""
+        if self._c["calibrate"](*self._pointers, float(force_threshold), float(force_noise)):
+            raise ValueError(f"force_noise = {force_noise!r} N, force_threshold = "
+                             f"{force_threshold!r} N (allowed: finite, >= 0)")
 
     def update(self, force_threshold: float, tendon_force: float, excitation: float) -> bool:
         """One sample's measured tendon force [N] and excitation [1] against the threshold

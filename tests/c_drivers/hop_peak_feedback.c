@@ -2,7 +2,8 @@
  * (HOP_PEAK_MAX_WINDOW, so a loop one past the ring reads the next member), standing samples,
  * then hops of the raised-cosine forces of tests/test_peak_feedback.py's hop_signals (period 400,
  * pulse 40, rest 300 N) with one 800 N command per hop; the state checked after every sample
- * and a set_force_noise refused; prints the margin [N] after the last hop. */
+ * and two calibrations refused, then one with exact measurements (no margin's start); prints
+ * the margin [N] after the last hop. */
 #include <math.h>
 #include <stdio.h>
 
@@ -24,12 +25,16 @@ int main(void) {
     s.rest_excitation = 0.05;
     s.assisted_impulse = 0.5;
     s.sample_time = 1e-3;
+    s.noise_margin = 12.0;
+    s.max_noise_margin = 0.05;
     s.window = HOP_PEAK_MAX_WINDOW;
     s.ignored_hops = 1;
     if (hop_peak_feedback_check_settings(&s)) return 2;
     HopPeakFeedbackState state;
     hop_peak_feedback_reset(&state);
-    if (!hop_peak_feedback_set_force_noise(&state, -1.0)) return 4;
+    if (!hop_peak_feedback_calibrate(&s, &state, THRESHOLD, -1.0)) return 4;
+    if (!hop_peak_feedback_calibrate(&s, &state, NAN, 1.0)) return 4;
+    if (hop_peak_feedback_calibrate(&s, &state, THRESHOLD, 0.0) || state.margin != 0.0) return 5;
     const double peaks[] = {2100.0, 1600.0, 1560.0, 1480.0, 1400.0, 1530.0, REST_FORCE};
     const int hops = (int)(sizeof(peaks) / sizeof(peaks[0]));
     const double pi = acos(-1.0);

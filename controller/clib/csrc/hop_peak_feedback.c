@@ -19,6 +19,8 @@ int hop_peak_feedback_check_settings(const HopPeakFeedbackSettings *s) {
              && in_range(s->onset_excitation, 0.0, 1.0) && s->onset_excitation > 0.0
              && in_range(s->rest_excitation, 0.0, s->onset_excitation)
              && in_range(s->assisted_impulse, 0.0, 1e6) && in_range(s->sample_time, 1e-6, 1.0)
+             && in_range(s->noise_margin, 0.0, 100.0)
+             && in_range(s->max_noise_margin, 0.0, s->max_margin)
              && s->window >= 1 && s->window <= HOP_PEAK_MAX_WINDOW && s->ignored_hops >= 0
              && s->ignored_hops <= 1000;
     return ok ? 0 : 1;
@@ -42,9 +44,14 @@ int hop_peak_feedback_check_state(const HopPeakFeedbackSettings *s,
                    && st->hops <= s->ignored_hops ? 0 : 1;
 }
 
-int hop_peak_feedback_set_force_noise(HopPeakFeedbackState *state, double force_noise) {
-    if (!in_range(force_noise, 0.0, 1e9)) return 1;
-    state->force_noise = force_noise;
+int hop_peak_feedback_calibrate(const HopPeakFeedbackSettings *s, HopPeakFeedbackState *st,
+                                double force_threshold, double force_noise) {
+    if (!in_range(force_noise, 0.0, 1e9) || !in_range(force_threshold, 0.0, 1e9)) return 1;
+    st->force_noise = force_noise;
+    double start = s->noise_margin * force_noise;
+    double largest = s->max_noise_margin * force_threshold;
+    if (start > largest) start = largest;
+    if (start > st->margin) st->margin = start;
     return 0;
 }
 

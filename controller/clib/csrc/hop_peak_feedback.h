@@ -21,6 +21,18 @@
  * calibration measured) from moving m. rise_gain > fall_gain: a peak above the threshold is
  * what the controller is for; a margin a little too large costs some impulse.
  *
+ * The margin's start. With exact measurements it is 0. A noisy sensor makes the estimators
+ * that correct the inner model (the force-rate offset, the slope, the lag's identification)
+ * slower and smaller than the model's error, so the first assisted hops of a muscle unlike the
+ * model peak above the threshold before any hop has taught the margin. When the standing
+ * calibration has measured the force noise sigma_F, the margin starts at
+ *
+ *     m_0 = min(noise_margin sigma_F, max_noise_margin F_max)
+ *
+ * (a back-off from the constraint in proportion to the measurement's uncertainty, as robust
+ * MPC tightens a constraint by its error bound), and the fall above releases what the hops show
+ * is not needed.
+ *
  * m >= 0: the NMPC's threshold is never above the user's. The margin changes only at a hop
  * onset (the excitation crossing onset_excitation upwards, re-armed below rest_excitation). The
  * first ignored_hops hops teach nothing: the first starts from standing, and its peak is not
@@ -44,6 +56,8 @@ typedef struct {
                                 * in [0, onset_excitation] */
     double assisted_impulse;   /* a hop with at least this commanded impulse was assisted [N s] */
     double sample_time;        /* T_s [s], in [1e-6, 1] */
+    double noise_margin;       /* m_0's multiple of sigma_F [1], in [0, 100] */
+    double max_noise_margin;   /* m_0's largest fraction of F_max [1], in [0, max_margin] */
     int window;                /* the moving average's length [samples], 1..HOP_PEAK_MAX_WINDOW */
     int ignored_hops;          /* the first hops that teach nothing, >= 0 */
 } HopPeakFeedbackSettings;
@@ -75,8 +89,12 @@ void hop_peak_feedback_reset(HopPeakFeedbackState *state);
 int hop_peak_feedback_check_state(const HopPeakFeedbackSettings *settings,
                                   const HopPeakFeedbackState *state, double force_threshold);
 
-/* The force noise sigma_F [N] (>= 0, finite; the standing calibration's). 0, or nonzero. */
-int hop_peak_feedback_set_force_noise(HopPeakFeedbackState *state, double force_noise);
+/* The standing calibration's force noise sigma_F [N] (>= 0, finite), with the threshold F_max
+ * [N]: the dead band's noise from now on, and the margin raised to its start m_0 if it is below.
+ * 0, or nonzero (nothing changed). */
+int hop_peak_feedback_calibrate(const HopPeakFeedbackSettings *settings,
+                                HopPeakFeedbackState *state, double force_threshold,
+                                double force_noise);
 
 /* One sample's measurement: tendon force [N] and excitation [1] (a non-finite one is skipped),
  * with the threshold F_max [N]. Returns 1 when a hop ended and the margin changed (the new one

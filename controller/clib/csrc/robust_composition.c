@@ -210,9 +210,14 @@ static int calibrated(const RobustCompositionSettings *s, const RobustNmpcOps *n
         return ROBUST_MECHANISM_FAILED;
     if (a != NULL)   /* the weight standing showed (a carried load) */
         actuator_identification_set_body_weight(a->identifier, out->calibrated_body_weight);
-    if (s->peak_feedback != NULL
-        && hop_peak_feedback_set_force_noise(s->peak_feedback, out->noise[0]))
-        return ROBUST_MECHANISM_FAILED;
+    if (s->peak_feedback != NULL) {   /* the noise, and the margin's start from it */
+        if (hop_peak_feedback_calibrate(s->peak_feedback_settings, s->peak_feedback,
+                                        s->force_threshold, out->noise[0]))
+            return ROBUST_MECHANISM_FAILED;
+        if (s->peak_feedback->margin > 0.0
+            && set_thresholds(s, s->force_threshold - s->peak_feedback->margin))
+            return ROBUST_OP_FAILED;
+    }
     return ROBUST_OK;
 }
 
