@@ -157,6 +157,45 @@ def test_noise_alone_does_not_over_assist():
     assert controller.offset.force_gain < 1.0
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.005])
+def test_the_peak_feedback_margin_starts_at_the_calibration_from_the_measured_noise(noise):
+    """Through the composition (both NMPCs get it by the ``set_threshold`` op): from the sample
+    the standing calibration ends on, the running NMPC's threshold is F_max - m_0 with
+    m_0 = min(noise_margin sigma_F, max_noise_margin F_max) (hop_peak_feedback.h), sigma_F the
+    force noise it measured; with exact measurements m_0 = 0 and the threshold is the user's
+    until a hop has taught a margin."""
+    case = FieldCase("noise", "sensor noise", FieldConditions(noise=noise), 11, 2)
+    controller = make_robust(case)
+    thresholds, margins, calibrated = [], [], []
+    step = controller.step
+
+    def recording_step(*args, **kwargs):
+        result = step(*args, **kwargs)
+        thresholds.append(controller.runtime.force_threshold)
+        margins.append(controller.peak_feedback.margin)
+        calibrated.append(controller.calibration.noise is not None)
+        return result
+
+    controller.step = recording_step
+    run_controlled(case, controller)
+    controller.close()
+    settings = controller.peak_feedback.settings
+    sigma_f = controller.calibration.noise[0]
+    start = min(settings.noise_margin * sigma_f, settings.max_noise_margin * THRESHOLD)
+    first = calibrated.index(True)
+    hop_1_end = int(round(case.excitation.onsets(case.duration)[2] / 1e-3))   # none learned before
+    assert thresholds[:first] == [THRESHOLD] * first
+    np.testing.assert_allclose(margins[first:hop_1_end - 1], start, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(thresholds[first:hop_1_end - 1], THRESHOLD - start, rtol=0,
+                               atol=1e-9)
+    if noise == 0.0:
+        assert sigma_f == 0.0 and start == 0.0
+    else:
+        assert sigma_f == pytest.approx(noise * 1800.0, rel=0.3)     # the noise's scale: 1800 N
+        assert settings.noise_margin * sigma_f > start == settings.max_noise_margin * THRESHOLD
+        # 12 x about 9 N = 108 N, capped at 0.05 x 1500 N = 75 N
+
+
 def test_noise_with_an_unmodelled_lag_is_identified_before_the_first_hop():
     """1 % noise and a 20 ms lag not told: the calibration and the probe ran (the probe above
     the reconstruction's noise), the lag is identified while standing, and the threshold is
