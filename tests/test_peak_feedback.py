@@ -156,9 +156,74 @@ def test_snapshot_round_trip_and_a_tampered_state_is_refused():
     assert feedback.margin > 0.0 and bytes(feedback.snapshot()) == bytes(saved)
     bad = saved.copy()
     bad.view(np.float64)[16 + 2] = 0.9 * THRESHOLD   # margin above max_margin F_max
-    with pytest.raises(ValueError, match="peak feedback state"):
+    with pytest.raises(ValueError, match=REFUSED_STATE):
         feedback.restore(bad, THRESHOLD)
     assert bytes(feedback.snapshot()) == bytes(saved)
+
+
+#: The whole message of a refused restore (anchored: a changed message fails).
+REFUSED_STATE = (r"^peak feedback state: a count, an index or the margin is outside its limits "
+                 r"\(allowed: a snapshot of this mechanism\)$")
+
+_STEP = 1e-9    # relative step just past an end of a range (JUST, below, for the C checks)
+
+
+def _out_of_range(field: str, value, allowed: str) -> tuple:
+    return field, value, {}, f"{field} = {value!r} is out of range (allowed: {allowed})"
+
+
+@pytest.mark.parametrize("field, value, others, refusal", [
+    ("rise_gain", 1e-9, {}, None), ("rise_gain", 1.0, {}, None),
+    _out_of_range("rise_gain", 0.0, "(0, 1]"), _out_of_range("rise_gain", 1.0 + _STEP, "(0, 1]"),
+    ("fall_gain", 0.0, {}, None), ("fall_gain", 1.0, {}, None),
+    _out_of_range("fall_gain", -_STEP, "[0, 1]"), _out_of_range("fall_gain", 1.0 + _STEP, "[0, 1]"),
+    ("max_margin", 0.0, {"max_noise_margin": 0.0}, None), ("max_margin", 0.5, {}, None),
+    _out_of_range("max_margin", -_STEP, "[0, 0.5]"),
+    _out_of_range("max_margin", 0.5 + _STEP, "[0, 0.5]"),
+    ("dead_band", 0.0, {}, None), ("dead_band", 0.5, {}, None),
+    _out_of_range("dead_band", -_STEP, "[0, 0.5]"),
+    _out_of_range("dead_band", 0.5 + _STEP, "[0, 0.5]"),
+    ("noise_sigmas", 0.0, {}, None), ("noise_sigmas", 100.0, {}, None),
+    _out_of_range("noise_sigmas", -_STEP, "[0, 100]"),
+    _out_of_range("noise_sigmas", 100.0 * (1.0 + _STEP), "[0, 100]"),
+    ("noise_margin", 0.0, {}, None), ("noise_margin", 100.0, {}, None),
+    _out_of_range("noise_margin", -_STEP, "[0, 100]"),
+    _out_of_range("noise_margin", 100.0 * (1.0 + _STEP), "[0, 100]"),
+    ("max_noise_margin", 0.0, {}, None), ("max_noise_margin", 0.2, {}, None),
+    _out_of_range("max_noise_margin", -_STEP, "[0, 0.2]"),
+    _out_of_range("max_noise_margin", 0.2 * (1.0 + _STEP), "[0, 0.2]"),
+    ("onset_excitation", 1e-9, {"rest_excitation": 0.0}, None),
+    ("onset_excitation", 1.0, {}, None),
+    ("onset_excitation", 0.0, {"rest_excitation": 0.0},
+     "onset_excitation = 0.0 is out of range (allowed: (0, 1])"),
+    _out_of_range("onset_excitation", 1.0 + _STEP, "(0, 1]"),
+    ("rest_excitation", 0.0, {}, None), ("rest_excitation", 0.2, {}, None),
+    _out_of_range("rest_excitation", -_STEP, "[0, 0.2]"),
+    _out_of_range("rest_excitation", 0.2 * (1.0 + _STEP), "[0, 0.2]"),
+    ("assisted_impulse", 0.0, {}, None), ("assisted_impulse", 1e6, {}, None),
+    _out_of_range("assisted_impulse", -_STEP, "[0, 1e+06] N s"),
+    _out_of_range("assisted_impulse", 1e6 * (1.0 + _STEP), "[0, 1e+06] N s"),
+    ("window", 1, {}, None), ("window", 16, {}, None),
+    ("window", 0, {}, "window = 0 (allowed: an integer in 1..16)"),
+    ("window", 17, {}, "window = 17 (allowed: an integer in 1..16)"),
+    ("window", True, {}, "window = True (allowed: an integer in 1..16)"),
+    ("window", 2.5, {}, "window = 2.5 (allowed: an integer in 1..16)"),
+    ("ignored_hops", 0, {}, None), ("ignored_hops", 1000, {}, None),
+    ("ignored_hops", -1, {}, "ignored_hops = -1 (allowed: an integer in 0..1000)"),
+    ("ignored_hops", 1001, {}, "ignored_hops = 1001 (allowed: an integer in 0..1000)"),
+    ("ignored_hops", False, {}, "ignored_hops = False (allowed: an integer in 0..1000)"),
+    ("ignored_hops", 0.5, {}, "ignored_hops = 0.5 (allowed: an integer in 0..1000)"),
+])
+def test_the_settings_keep_their_documented_ranges_and_name_what_they_refuse(field, value, others,
+                                                                              refusal):
+    """Each setting at both ends of its range (the docstring's) and just past each: accepted,
+    or refused with the whole message (the name, the value and the allowed range, its unit)."""
+    if refusal is None:
+        assert getattr(PeakFeedbackSettings(**{field: value}, **others), field) == value
+    else:
+        with pytest.raises(ValueError) as refused:
+            PeakFeedbackSettings(**{field: value}, **others)
+        assert str(refused.value) == refusal
 
 
 @pytest.mark.parametrize("field, value", [("rise_gain", 0.0), ("fall_gain", 1.5),
@@ -277,7 +342,7 @@ def test_a_restored_state_keeps_the_documented_ranges(field, value, accepted):
         feedback.restore(bytes(state), THRESHOLD)
         assert bytes(feedback.snapshot()) == bytes(state)
     else:
-        with pytest.raises(ValueError, match="peak feedback state"):
+        with pytest.raises(ValueError, match=REFUSED_STATE):
             feedback.restore(bytes(state), THRESHOLD)
         assert CStateFields.from_buffer_copy(bytes(feedback.snapshot())).margin == 0.0
 
@@ -287,7 +352,7 @@ def test_a_restored_state_with_a_non_finite_force_in_its_average_is_refused(slot
     feedback, saved = learned_state()
     state = CStateFields.from_buffer_copy(saved)
     state.recent[slot] = value
-    with pytest.raises(ValueError, match="peak feedback state"):
+    with pytest.raises(ValueError, match=REFUSED_STATE):
         feedback.restore(bytes(state), THRESHOLD)
     assert bytes(feedback.snapshot()) == saved
 
@@ -297,7 +362,7 @@ def test_an_infinite_margin_is_refused_even_against_an_infinite_threshold():
     feedback, saved = learned_state()
     state = CStateFields.from_buffer_copy(saved)
     state.margin = math.inf
-    with pytest.raises(ValueError, match="peak feedback state"):
+    with pytest.raises(ValueError, match=REFUSED_STATE):
         feedback.restore(bytes(state), math.inf)
 
 
