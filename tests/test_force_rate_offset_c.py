@@ -104,8 +104,13 @@ def test_sizes_the_c_code_does_not_hold_are_refused_by_name(robust):
     short = robust.nmpc.model_vector[:-1]
     with pytest.raises(ValueError, match="model_vector has shape"):
         estimator.predict(m, command, short, applied)
-    with pytest.raises(ValueError, match="force_sigma"):
+    with pytest.raises(ValueError, match=r"^force_sigma = 200000.0 is out of range \(allowed: "
+                                         r"\[0, 100000\] N\)$"):
         estimator.set_measurement_noise(2e5)
+    with pytest.raises(ValueError, match=r"^force_sigma = 100000.00000000001 is out of range"):
+        estimator.set_measurement_noise(math.nextafter(1e5, math.inf))
+    estimator.set_measurement_noise(1e5)
+    estimator.set_measurement_noise(0.0)
     with pytest.raises(ValueError, match="state has 3 bytes"):
         estimator.restore(b"abc")
     with pytest.raises(ValueError, match="state has dtype float64"):
@@ -258,3 +263,55 @@ def test_an_error_of_the_generated_code_is_returned(robust):
                      command, model.ctypes.data, applied)
     assert status == 3
     assert math.isnan(estimator.prediction)
+
+
+# -- the settings' ranges, written out by hand ---------------------------------------------------
+
+_STEP = 1e-9    # relative step just past an end of a range
+
+#: (field, low, high, low inclusive, the refusal's allowed text): EstimatorSettings' ranges.
+_RANGES = [
+    ("process_noise", 0.0, 1e20, False, "(0, 1e+20]"),
+    ("measurement_noise", 0.0, 1e12, False, "(0, 1e+12]"),
+    ("max_offset", 0.0, 1e9, True, "[0, 1e+09] N/s"),
+    ("active_force", 0.0, 1e6, True, "[0, 1e+06] N"),
+    ("decay", 0.0, 1.0, True, "[0, 1]"),
+    ("prediction_noise", 0.0, 1e12, False, "(0, 1e+12] N^2"),
+    ("noise_sigmas", 0.0, 100.0, True, "[0, 100]"),
+    ("min_offset", -5e4, 5e4, True, "[-50000, 50000] N/s"),     # [-max_offset, max_offset]
+]
+
+
+def _range_cases():
+    for field, low, high, inclusive, allowed in _RANGES:
+        above_low = low + _STEP if low == 0.0 else low * (1.0 - _STEP)
+        below_low = -_STEP if low == 0.0 else low * (1.0 + _STEP)
+        yield field, high, None
+        yield field, math.nextafter(high, math.inf), allowed     # the next float: refused
+        yield field, above_low, None
+        if inclusive:
+            yield field, low, None
+            yield field, below_low, allowed
+        else:
+            yield field, low, allowed
+        yield field, math.nan, allowed
+
+
+@pytest.mark.parametrize("field, value, allowed", list(_range_cases()))
+def test_the_settings_keep_their_ranges_and_name_what_they_refuse(field, value, allowed):
+    """Each EstimatorSettings field at both ends of its range and just past each: accepted, or
+    refused with the whole message (name, value, the allowed range and its unit)."""
+    if allowed is None:
+        assert getattr(EstimatorSettings(**{field: value}), field) == value
+    else:
+        with pytest.raises(ValueError) as refused:
+            EstimatorSettings(**{field: value})
+        assert str(refused.value) == f"{field} = {value!r} is out of range (allowed: {allowed})"
+
+
+def test_min_offset_may_be_none_and_its_range_follows_max_offset():
+    assert EstimatorSettings(min_offset=None).min_offset is None
+    assert EstimatorSettings(max_offset=10.0, min_offset=-10.0).min_offset == -10.0
+    with pytest.raises(ValueError) as refused:
+        EstimatorSettings(max_offset=10.0, min_offset=-10.5)
+    assert str(refused.value) == ("min_offset = -10.5 is out of range (allowed: [-10, 10] N/s)")
