@@ -165,7 +165,7 @@ def test_snapshot_round_trip_and_a_tampered_state_is_refused():
 REFUSED_STATE = (r"^peak feedback state: a count, an index or the margin is outside its limits "
                  r"\(allowed: a snapshot of this mechanism\)$")
 
-_STEP = 1e-9    # relative step just past an end of a range (JUST, below, for the C checks)
+JUST = 1e-9     # relative step just past an end of a range
 
 
 def _out_of_range(field: str, value, allowed: str) -> tuple:
@@ -174,35 +174,35 @@ def _out_of_range(field: str, value, allowed: str) -> tuple:
 
 @pytest.mark.parametrize("field, value, others, refusal", [
     ("rise_gain", 1e-9, {}, None), ("rise_gain", 1.0, {}, None),
-    _out_of_range("rise_gain", 0.0, "(0, 1]"), _out_of_range("rise_gain", 1.0 + _STEP, "(0, 1]"),
+    _out_of_range("rise_gain", 0.0, "(0, 1]"), _out_of_range("rise_gain", 1.0 + JUST, "(0, 1]"),
     ("fall_gain", 0.0, {}, None), ("fall_gain", 1.0, {}, None),
-    _out_of_range("fall_gain", -_STEP, "[0, 1]"), _out_of_range("fall_gain", 1.0 + _STEP, "[0, 1]"),
+    _out_of_range("fall_gain", -JUST, "[0, 1]"), _out_of_range("fall_gain", 1.0 + JUST, "[0, 1]"),
     ("max_margin", 0.0, {"max_noise_margin": 0.0}, None), ("max_margin", 0.5, {}, None),
-    _out_of_range("max_margin", -_STEP, "[0, 0.5]"),
-    _out_of_range("max_margin", 0.5 + _STEP, "[0, 0.5]"),
+    _out_of_range("max_margin", -JUST, "[0, 0.5]"),
+    _out_of_range("max_margin", 0.5 + JUST, "[0, 0.5]"),
     ("dead_band", 0.0, {}, None), ("dead_band", 0.5, {}, None),
-    _out_of_range("dead_band", -_STEP, "[0, 0.5]"),
-    _out_of_range("dead_band", 0.5 + _STEP, "[0, 0.5]"),
+    _out_of_range("dead_band", -JUST, "[0, 0.5]"),
+    _out_of_range("dead_band", 0.5 + JUST, "[0, 0.5]"),
     ("noise_sigmas", 0.0, {}, None), ("noise_sigmas", 100.0, {}, None),
-    _out_of_range("noise_sigmas", -_STEP, "[0, 100]"),
-    _out_of_range("noise_sigmas", 100.0 * (1.0 + _STEP), "[0, 100]"),
+    _out_of_range("noise_sigmas", -JUST, "[0, 100]"),
+    _out_of_range("noise_sigmas", 100.0 * (1.0 + JUST), "[0, 100]"),
     ("noise_margin", 0.0, {}, None), ("noise_margin", 100.0, {}, None),
-    _out_of_range("noise_margin", -_STEP, "[0, 100]"),
-    _out_of_range("noise_margin", 100.0 * (1.0 + _STEP), "[0, 100]"),
+    _out_of_range("noise_margin", -JUST, "[0, 100]"),
+    _out_of_range("noise_margin", 100.0 * (1.0 + JUST), "[0, 100]"),
     ("max_noise_margin", 0.0, {}, None), ("max_noise_margin", 0.2, {}, None),
-    _out_of_range("max_noise_margin", -_STEP, "[0, 0.2]"),
-    _out_of_range("max_noise_margin", 0.2 * (1.0 + _STEP), "[0, 0.2]"),
+    _out_of_range("max_noise_margin", -JUST, "[0, 0.2]"),
+    _out_of_range("max_noise_margin", 0.2 * (1.0 + JUST), "[0, 0.2]"),
     ("onset_excitation", 1e-9, {"rest_excitation": 0.0}, None),
     ("onset_excitation", 1.0, {}, None),
     ("onset_excitation", 0.0, {"rest_excitation": 0.0},
      "onset_excitation = 0.0 is out of range (allowed: (0, 1])"),
-    _out_of_range("onset_excitation", 1.0 + _STEP, "(0, 1]"),
+    _out_of_range("onset_excitation", 1.0 + JUST, "(0, 1]"),
     ("rest_excitation", 0.0, {}, None), ("rest_excitation", 0.2, {}, None),
-    _out_of_range("rest_excitation", -_STEP, "[0, 0.2]"),
-    _out_of_range("rest_excitation", 0.2 * (1.0 + _STEP), "[0, 0.2]"),
+    _out_of_range("rest_excitation", -JUST, "[0, 0.2]"),
+    _out_of_range("rest_excitation", 0.2 * (1.0 + JUST), "[0, 0.2]"),
     ("assisted_impulse", 0.0, {}, None), ("assisted_impulse", 1e6, {}, None),
-    _out_of_range("assisted_impulse", -_STEP, "[0, 1e+06] N s"),
-    _out_of_range("assisted_impulse", 1e6 * (1.0 + _STEP), "[0, 1e+06] N s"),
+    _out_of_range("assisted_impulse", -JUST, "[0, 1e+06] N s"),
+    _out_of_range("assisted_impulse", 1e6 * (1.0 + JUST), "[0, 1e+06] N s"),
     ("window", 1, {}, None), ("window", 16, {}, None),
     ("window", 0, {}, "window = 0 (allowed: an integer in 1..16)"),
     ("window", 17, {}, "window = 17 (allowed: an integer in 1..16)"),
@@ -249,9 +249,6 @@ def c_settings(**fields) -> CSettings:
               "noise_margin": s.noise_margin, "max_noise_margin": s.max_noise_margin,
               "window": s.window, "ignored_hops": s.ignored_hops}
     return CSettings(**{**values, **fields})
-
-
-JUST = 1e-9     # relative step just past an end of a range
 
 
 @pytest.mark.parametrize("fields, accepted", [

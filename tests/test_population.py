@@ -197,8 +197,7 @@ def test_hops_sets_the_hops_of_every_subject():
     command.add_parser(parser.add_subparsers())
     default = command.options_of(parser.parse_args(["population"]))
     longer = command.options_of(parser.parse_args(["population", "--hops", "12"]))
-    quick = command.options_of(parser.parse_args(["population", "--quick",
-                                                             "--hops", "9"]))
+    quick = command.options_of(parser.parse_args(["population", "--quick", "--hops", "9"]))
     assert (default.hops, longer.hops, quick.hops) == (6, 12, 9)
     assert quick.subjects == 24
     assert longer.digest != default.digest       # other rows: the same folder does not mix them

@@ -150,14 +150,14 @@ class HopPeakFeedback:
         self.settings = s = settings or PeakFeedbackSettings()
         self._c = c = c_functions()
         self._config = CSettings(rise_gain=s.rise_gain, fall_gain=s.fall_gain,
-                                  max_margin=s.max_margin, dead_band=s.dead_band,
-                                  noise_sigmas=s.noise_sigmas,
-                                  onset_excitation=s.onset_excitation,
-                                  rest_excitation=s.rest_excitation,
-                                  assisted_impulse=s.assisted_impulse,
-                                  sample_time=float(sample_time), noise_margin=s.noise_margin,
-                                  max_noise_margin=s.max_noise_margin, window=int(s.window),
-                                  ignored_hops=int(s.ignored_hops))
+                                 max_margin=s.max_margin, dead_band=s.dead_band,
+                                 noise_sigmas=s.noise_sigmas,
+                                 onset_excitation=s.onset_excitation,
+                                 rest_excitation=s.rest_excitation,
+                                 assisted_impulse=s.assisted_impulse,
+                                 sample_time=float(sample_time), noise_margin=s.noise_margin,
+                                 max_noise_margin=s.max_noise_margin, window=int(s.window),
+                                 ignored_hops=int(s.ignored_hops))
         if c["check_settings"](ctypes.addressof(self._config)):
             raise ValueError(f"sample_time = {sample_time!r} s (allowed: [1e-6, 1] s)")
         self._state = clib.CState(ctypes.sizeof(CStateFields))
@@ -190,7 +190,7 @@ class HopPeakFeedback:
         (ValueError, nothing changed, if either is negative or not finite)."""
         if self._c["calibrate"](*self._pointers, float(force_threshold), float(force_noise)):
             raise ValueError(f"force_noise = {force_noise!r} N, force_threshold = "
-                             f"{force_threshold!r} N (allowed: finite, >= 0)")
+                             f"{force_threshold!r} N (allowed: each in [0, 1e9] N)")
 
     def update(self, force_threshold: float, tendon_force: float, excitation: float) -> bool:
         """One sample's measured tendon force [N] and excitation [1] against the threshold
