@@ -51,7 +51,7 @@ import numpy as np
 from controller import clib
 from controller.estimation.nmpc_ops import NmpcOps
 from fmu_src.actuator import MAX_DELAY, MAX_TIME_CONSTANT, lag_decay
-from fmu_src.checks import require_in_range
+from fmu_src.checks import Range, require_in_range
 from fmu_src.compiled import CompiledFunction
 from fmu_src.fmi.lifetime import process_cache
 
@@ -191,13 +191,13 @@ class IdentifierSettings:
         if candidates > size["candidates"]:
             raise ValueError(f"time_constants x delays = {candidates} candidates (allowed: at "
                              f"most {size['candidates']}, the told lag included)")
-        require_in_range("window", self.window, 1, size["window"])
+        Range(1, size["window"], low_inclusive=True, integer=True).check("window", self.window)
         require_in_range("memory", self.memory, 0.0, 100.0, low_inclusive=False)
         require_in_range("min_squared_error", self.min_squared_error, 0.0, 1e12)
         require_in_range("evidence_ratio", self.evidence_ratio, 0.0, 1.0, low_inclusive=False)
         # (inclusive: the noise may lengthen the window to max_window, and these settings with it)
-        require_in_range("max_window", self.max_window, self.window, size["window"],
-                         low_inclusive=True)
+        Range(self.window, size["window"], low_inclusive=True, integer=True).check(
+            "max_window", self.max_window)
         require_in_range("reconstruction_noise", self.reconstruction_noise, 0.0, 1e6, "N")
         require_in_range("significance", self.significance, 0.0, 1e6, low_inclusive=True)
 
@@ -468,9 +468,7 @@ class ProbeSettings:
         require_in_range("force", self.force, 0.0, 1e5, "N", low_inclusive=True)
         require_in_range("noise_ratio", self.noise_ratio, 0.0, 1e3, low_inclusive=True)
         require_in_range("max_force", self.max_force, 0.0, 1e5, "N", low_inclusive=True)
-        if isinstance(self.samples, bool) or int(self.samples) != self.samples or self.samples < 0:
-            raise ValueError(f"samples = {self.samples!r} (allowed: integer >= 0)")
-        require_in_range("samples", self.samples, 0, 2 ** 31 - 1, low_inclusive=True)
+        Range(0, 2 ** 31 - 1, low_inclusive=True, integer=True).check("samples", self.samples)
 
 
 class ActuatorProbe:
