@@ -17,6 +17,7 @@ from controller.estimation.offset import EstimatorSettings, ForceRateOffsetEstim
 from fmu_src import leg
 from fmu_src.fmi import state_format
 from fmu_src.leg import HoppingParameters
+from tests.settings_ranges import check_range_case, range_cases
 
 
 @pytest.fixture(scope="module")
@@ -93,12 +94,27 @@ def test_the_lag_models_prediction_uses_the_applied_force(robust):
             predictions[variant, applied] = estimator.prediction
     assert predictions["ideal", 0.0] == predictions["ideal", 600.0]
     assert predictions["lag", 0.0] != predictions["lag", 600.0]
+    lag = ForceRateOffsetEstimator(_nmpcs(robust)["lag"])
+    lag.predict(m, command, _nmpcs(robust)["lag"].model_vector)    # no applied force given: 0 N
+    assert lag.prediction == predictions["lag", 0.0]
+
+
+def test_a_fresh_estimator_takes_the_measurements_as_exact(robust):
+    """Until set_measurement_noise is called (the standing calibration measures the noise),
+    sigma_F = 0: the filtered force is the measured one (G = 1) and nothing is shrunk."""
+    estimator = ForceRateOffsetEstimator(robust.nmpc)
+    assert (estimator.force_sigma, estimator.force_gain, estimator.offset_noise) == (0.0, 1.0, 0.0)
 
 
 def test_sizes_the_c_code_does_not_hold_are_refused_by_name(robust):
     seven = SimpleNamespace(formulation=SimpleNamespace(n_state=7, settings=None))
-    with pytest.raises(ValueError, match=r"n_state = 7.*allowed.*6"):
+    with pytest.raises(ValueError) as refused:
         ForceRateOffsetEstimator(seven)   # type: ignore[arg-type]
+    assert str(refused.value) == "n_state = 7 is out of range (allowed: [1, 6])"
+    none = SimpleNamespace(formulation=SimpleNamespace(n_state=0, settings=None))
+    with pytest.raises(ValueError) as refused:
+        ForceRateOffsetEstimator(none)   # type: ignore[arg-type]
+    assert str(refused.value) == "n_state = 0 is out of range (allowed: [1, 6])"
     estimator = ForceRateOffsetEstimator(robust.nmpc)
     m, command, applied = _samples(1, seed=1)[0]
     short = robust.nmpc.model_vector[:-1]
@@ -267,8 +283,6 @@ def test_an_error_of_the_generated_code_is_returned(robust):
 
 # -- the settings' ranges, written out by hand ---------------------------------------------------
 
-_STEP = 1e-9    # relative step just past an end of a range
-
 #: (field, low, high, low inclusive, the refusal's allowed text): EstimatorSettings' ranges.
 _RANGES = [
     ("process_noise", 0.0, 1e20, False, "(0, 1e+20]"),
@@ -282,31 +296,11 @@ _RANGES = [
 ]
 
 
-def _range_cases():
-    for field, low, high, inclusive, allowed in _RANGES:
-        above_low = low + _STEP if low == 0.0 else low * (1.0 - _STEP)
-        below_low = -_STEP if low == 0.0 else low * (1.0 + _STEP)
-        yield field, high, None
-        yield field, math.nextafter(high, math.inf), allowed     # the next float: refused
-        yield field, above_low, None
-        if inclusive:
-            yield field, low, None
-            yield field, below_low, allowed
-        else:
-            yield field, low, allowed
-        yield field, math.nan, allowed
-
-
-@pytest.mark.parametrize("field, value, allowed", list(_range_cases()))
+@pytest.mark.parametrize("field, value, allowed", list(range_cases(_RANGES)))
 def test_the_settings_keep_their_ranges_and_name_what_they_refuse(field, value, allowed):
     """Each EstimatorSettings field at both ends of its range and just past each: accepted, or
     refused with the whole message (name, value, the allowed range and its unit)."""
-    if allowed is None:
-        assert getattr(EstimatorSettings(**{field: value}), field) == value
-    else:
-        with pytest.raises(ValueError) as refused:
-            EstimatorSettings(**{field: value})
-        assert str(refused.value) == f"{field} = {value!r} is out of range (allowed: {allowed})"
+    check_range_case(EstimatorSettings, field, value, allowed)
 
 
 def test_min_offset_may_be_none_and_its_range_follows_max_offset():
@@ -315,3 +309,29 @@ def test_min_offset_may_be_none_and_its_range_follows_max_offset():
     with pytest.raises(ValueError) as refused:
         EstimatorSettings(max_offset=10.0, min_offset=-10.5)
     assert str(refused.value) == ("min_offset = -10.5 is out of range (allowed: [-10, 10] N/s)")
+
+
+@pytest.mark.parametrize("variant", ["ideal", "lag"])
+def test_the_c_settings_carry_every_setting(robust, variant):
+    """The C struct (what C runs and what a native build writes as constants) holds each
+    setting under its own name, min_offset given or -max_offset when None, and the inner
+    model's sizes, scales and sample time: every value differs from its default and from the
+    others, so a field left out (C keeps 0) or two swapped show."""
+    nmpc = _nmpcs(robust)[variant]
+    f = nmpc.formulation
+    n = f.n_state
+    assert n == {"ideal": 5, "lag": 6}[variant]
+    chosen = dict(process_noise=3.0e6, measurement_noise=7.0, max_offset=4.0e4,
+                  active_force=321.0, decay=0.25, prediction_noise=11.0, noise_sigmas=2.5)
+    for min_offset, expected_min in ((None, -4.0e4), (-123.0, -123.0)):
+        c = ForceRateOffsetEstimator(nmpc, EstimatorSettings(min_offset=min_offset, **chosen)).c_settings
+        read = {name: getattr(c, name) for name, _ in c._fields_
+                if name not in ("state_offset", "state_scale")}
+        assert read == {**chosen, "min_offset": expected_min, "sample_time": 0.001,
+                        "actuator_force_scale": f.settings.actuator_force_scale,
+                        "min_tendon_force": f.settings.min_tendon_force, "n_state": n}
+        # z = offset + scale * (scaled z), per state: the formulation's own scaling, read at 0 and 1
+        offset = np.asarray(f.unscale_state(np.zeros(n)))
+        np.testing.assert_array_equal(c.state_offset[:n], offset)
+        np.testing.assert_array_equal(c.state_scale[:n], np.asarray(f.unscale_state(np.ones(n))) - offset)
+    assert f.settings.actuator_force_scale > 0.0 and f.settings.min_tendon_force > 0.0

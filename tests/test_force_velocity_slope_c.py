@@ -6,6 +6,7 @@ and the fit is the weighted least squares of the pairs it took."""
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 import pytest
@@ -15,13 +16,17 @@ from controller.estimation.slope import (
     ForceVelocitySlopeEstimator,
     SlopeEstimatorSettings,
     max_span,
+    slope_regressor_function,
 )
 from controller.nlp.formulation import MODEL_PARAMETER_NAMES, FormulationSettings
 from controller.nmpc import NmpcController
 from cosim.studies.mismatch.library import regression_plant
 from fmu_src import hopping, leg
 from fmu_src.fmi import state_format
+from tests import hand_written_model as hw
 from tests.c_sanitized import run_sanitized
+from tests.hand_written_model import HandWrittenLeg
+from tests.settings_ranges import check_range_case, range_cases
 
 SLOPE = FormulationSettings(force_velocity_slope_parameter=True)
 
@@ -169,3 +174,121 @@ def test_a_measurement_is_held_only_when_every_channel_repeats(controller):
     samples = estimator.samples
     added = [r is not None for *_, r in _outputs(estimator, frozen, model)]
     assert all(added) and estimator.samples == samples + 20
+
+
+# -- the settings' ranges, written out by hand ---------------------------------------------------
+
+#: (field, low, high, low inclusive, the refusal's allowed text): SlopeEstimatorSettings' ranges.
+_RANGES = [
+    ("forgetting_samples", 1.0, 1e9, True, "[1, 1e+09]"),
+    ("prior_samples", 0.0, 1e9, False, "(0, 1e+09]"),
+    ("min_tendon_force", 0.0, 1e6, True, "[0, 1e+06] N"),
+    ("min_active_force", 0.0, 1.0, True, "[0, 1]"),
+    ("deadband", 0.0, 1.0, True, "[0, 1]"),
+    ("min_slope", 0.0, 100.0, False, "(0, 100]"),
+    ("max_slope", 0.0, 100.0, False, "(0, 100]"),
+]
+
+
+def _settings(**changed) -> SlopeEstimatorSettings:
+    """SlopeEstimatorSettings with the slope range opened to (0, 100] around the one changed, so
+    that min_slope <= max_slope does not refuse it first."""
+    opened = {"min_slope": 1e-9, "max_slope": 100.0}
+    opened.update(changed)
+    return SlopeEstimatorSettings(**opened)
+
+
+@pytest.mark.parametrize("field, value, allowed", list(range_cases(_RANGES)))
+def test_the_settings_keep_their_ranges_and_name_what_they_refuse(field, value, allowed):
+    """Each SlopeEstimatorSettings number at both ends of its range and just past each:
+    accepted, or refused with the whole message (name, value, the allowed range, its unit)."""
+    check_range_case(_settings, field, value, allowed)
+
+
+@pytest.mark.parametrize("field, low, high", [("span", 1, 64), ("min_samples", 0, 10**15)])
+def test_the_integer_settings_keep_their_ranges(field, low, high):
+    """span in [1, the C state's 64] and min_samples in [0, 10^15], whole numbers only: the
+    ends accepted, one past each, a fraction and a bool refused, the whole message compared."""
+    assert (max_span(), MAX_MIN_SAMPLES) == (64, 10**15)    # the documented sizes
+    for value in (low, high):
+        assert getattr(SlopeEstimatorSettings(**{field: value}), field) == value
+    for value in (low - 1, high + 1, low + 0.5, True):
+        with pytest.raises(ValueError) as refused:
+            SlopeEstimatorSettings(**{field: value})
+        assert str(refused.value) == f"{field} = {value!r} (allowed: integer in [{low}, {high}])"
+
+
+def test_min_slope_above_max_slope_is_refused_and_equal_ones_are_kept():
+    same = SlopeEstimatorSettings(min_slope=2.0, max_slope=2.0)
+    assert (same.min_slope, same.max_slope) == (2.0, 2.0)
+    with pytest.raises(ValueError) as refused:
+        SlopeEstimatorSettings(min_slope=2.0, max_slope=math.nextafter(2.0, 0.0))
+    assert str(refused.value) == ("min_slope = 2.0 > max_slope = 1.9999999999999998 "
+                                  "(allowed: min_slope <= max_slope)")
+
+
+def test_the_c_settings_carry_every_setting(controller):
+    """The C struct (what C runs and what a native build writes as constants) holds each
+    setting under its own name, with the controller's sample time and library slope: every
+    value here differs from its default and from the others, so a field left out (C keeps 0)
+    or two swapped show."""
+    settings = SlopeEstimatorSettings(span=7, forgetting_samples=123.0, prior_samples=4.5,
+                                      min_tendon_force=250.0, min_active_force=0.15,
+                                      min_samples=33, min_slope=0.07, max_slope=8.5,
+                                      deadband=0.3)
+    c = ForceVelocitySlopeEstimator(controller, settings).c_settings
+    assert {name: getattr(c, name) for name, _ in c._fields_} == {
+        "span": 7, "sample_time": 0.001, "forgetting_samples": 123.0, "prior_samples": 4.5,
+        "min_tendon_force": 250.0, "min_active_force": 0.15, "min_samples": 33,
+        "min_slope": 0.07, "max_slope": 8.5, "deadband": 0.3,
+        "library_slope": controller.model.contraction.force_velocity_slope}
+    assert controller.model.contraction.force_velocity_slope == pytest.approx(2.45, abs=0.01)
+
+
+def _hand_written_regressor(f0, f1, l0, l1, v0, v1, a0, a1, h):
+    """The module docstring's (y, phi, a f_L, v) on the midpoint of a pair, in numpy with the
+    curves of tests/hand_written_model.py (the inverse and the stiffness of the one-sided
+    De Groote tendon worked out by hand)."""
+    leg_ = HandWrittenLeg()
+    k = hw.TENDON_SHARPNESS
+    force = max(0.5 * (f0 + f1), 1.0)
+    rate = (f1 - f0) / h
+    raw = (k * force / leg_.f0 + np.log(-np.expm1(-k * force / leg_.f0))) / k   # softplus^-1
+    exponential = raw + hw.TENDON_C3                       # c1 exp(kT (l~T - c2))
+    l_t = leg_.l_ts * (hw.TENDON_C2 + np.log(exponential / hw.TENDON_C1) / hw.TENDON_KT)
+    sigmoid = 1.0 / (1.0 + np.exp(-k * raw))                # d softplus / d raw
+    k_t = leg_.f0 * sigmoid * hw.TENDON_KT * exponential / leg_.l_ts
+    along = 0.5 * (l0 + l1) - l_t                          # the fibre's projection on the MTU
+    l_m = np.hypot(along, leg_.height)
+    cos_a = along / l_m
+    v = cos_a * (0.5 * (v0 + v1) - rate / k_t) / (leg_.v_max * leg_.l_opt)
+    active = 0.5 * (a0 + a1) * hw.active_force_length(l_m / leg_.l_opt)
+    y = (force / (leg_.f0 * cos_a) - hw.passive_force_length(l_m / leg_.l_opt) - active
+         - hw.DAMPING * v)
+    return np.array([y, active * v, active, v])
+
+
+@pytest.mark.parametrize("f0, f1", [(1200.0, 1260.0), (900.0, 700.0), (0.4, 1.2)])
+def test_the_regressor_is_the_hand_written_midpoint_relation(controller, f0, f1):
+    """slope_regressor_function against the docstring's relation written out in numpy: a
+    rising and a falling force, and a nearly slack pair whose mean force (0.8 N) is floored at
+    1 N (the inverse tendon curve is singular at 0 N)."""
+    hand = HandWrittenLeg()
+    l_mt = hand.standing_state()[1]
+    pair = (f0, f1, l_mt - 1e-3, l_mt - 1.2e-3, -0.05, -0.04, 0.5, 0.55, 5e-3)
+    regressor = slope_regressor_function()
+    model = controller.model_vector[:len(MODEL_PARAMETER_NAMES)]   # the inner model's constants
+    got = np.array([float(out) for out in regressor(*pair, model)])
+    np.testing.assert_allclose(got, _hand_written_regressor(*pair), rtol=1e-9, atol=1e-12)
+
+
+def test_a_restored_fit_is_the_snapshots_theta_and_the_settings_stay(controller):
+    """restore writes theta into the state after its bytes (a caller may start the fit from a
+    chosen one), and nothing into the settings."""
+    estimator = ForceVelocitySlopeEstimator(controller)
+    settings_before = bytes(estimator.c_settings)
+    snapshot = estimator.snapshot()
+    snapshot["theta"] = np.array([1.75, -0.02])
+    estimator.restore(snapshot)
+    assert estimator.snapshot()["theta"].tolist() == [1.75, -0.02]
+    assert bytes(estimator.c_settings) == settings_before

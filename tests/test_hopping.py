@@ -3,6 +3,8 @@ balance, reference models, eq. 2 force vs fibre state."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ import pytest
 from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.leg import HoppingParameters
+from tests import hand_written_model as hw
 from tests.hand_written_model import HandWrittenLeg
 
 PERIOD = PulseTrain().period
@@ -211,8 +214,6 @@ def test_the_force_state_rhs_refuses_an_unknown_activation_model_by_name():
 def test_the_standing_tendon_carries_the_body_weight_at_other_tendon_parameters(model):
     """The standing tendon length carries W on the model's own tendon curve (the De Groote
     curve at a non-default strain and sharpness; CEINMS's spline) to 1e-12 relative."""
-    from dataclasses import replace
-
     from fmu_src import curves, geometry
     from fmu_src.contraction import ContractionParameters
 
@@ -233,3 +234,53 @@ def test_the_standing_tendon_carries_the_body_weight_at_other_tendon_parameters(
 def test_a_weight_no_fibre_can_carry_standing_is_refused_by_name():
     with pytest.raises(ValueError, match="body_weight = 90000.0 N has no passive standing"):
         leg.standing_state(HoppingParameters(contraction_model="degroote", body_weight=9e4))
+
+
+def test_one_rk4_substep_is_the_classical_step_of_the_hand_written_leg():
+    """substeps = 1 is allowed and is one classical RK4 step of the leg's equations, here
+    written out again in numpy (tests/hand_written_model.py), from a standing state with the
+    muscle excited and the actuator pushing."""
+    hand = HandWrittenLeg()
+    x0 = hand.standing_state() + np.array([0.0, 0.0, -0.05, 0.02])    # moving down, a > 0
+    h, excitation, force = 2e-3, 0.6, 200.0
+
+    def f(x):
+        return hand.derivative(x, excitation, force)
+
+    k1 = f(x0)
+    k2 = f(x0 + 0.5 * h * k1)
+    k3 = f(x0 + 0.5 * h * k2)
+    k4 = f(x0 + h * k3)
+    expected = x0 + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    step = leg.rk4_step_function(HoppingParameters(), h, 1)
+    got = np.asarray(step(x0, force, excitation)).ravel()
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12)
+    assert not np.allclose(got, x0 + h * k1, rtol=1e-9, atol=1e-12)    # not an Euler step
+
+
+@pytest.mark.parametrize("step, substeps, message", [
+    (0.0, 1, "step = 0.0 is out of range (allowed: (0, 10] s)"),
+    (10.5, 1, "step = 10.5 is out of range (allowed: (0, 10] s)"),
+    (1e-3, 0, "substeps = 0 (allowed: integer >= 1)"),
+    (1e-3, 2.5, "substeps = 2.5 (allowed: integer >= 1)"),
+])
+def test_a_step_or_substeps_outside_their_range_is_refused_by_name(step, substeps, message):
+    with pytest.raises(ValueError) as refused:
+        leg.rk4_step_function(HoppingParameters(), step, substeps)
+    assert str(refused.value) == message
+
+
+@pytest.mark.parametrize("sharpness", [10.0, 200.0])
+def test_the_tendon_force_of_a_state_uses_the_models_softplus_sharpness(sharpness):
+    """A one-sided tendon of another sharpness than the default 50, written out in numpy:
+    F0 softplus_k(c1 exp(kT (l_T/l_Ts - c2)) - c3), near slack where k matters."""
+    params = HoppingParameters()
+    params = replace(params, contraction=replace(params.contraction, tendon_sharpness=sharpness))
+    hand = HandWrittenLeg(params)
+    fiber = hand.l_opt
+    for norm_tendon in (0.99, 1.0, 1.003, 1.02):      # slack, at l_Ts, just and well stretched
+        mtu = norm_tendon * hand.l_ts + np.sqrt(fiber ** 2 - hand.height ** 2)
+        raw = hw.TENDON_C1 * np.exp(hw.TENDON_KT * (norm_tendon - hw.TENDON_C2)) - hw.TENDON_C3
+        expected = hand.f0 * np.logaddexp(0.0, sharpness * raw) / sharpness
+        got = float(leg.tendon_force_of_state([fiber, mtu, 0.0, 0.0], params))
+        assert got == pytest.approx(expected, rel=1e-12), norm_tendon

@@ -155,3 +155,22 @@ def test_a_snapshot_before_a_hand_over_during_the_hops_continues_bit_for_bit():
     finally:
         first.close()
         second.close()
+
+
+def test_the_hand_over_keeps_the_compositions_own_model_beside_another_composition(lagging_run):
+    """The actuator-aware NMPC takes over the model of its own composition's first NMPC, with
+    the identified lag, also while another composition of another subject lives in the same
+    process (each NMPC's ops carry their own context, the address the C code passes back)."""
+    measurements, commands, switched_at = lagging_run
+    own = make_nmpc("robust", NOMINAL, deadline=None)
+    other = make_nmpc("robust", replace(NOMINAL, body_weight=900.0), deadline=None)
+    try:
+        assert _replay(own, measurements[:switched_at + 5]) == commands[:switched_at + 5]
+        assert own.adaptation.switched_at == switched_at
+        taken = own.adaptation.lag_controller.model
+        assert taken.actuator.time_constant > 0.0     # the identified lag, not the ideal one
+        assert taken == replace(own.nmpc.model, actuator=taken.actuator)
+        assert taken.body_weight == 700.0 and other.nmpc.model.body_weight == 900.0
+    finally:
+        own.close()
+        other.close()

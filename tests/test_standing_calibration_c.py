@@ -22,6 +22,7 @@ from controller.estimation.noise import noise_sigma, still_noise_sigma
 from fmu_src import leg, symbolic
 from fmu_src.fmi import state_format
 from fmu_src.leg import HoppingParameters
+from tests.settings_ranges import check_range_case, range_cases
 
 NOMINAL = HoppingParameters()
 #: 1 % of each signal's range [F_T N, L_MT m, V_MT m/s, a, e]
@@ -317,3 +318,281 @@ def test_the_c_root_finder_is_scipys_brentq(name, function):
     expected = brentq(function, 1.0, 3.0, xtol=1e-14, rtol=4.0 * 2.220446049250313e-16,
                       maxiter=500)
     assert root == expected, name
+
+
+# -- the settings' ranges and their C struct, written out by hand -------------------------------
+
+#: (field, low, high, low inclusive, the refusal's allowed text): CalibrationSettings' ranges.
+_RANGES = [
+    ("max_activation", 0.0, 1.0, True, "[0, 1]"),
+    ("max_mtu_velocity", 0.0, 10.0, True, "[0, 10] m/s"),
+    ("min_tendon_force", 0.0, 1e6, False, "(0, 1e+06] N"),
+    ("max_change", 0.0, 0.9, False, "(0, 0.9]"),
+    ("sample_sigmas", 0.0, 100.0, True, "[0, 100]"),
+    ("mean_sigmas", 0.0, 100.0, True, "[0, 100]"),
+    ("body_weight_tolerance", 0.0, 10.0, True, "[0, 10]"),
+]
+
+
+@pytest.mark.parametrize("field, value, allowed", list(range_cases(_RANGES)))
+def test_the_settings_keep_their_ranges_and_name_what_they_refuse(field, value, allowed):
+    """Each CalibrationSettings field at both ends of its range and just past each: accepted, or
+    refused with the whole message (name, value, the allowed range and its unit)."""
+    check_range_case(CalibrationSettings, field, value, allowed)
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("samples", True, "samples = True (allowed: integer >= 1)"),
+    ("samples", 2.5, "samples = 2.5 (allowed: integer >= 1)"),
+    ("samples", 0, "samples = 0 (allowed: integer >= 1)"),
+    ("samples", -3, "samples = -3 (allowed: integer >= 1)"),
+    ("samples", 501, "samples = 501 (allowed: integer in [1, 500], the C window's size)"),
+    ("max_wait", True, "max_wait = True (allowed: integer >= 0)"),
+    ("max_wait", False, "max_wait = False (allowed: integer >= 0)"),
+    ("max_wait", 2.5, "max_wait = 2.5 (allowed: integer >= 0)"),
+    ("max_wait", -1, "max_wait = -1 (allowed: integer >= 0)"),
+    ("max_wait", 2 ** 31, "max_wait = 2147483648 (allowed: integer in [0, 2147483647])"),
+])
+def test_the_integer_settings_refuse_bools_fractions_and_values_past_their_ends(field, value,
+                                                                                message):
+    """samples in 1..STANDING_CALIBRATION_MAX_SAMPLES (500), max_wait in 0..2^31 - 1 (a C int):
+    a bool or a fraction is no count; the whole message is compared."""
+    with pytest.raises(ValueError) as refused:
+        CalibrationSettings(**{field: value})
+    assert str(refused.value) == message
+
+
+@pytest.mark.parametrize("field, value", [("samples", 1), ("samples", 500), ("max_wait", 0),
+                                          ("max_wait", 2 ** 31 - 1)])
+def test_the_integer_settings_take_both_ends_of_their_ranges(field, value):
+    """Both ends of each count's range are taken."""
+    assert getattr(CalibrationSettings(**{field: value}), field) == value
+
+
+#: every CalibrationSettings field away from its default, each value distinct
+_OWN = {"samples": 17, "max_wait": 345, "max_activation": 0.0123, "max_mtu_velocity": 0.0456,
+        "min_tendon_force": 321.5, "max_change": 0.17, "sample_sigmas": 5.5, "mean_sigmas": 2.25,
+        "body_weight_tolerance": 0.075}
+
+
+def _struct_fields(struct: ctypes.Structure) -> dict:
+    return {name: getattr(struct, name) for name, _ in struct._fields_}
+
+
+def test_the_c_settings_struct_carries_every_setting_and_the_model_indices():
+    """standing_calibration.h's StandingCalibrationSettings: each field the Python setting of
+    its name (none dropped, none swapped), W and l_Ts at their places in the model vector; the
+    online calibration runs on that struct, and a calibration without settings on the
+    defaults'."""
+    from controller.nlp.formulation import MODEL_PARAMETER_NAMES
+    expected = {**_OWN, "body_weight_index": MODEL_PARAMETER_NAMES.index("body_weight"),
+                "tendon_slack_length_index": MODEL_PARAMETER_NAMES.index("tendon_slack_length")}
+    assert (expected["body_weight_index"], expected["tendon_slack_length_index"]) == (0, 4)
+    settings = CalibrationSettings(**_OWN)
+    assert _struct_fields(settings.c_struct()) == expected
+    assert _struct_fields(StandingCalibration(settings).c_settings) == expected
+    defaults = {"samples": 20, "max_wait": 200, "max_activation": 1e-3,
+                "max_mtu_velocity": 1e-3, "min_tendon_force": 100.0, "max_change": 0.3,
+                "sample_sigmas": 4.0, "mean_sigmas": 3.0, "body_weight_tolerance": 0.02,
+                "body_weight_index": 0, "tendon_slack_length_index": 4}
+    assert _struct_fields(CalibrationSettings().c_struct()) == defaults
+    assert _struct_fields(StandingCalibration().c_settings) == defaults
+    calibration = StandingCalibration(settings)
+    address, _ = calibration.c_arguments
+    assert address == ctypes.addressof(calibration.c_settings)
+
+
+# -- the residual against the hand-written equilibrium --------------------------------------------
+
+def _hand_written_residual(slack: float, force: float, length: float, muscle,
+                           strain_at_one: float, sharpness: float) -> tuple[float, float]:
+    """(F_T / (F0 cos alpha) - f_PE(l_M / l_opt), l_T) written out: the one-sided De Groote
+    tendon inverted (softplus, then c1 exp(kT (l~T - c2)) - c3), l_M from the fibre's constant
+    thickness l_opt sin(alpha_opt) and the MTU length left for it."""
+    from tests import hand_written_model as hw
+    k_t = math.log((1.0 + hw.TENDON_C3) / hw.TENDON_C1) / (1.0 + strain_at_one - hw.TENDON_C2)
+    f0 = muscle.max_isometric_force
+    raw = math.log(math.expm1(sharpness * force / f0)) / sharpness
+    tendon = slack * (hw.TENDON_C2 + math.log((raw + hw.TENDON_C3) / hw.TENDON_C1) / k_t)
+    along = length - tendon
+    width = muscle.optimal_fiber_length * math.sin(muscle.pennation_angle)
+    fiber = math.sqrt(width * width + along * along)
+    cos_a = along / fiber
+    return (force / (f0 * cos_a) - hw.passive_force_length(fiber / muscle.optimal_fiber_length),
+            tendon)
+
+
+def _other_model() -> HoppingParameters:
+    """Every constant the residual reads away from its default: the vector's (F0, l_opt, l_Ts,
+    pennation, damping) and the fixed ones (tendon strain at F0, softplus sharpness, slope)."""
+    return replace(NOMINAL, muscle=NOMINAL.muscle.with_(
+        max_isometric_force=4000.0, optimal_fiber_length=0.06, tendon_slack_length=0.28,
+        pennation_angle=0.3), contraction=replace(
+        NOMINAL.contraction, damping=0.37, tendon_strain_at_one_norm_force=0.08,
+        tendon_sharpness=30.0, force_velocity_slope=1.5))
+
+
+@pytest.mark.parametrize("slack, force, length", [
+    (0.25, 700.0, 0.36), (0.30, 400.0, 0.37), (0.27, 1500.0, 0.40), (0.22, 150.0, 0.33)])
+def test_the_residual_is_the_hand_written_passive_equilibrium(slack, force, length):
+    """standing_residual_function at a trial l_Ts other than the vector's, for a model whose
+    every constant differs from the defaults: the header's F_T / (F0 cos) - f_PE (the linearised
+    velocity times the damping at a = 0) and the tendon length on the tendon curve."""
+    model = _other_model()
+    c = model.contraction
+    residual = standing_residual_function(c.tendon_strain_at_one_norm_force, c.tendon_sharpness,
+                                          c.force_velocity_slope)
+    value, tendon = residual(slack, force, length, symbolic.parameter_vector(model))
+    expected, expected_tendon = _hand_written_residual(slack, force, length, model.muscle,
+                                                       c.tendon_strain_at_one_norm_force,
+                                                       c.tendon_sharpness)
+    assert abs(expected) > 1e-3
+    assert float(value) == pytest.approx(expected, rel=1e-12, abs=0.0)
+    assert float(tendon) == pytest.approx(expected_tendon, rel=1e-14, abs=0.0)
+
+
+def test_the_calibrated_slack_length_is_the_hand_written_equilibriums_root():
+    """standing_tendon_slack_length for the other model: the root of the hand-written residual
+    (scipy's brentq, to 1e-13 m); the online calibration returns the same l_Ts, in the model it
+    was given."""
+    from scipy.optimize import brentq
+    model = _other_model()
+    c = model.contraction
+    force, length = 700.0, 0.36
+
+    def hand(slack: float) -> float:
+        return _hand_written_residual(slack, force, length, model.muscle,
+                                      c.tendon_strain_at_one_norm_force, c.tendon_sharpness)[0]
+
+    expected = brentq(hand, 0.2, 0.33, xtol=1e-15)
+    slack = standing_tendon_slack_length(model, force, length)
+    assert slack == pytest.approx(expected, rel=0.0, abs=1e-13)
+    calibration = StandingCalibration(CalibrationSettings(samples=2))   # the means: exact
+    sample = [force, length, 0.0, 0.0, 0.0]
+    assert calibration.update(sample, model) is None
+    calibrated = calibration.update(sample, model)
+    assert calibrated is not None and calibration.tendon_slack_length == slack
+    assert calibrated == replace(model, muscle=model.muscle.with_(tendon_slack_length=slack))
+
+
+# -- standing_tendon_slack_length's arguments and its refusal, by hand ---------------------------
+
+#: (argument, low, high, low inclusive, the refusal's allowed text)
+_ARGUMENT_RANGES = [("tendon_force", 0.0, 1e6, False, "(0, 1e+06] N"),
+                    ("mtu_length", 0.0, 10.0, False, "(0, 10] m")]
+
+
+def _no_standing_state(force: float, length: float, low: float, high: float) -> str:
+    return (f"tendon_force = {force!r} N and mtu_length = {length!r} m are no passive standing "
+            f"state of the inner model for any tendon_slack_length in [{low:.4g}, {high:.4g}] m "
+            "(allowed: a relaxed standing measurement)")
+
+
+@pytest.mark.parametrize("field, value, allowed", list(range_cases(_ARGUMENT_RANGES)))
+def test_the_measured_standing_state_is_refused_by_name_outside_its_range(field, value, allowed):
+    """tendon_force in (0, 1e6] N and mtu_length in (0, 10] m, the other argument standing (700
+    N, 0.374 m): past an end, the whole range refusal; at an end or just inside it the C search
+    runs, and refuses (none of those is a standing state) with the header's message."""
+    arguments = {"tendon_force": 700.0, "mtu_length": 0.374, field: value}
+    with pytest.raises(ValueError) as refused:
+        standing_tendon_slack_length(NOMINAL, **arguments)
+    if allowed is None:
+        assert str(refused.value).startswith(
+            f"tendon_force = {arguments['tendon_force']!r} N and mtu_length = "
+            f"{arguments['mtu_length']!r} m are no passive standing state")
+    else:
+        assert str(refused.value) == f"{field} = {value!r} is out of range (allowed: {allowed})"
+
+
+def test_the_refusal_names_the_bracket_of_the_default_and_a_given_max_change():
+    """No root within max_change (default 0.3) of the model's l_Ts: the bracket the message
+    names is [(1 - max_change) l_Ts, (1 + max_change) l_Ts]; for a tendon so long at F_T that
+    it leaves no fibre along the MTU before that, its top is (1 - 1e-9) L_MT / (l_T / l_Ts)
+    (the one-sided De Groote tendon inverted by hand at 1e6 N)."""
+    from tests import hand_written_model as hw
+    slack = NOMINAL.muscle.tendon_slack_length
+    force, length = 700.0, 0.574                      # 20 cm longer than standing
+    for change in (0.3, 0.1):
+        arguments = {} if change == 0.3 else {"max_change": change}
+        with pytest.raises(ValueError) as refused:
+            standing_tendon_slack_length(NOMINAL, force, length, **arguments)
+        assert str(refused.value) == _no_standing_state(force, length, (1.0 - change) * slack,
+                                                        (1.0 + change) * slack)
+    heavy = 1e6
+    norm = heavy / NOMINAL.muscle.max_isometric_force
+    raw = norm + math.log(-math.expm1(-hw.TENDON_SHARPNESS * norm)) / hw.TENDON_SHARPNESS
+    strain = hw.TENDON_C2 + math.log((raw + hw.TENDON_C3) / hw.TENDON_C1) / hw.TENDON_KT
+    with pytest.raises(ValueError) as refused:
+        standing_tendon_slack_length(NOMINAL, heavy, 0.374)
+    assert str(refused.value) == _no_standing_state(heavy, 0.374, 0.7 * slack,
+                                                    (1.0 - 1e-9) * 0.374 / strain)
+
+
+def test_max_change_widens_the_search_to_a_root_beyond_its_default():
+    """A standing MTU 7 cm longer than the nominal model's: the root lies about 23 % above the
+    model's l_Ts (l_Ts' = l_Ts + 7 cm / (l_T / l_Ts) at W: the fibre is the same), found
+    within 0.3 (the default) and refused within 0.2."""
+    x = leg.standing_state(NOMINAL)
+    force, length = float(leg.tendon_force_of_state(x, NOMINAL)), float(x[1]) + 0.07
+    slack = NOMINAL.muscle.tendon_slack_length
+    stretch = (x[1] - math.sqrt(x[0] ** 2 - NOMINAL.muscle.fiber_width ** 2)) / slack
+    expected = slack + 0.07 / stretch
+    assert 1.2 * slack < expected < 1.3 * slack
+    assert standing_tendon_slack_length(NOMINAL, force, length) == pytest.approx(
+        expected, rel=1e-12)
+    with pytest.raises(ValueError, match="no passive standing state"):
+        standing_tendon_slack_length(NOMINAL, force, length, max_change=0.2)
+
+
+# -- the online binding's model bookkeeping --------------------------------------------------------
+
+def test_the_online_calibration_runs_on_the_model_of_the_latest_sample():
+    """A window begun with one model and completed with another calibrates the latter's
+    equilibrium (its constants vector handed to C, not the first model's), in that model."""
+    first = replace(NOMINAL, muscle=NOMINAL.muscle.with_(max_isometric_force=5000.0))
+    x = leg.standing_state(NOMINAL)
+    force, length = float(leg.tendon_force_of_state(x, NOMINAL)), float(x[1])
+    expected = standing_tendon_slack_length(NOMINAL, force, length)
+    assert abs(standing_tendon_slack_length(first, force, length) - expected) > 1e-3
+    calibration = StandingCalibration(CalibrationSettings(samples=2))
+    sample = [force, length, 0.0, 0.0, 0.0]
+    assert calibration.update(sample, first) is None
+    calibrated = calibration.update(sample, NOMINAL)
+    assert calibration.tendon_slack_length == expected
+    assert calibrated == replace(NOMINAL, muscle=NOMINAL.muscle.with_(
+        tendon_slack_length=expected))
+
+
+def test_c_model_keeps_the_model_in_use_and_its_addresses():
+    """c_model gives the addresses update passes to C, kept while the model is the one in use
+    (the C code of the robust composition holds them): the same for the same model, with the
+    model's constants vector there."""
+    calibration = StandingCalibration()
+    vector_address, residual_address = calibration.c_model(NOMINAL)
+    assert calibration.c_model(NOMINAL) == (vector_address, residual_address)
+    calibration.update(_standing(), NOMINAL)
+    assert calibration.c_model(NOMINAL) == (vector_address, residual_address)
+    vector = (ctypes.c_double * len(symbolic.parameter_vector(NOMINAL))).from_address(
+        vector_address)
+    assert list(vector) == symbolic.parameter_vector(NOMINAL)
+
+
+def test_a_restored_calibrated_snapshot_gives_the_calibrated_model_back():
+    """restore returns the calibrated model with the C state (a done calibration restored into
+    a fresh instance: the same model, l_Ts and body weight; a later restore of an uncalibrated
+    snapshot forgets them)."""
+    heavier = 1.05 * NOMINAL.body_weight                 # beyond the 2 % body-weight tolerance
+    x = leg.standing_state(NOMINAL)
+    sample = [heavier, float(x[1]), 0.0, 0.0, 0.0]
+    calibration = StandingCalibration(CalibrationSettings(samples=2))
+    empty = calibration.snapshot()
+    calibration.update(sample, NOMINAL)
+    calibrated = calibration.update(sample, NOMINAL)
+    assert calibrated is not None and calibrated.body_weight == heavier
+    fresh = StandingCalibration(CalibrationSettings(samples=2))
+    fresh.restore(calibration.snapshot())
+    assert fresh.calibrated == calibrated
+    assert fresh.tendon_slack_length == calibration.tendon_slack_length
+    assert fresh.body_weight == heavier and fresh.done
+    fresh.restore(empty)
+    assert fresh.calibrated is None and fresh.tendon_slack_length is None and not fresh.done
