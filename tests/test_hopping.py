@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fmu_src import hopping, leg
-from fmu_src.activation import PulseTrain
+from fmu_src.activation import ActivationParameters, PulseTrain
 from fmu_src.leg import HoppingParameters
 from tests import hand_written_model as hw
 from tests.hand_written_model import HandWrittenLeg
@@ -284,3 +284,37 @@ def test_the_tendon_force_of_a_state_uses_the_models_softplus_sharpness(sharpnes
         expected = hand.f0 * np.logaddexp(0.0, sharpness * raw) / sharpness
         got = float(leg.tendon_force_of_state([fiber, mtu, 0.0, 0.0], params))
         assert got == pytest.approx(expected, rel=1e-12), norm_tendon
+
+
+def test_the_leg_activates_with_its_own_time_constants():
+    """da/dt of the leg's state derivative is De Groote's eq. 1-2 with the model's own tau_a,
+    tau_d and b (written out here), not the defaults'."""
+    own = ActivationParameters(activation_time_constant=0.02, deactivation_time_constant=0.09,
+                               smoothing=0.5)
+    params = replace(HoppingParameters(), activation=own)
+    x = HandWrittenLeg().standing_state()
+    for a, e in ((0.1, 0.8), (0.7, 0.05), (0.3, 0.3)):
+        x[3] = a
+        switch = 0.5 * np.tanh(0.5 * (e - a))
+        z = 0.5 + 1.5 * a
+        expected = ((switch + 0.5) / (0.02 * z) + (0.5 - switch) * z / 0.09) * (e - a)
+        got = float(leg.state_derivative(list(x), 0.0, e, params)[3])
+        assert got == pytest.approx(expected, rel=1e-14, abs=1e-14), (a, e)
+
+
+def test_the_linearised_standing_state_at_another_tendon_sharpness_is_the_hand_written_one():
+    """At a = 0 the linearised fibre rests where f_PE(l_M / l_opt) = W / (F0 cos alpha), and the
+    tendon carries W on the one-sided De Groote curve of the model's own sharpness (20, not the
+    default 50), both written out in numpy."""
+    base = HoppingParameters()
+    params = replace(base, body_weight=900.0,
+                     contraction=replace(base.contraction, tendon_sharpness=20.0))
+    hand = HandWrittenLeg(params)
+    l_m, l_mt, velocity, activation = leg.standing_state(params)
+    assert (velocity, activation) == (0.0, 0.0)
+    along = np.sqrt(l_m ** 2 - hand.height ** 2)
+    norm_tendon = (l_mt - along) / hand.l_ts
+    raw = hw.TENDON_C1 * np.exp(hw.TENDON_KT * (norm_tendon - hw.TENDON_C2)) - hw.TENDON_C3
+    assert hand.f0 * np.logaddexp(0.0, 20.0 * raw) / 20.0 == pytest.approx(900.0, rel=1e-12)
+    assert hw.passive_force_length(l_m / hand.l_opt) == pytest.approx(
+        900.0 / (hand.f0 * along / l_m), rel=1e-10)
