@@ -115,7 +115,11 @@ def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: i
     source = tree / CSRC / name
     original_text = source.read_text()
     original = original_text.splitlines()
+    started = time.monotonic()
     if run_tests(tree, TESTS[name], environment, timeout) != "survived":
+        if time.monotonic() - started >= timeout:   # a loaded machine, or a cold solver cache
+            raise SystemExit(f"error: the tests of {name} on the unmutated sources took longer "
+                             f"than --timeout {timeout:g} s (allowed: a timeout they finish in)")
         raise SystemExit(f"error: the tests of {name} fail on the unmutated sources in the "
                          "scratch copy (allowed: a tree whose tests pass)")
     mutants = generate_mutants(source, work / "mutants" / name)
