@@ -19,6 +19,7 @@ from controller.estimation.peak_feedback import (
     c_functions,
 )
 from tests.c_sanitized import run_sanitized
+from tests.settings_ranges import JUST
 
 THRESHOLD = 1500.0
 T_S = 1e-3
@@ -164,9 +165,6 @@ def test_snapshot_round_trip_and_a_tampered_state_is_refused():
 #: The whole message of a refused restore (anchored: a changed message fails).
 REFUSED_STATE = (r"^peak feedback state: a count, an index or the margin is outside its limits "
                  r"\(allowed: a snapshot of this mechanism\)$")
-
-JUST = 1e-9     # relative step just past an end of a range
-
 
 def _out_of_range(field: str, value, allowed: str) -> tuple:
     return field, value, {}, f"{field} = {value!r} is out of range (allowed: {allowed})"
