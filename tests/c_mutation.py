@@ -15,19 +15,28 @@ SOURCE: file names in ``controller/clib/csrc`` (default: every one in :data:`TES
 (``--out``, default ``results/c_mutation.json``) lists every survivor with its line, the original
 and the mutated text; docs/testing.md lists and explains them. ``--survivors-of`` runs the
 survivors of such a report again (after new tests), each checked to be the same mutation.
+
+The report is rewritten (whole, atomically) after every mutant, with ``"complete": false`` until
+the run ends, so a run stopped at a deadline (Ctrl-C, SIGTERM) keeps what it judged, and
+``--resume`` goes on from such a report: the same sources, sample and seed, skipping every mutant
+it has a verdict for.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
 import json
 import os
 import random
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,21 +116,29 @@ def run_tests(tree: Path, tests: list[str], environment: dict[str, str],
     return "survived" if done.returncode == 0 else "killed"
 
 
+def write_report(report: dict, path: Path) -> None:
+    """``report`` into ``path`` whole or not at all (a stop mid-write keeps the previous one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(report, indent=2) + "\n")
+    os.replace(partial, path)
+
+
 def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: int,
                   environment: dict[str, str], rerun: list[dict] | None = None,
-                  timeout: float = TIMEOUT) -> dict:
+                  timeout: float = TIMEOUT, judged: dict | None = None,
+                  saved: Callable[[dict], None] = lambda result: None) -> dict:
     """Run the mutants of ``name`` (all, a seeded sample, or only ``rerun``: the survivors of an
-    earlier report, each checked to be the same mutation of the same source)."""
+    earlier report, each checked to be the same mutation of the same source). ``judged``: this
+    file's entry of a stopped report (``--resume``), whose verdicts are kept and not run again;
+    ``saved`` gets the result so far after every mutant."""
     source = tree / CSRC / name
     original_text = source.read_text()
     original = original_text.splitlines()
-    started = time.monotonic()
-    if run_tests(tree, TESTS[name], environment, timeout) != "survived":
-        if time.monotonic() - started >= timeout:   # a loaded machine, or a cold solver cache
-            raise SystemExit(f"error: the tests of {name} on the unmutated sources took longer "
-                             f"than --timeout {timeout:g} s (allowed: a timeout they finish in)")
-        raise SystemExit(f"error: the tests of {name} fail on the unmutated sources in the "
-                         "scratch copy (allowed: a tree whose tests pass)")
+    digest = hashlib.sha256(original_text.encode()).hexdigest()
+    if judged is not None and judged.get("source_sha256") != digest:
+        raise SystemExit(f"error: --resume: the report's {name} is another source (allowed: a "
+                         "report of the same source)")
     mutants = generate_mutants(source, work / "mutants" / name)
     chosen = mutants if sample is None or sample >= len(mutants) else sorted(
         random.Random(seed).sample(mutants, sample), key=mutants.index)
@@ -135,28 +152,45 @@ def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: i
                 raise SystemExit(f"error: {name} {old['mutant']} is not the mutant of the "
                                  "report (allowed: a report of the same source)")
             chosen.append(mutant)
-    counts = {"generated": len(mutants), "run": 0, "invalid": 0, "killed": 0, "survived": 0}
-    survivors = []
+    verdicts: dict[str, str] = dict((judged or {}).get("verdicts", {}))
+    survivors = list((judged or {}).get("survivors", []))
+    started = time.monotonic()
+    if any(m.name not in verdicts for m in chosen) and run_tests(
+            tree, TESTS[name], environment, timeout) != "survived":
+        if time.monotonic() - started >= timeout:   # a loaded machine, or a cold solver cache
+            raise SystemExit(f"error: the tests of {name} on the unmutated sources took longer "
+                             f"than --timeout {timeout:g} s (allowed: a timeout they finish in)")
+        raise SystemExit(f"error: the tests of {name} fail on the unmutated sources in the "
+                         "scratch copy (allowed: a tree whose tests pass)")
+
+    def result() -> dict:
+        counts = {"generated": len(mutants), "chosen": len(chosen),
+                  **{v: sum(1 for x in verdicts.values() if x == v)
+                     for v in ("invalid", "killed", "survived")}}
+        checked = counts["killed"] + counts["survived"]
+        return {"source_sha256": digest, **counts, "run": checked,
+                "score": counts["killed"] / checked if checked else None,
+                "verdicts": verdicts, "survivors": survivors}
+
     try:
         for mutant in chosen:
+            if mutant.name in verdicts:
+                continue
             text = mutant.read_text()
             source.write_text(text)
             if not compiles(tree, name):
-                counts["invalid"] += 1
-                continue
-            counts["run"] += 1
-            verdict = run_tests(tree, TESTS[name], environment, timeout)
-            counts[verdict] += 1
-            if verdict == "survived":
-                line, before, after = changed_line(original, text.splitlines())
-                survivors.append({"mutant": mutant.name, "line": line, "original": before,
-                                  "mutated": after})
-            print(f"{name} {mutant.name}: {verdict}", flush=True)
+                verdicts[mutant.name] = "invalid"
+            else:
+                verdicts[mutant.name] = run_tests(tree, TESTS[name], environment, timeout)
+                if verdicts[mutant.name] == "survived":
+                    line, before, after = changed_line(original, text.splitlines())
+                    survivors.append({"mutant": mutant.name, "line": line, "original": before,
+                                      "mutated": after})
+                print(f"{name} {mutant.name}: {verdicts[mutant.name]}", flush=True)
+            saved(result())
     finally:
         source.write_text(original_text)
-    checked = counts["killed"] + counts["survived"]
-    counts["score"] = counts["killed"] / checked if checked else float("nan")
-    return {**counts, "survivors": survivors}
+    return result()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,8 +207,28 @@ def main(argv: list[str] | None = None) -> int:
                              f"killed (default {TIMEOUT:g})")
     parser.add_argument("--survivors-of", type=Path, default=None, metavar="REPORT",
                         help="run only the survivors of an earlier report (--out) again")
+    parser.add_argument("--resume", type=Path, default=None, metavar="REPORT",
+                        help="go on from a stopped run's report (the same sources, sample, seed)")
     args = parser.parse_args(argv)
     rerun: dict[str, list[dict]] | None = None
+    if args.resume is not None and args.survivors_of is not None:
+        print("error: --resume with --survivors-of (allowed: one of them)", file=sys.stderr)
+        return 2
+    resumed: dict = {}
+    if args.resume is not None:
+        try:
+            stopped = json.loads(args.resume.read_text())
+            resumed = stopped["files"]
+            same = (stopped["sample"], stopped["seed"]) == (args.sample, args.seed)
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            print(f"error: --resume {args.resume}: {error} (allowed: a report written by --out)",
+                  file=sys.stderr)
+            return 2
+        if not same:
+            print(f"error: --resume {args.resume}: sample {stopped['sample']} seed "
+                  f"{stopped['seed']} (allowed: this run's, --sample {args.sample} --seed "
+                  f"{args.seed})", file=sys.stderr)
+            return 2
     if args.survivors_of is not None:
         try:
             earlier = json.loads(args.survivors_of.read_text())["files"]
@@ -195,8 +249,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     report: dict = {"tool": "universalmutator (mutate FILE c)", "sample": args.sample,
                     "seed": args.seed, "timeout_s": args.timeout, "survivors_of": None if rerun is None
-                    else str(args.survivors_of), "files": {}}
+                    else str(args.survivors_of), "complete": False, "files": {}}
     start = time.monotonic()
+
+    def saved(name: str, result: dict) -> None:
+        report["files"][name] = result
+        report["wall_time_s"] = time.monotonic() - start
+        write_report(report, args.out)
+
+    # SIGTERM unwinds like Ctrl-C: the scratch source is restored, the scratch folder removed,
+    # and the report keeps every verdict so far
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     with tempfile.TemporaryDirectory(prefix="c-mutation-") as tmp:
         work = Path(tmp)
         tree = work / "tree"
@@ -206,16 +269,16 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.sources:
             if rerun is not None and name not in rerun:
                 continue
-            report["files"][name] = mutate_source(name, tree, work, args.sample, args.seed,
-                                                  environment,
-                                                  None if rerun is None else rerun[name],
-                                                  args.timeout)
-    report["wall_time_s"] = time.monotonic() - start
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
+            saved(name, mutate_source(name, tree, work, args.sample, args.seed, environment,
+                                      None if rerun is None else rerun[name], args.timeout,
+                                      resumed.get(name), functools.partial(saved, name)))
+    report["complete"] = True
+    report["wall_time_s"] = time.monotonic() - start   # this run's (not a resumed one's before)
+    write_report(report, args.out)
     for name, r in report["files"].items():
-        print(f"{name}: {r['generated']} generated, {r['run']} run, {r['invalid']} invalid, "
-              f"{r['killed']} killed, {r['survived']} survived, score {r['score']:.3f}")
+        score = "-" if r["score"] is None else f"{r['score']:.3f}"
+        print(f"{name}: {r['generated']} generated, {r['chosen']} chosen, {r['invalid']} invalid, "
+              f"{r['killed']} killed, {r['survived']} survived, score {score}")
     return 0
 
 
