@@ -29,6 +29,7 @@ from fmu_src import hopping, leg
 from fmu_src.activation import PulseTrain
 from fmu_src.actuator import ActuatorParameters, lag_decay, lag_response
 from fmu_src.leg import HoppingParameters
+from tests.c_sanitized import run_sanitized
 from tests.settings_ranges import check_range_case, range_cases
 
 STEP = 1e-3   # s
@@ -239,6 +240,12 @@ def test_a_fresh_identifiers_snapshot_restores_and_continues_alike():
     assert second.reconstructed == first.reconstructed and math.isfinite(first.reconstructed)
 
 
+def trapezoidal_mean(samples: np.ndarray) -> float:
+    """The trapezoidal rule's mean over the M + 1 samples at unit spacing: halves at the ends
+    (written out: numpy < 2 has no ``trapezoid``, and ``pyproject.toml`` allows numpy 1.26)."""
+    return (samples.sum() - 0.5 * (samples[0] + samples[-1])) / (len(samples) - 1)
+
+
 def test_the_reconstruction_is_the_headers_window_mean():
     """mean F_ac = W - mean F_T - (W / g) (V_k - V_k-M) / (M T_s), the mean of F_T the
     trapezoidal rule over the M + 1 samples (numpy here), NaN until a window is full."""
@@ -254,11 +261,49 @@ def test_the_reconstruction_is_the_headers_window_mean():
         if k < window:
             assert math.isnan(identifier.reconstructed), k
             continue
-        f = forces[k - window:k + 1]
-        mean_force = np.trapezoid(f, dx=1.0) / window
+        mean_force = trapezoidal_mean(forces[k - window:k + 1])
         rate = (velocities[k] - velocities[k - window]) / (window * STEP)
         expected = weight - mean_force - weight / gravity * rate
         assert identifier.reconstructed == pytest.approx(expected, rel=1e-12, abs=1e-9), k
+
+
+def test_the_c_bank_runs_clean_under_the_sanitizers_through_a_gap_in_the_measurements(
+        tmp_path):
+    """A non-finite and a held measurement each break the window (no reconstruction across
+    them), with the window at max_window (6 of 6; 8 of 8 after the noise lengthened it: the
+    means fill the state's tail to its last byte) and below it (3 of 8), in a state malloc'd to
+    exactly actuator_identification_state_size, under AddressSanitizer/UBSan (a write one past
+    the means lands past the allocation and shows nowhere else). The reconstructions are the
+    header's window mean over the driver's closed-form samples (numpy here), the one M samples
+    after the gap still the last before it; the ideal candidates predict the mean of their last
+    M (2-sample-delayed) commands."""
+    done = run_sanitized("actuator_identification", ["actuator_identification.c"], tmp_path)
+    # (the report's head: the kind of error and the stack of the access)
+    assert done.returncode == 0 and done.stderr == "", (
+        f"exit code {done.returncode}:\n{done.stderr[:3000]}")
+    k = np.arange(40)
+    force, velocity = 800.0 + 13.0 * (k % 7) + 0.5 * k, 0.01 * (k % 5) - 0.002 * k
+    command = 10.0 * (k % 9)   # (the driver's closed forms; samples 15 and 28 are the gaps)
+    weight, gravity, gap = 700.0, 9.81, 15
+
+    def reconstruction(end: int, window: int) -> float:
+        """W - mean F_T - (W / g)(V_k - V_k-M) / (M T_s) over samples end - M .. end."""
+        mean_force = trapezoidal_mean(force[end - window:end + 1])
+        rate = (velocity[end] - velocity[end - window]) / (window * STEP)
+        return weight - mean_force - weight / gravity * rate
+
+    lines = done.stdout.split("\n")[:-1]
+    assert [int(line.split()[0]) for line in lines] == [6, 3, 8], done.stdout
+    for line in lines:
+        window, *numbers = line.split()
+        m = int(window)
+        before, held, after, final, ideal, delayed = map(float, numbers)
+        assert before == pytest.approx(reconstruction(14, m), rel=1e-12), line
+        assert held == before, line          # samples 16 .. 15 + M: no full window yet
+        assert after == pytest.approx(reconstruction(gap + m + 1, m), rel=1e-12), line
+        assert final == pytest.approx(reconstruction(39, m), rel=1e-12), line
+        assert ideal == pytest.approx(command[40 - m:].mean(), rel=1e-14), line
+        assert delayed == pytest.approx(command[38 - m:38].mean(), rel=1e-14), line
 
 
 @pytest.mark.parametrize("told", [0.0, 0.02, 0.033, 1.0])
