@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from controller.estimation.noise import noise_sigma, still_noise_sigma
+from tests.c_sanitized import run_binding_sanitized
 
 PHI_75 = 0.6744897501960817     # the standard normal's 75 % quantile
 
@@ -61,3 +62,30 @@ def test_fewer_than_three_rows_are_refused_with_the_count(estimate, rows):
         estimate(np.zeros((rows, 2)))
     assert str(refused.value) == f"samples has {rows} rows (allowed: at least 3)"
     estimate(np.zeros((3, 2)))                    # three rows: one second difference
+
+
+def test_the_binding_s_buffers_hold_what_the_c_writes_under_the_sanitizers(tmp_path):
+    """The binding allocates the C's output and scratch arrays in numpy (the C writes the second
+    differences' magnitudes into the scratch, rows - 2 of them): run under AddressSanitizer, a
+    buffer one double short is a heap overflow (nothing else sees it: the write lands in
+    memory no result reads). Every row count from the least (3) up, one to five channels; the
+    sigmas match the numpy rules, so the run did the work."""
+    done = run_binding_sanitized("""
+import numpy as np
+from controller.estimation.noise import noise_sigma, still_noise_sigma
+rng = np.random.default_rng(7)
+for rows in (3, 4, 5, 8, 33, 200):
+    for channels in (1, 2, 5):
+        x = rng.normal(size=(rows, channels))
+        print(" ".join(repr(float(v)) for v in (*noise_sigma(x), *still_noise_sigma(x))))
+""", tmp_path)
+    assert done.returncode == 0 and "Sanitizer" not in done.stderr, (
+        f"exit code {done.returncode}:\n{done.stderr[:3000]}")
+    rng = np.random.default_rng(7)
+    lines = iter(done.stdout.splitlines())
+    for rows in (3, 4, 5, 8, 33, 200):
+        for channels in (1, 2, 5):
+            x = rng.normal(size=(rows, channels))
+            printed = np.array([float(v) for v in next(lines).split()])
+            np.testing.assert_allclose(printed, np.concatenate([_robust(x), _still(x)]),
+                                       rtol=1e-13, atol=0, err_msg=f"{rows} x {channels}")
