@@ -238,6 +238,25 @@ def test_a_force_without_a_prediction_is_taken_as_measured(robust):
     assert estimator.filtered_force == 1234.5
 
 
+@pytest.mark.parametrize("measured", [60.1, 10.3])
+def test_an_exact_measurement_is_the_filtered_force_bit_for_bit(robust, measured):
+    """sigma_F = 0 (set back after a noisy one): G = 1 and F_hat = F_T itself, not the blend
+    F_pred + 1 (F_T - F_pred), which rounds away from F_T when the two are more than a factor 2
+    apart (closer, F_T - F_pred is exact); measured forces above and below active_force (50 N),
+    after a real prediction of ~1.9 kN."""
+    estimator = ForceRateOffsetEstimator(robust.nmpc)
+    estimator.set_measurement_noise(15.0)
+    estimator.set_measurement_noise(0.0)
+    assert (estimator.force_sigma, estimator.force_gain) == (0.0, 1.0)
+    m, command, applied = _samples(1, seed=4)[0]
+    estimator.predict(m, command, robust.nmpc.model_vector, applied)
+    prediction = estimator.prediction
+    # the pair shows the rounding: a blend with G = 1 would not be the measured force
+    assert prediction + (measured - prediction) != measured, prediction
+    estimator.update(np.array([measured, m[1], m[2], m[3], m[4]]))
+    assert estimator.filtered_force == measured
+
+
 @pytest.mark.parametrize("variant", ["ideal", "lag"])
 def test_the_prediction_is_the_inner_models_step_from_the_measured_state(robust, variant):
     """F_pred = Phi_F(z, u, e, model) + d T_s with z the NLP's scaled state [F_T, L_MT, V_MT, a,

@@ -5,6 +5,7 @@ and the fit is the weighted least squares of the pairs it took."""
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 
@@ -92,6 +93,67 @@ def test_a_state_of_other_settings_or_corrupt_bytes_is_refused(controller):
         estimator.restore({**before, "state": before["state"][:-1]})
     after = estimator.snapshot()   # a refused state leaves the estimator as it was
     assert after["state"].tobytes() == before["state"].tobytes()
+
+
+class _StateFields(ctypes.Structure):
+    """``ForceVelocitySlopeState`` of csrc/force_velocity_slope.h, written out here from the
+    header (the binding keeps the state as bytes): a snapshot's fields, to forge one."""
+
+    _fields_ = [("history", ctypes.c_double * 4 * 64), ("usable", ctypes.c_int * 64),
+                ("next", ctypes.c_int), ("length", ctypes.c_int), ("has_regressor", ctypes.c_int),
+                ("regressor_y", ctypes.c_double), ("regressor_phi", ctypes.c_double),
+                ("theta", ctypes.c_double * 2), ("covariance", ctypes.c_double * 2 * 2),
+                ("samples", ctypes.c_longlong), ("slope", ctypes.c_double),
+                ("estimate", ctypes.c_double)]
+
+
+def _mid_stance_state(controller) -> tuple[ForceVelocitySlopeEstimator, dict, _StateFields]:
+    """An estimator mid-stance (its last sample added a pair), its snapshot and the snapshot's
+    fields, the mirror checked against what the binding reads from the same bytes."""
+    estimator = ForceVelocitySlopeEstimator(controller)
+    _outputs(estimator, _measurements()[:480], controller.model_vector)
+    saved = estimator.snapshot()
+    fields = _StateFields.from_buffer_copy(saved["state"].tobytes())
+    assert ctypes.sizeof(_StateFields) == saved["state"].size   # the header's layout
+    span = estimator.settings.span
+    assert (fields.length, fields.next, fields.has_regressor) == (span, 480 % span, 1)
+    assert (fields.regressor_y, fields.regressor_phi) == estimator.last_regressor
+    assert (fields.samples, fields.slope) == (estimator.samples, estimator.slope)
+    assert list(fields.usable[:span]) == [1] * span and not any(fields.usable[span:])
+    return estimator, saved, fields
+
+
+_REFUSED_STATE = ("state: not a slope estimator's state with span = 5 "
+                  "(allowed: a snapshot of one built alike)")
+
+
+@pytest.mark.parametrize("field, slot, value, accepted", [
+    ("has_regressor", None, -1, False), ("has_regressor", None, 2, False),
+    ("has_regressor", None, 0, True), ("has_regressor", None, 1, True),
+    ("usable", 0, 2, False), ("usable", 0, -1, False), ("usable", 0, 0, True),
+    ("usable", 4, 2, False), ("usable", 63, -1, False), ("usable", 63, 1, True),
+])
+def test_a_restored_states_flags_are_zero_or_one(controller, field, slot, value, accepted):
+    """force_velocity_slope.h: a restored state's flags (has_regressor, and usable in every one
+    of the MAX_SPAN = 64 slots, the first and the last included) are 0 or 1; a forged snapshot
+    with another value is refused with the binding's whole message and leaves the estimator as
+    it was, one with 0 or 1 is taken byte for byte."""
+    estimator, saved, fields = _mid_stance_state(controller)
+    if slot is None:
+        setattr(fields, field, value)
+    else:
+        getattr(fields, field)[slot] = value
+    forged = {"state": np.frombuffer(bytes(fields), dtype=np.uint8), "theta": saved["theta"]}
+    if accepted:
+        estimator.restore(forged)
+        assert estimator.snapshot()["state"].tobytes() == bytes(fields)
+        if field == "has_regressor":   # the flag is the one the binding reads
+            assert (estimator.last_regressor is not None) == bool(value)
+        return
+    with pytest.raises(ValueError) as refused:
+        estimator.restore(forged)
+    assert str(refused.value) == _REFUSED_STATE
+    assert estimator.snapshot()["state"].tobytes() == saved["state"].tobytes()
 
 
 def test_non_finite_inputs_add_nothing_and_keep_the_outputs_finite(controller):
