@@ -204,6 +204,134 @@ def test_the_current_pulse_is_scaled_to_its_amplitude_within_its_period():
     assert forecast.forecast(offsets) == pytest.approx(expected, rel=1e-15, abs=0)
 
 
+def _drifting_pulses(onsets: list[int], samples: int) -> np.ndarray:
+    """:func:`_pulses` on a slow drift (1e-4 a sample, far below a crossing's step): every sample
+    of the history differs, so a forecast that reads one sample off shows."""
+    return _pulses(onsets, samples) + 1e-4 * np.arange(samples)
+
+
+def _header_forecast(e: np.ndarray, now: int, onset: int, previous: int, next_onset: int,
+                     offsets: np.ndarray) -> np.ndarray:
+    """The header's h(t), t = now + offsets > now, unscaled and within the ring: the last
+    period's samples aligned at the onset before next_onset, the last pulse from it."""
+    t = now + offsets
+    current = np.minimum(previous + (t - onset), onset - 1)
+    last_pulse = np.minimum(onset + (t - next_onset), now)
+    return np.where(t < next_onset, e[current], e[last_pulse])
+
+
+@pytest.mark.parametrize(("periods", "rounded"), [((150, 151), 150), ((151, 152), 152)])
+def test_the_next_onset_rounds_the_mean_period_half_to_even(periods, rounded):
+    """Two periods, both kept, k = 0: o_next = o + round(m) with m = 150.5 -> 150 (the even
+    neighbour, Python's round) and 151.5 -> 152, so the last pulse is forecast from sample
+    o + rounded on and the last period's rest before it (the header's h(t))."""
+    assert round(sum(periods) / 2) == rounded
+    forecast = PeriodicExcitationForecast(1e-3, settings=ForecastSettings(periods_kept=2))
+    onsets = [50, 50 + periods[0], 50 + sum(periods)]
+    now = onsets[-1] + 60
+    e = _pulses(onsets, now + 1)
+    for value in e:
+        forecast.record(value)
+    assert forecast.period_samples == periods[1]
+    offsets = np.arange(1, 200)
+    next_onset = onsets[-1] + rounded
+    expected = _header_forecast(e, now, onsets[-1], onsets[-2], next_onset, offsets)
+    assert forecast.forecast(offsets).tolist() == expected.tolist()
+    # the pulse starts at o + rounded, not a sample later or earlier
+    assert forecast.forecast(np.array([next_onset - 1 - now, next_onset - now])).tolist() == [
+        0.1, 0.7]
+
+
+def test_the_timing_deviation_is_the_sample_std_of_the_kept_periods():
+    """Irregular periods 150, 160, 140 (three kept, so the measured deviation, not the prior):
+    m = 150 and s = numpy's std(ddof=1) = 10 (ddof=0 would be 8.2), so with k = 1.5 the next
+    onset is o + round(150 - 15) = o + 135, and h(t) follows the header from it."""
+    onsets = [50, 200, 360, 500]
+    periods = np.diff(onsets)
+    mean, deviation = periods.mean(), periods.std(ddof=1)
+    assert (mean, deviation) == (150.0, 10.0)
+    settings = ForecastSettings(timing_sigmas=1.5, prior_period_variability=0.5, periods_kept=3)
+    forecast = PeriodicExcitationForecast(1e-3, settings=settings)
+    now = 560
+    e = _drifting_pulses(onsets, now + 1)
+    for value in e:
+        forecast.record(value)
+    next_onset = onsets[-1] + round(mean - 1.5 * deviation)
+    assert next_onset == 635
+    offsets = np.arange(1, 120)
+    expected = _header_forecast(e, now, onsets[-1], onsets[-2], next_onset, offsets)
+    assert forecast.forecast(offsets).tolist() == expected.tolist()
+
+
+def test_the_onset_is_the_sample_that_crosses_and_the_forecast_is_timed_from_it():
+    """Onsets at 50, 200, 350 (the samples where the pulse rises), one period kept, k = 1 and
+    a prior CV of 0.1 (fewer than three periods): s = 15, o_next = 350 + round(150 - 15) = 485.
+    On a drift every sample differs, so h(t) of the header pins the onset to the sample."""
+    settings = ForecastSettings(timing_sigmas=1.0, prior_period_variability=0.1)
+    forecast = PeriodicExcitationForecast(1e-3, settings=settings)
+    now = 400
+    e = _drifting_pulses([50, 200, 350], now + 1)
+    for value in e:
+        forecast.record(value)
+    assert forecast.period_samples == 150
+    offsets = np.arange(1, 200)
+    expected = _header_forecast(e, now, 350, 200, 485, offsets)
+    assert forecast.forecast(offsets).tolist() == expected.tolist()
+
+
+def test_the_pattern_stops_when_the_last_onset_is_older_than_twice_the_mean_period():
+    """Period 150, last onset at sample 350: at n = 350 + 2 x 150 the pattern still runs (the
+    header: older than twice the mean period stops it), one sample later the excitation is
+    held (no period, the forecast e_n)."""
+    forecast = PeriodicExcitationForecast(1e-3)
+    e = _pulses([50, 200, 350], 652)
+    for value in e[:651]:
+        forecast.record(value)
+    assert forecast.period_samples == 150                  # n = 650: 300 samples after o
+    forecast.record(e[651])
+    assert forecast.period_samples is None                 # n = 651: 301 > 2 x 150
+    assert np.array_equal(forecast.forecast(np.arange(1, 200)), np.full(199, e[651]))
+
+
+def test_the_envelope_remembers_the_last_pulse_so_a_small_bump_is_no_onset():
+    """Pulses 0.1 -> 0.7 every 150 samples, then a bump to 0.25 (a range of 0.15, above
+    MIN_PULSE_RANGE) 30 samples after the last pulse ends. The envelope's maximum relaxes towards
+    the minimum (0.1) by 1 / max_period (2000 samples) of the range a sample, so it is still
+    0.1 + 0.6 (1 - 1/2000)^30 (to the few 1e-6 the relaxation of the minimum during the pulse
+    shifts it): the mid level about 0.395, and the bump, below it, is no onset."""
+    forecast = PeriodicExcitationForecast(1e-3)
+    e = _pulses([50, 200, 350], 450)
+    e[420:430] = 0.25
+    for value in e[:420]:
+        forecast.record(value)
+    high, low = forecast.snapshot()[_INTS_AT + 6 * 8:_INTS_AT + 8 * 8].view(np.float64)
+    assert high == pytest.approx(0.1 + 0.6 * (1 - 1 / 2000) ** 30, abs=1e-5)
+    assert low == 0.1
+    for value in e[420:]:
+        forecast.record(value)
+    assert forecast.period_samples == 150
+
+
+def test_a_reset_forgets_everything_its_state_all_zero_but_armed():
+    """A reset forgets the history (the header): no samples, no periods, no onsets (o = p = 0),
+    a zero envelope and armed = 1, so after a pulse train its bytes are zeros but the int armed
+    (the field after the doubles last, high, low). p is read only once two onsets are seen, by
+    when it has been overwritten, so only the state shows a reset that leaves p behind: a
+    snapshot of a reset forecast is then not the same bytes as one of a fresh state."""
+    forecast = PeriodicExcitationForecast(1e-3)
+    for value in _pulses([50, 200, 350], 400):
+        forecast.record(value)
+    forecast.reset()
+    state = forecast.snapshot()
+    # period_count, count, onset_count, onset, previous_onset
+    assert state[_INTS_AT:_INTS_AT + 5 * 8].view(np.int64).tolist() == [0] * 5
+    expected = np.zeros_like(state)
+    armed_at = _INTS_AT + 8 * 8
+    expected[armed_at:armed_at + 4] = np.frombuffer(np.int32(1).tobytes(), np.uint8)
+    assert state.tobytes() == expected.tobytes()
+    assert forecast.period_samples is None
+
+
 def test_the_c_forecast_runs_clean_under_the_sanitizers(tmp_path):
     """The largest ring reset, three rings' worth of a period-150 pulse train recorded, its
     forecasts and interval means read, under AddressSanitizer/UBSan (a write past the ring,
