@@ -13,6 +13,8 @@ import pytest
 
 from controller.configurations import variants
 from controller.excitation import MAX_PERIODS_KEPT, ForecastSettings, PeriodicExcitationForecast
+from cosim.studies.validation.storage import read_storage
+from cosim.studies.validation.tasks import PACKAGED_DATA_DIR
 from fmu_src.activation import PulseTrain
 from tests.c_sanitized import run_sanitized
 
@@ -330,6 +332,74 @@ def test_a_reset_forgets_everything_its_state_all_zero_but_armed():
     expected[armed_at:armed_at + 4] = np.frombuffer(np.int32(1).tobytes(), np.uint8)
     assert state.tobytes() == expected.tobytes()
     assert forecast.period_samples is None
+
+
+def _header_onsets(e: np.ndarray, max_period: int) -> list[int]:
+    """The onsets of excitation_forecast.h written out in numpy: the envelope follows a new
+    extreme at once and relaxes towards the other by 1 / max_period of the range a sample;
+    where the range exceeds MIN_PULSE_RANGE (0.1), an onset is the first sample at or above
+    level + band (band 0.1 x the range) since one below level - band (armed at the start).
+    The first sample starts the envelope."""
+    high = low = e[0]
+    armed, onsets = True, []
+    for n, value in enumerate(e):
+        relax = (high - low) / max_period
+        high, low = max(high - relax, value), min(low + relax, value)
+        if not high - low > 0.1:
+            continue
+        level, band = 0.5 * (low + high), 0.1 * (high - low)
+        armed = armed or value < level - band
+        if armed and value >= level + band:
+            armed = False
+            onsets.append(n)
+    return onsets
+
+
+@pytest.mark.parametrize("rise", [1, 2, 10, 30, 80])
+def test_a_pulse_rising_over_many_samples_is_one_onset_at_the_first_sample_past_the_band(rise):
+    """Pulses 0.1 -> 0.7 rising linearly over `rise` samples (a filtered EMG envelope rises over
+    tens of milliseconds, not in one sample) every 150 samples: each is one onset, at the
+    header's sample (the first at or above level + band since one below level - band, the
+    envelope worked in numpy; the first pulse meets an envelope that has seen no pulse, so its
+    onset comes earlier), and the period is 150 for every rise time."""
+    e = np.full(700, 0.1)
+    for start in (50, 200, 350, 500):
+        e[start:start + rise + 40] = 0.1 + 0.6 * np.minimum(1.0, np.arange(1, rise + 41) / rise)
+    onsets = _header_onsets(e, max_period=2000)
+    # (the first pulse meets an envelope that has not seen a pulse: its onset comes earlier)
+    assert len(onsets) == 4 and np.diff(onsets)[1:].tolist() == [150] * 2, onsets
+    forecast = PeriodicExcitationForecast(1e-3)            # max_period 2 s: 2000 samples
+    for value in e:
+        forecast.record(value)
+    assert forecast.period_samples == 150
+    # onset_count (at most 2 counted), o and p
+    state = forecast.snapshot()[_INTS_AT + 2 * 8:_INTS_AT + 5 * 8].view(np.int64)
+    assert state.tolist() == [2, onsets[-1], onsets[-2]]
+
+
+def test_a_recorded_running_soleus_envelope_is_followed_at_the_stride_period():
+    """CEINMS-RT's run81 (the project's copy, Apache-2.0): the soleus's filtered EMG envelope
+    (100 Hz, linearly interpolated to 1 ms samples; it rises over tens of samples) as the
+    measured excitation. Over the trial's second half the forecast always has a period, and its
+    median is the stride period of another signal of the same trial, the recorded right ankle
+    angle (its autocorrelation's first peak past 0.3 s: 0.77 s), within 2 %."""
+    emg = read_storage(PACKAGED_DATA_DIR / "run81" / "emgFilt.sto")
+    ankle = read_storage(PACKAGED_DATA_DIR / "run81" / "ik.sto")
+    angle = ankle.column("ankle_angle_r") - ankle.column("ankle_angle_r").mean()
+    correlation = np.correlate(angle, angle, "full")[angle.size - 1:]
+    first, last = round(0.3 * ankle.sample_rate), round(2.0 * ankle.sample_rate)
+    stride = (first + np.argmax(correlation[first:last])) / ankle.sample_rate   # [s]
+    assert 0.6 < stride < 0.9, stride                      # a running stride
+    time = np.arange(emg.time[0], emg.time[-1], 1e-3)
+    excitation = np.interp(time, emg.time, emg.column("soleus_r"))
+    forecast = PeriodicExcitationForecast(1e-3)
+    periods = []
+    for n, value in enumerate(excitation):
+        forecast.record(value)
+        if n >= excitation.size // 2 and n % 100 == 0:
+            periods.append(forecast.period_samples)
+    assert None not in periods
+    assert np.median(periods) * 1e-3 == pytest.approx(stride, rel=0.02)
 
 
 def test_the_c_forecast_runs_clean_under_the_sanitizers(tmp_path):

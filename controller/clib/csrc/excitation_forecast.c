@@ -148,12 +148,13 @@ void excitation_forecast_record(const ExcitationForecastSettings *settings,
     const ExcitationForecastSettings *s = settings;
     ExcitationForecastState *st = state;
     double e = isfinite(excitation) ? excitation : st->last;
-    double previous = st->last;
     st->history[st->count % history_size(s)] = e;
     st->count += 1;
     st->last = e;
     /* envelope of the recent range: follows a new extreme at once, relaxes towards the other
-     * over about max_period */
+     * over about max_period; the first sample starts it (a reset's zeros were never measured:
+     * with them a resting level of 0.1 would already be a range) */
+    if (st->count == 1) st->high = st->low = e;
     double relax = (1.0 / (double)s->max_period) * (st->high - st->low);
     double high_relaxed = st->high - relax;
     double low_relaxed = st->low + relax;
@@ -164,7 +165,9 @@ void excitation_forecast_record(const ExcitationForecastSettings *settings,
     double level = 0.5 * (st->low + st->high);
     double band = EXCITATION_FORECAST_CROSSING_BAND * span;
     if (e < level - band) st->armed = 1;
-    if (st->armed && previous < level && level <= e && e >= level + band) {
+    /* armed: below the band since the last crossing, so a rise over any number of samples
+     * makes one crossing, at the first sample at or above the band */
+    if (st->armed && e >= level + band) {
         st->armed = 0;
         est_int onset = st->count - 1;
         if (st->onset_count > 0) {

@@ -5,8 +5,9 @@
  * records the measured excitation e (one value per sample, [1]) in a ring, detects each pulse's
  * onset as a rising crossing of the mid level between the recent minimum and maximum (through a
  * band of EXCITATION_FORECAST_CROSSING_BAND x that range, and only where the range exceeds
- * EXCITATION_FORECAST_MIN_PULSE_RANGE: noise on a relaxed muscle is no pulse), and keeps the
- * last periods_kept measured periods [samples].
+ * EXCITATION_FORECAST_MIN_PULSE_RANGE: noise on a relaxed muscle is no pulse; the onset is the
+ * first sample at or above the band since one below it, so a rise over many samples, a filtered
+ * EMG envelope's, is one onset), and keeps the last periods_kept measured periods [samples].
  *
  * With o the last onset, p the one before (or o - P_e with the expected period P_e while only
  * one is known), m and s the mean and the sample standard deviation of the kept periods
@@ -50,8 +51,9 @@
 /* The recent range of the excitation must exceed this for a crossing [1]: sensor noise on a
  * relaxed muscle (1 % of the range: about 0.07 peak to peak) is no pulse. */
 #define EXCITATION_FORECAST_MIN_PULSE_RANGE 0.1
-/* A crossing rises from below level - band to at least level + band, band this fraction of the
- * recent range [1] (noise around the mid level of a slow rise makes one crossing, not several). */
+/* A crossing rises from below level - band to at least level + band, in one sample or over any
+ * number, band this fraction of the recent range [1] (noise around the mid level of a slow rise
+ * makes one crossing, not several). */
 #define EXCITATION_FORECAST_CROSSING_BAND 0.1
 
 typedef struct {
