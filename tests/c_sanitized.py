@@ -13,7 +13,9 @@ A binding's own buffers (a scratch array numpy allocates and the C fills) are ou
 library and runs Python code in a fresh interpreter that loads it instead of the cached one, with
 AddressSanitizer's runtime preloaded (the interpreter is not instrumented, but every ``malloc`` of
 the process, numpy's arrays included, then comes from ASan, so the library's writes past a
-numpy buffer are reported).
+numpy buffer are reported). Only for bindings that need no generated CasADi Function: CasADi
+opens its plugins with ``RTLD_DEEPBIND``, which ASan's runtime refuses (google/sanitizers#611),
+so the mechanisms that call one are run under the sanitizers by their C drivers.
 """
 
 from __future__ import annotations
