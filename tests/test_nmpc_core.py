@@ -295,3 +295,69 @@ def test_the_native_fmu_steps_no_forged_core_state(native_default_nmpc_fmu):
         with pytest.raises(FMICallException):
             fmu.step(steps * 1e-3, 1e-3)
         assert any("nmpc_core_state_check" in m for m in fmu.messages), fmu.messages
+
+
+#: ForceVelocitySlopeState (controller/clib/csrc/force_velocity_slope.h): the history ring
+#: (64 x 4 doubles), the usable flags (64 ints), then next, length, has_regressor [bytes]
+_SLOPE_USABLE_AT, _SLOPE_NEXT_AT = 64 * 4 * 8, 64 * 4 * 8 + 64 * 4
+#: from next: regressor_y, regressor_phi, theta[2], covariance[2][2], samples, slope, estimate
+_SLOPE_THETA_FROM_NEXT = 16
+
+
+def _reset_slope_state_at(data: bytes) -> int:
+    """Where a reset slope estimator's state sits in a native robust FMU's serialised state
+    (force_velocity_slope_reset: all zero but theta = (s_lib, 0), a diagonal covariance and
+    slope = estimate = s_lib): the one place with that pattern."""
+    found = []
+    for theta in range(_SLOPE_NEXT_AT + _SLOPE_THETA_FROM_NEXT, len(data) - 72, 8):
+        s0, s1, p00, p01, p10, p11, samples, slope, estimate = struct.unpack_from(
+            "<6dq2d", data, theta)
+        start = theta - _SLOPE_NEXT_AT - _SLOPE_THETA_FROM_NEXT - 16
+        if (s0 != 0.0 and s0 == slope == estimate and s1 == p01 == p10 == 0.0 and p00 > 0.0
+                and p11 > 0.0 and samples == 0
+                and data[start:theta - 16] == bytes(theta - 16 - start)):
+            found.append(start)
+    assert len(found) == 1, found
+    return found[0]
+
+
+@pytest.mark.parametrize(("field", "at", "value"), [
+    ("next", _SLOPE_NEXT_AT, 5), ("next", _SLOPE_NEXT_AT, 10 ** 6),
+    ("next", _SLOPE_NEXT_AT, -1), ("length", _SLOPE_NEXT_AT + 4, 6),
+    ("usable[0]", _SLOPE_USABLE_AT, 2), ("has_regressor", _SLOPE_NEXT_AT + 8, -1)])
+def test_the_native_robust_fmu_steps_no_forged_slope_state(native_nmpc_fmu, field, at, value):
+    """A well-formed serialised state of the robust native FMU whose force-velocity slope
+    estimator has its ring's index or length outside the span (5), or a flag neither 0 nor 1,
+    is restored, but the next doStep refuses it by the slope's state check (fmi2Error, the
+    check named) instead of indexing the ring with it once the controller assists (after the
+    standing calibration). The same bytes unforged step on. (The check once ran only in the
+    Python binding's restore.)"""
+    from fmpy.fmi1 import FMICallException
+
+    from tests.fmu_stepping import SteppedFmu
+
+    steps = 40
+    standing = {"tendon_force": 900.0, "mtu_length": 0.36, "mtu_velocity": -0.1,
+                "activation": 0.5, "excitation": 1.0}
+    with SteppedFmu(native_nmpc_fmu, "saver").start(solve_deadline=0.0) as fmu:
+        for k in range(steps):
+            fmu.set(**standing)
+            fmu.step(k * 1e-3, 1e-3)
+        state = fmu.get_state()
+        data = bytearray(fmu.serialise_state(state))
+        fmu.free_state(state)
+    start = _reset_slope_state_at(bytes(data))
+    assert struct.unpack_from("<3i", data, start + _SLOPE_NEXT_AT) == (0, 0, 0)
+    with SteppedFmu(native_nmpc_fmu, "unforged").start(solve_deadline=0.0) as fmu:
+        fmu.set_state(fmu.deserialise_state(bytes(data)))
+        fmu.set(**standing)
+        fmu.step(steps * 1e-3, 1e-3)
+    data[start + at:start + at + 4] = struct.pack("<i", value)
+    data[-8:] = struct.pack("<Q", _fnv1a64(bytes(data[:-8])))
+    with SteppedFmu(native_nmpc_fmu, "forged").start(solve_deadline=0.0) as fmu:
+        fmu.set_state(fmu.deserialise_state(bytes(data)))
+        fmu.set(**standing)
+        with pytest.raises(FMICallException):
+            fmu.step(steps * 1e-3, 1e-3)
+        assert any("force_velocity_slope_state_valid" in m for m in fmu.messages), (
+            field, fmu.messages)

@@ -523,6 +523,8 @@ static const char *state_check(ModelContext *ctx, const char **part) {
             return "actuator_probe_check_state";
         if (standing_calibration_state_check(&d->calibration))
             return "standing_calibration_state_check";
+        if (!force_velocity_slope_state_valid(&d->slope, &native_slope_settings))
+            return "force_velocity_slope_state_valid";   /* its ring's index and length */
         if (robust_adaptation_state_check(&s->adaptation, &d->adaptation))
             return "robust_adaptation_state_check";
         if (robust_composition_state_check(&s->composition, &d->composition))
