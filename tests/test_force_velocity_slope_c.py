@@ -354,3 +354,67 @@ def test_a_restored_fit_is_the_snapshots_theta_and_the_settings_stay(controller)
     estimator.restore(snapshot)
     assert estimator.snapshot()["theta"].tolist() == [1.75, -0.02]
     assert bytes(estimator.c_settings) == settings_before
+
+
+def _slopes_after_fits(estimator: ForceVelocitySlopeEstimator, fits, model) -> list[float]:
+    """The slope in use after each chosen fit theta = [s, 0] (restored, then one non-finite
+    sample: it adds no pair, and the slope in use follows the fit at every sample)."""
+    slopes = []
+    for s in fits:
+        snapshot = estimator.snapshot()
+        snapshot["theta"] = np.array([s, 0.0])
+        estimator.restore(snapshot)
+        slopes.append(estimator.update([np.nan] * 4, model))
+        assert estimator.estimate == s and estimator.samples == 0   # no pair taken
+    return slopes
+
+
+def test_the_deadband_returns_to_the_library_slope_within_half_of_it(controller):
+    """force_velocity_slope.h: the slope in use is the estimate clipped to [min_slope,
+    max_slope] unless it is within deadband x s_library of the library slope, within half of
+    that once it has left the band. With min_samples = 0 and the default deadband 0.2 (band
+    0.2 s_library, half band 0.1 s_library), estimates 0.15 s_library away keep the library
+    slope from inside the band but keep the estimate once it has left; 0.05 away returns to
+    the library slope, and above max_slope the estimate in use is max_slope."""
+    library = controller.model.contraction.force_velocity_slope
+    estimator = ForceVelocitySlopeEstimator(controller, SlopeEstimatorSettings(min_samples=0))
+    fits_and_slopes = [
+        (0.85 * library, library),        # inside the band: the library slope stays
+        (0.70 * library, 0.70 * library),  # 0.3 away: out of the band, the estimate
+        (0.85 * library, 0.85 * library),  # 0.15 away, past the half band: still the estimate
+        (0.95 * library, library),        # 0.05 away: within the half band, back
+        (0.85 * library, library),        # back in the band: the whole band holds again
+        (1.30 * library, 1.30 * library),  # out above the library slope
+        (1.15 * library, 1.15 * library),  # past the half band above: the estimate
+        (1.05 * library, library),        # within the half band above: back
+        (20.0, 10.0),                     # out, clipped to max_slope
+    ]
+    fits, expected = zip(*fits_and_slopes, strict=True)
+    assert _slopes_after_fits(estimator, fits, controller.model_vector) == list(expected)
+
+
+@pytest.mark.parametrize("newest", [480, 500])   # a rising pair (old end smaller), a falling one
+def test_a_pair_whose_smaller_tendon_force_is_min_tendon_force_is_taken(controller, newest):
+    """force_velocity_slope.h: a pair is informative when both tendon forces are >=
+    min_tendon_force (the bound inclusive). A fresh estimator (span 5) fed six mid-stance
+    samples has one pair, (newest - 5, newest); with min_tendon_force exactly its smaller
+    force it is taken, with its (y, phi) the hand-written midpoint relation's, and with
+    min_tendon_force one ulp above that force (the larger one still far above) it is not."""
+    span = SlopeEstimatorSettings().span
+    samples = _measurements()[newest - span:newest + 1]
+    old, new = samples[0], samples[-1]
+    smaller = float(min(old[0], new[0]))
+    assert (old[0] < new[0]) == (newest == 480) and max(old[0], new[0]) > smaller + 100.0
+    y, phi, active, _ = _hand_written_regressor(old[0], new[0], old[1], new[1], old[2], new[2],
+                                                old[3], new[3], span * controller.settings.sample_time)
+    assert active >= SlopeEstimatorSettings().min_active_force   # only the force is at the edge
+    for threshold, taken in ((smaller, True), (math.nextafter(smaller, math.inf), False)):
+        estimator = ForceVelocitySlopeEstimator(
+            controller, SlopeEstimatorSettings(min_tendon_force=threshold))
+        outputs = _outputs(estimator, samples, controller.model_vector)
+        assert [r is not None for *_, r in outputs[:-1]] == [False] * span   # no partner yet
+        assert estimator.samples == int(taken), f"min_tendon_force = {threshold!r}"
+        if taken:
+            assert estimator.last_regressor == pytest.approx((y, phi), rel=1e-9, abs=1e-12)
+        else:
+            assert estimator.last_regressor is None
