@@ -193,6 +193,25 @@ def test_a_held_measurement_adds_no_pair(controller):
     assert added == [True] * (span - 1) + [False, True]
 
 
+def test_a_measurement_held_over_many_samples_adds_no_pair_on_any_repeat(controller):
+    """A sensor that holds one value repeats it over many samples (the robustness study's stale
+    window): each repeat equals the newest entry, which is itself a held one from the second
+    repeat on, and the header's "a held, unchanged measurement has no force rate" holds for
+    every repeat (the held test once compared only with a usable newest entry, so repeats 2, 4
+    and 6 added pairs). After the hold, the span samples whose partners are repeats add none,
+    the next one does."""
+    measurements, model = _measurements(), controller.model_vector
+    span = SlopeEstimatorSettings().span
+    estimator = ForceVelocitySlopeEstimator(controller)
+    _outputs(estimator, measurements[:480], model)
+    samples = estimator.samples
+    held = _outputs(estimator, np.repeat(measurements[479:480], 6, axis=0), model)
+    assert [regressor for *_, regressor in held] == [None] * 6
+    assert estimator.samples == samples
+    after = _outputs(estimator, measurements[480:480 + span + 1], model)
+    assert [regressor is not None for *_, regressor in after] == [False] * span + [True]
+
+
 def test_the_fit_is_the_weighted_least_squares_of_its_pairs(controller):
     """theta minimises sum_k lambda^(n-k) (y_k - s phi_k - c)^2 + lambda^n |theta - theta_0|^2
     weighted by P_0^-1 (the prior), over the pairs the estimator reports."""

@@ -88,8 +88,10 @@ int force_velocity_slope_update(ForceVelocitySlopeState *state,
     for (i = 0; i < FORCE_VELOCITY_SLOPE_MEASURED; ++i)
         if (!isfinite(measurement[i])) usable = 0;
     if (usable && state->length > 0) {
+        /* the newest's values whatever its flag: a sensor that holds one value repeats it
+         * over many samples, and each repeat after the first is held too */
         const int newest = (state->next + span - 1) % span;
-        int held = state->usable[newest];
+        int held = 1;
         for (i = 0; i < FORCE_VELOCITY_SLOPE_MEASURED; ++i)
             held = held && state->history[newest][i] == measurement[i];
         if (held) usable = 0;   /* a held (stale) measurement: its force rate is no force rate */
