@@ -402,6 +402,40 @@ def test_a_recorded_running_soleus_envelope_is_followed_at_the_stride_period():
     assert np.median(periods) * 1e-3 == pytest.approx(stride, rel=0.02)
 
 
+def test_a_recording_that_starts_mid_pulse_has_no_onset_at_its_first_sample():
+    """The first sample starts the envelope (high = low = e_0): a recording that starts inside
+    a pulse (0.7 for 20 samples, then rest at 0.1) has its first onset at the next rise (sample
+    120, the header's rule in numpy), not at sample 0 against a reset's zeros, so one onset is
+    known and, with no expected period, no period yet."""
+    e = np.full(200, 0.1)
+    e[:20] = 0.7
+    e[120:160] = 0.7
+    assert _header_onsets(e, max_period=2000) == [120]
+    forecast = PeriodicExcitationForecast(1e-3)
+    for value in e:
+        forecast.record(value)
+    # onset_count, o
+    assert forecast.snapshot()[_INTS_AT + 2 * 8:_INTS_AT + 4 * 8].view(np.int64).tolist() == [
+        1, 120]
+    assert forecast.period_samples is None
+
+
+def test_the_first_onset_is_forecast_with_the_expected_period():
+    """One onset (sample 300) and an expected period P_e = 150 samples (0.15 s): the header's p
+    is o - P_e = 150 while only one onset is known (the reset's previous onset, 0, is no
+    onset), o_next = o + 150 with k = 0, and h(t) follows from them (a drift makes every
+    sample differ)."""
+    forecast = PeriodicExcitationForecast(1e-3, expected_period=0.15)
+    now = 360
+    e = _drifting_pulses([300], now + 1)
+    for value in e:
+        forecast.record(value)
+    assert forecast.period_samples == 150
+    offsets = np.arange(1, 200)
+    expected = _header_forecast(e, now, 300, 150, 450, offsets)
+    assert forecast.forecast(offsets).tolist() == expected.tolist()
+
+
 def test_the_c_forecast_runs_clean_under_the_sanitizers(tmp_path):
     """The largest ring reset, three rings' worth of a period-150 pulse train recorded, its
     forecasts and interval means read, under AddressSanitizer/UBSan (a write past the ring,
