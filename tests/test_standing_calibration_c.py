@@ -308,10 +308,15 @@ def _brent_via_c(function, nominal: float, max_change: float) -> tuple[int, floa
     ("cubic", lambda x: (x - 1.7) ** 3 + 0.01 * (x - 1.7)),
     ("exponential", lambda x: math.exp(8.0 * (x - 2.3)) - 1.0),
     ("steep tanh", lambda x: math.tanh(40.0 * (x - 2.45))),
+    # flat at -1 below the root: the first secant step lands on f = -1.0 exactly, on the other
+    # side of the root from the bracket's upper end, which must become the bracket's other end
+    ("flat at -1 below 2.5", lambda x: -1.0 if x < 2.5 else x - 2.5),
 ])
 def test_the_c_root_finder_is_scipys_brentq(name, function):
     """The header's Brent variant is scipy.optimize.brentq's: on hand-written residuals over
-    [1, 3] the same root to the last bit (scipy at the C tolerances), an exact zero returned."""
+    [1, 3] the same root to the last bit (scipy at the C tolerances), an exact zero returned.
+    (Only rising residuals reach it: standing_tendon_slack_length refuses a bracket without
+    r(low) <= 0 <= r(high).)"""
     from scipy.optimize import brentq
     status, root = _brent_via_c(function, nominal=2.0, max_change=0.5)
     assert status == 1, name   # STANDING_CALIBRATION_CALIBRATED
