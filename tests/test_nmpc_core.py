@@ -262,39 +262,59 @@ def _fnv1a64(data: bytes) -> int:
     return value
 
 
+#: A loaded standing sample [N, m, m/s, 1, 1]: the inputs of the forged-state tests.
+_LOADED = {"tendon_force": 900.0, "mtu_length": 0.36, "mtu_velocity": -0.1, "activation": 0.5,
+           "excitation": 1.0}
+
+
+def _serialised_after(fmu_path, steps: int) -> bytearray:
+    """The native FMU's serialised state after ``steps`` samples of :data:`_LOADED`."""
+    from tests.fmu_stepping import SteppedFmu
+
+    with SteppedFmu(fmu_path, "saver").start(solve_deadline=0.0) as fmu:
+        for k in range(steps):
+            fmu.set(**_LOADED)
+            fmu.step(k * 1e-3, 1e-3)
+        state = fmu.get_state()
+        data = bytearray(fmu.serialise_state(state))
+        fmu.free_state(state)
+    return data
+
+
+def _step_restored(fmu_path, data: bytes, steps: int) -> tuple[bool, list[str]]:
+    """Restore ``data`` (its checksum written anew, as a forger would) into a fresh instance
+    and step sample ``steps`` on :data:`_LOADED`: whether the step failed, and the messages."""
+    from fmpy.fmi1 import FMICallException
+
+    from tests.fmu_stepping import SteppedFmu
+
+    data = bytearray(data)
+    data[-8:] = struct.pack("<Q", _fnv1a64(bytes(data[:-8])))
+    with SteppedFmu(fmu_path, "restored").start(solve_deadline=0.0) as fmu:
+        fmu.set_state(fmu.deserialise_state(bytes(data)))
+        fmu.set(**_LOADED)
+        try:
+            fmu.step(steps * 1e-3, 1e-3)
+        except FMICallException:
+            return True, list(fmu.messages)
+        return False, list(fmu.messages)
+
+
 def test_the_native_fmu_steps_no_forged_core_state(native_default_nmpc_fmu):
     """A well-formed serialised state (right size, tag, checksum) whose NMPC core holds a plan
     age far outside its plan is restored, but the next doStep refuses it by the core's state
     check (fmi2Error) instead of reading beyond the plan. (The native build of configuration
     default: every sample solves, so the counters are known; robust's standing samples do not.)"""
-    from fmpy.fmi1 import FMICallException
-
-    from tests.fmu_stepping import SteppedFmu
-
     steps = 30
-    loaded = {"tendon_force": 900.0, "mtu_length": 0.36, "mtu_velocity": -0.1,
-              "activation": 0.5, "excitation": 1.0}
-    with SteppedFmu(native_default_nmpc_fmu, "saver").start(solve_deadline=0.0) as fmu:
-        for k in range(steps):
-            fmu.set(**loaded)
-            fmu.step(k * 1e-3, 1e-3)
-        state = fmu.get_state()
-        data = bytearray(fmu.serialise_state(state))
-        fmu.free_state(state)
+    data = _serialised_after(native_default_nmpc_fmu, steps)
     # the core's counters (steps, solves, no failure, miss, invalid input or fallback), then
     # plan_age 0 and no command in flight: found once in the model memory
     pattern = struct.pack("<qq", steps, steps) + bytes(32) + struct.pack("<ii", 0, 0)
     at = data.find(pattern)
     assert at >= 0 and data.find(pattern, at + 1) < 0
     data[at + 48:at + 52] = struct.pack("<i", 10 ** 6)
-    data[-8:] = struct.pack("<Q", _fnv1a64(bytes(data[:-8])))
-    with SteppedFmu(native_default_nmpc_fmu, "forged").start(solve_deadline=0.0) as fmu:
-        state = fmu.deserialise_state(bytes(data))
-        fmu.set_state(state)
-        fmu.set(**loaded)
-        with pytest.raises(FMICallException):
-            fmu.step(steps * 1e-3, 1e-3)
-        assert any("nmpc_core_state_check" in m for m in fmu.messages), fmu.messages
+    failed, messages = _step_restored(native_default_nmpc_fmu, data, steps)
+    assert failed and any("nmpc_core_state_check" in m for m in messages), messages
 
 
 #: ForceVelocitySlopeState (controller/clib/csrc/force_velocity_slope.h): the history ring
@@ -332,32 +352,12 @@ def test_the_native_robust_fmu_steps_no_forged_slope_state(native_nmpc_fmu, fiel
     check named) instead of indexing the ring with it once the controller assists (after the
     standing calibration). The same bytes unforged step on. (The check once ran only in the
     Python binding's restore.)"""
-    from fmpy.fmi1 import FMICallException
-
-    from tests.fmu_stepping import SteppedFmu
-
     steps = 40
-    standing = {"tendon_force": 900.0, "mtu_length": 0.36, "mtu_velocity": -0.1,
-                "activation": 0.5, "excitation": 1.0}
-    with SteppedFmu(native_nmpc_fmu, "saver").start(solve_deadline=0.0) as fmu:
-        for k in range(steps):
-            fmu.set(**standing)
-            fmu.step(k * 1e-3, 1e-3)
-        state = fmu.get_state()
-        data = bytearray(fmu.serialise_state(state))
-        fmu.free_state(state)
+    data = _serialised_after(native_nmpc_fmu, steps)
     start = _reset_slope_state_at(bytes(data))
     assert struct.unpack_from("<3i", data, start + _SLOPE_NEXT_AT) == (0, 0, 0)
-    with SteppedFmu(native_nmpc_fmu, "unforged").start(solve_deadline=0.0) as fmu:
-        fmu.set_state(fmu.deserialise_state(bytes(data)))
-        fmu.set(**standing)
-        fmu.step(steps * 1e-3, 1e-3)
+    assert _step_restored(native_nmpc_fmu, data, steps)[0] is False   # unforged: it steps on
     data[start + at:start + at + 4] = struct.pack("<i", value)
-    data[-8:] = struct.pack("<Q", _fnv1a64(bytes(data[:-8])))
-    with SteppedFmu(native_nmpc_fmu, "forged").start(solve_deadline=0.0) as fmu:
-        fmu.set_state(fmu.deserialise_state(bytes(data)))
-        fmu.set(**standing)
-        with pytest.raises(FMICallException):
-            fmu.step(steps * 1e-3, 1e-3)
-        assert any("force_velocity_slope_state_valid" in m for m in fmu.messages), (
-            field, fmu.messages)
+    failed, messages = _step_restored(native_nmpc_fmu, data, steps)
+    assert failed and any("force_velocity_slope_state_valid" in m for m in messages), (
+        field, messages)
