@@ -155,11 +155,14 @@ def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: i
     verdicts: dict[str, str] = dict((judged or {}).get("verdicts", {}))
     survivors = list((judged or {}).get("survivors", []))
     started = time.monotonic()
+    # the unmutated run also fills the scratch's cold solver cache: it may take longer than a
+    # mutant's run, so it has at least the default allowance
+    baseline_timeout = max(timeout, TIMEOUT)
     if any(m.name not in verdicts for m in chosen) and run_tests(
-            tree, TESTS[name], environment, timeout) != "survived":
-        if time.monotonic() - started >= timeout:   # a loaded machine, or a cold solver cache
+            tree, TESTS[name], environment, baseline_timeout) != "survived":
+        if time.monotonic() - started >= baseline_timeout:   # a loaded machine
             raise SystemExit(f"error: the tests of {name} on the unmutated sources took longer "
-                             f"than --timeout {timeout:g} s (allowed: a timeout they finish in)")
+                             f"than {baseline_timeout:g} s (allowed: a machine they finish on)")
         raise SystemExit(f"error: the tests of {name} fail on the unmutated sources in the "
                          "scratch copy (allowed: a tree whose tests pass)")
 
