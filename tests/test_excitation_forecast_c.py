@@ -129,6 +129,23 @@ def test_interval_means_are_numpys_sums_of_the_forecast_samples():
 #: previous_onset), the doubles last, high, low, then the int armed
 _HISTORY_BYTES = 8 * (2 * 4000 + 1)
 _INTS_AT = _HISTORY_BYTES + 8 * MAX_PERIODS_KEPT
+_INT_FIELDS = ("period_count", "count", "onset_count", "onset", "previous_onset")
+
+
+def _recorded(samples: np.ndarray, forecast: PeriodicExcitationForecast | None = None,
+              ) -> PeriodicExcitationForecast:
+    """``forecast`` (default: a 1 ms one with the default settings) after recording every
+    sample of ``samples``."""
+    forecast = forecast or PeriodicExcitationForecast(1e-3)
+    for value in samples:
+        forecast.record(value)
+    return forecast
+
+
+def _state_counts(forecast: PeriodicExcitationForecast) -> dict[str, int]:
+    """The state's int64 fields (:data:`_INT_FIELDS`), read from a snapshot's bytes."""
+    values = forecast.snapshot()[_INTS_AT:_INTS_AT + 8 * len(_INT_FIELDS)].view(np.int64)
+    return dict(zip(_INT_FIELDS, values.tolist(), strict=True))
 
 
 def _pulses(onsets: list[int], samples: int, width: int = 40, base: float = 0.1,
@@ -182,8 +199,7 @@ def test_a_pulse_past_its_last_period_is_not_scaled():
     e = _pulses([50, 200, 350, 500, 600], 711)
     e[600:] = 0.7
     e[650:] = 0.5                 # the current pulse lower than the last one
-    for value in e:
-        forecast.record(value)
+    _recorded(e, forecast)
     assert forecast.period_samples == 100
     now, onset = 710, 600
     ahead = forecast.forecast(np.arange(1, onset + 138 - now))
@@ -198,8 +214,7 @@ def test_the_current_pulse_is_scaled_to_its_amplitude_within_its_period():
     forecast = PeriodicExcitationForecast(1e-3, settings=settings)
     e = _pulses([50, 200, 350, 500, 600], 661)
     e[630:] = 0.5
-    for value in e:
-        forecast.record(value)
+    _recorded(e, forecast)
     now, onset, previous = 660, 600, 500
     offsets = np.arange(1, 20)
     expected = e[previous + (now + offsets - onset)] * (0.5 / e[previous + now - onset])
@@ -222,23 +237,30 @@ def _header_forecast(e: np.ndarray, now: int, onset: int, previous: int, next_on
     return np.where(t < next_onset, e[current], e[last_pulse])
 
 
+def _assert_forecasts_the_header(forecast: PeriodicExcitationForecast, e: np.ndarray,
+                                 onset: int, previous: int, next_onset: int,
+                                 offsets: np.ndarray) -> None:
+    """``forecast``, which recorded ``e`` (n = its last sample), forecasts :func:`_header_forecast`
+    with these o, p and o_next at ``offsets``, bit for bit."""
+    expected = _header_forecast(e, e.size - 1, onset, previous, next_onset, offsets)
+    assert forecast.forecast(offsets).tolist() == expected.tolist()
+
+
 @pytest.mark.parametrize(("periods", "rounded"), [((150, 151), 150), ((151, 152), 152)])
 def test_the_next_onset_rounds_the_mean_period_half_to_even(periods, rounded):
     """Two periods, both kept, k = 0: o_next = o + round(m) with m = 150.5 -> 150 (the even
     neighbour, Python's round) and 151.5 -> 152, so the last pulse is forecast from sample
     o + rounded on and the last period's rest before it (the header's h(t))."""
     assert round(sum(periods) / 2) == rounded
-    forecast = PeriodicExcitationForecast(1e-3, settings=ForecastSettings(periods_kept=2))
     onsets = [50, 50 + periods[0], 50 + sum(periods)]
     now = onsets[-1] + 60
     e = _pulses(onsets, now + 1)
-    for value in e:
-        forecast.record(value)
+    forecast = _recorded(e, PeriodicExcitationForecast(
+        1e-3, settings=ForecastSettings(periods_kept=2)))
     assert forecast.period_samples == periods[1]
-    offsets = np.arange(1, 200)
     next_onset = onsets[-1] + rounded
-    expected = _header_forecast(e, now, onsets[-1], onsets[-2], next_onset, offsets)
-    assert forecast.forecast(offsets).tolist() == expected.tolist()
+    _assert_forecasts_the_header(forecast, e, onsets[-1], onsets[-2], next_onset,
+                                 np.arange(1, 200))
     # the pulse starts at o + rounded, not a sample later or earlier
     assert forecast.forecast(np.array([next_onset - 1 - now, next_onset - now])).tolist() == [
         0.1, 0.7]
@@ -253,16 +275,12 @@ def test_the_timing_deviation_is_the_sample_std_of_the_kept_periods():
     mean, deviation = periods.mean(), periods.std(ddof=1)
     assert (mean, deviation) == (150.0, 10.0)
     settings = ForecastSettings(timing_sigmas=1.5, prior_period_variability=0.5, periods_kept=3)
-    forecast = PeriodicExcitationForecast(1e-3, settings=settings)
-    now = 560
-    e = _drifting_pulses(onsets, now + 1)
-    for value in e:
-        forecast.record(value)
+    e = _drifting_pulses(onsets, 561)
+    forecast = _recorded(e, PeriodicExcitationForecast(1e-3, settings=settings))
     next_onset = onsets[-1] + round(mean - 1.5 * deviation)
     assert next_onset == 635
-    offsets = np.arange(1, 120)
-    expected = _header_forecast(e, now, onsets[-1], onsets[-2], next_onset, offsets)
-    assert forecast.forecast(offsets).tolist() == expected.tolist()
+    _assert_forecasts_the_header(forecast, e, onsets[-1], onsets[-2], next_onset,
+                                 np.arange(1, 120))
 
 
 def test_the_onset_is_the_sample_that_crosses_and_the_forecast_is_timed_from_it():
@@ -270,25 +288,18 @@ def test_the_onset_is_the_sample_that_crosses_and_the_forecast_is_timed_from_it(
     a prior CV of 0.1 (fewer than three periods): s = 15, o_next = 350 + round(150 - 15) = 485.
     On a drift every sample differs, so h(t) of the header pins the onset to the sample."""
     settings = ForecastSettings(timing_sigmas=1.0, prior_period_variability=0.1)
-    forecast = PeriodicExcitationForecast(1e-3, settings=settings)
-    now = 400
-    e = _drifting_pulses([50, 200, 350], now + 1)
-    for value in e:
-        forecast.record(value)
+    e = _drifting_pulses([50, 200, 350], 401)
+    forecast = _recorded(e, PeriodicExcitationForecast(1e-3, settings=settings))
     assert forecast.period_samples == 150
-    offsets = np.arange(1, 200)
-    expected = _header_forecast(e, now, 350, 200, 485, offsets)
-    assert forecast.forecast(offsets).tolist() == expected.tolist()
+    _assert_forecasts_the_header(forecast, e, 350, 200, 485, np.arange(1, 200))
 
 
 def test_the_pattern_stops_when_the_last_onset_is_older_than_twice_the_mean_period():
     """Period 150, last onset at sample 350: at n = 350 + 2 x 150 the pattern still runs (the
     header: older than twice the mean period stops it), one sample later the excitation is
     held (no period, the forecast e_n)."""
-    forecast = PeriodicExcitationForecast(1e-3)
     e = _pulses([50, 200, 350], 652)
-    for value in e[:651]:
-        forecast.record(value)
+    forecast = _recorded(e[:651])
     assert forecast.period_samples == 150                  # n = 650: 300 samples after o
     forecast.record(e[651])
     assert forecast.period_samples is None                 # n = 651: 301 > 2 x 150
@@ -301,17 +312,13 @@ def test_the_envelope_remembers_the_last_pulse_so_a_small_bump_is_no_onset():
     the minimum (0.1) by 1 / max_period (2000 samples) of the range a sample, so it is still
     0.1 + 0.6 (1 - 1/2000)^30 (to the few 1e-6 the relaxation of the minimum during the pulse
     shifts it): the mid level about 0.395, and the bump, below it, is no onset."""
-    forecast = PeriodicExcitationForecast(1e-3)
     e = _pulses([50, 200, 350], 450)
     e[420:430] = 0.25
-    for value in e[:420]:
-        forecast.record(value)
+    forecast = _recorded(e[:420])
     high, low = forecast.snapshot()[_INTS_AT + 6 * 8:_INTS_AT + 8 * 8].view(np.float64)
     assert high == pytest.approx(0.1 + 0.6 * (1 - 1 / 2000) ** 30, abs=1e-5)
     assert low == 0.1
-    for value in e[420:]:
-        forecast.record(value)
-    assert forecast.period_samples == 150
+    assert _recorded(e[420:], forecast).period_samples == 150
 
 
 def test_a_reset_forgets_everything_its_state_all_zero_but_armed():
@@ -320,13 +327,10 @@ def test_a_reset_forgets_everything_its_state_all_zero_but_armed():
     (the field after the doubles last, high, low). p is read only once two onsets are seen, by
     when it has been overwritten, so only the state shows a reset that leaves p behind: a
     snapshot of a reset forecast is then not the same bytes as one of a fresh state."""
-    forecast = PeriodicExcitationForecast(1e-3)
-    for value in _pulses([50, 200, 350], 400):
-        forecast.record(value)
+    forecast = _recorded(_pulses([50, 200, 350], 400))
     forecast.reset()
+    assert _state_counts(forecast) == dict.fromkeys(_INT_FIELDS, 0)
     state = forecast.snapshot()
-    # period_count, count, onset_count, onset, previous_onset
-    assert state[_INTS_AT:_INTS_AT + 5 * 8].view(np.int64).tolist() == [0] * 5
     expected = np.zeros_like(state)
     armed_at = _INTS_AT + 8 * 8
     expected[armed_at:armed_at + 4] = np.frombuffer(np.int32(1).tobytes(), np.uint8)
@@ -368,13 +372,11 @@ def test_a_pulse_rising_over_many_samples_is_one_onset_at_the_first_sample_past_
     onsets = _header_onsets(e, max_period=2000)
     # (the first pulse meets an envelope that has not seen a pulse: its onset comes earlier)
     assert len(onsets) == 4 and np.diff(onsets)[1:].tolist() == [150] * 2, onsets
-    forecast = PeriodicExcitationForecast(1e-3)            # max_period 2 s: 2000 samples
-    for value in e:
-        forecast.record(value)
+    forecast = _recorded(e)                                # max_period 2 s: 2000 samples
     assert forecast.period_samples == 150
-    # onset_count (at most 2 counted), o and p
-    state = forecast.snapshot()[_INTS_AT + 2 * 8:_INTS_AT + 5 * 8].view(np.int64)
-    assert state.tolist() == [2, onsets[-1], onsets[-2]]
+    counts = _state_counts(forecast)                       # (at most 2 onsets counted)
+    assert (counts["onset_count"], counts["onset"], counts["previous_onset"]) == (
+        2, onsets[-1], onsets[-2])
 
 
 def test_a_recorded_running_soleus_envelope_is_followed_at_the_stride_period():
@@ -411,12 +413,9 @@ def test_a_recording_that_starts_mid_pulse_has_no_onset_at_its_first_sample():
     e[:20] = 0.7
     e[120:160] = 0.7
     assert _header_onsets(e, max_period=2000) == [120]
-    forecast = PeriodicExcitationForecast(1e-3)
-    for value in e:
-        forecast.record(value)
-    # onset_count, o
-    assert forecast.snapshot()[_INTS_AT + 2 * 8:_INTS_AT + 4 * 8].view(np.int64).tolist() == [
-        1, 120]
+    forecast = _recorded(e)
+    counts = _state_counts(forecast)
+    assert (counts["onset_count"], counts["onset"]) == (1, 120)
     assert forecast.period_samples is None
 
 
@@ -425,15 +424,10 @@ def test_the_first_onset_is_forecast_with_the_expected_period():
     is o - P_e = 150 while only one onset is known (the reset's previous onset, 0, is no
     onset), o_next = o + 150 with k = 0, and h(t) follows from them (a drift makes every
     sample differ)."""
-    forecast = PeriodicExcitationForecast(1e-3, expected_period=0.15)
-    now = 360
-    e = _drifting_pulses([300], now + 1)
-    for value in e:
-        forecast.record(value)
+    e = _drifting_pulses([300], 361)
+    forecast = _recorded(e, PeriodicExcitationForecast(1e-3, expected_period=0.15))
     assert forecast.period_samples == 150
-    offsets = np.arange(1, 200)
-    expected = _header_forecast(e, now, 300, 150, 450, offsets)
-    assert forecast.forecast(offsets).tolist() == expected.tolist()
+    _assert_forecasts_the_header(forecast, e, 300, 150, 450, np.arange(1, 200))
 
 
 def test_the_c_forecast_runs_clean_under_the_sanitizers(tmp_path):
