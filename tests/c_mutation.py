@@ -124,6 +124,18 @@ def write_report(report: dict, path: Path) -> None:
     os.replace(partial, path)
 
 
+def read_report(option: str, path: Path, keys: tuple[str, ...]) -> dict:
+    """The report written by --out at ``path``, with ``keys``; ValueError with the one line that
+    names ``option``, the file and what is wrong."""
+    try:
+        report = json.loads(path.read_text())
+        for key in keys:
+            report[key]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{option} {path}: {error} (allowed: a report written by --out)") from None
+    return report
+
+
 def mutate_source(name: str, tree: Path, work: Path, sample: int | None, seed: int,
                   environment: dict[str, str], rerun: list[dict] | None = None,
                   timeout: float = TIMEOUT, judged: dict | None = None,
@@ -218,28 +230,20 @@ def main(argv: list[str] | None = None) -> int:
         print("error: --resume with --survivors-of (allowed: one of them)", file=sys.stderr)
         return 2
     resumed: dict = {}
-    if args.resume is not None:
-        try:
-            stopped = json.loads(args.resume.read_text())
+    try:
+        if args.resume is not None:
+            stopped = read_report("--resume", args.resume, ("files", "sample", "seed"))
+            if (stopped["sample"], stopped["seed"]) != (args.sample, args.seed):
+                raise ValueError(f"--resume {args.resume}: sample {stopped['sample']} seed "
+                                 f"{stopped['seed']} (allowed: this run's, --sample "
+                                 f"{args.sample} --seed {args.seed})")
             resumed = stopped["files"]
-            same = (stopped["sample"], stopped["seed"]) == (args.sample, args.seed)
-        except (OSError, ValueError, KeyError, TypeError) as error:
-            print(f"error: --resume {args.resume}: {error} (allowed: a report written by --out)",
-                  file=sys.stderr)
-            return 2
-        if not same:
-            print(f"error: --resume {args.resume}: sample {stopped['sample']} seed "
-                  f"{stopped['seed']} (allowed: this run's, --sample {args.sample} --seed "
-                  f"{args.seed})", file=sys.stderr)
-            return 2
-    if args.survivors_of is not None:
-        try:
-            earlier = json.loads(args.survivors_of.read_text())["files"]
-        except (OSError, ValueError, KeyError) as error:
-            print(f"error: --survivors-of {args.survivors_of}: {error} (allowed: a report "
-                  "written by --out)", file=sys.stderr)
-            return 2
-        rerun = {name: earlier[name]["survivors"] for name in args.sources if name in earlier}
+        if args.survivors_of is not None:
+            earlier = read_report("--survivors-of", args.survivors_of, ("files",))["files"]
+            rerun = {name: earlier[name]["survivors"] for name in args.sources if name in earlier}
+    except ValueError as refused:
+        print(f"error: {refused}", file=sys.stderr)
+        return 2
     unknown = [s for s in args.sources if s not in TESTS]
     if unknown:
         print(f"error: sources {unknown} (allowed: {', '.join(sorted(TESTS))})", file=sys.stderr)

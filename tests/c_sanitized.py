@@ -30,6 +30,10 @@ from controller import clib
 DRIVERS = Path(__file__).resolve().parent / "c_drivers"
 SANITIZE = ("-std=c99", "-O1", "-g", "-fno-omit-frame-pointer", "-ffp-contract=off",
             "-fsanitize=address,undefined", "-fsanitize=bounds", "-fno-sanitize-recover=all")
+#: The sanitizers' run-time options: a report ends the run with its stack; no leak check (a
+#: driver's, or the interpreter's, allocations at exit are not ours to judge).
+REPORTING = {"ASAN_OPTIONS": "detect_leaks=0:abort_on_error=0",
+             "UBSAN_OPTIONS": "print_stacktrace=1"}
 
 
 def run_sanitized(driver: str, sources: list[str], work: Path) -> subprocess.CompletedProcess:
@@ -41,8 +45,7 @@ def run_sanitized(driver: str, sources: list[str], work: Path) -> subprocess.Com
     subprocess.run(["gcc", *SANITIZE, f"-I{clib.CSRC_DIR}", *files, "-lm", "-o", str(binary)],
                    check=True, capture_output=True, text=True)
     return subprocess.run([str(binary)], capture_output=True, text=True, timeout=60,
-                          env={"ASAN_OPTIONS": "detect_leaks=0:abort_on_error=0",
-                               "UBSAN_OPTIONS": "print_stacktrace=1"})
+                          env=REPORTING)
 
 
 #: Loads the sanitized library in place of the cached one (before any binding declares a function).
@@ -67,6 +70,4 @@ def run_binding_sanitized(code: str, work: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", _PRELUDE + code, str(library)],
                           capture_output=True, text=True, timeout=120, cwd=work,
                           env={**os.environ, "LD_PRELOAD": runtime, "PYTHONPATH": str(root),
-                               # the interpreter's own allocations are not ours to judge
-                               "ASAN_OPTIONS": "detect_leaks=0:abort_on_error=0",
-                               "UBSAN_OPTIONS": "print_stacktrace=1"})
+                               **REPORTING})
