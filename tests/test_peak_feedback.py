@@ -65,8 +65,6 @@ def expected_margins(force: np.ndarray, excitation: np.ndarray, commands: np.nda
     return margins
 
 
-
-
 def margin_after_each_hop(feedback: HopPeakFeedback, force, excitation, commands,
                           period: int = 400) -> list[float]:
     """The margin right after each hop's end (the next onset), sample by sample through C."""
