@@ -240,10 +240,15 @@ def test_a_fresh_identifiers_snapshot_restores_and_continues_alike():
     assert second.reconstructed == first.reconstructed and math.isfinite(first.reconstructed)
 
 
-def trapezoidal_mean(samples: np.ndarray) -> float:
-    """The trapezoidal rule's mean over the M + 1 samples at unit spacing: halves at the ends
+def header_reconstruction(forces: np.ndarray, velocities: np.ndarray, end: int, window: int,
+                          weight: float, gravity: float) -> float:
+    """The header's mean F_ac = W - mean F_T - (W / g) (V_k - V_k-M) / (M T_s) over samples
+    end - M .. end [N], the mean of F_T the trapezoidal rule at unit spacing, halves at the ends
     (written out: numpy < 2 has no ``trapezoid``, and ``pyproject.toml`` allows numpy 1.26)."""
-    return (samples.sum() - 0.5 * (samples[0] + samples[-1])) / (len(samples) - 1)
+    f = forces[end - window:end + 1]
+    mean_force = (f.sum() - 0.5 * (f[0] + f[-1])) / window
+    rate = (velocities[end] - velocities[end - window]) / (window * STEP)
+    return weight - mean_force - weight / gravity * rate
 
 
 def test_the_reconstruction_is_the_headers_window_mean():
@@ -261,9 +266,7 @@ def test_the_reconstruction_is_the_headers_window_mean():
         if k < window:
             assert math.isnan(identifier.reconstructed), k
             continue
-        mean_force = trapezoidal_mean(forces[k - window:k + 1])
-        rate = (velocities[k] - velocities[k - window]) / (window * STEP)
-        expected = weight - mean_force - weight / gravity * rate
+        expected = header_reconstruction(forces, velocities, k, window, weight, gravity)
         assert identifier.reconstructed == pytest.approx(expected, rel=1e-12, abs=1e-9), k
 
 
@@ -287,10 +290,7 @@ def test_the_c_bank_runs_clean_under_the_sanitizers_through_a_gap_in_the_measure
     weight, gravity, gap = 700.0, 9.81, 15
 
     def reconstruction(end: int, window: int) -> float:
-        """W - mean F_T - (W / g)(V_k - V_k-M) / (M T_s) over samples end - M .. end."""
-        mean_force = trapezoidal_mean(force[end - window:end + 1])
-        rate = (velocity[end] - velocity[end - window]) / (window * STEP)
-        return weight - mean_force - weight / gravity * rate
+        return header_reconstruction(force, velocity, end, window, weight, gravity)
 
     lines = done.stdout.split("\n")[:-1]
     assert [int(line.split()[0]) for line in lines] == [6, 3, 8], done.stdout
