@@ -28,6 +28,7 @@ from tests import hand_written_model as hw
 from tests.c_sanitized import run_sanitized
 from tests.hand_written_model import HandWrittenLeg
 from tests.settings_ranges import check_range_case, range_cases
+from tests.slope_state import SlopeState
 
 SLOPE = FormulationSettings(force_velocity_slope_parameter=True)
 
@@ -95,26 +96,14 @@ def test_a_state_of_other_settings_or_corrupt_bytes_is_refused(controller):
     assert after["state"].tobytes() == before["state"].tobytes()
 
 
-class _StateFields(ctypes.Structure):
-    """``ForceVelocitySlopeState`` of csrc/force_velocity_slope.h, written out here from the
-    header (the binding keeps the state as bytes): a snapshot's fields, to forge one."""
-
-    _fields_ = [("history", ctypes.c_double * 4 * 64), ("usable", ctypes.c_int * 64),
-                ("next", ctypes.c_int), ("length", ctypes.c_int), ("has_regressor", ctypes.c_int),
-                ("regressor_y", ctypes.c_double), ("regressor_phi", ctypes.c_double),
-                ("theta", ctypes.c_double * 2), ("covariance", ctypes.c_double * 2 * 2),
-                ("samples", ctypes.c_longlong), ("slope", ctypes.c_double),
-                ("estimate", ctypes.c_double)]
-
-
-def _mid_stance_state(controller) -> tuple[ForceVelocitySlopeEstimator, dict, _StateFields]:
+def _mid_stance_state(controller) -> tuple[ForceVelocitySlopeEstimator, dict, SlopeState]:
     """An estimator mid-stance (its last sample added a pair), its snapshot and the snapshot's
     fields, the mirror checked against what the binding reads from the same bytes."""
     estimator = ForceVelocitySlopeEstimator(controller)
     _outputs(estimator, _measurements()[:480], controller.model_vector)
     saved = estimator.snapshot()
-    fields = _StateFields.from_buffer_copy(saved["state"].tobytes())
-    assert ctypes.sizeof(_StateFields) == saved["state"].size   # the header's layout
+    fields = SlopeState.from_buffer_copy(saved["state"].tobytes())
+    assert ctypes.sizeof(SlopeState) == saved["state"].size   # the header's layout
     span = estimator.settings.span
     assert (fields.length, fields.next, fields.has_regressor) == (span, 480 % span, 1)
     assert (fields.regressor_y, fields.regressor_phi) == estimator.last_regressor

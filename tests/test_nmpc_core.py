@@ -6,6 +6,7 @@ and the delay is predicted with the one-interval step."""
 
 from __future__ import annotations
 
+import ctypes
 import math
 import struct
 
@@ -20,6 +21,7 @@ from controller.nmpc import NmpcController, StepStatus, simulate_closed_loop
 from fmu_src.actuator import ActuatorParameters
 from fmu_src.compiled import CompiledFunction
 from fmu_src.leg import HoppingParameters
+from tests.slope_state import SlopeState
 
 U_MAX = 1000.0
 
@@ -317,34 +319,30 @@ def test_the_native_fmu_steps_no_forged_core_state(native_default_nmpc_fmu):
     assert failed and any("nmpc_core_state_check" in m for m in messages), messages
 
 
-#: ForceVelocitySlopeState (controller/clib/csrc/force_velocity_slope.h): the history ring
-#: (64 x 4 doubles), the usable flags (64 ints), then next, length, has_regressor [bytes]
-_SLOPE_USABLE_AT, _SLOPE_NEXT_AT = 64 * 4 * 8, 64 * 4 * 8 + 64 * 4
-#: from next: regressor_y, regressor_phi, theta[2], covariance[2][2], samples, slope, estimate
-_SLOPE_THETA_FROM_NEXT = 16
-
-
 def _reset_slope_state_at(data: bytes) -> int:
     """Where a reset slope estimator's state sits in a native robust FMU's serialised state
     (force_velocity_slope_reset: all zero but theta = (s_lib, 0), a diagonal covariance and
     slope = estimate = s_lib): the one place with that pattern."""
     found = []
-    for theta in range(_SLOPE_NEXT_AT + _SLOPE_THETA_FROM_NEXT, len(data) - 72, 8):
-        s0, s1, p00, p01, p10, p11, samples, slope, estimate = struct.unpack_from(
-            "<6dq2d", data, theta)
-        start = theta - _SLOPE_NEXT_AT - _SLOPE_THETA_FROM_NEXT - 16
-        if (s0 != 0.0 and s0 == slope == estimate and s1 == p01 == p10 == 0.0 and p00 > 0.0
-                and p11 > 0.0 and samples == 0
-                and data[start:theta - 16] == bytes(theta - 16 - start)):
+    size, theta_at = ctypes.sizeof(SlopeState), SlopeState.theta.offset
+    for start in range(0, len(data) - size, 8):
+        if struct.unpack_from("<d", data, start + theta_at)[0] == 0.0:   # (the cheap test first)
+            continue
+        s = SlopeState.from_buffer_copy(data, start)
+        (p00, p01), (p10, p11) = s.covariance
+        if (s.theta[0] == s.slope == s.estimate and s.theta[1] == p01 == p10 == 0.0
+                and p00 > 0.0 and p11 > 0.0 and s.samples == 0
+                and data[start:start + theta_at] == bytes(theta_at)):
             found.append(start)
     assert len(found) == 1, found
     return found[0]
 
 
 @pytest.mark.parametrize(("field", "at", "value"), [
-    ("next", _SLOPE_NEXT_AT, 5), ("next", _SLOPE_NEXT_AT, 10 ** 6),
-    ("next", _SLOPE_NEXT_AT, -1), ("length", _SLOPE_NEXT_AT + 4, 6),
-    ("usable[0]", _SLOPE_USABLE_AT, 2), ("has_regressor", _SLOPE_NEXT_AT + 8, -1)])
+    ("next", SlopeState.next.offset, 5), ("next", SlopeState.next.offset, 10 ** 6),
+    ("next", SlopeState.next.offset, -1), ("length", SlopeState.length.offset, 6),
+    ("usable[0]", SlopeState.usable.offset, 2),
+    ("has_regressor", SlopeState.has_regressor.offset, -1)])
 def test_the_native_robust_fmu_steps_no_forged_slope_state(native_nmpc_fmu, field, at, value):
     """A well-formed serialised state of the robust native FMU whose force-velocity slope
     estimator has its ring's index or length outside the span (5), or a flag neither 0 nor 1,
@@ -355,7 +353,8 @@ def test_the_native_robust_fmu_steps_no_forged_slope_state(native_nmpc_fmu, fiel
     steps = 40
     data = _serialised_after(native_nmpc_fmu, steps)
     start = _reset_slope_state_at(bytes(data))
-    assert struct.unpack_from("<3i", data, start + _SLOPE_NEXT_AT) == (0, 0, 0)
+    reset = SlopeState.from_buffer_copy(data, start)
+    assert (reset.next, reset.length, reset.has_regressor) == (0, 0, 0)
     assert _step_restored(native_nmpc_fmu, data, steps)[0] is False   # unforged: it steps on
     data[start + at:start + at + 4] = struct.pack("<i", value)
     failed, messages = _step_restored(native_nmpc_fmu, data, steps)
